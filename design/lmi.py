@@ -1,0 +1,435 @@
+"""LMI formulations of the observer design, and their after-the-fact verification.
+
+Discrete-time filter (the project's methods). With the exact ZOH plant
+``xₖ₊₁ = Ad xₖ + Bd Φₖ + Ed żrₖ``, ``yₖ = C xₖ + N νₖ`` and the predict–correct observer of
+:mod:`gateway.observer`, the posterior error ``eₖ = xₖ − x̂ₖ`` obeys::
+
+    eₖ₊₁ = (I − MC)(Ad + θₖ Bd Γ) eₖ + (I − MC) Ed żrₖ − M N νₖ₊₁,    zₖ = H eₖ
+
+because ``u(tanh a − tanh b) = u·tanh'(ξ)·(a − b)`` with ``θ = u·tanh'(ξ) ∈ [0, u_max]``
+(the incremental sector of tanh). A common quadratic Lyapunov function at the two vertices
+``θ ∈ {0, u_max}`` certifies the error dynamics for every time-varying θ, so for every
+duty-cycle sequence in [0, u_max]. With ``Y = P M`` every condition is an LMI in (P, Y):
+
+* pole region ``|λ(A_cl)| < r``:       ``[[r P, P A_cl], [*, r P]] ≻ 0``
+* H2 guaranteed cost ``E zᵀz < tr Z``: ``[[P, P A_cl, 0], [*, P, Hᵀ], [*, *, I]] ≻ 0``,
+  ``[[Z, (P B_w)ᵀ], [*, P]] ≻ 0``
+* H∞ bound ``‖T_zw‖∞ < γ``:            ``[[P, P A_cl, P B_w, 0], [*, P, 0, Hᵀ],
+  [*, *, γI, 0], [*, *, *, γI]] ≻ 0``
+
+where ``P A_cl = (P − Y C)(Ad + θ Bd Γ)`` and ``P B_w = [(P − Y C) Ed σ_w, −Y]``. The
+problem is solved in scaled coordinates (states in their typical units, measurements in
+units of their noise, the road in units of its per-sample rms), which the congruence leaves
+equivalent, and checked afterwards with numpy in the same coordinates: P ≻ 0, every LMI
+matrix positive definite with margin, vertex spectral radii, and the H∞ norm on a frequency
+grid against γ. A solution failing any check is refused, whatever the solver's status said.
+
+Continuous time (the paper, Theorem 1): ``Ω = AᵀP + PA + YC + CᵀYᵀ + εΓᵀΓ + I``,
+``[[Ω, PB, PD1 + YD2], [*, −εI, 0], [*, *, −γ²I]] ≺ 0``, ``L = −P⁻¹Y``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+
+from gateway.errors import DesignError
+from gateway.model import QuarterCar, zoh
+
+MARGIN = 1e-6       # strictness asked of every LMI (scaled coordinates)
+CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
+
+
+@dataclass
+class Check:
+    name: str
+    value: float
+    limit: float
+    passed: bool
+
+    def __str__(self) -> str:
+        return f"{'ok  ' if self.passed else 'FAIL'} {self.name}: {self.value:.4g} (limit {self.limit:.4g})"
+
+
+@dataclass
+class Verification:
+    checks: list[Check] = field(default_factory=list)
+
+    def add(self, name: str, value: float, limit: float, passed: bool) -> None:
+        self.checks.append(Check(name, float(value), float(limit), bool(passed)))
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    def failures(self) -> list[Check]:
+        return [c for c in self.checks if not c.passed]
+
+    def as_dict(self) -> dict[str, dict[str, float | bool]]:
+        return {c.name: {"value": c.value, "limit": c.limit, "passed": c.passed} for c in self.checks}
+
+    def raise_if_failed(self, what: str) -> None:
+        bad = self.failures()
+        if bad:
+            raise DesignError(f"{what}: solution refused, verification failed: "
+                              + "; ".join(str(c) for c in bad))
+
+
+@dataclass(frozen=True)
+class DiscretePlant:
+    """The ZOH plant in scaled coordinates ``x = S x̃``, ``y = N ỹ``, ``żr = σ_w w̃``."""
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Ew: np.ndarray      # road input, per unit rms of the per-sample road velocity
+    C: np.ndarray
+    Gamma: np.ndarray
+    H: np.ndarray
+    S: np.ndarray       # state scaling (diagonal)
+    N: np.ndarray       # measurement-noise rms (diagonal)
+    dt: float
+    force_scale: float  # N: the performance output z = H e / force_scale
+    input_names: tuple[str, ...]  # the disturbance channels of B_w, each of unit rms
+
+    @classmethod
+    def build(cls, model: QuarterCar, dt: float, road_psd: float,
+              noise_rms: tuple[float, float], *, er_force_psd: float = 0.0) -> DiscretePlant:
+        """``road_psd``: one-sided PSD of the road velocity, (m/s)²/Hz; ``noise_rms``: m/s²;
+        ``er_force_psd``: one-sided PSD (N²/s) of a white model error on dFer/dt.
+
+        The scaling S is the square root of the diagonal of the nominal (θ = 0) Kalman
+        filter's posterior error covariance, and the force output is divided by that
+        filter's rms force error: in these coordinates the optimum is of order one.
+        """
+        Ad, Bd, Ed = model.discretize(dt)
+        sigma_w = math.sqrt(road_psd / (2.0 * dt))   # per-sample rms of held white velocity
+        Ew = Ed * sigma_w
+        names = ["road_velocity"]
+        if er_force_psd > 0:
+            e5 = np.zeros((5, 1))
+            e5[4, 0] = 1.0
+            Ew = np.hstack([Ew, zoh(model.A, e5, dt)[1] * math.sqrt(er_force_psd / (2.0 * dt))])
+            names.append("er_force_error")
+        names += ["noise_sprung", "noise_unsprung"]
+        R = np.diag(np.asarray(noise_rms, float) ** 2)
+        _, Sigma = kalman_filter(Ad, Ew, model.C, R)
+        scale = np.sqrt(np.diag(Sigma))
+        force_scale = math.sqrt((model.H @ Sigma @ model.H.T).item())
+        S, Si = np.diag(scale), np.diag(1.0 / scale)
+        N, Ni = np.diag(noise_rms), np.diag(1.0 / np.asarray(noise_rms, float))
+        return cls(Si @ Ad @ S, Si @ Bd, Si @ Ew, Ni @ model.C @ S,
+                   model.Gamma @ S, model.H @ S / force_scale, S, N, dt, force_scale, tuple(names))
+
+    def A_theta(self, theta: float) -> np.ndarray:
+        return self.Ad + theta * self.Bd @ self.Gamma
+
+    def unscale_gain(self, M_scaled: np.ndarray) -> np.ndarray:
+        """M in physical units: x̂ correction (state units) per m/s² of innovation."""
+        return self.S @ M_scaled @ np.linalg.inv(self.N)
+
+    def scale_gain(self, M: np.ndarray) -> np.ndarray:
+        return np.linalg.inv(self.S) @ M @ self.N
+
+    def closed_loop(self, M_scaled: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior-error dynamics (A_cl, B_w) at one θ, in scaled coordinates."""
+        IMC = np.eye(5) - M_scaled @ self.C
+        return IMC @ self.A_theta(theta), np.hstack([IMC @ self.Ew, -M_scaled])
+
+
+def kalman_filter(Ad: np.ndarray, Ew: np.ndarray, C: np.ndarray,
+                  R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state Kalman filter (current-estimate form) of ``x⁺ = Ad x + Ew w``, ``y = C x + v``.
+
+    Returns the gain M and the posterior error covariance Σ (unit-variance w, cov(v) = R).
+    """
+    Q = Ew @ Ew.T
+    Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, R)      # prior covariance
+    M = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
+    Sigma = (np.eye(len(Ad)) - M @ C) @ Pp
+    return M, _sym(Sigma)
+
+
+def _sym(X):
+    """Symmetric part (of a numpy array or a cvxpy expression)."""
+    return (X + X.T) / 2
+
+
+def _h2_blocks(P, PA, PB, H, Z):
+    n = P.shape[0]
+    lyap = cp.bmat([[P, PA, np.zeros((n, 1))], [PA.T, P, H.T], [np.zeros((1, n)), H, np.eye(1)]])
+    return lyap, cp.bmat([[Z, PB.T], [PB, P]])
+
+
+def _hinf_block(P, PA, PB, H, g):
+    n, m = P.shape[0], PB.shape[1]
+    zn, zm = np.zeros((n, 1)), np.zeros((m, 1))
+    return cp.bmat([[P, PA, PB, zn],
+                    [PA.T, P, np.zeros((n, m)), H.T],
+                    [PB.T, np.zeros((m, n)), g * np.eye(m), zm],
+                    [zn.T, H, zm.T, g * np.eye(1)]])
+
+
+@dataclass
+class FilterDesign:
+    """A solved discrete-time design, in physical units, with its verification."""
+
+    M: np.ndarray
+    h2_bound: float | None            # rms force error bound (N) for the design road/noise
+    gamma: float | None               # H∞ bound of w̃ → force error (N per unit input)
+    spectral_radius: float            # max over θ vertices of |λ(A_cl)|
+    verification: Verification
+    solver_status: str
+
+
+_SOLVER_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
+                "max_iter": 400}
+
+
+def _solve(problem: cp.Problem, what: str) -> str:
+    try:
+        problem.solve(solver=cp.CLARABEL, **_SOLVER_OPTS)
+    except cp.error.SolverError as err:
+        raise DesignError(f"{what}: solver failed: {err}") from None
+    if problem.status in ("infeasible", "infeasible_inaccurate", "unbounded"):
+        raise DesignError(f"{what}: the LMIs are {problem.status.replace('_', ' ')}")
+    if problem.status is None or problem.variables()[0].value is None:
+        raise DesignError(f"{what}: solver returned no solution (status {problem.status})")
+    return problem.status
+
+
+def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: float = 1.0,
+                      radius: float = 0.999, backoff: float = 0.01) -> FilterDesign:
+    """Solve for the gain M (objective ``"h2"`` or ``"hinf"``) over θ ∈ [0, u_max].
+
+    Two stages: the optimum, then the most strictly feasible point whose objective is
+    within ``backoff`` of it, so that the certificate holds with margin in floating point.
+    """
+    n = 5
+    P = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((n, 2))
+    t = cp.Parameter(nonneg=True, value=MARGIN)
+    PB = cp.hstack([(P - Y @ plant.C) @ plant.Ew, -Y])
+    m = PB.shape[1]
+    if objective == "h2":
+        Z = cp.Variable((m, m), symmetric=True)
+        target = cp.trace(Z)
+    elif objective == "hinf":
+        g = cp.Variable()
+        target = g
+    else:
+        raise DesignError(f"unknown objective {objective!r} (expected 'h2' or 'hinf')")
+
+    def constraints(strict):
+        cons = [P >> strict * np.eye(n)]
+        for theta in (0.0, u_max):
+            PA = (P - Y @ plant.C) @ plant.A_theta(theta)
+            region = cp.bmat([[radius * P, PA], [PA.T, radius * P]])
+            cons.append(_sym(region) >> strict * np.eye(2 * n))
+            if objective == "h2":
+                lyap, cost = _h2_blocks(P, PA, PB, plant.H, Z)
+                cons += [_sym(lyap) >> strict * np.eye(2 * n + 1),
+                         _sym(cost) >> strict * np.eye(m + n)]
+            else:
+                blk = _hinf_block(P, PA, PB, plant.H, g)
+                cons.append(_sym(blk) >> strict * np.eye(2 * n + m + 1))
+        return cons
+
+    what = f"{objective} synthesis"
+    _solve(cp.Problem(cp.Minimize(target), constraints(t)), what)
+    optimum = float(target.value)
+    P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
+    s = cp.Variable()
+    status = _solve(cp.Problem(cp.Maximize(s), constraints(s) + [
+        target <= optimum * (1 + backoff), P << P_cap * np.eye(n), s <= 1.0]), what)
+    Pv, Yv = _sym(P.value), Y.value
+    M_scaled = np.linalg.solve(Pv, Yv)
+    if objective == "h2":
+        h2, gamma = math.sqrt(max(float(np.trace(Z.value)), 0.0)), None
+        ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, h2_Z=_sym(Z.value))
+    else:
+        h2, gamma = None, float(g.value)
+        ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, gamma=gamma)
+    ver.raise_if_failed(what)
+    rho = max(spectral_radius(plant.closed_loop(M_scaled, th)[0]) for th in (0.0, u_max))
+    fs = plant.force_scale
+    return FilterDesign(plant.unscale_gain(M_scaled), None if h2 is None else h2 * fs,
+                        None if gamma is None else gamma * fs, rho, ver, status)
+
+
+def spectral_radius(A: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def _min_eig(X: np.ndarray) -> float:
+    return float(np.linalg.eigvalsh(_sym(X)).min())
+
+
+def verify_filter(plant: DiscretePlant, M_scaled: np.ndarray, P: np.ndarray, *,
+                  u_max: float, radius: float, gamma: float | None = None,
+                  h2_Z: np.ndarray | None = None) -> Verification:
+    """Recompute every LMI of the certificate with numpy and check it with margin."""
+    ver = Verification()
+    n = 5
+    pmin = _min_eig(P)
+    ver.add("P positive definite (min eigenvalue)", pmin, CHECK_MARGIN, pmin >= CHECK_MARGIN)
+    for theta in (0.0, u_max):
+        Acl, Bw = plant.closed_loop(M_scaled, theta)
+        PA, PB = P @ Acl, P @ Bw
+        tag = f"θ={theta:g}"
+        region = np.block([[radius * P, PA], [PA.T, radius * P]])
+        e = _min_eig(region)
+        ver.add(f"pole-region LMI {tag}", e, CHECK_MARGIN, e >= CHECK_MARGIN)
+        rho = spectral_radius(Acl)
+        ver.add(f"spectral radius {tag}", rho, radius, rho < radius)
+        if h2_Z is not None:
+            lyap = np.block([[P, PA, np.zeros((n, 1))], [PA.T, P, plant.H.T],
+                             [np.zeros((1, n)), plant.H, np.eye(1)]])
+            cost = np.block([[h2_Z, PB.T], [PB, P]])
+            e1, e2 = _min_eig(lyap), _min_eig(cost)
+            ver.add(f"H2 Lyapunov LMI {tag}", e1, CHECK_MARGIN, e1 >= CHECK_MARGIN)
+            ver.add(f"H2 cost LMI {tag}", e2, CHECK_MARGIN, e2 >= CHECK_MARGIN)
+        if gamma is not None:
+            blk = np.block([
+                [P, PA, PB, np.zeros((n, 1))],
+                [PA.T, P, np.zeros((n, PB.shape[1])), plant.H.T],
+                [PB.T, np.zeros((PB.shape[1], n)), gamma * np.eye(PB.shape[1]), np.zeros((PB.shape[1], 1))],
+                [np.zeros((1, n)), plant.H, np.zeros((1, PB.shape[1])), gamma * np.eye(1)]])
+            e = _min_eig(blk)
+            ver.add(f"H∞ LMI {tag}", e, CHECK_MARGIN, e >= CHECK_MARGIN)
+            peak = hinf_norm_grid(Acl, Bw, plant.H, plant.dt)
+            ver.add(f"H∞ norm on a frequency grid {tag} (≤ γ)", peak, gamma, peak <= gamma * (1 + 1e-6))
+    return ver
+
+
+def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
+                  radius: float = 0.9999) -> tuple[float, Verification]:
+    """Smallest γ certified by a common Lyapunov function for a *given* gain M (physical units)."""
+    n = 5
+    M_scaled = plant.scale_gain(M)
+    P = cp.Variable((n, n), symmetric=True)
+    g = cp.Variable()
+    cons = [P >> MARGIN * np.eye(n)]
+    for theta in (0.0, u_max):
+        Acl, Bw = plant.closed_loop(M_scaled, theta)
+        cons.append(_sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, g))
+                    >> MARGIN * np.eye(2 * n + Bw.shape[1] + 1))
+    _solve(cp.Problem(cp.Minimize(g), cons), "H∞ certificate")
+    gamma = float(g.value) * (1 + 1e-6)
+    ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma)
+    return gamma * plant.force_scale, ver
+
+
+def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float,
+                   points: int = 2000) -> float:
+    """Peak of σ_max(C (zI − A)⁻¹ B) over a log frequency grid up to Nyquist (a lower bound)."""
+    f = np.concatenate([[0.0], np.logspace(-2, math.log10(0.5 / dt), points)])
+    z = np.exp(2j * math.pi * f * dt)
+    n = A.shape[0]
+    peak = 0.0
+    for zi in z:
+        G = C @ np.linalg.solve(zi * np.eye(n) - A, B)
+        peak = max(peak, float(np.linalg.norm(G, 2)))
+    return peak
+
+
+# ----------------------------------------------------------------------------- the paper
+#: The published gain of the paper (Section 4.1), continuous time.
+PUBLISHED_L = np.array([[-0.1947, -0.0051], [-1.1537, -0.0321], [-12.7490, -167.4689],
+                        [-0.2154, 0.9968], [-87.9502, -1.4818]])
+PUBLISHED_GAMMA = 1.1938
+
+
+@dataclass
+class ContinuousDesign:
+    L: np.ndarray
+    gamma: float
+    epsilon: float
+    poles: np.ndarray
+    verification: Verification
+    solver_status: str
+
+
+#: State scaling for Theorem 1's solve (typical magnitudes on the bench); the LMI is
+#: transformed by congruence, so the problem solved is exactly the published one.
+PAPER_SCALE = np.diag([1e-3, 0.1, 1e-4, 0.5, 5.0])
+
+
+def paper_theorem1(model: QuarterCar, *, epsilon: float | None = 2.0,
+                   u_max: float = 1.0) -> ContinuousDesign:
+    """Theorem 1 as published: min γ² s.t. the LMI above, Γ scaled by ``u_max``.
+
+    ``epsilon=None`` leaves ε free (ε ≥ 0) instead of fixing it. Solved in the coordinates
+    ``x = S x̃`` (``P̃ = S P S``, ``Ỹ = S Y``; the ``+I`` of Ω becomes ``S²``).
+    """
+    S = PAPER_SCALE
+    Si = np.linalg.inv(S)
+    A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
+    Gm = model.Gamma @ S * u_max
+    n = 5
+    P = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((n, 2))
+    g2 = cp.Variable()
+    eps = cp.Variable(nonneg=True) if epsilon is None else epsilon
+    Om = A.T @ P + P @ A + Y @ C + C.T @ Y.T + eps * (Gm.T @ Gm) + S @ S
+    X = P @ D1 + Y @ D2
+    lmi = cp.bmat([[Om, P @ B, X], [B.T @ P, -eps * np.eye(1), np.zeros((1, 2))],
+                   [X.T, np.zeros((2, 1)), -g2 * np.eye(2)]])
+    what = f"Theorem 1 (ε = {'free' if epsilon is None else f'{epsilon:g}'}, u_max = {u_max:g})"
+    prob = cp.Problem(cp.Minimize(g2), [P >> MARGIN * np.eye(n), _sym(lmi) << -MARGIN * np.eye(8)])
+    status = _solve(prob, what)
+    eps_v = float(eps.value) if epsilon is None else float(epsilon)
+    P_phys = Si @ _sym(P.value) @ Si
+    L = -np.linalg.solve(P_phys, Si @ Y.value)
+    gamma = math.sqrt(max(float(g2.value), 0.0))
+    ver = verify_theorem1(model, L, _sym(P.value), epsilon=eps_v, gamma=gamma, u_max=u_max)
+    ver.raise_if_failed(what)
+    return ContinuousDesign(L, gamma, eps_v, np.linalg.eigvals(model.A - L @ model.C), ver, status)
+
+
+def verify_theorem1(model: QuarterCar, L: np.ndarray, P_scaled: np.ndarray, *, epsilon: float,
+                    gamma: float, u_max: float) -> Verification:
+    """Recompute Theorem 1's LMI for (P, L) with numpy (in the solve's coordinates, where it
+    is well conditioned) and check it, P ≻ 0 and A − LC Hurwitz."""
+    S = PAPER_SCALE
+    Si = np.linalg.inv(S)
+    A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
+    Gm = model.Gamma @ S * u_max
+    P = P_scaled
+    Y = -P @ Si @ L                       # Ỹ = S Y = −S P L = −P̃ S⁻¹ L
+    Om = A.T @ P + P @ A + Y @ C + C.T @ Y.T + epsilon * (Gm.T @ Gm) + S @ S
+    X = P @ D1 + Y @ D2
+    lmi = np.block([[Om, P @ B, X], [B.T @ P, -epsilon * np.eye(1), np.zeros((1, 2))],
+                    [X.T, np.zeros((2, 1)), -gamma ** 2 * np.eye(2)]])
+    ver = Verification()
+    pmin = _min_eig(P)
+    ver.add("P positive definite (min eigenvalue)", pmin, CHECK_MARGIN, pmin >= CHECK_MARGIN)
+    lmax = float(np.linalg.eigvalsh(_sym(lmi)).max())
+    ver.add("Theorem 1 LMI negative definite (max eigenvalue)", lmax, -CHECK_MARGIN,
+            lmax <= -CHECK_MARGIN)
+    re = float(np.max(np.linalg.eigvals(model.A - L @ model.C).real))
+    ver.add("A − LC Hurwitz (max real part)", re, 0.0, re < 0.0)
+    return ver
+
+
+def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """Exact ZOH of ``x̂̇ = (A − LC) x̂ + L y + B Φ`` into the runtime's predict–correct form."""
+    Acl = model.A - L @ model.C
+    n = 5
+    big = np.zeros((n + 3, n + 3))
+    big[:n, :n] = Acl
+    big[:n, n:n + 2] = L
+    big[:n, n + 2:] = model.B
+    E = scipy.linalg.expm(big * dt)
+    return {"F": E[:n, :n], "G": E[:n, n:n + 2], "B_phi": E[:n, n + 2:],
+            "M": np.zeros((n, 2)), "C": model.C, "Gamma": model.Gamma, "H": model.H}
+
+
+def filter_to_runtime(model: QuarterCar, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """A discrete filter's gain M into the runtime form (F = Ad, B_Φ = Bd, G = 0)."""
+    Ad, Bd, _ = model.discretize(dt)
+    return {"F": Ad, "G": np.zeros((5, 2)), "B_phi": Bd, "M": M, "C": model.C,
+            "Gamma": model.Gamma, "H": model.H}

@@ -1,0 +1,53 @@
+"""``damper-gateway simulate SCENARIO -o OUT.csv``: simulate the plant, write sensor data."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from gateway.csvio import TRUTH_COLUMN, write_csv
+from gateway.errors import ConfigError
+from gateway.model import STATE_NAMES
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario, shipped_scenarios
+
+
+def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    p = sub.add_parser(
+        "simulate", parents=parents, help="simulate a scenario into an estimate-ready CSV",
+        description="Integrate the nonlinear plant over a scenario (a TOML file or the name of "
+                    "a shipped one) and write what the accelerometers read, the duty cycle and "
+                    f"the truth ({TRUTH_COLUMN}, the road, the states).")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name")
+    p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
+    p.add_argument("--noise", type=float, metavar="MPS2", help="override noise_rms_mps2")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        print("\n".join(shipped_scenarios()))
+        return 0
+    if not args.scenario or not args.output:
+        raise ConfigError("simulate needs a SCENARIO and -o OUT.csv (or --list)")
+    sc = load_scenario(args.scenario)
+    changes = {k: v for k, v in (("seed", args.seed), ("duration_s", args.duration),
+                                 ("noise_rms_mps2", args.noise)) if v is not None}
+    if changes.get("duration_s", 1.0) <= 0 or changes.get("noise_rms_mps2", 0.0) < 0:
+        raise ConfigError("--duration must be > 0 and --noise >= 0")
+    if "seed" in changes and hasattr(sc.road, "seed"):
+        changes["road"] = dataclasses.replace(sc.road, seed=args.seed)
+    sc = dataclasses.replace(sc, **changes)
+    sim = simulate(sc)
+    cols = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
+            "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
+            TRUTH_COLUMN: sim.force_n, "road_m": sim.road_m}
+    cols.update({f"true_{name}": sim.states[:, i] for i, name in enumerate(STATE_NAMES)})
+    write_csv(args.output, cols)
+    print(f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
+          f"({sc.duration_s:g} s) -> {args.output}", file=sys.stderr)
+    return 0

@@ -1,0 +1,184 @@
+"""Quarter car with an electrorheological (ER) damper: the one model of the project.
+
+States, inputs and measurements (Pham, Sename & Dugard 2019)::
+
+    x = [zs - zus, żs, zus - zr, żus, Fer]      deflection, body velocity, tyre deflection,
+                                                wheel velocity, ER force
+    u ∈ [0, 1]                                  PWM duty cycle of the damper
+    y = [z̈s, z̈us]                               the two accelerometers (m/s², up, no gravity)
+
+    Fd       = k0·x1 + c0·(x2 - x4) + Fer                      damper force
+    ms·z̈s    = -ks·x1 - Fd
+    mus·z̈us  =  ks·x1 + Fd - kt·x3
+    tau·Ḟer  = -Fer + fc·u·tanh(k1·x1 + c1·(x2 - x4))
+
+In state-space form ``ẋ = A x + B Φ(x, u) + D1 ω``, ``y = C x + D2 ω``, with
+``Φ = u·tanh(Γ x)`` and ``ω = [żr, n]``; the force is ``Fd = H x``.
+
+The observer, the plant emulator, the design toolchain and the tests all take their
+matrices from :class:`QuarterCar`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from gateway.errors import ParameterError
+
+STATE_NAMES = ("deflection_m", "sprung_velocity_mps", "tyre_deflection_m",
+               "unsprung_velocity_mps", "er_force_n")
+MEASUREMENT_NAMES = ("sprung_accel_mps2", "unsprung_accel_mps2")
+NSTATES = 5
+NOUTPUTS = 2
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """Physical parameters of one corner; defaults are Table 1 (INOVE 1/5-scale bench)."""
+
+    ms: float = dataclasses.field(default=2.27, metadata={"unit": "kg", "doc": "sprung mass"})
+    mus: float = dataclasses.field(default=0.25, metadata={"unit": "kg", "doc": "unsprung mass"})
+    ks: float = dataclasses.field(default=1396.0, metadata={"unit": "N/m", "doc": "suspension spring stiffness"})
+    kt: float = dataclasses.field(default=12270.0, metadata={"unit": "N/m", "doc": "tyre stiffness"})
+    k0: float = dataclasses.field(default=170.4, metadata={"unit": "N/m", "doc": "damper passive stiffness"})
+    c0: float = dataclasses.field(default=68.83, metadata={"unit": "N*s/m", "doc": "damper passive damping"})
+    k1: float = dataclasses.field(default=218.16, metadata={"unit": "1/m", "doc": "ER hysteresis deflection gain"})
+    c1: float = dataclasses.field(default=21.0, metadata={"unit": "s/m", "doc": "ER hysteresis velocity gain"})
+    fc: float = dataclasses.field(default=28.07, metadata={"unit": "N", "doc": "ER force at full duty cycle"})
+    tau: float = dataclasses.field(default=0.043, metadata={"unit": "s", "doc": "ER force time constant"})
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(
+                    f"parameter {f.name!r}: expected a number in {f.metadata['unit']}, "
+                    f"got {value!r}")
+            if not math.isfinite(value) or value <= 0.0:
+                raise ParameterError(
+                    f"parameter {f.name!r} = {value!r} {f.metadata['unit']}: "
+                    f"{f.metadata['doc']} must be finite and > 0")
+            object.__setattr__(self, f.name, float(value))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], *, source: str = "parameters") -> Parameters:
+        """Build from a mapping of names to values; unknown names are an error."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ParameterError(
+                f"{source}: unknown parameter {unknown[0]!r} (expected one of "
+                f"{', '.join(sorted(known))})")
+        try:
+            return cls(**dict(values))
+        except ParameterError as err:
+            raise ParameterError(f"{source}: {err}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Parameters:
+        """Load ``[parameters]`` (or a flat table) from a TOML file; missing ones keep Table 1."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as err:
+            raise ParameterError(f"{path}: cannot read: {err.strerror}") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ParameterError(f"{path}: not valid TOML: {err}") from None
+        table = data.get("parameters", data)
+        if not isinstance(table, dict):
+            raise ParameterError(f"{path}: [parameters] must be a table")
+        return cls.from_mapping(table, source=str(path))
+
+    def as_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: float) -> Parameters:
+        return dataclasses.replace(self, **changes)
+
+    @staticmethod
+    def units() -> dict[str, str]:
+        return {f.name: f.metadata["unit"] for f in dataclasses.fields(Parameters)}
+
+
+#: Table 2 of the paper: relative uncertainty of each parameter (ms ±50 %, others ±20 %).
+UNCERTAINTY: dict[str, float] = {"ms": 0.5, "mus": 0.2, "ks": 0.2, "kt": 0.2, "k0": 0.2,
+                                 "c0": 0.2, "k1": 0.2, "c1": 0.2, "fc": 0.2, "tau": 0.2}
+
+
+class QuarterCar:
+    """Continuous-time matrices and right-hand side of the quarter car for given parameters.
+
+    ``ẋ = A x + B Φ(x, u) + D1 [żr, n]``, ``y = C x + D2 [żr, n]``, ``Φ = u·tanh(Γ x)``,
+    ``Fd = H x``. ``E = D1[:, :1]`` is the road-velocity input alone.
+    """
+
+    def __init__(self, params: Parameters | None = None) -> None:
+        self.params = p = params if params is not None else Parameters()
+        ms, mus = p.ms, p.mus
+        self.A = np.array([
+            [0.0, 1.0, 0.0, -1.0, 0.0],
+            [-(p.ks + p.k0) / ms, -p.c0 / ms, 0.0, p.c0 / ms, -1.0 / ms],
+            [0.0, 0.0, 0.0, 1.0, 0.0],
+            [(p.ks + p.k0) / mus, p.c0 / mus, -p.kt / mus, -p.c0 / mus, 1.0 / mus],
+            [0.0, 0.0, 0.0, 0.0, -1.0 / p.tau],
+        ])
+        self.B = np.array([[0.0], [0.0], [0.0], [0.0], [p.fc / p.tau]])
+        self.C = self.A[[1, 3], :].copy()
+        self.D1 = np.array([[0.0, 0.0], [0.0, 0.0], [-1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+        self.D2 = np.array([[0.0, 0.01], [0.0, 0.01]])
+        self.E = self.D1[:, :1].copy()
+        self.Gamma = np.array([[p.k1, p.c1, 0.0, -p.c1, 0.0]])
+        self.H = np.array([[p.k0, p.c0, 0.0, -p.c0, 1.0]])
+
+    def phi(self, x: np.ndarray, u: float) -> float:
+        """Φ(x, u) = u·tanh(Γ x)."""
+        return u * math.tanh(float(self.Gamma[0] @ x))
+
+    def force(self, x: np.ndarray) -> np.ndarray:
+        """Damper force Fd = H x (N), for one state or an (n, 5) array of states."""
+        return np.asarray(x) @ self.H[0]
+
+    def rhs(self, x: np.ndarray, u: float, road_velocity: float) -> np.ndarray:
+        """Nonlinear plant ẋ = A x + B u tanh(Γ x) + E żr."""
+        return self.A @ x + self.B[:, 0] * self.phi(x, u) + self.E[:, 0] * road_velocity
+
+    def accelerations(self, x: np.ndarray) -> np.ndarray:
+        """Noise-free measurements y = C x = [z̈s, z̈us] for states of shape (5,) or (n, 5)."""
+        return np.asarray(x) @ self.C.T
+
+    def discretize(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact zero-order-hold discretization: ``x⁺ = Ad x + Bd Φ + Ed żr`` over ``dt``.
+
+        Exact for Φ and żr held constant over the step (matrix exponential).
+        """
+        return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, 1))
+
+
+def zoh(A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None = None):
+    """Zero-order-hold discretization of ``ẋ = A x + B w``: returns ``Ad`` and ``Bd``.
+
+    Uses the augmented matrix exponential ``expm([[A, B], [0, 0]]·dt)``; with ``split``
+    the columns of ``Bd`` are returned as separate blocks of the given widths.
+    """
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    Md = scipy.linalg.expm(M * dt)
+    Ad, Bd = Md[:n, :n], Md[:n, n:]
+    if split is None:
+        return Ad, Bd
+    blocks, start = [], 0
+    for width in split:
+        blocks.append(Bd[:, start:start + width])
+        start += width
+    return (Ad, *blocks)
