@@ -3,7 +3,6 @@
 :mod:`design.lmi` holds the LMI formulations and their verification,
 :mod:`design.synthesize` turns a design specification into an observer file and
 :mod:`design.analysis` draws the frequency responses and runs the robustness study.
-This module itself imports nothing heavy, so the CLI can list the methods cheaply.
+:mod:`design.spec` (the design specification) imports no solver, so the CLI can show
+defaults and check arguments without loading cvxpy.
 """
-
-METHODS = ("h2", "hinf", "kalman", "paper", "published")

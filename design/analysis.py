@@ -48,6 +48,7 @@ class ErrorSystem:
 
 def error_system(obs: ObserverFile, plant_params: Parameters | None = None,
                  theta: float = 0.0) -> ErrorSystem:
+    """The linear error system of ``obs`` (n states) against the 5-state plant."""
     m = obs.matrices
     dt = obs.sample_time_s
     plant = QuarterCar(plant_params or obs.parameters)
@@ -55,13 +56,15 @@ def error_system(obs: ObserverFile, plant_params: Parameters | None = None,
     Ad_t = Ad + theta * Bd @ plant.Gamma
     F_t = m["F"] + theta * m["B_phi"] @ m["Gamma"]
     M, C, G, H = m["M"], m["C"], m["G"], m["H"]
-    I = np.eye(5)
-    IMC = I - M @ C
+    n = obs.nstates
+    Pi = np.eye(5, n)                      # the model's 5 states out of the observer's n
+    IMC = np.eye(n) - M @ C
     K = F_t @ M + G
-    A = np.block([[Ad_t, np.zeros((5, 5))], [K @ plant.C, F_t @ IMC]])
-    B = np.block([[Ed, np.zeros((5, 2))], [np.zeros((5, 1)), K]])
-    Ce = np.hstack([I - M @ plant.C, -IMC])
-    De = np.hstack([np.zeros((5, 1)), -M])
+    A = np.block([[Ad_t, np.zeros((5, n))], [K @ plant.C, F_t @ IMC]])
+    B = np.block([[Ed, np.zeros((5, 2))], [np.zeros((n, 1)), K]])
+    # x̂ = (I − MC) x̂⁻ + M y,  e = x − Π x̂
+    Ce = np.hstack([np.eye(5) - Pi @ M @ plant.C, -Pi @ IMC])
+    De = np.hstack([np.zeros((5, 1)), -Pi @ M])
     Cf = np.hstack([plant.H - H @ M @ plant.C, -H @ IMC])
     Df = np.hstack([np.zeros((1, 1)), -H @ M])
     return ErrorSystem(A, B, np.vstack([Ce, Cf]), np.vstack([De, Df]), dt, plant.H)

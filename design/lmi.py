@@ -31,6 +31,7 @@ Continuous time (the paper, Theorem 1): ``Ω = AᵀP + PA + YC + CᵀYᵀ + εΓ
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -38,7 +39,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.errors import DesignError
-from gateway.model import QuarterCar, zoh
+from gateway.model import EstimationModel, QuarterCar
 
 MARGIN = 1e-6       # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
@@ -89,40 +90,49 @@ class DiscretePlant:
     C: np.ndarray
     Gamma: np.ndarray
     H: np.ndarray
-    S: np.ndarray       # state scaling (diagonal)
+    S: np.ndarray       # state coordinates x = S x̃
     N: np.ndarray       # measurement-noise rms (diagonal)
     dt: float
     force_scale: float  # N: the performance output z = H e / force_scale
     input_names: tuple[str, ...]  # the disturbance channels of B_w, each of unit rms
 
     @classmethod
-    def build(cls, model: QuarterCar, dt: float, road_psd: float,
-              noise_rms: tuple[float, float], *, er_force_psd: float = 0.0) -> DiscretePlant:
-        """``road_psd``: one-sided PSD of the road velocity, (m/s)²/Hz; ``noise_rms``: m/s²;
-        ``er_force_psd``: one-sided PSD (N²/s) of a white model error on dFer/dt.
+    def build(cls, est: EstimationModel, dt: float, input_psd: tuple[float, ...],
+              noise_rms: tuple[float, float]) -> DiscretePlant:
+        """``input_psd``: one-sided PSD of each white input of ``est.E`` (road velocity in
+        (m/s)²/Hz, ER-force rate error in N²/s, …); ``noise_rms``: m/s² per sensor.
 
-        The scaling S is the square root of the diagonal of the nominal (θ = 0) Kalman
-        filter's posterior error covariance, and the force output is divided by that
-        filter's rms force error: in these coordinates the optimum is of order one.
+        Coordinates: states scaled by the rms prior error of the nominal (θ = 0) Kalman
+        filter, then rotated so that this filter's H2 Lyapunov matrix is the identity;
+        the force output is divided by its rms posterior force error. The optimum is then
+        near P = I, which the raw problem (entries from 1e-2 to 5e4) is far from.
         """
-        Ad, Bd, Ed = model.discretize(dt)
-        sigma_w = math.sqrt(road_psd / (2.0 * dt))   # per-sample rms of held white velocity
-        Ew = Ed * sigma_w
-        names = ["road_velocity"]
-        if er_force_psd > 0:
-            e5 = np.zeros((5, 1))
-            e5[4, 0] = 1.0
-            Ew = np.hstack([Ew, zoh(model.A, e5, dt)[1] * math.sqrt(er_force_psd / (2.0 * dt))])
-            names.append("er_force_error")
-        names += ["noise_sprung", "noise_unsprung"]
+        if len(input_psd) != est.E.shape[1]:
+            raise DesignError(f"expected {est.E.shape[1]} input PSDs ({', '.join(est.input_names)}),"
+                              f" got {len(input_psd)}")
+        Ad, Bd, Ed = est.discretize(dt)
+        keep = [i for i, q in enumerate(input_psd) if q > 0]
+        # per-sample rms of a held white input of one-sided PSD q: sqrt(q / (2 dt))
+        Ew = Ed[:, keep] * np.sqrt(np.asarray(input_psd, float)[keep] / (2.0 * dt))
+        names = [est.input_names[i] for i in keep] + ["noise_sprung", "noise_unsprung"]
+        n = est.nstates
         R = np.diag(np.asarray(noise_rms, float) ** 2)
-        _, Sigma = kalman_filter(Ad, Ew, model.C, R)
-        scale = np.sqrt(np.diag(Sigma))
-        force_scale = math.sqrt((model.H @ Sigma @ model.H.T).item())
-        S, Si = np.diag(scale), np.diag(1.0 / scale)
+        M_k, Sigma, prior = kalman_filter(Ad, Ew, est.C, R)
+        force_scale = math.sqrt((est.H @ Sigma @ est.H.T).item())
         N, Ni = np.diag(noise_rms), np.diag(1.0 / np.asarray(noise_rms, float))
-        return cls(Si @ Ad @ S, Si @ Bd, Si @ Ew, Ni @ model.C @ S,
-                   model.Gamma @ S, model.H @ S / force_scale, S, N, dt, force_scale, tuple(names))
+        S = np.diag(np.sqrt(np.diag(prior)))
+        A1, C1, H1 = np.linalg.solve(S, Ad @ S), Ni @ est.C @ S, est.H @ S / force_scale
+        Acl = (np.eye(n) - np.linalg.solve(S, M_k @ N) @ C1) @ A1
+        Pk = scipy.linalg.solve_discrete_lyapunov(Acl.T, H1.T @ H1 + 1e-3 * np.eye(n))
+        w, V = np.linalg.eigh(_sym(Pk))
+        S = S @ V @ np.diag(w ** -0.5)
+        Si = np.linalg.inv(S)
+        return cls(Si @ Ad @ S, Si @ Bd, Si @ Ew, Ni @ est.C @ S, est.Gamma @ S,
+                   est.H @ S / force_scale, S, N, dt, force_scale, tuple(names))
+
+    @property
+    def n(self) -> int:
+        return self.Ad.shape[0]
 
     def A_theta(self, theta: float) -> np.ndarray:
         return self.Ad + theta * self.Bd @ self.Gamma
@@ -132,11 +142,11 @@ class DiscretePlant:
         return self.S @ M_scaled @ np.linalg.inv(self.N)
 
     def scale_gain(self, M: np.ndarray) -> np.ndarray:
-        return np.linalg.inv(self.S) @ M @ self.N
+        return np.linalg.solve(self.S, M @ self.N)
 
     def closed_loop(self, M_scaled: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
         """Posterior-error dynamics (A_cl, B_w) at one θ, in scaled coordinates."""
-        IMC = np.eye(5) - M_scaled @ self.C
+        IMC = np.eye(self.n) - M_scaled @ self.C
         return IMC @ self.A_theta(theta), np.hstack([IMC @ self.Ew, -M_scaled])
 
 
@@ -144,13 +154,14 @@ def kalman_filter(Ad: np.ndarray, Ew: np.ndarray, C: np.ndarray,
                   R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state Kalman filter (current-estimate form) of ``x⁺ = Ad x + Ew w``, ``y = C x + v``.
 
-    Returns the gain M and the posterior error covariance Σ (unit-variance w, cov(v) = R).
+    Returns the gain M and the posterior and prior error covariances (unit-variance w,
+    cov(v) = R).
     """
     Q = Ew @ Ew.T
     Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, R)      # prior covariance
     M = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
     Sigma = (np.eye(len(Ad)) - M @ C) @ Pp
-    return M, _sym(Sigma)
+    return M, _sym(Sigma), _sym(Pp)
 
 
 def _sym(X):
@@ -185,15 +196,31 @@ class FilterDesign:
     solver_status: str
 
 
-_SOLVER_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10,
-                "max_iter": 400}
+#: Clarabel settings tried in turn until one returns a solution (each one is verified).
+_SOLVER_ATTEMPTS = (
+    {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400},
+    {},
+    {"static_regularization_constant": 1e-7},
+    {"direct_solve_method": "qdldl", "iterative_refinement_reltol": 1e-14,
+     "iterative_refinement_abstol": 1e-14},
+)
 
 
 def _solve(problem: cp.Problem, what: str) -> str:
-    try:
-        problem.solve(solver=cp.CLARABEL, **_SOLVER_OPTS)
-    except cp.error.SolverError as err:
-        raise DesignError(f"{what}: solver failed: {err}") from None
+    """Solve with Clarabel, trying the settings of ``_SOLVER_ATTEMPTS`` in turn.
+
+    cvxpy's "may be inaccurate" warning is silenced: every solution is verified anyway.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+        for i, opts in enumerate(_SOLVER_ATTEMPTS):
+            try:
+                problem.solve(solver=cp.CLARABEL, **opts)
+                break
+            except cp.error.SolverError as err:
+                if i == len(_SOLVER_ATTEMPTS) - 1:
+                    raise DesignError(f"{what}: Clarabel failed with every setting tried "
+                                      f"({err})") from None
     if problem.status in ("infeasible", "infeasible_inaccurate", "unbounded"):
         raise DesignError(f"{what}: the LMIs are {problem.status.replace('_', ' ')}")
     if problem.status is None or problem.variables()[0].value is None:
@@ -208,7 +235,7 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     Two stages: the optimum, then the most strictly feasible point whose objective is
     within ``backoff`` of it, so that the certificate holds with margin in floating point.
     """
-    n = 5
+    n = plant.n
     P = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((n, 2))
     t = cp.Parameter(nonneg=True, value=MARGIN)
@@ -273,7 +300,7 @@ def verify_filter(plant: DiscretePlant, M_scaled: np.ndarray, P: np.ndarray, *,
                   h2_Z: np.ndarray | None = None) -> Verification:
     """Recompute every LMI of the certificate with numpy and check it with margin."""
     ver = Verification()
-    n = 5
+    n = plant.n
     pmin = _min_eig(P)
     ver.add("P positive definite (min eigenvalue)", pmin, CHECK_MARGIN, pmin >= CHECK_MARGIN)
     for theta in (0.0, u_max):
@@ -308,7 +335,7 @@ def verify_filter(plant: DiscretePlant, M_scaled: np.ndarray, P: np.ndarray, *,
 def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
                   radius: float = 0.9999) -> tuple[float, Verification]:
     """Smallest γ certified by a common Lyapunov function for a *given* gain M (physical units)."""
-    n = 5
+    n = plant.n
     M_scaled = plant.scale_gain(M)
     P = cp.Variable((n, n), symmetric=True)
     g = cp.Variable()
@@ -428,8 +455,8 @@ def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[s
             "M": np.zeros((n, 2)), "C": model.C, "Gamma": model.Gamma, "H": model.H}
 
 
-def filter_to_runtime(model: QuarterCar, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+def filter_to_runtime(est: EstimationModel, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
     """A discrete filter's gain M into the runtime form (F = Ad, B_Φ = Bd, G = 0)."""
-    Ad, Bd, _ = model.discretize(dt)
-    return {"F": Ad, "G": np.zeros((5, 2)), "B_phi": Bd, "M": M, "C": model.C,
-            "Gamma": model.Gamma, "H": model.H}
+    Ad, Bd, _ = est.discretize(dt)
+    return {"F": Ad, "G": np.zeros((est.nstates, 2)), "B_phi": Bd, "M": M, "C": est.C,
+            "Gamma": est.Gamma, "H": est.H}

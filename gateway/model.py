@@ -163,6 +163,60 @@ class QuarterCar:
         return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, 1))
 
 
+@dataclass(frozen=True)
+class EstimationModel:
+    """The linear part an observer is designed on, with its disturbance inputs.
+
+    ``ẋ = A x + B Φ + E w``, ``y = C x + v``, ``Φ = u·tanh(Γ x)``, ``Fd = H x``; the columns
+    of ``E`` are named by ``input_names``. With a body-force state the quarter car gains
+    ``x6 = d``, an unknown force on the sprung mass (load transfer from the other corners,
+    unmodelled springs and friction, and the error of the nominal ms), a first-order
+    Markov process ``ḋ = −ω_d d + w_d``; it enters ``ẋ2`` and ``z̈s`` as ``d / ms``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    E: np.ndarray
+    Gamma: np.ndarray
+    H: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+
+    @property
+    def nstates(self) -> int:
+        return self.A.shape[0]
+
+    def discretize(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact ZOH: ``x⁺ = Ad x + Bd Φ + Ed w`` for Φ and w held over ``dt``."""
+        return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, self.E.shape[1]))
+
+
+def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = None) -> EstimationModel:
+    """The quarter car with road velocity and ER-force error inputs, optionally extended
+    by the body-force state of bandwidth ``body_force_bandwidth`` (rad/s)."""
+    e_er = np.zeros((NSTATES, 1))
+    e_er[4, 0] = 1.0
+    E = np.hstack([model.E, e_er])
+    inputs = ("road_velocity", "er_force_rate_error")
+    if body_force_bandwidth is None:
+        return EstimationModel(model.A, model.B, model.C, E, model.Gamma, model.H,
+                               STATE_NAMES, inputs)
+    n = NSTATES + 1
+    A = np.zeros((n, n))
+    A[:NSTATES, :NSTATES] = model.A
+    A[1, 5] = 1.0 / model.params.ms
+    A[5, 5] = -body_force_bandwidth
+    C = np.hstack([model.C, [[1.0 / model.params.ms], [0.0]]])
+    Ex = np.zeros((n, 3))
+    Ex[:NSTATES, :2] = E
+    Ex[5, 2] = 1.0
+    pad = lambda m: np.hstack([m, np.zeros((m.shape[0], 1))])  # noqa: E731
+    return EstimationModel(A, np.vstack([model.B, [[0.0]]]), C, Ex, pad(model.Gamma),
+                           pad(model.H), (*STATE_NAMES, "body_force_n"),
+                           (*inputs, "body_force_rate"))
+
+
 def zoh(A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None = None):
     """Zero-order-hold discretization of ``ẋ = A x + B w``: returns ``Ad`` and ``Bd``.
 

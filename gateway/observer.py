@@ -27,14 +27,17 @@ import numpy as np
 
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
-from gateway.model import NSTATES, NOUTPUTS, Parameters
+from gateway.model import NOUTPUTS, NSTATES, STATE_NAMES, Parameters
 
 FORMAT = "damper-gateway-observer"
 VERSION = 1
 
-_SHAPES = {"F": (NSTATES, NSTATES), "G": (NSTATES, NOUTPUTS), "B_phi": (NSTATES, 1),
-           "M": (NSTATES, NOUTPUTS), "C": (NOUTPUTS, NSTATES), "Gamma": (1, NSTATES),
-           "H": (1, NSTATES)}
+
+
+def _shapes(n: int) -> dict[str, tuple[int, int]]:
+    """Matrix shapes of an observer with n states (the 5 of the model, maybe more)."""
+    return {"F": (n, n), "G": (n, NOUTPUTS), "B_phi": (n, 1), "M": (n, NOUTPUTS),
+            "C": (NOUTPUTS, n), "Gamma": (1, n), "H": (1, n)}
 
 
 def default_observer_path() -> Path:
@@ -57,7 +60,16 @@ class ObserverFile:
     certificate: dict[str, Any] = field(default_factory=dict)
     design: dict[str, Any] = field(default_factory=dict)
     description: str = ""
-    x0: np.ndarray = field(default_factory=lambda: np.zeros(NSTATES))
+    state_names: tuple[str, ...] = STATE_NAMES
+    x0: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.x0 is None:
+            self.x0 = np.zeros(len(self.state_names))
+
+    @property
+    def nstates(self) -> int:
+        return len(self.state_names)
 
     @property
     def sample_time_s(self) -> float:
@@ -71,6 +83,7 @@ class ObserverFile:
             "description": self.description,
             "sample_rate_hz": float(self.sample_rate_hz),
             "parameters": self.parameters.as_dict(),
+            "state_names": list(self.state_names),
             "matrices": {k: np.asarray(v, float).tolist() for k, v in self.matrices.items()},
             "x0": [float(v) for v in self.x0],
             "certificate": self.certificate,
@@ -110,8 +123,12 @@ class ObserverFile:
             rate = float(data["sample_rate_hz"])
             if not (math.isfinite(rate) and rate > 0):
                 raise ObserverFileError(f"{source}: sample_rate_hz = {rate!r}: expected > 0")
+            names = tuple(str(v) for v in data.get("state_names", STATE_NAMES))
+            if len(names) < NSTATES or names[:NSTATES] != STATE_NAMES:
+                raise ObserverFileError(f"{source}: state_names must start with "
+                                        f"{', '.join(STATE_NAMES)}")
             matrices = {}
-            for name, shape in _SHAPES.items():
+            for name, shape in _shapes(len(names)).items():
                 m = np.asarray(data["matrices"][name], dtype=float)
                 if m.shape != shape:
                     raise ObserverFileError(f"{source}: matrices.{name}: expected shape {shape} "
@@ -119,12 +136,16 @@ class ObserverFile:
                 if not np.all(np.isfinite(m)):
                     raise ObserverFileError(f"{source}: matrices.{name} has non-finite entries")
                 matrices[name] = m
-            x0 = np.asarray(data.get("x0", [0.0] * NSTATES), dtype=float).reshape(NSTATES)
+            x0 = np.asarray(data.get("x0", [0.0] * len(names)), dtype=float)
+            if x0.shape != (len(names),):
+                raise ObserverFileError(f"{source}: x0: expected {len(names)} values, "
+                                        f"found {x0.size}")
             return cls(method=str(data["method"]), sample_rate_hz=rate,
                        parameters=Parameters.from_mapping(data["parameters"], source=source),
                        matrices=matrices, certificate=dict(data.get("certificate") or {}),
                        design=dict(data.get("design") or {}),
-                       description=str(data.get("description", "")), x0=x0)
+                       description=str(data.get("description", "")), state_names=names,
+                       x0=x0)
         except KeyError as err:
             raise ObserverFileError(f"{source}: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
@@ -167,7 +188,7 @@ class Observer:
 
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Restart from ``x0`` (the file's initial state when None)."""
-        x0 = self.spec.x0 if x0 is None else np.asarray(x0, dtype=float).reshape(NSTATES)
+        x0 = self.spec.x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.spec.nstates)
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.samples = 0
@@ -191,14 +212,15 @@ class Observer:
                         + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
 
     def run(self, accel: np.ndarray, duty_cycle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Estimate over arrays: ``accel`` (n, 2), ``duty_cycle`` (n,) → force (n,), states (n, 5).
+        """Estimate over arrays: ``accel`` (n, 2), ``duty_cycle`` (n,) → force (n,) and states
+        (n, nstates).
 
         Row k uses samples 0..k only, exactly as :meth:`step` called n times.
         """
         accel = np.asarray(accel, dtype=float)
         duty_cycle = np.asarray(duty_cycle, dtype=float)
         n = len(accel)
-        states = np.empty((n, NSTATES))
+        states = np.empty((n, self.spec.nstates))
         F, G, B_phi, M, C, Gamma = self.F, self.G, self.B_phi, self.M, self.C, self.Gamma
         xp = self.x_prior
         for k in range(n):

@@ -22,14 +22,17 @@ class Estimate:
     force_n: np.ndarray
     states: np.ndarray
     bridged: int                    #: missing samples propagated over
+    state_names: tuple[str, ...]
 
     def columns(self) -> dict[str, np.ndarray]:
         """The output table of ``damper-gateway estimate``."""
         x = self.states
-        return {"time_s": self.time_s, "damper_force_n": self.force_n,
+        cols = {"time_s": self.time_s, "damper_force_n": self.force_n,
                 "deflection_m": x[:, 0], "deflection_velocity_mps": x[:, 1] - x[:, 3],
                 "sprung_velocity_mps": x[:, 1], "unsprung_velocity_mps": x[:, 3],
                 "tyre_deflection_m": x[:, 2], "er_force_n": x[:, 4]}
+        cols.update({name: x[:, i] for i, name in enumerate(self.state_names[5:], start=5)})
+        return cols
 
 
 def check_rate(samples: Samples, spec: ObserverFile) -> np.ndarray:
@@ -64,7 +67,7 @@ def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
     periods = check_rate(samples, spec)
     obs = Observer(spec)
     n = len(samples)
-    states = np.empty((n, 5))
+    states = np.empty((n, spec.nstates))
     bridged = 0
     if periods.size == 0 or np.all(periods == 1):
         _, states = obs.run(samples.accel, samples.duty_cycle)
@@ -79,4 +82,4 @@ def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
                 bridged += 1
             start = g + 1
         _, states[start:] = obs.run(samples.accel[start:], samples.duty_cycle[start:])
-    return Estimate(samples.time_s, states @ obs.H, states, bridged)
+    return Estimate(samples.time_s, states @ obs.H, states, bridged, spec.state_names)

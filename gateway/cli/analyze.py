@@ -27,7 +27,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         from design.analysis import analyze, format_summary
-        from design.synthesize import DesignSpec, design
+        from design.spec import DesignSpec
+        from design.synthesize import design
     except ImportError as err:
         raise DesignError(f"analyze needs the design toolchain ({err.name} missing): "
                           "pip install 'damper-gateway[design]'") from None

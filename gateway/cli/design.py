@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from design import METHODS
+from design.spec import METHODS, DesignSpec
 from gateway.errors import DesignError
 from gateway.model import Parameters
 
@@ -26,6 +26,7 @@ def _epsilon(text: str) -> float | None:
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    d = DesignSpec()
     p = sub.add_parser(
         "design", parents=parents, help="synthesize and verify an observer",
         description="Solve the observer LMIs, verify the solution numerically and write the "
@@ -44,10 +45,15 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--road-scale", type=float, default=0.2, help="road amplitude scale (default 0.2)")
     p.add_argument("--noise", type=float, nargs="+", default=[0.05], metavar="M/S2",
                    help="accelerometer noise rms, one value or sprung and unsprung (default 0.05)")
-    p.add_argument("--er-psd", type=float, default=100.0, metavar="N2/S",
-                   help="PSD of the ER-force model error on dFer/dt (default 100)")
-    p.add_argument("--decay-rate", type=float, default=1.0, metavar="1/S",
-                   help="slowest allowed error decay rate (default 1/s)")
+    p.add_argument("--er-psd", type=float, default=d.er_force_psd, metavar="N2/S",
+                   help=f"PSD of the ER-force model error on dFer/dt (default {d.er_force_psd:g})")
+    p.add_argument("--body-force-rms", type=float, default=d.body_force_rms, metavar="N",
+                   help="rms of the unknown body force the observer estimates as a sixth state "
+                        f"(default {d.body_force_rms:g}; 0: five states only)")
+    p.add_argument("--body-force-bandwidth", type=float, default=d.body_force_bandwidth,
+                   metavar="RAD/S", help=f"its bandwidth (default {d.body_force_bandwidth:g})")
+    p.add_argument("--decay-rate", type=float, default=d.decay_rate, metavar="1/S",
+                   help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)")
     p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
     p.set_defaults(func=run)
@@ -55,7 +61,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        from design.synthesize import DesignSpec, design
+        from design.synthesize import design
     except ImportError as err:
         raise DesignError(f"the design toolchain is not installed ({err.name} missing): "
                           "pip install 'damper-gateway[design]'") from None
@@ -66,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     spec = DesignSpec(method=args.method, rate_hz=args.rate, u_max=args.u_max,
                       road_class=args.road_class, speed_mps=args.speed,
                       road_scale=args.road_scale, noise_rms_mps2=noise,
-                      er_force_psd=args.er_psd, decay_rate=args.decay_rate,
+                      er_force_psd=args.er_psd, body_force_rms=args.body_force_rms,
+                      body_force_bandwidth=args.body_force_bandwidth, decay_rate=args.decay_rate,
                       epsilon=args.epsilon, parameters=params)
     result = design(spec)
     out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")
