@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+import numpy as np
 
 from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, read_samples, write_csv
 from gateway.metrics import nrmse
 from gateway.observer import ObserverFile
 from gateway.offline import estimate
+from gateway.plotting import plot_force
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -21,6 +25,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("-o", "--output", metavar="OUT.csv", required=True,
                    help="output: time_s, damper_force_n and the estimated states")
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
+    p.add_argument("--plot", metavar="OUT.png",
+                   help=f"plot the estimate (against {TRUTH_COLUMN} when the input has it)")
     p.set_defaults(func=run)
 
 
@@ -33,8 +39,13 @@ def run(args: argparse.Namespace) -> int:
            f"({spec.sha256[:12]}) -> {args.output}")
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
-    if samples.true_force_n is not None and len(samples) > 1:
-        msg += f"; force NRMSE {nrmse(est.force_n, samples.true_force_n, samples.time_s):.5f} " \
-               f"against {TRUTH_COLUMN}"
+    score = None
+    if samples.true_force_n is not None and np.ptp(samples.true_force_n) > 0:
+        score = nrmse(est.force_n, samples.true_force_n, samples.time_s)
+        msg += f"; force NRMSE {score:.5f} against {TRUTH_COLUMN}"
     print(msg, file=sys.stderr)
+    if args.plot:
+        plot_force(args.plot, est.time_s, est.force_n, samples.duty_cycle, samples.true_force_n,
+                   title=f"{Path(args.input).name}: observer {spec.method}", nrmse=score)
+        print(f"plot -> {args.plot}", file=sys.stderr)
     return 0
