@@ -84,15 +84,37 @@ def frequency_response(sys_: ErrorSystem, freqs_hz: np.ndarray) -> tuple[np.ndar
     return road, noise
 
 
-def predicted_rms(sys_: ErrorSystem, road_psd: float, noise_rms: float) -> tuple[float, float]:
-    """Stationary rms force error and rms true force (N) for white road velocity and noise."""
-    if np.max(np.abs(np.linalg.eigvals(sys_.A))) >= 1.0:
-        return math.inf, math.nan
-    W = np.diag([road_psd / (2 * sys_.dt), noise_rms ** 2, noise_rms ** 2])
-    X = scipy.linalg.solve_discrete_lyapunov(sys_.A, sys_.B @ W @ sys_.B.T)
-    err = sys_.C[-1] @ X @ sys_.C[-1] + sys_.D[-1] @ W @ sys_.D[-1]
-    force = sys_.H_true[0] @ X[:5, :5] @ sys_.H_true[0]
-    return math.sqrt(max(err, 0.0)), math.sqrt(max(force, 0.0))
+def predicted_rms(sys_: ErrorSystem, road_psd: float, noise_rms: float,
+                  road_band_hz: tuple[float, float] = (0.22, 200.0),
+                  points: int = 600) -> tuple[float, float]:
+    """Stationary rms force error and rms true force (N), integrated over frequency.
+
+    The road velocity is white with one-sided PSD ``road_psd`` inside ``road_band_hz`` (the
+    ISO 8608 band 0.011–10 cycles/m at 20 m/s); the sensor noise is white over the whole
+    band to Nyquist. Integrating the spectrum, rather than solving a Lyapunov equation,
+    also gives a figure for an observer with a marginal (non-decaying) mode.
+    """
+    nyq = 0.5 / sys_.dt
+    f = np.logspace(math.log10(road_band_hz[0]), math.log10(min(road_band_hz[1], nyq * 0.999)),
+                    points)
+    fn = np.logspace(-2, math.log10(nyq * 0.999), points)
+    n = sys_.A.shape[0]
+    out = sys_.C[-1:]
+
+    def gains(freqs: np.ndarray, cols: slice) -> np.ndarray:
+        z = np.exp(2j * math.pi * freqs * sys_.dt)[:, None, None]
+        X = np.linalg.solve(z * np.eye(n) - sys_.A, np.broadcast_to(sys_.B[:, cols],
+                                                                     (len(freqs), n, sys_.B[:, cols].shape[1])))
+        return np.abs(out @ X + sys_.D[-1:, cols]) ** 2            # (k, 1, m)
+
+    # the discrete road input is a per-sample velocity: one-sided PSD G ↔ per-sample G / (2T)
+    err_road = np.trapezoid(gains(f, slice(0, 1))[:, 0, 0], f) * road_psd
+    err_noise = np.trapezoid(gains(fn, slice(1, 3))[:, 0, :].sum(axis=1), fn) * 2 * noise_rms ** 2 * sys_.dt
+    plant_A = sys_.A[:5, :5]
+    z = np.exp(2j * math.pi * f * sys_.dt)[:, None, None]
+    Xf = np.linalg.solve(z * np.eye(5) - plant_A, np.broadcast_to(sys_.B[:5, :1], (len(f), 5, 1)))
+    force = np.trapezoid(np.abs(sys_.H_true @ Xf)[:, 0, 0] ** 2, f) * road_psd
+    return math.sqrt(err_road + err_noise), math.sqrt(force)
 
 
 def plot_frequency_responses(obs: ObserverFile, ref: ObserverFile | None, path: Path) -> None:
@@ -208,7 +230,7 @@ def plot_robustness(names: list[str], vertex: list[dict], draws: np.ndarray, pat
         b.plot(np.sort(rel), np.linspace(0, 1, len(rel)), label=name)
     b.set_xlabel("predicted rms force error / rms force")
     b.set_ylabel("fraction of the 1024 vertices")
-    b.set_title("Table 2 vertices (linearised at u = 0.1)")
+    b.set_title("Table 2 vertices (linearised at u = 0.1, ISO band)")
     b.legend()
     for ax in (a, b):
         ax.grid(alpha=0.3)
@@ -237,7 +259,7 @@ def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws
     for name, v in zip(names, vertex):
         rel = v["rms_error_n"] / v["rms_force_n"]
         summary["vertices"][name] = {
-            "count": len(rel), "all_stable": bool(np.all(v["spectral_radius"] < 1)),
+            "count": len(rel), "all_stable": bool(np.all(v["spectral_radius"] < 1 - 1e-9)),
             "max_spectral_radius": float(v["spectral_radius"].max()),
             "relative_rms_error_median": float(np.median(rel)),
             "relative_rms_error_max": float(rel.max())}
@@ -260,7 +282,7 @@ def format_summary(s: dict) -> str:
              f"({s['observer']['sha256'][:12]})"]
     for name, v in s["vertices"].items():
         lines.append(f"  {name:10s} {v['count']} Table 2 vertices: "
-                     f"{'all stable' if v['all_stable'] else 'UNSTABLE somewhere'} "
+                     f"{'all stable' if v['all_stable'] else 'a marginal or unstable mode'} "
                      f"(max spectral radius {v['max_spectral_radius']:.6f}); predicted rms force "
                      f"error / rms force: median {v['relative_rms_error_median']:.4f}, "
                      f"worst {v['relative_rms_error_max']:.4f}")
