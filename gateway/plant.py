@@ -53,6 +53,39 @@ class PlantStepper:
 
 
 @dataclass
+class Excitation:
+    """What drives the plant over a scenario, precomputed: duty cycle and road on the sample
+    grid, road velocity at every RK4 stage time, sensor noise."""
+
+    time_s: np.ndarray
+    duty_cycle: np.ndarray
+    road_m: np.ndarray
+    road_velocity_fine: np.ndarray     #: at t, t + h/2, t + h, … (2·m per sample)
+    noise: np.ndarray                  #: (n, 2) sensor noise, m/s²
+    substeps: int
+    h: float
+
+    def road_velocity(self, k: int) -> np.ndarray:
+        """The road velocity values RK4 needs from sample k to k + 1."""
+        m = self.substeps
+        return self.road_velocity_fine[2 * m * k: 2 * m * (k + 1) + 1]
+
+
+def excitation(scenario: Scenario) -> Excitation:
+    fs, m = scenario.sample_rate_hz, scenario.substeps
+    n = int(round(scenario.duration_s * fs)) + 1
+    dt = 1.0 / fs
+    h = dt / m
+    fine = np.arange(2 * m * (n - 1) + 1) * (h / 2.0)       # RK4 stage times
+    zr_fine, zr_dot_fine = scenario.road.sample(fine)
+    t = np.arange(n) * dt
+    rng = np.random.default_rng(scenario.seed + 7919)
+    noise = scenario.noise_rms_mps2 * rng.standard_normal((n, 2))
+    return Excitation(t, scenario.duty.sample(t), zr_fine[:: 2 * m][:n].copy(), zr_dot_fine,
+                      noise, m, h)
+
+
+@dataclass
 class Simulation:
     """One simulated run: everything sampled at the accelerometer instants ``time_s``."""
 
@@ -69,22 +102,14 @@ class Simulation:
 def simulate(scenario: Scenario) -> Simulation:
     """Integrate the plant over a scenario and sample its sensors at ``sample_rate_hz``."""
     model = QuarterCar(scenario.parameters)
-    fs, m = scenario.sample_rate_hz, scenario.substeps
-    n = int(round(scenario.duration_s * fs)) + 1
-    dt = 1.0 / fs
-    h = dt / m
-    fine = np.arange(2 * m * (n - 1) + 1) * (h / 2.0)       # RK4 stage times
-    zr_fine, zr_dot_fine = scenario.road.sample(fine)
-    t = np.arange(n) * dt
-    u = scenario.duty.sample(t)
+    ex = excitation(scenario)
+    n = len(ex.time_s)
     stepper = PlantStepper(model)
     states = np.empty((n, 5))
     for k in range(n):
         states[k] = stepper.x
         if k + 1 < n:
-            stepper.advance(float(u[k]), zr_dot_fine[2 * m * k: 2 * m * (k + 1) + 1], h)
+            stepper.advance(float(ex.duty_cycle[k]), ex.road_velocity(k), ex.h)
     accel_true = model.accelerations(states)
-    rng = np.random.default_rng(scenario.seed + 7919)
-    accel = accel_true + scenario.noise_rms_mps2 * rng.standard_normal(accel_true.shape)
-    return Simulation(scenario, t, states, accel_true, accel, u,
-                      zr_fine[:: 2 * m][:n].copy(), model.force(states))
+    return Simulation(scenario, ex.time_s, states, accel_true, accel_true + ex.noise,
+                      ex.duty_cycle, ex.road_m, model.force(states))

@@ -1,0 +1,151 @@
+"""DBC → precompiled per-message codecs, with the end-to-end protection of every frame.
+
+Each frame of the bench network (``dbc/damper_bench.dbc``) carries a CRC-8 in byte 0 and a
+4-bit rolling counter (0 … 14) in the low nibble of byte 1, as AUTOSAR E2E profile 1:
+the CRC is CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF) over the
+message's 16-bit data ID (attribute ``E2EDataId``, low byte first) followed by payload
+bytes 1 … n−1.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import cantools
+
+from gateway.errors import ConfigError
+
+COUNTER_MODULO = 15      # E2E profile 1: counter values 0 … 14
+
+
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return table
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (``b"123456789"`` → 0x4B)."""
+    table = _CRC_TABLE
+    for b in data:
+        crc = table[crc ^ b]
+    return crc ^ 0xFF
+
+
+def default_dbc_path() -> Path:
+    """The bench network shipped with the package (a copy of ``dbc/damper_bench.dbc``)."""
+    return Path(str(resources.files("gateway.data").joinpath("damper_bench.dbc")))
+
+
+class E2EStatus(enum.Enum):
+    OK = "ok"
+    BAD_CRC = "bad_crc"
+    REPEATED = "repeated"          # the same counter again: a duplicate or a stuck sender
+    LOST = "lost"                  # the counter jumped: frames were lost in between
+    WRONG_LENGTH = "wrong_length"
+
+
+@dataclass
+class FrameCodec:
+    """One message: encode with counter and CRC, check, decode (no choices, scaled)."""
+
+    message: Any                   # cantools Message
+    data_id: int
+
+    def __post_init__(self) -> None:
+        m = self.message
+        self.frame_id: int = m.frame_id
+        self.name: str = m.name
+        self.length: int = m.length
+        self._id_bytes = bytes((self.data_id & 0xFF, self.data_id >> 8))
+        self._limits = {s.name: (s.minimum, s.maximum) for s in m.signals
+                        if s.name not in ("CRC", "Counter")}
+        self.signal_names = tuple(self._limits)
+
+    def crc(self, data: bytes | bytearray) -> int:
+        return crc8_j1850(self._id_bytes + bytes(data[1:self.length]))
+
+    def encode(self, values: dict[str, float], counter: int) -> bytes:
+        """Physical values → payload with counter and CRC; values are clamped to the DBC range."""
+        clamped = {"CRC": 0, "Counter": counter % COUNTER_MODULO}
+        for name, (lo, hi) in self._limits.items():
+            v = values.get(name, 0.0)
+            if lo is not None and v < lo:
+                v = lo
+            elif hi is not None and v > hi:
+                v = hi
+            clamped[name] = v
+        data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
+        data[0] = self.crc(data)
+        return bytes(data)
+
+    def check(self, data: bytes | bytearray) -> tuple[bool, int]:
+        """(CRC valid, counter) of a received payload."""
+        if len(data) != self.length:
+            return False, -1
+        return data[0] == self.crc(data), data[1] & 0x0F
+
+    def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        return self.message.decode_simple(bytes(data), decode_choices=False)
+
+
+class CounterMonitor:
+    """Receiver side of the rolling counter: OK, REPEATED, or LOST with the number lost."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+
+    def update(self, counter: int) -> tuple[E2EStatus, int]:
+        if counter >= COUNTER_MODULO:
+            return E2EStatus.BAD_CRC, 0          # 15 is never sent: treat as corrupt
+        last, self.last = self.last, counter
+        if last is None:
+            return E2EStatus.OK, 0
+        delta = (counter - last) % COUNTER_MODULO
+        if delta == 0:
+            return E2EStatus.REPEATED, 0
+        if delta == 1:
+            return E2EStatus.OK, 0
+        return E2EStatus.LOST, delta - 1
+
+    def reset(self) -> None:
+        self.last = None
+
+
+class NetworkCodec:
+    """All codecs of a DBC, compiled once, by name and by frame ID."""
+
+    def __init__(self, dbc_path: str | Path | None = None) -> None:
+        path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
+        try:
+            self.db = cantools.database.load_file(str(path), strict=True)
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: DBC file not found") from None
+        except Exception as err:  # cantools raises several parser errors
+            raise ConfigError(f"{path}: cannot load DBC: {err}") from None
+        self.path = path
+        self.by_name: dict[str, FrameCodec] = {}
+        self.by_id: dict[int, FrameCodec] = {}
+        for m in self.db.messages:
+            attr = m.dbc.attributes.get("E2EDataId") if m.dbc else None
+            codec = FrameCodec(m, int(attr.value) if attr is not None else m.frame_id)
+            self.by_name[m.name] = codec
+            self.by_id[m.frame_id] = codec
+
+    def __getitem__(self, name: str) -> FrameCodec:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise ConfigError(f"{self.path}: no message {name!r} in the DBC (it has "
+                              f"{', '.join(sorted(self.by_name))})") from None

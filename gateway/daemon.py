@@ -1,0 +1,248 @@
+"""The gateway loop: bus → codec → observers → codec → bus.
+
+One observer per enabled corner. The accelerometer frame is the sample clock: each valid
+one is one observer step, and the force frame goes out right after it. The latest duty
+cycle is held between duty-cycle frames. Every frame's CRC and rolling counter are
+checked; a bad CRC or a repeated counter is rejected and counted, never estimated on; a
+counter jump (lost frames) is bridged by propagating the observer over the missing
+samples. Status of each corner, in this order of precedence:
+
+``STALE``     no valid accelerometer frame for ``stale_after_s``: a force frame with this
+              status and the last estimate is sent every ``stale_after_s`` meanwhile;
+``DEGRADED``  no valid duty-cycle frame for ``pwm_timeout_s`` (or none yet): the last
+              received duty cycle is held, 0 (the damper's passive state) if none ever
+              came; the observer stays certified for any u in [0, 1];
+``INIT``      fewer than ``init_s`` of samples since start: the estimate is converging;
+``OK``.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import threading
+import time
+from dataclasses import dataclass, field, fields
+
+import can
+
+from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec
+from gateway.config import Config
+from gateway.observer import Observer, ObserverFile
+
+log = logging.getLogger(__name__)
+
+
+class Status(enum.IntEnum):
+    INIT = 0
+    OK = 1
+    STALE = 2
+    DEGRADED = 3
+
+
+@dataclass
+class Counters:
+    """What the loop has seen and done, per corner."""
+
+    accel: int = 0
+    duty: int = 0
+    sent: int = 0
+    bad_crc: int = 0
+    repeated: int = 0
+    lost: int = 0
+    bridged: int = 0
+    stale_events: int = 0
+    send_errors: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class CornerLoop:
+    """The observer of one corner and the state that goes with it."""
+
+    corner: str
+    observer: Observer
+    accel: FrameCodec
+    duty: FrameCodec
+    force: FrameCodec
+    config: Config
+    counters: Counters = field(default_factory=Counters)
+
+    def __post_init__(self) -> None:
+        self.u = 0.0
+        self.last_pwm: float | None = None
+        self.last_accel: float | None = None
+        self.last_stale_sent = 0.0
+        self.samples = 0
+        self.force_counter = 0
+        self.accel_monitor = CounterMonitor()
+        self.duty_monitor = CounterMonitor()
+        self.init_samples = int(round(self.config.init_s * self.observer.spec.sample_rate_hz))
+        self.max_bridge = max(1, int(round(self.config.stale_after_s
+                                           * self.observer.spec.sample_rate_hz)))
+        self.status = Status.INIT
+
+    def _status(self, now: float) -> Status:
+        if self.last_accel is None or now - self.last_accel > self.config.stale_after_s:
+            return Status.STALE if self.last_accel is not None else Status.INIT
+        if self.last_pwm is None or now - self.last_pwm > self.config.pwm_timeout_s:
+            return Status.DEGRADED
+        if self.samples < self.init_samples:
+            return Status.INIT
+        return Status.OK
+
+    def _set_status(self, status: Status) -> None:
+        if status != self.status:
+            log.info("corner %s: %s -> %s", self.corner, self.status.name, status.name)
+            if status == Status.STALE:
+                self.counters.stale_events += 1
+            self.status = status
+
+    def on_duty(self, data: bytes, now: float) -> None:
+        ok, counter = self.duty.check(data)
+        if not ok:
+            self.counters.bad_crc += 1
+            return
+        state, _ = self.duty_monitor.update(counter)
+        if state is E2EStatus.REPEATED:
+            self.counters.repeated += 1
+            return
+        u = self.duty.decode(data)["DutyCycle"]
+        self.u = min(max(u, 0.0), 1.0)
+        self.last_pwm = now
+        self.counters.duty += 1
+
+    def on_accel(self, data: bytes, now: float) -> bytes | None:
+        """One sample: returns the force frame's payload, or None if the frame was rejected."""
+        ok, counter = self.accel.check(data)
+        if not ok:
+            self.counters.bad_crc += 1
+            return None
+        state, lost = self.accel_monitor.update(counter)
+        if state is E2EStatus.REPEATED:
+            self.counters.repeated += 1
+            return None
+        if state is E2EStatus.LOST:
+            self.counters.lost += lost
+            for _ in range(min(lost, self.max_bridge)):
+                self.observer.skip(self.u)
+                self.counters.bridged += 1
+        values = self.accel.decode(data)
+        force = self.observer.step(values["SprungAccel"], values["UnsprungAccel"], self.u)
+        self.samples += 1
+        self.counters.accel += 1
+        self.last_accel = now
+        self._set_status(self._status(now))
+        return self._force_frame(force)
+
+    def _force_frame(self, force: float) -> bytes:
+        x = self.observer.x
+        payload = self.force.encode({"DamperForce": force, "Deflection": x[0],
+                                     "DeflectionVelocity": x[1] - x[3],
+                                     "Status": int(self.status)}, self.force_counter)
+        self.force_counter = (self.force_counter + 1) % 15
+        return payload
+
+    def tick(self, now: float) -> bytes | None:
+        """Without a sample: the STALE frame when due."""
+        status = self._status(now)
+        if status is Status.STALE:
+            self._set_status(status)
+            if now - self.last_stale_sent >= self.config.stale_after_s:
+                self.last_stale_sent = now
+                return self._force_frame(float(self.observer.H @ self.observer.x))
+        return None
+
+
+class Gateway:
+    """The daemon: owns the bus, one :class:`CornerLoop` per enabled corner."""
+
+    def __init__(self, config: Config, *, observer: ObserverFile | None = None,
+                 codec: NetworkCodec | None = None) -> None:
+        self.config = config
+        self.codec = codec or NetworkCodec(config.dbc)
+        spec = observer or ObserverFile.load(config.observer)
+        self.corners: dict[str, CornerLoop] = {}
+        self._dispatch: dict[int, tuple[CornerLoop, str]] = {}
+        for corner in config.corners:
+            loop = CornerLoop(corner, Observer(spec), self.codec[config.message("accel", corner)],
+                              self.codec[config.message("duty", corner)],
+                              self.codec[config.message("force", corner)], config)
+            self.corners[corner] = loop
+            self._dispatch[loop.accel.frame_id] = (loop, "accel")
+            self._dispatch[loop.duty.frame_id] = (loop, "duty")
+        self.bus: can.BusABC | None = None
+        self._stop = threading.Event()
+        self.ready = threading.Event()
+
+    @property
+    def can_filters(self) -> list[dict]:
+        """Exact-match filters on the IDs the loop needs (SocketCAN applies them in the kernel)."""
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(self._dispatch)]
+
+    def handle(self, msg: can.Message, now: float) -> can.Message | None:
+        """Process one received frame; return the frame to send, if any."""
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        loop, kind = entry
+        if kind == "duty":
+            loop.on_duty(msg.data, now)
+            return None
+        payload = loop.on_accel(msg.data, now)
+        if payload is None:
+            return None
+        return can.Message(arbitration_id=loop.force.frame_id, data=payload, is_extended_id=False)
+
+    def _send(self, loop: CornerLoop, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg, timeout=0.001)
+            loop.counters.sent += 1
+        except can.CanError as err:
+            loop.counters.send_errors += 1
+            if loop.counters.send_errors in (1, 10, 100, 1000):
+                log.warning("corner %s: send failed (%d so far): %s", loop.corner,
+                            loop.counters.send_errors, err)
+
+    def open(self) -> None:
+        self.bus = self.config.bus.open(can_filters=self.can_filters)
+        log.info("bus %s:%s open, corners %s, observer %s (%s)", self.config.bus.interface,
+                 self.config.bus.channel, ",".join(self.corners),
+                 next(iter(self.corners.values())).observer.spec.method,
+                 next(iter(self.corners.values())).observer.spec.sha256[:12])
+
+    def run(self) -> None:
+        """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end."""
+        if self.bus is None:
+            self.open()
+        self.ready.set()
+        timeout = self.config.stale_after_s / 2
+        by_force = {loop.force.frame_id: loop for loop in self.corners.values()}
+        try:
+            while not self._stop.is_set():
+                msg = self.bus.recv(timeout=timeout)
+                now = time.monotonic()
+                if msg is not None:
+                    out = self.handle(msg, now)
+                    if out is not None:
+                        self._send(by_force[out.arbitration_id], out)
+                for loop in self.corners.values():
+                    stale = loop.tick(now)
+                    if stale is not None:
+                        self._send(loop, can.Message(arbitration_id=loop.force.frame_id,
+                                                     data=stale, is_extended_id=False))
+        finally:
+            self.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+        for loop in self.corners.values():
+            log.info("corner %s: %s", loop.corner,
+                     " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()))

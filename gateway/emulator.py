@@ -1,0 +1,141 @@
+"""The plant emulator: the nonlinear quarter car on the bus, as the bench's sensors see it.
+
+For each sample k of a scenario it sends, for one corner: the duty-cycle frame when the
+duty cycle changed or its 10 ms cycle is due, the plant-truth frame (true damper force,
+road displacement) and the accelerometer frame (true accelerations + sensor noise, DBC
+quantization), then integrates the plant to sample k + 1 (RK4, ≥ 10 kHz).
+
+Pacing:
+
+``lockstep``  after each accelerometer frame, wait for the gateway's force frame: as fast
+              as the loop allows and deterministic (tests, the demo);
+``realtime``  an absolute schedule on the monotonic clock, ``t0 + k·T``, never
+              ``sleep(T)`` (no drift); late samples are sent at once and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from gateway.codec import NetworkCodec
+from gateway.config import Config
+from gateway.errors import DamperGatewayError
+from gateway.model import QuarterCar
+from gateway.plant import PlantStepper, excitation
+from gateway.scenarios import Scenario
+
+log = logging.getLogger(__name__)
+
+DUTY_CYCLE_S = 0.010      # the DUTY frame's GenMsgCycleTime
+
+
+class LockstepTimeout(DamperGatewayError, TimeoutError):
+    """The gateway did not answer an accelerometer frame in time."""
+
+
+@dataclass
+class EmulatorStats:
+    samples: int = 0
+    frames: int = 0
+    late: int = 0
+    max_lateness_s: float = 0.0
+
+
+class Emulator:
+    """Replays one scenario onto ``bus`` for ``corner``; step it, or :meth:`run` it."""
+
+    def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
+                 corner: str | None = None, pacing: str = "lockstep",
+                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None) -> None:
+        if pacing not in ("lockstep", "realtime"):
+            raise DamperGatewayError(f"pacing {pacing!r}: expected 'lockstep' or 'realtime'")
+        self.scenario = scenario
+        self.bus = bus
+        self.pacing = pacing
+        self.reply_timeout_s = reply_timeout_s
+        corner = corner or config.corners[0]
+        codec = codec or NetworkCodec(config.dbc)
+        self.accel = codec[config.message("accel", corner)]
+        self.duty = codec[config.message("duty", corner)]
+        self.truth = codec[config.message("truth", corner)]
+        self.force = codec[config.message("force", corner)]
+        self.model = QuarterCar(scenario.parameters)
+        self.ex = excitation(scenario)
+        self.stepper = PlantStepper(self.model)
+        self.k = 0
+        self.stats = EmulatorStats()
+        self._counters = {"accel": 0, "duty": 0, "truth": 0}
+        self._last_duty: tuple[float, float] | None = None    # (value, time sent)
+        self._stop = threading.Event()
+
+    @property
+    def samples(self) -> int:
+        return len(self.ex.time_s)
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.samples
+
+    def _send(self, codec, values: dict[str, float], kind: str) -> None:
+        data = codec.encode(values, self._counters[kind])
+        self._counters[kind] = (self._counters[kind] + 1) % 15
+        self.bus.send(can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False))
+        self.stats.frames += 1
+
+    def send_sample(self) -> None:
+        """Send the frames of sample k and integrate the plant to k + 1."""
+        k, ex = self.k, self.ex
+        t, u = float(ex.time_s[k]), float(ex.duty_cycle[k])
+        if self._last_duty is None or u != self._last_duty[0] \
+                or t - self._last_duty[1] >= DUTY_CYCLE_S - 1e-9:
+            self._send(self.duty, {"DutyCycle": u}, "duty")
+            self._last_duty = (u, t)
+        x = np.asarray(self.stepper.x)
+        self._send(self.truth, {"TrueDamperForce": float(self.model.force(x)),
+                                "RoadDisplacement": float(ex.road_m[k])}, "truth")
+        zs, zus = self.model.accelerations(x) + ex.noise[k]
+        self._send(self.accel, {"SprungAccel": float(zs), "UnsprungAccel": float(zus)}, "accel")
+        if k + 1 < self.samples:
+            self.stepper.advance(u, ex.road_velocity(k), ex.h)
+        self.k += 1
+        self.stats.samples += 1
+
+    def wait_for_reply(self) -> can.Message:
+        """Lockstep: the gateway's next force frame for this corner."""
+        deadline = time.monotonic() + self.reply_timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            msg = self.bus.recv(timeout=max(left, 0.0)) if left > 0 else None
+            if msg is None:
+                raise LockstepTimeout(f"no {self.force.name} frame from the gateway within "
+                                      f"{self.reply_timeout_s:g} s of sample {self.k - 1}")
+            if msg.arbitration_id == self.force.frame_id:
+                return msg
+
+    def run(self, samples: int | None = None) -> EmulatorStats:
+        """Send ``samples`` samples (all remaining when None) with the chosen pacing."""
+        end = self.samples if samples is None else min(self.samples, self.k + samples)
+        period = 1.0 / self.scenario.sample_rate_hz
+        t0 = time.monotonic() - self.k * period
+        while self.k < end and not self._stop.is_set():
+            if self.pacing == "realtime":
+                target = t0 + self.k * period
+                delay = target - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    self.stats.late += 1
+                    self.stats.max_lateness_s = max(self.stats.max_lateness_s, -delay)
+            self.send_sample()
+            if self.pacing == "lockstep":
+                self.wait_for_reply()
+        return self.stats
+
+    def stop(self) -> None:
+        self._stop.set()
