@@ -13,17 +13,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[design,plot,test]'
 	touch $@
 
-# Design the observer, simulate an ISO 8608 class C road, estimate with the project's
-# observer and with the paper's published gain, and plot estimated against true force.
+# Design the observer, then run the plant emulator and the gateway together in lockstep on
+# python-can's virtual bus over an ISO 8608 class C road and the paper's sinusoidal bumps.
 demo: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/damper-gateway design --out $(OUT)/observer.json
-	$(BIN)/damper-gateway design --method published --out $(OUT)/observer-published.json
-	$(BIN)/damper-gateway simulate iso-c -o $(OUT)/iso-c.csv
-	$(BIN)/damper-gateway estimate $(OUT)/iso-c.csv -o $(OUT)/iso-c-estimate.csv \
-	    --observer $(OUT)/observer.json --plot $(OUT)/iso-c-estimate.png
-	$(BIN)/damper-gateway estimate $(OUT)/iso-c.csv -o $(OUT)/iso-c-estimate-paper.csv \
-	    --observer $(OUT)/observer-published.json
+	$(BIN)/damper-gateway demo iso-c sine --observer $(OUT)/observer.json --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

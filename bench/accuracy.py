@@ -15,8 +15,7 @@ import json
 import sys
 import time
 
-from design.spec import DesignSpec
-from design.synthesize import design
+from design.paper import published_observer
 from gateway.metrics import nrmse
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
@@ -32,7 +31,7 @@ def main() -> int:
     ap.add_argument("--json", help="also write the figures as JSON")
     args = ap.parse_args()
     ours = ObserverFile.load(args.observer)
-    paper = design(DesignSpec(method="published", rate_hz=ours.sample_rate_hz)).observer
+    paper = published_observer(ours.sample_rate_hz, ours.parameters)
     names = args.scenarios or shipped_scenarios()
     rows = []
     print(f"observer {ours.method} ({ours.sha256[:12]}) vs the paper's published L, "

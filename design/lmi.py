@@ -39,7 +39,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.errors import DesignError
-from gateway.model import EstimationModel, QuarterCar
+from gateway.model import QuarterCar
 
 MARGIN = 1e-6       # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
@@ -364,11 +364,6 @@ def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float,
 
 
 # ----------------------------------------------------------------------------- the paper
-#: The published gain of the paper (Section 4.1), continuous time.
-PUBLISHED_L = np.array([[-0.1947, -0.0051], [-1.1537, -0.0321], [-12.7490, -167.4689],
-                        [-0.2154, 0.9968], [-87.9502, -1.4818]])
-PUBLISHED_GAMMA = 1.1938
-
 
 @dataclass
 class ContinuousDesign:
@@ -440,23 +435,3 @@ def verify_theorem1(model: QuarterCar, L: np.ndarray, P_scaled: np.ndarray, *, e
     re = float(np.max(np.linalg.eigvals(model.A - L @ model.C).real))
     ver.add("A − LC Hurwitz (max real part)", re, 0.0, re < 0.0)
     return ver
-
-
-def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    """Exact ZOH of ``x̂̇ = (A − LC) x̂ + L y + B Φ`` into the runtime's predict–correct form."""
-    Acl = model.A - L @ model.C
-    n = 5
-    big = np.zeros((n + 3, n + 3))
-    big[:n, :n] = Acl
-    big[:n, n:n + 2] = L
-    big[:n, n + 2:] = model.B
-    E = scipy.linalg.expm(big * dt)
-    return {"F": E[:n, :n], "G": E[:n, n:n + 2], "B_phi": E[:n, n + 2:],
-            "M": np.zeros((n, 2)), "C": model.C, "Gamma": model.Gamma, "H": model.H}
-
-
-def filter_to_runtime(est: EstimationModel, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
-    """A discrete filter's gain M into the runtime form (F = Ad, B_Φ = Bd, G = 0)."""
-    Ad, Bd, _ = est.discretize(dt)
-    return {"F": Ad, "G": np.zeros((est.nstates, 2)), "B_phi": Bd, "M": M, "C": est.C,
-            "Gamma": est.Gamma, "H": est.H}

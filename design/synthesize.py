@@ -30,10 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from design import lmi
+from design.paper import PUBLISHED_GAMMA, PUBLISHED_L, published_observer
 from design.spec import DesignSpec
 from gateway import __version__
 from gateway.model import STATE_NAMES, QuarterCar
-from gateway.observer import ObserverFile
+from gateway.observer import ObserverFile, continuous_to_runtime, filter_to_runtime
 
 
 @dataclass
@@ -73,7 +74,7 @@ def design(spec: DesignSpec) -> DesignResult:
             verification = ver_g
         else:
             verification.checks.extend(ver_g.checks)
-        mats = lmi.filter_to_runtime(est, M, spec.dt)
+        mats = filter_to_runtime(est, M, spec.dt)
         rho = max(lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
                   for th in (0.0, spec.u_max))
         certificate = {"u_range": [0.0, spec.u_max],
@@ -99,15 +100,14 @@ def design(spec: DesignSpec) -> DesignResult:
             certificate = {"u_range": [0.0, spec.u_max], "gamma": cd.gamma, "epsilon": cd.epsilon,
                            "continuous": True, "verified": True, "checks": verification.as_dict()}
             report.append(f"Theorem 1: γ = {cd.gamma:.4f} with ε = {cd.epsilon:g} "
-                          f"(published: γ = {lmi.PUBLISHED_GAMMA})")
+                          f"(published: γ = {PUBLISHED_GAMMA})")
         else:
-            L = lmi.PUBLISHED_L
-            certificate = {"u_range": None, "gamma": lmi.PUBLISHED_GAMMA, "continuous": True,
-                           "verified": False, "note": "published gain, not re-solved"}
-            report.append(f"published L, γ = {lmi.PUBLISHED_GAMMA} as published (not verified here)")
+            L = PUBLISHED_L
+            certificate = dict(published_observer(spec.rate_hz, spec.parameters).certificate)
+            report.append(f"published L, γ = {PUBLISHED_GAMMA} as published (not verified here)")
         poles = np.linalg.eigvals(model.A - L @ model.C)
         report.append("continuous error poles A − LC: " + ", ".join(f"{p:.4g}" for p in poles))
-        mats = lmi.continuous_to_runtime(model, L, spec.dt)
+        mats = continuous_to_runtime(model, L, spec.dt)
         certificate["continuous_poles"] = [[float(p.real), float(p.imag)] for p in poles]
         certificate["L"] = L.tolist()
     if verification is not None:

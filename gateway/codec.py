@@ -48,6 +48,15 @@ def default_dbc_path() -> Path:
     return Path(str(resources.files("gateway.data").joinpath("damper_bench.dbc")))
 
 
+class Status(enum.IntEnum):
+    """The FORCE frame's Status signal (the DBC's value table)."""
+
+    INIT = 0
+    OK = 1
+    STALE = 2
+    DEGRADED = 3
+
+
 class E2EStatus(enum.Enum):
     OK = "ok"
     BAD_CRC = "bad_crc"

@@ -18,7 +18,6 @@ samples. Status of each corner, in this order of precedence:
 
 from __future__ import annotations
 
-import enum
 import logging
 import threading
 import time
@@ -26,18 +25,11 @@ from dataclasses import dataclass, field, fields
 
 import can
 
-from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec
+from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.config import Config
 from gateway.observer import Observer, ObserverFile
 
 log = logging.getLogger(__name__)
-
-
-class Status(enum.IntEnum):
-    INIT = 0
-    OK = 1
-    STALE = 2
-    DEGRADED = 3
 
 
 @dataclass

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec
+from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
 from gateway.model import QuarterCar
@@ -107,7 +107,8 @@ class Emulator:
         self.stats.samples += 1
 
     def wait_for_reply(self) -> can.Message:
-        """Lockstep: the gateway's next force frame for this corner."""
+        """Lockstep: the gateway's next force frame for this corner that answers a sample
+        (STALE frames come from the gateway's timer, not from a sample: skipped)."""
         deadline = time.monotonic() + self.reply_timeout_s
         while True:
             left = deadline - time.monotonic()
@@ -115,7 +116,8 @@ class Emulator:
             if msg is None:
                 raise LockstepTimeout(f"no {self.force.name} frame from the gateway within "
                                       f"{self.reply_timeout_s:g} s of sample {self.k - 1}")
-            if msg.arbitration_id == self.force.frame_id:
+            if msg.arbitration_id == self.force.frame_id and self.force.check(msg.data)[0] \
+                    and self.force.decode(msg.data)["Status"] != Status.STALE:
                 return msg
 
     def run(self, samples: int | None = None) -> EmulatorStats:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec
+from gateway.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
 from gateway.daemon import Gateway
 from gateway.emulator import Emulator
@@ -29,8 +29,8 @@ class LockstepRun:
     """What crossed the bus during one run, decoded."""
 
     frames: list[can.Message]
-    force_n: np.ndarray            #: DamperForce of each FORCE frame, in order
-    status: np.ndarray             #: Status of each FORCE frame
+    force_n: np.ndarray            #: DamperForce of each FORCE frame answering a sample
+    status: np.ndarray             #: its Status
     true_force_n: np.ndarray       #: TrueDamperForce of each TRUTH frame
     gateway: Gateway
     emulator: Emulator
@@ -44,8 +44,12 @@ class LockstepRun:
 
 def run_lockstep(scenario: Scenario, config: Config | None = None,
                  observer: ObserverFile | None = None, samples: int | None = None) -> LockstepRun:
-    """Run ``scenario`` through emulator → bus → gateway → bus in lockstep."""
-    config = config or Config()
+    """Run ``scenario`` through emulator → bus → gateway → bus in lockstep.
+
+    In lockstep the emulator is the clock, so the default configuration here allows 1 s
+    before STALE (a busy machine must not make the run nondeterministic).
+    """
+    config = config or Config(stale_after_s=1.0)
     if config.bus.interface == "virtual":      # a channel of its own: runs never mix
         config = replace(config, bus=BusConfig("virtual", f"{config.bus.channel}-{next(_channels)}",
                                                config.bus.bitrate, config.bus.fd))
@@ -70,7 +74,8 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
     while (m := capture.recv(timeout=0.0)) is not None:
         frames.append(m)
     capture.shutdown()
-    forces = [force.decode(m.data) for m in frames if m.arbitration_id == force.frame_id]
+    forces = [f for f in (force.decode(m.data) for m in frames
+                          if m.arbitration_id == force.frame_id) if f["Status"] != Status.STALE]
     truths = [truth.decode(m.data)["TrueDamperForce"] for m in frames
               if m.arbitration_id == truth.frame_id]
     return LockstepRun(frames, np.array([f["DamperForce"] for f in forces]),

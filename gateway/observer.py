@@ -27,7 +27,8 @@ import numpy as np
 
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
-from gateway.model import NOUTPUTS, NSTATES, STATE_NAMES, Parameters
+from gateway.model import (NOUTPUTS, NSTATES, STATE_NAMES, EstimationModel, Parameters,
+                           QuarterCar, zoh)
 
 FORMAT = "damper-gateway-observer"
 VERSION = 1
@@ -232,3 +233,17 @@ class Observer:
             self.x, self.x_prior = states[-1].copy(), xp
             self.samples += n
         return states @ self.H, states
+
+
+def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """Exact ZOH of ``x̂̇ = (A − LC) x̂ + L y + B Φ`` into the runtime's predict–correct form."""
+    F, G, B_phi = zoh(model.A - L @ model.C, np.hstack([L, model.B]), dt, split=(2, 1))
+    return {"F": F, "G": G, "B_phi": B_phi, "M": np.zeros((NSTATES, 2)), "C": model.C,
+            "Gamma": model.Gamma, "H": model.H}
+
+
+def filter_to_runtime(est: EstimationModel, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """A discrete filter's gain M into the runtime form (F = Ad, B_Φ = Bd, G = 0)."""
+    Ad, Bd, _ = est.discretize(dt)
+    return {"F": Ad, "G": np.zeros((est.nstates, 2)), "B_phi": Bd, "M": M, "C": est.C,
+            "Gamma": est.Gamma, "H": est.H}

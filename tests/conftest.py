@@ -25,6 +25,5 @@ def default_observer() -> ObserverFile:
 
 @pytest.fixture(scope="session")
 def published_observer() -> ObserverFile:
-    from design.spec import DesignSpec
-    from design.synthesize import design
-    return design(DesignSpec(method="published")).observer
+    from design.paper import published_observer
+    return published_observer()

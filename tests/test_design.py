@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from design import lmi
+from design.paper import PUBLISHED_L
 from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError
@@ -57,7 +58,7 @@ def test_theorem1_with_free_epsilon_at_small_duty_cycle_gives_sqrt2():
 
 
 def test_published_gain_is_stiff_and_marginal():
-    poles = np.linalg.eigvals(QuarterCar().A - lmi.PUBLISHED_L @ QuarterCar().C)
+    poles = np.linalg.eigvals(QuarterCar().A - PUBLISHED_L @ QuarterCar().C)
     assert poles.real.min() < -1e6                 # ≈ −8.2e6 rad/s
     assert abs(poles.real).min() < 1e-3            # one pole at ≈ 0
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 
 from gateway import __version__
 from gateway.errors import DamperGatewayError
 
-SUBCOMMANDS = ("design", "analyze", "estimate", "simulate")
+SUBCOMMANDS = ("run", "emulate", "demo", "busload", "design", "analyze", "estimate", "simulate")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,8 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    # journald stamps every line itself; elsewhere the log carries its own time
+    fmt = "%(levelname)s %(name)s: %(message)s"
+    if "JOURNAL_STREAM" not in os.environ:
+        fmt = "%(asctime)s " + fmt
+    logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO, format=fmt,
+                        stream=sys.stderr)
     try:
         return int(args.func(args) or 0)
     except DamperGatewayError as err:

@@ -27,8 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         from design.analysis import analyze, format_summary
-        from design.spec import DesignSpec
-        from design.synthesize import design
+        from design.paper import published_observer
     except ImportError as err:
         raise DesignError(f"analyze needs the design toolchain ({err.name} missing): "
                           "pip install 'damper-gateway[design]'") from None
@@ -38,8 +37,7 @@ def run(args: argparse.Namespace) -> int:
     if args.reference:
         ref = ObserverFile.load(args.reference)
     else:
-        ref = design(DesignSpec(method="published", rate_hz=obs.sample_rate_hz,
-                                parameters=obs.parameters)).observer
+        ref = published_observer(obs.sample_rate_hz, obs.parameters)
     out = Path(args.out)
     summary = analyze(obs, ref, out, draws=args.draws)
     print(format_summary(summary))

@@ -1,0 +1,60 @@
+"""``damper-gateway demo``: emulator and gateway together on a virtual bus, in lockstep."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from gateway.errors import DamperGatewayError
+from gateway.loopback import run_lockstep
+from gateway.metrics import nrmse
+from gateway.observer import Observer, ObserverFile
+from gateway.plant import simulate
+from gateway.plotting import plot_force
+from gateway.scenarios import load_scenario
+
+
+def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    p = sub.add_parser(
+        "demo", parents=parents, help="the bus loop end to end on a virtual bus",
+        description="Run the plant emulator and the gateway in lockstep on python-can's virtual "
+                    "bus over each scenario; print the frames exchanged, the force NRMSE over "
+                    "the bus against the plant truth, the same observer offline on the same "
+                    "samples, and the paper's gain; plot estimated against true force.")
+    p.add_argument("scenarios", nargs="*", default=["iso-c", "sine"],
+                   help="scenario files or shipped names (default: iso-c sine)")
+    p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
+    p.add_argument("--out", metavar="DIR", default="out", help="where the plots go (default out/)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        from design.paper import published_observer
+    except ImportError as err:  # pragma: no cover - design/ ships with the package
+        raise DamperGatewayError(f"demo needs design/ ({err})") from None
+    spec = ObserverFile.load(args.observer)
+    paper = published_observer(spec.sample_rate_hz, spec.parameters)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
+          "emulator and gateway in lockstep on a virtual bus")
+    print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
+          f"{'time':>6s}  plot")
+    for name in args.scenarios:
+        sc = load_scenario(name)
+        t0 = time.perf_counter()
+        result = run_lockstep(sc, observer=spec)
+        elapsed = time.perf_counter() - t0
+        sim = simulate(sc)                        # the same samples, unquantised
+        t = sim.time_s[:len(result.force_n)]
+        bus = nrmse(result.force_n, result.true_force_n[:len(t)], t)
+        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        png = plot_force(out / f"demo-{sc.name}.png", t, result.force_n, sim.duty_cycle[:len(t)],
+                         result.true_force_n[:len(t)], nrmse=bus,
+                         title=f"{sc.name}: force over the bus ({spec.method})")
+        print(f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
+              f"{elapsed:5.1f}s  {png}")
+    return 0

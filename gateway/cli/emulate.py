@@ -1,0 +1,82 @@
+"""``damper-gateway emulate``: the plant emulator on the bus."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+
+from can.cli import add_bus_arguments
+
+from gateway.codec import NetworkCodec
+from gateway.config import bus_overrides, load_config
+from gateway.emulator import Emulator
+from gateway.errors import ConfigError
+from gateway.scenarios import load_scenario, scenario_from_mapping
+
+log = logging.getLogger("gateway.emulator")
+
+
+def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    p = sub.add_parser(
+        "emulate", parents=parents, help="replay a road scenario onto the bus",
+        description="Integrate the nonlinear plant over a scenario and send its accelerometer, "
+                    "duty-cycle and plant-truth frames for one corner.")
+    p.add_argument("--scenario", metavar="FILE", help="scenario TOML file or shipped name; "
+                   "without it the flags below describe one")
+    g = p.add_argument_group("scenario flags")
+    g.add_argument("--road", choices=("iso8608", "sine", "flat"), default="iso8608")
+    g.add_argument("--road-class", default="C", help="ISO 8608 class A … H (default C)")
+    g.add_argument("--speed", type=float, default=20.0, help="m/s (default 20)")
+    g.add_argument("--duty", type=float, default=0.1, help="constant duty cycle (default 0.1)")
+    g.add_argument("--noise", type=float, help="sensor noise rms, m/s² (default 0.05)")
+    g.add_argument("--duration", type=float, help="seconds (default 15)")
+    g.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
+                   help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")
+    p.add_argument("--corner", help="corner to emulate (default: the first configured)")
+    p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")
+    add_bus_arguments(p)
+    p.set_defaults(func=run)
+
+
+def _scenario(args: argparse.Namespace):
+    if args.scenario:
+        sc = load_scenario(args.scenario)
+    else:
+        road = {"kind": args.road}
+        if args.road == "iso8608":
+            road.update({"class": args.road_class, "speed_mps": args.speed})
+        sc = scenario_from_mapping({"name": "flags", "road": road,
+                                    "duty": {"kind": "constant", "value": args.duty}},
+                                   source="command line")
+    changes = {k: v for k, v in (("noise_rms_mps2", args.noise), ("duration_s", args.duration),
+                                 ("seed", args.seed)) if v is not None}
+    if changes.get("duration_s", 1.0) <= 0 or changes.get("noise_rms_mps2", 0.0) < 0:
+        raise ConfigError("--duration must be > 0 and --noise >= 0")
+    return dataclasses.replace(sc, **changes)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config, overrides=bus_overrides(args))
+    corner = args.corner or config.corners[0]
+    sc = _scenario(args)
+    codec = NetworkCodec(config.dbc)
+    force_id = codec[config.message("force", corner)].frame_id
+    bus = None
+    try:
+        bus = config.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF}])
+        emu = Emulator(sc, config, bus, corner=corner, pacing=args.pacing, codec=codec)
+        signal.signal(signal.SIGTERM, lambda *_: emu.stop())
+        signal.signal(signal.SIGINT, lambda *_: emu.stop())
+        log.info("%s: %d samples at %g Hz on %s:%s, %s pacing", sc.name, emu.samples,
+                 sc.sample_rate_hz, config.bus.interface, config.bus.channel, args.pacing)
+        stats = emu.run()
+    finally:
+        if bus is not None:
+            bus.shutdown()
+    print(f"{sc.name}: {stats.samples} samples, {stats.frames} frames sent, "
+          f"{stats.late} late (max {stats.max_lateness_s * 1e3:.2f} ms)", file=sys.stderr)
+    return 0

@@ -1,0 +1,52 @@
+"""``damper-gateway run``: the gateway daemon."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+
+from can.cli import add_bus_arguments
+
+from gateway.config import bus_overrides, load_config
+from gateway.daemon import Gateway
+
+log = logging.getLogger("gateway.daemon")
+
+
+def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    p = sub.add_parser(
+        "run", parents=parents, help="run the gateway daemon",
+        description="Decode accelerometer and duty-cycle frames, run one observer per corner "
+                    "and send estimated-force frames. Stops cleanly on SIGINT or SIGTERM.")
+    p.add_argument("--config", metavar="FILE", help="configuration (TOML)")
+    p.add_argument("--observer", metavar="FILE", help="observer file (overrides gateway.observer)")
+    p.add_argument("--dbc", metavar="FILE", help="DBC file (overrides gateway.dbc)")
+    p.add_argument("--corners", metavar="LIST", help="enabled corners, e.g. RL or FL,FR,RL,RR")
+    add_bus_arguments(p)
+    p.set_defaults(func=run)
+
+
+def gateway_overrides(args: argparse.Namespace) -> dict:
+    out = bus_overrides(args)
+    if args.observer:
+        out["gateway.observer"] = args.observer
+    if args.dbc:
+        out["gateway.dbc"] = args.dbc
+    if args.corners:
+        out["gateway.corners"] = [c.strip() for c in args.corners.split(",") if c.strip()]
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    config = load_config(args.config, overrides=gateway_overrides(args))
+    gateway = Gateway(config)
+
+    def _stop(signum, _frame):
+        log.info("%s: stopping", signal.Signals(signum).name)
+        gateway.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    gateway.run()
+    return 0

@@ -1,0 +1,135 @@
+"""The loop on back-to-back python-can virtual buses."""
+
+import threading
+import time
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from gateway.codec import NetworkCodec, Status
+from gateway.config import BusConfig, Config
+from gateway.daemon import Gateway
+from gateway.emulator import Emulator
+from gateway.loopback import run_lockstep
+from gateway.metrics import nrmse
+from gateway.observer import Observer
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+
+@pytest.fixture
+def scenario():
+    return replace(load_scenario("iso-c"), duration_s=2.0)
+
+
+def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
+    run = run_lockstep(scenario, observer=default_observer)
+    sim = simulate(scenario)
+    assert len(run.force_n) == len(sim.time_s) == len(run.true_force_n)
+    bus = nrmse(run.force_n, run.true_force_n, sim.time_s)
+    offline = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+    assert bus < 1.10 * offline and bus < 0.0234
+    c = run.gateway.corners["RL"].counters
+    assert c.accel == len(sim.time_s) and c.bad_crc == c.repeated == c.lost == 0
+
+
+def test_lockstep_is_deterministic_bit_for_bit(scenario):
+    short = replace(scenario, duration_s=0.5)
+    a, b = run_lockstep(short), run_lockstep(short)
+    force_id = NetworkCodec()["FORCE_RL"].frame_id
+    frames_a = [bytes(m.data) for m in a.frames if m.arbitration_id == force_id]
+    frames_b = [bytes(m.data) for m in b.frames if m.arbitration_id == force_id]
+    assert len(frames_a) == 501 and frames_a == frames_b
+
+
+def _gateway_thread(config, observer):
+    gw = Gateway(config, observer=observer)
+    gw.open()
+    t = threading.Thread(target=gw.run, daemon=True)
+    t.start()
+    return gw, t
+
+
+def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer):
+    config = Config(bus=BusConfig("virtual", "test-reject"), stale_after_s=1.0)
+    codec = NetworkCodec()
+    accel = codec["ACCEL_RL"]
+    gw = Gateway(config, observer=default_observer)
+    loop = gw.corners["RL"]
+    now = time.monotonic()
+    good = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 0)
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=good), now) is not None
+    state = loop.observer.x.copy()
+    bad = bytearray(accel.encode({"SprungAccel": 50.0, "UnsprungAccel": 2.0}, 1))
+    bad[2] ^= 0x10
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=bad), now) is None
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=good), now) is None  # counter 0 again
+    np.testing.assert_array_equal(loop.observer.x, state)        # the estimate is untouched
+    assert loop.counters.bad_crc == 1 and loop.counters.repeated == 1 and loop.counters.accel == 1
+    jump = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 4)   # 1, 2, 3 lost
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=jump), now) is not None
+    assert loop.counters.lost == 3 and loop.counters.bridged == 3
+
+
+def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_observer):
+    # a 0.2 s stale timeout: far above any scheduling hiccup of the lockstep run itself
+    config = Config(bus=BusConfig("virtual", "test-stale"), stale_after_s=0.2, init_s=0.2)
+    codec = NetworkCodec()
+    force = codec["FORCE_RL"]
+    capture = config.bus.open()
+    gw, thread = _gateway_thread(config, default_observer)
+    emu_bus = config.bus.open(can_filters=[{"can_id": force.frame_id, "can_mask": 0x7FF}])
+    try:
+        emu = Emulator(scenario, config, emu_bus, codec=codec)
+        emu.run(400)                 # 0.4 s: INIT for 0.2 s, then OK
+        time.sleep(0.6)              # the bench pauses: STALE
+        emu.run(100)                 # and resumes: OK again
+    finally:
+        gw.stop()
+        thread.join(5)
+        emu_bus.shutdown()
+    statuses = []
+    while (m := capture.recv(timeout=0.0)) is not None:
+        if m.arbitration_id != force.frame_id:
+            continue
+        s = Status(force.decode(m.data)["Status"])
+        if not statuses or statuses[-1] != s:
+            statuses.append(s)
+    capture.shutdown()
+    assert statuses == [Status.INIT, Status.OK, Status.STALE, Status.OK]
+    assert gw.corners["RL"].counters.stale_events == 1
+
+
+def test_no_duty_cycle_frames_is_degraded(default_observer):
+    gw = Gateway(Config(bus=BusConfig("virtual", "test-degraded")), observer=default_observer)
+    accel = gw.corners["RL"].accel
+    out = gw.handle(can.Message(arbitration_id=accel.frame_id,
+                                data=accel.encode({"SprungAccel": 0.0}, 0)), time.monotonic())
+    assert gw.corners["RL"].force.decode(out.data)["Status"] == Status.DEGRADED
+
+
+def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
+    gw = Gateway(Config(corners=("FL", "RL")), observer=default_observer)
+    ids = {f["can_id"] for f in gw.can_filters}
+    assert ids == {0x100, 0x110, 0x102, 0x112} and all(f["can_mask"] == 0x7FF for f in gw.can_filters)
+
+
+def test_daemon_stops_cleanly_on_sigterm(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "-i", "virtual", "-c", "solo"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        lines.append(line)
+        if "open" in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, "".join(lines) + err
+    assert "SIGTERM: stopping" in err and "corner RL: accel=0" in err

@@ -1,0 +1,87 @@
+import canmatrix.formats
+import cantools
+import pytest
+
+from gateway.busload import bus_load, frame_bits
+from gateway.codec import COUNTER_MODULO, CounterMonitor, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.config import BusConfig, Config, load_config
+
+DBC = "dbc/damper_bench.dbc"
+
+
+def test_crc8_sae_j1850_check_value():
+    assert crc8_j1850(b"123456789") == 0x4B
+
+
+def test_every_frame_round_trips_with_counter_and_crc():
+    net = NetworkCodec(DBC)
+    assert len(net.by_name) == 16
+    for codec in net.by_name.values():
+        values = {}
+        for s in codec.message.signals:
+            if s.name in ("CRC", "Counter"):
+                continue
+            lo, hi = s.minimum, s.maximum
+            values[s.name] = lo + 0.37 * (hi - lo) if s.name != "Status" else 1
+        data = codec.encode(values, counter=7)
+        assert len(data) == codec.length
+        assert codec.check(data) == (True, 7)
+        got = codec.decode(data)
+        for name, v in values.items():
+            scale = codec.message.get_signal_by_name(name).scale
+            assert got[name] == pytest.approx(v, abs=scale), (codec.name, name)
+
+
+def test_a_flipped_bit_fails_the_crc():
+    codec = NetworkCodec(DBC)["ACCEL_RL"]
+    data = bytearray(codec.encode({"SprungAccel": 1.0, "UnsprungAccel": -3.0}, 2))
+    for byte in range(1, codec.length):
+        for bit in range(8):
+            bad = bytearray(data)
+            bad[byte] ^= 1 << bit
+            assert codec.check(bad)[0] is False
+
+
+def test_values_are_clamped_to_the_dbc_range():
+    codec = NetworkCodec(DBC)["ACCEL_RL"]
+    assert codec.decode(codec.encode({"UnsprungAccel": 400.0}, 0))["UnsprungAccel"] == pytest.approx(163.835)
+
+
+def test_counter_monitor():
+    mon = CounterMonitor()
+    assert mon.update(3) == (E2EStatus.OK, 0)
+    assert mon.update(4) == (E2EStatus.OK, 0)
+    assert mon.update(4) == (E2EStatus.REPEATED, 0)
+    assert mon.update(8) == (E2EStatus.LOST, 3)
+    assert mon.update((8 + 1) % COUNTER_MODULO) == (E2EStatus.OK, 0)
+    assert mon.update(14) == (E2EStatus.LOST, 4) and mon.update(0) == (E2EStatus.OK, 0)
+
+
+def test_quantization_adds_under_10_percent_to_sensor_noise():
+    scale = NetworkCodec(DBC)["ACCEL_RL"].message.get_signal_by_name("SprungAccel").scale
+    total = (0.05 ** 2 + scale ** 2 / 12) ** 0.5
+    assert total < 1.10 * 0.05
+
+
+def test_dbc_loads_in_canmatrix_too():
+    cm = canmatrix.formats.loadp_flat(DBC)
+    db = cantools.database.load_file(DBC)
+    assert sorted(f.arbitration_id.id for f in cm.frames) == sorted(m.frame_id for m in db.messages)
+    frame = cm.frame_by_name("FORCE_RL")
+    assert {s.name for s in frame.signals} >= {"DamperForce", "Status", "CRC", "Counter"}
+    assert int(frame.attributes["GenMsgCycleTime"]) == 1
+
+
+def test_bus_load_of_the_shipped_configurations():
+    bench = Config()                                            # 1 Mbit/s, with plant truth
+    _, load = bus_load(bench)
+    assert load <= 0.60
+    vehicle = load_config("systemd/gateway.toml")               # 500 kbit/s, no truth frames
+    rows, load = bus_load(vehicle, truth=False)
+    assert vehicle.bus.bitrate == 500_000 and load <= 0.60
+    assert frame_bits(8) == 135 and frame_bits(6) == 115
+
+
+def test_unknown_message_is_a_clear_error():
+    with pytest.raises(Exception, match="no message 'ACCEL_XX' in the DBC"):
+        NetworkCodec(DBC)["ACCEL_XX"]
