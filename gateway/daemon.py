@@ -177,7 +177,7 @@ class Gateway:
     def handle(self, msg: can.Message, now: float) -> can.Message | None:
         """Process one received frame; return the frame to send, if any."""
         entry = self._dispatch.get(msg.arbitration_id)
-        if entry is None or msg.is_error_frame or msg.is_remote_frame:
+        if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
         loop, kind = entry
         if kind == "duty":

@@ -60,16 +60,16 @@ def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer
     loop = gw.corners["RL"]
     now = time.monotonic()
     good = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 0)
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=good), now) is not None
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=good), now) is not None
     state = loop.observer.x.copy()
     bad = bytearray(accel.encode({"SprungAccel": 50.0, "UnsprungAccel": 2.0}, 1))
     bad[2] ^= 0x10
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=bad), now) is None
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=good), now) is None  # counter 0 again
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=bad), now) is None
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=good), now) is None  # counter 0 again
     np.testing.assert_array_equal(loop.observer.x, state)        # the estimate is untouched
     assert loop.counters.bad_crc == 1 and loop.counters.repeated == 1 and loop.counters.accel == 1
     jump = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 4)   # 1, 2, 3 lost
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, data=jump), now) is not None
+    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=jump), now) is not None
     assert loop.counters.lost == 3 and loop.counters.bridged == 3
 
 
