@@ -105,9 +105,17 @@ def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_obse
 def test_no_duty_cycle_frames_is_degraded(default_observer):
     gw = Gateway(Config(bus=BusConfig("virtual", "test-degraded")), observer=default_observer)
     accel = gw.corners["RL"].accel
-    out = gw.handle(can.Message(arbitration_id=accel.frame_id,
+    out = gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
                                 data=accel.encode({"SprungAccel": 0.0}, 0)), time.monotonic())
     assert gw.corners["RL"].force.decode(out.data)["Status"] == Status.DEGRADED
+
+
+def test_extended_frames_with_a_matching_id_are_ignored(default_observer):
+    gw = Gateway(Config(bus=BusConfig("virtual", "test-ext")), observer=default_observer)
+    accel = gw.corners["RL"].accel
+    msg = can.Message(arbitration_id=accel.frame_id, is_extended_id=True,
+                      data=accel.encode({"SprungAccel": 0.0}, 0))
+    assert gw.handle(msg, time.monotonic()) is None and gw.corners["RL"].counters.accel == 0
 
 
 def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
