@@ -30,6 +30,7 @@ from gateway.metrics import nrmse
 from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
+from gateway.plotting import save_figure
 from gateway.scenarios import DutySchedule, Iso8608Road, Scenario
 
 
@@ -152,18 +153,11 @@ def plot_frequency_responses(obs: ObserverFile, ref: ObserverFile | None, path: 
     fig.suptitle(f"Estimation-error frequency responses at {obs.sample_rate_hz:g} Hz "
                  f"(linearised at u = 0)")
     fig.tight_layout()
-    _save_fig(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _db(x: np.ndarray) -> np.ndarray:
     return 20 * np.log10(np.maximum(x, 1e-12))
-
-
-def _save_fig(fig, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
 
 
 def vertex_study(obs: ObserverFile, road_psd: float, noise_rms: float,
@@ -235,8 +229,7 @@ def plot_robustness(names: list[str], vertex: list[dict], draws: np.ndarray, pat
     for ax in (a, b):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    _save_fig(fig, path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws: int = 20,

@@ -63,6 +63,10 @@ class Config:
     stale_after_s: float = 0.05             #: no accelerometer frame this long → STALE
     pwm_timeout_s: float = 0.1              #: no duty-cycle frame this long → DEGRADED
     init_s: float = 0.5                     #: INIT until this much signal has been seen
+    record_dir: Path | None = None          #: record MCAP files here (None: no recording)
+    record_rotate_mb: float | None = None   #: start a new file past this size
+    record_rotate_s: float | None = None    #: … or past this duration
+    record_flush_s: float = 0.25            #: at most this much is lost on kill -9
     messages: dict[str, str] = field(default_factory=lambda: {
         "accel": "ACCEL_{corner}", "duty": "DUTY_{corner}", "force": "FORCE_{corner}",
         "truth": "TRUTH_{corner}"})
@@ -77,6 +81,8 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "gateway": {"dbc": str, "observer": str, "corners": list, "stale_after_s": (int, float),
                 "pwm_timeout_s": (int, float), "init_s": (int, float)},
     "messages": {k: str for k in MESSAGE_KINDS},
+    "record": {"dir": str, "rotate_mb": (int, float), "rotate_s": (int, float),
+               "flush_interval_s": (int, float)},
 }
 
 
@@ -142,7 +148,7 @@ def load_config(path: str | Path | None = None, *, overrides: Mapping[str, Any] 
         layered[table][key] = value
     _check_table(f"{source} (with environment and command line)", layered)
 
-    b, g, m = layered["bus"], layered["gateway"], layered["messages"]
+    b, g, m, r = layered["bus"], layered["gateway"], layered["messages"], layered["record"]
     d = Config()
     interface = b.get("interface", d.bus.interface)
     if interface not in can.VALID_INTERFACES:
@@ -170,6 +176,10 @@ def load_config(path: str | Path | None = None, *, overrides: Mapping[str, Any] 
         stale_after_s=_positive(source, "gateway.stale_after_s", g.get("stale_after_s", d.stale_after_s)),
         pwm_timeout_s=_positive(source, "gateway.pwm_timeout_s", g.get("pwm_timeout_s", d.pwm_timeout_s)),
         init_s=_positive(source, "gateway.init_s", g.get("init_s", d.init_s)),
+        record_dir=Path(r["dir"]) if r.get("dir") else None,
+        record_rotate_mb=_positive(source, "record.rotate_mb", r["rotate_mb"]) if "rotate_mb" in r else None,
+        record_rotate_s=_positive(source, "record.rotate_s", r["rotate_s"]) if "rotate_s" in r else None,
+        record_flush_s=_positive(source, "record.flush_interval_s", r.get("flush_interval_s", 0.25)),
         messages=messages, source=source)
 
 

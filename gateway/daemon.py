@@ -28,6 +28,7 @@ import can
 from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.config import Config
 from gateway.observer import Observer, ObserverFile
+from gateway.recording.writer import McapRecorder
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +69,7 @@ class CornerLoop:
         self.last_accel: float | None = None
         self.last_stale_sent = 0.0
         self.samples = 0
+        self.force_n = 0.0
         self.force_counter = 0
         self.accel_monitor = CounterMonitor()
         self.duty_monitor = CounterMonitor()
@@ -123,6 +125,7 @@ class CornerLoop:
                 self.counters.bridged += 1
         values = self.accel.decode(data)
         force = self.observer.step(values["SprungAccel"], values["UnsprungAccel"], self.u)
+        self.force_n = force
         self.samples += 1
         self.counters.accel += 1
         self.last_accel = now
@@ -136,6 +139,13 @@ class CornerLoop:
                                      "Status": int(self.status)}, self.force_counter)
         self.force_counter = (self.force_counter + 1) % 15
         return payload
+
+    def record(self, recorder: McapRecorder, rx: can.Message, tx: can.Message,
+               latency_s: float) -> None:
+        """Hand the last step to the recorder: both frames and ``/observer/<corner>``."""
+        obs = self.observer
+        recorder.step(rx, tx, self.corner, self.force_n, int(self.status), self.samples,
+                      latency_s * 1e6, obs.innovation, obs.x)
 
     def tick(self, now: float) -> bytes | None:
         """Without a sample: the STALE frame when due."""
@@ -152,12 +162,14 @@ class Gateway:
     """The daemon: owns the bus, one :class:`CornerLoop` per enabled corner."""
 
     def __init__(self, config: Config, *, observer: ObserverFile | None = None,
-                 codec: NetworkCodec | None = None) -> None:
+                 codec: NetworkCodec | None = None, recorder: McapRecorder | None = None) -> None:
         self.config = config
+        self.recorder = recorder
         self.codec = codec or NetworkCodec(config.dbc)
         spec = observer or ObserverFile.load(config.observer)
         self.corners: dict[str, CornerLoop] = {}
         self._dispatch: dict[int, tuple[CornerLoop, str]] = {}
+        self._recorded_only: set[int] = set()
         for corner in config.corners:
             loop = CornerLoop(corner, Observer(spec), self.codec[config.message("accel", corner)],
                               self.codec[config.message("duty", corner)],
@@ -165,6 +177,13 @@ class Gateway:
             self.corners[corner] = loop
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
+        if recorder is None and config.record_dir is not None:
+            self.recorder = McapRecorder.for_gateway(config, self.codec, spec)
+        if self.recorder is not None:       # the bench's truth goes into the recording too
+            for corner in config.corners:
+                name = config.message("truth", corner)
+                if name in self.codec.by_name:
+                    self._recorded_only.add(self.codec.by_name[name].frame_id)
         self.bus: can.BusABC | None = None
         self._stop = threading.Event()
         self.ready = threading.Event()
@@ -172,7 +191,8 @@ class Gateway:
     @property
     def can_filters(self) -> list[dict]:
         """Exact-match filters on the IDs the loop needs (SocketCAN applies them in the kernel)."""
-        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in sorted(self._dispatch)]
+        ids = sorted(set(self._dispatch) | self._recorded_only)
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
 
     def handle(self, msg: can.Message, now: float) -> can.Message | None:
         """Process one received frame; return the frame to send, if any."""
@@ -192,6 +212,7 @@ class Gateway:
         try:
             self.bus.send(msg, timeout=0.001)
             loop.counters.sent += 1
+            msg.timestamp = time.time()
         except can.CanError as err:
             loop.counters.send_errors += 1
             if loop.counters.send_errors in (1, 10, 100, 1000):
@@ -212,29 +233,56 @@ class Gateway:
         self.ready.set()
         timeout = self.config.stale_after_s / 2
         by_force = {loop.force.frame_id: loop for loop in self.corners.values()}
+        recorder = self.recorder
+        next_counters = time.monotonic() + 1.0
         try:
             while not self._stop.is_set():
                 msg = self.bus.recv(timeout=timeout)
+                t0 = time.perf_counter()
                 now = time.monotonic()
                 if msg is not None:
                     out = self.handle(msg, now)
                     if out is not None:
-                        self._send(by_force[out.arbitration_id], out)
+                        loop = by_force[out.arbitration_id]
+                        self._send(loop, out)
+                        if recorder is not None:
+                            loop.record(recorder, msg, out, time.perf_counter() - t0)
+                    elif recorder is not None:
+                        recorder.frame(msg, "rx")
+                    if recorder is not None:
+                        recorder.flush()
+                if recorder is not None and now >= next_counters:
+                    next_counters = now + 1.0
+                    recorder.counters(self.counters(), time.time())
+                    recorder.flush()
                 for loop in self.corners.values():
                     stale = loop.tick(now)
                     if stale is not None:
-                        self._send(loop, can.Message(arbitration_id=loop.force.frame_id,
-                                                     data=stale, is_extended_id=False))
+                        msg = can.Message(arbitration_id=loop.force.frame_id, data=stale,
+                                          is_extended_id=False)
+                        self._send(loop, msg)
+                        if recorder is not None:
+                            recorder.frame(msg, "tx")
+                            recorder.flush()
         finally:
             self.close()
 
     def stop(self) -> None:
         self._stop.set()
 
+    def counters(self) -> dict[str, dict[str, int]]:
+        return {c: loop.counters.as_dict() for c, loop in self.corners.items()}
+
     def close(self) -> None:
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
+        if self.recorder is not None:
+            self.recorder.counters(self.counters(), time.time())
+            self.recorder.flush()
+            self.recorder.stop()
+            if self.recorder.failed is not None:
+                log.error("recording had failed: %s", self.recorder.failed)
         for loop in self.corners.values():
             log.info("corner %s: %s", loop.corner,
                      " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()))

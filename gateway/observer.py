@@ -181,6 +181,7 @@ class Observer:
         self.C, self.Gamma, self.H = m["C"], m["Gamma"][0], m["H"][0]
         self.x_prior = spec.x0.copy()     #: x̂ₖ⁻, the prediction for the next sample
         self.x = spec.x0.copy()           #: x̂ₖ, the estimate after the last sample
+        self.innovation = np.zeros(2)     #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
 
     @property
@@ -197,7 +198,8 @@ class Observer:
     def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
         """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample."""
         y = np.array((sprung_accel, unsprung_accel))
-        x = self.x_prior + self.M @ (y - self.C @ self.x_prior)
+        self.innovation = y - self.C @ self.x_prior
+        x = self.x_prior + self.M @ self.innovation
         self.x = x
         self.x_prior = (self.F @ x + self.G @ y
                         + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))

@@ -58,6 +58,13 @@ def plot_force(path: str | Path, time_s: np.ndarray, force_n: np.ndarray,
     axes[k].set_xlabel("time (s)")
     axes[k].grid(alpha=0.3)
     fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Save atomically (temporary file + rename) and close the figure."""
+    import matplotlib.pyplot as plt
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")
     try:
         fig.savefig(tmp, dpi=100)

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from gateway import __version__
 from gateway.errors import DamperGatewayError
 
-SUBCOMMANDS = ("run", "emulate", "demo", "busload", "design", "analyze", "estimate", "simulate")
+SUBCOMMANDS = ("run", "emulate", "demo", "busload", "review", "replay", "export", "design",
+               "analyze", "estimate", "simulate")
 
 
 def build_parser() -> argparse.ArgumentParser:

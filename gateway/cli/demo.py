@@ -6,9 +6,13 @@ import argparse
 import time
 from pathlib import Path
 
+from gateway.codec import NetworkCodec
+from gateway.config import Config
 from gateway.errors import DamperGatewayError
 from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
+from gateway.recording.reader import read_recordings
+from gateway.recording.review import bus_force_nrmse, plot_review, summarize
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.plotting import plot_force
@@ -25,7 +29,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("scenarios", nargs="*", default=["iso-c", "sine"],
                    help="scenario files or shipped names (default: iso-c sine)")
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
-    p.add_argument("--out", metavar="DIR", default="out", help="where the plots go (default out/)")
+    p.add_argument("--out", metavar="DIR", default="out",
+                   help="where the plots and the MCAP recordings go (default out/)")
     p.set_defaults(func=run)
 
 
@@ -42,14 +47,18 @@ def run(args: argparse.Namespace) -> int:
           "emulator and gateway in lockstep on a virtual bus")
     print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
           f"{'time':>6s}  plot")
+    reviews = []
     for name in args.scenarios:
         sc = load_scenario(name)
+        record_dir = out / "recordings" / sc.name
+        for old in record_dir.glob("*.mcap"):
+            old.unlink()
         t0 = time.perf_counter()
-        result = run_lockstep(sc, observer=spec)
+        result = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=record_dir), observer=spec)
         elapsed = time.perf_counter() - t0
         sim = simulate(sc)                        # the same samples, unquantised
         t = sim.time_s[:len(result.force_n)]
-        bus = nrmse(result.force_n, result.true_force_n[:len(t)], t)
+        bus = bus_force_nrmse(result.force_n, result.true_force_n, sc.sample_rate_hz)
         offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         png = plot_force(out / f"demo-{sc.name}.png", t, result.force_n, sim.duty_cycle[:len(t)],
@@ -57,4 +66,15 @@ def run(args: argparse.Namespace) -> int:
                          title=f"{sc.name}: force over the bus ({spec.method})")
         print(f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
               f"{elapsed:5.1f}s  {png}")
+        reviews.append((sc.name, result.gateway.recorder.files))
+    print("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
+    for name, files in reviews:
+        rec = read_recordings(files)
+        summary = summarize(rec, NetworkCodec())
+        corner = next(iter(summary["corners"].values()))
+        png = plot_review(rec, NetworkCodec(), next(iter(summary["corners"])),
+                          out / f"review-{name}.png")
+        print(f"{name:18s} {', '.join(str(f) for f in files)}: {summary['duration_s']:.1f} s, "
+              f"force NRMSE {corner['force_nrmse']:.5f}, latency p99 "
+              f"{corner['latency_us']['p99']:.0f} µs; plot {png}")
     return 0

@@ -23,6 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--observer", metavar="FILE", help="observer file (overrides gateway.observer)")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (overrides gateway.dbc)")
     p.add_argument("--corners", metavar="LIST", help="enabled corners, e.g. RL or FL,FR,RL,RR")
+    p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR (record.dir)")
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -33,6 +34,8 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
         out["gateway.observer"] = args.observer
     if args.dbc:
         out["gateway.dbc"] = args.dbc
+    if args.record:
+        out["record.dir"] = args.record
     if args.corners:
         out["gateway.corners"] = [c.strip() for c in args.corners.split(",") if c.strip()]
     return out
