@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
@@ -100,6 +99,7 @@ def _read_one(path: Path, rec: Recording, progress: Callable[[int], None]) -> No
     channels: dict[int, str] = {}
     complete = False
     last_good = 0
+    size = path.stat().st_size
     try:
         reader = StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT, validate_crcs=True)
         for n, record in enumerate(reader.records):
@@ -116,17 +116,13 @@ def _read_one(path: Path, rec: Recording, progress: Callable[[int], None]) -> No
             if n % 5000 == 0:
                 progress(counting.offset)
         complete = True
-    except McapError as err:
-        if counting.offset <= 8 or "magic" in type(err).__name__.lower():
+    except Exception as err:   # mcap, struct, zstd and JSON errors alike
+        if last_good == 0:
             raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
-                                 f"{err})") from None
-        if type(err).__name__ != "EndOfFile":
-            raise RecordingError(f"{path}: corrupt at offset {last_good}: {err}") from None
-    except (ValueError, KeyError, json.JSONDecodeError) as err:
-        raise RecordingError(f"{path}: corrupt at offset {last_good}: {err}") from None
-    except Exception as err:     # zstd and struct errors from a damaged chunk
-        raise RecordingError(f"{path}: corrupt at offset {last_good}: "
-                             f"{type(err).__name__}: {err}") from None
+                                 f"{type(err).__name__}: {err})") from None
+        if counting.offset < size:     # it failed with data left: damaged, not cut short
+            raise RecordingError(f"{path}: corrupt at offset {last_good}: "
+                                 f"{type(err).__name__}: {err}") from None
     finally:
         fh.close()
     if not complete:
