@@ -186,3 +186,24 @@ def test_rotation_by_size(tmp_path):
     assert len(rec.files) >= 2
     r = read_recordings(rec.files)
     assert len(r.frames) == 4000 and not r.unfinished
+
+
+def test_replay_onto_a_bus_keeps_the_timing(recorded):
+    from gateway.config import BusConfig
+    from gateway.recording.replay import to_bus
+    _, files = recorded
+    rec = read_recordings(files)
+    cfg = BusConfig("virtual", "replay-test")
+    capture, bus = cfg.open(), cfg.open()
+    rx = [f for f in rec.frames if f.direction == "rx"]
+    t0 = time.monotonic()
+    n = to_bus(rec, bus, speed=4.0)
+    elapsed = time.monotonic() - t0
+    got = []
+    while (m := capture.recv(timeout=0.0)) is not None:
+        got.append((m.arbitration_id, bytes(m.data)))
+    bus.shutdown()
+    capture.shutdown()
+    assert n == len(rx) and got == [(f.id, f.data) for f in rx]
+    span = (rx[-1].t - rx[0].t) / 4.0
+    assert span * 0.9 <= elapsed <= span + 1.0
