@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench analyze observer clean
+.PHONY: demo test bench analyze observer clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,14 @@ demo: $(STAMP)
 	$(BIN)/damper-gateway design --out $(OUT)/observer.json
 	$(BIN)/damper-gateway demo iso-c sine --observer $(OUT)/observer.json --out $(OUT)
 
-test: $(STAMP)
+# systemd-analyze checks the units; as root on Debian it is installed when missing.
+system-deps:
+	@command -v systemd-analyze >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; \
+	  else echo "note: systemd-analyze missing (Debian package systemd): the unit tests will skip"; fi; }
+
+test: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

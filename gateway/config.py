@@ -63,6 +63,7 @@ class Config:
     stale_after_s: float = 0.05             #: no accelerometer frame this long → STALE
     pwm_timeout_s: float = 0.1              #: no duty-cycle frame this long → DEGRADED
     init_s: float = 0.5                     #: INIT until this much signal has been seen
+    realtime_priority: int = 0              #: SCHED_FIFO priority when permitted (0: off)
     record_dir: Path | None = None          #: record MCAP files here (None: no recording)
     record_rotate_mb: float | None = None   #: start a new file past this size
     record_rotate_s: float | None = None    #: … or past this duration
@@ -79,7 +80,7 @@ class Config:
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "bus": {"interface": str, "channel": (str, int), "bitrate": int, "fd": bool},
     "gateway": {"dbc": str, "observer": str, "corners": list, "stale_after_s": (int, float),
-                "pwm_timeout_s": (int, float), "init_s": (int, float)},
+                "pwm_timeout_s": (int, float), "init_s": (int, float), "realtime_priority": int},
     "messages": {k: str for k in MESSAGE_KINDS},
     "record": {"dir": str, "rotate_mb": (int, float), "rotate_s": (int, float),
                "flush_interval_s": (int, float)},
@@ -114,6 +115,12 @@ def _positive(source: str, key: str, value: float) -> float:
     if not math.isfinite(value) or value <= 0:
         raise ConfigError(f"{source}: {key} = {value!r}: expected a number > 0")
     return float(value)
+
+
+def _priority(source: str, value: int) -> int:
+    if not 0 <= value <= 99:
+        raise ConfigError(f"{source}: gateway.realtime_priority = {value!r}: expected 0 (off) … 99")
+    return int(value)
 
 
 def load_config(path: str | Path | None = None, *, overrides: Mapping[str, Any] | None = None,
@@ -176,6 +183,7 @@ def load_config(path: str | Path | None = None, *, overrides: Mapping[str, Any] 
         stale_after_s=_positive(source, "gateway.stale_after_s", g.get("stale_after_s", d.stale_after_s)),
         pwm_timeout_s=_positive(source, "gateway.pwm_timeout_s", g.get("pwm_timeout_s", d.pwm_timeout_s)),
         init_s=_positive(source, "gateway.init_s", g.get("init_s", d.init_s)),
+        realtime_priority=_priority(source, g.get("realtime_priority", 0)),
         record_dir=Path(r["dir"]) if r.get("dir") else None,
         record_rotate_mb=_positive(source, "record.rotate_mb", r["rotate_mb"]) if "rotate_mb" in r else None,
         record_rotate_s=_positive(source, "record.rotate_s", r["rotate_s"]) if "rotate_s" in r else None,

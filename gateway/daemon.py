@@ -19,6 +19,7 @@ samples. Status of each corner, in this order of precedence:
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field, fields
@@ -27,6 +28,7 @@ import can
 
 from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.config import Config
+from gateway.notify import Notifier
 from gateway.observer import Observer, ObserverFile
 from gateway.recording.writer import McapRecorder
 
@@ -162,7 +164,8 @@ class Gateway:
     """The daemon: owns the bus, one :class:`CornerLoop` per enabled corner."""
 
     def __init__(self, config: Config, *, observer: ObserverFile | None = None,
-                 codec: NetworkCodec | None = None, recorder: McapRecorder | None = None) -> None:
+                 codec: NetworkCodec | None = None, recorder: McapRecorder | None = None,
+                 notifier: Notifier | None = None) -> None:
         self.config = config
         self.recorder = recorder
         self.codec = codec or NetworkCodec(config.dbc)
@@ -185,6 +188,7 @@ class Gateway:
                 if name in self.codec.by_name:
                     self._recorded_only.add(self.codec.by_name[name].frame_id)
         self.bus: can.BusABC | None = None
+        self.notifier = notifier or Notifier()
         self._stop = threading.Event()
         self.ready = threading.Event()
 
@@ -220,29 +224,76 @@ class Gateway:
                             loop.counters.send_errors, err)
 
     def open(self) -> None:
+        self._realtime()
         self.bus = self.config.bus.open(can_filters=self.can_filters)
         log.info("bus %s:%s open, corners %s, observer %s (%s)", self.config.bus.interface,
                  self.config.bus.channel, ",".join(self.corners),
                  next(iter(self.corners.values())).observer.spec.method,
                  next(iter(self.corners.values())).observer.spec.sha256[:12])
 
+    def _realtime(self) -> None:
+        prio = self.config.realtime_priority
+        if not prio:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            log.info("real-time scheduling: SCHED_FIFO priority %d", prio)
+        except (PermissionError, OSError) as err:
+            log.warning("real-time priority %d not permitted (%s; see LimitRTPRIO= in the "
+                        "unit): running with normal scheduling", prio, err.strerror or err)
+
+    def status_line(self) -> str:
+        """The one-line health summary (systemd's STATUS=)."""
+        parts = []
+        for c, loop in self.corners.items():
+            k = loop.counters
+            parts.append(f"{c} {loop.status.name} {k.accel} samples, {k.bad_crc + k.repeated} "
+                         f"rejected, {k.lost} lost, F={loop.force_n:.1f} N")
+        return "; ".join(parts)
+
+    def _recv(self, timeout: float) -> can.Message | None:
+        """Receive, riding out bus errors (an interface going down and up again)."""
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except can.CanError as err:
+            if not self._bus_down:
+                log.warning("bus error: %s; waiting for the interface to come back", err)
+                self.notifier.status(f"bus error: {err}")
+            self._bus_down = True
+            time.sleep(min(timeout, 0.1))
+            return None
+        if self._bus_down:
+            log.info("bus back")
+            self._bus_down = False
+        return msg
+
     def run(self) -> None:
-        """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end."""
+        """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
+
+        systemd: ``READY=1`` once the bus is open and the observers initialised;
+        ``WATCHDOG=1`` only while fresh accelerometer frames are being processed (a silent
+        bus or a stalled loop gets the service restarted); ``STATUS=`` every second.
+        """
         if self.bus is None:
             self.open()
         self.ready.set()
+        self.notifier.ready(self.status_line())
         timeout = self.config.stale_after_s / 2
         by_force = {loop.force.frame_id: loop for loop in self.corners.values()}
         recorder = self.recorder
-        next_counters = time.monotonic() + 1.0
+        wd_interval = self.notifier.watchdog_interval_s
+        next_counters = last_watchdog = time.monotonic()
+        fresh = False
+        self._bus_down = False
         try:
             while not self._stop.is_set():
-                msg = self.bus.recv(timeout=timeout)
+                msg = self._recv(timeout)
                 t0 = time.perf_counter()
                 now = time.monotonic()
                 if msg is not None:
                     out = self.handle(msg, now)
                     if out is not None:
+                        fresh = True
                         loop = by_force[out.arbitration_id]
                         self._send(loop, out)
                         if recorder is not None:
@@ -251,10 +302,15 @@ class Gateway:
                         recorder.frame(msg, "rx")
                     if recorder is not None:
                         recorder.flush()
-                if recorder is not None and now >= next_counters:
+                if wd_interval is not None and fresh and now - last_watchdog >= wd_interval:
+                    self.notifier.watchdog()
+                    last_watchdog, fresh = now, False
+                if now >= next_counters:
                     next_counters = now + 1.0
-                    recorder.counters(self.counters(), time.time())
-                    recorder.flush()
+                    self.notifier.status(self.status_line())
+                    if recorder is not None:
+                        recorder.counters(self.counters(), time.time())
+                        recorder.flush()
                 for loop in self.corners.values():
                     stale = loop.tick(now)
                     if stale is not None:
@@ -274,6 +330,7 @@ class Gateway:
         return {c: loop.counters.as_dict() for c, loop in self.corners.items()}
 
     def close(self) -> None:
+        self.notifier.stopping()
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
@@ -283,6 +340,7 @@ class Gateway:
             self.recorder.stop()
             if self.recorder.failed is not None:
                 log.error("recording had failed: %s", self.recorder.failed)
+        self.notifier.close()
         for loop in self.corners.values():
             log.info("corner %s: %s", loop.corner,
                      " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()))

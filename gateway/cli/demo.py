@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 
@@ -39,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
         from design.paper import published_observer
     except ImportError as err:  # pragma: no cover - design/ ships with the package
         raise DamperGatewayError(f"demo needs design/ ({err})") from None
+    if not args.debug:        # the table is the demo's output; the daemon's log would interleave
+        logging.getLogger("gateway").setLevel(logging.WARNING)
     spec = ObserverFile.load(args.observer)
     paper = published_observer(spec.sample_rate_hz, spec.parameters)
     out = Path(args.out)

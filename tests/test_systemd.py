@@ -1,0 +1,120 @@
+"""The systemd units (systemd-analyze) and the sd_notify protocol against a real socket."""
+
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from gateway.codec import NetworkCodec
+from gateway.config import BusConfig, Config
+from gateway.daemon import Gateway
+from gateway.emulator import Emulator
+from gateway.notify import Notifier
+from gateway.scenarios import load_scenario
+
+UNITS = sorted(Path("systemd").glob("*.service"))
+analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                             reason="systemd-analyze is not installed (Debian package systemd)")
+
+
+@analyze
+@pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
+def test_unit_security_score(unit):
+    out = subprocess.run(["systemd-analyze", "security", "--offline=true", str(unit)],
+                         capture_output=True, text=True).stdout
+    score = float(re.search(r"Overall exposure level for \S+: ([\d.]+)", out).group(1))
+    assert score <= 1.5, out[-2000:]
+
+
+@analyze
+@pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
+def test_unit_verifies_clean(unit, tmp_path):
+    exe = Path(sys.executable).parent / "damper-gateway"
+    text = unit.read_text().replace("/usr/local/bin/damper-gateway", str(exe))
+    copy = tmp_path / unit.name
+    copy.write_text(text)
+    r = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True)
+    problems = [line for line in (r.stdout + r.stderr).splitlines()
+                if unit.name in line or "Unknown" in line or "Failed" in line]
+    assert r.returncode == 0 and not problems, r.stdout + r.stderr
+    assert not re.search(r"^PrivateNetwork=", text, re.M) and "DynamicUser=yes" in text
+
+
+def _listen(path):
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(path)
+    s.settimeout(0.05)
+    return s
+
+
+def _drain(s):
+    got = []
+    while True:
+        try:
+            got.append(s.recv(4096).decode())
+        except (socket.timeout, BlockingIOError):
+            return got
+
+
+def test_notifier_speaks_to_a_real_datagram_socket(tmp_path):
+    path = str(tmp_path / "notify")
+    s = _listen(path)
+    n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "400000"})
+    assert n.watchdog_interval_s == pytest.approx(0.2)
+    n.ready("RL INIT")
+    n.watchdog()
+    n.status("RL OK")
+    n.stopping()
+    assert _drain(s) == ["READY=1\nSTATUS=RL INIT", "WATCHDOG=1", "STATUS=RL OK", "STOPPING=1"]
+    n.close()
+    s.close()
+
+
+def test_abstract_socket_and_silence_when_unset():
+    name = f"damper-gateway-test-{time.monotonic_ns()}"
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind("\0" + name)
+    s.settimeout(0.5)
+    Notifier({"NOTIFY_SOCKET": "@" + name}).ready()
+    assert s.recv(100) == b"READY=1"
+    s.close()
+    quiet = Notifier({})
+    assert not quiet.enabled and quiet.ready() is False and quiet.watchdog_interval_s is None
+
+
+def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, default_observer):
+    path = str(tmp_path / "notify")
+    s = _listen(path)
+    config = Config(bus=BusConfig("virtual", "test-notify"), stale_after_s=0.05)
+    notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000"})   # ping every 50 ms
+    gw = Gateway(config, observer=default_observer, notifier=notifier)
+    thread = threading.Thread(target=gw.run, daemon=True)
+    thread.start()
+    gw.ready.wait(5)
+    time.sleep(0.05)
+    first = _drain(s)
+    assert first and first[0].startswith("READY=1")
+    codec = NetworkCodec()
+    bus = config.bus.open(can_filters=[{"can_id": codec["FORCE_RL"].frame_id, "can_mask": 0x7FF}])
+    emu = Emulator(replace(load_scenario("iso-c"), duration_s=2.0), config, bus, codec=codec,
+                   pacing="realtime")
+    emu.run(500)                                            # 0.5 s of frames at 1 kHz
+    flowing = _drain(s)
+    time.sleep(0.5)                                         # the bus goes silent
+    silent = _drain(s)
+    gw.stop()
+    thread.join(5)
+    bus.shutdown()
+    last = _drain(s)
+    assert flowing.count("WATCHDOG=1") >= 5
+    assert "WATCHDOG=1" not in silent[1:]                   # at most one in flight as it fell silent
+    assert any(m.startswith("STATUS=RL") for m in flowing + silent)
+    assert last[-1] == "STOPPING=1"
+    s.close()
