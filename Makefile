@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench analyze observer clean system-deps
+.PHONY: demo test bench bench-vcan analyze observer clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,12 +20,25 @@ demo: $(STAMP)
 	$(BIN)/damper-gateway design --out $(OUT)/observer.json
 	$(BIN)/damper-gateway demo iso-c sine --observer $(OUT)/observer.json --out $(OUT)
 
-# systemd-analyze checks the units; as root on Debian it is installed when missing.
+# Debian packages the tests use: systemd-analyze checks the units; qemu, a kernel with vcan,
+# busybox and can-utils run the vcan bench where this kernel has no CAN. Installed as root
+# on Debian when missing; elsewhere the tests that need them say why they skip.
+DEB_PACKAGES := systemd qemu-system-x86 linux-image-amd64 busybox-static can-utils
 system-deps:
-	@command -v systemd-analyze >/dev/null 2>&1 || { \
+	@missing=""; for p in $(DEB_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd >/dev/null; \
-	  else echo "note: systemd-analyze missing (Debian package systemd): the unit tests will skip"; fi; }
+	    echo "installing:$$missing"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null 2>&1 || \
+	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; }; \
+	  else echo "note: missing Debian packages:$$missing (the tests that need them will skip)"; fi; \
+	fi
+
+# Gateway and emulator as separate processes over SocketCAN vcan0 (a qemu guest if needed).
+bench-vcan: $(STAMP) system-deps
+	$(BIN)/python bench/vcan/run.py
 
 test: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q

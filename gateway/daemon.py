@@ -23,6 +23,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import can
 
@@ -242,6 +243,27 @@ class Gateway:
             log.warning("real-time priority %d not permitted (%s; see LimitRTPRIO= in the "
                         "unit): running with normal scheduling", prio, err.strerror or err)
 
+    def _link_up(self) -> bool | None:
+        """SocketCAN: is the interface administratively up (``IFF_UP``)? None elsewhere."""
+        if self.config.bus.interface != "socketcan":
+            return None
+        try:
+            flags = int(Path(f"/sys/class/net/{self.config.bus.channel}/flags").read_text(), 16)
+        except (OSError, ValueError):
+            return None
+        return bool(flags & 0x1)
+
+    def _watch_link(self) -> None:
+        up = self._link_up()
+        if up is None or up == self._link_was_up:
+            return
+        if not up:
+            log.warning("link %s is down: waiting for it (no restart needed)", self.config.bus.channel)
+            self.notifier.status(f"link {self.config.bus.channel} down")
+        elif self._link_was_up is False:
+            log.info("link %s is up again: resuming", self.config.bus.channel)
+        self._link_was_up = up
+
     def status_line(self) -> str:
         """The one-line health summary (systemd's STATUS=)."""
         parts = []
@@ -285,6 +307,7 @@ class Gateway:
         next_counters = last_watchdog = time.monotonic()
         fresh = False
         self._bus_down = False
+        self._link_was_up: bool | None = None
         try:
             while not self._stop.is_set():
                 msg = self._recv(timeout)
@@ -307,6 +330,7 @@ class Gateway:
                     last_watchdog, fresh = now, False
                 if now >= next_counters:
                     next_counters = now + 1.0
+                    self._watch_link()
                     self.notifier.status(self.status_line())
                     if recorder is not None:
                         recorder.counters(self.counters(), time.time())

@@ -45,6 +45,7 @@ class EmulatorStats:
     frames: int = 0
     late: int = 0
     max_lateness_s: float = 0.0
+    send_errors: int = 0
 
 
 class Emulator:
@@ -85,8 +86,17 @@ class Emulator:
     def _send(self, codec, values: dict[str, float], kind: str) -> None:
         data = codec.encode(values, self._counters[kind])
         self._counters[kind] = (self._counters[kind] + 1) % 15
-        self.bus.send(can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False))
-        self.stats.frames += 1
+        msg = can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False)
+        for attempt in (1, 2):    # a socket reports a past link-down on its next send: once more
+            try:
+                self.bus.send(msg)
+                self.stats.frames += 1
+                return
+            except can.CanError as err:
+                if attempt == 2:
+                    self.stats.send_errors += 1
+                    if self.stats.send_errors in (1, 10, 100, 1000):
+                        log.warning("send failed (%d so far): %s", self.stats.send_errors, err)
 
     def send_sample(self) -> None:
         """Send the frames of sample k and integrate the plant to k + 1."""

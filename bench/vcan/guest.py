@@ -1,0 +1,193 @@
+"""The checks of the vcan bench, run where a vcan0 exists (see run.py).
+
+The gateway runs as its own process (``python -m gateway run`` over ``socketcan``/``vcan0``,
+recording to MCAP); this process is the plant emulator. Checks, on the real kernel path:
+
+- force NRMSE of an ISO 8608 run in lockstep, against the offline figure of the same samples;
+- kernel filters: a ``cangen`` flood of unrelated IDs during that run never reaches the
+  gateway (its recording holds none of them) and costs no sample;
+- ``candump`` output decodes with ``cantools decode`` and the project's DBC;
+- ``ip link set vcan0 down`` / ``up``: the gateway reports it and carries on, no restart;
+- a ``cansend`` frame with a bad CRC: rejected and counted;
+- real-time pacing exercised at a low rate (the guest cannot keep 1 kHz).
+
+Prints one line ``VCAN-RESULT {json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import glob
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+DBC = ROOT / "dbc" / "damper_bench.dbc"
+SAMPLES = 1500
+
+
+def sh(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(list(args), capture_output=True, text=True, check=check)
+
+
+def wait_for(path: Path, text: str, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workdir", required=True)
+    work = Path(ap.parse_args().workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    checks: dict[str, dict] = {}
+    try:
+        run_checks(work, checks)
+    except Exception:
+        checks["bench"] = {"passed": False, "error": traceback.format_exc()[-2000:]}
+    passed = bool(checks) and all(c.get("passed") for c in checks.values())
+    print("VCAN-RESULT " + json.dumps({"passed": passed, "checks": checks}), flush=True)
+    return 0 if passed else 1
+
+
+def run_checks(work: Path, checks: dict) -> None:
+    if not Path("/sys/class/net/vcan0").exists():
+        sh("ip", "link", "add", "dev", "vcan0", "type", "vcan")
+    sh("ip", "link", "set", "up", "vcan0")
+    config = work / "gateway.toml"
+    config.write_text(f"""
+[bus]
+interface = "socketcan"
+channel = "vcan0"
+bitrate = 1000000
+[gateway]
+stale_after_s = 3.0
+pwm_timeout_s = 5.0
+init_s = 0.5
+[record]
+dir = "{work / 'rec'}"
+""")
+    t_start = time.monotonic()
+    gw_log = work / "gateway.log"
+    gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(config)],
+                               stderr=open(gw_log, "w"), cwd=ROOT)
+    dump = open(work / "candump.txt", "w")
+    candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
+
+    from gateway.codec import NetworkCodec
+    from gateway.config import load_config
+    from gateway.emulator import Emulator
+    from gateway.metrics import nrmse
+    from gateway.observer import Observer, ObserverFile
+    from gateway.plant import simulate
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.review import bus_force_nrmse, force_series
+    from gateway.scenarios import load_scenario
+
+    codec = NetworkCodec(DBC)
+    cfg = load_config(config)
+    force_id = codec["FORCE_RL"].frame_id
+    if not wait_for(gw_log, "open, corners", 240):
+        raise RuntimeError("the gateway did not open the bus: " + gw_log.read_text()[-2000:])
+    checks["startup"] = {"passed": True, "seconds": round(time.monotonic() - t_start, 1)}
+    bus = cfg.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF, "extended": False}])
+
+    # 1. lockstep ISO 8608 run, with a flood of unrelated IDs
+    scenario = dataclasses.replace(load_scenario("iso-c"), duration_s=(SAMPLES - 1) / 1000.0)
+    flood = [subprocess.Popen(["cangen", "vcan0", "-g", "1", "-I", ident, "-L", "8", "-D", "r"])
+             for ident in ("7F0", "300")]
+    emu = Emulator(scenario, cfg, bus, codec=codec, reply_timeout_s=20.0)
+    t0 = time.monotonic()
+    emu.run(SAMPLES)
+    lockstep_s = time.monotonic() - t0
+    for p in flood:
+        p.terminate()
+        p.wait()
+
+    # 2. the link goes down and up again
+    sh("ip", "link", "set", "vcan0", "down")
+    time.sleep(2.5)
+    sh("ip", "link", "set", "vcan0", "up")
+    time.sleep(2.5)
+    more = dataclasses.replace(scenario, duration_s=0.299, seed=scenario.seed + 1)
+    emu2 = Emulator(more, cfg, bus, codec=codec, reply_timeout_s=20.0)
+    emu2.run()
+
+    # 3. a frame with a bad CRC
+    accel = codec["ACCEL_RL"]
+    good = bytearray(accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 1.0}, 5))
+    good[0] ^= 0xFF
+    sh("cansend", "vcan0", f"{accel.frame_id:03X}#{bytes(good).hex().upper()}")
+    time.sleep(0.5)
+
+    # 4. real-time pacing at a low rate (20 Hz, the plant at 2 kHz: the guest cannot keep 1 kHz)
+    slow = dataclasses.replace(scenario, duration_s=1.0, sample_rate_hz=20.0, plant_rate_hz=2000.0)
+    emu3 = Emulator(slow, cfg, bus, codec=codec, pacing="realtime")
+    t0 = time.monotonic()
+    stats = emu3.run()
+    paced_s = time.monotonic() - t0
+    bus.shutdown()
+
+    gateway.send_signal(signal.SIGTERM)
+    gateway.wait(timeout=120)
+    candump.terminate()
+    candump.wait()
+    dump.close()
+    log = gw_log.read_text(errors="replace")
+    counters = dict(re.findall(r"(\w+)=(\d+)", log.strip().splitlines()[-1]))
+
+    rec = read_recordings(sorted(glob.glob(str(work / "rec" / "*.mcap"))))
+    series = force_series(rec, codec, "RL")
+    bus_nrmse = bus_force_nrmse(series.force_n[:SAMPLES], series.true_force_n[:SAMPLES], 1000.0)
+    sim = simulate(scenario)
+    offline = nrmse(Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)[0],
+                    sim.force_n, sim.time_s)
+    checks["nrmse"] = {"passed": bool(bus_nrmse < 1.1 * offline and bus_nrmse < 0.0234),
+                       "bus": bus_nrmse, "offline": offline, "samples": SAMPLES,
+                       "lockstep_s": round(lockstep_s, 1),
+                       "ms_per_sample": round(1e3 * lockstep_s / SAMPLES, 2)}
+    seen_ids = {f.id for f in rec.frames if f.direction == "rx"}
+    dump_text = (work / "candump.txt").read_text(errors="replace")
+    flood_lines = sum(1 for ln in dump_text.splitlines() if " 7F0 " in ln or " 300 " in ln)
+    checks["kernel_filters"] = {
+        "passed": bool(flood_lines > 100 and not seen_ids & {0x7F0, 0x300}
+                       and int(counters.get("accel", 0)) == SAMPLES + 300 + 21),
+        "flood_frames_on_the_bus": flood_lines, "ids_the_gateway_saw": sorted(seen_ids),
+        "accel_counted": int(counters.get("accel", 0))}
+    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
+                              str(DBC)], input=dump_text, capture_output=True, text=True)
+    n_force = decoded.stdout.count("FORCE_RL(")
+    n_accel = decoded.stdout.count("ACCEL_RL(")
+    captured_force = sum(1 for ln in dump_text.splitlines() if " 122 " in ln)
+    captured_accel = sum(1 for ln in dump_text.splitlines() if " 102 " in ln)
+    # every frame candump captured decodes (candump itself may drop some under the flood)
+    checks["candump_cantools"] = {"passed": decoded.returncode == 0 and n_force == captured_force
+                                  and n_accel == captured_accel and n_force > 0.9 * SAMPLES,
+                                  "force_frames": [captured_force, n_force],
+                                  "accel_frames": [captured_accel, n_accel]}
+    checks["link_down_up"] = {"passed": "link vcan0 is down" in log and "is up again" in log
+                              and gateway.returncode == 0,
+                              "reported": [ln for ln in log.splitlines() if "link vcan0" in ln][:4]}
+    checks["bad_crc"] = {"passed": int(counters.get("bad_crc", 0)) == 1,
+                         "bad_crc": int(counters.get("bad_crc", 0))}
+    checks["realtime_pacing"] = {"passed": stats.samples == 21 and 0.9 < paced_s < 2.0,
+                                 "samples": stats.samples, "seconds": round(paced_s, 2),
+                                 "late": stats.late,
+                                 "max_lateness_ms": round(stats.max_lateness_s * 1e3, 1)}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
