@@ -362,6 +362,9 @@ class Gateway:
             self.recorder.counters(self.counters(), time.time())
             self.recorder.flush()
             self.recorder.stop()
+            log.info("recording: %d records to the writer, %d dropped, files: %s",
+                     self.recorder.sent, self.recorder.dropped,
+                     " ".join(str(f) for f in self.recorder.files) or "none")
             if self.recorder.failed is not None:
                 log.error("recording had failed: %s", self.recorder.failed)
         self.notifier.close()

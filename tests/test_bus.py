@@ -125,11 +125,17 @@ def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
 
 
 def test_daemon_stops_cleanly_on_sigterm(tmp_path):
+    import os
     import signal
+    import socket
     import subprocess
     import sys
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify"))
+    notify.settimeout(30)
+    env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
     proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "-i", "virtual", "-c", "solo"],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 30
     lines = []
     while time.monotonic() < deadline:
@@ -137,7 +143,34 @@ def test_daemon_stops_cleanly_on_sigterm(tmp_path):
         lines.append(line)
         if "open" in line:
             break
+    assert notify.recv(4096).startswith(b"READY=1")          # the bus is open
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, "".join(lines) + err
     assert "SIGTERM: stopping" in err and "corner RL: accel=0" in err
+    notify.settimeout(0.5)
+    rest = []
+    try:
+        while True:
+            rest.append(notify.recv(4096))
+    except socket.timeout:
+        pass
+    assert rest and rest[-1] == b"STOPPING=1"
+    notify.close()
+
+
+def test_every_frame_crosses_back_to_back_virtual_buses():
+    codec = NetworkCodec()
+    a, b = BusConfig("virtual", "roundtrip").open(), BusConfig("virtual", "roundtrip").open()
+    sent = []
+    for c in codec.by_name.values():
+        data = c.encode({s.name: 0.5 * (s.maximum or 1) for s in c.message.signals
+                         if s.name in c.signal_names}, 3)
+        a.send(can.Message(arbitration_id=c.frame_id, data=data, is_extended_id=False))
+        sent.append((c, data))
+    for c, data in sent:
+        m = b.recv(timeout=1.0)
+        assert m.arbitration_id == c.frame_id and bytes(m.data) == data
+        assert c.check(m.data) == (True, 3) and c.decode(m.data) == c.decode(data)
+    a.shutdown()
+    b.shutdown()

@@ -147,10 +147,12 @@ dir = "{work / 'rec'}"
     candump.wait()
     dump.close()
     log = gw_log.read_text(errors="replace")
-    counters = dict(re.findall(r"(\w+)=(\d+)", log.strip().splitlines()[-1]))
+    counters = dict(re.findall(r"(\w+)=(\d+)", next(
+        ln for ln in reversed(log.splitlines()) if "corner RL: accel=" in ln)))
+    dropped = re.search(r"recording: (\d+) records to the writer, (\d+) dropped", log)
 
     rec = read_recordings(sorted(glob.glob(str(work / "rec" / "*.mcap"))))
-    series = force_series(rec, codec, "RL")
+    series = force_series(rec, codec, "RL")          # phase 1: the first SAMPLES samples
     bus_nrmse = bus_force_nrmse(series.force_n[:SAMPLES], series.true_force_n[:SAMPLES], 1000.0)
     sim = simulate(scenario)
     offline = nrmse(Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)[0],
@@ -158,6 +160,8 @@ dir = "{work / 'rec'}"
     checks["nrmse"] = {"passed": bool(bus_nrmse < 1.1 * offline and bus_nrmse < 0.0234),
                        "bus": bus_nrmse, "offline": offline, "samples": SAMPLES,
                        "lockstep_s": round(lockstep_s, 1),
+                       "recorder": dropped.groups() if dropped else None,
+                       "recorded_force_frames": len(series.force_n),
                        "ms_per_sample": round(1e3 * lockstep_s / SAMPLES, 2)}
     seen_ids = {f.id for f in rec.frames if f.direction == "rx"}
     dump_text = (work / "candump.txt").read_text(errors="replace")

@@ -41,7 +41,7 @@ class Recording:
     """Everything read from one or more files of a run, in time order."""
 
     files: list[Path] = field(default_factory=list)
-    frames: list[Frame] = field(default_factory=list)
+    frames: list[Frame] = field(default_factory=list)          #: in the order handled
     estimates: dict[str, list[dict]] = field(default_factory=dict)     # corner → records
     estimate_times: dict[str, list[float]] = field(default_factory=dict)
     counters: list[dict] = field(default_factory=list)
@@ -75,7 +75,11 @@ class _Counting:
 
 def read_recordings(paths: list[str | Path], *,
                     progress: Callable[[int, int], None] | None = None) -> Recording:
-    """Read the files of one run (sorted by name: rotation order) into one :class:`Recording`."""
+    """Read the files of one run (sorted by name: rotation order) into one :class:`Recording`.
+
+    Frames keep the order the gateway handled them in (the order of the file), which pairs
+    each force frame with the frames that led to it, whatever the clocks said.
+    """
     rec = Recording()
     files = sorted(Path(p) for p in paths)
     if not files:
@@ -86,7 +90,6 @@ def read_recordings(paths: list[str | Path], *,
         _read_one(path, rec, lambda off: progress(done + off, total) if progress else None)
         done += path.stat().st_size
         rec.files.append(path)
-    rec.frames.sort(key=lambda f: f.t)
     return rec
 
 

@@ -31,28 +31,26 @@ class ForceSeries:
 
 
 def force_series(rec: Recording, codec: NetworkCodec, corner: str) -> ForceSeries:
-    """The corner's force frames (those answering a sample), with the truth frame that
-    preceded each, and the duty cycle."""
+    """The corner's force frames (those answering a sample), each with the truth frame the
+    gateway had received last before it (file order), and the duty cycle."""
     force, truth, duty = (codec[f"{k}_{corner}"] for k in ("FORCE", "TRUTH", "DUTY"))
-    t, f, st, tt, tf, road, dt, du = [], [], [], [], [], [], [], []
+    t, f, st, tf, road, dt, du = [], [], [], [], [], [], []
+    last_truth: dict | None = None
     for fr in rec.frames:
         if fr.id == force.frame_id and fr.direction == "tx":
             v = force.decode(fr.data)
             if v["Status"] != Status.STALE:
                 t.append(fr.t), f.append(v["DamperForce"]), st.append(int(v["Status"]))
+                tf.append(last_truth["TrueDamperForce"] if last_truth else np.nan)
+                road.append(last_truth["RoadDisplacement"] if last_truth else np.nan)
         elif fr.id == truth.frame_id and fr.direction == "rx" and truth.check(fr.data)[0]:
-            v = truth.decode(fr.data)
-            tt.append(fr.t), tf.append(v["TrueDamperForce"]), road.append(v["RoadDisplacement"])
+            last_truth = truth.decode(fr.data)
         elif fr.id == duty.frame_id and fr.direction == "rx" and duty.check(fr.data)[0]:
             dt.append(fr.t), du.append(duty.decode(fr.data)["DutyCycle"])
-    t = np.asarray(t)
-    true_f = road_m = None
-    if tt:
-        idx = np.searchsorted(np.asarray(tt), t, side="right") - 1
-        ok = idx >= 0
-        true_f = np.where(ok, np.asarray(tf)[np.clip(idx, 0, None)], np.nan)
-        road_m = np.where(ok, np.asarray(road)[np.clip(idx, 0, None)], np.nan)
-    return ForceSeries(t, np.asarray(f), np.asarray(st, dtype=int), true_f, road_m,
+    has_truth = bool(tf) and not np.all(np.isnan(tf))
+    return ForceSeries(np.asarray(t), np.asarray(f), np.asarray(st, dtype=int),
+                       np.asarray(tf) if has_truth else None,
+                       np.asarray(road) if has_truth else None,
                        (np.asarray(dt), np.asarray(du)) if dt else None)
 
 
