@@ -41,7 +41,7 @@ for m in $(cat /modules.order); do insmod /modules/$m 2>/dev/null; done
 mkdir -p /host
 mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose host /host || echo "VCAN-FATAL 9p mount failed"
 for d in proc sys dev; do mount --bind /$d /host/$d; done
-mount -t tmpfs tmpfs /host/tmp
+# writable scratch space on /run, not over /tmp: the project may live under the host's /tmp
 mount -t tmpfs tmpfs /host/run
 cmd=$(sed -n 's/.*dg_cmd=\([^ ]*\).*/\1/p' /proc/cmdline | base64 -d)
 chroot /host /bin/sh -c "$cmd" 2>&1
@@ -115,7 +115,8 @@ def build_initramfs(kernel: str, out: Path) -> Path:
 
 
 def guest_command(workdir: str) -> str:
-    env = f"PATH={Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin HOME=/tmp"
+    env = (f"PATH={Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin HOME=/run "
+           "TMPDIR=/run MPLCONFIGDIR=/run")
     return f"cd {ROOT} && env {env} {sys.executable} {HERE / 'guest.py'} --workdir {workdir}"
 
 
@@ -124,7 +125,7 @@ def run_in_qemu(kernel: str, timeout_s: float) -> tuple[str, float]:
     cache = Path(tempfile.gettempdir()) / "damper-gateway-vcan"
     cache.mkdir(exist_ok=True)
     initrd = build_initramfs(kernel, cache / "initramfs.img")
-    cmd = base64.b64encode(guest_command("/tmp/vcan-bench").encode()).decode()
+    cmd = base64.b64encode(guest_command("/run/vcan-bench").encode()).decode()
     args = ["qemu-system-x86_64", "-accel", "tcg,thread=multi", "-smp", "2", "-cpu", "max",
             "-m", "2048", "-nographic", "-no-reboot", "-kernel", kernel, "-initrd", str(initrd),
             "-append", f"console=ttyS0 quiet panic=-1 dg_cmd={cmd}",
