@@ -17,8 +17,9 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser("replay", parents=parents, help="re-run the observer over a recording",
                        description="Feed the recorded accelerometer and duty-cycle frames through "
                                    "the gateway offline and compare with the recorded force "
-                                   "frames; with --bus, send the recorded frames onto a bus with "
-                                   "their original timing instead.")
+                                   "frames (force, deflection, deflection velocity); with --bus, "
+                                   "send the recorded frames onto a bus with their original "
+                                   "timing instead.")
     p.add_argument("files", nargs="+", metavar="FILE.mcap")
     p.add_argument("--observer", metavar="FILE",
                    help="observer file (default: the one attached to the recording)")
@@ -53,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
     r = rerun(rec, obs, codec, corners)
     if r.all_identical:
         print(f"identical: {r.identical} of {r.compared} force frames, bit for bit "
-              f"(observer {obs.method} {obs.sha256[:12]})")
+              f"(observer {obs.method} {obs.sha256[:12]})"
+              + (f"; {r.status_differs} with another status (timeouts follow the run's clock)"
+                 if r.status_differs else ""))
     else:
         print(f"{r.compared - r.identical} of {r.compared} force frames differ; largest "
               f"difference {r.max_abs_diff_n:.4g} N at frame {r.worst_index} "

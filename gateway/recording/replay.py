@@ -21,6 +21,7 @@ class ReplayResult:
     max_abs_diff_n: float
     worst_index: int
     worst_time_s: float
+    status_differs: int = 0     #: frames whose Status differs (it depends on the run's clock)
 
     @property
     def all_identical(self) -> bool:
@@ -29,8 +30,10 @@ class ReplayResult:
 
 def rerun(rec: Recording, observer: ObserverFile, codec: NetworkCodec,
           corners: tuple[str, ...]) -> ReplayResult:
-    """Feed the recorded received frames through a fresh gateway (no bus), with their
-    recorded times, and compare its force frames with the recorded ones, frame by frame."""
+    """Feed the recorded received frames through a fresh gateway (no bus) and compare its
+    force frames with the recorded ones, frame by frame: force, deflection, deflection
+    velocity and counter must be equal to the last bit of the frame. The Status is counted
+    apart: it follows the wall clock of the original run (timeouts), not the samples."""
     gw = Gateway(Config(corners=corners, stale_after_s=1e9, pwm_timeout_s=1e9),
                  observer=observer, codec=codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
@@ -46,18 +49,22 @@ def rerun(rec: Recording, observer: ObserverFile, codec: NetworkCodec,
         if out is not None:
             produced.append(out)
     n = min(len(recorded), len(produced))
-    identical, worst, worst_i = 0, 0.0, -1
+    identical, worst, worst_i, status_differs = 0, 0.0, -1, 0
     for i in range(n):
         a, b = recorded[i], produced[i]
-        if a.data == bytes(b.data):
+        codec_f = force_ids[a.id]
+        va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
+        # the estimate is compared; the status depends on the wall clock of the run
+        status_differs += va.pop("Status") != vb.pop("Status")
+        va.pop("CRC"), vb.pop("CRC")
+        if va == vb:
             identical += 1
             continue
-        codec_f = force_ids[a.id]
-        d = abs(codec_f.decode(a.data)["DamperForce"] - codec_f.decode(b.data)["DamperForce"])
+        d = abs(va["DamperForce"] - vb["DamperForce"])
         if d >= worst:
             worst, worst_i = d, i
     return ReplayResult(max(len(recorded), len(produced)), identical, worst, worst_i,
-                        recorded[worst_i].t - t_start if worst_i >= 0 else 0.0)
+                        recorded[worst_i].t - t_start if worst_i >= 0 else 0.0, status_differs)
 
 
 def to_bus(rec: Recording, bus: can.BusABC, *, speed: float = 1.0) -> int:

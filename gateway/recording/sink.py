@@ -22,11 +22,30 @@ from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
 from gateway.codec import NetworkCodec
-from gateway.recording.writer import (_EST_HEAD, _STEP_HEAD, _F_ERROR, _F_EXT, _F_FD, _F_REMOTE, _FRAME, _REC,
-                                      COUNTERS, ESTIMATE, FRAME_SCHEMA, RX, STATUS_NAMES, STEP, TX,
-                                      observer_schema)
+from gateway.recording.writer import (_EST_HEAD, _F_ERROR, _F_EXT, _F_FD, _F_REMOTE, _FRAME,
+                                      _REC, _STEP_HEAD, COUNTERS, ESTIMATE, RX, STEP, TX)
 
 log = logging.getLogger("gateway.recording")
+
+FRAME_SCHEMA = {
+    "title": "can_msgs/Frame", "type": "object",
+    "description": "A CAN frame, as ROS can_msgs/Frame; data is base64",
+    "properties": {
+        "id": {"type": "integer"}, "is_extended": {"type": "boolean"},
+        "is_remote": {"type": "boolean"}, "is_error": {"type": "boolean"},
+        "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
+        "data": {"type": "string", "contentEncoding": "base64"}},
+}
+STATUS_NAMES = ("INIT", "OK", "STALE", "DEGRADED")
+
+
+def observer_schema(state_names: list[str]) -> dict:
+    return {"title": "damper_gateway/Estimate", "type": "object", "properties": {
+        "corner": {"type": "string"}, "force_n": {"type": "number"},
+        "status": {"type": "string"}, "status_code": {"type": "integer"},
+        "states": {"type": "object", "properties": {n: {"type": "number"} for n in state_names}},
+        "innovation_mps2": {"type": "array", "items": {"type": "number"}},
+        "latency_us": {"type": "number"}, "samples": {"type": "integer"}}}
 
 
 class McapSink:

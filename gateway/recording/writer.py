@@ -48,27 +48,6 @@ _STEP_HEAD = struct.Struct("<dIBdIBBBIdd")
 _F_EXT, _F_REMOTE, _F_ERROR, _F_FD = 1, 2, 4, 8
 PIPE_BYTES = 1 << 20
 
-FRAME_SCHEMA = {
-    "title": "can_msgs/Frame", "type": "object",
-    "description": "A CAN frame, as ROS can_msgs/Frame; data is base64",
-    "properties": {
-        "id": {"type": "integer"}, "is_extended": {"type": "boolean"},
-        "is_remote": {"type": "boolean"}, "is_error": {"type": "boolean"},
-        "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
-        "data": {"type": "string", "contentEncoding": "base64"}},
-}
-STATUS_NAMES = ("INIT", "OK", "STALE", "DEGRADED")
-
-
-def observer_schema(state_names: list[str]) -> dict:
-    return {"title": "damper_gateway/Estimate", "type": "object", "properties": {
-        "corner": {"type": "string"}, "force_n": {"type": "number"},
-        "status": {"type": "string"}, "status_code": {"type": "integer"},
-        "states": {"type": "object", "properties": {n: {"type": "number"} for n in state_names}},
-        "innovation_mps2": {"type": "array", "items": {"type": "number"}},
-        "latency_us": {"type": "number"}, "samples": {"type": "integer"}}}
-
-
 class McapRecorder(can.Listener):
     """The loop's side: packs records and hands them to the writer process, never waiting."""
 
@@ -157,12 +136,6 @@ class McapRecorder(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
         self.frame(msg, "rx")
-
-    def estimate(self, corner: str, timestamp: float, force: float, status: int, samples: int,
-                 latency_us: float, innovation: np.ndarray, states: np.ndarray) -> None:
-        payload = (_EST_HEAD.pack(timestamp, self.corners[corner], status, samples, latency_us,
-                                  force) + innovation.tobytes() + states.tobytes())
-        self._push(ESTIMATE, payload)
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
         self._push(COUNTERS, struct.pack("<d", timestamp) + json.dumps(record).encode())
