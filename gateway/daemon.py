@@ -157,7 +157,7 @@ class CornerLoop:
             self._set_status(status)
             if now - self.last_stale_sent >= self.config.stale_after_s:
                 self.last_stale_sent = now
-                return self._force_frame(float(self.observer.H @ self.observer.x))
+                return self._force_frame(self.force_n)
         return None
 
 
@@ -188,10 +188,13 @@ class Gateway:
                 name = config.message("truth", corner)
                 if name in self.codec.by_name:
                     self._recorded_only.add(self.codec.by_name[name].frame_id)
+        self.spec = spec
         self.bus: can.BusABC | None = None
         self.notifier = notifier or Notifier()
         self._stop = threading.Event()
         self.ready = threading.Event()
+        self._bus_down = False                   # the last receive failed
+        self._link_was_up: bool | None = None    # SocketCAN link state, last seen
 
     @property
     def can_filters(self) -> list[dict]:
@@ -228,9 +231,8 @@ class Gateway:
         self._realtime()
         self.bus = self.config.bus.open(can_filters=self.can_filters)
         log.info("bus %s:%s open, corners %s, observer %s (%s)", self.config.bus.interface,
-                 self.config.bus.channel, ",".join(self.corners),
-                 next(iter(self.corners.values())).observer.spec.method,
-                 next(iter(self.corners.values())).observer.spec.sha256[:12])
+                 self.config.bus.channel, ",".join(self.corners), self.spec.method,
+                 self.spec.sha256[:12])
 
     def _realtime(self) -> None:
         prio = self.config.realtime_priority
@@ -306,8 +308,6 @@ class Gateway:
         wd_interval = self.notifier.watchdog_interval_s
         next_counters = last_watchdog = time.monotonic()
         fresh = False
-        self._bus_down = False
-        self._link_was_up: bool | None = None
         try:
             while not self._stop.is_set():
                 msg = self._recv(timeout)
