@@ -135,15 +135,21 @@ class CounterMonitor:
 class NetworkCodec:
     """All codecs of a DBC, compiled once, by name and by frame ID."""
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, *, text: str | None = None) -> None:
+        """From a DBC file (the shipped one by default), or from its ``text`` (then
+        ``dbc_path`` only names it in messages, e.g. the attachment of a recording)."""
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         try:
-            self.db = cantools.database.load_file(str(path), strict=True)
+            if text is not None:
+                self.db = cantools.database.load_string(text, database_format="dbc", strict=True)
+            else:
+                self.db = cantools.database.load_file(str(path), strict=True)
         except FileNotFoundError:
             raise ConfigError(f"{path}: DBC file not found") from None
         except Exception as err:  # cantools raises several parser errors
             raise ConfigError(f"{path}: cannot load DBC: {err}") from None
         self.path = path
+        self.text = text
         self.by_name: dict[str, FrameCodec] = {}
         self.by_id: dict[int, FrameCodec] = {}
         for m in self.db.messages:

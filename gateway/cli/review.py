@@ -30,13 +30,8 @@ def codec_for(rec, dbc: str | None) -> NetworkCodec:
         return NetworkCodec(dbc)
     data = rec.attachments.get("damper_bench.dbc")
     if data is not None:
-        import tempfile
-        with tempfile.NamedTemporaryFile("wb", suffix=".dbc", delete=False) as fh:
-            fh.write(data)
-        try:
-            return NetworkCodec(fh.name)
-        finally:
-            Path(fh.name).unlink(missing_ok=True)
+        return NetworkCodec(f"{rec.files[0]} (attachment damper_bench.dbc)",
+                            text=data.decode("utf-8", errors="replace"))
     return NetworkCodec()
 
 

@@ -12,7 +12,6 @@ import logging
 import os
 import struct
 import sys
-import tempfile
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -57,15 +56,7 @@ class McapSink:
         self.channel = header["channel"]
         self.attachments = {n: (mt, base64.b64decode(d)) for n, (mt, d) in header["attachments"].items()}
         dbc = self.attachments.get("damper_bench.dbc")
-        if dbc is not None:
-            with tempfile.NamedTemporaryFile("wb", suffix=".dbc", delete=False) as fh:
-                fh.write(dbc[1])
-            try:
-                self.codec = NetworkCodec(fh.name)
-            finally:
-                os.unlink(fh.name)
-        else:
-            self.codec = NetworkCodec()
+        self.codec = NetworkCodec("damper_bench.dbc", text=dbc[1].decode()) if dbc else NetworkCodec()
         self.corners = header["corners"]
         self.state_names = header["state_names"]
         self.files: list[Path] = []

@@ -82,11 +82,12 @@ class McapRecorder(can.Listener):
                                **{k: str(v) for k, v in (metadata or {}).items()}},
                   "attachments": {n: [mt, base64.b64encode(d).decode()]
                                   for n, (mt, d) in (attachments or {}).items()}}
-        data = _REC.pack(HEADER, len(json.dumps(header).encode())) + json.dumps(header).encode()
+        body = json.dumps(header).encode()
+        data = _REC.pack(HEADER, len(body)) + body
         while data:                                   # blocking, once
             data = data[os.write(self._fd, data):]
         os.set_blocking(self._fd, False)
-        self.files: list[Path] = []
+        self.files: list[Path] = []       #: the files written, known once stopped
 
     @classmethod
     def for_gateway(cls, config, codec, spec) -> McapRecorder:
@@ -97,7 +98,8 @@ class McapRecorder(can.Listener):
         return cls(config.record_dir, channel=str(config.bus.channel), corners=config.corners,
                    state_names=spec.state_names,
                    attachments={
-                       "damper_bench.dbc": ("text/plain", Path(codec.path).read_bytes()),
+                       "damper_bench.dbc": ("text/plain", codec.text.encode() if codec.text
+                                            else Path(codec.path).read_bytes()),
                        "observer.json": ("application/json",
                                          json.dumps(spec.to_dict(), indent=1).encode()),
                        "config.json": ("application/json",
