@@ -139,7 +139,9 @@ dir = "{work / 'rec'}"
     t0 = time.monotonic()
     stats = emu3.run()
     paced_s = time.monotonic() - t0
+    time.sleep(1.0)                      # let the gateway take the last paced sample
     bus.shutdown()
+    send_errors = emu.stats.send_errors + emu2.stats.send_errors + emu3.stats.send_errors
 
     gateway.send_signal(signal.SIGTERM)
     gateway.wait(timeout=120)
@@ -168,9 +170,10 @@ dir = "{work / 'rec'}"
     flood_lines = sum(1 for ln in dump_text.splitlines() if " 7F0 " in ln or " 300 " in ln)
     checks["kernel_filters"] = {
         "passed": bool(flood_lines > 100 and not seen_ids & {0x7F0, 0x300}
-                       and int(counters.get("accel", 0)) == SAMPLES + 300 + 21),
+                       and int(counters.get("accel", 0)) == SAMPLES + 300 + 21 - send_errors),
         "flood_frames_on_the_bus": flood_lines, "ids_the_gateway_saw": sorted(seen_ids),
-        "accel_counted": int(counters.get("accel", 0))}
+        "accel_counted": int(counters.get("accel", 0)), "accel_sent": SAMPLES + 300 + 21,
+        "emulator_send_errors": send_errors}
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
                               str(DBC)], input=dump_text, capture_output=True, text=True)
     n_force = decoded.stdout.count("FORCE_RL(")
