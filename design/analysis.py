@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
 
 from gateway.fsutil import atomic_write_text
 from gateway.metrics import nrmse

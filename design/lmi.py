@@ -39,7 +39,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.errors import DesignError
-from gateway.model import QuarterCar
+from gateway.model import EstimationModel, QuarterCar
 
 MARGIN = 1e-6       # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards

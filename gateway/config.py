@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 import can
 
 from gateway.errors import ConfigError
+from gateway.fsutil import read_toml
 
 CORNERS = ("FL", "FR", "RL", "RR")
 MESSAGE_KINDS = ("accel", "duty", "force", "truth")
@@ -133,14 +133,8 @@ def load_config(path: str | Path | None = None, *, overrides: Mapping[str, Any] 
     data: dict[str, dict[str, Any]] = {}
     source = "defaults"
     if path is not None:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except OSError as err:
-            raise ConfigError(f"{p}: cannot read configuration: {err.strerror}") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"{p}: not valid TOML: {err}") from None
-        source = str(p)
+        data = read_toml(path, ConfigError, "configuration")
+        source = str(path)
         _check_table(source, data)
     layered: dict[str, dict[str, Any]] = {t: dict(data.get(t, {})) for t in _SCHEMA}
     for var, key, conv in (("CAN_INTERFACE", "interface", str), ("CAN_CHANNEL", "channel", str),

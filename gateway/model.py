@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.errors import ParameterError
+from gateway.fsutil import read_toml
 
 STATE_NAMES = ("deflection_m", "sprung_velocity_mps", "tyre_deflection_m",
                "unsprung_velocity_mps", "er_force_n")
@@ -86,13 +86,7 @@ class Parameters:
     @classmethod
     def from_toml(cls, path: str | Path) -> Parameters:
         """Load ``[parameters]`` (or a flat table) from a TOML file; missing ones keep Table 1."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as err:
-            raise ParameterError(f"{path}: cannot read: {err.strerror}") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ParameterError(f"{path}: not valid TOML: {err}") from None
+        data = read_toml(path, ParameterError, "parameters")
         table = data.get("parameters", data)
         if not isinstance(table, dict):
             raise ParameterError(f"{path}: [parameters] must be a table")

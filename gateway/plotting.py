@@ -28,8 +28,9 @@ def plot_force(path: str | Path, time_s: np.ndarray, force_n: np.ndarray,
     plt = _pyplot()
     path = Path(path)
     ref = true_force_n if true_force_n is not None else force_n
-    fig, axes = plt.subplots(4 if true_force_n is not None else 3, 1, figsize=(11, 10),
-                             gridspec_kw={"height_ratios": [2.2, 2.2, 1.2, 0.9][:4 if true_force_n is not None else 3]})
+    rows = 4 if true_force_n is not None else 3
+    fig, axes = plt.subplots(rows, 1, figsize=(11, 10),
+                             gridspec_kw={"height_ratios": [2.2, 2.2, 1.2, 0.9][:rows]})
     # the window: centred on the largest |F| after the initial transient
     after = time_s >= time_s[0] + 0.5
     centre = time_s[after][int(np.argmax(np.abs(ref[after])))] if after.any() else time_s[0]

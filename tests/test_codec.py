@@ -4,7 +4,7 @@ import pytest
 
 from gateway.busload import bus_load, frame_bits
 from gateway.codec import COUNTER_MODULO, CounterMonitor, E2EStatus, NetworkCodec, crc8_j1850
-from gateway.config import BusConfig, Config, load_config
+from gateway.config import Config, load_config
 
 DBC = "dbc/damper_bench.dbc"
 

@@ -1,6 +1,5 @@
 """MCAP recording: round trip, a killed writer, replay identity, a full disk, bad files."""
 
-import base64
 import json
 import os
 import signal
@@ -11,7 +10,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import can
-import numpy as np
 import pytest
 from mcap.reader import make_reader
 

@@ -18,7 +18,6 @@ import glob
 import gzip
 import json
 import lzma
-import os
 import shutil
 import subprocess
 import sys

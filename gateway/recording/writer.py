@@ -1,11 +1,12 @@
 """The MCAP recorder: the loop packs records into a pipe, a writer process writes the file.
 
-The loop's side (:class:`McapRecorder`) packs each frame or estimate into a few bytes and
-writes them to a non-blocking pipe: it never waits on the disk, and the writer's JSON
-encoding and compression do not share the loop's interpreter lock. A full pipe drops the
-record and counts it. The writer process (``python -m gateway.recording.sink``) decodes, serialises and writes; every ``flush_interval_s`` it closes the
-chunk in progress and flushes the file, so a ``kill -9`` of the writer loses at most that
-much, and the file reads back without its summary. When the loop closes the pipe (stop,
+The loop's side (:class:`McapRecorder`) packs each sample (both frames and the estimate)
+into a few bytes and writes them to a non-blocking pipe: it never waits on the disk, and
+the writer's JSON encoding and compression do not share the loop's interpreter lock. A
+full pipe drops the record and counts it. The writer process
+(``python -m gateway.recording.sink``) decodes, serialises and writes; every
+``flush_interval_s`` it closes the chunk in progress and flushes the file, so a ``kill -9``
+of the writer loses at most that much, and the file reads back without its summary. When the loop closes the pipe (stop,
 SIGTERM, or the daemon dying), the writer drains it and finishes the file with summary and
 index. If writing fails (disk full, file-size limit) the writer exits with one logged
 error; the loop sees the broken pipe, sets ``failed`` and goes on estimating. Files rotate
