@@ -174,3 +174,13 @@ def test_every_frame_crosses_back_to_back_virtual_buses():
         assert c.check(m.data) == (True, 3) and c.decode(m.data) == c.decode(data)
     a.shutdown()
     b.shutdown()
+
+
+def test_emulate_command_paces_in_real_time(capsys):
+    from gateway.cli import main
+    t0 = time.monotonic()
+    assert main(["emulate", "--road", "sine", "--duration", "0.2", "--pacing", "realtime",
+                 "-i", "virtual", "-c", "emulate-cli"]) == 0
+    elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err
+    assert "flags: 201 samples" in err and 0.19 < elapsed < 5.0
