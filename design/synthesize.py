@@ -5,10 +5,10 @@ Methods (``damper-gateway design --method …``):
 ``h2`` (default)
     Discrete-time filter at the loop's sample time minimising the guaranteed mean-square
     force error for white road velocity (ISO 8608 roads have a flat velocity spectrum),
-    white sensor noise and white ER-force model error, certified by one Lyapunov function
-    for every duty cycle in [u_min, u_max] and every slope of tanh (the incremental
-    sector), with a pole region ``|λ| < e^(−α T)``. γ (H∞) is certified afterwards for the
-    same gain.
+    white sensor noise, white ER-force model error and an unknown body force (a sixth,
+    first-order Markov state), certified by one Lyapunov function for every duty cycle in
+    [0, u_max] and every slope of tanh (the incremental sector), with a pole region
+    ``|λ| < e^(−α T)``. γ (H∞) is certified afterwards for the same gain.
 ``hinf``
     The same, minimising the H∞ bound γ instead.
 ``kalman``
