@@ -18,8 +18,9 @@ duty-cycle sequence in [0, u_max]. With ``Y = P M`` every condition is an LMI in
   [*, *, γI, 0], [*, *, *, γI]] ≻ 0``
 
 where ``P A_cl = (P − Y C)(Ad + θ Bd Γ)`` and ``P B_w = [(P − Y C) Ed σ_w, −Y]``. The
-problem is solved in scaled coordinates (states in their typical units, measurements in
-units of their noise, the road in units of its per-sample rms), which the congruence leaves
+problem is solved in balanced coordinates (measurements in units of their noise, inputs in
+units of their per-sample rms, states such that the nominal Kalman filter's H2 Lyapunov
+matrix is the identity; see :meth:`DiscretePlant.build`), which the congruence leaves
 equivalent, and checked afterwards with numpy in the same coordinates: P ≻ 0, every LMI
 matrix positive definite with margin, vertex spectral radii, and the H∞ norm on a frequency
 grid against γ. A solution failing any check is refused, whatever the solver's status said.
