@@ -239,7 +239,6 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     n = plant.n
     P = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((n, 2))
-    t = cp.Parameter(nonneg=True, value=MARGIN)
     PB = cp.hstack([(P - Y @ plant.C) @ plant.Ew, -Y])
     m = PB.shape[1]
     if objective == "h2":
@@ -267,7 +266,7 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
         return cons
 
     what = f"{objective} synthesis"
-    _solve(cp.Problem(cp.Minimize(target), constraints(t)), what)
+    _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
     optimum = float(target.value)
     P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
     s = cp.Variable()

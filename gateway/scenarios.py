@@ -28,6 +28,7 @@ cycles/m, then multiplied by ``scale``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping
@@ -163,6 +164,19 @@ class Scenario:
     road: Road = field(default_factory=SineRoad)
     duty: DutySchedule = field(default_factory=DutySchedule)
     parameters: Parameters = field(default_factory=Parameters)
+
+    def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
+                       noise_rms_mps2: float | None = None) -> Scenario:
+        """This scenario with command-line overrides; a new seed reseeds the road too."""
+        if duration_s is not None and duration_s <= 0:
+            raise ConfigError(f"duration {duration_s!r} s: expected > 0")
+        if noise_rms_mps2 is not None and noise_rms_mps2 < 0:
+            raise ConfigError(f"noise {noise_rms_mps2!r} m/s²: expected >= 0")
+        changes: dict = {k: v for k, v in (("seed", seed), ("duration_s", duration_s),
+                                           ("noise_rms_mps2", noise_rms_mps2)) if v is not None}
+        if seed is not None and hasattr(self.road, "seed"):
+            changes["road"] = dataclasses.replace(self.road, seed=seed)
+        return dataclasses.replace(self, **changes)
 
     @property
     def substeps(self) -> int:

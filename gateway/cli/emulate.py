@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import signal
 import sys
@@ -13,7 +12,6 @@ from can.cli import add_bus_arguments
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
-from gateway.errors import ConfigError
 from gateway.scenarios import load_scenario, scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
@@ -52,11 +50,8 @@ def _scenario(args: argparse.Namespace):
         sc = scenario_from_mapping({"name": "flags", "road": road,
                                     "duty": {"kind": "constant", "value": args.duty}},
                                    source="command line")
-    changes = {k: v for k, v in (("noise_rms_mps2", args.noise), ("duration_s", args.duration),
-                                 ("seed", args.seed)) if v is not None}
-    if changes.get("duration_s", 1.0) <= 0 or changes.get("noise_rms_mps2", 0.0) < 0:
-        raise ConfigError("--duration must be > 0 and --noise >= 0")
-    return dataclasses.replace(sc, **changes)
+    return sc.with_overrides(seed=args.seed, duration_s=args.duration,
+                             noise_rms_mps2=args.noise)
 
 
 def run(args: argparse.Namespace) -> int:

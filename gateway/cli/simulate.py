@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 
 from gateway.csvio import TRUTH_COLUMN, write_csv
@@ -34,14 +33,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario or not args.output:
         raise ConfigError("simulate needs a SCENARIO and -o OUT.csv (or --list)")
-    sc = load_scenario(args.scenario)
-    changes = {k: v for k, v in (("seed", args.seed), ("duration_s", args.duration),
-                                 ("noise_rms_mps2", args.noise)) if v is not None}
-    if changes.get("duration_s", 1.0) <= 0 or changes.get("noise_rms_mps2", 0.0) < 0:
-        raise ConfigError("--duration must be > 0 and --noise >= 0")
-    if "seed" in changes and hasattr(sc.road, "seed"):
-        changes["road"] = dataclasses.replace(sc.road, seed=args.seed)
-    sc = dataclasses.replace(sc, **changes)
+    sc = load_scenario(args.scenario).with_overrides(
+        seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise)
     sim = simulate(sc)
     cols = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
             "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
