@@ -1,32 +1,50 @@
-"""CSV input and output of offline estimation, with errors that name the line and column.
+"""CSV input and output of offline estimation, in chunks, with errors that name line and column.
 
-Input: a header row, then one row per accelerometer sample; columns in any order, extra
-columns ignored. Required: ``time_s``, ``sprung_accel_mps2``, ``unsprung_accel_mps2``
-(z̈s, z̈us in m/s², positive up, gravity removed) and ``duty_cycle`` (0..1).
+Input: a header row, then one row per line and per accelerometer sample; columns in any
+order, extra columns ignored. Required: ``time_s`` (strictly increasing),
+``sprung_accel_mps2``, ``unsprung_accel_mps2`` (z̈s, z̈us in m/s², positive up, gravity
+removed, within the DBC's range of the accelerometer signals, :data:`ACCEL_RANGE_MPS2`)
+and ``duty_cycle`` (0..1); optional ``true_damper_force_n`` (finite).
+
+:class:`SampleReader` reads ``CHUNK_BYTES`` at a time: numpy's C parser on each block, the
+``csv`` module only to name the line and column of a bad row. Resident memory is bounded
+by the chunk, whatever the file's length; a bad row stops the reading at its chunk.
+:class:`CsvWriter` formats whole blocks with numpy and writes through
+:func:`gateway.fsutil.atomic_output` (or to standard output for ``-``).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import math
-from collections.abc import Mapping, Sequence
+import os
+import stat
+import sys
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 
 from gateway.errors import DataError
-from gateway.fsutil import atomic_write_text
+from gateway.fsutil import atomic_output, is_stdio
 
 INPUT_COLUMNS = ("time_s", "sprung_accel_mps2", "unsprung_accel_mps2", "duty_cycle")
 #: Optional column of the true force (written by ``damper-gateway simulate``).
 TRUTH_COLUMN = "true_damper_force_n"
+#: Physical range of ``SprungAccel`` / ``UnsprungAccel`` in the DBC (16 bits, 0.005 m/s²):
+#: a value outside it cannot come from the accelerometer and is refused with its line.
+ACCEL_RANGE_MPS2 = (-163.84, 163.835)
+#: Bytes read and parsed at a time.
+CHUNK_BYTES = 4 << 20
+#: A line longer than this is refused (a binary file, ``/dev/zero``).
+MAX_LINE_BYTES = 1 << 20
 
 
 @dataclass
 class Samples:
-    """Validated input samples."""
+    """Validated input samples (a whole file, or one chunk of it)."""
 
     time_s: np.ndarray
     accel: np.ndarray             #: (n, 2): z̈s, z̈us
@@ -38,90 +56,420 @@ class Samples:
     def __len__(self) -> int:
         return len(self.time_s)
 
+    def line(self, k: int) -> int:
+        """The file line of sample ``k``."""
+        return int(self.lines[k]) if self.lines is not None else k + 2
 
-def read_samples(path: str | Path) -> Samples:
-    """Read and validate an input CSV; raises :class:`DataError` naming line and column."""
-    path = Path(path)
-    try:
-        fh = open(path, newline="", encoding="utf-8-sig")
-    except OSError as err:
-        raise DataError(f"{path}: cannot read: {err.strerror}") from None
-    with fh:
-        reader = csv.reader(fh)
+
+class SampleReader:
+    """Iterate over an input CSV in validated chunks (:class:`Samples`).
+
+    >>> with SampleReader("in.csv") as reader:                       # doctest: +SKIP
+    ...     for chunk in reader:
+    ...         ...
+
+    ``path`` may be ``-`` for standard input. The header is read and checked on
+    construction, so a file without the needed columns fails before any work; every
+    :class:`DataError` names the file, the line and, where there is one, the column.
+    """
+
+    def __init__(self, path: str | Path, *, chunk_bytes: int = CHUNK_BYTES) -> None:
+        self.source = "<stdin>" if is_stdio(path) else str(path)
+        self.chunk_bytes = max(int(chunk_bytes), 1)
+        self.bytes_read = 0
+        self.rows = 0
+        self._last_time: float | None = None
+        if is_stdio(path):
+            self._fh: IO[bytes] = sys.stdin.buffer
+            self._close = False
+        else:
+            try:
+                self._fh = open(path, "rb")
+            except OSError as err:
+                raise DataError(f"{path}: cannot read: {err.strerror}") from None
+            self._close = True
         try:
-            header = next(reader)
-        except StopIteration:
-            raise DataError(f"{path}: empty file (expected a header row with "
-                            f"{', '.join(INPUT_COLUMNS)})") from None
-        except (csv.Error, UnicodeDecodeError) as err:
-            raise DataError(f"{path} line 1: unreadable header: {err}") from None
+            self.size = self._size()
+            self._read_header()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- set-up -----------------------------------------------------------------------------
+    def _size(self) -> int | None:
+        try:
+            st = os.fstat(self._fh.fileno())
+        except (OSError, ValueError, io.UnsupportedOperation):
+            return None
+        return st.st_size if st.st_size > 0 and stat.S_ISREG(st.st_mode) else None
+
+    def _read(self, n: int) -> bytes:
+        try:
+            data = self._fh.read(n)
+        except IsADirectoryError:
+            raise DataError(f"{self.source}: cannot read: it is a directory") from None
+        except OSError as err:
+            raise DataError(f"{self.source}: cannot read: {err.strerror}") from None
+        self.bytes_read += len(data)
+        return data
+
+    def _read_header(self) -> None:
+        buf = b""
+        while b"\n" not in buf and len(buf) <= MAX_LINE_BYTES:
+            more = self._read(min(self.chunk_bytes, MAX_LINE_BYTES + 1 - len(buf)) or 1)
+            if not more:
+                break
+            buf += more
+        if not buf.strip(b"\r\n\t \xef\xbb\xbf"):
+            raise DataError(f"{self.source}: empty file (expected a header row with "
+                            f"{', '.join(INPUT_COLUMNS)})")
+        end = buf.find(b"\n")
+        if end < 0 and len(buf) > MAX_LINE_BYTES:
+            raise DataError(f"{self.source} line 1: no end of line in the first "
+                            f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file")
+        head, self._rest = (buf, b"") if end < 0 else (buf[:end + 1], buf[end + 1:])
+        if head.startswith(b"\xef\xbb\xbf"):
+            head = head[3:]
+        if b"\0" in head:
+            raise DataError(f"{self.source} line 1: NUL byte in the header: not a CSV text file")
+        try:
+            text = head.decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise DataError(f"{self.source} line 1: not UTF-8 text: {err.reason} "
+                            f"at byte {err.start}") from None
+        try:
+            header = next(csv.reader([text.rstrip("\r\n")]), [])
+        except csv.Error as err:
+            raise DataError(f"{self.source} line 1: unreadable header: {err}") from None
         names = [h.strip() for h in header]
-        index = {}
+        self.names = names
+        self.index: dict[str, int] = {}
         for col in INPUT_COLUMNS:
             if col not in names:
-                raise DataError(f"{path}: missing column {col!r} (header has "
-                                f"{', '.join(repr(n) for n in names) or 'nothing'})")
-            index[col] = names.index(col)
-        want = list(INPUT_COLUMNS) + ([TRUTH_COLUMN] if TRUTH_COLUMN in names else [])
-        if TRUTH_COLUMN in names:
-            index[TRUTH_COLUMN] = names.index(TRUTH_COLUMN)
+                shown = ", ".join(repr(n) for n in names[:20]) or "nothing"
+                raise DataError(f"{self.source}: missing column {col!r} (header has {shown})")
+            self.index[col] = names.index(col)
+        self.has_truth = TRUTH_COLUMN in names
+        self.want = list(INPUT_COLUMNS) + ([TRUTH_COLUMN] if self.has_truth else [])
+        if self.has_truth:
+            self.index[TRUTH_COLUMN] = names.index(TRUTH_COLUMN)
+        self._usecols = [self.index[c] for c in self.want]
+        self._next_line = 2
+        self._eof = False
+
+    # -- iteration --------------------------------------------------------------------------
+    def __enter__(self) -> SampleReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._close:
+            self._fh.close()
+            self._close = False
+
+    def __iter__(self) -> Iterator[Samples]:
+        while True:
+            block = self._next_block()
+            if block is None:
+                return
+            chunk = self._parse(*block)
+            if chunk is not None and len(chunk):
+                yield chunk
+
+    def _next_block(self) -> tuple[bytes, int] | None:
+        """The next run of whole lines and the file line of its first."""
+        if self._eof and not self._rest:
+            return None
+        buf = self._rest
+        while not self._eof:
+            more = self._read(self.chunk_bytes)
+            if not more:
+                self._eof = True
+                break
+            buf += more
+            if b"\n" in more:
+                break
+            if len(buf) > MAX_LINE_BYTES:
+                raise DataError(f"{self.source} line {self._next_line}: longer than "
+                                f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file")
+        if self._eof:
+            block, self._rest = buf, b""
+        else:
+            end = buf.rfind(b"\n")
+            block, self._rest = buf[:end + 1], buf[end + 1:]
+        first = self._next_line
+        self._next_line += block.count(b"\n") + (0 if block.endswith(b"\n") or not block else 1)
+        return block, first
+
+    def _parse(self, block: bytes, first_line: int) -> Samples | None:
+        nlines = block.count(b"\n") + (0 if block.endswith(b"\n") else 1)
+        data: np.ndarray | None = None
+        lines: np.ndarray | None = None
+        if not block.strip():
+            return None
+        if b"\0" not in block and b'"' not in block:
+            try:
+                text = block.decode("utf-8")
+                data = np.loadtxt(io.StringIO(text), delimiter=",", usecols=self._usecols,
+                                  dtype=float, ndmin=2, comments=None, encoding=None)
+            except (ValueError, UnicodeDecodeError, IndexError):
+                data = None
+            if data is not None:
+                if len(data) == nlines:
+                    lines = None
+                else:                      # blank lines: the slow path numbers the rows
+                    data = None
+        if data is None:
+            data, line_list = self._parse_slowly(block, first_line)
+            lines = np.asarray(line_list, dtype=np.int64)
+        if len(data) == 0:
+            return None
+        if lines is None:
+            lines = np.arange(first_line, first_line + len(data), dtype=np.int64)
+        self._validate(data, lines)
+        self._last_time = float(data[-1, 0])
+        self.rows += len(data)
+        return Samples(data[:, 0].copy(), data[:, 1:3].copy(), data[:, 3].copy(),
+                       data[:, 4].copy() if data.shape[1] > 4 else None, self.source, lines)
+
+    def _parse_slowly(self, block: bytes, first_line: int) -> tuple[np.ndarray, list[int]]:
+        """Row by row with the ``csv`` module: the authority on what is wrong and where."""
         rows: list[list[float]] = []
         lines: list[int] = []
-        line = 1
+        for line, raw in enumerate(block.splitlines(), start=first_line):
+            if b"\0" in raw:
+                raise DataError(f"{self.source} line {line}: NUL byte: not a CSV text file")
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError as err:
+                raise DataError(f"{self.source} line {line}: not UTF-8 text: {err.reason} "
+                                f"at byte {err.start}") from None
+            try:
+                row = next(csv.reader([text]), [])
+            except csv.Error as err:
+                raise DataError(f"{self.source} line {line}: malformed CSV: {err}") from None
+            if not row or all(not c.strip() for c in row):
+                continue
+            values = []
+            for col, i in zip(self.want, self._usecols):
+                if i >= len(row):
+                    raise DataError(f"{self.source} line {line}: column {col!r} is missing "
+                                    f"(row has {len(row)} fields, header {len(self.names)})")
+                cell = row[i].strip()
+                try:
+                    values.append(float(cell))
+                except ValueError:
+                    raise DataError(f"{self.source} line {line}, column {col!r}: "
+                                    f"{cell[:40]!r} is not a number") from None
+            rows.append(values)
+            lines.append(line)
+        return np.asarray(rows, dtype=float).reshape(len(rows), len(self.want)), lines
+
+    def _validate(self, data: np.ndarray, lines: np.ndarray) -> None:
+        """Finite values, accelerations in range, time increasing, duty cycle in [0, 1]."""
+        finite = np.isfinite(data)
+        lo, hi = ACCEL_RANGE_MPS2
+        accel = data[:, 1:3]
+        with np.errstate(invalid="ignore"):
+            in_range = (accel >= lo) & (accel <= hi)
+            prev = data[:1, 0] if self._last_time is None else np.array([self._last_time])
+            t_ok = np.empty(len(data), dtype=bool)
+            t_ok[0] = self._last_time is None or data[0, 0] > self._last_time
+            t_ok[1:] = np.diff(data[:, 0]) > 0
+            duty_ok = (data[:, 3] >= 0.0) & (data[:, 3] <= 1.0)
+        good = finite.all(axis=1) & in_range.all(axis=1) & t_ok & duty_ok
+        if good.all():
+            return
+        k = int(np.argmin(good))
+        line = int(lines[k])
+        where = f"{self.source} line {line}"
+        for j, col in enumerate(self.want):
+            if not finite[k, j]:
+                raise DataError(f"{where}, column {col!r}: {_show(data[k, j])!r} is not finite")
+        for j, col in ((1, self.want[1]), (2, self.want[2])):
+            if not in_range[k, j - 1]:
+                raise DataError(f"{where}, column {col!r}: {float(data[k, j])!r} m/s² is outside "
+                                f"the accelerometer's range [{lo:g}, {hi:g}] (the DBC's "
+                                "SprungAccel/UnsprungAccel)")
+        if not t_ok[k]:
+            before = float(prev[0]) if k == 0 else float(data[k - 1, 0])
+            raise DataError(f"{where}, column 'time_s': {float(data[k, 0])!r} is not after the "
+                            f"previous row's {before!r} (time must be strictly increasing)")
+        raise DataError(f"{where}, column 'duty_cycle': {float(data[k, 3])!r} is outside [0, 1]")
+
+
+def _show(v: float) -> str:
+    return "nan" if v != v else ("inf" if v > 0 else "-inf")
+
+
+def read_samples(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES) -> Samples:
+    """Read and validate a whole input CSV; raises :class:`DataError` naming line and column.
+
+    For long inputs iterate over a :class:`SampleReader` instead (bounded memory).
+    """
+    with SampleReader(path, chunk_bytes=chunk_bytes) as reader:
+        chunks = list(reader)
+        source = reader.source
+    if not chunks:
+        raise DataError(f"{source}: no data rows after the header")
+    cat = np.concatenate
+    truth = cat([c.true_force_n for c in chunks]) if chunks[0].true_force_n is not None else None
+    return Samples(cat([c.time_s for c in chunks]), cat([c.accel for c in chunks]),
+                   cat([c.duty_cycle for c in chunks]), truth, source,
+                   cat([c.lines for c in chunks]))
+
+
+# -- output ---------------------------------------------------------------------------------
+
+_DIGITS = 9                      #: significant digits written, as ``%.9g``
+_POW10 = 10.0 ** np.arange(-300, 301)     #: 10**k at [k + 300]
+
+
+def _formattable(data: np.ndarray) -> bool:
+    a = np.abs(data)
+    a = a[a != 0]
+    return not a.size or (float(a.min()) >= 1e-290 and float(a.max()) < 1e290)
+
+
+def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    four = np.array([list(f"{k:04d}".encode()) for k in range(10_000)], dtype=np.uint8)
+    trailing = np.array([4 if k == 0 else len(f"{k:04d}") - len(f"{k:04d}".rstrip("0"))
+                         for k in range(10_000)], dtype=np.int64)
+    exps = [f"e{k:+03d}".encode().ljust(5, b"\0") for k in range(-300, 301)] + [b"\0" * 5]
+    exponent = np.frombuffer(b"".join(exps), dtype=np.uint8).reshape(-1, 5)
+    # keep[t]: the bytes '.' and 8 fraction digits kept when the fraction has t trailing zeros
+    keep = np.array([[1 if 8 - t > 0 else 0] + [1 if j < 8 - t else 0 for j in range(8)]
+                     for t in range(9)], dtype=np.uint8)
+    return four, trailing, exponent, keep
+
+
+_FOUR, _TRAILING, _EXPONENT, _KEEP = _tables()
+
+
+def format_block(data: np.ndarray) -> bytes:
+    """Rows of floats as CSV lines, 9 significant digits, vectorised with lookup tables.
+
+    Each value is written as ``d.dddddddde±XX`` with trailing zeros dropped (``1.5e-03``,
+    ``-2e+00``, ``0``): parsed back, a value read from 9-digit text is recovered exactly.
+    Non-finite or extreme values (beyond 1e±290) fall back to ``%.9g``.
+    """
+    data = np.asarray(data, dtype=float)
+    if data.ndim != 2:
+        raise ValueError("format_block needs a 2-d array")
+    n, m = data.shape
+    if n == 0:
+        return b""
+    if not np.isfinite(data).all() or not _formattable(data):
+        fmt = ",".join(["%.9g"] * m) + "\n"
+        return ((fmt * n) % tuple(data.ravel().tolist())).encode()
+    x = data.ravel()
+    a = np.abs(x)
+    zero = a == 0.0
+    with np.errstate(divide="ignore"):
+        e = np.floor(np.log10(np.where(zero, 1.0, a))).astype(np.int64)
+
+    def mantissa(e: np.ndarray) -> np.ndarray:
+        return np.rint(a * _POW10[(_DIGITS - 1 - e) + 300]).astype(np.int64)
+
+    mant = mantissa(e)
+    for _ in range(2):                 # log10 may be off by one at a power of ten
+        hi, lo = mant >= 10 ** _DIGITS, (mant < 10 ** (_DIGITS - 1)) & ~zero
+        if not (hi.any() or lo.any()):
+            break
+        e = e + hi - lo
+        mant = mantissa(e)
+    lead, frac = np.divmod(mant, 10 ** (_DIGITS - 1))
+    g1, g2 = np.divmod(frac, 10_000)
+    tz = np.where(g2 == 0, 4 + _TRAILING[g1], _TRAILING[g2])
+    eidx = np.where(zero, len(_EXPONENT) - 1, e + 300)
+    tz[zero] = 8
+    lead[zero] = 0
+    k = n * m
+    out = np.empty((k, 17), dtype=np.uint8)
+    out[:, 0] = np.where(x < 0, ord("-"), 0)
+    out[:, 1] = lead + ord("0")
+    out[:, 2] = ord(".")
+    out[:, 3:7] = _FOUR[g1]
+    out[:, 7:11] = _FOUR[g2]
+    out[:, 2:11] *= _KEEP[tz]
+    out[:, 11:16] = _EXPONENT[eidx]
+    out[:, 16] = ord(",")
+    out = out.reshape(n, m * 17)
+    out[:, -1] = ord("\n")
+    flat = out.ravel()
+    return flat[flat != 0].tobytes()
+
+
+class CsvWriter:
+    """Write columns block by block to a CSV file (atomically) or to standard output (``-``).
+
+    >>> with CsvWriter("out.csv") as w:                                 # doctest: +SKIP
+    ...     w.write({"time_s": t, "damper_force_n": f})
+
+    The file appears, whole, only when the ``with`` block ends without an exception.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = path
+        self.rows = 0
+        self._names: list[str] | None = None
+        self._cm: Any = None
+        self._fh: IO[bytes] | None = None
+
+    def __enter__(self) -> CsvWriter:
+        if is_stdio(self.path):
+            self._fh = sys.stdout.buffer
+        else:
+            try:
+                self._cm = atomic_output(self.path, "wb")
+                self._fh = self._cm.__enter__()
+            except OSError as err:
+                raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if self._cm is None:
+            if self._fh is not None:
+                self._fh.flush()
+            return
         try:
-            for line, row in enumerate(reader, start=2):
-                if not row or all(not c.strip() for c in row):
-                    continue
-                values = []
-                for col in want:
-                    i = index[col]
-                    if i >= len(row):
-                        raise DataError(f"{path} line {line}: column {col!r} is missing "
-                                        f"(row has {len(row)} fields, header {len(names)})")
-                    text = row[i].strip()
-                    try:
-                        v = float(text)
-                    except ValueError:
-                        raise DataError(f"{path} line {line}, column {col!r}: "
-                                        f"{text!r} is not a number") from None
-                    if not math.isfinite(v):
-                        raise DataError(f"{path} line {line}, column {col!r}: {text!r} "
-                                        "is not finite")
-                    values.append(v)
-                t, u = values[0], values[3]
-                if rows and t <= rows[-1][0]:
-                    raise DataError(f"{path} line {line}, column 'time_s': {t!r} is not after "
-                                    f"the previous row's {rows[-1][0]!r} (time must be "
-                                    "strictly increasing)")
-                if not 0.0 <= u <= 1.0:
-                    raise DataError(f"{path} line {line}, column 'duty_cycle': {u!r} is "
-                                    "outside [0, 1]")
-                rows.append(values)
-                lines.append(line)
-        except csv.Error as err:
-            raise DataError(f"{path} line {line}: malformed CSV: {err}") from None
-        except UnicodeDecodeError as err:
-            raise DataError(f"{path} line {line + 1}: not UTF-8 text: {err.reason}") from None
-    if not rows:
-        raise DataError(f"{path}: no data rows after the header")
-    a = np.asarray(rows, dtype=float)
-    return Samples(a[:, 0], a[:, 1:3], a[:, 3], a[:, 4] if a.shape[1] > 4 else None, str(path),
-                   np.asarray(lines))
+            self._cm.__exit__(exc_type, exc, tb)
+        except OSError as err:
+            if exc_type is None:
+                raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
+            raise
+
+    def write(self, columns: Mapping[str, Sequence[float] | np.ndarray]) -> None:
+        """Append rows; the first call fixes the columns and writes the header."""
+        names = list(columns)
+        if self._names is None:
+            self._names = names
+            self._put((",".join(names) + "\n").encode())
+        elif names != self._names:
+            raise ValueError(f"columns changed: {names} after {self._names}")
+        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+        self._put(format_block(data))
+        self.rows += len(data)
+
+    def _put(self, data: bytes) -> None:
+        assert self._fh is not None, "CsvWriter used outside its with block"
+        try:
+            self._fh.write(data)
+        except OSError as err:
+            raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
 
 
 def format_csv(columns: Mapping[str, Sequence[float] | np.ndarray]) -> str:
     """Columns of equal length as CSV text with a header; floats to 9 significant digits."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-    buf = io.StringIO()
-    buf.write(",".join(names) + "\n")
-    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
-    return buf.getvalue()
+    return ",".join(names) + "\n" + format_block(data).decode()
 
 
 def write_csv(path: str | Path, columns: Mapping[str, Sequence[float] | np.ndarray]) -> Path:
-    """Write columns atomically: the output appears whole or not at all."""
-    try:
-        return atomic_write_text(path, format_csv(columns))
-    except OSError as err:
-        raise DataError(f"{path}: cannot write: {err.strerror}") from None
+    """Write columns atomically (or to standard output for ``-``): whole or not at all."""
+    with CsvWriter(path) as w:
+        w.write(columns)
+    return Path(path)

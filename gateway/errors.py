@@ -30,3 +30,17 @@ class ObserverFileError(DamperGatewayError, ValueError):
 
 class DesignError(DamperGatewayError, RuntimeError):
     """An observer synthesis failed or its result did not pass verification."""
+
+
+class ExitStatus:
+    """Exit statuses of ``damper-gateway`` (documented in the README) for scripts and CI."""
+
+    OK = 0
+    #: an unexpected failure (a bug: the traceback is printed)
+    INTERNAL = 1
+    #: bad input or usage: one ``error: …`` line names the file, row, key or flag
+    BAD_INPUT = 2
+    #: the command ran but its check failed (bus load over budget, replay mismatch, …)
+    CHECK_FAILED = 3
+    #: stopped by Ctrl-C (128 + SIGINT)
+    INTERRUPTED = 130

@@ -1,40 +1,200 @@
-"""File-system helpers."""
+"""File-system helpers: outputs that appear whole or not at all, inputs read defensively.
+
+Every output goes through :func:`atomic_output`: a temporary file created exclusively
+(``O_CREAT | O_EXCL | O_NOFOLLOW``) in the target's directory, so a link planted at its
+name is never followed, with the mode the umask gives (``0o666 & ~umask``, as ``open``
+would), renamed over the target once complete. An error, a signal or Ctrl-C leaves the
+target untouched and no temporary file behind.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
-import tempfile
+import secrets
+import stat
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
+
+#: Configuration, scenario and observer files larger than this are refused unread.
+MAX_TEXT_FILE_BYTES = 16 << 20
+#: ``-`` names standard input or output where a format allows it.
+STDIO = "-"
 
 
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename.
+def is_stdio(path: str | Path | None) -> bool:
+    return path is not None and str(path) == STDIO
 
-    The file appears whole or not at all: an interrupted or failed write leaves no
-    half-written output (and no temporary file) behind. Raises ``OSError``.
+
+def check_output_path(path: str | Path, error: type[Exception], what: str = "output",
+                      *, inputs: tuple[str | Path | None, ...] = ()) -> Path:
+    """Check, before any work, that ``path`` can be written and is none of ``inputs``.
+
+    Refuses a missing or non-directory parent, an existing directory, and an output that is
+    an input by inode (whatever the spelling: ``x/../IN.csv``, a hard link, a symlink).
     """
     path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    parent = path.parent
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        st = os.stat(parent)
+    except FileNotFoundError:
+        raise error(f"{path}: cannot write {what}: directory {str(parent)!r} does not exist") from None
+    except OSError as err:
+        raise error(f"{path}: cannot write {what}: {err.strerror}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise error(f"{path}: cannot write {what}: {str(parent)!r} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise error(f"{path}: cannot write {what}: directory {str(parent)!r} is not writable")
+    try:
+        out = os.stat(path)
+    except FileNotFoundError:
+        return path
+    except OSError as err:
+        raise error(f"{path}: cannot write {what}: {err.strerror}") from None
+    if stat.S_ISDIR(out.st_mode):
+        raise error(f"{path}: cannot write {what}: it is a directory")
+    for inp in inputs:
+        if inp is None or is_stdio(inp):
+            continue
+        try:
+            st_in = os.stat(inp)
+        except OSError:
+            continue
+        if (st_in.st_dev, st_in.st_ino) == (out.st_dev, out.st_ino):
+            raise error(f"{path}: the {what} is the input {str(inp)!r} (same file); "
+                        "choose another output name")
     return path
 
 
-def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
-    """Parse a TOML file; a missing file or bad TOML raises ``error`` naming the file."""
+def _create_exclusive(directory: Path, name: str) -> tuple[int, Path]:
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) \
+        | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = directory / f".{name}.{secrets.token_hex(6)}.tmp"
+        try:
+            return os.open(tmp, flags, 0o666), tmp      # the umask applies, as for open()
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{directory}: no free temporary name")
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
+                  encoding: str = "utf-8") -> Iterator[IO[Any]]:
+    """Open a temporary file next to ``path`` for writing; rename it to ``path`` on success.
+
+    ``mode`` is ``"wb"`` or ``"w"`` (text, ``encoding``, no newline translation). On any
+    exception (``KeyboardInterrupt`` included) the temporary file is removed and the
+    exception propagates; ``path`` is then untouched. Raises ``OSError``.
+    """
+    if mode not in ("wb", "w"):
+        raise ValueError(f"mode {mode!r}: expected 'wb' or 'w'")
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    fd, tmp = _create_exclusive(directory, path.name)
     try:
-        return tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        if mode == "w":
+            fh: IO[Any] = os.fdopen(fd, "w", encoding=encoding, newline="")
+        else:
+            fh = os.fdopen(fd, "wb")
+        with fh:
+            yield fh
+            fh.flush()
+            if fsync:
+                os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` through :func:`atomic_output`. Raises ``OSError``."""
+    with atomic_output(path, "w") as fh:
+        fh.write(text)
+    return Path(path)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through :func:`atomic_output`. Raises ``OSError``."""
+    with atomic_output(path, "wb") as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def ensure_directory(path: str | Path, error: type[Exception], what: str) -> Path:
+    """Create directory ``path`` (and parents) if needed; ``error`` if it cannot be one.
+
+    For outputs such as a recording directory: checked before any work starts.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise error(f"{path}: cannot use as {what}: it exists and is not a directory") from None
+    except NotADirectoryError:
+        raise error(f"{path}: cannot create {what}: a parent is not a directory") from None
+    except OSError as err:
+        raise error(f"{path}: cannot create {what}: {err.strerror}") from None
+    if not path.is_dir():
+        raise error(f"{path}: cannot use as {what}: not a directory")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise error(f"{path}: cannot use as {what}: not writable")
+    return path
+
+
+def read_text(path: str | Path, error: type[Exception], what: str,
+              *, limit: int = MAX_TEXT_FILE_BYTES) -> str:
+    """The UTF-8 text of a small file; ``error`` names the file on every failure.
+
+    Unreadable, larger than ``limit`` (``/dev/zero`` included), or not UTF-8: each is a
+    one-line ``error``.
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(limit + 1)
     except OSError as err:
         raise error(f"{path}: cannot read {what}: {err.strerror}") from None
+    if len(data) > limit:
+        raise error(f"{path}: cannot read {what}: larger than {limit >> 20} MiB")
+    if b"\0" in data:
+        raise error(f"{path}: not a {what} text file (NUL byte at offset {data.index(0)})")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: not a {what} text file: not UTF-8 "
+                    f"(byte {data[err.start]:#04x} at offset {err.start})") from None
+
+
+def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
+    """Parse a TOML file; a missing, binary, deeply nested or bad file raises ``error``."""
+    text = read_text(path, error, what)
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise error(f"{path}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise error(f"{path}: not valid TOML: nested too deeply") from None
+
+
+def read_json(path: str | Path, error: type[Exception], what: str) -> Any:
+    """Parse a JSON file; a missing, binary, deeply nested or bad file raises ``error``.
+
+    ``NaN`` and ``Infinity`` (which Python's ``json`` accepts) are refused.
+    """
+    text = read_text(path, error, what)
+
+    def _constant(name: str) -> Any:
+        raise error(f"{path}: not valid JSON: {name} is not a JSON number")
+
+    try:
+        return json.loads(text, parse_constant=_constant)
+    except json.JSONDecodeError as err:
+        raise error(f"{path}: not valid JSON: {err.msg} at line {err.lineno}, "
+                    f"column {err.colno}") from None
+    except RecursionError:
+        raise error(f"{path}: not valid JSON: nested too deeply") from None

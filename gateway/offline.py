@@ -1,4 +1,8 @@
-"""Offline estimation over recorded samples: rate checks, gap bridging, output columns."""
+"""Offline estimation over recorded samples: rate checks, gap bridging, output columns.
+
+:func:`estimate` takes all samples at once; :class:`StreamingEstimator` takes them chunk
+by chunk (``estimate`` of a CSV of any length in bounded memory) with the same result.
+"""
 
 from __future__ import annotations
 
@@ -35,27 +39,95 @@ class Estimate:
         return cols
 
 
+def _rate_error(source: str, rate: float, spec: ObserverFile) -> DataError:
+    return DataError(f"{source}: sampled at {rate:.6g} Hz, but the observer was "
+                     f"designed for {spec.sample_rate_hz:g} Hz (design one with "
+                     f"'damper-gateway design --rate {rate:.0f}')")
+
+
+def _periods(dt: np.ndarray, samples: Samples, offset: int, rate: float,
+             spec: ObserverFile) -> np.ndarray:
+    """Whole observer periods per step ``dt``; DataError naming the line of a bad one.
+
+    ``dt[i]`` is the step into sample ``i + offset`` of ``samples``.
+    """
+    T = spec.sample_time_s
+    periods = np.rint(dt / T).astype(np.int64)
+    bad = np.flatnonzero((periods < 1) | (np.abs(dt - periods * T) > JITTER * T))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{samples.source} line {samples.line(i + offset)}, column 'time_s': "
+                        f"step of {dt[i] * 1e3:.6g} ms is not a whole number of the observer's "
+                        f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
+                        f"{spec.sample_rate_hz:g} Hz)")
+    return periods
+
+
 def check_rate(samples: Samples, spec: ObserverFile) -> np.ndarray:
     """Number of observer periods between consecutive samples; DataError if they do not fit."""
-    T = spec.sample_time_s
     if len(samples) < 2:
         return np.zeros(0, dtype=int)
     dt = np.diff(samples.time_s)
     rate = 1.0 / float(np.median(dt))
     if abs(rate - spec.sample_rate_hz) > RATE_TOLERANCE * spec.sample_rate_hz:
-        raise DataError(f"{samples.source}: sampled at {rate:.6g} Hz, but the observer was "
-                        f"designed for {spec.sample_rate_hz:g} Hz (design one with "
-                        f"'damper-gateway design --rate {rate:.0f}')")
-    periods = np.rint(dt / T).astype(int)
-    bad = np.flatnonzero((periods < 1) | (np.abs(dt - periods * T) > JITTER * T))
-    if bad.size:
-        k = int(bad[0]) + 1
-        line = int(samples.lines[k]) if samples.lines is not None else k + 2
-        raise DataError(f"{samples.source} line {line}, column 'time_s': step of "
-                        f"{dt[k - 1] * 1e3:.6g} ms is not a whole number of the observer's "
-                        f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
-                        f"{spec.sample_rate_hz:g} Hz)")
-    return periods
+        raise _rate_error(samples.source, rate, spec)
+    return _periods(dt, samples, 1, rate, spec)
+
+
+class StreamingEstimator:
+    """The observer over consecutive chunks of samples, gaps bridged across chunk boundaries.
+
+    The sample rate is checked on the first chunk of two samples or more (its median step
+    against the observer's period), every step after that against whole periods. Row k of
+    the output uses samples 0..k only; a step of m > 1 periods is bridged by m − 1
+    prediction-only steps with the duty cycle of the sample before the gap held.
+    """
+
+    def __init__(self, spec: ObserverFile) -> None:
+        self.spec = spec
+        self.observer = Observer(spec)
+        self.bridged = 0
+        self.samples = 0
+        self._rate: float | None = None
+        self._last: tuple[float, float] | None = None   # time and duty of the last sample
+
+    def feed(self, samples: Samples) -> Estimate:
+        """Estimate over the next chunk; raises :class:`DataError` on a step that does not fit."""
+        n = len(samples)
+        t, u = samples.time_s, samples.duty_cycle
+        if self._last is None:
+            dt = np.diff(t)
+            offset = 1
+        else:
+            dt = np.diff(t, prepend=self._last[0])
+            offset = 0
+        if self._rate is None and dt.size:
+            rate = 1.0 / float(np.median(dt))
+            if abs(rate - self.spec.sample_rate_hz) > RATE_TOLERANCE * self.spec.sample_rate_hz:
+                raise _rate_error(samples.source, rate, self.spec)
+            self._rate = rate
+        periods = (_periods(dt, samples, offset, self._rate, self.spec) if dt.size
+                   else np.zeros(0, dtype=np.int64))
+        # gaps[j]: sample index that follows a gap of periods[...] - 1 missing samples
+        gap_at = np.flatnonzero(periods > 1) + offset
+        obs = self.observer
+        states = np.empty((n, self.spec.nstates))
+        start = 0
+        for g in gap_at:
+            g = int(g)
+            if g > start:
+                _, states[start:g] = obs.run(samples.accel[start:g], u[start:g])
+            held = float(u[g - 1]) if g > 0 else self._last[1]    # type: ignore[index]
+            missing = int(periods[g - offset]) - 1
+            for _ in range(missing):
+                obs.skip(held)
+            self.bridged += missing
+            start = g
+        if start < n:
+            _, states[start:] = obs.run(samples.accel[start:], u[start:])
+        self._last = (float(t[-1]), float(u[-1])) if n else self._last
+        self.samples += n
+        return Estimate(t, states @ obs.H, states, self.bridged, self.spec.state_names)
 
 
 def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
@@ -64,22 +136,5 @@ def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
     A step of m > 1 periods (lost samples) is bridged by m − 1 prediction-only steps with
     the duty cycle held, as the daemon does on the bus.
     """
-    periods = check_rate(samples, spec)
-    obs = Observer(spec)
-    n = len(samples)
-    states = np.empty((n, spec.nstates))
-    bridged = 0
-    if periods.size == 0 or np.all(periods == 1):
-        _, states = obs.run(samples.accel, samples.duty_cycle)
-    else:
-        start = 0
-        gaps = np.flatnonzero(periods > 1)
-        for g in gaps:
-            _, states[start:g + 1] = obs.run(samples.accel[start:g + 1],
-                                            samples.duty_cycle[start:g + 1])
-            for _ in range(int(periods[g]) - 1):
-                obs.skip(float(samples.duty_cycle[g]))
-                bridged += 1
-            start = g + 1
-        _, states[start:] = obs.run(samples.accel[start:], samples.duty_cycle[start:])
-    return Estimate(samples.time_s, states @ obs.H, states, bridged, spec.state_names)
+    check_rate(samples, spec)
+    return StreamingEstimator(spec).feed(samples)

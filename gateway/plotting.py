@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.errors import DamperGatewayError
+from gateway.fsutil import atomic_output, check_output_path
 
 
 def _pyplot():
@@ -62,16 +63,23 @@ def plot_force(path: str | Path, time_s: np.ndarray, force_n: np.ndarray,
     return save_figure(fig, path)
 
 
+def check_plot_path(path: str | Path, *, inputs: tuple[str | Path | None, ...] = ()) -> Path:
+    """Check, before any work, that a plot can be drawn and written to ``path``."""
+    _pyplot()
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if suffix not in ("png", "svg", "pdf"):
+        raise DamperGatewayError(f"{path}: a plot is written as .png, .svg or .pdf")
+    return check_output_path(path, DamperGatewayError, "plot", inputs=inputs)
+
+
 def save_figure(fig, path: str | Path) -> Path:
-    """Save atomically (temporary file + rename) and close the figure."""
+    """Save through an exclusive temporary file and a rename, then close the figure."""
     import matplotlib.pyplot as plt
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
     try:
-        fig.savefig(tmp, dpi=100)
-        tmp.replace(path)
+        with atomic_output(path, "wb") as fh:
+            fig.savefig(fh, dpi=100, format=path.suffix.lstrip(".").lower() or "png")
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise DamperGatewayError(f"{path}: cannot write plot: {err.strerror}") from None
     finally:
         plt.close(fig)

@@ -1,8 +1,12 @@
 """The ``damper-gateway`` command: one module per subcommand.
 
-Each subcommand module has ``add_subparser(subparsers)``; the function it registers as
-``func`` does the work. Errors of the project's own kind print one ``error: …`` line and
-exit with status 2; ``--debug`` shows the traceback instead.
+Each subcommand module has ``add_subparser(subparsers, parents)``; the function it
+registers as ``func`` does the work and returns an exit status
+(:class:`gateway.errors.ExitStatus`). Every error a user can cause prints one
+``error: …`` line and exits with status 2; ``--debug`` shows the traceback instead.
+``--log-level``/``-v``/``-q`` set the log's threshold; under systemd (``JOURNAL_STREAM``
+naming standard error) each log line carries its syslog priority as a ``<N>`` prefix, so
+``journalctl -p warning`` finds the warnings.
 """
 
 from __future__ import annotations
@@ -13,23 +17,41 @@ import logging
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from gateway import __version__
-from gateway.errors import DamperGatewayError
+from gateway.errors import DamperGatewayError, ExitStatus
 
 SUBCOMMANDS = ("run", "emulate", "demo", "busload", "review", "replay", "export", "design",
                "analyze", "estimate", "simulate")
+
+LEVELS = ("debug", "info", "warning", "error", "critical")
+#: syslog priorities (sd-daemon(3) prefixes) of the logging levels
+SYSLOG_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+                   logging.CRITICAL: 2}
+
+
+def _add_common(parser: argparse.ArgumentParser, default: object) -> None:
+    parser.add_argument("--debug", action="store_true", default=default,
+                        help="show tracebacks of errors (and log at debug level)")
+    parser.add_argument("--log-level", choices=LEVELS, type=str.lower, default=default,
+                        help="log threshold (default info)")
+    parser.add_argument("-v", "--verbose", action="count", default=default,
+                        help="log more (-v: debug)")
+    parser.add_argument("-q", "--quiet", action="count", default=default,
+                        help="log less (-q: warnings only, -qq: errors only)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="damper-gateway",
-        description="Real-time damper-force estimation for a semi-active suspension.")
+        description="Real-time damper-force estimation for a semi-active suspension.",
+        epilog="exit status: 0 ok, 1 unexpected failure, 2 bad input or usage, "
+               "3 a check failed (e.g. bus load over budget), 130 interrupted")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    _add_common(parser, None)
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                        help="show tracebacks of errors")
+    _add_common(common, argparse.SUPPRESS)
     sub = parser.add_subparsers(title="subcommands", dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:
@@ -37,22 +59,141 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def under_journald(stream=None) -> bool:
+    """True when ``stream`` (standard error) is the journal stream ``JOURNAL_STREAM`` names.
+
+    systemd.exec(5): ``JOURNAL_STREAM=DEVICE:INODE`` of the journal-connected output;
+    matching standard error's, the process is logging straight to the journal.
+    """
+    value = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        dev, ino = (int(v) for v in value.split(":"))
+        st = os.fstat((stream or sys.stderr).fileno())
+    except (ValueError, OSError, AttributeError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+class JournalFormatter(logging.Formatter):
+    """Prefix every line of a record with its ``<N>`` syslog priority (sd-daemon(3))."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        prefix = f"<{SYSLOG_PRIORITY.get(record.levelno, 6 if record.levelno < 30 else 3)}>"
+        return "\n".join(prefix + line for line in super().format(record).splitlines())
+
+
+def log_level(args: argparse.Namespace) -> int:
+    """The threshold from ``--log-level``, ``-v``/``-q`` and ``--debug`` (in that order)."""
+    if getattr(args, "log_level", None):
+        return getattr(logging, args.log_level.upper())
+    if getattr(args, "debug", False):
+        return logging.DEBUG
+    shift = (getattr(args, "verbose", None) or 0) - (getattr(args, "quiet", None) or 0)
+    return max(logging.DEBUG, min(logging.CRITICAL, logging.INFO - 10 * shift))
+
+
+def configure_logging(level: int) -> bool:
+    """Log to standard error (journald's own prefixes there); True when under journald."""
+    journal = under_journald()
+    handler = logging.StreamHandler(sys.stderr)
+    if journal:                      # journald stamps every line itself
+        handler.setFormatter(JournalFormatter("%(levelname)s %(name)s: %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    for old in list(root.handlers):
+        root.removeHandler(old)
+    root.addHandler(handler)
+    root.setLevel(level)
+    return journal
+
+
+def user_error(err: BaseException) -> str | None:
+    """The one-line message of an exception a user's input or environment can cause.
+
+    The project's own errors, and the built-ins that bad input reaches before a check can
+    (an unreadable file, memory, nesting, encoding); None for anything else (a bug).
+    """
+    if isinstance(err, DamperGatewayError):
+        return str(err)
+    if isinstance(err, OSError):
+        where = f"{err.filename}: " if err.filename else ""
+        return f"{where}{err.strerror or err}"
+    if isinstance(err, MemoryError):
+        return "not enough memory for this input (is a duration or a file far too large?)"
+    if isinstance(err, RecursionError):
+        return "input nested too deeply"
+    if isinstance(err, UnicodeDecodeError):
+        return f"input is not UTF-8 text ({err.reason} at byte {err.start})"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    # journald stamps every line itself; elsewhere the log carries its own time
-    fmt = "%(levelname)s %(name)s: %(message)s"
-    if "JOURNAL_STREAM" not in os.environ:
-        fmt = "%(asctime)s " + fmt
-    logging.basicConfig(level=logging.DEBUG if args.debug else logging.INFO, format=fmt,
-                        stream=sys.stderr)
+    args.debug = bool(getattr(args, "debug", False))
+    journal = configure_logging(log_level(args))
     try:
         return int(args.func(args) or 0)
-    except DamperGatewayError as err:
-        if args.debug:
-            raise
-        print(f"error: {err}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return ExitStatus.INTERRUPTED
+    except BrokenPipeError:          # `damper-gateway … | head`: the reader left
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except OSError:
+            pass
+        return ExitStatus.INTERNAL
+    except Exception as err:
+        message = user_error(err)
+        if message is None or args.debug:
+            raise
+        print(f"{'<3>' if journal else ''}error: {message}", file=sys.stderr)
+        return ExitStatus.BAD_INPUT
+
+
+def load_scenario_checked(name: str | Path):
+    """:func:`gateway.scenarios.load_scenario`, a file first read through ``read_toml``.
+
+    Binary, non-UTF-8, huge or deeply nested files are then one clean ``ConfigError``.
+    """
+    from gateway.errors import ConfigError
+    from gateway.fsutil import read_toml
+    from gateway.scenarios import load_scenario
+    if Path(name).exists():
+        read_toml(name, ConfigError, "scenario")
+    return load_scenario(name)
+
+
+#: Peak bytes the plant simulation holds per output sample (measured: ≈ 1 430 at a
+#: 10 kHz plant rate and 1 kHz sensors: states, sensors, road and noise arrays)
+SIM_BYTES_PER_SAMPLE = 1500
+
+
+def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
+                        output: str | Path | None = None) -> None:
+    """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
+    from gateway.errors import ConfigError
+    import shutil
+    n = sc.duration_s * sc.sample_rate_hz
+    need = n * SIM_BYTES_PER_SAMPLE
+    try:
+        avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        avail = None
+    if avail and need > 0.8 * avail:
+        raise ConfigError(f"scenario {sc.name!r}: duration_s = {sc.duration_s:g} s at "
+                          f"{sc.sample_rate_hz:g} Hz is {n:.3g} samples, about "
+                          f"{need / 2**30:.3g} GiB to simulate; {avail / 2**30:.3g} GiB free")
+    if output is not None and output_bytes_per_sample:
+        directory = Path(output).parent
+        try:
+            free = shutil.disk_usage(directory).free
+        except OSError:
+            return
+        size = n * output_bytes_per_sample
+        if size > free:
+            raise ConfigError(f"scenario {sc.name!r}: {n:.3g} samples make about "
+                              f"{size / 2**30:.3g} GiB of output; {directory} has "
+                              f"{free / 2**30:.3g} GiB free")

@@ -1,18 +1,25 @@
-"""``damper-gateway estimate IN.csv -o OUT.csv``: offline force estimation."""
+"""``damper-gateway estimate IN.csv -o OUT.csv``: offline force estimation, in chunks."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, read_samples, write_csv
-from gateway.metrics import nrmse
+from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader
+from gateway.errors import DataError
+from gateway.fsutil import check_output_path, is_stdio
+from gateway.metrics import RunningNrmse
 from gateway.observer import ObserverFile
-from gateway.offline import estimate
-from gateway.plotting import plot_force
+from gateway.offline import StreamingEstimator
+from gateway.plotting import check_plot_path, plot_force
+from gateway.progress import progress
+
+#: A plot draws every sample: past this many, the input is too long to be plotted.
+MAX_PLOT_SAMPLES = 2_000_000
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -20,32 +27,71 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "estimate", parents=parents, help="estimate the damper force over a CSV file",
         description="Run the observer over recorded samples. Input columns (header row, any "
                     f"order, extra columns ignored): {', '.join(INPUT_COLUMNS)}. Row k of the "
-                    "output is the estimate at time_s[k] from input rows 0..k.")
-    p.add_argument("input", metavar="IN.csv", help="input samples")
+                    "output is the estimate at time_s[k] from input rows 0..k. Reads and "
+                    "writes in chunks: memory stays bounded whatever the input's length.")
+    p.add_argument("input", metavar="IN.csv", help="input samples ('-': standard input)")
     p.add_argument("-o", "--output", metavar="OUT.csv", required=True,
-                   help="output: time_s, damper_force_n and the estimated states")
+                   help="output: time_s, damper_force_n and the estimated states "
+                        "('-': standard output)")
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument("--plot", metavar="OUT.png",
                    help=f"plot the estimate (against {TRUTH_COLUMN} when the input has it)")
+    p.add_argument("--json", action="store_true",
+                   help="print the figures as one JSON object on standard output")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.json and is_stdio(args.output):
+        raise DataError("--json prints on standard output: give -o a file name, not '-'")
+    if not is_stdio(args.output):
+        check_output_path(args.output, DataError, "output", inputs=(args.input, args.observer))
+    if args.plot:
+        check_plot_path(args.plot, inputs=(args.input, args.observer, args.output))
+        if not is_stdio(args.output) and Path(args.plot).resolve() == Path(args.output).resolve():
+            raise DataError(f"{args.plot}: the plot and the CSV output are the same file")
     spec = ObserverFile.load(args.observer)
-    samples = read_samples(args.input)
-    est = estimate(samples, spec)
-    write_csv(args.output, est.columns())
-    msg = (f"{len(samples)} samples at {spec.sample_rate_hz:g} Hz, observer {spec.method} "
+    est = StreamingEstimator(spec)
+    score = RunningNrmse(spec.sample_rate_hz)
+    keep: dict[str, list[np.ndarray]] = {"t": [], "f": [], "u": [], "truth": []}
+    with SampleReader(args.input) as reader, CsvWriter(args.output) as writer, \
+            progress(total=reader.size, desc="estimate", unit="B", unit_scale=True) as bar:
+        for chunk in reader:
+            out = est.feed(chunk)
+            writer.write(out.columns())
+            if chunk.true_force_n is not None:
+                score.update(out.time_s, out.force_n, chunk.true_force_n)
+            if args.plot:
+                if est.samples > MAX_PLOT_SAMPLES:
+                    raise DataError(f"{reader.source}: more than {MAX_PLOT_SAMPLES} samples: "
+                                    "too many to plot (leave out --plot)")
+                keep["t"].append(out.time_s)
+                keep["f"].append(out.force_n)
+                keep["u"].append(chunk.duty_cycle)
+                if chunk.true_force_n is not None:
+                    keep["truth"].append(chunk.true_force_n)
+            bar.update(reader.bytes_read - bar.n)
+        if est.samples == 0:
+            raise DataError(f"{reader.source}: no data rows after the header")
+        nrmse = score.value() if reader.has_truth else None
+        if args.plot:
+            truth = np.concatenate(keep["truth"]) if keep["truth"] else None
+            plot_force(args.plot, np.concatenate(keep["t"]), np.concatenate(keep["f"]),
+                       np.concatenate(keep["u"]), truth,
+                       title=f"{Path(reader.source).name}: observer {spec.method}", nrmse=nrmse)
+    msg = (f"{est.samples} samples at {spec.sample_rate_hz:g} Hz, observer {spec.method} "
            f"({spec.sha256[:12]}) -> {args.output}")
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
-    score = None
-    if samples.true_force_n is not None and np.ptp(samples.true_force_n) > 0:
-        score = nrmse(est.force_n, samples.true_force_n, samples.time_s)
-        msg += f"; force NRMSE {score:.5f} against {TRUTH_COLUMN}"
+    if nrmse is not None:
+        msg += f"; force NRMSE {nrmse:.5f} against {TRUTH_COLUMN}"
     print(msg, file=sys.stderr)
     if args.plot:
-        plot_force(args.plot, est.time_s, est.force_n, samples.duty_cycle, samples.true_force_n,
-                   title=f"{Path(args.input).name}: observer {spec.method}", nrmse=score)
         print(f"plot -> {args.plot}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"input": reader.source, "output": str(args.output),
+                          "samples": est.samples, "bridged": est.bridged,
+                          "sample_rate_hz": spec.sample_rate_hz, "observer": spec.method,
+                          "observer_sha256": spec.sha256, "force_nrmse": nrmse,
+                          "plot": args.plot}))
     return 0

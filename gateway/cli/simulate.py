@@ -3,13 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
+from gateway.cli import check_scenario_size, load_scenario_checked
 from gateway.csvio import TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
+from gateway.fsutil import check_output_path, is_stdio
 from gateway.model import STATE_NAMES
 from gateway.plant import simulate
-from gateway.scenarios import load_scenario, shipped_scenarios
+from gateway.scenarios import shipped_scenarios
+
+#: Bytes a sample takes in the output CSV (11 columns of ≤ 15 characters), for the disk check
+CSV_BYTES_PER_SAMPLE = 170
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -19,22 +25,31 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                     "a shipped one) and write what the accelerometers read, the duty cycle and "
                     f"the truth ({TRUTH_COLUMN}, the road, the states).")
     p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name")
-    p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV")
+    p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV ('-': standard output)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
     p.add_argument("--noise", type=float, metavar="MPS2", help="override noise_rms_mps2")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.add_argument("--json", action="store_true",
+                   help="print the figures as one JSON object on standard output")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.list:
-        print("\n".join(shipped_scenarios()))
+        names = shipped_scenarios()
+        print(json.dumps(names) if args.json else "\n".join(names))
         return 0
     if not args.scenario or not args.output:
         raise ConfigError("simulate needs a SCENARIO and -o OUT.csv (or --list)")
-    sc = load_scenario(args.scenario).with_overrides(
+    if args.json and is_stdio(args.output):
+        raise ConfigError("--json prints on standard output: give -o a file name, not '-'")
+    if not is_stdio(args.output):
+        check_output_path(args.output, ConfigError, "output", inputs=(args.scenario,))
+    sc = load_scenario_checked(args.scenario).with_overrides(
         seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise)
+    check_scenario_size(sc, output_bytes_per_sample=CSV_BYTES_PER_SAMPLE,
+                        output=None if is_stdio(args.output) else args.output)
     sim = simulate(sc)
     cols = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
             "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
@@ -43,4 +58,8 @@ def run(args: argparse.Namespace) -> int:
     write_csv(args.output, cols)
     print(f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
           f"({sc.duration_s:g} s) -> {args.output}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "samples": len(sim.time_s),
+                          "sample_rate_hz": sc.sample_rate_hz, "duration_s": sc.duration_s,
+                          "seed": sc.seed, "output": str(args.output)}))
     return 0
