@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from gateway.errors import DesignError
+from gateway.fsutil import ensure_directory
 from gateway.observer import ObserverFile
 
 
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         ref = ObserverFile.load(args.reference)
     else:
         ref = published_observer(obs.sample_rate_hz, obs.parameters)
-    out = Path(args.out)
+    out = ensure_directory(Path(args.out), DesignError, "output directory (--out)")
     summary = analyze(obs, ref, out, draws=args.draws)
     print(format_summary(summary))
     for name in ("frequency-response.png", "robustness.png", "summary.json", "summary.txt"):

@@ -17,7 +17,8 @@ from gateway.recording.review import bus_force_nrmse, plot_review, summarize
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.plotting import plot_force
-from gateway.scenarios import load_scenario
+from gateway.cli import check_scenario_size, load_scenario_checked
+from gateway.fsutil import ensure_directory
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -44,15 +45,16 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("gateway").setLevel(logging.WARNING)
     spec = ObserverFile.load(args.observer)
     paper = published_observer(spec.sample_rate_hz, spec.parameters)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
+    scenarios = [load_scenario_checked(name) for name in args.scenarios]   # all, before any run
+    for sc in scenarios:
+        check_scenario_size(sc)
     print(f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
           "emulator and gateway in lockstep on a virtual bus")
     print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
           f"{'time':>6s}  plot")
     reviews = []
-    for name in args.scenarios:
-        sc = load_scenario(name)
+    for sc in scenarios:
         record_dir = out / "recordings" / sc.name
         for old in record_dir.glob("*.mcap"):
             old.unlink()

@@ -6,10 +6,12 @@ Needs the design toolchain (cvxpy, Clarabel): ``pip install 'damper-gateway[desi
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from design.spec import METHODS, DesignSpec
 from gateway.errors import DesignError
+from gateway.fsutil import check_output_path
 from gateway.model import Parameters
 
 
@@ -56,6 +58,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                    help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)")
     p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
+    p.add_argument("--json", action="store_true",
+                   help="print the result (file, hash, report, checks) as one JSON object")
     p.set_defaults(func=run)
 
 
@@ -68,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
     if len(args.noise) not in (1, 2):
         raise DesignError("--noise takes one value or two (sprung, unsprung)")
     noise = (args.noise[0], args.noise[-1])
+    out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")
+    check_output_path(out, DesignError, "observer file", inputs=(args.parameters,))
     params = Parameters.from_toml(args.parameters) if args.parameters else Parameters()
     spec = DesignSpec(method=args.method, rate_hz=args.rate, u_max=args.u_max,
                       road_class=args.road_class, speed_mps=args.speed,
@@ -76,8 +82,18 @@ def run(args: argparse.Namespace) -> int:
                       body_force_bandwidth=args.body_force_bandwidth, decay_rate=args.decay_rate,
                       epsilon=args.epsilon, parameters=params)
     result = design(spec)
-    out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")
-    result.observer.save(out)
+    try:
+        result.observer.save(out)
+    except OSError as err:
+        raise DesignError(f"{out}: cannot write the observer file: {err.strerror}") from None
+    if args.json:
+        ver = result.verification
+        print(json.dumps({"output": str(out), "sha256": result.observer.sha256,
+                          "method": args.method, "rate_hz": args.rate, "report": result.report,
+                          "verification": None if ver is None else
+                          {"passed": ver.passed, "checks": ver.as_dict()},
+                          "seconds": result.seconds}))
+        return 0
     for line in result.report:
         print(line)
     if result.verification is not None:

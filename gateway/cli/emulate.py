@@ -12,7 +12,8 @@ from can.cli import add_bus_arguments
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
-from gateway.scenarios import load_scenario, scenario_from_mapping
+from gateway.cli import check_scenario_size, load_scenario_checked
+from gateway.scenarios import scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
 
@@ -42,7 +43,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 def _scenario(args: argparse.Namespace):
     if args.scenario:
-        sc = load_scenario(args.scenario)
+        sc = load_scenario_checked(args.scenario)
     else:
         road = {"kind": args.road}
         if args.road == "iso8608":
@@ -58,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
     corner = args.corner or config.corners[0]
     sc = _scenario(args)
+    check_scenario_size(sc)
     codec = NetworkCodec(config.dbc)
     force_id = codec[config.message("force", corner)].frame_id
     bus = None

@@ -10,6 +10,8 @@ from can.cli import add_bus_arguments
 
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
+from gateway.errors import ConfigError
+from gateway.fsutil import ensure_directory
 
 log = logging.getLogger("gateway.daemon")
 
@@ -43,6 +45,8 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
+    if config.record_dir is not None:        # fail before the bus opens, not in the writer
+        ensure_directory(config.record_dir, ConfigError, "recording directory (--record, record.dir)")
     gateway = Gateway(config)
 
     def _stop(signum, _frame):
