@@ -39,6 +39,14 @@ class Estimate:
         return cols
 
 
+def force(states: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """F̂ₖ = H x̂ₖ per row, summed in a fixed order: the same bits whatever the chunking."""
+    out = states[:, 0] * H[0]
+    for i in range(1, len(H)):
+        out = out + states[:, i] * H[i]
+    return out
+
+
 def _rate_error(source: str, rate: float, spec: ObserverFile) -> DataError:
     return DataError(f"{source}: sampled at {rate:.6g} Hz, but the observer was "
                      f"designed for {spec.sample_rate_hz:g} Hz (design one with "
@@ -127,7 +135,7 @@ class StreamingEstimator:
             _, states[start:] = obs.run(samples.accel[start:], u[start:])
         self._last = (float(t[-1]), float(u[-1])) if n else self._last
         self.samples += n
-        return Estimate(t, states @ obs.H, states, self.bridged, self.spec.state_names)
+        return Estimate(t, force(states, obs.H), states, self.bridged, self.spec.state_names)
 
 
 def estimate(samples: Samples, spec: ObserverFile) -> Estimate:

@@ -1,0 +1,203 @@
+"""The chunked CSV reader and writer, and the streaming estimator over their chunks."""
+
+from __future__ import annotations
+
+import io
+import math
+
+import cantools
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gateway.csvio import (ACCEL_RANGE_MPS2, CsvWriter, SampleReader, format_block,
+                           read_samples, write_csv)
+from gateway.errors import ConfigError, DamperGatewayError, DataError
+from gateway.fsutil import read_toml
+from gateway.observer import ObserverFile
+from gateway.offline import StreamingEstimator, estimate
+
+from conftest import short_run
+
+HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
+FAST = settings(max_examples=150, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                       HealthCheck.too_slow])
+
+
+def test_accel_range_is_the_dbc_signal_range():
+    from gateway.codec import NetworkCodec  # noqa: F401  (the DBC the runtime loads)
+    db = cantools.database.load_file("dbc/damper_bench.dbc")
+    for msg in db.messages:
+        for sig in msg.signals:
+            if sig.name in ("SprungAccel", "UnsprungAccel"):
+                assert (sig.minimum, sig.maximum) == ACCEL_RANGE_MPS2
+
+
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1,
+                max_size=60))
+@FAST
+def test_format_block_is_9_significant_digits(values):
+    data = np.array(values).reshape(-1, 1)
+    text = format_block(data).decode()
+    back = np.array([float(v) for v in text.split()])
+    for a, b in zip(values, back):
+        assert b == float(f"{a:.9g}") or math.isclose(a, b, rel_tol=6e-9, abs_tol=0), (a, b)
+
+
+def test_format_block_round_trips_9_digit_values():
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((20_000, 7)) * 10.0 ** rng.integers(-9, 9, (20_000, 7))
+    x = np.array([float(f"{v:.9g}") for v in x.ravel()]).reshape(x.shape)
+    x[::97, 3] = 0.0
+    back = np.loadtxt(io.BytesIO(format_block(x)), delimiter=",")
+    np.testing.assert_array_equal(back, x)
+    assert format_block(np.array([[np.nan, np.inf]])) == b"nan,inf\n"
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 1000, 1 << 20])
+def test_chunk_size_changes_nothing(tmp_path, chunk):
+    p = tmp_path / "in.csv"
+    rows = [f"{k * 0.001:.3f},{math.sin(k):.6f},{math.cos(k):.6f},0.25" for k in range(500)]
+    rows[100] = ""                                      # a blank line
+    rows[200] = rows[200].replace("0.25", '"0.25"')     # a quoted field
+    text = HEADER + ",extra\r\n" + "\r\n".join(r + ",x" if r else r for r in rows) + "\r\n"
+    p.write_bytes(("\ufeff" + text).encode())
+    whole = read_samples(p)
+    part = read_samples(p, chunk_bytes=chunk)
+    np.testing.assert_array_equal(whole.time_s, part.time_s)
+    np.testing.assert_array_equal(whole.accel, part.accel)
+    np.testing.assert_array_equal(whole.lines, part.lines)
+    assert len(whole) == 499 and whole.lines[100] == 103       # line numbers skip the blank
+
+
+def test_errors_name_the_line_across_chunks(tmp_path):
+    p = tmp_path / "in.csv"
+    rows = [f"{k * 0.001:.3f},0,0,0.1" for k in range(300)]
+    rows[250] = "0.100,0,0,0.1"                        # time goes back
+    p.write_text(HEADER + "\n" + "\n".join(rows) + "\n")
+    for chunk in (50, 1 << 20):
+        with pytest.raises(DataError, match="line 252, column 'time_s': 0.1 is not after"):
+            read_samples(p, chunk_bytes=chunk)
+
+
+def test_streaming_estimate_equals_whole_with_gaps_at_chunk_boundaries(tmp_path,
+                                                                       default_observer):
+    sim = short_run()
+    keep = np.r_[0:700, 703:1500, 1510:2500]           # gaps of 3 and 10 lost samples
+    p = tmp_path / "in.csv"
+    write_csv(p, {"time_s": sim.time_s[keep], "sprung_accel_mps2": sim.accel[keep, 0],
+                  "unsprung_accel_mps2": sim.accel[keep, 1], "duty_cycle": sim.duty_cycle[keep]})
+    samples = read_samples(p)
+    whole = estimate(samples, default_observer)
+    assert whole.bridged == 13
+    # the reference: sample by sample, one prediction-only step per lost sample
+    from gateway.observer import Observer
+    obs, ref = Observer(default_observer), []
+    for k in range(len(samples)):
+        if k:
+            for _ in range(round((samples.time_s[k] - samples.time_s[k - 1]) / 1e-3) - 1):
+                obs.skip(float(samples.duty_cycle[k - 1]))
+        ref.append(obs.step(*samples.accel[k], samples.duty_cycle[k]))
+    np.testing.assert_allclose(whole.force_n, ref, rtol=1e-9, atol=1e-9)
+    for chunk in (1 << 20, 4096, 999, 37):
+        est = StreamingEstimator(default_observer)
+        parts = [est.feed(c) for c in SampleReader(p, chunk_bytes=chunk)]
+        assert len(parts) > 1 or chunk == 1 << 20
+        np.testing.assert_array_equal(np.concatenate([e.force_n for e in parts]), whole.force_n)
+        assert est.bridged == 13
+
+
+def test_writer_chunks_equal_one_write(tmp_path):
+    rng = np.random.default_rng(1)
+    cols = {"a": rng.standard_normal(1000), "b": rng.standard_normal(1000) * 1e-4}
+    write_csv(tmp_path / "one.csv", cols)
+    with CsvWriter(tmp_path / "many.csv") as w:
+        for k in range(0, 1000, 333):
+            w.write({n: v[k:k + 333] for n, v in cols.items()})
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "many.csv").read_bytes()
+    t = np.genfromtxt(tmp_path / "one.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(t["a"], cols["a"], rtol=6e-9)
+
+
+# -- property: no input is anything but a clean result or a clean error ---------------------
+
+def _read(tmp_path, data: bytes, chunk: int):
+    p = tmp_path / "in.csv"
+    p.write_bytes(data)
+    try:
+        s = read_samples(p, chunk_bytes=chunk)
+    except DataError as err:
+        assert str(err).startswith(str(p)) and "\n" not in str(err)
+        return None
+    assert len(s) and np.isfinite(s.accel).all() and np.all(np.diff(s.time_s) > 0)
+    assert ((s.duty_cycle >= 0) & (s.duty_cycle <= 1)).all()
+    assert (s.accel >= ACCEL_RANGE_MPS2[0]).all() and (s.accel <= ACCEL_RANGE_MPS2[1]).all()
+    return s
+
+
+@given(st.binary(max_size=600), st.integers(1, 64))
+@FAST
+def test_any_bytes_read_cleanly(tmp_path, data, chunk):
+    _read(tmp_path, data, chunk)
+    _read(tmp_path, HEADER.encode() + b"\n" + data, chunk)
+
+
+CELL = st.one_of(st.floats(width=64).map(repr), st.integers(-10**6, 10**6).map(str),
+                 st.sampled_from(["", " ", "nan", "-inf", "1e308", "1e-400", "0x10", "1_0",
+                                  '"1"', '"', "é", "\0", "0.5", "1", "163.84", "-163.84"]),
+                 st.text(max_size=5))
+
+
+@given(st.lists(st.lists(CELL, min_size=0, max_size=6), max_size=12),
+       st.sampled_from(["\n", "\r\n", "\r"]), st.integers(1, 200))
+@FAST
+def test_any_csv_like_text_reads_cleanly(tmp_path, rows, newline, chunk):
+    text = HEADER + newline + newline.join(",".join(r) for r in rows)
+    _read(tmp_path, text.encode("utf-8", "surrogatepass"), chunk)
+
+
+@given(st.lists(st.tuples(st.floats(0.0005, 0.003), st.floats(-170, 170), st.floats(-170, 170),
+                          st.floats(-0.1, 1.1)), min_size=1, max_size=40))
+@FAST
+def test_numeric_rows_read_exactly_or_fail_on_the_first_bad_row(tmp_path, rows):
+    t, lines = 0.0, []
+    for dt, a, b, u in rows:
+        t += dt
+        lines.append(f"{t!r},{a!r},{b!r},{u!r}")
+    s = _read(tmp_path, (HEADER + "\n" + "\n".join(lines) + "\n").encode(), 32)
+    lo, hi = ACCEL_RANGE_MPS2
+    good = all(lo <= a <= hi and lo <= b <= hi and 0 <= u <= 1 for _, a, b, u in rows)
+    assert (s is not None) == good
+    if s is not None:
+        np.testing.assert_array_equal(s.accel, [[a, b] for _, a, b, _ in rows])
+
+
+@given(st.binary(max_size=400) | st.text(max_size=200).map(lambda s: s.encode("utf-8", "replace")))
+@FAST
+def test_any_toml_loads_cleanly(tmp_path, data):
+    p = tmp_path / "c.toml"
+    p.write_bytes(data)
+    try:
+        out = read_toml(p, ConfigError, "configuration")
+    except ConfigError as err:
+        assert str(err).startswith(str(p))
+    else:
+        assert isinstance(out, dict)
+
+
+@given(st.binary(max_size=300))
+@FAST
+def test_any_config_file_is_a_config_or_a_clean_error(tmp_path, data):
+    from gateway.config import load_config
+    p = tmp_path / "c.toml"
+    p.write_bytes(b"[bus]\n" + data)
+    try:
+        load_config(p, environ={})
+    except DamperGatewayError:
+        pass
+
+
+def test_default_observer_fixture_is_the_shipped_file(default_observer):
+    assert default_observer.sha256 == ObserverFile.load().sha256
