@@ -333,19 +333,33 @@ def _formattable(data: np.ndarray) -> bool:
     return not a.size or (float(a.min()) >= 1e-290 and float(a.max()) < 1e290)
 
 
-def _tables() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    four = np.array([list(f"{k:04d}".encode()) for k in range(10_000)], dtype=np.uint8)
-    trailing = np.array([4 if k == 0 else len(f"{k:04d}") - len(f"{k:04d}".rstrip("0"))
+def _tables() -> tuple[np.ndarray, ...]:
+    """Lookup tables of :func:`format_block`, as machine words of the bytes they write."""
+    four = np.array([f"{k:04d}".encode() for k in range(10_000)], dtype="S4").view(np.uint32)
+    trailing = np.array([4 if k == 0 else 4 - len(f"{k:04d}".rstrip("0"))
                          for k in range(10_000)], dtype=np.int64)
-    exps = [f"e{k:+03d}".encode().ljust(5, b"\0") for k in range(-300, 301)] + [b"\0" * 5]
-    exponent = np.frombuffer(b"".join(exps), dtype=np.uint8).reshape(-1, 5)
-    # keep[t]: the bytes '.' and 8 fraction digits kept when the fraction has t trailing zeros
-    keep = np.array([[1 if 8 - t > 0 else 0] + [1 if j < 8 - t else 0 for j in range(8)]
-                     for t in range(9)], dtype=np.uint8)
-    return four, trailing, exponent, keep
+    # sign, leading digit, '.', a byte left out
+    head = np.frombuffer(b"".join((b"-" if s else b"\0") + str(d).encode() + b".\0"
+                                  for s in (0, 1) for d in range(10)), dtype=np.uint32)
+
+    def exponents(sep: bytes) -> np.ndarray:     # 'e', sign, 2-3 digits, separator, in 8 bytes
+        rows = [f"e{k:+03d}".encode().ljust(5, b"\0") + sep + b"\0\0" for k in range(-300, 301)]
+        rows.append(b"\0" * 5 + sep + b"\0\0")      # zero: no exponent
+        return np.frombuffer(b"".join(rows), dtype=np.uint64)
+
+    # masks of words 0..2 when the 8 fraction digits end in t zeros: '.' and those zeros go
+    masks = np.array([np.frombuffer(b"\xff\xff" + (b"\xff" if t < 8 else b"\0") + b"\0"
+                                    + bytes(0xff if j < 8 - t else 0 for j in range(8)),
+                                    dtype=np.uint32) for t in range(9)])
+    return four, trailing, head, exponents(b","), exponents(b"\n"), masks
 
 
-_FOUR, _TRAILING, _EXPONENT, _KEEP = _tables()
+_FOUR, _TRAILING, _HEAD, _EXP_COMMA, _EXP_NEWLINE, _MASK = _tables()
+_ZERO_EXPONENT = len(_EXP_COMMA) - 1
+
+
+#: Rows formatted at a time (bounds the temporaries to a few MB)
+FORMAT_ROWS = 8192
 
 
 def format_block(data: np.ndarray) -> bytes:
@@ -361,6 +375,13 @@ def format_block(data: np.ndarray) -> bytes:
     n, m = data.shape
     if n == 0:
         return b""
+    if n > FORMAT_ROWS:
+        return b"".join(_format(data[k:k + FORMAT_ROWS]) for k in range(0, n, FORMAT_ROWS))
+    return _format(data)
+
+
+def _format(data: np.ndarray) -> bytes:
+    n, m = data.shape
     if not np.isfinite(data).all() or not _formattable(data):
         fmt = ",".join(["%.9g"] * m) + "\n"
         return ((fmt * n) % tuple(data.ravel().tolist())).encode()
@@ -383,22 +404,19 @@ def format_block(data: np.ndarray) -> bytes:
     lead, frac = np.divmod(mant, 10 ** (_DIGITS - 1))
     g1, g2 = np.divmod(frac, 10_000)
     tz = np.where(g2 == 0, 4 + _TRAILING[g1], _TRAILING[g2])
-    eidx = np.where(zero, len(_EXPONENT) - 1, e + 300)
     tz[zero] = 8
-    lead[zero] = 0
-    k = n * m
-    out = np.empty((k, 17), dtype=np.uint8)
-    out[:, 0] = np.where(x < 0, ord("-"), 0)
-    out[:, 1] = lead + ord("0")
-    out[:, 2] = ord(".")
-    out[:, 3:7] = _FOUR[g1]
-    out[:, 7:11] = _FOUR[g2]
-    out[:, 2:11] *= _KEEP[tz]
-    out[:, 11:16] = _EXPONENT[eidx]
-    out[:, 16] = ord(",")
-    out = out.reshape(n, m * 17)
-    out[:, -1] = ord("\n")
-    flat = out.ravel()
+    eidx = np.where(zero, _ZERO_EXPONENT, e + 300).reshape(n, m)
+    # each value in 20 bytes (five words): head, 4 digits, 4 digits, exponent + separator
+    out = np.empty((n, m, 5), dtype=np.uint32)
+    words = out.reshape(n * m, 5)
+    words[:, 0] = _HEAD[(x < 0) * 10 + lead]
+    words[:, 1] = _FOUR[g1]
+    words[:, 2] = _FOUR[g2]
+    words[:, :3] &= _MASK[tz]
+    tail = out[:, :, 3:5].view(np.uint64)[..., 0]
+    tail[:, :-1] = _EXP_COMMA[eidx[:, :-1]]
+    tail[:, -1] = _EXP_NEWLINE[eidx[:, -1]]
+    flat = out.view(np.uint8).ravel()
     return flat[flat != 0].tobytes()
 
 
@@ -450,7 +468,8 @@ class CsvWriter:
         elif names != self._names:
             raise ValueError(f"columns changed: {names} after {self._names}")
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
-        self._put(format_block(data))
+        for k in range(0, len(data), FORMAT_ROWS):
+            self._put(_format(data[k:k + FORMAT_ROWS]))
         self.rows += len(data)
 
     def _put(self, data: bytes) -> None:

@@ -1,0 +1,146 @@
+"""Offline estimation: samples/s end to end and of the array API, resident high-water mark.
+
+    python bench/offline.py                  # 1 M rows (quick)
+    python bench/offline.py --rows 7000000   # the 200 MB-class CSV of the goal
+
+Generates an input CSV (a simulated ISO 8608 run, tiled with continuous time, four
+columns), then measures, each in a fresh subprocess so that its resident high-water mark
+(``getrusage`` of that child) is its own:
+
+- I/O alone: the chunked reader and writer over the same input and an output of the same
+  shape, no observer;
+- ``damper-gateway estimate IN.csv -o OUT.csv`` end to end;
+
+and, in this process, the array API (``Observer.run`` over (n, 2) arrays) next to the naive
+per-sample loop (``Observer.step`` n times), interleaved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gateway.csvio import CsvWriter
+from gateway.observer import Observer, ObserverFile
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+GOALS = {"end_to_end": 1e6, "array": 5e6, "seconds_7m": 10.0, "rss_mb": 200.0}
+
+IO_ONLY = r"""
+import sys, numpy as np
+from gateway.csvio import SampleReader, CsvWriter
+names = ["time_s", "damper_force_n", "deflection_m", "deflection_velocity_mps",
+         "sprung_velocity_mps", "unsprung_velocity_mps", "tyre_deflection_m", "er_force_n",
+         "body_force_n"]
+with SampleReader(sys.argv[1]) as r, CsvWriter(sys.argv[2]) as w:
+    for c in r:
+        a = c.accel
+        w.write(dict(zip(names, (c.time_s, a[:, 0], a[:, 1], c.duty_cycle, a[:, 0] * 2,
+                                 a[:, 1] * 3, a[:, 0] - a[:, 1], a[:, 0] * 7, a[:, 1] * 5))))
+"""
+
+
+def make_input(path: Path, rows: int) -> int:
+    """A CSV of ``rows`` samples at 1 kHz: a simulated 20 s run tiled, 5 significant digits."""
+    sim = simulate(load_scenario("iso-c").with_overrides(duration_s=20.0))
+    n0 = len(sim.time_s)
+    base = np.column_stack([sim.accel, sim.duty_cycle])
+    block = 200_000
+    with CsvWriter(path) as w:
+        for start in range(0, rows, block):
+            k = np.arange(start, min(rows, start + block))
+            x = base[k % n0]
+            w.write({"time_s": np.round(k * 1e-3, 3),
+                     "sprung_accel_mps2": np.round(x[:, 0], 3),
+                     "unsprung_accel_mps2": np.round(x[:, 1], 3),
+                     "duty_cycle": np.round(x[:, 2], 4)})
+    return path.stat().st_size
+
+
+def run_child(argv: list[str]) -> tuple[float, float]:
+    """Wall time (s) and the child's own resident high-water mark (MB)."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"{argv[2:4]} failed ({proc.returncode}): {err}")
+    return wall, usage.ru_maxrss / 1024.0
+
+
+def array_api(spec: ObserverFile, n: int, naive_n: int, rounds: int = 3) -> tuple[float, float]:
+    """Median samples/s of ``Observer.run`` and of the per-sample ``step`` loop, interleaved."""
+    rng = np.random.default_rng(0)
+    accel = rng.standard_normal((n, 2))
+    duty = rng.uniform(0, 1, n)
+    fast, naive = [], []
+    for _ in range(rounds):
+        obs = Observer(spec)
+        t0 = time.perf_counter()
+        obs.run(accel, duty)
+        fast.append(n / (time.perf_counter() - t0))
+        obs = Observer(spec)
+        t0 = time.perf_counter()
+        for k in range(naive_n):
+            obs.step(accel[k, 0], accel[k, 1], duty[k])
+        naive.append(naive_n / (time.perf_counter() - t0))
+    return float(np.median(fast)), float(np.median(naive))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", type=int, default=1_000_000, help="input rows (default 1 M)")
+    ap.add_argument("--input", type=Path, help="an existing input CSV instead of a generated one")
+    ap.add_argument("--array-samples", type=int, default=200_000)
+    ap.add_argument("--keep", action="store_true", help="keep the generated files")
+    args = ap.parse_args()
+    spec = ObserverFile.load()
+    with tempfile.TemporaryDirectory(prefix="bench-offline-", dir=os.environ.get("TMPDIR")) as tmp:
+        tmp_path = Path(args.keep and "." or tmp)
+        inp = args.input or tmp_path / "bench-in.csv"
+        if args.input is None:
+            t0 = time.perf_counter()
+            size = make_input(inp, args.rows)
+            print(f"input: {args.rows} rows, {size / 1e6:.1f} MB ({inp}), generated in "
+                  f"{time.perf_counter() - t0:.1f} s")
+        else:
+            size = inp.stat().st_size
+        rows = args.rows if args.input is None else sum(1 for _ in open(inp, "rb")) - 1
+        out = tmp_path / "bench-out.csv"
+        io_s, io_mb = run_child([sys.executable, "-c", IO_ONLY, str(inp), str(out)])
+        out_mb = out.stat().st_size / 1e6
+        est_s, est_mb = run_child([sys.executable, "-m", "gateway", "estimate", str(inp),
+                                   "-o", str(out)])
+        fast, naive = array_api(spec, args.array_samples, min(args.array_samples, 30_000))
+    scale = 7e6 / rows
+    print(f"\n{'figure':44s} {'measured':>14s}   goal")
+    print(f"{'I/O alone (read + write, no observer)':44s} {rows / io_s:11.3g} /s   "
+          f"(of the total: {io_s / est_s:.0%}), {io_s:.1f} s, out {out_mb:.0f} MB")
+    print(f"{'estimate end to end, samples/s':44s} {rows / est_s:11.3g} /s   "
+          f">= {GOALS['end_to_end']:.0e} /s")
+    print(f"{'estimate end to end, wall time':44s} {est_s:12.1f} s    "
+          f"(7 M rows at this rate: {est_s * scale:.0f} s; goal <= {GOALS['seconds_7m']:g} s)")
+    print(f"{'resident high-water, estimate':44s} {est_mb:11.0f} MB   <= {GOALS['rss_mb']:g} MB "
+          f"(input {size / 1e6:.0f} MB)")
+    print(f"{'resident high-water, I/O alone':44s} {io_mb:11.0f} MB")
+    print(f"{'array API Observer.run, samples/s':44s} {fast:11.3g} /s   "
+          f">= {GOALS['array']:.0e} /s")
+    print(f"{'naive per-sample Observer.step, samples/s':44s} {naive:11.3g} /s   "
+          f"(array / naive: {fast / naive:.2f}x)")
+    print(f"\nwhere the time goes: observer ≈ {max(est_s - io_s, 0):.1f} s, I/O ≈ {io_s:.1f} s "
+          f"of {est_s:.1f} s; the observer alone at the array API's rate would be "
+          f"{rows / fast:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
