@@ -94,6 +94,21 @@ def test_huge_duration_is_refused_before_any_work(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("constant", ["NaN", "Infinity", "-Infinity"])
+def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
+    from gateway.observer import default_observer_path
+    text = default_observer_path().read_text()
+    bad = tmp_path / "obs.json"
+    bad.write_text(re.sub(r'("F": \[\s*\[\s*)[-0-9.e+]+', r"\g<1>" + constant, text, count=1))
+    assert bad.read_text() != text
+    inp = sample_csv(tmp_path / "in.csv", 100)
+    for argv in (["estimate", str(inp), "-o", str(tmp_path / "o.csv"), "--observer", str(bad)],
+                 ["run", "-i", "virtual", "-c", "edges-nan", "--observer", str(bad)]):
+        assert main(argv) == 2
+        clean_error(capsys, re.escape(str(bad)))
+    assert not (tmp_path / "o.csv").exists()
+
+
 # -- recording directory --------------------------------------------------------------------
 
 def test_record_into_a_regular_file_or_an_uncreatable_directory(tmp_path, capsys):

@@ -197,3 +197,22 @@ def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
             raise ConfigError(f"scenario {sc.name!r}: {n:.3g} samples make about "
                               f"{size / 2**30:.3g} GiB of output; {directory} has "
                               f"{free / 2**30:.3g} GiB free")
+
+
+def load_observer(path: str | Path | None):
+    """:meth:`ObserverFile.load`, any value fault in the file reported as its error.
+
+    A file that parses but holds a value the checks do not expect (NaN, Infinity, a wrong
+    type) is an :class:`ObserverFileError` naming the file, not a traceback.
+    """
+    from gateway.errors import ObserverFileError
+    from gateway.observer import ObserverFile
+    try:
+        return ObserverFile.load(path)
+    except DamperGatewayError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, OverflowError) as err:
+        name = path if path is not None else "the shipped observer file"
+        raise ObserverFileError(f"{name}: invalid observer file: {err}") from None
+    except RecursionError:
+        raise ObserverFileError(f"{path}: invalid observer file: nested too deeply") from None

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gateway.cli import load_observer
 from gateway.errors import DesignError
 from gateway.fsutil import ensure_directory
-from gateway.observer import ObserverFile
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -34,9 +34,9 @@ def run(args: argparse.Namespace) -> int:
                           "pip install 'damper-gateway[design]'") from None
     if args.draws < 0:
         raise DesignError(f"--draws {args.draws}: expected >= 0")
-    obs = ObserverFile.load(args.observer)
+    obs = load_observer(args.observer)
     if args.reference:
-        ref = ObserverFile.load(args.reference)
+        ref = load_observer(args.reference)
     else:
         ref = published_observer(obs.sample_rate_hz, obs.parameters)
     out = ensure_directory(Path(args.out), DesignError, "output directory (--out)")

@@ -14,10 +14,10 @@ from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import bus_force_nrmse, plot_review, summarize
-from gateway.observer import Observer, ObserverFile
+from gateway.observer import Observer
 from gateway.plant import simulate
 from gateway.plotting import plot_force
-from gateway.cli import check_scenario_size, load_scenario_checked
+from gateway.cli import load_observer, check_scenario_size, load_scenario_checked
 from gateway.fsutil import ensure_directory
 
 
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         raise DamperGatewayError(f"demo needs design/ ({err})") from None
     if not args.debug:        # the table is the demo's output; the daemon's log would interleave
         logging.getLogger("gateway").setLevel(logging.WARNING)
-    spec = ObserverFile.load(args.observer)
+    spec = load_observer(args.observer)
     paper = published_observer(spec.sample_rate_hz, spec.parameters)
     out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
     scenarios = [load_scenario_checked(name) for name in args.scenarios]   # all, before any run

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader
+from gateway.cli import load_observer
 from gateway.errors import DataError
 from gateway.fsutil import check_output_path, is_stdio
 from gateway.metrics import RunningNrmse
-from gateway.observer import ObserverFile
 from gateway.offline import StreamingEstimator
 from gateway.plotting import check_plot_path, plot_force
 from gateway.progress import progress
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         check_plot_path(args.plot, inputs=(args.input, args.observer, args.output))
         if not is_stdio(args.output) and Path(args.plot).resolve() == Path(args.output).resolve():
             raise DataError(f"{args.plot}: the plot and the CSV output are the same file")
-    spec = ObserverFile.load(args.observer)
+    spec = load_observer(args.observer)
     est = StreamingEstimator(spec)
     score = RunningNrmse(spec.sample_rate_hz)
     keep: dict[str, list[np.ndarray]] = {"t": [], "f": [], "u": [], "truth": []}

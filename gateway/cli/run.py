@@ -8,6 +8,7 @@ import signal
 
 from can.cli import add_bus_arguments
 
+from gateway.cli import load_observer
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
 from gateway.errors import ConfigError
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     if config.record_dir is not None:        # fail before the bus opens, not in the writer
         ensure_directory(config.record_dir, ConfigError, "recording directory (--record, record.dir)")
-    gateway = Gateway(config)
+    gateway = Gateway(config, observer=load_observer(config.observer))
 
     def _stop(signum, _frame):
         log.info("%s: stopping", signal.Signals(signum).name)
