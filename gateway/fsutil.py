@@ -10,6 +10,7 @@ target untouched and no temporary file behind.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import secrets
@@ -81,10 +82,34 @@ def _create_exclusive(directory: Path, name: str) -> tuple[int, Path]:
     raise FileExistsError(f"{directory}: no free temporary name")
 
 
+def written_in_place(path: str | Path) -> bool:
+    """True for an output that must be written into, never replaced by a new file.
+
+    Devices, FIFOs and sockets (``/dev/null``, a pipe), and anything in or linked into
+    ``/dev`` or ``/proc`` (``/dev/stdout`` → ``/proc/self/fd/1``): replacing those by a
+    regular file would break the system or lose the output.
+    """
+    p = os.path.abspath(path)
+    for _ in range(40):
+        if p.startswith(("/dev/", "/proc/")):
+            return True
+        if not os.path.islink(p):
+            break
+        p = os.path.abspath(os.path.join(os.path.dirname(p), os.readlink(p)))
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    return not stat.S_ISREG(st.st_mode)
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
                   encoding: str = "utf-8") -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path`` for writing; rename it to ``path`` on success.
+
+    An existing ``path`` that is not a regular file (``/dev/null``, a FIFO) is written in
+    place instead: a device node is never replaced.
 
     ``mode`` is ``"wb"`` or ``"w"`` (text, ``encoding``, no newline translation). On any
     exception (``KeyboardInterrupt`` included) the temporary file is removed and the
@@ -93,6 +118,12 @@ def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
     if mode not in ("wb", "w"):
         raise ValueError(f"mode {mode!r}: expected 'wb' or 'w'")
     path = Path(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    if written_in_place(path):
+        with open(path, mode, **({"encoding": encoding, "newline": ""} if mode == "w" else {})) as fh:
+            yield fh
+        return
     directory = path.parent if str(path.parent) else Path(".")
     fd, tmp = _create_exclusive(directory, path.name)
     try:

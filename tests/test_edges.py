@@ -329,3 +329,37 @@ def test_journald_priority_prefixes(tmp_path):
     import logging
     rec = logging.LogRecord("g", logging.WARNING, "", 0, "a\nb", (), None)
     assert JournalFormatter("%(message)s").format(rec) == "<4>a\n<4>b"
+
+
+def test_devices_fifos_and_fd_links_are_written_in_place_never_replaced(tmp_path, capsys):
+    import stat
+    import threading
+    from gateway.fsutil import written_in_place
+    inp = sample_csv(tmp_path / "in.csv", 50)
+    assert written_in_place("/dev/null") and written_in_place("/dev/stdout")
+    assert not written_in_place(inp) and not written_in_place(tmp_path / "new.csv")
+    fifo = tmp_path / "out.fifo"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader.start()
+    assert main(["estimate", str(inp), "-o", str(fifo)]) == 0
+    reader.join(10)
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and got[0].startswith(b"time_s,damper_force_n")
+    with open(tmp_path / "sink.csv", "wb") as sink:
+        link = tmp_path / "fd-link.csv"
+        link.symlink_to(f"/proc/self/fd/{sink.fileno()}")
+        assert main(["estimate", str(inp), "-o", str(link)]) == 0
+    assert link.is_symlink() and (tmp_path / "sink.csv").read_bytes() == got[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fd-link.csv", "in.csv", "out.fifo",
+                                                          "sink.csv"]
+
+
+@pytest.mark.parametrize("argv", [["simulate", "sine", "-o", "x.csv", "--duration", "nan"],
+                                  ["simulate", "sine", "-o", "x.csv", "--noise", "inf"],
+                                  ["emulate", "--duration", "nan"],
+                                  ["design", "--noise", "nan"]])
+def test_non_finite_numbers_on_the_command_line_are_usage_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2 and "finite" in capsys.readouterr().err

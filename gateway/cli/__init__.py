@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -40,6 +41,17 @@ def _add_common(parser: argparse.ArgumentParser, default: object) -> None:
                         help="log more (-v: debug)")
     parser.add_argument("-q", "--quiet", action="count", default=default,
                         help="log less (-q: warnings only, -qq: errors only)")
+
+
+def finite(text: str) -> float:
+    """An ``argparse`` type: a finite number (``nan``, ``inf`` refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -176,6 +188,9 @@ def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
     """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
     from gateway.errors import ConfigError
     import shutil
+    if not math.isfinite(sc.duration_s) or sc.duration_s <= 0:
+        raise ConfigError(f"scenario {sc.name!r}: duration_s = {sc.duration_s!r}: expected a "
+                          "finite number > 0")
     n = sc.duration_s * sc.sample_rate_hz
     need = n * SIM_BYTES_PER_SAMPLE
     try:

@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 from design.spec import METHODS, DesignSpec
+from gateway.cli import finite
 from gateway.errors import DesignError
 from gateway.fsutil import check_output_path
 from gateway.model import Parameters
@@ -37,24 +38,24 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                    help="h2 (default): certified discrete-time H2 filter; hinf: its H∞ twin; "
                         "kalman: nominal Kalman filter, certified; paper: Theorem 1 as "
                         "published; published: the paper's printed gain")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+    p.add_argument("--rate", type=finite, default=1000.0, metavar="HZ",
                    help="loop sample rate, 200 … 2000 Hz (default 1000)")
     p.add_argument("--out", metavar="FILE", help="observer file to write "
                    "(default observer-METHOD-RATEhz.json)")
-    p.add_argument("--u-max", type=float, default=1.0, help="certify for u in [0, U_MAX] (default 1)")
+    p.add_argument("--u-max", type=finite, default=1.0, help="certify for u in [0, U_MAX] (default 1)")
     p.add_argument("--road-class", default="C", help="ISO 8608 class of the design road (default C)")
-    p.add_argument("--speed", type=float, default=20.0, metavar="M/S", help="design speed (default 20)")
-    p.add_argument("--road-scale", type=float, default=0.2, help="road amplitude scale (default 0.2)")
-    p.add_argument("--noise", type=float, nargs="+", default=[0.05], metavar="M/S2",
+    p.add_argument("--speed", type=finite, default=20.0, metavar="M/S", help="design speed (default 20)")
+    p.add_argument("--road-scale", type=finite, default=0.2, help="road amplitude scale (default 0.2)")
+    p.add_argument("--noise", type=finite, nargs="+", default=[0.05], metavar="M/S2",
                    help="accelerometer noise rms, one value or sprung and unsprung (default 0.05)")
-    p.add_argument("--er-psd", type=float, default=d.er_force_psd, metavar="N2/S",
+    p.add_argument("--er-psd", type=finite, default=d.er_force_psd, metavar="N2/S",
                    help=f"PSD of the ER-force model error on dFer/dt (default {d.er_force_psd:g})")
-    p.add_argument("--body-force-rms", type=float, default=d.body_force_rms, metavar="N",
+    p.add_argument("--body-force-rms", type=finite, default=d.body_force_rms, metavar="N",
                    help="rms of the unknown body force the observer estimates as a sixth state "
                         f"(default {d.body_force_rms:g}; 0: five states only)")
-    p.add_argument("--body-force-bandwidth", type=float, default=d.body_force_bandwidth,
+    p.add_argument("--body-force-bandwidth", type=finite, default=d.body_force_bandwidth,
                    metavar="RAD/S", help=f"its bandwidth (default {d.body_force_bandwidth:g})")
-    p.add_argument("--decay-rate", type=float, default=d.decay_rate, metavar="1/S",
+    p.add_argument("--decay-rate", type=finite, default=d.decay_rate, metavar="1/S",
                    help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)")
     p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")

@@ -12,7 +12,7 @@ from can.cli import add_bus_arguments
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
-from gateway.cli import check_scenario_size, load_scenario_checked
+from gateway.cli import finite, check_scenario_size, load_scenario_checked
 from gateway.scenarios import scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
@@ -28,10 +28,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     g = p.add_argument_group("scenario flags")
     g.add_argument("--road", choices=("iso8608", "sine", "flat"), default="iso8608")
     g.add_argument("--road-class", default="C", help="ISO 8608 class A … H (default C)")
-    g.add_argument("--speed", type=float, default=20.0, help="m/s (default 20)")
-    g.add_argument("--duty", type=float, default=0.1, help="constant duty cycle (default 0.1)")
-    g.add_argument("--noise", type=float, help="sensor noise rms, m/s² (default 0.05)")
-    g.add_argument("--duration", type=float, help="seconds (default 15)")
+    g.add_argument("--speed", type=finite, default=20.0, help="m/s (default 20)")
+    g.add_argument("--duty", type=finite, default=0.1, help="constant duty cycle (default 0.1)")
+    g.add_argument("--noise", type=finite, help="sensor noise rms, m/s² (default 0.05)")
+    g.add_argument("--duration", type=finite, help="seconds (default 15)")
     g.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from gateway.cli import check_scenario_size, load_scenario_checked
+from gateway.cli import finite, check_scenario_size, load_scenario_checked
 from gateway.csvio import TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
 from gateway.fsutil import check_output_path, is_stdio
@@ -27,8 +27,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name")
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV ('-': standard output)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
-    p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
-    p.add_argument("--noise", type=float, metavar="MPS2", help="override noise_rms_mps2")
+    p.add_argument("--duration", type=finite, metavar="S", help="override duration_s")
+    p.add_argument("--noise", type=finite, metavar="MPS2", help="override noise_rms_mps2")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
     p.add_argument("--json", action="store_true",
                    help="print the figures as one JSON object on standard output")
