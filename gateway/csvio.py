@@ -200,11 +200,12 @@ class SampleReader:
             end = buf.rfind(b"\n")
             block, self._rest = buf[:end + 1], buf[end + 1:]
         first = self._next_line
-        self._next_line += block.count(b"\n") + (0 if block.endswith(b"\n") or not block else 1)
+        self._nlines = block.count(b"\n") + (0 if block.endswith(b"\n") or not block else 1)
+        self._next_line += self._nlines
         return block, first
 
     def _parse(self, block: bytes, first_line: int) -> Samples | None:
-        nlines = block.count(b"\n") + (0 if block.endswith(b"\n") else 1)
+        nlines = self._nlines
         data: np.ndarray | None = None
         lines: np.ndarray | None = None
         if not block.strip():
@@ -342,24 +343,29 @@ def _tables() -> tuple[np.ndarray, ...]:
     head = np.frombuffer(b"".join((b"-" if s else b"\0") + str(d).encode() + b".\0"
                                   for s in (0, 1) for d in range(10)), dtype=np.uint32)
 
-    def exponents(sep: bytes) -> np.ndarray:     # 'e', sign, 2-3 digits, separator, in 8 bytes
+    def exponents(sep: bytes) -> list[bytes]:    # 'e', sign, 2-3 digits, separator, in 8 bytes
         rows = [f"e{k:+03d}".encode().ljust(5, b"\0") + sep + b"\0\0" for k in range(-300, 301)]
-        rows.append(b"\0" * 5 + sep + b"\0\0")      # zero: no exponent
-        return np.frombuffer(b"".join(rows), dtype=np.uint64)
+        return rows + [b"\0" * 5 + sep + b"\0\0"]    # zero: no exponent
+
+    # rows 0..601 end in ',', rows 602..1203 in a newline; as two words each
+    exps = np.frombuffer(b"".join(exponents(b",") + exponents(b"\n")),
+                         dtype=np.uint32).reshape(-1, 2)
 
     # masks of words 0..2 when the 8 fraction digits end in t zeros: '.' and those zeros go
     masks = np.array([np.frombuffer(b"\xff\xff" + (b"\xff" if t < 8 else b"\0") + b"\0"
                                     + bytes(0xff if j < 8 - t else 0 for j in range(8)),
                                     dtype=np.uint32) for t in range(9)])
-    return four, trailing, head, exponents(b","), exponents(b"\n"), masks
+    return (four, trailing, head, exps[:, 0].copy(), exps[:, 1].copy(), masks[:, 0].copy(),
+            masks[:, 1].copy(), masks[:, 2].copy())
 
 
-_FOUR, _TRAILING, _HEAD, _EXP_COMMA, _EXP_NEWLINE, _MASK = _tables()
-_ZERO_EXPONENT = len(_EXP_COMMA) - 1
+_FOUR, _TRAILING, _HEAD, _EXP0, _EXP1, _MASK0, _MASK1, _MASK2 = _tables()
+_ZERO_EXPONENT = 601          #: the row of the exponent table for 0 (no exponent)
+_NEWLINE_ROWS = 602           #: offset of the rows that end the line
 
 
-#: Rows formatted at a time (bounds the temporaries to a few MB)
-FORMAT_ROWS = 8192
+#: Rows formatted at a time: the temporaries stay in cache (about 1 MB)
+FORMAT_ROWS = 2048
 
 
 def format_block(data: np.ndarray) -> bytes:
@@ -406,16 +412,15 @@ def _format(data: np.ndarray) -> bytes:
     tz = np.where(g2 == 0, 4 + _TRAILING[g1], _TRAILING[g2])
     tz[zero] = 8
     eidx = np.where(zero, _ZERO_EXPONENT, e + 300).reshape(n, m)
+    eidx[:, -1] += _NEWLINE_ROWS
+    eidx = eidx.ravel()
     # each value in 20 bytes (five words): head, 4 digits, 4 digits, exponent + separator
-    out = np.empty((n, m, 5), dtype=np.uint32)
-    words = out.reshape(n * m, 5)
-    words[:, 0] = _HEAD[(x < 0) * 10 + lead]
-    words[:, 1] = _FOUR[g1]
-    words[:, 2] = _FOUR[g2]
-    words[:, :3] &= _MASK[tz]
-    tail = out[:, :, 3:5].view(np.uint64)[..., 0]
-    tail[:, :-1] = _EXP_COMMA[eidx[:, :-1]]
-    tail[:, -1] = _EXP_NEWLINE[eidx[:, -1]]
+    out = np.empty((n * m, 5), dtype=np.uint32)
+    out[:, 0] = _HEAD[(x < 0) * 10 + lead] & _MASK0[tz]
+    out[:, 1] = _FOUR[g1] & _MASK1[tz]
+    out[:, 2] = _FOUR[g2] & _MASK2[tz]
+    out[:, 3] = _EXP0[eidx]
+    out[:, 4] = _EXP1[eidx]
     flat = out.view(np.uint8).ravel()
     return flat[flat != 0].tobytes()
 
