@@ -97,6 +97,43 @@ def array_api(spec: ObserverFile, n: int, naive_n: int, rounds: int = 3) -> tupl
     return float(np.median(fast)), float(np.median(naive))
 
 
+def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float, float]]:
+    """Rows/s of the reader and the writer, each against the plain way, interleaved.
+
+    Reader: :class:`SampleReader` against ``csv.reader`` + ``float`` per cell (the way of a
+    ten-line script); writer: :class:`CsvWriter` of 9 columns against ``np.savetxt``.
+    """
+    import csv
+    import io
+    import itertools
+    from gateway.csvio import SampleReader
+    head = tmp / "head.csv"
+    with open(inp, "rb") as src, open(head, "wb") as dst:
+        dst.writelines(itertools.islice(src, rows + 1))
+    data = np.random.default_rng(2).standard_normal((rows, 9)) * 10
+    cols = {f"c{i}": data[:, i] for i in range(9)}
+    out: dict[str, list[float]] = {"read": [], "read_plain": [], "write": [], "write_plain": []}
+    for _ in range(3):
+        t0 = time.perf_counter()
+        n = sum(len(c) for c in SampleReader(head))
+        out["read"].append(n / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        with open(head, newline="") as fh:
+            r = csv.reader(fh)
+            next(r)
+            n = len([[float(v) for v in row] for row in r])
+        out["read_plain"].append(n / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        with CsvWriter(tmp / "w.csv") as w:
+            w.write(cols)
+        out["write"].append(rows / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        np.savetxt(io.StringIO(), data, fmt="%.9g", delimiter=",")
+        out["write_plain"].append(rows / (time.perf_counter() - t0))
+    med = {k: float(np.median(v)) for k, v in out.items()}
+    return {"read": (med["read"], med["read_plain"]), "write": (med["write"], med["write_plain"])}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000, help="input rows (default 1 M)")
@@ -122,6 +159,7 @@ def main() -> None:
         est_s, est_mb = run_child([sys.executable, "-m", "gateway", "estimate", str(inp),
                                    "-o", str(out)])
         fast, naive = array_api(spec, args.array_samples, min(args.array_samples, 30_000))
+        parts = io_parts(inp, tmp_path, min(rows, 200_000))
     scale = 7e6 / rows
     print(f"\n{'figure':44s} {'measured':>14s}   goal")
     print(f"{'I/O alone (read + write, no observer)':44s} {rows / io_s:11.3g} /s   "
@@ -137,6 +175,11 @@ def main() -> None:
           f">= {GOALS['array']:.0e} /s")
     print(f"{'naive per-sample Observer.step, samples/s':44s} {naive:11.3g} /s   "
           f"(array / naive: {fast / naive:.2f}x)")
+    (rd, rd0), (wr, wr0) = parts["read"], parts["write"]
+    print(f"{'reader alone (4 columns), rows/s':44s} {rd:11.3g} /s   "
+          f"(csv.reader + float: {rd0:.3g} /s, {rd / rd0:.1f}x)")
+    print(f"{'writer alone (9 columns), rows/s':44s} {wr:11.3g} /s   "
+          f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)")
     print(f"\nwhere the time goes: observer ≈ {max(est_s - io_s, 0):.1f} s, I/O ≈ {io_s:.1f} s "
           f"of {est_s:.1f} s; the observer alone at the array API's rate would be "
           f"{rows / fast:.1f} s")
