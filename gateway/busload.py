@@ -45,5 +45,5 @@ def bus_load(config: Config, *, truth: bool = True,
                 continue
             rows.append(LoadRow(c.name, c.frame_id, c.length, float(cycle),
                                 frame_bits(c.length, c.message.is_extended_frame)))
-    load = sum(r.bits_per_s for r in rows) / config.bus.bitrate
+    load = sum(r.bits_per_s for r in rows) / config.bus.nominal_bitrate
     return rows, load

@@ -32,5 +32,5 @@ def run(args: argparse.Namespace) -> int:
               f"{r.bits_per_s / 1000:8.1f}")
     verdict = "ok" if load <= LIMIT else f"ABOVE the {LIMIT:.0%} budget"
     print(f"total {sum(r.bits_per_s for r in rows) / 1000:.1f} kbit/s on "
-          f"{config.bus.bitrate / 1000:g} kbit/s: {load:.1%} ({verdict})")
+          f"{config.bus.nominal_bitrate / 1000:g} kbit/s: {load:.1%} ({verdict})")
     return 0
