@@ -8,8 +8,11 @@ import signal
 
 from can.cli import add_bus_arguments
 
+from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
+from gateway.live import add_live_argument, recorder_for
+from gateway.observer import ObserverFile
 
 log = logging.getLogger("gateway.daemon")
 
@@ -24,6 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--dbc", metavar="FILE", help="DBC file (overrides gateway.dbc)")
     p.add_argument("--corners", metavar="LIST", help="enabled corners, e.g. RL or FL,FR,RL,RR")
     p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR (record.dir)")
+    add_live_argument(p)
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -43,7 +47,12 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
-    gateway = Gateway(config)
+    if args.live is None:
+        gateway = Gateway(config)
+    else:       # the live view beside the recording: the daemon is handed both
+        codec, spec = NetworkCodec(config.dbc), ObserverFile.load(config.observer)
+        gateway = Gateway(config, observer=spec, codec=codec,
+                          recorder=recorder_for(config, codec, spec, args.live))
 
     def _stop(signum, _frame):
         log.info("%s: stopping", signal.Signals(signum).name)
