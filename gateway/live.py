@@ -124,7 +124,11 @@ class LiveView(can.Listener):
     def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, *,
                  codec: NetworkCodec | None = None, channel: str = "can0",
                  corners: tuple[str, ...] = ("RL",), state_names: tuple[str, ...] = (),
-                 name: str = "damper-gateway", queue_records: int = QUEUE_RECORDS) -> None:
+                 name: str = "damper-gateway", queue_records: int = QUEUE_RECORDS,
+                 health_from: dict[int, str] | None = None) -> None:
+        """Serve on ``host:port`` (0: any free port, then :attr:`port`); ``channel`` names the
+        bus in the topics; ``health_from`` maps a force frame's ID to its corner, for the
+        health when no estimate comes (a view of the bus, as the emulator's)."""
         try:
             import foxglove
         except ImportError as err:
@@ -139,6 +143,8 @@ class LiveView(can.Listener):
         self.failed: BaseException | None = None
         self.files: list = []           #: none: a live view writes no file
         self.status: dict[str, Status] = {}
+        self._health_from = dict(health_from or {})
+        self._watch: tuple[can.Notifier, can.BusABC] | None = None
         self._queue: collections.deque[tuple] = collections.deque()
         self._max = queue_records
         self._subs = _Subscriptions()
@@ -259,6 +265,11 @@ class LiveView(can.Listener):
         codec = self.codec.by_id[msg.arbitration_id]
         if len(msg.data) != codec.length:
             return
+        corner = self._health_from.get(msg.arbitration_id)
+        if corner is not None:
+            status = int(codec.decode(msg.data).get("Status", -1))
+            if status in Status._value2member_map_:
+                self._health(corner, Status(status))
         if ch.has_sinks():
             ch.log(codec.decode(msg.data), log_time=int(msg.timestamp * 1e9))
 
@@ -272,10 +283,20 @@ class LiveView(can.Listener):
         self.server.publish_status(f"corner {corner}: {status.name}",
                                    level.Warning if bad else level.Info, id=f"status-{corner}")
 
+    def watch(self, bus: can.BusABC) -> LiveView:
+        """Feed the view every frame ``bus`` receives (a :class:`can.Notifier` of its own);
+        :meth:`stop` stops it and shuts ``bus`` down."""
+        self._watch = (can.Notifier(bus, [self], timeout=0.1), bus)
+        return self
+
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the publisher and the server (records still queued are not sent)."""
         if self._stop.is_set():
             return
+        if self._watch is not None:      # the notifier stops its listeners: this, again
+            (notifier, bus), self._watch = self._watch, None
+            notifier.stop()
+            bus.shutdown()
         self._stop.set()
         self._thread.join(timeout)
         self.server.stop()
@@ -333,6 +354,34 @@ class Fanout:
     @property
     def files(self) -> list:
         return [f for s in self.sinks for f in s.files]
+
+
+class Borrowed:
+    """A sink lent to one run: every call goes through but :meth:`stop` (the owner stops it),
+    so one live view serves several runs in turn (``demo``)."""
+
+    def __init__(self, sink: Any) -> None:
+        self.sink = sink
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.sink, name)
+
+    def stop(self) -> None:
+        """Nothing: the owner stops the sink."""
+
+
+def watch_bus(address: tuple[str, int], config: Any, codec: NetworkCodec,
+              corner: str) -> LiveView:
+    """A live view of the bus itself (no estimate: the frames, the force frames' status):
+    its own bus handle, on the configured bus, feeds it."""
+    force_id = codec[config.message("force", corner)].frame_id
+    view = LiveView(*address, codec=codec, channel=str(config.bus.channel), corners=(),
+                    health_from={force_id: corner})
+    try:
+        return view.watch(config.bus.open())
+    except BaseException:
+        view.stop()
+        raise
 
 
 def recorder_for(config: Any, codec: NetworkCodec, spec: Any,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import threading
 from dataclasses import dataclass, replace
+from typing import Any
 
 import can
 import numpy as np
@@ -43,18 +44,20 @@ class LockstepRun:
 
 
 def run_lockstep(scenario: Scenario, config: Config | None = None,
-                 observer: ObserverFile | None = None, samples: int | None = None) -> LockstepRun:
+                 observer: ObserverFile | None = None, samples: int | None = None,
+                 recorder: Any = None) -> LockstepRun:
     """Run ``scenario`` through emulator → bus → gateway → bus in lockstep.
 
     In lockstep the emulator is the clock, so the default configuration here allows 1 s
-    before STALE (a busy machine must not make the run nondeterministic).
+    before STALE (a busy machine must not make the run nondeterministic). ``recorder`` is
+    handed to the gateway (see :class:`gateway.daemon.Gateway`).
     """
     config = config or Config(stale_after_s=1.0)
     if config.bus.interface == "virtual":      # a channel of its own: runs never mix
         config = replace(config, bus=BusConfig("virtual", f"{config.bus.channel}-{next(_channels)}",
                                                config.bus.bitrate, config.bus.fd))
     codec = NetworkCodec(config.dbc)
-    gateway = Gateway(config, observer=observer, codec=codec)
+    gateway = Gateway(config, observer=observer, codec=codec, recorder=recorder)
     corner = config.corners[0]
     force = codec[config.message("force", corner)]
     truth = codec[config.message("truth", corner)]

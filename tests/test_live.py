@@ -199,3 +199,49 @@ def test_a_port_in_use_is_a_clean_error():
             LiveView("127.0.0.1", view.port, channel="busy2")
     finally:
         view.stop()
+
+
+def _free_port():
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_emulate_live_serves_the_bus_frames():
+    port = _free_port()
+    argv = ["emulate", "--road", "sine", "--duration", "3", "-i", "virtual", "-c", "emu-live",
+            "--live", f"127.0.0.1:{port}"]
+    result = {}
+
+    async def client():
+        for _ in range(500):                   # until the emulator's view is up
+            try:
+                ws = await _connect(port)
+                break
+            except OSError:
+                await asyncio.sleep(0.01)
+        try:
+            topics = [f"/can/emu-live/decoded/{n}" for n in ("ACCEL_RL", "TRUTH_RL")]
+            channels = await _advertised(ws, topics)
+            assert "/observer/RL" not in channels      # no estimate without a gateway
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics)]}))
+            got = collections.defaultdict(list)
+            while min(len(got[0]), len(got[1])) < 100:
+                frame = await asyncio.wait_for(ws.recv(), 5)
+                if isinstance(frame, bytes):
+                    sub, _, payload = _data(frame)
+                    jsonschema.validate(payload, json.loads(channels[topics[sub]]["schema"]))
+                    got[sub].append(payload)
+            result["got"] = got
+        finally:
+            await ws.close()
+
+    thread = threading.Thread(target=lambda: asyncio.run(client()), daemon=True)
+    thread.start()
+    assert main(argv) == 0                     # the emulator in the main thread (signals)
+    thread.join(10)
+    got = result["got"]
+    assert {"SprungAccel", "UnsprungAccel", "CRC", "Counter"} <= set(got[0][0])
+    assert any(p["TrueDamperForce"] != 0 for p in got[1])

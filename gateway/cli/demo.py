@@ -10,6 +10,7 @@ from pathlib import Path
 from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
+from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
 from gateway.recording.reader import read_recordings
@@ -32,6 +33,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument("--out", metavar="DIR", default="out",
                    help="where the plots and the MCAP recordings go (default out/)")
+    add_live_argument(p)
     p.set_defaults(func=run)
 
 
@@ -51,13 +53,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
           f"{'time':>6s}  plot")
     reviews = []
+    live = None                 # one live view serves every scenario in turn
+    if args.live is not None:
+        live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), spec)
+        print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
     for name in args.scenarios:
         sc = load_scenario(name)
         record_dir = out / "recordings" / sc.name
         for old in record_dir.glob("*.mcap"):
             old.unlink()
         t0 = time.perf_counter()
-        result = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=record_dir), observer=spec)
+        config = Config(stale_after_s=1.0, record_dir=record_dir)
+        recorder = None if live is None else Fanout(
+            recorder_for(config, NetworkCodec(), spec), Borrowed(live))
+        result = run_lockstep(sc, config, observer=spec, recorder=recorder)
         elapsed = time.perf_counter() - t0
         sim = simulate(sc)                        # the same samples, unquantised
         t = sim.time_s[:len(result.force_n)]
@@ -70,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
               f"{elapsed:5.1f}s  {png}")
         reviews.append((sc.name, result.gateway.recorder.files))
+    if live is not None:
+        live.stop()
+        print(f"live view: {live.sent} records published, {live.dropped} dropped")
     print("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
     for name, files in reviews:
         rec = read_recordings(files)

@@ -12,6 +12,7 @@ from can.cli import add_bus_arguments
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
+from gateway.live import add_live_argument, watch_bus
 from gateway.scenarios import load_scenario, scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
@@ -36,6 +37,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                    help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")
     p.add_argument("--corner", help="corner to emulate (default: the first configured)")
     p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")
+    add_live_argument(p)
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -60,9 +62,11 @@ def run(args: argparse.Namespace) -> int:
     sc = _scenario(args)
     codec = NetworkCodec(config.dbc)
     force_id = codec[config.message("force", corner)].frame_id
-    bus = None
+    bus = live = None
     try:
         bus = config.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF}])
+        if args.live is not None:
+            live = watch_bus(args.live, config, codec, corner)
         emu = Emulator(sc, config, bus, corner=corner, pacing=args.pacing, codec=codec)
         signal.signal(signal.SIGTERM, lambda *_: emu.stop())
         signal.signal(signal.SIGINT, lambda *_: emu.stop())
@@ -70,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
                  sc.sample_rate_hz, config.bus.interface, config.bus.channel, args.pacing)
         stats = emu.run()
     finally:
+        if live is not None:
+            live.stop()
         if bus is not None:
             bus.shutdown()
     print(f"{sc.name}: {stats.samples} samples, {stats.frames} frames sent, "
