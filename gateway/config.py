@@ -183,7 +183,7 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
     "gateway": {"dbc": str, "observer": str, "corners": list, "stale_after_s": (int, float),
                 "duty_timeout_s": (int, float), "pwm_timeout_s": (int, float),
                 "init_s": (int, float), "realtime_priority": int},
-    "messages": {k: str for k in MESSAGE_KINDS},
+    "messages": dict.fromkeys(MESSAGE_KINDS, str),
     "record": {"dir": str, "rotate_mb": (int, float), "rotate_s": (int, float),
                "flush_interval_s": (int, float)},
 }
@@ -212,8 +212,9 @@ def _check_table(source: str, data: Mapping[str, Any]) -> None:
             raise ConfigError(f"{source}: {table} must be a table")
         for key, v in value.items():
             if key not in _SCHEMA[table]:
+                known = [k for k in _SCHEMA[table] if (table, k) not in _DEPRECATED]
                 raise ConfigError(f"{source}: unknown key {table}.{key} (expected one of "
-                                  f"{', '.join(k for k in _SCHEMA[table] if (table, k) not in _DEPRECATED)})")
+                                  f"{', '.join(known)})")
             want = _SCHEMA[table][key]
             if not _is(v, want):
                 raise ConfigError(f"{source}: {table}.{key} = {v!r}: expected {_type_name(want)}")
@@ -245,9 +246,11 @@ def _template(source: str, kind: str, template: str) -> str:
         raise ConfigError(f"{where}: unknown field {', '.join(others)} (only {{corner}} is "
                           "replaced, e.g. 'ACCEL_{corner}')")
     if not fields:
-        raise ConfigError(f"{where}: expected a name with {{corner}} in it, e.g. 'ACCEL_{{corner}}'")
+        raise ConfigError(f"{where}: expected a name with {{corner}} in it, "
+                          "e.g. 'ACCEL_{corner}'")
     if any(conv or spec for _, conv, spec in fields):
-        raise ConfigError(f"{where}: {{corner}} takes no conversion or format, e.g. 'ACCEL_{{corner}}'")
+        raise ConfigError(f"{where}: {{corner}} takes no conversion or format, "
+                          "e.g. 'ACCEL_{corner}'")
     return template
 
 
@@ -285,7 +288,8 @@ def _python_can_layers() -> list[tuple[dict[str, Any], dict[str, str]]]:
         env = _legacy(can.util.load_environment_config())
     except (ValueError, TypeError, AttributeError) as err:
         raise ConfigError(f"environment CAN_CONFIG = {os.environ.get('CAN_CONFIG')!r}: expected "
-                          f"a JSON object, e.g. '{{\"interface\": \"socketcan\"}}' ({err})") from None
+                          f"a JSON object, e.g. '{{\"interface\": \"socketcan\"}}' ({err})"
+                          ) from None
     sources = {k: (f"environment {_ENV_VARS[k]}" if k in _ENV_VARS and os.environ.get(_ENV_VARS[k])
                    else f"environment CAN_CONFIG: {k}") for k in env}
     layers.append(({k: _cast(v) for k, v in env.items()}, sources))
@@ -407,7 +411,8 @@ def load_config(path: str | Path | None = None, *,
             flags_bus[key] = value
         else:
             layered.setdefault(table, {})[key] = value
-    _check_table(f"{source} (with the command line)", {t: v for t, v in layered.items() if t != "bus"})
+    _check_table(f"{source} (with the command line)",
+                 {t: v for t, v in layered.items() if t != "bus"})
     bus = _bus_config([*_python_can_layers(), _toml_bus_layer(source, layered["bus"]),
                        _flag_bus_layer(flags_bus)])
 

@@ -1,4 +1,4 @@
-"""The live view: decoded channels, the estimate and the health over the Foxglove WebSocket protocol.
+"""The live view: decoded channels, estimate and health over the Foxglove WebSocket protocol.
 
 ``damper-gateway run --live [HOST:]PORT`` (and ``emulate``, ``demo``) serves, with the
 ``foxglove-sdk`` package (the ``live`` extra), what the recording holds, on the same topics
@@ -9,7 +9,8 @@ its recording afterwards:
                                       name: the message's name)
 ``/observer/<corner>``                force, status, states, innovation, latency
                                       (``damper_gateway/Estimate``)
-``/gateway/counters``                 the loop's counters, every second (``damper_gateway/Counters``)
+``/gateway/counters``                 the loop's counters, every second
+                                      (``damper_gateway/Counters``)
 
 and the health of each corner as Foxglove status messages (a warning while ``STALE`` or
 ``DEGRADED``, shown by the app's problems list). ``log_time`` is the frame's timestamp in ns.
@@ -33,13 +34,16 @@ import collections
 import logging
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import can
 import numpy as np
 
 from gateway.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
+
+if TYPE_CHECKING:     # the SDK is optional: imported when a view starts
+    from foxglove.websocket import ServerListener
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +165,7 @@ class LiveView(can.Listener):
         try:
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self._context,
-                server_listener=self._subs, message_backlog_size=BACKLOG_MESSAGES)
+                server_listener=cast("ServerListener", self._subs), message_backlog_size=BACKLOG_MESSAGES)
         except Exception as err:  # the SDK raises its own error types for bind failures
             raise DamperGatewayError(f"--live {host}:{port}: cannot serve: {err}") from None
         self.host = host
@@ -249,10 +253,11 @@ class LiveView(can.Listener):
             self._health(corner, Status(status))
             ch = self._estimate.get(corner)
             if ch is not None and ch.has_sinks():
+                named = dict(zip(self.state_names, states, strict=False))
                 ch.log({"corner": corner, "force_n": force, "status": Status(status).name,
-                        "status_code": status, "states": dict(zip(self.state_names, states)),
-                        "innovation_mps2": innovation, "latency_us": latency_us,
-                        "samples": samples}, log_time=int(rx.timestamp * 1e9))
+                        "status_code": status, "states": named, "innovation_mps2": innovation,
+                        "latency_us": latency_us, "samples": samples},
+                       log_time=int(rx.timestamp * 1e9))
         elif kind == "counters":
             _, counts, timestamp = record
             if self._counters.has_sinks():

@@ -101,7 +101,7 @@ def test_toml_timing_and_kwargs(tmp_path):
     finally:
         bus.shutdown()
     f.write_text('[bus]\ntiming = {f_clock = 8000000, brp = 2}\n')
-    with pytest.raises(ConfigError, match="g.toml: bus.timing = "):
+    with pytest.raises(ConfigError, match=r"g\.toml: bus\.timing = "):
         load_config(f)
 
 
@@ -147,7 +147,8 @@ def test_open_failure_names_the_sources(isolated_home):
     ("[gateway]\nduty_timeout_s = nan\n", "gateway.duty_timeout_s = nan: expected a number > 0"),
     ("[gateway]\nrealtime_priority = true\n", "gateway.realtime_priority = True: expected an int"),
     ("[gateway]\nduty_timeout_s = 1\npwm_timeout_s = 1\n", "pwm_timeout_s and gateway.duty"),
-    ("[messages]\naccel = \"ACCEL\"\n", "messages.accel = 'ACCEL': expected a name with \\{corner\\}"),
+    ("[messages]\naccel = \"ACCEL\"\n", "messages.accel = 'ACCEL': expected a name with "
+     "\\{corner\\}"),
     ("[messages]\naccel = \"ACCEL_{corner}_{x}\"\n", "messages.accel = .*unknown field \\{x\\}"),
     ("[messages]\nforce = \"{corner}{0}\"\n", "messages.force = .*unknown field \\{0\\}"),
     ("[messages]\nduty = \"D_{corner}_{}\"\n", "messages.duty = .*unknown field \\{\\}"),
@@ -201,7 +202,8 @@ _keys = st.sampled_from([f"{t}.{k}" for t, keys in _SCHEMA.items() for k in keys
                         + ["bus.speed", "gateway.x"])
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=300, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.dictionaries(_keys, _values, max_size=4))
 def test_any_values_give_a_config_or_a_clean_error(overrides):
     try:

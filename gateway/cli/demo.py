@@ -50,13 +50,13 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
           "emulator and gateway in lockstep on a virtual bus")
-    print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
-          f"{'time':>6s}  plot")
-    reviews = []
     live = None                 # one live view serves every scenario in turn
     if args.live is not None:
         live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), spec)
         print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
+    print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
+          f"{'time':>6s}  plot")
+    reviews = []
     for name in args.scenarios:
         sc = load_scenario(name)
         record_dir = out / "recordings" / sc.name
