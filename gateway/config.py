@@ -400,7 +400,13 @@ def load_config(path: str | Path | None = None, *,
     data: dict[str, Any] = {}
     source = "defaults"
     if path is not None:
-        data = read_toml(path, ConfigError, "configuration")
+        try:
+            data = read_toml(path, ConfigError, "configuration")
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path}: not a TOML file: not UTF-8 text (byte {err.start})"
+                              ) from None
+        except RecursionError:
+            raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
         source = str(path)
         _check_table(source, data)
     layered: dict[str, dict[str, Any]] = {t: dict(data.get(t, {})) for t in _SCHEMA}

@@ -165,6 +165,17 @@ def test_bad_configuration_names_key_value_and_expectation(tmp_path, text, fragm
         load_config(f)
 
 
+@pytest.mark.parametrize("data,fragment", [
+    (bytes(range(256)) * 4, "not UTF-8 text"),
+    (b"a = " + b"[" * 100_000 + b"]" * 100_000, "nested too deeply|not valid TOML"),
+])
+def test_a_config_file_that_is_not_toml_text(tmp_path, data, fragment):
+    f = tmp_path / "g.toml"
+    f.write_bytes(data)
+    with pytest.raises(ConfigError, match=f"{f}: .*({fragment})"):
+        load_config(f)
+
+
 def test_literal_braces_in_a_template(tmp_path):
     f = tmp_path / "g.toml"
     f.write_text('[messages]\naccel = "ACC{{x}}_{corner}"\n')
