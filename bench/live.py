@@ -28,7 +28,7 @@ from gateway.daemon import Gateway
 from gateway.live import LiveView
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from loop import frames  # noqa: E402
+from loop import frames
 
 
 def loop_times(gw: Gateway, src, msgs, view: LiveView | None, rate_hz: float) -> list[int]:

@@ -165,7 +165,8 @@ class LiveView(can.Listener):
         try:
             self.server = foxglove.start_server(
                 name=name, host=host, port=port, context=self._context,
-                server_listener=cast("ServerListener", self._subs), message_backlog_size=BACKLOG_MESSAGES)
+                server_listener=cast("ServerListener", self._subs),
+                message_backlog_size=BACKLOG_MESSAGES)
         except Exception as err:  # the SDK raises its own error types for bind failures
             raise DamperGatewayError(f"--live {host}:{port}: cannot serve: {err}") from None
         self.host = host

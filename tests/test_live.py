@@ -120,7 +120,8 @@ def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default
             jsonschema.validate(payload, schema[name])
     est, force = got[subs["est"]], got[subs["force"]]
     assert [p["samples"] for _, p in est] == list(range(1, SAMPLES + 1))
-    for (_, e), (_, f) in zip(est[:SAMPLES], force[:SAMPLES], strict=True):    # the estimate is what the frame carries
+    # the estimate is what the force frame carries
+    for (_, e), (_, f) in zip(est[:SAMPLES], force[:SAMPLES], strict=True):
         assert abs(e["force_n"] - f["DamperForce"]) <= 0.006
         assert f["Status"] == e["status_code"] and e["status"] == Status(f["Status"]).name
     assert all(t > 1.6e18 for t, _ in est)            # the frames' timestamps, in ns
