@@ -40,9 +40,7 @@ the value and what was expected.
 from __future__ import annotations
 
 import configparser
-import dataclasses
 import functools
-import json
 import logging
 import math
 import os
@@ -470,7 +468,3 @@ def bus_overrides(args: Any) -> dict[str, Any]:
             out["bus.kwargs" if attr == "bus_kwargs" else f"bus.{attr}"] = value
     return out
 
-
-def effective(config: Config) -> dict[str, Any]:
-    """The configuration as plain JSON-able data (paths and bit timings as strings)."""
-    return json.loads(json.dumps(dataclasses.asdict(config), default=str))
