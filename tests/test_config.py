@@ -1,5 +1,9 @@
 import logging
+import os
+import signal
 import string
+import subprocess
+import sys
 
 import can
 import pytest
@@ -226,3 +230,21 @@ def test_any_values_give_a_config_or_a_clean_error(overrides):
         for kind in ("accel", "duty", "force", "truth"):
             for corner in config.corners:
                 assert corner in config.message(kind, corner)
+
+
+def test_run_opens_the_canrc_channel(isolated_home, tmp_path):
+    """``damper-gateway run`` with no bus flag opens what ~/.canrc says, as can.logger does."""
+    (isolated_home / ".canrc").write_text("[default]\ninterface = virtual\nchannel = rc-bench\n")
+    env = {**os.environ, "HOME": str(isolated_home)}
+    proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--bus-kwargs",
+                             "rx_queue_size=64"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        for line in proc.stderr:
+            if " open, corners " in line or "error" in line:
+                break
+        assert "bus virtual:rc-bench open" in line
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+    assert proc.returncode == 0
