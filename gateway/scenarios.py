@@ -24,6 +24,51 @@ A scenario file is small TOML::
 ISO 8608: ``Gd(n) = Gd(n0)·(n/n0)^-2`` with ``n0 = 0.1`` cycles/m, generated as a sum of
 harmonics with uniform random phases, amplitude ``sqrt(2·Gd(n_i)·Δn)``, band 0.011–10
 cycles/m, then multiplied by ``scale``.
+
+What a real vehicle adds to the model, each table optional and combinable (absent = ideal)::
+
+    [sensors]                        # one number for both axes, or [sprung, unsprung]
+    offset_mps2 = [0.15, -0.10]      # constant bias b (mounting tilt, gravity removal)
+    drift_mps2_per_sqrt_s = 0.005    # random-walk bias β: β(t+T) = β(t) + σ·√T·ξ, ξ ~ N(0, 1)
+    cutoff_hz = 150.0                # Butterworth low-pass of the sensor, −3 dB at cutoff_hz
+    order = 1                        # its order (1 = first-order RC)
+    delay_ms = 1.0                   # transport delay d
+
+    [actuator]
+    delay_ms = 2.0                   # the damper applies u(t − d_a): duty-cycle frame → force
+
+    [damper]                         # the real damper, beyond the model's tanh
+    rebound = 1.2                    # factor on c0 in rebound (v = ẋ1 > 0, extension)
+    compression = 0.8                # factor on c0 in compression (v < 0)
+    hysteresis = "dahl"              # "none" | "dahl" | "bouc-wen"
+    hysteresis_force_n = 3.0         # fh
+    hysteresis_deflection_m = 0.001  # δ
+    # bouc-wen only: hysteresis_beta = 0.5, hysteresis_gamma = 0.5, hysteresis_exponent = 1
+
+    [plant]                          # the true plant inside the Table 2 box around
+    vertex = "++-+-----+"            # [parameters] (Table 1 when absent); one of:
+    # vertex = 1018                  #   a vertex: a sign per parameter in Table 2 order
+    # draw = 7                       #   (ms mus ks kt k0 c0 k1 c1 fc tau), or its index
+    # relative = {ms = 0.3, c0 = -0.2}   #   0 … 1023 (bit 9 − i set: parameter i at +);
+                                     #   a uniform random draw in the box, seeded; or
+                                     #   relative changes p = p0·(1 + r)
+
+    [faults]                         # passed through as Scenario.faults (read elsewhere)
+
+The accelerometer reads, at sample k (time t_k = k·T)::
+
+    y_k = LP(z̈)(t_k − d) + b + β_k + n_k
+
+with LP the sensor's low-pass (continuous Butterworth, run at the plant's integration
+step by the bilinear transform pre-warped at the cut-off) and n_k the white noise
+``noise_rms_mps2``. The damper force, the truth every output reports, is::
+
+    Fd = k0·x1 + c0·s(v)·v + Fer + fh·w,   v = ẋ1 = x2 − x4,
+    s(v) = rebound (v > 0), compression (v < 0)
+    ẇ = (v/δ)·(1 − |w|ⁿ·(γ + β·sign(v·w)))      Bouc–Wen, n = 1, β = 1, γ = 0: Dahl
+
+w is dimensionless; under steady motion |w| → (β + γ)^(−1/n), so with β + γ = 1 the
+hysteretic force saturates at ±fh and builds up over a deflection of about δ.
 """
 
 from __future__ import annotations
@@ -40,7 +85,7 @@ from typing import Any
 import numpy as np
 
 from gateway.errors import ConfigError, ParameterError
-from gateway.model import Parameters
+from gateway.model import UNCERTAINTY, Parameters
 
 #: Geometric mean of each ISO 8608 class, Gd(n0) in m³ at n0 = 0.1 cycles/m.
 ISO8608_GD0 = {c: 16e-6 * 4 ** i for i, c in enumerate("ABCDEFGH")}
@@ -150,6 +195,95 @@ class DutySchedule:
         return np.clip(u, 0.0, 1.0)
 
 
+# ----------------------------------------------------------------------------- sensors, damper
+Pair = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """The two accelerometers as they are: ``y = LP(z̈)(t − d) + b + β + n`` per axis
+    (sprung, unsprung). ``cutoff_hz`` None is an ideal (infinite-bandwidth) sensor."""
+
+    offset_mps2: Pair = (0.0, 0.0)
+    drift_mps2_per_sqrt_s: Pair = (0.0, 0.0)
+    cutoff_hz: tuple[float | None, float | None] = (None, None)
+    order: tuple[int, int] = (1, 1)
+    delay_s: Pair = (0.0, 0.0)
+
+    @property
+    def ideal(self) -> bool:
+        return self == SensorModel()
+
+
+@dataclass(frozen=True)
+class DamperModel:
+    """The real damper beyond the model's tanh: rebound/compression factors on c0 and a
+    Bouc–Wen hysteretic force ``fh·w`` (Dahl: β = 1, γ = 0, n = 1), see the module text."""
+
+    rebound: float = 1.0
+    compression: float = 1.0
+    hysteresis: str = "none"
+    hysteresis_force_n: float = 0.0
+    hysteresis_deflection_m: float = 1e-3
+    hysteresis_beta: float = 1.0
+    hysteresis_gamma: float = 0.0
+    hysteresis_exponent: float = 1.0
+
+    @property
+    def asymmetric(self) -> bool:
+        return self.rebound != 1.0 or self.compression != 1.0
+
+    @property
+    def hysteretic(self) -> bool:
+        return self.hysteresis != "none" and self.hysteresis_force_n != 0.0
+
+    @property
+    def ideal(self) -> bool:
+        return not (self.asymmetric or self.hysteretic)
+
+
+# ----------------------------------------------------------------------------- Table 2
+#: Table 2's parameters in the order of a vertex's signs and index bits.
+TABLE2_ORDER = tuple(UNCERTAINTY)
+TABLE2_VERTICES = 2 ** len(TABLE2_ORDER)
+
+
+def table2_box(nominal: Parameters) -> dict[str, tuple[float, float]]:
+    """The Table 2 box around ``nominal``: each parameter's (lower, upper) bound."""
+    return {n: (getattr(nominal, n) * (1 - r), getattr(nominal, n) * (1 + r))
+            for n, r in UNCERTAINTY.items()}
+
+
+def vertex_signs(index: int) -> tuple[int, ...]:
+    """Signs (−1/+1) of vertex ``index``: the order of ``itertools.product((-1, 1), repeat=10)``,
+    so bit ``9 − i`` of the index set puts parameter ``TABLE2_ORDER[i]`` at its upper bound."""
+    if not 0 <= index < TABLE2_VERTICES:
+        raise ValueError(f"vertex index {index}: expected 0 … {TABLE2_VERTICES - 1}")
+    nb = len(TABLE2_ORDER)
+    return tuple(1 if index >> (nb - 1 - i) & 1 else -1 for i in range(nb))
+
+
+def table2_vertex(nominal: Parameters, vertex: int | str) -> Parameters:
+    """The plant at a vertex of the Table 2 box: an index 0 … 1023 or a string of ten
+    signs ``+``/``-`` in the order of :data:`TABLE2_ORDER`."""
+    if isinstance(vertex, str):
+        if len(vertex) != len(TABLE2_ORDER) or set(vertex) - {"+", "-"}:
+            raise ValueError(f"vertex {vertex!r}: expected {len(TABLE2_ORDER)} signs + or - "
+                             f"({' '.join(TABLE2_ORDER)})")
+        signs = tuple(1 if c == "+" else -1 for c in vertex)
+    else:
+        signs = vertex_signs(vertex)
+    return nominal.replace(**{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
+                              for n, s in zip(TABLE2_ORDER, signs)})
+
+
+def table2_draw(nominal: Parameters, rng: np.random.Generator | int) -> Parameters:
+    """A plant drawn uniformly in the Table 2 box around ``nominal`` (seed or generator)."""
+    rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
+    return nominal.replace(**{n: getattr(nominal, n) * (1 + rng.uniform(-r, r))
+                              for n, r in UNCERTAINTY.items()})
+
+
 # ----------------------------------------------------------------------------- scenario
 @dataclass(frozen=True)
 class Scenario:
@@ -164,6 +298,22 @@ class Scenario:
     road: Road = field(default_factory=SineRoad)
     duty: DutySchedule = field(default_factory=DutySchedule)
     parameters: Parameters = field(default_factory=Parameters)
+    sensors: SensorModel = field(default_factory=SensorModel)
+    actuator_delay_s: float = 0.0
+    damper: DamperModel = field(default_factory=DamperModel)
+    plant: str = ""                    #: how [plant] chose the parameters ("vertex ++-…", …)
+    faults: dict = field(default_factory=dict)    #: the [faults] table, as read
+
+    def effects(self) -> tuple[str, ...]:
+        """What this scenario adds to the model's own plant, by name (empty: none)."""
+        s, d = self.sensors, self.damper
+        out = [name for name, on in (
+            ("offset", any(s.offset_mps2)), ("drift", any(s.drift_mps2_per_sqrt_s)),
+            ("low-pass", any(c is not None for c in s.cutoff_hz)),
+            ("sensor delay", any(s.delay_s)), ("actuator delay", self.actuator_delay_s > 0),
+            ("asymmetry", d.asymmetric), ("hysteresis", d.hysteretic),
+            ("plant", bool(self.plant))) if on]
+        return tuple(out)
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
                        noise_rms_mps2: float | None = None) -> Scenario:
@@ -190,7 +340,15 @@ _DUTY_KEYS = {"constant": {"value"}, "steps": {"times_s", "values"},
               "switching": {"low", "high", "mean_dwell_s", "seed"},
               "sweep": {"low", "high", "period_s"}}
 _TOP_KEYS = {"name", "duration_s", "sample_rate_hz", "plant_rate_hz", "noise_rms_mps2",
-             "seed", "road", "duty", "parameters"}
+             "seed", "road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
+             "faults"}
+_SENSOR_KEYS = {"offset_mps2", "drift_mps2_per_sqrt_s", "cutoff_hz", "order", "delay_ms"}
+_DAMPER_KEYS = {"rebound", "compression", "hysteresis", "hysteresis_force_n",
+                "hysteresis_deflection_m", "hysteresis_beta", "hysteresis_gamma",
+                "hysteresis_exponent"}
+_HYSTERESIS = ("none", "dahl", "bouc-wen")
+MAX_SENSOR_ORDER = 8
+MAX_DELAY_MS = 100.0
 
 
 def _number(source: str, key: str, value: Any, *, lo: float | None = None,
@@ -262,17 +420,117 @@ def _duty(source: str, t: Mapping[str, Any], seed: int) -> DutySchedule:
                                          lo=0, strict_lo=True))
 
 
+def _pair(source: str, key: str, value: Any, **limits: Any) -> Pair:
+    """One number for both axes, or [sprung, unsprung]."""
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise ConfigError(f"{source}: {key} = {value!r}: expected one number or "
+                              "[sprung, unsprung]")
+        return (_number(source, f"{key}[0]", value[0], **limits),
+                _number(source, f"{key}[1]", value[1], **limits))
+    v = _number(source, key, value, **limits)
+    return (v, v)
+
+
+def _sensors(source: str, t: Mapping[str, Any]) -> SensorModel:
+    _check_keys(source, "sensors.", t, _SENSOR_KEYS)
+    cut = t.get("cutoff_hz")
+    cutoff: tuple[float | None, float | None] = (None, None)
+    if cut is not None:
+        cutoff = _pair(source, "sensors.cutoff_hz", cut, lo=0, strict_lo=True)
+    order = _pair(source, "sensors.order", t.get("order", 1), lo=1, hi=MAX_SENSOR_ORDER)
+    if any(o != int(o) for o in order):
+        raise ConfigError(f"{source}: sensors.order = {t['order']!r}: expected a whole number")
+    if "order" in t and cut is None:
+        raise ConfigError(f"{source}: sensors.order without sensors.cutoff_hz")
+    delay = _pair(source, "sensors.delay_ms", t.get("delay_ms", 0.0), lo=0, hi=MAX_DELAY_MS)
+    return SensorModel(
+        offset_mps2=_pair(source, "sensors.offset_mps2", t.get("offset_mps2", 0.0)),
+        drift_mps2_per_sqrt_s=_pair(source, "sensors.drift_mps2_per_sqrt_s",
+                                    t.get("drift_mps2_per_sqrt_s", 0.0), lo=0),
+        cutoff_hz=cutoff, order=(int(order[0]), int(order[1])),
+        delay_s=(delay[0] * 1e-3, delay[1] * 1e-3))
+
+
+def _damper(source: str, t: Mapping[str, Any]) -> DamperModel:
+    _check_keys(source, "damper.", t, _DAMPER_KEYS)
+    kind = t.get("hysteresis", "none")
+    if kind not in _HYSTERESIS:
+        raise ConfigError(f"{source}: damper.hysteresis = {kind!r}: expected one of "
+                          f"{', '.join(_HYSTERESIS)}")
+    shape = {"hysteresis_beta", "hysteresis_gamma", "hysteresis_exponent"} & set(t)
+    if shape and kind != "bouc-wen":
+        raise ConfigError(f"{source}: damper.{sorted(shape)[0]} is for hysteresis = "
+                          f"\"bouc-wen\" only (dahl is β = 1, γ = 0, n = 1)")
+    if kind == "none" and {"hysteresis_force_n", "hysteresis_deflection_m"} & set(t):
+        raise ConfigError(f"{source}: damper.hysteresis_force_n needs damper.hysteresis = "
+                          "\"dahl\" or \"bouc-wen\"")
+    num = lambda key, default, **kw: _number(source, f"damper.{key}", t.get(key, default), **kw)  # noqa: E731
+    beta, gamma = (num("hysteresis_beta", 0.5), num("hysteresis_gamma", 0.5)) \
+        if kind == "bouc-wen" else (1.0, 0.0)
+    if kind == "bouc-wen" and not (beta > 0 and -beta <= gamma <= beta):
+        raise ConfigError(f"{source}: damper.hysteresis_beta = {beta}, hysteresis_gamma = "
+                          f"{gamma}: expected β > 0 and −β ≤ γ ≤ β (a bounded loop)")
+    return DamperModel(
+        rebound=num("rebound", 1.0, lo=0), compression=num("compression", 1.0, lo=0),
+        hysteresis=kind, hysteresis_force_n=num("hysteresis_force_n", 0.0, lo=0),
+        hysteresis_deflection_m=num("hysteresis_deflection_m", 1e-3, lo=0, strict_lo=True),
+        hysteresis_beta=beta, hysteresis_gamma=gamma,
+        hysteresis_exponent=num("hysteresis_exponent", 1.0, lo=0.5, hi=10)
+        if kind == "bouc-wen" else 1.0)
+
+
+def _plant(source: str, t: Mapping[str, Any], base: Parameters) -> tuple[Parameters, str]:
+    """Resolve [plant] (vertex, draw or relative) into the true parameters."""
+    _check_keys(source, "plant.", t, {"vertex", "draw", "relative"})
+    if len(t) > 1:
+        raise ConfigError(f"{source}: [plant] takes one of vertex, draw, relative "
+                          f"(found {', '.join(sorted(t))})")
+    if "vertex" in t:
+        v = t["vertex"]
+        if isinstance(v, bool) or not isinstance(v, (int, str)):
+            raise ConfigError(f"{source}: plant.vertex = {v!r}: expected an index 0 … "
+                              f"{TABLE2_VERTICES - 1} or {len(TABLE2_ORDER)} signs + or -")
+        try:
+            p = table2_vertex(base, v)
+        except ValueError as err:
+            raise ConfigError(f"{source}: plant.{err}") from None
+        signs = v if isinstance(v, str) else "".join("+" if s > 0 else "-" for s in vertex_signs(v))
+        return p, f"vertex {signs}"
+    if "draw" in t:
+        d = t["draw"]
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ConfigError(f"{source}: plant.draw = {d!r}: expected a seed (an integer >= 0)")
+        return table2_draw(base, d), f"draw {d}"
+    if "relative" in t:
+        r = t["relative"]
+        if not isinstance(r, dict) or not r:
+            raise ConfigError(f"{source}: plant.relative must be a table of parameter = change")
+        unknown = sorted(set(r) - set(TABLE2_ORDER))
+        if unknown:
+            raise ConfigError(f"{source}: unknown parameter plant.relative.{unknown[0]} "
+                              f"(expected one of {', '.join(TABLE2_ORDER)})")
+        ch = {n: getattr(base, n) * (1 + _number(source, f"plant.relative.{n}", v, lo=-1,
+                                                     strict_lo=True)) for n, v in r.items()}
+        return base.replace(**ch), "relative " + " ".join(f"{n} {100 * v:+g} %" for n, v in r.items())
+    return base, ""
+
+
 def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") -> Scenario:
     """Validate a scenario table (as read from TOML) into a :class:`Scenario`."""
     _check_keys(source, "", data, _TOP_KEYS)
     seed = int(_number(source, "seed", data.get("seed", 0)))
-    for table in ("road", "duty", "parameters"):
+    for table in ("road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
+                  "faults"):
         if table in data and not isinstance(data[table], dict):
             raise ConfigError(f"{source}: [{table}] must be a table")
     try:
         params = Parameters.from_mapping(data.get("parameters", {}), source=f"{source}: [parameters]")
+        params, plant_note = _plant(source, data.get("plant", {}), params)
     except ParameterError as err:
         raise ConfigError(str(err)) from None
+    actuator = data.get("actuator", {})
+    _check_keys(source, "actuator.", actuator, {"delay_ms"})
     sc = Scenario(
         name=str(data.get("name", Path(source).stem)),
         duration_s=_number(source, "duration_s", data.get("duration_s", 15.0), lo=0, strict_lo=True),
@@ -285,6 +543,12 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
         road=_road(source, data.get("road", {"kind": "sine"}), seed),
         duty=_duty(source, data.get("duty", {}), seed),
         parameters=params,
+        sensors=_sensors(source, data.get("sensors", {})),
+        actuator_delay_s=1e-3 * _number(source, "actuator.delay_ms", actuator.get("delay_ms", 0.0),
+                                        lo=0, hi=MAX_DELAY_MS),
+        damper=_damper(source, data.get("damper", {})),
+        plant=plant_note,
+        faults=dict(data.get("faults", {})),
     )
     return sc
 

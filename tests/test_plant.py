@@ -50,7 +50,9 @@ def test_iso8608_road_has_its_class_psd():
 def test_measurements_are_accelerations_with_the_asked_noise():
     sim = simulate(Scenario(duration_s=1.0, noise_rms_mps2=0.07, road=SineRoad()))
     noise = sim.accel - sim.accel_true
-    assert np.std(noise) == np.float64(np.std(noise)) and 0.06 < np.std(noise) < 0.08
+    assert 0.06 < np.std(noise[:, 0]) < 0.08 and 0.06 < np.std(noise[:, 1]) < 0.08
+    assert abs(np.mean(noise)) < 0.01                                  # white: no bias
+    assert abs(np.corrcoef(noise[:, 0], noise[:, 1])[0, 1]) < 0.1       # independent axes
     # z̈s is the derivative of żs
     v = sim.states[:, 1]
     np.testing.assert_allclose(np.gradient(v, sim.time_s)[5:-5], sim.accel_true[5:-5, 0],
