@@ -365,7 +365,7 @@ def _number(source: str, key: str, value: Any, *, lo: float | None = None,
 def _check_keys(source: str, table: str, got: Mapping[str, Any], allowed: set[str]) -> None:
     extra = sorted(set(got) - allowed)
     if extra:
-        raise ConfigError(f"{source}: unknown key {table}{extra[0]!r} "
+        raise ConfigError(f"{source}: unknown key '{table}{extra[0]}' "
                           f"(expected one of {', '.join(sorted(allowed)) or 'none'})")
 
 

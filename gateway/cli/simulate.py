@@ -16,8 +16,11 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
         "simulate", parents=parents, help="simulate a scenario into an estimate-ready CSV",
         description="Integrate the nonlinear plant over a scenario (a TOML file or the name of "
-                    "a shipped one) and write what the accelerometers read, the duty cycle and "
-                    f"the truth ({TRUTH_COLUMN}, the road, the states).")
+                    "a shipped one: see --list) and write what the accelerometers read (offsets, "
+                    "drift, low-pass, delay and noise of [sensors] included), the duty cycle "
+                    f"commanded and the truth ({TRUTH_COLUMN}: the real damper force, asymmetry "
+                    "and hysteresis included; the true accelerations, the duty cycle the damper "
+                    "applied, the road, the states).")
     p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name")
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -38,9 +41,15 @@ def run(args: argparse.Namespace) -> int:
     sim = simulate(sc)
     cols = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
             "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
-            TRUTH_COLUMN: sim.force_n, "road_m": sim.road_m}
+            TRUTH_COLUMN: sim.force_n, "road_m": sim.road_m,
+            "true_sprung_accel_mps2": sim.accel_true[:, 0],
+            "true_unsprung_accel_mps2": sim.accel_true[:, 1],
+            "applied_duty_cycle": sim.duty_applied}
     cols.update({f"true_{name}": sim.states[:, i] for i, name in enumerate(STATE_NAMES)})
+    if sim.hysteresis_w is not None:
+        cols["true_hysteresis_w"] = sim.hysteresis_w
     write_csv(args.output, cols)
+    effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects()) or "none"
     print(f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
-          f"({sc.duration_s:g} s) -> {args.output}", file=sys.stderr)
+          f"({sc.duration_s:g} s), effects: {effects} -> {args.output}", file=sys.stderr)
     return 0
