@@ -11,14 +11,23 @@ The frequency responses replace the paper's Fig. 4; the robustness study replace
 µ-analysis with what a user can run here: every vertex of the Table 2 box (linear,
 predicted rms force error for the design road and noise) and random parameter draws run
 through the nonlinear plant (force NRMSE), each for this observer and a reference one.
+
+The sensitivity study (:func:`sensitivity`) sweeps each effect a real vehicle adds, one at a
+time, over a range, on one ISO 8608 class C road with u switching over [0, 1], through the
+nonlinear plant and its sensors (:mod:`gateway.plant`): the force NRMSE of each observer
+against the effect's size. Effects: each accelerometer's offset, the sensor cut-off (first
+order), the sensor and actuator delays, each Table 2 parameter over its range, the damper's
+rebound/compression asymmetry (c0·(1 ± a)), and a Dahl hysteretic force (δ = 1 mm).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,8 +39,9 @@ from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.plotting import save_figure
-from gateway.scenarios import DutySchedule, Iso8608Road, Scenario
-
+from gateway.progress import progress as progress_bar
+from gateway.scenarios import (TABLE2_ORDER, DamperModel, DutySchedule, Iso8608Road, Scenario,
+                               table2_draw)
 
 
 @dataclass
@@ -179,8 +189,7 @@ def vertex_study(obs: ObserverFile, road_psd: float, noise_rms: float,
 
 def random_parameters(nominal: Parameters, rng: np.random.Generator) -> Parameters:
     """A draw uniform in the Table 2 box around ``nominal``."""
-    return nominal.replace(**{n: getattr(nominal, n) * (1 + rng.uniform(-r, r))
-                              for n, r in UNCERTAINTY.items()})
+    return table2_draw(nominal, rng)
 
 
 def draw_study(observers: list[ObserverFile], draws: int, seed: int = 2019,
@@ -231,8 +240,163 @@ def plot_robustness(names: list[str], vertex: list[dict], draws: np.ndarray, pat
     save_figure(fig, path)
 
 
+# ----------------------------------------------------------------------------- sensitivity
+@dataclass(frozen=True)
+class Effect:
+    """One swept effect: its values and how it changes the base scenario."""
+
+    label: str
+    unit: str
+    values: Callable[[int], np.ndarray]          #: points → the swept values
+    apply: Callable[[Scenario, float], Scenario]
+    log_x: bool = False
+
+
+def _sensors(sc: Scenario, **changes) -> Scenario:
+    return dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, **changes))
+
+
+def _relative(name: str) -> Effect:
+    r = UNCERTAINTY[name]
+    return Effect(f"{name} (Table 2: ±{100 * r:g} %)", "relative change",
+                  lambda n: np.linspace(-r, r, max(n, 2) | 1),
+                  lambda sc, v: dataclasses.replace(
+                      sc, parameters=sc.parameters.replace(**{name: getattr(sc.parameters, name) * (1 + v)})))
+
+
+#: The effects :func:`sensitivity` sweeps, by name.
+EFFECTS: dict[str, Effect] = {
+    "sprung_offset": Effect("sprung accelerometer offset", "m/s²",
+                            lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
+                            lambda sc, v: _sensors(sc, offset_mps2=(v, 0.0))),
+    "unsprung_offset": Effect("unsprung accelerometer offset", "m/s²",
+                              lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
+                              lambda sc, v: _sensors(sc, offset_mps2=(0.0, v))),
+    "cutoff": Effect("sensor cut-off (first-order low-pass, both axes)", "Hz",
+                     lambda n: np.geomspace(50.0, 1000.0, max(n, 2)),
+                     lambda sc, v: _sensors(sc, cutoff_hz=(v, v), order=(1, 1)), log_x=True),
+    "sensor_delay": Effect("sensor delay (both axes)", "ms",
+                           lambda n: np.linspace(0.0, 5.0, max(n, 2)),
+                           lambda sc, v: _sensors(sc, delay_s=(v * 1e-3, v * 1e-3))),
+    "actuator_delay": Effect("actuator delay", "ms", lambda n: np.linspace(0.0, 20.0, max(n, 2)),
+                             lambda sc, v: dataclasses.replace(sc, actuator_delay_s=v * 1e-3)),
+    "asymmetry": Effect("damper asymmetry a: c0·(1 + a) rebound, c0·(1 − a) compression", "a",
+                        lambda n: np.linspace(0.0, 0.5, max(n, 2)),
+                        lambda sc, v: dataclasses.replace(
+                            sc, damper=dataclasses.replace(sc.damper, rebound=1 + v,
+                                                           compression=1 - v))),
+    "hysteresis": Effect("Dahl hysteretic force fh (δ = 1 mm)", "N",
+                         lambda n: np.linspace(0.0, 8.0, max(n, 2)),
+                         lambda sc, v: dataclasses.replace(
+                             sc, damper=dataclasses.replace(sc.damper, hysteresis="dahl",
+                                                            hysteresis_force_n=v))),
+    **{name: _relative(name) for name in TABLE2_ORDER},
+}
+
+
+def sensitivity_base(nominal: Parameters, duration_s: float = 6.0, seed: int = 2026) -> Scenario:
+    """The scenario every sweep starts from: ISO C, u switching over [0, 1], ideal sensors."""
+    return Scenario(name="sensitivity", duration_s=duration_s, seed=seed, noise_rms_mps2=0.05,
+                    road=Iso8608Road("C", 20.0, 0.2, seed),
+                    duty=DutySchedule("switching", low=0.0, high=1.0, mean_dwell_s=0.5, seed=seed),
+                    parameters=nominal, damper=DamperModel())
+
+
+def sensitivity(observers: dict[str, ObserverFile], effects: list[str] | None = None, *,
+                points: int = 5, duration_s: float = 6.0, seed: int = 2026) -> dict:
+    """Force NRMSE of each observer against each effect's size, one effect at a time.
+
+    Returns ``{"base": {...}, "effects": {name: {"label", "unit", "values", "nrmse":
+    {observer: [...]}}}}``; every run is the same road, duty cycle and noise.
+    """
+    names = list(EFFECTS) if effects is None else effects
+    unknown = [n for n in names if n not in EFFECTS]
+    if unknown:
+        raise ValueError(f"unknown effect {unknown[0]!r} (expected one of {', '.join(EFFECTS)})")
+    nominal = next(iter(observers.values())).parameters
+    base = sensitivity_base(nominal, duration_s, seed)
+    cache: dict[str, dict[str, float]] = {}
+
+    def run(sc: Scenario) -> dict[str, float]:
+        key = repr(sc)
+        if key not in cache:
+            sim = simulate(sc)
+            cache[key] = {k: nrmse(Observer(ob).run(sim.accel, sim.duty_cycle)[0],
+                                   sim.force_n, sim.time_s) for k, ob in observers.items()}
+        return cache[key]
+
+    sweeps = [(n, v) for n in names for v in EFFECTS[n].values(points)]
+    out: dict = {"base": {"scenario": "ISO 8608 C, u switching over [0, 1], ideal sensors",
+                          "duration_s": duration_s, "seed": seed, "nrmse": run(base)},
+                 "effects": {}}
+    for n in names:
+        e = EFFECTS[n]
+        out["effects"][n] = {"label": e.label, "unit": e.unit, "log_x": e.log_x,
+                             "values": [], "nrmse": {k: [] for k in observers}}
+    with progress_bar(total=len(sweeps), desc="sensitivity", unit="runs") as bar:
+        for n, v in sweeps:
+            res = run(EFFECTS[n].apply(base, float(v)))
+            entry = out["effects"][n]
+            entry["values"].append(float(v))
+            for k, val in res.items():
+                entry["nrmse"][k].append(val)
+            bar.update(1)
+    return out
+
+
+def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
+    """One panel per effect (the Table 2 parameters together, one panel per observer)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eff = result["effects"]
+    params = [n for n in eff if n in TABLE2_ORDER]
+    others = [n for n in eff if n not in TABLE2_ORDER]
+    observers = list(result["base"]["nrmse"])
+    panels = len(others) + (len(observers) if params else 0)
+    cols = 3
+    rows = max(1, math.ceil(panels / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows), squeeze=False)
+    styles = ["-o", "--s", ":^", "-.v"]
+    methods = result.get("observers", {})
+    label = lambda k: f"{k} ({methods[k]})" if methods.get(k) else k  # noqa: E731
+    for ax, n in zip(axes.flat, others):
+        e = eff[n]
+        for (k, ys), st in zip(e["nrmse"].items(), styles):
+            line, = ax.plot(e["values"], ys, st, ms=4, label=label(k))
+            ax.axhline(result["base"]["nrmse"][k], color=line.get_color(), lw=0.7, alpha=0.5)
+        if e["log_x"]:
+            ax.set_xscale("log")
+        ax.set_title(e["label"], fontsize=9)
+        ax.set_xlabel(e["unit"])
+    for ax, k in zip(list(axes.flat)[len(others):], observers if params else []):
+        for n in params:
+            ax.plot(np.asarray(eff[n]["values"]) * 100, eff[n]["nrmse"][k], "-o", ms=3, label=n)
+        ax.set_title(f"{label(k)}: each Table 2 parameter alone", fontsize=9)
+        ax.set_xlabel("change from nominal (%)")
+        ax.legend(fontsize=7, ncol=2)
+    for i, ax in enumerate(axes.flat):
+        if i >= panels:
+            ax.set_visible(False)
+            continue
+        ax.axhline(target, color="r", ls=":", lw=1)
+        ax.set_ylabel("force NRMSE")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    if others:
+        axes.flat[0].legend(fontsize=8)
+    fig.suptitle(f"Sensitivity of the force NRMSE to each effect alone "
+                 f"({result['base']['scenario']}, {result['base']['duration_s']:g} s; thin lines: "
+                 f"no effect; red: {target})", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws: int = 20,
-            road_psd: float | None = None, noise_rms: float = 0.05) -> dict:
+            road_psd: float | None = None, noise_rms: float = 0.05,
+            sensitivity_effects: list[str] | None = None, sensitivity_points: int = 0,
+            sensitivity_duration_s: float = 6.0) -> dict:
     """Write the plots and summary into ``out_dir``; return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     if road_psd is None:
@@ -264,6 +428,18 @@ def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws
     if draws and ref is not None:
         summary["random_draws"]["fraction_better_than_reference"] = float(
             np.mean(nrmse_draws[:, 0] <= nrmse_draws[:, 1]))
+    if sensitivity_points > 0:
+        sens = sensitivity({"observer": obs, **({"reference": ref} if ref is not None else {})},
+                           sensitivity_effects, points=sensitivity_points,
+                           duration_s=sensitivity_duration_s)
+        sens["observers"] = {"observer": obs.method, "reference": ref.method if ref else None}
+        atomic_write_text(out_dir / "sensitivity.json", json.dumps(sens, indent=1) + "\n")
+        plot_sensitivity(sens, out_dir / "sensitivity.png")
+        summary["sensitivity"] = {
+            n: {k: {"min": min(v), "max": max(v)} for k, v in e["nrmse"].items()}
+            | {"range": [min(e["values"]), max(e["values"])], "unit": e["unit"]}
+            for n, e in sens["effects"].items()}
+        summary["sensitivity_base"] = sens["base"]["nrmse"]
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
     atomic_write_text(out_dir / "summary.txt", format_summary(summary) + "\n")
     return summary
@@ -286,4 +462,12 @@ def format_summary(s: dict) -> str:
     if "fraction_better_than_reference" in d:
         lines.append(f"  better than the reference on {100 * d['fraction_better_than_reference']:.0f} % "
                      "of the random plants")
+    if "sensitivity" in s:
+        base = s["sensitivity_base"]
+        lines.append("  sensitivity, force NRMSE over each sweep (no effect: "
+                     + ", ".join(f"{k} {v:.4f}" for k, v in base.items()) + "):")
+        for n, e in s["sensitivity"].items():
+            lo, hi = e["range"]
+            figs = "; ".join(f"{k} {e[k]['min']:.4f} … {e[k]['max']:.4f}" for k in base)
+            lines.append(f"    {n:16s} {lo:g} … {hi:g} {e['unit']}: {figs}")
     return "\n".join(lines)

@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from design.analysis import analyze, error_system, frequency_response, predicted_rms
 from gateway.observer import Observer
@@ -32,3 +33,33 @@ def test_analyze_writes_plots_and_summary(default_observer, published_observer, 
         assert (tmp_path / name).stat().st_size > 0
     assert s["vertices"]["h2"]["count"] == 1024 and s["vertices"]["h2"]["all_stable"]
     assert json.loads((tmp_path / "summary.json").read_text())["random_draws"]["count"] == 2
+
+
+def test_sensitivity_sweeps_each_effect_from_the_base_run(default_observer, published_observer,
+                                                          tmp_path):
+    from design.analysis import plot_sensitivity, sensitivity
+
+    obs = {"observer": default_observer, "reference": published_observer}
+    s = sensitivity(obs, ["sprung_offset", "c0", "sensor_delay"], points=2, duration_s=1.5)
+    off = s["effects"]["sprung_offset"]
+    assert off["values"] == [-0.3, 0.0, 0.3]
+    for k in obs:
+        ys = off["nrmse"][k]
+        assert ys[1] == s["base"]["nrmse"][k]                 # no offset: the base run itself
+        assert ys[0] > 2 * ys[1] and ys[2] > 2 * ys[1]          # an offset reaches the force
+        delay = s["effects"]["sensor_delay"]["nrmse"][k]
+        assert delay[0] == s["base"]["nrmse"][k] < delay[1]
+    c0 = s["effects"]["c0"]
+    assert c0["values"] == pytest.approx([-0.2, 0.0, 0.2]) and c0["nrmse"]["observer"][1] == \
+        s["base"]["nrmse"]["observer"]
+    plot_sensitivity(s, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 10_000
+    with pytest.raises(ValueError, match="unknown effect 'bogus'"):
+        sensitivity(obs, ["bogus"])
+
+
+def test_analyze_refuses_an_unknown_effect(capsys, tmp_path):
+    from gateway.cli import main
+
+    assert main(["analyze", "--effects", "offset", "--out", str(tmp_path)]) == 2
+    assert "unknown effect 'offset'" in capsys.readouterr().err
