@@ -33,6 +33,15 @@ def test_constant_offset_shifts_each_axis_by_exactly_that():
     np.testing.assert_array_equal(off.force_n, ideal.force_n)        # the plant is untouched
 
 
+def test_drift_adds_its_random_walk_to_the_measurements_and_nothing_else():
+    from gateway.plant import excitation
+
+    sc = base(noise_rms_mps2=0.05, sensors=SensorModel(drift_mps2_per_sqrt_s=(0.01, 0.02)))
+    ideal = simulate(base(noise_rms_mps2=0.05))
+    drifting = simulate(sc)
+    np.testing.assert_allclose(drifting.accel - ideal.accel, excitation(sc).drift, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("order", [1, 2, 3, 4])
 @pytest.mark.parametrize("cutoff_hz", [100.0, 150.0, 400.0])
 def test_low_pass_is_minus_3_db_at_its_cutoff_and_steeper_with_order(order, cutoff_hz):
@@ -283,6 +292,7 @@ BAD = [
     ("[plant]\ndraw = 1\nvertex = 3\n", "[plant] takes one of"),
     ("[plant]\nrelative = {mass = 0.3}\n", "plant.relative.mass"),
     ("[plant]\nrelative = {ms = -1.5}\n", "plant.relative.ms"),
+    ("[sensors]\ncutoff_hz = 4600.0\n", "sensors.cutoff_hz"),
     ("sensors = 3\n", "[sensors]"),
     ("faults = 3\n", "[faults]"),
 ]
