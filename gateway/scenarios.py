@@ -551,7 +551,7 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
         faults=dict(data.get("faults", {})),
     )
     step_rate = sc.sample_rate_hz * sc.substeps
-    for i, cut in enumerate(sc.sensors.cutoff_hz):
+    for cut in sc.sensors.cutoff_hz:
         if cut is not None and cut >= 0.45 * step_rate:
             raise ConfigError(f"{source}: sensors.cutoff_hz = {cut:g}: expected below "
                               f"{0.45 * step_rate:g} Hz (0.45 of the plant's {step_rate:g} Hz "

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from gateway.cli import main
 from gateway.errors import ConfigError
-from gateway.model import QuarterCar, UNCERTAINTY, Parameters
+from gateway.model import Parameters, QuarterCar
 from gateway.plant import Plant, PlantStepper, SensorAxis, simulate
 from gateway.scenarios import (TABLE2_ORDER, DamperModel, DutySchedule, Iso8608Road, Scenario,
                                SensorModel, load_scenario, scenario_from_mapping,
