@@ -11,10 +11,11 @@ asymmetry of c0 and a Bouc–Wen (or Dahl) hysteretic force, an extra state w::
     Fd = k0·x1 + c0·s(v)·v + Fer + fh·w,    v = x2 − x4
     ẇ  = (v/δ)·(1 − |w|ⁿ·(γ + β·sign(v·w)))
 
-and the sensors (``scenario.sensors``) read ``y_k = LP(z̈)(t_k − d) + b + β_k + n_k``: the
-true accelerations at every plant step through a Butterworth low-pass (bilinear transform
-pre-warped at the cut-off, so −3 dB exactly there), delayed by d (linear interpolation
-between plant steps), plus offset, random-walk drift and white noise.
+and the sensors (``scenario.sensors``) read ``y_k = LP(z̈)(t_k − d) + b + β_k + LP(n)_k``:
+the true accelerations at every plant step through a Butterworth low-pass (bilinear
+transform pre-warped at the cut-off, so −3 dB exactly there), delayed by d (linear
+interpolation between plant steps), plus offset, random-walk drift and the sensing
+element's white noise (``noise_rms_mps2`` over the band 0 … fs/2) through the same low-pass.
 
 :class:`Plant` is the one path from a scenario to measurements and truth, one sample at a
 time: :func:`simulate` runs it over a whole scenario into arrays, the bus emulator sends
@@ -181,6 +182,16 @@ class Excitation:
         return self.road_velocity_fine[2 * m * k: 2 * m * (k + 1) + 1]
 
 
+def band_limited_noise(noise: np.ndarray, dt: float, cutoff_hz: float, order: int) -> np.ndarray:
+    """White sensor noise (band 0 … 1/2dt) through the sensor's analog Butterworth low-pass:
+    its exact frequency response applied to the whole sequence (FFT; circular, which keeps
+    the result stationary)."""
+    b, a = scipy.signal.butter(order, 2 * math.pi * cutoff_hz, analog=True)
+    f = np.fft.rfftfreq(len(noise), dt)
+    _, H = scipy.signal.freqs(b, a, worN=2 * math.pi * f)
+    return np.fft.irfft(np.fft.rfft(noise) * H, len(noise))
+
+
 def excitation(scenario: Scenario) -> Excitation:
     fs, m = scenario.sample_rate_hz, scenario.substeps
     n = int(round(scenario.duration_s * fs)) + 1
@@ -191,6 +202,9 @@ def excitation(scenario: Scenario) -> Excitation:
     t = np.arange(n) * dt
     rng = np.random.default_rng(scenario.seed + 7919)
     noise = scenario.noise_rms_mps2 * rng.standard_normal((n, 2))
+    for i, (cut, order) in enumerate(zip(scenario.sensors.cutoff_hz, scenario.sensors.order)):
+        if cut is not None:
+            noise[:, i] = band_limited_noise(noise[:, i], dt, cut, order)
     sigma = np.asarray(scenario.sensors.drift_mps2_per_sqrt_s)
     drift = np.zeros((n, 2))
     if np.any(sigma):

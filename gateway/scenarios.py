@@ -57,11 +57,11 @@ What a real vehicle adds to the model, each table optional and combinable (absen
 
 The accelerometer reads, at sample k (time t_k = k·T)::
 
-    y_k = LP(z̈)(t_k − d) + b + β_k + n_k
+    y_k = LP(z̈)(t_k − d) + b + β_k + LP(n)_k
 
 with LP the sensor's low-pass (continuous Butterworth, run at the plant's integration
-step by the bilinear transform pre-warped at the cut-off) and n_k the white noise
-``noise_rms_mps2``. The damper force, the truth every output reports, is::
+step by the bilinear transform pre-warped at the cut-off) and n the sensing element's white
+noise, ``noise_rms_mps2`` over the band 0 … fs/2 (so a low-pass also lowers it). The damper force, the truth every output reports, is::
 
     Fd = k0·x1 + c0·s(v)·v + Fer + fh·w,   v = ẋ1 = x2 − x4,
     s(v) = rebound (v > 0), compression (v < 0)

@@ -306,3 +306,15 @@ def test_bad_values_name_the_file_and_the_key(tmp_path, snippet, key):
     with pytest.raises(ConfigError) as err:
         load_scenario(f)
     assert str(f) in str(err.value) and key in str(err.value)
+
+
+def test_a_low_pass_band_limits_the_sensor_noise_too():
+    from gateway.plant import excitation
+
+    sc = base(duration_s=30.0, noise_rms_mps2=0.05,
+              sensors=SensorModel(cutoff_hz=(150.0, None), order=(1, 1)))
+    noise = excitation(sc).noise
+    # white over 0 … 500 Hz through 1/(1 + (f/fc)²): rms² = σ²·fc·atan(500/fc)/500
+    expected = 0.05 * math.sqrt(150.0 * math.atan(500.0 / 150.0) / 500.0)
+    assert np.std(noise[:, 0]) == pytest.approx(expected, rel=0.03)
+    assert np.std(noise[:, 1]) == pytest.approx(0.05, rel=0.03)          # the ideal axis
