@@ -9,7 +9,7 @@ from gateway.csvio import TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
 from gateway.model import STATE_NAMES
 from gateway.plant import simulate
-from gateway.scenarios import load_scenario, shipped_scenarios
+from gateway.scenarios import Iso8608Road, SineRoad, load_scenario, shipped_scenarios
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -26,13 +26,19 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=float, metavar="S", help="override duration_s")
     p.add_argument("--noise", type=float, metavar="MPS2", help="override noise_rms_mps2")
-    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.add_argument("--list", action="store_true",
+                   help="list the shipped scenarios with their road, duty cycle and effects")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.list:
-        print("\n".join(shipped_scenarios()))
+        for name in shipped_scenarios():
+            sc = load_scenario(name)
+            effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects())
+            road = (f"ISO 8608 {sc.road.road_class}" if isinstance(sc.road, Iso8608Road)
+                    else "sine" if isinstance(sc.road, SineRoad) else "flat")
+            print(f"{name:26s} {road}, u {sc.duty.kind}" + (f"; {effects}" if effects else ""))
         return 0
     if not args.scenario or not args.output:
         raise ConfigError("simulate needs a SCENARIO and -o OUT.csv (or --list)")
