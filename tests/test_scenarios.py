@@ -318,3 +318,23 @@ def test_a_low_pass_band_limits_the_sensor_noise_too():
     expected = 0.05 * math.sqrt(150.0 * math.atan(500.0 / 150.0) / 500.0)
     assert np.std(noise[:, 0]) == pytest.approx(expected, rel=0.03)
     assert np.std(noise[:, 1]) == pytest.approx(0.05, rel=0.03)          # the ideal axis
+
+
+@pytest.mark.skipif(not hasattr(__import__("gateway.emulator").emulator, "Plant"),
+                    reason="the emulator does not take its samples from gateway.plant.Plant")
+def test_the_emulator_puts_the_effects_on_the_bus():
+    from gateway.codec import NetworkCodec
+    from gateway.config import Config
+    from gateway.loopback import run_lockstep
+
+    sc = dataclasses.replace(load_scenario("iso-d-everything"), duration_s=0.5)
+    config = Config(stale_after_s=1.0)
+    run = run_lockstep(sc, config)
+    codec = NetworkCodec(config.dbc)
+    accel = codec[config.message("accel", config.corners[0])]
+    sent = np.array([[v["SprungAccel"], v["UnsprungAccel"]]
+                     for v in (accel.decode(m.data) for m in run.frames
+                               if m.arbitration_id == accel.frame_id)])
+    sim = simulate(sc)
+    np.testing.assert_allclose(sent, sim.accel, atol=0.0025 + 1e-9)      # the DBC's 0.005 steps
+    np.testing.assert_allclose(run.true_force_n, sim.force_n, atol=0.005 + 1e-9)
