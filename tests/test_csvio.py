@@ -194,7 +194,7 @@ def test_any_config_file_is_a_config_or_a_clean_error(tmp_path, data):
     p = tmp_path / "c.toml"
     p.write_bytes(b"[bus]\n" + data)
     try:
-        load_config(p, environ={})
+        load_config(p)
     except DamperGatewayError:
         pass
 

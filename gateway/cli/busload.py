@@ -45,14 +45,14 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
-    if not config.bus.bitrate or config.bus.bitrate <= 0:
-        raise ConfigError(f"bus.bitrate {config.bus.bitrate!r}: expected a positive bitrate")
+    if not config.bus.nominal_bitrate or config.bus.nominal_bitrate <= 0:
+        raise ConfigError(f"bus.bitrate {config.bus.nominal_bitrate!r}: expected a positive bitrate")
     rows, load = bus_load(config, truth=not args.no_truth)
     over = load > args.budget
     total = sum(r.bits_per_s for r in rows)
     if args.json:
         print(json.dumps({
-            "bitrate": config.bus.bitrate, "load": load, "budget": args.budget,
+            "bitrate": config.bus.nominal_bitrate, "load": load, "budget": args.budget,
             "over_budget": over, "bits_per_s": total,
             "messages": [{"name": r.name, "frame_id": r.frame_id, "length": r.length,
                           "cycle_ms": r.cycle_ms, "bits": r.bits, "bits_per_s": r.bits_per_s}
@@ -63,6 +63,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"{r.name:12s} {r.frame_id:#6x} {r.length:5d} {r.cycle_ms:6g}ms {r.bits:5d} "
                   f"{r.bits_per_s / 1000:8.1f}")
         verdict = f"ABOVE the {args.budget:.0%} budget" if over else "ok"
-        print(f"total {total / 1000:.1f} kbit/s on {config.bus.bitrate / 1000:g} kbit/s: "
+        print(f"total {total / 1000:.1f} kbit/s on {config.bus.nominal_bitrate / 1000:g} kbit/s: "
               f"{load:.1%} ({verdict})")
     return ExitStatus.CHECK_FAILED if over else ExitStatus.OK

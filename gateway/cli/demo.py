@@ -10,6 +10,7 @@ from pathlib import Path
 from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
+from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
 from gateway.recording.reader import read_recordings
@@ -33,6 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument("--out", metavar="DIR", default="out",
                    help="where the plots and the MCAP recordings go (default out/)")
+    add_live_argument(p)
     p.set_defaults(func=run)
 
 
@@ -51,6 +53,10 @@ def run(args: argparse.Namespace) -> int:
         check_scenario_size(sc)
     print(f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
           "emulator and gateway in lockstep on a virtual bus")
+    live = None                 # one live view serves every scenario in turn
+    if args.live is not None:
+        live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), spec)
+        print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
     print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
           f"{'time':>6s}  plot")
     reviews = []
@@ -59,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
         for old in record_dir.glob("*.mcap"):
             old.unlink()
         t0 = time.perf_counter()
-        result = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=record_dir), observer=spec)
+        config = Config(stale_after_s=1.0, record_dir=record_dir)
+        recorder = None if live is None else Fanout(
+            recorder_for(config, NetworkCodec(), spec), Borrowed(live))
+        result = run_lockstep(sc, config, observer=spec, recorder=recorder)
         elapsed = time.perf_counter() - t0
         sim = simulate(sc)                        # the same samples, unquantised
         t = sim.time_s[:len(result.force_n)]
@@ -72,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
               f"{elapsed:5.1f}s  {png}")
         reviews.append((sc.name, result.gateway.recorder.files))
+    if live is not None:
+        live.stop()
+        print(f"live view: {live.sent} records published, {live.dropped} dropped")
     print("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
     for name, files in reviews:
         rec = read_recordings(files)

@@ -9,10 +9,12 @@ import signal
 from can.cli import add_bus_arguments
 
 from gateway.cli import load_observer
+from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
 from gateway.errors import ConfigError
 from gateway.fsutil import ensure_directory
+from gateway.live import add_live_argument, recorder_for
 
 log = logging.getLogger("gateway.daemon")
 
@@ -27,6 +29,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--dbc", metavar="FILE", help="DBC file (overrides gateway.dbc)")
     p.add_argument("--corners", metavar="LIST", help="enabled corners, e.g. RL or FL,FR,RL,RR")
     p.add_argument("--record", metavar="DIR", help="record MCAP files into DIR (record.dir)")
+    add_live_argument(p)
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -48,7 +51,13 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     if config.record_dir is not None:        # fail before the bus opens, not in the writer
         ensure_directory(config.record_dir, ConfigError, "recording directory (--record, record.dir)")
-    gateway = Gateway(config, observer=load_observer(config.observer))
+    spec = load_observer(config.observer)
+    if args.live is None:
+        gateway = Gateway(config, observer=spec)
+    else:       # the live view beside the recording: the daemon is handed both
+        codec = NetworkCodec(config.dbc)
+        gateway = Gateway(config, observer=spec, codec=codec,
+                          recorder=recorder_for(config, codec, spec, args.live))
 
     def _stop(signum, _frame):
         log.info("%s: stopping", signal.Signals(signum).name)
