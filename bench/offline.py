@@ -106,6 +106,7 @@ def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float
     import csv
     import io
     import itertools
+
     from gateway.csvio import SampleReader
     head = tmp / "head.csv"
     with open(inp, "rb") as src, open(head, "wb") as dst:
@@ -143,7 +144,7 @@ def main() -> None:
     args = ap.parse_args()
     spec = ObserverFile.load()
     with tempfile.TemporaryDirectory(prefix="bench-offline-", dir=os.environ.get("TMPDIR")) as tmp:
-        tmp_path = Path(args.keep and "." or tmp)
+        tmp_path = Path((args.keep and ".") or tmp)
         inp = args.input or tmp_path / "bench-in.csv"
         if args.input is None:
             t0 = time.perf_counter()
@@ -152,7 +153,11 @@ def main() -> None:
                   f"{time.perf_counter() - t0:.1f} s")
         else:
             size = inp.stat().st_size
-        rows = args.rows if args.input is None else sum(1 for _ in open(inp, "rb")) - 1
+        if args.input is None:
+            rows = args.rows
+        else:
+            with open(inp, "rb") as fh:
+                rows = sum(1 for _ in fh) - 1
         out = tmp_path / "bench-out.csv"
         io_s, io_mb = run_child([sys.executable, "-c", IO_ONLY, str(inp), str(out)])
         out_mb = out.stat().st_size / 1e6

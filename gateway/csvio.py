@@ -84,7 +84,7 @@ class SampleReader:
             self._close = False
         else:
             try:
-                self._fh = open(path, "rb")
+                self._fh = open(path, "rb")  # noqa: SIM115 - closed by close()
             except OSError as err:
                 raise DataError(f"{path}: cannot read: {err.strerror}") from None
             self._close = True
@@ -254,7 +254,7 @@ class SampleReader:
             if not row or all(not c.strip() for c in row):
                 continue
             values = []
-            for col, i in zip(self.want, self._usecols):
+            for col, i in zip(self.want, self._usecols, strict=True):
                 if i >= len(row):
                     raise DataError(f"{self.source} line {line}: column {col!r} is missing "
                                     f"(row has {len(row)} fields, header {len(self.names)})")
@@ -345,7 +345,7 @@ def _tables() -> tuple[np.ndarray, ...]:
 
     def exponents(sep: bytes) -> list[bytes]:    # 'e', sign, 2-3 digits, separator, in 8 bytes
         rows = [f"e{k:+03d}".encode().ljust(5, b"\0") + sep + b"\0\0" for k in range(-300, 301)]
-        return rows + [b"\0" * 5 + sep + b"\0\0"]    # zero: no exponent
+        return [*rows, b"\0" * 5 + sep + b"\0\0"]    # zero: no exponent
 
     # rows 0..601 end in ',', rows 602..1203 in a newline; as two words each
     exps = np.frombuffer(b"".join(exponents(b",") + exponents(b"\n")),
@@ -378,7 +378,7 @@ def format_block(data: np.ndarray) -> bytes:
     data = np.asarray(data, dtype=float)
     if data.ndim != 2:
         raise ValueError("format_block needs a 2-d array")
-    n, m = data.shape
+    n = len(data)
     if n == 0:
         return b""
     if n > FORMAT_ROWS:
@@ -411,9 +411,9 @@ def _format(data: np.ndarray) -> bytes:
     g1, g2 = np.divmod(frac, 10_000)
     tz = np.where(g2 == 0, 4 + _TRAILING[g1], _TRAILING[g2])
     tz[zero] = 8
-    eidx = np.where(zero, _ZERO_EXPONENT, e + 300).reshape(n, m)
-    eidx[:, -1] += _NEWLINE_ROWS
-    eidx = eidx.ravel()
+    ends = np.where(zero, _ZERO_EXPONENT, e + 300).reshape(n, m)
+    ends[:, -1] += _NEWLINE_ROWS
+    eidx = ends.ravel()
     # each value in 20 bytes (five words): head, 4 digits, 4 digits, exponent + separator
     out = np.empty((n * m, 5), dtype=np.uint32)
     out[:, 0] = _HEAD[(x < 0) * 10 + lead] & _MASK0[tz]

@@ -42,7 +42,8 @@ def check_output_path(path: str | Path, error: type[Exception], what: str = "out
     try:
         st = os.stat(parent)
     except FileNotFoundError:
-        raise error(f"{path}: cannot write {what}: directory {str(parent)!r} does not exist") from None
+        raise error(f"{path}: cannot write {what}: directory {str(parent)!r} "
+                    "does not exist") from None
     except OSError as err:
         raise error(f"{path}: cannot write {what}: {err.strerror}") from None
     if not stat.S_ISDIR(st.st_mode):
@@ -121,8 +122,10 @@ def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
     if os.path.isdir(path):
         raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
     if written_in_place(path):
-        with open(path, mode, **({"encoding": encoding, "newline": ""} if mode == "w" else {})) as fh:
-            yield fh
+        stream: IO[Any] = (open(path, "w", encoding=encoding, newline="")  # noqa: SIM115
+                           if mode == "w" else open(path, "wb"))  # noqa: SIM115
+        with stream:
+            yield stream
         return
     directory = path.parent if str(path.parent) else Path(".")
     fd, tmp = _create_exclusive(directory, path.name)

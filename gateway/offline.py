@@ -114,15 +114,15 @@ class StreamingEstimator:
             if abs(rate - self.spec.sample_rate_hz) > RATE_TOLERANCE * self.spec.sample_rate_hz:
                 raise _rate_error(samples.source, rate, self.spec)
             self._rate = rate
-        periods = (_periods(dt, samples, offset, self._rate, self.spec) if dt.size
-                   else np.zeros(0, dtype=np.int64))
+        periods = (_periods(dt, samples, offset, self._rate, self.spec)
+                   if dt.size and self._rate is not None else np.zeros(0, dtype=np.int64))
         # gaps[j]: sample index that follows a gap of periods[...] - 1 missing samples
         gap_at = np.flatnonzero(periods > 1) + offset
         obs = self.observer
         states = np.empty((n, self.spec.nstates))
         start = 0
-        for g in gap_at:
-            g = int(g)
+        for gap in gap_at:
+            g = int(gap)
             if g > start:
                 _, states[start:g] = obs.run(samples.accel[start:g], u[start:g])
             held = float(u[g - 1]) if g > 0 else self._last[1]    # type: ignore[index]

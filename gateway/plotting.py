@@ -14,7 +14,8 @@ def _pyplot():
     try:
         import matplotlib
     except ImportError:
-        raise DamperGatewayError("plots need matplotlib: pip install 'damper-gateway[plot]'") from None
+        raise DamperGatewayError("plots need matplotlib: "
+                                 "pip install 'damper-gateway[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt

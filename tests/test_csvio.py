@@ -8,17 +8,22 @@ import math
 import cantools
 import numpy as np
 import pytest
+from conftest import short_run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gateway.csvio import (ACCEL_RANGE_MPS2, CsvWriter, SampleReader, format_block,
-                           read_samples, write_csv)
+from gateway.csvio import (
+    ACCEL_RANGE_MPS2,
+    CsvWriter,
+    SampleReader,
+    format_block,
+    read_samples,
+    write_csv,
+)
 from gateway.errors import ConfigError, DamperGatewayError, DataError
 from gateway.fsutil import read_toml
 from gateway.observer import ObserverFile
 from gateway.offline import StreamingEstimator, estimate
-
-from conftest import short_run
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 FAST = settings(max_examples=150, deadline=None,

@@ -13,13 +13,12 @@ import time
 
 import numpy as np
 import pytest
+from conftest import short_run
 
 from gateway.cli import JournalFormatter, main, under_journald
 from gateway.csvio import write_csv
 from gateway.errors import ConfigError, DamperGatewayError, ExitStatus
 from gateway.fsutil import atomic_output, read_json, read_toml
-
-from conftest import short_run
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 RANDOM = bytes(np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8))
@@ -213,10 +212,9 @@ def test_a_failed_or_interrupted_write_leaves_nothing_behind(tmp_path):
     target = tmp_path / "t.csv"
     target.write_text("old")
     for exc in (KeyboardInterrupt, OSError, DamperGatewayError):
-        with pytest.raises(exc):
-            with atomic_output(target) as fh:
-                fh.write(b"partial")
-                raise exc()
+        with pytest.raises(exc), atomic_output(target) as fh:
+            fh.write(b"partial")
+            raise exc()
         assert target.read_text() == "old"
         assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
 
@@ -334,6 +332,7 @@ def test_journald_priority_prefixes(tmp_path):
 def test_devices_fifos_and_fd_links_are_written_in_place_never_replaced(tmp_path, capsys):
     import stat
     import threading
+
     from gateway.fsutil import written_in_place
     inp = sample_csv(tmp_path / "in.csv", 50)
     assert written_in_place("/dev/null") and written_in_place("/dev/stdout")

@@ -186,8 +186,9 @@ SIM_BYTES_PER_SAMPLE = 1500
 def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
                         output: str | Path | None = None) -> None:
     """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
-    from gateway.errors import ConfigError
     import shutil
+
+    from gateway.errors import ConfigError
     if not math.isfinite(sc.duration_s) or sc.duration_s <= 0:
         raise ConfigError(f"scenario {sc.name!r}: duration_s = {sc.duration_s!r}: expected a "
                           "finite number > 0")

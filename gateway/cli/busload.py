@@ -22,9 +22,11 @@ def _fraction(text: str) -> float:
     try:
         value = float(text.rstrip("%")) / (100.0 if text.endswith("%") else 1.0)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a fraction or a percentage, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a fraction or a percentage, got {text!r}") from None
     if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a budget in (0, 1] or (0 %, 100 %], got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected a budget in (0, 1] or (0 %, 100 %], got {text!r}")
     return value
 
 
@@ -46,7 +48,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
     if not config.bus.nominal_bitrate or config.bus.nominal_bitrate <= 0:
-        raise ConfigError(f"bus.bitrate {config.bus.nominal_bitrate!r}: expected a positive bitrate")
+        raise ConfigError(f"bus.bitrate {config.bus.nominal_bitrate!r}: "
+                          "expected a positive bitrate")
     rows, load = bus_load(config, truth=not args.no_truth)
     over = load > args.budget
     total = sum(r.bits_per_s for r in rows)

@@ -5,21 +5,20 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from pathlib import Path
 
+from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
 from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
+from gateway.fsutil import ensure_directory
 from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
-from gateway.recording.reader import read_recordings
-from gateway.recording.review import bus_force_nrmse, plot_review, summarize
 from gateway.observer import Observer
 from gateway.plant import simulate
 from gateway.plotting import plot_force
-from gateway.cli import load_observer, check_scenario_size, load_scenario_checked
-from gateway.fsutil import ensure_directory
+from gateway.recording.reader import read_recordings
+from gateway.recording.review import bus_force_nrmse, plot_review, summarize
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:

@@ -9,10 +9,10 @@ import sys
 
 from can.cli import add_bus_arguments
 
+from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
-from gateway.cli import finite, check_scenario_size, load_scenario_checked
 from gateway.live import add_live_argument, watch_bus
 from gateway.scenarios import scenario_from_mapping
 
@@ -35,7 +35,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     g.add_argument("--duration", type=finite, help="seconds (default 15)")
     g.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
-                   help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")
+                   help="realtime: monotonic absolute schedule; "
+                        "lockstep: wait for each force frame")
     p.add_argument("--corner", help="corner to emulate (default: the first configured)")
     p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")
     add_live_argument(p)

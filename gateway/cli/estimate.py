@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader
 from gateway.cli import load_observer
+from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader
 from gateway.errors import DataError
 from gateway.fsutil import check_output_path, is_stdio
 from gateway.metrics import RunningNrmse

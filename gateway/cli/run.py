@@ -50,7 +50,8 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     if config.record_dir is not None:        # fail before the bus opens, not in the writer
-        ensure_directory(config.record_dir, ConfigError, "recording directory (--record, record.dir)")
+        ensure_directory(config.record_dir, ConfigError,
+                         "recording directory (--record, record.dir)")
     spec = load_observer(config.observer)
     if args.live is None:
         gateway = Gateway(config, observer=spec)

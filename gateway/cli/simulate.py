@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
-from gateway.cli import finite, check_scenario_size, load_scenario_checked
+from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.csvio import TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
 from gateway.fsutil import check_output_path, is_stdio
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     check_scenario_size(sc, output_bytes_per_sample=CSV_BYTES_PER_SAMPLE,
                         output=None if is_stdio(args.output) else args.output)
     sim = simulate(sc)
-    cols = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
+    cols: dict[str, Any] = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
             "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
             TRUTH_COLUMN: sim.force_n, "road_m": sim.road_m,
             "true_sprung_accel_mps2": sim.accel_true[:, 0],
