@@ -233,3 +233,23 @@ def read_json(path: str | Path, error: type[Exception], what: str) -> Any:
                     f"column {err.colno}") from None
     except RecursionError:
         raise error(f"{path}: not valid JSON: nested too deeply") from None
+
+
+def check_input_file(path: str | Path, error: type[Exception], what: str,
+                     *, limit: int = MAX_TEXT_FILE_BYTES) -> Path:
+    """Check, before a library reads it whole, that ``path`` is a regular file of sane size.
+
+    ``/dev/zero``, a FIFO or a directory would otherwise be read until memory runs out.
+    """
+    path = Path(path)
+    try:
+        st = os.stat(path)
+    except OSError as err:
+        raise error(f"{path}: cannot read {what}: {err.strerror}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{path}: cannot read {what}: it is a directory")
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{path}: cannot read {what}: not a regular file")
+    if st.st_size > limit:
+        raise error(f"{path}: cannot read {what}: larger than {limit >> 20} MiB")
+    return path

@@ -362,3 +362,18 @@ def test_non_finite_numbers_on_the_command_line_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2 and "finite" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["estimate", "{inp}", "-o", "{out}", "--observer", "/dev/zero"],
+                                  ["run", "-i", "virtual", "-c", "edges-z", "--observer", "/dev/zero"],
+                                  ["run", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"],
+                                  ["emulate", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"]])
+def test_dev_zero_as_a_file_a_library_reads_whole(tmp_path, capsys, argv):
+    if "--dbc" in argv and argv[0] == "emulate":
+        (tmp_path / "c.toml").write_text('[gateway]\ndbc = "/dev/zero"\n')
+        argv = argv[:5] + ["--config", str(tmp_path / "c.toml")]
+    inp = sample_csv(tmp_path / "in.csv", 20)
+    argv = [a.format(inp=inp, out=tmp_path / "o.csv") for a in argv]
+    assert main(argv) == 2
+    clean_error(capsys, "/dev/zero", "not a regular file")
+    assert not (tmp_path / "o.csv").exists()

@@ -222,7 +222,11 @@ def load_observer(path: str | Path | None):
     type) is an :class:`ObserverFileError` naming the file, not a traceback.
     """
     from gateway.errors import ObserverFileError
+    from gateway.fsutil import check_input_file, read_json
     from gateway.observer import ObserverFile
+    if path is not None:                # bounded, strict JSON first: /dev/zero, NaN, nesting
+        check_input_file(path, ObserverFileError, "observer file")
+        read_json(path, ObserverFileError, "observer file")
     try:
         return ObserverFile.load(path)
     except DamperGatewayError:
@@ -232,3 +236,13 @@ def load_observer(path: str | Path | None):
         raise ObserverFileError(f"{name}: invalid observer file: {err}") from None
     except RecursionError:
         raise ObserverFileError(f"{path}: invalid observer file: nested too deeply") from None
+
+
+def check_config_inputs(config) -> None:
+    """The files a configuration names (DBC, observer), checked before a library reads them."""
+    from gateway.errors import ConfigError
+    from gateway.fsutil import check_input_file
+    if config.dbc is not None:
+        check_input_file(config.dbc, ConfigError, "DBC (gateway.dbc, --dbc)", limit=64 << 20)
+    if config.observer is not None:
+        check_input_file(config.observer, ConfigError, "observer file (gateway.observer)")

@@ -12,6 +12,7 @@ import json
 from can.cli import add_bus_arguments
 
 from gateway.busload import bus_load
+from gateway.cli import check_config_inputs
 from gateway.config import bus_overrides, load_config
 from gateway.errors import ConfigError, ExitStatus
 
@@ -47,6 +48,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
+    check_config_inputs(config)
     if not config.bus.nominal_bitrate or config.bus.nominal_bitrate <= 0:
         raise ConfigError(f"bus.bitrate {config.bus.nominal_bitrate!r}: "
                           "expected a positive bitrate")

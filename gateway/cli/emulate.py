@@ -9,7 +9,7 @@ import sys
 
 from can.cli import add_bus_arguments
 
-from gateway.cli import check_scenario_size, finite, load_scenario_checked
+from gateway.cli import check_config_inputs, check_scenario_size, finite, load_scenario_checked
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
@@ -60,6 +60,7 @@ def _scenario(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
+    check_config_inputs(config)
     corner = args.corner or config.corners[0]
     sc = _scenario(args)
     check_scenario_size(sc)

@@ -8,7 +8,7 @@ import signal
 
 from can.cli import add_bus_arguments
 
-from gateway.cli import load_observer
+from gateway.cli import check_config_inputs, load_observer
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
@@ -49,6 +49,7 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
+    check_config_inputs(config)
     if config.record_dir is not None:        # fail before the bus opens, not in the writer
         ensure_directory(config.record_dir, ConfigError,
                          "recording directory (--record, record.dir)")
