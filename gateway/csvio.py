@@ -104,8 +104,8 @@ class SampleReader:
         return st.st_size if st.st_size > 0 and stat.S_ISREG(st.st_mode) else None
 
     def _read(self, n: int) -> bytes:
-        try:
-            data = self._fh.read(n)
+        try:        # read1: what a pipe has now, not a wait for n bytes (a slow writer)
+            data = self._fh.read1(n) if hasattr(self._fh, "read1") else self._fh.read(n)
         except IsADirectoryError:
             raise DataError(f"{self.source}: cannot read: it is a directory") from None
         except OSError as err:

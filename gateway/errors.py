@@ -44,3 +44,5 @@ class ExitStatus:
     CHECK_FAILED = 3
     #: stopped by Ctrl-C (128 + SIGINT)
     INTERRUPTED = 130
+    #: stopped by SIGTERM (128 + SIGTERM), outputs unwound as for Ctrl-C
+    TERMINATED = 143

@@ -240,7 +240,9 @@ def test_a_bad_last_row_leaves_no_output(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
 
-def test_ctrl_c_during_estimate_leaves_no_output(tmp_path):
+@pytest.mark.parametrize("signum,status", [(signal.SIGINT, ExitStatus.INTERRUPTED),
+                                           (signal.SIGTERM, 143)])
+def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, status):
     fifo, out = tmp_path / "in.fifo", tmp_path / "o.csv"
     os.mkfifo(fifo)
     proc = subprocess.Popen([sys.executable, "-m", "gateway", "estimate", str(fifo), "-o", str(out)],
@@ -252,12 +254,13 @@ def test_ctrl_c_during_estimate_leaves_no_output(tmp_path):
         while time.monotonic() < deadline and not any(p.name.endswith(".tmp")
                                                       for p in tmp_path.iterdir()):
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "no output started"
+        proc.send_signal(signum)
         try:
             _, err = proc.communicate(timeout=20)
         except BrokenPipeError:
             _, err = proc.communicate(timeout=20)
-    assert proc.returncode == ExitStatus.INTERRUPTED, err
+    assert proc.returncode == status, err
     assert "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.fifo"]
 

@@ -16,6 +16,7 @@ import importlib
 import logging
 import math
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="damper-gateway",
         description="Real-time damper-force estimation for a semi-active suspension.",
         epilog="exit status: 0 ok, 1 unexpected failure, 2 bad input or usage, "
-               "3 a check failed (e.g. bus load over budget), 130 interrupted")
+               "3 a check failed (e.g. bus load over budget), 130 interrupted, 143 terminated")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     _add_common(parser, None)
     common = argparse.ArgumentParser(add_help=False)
@@ -140,11 +141,17 @@ def user_error(err: BaseException) -> str | None:
     return None
 
 
+def _terminated(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.debug = bool(getattr(args, "debug", False))
     journal = configure_logging(log_level(args))
+    # SIGTERM unwinds like Ctrl-C (temporary files removed); run and emulate install their own
+    signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
