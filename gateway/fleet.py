@@ -1,0 +1,438 @@
+"""Fleet review: one row per recording and corner, over many recordings, on dask.distributed.
+
+Each recording is reviewed where it lies: a task gets the path (a path every worker sees),
+reads the file, summarizes it and returns its rows, a few hundred bytes; the recording's
+bytes never go through the scheduler. A recording that cannot be read is a row with its
+error, never a failed run. Without dask (``pip install 'damper-gateway[fleet]'``) the same
+function runs over the recordings in this process.
+
+Columns (:data:`COLUMNS`, then the estimate's final values): the recording's duration, the
+corner's samples, status shares, rejected (bad CRC, repeated counter) and lost frames,
+accelerometer gaps, processing latency p50/p99/max, the force NRMSE against the plant truth
+where truth frames are present,
+
+    NRMSE = rms(F̂ − F) / (max F − min F),
+
+and at the end the corner's last estimate as the recording has it: ``final_<state>`` for each
+observer state, ``final_<group>_<name>`` for any other group of named values the estimate
+carries (offsets, adapted parameters); a column a recording lacks is empty.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import pickle
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gateway.errors import DamperGatewayError
+from gateway.fsutil import atomic_write_text
+
+#: the suffixes of the files taken from a directory (a file named explicitly is always taken)
+RECORDING_SUFFIXES = (".mcap",)
+STATUSES = ("INIT", "OK", "STALE", "DEGRADED")
+COLUMNS = ("path", "corner", "error", "duration_s", "samples",
+           *(f"share_{s}" for s in STATUSES), "rejected_frames", "lost_frames",
+           "bridged_samples", "stale_events", "send_errors", "gaps", "longest_gap_s",
+           "latency_p50_us", "latency_p99_us", "latency_max_us", "force_nrmse",
+           "frames_rx", "frames_tx", "sample_rate_hz", "observer_method", "unfinished",
+           "file_bytes")
+SCALE_OUT = "pip install 'damper-gateway[fleet]'"
+
+
+class FleetError(DamperGatewayError, ValueError):
+    """Fleet review cannot start: no recordings, a path that does not exist, no scheduler."""
+
+
+Row = dict[str, Any]
+
+
+# --- one recording ---------------------------------------------------------------------
+
+def _review(path: Path) -> tuple[dict, dict[str, dict]]:
+    """The one call into :mod:`gateway.recording`: the review summary of one recording and
+    each corner's last estimate record."""
+    from gateway.cli.review import codec_for
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.review import summarize
+    rec = read_recordings([path])
+    meta = rec.metadata.get("damper-gateway", {})
+    rate_hz = float(meta.get("sample_rate_hz", 1000.0))
+    summary = summarize(rec, codec_for(rec, None), rate_hz)
+    summary["sample_rate_hz"] = rate_hz
+    summary["observer_method"] = meta.get("observer_method")
+    return summary, {c: r[-1] for c, r in rec.estimates.items() if r}
+
+
+def _final_columns(last: dict) -> Row:
+    out: Row = {}
+    for key, value in last.items():
+        if isinstance(value, dict):
+            prefix = "final_" if key == "states" else f"final_{key}_"
+            out.update({f"{prefix}{k}": float(v) for k, v in value.items()
+                        if isinstance(v, (int, float))})
+    return out
+
+
+def review_path(path: str) -> list[Row]:
+    """The rows of one recording (one per corner), or one row with its error.
+
+    This is the task each worker runs; it never raises for a bad recording.
+    """
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+    except OSError as err:
+        return [{"path": path, "corner": "", "error": f"{path}: cannot read: {err.strerror}"}]
+    try:
+        summary, last = _review(p)
+    except DamperGatewayError as err:
+        return [{"path": path, "corner": "", "error": str(err), "file_bytes": size}]
+    except Exception as err:   # whatever a damaged file makes a parser raise: still a row
+        return [{"path": path, "corner": "", "error": f"{path}: {type(err).__name__}: {err}",
+                 "file_bytes": size}]
+    common = {"path": path, "duration_s": summary["duration_s"],
+              "sample_rate_hz": summary["sample_rate_hz"],
+              "observer_method": summary["observer_method"],
+              "unfinished": "; ".join(summary["unfinished"]) or None, "file_bytes": size}
+    if not summary["corners"]:
+        return [{**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}]
+    rows = []
+    for corner, c in summary["corners"].items():
+        counters = summary["counters"].get(corner, {})
+        lat = c["latency_us"]
+        frames = summary["frames"]
+        row = {**common, "corner": corner, "error": None, "samples": c["samples"],
+               **{f"share_{s}": c["status_share"].get(s, 0.0) for s in STATUSES},
+               "rejected_frames": (counters["bad_crc"] + counters["repeated"]) if counters else None,
+               "lost_frames": counters.get("lost"), "bridged_samples": counters.get("bridged"),
+               "stale_events": counters.get("stale_events"),
+               "send_errors": counters.get("send_errors"),
+               "gaps": c["gaps"]["count"], "longest_gap_s": c["gaps"]["longest_s"],
+               "latency_p50_us": lat.get("median"), "latency_p99_us": lat.get("p99"),
+               "latency_max_us": lat.get("max"), "force_nrmse": c.get("force_nrmse"),
+               "frames_rx": sum(n for k, n in frames.items()
+                                if k.startswith("rx ") and k.endswith(f"_{corner}")),
+               "frames_tx": sum(n for k, n in frames.items()
+                                if k.startswith("tx ") and k.endswith(f"_{corner}"))}
+        row.update(_final_columns(last.get(corner, {})))
+        rows.append(row)
+    return rows
+
+
+# --- many recordings -------------------------------------------------------------------
+
+def find_recordings(paths: Iterable[str | Path]) -> list[Path]:
+    """Files as given, directories searched recursively for :data:`RECORDING_SUFFIXES`;
+    absolute, each once, sorted."""
+    found: set[Path] = set()
+    for p in map(Path, paths):
+        if p.is_dir():
+            found.update(f for f in p.rglob("*") if f.is_file()
+                         and f.suffix.lower() in RECORDING_SUFFIXES and not f.name.startswith("."))
+        elif p.exists():
+            found.add(p)
+        else:
+            raise FleetError(f"{p}: no such file or directory")
+    if not found:
+        raise FleetError("no recordings (" + ", ".join(RECORDING_SUFFIXES) + ") under "
+                         + ", ".join(map(str, paths)))
+    return sorted(f.resolve() for f in found)
+
+
+@dataclass
+class FleetResult:
+    """The table and how it was made."""
+
+    rows: list[Row]
+    recordings: int
+    engine: str                    #: "in-process", "LocalCluster(N)" or the scheduler address
+    workers: int
+    elapsed_s: float               #: from the first task submitted to the last result
+    bytes_read: int = 0            #: the recordings' bytes, read by the workers where they lie
+    bytes_sent: int = 0            #: task arguments, serialized (client → scheduler → worker)
+    bytes_returned: int = 0        #: results, serialized (worker → scheduler → client)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def columns(self) -> list[str]:
+        extra = sorted({k for r in self.rows for k in r} - set(COLUMNS))
+        return [*COLUMNS, *extra]
+
+    @property
+    def errors(self) -> list[Row]:
+        return [r for r in self.rows if r.get("error")]
+
+
+def _sorted(rows: list[Row]) -> list[Row]:
+    return sorted(rows, key=lambda r: (r["path"], r.get("corner") or ""))
+
+
+def _accounting(result: FleetResult, paths: Sequence[str], results: list[list[Row]]) -> None:
+    result.bytes_read = sum(r[0].get("file_bytes") or 0 for r in results if r)
+    result.bytes_sent = sum(len(pickle.dumps((review_path, p))) for p in paths)
+    result.bytes_returned = sum(len(pickle.dumps(r)) for r in results)
+
+
+def review_serial(recordings: Sequence[Path]) -> FleetResult:
+    """Every recording in this process, one after the other."""
+    from gateway.progress import progress
+    paths = [str(p) for p in recordings]
+    t0 = time.perf_counter()
+    results = []
+    with progress(total=len(paths), desc="fleet", unit="rec") as bar:
+        for p in paths:
+            results.append(review_path(p))
+            bar.update(1)
+    res = FleetResult(_sorted([r for rows in results for r in rows]), len(paths), "in-process",
+                      1, time.perf_counter() - t0)
+    _accounting(res, paths, results)
+    return res
+
+
+def have_dask() -> bool:
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def review_on_client(client, recordings: Sequence[Path], engine: str) -> FleetResult:
+    """Every recording as one task on ``client``'s cluster: the path goes out, rows come back."""
+    from distributed import as_completed
+
+    from gateway.progress import progress
+    paths = [str(p) for p in recordings]
+    workers = len(client.scheduler_info(n_workers=-1)["workers"])
+    t0 = time.perf_counter()
+    futures = client.map(review_path, paths, pure=False)
+    where = {f.key: p for f, p in zip(futures, paths)}
+    results = []
+    with progress(total=len(paths), desc="fleet", unit="rec") as bar:
+        for fut in as_completed(futures):
+            try:
+                results.append(fut.result())
+            except Exception as err:      # the task itself failed (a worker lost): a row
+                p = where[fut.key]
+                results.append([{"path": p, "corner": "",
+                                 "error": f"{p}: task failed: {type(err).__name__}: {err}"}])
+            fut.release()
+            bar.update(1)
+    res = FleetResult(_sorted([r for rows in results for r in rows]), len(paths), engine,
+                      workers, time.perf_counter() - t0)
+    _accounting(res, paths, results)
+    return res
+
+
+def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
+                 scheduler: str | None = None, connect_timeout_s: float = 10.0) -> FleetResult:
+    """Review every recording under ``paths``.
+
+    ``scheduler``: the address of a running dask scheduler (``tcp://HOST:PORT``); else a
+    ``LocalCluster`` of ``workers`` processes (default: the machine's cores), one thread
+    each; ``workers=0``, or dask missing, reviews in this process.
+    """
+    recordings = find_recordings(paths)
+    if workers is not None and workers < 0:
+        raise FleetError(f"workers = {workers}: expected ≥ 0")
+    if scheduler is None and workers == 0:
+        return review_serial(recordings)
+    if not have_dask():
+        if scheduler is not None:
+            raise FleetError(f"--scheduler needs dask.distributed: {SCALE_OUT}")
+        res = review_serial(recordings)
+        res.notes.append(f"dask is not installed: reviewed in one process; to scale out: {SCALE_OUT}")
+        return res
+    from distributed import Client, LocalCluster
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=connect_timeout_s)
+        except (OSError, TimeoutError) as err:
+            raise FleetError(f"cannot reach the dask scheduler at {scheduler}: {err}") from None
+        with client:
+            return review_on_client(client, recordings, scheduler)
+    n = workers or os.cpu_count() or 1
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=40) as cluster, \
+            Client(cluster) as client:
+        return review_on_client(client, recordings, f"LocalCluster({n})")
+
+
+# --- outputs ---------------------------------------------------------------------------
+
+def _cell(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def to_csv(result: FleetResult) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    cols = result.columns
+    w.writerow(cols)
+    for r in result.rows:
+        w.writerow([_cell(r.get(c)) for c in cols])
+    return buf.getvalue()
+
+
+def write_parquet(result: FleetResult, path: Path) -> Path | None:
+    """``fleet.parquet`` if pyarrow is installed (temporary file + rename), else None."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
+    cols = result.columns
+    table = pa.Table.from_pylist([{c: r.get(c) for c in cols} for r in result.rows])
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _num(rows: list[Row], key: str) -> np.ndarray:
+    v = [r.get(key) for r in rows]
+    return np.array([x for x in v if isinstance(x, (int, float)) and not math.isnan(x)], float)
+
+
+def worst(result: FleetResult, n: int = 10) -> list[Row]:
+    """The ``n`` worst rows: unreadable recordings first, then by force NRMSE, then by the
+    share of samples not OK after INIT, then by latency p99 (largest first); each with a
+    ``why`` naming the figure against the fleet's median."""
+    ok = [r for r in result.rows if not r.get("error")]
+    med = {k: float(np.median(a)) if len(a) else math.nan
+           for k in ("force_nrmse", "latency_p99_us") for a in [_num(ok, k)]}
+
+    def not_ok(r: Row) -> float:
+        return (r.get("share_STALE") or 0.0) + (r.get("share_DEGRADED") or 0.0)
+
+    def key(r: Row) -> tuple:
+        return (r.get("force_nrmse") or -1.0, not_ok(r), r.get("latency_p99_us") or -1.0)
+
+    out = [{**r, "why": r["error"]} for r in sorted(result.errors, key=lambda r: r["path"])]
+    for r in sorted(ok, key=key, reverse=True):
+        why = []
+        if r.get("force_nrmse") is not None:
+            why.append(f"force NRMSE {r['force_nrmse']:.5f} (fleet median {med['force_nrmse']:.5f})")
+        if not_ok(r) > 0:
+            why.append(f"STALE/DEGRADED {100 * not_ok(r):.1f} %")
+        if r.get("latency_p99_us") is not None:
+            why.append(f"latency p99 {r['latency_p99_us']:.0f} µs (median {med['latency_p99_us']:.0f})")
+        out.append({**r, "why": "; ".join(why)})
+    return out[:n]
+
+
+WORST_COLUMNS = ("path", "corner", "why", "force_nrmse", "latency_p99_us", "share_OK",
+                 "rejected_frames", "lost_frames", "error")
+
+
+def worst_csv(rows: list[Row]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(WORST_COLUMNS)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in WORST_COLUMNS])
+    return buf.getvalue()
+
+
+def plot_distributions(result: FleetResult, path: Path) -> Path:
+    """Histograms over the fleet: force NRMSE, latency p50/p99, status shares, rejected and
+    lost frames, duration."""
+    from gateway.plotting import _pyplot, save_figure
+    plt = _pyplot()
+    ok = [r for r in result.rows if not r.get("error")]
+    fig, ax = plt.subplots(2, 3, figsize=(14, 7.5))
+    ax = ax.ravel()
+
+    def hist(a, data, label, color="tab:blue", **kw):
+        if len(data):
+            a.hist(data, bins=min(30, max(5, len(data) // 4)), color=color, alpha=0.75,
+                   label=label, **kw)
+        a.set_xlabel(label)
+        a.set_ylabel("rows")
+        a.grid(alpha=0.3)
+
+    nrmse = _num(ok, "force_nrmse")
+    hist(ax[0], nrmse, "force NRMSE")
+    if len(nrmse):
+        ax[0].axvline(np.median(nrmse), color="k", lw=1, ls="--", label="median")
+        ax[0].legend()
+    else:
+        ax[0].text(0.5, 0.5, "no truth frames", ha="center", transform=ax[0].transAxes)
+    hist(ax[1], _num(ok, "latency_p50_us"), "latency p50 (µs)", color="tab:green")
+    hist(ax[1], _num(ok, "latency_p99_us"), "latency p99 (µs)", color="tab:red")
+    ax[1].set_xlabel("processing latency (µs)")
+    ax[1].legend()
+    for s, color in zip(STATUSES, ("tab:gray", "tab:green", "tab:orange", "tab:red")):
+        data = 100 * _num(ok, f"share_{s}")
+        if len(data) and data.max() > 0:
+            hist(ax[2], data, s, color=color, histtype="stepfilled")
+    ax[2].set_xlabel("status share (% of samples)")
+    ax[2].legend()
+    hist(ax[3], _num(ok, "rejected_frames"), "rejected", color="tab:purple")
+    hist(ax[3], _num(ok, "lost_frames"), "lost", color="tab:orange")
+    ax[3].set_xlabel("frames rejected / lost per recording")
+    ax[3].legend()
+    hist(ax[4], _num(ok, "duration_s"), "duration (s)", color="tab:brown")
+    hist(ax[5], _num(ok, "gaps"), "accelerometer gaps per recording", color="tab:cyan")
+    fig.suptitle(f"{result.recordings} recordings, {len(ok)} corner rows, "
+                 f"{len(result.errors)} unreadable")
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def write_outputs(result: FleetResult, out: Path, *, n_worst: int = 10) -> dict[str, str]:
+    """``fleet.csv`` (+ ``fleet.parquet``), ``worst.csv`` and ``fleet.png`` in ``out``."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        written = {"csv": str(atomic_write_text(out / "fleet.csv", to_csv(result)))}
+        pq = write_parquet(result, out / "fleet.parquet")
+        if pq is not None:
+            written["parquet"] = str(pq)
+        written["worst"] = str(atomic_write_text(out / "worst.csv", worst_csv(worst(result, n_worst))))
+    except OSError as err:
+        raise FleetError(f"{out}: cannot write: {err.strerror or err}") from None
+    try:
+        written["plot"] = str(plot_distributions(result, out / "fleet.png"))
+    except DamperGatewayError as err:      # matplotlib missing: the table is still written
+        print(f"warning: no plot: {err}", file=sys.stderr)
+    return written
+
+
+def summary(result: FleetResult, written: dict[str, str], n_worst: int = 10) -> dict:
+    """What ``--json`` prints."""
+    ok = [r for r in result.rows if not r.get("error")]
+
+    def stats(key: str) -> dict | None:
+        a = _num(ok, key)
+        return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
+                "max": float(a.max())} if len(a) else None
+
+    return {"recordings": result.recordings, "rows": len(result.rows),
+            "unreadable": len(result.errors), "engine": result.engine, "workers": result.workers,
+            "elapsed_s": result.elapsed_s,
+            "recordings_per_s": result.recordings / result.elapsed_s if result.elapsed_s else None,
+            "bytes_read": result.bytes_read, "bytes_sent": result.bytes_sent,
+            "bytes_returned": result.bytes_returned,
+            "force_nrmse": stats("force_nrmse"), "latency_p99_us": stats("latency_p99_us"),
+            "worst": [{k: r.get(k) for k in ("path", "corner", "why")} for r in worst(result, n_worst)],
+            "outputs": written, "notes": result.notes}
