@@ -356,45 +356,42 @@ def worst_csv(rows: list[Row]) -> str:
 
 def plot_distributions(result: FleetResult, path: Path) -> Path:
     """Histograms over the fleet: force NRMSE, latency p50/p99, status shares, rejected and
-    lost frames, duration."""
+    lost frames, duration, accelerometer gaps (series in one panel share their bins)."""
     from gateway.plotting import _pyplot, save_figure
     plt = _pyplot()
     ok = [r for r in result.rows if not r.get("error")]
-    fig, ax = plt.subplots(2, 3, figsize=(14, 7.5))
-    ax = ax.ravel()
-
-    def hist(a, data, label, color="tab:blue", **kw):
-        if len(data):
-            a.hist(data, bins=min(30, max(5, len(data) // 4)), color=color, alpha=0.75,
-                   label=label, **kw)
-        a.set_xlabel(label)
-        a.set_ylabel("rows")
-        a.grid(alpha=0.3)
-
-    nrmse = _num(ok, "force_nrmse")
-    hist(ax[0], nrmse, "force NRMSE")
-    if len(nrmse):
-        ax[0].axvline(np.median(nrmse), color="k", lw=1, ls="--", label="median")
-        ax[0].legend()
-    else:
-        ax[0].text(0.5, 0.5, "no truth frames", ha="center", transform=ax[0].transAxes)
-    hist(ax[1], _num(ok, "latency_p50_us"), "latency p50 (µs)", color="tab:green")
-    hist(ax[1], _num(ok, "latency_p99_us"), "latency p99 (µs)", color="tab:red")
-    ax[1].set_xlabel("processing latency (µs)")
-    ax[1].legend()
-    for s, color in zip(STATUSES, ("tab:gray", "tab:green", "tab:orange", "tab:red")):
-        data = 100 * _num(ok, f"share_{s}")
-        if len(data) and data.max() > 0:
-            hist(ax[2], data, s, color=color, histtype="stepfilled")
-    ax[2].set_xlabel("status share (% of samples)")
-    ax[2].legend()
-    hist(ax[3], _num(ok, "rejected_frames"), "rejected", color="tab:purple")
-    hist(ax[3], _num(ok, "lost_frames"), "lost", color="tab:orange")
-    ax[3].set_xlabel("frames rejected / lost per recording")
-    ax[3].legend()
-    hist(ax[4], _num(ok, "duration_s"), "duration (s)", color="tab:brown")
-    hist(ax[5], _num(ok, "gaps"), "accelerometer gaps per recording", color="tab:cyan")
-    fig.suptitle(f"{result.recordings} recordings, {len(ok)} corner rows, "
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
+    panels = (("force NRMSE", (("force_nrmse", "force NRMSE", "tab:blue", 1.0),)),
+              ("processing latency (µs)", (("latency_p50_us", "p50", "tab:green", 1.0),
+                                           ("latency_p99_us", "p99", "tab:red", 1.0))),
+              ("status share (% of samples)",
+               tuple((f"share_{s}", s, c, 100.0) for s, c in
+                     zip(STATUSES, ("tab:gray", "tab:green", "tab:orange", "tab:red")))),
+              ("frames per recording", (("rejected_frames", "rejected", "tab:purple", 1.0),
+                                        ("lost_frames", "lost", "tab:orange", 1.0))),
+              ("duration (s)", (("duration_s", "duration", "tab:brown", 1.0),)),
+              ("accelerometer gaps per recording", (("gaps", "gaps", "tab:cyan", 1.0),)))
+    for ax, (xlabel, series) in zip(axes.ravel(), panels):
+        data = [(label, color, scale * _num(ok, key)) for key, label, color, scale in series]
+        present = [d for d in data if len(d[2])]
+        data = [d for d in present if len(series) == 1 or np.any(d[2] != 0)]
+        if data:
+            allv = np.concatenate([d[2] for d in data])
+            lo, hi = float(allv.min()), float(allv.max())
+            if hi - lo < 1e-12 * max(1.0, abs(hi)):
+                lo, hi = lo - 0.5, hi + 0.5
+            bins = np.linspace(lo, hi, min(40, max(6, len(allv) // 3)) + 1)
+            for label, color, v in data:
+                ax.hist(v, bins=bins, color=color, alpha=0.6, label=f"{label} (median {np.median(v):.4g})")
+            ax.legend(fontsize=8)
+        else:
+            what = " and ".join(d[0] for d in present)
+            ax.text(0.5, 0.5, f"{what}: 0 in every row" if present else "not in these recordings",
+                    ha="center", transform=ax.transAxes)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("rows")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{result.recordings} recordings: {len(ok)} corner rows, "
                  f"{len(result.errors)} unreadable")
     fig.tight_layout()
     return save_figure(fig, path)

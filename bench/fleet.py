@@ -1,0 +1,115 @@
+"""Fleet review rate: recordings/s in this process, on a local dask cluster of 1 and 2
+worker processes, and the scheduler's share of the traffic.
+
+    python bench/fleet.py [--recordings 200] [--cache DIR]
+
+The recordings are lockstep runs of the emulator and the gateway with recording on (a few
+distinct runs, each copied to many files, as a fleet of short recordings), made once into
+the cache directory. Each timed pass starts after its cluster is up and its workers have
+imported the reviewer and read one recording. Traffic: the task arguments and the results,
+serialized, and the bytes the workers report sending out of their memory
+(``transfer_outgoing_bytes_total``, the results the scheduler gathers), against the bytes of
+the recordings the workers read where they lie.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from gateway.config import Config  # noqa: E402
+from gateway.fleet import (find_recordings, review_on_client, review_path,  # noqa: E402
+                           review_serial, to_csv)
+from gateway.loopback import run_lockstep  # noqa: E402
+from gateway.scenarios import load_scenario  # noqa: E402
+
+RUNS = (("iso-c", 1), ("iso-c", 2), ("sine", 1), ("iso-c-steps", 1), ("iso-d-switching", 1),
+        ("iso-e-sweep", 1), ("iso-c-off-nominal", 1), ("iso-d-switching", 2))
+
+
+def make_fleet(cache: Path, n: int, duration_s: float) -> list[Path]:
+    """``n`` recordings in ``cache/fleet-N-Ds`` (made once; reused when complete)."""
+    fleet = cache / f"fleet-{n}-{duration_s:g}s"
+    done = fleet / ".complete"
+    if done.exists():
+        return find_recordings([fleet])
+    shutil.rmtree(fleet, ignore_errors=True)
+    runs = fleet / "runs"
+    sources = []
+    t0 = time.perf_counter()
+    for name, seed in RUNS:
+        sc = replace(load_scenario(name), duration_s=duration_s).with_overrides(seed=seed)
+        run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=runs / f"{name}-{seed}"))
+        sources.extend(run.gateway.recorder.files)
+    for k in range(n):
+        dst = fleet / f"car{k // 10:03d}" / f"run{k % 10}.mcap"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(sources[k % len(sources)], dst)
+    shutil.rmtree(runs)
+    done.touch()
+    print(f"made {n} recordings ({len(sources)} distinct runs of {duration_s:g} s) in {fleet} "
+          f"in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return find_recordings([fleet])
+
+
+def on_cluster(recordings: list[Path], workers: int) -> tuple[object, float, dict]:
+    from distributed import Client, LocalCluster
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+        client.wait_for_workers(workers)
+        warm = client.run(review_path, str(recordings[0]))    # each worker imports and reads once
+        assert len(warm) == workers
+        startup_s = time.perf_counter() - t0
+        res = review_on_client(client, recordings, f"LocalCluster({workers})")
+        out = client.run(lambda dask_worker: (dask_worker.transfer_outgoing_bytes_total,
+                                              dask_worker.transfer_outgoing_count_total))
+    metrics = {"worker_bytes_out": sum(b for b, _ in out.values()),
+               "worker_transfers": sum(c for _, c in out.values())}
+    return res, startup_s, metrics
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--recordings", type=int, default=200)
+    ap.add_argument("--duration", type=float, default=2.0, help="seconds per recording")
+    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench")
+    args = ap.parse_args()
+    recordings = make_fleet(args.cache, args.recordings, args.duration)
+    size = sum(p.stat().st_size for p in recordings)
+    print(f"{len(recordings)} recordings, {size / 1e6:.1f} MB, {args.duration:g} s each")
+
+    base = review_serial(recordings)                 # the baseline, in this process
+    rate0 = base.recordings / base.elapsed_s
+    print(f"{'engine':<18} {'startup':>8} {'review':>8} {'recordings/s':>13} {'× 1 worker':>11}")
+    print(f"{'in-process':<18} {'':>8} {base.elapsed_s:7.1f}s {rate0:13.1f} {'':>11}")
+    rates = {}
+    for n in (1, 2):
+        res, startup, metrics = on_cluster(recordings, n)
+        assert to_csv(res) == to_csv(base), "the cluster's table differs from the in-process one"
+        rates[n] = res.recordings / res.elapsed_s
+        ratio = f"{rates[n] / rates[1]:.2f}×"
+        print(f"{res.engine:<18} {startup:7.1f}s {res.elapsed_s:7.1f}s {rates[n]:13.1f} {ratio:>11}")
+        if n == 2:
+            last, last_metrics = res, metrics
+    moved = last.bytes_sent + last.bytes_returned
+    print(f"\ntraffic through the scheduler (2 workers): task arguments {last.bytes_sent / 1e3:.1f} kB "
+          f"+ results {last.bytes_returned / 1e3:.1f} kB serialized "
+          f"(workers report {last_metrics['worker_bytes_out'] / 1e3:.1f} kB sent in "
+          f"{last_metrics['worker_transfers']} transfers)")
+    print(f"read by the workers where the recordings lie: {last.bytes_read / 1e6:.1f} MB; "
+          f"the scheduler's share: {100 * moved / last.bytes_read:.3f} %")
+    print(f"2 workers / 1 worker: {rates[2] / rates[1]:.2f}× (goal ≥ 1.6× on 2 cores)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
