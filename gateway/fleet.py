@@ -45,8 +45,8 @@ COLUMNS = ("path", "corner", "error", "duration_s", "samples",
            *(f"share_{s}" for s in STATUSES), "rejected_frames", "lost_frames",
            "bridged_samples", "stale_events", "send_errors", "gaps", "longest_gap_s",
            "latency_p50_us", "latency_p99_us", "latency_max_us", "force_nrmse",
-           "frames_rx", "frames_tx", "sample_rate_hz", "observer_method", "unfinished",
-           "file_bytes")
+           "frames_rx", "frames_tx", "malformed_frames", "sample_rate_hz", "time",
+           "observer_method", "unfinished", "file_bytes")
 SCALE_OUT = "pip install 'damper-gateway[fleet]'"
 
 
@@ -60,8 +60,8 @@ Row = dict[str, Any]
 # --- one recording ---------------------------------------------------------------------
 
 def _review(path: Path) -> tuple[dict, dict[str, dict]]:
-    """The one call into :mod:`gateway.recording`: the review summary of one recording and
-    each corner's last estimate record."""
+    """The one call into :mod:`gateway.recording`: the review summary of one recording
+    (:func:`gateway.recording.review.summarize`) and each corner's last estimate record."""
     from gateway.cli.review import codec_for
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import summarize
@@ -69,8 +69,8 @@ def _review(path: Path) -> tuple[dict, dict[str, dict]]:
     meta = rec.metadata.get("damper-gateway", {})
     rate_hz = float(meta.get("sample_rate_hz", 1000.0))
     summary = summarize(rec, codec_for(rec, None), rate_hz)
-    summary["sample_rate_hz"] = rate_hz
-    summary["observer_method"] = meta.get("observer_method")
+    summary.setdefault("sample_rate_hz", rate_hz)
+    summary.setdefault("observer_method", meta.get("observer_method"))
     return summary, {c: r[-1] for c, r in rec.estimates.items() if r}
 
 
@@ -102,8 +102,8 @@ def review_path(path: str) -> list[Row]:
         return [{"path": path, "corner": "", "error": f"{path}: {type(err).__name__}: {err}",
                  "file_bytes": size}]
     common = {"path": path, "duration_s": summary["duration_s"],
-              "sample_rate_hz": summary["sample_rate_hz"],
-              "observer_method": summary["observer_method"],
+              "sample_rate_hz": summary.get("sample_rate_hz"),
+              "observer_method": summary.get("observer_method"), "time": summary.get("time"),
               "unfinished": "; ".join(summary["unfinished"]) or None, "file_bytes": size}
     if not summary["corners"]:
         return [{**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}]
@@ -112,6 +112,7 @@ def review_path(path: str) -> list[Row]:
         counters = summary["counters"].get(corner, {})
         lat = c["latency_us"]
         frames = summary["frames"]
+        malformed = summary.get("malformed")
         row = {**common, "corner": corner, "error": None, "samples": c["samples"],
                **{f"share_{s}": c["status_share"].get(s, 0.0) for s in STATUSES},
                "rejected_frames": (counters["bad_crc"] + counters["repeated"]) if counters else None,
@@ -124,7 +125,9 @@ def review_path(path: str) -> list[Row]:
                "frames_rx": sum(n for k, n in frames.items()
                                 if k.startswith("rx ") and k.endswith(f"_{corner}")),
                "frames_tx": sum(n for k, n in frames.items()
-                                if k.startswith("tx ") and k.endswith(f"_{corner}"))}
+                                if k.startswith("tx ") and k.endswith(f"_{corner}")),
+               "malformed_frames": None if malformed is None else
+               sum(n for k, n in malformed.items() if k.endswith(f"_{corner}"))}
         row.update(_final_columns(last.get(corner, {})))
         rows.append(row)
     return rows

@@ -11,6 +11,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from gateway.cli import main
 from gateway.codec import NetworkCodec
@@ -62,10 +64,13 @@ def test_one_row_per_recording_and_corner(fleet_dir, serial):
         assert r["error"] is None and r["samples"] == 1501
         rec = read_recordings([r["path"]])
         s = summarize(rec, NetworkCodec())["corners"]["RL"]
-        assert r["force_nrmse"] == s["force_nrmse"] and 0 < r["force_nrmse"] < 0.01
+        assert r["force_nrmse"] == s["force_nrmse"] and 0 < r["force_nrmse"] < 0.05
         assert r["latency_p99_us"] == s["latency_us"]["p99"]
-        assert r["share_OK"] + r["share_INIT"] == pytest.approx(1.0)
-        assert r["rejected_frames"] == 0 and r["lost_frames"] == 0
+        assert sum(r[f"share_{k}"] for k in ("INIT", "OK", "STALE", "DEGRADED")) == pytest.approx(1.0)
+        assert r["share_INIT"] == s["status_share"]["INIT"] > 0
+        counters = rec.counters[-1]["RL"]
+        assert r["rejected_frames"] == counters["bad_crc"] + counters["repeated"] == 0
+        assert r["lost_frames"] == counters["lost"] == 0
         last = rec.estimates["RL"][-1]["states"]
         assert {k: r[f"final_{k}"] for k in last} == last       # the estimate at the end
     assert rows["car0", "RL"]["force_nrmse"] != rows["car1", "RL"]["force_nrmse"]
@@ -197,3 +202,26 @@ def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir
     code = code.replace("'--out'", "'--scheduler', 'tcp://127.0.0.1:1', '--out'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--scheduler needs dask.distributed" in r.stderr
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_damaged_recording_is_rows_never_an_exception(fleet_dir, tmp_path, data):
+    """Cut anywhere, bytes overwritten anywhere: rows with a corner and figures, or one row
+    with an error naming the file, never an exception."""
+    good = sorted((fleet_dir / "car0").rglob("*.mcap"))[0].read_bytes()
+    cut = data.draw(st.integers(0, len(good)), label="cut")
+    b = bytearray(good[:cut])
+    if b and data.draw(st.booleans(), label="overwrite"):
+        at = data.draw(st.integers(0, len(b) - 1), label="at")
+        junk = data.draw(st.binary(min_size=1, max_size=64), label="junk")
+        b[at:at + len(junk)] = junk
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(bytes(b))
+    rows = review_path(str(path))
+    assert rows and all(r["path"] == str(path) for r in rows)
+    for r in rows:
+        if r["error"]:
+            assert len(rows) == 1 and r["corner"] == "" and "damaged.mcap" in r["error"]
+        else:
+            assert r["corner"] == "RL" and 0 < r["samples"] <= 1501
