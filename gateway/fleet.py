@@ -114,7 +114,8 @@ def review_path(path: str) -> list[Row]:
         frames = summary["frames"]
         malformed = summary.get("malformed")
         row = {**common, "corner": corner, "error": None, "samples": c["samples"],
-               **{f"share_{s}": c["status_share"].get(s, 0.0) for s in STATUSES},
+               **{f"share_{s}": c["status_share"].get(s, 0.0) if c["status_share"] else None
+                  for s in STATUSES},
                "rejected_frames": (counters["bad_crc"] + counters["repeated"]) if counters else None,
                "lost_frames": counters.get("lost"), "bridged_samples": counters.get("bridged"),
                "stale_events": counters.get("stale_events"),
