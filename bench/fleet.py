@@ -9,13 +9,16 @@ the cache directory. Each timed pass starts after its cluster is up and its work
 imported the reviewer and read one recording. Traffic: the task arguments and the results,
 serialized, and the bytes the workers report sending out of their memory
 (``transfer_outgoing_bytes_total``, the results the scheduler gathers), against the bytes of
-the recordings the workers read where they lie.
+the recordings the workers read where they lie. "cores got" is the workers' CPU time over
+the pass's wall time: on a shared machine, what the other load left to the workers.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import statistics
 import sys
 import tempfile
 import time
@@ -60,6 +63,12 @@ def make_fleet(cache: Path, n: int, duration_s: float) -> list[Path]:
     return find_recordings([fleet])
 
 
+def _cpu_s() -> float:
+    """This worker process's CPU time (user + system), seconds."""
+    t = os.times()
+    return t.user + t.system
+
+
 def on_cluster(recordings: list[Path], workers: int) -> tuple[object, float, dict]:
     from distributed import Client, LocalCluster
     t0 = time.perf_counter()
@@ -69,11 +78,14 @@ def on_cluster(recordings: list[Path], workers: int) -> tuple[object, float, dic
         warm = client.run(review_path, str(recordings[0]))    # each worker imports and reads once
         assert len(warm) == workers
         startup_s = time.perf_counter() - t0
+        cpu0 = client.run(_cpu_s)
         res = review_on_client(client, recordings, f"LocalCluster({workers})")
+        cpu1 = client.run(_cpu_s)
         out = client.run(lambda dask_worker: (dask_worker.transfer_outgoing_bytes_total,
                                               dask_worker.transfer_outgoing_count_total))
     metrics = {"worker_bytes_out": sum(b for b, _ in out.values()),
-               "worker_transfers": sum(c for _, c in out.values())}
+               "worker_transfers": sum(c for _, c in out.values()),
+               "cores": sum(cpu1[w] - cpu0[w] for w in cpu1) / res.elapsed_s}
     return res, startup_s, metrics
 
 
@@ -81,6 +93,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recordings", type=int, default=200)
     ap.add_argument("--duration", type=float, default=2.0, help="seconds per recording")
+    ap.add_argument("--repeat", type=int, default=2, help="passes per worker count (interleaved)")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench")
     args = ap.parse_args()
     recordings = make_fleet(args.cache, args.recordings, args.duration)
@@ -89,17 +102,20 @@ def main() -> int:
 
     base = review_serial(recordings)                 # the baseline, in this process
     rate0 = base.recordings / base.elapsed_s
-    print(f"{'engine':<18} {'startup':>8} {'review':>8} {'recordings/s':>13} {'× 1 worker':>11}")
+    print(f"{'engine':<18} {'startup':>8} {'review':>8} {'recordings/s':>13} {'× 1 worker':>11} "
+          f"{'cores got':>10}")
     print(f"{'in-process':<18} {'':>8} {base.elapsed_s:7.1f}s {rate0:13.1f} {'':>11}")
-    rates = {}
-    for n in (1, 2):
-        res, startup, metrics = on_cluster(recordings, n)
-        assert to_csv(res) == to_csv(base), "the cluster's table differs from the in-process one"
-        rates[n] = res.recordings / res.elapsed_s
-        ratio = f"{rates[n] / rates[1]:.2f}×"
-        print(f"{res.engine:<18} {startup:7.1f}s {res.elapsed_s:7.1f}s {rates[n]:13.1f} {ratio:>11}")
-        if n == 2:
-            last, last_metrics = res, metrics
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    for _ in range(args.repeat):                     # interleaved: a shared machine drifts
+        for n in (1, 2):
+            res, startup, metrics = on_cluster(recordings, n)
+            assert to_csv(res) == to_csv(base), "the cluster's table differs from the in-process one"
+            rates[n].append(res.recordings / res.elapsed_s)
+            print(f"{res.engine:<18} {startup:7.1f}s {res.elapsed_s:7.1f}s {rates[n][-1]:13.1f} "
+                  f"{rates[n][-1] / rates[1][-1]:10.2f}× {metrics['cores']:10.2f}")
+            if n == 2:
+                last, last_metrics = res, metrics
+    r1, r2 = statistics.median(rates[1]), statistics.median(rates[2])
     moved = last.bytes_sent + last.bytes_returned
     print(f"\ntraffic through the scheduler (2 workers): task arguments {last.bytes_sent / 1e3:.1f} kB "
           f"+ results {last.bytes_returned / 1e3:.1f} kB serialized "
@@ -107,7 +123,8 @@ def main() -> int:
           f"{last_metrics['worker_transfers']} transfers)")
     print(f"read by the workers where the recordings lie: {last.bytes_read / 1e6:.1f} MB; "
           f"the scheduler's share: {100 * moved / last.bytes_read:.3f} %")
-    print(f"2 workers / 1 worker: {rates[2] / rates[1]:.2f}× (goal ≥ 1.6× on 2 cores)")
+    print(f"2 workers / 1 worker: {r2 / r1:.2f}× (median of {args.repeat} interleaved passes each: "
+          f"{r1:.1f} and {r2:.1f} recordings/s; goal ≥ 1.6× on 2 cores)")
     return 0
 
 
