@@ -247,9 +247,9 @@ def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
     ``LocalCluster`` of ``workers`` processes (default: the machine's cores), one thread
     each; ``workers=0``, or dask missing, reviews in this process.
     """
-    recordings = find_recordings(paths)
     if workers is not None and workers < 0:
         raise FleetError(f"workers = {workers}: expected ≥ 0")
+    recordings = find_recordings(paths)
     if scheduler is None and workers == 0:
         return review_serial(recordings)
     if not have_dask():

@@ -180,6 +180,10 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["fleet", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
     assert "no recordings (.mcap) under" in capsys.readouterr().err
+    assert main(["fleet", str(tmp_path), "--out", str(tmp_path / "o"), "--worst", "-1"]) == 2
+    assert "--worst -1: expected >= 0" in capsys.readouterr().err
+    assert main(["fleet", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "-2"]) == 2
+    assert "workers = -2: expected ≥ 0" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
 
 

@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from gateway.fleet import SCALE_OUT, review_fleet, summary, write_outputs
+from gateway.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_outputs
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
     if not getattr(args, "debug", False):      # the cluster's start and stop, only with --debug
         for handler in logging.getLogger().handlers:
             handler.addFilter(_quiet_cluster)
+    if args.worst < 0:
+        raise FleetError(f"--worst {args.worst}: expected >= 0")
     result = review_fleet(args.paths, workers=args.workers, scheduler=args.scheduler,
                           connect_timeout_s=args.connect_timeout)
     for note in result.notes:
