@@ -265,6 +265,11 @@ def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
         except (OSError, TimeoutError) as err:
             raise FleetError(f"cannot reach the dask scheduler at {scheduler}: {err}") from None
         with client:
+            try:
+                client.wait_for_workers(1, timeout=connect_timeout_s)
+            except TimeoutError:
+                raise FleetError(f"the dask scheduler at {scheduler} has no worker "
+                                 f"(waited {connect_timeout_s:g} s)") from None
             return review_on_client(client, recordings, scheduler)
     n = workers or os.cpu_count() or 1
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,

@@ -126,6 +126,9 @@ def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tm
         _wait_for(sched_file, procs, 60)
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
+        assert main(["fleet", str(fleet_dir / "car0"), "--out", str(tmp_path / "none"),
+                     "--scheduler", address, "--connect-timeout", "1"]) == 2
+        assert "has no worker (waited 1 s)" in capsys.readouterr().err
         procs.append(subprocess.Popen([*worker_cmd, address, "--nworkers", "1", "--nthreads", "1",
                                        "--no-dashboard", "--host", "127.0.0.1"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
