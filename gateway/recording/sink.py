@@ -1,7 +1,8 @@
 """The MCAP writer process: pipe records in (from :mod:`gateway.recording.writer`), files out.
 
-Run as ``python -m gateway.recording.sink`` with the pipe on standard input; prints the path
-of each file it starts on standard output. See :mod:`gateway.recording.writer`.
+Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAND`: SIGINT
+and SIGTERM ignored, it finishes when the pipe closes); prints the path of each file it
+starts on standard output. The record layout: :mod:`gateway.recording.records`.
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
 from gateway.codec import NetworkCodec
-from gateway.recording.writer import (_EST_HEAD, _F_ERROR, _F_EXT, _F_FD, _F_REMOTE, _FRAME,
-                                      _REC, _STEP_HEAD, COUNTERS, ESTIMATE, RX, STEP, TX)
+from gateway.recording import records as R
+from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 
 log = logging.getLogger("gateway.recording")
 
@@ -55,8 +56,9 @@ class McapSink:
         self.directory = Path(header["directory"])
         self.channel = header["channel"]
         self.attachments = {n: (mt, base64.b64decode(d)) for n, (mt, d) in header["attachments"].items()}
-        dbc = self.attachments.get("damper_bench.dbc")
-        self.codec = NetworkCodec("damper_bench.dbc", text=dbc[1].decode()) if dbc else NetworkCodec()
+        dbc_name = header["metadata"].get("dbc", "damper_bench.dbc")
+        dbc = self.attachments.get(dbc_name)
+        self.codec = NetworkCodec(dbc_name, text=dbc[1].decode()) if dbc else NetworkCodec()
         self.corners = header["corners"]
         self.state_names = header["state_names"]
         self.files: list[Path] = []
@@ -64,6 +66,30 @@ class McapSink:
         self.fh: BinaryIO | None = None
         self.channels: dict[str, int] = {}
         self.schemas: dict[str, int] = {}
+        # the sample clock (time_mode "sample"): t₀ + k·T, k per corner from the E2E counters
+        self.sample_clock = header.get("time_mode", "wall") == "sample"
+        self.period_ns = 1e9 / float(header.get("sample_rate_hz", 1000.0))
+        self.t0_ns: int | None = None
+        self.k: dict[int, int] = {}
+        self.last_counter: dict[int, int] = {}
+        self.next_ns = 0
+
+    def log_time(self, wall_s: float, corner: int | None = None, counter: int | None = None) -> int:
+        """The frame's log time in ns: its wall time, or on the sample clock the time of its
+        sample (a sample's frames other than the accelerometer's take the next sample's)."""
+        wall_ns = int(wall_s * 1e9)
+        if not self.sample_clock:
+            return wall_ns
+        if self.t0_ns is None:
+            self.t0_ns = self.next_ns = wall_ns
+        if corner is None:
+            return self.next_ns
+        last = self.last_counter.get(corner)
+        k = 0 if last is None else self.k[corner] + ((counter - last) % 15 or 1)
+        self.k[corner], self.last_counter[corner] = k, counter
+        t = self.t0_ns + round(k * self.period_ns)
+        self.next_ns = max(self.next_ns, t + round(self.period_ns))
+        return t
 
     def open(self) -> None:
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
@@ -99,49 +125,59 @@ class McapSink:
             self.channels[topic] = cid
         return cid
 
-    def write(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int) -> None:
+    def write(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int,
+              wall_ns: int | None = None) -> None:
         self.writer.add_message(self._channel(topic, schema_name, schema), log_time=t_ns,
-                                publish_time=t_ns,
+                                publish_time=t_ns if wall_ns is None else wall_ns,
                                 data=json.dumps(payload, separators=(",", ":")).encode())
 
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
             (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency,
-             force) = _STEP_HEAD.unpack_from(payload)
-            o = _STEP_HEAD.size
-            self.record(RX, _FRAME.pack(t_rx, id_rx, 0, n_rx) + payload[o:o + n_rx])
-            self.record(TX, _FRAME.pack(t_tx, id_tx, 0, n_tx) + payload[o + n_rx:o + n_rx + n_tx])
-            self.record(ESTIMATE, _EST_HEAD.pack(t_rx, corner, status, samples, latency, force)
-                        + payload[o + n_rx + n_tx:])
+             force) = R.STEP_HEAD.unpack_from(payload)
+            o = R.STEP_HEAD.size
+            rx = payload[o:o + n_rx]
+            t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
+            self.frame(RX, t_rx, id_rx, 0, rx, t_ns)
+            self.frame(TX, t_tx, id_tx, 0, payload[o + n_rx:o + n_rx + n_tx], t_ns)
+            self.estimate(t_rx, corner, status, samples, latency, force,
+                          payload[o + n_rx + n_tx:], t_ns)
         elif kind in (RX, TX):
-            ts, ident, flags, dlc = _FRAME.unpack_from(payload)
-            data = payload[_FRAME.size:_FRAME.size + dlc]
-            t_ns = int(ts * 1e9)
-            self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
-                       FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & _F_EXT),
-                                      "is_remote": bool(flags & _F_REMOTE),
-                                      "is_error": bool(flags & _F_ERROR),
-                                      "is_fd": bool(flags & _F_FD), "dlc": dlc,
-                                      "data": base64.b64encode(data).decode()}, t_ns)
-            codec = self.codec.by_id.get(ident)
-            if codec is not None and not flags & _F_EXT and len(data) == codec.length:
-                values = codec.decode(data)
-                self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
-                           {"type": "object", "properties": {k: {"type": "number"} for k in values}},
-                           values, t_ns)
+            ts, ident, flags, data = R.unpack_frame(payload)
+            self.frame(kind, ts, ident, flags, data, self.log_time(ts))
         elif kind == ESTIMATE:
-            ts, corner, status, samples, latency, force = _EST_HEAD.unpack_from(payload)
-            rest = struct.unpack_from(f"<{(len(payload) - _EST_HEAD.size) // 8}d", payload, _EST_HEAD.size)
-            name = self.corners[corner]
-            self.write(f"/observer/{name}", "damper_gateway/Estimate", observer_schema(self.state_names), {
-                "corner": name, "force_n": force, "status": STATUS_NAMES[status],
-                "status_code": status, "states": dict(zip(self.state_names, rest[2:])),
-                "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
-                int(ts * 1e9))
+            ts, corner, status, samples, latency, force = R.EST_HEAD.unpack_from(payload)
+            self.estimate(ts, corner, status, samples, latency, force,
+                          payload[R.EST_HEAD.size:], self.log_time(ts))
         elif kind == COUNTERS:
-            (ts,) = struct.unpack_from("<d", payload)
+            (ts,) = R.TIMESTAMP.unpack_from(payload)
             self.write("/gateway/counters", "damper_gateway/Counters", {"type": "object"},
-                       json.loads(payload[8:]), int(ts * 1e9))
+                       json.loads(payload[R.TIMESTAMP.size:]), self.log_time(ts), int(ts * 1e9))
+
+    def frame(self, kind: int, ts: float, ident: int, flags: int, data: bytes, t_ns: int) -> None:
+        wall_ns = int(ts * 1e9)
+        self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
+                   FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & R.F_EXT),
+                                  "is_remote": bool(flags & R.F_REMOTE),
+                                  "is_error": bool(flags & R.F_ERROR),
+                                  "is_fd": bool(flags & R.F_FD), "dlc": len(data),
+                                  "data": base64.b64encode(data).decode()}, t_ns, wall_ns)
+        codec = self.codec.by_id.get(ident)
+        if codec is not None and not flags & R.F_EXT and len(data) == codec.length:
+            values = codec.decode(data)
+            self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
+                       {"type": "object", "properties": {k: {"type": "number"} for k in values}},
+                       values, t_ns, wall_ns)
+
+    def estimate(self, ts: float, corner: int, status: int, samples: int, latency: float,
+                 force: float, rest_bytes: bytes, t_ns: int) -> None:
+        rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[:len(rest_bytes) // 8 * 8])
+        name = self.corners[corner]
+        self.write(f"/observer/{name}", "damper_gateway/Estimate", observer_schema(self.state_names), {
+            "corner": name, "force_n": force, "status": STATUS_NAMES[status],
+            "status_code": status, "states": dict(zip(self.state_names, rest[2:])),
+            "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
+            t_ns, int(ts * 1e9))
 
     def due_rotation(self) -> bool:
         if self.h["rotate_s"] and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
@@ -164,13 +200,8 @@ def main() -> int:
     try:
         while not eof:
             eof = _read_available(fd, buf, block=sink is None)
-            pos = 0
-            while len(buf) - pos >= _REC.size:
-                kind, n = _REC.unpack_from(buf, pos)
-                if len(buf) - pos - _REC.size < n:
-                    break
-                payload = bytes(buf[pos + _REC.size:pos + _REC.size + n])
-                pos += _REC.size + n
+            records, pos = R.split_records(buf)
+            for kind, payload in records:
                 if sink is None:
                     sink = McapSink(json.loads(payload))
                     sink.open()

@@ -6,14 +6,21 @@ the writer's JSON encoding and compression do not share the loop's interpreter l
 full pipe drops the record and counts it. The writer process
 (``python -m gateway.recording.sink``) decodes, serialises and writes; every
 ``flush_interval_s`` it closes the chunk in progress and flushes the file, so a ``kill -9``
-of the writer loses at most that much, and the file reads back without its summary. When the loop closes the pipe (stop,
-SIGTERM, or the daemon dying), the writer drains it and finishes the file with summary and
-index. If writing fails (disk full, file-size limit) the writer exits with one logged
-error; the loop sees the broken pipe, sets ``failed`` and goes on estimating. Files rotate
-by size and by duration.
+of the writer loses at most that much, and the file reads back without its summary
+(``damper-gateway recover`` rewrites it finished).
 
-Pipe records: ``kind (1 byte) | length (4 bytes, little endian) | payload``; the writer
-process is :mod:`gateway.recording.sink`.
+Stops: the writer ignores SIGINT and SIGTERM (a Ctrl-C to the terminal's process group, or
+``systemctl stop`` signalling the whole control group, reaches it too) and finishes the file
+with summary and index when its pipe closes: when the loop stops (SIGTERM, SIGINT) or dies.
+If writing fails (disk full, file-size limit) the writer exits with one logged error; the
+loop sees the broken pipe, sets ``failed`` and goes on estimating. Files rotate by size and
+by duration.
+
+Time: ``time_mode="wall"`` logs each frame at its bus timestamp; ``"sample"`` (lockstep runs,
+where the emulator is the clock) logs it at the sample clock ``t₀ + k/f_s``, ``k`` counted by
+the accelerometer frames' E2E counters, with the wall time kept as ``publish_time``.
+
+The pipe's record layout: :mod:`gateway.recording.records`.
 """
 
 from __future__ import annotations
@@ -23,7 +30,6 @@ import fcntl
 import json
 import logging
 import os
-import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -32,32 +38,34 @@ from typing import Any
 import can
 import numpy as np
 
-if sys.byteorder != "little":  # pragma: no cover - the pipe carries native float64
-    raise ImportError("gateway.recording needs a little-endian machine")
-
 from gateway import __version__
+from gateway.recording import records as R
+from gateway.recording.recorder import Recorder, Step
 
 log = logging.getLogger(__name__)
 
-HEADER, RX, TX, ESTIMATE, COUNTERS, STEP = range(6)
-_REC = struct.Struct("<BI")
-_FRAME = struct.Struct("<dIBB")           # timestamp, id, flags, dlc; then the data bytes
-_EST_HEAD = struct.Struct("<dBBIdd")      # timestamp, corner, status, samples, latency µs, force
-#: rx timestamp, id, length; tx timestamp, id, length; corner, status, samples, latency, force;
-#: then the rx data, the tx data, the innovation and the states (float64, native = little endian)
-_STEP_HEAD = struct.Struct("<dIBdIBBBIdd")
-_F_EXT, _F_REMOTE, _F_ERROR, _F_FD = 1, 2, 4, 8
-PIPE_BYTES = 1 << 20
+TIME_MODES = ("wall", "sample")
 
-class McapRecorder(can.Listener):
+#: the writer process: SIGINT and SIGTERM ignored before anything is imported
+SINK_COMMAND = ("import signal as s; s.signal(s.SIGINT, s.SIG_IGN); s.signal(s.SIGTERM, s.SIG_IGN)\n"
+                "from gateway.recording.sink import main; raise SystemExit(main())")
+
+
+class McapRecorder(can.Listener, Recorder):
     """The loop's side: packs records and hands them to the writer process, never waiting."""
+
+    active = True
 
     def __init__(self, directory: str | Path, *, channel: str = "can0",
                  attachments: dict[str, tuple[str, bytes]] | None = None,
                  metadata: dict[str, Any] | None = None, corners: tuple[str, ...] = ("RL",),
                  state_names: tuple[str, ...] = (), flush_interval_s: float = 0.25,
                  rotate_bytes: int | None = None, rotate_s: float | None = None,
-                 prefix: str = "damper-gateway") -> None:
+                 prefix: str = "damper-gateway", time_mode: str = "wall",
+                 sample_rate_hz: float = 1000.0) -> None:
+        if time_mode not in TIME_MODES:
+            raise ValueError(f"time_mode {time_mode!r}: expected one of {', '.join(TIME_MODES)}")
+        Recorder.__init__(self)
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.corners = {c: i for i, c in enumerate(corners)}
@@ -68,85 +76,94 @@ class McapRecorder(can.Listener):
         self._pending = 0
         read_end, self._fd = os.pipe()
         try:
-            self.process = subprocess.Popen([sys.executable, "-m", "gateway.recording.sink"],
+            self.process = subprocess.Popen([sys.executable, "-c", SINK_COMMAND],
                                             stdin=read_end, stdout=subprocess.PIPE)
         finally:
             os.close(read_end)
         try:
-            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, R.PIPE_BYTES)
         except OSError:                      # not Linux, or above the pipe-max-size limit
             pass
         header = {"directory": str(self.directory), "channel": channel, "prefix": prefix,
                   "flush_interval_s": flush_interval_s, "rotate_bytes": rotate_bytes,
                   "rotate_s": rotate_s, "corners": list(corners), "state_names": list(state_names),
+                  "time_mode": time_mode, "sample_rate_hz": float(sample_rate_hz),
                   "metadata": {"version": __version__, "channel": channel,
+                               "corners": ",".join(corners), "time": time_mode,
+                               "sample_rate_hz": repr(float(sample_rate_hz)),
                                **{k: str(v) for k, v in (metadata or {}).items()}},
                   "attachments": {n: [mt, base64.b64encode(d).decode()]
                                   for n, (mt, d) in (attachments or {}).items()}}
-        body = json.dumps(header).encode()
-        data = _REC.pack(HEADER, len(body)) + body
+        data = R.record(R.HEADER, json.dumps(header).encode())
         while data:                                   # blocking, once
             data = data[os.write(self._fd, data):]
         os.set_blocking(self._fd, False)
-        self.files: list[Path] = []       #: the files written, known once stopped
 
     @classmethod
-    def for_gateway(cls, config, codec, spec) -> McapRecorder:
-        """A recorder for the daemon: DBC, observer file and effective configuration attached."""
+    def for_gateway(cls, config, codec, spec, *, time_mode: str | None = None) -> McapRecorder:
+        """A recorder for the daemon: DBC, observer file and effective configuration attached;
+        the message names, corners and sample rate in the metadata. ``time_mode`` defaults to
+        ``config.record_time`` when the configuration has it, else ``"wall"``."""
         import dataclasses
         effective = {k: (str(v) if isinstance(v, Path) else v)
                      for k, v in dataclasses.asdict(config).items()}
+        time_mode = time_mode or getattr(config, "record_time", None) or "wall"
+        dbc_name = Path(codec.path).name if codec.path else "network.dbc"
         return cls(config.record_dir, channel=str(config.bus.channel), corners=config.corners,
                    state_names=spec.state_names,
                    attachments={
-                       "damper_bench.dbc": ("text/plain", codec.text.encode() if codec.text
-                                            else Path(codec.path).read_bytes()),
+                       dbc_name: ("text/plain", codec.text.encode() if codec.text
+                                  else Path(codec.path).read_bytes()),
                        "observer.json": ("application/json",
                                          json.dumps(spec.to_dict(), indent=1).encode()),
                        "config.json": ("application/json",
                                        json.dumps(effective, indent=1, default=str).encode())},
                    metadata={"observer_sha256": spec.sha256, "observer_method": spec.method,
-                             "sample_rate_hz": spec.sample_rate_hz,
-                             "corners": ",".join(config.corners)},
+                             "dbc": dbc_name,
+                             "messages": json.dumps(dict(config.messages), sort_keys=True)},
                    flush_interval_s=config.record_flush_s,
                    rotate_bytes=int(config.record_rotate_mb * 2 ** 20) if config.record_rotate_mb else None,
-                   rotate_s=config.record_rotate_s)
+                   rotate_s=config.record_rotate_s, time_mode=time_mode,
+                   sample_rate_hz=spec.sample_rate_hz)
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
     @staticmethod
     def _pack_frame(msg: can.Message) -> bytes:
-        data = bytes(msg.data)
-        flags = (_F_EXT * msg.is_extended_id) | (_F_REMOTE * msg.is_remote_frame) \
-            | (_F_ERROR * msg.is_error_frame) | (_F_FD * msg.is_fd)
-        return _FRAME.pack(msg.timestamp, msg.arbitration_id, flags, len(data)) + data
+        return R.pack_frame(msg.timestamp, msg.arbitration_id,
+                            R.frame_flags(msg.is_extended_id, msg.is_remote_frame,
+                                          msg.is_error_frame, msg.is_fd), bytes(msg.data))
 
     def frame(self, msg: can.Message, direction: str) -> None:
-        self._push(RX if direction == "rx" else TX, self._pack_frame(msg))
+        self._push(R.RX if direction == "rx" else R.TX, self._pack_frame(msg))
 
-    def step(self, rx: can.Message, tx: can.Message, corner: str, force: float, status: int,
-             samples: int, latency_us: float, innovation: np.ndarray, states: np.ndarray) -> None:
+    def step(self, step: Step | can.Message, *args: Any) -> None:   # type: ignore[override]
         """One sample in one record (standard-ID data frames, the loop's hot path): the
-        accelerometer frame, the force frame and the estimate, packed in one call."""
-        rxd, txd = rx.data, tx.data
-        payload = _STEP_HEAD.pack(rx.timestamp, rx.arbitration_id, len(rxd), tx.timestamp,
-                                  tx.arbitration_id, len(txd), self.corners[corner], status,
-                                  samples, latency_us, force)
+        accelerometer frame, the force frame and the estimate, packed in one call.
+
+        Takes a :class:`Step`; the nine positional arguments of earlier versions
+        (``rx, tx, corner, force, status, samples, latency_us, innovation, states``) still work.
+        """
+        s = step if isinstance(step, Step) else Step(step, *args)
+        rxd, txd = s.rx.data, s.tx.data
+        payload = R.STEP_HEAD.pack(s.rx.timestamp, s.rx.arbitration_id, len(rxd), s.tx.timestamp,
+                                   s.tx.arbitration_id, len(txd), self.corners[s.corner],
+                                   s.status, s.samples, s.latency_us, s.force_n)
         payload += rxd
         payload += txd
-        payload += innovation.tobytes()
-        payload += states.tobytes()
-        self._push(STEP, payload)
+        payload += np.asarray(s.innovation, dtype=np.float64).tobytes()
+        payload += np.asarray(s.states, dtype=np.float64).tobytes()
+        self._push(R.STEP, payload)
 
     def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
         self.frame(msg, "rx")
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
-        self._push(COUNTERS, struct.pack("<d", timestamp) + json.dumps(record).encode())
+        self._push(R.COUNTERS, R.TIMESTAMP.pack(timestamp) + json.dumps(record).encode())
 
     def _push(self, kind: int, payload: bytes) -> None:
         """Queue one record; :meth:`flush` hands the queue to the pipe."""
         if self.failed is None:
-            self._buf += _REC.pack(kind, len(payload))
+            self._buf += R.RECORD.pack(kind, len(payload))
             self._buf += payload
             self._pending += 1
 
@@ -167,7 +184,7 @@ class McapRecorder(can.Listener):
             del self._buf[:n]                        # a partial write keeps the rest in order
             self.sent += self._pending
             self._pending = 0
-        elif len(self._buf) > PIPE_BYTES:            # the writer is far behind: drop the queue
+        elif len(self._buf) > R.PIPE_BYTES:          # the writer is far behind: drop the queue
             self.dropped += self._pending
             self._pending = 0
             self._buf.clear()

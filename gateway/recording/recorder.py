@@ -1,0 +1,73 @@
+"""What the loop records through: the :class:`Recorder` interface, and one that records nothing.
+
+The daemon holds a recorder always (:class:`NullRecorder` when recording is off), so its
+loop reads straight::
+
+    out = gateway.handle(msg, now)
+    if out is not None:
+        recorder.step(loop.step_record(msg, out, latency_s))   # one sample
+    else:
+        recorder.frame(msg, "rx")
+    recorder.flush()
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+
+@dataclass(slots=True)
+class Step:
+    """One sample as the loop saw it: the accelerometer frame, the force frame it answered
+    with, and the estimate behind it."""
+
+    rx: can.Message                 #: the accelerometer frame
+    tx: can.Message                 #: the force frame sent for it
+    corner: str
+    force_n: float
+    status: int                     #: :class:`gateway.codec.Status`
+    samples: int                    #: samples processed so far on this corner
+    latency_us: float               #: receive → send
+    innovation: np.ndarray          #: measured − predicted accelerations (m/s²)
+    states: np.ndarray              #: the observer's state after the step
+
+
+class Recorder:
+    """The interface: every method is the loop's, none may block. This base records nothing."""
+
+    #: False for a recorder that writes nothing (the loop may skip work only it needs)
+    active: bool = False
+    sent: int = 0                   #: records handed on
+    dropped: int = 0                #: records dropped (the writer fell behind)
+    failed: BaseException | None = None
+    files: list[Path]
+
+    def __init__(self) -> None:
+        self.files = []
+
+    def step(self, step: Step) -> None:
+        """One sample: both frames and the estimate."""
+
+    def frame(self, msg: can.Message, direction: str) -> None:
+        """A frame that is not part of a sample (``"rx"`` or ``"tx"``)."""
+
+    def counters(self, record: dict[str, Any], timestamp: float) -> None:
+        """The loop's counters (once a second)."""
+
+    def flush(self) -> None:
+        """Hand on what is queued, without waiting (once per frame)."""
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Finish: the files are complete (summary, index) when this returns."""
+
+
+@dataclass
+class NullRecorder(Recorder):
+    """Recording off: every call does nothing."""
+
+    files: list[Path] = field(default_factory=list)

@@ -1,0 +1,76 @@
+"""The pipe between the loop and the writer process: its record layout, in one place.
+
+Every record is ``kind (1 byte) | length (4 bytes, little endian) | payload``. The first
+record is a :data:`HEADER` (JSON: directory, channel, corners, attachments, metadata, time
+mode …); then, in the order the loop handled them:
+
+=============  ============================================================================
+kind           payload
+=============  ============================================================================
+``RX``, ``TX`` :data:`FRAME`: timestamp (s), ID, flags (:data:`F_EXT` …), length; the data
+``STEP``       one sample: :data:`STEP_HEAD` (rx timestamp, ID, length; tx timestamp, ID,
+               length; corner index, status, samples, latency µs, force N); then the rx data,
+               the tx data, the innovation and the states (float64, little endian)
+``ESTIMATE``   :data:`EST_HEAD` (timestamp, corner, status, samples, latency, force); then the
+               innovation and the states (float64)
+``COUNTERS``   timestamp (float64); then the counters as JSON
+=============  ============================================================================
+
+:mod:`gateway.recording.writer` packs (the loop's side), :mod:`gateway.recording.sink`
+unpacks (the writer process); both use only the names below.
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+
+if sys.byteorder != "little":  # pragma: no cover - the pipe carries native float64
+    raise ImportError("gateway.recording needs a little-endian machine")
+
+HEADER, RX, TX, ESTIMATE, COUNTERS, STEP = range(6)
+KINDS = (HEADER, RX, TX, ESTIMATE, COUNTERS, STEP)
+
+RECORD = struct.Struct("<BI")             #: kind, payload length
+FRAME = struct.Struct("<dIBB")            #: timestamp, id, flags, dlc; then the data bytes
+EST_HEAD = struct.Struct("<dBBIdd")       #: timestamp, corner, status, samples, latency µs, force
+#: rx timestamp, id, length; tx timestamp, id, length; corner, status, samples, latency, force
+STEP_HEAD = struct.Struct("<dIBdIBBBIdd")
+TIMESTAMP = struct.Struct("<d")
+
+F_EXT, F_REMOTE, F_ERROR, F_FD = 1, 2, 4, 8
+
+#: the pipe's size asked for (Linux F_SETPIPE_SZ), and the loop's queue limit
+PIPE_BYTES = 1 << 20
+
+
+def record(kind: int, payload: bytes) -> bytes:
+    """One whole record."""
+    return RECORD.pack(kind, len(payload)) + payload
+
+
+def frame_flags(is_extended: bool, is_remote: bool, is_error: bool, is_fd: bool) -> int:
+    return (F_EXT * is_extended) | (F_REMOTE * is_remote) | (F_ERROR * is_error) | (F_FD * is_fd)
+
+
+def pack_frame(timestamp: float, arbitration_id: int, flags: int, data: bytes) -> bytes:
+    return FRAME.pack(timestamp, arbitration_id, flags, len(data)) + data
+
+
+def unpack_frame(payload: bytes) -> tuple[float, int, int, bytes]:
+    """(timestamp, id, flags, data) of an ``RX``/``TX`` payload."""
+    ts, ident, flags, dlc = FRAME.unpack_from(payload)
+    return ts, ident, flags, bytes(payload[FRAME.size:FRAME.size + dlc])
+
+
+def split_records(buf: bytearray) -> tuple[list[tuple[int, bytes]], int]:
+    """The whole records at the start of ``buf`` and the number of bytes they take."""
+    out: list[tuple[int, bytes]] = []
+    pos = 0
+    while len(buf) - pos >= RECORD.size:
+        kind, n = RECORD.unpack_from(buf, pos)
+        if len(buf) - pos - RECORD.size < n:
+            break
+        out.append((kind, bytes(buf[pos + RECORD.size:pos + RECORD.size + n])))
+        pos += RECORD.size + n
+    return out, pos
