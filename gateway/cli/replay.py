@@ -1,16 +1,19 @@
-"""``damper-gateway replay FILE.mcap …``: re-run the observer, or replay onto a bus."""
+"""``damper-gateway replay FILE …``: re-run the observer, or replay onto a bus.
+
+Exit status: 0 every force frame identical, 1 some differ (or none to compare), 2 an error.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 
 from can.cli import add_bus_arguments
 
-from gateway.cli.review import codec_for
+from gateway.cli.review import corners_arg
 from gateway.config import bus_overrides, load_config
-from gateway.observer import ObserverFile
-from gateway.recording.reader import print_progress, read_recordings
-from gateway.recording.replay import rerun, to_bus
+from gateway.recording.reader import RecordingSource, input_formats
+from gateway.recording.replay import EXIT_DIFFER, format_result, rerun, to_bus
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -19,46 +22,44 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                                    "the gateway offline and compare with the recorded force "
                                    "frames (force, deflection, deflection velocity); with --bus, "
                                    "send the recorded frames onto a bus with their original "
-                                   "timing instead.")
-    p.add_argument("files", nargs="+", metavar="FILE.mcap")
+                                   "timing instead. Reads MCAP recordings and trace files "
+                                   f"({', '.join(input_formats())}). Exit status: 0 identical, "
+                                   f"{EXIT_DIFFER} force frames differ, 2 an error.")
+    p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("--observer", metavar="FILE",
                    help="observer file (default: the one attached to the recording)")
     p.add_argument("--bus", action="store_true", help="replay onto the bus given by -i/-c/-b")
     p.add_argument("--speed", type=float, default=1.0, help="time scale of --bus (default 1)")
     p.add_argument("--dbc", metavar="FILE")
+    p.add_argument("--corners", metavar="LIST", help="corners, e.g. FL,FR (default: recorded)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    rec = read_recordings(args.files, progress=print_progress)
-    codec = codec_for(rec, args.dbc)
+    src = RecordingSource(args.files, desc="replay")
     if args.bus:
         config = load_config(overrides=bus_overrides(args))
         bus = config.bus.open()
         try:
-            n = to_bus(rec, bus, speed=args.speed)
+            n = to_bus(src, bus, speed=args.speed)
         finally:
             bus.shutdown()
-        print(f"replayed {n} frames onto {config.bus.interface}:{config.bus.channel}")
+        if args.json:
+            print(json.dumps({"frames": n, "interface": config.bus.interface,
+                              "channel": str(config.bus.channel)}))
+        else:
+            print(f"replayed {n} frames onto {config.bus.interface}:{config.bus.channel}")
         return 0
-    if args.observer:
-        obs = ObserverFile.load(args.observer)
-    elif "observer.json" in rec.attachments:
-        import json
-        obs = ObserverFile.from_dict(json.loads(rec.attachments["observer.json"]),
-                                     source=f"{rec.files[0]} (attachment observer.json)")
+    codec = src.codec(args.dbc)
+    obs = src.observer(args.observer)
+    r = rerun(src, obs, codec, corners_arg(args.corners))
+    if args.json:
+        print(json.dumps({**r.as_dict(), "observer_method": obs.method,
+                          "observer_sha256": obs.sha256, "unfinished": src.unfinished}, indent=1))
     else:
-        obs = ObserverFile.load()
-    corners = tuple(rec.estimates) or ("RL",)
-    r = rerun(rec, obs, codec, corners)
-    if r.all_identical:
-        print(f"identical: {r.identical} of {r.compared} force frames, bit for bit "
-              f"(observer {obs.method} {obs.sha256[:12]})"
-              + (f"; {r.status_differs} with another status (timeouts follow the run's clock)"
-                 if r.status_differs else ""))
-    else:
-        print(f"{r.compared - r.identical} of {r.compared} force frames differ; largest "
-              f"difference {r.max_abs_diff_n:.4g} N at frame {r.worst_index} "
-              f"(t = {r.worst_time_s:.3f} s) (observer {obs.method} {obs.sha256[:12]})")
-    return 0
+        for note in src.unfinished:
+            print(f"warning: {note}")
+        print(format_result(r, obs))
+    return 0 if r.all_identical else EXIT_DIFFER

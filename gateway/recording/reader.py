@@ -1,8 +1,13 @@
-"""Reading recordings back: finished, unfinished (killed writer) and rotated files.
+"""Reading recordings back, as a stream: finished, unfinished (killed writer) and rotated
+MCAP files, and every trace format python-can reads (candump ``.log``, ``.blf``, ``.asc``,
+``.csv``, ``.trc``, ``.db``, ``.mf4``; ``.gz`` compressed where python-can allows).
 
-Records are read in file order with mcap's stream reader, so a file without its summary
-(the writer was killed) reads up to its last whole record; where it ends inside a record
-is reported with the offset. A file that is not MCAP, or whose content is corrupt, is a
+:class:`RecordingSource` reads the first file's attachments and metadata at once (the writer
+puts them before any message), then :meth:`RecordingSource.events` yields frames, estimates
+and counters in file order, one at a time: memory does not grow with the recording's length.
+MCAP records are read in file order with mcap's stream reader, so a file without its summary
+(the writer was killed) reads up to its last whole record; where it ends inside a record is
+reported with the offset. A file that is not MCAP, or whose content is corrupt, is a
 :class:`RecordingError` naming the file and the offset.
 """
 
@@ -10,35 +15,328 @@ from __future__ import annotations
 
 import base64
 import json
-import sys
+import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, BinaryIO
 
-from mcap.records import Attachment, Channel, Message, Metadata
+import can
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from gateway.errors import DamperGatewayError
+from gateway.codec import NetworkCodec
+from gateway.errors import DamperGatewayError, ObserverFileError
+from gateway.observer import ObserverFile
+from gateway.progress import progress
 
-RECORD_SIZE_LIMIT = 256 * 2 ** 20
+#: larger records are refused as corrupt (the writer's chunks are 512 KiB)
+RECORD_SIZE_LIMIT = 64 * 2 ** 20
+DEFAULT_MESSAGES = {"accel": "ACCEL_{corner}", "duty": "DUTY_{corner}",
+                    "force": "FORCE_{corner}", "truth": "TRUTH_{corner}"}
+DEFAULT_DBC = "damper_bench.dbc"
 
 
 class RecordingError(DamperGatewayError, ValueError):
     """A recording cannot be read."""
 
 
-@dataclass
+@dataclass(slots=True)
 class Frame:
-    t: float                 #: seconds (log_time)
+    t: float                 #: seconds (log_time: the bus time, or the sample clock)
     direction: str           #: "rx" or "tx"
     id: int
     data: bytes
     is_extended: bool = False
+    is_fd: bool = False
+    wall_t: float | None = None     #: the bus timestamp when ``t`` is on the sample clock
+
+
+@dataclass(slots=True)
+class Estimate:
+    t: float
+    corner: str
+    record: dict[str, Any]   #: force_n, status, states, innovation_mps2, latency_us, samples
+
+
+@dataclass(slots=True)
+class Counters:
+    t: float
+    record: dict[str, Any]
+
+
+Event = Frame | Estimate | Counters
+
+
+def input_formats() -> list[str]:
+    """The file name endings read: ``.mcap`` and python-can's readers."""
+    from can.io.player import MESSAGE_READERS
+    return [".mcap", *sorted(MESSAGE_READERS)]
+
+
+def input_format(path: Path) -> str:
+    """The format of ``path`` from its name (``.gz`` looks at the ending before it)."""
+    suffixes = [s.lower() for s in path.suffixes]
+    suffix = suffixes[-1] if suffixes else ""
+    if suffix == ".gz" and len(suffixes) >= 2:
+        suffix = suffixes[-2]
+        if suffix == ".mcap":
+            suffix = ""
+    if suffix not in input_formats():
+        raise RecordingError(f"{path}: unknown recording format {path.suffix or '(none)'!r} "
+                             f"(expected {', '.join(input_formats())})")
+    return suffix
+
+
+class _Counting:
+    """A file wrapper that knows its offset even when a read fails half-way."""
+
+    def __init__(self, fh: BinaryIO, bar: Any = None) -> None:
+        self.fh = fh
+        self.offset = 0
+        self.bar = bar
+
+    def read(self, n: int = -1) -> bytes:
+        b = self.fh.read(n)
+        self.offset += len(b)
+        if self.bar is not None:
+            self.bar.update(len(b))
+        return b
+
+    def readable(self) -> bool:
+        return True
+
+
+class RecordingSource:
+    """One run's files (sorted by name: rotation order), read as a stream.
+
+    Attachments and metadata are known on construction; :attr:`unfinished` fills while
+    :meth:`events` runs. Frames keep the order the gateway handled them in (the order of
+    the file), which pairs each force frame with the frames that led to it.
+    """
+
+    def __init__(self, paths: list[str | Path] | tuple[str | Path, ...], *,
+                 desc: str = "reading") -> None:
+        self.files = sorted(Path(p) for p in paths)
+        if not self.files:
+            raise RecordingError("no recording files given")
+        self.formats = [input_format(p) for p in self.files]
+        for p in self.files:
+            if not p.is_file():
+                raise RecordingError(f"{p}: cannot read: "
+                                     f"{'no such file' if not p.exists() else 'not a regular file'}")
+        self.desc = desc
+        self.attachments: dict[str, bytes] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.unfinished: list[str] = []
+        self.channel = "can0"
+        self.current: Path = self.files[0]
+        if self.formats[0] == ".mcap":
+            self._read_header(self.files[0])
+
+    # what the recording says about itself
+    @property
+    def info(self) -> dict[str, str]:
+        return self.metadata.get("damper-gateway", {})
+
+    @property
+    def corners(self) -> tuple[str, ...] | None:
+        c = self.info.get("corners")
+        return tuple(x for x in c.split(",") if x) if c else None
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        try:
+            rate = float(self.info["sample_rate_hz"])
+        except (KeyError, ValueError):
+            return None
+        return rate if math.isfinite(rate) and rate > 0 else None
+
+    @property
+    def time_mode(self) -> str:
+        return self.info.get("time", "wall")
+
+    @property
+    def messages(self) -> dict[str, str]:
+        try:
+            m = json.loads(self.info["messages"])
+        except (KeyError, ValueError):
+            return dict(DEFAULT_MESSAGES)
+        if not isinstance(m, dict):
+            return dict(DEFAULT_MESSAGES)
+        return {**DEFAULT_MESSAGES, **{str(k): str(v) for k, v in m.items()}}
+
+    @property
+    def dbc_name(self) -> str:
+        return self.info.get("dbc", DEFAULT_DBC)
+
+    def codec(self, dbc: str | Path | None = None) -> NetworkCodec:
+        """The DBC given, or the one the recording carries, or the shipped one."""
+        if dbc:
+            return NetworkCodec(dbc)
+        data = self.attachments.get(self.dbc_name)
+        if data is not None:
+            return NetworkCodec(f"{self.files[0]} (attachment {self.dbc_name})",
+                                text=data.decode("utf-8", errors="replace"))
+        return NetworkCodec()
+
+    def observer(self, path: str | Path | None = None) -> ObserverFile:
+        """The observer file given, or the one the recording carries, or the shipped one;
+        a bad attachment is a clean error naming the file and the attachment."""
+        if path:
+            return ObserverFile.load(path)
+        data = self.attachments.get("observer.json")
+        if data is None:
+            return ObserverFile.load()
+        source = f"{self.files[0]} (attachment observer.json)"
+        try:
+            return ObserverFile.from_dict(json.loads(data), source=source)
+        except DamperGatewayError:
+            raise
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError,
+                RecursionError) as err:
+            raise ObserverFileError(f"{source}: {type(err).__name__}: {err}") from None
+
+    def _read_header(self, path: Path) -> None:
+        """Attachments and metadata: the records before the first channel or message."""
+        with self._open(path) as fh:
+            counting = _Counting(fh)
+            try:
+                for record in StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT).records:
+                    if isinstance(record, (Channel, Message, Schema)):
+                        break
+                    self._keep(record)
+            except Exception as err:   # mcap, struct and zstd errors alike
+                if counting.offset <= 8:
+                    raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
+                                         f"{type(err).__name__}: {err})") from None
+
+    def _keep(self, record: Any) -> None:
+        if isinstance(record, Attachment):
+            self.attachments.setdefault(record.name, record.data)
+        elif isinstance(record, Metadata):
+            self.metadata.setdefault(record.name, dict(record.metadata))
+            if record.name == "damper-gateway":
+                self.channel = self.info.get("channel", self.channel)
+
+    @staticmethod
+    def _open(path: Path) -> BinaryIO:
+        try:
+            return open(path, "rb")
+        except OSError as err:
+            raise RecordingError(f"{path}: cannot read: {err.strerror}") from None
+
+    def events(self) -> Iterator[Event]:
+        """Every frame, estimate and counters record, in file order."""
+        self.unfinished.clear()
+        total = sum(p.stat().st_size for p in self.files)
+        with progress(total=total, desc=self.desc, unit="B", unit_scale=True) as bar:
+            for path, fmt in zip(self.files, self.formats):
+                self.current = path
+                if fmt == ".mcap":
+                    yield from self._mcap_events(path, bar)
+                else:
+                    yield from self._trace_events(path)
+                    bar.update(path.stat().st_size)
+
+    def frames(self) -> Iterator[Frame]:
+        for e in self.events():
+            if type(e) is Frame:
+                yield e
+
+    def _trace_events(self, path: Path) -> Iterator[Frame]:
+        try:
+            reader = can.LogReader(path)
+        except (ImportError, ValueError, OSError) as err:
+            raise RecordingError(f"{path}: cannot read: {err}") from None
+        n = 0
+        try:
+            with reader:
+                for msg in reader:
+                    n += 1
+                    yield Frame(msg.timestamp, "rx" if msg.is_rx else "tx", msg.arbitration_id,
+                                bytes(msg.data), msg.is_extended_id, msg.is_fd)
+        except RecordingError:
+            raise
+        except Exception as err:   # each python-can reader raises its own errors
+            raise RecordingError(f"{path}: unreadable after frame {n}: "
+                                 f"{type(err).__name__}: {err}") from None
+
+    def _mcap_events(self, path: Path, bar: Any) -> Iterator[Event]:
+        fh = self._open(path)
+        counting = _Counting(fh, bar)
+        channels: dict[int, tuple[int, str]] = {}
+        last_good = 0
+        size = path.stat().st_size
+        rx_tx = {"rx", "tx"}
+        try:
+            try:
+                reader = StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT,
+                                      validate_crcs=True)
+                for record in reader.records:
+                    if isinstance(record, Message):
+                        kind, name = channels.get(record.channel_id, (0, ""))
+                        if kind:
+                            event = _event(kind, name, record)
+                            last_good = counting.offset
+                            yield event
+                            continue
+                    elif isinstance(record, Channel):
+                        channels[record.id] = _classify(record.topic, rx_tx)
+                    else:
+                        self._keep(record)
+                    last_good = counting.offset
+            except GeneratorExit:
+                raise
+            except RecordingError:
+                raise
+            except Exception as err:   # mcap, struct, zstd and JSON errors alike
+                if last_good == 0:
+                    raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
+                                         f"{type(err).__name__}: {err})") from None
+                if counting.offset < size:     # it failed with data left: damaged, not cut short
+                    raise RecordingError(f"{path}: corrupt at offset {last_good}: "
+                                         f"{type(err).__name__}: {err}") from None
+                self.unfinished.append(
+                    f"{path}: unfinished (the writer did not finish it): data ends inside a "
+                    f"record at offset {counting.offset}; read up to offset {last_good} "
+                    f"(damper-gateway recover {path.name} rewrites it finished)")
+        finally:
+            fh.close()
+
+
+_RX, _TX, _OBS, _COUNT = 1, 2, 3, 4
+
+
+def _classify(topic: str, rx_tx: set[str]) -> tuple[int, str]:
+    if topic.startswith("/can/"):
+        last = topic.rsplit("/", 1)[1]
+        if last in rx_tx and topic.count("/") == 3:
+            return (_RX if last == "rx" else _TX), last
+        return 0, ""
+    if topic.startswith("/observer/"):
+        return _OBS, topic.rsplit("/", 1)[1]
+    if topic == "/gateway/counters":
+        return _COUNT, ""
+    return 0, ""
+
+
+def _event(kind: int, name: str, record: Message) -> Event:
+    t = record.log_time / 1e9
+    d = json.loads(record.data)
+    if kind in (_RX, _TX):
+        wall = record.publish_time / 1e9 if record.publish_time != record.log_time else None
+        return Frame(t, name, int(d["id"]), base64.b64decode(d["data"]),
+                     bool(d.get("is_extended", False)), bool(d.get("is_fd", False)), wall)
+    if kind == _OBS:
+        return Estimate(t, name, d)
+    return Counters(t, d)
 
 
 @dataclass
 class Recording:
-    """Everything read from one or more files of a run, in time order."""
+    """Everything read from one or more files of a run, in memory (short runs: the demo,
+    tests); the commands stream through :class:`RecordingSource` instead."""
 
     files: list[Path] = field(default_factory=list)
     frames: list[Frame] = field(default_factory=list)          #: in the order handled
@@ -49,6 +347,7 @@ class Recording:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     unfinished: list[str] = field(default_factory=list)   #: one note per unfinished file
     channel: str = "can0"
+    source: RecordingSource | None = None
 
     @property
     def duration_s(self) -> float:
@@ -56,103 +355,29 @@ class Recording:
             return 0.0
         return self.frames[-1].t - self.frames[0].t
 
-
-class _Counting:
-    """A file wrapper that knows its offset even when a read fails half-way."""
-
-    def __init__(self, fh) -> None:
-        self.fh = fh
-        self.offset = 0
-
-    def read(self, n: int = -1) -> bytes:
-        b = self.fh.read(n)
-        self.offset += len(b)
-        return b
-
-    def readable(self) -> bool:
-        return True
+    def events(self) -> Iterator[Event]:
+        """The frames, then the estimates and counters (not interleaved as in the file)."""
+        yield from self.frames
+        for corner, records in self.estimates.items():
+            for t, r in zip(self.estimate_times[corner], records):
+                yield Estimate(t, corner, r)
+        for c in self.counters:
+            yield Counters(0.0, c)
 
 
-def read_recordings(paths: list[str | Path], *,
-                    progress: Callable[[int, int], None] | None = None) -> Recording:
-    """Read the files of one run (sorted by name: rotation order) into one :class:`Recording`.
-
-    Frames keep the order the gateway handled them in (the order of the file), which pairs
-    each force frame with the frames that led to it, whatever the clocks said.
-    """
-    rec = Recording()
-    files = sorted(Path(p) for p in paths)
-    if not files:
-        raise RecordingError("no recording files given")
-    total = sum(p.stat().st_size for p in files if p.exists())
-    done = 0
-    for path in files:
-        _read_one(path, rec, lambda off: progress(done + off, total) if progress else None)
-        done += path.stat().st_size
-        rec.files.append(path)
+def read_recordings(paths: list[str | Path], **_: Any) -> Recording:
+    """Read the files of one run into one :class:`Recording` (in memory)."""
+    src = RecordingSource(paths)
+    rec = Recording(files=list(src.files), attachments=src.attachments, metadata=src.metadata,
+                    channel=src.channel, source=src)
+    for e in src.events():
+        if type(e) is Frame:
+            rec.frames.append(e)
+        elif type(e) is Estimate:
+            rec.estimates.setdefault(e.corner, []).append(e.record)
+            rec.estimate_times.setdefault(e.corner, []).append(e.t)
+        else:
+            rec.counters.append(e.record)
+    rec.unfinished = list(src.unfinished)
+    rec.channel = src.channel
     return rec
-
-
-def _read_one(path: Path, rec: Recording, progress: Callable[[int], None]) -> None:
-    try:
-        fh = open(path, "rb")
-    except OSError as err:
-        raise RecordingError(f"{path}: cannot read: {err.strerror}") from None
-    counting = _Counting(fh)
-    channels: dict[int, str] = {}
-    complete = False
-    last_good = 0
-    size = path.stat().st_size
-    try:
-        reader = StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT, validate_crcs=True)
-        for n, record in enumerate(reader.records):
-            if isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, Message):
-                _message(rec, channels.get(record.channel_id, ""), record)
-            elif isinstance(record, Attachment):
-                rec.attachments[record.name] = record.data
-            elif isinstance(record, Metadata):
-                rec.metadata[record.name] = dict(record.metadata)
-                rec.channel = record.metadata.get("channel", rec.channel)
-            last_good = counting.offset
-            if n % 5000 == 0:
-                progress(counting.offset)
-        complete = True
-    except Exception as err:   # mcap, struct, zstd and JSON errors alike
-        if last_good == 0:
-            raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
-                                 f"{type(err).__name__}: {err})") from None
-        if counting.offset < size:     # it failed with data left: damaged, not cut short
-            raise RecordingError(f"{path}: corrupt at offset {last_good}: "
-                                 f"{type(err).__name__}: {err}") from None
-    finally:
-        fh.close()
-    if not complete:
-        rec.unfinished.append(f"{path}: unfinished (the writer did not finish it): data ends "
-                              f"inside a record at offset {counting.offset}; read up to offset "
-                              f"{last_good}")
-
-
-def _message(rec: Recording, topic: str, record: Message) -> None:
-    t = record.log_time / 1e9
-    if topic.startswith("/can/") and topic.endswith(("/rx", "/tx")):
-        d = json.loads(record.data)
-        rec.frames.append(Frame(t, topic.rsplit("/", 1)[1], int(d["id"]),
-                                base64.b64decode(d["data"]), bool(d.get("is_extended", False))))
-    elif topic.startswith("/observer/"):
-        corner = topic.rsplit("/", 1)[1]
-        rec.estimates.setdefault(corner, []).append(json.loads(record.data))
-        rec.estimate_times.setdefault(corner, []).append(t)
-    elif topic == "/gateway/counters":
-        rec.counters.append(json.loads(record.data))
-
-
-def print_progress(done: int, total: int) -> None:
-    """Progress on stderr, for long files."""
-    if total > 2 * 2 ** 20:
-        print(f"\rreading {done / 2 ** 20:.1f} / {total / 2 ** 20:.1f} MiB", end="",
-              file=sys.stderr, flush=True)
-
-
-

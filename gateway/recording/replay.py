@@ -1,8 +1,13 @@
-"""Replay: the observer re-run offline over a recording, and frames back onto a bus."""
+"""Replay: the observer re-run offline over a recording, and frames back onto a bus.
+
+Both stream: the re-run compares each force frame as soon as both the recorded one and the
+re-computed one are there, so memory does not grow with the recording.
+"""
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import can
@@ -11,72 +16,146 @@ from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.observer import ObserverFile
-from gateway.recording.reader import Recording
+from gateway.recording.reader import DEFAULT_MESSAGES, Frame, Recording, RecordingError, RecordingSource
+
+#: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
+EXIT_DIFFER = 1
 
 
 @dataclass
 class ReplayResult:
-    compared: int
+    compared: int                #: pairs of force frames compared
     identical: int
     max_abs_diff_n: float
-    worst_index: int
+    worst_index: int             #: force frame of the largest difference (-1: none differs)
     worst_time_s: float
-    status_differs: int = 0     #: frames whose Status differs (it depends on the run's clock)
+    status_differs: int = 0      #: frames whose Status differs (it depends on the run's clock)
+    recorded_only: int = 0       #: recorded force frames the re-run did not produce
+    produced_only: int = 0       #: force frames the re-run produced beyond the recorded ones
+    truncated: bool = False      #: the recording is unfinished: its last samples are cut
+    first_diff_index: int = -1
+
+    @property
+    def differ(self) -> int:
+        """Differences: compared pairs that differ, and unmatched frames unless the
+        recording was cut (then the re-run's frames past its end are not compared)."""
+        extra = self.recorded_only + (0 if self.truncated else self.produced_only)
+        return self.compared - self.identical + extra
 
     @property
     def all_identical(self) -> bool:
-        return self.compared > 0 and self.identical == self.compared
+        return self.compared > 0 and self.differ == 0
+
+    def as_dict(self) -> dict:
+        return {"compared": self.compared, "identical": self.identical, "differ": self.differ,
+                "all_identical": self.all_identical, "max_abs_diff_n": self.max_abs_diff_n,
+                "worst_index": self.worst_index, "worst_time_s": self.worst_time_s,
+                "first_diff_index": self.first_diff_index, "status_differs": self.status_differs,
+                "recorded_only": self.recorded_only, "produced_only": self.produced_only,
+                "truncated": self.truncated}
 
 
-def rerun(rec: Recording, observer: ObserverFile, codec: NetworkCodec,
-          corners: tuple[str, ...]) -> ReplayResult:
+def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: NetworkCodec,
+          corners: tuple[str, ...] | None = None,
+          messages: dict[str, str] | None = None) -> ReplayResult:
     """Feed the recorded received frames through a fresh gateway (no bus) and compare its
     force frames with the recorded ones, frame by frame: force, deflection, deflection
     velocity and counter must be equal to the last bit of the frame. The Status is counted
     apart: it follows the wall clock of the original run (timeouts), not the samples."""
-    gw = Gateway(Config(corners=corners, stale_after_s=1e9, pwm_timeout_s=1e9),
-                 observer=observer, codec=codec)
+    meta = rec.source if isinstance(rec, Recording) and rec.source is not None else rec
+    corners = corners or getattr(meta, "corners", None) or ("RL",)
+    messages = messages or getattr(meta, "messages", None) or dict(DEFAULT_MESSAGES)
+    gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, pwm_timeout_s=1e9,
+                        messages=dict(messages)), observer=observer, codec=codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
-    recorded = [f for f in rec.frames if f.direction == "tx" and f.id in force_ids
-                and force_ids[f.id].decode(f.data)["Status"] != Status.STALE]
-    t_start = rec.frames[0].t if rec.frames else 0.0
-    produced = []
-    for f in rec.frames:
-        if f.direction != "rx":
+    recorded: deque[Frame] = deque()
+    produced: deque[can.Message] = deque()
+    r = ReplayResult(0, 0, 0.0, -1, 0.0)
+    t_start: float | None = None
+    worst = -1.0
+    n_recorded = 0
+    for f in rec.events():
+        if type(f) is not Frame:
             continue
-        out = gw.handle(can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended,
-                                    timestamp=f.t), f.t)
-        if out is not None:
-            produced.append(out)
-    n = min(len(recorded), len(produced))
-    identical, worst, worst_i, status_differs = 0, 0.0, -1, 0
-    for i in range(n):
-        a, b = recorded[i], produced[i]
-        codec_f = force_ids[a.id]
-        va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
-        # the estimate is compared; the status depends on the wall clock of the run
-        status_differs += va.pop("Status") != vb.pop("Status")
-        va.pop("CRC"), vb.pop("CRC")
-        if va == vb:
-            identical += 1
-            continue
-        d = abs(va["DamperForce"] - vb["DamperForce"])
-        if d >= worst:
-            worst, worst_i = d, i
-    return ReplayResult(max(len(recorded), len(produced)), identical, worst, worst_i,
-                        recorded[worst_i].t - t_start if worst_i >= 0 else 0.0, status_differs)
+        if t_start is None:
+            t_start = f.t
+        fc = force_ids.get(f.id)
+        if fc is not None and not f.is_extended:
+            if len(f.data) != fc.length:
+                where = getattr(meta, "current", None)
+                raise RecordingError(f"{where or 'recording'}: force frame {n_recorded} "
+                                     f"(t = {f.t - t_start:.3f} s): {fc.name} (0x{f.id:X}) has "
+                                     f"{len(f.data)} bytes, the DBC says {fc.length}")
+            n_recorded += 1
+            if fc.decode(f.data)["Status"] != Status.STALE:
+                recorded.append(f)
+        elif f.direction == "rx":
+            out = gw.handle(can.Message(arbitration_id=f.id, data=f.data,
+                                        is_extended_id=f.is_extended, timestamp=f.t), f.t)
+            if out is not None:
+                produced.append(out)
+        while recorded and produced:
+            a, b = recorded.popleft(), produced.popleft()
+            i = r.compared
+            r.compared += 1
+            codec_f = force_ids[a.id]
+            va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
+            # the estimate is compared; the status depends on the wall clock of the run
+            r.status_differs += va.pop("Status") != vb.pop("Status")
+            va.pop("CRC"), vb.pop("CRC")
+            if va == vb and a.id == b.arbitration_id:
+                r.identical += 1
+                continue
+            if r.first_diff_index < 0:
+                r.first_diff_index = i
+            d = abs(va["DamperForce"] - vb["DamperForce"])
+            if d > worst:
+                worst, r.worst_index, r.max_abs_diff_n = d, i, d
+                r.worst_time_s = a.t - t_start
+    r.recorded_only, r.produced_only = len(recorded), len(produced)
+    r.truncated = bool(getattr(meta, "unfinished", None) or getattr(rec, "unfinished", None))
+    return r
 
 
-def to_bus(rec: Recording, bus: can.BusABC, *, speed: float = 1.0) -> int:
+def format_result(r: ReplayResult, observer: ObserverFile) -> str:
+    obs = f"(observer {observer.method} {observer.sha256[:12]})"
+    notes = []
+    if r.status_differs:
+        notes.append(f"{r.status_differs} with another status (timeouts follow the run's clock)")
+    if r.truncated and r.produced_only:
+        notes.append(f"the recording is cut: {r.produced_only} re-computed frame(s) past its "
+                     "end not compared")
+    if r.all_identical:
+        return (f"identical: {r.identical} of {r.compared} force frames, bit for bit {obs}"
+                + "".join(f"; {n}" for n in notes))
+    if r.compared == 0:
+        return f"nothing to compare: no force frames in the recording {obs}"
+    parts = [f"{r.differ} of {r.compared + r.recorded_only + (0 if r.truncated else r.produced_only)}"
+             f" force frames differ"]
+    if r.worst_index >= 0:
+        parts.append(f"largest difference {r.max_abs_diff_n:.4g} N at frame {r.worst_index} "
+                     f"(t = {r.worst_time_s:.3f} s); first at frame {r.first_diff_index}")
+    if r.recorded_only:
+        parts.append(f"{r.recorded_only} recorded force frame(s) with no re-computed one")
+    if r.produced_only and not r.truncated:
+        parts.append(f"{r.produced_only} re-computed force frame(s) not in the recording")
+    return "; ".join(parts + notes) + f" {obs}"
+
+
+def to_bus(rec: RecordingSource | Recording, bus: can.BusABC, *, speed: float = 1.0) -> int:
     """Send the recorded received frames with their original timing, like ``canplayer``:
     an absolute schedule on the monotonic clock, never ``sleep(Δt)``."""
-    frames = [f for f in rec.frames if f.direction == "rx"]
-    if not frames:
-        return 0
-    t0, first = time.monotonic(), frames[0].t
-    for f in frames:
+    n = 0
+    t0 = first = 0.0
+    for f in rec.events():
+        if type(f) is not Frame or f.direction != "rx":
+            continue
+        if n == 0:
+            t0, first = time.monotonic(), f.t
         delay = t0 + (f.t - first) / speed - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        bus.send(can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended))
-    return len(frames)
+        bus.send(can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended,
+                             is_fd=f.is_fd))
+        n += 1
+    return n

@@ -1,16 +1,29 @@
-"""Review of a recording: the summary a person reads at a glance, and the plot."""
+"""Review of a recording: the summary a person reads at a glance, and the plot.
+
+One pass over the recording (:meth:`RecordingSource.events`), memory independent of its
+length but for 4 bytes a sample (the latencies, for exact percentiles) and, with a plot,
+the plotted corner's series. The message names, the corners, the DBC and the sample rate
+come from the recording's metadata and attachments (defaults: the bench's).
+"""
 
 from __future__ import annotations
 
+import math
+from array import array
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from gateway.codec import NetworkCodec, Status
+from gateway.codec import FrameCodec, NetworkCodec, Status
 from gateway.metrics import nrmse
-from gateway.recording.reader import Recording
+from gateway.recording.reader import (DEFAULT_MESSAGES, Counters, Estimate, Frame, Recording,
+                                      RecordingSource)
+
+ALL_CORNERS = ("FL", "FR", "RL", "RR")
+SKIP_S = 0.5           #: the NRMSE leaves out the observer's initial transient
 
 
 def bus_force_nrmse(force_n: np.ndarray, true_force_n: np.ndarray, rate_hz: float) -> float:
@@ -18,6 +31,35 @@ def bus_force_nrmse(force_n: np.ndarray, true_force_n: np.ndarray, rate_hz: floa
     (the demo and the review both use this, so their figures agree)."""
     n = min(len(force_n), len(true_force_n))
     return nrmse(force_n[:n], true_force_n[:n], np.arange(n) / rate_hz)
+
+
+class StreamingNrmse:
+    """:func:`bus_force_nrmse` one pair at a time: ``rms(F̂ − F)/(max F − min F)`` over the
+    pairs ``i ≥ f_s·0.5 s`` (Neumaier-compensated sum of squares)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.i = 0
+        self.n = 0
+        self.s = self.c = 0.0
+        self.lo, self.hi = math.inf, -math.inf
+
+    def add(self, estimate: float, truth: float) -> None:
+        i, self.i = self.i, self.i + 1
+        if i / self.rate_hz < SKIP_S:
+            return
+        e = (estimate - truth) ** 2
+        t = self.s + e
+        self.c += (self.s - t) + e if abs(self.s) >= e else (e - t) + self.s
+        self.s = t
+        self.n += 1
+        self.lo, self.hi = min(self.lo, truth), max(self.hi, truth)
+
+    @property
+    def value(self) -> float | None:
+        if self.n == 0 or self.hi <= self.lo:
+            return None
+        return math.sqrt((self.s + self.c) / self.n) / (self.hi - self.lo)
 
 
 @dataclass
@@ -30,66 +72,210 @@ class ForceSeries:
     duty: tuple[np.ndarray, np.ndarray] | None
 
 
-def force_series(rec: Recording, codec: NetworkCodec, corner: str) -> ForceSeries:
+@dataclass
+class _Corner:
+    """What one pass gathers about one corner."""
+
+    name: str
+    accel: FrameCodec | None
+    force: FrameCodec | None
+    truth: FrameCodec | None
+    duty: FrameCodec | None
+    rate_hz: float
+    keep_series: bool = False
+    accel_n: int = 0
+    last_accel_t: float | None = None
+    gaps: int = 0
+    longest_gap_s: float = 0.0
+    status: Counter = field(default_factory=Counter)
+    latency: array = field(default_factory=lambda: array("f"))
+    estimates: int = 0
+    last_truth: dict | None = None
+    nrmse: StreamingNrmse | None = None
+    force_frames: int = 0
+    series: dict[str, array] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.nrmse = StreamingNrmse(self.rate_hz)
+        if self.keep_series:
+            self.series = {k: array("d") for k in ("t", "f", "st", "tf", "road", "dt", "du")}
+
+    def on_accel(self, t: float) -> None:
+        self.accel_n += 1
+        if self.last_accel_t is not None:
+            gap = t - self.last_accel_t
+            if gap > 1.5 / self.rate_hz:
+                self.gaps += 1
+            self.longest_gap_s = max(self.longest_gap_s, gap)
+        self.last_accel_t = t
+
+    def on_force(self, f: Frame) -> None:
+        v = self.force.decode(f.data)
+        if v["Status"] == Status.STALE:
+            return
+        self.force_frames += 1
+        truth = self.last_truth
+        if truth is not None:
+            self.nrmse.add(v["DamperForce"], truth["TrueDamperForce"])
+        if self.keep_series:
+            s = self.series
+            s["t"].append(f.t), s["f"].append(v["DamperForce"]), s["st"].append(v["Status"])
+            s["tf"].append(truth["TrueDamperForce"] if truth else math.nan)
+            s["road"].append(truth["RoadDisplacement"] if truth else math.nan)
+
+    def on_duty(self, f: Frame) -> None:
+        if self.keep_series:
+            self.series["dt"].append(f.t)
+            self.series["du"].append(self.duty.decode(f.data)["DutyCycle"])
+
+    def force_series(self) -> ForceSeries:
+        s = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
+             for k, v in self.series.items()}
+        has_truth = len(s["tf"]) > 0 and not np.all(np.isnan(s["tf"]))
+        return ForceSeries(s["t"], s["f"], s["st"].astype(int),
+                           s["tf"] if has_truth else None, s["road"] if has_truth else None,
+                           (s["dt"], s["du"]) if len(s["dt"]) else None)
+
+    def summary(self) -> dict[str, Any]:
+        n = self.estimates
+        c: dict[str, Any] = {
+            "samples": n if n else self.force_frames,
+            "status_share": {k: v / n for k, v in sorted(self.status.items())} if n else {},
+            "latency_us": {}, "gaps": {"count": self.gaps, "longest_s": self.longest_gap_s}}
+        if len(self.latency):
+            lat = np.frombuffer(self.latency, dtype=np.float32).astype(float)
+            c["latency_us"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                               "max": float(lat.max())}
+        value = self.nrmse.value
+        if value is not None and self.force_frames > int(self.rate_hz):
+            c["force_nrmse"] = value
+        return c
+
+
+def _source_of(rec: RecordingSource | Recording) -> Any:
+    return rec.source if isinstance(rec, Recording) and rec.source is not None else rec
+
+
+def _corner_list(src: Any, corners: tuple[str, ...] | None) -> tuple[str, ...]:
+    if corners:
+        return corners
+    meta = getattr(src, "corners", None)
+    return meta or ALL_CORNERS
+
+
+def _codec_or_none(codec: NetworkCodec, name: str) -> FrameCodec | None:
+    return codec.by_name.get(name)
+
+
+class Review:
+    """One pass over a recording, gathering the summary (and the plot's series)."""
+
+    def __init__(self, rec: RecordingSource | Recording, codec: NetworkCodec, *,
+                 rate_hz: float | None = None, corners: tuple[str, ...] | None = None,
+                 messages: dict[str, str] | None = None, plot_corner: str | None = None) -> None:
+        src = _source_of(rec)
+        self.rec = rec
+        self.codec = codec
+        self.rate_hz = rate_hz or getattr(src, "sample_rate_hz", None) or 1000.0
+        self.messages = messages or getattr(src, "messages", None) or dict(DEFAULT_MESSAGES)
+        self.corners: dict[str, _Corner] = {}
+        self.by_id: dict[int, list[tuple[_Corner, str]]] = {}
+        for name in _corner_list(src, corners):
+            try:
+                names = {k: v.format(corner=name) for k, v in self.messages.items()}
+            except (KeyError, IndexError, ValueError):
+                names = {k: v.format(corner=name) for k, v in DEFAULT_MESSAGES.items()}
+            c = _Corner(name, *(_codec_or_none(codec, names.get(k, "")) for k in
+                                ("accel", "force", "truth", "duty")),
+                        rate_hz=self.rate_hz, keep_series=plot_corner in (name, "*"))
+            self.corners[name] = c
+            for kind in ("accel", "force", "truth", "duty"):
+                fc = getattr(c, kind)
+                if fc is not None:
+                    self.by_id.setdefault(fc.frame_id, []).append((c, kind))
+        self.per_id: Counter = Counter()
+        self.malformed: Counter = Counter()
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self.counters: dict = {}
+        self.time_mode = getattr(src, "time_mode", "wall")
+
+    def run(self) -> Review:
+        for e in self.rec.events():
+            if type(e) is Frame:
+                self.frame(e)
+            elif type(e) is Estimate:
+                c = self.corners.get(e.corner)
+                if c is None:
+                    c = self.corners[e.corner] = _Corner(e.corner, None, None, None, None,
+                                                         self.rate_hz)
+                c.estimates += 1
+                c.status[e.record.get("status", "?")] += 1
+                c.latency.append(float(e.record.get("latency_us", math.nan)))
+            elif type(e) is Counters:
+                self.counters = e.record
+        return self
+
+    def frame(self, f: Frame) -> None:
+        self.per_id[(f.direction, f.id)] += 1
+        if self.first_t is None:
+            self.first_t = f.t
+        self.last_t = f.t
+        targets = self.by_id.get(f.id)
+        if not targets or f.is_extended:
+            return
+        fc = getattr(targets[0][0], targets[0][1])
+        if len(f.data) != fc.length:
+            self.malformed[f"{f.direction} {fc.name}"] += 1
+            return
+        for c, kind in targets:
+            if kind == "accel" and f.direction == "rx":
+                c.on_accel(f.t)
+            elif kind == "force":
+                c.on_force(f)
+            elif kind == "truth" and fc.check(f.data)[0]:
+                c.last_truth = fc.decode(f.data)
+            elif kind == "duty" and fc.check(f.data)[0]:
+                c.on_duty(f)
+
+    def summary(self) -> dict[str, Any]:
+        names = {c.frame_id: c.name for c in self.codec.by_id.values()}
+        frames = {f"{d} {names.get(i, hex(i))}": n for (d, i), n in sorted(self.per_id.items())}
+        src = _source_of(self.rec)
+        return {"files": [str(p) for p in src.files], "unfinished": list(src.unfinished),
+                "time": self.time_mode, "sample_rate_hz": self.rate_hz,
+                "duration_s": (self.last_t - self.first_t) if self.first_t is not None else 0.0,
+                "frames": frames, "malformed": dict(sorted(self.malformed.items())),
+                "counters": self.counters,
+                "corners": {n: c.summary() for n, c in self.corners.items()
+                            if c.estimates or c.accel_n or c.force_frames}}
+
+
+def summarize(rec: RecordingSource | Recording, codec: NetworkCodec,
+              rate_hz: float | None = None, **kwargs: Any) -> dict:
+    """Duration, frames per ID, malformed frames, gaps, status shares, latency, force NRMSE."""
+    return Review(rec, codec, rate_hz=rate_hz, **kwargs).run().summary()
+
+
+def force_series(rec: RecordingSource | Recording, codec: NetworkCodec, corner: str) -> ForceSeries:
     """The corner's force frames (those answering a sample), each with the truth frame the
     gateway had received last before it (file order), and the duty cycle."""
-    force, truth, duty = (codec[f"{k}_{corner}"] for k in ("FORCE", "TRUTH", "DUTY"))
-    t, f, st, tf, road, dt, du = [], [], [], [], [], [], []
-    last_truth: dict | None = None
-    for fr in rec.frames:
-        if fr.id == force.frame_id and fr.direction == "tx":
-            v = force.decode(fr.data)
-            if v["Status"] != Status.STALE:
-                t.append(fr.t), f.append(v["DamperForce"]), st.append(int(v["Status"]))
-                tf.append(last_truth["TrueDamperForce"] if last_truth else np.nan)
-                road.append(last_truth["RoadDisplacement"] if last_truth else np.nan)
-        elif fr.id == truth.frame_id and fr.direction == "rx" and truth.check(fr.data)[0]:
-            last_truth = truth.decode(fr.data)
-        elif fr.id == duty.frame_id and fr.direction == "rx" and duty.check(fr.data)[0]:
-            dt.append(fr.t), du.append(duty.decode(fr.data)["DutyCycle"])
-    has_truth = bool(tf) and not np.all(np.isnan(tf))
-    return ForceSeries(np.asarray(t), np.asarray(f), np.asarray(st, dtype=int),
-                       np.asarray(tf) if has_truth else None,
-                       np.asarray(road) if has_truth else None,
-                       (np.asarray(dt), np.asarray(du)) if dt else None)
-
-
-def summarize(rec: Recording, codec: NetworkCodec, rate_hz: float = 1000.0) -> dict:
-    """Duration, frames per ID, rejects, gaps, status shares, latency, force NRMSE."""
-    names = {c.frame_id: c.name for c in codec.by_id.values()}
-    per_id = Counter((f.direction, f.id) for f in rec.frames)
-    frames = {f"{d} {names.get(i, hex(i))}": n for (d, i), n in sorted(per_id.items())}
-    s: dict = {"files": [str(p) for p in rec.files], "unfinished": rec.unfinished,
-               "duration_s": rec.duration_s, "frames": frames,
-               "counters": rec.counters[-1] if rec.counters else {}, "corners": {}}
-    for corner, records in rec.estimates.items():
-        accel = codec[f"ACCEL_{corner}"].frame_id
-        ta = np.array([f.t for f in rec.frames if f.id == accel and f.direction == "rx"])
-        gaps = np.diff(ta) if len(ta) > 1 else np.zeros(0)
-        big = gaps > 1.5 / rate_hz
-        status = Counter(r["status"] for r in records)
-        lat = np.array([r["latency_us"] for r in records])
-        c = {"samples": len(records),
-             "status_share": {k: v / len(records) for k, v in sorted(status.items())},
-             "latency_us": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-                            "max": float(lat.max())} if len(lat) else {},
-             "gaps": {"count": int(big.sum()), "longest_s": float(gaps.max()) if len(gaps) else 0.0}}
-        series = force_series(rec, codec, corner)
-        if series.true_force_n is not None and len(series.force_n) > int(rate_hz):
-            c["force_nrmse"] = bus_force_nrmse(series.force_n, series.true_force_n, rate_hz)
-        s["corners"][corner] = c
-    return s
+    return Review(rec, codec, plot_corner=corner).run().corners[corner].force_series()
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"]
+    lines = [f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"
+             + (" (sample time)" if s.get("time") == "sample" else "")]
     lines += [f"  warning: {u}" for u in s["unfinished"]]
     lines.append("frames: " + ", ".join(f"{k} {v}" for k, v in s["frames"].items()))
+    if s.get("malformed"):
+        lines.append("malformed frames (length not the DBC's; left out): "
+                     + ", ".join(f"{k} {v}" for k, v in s["malformed"].items()))
     for corner, counters in s["counters"].items():
         lines.append(f"corner {corner} counters: " + " ".join(f"{k}={v}" for k, v in counters.items()))
     for corner, c in s["corners"].items():
         shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in c["status_share"].items())
-        lines.append(f"corner {corner}: {c['samples']} samples; status {shares}")
+        lines.append(f"corner {corner}: {c['samples']} samples" + (f"; status {shares}" if shares else ""))
         if c["latency_us"]:
             la = c["latency_us"]
             lines.append(f"  processing latency: median {la['median']:.0f} µs, p99 {la['p99']:.0f} µs, "
@@ -101,11 +287,10 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
-def plot_review(rec: Recording, codec: NetworkCodec, corner: str, path: Path) -> Path:
+def plot_series(s: ForceSeries, title: str, path: Path) -> Path:
     """Road, estimated vs true force, duty cycle, status (the paper's Fig. 12/13)."""
     from gateway.plotting import _pyplot, save_figure
     plt = _pyplot()
-    s = force_series(rec, codec, corner)
     t0 = s.t[0] if len(s.t) else 0.0
     fig, ax = plt.subplots(4, 1, figsize=(11, 9), sharex=True,
                            gridspec_kw={"height_ratios": [1.2, 2.5, 1, 0.8]})
@@ -126,7 +311,18 @@ def plot_review(rec: Recording, codec: NetworkCodec, corner: str, path: Path) ->
     ax[3].set_xlabel("time (s)")
     for a in ax:
         a.grid(alpha=0.3)
-    title = f"{rec.files[0].name}" + (f" (+{len(rec.files) - 1} files)" if len(rec.files) > 1 else "")
-    ax[0].set_title(f"{title}: corner {corner}")
+    ax[0].set_title(title)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_title(files: list[Path], corner: str) -> str:
+    title = f"{files[0].name}" + (f" (+{len(files) - 1} files)" if len(files) > 1 else "")
+    return f"{title}: corner {corner}"
+
+
+def plot_review(rec: RecordingSource | Recording, codec: NetworkCodec, corner: str,
+                path: Path) -> Path:
+    """Road, estimated vs true force, duty cycle, status (the paper's Fig. 12/13)."""
+    return plot_series(force_series(rec, codec, corner), plot_title(_source_of(rec).files, corner),
+                       path)
