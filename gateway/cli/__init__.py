@@ -18,7 +18,7 @@ from gateway import __version__
 from gateway.errors import DamperGatewayError
 
 SUBCOMMANDS = ("run", "emulate", "demo", "busload", "review", "replay", "export", "design",
-               "analyze", "estimate", "simulate")
+               "analyze", "estimate", "simulate", "recover")
 
 
 def build_parser() -> argparse.ArgumentParser:
