@@ -1,15 +1,17 @@
 """MCAP recording: round trip, a killed writer, replay identity, a full disk, bad files."""
 
+import base64
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -205,3 +207,230 @@ def test_replay_onto_a_bus_keeps_the_timing(recorded):
     assert n == len(rx) and got == [(f.id, f.data) for f in rx]
     span = (rx[-1].t - rx[0].t) / 4.0
     assert span * 0.9 <= elapsed <= span + 1.0
+
+
+# --- bad recordings, clean errors, exit codes ------------------------------------------------
+
+def rewrite(src: Path, dst: Path, *, message=None, attachment=None) -> Path:
+    """A copy of a recording through the mcap library, each message or attachment passed
+    through the given function (returning new bytes) on the way."""
+    from mcap.writer import Writer
+    with open(src, "rb") as fh, open(dst, "wb") as out:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        w = Writer(out)
+        w.start()
+        schemas = {sid: w.register_schema(s.name, s.encoding, s.data)
+                   for sid, s in summary.schemas.items()}
+        chans = {cid: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+                 for cid, c in summary.channels.items()}
+        for a in reader.iter_attachments():
+            data = attachment(a.name, a.data) if attachment else a.data
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, data)
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, dict(m.metadata))
+        for _, ch, m in reader.iter_messages(log_time_order=False):
+            data = message(ch.topic, m.data) if message else m.data
+            w.add_message(chans[ch.id], m.log_time, data, m.publish_time, m.sequence)
+        w.finish()
+    return dst
+
+
+def _short_force(topic, data):
+    d = json.loads(data)
+    if topic.endswith("/tx") and d["id"] == NetworkCodec()["FORCE_RL"].frame_id:
+        d["data"] = base64.b64encode(base64.b64decode(d["data"])[:5]).decode()
+    return json.dumps(d).encode()
+
+
+def test_wrong_length_force_frames(recorded, tmp_path, capsys):
+    _, files = recorded
+    bad = rewrite(files[0], tmp_path / "short.mcap", message=_short_force)
+    assert main(["review", str(bad), "--json"]) == 0          # counted and left out
+    s = json.loads(capsys.readouterr().out)
+    assert s["malformed"] == {"tx FORCE_RL": 1501} and "force_nrmse" not in s["corners"]["RL"]
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "short.mcap: force frame 0" in err
+    assert "FORCE_RL (0x122) has 5 bytes, the DBC says 8" in err and "Traceback" not in err
+
+
+def test_replay_of_an_observer_attachment_with_nan(recorded, tmp_path, capsys):
+    _, files = recorded
+
+    def nan_observer(name, data):
+        if name != "observer.json":
+            return data
+        d = json.loads(data)
+        d["matrices"]["M"][0][0] = float("nan")
+        return json.dumps(d).encode()
+    bad = rewrite(files[0], tmp_path / "nan.mcap", attachment=nan_observer)
+    assert main(["replay", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "nan.mcap (attachment observer.json)" in err
+    assert "Traceback" not in err
+
+
+def test_replay_of_a_cut_recording(recorded, tmp_path, capsys):
+    _, files = recorded
+    data = files[0].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(len(data) * 0.4)])
+    assert main(["replay", str(cut), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["truncated"] and r["all_identical"] and r["differ"] == 0
+    assert r["compared"] > 100 and r["worst_index"] == -1 and r["unfinished"]
+    assert main(["replay", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "identical:" in out and "frame -1" not in out and "differ" not in out
+
+
+def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_observer, capsys):
+    _, files = recorded
+    other = ObserverFile.from_dict(default_observer.to_dict())
+    other.matrices["M"] = other.matrices["M"] * 1.2
+    path = other.save(tmp_path / "other.json")
+    assert main(["replay", *map(str, files), "--observer", str(path)]) == 1
+    assert "force frames differ; largest difference" in capsys.readouterr().out
+    assert main(["replay", *map(str, files), "--observer", str(path), "--json"]) == 1
+    r = json.loads(capsys.readouterr().out)
+    assert r["differ"] > 0 and not r["all_identical"] and r["first_diff_index"] >= 0
+
+
+# --- export: the target ------------------------------------------------------------------------
+
+def test_export_replaces_a_planted_link_never_writes_through_it(recorded, tmp_path):
+    _, files = recorded
+    victim = tmp_path / "victim"
+    victim.write_text("keep me")
+    (tmp_path / "x.log").symlink_to(victim)
+    for name in (".x.log.tmp.log", ".x.log.tmp", "x.log.tmp"):   # the old fixed names too
+        (tmp_path / name).symlink_to(victim)
+    assert main(["export", *map(str, files), "-o", str(tmp_path / "x.log")]) == 0
+    assert victim.read_text() == "keep me"
+    assert not (tmp_path / "x.log").is_symlink() and (tmp_path / "x.log").stat().st_size > 0
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")) == \
+        [".x.log.tmp", "x.log.tmp"]                                # nothing of ours left
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
+def test_export_mode_follows_the_umask(recorded, tmp_path, umask):
+    _, files = recorded
+    old = os.umask(umask)
+    try:
+        assert main(["export", *map(str, files), "-o", str(tmp_path / "x.asc")]) == 0
+    finally:
+        os.umask(old)
+    assert (tmp_path / "x.asc").stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_export_refuses_its_input_and_unknown_formats_first(recorded, tmp_path, capsys):
+    _, files = recorded
+    link = tmp_path / "same.mcap"
+    link.symlink_to(files[0])
+    before = files[0].read_bytes()
+    assert main(["export", str(files[0]), "-o", str(link), "--format", "log"]) == 2
+    assert "is the input" in capsys.readouterr().err and files[0].read_bytes() == before
+    assert main(["export", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.xyz")]) == 2
+    err = capsys.readouterr().err                         # the format, before the input
+    assert "unknown export format '.xyz'" in err and ".asc" in err and ".trc" in err
+    assert not list(tmp_path.glob("x.*"))
+
+
+# --- stops: the recording finished whatever is signalled ----------------------------------------
+
+@pytest.mark.parametrize("how", ["SIGTERM to the group", "SIGINT to the group",
+                                 "SIGTERM to the daemon"])
+def test_recording_finished_on_every_stop(tmp_path, how):
+    exe = Path(sys.executable).parent / "damper-gateway"
+    p = subprocess.Popen([str(exe), "run", "-i", "virtual", "-c", "stop", "--record",
+                          str(tmp_path)], start_new_session=True, stderr=subprocess.PIPE,
+                         text=True)
+    deadline = time.monotonic() + 30
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)                                        # a counters record or two
+    sig = signal.SIGINT if "SIGINT" in how else signal.SIGTERM
+    if "group" in how:                     # as systemd's KillMode=control-group, or Ctrl-C
+        os.killpg(p.pid, sig)
+    else:
+        os.kill(p.pid, sig)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    (path,) = tmp_path.glob("*.mcap")
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.chunk_indexes
+        assert summary.statistics.message_count >= 2
+        assert sum(1 for _ in reader.iter_messages(topics=["/gateway/counters"])) >= 2
+    assert not read_recordings([path]).unfinished
+
+
+def test_the_unit_signals_the_daemon_only():
+    text = Path("systemd/damper-gateway.service").read_text()
+    assert "\nKillMode=mixed\n" in text
+
+
+# --- time: lockstep runs on the sample clock ----------------------------------------------------
+
+@dataclass(frozen=True)
+class SampleClockConfig(Config):
+    """The configuration with its record time mode (``record.time``)."""
+
+    record_time: str = "sample"
+
+
+def test_lockstep_recording_in_sample_time(tmp_path, capsys):
+    sc = replace(load_scenario("iso-c"), duration_s=2.0)
+    run = run_lockstep(sc, SampleClockConfig(stale_after_s=1.0, record_dir=tmp_path / "r"))
+    files = run.gateway.recorder.files
+    assert main(["review", *map(str, files), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["time"] == "sample" and s["duration_s"] == pytest.approx(2.0, abs=1e-6)
+    assert s["corners"]["RL"]["gaps"]["count"] == 0
+    assert s["corners"]["RL"]["force_nrmse"] == pytest.approx(
+        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12)
+    rec = read_recordings(files)
+    assert all(f.wall_t is not None for f in rec.frames)   # the bus time kept as well
+    assert main(["replay", *map(str, files)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "x.log"
+    assert main(["export", *map(str, files), "-o", str(out)]) == 0
+    accel = NetworkCodec()["ACCEL_RL"].frame_id
+    t = np.array([m.timestamp for m in can.LogReader(out) if m.arbitration_id == accel])
+    assert len(t) == 2001 and np.allclose(np.diff(t), 1e-3, atol=2e-6)
+
+
+def test_review_and_replay_take_corners_and_names_from_the_recording(tmp_path, capsys):
+    cfg = Config(stale_after_s=1.0, record_dir=tmp_path, corners=("FR",))
+    run_lockstep(replace(load_scenario("sine"), duration_s=1.2), cfg)
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert main(["review", *map(str, files), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert list(s["corners"]) == ["FR"] and s["corners"]["FR"]["samples"] == 1201
+    assert main(["replay", *map(str, files), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["compared"] == 1201
+
+
+# --- the recorder interface -------------------------------------------------------------------
+
+def test_null_recorder_and_the_one_argument_step(tmp_path):
+    from gateway.recording.recorder import NullRecorder, Recorder, Step
+    null = NullRecorder()
+    assert isinstance(null, Recorder) and not null.active and null.files == []
+    rx = can.Message(arbitration_id=0x102, data=bytes(range(6)), timestamp=1.0)
+    tx = can.Message(arbitration_id=0x122, data=bytes(range(8)), timestamp=1.0001)
+    step = Step(rx, tx, "RL", 12.5, 1, 7, 80.0, np.array([0.1, 0.2]), np.arange(5.0))
+    null.step(step), null.frame(rx, "rx"), null.counters({}, 1.0), null.flush(), null.stop()
+    rec = McapRecorder(tmp_path, channel="step", state_names=tuple(f"x{i}" for i in range(5)))
+    assert isinstance(rec, Recorder) and rec.active
+    rec.step(step)
+    rec.step(rx, tx, "RL", 12.5, 1, 7, 80.0, np.array([0.1, 0.2]), np.arange(5.0))  # earlier form
+    rec.flush()
+    rec.stop()
+    r = read_recordings(rec.files)
+    assert [(f.direction, f.id, f.data) for f in r.frames] == \
+        [("rx", 0x102, bytes(range(6))), ("tx", 0x122, bytes(range(8)))] * 2
+    a, b = r.estimates["RL"]
+    assert a == b and a["force_n"] == 12.5 and a["states"]["x4"] == 4.0 and a["samples"] == 7

@@ -49,7 +49,7 @@ class Frame:
     data: bytes
     is_extended: bool = False
     is_fd: bool = False
-    wall_t: float | None = None     #: the bus timestamp when ``t`` is on the sample clock
+    wall_t: float | None = None     #: the bus timestamp (``t`` too, unless on the sample clock)
 
 
 @dataclass(slots=True)
@@ -325,9 +325,9 @@ def _event(kind: int, name: str, record: Message) -> Event:
     t = record.log_time / 1e9
     d = json.loads(record.data)
     if kind in (_RX, _TX):
-        wall = record.publish_time / 1e9 if record.publish_time != record.log_time else None
         return Frame(t, name, int(d["id"]), base64.b64decode(d["data"]),
-                     bool(d.get("is_extended", False)), bool(d.get("is_fd", False)), wall)
+                     bool(d.get("is_extended", False)), bool(d.get("is_fd", False)),
+                     record.publish_time / 1e9)
     if kind == _OBS:
         return Estimate(t, name, d)
     return Counters(t, d)
