@@ -139,6 +139,29 @@ def _write(fmt: OutputFormat, target: Any, messages: Iterable[can.Message]) -> i
     return n
 
 
+def _write_sqlite(path: Path, messages: Iterable[can.Message], batch: int = 10_000) -> int:
+    """python-can's SQLite layout (:class:`can.SqliteReader` reads it), written in batches
+    (its own writer queues every message in memory and may drop the last ones on stop)."""
+    import itertools
+    import sqlite3
+    conn = sqlite3.connect(path)
+    n = 0
+    try:
+        conn.execute("CREATE TABLE IF NOT EXISTS messages (ts REAL, arbitration_id INTEGER, "
+                     "extended INTEGER, remote INTEGER, error INTEGER, dlc INTEGER, data BLOB)")
+        rows = ((m.timestamp, m.arbitration_id, m.is_extended_id, m.is_remote_frame,
+                 m.is_error_frame, m.dlc, bytes(m.data)) for m in messages)
+        while chunk := list(itertools.islice(rows, batch)):
+            with conn:
+                conn.executemany("INSERT INTO messages VALUES (?, ?, ?, ?, ?, ?, ?)", chunk)
+            n += len(chunk)
+    except sqlite3.Error as err:
+        raise ExportError(f"{path}: cannot write: {err}") from None
+    finally:
+        conn.close()
+    return n
+
+
 def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str = "can0",
                   fmt: OutputFormat | None = None) -> int:
     """Write ``frames`` (streamed) to ``output`` (a path, or ``-``); returns their number."""
@@ -159,7 +182,7 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
         try:
             if fmt.suffix == ".db":                       # sqlite opens the (empty) file itself
                 os.close(fd)
-                n = _write(fmt, str(tmp), messages)
+                n = _write_sqlite(tmp, messages)
             else:
                 fio = io.FileIO(fd, "wb")
                 fio.name = str(tmp)                     # some writers ask the file its name

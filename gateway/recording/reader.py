@@ -247,8 +247,9 @@ class RecordingSource:
     def _trace_events(self, path: Path) -> Iterator[Frame]:
         try:
             reader = can.LogReader(path)
-        except (ImportError, ValueError, OSError) as err:
-            raise RecordingError(f"{path}: cannot read: {err}") from None
+        except Exception as err:   # each python-can reader raises its own errors
+            raise RecordingError(f"{path}: cannot read as {input_format(path)}: "
+                                 f"{type(err).__name__}: {err}") from None
         n = 0
         try:
             with reader:
