@@ -68,7 +68,8 @@ def test_round_trip_every_frame_and_signal(recorded):
 def test_review_nrmse_equals_the_runs(recorded, capsys):
     run, files = recorded
     s = summarize(read_recordings(files), NetworkCodec())
-    assert s["corners"]["RL"]["force_nrmse"] == bus_force_nrmse(run.force_n, run.true_force_n, 1000.0)
+    assert s["corners"]["RL"]["force_nrmse"] == pytest.approx(
+        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12)
     assert main(["review", *map(str, files), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["corners"]["RL"]["samples"] == 1501
 
@@ -105,6 +106,9 @@ def _feed(recorder, n, t0):
 
 def test_killed_writer_loses_at_most_half_a_second(tmp_path):
     rec = McapRecorder(tmp_path, channel="kill", flush_interval_s=0.25)
+    deadline = time.monotonic() + 30
+    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.05)                                     # the writer has started
     t0 = time.time()
     start = time.monotonic()
     k = 0
@@ -434,3 +438,14 @@ def test_null_recorder_and_the_one_argument_step(tmp_path):
         [("rx", 0x102, bytes(range(6))), ("tx", 0x122, bytes(range(8)))] * 2
     a, b = r.estimates["RL"]
     assert a == b and a["force_n"] == 12.5 and a["states"]["x4"] == 4.0 and a["samples"] == 7
+
+
+def test_record_into_a_file_or_an_impossible_directory(tmp_path, capsys):
+    plain = tmp_path / "plain"
+    plain.write_text("")
+    for target, why in ((plain, "not a directory"), (plain / "sub", "Not a directory")):
+        with pytest.raises(RecordingError, match=f"{target}: cannot record there: {why}"):
+            McapRecorder(target)
+        assert main(["run", "-i", "virtual", "-c", "norec", "--record", str(target)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and "cannot record there" in err and "Traceback" not in err

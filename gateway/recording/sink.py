@@ -104,6 +104,7 @@ class McapSink:
             self.writer.add_attachment(create_time=now, log_time=now, name=name,
                                        media_type=media_type, data=data)
         self.writer.add_metadata("damper-gateway", self.h["metadata"])
+        self.writer.flush()               # header and attachments on disk from the start
         self.files.append(path)
         self.opened_at = time.monotonic()
         print(path, flush=True)
@@ -224,8 +225,23 @@ def main() -> int:
             sink.close()
     except OSError as err:
         log.error("recording stopped: %s", os.strerror(err.errno) if err.errno else err)
+        _finish_quietly(sink)
+        return 1
+    except Exception as err:           # a bad record: finish what is written, say why
+        log.error("recording stopped: %s: %s", type(err).__name__, err)
+        _finish_quietly(sink)
         return 1
     return 0
+
+
+def _finish_quietly(sink: McapSink | None) -> None:
+    """Try to give the file its summary after a failure (it may fail again: disk full)."""
+    if sink is None or sink.writer is None:
+        return
+    try:
+        sink.close()
+    except Exception:
+        pass
 
 
 def _read_available(fd: int, buf: bytearray, *, block: bool) -> bool:

@@ -40,6 +40,7 @@ import numpy as np
 
 from gateway import __version__
 from gateway.recording import records as R
+from gateway.recording.reader import RecordingError
 from gateway.recording.recorder import Recorder, Step
 
 log = logging.getLogger(__name__)
@@ -67,7 +68,15 @@ class McapRecorder(can.Listener, Recorder):
             raise ValueError(f"time_mode {time_mode!r}: expected one of {', '.join(TIME_MODES)}")
         Recorder.__init__(self)
         self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            if not os.access(self.directory, os.W_OK | os.X_OK):
+                raise PermissionError(13, "not writable")
+        except FileExistsError:
+            raise RecordingError(f"{self.directory}: cannot record there: not a directory") from None
+        except OSError as err:
+            raise RecordingError(f"{self.directory}: cannot record there: "
+                                 f"{err.strerror or err}") from None
         self.corners = {c: i for i, c in enumerate(corners)}
         self.dropped = 0
         self.sent = 0
