@@ -71,8 +71,9 @@ def test_a_killed_writer_recovered(tmp_path):
     os.kill(rec.process.pid, signal.SIGKILL)
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
-    with open(path, "rb") as fh, pytest.raises(Exception):
-        make_reader(fh).get_summary().statistics           # the library cannot use it
+    with open(path, "rb") as fh:                           # the library cannot index it
+        with pytest.raises(Exception):  # noqa: B017 - mcap raises one of several
+            make_reader(fh).get_summary()
     before = read_recordings([path])
     assert before.unfinished
     assert main(["recover", str(path), "-o", str(tmp_path / "ok.mcap")]) == 0
@@ -105,7 +106,7 @@ def test_a_file_cut_anywhere_loses_nothing_on_disk(finished, tmp_path_factory, f
 
 
 def test_a_cut_chunk_gives_up_what_is_on_disk(finished, tmp_path):
-    path, full = finished
+    path, _ = finished
     data = path.read_bytes()
     with open(path, "rb") as fh:
         chunk = make_reader(fh).get_summary().chunk_indexes[1]

@@ -1,4 +1,5 @@
-"""MCAP recording of the bus and the observers, and its offline review, replay and export.
+"""MCAP recording of the bus and the observers, and its offline review, replay, export and
+recovery.
 
 Topics of a recording (JSON messages with a ``jsonschema`` schema each, so Foxglove plots
 every field with no converter):
@@ -9,10 +10,14 @@ every field with no converter):
 ``/gateway/counters``                            the loop's counters, every second
 
 The DBC, the observer file and the effective configuration are attachments; a metadata
-record ``damper-gateway`` holds the version, the observer's hash and the bus channel.
+record ``damper-gateway`` holds the version, the observer's hash, the bus channel, the
+corners, the message names (JSON), the DBC attachment's name, the sample rate and the time
+mode (``wall``: bus time; ``sample``: the sample clock, bus time as ``publish_time``).
 """
 
-from gateway.recording.reader import Recording, RecordingError, read_recordings
+from gateway.recording.reader import Recording, RecordingError, RecordingSource, read_recordings
+from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 from gateway.recording.writer import McapRecorder
 
-__all__ = ["McapRecorder", "Recording", "RecordingError", "read_recordings"]
+__all__ = ["McapRecorder", "NullRecorder", "Recorder", "Recording", "RecordingError",
+           "RecordingSource", "Step", "open_recorder", "read_recordings"]

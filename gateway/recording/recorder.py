@@ -71,3 +71,12 @@ class NullRecorder(Recorder):
     """Recording off: every call does nothing."""
 
     files: list[Path] = field(default_factory=list)
+
+
+def open_recorder(config: Any, codec: Any, spec: Any, *, time_mode: str | None = None) -> Recorder:
+    """The daemon's recorder: an MCAP recorder when ``config.record_dir`` is set, else a
+    :class:`NullRecorder`."""
+    if getattr(config, "record_dir", None) is None:
+        return NullRecorder()
+    from gateway.recording.writer import McapRecorder
+    return McapRecorder.for_gateway(config, codec, spec, time_mode=time_mode)

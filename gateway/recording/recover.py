@@ -20,11 +20,12 @@ from typing import Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import (Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema)
+from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
+from gateway.progress import progress
 from gateway.recording.export import check_not_input, exclusive_temporary
 from gateway.recording.reader import RECORD_SIZE_LIMIT, RecordingError
 
@@ -50,9 +51,10 @@ class RecoverResult:
 
 
 class _Counting:
-    def __init__(self, fh: Any) -> None:
+    def __init__(self, fh: Any, bar: Any = None) -> None:
         self.fh = fh
         self.offset = 0
+        self.bar = bar
 
     def readable(self) -> bool:
         return True
@@ -60,6 +62,8 @@ class _Counting:
     def read(self, n: int = -1) -> bytes:
         b = self.fh.read(n)
         self.offset += len(b)
+        if self.bar is not None:
+            self.bar.update(len(b))
         return b
 
 
@@ -177,10 +181,11 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         raise RecordingError(f"{out}: cannot write: {err.strerror or err}") from None
     result = RecoverResult(out, notes=[])
     try:
-        with fh, os.fdopen(fd, "wb") as dst:
+        with fh, os.fdopen(fd, "wb") as dst, progress(total=size, desc="recover", unit="B",
+                                                       unit_scale=True) as bar:
             writer = Writer(dst, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             copier = _Copier(writer, result)
-            counting = _Counting(fh)
+            counting = _Counting(fh, bar)
             last_good = 0
             try:
                 reader = StreamReader(counting, emit_chunks=True,  # type: ignore[arg-type]

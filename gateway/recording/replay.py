@@ -16,7 +16,13 @@ from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.observer import ObserverFile
-from gateway.recording.reader import DEFAULT_MESSAGES, Frame, Recording, RecordingError, RecordingSource
+from gateway.recording.reader import (
+    DEFAULT_MESSAGES,
+    Frame,
+    Recording,
+    RecordingError,
+    RecordingSource,
+)
 
 #: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
 EXIT_DIFFER = 1

@@ -19,8 +19,14 @@ import numpy as np
 
 from gateway.codec import FrameCodec, NetworkCodec, Status
 from gateway.metrics import nrmse
-from gateway.recording.reader import (DEFAULT_MESSAGES, Counters, Estimate, Frame, Recording,
-                                      RecordingSource)
+from gateway.recording.reader import (
+    DEFAULT_MESSAGES,
+    Counters,
+    Estimate,
+    Frame,
+    Recording,
+    RecordingSource,
+)
 
 ALL_CORNERS = ("FL", "FR", "RL", "RR")
 SKIP_S = 0.5           #: the NRMSE leaves out the observer's initial transient
