@@ -187,7 +187,7 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
                 fio = io.FileIO(fd, "wb")
                 fio.name = str(tmp)                     # some writers ask the file its name
                 with io.BufferedWriter(fio) as base:
-                    raw: IO[bytes] = base
+                    raw: Any = base
                     if fmt.gzip:
                         raw = gzip.GzipFile(filename=path.name[:-3], mode="wb", fileobj=base)
                     target: Any = raw if fmt.binary else io.TextIOWrapper(raw, encoding="utf-8",

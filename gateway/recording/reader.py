@@ -202,7 +202,8 @@ class RecordingSource:
         with self._open(path) as fh:
             counting = _Counting(fh)
             try:
-                for record in StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT).records:
+                for record in StreamReader(counting,  # type: ignore[arg-type]
+                                           record_size_limit=RECORD_SIZE_LIMIT).records:
                     if isinstance(record, (Channel, Message, Schema)):
                         break
                     self._keep(record)
@@ -272,8 +273,8 @@ class RecordingSource:
         rx_tx = {"rx", "tx"}
         try:
             try:
-                reader = StreamReader(counting, record_size_limit=RECORD_SIZE_LIMIT,
-                                      validate_crcs=True)
+                reader = StreamReader(counting,  # type: ignore[arg-type]
+                                      record_size_limit=RECORD_SIZE_LIMIT, validate_crcs=True)
                 for record in reader.records:
                     if isinstance(record, Message):
                         kind, name = channels.get(record.channel_id, (0, ""))
@@ -377,7 +378,7 @@ def read_recordings(paths: list[str | Path], **_: Any) -> Recording:
         elif type(e) is Estimate:
             rec.estimates.setdefault(e.corner, []).append(e.record)
             rec.estimate_times.setdefault(e.corner, []).append(e.t)
-        else:
+        elif type(e) is Counters:
             rec.counters.append(e.record)
     rec.unfinished = list(src.unfinished)
     rec.channel = src.channel

@@ -14,7 +14,7 @@ import io
 import os
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +41,7 @@ class RecoverResult:
     metadata: int = 0
     finished: bool = False           #: the input already had its footer
     bytes_lost: int = 0              #: at the end, in no whole record
-    notes: list[str] | None = None
+    notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return {"output": str(self.output), "messages": self.messages,
@@ -179,7 +179,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
     except OSError as err:
         fh.close()
         raise RecordingError(f"{out}: cannot write: {err.strerror or err}") from None
-    result = RecoverResult(out, notes=[])
+    result = RecoverResult(out)
     try:
         with fh, os.fdopen(fd, "wb") as dst, progress(total=size, desc="recover", unit="B",
                                                        unit_scale=True) as bar:

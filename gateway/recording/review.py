@@ -97,7 +97,7 @@ class _Corner:
     latency: array = field(default_factory=lambda: array("f"))
     estimates: int = 0
     last_truth: dict | None = None
-    nrmse: StreamingNrmse | None = None
+    nrmse: StreamingNrmse = field(init=False)
     force_frames: int = 0
     series: dict[str, array] = field(default_factory=dict)
 
@@ -116,6 +116,7 @@ class _Corner:
         self.last_accel_t = t
 
     def on_force(self, f: Frame) -> None:
+        assert self.force is not None
         v = self.force.decode(f.data)
         if v["Status"] == Status.STALE:
             return
@@ -125,12 +126,14 @@ class _Corner:
             self.nrmse.add(v["DamperForce"], truth["TrueDamperForce"])
         if self.keep_series:
             s = self.series
-            s["t"].append(f.t), s["f"].append(v["DamperForce"]), s["st"].append(v["Status"])
+            s["t"].append(f.t)
+            s["f"].append(v["DamperForce"])
+            s["st"].append(v["Status"])
             s["tf"].append(truth["TrueDamperForce"] if truth else math.nan)
             s["road"].append(truth["RoadDisplacement"] if truth else math.nan)
 
     def on_duty(self, f: Frame) -> None:
-        if self.keep_series:
+        if self.keep_series and self.duty is not None:
             self.series["dt"].append(f.t)
             self.series["du"].append(self.duty.decode(f.data)["DutyCycle"])
 
@@ -191,9 +194,10 @@ class Review:
                 names = {k: v.format(corner=name) for k, v in self.messages.items()}
             except (KeyError, IndexError, ValueError):
                 names = {k: v.format(corner=name) for k, v in DEFAULT_MESSAGES.items()}
-            c = _Corner(name, *(_codec_or_none(codec, names.get(k, "")) for k in
-                                ("accel", "force", "truth", "duty")),
-                        rate_hz=self.rate_hz, keep_series=plot_corner in (name, "*"))
+            accel, force, truth, duty = (_codec_or_none(codec, names.get(k, "")) for k in
+                                         ("accel", "force", "truth", "duty"))
+            c = _Corner(name, accel, force, truth, duty, rate_hz=self.rate_hz,
+                        keep_series=plot_corner in (name, "*"))
             self.corners[name] = c
             for kind in ("accel", "force", "truth", "duty"):
                 fc = getattr(c, kind)
@@ -230,7 +234,7 @@ class Review:
         targets = self.by_id.get(f.id)
         if not targets or f.is_extended:
             return
-        fc = getattr(targets[0][0], targets[0][1])
+        fc: FrameCodec = getattr(targets[0][0], targets[0][1])
         if len(f.data) != fc.length:
             self.malformed[f"{f.direction} {fc.name}"] += 1
             return
@@ -250,7 +254,8 @@ class Review:
         src = _source_of(self.rec)
         return {"files": [str(p) for p in src.files], "unfinished": list(src.unfinished),
                 "time": self.time_mode, "sample_rate_hz": self.rate_hz,
-                "duration_s": (self.last_t - self.first_t) if self.first_t is not None else 0.0,
+                "duration_s": (self.last_t - self.first_t)
+                if self.first_t is not None and self.last_t is not None else 0.0,
                 "frames": frames, "malformed": dict(sorted(self.malformed.items())),
                 "counters": self.counters,
                 "corners": {n: c.summary() for n, c in self.corners.items()

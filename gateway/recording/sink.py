@@ -16,7 +16,7 @@ import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
@@ -62,8 +62,8 @@ class McapSink:
         self.corners = header["corners"]
         self.state_names = header["state_names"]
         self.files: list[Path] = []
-        self.writer = None
-        self.fh: BinaryIO | None = None
+        self.writer: Any = None
+        self.fh: Any = None
         self.channels: dict[str, int] = {}
         self.schemas: dict[str, int] = {}
         # the sample clock (time_mode "sample"): t₀ + k·T, k per corner from the E2E counters
@@ -82,7 +82,7 @@ class McapSink:
             return wall_ns
         if self.t0_ns is None:
             self.t0_ns = self.next_ns = wall_ns
-        if corner is None:
+        if corner is None or counter is None:
             return self.next_ns
         last = self.last_counter.get(corner)
         k = 0 if last is None else self.k[corner] + ((counter - last) % 15 or 1)
