@@ -449,3 +449,14 @@ def test_record_into_a_file_or_an_impossible_directory(tmp_path, capsys):
         assert main(["run", "-i", "virtual", "-c", "norec", "--record", str(target)]) == 2
         err = capsys.readouterr().err
         assert err.startswith("error: ") and "cannot record there" in err and "Traceback" not in err
+
+
+def test_review_plot_checked_before_any_work_and_drawn(recorded, tmp_path, capsys):
+    _, files = recorded
+    assert main(["review", str(tmp_path / "missing.mcap"), "--plot",
+                 str(tmp_path / "no" / "x.png")]) == 2
+    assert "no directory" in capsys.readouterr().err        # the plot, before the input
+    png = tmp_path / "review.png"
+    assert main(["review", *map(str, files), "--plot", str(png), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["plot"] == str(png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
