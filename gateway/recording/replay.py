@@ -23,6 +23,7 @@ from gateway.recording.reader import (
     RecordingError,
     RecordingSource,
 )
+from gateway.recording.review import ALL_CORNERS
 
 #: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
 EXIT_DIFFER = 1
@@ -69,8 +70,11 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
     velocity and counter must be equal to the last bit of the frame. The Status is counted
     apart: it follows the wall clock of the original run (timeouts), not the samples."""
     meta = rec.source if isinstance(rec, Recording) and rec.source is not None else rec
-    corners = corners or getattr(meta, "corners", None) or ("RL",)
     messages = messages or getattr(meta, "messages", None) or dict(DEFAULT_MESSAGES)
+    # a trace file does not say: every corner the DBC has (those with no frames stay silent)
+    corners = corners or getattr(meta, "corners", None) or tuple(
+        c for c in ALL_CORNERS if all(messages[k].format(corner=c) in codec.by_name
+                                      for k in ("accel", "duty", "force"))) or ("RL",)
     gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, pwm_timeout_s=1e9,
                         messages=dict(messages)), observer=observer, codec=codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
