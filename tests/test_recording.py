@@ -460,3 +460,27 @@ def test_review_plot_checked_before_any_work_and_drawn(recorded, tmp_path, capsy
     assert main(["review", *map(str, files), "--plot", str(png), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["plot"] == str(png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_bad_flags_and_metadata_are_clean_errors(recorded, tmp_path, capsys):
+    _, files = recorded
+    for argv in (["replay", str(files[0]), "--bus", "-i", "virtual", "--speed", "0"],
+                 ["review", str(files[0]), "--rate", "-1"],
+                 ["export", str(files[0]), "-o", "/dev/null"],
+                 ["replay", str(files[0]), "--corners", "XX"]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and "Traceback" not in err, argv
+
+    from mcap.writer import Writer
+    out = tmp_path / "names.mcap"
+    with open(files[0], "rb") as fh, open(out, "wb") as dst:   # metadata: a bad template
+        reader = make_reader(fh)
+        w = Writer(dst)
+        w.start()
+        for m in reader.iter_metadata():
+            w.add_metadata(m.name, {**m.metadata, "messages": '{"accel": "ACCEL_{corner}_{x}"}'})
+        w.finish()
+    assert main(["replay", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "metadata damper-gateway.messages.accel = 'ACCEL_{corner}_{x}'" in err

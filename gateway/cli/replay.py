@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from can.cli import add_bus_arguments
 
 from gateway.cli.review import corners_arg
 from gateway.config import bus_overrides, load_config
+from gateway.errors import DamperGatewayError
 from gateway.recording.reader import RecordingSource, input_formats
 from gateway.recording.replay import EXIT_DIFFER, format_result, rerun, to_bus
 
@@ -38,6 +40,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise DamperGatewayError(f"--speed {args.speed:g}: expected a number > 0")
     src = RecordingSource(args.files, desc="replay")
     if args.bus:
         config = load_config(overrides=bus_overrides(args))

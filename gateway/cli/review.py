@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -47,6 +48,8 @@ def check_plot_target(path: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise DamperGatewayError(f"--rate {args.rate:g}: expected a number > 0")
     if args.plot:
         check_plot_target(Path(args.plot))
     src = RecordingSource(args.files, desc="review")

@@ -15,7 +15,12 @@ corners, the message names (JSON), the DBC attachment's name, the sample rate an
 mode (``wall``: bus time; ``sample``: the sample clock, bus time as ``publish_time``).
 """
 
-from gateway.recording.reader import Recording, RecordingError, RecordingSource, read_recordings
+from gateway.recording.reader import (
+           Recording,
+           RecordingError,
+           RecordingSource,
+           read_recordings,
+)
 from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 from gateway.recording.writer import McapRecorder
 

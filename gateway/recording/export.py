@@ -174,6 +174,8 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
     path = Path(output)
     if path.is_dir():
         raise ExportError(f"{path}: is a directory")
+    if path.exists() and not path.is_symlink() and not path.is_file():
+        raise ExportError(f"{path}: not a regular file (- writes to standard output)")
     try:
         fd, tmp = exclusive_temporary(path)
     except OSError as err:

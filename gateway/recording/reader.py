@@ -142,7 +142,8 @@ class RecordingSource:
     @property
     def corners(self) -> tuple[str, ...] | None:
         c = self.info.get("corners")
-        return tuple(x for x in c.split(",") if x) if c else None
+        return tuple(dict.fromkeys(x.strip() for x in c.split(",") if x.strip())) or None \
+            if c else None
 
     @property
     def sample_rate_hz(self) -> float | None:
@@ -163,8 +164,16 @@ class RecordingSource:
         except (KeyError, ValueError):
             return dict(DEFAULT_MESSAGES)
         if not isinstance(m, dict):
-            return dict(DEFAULT_MESSAGES)
-        return {**DEFAULT_MESSAGES, **{str(k): str(v) for k, v in m.items()}}
+            raise RecordingError(f"{self.files[0]}: metadata damper-gateway.messages is not "
+                                 "a table of message names")
+        out = {**DEFAULT_MESSAGES, **{str(k): str(v) for k, v in m.items()}}
+        for k, v in out.items():
+            try:
+                v.format(corner="RL")
+            except (KeyError, IndexError, ValueError):
+                raise RecordingError(f"{self.files[0]}: metadata damper-gateway.messages.{k} = "
+                                     f"{v!r}: expected a name with {{corner}} only") from None
+        return out
 
     @property
     def dbc_name(self) -> str:

@@ -220,10 +220,14 @@ class Review:
                     c = self.corners[e.corner] = _Corner(e.corner, None, None, None, None,
                                                          self.rate_hz)
                 c.estimates += 1
-                c.status[e.record.get("status", "?")] += 1
-                c.latency.append(float(e.record.get("latency_us", math.nan)))
+                c.status[str(e.record.get("status", "?"))] += 1
+                latency = e.record.get("latency_us")
+                if isinstance(latency, (int, float)):
+                    c.latency.append(latency)
             elif type(e) is Counters:
-                self.counters = e.record
+                if isinstance(e.record, dict) and all(isinstance(v, dict)
+                                                      for v in e.record.values()):
+                    self.counters = e.record
         return self
 
     def frame(self, f: Frame) -> None:
