@@ -21,6 +21,7 @@ import numpy as np
 from gateway.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.daemon import Gateway
+from gateway.recording.recorder import NullRecorder, Step
 from gateway.recording.writer import McapRecorder
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
@@ -33,7 +34,6 @@ def loop_times(gw: Gateway, src, msgs, recorder: McapRecorder | None,
     on an absolute monotonic schedule, or flat out when None."""
     out_ns = []
     accel_id = gw.corners["RL"].accel.frame_id
-    gw.recorder = recorder
     loop = gw.corners["RL"]
     start = time.monotonic()
     k = 0
@@ -50,7 +50,10 @@ def loop_times(gw: Gateway, src, msgs, recorder: McapRecorder | None,
         if out is not None:
             gw._send(loop, out)
             if recorder is not None:
-                loop.record(recorder, m, out, (time.perf_counter_ns() - t0) / 1e9)
+                obs = loop.observer
+                recorder.step(Step(m, out, loop.corner, loop.force_n, int(loop.status),
+                                   loop.samples, (time.perf_counter_ns() - t0) / 1e3,
+                                   obs.innovation, obs.x))
         elif recorder is not None:
             recorder.frame(m, "rx")
         if recorder is not None:
@@ -104,7 +107,7 @@ def main() -> int:
               f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}  (target < 1.10)")
     rec.stop()
     print(f"recorder took {rec.sent} records, dropped {rec.dropped}")
-    gw.recorder = None
+    gw.recorder = NullRecorder()
     gw.close()
     src.shutdown()
     return 0
