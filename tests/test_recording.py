@@ -484,3 +484,12 @@ def test_bad_flags_and_metadata_are_clean_errors(recorded, tmp_path, capsys):
     assert main(["replay", str(out)]) == 2
     err = capsys.readouterr().err
     assert "metadata damper-gateway.messages.accel = 'ACCEL_{corner}_{x}'" in err
+
+
+def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
+    first, second = McapRecorder(tmp_path, channel="a"), McapRecorder(tmp_path, channel="b")
+    _feed(first, 10, time.time())
+    _feed(second, 20, time.time())
+    first.stop(), second.stop()
+    assert len({*first.files, *second.files}) == 2
+    assert sorted(len(read_recordings([f]).frames) for f in (*first.files, *second.files)) == [10, 20]

@@ -93,8 +93,16 @@ class McapSink:
 
     def open(self) -> None:
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-        path = self.directory / f"{self.h['prefix']}-{stamp}-{len(self.files):03d}.mcap"
-        self.fh = open(path, "wb")
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+        n = len(self.files)
+        while True:                  # never over an earlier file (a restart within a second)
+            path = self.directory / f"{self.h['prefix']}-{stamp}-{n:03d}.mcap"
+            try:
+                fd = os.open(path, flags, 0o666)
+                break
+            except FileExistsError:
+                n += 1
+        self.fh = os.fdopen(fd, "wb")
         self.writer = Writer(self.fh, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
         self.writer.start(profile="", library=f"damper-gateway {__version__}")
         self.channels.clear()
