@@ -25,7 +25,7 @@ from gateway.recording.recorder import NullRecorder, Step
 from gateway.recording.writer import McapRecorder
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from loop import frames  # noqa: E402
+from loop import frames
 
 
 def loop_times(gw: Gateway, src, msgs, recorder: McapRecorder | None,
@@ -83,7 +83,8 @@ def main() -> int:
     rec.stop()
     dt = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in rec.files)
-    print(f"recorder: {len(accel)} frames (+ decoded) in {dt:.2f} s = {len(accel) / dt:,.0f} frames/s "
+    print(f"recorder: {len(accel)} frames (+ decoded) in {dt:.2f} s = "
+          f"{len(accel) / dt:,.0f} frames/s "
           f"sustained, {size / len(accel):.0f} bytes/frame on disk, dropped {rec.dropped}")
 
     config = Config(bus=BusConfig("virtual", "bench-recorder"), stale_after_s=10.0)
@@ -91,7 +92,8 @@ def main() -> int:
     gw.open()
     src = config.bus.open()
     loop_times(gw, src, msgs[:2000], None)                  # warm-up
-    rec = McapRecorder(tmp, channel="bench", prefix="loop", state_names=gw.corners["RL"].observer.spec.state_names)
+    rec = McapRecorder(tmp, channel="bench", prefix="loop",
+                       state_names=gw.corners["RL"].observer.spec.state_names)
     for label, rate, n in (("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),
                            ("flat out (the writer saturated)", None, len(msgs))):
         without, with_rec = [], []
@@ -101,8 +103,9 @@ def main() -> int:
             with_rec += loop_times(gw, src, msgs[i:i + block], rec, rate)
         a, b = np.asarray(without) / 1e3, np.asarray(with_rec) / 1e3
         print(f"loop, {label}: {len(a)} + {len(b)} accelerometer frames")
-        print(f"  {'without recording':30s} median {np.median(a):6.1f} µs, p99 {np.percentile(a, 99):6.1f} µs")
-        print(f"  {'with recording':30s} median {np.median(b):6.1f} µs, p99 {np.percentile(b, 99):6.1f} µs")
+        for name, x in (("without recording", a), ("with recording", b)):
+            print(f"  {name:30s} median {np.median(x):6.1f} µs, "
+                  f"p99 {np.percentile(x, 99):6.1f} µs")
         print(f"  ratio with/without: median {np.median(b) / np.median(a):.3f}, "
               f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}  (target < 1.10)")
     rec.stop()

@@ -28,7 +28,7 @@ from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.observer import ObserverFile
-from gateway.recording import records as R
+from gateway.recording import records as pipe
 from gateway.recording.sink import McapSink
 
 GOAL_MB = 200.0
@@ -58,7 +58,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
     rng = np.random.default_rng(1)
     n = int(minutes * 60 * 1000)
     loops = [gw.corners[c] for c in corners]
-    counters = {c: 0 for c in corners}
+    counters = dict.fromkeys(corners, 0)
     t0 = time.time()
     for k in range(n):
         t = t0 + k * 1e-3
@@ -66,11 +66,11 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
             c = loop.corner
             if k % 10 == 0:
                 d = loop.duty.encode({"DutyCycle": 0.1 + 0.8 * (k // 1000 % 2)}, k // 10)
-                sink.record(R.RX, R.pack_frame(t, loop.duty.frame_id, 0, d))
+                sink.record(pipe.RX, pipe.pack_frame(t, loop.duty.frame_id, 0, d))
                 gw.handle(can.Message(arbitration_id=loop.duty.frame_id, data=d,
                                          is_extended_id=False), t)
             truth = codec[f"TRUTH_{c}"]
-            sink.record(R.RX, R.pack_frame(t, truth.frame_id, 0, truth.encode(
+            sink.record(pipe.RX, pipe.pack_frame(t, truth.frame_id, 0, truth.encode(
                 {"TrueDamperForce": float(rng.normal(0, 200)),
                  "RoadDisplacement": float(rng.normal(0, 0.01))}, k)))
             a = loop.accel.encode({"SprungAccel": float(rng.normal(0, 2)),
@@ -80,11 +80,11 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
                              is_extended_id=False)
             out = gw.handle(rx, t)
             obs = loop.observer
-            payload = R.STEP_HEAD.pack(t, rx.arbitration_id, len(a), t, out.arbitration_id,
+            payload = pipe.STEP_HEAD.pack(t, rx.arbitration_id, len(a), t, out.arbitration_id,
                                        len(out.data), i, int(loop.status), loop.samples, 80.0,
                                        loop.force_n) + a + bytes(out.data) \
                 + np.asarray(obs.innovation, float).tobytes() + np.asarray(obs.x, float).tobytes()
-            sink.record(R.STEP, payload)
+            sink.record(pipe.STEP, payload)
         if k % 1000 == 999:
             sink.writer.flush()
     sink.close()
@@ -134,7 +134,8 @@ def main() -> int:
             results[name].append(mb)
             print(f"  {name:40s} {mb:7.1f} MB  {s:6.1f} s  exit {rc}")
     m0, m1 = args.minutes
-    print(f"\nat 30 minutes (from the growth between {m0:g} and {m1:g} min), goal ≤ {GOAL_MB:.0f} MB:")
+    print(f"\nat 30 minutes (from the growth between {m0:g} and {m1:g} min), "
+          f"goal ≤ {GOAL_MB:.0f} MB:")
     for name, (a, b) in results.items():
         slope = (b - a) / (m1 - m0)
         at30 = b + slope * (30 - m1)

@@ -60,7 +60,8 @@ def test_round_trip_every_frame_and_signal(recorded):
             topics=[f"/can/{rec.channel}/decoded/FORCE_RL"])]
     codec = NetworkCodec()
     first = next(m for m in run.frames if m.arbitration_id == codec["FORCE_RL"].frame_id)
-    assert decoded[0]["DamperForce"] == pytest.approx(codec["FORCE_RL"].decode(first.data)["DamperForce"])
+    expected = codec["FORCE_RL"].decode(first.data)["DamperForce"]
+    assert decoded[0]["DamperForce"] == pytest.approx(expected)
     est = rec.estimates["RL"]
     assert len(est) == 1501 and set(est[0]["states"]) >= {"deflection_m", "er_force_n"}
 
@@ -107,7 +108,8 @@ def _feed(recorder, n, t0):
 def test_killed_writer_loses_at_most_half_a_second(tmp_path):
     rec = McapRecorder(tmp_path, channel="kill", flush_interval_s=0.25)
     deadline = time.monotonic() + 30
-    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) \
+            and time.monotonic() < deadline:
         time.sleep(0.05)                                     # the writer has started
     t0 = time.time()
     start = time.monotonic()
@@ -492,4 +494,5 @@ def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
     _feed(second, 20, time.time())
     first.stop(), second.stop()
     assert len({*first.files, *second.files}) == 2
-    assert sorted(len(read_recordings([f]).frames) for f in (*first.files, *second.files)) == [10, 20]
+    counts = sorted(len(read_recordings([f]).frames) for f in (*first.files, *second.files))
+    assert counts == [10, 20]

@@ -58,7 +58,8 @@ def test_a_killed_writer_recovered(tmp_path):
                        attachments={"note.txt": ("text/plain", b"hello")})
     msg = can.Message(arbitration_id=0x102, data=bytes(6))
     deadline = time.monotonic() + 30
-    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) \
+            and time.monotonic() < deadline:
         time.sleep(0.05)                                     # the writer has started
     t0 = time.time()
     for k in range(3000):
@@ -71,9 +72,8 @@ def test_a_killed_writer_recovered(tmp_path):
     os.kill(rec.process.pid, signal.SIGKILL)
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
-    with open(path, "rb") as fh:                           # the library cannot index it
-        with pytest.raises(Exception):  # noqa: B017 - mcap raises one of several
-            make_reader(fh).get_summary()
+    with open(path, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - one of several
+        make_reader(fh).get_summary()                      # the library cannot index it
     before = read_recordings([path])
     assert before.unfinished
     assert main(["recover", str(path), "-o", str(tmp_path / "ok.mcap")]) == 0
@@ -84,7 +84,8 @@ def test_a_killed_writer_recovered(tmp_path):
     assert len(after.frames) >= 2000 and n == len(after.frames)
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=12, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(fraction=st.floats(0.05, 1.0))
 def test_a_file_cut_anywhere_loses_nothing_on_disk(finished, tmp_path_factory, fraction):
     path, full = finished

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import can
 
@@ -81,11 +81,9 @@ def output_format(output: str | Path, fmt: str | None = None) -> OutputFormat:
                           f"{'compressed' if gz else 'written to standard output'} "
                           "(python-can rewrites its header at the end): give a file name")
     if suffix == ".mf4":
-        try:
-            import asammdf  # noqa: F401
-        except ImportError:
-            raise ExportError(f"{output}: .mf4 needs the asammdf package "
-                              "(pip install asammdf)") from None
+        import importlib.util
+        if importlib.util.find_spec("asammdf") is None:
+            raise ExportError(f"{output}: .mf4 needs the asammdf package (pip install asammdf)")
     return f
 
 
@@ -169,8 +167,8 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
     messages = _messages(frames, channel)
     if str(output) == STDOUT:
         sys.stdout.flush()
-        stream: IO[str] = open(os.dup(sys.stdout.fileno()), "w", encoding="utf-8", newline="")
-        return _write(fmt, stream, messages)
+        with open(os.dup(sys.stdout.fileno()), "w", encoding="utf-8", newline="") as stream:
+            return _write(fmt, stream, messages)
     path = Path(output)
     if path.is_dir():
         raise ExportError(f"{path}: is a directory")

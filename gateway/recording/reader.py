@@ -123,8 +123,8 @@ class RecordingSource:
         self.formats = [input_format(p) for p in self.files]
         for p in self.files:
             if not p.is_file():
-                raise RecordingError(f"{p}: cannot read: "
-                                     f"{'no such file' if not p.exists() else 'not a regular file'}")
+                why = "no such file" if not p.exists() else "not a regular file"
+                raise RecordingError(f"{p}: cannot read: {why}")
         self.desc = desc
         self.attachments: dict[str, bytes] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -241,7 +241,7 @@ class RecordingSource:
         self.unfinished.clear()
         total = sum(p.stat().st_size for p in self.files)
         with progress(total=total, desc=self.desc, unit="B", unit_scale=True) as bar:
-            for path, fmt in zip(self.files, self.formats):
+            for path, fmt in zip(self.files, self.formats, strict=False):
                 self.current = path
                 if fmt == ".mcap":
                     yield from self._mcap_events(path, bar)
@@ -370,7 +370,7 @@ class Recording:
         """The frames, then the estimates and counters (not interleaved as in the file)."""
         yield from self.frames
         for corner, records in self.estimates.items():
-            for t, r in zip(self.estimate_times[corner], records):
+            for t, r in zip(self.estimate_times[corner], records, strict=False):
                 yield Estimate(t, corner, r)
         for c in self.counters:
             yield Counters(0.0, c)

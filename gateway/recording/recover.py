@@ -160,9 +160,10 @@ def _partial_chunk(tail: bytes) -> list[Any]:
         except zstandard.ZstdError:
             return []
     elif compression == "lz4":
-        import lz4.frame
+        import importlib
+        lz4_frame: Any = importlib.import_module("lz4.frame")
         try:
-            data = lz4.frame.LZ4FrameDecompressor().decompress(body)
+            data = lz4_frame.LZ4FrameDecompressor().decompress(body)
         except RuntimeError:
             return []
     elif compression == "":
@@ -179,7 +180,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
     out = Path(output) if output else path.with_name(f"{path.stem}-recovered.mcap")
     check_not_input(out, [path])
     try:
-        fh = open(path, "rb")
+        fh = open(path, "rb")  # noqa: SIM115 - closed by the with block below
     except OSError as err:
         raise RecordingError(f"{path}: cannot read: {err.strerror}") from None
     size = os.fstat(fh.fileno()).st_size

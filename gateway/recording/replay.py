@@ -140,8 +140,8 @@ def format_result(r: ReplayResult, observer: ObserverFile) -> str:
                 + "".join(f"; {n}" for n in notes))
     if r.compared == 0:
         return f"nothing to compare: no force frames in the recording {obs}"
-    parts = [f"{r.differ} of {r.compared + r.recorded_only + (0 if r.truncated else r.produced_only)}"
-             f" force frames differ"]
+    total = r.compared + r.recorded_only + (0 if r.truncated else r.produced_only)
+    parts = [f"{r.differ} of {total} force frames differ"]
     if r.worst_index >= 0:
         parts.append(f"largest difference {r.max_abs_diff_n:.4g} N at frame {r.worst_index} "
                      f"(t = {r.worst_time_s:.3f} s); first at frame {r.first_diff_index}")

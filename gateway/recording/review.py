@@ -153,8 +153,8 @@ class _Corner:
             "latency_us": {}, "gaps": {"count": self.gaps, "longest_s": self.longest_gap_s}}
         if len(self.latency):
             lat = np.frombuffer(self.latency, dtype=np.float32).astype(float)
-            c["latency_us"] = {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-                               "max": float(lat.max())}
+            c["latency_us"] = {"median": float(np.median(lat)),
+                               "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
         value = self.nrmse.value
         if value is not None and self.force_frames > int(self.rate_hz):
             c["force_nrmse"] = value
@@ -224,10 +224,9 @@ class Review:
                 latency = e.record.get("latency_us")
                 if isinstance(latency, (int, float)):
                     c.latency.append(latency)
-            elif type(e) is Counters:
-                if isinstance(e.record, dict) and all(isinstance(v, dict)
-                                                      for v in e.record.values()):
-                    self.counters = e.record
+            elif type(e) is Counters and isinstance(e.record, dict) \
+                    and all(isinstance(v, dict) for v in e.record.values()):
+                self.counters = e.record
         return self
 
     def frame(self, f: Frame) -> None:
@@ -287,14 +286,16 @@ def format_summary(s: dict) -> str:
         lines.append("malformed frames (length not the DBC's; left out): "
                      + ", ".join(f"{k} {v}" for k, v in s["malformed"].items()))
     for corner, counters in s["counters"].items():
-        lines.append(f"corner {corner} counters: " + " ".join(f"{k}={v}" for k, v in counters.items()))
+        lines.append(f"corner {corner} counters: "
+                     + " ".join(f"{k}={v}" for k, v in counters.items()))
     for corner, c in s["corners"].items():
         shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in c["status_share"].items())
-        lines.append(f"corner {corner}: {c['samples']} samples" + (f"; status {shares}" if shares else ""))
+        lines.append(f"corner {corner}: {c['samples']} samples"
+                     + (f"; status {shares}" if shares else ""))
         if c["latency_us"]:
             la = c["latency_us"]
-            lines.append(f"  processing latency: median {la['median']:.0f} µs, p99 {la['p99']:.0f} µs, "
-                         f"max {la['max']:.0f} µs")
+            lines.append(f"  processing latency: median {la['median']:.0f} µs, "
+                         f"p99 {la['p99']:.0f} µs, max {la['max']:.0f} µs")
         lines.append(f"  gaps in accelerometer frames: {c['gaps']['count']} "
                      f"(longest {c['gaps']['longest_s'] * 1e3:.1f} ms)")
         if "force_nrmse" in c:

@@ -8,13 +8,14 @@ starts on standard output. The record layout: :mod:`gateway.recording.records`.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import os
 import struct
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
 from gateway.codec import NetworkCodec
-from gateway.recording import records as R
+from gateway.recording import records as pipe
 from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 
 log = logging.getLogger("gateway.recording")
@@ -55,7 +56,8 @@ class McapSink:
         self.h = header
         self.directory = Path(header["directory"])
         self.channel = header["channel"]
-        self.attachments = {n: (mt, base64.b64decode(d)) for n, (mt, d) in header["attachments"].items()}
+        self.attachments = {n: (mt, base64.b64decode(d))
+                            for n, (mt, d) in header["attachments"].items()}
         dbc_name = header["metadata"].get("dbc", "damper_bench.dbc")
         dbc = self.attachments.get(dbc_name)
         self.codec = NetworkCodec(dbc_name, text=dbc[1].decode()) if dbc else NetworkCodec()
@@ -92,7 +94,7 @@ class McapSink:
         return t
 
     def open(self) -> None:
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+        stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
         n = len(self.files)
         while True:                  # never over an earlier file (a restart within a second)
@@ -128,7 +130,8 @@ class McapSink:
         if cid is None:
             sid = self.schemas.get(schema_name)
             if sid is None:
-                sid = self.writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
+                sid = self.writer.register_schema(schema_name, "jsonschema",
+                                                  json.dumps(schema).encode())
                 self.schemas[schema_name] = sid
             cid = self.writer.register_channel(topic, "json", sid)
             self.channels[topic] = cid
@@ -143,8 +146,8 @@ class McapSink:
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
             (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency,
-             force) = R.STEP_HEAD.unpack_from(payload)
-            o = R.STEP_HEAD.size
+             force) = pipe.STEP_HEAD.unpack_from(payload)
+            o = pipe.STEP_HEAD.size
             rx = payload[o:o + n_rx]
             t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
             self.frame(RX, t_rx, id_rx, 0, rx, t_ns)
@@ -152,27 +155,27 @@ class McapSink:
             self.estimate(t_rx, corner, status, samples, latency, force,
                           payload[o + n_rx + n_tx:], t_ns)
         elif kind in (RX, TX):
-            ts, ident, flags, data = R.unpack_frame(payload)
+            ts, ident, flags, data = pipe.unpack_frame(payload)
             self.frame(kind, ts, ident, flags, data, self.log_time(ts))
         elif kind == ESTIMATE:
-            ts, corner, status, samples, latency, force = R.EST_HEAD.unpack_from(payload)
+            ts, corner, status, samples, latency, force = pipe.EST_HEAD.unpack_from(payload)
             self.estimate(ts, corner, status, samples, latency, force,
-                          payload[R.EST_HEAD.size:], self.log_time(ts))
+                          payload[pipe.EST_HEAD.size:], self.log_time(ts))
         elif kind == COUNTERS:
-            (ts,) = R.TIMESTAMP.unpack_from(payload)
+            (ts,) = pipe.TIMESTAMP.unpack_from(payload)
             self.write("/gateway/counters", "damper_gateway/Counters", {"type": "object"},
-                       json.loads(payload[R.TIMESTAMP.size:]), self.log_time(ts), int(ts * 1e9))
+                       json.loads(payload[pipe.TIMESTAMP.size:]), self.log_time(ts), int(ts * 1e9))
 
     def frame(self, kind: int, ts: float, ident: int, flags: int, data: bytes, t_ns: int) -> None:
         wall_ns = int(ts * 1e9)
         self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
-                   FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & R.F_EXT),
-                                  "is_remote": bool(flags & R.F_REMOTE),
-                                  "is_error": bool(flags & R.F_ERROR),
-                                  "is_fd": bool(flags & R.F_FD), "dlc": len(data),
+                   FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & pipe.F_EXT),
+                                  "is_remote": bool(flags & pipe.F_REMOTE),
+                                  "is_error": bool(flags & pipe.F_ERROR),
+                                  "is_fd": bool(flags & pipe.F_FD), "dlc": len(data),
                                   "data": base64.b64encode(data).decode()}, t_ns, wall_ns)
         codec = self.codec.by_id.get(ident)
-        if codec is not None and not flags & R.F_EXT and len(data) == codec.length:
+        if codec is not None and not flags & pipe.F_EXT and len(data) == codec.length:
             values = codec.decode(data)
             self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
                        {"type": "object", "properties": {k: {"type": "number"} for k in values}},
@@ -182,9 +185,10 @@ class McapSink:
                  force: float, rest_bytes: bytes, t_ns: int) -> None:
         rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[:len(rest_bytes) // 8 * 8])
         name = self.corners[corner]
-        self.write(f"/observer/{name}", "damper_gateway/Estimate", observer_schema(self.state_names), {
+        schema = observer_schema(self.state_names)
+        self.write(f"/observer/{name}", "damper_gateway/Estimate", schema, {
             "corner": name, "force_n": force, "status": STATUS_NAMES[status],
-            "status_code": status, "states": dict(zip(self.state_names, rest[2:])),
+            "status_code": status, "states": dict(zip(self.state_names, rest[2:], strict=False)),
             "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
             t_ns, int(ts * 1e9))
 
@@ -209,7 +213,7 @@ def main() -> int:
     try:
         while not eof:
             eof = _read_available(fd, buf, block=sink is None)
-            records, pos = R.split_records(buf)
+            records, pos = pipe.split_records(buf)
             for kind, payload in records:
                 if sink is None:
                     sink = McapSink(json.loads(payload))
@@ -246,10 +250,8 @@ def _finish_quietly(sink: McapSink | None) -> None:
     """Try to give the file its summary after a failure (it may fail again: disk full)."""
     if sink is None or sink.writer is None:
         return
-    try:
+    with contextlib.suppress(Exception):
         sink.close()
-    except Exception:
-        pass
 
 
 def _read_available(fd: int, buf: bytearray, *, block: bool) -> bool:

@@ -26,6 +26,7 @@ The pipe's record layout: :mod:`gateway.recording.records`.
 from __future__ import annotations
 
 import base64
+import contextlib
 import fcntl
 import json
 import logging
@@ -39,7 +40,7 @@ import can
 import numpy as np
 
 from gateway import __version__
-from gateway.recording import records as R
+from gateway.recording import records as pipe
 from gateway.recording.reader import RecordingError
 from gateway.recording.recorder import Recorder, Step
 
@@ -48,8 +49,11 @@ log = logging.getLogger(__name__)
 TIME_MODES = ("wall", "sample")
 
 #: the writer process: SIGINT and SIGTERM ignored before anything is imported
-SINK_COMMAND = ("import signal as s; s.signal(s.SIGINT, s.SIG_IGN); s.signal(s.SIGTERM, s.SIG_IGN)\n"
-                "from gateway.recording.sink import main; raise SystemExit(main())")
+SINK_COMMAND = ("import signal as s\n"
+                "s.signal(s.SIGINT, s.SIG_IGN)\n"
+                "s.signal(s.SIGTERM, s.SIG_IGN)\n"
+                "from gateway.recording.sink import main\n"
+                "raise SystemExit(main())")
 
 
 class McapRecorder(can.Listener, Recorder):
@@ -73,7 +77,8 @@ class McapRecorder(can.Listener, Recorder):
             if not os.access(self.directory, os.W_OK | os.X_OK):
                 raise PermissionError(13, "not writable")
         except FileExistsError:
-            raise RecordingError(f"{self.directory}: cannot record there: not a directory") from None
+            raise RecordingError(f"{self.directory}: cannot record there: "
+                                 "not a directory") from None
         except OSError as err:
             raise RecordingError(f"{self.directory}: cannot record there: "
                                  f"{err.strerror or err}") from None
@@ -89,10 +94,8 @@ class McapRecorder(can.Listener, Recorder):
                                             stdin=read_end, stdout=subprocess.PIPE)
         finally:
             os.close(read_end)
-        try:
-            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, R.PIPE_BYTES)
-        except OSError:                      # not Linux, or above the pipe-max-size limit
-            pass
+        with contextlib.suppress(OSError):   # not Linux, or above the pipe-max-size limit
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, pipe.PIPE_BYTES)
         header = {"directory": str(self.directory), "channel": channel, "prefix": prefix,
                   "flush_interval_s": flush_interval_s, "rotate_bytes": rotate_bytes,
                   "rotate_s": rotate_s, "corners": list(corners), "state_names": list(state_names),
@@ -103,7 +106,7 @@ class McapRecorder(can.Listener, Recorder):
                                **{k: str(v) for k, v in (metadata or {}).items()}},
                   "attachments": {n: [mt, base64.b64encode(d).decode()]
                                   for n, (mt, d) in (attachments or {}).items()}}
-        data = R.record(R.HEADER, json.dumps(header).encode())
+        data = pipe.record(pipe.HEADER, json.dumps(header).encode())
         while data:                                   # blocking, once
             data = data[os.write(self._fd, data):]
         os.set_blocking(self._fd, False)
@@ -131,21 +134,22 @@ class McapRecorder(can.Listener, Recorder):
                              "dbc": dbc_name,
                              "messages": json.dumps(dict(config.messages), sort_keys=True)},
                    flush_interval_s=config.record_flush_s,
-                   rotate_bytes=int(config.record_rotate_mb * 2 ** 20) if config.record_rotate_mb else None,
+                   rotate_bytes=int(config.record_rotate_mb * 2 ** 20)
+                   if config.record_rotate_mb else None,
                    rotate_s=config.record_rotate_s, time_mode=time_mode,
                    sample_rate_hz=spec.sample_rate_hz)
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
     @staticmethod
     def _pack_frame(msg: can.Message) -> bytes:
-        return R.pack_frame(msg.timestamp, msg.arbitration_id,
-                            R.frame_flags(msg.is_extended_id, msg.is_remote_frame,
+        return pipe.pack_frame(msg.timestamp, msg.arbitration_id,
+                            pipe.frame_flags(msg.is_extended_id, msg.is_remote_frame,
                                           msg.is_error_frame, msg.is_fd), bytes(msg.data))
 
     def frame(self, msg: can.Message, direction: str) -> None:
-        self._push(R.RX if direction == "rx" else R.TX, self._pack_frame(msg))
+        self._push(pipe.RX if direction == "rx" else pipe.TX, self._pack_frame(msg))
 
-    def step(self, step: Step | can.Message, *args: Any) -> None:   # type: ignore[override]
+    def step(self, step: Step | can.Message, *args: Any) -> None:
         """One sample in one record (standard-ID data frames, the loop's hot path): the
         accelerometer frame, the force frame and the estimate, packed in one call.
 
@@ -154,25 +158,25 @@ class McapRecorder(can.Listener, Recorder):
         """
         s = step if isinstance(step, Step) else Step(step, *args)
         rxd, txd = s.rx.data, s.tx.data
-        payload = R.STEP_HEAD.pack(s.rx.timestamp, s.rx.arbitration_id, len(rxd), s.tx.timestamp,
+        payload = pipe.STEP_HEAD.pack(s.rx.timestamp, s.rx.arbitration_id, len(rxd), s.tx.timestamp,
                                    s.tx.arbitration_id, len(txd), self.corners[s.corner],
                                    s.status, s.samples, s.latency_us, s.force_n)
         payload += rxd
         payload += txd
         payload += np.asarray(s.innovation, dtype=np.float64).tobytes()
         payload += np.asarray(s.states, dtype=np.float64).tobytes()
-        self._push(R.STEP, payload)
+        self._push(pipe.STEP, payload)
 
     def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
         self.frame(msg, "rx")
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
-        self._push(R.COUNTERS, R.TIMESTAMP.pack(timestamp) + json.dumps(record).encode())
+        self._push(pipe.COUNTERS, pipe.TIMESTAMP.pack(timestamp) + json.dumps(record).encode())
 
     def _push(self, kind: int, payload: bytes) -> None:
         """Queue one record; :meth:`flush` hands the queue to the pipe."""
         if self.failed is None:
-            self._buf += R.RECORD.pack(kind, len(payload))
+            self._buf += pipe.RECORD.pack(kind, len(payload))
             self._buf += payload
             self._pending += 1
 
@@ -193,7 +197,7 @@ class McapRecorder(can.Listener, Recorder):
             del self._buf[:n]                        # a partial write keeps the rest in order
             self.sent += self._pending
             self._pending = 0
-        elif len(self._buf) > R.PIPE_BYTES:          # the writer is far behind: drop the queue
+        elif len(self._buf) > pipe.PIPE_BYTES:          # the writer is far behind: drop the queue
             self.dropped += self._pending
             self._pending = 0
             self._buf.clear()
@@ -218,4 +222,5 @@ class McapRecorder(can.Listener, Recorder):
             out, _ = self.process.communicate()
         self.files = [Path(line) for line in out.decode().split("\n") if line]
         if self.process.returncode != 0 and self.failed is None:
-            self.failed = RuntimeError(f"the MCAP writer exited with status {self.process.returncode}")
+            self.failed = RuntimeError(f"the MCAP writer exited with status "
+                                       f"{self.process.returncode}")
