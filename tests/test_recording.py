@@ -21,6 +21,7 @@ from gateway.config import Config
 from gateway.loopback import run_lockstep
 from gateway.observer import ObserverFile
 from gateway.recording.reader import RecordingError, read_recordings
+from gateway.recording.recorder import Step
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
@@ -297,7 +298,7 @@ def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_obser
     other.matrices["M"] = other.matrices["M"] * 1.2
     path = other.save(tmp_path / "other.json")
     assert main(["replay", *map(str, files), "--observer", str(path)]) == 1
-    assert "force frames differ; largest difference" in capsys.readouterr().out
+    assert "force frames differ; largest force difference" in capsys.readouterr().out
     assert main(["replay", *map(str, files), "--observer", str(path), "--json"]) == 1
     r = json.loads(capsys.readouterr().out)
     assert r["differ"] > 0 and not r["all_identical"] and r["first_diff_index"] >= 0
@@ -496,3 +497,37 @@ def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
     assert len({*first.files, *second.files}) == 2
     counts = sorted(len(read_recordings([f]).frames) for f in (*first.files, *second.files))
     assert counts == [10, 20]
+
+
+def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_observer):
+    """A STALE frame sent by the run's timer took a counter value: replay follows it."""
+    from gateway.daemon import Gateway
+    codec = NetworkCodec()
+    gw = Gateway(Config(stale_after_s=0.05), observer=default_observer, codec=codec)
+    loop = gw.corners["RL"]
+    rec = McapRecorder(tmp_path, channel="stale", state_names=default_observer.state_names)
+    rng = np.random.default_rng(3)
+    t = 100.0
+    stale_sent = 0
+    for k in range(400):
+        t += 1e-3 if k != 200 else 0.2                      # a pause: the timer fires
+        stale = loop.tick(t)
+        if stale is not None:
+            msg = can.Message(arbitration_id=loop.force.frame_id, data=stale,
+                              is_extended_id=False, timestamp=t)
+            rec.frame(msg, "tx")
+            stale_sent += 1
+        data = loop.accel.encode({"SprungAccel": float(rng.normal(0, 2)),
+                                  "UnsprungAccel": float(rng.normal(0, 9))}, k)
+        rx = can.Message(arbitration_id=loop.accel.frame_id, data=data, is_extended_id=False,
+                         timestamp=t)
+        tx = gw.handle(rx, t)
+        tx.timestamp = t
+        rec.step(loop.step_record(rx, tx, 1e-5) if hasattr(loop, "step_record") else
+                 Step(rx, tx, "RL", loop.force_n, int(loop.status), loop.samples, 10.0,
+                      loop.observer.innovation, loop.observer.x))
+        rec.flush()
+    rec.stop()
+    assert stale_sent == 1
+    r = rerun(read_recordings(rec.files), default_observer, codec, ("RL",))
+    assert r.all_identical and r.compared == 400 and r.stale_frames == 1, r

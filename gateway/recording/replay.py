@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 
-from gateway.codec import NetworkCodec, Status
+from gateway.codec import COUNTER_MODULO, NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.observer import ObserverFile
@@ -41,6 +41,8 @@ class ReplayResult:
     produced_only: int = 0       #: force frames the re-run produced beyond the recorded ones
     truncated: bool = False      #: the recording is unfinished: its last samples are cut
     first_diff_index: int = -1
+    stale_frames: int = 0        #: recorded STALE frames (timer, not samples): not compared
+    fields_differ: dict[str, int] = field(default_factory=dict)   #: signal → frames
 
     @property
     def differ(self) -> int:
@@ -59,7 +61,8 @@ class ReplayResult:
                 "worst_index": self.worst_index, "worst_time_s": self.worst_time_s,
                 "first_diff_index": self.first_diff_index, "status_differs": self.status_differs,
                 "recorded_only": self.recorded_only, "produced_only": self.produced_only,
-                "truncated": self.truncated}
+                "truncated": self.truncated, "stale_frames": self.stale_frames,
+                "fields_differ": self.fields_differ}
 
 
 def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: NetworkCodec,
@@ -78,6 +81,7 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
     gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, pwm_timeout_s=1e9,
                         messages=dict(messages)), observer=observer, codec=codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
+    loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
     recorded: deque[Frame] = deque()
     produced: deque[can.Message] = deque()
     r = ReplayResult(0, 0, 0.0, -1, 0.0)
@@ -99,6 +103,10 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
             n_recorded += 1
             if fc.decode(f.data)["Status"] != Status.STALE:
                 recorded.append(f)
+            else:   # the run's timer sent a STALE frame here: it took a counter value
+                loop = loops[f.id]
+                loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
+                r.stale_frames += 1
         elif f.direction == "rx":
             out = gw.handle(can.Message(arbitration_id=f.id, data=f.data,
                                         is_extended_id=f.is_extended, timestamp=f.t), f.t)
@@ -118,6 +126,9 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
                 continue
             if r.first_diff_index < 0:
                 r.first_diff_index = i
+            for k in va:
+                if va[k] != vb.get(k):
+                    r.fields_differ[k] = r.fields_differ.get(k, 0) + 1
             d = abs(va["DamperForce"] - vb["DamperForce"])
             if d > worst:
                 worst, r.worst_index, r.max_abs_diff_n = d, i, d
@@ -143,8 +154,10 @@ def format_result(r: ReplayResult, observer: ObserverFile) -> str:
     total = r.compared + r.recorded_only + (0 if r.truncated else r.produced_only)
     parts = [f"{r.differ} of {total} force frames differ"]
     if r.worst_index >= 0:
-        parts.append(f"largest difference {r.max_abs_diff_n:.4g} N at frame {r.worst_index} "
-                     f"(t = {r.worst_time_s:.3f} s); first at frame {r.first_diff_index}")
+        parts.append(f"largest force difference {r.max_abs_diff_n:.4g} N at frame "
+                     f"{r.worst_index} (t = {r.worst_time_s:.3f} s); first at frame "
+                     f"{r.first_diff_index}; differing: "
+                     + ", ".join(f"{k} {n}" for k, n in sorted(r.fields_differ.items())))
     if r.recorded_only:
         parts.append(f"{r.recorded_only} recorded force frame(s) with no re-computed one")
     if r.produced_only and not r.truncated:
