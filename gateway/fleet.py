@@ -37,9 +37,12 @@ import numpy as np
 
 from gateway.errors import DamperGatewayError
 from gateway.fsutil import atomic_write_text
+from gateway.recording.reader import input_formats
 
 #: the suffixes of the files taken from a directory (a file named explicitly is always taken)
-RECORDING_SUFFIXES = (".mcap",)
+#: What a directory search takes: MCAP and python-can's trace formats; a ``.csv`` (a table as
+#: often as a trace) only when named.
+RECORDING_SUFFIXES = tuple(f for f in input_formats() if f != ".csv")
 STATUSES = ("INIT", "OK", "STALE", "DEGRADED")
 COLUMNS = ("path", "corner", "error", "duration_s", "samples",
            *(f"share_{s}" for s in STATUSES), "rejected_frames", "lost_frames",
@@ -60,18 +63,16 @@ Row = dict[str, Any]
 # --- one recording ---------------------------------------------------------------------
 
 def _review(path: Path) -> tuple[dict, dict[str, dict]]:
-    """The one call into :mod:`gateway.recording`: the review summary of one recording
-    (:func:`gateway.recording.review.summarize`) and each corner's last estimate record."""
-    from gateway.cli.review import codec_for
-    from gateway.recording.reader import read_recordings
-    from gateway.recording.review import summarize
-    rec = read_recordings([path])
-    meta = rec.metadata.get("damper-gateway", {})
-    rate_hz = float(meta.get("sample_rate_hz", 1000.0))
-    summary = summarize(rec, codec_for(rec, None), rate_hz)
-    summary.setdefault("sample_rate_hz", rate_hz)
-    summary.setdefault("observer_method", meta.get("observer_method"))
-    return summary, {c: r[-1] for c, r in rec.estimates.items() if r}
+    """The one call into :mod:`gateway.recording`: the streaming review of one recording
+    (:class:`gateway.recording.review.Review`) and each corner's last estimate record."""
+    from gateway.recording.reader import RecordingSource
+    from gateway.recording.review import Review
+    src = RecordingSource([path], desc="fleet")
+    review = Review(src, src.codec()).run()
+    summary = review.summary()
+    summary["observer_method"] = src.info.get("observer_method")
+    return summary, {n: c.last_estimate for n, c in review.corners.items()
+                     if c.last_estimate is not None}
 
 
 def _final_columns(last: dict) -> Row:

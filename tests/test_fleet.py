@@ -182,7 +182,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     assert err == f"error: {tmp_path / 'nowhere'}: no such file or directory\n"
     (tmp_path / "empty").mkdir()
     assert main(["fleet", str(tmp_path / "empty"), "--out", str(tmp_path / "o")]) == 2
-    assert "no recordings (.mcap) under" in capsys.readouterr().err
+    assert "no recordings (.mcap, .asc, .blf" in capsys.readouterr().err
     assert main(["fleet", str(tmp_path), "--out", str(tmp_path / "o"), "--worst", "-1"]) == 2
     assert "--worst -1: expected >= 0" in capsys.readouterr().err
     assert main(["fleet", str(tmp_path), "--out", str(tmp_path / "o"), "--workers", "-2"]) == 2

@@ -96,6 +96,7 @@ class _Corner:
     status: Counter = field(default_factory=Counter)
     latency: array = field(default_factory=lambda: array("f"))
     estimates: int = 0
+    last_estimate: dict | None = None        #: the last ``/observer/<corner>`` record
     last_truth: dict | None = None
     nrmse: StreamingNrmse = field(init=False)
     force_frames: int = 0
@@ -220,6 +221,7 @@ class Review:
                     c = self.corners[e.corner] = _Corner(e.corner, None, None, None, None,
                                                          self.rate_hz)
                 c.estimates += 1
+                c.last_estimate = e.record
                 c.status[str(e.record.get("status", "?"))] += 1
                 latency = e.record.get("latency_us")
                 if isinstance(latency, (int, float)):
