@@ -1,10 +1,16 @@
 """DBC → precompiled per-message codecs, with the end-to-end protection of every frame.
 
-Each frame of the bench network (``dbc/damper_bench.dbc``) carries a CRC-8 in byte 0 and a
-4-bit rolling counter (0 … 14) in the low nibble of byte 1, as AUTOSAR E2E profile 1:
-the CRC is CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF) over the
-message's 16-bit data ID (attribute ``E2EDataId``, low byte first) followed by payload
-bytes 1 … n−1.
+Each frame of the bench network (``dbc/damper_bench.dbc``) is protected as AUTOSAR E2E
+profile 1 (the DBC declares it: ``E2EProfile`` = ``P01``, ``E2EDataIdMode`` = ``BOTH``): a
+CRC-8 in byte 0 and a 4-bit rolling counter (0 … 14; 15 is invalid) in the low nibble of
+byte 1. The CRC is the SAE J1850 polynomial 0x1D as profile 1 runs it, start value 0x00 and
+no final XOR, over the 16-bit data ID (attribute ``E2EDataId``; data ID mode BOTH: low byte,
+then high byte) followed by payload bytes 1 … n−1::
+
+    crc = CRC8_0x1D(init=0x00, xorout=0x00)(id_lo ‖ id_hi ‖ data[1:n])
+
+(the standalone CRC-8/SAE-J1850 check value, init and final XOR 0xFF, is
+:func:`crc8_j1850`; both share one table).
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import cantools
 from gateway.errors import ConfigError
 
 COUNTER_MODULO = 15      # E2E profile 1: counter values 0 … 14
+E2E_PROFILE = "P01"      # the DBC's E2EProfile attribute
+E2E_DATA_ID_MODE = "BOTH"  # the DBC's E2EDataIdMode attribute: data ID low then high byte
 
 
 def _crc_table() -> list[int]:
@@ -35,12 +43,17 @@ def _crc_table() -> list[int]:
 _CRC_TABLE = _crc_table()
 
 
-def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
-    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (``b"123456789"`` → 0x4B)."""
+def crc8_0x1d(data: bytes | bytearray, crc: int = 0x00) -> int:
+    """The J1850 polynomial 0x1D, table driven, from ``crc``, no final XOR (E2E profile 1)."""
     table = _CRC_TABLE
     for b in data:
         crc = table[crc ^ b]
-    return crc ^ 0xFF
+    return crc
+
+
+def crc8_j1850(data: bytes | bytearray) -> int:
+    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (``b"123456789"`` → 0x4B)."""
+    return crc8_0x1d(data, 0xFF) ^ 0xFF
 
 
 def default_dbc_path() -> Path:
@@ -78,12 +91,14 @@ class FrameCodec:
         self.name: str = m.name
         self.length: int = m.length
         self._id_bytes = bytes((self.data_id & 0xFF, self.data_id >> 8))
+        self._id_crc = crc8_0x1d(self._id_bytes)     # the data ID's part, once
         self._limits = {s.name: (s.minimum, s.maximum) for s in m.signals
                         if s.name not in ("CRC", "Counter")}
         self.signal_names = tuple(self._limits)
 
     def crc(self, data: bytes | bytearray) -> int:
-        return crc8_j1850(self._id_bytes + bytes(data[1:self.length]))
+        """E2E profile 1, data ID mode BOTH: CRC over the data ID (low, high) and bytes 1 … n−1."""
+        return crc8_0x1d(data[1:self.length], self._id_crc)
 
     def encode(self, values: dict[str, float], counter: int) -> bytes:
         """Physical values → payload with counter and CRC; values are clamped to the DBC range."""
@@ -154,9 +169,30 @@ class NetworkCodec:
         self.by_id: dict[int, FrameCodec] = {}
         for m in self.db.messages:
             attr = m.dbc.attributes.get("E2EDataId") if m.dbc else None
+            for name, want in (("E2EProfile", E2E_PROFILE), ("E2EDataIdMode", E2E_DATA_ID_MODE)):
+                got = self._attribute(m, name)
+                if got is not None and got != want:
+                    raise ConfigError(f"{path}: message {m.name}: {name} = {got!r}: this gateway "
+                                      f"speaks {name} {want!r} only")
             codec = FrameCodec(m, int(attr.value) if attr is not None else m.frame_id)
             self.by_name[m.name] = codec
             self.by_id[m.frame_id] = codec
+
+    def _attribute(self, message: Any, name: str) -> str | None:
+        """A message's DBC attribute as text (its enum choice), the definition's default if
+        unset, None if the DBC does not define it."""
+        attrs = message.dbc.attributes if message.dbc else {}
+        if name in attrs:
+            value = attrs[name].value
+            definition = attrs[name].definition
+        else:
+            definition = (self.db.dbc.attribute_definitions.get(name) if self.db.dbc else None)
+            if definition is None:
+                return None
+            value = definition.default_value
+        if isinstance(value, int) and definition is not None and definition.choices:
+            value = definition.choices[value]
+        return None if value is None else str(value)
 
     def __getitem__(self, name: str) -> FrameCodec:
         try:
