@@ -68,14 +68,28 @@ class Status(enum.IntEnum):
     OK = 1
     STALE = 2
     DEGRADED = 3
+    SENSOR_FAULT = 4    #: the accelerometer values are implausible: stuck, railed, or off-model
+    RESET = 5           #: the observer diverged or failed and was restarted: converging again
 
 
 class E2EStatus(enum.Enum):
-    OK = "ok"
-    BAD_CRC = "bad_crc"
-    REPEATED = "repeated"          # the same counter again: a duplicate or a stuck sender
-    LOST = "lost"                  # the counter jumped: frames were lost in between
-    WRONG_LENGTH = "wrong_length"
+    """The receive check's verdict on one frame (E2E profile 1, counter and arrival time)."""
+
+    OK = "ok"                      # the next frame
+    LOST = "lost"                  # accepted; frames were lost before it
+    RESTART = "restart"            # accepted; the sender restarted its counter (nothing lost)
+    WRONG_LENGTH = "wrong_length"  # rejected: DLC is not the DBC's
+    BAD_CRC = "bad_crc"            # rejected: CRC mismatch
+    BAD_COUNTER = "bad_counter"    # rejected: counter 15, never sent by profile 1
+    REPEATED = "repeated"          # rejected: the same counter again (duplicate, stuck sender)
+    LATE = "late"                  # rejected: a counter behind the last one (late, reordered)
+
+    @property
+    def accepted(self) -> bool:
+        return self in _ACCEPTED
+
+
+_ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.LOST, E2EStatus.RESTART))
 
 
 @dataclass
@@ -115,36 +129,24 @@ class FrameCodec:
         return bytes(data)
 
     def check(self, data: bytes | bytearray) -> tuple[bool, int]:
-        """(CRC valid, counter) of a received payload."""
+        """(CRC valid, counter) of a received payload; (False, -1) for a wrong length."""
         if len(data) != self.length:
             return False, -1
         return data[0] == self.crc(data), data[1] & 0x0F
 
+    def verify(self, data: bytes | bytearray) -> tuple[E2EStatus, int]:
+        """The frame alone: WRONG_LENGTH, BAD_CRC, BAD_COUNTER, or OK with its counter."""
+        if len(data) != self.length:
+            return E2EStatus.WRONG_LENGTH, -1
+        if data[0] != crc8_0x1d(data[1:self.length], self._id_crc):
+            return E2EStatus.BAD_CRC, -1
+        counter = data[1] & 0x0F
+        if counter >= COUNTER_MODULO:
+            return E2EStatus.BAD_COUNTER, counter
+        return E2EStatus.OK, counter
+
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         return self.message.decode_simple(bytes(data), decode_choices=False)
-
-
-class CounterMonitor:
-    """Receiver side of the rolling counter: OK, REPEATED, or LOST with the number lost."""
-
-    def __init__(self) -> None:
-        self.last: int | None = None
-
-    def update(self, counter: int) -> tuple[E2EStatus, int]:
-        if counter >= COUNTER_MODULO:
-            return E2EStatus.BAD_CRC, 0          # 15 is never sent: treat as corrupt
-        last, self.last = self.last, counter
-        if last is None:
-            return E2EStatus.OK, 0
-        delta = (counter - last) % COUNTER_MODULO
-        if delta == 0:
-            return E2EStatus.REPEATED, 0
-        if delta == 1:
-            return E2EStatus.OK, 0
-        return E2EStatus.LOST, delta - 1
-
-    def reset(self) -> None:
-        self.last = None
 
 
 class NetworkCodec:
@@ -193,6 +195,17 @@ class NetworkCodec:
         if isinstance(value, int) and definition is not None and definition.choices:
             value = definition.choices[value]
         return None if value is None else str(value)
+
+    def require(self, name: str, signals: tuple[str, ...]) -> FrameCodec:
+        """The codec of message ``name``, refusing a DBC that lacks it or one of ``signals``
+        (and the E2E header, ``CRC`` and ``Counter``)."""
+        codec = self[name]
+        have = {s.name for s in codec.message.signals}
+        for sig in ("CRC", "Counter", *signals):
+            if sig not in have:
+                raise ConfigError(f"{self.path}: message {name} has no signal {sig!r} (it has "
+                                  f"{', '.join(sorted(have))})")
+        return codec
 
     def __getitem__(self, name: str) -> FrameCodec:
         try:

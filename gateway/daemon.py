@@ -19,6 +19,7 @@ samples. Status of each corner, in this order of precedence:
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
@@ -26,9 +27,13 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import can
+import numpy as np
 
-from gateway.codec import CounterMonitor, E2EStatus, FrameCodec, NetworkCodec, Status
+from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
+from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
+from gateway.sequence import SequenceMonitor
 from gateway.config import Config
+from gateway.errors import ConfigError
 from gateway.notify import Notifier
 from gateway.observer import Observer, ObserverFile
 from gateway.recording.writer import McapRecorder
@@ -38,20 +43,54 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class Counters:
-    """What the loop has seen and done, per corner."""
+    """What the loop has seen and done, per corner (rejections of both frame kinds)."""
 
     accel: int = 0
     duty: int = 0
     sent: int = 0
+    wrong_length: int = 0
     bad_crc: int = 0
+    bad_counter: int = 0
     repeated: int = 0
+    late: int = 0
     lost: int = 0
+    duty_lost: int = 0
+    restarts: int = 0
     bridged: int = 0
+    interpolated: int = 0
+    repaired: int = 0
     stale_events: int = 0
+    sensor_faults: int = 0
+    sensor_fault_frames: int = 0
+    resets: int = 0
+    errors: int = 0
     send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def rejected(self) -> int:
+        return (self.wrong_length + self.bad_crc + self.bad_counter + self.repeated
+                + self.late)
+
+
+_REJECT_COUNTER = {E2EStatus.WRONG_LENGTH: "wrong_length", E2EStatus.BAD_CRC: "bad_crc",
+                   E2EStatus.BAD_COUNTER: "bad_counter", E2EStatus.REPEATED: "repeated",
+                   E2EStatus.LATE: "late"}
+
+ACCEL_SIGNALS = ("SprungAccel", "UnsprungAccel")
+DUTY_SIGNALS = ("DutyCycle",)
+FORCE_SIGNALS = ("DamperForce", "Status", "Deflection", "DeflectionVelocity")
+
+#: gaps up to this many samples are bridged with the measurements interpolated between the
+#: last received frame and the current one (corrected steps); longer ones by prediction
+INTERPOLATE_MAX = 3
+#: an observer state beyond this (m, m/s, N) is diverged: reset
+STATE_BOUND = 1e4
+#: the plausible damper force: |F| ≤ fc + c0·V + k0·X with these V (m/s) and X (m)
+PLAUSIBLE_VELOCITY_MPS = 1.5
+PLAUSIBLE_DEFLECTION_M = 0.05
 
 
 @dataclass
@@ -74,16 +113,29 @@ class CornerLoop:
         self.samples = 0
         self.force_n = 0.0
         self.force_counter = 0
-        self.accel_monitor = CounterMonitor()
-        self.duty_monitor = CounterMonitor()
-        self.init_samples = int(round(self.config.init_s * self.observer.spec.sample_rate_hz))
-        self.max_bridge = max(1, int(round(self.config.stale_after_s
-                                           * self.observer.spec.sample_rate_hz)))
+        rate = self.observer.spec.sample_rate_hz
+        self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate)
+        self.duty_seq = SequenceMonitor(self.duty)          # cyclic and on change: no clock
+        self.sensor = SensorCheck(self.accel)
+        self.init_samples = int(round(self.config.init_s * rate))
+        self.max_bridge = max(1, int(round(self.config.stale_after_s * rate)))
+        p = self.observer.spec.parameters
+        self.force_limit_n = (p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS
+                              + p.k0 * PLAUSIBLE_DEFLECTION_M)
         self.status = Status.INIT
+        self.y_last: tuple[float, float] | None = None     # the last measurement stepped on
+        self.since_reset: int | None = None                # samples since a reset (None: none)
+        self._snapshot: tuple[np.ndarray, np.ndarray] | None = None   # before a stuck run
+        self._repair: tuple | None = None        # the state before a one-sample bridge
+        self._rejected: tuple[float, float] | None = None    # the values of a late frame
 
     def _status(self, now: float) -> Status:
         if self.last_accel is None or now - self.last_accel > self.config.stale_after_s:
             return Status.STALE if self.last_accel is not None else Status.INIT
+        if self.sensor.faulted:
+            return Status.SENSOR_FAULT
+        if self.since_reset is not None and self.since_reset < self.init_samples:
+            return Status.RESET
         if self.last_pwm is None or now - self.last_pwm > self.config.pwm_timeout_s:
             return Status.DEGRADED
         if self.samples < self.init_samples:
@@ -97,50 +149,167 @@ class CornerLoop:
                 self.counters.stale_events += 1
             self.status = status
 
-    def on_duty(self, data: bytes, now: float) -> None:
-        ok, counter = self.duty.check(data)
-        if not ok:
-            self.counters.bad_crc += 1
+    def _reject(self, status: E2EStatus) -> None:
+        name = _REJECT_COUNTER[status]
+        setattr(self.counters, name, getattr(self.counters, name) + 1)
+
+    def on_duty(self, data: bytes, now: float, timestamp: float = 0.0) -> None:
+        status, lost, _ = self.duty_seq.check(data, timestamp)
+        if not status.accepted:
+            self._reject(status)
             return
-        state, _ = self.duty_monitor.update(counter)
-        if state is E2EStatus.REPEATED:
-            self.counters.repeated += 1
-            return
+        if status is E2EStatus.RESTART:
+            self.counters.restarts += 1
+        self.counters.duty_lost += lost
         u = self.duty.decode(data)["DutyCycle"]
-        self.u = min(max(u, 0.0), 1.0)
+        self.u = min(max(u, 0.0), 1.0) if math.isfinite(u) else self.u
         self.last_pwm = now
         self.counters.duty += 1
 
-    def on_accel(self, data: bytes, now: float) -> bytes | None:
+    def on_accel(self, data: bytes, now: float, timestamp: float = 0.0) -> bytes | None:
         """One sample: returns the force frame's payload, or None if the frame was rejected."""
-        ok, counter = self.accel.check(data)
-        if not ok:
-            self.counters.bad_crc += 1
+        status, lost, counter = self.accel_seq.check(data, timestamp)
+        if not status.accepted:
+            self._reject(status)
+            if status is E2EStatus.LATE or status is E2EStatus.REPEATED:
+                self._late(data, counter)
+            else:
+                self._repair = self._rejected = None
             return None
-        state, lost = self.accel_monitor.update(counter)
-        if state is E2EStatus.REPEATED:
-            self.counters.repeated += 1
-            return None
-        if state is E2EStatus.LOST:
-            self.counters.lost += lost
-            for _ in range(min(lost, self.max_bridge)):
-                self.observer.skip(self.u)
-                self.counters.bridged += 1
+        c = self.counters
         values = self.accel.decode(data)
-        force = self.observer.step(values["SprungAccel"], values["UnsprungAccel"], self.u)
-        self.force_n = force
+        zs, zus = values["SprungAccel"], values["UnsprungAccel"]
+        obs = self.observer
+        rejected, self._rejected, self._repair = self._rejected, None, None
+        if status is E2EStatus.RESTART:
+            c.restarts += 1
+            if lost == 1 and rejected is not None and not self.sensor.faulted:
+                # the first frame of the new sequence was held back as late: its sample
+                self._step_plain(*rejected)
+                lost = 0
+        if lost:
+            c.lost += lost
+            if lost == 1 and self.y_last is not None and not self.sensor.faulted:
+                self._repair = (obs.x.copy(), obs.x_prior.copy(), self.y_last,
+                                (counter - 1) % COUNTER_MODULO, zs, zus, self.u)
+            self._bridge(lost, zs, zus)
+        flags = self.sensor.check_values(zs, zus)
+        if flags & SensorFault.STUCK and self.sensor.stuck_frames == STUCK_FRAMES - 1 \
+                and self._snapshot is not None and not self.sensor.faulted:
+            # the value has not moved since the snapshot: undo the steps taken on it
+            obs.x, obs.x_prior = self._snapshot[0].copy(), self._snapshot[1].copy()
+            for _ in range(STUCK_FRAMES - 2):
+                obs.skip(self.u)
+        if not flags:
+            x_prior = obs.x_prior.copy()
+            x = obs.x.copy()
+            force = obs.step(zs, zus, self.u)
+            nu = obs.innovation
+            flags = self.sensor.check_innovation(float(nu[0]), float(nu[1]))
+            if flags:                                   # off-model: undo this step
+                obs.x, obs.x_prior = x, x_prior
+            else:
+                self.sensor.learn(float(nu[0]), float(nu[1]))
+                self.y_last = (zs, zus)
+                if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
+                    self._snapshot = (obs.x.copy(), obs.x_prior.copy())
+        was_faulted = self.sensor.faulted
+        faulted, _ = self.sensor.update(flags)
+        if faulted:
+            if not was_faulted:
+                c.sensor_faults += 1
+                log.warning("corner %s: sensor fault (%s): estimating on the model alone",
+                            self.corner, self.sensor.flags.name)
+            c.sensor_fault_frames += 1
+            obs.skip(self.u)
+            force = float(obs.H @ obs.x)
+        if not self._finite_and_bounded():
+            self._reset_observer("diverged")
+            force = self.force_n
+        if self.since_reset is not None:
+            self.since_reset += 1
+        self.force_n = min(max(force, -self.force_limit_n), self.force_limit_n)
         self.samples += 1
-        self.counters.accel += 1
+        c.accel += 1
         self.last_accel = now
         self._set_status(self._status(now))
-        return self._force_frame(force)
+        return self._force_frame(self.force_n)
+
+    def _step_plain(self, zs: float, zus: float) -> None:
+        """A corrected step on a frame that is not answered (its force frame is not sent)."""
+        self.observer.step(zs, zus, self.u)
+        self.y_last = (zs, zus)
+
+    def _late(self, data: bytes, counter: int) -> None:
+        """A frame rejected as late or repeated: if it is the one sample just bridged (a
+        swap with its successor), redo that step and the next on the true values (the
+        force frame already sent stays, the state is as if nothing was late); keep it
+        in case it starts a restarted sequence."""
+        repair, self._repair = self._repair, None
+        values = self.accel.decode(data)
+        zs, zus = values["SprungAccel"], values["UnsprungAccel"]
+        self._rejected = (zs, zus)
+        if repair is None or counter != repair[3] or self.sensor.faulted:
+            return
+        x, x_prior, _, _, zs1, zus1, u = repair
+        if self.sensor.check_values(zs, zus):          # not plausible: keep the bridge
+            return
+        obs = self.observer
+        obs.x, obs.x_prior = x.copy(), x_prior.copy()
+        obs.step(zs, zus, u)
+        obs.step(zs1, zus1, u)
+        self.y_last = (zs1, zus1)
+        self.counters.repaired += 1
+
+    def _bridge(self, lost: int, zs: float, zus: float) -> None:
+        """The samples missing before this one: corrected steps on the measurements
+        interpolated between the last one stepped on and this one (short gaps), the
+        model's prediction (longer gaps, at most ``stale_after_s`` of them)."""
+        obs = self.observer
+        if lost <= INTERPOLATE_MAX and self.y_last is not None and not self.sensor.faulted:
+            s0, u0 = self.y_last
+            for j in range(1, lost + 1):
+                a = j / (lost + 1)
+                obs.step(s0 + a * (zs - s0), u0 + a * (zus - u0), self.u)
+            self.counters.interpolated += lost
+        else:
+            for _ in range(min(lost, self.max_bridge)):
+                obs.skip(self.u)
+        self.counters.bridged += lost
+
+    def _finite_and_bounded(self) -> bool:
+        x = self.observer.x
+        return bool(np.all(np.isfinite(x)) and np.max(np.abs(x)) < STATE_BOUND
+                    and np.all(np.isfinite(self.observer.x_prior)))
+
+    def _reset_observer(self, why: str) -> None:
+        """Restart the observer from its initial state (status RESET while it converges)."""
+        self.counters.resets += 1
+        if self.counters.resets in (1, 10, 100) or self.counters.resets % 1000 == 0:
+            log.warning("corner %s: observer %s: reset (%d so far)", self.corner, why,
+                        self.counters.resets)
+        self.observer.reset()
+        self.since_reset = 0
+        self.y_last = None
+        self._snapshot = None
+
+    def reset(self, why: str) -> None:
+        """After a failure in this corner's processing: observer, sequences, plausibility."""
+        self._reset_observer(why)
+        self.accel_seq.reset()
+        self.duty_seq.reset()
+        self.sensor.reset()
 
     def _force_frame(self, force: float) -> bytes:
         x = self.observer.x
-        payload = self.force.encode({"DamperForce": force, "Deflection": x[0],
-                                     "DeflectionVelocity": x[1] - x[3],
+        deflection, velocity = float(x[0]), float(x[1] - x[3])
+        if not (math.isfinite(deflection) and math.isfinite(velocity) and math.isfinite(force)):
+            deflection = velocity = 0.0
+            force = 0.0
+        payload = self.force.encode({"DamperForce": force, "Deflection": deflection,
+                                     "DeflectionVelocity": velocity,
                                      "Status": int(self.status)}, self.force_counter)
-        self.force_counter = (self.force_counter + 1) % 15
+        self.force_counter = (self.force_counter + 1) % COUNTER_MODULO
         return payload
 
     def record(self, recorder: McapRecorder, rx: can.Message, tx: can.Message,
@@ -175,9 +344,7 @@ class Gateway:
         self._dispatch: dict[int, tuple[CornerLoop, str]] = {}
         self._recorded_only: set[int] = set()
         for corner in config.corners:
-            loop = CornerLoop(corner, Observer(spec), self.codec[config.message("accel", corner)],
-                              self.codec[config.message("duty", corner)],
-                              self.codec[config.message("force", corner)], config)
+            loop = CornerLoop(corner, Observer(spec), *self._codecs(config, corner), config)
             self.corners[corner] = loop
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
@@ -196,6 +363,20 @@ class Gateway:
         self._bus_down = False                   # the last receive failed
         self._link_was_up: bool | None = None    # SocketCAN link state, last seen
 
+    def _codecs(self, config: Config, corner: str) -> tuple[FrameCodec, FrameCodec, FrameCodec]:
+        """The corner's accelerometer, duty-cycle and force codecs, every signal the loop
+        uses checked at start (a DBC that lacks one is refused, naming message and signal)."""
+        accel = self.codec.require(config.message("accel", corner), ACCEL_SIGNALS)
+        duty = self.codec.require(config.message("duty", corner), DUTY_SIGNALS)
+        force = self.codec.require(config.message("force", corner), FORCE_SIGNALS)
+        status = force.message.get_signal_by_name("Status")
+        top = max(Status)
+        if status.maximum is not None and status.maximum < top:
+            raise ConfigError(f"{self.codec.path}: message {force.name}: signal 'Status' range "
+                              f"ends at {status.maximum:g}: expected up to {int(top)} "
+                              f"({top.name})")
+        return accel, duty, force
+
     @property
     def can_filters(self) -> list[dict]:
         """Exact-match filters on the IDs the loop needs (SocketCAN applies them in the kernel)."""
@@ -208,10 +389,19 @@ class Gateway:
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
         loop, kind = entry
-        if kind == "duty":
-            loop.on_duty(msg.data, now)
+        try:
+            if kind == "duty":
+                loop.on_duty(msg.data, now, msg.timestamp)
+                return None
+            payload = loop.on_accel(msg.data, now, msg.timestamp)
+        except Exception as err:             # one frame's failure never ends the loop
+            loop.counters.errors += 1
+            if loop.counters.errors in (1, 10, 100) or loop.counters.errors % 1000 == 0:
+                log.error("corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
+                          loop.corner, msg.arbitration_id, loop.counters.errors,
+                          type(err).__name__, err, exc_info=log.isEnabledFor(logging.DEBUG))
+            loop.reset("failed")
             return None
-        payload = loop.on_accel(msg.data, now)
         if payload is None:
             return None
         return can.Message(arbitration_id=loop.force.frame_id, data=payload, is_extended_id=False)
@@ -271,7 +461,7 @@ class Gateway:
         parts = []
         for c, loop in self.corners.items():
             k = loop.counters
-            parts.append(f"{c} {loop.status.name} {k.accel} samples, {k.bad_crc + k.repeated} "
+            parts.append(f"{c} {loop.status.name} {k.accel} samples, {k.rejected} "
                          f"rejected, {k.lost} lost, F={loop.force_n:.1f} N")
         return "; ".join(parts)
 

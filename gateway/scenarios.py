@@ -164,6 +164,7 @@ class Scenario:
     road: Road = field(default_factory=SineRoad)
     duty: DutySchedule = field(default_factory=DutySchedule)
     parameters: Parameters = field(default_factory=Parameters)
+    faults: Any = None          #: gateway.faults.FaultPlan from the [faults] table, if any
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
                        noise_rms_mps2: float | None = None) -> Scenario:
@@ -190,7 +191,7 @@ _DUTY_KEYS = {"constant": {"value"}, "steps": {"times_s", "values"},
               "switching": {"low", "high", "mean_dwell_s", "seed"},
               "sweep": {"low", "high", "period_s"}}
 _TOP_KEYS = {"name", "duration_s", "sample_rate_hz", "plant_rate_hz", "noise_rms_mps2",
-             "seed", "road", "duty", "parameters"}
+             "seed", "road", "duty", "parameters", "faults"}
 
 
 def _number(source: str, key: str, value: Any, *, lo: float | None = None,
@@ -286,6 +287,9 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
         duty=_duty(source, data.get("duty", {}), seed),
         parameters=params,
     )
+    if "faults" in data:
+        from gateway.faults import faults_from_mapping
+        sc = dataclasses.replace(sc, faults=faults_from_mapping(data["faults"], source=source))
     return sc
 
 

@@ -3,7 +3,8 @@ import cantools
 import pytest
 
 from gateway.busload import bus_load, frame_bits
-from gateway.codec import COUNTER_MODULO, CounterMonitor, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.sequence import SequenceMonitor
 from gateway.config import Config, load_config
 
 DBC = "dbc/damper_bench.dbc"
@@ -47,14 +48,18 @@ def test_values_are_clamped_to_the_dbc_range():
     assert codec.decode(codec.encode({"UnsprungAccel": 400.0}, 0))["UnsprungAccel"] == pytest.approx(163.835)
 
 
-def test_counter_monitor():
-    mon = CounterMonitor()
-    assert mon.update(3) == (E2EStatus.OK, 0)
-    assert mon.update(4) == (E2EStatus.OK, 0)
-    assert mon.update(4) == (E2EStatus.REPEATED, 0)
-    assert mon.update(8) == (E2EStatus.LOST, 3)
-    assert mon.update((8 + 1) % COUNTER_MODULO) == (E2EStatus.OK, 0)
-    assert mon.update(14) == (E2EStatus.LOST, 4) and mon.update(0) == (E2EStatus.OK, 0)
+def test_counter_monitor_without_a_clock():
+    codec = NetworkCodec(DBC)["ACCEL_RL"]
+    mon = SequenceMonitor(codec)                      # no period: the counter alone decides
+    frame = lambda c: codec.encode({"SprungAccel": 0.1 * c}, c)  # noqa: E731
+    assert mon.check(frame(3), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(4), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(4), 0.0)[:2] == (E2EStatus.REPEATED, 0)
+    assert mon.check(frame(8), 0.0)[:2] == (E2EStatus.LOST, 3)
+    assert mon.check(frame((8 + 1) % COUNTER_MODULO), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(14), 0.0)[:2] == (E2EStatus.LOST, 4)
+    assert mon.check(frame(0), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(13), 0.0)[:2] == (E2EStatus.LATE, 0)     # behind by 2
 
 
 def test_quantization_adds_under_10_percent_to_sensor_noise():

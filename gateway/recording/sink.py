@@ -20,7 +20,7 @@ from typing import BinaryIO
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
-from gateway.codec import NetworkCodec
+from gateway.codec import NetworkCodec, Status
 from gateway.recording.writer import (_EST_HEAD, _F_ERROR, _F_EXT, _F_FD, _F_REMOTE, _FRAME,
                                       _REC, _STEP_HEAD, COUNTERS, ESTIMATE, RX, STEP, TX)
 
@@ -35,7 +35,7 @@ FRAME_SCHEMA = {
         "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
         "data": {"type": "string", "contentEncoding": "base64"}},
 }
-STATUS_NAMES = ("INIT", "OK", "STALE", "DEGRADED")
+STATUS_NAMES = tuple(s.name for s in Status)
 
 
 def observer_schema(state_names: list[str]) -> dict:

@@ -1,0 +1,98 @@
+"""The receive check: one verdict per frame, from its E2E protection, counter and arrival time.
+
+:meth:`SequenceMonitor.check` returns an :class:`~gateway.codec.E2EStatus` and the number of
+samples missing before the frame. It is used by every handler (accelerometer and duty-cycle
+frames, each with a monitor of its own) and holds only what the frames and their receive
+timestamps (``msg.timestamp``) say, so a replay of the same frames decides the same.
+
+Rules, in order (c the frame's counter, c₀ the last accepted one, d = (c − c₀) mod 15):
+
+1. wrong DLC → ``WRONG_LENGTH``; CRC mismatch → ``BAD_CRC``; counter 15 → ``BAD_COUNTER``;
+2. *long gap by arrival time* (the sender's timing is known to be regular, see below, and
+   n_t = Δt / T ≥ 7.5 periods since the last accepted frame): the counter only gives the
+   gap mod 15, the clock the rest, n = d + 15·round((n_t − d)/15) ≥ 1 → ``LOST`` n − 1
+   (a 14-frame gap, d = 0, is 14 lost, not a repeat);
+3. d = 0 → ``REPEATED`` (a duplicate, or a sender whose counter is stuck);
+4. d = 1 → ``OK``;
+5. 2 ≤ d ≤ 7 (ahead) → ``LOST`` d − 1, unless the timing is regular and the frame came one
+   period after the last one (n_t < 1.5) with d ≥ 3: a counter restart, ``RESTART``, 0 lost;
+6. 8 ≤ d ≤ 14 (behind by 15 − d ≤ 7) → ``LATE``: a late, reordered or delayed duplicate
+   frame, dropped (it costs at most its own sample, which its successor already bridged);
+   but if it continues the previous rejected frame (c = c_rejected + 1), the sender has
+   restarted its counter: ``RESTART``, one sample (the first of the new sequence) missing.
+
+The timing is *regular* once the mean of |Δt/T − 1| over the recent in-sequence frames is
+below 0.25 (an exponential mean, 1/32): frames paced at the period, not a lockstep run
+or an unpaced replay, where arrival times say nothing and the counter alone decides.
+"""
+
+from __future__ import annotations
+
+from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
+
+LONG_GAP_PERIODS = 7.5          #: from this many periods the clock resolves counter aliasing
+REGULAR_JITTER = 0.25           #: mean |Δt/T − 1| below which arrival times are trusted
+_HALF = COUNTER_MODULO // 2     # 7: the "ahead" window is 1 … 7, "behind" 8 … 14
+
+
+class SequenceMonitor:
+    """Receiver side of one message: E2E check, counter and arrival-time bookkeeping."""
+
+    def __init__(self, codec: FrameCodec, period_s: float | None = None) -> None:
+        """``period_s``: the sender's cycle (None: irregular, the counter alone decides)."""
+        self.codec = codec
+        self.period_s = period_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the sequence (the next valid frame is accepted as the first)."""
+        self.last: int | None = None          #: counter of the last accepted frame
+        self.last_t = 0.0                     #: its receive timestamp
+        self.rejected: int | None = None      #: counter of the frame just rejected (if any)
+        self.jitter = 1.0                     #: mean |Δt/T − 1| of in-sequence frames
+
+    @property
+    def regular(self) -> bool:
+        """Are arrival times trustworthy (the sender paced at its period)?"""
+        return self.period_s is not None and self.jitter < REGULAR_JITTER
+
+    def check(self, data: bytes | bytearray, timestamp: float) -> tuple[E2EStatus, int, int]:
+        """The verdict on one received payload: (status, samples lost before it, counter)."""
+        status, c = self.codec.verify(data)
+        if status is not E2EStatus.OK:
+            return status, 0, c
+        last = self.last
+        if last is None:
+            self._accept(c, timestamp, None)
+            return E2EStatus.OK, 0, c
+        d = (c - last) % COUNTER_MODULO
+        period = self.period_s
+        n_t = (timestamp - self.last_t) / period if period else 0.0
+        regular = self.regular
+        if regular and n_t >= LONG_GAP_PERIODS:
+            n = d + COUNTER_MODULO * round((n_t - d) / COUNTER_MODULO)
+            if n < 1:
+                n += COUNTER_MODULO
+            self._accept(c, timestamp, None)
+            return (E2EStatus.LOST if n > 1 else E2EStatus.OK), n - 1, c
+        if d == 0:
+            self.rejected = c
+            return E2EStatus.REPEATED, 0, c
+        if d == 1:
+            self._accept(c, timestamp, n_t if period else None)
+            return E2EStatus.OK, 0, c
+        if d <= _HALF:
+            self._accept(c, timestamp, None)
+            if regular and d >= 3 and n_t < 1.5:
+                return E2EStatus.RESTART, 0, c
+            return E2EStatus.LOST, d - 1, c
+        if self.rejected is not None and c == (self.rejected + 1) % COUNTER_MODULO:
+            self._accept(c, timestamp, None)
+            return E2EStatus.RESTART, 1, c
+        self.rejected = c
+        return E2EStatus.LATE, 0, c
+
+    def _accept(self, counter: int, timestamp: float, n_t: float | None) -> None:
+        self.last, self.last_t, self.rejected = counter, timestamp, None
+        if n_t is not None:
+            self.jitter += (abs(n_t - 1.0) - self.jitter) / 32.0

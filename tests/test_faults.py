@@ -1,0 +1,231 @@
+"""The loop under bus and sensor faults, through Gateway.handle with receive timestamps."""
+
+import functools
+import math
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from gateway.codec import NetworkCodec, Status
+from gateway.config import Config
+from gateway.daemon import Gateway
+from gateway.errors import ConfigError
+from gateway.faults import (Fault, FaultInjector, FaultPlan, faults_from_mapping, frame_stream,
+                            parse_fault_flag)
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+A = 1.0            # fault start in the runs below
+
+
+@functools.lru_cache(maxsize=None)
+def _sim(duration_s: float = 2.5):
+    return simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
+
+
+def _run(faults=(), *, seed=1, duration_s=2.5, gw=None):
+    sim = _sim(duration_s)
+    gw = gw or Gateway(Config(), observer=None)
+    loop = gw.corners["RL"]
+    inj = FaultInjector(FaultPlan(tuple(faults), seed), "RL") if faults else None
+    ks, ts, fs, ss = [], [], [], []
+    for t, msg, k in frame_stream(sim, loop.accel, loop.duty, None, inj):
+        out = gw.handle(msg, t)
+        if out is not None:
+            v = loop.force.decode(out.data)
+            ks.append(k), ts.append(t), fs.append(v["DamperForce"]), ss.append(v["Status"])
+    return sim, gw, np.array(ks), np.array(ts), np.array(fs), np.array(ss)
+
+
+def _err(sim, k, t, f, lo=0.5, hi=1e9):
+    m = (t >= lo) & (t < hi)
+    return float(np.sqrt(np.mean((f[m] - sim.force_n[k[m]]) ** 2)))
+
+
+@functools.lru_cache(maxsize=None)
+def _base():
+    sim, _, k, t, f, _ = _run()
+    return _err(sim, k, t, f)
+
+
+def _recovery(sim, k, t, f, s, end):
+    span = sim.force_n.max() - sim.force_n.min()
+    bad = (t >= end) & ((np.abs(f - sim.force_n[k]) > 0.01 * span) | (s != Status.OK))
+    return float(t[bad][-1] - end) if bad.any() else 0.0
+
+
+def test_random_loss_is_bridged_better_than_by_prediction(monkeypatch):
+    import gateway.daemon as daemon
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.1)])
+    c = gw.corners["RL"].counters
+    assert c.lost == c.bridged > 150 and c.interpolated > 0.9 * c.lost
+    ours = _err(sim, k, t, f)
+    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.1)])
+    assert ours < 0.7 * _err(sim, k, t, f)
+
+
+def test_a_swapped_frame_costs_at_most_its_own_sample():
+    sim, gw, k, t, f, _ = _run([Fault("reorder", rate=0.01)])
+    c = gw.corners["RL"].counters
+    assert c.late > 5 and c.lost == c.late and c.repaired == c.late
+    assert _err(sim, k, t, f) <= 1.2 * _base()
+
+
+@pytest.mark.parametrize("n", [14, 15, 29, 44])
+def test_long_gaps_are_counted_by_arrival_time(n):
+    _, gw, *_ = _run([Fault("drop", start_s=A, duration_s=(n - 0.5) * 1e-3)])
+    c = gw.corners["RL"].counters
+    assert c.lost == n and c.repeated == 0 and c.late == 0
+
+
+def test_a_counter_restart_loses_nothing():
+    sim, gw, k, t, f, _ = _run([Fault("restart_counter", start_s=A)])
+    c = gw.corners["RL"].counters
+    assert c.restarts == 1 and c.lost == 0 and c.bridged == 0
+    assert len(k) >= len(sim.time_s) - 1          # at most the held-back first frame unanswered
+    assert _err(sim, k, t, f) <= 1.02 * _base()
+
+
+@pytest.mark.parametrize("start", [0.9995, 1.0035, 1.0075])   # every counter position
+def test_a_restart_at_any_counter_disturbs_at_most_one_sample(start):
+    _, gw, *_ = _run([Fault("restart_counter", start_s=start)])
+    c = gw.corners["RL"].counters
+    assert c.restarts + c.lost >= 1 and c.bridged <= 1
+
+
+def test_counter_15_with_a_valid_crc_is_rejected_on_both_kinds():
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    for kind, codec in (("accel", loop.accel), ("duty", loop.duty)):
+        data = bytearray(codec.encode({"SprungAccel": 5.0, "DutyCycle": 0.7}, 0))
+        data[1] |= 0x0F
+        data[0] = codec.crc(data)
+        x = loop.observer.x.copy()
+        assert gw.handle(can.Message(arbitration_id=codec.frame_id, data=data,
+                                     is_extended_id=False), 0.0) is None
+        np.testing.assert_array_equal(loop.observer.x, x)
+    assert loop.counters.bad_counter == 2 and loop.counters.bad_crc == 0
+    assert loop.u == 0.0 and loop.counters.duty == 0 and loop.counters.accel == 0
+
+
+def test_wrong_dlc_is_counted_as_wrong_length():
+    _, gw, *_ = _run([Fault("wrong_length", rate=0.02)])
+    c = gw.corners["RL"].counters
+    assert c.wrong_length > 10 and c.bad_crc == 0
+
+
+def test_stuck_values_are_flagged_within_50_ms_and_the_estimate_recovers():
+    sim, gw, k, t, f, s = _run([Fault("stuck", start_s=A, duration_s=1.0)], duration_s=3.0)
+    flagged = t[(t >= A) & (s == Status.SENSOR_FAULT)]
+    assert flagged.size and flagged[0] - A <= 0.050
+    assert _recovery(sim, k, t, f, s, A + 1.0) <= 0.5
+    assert gw.corners["RL"].counters.sensor_faults == 1
+
+
+def test_railed_values_are_flagged_at_once_and_the_force_stays_plausible():
+    sim, gw, k, t, f, s = _run([Fault("railed", start_s=A, duration_s=0.2)])
+    during = (t >= A) & (t < A + 0.2)
+    assert np.all(s[during] == Status.SENSOR_FAULT)
+    span = sim.force_n.max() - sim.force_n.min()
+    assert np.max(np.abs(f)) < 1.5 * span and np.max(np.abs(f)) <= gw.corners["RL"].force_limit_n
+    assert _recovery(sim, k, t, f, s, A + 0.2) <= 0.5
+
+
+def test_duty_frames_stopped_is_degraded_after_the_timeout():
+    sim, gw, k, t, f, s = _run([Fault("duty_stop", start_s=A, duration_s=0.5)])
+    degraded = t[(t >= A) & (s == Status.DEGRADED)]
+    assert degraded.size and 0.090 <= degraded[0] - A <= 0.112
+    assert np.all(s[t > A + 0.52] == Status.OK)
+
+
+def test_duplicates_and_a_babbling_node_do_not_touch_the_estimate():
+    sim, gw, k, t, f, _ = _run([Fault("duplicate", rate=0.05),
+                                Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000)])
+    c = gw.corners["RL"].counters
+    assert c.repeated > 50 and c.wrong_length > 1000
+    assert _err(sim, k, t, f) <= 1.01 * _base()
+
+
+def test_a_dbc_lacking_a_signal_is_refused_at_start(tmp_path):
+    text = open("dbc/damper_bench.dbc").read()
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(text.replace(' SG_ UnsprungAccel : 32|16@1- (0.005,0) [-163.84|163.835] '
+                                '"m/s^2" GATEWAY\n', "", 4))
+    with pytest.raises(ConfigError, match=r"message ACCEL_RL has no signal 'UnsprungAccel'"):
+        Gateway(Config(dbc=bad))
+
+
+def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch):
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    accel = loop.accel
+    calls = {"n": 0}
+    real = loop.observer.step
+
+    def flaky(*a):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("boom")
+        return real(*a)
+
+    monkeypatch.setattr(loop.observer, "step", flaky)
+    outs = [gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
+                                  data=accel.encode({"SprungAccel": 0.1}, i)), i * 1e-3)
+            for i in range(6)]
+    assert outs[2] is None and all(o is not None for o in outs[3:])
+    assert loop.counters.errors == 1 and loop.counters.resets == 1
+    assert loop.force.decode(outs[3].data)["Status"] == Status.RESET
+
+
+def test_a_diverging_observer_is_reset_and_nan_never_reaches_the_encoder():
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    accel = loop.accel
+    msg = lambda i: can.Message(arbitration_id=accel.frame_id, is_extended_id=False,  # noqa: E731
+                                data=accel.encode({"SprungAccel": 0.1}, i))
+    gw.handle(msg(0), 0.0)
+    loop.observer.x_prior[:] = np.nan
+    out = gw.handle(msg(1), 1e-3)
+    v = loop.force.decode(out.data)
+    assert v["Status"] == Status.RESET and math.isfinite(v["DamperForce"])
+    assert loop.counters.resets == 1 and np.all(np.isfinite(loop.observer.x))
+
+
+def test_faults_table_and_flags_parse_and_refuse_clearly():
+    plan = faults_from_mapping({"seed": 4, "fault": [{"kind": "drop", "rate": 0.1, "burst": 3,
+                                                      "corner": "RL", "start_s": 1}]})
+    assert plan.seed == 4 and plan.faults[0] == Fault("drop", start_s=1.0, rate=0.1, burst=3,
+                                                       corner="RL")
+    assert parse_fault_flag("stuck:start_s=2,duration_s=0.5,channel=sprung") == \
+        Fault("stuck", start_s=2.0, duration_s=0.5, channel="sprung")
+    with pytest.raises(ConfigError, match=r"faults.fault\[0\]: kind = 'explode'"):
+        faults_from_mapping({"fault": [{"kind": "explode"}]})
+    with pytest.raises(ConfigError, match=r"rate = 2.0: expected 0 … 1"):
+        faults_from_mapping({"fault": [{"kind": "drop", "rate": 2.0}]})
+
+
+def test_a_fault_run_is_reproducible():
+    a = _run([Fault("drop", rate=0.1), Fault("reorder", rate=0.02)], seed=5)
+    b = _run([Fault("drop", rate=0.1), Fault("reorder", rate=0.02)], seed=5)
+    np.testing.assert_array_equal(a[4], b[4])
+    assert a[1].counters() == b[1].counters()
+
+
+def test_scenario_faults_table(tmp_path):
+    from gateway.scenarios import load_scenario as load
+    p = tmp_path / "s.toml"
+    p.write_text('name = "x"\nduration_s = 1.0\n[faults]\nseed = 2\n'
+                 '[[faults.fault]]\nkind = "drop"\nrate = 0.2\n')
+    sc = load(p)
+    assert sc.faults == FaultPlan((Fault("drop", rate=0.2),), 2)
+    p.write_text('name = "x"\n[faults]\n[[faults.fault]]\nkind = "drop"\nspeed = 1\n')
+    with pytest.raises(ConfigError, match="unknown key 'speed'"):
+        load(p)
+
+
+def test_network_codec_require_names_message_and_signal():
+    with pytest.raises(ConfigError, match=r"message DUTY_RL has no signal 'Nope'"):
+        NetworkCodec().require("DUTY_RL", ("Nope",))
