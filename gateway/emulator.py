@@ -15,6 +15,8 @@ Pacing:
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import logging
 import threading
 import time
@@ -26,6 +28,7 @@ import numpy as np
 from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
+from gateway.faults import FaultInjector, FaultPlan
 from gateway.model import QuarterCar
 from gateway.plant import PlantStepper, excitation
 from gateway.scenarios import Scenario
@@ -46,6 +49,7 @@ class EmulatorStats:
     late: int = 0
     max_lateness_s: float = 0.0
     send_errors: int = 0
+    unanswered: int = 0          #: lockstep with faults: samples the gateway did not answer
 
 
 class Emulator:
@@ -53,7 +57,10 @@ class Emulator:
 
     def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
                  corner: str | None = None, pacing: str = "lockstep",
-                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None) -> None:
+                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None,
+                 faults: FaultPlan | None = None) -> None:
+        """``faults``: injected into the frames and values (the scenario's ``[faults]`` when
+        None); in lockstep a faulted sample may go unanswered: waited for briefly, counted."""
         if pacing not in ("lockstep", "realtime"):
             raise DamperGatewayError(f"pacing {pacing!r}: expected 'lockstep' or 'realtime'")
         self.scenario = scenario
@@ -74,6 +81,11 @@ class Emulator:
         self._counters = {"accel": 0, "duty": 0, "truth": 0}
         self._last_duty: tuple[float, float] | None = None    # (value, time sent)
         self._stop = threading.Event()
+        plan = faults if faults is not None else getattr(scenario, "faults", None)
+        self.injector = FaultInjector(plan, corner) if plan else None
+        self._pending: list[tuple[float, int, can.Message]] = []    # delayed frames
+        self._seq = itertools.count()
+        self._answer_expected = False
 
     @property
     def samples(self) -> int:
@@ -83,10 +95,28 @@ class Emulator:
     def done(self) -> bool:
         return self.k >= self.samples
 
-    def _send(self, codec, values: dict[str, float], kind: str) -> None:
+    def _send(self, codec, values: dict[str, float], kind: str, t: float = 0.0) -> None:
+        inj = self.injector
+        if inj is not None and inj.restart_counter(t, kind):
+            self._counters[kind] = 0
         data = codec.encode(values, self._counters[kind])
         self._counters[kind] = (self._counters[kind] + 1) % 15
         msg = can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False)
+        if inj is None:
+            self._put(msg)
+            return
+        for ts, m in inj.frames(t, kind, msg, codec):
+            heapq.heappush(self._pending, (ts, next(self._seq), m))
+
+    def _flush(self, t: float) -> None:
+        """Send the faulted frames due by scenario time ``t`` (in lockstep: all of them)."""
+        while self._pending and (self.pacing == "lockstep" or self._pending[0][0] <= t + 1e-12):
+            _, _, m = heapq.heappop(self._pending)
+            if m.arbitration_id == self.accel.frame_id:
+                self._answer_expected = True
+            self._put(m)
+
+    def _put(self, msg: can.Message) -> None:
         for attempt in (1, 2):    # a socket reports a past link-down on its next send: once more
             try:
                 self.bus.send(msg)
@@ -104,13 +134,20 @@ class Emulator:
         t, u = float(ex.time_s[k]), float(ex.duty_cycle[k])
         if self._last_duty is None or u != self._last_duty[0] \
                 or t - self._last_duty[1] >= DUTY_CYCLE_S - 1e-9:
-            self._send(self.duty, {"DutyCycle": u}, "duty")
+            self._send(self.duty, {"DutyCycle": u}, "duty", t)
             self._last_duty = (u, t)
         x = np.asarray(self.stepper.x)
         self._send(self.truth, {"TrueDamperForce": float(self.model.force(x)),
-                                "RoadDisplacement": float(ex.road_m[k])}, "truth")
+                                "RoadDisplacement": float(ex.road_m[k])}, "truth", t)
         zs, zus = self.model.accelerations(x) + ex.noise[k]
-        self._send(self.accel, {"SprungAccel": float(zs), "UnsprungAccel": float(zus)}, "accel")
+        zs, zus = float(zs), float(zus)
+        if self.injector is not None:
+            zs, zus = self.injector.values(t, zs, zus, self.accel)
+            for ts, m in self.injector.babble(t, t + ex.h * ex.substeps, self.accel.frame_id):
+                heapq.heappush(self._pending, (ts, next(self._seq), m))
+        self._send(self.accel, {"SprungAccel": zs, "UnsprungAccel": zus}, "accel", t)
+        if self.injector is not None:
+            self._flush(t)
         if k + 1 < self.samples:
             self.stepper.advance(u, ex.road_velocity(k), ex.h)
         self.k += 1
@@ -146,8 +183,24 @@ class Emulator:
                     self.stats.max_lateness_s = max(self.stats.max_lateness_s, -delay)
             self.send_sample()
             if self.pacing == "lockstep":
-                self.wait_for_reply()
+                if self.injector is None:
+                    self.wait_for_reply()
+                elif self._answer_expected:
+                    self._answer_expected = False
+                    try:
+                        self._wait(min(self.reply_timeout_s, 0.05))
+                    except LockstepTimeout:
+                        self.stats.unanswered += 1
+        if self.injector is not None and self.k >= self.samples:
+            self._flush(float("inf"))
         return self.stats
+
+    def _wait(self, timeout_s: float) -> can.Message:
+        keep, self.reply_timeout_s = self.reply_timeout_s, timeout_s
+        try:
+            return self.wait_for_reply()
+        finally:
+            self.reply_timeout_s = keep
 
     def stop(self) -> None:
         self._stop.set()

@@ -184,3 +184,26 @@ def test_emulate_command_paces_in_real_time(capsys):
     elapsed = time.monotonic() - t0
     err = capsys.readouterr().err
     assert "flags: 201 samples" in err and 0.19 < elapsed < 5.0
+
+
+def test_lockstep_with_injected_faults_over_the_bus(scenario):
+    from gateway.faults import Fault, FaultPlan
+    faulty = replace(scenario, duration_s=0.6, faults=FaultPlan(
+        (Fault("drop", rate=0.1), Fault("corrupt_crc", rate=0.02),
+         Fault("stuck", start_s=0.3, duration_s=0.1)), seed=3))
+    run = run_lockstep(faulty)
+    c = run.gateway.corners["RL"].counters
+    assert c.lost > 20 and c.bad_crc > 0 and c.sensor_faults == 1
+    assert Status.SENSOR_FAULT in set(run.status.tolist())
+    assert run.emulator.stats.unanswered >= c.bad_crc
+
+
+def test_emulate_command_takes_fault_flags(capsys):
+    from gateway.cli import main
+    assert main(["emulate", "--road", "sine", "--duration", "0.1", "--pacing", "realtime",
+                 "--fault", "drop:rate=0.5", "--fault-seed", "2",
+                 "-i", "virtual", "-c", "emulate-faults"]) == 0
+    err = capsys.readouterr().err
+    frames = int(err.split("samples, ")[1].split(" frames")[0])
+    assert frames < 0.8 * 3 * 101          # about half of the 101 samples' frames dropped
+    assert main(["emulate", "--fault", "explode", "-i", "virtual", "-c", "x"]) == 2

@@ -12,6 +12,7 @@ from can.cli import add_bus_arguments
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.emulator import Emulator
+from gateway.faults import FaultPlan, parse_fault_flag
 from gateway.scenarios import load_scenario, scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
@@ -35,6 +36,11 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
                    help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")
     p.add_argument("--corner", help="corner to emulate (default: the first configured)")
+    f = p.add_argument_group("fault injection (added to the scenario's [faults])")
+    f.add_argument("--fault", action="append", default=[], metavar="KIND[:KEY=VALUE,…]",
+                   help="e.g. drop:rate=0.1,burst=3  stuck:start_s=2,duration_s=1  "
+                        "restart_counter:start_s=5  (kinds: see gateway.faults); repeatable")
+    f.add_argument("--fault-seed", type=int, help="seed of the faults' randomness")
     p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -54,6 +60,14 @@ def _scenario(args: argparse.Namespace):
                              noise_rms_mps2=args.noise)
 
 
+def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
+    plan = sc.faults or FaultPlan()
+    extra = tuple(parse_fault_flag(text) for text in args.fault)
+    seed = plan.seed if args.fault_seed is None else args.fault_seed
+    plan = FaultPlan(plan.faults + extra, seed)
+    return plan if plan else None
+
+
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
     corner = args.corner or config.corners[0]
@@ -63,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     bus = None
     try:
         bus = config.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF}])
-        emu = Emulator(sc, config, bus, corner=corner, pacing=args.pacing, codec=codec)
+        emu = Emulator(sc, config, bus, corner=corner, pacing=args.pacing, codec=codec,
+                       faults=_faults(sc, args))
         signal.signal(signal.SIGTERM, lambda *_: emu.stop())
         signal.signal(signal.SIGINT, lambda *_: emu.stop())
         log.info("%s: %d samples at %g Hz on %s:%s, %s pacing", sc.name, emu.samples,
