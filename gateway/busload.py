@@ -38,8 +38,12 @@ def bus_load(config: Config, *, truth: bool = True,
     kinds = ("accel", "duty", "force") + (("truth",) if truth else ())
     rows = []
     for corner in config.corners:
-        for kind in kinds:
-            c = codec[config.message(kind, corner)]
+        names = [config.message(kind, corner) for kind in kinds]
+        health = config.messages.get("health", "HEALTH_{corner}").format(corner=corner)
+        if health in codec.by_name:                 # the gateway's trust message, if defined
+            names.append(health)
+        for name in names:
+            c = codec[name]
             cycle = c.message.cycle_time
             if not cycle:
                 continue

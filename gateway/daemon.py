@@ -82,10 +82,18 @@ _REJECT_COUNTER = {E2EStatus.WRONG_LENGTH: "wrong_length", E2EStatus.BAD_CRC: "b
 ACCEL_SIGNALS = ("SprungAccel", "UnsprungAccel")
 DUTY_SIGNALS = ("DutyCycle",)
 FORCE_SIGNALS = ("DamperForce", "Status", "Deflection", "DeflectionVelocity")
+HEALTH_SIGNALS = ("FaultFlags", "NormalizedInnovation", "SprungOffset", "UnsprungOffset",
+                  "AdaptedMs", "AdaptedC0", "Adaptation")
 
 #: gaps up to this many samples are bridged with the measurements interpolated between the
 #: last received frame and the current one (corrected steps); longer ones by prediction
 INTERPOLATE_MAX = 3
+#: the HEALTH frame: message name, period; Observer.health().adaptation → signal value
+HEALTH_MESSAGE = "HEALTH_{corner}"
+HEALTH_PERIOD_S = 0.1
+ADAPTATION = {"off": 0, "adapting": 1, "converged": 2, "frozen": 3}
+#: warn when no valid accelerometer frame came for this long
+SILENT_WARNING_S = 3.0
 #: an observer state beyond this (m, m/s, N) is diverged: reset
 STATE_BOUND = 1e4
 #: the plausible damper force: |F| ≤ fc + c0·V + k0·X with these V (m/s) and X (m)
@@ -126,6 +134,9 @@ class CornerLoop:
         self.y_last: tuple[float, float] | None = None     # the last measurement stepped on
         self.since_reset: int | None = None                # samples since a reset (None: none)
         self._snapshot: tuple[np.ndarray, np.ndarray] | None = None   # before a stuck run
+        self.silent_warned = False
+        self.health_codec: FrameCodec | None = None   # HEALTH_<corner>, if the DBC has it
+        self.health_counter = 0
         self._repair: tuple | None = None        # the state before a one-sample bridge
         self._rejected: tuple[float, float] | None = None    # the values of a late frame
 
@@ -218,8 +229,10 @@ class CornerLoop:
         if faulted:
             if not was_faulted:
                 c.sensor_faults += 1
-                log.warning("corner %s: sensor fault (%s): estimating on the model alone",
-                            self.corner, self.sensor.flags.name)
+                if c.sensor_faults in (1, 10, 100) or c.sensor_faults % 1000 == 0:
+                    log.warning("corner %s: sensor fault (%s, %d so far): estimating on the "
+                                "model alone", self.corner, self.sensor.flags.name,
+                                c.sensor_faults)
             c.sensor_fault_frames += 1
             obs.skip(self.u)
             force = float(obs.H @ obs.x)
@@ -300,6 +313,36 @@ class CornerLoop:
         self.duty_seq.reset()
         self.sensor.reset()
 
+    def health(self) -> dict[str, float]:
+        """The HEALTH frame's values: from ``Observer.health()`` when the observer has it,
+        else what the loop knows itself (its running normalized innovation, offsets 0, the
+        nominal ms and c0, adaptation off); the fault flags are the loop's."""
+        p = self.observer.spec.parameters
+        values = {"NormalizedInnovation": self.sensor.nis, "SprungOffset": 0.0,
+                  "UnsprungOffset": 0.0, "AdaptedMs": p.ms, "AdaptedC0": p.c0,
+                  "Adaptation": 0}
+        get = getattr(self.observer, "health", None)
+        if get is not None:
+            h = get()
+            values["NormalizedInnovation"] = float(h.nis)
+            values["SprungOffset"], values["UnsprungOffset"] = (float(v) for v in h.offsets_mps2)
+            values["AdaptedMs"] = float(h.parameters.get("ms", p.ms))
+            values["AdaptedC0"] = float(h.parameters.get("c0", p.c0))
+            values["Adaptation"] = ADAPTATION.get(str(h.adaptation), 0)
+        flags = int(self.sensor.flags) | (8 if self.status is Status.RESET else 0)
+        values["FaultFlags"] = flags
+        for k, v in values.items():
+            if not math.isfinite(v):
+                values[k] = 0.0
+        return values
+
+    def health_frame(self) -> bytes | None:
+        if self.health_codec is None:
+            return None
+        payload = self.health_codec.encode(self.health(), self.health_counter)
+        self.health_counter = (self.health_counter + 1) % COUNTER_MODULO
+        return payload
+
     def _force_frame(self, force: float) -> bytes:
         x = self.observer.x
         deflection, velocity = float(x[0]), float(x[1] - x[3])
@@ -346,6 +389,9 @@ class Gateway:
         for corner in config.corners:
             loop = CornerLoop(corner, Observer(spec), *self._codecs(config, corner), config)
             self.corners[corner] = loop
+            health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
+            if health in self.codec.by_name:
+                loop.health_codec = self.codec.require(health, HEALTH_SIGNALS)
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
         if recorder is None and config.record_dir is not None:
@@ -361,6 +407,7 @@ class Gateway:
         self._stop = threading.Event()
         self.ready = threading.Event()
         self._bus_down = False                   # the last receive failed
+        self._started: float | None = None       # monotonic time the loop started
         self._link_was_up: bool | None = None    # SocketCAN link state, last seen
 
     def _codecs(self, config: Config, corner: str) -> tuple[FrameCodec, FrameCodec, FrameCodec]:
@@ -456,6 +503,42 @@ class Gateway:
             log.info("link %s is up again: resuming", self.config.bus.channel)
         self._link_was_up = up
 
+    def _send_health(self, recorder: McapRecorder | None) -> None:
+        """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
+        for loop in self.corners.values():
+            if loop.samples == 0:
+                continue
+            payload = loop.health_frame()
+            if payload is None:
+                continue
+            msg = can.Message(arbitration_id=loop.health_codec.frame_id, data=payload,
+                              is_extended_id=False)
+            self._send(loop, msg)
+            if recorder is not None:
+                recorder.frame(msg, "tx")
+
+    def _warn_if_silent(self, now: float) -> None:
+        """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
+        start or the last one), with the likely causes."""
+        if self._started is None:
+            self._started = now
+        for loop in self.corners.values():
+            since = loop.last_accel if loop.last_accel is not None else self._started
+            silent = now - since >= SILENT_WARNING_S
+            if silent and not loop.silent_warned:
+                loop.silent_warned = True
+                b = self.config.bus
+                rejected = loop.counters.rejected
+                why = (f"{rejected} frames with its ID were rejected (wrong DBC or data ID, "
+                       "another sender?)" if rejected else
+                       "likely causes: wrong channel or bitrate, no sender on the bus, the "
+                       "sensor's ID not the DBC's (the kernel filters pass only the DBC's IDs)")
+                log.warning("corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
+                            loop.corner, loop.accel.name, loop.accel.frame_id, now - since,
+                            b.interface, b.channel, why)
+            elif not silent:
+                loop.silent_warned = False
+
     def status_line(self) -> str:
         """The one-line health summary (systemd's STATUS=)."""
         parts = []
@@ -496,7 +579,7 @@ class Gateway:
         by_force = {loop.force.frame_id: loop for loop in self.corners.values()}
         recorder = self.recorder
         wd_interval = self.notifier.watchdog_interval_s
-        next_counters = last_watchdog = time.monotonic()
+        next_counters = next_health = last_watchdog = time.monotonic()
         fresh = False
         try:
             while not self._stop.is_set():
@@ -521,10 +604,14 @@ class Gateway:
                 if now >= next_counters:
                     next_counters = now + 1.0
                     self._watch_link()
+                    self._warn_if_silent(now)
                     self.notifier.status(self.status_line())
                     if recorder is not None:
                         recorder.counters(self.counters(), time.time())
                         recorder.flush()
+                if now >= next_health:
+                    next_health = now + HEALTH_PERIOD_S
+                    self._send_health(recorder)
                 for loop in self.corners.values():
                     stale = loop.tick(now)
                     if stale is not None:

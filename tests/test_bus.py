@@ -207,3 +207,28 @@ def test_emulate_command_takes_fault_flags(capsys):
     frames = int(err.split("samples, ")[1].split(" frames")[0])
     assert frames < 0.8 * 3 * 101          # about half of the 101 samples' frames dropped
     assert main(["emulate", "--fault", "explode", "-i", "virtual", "-c", "x"]) == 2
+
+
+def test_health_frames_go_out_with_the_fallback_values(scenario):
+    run = run_lockstep(replace(scenario, duration_s=0.5))
+    health = NetworkCodec()["HEALTH_RL"]
+    frames = [m for m in run.frames if m.arbitration_id == health.frame_id]
+    assert frames, "no HEALTH_RL frame"
+    v = health.decode(frames[-1].data)
+    assert health.check(frames[-1].data)[0]
+    assert v["Adaptation"] == 0 and v["FaultFlags"] == 0       # no Observer.health(): "off"
+    assert v["AdaptedMs"] == pytest.approx(2.27, abs=0.02)
+    assert 0.0 <= v["NormalizedInnovation"] <= 25.5
+
+
+def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
+    import logging
+    import gateway.daemon as daemon
+    monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
+    gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
+    with caplog.at_level(logging.WARNING, logger="gateway.daemon"):
+        time.sleep(1.6)
+        gw.stop()
+        thread.join(5)
+    assert "no valid ACCEL_RL frame (0x102)" in caplog.text
+    assert "wrong channel or bitrate" in caplog.text

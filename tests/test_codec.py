@@ -16,7 +16,7 @@ def test_crc8_sae_j1850_check_value():
 
 def test_every_frame_round_trips_with_counter_and_crc():
     net = NetworkCodec(DBC)
-    assert len(net.by_name) == 16
+    assert len(net.by_name) == 20
     for codec in net.by_name.values():
         values = {}
         for s in codec.message.signals:
