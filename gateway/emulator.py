@@ -58,7 +58,7 @@ class Emulator:
     def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
                  corner: str | None = None, pacing: str = "lockstep",
                  reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None,
-                 faults: FaultPlan | None = None) -> None:
+                 faults: FaultPlan | None = None, fault_reply_timeout_s: float = 0.05) -> None:
         """``faults``: injected into the frames and values (the scenario's ``[faults]`` when
         None); in lockstep a faulted sample may go unanswered: waited for briefly, counted."""
         if pacing not in ("lockstep", "realtime"):
@@ -86,6 +86,7 @@ class Emulator:
         self._pending: list[tuple[float, int, can.Message]] = []    # delayed frames
         self._seq = itertools.count()
         self._answer_expected = False
+        self.fault_reply_timeout_s = fault_reply_timeout_s
 
     @property
     def samples(self) -> int:
@@ -188,7 +189,7 @@ class Emulator:
                 elif self._answer_expected:
                     self._answer_expected = False
                     try:
-                        self._wait(min(self.reply_timeout_s, 0.05))
+                        self._wait(min(self.reply_timeout_s, self.fault_reply_timeout_s))
                     except LockstepTimeout:
                         self.stats.unanswered += 1
         if self.injector is not None and self.k >= self.samples:

@@ -27,7 +27,7 @@ def bench(tmp_path_factory):
 
 
 @pytest.mark.parametrize("check", ["startup", "nrmse", "kernel_filters", "candump_cantools",
-                                   "link_down_up", "bad_crc", "realtime_pacing"])
+                                   "link_down_up", "bad_crc", "realtime_pacing", "faults"])
 def test_vcan_bench(bench, check):
     assert "bench" not in bench["checks"], bench["checks"].get("bench")
     assert bench["checks"][check]["passed"], json.dumps(bench["checks"][check], indent=1)

@@ -9,7 +9,10 @@ recording to MCAP); this process is the plant emulator. Checks, on the real kern
 - ``candump`` output decodes with ``cantools decode`` and the project's DBC;
 - ``ip link set vcan0 down`` / ``up``: the gateway reports it and carries on, no restart;
 - a ``cansend`` frame with a bad CRC: rejected and counted;
-- real-time pacing exercised at a low rate (the guest cannot keep 1 kHz).
+- real-time pacing exercised at a low rate (the guest cannot keep 1 kHz);
+- a run with faults (a second gateway process): frames dropped, swapped, with counter 15 or
+  a wrong DLC, a counter restart, stuck values, and a ``cangen`` node babbling on the
+  accelerometer's ID: each counted under its own name, the gateway alive to the end.
 
 Prints one line ``VCAN-RESULT {json}``.
 """
@@ -194,6 +197,50 @@ dir = "{work / 'rec'}"
                                  "samples": stats.samples, "seconds": round(paced_s, 2),
                                  "late": stats.late,
                                  "max_lateness_ms": round(stats.max_lateness_s * 1e3, 1)}
+    checks["faults"] = fault_run(work, config, cfg, codec, scenario)
+
+
+def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
+    """A second gateway (no recording) and an emulator injecting faults, in lockstep."""
+    from gateway.emulator import Emulator
+    from gateway.faults import Fault, FaultPlan
+
+    gw_log = work / "gateway-faults.log"
+    plain = work / "gateway-faults.toml"             # the same configuration, no recording
+    plain.write_text(config.read_text().split("[record]")[0])
+    gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(plain)],
+                               stderr=open(gw_log, "w"), cwd=ROOT)
+    if not wait_for(gw_log, "open, corners", 240):
+        raise RuntimeError("the fault gateway did not open the bus: " + gw_log.read_text()[-2000:])
+    force_id = codec["FORCE_RL"].frame_id
+    bus = cfg.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF, "extended": False}])
+    plan = FaultPlan((Fault("drop", rate=0.05), Fault("reorder", rate=0.03),
+                      Fault("bad_counter", rate=0.02), Fault("wrong_length", rate=0.02),
+                      Fault("restart_counter", start_s=0.1575),      # counter 7 → 0
+                      Fault("stuck", start_s=0.25, duration_s=0.05)), seed=9)
+    faulty = dataclasses.replace(scenario, duration_s=0.399, seed=scenario.seed + 2)
+    emu = Emulator(faulty, cfg, bus, codec=codec, reply_timeout_s=20.0, faults=plan,
+                   fault_reply_timeout_s=1.0)
+    babble = subprocess.Popen(["cangen", "vcan0", "-g", "2", "-I",
+                               f"{codec['ACCEL_RL'].frame_id:03X}", "-L", "6", "-D", "r"])
+    try:
+        emu.run()
+    finally:
+        babble.terminate()
+        babble.wait()
+        bus.shutdown()
+    time.sleep(1.0)
+    gateway.send_signal(signal.SIGTERM)
+    gateway.wait(timeout=120)
+    log = gw_log.read_text(errors="replace")
+    line = next((ln for ln in reversed(log.splitlines()) if "corner RL: accel=" in ln), "")
+    c = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", line)}
+    want = ("lost", "late", "bad_counter", "wrong_length", "restarts", "sensor_faults", "bad_crc")
+    return {"passed": gateway.returncode == 0 and all(c.get(k, 0) > 0 for k in want)
+            and c.get("errors", 1) == 0 and c.get("accel", 0) > 300,
+            "counters": {k: c.get(k) for k in (*want, "accel", "errors")},
+            "unanswered": emu.stats.unanswered, "returncode": gateway.returncode}
+
 
 
 if __name__ == "__main__":
