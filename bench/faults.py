@@ -13,8 +13,9 @@ class C run (1 kHz, frames received 50 µs after their sample instant) and feeds
   force span for good (and the status is back to what it was);
 - the loop's counters that the fault should move.
 
-The plot is the force NRMSE against the loss rate, the gateway's bridging (interpolated
-corrected steps for short gaps, prediction for long ones) next to prediction alone.
+The plot is the force NRMSE against the loss rate: the gateway as built (rare short gaps
+interpolated, otherwise prediction and the gain switched on loss, ``gateway.bridging``),
+without the gain switch, and prediction alone (the loop before).
 """
 
 from __future__ import annotations
@@ -182,27 +183,37 @@ def table(duration_s: float) -> list[dict]:
                                                    value=5.0)],
         "flagged or bounded", status=Status.SENSOR_FAULT, window=(a, a + 0.3),
         keys=("sensor_faults",), check=lambda e: e["recovery_s"] <= 0.5)
+    row("babbling node (ID 0x001), 3 kHz, 1 s", [Fault("babble", start_s=a, duration_s=w,
+                                                      rate_hz=3000, frame_id=0x001)],
+        "estimate unharmed", keys=("bad_crc", "lost"),
+        check=lambda e: e["nrmse_during_x"] <= 1.01)
     row("babbling node on the accel ID, 2 kHz, 1 s", [Fault("babble", start_s=a, duration_s=w,
                                                             rate_hz=2000)],
-        "rejected; estimate unharmed", keys=("bad_crc", "late", "repeated"),
-        check=lambda e: e["nrmse_during_x"] <= 1.2)
+        "rejected (1/256 pass the CRC)", keys=("bad_crc", "bad_counter", "late", "repeated",
+                                                "unexpected", "sensor_faults"),
+        check=lambda e: e["counters"]["bad_crc"] > 1000)
     return rows
 
 
-def loss_curve(duration_s: float, rates: list[float]) -> tuple[list[float], list[float]]:
+def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
+    """NRMSE × loss-free against the loss rate: the gateway as built, without the gain
+    switched on loss (interpolated steps, then prediction), and prediction alone."""
     sim = simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
     base = run(sim)
-    ours, predicted = [], []
-    keep = daemon.INTERPOLATE_MAX
+    curves: dict[str, list[float]] = {"gain switched on loss (as built)": [],
+                                      "interpolated steps, then prediction": [],
+                                      "prediction alone": []}
+    keep_gain, keep_interp = daemon.loss_gain, daemon.INTERPOLATE_MAX
     for rate in rates:
         faults = (Fault("drop", rate=rate),) if rate > 0 else ()
-        ours.append(_ratio(run(sim, faults), base, sim, 0.5, 1e9))
-        daemon.INTERPOLATE_MAX = 0
-        try:
-            predicted.append(_ratio(run(sim, faults), base, sim, 0.5, 1e9))
-        finally:
-            daemon.INTERPOLATE_MAX = keep
-    return ours, predicted
+        for name, gain, interp in zip(curves, (keep_gain, None, None), (keep_interp, keep_interp, 0)):
+            daemon.loss_gain = gain if gain is not None else (lambda spec: None)
+            daemon.INTERPOLATE_MAX = interp
+            try:
+                curves[name].append(_ratio(run(sim, faults), base, sim, 0.5, 1e9))
+            finally:
+                daemon.loss_gain, daemon.INTERPOLATE_MAX = keep_gain, keep_interp
+    return curves
 
 
 def main() -> int:
@@ -225,16 +236,17 @@ def main() -> int:
               f"max|F| {r['max_abs_force_n']:.1f} N")
     if not args.no_plot:
         rates = [0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5]
-        ours, pred = loss_curve(args.duration, rates)
-        print("\nloss rate   bridged (ours)   prediction alone   (force NRMSE × loss-free)")
-        for q, o, p in zip(rates, ours, pred):
-            print(f"{q:9.2f}   {o:14.2f}   {p:16.2f}")
+        curves = loss_curve(args.duration, rates)
+        print("\nforce NRMSE × loss-free against the loss rate")
+        print(f"{'loss rate':>9s}  " + "  ".join(f"{n:>36s}" for n in curves))
+        for i, q in enumerate(rates):
+            print(f"{q:9.2f}  " + "  ".join(f"{c[i]:36.2f}" for c in curves.values()))
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(np.array(rates) * 100, ours, "o-", label="interpolated steps (≤ 3), then prediction")
-        ax.plot(np.array(rates) * 100, pred, "s--", label="prediction alone")
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for (name, c), style in zip(curves.items(), ("o-", "s--", "^:")):
+            ax.plot(np.array(rates) * 100, c, style, label=name)
         ax.axhline(1.5, color="grey", lw=0.8, ls=":")
         ax.axhline(3.0, color="grey", lw=0.8, ls=":")
         ax.set_xlabel("accelerometer frames lost at random (%)")

@@ -29,7 +29,7 @@ from gateway.config import BusConfig, Config
 from gateway.daemon import Gateway
 
 _COUNTED = ("accel", "duty", "wrong_length", "bad_crc", "bad_counter", "repeated", "late",
-            "errors")
+            "unexpected", "errors")
 
 
 def _drain(gw: Gateway, timeout_s: float = 120.0) -> None:

@@ -83,6 +83,7 @@ class E2EStatus(enum.Enum):
     BAD_COUNTER = "bad_counter"    # rejected: counter 15, never sent by profile 1
     REPEATED = "repeated"          # rejected: the same counter again (duplicate, stuck sender)
     LATE = "late"                  # rejected: a counter behind the last one (late, reordered)
+    UNEXPECTED = "unexpected"      # rejected: a counter jump its arrival time contradicts
 
     @property
     def accepted(self) -> bool:

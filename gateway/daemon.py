@@ -29,6 +29,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from gateway.bridging import LossGain, corrected, loss_gain
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.sequence import SequenceMonitor
@@ -53,11 +54,13 @@ class Counters:
     bad_counter: int = 0
     repeated: int = 0
     late: int = 0
+    unexpected: int = 0
     lost: int = 0
     duty_lost: int = 0
     restarts: int = 0
     bridged: int = 0
     interpolated: int = 0
+    gain_switched: int = 0
     repaired: int = 0
     stale_events: int = 0
     sensor_faults: int = 0
@@ -72,12 +75,12 @@ class Counters:
     @property
     def rejected(self) -> int:
         return (self.wrong_length + self.bad_crc + self.bad_counter + self.repeated
-                + self.late)
+                + self.late + self.unexpected)
 
 
 _REJECT_COUNTER = {E2EStatus.WRONG_LENGTH: "wrong_length", E2EStatus.BAD_CRC: "bad_crc",
                    E2EStatus.BAD_COUNTER: "bad_counter", E2EStatus.REPEATED: "repeated",
-                   E2EStatus.LATE: "late"}
+                   E2EStatus.LATE: "late", E2EStatus.UNEXPECTED: "unexpected"}
 
 ACCEL_SIGNALS = ("SprungAccel", "UnsprungAccel")
 DUTY_SIGNALS = ("DutyCycle",)
@@ -94,6 +97,10 @@ HEALTH_PERIOD_S = 0.1
 ADAPTATION = {"off": 0, "adapting": 1, "converged": 2, "frozen": 3}
 #: warn when no valid accelerometer frame came for this long
 SILENT_WARNING_S = 3.0
+#: the gain is switched (gateway.bridging) on a gap longer than INTERPOLATE_MAX, or on any
+#: gap while more than LOSS_RATE_SWITCH samples per frame are lost (mean over 128 frames)
+LOSS_RATE_SWITCH = 0.02
+LOSS_RATE_FRAMES = 128.0
 #: an observer state beyond this (m, m/s, N) is diverged: reset
 STATE_BOUND = 1e4
 #: the plausible damper force: |F| ≤ fc + c0·V + k0·X with these V (m/s) and X (m)
@@ -135,6 +142,8 @@ class CornerLoop:
         self.since_reset: int | None = None                # samples since a reset (None: none)
         self._snapshot: tuple[np.ndarray, np.ndarray] | None = None   # before a stuck run
         self.silent_warned = False
+        self.loss_gain = loss_gain(self.observer.spec)   # None: interpolation and prediction
+        self.loss_rate = 0.0                   # samples lost per accepted frame, recent mean
         self.health_codec: FrameCodec | None = None   # HEALTH_<corner>, if the DBC has it
         self.health_counter = 0
         self._repair: tuple | None = None        # the state before a one-sample bridge
@@ -194,16 +203,28 @@ class CornerLoop:
         rejected, self._rejected, self._repair = self._rejected, None, None
         if status is E2EStatus.RESTART:
             c.restarts += 1
-            if lost == 1 and rejected is not None and not self.sensor.faulted:
-                # the first frame of the new sequence was held back as late: its sample
-                self._step_plain(*rejected)
-                lost = 0
+            if lost == 1 and rejected is not None and not self.sensor.faulted \
+                    and self.sensor.plausible(*rejected) and self._step_plain(*rejected):
+                lost = 0      # the first frame of the new sequence, held back as late: stepped
+        self.loss_rate += (lost - self.loss_rate) / LOSS_RATE_FRAMES
+        gain = self.loss_gain
         if lost:
             c.lost += lost
             if lost == 1 and self.y_last is not None and not self.sensor.faulted:
-                self._repair = (obs.x.copy(), obs.x_prior.copy(), self.y_last,
+                self._repair = (obs.x.copy(), obs.x_prior.copy(),
+                                None if gain is None or gain.P is None else gain.P.copy(),
                                 (counter - 1) % COUNTER_MODULO, zs, zus, self.u)
-            self._bridge(lost, zs, zus)
+            if gain is not None and (lost > INTERPOLATE_MAX or self.loss_rate > LOSS_RATE_SWITCH):
+                n = min(lost, self.max_bridge)
+                for _ in range(n):
+                    obs.skip(self.u)
+                gain.gap(n)
+                c.bridged += lost
+                c.gain_switched += 1
+            else:
+                if gain is not None:
+                    gain.reset()                 # rare short gaps: interpolated, M as designed
+                self._bridge(lost, zs, zus)
         flags = self.sensor.check_values(zs, zus)
         if flags & SensorFault.STUCK and self.sensor.stuck_frames == STUCK_FRAMES - 1 \
                 and self._snapshot is not None and not self.sensor.faulted:
@@ -220,6 +241,8 @@ class CornerLoop:
             if flags:                                   # off-model: undo this step
                 obs.x, obs.x_prior = x, x_prior
             else:
+                if gain is not None and gain.active:
+                    force = self._switched(gain)
                 self.sensor.learn(float(nu[0]), float(nu[1]))
                 self.y_last = (zs, zus)
                 if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
@@ -235,6 +258,8 @@ class CornerLoop:
                                 c.sensor_faults)
             c.sensor_fault_frames += 1
             obs.skip(self.u)
+            if gain is not None:
+                gain.gap(1)
             force = float(obs.H @ obs.x)
         if not self._finite_and_bounded():
             self._reset_observer("diverged")
@@ -248,10 +273,17 @@ class CornerLoop:
         self._set_status(self._status(now))
         return self._force_frame(self.force_n)
 
-    def _step_plain(self, zs: float, zus: float) -> None:
-        """A corrected step on a frame that is not answered (its force frame is not sent)."""
-        self.observer.step(zs, zus, self.u)
+    def _step_plain(self, zs: float, zus: float) -> bool:
+        """A corrected step on a frame that is not answered (its force frame is not sent);
+        undone (False) if its innovation is off the model."""
+        obs = self.observer
+        x, x_prior = obs.x.copy(), obs.x_prior.copy()
+        obs.step(zs, zus, self.u)
+        if self.sensor.check_innovation(float(obs.innovation[0]), float(obs.innovation[1])):
+            obs.x, obs.x_prior = x, x_prior
+            return False
         self.y_last = (zs, zus)
+        return True
 
     def _late(self, data: bytes, counter: int) -> None:
         """A frame rejected as late or repeated: if it is the one sample just bridged (a
@@ -264,15 +296,26 @@ class CornerLoop:
         self._rejected = (zs, zus)
         if repair is None or counter != repair[3] or self.sensor.faulted:
             return
-        x, x_prior, _, _, zs1, zus1, u = repair
-        if self.sensor.check_values(zs, zus):          # not plausible: keep the bridge
+        x, x_prior, P, _, zs1, zus1, u = repair
+        if not (self.sensor.plausible(zs, zus)):       # not plausible: keep the bridge
             return
-        obs = self.observer
+        obs, gain = self.observer, self.loss_gain
         obs.x, obs.x_prior = x.copy(), x_prior.copy()
-        obs.step(zs, zus, u)
-        obs.step(zs1, zus1, u)
+        if gain is not None:
+            gain.P = P
+        for a, b in ((zs, zus), (zs1, zus1)):
+            obs.step(a, b, u)
+            if gain is not None and gain.active:
+                self._switched(gain)
         self.y_last = (zs1, zus1)
         self.counters.repaired += 1
+
+    def _switched(self, gain: LossGain) -> float:
+        """The step just taken, redone with the gain switched on loss; the force estimate."""
+        K = gain.gain()
+        if K is not None:
+            corrected(self.observer, K, self.observer.M, self.u)
+        return float(self.observer.H @ self.observer.x)
 
     def _bridge(self, lost: int, zs: float, zus: float) -> None:
         """The samples missing before this one: corrected steps on the measurements
@@ -302,6 +345,8 @@ class CornerLoop:
             log.warning("corner %s: observer %s: reset (%d so far)", self.corner, why,
                         self.counters.resets)
         self.observer.reset()
+        if self.loss_gain is not None:
+            self.loss_gain.reset()
         self.since_reset = 0
         self.y_last = None
         self._snapshot = None

@@ -144,7 +144,8 @@ class Emulator:
         zs, zus = float(zs), float(zus)
         if self.injector is not None:
             zs, zus = self.injector.values(t, zs, zus, self.accel)
-            for ts, m in self.injector.babble(t, t + ex.h * ex.substeps, self.accel.frame_id):
+            for ts, m in self.injector.babble(t, t + ex.h * ex.substeps, self.accel.frame_id,
+                                              self.accel.length):
                 heapq.heappush(self._pending, (ts, next(self._seq), m))
         self._send(self.accel, {"SprungAccel": zs, "UnsprungAccel": zus}, "accel", t)
         if self.injector is not None:

@@ -252,14 +252,16 @@ class FaultInjector:
             out.append((max([ts for ts, _ in out], default=t) + 1e-5, held[1]))
         return out
 
-    def babble(self, t0: float, t1: float, default_id: int) -> list[tuple[float, can.Message]]:
-        """Frames of a babbling node in [t0, t1)."""
+    def babble(self, t0: float, t1: float, default_id: int,
+               length: int = 8) -> list[tuple[float, can.Message]]:
+        """Frames of a babbling node in [t0, t1): random payloads of ``length`` bytes (the
+        accelerometer frame's by default, so most fail the CRC and a few pass it)."""
         out = []
         for i, f in self._active(t0, ("babble",)):
             period = 1.0 / max(f.rate_hz, 1e-3)
             t = max(self._babble_next.get(i, f.start_s), t0)
             while t < t1:
-                data = bytes(self._rng.integers(0, 256, 8, dtype=np.uint8))
+                data = bytes(self._rng.integers(0, 256, length, dtype=np.uint8))
                 out.append((t, can.Message(arbitration_id=f.frame_id if f.frame_id is not None
                                            else default_id, data=data, is_extended_id=False)))
                 t += period
@@ -302,7 +304,7 @@ def frame_stream(sim: Any, accel: FrameCodec, duty: FrameCodec, truth: FrameCode
         zs, zus = float(sim.accel[k, 0]), float(sim.accel[k, 1])
         if injector is not None:
             zs, zus = injector.values(t, zs, zus, accel)
-            for ts, m in injector.babble(t, t + period, accel.frame_id):
+            for ts, m in injector.babble(t, t + period, accel.frame_id, accel.length):
                 out.append((ts + latency_s, m, -1))
         emit("accel", accel, {"SprungAccel": zs, "UnsprungAccel": zus}, t, k)
     out.sort(key=lambda e: e[0])          # stable: equal times keep their order

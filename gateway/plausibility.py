@@ -14,7 +14,7 @@ innovation, counted in frames (never in wall time), so a replay decides the same
                  P ≈ 0.03 a frame at 0.05 m/s² of noise, 0.03²⁰ for twenty).
 
 A fault clears after ``CLEAR_FRAMES`` consecutive plausible frames (stuck: as soon as the
-value moves again).
+value moves again; a single faulted frame, an outlier: on the next plausible one).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ class SensorCheck:
         self._last: tuple[float, float] | None = None
         self._same = [0, 0]
         self._good = 0
+        self._run = 0                   # faulted frames in a row in this episode
         self._var = [0.0, 0.0]          # σ̂² of the innovation per channel (0: not yet known)
         self._seen = 0
         self.nis = 1.0                  #: mean ν²/σ̂² over the channels, exponential (1/256)
@@ -91,6 +92,14 @@ class SensorCheck:
                 flags |= SensorFault.STUCK
         self._last = (zs, zus)
         return flags
+
+    def plausible(self, zs: float, zus: float) -> bool:
+        """Within the rails and the physical limits (no state is changed)."""
+        for i, v in enumerate((zs, zus)):
+            lo, hi = self._rails[i]
+            if v <= lo or v >= hi or abs(v) > self._limits[i]:
+                return False
+        return True
 
     @property
     def stuck_frames(self) -> int:
@@ -121,12 +130,13 @@ class SensorCheck:
     def update(self, flags: SensorFault) -> tuple[bool, bool]:
         """Fold this frame's flags into the state: (faulted now, cleared on this frame)."""
         if flags:
+            self._run = self._run + 1 if self.flags else 1
             self.flags = flags
             self._good = 0
             return True, False
         if self.flags:
             self._good += 1
-            if self.flags == SensorFault.STUCK or self._good >= CLEAR_FRAMES:
+            if self.flags == SensorFault.STUCK or self._run == 1 or self._good >= CLEAR_FRAMES:
                 self.flags = SensorFault.NONE
                 return False, True
             return True, False

@@ -13,13 +13,17 @@ Rules, in order (c the frame's counter, c₀ the last accepted one, d = (c − c
    gap mod 15, the clock the rest, n = d + 15·round((n_t − d)/15) ≥ 1 → ``LOST`` n − 1
    (a 14-frame gap, d = 0, is 14 lost, not a repeat);
 3. d = 0 → ``REPEATED`` (a duplicate, or a sender whose counter is stuck);
-4. d = 1 → ``OK``;
-5. 2 ≤ d ≤ 7 (ahead) → ``LOST`` d − 1, unless the timing is regular and the frame came one
-   period after the last one (n_t < 1.5) with d ≥ 3: a counter restart, ``RESTART``, 0 lost;
-6. 8 ≤ d ≤ 14 (behind by 15 − d ≤ 7) → ``LATE``: a late, reordered or delayed duplicate
+4. 1 ≤ d ≤ 7 (ahead) but the timing is regular and the frame came less than half a period
+   after the last one (¾ of one for d ≥ 2) → ``UNEXPECTED``: another sender on the ID (e.g. a babbling node
+   whose random payload passed the CRC), never estimated on;
+5. d = 1 → ``OK``;
+6. 2 ≤ d ≤ 7 → ``LOST`` d − 1, unless the timing is regular and the frame came one period
+   after the last one (n_t < 1.5) with d ≥ 3: a counter restart, ``RESTART``, 0 lost;
+7. 8 ≤ d ≤ 14 (behind by 15 − d ≤ 7) → ``LATE``: a late, reordered or delayed duplicate
    frame, dropped (it costs at most its own sample, which its successor already bridged);
-   but if it continues the previous rejected frame (c = c_rejected + 1), the sender has
-   restarted its counter: ``RESTART``, one sample (the first of the new sequence) missing.
+   but if it continues the previous rejected frame (c = c_rejected + 1, a period after
+   it when the timing is regular), the sender has restarted its counter: ``RESTART``, one
+   sample (the first of the new sequence, held back) missing.
 
 The timing is *regular* once the mean of |Δt/T − 1| over the recent in-sequence frames is
 below 0.25 (an exponential mean, 1/32): frames paced at the period, not a lockstep run
@@ -49,6 +53,7 @@ class SequenceMonitor:
         self.last: int | None = None          #: counter of the last accepted frame
         self.last_t = 0.0                     #: its receive timestamp
         self.rejected: int | None = None      #: counter of the frame just rejected (if any)
+        self.rejected_t = 0.0                 #: its receive timestamp
         self.jitter = 1.0                     #: mean |Δt/T − 1| of in-sequence frames
 
     @property
@@ -76,8 +81,10 @@ class SequenceMonitor:
             self._accept(c, timestamp, None)
             return (E2EStatus.LOST if n > 1 else E2EStatus.OK), n - 1, c
         if d == 0:
-            self.rejected = c
+            self.rejected, self.rejected_t = c, timestamp
             return E2EStatus.REPEATED, 0, c
+        if d <= _HALF and regular and n_t < (0.5 if d == 1 else 0.75):   # early: not ours
+            return E2EStatus.UNEXPECTED, 0, c
         if d == 1:
             self._accept(c, timestamp, n_t if period else None)
             return E2EStatus.OK, 0, c
@@ -86,10 +93,11 @@ class SequenceMonitor:
             if regular and d >= 3 and n_t < 1.5:
                 return E2EStatus.RESTART, 0, c
             return E2EStatus.LOST, d - 1, c
-        if self.rejected is not None and c == (self.rejected + 1) % COUNTER_MODULO:
+        if self.rejected is not None and c == (self.rejected + 1) % COUNTER_MODULO and \
+                (not regular or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5):
             self._accept(c, timestamp, None)
             return E2EStatus.RESTART, 1, c
-        self.rejected = c
+        self.rejected, self.rejected_t = c, timestamp
         return E2EStatus.LATE, 0, c
 
     def _accept(self, counter: int, timestamp: float, n_t: float | None) -> None:

@@ -40,7 +40,7 @@ def _run(faults=(), *, seed=1, duration_s=2.5, gw=None):
 
 
 def _err(sim, k, t, f, lo=0.5, hi=1e9):
-    m = (t >= lo) & (t < hi)
+    m = (t >= lo) & (t < hi) & (k >= 0)
     return float(np.sqrt(np.mean((f[m] - sim.force_n[k[m]]) ** 2)))
 
 
@@ -56,15 +56,24 @@ def _recovery(sim, k, t, f, s, end):
     return float(t[bad][-1] - end) if bad.any() else 0.0
 
 
-def test_random_loss_is_bridged_better_than_by_prediction(monkeypatch):
+def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
     import gateway.daemon as daemon
-    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.1)])
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     c = gw.corners["RL"].counters
-    assert c.lost == c.bridged > 150 and c.interpolated > 0.9 * c.lost
+    assert c.lost == c.bridged > 600 and c.gain_switched > 0.5 * c.bridged / 2
     ours = _err(sim, k, t, f)
-    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)
-    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.1)])
-    assert ours < 0.7 * _err(sim, k, t, f)
+    assert ours <= 3.0 * _base()                         # the goal at 30 % loss
+    monkeypatch.setattr(daemon, "loss_gain", lambda spec: None)
+    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)    # prediction alone, the loop before
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
+    assert ours < 0.3 * _err(sim, k, t, f)
+
+
+def test_rare_short_gaps_are_interpolated():
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.005)])
+    c = gw.corners["RL"].counters
+    assert c.lost > 3 and c.interpolated >= c.lost - 2 and c.gain_switched <= 2
+    assert _err(sim, k, t, f) <= 1.5 * _base()
 
 
 def test_a_swapped_frame_costs_at_most_its_own_sample():
@@ -143,10 +152,19 @@ def test_duty_frames_stopped_is_degraded_after_the_timeout():
 
 def test_duplicates_and_a_babbling_node_do_not_touch_the_estimate():
     sim, gw, k, t, f, _ = _run([Fault("duplicate", rate=0.05),
-                                Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000)])
+                                Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000,
+                                      frame_id=0x001)])
     c = gw.corners["RL"].counters
-    assert c.repeated > 50 and c.wrong_length > 1000
+    assert c.repeated > 50 and c.rejected == c.repeated and c.lost == 0
     assert _err(sim, k, t, f) <= 1.01 * _base()
+
+
+def test_a_babbler_on_the_sensor_id_is_rejected_and_does_little_harm():
+    """Random payloads on the accelerometer's own ID: 1 in 256 passes the CRC."""
+    sim, gw, k, t, f, _ = _run([Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000)])
+    c = gw.corners["RL"].counters
+    assert c.bad_crc > 1000 and c.errors == 0 and c.accel == len(sim.time_s)
+    assert _err(sim, k, t, f) <= 3.0 * _base()
 
 
 def test_a_dbc_lacking_a_signal_is_refused_at_start(tmp_path):
