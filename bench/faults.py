@@ -172,7 +172,8 @@ def table(duration_s: float) -> list[dict]:
     row("5 % of accel frames duplicated", [Fault("duplicate", rate=0.05)], "no effect",
         whole=True, keys=("repeated",), check=lambda e: e["nrmse_during_x"] <= 1.01)
     row("jitter 0 … 0.9 ms on accel frames", [Fault("delay", jitter_s=0.9e-3)], "≤ ×1.2",
-        whole=True, keys=("late", "lost"), check=lambda e: e["nrmse_during_x"] <= 1.2)
+        whole=True, keys=("late", "lost", "unexpected"),
+        check=lambda e: e["nrmse_during_x"] <= 1.2)
     row("1 % corrupted CRC", [Fault("corrupt_crc", rate=0.01)], "rejected, ≈ 1 % loss",
         whole=True, keys=("bad_crc", "bridged"), check=lambda e: e["counters"]["bad_crc"] > 0)
     row("offset +20 m/s² on z̈s for 1 s", [Fault("offset", start_s=a, duration_s=w,

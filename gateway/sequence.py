@@ -13,8 +13,8 @@ Rules, in order (c the frame's counter, c₀ the last accepted one, d = (c − c
    gap mod 15, the clock the rest, n = d + 15·round((n_t − d)/15) ≥ 1 → ``LOST`` n − 1
    (a 14-frame gap, d = 0, is 14 lost, not a repeat);
 3. d = 0 → ``REPEATED`` (a duplicate, or a sender whose counter is stuck);
-4. 1 ≤ d ≤ 7 (ahead) but the timing is regular and the frame came less than half a period
-   after the last one (¾ of one for d ≥ 2) → ``UNEXPECTED``: another sender on the ID (e.g. a babbling node
+4. 1 ≤ d ≤ 7 (ahead) but the timing is tight (mean |Δt/T − 1| < 0.1) and the frame came
+   less than half a period after the last one (¾ of one for d ≥ 2) → ``UNEXPECTED``: another sender on the ID (e.g. a babbling node
    whose random payload passed the CRC), never estimated on;
 5. d = 1 → ``OK``;
 6. 2 ≤ d ≤ 7 → ``LOST`` d − 1, unless the timing is regular and the frame came one period
@@ -36,6 +36,7 @@ from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
 
 LONG_GAP_PERIODS = 7.5          #: from this many periods the clock resolves counter aliasing
 REGULAR_JITTER = 0.25           #: mean |Δt/T − 1| below which arrival times are trusted
+TIGHT_JITTER = 0.1              #: … below which an early frame is another sender's
 _HALF = COUNTER_MODULO // 2     # 7: the "ahead" window is 1 … 7, "behind" 8 … 14
 
 
@@ -83,7 +84,7 @@ class SequenceMonitor:
         if d == 0:
             self.rejected, self.rejected_t = c, timestamp
             return E2EStatus.REPEATED, 0, c
-        if d <= _HALF and regular and n_t < (0.5 if d == 1 else 0.75):   # early: not ours
+        if d <= _HALF and self.jitter < TIGHT_JITTER and n_t < (0.5 if d == 1 else 0.75):
             return E2EStatus.UNEXPECTED, 0, c
         if d == 1:
             self._accept(c, timestamp, n_t if period else None)

@@ -247,3 +247,10 @@ def test_scenario_faults_table(tmp_path):
 def test_network_codec_require_names_message_and_signal():
     with pytest.raises(ConfigError, match=r"message DUTY_RL has no signal 'Nope'"):
         NetworkCodec().require("DUTY_RL", ("Nope",))
+
+
+def test_jitter_below_a_period_costs_nothing():
+    sim, gw, k, t, f, _ = _run([Fault("delay", jitter_s=0.9e-3)])
+    c = gw.corners["RL"].counters
+    assert c.lost == c.late == c.unexpected == 0
+    assert _err(sim, k, t, f) <= 1.05 * _base()
