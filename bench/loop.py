@@ -7,6 +7,11 @@ gateway's handle receives it, checks and decodes it, steps the observer, encodes
 frame and sends it. Timed per frame with ``perf_counter_ns``: receive → decode → step →
 encode → send, and its parts. The baseline, in the same process, is the bus alone (receive
 and send the same frame back); the ratio is what the gateway adds on top of python-can.
+
+Second table, no bus, interleaved frame by frame on the same frames: ``Gateway.handle``
+(E2E check and sequence, decode, plausibility, observer step, encode) against the loop a
+user would write with the same libraries: ``cantools`` ``decode_message``, a numpy step of
+the same observer matrices, ``encode_message`` (no E2E, no checks).
 """
 
 from __future__ import annotations
@@ -98,6 +103,7 @@ def main() -> int:
         parts["check+decode"].append(t1 - t0)
         parts["step"].append(t2 - t1)
         parts["encode"].append(t3 - t2)
+    naive, ours = naive_vs_handle(msgs, codec)
     gw.close()
     src.shutdown()
     bm, bp = stats(base)
@@ -111,7 +117,51 @@ def main() -> int:
         m, p = stats(ns)
         print(f"{'  ' + name:28s} {m:10.1f} {p:8.1f}")
     print(f"budget at 1 kHz: 1000 µs per sample; p99 uses {tp / 10:.1f} %")
+    nm, np_ = stats(naive)
+    om, op = stats(ours)
+    print(f"\nper frame, no bus, interleaved ({len(ours)} accelerometer frames)")
+    print(f"{'':28s} {'median µs':>10s} {'p99 µs':>8s}")
+    print(f"{'naive cantools + numpy':28s} {nm:10.1f} {np_:8.1f}")
+    print(f"{'Gateway.handle':28s} {om:10.1f} {op:8.1f}   speed-up {nm / om:.2f}× (median), "
+          f"{np_ / op:.2f}× (p99); goal ≥ 4× / ≥ 3×")
     return 0
+
+
+def naive_vs_handle(msgs: list[can.Message], codec: NetworkCodec) -> tuple[list[int], list[int]]:
+    """Per accelerometer frame: the naive loop and Gateway.handle, alternating."""
+    import math
+    gw = Gateway(Config(stale_after_s=10.0), codec=codec)
+    obs = gw.corners["RL"].observer
+    F, G, B, M, C, Gam, H = obs.F, obs.G, obs.B_phi, obs.M, obs.C, obs.Gamma, obs.H
+    db = codec.db
+    accel_id = gw.corners["RL"].accel.frame_id
+    duty_id = gw.corners["RL"].duty.frame_id
+    force_id = gw.corners["RL"].force.frame_id
+    xp = obs.x_prior.copy()
+    u = 0.0
+    naive, ours = [], []
+    for i, msg in enumerate(msgs):
+        t = i * 1e-3
+        msg.timestamp = t
+        if msg.arbitration_id == duty_id:
+            u = db.decode_message(duty_id, msg.data)["DutyCycle"]
+            gw.handle(msg, t)
+            continue
+        t0 = time.perf_counter_ns()
+        v = db.decode_message(accel_id, msg.data, decode_choices=False)
+        y = np.array((v["SprungAccel"], v["UnsprungAccel"]))
+        x = xp + M @ (y - C @ xp)
+        xp = F @ x + G @ y + B * (u * math.tanh(float(Gam @ x)))
+        f = float(H @ x)
+        db.encode_message(force_id, {"CRC": 0, "Counter": 0, "Status": 1, "DamperForce": f,
+                                     "Deflection": float(x[0]),
+                                     "DeflectionVelocity": float(x[1] - x[3])}, strict=False)
+        t1 = time.perf_counter_ns()
+        gw.handle(msg, t)
+        t2 = time.perf_counter_ns()
+        naive.append(t1 - t0)
+        ours.append(t2 - t1)
+    return naive, ours
 
 
 if __name__ == "__main__":

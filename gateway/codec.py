@@ -95,7 +95,12 @@ _ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.LOST, E2EStatus.RESTART))
 
 @dataclass
 class FrameCodec:
-    """One message: encode with counter and CRC, check, decode (no choices, scaled)."""
+    """One message: encode with counter and CRC, check, decode (no choices, scaled).
+
+    Compiled once: integer masks and shifts per signal over the payload as one
+    little-endian integer, cantools' own raw ↔ physical conversions (so every bit agrees
+    with ``Message.encode``/``decode_simple``; tests/test_codec.py checks every message).
+    """
 
     message: Any                   # cantools Message
     data_id: int
@@ -110,6 +115,23 @@ class FrameCodec:
         self._limits = {s.name: (s.minimum, s.maximum) for s in m.signals
                         if s.name not in ("CRC", "Counter")}
         self.signal_names = tuple(self._limits)
+        self._fields = self._compile()
+
+    def _compile(self) -> tuple[tuple, ...] | None:
+        """Integer masks per signal, for a message cantools would pack the plain way:
+        every signal Intel (little-endian) byte order, integer raw values, no multiplexing.
+        (name, start bit, mask, sign bit, scale, offset, conversion); None: use cantools."""
+        m = self.message
+        if m.is_container or any(s.byte_order != "little_endian" or s.is_float
+                                 or s.multiplexer_ids or s.is_multiplexer for s in m.signals):
+            return None
+        out = []
+        for s in m.signals:
+            conv = s.conversion
+            out.append((s.name, s.start, (1 << s.length) - 1,
+                        (1 << (s.length - 1)) if s.is_signed else 0,
+                        conv.scale, conv.offset, conv))
+        return tuple(out)
 
     def crc(self, data: bytes | bytearray) -> int:
         """E2E profile 1, data ID mode BOTH: CRC over the data ID (low, high) and bytes 1 … n−1."""
@@ -125,8 +147,15 @@ class FrameCodec:
             elif hi is not None and v > hi:
                 v = hi
             clamped[name] = v
-        data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
-        data[0] = self.crc(data)
+        fields = self._fields
+        if fields is None:
+            data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
+        else:                         # the same raw values as cantools, packed by masks
+            packed = 0
+            for name, start, mask, _, _, _, conv in fields:
+                packed |= (conv.numeric_scaled_to_raw(clamped[name]) & mask) << start
+            data = bytearray(packed.to_bytes(self.length, "little"))
+        data[0] = crc8_0x1d(data[1:self.length], self._id_crc)
         return bytes(data)
 
     def check(self, data: bytes | bytearray) -> tuple[bool, int]:
@@ -147,7 +176,30 @@ class FrameCodec:
         return E2EStatus.OK, counter
 
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        """Raw → physical (raw·scale + offset, as cantools' ``decode_simple`` without choices)."""
+        fields = self._fields
+        if fields is None or len(data) != self.length:
+            return self.message.decode_simple(bytes(data), decode_choices=False)
+        packed = int.from_bytes(data, "little")
+        out = {}
+        for name, start, mask, sign, scale, offset, _ in fields:
+            raw = (packed >> start) & mask
+            if raw & sign:
+                raw -= mask + 1
+            out[name] = raw * scale + offset
+        return out
+
+    def decode_reference(self, data: bytes | bytearray) -> dict[str, float]:
+        """cantools' own decoding (the reference the compiled one is checked against)."""
         return self.message.decode_simple(bytes(data), decode_choices=False)
+
+    def encode_reference(self, values: dict[str, float], counter: int) -> bytes:
+        """cantools' own encoding, with the same clamping and E2E protection."""
+        fields, self._fields = self._fields, None
+        try:
+            return self.encode(values, counter)
+        finally:
+            self._fields = fields
 
 
 class NetworkCodec:

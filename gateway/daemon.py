@@ -334,9 +334,9 @@ class CornerLoop:
         self.counters.bridged += lost
 
     def _finite_and_bounded(self) -> bool:
-        x = self.observer.x
-        return bool(np.all(np.isfinite(x)) and np.max(np.abs(x)) < STATE_BOUND
-                    and np.all(np.isfinite(self.observer.x_prior)))
+        # NaN compares False: one reduction per vector catches NaN, inf and divergence
+        return bool(np.abs(self.observer.x).max() < STATE_BOUND
+                    and np.abs(self.observer.x_prior).max() < STATE_BOUND)
 
     def _reset_observer(self, why: str) -> None:
         """Restart the observer from its initial state (status RESET while it converges)."""

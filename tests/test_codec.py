@@ -90,3 +90,27 @@ def test_bus_load_of_the_shipped_configurations():
 def test_unknown_message_is_a_clear_error():
     with pytest.raises(Exception, match="no message 'ACCEL_XX' in the DBC"):
         NetworkCodec(DBC)["ACCEL_XX"]
+
+
+def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
+    import random
+    net = NetworkCodec(DBC)
+    rng = random.Random(11)
+    for codec in net.by_name.values():
+        assert codec._fields is not None, codec.name           # every bench message compiles
+        sigs = [codec.message.get_signal_by_name(n) for n in codec.signal_names]
+        for i in range(600):
+            values = {}
+            for s in sigs:
+                lo, hi = s.minimum, s.maximum
+                span = hi - lo
+                # the range, its ends, just outside it, and exact raw steps
+                values[s.name] = rng.choice([rng.uniform(lo - 0.1 * span, hi + 0.1 * span),
+                                             lo, hi, lo + s.scale * rng.randrange(int(span / s.scale) + 1),
+                                             0.0, -0.5 * s.scale, 0.5 * s.scale])
+            fast = codec.encode(values, i)
+            assert fast == codec.encode_reference(values, i), (codec.name, values)
+            assert codec.decode(fast) == codec.decode_reference(fast), codec.name
+        for _ in range(300):                                    # any payload decodes alike
+            data = bytes(rng.randrange(256) for _ in range(codec.length))
+            assert codec.decode(data) == codec.decode_reference(data), codec.name
