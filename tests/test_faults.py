@@ -1,6 +1,7 @@
 """The loop under bus and sensor faults, through Gateway.handle with receive timestamps."""
 
 import functools
+import time
 import math
 from dataclasses import replace
 
@@ -254,3 +255,53 @@ def test_jitter_below_a_period_costs_nothing():
     c = gw.corners["RL"].counters
     assert c.lost == c.late == c.unexpected == 0
     assert _err(sim, k, t, f) <= 1.05 * _base()
+
+
+def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
+    """Everything the loop adds is derived from the frames and their timestamps."""
+    import glob
+    from gateway.loopback import run_lockstep
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.replay import rerun
+    sc = replace(load_scenario("iso-c"), duration_s=0.8, faults=FaultPlan(
+        (Fault("drop", rate=0.1), Fault("reorder", rate=0.03), Fault("bad_counter", rate=0.02),
+         Fault("restart_counter", start_s=0.3515), Fault("stuck", start_s=0.5, duration_s=0.05),
+         Fault("duplicate", rate=0.05)), seed=6))
+    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path), observer=default_observer)
+    c = run.gateway.corners["RL"].counters
+    assert c.lost and c.late and c.bad_counter and c.restarts and c.sensor_faults and c.repeated
+    rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
+    r = rerun(rec, default_observer, NetworkCodec(), ("RL",))
+    assert r.compared > 600 and r.all_identical, r
+
+
+def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer):
+    """Paced at 1 kHz the arrival times count (gaps, restarts): the replay decides alike."""
+    import glob
+    import threading
+    from gateway.config import BusConfig
+    from gateway.emulator import Emulator
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.replay import rerun
+    config = Config(bus=BusConfig("virtual", "faults-realtime"), stale_after_s=1.0,
+                    record_dir=tmp_path)
+    gw = Gateway(config, observer=default_observer)
+    gw.open()
+    thread = threading.Thread(target=gw.run, daemon=True)
+    thread.start()
+    bus = config.bus.open()
+    sc = replace(load_scenario("iso-c"), duration_s=1.0, faults=FaultPlan(
+        (Fault("drop", start_s=0.3, duration_s=0.0205), Fault("drop", rate=0.05),
+         Fault("reorder", rate=0.02), Fault("restart_counter", start_s=0.6015)), seed=2))
+    try:
+        Emulator(sc, config, bus, pacing="realtime").run()
+        time.sleep(0.3)
+    finally:
+        gw.stop()
+        thread.join(10)
+        bus.shutdown()
+    c = gw.corners["RL"].counters
+    assert c.lost > 40 and c.late > 0
+    rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
+    r = rerun(rec, default_observer, NetworkCodec(), ("RL",))
+    assert r.compared > 800 and r.all_identical, r
