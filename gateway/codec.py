@@ -1,10 +1,16 @@
 """DBC → precompiled per-message codecs, with the end-to-end protection of every frame.
 
-Each frame of the bench network (``dbc/damper_bench.dbc``) carries a CRC-8 in byte 0 and a
-4-bit rolling counter (0 … 14) in the low nibble of byte 1, as AUTOSAR E2E profile 1:
-the CRC is CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, final XOR 0xFF) over the
-message's 16-bit data ID (attribute ``E2EDataId``, low byte first) followed by payload
-bytes 1 … n−1.
+Each frame of the bench network (``dbc/damper_bench.dbc``) is protected as AUTOSAR E2E
+profile 1 (the DBC declares it: ``E2EProfile`` = ``P01``, ``E2EDataIdMode`` = ``BOTH``): a
+CRC-8 in byte 0 and a 4-bit rolling counter (0 … 14; 15 is invalid) in the low nibble of
+byte 1. The CRC is the SAE J1850 polynomial 0x1D as profile 1 runs it, start value 0x00 and
+no final XOR, over the 16-bit data ID (attribute ``E2EDataId``; data ID mode BOTH: low byte,
+then high byte) followed by payload bytes 1 … n−1::
+
+    crc = CRC8_0x1D(init=0x00, xorout=0x00)(id_lo ‖ id_hi ‖ data[1:n])
+
+(the standalone CRC-8/SAE-J1850 check value, init and final XOR 0xFF, is
+:func:`crc8_j1850`; both share one table).
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import cantools
 from gateway.errors import ConfigError
 
 COUNTER_MODULO = 15      # E2E profile 1: counter values 0 … 14
+E2E_PROFILE = "P01"      # the DBC's E2EProfile attribute
+E2E_DATA_ID_MODE = "BOTH"  # the DBC's E2EDataIdMode attribute: data ID low then high byte
 
 
 def _crc_table() -> list[int]:
@@ -35,12 +43,17 @@ def _crc_table() -> list[int]:
 _CRC_TABLE = _crc_table()
 
 
-def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
-    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (``b"123456789"`` → 0x4B)."""
+def crc8_0x1d(data: bytes | bytearray, crc: int = 0x00) -> int:
+    """The J1850 polynomial 0x1D, table driven, from ``crc``, no final XOR (E2E profile 1)."""
     table = _CRC_TABLE
     for b in data:
         crc = table[crc ^ b]
-    return crc ^ 0xFF
+    return crc
+
+
+def crc8_j1850(data: bytes | bytearray) -> int:
+    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, xorout 0xFF (``b"123456789"`` → 0x4B)."""
+    return crc8_0x1d(data, 0xFF) ^ 0xFF
 
 
 def default_dbc_path() -> Path:
@@ -55,19 +68,39 @@ class Status(enum.IntEnum):
     OK = 1
     STALE = 2
     DEGRADED = 3
+    SENSOR_FAULT = 4    #: the accelerometer values are implausible: stuck, railed, or off-model
+    RESET = 5           #: the observer diverged or failed and was restarted: converging again
 
 
 class E2EStatus(enum.Enum):
-    OK = "ok"
-    BAD_CRC = "bad_crc"
-    REPEATED = "repeated"          # the same counter again: a duplicate or a stuck sender
-    LOST = "lost"                  # the counter jumped: frames were lost in between
-    WRONG_LENGTH = "wrong_length"
+    """The receive check's verdict on one frame (E2E profile 1, counter and arrival time)."""
+
+    OK = "ok"                      # the next frame
+    LOST = "lost"                  # accepted; frames were lost before it
+    RESTART = "restart"            # accepted; the sender restarted its counter (nothing lost)
+    WRONG_LENGTH = "wrong_length"  # rejected: DLC is not the DBC's
+    BAD_CRC = "bad_crc"            # rejected: CRC mismatch
+    BAD_COUNTER = "bad_counter"    # rejected: counter 15, never sent by profile 1
+    REPEATED = "repeated"          # rejected: the same counter again (duplicate, stuck sender)
+    LATE = "late"                  # rejected: a counter behind the last one (late, reordered)
+    UNEXPECTED = "unexpected"      # rejected: a counter jump its arrival time contradicts
+
+    @property
+    def accepted(self) -> bool:
+        return self in _ACCEPTED
+
+
+_ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.LOST, E2EStatus.RESTART))
 
 
 @dataclass
 class FrameCodec:
-    """One message: encode with counter and CRC, check, decode (no choices, scaled)."""
+    """One message: encode with counter and CRC, check, decode (no choices, scaled).
+
+    Compiled once: integer masks and shifts per signal over the payload as one
+    little-endian integer, cantools' own raw ↔ physical conversions (so every bit agrees
+    with ``Message.encode``/``decode_simple``; tests/test_codec.py checks every message).
+    """
 
     message: Any                   # cantools Message
     data_id: int
@@ -78,12 +111,31 @@ class FrameCodec:
         self.name: str = m.name
         self.length: int = m.length
         self._id_bytes = bytes((self.data_id & 0xFF, self.data_id >> 8))
+        self._id_crc = crc8_0x1d(self._id_bytes)     # the data ID's part, once
         self._limits = {s.name: (s.minimum, s.maximum) for s in m.signals
                         if s.name not in ("CRC", "Counter")}
         self.signal_names = tuple(self._limits)
+        self._fields = self._compile()
+
+    def _compile(self) -> tuple[tuple, ...] | None:
+        """Integer masks per signal, for a message cantools would pack the plain way:
+        every signal Intel (little-endian) byte order, integer raw values, no multiplexing.
+        (name, start bit, mask, sign bit, scale, offset, conversion); None: use cantools."""
+        m = self.message
+        if m.is_container or any(s.byte_order != "little_endian" or s.is_float
+                                 or s.multiplexer_ids or s.is_multiplexer for s in m.signals):
+            return None
+        out = []
+        for s in m.signals:
+            conv = s.conversion
+            out.append((s.name, s.start, (1 << s.length) - 1,
+                        (1 << (s.length - 1)) if s.is_signed else 0,
+                        conv.scale, conv.offset, conv))
+        return tuple(out)
 
     def crc(self, data: bytes | bytearray) -> int:
-        return crc8_j1850(self._id_bytes + bytes(data[1:self.length]))
+        """E2E profile 1, data ID mode BOTH: CRC over the data ID (low, high) and bytes 1 … n−1."""
+        return crc8_0x1d(data[1:self.length], self._id_crc)
 
     def encode(self, values: dict[str, float], counter: int) -> bytes:
         """Physical values → payload with counter and CRC; values are clamped to the DBC range."""
@@ -95,41 +147,59 @@ class FrameCodec:
             elif hi is not None and v > hi:
                 v = hi
             clamped[name] = v
-        data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
-        data[0] = self.crc(data)
+        fields = self._fields
+        if fields is None:
+            data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
+        else:                         # the same raw values as cantools, packed by masks
+            packed = 0
+            for name, start, mask, _, _, _, conv in fields:
+                packed |= (conv.numeric_scaled_to_raw(clamped[name]) & mask) << start
+            data = bytearray(packed.to_bytes(self.length, "little"))
+        data[0] = crc8_0x1d(data[1:self.length], self._id_crc)
         return bytes(data)
 
     def check(self, data: bytes | bytearray) -> tuple[bool, int]:
-        """(CRC valid, counter) of a received payload."""
+        """(CRC valid, counter) of a received payload; (False, -1) for a wrong length."""
         if len(data) != self.length:
             return False, -1
         return data[0] == self.crc(data), data[1] & 0x0F
 
+    def verify(self, data: bytes | bytearray) -> tuple[E2EStatus, int]:
+        """The frame alone: WRONG_LENGTH, BAD_CRC, BAD_COUNTER, or OK with its counter."""
+        if len(data) != self.length:
+            return E2EStatus.WRONG_LENGTH, -1
+        if data[0] != crc8_0x1d(data[1:self.length], self._id_crc):
+            return E2EStatus.BAD_CRC, -1
+        counter = data[1] & 0x0F
+        if counter >= COUNTER_MODULO:
+            return E2EStatus.BAD_COUNTER, counter
+        return E2EStatus.OK, counter
+
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
+        """Raw → physical (raw·scale + offset, as cantools' ``decode_simple`` without choices)."""
+        fields = self._fields
+        if fields is None or len(data) != self.length:
+            return self.message.decode_simple(bytes(data), decode_choices=False)
+        packed = int.from_bytes(data, "little")
+        out = {}
+        for name, start, mask, sign, scale, offset, _ in fields:
+            raw = (packed >> start) & mask
+            if raw & sign:
+                raw -= mask + 1
+            out[name] = raw * scale + offset
+        return out
+
+    def decode_reference(self, data: bytes | bytearray) -> dict[str, float]:
+        """cantools' own decoding (the reference the compiled one is checked against)."""
         return self.message.decode_simple(bytes(data), decode_choices=False)
 
-
-class CounterMonitor:
-    """Receiver side of the rolling counter: OK, REPEATED, or LOST with the number lost."""
-
-    def __init__(self) -> None:
-        self.last: int | None = None
-
-    def update(self, counter: int) -> tuple[E2EStatus, int]:
-        if counter >= COUNTER_MODULO:
-            return E2EStatus.BAD_CRC, 0          # 15 is never sent: treat as corrupt
-        last, self.last = self.last, counter
-        if last is None:
-            return E2EStatus.OK, 0
-        delta = (counter - last) % COUNTER_MODULO
-        if delta == 0:
-            return E2EStatus.REPEATED, 0
-        if delta == 1:
-            return E2EStatus.OK, 0
-        return E2EStatus.LOST, delta - 1
-
-    def reset(self) -> None:
-        self.last = None
+    def encode_reference(self, values: dict[str, float], counter: int) -> bytes:
+        """cantools' own encoding, with the same clamping and E2E protection."""
+        fields, self._fields = self._fields, None
+        try:
+            return self.encode(values, counter)
+        finally:
+            self._fields = fields
 
 
 class NetworkCodec:
@@ -154,9 +224,41 @@ class NetworkCodec:
         self.by_id: dict[int, FrameCodec] = {}
         for m in self.db.messages:
             attr = m.dbc.attributes.get("E2EDataId") if m.dbc else None
+            for name, want in (("E2EProfile", E2E_PROFILE), ("E2EDataIdMode", E2E_DATA_ID_MODE)):
+                got = self._attribute(m, name)
+                if got is not None and got != want:
+                    raise ConfigError(f"{path}: message {m.name}: {name} = {got!r}: this gateway "
+                                      f"speaks {name} {want!r} only")
             codec = FrameCodec(m, int(attr.value) if attr is not None else m.frame_id)
             self.by_name[m.name] = codec
             self.by_id[m.frame_id] = codec
+
+    def _attribute(self, message: Any, name: str) -> str | None:
+        """A message's DBC attribute as text (its enum choice), the definition's default if
+        unset, None if the DBC does not define it."""
+        attrs = message.dbc.attributes if message.dbc else {}
+        if name in attrs:
+            value = attrs[name].value
+            definition = attrs[name].definition
+        else:
+            definition = (self.db.dbc.attribute_definitions.get(name) if self.db.dbc else None)
+            if definition is None:
+                return None
+            value = definition.default_value
+        if isinstance(value, int) and definition is not None and definition.choices:
+            value = definition.choices[value]
+        return None if value is None else str(value)
+
+    def require(self, name: str, signals: tuple[str, ...]) -> FrameCodec:
+        """The codec of message ``name``, refusing a DBC that lacks it or one of ``signals``
+        (and the E2E header, ``CRC`` and ``Counter``)."""
+        codec = self[name]
+        have = {s.name for s in codec.message.signals}
+        for sig in ("CRC", "Counter", *signals):
+            if sig not in have:
+                raise ConfigError(f"{self.path}: message {name} has no signal {sig!r} (it has "
+                                  f"{', '.join(sorted(have))})")
+        return codec
 
     def __getitem__(self, name: str) -> FrameCodec:
         try:

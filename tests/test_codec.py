@@ -3,7 +3,8 @@ import cantools
 import pytest
 
 from gateway.busload import bus_load, frame_bits
-from gateway.codec import COUNTER_MODULO, CounterMonitor, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.sequence import SequenceMonitor
 from gateway.config import Config, load_config
 
 DBC = "dbc/damper_bench.dbc"
@@ -15,7 +16,7 @@ def test_crc8_sae_j1850_check_value():
 
 def test_every_frame_round_trips_with_counter_and_crc():
     net = NetworkCodec(DBC)
-    assert len(net.by_name) == 16
+    assert len(net.by_name) == 20
     for codec in net.by_name.values():
         values = {}
         for s in codec.message.signals:
@@ -47,14 +48,18 @@ def test_values_are_clamped_to_the_dbc_range():
     assert codec.decode(codec.encode({"UnsprungAccel": 400.0}, 0))["UnsprungAccel"] == pytest.approx(163.835)
 
 
-def test_counter_monitor():
-    mon = CounterMonitor()
-    assert mon.update(3) == (E2EStatus.OK, 0)
-    assert mon.update(4) == (E2EStatus.OK, 0)
-    assert mon.update(4) == (E2EStatus.REPEATED, 0)
-    assert mon.update(8) == (E2EStatus.LOST, 3)
-    assert mon.update((8 + 1) % COUNTER_MODULO) == (E2EStatus.OK, 0)
-    assert mon.update(14) == (E2EStatus.LOST, 4) and mon.update(0) == (E2EStatus.OK, 0)
+def test_counter_monitor_without_a_clock():
+    codec = NetworkCodec(DBC)["ACCEL_RL"]
+    mon = SequenceMonitor(codec)                      # no period: the counter alone decides
+    frame = lambda c: codec.encode({"SprungAccel": 0.1 * c}, c)  # noqa: E731
+    assert mon.check(frame(3), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(4), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(4), 0.0)[:2] == (E2EStatus.REPEATED, 0)
+    assert mon.check(frame(8), 0.0)[:2] == (E2EStatus.LOST, 3)
+    assert mon.check(frame((8 + 1) % COUNTER_MODULO), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(14), 0.0)[:2] == (E2EStatus.LOST, 4)
+    assert mon.check(frame(0), 0.0)[:2] == (E2EStatus.OK, 0)
+    assert mon.check(frame(13), 0.0)[:2] == (E2EStatus.LATE, 0)     # behind by 2
 
 
 def test_quantization_adds_under_10_percent_to_sensor_noise():
@@ -85,3 +90,27 @@ def test_bus_load_of_the_shipped_configurations():
 def test_unknown_message_is_a_clear_error():
     with pytest.raises(Exception, match="no message 'ACCEL_XX' in the DBC"):
         NetworkCodec(DBC)["ACCEL_XX"]
+
+
+def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
+    import random
+    net = NetworkCodec(DBC)
+    rng = random.Random(11)
+    for codec in net.by_name.values():
+        assert codec._fields is not None, codec.name           # every bench message compiles
+        sigs = [codec.message.get_signal_by_name(n) for n in codec.signal_names]
+        for i in range(600):
+            values = {}
+            for s in sigs:
+                lo, hi = s.minimum, s.maximum
+                span = hi - lo
+                # the range, its ends, just outside it, and exact raw steps
+                values[s.name] = rng.choice([rng.uniform(lo - 0.1 * span, hi + 0.1 * span),
+                                             lo, hi, lo + s.scale * rng.randrange(int(span / s.scale) + 1),
+                                             0.0, -0.5 * s.scale, 0.5 * s.scale])
+            fast = codec.encode(values, i)
+            assert fast == codec.encode_reference(values, i), (codec.name, values)
+            assert codec.decode(fast) == codec.decode_reference(fast), codec.name
+        for _ in range(300):                                    # any payload decodes alike
+            data = bytes(rng.randrange(256) for _ in range(codec.length))
+            assert codec.decode(data) == codec.decode_reference(data), codec.name

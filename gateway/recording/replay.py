@@ -78,7 +78,7 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
     corners = corners or getattr(meta, "corners", None) or tuple(
         c for c in ALL_CORNERS if all(messages[k].format(corner=c) in codec.by_name
                                       for k in ("accel", "duty", "force"))) or ("RL",)
-    gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, pwm_timeout_s=1e9,
+    gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, duty_timeout_s=1e9,
                         messages=dict(messages)), observer=observer, codec=codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
     loops = {loop.force.frame_id: loop for loop in gw.corners.values()}

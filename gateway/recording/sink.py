@@ -22,7 +22,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
-from gateway.codec import NetworkCodec
+from gateway.codec import NetworkCodec, Status
 from gateway.recording import records as pipe
 from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 
@@ -37,7 +37,7 @@ FRAME_SCHEMA = {
         "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
         "data": {"type": "string", "contentEncoding": "base64"}},
 }
-STATUS_NAMES = ("INIT", "OK", "STALE", "DEGRADED")
+STATUS_NAMES = tuple(s.name for s in Status)
 
 
 def observer_schema(state_names: list[str]) -> dict:
