@@ -38,7 +38,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
     """A recording as the daemon makes it, samples from a random walk of accelerations."""
     codec = NetworkCodec()
     spec = ObserverFile.load()
-    gw = Gateway(Config(corners=corners, stale_after_s=1e9, pwm_timeout_s=1e9), observer=spec,
+    gw = Gateway(Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9), observer=spec,
                  codec=codec)
     dbc = Path(codec.path).read_bytes()
     header = {"directory": str(directory), "channel": "bench", "prefix": "memory",

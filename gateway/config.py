@@ -144,6 +144,7 @@ class Config:
     record_rotate_mb: float | None = None   #: start a new file past this size
     record_rotate_s: float | None = None    #: … or past this duration
     record_flush_s: float = 0.25            #: at most this much is lost on kill -9
+    record_time: str = "wall"               #: log time: "wall" (bus timestamps) or "sample"
     messages: dict[str, str] = field(default_factory=lambda: {
         "accel": "ACCEL_{corner}", "duty": "DUTY_{corner}", "force": "FORCE_{corner}",
         "truth": "TRUTH_{corner}"})
@@ -183,8 +184,10 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
                 "init_s": (int, float), "realtime_priority": int},
     "messages": dict.fromkeys(MESSAGE_KINDS, str),
     "record": {"dir": str, "rotate_mb": (int, float), "rotate_s": (int, float),
-               "flush_interval_s": (int, float)},
+               "flush_interval_s": (int, float), "time": str},
 }
+#: ``record.time``: frames logged at their bus timestamp, or at t₀ + k/f_s (lockstep runs)
+RECORD_TIMES = ("wall", "sample")
 _DEPRECATED = {("gateway", "pwm_timeout_s"): "duty_timeout_s"}
 
 
@@ -455,7 +458,15 @@ def load_config(path: str | Path | None = None, *,
                          if "rotate_s" in r else None),
         record_flush_s=_positive(source, "record.flush_interval_s",
                                  r.get("flush_interval_s", 0.25)),
+        record_time=_record_time(source, r.get("time", "wall")),
         messages=messages, source=source)
+
+
+def _record_time(source: str, value: str) -> str:
+    if value not in RECORD_TIMES:
+        raise ConfigError(f"{source}: record.time = {value!r}: expected one of "
+                          f"{', '.join(map(repr, RECORD_TIMES))}")
+    return value
 
 
 def bus_overrides(args: Any) -> dict[str, Any]:

@@ -37,7 +37,7 @@ from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.notify import Notifier
 from gateway.observer import Observer, ObserverFile
-from gateway.recording.writer import McapRecorder
+from gateway.recording.recorder import Recorder, Step, open_recorder
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ PLAUSIBLE_DEFLECTION_M = 0.05
 
 
 @dataclass
-class CornerLoop:
+class Corner:
     """The observer of one corner and the state that goes with it."""
 
     corner: str
@@ -400,12 +400,11 @@ class CornerLoop:
         self.force_counter = (self.force_counter + 1) % COUNTER_MODULO
         return payload
 
-    def record(self, recorder: McapRecorder, rx: can.Message, tx: can.Message,
-               latency_s: float) -> None:
-        """Hand the last step to the recorder: both frames and ``/observer/<corner>``."""
+    def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
+        """The last sample for the recorder: both frames and ``/observer/<corner>``."""
         obs = self.observer
-        recorder.step(rx, tx, self.corner, self.force_n, int(self.status), self.samples,
-                      latency_s * 1e6, obs.innovation, obs.x)
+        return Step(rx, tx, self.corner, self.force_n, int(self.status), self.samples,
+                    latency_s * 1e6, obs.innovation, obs.x)
 
     def tick(self, now: float) -> bytes | None:
         """Without a sample: the STALE frame when due."""
@@ -419,29 +418,27 @@ class CornerLoop:
 
 
 class Gateway:
-    """The daemon: owns the bus, one :class:`CornerLoop` per enabled corner."""
+    """The daemon: owns the bus, one :class:`Corner` per enabled corner."""
 
     def __init__(self, config: Config, *, observer: ObserverFile | None = None,
-                 codec: NetworkCodec | None = None, recorder: McapRecorder | None = None,
+                 codec: NetworkCodec | None = None, recorder: Recorder | None = None,
                  notifier: Notifier | None = None) -> None:
         self.config = config
-        self.recorder = recorder
         self.codec = codec or NetworkCodec(config.dbc)
         spec = observer or ObserverFile.load(config.observer)
-        self.corners: dict[str, CornerLoop] = {}
-        self._dispatch: dict[int, tuple[CornerLoop, str]] = {}
+        self.corners: dict[str, Corner] = {}
+        self._dispatch: dict[int, tuple[Corner, str]] = {}
         self._recorded_only: set[int] = set()
         for corner in config.corners:
-            loop = CornerLoop(corner, Observer(spec), *self._codecs(config, corner), config)
+            loop = Corner(corner, Observer(spec), *self._codecs(config, corner), config)
             self.corners[corner] = loop
             health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
             if health in self.codec.by_name:
                 loop.health_codec = self.codec.require(health, HEALTH_SIGNALS)
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
-        if recorder is None and config.record_dir is not None:
-            self.recorder = McapRecorder.for_gateway(config, self.codec, spec)
-        if self.recorder is not None:       # the bench's truth goes into the recording too
+        self.recorder: Recorder = recorder or open_recorder(config, self.codec, spec)
+        if self.recorder.active:            # the bench's truth goes into the recording too
             for corner in config.corners:
                 name = config.message("truth", corner)
                 if name in self.codec.by_name:
@@ -498,7 +495,7 @@ class Gateway:
             return None
         return can.Message(arbitration_id=loop.force.frame_id, data=payload, is_extended_id=False)
 
-    def _send(self, loop: CornerLoop, msg: can.Message) -> None:
+    def _send(self, loop: Corner, msg: can.Message) -> None:
         try:
             self.bus.send(msg, timeout=0.001)
             loop.counters.sent += 1
@@ -548,7 +545,7 @@ class Gateway:
             log.info("link %s is up again: resuming", self.config.bus.channel)
         self._link_was_up = up
 
-    def _send_health(self, recorder: McapRecorder | None) -> None:
+    def _send_health(self, recorder: Recorder) -> None:
         """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
         for loop in self.corners.values():
             if loop.samples == 0:
@@ -559,8 +556,7 @@ class Gateway:
             msg = can.Message(arbitration_id=loop.health_codec.frame_id, data=payload,
                               is_extended_id=False)
             self._send(loop, msg)
-            if recorder is not None:
-                recorder.frame(msg, "tx")
+            recorder.frame(msg, "tx")
 
     def _warn_if_silent(self, now: float) -> None:
         """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
@@ -637,12 +633,10 @@ class Gateway:
                         fresh = True
                         loop = by_force[out.arbitration_id]
                         self._send(loop, out)
-                        if recorder is not None:
-                            loop.record(recorder, msg, out, time.perf_counter() - t0)
-                    elif recorder is not None:
+                        recorder.step(loop.step_record(msg, out, time.perf_counter() - t0))
+                    else:
                         recorder.frame(msg, "rx")
-                    if recorder is not None:
-                        recorder.flush()
+                    recorder.flush()
                 if wd_interval is not None and fresh and now - last_watchdog >= wd_interval:
                     self.notifier.watchdog()
                     last_watchdog, fresh = now, False
@@ -651,9 +645,8 @@ class Gateway:
                     self._watch_link()
                     self._warn_if_silent(now)
                     self.notifier.status(self.status_line())
-                    if recorder is not None:
-                        recorder.counters(self.counters(), time.time())
-                        recorder.flush()
+                    recorder.counters(self.counters(), time.time())
+                    recorder.flush()
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
                     self._send_health(recorder)
@@ -663,9 +656,8 @@ class Gateway:
                         msg = can.Message(arbitration_id=loop.force.frame_id, data=stale,
                                           is_extended_id=False)
                         self._send(loop, msg)
-                        if recorder is not None:
-                            recorder.frame(msg, "tx")
-                            recorder.flush()
+                        recorder.frame(msg, "tx")
+                        recorder.flush()
         finally:
             self.close()
 
@@ -680,7 +672,7 @@ class Gateway:
         if self.bus is not None:
             self.bus.shutdown()
             self.bus = None
-        if self.recorder is not None:
+        if self.recorder.active:
             self.recorder.counters(self.counters(), time.time())
             self.recorder.flush()
             self.recorder.stop()

@@ -2,8 +2,10 @@
 
 For each sample k of a scenario it sends, for one corner: the duty-cycle frame when the
 duty cycle changed or its 10 ms cycle is due, the plant-truth frame (true damper force,
-road displacement) and the accelerometer frame (true accelerations + sensor noise, DBC
-quantization), then integrates the plant to sample k + 1 (RK4, ≥ 10 kHz).
+road displacement) and the accelerometer frame (the scenario's sensors: dynamics, offset,
+drift, noise; DBC quantization), then integrates the plant to sample k + 1 (RK4, ≥ 10 kHz).
+Samples come from :class:`gateway.plant.Plant`, the one path from a scenario to
+measurements, so the emulator, ``simulate`` and the benchmarks see the same effects.
 
 Pacing:
 
@@ -23,14 +25,12 @@ import time
 from dataclasses import dataclass
 
 import can
-import numpy as np
 
 from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
 from gateway.faults import FaultInjector, FaultPlan
-from gateway.model import QuarterCar
-from gateway.plant import PlantStepper, excitation
+from gateway.plant import Plant
 from gateway.scenarios import Scenario
 
 log = logging.getLogger(__name__)
@@ -73,9 +73,8 @@ class Emulator:
         self.duty = codec[config.message("duty", corner)]
         self.truth = codec[config.message("truth", corner)]
         self.force = codec[config.message("force", corner)]
-        self.model = QuarterCar(scenario.parameters)
-        self.ex = excitation(scenario)
-        self.stepper = PlantStepper(self.model)
+        self.plant = Plant(scenario)
+        self.ex = self.plant.ex
         self.k = 0
         self.stats = EmulatorStats()
         self._counters = {"accel": 0, "duty": 0, "truth": 0}
@@ -131,17 +130,16 @@ class Emulator:
 
     def send_sample(self) -> None:
         """Send the frames of sample k and integrate the plant to k + 1."""
-        k, ex = self.k, self.ex
-        t, u = float(ex.time_s[k]), float(ex.duty_cycle[k])
+        ex = self.ex
+        s = self.plant.sample()
+        t, u = s.time_s, s.duty_cycle
         if self._last_duty is None or u != self._last_duty[0] \
                 or t - self._last_duty[1] >= DUTY_CYCLE_S - 1e-9:
             self._send(self.duty, {"DutyCycle": u}, "duty", t)
             self._last_duty = (u, t)
-        x = np.asarray(self.stepper.x)
-        self._send(self.truth, {"TrueDamperForce": float(self.model.force(x)),
-                                "RoadDisplacement": float(ex.road_m[k])}, "truth", t)
-        zs, zus = self.model.accelerations(x) + ex.noise[k]
-        zs, zus = float(zs), float(zus)
+        self._send(self.truth, {"TrueDamperForce": s.force_n, "RoadDisplacement": s.road_m},
+                   "truth", t)
+        zs, zus = s.accel
         if self.injector is not None:
             zs, zus = self.injector.values(t, zs, zus, self.accel)
             for ts, m in self.injector.babble(t, t + ex.h * ex.substeps, self.accel.frame_id,
@@ -150,8 +148,7 @@ class Emulator:
         self._send(self.accel, {"SprungAccel": zs, "UnsprungAccel": zus}, "accel", t)
         if self.injector is not None:
             self._flush(t)
-        if k + 1 < self.samples:
-            self.stepper.advance(u, ex.road_velocity(k), ex.h)
+        self.plant.advance()
         self.k += 1
         self.stats.samples += 1
 

@@ -41,6 +41,7 @@ import numpy as np
 
 from gateway.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
+from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 
 if TYPE_CHECKING:     # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener
@@ -122,8 +123,10 @@ class _Subscriptions:
             del self.by_channel[channel.id]
 
 
-class LiveView(can.Listener):
+class LiveView(Recorder, can.Listener):
     """A Foxglove WebSocket server fed as the daemon feeds its recorder; never blocks the caller."""
+
+    active = True
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, *,
                  codec: NetworkCodec | None = None, channel: str = "can0",
@@ -216,10 +219,10 @@ class LiveView(can.Listener):
     def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
         self._push(("frame", msg))
 
-    def step(self, rx: can.Message, tx: can.Message, corner: str, force: float, status: int,
-             samples: int, latency_us: float, innovation: np.ndarray, states: np.ndarray) -> None:
-        self._push(("step", rx, tx, corner, force, status, samples, latency_us,
-                    innovation.tolist(), states.tolist()))
+    def step(self, step: Step) -> None:
+        s = step
+        self._push(("step", s.rx, s.tx, s.corner, s.force_n, s.status, s.samples, s.latency_us,
+                    s.innovation.tolist(), s.states.tolist()))
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
         self._push(("counters", record, timestamp))
@@ -309,15 +312,17 @@ class LiveView(can.Listener):
         log.info("live view: %d records published, %d dropped", self.sent, self.dropped)
 
 
-class Fanout:
-    """Several recorder-like sinks behind the one the daemon calls (MCAP recorder, live view)."""
+class Fanout(Recorder):
+    """Several recorders behind the one the daemon calls (MCAP recorder, live view)."""
 
-    def __init__(self, *sinks: Any) -> None:
+    active = True
+
+    def __init__(self, *sinks: Recorder) -> None:
         self.sinks = [s for s in sinks if s is not None]
 
-    def step(self, *args: Any) -> None:
+    def step(self, step: Step) -> None:
         for s in self.sinks:
-            s.step(*args)
+            s.step(step)
 
     def frame(self, msg: can.Message, direction: str) -> None:
         for s in self.sinks:
@@ -394,10 +399,9 @@ def recorder_for(config: Any, codec: NetworkCodec, spec: Any,
                  live: tuple[str, int] | None = None) -> Any:
     """What to hand the daemon as its recorder: the MCAP recorder (``record.dir``), the live
     view (``live``: host, port), both through a :class:`Fanout`, or None."""
-    sinks: list[Any] = []
+    sinks: list[Recorder] = []
     if config.record_dir is not None:
-        from gateway.recording.writer import McapRecorder
-        sinks.append(McapRecorder.for_gateway(config, codec, spec))
+        sinks.append(open_recorder(config, codec, spec))
     if live is not None:
         try:
             sinks.append(LiveView.for_gateway(live, config, codec, spec))
@@ -406,5 +410,5 @@ def recorder_for(config: Any, codec: NetworkCodec, spec: Any,
                 s.stop()
             raise
     if not sinks:
-        return None
+        return NullRecorder()
     return sinks[0] if len(sinks) == 1 else Fanout(*sinks)

@@ -16,7 +16,7 @@ import can
 import numpy as np
 
 from gateway.codec import NetworkCodec, Status
-from gateway.config import BusConfig, Config
+from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.emulator import Emulator
 from gateway.observer import ObserverFile
@@ -52,10 +52,11 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
     before STALE (a busy machine must not make the run nondeterministic). ``recorder`` is
     handed to the gateway (see :class:`gateway.daemon.Gateway`).
     """
-    config = config or Config(stale_after_s=1.0)
+    # the emulator is the clock: the recording is in sample time, the run's own
+    config = replace(config or Config(stale_after_s=1.0), record_time="sample")
     if config.bus.interface == "virtual":      # a channel of its own: runs never mix
-        config = replace(config, bus=BusConfig("virtual", f"{config.bus.channel}-{next(_channels)}",
-                                               config.bus.bitrate, config.bus.fd))
+        config = replace(config, bus=replace(config.bus,
+                                             channel=f"{config.bus.channel}-{next(_channels)}"))
     codec = NetworkCodec(config.dbc)
     gateway = Gateway(config, observer=observer, codec=codec, recorder=recorder)
     corner = config.corners[0]

@@ -381,20 +381,14 @@ def test_the_unit_signals_the_daemon_only():
 
 # --- time: lockstep runs on the sample clock ----------------------------------------------------
 
-@dataclass(frozen=True)
-class SampleClockConfig(Config):
-    """The configuration with its record time mode (``record.time``)."""
-
-    record_time: str = "sample"
-
-
 def test_lockstep_recording_in_sample_time(tmp_path, capsys):
     sc = replace(load_scenario("iso-c"), duration_s=2.0)
-    run = run_lockstep(sc, SampleClockConfig(stale_after_s=1.0, record_dir=tmp_path / "r"))
+    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path / "r"))
     files = run.gateway.recorder.files
     assert main(["review", *map(str, files), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["time"] == "sample" and s["duration_s"] == pytest.approx(2.0, abs=1e-6)
+    # 2001 samples over 2 s; a HEALTH frame after the last one is logged a period later
+    assert s["time"] == "sample" and s["duration_s"] == pytest.approx(2.0, abs=1.01e-3)
     assert s["corners"]["RL"]["gaps"]["count"] == 0
     assert s["corners"]["RL"]["force_nrmse"] == pytest.approx(
         bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12)
@@ -505,7 +499,9 @@ def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_obse
     codec = NetworkCodec()
     gw = Gateway(Config(stale_after_s=0.05), observer=default_observer, codec=codec)
     loop = gw.corners["RL"]
-    rec = McapRecorder(tmp_path, channel="stale", state_names=default_observer.state_names)
+    rec = McapRecorder(tmp_path, channel="stale", state_names=default_observer.state_names,
+                       attachments={"config.json": ("application/json",
+                                                    json.dumps({"stale_after_s": 0.05}).encode())})
     rng = np.random.default_rng(3)
     t = 100.0
     stale_sent = 0

@@ -323,8 +323,6 @@ def test_a_low_pass_band_limits_the_sensor_noise_too():
     assert np.std(noise[:, 1]) == pytest.approx(0.05, rel=0.03)          # the ideal axis
 
 
-@pytest.mark.skipif(not hasattr(__import__("gateway.emulator").emulator, "Plant"),
-                    reason="the emulator does not take its samples from gateway.plant.Plant")
 def test_the_emulator_puts_the_effects_on_the_bus():
     from gateway.codec import NetworkCodec
     from gateway.config import Config

@@ -6,6 +6,8 @@ re-computed one are there, so memory does not grow with the recording.
 
 from __future__ import annotations
 
+import json
+
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -65,6 +67,16 @@ class ReplayResult:
                 "fields_differ": self.fields_differ}
 
 
+def _recorded_config(meta: object) -> dict:
+    """The effective configuration the recording carries (``config.json``), or nothing."""
+    data = getattr(meta, "attachments", {}).get("config.json")
+    try:
+        config = json.loads(data) if data else {}
+    except (ValueError, UnicodeDecodeError):
+        return {}
+    return config if isinstance(config, dict) else {}
+
+
 def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: NetworkCodec,
           corners: tuple[str, ...] | None = None,
           messages: dict[str, str] | None = None) -> ReplayResult:
@@ -80,6 +92,11 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
                                       for k in ("accel", "duty", "force"))) or ("RL",)
     gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, duty_timeout_s=1e9,
                         messages=dict(messages)), observer=observer, codec=codec)
+    recorded_config = _recorded_config(meta)
+    if "stale_after_s" in recorded_config:     # the longest gap bridged follows it
+        for loop in gw.corners.values():
+            rate = loop.observer.spec.sample_rate_hz
+            loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
     loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
     recorded: deque[Frame] = deque()
@@ -107,9 +124,10 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
                 loop = loops[f.id]
                 loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
                 r.stale_frames += 1
-        elif f.direction == "rx":
+        elif f.direction == "rx":     # the receive timestamp the loop saw, whatever the log time
+            ts = f.t if f.wall_t is None else f.wall_t
             out = gw.handle(can.Message(arbitration_id=f.id, data=f.data,
-                                        is_extended_id=f.is_extended, timestamp=f.t), f.t)
+                                        is_extended_id=f.is_extended, timestamp=ts), ts)
             if out is not None:
                 produced.append(out)
         while recorded and produced:
