@@ -270,8 +270,13 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     optimum = float(target.value)
     P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
     s = cp.Variable()
-    status = _solve(cp.Problem(cp.Maximize(s), constraints(s) + [
-        target <= optimum * (1 + backoff), P << P_cap * np.eye(n), s <= 1.0]), what)
+    # an inaccurate first stage can report an optimum slightly below the attainable one:
+    # widen the back-off until the second stage finds a strictly feasible point
+    for widen in (1.0, 5.0, 20.0, 100.0):
+        status = _solve(cp.Problem(cp.Maximize(s), constraints(s) + [
+            target <= optimum * (1 + backoff * widen), P << P_cap * np.eye(n), s <= 1.0]), what)
+        if s.value is not None and float(s.value) >= 10 * CHECK_MARGIN:
+            break
     Pv, Yv = _sym(P.value), Y.value
     M_scaled = np.linalg.solve(Pv, Yv)
     if objective == "h2":
@@ -285,6 +290,17 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     fs = plant.force_scale
     return FilterDesign(plant.unscale_gain(M_scaled), None if h2 is None else h2 * fs,
                         None if gamma is None else gamma * fs, rho, ver, status)
+
+
+def innovation_covariance(plant: DiscretePlant, M: np.ndarray) -> np.ndarray:
+    """Prior innovation covariance ``S = C Σ⁻ Cᵀ + N²`` (m/s²)² of the gain M (physical
+    units) on the design's inputs at θ = 0, from the stationary prior error covariance
+    ``Σ⁻ = A₁ Σ⁻ A₁ᵀ + Ad M̃ M̃ᵀ Adᵀ + Ew Ewᵀ``, ``A₁ = Ad (I − M̃ C)`` (scaled coordinates)."""
+    Ms = plant.scale_gain(M)
+    A1 = plant.Ad @ (np.eye(plant.n) - Ms @ plant.C)
+    Q = plant.Ew @ plant.Ew.T + plant.Ad @ Ms @ Ms.T @ plant.Ad.T
+    prior = scipy.linalg.solve_discrete_lyapunov(A1, _sym(Q))
+    return _sym(plant.N @ (plant.C @ prior @ plant.C.T + np.eye(2)) @ plant.N)
 
 
 def spectral_radius(A: np.ndarray) -> float:
@@ -347,6 +363,22 @@ def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
     _solve(cp.Problem(cp.Minimize(g), cons), "H∞ certificate")
     gamma = float(g.value) * (1 + 1e-6)
     ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma)
+    if not ver.passed:
+        # second stage, as in synthesize_filter: γ backed off, the most strictly feasible P
+        P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
+        for backoff in (0.01, 0.05, 0.2):
+            gamma = float(g.value) * (1 + backoff)
+            s = cp.Variable()
+            cons = [P >> s * np.eye(n), P << P_cap * np.eye(n), s <= 1.0]
+            for theta in (0.0, u_max):
+                Acl, Bw = plant.closed_loop(M_scaled, theta)
+                cons.append(_sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, gamma))
+                            >> s * np.eye(2 * n + Bw.shape[1] + 1))
+            _solve(cp.Problem(cp.Maximize(s), cons), "H∞ certificate")
+            ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0,
+                                gamma=gamma)
+            if ver.passed:
+                break
     return gamma * plant.force_scale, ver
 
 

@@ -9,10 +9,11 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from gateway.errors import DesignError
-from gateway.model import EstimationModel, Parameters, QuarterCar, estimation_model
+from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
 from gateway.scenarios import ISO8608_GD0, ISO8608_N0
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
+DEFAULT_SENSOR = SensorModel(cutoff_hz=800.0, order=1)
 
 
 @dataclass(frozen=True)
@@ -27,9 +28,16 @@ class DesignSpec:
     road_scale: float = 0.2          #: the bench is 1/5 scale
     noise_rms_mps2: tuple[float, float] = (0.05, 0.05)
     er_force_psd: float = 1.0        #: N²/s, white model error on dFer/dt
-    body_force_rms: float = 0.2      #: N, rms of the unknown body force d (0: no d state)
+    body_force_rms: float = 0.3      #: N, rms of the unknown body force d (0: no d state)
     body_force_bandwidth: float = 30.0   #: rad/s, bandwidth ω_d of d
-    decay_rate: float = 5.0          #: 1/s: every error mode decays at least this fast
+    decay_rate: float = 1.0          #: 1/s: every error mode decays at least this fast
+    offset_drift: float = 0.001      #: m/s²/√s: random-walk intensity of each accelerometer
+                                     #: offset (0: no offset states)
+    #: The sensor the design assumes. The default, a first-order 800 Hz low-pass (0.2 ms
+    #: lag), is a robust middle for sensors of 100 Hz – ∞ and delays of 0 – 1 ms that the
+    #: design is not told about: a common lag of both accelerometers cannot be told from
+    #: a smoother road, so an observer that assumes none pays for any.
+    sensor: SensorModel = field(default_factory=lambda: DEFAULT_SENSOR)
     epsilon: float | None = 2.0      #: Theorem 1's ε (method paper); None: free
     parameters: Parameters = field(default_factory=Parameters)
 
@@ -44,10 +52,10 @@ class DesignSpec:
             raise DesignError(f"road class {self.road_class!r}: expected one of A … H")
         if min(self.noise_rms_mps2) <= 0 or self.speed_mps <= 0 or self.road_scale <= 0:
             raise DesignError("noise rms, speed and road scale must be > 0")
-        if min(self.er_force_psd, self.decay_rate, self.body_force_rms) < 0 \
+        if min(self.er_force_psd, self.decay_rate, self.body_force_rms, self.offset_drift) < 0 \
                 or self.body_force_bandwidth <= 0 \
                 or (self.epsilon is not None and self.epsilon <= 0):
-            raise DesignError("er_force_psd, decay_rate and body_force_rms must be >= 0, "
+            raise DesignError("er_force_psd, decay_rate, body_force_rms and offset_drift must be >= 0, "
                               "body_force_bandwidth and epsilon > 0")
 
     @property
@@ -64,17 +72,21 @@ class DesignSpec:
         d = asdict(self)
         d["noise_rms_mps2"] = list(self.noise_rms_mps2)
         d["parameters"] = self.parameters.as_dict()
+        d["sensor"] = self.sensor.as_dict()
         d["road_velocity_psd"] = self.road_velocity_psd
         return d
 
     def estimation_model(self) -> EstimationModel:
         """The design model: the quarter car, with the body-force state when asked for."""
         return estimation_model(QuarterCar(self.parameters),
-                                self.body_force_bandwidth if self.body_force_rms > 0 else None)
+                                self.body_force_bandwidth if self.body_force_rms > 0 else None,
+                                offsets=self.offset_drift > 0, sensor=self.sensor)
 
     def input_psd(self) -> tuple[float, ...]:
         """One-sided PSDs of the estimation model's inputs, in its order."""
         psd = (self.road_velocity_psd, self.er_force_psd)
         if self.body_force_rms > 0:   # ḋ = −ω d + w: var d = q/(2ω) for two-sided q
             psd += (4.0 * self.body_force_bandwidth * self.body_force_rms ** 2,)
+        if self.offset_drift > 0:     # ḃ = w: var b(t) = (q/2)·t = σ²·t
+            psd += (2.0 * self.offset_drift ** 2,) * 2
         return psd

@@ -33,7 +33,8 @@ from design import lmi
 from design.paper import PUBLISHED_GAMMA, PUBLISHED_L, published_observer
 from design.spec import DesignSpec
 from gateway import __version__
-from gateway.model import STATE_NAMES, QuarterCar
+from gateway.errors import DesignError
+from gateway.model import STATE_NAMES, QuarterCar, SensorModel
 from gateway.observer import ObserverFile, continuous_to_runtime, filter_to_runtime
 
 
@@ -68,13 +69,22 @@ def design(spec: DesignSpec) -> DesignResult:
             M, h2 = fd.M, fd.h2_bound
             verification = fd.verification
             report.append(f"synthesis: solver status {fd.solver_status}")
-        gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
-        ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
+        try:
+            gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
+            ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
+        except DesignError as err:
+            if verification is None:       # kalman: the H∞ certificate is its only one
+                raise
+            # the H2 certificate above stands; γ is an extra figure the solver could not
+            # certify to margin (slow offset modes make this LMI badly conditioned)
+            gamma, ver_g = None, lmi.Verification()
+            report.append(f"H∞ bound not certified ({err}); the H2 certificate stands")
         if verification is None:
             verification = ver_g
         else:
             verification.checks.extend(ver_g.checks)
         mats = filter_to_runtime(est, M, spec.dt)
+        mats["S"] = lmi.innovation_covariance(plant, M)
         rho = max(lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
                   for th in (0.0, spec.u_max))
         certificate = {"u_range": [0.0, spec.u_max],
@@ -84,8 +94,9 @@ def design(spec: DesignSpec) -> DesignResult:
                        "checks": verification.as_dict()}
         if h2 is not None:
             report.append(f"guaranteed rms force error {h2:.4g} N (design road and noise)")
-        report.append(f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
-                      f"for u ∈ [0, {spec.u_max:g}]")
+        if gamma is not None:
+            report.append(f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
+                          f"for u ∈ [0, {spec.u_max:g}]")
         poles = np.linalg.eigvals(plant.closed_loop(plant.scale_gain(M), 0.0)[0])
         report.append("error poles (θ=0): " + ", ".join(_fmt_pole(p) for p in poles))
         if spec.method == "kalman":
@@ -116,7 +127,8 @@ def design(spec: DesignSpec) -> DesignResult:
     obs = ObserverFile(method=spec.method, sample_rate_hz=spec.rate_hz, parameters=spec.parameters,
                        matrices=mats, certificate=certificate, design=spec.to_dict(),
                        description=f"damper-gateway {__version__} design --method {spec.method}",
-                       state_names=state_names)
+                       state_names=state_names,
+                       sensor=spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel())
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
 
 

@@ -186,29 +186,129 @@ class EstimationModel:
         return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, self.E.shape[1]))
 
 
-def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = None) -> EstimationModel:
-    """The quarter car with road velocity and ER-force error inputs, optionally extended
-    by the body-force state of bandwidth ``body_force_bandwidth`` (rad/s)."""
+@dataclass(frozen=True)
+class SensorModel:
+    """What the accelerometers do to the true accelerations, the same on both axes.
+
+    ``cutoff_hz`` (None: no low-pass) with ``order``: an analog Butterworth low-pass;
+    ``delay_s``: a transport delay, modelled by its first-order Padé all-pass
+    ``(1 − s·d/2)/(1 + s·d/2)``. The ideal sensor is ``SensorModel()``.
+    """
+
+    cutoff_hz: float | None = None
+    order: int = 1
+    delay_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.cutoff_hz is not None and not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise ParameterError(f"sensor cutoff_hz = {self.cutoff_hz!r}: expected > 0 (or none)")
+        if isinstance(self.order, bool) or not isinstance(self.order, int) or not 1 <= self.order <= 4:
+            raise ParameterError(f"sensor order = {self.order!r}: expected 1 … 4")
+        if not (math.isfinite(self.delay_s) and 0.0 <= self.delay_s <= 0.02):
+            raise ParameterError(f"sensor delay_s = {self.delay_s!r}: expected 0 … 0.02 s")
+
+    @property
+    def ideal(self) -> bool:
+        return self.cutoff_hz is None and self.delay_s == 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"cutoff_hz": self.cutoff_hz, "order": self.order, "delay_s": self.delay_s}
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None, *, source: str = "sensor") -> SensorModel:
+        values = dict(values or {})
+        unknown = sorted(set(values) - {"cutoff_hz", "order", "delay_s"})
+        if unknown:
+            raise ParameterError(f"{source}: unknown sensor key {unknown[0]!r} "
+                                 "(expected cutoff_hz, order, delay_s)")
+        try:
+            cutoff = values.get("cutoff_hz")
+            return cls(None if cutoff is None else float(cutoff), int(values.get("order", 1)),
+                       float(values.get("delay_s", 0.0)))
+        except (TypeError, ValueError) as err:
+            raise ParameterError(f"{source}: sensor model: {err}") from None
+
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """SISO realization ``(Af, Bf, Cf, Df)`` of low-pass · delay (Af is 0×0 if ideal)."""
+        import scipy.signal
+        z, p, k = np.zeros(0), np.zeros(0), 1.0
+        if self.cutoff_hz is not None:
+            z, p, k = scipy.signal.butter(self.order, 2 * math.pi * self.cutoff_hz, analog=True,
+                                          output="zpk")
+        if self.delay_s > 0:              # (1 − s·d/2)/(1 + s·d/2) = −(s − 2/d)/(s + 2/d)
+            z, p, k = np.append(z, 2.0 / self.delay_s), np.append(p, -2.0 / self.delay_s), -k
+        if len(p) == 0:
+            return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(k)]])
+        A, B, C, D = scipy.signal.zpk2ss(z, p, k)
+        return (np.atleast_2d(np.real(A)), np.atleast_2d(np.real(B)), np.atleast_2d(np.real(C)),
+                np.atleast_2d(np.real(D)))
+
+
+#: State names of the estimated accelerometer offsets.
+OFFSET_NAMES = ("sprung_accel_offset_mps2", "unsprung_accel_offset_mps2")
+
+
+def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = None, *,
+                     offsets: bool = False, sensor: SensorModel | None = None) -> EstimationModel:
+    """The quarter car with road velocity and ER-force error inputs, optionally extended by
+
+    * the body-force state of bandwidth ``body_force_bandwidth`` (rad/s);
+    * the sensor model ``sensor`` on both accelerometers: states ``s``, ``ṡ = Af s + Bf C x``,
+      measured ``Cf s + Df C x``;
+    * with ``offsets``, one offset per accelerometer, a random walk ``ḃ = w_b`` added to
+      its measurement: ``y = Cf s + Df C x + b`` (``y = C x + b`` for an ideal sensor).
+
+    The offsets are observable with the body force present: a bounded motion has zero mean
+    acceleration (the matrix of the mechanical states is invertible), so the only
+    constant measurement the model can explain is the offset itself.
+    """
     e_er = np.zeros((NSTATES, 1))
     e_er[4, 0] = 1.0
+    A, B, C = model.A, model.B, model.C
     E = np.hstack([model.E, e_er])
-    inputs = ("road_velocity", "er_force_rate_error")
-    if body_force_bandwidth is None:
-        return EstimationModel(model.A, model.B, model.C, E, model.Gamma, model.H,
-                               STATE_NAMES, inputs)
-    n = NSTATES + 1
-    A = np.zeros((n, n))
-    A[:NSTATES, :NSTATES] = model.A
-    A[1, 5] = 1.0 / model.params.ms
-    A[5, 5] = -body_force_bandwidth
-    C = np.hstack([model.C, [[1.0 / model.params.ms], [0.0]]])
-    Ex = np.zeros((n, 3))
-    Ex[:NSTATES, :2] = E
-    Ex[5, 2] = 1.0
-    pad = lambda m: np.hstack([m, np.zeros((m.shape[0], 1))])  # noqa: E731
-    return EstimationModel(A, np.vstack([model.B, [[0.0]]]), C, Ex, pad(model.Gamma),
-                           pad(model.H), (*STATE_NAMES, "body_force_n"),
-                           (*inputs, "body_force_rate"))
+    Gamma, H = model.Gamma, model.H
+    names, inputs = STATE_NAMES, ("road_velocity", "er_force_rate_error")
+
+    def grow(A, B, C, E, Gamma, H, k):
+        n = A.shape[0]
+        A2 = np.zeros((n + k, n + k))
+        A2[:n, :n] = A
+        z = lambda m: np.hstack([m, np.zeros((m.shape[0], k))])  # noqa: E731
+        return A2, np.vstack([B, np.zeros((k, B.shape[1]))]), z(C), \
+            np.vstack([E, np.zeros((k, E.shape[1]))]), z(Gamma), z(H)
+
+    if body_force_bandwidth is not None:
+        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 1)
+        A[1, 5] = 1.0 / model.params.ms
+        A[5, 5] = -body_force_bandwidth
+        C[0, 5] = 1.0 / model.params.ms
+        E = np.hstack([E, np.zeros((E.shape[0], 1))])
+        E[5, -1] = 1.0
+        names, inputs = (*names, "body_force_n"), (*inputs, "body_force_rate")
+    if sensor is not None and not sensor.ideal:
+        Af, Bf, Cf, Df = sensor.state_space()
+        k = Af.shape[0]
+        n = A.shape[0]
+        Cx = C.copy()                                    # the true accelerations
+        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 2 * k)
+        C = np.zeros((NOUTPUTS, n + 2 * k))
+        for i in range(NOUTPUTS):
+            s = slice(n + i * k, n + (i + 1) * k)
+            A[s, s] = Af
+            A[s, :n] = Bf @ Cx[i:i + 1]
+            C[i, s] = Cf[0]
+            C[i, :n] = Df[0, 0] * Cx[i]
+        names = (*names, *(f"sensor_{axis}_{j}" for axis in ("sprung", "unsprung")
+                           for j in range(k)))
+    if offsets:
+        n = A.shape[0]
+        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, NOUTPUTS)
+        C[:, n:] = np.eye(NOUTPUTS)
+        E = np.hstack([E, np.zeros((E.shape[0], NOUTPUTS))])
+        E[n:, -NOUTPUTS:] = np.eye(NOUTPUTS)
+        names, inputs = (*names, *OFFSET_NAMES), (*inputs, "sprung_offset_rate",
+                                                  "unsprung_offset_rate")
+    return EstimationModel(A, B, C, E, Gamma, H, names, inputs)
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None = None):

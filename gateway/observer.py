@@ -11,6 +11,11 @@ A filter designed in discrete time has ``F = Ad``, ``B_Φ = Bd`` (exact ZOH of t
 ``G = 0``; a continuous-time observer ``x̂̇ = A x̂ + L (y − C x̂) + B Φ`` is run through the
 exact ZOH discretization of its own dynamics (``M = 0``, ``F = e^{(A−LC)T}``, ``G`` and
 ``B_Φ`` its input integrals), so both are compared on the same footing.
+
+Health (:meth:`Observer.health`): the normalized innovation squared
+``NISₖ = νₖᵀ S⁻¹ νₖ`` (``νₖ = yₖ − C x̂ₖ⁻``, S the design's innovation covariance, so
+E NIS = 2 when the data fit the design), exponentially averaged over ``NIS_TIME_S``; the
+estimated accelerometer offsets; the model parameters in use and the adaptation's state.
 """
 
 from __future__ import annotations
@@ -18,27 +23,71 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.signal
 
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
-from gateway.model import (NOUTPUTS, NSTATES, STATE_NAMES, EstimationModel, Parameters,
-                           QuarterCar, zoh)
+from gateway.model import (NOUTPUTS, NSTATES, OFFSET_NAMES, STATE_NAMES, EstimationModel,
+                           Parameters, QuarterCar, SensorModel, zoh)
 
 FORMAT = "damper-gateway-observer"
-VERSION = 1
-
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
+#: Time constant of the exponential average of the normalized innovation squared.
+NIS_TIME_S = 0.5
+#: Duty-cycle grid on which the load-time stability check evaluates the error dynamics.
+STABILITY_GRID = 21
+#: Adaptation states reported by :meth:`Observer.health`.
+ADAPTATION_STATES = ("off", "adapting", "converged", "frozen")
 
 
 def _shapes(n: int) -> dict[str, tuple[int, int]]:
     """Matrix shapes of an observer with n states (the 5 of the model, maybe more)."""
     return {"F": (n, n), "G": (n, NOUTPUTS), "B_phi": (n, 1), "M": (n, NOUTPUTS),
             "C": (NOUTPUTS, n), "Gamma": (1, n), "H": (1, n)}
+
+
+#: Optional matrices (version 2): the design's prior innovation covariance, for the NIS.
+_OPTIONAL_SHAPES = {"S": (NOUTPUTS, NOUTPUTS)}
+
+
+def _non_finite(obj: Any, path: str) -> Iterator[str]:
+    """Key paths (``matrices.F[2][3]``) of every NaN or infinite number in a JSON value."""
+    if isinstance(obj, float):
+        if not math.isfinite(obj):
+            yield path
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _non_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _non_finite(v, f"{path}[{i}]")
+
+
+def error_dynamics(matrices: dict[str, np.ndarray], theta: float) -> np.ndarray:
+    """The observer's homogeneous dynamics at one sector value θ = u·tanh′ ∈ [0, u_max]:
+    ``x̂ₖ₊₁⁻ = (F + θ B_Φ Γ)(I − M C) x̂ₖ⁻ + …``, the error dynamics of every method."""
+    n = matrices["F"].shape[0]
+    return ((matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"])
+            @ (np.eye(n) - matrices["M"] @ matrices["C"]))
+
+
+def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[float, float]:
+    """Largest spectral radius of :func:`error_dynamics` over a grid of θ ∈ [0, u_max],
+    and the θ where it occurs."""
+    worst, where = 0.0, 0.0
+    for theta in np.linspace(0.0, u_max, STABILITY_GRID if u_max > 0 else 1):
+        rho = float(np.max(np.abs(np.linalg.eigvals(error_dynamics(matrices, float(theta))))))
+        if rho > worst:
+            worst, where = rho, float(theta)
+    return worst, where
 
 
 def default_observer_path() -> Path:
@@ -63,10 +112,23 @@ class ObserverFile:
     description: str = ""
     state_names: tuple[str, ...] = STATE_NAMES
     x0: np.ndarray | None = None
+    sensor: SensorModel = field(default_factory=SensorModel)   #: the sensor designed for
+    adaptation: dict[str, Any] = field(default_factory=lambda: {"mode": "off"})
 
     def __post_init__(self) -> None:
         if self.x0 is None:
             self.x0 = np.zeros(len(self.state_names))
+
+    @property
+    def offset_states(self) -> tuple[int, ...]:
+        """Indices of the accelerometer-offset states (empty when the file has none)."""
+        return tuple(self.state_names.index(n) for n in OFFSET_NAMES if n in self.state_names)
+
+    @property
+    def u_max(self) -> float:
+        """Upper end of the certified duty-cycle range (0 for an uncertified file)."""
+        u_range = self.certificate.get("u_range")
+        return float(u_range[1]) if u_range else 0.0
 
     @property
     def nstates(self) -> int:
@@ -89,6 +151,8 @@ class ObserverFile:
             "x0": [float(v) for v in self.x0],
             "certificate": self.certificate,
             "design": self.design,
+            "sensor": self.sensor.as_dict(),
+            "adaptation": self.adaptation,
         }
         body["sha256"] = hashlib.sha256(_canonical(body)).hexdigest()
         return body
@@ -109,12 +173,19 @@ class ObserverFile:
 
     @classmethod
     def from_dict(cls, data: Any, *, source: str = "observer file") -> ObserverFile:
+        """Check and read a parsed observer file: format and version, no NaN or infinity
+        anywhere, the content hash, shapes, and the stability of the error dynamics over
+        the certified duty-cycle range (an unstable file is refused even with a valid hash)."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ObserverFileError(f"{source}: not a damper-gateway observer file "
                                     f"(expected \"format\": \"{FORMAT}\")")
-        if data.get("version") != VERSION:
+        if data.get("version") not in READABLE_VERSIONS:
             raise ObserverFileError(f"{source}: format version {data.get('version')!r} is not "
-                                    f"supported (this damper-gateway reads version {VERSION})")
+                                    f"supported (this damper-gateway reads versions "
+                                    f"{', '.join(map(str, READABLE_VERSIONS))})")
+        bad = next(_non_finite(data, ""), None)
+        if bad is not None:
+            raise ObserverFileError(f"{source}: {bad} is not a finite number (NaN or infinity)")
         body = {k: v for k, v in data.items() if k != "sha256"}
         digest = hashlib.sha256(_canonical(body)).hexdigest()
         if data.get("sha256") != digest:
@@ -129,30 +200,46 @@ class ObserverFile:
                 raise ObserverFileError(f"{source}: state_names must start with "
                                         f"{', '.join(STATE_NAMES)}")
             matrices = {}
-            for name, shape in _shapes(len(names)).items():
+            shapes = _shapes(len(names))
+            optional = {k: v for k, v in _OPTIONAL_SHAPES.items() if k in data["matrices"]}
+            for name, shape in {**shapes, **optional}.items():
                 m = np.asarray(data["matrices"][name], dtype=float)
                 if m.shape != shape:
                     raise ObserverFileError(f"{source}: matrices.{name}: expected shape {shape} "
                                             f"but found {m.shape}")
-                if not np.all(np.isfinite(m)):
-                    raise ObserverFileError(f"{source}: matrices.{name} has non-finite entries")
                 matrices[name] = m
+            if "S" in matrices and not np.all(np.linalg.eigvalsh(
+                    (matrices["S"] + matrices["S"].T) / 2) > 0):
+                raise ObserverFileError(f"{source}: matrices.S (innovation covariance) is not "
+                                        "positive definite")
             x0 = np.asarray(data.get("x0", [0.0] * len(names)), dtype=float)
             if x0.shape != (len(names),):
                 raise ObserverFileError(f"{source}: x0: expected {len(names)} values, "
                                         f"found {x0.size}")
-            return cls(method=str(data["method"]), sample_rate_hz=rate,
+            sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
+            adaptation = dict(data.get("adaptation") or {"mode": "off"})
+            if adaptation.get("mode", "off") != "off":
+                raise ObserverFileError(f"{source}: adaptation.mode = {adaptation.get('mode')!r}: "
+                                        "this damper-gateway runs 'off' only")
+            spec = cls(method=str(data["method"]), sample_rate_hz=rate,
                        parameters=Parameters.from_mapping(data["parameters"], source=source),
                        matrices=matrices, certificate=dict(data.get("certificate") or {}),
                        design=dict(data.get("design") or {}),
                        description=str(data.get("description", "")), state_names=names,
-                       x0=x0)
+                       x0=x0, sensor=sensor, adaptation=adaptation)
         except KeyError as err:
             raise ObserverFileError(f"{source}: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
             if isinstance(err, ObserverFileError):
                 raise
             raise ObserverFileError(f"{source}: malformed: {err}") from None
+        rho, theta = stability_margin(spec.matrices, spec.u_max)
+        if not rho < 1.0:
+            raise ObserverFileError(
+                f"{source}: unstable error dynamics: spectral radius {rho:.6g} >= 1 at "
+                f"θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
+                "refusing to run it")
+        return spec
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> ObserverFile:
@@ -165,6 +252,32 @@ class ObserverFile:
         except json.JSONDecodeError as err:
             raise ObserverFileError(f"{path}: not JSON: {err.msg} at line {err.lineno}") from None
         return cls.from_dict(data, source=str(path))
+
+
+@dataclass(frozen=True)
+class Health:
+    """How far to trust the estimate now (:meth:`Observer.health`).
+
+    ``nis``: normalized innovation squared ``νᵀ S⁻¹ ν``, exponentially averaged over
+    ``NIS_TIME_S``; ≈ 2 when the measurements fit the design (two accelerometers), larger
+    when they do not (a sensor fault, a plant or sensor the design did not expect).
+    ``offsets_mps2``: estimated (sprung, unsprung) accelerometer offsets (0, 0 without
+    offset states). ``parameters``: the model parameters in use (nominal, or adapted).
+    ``adaptation``: one of ``ADAPTATION_STATES``.
+    """
+
+    nis: float
+    offsets_mps2: tuple[float, float]
+    parameters: dict[str, float]
+    adaptation: str
+
+
+def _innovation_cov(spec: ObserverFile) -> np.ndarray:
+    """The design's innovation covariance; for files without one, the sensor noise alone."""
+    if "S" in spec.matrices:
+        return spec.matrices["S"]
+    noise = spec.design.get("noise_rms_mps2", (0.05, 0.05))
+    return np.diag(np.asarray(noise, dtype=float) ** 2)
 
 
 class Observer:
@@ -183,6 +296,11 @@ class Observer:
         self.x = spec.x0.copy()           #: x̂ₖ, the estimate after the last sample
         self.innovation = np.zeros(2)     #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
+        S_inv = np.linalg.inv(_innovation_cov(spec))
+        self._nis_weights = (float(S_inv[0, 0]), 2.0 * float(S_inv[0, 1]), float(S_inv[1, 1]))
+        self._nis_alpha = min(1.0, spec.sample_time_s / NIS_TIME_S)
+        self.nis = 2.0                    #: exponentially averaged νᵀ S⁻¹ ν
+        self._offsets = spec.offset_states
 
     @property
     def sample_time_s(self) -> float:
@@ -194,12 +312,24 @@ class Observer:
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.samples = 0
+        self.nis = 2.0
+
+    def health(self) -> Health:
+        """The trust indicators of the estimate after the last sample (see :class:`Health`)."""
+        off = self._offsets
+        offsets = (float(self.x[off[0]]), float(self.x[off[1]])) if len(off) == 2 else (0.0, 0.0)
+        return Health(nis=float(self.nis), offsets_mps2=offsets,
+                      parameters=self.spec.parameters.as_dict(),
+                      adaptation=str(self.spec.adaptation.get("mode", "off")))
 
     def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
         """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample."""
         y = np.array((sprung_accel, unsprung_accel))
-        self.innovation = y - self.C @ self.x_prior
-        x = self.x_prior + self.M @ self.innovation
+        nu = self.innovation = y - self.C @ self.x_prior
+        a, b, c = self._nis_weights
+        n0, n1 = float(nu[0]), float(nu[1])
+        self.nis += self._nis_alpha * (n0 * (a * n0 + b * n1) + c * n1 * n1 - self.nis)
+        x = self.x_prior + self.M @ nu
         self.x = x
         self.x_prior = (self.F @ x + self.G @ y
                         + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
@@ -226,14 +356,22 @@ class Observer:
         states = np.empty((n, self.spec.nstates))
         F, G, B_phi, M, C, Gamma = self.F, self.G, self.B_phi, self.M, self.C, self.Gamma
         xp = self.x_prior
+        nu = np.empty((n, 2))
         for k in range(n):
             y = accel[k]
-            x = xp + M @ (y - C @ xp)
+            nu[k] = y - C @ xp
+            x = xp + M @ nu[k]
             states[k] = x
             xp = F @ x + G @ y + B_phi * (duty_cycle[k] * math.tanh(float(Gamma @ x)))
         if n:
             self.x, self.x_prior = states[-1].copy(), xp
+            self.innovation = nu[-1].copy()
             self.samples += n
+            a, b, c = self._nis_weights
+            q = nu[:, 0] * (a * nu[:, 0] + b * nu[:, 1]) + c * nu[:, 1] ** 2
+            al = self._nis_alpha
+            nis, _ = scipy.signal.lfilter([al], [1.0, al - 1.0], q, zi=[(1.0 - al) * self.nis])
+            self.nis = float(nis[-1])
         return states @ self.H, states
 
 

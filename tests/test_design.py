@@ -9,7 +9,7 @@ from design.paper import PUBLISHED_L
 from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError
-from gateway.model import QuarterCar, estimation_model
+from gateway.model import QuarterCar, SensorModel, estimation_model
 
 
 def test_default_design_is_fast_and_verified():
@@ -23,7 +23,7 @@ def test_default_design_is_fast_and_verified():
 
 
 def test_h2_lmi_recovers_the_kalman_filter_when_there_is_no_nonlinearity():
-    spec = DesignSpec(body_force_rms=0.0)
+    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorModel())
     est = estimation_model(QuarterCar())
     plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
     fd = lmi.synthesize_filter(plant, objective="h2", u_max=0.0, radius=0.9999999, backoff=1e-4)
@@ -34,7 +34,7 @@ def test_h2_lmi_recovers_the_kalman_filter_when_there_is_no_nonlinearity():
 
 
 def test_verification_refuses_a_wrong_solution():
-    spec = DesignSpec(body_force_rms=0.0)
+    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorModel())
     plant = lmi.DiscretePlant.build(estimation_model(QuarterCar()), spec.dt, spec.input_psd(),
                                     spec.noise_rms_mps2)
     fd = lmi.synthesize_filter(plant, objective="hinf", u_max=1.0, radius=0.995)

@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 
 from gateway.errors import ParameterError
-from gateway.model import Parameters, QuarterCar, estimation_model
+from gateway.model import OFFSET_NAMES, Parameters, QuarterCar, SensorModel, estimation_model
 
 
 def test_matrices_match_hand_computed_values():
@@ -68,3 +68,54 @@ def test_body_force_state_enters_sprung_mass():
     assert est.A[1, 5] == pytest.approx(1 / 2.27) and est.C[0, 5] == pytest.approx(1 / 2.27)
     assert est.A[5, 5] == -30.0 and est.H[0, 5] == 0.0
     np.testing.assert_array_equal(est.A[:5, :5], q.A)
+
+
+def _observable(A: np.ndarray, C: np.ndarray) -> bool:
+    """PBH test: rank [A − λI; C] = n at every eigenvalue λ of A."""
+    n = A.shape[0]
+    return all(np.linalg.matrix_rank(np.vstack([A - lam * np.eye(n), C]), tol=1e-9) == n
+               for lam in np.linalg.eigvals(A))
+
+
+@pytest.mark.parametrize("sensor", [None, SensorModel(cutoff_hz=150.0),
+                                    SensorModel(cutoff_hz=100.0, order=2, delay_s=0.002)])
+def test_offsets_are_observable_with_the_body_force_present(sensor):
+    est = estimation_model(QuarterCar(), 30.0, offsets=True, sensor=sensor)
+    assert est.state_names[-2:] == OFFSET_NAMES and est.state_names[5] == "body_force_n"
+    assert _observable(est.A, est.C)
+    # the offsets enter the measurements only, never the force or the dynamics
+    assert np.all(est.H[0, -2:] == 0) and np.all(est.A[:, -2:] == 0)
+    np.testing.assert_array_equal(est.C[:, -2:], np.eye(2))
+    # without the offsets' random walk there is nothing else to tell a constant offset from:
+    # the mechanical part has no equilibrium with a non-zero acceleration
+    assert abs(np.linalg.det(est.A[:6, :6])) > 0
+
+
+def test_sensor_model_has_unit_dc_gain_and_its_cutoff():
+    import scipy.signal
+    for order in (1, 2, 3):
+        Af, Bf, Cf, Df = SensorModel(cutoff_hz=100.0, order=order).state_space()
+        w, h = scipy.signal.freqresp(scipy.signal.StateSpace(Af, Bf, Cf, Df), [1e-3, 2 * math.pi * 100])
+        assert abs(h[0]) == pytest.approx(1.0, abs=1e-9)
+        assert abs(h[1]) == pytest.approx(2 ** -0.5, rel=1e-6)          # −3 dB at the cut-off
+    assert SensorModel().ideal and SensorModel().state_space()[0].shape == (0, 0)
+
+
+def test_sensor_states_filter_the_true_accelerations():
+    q = QuarterCar()
+    est = estimation_model(q, sensor=SensorModel(cutoff_hz=200.0))
+    assert est.nstates == 7
+    x = np.array([2e-3, 0.1, -1e-4, -0.2, 3.0, 0.0, 0.0])
+    # at rest the sensor states equal the true accelerations: measured y = C x
+    Af, Bf, Cf, Df = SensorModel(cutoff_hz=200.0).state_space()
+    s = -np.linalg.solve(Af, Bf) * q.accelerations(x[:5])
+    x[5:] = s[0]
+    np.testing.assert_allclose(est.C @ x, q.accelerations(x[:5]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs,fragment", [({"cutoff_hz": -1.0}, "cutoff_hz"),
+                                             ({"order": 7}, "order"),
+                                             ({"delay_s": 0.5}, "delay_s")])
+def test_sensor_model_rejects_bad_values(kwargs, fragment):
+    with pytest.raises(ParameterError, match=fragment):
+        SensorModel(**kwargs)

@@ -9,8 +9,8 @@ import argparse
 from pathlib import Path
 
 from design.spec import METHODS, DesignSpec
-from gateway.errors import DesignError
-from gateway.model import Parameters
+from gateway.errors import DesignError, ParameterError
+from gateway.model import Parameters, SensorModel
 
 
 def _epsilon(text: str) -> float | None:
@@ -21,6 +21,18 @@ def _epsilon(text: str) -> float | None:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number or 'free', got {text!r}") from None
     if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected > 0, got {text!r}")
+    return value
+
+
+def _cutoff(text: str) -> float | None:
+    if text.lower() in ("none", "inf", "ideal"):
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a frequency in Hz or 'none', got {text!r}") from None
+    if not value > 0:
         raise argparse.ArgumentTypeError(f"expected > 0, got {text!r}")
     return value
 
@@ -54,6 +66,17 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                    metavar="RAD/S", help=f"its bandwidth (default {d.body_force_bandwidth:g})")
     p.add_argument("--decay-rate", type=float, default=d.decay_rate, metavar="1/S",
                    help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)")
+    p.add_argument("--offset-drift", type=float, default=d.offset_drift, metavar="M/S2/SQRT(S)",
+                   help="random-walk intensity of each accelerometer's offset, estimated as a "
+                        f"state (default {d.offset_drift:g}; 0: no offset states)")
+    p.add_argument("--sensor-cutoff-hz", type=_cutoff, default=d.sensor.cutoff_hz, metavar="HZ",
+                   help="the accelerometers' low-pass cut-off, or 'none' for an ideal sensor "
+                        f"(default {d.sensor.cutoff_hz:g}: a robust middle for an unknown "
+                        "sensor; say what yours is to gain more)")
+    p.add_argument("--sensor-order", type=int, default=d.sensor.order, metavar="N",
+                   help=f"order of that Butterworth low-pass, 1 … 4 (default {d.sensor.order})")
+    p.add_argument("--sensor-delay-ms", type=float, default=d.sensor.delay_s * 1e3, metavar="MS",
+                   help="the accelerometers' transport delay (default 0)")
     p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
     p.set_defaults(func=run)
@@ -69,11 +92,16 @@ def run(args: argparse.Namespace) -> int:
         raise DesignError("--noise takes one value or two (sprung, unsprung)")
     noise = (args.noise[0], args.noise[-1])
     params = Parameters.from_toml(args.parameters) if args.parameters else Parameters()
+    try:
+        sensor = SensorModel(args.sensor_cutoff_hz, args.sensor_order, args.sensor_delay_ms * 1e-3)
+    except ParameterError as err:
+        raise DesignError(f"--sensor-…: {err}") from None
     spec = DesignSpec(method=args.method, rate_hz=args.rate, u_max=args.u_max,
                       road_class=args.road_class, speed_mps=args.speed,
                       road_scale=args.road_scale, noise_rms_mps2=noise,
                       er_force_psd=args.er_psd, body_force_rms=args.body_force_rms,
                       body_force_bandwidth=args.body_force_bandwidth, decay_rate=args.decay_rate,
+                      offset_drift=args.offset_drift, sensor=sensor,
                       epsilon=args.epsilon, parameters=params)
     result = design(spec)
     out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")
