@@ -6,13 +6,17 @@ Kept free of cvxpy so that the CLI can show defaults and validate arguments chea
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from gateway.errors import DesignError
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
 from gateway.scenarios import ISO8608_GD0, ISO8608_N0
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
+#: The adaptation grid `design --adapt` uses: ms over Table 2's ±50 %, c0 over ±20 %, in
+#: steps that leave any value within about 10 % of a grid point.
+ADAPT_MS = (0.5, 0.6, 0.72, 0.86, 1.0, 1.15, 1.3, 1.5)
+ADAPT_C0 = (0.8, 0.9, 1.0, 1.1, 1.2)
 DEFAULT_SENSOR = SensorModel(cutoff_hz=800.0, order=1)
 
 
@@ -38,10 +42,19 @@ class DesignSpec:
     #: design is not told about: a common lag of both accelerometers cannot be told from
     #: a smoother road, so an observer that assumes none pays for any.
     sensor: SensorModel = field(default_factory=lambda: DEFAULT_SENSOR)
+    #: Online adaptation: relative values of ms and of c0 (× Table 1) over which a bank of
+    #: certified gains is designed; () for either: no adaptation of it (both (): off).
+    adapt_ms: tuple[float, ...] = ()
+    adapt_c0: tuple[float, ...] = ()
     epsilon: float | None = 2.0      #: Theorem 1's ε (method paper); None: free
     parameters: Parameters = field(default_factory=Parameters)
 
     def __post_init__(self) -> None:
+        for name, box in (("adapt_ms", 0.5), ("adapt_c0", 0.2)):
+            values = getattr(self, name)
+            if any(not (1 - box - 1e-9 <= v <= 1 + box + 1e-9) for v in values):
+                raise DesignError(f"{name} = {values}: every value must lie in the Table 2 box "
+                                  f"[{1 - box:g}, {1 + box:g}] (relative to nominal)")
         if self.method not in METHODS:
             raise DesignError(f"unknown method {self.method!r} (expected one of {', '.join(METHODS)})")
         if not 200.0 <= self.rate_hz <= 2000.0:
@@ -73,8 +86,18 @@ class DesignSpec:
         d["noise_rms_mps2"] = list(self.noise_rms_mps2)
         d["parameters"] = self.parameters.as_dict()
         d["sensor"] = self.sensor.as_dict()
+        d["adapt_ms"], d["adapt_c0"] = list(self.adapt_ms), list(self.adapt_c0)
         d["road_velocity_psd"] = self.road_velocity_psd
         return d
+
+    def adaptation_grid(self) -> list[Parameters]:
+        """The parameter values of the adaptation bank (nominal first; empty: off)."""
+        if not (self.adapt_ms or self.adapt_c0):
+            return []
+        p = self.parameters
+        grid = [p.replace(ms=p.ms * a, c0=p.c0 * b)
+                for a in (self.adapt_ms or (1.0,)) for b in (self.adapt_c0 or (1.0,))]
+        return sorted(grid, key=lambda q: q != p)
 
     def estimation_model(self) -> EstimationModel:
         """The design model: the quarter car, with the body-force state when asked for."""

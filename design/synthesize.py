@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,7 +35,7 @@ from design.spec import DesignSpec
 from gateway import __version__
 from gateway.errors import DesignError
 from gateway.model import STATE_NAMES, QuarterCar, SensorModel
-from gateway.observer import ObserverFile, continuous_to_runtime, filter_to_runtime
+from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime
 
 
 @dataclass
@@ -47,7 +47,42 @@ class DesignResult:
 
 
 def design(spec: DesignSpec) -> DesignResult:
-    """Synthesize, verify and package an observer; raises DesignError on any failure."""
+    """Synthesize, verify and package an observer; raises DesignError on any failure.
+
+    With an adaptation grid (``spec.adapt_ms``, ``spec.adapt_c0``) one gain is designed
+    and verified per grid point, each certified for every duty cycle on its own; the file
+    holds them all (``adaptation.mode = "bank"``) and its main matrices are the nominal one's.
+    """
+    grid = spec.adaptation_grid()
+    if not grid:
+        return _design_one(spec)
+    if spec.method not in ("h2", "hinf"):
+        raise DesignError(f"adaptation needs method h2 or hinf, not {spec.method!r}")
+    t0 = time.perf_counter()
+    single = replace(spec, adapt_ms=(), adapt_c0=())
+    members, worst = [], 0.0
+    nominal = None
+    for p in grid:
+        r = _design_one(replace(single, parameters=p))
+        if nominal is None:
+            nominal = r
+        members.append((p, r.observer.matrices))
+        worst = max(worst, r.observer.certificate["spectral_radius"])
+    assert nominal is not None
+    obs = nominal.observer
+    obs.design = spec.to_dict()
+    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS}
+    obs.members = members
+    obs.certificate["adaptation"] = {"members": len(members), "verified": True,
+                                     "spectral_radius_max": worst}
+    obs.description += " --adapt"
+    report = nominal.report + [f"adaptation bank: {len(members)} gains over ms × "
+                               f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each "
+                               f"verified; largest spectral radius {worst:.6f}"]
+    return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
+
+
+def _design_one(spec: DesignSpec) -> DesignResult:
     t0 = time.perf_counter()
     model = QuarterCar(spec.parameters)
     report: list[str] = [f"method {spec.method} at {spec.rate_hz:g} Hz "

@@ -90,6 +90,42 @@ def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[flo
     return worst, where
 
 
+#: Adaptation modes a file may hold, and the settings of mode "bank" with their defaults.
+ADAPTATION_MODES = ("off", "bank")
+BANK_DEFAULTS = {"nis_time_s": 1.0, "switch_ratio": 0.7, "decide_every": 50,
+                 "settle_s": 2.0, "excitation_min_mps2": 0.2}
+
+
+def _read_members(adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[int, int]],
+                  source: str) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
+    mode = adaptation.get("mode", "off")
+    if mode not in ADAPTATION_MODES:
+        raise ObserverFileError(f"{source}: adaptation.mode = {mode!r}: expected one of "
+                                f"{', '.join(ADAPTATION_MODES)}")
+    if mode == "off":
+        return []
+    raw = adaptation.get("members")
+    if not isinstance(raw, list) or not raw:
+        raise ObserverFileError(f"{source}: adaptation.members: expected a non-empty list")
+    for key, default in BANK_DEFAULTS.items():
+        value = adaptation.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+            raise ObserverFileError(f"{source}: adaptation.{key} = {value!r}: expected > 0")
+    members = []
+    for i, m in enumerate(raw):
+        where = f"{source}: adaptation.members[{i}]"
+        params = Parameters.from_mapping(m["parameters"], source=where)
+        mats = {}
+        for name, shape in {**shapes, "S": (NOUTPUTS, NOUTPUTS)}.items():
+            a = np.asarray(m["matrices"][name], dtype=float)
+            if a.shape != shape:
+                raise ObserverFileError(f"{where}.matrices.{name}: expected shape {shape} but "
+                                        f"found {a.shape}")
+            mats[name] = a
+        members.append((params, mats))
+    return members
+
+
 def default_observer_path() -> Path:
     """The observer file shipped with the package (designed at 1 kHz)."""
     return Path(str(resources.files("gateway.data").joinpath("observer.json")))
@@ -114,6 +150,8 @@ class ObserverFile:
     x0: np.ndarray | None = None
     sensor: SensorModel = field(default_factory=SensorModel)   #: the sensor designed for
     adaptation: dict[str, Any] = field(default_factory=lambda: {"mode": "off"})
+    #: mode "bank": the certified gains over the parameter grid, (parameters, matrices) each
+    members: list[tuple[Parameters, dict[str, np.ndarray]]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.x0 is None:
@@ -152,10 +190,18 @@ class ObserverFile:
             "certificate": self.certificate,
             "design": self.design,
             "sensor": self.sensor.as_dict(),
-            "adaptation": self.adaptation,
+            "adaptation": self._adaptation_dict(),
         }
         body["sha256"] = hashlib.sha256(_canonical(body)).hexdigest()
         return body
+
+    def _adaptation_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.adaptation.items() if k != "members"}
+        if self.members:
+            out["members"] = [{"parameters": p.as_dict(),
+                               "matrices": {k: np.asarray(v, float).tolist() for k, v in m.items()}}
+                              for p, m in self.members]
+        return out
 
     @property
     def sha256(self) -> str:
@@ -218,27 +264,29 @@ class ObserverFile:
                                         f"found {x0.size}")
             sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
-            if adaptation.get("mode", "off") != "off":
-                raise ObserverFileError(f"{source}: adaptation.mode = {adaptation.get('mode')!r}: "
-                                        "this damper-gateway runs 'off' only")
+            members = _read_members(adaptation, len(names), shapes, source)
             spec = cls(method=str(data["method"]), sample_rate_hz=rate,
                        parameters=Parameters.from_mapping(data["parameters"], source=source),
                        matrices=matrices, certificate=dict(data.get("certificate") or {}),
                        design=dict(data.get("design") or {}),
                        description=str(data.get("description", "")), state_names=names,
-                       x0=x0, sensor=sensor, adaptation=adaptation)
+                       x0=x0, sensor=sensor,
+                       adaptation={k: v for k, v in adaptation.items() if k != "members"},
+                       members=members)
         except KeyError as err:
             raise ObserverFileError(f"{source}: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
             if isinstance(err, ObserverFileError):
                 raise
             raise ObserverFileError(f"{source}: malformed: {err}") from None
-        rho, theta = stability_margin(spec.matrices, spec.u_max)
-        if not rho < 1.0:
-            raise ObserverFileError(
-                f"{source}: unstable error dynamics: spectral radius {rho:.6g} >= 1 at "
-                f"θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
-                "refusing to run it")
+        for i, mats in enumerate([spec.matrices] + [m for _, m in spec.members]):
+            rho, theta = stability_margin(mats, spec.u_max)
+            if not rho < 1.0:
+                where = "" if i == 0 else f" of adaptation member {i - 1}"
+                raise ObserverFileError(
+                    f"{source}: unstable error dynamics{where}: spectral radius {rho:.6g} >= 1 "
+                    f"at θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
+                    "refusing to run it")
         return spec
 
     @classmethod
@@ -301,6 +349,9 @@ class Observer:
         self._nis_alpha = min(1.0, spec.sample_time_s / NIS_TIME_S)
         self.nis = 2.0                    #: exponentially averaged νᵀ S⁻¹ ν
         self._offsets = spec.offset_states
+        self._bank: _Bank | None = _Bank(spec) if spec.members else None
+        if self._bank is not None:
+            self.step = self._bank_step   # type: ignore[method-assign]
 
     @property
     def sample_time_s(self) -> float:
@@ -313,14 +364,31 @@ class Observer:
         self.x = x0.copy()
         self.samples = 0
         self.nis = 2.0
+        if self._bank is not None:
+            self._bank.reset(x0)
 
     def health(self) -> Health:
         """The trust indicators of the estimate after the last sample (see :class:`Health`)."""
         off = self._offsets
         offsets = (float(self.x[off[0]]), float(self.x[off[1]])) if len(off) == 2 else (0.0, 0.0)
+        bank = self._bank
+        if bank is None:
+            return Health(nis=float(self.nis), offsets_mps2=offsets,
+                          parameters=self.spec.parameters.as_dict(), adaptation="off")
         return Health(nis=float(self.nis), offsets_mps2=offsets,
-                      parameters=self.spec.parameters.as_dict(),
-                      adaptation=str(self.spec.adaptation.get("mode", "off")))
+                      parameters=bank.parameters[bank.sel].as_dict(), adaptation=bank.state())
+
+    def _bank_step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
+        """:meth:`step` with an adaptation bank: every certified member steps, the one whose
+        innovations fit best (lowest averaged NIS) gives the estimate."""
+        b = self._bank
+        assert b is not None
+        force = b.step(sprung_accel, unsprung_accel, duty_cycle)
+        k = b.sel
+        self.x, self.x_prior, self.innovation = b.x[k], b.xp[k], b.nu[k]
+        self.nis = float(b.nis[k])
+        self.samples += 1
+        return force
 
     def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
         """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample."""
@@ -338,6 +406,10 @@ class Observer:
 
     def skip(self, duty_cycle: float) -> None:
         """Bridge one missing sample: propagate the model with no measurement update."""
+        if self._bank is not None:
+            self._bank.skip(duty_cycle)
+            self.x, self.x_prior = self._bank.x[self._bank.sel], self._bank.xp[self._bank.sel]
+            return
         x = self.x_prior
         y_hat = self.C @ x
         self.x = x.copy()
@@ -354,6 +426,12 @@ class Observer:
         duty_cycle = np.asarray(duty_cycle, dtype=float)
         n = len(accel)
         states = np.empty((n, self.spec.nstates))
+        if self._bank is not None:
+            force = np.empty(n)
+            for k in range(n):
+                force[k] = self._bank_step(accel[k, 0], accel[k, 1], duty_cycle[k])
+                states[k] = self.x
+            return force, states
         F, G, B_phi, M, C, Gamma = self.F, self.G, self.B_phi, self.M, self.C, self.Gamma
         xp = self.x_prior
         nu = np.empty((n, 2))
@@ -373,6 +451,82 @@ class Observer:
             nis, _ = scipy.signal.lfilter([al], [1.0, al - 1.0], q, zi=[(1.0 - al) * self.nis])
             self.nis = float(nis[-1])
         return states @ self.H, states
+
+
+class _Bank:
+    """Certified gains over a parameter grid, all running; the estimate is the member whose
+    averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
+    one's, decided every ``decide_every`` samples, and never while the measured acceleration
+    power is below ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
+    certified on its own for every duty cycle; the choice only selects an output, so no
+    sequence of choices can destabilise an estimate. The parameters stay on the grid, so
+    inside the box it was designed over."""
+
+    def __init__(self, spec: ObserverFile) -> None:
+        cfg = {**BANK_DEFAULTS, **spec.adaptation}
+        self.parameters = [p for p, _ in spec.members]
+        st = lambda key: np.stack([m[key] for _, m in spec.members])  # noqa: E731
+        self.F, self.G, self.M, self.C = st("F"), st("G"), st("M"), st("C")
+        self.B, self.Gam, self.H = st("B_phi")[:, :, 0], st("Gamma")[:, 0, :], st("H")[:, 0, :]
+        S_inv = np.linalg.inv(st("S"))
+        self.w = (S_inv[:, 0, 0], 2.0 * S_inv[:, 0, 1], S_inv[:, 1, 1])
+        self.alpha = min(1.0, spec.sample_time_s / float(cfg["nis_time_s"]))
+        self.ratio = float(cfg["switch_ratio"])
+        self.every = int(cfg["decide_every"])
+        self.settle = int(round(float(cfg["settle_s"]) * spec.sample_rate_hz))
+        self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
+        nominal = [i for i, p in enumerate(self.parameters) if p == spec.parameters]
+        self.start = nominal[0] if nominal else 0
+        self.reset(spec.x0)
+
+    def reset(self, x0: np.ndarray) -> None:
+        K = len(self.parameters)
+        self.xp = np.tile(x0, (K, 1))
+        self.x = self.xp.copy()
+        self.nu = np.zeros((K, NOUTPUTS))
+        self.nis = np.full(K, 2.0)
+        self.excitation = 0.0
+        self.sel = self.start
+        self.samples = 0
+        self.last_switch = 0
+        self.frozen = False
+
+    def step(self, a: float, b: float, u: float) -> float:
+        y = np.array((a, b))
+        nu = self.nu = y - np.matmul(self.C, self.xp[:, :, None])[:, :, 0]
+        x = self.x = self.xp + np.matmul(self.M, nu[:, :, None])[:, :, 0]
+        phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
+        self.xp = np.matmul(self.F, x[:, :, None])[:, :, 0] + self.G @ y + self.B * phi[:, None]
+        w0, w1, w2 = self.w
+        q = nu[:, 0] * (w0 * nu[:, 0] + w1 * nu[:, 1]) + w2 * nu[:, 1] ** 2
+        self.nis += self.alpha * (q - self.nis)
+        self.excitation += self.alpha * (a * a + b * b - self.excitation)
+        self.samples += 1
+        if self.samples % self.every == 0:
+            self._decide()
+        k = self.sel
+        return float(self.H[k] @ x[k])
+
+    def skip(self, u: float) -> None:
+        x = self.x = self.xp.copy()
+        y_hat = np.matmul(self.C, x[:, :, None])[:, :, 0]
+        phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
+        self.xp = (np.matmul(self.F, x[:, :, None])[:, :, 0]
+                   + np.matmul(self.G, y_hat[:, :, None])[:, :, 0] + self.B * phi[:, None])
+
+    def _decide(self) -> None:
+        self.frozen = self.excitation < self.exc_min or not np.all(np.isfinite(self.nis))
+        if self.frozen:
+            return
+        best = int(np.argmin(self.nis))
+        if best != self.sel and self.nis[best] < self.ratio * self.nis[self.sel]:
+            self.sel = best
+            self.last_switch = self.samples
+
+    def state(self) -> str:
+        if self.frozen:
+            return "frozen"
+        return "adapting" if self.samples - self.last_switch < self.settle else "converged"
 
 
 def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:

@@ -68,18 +68,19 @@ def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
     obs = Observer(spec)
     n = len(samples)
     states = np.empty((n, spec.nstates))
+    force = np.empty(n)
     bridged = 0
     if periods.size == 0 or np.all(periods == 1):
-        _, states = obs.run(samples.accel, samples.duty_cycle)
+        force, states = obs.run(samples.accel, samples.duty_cycle)
     else:
         start = 0
         gaps = np.flatnonzero(periods > 1)
         for g in gaps:
-            _, states[start:g + 1] = obs.run(samples.accel[start:g + 1],
-                                            samples.duty_cycle[start:g + 1])
+            force[start:g + 1], states[start:g + 1] = obs.run(samples.accel[start:g + 1],
+                                                              samples.duty_cycle[start:g + 1])
             for _ in range(int(periods[g]) - 1):
                 obs.skip(float(samples.duty_cycle[g]))
                 bridged += 1
             start = g + 1
-        _, states[start:] = obs.run(samples.accel[start:], samples.duty_cycle[start:])
-    return Estimate(samples.time_s, states @ obs.H, states, bridged, spec.state_names)
+        force[start:], states[start:] = obs.run(samples.accel[start:], samples.duty_cycle[start:])
+    return Estimate(samples.time_s, force, states, bridged, spec.state_names)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from design.spec import METHODS, DesignSpec
+from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.errors import DesignError, ParameterError
 from gateway.model import Parameters, SensorModel
 
@@ -77,6 +77,9 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                    help=f"order of that Butterworth low-pass, 1 … 4 (default {d.sensor.order})")
     p.add_argument("--sensor-delay-ms", type=float, default=d.sensor.delay_s * 1e3, metavar="MS",
                    help="the accelerometers' transport delay (default 0)")
+    p.add_argument("--adapt", action="store_true",
+                   help="adapt ms and c0 online: a bank of certified gains over the Table 2 box "
+                        "(ms × 0.5 … 1.5, c0 × 0.8 … 1.2), the best-fitting one runs")
     p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
     p.set_defaults(func=run)
@@ -102,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
                       er_force_psd=args.er_psd, body_force_rms=args.body_force_rms,
                       body_force_bandwidth=args.body_force_bandwidth, decay_rate=args.decay_rate,
                       offset_drift=args.offset_drift, sensor=sensor,
+                      adapt_ms=ADAPT_MS if args.adapt else (),
+                      adapt_c0=ADAPT_C0 if args.adapt else (),
                       epsilon=args.epsilon, parameters=params)
     result = design(spec)
     out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")

@@ -1,0 +1,119 @@
+"""Online adaptation of ms and c0: a bank of certified gains over the Table 2 box."""
+
+import json
+
+import numpy as np
+import pytest
+
+from design.spec import DesignSpec
+from design.synthesize import design
+from gateway.errors import DesignError, ObserverFileError
+from gateway.metrics import nrmse
+from gateway.model import Parameters, UNCERTAINTY
+from gateway.observer import Observer, ObserverFile, stability_margin
+from gateway.plant import simulate
+from gateway.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
+
+NOMINAL = Parameters()
+TRUE = NOMINAL.replace(ms=NOMINAL.ms * 1.3, c0=NOMINAL.c0 * 0.8)
+
+
+@pytest.fixture(scope="module")
+def bank(tmp_path_factory) -> ObserverFile:
+    result = design(DesignSpec(adapt_ms=(1.0, 1.3), adapt_c0=(0.8, 1.0)))
+    path = result.observer.save(tmp_path_factory.mktemp("bank") / "bank.json")
+    return ObserverFile.load(path)                  # through the file: what the runtime sees
+
+
+def _run(spec, scenario):
+    sim = simulate(scenario)
+    obs = Observer(spec)
+    force = np.empty(len(sim.time_s))
+    history = []
+    for k in range(len(sim.time_s)):
+        force[k] = obs.step(*sim.accel[k], sim.duty_cycle[k])
+        history.append(obs.health())
+    return sim, force, history
+
+
+def _iso(params, duration_s=6.0, duty=None):
+    return Scenario(name="adapt", duration_s=duration_s, seed=21, parameters=params,
+                    road=Iso8608Road("C", 20.0, 0.2, seed=21),
+                    duty=duty or DutySchedule("switching", seed=21))
+
+
+def test_every_member_is_certified_and_stable(bank):
+    assert bank.adaptation["mode"] == "bank" and len(bank.members) == 4
+    assert bank.members[0][0] == NOMINAL
+    for _, mats in bank.members:
+        assert stability_margin(mats, 1.0)[0] < bank.certificate["pole_radius"]
+    assert bank.certificate["adaptation"]["verified"] is True
+
+
+def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank):
+    sim, force, history = _run(bank, _iso(TRUE))
+    at_5s = history[4999]
+    assert at_5s.parameters["ms"] == pytest.approx(TRUE.ms, rel=0.10)
+    assert at_5s.parameters["c0"] == pytest.approx(TRUE.c0, rel=0.10)
+    assert at_5s.adaptation == "converged"
+    true_design = design(DesignSpec(parameters=TRUE)).observer
+    ref, _ = Observer(true_design).run(sim.accel, sim.duty_cycle)
+    late = sim.time_s >= 5.0
+    ours = nrmse(force[late], sim.force_n[late], skip_s=0.0)
+    best = nrmse(ref[late], sim.force_n[late], skip_s=0.0)
+    assert ours <= 1.5 * best
+    nominal_only, _ = Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)
+    assert ours < nrmse(nominal_only[late], sim.force_n[late], skip_s=0.0)
+
+
+def test_stays_nominal_on_the_nominal_plant(bank):
+    _, _, history = _run(bank, _iso(NOMINAL, duration_s=4.0))
+    assert history[-1].parameters == NOMINAL.as_dict()
+
+
+def _in_box(params: dict) -> bool:
+    return all(abs(params[k] / getattr(NOMINAL, k) - 1) <= UNCERTAINTY[k] + 1e-12 for k in params)
+
+
+@pytest.mark.parametrize("road,duty", [(FlatRoad(), DutySchedule("switching", seed=3)),
+                                       (Iso8608Road("C", 20.0, 0.2, seed=3),
+                                        DutySchedule("constant", 0.3))])
+def test_flat_road_or_constant_duty_keep_parameters_in_the_box(bank, road, duty):
+    sc = Scenario(name="b", duration_s=3.0, seed=3, road=road, duty=duty, parameters=TRUE)
+    _, force, history = _run(bank, sc)
+    assert np.all(np.isfinite(force))
+    assert all(_in_box(h.parameters) for h in history)
+    if isinstance(road, FlatRoad):                 # nothing excites the parameters: frozen
+        assert history[-1].adaptation == "frozen"
+        assert history[-1].parameters == NOMINAL.as_dict()
+
+
+@pytest.mark.parametrize("reading", [163.8, 0.0, float("nan")])
+def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
+    sim = simulate(_iso(TRUE, duration_s=2.0))
+    obs = Observer(bank)
+    obs.run(sim.accel[:1000], sim.duty_cycle[:1000])
+    bad = sim.accel[1000:].copy()
+    bad[:, 0] = reading
+    force, states = obs.run(bad, sim.duty_cycle[1000:])
+    h = obs.health()
+    assert _in_box(h.parameters)
+    if np.isfinite(reading):
+        assert np.all(np.isfinite(force)) and np.all(np.isfinite(states))
+        assert h.nis > 10.0
+
+
+def test_an_unstable_member_is_refused_at_load(bank, tmp_path):
+    from test_observer import _rehash
+    data = bank.to_dict()
+    data["adaptation"]["members"][2]["matrices"]["M"] = (
+        -np.asarray(data["adaptation"]["members"][2]["matrices"]["M"])).tolist()
+    p = tmp_path / "bad-bank.json"
+    p.write_text(json.dumps(_rehash(data)))
+    with pytest.raises(ObserverFileError, match="unstable error dynamics of adaptation member 2"):
+        ObserverFile.load(p)
+
+
+def test_grid_outside_the_table2_box_is_refused():
+    with pytest.raises(DesignError, match=r"adapt_ms .* Table 2 box"):
+        DesignSpec(adapt_ms=(0.4, 1.0))
