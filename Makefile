@@ -51,7 +51,7 @@ analyze: $(STAMP)
 
 # Re-design the shipped default observer (gateway/data/observer.json).
 observer: $(STAMP)
-	$(BIN)/damper-gateway design --out gateway/data/observer.json
+	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache

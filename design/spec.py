@@ -14,9 +14,9 @@ from gateway.scenarios import ISO8608_GD0, ISO8608_N0
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
 #: The adaptation grid `design --adapt` uses: ms over Table 2's ±50 %, c0 over ±20 %, in
-#: steps that leave any value within about 10 % of a grid point.
+#: steps that leave any ms within about 10 % of a grid point (c0: 0.8, 1, 1.2).
 ADAPT_MS = (0.5, 0.6, 0.72, 0.86, 1.0, 1.15, 1.3, 1.5)
-ADAPT_C0 = (0.8, 0.9, 1.0, 1.1, 1.2)
+ADAPT_C0 = (0.8, 1.0, 1.2)
 DEFAULT_SENSOR = SensorModel(cutoff_hz=800.0, order=1)
 
 

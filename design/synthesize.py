@@ -62,8 +62,16 @@ def design(spec: DesignSpec) -> DesignResult:
     single = replace(spec, adapt_ms=(), adapt_c0=())
     members, worst = [], 0.0
     nominal = None
+    skipped = []
     for p in grid:
-        r = _design_one(replace(single, parameters=p))
+        try:
+            r = _design_one(replace(single, parameters=p))
+        except DesignError as err:
+            if nominal is None:            # the nominal gain is the file's own: no bank without it
+                raise
+            skipped.append(f"ms × {p.ms / spec.parameters.ms:.3g}, c0 × "
+                           f"{p.c0 / spec.parameters.c0:.3g} ({err})")
+            continue                       # a grid point left out: never selected
         if nominal is None:
             nominal = r
         members.append((p, r.observer.matrices))
@@ -79,6 +87,8 @@ def design(spec: DesignSpec) -> DesignResult:
     report = nominal.report + [f"adaptation bank: {len(members)} gains over ms × "
                                f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each "
                                f"verified; largest spectral radius {worst:.6f}"]
+    report += [f"adaptation grid point left out (not certified): {s}" for s in skipped]
+    obs.certificate["adaptation"]["left_out"] = skipped
     return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
 
 

@@ -92,7 +92,7 @@ def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[flo
 
 #: Adaptation modes a file may hold, and the settings of mode "bank" with their defaults.
 ADAPTATION_MODES = ("off", "bank")
-BANK_DEFAULTS = {"nis_time_s": 1.0, "switch_ratio": 0.7, "decide_every": 50,
+BANK_DEFAULTS = {"nis_time_s": 1.0, "switch_ratio": 0.2, "decide_every": 50,
                  "settle_s": 2.0, "excitation_min_mps2": 0.2}
 
 

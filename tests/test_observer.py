@@ -164,7 +164,8 @@ def test_health_nis_is_near_two_on_the_design_kind_of_road(default_observer):
     obs.run(sim.accel, sim.duty_cycle)
     h = obs.health()
     assert 0.5 < h.nis < 4.0
-    assert h.parameters == default_observer.parameters.as_dict() and h.adaptation == "off"
+    assert h.parameters == default_observer.parameters.as_dict()
+    assert h.adaptation == ("off" if not default_observer.members else "converged")
 
 
 @pytest.mark.parametrize("reading", [163.8, -163.8, 0.0])
