@@ -465,7 +465,9 @@ class _Bank:
     def __init__(self, spec: ObserverFile) -> None:
         cfg = {**BANK_DEFAULTS, **spec.adaptation}
         self.parameters = [p for p, _ in spec.members]
-        st = lambda key: np.stack([m[key] for _, m in spec.members])  # noqa: E731
+        # the nominal member runs the file's main matrices (the same gain, unless edited)
+        mats = [{**m, **spec.matrices} if p == spec.parameters else m for p, m in spec.members]
+        st = lambda key: np.stack([m[key] for m in mats])  # noqa: E731
         self.F, self.G, self.M, self.C = st("F"), st("G"), st("M"), st("C")
         self.B, self.Gam, self.H = st("B_phi")[:, :, 0], st("Gamma")[:, 0, :], st("H")[:, 0, :]
         S_inv = np.linalg.inv(st("S"))
