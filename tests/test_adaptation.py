@@ -1,5 +1,6 @@
 """Online adaptation of ms and c0: a bank of certified gains over the Table 2 box."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -62,7 +63,8 @@ def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank)
     ours = nrmse(force[late], sim.force_n[late], skip_s=0.0)
     best = nrmse(ref[late], sim.force_n[late], skip_s=0.0)
     assert ours <= 1.5 * best
-    nominal_only, _ = Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)
+    fixed = dataclasses.replace(bank, members=[], adaptation={"mode": "off"})   # nominal gain only
+    nominal_only, _ = Observer(fixed).run(sim.accel, sim.duty_cycle)
     assert ours < nrmse(nominal_only[late], sim.force_n[late], skip_s=0.0)
 
 
