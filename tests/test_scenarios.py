@@ -306,3 +306,35 @@ def test_bad_values_name_the_file_and_the_key(tmp_path, snippet, key):
     with pytest.raises(ConfigError) as err:
         load_scenario(f)
     assert str(f) in str(err.value) and key in str(err.value)
+
+
+def test_a_low_pass_band_limits_the_sensor_noise_too():
+    from gateway.plant import excitation
+
+    sc = base(duration_s=30.0, noise_rms_mps2=0.05,
+              sensors=SensorModel(cutoff_hz=(150.0, None), order=(1, 1)))
+    noise = excitation(sc).noise
+    # white over 0 … 500 Hz through 1/(1 + (f/fc)²): rms² = σ²·fc·atan(500/fc)/500
+    expected = 0.05 * math.sqrt(150.0 * math.atan(500.0 / 150.0) / 500.0)
+    assert np.std(noise[:, 0]) == pytest.approx(expected, rel=0.03)
+    assert np.std(noise[:, 1]) == pytest.approx(0.05, rel=0.03)          # the ideal axis
+
+
+@pytest.mark.skipif(not hasattr(__import__("gateway.emulator").emulator, "Plant"),
+                    reason="the emulator does not take its samples from gateway.plant.Plant")
+def test_the_emulator_puts_the_effects_on_the_bus():
+    from gateway.codec import NetworkCodec
+    from gateway.config import Config
+    from gateway.loopback import run_lockstep
+
+    sc = dataclasses.replace(load_scenario("iso-d-everything"), duration_s=0.5)
+    config = Config(stale_after_s=1.0)
+    run = run_lockstep(sc, config)
+    codec = NetworkCodec(config.dbc)
+    accel = codec[config.message("accel", config.corners[0])]
+    sent = np.array([[v["SprungAccel"], v["UnsprungAccel"]]
+                     for v in (accel.decode(m.data) for m in run.frames
+                               if m.arbitration_id == accel.frame_id)])
+    sim = simulate(sc)
+    np.testing.assert_allclose(sent, sim.accel, atol=0.0025 + 1e-9)      # the DBC's 0.005 steps
+    np.testing.assert_allclose(run.true_force_n, sim.force_n, atol=0.005 + 1e-9)
