@@ -65,3 +65,24 @@ def test_spec_rejects_bad_values():
         DesignSpec(rate_hz=5000)
     with pytest.raises(DesignError, match="unknown method"):
         DesignSpec(method="magic")
+
+
+def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
+    from gateway.metrics import nrmse
+    from gateway.observer import Observer
+    from gateway.plant import simulate
+    from gateway.scenarios import load_scenario
+    told = design(DesignSpec(sensor=SensorModel(cutoff_hz=150.0))).observer
+    assert told.sensor == SensorModel(cutoff_hz=150.0) and told.to_dict()["sensor"]["cutoff_hz"] == 150.0
+    assert sum(n.startswith("sensor_") for n in told.state_names) == 2
+    sim = simulate(load_scenario("iso-c-lowpass-150").with_overrides(duration_s=3.0))
+    ours = nrmse(Observer(told).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+    untold = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
+                   sim.time_s)
+    assert ours < 0.5 * untold
+
+
+def test_cli_rejects_a_bad_sensor_model(capsys):
+    from gateway.cli import main
+    assert main(["design", "--sensor-order", "9", "--out", "/nonexistent/x.json"]) == 2
+    assert "order" in capsys.readouterr().err
