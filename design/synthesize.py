@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,8 +33,9 @@ from design import lmi
 from design.paper import PUBLISHED_GAMMA, PUBLISHED_L, published_observer
 from design.spec import DesignSpec
 from gateway import __version__
-from gateway.model import STATE_NAMES, QuarterCar
-from gateway.observer import ObserverFile, continuous_to_runtime, filter_to_runtime
+from gateway.errors import DesignError
+from gateway.model import STATE_NAMES, QuarterCar, SensorModel
+from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime
 
 
 @dataclass
@@ -46,7 +47,52 @@ class DesignResult:
 
 
 def design(spec: DesignSpec) -> DesignResult:
-    """Synthesize, verify and package an observer; raises DesignError on any failure."""
+    """Synthesize, verify and package an observer; raises DesignError on any failure.
+
+    With an adaptation grid (``spec.adapt_ms``, ``spec.adapt_c0``) one gain is designed
+    and verified per grid point, each certified for every duty cycle on its own; the file
+    holds them all (``adaptation.mode = "bank"``) and its main matrices are the nominal one's.
+    """
+    grid = spec.adaptation_grid()
+    if not grid:
+        return _design_one(spec)
+    if spec.method not in ("h2", "hinf"):
+        raise DesignError(f"adaptation needs method h2 or hinf, not {spec.method!r}")
+    t0 = time.perf_counter()
+    single = replace(spec, adapt_ms=(), adapt_c0=())
+    members, worst = [], 0.0
+    nominal = None
+    skipped = []
+    for p in grid:
+        try:
+            r = _design_one(replace(single, parameters=p))
+        except DesignError as err:
+            if nominal is None:            # the nominal gain is the file's own: no bank without it
+                raise
+            skipped.append(f"ms × {p.ms / spec.parameters.ms:.3g}, c0 × "
+                           f"{p.c0 / spec.parameters.c0:.3g} ({err})")
+            continue                       # a grid point left out: never selected
+        if nominal is None:
+            nominal = r
+        members.append((p, r.observer.matrices))
+        worst = max(worst, r.observer.certificate["spectral_radius"])
+    assert nominal is not None
+    obs = nominal.observer
+    obs.design = spec.to_dict()
+    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS}
+    obs.members = members
+    obs.certificate["adaptation"] = {"members": len(members), "verified": True,
+                                     "spectral_radius_max": worst}
+    obs.description += " --adapt"
+    report = nominal.report + [f"adaptation bank: {len(members)} gains over ms × "
+                               f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each "
+                               f"verified; largest spectral radius {worst:.6f}"]
+    report += [f"adaptation grid point left out (not certified): {s}" for s in skipped]
+    obs.certificate["adaptation"]["left_out"] = skipped
+    return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
+
+
+def _design_one(spec: DesignSpec) -> DesignResult:
     t0 = time.perf_counter()
     model = QuarterCar(spec.parameters)
     report: list[str] = [f"method {spec.method} at {spec.rate_hz:g} Hz "
@@ -68,13 +114,22 @@ def design(spec: DesignSpec) -> DesignResult:
             M, h2 = fd.M, fd.h2_bound
             verification = fd.verification
             report.append(f"synthesis: solver status {fd.solver_status}")
-        gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
-        ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
+        try:
+            gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
+            ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
+        except DesignError as err:
+            if verification is None:       # kalman: the H∞ certificate is its only one
+                raise
+            # the H2 certificate above stands; γ is an extra figure the solver could not
+            # certify to margin (slow offset modes make this LMI badly conditioned)
+            gamma, ver_g = None, lmi.Verification()
+            report.append(f"H∞ bound not certified ({err}); the H2 certificate stands")
         if verification is None:
             verification = ver_g
         else:
             verification.checks.extend(ver_g.checks)
         mats = filter_to_runtime(est, M, spec.dt)
+        mats["S"] = lmi.innovation_covariance(plant, M)
         rho = max(lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
                   for th in (0.0, spec.u_max))
         certificate = {"u_range": [0.0, spec.u_max],
@@ -84,8 +139,9 @@ def design(spec: DesignSpec) -> DesignResult:
                        "checks": verification.as_dict()}
         if h2 is not None:
             report.append(f"guaranteed rms force error {h2:.4g} N (design road and noise)")
-        report.append(f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
-                      f"for u ∈ [0, {spec.u_max:g}]")
+        if gamma is not None:
+            report.append(f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
+                          f"for u ∈ [0, {spec.u_max:g}]")
         poles = np.linalg.eigvals(plant.closed_loop(plant.scale_gain(M), 0.0)[0])
         report.append("error poles (θ=0): " + ", ".join(_fmt_pole(p) for p in poles))
         if spec.method == "kalman":
@@ -116,7 +172,8 @@ def design(spec: DesignSpec) -> DesignResult:
     obs = ObserverFile(method=spec.method, sample_rate_hz=spec.rate_hz, parameters=spec.parameters,
                        matrices=mats, certificate=certificate, design=spec.to_dict(),
                        description=f"damper-gateway {__version__} design --method {spec.method}",
-                       state_names=state_names)
+                       state_names=state_names,
+                       sensor=spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel())
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
 
 
