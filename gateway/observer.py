@@ -11,6 +11,11 @@ A filter designed in discrete time has ``F = Ad``, ``B_Φ = Bd`` (exact ZOH of t
 ``G = 0``; a continuous-time observer ``x̂̇ = A x̂ + L (y − C x̂) + B Φ`` is run through the
 exact ZOH discretization of its own dynamics (``M = 0``, ``F = e^{(A−LC)T}``, ``G`` and
 ``B_Φ`` its input integrals), so both are compared on the same footing.
+
+Health (:meth:`Observer.health`): the normalized innovation squared
+``NISₖ = νₖᵀ S⁻¹ νₖ`` (``νₖ = yₖ − C x̂ₖ⁻``, S the design's innovation covariance, so
+E NIS = 2 when the data fit the design), exponentially averaged over ``NIS_TIME_S``; the
+estimated accelerometer offsets; the model parameters in use and the adaptation's state.
 """
 
 from __future__ import annotations
@@ -18,27 +23,107 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.signal
 
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
-from gateway.model import (NOUTPUTS, NSTATES, STATE_NAMES, EstimationModel, Parameters,
-                           QuarterCar, zoh)
+from gateway.model import (NOUTPUTS, NSTATES, OFFSET_NAMES, STATE_NAMES, EstimationModel,
+                           Parameters, QuarterCar, SensorModel, zoh)
 
 FORMAT = "damper-gateway-observer"
-VERSION = 1
-
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
+#: Time constant of the exponential average of the normalized innovation squared.
+NIS_TIME_S = 0.5
+#: Duty-cycle grid on which the load-time stability check evaluates the error dynamics.
+STABILITY_GRID = 21
+#: Adaptation states reported by :meth:`Observer.health`.
+ADAPTATION_STATES = ("off", "adapting", "converged", "frozen")
 
 
 def _shapes(n: int) -> dict[str, tuple[int, int]]:
     """Matrix shapes of an observer with n states (the 5 of the model, maybe more)."""
     return {"F": (n, n), "G": (n, NOUTPUTS), "B_phi": (n, 1), "M": (n, NOUTPUTS),
             "C": (NOUTPUTS, n), "Gamma": (1, n), "H": (1, n)}
+
+
+#: Optional matrices (version 2): the design's prior innovation covariance, for the NIS.
+_OPTIONAL_SHAPES = {"S": (NOUTPUTS, NOUTPUTS)}
+
+
+def _non_finite(obj: Any, path: str) -> Iterator[str]:
+    """Key paths (``matrices.F[2][3]``) of every NaN or infinite number in a JSON value."""
+    if isinstance(obj, float):
+        if not math.isfinite(obj):
+            yield path
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _non_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _non_finite(v, f"{path}[{i}]")
+
+
+def error_dynamics(matrices: dict[str, np.ndarray], theta: float) -> np.ndarray:
+    """The observer's homogeneous dynamics at one sector value θ = u·tanh′ ∈ [0, u_max]:
+    ``x̂ₖ₊₁⁻ = (F + θ B_Φ Γ)(I − M C) x̂ₖ⁻ + …``, the error dynamics of every method."""
+    n = matrices["F"].shape[0]
+    return ((matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"])
+            @ (np.eye(n) - matrices["M"] @ matrices["C"]))
+
+
+def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[float, float]:
+    """Largest spectral radius of :func:`error_dynamics` over a grid of θ ∈ [0, u_max],
+    and the θ where it occurs."""
+    worst, where = 0.0, 0.0
+    for theta in np.linspace(0.0, u_max, STABILITY_GRID if u_max > 0 else 1):
+        rho = float(np.max(np.abs(np.linalg.eigvals(error_dynamics(matrices, float(theta))))))
+        if rho > worst:
+            worst, where = rho, float(theta)
+    return worst, where
+
+
+#: Adaptation modes a file may hold, and the settings of mode "bank" with their defaults.
+ADAPTATION_MODES = ("off", "bank")
+BANK_DEFAULTS = {"nis_time_s": 1.0, "switch_ratio": 0.2, "decide_every": 50,
+                 "settle_s": 2.0, "excitation_min_mps2": 0.2}
+
+
+def _read_members(adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[int, int]],
+                  source: str) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
+    mode = adaptation.get("mode", "off")
+    if mode not in ADAPTATION_MODES:
+        raise ObserverFileError(f"{source}: adaptation.mode = {mode!r}: expected one of "
+                                f"{', '.join(ADAPTATION_MODES)}")
+    if mode == "off":
+        return []
+    raw = adaptation.get("members")
+    if not isinstance(raw, list) or not raw:
+        raise ObserverFileError(f"{source}: adaptation.members: expected a non-empty list")
+    for key, default in BANK_DEFAULTS.items():
+        value = adaptation.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+            raise ObserverFileError(f"{source}: adaptation.{key} = {value!r}: expected > 0")
+    members = []
+    for i, m in enumerate(raw):
+        where = f"{source}: adaptation.members[{i}]"
+        params = Parameters.from_mapping(m["parameters"], source=where)
+        mats = {}
+        for name, shape in {**shapes, "S": (NOUTPUTS, NOUTPUTS)}.items():
+            a = np.asarray(m["matrices"][name], dtype=float)
+            if a.shape != shape:
+                raise ObserverFileError(f"{where}.matrices.{name}: expected shape {shape} but "
+                                        f"found {a.shape}")
+            mats[name] = a
+        members.append((params, mats))
+    return members
 
 
 def default_observer_path() -> Path:
@@ -63,10 +148,25 @@ class ObserverFile:
     description: str = ""
     state_names: tuple[str, ...] = STATE_NAMES
     x0: np.ndarray | None = None
+    sensor: SensorModel = field(default_factory=SensorModel)   #: the sensor designed for
+    adaptation: dict[str, Any] = field(default_factory=lambda: {"mode": "off"})
+    #: mode "bank": the certified gains over the parameter grid, (parameters, matrices) each
+    members: list[tuple[Parameters, dict[str, np.ndarray]]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.x0 is None:
             self.x0 = np.zeros(len(self.state_names))
+
+    @property
+    def offset_states(self) -> tuple[int, ...]:
+        """Indices of the accelerometer-offset states (empty when the file has none)."""
+        return tuple(self.state_names.index(n) for n in OFFSET_NAMES if n in self.state_names)
+
+    @property
+    def u_max(self) -> float:
+        """Upper end of the certified duty-cycle range (0 for an uncertified file)."""
+        u_range = self.certificate.get("u_range")
+        return float(u_range[1]) if u_range else 0.0
 
     @property
     def nstates(self) -> int:
@@ -89,9 +189,19 @@ class ObserverFile:
             "x0": [float(v) for v in self.x0],
             "certificate": self.certificate,
             "design": self.design,
+            "sensor": self.sensor.as_dict(),
+            "adaptation": self._adaptation_dict(),
         }
         body["sha256"] = hashlib.sha256(_canonical(body)).hexdigest()
         return body
+
+    def _adaptation_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.adaptation.items() if k != "members"}
+        if self.members:
+            out["members"] = [{"parameters": p.as_dict(),
+                               "matrices": {k: np.asarray(v, float).tolist() for k, v in m.items()}}
+                              for p, m in self.members]
+        return out
 
     @property
     def sha256(self) -> str:
@@ -109,12 +219,19 @@ class ObserverFile:
 
     @classmethod
     def from_dict(cls, data: Any, *, source: str = "observer file") -> ObserverFile:
+        """Check and read a parsed observer file: format and version, no NaN or infinity
+        anywhere, the content hash, shapes, and the stability of the error dynamics over
+        the certified duty-cycle range (an unstable file is refused even with a valid hash)."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ObserverFileError(f"{source}: not a damper-gateway observer file "
                                     f"(expected \"format\": \"{FORMAT}\")")
-        if data.get("version") != VERSION:
+        if data.get("version") not in READABLE_VERSIONS:
             raise ObserverFileError(f"{source}: format version {data.get('version')!r} is not "
-                                    f"supported (this damper-gateway reads version {VERSION})")
+                                    f"supported (this damper-gateway reads versions "
+                                    f"{', '.join(map(str, READABLE_VERSIONS))})")
+        bad = next(_non_finite(data, ""), None)
+        if bad is not None:
+            raise ObserverFileError(f"{source}: {bad} is not a finite number (NaN or infinity)")
         body = {k: v for k, v in data.items() if k != "sha256"}
         digest = hashlib.sha256(_canonical(body)).hexdigest()
         if data.get("sha256") != digest:
@@ -129,30 +246,48 @@ class ObserverFile:
                 raise ObserverFileError(f"{source}: state_names must start with "
                                         f"{', '.join(STATE_NAMES)}")
             matrices = {}
-            for name, shape in _shapes(len(names)).items():
+            shapes = _shapes(len(names))
+            optional = {k: v for k, v in _OPTIONAL_SHAPES.items() if k in data["matrices"]}
+            for name, shape in {**shapes, **optional}.items():
                 m = np.asarray(data["matrices"][name], dtype=float)
                 if m.shape != shape:
                     raise ObserverFileError(f"{source}: matrices.{name}: expected shape {shape} "
                                             f"but found {m.shape}")
-                if not np.all(np.isfinite(m)):
-                    raise ObserverFileError(f"{source}: matrices.{name} has non-finite entries")
                 matrices[name] = m
+            if "S" in matrices and not np.all(np.linalg.eigvalsh(
+                    (matrices["S"] + matrices["S"].T) / 2) > 0):
+                raise ObserverFileError(f"{source}: matrices.S (innovation covariance) is not "
+                                        "positive definite")
             x0 = np.asarray(data.get("x0", [0.0] * len(names)), dtype=float)
             if x0.shape != (len(names),):
                 raise ObserverFileError(f"{source}: x0: expected {len(names)} values, "
                                         f"found {x0.size}")
-            return cls(method=str(data["method"]), sample_rate_hz=rate,
+            sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
+            adaptation = dict(data.get("adaptation") or {"mode": "off"})
+            members = _read_members(adaptation, len(names), shapes, source)
+            spec = cls(method=str(data["method"]), sample_rate_hz=rate,
                        parameters=Parameters.from_mapping(data["parameters"], source=source),
                        matrices=matrices, certificate=dict(data.get("certificate") or {}),
                        design=dict(data.get("design") or {}),
                        description=str(data.get("description", "")), state_names=names,
-                       x0=x0)
+                       x0=x0, sensor=sensor,
+                       adaptation={k: v for k, v in adaptation.items() if k != "members"},
+                       members=members)
         except KeyError as err:
             raise ObserverFileError(f"{source}: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
             if isinstance(err, ObserverFileError):
                 raise
             raise ObserverFileError(f"{source}: malformed: {err}") from None
+        for i, mats in enumerate([spec.matrices] + [m for _, m in spec.members]):
+            rho, theta = stability_margin(mats, spec.u_max)
+            if not rho < 1.0:
+                where = "" if i == 0 else f" of adaptation member {i - 1}"
+                raise ObserverFileError(
+                    f"{source}: unstable error dynamics{where}: spectral radius {rho:.6g} >= 1 "
+                    f"at θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
+                    "refusing to run it")
+        return spec
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> ObserverFile:
@@ -165,6 +300,32 @@ class ObserverFile:
         except json.JSONDecodeError as err:
             raise ObserverFileError(f"{path}: not JSON: {err.msg} at line {err.lineno}") from None
         return cls.from_dict(data, source=str(path))
+
+
+@dataclass(frozen=True)
+class Health:
+    """How far to trust the estimate now (:meth:`Observer.health`).
+
+    ``nis``: normalized innovation squared ``νᵀ S⁻¹ ν``, exponentially averaged over
+    ``NIS_TIME_S``; ≈ 2 when the measurements fit the design (two accelerometers), larger
+    when they do not (a sensor fault, a plant or sensor the design did not expect).
+    ``offsets_mps2``: estimated (sprung, unsprung) accelerometer offsets (0, 0 without
+    offset states). ``parameters``: the model parameters in use (nominal, or adapted).
+    ``adaptation``: one of ``ADAPTATION_STATES``.
+    """
+
+    nis: float
+    offsets_mps2: tuple[float, float]
+    parameters: dict[str, float]
+    adaptation: str
+
+
+def _innovation_cov(spec: ObserverFile) -> np.ndarray:
+    """The design's innovation covariance; for files without one, the sensor noise alone."""
+    if "S" in spec.matrices:
+        return spec.matrices["S"]
+    noise = spec.design.get("noise_rms_mps2", (0.05, 0.05))
+    return np.diag(np.asarray(noise, dtype=float) ** 2)
 
 
 class Observer:
@@ -183,6 +344,14 @@ class Observer:
         self.x = spec.x0.copy()           #: x̂ₖ, the estimate after the last sample
         self.innovation = np.zeros(2)     #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
+        S_inv = np.linalg.inv(_innovation_cov(spec))
+        self._nis_weights = (float(S_inv[0, 0]), 2.0 * float(S_inv[0, 1]), float(S_inv[1, 1]))
+        self._nis_alpha = min(1.0, spec.sample_time_s / NIS_TIME_S)
+        self.nis = 2.0                    #: exponentially averaged νᵀ S⁻¹ ν
+        self._offsets = spec.offset_states
+        self._bank: _Bank | None = _Bank(spec) if spec.members else None
+        if self._bank is not None:
+            self.step = self._bank_step   # type: ignore[method-assign]
 
     @property
     def sample_time_s(self) -> float:
@@ -194,12 +363,41 @@ class Observer:
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.samples = 0
+        self.nis = 2.0
+        if self._bank is not None:
+            self._bank.reset(x0)
+
+    def health(self) -> Health:
+        """The trust indicators of the estimate after the last sample (see :class:`Health`)."""
+        off = self._offsets
+        offsets = (float(self.x[off[0]]), float(self.x[off[1]])) if len(off) == 2 else (0.0, 0.0)
+        bank = self._bank
+        if bank is None:
+            return Health(nis=float(self.nis), offsets_mps2=offsets,
+                          parameters=self.spec.parameters.as_dict(), adaptation="off")
+        return Health(nis=float(self.nis), offsets_mps2=offsets,
+                      parameters=bank.parameters[bank.sel].as_dict(), adaptation=bank.state())
+
+    def _bank_step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
+        """:meth:`step` with an adaptation bank: every certified member steps, the one whose
+        innovations fit best (lowest averaged NIS) gives the estimate."""
+        b = self._bank
+        assert b is not None
+        force = b.step(sprung_accel, unsprung_accel, duty_cycle)
+        k = b.sel
+        self.x, self.x_prior, self.innovation = b.x[k], b.xp[k], b.nu[k]
+        self.nis = float(b.nis[k])
+        self.samples += 1
+        return force
 
     def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
         """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample."""
         y = np.array((sprung_accel, unsprung_accel))
-        self.innovation = y - self.C @ self.x_prior
-        x = self.x_prior + self.M @ self.innovation
+        nu = self.innovation = y - self.C @ self.x_prior
+        a, b, c = self._nis_weights
+        n0, n1 = float(nu[0]), float(nu[1])
+        self.nis += self._nis_alpha * (n0 * (a * n0 + b * n1) + c * n1 * n1 - self.nis)
+        x = self.x_prior + self.M @ nu
         self.x = x
         self.x_prior = (self.F @ x + self.G @ y
                         + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
@@ -208,6 +406,10 @@ class Observer:
 
     def skip(self, duty_cycle: float) -> None:
         """Bridge one missing sample: propagate the model with no measurement update."""
+        if self._bank is not None:
+            self._bank.skip(duty_cycle)
+            self.x, self.x_prior = self._bank.x[self._bank.sel], self._bank.xp[self._bank.sel]
+            return
         x = self.x_prior
         y_hat = self.C @ x
         self.x = x.copy()
@@ -224,17 +426,109 @@ class Observer:
         duty_cycle = np.asarray(duty_cycle, dtype=float)
         n = len(accel)
         states = np.empty((n, self.spec.nstates))
+        if self._bank is not None:
+            force = np.empty(n)
+            for k in range(n):
+                force[k] = self._bank_step(accel[k, 0], accel[k, 1], duty_cycle[k])
+                states[k] = self.x
+            return force, states
         F, G, B_phi, M, C, Gamma = self.F, self.G, self.B_phi, self.M, self.C, self.Gamma
         xp = self.x_prior
+        nu = np.empty((n, 2))
         for k in range(n):
             y = accel[k]
-            x = xp + M @ (y - C @ xp)
+            nu[k] = y - C @ xp
+            x = xp + M @ nu[k]
             states[k] = x
             xp = F @ x + G @ y + B_phi * (duty_cycle[k] * math.tanh(float(Gamma @ x)))
         if n:
             self.x, self.x_prior = states[-1].copy(), xp
+            self.innovation = nu[-1].copy()
             self.samples += n
+            a, b, c = self._nis_weights
+            q = nu[:, 0] * (a * nu[:, 0] + b * nu[:, 1]) + c * nu[:, 1] ** 2
+            al = self._nis_alpha
+            nis, _ = scipy.signal.lfilter([al], [1.0, al - 1.0], q, zi=[(1.0 - al) * self.nis])
+            self.nis = float(nis[-1])
         return states @ self.H, states
+
+
+class _Bank:
+    """Certified gains over a parameter grid, all running; the estimate is the member whose
+    averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
+    one's, decided every ``decide_every`` samples, and never while the measured acceleration
+    power is below ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
+    certified on its own for every duty cycle; the choice only selects an output, so no
+    sequence of choices can destabilise an estimate. The parameters stay on the grid, so
+    inside the box it was designed over."""
+
+    def __init__(self, spec: ObserverFile) -> None:
+        cfg = {**BANK_DEFAULTS, **spec.adaptation}
+        self.parameters = [p for p, _ in spec.members]
+        # the nominal member runs the file's main matrices (the same gain, unless edited)
+        mats = [{**m, **spec.matrices} if p == spec.parameters else m for p, m in spec.members]
+        st = lambda key: np.stack([m[key] for m in mats])  # noqa: E731
+        self.F, self.G, self.M, self.C = st("F"), st("G"), st("M"), st("C")
+        self.B, self.Gam, self.H = st("B_phi")[:, :, 0], st("Gamma")[:, 0, :], st("H")[:, 0, :]
+        S_inv = np.linalg.inv(st("S"))
+        self.w = (S_inv[:, 0, 0], 2.0 * S_inv[:, 0, 1], S_inv[:, 1, 1])
+        self.alpha = min(1.0, spec.sample_time_s / float(cfg["nis_time_s"]))
+        self.ratio = float(cfg["switch_ratio"])
+        self.every = int(cfg["decide_every"])
+        self.settle = int(round(float(cfg["settle_s"]) * spec.sample_rate_hz))
+        self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
+        nominal = [i for i, p in enumerate(self.parameters) if p == spec.parameters]
+        self.start = nominal[0] if nominal else 0
+        self.reset(spec.x0)
+
+    def reset(self, x0: np.ndarray) -> None:
+        K = len(self.parameters)
+        self.xp = np.tile(x0, (K, 1))
+        self.x = self.xp.copy()
+        self.nu = np.zeros((K, NOUTPUTS))
+        self.nis = np.full(K, 2.0)
+        self.excitation = 0.0
+        self.sel = self.start
+        self.samples = 0
+        self.last_switch = 0
+        self.frozen = False
+
+    def step(self, a: float, b: float, u: float) -> float:
+        y = np.array((a, b))
+        nu = self.nu = y - np.matmul(self.C, self.xp[:, :, None])[:, :, 0]
+        x = self.x = self.xp + np.matmul(self.M, nu[:, :, None])[:, :, 0]
+        phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
+        self.xp = np.matmul(self.F, x[:, :, None])[:, :, 0] + self.G @ y + self.B * phi[:, None]
+        w0, w1, w2 = self.w
+        q = nu[:, 0] * (w0 * nu[:, 0] + w1 * nu[:, 1]) + w2 * nu[:, 1] ** 2
+        self.nis += self.alpha * (q - self.nis)
+        self.excitation += self.alpha * (a * a + b * b - self.excitation)
+        self.samples += 1
+        if self.samples % self.every == 0:
+            self._decide()
+        k = self.sel
+        return float(self.H[k] @ x[k])
+
+    def skip(self, u: float) -> None:
+        x = self.x = self.xp.copy()
+        y_hat = np.matmul(self.C, x[:, :, None])[:, :, 0]
+        phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
+        self.xp = (np.matmul(self.F, x[:, :, None])[:, :, 0]
+                   + np.matmul(self.G, y_hat[:, :, None])[:, :, 0] + self.B * phi[:, None])
+
+    def _decide(self) -> None:
+        self.frozen = self.excitation < self.exc_min or not np.all(np.isfinite(self.nis))
+        if self.frozen:
+            return
+        best = int(np.argmin(self.nis))
+        if best != self.sel and self.nis[best] < self.ratio * self.nis[self.sel]:
+            self.sel = best
+            self.last_switch = self.samples
+
+    def state(self) -> str:
+        if self.frozen:
+            return "frozen"
+        return "adapting" if self.samples - self.last_switch < self.settle else "converged"
 
 
 def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:

@@ -39,14 +39,6 @@ class Estimate:
         return cols
 
 
-def force(states: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """F̂ₖ = H x̂ₖ per row, summed in a fixed order: the same bits whatever the chunking."""
-    out = states[:, 0] * H[0]
-    for i in range(1, len(H)):
-        out = out + states[:, i] * H[i]
-    return out
-
-
 def _rate_error(source: str, rate: float, spec: ObserverFile) -> DataError:
     return DataError(f"{source}: sampled at {rate:.6g} Hz, but the observer was "
                      f"designed for {spec.sample_rate_hz:g} Hz (design one with "
@@ -120,11 +112,12 @@ class StreamingEstimator:
         gap_at = np.flatnonzero(periods > 1) + offset
         obs = self.observer
         states = np.empty((n, self.spec.nstates))
+        force = np.empty(n)
         start = 0
         for gap in gap_at:
             g = int(gap)
             if g > start:
-                _, states[start:g] = obs.run(samples.accel[start:g], u[start:g])
+                force[start:g], states[start:g] = obs.run(samples.accel[start:g], u[start:g])
             held = float(u[g - 1]) if g > 0 else self._last[1]    # type: ignore[index]
             missing = int(periods[g - offset]) - 1
             for _ in range(missing):
@@ -132,10 +125,10 @@ class StreamingEstimator:
             self.bridged += missing
             start = g
         if start < n:
-            _, states[start:] = obs.run(samples.accel[start:], u[start:])
+            force[start:], states[start:] = obs.run(samples.accel[start:], u[start:])
         self._last = (float(t[-1]), float(u[-1])) if n else self._last
         self.samples += n
-        return Estimate(t, force(states, obs.H), states, self.bridged, self.spec.state_names)
+        return Estimate(t, force, states, self.bridged, self.spec.state_names)
 
 
 def estimate(samples: Samples, spec: ObserverFile) -> Estimate:

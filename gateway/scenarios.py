@@ -53,7 +53,7 @@ What a real vehicle adds to the model, each table optional and combinable (absen
                                      #   a uniform random draw in the box, seeded; or
                                      #   relative changes p = p0·(1 + r)
 
-    [faults]                         # passed through as Scenario.faults (read elsewhere)
+    [faults]                         # fault injection: gateway.faults (Scenario.faults)
 
 The accelerometer reads, at sample k (time t_k = k·T)::
 
@@ -302,7 +302,7 @@ class Scenario:
     actuator_delay_s: float = 0.0
     damper: DamperModel = field(default_factory=DamperModel)
     plant: str = ""                    #: how [plant] chose the parameters ("vertex ++-…", …)
-    faults: dict = field(default_factory=dict)    #: the [faults] table, as read
+    faults: Any = None     #: gateway.faults.FaultPlan from the [faults] table, if any
 
     def effects(self) -> tuple[str, ...]:
         """What this scenario adds to the model's own plant, by name (empty: none)."""
@@ -548,7 +548,6 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
                                         lo=0, hi=MAX_DELAY_MS),
         damper=_damper(source, data.get("damper", {})),
         plant=plant_note,
-        faults=dict(data.get("faults", {})),
     )
     step_rate = sc.sample_rate_hz * sc.substeps
     for cut in sc.sensors.cutoff_hz:
@@ -556,6 +555,9 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
             raise ConfigError(f"{source}: sensors.cutoff_hz = {cut:g}: expected below "
                               f"{0.45 * step_rate:g} Hz (0.45 of the plant's {step_rate:g} Hz "
                               "step; raise plant_rate_hz)")
+    if "faults" in data:
+        from gateway.faults import faults_from_mapping
+        sc = dataclasses.replace(sc, faults=faults_from_mapping(data["faults"], source=source))
     return sc
 
 

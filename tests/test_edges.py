@@ -113,8 +113,8 @@ def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
 def test_record_into_a_regular_file_or_an_uncreatable_directory(tmp_path, capsys):
     regular = tmp_path / "file"
     regular.write_text("keep")
-    for target, fragment in ((regular, "not a directory"),
-                             (regular / "sub", "not a directory|cannot create")):
+    for target, fragment in ((regular, "(?i)not a directory"),
+                             (regular / "sub", "(?i)not a directory|cannot create")):
         assert main(["run", "-i", "virtual", "-c", "edges-rec", "--record", str(target)]) == 2
         clean_error(capsys, re.escape(str(target)), fragment)
     assert regular.read_text() == "keep"

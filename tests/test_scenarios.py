@@ -246,10 +246,13 @@ def test_shipped_effect_scenarios_are_iso_c_or_d_with_u_switching_at_1_khz():
     assert real.actuator_delay_s == pytest.approx(0.002) and real.plant.startswith("vertex")
 
 
-def test_faults_table_is_passed_through_raw(tmp_path):
+def test_faults_table_is_parsed_into_a_plan(tmp_path):
     f = tmp_path / "f.toml"
-    f.write_text('[road]\nkind = "flat"\n[faults]\nstuck = {axis = "sprung", at_s = 2.0}\n')
-    assert load_scenario(f).faults == {"stuck": {"axis": "sprung", "at_s": 2.0}}
+    f.write_text('[road]\nkind = "flat"\n[faults]\nseed = 3\n'
+                 '[[faults.fault]]\nkind = "stuck"\nstart_s = 2.0\nduration_s = 1.0\n')
+    plan = load_scenario(f).faults
+    assert plan.seed == 3 and [(x.kind, x.start_s, x.duration_s) for x in plan.faults] == [
+        ("stuck", 2.0, 1.0)]
 
 
 def test_the_plant_streams_what_simulate_returns():
@@ -320,8 +323,6 @@ def test_a_low_pass_band_limits_the_sensor_noise_too():
     assert np.std(noise[:, 1]) == pytest.approx(0.05, rel=0.03)          # the ideal axis
 
 
-@pytest.mark.skipif(not hasattr(__import__("gateway.emulator").emulator, "Plant"),
-                    reason="the emulator does not take its samples from gateway.plant.Plant")
 def test_the_emulator_puts_the_effects_on_the_bus():
     from gateway.codec import NetworkCodec
     from gateway.config import Config

@@ -25,7 +25,7 @@ from gateway import __version__
 from gateway.errors import DamperGatewayError, ExitStatus
 
 SUBCOMMANDS = ("run", "emulate", "demo", "busload", "review", "replay", "export", "design",
-               "analyze", "estimate", "simulate")
+               "analyze", "estimate", "simulate", "recover", "fleet")
 
 LEVELS = ("debug", "info", "warning", "error", "critical")
 #: syslog priorities (sd-daemon(3) prefixes) of the logging levels

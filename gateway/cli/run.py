@@ -12,8 +12,6 @@ from gateway.cli import check_config_inputs, load_observer
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
-from gateway.errors import ConfigError
-from gateway.fsutil import ensure_directory
 from gateway.live import add_live_argument, recorder_for
 
 log = logging.getLogger("gateway.daemon")
@@ -50,9 +48,6 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     check_config_inputs(config)
-    if config.record_dir is not None:        # fail before the bus opens, not in the writer
-        ensure_directory(config.record_dir, ConfigError,
-                         "recording directory (--record, record.dir)")
     spec = load_observer(config.observer)
     if args.live is None:
         gateway = Gateway(config, observer=spec)

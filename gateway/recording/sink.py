@@ -1,28 +1,30 @@
 """The MCAP writer process: pipe records in (from :mod:`gateway.recording.writer`), files out.
 
-Run as ``python -m gateway.recording.sink`` with the pipe on standard input; prints the path
-of each file it starts on standard output. See :mod:`gateway.recording.writer`.
+Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAND`: SIGINT
+and SIGTERM ignored, it finishes when the pipe closes); prints the path of each file it
+starts on standard output. The record layout: :mod:`gateway.recording.records`.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import os
 import struct
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
-from gateway.codec import NetworkCodec
-from gateway.recording.writer import (_EST_HEAD, _F_ERROR, _F_EXT, _F_FD, _F_REMOTE, _FRAME,
-                                      _REC, _STEP_HEAD, COUNTERS, ESTIMATE, RX, STEP, TX)
+from gateway.codec import NetworkCodec, Status
+from gateway.recording import records as pipe
+from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 
 log = logging.getLogger("gateway.recording")
 
@@ -35,7 +37,7 @@ FRAME_SCHEMA = {
         "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
         "data": {"type": "string", "contentEncoding": "base64"}},
 }
-STATUS_NAMES = ("INIT", "OK", "STALE", "DEGRADED")
+STATUS_NAMES = tuple(s.name for s in Status)
 
 
 def observer_schema(state_names: list[str]) -> dict:
@@ -54,21 +56,55 @@ class McapSink:
         self.h = header
         self.directory = Path(header["directory"])
         self.channel = header["channel"]
-        self.attachments = {n: (mt, base64.b64decode(d)) for n, (mt, d) in header["attachments"].items()}
-        dbc = self.attachments.get("damper_bench.dbc")
-        self.codec = NetworkCodec("damper_bench.dbc", text=dbc[1].decode()) if dbc else NetworkCodec()
+        self.attachments = {n: (mt, base64.b64decode(d))
+                            for n, (mt, d) in header["attachments"].items()}
+        dbc_name = header["metadata"].get("dbc", "damper_bench.dbc")
+        dbc = self.attachments.get(dbc_name)
+        self.codec = NetworkCodec(dbc_name, text=dbc[1].decode()) if dbc else NetworkCodec()
         self.corners = header["corners"]
         self.state_names = header["state_names"]
         self.files: list[Path] = []
-        self.writer = None
-        self.fh: BinaryIO | None = None
+        self.writer: Any = None
+        self.fh: Any = None
         self.channels: dict[str, int] = {}
         self.schemas: dict[str, int] = {}
+        # the sample clock (time_mode "sample"): t₀ + k·T, k per corner from the E2E counters
+        self.sample_clock = header.get("time_mode", "wall") == "sample"
+        self.period_ns = 1e9 / float(header.get("sample_rate_hz", 1000.0))
+        self.t0_ns: int | None = None
+        self.k: dict[int, int] = {}
+        self.last_counter: dict[int, int] = {}
+        self.next_ns = 0
+
+    def log_time(self, wall_s: float, corner: int | None = None, counter: int | None = None) -> int:
+        """The frame's log time in ns: its wall time, or on the sample clock the time of its
+        sample (a sample's frames other than the accelerometer's take the next sample's)."""
+        wall_ns = int(wall_s * 1e9)
+        if not self.sample_clock:
+            return wall_ns
+        if self.t0_ns is None:
+            self.t0_ns = self.next_ns = wall_ns
+        if corner is None or counter is None:
+            return self.next_ns
+        last = self.last_counter.get(corner)
+        k = 0 if last is None else self.k[corner] + ((counter - last) % 15 or 1)
+        self.k[corner], self.last_counter[corner] = k, counter
+        t = self.t0_ns + round(k * self.period_ns)
+        self.next_ns = max(self.next_ns, t + round(self.period_ns))
+        return t
 
     def open(self) -> None:
-        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
-        path = self.directory / f"{self.h['prefix']}-{stamp}-{len(self.files):03d}.mcap"
-        self.fh = open(path, "wb")
+        stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
+        n = len(self.files)
+        while True:                  # never over an earlier file (a restart within a second)
+            path = self.directory / f"{self.h['prefix']}-{stamp}-{n:03d}.mcap"
+            try:
+                fd = os.open(path, flags, 0o666)
+                break
+            except FileExistsError:
+                n += 1
+        self.fh = os.fdopen(fd, "wb")
         self.writer = Writer(self.fh, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
         self.writer.start(profile="", library=f"damper-gateway {__version__}")
         self.channels.clear()
@@ -78,6 +114,7 @@ class McapSink:
             self.writer.add_attachment(create_time=now, log_time=now, name=name,
                                        media_type=media_type, data=data)
         self.writer.add_metadata("damper-gateway", self.h["metadata"])
+        self.writer.flush()               # header and attachments on disk from the start
         self.files.append(path)
         self.opened_at = time.monotonic()
         print(path, flush=True)
@@ -93,55 +130,67 @@ class McapSink:
         if cid is None:
             sid = self.schemas.get(schema_name)
             if sid is None:
-                sid = self.writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
+                sid = self.writer.register_schema(schema_name, "jsonschema",
+                                                  json.dumps(schema).encode())
                 self.schemas[schema_name] = sid
             cid = self.writer.register_channel(topic, "json", sid)
             self.channels[topic] = cid
         return cid
 
-    def write(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int) -> None:
+    def write(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int,
+              wall_ns: int | None = None) -> None:
         self.writer.add_message(self._channel(topic, schema_name, schema), log_time=t_ns,
-                                publish_time=t_ns,
+                                publish_time=t_ns if wall_ns is None else wall_ns,
                                 data=json.dumps(payload, separators=(",", ":")).encode())
 
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
             (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency,
-             force) = _STEP_HEAD.unpack_from(payload)
-            o = _STEP_HEAD.size
-            self.record(RX, _FRAME.pack(t_rx, id_rx, 0, n_rx) + payload[o:o + n_rx])
-            self.record(TX, _FRAME.pack(t_tx, id_tx, 0, n_tx) + payload[o + n_rx:o + n_rx + n_tx])
-            self.record(ESTIMATE, _EST_HEAD.pack(t_rx, corner, status, samples, latency, force)
-                        + payload[o + n_rx + n_tx:])
+             force) = pipe.STEP_HEAD.unpack_from(payload)
+            o = pipe.STEP_HEAD.size
+            rx = payload[o:o + n_rx]
+            t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
+            self.frame(RX, t_rx, id_rx, 0, rx, t_ns)
+            self.frame(TX, t_tx, id_tx, 0, payload[o + n_rx:o + n_rx + n_tx], t_ns)
+            self.estimate(t_rx, corner, status, samples, latency, force,
+                          payload[o + n_rx + n_tx:], t_ns)
         elif kind in (RX, TX):
-            ts, ident, flags, dlc = _FRAME.unpack_from(payload)
-            data = payload[_FRAME.size:_FRAME.size + dlc]
-            t_ns = int(ts * 1e9)
-            self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
-                       FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & _F_EXT),
-                                      "is_remote": bool(flags & _F_REMOTE),
-                                      "is_error": bool(flags & _F_ERROR),
-                                      "is_fd": bool(flags & _F_FD), "dlc": dlc,
-                                      "data": base64.b64encode(data).decode()}, t_ns)
-            codec = self.codec.by_id.get(ident)
-            if codec is not None and not flags & _F_EXT and len(data) == codec.length:
-                values = codec.decode(data)
-                self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
-                           {"type": "object", "properties": {k: {"type": "number"} for k in values}},
-                           values, t_ns)
+            ts, ident, flags, data = pipe.unpack_frame(payload)
+            self.frame(kind, ts, ident, flags, data, self.log_time(ts))
         elif kind == ESTIMATE:
-            ts, corner, status, samples, latency, force = _EST_HEAD.unpack_from(payload)
-            rest = struct.unpack_from(f"<{(len(payload) - _EST_HEAD.size) // 8}d", payload, _EST_HEAD.size)
-            name = self.corners[corner]
-            self.write(f"/observer/{name}", "damper_gateway/Estimate", observer_schema(self.state_names), {
-                "corner": name, "force_n": force, "status": STATUS_NAMES[status],
-                "status_code": status, "states": dict(zip(self.state_names, rest[2:])),
-                "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
-                int(ts * 1e9))
+            ts, corner, status, samples, latency, force = pipe.EST_HEAD.unpack_from(payload)
+            self.estimate(ts, corner, status, samples, latency, force,
+                          payload[pipe.EST_HEAD.size:], self.log_time(ts))
         elif kind == COUNTERS:
-            (ts,) = struct.unpack_from("<d", payload)
+            (ts,) = pipe.TIMESTAMP.unpack_from(payload)
             self.write("/gateway/counters", "damper_gateway/Counters", {"type": "object"},
-                       json.loads(payload[8:]), int(ts * 1e9))
+                       json.loads(payload[pipe.TIMESTAMP.size:]), self.log_time(ts), int(ts * 1e9))
+
+    def frame(self, kind: int, ts: float, ident: int, flags: int, data: bytes, t_ns: int) -> None:
+        wall_ns = int(ts * 1e9)
+        self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
+                   FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & pipe.F_EXT),
+                                  "is_remote": bool(flags & pipe.F_REMOTE),
+                                  "is_error": bool(flags & pipe.F_ERROR),
+                                  "is_fd": bool(flags & pipe.F_FD), "dlc": len(data),
+                                  "data": base64.b64encode(data).decode()}, t_ns, wall_ns)
+        codec = self.codec.by_id.get(ident)
+        if codec is not None and not flags & pipe.F_EXT and len(data) == codec.length:
+            values = codec.decode(data)
+            self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
+                       {"type": "object", "properties": {k: {"type": "number"} for k in values}},
+                       values, t_ns, wall_ns)
+
+    def estimate(self, ts: float, corner: int, status: int, samples: int, latency: float,
+                 force: float, rest_bytes: bytes, t_ns: int) -> None:
+        rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[:len(rest_bytes) // 8 * 8])
+        name = self.corners[corner]
+        schema = observer_schema(self.state_names)
+        self.write(f"/observer/{name}", "damper_gateway/Estimate", schema, {
+            "corner": name, "force_n": force, "status": STATUS_NAMES[status],
+            "status_code": status, "states": dict(zip(self.state_names, rest[2:], strict=False)),
+            "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
+            t_ns, int(ts * 1e9))
 
     def due_rotation(self) -> bool:
         if self.h["rotate_s"] and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
@@ -164,13 +213,8 @@ def main() -> int:
     try:
         while not eof:
             eof = _read_available(fd, buf, block=sink is None)
-            pos = 0
-            while len(buf) - pos >= _REC.size:
-                kind, n = _REC.unpack_from(buf, pos)
-                if len(buf) - pos - _REC.size < n:
-                    break
-                payload = bytes(buf[pos + _REC.size:pos + _REC.size + n])
-                pos += _REC.size + n
+            records, pos = pipe.split_records(buf)
+            for kind, payload in records:
                 if sink is None:
                     sink = McapSink(json.loads(payload))
                     sink.open()
@@ -193,8 +237,21 @@ def main() -> int:
             sink.close()
     except OSError as err:
         log.error("recording stopped: %s", os.strerror(err.errno) if err.errno else err)
+        _finish_quietly(sink)
+        return 1
+    except Exception as err:           # a bad record: finish what is written, say why
+        log.error("recording stopped: %s: %s", type(err).__name__, err)
+        _finish_quietly(sink)
         return 1
     return 0
+
+
+def _finish_quietly(sink: McapSink | None) -> None:
+    """Try to give the file its summary after a failure (it may fail again: disk full)."""
+    if sink is None or sink.writer is None:
+        return
+    with contextlib.suppress(Exception):
+        sink.close()
 
 
 def _read_available(fd: int, buf: bytearray, *, block: bool) -> bool:
