@@ -137,7 +137,7 @@ def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tm
             client.wait_for_workers(1, timeout=60)
         out = tmp_path / "out"
         assert main(["fleet", str(fleet_dir), "--out", str(out), "--scheduler", address,
-                     "--json"]) == 1
+                     "--json"]) == 3
         s = json.loads(capsys.readouterr().out)
         assert s["engine"] == address and s["workers"] == 1 and s["recordings"] == 6
         assert (out / "fleet.csv").read_text() == to_csv(serial)
@@ -154,7 +154,7 @@ def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tm
 
 def test_command_writes_the_table_plot_and_worst(fleet_dir, serial, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["fleet", str(fleet_dir), "--out", str(out), "--workers", "0", "--worst", "4"]) == 1
+    assert main(["fleet", str(fleet_dir), "--out", str(out), "--workers", "0", "--worst", "4"]) == 3
     text = capsys.readouterr().out
     assert text.startswith("6 recordings, 6 rows, 2 unreadable; in-process")
     assert "worst:" in text and f"wrote {out / 'fleet.csv'}" in text

@@ -297,9 +297,9 @@ def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_obser
     other = ObserverFile.from_dict(default_observer.to_dict())
     other.matrices["M"] = other.matrices["M"] * 1.2
     path = other.save(tmp_path / "other.json")
-    assert main(["replay", *map(str, files), "--observer", str(path)]) == 1
+    assert main(["replay", *map(str, files), "--observer", str(path)]) == 3
     assert "force frames differ; largest force difference" in capsys.readouterr().out
-    assert main(["replay", *map(str, files), "--observer", str(path), "--json"]) == 1
+    assert main(["replay", *map(str, files), "--observer", str(path), "--json"]) == 3
     r = json.loads(capsys.readouterr().out)
     assert r["differ"] > 0 and not r["all_identical"] and r["first_diff_index"] >= 0
 

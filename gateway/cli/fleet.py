@@ -8,6 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
+from gateway.errors import ExitStatus
 from gateway.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_outputs
 
 
@@ -19,7 +20,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                     "DIR/fleet.csv (and fleet.parquet with pyarrow), histograms over the fleet "
                     "(DIR/fleet.png) and the worst recordings (DIR/worst.csv). Each recording "
                     "is one task on a dask cluster that reads it where it lies. Exit status 0, "
-                    f"or 1 when a recording could not be read (it is a row with its error). "
+                    f"or 3 when a recording could not be read (it is a row with its error). "
                     f"Without dask it runs in one process; to scale out: {SCALE_OUT}.")
     p.add_argument("paths", nargs="+", metavar="PATH",
                    help="recordings, or directories searched recursively for *.mcap")
@@ -84,4 +85,4 @@ def run(args: argparse.Namespace) -> int:
     written = write_outputs(result, Path(args.out), n_worst=args.worst)
     s = summary(result, written, args.worst)
     print(json.dumps(s, indent=1) if args.json else format_summary(s))
-    return 1 if result.errors else 0
+    return ExitStatus.CHECK_FAILED if result.errors else ExitStatus.OK

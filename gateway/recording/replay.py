@@ -17,6 +17,7 @@ import can
 from gateway.codec import COUNTER_MODULO, NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
+from gateway.errors import ExitStatus
 from gateway.observer import ObserverFile
 from gateway.recording.reader import (
     DEFAULT_MESSAGES,
@@ -28,7 +29,7 @@ from gateway.recording.reader import (
 from gateway.recording.review import ALL_CORNERS
 
 #: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
-EXIT_DIFFER = 1
+EXIT_DIFFER = ExitStatus.CHECK_FAILED
 
 
 @dataclass
