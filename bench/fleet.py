@@ -29,13 +29,26 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from gateway.config import Config  # noqa: E402
-from gateway.fleet import (find_recordings, review_on_client, review_path,  # noqa: E402
-                           review_serial, to_csv)
+from gateway.fleet import (  # noqa: E402
+    find_recordings,
+    review_on_client,
+    review_path,
+    review_serial,
+    to_csv,
+)
 from gateway.loopback import run_lockstep  # noqa: E402
 from gateway.scenarios import load_scenario  # noqa: E402
 
-RUNS = (("iso-c", 1), ("iso-c", 2), ("sine", 1), ("iso-c-steps", 1), ("iso-d-switching", 1),
-        ("iso-e-sweep", 1), ("iso-c-off-nominal", 1), ("iso-d-switching", 2))
+RUNS = (
+    ("iso-c", 1),
+    ("iso-c", 2),
+    ("sine", 1),
+    ("iso-c-steps", 1),
+    ("iso-d-switching", 1),
+    ("iso-e-sweep", 1),
+    ("iso-c-off-nominal", 1),
+    ("iso-d-switching", 2),
+)
 
 
 def make_fleet(cache: Path, n: int, duration_s: float) -> list[Path]:
@@ -58,8 +71,11 @@ def make_fleet(cache: Path, n: int, duration_s: float) -> list[Path]:
         shutil.copyfile(sources[k % len(sources)], dst)
     shutil.rmtree(runs)
     done.touch()
-    print(f"made {n} recordings ({len(sources)} distinct runs of {duration_s:g} s) in {fleet} "
-          f"in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    print(
+        f"made {n} recordings ({len(sources)} distinct runs of {duration_s:g} s) in {fleet} "
+        f"in {time.perf_counter() - t0:.0f} s",
+        file=sys.stderr,
+    )
     return find_recordings([fleet])
 
 
@@ -71,21 +87,36 @@ def _cpu_s() -> float:
 
 def on_cluster(recordings: list[Path], workers: int) -> tuple[object, float, dict]:
     from distributed import Client, LocalCluster
+
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=40) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         client.wait_for_workers(workers)
-        warm = client.run(review_path, str(recordings[0]))    # each worker imports and reads once
+        warm = client.run(review_path, str(recordings[0]))  # each worker imports and reads once
         assert len(warm) == workers
         startup_s = time.perf_counter() - t0
         cpu0 = client.run(_cpu_s)
         res = review_on_client(client, recordings, f"LocalCluster({workers})")
         cpu1 = client.run(_cpu_s)
-        out = client.run(lambda dask_worker: (dask_worker.transfer_outgoing_bytes_total,
-                                              dask_worker.transfer_outgoing_count_total))
-    metrics = {"worker_bytes_out": sum(b for b, _ in out.values()),
-               "worker_transfers": sum(c for _, c in out.values()),
-               "cores": sum(cpu1[w] - cpu0[w] for w in cpu1) / res.elapsed_s}
+        out = client.run(
+            lambda dask_worker: (
+                dask_worker.transfer_outgoing_bytes_total,
+                dask_worker.transfer_outgoing_count_total,
+            )
+        )
+    metrics = {
+        "worker_bytes_out": sum(b for b, _ in out.values()),
+        "worker_transfers": sum(c for _, c in out.values()),
+        "cores": sum(cpu1[w] - cpu0[w] for w in cpu1) / res.elapsed_s,
+    }
     return res, startup_s, metrics
 
 
@@ -94,37 +125,52 @@ def main() -> int:
     ap.add_argument("--recordings", type=int, default=200)
     ap.add_argument("--duration", type=float, default=2.0, help="seconds per recording")
     ap.add_argument("--repeat", type=int, default=2, help="passes per worker count (interleaved)")
-    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench")
+    ap.add_argument(
+        "--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench"
+    )
     args = ap.parse_args()
     recordings = make_fleet(args.cache, args.recordings, args.duration)
     size = sum(p.stat().st_size for p in recordings)
     print(f"{len(recordings)} recordings, {size / 1e6:.1f} MB, {args.duration:g} s each")
 
-    base = review_serial(recordings)                 # the baseline, in this process
+    base = review_serial(recordings)  # the baseline, in this process
     rate0 = base.recordings / base.elapsed_s
-    print(f"{'engine':<18} {'startup':>8} {'review':>8} {'recordings/s':>13} {'× 1 worker':>11} "
-          f"{'cores got':>10}")
+    print(
+        f"{'engine':<18} {'startup':>8} {'review':>8} {'recordings/s':>13} {'× 1 worker':>11} "
+        f"{'cores got':>10}"
+    )
     print(f"{'in-process':<18} {'':>8} {base.elapsed_s:7.1f}s {rate0:13.1f} {'':>11}")
     rates: dict[int, list[float]] = {1: [], 2: []}
-    for _ in range(args.repeat):                     # interleaved: a shared machine drifts
+    for _ in range(args.repeat):  # interleaved: a shared machine drifts
         for n in (1, 2):
             res, startup, metrics = on_cluster(recordings, n)
-            assert to_csv(res) == to_csv(base), "the cluster's table differs from the in-process one"
+            assert to_csv(res) == to_csv(base), (
+                "the cluster's table differs from the in-process one"
+            )
             rates[n].append(res.recordings / res.elapsed_s)
-            print(f"{res.engine:<18} {startup:7.1f}s {res.elapsed_s:7.1f}s {rates[n][-1]:13.1f} "
-                  f"{rates[n][-1] / rates[1][-1]:10.2f}× {metrics['cores']:10.2f}")
+            print(
+                f"{res.engine:<18} {startup:7.1f}s {res.elapsed_s:7.1f}s {rates[n][-1]:13.1f} "
+                f"{rates[n][-1] / rates[1][-1]:10.2f}× {metrics['cores']:10.2f}"
+            )
             if n == 2:
                 last, last_metrics = res, metrics
     r1, r2 = statistics.median(rates[1]), statistics.median(rates[2])
     moved = last.bytes_sent + last.bytes_returned
-    print(f"\ntraffic through the scheduler (2 workers): task arguments {last.bytes_sent / 1e3:.1f} kB "
-          f"+ results {last.bytes_returned / 1e3:.1f} kB serialized "
-          f"(workers report {last_metrics['worker_bytes_out'] / 1e3:.1f} kB sent in "
-          f"{last_metrics['worker_transfers']} transfers)")
-    print(f"read by the workers where the recordings lie: {last.bytes_read / 1e6:.1f} MB; "
-          f"the scheduler's share: {100 * moved / last.bytes_read:.3f} %")
-    print(f"2 workers / 1 worker: {r2 / r1:.2f}× (median of {args.repeat} interleaved passes each: "
-          f"{r1:.1f} and {r2:.1f} recordings/s; goal ≥ 1.6× on 2 cores)")
+    print(
+        f"\ntraffic through the scheduler (2 workers): "
+        f"task arguments {last.bytes_sent / 1e3:.1f} kB "
+        f"+ results {last.bytes_returned / 1e3:.1f} kB serialized "
+        f"(workers report {last_metrics['worker_bytes_out'] / 1e3:.1f} kB sent in "
+        f"{last_metrics['worker_transfers']} transfers)"
+    )
+    print(
+        f"read by the workers where the recordings lie: {last.bytes_read / 1e6:.1f} MB; "
+        f"the scheduler's share: {100 * moved / last.bytes_read:.3f} %"
+    )
+    print(
+        f"2 workers / 1 worker: {r2 / r1:.2f}× (median of {args.repeat} interleaved passes each: "
+        f"{r1:.1f} and {r2:.1f} recordings/s; goal ≥ 1.6× on 2 cores)"
+    )
     return 0
 
 

@@ -63,9 +63,11 @@ def loop_times(gw: Gateway, src, msgs, view: LiveView | None, rate_hz: float) ->
 
 def subscriber(port: int, stop, received) -> None:
     """A client subscribed to every advertised channel, reading until ``stop``."""
+
     async def run() -> None:
-        async with websockets.connect(f"ws://127.0.0.1:{port}",
-                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]
+        ) as ws:
             subscribed = False
             while not stop.is_set():
                 try:
@@ -77,9 +79,18 @@ def subscriber(port: int, stop, received) -> None:
                     continue
                 msg = json.loads(frame)
                 if msg["op"] == "advertise" and not subscribed:
-                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": c["id"], "channelId": c["id"]} for c in msg["channels"]]}))
+                    await ws.send(
+                        json.dumps(
+                            {
+                                "op": "subscribe",
+                                "subscriptions": [
+                                    {"id": c["id"], "channelId": c["id"]} for c in msg["channels"]
+                                ],
+                            }
+                        )
+                    )
                     subscribed = True
+
     asyncio.run(run())
 
 
@@ -103,27 +114,37 @@ def main() -> int:
     while view.subscribed < len(view.topics) and time.monotonic() < deadline:
         time.sleep(0.01)
     subscribed = view.subscribed
-    loop_times(gw, src, msgs[:2000], None, 1000.0)          # warm-up
+    loop_times(gw, src, msgs[:2000], None, 1000.0)  # warm-up
     without, with_view = [], []
     block = 1100
-    for i in range(0, len(msgs), block):                    # alternate: same conditions
-        without += loop_times(gw, src, msgs[i:i + block], None, 1000.0)
-        with_view += loop_times(gw, src, msgs[i:i + block], view, 1000.0)
+    for i in range(0, len(msgs), block):  # alternate: same conditions
+        without += loop_times(gw, src, msgs[i : i + block], None, 1000.0)
+        with_view += loop_times(gw, src, msgs[i : i + block], view, 1000.0)
     time.sleep(0.5)
     stop.set()
     client.join(5)
     a, b = np.asarray(without) / 1e3, np.asarray(with_view) / 1e3
-    print(f"loop paced at 1 kHz: {len(a)} + {len(b)} accelerometer frames, a client subscribed "
-          f"to {subscribed} of {len(view.topics)} topics")
-    print(f"  {'without the live view':26s} median {np.median(a):6.1f} µs, "
-          f"p99 {np.percentile(a, 99):6.1f} µs")
-    print(f"  {'with the live view':26s} median {np.median(b):6.1f} µs, "
-          f"p99 {np.percentile(b, 99):6.1f} µs")
-    print(f"  ratio with/without: median {np.median(b) / np.median(a):.3f}, "
-          f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}")
+    print(
+        f"loop paced at 1 kHz: {len(a)} + {len(b)} accelerometer frames, a client subscribed "
+        f"to {subscribed} of {len(view.topics)} topics"
+    )
+    print(
+        f"  {'without the live view':26s} median {np.median(a):6.1f} µs, "
+        f"p99 {np.percentile(a, 99):6.1f} µs"
+    )
+    print(
+        f"  {'with the live view':26s} median {np.median(b):6.1f} µs, "
+        f"p99 {np.percentile(b, 99):6.1f} µs"
+    )
+    print(
+        f"  ratio with/without: median {np.median(b) / np.median(a):.3f}, "
+        f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}"
+    )
     view.stop()
-    print(f"live view: {view.sent} records published, {view.dropped} dropped; "
-          f"the client received {received.value} messages")
+    print(
+        f"live view: {view.sent} records published, {view.dropped} dropped; "
+        f"the client received {received.value} messages"
+    )
     gw.close()
     src.shutdown()
     return 0

@@ -37,10 +37,22 @@ def frames(n: int, codec: NetworkCodec) -> list[can.Message]:
     out = []
     for k in range(len(sim.time_s)):
         if k % 10 == 0:
-            out.append(can.Message(arbitration_id=duty.frame_id, is_extended_id=False,
-                                   data=duty.encode({"DutyCycle": sim.duty_cycle[k]}, k // 10)))
-        out.append(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=accel.encode(
-            {"SprungAccel": sim.accel[k, 0], "UnsprungAccel": sim.accel[k, 1]}, k)))
+            out.append(
+                can.Message(
+                    arbitration_id=duty.frame_id,
+                    is_extended_id=False,
+                    data=duty.encode({"DutyCycle": sim.duty_cycle[k]}, k // 10),
+                )
+            )
+        out.append(
+            can.Message(
+                arbitration_id=accel.frame_id,
+                is_extended_id=False,
+                data=accel.encode(
+                    {"SprungAccel": sim.accel[k, 0], "UnsprungAccel": sim.accel[k, 1]}, k
+                ),
+            )
+        )
     return out
 
 
@@ -63,7 +75,7 @@ def main() -> int:
     accel_id = loop.accel.frame_id
 
     base, total, parts = [], [], {"check+decode": [], "step": [], "encode": []}
-    for msg in msgs[:2000]:                      # warm-up
+    for msg in msgs[:2000]:  # warm-up
         src.send(msg)
         out = gw.handle(gw.bus.recv(), time.monotonic())
         if out is not None:
@@ -97,8 +109,9 @@ def main() -> int:
         t1 = time.perf_counter_ns()
         f = loop.observer.step(v["SprungAccel"], v["UnsprungAccel"], 0.5)
         t2 = time.perf_counter_ns()
-        loop.force.encode({"DamperForce": f, "Deflection": 0.0, "DeflectionVelocity": 0.0,
-                           "Status": 1}, 0)
+        loop.force.encode(
+            {"DamperForce": f, "Deflection": 0.0, "DeflectionVelocity": 0.0, "Status": 1}, 0
+        )
         t3 = time.perf_counter_ns()
         parts["check+decode"].append(t1 - t0)
         parts["step"].append(t2 - t1)
@@ -111,8 +124,10 @@ def main() -> int:
     print(f"{len(total)} accelerometer frames, python-can {can.__version__} virtual bus")
     print(f"{'':28s} {'median µs':>10s} {'p99 µs':>8s}")
     print(f"{'bus alone (baseline)':28s} {bm:10.1f} {bp:8.1f}")
-    print(f"{'receive→decode→step→send':28s} {tm:10.1f} {tp:8.1f}   ratio {tm / bm:.2f} (median), "
-          f"{tp / bp:.2f} (p99)")
+    print(
+        f"{'receive→decode→step→send':28s} {tm:10.1f} {tp:8.1f}   ratio {tm / bm:.2f} (median), "
+        f"{tp / bp:.2f} (p99)"
+    )
     for name, ns in parts.items():
         m, p = stats(ns)
         print(f"{'  ' + name:28s} {m:10.1f} {p:8.1f}")
@@ -122,14 +137,17 @@ def main() -> int:
     print(f"\nper frame, no bus, interleaved ({len(ours)} accelerometer frames)")
     print(f"{'':28s} {'median µs':>10s} {'p99 µs':>8s}")
     print(f"{'naive cantools + numpy':28s} {nm:10.1f} {np_:8.1f}")
-    print(f"{'Gateway.handle':28s} {om:10.1f} {op:8.1f}   speed-up {nm / om:.2f}× (median), "
-          f"{np_ / op:.2f}× (p99); goal ≥ 4× / ≥ 3×")
+    print(
+        f"{'Gateway.handle':28s} {om:10.1f} {op:8.1f}   speed-up {nm / om:.2f}× (median), "
+        f"{np_ / op:.2f}× (p99); goal ≥ 4× / ≥ 3×"
+    )
     return 0
 
 
 def naive_vs_handle(msgs: list[can.Message], codec: NetworkCodec) -> tuple[list[int], list[int]]:
     """Per accelerometer frame: the naive loop and Gateway.handle, alternating."""
     import math
+
     gw = Gateway(Config(stale_after_s=10.0), codec=codec)
     obs = gw.corners["RL"].observer
     F, G, B, M, C, Gam, H = obs.F, obs.G, obs.B_phi, obs.M, obs.C, obs.Gamma, obs.H
@@ -153,9 +171,18 @@ def naive_vs_handle(msgs: list[can.Message], codec: NetworkCodec) -> tuple[list[
         x = xp + M @ (y - C @ xp)
         xp = F @ x + G @ y + B * (u * math.tanh(float(Gam @ x)))
         f = float(H @ x)
-        db.encode_message(force_id, {"CRC": 0, "Counter": 0, "Status": 1, "DamperForce": f,
-                                     "Deflection": float(x[0]),
-                                     "DeflectionVelocity": float(x[1] - x[3])}, strict=False)
+        db.encode_message(
+            force_id,
+            {
+                "CRC": 0,
+                "Counter": 0,
+                "Status": 1,
+                "DamperForce": f,
+                "Deflection": float(x[0]),
+                "DeflectionVelocity": float(x[1] - x[3]),
+            },
+            strict=False,
+        )
         t1 = time.perf_counter_ns()
         gw.handle(msg, t)
         t2 = time.perf_counter_ns()

@@ -58,10 +58,14 @@ def make_input(path: Path, rows: int) -> int:
         for start in range(0, rows, block):
             k = np.arange(start, min(rows, start + block))
             x = base[k % n0]
-            w.write({"time_s": np.round(k * 1e-3, 3),
-                     "sprung_accel_mps2": np.round(x[:, 0], 3),
-                     "unsprung_accel_mps2": np.round(x[:, 1], 3),
-                     "duty_cycle": np.round(x[:, 2], 4)})
+            w.write(
+                {
+                    "time_s": np.round(k * 1e-3, 3),
+                    "sprung_accel_mps2": np.round(x[:, 0], 3),
+                    "unsprung_accel_mps2": np.round(x[:, 1], 3),
+                    "duty_cycle": np.round(x[:, 2], 4),
+                }
+            )
     return path.stat().st_size
 
 
@@ -108,6 +112,7 @@ def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float
     import itertools
 
     from gateway.csvio import SampleReader
+
     head = tmp / "head.csv"
     with open(inp, "rb") as src, open(head, "wb") as dst:
         dst.writelines(itertools.islice(src, rows + 1))
@@ -149,8 +154,10 @@ def main() -> None:
         if args.input is None:
             t0 = time.perf_counter()
             size = make_input(inp, args.rows)
-            print(f"input: {args.rows} rows, {size / 1e6:.1f} MB ({inp}), generated in "
-                  f"{time.perf_counter() - t0:.1f} s")
+            print(
+                f"input: {args.rows} rows, {size / 1e6:.1f} MB ({inp}), generated in "
+                f"{time.perf_counter() - t0:.1f} s"
+            )
         else:
             size = inp.stat().st_size
         if args.input is None:
@@ -161,33 +168,49 @@ def main() -> None:
         out = tmp_path / "bench-out.csv"
         io_s, io_mb = run_child([sys.executable, "-c", IO_ONLY, str(inp), str(out)])
         out_mb = out.stat().st_size / 1e6
-        est_s, est_mb = run_child([sys.executable, "-m", "gateway", "estimate", str(inp),
-                                   "-o", str(out)])
+        est_s, est_mb = run_child(
+            [sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)]
+        )
         fast, naive = array_api(spec, args.array_samples, min(args.array_samples, 30_000))
         parts = io_parts(inp, tmp_path, min(rows, 200_000))
     scale = 7e6 / rows
     print(f"\n{'figure':44s} {'measured':>14s}   goal")
-    print(f"{'I/O alone (read + write, no observer)':44s} {rows / io_s:11.3g} /s   "
-          f"(of the total: {io_s / est_s:.0%}), {io_s:.1f} s, out {out_mb:.0f} MB")
-    print(f"{'estimate end to end, samples/s':44s} {rows / est_s:11.3g} /s   "
-          f">= {GOALS['end_to_end']:.0e} /s")
-    print(f"{'estimate end to end, wall time':44s} {est_s:12.1f} s    "
-          f"(7 M rows at this rate: {est_s * scale:.0f} s; goal <= {GOALS['seconds_7m']:g} s)")
-    print(f"{'resident high-water, estimate':44s} {est_mb:11.0f} MB   <= {GOALS['rss_mb']:g} MB "
-          f"(input {size / 1e6:.0f} MB)")
+    print(
+        f"{'I/O alone (read + write, no observer)':44s} {rows / io_s:11.3g} /s   "
+        f"(of the total: {io_s / est_s:.0%}), {io_s:.1f} s, out {out_mb:.0f} MB"
+    )
+    print(
+        f"{'estimate end to end, samples/s':44s} {rows / est_s:11.3g} /s   "
+        f">= {GOALS['end_to_end']:.0e} /s"
+    )
+    print(
+        f"{'estimate end to end, wall time':44s} {est_s:12.1f} s    "
+        f"(7 M rows at this rate: {est_s * scale:.0f} s; goal <= {GOALS['seconds_7m']:g} s)"
+    )
+    print(
+        f"{'resident high-water, estimate':44s} {est_mb:11.0f} MB   <= {GOALS['rss_mb']:g} MB "
+        f"(input {size / 1e6:.0f} MB)"
+    )
     print(f"{'resident high-water, I/O alone':44s} {io_mb:11.0f} MB")
-    print(f"{'array API Observer.run, samples/s':44s} {fast:11.3g} /s   "
-          f">= {GOALS['array']:.0e} /s")
-    print(f"{'naive per-sample Observer.step, samples/s':44s} {naive:11.3g} /s   "
-          f"(array / naive: {fast / naive:.2f}x)")
+    print(f"{'array API Observer.run, samples/s':44s} {fast:11.3g} /s   >= {GOALS['array']:.0e} /s")
+    print(
+        f"{'naive per-sample Observer.step, samples/s':44s} {naive:11.3g} /s   "
+        f"(array / naive: {fast / naive:.2f}x)"
+    )
     (rd, rd0), (wr, wr0) = parts["read"], parts["write"]
-    print(f"{'reader alone (4 columns), rows/s':44s} {rd:11.3g} /s   "
-          f"(csv.reader + float: {rd0:.3g} /s, {rd / rd0:.1f}x)")
-    print(f"{'writer alone (9 columns), rows/s':44s} {wr:11.3g} /s   "
-          f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)")
-    print(f"\nwhere the time goes: observer ≈ {max(est_s - io_s, 0):.1f} s, I/O ≈ {io_s:.1f} s "
-          f"of {est_s:.1f} s; the observer alone at the array API's rate would be "
-          f"{rows / fast:.1f} s")
+    print(
+        f"{'reader alone (4 columns), rows/s':44s} {rd:11.3g} /s   "
+        f"(csv.reader + float: {rd0:.3g} /s, {rd / rd0:.1f}x)"
+    )
+    print(
+        f"{'writer alone (9 columns), rows/s':44s} {wr:11.3g} /s   "
+        f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)"
+    )
+    print(
+        f"\nwhere the time goes: observer ≈ {max(est_s - io_s, 0):.1f} s, I/O ≈ {io_s:.1f} s "
+        f"of {est_s:.1f} s; the observer alone at the array API's rate would be "
+        f"{rows / fast:.1f} s"
+    )
 
 
 if __name__ == "__main__":

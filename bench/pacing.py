@@ -64,9 +64,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     args = ap.parse_args()
-    print(f"{'1 kHz pacing, ' + format(args.seconds, 'g') + ' s':28s} {'median ms':>10s} "
-          f"{'p99 ms':>8s} {'last ms':>8s}")
-    for name, naive in (("absolute monotonic schedule", False), ("sleep(T) after each (baseline)", True)):
+    print(
+        f"{'1 kHz pacing, ' + format(args.seconds, 'g') + ' s':28s} {'median ms':>10s} "
+        f"{'p99 ms':>8s} {'last ms':>8s}"
+    )
+    for name, naive in (
+        ("absolute monotonic schedule", False),
+        ("sleep(T) after each (baseline)", True),
+    ):
         late = run(args.seconds, naive) * 1e3
         print(f"{name:28s} {np.median(late):10.3f} {np.percentile(late, 99):8.3f} {late[-1]:8.1f}")
     return 0

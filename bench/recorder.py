@@ -28,8 +28,9 @@ sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from loop import frames
 
 
-def loop_times(gw: Gateway, src, msgs, recorder: McapRecorder | None,
-               rate_hz: float | None = None) -> list[int]:
+def loop_times(
+    gw: Gateway, src, msgs, recorder: McapRecorder | None, rate_hz: float | None = None
+) -> list[int]:
     """Per accelerometer frame: receive → … → send (+ recording); paced at ``rate_hz``
     on an absolute monotonic schedule, or flat out when None."""
     out_ns = []
@@ -51,9 +52,19 @@ def loop_times(gw: Gateway, src, msgs, recorder: McapRecorder | None,
             gw._send(loop, out)
             if recorder is not None:
                 obs = loop.observer
-                recorder.step(Step(m, out, loop.corner, loop.force_n, int(loop.status),
-                                   loop.samples, (time.perf_counter_ns() - t0) / 1e3,
-                                   obs.innovation, obs.x))
+                recorder.step(
+                    Step(
+                        m,
+                        out,
+                        loop.corner,
+                        loop.force_n,
+                        int(loop.status),
+                        loop.samples,
+                        (time.perf_counter_ns() - t0) / 1e3,
+                        obs.innovation,
+                        obs.x,
+                    )
+                )
         elif recorder is not None:
             recorder.frame(m, "rx")
         if recorder is not None:
@@ -83,31 +94,37 @@ def main() -> int:
     rec.stop()
     dt = time.perf_counter() - t0
     size = sum(p.stat().st_size for p in rec.files)
-    print(f"recorder: {len(accel)} frames (+ decoded) in {dt:.2f} s = "
-          f"{len(accel) / dt:,.0f} frames/s "
-          f"sustained, {size / len(accel):.0f} bytes/frame on disk, dropped {rec.dropped}")
+    print(
+        f"recorder: {len(accel)} frames (+ decoded) in {dt:.2f} s = "
+        f"{len(accel) / dt:,.0f} frames/s "
+        f"sustained, {size / len(accel):.0f} bytes/frame on disk, dropped {rec.dropped}"
+    )
 
     config = Config(bus=BusConfig("virtual", "bench-recorder"), stale_after_s=10.0)
     gw = Gateway(config, codec=codec)
     gw.open()
     src = config.bus.open()
-    loop_times(gw, src, msgs[:2000], None)                  # warm-up
-    rec = McapRecorder(tmp, channel="bench", prefix="loop",
-                       state_names=gw.corners["RL"].observer.spec.state_names)
-    for label, rate, n in (("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),
-                           ("flat out (the writer saturated)", None, len(msgs))):
+    loop_times(gw, src, msgs[:2000], None)  # warm-up
+    rec = McapRecorder(
+        tmp, channel="bench", prefix="loop", state_names=gw.corners["RL"].observer.spec.state_names
+    )
+    for label, rate, n in (
+        ("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),
+        ("flat out (the writer saturated)", None, len(msgs)),
+    ):
         without, with_rec = [], []
         block = 1100
-        for i in range(0, n, block):                       # alternate: same conditions
-            without += loop_times(gw, src, msgs[i:i + block], None, rate)
-            with_rec += loop_times(gw, src, msgs[i:i + block], rec, rate)
+        for i in range(0, n, block):  # alternate: same conditions
+            without += loop_times(gw, src, msgs[i : i + block], None, rate)
+            with_rec += loop_times(gw, src, msgs[i : i + block], rec, rate)
         a, b = np.asarray(without) / 1e3, np.asarray(with_rec) / 1e3
         print(f"loop, {label}: {len(a)} + {len(b)} accelerometer frames")
         for name, x in (("without recording", a), ("with recording", b)):
-            print(f"  {name:30s} median {np.median(x):6.1f} µs, "
-                  f"p99 {np.percentile(x, 99):6.1f} µs")
-        print(f"  ratio with/without: median {np.median(b) / np.median(a):.3f}, "
-              f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}  (target < 1.10)")
+            print(f"  {name:30s} median {np.median(x):6.1f} µs, p99 {np.percentile(x, 99):6.1f} µs")
+        print(
+            f"  ratio with/without: median {np.median(b) / np.median(a):.3f}, "
+            f"p99 {np.percentile(b, 99) / np.percentile(a, 99):.3f}  (target < 1.10)"
+        )
     rec.stop()
     print(f"recorder took {rec.sent} records, dropped {rec.dropped}")
     gw.recorder = NullRecorder()

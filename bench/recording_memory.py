@@ -38,21 +38,40 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
     """A recording as the daemon makes it, samples from a random walk of accelerations."""
     codec = NetworkCodec()
     spec = ObserverFile.load()
-    gw = Gateway(Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9), observer=spec,
-                 codec=codec)
+    gw = Gateway(
+        Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9), observer=spec, codec=codec
+    )
     dbc = Path(codec.path).read_bytes()
-    header = {"directory": str(directory), "channel": "bench", "prefix": "memory",
-              "flush_interval_s": 0.25, "rotate_bytes": None, "rotate_s": None,
-              "corners": list(corners), "state_names": list(spec.state_names),
-              "time_mode": "sample", "sample_rate_hz": 1000.0,
-              "metadata": {"version": "bench", "channel": "bench", "corners": ",".join(corners),
-                           "time": "sample", "sample_rate_hz": "1000.0", "dbc": "damper_bench.dbc"},
-              "attachments": {}}
+    header = {
+        "directory": str(directory),
+        "channel": "bench",
+        "prefix": "memory",
+        "flush_interval_s": 0.25,
+        "rotate_bytes": None,
+        "rotate_s": None,
+        "corners": list(corners),
+        "state_names": list(spec.state_names),
+        "time_mode": "sample",
+        "sample_rate_hz": 1000.0,
+        "metadata": {
+            "version": "bench",
+            "channel": "bench",
+            "corners": ",".join(corners),
+            "time": "sample",
+            "sample_rate_hz": "1000.0",
+            "dbc": "damper_bench.dbc",
+        },
+        "attachments": {},
+    }
     import base64
+
     header["attachments"] = {
         "damper_bench.dbc": ["text/plain", base64.b64encode(dbc).decode()],
-        "observer.json": ["application/json",
-                          base64.b64encode(json.dumps(spec.to_dict()).encode()).decode()]}
+        "observer.json": [
+            "application/json",
+            base64.b64encode(json.dumps(spec.to_dict()).encode()).decode(),
+        ],
+    }
     sink = McapSink(header)
     sink.open()
     rng = np.random.default_rng(1)
@@ -67,23 +86,54 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
             if k % 10 == 0:
                 d = loop.duty.encode({"DutyCycle": 0.1 + 0.8 * (k // 1000 % 2)}, k // 10)
                 sink.record(pipe.RX, pipe.pack_frame(t, loop.duty.frame_id, 0, d))
-                gw.handle(can.Message(arbitration_id=loop.duty.frame_id, data=d,
-                                         is_extended_id=False), t)
+                gw.handle(
+                    can.Message(arbitration_id=loop.duty.frame_id, data=d, is_extended_id=False), t
+                )
             truth = codec[f"TRUTH_{c}"]
-            sink.record(pipe.RX, pipe.pack_frame(t, truth.frame_id, 0, truth.encode(
-                {"TrueDamperForce": float(rng.normal(0, 200)),
-                 "RoadDisplacement": float(rng.normal(0, 0.01))}, k)))
-            a = loop.accel.encode({"SprungAccel": float(rng.normal(0, 2)),
-                                   "UnsprungAccel": float(rng.normal(0, 10))}, counters[c])
+            sink.record(
+                pipe.RX,
+                pipe.pack_frame(
+                    t,
+                    truth.frame_id,
+                    0,
+                    truth.encode(
+                        {
+                            "TrueDamperForce": float(rng.normal(0, 200)),
+                            "RoadDisplacement": float(rng.normal(0, 0.01)),
+                        },
+                        k,
+                    ),
+                ),
+            )
+            a = loop.accel.encode(
+                {"SprungAccel": float(rng.normal(0, 2)), "UnsprungAccel": float(rng.normal(0, 10))},
+                counters[c],
+            )
             counters[c] = (counters[c] + 1) % 15
-            rx = can.Message(arbitration_id=loop.accel.frame_id, data=a, timestamp=t,
-                             is_extended_id=False)
+            rx = can.Message(
+                arbitration_id=loop.accel.frame_id, data=a, timestamp=t, is_extended_id=False
+            )
             out = gw.handle(rx, t)
             obs = loop.observer
-            payload = pipe.STEP_HEAD.pack(t, rx.arbitration_id, len(a), t, out.arbitration_id,
-                                       len(out.data), i, int(loop.status), loop.samples, 80.0,
-                                       loop.force_n) + a + bytes(out.data) \
-                + np.asarray(obs.innovation, float).tobytes() + np.asarray(obs.x, float).tobytes()
+            payload = (
+                pipe.STEP_HEAD.pack(
+                    t,
+                    rx.arbitration_id,
+                    len(a),
+                    t,
+                    out.arbitration_id,
+                    len(out.data),
+                    i,
+                    int(loop.status),
+                    loop.samples,
+                    80.0,
+                    loop.force_n,
+                )
+                + a
+                + bytes(out.data)
+                + np.asarray(obs.innovation, float).tobytes()
+                + np.asarray(obs.x, float).tobytes()
+            )
             sink.record(pipe.STEP, payload)
         if k % 1000 == 999:
             sink.writer.flush()
@@ -116,8 +166,12 @@ def main() -> int:
         "export .blf": lambda f: [exe, "export", str(f), "-o", str(f.with_suffix(".blf"))],
         "export .asc": lambda f: [exe, "export", str(f), "-o", str(f.with_suffix(".asc"))],
         "baseline: read_recordings (in memory)": lambda f: [
-            sys.executable, "-c", "import sys; from gateway.recording.reader import "
-            "read_recordings; r = read_recordings([sys.argv[1]]); print(len(r.frames))", str(f)],
+            sys.executable,
+            "-c",
+            "import sys; from gateway.recording.reader import "
+            "read_recordings; r = read_recordings([sys.argv[1]]); print(len(r.frames))",
+            str(f),
+        ],
     }
     results: dict[str, list[float]] = {k: [] for k in commands}
     print(f"{len(corners)} corners at 1 kHz; resident high-water mark of each command")
@@ -126,21 +180,27 @@ def main() -> int:
         d.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         path = write_recording(d, minutes, corners)
-        size = path.stat().st_size / 2 ** 20
-        print(f"\n{minutes:g} min: {path.name}, {size:.0f} MiB, written in "
-              f"{time.perf_counter() - t0:.0f} s")
+        size = path.stat().st_size / 2**20
+        print(
+            f"\n{minutes:g} min: {path.name}, {size:.0f} MiB, written in "
+            f"{time.perf_counter() - t0:.0f} s"
+        )
         for name, argv in commands.items():
             mb, s, rc = peak_mb(argv(path))
             results[name].append(mb)
             print(f"  {name:40s} {mb:7.1f} MB  {s:6.1f} s  exit {rc}")
     m0, m1 = args.minutes
-    print(f"\nat 30 minutes (from the growth between {m0:g} and {m1:g} min), "
-          f"goal ≤ {GOAL_MB:.0f} MB:")
+    print(
+        f"\nat 30 minutes (from the growth between {m0:g} and {m1:g} min), goal ≤ {GOAL_MB:.0f} MB:"
+    )
     for name, (a, b) in results.items():
         slope = (b - a) / (m1 - m0)
         at30 = b + slope * (30 - m1)
-        verdict = "" if name.startswith("baseline") else ("  meets the goal" if at30 <= GOAL_MB
-                                                           else "  OVER the goal")
+        verdict = (
+            ""
+            if name.startswith("baseline")
+            else ("  meets the goal" if at30 <= GOAL_MB else "  OVER the goal")
+        )
         print(f"  {name:40s} {slope:6.2f} MB/min → {at30:7.1f} MB{verdict}")
     return 0
 

@@ -31,8 +31,9 @@ class LoadRow:
         return self.bits * 1000.0 / self.cycle_ms
 
 
-def bus_load(config: Config, *, truth: bool = True,
-             codec: NetworkCodec | None = None) -> tuple[list[LoadRow], float]:
+def bus_load(
+    config: Config, *, truth: bool = True, codec: NetworkCodec | None = None
+) -> tuple[list[LoadRow], float]:
     """Rows per message of the enabled corners, and the load as a fraction of the bitrate."""
     codec = codec or NetworkCodec(config.dbc)
     kinds = ("accel", "duty", "force") + (("truth",) if truth else ())
@@ -40,14 +41,21 @@ def bus_load(config: Config, *, truth: bool = True,
     for corner in config.corners:
         names = [config.message(kind, corner) for kind in kinds]
         health = config.messages.get("health", "HEALTH_{corner}").format(corner=corner)
-        if health in codec.by_name:                 # the gateway's trust message, if defined
+        if health in codec.by_name:  # the gateway's trust message, if defined
             names.append(health)
         for name in names:
             c = codec[name]
             cycle = c.message.cycle_time
             if not cycle:
                 continue
-            rows.append(LoadRow(c.name, c.frame_id, c.length, float(cycle),
-                                frame_bits(c.length, c.message.is_extended_frame)))
+            rows.append(
+                LoadRow(
+                    c.name,
+                    c.frame_id,
+                    c.length,
+                    float(cycle),
+                    frame_bits(c.length, c.message.is_extended_frame),
+                )
+            )
     load = sum(r.bits_per_s for r in rows) / config.bus.nominal_bitrate
     return rows, load

@@ -25,8 +25,8 @@ import cantools
 
 from gateway.errors import ConfigError
 
-COUNTER_MODULO = 15      # E2E profile 1: counter values 0 … 14
-E2E_PROFILE = "P01"      # the DBC's E2EProfile attribute
+COUNTER_MODULO = 15  # E2E profile 1: counter values 0 … 14
+E2E_PROFILE = "P01"  # the DBC's E2EProfile attribute
 E2E_DATA_ID_MODE = "BOTH"  # the DBC's E2EDataIdMode attribute: data ID low then high byte
 
 
@@ -68,22 +68,22 @@ class Status(enum.IntEnum):
     OK = 1
     STALE = 2
     DEGRADED = 3
-    SENSOR_FAULT = 4    #: the accelerometer values are implausible: stuck, railed, or off-model
-    RESET = 5           #: the observer diverged or failed and was restarted: converging again
+    SENSOR_FAULT = 4  #: the accelerometer values are implausible: stuck, railed, or off-model
+    RESET = 5  #: the observer diverged or failed and was restarted: converging again
 
 
 class E2EStatus(enum.Enum):
     """The receive check's verdict on one frame (E2E profile 1, counter and arrival time)."""
 
-    OK = "ok"                      # the next frame
-    LOST = "lost"                  # accepted; frames were lost before it
-    RESTART = "restart"            # accepted; the sender restarted its counter (nothing lost)
+    OK = "ok"  # the next frame
+    LOST = "lost"  # accepted; frames were lost before it
+    RESTART = "restart"  # accepted; the sender restarted its counter (nothing lost)
     WRONG_LENGTH = "wrong_length"  # rejected: DLC is not the DBC's
-    BAD_CRC = "bad_crc"            # rejected: CRC mismatch
-    BAD_COUNTER = "bad_counter"    # rejected: counter 15, never sent by profile 1
-    REPEATED = "repeated"          # rejected: the same counter again (duplicate, stuck sender)
-    LATE = "late"                  # rejected: a counter behind the last one (late, reordered)
-    UNEXPECTED = "unexpected"      # rejected: a counter jump its arrival time contradicts
+    BAD_CRC = "bad_crc"  # rejected: CRC mismatch
+    BAD_COUNTER = "bad_counter"  # rejected: counter 15, never sent by profile 1
+    REPEATED = "repeated"  # rejected: the same counter again (duplicate, stuck sender)
+    LATE = "late"  # rejected: a counter behind the last one (late, reordered)
+    UNEXPECTED = "unexpected"  # rejected: a counter jump its arrival time contradicts
 
     @property
     def accepted(self) -> bool:
@@ -102,7 +102,7 @@ class FrameCodec:
     with ``Message.encode``/``decode_simple``; tests/test_codec.py checks every message).
     """
 
-    message: Any                   # cantools Message
+    message: Any  # cantools Message
     data_id: int
 
     def __post_init__(self) -> None:
@@ -111,9 +111,10 @@ class FrameCodec:
         self.name: str = m.name
         self.length: int = m.length
         self._id_bytes = bytes((self.data_id & 0xFF, self.data_id >> 8))
-        self._id_crc = crc8_0x1d(self._id_bytes)     # the data ID's part, once
-        self._limits = {s.name: (s.minimum, s.maximum) for s in m.signals
-                        if s.name not in ("CRC", "Counter")}
+        self._id_crc = crc8_0x1d(self._id_bytes)  # the data ID's part, once
+        self._limits = {
+            s.name: (s.minimum, s.maximum) for s in m.signals if s.name not in ("CRC", "Counter")
+        }
         self.signal_names = tuple(self._limits)
         self._fields = self._compile()
 
@@ -122,24 +123,34 @@ class FrameCodec:
         every signal Intel (little-endian) byte order, integer raw values, no multiplexing.
         (name, start bit, mask, sign bit, scale, offset, conversion); None: use cantools."""
         m = self.message
-        if m.is_container or any(s.byte_order != "little_endian" or s.is_float
-                                 or s.multiplexer_ids or s.is_multiplexer for s in m.signals):
+        if m.is_container or any(
+            s.byte_order != "little_endian" or s.is_float or s.multiplexer_ids or s.is_multiplexer
+            for s in m.signals
+        ):
             return None
         out = []
         for s in m.signals:
             conv = s.conversion
-            out.append((s.name, s.start, (1 << s.length) - 1,
-                        (1 << (s.length - 1)) if s.is_signed else 0,
-                        conv.scale, conv.offset, conv))
+            out.append(
+                (
+                    s.name,
+                    s.start,
+                    (1 << s.length) - 1,
+                    (1 << (s.length - 1)) if s.is_signed else 0,
+                    conv.scale,
+                    conv.offset,
+                    conv,
+                )
+            )
         return tuple(out)
 
     def crc(self, data: bytes | bytearray) -> int:
         """E2E profile 1, data ID mode BOTH: CRC over the data ID (low, high) and bytes 1 … n−1."""
-        return crc8_0x1d(data[1:self.length], self._id_crc)
+        return crc8_0x1d(data[1 : self.length], self._id_crc)
 
     def encode(self, values: dict[str, float], counter: int) -> bytes:
         """Physical values → payload with counter and CRC; values are clamped to the DBC range."""
-        clamped = {"CRC": 0, "Counter": counter % COUNTER_MODULO}
+        clamped: dict[str, float] = {"CRC": 0, "Counter": counter % COUNTER_MODULO}
         for name, (lo, hi) in self._limits.items():
             v = values.get(name, 0.0)
             if lo is not None and v < lo:
@@ -150,12 +161,12 @@ class FrameCodec:
         fields = self._fields
         if fields is None:
             data = bytearray(self.message.encode(clamped, scaling=True, strict=False))
-        else:                         # the same raw values as cantools, packed by masks
+        else:  # the same raw values as cantools, packed by masks
             packed = 0
             for name, start, mask, _, _, _, conv in fields:
                 packed |= (conv.numeric_scaled_to_raw(clamped[name]) & mask) << start
             data = bytearray(packed.to_bytes(self.length, "little"))
-        data[0] = crc8_0x1d(data[1:self.length], self._id_crc)
+        data[0] = crc8_0x1d(data[1 : self.length], self._id_crc)
         return bytes(data)
 
     def check(self, data: bytes | bytearray) -> tuple[bool, int]:
@@ -168,7 +179,7 @@ class FrameCodec:
         """The frame alone: WRONG_LENGTH, BAD_CRC, BAD_COUNTER, or OK with its counter."""
         if len(data) != self.length:
             return E2EStatus.WRONG_LENGTH, -1
-        if data[0] != crc8_0x1d(data[1:self.length], self._id_crc):
+        if data[0] != crc8_0x1d(data[1 : self.length], self._id_crc):
             return E2EStatus.BAD_CRC, -1
         counter = data[1] & 0x0F
         if counter >= COUNTER_MODULO:
@@ -211,13 +222,16 @@ class NetworkCodec:
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         try:
             if text is not None:
-                self.db = cantools.database.load_string(text, database_format="dbc", strict=True)
+                db = cantools.database.load_string(text, database_format="dbc", strict=True)
             else:
-                self.db = cantools.database.load_file(str(path), strict=True)
+                db = cantools.database.load_file(str(path), strict=True)
         except FileNotFoundError:
             raise ConfigError(f"{path}: DBC file not found") from None
         except Exception as err:  # cantools raises several parser errors
             raise ConfigError(f"{path}: cannot load DBC: {err}") from None
+        if not isinstance(db, cantools.database.can.Database):  # e.g. a .cdd file
+            raise ConfigError(f"{path}: not a CAN database (a diagnostics database?)")
+        self.db = db
         self.path = path
         self.text = text
         self.by_name: dict[str, FrameCodec] = {}
@@ -227,8 +241,10 @@ class NetworkCodec:
             for name, want in (("E2EProfile", E2E_PROFILE), ("E2EDataIdMode", E2E_DATA_ID_MODE)):
                 got = self._attribute(m, name)
                 if got is not None and got != want:
-                    raise ConfigError(f"{path}: message {m.name}: {name} = {got!r}: this gateway "
-                                      f"speaks {name} {want!r} only")
+                    raise ConfigError(
+                        f"{path}: message {m.name}: {name} = {got!r}: this gateway "
+                        f"speaks {name} {want!r} only"
+                    )
             codec = FrameCodec(m, int(attr.value) if attr is not None else m.frame_id)
             self.by_name[m.name] = codec
             self.by_id[m.frame_id] = codec
@@ -241,7 +257,7 @@ class NetworkCodec:
             value = attrs[name].value
             definition = attrs[name].definition
         else:
-            definition = (self.db.dbc.attribute_definitions.get(name) if self.db.dbc else None)
+            definition = self.db.dbc.attribute_definitions.get(name) if self.db.dbc else None
             if definition is None:
                 return None
             value = definition.default_value
@@ -256,13 +272,17 @@ class NetworkCodec:
         have = {s.name for s in codec.message.signals}
         for sig in ("CRC", "Counter", *signals):
             if sig not in have:
-                raise ConfigError(f"{self.path}: message {name} has no signal {sig!r} (it has "
-                                  f"{', '.join(sorted(have))})")
+                raise ConfigError(
+                    f"{self.path}: message {name} has no signal {sig!r} (it has "
+                    f"{', '.join(sorted(have))})"
+                )
         return codec
 
     def __getitem__(self, name: str) -> FrameCodec:
         try:
             return self.by_name[name]
         except KeyError:
-            raise ConfigError(f"{self.path}: no message {name!r} in the DBC (it has "
-                              f"{', '.join(sorted(self.by_name))})") from None
+            raise ConfigError(
+                f"{self.path}: no message {name!r} in the DBC (it has "
+                f"{', '.join(sorted(self.by_name))})"
+            ) from None

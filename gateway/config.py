@@ -61,14 +61,20 @@ log = logging.getLogger(__name__)
 
 CORNERS = ("FL", "FR", "RL", "RR")
 MESSAGE_KINDS = ("accel", "duty", "force", "truth")
-BENCH_BITRATE = 1_000_000       #: the bench network's nominal bitrate (the bus load's default)
+BENCH_BITRATE = 1_000_000  #: the bench network's nominal bitrate (the bus load's default)
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNEL = "damper-bench"
 
 #: python-can's flags (``can.cli.add_bus_arguments``): the namespace attribute → the key
-_BUS_FLAGS = {"interface": "-i/--interface", "channel": "-c/--channel", "bitrate": "-b/--bitrate",
-              "fd": "--fd", "data_bitrate": "--data-bitrate", "timing": "--timing",
-              "bus_kwargs": "--bus-kwargs"}
+_BUS_FLAGS = {
+    "interface": "-i/--interface",
+    "channel": "-c/--channel",
+    "bitrate": "-b/--bitrate",
+    "fd": "--fd",
+    "data_bitrate": "--data-bitrate",
+    "timing": "--timing",
+    "bus_kwargs": "--bus-kwargs",
+}
 _ENV_VARS = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE"}
 
 
@@ -78,11 +84,11 @@ class BusConfig:
 
     interface: str = DEFAULT_INTERFACE
     channel: str | int | None = DEFAULT_CHANNEL
-    bitrate: int | None = None              #: None: the interface keeps its own
+    bitrate: int | None = None  #: None: the interface keeps its own
     fd: bool = False
-    data_bitrate: int | None = None         #: CAN FD data phase
+    data_bitrate: int | None = None  #: CAN FD data phase
     timing: can.BitTiming | can.BitTimingFd | None = None
-    kwargs: dict[str, Any] = field(default_factory=dict)     #: interface-specific arguments
+    kwargs: dict[str, Any] = field(default_factory=dict)  #: interface-specific arguments
     sources: dict[str, str] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -123,9 +129,11 @@ class BusConfig:
         try:
             return can.Bus(ignore_config=True, can_filters=can_filters, **args)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as err:
-            raise ConfigError(f"cannot open bus interface={self.interface!r} "
-                              f"({self.where('interface')}) channel={self.channel!r} "
-                              f"({self.where('channel')}): {err}") from None
+            raise ConfigError(
+                f"cannot open bus interface={self.interface!r} "
+                f"({self.where('interface')}) channel={self.channel!r} "
+                f"({self.where('channel')}): {err}"
+            ) from None
 
 
 @dataclass(frozen=True)
@@ -133,21 +141,26 @@ class Config:
     """Everything the gateway daemon and the plant emulator need, validated."""
 
     bus: BusConfig = field(default_factory=BusConfig)
-    dbc: Path | None = None                 #: None: the shipped bench network
-    observer: Path | None = None            #: None: the shipped observer file
+    dbc: Path | None = None  #: None: the shipped bench network
+    observer: Path | None = None  #: None: the shipped observer file
     corners: tuple[str, ...] = ("RL",)
-    stale_after_s: float = 0.05             #: no accelerometer frame this long → STALE
-    duty_timeout_s: float = 0.1             #: no duty-cycle frame this long → DEGRADED
-    init_s: float = 0.5                     #: INIT until this much signal has been seen
-    realtime_priority: int = 0              #: SCHED_FIFO priority when permitted (0: off)
-    record_dir: Path | None = None          #: record MCAP files here (None: no recording)
-    record_rotate_mb: float | None = None   #: start a new file past this size
-    record_rotate_s: float | None = None    #: … or past this duration
-    record_flush_s: float = 0.25            #: at most this much is lost on kill -9
-    record_time: str = "wall"               #: log time: "wall" (bus timestamps) or "sample"
-    messages: dict[str, str] = field(default_factory=lambda: {
-        "accel": "ACCEL_{corner}", "duty": "DUTY_{corner}", "force": "FORCE_{corner}",
-        "truth": "TRUTH_{corner}"})
+    stale_after_s: float = 0.05  #: no accelerometer frame this long → STALE
+    duty_timeout_s: float = 0.1  #: no duty-cycle frame this long → DEGRADED
+    init_s: float = 0.5  #: INIT until this much signal has been seen
+    realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
+    record_dir: Path | None = None  #: record MCAP files here (None: no recording)
+    record_rotate_mb: float | None = None  #: start a new file past this size
+    record_rotate_s: float | None = None  #: … or past this duration
+    record_flush_s: float = 0.25  #: at most this much is lost on kill -9
+    record_time: str = "wall"  #: log time: "wall" (bus timestamps) or "sample"
+    messages: dict[str, str] = field(
+        default_factory=lambda: {
+            "accel": "ACCEL_{corner}",
+            "duty": "DUTY_{corner}",
+            "force": "FORCE_{corner}",
+            "truth": "TRUTH_{corner}",
+        }
+    )
     source: str = "defaults"
 
     def message(self, kind: str, corner: str) -> str:
@@ -163,28 +176,53 @@ _dataclass_init = Config.__init__
 
 
 @functools.wraps(_dataclass_init)
-def _config_init(self: Config, *args: Any, pwm_timeout_s: float | None = None,
-                 **kwargs: Any) -> None:
+def _config_init(
+    self: Config, *args: Any, pwm_timeout_s: float | None = None, **kwargs: Any
+) -> None:
     """``Config(pwm_timeout_s=…)``, the deprecated spelling, is still accepted."""
     if pwm_timeout_s is not None:
-        warnings.warn("Config(pwm_timeout_s=...) is deprecated: use duty_timeout_s",
-                      DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            "Config(pwm_timeout_s=...) is deprecated: use duty_timeout_s",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         kwargs.setdefault("duty_timeout_s", pwm_timeout_s)
     _dataclass_init(self, *args, **kwargs)
 
 
+# a dataclass cannot take an init-only keyword that is not a field; mypy forbids assigning a
+# method, which is what this deprecation shim has to do
 Config.__init__ = _config_init  # type: ignore[method-assign]
 
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
-    "bus": {"interface": str, "channel": (str, int), "bitrate": int, "fd": bool,
-            "data_bitrate": int, "timing": dict, "kwargs": dict},
-    "gateway": {"dbc": str, "observer": str, "corners": list, "stale_after_s": (int, float),
-                "duty_timeout_s": (int, float), "pwm_timeout_s": (int, float),
-                "init_s": (int, float), "realtime_priority": int},
+    "bus": {
+        "interface": str,
+        "channel": (str, int),
+        "bitrate": int,
+        "fd": bool,
+        "data_bitrate": int,
+        "timing": dict,
+        "kwargs": dict,
+    },
+    "gateway": {
+        "dbc": str,
+        "observer": str,
+        "corners": list,
+        "stale_after_s": (int, float),
+        "duty_timeout_s": (int, float),
+        "pwm_timeout_s": (int, float),
+        "init_s": (int, float),
+        "realtime_priority": int,
+    },
     "messages": dict.fromkeys(MESSAGE_KINDS, str),
-    "record": {"dir": str, "rotate_mb": (int, float), "rotate_s": (int, float),
-               "flush_interval_s": (int, float), "time": str},
+    "record": {
+        "dir": str,
+        "rotate_mb": (int, float),
+        "rotate_s": (int, float),
+        "flush_interval_s": (int, float),
+        "time": str,
+    },
 }
 #: ``record.time``: frames logged at their bus timestamp, or at t₀ + k/f_s (lockstep runs)
 RECORD_TIMES = ("wall", "sample")
@@ -192,8 +230,14 @@ _DEPRECATED = {("gateway", "pwm_timeout_s"): "duty_timeout_s"}
 
 
 def _type_name(t: type | tuple[type, ...]) -> str:
-    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false",
-             list: "a list", dict: "a table"}
+    names = {
+        str: "a string",
+        int: "an integer",
+        float: "a number",
+        bool: "true or false",
+        list: "a list",
+        dict: "a table",
+    }
     ts = t if isinstance(t, tuple) else (t,)
     return " or ".join(names[x] for x in ts)
 
@@ -207,15 +251,18 @@ def _is(value: Any, want: type | tuple[type, ...]) -> bool:
 def _check_table(source: str, data: Mapping[str, Any]) -> None:
     for table, value in data.items():
         if table not in _SCHEMA:
-            raise ConfigError(f"{source}: unknown table [{table}] (expected "
-                              f"{', '.join(f'[{t}]' for t in _SCHEMA)})")
+            raise ConfigError(
+                f"{source}: unknown table [{table}] (expected "
+                f"{', '.join(f'[{t}]' for t in _SCHEMA)})"
+            )
         if not isinstance(value, dict):
             raise ConfigError(f"{source}: {table} must be a table")
         for key, v in value.items():
             if key not in _SCHEMA[table]:
                 known = [k for k in _SCHEMA[table] if (table, k) not in _DEPRECATED]
-                raise ConfigError(f"{source}: unknown key {table}.{key} (expected one of "
-                                  f"{', '.join(known)})")
+                raise ConfigError(
+                    f"{source}: unknown key {table}.{key} (expected one of {', '.join(known)})"
+                )
             want = _SCHEMA[table][key]
             if not _is(v, want):
                 raise ConfigError(f"{source}: {table}.{key} = {v!r}: expected {_type_name(want)}")
@@ -238,24 +285,30 @@ def _template(source: str, kind: str, template: str) -> str:
     where = f"{source}: messages.{kind} = {template!r}"
     try:
         parts = list(string.Formatter().parse(template))
-    except ValueError as err:                   # a lone brace
-        raise ConfigError(f"{where}: not a valid name template ({err}); use {{{{ and }}}} "
-                          "for literal braces") from None
+    except ValueError as err:  # a lone brace
+        raise ConfigError(
+            f"{where}: not a valid name template ({err}); use {{{{ and }}}} for literal braces"
+        ) from None
     fields = [(name, conv, spec) for _, name, spec, conv in parts if name is not None]
     others = sorted({"{" + n + "}" for n, _, _ in fields if n != "corner"})
     if others:
-        raise ConfigError(f"{where}: unknown field {', '.join(others)} (only {{corner}} is "
-                          "replaced, e.g. 'ACCEL_{corner}')")
+        raise ConfigError(
+            f"{where}: unknown field {', '.join(others)} (only {{corner}} is "
+            "replaced, e.g. 'ACCEL_{corner}')"
+        )
     if not fields:
-        raise ConfigError(f"{where}: expected a name with {{corner}} in it, "
-                          "e.g. 'ACCEL_{corner}'")
+        raise ConfigError(
+            f"{where}: expected a name with {{corner}} in it, e.g. 'ACCEL_{{corner}}'"
+        )
     if any(conv or spec for _, conv, spec in fields):
-        raise ConfigError(f"{where}: {{corner}} takes no conversion or format, "
-                          "e.g. 'ACCEL_{corner}'")
+        raise ConfigError(
+            f"{where}: {{corner}} takes no conversion or format, e.g. 'ACCEL_{{corner}}'"
+        )
     return template
 
 
 # ---- the bus: python-can's sources under the project's TOML and flags -------------------
+
 
 def _cast(value: Any) -> Any:
     """Strings from python-can's files and environment, typed as python-can types them."""
@@ -283,16 +336,24 @@ def _python_can_layers() -> list[tuple[dict[str, Any], dict[str, str]]]:
         except (configparser.Error, UnicodeDecodeError) as err:
             msg = str(err).splitlines()[0]
             raise ConfigError(f"{path}: not a valid python-can configuration file: {msg}") from None
-        layers.append(({k: _cast(v) for k, v in values.items()},
-                       {k: f"{path}: {k}" for k in values}))
+        layers.append(
+            ({k: _cast(v) for k, v in values.items()}, {k: f"{path}: {k}" for k in values})
+        )
     try:
         env = _legacy(can.util.load_environment_config())
     except (ValueError, TypeError, AttributeError) as err:
-        raise ConfigError(f"environment CAN_CONFIG = {os.environ.get('CAN_CONFIG')!r}: expected "
-                          f"a JSON object, e.g. '{{\"interface\": \"socketcan\"}}' ({err})"
-                          ) from None
-    sources = {k: (f"environment {_ENV_VARS[k]}" if k in _ENV_VARS and os.environ.get(_ENV_VARS[k])
-                   else f"environment CAN_CONFIG: {k}") for k in env}
+        raise ConfigError(
+            f"environment CAN_CONFIG = {os.environ.get('CAN_CONFIG')!r}: expected "
+            f'a JSON object, e.g. \'{{"interface": "socketcan"}}\' ({err})'
+        ) from None
+    sources = {
+        k: (
+            f"environment {_ENV_VARS[k]}"
+            if k in _ENV_VARS and os.environ.get(_ENV_VARS[k])
+            else f"environment CAN_CONFIG: {k}"
+        )
+        for k in env
+    }
     layers.append(({k: _cast(v) for k, v in env.items()}, sources))
     if can.rc:
         layers.append((dict(can.rc), {k: f"can.rc[{k!r}]" for k in can.rc}))
@@ -309,8 +370,10 @@ def _timing(where: str, value: Any) -> can.BitTiming | can.BitTimingFd:
             return can.BitTimingFd(**value)
         return can.BitTiming(**value)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{where} = {value!r}: {err} (expected can.BitTiming's f_clock, brp, "
-                          "tseg1, tseg2, sjw, or can.BitTimingFd's nom_*/data_* values)") from None
+        raise ConfigError(
+            f"{where} = {value!r}: {err} (expected can.BitTiming's f_clock, brp, "
+            "tseg1, tseg2, sjw, or can.BitTimingFd's nom_*/data_* values)"
+        ) from None
 
 
 def _toml_bus_layer(source: str, bus: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, str]]:
@@ -331,11 +394,14 @@ def _flag_bus_layer(flags: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str,
     where: dict[str, str] = {}
     for key in flags:
         if key not in _SCHEMA["bus"]:
-            raise ConfigError(f"command line: unknown key bus.{key} (expected one of "
-                              f"{', '.join(_SCHEMA['bus'])})")
+            raise ConfigError(
+                f"command line: unknown key bus.{key} (expected one of {', '.join(_SCHEMA['bus'])})"
+            )
     if not isinstance(flags.get("kwargs", {}), dict):
-        raise ConfigError(f"command line {_BUS_FLAGS['bus_kwargs']} = {flags['kwargs']!r}: "
-                          "expected NAME=VALUE arguments")
+        raise ConfigError(
+            f"command line {_BUS_FLAGS['bus_kwargs']} = {flags['kwargs']!r}: "
+            "expected NAME=VALUE arguments"
+        )
     for key, value in flags.get("kwargs", {}).items():
         values[key], where[key] = value, f"command line {_BUS_FLAGS['bus_kwargs']} {key}"
     for key, value in flags.items():
@@ -363,8 +429,10 @@ def _bus_config(layers: list[tuple[dict[str, Any], dict[str, str]]]) -> BusConfi
         merged["interface"], where["interface"] = DEFAULT_INTERFACE, "built-in default"
     interface = merged["interface"]
     if not isinstance(interface, str) or interface not in can.VALID_INTERFACES:
-        raise ConfigError(f"{where['interface']} = {interface!r}: expected one of "
-                          f"{', '.join(sorted(can.VALID_INTERFACES))}")
+        raise ConfigError(
+            f"{where['interface']} = {interface!r}: expected one of "
+            f"{', '.join(sorted(can.VALID_INTERFACES))}"
+        )
     if "channel" not in merged and interface == DEFAULT_INTERFACE:
         merged["channel"], where["channel"] = DEFAULT_CHANNEL, "built-in default"
     channel = merged.pop("channel", None)
@@ -373,25 +441,34 @@ def _bus_config(layers: list[tuple[dict[str, Any], dict[str, str]]]) -> BusConfi
     for key, high in (("bitrate", 8_000_000), ("data_bitrate", 16_000_000)):
         if key in merged:
             merged[key] = _bitrate(where[key], merged[key], high)
-    if "fd" in merged and merged["fd"] not in (True, False):     # also 0 and 1, as python-can
+    if "fd" in merged and merged["fd"] not in (True, False):  # also 0 and 1, as python-can
         raise ConfigError(f"{where['fd']} = {merged['fd']!r}: expected true or false")
-    try:   # python-can's own normalisation: bit timing from f_clock/brp/… keys, fd, state, port
+    try:  # python-can's own normalisation: bit timing from f_clock/brp/… keys, fd, state, port
         normal = dict(can.util.load_config(config={**merged, "channel": channel}))
     except (ValueError, TypeError, can.CanError) as err:
-        raise ConfigError(f"bus configuration ({', '.join(sorted(set(where.values())))}): "
-                          f"{err}") from None
+        raise ConfigError(
+            f"bus configuration ({', '.join(sorted(set(where.values())))}): {err}"
+        ) from None
     normal.pop("interface")
     normal.pop("channel", None)
     fd = bool(normal.pop("fd", False))
     if fd:
         where.setdefault("fd", "bus.fd")
-    return BusConfig(interface=interface, channel=channel, bitrate=normal.pop("bitrate", None),
-                     fd=fd, data_bitrate=normal.pop("data_bitrate", None),
-                     timing=normal.pop("timing", None), kwargs=normal, sources=where)
+    return BusConfig(
+        interface=interface,
+        channel=channel,
+        bitrate=normal.pop("bitrate", None),
+        fd=fd,
+        data_bitrate=normal.pop("data_bitrate", None),
+        timing=normal.pop("timing", None),
+        kwargs=normal,
+        sources=where,
+    )
 
 
-def load_config(path: str | Path | None = None, *,
-                overrides: Mapping[str, Any] | None = None) -> Config:
+def load_config(
+    path: str | Path | None = None, *, overrides: Mapping[str, Any] | None = None
+) -> Config:
     """Build the one :class:`Config`: defaults ← python-can's files and environment ← the
     TOML file ← ``overrides`` (the command line).
 
@@ -404,8 +481,9 @@ def load_config(path: str | Path | None = None, *,
         try:
             data = read_toml(path, ConfigError, "configuration")
         except UnicodeDecodeError as err:
-            raise ConfigError(f"{path}: not a TOML file: not UTF-8 text (byte {err.start})"
-                              ) from None
+            raise ConfigError(
+                f"{path}: not a TOML file: not UTF-8 text (byte {err.start})"
+            ) from None
         except RecursionError:
             raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
         source = str(path)
@@ -418,25 +496,34 @@ def load_config(path: str | Path | None = None, *,
             flags_bus[key] = value
         else:
             layered.setdefault(table, {})[key] = value
-    _check_table(f"{source} (with the command line)",
-                 {t: v for t, v in layered.items() if t != "bus"})
-    bus = _bus_config([*_python_can_layers(), _toml_bus_layer(source, layered["bus"]),
-                       _flag_bus_layer(flags_bus)])
+    _check_table(
+        f"{source} (with the command line)", {t: v for t, v in layered.items() if t != "bus"}
+    )
+    bus = _bus_config(
+        [*_python_can_layers(), _toml_bus_layer(source, layered["bus"]), _flag_bus_layer(flags_bus)]
+    )
 
     g, m, r = layered["gateway"], layered["messages"], layered["record"]
     for (table, old), new in _DEPRECATED.items():
         if old in layered[table]:
             if new in layered[table]:
-                raise ConfigError(f"{source}: {table}.{old} and {table}.{new} both given: "
-                                  f"{table}.{old} is the deprecated name of {table}.{new}")
+                raise ConfigError(
+                    f"{source}: {table}.{old} and {table}.{new} both given: "
+                    f"{table}.{old} is the deprecated name of {table}.{new}"
+                )
             log.warning("%s: %s.%s is deprecated: rename it %s.%s", source, table, old, table, new)
             layered[table][new] = layered[table].pop(old)
     d = Config()
     corners = g.get("corners", list(d.corners))
-    if not corners or not all(isinstance(c, str) and c in CORNERS for c in corners) \
-            or len(set(corners)) != len(corners):
-        raise ConfigError(f"{source}: gateway.corners = {list(corners)!r}: expected distinct "
-                          f"corners among {', '.join(CORNERS)}")
+    if (
+        not corners
+        or not all(isinstance(c, str) and c in CORNERS for c in corners)
+        or len(set(corners)) != len(corners)
+    ):
+        raise ConfigError(
+            f"{source}: gateway.corners = {list(corners)!r}: expected distinct "
+            f"corners among {', '.join(CORNERS)}"
+        )
     messages = {**d.messages, **m}
     for kind, template in messages.items():
         _template(source, kind, template)
@@ -445,27 +532,36 @@ def load_config(path: str | Path | None = None, *,
         dbc=Path(g["dbc"]) if g.get("dbc") else None,
         observer=Path(g["observer"]) if g.get("observer") else None,
         corners=tuple(corners),
-        stale_after_s=_positive(source, "gateway.stale_after_s",
-                                g.get("stale_after_s", d.stale_after_s)),
-        duty_timeout_s=_positive(source, "gateway.duty_timeout_s",
-                                 g.get("duty_timeout_s", d.duty_timeout_s)),
+        stale_after_s=_positive(
+            source, "gateway.stale_after_s", g.get("stale_after_s", d.stale_after_s)
+        ),
+        duty_timeout_s=_positive(
+            source, "gateway.duty_timeout_s", g.get("duty_timeout_s", d.duty_timeout_s)
+        ),
         init_s=_positive(source, "gateway.init_s", g.get("init_s", d.init_s)),
         realtime_priority=_priority(source, g.get("realtime_priority", 0)),
         record_dir=Path(r["dir"]) if r.get("dir") else None,
-        record_rotate_mb=(_positive(source, "record.rotate_mb", r["rotate_mb"])
-                          if "rotate_mb" in r else None),
-        record_rotate_s=(_positive(source, "record.rotate_s", r["rotate_s"])
-                         if "rotate_s" in r else None),
-        record_flush_s=_positive(source, "record.flush_interval_s",
-                                 r.get("flush_interval_s", 0.25)),
+        record_rotate_mb=(
+            _positive(source, "record.rotate_mb", r["rotate_mb"]) if "rotate_mb" in r else None
+        ),
+        record_rotate_s=(
+            _positive(source, "record.rotate_s", r["rotate_s"]) if "rotate_s" in r else None
+        ),
+        record_flush_s=_positive(
+            source, "record.flush_interval_s", r.get("flush_interval_s", 0.25)
+        ),
         record_time=_record_time(source, r.get("time", "wall")),
-        messages=messages, source=source)
+        messages=messages,
+        source=source,
+    )
 
 
 def _record_time(source: str, value: str) -> str:
     if value not in RECORD_TIMES:
-        raise ConfigError(f"{source}: record.time = {value!r}: expected one of "
-                          f"{', '.join(map(repr, RECORD_TIMES))}")
+        raise ConfigError(
+            f"{source}: record.time = {value!r}: expected one of "
+            f"{', '.join(map(repr, RECORD_TIMES))}"
+        )
     return value
 
 
@@ -478,4 +574,3 @@ def bus_overrides(args: Any) -> dict[str, Any]:
         if value is not None:
             out["bus.kwargs" if attr == "bus_kwargs" else f"bus.{attr}"] = value
     return out
-

@@ -47,11 +47,11 @@ class Samples:
     """Validated input samples (a whole file, or one chunk of it)."""
 
     time_s: np.ndarray
-    accel: np.ndarray             #: (n, 2): z̈s, z̈us
+    accel: np.ndarray  #: (n, 2): z̈s, z̈us
     duty_cycle: np.ndarray
     true_force_n: np.ndarray | None = None
     source: str = "input"
-    lines: np.ndarray | None = None   #: the file line of each sample, for messages
+    lines: np.ndarray | None = None  #: the file line of each sample, for messages
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -104,7 +104,7 @@ class SampleReader:
         return st.st_size if st.st_size > 0 and stat.S_ISREG(st.st_mode) else None
 
     def _read(self, n: int) -> bytes:
-        try:        # read1: what a pipe has now, not a wait for n bytes (a slow writer)
+        try:  # read1: what a pipe has now, not a wait for n bytes (a slow writer)
             data = self._fh.read1(n) if hasattr(self._fh, "read1") else self._fh.read(n)
         except IsADirectoryError:
             raise DataError(f"{self.source}: cannot read: it is a directory") from None
@@ -121,13 +121,16 @@ class SampleReader:
                 break
             buf += more
         if not buf.strip(b"\r\n\t \xef\xbb\xbf"):
-            raise DataError(f"{self.source}: empty file (expected a header row with "
-                            f"{', '.join(INPUT_COLUMNS)})")
+            raise DataError(
+                f"{self.source}: empty file (expected a header row with {', '.join(INPUT_COLUMNS)})"
+            )
         end = buf.find(b"\n")
         if end < 0 and len(buf) > MAX_LINE_BYTES:
-            raise DataError(f"{self.source} line 1: no end of line in the first "
-                            f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file")
-        head, self._rest = (buf, b"") if end < 0 else (buf[:end + 1], buf[end + 1:])
+            raise DataError(
+                f"{self.source} line 1: no end of line in the first "
+                f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file"
+            )
+        head, self._rest = (buf, b"") if end < 0 else (buf[: end + 1], buf[end + 1 :])
         if head.startswith(b"\xef\xbb\xbf"):
             head = head[3:]
         if b"\0" in head:
@@ -135,8 +138,9 @@ class SampleReader:
         try:
             text = head.decode("utf-8")
         except UnicodeDecodeError as err:
-            raise DataError(f"{self.source} line 1: not UTF-8 text: {err.reason} "
-                            f"at byte {err.start}") from None
+            raise DataError(
+                f"{self.source} line 1: not UTF-8 text: {err.reason} at byte {err.start}"
+            ) from None
         try:
             header = next(csv.reader([text.rstrip("\r\n")]), [])
         except csv.Error as err:
@@ -192,13 +196,15 @@ class SampleReader:
             if b"\n" in more:
                 break
             if len(buf) > MAX_LINE_BYTES:
-                raise DataError(f"{self.source} line {self._next_line}: longer than "
-                                f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file")
+                raise DataError(
+                    f"{self.source} line {self._next_line}: longer than "
+                    f"{MAX_LINE_BYTES >> 20} MiB: not a CSV file"
+                )
         if self._eof:
             block, self._rest = buf, b""
         else:
             end = buf.rfind(b"\n")
-            block, self._rest = buf[:end + 1], buf[end + 1:]
+            block, self._rest = buf[: end + 1], buf[end + 1 :]
         first = self._next_line
         self._nlines = block.count(b"\n") + (0 if block.endswith(b"\n") or not block else 1)
         self._next_line += self._nlines
@@ -213,14 +219,21 @@ class SampleReader:
         if b"\0" not in block and b'"' not in block:
             try:
                 text = block.decode("utf-8")
-                data = np.loadtxt(io.StringIO(text), delimiter=",", usecols=self._usecols,
-                                  dtype=float, ndmin=2, comments=None, encoding=None)
+                data = np.loadtxt(
+                    io.StringIO(text),
+                    delimiter=",",
+                    usecols=self._usecols,
+                    dtype=float,
+                    ndmin=2,
+                    comments=None,
+                    encoding=None,
+                )
             except (ValueError, UnicodeDecodeError, IndexError):
                 data = None
             if data is not None:
                 if len(data) == nlines:
                     lines = None
-                else:                      # blank lines: the slow path numbers the rows
+                else:  # blank lines: the slow path numbers the rows
                     data = None
         if data is None:
             data, line_list = self._parse_slowly(block, first_line)
@@ -232,8 +245,14 @@ class SampleReader:
         self._validate(data, lines)
         self._last_time = float(data[-1, 0])
         self.rows += len(data)
-        return Samples(data[:, 0].copy(), data[:, 1:3].copy(), data[:, 3].copy(),
-                       data[:, 4].copy() if data.shape[1] > 4 else None, self.source, lines)
+        return Samples(
+            data[:, 0].copy(),
+            data[:, 1:3].copy(),
+            data[:, 3].copy(),
+            data[:, 4].copy() if data.shape[1] > 4 else None,
+            self.source,
+            lines,
+        )
 
     def _parse_slowly(self, block: bytes, first_line: int) -> tuple[np.ndarray, list[int]]:
         """Row by row with the ``csv`` module: the authority on what is wrong and where."""
@@ -245,8 +264,9 @@ class SampleReader:
             try:
                 text = raw.decode("utf-8")
             except UnicodeDecodeError as err:
-                raise DataError(f"{self.source} line {line}: not UTF-8 text: {err.reason} "
-                                f"at byte {err.start}") from None
+                raise DataError(
+                    f"{self.source} line {line}: not UTF-8 text: {err.reason} at byte {err.start}"
+                ) from None
             try:
                 row = next(csv.reader([text]), [])
             except csv.Error as err:
@@ -256,14 +276,17 @@ class SampleReader:
             values = []
             for col, i in zip(self.want, self._usecols, strict=True):
                 if i >= len(row):
-                    raise DataError(f"{self.source} line {line}: column {col!r} is missing "
-                                    f"(row has {len(row)} fields, header {len(self.names)})")
+                    raise DataError(
+                        f"{self.source} line {line}: column {col!r} is missing "
+                        f"(row has {len(row)} fields, header {len(self.names)})"
+                    )
                 cell = row[i].strip()
                 try:
                     values.append(float(cell))
                 except ValueError:
-                    raise DataError(f"{self.source} line {line}, column {col!r}: "
-                                    f"{cell[:40]!r} is not a number") from None
+                    raise DataError(
+                        f"{self.source} line {line}, column {col!r}: {cell[:40]!r} is not a number"
+                    ) from None
             rows.append(values)
             lines.append(line)
         return np.asarray(rows, dtype=float).reshape(len(rows), len(self.want)), lines
@@ -291,13 +314,17 @@ class SampleReader:
                 raise DataError(f"{where}, column {col!r}: {_show(data[k, j])!r} is not finite")
         for j, col in ((1, self.want[1]), (2, self.want[2])):
             if not in_range[k, j - 1]:
-                raise DataError(f"{where}, column {col!r}: {float(data[k, j])!r} m/s² is outside "
-                                f"the accelerometer's range [{lo:g}, {hi:g}] (the DBC's "
-                                "SprungAccel/UnsprungAccel)")
+                raise DataError(
+                    f"{where}, column {col!r}: {float(data[k, j])!r} m/s² is outside "
+                    f"the accelerometer's range [{lo:g}, {hi:g}] (the DBC's "
+                    "SprungAccel/UnsprungAccel)"
+                )
         if not t_ok[k]:
             before = float(prev[0]) if k == 0 else float(data[k - 1, 0])
-            raise DataError(f"{where}, column 'time_s': {float(data[k, 0])!r} is not after the "
-                            f"previous row's {before!r} (time must be strictly increasing)")
+            raise DataError(
+                f"{where}, column 'time_s': {float(data[k, 0])!r} is not after the "
+                f"previous row's {before!r} (time must be strictly increasing)"
+            )
         raise DataError(f"{where}, column 'duty_cycle': {float(data[k, 3])!r} is outside [0, 1]")
 
 
@@ -317,15 +344,20 @@ def read_samples(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES) -> Samples
         raise DataError(f"{source}: no data rows after the header")
     cat = np.concatenate
     truth = cat([c.true_force_n for c in chunks]) if chunks[0].true_force_n is not None else None
-    return Samples(cat([c.time_s for c in chunks]), cat([c.accel for c in chunks]),
-                   cat([c.duty_cycle for c in chunks]), truth, source,
-                   cat([c.lines for c in chunks]))
+    return Samples(
+        cat([c.time_s for c in chunks]),
+        cat([c.accel for c in chunks]),
+        cat([c.duty_cycle for c in chunks]),
+        truth,
+        source,
+        cat([c.lines for c in chunks]),
+    )
 
 
 # -- output ---------------------------------------------------------------------------------
 
-_DIGITS = 9                      #: significant digits written, as ``%.9g``
-_POW10 = 10.0 ** np.arange(-300, 301)     #: 10**k at [k + 300]
+_DIGITS = 9  #: significant digits written, as ``%.9g``
+_POW10 = 10.0 ** np.arange(-300, 301)  #: 10**k at [k + 300]
 
 
 def _formattable(data: np.ndarray) -> bool:
@@ -337,31 +369,54 @@ def _formattable(data: np.ndarray) -> bool:
 def _tables() -> tuple[np.ndarray, ...]:
     """Lookup tables of :func:`format_block`, as machine words of the bytes they write."""
     four = np.array([f"{k:04d}".encode() for k in range(10_000)], dtype="S4").view(np.uint32)
-    trailing = np.array([4 if k == 0 else 4 - len(f"{k:04d}".rstrip("0"))
-                         for k in range(10_000)], dtype=np.int64)
+    trailing = np.array(
+        [4 if k == 0 else 4 - len(f"{k:04d}".rstrip("0")) for k in range(10_000)], dtype=np.int64
+    )
     # sign, leading digit, '.', a byte left out
-    head = np.frombuffer(b"".join((b"-" if s else b"\0") + str(d).encode() + b".\0"
-                                  for s in (0, 1) for d in range(10)), dtype=np.uint32)
+    head = np.frombuffer(
+        b"".join(
+            (b"-" if s else b"\0") + str(d).encode() + b".\0" for s in (0, 1) for d in range(10)
+        ),
+        dtype=np.uint32,
+    )
 
-    def exponents(sep: bytes) -> list[bytes]:    # 'e', sign, 2-3 digits, separator, in 8 bytes
+    def exponents(sep: bytes) -> list[bytes]:  # 'e', sign, 2-3 digits, separator, in 8 bytes
         rows = [f"e{k:+03d}".encode().ljust(5, b"\0") + sep + b"\0\0" for k in range(-300, 301)]
-        return [*rows, b"\0" * 5 + sep + b"\0\0"]    # zero: no exponent
+        return [*rows, b"\0" * 5 + sep + b"\0\0"]  # zero: no exponent
 
     # rows 0..601 end in ',', rows 602..1203 in a newline; as two words each
-    exps = np.frombuffer(b"".join(exponents(b",") + exponents(b"\n")),
-                         dtype=np.uint32).reshape(-1, 2)
+    exps = np.frombuffer(b"".join(exponents(b",") + exponents(b"\n")), dtype=np.uint32).reshape(
+        -1, 2
+    )
 
     # masks of words 0..2 when the 8 fraction digits end in t zeros: '.' and those zeros go
-    masks = np.array([np.frombuffer(b"\xff\xff" + (b"\xff" if t < 8 else b"\0") + b"\0"
-                                    + bytes(0xff if j < 8 - t else 0 for j in range(8)),
-                                    dtype=np.uint32) for t in range(9)])
-    return (four, trailing, head, exps[:, 0].copy(), exps[:, 1].copy(), masks[:, 0].copy(),
-            masks[:, 1].copy(), masks[:, 2].copy())
+    masks = np.array(
+        [
+            np.frombuffer(
+                b"\xff\xff"
+                + (b"\xff" if t < 8 else b"\0")
+                + b"\0"
+                + bytes(0xFF if j < 8 - t else 0 for j in range(8)),
+                dtype=np.uint32,
+            )
+            for t in range(9)
+        ]
+    )
+    return (
+        four,
+        trailing,
+        head,
+        exps[:, 0].copy(),
+        exps[:, 1].copy(),
+        masks[:, 0].copy(),
+        masks[:, 1].copy(),
+        masks[:, 2].copy(),
+    )
 
 
 _FOUR, _TRAILING, _HEAD, _EXP0, _EXP1, _MASK0, _MASK1, _MASK2 = _tables()
-_ZERO_EXPONENT = 601          #: the row of the exponent table for 0 (no exponent)
-_NEWLINE_ROWS = 602           #: offset of the rows that end the line
+_ZERO_EXPONENT = 601  #: the row of the exponent table for 0 (no exponent)
+_NEWLINE_ROWS = 602  #: offset of the rows that end the line
 
 
 #: Rows formatted at a time: the temporaries stay in cache (about 1 MB)
@@ -382,7 +437,7 @@ def format_block(data: np.ndarray) -> bytes:
     if n == 0:
         return b""
     if n > FORMAT_ROWS:
-        return b"".join(_format(data[k:k + FORMAT_ROWS]) for k in range(0, n, FORMAT_ROWS))
+        return b"".join(_format(data[k : k + FORMAT_ROWS]) for k in range(0, n, FORMAT_ROWS))
     return _format(data)
 
 
@@ -401,8 +456,8 @@ def _format(data: np.ndarray) -> bytes:
         return np.rint(a * _POW10[(_DIGITS - 1 - e) + 300]).astype(np.int64)
 
     mant = mantissa(e)
-    for _ in range(2):                 # log10 may be off by one at a power of ten
-        hi, lo = mant >= 10 ** _DIGITS, (mant < 10 ** (_DIGITS - 1)) & ~zero
+    for _ in range(2):  # log10 may be off by one at a power of ten
+        hi, lo = mant >= 10**_DIGITS, (mant < 10 ** (_DIGITS - 1)) & ~zero
         if not (hi.any() or lo.any()):
             break
         e = e + hi - lo
@@ -474,7 +529,7 @@ class CsvWriter:
             raise ValueError(f"columns changed: {names} after {self._names}")
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
         for k in range(0, len(data), FORMAT_ROWS):
-            self._put(_format(data[k:k + FORMAT_ROWS]))
+            self._put(_format(data[k : k + FORMAT_ROWS]))
         self.rows += len(data)
 
     def _put(self, data: bytes) -> None:

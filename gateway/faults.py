@@ -39,8 +39,18 @@ import numpy as np
 from gateway.codec import COUNTER_MODULO, FrameCodec
 from gateway.errors import ConfigError
 
-BUS_KINDS = ("drop", "delay", "reorder", "duplicate", "corrupt_crc", "wrong_length",
-             "bad_counter", "restart_counter", "duty_stop", "babble")
+BUS_KINDS = (
+    "drop",
+    "delay",
+    "reorder",
+    "duplicate",
+    "corrupt_crc",
+    "wrong_length",
+    "bad_counter",
+    "restart_counter",
+    "duty_stop",
+    "babble",
+)
 SENSOR_KINDS = ("stuck", "railed", "offset", "noise_burst")
 KINDS = BUS_KINDS + SENSOR_KINDS
 MESSAGES = ("accel", "duty", "truth")
@@ -66,8 +76,9 @@ class Fault:
     frame_id: int | None = None
 
     def active(self, t: float, corner: str) -> bool:
-        return (self.corner is None or self.corner == corner) \
-            and self.start_s <= t < self.start_s + self.duration_s
+        return (
+            self.corner is None or self.corner == corner
+        ) and self.start_s <= t < self.start_s + self.duration_s
 
     @property
     def end_s(self) -> float:
@@ -81,8 +92,9 @@ def _fault(source: str, i: int, data: Any) -> Fault:
     names = {f.name for f in fields(Fault)}
     for key in data:
         if key not in names:
-            raise ConfigError(f"{where}: unknown key {key!r} (expected one of "
-                              f"{', '.join(sorted(names))})")
+            raise ConfigError(
+                f"{where}: unknown key {key!r} (expected one of {', '.join(sorted(names))})"
+            )
     kind = data.get("kind")
     if kind not in KINDS:
         raise ConfigError(f"{where}: kind = {kind!r}: expected one of {', '.join(KINDS)}")
@@ -101,15 +113,21 @@ def _fault(source: str, i: int, data: Any) -> Fault:
         if key in data:
             v = data[key]
             if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "burst" else 0):
-                raise ConfigError(f"{where}: {key} = {v!r}: expected an integer "
-                                  f"{'>= 1' if key == 'burst' else '>= 0'}")
+                raise ConfigError(
+                    f"{where}: {key} = {v!r}: expected an integer "
+                    f"{'>= 1' if key == 'burst' else '>= 0'}"
+                )
             values[key] = v
-    for key, allowed in (("message", MESSAGES), ("channel", CHANNELS),
-                         ("corner", ("FL", "FR", "RL", "RR"))):
+    for key, allowed in (
+        ("message", MESSAGES),
+        ("channel", CHANNELS),
+        ("corner", ("FL", "FR", "RL", "RR")),
+    ):
         if key in data:
             if data[key] not in allowed:
-                raise ConfigError(f"{where}: {key} = {data[key]!r}: expected one of "
-                                  f"{', '.join(allowed)}")
+                raise ConfigError(
+                    f"{where}: {key} = {data[key]!r}: expected one of {', '.join(allowed)}"
+                )
             values[key] = data[key]
     return Fault(**values)
 
@@ -179,8 +197,11 @@ class FaultInjector:
         self._babble_next: dict[int, float] = {}
 
     def _active(self, t: float, kinds: Iterable[str]) -> list[tuple[int, Fault]]:
-        return [(i, f) for i, f in enumerate(self.plan.faults)
-                if f.kind in kinds and f.active(t, self.corner)]
+        return [
+            (i, f)
+            for i, f in enumerate(self.plan.faults)
+            if f.kind in kinds and f.active(t, self.corner)
+        ]
 
     # --------------------------------------------------------------- sensor values
     def values(self, t: float, zs: float, zus: float, codec: FrameCodec) -> tuple[float, float]:
@@ -192,11 +213,9 @@ class FaultInjector:
                 held = self._stuck.setdefault(i, (zs, zus))
                 zs, zus = (held[0] if s else zs), (held[1] if us else zus)
             elif f.kind == "railed":
-                sign = -1.0 if f.value < 0 else 1.0
-                rail = lambda name: (codec.message.get_signal_by_name(name).maximum if sign > 0  # noqa: E731
-                                     else codec.message.get_signal_by_name(name).minimum)
-                zs = rail("SprungAccel") if s else zs
-                zus = rail("UnsprungAccel") if us else zus
+                high = f.value >= 0
+                zs = _rail(codec, "SprungAccel", high) if s else zs
+                zus = _rail(codec, "UnsprungAccel", high) if us else zus
             elif f.kind == "offset":
                 zs, zus = zs + (f.value if s else 0.0), zus + (f.value if us else 0.0)
             elif f.kind == "noise_burst":
@@ -213,8 +232,9 @@ class FaultInjector:
         return False
 
     # --------------------------------------------------------------- frames
-    def frames(self, t: float, kind: str, msg: can.Message,
-               codec: FrameCodec) -> list[tuple[float, can.Message]]:
+    def frames(
+        self, t: float, kind: str, msg: can.Message, codec: FrameCodec
+    ) -> list[tuple[float, can.Message]]:
         """What goes on the bus for one frame the sender emits at ``t``: (send time, frame)
         pairs, maybe none (dropped), maybe later (delayed), maybe more (duplicated)."""
         out: list[tuple[float, can.Message]] = [(t, msg)]
@@ -245,15 +265,16 @@ class FaultInjector:
             elif f.kind == "wrong_length":
                 if out and rng.random() < f.rate:
                     out = [(ts, _with(m, bytes(m.data[:-1]))) for ts, m in out]
-            elif f.kind == "bad_counter":
+            elif f.kind == "bad_counter":  # noqa: SIM102 - one branch per kind, as above
                 if out and rng.random() < f.rate:
                     out = [(ts, _with(m, _counter15(m.data, codec))) for ts, m in out]
-        if held is not None:              # the frame held back goes out after its successor
+        if held is not None:  # the frame held back goes out after its successor
             out.append((max([ts for ts, _ in out], default=t) + 1e-5, held[1]))
         return out
 
-    def babble(self, t0: float, t1: float, default_id: int,
-               length: int = 8) -> list[tuple[float, can.Message]]:
+    def babble(
+        self, t0: float, t1: float, default_id: int, length: int = 8
+    ) -> list[tuple[float, can.Message]]:
         """Frames of a babbling node in [t0, t1): random payloads of ``length`` bytes (the
         accelerometer frame's by default, so most fail the CRC and a few pass it)."""
         out = []
@@ -262,16 +283,31 @@ class FaultInjector:
             t = max(self._babble_next.get(i, f.start_s), t0)
             while t < t1:
                 data = bytes(self._rng.integers(0, 256, length, dtype=np.uint8))
-                out.append((t, can.Message(arbitration_id=f.frame_id if f.frame_id is not None
-                                           else default_id, data=data, is_extended_id=False)))
+                out.append(
+                    (
+                        t,
+                        can.Message(
+                            arbitration_id=f.frame_id if f.frame_id is not None else default_id,
+                            data=data,
+                            is_extended_id=False,
+                        ),
+                    )
+                )
                 t += period
             self._babble_next[i] = t
         return out
 
 
-def frame_stream(sim: Any, accel: FrameCodec, duty: FrameCodec, truth: FrameCodec | None,
-                 injector: FaultInjector | None = None, *, latency_s: float = 5e-5,
-                 duty_cycle_s: float = 0.010) -> list[tuple[float, can.Message, int]]:
+def frame_stream(
+    sim: Any,
+    accel: FrameCodec,
+    duty: FrameCodec,
+    truth: FrameCodec | None,
+    injector: FaultInjector | None = None,
+    *,
+    latency_s: float = 5e-5,
+    duty_cycle_s: float = 0.010,
+) -> list[tuple[float, can.Message, int]]:
     """The frames a sensor node, the damper driver and the bench send over a simulated run
     (``gateway.plant.Simulation``), faults applied: (receive time, frame, sample index k,
     −1 for frames that are not accelerometer samples), in time order. Frame k leaves at
@@ -289,8 +325,13 @@ def frame_stream(sim: Any, accel: FrameCodec, duty: FrameCodec, truth: FrameCode
         msg = can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False)
         sent = injector.frames(t, kind, msg, codec) if injector is not None else [(t, msg)]
         for ts, m in sent:
-            out.append((ts + latency_s, m, k if kind == "accel" and m.arbitration_id
-                        == accel.frame_id else -1))
+            out.append(
+                (
+                    ts + latency_s,
+                    m,
+                    k if kind == "accel" and m.arbitration_id == accel.frame_id else -1,
+                )
+            )
 
     for k, t in enumerate(sim.time_s):
         t = float(t)
@@ -299,27 +340,48 @@ def frame_stream(sim: Any, accel: FrameCodec, duty: FrameCodec, truth: FrameCode
             emit("duty", duty, {"DutyCycle": u}, t, k)
             last_duty = (u, t)
         if truth is not None:
-            emit("truth", truth, {"TrueDamperForce": float(sim.force_n[k]),
-                                  "RoadDisplacement": float(sim.road_m[k])}, t, k)
+            emit(
+                "truth",
+                truth,
+                {
+                    "TrueDamperForce": float(sim.force_n[k]),
+                    "RoadDisplacement": float(sim.road_m[k]),
+                },
+                t,
+                k,
+            )
         zs, zus = float(sim.accel[k, 0]), float(sim.accel[k, 1])
         if injector is not None:
             zs, zus = injector.values(t, zs, zus, accel)
             for ts, m in injector.babble(t, t + period, accel.frame_id, accel.length):
                 out.append((ts + latency_s, m, -1))
         emit("accel", accel, {"SprungAccel": zs, "UnsprungAccel": zus}, t, k)
-    out.sort(key=lambda e: e[0])          # stable: equal times keep their order
+    out.sort(key=lambda e: e[0])  # stable: equal times keep their order
     for ts, m, _ in out:
         m.timestamp = ts
     return out
 
 
 def _copy(m: can.Message) -> can.Message:
-    return can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data),
-                       is_extended_id=m.is_extended_id)
+    return can.Message(
+        arbitration_id=m.arbitration_id, data=bytes(m.data), is_extended_id=m.is_extended_id
+    )
 
 
 def _with(m: can.Message, data: bytes) -> can.Message:
     return can.Message(arbitration_id=m.arbitration_id, data=data, is_extended_id=m.is_extended_id)
+
+
+def _rail(codec: FrameCodec, signal: str, high: bool) -> float:
+    """The end of a signal's DBC range a railed sensor reports (``high``: its maximum)."""
+    sig = codec.message.get_signal_by_name(signal)
+    value = sig.maximum if high else sig.minimum
+    if value is None:
+        raise ConfigError(
+            f"message {codec.message.name}: signal {signal} has no "
+            f"{'maximum' if high else 'minimum'} in the DBC: a railed sensor needs its range"
+        )
+    return float(value)
 
 
 def _flip0(data: bytes | bytearray) -> bytes:
@@ -333,4 +395,3 @@ def _counter15(data: bytes | bytearray, codec: FrameCodec) -> bytes:
     b[1] = (b[1] & 0xF0) | 0x0F
     b[0] = codec.crc(b)
     return bytes(b)
-

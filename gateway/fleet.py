@@ -44,12 +44,33 @@ from gateway.recording.reader import input_formats
 #: often as a trace) only when named.
 RECORDING_SUFFIXES = tuple(f for f in input_formats() if f != ".csv")
 STATUSES = ("INIT", "OK", "STALE", "DEGRADED")
-COLUMNS = ("path", "corner", "error", "duration_s", "samples",
-           *(f"share_{s}" for s in STATUSES), "rejected_frames", "lost_frames",
-           "bridged_samples", "stale_events", "send_errors", "gaps", "longest_gap_s",
-           "latency_p50_us", "latency_p99_us", "latency_max_us", "force_nrmse",
-           "frames_rx", "frames_tx", "malformed_frames", "sample_rate_hz", "time",
-           "observer_method", "unfinished", "file_bytes")
+COLUMNS = (
+    "path",
+    "corner",
+    "error",
+    "duration_s",
+    "samples",
+    *(f"share_{s}" for s in STATUSES),
+    "rejected_frames",
+    "lost_frames",
+    "bridged_samples",
+    "stale_events",
+    "send_errors",
+    "gaps",
+    "longest_gap_s",
+    "latency_p50_us",
+    "latency_p99_us",
+    "latency_max_us",
+    "force_nrmse",
+    "frames_rx",
+    "frames_tx",
+    "malformed_frames",
+    "sample_rate_hz",
+    "time",
+    "observer_method",
+    "unfinished",
+    "file_bytes",
+)
 SCALE_OUT = "pip install 'damper-gateway[fleet]'"
 
 
@@ -62,17 +83,20 @@ Row = dict[str, Any]
 
 # --- one recording ---------------------------------------------------------------------
 
+
 def _review(path: Path) -> tuple[dict, dict[str, dict]]:
     """The one call into :mod:`gateway.recording`: the streaming review of one recording
     (:class:`gateway.recording.review.Review`) and each corner's last estimate record."""
     from gateway.recording.reader import RecordingSource
     from gateway.recording.review import Review
+
     src = RecordingSource([path], desc="fleet")
     review = Review(src, src.codec()).run()
     summary = review.summary()
     summary["observer_method"] = src.info.get("observer_method")
-    return summary, {n: c.last_estimate for n, c in review.corners.items()
-                     if c.last_estimate is not None}
+    return summary, {
+        n: c.last_estimate for n, c in review.corners.items() if c.last_estimate is not None
+    }
 
 
 def _final_columns(last: dict) -> Row:
@@ -80,8 +104,9 @@ def _final_columns(last: dict) -> Row:
     for key, value in last.items():
         if isinstance(value, dict):
             prefix = "final_" if key == "states" else f"final_{key}_"
-            out.update({f"{prefix}{k}": float(v) for k, v in value.items()
-                        if isinstance(v, (int, float))})
+            out.update(
+                {f"{prefix}{k}": float(v) for k, v in value.items() if isinstance(v, (int, float))}
+            )
     return out
 
 
@@ -99,37 +124,64 @@ def review_path(path: str) -> list[Row]:
         summary, last = _review(p)
     except DamperGatewayError as err:
         return [{"path": path, "corner": "", "error": str(err), "file_bytes": size}]
-    except Exception as err:   # whatever a damaged file makes a parser raise: still a row
-        return [{"path": path, "corner": "", "error": f"{path}: {type(err).__name__}: {err}",
-                 "file_bytes": size}]
-    common = {"path": path, "duration_s": summary["duration_s"],
-              "sample_rate_hz": summary.get("sample_rate_hz"),
-              "observer_method": summary.get("observer_method"), "time": summary.get("time"),
-              "unfinished": "; ".join(summary["unfinished"]) or None, "file_bytes": size}
+    except Exception as err:  # whatever a damaged file makes a parser raise: still a row
+        return [
+            {
+                "path": path,
+                "corner": "",
+                "error": f"{path}: {type(err).__name__}: {err}",
+                "file_bytes": size,
+            }
+        ]
+    common = {
+        "path": path,
+        "duration_s": summary["duration_s"],
+        "sample_rate_hz": summary.get("sample_rate_hz"),
+        "observer_method": summary.get("observer_method"),
+        "time": summary.get("time"),
+        "unfinished": "; ".join(summary["unfinished"]) or None,
+        "file_bytes": size,
+    }
     if not summary["corners"]:
-        return [{**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}]
+        return [
+            {**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}
+        ]
     rows = []
     for corner, c in summary["corners"].items():
         counters = summary["counters"].get(corner, {})
         lat = c["latency_us"]
         frames = summary["frames"]
         malformed = summary.get("malformed")
-        row = {**common, "corner": corner, "error": None, "samples": c["samples"],
-               **{f"share_{s}": c["status_share"].get(s, 0.0) if c["status_share"] else None
-                  for s in STATUSES},
-               "rejected_frames": (counters["bad_crc"] + counters["repeated"]) if counters else None,
-               "lost_frames": counters.get("lost"), "bridged_samples": counters.get("bridged"),
-               "stale_events": counters.get("stale_events"),
-               "send_errors": counters.get("send_errors"),
-               "gaps": c["gaps"]["count"], "longest_gap_s": c["gaps"]["longest_s"],
-               "latency_p50_us": lat.get("median"), "latency_p99_us": lat.get("p99"),
-               "latency_max_us": lat.get("max"), "force_nrmse": c.get("force_nrmse"),
-               "frames_rx": sum(n for k, n in frames.items()
-                                if k.startswith("rx ") and k.endswith(f"_{corner}")),
-               "frames_tx": sum(n for k, n in frames.items()
-                                if k.startswith("tx ") and k.endswith(f"_{corner}")),
-               "malformed_frames": None if malformed is None else
-               sum(n for k, n in malformed.items() if k.endswith(f"_{corner}"))}
+        row = {
+            **common,
+            "corner": corner,
+            "error": None,
+            "samples": c["samples"],
+            **{
+                f"share_{s}": c["status_share"].get(s, 0.0) if c["status_share"] else None
+                for s in STATUSES
+            },
+            "rejected_frames": (counters["bad_crc"] + counters["repeated"]) if counters else None,
+            "lost_frames": counters.get("lost"),
+            "bridged_samples": counters.get("bridged"),
+            "stale_events": counters.get("stale_events"),
+            "send_errors": counters.get("send_errors"),
+            "gaps": c["gaps"]["count"],
+            "longest_gap_s": c["gaps"]["longest_s"],
+            "latency_p50_us": lat.get("median"),
+            "latency_p99_us": lat.get("p99"),
+            "latency_max_us": lat.get("max"),
+            "force_nrmse": c.get("force_nrmse"),
+            "frames_rx": sum(
+                n for k, n in frames.items() if k.startswith("rx ") and k.endswith(f"_{corner}")
+            ),
+            "frames_tx": sum(
+                n for k, n in frames.items() if k.startswith("tx ") and k.endswith(f"_{corner}")
+            ),
+            "malformed_frames": None
+            if malformed is None
+            else sum(n for k, n in malformed.items() if k.endswith(f"_{corner}")),
+        }
         row.update(_final_columns(last.get(corner, {})))
         rows.append(row)
     return rows
@@ -137,21 +189,31 @@ def review_path(path: str) -> list[Row]:
 
 # --- many recordings -------------------------------------------------------------------
 
+
 def find_recordings(paths: Iterable[str | Path]) -> list[Path]:
     """Files as given, directories searched recursively for :data:`RECORDING_SUFFIXES`;
     absolute, each once, sorted."""
     found: set[Path] = set()
     for p in map(Path, paths):
         if p.is_dir():
-            found.update(f for f in p.rglob("*") if f.is_file()
-                         and f.suffix.lower() in RECORDING_SUFFIXES and not f.name.startswith("."))
+            found.update(
+                f
+                for f in p.rglob("*")
+                if f.is_file()
+                and f.suffix.lower() in RECORDING_SUFFIXES
+                and not f.name.startswith(".")
+            )
         elif p.exists():
             found.add(p)
         else:
             raise FleetError(f"{p}: no such file or directory")
     if not found:
-        raise FleetError("no recordings (" + ", ".join(RECORDING_SUFFIXES) + ") under "
-                         + ", ".join(map(str, paths)))
+        raise FleetError(
+            "no recordings ("
+            + ", ".join(RECORDING_SUFFIXES)
+            + ") under "
+            + ", ".join(map(str, paths))
+        )
     return sorted(f.resolve() for f in found)
 
 
@@ -161,12 +223,12 @@ class FleetResult:
 
     rows: list[Row]
     recordings: int
-    engine: str                    #: "in-process", "LocalCluster(N)" or the scheduler address
+    engine: str  #: "in-process", "LocalCluster(N)" or the scheduler address
     workers: int
-    elapsed_s: float               #: from the first task submitted to the last result
-    bytes_read: int = 0            #: the recordings' bytes, read by the workers where they lie
-    bytes_sent: int = 0            #: task arguments, serialized (client → scheduler → worker)
-    bytes_returned: int = 0        #: results, serialized (worker → scheduler → client)
+    elapsed_s: float  #: from the first task submitted to the last result
+    bytes_read: int = 0  #: the recordings' bytes, read by the workers where they lie
+    bytes_sent: int = 0  #: task arguments, serialized (client → scheduler → worker)
+    bytes_returned: int = 0  #: results, serialized (worker → scheduler → client)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -192,6 +254,7 @@ def _accounting(result: FleetResult, paths: Sequence[str], results: list[list[Ro
 def review_serial(recordings: Sequence[Path]) -> FleetResult:
     """Every recording in this process, one after the other."""
     from gateway.progress import progress
+
     paths = [str(p) for p in recordings]
     t0 = time.perf_counter()
     results = []
@@ -199,8 +262,13 @@ def review_serial(recordings: Sequence[Path]) -> FleetResult:
         for p in paths:
             results.append(review_path(p))
             bar.update(1)
-    res = FleetResult(_sorted([r for rows in results for r in rows]), len(paths), "in-process",
-                      1, time.perf_counter() - t0)
+    res = FleetResult(
+        _sorted([r for rows in results for r in rows]),
+        len(paths),
+        "in-process",
+        1,
+        time.perf_counter() - t0,
+    )
     _accounting(res, paths, results)
     return res
 
@@ -218,30 +286,48 @@ def review_on_client(client, recordings: Sequence[Path], engine: str) -> FleetRe
     from distributed import as_completed
 
     from gateway.progress import progress
+
     paths = [str(p) for p in recordings]
     workers = len(client.scheduler_info(n_workers=-1)["workers"])
     t0 = time.perf_counter()
     futures = client.map(review_path, paths, pure=False)
-    where = {f.key: p for f, p in zip(futures, paths)}
+    where = {f.key: p for f, p in zip(futures, paths, strict=True)}
     results = []
     with progress(total=len(paths), desc="fleet", unit="rec") as bar:
         for fut in as_completed(futures):
             try:
                 results.append(fut.result())
-            except Exception as err:      # the task itself failed (a worker lost): a row
+            except Exception as err:  # the task itself failed (a worker lost): a row
                 p = where[fut.key]
-                results.append([{"path": p, "corner": "",
-                                 "error": f"{p}: task failed: {type(err).__name__}: {err}"}])
+                results.append(
+                    [
+                        {
+                            "path": p,
+                            "corner": "",
+                            "error": f"{p}: task failed: {type(err).__name__}: {err}",
+                        }
+                    ]
+                )
             fut.release()
             bar.update(1)
-    res = FleetResult(_sorted([r for rows in results for r in rows]), len(paths), engine,
-                      workers, time.perf_counter() - t0)
+    res = FleetResult(
+        _sorted([r for rows in results for r in rows]),
+        len(paths),
+        engine,
+        workers,
+        time.perf_counter() - t0,
+    )
     _accounting(res, paths, results)
     return res
 
 
-def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
-                 scheduler: str | None = None, connect_timeout_s: float = 10.0) -> FleetResult:
+def review_fleet(
+    paths: Iterable[str | Path],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 10.0,
+) -> FleetResult:
     """Review every recording under ``paths``.
 
     ``scheduler``: the address of a running dask scheduler (``tcp://HOST:PORT``); else a
@@ -257,9 +343,12 @@ def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
         if scheduler is not None:
             raise FleetError(f"--scheduler needs dask.distributed: {SCALE_OUT}")
         res = review_serial(recordings)
-        res.notes.append(f"dask is not installed: reviewed in one process; to scale out: {SCALE_OUT}")
+        res.notes.append(
+            f"dask is not installed: reviewed in one process; to scale out: {SCALE_OUT}"
+        )
         return res
     from distributed import Client, LocalCluster
+
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=connect_timeout_s)
@@ -269,17 +358,27 @@ def review_fleet(paths: Iterable[str | Path], *, workers: int | None = None,
             try:
                 client.wait_for_workers(1, timeout=connect_timeout_s)
             except TimeoutError:
-                raise FleetError(f"the dask scheduler at {scheduler} has no worker "
-                                 f"(waited {connect_timeout_s:g} s)") from None
+                raise FleetError(
+                    f"the dask scheduler at {scheduler} has no worker "
+                    f"(waited {connect_timeout_s:g} s)"
+                ) from None
             return review_on_client(client, recordings, scheduler)
     n = workers or os.cpu_count() or 1
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                      dashboard_address=None, silence_logs=40) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         return review_on_client(client, recordings, f"LocalCluster({n})")
 
 
 # --- outputs ---------------------------------------------------------------------------
+
 
 def _cell(v: Any) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
@@ -329,8 +428,11 @@ def worst(result: FleetResult, n: int = 10) -> list[Row]:
     share of samples not OK after INIT, then by latency p99 (largest first); each with a
     ``why`` naming the figure against the fleet's median."""
     ok = [r for r in result.rows if not r.get("error")]
-    med = {k: float(np.median(a)) if len(a) else math.nan
-           for k in ("force_nrmse", "latency_p99_us") for a in [_num(ok, k)]}
+    med = {
+        k: float(np.median(a)) if len(a) else math.nan
+        for k in ("force_nrmse", "latency_p99_us")
+        for a in [_num(ok, k)]
+    }
 
     def not_ok(r: Row) -> float:
         return (r.get("share_STALE") or 0.0) + (r.get("share_DEGRADED") or 0.0)
@@ -342,17 +444,30 @@ def worst(result: FleetResult, n: int = 10) -> list[Row]:
     for r in sorted(ok, key=key, reverse=True):
         why = []
         if r.get("force_nrmse") is not None:
-            why.append(f"force NRMSE {r['force_nrmse']:.5f} (fleet median {med['force_nrmse']:.5f})")
+            why.append(
+                f"force NRMSE {r['force_nrmse']:.5f} (fleet median {med['force_nrmse']:.5f})"
+            )
         if not_ok(r) > 0:
             why.append(f"STALE/DEGRADED {100 * not_ok(r):.1f} %")
         if r.get("latency_p99_us") is not None:
-            why.append(f"latency p99 {r['latency_p99_us']:.0f} µs (median {med['latency_p99_us']:.0f})")
+            why.append(
+                f"latency p99 {r['latency_p99_us']:.0f} µs (median {med['latency_p99_us']:.0f})"
+            )
         out.append({**r, "why": "; ".join(why)})
     return out[:n]
 
 
-WORST_COLUMNS = ("path", "corner", "why", "force_nrmse", "latency_p99_us", "share_OK",
-                 "rejected_frames", "lost_frames", "error")
+WORST_COLUMNS = (
+    "path",
+    "corner",
+    "why",
+    "force_nrmse",
+    "latency_p99_us",
+    "share_OK",
+    "rejected_frames",
+    "lost_frames",
+    "error",
+)
 
 
 def worst_csv(rows: list[Row]) -> str:
@@ -368,20 +483,39 @@ def plot_distributions(result: FleetResult, path: Path) -> Path:
     """Histograms over the fleet: force NRMSE, latency p50/p99, status shares, rejected and
     lost frames, duration, accelerometer gaps (series in one panel share their bins)."""
     from gateway.plotting import _pyplot, save_figure
+
     plt = _pyplot()
     ok = [r for r in result.rows if not r.get("error")]
     fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
-    panels = (("force NRMSE", (("force_nrmse", "force NRMSE", "tab:blue", 1.0),)),
-              ("processing latency (µs)", (("latency_p50_us", "p50", "tab:green", 1.0),
-                                           ("latency_p99_us", "p99", "tab:red", 1.0))),
-              ("status share (% of samples)",
-               tuple((f"share_{s}", s, c, 100.0) for s, c in
-                     zip(STATUSES, ("tab:gray", "tab:green", "tab:orange", "tab:red")))),
-              ("frames per recording", (("rejected_frames", "rejected", "tab:purple", 1.0),
-                                        ("lost_frames", "lost", "tab:orange", 1.0))),
-              ("duration (s)", (("duration_s", "duration", "tab:brown", 1.0),)),
-              ("accelerometer gaps per recording", (("gaps", "gaps", "tab:cyan", 1.0),)))
-    for ax, (xlabel, series) in zip(axes.ravel(), panels):
+    panels = (
+        ("force NRMSE", (("force_nrmse", "force NRMSE", "tab:blue", 1.0),)),
+        (
+            "processing latency (µs)",
+            (
+                ("latency_p50_us", "p50", "tab:green", 1.0),
+                ("latency_p99_us", "p99", "tab:red", 1.0),
+            ),
+        ),
+        (
+            "status share (% of samples)",
+            tuple(
+                (f"share_{s}", s, c, 100.0)
+                for s, c in zip(
+                    STATUSES, ("tab:gray", "tab:green", "tab:orange", "tab:red"), strict=True
+                )
+            ),
+        ),
+        (
+            "frames per recording",
+            (
+                ("rejected_frames", "rejected", "tab:purple", 1.0),
+                ("lost_frames", "lost", "tab:orange", 1.0),
+            ),
+        ),
+        ("duration (s)", (("duration_s", "duration", "tab:brown", 1.0),)),
+        ("accelerometer gaps per recording", (("gaps", "gaps", "tab:cyan", 1.0),)),
+    )
+    for ax, (xlabel, series) in zip(axes.ravel(), panels, strict=True):
         data = [(label, color, scale * _num(ok, key)) for key, label, color, scale in series]
         present = [d for d in data if len(d[2])]
         data = [d for d in present if len(series) == 1 or np.any(d[2] != 0)]
@@ -392,17 +526,29 @@ def plot_distributions(result: FleetResult, path: Path) -> Path:
                 lo, hi = lo - 0.5, hi + 0.5
             bins = np.linspace(lo, hi, min(40, max(6, len(allv) // 3)) + 1)
             for label, color, v in data:
-                ax.hist(v, bins=bins, color=color, alpha=0.6, label=f"{label} (median {np.median(v):.4g})")
+                ax.hist(
+                    v,
+                    bins=bins,
+                    color=color,
+                    alpha=0.6,
+                    label=f"{label} (median {np.median(v):.4g})",
+                )
             ax.legend(fontsize=8)
         else:
             what = " and ".join(d[0] for d in present)
-            ax.text(0.5, 0.5, f"{what}: 0 in every row" if present else "not in these recordings",
-                    ha="center", transform=ax.transAxes)
+            ax.text(
+                0.5,
+                0.5,
+                f"{what}: 0 in every row" if present else "not in these recordings",
+                ha="center",
+                transform=ax.transAxes,
+            )
         ax.set_xlabel(xlabel)
         ax.set_ylabel("rows")
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{result.recordings} recordings: {len(ok)} corner rows, "
-                 f"{len(result.errors)} unreadable")
+    fig.suptitle(
+        f"{result.recordings} recordings: {len(ok)} corner rows, {len(result.errors)} unreadable"
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 
@@ -415,12 +561,14 @@ def write_outputs(result: FleetResult, out: Path, *, n_worst: int = 10) -> dict[
         pq = write_parquet(result, out / "fleet.parquet")
         if pq is not None:
             written["parquet"] = str(pq)
-        written["worst"] = str(atomic_write_text(out / "worst.csv", worst_csv(worst(result, n_worst))))
+        written["worst"] = str(
+            atomic_write_text(out / "worst.csv", worst_csv(worst(result, n_worst)))
+        )
     except OSError as err:
         raise FleetError(f"{out}: cannot write: {err.strerror or err}") from None
     try:
         written["plot"] = str(plot_distributions(result, out / "fleet.png"))
-    except DamperGatewayError as err:      # matplotlib missing: the table is still written
+    except DamperGatewayError as err:  # matplotlib missing: the table is still written
         print(f"warning: no plot: {err}", file=sys.stderr)
     return written
 
@@ -431,15 +579,30 @@ def summary(result: FleetResult, written: dict[str, str], n_worst: int = 10) -> 
 
     def stats(key: str) -> dict | None:
         a = _num(ok, key)
-        return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
-                "max": float(a.max())} if len(a) else None
+        return (
+            {
+                "median": float(np.median(a)),
+                "p90": float(np.percentile(a, 90)),
+                "max": float(a.max()),
+            }
+            if len(a)
+            else None
+        )
 
-    return {"recordings": result.recordings, "rows": len(result.rows),
-            "unreadable": len(result.errors), "engine": result.engine, "workers": result.workers,
-            "elapsed_s": result.elapsed_s,
-            "recordings_per_s": result.recordings / result.elapsed_s if result.elapsed_s else None,
-            "bytes_read": result.bytes_read, "bytes_sent": result.bytes_sent,
-            "bytes_returned": result.bytes_returned,
-            "force_nrmse": stats("force_nrmse"), "latency_p99_us": stats("latency_p99_us"),
-            "worst": [{k: r.get(k) for k in ("path", "corner", "why")} for r in worst(result, n_worst)],
-            "outputs": written, "notes": result.notes}
+    return {
+        "recordings": result.recordings,
+        "rows": len(result.rows),
+        "unreadable": len(result.errors),
+        "engine": result.engine,
+        "workers": result.workers,
+        "elapsed_s": result.elapsed_s,
+        "recordings_per_s": result.recordings / result.elapsed_s if result.elapsed_s else None,
+        "bytes_read": result.bytes_read,
+        "bytes_sent": result.bytes_sent,
+        "bytes_returned": result.bytes_returned,
+        "force_nrmse": stats("force_nrmse"),
+        "latency_p99_us": stats("latency_p99_us"),
+        "worst": [{k: r.get(k) for k in ("path", "corner", "why")} for r in worst(result, n_worst)],
+        "outputs": written,
+        "notes": result.notes,
+    }

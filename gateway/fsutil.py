@@ -30,8 +30,13 @@ def is_stdio(path: str | Path | None) -> bool:
     return path is not None and str(path) == STDIO
 
 
-def check_output_path(path: str | Path, error: type[Exception], what: str = "output",
-                      *, inputs: tuple[str | Path | None, ...] = ()) -> Path:
+def check_output_path(
+    path: str | Path,
+    error: type[Exception],
+    what: str = "output",
+    *,
+    inputs: tuple[str | Path | None, ...] = (),
+) -> Path:
     """Check, before any work, that ``path`` can be written and is none of ``inputs``.
 
     Refuses a missing or non-directory parent, an existing directory, and an output that is
@@ -42,8 +47,9 @@ def check_output_path(path: str | Path, error: type[Exception], what: str = "out
     try:
         st = os.stat(parent)
     except FileNotFoundError:
-        raise error(f"{path}: cannot write {what}: directory {str(parent)!r} "
-                    "does not exist") from None
+        raise error(
+            f"{path}: cannot write {what}: directory {str(parent)!r} does not exist"
+        ) from None
     except OSError as err:
         raise error(f"{path}: cannot write {what}: {err.strerror}") from None
     if not stat.S_ISDIR(st.st_mode):
@@ -66,18 +72,25 @@ def check_output_path(path: str | Path, error: type[Exception], what: str = "out
         except OSError:
             continue
         if (st_in.st_dev, st_in.st_ino) == (out.st_dev, out.st_ino):
-            raise error(f"{path}: the {what} is the input {str(inp)!r} (same file); "
-                        "choose another output name")
+            raise error(
+                f"{path}: the {what} is the input {str(inp)!r} (same file); "
+                "choose another output name"
+            )
     return path
 
 
 def _create_exclusive(directory: Path, name: str) -> tuple[int, Path]:
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) \
+    flags = (
+        os.O_WRONLY
+        | os.O_CREAT
+        | os.O_EXCL
+        | getattr(os, "O_NOFOLLOW", 0)
         | getattr(os, "O_CLOEXEC", 0)
+    )
     for _ in range(100):
         tmp = directory / f".{name}.{secrets.token_hex(6)}.tmp"
         try:
-            return os.open(tmp, flags, 0o666), tmp      # the umask applies, as for open()
+            return os.open(tmp, flags, 0o666), tmp  # the umask applies, as for open()
         except FileExistsError:
             continue
     raise FileExistsError(f"{directory}: no free temporary name")
@@ -105,8 +118,9 @@ def written_in_place(path: str | Path) -> bool:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
-                  encoding: str = "utf-8") -> Iterator[IO[Any]]:
+def atomic_output(
+    path: str | Path, mode: str = "wb", *, fsync: bool = True, encoding: str = "utf-8"
+) -> Iterator[IO[Any]]:
     """Open a temporary file next to ``path`` for writing; rename it to ``path`` on success.
 
     An existing ``path`` that is not a regular file (``/dev/null``, a FIFO) is written in
@@ -122,10 +136,12 @@ def atomic_output(path: str | Path, mode: str = "wb", *, fsync: bool = True,
     if os.path.isdir(path):
         raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
     if written_in_place(path):
-        stream: IO[Any] = (open(path, "w", encoding=encoding, newline="")  # noqa: SIM115
-                           if mode == "w" else open(path, "wb"))  # noqa: SIM115
-        with stream:
-            yield stream
+        if mode == "w":
+            with open(path, "w", encoding=encoding, newline="") as text:
+                yield text
+        else:
+            with open(path, "wb") as binary:
+                yield binary
         return
     directory = path.parent if str(path.parent) else Path(".")
     fd, tmp = _create_exclusive(directory, path.name)
@@ -181,8 +197,9 @@ def ensure_directory(path: str | Path, error: type[Exception], what: str) -> Pat
     return path
 
 
-def read_text(path: str | Path, error: type[Exception], what: str,
-              *, limit: int = MAX_TEXT_FILE_BYTES) -> str:
+def read_text(
+    path: str | Path, error: type[Exception], what: str, *, limit: int = MAX_TEXT_FILE_BYTES
+) -> str:
     """The UTF-8 text of a small file; ``error`` names the file on every failure.
 
     Unreadable, larger than ``limit`` (``/dev/zero`` included), or not UTF-8: each is a
@@ -196,13 +213,17 @@ def read_text(path: str | Path, error: type[Exception], what: str,
     if len(data) > limit:
         raise error(f"{path}: cannot read {what}: larger than {limit >> 20} MiB")
     if b"\0" in data:
-        raise error(f"{path}: not a {what} file: not UTF-8 text (NUL byte at offset "
-                    f"{data.index(0)}: a binary file?)")
+        raise error(
+            f"{path}: not a {what} file: not UTF-8 text (NUL byte at offset "
+            f"{data.index(0)}: a binary file?)"
+        )
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
-        raise error(f"{path}: not a {what} file: not UTF-8 text "
-                    f"(byte {data[err.start]:#04x} at offset {err.start})") from None
+        raise error(
+            f"{path}: not a {what} file: not UTF-8 text "
+            f"(byte {data[err.start]:#04x} at offset {err.start})"
+        ) from None
 
 
 def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
@@ -229,14 +250,16 @@ def read_json(path: str | Path, error: type[Exception], what: str) -> Any:
     try:
         return json.loads(text, parse_constant=_constant)
     except json.JSONDecodeError as err:
-        raise error(f"{path}: not valid JSON: {err.msg} at line {err.lineno}, "
-                    f"column {err.colno}") from None
+        raise error(
+            f"{path}: not valid JSON: {err.msg} at line {err.lineno}, column {err.colno}"
+        ) from None
     except RecursionError:
         raise error(f"{path}: not valid JSON: nested too deeply") from None
 
 
-def check_input_file(path: str | Path, error: type[Exception], what: str,
-                     *, limit: int = MAX_TEXT_FILE_BYTES) -> Path:
+def check_input_file(
+    path: str | Path, error: type[Exception], what: str, *, limit: int = MAX_TEXT_FILE_BYTES
+) -> Path:
     """Check, before a library reads it whole, that ``path`` is a regular file of sane size.
 
     ``/dev/zero``, a FIFO or a directory would otherwise be read until memory runs out.

@@ -34,47 +34,62 @@ import collections
 import logging
 import threading
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import can
-import numpy as np
 
 from gateway.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
 from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 
-if TYPE_CHECKING:     # the SDK is optional: imported when a view starts
+if TYPE_CHECKING:  # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener
 
 log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"
-QUEUE_RECORDS = 20_000          #: records waiting for the publisher (20 s of one corner at 1 kHz)
-BACKLOG_MESSAGES = 4096         #: the SDK's queue per client
-_IDLE_S = 0.01                  #: the publisher's sleep with nothing to publish
+QUEUE_RECORDS = 20_000  #: records waiting for the publisher (20 s of one corner at 1 kHz)
+BACKLOG_MESSAGES = 4096  #: the SDK's queue per client
+_IDLE_S = 0.01  #: the publisher's sleep with nothing to publish
 
 COUNTERS_SCHEMA = {
-    "title": "damper_gateway/Counters", "type": "object",
+    "title": "damper_gateway/Counters",
+    "type": "object",
     "description": "the loop's counters per corner",
-    "additionalProperties": {"type": "object", "additionalProperties": {"type": "integer"}}}
+    "additionalProperties": {"type": "object", "additionalProperties": {"type": "integer"}},
+}
 
 
 def estimate_schema(state_names: tuple[str, ...] | list[str]) -> dict[str, Any]:
     """``damper_gateway/Estimate``, the recording's ``/observer/<corner>`` schema."""
-    return {"title": "damper_gateway/Estimate", "type": "object", "properties": {
-        "corner": {"type": "string"}, "force_n": {"type": "number"},
-        "status": {"type": "string", "enum": [s.name for s in Status]},
-        "status_code": {"type": "integer"},
-        "states": {"type": "object", "properties": {n: {"type": "number"} for n in state_names}},
-        "innovation_mps2": {"type": "array", "items": {"type": "number"}},
-        "latency_us": {"type": "number"}, "samples": {"type": "integer"}}}
+    return {
+        "title": "damper_gateway/Estimate",
+        "type": "object",
+        "properties": {
+            "corner": {"type": "string"},
+            "force_n": {"type": "number"},
+            "status": {"type": "string", "enum": [s.name for s in Status]},
+            "status_code": {"type": "integer"},
+            "states": {
+                "type": "object",
+                "properties": {n: {"type": "number"} for n in state_names},
+            },
+            "innovation_mps2": {"type": "array", "items": {"type": "number"}},
+            "latency_us": {"type": "number"},
+            "samples": {"type": "integer"},
+        },
+    }
 
 
 def message_schema(codec_message: Any) -> dict[str, Any]:
     """A DBC message's decoded signals (all of them, as ``decode_simple`` returns them)."""
-    return {"title": codec_message.name, "type": "object",
-            "description": f"{codec_message.name} (0x{codec_message.frame_id:X}), physical values",
-            "properties": {s.name: {"type": "number"} for s in codec_message.signals}}
+    return {
+        "title": codec_message.name,
+        "type": "object",
+        "description": f"{codec_message.name} (0x{codec_message.frame_id:X}), physical values",
+        "properties": {s.name: {"type": "number"} for s in codec_message.signals},
+    }
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -86,8 +101,9 @@ def parse_address(text: str) -> tuple[str, int]:
     except ValueError:
         number = -1
     if not 0 <= number <= 65535 or (sep and not host):
-        raise DamperGatewayError(f"--live {text!r}: expected [HOST:]PORT, e.g. 8765 or "
-                                 "0.0.0.0:8765 (all interfaces)")
+        raise DamperGatewayError(
+            f"--live {text!r}: expected [HOST:]PORT, e.g. 8765 or 0.0.0.0:8765 (all interfaces)"
+        )
     return host, number
 
 
@@ -100,10 +116,14 @@ def address_argument(text: str) -> tuple[str, int]:
 
 
 def add_live_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--live", metavar="[HOST:]PORT", type=address_argument,
-                        help="serve the decoded channels, the estimate and the health to the "
-                             "Foxglove app (WebSocket; HOST defaults to 127.0.0.1, 0.0.0.0 for "
-                             "every interface; needs the 'live' extra)")
+    parser.add_argument(
+        "--live",
+        metavar="[HOST:]PORT",
+        type=address_argument,
+        help="serve the decoded channels, the estimate and the health to the "
+        "Foxglove app (WebSocket; HOST defaults to 127.0.0.1, 0.0.0.0 for "
+        "every interface; needs the 'live' extra)",
+    )
 
 
 class _Subscriptions:
@@ -127,28 +147,36 @@ class LiveView(Recorder, can.Listener):
     """A Foxglove WebSocket server fed as the daemon feeds its recorder; never blocks the caller."""
 
     active = True
+    sent: int = 0  #: records published
+    dropped: int = 0  #: records dropped: the publisher was behind
 
-    def __init__(self, host: str = DEFAULT_HOST, port: int = 8765, *,
-                 codec: NetworkCodec | None = None, channel: str = "can0",
-                 corners: tuple[str, ...] = ("RL",), state_names: tuple[str, ...] = (),
-                 name: str = "damper-gateway", queue_records: int = QUEUE_RECORDS,
-                 health_from: dict[int, str] | None = None) -> None:
+    def __init__(
+        self,
+        host: str = DEFAULT_HOST,
+        port: int = 8765,
+        *,
+        codec: NetworkCodec | None = None,
+        channel: str = "can0",
+        corners: tuple[str, ...] = ("RL",),
+        state_names: tuple[str, ...] = (),
+        name: str = "damper-gateway",
+        queue_records: int = QUEUE_RECORDS,
+        health_from: dict[int, str] | None = None,
+    ) -> None:
         """Serve on ``host:port`` (0: any free port, then :attr:`port`); ``channel`` names the
         bus in the topics; ``health_from`` maps a force frame's ID to its corner, for the
         health when no estimate comes (a view of the bus, as the emulator's)."""
         try:
             import foxglove
         except ImportError as err:
-            raise DamperGatewayError(f"the live view needs the foxglove-sdk package ({err}): "
-                                     "pip install 'damper-gateway[live]'") from None
+            raise DamperGatewayError(
+                f"the live view needs the foxglove-sdk package ({err}): "
+                "pip install 'damper-gateway[live]'"
+            ) from None
         self._foxglove = foxglove
         self.codec = codec or NetworkCodec()
         self.bus_channel = channel
         self.state_names = tuple(state_names)
-        self.sent = 0                   #: records published
-        self.dropped = 0                #: records dropped: the publisher was behind
-        self.failed: BaseException | None = None
-        self.files: list = []           #: none: a live view writes no file
         self.status: dict[str, Status] = {}
         self._health_from = dict(health_from or {})
         self._watch: tuple[can.Notifier, can.BusABC] | None = None
@@ -159,17 +187,23 @@ class LiveView(Recorder, can.Listener):
         self._channels: dict[str, Any] = {}
         self._decoded: dict[int, Any] = {}
         for fid, c in self.codec.by_id.items():
-            self._decoded[fid] = self._channel(f"/can/{channel}/decoded/{c.name}",
-                                               message_schema(c.message))
-        self._estimate = {corner: self._channel(f"/observer/{corner}",
-                                                estimate_schema(self.state_names))
-                          for corner in corners}
+            self._decoded[fid] = self._channel(
+                f"/can/{channel}/decoded/{c.name}", message_schema(c.message)
+            )
+        self._estimate = {
+            corner: self._channel(f"/observer/{corner}", estimate_schema(self.state_names))
+            for corner in corners
+        }
         self._counters = self._channel("/gateway/counters", COUNTERS_SCHEMA)
         try:
             self.server = foxglove.start_server(
-                name=name, host=host, port=port, context=self._context,
+                name=name,
+                host=host,
+                port=port,
+                context=self._context,
                 server_listener=cast("ServerListener", self._subs),
-                message_backlog_size=BACKLOG_MESSAGES)
+                message_backlog_size=BACKLOG_MESSAGES,
+            )
         except Exception as err:  # the SDK raises its own error types for bind failures
             raise DamperGatewayError(f"--live {host}:{port}: cannot serve: {err}") from None
         self.host = host
@@ -177,15 +211,24 @@ class LiveView(Recorder, can.Listener):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish_loop, name="live-view", daemon=True)
         self._thread.start()
-        log.info("live view on ws://%s:%d (Foxglove: open connection, Foxglove WebSocket)",
-                 host, self.port)
+        log.info(
+            "live view on ws://%s:%d (Foxglove: open connection, Foxglove WebSocket)",
+            host,
+            self.port,
+        )
 
     @classmethod
-    def for_gateway(cls, address: tuple[str, int], config: Any, codec: NetworkCodec,
-                    spec: Any) -> LiveView:
+    def for_gateway(
+        cls, address: tuple[str, int], config: Any, codec: NetworkCodec, spec: Any
+    ) -> LiveView:
         """The daemon's view: its bus channel, corners and observer states."""
-        return cls(*address, codec=codec, channel=str(config.bus.channel), corners=config.corners,
-                   state_names=tuple(spec.state_names))
+        return cls(
+            *address,
+            codec=codec,
+            channel=str(config.bus.channel),
+            corners=config.corners,
+            state_names=tuple(spec.state_names),
+        )
 
     def _channel(self, topic: str, schema: dict[str, Any]) -> Any:
         ch = self._foxglove.Channel(topic, schema=schema, context=self._context)
@@ -208,21 +251,32 @@ class LiveView(Recorder, can.Listener):
         if len(self._queue) >= self._max:
             self.dropped += 1
             if self.dropped in (1, 100, 10_000):
-                log.warning("live view: %d records dropped (the publisher is behind)",
-                            self.dropped)
+                log.warning("live view: %d records dropped (the publisher is behind)", self.dropped)
             return
         self._queue.append(record)
 
     def frame(self, msg: can.Message, direction: str) -> None:
         self._push(("frame", msg))
 
-    def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
+    def on_message_received(self, msg: can.Message) -> None:  # python-can Listener
         self._push(("frame", msg))
 
     def step(self, step: Step) -> None:
         s = step
-        self._push(("step", s.rx, s.tx, s.corner, s.force_n, s.status, s.samples, s.latency_us,
-                    s.innovation.tolist(), s.states.tolist()))
+        self._push(
+            (
+                "step",
+                s.rx,
+                s.tx,
+                s.corner,
+                s.force_n,
+                s.status,
+                s.samples,
+                s.latency_us,
+                s.innovation.tolist(),
+                s.states.tolist(),
+            )
+        )
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
         self._push(("counters", record, timestamp))
@@ -244,7 +298,7 @@ class LiveView(Recorder, can.Listener):
                 self.sent += 1
             except Exception as err:  # never let a bad record end the view
                 log.warning("live view: record not published: %s", err)
-            time.sleep(0)                      # let the loop have the interpreter lock
+            time.sleep(0)  # let the loop have the interpreter lock
 
     def _publish(self, record: tuple) -> None:
         kind = record[0]
@@ -258,10 +312,19 @@ class LiveView(Recorder, can.Listener):
             ch = self._estimate.get(corner)
             if ch is not None and ch.has_sinks():
                 named = dict(zip(self.state_names, states, strict=False))
-                ch.log({"corner": corner, "force_n": force, "status": Status(status).name,
-                        "status_code": status, "states": named, "innovation_mps2": innovation,
-                        "latency_us": latency_us, "samples": samples},
-                       log_time=int(rx.timestamp * 1e9))
+                ch.log(
+                    {
+                        "corner": corner,
+                        "force_n": force,
+                        "status": Status(status).name,
+                        "status_code": status,
+                        "states": named,
+                        "innovation_mps2": innovation,
+                        "latency_us": latency_us,
+                        "samples": samples,
+                    },
+                    log_time=int(rx.timestamp * 1e9),
+                )
         elif kind == "counters":
             _, counts, timestamp = record
             if self._counters.has_sinks():
@@ -289,8 +352,11 @@ class LiveView(Recorder, can.Listener):
         self.status[corner] = status
         level = self._foxglove.StatusLevel
         bad = status in (Status.STALE, Status.DEGRADED)
-        self.server.publish_status(f"corner {corner}: {status.name}",
-                                   level.Warning if bad else level.Info, id=f"status-{corner}")
+        self.server.publish_status(
+            f"corner {corner}: {status.name}",
+            level.Warning if bad else level.Info,
+            id=f"status-{corner}",
+        )
 
     def watch(self, bus: can.BusABC) -> LiveView:
         """Feed the view every frame ``bus`` receives (a :class:`can.Notifier` of its own);
@@ -302,7 +368,7 @@ class LiveView(Recorder, can.Listener):
         """Stop the publisher and the server (records still queued are not sent)."""
         if self._stop.is_set():
             return
-        if self._watch is not None:      # the notifier stops its listeners: this, again
+        if self._watch is not None:  # the notifier stops its listeners: this, again
             (notifier, bus), self._watch = self._watch, None
             notifier.stop()
             bus.shutdown()
@@ -339,12 +405,16 @@ class Fanout(Recorder):
     def on_message_received(self, msg: can.Message) -> None:
         self.frame(msg, "rx")
 
-    def stop(self) -> None:
-        """Stop every sink, even when one fails (the first failure is raised after)."""
+    def stop(self, timeout: float | None = None) -> None:
+        """Stop every sink (with ``timeout``, else each its own default), even when one
+        fails (the first failure is raised after)."""
         error: BaseException | None = None
         for s in self.sinks:
             try:
-                s.stop()
+                if timeout is None:
+                    s.stop()
+                else:
+                    s.stop(timeout)
             except Exception as err:
                 error = error or err
         if error is not None:
@@ -363,31 +433,64 @@ class Fanout(Recorder):
         return next((s.failed for s in self.sinks if s.failed is not None), None)
 
     @property
-    def files(self) -> list:
+    def files(self) -> list[Path]:
         return [f for s in self.sinks for f in s.files]
 
 
-class Borrowed:
+class Borrowed(Recorder):
     """A sink lent to one run: every call goes through but :meth:`stop` (the owner stops it),
     so one live view serves several runs in turn (``demo``)."""
 
-    def __init__(self, sink: Any) -> None:
+    def __init__(self, sink: Recorder) -> None:
         self.sink = sink
+        self.active = sink.active
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.sink, name)
 
-    def stop(self) -> None:
+    def step(self, step: Step) -> None:
+        self.sink.step(step)
+
+    def frame(self, msg: can.Message, direction: str) -> None:
+        self.sink.frame(msg, direction)
+
+    def counters(self, record: dict[str, Any], timestamp: float) -> None:
+        self.sink.counters(record, timestamp)
+
+    def flush(self) -> None:
+        self.sink.flush()
+
+    def stop(self, timeout: float = 30.0) -> None:
         """Nothing: the owner stops the sink."""
 
+    @property
+    def sent(self) -> int:
+        return self.sink.sent
 
-def watch_bus(address: tuple[str, int], config: Any, codec: NetworkCodec,
-              corner: str) -> LiveView:
+    @property
+    def dropped(self) -> int:
+        return self.sink.dropped
+
+    @property
+    def failed(self) -> BaseException | None:
+        return self.sink.failed
+
+    @property
+    def files(self) -> list[Path]:
+        return self.sink.files
+
+
+def watch_bus(address: tuple[str, int], config: Any, codec: NetworkCodec, corner: str) -> LiveView:
     """A live view of the bus itself (no estimate: the frames, the force frames' status):
     its own bus handle, on the configured bus, feeds it."""
     force_id = codec[config.message("force", corner)].frame_id
-    view = LiveView(*address, codec=codec, channel=str(config.bus.channel), corners=(),
-                    health_from={force_id: corner})
+    view = LiveView(
+        *address,
+        codec=codec,
+        channel=str(config.bus.channel),
+        corners=(),
+        health_from={force_id: corner},
+    )
     try:
         return view.watch(config.bus.open())
     except BaseException:
@@ -395,8 +498,9 @@ def watch_bus(address: tuple[str, int], config: Any, codec: NetworkCodec,
         raise
 
 
-def recorder_for(config: Any, codec: NetworkCodec, spec: Any,
-                 live: tuple[str, int] | None = None) -> Any:
+def recorder_for(
+    config: Any, codec: NetworkCodec, spec: Any, live: tuple[str, int] | None = None
+) -> Any:
     """What to hand the daemon as its recorder: the MCAP recorder (``record.dir``), the live
     view (``live``: host, port), both through a :class:`Fanout`, or None."""
     sinks: list[Recorder] = []

@@ -7,8 +7,13 @@ import math
 import numpy as np
 
 
-def nrmse(estimate: np.ndarray, truth: np.ndarray, time_s: np.ndarray | None = None,
-          *, skip_s: float = 0.5) -> float:
+def nrmse(
+    estimate: np.ndarray,
+    truth: np.ndarray,
+    time_s: np.ndarray | None = None,
+    *,
+    skip_s: float = 0.5,
+) -> float:
     """Normalised RMS error ``rms(F̂ − F) / (max F − min F)`` after the first ``skip_s``.
 
     The paper's Table 3 figure; ``skip_s`` leaves out the observer's initial transient.

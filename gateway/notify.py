@@ -36,7 +36,7 @@ class Notifier:
         return self.sock is not None
 
     def send(self, *lines: str) -> bool:
-        if self.sock is None:
+        if self.sock is None or self.address is None:
             return False
         try:
             self.sock.sendto("\n".join(lines).encode(), self.address)

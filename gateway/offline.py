@@ -25,28 +25,37 @@ class Estimate:
     time_s: np.ndarray
     force_n: np.ndarray
     states: np.ndarray
-    bridged: int                    #: missing samples propagated over
+    bridged: int  #: missing samples propagated over
     state_names: tuple[str, ...]
 
     def columns(self) -> dict[str, np.ndarray]:
         """The output table of ``damper-gateway estimate``."""
         x = self.states
-        cols = {"time_s": self.time_s, "damper_force_n": self.force_n,
-                "deflection_m": x[:, 0], "deflection_velocity_mps": x[:, 1] - x[:, 3],
-                "sprung_velocity_mps": x[:, 1], "unsprung_velocity_mps": x[:, 3],
-                "tyre_deflection_m": x[:, 2], "er_force_n": x[:, 4]}
+        cols = {
+            "time_s": self.time_s,
+            "damper_force_n": self.force_n,
+            "deflection_m": x[:, 0],
+            "deflection_velocity_mps": x[:, 1] - x[:, 3],
+            "sprung_velocity_mps": x[:, 1],
+            "unsprung_velocity_mps": x[:, 3],
+            "tyre_deflection_m": x[:, 2],
+            "er_force_n": x[:, 4],
+        }
         cols.update({name: x[:, i] for i, name in enumerate(self.state_names[5:], start=5)})
         return cols
 
 
 def _rate_error(source: str, rate: float, spec: ObserverFile) -> DataError:
-    return DataError(f"{source}: sampled at {rate:.6g} Hz, but the observer was "
-                     f"designed for {spec.sample_rate_hz:g} Hz (design one with "
-                     f"'damper-gateway design --rate {rate:.0f}')")
+    return DataError(
+        f"{source}: sampled at {rate:.6g} Hz, but the observer was "
+        f"designed for {spec.sample_rate_hz:g} Hz (design one with "
+        f"'damper-gateway design --rate {rate:.0f}')"
+    )
 
 
-def _periods(dt: np.ndarray, samples: Samples, offset: int, rate: float,
-             spec: ObserverFile) -> np.ndarray:
+def _periods(
+    dt: np.ndarray, samples: Samples, offset: int, rate: float, spec: ObserverFile
+) -> np.ndarray:
     """Whole observer periods per step ``dt``; DataError naming the line of a bad one.
 
     ``dt[i]`` is the step into sample ``i + offset`` of ``samples``.
@@ -56,10 +65,12 @@ def _periods(dt: np.ndarray, samples: Samples, offset: int, rate: float,
     bad = np.flatnonzero((periods < 1) | (np.abs(dt - periods * T) > JITTER * T))
     if bad.size:
         i = int(bad[0])
-        raise DataError(f"{samples.source} line {samples.line(i + offset)}, column 'time_s': "
-                        f"step of {dt[i] * 1e3:.6g} ms is not a whole number of the observer's "
-                        f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
-                        f"{spec.sample_rate_hz:g} Hz)")
+        raise DataError(
+            f"{samples.source} line {samples.line(i + offset)}, column 'time_s': "
+            f"step of {dt[i] * 1e3:.6g} ms is not a whole number of the observer's "
+            f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
+            f"{spec.sample_rate_hz:g} Hz)"
+        )
     return periods
 
 
@@ -89,7 +100,7 @@ class StreamingEstimator:
         self.bridged = 0
         self.samples = 0
         self._rate: float | None = None
-        self._last: tuple[float, float] | None = None   # time and duty of the last sample
+        self._last: tuple[float, float] | None = None  # time and duty of the last sample
 
     def feed(self, samples: Samples) -> Estimate:
         """Estimate over the next chunk; raises :class:`DataError` on a step that does not fit."""
@@ -106,8 +117,11 @@ class StreamingEstimator:
             if abs(rate - self.spec.sample_rate_hz) > RATE_TOLERANCE * self.spec.sample_rate_hz:
                 raise _rate_error(samples.source, rate, self.spec)
             self._rate = rate
-        periods = (_periods(dt, samples, offset, self._rate, self.spec)
-                   if dt.size and self._rate is not None else np.zeros(0, dtype=np.int64))
+        periods = (
+            _periods(dt, samples, offset, self._rate, self.spec)
+            if dt.size and self._rate is not None
+            else np.zeros(0, dtype=np.int64)
+        )
         # gaps[j]: sample index that follows a gap of periods[...] - 1 missing samples
         gap_at = np.flatnonzero(periods > 1) + offset
         obs = self.observer
@@ -118,7 +132,11 @@ class StreamingEstimator:
             g = int(gap)
             if g > start:
                 force[start:g], states[start:g] = obs.run(samples.accel[start:g], u[start:g])
-            held = float(u[g - 1]) if g > 0 else self._last[1]    # type: ignore[index]
+            if g > 0:
+                held = float(u[g - 1])
+            else:  # a gap before a chunk's first sample: there was an earlier chunk (offset 0)
+                assert self._last is not None
+                held = self._last[1]
             missing = int(periods[g - offset]) - 1
             for _ in range(missing):
                 obs.skip(held)

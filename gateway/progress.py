@@ -23,15 +23,30 @@ def enabled() -> bool:
     return sys.stderr.isatty()
 
 
-def progress(iterable: Iterable[T] | None = None, *, total: float | None = None,
-             desc: str = "", unit: str = "it", **kwargs: Any) -> tqdm:
+def progress(
+    iterable: Iterable[T] | None = None,
+    *,
+    total: float | None = None,
+    desc: str = "",
+    unit: str = "it",
+    **kwargs: Any,
+) -> tqdm:
     """A :class:`tqdm.tqdm` that draws on stderr only on a terminal (``disable`` otherwise).
 
     Use it as an iterable wrapper or, without ``iterable``, as a bar to ``update(n)``;
     it is closed on exit from a ``with`` block or at the end of the iteration.
     """
-    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled(),
-                file=sys.stderr, leave=False, dynamic_ncols=True, **kwargs)
+    return tqdm(
+        iterable,
+        total=total,
+        desc=desc,
+        unit=unit,
+        disable=not enabled(),
+        file=sys.stderr,
+        leave=False,
+        dynamic_ncols=True,
+        **kwargs,
+    )
 
 
 def iterate(iterable: Iterable[T], **kwargs: Any) -> Iterator[T]:

@@ -11,7 +11,7 @@ from gateway.plant import Simulation, simulate
 from gateway.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def short_run(kind: str = "iso", duration_s: float = 3.0) -> Simulation:
     road = Iso8608Road("C", 20.0, 0.2, seed=11) if kind == "iso" else SineRoad()
     duty = DutySchedule("switching", seed=11) if kind == "iso" else DutySchedule("constant", 0.1)
@@ -26,4 +26,5 @@ def default_observer() -> ObserverFile:
 @pytest.fixture(scope="session")
 def published_observer() -> ObserverFile:
     from design.paper import published_observer
+
     return published_observer()

@@ -3,20 +3,26 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import short_run
 
 from gateway.cli import main
 from gateway.csvio import read_samples, write_csv
-
-from conftest import short_run
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 
 
 def write_input(path, sim, rows=None, rate_step=1):
     sl = slice(0, rows, rate_step)
-    write_csv(path, {"time_s": sim.time_s[sl], "sprung_accel_mps2": sim.accel[sl, 0],
-                     "unsprung_accel_mps2": sim.accel[sl, 1], "duty_cycle": sim.duty_cycle[sl],
-                     "true_damper_force_n": sim.force_n[sl]})
+    write_csv(
+        path,
+        {
+            "time_s": sim.time_s[sl],
+            "sprung_accel_mps2": sim.accel[sl, 0],
+            "unsprung_accel_mps2": sim.accel[sl, 1],
+            "duty_cycle": sim.duty_cycle[sl],
+            "true_damper_force_n": sim.force_n[sl],
+        },
+    )
     return path
 
 
@@ -30,29 +36,46 @@ def test_csv_round_trip_through_simulate_and_estimate(tmp_path, capsys):
     assert len(table) == len(samples) == 2001
     np.testing.assert_array_equal(table["time_s"], samples.time_s)
     err = table["damper_force_n"][500:] - samples.true_force_n[500:]
-    assert np.sqrt(np.mean(err ** 2)) < 0.02 * np.ptp(samples.true_force_n)
+    assert np.sqrt(np.mean(err**2)) < 0.02 * np.ptp(samples.true_force_n)
     assert {"deflection_m", "deflection_velocity_mps", "body_force_n"} <= set(table.dtype.names)
 
 
 def test_columns_in_any_order_and_extra_columns(tmp_path):
     p = tmp_path / "in.csv"
-    p.write_text("duty_cycle,extra,unsprung_accel_mps2,time_s,sprung_accel_mps2\n"
-                 "0.1,x,0.0,0.000,0.0\n0.1,y,0.1,0.001,0.2\n")
+    p.write_text(
+        "duty_cycle,extra,unsprung_accel_mps2,time_s,sprung_accel_mps2\n"
+        "0.1,x,0.0,0.000,0.0\n0.1,y,0.1,0.001,0.2\n"
+    )
     s = read_samples(p)
     np.testing.assert_array_equal(s.accel, [[0.0, 0.0], [0.2, 0.1]])
 
 
-@pytest.mark.parametrize("body,fragment", [
-    ("time_s,sprung_accel_mps2,duty_cycle\n0,0,0\n", "missing column 'unsprung_accel_mps2'"),
-    (HEADER + "\n0,0,0,0.1\n0.001,abc,0,0.1\n", "line 3, column 'sprung_accel_mps2': 'abc' is not a number"),
-    (HEADER + "\n0,0,nan,0.1\n", "line 2, column 'unsprung_accel_mps2': 'nan' is not finite"),
-    (HEADER + "\n0,0,0,0.1\n0.001,0,inf,0.1\n", "line 3, column 'unsprung_accel_mps2': 'inf' is not finite"),
-    (HEADER + "\n0,0,0,0.1\n0.001,0,0,0.1\n0.001,0,0,0.1\n", "line 4, column 'time_s'.*strictly increasing"),
-    (HEADER + "\n0,0,0,0.1\n0.001,0,0,1.2\n", "line 3, column 'duty_cycle': 1.2 is outside \\[0, 1\\]"),
-    (HEADER + "\n", "no data rows"),
-    ("", "empty file"),
-    (HEADER + "\n0,0,0\n", "line 2: column 'duty_cycle' is missing"),
-])
+@pytest.mark.parametrize(
+    "body,fragment",
+    [
+        ("time_s,sprung_accel_mps2,duty_cycle\n0,0,0\n", "missing column 'unsprung_accel_mps2'"),
+        (
+            HEADER + "\n0,0,0,0.1\n0.001,abc,0,0.1\n",
+            "line 3, column 'sprung_accel_mps2': 'abc' is not a number",
+        ),
+        (HEADER + "\n0,0,nan,0.1\n", "line 2, column 'unsprung_accel_mps2': 'nan' is not finite"),
+        (
+            HEADER + "\n0,0,0,0.1\n0.001,0,inf,0.1\n",
+            "line 3, column 'unsprung_accel_mps2': 'inf' is not finite",
+        ),
+        (
+            HEADER + "\n0,0,0,0.1\n0.001,0,0,0.1\n0.001,0,0,0.1\n",
+            "line 4, column 'time_s'.*strictly increasing",
+        ),
+        (
+            HEADER + "\n0,0,0,0.1\n0.001,0,0,1.2\n",
+            "line 3, column 'duty_cycle': 1.2 is outside \\[0, 1\\]",
+        ),
+        (HEADER + "\n", "no data rows"),
+        ("", "empty file"),
+        (HEADER + "\n0,0,0\n", "line 2: column 'duty_cycle' is missing"),
+    ],
+)
 def test_bad_input_is_a_clear_error_and_no_output(tmp_path, capsys, body, fragment):
     inp, out = tmp_path / "in.csv", tmp_path / "out.csv"
     inp.write_text(body)
@@ -65,7 +88,7 @@ def test_bad_input_is_a_clear_error_and_no_output(tmp_path, capsys, body, fragme
 
 def test_wrong_sample_rate_names_both_rates(tmp_path, capsys):
     sim = short_run()
-    inp = write_input(tmp_path / "in.csv", sim, rows=600, rate_step=3)   # 333 Hz
+    inp = write_input(tmp_path / "in.csv", sim, rows=600, rate_step=3)  # 333 Hz
     assert main(["estimate", str(inp), "-o", str(tmp_path / "o.csv")]) == 2
     err = capsys.readouterr().err
     assert "333.333 Hz" in err and "1000 Hz" in err and "--rate 333" in err
@@ -74,10 +97,17 @@ def test_wrong_sample_rate_names_both_rates(tmp_path, capsys):
 def test_lost_samples_are_bridged(tmp_path, capsys):
     sim = short_run()
     inp = tmp_path / "in.csv"
-    keep = np.r_[0:1000, 1003:2000]                    # three samples lost
-    write_csv(inp, {"time_s": sim.time_s[keep], "sprung_accel_mps2": sim.accel[keep, 0],
-                    "unsprung_accel_mps2": sim.accel[keep, 1], "duty_cycle": sim.duty_cycle[keep],
-                    "true_damper_force_n": sim.force_n[keep]})
+    keep = np.r_[0:1000, 1003:2000]  # three samples lost
+    write_csv(
+        inp,
+        {
+            "time_s": sim.time_s[keep],
+            "sprung_accel_mps2": sim.accel[keep, 0],
+            "unsprung_accel_mps2": sim.accel[keep, 1],
+            "duty_cycle": sim.duty_cycle[keep],
+            "true_damper_force_n": sim.force_n[keep],
+        },
+    )
     assert main(["estimate", str(inp), "-o", str(tmp_path / "o.csv")]) == 0
     assert "3 missing samples bridged" in capsys.readouterr().err
 
@@ -92,11 +122,17 @@ def test_irregular_step_names_line_and_rates(tmp_path, capsys):
 
 def test_debug_shows_the_traceback_and_module_entry_point(tmp_path):
     missing = str(tmp_path / "nope.csv")
-    r = subprocess.run([sys.executable, "-m", "gateway", "estimate", missing, "-o", "x.csv"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "gateway", "estimate", missing, "-o", "x.csv"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "nope.csv" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "gateway", "--debug", "estimate", missing, "-o", "x.csv"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "gateway", "--debug", "estimate", missing, "-o", "x.csv"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode != 0 and "Traceback" in r.stderr
 
 

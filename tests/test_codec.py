@@ -4,8 +4,8 @@ import pytest
 
 from gateway.busload import bus_load, frame_bits
 from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
-from gateway.sequence import SequenceMonitor
 from gateway.config import Config, load_config
+from gateway.sequence import SequenceMonitor
 
 DBC = "dbc/damper_bench.dbc"
 
@@ -45,12 +45,14 @@ def test_a_flipped_bit_fails_the_crc():
 
 def test_values_are_clamped_to_the_dbc_range():
     codec = NetworkCodec(DBC)["ACCEL_RL"]
-    assert codec.decode(codec.encode({"UnsprungAccel": 400.0}, 0))["UnsprungAccel"] == pytest.approx(163.835)
+    assert codec.decode(codec.encode({"UnsprungAccel": 400.0}, 0))[
+        "UnsprungAccel"
+    ] == pytest.approx(163.835)
 
 
 def test_counter_monitor_without_a_clock():
     codec = NetworkCodec(DBC)["ACCEL_RL"]
-    mon = SequenceMonitor(codec)                      # no period: the counter alone decides
+    mon = SequenceMonitor(codec)  # no period: the counter alone decides
     frame = lambda c: codec.encode({"SprungAccel": 0.1 * c}, c)  # noqa: E731
     assert mon.check(frame(3), 0.0)[:2] == (E2EStatus.OK, 0)
     assert mon.check(frame(4), 0.0)[:2] == (E2EStatus.OK, 0)
@@ -59,12 +61,12 @@ def test_counter_monitor_without_a_clock():
     assert mon.check(frame((8 + 1) % COUNTER_MODULO), 0.0)[:2] == (E2EStatus.OK, 0)
     assert mon.check(frame(14), 0.0)[:2] == (E2EStatus.LOST, 4)
     assert mon.check(frame(0), 0.0)[:2] == (E2EStatus.OK, 0)
-    assert mon.check(frame(13), 0.0)[:2] == (E2EStatus.LATE, 0)     # behind by 2
+    assert mon.check(frame(13), 0.0)[:2] == (E2EStatus.LATE, 0)  # behind by 2
 
 
 def test_quantization_adds_under_10_percent_to_sensor_noise():
     scale = NetworkCodec(DBC)["ACCEL_RL"].message.get_signal_by_name("SprungAccel").scale
-    total = (0.05 ** 2 + scale ** 2 / 12) ** 0.5
+    total = (0.05**2 + scale**2 / 12) ** 0.5
     assert total < 1.10 * 0.05
 
 
@@ -78,11 +80,11 @@ def test_dbc_loads_in_canmatrix_too():
 
 
 def test_bus_load_of_the_shipped_configurations():
-    bench = Config()                                            # 1 Mbit/s, with plant truth
+    bench = Config()  # 1 Mbit/s, with plant truth
     _, load = bus_load(bench)
     assert load <= 0.60
-    vehicle = load_config("systemd/gateway.toml")               # 500 kbit/s, no truth frames
-    rows, load = bus_load(vehicle, truth=False)
+    vehicle = load_config("systemd/gateway.toml")  # 500 kbit/s, no truth frames
+    _, load = bus_load(vehicle, truth=False)
     assert vehicle.bus.bitrate == 500_000 and load <= 0.60
     assert frame_bits(8) == 135 and frame_bits(6) == 115
 
@@ -94,10 +96,11 @@ def test_unknown_message_is_a_clear_error():
 
 def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
     import random
+
     net = NetworkCodec(DBC)
     rng = random.Random(11)
     for codec in net.by_name.values():
-        assert codec._fields is not None, codec.name           # every bench message compiles
+        assert codec._fields is not None, codec.name  # every bench message compiles
         sigs = [codec.message.get_signal_by_name(n) for n in codec.signal_names]
         for i in range(600):
             values = {}
@@ -105,12 +108,20 @@ def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
                 lo, hi = s.minimum, s.maximum
                 span = hi - lo
                 # the range, its ends, just outside it, and exact raw steps
-                values[s.name] = rng.choice([rng.uniform(lo - 0.1 * span, hi + 0.1 * span),
-                                             lo, hi, lo + s.scale * rng.randrange(int(span / s.scale) + 1),
-                                             0.0, -0.5 * s.scale, 0.5 * s.scale])
+                values[s.name] = rng.choice(
+                    [
+                        rng.uniform(lo - 0.1 * span, hi + 0.1 * span),
+                        lo,
+                        hi,
+                        lo + s.scale * rng.randrange(int(span / s.scale) + 1),
+                        0.0,
+                        -0.5 * s.scale,
+                        0.5 * s.scale,
+                    ]
+                )
             fast = codec.encode(values, i)
             assert fast == codec.encode_reference(values, i), (codec.name, values)
             assert codec.decode(fast) == codec.decode_reference(fast), codec.name
-        for _ in range(300):                                    # any payload decodes alike
+        for _ in range(300):  # any payload decodes alike
             data = bytes(rng.randrange(256) for _ in range(codec.length))
             assert codec.decode(data) == codec.decode_reference(data), codec.name

@@ -23,8 +23,9 @@ def isolated_home(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(home))
     for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
         monkeypatch.delenv(var, raising=False)
-    monkeypatch.setattr(can.util, "CONFIG_FILES", [f for f in can.util.CONFIG_FILES
-                                                   if not f.startswith("/etc")])
+    monkeypatch.setattr(
+        can.util, "CONFIG_FILES", [f for f in can.util.CONFIG_FILES if not f.startswith("/etc")]
+    )
     return home
 
 
@@ -36,8 +37,10 @@ def _flags(*argv):
 
 def test_layering_file_environment_flags(tmp_path, monkeypatch):
     f = tmp_path / "g.toml"
-    f.write_text('[bus]\ninterface = "virtual"\nchannel = "from-file"\nbitrate = 500000\n'
-                 '[gateway]\ncorners = ["FL", "RL"]\n')
+    f.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "from-file"\nbitrate = 500000\n'
+        '[gateway]\ncorners = ["FL", "RL"]\n'
+    )
     c = load_config(f)
     assert c.bus.channel == "from-file" and c.corners == ("FL", "RL") and c.bus.bitrate == 500000
     # the environment is python-can's: under the service's TOML file, over python-can's files
@@ -52,21 +55,22 @@ def test_layering_file_environment_flags(tmp_path, monkeypatch):
 
 
 def test_canrc_channel_and_bus_kwargs_reach_the_opened_bus(isolated_home):
-    (isolated_home / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-canrc\n"
-                                          "receive_own_messages = True\n")
-    config = load_config(overrides=_flags("--bus-kwargs", "rx_queue_size=77",
-                                          "preserve_timestamps=True"))
+    (isolated_home / ".canrc").write_text(
+        "[default]\ninterface = virtual\nchannel = from-canrc\nreceive_own_messages = True\n"
+    )
+    config = load_config(
+        overrides=_flags("--bus-kwargs", "rx_queue_size=77", "preserve_timestamps=True")
+    )
     assert config.bus.where("channel") == f"{isolated_home / '.canrc'}: channel"
     bus = config.bus.open()
     try:
         assert bus.channel_id == "from-canrc"
-        assert bus.receive_own_messages is True                 # from ~/.canrc
-        assert bus.queue.maxsize == 77 and bus.preserve_timestamps is True    # --bus-kwargs
-        msg = can.Message(arbitration_id=0x123, data=b"\x01", timestamp=12.5,
-                          is_extended_id=False)
+        assert bus.receive_own_messages is True  # from ~/.canrc
+        assert bus.queue.maxsize == 77 and bus.preserve_timestamps is True  # --bus-kwargs
+        msg = can.Message(arbitration_id=0x123, data=b"\x01", timestamp=12.5, is_extended_id=False)
         bus.send(msg)
         back = bus.recv(timeout=1.0)
-        assert back is not None and back.timestamp == 12.5       # preserve_timestamps acts
+        assert back is not None and back.timestamp == 12.5  # preserve_timestamps acts
     finally:
         bus.shutdown()
 
@@ -77,26 +81,34 @@ def test_default_channel_is_the_virtual_bus_only(isolated_home):
     (isolated_home / ".canrc").write_text("[default]\ninterface = socketcan\n")
     c = load_config()
     assert c.bus.interface == "socketcan" and c.bus.channel is None
-    assert "bitrate" not in c.bus.bus_kwargs()               # no bitrate forced on an interface
+    assert "bitrate" not in c.bus.bus_kwargs()  # no bitrate forced on an interface
     assert c.bus.nominal_bitrate == 1_000_000
 
 
 def test_fd_data_bitrate_and_timing_flags_reach_the_bus_arguments():
-    c = load_config(overrides=_flags("-i", "virtual", "-c", "fd", "--fd", "--data-bitrate",
-                                     "2000000", "-b", "500000"))
+    c = load_config(
+        overrides=_flags(
+            "-i", "virtual", "-c", "fd", "--fd", "--data-bitrate", "2000000", "-b", "500000"
+        )
+    )
     kw = c.bus.bus_kwargs()
     assert kw["fd"] is True and kw["data_bitrate"] == 2_000_000 and kw["bitrate"] == 500_000
-    c = load_config(overrides=_flags("--timing", "f_clock=8000000", "brp=1", "tseg1=5",
-                                     "tseg2=2", "sjw=1", "nof_samples=1"))
+    c = load_config(
+        overrides=_flags(
+            "--timing", "f_clock=8000000", "brp=1", "tseg1=5", "tseg2=2", "sjw=1", "nof_samples=1"
+        )
+    )
     assert isinstance(c.bus.timing, can.BitTiming) and c.bus.timing.bitrate == 1_000_000
     assert c.bus.bus_kwargs()["timing"] is c.bus.timing
 
 
 def test_toml_timing_and_kwargs(tmp_path):
     f = tmp_path / "g.toml"
-    f.write_text('[bus]\ninterface = "virtual"\nchannel = "t"\n'
-                 'timing = {f_clock = 8000000, brp = 2, tseg1 = 5, tseg2 = 2, sjw = 1}\n'
-                 '[bus.kwargs]\nrx_queue_size = 5\n')
+    f.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "t"\n'
+        "timing = {f_clock = 8000000, brp = 2, tseg1 = 5, tseg2 = 2, sjw = 1}\n"
+        "[bus.kwargs]\nrx_queue_size = 5\n"
+    )
     c = load_config(f)
     assert c.bus.timing.bitrate == 500_000 and c.bus.nominal_bitrate == 500_000
     bus = c.bus.open()
@@ -104,17 +116,20 @@ def test_toml_timing_and_kwargs(tmp_path):
         assert bus.queue.maxsize == 5
     finally:
         bus.shutdown()
-    f.write_text('[bus]\ntiming = {f_clock = 8000000, brp = 2}\n')
+    f.write_text("[bus]\ntiming = {f_clock = 8000000, brp = 2}\n")
     with pytest.raises(ConfigError, match=r"g\.toml: bus\.timing = "):
         load_config(f)
 
 
-@pytest.mark.parametrize("var,value,fragment", [
-    ("CAN_INTERFACE", "nope", "environment CAN_INTERFACE = 'nope': expected one of"),
-    ("CAN_BITRATE", "x", "environment CAN_BITRATE = 'x': expected an integer bitrate"),
-    ("CAN_CONFIG", "{not json", "environment CAN_CONFIG = '{not json': expected a JSON object"),
-    ("CAN_CONFIG", '{"bitrate": 12}', "environment CAN_CONFIG: bitrate = 12: expected"),
-])
+@pytest.mark.parametrize(
+    "var,value,fragment",
+    [
+        ("CAN_INTERFACE", "nope", "environment CAN_INTERFACE = 'nope': expected one of"),
+        ("CAN_BITRATE", "x", "environment CAN_BITRATE = 'x': expected an integer bitrate"),
+        ("CAN_CONFIG", "{not json", "environment CAN_CONFIG = '{not json': expected a JSON object"),
+        ("CAN_CONFIG", '{"bitrate": 12}', "environment CAN_CONFIG: bitrate = 12: expected"),
+    ],
+)
 def test_bad_python_can_environment_names_the_variable(monkeypatch, var, value, fragment):
     monkeypatch.setenv(var, value)
     with pytest.raises(ConfigError, match=fragment.replace("{", "\\{")):
@@ -126,42 +141,54 @@ def test_bad_canrc_names_the_file(isolated_home):
     rc.write_text("[default]\ninterface = nope\n")
     with pytest.raises(ConfigError, match=f"{rc}: interface = 'nope'"):
         load_config()
-    rc.write_text("interface = virtual\n")                     # no section header
+    rc.write_text("interface = virtual\n")  # no section header
     with pytest.raises(ConfigError, match=f"{rc}: not a valid python-can configuration"):
         load_config()
 
 
 def test_open_failure_names_the_sources(isolated_home):
-    (isolated_home / ".canrc").write_text("[default]\ninterface = socketcan\n"
-                                          "channel = no-such-can9\n")
+    (isolated_home / ".canrc").write_text(
+        "[default]\ninterface = socketcan\nchannel = no-such-can9\n"
+    )
     with pytest.raises(ConfigError, match=r"channel='no-such-can9' \(.*\.canrc: channel\)"):
         load_config().bus.open()
 
 
-@pytest.mark.parametrize("text,fragment", [
-    ("[bus]\nspeed = 1\n", "unknown key bus.speed"),
-    ("[bus]\nbitrate = \"fast\"\n", "bus.bitrate = 'fast': expected an integer"),
-    ("[bus]\nbitrate = 1\n", "bus.bitrate = 1: expected an integer bitrate 10000"),
-    ("[bus]\ninterface = \"nope\"\n", "bus.interface = 'nope': expected one of"),
-    ("[bus]\nkwargs = 3\n", "bus.kwargs = 3: expected a table"),
-    ("[gateway]\ncorners = [\"XX\"]\n", "gateway.corners = \\['XX'\\]"),
-    ("[gateway]\ncorners = [[\"RL\"]]\n", "gateway.corners = \\[\\['RL'\\]\\]"),
-    ("[gateway]\ncorners = []\n", "gateway.corners = \\[\\]: expected distinct"),
-    ("[gateway]\nstale_after_s = -1\n", "gateway.stale_after_s = -1: expected a number > 0"),
-    ("[gateway]\nduty_timeout_s = nan\n", "gateway.duty_timeout_s = nan: expected a number > 0"),
-    ("[gateway]\nrealtime_priority = true\n", "gateway.realtime_priority = True: expected an int"),
-    ("[gateway]\nduty_timeout_s = 1\npwm_timeout_s = 1\n", "pwm_timeout_s and gateway.duty"),
-    ("[messages]\naccel = \"ACCEL\"\n", "messages.accel = 'ACCEL': expected a name with "
-     "\\{corner\\}"),
-    ("[messages]\naccel = \"ACCEL_{corner}_{x}\"\n", "messages.accel = .*unknown field \\{x\\}"),
-    ("[messages]\nforce = \"{corner}{0}\"\n", "messages.force = .*unknown field \\{0\\}"),
-    ("[messages]\nduty = \"D_{corner}_{}\"\n", "messages.duty = .*unknown field \\{\\}"),
-    ("[messages]\nduty = \"D_{corner.x}\"\n", "messages.duty = .*unknown field \\{corner.x\\}"),
-    ("[messages]\ntruth = \"T_{corner\"\n", "messages.truth = .*not a valid name template"),
-    ("[messages]\ntruth = \"T_{corner!r}\"\n", "messages.truth = .*no conversion or format"),
-    ("[wheels]\n", "unknown table \\[wheels\\]"),
-    ("[bus\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text,fragment",
+    [
+        ("[bus]\nspeed = 1\n", "unknown key bus.speed"),
+        ('[bus]\nbitrate = "fast"\n', "bus.bitrate = 'fast': expected an integer"),
+        ("[bus]\nbitrate = 1\n", "bus.bitrate = 1: expected an integer bitrate 10000"),
+        ('[bus]\ninterface = "nope"\n', "bus.interface = 'nope': expected one of"),
+        ("[bus]\nkwargs = 3\n", "bus.kwargs = 3: expected a table"),
+        ('[gateway]\ncorners = ["XX"]\n', "gateway.corners = \\['XX'\\]"),
+        ('[gateway]\ncorners = [["RL"]]\n', "gateway.corners = \\[\\['RL'\\]\\]"),
+        ("[gateway]\ncorners = []\n", "gateway.corners = \\[\\]: expected distinct"),
+        ("[gateway]\nstale_after_s = -1\n", "gateway.stale_after_s = -1: expected a number > 0"),
+        (
+            "[gateway]\nduty_timeout_s = nan\n",
+            "gateway.duty_timeout_s = nan: expected a number > 0",
+        ),
+        (
+            "[gateway]\nrealtime_priority = true\n",
+            "gateway.realtime_priority = True: expected an int",
+        ),
+        ("[gateway]\nduty_timeout_s = 1\npwm_timeout_s = 1\n", "pwm_timeout_s and gateway.duty"),
+        (
+            '[messages]\naccel = "ACCEL"\n',
+            "messages.accel = 'ACCEL': expected a name with \\{corner\\}",
+        ),
+        ('[messages]\naccel = "ACCEL_{corner}_{x}"\n', "messages.accel = .*unknown field \\{x\\}"),
+        ('[messages]\nforce = "{corner}{0}"\n', "messages.force = .*unknown field \\{0\\}"),
+        ('[messages]\nduty = "D_{corner}_{}"\n', "messages.duty = .*unknown field \\{\\}"),
+        ('[messages]\nduty = "D_{corner.x}"\n', "messages.duty = .*unknown field \\{corner.x\\}"),
+        ('[messages]\ntruth = "T_{corner"\n', "messages.truth = .*not a valid name template"),
+        ('[messages]\ntruth = "T_{corner!r}"\n', "messages.truth = .*no conversion or format"),
+        ("[wheels]\n", "unknown table \\[wheels\\]"),
+        ("[bus\n", "not valid TOML"),
+    ],
+)
 def test_bad_configuration_names_key_value_and_expectation(tmp_path, text, fragment):
     f = tmp_path / "g.toml"
     f.write_text(text)
@@ -169,10 +196,13 @@ def test_bad_configuration_names_key_value_and_expectation(tmp_path, text, fragm
         load_config(f)
 
 
-@pytest.mark.parametrize("data,fragment", [
-    (bytes(range(256)) * 4, "not UTF-8 text"),
-    (b"a = " + b"[" * 100_000 + b"]" * 100_000, "nested too deeply|not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "data,fragment",
+    [
+        (bytes(range(256)) * 4, "not UTF-8 text"),
+        (b"a = " + b"[" * 100_000 + b"]" * 100_000, "nested too deeply|not valid TOML"),
+    ],
+)
 def test_a_config_file_that_is_not_toml_text(tmp_path, data, fragment):
     f = tmp_path / "g.toml"
     f.write_bytes(data)
@@ -201,7 +231,7 @@ def test_duty_timeout_and_its_deprecated_name(tmp_path, caplog):
 
 def test_wrong_config_exits_2_with_one_line(tmp_path, capsys):
     f = tmp_path / "g.toml"
-    f.write_text("[gateway]\ncorners = [\"ZZ\"]\n")
+    f.write_text('[gateway]\ncorners = ["ZZ"]\n')
     assert main(["run", "--config", str(f)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "gateway.corners" in err and "Traceback" not in err
@@ -209,16 +239,23 @@ def test_wrong_config_exits_2_with_one_line(tmp_path, capsys):
     assert "missing.json" in capsys.readouterr().err
 
 
-_values = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12),
-                    st.floats(allow_nan=True), st.text(max_size=12),
-                    st.lists(st.text(alphabet=string.ascii_uppercase, max_size=3), max_size=5),
-                    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3))
-_keys = st.sampled_from([f"{t}.{k}" for t, keys in _SCHEMA.items() for k in keys]
-                        + ["bus.speed", "gateway.x"])
+_values = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True),
+    st.text(max_size=12),
+    st.lists(st.text(alphabet=string.ascii_uppercase, max_size=3), max_size=5),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3),
+)
+_keys = st.sampled_from(
+    [f"{t}.{k}" for t, keys in _SCHEMA.items() for k in keys] + ["bus.speed", "gateway.x"]
+)
 
 
-@settings(max_examples=300, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(st.dictionaries(_keys, _values, max_size=4))
 def test_any_values_give_a_config_or_a_clean_error(overrides):
     try:
@@ -236,8 +273,12 @@ def test_run_opens_the_canrc_channel(isolated_home, tmp_path):
     """``damper-gateway run`` with no bus flag opens what ~/.canrc says, as can.logger does."""
     (isolated_home / ".canrc").write_text("[default]\ninterface = virtual\nchannel = rc-bench\n")
     env = {**os.environ, "HOME": str(isolated_home)}
-    proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--bus-kwargs",
-                             "rx_queue_size=64"], env=env, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gateway", "run", "--bus-kwargs", "rx_queue_size=64"],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = ""
         for line in proc.stderr:

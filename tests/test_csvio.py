@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 
@@ -26,13 +27,16 @@ from gateway.observer import ObserverFile
 from gateway.offline import StreamingEstimator, estimate
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
-FAST = settings(max_examples=150, deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+FAST = settings(
+    max_examples=150,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 def test_accel_range_is_the_dbc_signal_range():
     from gateway.codec import NetworkCodec  # noqa: F401  (the DBC the runtime loads)
+
     db = cantools.database.load_file("dbc/damper_bench.dbc")
     for msg in db.messages:
         for sig in msg.signals:
@@ -40,14 +44,15 @@ def test_accel_range_is_the_dbc_signal_range():
                 assert (sig.minimum, sig.maximum) == ACCEL_RANGE_MPS2
 
 
-@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1,
-                max_size=60))
+@given(
+    st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=1, max_size=60)
+)
 @FAST
 def test_format_block_is_9_significant_digits(values):
     data = np.array(values).reshape(-1, 1)
     text = format_block(data).decode()
     back = np.array([float(v) for v in text.split()])
-    for a, b in zip(values, back):
+    for a, b in zip(values, back, strict=True):
         assert b == float(f"{a:.9g}") or math.isclose(a, b, rel_tol=6e-9, abs_tol=0), (a, b)
 
 
@@ -65,8 +70,8 @@ def test_format_block_round_trips_9_digit_values():
 def test_chunk_size_changes_nothing(tmp_path, chunk):
     p = tmp_path / "in.csv"
     rows = [f"{k * 0.001:.3f},{math.sin(k):.6f},{math.cos(k):.6f},0.25" for k in range(500)]
-    rows[100] = ""                                      # a blank line
-    rows[200] = rows[200].replace("0.25", '"0.25"')     # a quoted field
+    rows[100] = ""  # a blank line
+    rows[200] = rows[200].replace("0.25", '"0.25"')  # a quoted field
     text = HEADER + ",extra\r\n" + "\r\n".join(r + ",x" if r else r for r in rows) + "\r\n"
     p.write_bytes(("\ufeff" + text).encode())
     whole = read_samples(p)
@@ -74,31 +79,38 @@ def test_chunk_size_changes_nothing(tmp_path, chunk):
     np.testing.assert_array_equal(whole.time_s, part.time_s)
     np.testing.assert_array_equal(whole.accel, part.accel)
     np.testing.assert_array_equal(whole.lines, part.lines)
-    assert len(whole) == 499 and whole.lines[100] == 103       # line numbers skip the blank
+    assert len(whole) == 499 and whole.lines[100] == 103  # line numbers skip the blank
 
 
 def test_errors_name_the_line_across_chunks(tmp_path):
     p = tmp_path / "in.csv"
     rows = [f"{k * 0.001:.3f},0,0,0.1" for k in range(300)]
-    rows[250] = "0.100,0,0,0.1"                        # time goes back
+    rows[250] = "0.100,0,0,0.1"  # time goes back
     p.write_text(HEADER + "\n" + "\n".join(rows) + "\n")
     for chunk in (50, 1 << 20):
-        with pytest.raises(DataError, match="line 252, column 'time_s': 0.1 is not after"):
+        with pytest.raises(DataError, match=r"line 252, column 'time_s': 0\.1 is not after"):
             read_samples(p, chunk_bytes=chunk)
 
 
-def test_streaming_estimate_equals_whole_with_gaps_at_chunk_boundaries(tmp_path,
-                                                                       default_observer):
+def test_streaming_estimate_equals_whole_with_gaps_at_chunk_boundaries(tmp_path, default_observer):
     sim = short_run()
-    keep = np.r_[0:700, 703:1500, 1510:2500]           # gaps of 3 and 10 lost samples
+    keep = np.r_[0:700, 703:1500, 1510:2500]  # gaps of 3 and 10 lost samples
     p = tmp_path / "in.csv"
-    write_csv(p, {"time_s": sim.time_s[keep], "sprung_accel_mps2": sim.accel[keep, 0],
-                  "unsprung_accel_mps2": sim.accel[keep, 1], "duty_cycle": sim.duty_cycle[keep]})
+    write_csv(
+        p,
+        {
+            "time_s": sim.time_s[keep],
+            "sprung_accel_mps2": sim.accel[keep, 0],
+            "unsprung_accel_mps2": sim.accel[keep, 1],
+            "duty_cycle": sim.duty_cycle[keep],
+        },
+    )
     samples = read_samples(p)
     whole = estimate(samples, default_observer)
     assert whole.bridged == 13
     # the reference: sample by sample, one prediction-only step per lost sample
     from gateway.observer import Observer
+
     obs, ref = Observer(default_observer), []
     for k in range(len(samples)):
         if k:
@@ -120,13 +132,14 @@ def test_writer_chunks_equal_one_write(tmp_path):
     write_csv(tmp_path / "one.csv", cols)
     with CsvWriter(tmp_path / "many.csv") as w:
         for k in range(0, 1000, 333):
-            w.write({n: v[k:k + 333] for n, v in cols.items()})
+            w.write({n: v[k : k + 333] for n, v in cols.items()})
     assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "many.csv").read_bytes()
     t = np.genfromtxt(tmp_path / "one.csv", delimiter=",", names=True)
     np.testing.assert_allclose(t["a"], cols["a"], rtol=6e-9)
 
 
 # -- property: no input is anything but a clean result or a clean error ---------------------
+
 
 def _read(tmp_path, data: bytes, chunk: int):
     p = tmp_path / "in.csv"
@@ -149,22 +162,56 @@ def test_any_bytes_read_cleanly(tmp_path, data, chunk):
     _read(tmp_path, HEADER.encode() + b"\n" + data, chunk)
 
 
-CELL = st.one_of(st.floats(width=64).map(repr), st.integers(-10**6, 10**6).map(str),
-                 st.sampled_from(["", " ", "nan", "-inf", "1e308", "1e-400", "0x10", "1_0",
-                                  '"1"', '"', "é", "\0", "0.5", "1", "163.84", "-163.84"]),
-                 st.text(max_size=5))
+CELL = st.one_of(
+    st.floats(width=64).map(repr),
+    st.integers(-(10**6), 10**6).map(str),
+    st.sampled_from(
+        [
+            "",
+            " ",
+            "nan",
+            "-inf",
+            "1e308",
+            "1e-400",
+            "0x10",
+            "1_0",
+            '"1"',
+            '"',
+            "é",
+            "\0",
+            "0.5",
+            "1",
+            "163.84",
+            "-163.84",
+        ]
+    ),
+    st.text(max_size=5),
+)
 
 
-@given(st.lists(st.lists(CELL, min_size=0, max_size=6), max_size=12),
-       st.sampled_from(["\n", "\r\n", "\r"]), st.integers(1, 200))
+@given(
+    st.lists(st.lists(CELL, min_size=0, max_size=6), max_size=12),
+    st.sampled_from(["\n", "\r\n", "\r"]),
+    st.integers(1, 200),
+)
 @FAST
 def test_any_csv_like_text_reads_cleanly(tmp_path, rows, newline, chunk):
     text = HEADER + newline + newline.join(",".join(r) for r in rows)
     _read(tmp_path, text.encode("utf-8", "surrogatepass"), chunk)
 
 
-@given(st.lists(st.tuples(st.floats(0.0005, 0.003), st.floats(-170, 170), st.floats(-170, 170),
-                          st.floats(-0.1, 1.1)), min_size=1, max_size=40))
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(0.0005, 0.003),
+            st.floats(-170, 170),
+            st.floats(-170, 170),
+            st.floats(-0.1, 1.1),
+        ),
+        min_size=1,
+        max_size=40,
+    )
+)
 @FAST
 def test_numeric_rows_read_exactly_or_fail_on_the_first_bad_row(tmp_path, rows):
     t, lines = 0.0, []
@@ -196,12 +243,11 @@ def test_any_toml_loads_cleanly(tmp_path, data):
 @FAST
 def test_any_config_file_is_a_config_or_a_clean_error(tmp_path, data):
     from gateway.config import load_config
+
     p = tmp_path / "c.toml"
     p.write_bytes(b"[bus]\n" + data)
-    try:
+    with contextlib.suppress(DamperGatewayError):
         load_config(p)
-    except DamperGatewayError:
-        pass
 
 
 def test_default_observer_fixture_is_the_shipped_file(default_observer):

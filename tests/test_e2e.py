@@ -1,6 +1,7 @@
 """E2E profile 1 of every message, against an independent implementation (``autosar-e2e``)."""
 
 import random
+from pathlib import Path
 
 import pytest
 
@@ -17,7 +18,9 @@ def _random_values(codec, rng):
     for s in codec.message.signals:
         if s.name in codec.signal_names:
             lo, hi = s.minimum, s.maximum
-            values[s.name] = rng.uniform(lo, hi) if s.choices is None else rng.choice(list(s.choices))
+            values[s.name] = (
+                rng.uniform(lo, hi) if s.choices is None else rng.choice(list(s.choices))
+            )
     return values
 
 
@@ -28,9 +31,12 @@ def test_every_message_is_accepted_by_the_reference_profile_1_check():
     for codec in net.by_name.values():
         for i in range(200):
             data = codec.encode(_random_values(codec, rng), counter=i)
-            assert e2e_p01.e2e_p01_check(bytearray(data), codec.data_id, length=codec.length,
-                                         data_id_mode=e2e_p01.E2E_P01_DATAID_BOTH), \
-                (codec.name, data.hex())
+            assert e2e_p01.e2e_p01_check(
+                bytearray(data),
+                codec.data_id,
+                length=codec.length,
+                data_id_mode=e2e_p01.E2E_P01_DATAID_BOTH,
+            ), (codec.name, data.hex())
 
 
 def test_frames_protected_by_the_reference_pass_our_check():
@@ -38,11 +44,12 @@ def test_frames_protected_by_the_reference_pass_our_check():
     rng = random.Random(13)
     for codec in net.by_name.values():
         data = bytearray(codec.encode(_random_values(codec, rng), counter=0))
-        for i in range(1, 40):                       # the reference increments the counter
-            e2e_p01.e2e_p01_protect(data, codec.data_id, length=codec.length,
-                                    data_id_mode=e2e_p01.E2E_P01_DATAID_BOTH)
+        for i in range(1, 40):  # the reference increments the counter
+            e2e_p01.e2e_p01_protect(
+                data, codec.data_id, length=codec.length, data_id_mode=e2e_p01.E2E_P01_DATAID_BOTH
+            )
             assert codec.check(data) == (True, i % COUNTER_MODULO), codec.name
-            data[2] = rng.randrange(256)             # new payload, CRC stale until protected
+            data[2] = rng.randrange(256)  # new payload, CRC stale until protected
 
 
 def test_a_corrupted_frame_is_rejected_by_both():
@@ -54,10 +61,13 @@ def test_a_corrupted_frame_is_rejected_by_both():
 
 
 def test_the_dbc_declares_profile_1_with_data_id_mode_both(tmp_path):
-    text = open(DBC).read()
-    assert 'BA_DEF_DEF_ "E2EProfile" "P01";' in text and 'BA_DEF_DEF_ "E2EDataIdMode" "BOTH";' in text
+    text = Path(DBC).read_text()
+    assert (
+        'BA_DEF_DEF_ "E2EProfile" "P01";' in text and 'BA_DEF_DEF_ "E2EDataIdMode" "BOTH";' in text
+    )
     other = tmp_path / "alt.dbc"
-    other.write_text(text.replace('BA_DEF_DEF_ "E2EDataIdMode" "BOTH";',
-                                  'BA_DEF_DEF_ "E2EDataIdMode" "ALT";'))
+    other.write_text(
+        text.replace('BA_DEF_DEF_ "E2EDataIdMode" "BOTH";', 'BA_DEF_DEF_ "E2EDataIdMode" "ALT";')
+    )
     with pytest.raises(ConfigError, match=r"message ACCEL_FL: E2EDataIdMode = 'ALT'"):
         NetworkCodec(other)

@@ -37,33 +37,51 @@ def clean_error(capsys, *fragments: str) -> str:
 
 def sample_csv(path, rows: int = 2000):
     sim = short_run()
-    write_csv(path, {"time_s": sim.time_s[:rows], "sprung_accel_mps2": sim.accel[:rows, 0],
-                     "unsprung_accel_mps2": sim.accel[:rows, 1],
-                     "duty_cycle": sim.duty_cycle[:rows],
-                     "true_damper_force_n": sim.force_n[:rows]})
+    write_csv(
+        path,
+        {
+            "time_s": sim.time_s[:rows],
+            "sprung_accel_mps2": sim.accel[:rows, 0],
+            "unsprung_accel_mps2": sim.accel[:rows, 1],
+            "duty_cycle": sim.duty_cycle[:rows],
+            "true_damper_force_n": sim.force_n[:rows],
+        },
+    )
     return path
 
 
 # -- configuration and scenario files -------------------------------------------------------
 
-@pytest.mark.parametrize("argv", [["run", "--config"], ["emulate", "--config"],
-                                  ["busload", "--config"], ["emulate", "--scenario"],
-                                  ["simulate", "-o", "{out}"]])
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--config"],
+        ["emulate", "--config"],
+        ["busload", "--config"],
+        ["emulate", "--scenario"],
+        ["simulate", "-o", "{out}"],
+    ],
+)
 @pytest.mark.parametrize("body", [RANDOM, DEEP_TOML.encode(), b"\0" * 100])
 def test_bad_config_or_scenario_files_are_one_error_line(tmp_path, capsys, argv, body):
     bad = tmp_path / "bad.toml"
     bad.write_bytes(body)
     argv = [a.format(out=tmp_path / "o.csv") for a in argv]
-    args = argv + [str(bad)] if argv[0] != "simulate" else [argv[0], str(bad)] + argv[1:]
+    args = [*argv, str(bad)] if argv[0] != "simulate" else [argv[0], str(bad), *argv[1:]]
     assert main(args) == 2
     clean_error(capsys, re.escape(str(bad)))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
 def test_read_toml_and_json_name_the_file_and_the_fault(tmp_path):
-    cases = {"bytes.toml": (RANDOM, "not UTF-8|NUL"), "deep.toml": (DEEP_TOML, "nested too deeply"),
-             "deep.json": (DEEP_JSON, "nested too deeply"), "nan.json": ('{"a": NaN}', "NaN"),
-             "bad.json": ('{"a": ', "not valid JSON")}
+    cases = {
+        "bytes.toml": (RANDOM, "not UTF-8|NUL"),
+        "deep.toml": (DEEP_TOML, "nested too deeply"),
+        "deep.json": (DEEP_JSON, "nested too deeply"),
+        "nan.json": ('{"a": NaN}', "NaN"),
+        "bad.json": ('{"a": ', "not valid JSON"),
+    }
     for name, (body, fragment) in cases.items():
         p = tmp_path / name
         p.write_bytes(body if isinstance(body, bytes) else body.encode())
@@ -96,13 +114,16 @@ def test_huge_duration_is_refused_before_any_work(tmp_path, capsys):
 @pytest.mark.parametrize("constant", ["NaN", "Infinity", "-Infinity"])
 def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
     from gateway.observer import default_observer_path
+
     text = default_observer_path().read_text()
     bad = tmp_path / "obs.json"
     bad.write_text(re.sub(r'("F": \[\s*\[\s*)[-0-9.e+]+', r"\g<1>" + constant, text, count=1))
     assert bad.read_text() != text
     inp = sample_csv(tmp_path / "in.csv", 100)
-    for argv in (["estimate", str(inp), "-o", str(tmp_path / "o.csv"), "--observer", str(bad)],
-                 ["run", "-i", "virtual", "-c", "edges-nan", "--observer", str(bad)]):
+    for argv in (
+        ["estimate", str(inp), "-o", str(tmp_path / "o.csv"), "--observer", str(bad)],
+        ["run", "-i", "virtual", "-c", "edges-nan", "--observer", str(bad)],
+    ):
         assert main(argv) == 2
         clean_error(capsys, re.escape(str(bad)))
     assert not (tmp_path / "o.csv").exists()
@@ -110,17 +131,21 @@ def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
 
 # -- recording directory --------------------------------------------------------------------
 
+
 def test_record_into_a_regular_file_or_an_uncreatable_directory(tmp_path, capsys):
     regular = tmp_path / "file"
     regular.write_text("keep")
-    for target, fragment in ((regular, "(?i)not a directory"),
-                             (regular / "sub", "(?i)not a directory|cannot create")):
+    for target, fragment in (
+        (regular, "(?i)not a directory"),
+        (regular / "sub", "(?i)not a directory|cannot create"),
+    ):
         assert main(["run", "-i", "virtual", "-c", "edges-rec", "--record", str(target)]) == 2
         clean_error(capsys, re.escape(str(target)), fragment)
     assert regular.read_text() == "keep"
 
 
 # -- estimate: inputs ------------------------------------------------------------------------
+
 
 def test_dev_zero_as_input_fails_at_once(tmp_path, capsys):
     t0 = time.perf_counter()
@@ -152,6 +177,7 @@ def test_the_dbc_range_is_accepted(tmp_path, capsys):
 def test_a_bad_row_stops_the_reading_at_its_chunk(tmp_path):
     from gateway.csvio import SampleReader
     from gateway.errors import DataError
+
     inp = tmp_path / "in.csv"
     body = [f"{k * 0.001:.3f},0.5,-0.5,0.1" for k in range(200_000)]
     body[10] = "0.010,abc,0,0.1"
@@ -164,13 +190,18 @@ def test_a_bad_row_stops_the_reading_at_its_chunk(tmp_path):
 
 # -- estimate: outputs ----------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("spelling", ["same", "dotdot", "hardlink", "symlink"])
 def test_output_that_is_the_input_is_refused(tmp_path, capsys, spelling):
     inp = sample_csv(tmp_path / "X.csv", 100)
     before = inp.read_bytes()
     (tmp_path / "x").mkdir()
-    out = {"same": inp, "dotdot": tmp_path / "x" / ".." / "X.csv",
-           "hardlink": tmp_path / "hard.csv", "symlink": tmp_path / "soft.csv"}[spelling]
+    out = {
+        "same": inp,
+        "dotdot": tmp_path / "x" / ".." / "X.csv",
+        "hardlink": tmp_path / "hard.csv",
+        "symlink": tmp_path / "soft.csv",
+    }[spelling]
     if spelling == "hardlink":
         os.link(inp, out)
     if spelling == "symlink":
@@ -182,8 +213,10 @@ def test_output_that_is_the_input_is_refused(tmp_path, capsys, spelling):
 
 def test_plot_into_a_missing_directory_is_checked_before_writing(tmp_path, capsys):
     inp, out = sample_csv(tmp_path / "in.csv", 100), tmp_path / "o.csv"
-    assert main(["estimate", str(inp), "-o", str(out), "--plot",
-                 str(tmp_path / "missing" / "p.png")]) == 2
+    assert (
+        main(["estimate", str(inp), "-o", str(out), "--plot", str(tmp_path / "missing" / "p.png")])
+        == 2
+    )
     clean_error(capsys, "missing", "does not exist")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
@@ -240,19 +273,24 @@ def test_a_bad_last_row_leaves_no_output(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
 
-@pytest.mark.parametrize("signum,status", [(signal.SIGINT, ExitStatus.INTERRUPTED),
-                                           (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(
+    "signum,status", [(signal.SIGINT, ExitStatus.INTERRUPTED), (signal.SIGTERM, 143)]
+)
 def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, status):
     fifo, out = tmp_path / "in.fifo", tmp_path / "o.csv"
     os.mkfifo(fifo)
-    proc = subprocess.Popen([sys.executable, "-m", "gateway", "estimate", str(fifo), "-o", str(out)],
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gateway", "estimate", str(fifo), "-o", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     with open(fifo, "w") as fh:
         fh.write(HEADER + "\n" + "".join(f"{k * 0.001:.3f},0.1,0.2,0.1\n" for k in range(50_000)))
         fh.flush()
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not any(p.name.endswith(".tmp")
-                                                      for p in tmp_path.iterdir()):
+        while time.monotonic() < deadline and not any(
+            p.name.endswith(".tmp") for p in tmp_path.iterdir()
+        ):
             time.sleep(0.05)
         assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "no output started"
         proc.send_signal(signum)
@@ -267,11 +305,16 @@ def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, st
 
 # -- standard input and output, JSON --------------------------------------------------------
 
+
 def test_estimate_reads_stdin_and_writes_stdout_as_with_files(tmp_path):
     inp, out = sample_csv(tmp_path / "in.csv", 1500), tmp_path / "o.csv"
     assert main(["estimate", str(inp), "-o", str(out)]) == 0
-    r = subprocess.run([sys.executable, "-m", "gateway", "estimate", "-", "-o", "-"],
-                       stdin=open(inp, "rb"), capture_output=True)
+    with open(inp, "rb") as stdin:
+        r = subprocess.run(
+            [sys.executable, "-m", "gateway", "estimate", "-", "-o", "-"],
+            stdin=stdin,
+            capture_output=True,
+        )
     assert r.returncode == 0, r.stderr
     assert r.stdout == out.read_bytes()
 
@@ -295,6 +338,7 @@ def test_estimate_json(tmp_path, capsys):
 
 # -- exit codes and logging -----------------------------------------------------------------
 
+
 def test_busload_over_budget_exits_3_and_json(capsys):
     assert main(["busload", "-b", "1000000"]) == 0
     capsys.readouterr()
@@ -308,6 +352,7 @@ def test_busload_over_budget_exits_3_and_json(capsys):
 
 def test_log_level_flags(tmp_path):
     from gateway.cli import build_parser, log_level
+
     p = build_parser()
     assert log_level(p.parse_args(["busload"])) == 20
     assert log_level(p.parse_args(["busload", "-v"])) == 10
@@ -321,13 +366,25 @@ def test_journald_priority_prefixes(tmp_path):
     with open(err_file, "w") as fh:
         st = os.fstat(fh.fileno())
         env = dict(os.environ, JOURNAL_STREAM=f"{st.st_dev}:{st.st_ino}")
-        r = subprocess.run([sys.executable, "-m", "gateway", "estimate", str(tmp_path / "no.csv"),
-                            "-o", str(tmp_path / "o.csv")], stderr=fh, env=env)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "gateway",
+                "estimate",
+                str(tmp_path / "no.csv"),
+                "-o",
+                str(tmp_path / "o.csv"),
+            ],
+            stderr=fh,
+            env=env,
+        )
     assert r.returncode == 2
     assert err_file.read_text().startswith("<3>error: ")
-    with open(err_file, "w") as fh:   # another file: not the journal stream
+    with open(err_file, "w") as fh:  # another file: not the journal stream
         assert not under_journald(fh)
     import logging
+
     rec = logging.LogRecord("g", logging.WARNING, "", 0, "a\nb", (), None)
     assert JournalFormatter("%(message)s").format(rec) == "<4>a\n<4>b"
 
@@ -337,13 +394,19 @@ def test_devices_fifos_and_fd_links_are_written_in_place_never_replaced(tmp_path
     import threading
 
     from gateway.fsutil import written_in_place
+
     inp = sample_csv(tmp_path / "in.csv", 50)
     assert written_in_place("/dev/null") and written_in_place("/dev/stdout")
     assert not written_in_place(inp) and not written_in_place(tmp_path / "new.csv")
     fifo = tmp_path / "out.fifo"
     os.mkfifo(fifo)
     got: list[bytes] = []
-    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+
+    def read_fifo() -> None:
+        with open(fifo, "rb") as fh:
+            got.append(fh.read())
+
+    reader = threading.Thread(target=read_fifo)
     reader.start()
     assert main(["estimate", str(inp), "-o", str(fifo)]) == 0
     reader.join(10)
@@ -353,28 +416,42 @@ def test_devices_fifos_and_fd_links_are_written_in_place_never_replaced(tmp_path
         link.symlink_to(f"/proc/self/fd/{sink.fileno()}")
         assert main(["estimate", str(inp), "-o", str(link)]) == 0
     assert link.is_symlink() and (tmp_path / "sink.csv").read_bytes() == got[0]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["fd-link.csv", "in.csv", "out.fifo",
-                                                          "sink.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "fd-link.csv",
+        "in.csv",
+        "out.fifo",
+        "sink.csv",
+    ]
 
 
-@pytest.mark.parametrize("argv", [["simulate", "sine", "-o", "x.csv", "--duration", "nan"],
-                                  ["simulate", "sine", "-o", "x.csv", "--noise", "inf"],
-                                  ["emulate", "--duration", "nan"],
-                                  ["design", "--noise", "nan"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "sine", "-o", "x.csv", "--duration", "nan"],
+        ["simulate", "sine", "-o", "x.csv", "--noise", "inf"],
+        ["emulate", "--duration", "nan"],
+        ["design", "--noise", "nan"],
+    ],
+)
 def test_non_finite_numbers_on_the_command_line_are_usage_errors(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2 and "finite" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["estimate", "{inp}", "-o", "{out}", "--observer", "/dev/zero"],
-                                  ["run", "-i", "virtual", "-c", "edges-z", "--observer", "/dev/zero"],
-                                  ["run", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"],
-                                  ["emulate", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["estimate", "{inp}", "-o", "{out}", "--observer", "/dev/zero"],
+        ["run", "-i", "virtual", "-c", "edges-z", "--observer", "/dev/zero"],
+        ["run", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"],
+        ["emulate", "-i", "virtual", "-c", "edges-z", "--dbc", "/dev/zero"],
+    ],
+)
 def test_dev_zero_as_a_file_a_library_reads_whole(tmp_path, capsys, argv):
     if "--dbc" in argv and argv[0] == "emulate":
         (tmp_path / "c.toml").write_text('[gateway]\ndbc = "/dev/zero"\n')
-        argv = argv[:5] + ["--config", str(tmp_path / "c.toml")]
+        argv = [*argv[:5], "--config", str(tmp_path / "c.toml")]
     inp = sample_csv(tmp_path / "in.csv", 20)
     argv = [a.format(inp=inp, out=tmp_path / "o.csv") for a in argv]
     assert main(argv) == 2

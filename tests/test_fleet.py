@@ -41,8 +41,8 @@ def fleet_dir(tmp_path_factory) -> Path:
     (bad / "random.mcap").write_bytes(os.urandom(4096))
     data = good[0].read_bytes()
     (bad / "cut-early.mcap").write_bytes(data[:2000])
-    (bad / "cut-half.mcap").write_bytes(data[:len(data) // 2])
-    (root / "notes.txt").write_text("not a recording")      # not taken from a directory
+    (bad / "cut-half.mcap").write_bytes(data[: len(data) // 2])
+    (root / "notes.txt").write_text("not a recording")  # not taken from a directory
     return root
 
 
@@ -52,8 +52,13 @@ def serial(fleet_dir):
 
 
 def _by_name(result):
-    return {(Path(r["path"]).name if "bad" in r["path"] else Path(r["path"]).parent.parent.name,
-             r["corner"]): r for r in result.rows}
+    return {
+        (
+            Path(r["path"]).name if "bad" in r["path"] else Path(r["path"]).parent.parent.name,
+            r["corner"],
+        ): r
+        for r in result.rows
+    }
 
 
 def test_one_row_per_recording_and_corner(fleet_dir, serial):
@@ -66,15 +71,17 @@ def test_one_row_per_recording_and_corner(fleet_dir, serial):
         s = summarize(rec, NetworkCodec())["corners"]["RL"]
         assert r["force_nrmse"] == s["force_nrmse"] and 0 < r["force_nrmse"] < 0.05
         assert r["latency_p99_us"] == s["latency_us"]["p99"]
-        assert sum(r[f"share_{k}"] for k in ("INIT", "OK", "STALE", "DEGRADED")) == pytest.approx(1.0)
+        assert sum(r[f"share_{k}"] for k in ("INIT", "OK", "STALE", "DEGRADED")) == pytest.approx(
+            1.0
+        )
         assert r["share_INIT"] == s["status_share"]["INIT"] > 0
         counters = rec.counters[-1]["RL"]
         assert r["rejected_frames"] == counters["bad_crc"] + counters["repeated"] == 0
         assert r["lost_frames"] == counters["lost"] == 0
         last = rec.estimates["RL"][-1]["states"]
-        assert {k: r[f"final_{k}"] for k in last} == last       # the estimate at the end
+        assert {k: r[f"final_{k}"] for k in last} == last  # the estimate at the end
     assert rows["car0", "RL"]["force_nrmse"] != rows["car1", "RL"]["force_nrmse"]
-    assert list(serial.columns[:len(COLUMNS)]) == list(COLUMNS)
+    assert list(serial.columns[: len(COLUMNS)]) == list(COLUMNS)
     assert serial.columns[-1].startswith("final_")
 
 
@@ -82,12 +89,13 @@ def test_unreadable_recordings_are_rows_with_their_error(fleet_dir, serial):
     rows = _by_name(serial)
     assert "not an MCAP file" in rows["random.mcap", ""]["error"]
     assert "random.mcap" in rows["random.mcap", ""]["error"]
-    assert rows["cut-early.mcap", ""]["error"]                  # nothing readable in it
-    half = rows["cut-half.mcap", "RL"]                          # read up to where it ends
+    assert rows["cut-early.mcap", ""]["error"]  # nothing readable in it
+    half = rows["cut-half.mcap", "RL"]  # read up to where it ends
     assert half["error"] is None and "unfinished" in half["unfinished"]
     assert 0 < half["samples"] < 1501
     assert {r["path"] for r in serial.errors} == {
-        str(p) for p in find_recordings([fleet_dir / "bad"])} - {half["path"]}
+        str(p) for p in find_recordings([fleet_dir / "bad"])
+    } - {half["path"]}
 
 
 def test_review_path_never_raises(tmp_path):
@@ -103,7 +111,7 @@ def test_local_cluster_of_two_workers_gives_the_same_table(fleet_dir, serial):
     assert res.engine == "LocalCluster(2)" and res.workers == 2
     assert to_csv(res) == to_csv(serial)
     assert res.bytes_read == serial.bytes_read > 0
-    assert res.bytes_sent + res.bytes_returned < res.bytes_read / 20   # paths out, rows back
+    assert res.bytes_sent + res.bytes_returned < res.bytes_read / 20  # paths out, rows back
 
 
 def _wait_for(path: Path, procs, timeout_s: float) -> None:
@@ -119,25 +127,68 @@ def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tm
     dask_cmd = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     worker_cmd = [sys.executable, "-m", "distributed.cli.dask_worker"]
     sched_file = tmp_path / "scheduler.json"
-    procs = [subprocess.Popen([*dask_cmd, "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)]
+    procs = [
+        subprocess.Popen(
+            [
+                *dask_cmd,
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(sched_file),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+        )
+    ]
     try:
         _wait_for(sched_file, procs, 60)
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
-        assert main(["fleet", str(fleet_dir / "car0"), "--out", str(tmp_path / "none"),
-                     "--scheduler", address, "--connect-timeout", "1"]) == 2
+        assert (
+            main(
+                [
+                    "fleet",
+                    str(fleet_dir / "car0"),
+                    "--out",
+                    str(tmp_path / "none"),
+                    "--scheduler",
+                    address,
+                    "--connect-timeout",
+                    "1",
+                ]
+            )
+            == 2
+        )
         assert "has no worker (waited 1 s)" in capsys.readouterr().err
-        procs.append(subprocess.Popen([*worker_cmd, address, "--nworkers", "1", "--nthreads", "1",
-                                       "--no-dashboard", "--host", "127.0.0.1"],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        procs.append(
+            subprocess.Popen(
+                [
+                    *worker_cmd,
+                    address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
+        )
         from distributed import Client
+
         with Client(address, timeout=30) as client:
             client.wait_for_workers(1, timeout=60)
         out = tmp_path / "out"
-        assert main(["fleet", str(fleet_dir), "--out", str(out), "--scheduler", address,
-                     "--json"]) == 3
+        assert (
+            main(["fleet", str(fleet_dir), "--out", str(out), "--scheduler", address, "--json"])
+            == 3
+        )
         s = json.loads(capsys.readouterr().out)
         assert s["engine"] == address and s["workers"] == 1 and s["recordings"] == 6
         assert (out / "fleet.csv").read_text() == to_csv(serial)
@@ -159,21 +210,40 @@ def test_command_writes_the_table_plot_and_worst(fleet_dir, serial, tmp_path, ca
     assert text.startswith("6 recordings, 6 rows, 2 unreadable; in-process")
     assert "worst:" in text and f"wrote {out / 'fleet.csv'}" in text
     assert (out / "fleet.csv").read_text() == to_csv(serial)
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]     # no temporary left
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
     worst = list(csv.DictReader((out / "worst.csv").open()))
     assert len(worst) == 4
     assert [bool(w["error"]) for w in worst] == [True, True, False, False]
-    ranked = sorted((r for r in serial.rows if r.get("force_nrmse")), key=lambda r: -r["force_nrmse"])
+    ranked = sorted(
+        (r for r in serial.rows if r.get("force_nrmse")), key=lambda r: -r["force_nrmse"]
+    )
     assert float(worst[2]["force_nrmse"]) == ranked[0]["force_nrmse"]
     assert (out / "fleet.png").stat().st_size > 10_000
     pq = pytest.importorskip("pyarrow.parquet")
     table = pq.read_table(out / "fleet.parquet").to_pylist()
     assert [r["force_nrmse"] for r in table] == [r.get("force_nrmse") for r in serial.rows]
     # only good recordings: exit 0
-    assert main(["fleet", str(fleet_dir / "car0"), str(fleet_dir / "car2"), "--out", str(out),
-                 "--workers", "0", "--json"]) == 0
+    assert (
+        main(
+            [
+                "fleet",
+                str(fleet_dir / "car0"),
+                str(fleet_dir / "car2"),
+                "--out",
+                str(out),
+                "--workers",
+                "0",
+                "--json",
+            ]
+        )
+        == 0
+    )
     s = json.loads(capsys.readouterr().out)
-    assert s["recordings"] == 2 and s["unreadable"] == 0 and s["outputs"]["csv"] == str(out / "fleet.csv")
+    assert (
+        s["recordings"] == 2
+        and s["unreadable"] == 0
+        and s["outputs"]["csv"] == str(out / "fleet.csv")
+    )
 
 
 def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
@@ -191,17 +261,33 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
 
 
 def test_an_unreachable_scheduler_is_an_error(fleet_dir, tmp_path, capsys):
-    assert main(["fleet", str(fleet_dir / "car0"), "--out", str(tmp_path / "o"),
-                 "--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1"]) == 2
-    assert capsys.readouterr().err.startswith("error: cannot reach the dask scheduler at "
-                                              "tcp://127.0.0.1:1")
+    assert (
+        main(
+            [
+                "fleet",
+                str(fleet_dir / "car0"),
+                "--out",
+                str(tmp_path / "o"),
+                "--scheduler",
+                "tcp://127.0.0.1:1",
+                "--connect-timeout",
+                "1",
+            ]
+        )
+        == 2
+    )
+    assert capsys.readouterr().err.startswith(
+        "error: cannot reach the dask scheduler at tcp://127.0.0.1:1"
+    )
     assert not (tmp_path / "o").exists()
 
 
 def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir, tmp_path):
-    code = ("import sys; sys.modules['distributed'] = None\n"
-            "from gateway.cli import main\n"
-            f"sys.exit(main(['fleet', {str(fleet_dir / 'car0')!r}, '--out', {str(tmp_path)!r}]))")
+    code = (
+        "import sys; sys.modules['distributed'] = None\n"
+        "from gateway.cli import main\n"
+        f"sys.exit(main(['fleet', {str(fleet_dir / 'car0')!r}, '--out', {str(tmp_path)!r}]))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "pip install 'damper-gateway[fleet]'" in r.stderr
@@ -211,7 +297,9 @@ def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir
     assert r.returncode == 2 and "--scheduler needs dask.distributed" in r.stderr
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_a_damaged_recording_is_rows_never_an_exception(fleet_dir, tmp_path, data):
     """Cut anywhere, bytes overwritten anywhere: rows with a corner and figures, or one row
@@ -222,7 +310,7 @@ def test_a_damaged_recording_is_rows_never_an_exception(fleet_dir, tmp_path, dat
     if b and data.draw(st.booleans(), label="overwrite"):
         at = data.draw(st.integers(0, len(b) - 1), label="at")
         junk = data.draw(st.binary(min_size=1, max_size=64), label="junk")
-        b[at:at + len(junk)] = junk
+        b[at : at + len(junk)] = junk
     path = tmp_path / "damaged.mcap"
     path.write_bytes(bytes(b))
     rows = review_path(str(path))

@@ -54,8 +54,9 @@ def _data(frame: bytes):
 
 
 def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default_observer):
-    config = Config(bus=BusConfig("virtual", "test-live"), stale_after_s=1.0,
-                    record_dir=tmp_path / "rec")
+    config = Config(
+        bus=BusConfig("virtual", "test-live"), stale_after_s=1.0, record_dir=tmp_path / "rec"
+    )
     codec = NetworkCodec()
     recorder = recorder_for(config, codec, default_observer, ("127.0.0.1", 0))
     assert isinstance(recorder, Fanout)
@@ -64,12 +65,17 @@ def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default
     gateway.open()
     thread = threading.Thread(target=gateway.run, daemon=True)
     thread.start()
-    topics = {"est": "/observer/RL", "force": "/can/test-live/decoded/FORCE_RL",
-              "truth": "/can/test-live/decoded/TRUTH_RL", "counters": "/gateway/counters"}
+    topics = {
+        "est": "/observer/RL",
+        "force": "/can/test-live/decoded/FORCE_RL",
+        "truth": "/can/test-live/decoded/TRUTH_RL",
+        "counters": "/gateway/counters",
+    }
 
     def emulate():
-        bus = config.bus.open(can_filters=[{"can_id": codec["FORCE_RL"].frame_id,
-                                            "can_mask": 0x7FF}])
+        bus = config.bus.open(
+            can_filters=[{"can_id": codec["FORCE_RL"].frame_id, "can_mask": 0x7FF}]
+        )
         try:
             scenario = replace(load_scenario("iso-c"), duration_s=2.0)
             Emulator(scenario, config, bus, codec=codec).run(SAMPLES)
@@ -80,15 +86,23 @@ def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default
         ws = await _connect(view.port)
         try:
             channels = await _advertised(ws, view.topics)
-            for c in channels.values():          # every advertised schema is a JSON Schema
+            for c in channels.values():  # every advertised schema is a JSON Schema
                 assert c["encoding"] == "json" and c["schemaEncoding"] == "jsonschema"
                 jsonschema.validators.Draft202012Validator.check_schema(json.loads(c["schema"]))
             assert channels[topics["est"]]["schemaName"] == "damper_gateway/Estimate"
             assert channels[topics["force"]]["schemaName"] == "FORCE_RL"
             subs = {name: i for i, name in enumerate(topics)}
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": subs[name], "channelId": channels[topic]["id"]}
-                for name, topic in topics.items()]}))
+            await ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": subs[name], "channelId": channels[topic]["id"]}
+                            for name, topic in topics.items()
+                        ],
+                    }
+                )
+            )
             deadline = time.monotonic() + 5
             while view.subscribed < len(topics) and time.monotonic() < deadline:
                 await asyncio.sleep(0.01)
@@ -124,22 +138,26 @@ def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default
     for (_, e), (_, f) in zip(est[:SAMPLES], force[:SAMPLES], strict=True):
         assert abs(e["force_n"] - f["DamperForce"]) <= 0.006
         assert f["Status"] == e["status_code"] and e["status"] == Status(f["Status"]).name
-    assert all(t > 1.6e18 for t, _ in est)            # the frames' timestamps, in ns
+    assert all(t > 1.6e18 for t, _ in est)  # the frames' timestamps, in ns
     assert len(got[subs["truth"]]) >= SAMPLES - 1
     assert any(s["message"].startswith("corner RL: ") for s in statuses)
     assert view.dropped == 0 and view.sent > 0
     # the MCAP recorder behind the same fan-out got the same samples
     assert len(recorder.files) == 1
     with open(recorder.files[0], "rb") as fh:
-        recorded = [json.loads(m.data) for _, _, m in
-                    make_reader(fh).iter_messages(topics=["/observer/RL"])]
+        recorded = [
+            json.loads(m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/observer/RL"])
+        ]
     assert [r["force_n"] for r in recorded[:SAMPLES]] == [p["force_n"] for _, p in est]
 
 
 def _accel_message(codec, counter):
-    return can.Message(arbitration_id=codec["ACCEL_RL"].frame_id, is_extended_id=False,
-                       data=codec["ACCEL_RL"].encode({"SprungAccel": 1.0}, counter),
-                       timestamp=time.time())
+    return can.Message(
+        arbitration_id=codec["ACCEL_RL"].frame_id,
+        is_extended_id=False,
+        data=codec["ACCEL_RL"].encode({"SprungAccel": 1.0}, counter),
+        timestamp=time.time(),
+    )
 
 
 def test_nothing_is_queued_without_a_subscriber_and_a_full_queue_drops_and_counts():
@@ -148,19 +166,25 @@ def test_nothing_is_queued_without_a_subscriber_and_a_full_queue_drops_and_count
     try:
         for k in range(50):
             view.frame(_accel_message(codec, k % 15), "rx")
-        assert view.dropped == 0 and view.sent == 0          # no client: nothing to do
+        assert view.dropped == 0 and view.sent == 0  # no client: nothing to do
 
         async def subscribe_and_flood():
             ws = await _connect(view.port)
             try:
                 topic = "/can/q/decoded/ACCEL_RL"
                 channels = await _advertised(ws, [topic])
-                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                    {"id": 7, "channelId": channels[topic]["id"]}]}))
+                await ws.send(
+                    json.dumps(
+                        {
+                            "op": "subscribe",
+                            "subscriptions": [{"id": 7, "channelId": channels[topic]["id"]}],
+                        }
+                    )
+                )
                 while view.subscribed < 1:
                     await asyncio.sleep(0.01)
                 messages = [_accel_message(codec, k % 15) for k in range(2000)]
-                for m in messages:                           # faster than any publisher
+                for m in messages:  # faster than any publisher
                     view.frame(m, "rx")
                 sub, _, payload = _data(await asyncio.wait_for(ws.recv(), 5))
                 assert sub == 7 and payload["SprungAccel"] == pytest.approx(1.0, abs=0.005)
@@ -177,9 +201,10 @@ def test_nothing_is_queued_without_a_subscriber_and_a_full_queue_drops_and_count
         view.stop()
 
 
-@pytest.mark.parametrize("text,expected", [("8765", ("127.0.0.1", 8765)),
-                                           ("0.0.0.0:9000", ("0.0.0.0", 9000)),
-                                           ("[::1]:0", ("::1", 0))])
+@pytest.mark.parametrize(
+    "text,expected",
+    [("8765", ("127.0.0.1", 8765)), ("0.0.0.0:9000", ("0.0.0.0", 9000)), ("[::1]:0", ("::1", 0))],
+)
 def test_live_address(text, expected):
     assert parse_address(text) == expected
 
@@ -204,6 +229,7 @@ def test_a_port_in_use_is_a_clean_error():
 
 def _free_port():
     import socket
+
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -211,12 +237,23 @@ def _free_port():
 
 def test_emulate_live_serves_the_bus_frames():
     port = _free_port()
-    argv = ["emulate", "--road", "sine", "--duration", "3", "-i", "virtual", "-c", "emu-live",
-            "--live", f"127.0.0.1:{port}"]
+    argv = [
+        "emulate",
+        "--road",
+        "sine",
+        "--duration",
+        "3",
+        "-i",
+        "virtual",
+        "-c",
+        "emu-live",
+        "--live",
+        f"127.0.0.1:{port}",
+    ]
     result = {}
 
     async def client():
-        for _ in range(500):                   # until the emulator's view is up
+        for _ in range(500):  # until the emulator's view is up
             try:
                 ws = await _connect(port)
                 break
@@ -225,9 +262,17 @@ def test_emulate_live_serves_the_bus_frames():
         try:
             topics = [f"/can/emu-live/decoded/{n}" for n in ("ACCEL_RL", "TRUTH_RL")]
             channels = await _advertised(ws, topics)
-            assert "/observer/RL" not in channels      # no estimate without a gateway
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics)]}))
+            assert "/observer/RL" not in channels  # no estimate without a gateway
+            await ws.send(
+                json.dumps(
+                    {
+                        "op": "subscribe",
+                        "subscriptions": [
+                            {"id": i, "channelId": channels[t]["id"]} for i, t in enumerate(topics)
+                        ],
+                    }
+                )
+            )
             got = collections.defaultdict(list)
             while min(len(got[0]), len(got[1])) < 100:
                 frame = await asyncio.wait_for(ws.recv(), 5)
@@ -241,7 +286,7 @@ def test_emulate_live_serves_the_bus_frames():
 
     thread = threading.Thread(target=lambda: asyncio.run(client()), daemon=True)
     thread.start()
-    assert main(argv) == 0                     # the emulator in the main thread (signals)
+    assert main(argv) == 0  # the emulator in the main thread (signals)
     thread.join(10)
     got = result["got"]
     assert {"SprungAccel", "UnsprungAccel", "CRC", "Counter"} <= set(got[0][0])

@@ -23,8 +23,9 @@ from gateway.scenarios import load_scenario
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     out = tmp_path_factory.mktemp("recover")
-    run_lockstep(replace(load_scenario("iso-c"), duration_s=1.5),
-                 Config(stale_after_s=1.0, record_dir=out))
+    run_lockstep(
+        replace(load_scenario("iso-c"), duration_s=1.5), Config(stale_after_s=1.0, record_dir=out)
+    )
     (path,) = out.glob("*.mcap")
     return _Finished(path, read_recordings([path]))
 
@@ -54,13 +55,19 @@ def _indexed(path):
 
 def test_a_killed_writer_recovered(tmp_path):
     import can
-    rec = McapRecorder(tmp_path, channel="kill", flush_interval_s=0.1,
-                       attachments={"note.txt": ("text/plain", b"hello")})
+
+    rec = McapRecorder(
+        tmp_path,
+        channel="kill",
+        flush_interval_s=0.1,
+        attachments={"note.txt": ("text/plain", b"hello")},
+    )
     msg = can.Message(arbitration_id=0x102, data=bytes(6))
     deadline = time.monotonic() + 30
-    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) \
-            and time.monotonic() < deadline:
-        time.sleep(0.05)                                     # the writer has started
+    while (
+        not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline
+    ):
+        time.sleep(0.05)  # the writer has started
     t0 = time.time()
     for k in range(3000):
         msg.timestamp = t0 + k * 1e-3
@@ -73,7 +80,7 @@ def test_a_killed_writer_recovered(tmp_path):
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
     with open(path, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - one of several
-        make_reader(fh).get_summary()                      # the library cannot index it
+        make_reader(fh).get_summary()  # the library cannot index it
     before = read_recordings([path])
     assert before.unfinished
     assert main(["recover", str(path), "-o", str(tmp_path / "ok.mcap")]) == 0
@@ -84,26 +91,30 @@ def test_a_killed_writer_recovered(tmp_path):
     assert len(after.frames) >= 2000 and n == len(after.frames)
 
 
-@settings(max_examples=12, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(fraction=st.floats(0.05, 1.0))
 def test_a_file_cut_anywhere_loses_nothing_on_disk(finished, tmp_path_factory, fraction):
     path, full = finished
     data = path.read_bytes()
     d = tmp_path_factory.mktemp("cut")
     cut = d / "cut.mcap"
-    cut.write_bytes(data[:int(len(data) * fraction)])
-    plain = read_recordings([cut])                          # what the tolerant reader gets
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    plain = read_recordings([cut])  # what the tolerant reader gets
     r = recover(cut)
-    assert r.output == d / "cut-recovered.mcap" and cut.read_bytes() == data[:len(cut.read_bytes())]
+    assert (
+        r.output == d / "cut-recovered.mcap" and cut.read_bytes() == data[: len(cut.read_bytes())]
+    )
     _indexed(r.output)
     back = read_recordings([r.output])
     assert not back.unfinished and back.attachments == full.attachments
     assert back.metadata == full.metadata
-    assert len(back.frames) >= len(plain.frames)             # at least that, often more
+    assert len(back.frames) >= len(plain.frames)  # at least that, often more
     # a prefix of the original, in the same order, with the same times
-    assert [(f.t, f.id, f.data) for f in back.frames] == \
-        [(f.t, f.id, f.data) for f in full.frames[:len(back.frames)]]
+    assert [(f.t, f.id, f.data) for f in back.frames] == [
+        (f.t, f.id, f.data) for f in full.frames[: len(back.frames)]
+    ]
 
 
 def test_a_cut_chunk_gives_up_what_is_on_disk(finished, tmp_path):
@@ -111,8 +122,8 @@ def test_a_cut_chunk_gives_up_what_is_on_disk(finished, tmp_path):
     data = path.read_bytes()
     with open(path, "rb") as fh:
         chunk = make_reader(fh).get_summary().chunk_indexes[1]
-    cut = tmp_path / "mid.mcap"                              # inside the second chunk
-    cut.write_bytes(data[:chunk.chunk_start_offset + int(chunk.chunk_length * 0.8)])
+    cut = tmp_path / "mid.mcap"  # inside the second chunk
+    cut.write_bytes(data[: chunk.chunk_start_offset + int(chunk.chunk_length * 0.8)])
     r = recover(cut)
     assert r.from_partial_chunk > 0
     assert len(read_recordings([r.output]).frames) > len(read_recordings([cut]).frames)

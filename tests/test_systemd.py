@@ -20,15 +20,18 @@ from gateway.notify import Notifier
 from gateway.scenarios import load_scenario
 
 UNITS = sorted(Path("systemd").glob("*.service"))
-analyze = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
-                             reason="systemd-analyze is not installed (Debian package systemd)")
+analyze = pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None,
+    reason="systemd-analyze is not installed (Debian package systemd)",
+)
 
 
 @analyze
 @pytest.mark.parametrize("unit", UNITS, ids=lambda p: p.name)
 def test_unit_security_score(unit):
-    out = subprocess.run(["systemd-analyze", "security", "--offline=true", str(unit)],
-                         capture_output=True, text=True).stdout
+    out = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", str(unit)], capture_output=True, text=True
+    ).stdout
     score = float(re.search(r"Overall exposure level for \S+: ([\d.]+)", out).group(1))
     assert score <= 1.5, out[-2000:]
 
@@ -41,8 +44,11 @@ def test_unit_verifies_clean(unit, tmp_path):
     copy = tmp_path / unit.name
     copy.write_text(text)
     r = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True)
-    problems = [line for line in (r.stdout + r.stderr).splitlines()
-                if unit.name in line or "Unknown" in line or "Failed" in line]
+    problems = [
+        line
+        for line in (r.stdout + r.stderr).splitlines()
+        if unit.name in line or "Unknown" in line or "Failed" in line
+    ]
     assert r.returncode == 0 and not problems, r.stdout + r.stderr
     assert not re.search(r"^PrivateNetwork=", text, re.M) and "DynamicUser=yes" in text
 
@@ -59,7 +65,7 @@ def _drain(s):
     while True:
         try:
             got.append(s.recv(4096).decode())
-        except (socket.timeout, BlockingIOError):
+        except (TimeoutError, BlockingIOError):
             return got
 
 
@@ -93,7 +99,7 @@ def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, defaul
     path = str(tmp_path / "notify")
     s = _listen(path)
     config = Config(bus=BusConfig("virtual", "test-notify"), stale_after_s=0.05)
-    notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000"})   # ping every 50 ms
+    notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "100000"})  # ping every 50 ms
     gw = Gateway(config, observer=default_observer, notifier=notifier)
     thread = threading.Thread(target=gw.run, daemon=True)
     thread.start()
@@ -103,18 +109,19 @@ def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, defaul
     assert first and first[0].startswith("READY=1")
     codec = NetworkCodec()
     bus = config.bus.open(can_filters=[{"can_id": codec["FORCE_RL"].frame_id, "can_mask": 0x7FF}])
-    emu = Emulator(replace(load_scenario("iso-c"), duration_s=2.0), config, bus, codec=codec,
-                   pacing="realtime")
-    emu.run(500)                                            # 0.5 s of frames at 1 kHz
+    emu = Emulator(
+        replace(load_scenario("iso-c"), duration_s=2.0), config, bus, codec=codec, pacing="realtime"
+    )
+    emu.run(500)  # 0.5 s of frames at 1 kHz
     flowing = _drain(s)
-    time.sleep(0.5)                                         # the bus goes silent
+    time.sleep(0.5)  # the bus goes silent
     silent = _drain(s)
     gw.stop()
     thread.join(5)
     bus.shutdown()
     last = _drain(s)
     assert flowing.count("WATCHDOG=1") >= 5
-    assert "WATCHDOG=1" not in silent[1:]                   # at most one in flight as it fell silent
+    assert "WATCHDOG=1" not in silent[1:]  # at most one in flight as it fell silent
     assert any(m.startswith("STATUS=RL") for m in flowing + silent)
     assert last[-1] == "STOPPING=1"
     s.close()

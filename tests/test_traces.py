@@ -14,15 +14,26 @@ from gateway.recording.export import output_format, output_formats
 from gateway.recording.reader import RecordingError, RecordingSource, read_recordings
 from gateway.scenarios import load_scenario
 
-ROUND_TRIP = [".log", ".asc", ".blf", ".csv", ".trc", ".db", ".log.gz", ".asc.gz", ".csv.gz",
-              ".trc.gz"]
+ROUND_TRIP = [
+    ".log",
+    ".asc",
+    ".blf",
+    ".csv",
+    ".trc",
+    ".db",
+    ".log.gz",
+    ".asc.gz",
+    ".csv.gz",
+    ".trc.gz",
+]
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     out = tmp_path_factory.mktemp("traces")
-    run_lockstep(replace(load_scenario("iso-c"), duration_s=1.2),
-                 Config(stale_after_s=1.0, record_dir=out))
+    run_lockstep(
+        replace(load_scenario("iso-c"), duration_s=1.2), Config(stale_after_s=1.0, record_dir=out)
+    )
     files = sorted(out.glob("*.mcap"))
     return files, read_recordings(files).frames
 
@@ -33,9 +44,10 @@ def test_export_and_read_back_the_same_frames(recorded, tmp_path, ext):
     out = tmp_path / f"x{ext}"
     assert main(["export", *map(str, files), "-o", str(out)]) == 0
     back = list(can.LogReader(out))
-    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == \
-        [(f.id, f.data, f.is_extended) for f in frames]
-    t0, f0 = back[0].timestamp, frames[0].t             # ASC and TRC read back relative times
+    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in back] == [
+        (f.id, f.data, f.is_extended) for f in frames
+    ]
+    t0, f0 = back[0].timestamp, frames[0].t  # ASC and TRC read back relative times
     assert [m.timestamp - t0 for m in back] == pytest.approx([f.t - f0 for f in frames], abs=2e-5)
 
 
@@ -49,7 +61,7 @@ def test_review_and_replay_read_trace_files(recorded, tmp_path, ext, capsys):
     s = json.loads(capsys.readouterr().out)
     assert sum(s["frames"].values()) == len(frames)
     assert s["corners"]["RL"]["samples"] == 1201 and "force_nrmse" in s["corners"]["RL"]
-    assert main(["replay", str(out), "--json"]) == 0            # the shipped observer ran it
+    assert main(["replay", str(out), "--json"]) == 0  # the shipped observer ran it
     r = json.loads(capsys.readouterr().out)
     assert r["all_identical"] and r["compared"] == 1201
 
@@ -74,8 +86,11 @@ def test_formats_are_decided_from_the_name_first(tmp_path, capsys):
         assert str(bad) in str(e.value)
     assert main(["export", str(tmp_path / "none.mcap"), "-o", "-", "--format", "blf"]) == 2
     assert "standard output" in capsys.readouterr().err
-    with pytest.raises(RecordingError, match=r"x.pcap: unknown recording format '.pcap' "
-                                             r"\(expected .mcap, .asc, .blf"):
+    with pytest.raises(
+        RecordingError,
+        match=r"x.pcap: unknown recording format '.pcap' "
+        r"\(expected .mcap, .asc, .blf",
+    ):
         RecordingSource([tmp_path / "x.pcap"])
     junk = tmp_path / "junk.blf"
     junk.write_bytes(b"\0" * 100)

@@ -18,16 +18,28 @@ RUN = Path(__file__).resolve().parents[1] / "bench" / "vcan" / "run.py"
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     out = tmp_path_factory.mktemp("vcan") / "result.json"
-    r = subprocess.run([sys.executable, str(RUN), "--json", str(out)], capture_output=True,
-                       text=True, timeout=1200)
+    r = subprocess.run(
+        [sys.executable, str(RUN), "--json", str(out)], capture_output=True, text=True, timeout=1200
+    )
     if r.returncode == 3:
         pytest.skip(r.stdout.strip())
     assert out.exists(), r.stdout[-3000:] + r.stderr[-3000:]
     return json.loads(out.read_text())
 
 
-@pytest.mark.parametrize("check", ["startup", "nrmse", "kernel_filters", "candump_cantools",
-                                   "link_down_up", "bad_crc", "realtime_pacing", "faults"])
+@pytest.mark.parametrize(
+    "check",
+    [
+        "startup",
+        "nrmse",
+        "kernel_filters",
+        "candump_cantools",
+        "link_down_up",
+        "bad_crc",
+        "realtime_pacing",
+        "faults",
+    ],
+)
 def test_vcan_bench(bench, check):
     assert "bench" not in bench["checks"], bench["checks"].get("bench")
     assert bench["checks"][check]["passed"], json.dumps(bench["checks"][check], indent=1)

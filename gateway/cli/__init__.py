@@ -24,24 +24,57 @@ from pathlib import Path
 from gateway import __version__
 from gateway.errors import DamperGatewayError, ExitStatus
 
-SUBCOMMANDS = ("run", "emulate", "demo", "busload", "review", "replay", "export", "design",
-               "analyze", "estimate", "simulate", "recover", "fleet")
+SUBCOMMANDS = (
+    "run",
+    "emulate",
+    "demo",
+    "busload",
+    "review",
+    "replay",
+    "export",
+    "design",
+    "analyze",
+    "estimate",
+    "simulate",
+    "recover",
+    "fleet",
+)
 
 LEVELS = ("debug", "info", "warning", "error", "critical")
 #: syslog priorities (sd-daemon(3) prefixes) of the logging levels
-SYSLOG_PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
-                   logging.CRITICAL: 2}
+SYSLOG_PRIORITY = {
+    logging.DEBUG: 7,
+    logging.INFO: 6,
+    logging.WARNING: 4,
+    logging.ERROR: 3,
+    logging.CRITICAL: 2,
+}
 
 
 def _add_common(parser: argparse.ArgumentParser, default: object) -> None:
-    parser.add_argument("--debug", action="store_true", default=default,
-                        help="show tracebacks of errors (and log at debug level)")
-    parser.add_argument("--log-level", choices=LEVELS, type=str.lower, default=default,
-                        help="log threshold (default info)")
-    parser.add_argument("-v", "--verbose", action="count", default=default,
-                        help="log more (-v: debug)")
-    parser.add_argument("-q", "--quiet", action="count", default=default,
-                        help="log less (-q: warnings only, -qq: errors only)")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        default=default,
+        help="show tracebacks of errors (and log at debug level)",
+    )
+    parser.add_argument(
+        "--log-level",
+        choices=LEVELS,
+        type=str.lower,
+        default=default,
+        help="log threshold (default info)",
+    )
+    parser.add_argument(
+        "-v", "--verbose", action="count", default=default, help="log more (-v: debug)"
+    )
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="count",
+        default=default,
+        help="log less (-q: warnings only, -qq: errors only)",
+    )
 
 
 def finite(text: str) -> float:
@@ -60,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="damper-gateway",
         description="Real-time damper-force estimation for a semi-active suspension.",
         epilog="exit status: 0 ok, 1 unexpected failure, 2 bad input or usage, "
-               "3 a check failed (e.g. bus load over budget), 130 interrupted, 143 terminated")
+        "3 a check failed (e.g. bus load over budget), 130 interrupted, 143 terminated",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     _add_common(parser, None)
     common = argparse.ArgumentParser(add_help=False)
@@ -109,7 +143,7 @@ def configure_logging(level: int) -> bool:
     """Log to standard error (journald's own prefixes there); True when under journald."""
     journal = under_journald()
     handler = logging.StreamHandler(sys.stderr)
-    if journal:                      # journald stamps every line itself
+    if journal:  # journald stamps every line itself
         handler.setFormatter(JournalFormatter("%(levelname)s %(name)s: %(message)s"))
     else:
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -157,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return ExitStatus.INTERRUPTED
-    except BrokenPipeError:          # `damper-gateway … | head`: the reader left
+    except BrokenPipeError:  # `damper-gateway … | head`: the reader left
         try:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
@@ -180,6 +214,7 @@ def load_scenario_checked(name: str | Path):
     from gateway.errors import ConfigError
     from gateway.fsutil import read_toml
     from gateway.scenarios import load_scenario
+
     if Path(name).exists():
         read_toml(name, ConfigError, "scenario")
     return load_scenario(name)
@@ -190,15 +225,18 @@ def load_scenario_checked(name: str | Path):
 SIM_BYTES_PER_SAMPLE = 1500
 
 
-def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
-                        output: str | Path | None = None) -> None:
+def check_scenario_size(
+    sc, *, output_bytes_per_sample: int = 0, output: str | Path | None = None
+) -> None:
     """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
     import shutil
 
     from gateway.errors import ConfigError
+
     if not math.isfinite(sc.duration_s) or sc.duration_s <= 0:
-        raise ConfigError(f"scenario {sc.name!r}: duration_s = {sc.duration_s!r}: expected a "
-                          "finite number > 0")
+        raise ConfigError(
+            f"scenario {sc.name!r}: duration_s = {sc.duration_s!r}: expected a finite number > 0"
+        )
     n = sc.duration_s * sc.sample_rate_hz
     need = n * SIM_BYTES_PER_SAMPLE
     try:
@@ -206,9 +244,11 @@ def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
     except (ValueError, OSError):
         avail = None
     if avail and need > 0.8 * avail:
-        raise ConfigError(f"scenario {sc.name!r}: duration_s = {sc.duration_s:g} s at "
-                          f"{sc.sample_rate_hz:g} Hz is {n:.3g} samples, about "
-                          f"{need / 2**30:.3g} GiB to simulate; {avail / 2**30:.3g} GiB free")
+        raise ConfigError(
+            f"scenario {sc.name!r}: duration_s = {sc.duration_s:g} s at "
+            f"{sc.sample_rate_hz:g} Hz is {n:.3g} samples, about "
+            f"{need / 2**30:.3g} GiB to simulate; {avail / 2**30:.3g} GiB free"
+        )
     if output is not None and output_bytes_per_sample:
         directory = Path(output).parent
         try:
@@ -217,9 +257,11 @@ def check_scenario_size(sc, *, output_bytes_per_sample: int = 0,
             return
         size = n * output_bytes_per_sample
         if size > free:
-            raise ConfigError(f"scenario {sc.name!r}: {n:.3g} samples make about "
-                              f"{size / 2**30:.3g} GiB of output; {directory} has "
-                              f"{free / 2**30:.3g} GiB free")
+            raise ConfigError(
+                f"scenario {sc.name!r}: {n:.3g} samples make about "
+                f"{size / 2**30:.3g} GiB of output; {directory} has "
+                f"{free / 2**30:.3g} GiB free"
+            )
 
 
 def load_observer(path: str | Path | None):
@@ -231,7 +273,8 @@ def load_observer(path: str | Path | None):
     from gateway.errors import ObserverFileError
     from gateway.fsutil import check_input_file, read_json
     from gateway.observer import ObserverFile
-    if path is not None:                # bounded, strict JSON first: /dev/zero, NaN, nesting
+
+    if path is not None:  # bounded, strict JSON first: /dev/zero, NaN, nesting
         check_input_file(path, ObserverFileError, "observer file")
         read_json(path, ObserverFileError, "observer file")
     try:
@@ -249,6 +292,7 @@ def check_config_inputs(config) -> None:
     """The files a configuration names (DBC, observer), checked before a library reads them."""
     from gateway.errors import ConfigError
     from gateway.fsutil import check_input_file
+
     if config.dbc is not None:
         check_input_file(config.dbc, ConfigError, "DBC (gateway.dbc, --dbc)", limit=64 << 20)
     if config.observer is not None:

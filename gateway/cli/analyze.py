@@ -13,28 +13,47 @@ from gateway.fsutil import ensure_directory
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "analyze", parents=parents, help="frequency responses and robustness of an observer",
+        "analyze",
+        parents=parents,
+        help="frequency responses and robustness of an observer",
         description="Plot the estimation-error frequency responses (road and sensor noise to "
-                    "each state and the force) and run the robustness study over the Table 2 "
-                    "uncertainty (every vertex, and random plants through the nonlinear "
-                    "model), against the paper's published gain; with --sensitivity, the force "
-                    "NRMSE against each effect a vehicle adds, one at a time.")
+        "each state and the force) and run the robustness study over the Table 2 "
+        "uncertainty (every vertex, and random plants through the nonlinear "
+        "model), against the paper's published gain; with --sensitivity, the force "
+        "NRMSE against each effect a vehicle adds, one at a time.",
+    )
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
-    p.add_argument("--reference", metavar="FILE",
-                   help="observer to compare with (default: the paper's published gain)")
-    p.add_argument("--out", metavar="DIR", default="analysis", help="output directory (default analysis/)")
+    p.add_argument(
+        "--reference",
+        metavar="FILE",
+        help="observer to compare with (default: the paper's published gain)",
+    )
+    p.add_argument(
+        "--out", metavar="DIR", default="analysis", help="output directory (default analysis/)"
+    )
     p.add_argument("--draws", type=int, default=20, help="random plants to simulate (default 20)")
     g = p.add_argument_group("sensitivity to each effect a vehicle adds (sensitivity.png, .json)")
-    g.add_argument("--sensitivity", action="store_true",
-                   help="sweep each effect alone: offsets, cut-off, sensor and actuator delay, "
-                        "each Table 2 parameter, damper asymmetry and hysteresis")
-    g.add_argument("--effects", metavar="NAME,…",
-                   help="only these effects (sprung_offset, unsprung_offset, cutoff, "
-                        "sensor_delay, actuator_delay, asymmetry, hysteresis, ms, mus, ks, kt, "
-                        "k0, c0, k1, c1, fc, tau)")
+    g.add_argument(
+        "--sensitivity",
+        action="store_true",
+        help="sweep each effect alone: offsets, cut-off, sensor and actuator delay, "
+        "each Table 2 parameter, damper asymmetry and hysteresis",
+    )
+    g.add_argument(
+        "--effects",
+        metavar="NAME,…",
+        help="only these effects (sprung_offset, unsprung_offset, cutoff, "
+        "sensor_delay, actuator_delay, asymmetry, hysteresis, ms, mus, ks, kt, "
+        "k0, c0, k1, c1, fc, tau)",
+    )
     g.add_argument("--points", type=int, default=5, help="values per sweep (default 5)")
-    g.add_argument("--duration", type=float, default=6.0, metavar="S",
-                   help="seconds simulated per value (default 6)")
+    g.add_argument(
+        "--duration",
+        type=float,
+        default=6.0,
+        metavar="S",
+        help="seconds simulated per value (default 6)",
+    )
     p.set_defaults(func=run)
 
 
@@ -43,22 +62,28 @@ def run(args: argparse.Namespace) -> int:
         from design.analysis import analyze, format_summary
         from design.paper import published_observer
     except ImportError as err:
-        raise DesignError(f"analyze needs the design toolchain ({err.name} missing): "
-                          "pip install 'damper-gateway[design]'") from None
+        raise DesignError(
+            f"analyze needs the design toolchain ({err.name} missing): "
+            "pip install 'damper-gateway[design]'"
+        ) from None
     from design.analysis import EFFECTS
+
     if args.draws < 0:
         raise DesignError(f"--draws {args.draws}: expected >= 0")
     if args.points < 2:
         raise DesignError(f"--points {args.points}: expected >= 2")
     if not args.duration > 1.0:
-        raise DesignError(f"--duration {args.duration}: expected > 1 s (the first 0.5 s is skipped)")
+        raise DesignError(
+            f"--duration {args.duration}: expected > 1 s (the first 0.5 s is skipped)"
+        )
     effects = None
     if args.effects:
         effects = [e.strip() for e in args.effects.split(",") if e.strip()]
         bad = [e for e in effects if e not in EFFECTS]
         if bad:
-            raise DesignError(f"--effects: unknown effect {bad[0]!r} (expected one of "
-                              f"{', '.join(EFFECTS)})")
+            raise DesignError(
+                f"--effects: unknown effect {bad[0]!r} (expected one of {', '.join(EFFECTS)})"
+            )
     sensitive = args.sensitivity or effects is not None
     obs = load_observer(args.observer)
     if args.reference:
@@ -66,12 +91,24 @@ def run(args: argparse.Namespace) -> int:
     else:
         ref = published_observer(obs.sample_rate_hz, obs.parameters)
     out = ensure_directory(Path(args.out), DesignError, "output directory (--out)")
-    summary = analyze(obs, ref, out, draws=args.draws, sensitivity_effects=effects,
-                      sensitivity_points=args.points if sensitive else 0,
-                      sensitivity_duration_s=args.duration)
+    summary = analyze(
+        obs,
+        ref,
+        out,
+        draws=args.draws,
+        sensitivity_effects=effects,
+        sensitivity_points=args.points if sensitive else 0,
+        sensitivity_duration_s=args.duration,
+    )
     print(format_summary(summary))
-    for name in ("frequency-response.png", "robustness.png", "sensitivity.png",
-                 "sensitivity.json", "summary.json", "summary.txt"):
+    for name in (
+        "frequency-response.png",
+        "robustness.png",
+        "sensitivity.png",
+        "sensitivity.json",
+        "summary.json",
+        "summary.txt",
+    ):
         if (out / name).exists():
             print(f"wrote {out / name}")
     return 0

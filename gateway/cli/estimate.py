@@ -24,20 +24,33 @@ MAX_PLOT_SAMPLES = 2_000_000
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "estimate", parents=parents, help="estimate the damper force over a CSV file",
+        "estimate",
+        parents=parents,
+        help="estimate the damper force over a CSV file",
         description="Run the observer over recorded samples. Input columns (header row, any "
-                    f"order, extra columns ignored): {', '.join(INPUT_COLUMNS)}. Row k of the "
-                    "output is the estimate at time_s[k] from input rows 0..k. Reads and "
-                    "writes in chunks: memory stays bounded whatever the input's length.")
+        f"order, extra columns ignored): {', '.join(INPUT_COLUMNS)}. Row k of the "
+        "output is the estimate at time_s[k] from input rows 0..k. Reads and "
+        "writes in chunks: memory stays bounded whatever the input's length.",
+    )
     p.add_argument("input", metavar="IN.csv", help="input samples ('-': standard input)")
-    p.add_argument("-o", "--output", metavar="OUT.csv", required=True,
-                   help="output: time_s, damper_force_n and the estimated states "
-                        "('-': standard output)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT.csv",
+        required=True,
+        help="output: time_s, damper_force_n and the estimated states ('-': standard output)",
+    )
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
-    p.add_argument("--plot", metavar="OUT.png",
-                   help=f"plot the estimate (against {TRUTH_COLUMN} when the input has it)")
-    p.add_argument("--json", action="store_true",
-                   help="print the figures as one JSON object on standard output")
+    p.add_argument(
+        "--plot",
+        metavar="OUT.png",
+        help=f"plot the estimate (against {TRUTH_COLUMN} when the input has it)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the figures as one JSON object on standard output",
+    )
     p.set_defaults(func=run)
 
 
@@ -54,8 +67,11 @@ def run(args: argparse.Namespace) -> int:
     est = StreamingEstimator(spec)
     score = RunningNrmse(spec.sample_rate_hz)
     keep: dict[str, list[np.ndarray]] = {"t": [], "f": [], "u": [], "truth": []}
-    with SampleReader(args.input) as reader, CsvWriter(args.output) as writer, \
-            progress(total=reader.size, desc="estimate", unit="B", unit_scale=True) as bar:
+    with (
+        SampleReader(args.input) as reader,
+        CsvWriter(args.output) as writer,
+        progress(total=reader.size, desc="estimate", unit="B", unit_scale=True) as bar,
+    ):
         for chunk in reader:
             out = est.feed(chunk)
             writer.write(out.columns())
@@ -63,8 +79,10 @@ def run(args: argparse.Namespace) -> int:
                 score.update(out.time_s, out.force_n, chunk.true_force_n)
             if args.plot:
                 if est.samples > MAX_PLOT_SAMPLES:
-                    raise DataError(f"{reader.source}: more than {MAX_PLOT_SAMPLES} samples: "
-                                    "too many to plot (leave out --plot)")
+                    raise DataError(
+                        f"{reader.source}: more than {MAX_PLOT_SAMPLES} samples: "
+                        "too many to plot (leave out --plot)"
+                    )
                 keep["t"].append(out.time_s)
                 keep["f"].append(out.force_n)
                 keep["u"].append(chunk.duty_cycle)
@@ -76,11 +94,19 @@ def run(args: argparse.Namespace) -> int:
         nrmse = score.value() if reader.has_truth else None
         if args.plot:
             truth = np.concatenate(keep["truth"]) if keep["truth"] else None
-            plot_force(args.plot, np.concatenate(keep["t"]), np.concatenate(keep["f"]),
-                       np.concatenate(keep["u"]), truth,
-                       title=f"{Path(reader.source).name}: observer {spec.method}", nrmse=nrmse)
-    msg = (f"{est.samples} samples at {spec.sample_rate_hz:g} Hz, observer {spec.method} "
-           f"({spec.sha256[:12]}) -> {args.output}")
+            plot_force(
+                args.plot,
+                np.concatenate(keep["t"]),
+                np.concatenate(keep["f"]),
+                np.concatenate(keep["u"]),
+                truth,
+                title=f"{Path(reader.source).name}: observer {spec.method}",
+                nrmse=nrmse,
+            )
+    msg = (
+        f"{est.samples} samples at {spec.sample_rate_hz:g} Hz, observer {spec.method} "
+        f"({spec.sha256[:12]}) -> {args.output}"
+    )
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
     if nrmse is not None:
@@ -89,9 +115,19 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         print(f"plot -> {args.plot}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"input": reader.source, "output": str(args.output),
-                          "samples": est.samples, "bridged": est.bridged,
-                          "sample_rate_hz": spec.sample_rate_hz, "observer": spec.method,
-                          "observer_sha256": spec.sha256, "force_nrmse": nrmse,
-                          "plot": args.plot}))
+        print(
+            json.dumps(
+                {
+                    "input": reader.source,
+                    "output": str(args.output),
+                    "samples": est.samples,
+                    "bridged": est.bridged,
+                    "sample_rate_hz": spec.sample_rate_hz,
+                    "observer": spec.method,
+                    "observer_sha256": spec.sha256,
+                    "force_nrmse": nrmse,
+                    "plot": args.plot,
+                }
+            )
+        )
     return 0

@@ -12,13 +12,16 @@ from gateway.recording.reader import RecordingSource
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
-    p = sub.add_parser("export", parents=parents,
-                       help="export recorded frames (candump, ASC, BLF, CSV, TRC, …)",
-                       description="Write the recorded frames, streaming, through python-can's "
-                                   "writers; the format follows the output's name "
-                                   f"({', '.join(output_formats())}; .gz after a text format), "
-                                   "or --format; '-o -' writes a text format to standard "
-                                   "output (candump .log by default).")
+    p = sub.add_parser(
+        "export",
+        parents=parents,
+        help="export recorded frames (candump, ASC, BLF, CSV, TRC, …)",
+        description="Write the recorded frames, streaming, through python-can's "
+        "writers; the format follows the output's name "
+        f"({', '.join(output_formats())}; .gz after a text format), "
+        "or --format; '-o -' writes a text format to standard "
+        "output (candump .log by default).",
+    )
     p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("-o", "--output", required=True, metavar="OUT")
     p.add_argument("--format", metavar="EXT", help="format, e.g. log, asc (default: from OUT)")
@@ -28,7 +31,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    fmt = output_format(args.output, args.format)          # before any work
+    fmt = output_format(args.output, args.format)  # before any work
     check_not_input(args.output, args.files)
     src = RecordingSource(args.files, desc="export")
     n = export(src, args.output, channel=args.channel, fmt=fmt)
@@ -36,8 +39,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {note}", file=sys.stderr)
     out = sys.stderr if args.output == "-" else sys.stdout
     if args.json:
-        print(json.dumps({"frames": n, "output": args.output, "format": fmt.suffix
-                          + (".gz" if fmt.gzip else "")}), file=out)
+        print(
+            json.dumps(
+                {
+                    "frames": n,
+                    "output": args.output,
+                    "format": fmt.suffix + (".gz" if fmt.gzip else ""),
+                }
+            ),
+            file=out,
+        )
     else:
         print(f"{n} frames -> {args.output}", file=out)
     return 0

@@ -14,28 +14,51 @@ from gateway.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_ou
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "fleet", parents=parents, help="review many recordings (dask.distributed)",
+        "fleet",
+        parents=parents,
+        help="review many recordings (dask.distributed)",
         description="One row per recording and corner (duration, samples, status shares, "
-                    "rejected and lost frames, latency, force NRMSE, final estimates) to "
-                    "DIR/fleet.csv (and fleet.parquet with pyarrow), histograms over the fleet "
-                    "(DIR/fleet.png) and the worst recordings (DIR/worst.csv). Each recording "
-                    "is one task on a dask cluster that reads it where it lies. Exit status 0, "
-                    f"or 3 when a recording could not be read (it is a row with its error). "
-                    f"Without dask it runs in one process; to scale out: {SCALE_OUT}.")
-    p.add_argument("paths", nargs="+", metavar="PATH",
-                   help="recordings, or directories searched recursively for *.mcap")
+        "rejected and lost frames, latency, force NRMSE, final estimates) to "
+        "DIR/fleet.csv (and fleet.parquet with pyarrow), histograms over the fleet "
+        "(DIR/fleet.png) and the worst recordings (DIR/worst.csv). Each recording "
+        "is one task on a dask cluster that reads it where it lies. Exit status 0, "
+        f"or 3 when a recording could not be read (it is a row with its error). "
+        f"Without dask it runs in one process; to scale out: {SCALE_OUT}.",
+    )
+    p.add_argument(
+        "paths",
+        nargs="+",
+        metavar="PATH",
+        help="recordings, or directories searched recursively for *.mcap",
+    )
     p.add_argument("--out", metavar="DIR", required=True, help="output directory")
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="a running dask scheduler, tcp://HOST:PORT (every worker must see "
-                            "the recordings at the same paths)")
-    where.add_argument("--workers", type=int, metavar="N",
-                       help="worker processes of the local cluster (default: the cores; "
-                            "0: in this process)")
-    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                   help="how long to try to reach the scheduler (default 10 s)")
-    p.add_argument("--worst", type=int, default=10, metavar="N",
-                   help="how many of the worst rows to list (default 10)")
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running dask scheduler, tcp://HOST:PORT (every worker must see "
+        "the recordings at the same paths)",
+    )
+    where.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the local cluster (default: the cores; 0: in this process)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="how long to try to reach the scheduler (default 10 s)",
+    )
+    p.add_argument(
+        "--worst",
+        type=int,
+        default=10,
+        metavar="N",
+        help="how many of the worst rows to list (default 10)",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -50,20 +73,30 @@ def _bytes(n: float) -> str:
 
 def format_summary(s: dict) -> str:
     rate = f" ({s['recordings_per_s']:.1f} recordings/s)" if s["recordings_per_s"] else ""
-    lines = [f"{s['recordings']} recordings, {s['rows']} rows, {s['unreadable']} unreadable; "
-             f"{s['engine']}, {s['workers']} worker(s), {s['elapsed_s']:.1f} s{rate}"]
-    for key, label, fmt in (("force_nrmse", "force NRMSE", "{:.5f}"),
-                            ("latency_p99_us", "latency p99 (µs)", "{:.0f}")):
+    lines = [
+        f"{s['recordings']} recordings, {s['rows']} rows, {s['unreadable']} unreadable; "
+        f"{s['engine']}, {s['workers']} worker(s), {s['elapsed_s']:.1f} s{rate}"
+    ]
+    for key, label, fmt in (
+        ("force_nrmse", "force NRMSE", "{:.5f}"),
+        ("latency_p99_us", "latency p99 (µs)", "{:.0f}"),
+    ):
         if s[key]:
-            lines.append(f"{label}: " + ", ".join(f"{k} {fmt.format(v)}" for k, v in s[key].items()))
+            lines.append(
+                f"{label}: " + ", ".join(f"{k} {fmt.format(v)}" for k, v in s[key].items())
+            )
     moved = s["bytes_sent"] + s["bytes_returned"]
     share = f" ({100 * moved / s['bytes_read']:.3f} %)" if s["bytes_read"] else ""
-    lines.append(f"through the scheduler: {_bytes(moved)} of tasks and results; read by the "
-                 f"workers where the recordings lie: {_bytes(s['bytes_read'])}{share}")
+    lines.append(
+        f"through the scheduler: {_bytes(moved)} of tasks and results; read by the "
+        f"workers where the recordings lie: {_bytes(s['bytes_read'])}{share}"
+    )
     if s["worst"]:
         lines.append("worst:")
-        lines += [f"  {w['path']} {w['corner'] or '-'}: {w['why'].removeprefix(w['path'] + ': ')}"
-                  for w in s["worst"]]
+        lines += [
+            f"  {w['path']} {w['corner'] or '-'}: {w['why'].removeprefix(w['path'] + ': ')}"
+            for w in s["worst"]
+        ]
     lines += [f"wrote {p}" for p in s["outputs"].values()]
     return "\n".join(lines)
 
@@ -73,13 +106,17 @@ def _quiet_cluster(record: logging.LogRecord) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not getattr(args, "debug", False):      # the cluster's start and stop, only with --debug
+    if not getattr(args, "debug", False):  # the cluster's start and stop, only with --debug
         for handler in logging.getLogger().handlers:
             handler.addFilter(_quiet_cluster)
     if args.worst < 0:
         raise FleetError(f"--worst {args.worst}: expected >= 0")
-    result = review_fleet(args.paths, workers=args.workers, scheduler=args.scheduler,
-                          connect_timeout_s=args.connect_timeout)
+    result = review_fleet(
+        args.paths,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        connect_timeout_s=args.connect_timeout,
+    )
     for note in result.notes:
         print(f"note: {note}", file=sys.stderr)
     written = write_outputs(result, Path(args.out), n_worst=args.worst)

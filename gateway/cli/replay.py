@@ -19,17 +19,24 @@ from gateway.recording.replay import EXIT_DIFFER, format_result, rerun, to_bus
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
-    p = sub.add_parser("replay", parents=parents, help="re-run the observer over a recording",
-                       description="Feed the recorded accelerometer and duty-cycle frames through "
-                                   "the gateway offline and compare with the recorded force "
-                                   "frames (force, deflection, deflection velocity); with --bus, "
-                                   "send the recorded frames onto a bus with their original "
-                                   "timing instead. Reads MCAP recordings and trace files "
-                                   f"({', '.join(input_formats())}). Exit status: 0 identical, "
-                                   f"{EXIT_DIFFER} force frames differ, 2 an error.")
+    p = sub.add_parser(
+        "replay",
+        parents=parents,
+        help="re-run the observer over a recording",
+        description="Feed the recorded accelerometer and duty-cycle frames through "
+        "the gateway offline and compare with the recorded force "
+        "frames (force, deflection, deflection velocity); with --bus, "
+        "send the recorded frames onto a bus with their original "
+        "timing instead. Reads MCAP recordings and trace files "
+        f"({', '.join(input_formats())}). Exit status: 0 identical, "
+        f"{EXIT_DIFFER} force frames differ, 2 an error.",
+    )
     p.add_argument("files", nargs="+", metavar="FILE")
-    p.add_argument("--observer", metavar="FILE",
-                   help="observer file (default: the one attached to the recording)")
+    p.add_argument(
+        "--observer",
+        metavar="FILE",
+        help="observer file (default: the one attached to the recording)",
+    )
     p.add_argument("--bus", action="store_true", help="replay onto the bus given by -i/-c/-b")
     p.add_argument("--speed", type=float, default=1.0, help="time scale of --bus (default 1)")
     p.add_argument("--dbc", metavar="FILE")
@@ -51,8 +58,15 @@ def run(args: argparse.Namespace) -> int:
         finally:
             bus.shutdown()
         if args.json:
-            print(json.dumps({"frames": n, "interface": config.bus.interface,
-                              "channel": str(config.bus.channel)}))
+            print(
+                json.dumps(
+                    {
+                        "frames": n,
+                        "interface": config.bus.interface,
+                        "channel": str(config.bus.channel),
+                    }
+                )
+            )
         else:
             print(f"replayed {n} frames onto {config.bus.interface}:{config.bus.channel}")
         return 0
@@ -60,8 +74,17 @@ def run(args: argparse.Namespace) -> int:
     obs = src.observer(args.observer)
     r = rerun(src, obs, codec, corners_arg(args.corners))
     if args.json:
-        print(json.dumps({**r.as_dict(), "observer_method": obs.method,
-                          "observer_sha256": obs.sha256, "unfinished": src.unfinished}, indent=1))
+        print(
+            json.dumps(
+                {
+                    **r.as_dict(),
+                    "observer_method": obs.method,
+                    "observer_sha256": obs.sha256,
+                    "unfinished": src.unfinished,
+                },
+                indent=1,
+            )
+        )
     else:
         for note in src.unfinished:
             print(f"warning: {note}")

@@ -14,21 +14,29 @@ from gateway.recording.review import Review, format_summary, plot_series, plot_t
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
-    p = sub.add_parser("review", parents=parents, help="summarize and plot a recording",
-                       description="Summary of one run (MCAP files, finished, unfinished or "
-                                   "rotated, or trace files python-can reads: "
-                                   f"{', '.join(input_formats())}): duration, frames per ID, "
-                                   "malformed frames, gaps, status shares, latency, force NRMSE "
-                                   "against the truth. Message names, corners, DBC and rate come "
-                                   "from the recording (the bench's for trace files).")
+    p = sub.add_parser(
+        "review",
+        parents=parents,
+        help="summarize and plot a recording",
+        description="Summary of one run (MCAP files, finished, unfinished or "
+        "rotated, or trace files python-can reads: "
+        f"{', '.join(input_formats())}): duration, frames per ID, "
+        "malformed frames, gaps, status shares, latency, force NRMSE "
+        "against the truth. Message names, corners, DBC and rate come "
+        "from the recording (the bench's for trace files).",
+    )
     p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("--plot", metavar="OUT.png", help="road, force, duty cycle and status")
     p.add_argument("--corner", help="corner to plot (default: the first recorded)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--dbc", metavar="FILE", help="DBC (default: the one attached, else shipped)")
     p.add_argument("--corners", metavar="LIST", help="corners, e.g. FL,FR (default: recorded)")
-    p.add_argument("--rate", type=float, metavar="HZ",
-                   help="sample rate (default: the recorded one, else 1000)")
+    p.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help="sample rate (default: the recorded one, else 1000)",
+    )
     p.set_defaults(func=run)
 
 
@@ -39,6 +47,7 @@ def corners_arg(text: str | None) -> tuple[str, ...] | None:
 def check_plot_target(path: Path) -> None:
     """Before any work: the plot's directory exists and matplotlib is there."""
     from gateway.plotting import _pyplot
+
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise DamperGatewayError(f"{path}: cannot write plot: no directory {parent}")
@@ -56,8 +65,7 @@ def run(args: argparse.Namespace) -> int:
     codec = src.codec(args.dbc)
     corners = corners_arg(args.corners)
     plot_corner = args.corner or ((corners or src.corners or ("*",))[0] if args.plot else None)
-    review = Review(src, codec, rate_hz=args.rate, corners=corners,
-                    plot_corner=plot_corner).run()
+    review = Review(src, codec, rate_hz=args.rate, corners=corners, plot_corner=plot_corner).run()
     summary = review.summary()
     for note in src.unfinished:
         print(f"warning: {note}", file=sys.stderr)
@@ -67,8 +75,11 @@ def run(args: argparse.Namespace) -> int:
             print("warning: no force frames to plot", file=sys.stderr)
         else:
             corner = with_series[0]
-            plot_series(review.corners[corner].force_series(), plot_title(src.files, corner),
-                        Path(args.plot))
+            plot_series(
+                review.corners[corner].force_series(),
+                plot_title(src.files, corner),
+                Path(args.plot),
+            )
             summary["plot"] = args.plot
             print(f"plot -> {args.plot}", file=sys.stderr)
     print(json.dumps(summary, indent=1) if args.json else format_summary(summary))

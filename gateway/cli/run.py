@@ -19,9 +19,12 @@ log = logging.getLogger("gateway.daemon")
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "run", parents=parents, help="run the gateway daemon",
+        "run",
+        parents=parents,
+        help="run the gateway daemon",
         description="Decode accelerometer and duty-cycle frames, run one observer per corner "
-                    "and send estimated-force frames. Stops cleanly on SIGINT or SIGTERM.")
+        "and send estimated-force frames. Stops cleanly on SIGINT or SIGTERM.",
+    )
     p.add_argument("--config", metavar="FILE", help="configuration (TOML)")
     p.add_argument("--observer", metavar="FILE", help="observer file (overrides gateway.observer)")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (overrides gateway.dbc)")
@@ -51,10 +54,14 @@ def run(args: argparse.Namespace) -> int:
     spec = load_observer(config.observer)
     if args.live is None:
         gateway = Gateway(config, observer=spec)
-    else:       # the live view beside the recording: the daemon is handed both
+    else:  # the live view beside the recording: the daemon is handed both
         codec = NetworkCodec(config.dbc)
-        gateway = Gateway(config, observer=spec, codec=codec,
-                          recorder=recorder_for(config, codec, spec, args.live))
+        gateway = Gateway(
+            config,
+            observer=spec,
+            codec=codec,
+            recorder=recorder_for(config, codec, spec, args.live),
+        )
 
     def _stop(signum, _frame):
         log.info("%s: stopping", signal.Signals(signum).name)

@@ -21,22 +21,31 @@ CSV_BYTES_PER_SAMPLE = 230
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "simulate", parents=parents, help="simulate a scenario into an estimate-ready CSV",
+        "simulate",
+        parents=parents,
+        help="simulate a scenario into an estimate-ready CSV",
         description="Integrate the nonlinear plant over a scenario (a TOML file or the name of "
-                    "a shipped one: see --list) and write what the accelerometers read (offsets, "
-                    "drift, low-pass, delay and noise of [sensors] included), the duty cycle "
-                    f"commanded and the truth ({TRUTH_COLUMN}: the real damper force, asymmetry "
-                    "and hysteresis included; the true accelerations, the duty cycle the damper "
-                    "applied, the road, the states).")
+        "a shipped one: see --list) and write what the accelerometers read (offsets, "
+        "drift, low-pass, delay and noise of [sensors] included), the duty cycle "
+        f"commanded and the truth ({TRUTH_COLUMN}: the real damper force, asymmetry "
+        "and hysteresis included; the true accelerations, the duty cycle the damper "
+        "applied, the road, the states).",
+    )
     p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped name")
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output CSV ('-': standard output)")
     p.add_argument("--seed", type=int, help="override the scenario's seed")
     p.add_argument("--duration", type=finite, metavar="S", help="override duration_s")
     p.add_argument("--noise", type=finite, metavar="MPS2", help="override noise_rms_mps2")
-    p.add_argument("--list", action="store_true",
-                   help="list the shipped scenarios with their road, duty cycle and effects")
-    p.add_argument("--json", action="store_true",
-                   help="print the figures as one JSON object on standard output")
+    p.add_argument(
+        "--list",
+        action="store_true",
+        help="list the shipped scenarios with their road, duty cycle and effects",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the figures as one JSON object on standard output",
+    )
     p.set_defaults(func=run)
 
 
@@ -48,8 +57,13 @@ def run(args: argparse.Namespace) -> int:
         for name in shipped_scenarios():
             sc = load_scenario(name)
             effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects())
-            road = (f"ISO 8608 {sc.road.road_class}" if isinstance(sc.road, Iso8608Road)
-                    else "sine" if isinstance(sc.road, SineRoad) else "flat")
+            road = (
+                f"ISO 8608 {sc.road.road_class}"
+                if isinstance(sc.road, Iso8608Road)
+                else "sine"
+                if isinstance(sc.road, SineRoad)
+                else "flat"
+            )
             print(f"{name:26s} {road}, u {sc.duty.kind}" + (f"; {effects}" if effects else ""))
         return 0
     if not args.scenario or not args.output:
@@ -59,26 +73,47 @@ def run(args: argparse.Namespace) -> int:
     if not is_stdio(args.output):
         check_output_path(args.output, ConfigError, "output", inputs=(args.scenario,))
     sc = load_scenario_checked(args.scenario).with_overrides(
-        seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise)
-    check_scenario_size(sc, output_bytes_per_sample=CSV_BYTES_PER_SAMPLE,
-                        output=None if is_stdio(args.output) else args.output)
+        seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise
+    )
+    check_scenario_size(
+        sc,
+        output_bytes_per_sample=CSV_BYTES_PER_SAMPLE,
+        output=None if is_stdio(args.output) else args.output,
+    )
     sim = simulate(sc)
-    cols: dict[str, Any] = {"time_s": sim.time_s, "sprung_accel_mps2": sim.accel[:, 0],
-            "unsprung_accel_mps2": sim.accel[:, 1], "duty_cycle": sim.duty_cycle,
-            TRUTH_COLUMN: sim.force_n, "road_m": sim.road_m,
-            "true_sprung_accel_mps2": sim.accel_true[:, 0],
-            "true_unsprung_accel_mps2": sim.accel_true[:, 1],
-            "applied_duty_cycle": sim.duty_applied}
+    cols: dict[str, Any] = {
+        "time_s": sim.time_s,
+        "sprung_accel_mps2": sim.accel[:, 0],
+        "unsprung_accel_mps2": sim.accel[:, 1],
+        "duty_cycle": sim.duty_cycle,
+        TRUTH_COLUMN: sim.force_n,
+        "road_m": sim.road_m,
+        "true_sprung_accel_mps2": sim.accel_true[:, 0],
+        "true_unsprung_accel_mps2": sim.accel_true[:, 1],
+        "applied_duty_cycle": sim.duty_applied,
+    }
     cols.update({f"true_{name}": sim.states[:, i] for i, name in enumerate(STATE_NAMES)})
     if sim.hysteresis_w is not None:
         cols["true_hysteresis_w"] = sim.hysteresis_w
     write_csv(args.output, cols)
     effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects()) or "none"
-    print(f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
-          f"({sc.duration_s:g} s), effects: {effects} -> {args.output}", file=sys.stderr)
+    print(
+        f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
+        f"({sc.duration_s:g} s), effects: {effects} -> {args.output}",
+        file=sys.stderr,
+    )
     if args.json:
-        print(json.dumps({"scenario": sc.name, "samples": len(sim.time_s),
-                          "sample_rate_hz": sc.sample_rate_hz, "duration_s": sc.duration_s,
-                          "seed": sc.seed, "effects": list(sc.effects()),
-                          "output": str(args.output)}))
+        print(
+            json.dumps(
+                {
+                    "scenario": sc.name,
+                    "samples": len(sim.time_s),
+                    "sample_rate_hz": sc.sample_rate_hz,
+                    "duration_s": sc.duration_s,
+                    "seed": sc.seed,
+                    "effects": list(sc.effects()),
+                    "output": str(args.output),
+                }
+            )
+        )
     return 0

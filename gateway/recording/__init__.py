@@ -16,13 +16,22 @@ mode (``wall``: bus time; ``sample``: the sample clock, bus time as ``publish_ti
 """
 
 from gateway.recording.reader import (
-           Recording,
-           RecordingError,
-           RecordingSource,
-           read_recordings,
+    Recording,
+    RecordingError,
+    RecordingSource,
+    read_recordings,
 )
 from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 from gateway.recording.writer import McapRecorder
 
-__all__ = ["McapRecorder", "NullRecorder", "Recorder", "Recording", "RecordingError",
-           "RecordingSource", "Step", "open_recorder", "read_recordings"]
+__all__ = [
+    "McapRecorder",
+    "NullRecorder",
+    "Recorder",
+    "Recording",
+    "RecordingError",
+    "RecordingSource",
+    "Step",
+    "open_recorder",
+    "read_recordings",
+]

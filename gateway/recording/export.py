@@ -36,22 +36,25 @@ class ExportError(DamperGatewayError, ValueError):
 
 def output_formats() -> list[str]:
     from can.io.logger import MESSAGE_WRITERS
+
     return sorted(MESSAGE_WRITERS)
 
 
 @dataclass(frozen=True)
 class OutputFormat:
-    suffix: str              #: ".log", ".blf", …
+    suffix: str  #: ".log", ".blf", …
     gzip: bool = False
 
     @property
     def writer(self) -> type:
         from can.io.logger import MESSAGE_WRITERS
+
         return MESSAGE_WRITERS[self.suffix]
 
     @property
     def binary(self) -> bool:
         from can.io.generic import BinaryIOMessageWriter
+
         return issubclass(self.writer, BinaryIOMessageWriter)
 
 
@@ -73,15 +76,19 @@ def output_format(output: str | Path, fmt: str | None = None) -> OutputFormat:
             suffixes = suffixes[:-1]
         suffix = suffixes[-1] if suffixes else ""
     if suffix not in known:
-        raise ExportError(f"{output}: unknown export format {suffix or '(none)'!r} "
-                          f"(expected {listing})")
+        raise ExportError(
+            f"{output}: unknown export format {suffix or '(none)'!r} (expected {listing})"
+        )
     f = OutputFormat(suffix, gz)
     if suffix in _SEEKING and (gz or str(output) == STDOUT):
-        raise ExportError(f"{output}: {suffix} cannot be "
-                          f"{'compressed' if gz else 'written to standard output'} "
-                          "(python-can rewrites its header at the end): give a file name")
+        raise ExportError(
+            f"{output}: {suffix} cannot be "
+            f"{'compressed' if gz else 'written to standard output'} "
+            "(python-can rewrites its header at the end): give a file name"
+        )
     if suffix == ".mf4":
         import importlib.util
+
         if importlib.util.find_spec("asammdf") is None:
             raise ExportError(f"{output}: .mf4 needs the asammdf package (pip install asammdf)")
     return f
@@ -120,9 +127,15 @@ def check_not_input(output: str | Path, inputs: Iterable[str | Path]) -> None:
 
 def _messages(frames: Iterable[Frame], channel: str) -> Iterable[can.Message]:
     for f in frames:
-        yield can.Message(timestamp=f.t, arbitration_id=f.id, data=f.data,
-                          is_extended_id=f.is_extended, is_rx=f.direction == "rx",
-                          is_fd=f.is_fd, channel=channel)
+        yield can.Message(
+            timestamp=f.t,
+            arbitration_id=f.id,
+            data=f.data,
+            is_extended_id=f.is_extended,
+            is_rx=f.direction == "rx",
+            is_fd=f.is_fd,
+            channel=channel,
+        )
 
 
 def _write(fmt: OutputFormat, target: Any, messages: Iterable[can.Message]) -> int:
@@ -142,13 +155,26 @@ def _write_sqlite(path: Path, messages: Iterable[can.Message], batch: int = 10_0
     (its own writer queues every message in memory and may drop the last ones on stop)."""
     import itertools
     import sqlite3
+
     conn = sqlite3.connect(path)
     n = 0
     try:
-        conn.execute("CREATE TABLE IF NOT EXISTS messages (ts REAL, arbitration_id INTEGER, "
-                     "extended INTEGER, remote INTEGER, error INTEGER, dlc INTEGER, data BLOB)")
-        rows = ((m.timestamp, m.arbitration_id, m.is_extended_id, m.is_remote_frame,
-                 m.is_error_frame, m.dlc, bytes(m.data)) for m in messages)
+        conn.execute(
+            "CREATE TABLE IF NOT EXISTS messages (ts REAL, arbitration_id INTEGER, "
+            "extended INTEGER, remote INTEGER, error INTEGER, dlc INTEGER, data BLOB)"
+        )
+        rows = (
+            (
+                m.timestamp,
+                m.arbitration_id,
+                m.is_extended_id,
+                m.is_remote_frame,
+                m.is_error_frame,
+                m.dlc,
+                bytes(m.data),
+            )
+            for m in messages
+        )
         while chunk := list(itertools.islice(rows, batch)):
             with conn:
                 conn.executemany("INSERT INTO messages VALUES (?, ?, ?, ?, ?, ?, ?)", chunk)
@@ -160,8 +186,13 @@ def _write_sqlite(path: Path, messages: Iterable[can.Message], batch: int = 10_0
     return n
 
 
-def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str = "can0",
-                  fmt: OutputFormat | None = None) -> int:
+def export_frames(
+    frames: Iterable[Frame],
+    output: str | Path,
+    *,
+    channel: str = "can0",
+    fmt: OutputFormat | None = None,
+) -> int:
     """Write ``frames`` (streamed) to ``output`` (a path, or ``-``); returns their number."""
     fmt = fmt or output_format(output)
     messages = _messages(frames, channel)
@@ -180,18 +211,19 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
         raise ExportError(f"{path}: cannot write: {err.strerror or err}") from None
     try:
         try:
-            if fmt.suffix == ".db":                       # sqlite opens the (empty) file itself
+            if fmt.suffix == ".db":  # sqlite opens the (empty) file itself
                 os.close(fd)
                 n = _write_sqlite(tmp, messages)
             else:
                 fio = io.FileIO(fd, "wb")
-                fio.name = str(tmp)                     # some writers ask the file its name
+                fio.name = str(tmp)  # some writers ask the file its name
                 with io.BufferedWriter(fio) as base:
                     raw: Any = base
                     if fmt.gzip:
                         raw = gzip.GzipFile(filename=path.name[:-3], mode="wb", fileobj=base)
-                    target: Any = raw if fmt.binary else io.TextIOWrapper(raw, encoding="utf-8",
-                                                                         newline="")
+                    target: Any = (
+                        raw if fmt.binary else io.TextIOWrapper(raw, encoding="utf-8", newline="")
+                    )
                     n = _write(fmt, target, messages)
                     if not raw.closed:
                         raw.close()
@@ -206,8 +238,13 @@ def export_frames(frames: Iterable[Frame], output: str | Path, *, channel: str =
     return n
 
 
-def export(rec: RecordingSource | Recording, path: str | Path, *, channel: str | None = None,
-           fmt: OutputFormat | None = None) -> int:
+def export(
+    rec: RecordingSource | Recording,
+    path: str | Path,
+    *,
+    channel: str | None = None,
+    fmt: OutputFormat | None = None,
+) -> int:
     """Write every recorded frame, received and sent, in file order."""
     frames = (e for e in rec.events() if type(e) is Frame)
     return export_frames(frames, path, channel=channel or rec.channel, fmt=fmt)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import base64
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -31,9 +31,13 @@ from gateway.observer import ObserverFile
 from gateway.progress import progress
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)
-RECORD_SIZE_LIMIT = 64 * 2 ** 20
-DEFAULT_MESSAGES = {"accel": "ACCEL_{corner}", "duty": "DUTY_{corner}",
-                    "force": "FORCE_{corner}", "truth": "TRUTH_{corner}"}
+RECORD_SIZE_LIMIT = 64 * 2**20
+DEFAULT_MESSAGES = {
+    "accel": "ACCEL_{corner}",
+    "duty": "DUTY_{corner}",
+    "force": "FORCE_{corner}",
+    "truth": "TRUTH_{corner}",
+}
 DEFAULT_DBC = "damper_bench.dbc"
 
 
@@ -43,20 +47,20 @@ class RecordingError(DamperGatewayError, ValueError):
 
 @dataclass(slots=True)
 class Frame:
-    t: float                 #: seconds (log_time: the bus time, or the sample clock)
-    direction: str           #: "rx" or "tx"
+    t: float  #: seconds (log_time: the bus time, or the sample clock)
+    direction: str  #: "rx" or "tx"
     id: int
     data: bytes
     is_extended: bool = False
     is_fd: bool = False
-    wall_t: float | None = None     #: the bus timestamp (``t`` too, unless on the sample clock)
+    wall_t: float | None = None  #: the bus timestamp (``t`` too, unless on the sample clock)
 
 
 @dataclass(slots=True)
 class Estimate:
     t: float
     corner: str
-    record: dict[str, Any]   #: force_n, status, states, innovation_mps2, latency_us, samples
+    record: dict[str, Any]  #: force_n, status, states, innovation_mps2, latency_us, samples
 
 
 @dataclass(slots=True)
@@ -71,6 +75,7 @@ Event = Frame | Estimate | Counters
 def input_formats() -> list[str]:
     """The file name endings read: ``.mcap`` and python-can's readers."""
     from can.io.player import MESSAGE_READERS
+
     return [".mcap", *sorted(MESSAGE_READERS)]
 
 
@@ -83,13 +88,18 @@ def input_format(path: Path) -> str:
         if suffix == ".mcap":
             suffix = ""
     if suffix not in input_formats():
-        raise RecordingError(f"{path}: unknown recording format {path.suffix or '(none)'!r} "
-                             f"(expected {', '.join(input_formats())})")
+        raise RecordingError(
+            f"{path}: unknown recording format {path.suffix or '(none)'!r} "
+            f"(expected {', '.join(input_formats())})"
+        )
     return suffix
 
 
 class _Counting:
-    """A file wrapper that knows its offset even when a read fails half-way."""
+    """A file wrapper that knows its offset even when a read fails half-way.
+
+    mcap's ``StreamReader`` takes it as it is: ``read()`` is all it calls (its annotation
+    names file types only; an ``io.RawIOBase`` would be wrapped in a read-ahead buffer)."""
 
     def __init__(self, fh: BinaryIO, bar: Any = None) -> None:
         self.fh = fh
@@ -115,8 +125,7 @@ class RecordingSource:
     the file), which pairs each force frame with the frames that led to it.
     """
 
-    def __init__(self, paths: list[str | Path] | tuple[str | Path, ...], *,
-                 desc: str = "reading") -> None:
+    def __init__(self, paths: Iterable[str | Path], *, desc: str = "reading") -> None:
         self.files = sorted(Path(p) for p in paths)
         if not self.files:
             raise RecordingError("no recording files given")
@@ -142,8 +151,11 @@ class RecordingSource:
     @property
     def corners(self) -> tuple[str, ...] | None:
         c = self.info.get("corners")
-        return tuple(dict.fromkeys(x.strip() for x in c.split(",") if x.strip())) or None \
-            if c else None
+        return (
+            tuple(dict.fromkeys(x.strip() for x in c.split(",") if x.strip())) or None
+            if c
+            else None
+        )
 
     @property
     def sample_rate_hz(self) -> float | None:
@@ -164,15 +176,18 @@ class RecordingSource:
         except (KeyError, ValueError):
             return dict(DEFAULT_MESSAGES)
         if not isinstance(m, dict):
-            raise RecordingError(f"{self.files[0]}: metadata damper-gateway.messages is not "
-                                 "a table of message names")
+            raise RecordingError(
+                f"{self.files[0]}: metadata damper-gateway.messages is not a table of message names"
+            )
         out = {**DEFAULT_MESSAGES, **{str(k): str(v) for k, v in m.items()}}
         for k, v in out.items():
             try:
                 v.format(corner="RL")
             except (KeyError, IndexError, ValueError):
-                raise RecordingError(f"{self.files[0]}: metadata damper-gateway.messages.{k} = "
-                                     f"{v!r}: expected a name with {{corner}} only") from None
+                raise RecordingError(
+                    f"{self.files[0]}: metadata damper-gateway.messages.{k} = "
+                    f"{v!r}: expected a name with {{corner}} only"
+                ) from None
         return out
 
     @property
@@ -185,8 +200,10 @@ class RecordingSource:
             return NetworkCodec(dbc)
         data = self.attachments.get(self.dbc_name)
         if data is not None:
-            return NetworkCodec(f"{self.files[0]} (attachment {self.dbc_name})",
-                                text=data.decode("utf-8", errors="replace"))
+            return NetworkCodec(
+                f"{self.files[0]} (attachment {self.dbc_name})",
+                text=data.decode("utf-8", errors="replace"),
+            )
         return NetworkCodec()
 
     def observer(self, path: str | Path | None = None) -> ObserverFile:
@@ -202,8 +219,7 @@ class RecordingSource:
             return ObserverFile.from_dict(json.loads(data), source=source)
         except DamperGatewayError:
             raise
-        except (ValueError, TypeError, KeyError, IndexError, AttributeError,
-                RecursionError) as err:
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, RecursionError) as err:
             raise ObserverFileError(f"{source}: {type(err).__name__}: {err}") from None
 
     def _read_header(self, path: Path) -> None:
@@ -211,15 +227,19 @@ class RecordingSource:
         with self._open(path) as fh:
             counting = _Counting(fh)
             try:
-                for record in StreamReader(counting,  # type: ignore[arg-type]
-                                           record_size_limit=RECORD_SIZE_LIMIT).records:
+                for record in StreamReader(
+                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see _Counting)
+                    record_size_limit=RECORD_SIZE_LIMIT,
+                ).records:
                     if isinstance(record, (Channel, Message, Schema)):
                         break
                     self._keep(record)
-            except Exception as err:   # mcap, struct and zstd errors alike
+            except Exception as err:  # mcap, struct and zstd errors alike
                 if counting.offset <= 8:
-                    raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
-                                         f"{type(err).__name__}: {err})") from None
+                    raise RecordingError(
+                        f"{path}: not an MCAP file (at offset {counting.offset}: "
+                        f"{type(err).__name__}: {err})"
+                    ) from None
 
     def _keep(self, record: Any) -> None:
         if isinstance(record, Attachment):
@@ -257,21 +277,29 @@ class RecordingSource:
     def _trace_events(self, path: Path) -> Iterator[Frame]:
         try:
             reader = can.LogReader(path)
-        except Exception as err:   # each python-can reader raises its own errors
-            raise RecordingError(f"{path}: cannot read as {input_format(path)}: "
-                                 f"{type(err).__name__}: {err}") from None
+        except Exception as err:  # each python-can reader raises its own errors
+            raise RecordingError(
+                f"{path}: cannot read as {input_format(path)}: {type(err).__name__}: {err}"
+            ) from None
         n = 0
         try:
             with reader:
                 for msg in reader:
                     n += 1
-                    yield Frame(msg.timestamp, "rx" if msg.is_rx else "tx", msg.arbitration_id,
-                                bytes(msg.data), msg.is_extended_id, msg.is_fd)
+                    yield Frame(
+                        msg.timestamp,
+                        "rx" if msg.is_rx else "tx",
+                        msg.arbitration_id,
+                        bytes(msg.data),
+                        msg.is_extended_id,
+                        msg.is_fd,
+                    )
         except RecordingError:
             raise
-        except Exception as err:   # each python-can reader raises its own errors
-            raise RecordingError(f"{path}: unreadable after frame {n}: "
-                                 f"{type(err).__name__}: {err}") from None
+        except Exception as err:  # each python-can reader raises its own errors
+            raise RecordingError(
+                f"{path}: unreadable after frame {n}: {type(err).__name__}: {err}"
+            ) from None
 
     def _mcap_events(self, path: Path, bar: Any) -> Iterator[Event]:
         fh = self._open(path)
@@ -282,8 +310,11 @@ class RecordingSource:
         rx_tx = {"rx", "tx"}
         try:
             try:
-                reader = StreamReader(counting,  # type: ignore[arg-type]
-                                      record_size_limit=RECORD_SIZE_LIMIT, validate_crcs=True)
+                reader = StreamReader(
+                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see _Counting)
+                    record_size_limit=RECORD_SIZE_LIMIT,
+                    validate_crcs=True,
+                )
                 for record in reader.records:
                     if isinstance(record, Message):
                         kind, name = channels.get(record.channel_id, (0, ""))
@@ -301,17 +332,21 @@ class RecordingSource:
                 raise
             except RecordingError:
                 raise
-            except Exception as err:   # mcap, struct, zstd and JSON errors alike
+            except Exception as err:  # mcap, struct, zstd and JSON errors alike
                 if last_good == 0:
-                    raise RecordingError(f"{path}: not an MCAP file (at offset {counting.offset}: "
-                                         f"{type(err).__name__}: {err})") from None
-                if counting.offset < size:     # it failed with data left: damaged, not cut short
-                    raise RecordingError(f"{path}: corrupt at offset {last_good}: "
-                                         f"{type(err).__name__}: {err}") from None
+                    raise RecordingError(
+                        f"{path}: not an MCAP file (at offset {counting.offset}: "
+                        f"{type(err).__name__}: {err})"
+                    ) from None
+                if counting.offset < size:  # it failed with data left: damaged, not cut short
+                    raise RecordingError(
+                        f"{path}: corrupt at offset {last_good}: {type(err).__name__}: {err}"
+                    ) from None
                 self.unfinished.append(
                     f"{path}: unfinished (the writer did not finish it): data ends inside a "
                     f"record at offset {counting.offset}; read up to offset {last_good} "
-                    f"(damper-gateway recover {path.name} rewrites it finished)")
+                    f"(damper-gateway recover {path.name} rewrites it finished)"
+                )
         finally:
             fh.close()
 
@@ -336,9 +371,15 @@ def _event(kind: int, name: str, record: Message) -> Event:
     t = record.log_time / 1e9
     d = json.loads(record.data)
     if kind in (_RX, _TX):
-        return Frame(t, name, int(d["id"]), base64.b64decode(d["data"]),
-                     bool(d.get("is_extended", False)), bool(d.get("is_fd", False)),
-                     record.publish_time / 1e9)
+        return Frame(
+            t,
+            name,
+            int(d["id"]),
+            base64.b64decode(d["data"]),
+            bool(d.get("is_extended", False)),
+            bool(d.get("is_fd", False)),
+            record.publish_time / 1e9,
+        )
     if kind == _OBS:
         return Estimate(t, name, d)
     return Counters(t, d)
@@ -350,13 +391,13 @@ class Recording:
     tests); the commands stream through :class:`RecordingSource` instead."""
 
     files: list[Path] = field(default_factory=list)
-    frames: list[Frame] = field(default_factory=list)          #: in the order handled
-    estimates: dict[str, list[dict]] = field(default_factory=dict)     # corner → records
+    frames: list[Frame] = field(default_factory=list)  #: in the order handled
+    estimates: dict[str, list[dict]] = field(default_factory=dict)  # corner → records
     estimate_times: dict[str, list[float]] = field(default_factory=dict)
     counters: list[dict] = field(default_factory=list)
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    unfinished: list[str] = field(default_factory=list)   #: one note per unfinished file
+    unfinished: list[str] = field(default_factory=list)  #: one note per unfinished file
     channel: str = "can0"
     source: RecordingSource | None = None
 
@@ -376,11 +417,16 @@ class Recording:
             yield Counters(0.0, c)
 
 
-def read_recordings(paths: list[str | Path], **_: Any) -> Recording:
+def read_recordings(paths: Iterable[str | Path], **_: Any) -> Recording:
     """Read the files of one run into one :class:`Recording` (in memory)."""
     src = RecordingSource(paths)
-    rec = Recording(files=list(src.files), attachments=src.attachments, metadata=src.metadata,
-                    channel=src.channel, source=src)
+    rec = Recording(
+        files=list(src.files),
+        attachments=src.attachments,
+        metadata=src.metadata,
+        channel=src.channel,
+        source=src,
+    )
     for e in src.events():
         if type(e) is Frame:
             rec.frames.append(e)

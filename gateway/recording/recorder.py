@@ -13,7 +13,7 @@ loop reads straight::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,29 +26,45 @@ class Step:
     """One sample as the loop saw it: the accelerometer frame, the force frame it answered
     with, and the estimate behind it."""
 
-    rx: can.Message                 #: the accelerometer frame
-    tx: can.Message                 #: the force frame sent for it
+    rx: can.Message  #: the accelerometer frame
+    tx: can.Message  #: the force frame sent for it
     corner: str
     force_n: float
-    status: int                     #: :class:`gateway.codec.Status`
-    samples: int                    #: samples processed so far on this corner
-    latency_us: float               #: receive → send
-    innovation: np.ndarray          #: measured − predicted accelerations (m/s²)
-    states: np.ndarray              #: the observer's state after the step
+    status: int  #: :class:`gateway.codec.Status`
+    samples: int  #: samples processed so far on this corner
+    latency_us: float  #: receive → send
+    innovation: np.ndarray  #: measured − predicted accelerations (m/s²)
+    states: np.ndarray  #: the observer's state after the step
 
 
 class Recorder:
-    """The interface: every method is the loop's, none may block. This base records nothing."""
+    """The interface: every method is the loop's, none may block. This base records nothing.
+
+    Its figures (:attr:`sent`, :attr:`dropped`, :attr:`failed`, :attr:`files`) are read-only
+    for the loop; a recorder keeps them as plain attributes or computes them."""
 
     #: False for a recorder that writes nothing (the loop may skip work only it needs)
     active: bool = False
-    sent: int = 0                   #: records handed on
-    dropped: int = 0                #: records dropped (the writer fell behind)
-    failed: BaseException | None = None
-    files: list[Path]
 
-    def __init__(self) -> None:
-        self.files = []
+    @property
+    def sent(self) -> int:
+        """Records handed on."""
+        return 0
+
+    @property
+    def dropped(self) -> int:
+        """Records dropped (the writer fell behind)."""
+        return 0
+
+    @property
+    def failed(self) -> BaseException | None:
+        """The error that stopped the recording, if one did."""
+        return None
+
+    @property
+    def files(self) -> list[Path]:
+        """The files written (complete once :meth:`stop` has returned)."""
+        return []
 
     def step(self, step: Step) -> None:
         """One sample: both frames and the estimate."""
@@ -66,11 +82,8 @@ class Recorder:
         """Finish: the files are complete (summary, index) when this returns."""
 
 
-@dataclass
 class NullRecorder(Recorder):
     """Recording off: every call does nothing."""
-
-    files: list[Path] = field(default_factory=list)
 
 
 def open_recorder(config: Any, codec: Any, spec: Any, *, time_mode: str | None = None) -> Recorder:
@@ -79,4 +92,5 @@ def open_recorder(config: Any, codec: Any, spec: Any, *, time_mode: str | None =
     if getattr(config, "record_dir", None) is None:
         return NullRecorder()
     from gateway.recording.writer import McapRecorder
+
     return McapRecorder.for_gateway(config, codec, spec, time_mode=time_mode)

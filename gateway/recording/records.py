@@ -31,9 +31,9 @@ if sys.byteorder != "little":  # pragma: no cover - the pipe carries native floa
 HEADER, RX, TX, ESTIMATE, COUNTERS, STEP = range(6)
 KINDS = (HEADER, RX, TX, ESTIMATE, COUNTERS, STEP)
 
-RECORD = struct.Struct("<BI")             #: kind, payload length
-FRAME = struct.Struct("<dIBB")            #: timestamp, id, flags, dlc; then the data bytes
-EST_HEAD = struct.Struct("<dBBIdd")       #: timestamp, corner, status, samples, latency µs, force
+RECORD = struct.Struct("<BI")  #: kind, payload length
+FRAME = struct.Struct("<dIBB")  #: timestamp, id, flags, dlc; then the data bytes
+EST_HEAD = struct.Struct("<dBBIdd")  #: timestamp, corner, status, samples, latency µs, force
 #: rx timestamp, id, length; tx timestamp, id, length; corner, status, samples, latency, force
 STEP_HEAD = struct.Struct("<dIBdIBBBIdd")
 TIMESTAMP = struct.Struct("<d")
@@ -60,7 +60,7 @@ def pack_frame(timestamp: float, arbitration_id: int, flags: int, data: bytes) -
 def unpack_frame(payload: bytes) -> tuple[float, int, int, bytes]:
     """(timestamp, id, flags, data) of an ``RX``/``TX`` payload."""
     ts, ident, flags, dlc = FRAME.unpack_from(payload)
-    return ts, ident, flags, bytes(payload[FRAME.size:FRAME.size + dlc])
+    return ts, ident, flags, bytes(payload[FRAME.size : FRAME.size + dlc])
 
 
 def split_records(buf: bytearray) -> tuple[list[tuple[int, bytes]], int]:
@@ -71,6 +71,6 @@ def split_records(buf: bytearray) -> tuple[list[tuple[int, bytes]], int]:
         kind, n = RECORD.unpack_from(buf, pos)
         if len(buf) - pos - RECORD.size < n:
             break
-        out.append((kind, bytes(buf[pos + RECORD.size:pos + RECORD.size + n])))
+        out.append((kind, bytes(buf[pos + RECORD.size : pos + RECORD.size + n])))
         pos += RECORD.size + n
     return out, pos

@@ -38,25 +38,30 @@ from gateway.progress import progress
 from gateway.recording.export import check_not_input, exclusive_temporary
 from gateway.recording.reader import RECORD_SIZE_LIMIT, RecordingError
 
-_CHUNK_HEAD = struct.Struct("<QQQI")      # message start, end, uncompressed size, crc
+_CHUNK_HEAD = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
 
 
 @dataclass
 class RecoverResult:
     output: Path
     messages: int = 0
-    from_partial_chunk: int = 0      #: messages saved from a chunk cut short
+    from_partial_chunk: int = 0  #: messages saved from a chunk cut short
     attachments: int = 0
     metadata: int = 0
-    finished: bool = False           #: the input already had its footer
-    bytes_lost: int = 0              #: at the end, in no whole record
+    finished: bool = False  #: the input already had its footer
+    bytes_lost: int = 0  #: at the end, in no whole record
     notes: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"output": str(self.output), "messages": self.messages,
-                "from_partial_chunk": self.from_partial_chunk, "attachments": self.attachments,
-                "metadata": self.metadata, "input_finished": self.finished,
-                "bytes_lost": self.bytes_lost}
+        return {
+            "output": str(self.output),
+            "messages": self.messages,
+            "from_partial_chunk": self.from_partial_chunk,
+            "attachments": self.attachments,
+            "metadata": self.metadata,
+            "input_finished": self.finished,
+            "bytes_lost": self.bytes_lost,
+        }
 
 
 class _Counting:
@@ -88,32 +93,48 @@ class _Copier:
 
     def start(self, header: Header | None) -> None:
         if not self.started:
-            self.w.start(profile=header.profile if header else "",
-                         library=header.library if header else f"damper-gateway {__version__}")
+            self.w.start(
+                profile=header.profile if header else "",
+                library=header.library if header else f"damper-gateway {__version__}",
+            )
             self.started = True
 
     def add(self, record: Any, partial: bool = False) -> None:
         self.start(None)
         if isinstance(record, Schema):
             if record.id not in self.schemas:
-                self.schemas[record.id] = self.w.register_schema(record.name, record.encoding,
-                                                                 record.data)
+                self.schemas[record.id] = self.w.register_schema(
+                    record.name, record.encoding, record.data
+                )
         elif isinstance(record, Channel):
             if record.id not in self.channels:
                 self.channels[record.id] = self.w.register_channel(
-                    record.topic, record.message_encoding, self.schemas.get(record.schema_id, 0),
-                    dict(record.metadata))
+                    record.topic,
+                    record.message_encoding,
+                    self.schemas.get(record.schema_id, 0),
+                    dict(record.metadata),
+                )
         elif isinstance(record, Message):
             cid = self.channels.get(record.channel_id)
             if cid is None:
                 return
-            self.w.add_message(cid, log_time=record.log_time, data=record.data,
-                               publish_time=record.publish_time, sequence=record.sequence)
+            self.w.add_message(
+                cid,
+                log_time=record.log_time,
+                data=record.data,
+                publish_time=record.publish_time,
+                sequence=record.sequence,
+            )
             self.r.messages += 1
             self.r.from_partial_chunk += partial
         elif isinstance(record, Attachment):
-            self.w.add_attachment(create_time=record.create_time, log_time=record.log_time,
-                                  name=record.name, media_type=record.media_type, data=record.data)
+            self.w.add_attachment(
+                create_time=record.create_time,
+                log_time=record.log_time,
+                name=record.name,
+                media_type=record.media_type,
+                data=record.data,
+            )
             self.r.attachments += 1
         elif isinstance(record, Metadata):
             self.w.add_metadata(record.name, dict(record.metadata))
@@ -125,10 +146,10 @@ def _records(data: bytes) -> list[Any]:
     out: list[Any] = []
     pos = 0
     while len(data) - pos >= 9:
-        opcode, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        opcode, length = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
         if len(data) - pos - 9 < length:
             break
-        stream = ReadDataStream(io.BytesIO(data[pos + 9:pos + 9 + length]))
+        stream = ReadDataStream(io.BytesIO(data[pos + 9 : pos + 9 + length]))
         try:
             if opcode == Opcode.MESSAGE:
                 out.append(Message.read(stream, length))
@@ -136,7 +157,7 @@ def _records(data: bytes) -> list[Any]:
                 out.append(Channel.read(stream))
             elif opcode == Opcode.SCHEMA:
                 out.append(Schema.read(stream))
-        except Exception:           # a record damaged inside: stop there
+        except Exception:  # a record damaged inside: stop there
             break
         pos += 9 + length
     return out
@@ -150,17 +171,19 @@ def _partial_chunk(tail: bytes) -> list[Any]:
     _, _, size, _ = _CHUNK_HEAD.unpack_from(tail, pos)
     pos += _CHUNK_HEAD.size
     (n,) = struct.unpack_from("<I", tail, pos)
-    compression = tail[pos + 4:pos + 4 + n].decode(errors="replace")
-    pos += 4 + n + 8                                       # the records' length: not all here
+    compression = tail[pos + 4 : pos + 4 + n].decode(errors="replace")
+    pos += 4 + n + 8  # the records' length: not all here
     body = tail[pos:]
     if compression == "zstd":
         import zstandard
+
         try:
             data = zstandard.ZstdDecompressor().decompressobj().decompress(body)
         except zstandard.ZstdError:
             return []
     elif compression == "lz4":
         import importlib
+
         lz4_frame: Any = importlib.import_module("lz4.frame")
         try:
             data = lz4_frame.LZ4FrameDecompressor().decompress(body)
@@ -191,15 +214,24 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         raise RecordingError(f"{out}: cannot write: {err.strerror or err}") from None
     result = RecoverResult(out)
     try:
-        with fh, os.fdopen(fd, "wb") as dst, progress(total=size, desc="recover", unit="B",
-                                                       unit_scale=True) as bar:
+        with (
+            fh,
+            os.fdopen(fd, "wb") as dst,
+            progress(total=size, desc="recover", unit="B", unit_scale=True) as bar,
+        ):
             writer = Writer(dst, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             copier = _Copier(writer, result)
             counting = _Counting(fh, bar)
             last_good = 0
             try:
-                reader = StreamReader(counting, emit_chunks=True,  # type: ignore[arg-type]
-                                      record_size_limit=RECORD_SIZE_LIMIT)
+                # mcap reads any object with read() as it is; its annotation names types only
+                # (an io.RawIOBase would be buffered ahead, and the offset would not be the
+                # parser's)
+                reader = StreamReader(
+                    counting,  # type: ignore[arg-type]
+                    emit_chunks=True,
+                    record_size_limit=RECORD_SIZE_LIMIT,
+                )
                 for record in reader.records:
                     if isinstance(record, Header):
                         copier.start(record)
@@ -211,18 +243,21 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
                     else:
                         copier.add(record)
                     last_good = counting.offset
-            except Exception as err:   # the end of the data, inside a record
+            except Exception as err:  # the end of the data, inside a record
                 if last_good == 0:
-                    raise RecordingError(f"{path}: not an MCAP file ({type(err).__name__}: "
-                                         f"{err})") from None
+                    raise RecordingError(
+                        f"{path}: not an MCAP file ({type(err).__name__}: {err})"
+                    ) from None
                 fh.seek(last_good)
                 tail = fh.read(min(size - last_good, RECORD_SIZE_LIMIT))
                 for r in _partial_chunk(tail):
                     copier.add(r, partial=True)
                 result.bytes_lost = size - last_good
-                result.notes.append(f"{path}: data ends inside a record at offset {last_good} "
-                                    f"({type(err).__name__}); {result.from_partial_chunk} "
-                                    "message(s) saved from the part of it on disk")
+                result.notes.append(
+                    f"{path}: data ends inside a record at offset {last_good} "
+                    f"({type(err).__name__}); {result.from_partial_chunk} "
+                    "message(s) saved from the part of it on disk"
+                )
             copier.start(None)
             writer.finish()
             dst.flush()
@@ -230,7 +265,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         os.replace(tmp, out)
     except OSError as err:
         raise RecordingError(f"{out}: cannot write: {err.strerror or err}") from None
-    except zlib.error as err:      # pragma: no cover - defensive
+    except zlib.error as err:  # pragma: no cover - defensive
         raise RecordingError(f"{path}: {err}") from None
     finally:
         tmp.unlink(missing_ok=True)

@@ -29,7 +29,7 @@ from gateway.recording.reader import (
 )
 
 ALL_CORNERS = ("FL", "FR", "RL", "RR")
-SKIP_S = 0.5           #: the NRMSE leaves out the observer's initial transient
+SKIP_S = 0.5  #: the NRMSE leaves out the observer's initial transient
 
 
 def bus_force_nrmse(force_n: np.ndarray, true_force_n: np.ndarray, rate_hz: float) -> float:
@@ -96,7 +96,7 @@ class _Corner:
     status: Counter = field(default_factory=Counter)
     latency: array = field(default_factory=lambda: array("f"))
     estimates: int = 0
-    last_estimate: dict | None = None        #: the last ``/observer/<corner>`` record
+    last_estimate: dict | None = None  #: the last ``/observer/<corner>`` record
     last_truth: dict | None = None
     nrmse: StreamingNrmse = field(init=False)
     force_frames: int = 0
@@ -139,23 +139,35 @@ class _Corner:
             self.series["du"].append(self.duty.decode(f.data)["DutyCycle"])
 
     def force_series(self) -> ForceSeries:
-        s = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
-             for k, v in self.series.items()}
+        s = {
+            k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
+            for k, v in self.series.items()
+        }
         has_truth = len(s["tf"]) > 0 and not np.all(np.isnan(s["tf"]))
-        return ForceSeries(s["t"], s["f"], s["st"].astype(int),
-                           s["tf"] if has_truth else None, s["road"] if has_truth else None,
-                           (s["dt"], s["du"]) if len(s["dt"]) else None)
+        return ForceSeries(
+            s["t"],
+            s["f"],
+            s["st"].astype(int),
+            s["tf"] if has_truth else None,
+            s["road"] if has_truth else None,
+            (s["dt"], s["du"]) if len(s["dt"]) else None,
+        )
 
     def summary(self) -> dict[str, Any]:
         n = self.estimates
         c: dict[str, Any] = {
             "samples": n if n else self.force_frames,
             "status_share": {k: v / n for k, v in sorted(self.status.items())} if n else {},
-            "latency_us": {}, "gaps": {"count": self.gaps, "longest_s": self.longest_gap_s}}
+            "latency_us": {},
+            "gaps": {"count": self.gaps, "longest_s": self.longest_gap_s},
+        }
         if len(self.latency):
             lat = np.frombuffer(self.latency, dtype=np.float32).astype(float)
-            c["latency_us"] = {"median": float(np.median(lat)),
-                               "p99": float(np.percentile(lat, 99)), "max": float(lat.max())}
+            c["latency_us"] = {
+                "median": float(np.median(lat)),
+                "p99": float(np.percentile(lat, 99)),
+                "max": float(lat.max()),
+            }
         value = self.nrmse.value
         if value is not None and self.force_frames > int(self.rate_hz):
             c["force_nrmse"] = value
@@ -180,9 +192,16 @@ def _codec_or_none(codec: NetworkCodec, name: str) -> FrameCodec | None:
 class Review:
     """One pass over a recording, gathering the summary (and the plot's series)."""
 
-    def __init__(self, rec: RecordingSource | Recording, codec: NetworkCodec, *,
-                 rate_hz: float | None = None, corners: tuple[str, ...] | None = None,
-                 messages: dict[str, str] | None = None, plot_corner: str | None = None) -> None:
+    def __init__(
+        self,
+        rec: RecordingSource | Recording,
+        codec: NetworkCodec,
+        *,
+        rate_hz: float | None = None,
+        corners: tuple[str, ...] | None = None,
+        messages: dict[str, str] | None = None,
+        plot_corner: str | None = None,
+    ) -> None:
         src = _source_of(rec)
         self.rec = rec
         self.codec = codec
@@ -195,10 +214,18 @@ class Review:
                 names = {k: v.format(corner=name) for k, v in self.messages.items()}
             except (KeyError, IndexError, ValueError):
                 names = {k: v.format(corner=name) for k, v in DEFAULT_MESSAGES.items()}
-            accel, force, truth, duty = (_codec_or_none(codec, names.get(k, "")) for k in
-                                         ("accel", "force", "truth", "duty"))
-            c = _Corner(name, accel, force, truth, duty, rate_hz=self.rate_hz,
-                        keep_series=plot_corner in (name, "*"))
+            accel, force, truth, duty = (
+                _codec_or_none(codec, names.get(k, "")) for k in ("accel", "force", "truth", "duty")
+            )
+            c = _Corner(
+                name,
+                accel,
+                force,
+                truth,
+                duty,
+                rate_hz=self.rate_hz,
+                keep_series=plot_corner in (name, "*"),
+            )
             self.corners[name] = c
             for kind in ("accel", "force", "truth", "duty"):
                 fc = getattr(c, kind)
@@ -218,16 +245,20 @@ class Review:
             elif type(e) is Estimate:
                 c = self.corners.get(e.corner)
                 if c is None:
-                    c = self.corners[e.corner] = _Corner(e.corner, None, None, None, None,
-                                                         self.rate_hz)
+                    c = self.corners[e.corner] = _Corner(
+                        e.corner, None, None, None, None, self.rate_hz
+                    )
                 c.estimates += 1
                 c.last_estimate = e.record
                 c.status[str(e.record.get("status", "?"))] += 1
                 latency = e.record.get("latency_us")
                 if isinstance(latency, (int, float)):
                     c.latency.append(latency)
-            elif type(e) is Counters and isinstance(e.record, dict) \
-                    and all(isinstance(v, dict) for v in e.record.values()):
+            elif (
+                type(e) is Counters
+                and isinstance(e.record, dict)
+                and all(isinstance(v, dict) for v in e.record.values())
+            ):
                 self.counters = e.record
         return self
 
@@ -257,18 +288,31 @@ class Review:
         names = {c.frame_id: c.name for c in self.codec.by_id.values()}
         frames = {f"{d} {names.get(i, hex(i))}": n for (d, i), n in sorted(self.per_id.items())}
         src = _source_of(self.rec)
-        return {"files": [str(p) for p in src.files], "unfinished": list(src.unfinished),
-                "time": self.time_mode, "sample_rate_hz": self.rate_hz,
-                "duration_s": (self.last_t - self.first_t)
-                if self.first_t is not None and self.last_t is not None else 0.0,
-                "frames": frames, "malformed": dict(sorted(self.malformed.items())),
-                "counters": self.counters,
-                "corners": {n: c.summary() for n, c in self.corners.items()
-                            if c.estimates or c.accel_n or c.force_frames}}
+        return {
+            "files": [str(p) for p in src.files],
+            "unfinished": list(src.unfinished),
+            "time": self.time_mode,
+            "sample_rate_hz": self.rate_hz,
+            "duration_s": (self.last_t - self.first_t)
+            if self.first_t is not None and self.last_t is not None
+            else 0.0,
+            "frames": frames,
+            "malformed": dict(sorted(self.malformed.items())),
+            "counters": self.counters,
+            "corners": {
+                n: c.summary()
+                for n, c in self.corners.items()
+                if c.estimates or c.accel_n or c.force_frames
+            },
+        }
 
 
-def summarize(rec: RecordingSource | Recording, codec: NetworkCodec,
-              rate_hz: float | None = None, **kwargs: Any) -> dict:
+def summarize(
+    rec: RecordingSource | Recording,
+    codec: NetworkCodec,
+    rate_hz: float | None = None,
+    **kwargs: Any,
+) -> dict:
     """Duration, frames per ID, malformed frames, gaps, status shares, latency, force NRMSE."""
     return Review(rec, codec, rate_hz=rate_hz, **kwargs).run().summary()
 
@@ -280,26 +324,36 @@ def force_series(rec: RecordingSource | Recording, codec: NetworkCodec, corner: 
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"
-             + (" (sample time)" if s.get("time") == "sample" else "")]
+    lines = [
+        f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"
+        + (" (sample time)" if s.get("time") == "sample" else "")
+    ]
     lines += [f"  warning: {u}" for u in s["unfinished"]]
     lines.append("frames: " + ", ".join(f"{k} {v}" for k, v in s["frames"].items()))
     if s.get("malformed"):
-        lines.append("malformed frames (length not the DBC's; left out): "
-                     + ", ".join(f"{k} {v}" for k, v in s["malformed"].items()))
+        lines.append(
+            "malformed frames (length not the DBC's; left out): "
+            + ", ".join(f"{k} {v}" for k, v in s["malformed"].items())
+        )
     for corner, counters in s["counters"].items():
-        lines.append(f"corner {corner} counters: "
-                     + " ".join(f"{k}={v}" for k, v in counters.items()))
+        lines.append(
+            f"corner {corner} counters: " + " ".join(f"{k}={v}" for k, v in counters.items())
+        )
     for corner, c in s["corners"].items():
         shares = ", ".join(f"{k} {100 * v:.1f} %" for k, v in c["status_share"].items())
-        lines.append(f"corner {corner}: {c['samples']} samples"
-                     + (f"; status {shares}" if shares else ""))
+        lines.append(
+            f"corner {corner}: {c['samples']} samples" + (f"; status {shares}" if shares else "")
+        )
         if c["latency_us"]:
             la = c["latency_us"]
-            lines.append(f"  processing latency: median {la['median']:.0f} µs, "
-                         f"p99 {la['p99']:.0f} µs, max {la['max']:.0f} µs")
-        lines.append(f"  gaps in accelerometer frames: {c['gaps']['count']} "
-                     f"(longest {c['gaps']['longest_s'] * 1e3:.1f} ms)")
+            lines.append(
+                f"  processing latency: median {la['median']:.0f} µs, "
+                f"p99 {la['p99']:.0f} µs, max {la['max']:.0f} µs"
+            )
+        lines.append(
+            f"  gaps in accelerometer frames: {c['gaps']['count']} "
+            f"(longest {c['gaps']['longest_s'] * 1e3:.1f} ms)"
+        )
         if "force_nrmse" in c:
             lines.append(f"  force NRMSE against the plant truth: {c['force_nrmse']:.5f}")
     return "\n".join(lines)
@@ -308,10 +362,12 @@ def format_summary(s: dict) -> str:
 def plot_series(s: ForceSeries, title: str, path: Path) -> Path:
     """Road, estimated vs true force, duty cycle, status (the paper's Fig. 12/13)."""
     from gateway.plotting import _pyplot, save_figure
+
     plt = _pyplot()
     t0 = s.t[0] if len(s.t) else 0.0
-    fig, ax = plt.subplots(4, 1, figsize=(11, 9), sharex=True,
-                           gridspec_kw={"height_ratios": [1.2, 2.5, 1, 0.8]})
+    fig, ax = plt.subplots(
+        4, 1, figsize=(11, 9), sharex=True, gridspec_kw={"height_ratios": [1.2, 2.5, 1, 0.8]}
+    )
     if s.road_m is not None:
         ax[0].plot(s.t - t0, s.road_m * 1e3, color="tab:brown", lw=0.8)
     ax[0].set_ylabel("road (mm)")
@@ -339,8 +395,10 @@ def plot_title(files: list[Path], corner: str) -> str:
     return f"{title}: corner {corner}"
 
 
-def plot_review(rec: RecordingSource | Recording, codec: NetworkCodec, corner: str,
-                path: Path) -> Path:
+def plot_review(
+    rec: RecordingSource | Recording, codec: NetworkCodec, corner: str, path: Path
+) -> Path:
     """Road, estimated vs true force, duty cycle, status (the paper's Fig. 12/13)."""
-    return plot_series(force_series(rec, codec, corner), plot_title(_source_of(rec).files, corner),
-                       path)
+    return plot_series(
+        force_series(rec, codec, corner), plot_title(_source_of(rec).files, corner), path
+    )

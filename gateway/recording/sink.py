@@ -29,24 +29,40 @@ from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 log = logging.getLogger("gateway.recording")
 
 FRAME_SCHEMA = {
-    "title": "can_msgs/Frame", "type": "object",
+    "title": "can_msgs/Frame",
+    "type": "object",
     "description": "A CAN frame, as ROS can_msgs/Frame; data is base64",
     "properties": {
-        "id": {"type": "integer"}, "is_extended": {"type": "boolean"},
-        "is_remote": {"type": "boolean"}, "is_error": {"type": "boolean"},
-        "is_fd": {"type": "boolean"}, "dlc": {"type": "integer"},
-        "data": {"type": "string", "contentEncoding": "base64"}},
+        "id": {"type": "integer"},
+        "is_extended": {"type": "boolean"},
+        "is_remote": {"type": "boolean"},
+        "is_error": {"type": "boolean"},
+        "is_fd": {"type": "boolean"},
+        "dlc": {"type": "integer"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+    },
 }
 STATUS_NAMES = tuple(s.name for s in Status)
 
 
 def observer_schema(state_names: list[str]) -> dict:
-    return {"title": "damper_gateway/Estimate", "type": "object", "properties": {
-        "corner": {"type": "string"}, "force_n": {"type": "number"},
-        "status": {"type": "string"}, "status_code": {"type": "integer"},
-        "states": {"type": "object", "properties": {n: {"type": "number"} for n in state_names}},
-        "innovation_mps2": {"type": "array", "items": {"type": "number"}},
-        "latency_us": {"type": "number"}, "samples": {"type": "integer"}}}
+    return {
+        "title": "damper_gateway/Estimate",
+        "type": "object",
+        "properties": {
+            "corner": {"type": "string"},
+            "force_n": {"type": "number"},
+            "status": {"type": "string"},
+            "status_code": {"type": "integer"},
+            "states": {
+                "type": "object",
+                "properties": {n: {"type": "number"} for n in state_names},
+            },
+            "innovation_mps2": {"type": "array", "items": {"type": "number"}},
+            "latency_us": {"type": "number"},
+            "samples": {"type": "integer"},
+        },
+    }
 
 
 class McapSink:
@@ -56,8 +72,9 @@ class McapSink:
         self.h = header
         self.directory = Path(header["directory"])
         self.channel = header["channel"]
-        self.attachments = {n: (mt, base64.b64decode(d))
-                            for n, (mt, d) in header["attachments"].items()}
+        self.attachments = {
+            n: (mt, base64.b64decode(d)) for n, (mt, d) in header["attachments"].items()
+        }
         dbc_name = header["metadata"].get("dbc", "damper_bench.dbc")
         dbc = self.attachments.get(dbc_name)
         self.codec = NetworkCodec(dbc_name, text=dbc[1].decode()) if dbc else NetworkCodec()
@@ -97,7 +114,7 @@ class McapSink:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
         n = len(self.files)
-        while True:                  # never over an earlier file (a restart within a second)
+        while True:  # never over an earlier file (a restart within a second)
             path = self.directory / f"{self.h['prefix']}-{stamp}-{n:03d}.mcap"
             try:
                 fd = os.open(path, flags, 0o666)
@@ -111,10 +128,11 @@ class McapSink:
         self.schemas.clear()
         now = time.time_ns()
         for name, (media_type, data) in self.attachments.items():
-            self.writer.add_attachment(create_time=now, log_time=now, name=name,
-                                       media_type=media_type, data=data)
+            self.writer.add_attachment(
+                create_time=now, log_time=now, name=name, media_type=media_type, data=data
+            )
         self.writer.add_metadata("damper-gateway", self.h["metadata"])
-        self.writer.flush()               # header and attachments on disk from the start
+        self.writer.flush()  # header and attachments on disk from the start
         self.files.append(path)
         self.opened_at = time.monotonic()
         print(path, flush=True)
@@ -130,67 +148,130 @@ class McapSink:
         if cid is None:
             sid = self.schemas.get(schema_name)
             if sid is None:
-                sid = self.writer.register_schema(schema_name, "jsonschema",
-                                                  json.dumps(schema).encode())
+                sid = self.writer.register_schema(
+                    schema_name, "jsonschema", json.dumps(schema).encode()
+                )
                 self.schemas[schema_name] = sid
             cid = self.writer.register_channel(topic, "json", sid)
             self.channels[topic] = cid
         return cid
 
-    def write(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int,
-              wall_ns: int | None = None) -> None:
-        self.writer.add_message(self._channel(topic, schema_name, schema), log_time=t_ns,
-                                publish_time=t_ns if wall_ns is None else wall_ns,
-                                data=json.dumps(payload, separators=(",", ":")).encode())
+    def write(
+        self,
+        topic: str,
+        schema_name: str,
+        schema: dict,
+        payload: dict,
+        t_ns: int,
+        wall_ns: int | None = None,
+    ) -> None:
+        self.writer.add_message(
+            self._channel(topic, schema_name, schema),
+            log_time=t_ns,
+            publish_time=t_ns if wall_ns is None else wall_ns,
+            data=json.dumps(payload, separators=(",", ":")).encode(),
+        )
 
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
-            (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency,
-             force) = pipe.STEP_HEAD.unpack_from(payload)
+            (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency, force) = (
+                pipe.STEP_HEAD.unpack_from(payload)
+            )
             o = pipe.STEP_HEAD.size
-            rx = payload[o:o + n_rx]
+            rx = payload[o : o + n_rx]
             t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
             self.frame(RX, t_rx, id_rx, 0, rx, t_ns)
-            self.frame(TX, t_tx, id_tx, 0, payload[o + n_rx:o + n_rx + n_tx], t_ns)
-            self.estimate(t_rx, corner, status, samples, latency, force,
-                          payload[o + n_rx + n_tx:], t_ns)
+            self.frame(TX, t_tx, id_tx, 0, payload[o + n_rx : o + n_rx + n_tx], t_ns)
+            self.estimate(
+                t_rx, corner, status, samples, latency, force, payload[o + n_rx + n_tx :], t_ns
+            )
         elif kind in (RX, TX):
             ts, ident, flags, data = pipe.unpack_frame(payload)
             self.frame(kind, ts, ident, flags, data, self.log_time(ts))
         elif kind == ESTIMATE:
             ts, corner, status, samples, latency, force = pipe.EST_HEAD.unpack_from(payload)
-            self.estimate(ts, corner, status, samples, latency, force,
-                          payload[pipe.EST_HEAD.size:], self.log_time(ts))
+            self.estimate(
+                ts,
+                corner,
+                status,
+                samples,
+                latency,
+                force,
+                payload[pipe.EST_HEAD.size :],
+                self.log_time(ts),
+            )
         elif kind == COUNTERS:
             (ts,) = pipe.TIMESTAMP.unpack_from(payload)
-            self.write("/gateway/counters", "damper_gateway/Counters", {"type": "object"},
-                       json.loads(payload[pipe.TIMESTAMP.size:]), self.log_time(ts), int(ts * 1e9))
+            self.write(
+                "/gateway/counters",
+                "damper_gateway/Counters",
+                {"type": "object"},
+                json.loads(payload[pipe.TIMESTAMP.size :]),
+                self.log_time(ts),
+                int(ts * 1e9),
+            )
 
     def frame(self, kind: int, ts: float, ident: int, flags: int, data: bytes, t_ns: int) -> None:
         wall_ns = int(ts * 1e9)
-        self.write(f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame",
-                   FRAME_SCHEMA, {"id": ident, "is_extended": bool(flags & pipe.F_EXT),
-                                  "is_remote": bool(flags & pipe.F_REMOTE),
-                                  "is_error": bool(flags & pipe.F_ERROR),
-                                  "is_fd": bool(flags & pipe.F_FD), "dlc": len(data),
-                                  "data": base64.b64encode(data).decode()}, t_ns, wall_ns)
+        self.write(
+            f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}",
+            "can_msgs/Frame",
+            FRAME_SCHEMA,
+            {
+                "id": ident,
+                "is_extended": bool(flags & pipe.F_EXT),
+                "is_remote": bool(flags & pipe.F_REMOTE),
+                "is_error": bool(flags & pipe.F_ERROR),
+                "is_fd": bool(flags & pipe.F_FD),
+                "dlc": len(data),
+                "data": base64.b64encode(data).decode(),
+            },
+            t_ns,
+            wall_ns,
+        )
         codec = self.codec.by_id.get(ident)
         if codec is not None and not flags & pipe.F_EXT and len(data) == codec.length:
             values = codec.decode(data)
-            self.write(f"/can/{self.channel}/decoded/{codec.name}", codec.name,
-                       {"type": "object", "properties": {k: {"type": "number"} for k in values}},
-                       values, t_ns, wall_ns)
+            self.write(
+                f"/can/{self.channel}/decoded/{codec.name}",
+                codec.name,
+                {"type": "object", "properties": {k: {"type": "number"} for k in values}},
+                values,
+                t_ns,
+                wall_ns,
+            )
 
-    def estimate(self, ts: float, corner: int, status: int, samples: int, latency: float,
-                 force: float, rest_bytes: bytes, t_ns: int) -> None:
-        rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[:len(rest_bytes) // 8 * 8])
+    def estimate(
+        self,
+        ts: float,
+        corner: int,
+        status: int,
+        samples: int,
+        latency: float,
+        force: float,
+        rest_bytes: bytes,
+        t_ns: int,
+    ) -> None:
+        rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[: len(rest_bytes) // 8 * 8])
         name = self.corners[corner]
         schema = observer_schema(self.state_names)
-        self.write(f"/observer/{name}", "damper_gateway/Estimate", schema, {
-            "corner": name, "force_n": force, "status": STATUS_NAMES[status],
-            "status_code": status, "states": dict(zip(self.state_names, rest[2:], strict=False)),
-            "innovation_mps2": list(rest[:2]), "latency_us": latency, "samples": samples},
-            t_ns, int(ts * 1e9))
+        self.write(
+            f"/observer/{name}",
+            "damper_gateway/Estimate",
+            schema,
+            {
+                "corner": name,
+                "force_n": force,
+                "status": STATUS_NAMES[status],
+                "status_code": status,
+                "states": dict(zip(self.state_names, rest[2:], strict=False)),
+                "innovation_mps2": list(rest[:2]),
+                "latency_us": latency,
+                "samples": samples,
+            },
+            t_ns,
+            int(ts * 1e9),
+        )
 
     def due_rotation(self) -> bool:
         if self.h["rotate_s"] and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
@@ -239,7 +320,7 @@ def main() -> int:
         log.error("recording stopped: %s", os.strerror(err.errno) if err.errno else err)
         _finish_quietly(sink)
         return 1
-    except Exception as err:           # a bad record: finish what is written, say why
+    except Exception as err:  # a bad record: finish what is written, say why
         log.error("recording stopped: %s: %s", type(err).__name__, err)
         _finish_quietly(sink)
         return 1

@@ -49,66 +49,93 @@ log = logging.getLogger(__name__)
 TIME_MODES = ("wall", "sample")
 
 #: the writer process: SIGINT and SIGTERM ignored before anything is imported
-SINK_COMMAND = ("import signal as s\n"
-                "s.signal(s.SIGINT, s.SIG_IGN)\n"
-                "s.signal(s.SIGTERM, s.SIG_IGN)\n"
-                "from gateway.recording.sink import main\n"
-                "raise SystemExit(main())")
+SINK_COMMAND = (
+    "import signal as s\n"
+    "s.signal(s.SIGINT, s.SIG_IGN)\n"
+    "s.signal(s.SIGTERM, s.SIG_IGN)\n"
+    "from gateway.recording.sink import main\n"
+    "raise SystemExit(main())"
+)
 
 
 class McapRecorder(can.Listener, Recorder):
     """The loop's side: packs records and hands them to the writer process, never waiting."""
 
     active = True
+    sent: int = 0
+    dropped: int = 0
+    failed: BaseException | None = None
 
-    def __init__(self, directory: str | Path, *, channel: str = "can0",
-                 attachments: dict[str, tuple[str, bytes]] | None = None,
-                 metadata: dict[str, Any] | None = None, corners: tuple[str, ...] = ("RL",),
-                 state_names: tuple[str, ...] = (), flush_interval_s: float = 0.25,
-                 rotate_bytes: int | None = None, rotate_s: float | None = None,
-                 prefix: str = "damper-gateway", time_mode: str = "wall",
-                 sample_rate_hz: float = 1000.0) -> None:
+    def __init__(
+        self,
+        directory: str | Path,
+        *,
+        channel: str = "can0",
+        attachments: dict[str, tuple[str, bytes]] | None = None,
+        metadata: dict[str, Any] | None = None,
+        corners: tuple[str, ...] = ("RL",),
+        state_names: tuple[str, ...] = (),
+        flush_interval_s: float = 0.25,
+        rotate_bytes: int | None = None,
+        rotate_s: float | None = None,
+        prefix: str = "damper-gateway",
+        time_mode: str = "wall",
+        sample_rate_hz: float = 1000.0,
+    ) -> None:
         if time_mode not in TIME_MODES:
             raise ValueError(f"time_mode {time_mode!r}: expected one of {', '.join(TIME_MODES)}")
-        Recorder.__init__(self)
         self.directory = Path(directory)
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
             if not os.access(self.directory, os.W_OK | os.X_OK):
                 raise PermissionError(13, "not writable")
         except FileExistsError:
-            raise RecordingError(f"{self.directory}: cannot record there: "
-                                 "not a directory") from None
+            raise RecordingError(
+                f"{self.directory}: cannot record there: not a directory"
+            ) from None
         except OSError as err:
-            raise RecordingError(f"{self.directory}: cannot record there: "
-                                 f"{err.strerror or err}") from None
+            raise RecordingError(
+                f"{self.directory}: cannot record there: {err.strerror or err}"
+            ) from None
         self.corners = {c: i for i, c in enumerate(corners)}
-        self.dropped = 0
-        self.sent = 0
-        self.failed: BaseException | None = None
+        self._files: list[Path] = []
         self._buf = bytearray()
         self._pending = 0
         read_end, self._fd = os.pipe()
         try:
-            self.process = subprocess.Popen([sys.executable, "-c", SINK_COMMAND],
-                                            stdin=read_end, stdout=subprocess.PIPE)
+            self.process = subprocess.Popen(
+                [sys.executable, "-c", SINK_COMMAND], stdin=read_end, stdout=subprocess.PIPE
+            )
         finally:
             os.close(read_end)
-        with contextlib.suppress(OSError):   # not Linux, or above the pipe-max-size limit
+        with contextlib.suppress(OSError):  # not Linux, or above the pipe-max-size limit
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, pipe.PIPE_BYTES)
-        header = {"directory": str(self.directory), "channel": channel, "prefix": prefix,
-                  "flush_interval_s": flush_interval_s, "rotate_bytes": rotate_bytes,
-                  "rotate_s": rotate_s, "corners": list(corners), "state_names": list(state_names),
-                  "time_mode": time_mode, "sample_rate_hz": float(sample_rate_hz),
-                  "metadata": {"version": __version__, "channel": channel,
-                               "corners": ",".join(corners), "time": time_mode,
-                               "sample_rate_hz": repr(float(sample_rate_hz)),
-                               **{k: str(v) for k, v in (metadata or {}).items()}},
-                  "attachments": {n: [mt, base64.b64encode(d).decode()]
-                                  for n, (mt, d) in (attachments or {}).items()}}
+        header = {
+            "directory": str(self.directory),
+            "channel": channel,
+            "prefix": prefix,
+            "flush_interval_s": flush_interval_s,
+            "rotate_bytes": rotate_bytes,
+            "rotate_s": rotate_s,
+            "corners": list(corners),
+            "state_names": list(state_names),
+            "time_mode": time_mode,
+            "sample_rate_hz": float(sample_rate_hz),
+            "metadata": {
+                "version": __version__,
+                "channel": channel,
+                "corners": ",".join(corners),
+                "time": time_mode,
+                "sample_rate_hz": repr(float(sample_rate_hz)),
+                **{k: str(v) for k, v in (metadata or {}).items()},
+            },
+            "attachments": {
+                n: [mt, base64.b64encode(d).decode()] for n, (mt, d) in (attachments or {}).items()
+            },
+        }
         data = pipe.record(pipe.HEADER, json.dumps(header).encode())
-        while data:                                   # blocking, once
-            data = data[os.write(self._fd, data):]
+        while data:  # blocking, once
+            data = data[os.write(self._fd, data) :]
         os.set_blocking(self._fd, False)
 
     @classmethod
@@ -117,34 +144,55 @@ class McapRecorder(can.Listener, Recorder):
         the message names, corners and sample rate in the metadata. ``time_mode`` defaults to
         ``config.record_time`` when the configuration has it, else ``"wall"``."""
         import dataclasses
-        effective = {k: (str(v) if isinstance(v, Path) else v)
-                     for k, v in dataclasses.asdict(config).items()}
+
+        effective = {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()
+        }
         time_mode = time_mode or getattr(config, "record_time", None) or "wall"
         dbc_name = Path(codec.path).name if codec.path else "network.dbc"
-        return cls(config.record_dir, channel=str(config.bus.channel), corners=config.corners,
-                   state_names=spec.state_names,
-                   attachments={
-                       dbc_name: ("text/plain", codec.text.encode() if codec.text
-                                  else Path(codec.path).read_bytes()),
-                       "observer.json": ("application/json",
-                                         json.dumps(spec.to_dict(), indent=1).encode()),
-                       "config.json": ("application/json",
-                                       json.dumps(effective, indent=1, default=str).encode())},
-                   metadata={"observer_sha256": spec.sha256, "observer_method": spec.method,
-                             "dbc": dbc_name,
-                             "messages": json.dumps(dict(config.messages), sort_keys=True)},
-                   flush_interval_s=config.record_flush_s,
-                   rotate_bytes=int(config.record_rotate_mb * 2 ** 20)
-                   if config.record_rotate_mb else None,
-                   rotate_s=config.record_rotate_s, time_mode=time_mode,
-                   sample_rate_hz=spec.sample_rate_hz)
+        return cls(
+            config.record_dir,
+            channel=str(config.bus.channel),
+            corners=config.corners,
+            state_names=spec.state_names,
+            attachments={
+                dbc_name: (
+                    "text/plain",
+                    codec.text.encode() if codec.text else Path(codec.path).read_bytes(),
+                ),
+                "observer.json": (
+                    "application/json",
+                    json.dumps(spec.to_dict(), indent=1).encode(),
+                ),
+                "config.json": (
+                    "application/json",
+                    json.dumps(effective, indent=1, default=str).encode(),
+                ),
+            },
+            metadata={
+                "observer_sha256": spec.sha256,
+                "observer_method": spec.method,
+                "dbc": dbc_name,
+                "messages": json.dumps(dict(config.messages), sort_keys=True),
+            },
+            flush_interval_s=config.record_flush_s,
+            rotate_bytes=int(config.record_rotate_mb * 2**20) if config.record_rotate_mb else None,
+            rotate_s=config.record_rotate_s,
+            time_mode=time_mode,
+            sample_rate_hz=spec.sample_rate_hz,
+        )
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
     @staticmethod
     def _pack_frame(msg: can.Message) -> bytes:
-        return pipe.pack_frame(msg.timestamp, msg.arbitration_id,
-                            pipe.frame_flags(msg.is_extended_id, msg.is_remote_frame,
-                                          msg.is_error_frame, msg.is_fd), bytes(msg.data))
+        return pipe.pack_frame(
+            msg.timestamp,
+            msg.arbitration_id,
+            pipe.frame_flags(
+                msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd
+            ),
+            bytes(msg.data),
+        )
 
     def frame(self, msg: can.Message, direction: str) -> None:
         self._push(pipe.RX if direction == "rx" else pipe.TX, self._pack_frame(msg))
@@ -158,16 +206,26 @@ class McapRecorder(can.Listener, Recorder):
         """
         s = step if isinstance(step, Step) else Step(step, *args)
         rxd, txd = s.rx.data, s.tx.data
-        payload = pipe.STEP_HEAD.pack(s.rx.timestamp, s.rx.arbitration_id, len(rxd), s.tx.timestamp,
-                                   s.tx.arbitration_id, len(txd), self.corners[s.corner],
-                                   s.status, s.samples, s.latency_us, s.force_n)
+        payload = pipe.STEP_HEAD.pack(
+            s.rx.timestamp,
+            s.rx.arbitration_id,
+            len(rxd),
+            s.tx.timestamp,
+            s.tx.arbitration_id,
+            len(txd),
+            self.corners[s.corner],
+            s.status,
+            s.samples,
+            s.latency_us,
+            s.force_n,
+        )
         payload += rxd
         payload += txd
         payload += np.asarray(s.innovation, dtype=np.float64).tobytes()
         payload += np.asarray(s.states, dtype=np.float64).tobytes()
         self._push(pipe.STEP, payload)
 
-    def on_message_received(self, msg: can.Message) -> None:   # python-can Listener
+    def on_message_received(self, msg: can.Message) -> None:  # python-can Listener
         self.frame(msg, "rx")
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
@@ -188,19 +246,26 @@ class McapRecorder(can.Listener, Recorder):
             n = os.write(self._fd, self._buf)
         except BlockingIOError:
             n = 0
-        except OSError as err:                       # EPIPE: the writer has gone
+        except OSError as err:  # EPIPE: the writer has gone
             self.failed = err
-            log.error("recording stopped: the writer process is gone (%s); estimation goes on",
-                      os.strerror(err.errno) if err.errno else err)
+            log.error(
+                "recording stopped: the writer process is gone (%s); estimation goes on",
+                os.strerror(err.errno) if err.errno else err,
+            )
             return
         if n:
-            del self._buf[:n]                        # a partial write keeps the rest in order
+            del self._buf[:n]  # a partial write keeps the rest in order
             self.sent += self._pending
             self._pending = 0
-        elif len(self._buf) > pipe.PIPE_BYTES:          # the writer is far behind: drop the queue
+        elif len(self._buf) > pipe.PIPE_BYTES:  # the writer is far behind: drop the queue
             self.dropped += self._pending
             self._pending = 0
             self._buf.clear()
+
+    @property
+    def files(self) -> list[Path]:
+        """The files written, in order (known once :meth:`stop` has returned)."""
+        return self._files
 
     def stop(self, timeout: float = 30.0) -> None:
         """Close the pipe; the writer drains it and finishes the file (summary, index)."""
@@ -210,7 +275,7 @@ class McapRecorder(can.Listener, Recorder):
             os.set_blocking(self._fd, True)
             try:
                 while self._buf:
-                    del self._buf[:os.write(self._fd, self._buf)]
+                    del self._buf[: os.write(self._fd, self._buf)]
             except OSError:
                 pass
         os.close(self._fd)
@@ -220,7 +285,8 @@ class McapRecorder(can.Listener, Recorder):
         except subprocess.TimeoutExpired:
             self.process.kill()
             out, _ = self.process.communicate()
-        self.files = [Path(line) for line in out.decode().split("\n") if line]
+        self._files = [Path(line) for line in out.decode().split("\n") if line]
         if self.process.returncode != 0 and self.failed is None:
-            self.failed = RuntimeError(f"the MCAP writer exited with status "
-                                       f"{self.process.returncode}")
+            self.failed = RuntimeError(
+                f"the MCAP writer exited with status {self.process.returncode}"
+            )
