@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench bench-vcan analyze observer clean system-deps
+.PHONY: demo lint test bench bench-vcan analyze observer clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,7 +40,14 @@ system-deps:
 bench-vcan: $(STAMP) system-deps
 	$(BIN)/python bench/vcan/run.py
 
-test: $(STAMP) system-deps
+# The project's checks, configured in pyproject.toml: ruff's rules over the code, the
+# benchmarks and the tests, ruff's format over the package, mypy over the package.
+lint: $(STAMP)
+	$(BIN)/ruff check gateway design bench tests
+	$(BIN)/ruff format --check gateway design
+	$(BIN)/mypy gateway design
+
+test: $(STAMP) lint system-deps
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -54,4 +61,4 @@ observer: $(STAMP)
 	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache
