@@ -5,6 +5,7 @@ import pytest
 from gateway.busload import bus_load, frame_bits
 from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
 from gateway.config import Config, load_config
+from gateway.errors import ConfigError
 from gateway.sequence import SequenceMonitor
 
 DBC = "dbc/damper_bench.dbc"
@@ -125,3 +126,13 @@ def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
         for _ in range(300):  # any payload decodes alike
             data = bytes(rng.randrange(256) for _ in range(codec.length))
             assert codec.decode(data) == codec.decode_reference(data), codec.name
+
+
+def test_a_diagnostics_database_is_not_taken_for_a_dbc(tmp_path):
+    cdd = tmp_path / "ecu.cdd"  # cantools loads a CANdela file as a diagnostics database
+    cdd.write_text(
+        '<?xml version="1.0" encoding="utf-8"?>\n'
+        "<CANDELA><ECUDOC><DATATYPES/><ECU><VAR><DIAGINST/></VAR></ECU></ECUDOC></CANDELA>\n"
+    )
+    with pytest.raises(ConfigError, match=r"ecu\.cdd: not a CAN database"):
+        NetworkCodec(cdd)
