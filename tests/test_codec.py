@@ -128,6 +128,7 @@ def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
             assert codec.decode(data) == codec.decode_reference(data), codec.name
 
 
+@pytest.mark.filterwarnings("ignore:cantools.database.diagnostics.Database is deprecated")
 def test_a_diagnostics_database_is_not_taken_for_a_dbc(tmp_path):
     cdd = tmp_path / "ecu.cdd"  # cantools loads a CANdela file as a diagnostics database
     cdd.write_text(
