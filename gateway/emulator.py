@@ -7,6 +7,11 @@ drift, noise; DBC quantization), then integrates the plant to sample k + 1 (RK4,
 Samples come from :class:`gateway.plant.Plant`, the one path from a scenario to
 measurements, so the emulator, ``simulate`` and the benchmarks see the same effects.
 
+A vehicle scenario (``[vehicle]``) has four corners: :class:`Emulator` for one ``corner``
+samples that corner's plant (its parameters, sensors and road, ``Scenario.corner``), and
+:class:`VehicleEmulator` runs every corner on one bus in lockstep: sample k of each corner,
+then every corner's force frame before sample k + 1.
+
 Pacing:
 
 ``lockstep``  after each accelerometer frame, wait for the gateway's force frame: as fast
@@ -67,7 +72,9 @@ class Emulator:
         self.bus = bus
         self.pacing = pacing
         self.reply_timeout_s = reply_timeout_s
-        corner = corner or config.corners[0]
+        corner = corner or (scenario.corners[0] if scenario.corners else config.corners[0])
+        scenario = scenario.corner(corner)        # a vehicle's corner; itself otherwise
+        self.corner = corner
         codec = codec or NetworkCodec(config.dbc)
         self.accel = codec[config.message("accel", corner)]
         self.duty = codec[config.message("duty", corner)]
@@ -200,6 +207,113 @@ class Emulator:
             return self.wait_for_reply()
         finally:
             self.reply_timeout_s = keep
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+class VehicleEmulator:
+    """Every corner of a vehicle scenario on one bus: :class:`Emulator` per corner, in step.
+
+    Each sample sends sample k of every corner, then (lockstep) waits for every corner's
+    force frame; a faulted corner's unanswered sample is waited for briefly and counted in
+    that corner's ``stats.unanswered``, as :class:`Emulator` does for one corner.
+    """
+
+    def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
+                 corners: tuple[str, ...] | None = None, pacing: str = "lockstep",
+                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None,
+                 faults: FaultPlan | None = None, fault_reply_timeout_s: float = 0.05) -> None:
+        corners = corners or scenario.corners or config.corners[:1]
+        codec = codec or NetworkCodec(config.dbc)
+        self.scenario = scenario
+        self.pacing = pacing
+        self.bus = bus
+        self.reply_timeout_s = reply_timeout_s
+        self.fault_reply_timeout_s = fault_reply_timeout_s
+        self.corners = {c: Emulator(scenario, config, bus, corner=c, pacing=pacing,
+                                    reply_timeout_s=reply_timeout_s, codec=codec, faults=faults,
+                                    fault_reply_timeout_s=fault_reply_timeout_s)
+                        for c in corners}
+        self.k = 0
+        self.late = 0
+        self.max_lateness_s = 0.0
+        self._stop = threading.Event()
+
+    @property
+    def samples(self) -> int:
+        return min(e.samples for e in self.corners.values())
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.samples
+
+    @property
+    def stats(self) -> EmulatorStats:
+        """The corners' statistics summed (``samples`` is per corner)."""
+        per = [e.stats for e in self.corners.values()]
+        return EmulatorStats(samples=min(s.samples for s in per),
+                             frames=sum(s.frames for s in per), late=self.late,
+                             max_lateness_s=self.max_lateness_s,
+                             send_errors=sum(s.send_errors for s in per),
+                             unanswered=sum(s.unanswered for s in per))
+
+    def run(self, samples: int | None = None) -> EmulatorStats:
+        """Send ``samples`` samples of every corner (all remaining when None)."""
+        end = self.samples if samples is None else min(self.samples, self.k + samples)
+        period = 1.0 / self.scenario.sample_rate_hz
+        t0 = time.monotonic() - self.k * period
+        emus = list(self.corners.values())
+        while self.k < end and not self._stop.is_set():
+            if self.pacing == "realtime":
+                delay = t0 + self.k * period - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    self.late += 1
+                    self.max_lateness_s = max(self.max_lateness_s, -delay)
+            for e in emus:
+                e.send_sample()
+            self.k += 1
+            if self.pacing == "lockstep":
+                self._collect(emus)
+        if self.k >= self.samples:
+            for e in emus:
+                if e.injector is not None:
+                    e._flush(float("inf"))
+        return self.stats
+
+    def _collect(self, emus: list[Emulator]) -> None:
+        """Wait for every corner's answer to the sample just sent (see the class text)."""
+        now = time.monotonic()
+        waiting: dict[int, tuple[Emulator, float]] = {}
+        for e in emus:
+            if e.injector is None:
+                waiting[e.force.frame_id] = (e, now + self.reply_timeout_s)
+            elif e._answer_expected:
+                e._answer_expected = False
+                waiting[e.force.frame_id] = (e, now + min(self.reply_timeout_s,
+                                                          self.fault_reply_timeout_s))
+        while waiting:
+            now = time.monotonic()
+            for fid, (e, deadline) in list(waiting.items()):
+                if deadline <= now:
+                    if e.injector is None:
+                        raise LockstepTimeout(
+                            f"no {e.force.name} frame from the gateway within "
+                            f"{self.reply_timeout_s:g} s of sample {self.k - 1}")
+                    e.stats.unanswered += 1
+                    del waiting[fid]
+            if not waiting:
+                return
+            left = min(d for _, d in waiting.values()) - now
+            msg = self.bus.recv(timeout=max(left, 0.0))
+            if msg is None:
+                continue
+            hit = waiting.get(msg.arbitration_id)
+            if hit is not None and hit[0].force.check(msg.data)[0] \
+                    and hit[0].force.decode(msg.data)["Status"] != Status.STALE:
+                del waiting[msg.arbitration_id]
 
     def stop(self) -> None:
         self._stop.set()

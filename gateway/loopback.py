@@ -3,13 +3,17 @@
 The gateway runs in a thread with its own bus handle, the emulator in the caller's thread
 with another, and a third handle captures every frame, as a bus logger would. Used by
 ``damper-gateway demo``, the bus tests and the loop benchmark.
+
+A vehicle scenario runs every configured corner (``Config.corners``; without a config, the
+vehicle's corners) through :class:`gateway.emulator.VehicleEmulator`, one observer per
+corner in the gateway; a one-corner scenario runs the first configured corner, as before.
 """
 
 from __future__ import annotations
 
 import itertools
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import can
@@ -18,7 +22,8 @@ import numpy as np
 from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
-from gateway.emulator import Emulator
+from gateway.emulator import Emulator, VehicleEmulator
+from gateway.errors import ConfigError
 from gateway.observer import ObserverFile
 from gateway.scenarios import Scenario
 
@@ -26,15 +31,27 @@ _channels = itertools.count()
 
 
 @dataclass
+class CornerRun:
+    """One corner's frames of a run, decoded."""
+
+    force_n: np.ndarray            #: DamperForce of each FORCE frame answering a sample
+    status: np.ndarray             #: its Status
+    true_force_n: np.ndarray       #: TrueDamperForce of each TRUTH frame
+    road_m: np.ndarray             #: RoadDisplacement of each TRUTH frame
+
+
+@dataclass
 class LockstepRun:
-    """What crossed the bus during one run, decoded."""
+    """What crossed the bus during one run, decoded (``force_n`` … : the first corner's)."""
 
     frames: list[can.Message]
     force_n: np.ndarray            #: DamperForce of each FORCE frame answering a sample
     status: np.ndarray             #: its Status
     true_force_n: np.ndarray       #: TrueDamperForce of each TRUTH frame
     gateway: Gateway
-    emulator: Emulator
+    emulator: Emulator             #: the first corner's
+    corners: dict[str, CornerRun] = field(default_factory=dict)   #: every corner's frames
+    vehicle: VehicleEmulator | None = None     #: all corners' emulators (vehicle scenarios)
 
     def frames_by_id(self) -> dict[int, int]:
         out: dict[int, int] = {}
@@ -52,6 +69,13 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
     before STALE (a busy machine must not make the run nondeterministic). ``recorder`` is
     handed to the gateway (see :class:`gateway.daemon.Gateway`).
     """
+    if scenario.vehicle is not None:
+        corners = config.corners if config is not None else scenario.corners
+        missing = [c for c in corners if c not in scenario.corners]
+        if missing:
+            raise ConfigError(f"{scenario.name}: corner {missing[0]} is configured but not one "
+                              f"of the vehicle's ({', '.join(scenario.corners)})")
+        config = replace(config or Config(stale_after_s=1.0), corners=tuple(corners))
     # the emulator is the clock: the recording is in sample time, the run's own
     config = replace(config or Config(stale_after_s=1.0), record_time="sample")
     if config.bus.interface == "virtual":      # a channel of its own: runs never mix
@@ -59,17 +83,27 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
                                              channel=f"{config.bus.channel}-{next(_channels)}"))
     codec = NetworkCodec(config.dbc)
     gateway = Gateway(config, observer=observer, codec=codec, recorder=recorder)
-    corner = config.corners[0]
-    force = codec[config.message("force", corner)]
-    truth = codec[config.message("truth", corner)]
+    for loop in gateway.corners.values():
+        # lockstep: arrival times follow the loop, not the sender's period, and may look
+        # paced (four corners at ≈ 1 ms a sample): the counter alone decides (rule 2 of
+        # gateway.sequence would read a slow iteration as a 15-frame loss)
+        loop.accel_seq.period_s = None
+    corners = config.corners if scenario.vehicle is not None else config.corners[:1]
+    force_ids = [codec[config.message("force", c)].frame_id for c in corners]
     capture = config.bus.open(receive_own_messages=False)
     gateway.open()
     thread = threading.Thread(target=gateway.run, name="gateway", daemon=True)
     thread.start()
-    emu_bus = config.bus.open(can_filters=[{"can_id": force.frame_id, "can_mask": 0x7FF}])
+    emu_bus = config.bus.open(can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in force_ids])
+    vehicle = None
     try:
-        emulator = Emulator(scenario, config, emu_bus, corner=corner, codec=codec)
-        emulator.run(samples)
+        if scenario.vehicle is None:
+            emulator = Emulator(scenario, config, emu_bus, corner=corners[0], codec=codec)
+            emulator.run(samples)
+        else:
+            vehicle = VehicleEmulator(scenario, config, emu_bus, corners=corners, codec=codec)
+            emulator = vehicle.corners[corners[0]]
+            vehicle.run(samples)
     finally:
         gateway.stop()
         thread.join(timeout=5.0)
@@ -78,10 +112,20 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
     while (m := capture.recv(timeout=0.0)) is not None:
         frames.append(m)
     capture.shutdown()
+    runs = {c: _corner_run(frames, codec, config, c) for c in corners}
+    first = runs[corners[0]]
+    return LockstepRun(frames, first.force_n, first.status, first.true_force_n, gateway,
+                       emulator, runs, vehicle)
+
+
+def _corner_run(frames: list[can.Message], codec: NetworkCodec, config: Config,
+                corner: str) -> CornerRun:
+    force = codec[config.message("force", corner)]
+    truth = codec[config.message("truth", corner)]
     forces = [f for f in (force.decode(m.data) for m in frames
                           if m.arbitration_id == force.frame_id) if f["Status"] != Status.STALE]
-    truths = [truth.decode(m.data)["TrueDamperForce"] for m in frames
-              if m.arbitration_id == truth.frame_id]
-    return LockstepRun(frames, np.array([f["DamperForce"] for f in forces]),
-                       np.array([f["Status"] for f in forces], dtype=int), np.array(truths),
-                       gateway, emulator)
+    truths = [truth.decode(m.data) for m in frames if m.arbitration_id == truth.frame_id]
+    return CornerRun(np.array([f["DamperForce"] for f in forces]),
+                     np.array([f["Status"] for f in forces], dtype=int),
+                     np.array([t["TrueDamperForce"] for t in truths]),
+                     np.array([t["RoadDisplacement"] for t in truths]))

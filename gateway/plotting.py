@@ -76,3 +76,39 @@ def save_figure(fig, path: str | Path) -> Path:
     finally:
         plt.close(fig)
     return path
+
+
+#: where each corner goes in the 2×2 figure: front on top, left on the left (seen from above)
+CORNER_GRID = {"FL": (0, 0), "FR": (0, 1), "RL": (1, 0), "RR": (1, 1)}
+
+
+def plot_corners(path: str | Path, time_s: np.ndarray, corners: dict[str, tuple[np.ndarray,
+                 np.ndarray, float]], title: str = "Damper force, four corners",
+                 window_s: float = 2.0) -> Path:
+    """A 2×2 figure, one panel per corner placed as on the vehicle: true and estimated force
+    over the same ``window_s`` window in every panel (so the rear's lag on the front shows),
+    each with its NRMSE. ``corners``: corner → (estimated, true, NRMSE). Written atomically."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(13, 8), sharex=True, squeeze=False)
+    lo = time_s[0] + min(1.0, 0.25 * (time_s[-1] - time_s[0]))
+    for corner, (row, col) in CORNER_GRID.items():
+        ax = axes[row][col]
+        if corner not in corners:
+            ax.set_visible(False)
+            continue
+        est, true, err = corners[corner]
+        n = min(len(time_s), len(est), len(true))
+        t = time_s[:n]
+        win = (t >= lo) & (t <= lo + window_s)
+        ax.plot(t[win], true[:n][win], color="0.15", lw=1.3, label="true force")
+        ax.plot(t[win], est[:n][win], color="tab:red", lw=0.9, alpha=0.9, label="estimated force")
+        ax.set_title(f"{corner}  —  force NRMSE {err:.4f}", fontsize=11)
+        ax.grid(alpha=0.3)
+        if col == 0:
+            ax.set_ylabel("force (N)")
+        if row == 1:
+            ax.set_xlabel("time (s)")
+    axes[0][0].legend(loc="upper right", fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path)

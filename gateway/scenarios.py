@@ -55,6 +55,33 @@ What a real vehicle adds to the model, each table optional and combinable (absen
 
     [faults]                         # fault injection: gateway.faults (Scenario.faults)
 
+    [vehicle]                        # four corners on one road (absent: one corner)
+    wheelbase_m = 2.6                # front to rear axle, the road's length scale
+    track_m = 1.5                    # left to right wheel track
+    speed_mps = 20.0                 # or speed_profile = {times_s = [...], speeds_mps = [...]}
+    corners = ["FL", "FR", "RL", "RR"]
+    spread = "draw"                  # "draw": each corner a uniform draw in the Table 2 box
+    spread_seed = 11                 #   around [parameters], seeded; "none": all the same
+    coherence_decay = 1.0            # α of the left/right coherence below
+    [vehicle.sensors.FL]             # per corner: keys of [sensors] over the shared table
+    offset_mps2 = [0.1, -0.05]
+
+The vehicle's road (:class:`VehicleRoad`): two ISO 8608 wheel tracks in distance s, left
+and right with the coherence (the magnitude-squared coherence of the two tracks at
+wavenumber n, cycles/m)::
+
+    γ²(n) = |G_LR(n)|² / (G_LL(n)·G_RR(n)) = exp(−2α·n·B)
+
+B the track width: a simple exponential coherence in wavenumber, 1 at long wavelengths and
+falling off once the wavelength is short against the track (for measured left/right
+coherence see Bogsjö, "Coherence of road roughness in left and right wheel-path", Vehicle
+System Dynamics 46, sup. 1, 2008). Harmonic i of the right track is
+``a_i·(γ_i·e^{iφ_i} + √(1 − γ_i²)·e^{iθ_i})`` with φ, θ independent uniform phases, so
+its PSD is Gd in expectation and its coherence with the left γ_i². The rear wheel of a
+side reads that side's track a wheelbase L behind the front: ``zr_R(t) = z(s(t) − L)``,
+with ``s(t) = ∫ v dt`` the speed profile's distance; at a constant speed that is the
+front's road delayed by exactly L / v.
+
 The accelerometer reads, at sample k (time t_k = k·T)::
 
     y_k = LP(z̈)(t_k − d) + b + β_k + LP(n)_k
@@ -148,7 +175,116 @@ class Iso8608Road:
         return z, zdot
 
 
-Road = SineRoad | FlatRoad | Iso8608Road
+@dataclass(frozen=True)
+class SpeedProfile:
+    """Vehicle speed v(t), piecewise linear through ``(times_s[i], speeds_mps[i])`` and
+    constant outside them; one knot is a constant speed."""
+
+    times_s: tuple[float, ...] = (0.0,)
+    speeds_mps: tuple[float, ...] = (20.0,)
+
+    @property
+    def constant(self) -> bool:
+        return len(set(self.speeds_mps)) == 1
+
+    def speed(self, t: np.ndarray) -> np.ndarray:
+        return np.interp(t, self.times_s, self.speeds_mps)
+
+    def distance(self, t: np.ndarray) -> np.ndarray:
+        """s(t) = ∫₀ᵗ v dt, exactly (piecewise quadratic)."""
+        tk = np.asarray(self.times_s, dtype=float)
+        vk = np.asarray(self.speeds_mps, dtype=float)
+        if tk[0] > 0.0:                            # constant from t = 0 to the first knot
+            tk, vk = np.r_[0.0, tk], np.r_[vk[0], vk]
+        slope = np.r_[np.diff(vk) / np.diff(tk), 0.0]
+        cum = np.r_[0.0, np.cumsum(vk[:-1] * np.diff(tk) + 0.5 * slope[:-1] * np.diff(tk) ** 2)]
+        t = np.asarray(t, dtype=float)
+        i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, None)
+        dt = t - tk[i]
+        return cum[i] + vk[i] * dt + 0.5 * slope[i] * dt ** 2
+
+
+@dataclass(frozen=True)
+class VehicleRoad:
+    """Left and right ISO 8608 wheel tracks, coherent (see the module text), on a spatial
+    grid of ``ds_m`` over ``length_m``, driven at ``speed``."""
+
+    road_class: str = "C"
+    scale: float = 0.2
+    seed: int = 0
+    speed: SpeedProfile = field(default_factory=SpeedProfile)
+    track_m: float = 1.5
+    coherence_decay: float = 1.0
+    ds_m: float = 1e-3
+    length_m: float = 400.0
+
+    def coherence(self, n: np.ndarray) -> np.ndarray:
+        """The model's magnitude-squared coherence γ²(n) = exp(−2α·n·B)."""
+        return np.exp(-2.0 * self.coherence_decay * np.asarray(n) * self.track_m)
+
+    def psd(self, n: np.ndarray) -> np.ndarray:
+        """Each track's displacement PSD Gd(n) in m³ after ``scale``."""
+        return ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0 * self.scale ** 2
+
+    @property
+    def nfft(self) -> int:
+        return 1 << int(math.ceil(math.log2(max(self.length_m / self.ds_m, 2.0))))
+
+    def harmonics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Wavenumbers n (cycles/m) and the complex amplitudes of the left and right tracks:
+        ``z(s) = Σ Re(c_i·e^{2πi·n_i·s})``."""
+        nfft = self.nfft
+        n = np.fft.rfftfreq(nfft, self.ds_m)
+        band = (n >= ISO8608_BAND[0]) & (n <= ISO8608_BAND[1])
+        amp = np.zeros_like(n)
+        amp[band] = np.sqrt(2.0 * self.psd(n[band]) * (n[1] - n[0]))
+        rng = np.random.default_rng(self.seed)
+        phi = rng.uniform(0.0, 2 * math.pi, len(n))
+        theta = rng.uniform(0.0, 2 * math.pi, len(n))
+        g = np.sqrt(self.coherence(n))
+        left = amp * np.exp(1j * phi)
+        right = amp * (g * np.exp(1j * phi) + np.sqrt(1.0 - g ** 2) * np.exp(1j * theta))
+        return n, left, right
+
+    def profile(self, side: str, behind_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """One track on the grid ``s_j = j·ds``: ``z(s_j − behind_m)`` and ``dz/ds`` there
+        (the shift applied to every harmonic, so exact for any ``behind_m``)."""
+        if side not in ("L", "R"):
+            raise ValueError(f"side {side!r}: expected 'L' or 'R'")
+        n, left, right = self.harmonics()
+        c = (left if side == "L" else right) * np.exp(-2j * math.pi * n * behind_m)
+        spec = c * (self.nfft / 2.0)
+        return (np.fft.irfft(spec, self.nfft),
+                np.fft.irfft(spec * (2j * math.pi * n), self.nfft))
+
+    def track(self, side: str, behind_m: float = 0.0) -> TrackRoad:
+        """The road one wheel sees: ``side`` "L" or "R", ``behind_m`` behind the front axle."""
+        return TrackRoad(self, side, behind_m)
+
+
+@dataclass(frozen=True)
+class TrackRoad:
+    """One wheel's road on a :class:`VehicleRoad`: ``zr(t) = z(s(t) − behind_m)``,
+    ``żr = z'(s(t) − behind_m)·v(t)``."""
+
+    road: VehicleRoad
+    side: str
+    behind_m: float = 0.0
+
+    @property
+    def seed(self) -> int:
+        return self.road.seed
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z, dz = self.road.profile(self.side, self.behind_m)
+        grid = np.arange(len(z)) * self.road.ds_m
+        s = self.road.speed.distance(t)
+        if s[-1] > grid[-1]:
+            raise ValueError(f"the road's grid ends at {grid[-1]:g} m, the run reaches {s[-1]:g} m")
+        return np.interp(s, grid, z), np.interp(s, grid, dz) * self.road.speed.speed(t)
+
+
+Road = SineRoad | FlatRoad | Iso8608Road | TrackRoad
 
 
 # ----------------------------------------------------------------------------- duty cycle
@@ -284,6 +420,49 @@ def table2_draw(nominal: Parameters, rng: np.random.Generator | int) -> Paramete
                               for n, r in UNCERTAINTY.items()})
 
 
+# ----------------------------------------------------------------------------- vehicle
+VEHICLE_CORNERS = ("FL", "FR", "RL", "RR")
+_SPREADS = ("draw", "none")
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """Four quarter cars on one road: geometry, speed, each corner's plant and sensors."""
+
+    wheelbase_m: float = 2.6
+    track_m: float = 1.5
+    road: VehicleRoad = field(default_factory=VehicleRoad)
+    corners: tuple[str, ...] = VEHICLE_CORNERS
+    spread: str = "draw"
+    spread_seed: int = 0
+    parameters: Mapping[str, Parameters] = field(default_factory=dict)   #: per corner
+    sensors: Mapping[str, SensorModel] = field(default_factory=dict)     #: per corner
+
+    @property
+    def speed(self) -> SpeedProfile:
+        return self.road.speed
+
+    def road_of(self, corner: str) -> TrackRoad:
+        """The road under ``corner``: its side's track, a wheelbase behind at the rear."""
+        return self.road.track(corner[1], self.wheelbase_m if corner[0] == "R" else 0.0)
+
+
+def _vehicle_corner(sc: Scenario, corner: str) -> Scenario:
+    v = sc.vehicle
+    assert v is not None
+    if corner not in v.corners:
+        raise ConfigError(f"{sc.name}: corner {corner} is not one of the vehicle's "
+                          f"({', '.join(v.corners)})")
+    i = VEHICLE_CORNERS.index(corner)
+    duty = sc.duty if sc.duty.kind != "switching" else \
+        dataclasses.replace(sc.duty, seed=sc.duty.seed + i)
+    note = f"draw {v.spread_seed}/{corner}" if v.spread == "draw" else sc.plant
+    return dataclasses.replace(
+        sc, name=f"{sc.name}-{corner}", seed=sc.seed + 1000 * i, road=v.road_of(corner),
+        duty=duty, parameters=v.parameters[corner], sensors=v.sensors[corner], plant=note,
+        vehicle=None)
+
+
 # ----------------------------------------------------------------------------- scenario
 @dataclass(frozen=True)
 class Scenario:
@@ -303,6 +482,20 @@ class Scenario:
     damper: DamperModel = field(default_factory=DamperModel)
     plant: str = ""                    #: how [plant] chose the parameters ("vertex ++-…", …)
     faults: Any = None     #: gateway.faults.FaultPlan from the [faults] table, if any
+    vehicle: VehicleModel | None = None    #: the [vehicle] table: four corners, one road
+
+    @property
+    def corners(self) -> tuple[str, ...]:
+        """The vehicle's corners (empty: a one-corner scenario)."""
+        return self.vehicle.corners if self.vehicle is not None else ()
+
+    def corner(self, corner: str) -> Scenario:
+        """One corner of a vehicle scenario as a scenario of its own: that corner's road,
+        parameters, sensors, noise seed (and switching seed); faults stay shared (each
+        fault says its corner)."""
+        if self.vehicle is None:
+            return self
+        return _vehicle_corner(self, corner)
 
     def effects(self) -> tuple[str, ...]:
         """What this scenario adds to the model's own plant, by name (empty: none)."""
@@ -326,6 +519,11 @@ class Scenario:
                                            ("noise_rms_mps2", noise_rms_mps2)) if v is not None}
         if seed is not None and hasattr(self.road, "seed"):
             changes["road"] = dataclasses.replace(self.road, seed=seed)
+        if seed is not None and self.vehicle is not None:
+            changes["vehicle"] = dataclasses.replace(
+                self.vehicle, road=dataclasses.replace(self.vehicle.road, seed=seed))
+        if duration_s is not None and self.vehicle is not None:
+            changes["vehicle"] = _with_length(changes.get("vehicle", self.vehicle), duration_s)
         return dataclasses.replace(self, **changes)
 
     @property
@@ -341,7 +539,9 @@ _DUTY_KEYS = {"constant": {"value"}, "steps": {"times_s", "values"},
               "sweep": {"low", "high", "period_s"}}
 _TOP_KEYS = {"name", "duration_s", "sample_rate_hz", "plant_rate_hz", "noise_rms_mps2",
              "seed", "road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
-             "faults"}
+             "faults", "vehicle"}
+_VEHICLE_KEYS = {"wheelbase_m", "track_m", "speed_mps", "speed_profile", "corners", "spread",
+                 "spread_seed", "coherence_decay", "sensors"}
 _SENSOR_KEYS = {"offset_mps2", "drift_mps2_per_sqrt_s", "cutoff_hz", "order", "delay_ms"}
 _DAMPER_KEYS = {"rebound", "compression", "hysteresis", "hysteresis_force_n",
                 "hysteresis_deflection_m", "hysteresis_beta", "hysteresis_gamma",
@@ -432,7 +632,16 @@ def _pair(source: str, key: str, value: Any, **limits: Any) -> Pair:
     return (v, v)
 
 
-def _sensors(source: str, t: Mapping[str, Any]) -> SensorModel:
+def _sensors(source: str, t: Mapping[str, Any], table: str = "sensors") -> SensorModel:
+    try:
+        return _sensors_in(source, t)
+    except ConfigError as err:
+        if table == "sensors":
+            raise
+        raise ConfigError(str(err).replace("sensors.", f"{table}.")) from None
+
+
+def _sensors_in(source: str, t: Mapping[str, Any]) -> SensorModel:
     _check_keys(source, "sensors.", t, _SENSOR_KEYS)
     cut = t.get("cutoff_hz")
     cutoff: tuple[float | None, float | None] = (None, None)
@@ -516,12 +725,104 @@ def _plant(source: str, t: Mapping[str, Any], base: Parameters) -> tuple[Paramet
     return base, ""
 
 
+def _grid(speed: SpeedProfile, duration_s: float, wheelbase_m: float, step_s: float
+          ) -> tuple[float, float]:
+    """The vehicle road's spatial step (the distance of one RK4 stage at the top speed: at a
+    constant speed the stage times fall on the grid) and its length (run + wheelbase)."""
+    ds = max(speed.speeds_mps) * step_s
+    length = float(speed.distance(np.array([duration_s]))[0]) + wheelbase_m + 2 * ds
+    return ds, length
+
+
+def _with_length(v: VehicleModel, duration_s: float) -> VehicleModel:
+    ds, length = _grid(v.speed, duration_s, v.wheelbase_m, v.road.ds_m / max(v.speed.speeds_mps))
+    return dataclasses.replace(v, road=dataclasses.replace(v.road, ds_m=ds, length_m=length))
+
+
+def _speed(source: str, t: Mapping[str, Any], road: Mapping[str, Any]) -> SpeedProfile:
+    if "speed_mps" in t and "speed_profile" in t:
+        raise ConfigError(f"{source}: vehicle.speed_mps and vehicle.speed_profile: give one")
+    if "speed_profile" in t:
+        prof = t["speed_profile"]
+        if not isinstance(prof, dict) or set(prof) != {"times_s", "speeds_mps"} \
+                or not isinstance(prof["times_s"], list) \
+                or not isinstance(prof["speeds_mps"], list) or not prof["times_s"] \
+                or len(prof["times_s"]) != len(prof["speeds_mps"]):
+            raise ConfigError(f"{source}: vehicle.speed_profile: expected {{times_s = [...], "
+                              "speeds_mps = [...]}, lists of one length")
+        times = tuple(_number(source, f"vehicle.speed_profile.times_s[{i}]", v, lo=0)
+                      for i, v in enumerate(prof["times_s"]))
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ConfigError(f"{source}: vehicle.speed_profile.times_s must be strictly "
+                              "increasing")
+        speeds = tuple(_number(source, f"vehicle.speed_profile.speeds_mps[{i}]", v, lo=0,
+                               strict_lo=True) for i, v in enumerate(prof["speeds_mps"]))
+        return SpeedProfile(times, speeds)
+    if "speed_mps" in t:
+        if "speed_mps" in road:
+            raise ConfigError(f"{source}: vehicle.speed_mps and road.speed_mps: give one")
+        v = _number(source, "vehicle.speed_mps", t["speed_mps"], lo=0, strict_lo=True)
+    else:
+        v = _number(source, "road.speed_mps", road.get("speed_mps", 20.0), lo=0, strict_lo=True)
+    return SpeedProfile((0.0,), (v,))
+
+
+def _vehicle(source: str, t: Mapping[str, Any], data: Mapping[str, Any], sc: Scenario
+             ) -> VehicleModel:
+    """Validate [vehicle] against the rest of the scenario ``sc``."""
+    _check_keys(source, "vehicle.", t, _VEHICLE_KEYS)
+    road = data.get("road", {})
+    if not isinstance(sc.road, Iso8608Road):
+        raise ConfigError(f"{source}: [vehicle] needs road.kind = \"iso8608\" (found "
+                          f"{road.get('kind', 'sine')!r})")
+    num = lambda key, default, **kw: _number(source, f"vehicle.{key}", t.get(key, default), **kw)  # noqa: E731
+    wheelbase = num("wheelbase_m", 2.6, lo=0, strict_lo=True)
+    track = num("track_m", 1.5, lo=0, strict_lo=True)
+    decay = num("coherence_decay", 1.0, lo=0)
+    corners = t.get("corners", list(VEHICLE_CORNERS))
+    if not isinstance(corners, list) or not corners \
+            or not all(isinstance(c, str) and c in VEHICLE_CORNERS for c in corners) \
+            or len(set(corners)) != len(corners):
+        raise ConfigError(f"{source}: vehicle.corners = {corners!r}: expected distinct corners "
+                          f"among {', '.join(VEHICLE_CORNERS)}")
+    spread = t.get("spread", "draw")
+    if spread not in _SPREADS:
+        raise ConfigError(f"{source}: vehicle.spread = {spread!r}: expected one of "
+                          f"{', '.join(_SPREADS)}")
+    if spread == "draw" and "plant" in data:
+        raise ConfigError(f"{source}: vehicle.spread = \"draw\" draws each corner in the "
+                          "Table 2 box around [parameters]: leave out [plant] (or spread = "
+                          "\"none\")")
+    seed = t.get("spread_seed", sc.seed)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"{source}: vehicle.spread_seed = {seed!r}: expected an integer >= 0")
+    sens = t.get("sensors", {})
+    if not isinstance(sens, dict) or not all(isinstance(v, dict) for v in sens.values()):
+        raise ConfigError(f"{source}: vehicle.sensors must be tables [vehicle.sensors.<corner>]")
+    unknown = sorted(set(sens) - set(corners))
+    if unknown:
+        raise ConfigError(f"{source}: unknown corner vehicle.sensors.{unknown[0]} (the "
+                          f"vehicle's corners: {', '.join(corners)})")
+    shared = data.get("sensors", {})
+    sensors = {c: _sensors(source, {**shared, **sens[c]}, f"vehicle.sensors.{c}")
+               if c in sens else sc.sensors for c in corners}
+    rng = np.random.default_rng(seed)
+    draws = {c: table2_draw(sc.parameters, rng) for c in VEHICLE_CORNERS}   # FL FR RL RR
+    params = {c: draws[c] if spread == "draw" else sc.parameters for c in corners}
+    speed = _speed(source, t, road)
+    ds, length = _grid(speed, sc.duration_s, wheelbase, 0.5 / (sc.sample_rate_hz * sc.substeps))
+    assert isinstance(sc.road, Iso8608Road)
+    vroad = VehicleRoad(sc.road.road_class, sc.road.scale, sc.road.seed, speed, track, decay,
+                        ds, length)
+    return VehicleModel(wheelbase, track, vroad, tuple(corners), spread, seed, params, sensors)
+
+
 def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") -> Scenario:
     """Validate a scenario table (as read from TOML) into a :class:`Scenario`."""
     _check_keys(source, "", data, _TOP_KEYS)
     seed = int(_number(source, "seed", data.get("seed", 0)))
     for table in ("road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
-                  "faults"):
+                  "faults", "vehicle"):
         if table in data and not isinstance(data[table], dict):
             raise ConfigError(f"{source}: [{table}] must be a table")
     try:
@@ -558,6 +859,8 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
     if "faults" in data:
         from gateway.faults import faults_from_mapping
         sc = dataclasses.replace(sc, faults=faults_from_mapping(data["faults"], source=source))
+    if "vehicle" in data:
+        sc = dataclasses.replace(sc, vehicle=_vehicle(source, data["vehicle"], data, sc))
     return sc
 
 
