@@ -1,0 +1,246 @@
+"""The four-corner vehicle: one correlated road, four plants, every corner in lockstep."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.signal
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gateway.config import Config
+from gateway.errors import ConfigError
+from gateway.loopback import run_lockstep
+from gateway.model import UNCERTAINTY, Parameters
+from gateway.plant import Plant
+from gateway.recording.review import bus_force_nrmse
+from gateway.scenarios import (TABLE2_ORDER, SpeedProfile, VehicleRoad, load_scenario,
+                               scenario_from_mapping, table2_box)
+
+#: the single-corner envelope on ISO C over the Table 2 box, force NRMSE over the bus:
+#: 0.0239 at the shipped vertex ``iso-c-vertex-heavy`` (README), 0.028 for the heaviest of
+#: ``vehicle-iso-c``'s draws (RL, ms +48 %) run alone as one corner
+SINGLE_CORNER_ISO_C = 0.03
+
+
+def vehicle(**changes) -> dict:
+    v = {"wheelbase_m": 2.6, "track_m": 1.5, "speed_mps": 20.0, "spread_seed": 3}
+    v.update(changes)
+    return {"duration_s": 1.0, "road": {"kind": "iso8608", "class": "C", "seed": 2},
+            "duty": {"kind": "switching", "seed": 4}, "vehicle": v}
+
+
+def toml(data: dict, prefix: str = "") -> str:
+    """The few TOML shapes these tests write: numbers, strings, lists, nested tables."""
+    def value(v):
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+    head = "".join(f"{k} = {value(v)}\n" for k, v in data.items() if not isinstance(v, dict))
+    tables = "".join(f"[{prefix}{k}]\n" + toml(v, f"{prefix}{k}.")
+                     for k, v in data.items() if isinstance(v, dict))
+    return head + tables
+
+
+def direct_sum(road: VehicleRoad, side: str, s: np.ndarray) -> np.ndarray:
+    """z(s) = Σ Re(c_i·e^{2πi·n_i·s}), the harmonics summed one by one (no FFT)."""
+    n, left, right = road.harmonics()
+    c = left if side == "L" else right
+    keep = np.abs(c) > 0
+    return np.array([np.sum((c[keep] * np.exp(2j * math.pi * n[keep] * x)).real) for x in s])
+
+
+# ----------------------------------------------------------------------------- the road
+def test_the_rear_road_is_the_front_road_delayed_by_wheelbase_over_speed():
+    sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=2.0)
+    v = sc.vehicle
+    delay = v.wheelbase_m / v.speed.speeds_mps[0]            # 0.13 s
+    k = round(delay * sc.sample_rate_hz)
+    assert k == pytest.approx(delay * sc.sample_rate_hz)
+    for side in "LR":
+        front = Plant(sc.corner(f"F{side}")).ex
+        rear = Plant(sc.corner(f"R{side}")).ex
+        scale = np.abs(front.road_m).max()
+        np.testing.assert_allclose(rear.road_m[k:], front.road_m[:-k], rtol=0, atol=1e-12 * scale)
+        # and the road velocity at every RK4 stage time: 2·substeps stage steps per sample
+        m = 2 * sc.substeps * k
+        np.testing.assert_allclose(rear.road_velocity_fine[m:], front.road_velocity_fine[:-m],
+                                   rtol=0, atol=1e-10 * np.abs(front.road_velocity_fine).max())
+        assert not np.allclose(rear.road_m, front.road_m)
+
+
+@settings(max_examples=10, deadline=None)
+@given(wheelbase=st.floats(0.3, 4.0), speed=st.floats(3.0, 40.0))
+def test_the_rear_reads_its_side_a_wheelbase_behind_at_any_geometry(wheelbase, speed):
+    """Off the sample grid too: the rear track at the grid's positions is the harmonic sum
+    at s − L, summed term by term."""
+    road = VehicleRoad(seed=5, speed=SpeedProfile((0.0,), (speed,)), ds_m=0.01, length_m=60.0)
+    rear = road.track("R", wheelbase)
+    t = np.arange(0, 1001) * (road.ds_m / speed)
+    z, _ = rear.sample(t)
+    pick = np.random.default_rng(1).integers(0, len(t), 8)
+    s = road.speed.distance(t[pick])
+    np.testing.assert_allclose(z[pick], direct_sum(road, "R", s - wheelbase), rtol=0,
+                               atol=1e-9 * np.abs(z).max())
+
+
+def test_a_speed_profile_is_integrated_exactly_and_drives_the_road():
+    prof = SpeedProfile((0.0, 2.0, 5.0), (10.0, 20.0, 15.0))
+    t = np.linspace(0.0, 8.0, 80001)
+    s = prof.distance(t)
+    np.testing.assert_allclose(s[-1], 0.5 * (10 + 20) * 2 + 0.5 * (20 + 15) * 3 + 15 * 3)
+    np.testing.assert_allclose(np.gradient(s, t), prof.speed(t), atol=1e-3)  # kinks: one step
+    road = VehicleRoad(seed=1, speed=prof, ds_m=0.005, length_m=200.0)
+    z, zdot = road.track("L").sample(t)
+    # żr = dz/dt: the road velocity integrates to the road the wheel sees
+    integral = scipy.integrate.cumulative_trapezoid(zdot, t, initial=0.0)
+    np.testing.assert_allclose(integral, z - z[0], atol=1e-3 * np.abs(z).max())
+
+
+def test_left_right_coherence_follows_the_model():
+    """Welch's magnitude-squared coherence of a generated road against γ²(n) = exp(−2α·n·B)."""
+    road = VehicleRoad(seed=9, ds_m=0.02, length_m=20000.0, track_m=1.5, coherence_decay=1.0)
+    z_l, _ = road.profile("L")
+    z_r, _ = road.profile("R")
+    n, coh = scipy.signal.coherence(z_l, z_r, fs=1 / road.ds_m, nperseg=4096)
+    band = (n >= 0.05) & (n <= 2.0)
+    err = coh[band] - road.coherence(n[band])
+    assert np.abs(err).mean() < 0.03 and np.abs(err).max() < 0.15
+    # where the model is near 1 and near 0, so is the estimate
+    assert coh[(n > 0.02) & (n < 0.05)].mean() > 0.85
+    assert coh[(n > 1.5) & (n < 2.0)].mean() < 0.1
+    # each track keeps the ISO 8608 PSD: Welch against Gd(n) over the band, in the mean
+    for z in (z_l, z_r):
+        f, pxx = scipy.signal.welch(z, fs=1 / road.ds_m, nperseg=4096)
+        sel = (f >= 0.05) & (f <= 5.0)
+        assert np.mean(np.log(pxx[sel] / road.psd(f[sel]))) == pytest.approx(0.0, abs=0.1)
+
+
+def test_full_coherence_gives_one_road_for_both_sides():
+    road = VehicleRoad(seed=3, ds_m=0.01, length_m=50.0, coherence_decay=0.0)
+    np.testing.assert_allclose(road.profile("R")[0], road.profile("L")[0], atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- the corners
+def test_each_corner_has_its_own_plant_inside_the_table2_box():
+    sc = scenario_from_mapping(vehicle())
+    box = table2_box(sc.parameters)
+    params = [sc.corner(c).parameters for c in sc.corners]
+    for p in params:
+        for name in TABLE2_ORDER:
+            lo, hi = box[name]
+            assert lo <= getattr(p, name) <= hi, name
+    for i, a in enumerate(params):
+        for b in params[i + 1:]:
+            assert all(getattr(a, n) != getattr(b, n) for n in UNCERTAINTY)
+    same = scenario_from_mapping(vehicle(spread="none"))
+    assert all(same.corner(c).parameters == Parameters() for c in same.corners)
+    # reproducible from the seed, and another seed draws other plants
+    assert scenario_from_mapping(vehicle()).corner("RL").parameters == sc.corner("RL").parameters
+    assert scenario_from_mapping(vehicle(spread_seed=4)).corner("RL").parameters != \
+        sc.corner("RL").parameters
+
+
+def test_each_corner_has_its_own_noise_and_sensors():
+    data = vehicle(sensors={"RR": {"offset_mps2": [0.2, -0.1]}})
+    data["sensors"] = {"cutoff_hz": 150.0}
+    sc = scenario_from_mapping(data)
+    rr, fl = sc.corner("RR").sensors, sc.corner("FL").sensors
+    assert rr.offset_mps2 == (0.2, -0.1) and rr.cutoff_hz == (150.0, 150.0)
+    assert fl.offset_mps2 == (0.0, 0.0) and fl.cutoff_hz == (150.0, 150.0)
+    noise = [Plant(sc.corner(c)).ex.noise for c in sc.corners]
+    assert all(not np.array_equal(noise[0], other) for other in noise[1:])
+
+
+def test_a_scenario_without_vehicle_stays_one_corner():
+    sc = dataclasses.replace(load_scenario("iso-c"), duration_s=0.3)
+    assert sc.vehicle is None and sc.corners == () and sc.corner("FL") is sc
+    run = run_lockstep(sc)
+    assert list(run.corners) == ["RL"] and list(run.gateway.corners) == ["RL"]
+
+
+@pytest.mark.parametrize("table, key", [
+    ({"wheelbase_m": -1.0}, "vehicle.wheelbase_m"),
+    ({"track_m": "wide"}, "vehicle.track_m"),
+    ({"corners": ["FL", "XX"]}, "vehicle.corners"),
+    ({"corners": ["FL", "FL"]}, "vehicle.corners"),
+    ({"wheel_base": 2.6}, "vehicle.wheel_base"),
+    ({"spread": "vertex"}, "vehicle.spread"),
+    ({"spread_seed": -1}, "vehicle.spread_seed"),
+    ({"coherence_decay": -0.5}, "vehicle.coherence_decay"),
+    ({"speed_profile": {"times_s": [0, 2, 1], "speeds_mps": [10, 20, 20]}},
+     "vehicle.speed_profile.times_s"),
+    ({"speed_profile": {"times_s": [0, 2], "speeds_mps": [10, 0]}},
+     "vehicle.speed_profile.speeds_mps[1]"),
+    ({"speed_profile": {"times_s": [0], "speeds_mps": [10]}, "speed_mps": 20.0},
+     "vehicle.speed_mps"),
+    ({"sensors": {"XX": {"offset_mps2": 0.1}}}, "vehicle.sensors.XX"),
+    ({"sensors": {"FL": {"offset_mps2": "big"}}}, "vehicle.sensors.FL.offset_mps2"),
+    ({"sensors": {"FL": {"gain": 1.0}}}, "vehicle.sensors.FL.gain"),
+])
+def test_a_bad_vehicle_table_names_the_file_and_the_key(tmp_path, table, key):
+    f = tmp_path / "car.toml"
+    data = vehicle()
+    data["vehicle"] = {**data["vehicle"], **table}
+    if "speed_profile" in table and "speed_mps" not in table:
+        del data["vehicle"]["speed_mps"]
+    f.write_text(toml(data))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(f)
+    assert str(f) in str(err.value) and key in str(err.value), str(err.value)
+
+
+@pytest.mark.parametrize("data, key", [
+    ({"road": {"kind": "sine"}, "vehicle": {}}, "road.kind"),
+    ({"road": {"kind": "iso8608"}, "plant": {"draw": 1}, "vehicle": {}}, "[plant]"),
+    ({"road": {"kind": "iso8608", "speed_mps": 10.0}, "vehicle": {"speed_mps": 20.0}},
+     "road.speed_mps"),
+    ({"road": {"kind": "iso8608"}, "vehicle": 3}, "[vehicle]"),
+])
+def test_a_vehicle_that_contradicts_the_scenario_is_a_config_error(data, key):
+    with pytest.raises(ConfigError, match="car.toml") as err:
+        scenario_from_mapping(data, source="car.toml")
+    assert key in str(err.value)
+
+
+def test_a_configured_corner_the_vehicle_lacks_is_a_config_error():
+    sc = scenario_from_mapping(vehicle(corners=["FL", "FR"]), source="car.toml")
+    with pytest.raises(ConfigError, match="corner RL"):
+        run_lockstep(sc, Config(stale_after_s=1.0, corners=("FL", "RL")))
+
+
+# ----------------------------------------------------------------------------- lockstep
+@pytest.fixture(scope="module")
+def four_corners():
+    sc = load_scenario("vehicle-iso-c")          # the demo's 10 s: the figures it reports
+    return sc, run_lockstep(sc)
+
+
+def test_four_corners_run_in_lockstep_and_each_answers_every_sample(four_corners):
+    sc, run = four_corners
+    n = int(round(sc.duration_s * sc.sample_rate_hz)) + 1
+    assert list(run.gateway.corners) == ["FL", "FR", "RL", "RR"] == list(run.corners)
+    for corner, cr in run.corners.items():
+        assert len(cr.force_n) == len(cr.true_force_n) == n, corner
+        assert run.vehicle.corners[corner].stats.samples == n
+    assert run.vehicle.stats.unanswered == 0
+    # the truth frames carry each corner's own road: the rear's is the front's, delayed
+    k = round(sc.vehicle.wheelbase_m / sc.vehicle.speed.speeds_mps[0] * sc.sample_rate_hz)
+    for side in "LR":
+        front, rear = run.corners[f"F{side}"].road_m, run.corners[f"R{side}"].road_m
+        np.testing.assert_allclose(rear[k:], front[:-k], atol=1e-4)   # the DBC's 0.1 mm
+
+
+def test_every_corner_estimates_as_well_as_one_corner_alone(four_corners):
+    sc, run = four_corners
+    for corner, cr in run.corners.items():
+        err = bus_force_nrmse(cr.force_n, cr.true_force_n, sc.sample_rate_hz)
+        alone = run_lockstep(sc.corner(corner))
+        np.testing.assert_array_equal(cr.force_n, alone.force_n)    # four corners cost nothing
+        assert err <= SINGLE_CORNER_ISO_C, (corner, err)
