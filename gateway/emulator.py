@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 DUTY_CYCLE_S = 0.010      # the DUTY frame's GenMsgCycleTime
 
 
-class LockstepTimeout(DamperGatewayError, TimeoutError):
+class LockstepTimeout(DamperGatewayError, TimeoutError):  # noqa: N818 - the public name
     """The gateway did not answer an accelerometer frame in time."""
 
 

@@ -13,7 +13,8 @@ def _pyplot():
     try:
         import matplotlib
     except ImportError:
-        raise DamperGatewayError("plots need matplotlib: pip install 'damper-gateway[plot]'") from None
+        raise DamperGatewayError("plots need matplotlib: "
+                                 "pip install 'damper-gateway[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
@@ -84,10 +85,11 @@ CORNER_GRID = {"FL": (0, 0), "FR": (0, 1), "RL": (1, 0), "RR": (1, 1)}
 
 def plot_corners(path: str | Path, time_s: np.ndarray, corners: dict[str, tuple[np.ndarray,
                  np.ndarray, float]], title: str = "Damper force, four corners",
-                 window_s: float = 2.0) -> Path:
+                 window_s: float = 2.0, road_m: dict[str, np.ndarray] | None = None) -> Path:
     """A 2×2 figure, one panel per corner placed as on the vehicle: true and estimated force
     over the same ``window_s`` window in every panel (so the rear's lag on the front shows),
-    each with its NRMSE. ``corners``: corner → (estimated, true, NRMSE). Written atomically."""
+    each with its NRMSE. ``corners``: corner → (estimated, true, NRMSE); ``road_m``: each
+    corner's road displacement, drawn faintly on a right-hand axis. Written atomically."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(13, 8), sharex=True, squeeze=False)
     lo = time_s[0] + min(1.0, 0.25 * (time_s[-1] - time_s[0]))
@@ -103,6 +105,13 @@ def plot_corners(path: str | Path, time_s: np.ndarray, corners: dict[str, tuple[
         ax.plot(t[win], true[:n][win], color="0.15", lw=1.3, label="true force")
         ax.plot(t[win], est[:n][win], color="tab:red", lw=0.9, alpha=0.9, label="estimated force")
         ax.set_title(f"{corner}  —  force NRMSE {err:.4f}", fontsize=11)
+        if road_m is not None and corner in road_m:
+            road = road_m[corner][:n]
+            rax = ax.twinx()
+            rax.plot(t[win], 1e3 * road[win], color="tab:green", lw=0.8, alpha=0.45)
+            rax.set_ylabel("road (mm)", color="tab:green", fontsize=9)
+            ax.set_zorder(rax.get_zorder() + 1)
+            ax.patch.set_visible(False)
         ax.grid(alpha=0.3)
         if col == 0:
             ax.set_ylabel("force (N)")

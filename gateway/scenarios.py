@@ -88,7 +88,8 @@ The accelerometer reads, at sample k (time t_k = k·T)::
 
 with LP the sensor's low-pass (continuous Butterworth, run at the plant's integration
 step by the bilinear transform pre-warped at the cut-off) and n the sensing element's white
-noise, ``noise_rms_mps2`` over the band 0 … fs/2 (so a low-pass also lowers it). The damper force, the truth every output reports, is::
+noise, ``noise_rms_mps2`` over the band 0 … fs/2 (so a low-pass also lowers it). The damper
+force, the truth every output reports, is::
 
     Fd = k0·x1 + c0·s(v)·v + Fer + fh·w,   v = ẋ1 = x2 − x4,
     s(v) = rebound (v > 0), compression (v < 0)
@@ -101,6 +102,7 @@ hysteretic force saturates at ±fh and builds up over a deflection of about δ.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -160,7 +162,7 @@ class Iso8608Road:
             raise ValueError("Iso8608Road.sample expects a uniform grid starting at t = 0")
         dt = float(t[1] - t[0])
         n_pts = len(t)
-        nfft = 1 << int(math.ceil(math.log2(max(n_pts, 2))))
+        nfft = 1 << math.ceil(math.log2(max(n_pts, 2)))
         f = np.fft.rfftfreq(nfft, dt)
         n = f / self.speed_mps
         df = f[1] - f[0]
@@ -228,7 +230,7 @@ class VehicleRoad:
 
     @property
     def nfft(self) -> int:
-        return 1 << int(math.ceil(math.log2(max(self.length_m / self.ds_m, 2.0))))
+        return 1 << math.ceil(math.log2(max(self.length_m / self.ds_m, 2.0)))
 
     def harmonics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Wavenumbers n (cycles/m) and the complex amplitudes of the left and right tracks:
@@ -270,10 +272,6 @@ class TrackRoad:
     road: VehicleRoad
     side: str
     behind_m: float = 0.0
-
-    @property
-    def seed(self) -> int:
-        return self.road.seed
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         z, dz = self.road.profile(self.side, self.behind_m)
@@ -410,7 +408,7 @@ def table2_vertex(nominal: Parameters, vertex: int | str) -> Parameters:
     else:
         signs = vertex_signs(vertex)
     return nominal.replace(**{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
-                              for n, s in zip(TABLE2_ORDER, signs)})
+                              for n, s in zip(TABLE2_ORDER, signs, strict=True)})
 
 
 def table2_draw(nominal: Parameters, rng: np.random.Generator | int) -> Parameters:
@@ -517,8 +515,11 @@ class Scenario:
             raise ConfigError(f"noise {noise_rms_mps2!r} m/s²: expected >= 0")
         changes: dict = {k: v for k, v in (("seed", seed), ("duration_s", duration_s),
                                            ("noise_rms_mps2", noise_rms_mps2)) if v is not None}
-        if seed is not None and hasattr(self.road, "seed"):
+        if seed is not None and isinstance(self.road, Iso8608Road):
             changes["road"] = dataclasses.replace(self.road, seed=seed)
+        elif seed is not None and isinstance(self.road, TrackRoad):
+            changes["road"] = dataclasses.replace(
+                self.road, road=dataclasses.replace(self.road.road, seed=seed))
         if seed is not None and self.vehicle is not None:
             changes["vehicle"] = dataclasses.replace(
                 self.vehicle, road=dataclasses.replace(self.vehicle.road, seed=seed))
@@ -556,7 +557,8 @@ def _number(source: str, key: str, value: Any, *, lo: float | None = None,
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(f"{source}: {key} = {value!r}: expected a finite number")
     if lo is not None and (value < lo or (strict_lo and value == lo)):
-        raise ConfigError(f"{source}: {key} = {value!r}: expected {'>' if strict_lo else '>='} {lo}")
+        raise ConfigError(f"{source}: {key} = {value!r}: "
+                          f"expected {'>' if strict_lo else '>='} {lo}")
     if hi is not None and value > hi:
         raise ConfigError(f"{source}: {key} = {value!r}: expected <= {hi}")
     return float(value)
@@ -572,7 +574,8 @@ def _check_keys(source: str, table: str, got: Mapping[str, Any], allowed: set[st
 def _road(source: str, t: Mapping[str, Any], seed: int) -> Road:
     kind = t.get("kind")
     if kind not in _ROAD_KEYS:
-        raise ConfigError(f"{source}: road.kind = {kind!r}: expected one of {', '.join(_ROAD_KEYS)}")
+        raise ConfigError(f"{source}: road.kind = {kind!r}: expected one of "
+                          f"{', '.join(_ROAD_KEYS)}")
     _check_keys(source, "road.", {k: v for k, v in t.items() if k != "kind"}, _ROAD_KEYS[kind])
     if kind == "sine":
         return SineRoad(_number(source, "road.amplitude_m", t.get("amplitude_m", 0.015), lo=0),
@@ -592,7 +595,8 @@ def _road(source: str, t: Mapping[str, Any], seed: int) -> Road:
 def _duty(source: str, t: Mapping[str, Any], seed: int) -> DutySchedule:
     kind = t.get("kind", "constant")
     if kind not in _DUTY_KEYS:
-        raise ConfigError(f"{source}: duty.kind = {kind!r}: expected one of {', '.join(_DUTY_KEYS)}")
+        raise ConfigError(f"{source}: duty.kind = {kind!r}: expected one of "
+                          f"{', '.join(_DUTY_KEYS)}")
     _check_keys(source, "duty.", {k: v for k, v in t.items() if k != "kind"}, _DUTY_KEYS[kind])
     u = lambda key, default: _number(source, f"duty.{key}", t.get(key, default), lo=0, hi=1)  # noqa: E731
     if kind == "constant":
@@ -603,9 +607,10 @@ def _duty(source: str, t: Mapping[str, Any], seed: int) -> DutySchedule:
                 or len(times) != len(values):
             raise ConfigError(f"{source}: duty.times_s and duty.values must be lists of one length")
         times_f = tuple(_number(source, f"duty.times_s[{i}]", v, lo=0) for i, v in enumerate(times))
-        if any(b <= a for a, b in zip(times_f, times_f[1:])):
+        if any(b <= a for a, b in itertools.pairwise(times_f)):
             raise ConfigError(f"{source}: duty.times_s must be strictly increasing")
-        vals = tuple(_number(source, f"duty.values[{i}]", v, lo=0, hi=1) for i, v in enumerate(values))
+        vals = tuple(_number(source, f"duty.values[{i}]", v, lo=0, hi=1)
+                     for i, v in enumerate(values))
         return DutySchedule("steps", times_s=times_f, values=vals)
     low, high = u("low", 0.0), u("high", 1.0)
     if high < low:
@@ -721,7 +726,8 @@ def _plant(source: str, t: Mapping[str, Any], base: Parameters) -> tuple[Paramet
                               f"(expected one of {', '.join(TABLE2_ORDER)})")
         ch = {n: getattr(base, n) * (1 + _number(source, f"plant.relative.{n}", v, lo=-1,
                                                      strict_lo=True)) for n, v in r.items()}
-        return base.replace(**ch), "relative " + " ".join(f"{n} {100 * v:+g} %" for n, v in r.items())
+        note = "relative " + " ".join(f"{n} {100 * v:+g} %" for n, v in r.items())
+        return base.replace(**ch), note
     return base, ""
 
 
@@ -752,7 +758,7 @@ def _speed(source: str, t: Mapping[str, Any], road: Mapping[str, Any]) -> SpeedP
                               "speeds_mps = [...]}, lists of one length")
         times = tuple(_number(source, f"vehicle.speed_profile.times_s[{i}]", v, lo=0)
                       for i, v in enumerate(prof["times_s"]))
-        if any(b <= a for a, b in zip(times, times[1:])):
+        if any(b <= a for a, b in itertools.pairwise(times)):
             raise ConfigError(f"{source}: vehicle.speed_profile.times_s must be strictly "
                               "increasing")
         speeds = tuple(_number(source, f"vehicle.speed_profile.speeds_mps[{i}]", v, lo=0,
@@ -826,7 +832,8 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
         if table in data and not isinstance(data[table], dict):
             raise ConfigError(f"{source}: [{table}] must be a table")
     try:
-        params = Parameters.from_mapping(data.get("parameters", {}), source=f"{source}: [parameters]")
+        params = Parameters.from_mapping(data.get("parameters", {}),
+                                         source=f"{source}: [parameters]")
         params, plant_note = _plant(source, data.get("plant", {}), params)
     except ParameterError as err:
         raise ConfigError(str(err)) from None
@@ -834,7 +841,8 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
     _check_keys(source, "actuator.", actuator, {"delay_ms"})
     sc = Scenario(
         name=str(data.get("name", Path(source).stem)),
-        duration_s=_number(source, "duration_s", data.get("duration_s", 15.0), lo=0, strict_lo=True),
+        duration_s=_number(source, "duration_s", data.get("duration_s", 15.0), lo=0,
+                           strict_lo=True),
         sample_rate_hz=_number(source, "sample_rate_hz", data.get("sample_rate_hz", 1000.0),
                                lo=1, hi=100000),
         plant_rate_hz=_number(source, "plant_rate_hz", data.get("plant_rate_hz", 10000.0),
@@ -868,7 +876,8 @@ def load_scenario(path: str | Path) -> Scenario:
     """Load a scenario TOML file, or a shipped scenario by name (``iso-c``, ``sine``, …)."""
     p = Path(path)
     if not p.exists() and p.suffix == "" and p.name in shipped_scenarios():
-        text = resources.files("gateway.data").joinpath("scenarios").joinpath(f"{p.name}.toml").read_text("utf-8")
+        text = resources.files("gateway.data").joinpath("scenarios") \
+            .joinpath(f"{p.name}.toml").read_text("utf-8")
         source = f"{p.name} (shipped)"
     else:
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import can
 import numpy as np
 import pytest
 import scipy.integrate
@@ -18,8 +19,14 @@ from gateway.loopback import run_lockstep
 from gateway.model import UNCERTAINTY, Parameters
 from gateway.plant import Plant
 from gateway.recording.review import bus_force_nrmse
-from gateway.scenarios import (TABLE2_ORDER, SpeedProfile, VehicleRoad, load_scenario,
-                               scenario_from_mapping, table2_box)
+from gateway.scenarios import (
+    TABLE2_ORDER,
+    SpeedProfile,
+    VehicleRoad,
+    load_scenario,
+    scenario_from_mapping,
+    table2_box,
+)
 
 #: the single-corner envelope on ISO C over the Table 2 box, force NRMSE over the bus:
 #: 0.0239 at the shipped vertex ``iso-c-vertex-heavy`` (README), 0.028 for the heaviest of
@@ -60,6 +67,7 @@ def direct_sum(road: VehicleRoad, side: str, s: np.ndarray) -> np.ndarray:
 def test_the_rear_road_is_the_front_road_delayed_by_wheelbase_over_speed():
     sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=2.0)
     v = sc.vehicle
+    assert v is not None
     delay = v.wheelbase_m / v.speed.speeds_mps[0]            # 0.13 s
     k = round(delay * sc.sample_rate_hz)
     assert k == pytest.approx(delay * sc.sample_rate_hz)
@@ -204,7 +212,7 @@ def test_a_bad_vehicle_table_names_the_file_and_the_key(tmp_path, table, key):
     ({"road": {"kind": "iso8608"}, "vehicle": 3}, "[vehicle]"),
 ])
 def test_a_vehicle_that_contradicts_the_scenario_is_a_config_error(data, key):
-    with pytest.raises(ConfigError, match="car.toml") as err:
+    with pytest.raises(ConfigError, match=r"car\.toml") as err:
         scenario_from_mapping(data, source="car.toml")
     assert key in str(err.value)
 
@@ -224,7 +232,7 @@ def four_corners():
 
 def test_four_corners_run_in_lockstep_and_each_answers_every_sample(four_corners):
     sc, run = four_corners
-    n = int(round(sc.duration_s * sc.sample_rate_hz)) + 1
+    n = round(sc.duration_s * sc.sample_rate_hz) + 1
     assert list(run.gateway.corners) == ["FL", "FR", "RL", "RR"] == list(run.corners)
     for corner, cr in run.corners.items():
         assert len(cr.force_n) == len(cr.true_force_n) == n, corner
@@ -244,3 +252,45 @@ def test_every_corner_estimates_as_well_as_one_corner_alone(four_corners):
         alone = run_lockstep(sc.corner(corner))
         np.testing.assert_array_equal(cr.force_n, alone.force_n)    # four corners cost nothing
         assert err <= SINGLE_CORNER_ISO_C, (corner, err)
+
+
+def test_a_fault_of_one_corner_stays_in_that_corner():
+    data = vehicle(corners=["FL", "FR"])
+    data["duration_s"] = 0.5
+    data["faults"] = {"seed": 2, "fault": [{"kind": "drop", "rate": 0.1, "corner": "FR"}]}
+    sc = scenario_from_mapping(data, source="car.toml")
+    run = run_lockstep(sc)
+    fl, fr = run.gateway.corners["FL"].counters, run.gateway.corners["FR"].counters
+    assert fr.lost > 10 and fl.lost == 0 and fl.accel == 501
+    assert len(run.corners["FL"].force_n) == 501 and len(run.corners["FR"].force_n) == 501 - fr.lost
+
+
+# ----------------------------------------------------------------------------- emulate
+@pytest.mark.parametrize("corner, sent", [(None, ("FL", "FR", "RL", "RR")), ("RR", ("RR",))])
+def test_emulate_sends_every_corner_of_a_vehicle_or_the_one_asked(capsys, corner, sent):
+    from gateway.cli import main
+    from gateway.codec import NetworkCodec
+    channel = f"emulate-vehicle-{corner}"
+    capture = can.Bus(interface="virtual", channel=channel)
+    try:
+        args = ["emulate", "--scenario", "vehicle-iso-c", "--duration", "0.05", "--pacing",
+                "realtime", "-i", "virtual", "-c", channel]
+        args += ["--corner", corner] if corner else []
+        assert main(args) == 0
+        frames = []
+        while (m := capture.recv(timeout=0.0)) is not None:
+            frames.append(m)
+    finally:
+        capture.shutdown()
+    codec = NetworkCodec()
+    ids = {m.arbitration_id for m in frames}
+    for c in ("FL", "FR", "RL", "RR"):
+        accel = codec[f"ACCEL_{c}"]
+        n = sum(m.arbitration_id == accel.frame_id for m in frames)
+        assert n == (51 if c in sent else 0), c
+    assert codec["TRUTH_RR"].frame_id in ids
+    truth = codec["TRUTH_RR"]
+    road = [truth.decode(m.data)["RoadDisplacement"] for m in frames
+            if m.arbitration_id == truth.frame_id]
+    expect = Plant(load_scenario("vehicle-iso-c").with_overrides(duration_s=0.05).corner("RR"))
+    np.testing.assert_allclose(road, expect.ex.road_m, atol=1e-4)

@@ -6,6 +6,9 @@ import argparse
 import logging
 import time
 from pathlib import Path
+from typing import cast
+
+import numpy as np
 
 from gateway.codec import NetworkCodec
 from gateway.config import Config
@@ -13,12 +16,13 @@ from gateway.errors import DamperGatewayError
 from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.loopback import run_lockstep
 from gateway.metrics import nrmse
-from gateway.recording.reader import read_recordings
-from gateway.recording.review import bus_force_nrmse, plot_review, summarize
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
-from gateway.plotting import plot_force
-from gateway.scenarios import load_scenario
+from gateway.plotting import plot_corners, plot_force
+from gateway.recording.reader import read_recordings
+from gateway.recording.recorder import Recorder
+from gateway.recording.review import bus_force_nrmse, plot_review, summarize
+from gateway.scenarios import Scenario, load_scenario
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -29,7 +33,9 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
                     "the bus against the plant truth, the same observer offline on the same "
                     "samples, and the paper's gain; plot estimated against true force.")
     p.add_argument("scenarios", nargs="*", default=["iso-c", "sine"],
-                   help="scenario files or shipped names (default: iso-c sine)")
+                   help="scenario files or shipped names (default: iso-c sine); a vehicle "
+                        "scenario (e.g. vehicle-iso-c) runs its four corners: a line each "
+                        "and a 2×2 figure")
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument("--out", metavar="DIR", default="out",
                    help="where the plots and the MCAP recordings go (default out/)")
@@ -63,9 +69,12 @@ def run(args: argparse.Namespace) -> int:
         for old in record_dir.glob("*.mcap"):
             old.unlink()
         t0 = time.perf_counter()
+        if sc.vehicle is not None:
+            reviews.append(_vehicle(sc, spec, paper, out, record_dir, live))
+            continue
         config = Config(stale_after_s=1.0, record_dir=record_dir)
         recorder = None if live is None else Fanout(
-            recorder_for(config, NetworkCodec(), spec), Borrowed(live))
+            recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
         result = run_lockstep(sc, config, observer=spec, recorder=recorder)
         elapsed = time.perf_counter() - t0
         sim = simulate(sc)                        # the same samples, unquantised
@@ -86,10 +95,44 @@ def run(args: argparse.Namespace) -> int:
     for name, files in reviews:
         rec = read_recordings(files)
         summary = summarize(rec, NetworkCodec())
-        corner = next(iter(summary["corners"].values()))
-        png = plot_review(rec, NetworkCodec(), next(iter(summary["corners"])),
-                          out / f"review-{name}.png")
-        print(f"{name:18s} {', '.join(str(f) for f in files)}: {summary['duration_s']:.1f} s, "
-              f"force NRMSE {corner['force_nrmse']:.5f}, latency p99 "
-              f"{corner['latency_us']['p99']:.0f} µs; plot {png}")
+        many = len(summary["corners"]) > 1
+        for cname, corner in summary["corners"].items():
+            label = f"{name}/{cname}" if many else name
+            png = plot_review(rec, NetworkCodec(), cname,
+                              out / f"review-{name}{'-' + cname if many else ''}.png")
+            print(f"{label:18s} {', '.join(str(f) for f in files)}: "
+                  f"{summary['duration_s']:.1f} s, force NRMSE {corner['force_nrmse']:.5f}, "
+                  f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}")
     return 0
+
+
+def _vehicle(sc: Scenario, spec: ObserverFile, paper: ObserverFile, out: Path,
+             record_dir: Path, live: LiveView | None) -> tuple[str, list]:
+    """A vehicle scenario: every corner in lockstep, one line per corner, a 2×2 figure."""
+    t0 = time.perf_counter()
+    config = Config(stale_after_s=1.0, record_dir=record_dir, corners=sc.corners)
+    recorder = None if live is None else Fanout(
+        recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+    result = run_lockstep(sc, config, observer=spec, recorder=recorder)
+    elapsed = time.perf_counter() - t0
+    panels = {}
+    lines = []
+    for corner, run in result.corners.items():
+        sim = simulate(sc.corner(corner))
+        bus = bus_force_nrmse(run.force_n, run.true_force_n, sc.sample_rate_hz)
+        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
+                        sim.time_s)
+        ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        panels[corner] = (run.force_n, run.true_force_n, bus)
+        lines.append((f"{sc.name}/{corner}", bus, offline, ref))
+    t = sc.corner(sc.corners[0]).duration_s
+    time_s = np.arange(len(result.force_n)) / sc.sample_rate_hz
+    png = plot_corners(out / f"demo-{sc.name}.png", time_s, panels,
+                       title=f"{sc.name}: force over the bus, four corners ({spec.method}, "
+                             f"{t:g} s; road in green)",
+                       road_m={c: r.road_m for c, r in result.corners.items()})
+    frames = len(result.frames)
+    for i, (label, bus, offline, ref) in enumerate(lines):
+        print(f"{label:18s} {frames if i == 0 else '':>7} {bus:10.5f} {offline:9.5f} "
+              f"{ref:9.5f} {f'{elapsed:5.1f}s' if i == 0 else '':>6s}  {png}")
+    return sc.name, result.gateway.recorder.files

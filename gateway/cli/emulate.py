@@ -11,9 +11,9 @@ from can.cli import add_bus_arguments
 
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
-from gateway.emulator import Emulator
-from gateway.live import add_live_argument, watch_bus
+from gateway.emulator import Emulator, VehicleEmulator
 from gateway.faults import FaultPlan, parse_fault_flag
+from gateway.live import add_live_argument, watch_bus
 from gateway.scenarios import load_scenario, scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
@@ -35,8 +35,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     g.add_argument("--duration", type=float, help="seconds (default 15)")
     g.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
-                   help="realtime: monotonic absolute schedule; lockstep: wait for each force frame")
-    p.add_argument("--corner", help="corner to emulate (default: the first configured)")
+                   help="realtime: monotonic absolute schedule; lockstep: wait for each "
+                        "force frame")
+    p.add_argument("--corner", help="corner to emulate (default: the first configured; a "
+                   "vehicle scenario: every corner of the vehicle, in one process)")
     f = p.add_argument_group("fault injection (added to the scenario's [faults])")
     f.add_argument("--fault", action="append", default=[], metavar="KIND[:KEY=VALUE,…]",
                    help="e.g. drop:rate=0.1,burst=3  stuck:start_s=2,duration_s=1  "
@@ -72,21 +74,27 @@ def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
-    corner = args.corner or config.corners[0]
     sc = _scenario(args)
+    corners = (args.corner,) if args.corner else (sc.corners or config.corners[:1])
     codec = NetworkCodec(config.dbc)
-    force_id = codec[config.message("force", corner)].frame_id
+    force_ids = [codec[config.message("force", c)].frame_id for c in corners]
     bus = live = None
+    emu: Emulator | VehicleEmulator
     try:
-        bus = config.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF}])
+        bus = config.bus.open(can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in force_ids])
         if args.live is not None:
-            live = watch_bus(args.live, config, codec, corner)
-        emu = Emulator(sc, config, bus, corner=corner, pacing=args.pacing, codec=codec,
-                       faults=_faults(sc, args))
+            live = watch_bus(args.live, config, codec, corners[0])
+        if len(corners) == 1:
+            emu = Emulator(sc, config, bus, corner=corners[0], pacing=args.pacing, codec=codec,
+                           faults=_faults(sc, args))
+        else:
+            emu = VehicleEmulator(sc, config, bus, corners=corners, pacing=args.pacing,
+                                  codec=codec, faults=_faults(sc, args))
         signal.signal(signal.SIGTERM, lambda *_: emu.stop())
         signal.signal(signal.SIGINT, lambda *_: emu.stop())
-        log.info("%s: %d samples at %g Hz on %s:%s, %s pacing", sc.name, emu.samples,
-                 sc.sample_rate_hz, config.bus.interface, config.bus.channel, args.pacing)
+        log.info("%s: %d samples at %g Hz on %s:%s, %s pacing, corners %s", sc.name,
+                 emu.samples, sc.sample_rate_hz, config.bus.interface, config.bus.channel,
+                 args.pacing, ",".join(corners))
         stats = emu.run()
     finally:
         if live is not None:
