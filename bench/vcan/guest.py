@@ -12,7 +12,11 @@ recording to MCAP); this process is the plant emulator. Checks, on the real kern
 - real-time pacing exercised at a low rate (the guest cannot keep 1 kHz);
 - a run with faults (a second gateway process): frames dropped, swapped, with counter 15 or
   a wrong DLC, a counter restart, stuck values, and a ``cangen`` node babbling on the
-  accelerometer's ID: each counted under its own name, the gateway alive to the end.
+  accelerometer's ID: each counted under its own name, the gateway alive to the end;
+- four corners (a third gateway process, corners FL FR RL RR, recording): the vehicle
+  scenario's four corners as four ``damper-gateway emulate --corner`` processes in lockstep,
+  every sample of every corner answered, and in the recording each rear road the front's
+  delayed by wheelbase / speed.
 
 Prints one line ``VCAN-RESULT {json}``.
 """
@@ -30,6 +34,8 @@ import sys
 import time
 import traceback
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
@@ -86,8 +92,8 @@ dir = "{work / 'rec'}"
     t_start = time.monotonic()
     gw_log = work / "gateway.log"
     gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(config)],
-                               stderr=open(gw_log, "w"), cwd=ROOT)
-    dump = open(work / "candump.txt", "w")
+                               stderr=open(gw_log, "w"), cwd=ROOT)  # noqa: SIM115 - the process's
+    dump = open(work / "candump.txt", "w")  # noqa: SIM115 - candump's stdout until it ends
     candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
 
     from gateway.codec import NetworkCodec
@@ -158,6 +164,8 @@ dir = "{work / 'rec'}"
 
     rec = read_recordings(sorted(glob.glob(str(work / "rec" / "*.mcap"))))
     series = force_series(rec, codec, "RL")          # phase 1: the first SAMPLES samples
+    if series.true_force_n is None:
+        raise RuntimeError("no truth frames in the recording")
     bus_nrmse = bus_force_nrmse(series.force_n[:SAMPLES], series.true_force_n[:SAMPLES], 1000.0)
     sim = simulate(scenario)
     offline = nrmse(Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)[0],
@@ -198,6 +206,7 @@ dir = "{work / 'rec'}"
                                  "late": stats.late,
                                  "max_lateness_ms": round(stats.max_lateness_s * 1e3, 1)}
     checks["faults"] = fault_run(work, config, cfg, codec, scenario)
+    checks["four_corners"] = four_corner_run(work, codec)
 
 
 def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
@@ -209,7 +218,7 @@ def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
     plain = work / "gateway-faults.toml"             # the same configuration, no recording
     plain.write_text(config.read_text().split("[record]")[0])
     gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(plain)],
-                               stderr=open(gw_log, "w"), cwd=ROOT)
+                               stderr=open(gw_log, "w"), cwd=ROOT)  # noqa: SIM115 - the process's
     if not wait_for(gw_log, "open, corners", 240):
         raise RuntimeError("the fault gateway did not open the bus: " + gw_log.read_text()[-2000:])
     force_id = codec["FORCE_RL"].frame_id
@@ -241,6 +250,75 @@ def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
             "counters": {k: c.get(k) for k in (*want, "accel", "errors")},
             "unanswered": emu.stats.unanswered, "returncode": gateway.returncode}
 
+
+FOUR_CORNER_S = 0.4          #: short: four emulators and a gateway share the guest's 2 CPUs
+
+
+def four_corner_run(work: Path, codec) -> dict:
+    """A gateway with four corners and one emulator process per corner, in lockstep."""
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.review import force_series
+    from gateway.scenarios import load_scenario
+
+    corners = ("FL", "FR", "RL", "RR")
+    config = work / "gateway-four.toml"
+    config.write_text(f"""
+[bus]
+interface = "socketcan"
+channel = "vcan0"
+bitrate = 1000000
+[gateway]
+corners = {list(corners)!r}
+stale_after_s = 3.0
+duty_timeout_s = 5.0
+init_s = 0.1
+[record]
+dir = "{work / 'rec-four'}"
+""".replace("'", '"'))
+    gw_log = work / "gateway-four.log"
+    with open(gw_log, "w") as gw_err:
+        gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config",
+                                    str(config)], stderr=gw_err, cwd=ROOT)
+    if not wait_for(gw_log, "open, corners", 240):
+        raise RuntimeError("the four-corner gateway did not open the bus: "
+                           + gw_log.read_text()[-2000:])
+    t0 = time.monotonic()
+    emulators = {c: subprocess.Popen(
+        [sys.executable, "-m", "gateway", "emulate", "--scenario", "vehicle-iso-c", "--corner",
+         c, "--pacing", "lockstep", "--duration", str(FOUR_CORNER_S), "--config", str(config)],
+        stderr=subprocess.PIPE, text=True, cwd=ROOT) for c in corners}
+    outputs = {c: p.communicate(timeout=600)[1] for c, p in emulators.items()}
+    elapsed = time.monotonic() - t0
+    time.sleep(1.0)
+    gateway.send_signal(signal.SIGTERM)
+    gateway.wait(timeout=120)
+    log = gw_log.read_text(errors="replace")
+    n = round(FOUR_CORNER_S * 1000) + 1
+    counters = {}
+    for c in corners:
+        line = next((ln for ln in reversed(log.splitlines()) if f"corner {c}: accel=" in ln), "")
+        counters[c] = {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)", line)}
+    rec = read_recordings(sorted(glob.glob(str(work / "rec-four" / "*.mcap"))))
+    series = {c: force_series(rec, codec, c) for c in corners}
+    sc = load_scenario("vehicle-iso-c")
+    assert sc.vehicle is not None
+    k = round(sc.vehicle.wheelbase_m / sc.vehicle.speed.speeds_mps[0] * 1000)
+    roads = {c: r for c in corners if (r := series[c].road_m) is not None and len(r) >= n}
+    if len(roads) < len(corners):
+        return {"passed": False, "error": "no truth frames in the four-corner recording"}
+    road_error = max(float(np.max(np.abs(roads[f"R{s}"][k:n] - roads[f"F{s}"][:n - k])))
+                     for s in "LR")
+    return {"passed": gateway.returncode == 0
+            and all(p.returncode == 0 for p in emulators.values())
+            and all(counters[c].get("accel") == n and counters[c].get("lost") == 0
+                    and counters[c].get("errors") == 0 for c in corners)
+            and all(len(series[c].force_n) == n for c in corners) and road_error <= 1e-4,
+            "samples_per_corner": n, "seconds": round(elapsed, 1),
+            "counters": {c: {k: counters[c].get(k) for k in ("accel", "lost", "errors")}
+                         for c in corners},
+            "force_frames": {c: len(series[c].force_n) for c in corners},
+            "rear_road_minus_front_delayed_max_m": road_error,
+            "emulators": {c: outputs[c].strip().splitlines()[-1:] for c in corners}}
 
 
 if __name__ == "__main__":
