@@ -22,6 +22,7 @@ from gateway.recording.review import bus_force_nrmse
 from gateway.scenarios import (
     TABLE2_ORDER,
     SpeedProfile,
+    TrackRoad,
     VehicleRoad,
     load_scenario,
     scenario_from_mapping,
@@ -164,6 +165,17 @@ def test_each_corner_has_its_own_noise_and_sensors():
     assert fl.offset_mps2 == (0.0, 0.0) and fl.cutoff_hz == (150.0, 150.0)
     noise = [Plant(sc.corner(c)).ex.noise for c in sc.corners]
     assert all(not np.array_equal(noise[0], other) for other in noise[1:])
+
+
+def test_overrides_reseed_the_road_and_stretch_it_to_a_longer_run():
+    sc = scenario_from_mapping(vehicle())
+    longer = sc.with_overrides(duration_s=3.0, seed=7)
+    assert longer.vehicle is not None and longer.vehicle.road.seed == 7
+    road = Plant(longer.corner("RR")).ex.road_m           # 3 s: the grid grew with the run
+    assert len(road) == 3001
+    assert not np.allclose(road[:1001], Plant(sc.corner("RR")).ex.road_m)
+    track = longer.corner("FL").with_overrides(seed=8).road
+    assert isinstance(track, TrackRoad) and track.road.seed == 8
 
 
 def test_a_scenario_without_vehicle_stays_one_corner():
