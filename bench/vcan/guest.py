@@ -251,7 +251,7 @@ def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
             "unanswered": emu.stats.unanswered, "returncode": gateway.returncode}
 
 
-FOUR_CORNER_S = 0.4          #: short: four emulators and a gateway share the guest's 2 CPUs
+FOUR_CORNER_S = 0.25         #: short: four emulators and a gateway share the guest's 2 CPUs
 
 
 def four_corner_run(work: Path, codec) -> dict:
