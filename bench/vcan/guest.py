@@ -206,7 +206,10 @@ dir = "{work / 'rec'}"
                                  "late": stats.late,
                                  "max_lateness_ms": round(stats.max_lateness_s * 1e3, 1)}
     checks["faults"] = fault_run(work, config, cfg, codec, scenario)
-    checks["four_corners"] = four_corner_run(work, codec)
+    try:                     # its own verdict: a failure here leaves the checks above standing
+        checks["four_corners"] = four_corner_run(work, codec)
+    except Exception:
+        checks["four_corners"] = {"passed": False, "error": traceback.format_exc()[-2000:]}
 
 
 def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
