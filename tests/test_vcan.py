@@ -38,6 +38,7 @@ def bench(tmp_path_factory):
         "bad_crc",
         "realtime_pacing",
         "faults",
+        "four_corners",
     ],
 )
 def test_vcan_bench(bench, check):
