@@ -18,17 +18,24 @@ that; P follows the gain in use until it is back at P̄ (then nothing is compute
                       x̂ = x̂⁻ + K (y − C x̂⁻),   P = (I − K C) P⁻ (I − K C)ᵀ + K V Kᵀ
     P̄ = (I − M C)(F P̄ Fᵀ + W)(I − M C)ᵀ + M V Mᵀ
 
-Measured (``bench/faults.py``, ISO C): ×2.5 the loss-free NRMSE at 10 % random loss and
-×2.7 at 30 %, against ×5.3 and ×17 with interpolated steps; at 1 % interpolation is
-better (×1.5 against ×1.8), so the gateway interpolates single short gaps while losses
-are rare and switches the gain when they are not (``gateway.daemon``). Observer files
-without that noise model, or with another state layout, get interpolation and prediction
-only (:func:`loss_gain` returns None).
+With an adaptation bank every member keeps its own covariance (its own F, C, M, W from
+its parameters) and gets its own Kalman gain: the switched step applies to every member
+(``Observer.step(…, gain=K)`` with K stacked (members, n, 2)), so the choice between
+members stays a choice between certified, equally bridged estimates. The decision to use
+the Kalman gain (after a gap, while tr P > r·tr P̄) is taken for all members at once,
+on the largest ratio tr P / tr P̄.
+
+``W`` is the design's per-sample process noise (white inputs of one-sided PSD q held over
+the sample, rms √(q/2T), as ``design.lmi`` discretizes them; the estimation model of the
+file's states: body force, sensor model, accelerometer offsets), ``V`` the sensor noise.
+The gateway interpolates single short gaps while losses are rare and switches the gain
+when they are not (``gateway.daemon``). Observer files without that noise model, or with
+another state layout, get interpolation and prediction only (:func:`loss_gain` returns
+None).
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -41,19 +48,30 @@ _DESIGN_KEYS = ("road_velocity_psd", "er_force_psd", "body_force_rms", "body_for
                 "noise_rms_mps2")
 
 
+def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.matmul(a, b)
+
+
+def _t(a: np.ndarray) -> np.ndarray:
+    return np.swapaxes(a, -1, -2)
+
+
 class LossGain:
-    """The covariance bookkeeping of one corner's observer across gaps."""
+    """The covariance bookkeeping of one corner's observer across gaps, for each of its
+    K gains (stacked: ``F`` (K, n, n), ``C`` (K, 2, n), ``M`` (K, n, 2), ``W`` (K, n, n),
+    ``V`` (2, 2))."""
 
     def __init__(self, F: np.ndarray, C: np.ndarray, M: np.ndarray, W: np.ndarray,
                  V: np.ndarray) -> None:
-        n = F.shape[0]
+        n = F.shape[-1]
         self.F, self.C, self.M, self.W, self.V = F, C, M, W, V
-        Ae = (np.eye(n) - M @ C)
-        self.P_bar = scipy.linalg.solve_discrete_lyapunov(Ae @ F, Ae @ W @ Ae.T + M @ V @ M.T)
-        self._limit = RETURN_FACTOR * float(np.trace(self.P_bar))
-        self._tol = 1e-3 * float(np.abs(self.P_bar).max())
+        Ae = np.eye(n) - _mm(M, C)
+        self.P_bar = np.stack([scipy.linalg.solve_discrete_lyapunov(
+            Ae[i] @ F[i], Ae[i] @ W[i] @ Ae[i].T + M[i] @ V @ M[i].T) for i in range(len(F))])
+        self._limit = RETURN_FACTOR * np.trace(self.P_bar, axis1=1, axis2=2)
+        self._tol = 1e-3 * np.abs(self.P_bar).max(axis=(1, 2))[:, None, None]
         self._I = np.eye(n)
-        self.P: np.ndarray | None = None        #: None: P̄, the designed gain in use
+        self.P: np.ndarray | None = None        #: None: P̄, the designed gains in use
         self._after_gap = False
 
     @property
@@ -64,78 +82,94 @@ class LossGain:
         self.P = None
         self._after_gap = False
 
+    def save(self) -> tuple[np.ndarray | None, bool]:
+        """The bookkeeping now, for :meth:`restore` (re-stepping a late frame)."""
+        return self.P, self._after_gap
+
+    def restore(self, saved: tuple[np.ndarray | None, bool]) -> None:
+        self.P, self._after_gap = saved
+
     def gap(self, n: int) -> None:
-        """``n`` samples missing (the observer predicted over them)."""
+        """``n`` samples missing (the observer predicted over them): ``P ← F P Fᵀ + W``."""
         P = self.P_bar if self.P is None else self.P
-        F, W = self.F, self.W
+        F, Ft, W = self.F, _t(self.F), self.W
         for _ in range(n):
-            P = F @ P @ F.T + W
+            P = _mm(_mm(F, P), Ft) + W
         self.P = P
         self._after_gap = True
 
     def gain(self) -> np.ndarray | None:
-        """The gain for this sample: the Kalman gain on the sample after a gap and while
-        tr P > RETURN_FACTOR · tr P̄, else None (the designed M); P follows whichever gain
-        is used, until it is P̄ again."""
+        """The gains for this sample, (K, n, 2): the Kalman gains on the sample after a gap
+        and while tr P > RETURN_FACTOR · tr P̄ (any member), else None (the designed M);
+        P follows whichever gain is used, until it is P̄ again."""
         P = self.P
         if P is None:
             return None
         F, C, V = self.F, self.C, self.V
-        Pp = F @ P @ F.T + self.W
-        if self._after_gap or float(np.trace(P)) > self._limit:
+        Pp = _mm(_mm(F, P), _t(F)) + self.W
+        gain: np.ndarray | None
+        if self._after_gap or np.any(np.trace(P, axis1=1, axis2=2) > self._limit):
             self._after_gap = False
-            K = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + V)
-            gain: np.ndarray | None = K
+            PCt = _mm(Pp, _t(C))
+            K = _mm(PCt, np.linalg.inv(_mm(C, PCt) + V))
+            gain = K
         else:
             K, gain = self.M, None
-        IK = self._I - K @ C
-        P = IK @ Pp @ IK.T + K @ V @ K.T
-        self.P = None if np.abs(P - self.P_bar).max() <= self._tol else P
+        IK = self._I - _mm(K, C)
+        P = _mm(_mm(IK, Pp), _t(IK)) + _mm(_mm(K, V), _t(K))
+        self.P = None if np.all(np.abs(P - self.P_bar) <= self._tol) else P
         return gain
 
 
-def loss_gain(spec: Any) -> LossGain | None:
-    """The :class:`LossGain` of an observer file, or None if its design lacks the noise
-    model or its states are not the estimation model's (then gaps are bridged by
-    interpolation and prediction only)."""
+def _input_psd(d: dict[str, Any]) -> list[float]:
+    """One-sided PSDs of the estimation model's inputs (the design's order, see
+    ``design.spec``): road velocity, ER-force rate, body-force rate, offset drifts."""
+    psd = [float(d["road_velocity_psd"]), float(d["er_force_psd"])]
+    if float(d["body_force_rms"]) > 0:
+        psd.append(4.0 * float(d["body_force_bandwidth"]) * float(d["body_force_rms"]) ** 2)
+    if float(d.get("offset_drift", 0.0)) > 0:
+        psd += [2.0 * float(d["offset_drift"]) ** 2] * 2
+    return psd
+
+
+def _member_noise(spec: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarray | None:
+    """W of one gain: its parameters' estimation model, checked against its F."""
+    d = spec.design
+    bw = float(d["body_force_bandwidth"]) if float(d["body_force_rms"]) > 0 else None
+    est = estimation_model(QuarterCar(params), bw,
+                           offsets=float(d.get("offset_drift", 0.0)) > 0,
+                           sensor=getattr(spec, "sensor", None))
+    if est.nstates != spec.nstates:
+        return None
+    T = 1.0 / spec.sample_rate_hz
+    Ad, _, Ed = est.discretize(T)
+    psd = np.asarray(_input_psd(d))
+    if psd.size != Ed.shape[1] or not np.allclose(m["F"], Ad, rtol=1e-6, atol=1e-9):
+        return None
+    Ew = Ed * np.sqrt(psd / (2.0 * T))
+    W = Ew @ Ew.T
+    return 0.5 * (W + W.T) if np.all(np.isfinite(W)) else None
+
+
+def loss_gain(observer: Any) -> LossGain | None:
+    """The :class:`LossGain` of an :class:`~gateway.observer.Observer` (every member of its
+    bank), or None if its design lacks the noise model or its states are not the design
+    model's (then gaps are bridged by interpolation and prediction only)."""
+    spec = observer.spec
     d = getattr(spec, "design", None) or {}
-    m = spec.matrices
-    if any(k not in d for k in _DESIGN_KEYS) or not np.any(m["M"]) or np.any(m["G"]):
+    if any(k not in d for k in _DESIGN_KEYS):
         return None
     try:
-        est = estimation_model(QuarterCar(spec.parameters), float(d["body_force_bandwidth"]))
-        if est.nstates != spec.nstates or est.E.shape[1] != 3:
+        members = observer.members
+        if any(not np.any(m["M"]) or np.any(m["G"]) for _, m in members):
+            return None
+        Ws = [_member_noise(spec, p, m) for p, m in members]
+        if any(W is None for W in Ws):
             return None
         noise = np.asarray(d["noise_rms_mps2"], dtype=float).reshape(-1)
         if noise.size == 1:
             noise = np.repeat(noise, 2)
-        Qc = np.diag([float(d["road_velocity_psd"]), float(d["er_force_psd"]),
-                      2.0 * float(d["body_force_bandwidth"]) * float(d["body_force_rms"]) ** 2])
-        T = 1.0 / spec.sample_rate_hz
-        n = est.nstates
-        vl = np.zeros((2 * n, 2 * n))                     # Van Loan: W = ∫ e^{Aτ} E Q Eᵀ e^{Aᵀτ}
-        vl[:n, :n] = -est.A
-        vl[:n, n:] = est.E @ Qc @ est.E.T
-        vl[n:, n:] = est.A.T
-        ev = scipy.linalg.expm(vl * T)
-        W = ev[n:, n:].T @ ev[:n, n:]
-        W = 0.5 * (W + W.T)
-        V = np.diag(noise ** 2)
-        F = m["F"]
-        if not (np.all(np.isfinite(W)) and np.allclose(F, ev[n:, n:].T, rtol=1e-6, atol=1e-9)):
-            return None
-        return LossGain(F, m["C"], m["M"], W, V)
+        st = lambda key: np.stack([m[key] for _, m in members])  # noqa: E731
+        return LossGain(st("F"), st("C"), st("M"), np.stack(Ws), np.diag(noise ** 2))
     except (ValueError, np.linalg.LinAlgError, KeyError, TypeError):
         return None
-
-
-def corrected(obs: Any, K: np.ndarray, M: np.ndarray, duty_cycle: float) -> None:
-    """Turn the step the observer just took with M into one with K: x̂ ← x̂ + (K − M) ν, and
-    its prediction moved with it (the linear part by F, the nonlinearity re-evaluated)."""
-    dx = (K - M) @ obs.innovation
-    x_old = obs.x
-    x = x_old + dx
-    obs.x_prior = (obs.x_prior + obs.F @ dx
-                   + obs.B_phi * (duty_cycle * (math.tanh(float(obs.Gamma @ x))
-                                                - math.tanh(float(obs.Gamma @ x_old)))))
-    obs.x = x

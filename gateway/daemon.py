@@ -29,14 +29,14 @@ from pathlib import Path
 import can
 import numpy as np
 
-from gateway.bridging import LossGain, corrected, loss_gain
+from gateway.bridging import LossGain, loss_gain
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.sequence import SequenceMonitor
 from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.notify import Notifier
-from gateway.observer import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile, ObserverState
 from gateway.recording.recorder import Recorder, Step, open_recorder
 
 log = logging.getLogger(__name__)
@@ -140,9 +140,9 @@ class Corner:
         self.status = Status.INIT
         self.y_last: tuple[float, float] | None = None     # the last measurement stepped on
         self.since_reset: int | None = None                # samples since a reset (None: none)
-        self._snapshot: tuple[np.ndarray, np.ndarray] | None = None   # before a stuck run
+        self._snapshot: ObserverState | None = None    # the state before a stuck run
         self.silent_warned = False
-        self.loss_gain = loss_gain(self.observer.spec)   # None: interpolation and prediction
+        self.loss_gain = loss_gain(self.observer)   # None: interpolation and prediction
         self.loss_rate = 0.0                   # samples lost per accepted frame, recent mean
         self.health_codec: FrameCodec | None = None   # HEALTH_<corner>, if the DBC has it
         self.health_counter = 0
@@ -211,8 +211,7 @@ class Corner:
         if lost:
             c.lost += lost
             if lost == 1 and self.y_last is not None and not self.sensor.faulted:
-                self._repair = (obs.x.copy(), obs.x_prior.copy(),
-                                None if gain is None or gain.P is None else gain.P.copy(),
+                self._repair = (obs.snapshot(), None if gain is None else gain.save(),
                                 (counter - 1) % COUNTER_MODULO, zs, zus, self.u)
             if gain is not None and (lost > INTERPOLATE_MAX or self.loss_rate > LOSS_RATE_SWITCH):
                 n = min(lost, self.max_bridge)
@@ -229,24 +228,20 @@ class Corner:
         if flags & SensorFault.STUCK and self.sensor.stuck_frames == STUCK_FRAMES - 1 \
                 and self._snapshot is not None and not self.sensor.faulted:
             # the value has not moved since the snapshot: undo the steps taken on it
-            obs.x, obs.x_prior = self._snapshot[0].copy(), self._snapshot[1].copy()
+            obs.restore(self._snapshot)
             for _ in range(STUCK_FRAMES - 2):
                 obs.skip(self.u)
+            if gain is not None:
+                gain.gap(STUCK_FRAMES - 2)
         if not flags:
-            x_prior = obs.x_prior.copy()
-            x = obs.x.copy()
-            force = obs.step(zs, zus, self.u)
-            nu = obs.innovation
-            flags = self.sensor.check_innovation(float(nu[0]), float(nu[1]))
-            if flags:                                   # off-model: undo this step
-                obs.x, obs.x_prior = x, x_prior
-            else:
-                if gain is not None and gain.active:
-                    force = self._switched(gain)
-                self.sensor.learn(float(nu[0]), float(nu[1]))
+            nu_s, nu_us = obs.innovation_for(zs, zus)
+            flags = self.sensor.check_innovation(nu_s, nu_us)
+            if not flags:                               # off-model frames are never stepped on
+                force = obs.step(zs, zus, self.u, gain=self._gain(gain))
+                self.sensor.learn(nu_s, nu_us)
                 self.y_last = (zs, zus)
                 if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
-                    self._snapshot = (obs.x.copy(), obs.x_prior.copy())
+                    self._snapshot = obs.snapshot()
         was_faulted = self.sensor.faulted
         faulted, _ = self.sensor.update(flags)
         if faulted:
@@ -260,8 +255,8 @@ class Corner:
             obs.skip(self.u)
             if gain is not None:
                 gain.gap(1)
-            force = float(obs.H @ obs.x)
-        if not self._finite_and_bounded():
+            force = obs.force_n
+        if not obs.bounded(STATE_BOUND):
             self._reset_observer("diverged")
             force = self.force_n
         if self.since_reset is not None:
@@ -277,11 +272,9 @@ class Corner:
         """A corrected step on a frame that is not answered (its force frame is not sent);
         undone (False) if its innovation is off the model."""
         obs = self.observer
-        x, x_prior = obs.x.copy(), obs.x_prior.copy()
-        obs.step(zs, zus, self.u)
-        if self.sensor.check_innovation(float(obs.innovation[0]), float(obs.innovation[1])):
-            obs.x, obs.x_prior = x, x_prior
+        if self.sensor.check_innovation(*obs.innovation_for(zs, zus)):
             return False
+        obs.step(zs, zus, self.u)
         self.y_last = (zs, zus)
         return True
 
@@ -294,28 +287,24 @@ class Corner:
         values = self.accel.decode(data)
         zs, zus = values["SprungAccel"], values["UnsprungAccel"]
         self._rejected = (zs, zus)
-        if repair is None or counter != repair[3] or self.sensor.faulted:
+        if repair is None or counter != repair[2] or self.sensor.faulted:
             return
-        x, x_prior, P, _, zs1, zus1, u = repair
+        state, saved, _, zs1, zus1, u = repair
         if not (self.sensor.plausible(zs, zus)):       # not plausible: keep the bridge
             return
         obs, gain = self.observer, self.loss_gain
-        obs.x, obs.x_prior = x.copy(), x_prior.copy()
+        obs.restore(state)
         if gain is not None:
-            gain.P = P
+            gain.restore(saved)
         for a, b in ((zs, zus), (zs1, zus1)):
-            obs.step(a, b, u)
-            if gain is not None and gain.active:
-                self._switched(gain)
+            obs.step(a, b, u, gain=self._gain(gain))
         self.y_last = (zs1, zus1)
         self.counters.repaired += 1
 
-    def _switched(self, gain: LossGain) -> float:
-        """The step just taken, redone with the gain switched on loss; the force estimate."""
-        K = gain.gain()
-        if K is not None:
-            corrected(self.observer, K, self.observer.M, self.u)
-        return float(self.observer.H @ self.observer.x)
+    @staticmethod
+    def _gain(gain: LossGain | None) -> np.ndarray | None:
+        """The gain switched on loss for this sample (every member's), None: the designed M."""
+        return None if gain is None or not gain.active else gain.gain()
 
     def _bridge(self, lost: int, zs: float, zus: float) -> None:
         """The samples missing before this one: corrected steps on the measurements
@@ -332,11 +321,6 @@ class Corner:
             for _ in range(min(lost, self.max_bridge)):
                 obs.skip(self.u)
         self.counters.bridged += lost
-
-    def _finite_and_bounded(self) -> bool:
-        # NaN compares False: one reduction per vector catches NaN, inf and divergence
-        return bool(np.abs(self.observer.x).max() < STATE_BOUND
-                    and np.abs(self.observer.x_prior).max() < STATE_BOUND)
 
     def _reset_observer(self, why: str) -> None:
         """Restart the observer from its initial state (status RESET while it converges)."""
@@ -359,21 +343,17 @@ class Corner:
         self.sensor.reset()
 
     def health(self) -> dict[str, float]:
-        """The HEALTH frame's values: from ``Observer.health()`` when the observer has it,
-        else what the loop knows itself (its running normalized innovation, offsets 0, the
-        nominal ms and c0, adaptation off); the fault flags are the loop's."""
+        """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms
+        and c0 in use, the adaptation's state) and the loop's fault flags (the sensor's
+        ``SensorFault`` bits, 8 while the observer converges after a reset)."""
         p = self.observer.spec.parameters
-        values = {"NormalizedInnovation": self.sensor.nis, "SprungOffset": 0.0,
-                  "UnsprungOffset": 0.0, "AdaptedMs": p.ms, "AdaptedC0": p.c0,
-                  "Adaptation": 0}
-        get = getattr(self.observer, "health", None)
-        if get is not None:
-            h = get()
-            values["NormalizedInnovation"] = float(h.nis)
-            values["SprungOffset"], values["UnsprungOffset"] = (float(v) for v in h.offsets_mps2)
-            values["AdaptedMs"] = float(h.parameters.get("ms", p.ms))
-            values["AdaptedC0"] = float(h.parameters.get("c0", p.c0))
-            values["Adaptation"] = ADAPTATION.get(str(h.adaptation), 0)
+        h = self.observer.health()
+        values: dict[str, float] = {
+            "NormalizedInnovation": float(h.nis),
+            "SprungOffset": float(h.offsets_mps2[0]), "UnsprungOffset": float(h.offsets_mps2[1]),
+            "AdaptedMs": float(h.parameters.get("ms", p.ms)),
+            "AdaptedC0": float(h.parameters.get("c0", p.c0)),
+            "Adaptation": ADAPTATION.get(str(h.adaptation), 0)}
         flags = int(self.sensor.flags) | (8 if self.status is Status.RESET else 0)
         values["FaultFlags"] = flags
         for k, v in values.items():

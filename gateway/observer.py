@@ -12,6 +12,12 @@ A filter designed in discrete time has ``F = Ad``, ``B_Φ = Bd`` (exact ZOH of t
 exact ZOH discretization of its own dynamics (``M = 0``, ``F = e^{(A−LC)T}``, ``G`` and
 ``B_Φ`` its input integrals), so both are compared on the same footing.
 
+State (:meth:`Observer.snapshot`, :meth:`Observer.restore`): everything the observer carries
+from one sample to the next, every member of an adaptation bank included, as one
+:class:`ObserverState`; the loop undoes steps and re-steps late frames with it and never
+touches the observer's arrays. A gain other than M for one sample (the gain switched on
+loss, ``gateway.bridging``): ``step(…, gain=K)``, ``K`` one per member.
+
 Health (:meth:`Observer.health`): the normalized innovation squared
 ``NISₖ = νₖᵀ S⁻¹ νₖ`` (``νₖ = yₖ − C x̂ₖ⁻``, S the design's innovation covariance, so
 E NIS = 2 when the data fit the design), exponentially averaged over ``NIS_TIME_S``; the
@@ -320,6 +326,26 @@ class Health:
     adaptation: str
 
 
+@dataclass(frozen=True)
+class ObserverState:
+    """Everything an :class:`Observer` carries between samples (:meth:`Observer.snapshot`).
+
+    With an adaptation bank of K members the arrays hold every member (``x_prior``,
+    ``x`` (K, n), ``innovation`` (K, 2), ``nis`` (K,)) and ``bank`` the choice
+    (selected member, excitation, samples, last switch, frozen); without one K = 1 is
+    dropped (``x`` (n,) …) and ``bank`` is None. The arrays are the observer's own: it
+    never writes into them in place (every step binds new ones), so a snapshot costs
+    nothing and stays valid; treat them as read-only.
+    """
+
+    x_prior: np.ndarray
+    x: np.ndarray
+    innovation: np.ndarray
+    nis: Any
+    samples: int
+    bank: tuple[int, float, int, int, bool] | None = None
+
+
 def _innovation_cov(spec: ObserverFile) -> np.ndarray:
     """The design's innovation covariance; for files without one, the sensor noise alone."""
     if "S" in spec.matrices:
@@ -334,6 +360,13 @@ class Observer:
     >>> obs = Observer(ObserverFile.load())
     >>> force = obs.step(sprung_accel, unsprung_accel, duty_cycle)   # doctest: +SKIP
     """
+
+    #: the public, read-only results of the last sample (the selected member's with a bank):
+    #: ``x`` x̂ₖ, ``x_prior`` x̂ₖ₊₁⁻, ``innovation`` νₖ, ``nis``; change them only through
+    #: :meth:`step`, :meth:`skip`, :meth:`reset` and :meth:`restore`.
+    x: np.ndarray
+    x_prior: np.ndarray
+    innovation: np.ndarray
 
     def __init__(self, spec: ObserverFile) -> None:
         self.spec = spec
@@ -357,15 +390,81 @@ class Observer:
     def sample_time_s(self) -> float:
         return self.spec.sample_time_s
 
+    @property
+    def members(self) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
+        """The (parameters, matrices) of every gain that runs, in the order of the gains
+        :meth:`step` takes: the bank's members, or the file's own matrices alone."""
+        if self._bank is not None:
+            return list(zip(self._bank.parameters, self._bank.matrices))
+        return [(self.spec.parameters, self.spec.matrices)]
+
+    @property
+    def force_n(self) -> float:
+        """The force estimate F̂ₖ = H x̂ₖ after the last sample (the selected member's H)."""
+        if self._bank is not None:
+            k = self._bank.sel
+            return float(self._bank.H[k] @ self._bank.x[k])
+        return float(self.H @ self.x)
+
+    def innovation_for(self, sprung_accel: float, unsprung_accel: float) -> tuple[float, float]:
+        """The innovation ``y − C x̂⁻`` this measurement would have (the selected member's),
+        without taking it: a plausibility check before :meth:`step`."""
+        if self._bank is not None:
+            k = self._bank.sel
+            c, xp = self._bank.C[k], self._bank.xp[k]
+        else:
+            c, xp = self.C, self.x_prior
+        return (sprung_accel - float(c[0] @ xp), unsprung_accel - float(c[1] @ xp))
+
+    def bounded(self, limit: float) -> bool:
+        """Every state of every member finite and below ``limit`` in magnitude (NaN and
+        infinity compare False): the divergence check."""
+        if self._bank is not None:
+            return bool(np.abs(self._bank.xp).max() < limit and np.abs(self._bank.x).max() < limit)
+        return bool(np.abs(self.x).max() < limit and np.abs(self.x_prior).max() < limit)
+
+    def snapshot(self) -> ObserverState:
+        """The state after the last sample, for :meth:`restore` (costs no copy)."""
+        b = self._bank
+        if b is None:
+            return ObserverState(self.x_prior, self.x, self.innovation, self.nis, self.samples)
+        return ObserverState(b.xp, b.x, b.nu, b.nis, self.samples,
+                             (b.sel, b.excitation, b.samples, b.last_switch, b.frozen))
+
+    def restore(self, state: ObserverState) -> None:
+        """Go back to a :meth:`snapshot`: the next step continues from exactly there."""
+        b = self._bank
+        self.samples = state.samples
+        if b is None:
+            if state.bank is not None:
+                raise ValueError("restore: a bank observer's state given to a single-gain one")
+            self.x_prior, self.x, self.innovation = state.x_prior, state.x, state.innovation
+            self.nis = float(state.nis)
+            return
+        if state.bank is None or state.x.shape != b.x.shape:
+            raise ValueError("restore: the state is not of this observer's bank")
+        b.xp, b.x, b.nu, b.nis = state.x_prior, state.x, state.innovation, state.nis
+        b.sel, b.excitation, b.samples, b.last_switch, b.frozen = state.bank
+        self._select()
+
+    def _select(self) -> None:
+        b = self._bank
+        assert b is not None
+        k = b.sel
+        self.x, self.x_prior, self.innovation = b.x[k], b.xp[k], b.nu[k]
+        self.nis = float(b.nis[k])
+
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Restart from ``x0`` (the file's initial state when None)."""
         x0 = self.spec.x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.spec.nstates)
         self.x_prior = x0.copy()
         self.x = x0.copy()
+        self.innovation = np.zeros(2)
         self.samples = 0
         self.nis = 2.0
         if self._bank is not None:
             self._bank.reset(x0)
+            self._select()
 
     def health(self) -> Health:
         """The trust indicators of the estimate after the last sample (see :class:`Health`)."""
@@ -378,26 +477,33 @@ class Observer:
         return Health(nis=float(self.nis), offsets_mps2=offsets,
                       parameters=bank.parameters[bank.sel].as_dict(), adaptation=bank.state())
 
-    def _bank_step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
+    def _bank_step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float,
+                   *, gain: np.ndarray | None = None) -> float:
         """:meth:`step` with an adaptation bank: every certified member steps, the one whose
         innovations fit best (lowest averaged NIS) gives the estimate."""
         b = self._bank
         assert b is not None
-        force = b.step(sprung_accel, unsprung_accel, duty_cycle)
+        force = b.step(sprung_accel, unsprung_accel, duty_cycle, gain)
         k = b.sel
         self.x, self.x_prior, self.innovation = b.x[k], b.xp[k], b.nu[k]
         self.nis = float(b.nis[k])
         self.samples += 1
         return force
 
-    def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float) -> float:
-        """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample."""
+    def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float,
+             *, gain: np.ndarray | None = None) -> float:
+        """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample.
+
+        ``gain``: correct this sample with ``K`` instead of the designed M (``x̂ₖ = x̂ₖ⁻ + K νₖ``),
+        one (n, 2) gain per member of :attr:`members` stacked (K, n, 2) — the gain switched
+        on loss; the next sample is back on M.
+        """
         y = np.array((sprung_accel, unsprung_accel))
         nu = self.innovation = y - self.C @ self.x_prior
         a, b, c = self._nis_weights
         n0, n1 = float(nu[0]), float(nu[1])
         self.nis += self._nis_alpha * (n0 * (a * n0 + b * n1) + c * n1 * n1 - self.nis)
-        x = self.x_prior + self.M @ nu
+        x = self.x_prior + (self.M if gain is None else gain.reshape(self.M.shape)) @ nu
         self.x = x
         self.x_prior = (self.F @ x + self.G @ y
                         + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
@@ -408,7 +514,8 @@ class Observer:
         """Bridge one missing sample: propagate the model with no measurement update."""
         if self._bank is not None:
             self._bank.skip(duty_cycle)
-            self.x, self.x_prior = self._bank.x[self._bank.sel], self._bank.xp[self._bank.sel]
+            k = self._bank.sel
+            self.x, self.x_prior = self._bank.x[k], self._bank.xp[k]
             return
         x = self.x_prior
         y_hat = self.C @ x
@@ -467,6 +574,7 @@ class _Bank:
         self.parameters = [p for p, _ in spec.members]
         # the nominal member runs the file's main matrices (the same gain, unless edited)
         mats = [{**m, **spec.matrices} if p == spec.parameters else m for p, m in spec.members]
+        self.matrices = mats
         st = lambda key: np.stack([m[key] for m in mats])  # noqa: E731
         self.F, self.G, self.M, self.C = st("F"), st("G"), st("M"), st("C")
         self.B, self.Gam, self.H = st("B_phi")[:, :, 0], st("Gamma")[:, 0, :], st("H")[:, 0, :]
@@ -493,15 +601,15 @@ class _Bank:
         self.last_switch = 0
         self.frozen = False
 
-    def step(self, a: float, b: float, u: float) -> float:
+    def step(self, a: float, b: float, u: float, gain: np.ndarray | None = None) -> float:
         y = np.array((a, b))
         nu = self.nu = y - np.matmul(self.C, self.xp[:, :, None])[:, :, 0]
-        x = self.x = self.xp + np.matmul(self.M, nu[:, :, None])[:, :, 0]
+        x = self.x = self.xp + np.matmul(self.M if gain is None else gain, nu[:, :, None])[:, :, 0]
         phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
         self.xp = np.matmul(self.F, x[:, :, None])[:, :, 0] + self.G @ y + self.B * phi[:, None]
         w0, w1, w2 = self.w
         q = nu[:, 0] * (w0 * nu[:, 0] + w1 * nu[:, 1]) + w2 * nu[:, 1] ** 2
-        self.nis += self.alpha * (q - self.nis)
+        self.nis = self.nis + self.alpha * (q - self.nis)    # rebound: snapshots share arrays
         self.excitation += self.alpha * (a * a + b * b - self.excitation)
         self.samples += 1
         if self.samples % self.every == 0:

@@ -209,17 +209,39 @@ def test_emulate_command_takes_fault_flags(capsys):
     assert main(["emulate", "--fault", "explode", "-i", "virtual", "-c", "x"]) == 2
 
 
-def test_health_frames_go_out_with_the_fallback_values(scenario):
+def test_health_frames_carry_the_observer_health(scenario):
     run = run_lockstep(replace(scenario, duration_s=0.5))
     health = NetworkCodec()["HEALTH_RL"]
     frames = [m for m in run.frames if m.arbitration_id == health.frame_id]
     assert frames, "no HEALTH_RL frame"
     v = health.decode(frames[-1].data)
     assert health.check(frames[-1].data)[0]
-    assert v["Adaptation"] == 0 and v["FaultFlags"] == 0       # no Observer.health(): "off"
+    assert v["Adaptation"] == 1 and v["FaultFlags"] == 0     # the bank settles for 2 s
     assert v["AdaptedMs"] == pytest.approx(2.27, abs=0.02)
-    assert 0.0 <= v["NormalizedInnovation"] <= 25.5
+    loop = run.gateway.corners["RL"]
+    obs = loop.observer
 
+    def sent():
+        h, v = obs.health(), health.decode(loop.health_frame())
+        assert v["NormalizedInnovation"] == pytest.approx(min(h.nis, 25.5), abs=0.051)
+        assert v["SprungOffset"] == pytest.approx(h.offsets_mps2[0], abs=0.0051)
+        assert v["UnsprungOffset"] == pytest.approx(h.offsets_mps2[1], abs=0.0051)
+        assert v["AdaptedMs"] == pytest.approx(h.parameters["ms"], abs=0.0101)
+        assert v["AdaptedC0"] == pytest.approx(h.parameters["c0"], abs=0.101)
+        return h, v
+
+    h, v = sent()
+    assert h.offsets_mps2 != (0.0, 0.0) and v["Adaptation"] == 1
+    # another member selected: its parameters go out; a frozen bank says so
+    members = obs.members
+    j = next(i for i, (p, _) in enumerate(members) if p.ms < 2.0 and p.c0 > 70.0)
+    state = obs.snapshot()
+    obs.restore(replace(state, bank=(j, state.bank[1], state.bank[2], state.bank[3], True)))
+    h, v = sent()
+    assert h.parameters["ms"] == members[j][0].ms < 2.0 and v["Adaptation"] == 3
+    assert v["AdaptedMs"] == pytest.approx(members[j][0].ms, abs=0.0101)
+    obs.restore(state)
+    assert sent()[0].parameters["ms"] == 2.27
 
 def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
     import logging

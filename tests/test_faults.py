@@ -51,9 +51,21 @@ def _base():
     return _err(sim, k, t, f)
 
 
+@functools.lru_cache(maxsize=None)
+def _base_error(duration_s: float):
+    """|F̂ − F| of the fault-free run, per sample index."""
+    sim, _, k, t, f, _ = _run(duration_s=duration_s)
+    e = np.full(len(sim.force_n), np.inf)
+    e[k] = np.abs(f - sim.force_n[k])
+    return e
+
+
 def _recovery(sim, k, t, f, s, end):
+    """From ``end`` until the force error stays within the fault-free run's error + 1 % of
+    the true force span (the observer's own error is not the fault's) and the status is OK."""
     span = sim.force_n.max() - sim.force_n.min()
-    bad = (t >= end) & ((np.abs(f - sim.force_n[k]) > 0.01 * span) | (s != Status.OK))
+    base = _base_error(float(sim.scenario.duration_s))[k]
+    bad = (t >= end) & ((np.abs(f - sim.force_n[k]) > base + 0.01 * span) | (s != Status.OK))
     return float(t[bad][-1] - end) if bad.any() else 0.0
 
 
@@ -184,11 +196,11 @@ def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch
     calls = {"n": 0}
     real = loop.observer.step
 
-    def flaky(*a):
+    def flaky(*a, **kw):
         calls["n"] += 1
         if calls["n"] == 3:
             raise RuntimeError("boom")
-        return real(*a)
+        return real(*a, **kw)
 
     monkeypatch.setattr(loop.observer, "step", flaky)
     outs = [gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
