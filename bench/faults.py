@@ -9,8 +9,8 @@ class C run (1 kHz, frames received 50 µs after their sample instant) and feeds
 - *reaction*: from the fault's start to the first force frame with the status that says so;
 - *NRMSE ×*: force NRMSE over the answered samples, as a multiple of the fault-free run's
   over the same samples: during the fault window, and after it (window end + 0.5 s → end);
-- *recovery*: from the window's end until the force error stays within 1 % of the true
-  force span for good (and the status is back to what it was);
+- *recovery*: from the window's end until the force error stays within the fault-free
+  run's error + 1 % of the true force span for good (and the status is back to OK);
 - the loop's counters that the fault should move.
 
 The plot is the force NRMSE against the loss rate: the gateway as built (rare short gaps
@@ -90,11 +90,17 @@ def _reaction(r: Run, status: Status, start: float) -> float:
     return float(r.t[m][0] - start) if m.any() else math.nan
 
 
-def _recovery(r: Run, sim: Simulation, end: float, final: Status = Status.OK) -> float:
+def _recovery(r: Run, base: Run, sim: Simulation, end: float,
+              final: Status = Status.OK) -> float:
+    """From ``end`` until the force error stays within the fault-free run's error at the
+    same sample + 1 % of the true force span (what the fault costs, not the observer's own
+    error), with the status back to ``final``."""
     span = float(sim.force_n.max() - sim.force_n.min())
+    e_base = np.full(len(sim.force_n), np.inf)
+    e_base[base.k] = np.abs(base.force - sim.force_n[base.k])
     after = r.t >= end
     e = np.abs(r.force - sim.force_n[r.k])
-    bad = after & ((e > 0.01 * span) | (r.status != int(final)))
+    bad = after & ((e > e_base[r.k] + 0.01 * span) | (r.status != int(final)))
     if not bad.any():
         return 0.0
     return float(r.t[bad][-1] - end) + 1e-3
@@ -125,7 +131,7 @@ def table(duration_s: float) -> list[dict]:
         entry = {"fault": name, "goal": goal,
                  "reaction_s": _reaction(r, status, window[0]) if status else math.nan,
                  "nrmse_during_x": during, "nrmse_after_x": after,
-                 "recovery_s": _recovery(r, sim, hi) if not whole else math.nan,
+                 "recovery_s": _recovery(r, base, sim, hi) if not whole else math.nan,
                  "counters": {k: getattr(c, k) for k in keys},
                  "max_abs_force_n": float(np.max(np.abs(r.force)))}
         entry["met"] = check(entry) if check else None

@@ -73,6 +73,24 @@ class LossGain:
         self._I = np.eye(n)
         self.P: np.ndarray | None = None        #: None: P̄, the designed gains in use
         self._after_gap = False
+        self._s_bar = self._innovation_var(self.P_bar)
+        self._scale: tuple[float, float] | None = (1.0, 1.0)
+
+    def _innovation_var(self, P: np.ndarray) -> np.ndarray:
+        """diag(C (F P Fᵀ + W) Cᵀ + V) of every member, (K, 2)."""
+        Pp = _mm(_mm(self.F, P), _t(self.F)) + self.W
+        return np.diagonal(_mm(_mm(self.C, Pp), _t(self.C)), axis1=1, axis2=2) \
+            + np.diag(self.V)
+
+    def innovation_scale(self) -> tuple[float, float]:
+        """How much larger the next innovation's variance is than in steady state, per
+        channel (the largest over the members; 1 when P = P̄): the plausibility gate
+        widens with the uncertainty a gap or a fault left, so a prediction that drifted
+        while the measurements were refused is caught up with, not refused for good."""
+        if self._scale is None:
+            r = (self._innovation_var(self.P) / self._s_bar).max(axis=0)
+            self._scale = (max(1.0, float(r[0])), max(1.0, float(r[1])))
+        return self._scale
 
     @property
     def active(self) -> bool:
@@ -81,6 +99,7 @@ class LossGain:
     def reset(self) -> None:
         self.P = None
         self._after_gap = False
+        self._scale = (1.0, 1.0)
 
     def save(self) -> tuple[np.ndarray | None, bool]:
         """The bookkeeping now, for :meth:`restore` (re-stepping a late frame)."""
@@ -88,6 +107,7 @@ class LossGain:
 
     def restore(self, saved: tuple[np.ndarray | None, bool]) -> None:
         self.P, self._after_gap = saved
+        self._scale = None if self.P is not None else (1.0, 1.0)
 
     def gap(self, n: int) -> None:
         """``n`` samples missing (the observer predicted over them): ``P ← F P Fᵀ + W``."""
@@ -97,6 +117,7 @@ class LossGain:
             P = _mm(_mm(F, P), Ft) + W
         self.P = P
         self._after_gap = True
+        self._scale = None
 
     def gain(self) -> np.ndarray | None:
         """The gains for this sample, (K, n, 2): the Kalman gains on the sample after a gap
@@ -118,6 +139,7 @@ class LossGain:
         IK = self._I - _mm(K, C)
         P = _mm(_mm(IK, Pp), _t(IK)) + _mm(_mm(K, V), _t(K))
         self.P = None if np.all(np.abs(P - self.P_bar) <= self._tol) else P
+        self._scale = None if self.P is not None else (1.0, 1.0)
         return gain
 
 

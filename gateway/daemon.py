@@ -235,10 +235,13 @@ class Corner:
                 gain.gap(STUCK_FRAMES - 2)
         if not flags:
             nu_s, nu_us = obs.innovation_for(zs, zus)
-            flags = self.sensor.check_innovation(nu_s, nu_us)
+            widened = gain is not None and gain.active
+            flags = self.sensor.check_innovation(
+                nu_s, nu_us, gain.innovation_scale() if widened else (1.0, 1.0))
             if not flags:                               # off-model frames are never stepped on
                 force = obs.step(zs, zus, self.u, gain=self._gain(gain))
-                self.sensor.learn(nu_s, nu_us)
+                if not widened:
+                    self.sensor.learn(nu_s, nu_us)
                 self.y_last = (zs, zus)
                 if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
                     self._snapshot = obs.snapshot()

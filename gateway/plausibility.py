@@ -8,7 +8,11 @@ innovation, counted in frames (never in wall time), so a replay decides the same
 ``implausible``  beyond the physical limits (``SPRUNG_LIMIT_MPS2``, ``UNSPRUNG_LIMIT_MPS2``),
                  or a normalized innovation far beyond its expected value: ν² / σ̂² > ``NIS_LIMIT``
                  on either channel, σ̂² an exponential mean of ν² over the plausible frames
-                 (1/256), floored by the DBC quantization;
+                 (1/256, each frame's ν² clipped at ``LEARN_CLIP`` σ̂², so that a burst of
+                 noise cannot teach the scale its own size), floored by the DBC quantization;
+                 or sustained: the mean of ν²/σ̂² over the recent frames (1/``BURST_FRAMES``,
+                 each clipped at ``NIS_LIMIT``) above ``BURST_LIMIT`` (a noise burst, an
+                 interference: every frame a few σ off, none alone beyond the limit);
 ``stuck``        a raw value unchanged for ``STUCK_FRAMES`` frames while the counter advances
                  (sensor noise and quantization make equal consecutive readings rare:
                  P ≈ 0.03 a frame at 0.05 m/s² of noise, 0.03²⁰ for twenty).
@@ -28,6 +32,9 @@ RAIL_MARGIN = 0.02            #: fraction of the range's half width counted as "
 SPRUNG_LIMIT_MPS2 = 100.0     #: |z̈s| beyond this is not a car body (10 g)
 UNSPRUNG_LIMIT_MPS2 = 150.0   #: |z̈us| beyond this is not a wheel on a road (15 g)
 NIS_LIMIT = 400.0             #: ν²/σ̂² above this (20 σ) on one channel: off-model
+LEARN_CLIP = 9.0              #: a frame teaches the innovation scale at most 3 σ̂
+BURST_FRAMES = 32             #: frames of the sustained-innovation mean
+BURST_LIMIT = 25.0            #: its limit: 5 σ̂ on average (1 when the data fit)
 STUCK_FRAMES = 20             #: 20 ms at 1 kHz
 CLEAR_FRAMES = 10
 
@@ -68,6 +75,7 @@ class SensorCheck:
         self._run = 0                   # faulted frames in a row in this episode
         self._var = [0.0, 0.0]          # σ̂² of the innovation per channel (0: not yet known)
         self._seen = 0
+        self._burst = 1.0               # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
         self.nis = 1.0                  #: mean ν²/σ̂² over the channels, exponential (1/256)
 
     @property
@@ -106,26 +114,39 @@ class SensorCheck:
         """How many frames the stuck channel has repeated its value (0: none)."""
         return max(self._same)
 
-    def check_innovation(self, nu_s: float, nu_us: float) -> SensorFault:
-        """Flag an innovation far beyond its running scale; learn the scale otherwise."""
+    def check_innovation(self, nu_s: float, nu_us: float,
+                         scale: tuple[float, float] = (1.0, 1.0)) -> SensorFault:
+        """Flag an innovation far beyond its running scale σ̂², widened by ``scale`` (the
+        observer's innovation variance over its steady state's: > 1 after a gap or refused
+        frames, ``LossGain.innovation_scale``)."""
         flags = SensorFault.NONE
         if self._seen >= 256:
+            q = 0.0
             for i, nu in enumerate((nu_s, nu_us)):
-                if nu * nu > NIS_LIMIT * max(self._var[i], self._floor):
+                r = nu * nu / (max(self._var[i], self._floor) * scale[i])
+                if r > NIS_LIMIT:
                     flags |= SensorFault.IMPLAUSIBLE
+                q += min(r, NIS_LIMIT)
+            self._burst += (0.5 * q - self._burst) / BURST_FRAMES
+            if self._burst > BURST_LIMIT:
+                flags |= SensorFault.IMPLAUSIBLE
         return flags
 
     def learn(self, nu_s: float, nu_us: float) -> None:
         """Update the innovation scale with a plausible frame's innovation, and the mean
-        normalized innovation squared (NIS, ≈ 1 when the innovations keep their scale)."""
+        normalized innovation squared (NIS, ≈ 1 when the innovations keep their scale);
+        only in the steady state (not while a gap's uncertainty widens the gate)."""
         if self._seen >= 256:
             nis = 0.5 * (nu_s * nu_s / max(self._var[0], self._floor)
                          + nu_us * nu_us / max(self._var[1], self._floor))
             self.nis += (nis - self.nis) / 256.0
         self._seen += 1
         w = 1.0 / min(self._seen, 256)
-        self._var[0] += (nu_s * nu_s - self._var[0]) * w
-        self._var[1] += (nu_us * nu_us - self._var[1]) * w
+        for i, nu in enumerate((nu_s, nu_us)):
+            q = nu * nu
+            if self._seen > 256:
+                q = min(q, LEARN_CLIP * max(self._var[i], self._floor))
+            self._var[i] += (q - self._var[i]) * w
 
     def update(self, flags: SensorFault) -> tuple[bool, bool]:
         """Fold this frame's flags into the state: (faulted now, cleared on this frame)."""

@@ -1,3 +1,4 @@
+import dataclasses
 import hashlib
 import json
 import math
@@ -178,3 +179,101 @@ def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(defa
     force, states = obs.run(stuck, sim.duty_cycle[1000:])
     assert np.all(np.isfinite(force)) and np.all(np.isfinite(states))
     assert obs.health().nis > 10.0 and math.isfinite(obs.health().nis)
+
+
+# --- the state API: snapshot / restore, a gain for one sample -----------------------------------
+
+def _single_gain(spec: ObserverFile) -> ObserverFile:
+    """The same file with its adaptation bank switched off (the nominal gain alone)."""
+    data = spec.to_dict()
+    data.pop("sha256")
+    data["adaptation"] = {"mode": "off"}
+    data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()
+    return ObserverFile.from_dict(data)
+
+
+@pytest.fixture(params=["bank", "single"])
+def either(request, default_observer) -> ObserverFile:
+    return default_observer if request.param == "bank" else _single_gain(default_observer)
+
+
+def _steps(obs, sim, ks):
+    return [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in ks]
+
+
+def test_restore_makes_the_next_steps_bit_identical(either):
+    sim = short_run("iso", 3.0)
+    obs = Observer(either)
+    _steps(obs, sim, range(1200))
+    state = obs.snapshot()
+    first = _steps(obs, sim, range(1200, 2400))          # crosses bank decisions
+    after, health = obs.snapshot(), obs.health()
+    obs.restore(state)
+    assert _steps(obs, sim, range(1200, 2400)) == first
+    assert obs.health() == health and obs.samples == after.samples
+    np.testing.assert_array_equal(obs.snapshot().x_prior, after.x_prior)
+
+
+def test_a_snapshot_stays_valid_while_the_observer_runs(either):
+    sim = short_run("iso", 3.0)
+    obs = Observer(either)
+    _steps(obs, sim, range(300))
+    state = obs.snapshot()
+    kept = state.x_prior.copy()
+    _steps(obs, sim, range(300, 600))
+    obs.skip(0.3)
+    np.testing.assert_array_equal(state.x_prior, kept)    # never written into in place
+
+
+def test_a_gain_for_one_sample_reaches_every_member(either):
+    sim = short_run("iso", 3.0)
+    obs = Observer(either)
+    _steps(obs, sim, range(500))
+    state = obs.snapshot()
+    M = np.stack([m["M"] for _, m in obs.members])
+    with_m = obs.step(*sim.accel[500], sim.duty_cycle[500], gain=M)
+    designed = obs.snapshot()
+    obs.restore(state)
+    assert obs.step(*sim.accel[500], sim.duty_cycle[500]) == with_m
+    np.testing.assert_array_equal(obs.snapshot().x, designed.x)
+    # K = 0 on every member: no correction, the prediction alone (what skip does, G = 0)
+    obs.restore(state)
+    obs.step(*sim.accel[500], sim.duty_cycle[500], gain=np.zeros_like(M))
+    zero = obs.snapshot()
+    obs.restore(state)
+    obs.skip(float(sim.duty_cycle[500]))
+    np.testing.assert_allclose(zero.x_prior, obs.snapshot().x_prior, rtol=1e-12, atol=1e-12)
+    assert zero.x_prior.shape == ((len(M), either.nstates) if either.members else
+                                  (either.nstates,))
+
+
+def test_innovation_for_is_the_innovation_the_step_takes(either):
+    sim = short_run("iso", 3.0)
+    obs = Observer(either)
+    _steps(obs, sim, range(400))
+    nu = obs.innovation_for(*sim.accel[400])
+    force = obs.step(*sim.accel[400], sim.duty_cycle[400])
+    assert nu == tuple(float(v) for v in obs.innovation)
+    assert force == obs.force_n
+
+
+def test_run_carries_the_state_across_calls(either):
+    sim = short_run("iso", 3.0)
+    whole = Observer(either).run(sim.accel, sim.duty_cycle)[0]
+    obs = Observer(either)
+    parts = [obs.run(sim.accel[a:b], sim.duty_cycle[a:b])[0] for a, b in ((0, 700), (700, 3001))]
+    np.testing.assert_array_equal(np.concatenate(parts), whole)
+
+
+def test_bounded_sees_a_diverged_member_and_restore_refuses_a_foreign_state(default_observer):
+    bank, single = Observer(default_observer), Observer(_single_gain(default_observer))
+    assert bank.bounded(1e4) and single.bounded(1e4)
+    state = bank.snapshot()
+    xp = state.x_prior.copy()
+    xp[-1, 0] = np.nan                                    # a member that is not the selected one
+    bank.restore(dataclasses.replace(state, x_prior=xp))
+    assert not bank.bounded(1e4) and np.all(np.isfinite(bank.x_prior))
+    with pytest.raises(ValueError, match="bank"):
+        single.restore(state)
+    with pytest.raises(ValueError, match="bank"):
+        bank.restore(single.snapshot())
