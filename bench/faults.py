@@ -202,6 +202,11 @@ def table(duration_s: float) -> list[dict]:
     return rows
 
 
+def _no_loss_gain(observer: object) -> None:
+    """No gain switched on loss: interpolation and prediction only."""
+    return None
+
+
 def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
     """NRMSE × loss-free against the loss rate: the gateway as built, without the gain
     switched on loss (interpolated steps, then prediction), and prediction alone."""
@@ -213,8 +218,9 @@ def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
     keep_gain, keep_interp = daemon.loss_gain, daemon.INTERPOLATE_MAX
     for rate in rates:
         faults = (Fault("drop", rate=rate),) if rate > 0 else ()
-        for name, gain, interp in zip(curves, (keep_gain, None, None), (keep_interp, keep_interp, 0)):
-            daemon.loss_gain = gain if gain is not None else (lambda spec: None)
+        for name, gain, interp in zip(curves, (keep_gain, None, None),
+                                      (keep_interp, keep_interp, 0), strict=True):
+            daemon.loss_gain = gain if gain is not None else _no_loss_gain
             daemon.INTERPOLATE_MAX = interp
             try:
                 curves[name].append(_ratio(run(sim, faults), base, sim, 0.5, 1e9))
@@ -252,7 +258,7 @@ def main() -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        for (name, c), style in zip(curves.items(), ("o-", "s--", "^:")):
+        for (name, c), style in zip(curves.items(), ("o-", "s--", "^:"), strict=True):
             ax.plot(np.array(rates) * 100, c, style, label=name)
         ax.axhline(1.5, color="grey", lw=0.8, ls=":")
         ax.axhline(3.0, color="grey", lw=0.8, ls=":")

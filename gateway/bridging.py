@@ -88,7 +88,8 @@ class LossGain:
         widens with the uncertainty a gap or a fault left, so a prediction that drifted
         while the measurements were refused is caught up with, not refused for good."""
         if self._scale is None:
-            r = (self._innovation_var(self.P) / self._s_bar).max(axis=0)
+            P = self.P_bar if self.P is None else self.P
+            r = (self._innovation_var(P) / self._s_bar).max(axis=0)
             self._scale = (max(1.0, float(r[0])), max(1.0, float(r[1])))
         return self._scale
 
@@ -185,8 +186,8 @@ def loss_gain(observer: Any) -> LossGain | None:
         members = observer.members
         if any(not np.any(m["M"]) or np.any(m["G"]) for _, m in members):
             return None
-        Ws = [_member_noise(spec, p, m) for p, m in members]
-        if any(W is None for W in Ws):
+        Ws = [W for p, m in members if (W := _member_noise(spec, p, m)) is not None]
+        if len(Ws) != len(members):
             return None
         noise = np.asarray(d["noise_rms_mps2"], dtype=float).reshape(-1)
         if noise.size == 1:

@@ -31,13 +31,13 @@ import numpy as np
 
 from gateway.bridging import LossGain, loss_gain
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
-from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
-from gateway.sequence import SequenceMonitor
 from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.notify import Notifier
 from gateway.observer import Observer, ObserverFile, ObserverState
+from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.recording.recorder import Recorder, Step, open_recorder
+from gateway.sequence import SequenceMonitor
 
 log = logging.getLogger(__name__)
 
@@ -132,8 +132,8 @@ class Corner:
         self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate)
         self.duty_seq = SequenceMonitor(self.duty)          # cyclic and on change: no clock
         self.sensor = SensorCheck(self.accel)
-        self.init_samples = int(round(self.config.init_s * rate))
-        self.max_bridge = max(1, int(round(self.config.stale_after_s * rate)))
+        self.init_samples = round(self.config.init_s * rate)
+        self.max_bridge = max(1, round(self.config.stale_after_s * rate))
         p = self.observer.spec.parameters
         self.force_limit_n = (p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS
                               + p.k0 * PLAUSIBLE_DEFLECTION_M)
@@ -237,7 +237,8 @@ class Corner:
             nu_s, nu_us = obs.innovation_for(zs, zus)
             widened = gain is not None and gain.active
             flags = self.sensor.check_innovation(
-                nu_s, nu_us, gain.innovation_scale() if widened else (1.0, 1.0))
+                nu_s, nu_us, gain.innovation_scale() if gain is not None and widened
+                else (1.0, 1.0))
             if not flags:                               # off-model frames are never stepped on
                 force = obs.step(zs, zus, self.u, gain=self._gain(gain))
                 if not widened:
@@ -463,9 +464,9 @@ class Gateway:
         loop, kind = entry
         try:
             if kind == "duty":
-                loop.on_duty(msg.data, now, msg.timestamp)
+                loop.on_duty(bytes(msg.data), now, msg.timestamp)
                 return None
-            payload = loop.on_accel(msg.data, now, msg.timestamp)
+            payload = loop.on_accel(bytes(msg.data), now, msg.timestamp)
         except Exception as err:             # one frame's failure never ends the loop
             loop.counters.errors += 1
             if loop.counters.errors in (1, 10, 100) or loop.counters.errors % 1000 == 0:
@@ -479,6 +480,7 @@ class Gateway:
         return can.Message(arbitration_id=loop.force.frame_id, data=payload, is_extended_id=False)
 
     def _send(self, loop: Corner, msg: can.Message) -> None:
+        assert self.bus is not None, "send before open()"
         try:
             self.bus.send(msg, timeout=0.001)
             loop.counters.sent += 1
@@ -522,7 +524,8 @@ class Gateway:
         if up is None or up == self._link_was_up:
             return
         if not up:
-            log.warning("link %s is down: waiting for it (no restart needed)", self.config.bus.channel)
+            log.warning("link %s is down: waiting for it (no restart needed)",
+                        self.config.bus.channel)
             self.notifier.status(f"link {self.config.bus.channel} down")
         elif self._link_was_up is False:
             log.info("link %s is up again: resuming", self.config.bus.channel)
@@ -534,7 +537,7 @@ class Gateway:
             if loop.samples == 0:
                 continue
             payload = loop.health_frame()
-            if payload is None:
+            if payload is None or loop.health_codec is None:
                 continue
             msg = can.Message(arbitration_id=loop.health_codec.frame_id, data=payload,
                               is_extended_id=False)
@@ -574,6 +577,7 @@ class Gateway:
 
     def _recv(self, timeout: float) -> can.Message | None:
         """Receive, riding out bus errors (an interface going down and up again)."""
+        assert self.bus is not None, "receive before open()"
         try:
             msg = self.bus.recv(timeout=timeout)
         except can.CanError as err:

@@ -40,8 +40,17 @@ import scipy.signal
 
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
-from gateway.model import (NOUTPUTS, NSTATES, OFFSET_NAMES, STATE_NAMES, EstimationModel,
-                           Parameters, QuarterCar, SensorModel, zoh)
+from gateway.model import (
+    NOUTPUTS,
+    NSTATES,
+    OFFSET_NAMES,
+    STATE_NAMES,
+    EstimationModel,
+    Parameters,
+    QuarterCar,
+    SensorModel,
+    zoh,
+)
 
 FORMAT = "damper-gateway-observer"
 VERSION = 2
@@ -192,7 +201,7 @@ class ObserverFile:
             "parameters": self.parameters.as_dict(),
             "state_names": list(self.state_names),
             "matrices": {k: np.asarray(v, float).tolist() for k, v in self.matrices.items()},
-            "x0": [float(v) for v in self.x0],
+            "x0": [float(v) for v in (np.zeros(self.nstates) if self.x0 is None else self.x0)],
             "certificate": self.certificate,
             "design": self.design,
             "sensor": self.sensor.as_dict(),
@@ -241,7 +250,8 @@ class ObserverFile:
         body = {k: v for k, v in data.items() if k != "sha256"}
         digest = hashlib.sha256(_canonical(body)).hexdigest()
         if data.get("sha256") != digest:
-            raise ObserverFileError(f"{source}: content hash mismatch (sha256 {data.get('sha256')!r} "
+            raise ObserverFileError(f"{source}: content hash mismatch "
+                                    f"(sha256 {data.get('sha256')!r} "
                                     f"in the file, {digest} computed): edited after design?")
         try:
             rate = float(data["sample_rate_hz"])
@@ -373,8 +383,9 @@ class Observer:
         m = spec.matrices
         self.F, self.G, self.B_phi, self.M = m["F"], m["G"], m["B_phi"][:, 0], m["M"]
         self.C, self.Gamma, self.H = m["C"], m["Gamma"][0], m["H"][0]
-        self.x_prior = spec.x0.copy()     #: x̂ₖ⁻, the prediction for the next sample
-        self.x = spec.x0.copy()           #: x̂ₖ, the estimate after the last sample
+        self._x0 = np.zeros(spec.nstates) if spec.x0 is None else spec.x0
+        self.x_prior = self._x0.copy()    #: x̂ₖ⁻, the prediction for the next sample
+        self.x = self._x0.copy()          #: x̂ₖ, the estimate after the last sample
         self.innovation = np.zeros(2)     #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
         S_inv = np.linalg.inv(_innovation_cov(spec))
@@ -395,7 +406,7 @@ class Observer:
         """The (parameters, matrices) of every gain that runs, in the order of the gains
         :meth:`step` takes: the bank's members, or the file's own matrices alone."""
         if self._bank is not None:
-            return list(zip(self._bank.parameters, self._bank.matrices))
+            return list(zip(self._bank.parameters, self._bank.matrices, strict=True))
         return [(self.spec.parameters, self.spec.matrices)]
 
     @property
@@ -456,7 +467,8 @@ class Observer:
 
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Restart from ``x0`` (the file's initial state when None)."""
-        x0 = self.spec.x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.spec.nstates)
+        x0 = (self._x0 if x0 is None
+              else np.asarray(x0, dtype=float).reshape(self.spec.nstates))
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.innovation = np.zeros(2)
@@ -583,11 +595,11 @@ class _Bank:
         self.alpha = min(1.0, spec.sample_time_s / float(cfg["nis_time_s"]))
         self.ratio = float(cfg["switch_ratio"])
         self.every = int(cfg["decide_every"])
-        self.settle = int(round(float(cfg["settle_s"]) * spec.sample_rate_hz))
+        self.settle = round(float(cfg["settle_s"]) * spec.sample_rate_hz)
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
         nominal = [i for i, p in enumerate(self.parameters) if p == spec.parameters]
         self.start = nominal[0] if nominal else 0
-        self.reset(spec.x0)
+        self.reset(np.zeros(len(spec.state_names)) if spec.x0 is None else spec.x0)
 
     def reset(self, x0: np.ndarray) -> None:
         K = len(self.parameters)

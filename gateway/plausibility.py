@@ -63,7 +63,8 @@ class SensorCheck:
             margin = RAIL_MARGIN * (s.maximum - s.minimum) / 2
             self._rails.append((s.minimum + margin, s.maximum - margin))
         self._limits = (SPRUNG_LIMIT_MPS2, UNSPRUNG_LIMIT_MPS2)
-        scale = min(self.codec.message.get_signal_by_name(n).scale for n in (self.sprung, self.unsprung))
+        scale = min(self.codec.message.get_signal_by_name(n).scale
+                    for n in (self.sprung, self.unsprung))
         self._floor = (2 * scale) ** 2
         self.reset()
 

@@ -14,7 +14,8 @@ Rules, in order (c the frame's counter, c₀ the last accepted one, d = (c − c
    (a 14-frame gap, d = 0, is 14 lost, not a repeat);
 3. d = 0 → ``REPEATED`` (a duplicate, or a sender whose counter is stuck);
 4. 1 ≤ d ≤ 7 (ahead) but the timing is tight (mean |Δt/T − 1| < 0.1) and the frame came
-   less than half a period after the last one (¾ of one for d ≥ 2) → ``UNEXPECTED``: another sender on the ID (e.g. a babbling node
+   less than half a period after the last one (¾ of one for d ≥ 2) → ``UNEXPECTED``:
+   another sender on the ID (e.g. a babbling node
    whose random payload passed the CRC), never estimated on;
 5. d = 1 → ``OK``;
 6. 2 ≤ d ≤ 7 → ``LOST`` d − 1, unless the timing is regular and the frame came one period
@@ -95,7 +96,8 @@ class SequenceMonitor:
                 return E2EStatus.RESTART, 0, c
             return E2EStatus.LOST, d - 1, c
         if self.rejected is not None and c == (self.rejected + 1) % COUNTER_MODULO and \
-                (not regular or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5):
+                (not regular or period is None
+                 or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5):
             self._accept(c, timestamp, None)
             return E2EStatus.RESTART, 1, c
         self.rejected, self.rejected_t = c, timestamp

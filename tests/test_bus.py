@@ -29,7 +29,8 @@ def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     sim = simulate(scenario)
     assert len(run.force_n) == len(sim.time_s) == len(run.true_force_n)
     bus = nrmse(run.force_n, run.true_force_n, sim.time_s)
-    offline = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+    offline = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
+                    sim.time_s)
     assert bus < 1.10 * offline and bus < 0.0234
     c = run.gateway.corners["RL"].counters
     assert c.accel == len(sim.time_s) and c.bad_crc == c.repeated == c.lost == 0
@@ -59,17 +60,19 @@ def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer
     gw = Gateway(config, observer=default_observer)
     loop = gw.corners["RL"]
     now = time.monotonic()
+    msg = lambda data: can.Message(arbitration_id=accel.frame_id, is_extended_id=False,  # noqa: E731
+                                   data=data)
     good = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 0)
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=good), now) is not None
+    assert gw.handle(msg(good), now) is not None
     state = loop.observer.x.copy()
     bad = bytearray(accel.encode({"SprungAccel": 50.0, "UnsprungAccel": 2.0}, 1))
     bad[2] ^= 0x10
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=bad), now) is None
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=good), now) is None  # counter 0 again
+    assert gw.handle(msg(bad), now) is None
+    assert gw.handle(msg(good), now) is None                   # counter 0 again
     np.testing.assert_array_equal(loop.observer.x, state)        # the estimate is untouched
     assert loop.counters.bad_crc == 1 and loop.counters.repeated == 1 and loop.counters.accel == 1
     jump = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 4)   # 1, 2, 3 lost
-    assert gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=jump), now) is not None
+    assert gw.handle(msg(jump), now) is not None
     assert loop.counters.lost == 3 and loop.counters.bridged == 3
 
 
@@ -121,7 +124,8 @@ def test_extended_frames_with_a_matching_id_are_ignored(default_observer):
 def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
     gw = Gateway(Config(corners=("FL", "RL")), observer=default_observer)
     ids = {f["can_id"] for f in gw.can_filters}
-    assert ids == {0x100, 0x110, 0x102, 0x112} and all(f["can_mask"] == 0x7FF for f in gw.can_filters)
+    assert ids == {0x100, 0x110, 0x102, 0x112}
+    assert all(f["can_mask"] == 0x7FF for f in gw.can_filters)
 
 
 def test_daemon_stops_cleanly_on_sigterm(tmp_path):
@@ -153,7 +157,7 @@ def test_daemon_stops_cleanly_on_sigterm(tmp_path):
     try:
         while True:
             rest.append(notify.recv(4096))
-    except socket.timeout:
+    except TimeoutError:
         pass
     assert rest and rest[-1] == b"STOPPING=1"
     notify.close()
@@ -245,6 +249,7 @@ def test_health_frames_carry_the_observer_health(scenario):
 
 def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
     import logging
+
     import gateway.daemon as daemon
     monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)

@@ -1,8 +1,8 @@
 """The loop under bus and sensor faults, through Gateway.handle with receive timestamps."""
 
 import functools
-import time
 import math
+import time
 from dataclasses import replace
 
 import can
@@ -13,15 +13,21 @@ from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.errors import ConfigError
-from gateway.faults import (Fault, FaultInjector, FaultPlan, faults_from_mapping, frame_stream,
-                            parse_fault_flag)
+from gateway.faults import (
+    Fault,
+    FaultInjector,
+    FaultPlan,
+    faults_from_mapping,
+    frame_stream,
+    parse_fault_flag,
+)
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
 A = 1.0            # fault start in the runs below
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _sim(duration_s: float = 2.5):
     return simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
 
@@ -45,16 +51,16 @@ def _err(sim, k, t, f, lo=0.5, hi=1e9):
     return float(np.sqrt(np.mean((f[m] - sim.force_n[k[m]]) ** 2)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _base():
     sim, _, k, t, f, _ = _run()
     return _err(sim, k, t, f)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _base_error(duration_s: float):
     """|F̂ − F| of the fault-free run, per sample index."""
-    sim, _, k, t, f, _ = _run(duration_s=duration_s)
+    sim, _, k, _, f, _ = _run(duration_s=duration_s)
     e = np.full(len(sim.force_n), np.inf)
     e[k] = np.abs(f - sim.force_n[k])
     return e
@@ -121,7 +127,7 @@ def test_a_restart_at_any_counter_disturbs_at_most_one_sample(start):
 def test_counter_15_with_a_valid_crc_is_rejected_on_both_kinds():
     gw = Gateway(Config())
     loop = gw.corners["RL"]
-    for kind, codec in (("accel", loop.accel), ("duty", loop.duty)):
+    for codec in (loop.accel, loop.duty):
         data = bytearray(codec.encode({"SprungAccel": 5.0, "DutyCycle": 0.7}, 0))
         data[1] |= 0x0F
         data[0] = codec.crc(data)
@@ -157,7 +163,7 @@ def test_railed_values_are_flagged_at_once_and_the_force_stays_plausible():
 
 
 def test_duty_frames_stopped_is_degraded_after_the_timeout():
-    sim, gw, k, t, f, s = _run([Fault("duty_stop", start_s=A, duration_s=0.5)])
+    _, _, _, t, _, s = _run([Fault("duty_stop", start_s=A, duration_s=0.5)])
     degraded = t[(t >= A) & (s == Status.DEGRADED)]
     assert degraded.size and 0.090 <= degraded[0] - A <= 0.112
     assert np.all(s[t > A + 0.52] == Status.OK)
@@ -181,7 +187,8 @@ def test_a_babbler_on_the_sensor_id_is_rejected_and_does_little_harm():
 
 
 def test_a_dbc_lacking_a_signal_is_refused_at_start(tmp_path):
-    text = open("dbc/damper_bench.dbc").read()
+    with open("dbc/damper_bench.dbc") as f:
+        text = f.read()
     bad = tmp_path / "bad.dbc"
     bad.write_text(text.replace(' SG_ UnsprungAccel : 32|16@1- (0.005,0) [-163.84|163.835] '
                                 '"m/s^2" GATEWAY\n', "", 4))
@@ -272,6 +279,7 @@ def test_jitter_below_a_period_costs_nothing():
 def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     """Everything the loop adds is derived from the frames and their timestamps."""
     import glob
+
     from gateway.loopback import run_lockstep
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
@@ -279,7 +287,8 @@ def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
         (Fault("drop", rate=0.1), Fault("reorder", rate=0.03), Fault("bad_counter", rate=0.02),
          Fault("restart_counter", start_s=0.3515), Fault("stuck", start_s=0.5, duration_s=0.05),
          Fault("duplicate", rate=0.05)), seed=6))
-    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path), observer=default_observer)
+    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path),
+                       observer=default_observer)
     c = run.gateway.corners["RL"].counters
     assert c.lost and c.late and c.bad_counter and c.restarts and c.sensor_faults and c.repeated
     rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
@@ -291,6 +300,7 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     """Paced at 1 kHz the arrival times count (gaps, restarts): the replay decides alike."""
     import glob
     import threading
+
     from gateway.config import BusConfig
     from gateway.emulator import Emulator
     from gateway.recording.reader import read_recordings

@@ -5,12 +5,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import short_run
 
 from gateway.errors import ObserverFileError
 from gateway.metrics import nrmse
 from gateway.observer import Observer, ObserverFile, _canonical, stability_margin
-
-from conftest import short_run
 
 
 def test_shipped_observer_is_certified_for_the_whole_duty_range(default_observer):
@@ -81,8 +80,10 @@ def test_skip_bridges_a_missing_sample(default_observer):
 def test_better_than_the_published_gain_on_the_same_samples(default_observer, published_observer):
     for kind in ("iso", "sine"):
         sim = short_run(kind)
-        ours = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
-        paper = nrmse(Observer(published_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        ours = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
+                     sim.time_s)
+        paper = nrmse(Observer(published_observer).run(sim.accel, sim.duty_cycle)[0],
+                      sim.force_n, sim.time_s)
         if kind == "iso":
             assert ours < paper, kind
         # the paper's 2 Hz bumps are a large common-mode motion that the offset states
@@ -114,7 +115,8 @@ def test_an_unstable_file_with_a_valid_hash_is_refused(default_observer, tmp_pat
     data["matrices"]["M"] = (np.asarray(data["matrices"]["M"]) * -1.0).tolist()
     p = tmp_path / "unstable.json"
     p.write_text(json.dumps(_rehash(data)))
-    with pytest.raises(ObserverFileError, match=r"unstable error dynamics: spectral radius .* >= 1"):
+    with pytest.raises(ObserverFileError,
+                       match=r"unstable error dynamics: spectral radius .* >= 1"):
         ObserverFile.load(p)
 
 
@@ -170,7 +172,8 @@ def test_health_nis_is_near_two_on_the_design_kind_of_road(default_observer):
 
 
 @pytest.mark.parametrize("reading", [163.8, -163.8, 0.0])
-def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(default_observer, reading):
+def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(default_observer,
+                                                                           reading):
     sim = short_run()
     obs = Observer(default_observer)
     obs.run(sim.accel[:1000], sim.duty_cycle[:1000])

@@ -7,7 +7,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -295,7 +295,7 @@ def test_replay_of_a_cut_recording(recorded, tmp_path, capsys):
 def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_observer, capsys):
     _, files = recorded
     other = ObserverFile.from_dict(default_observer.to_dict())
-    other.matrices["M"] = other.matrices["M"] * 1.2
+    other.matrices["M"] = other.matrices["M"] * 1.05     # certified; ×1.2 is refused: unstable
     path = other.save(tmp_path / "other.json")
     assert main(["replay", *map(str, files), "--observer", str(path)]) == 1
     assert "force frames differ; largest force difference" in capsys.readouterr().out
