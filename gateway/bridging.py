@@ -44,6 +44,8 @@ import scipy.linalg
 from gateway.model import QuarterCar, estimation_model
 
 RETURN_FACTOR = 1.5
+#: with an adaptation bank, keep a covariance per member (else the nominal member's only)
+PER_MEMBER = False
 _DESIGN_KEYS = ("road_velocity_psd", "er_force_psd", "body_force_rms", "body_force_bandwidth",
                 "noise_rms_mps2")
 
@@ -73,14 +75,21 @@ class LossGain:
         self._I = np.eye(n)
         self.P: np.ndarray | None = None        #: None: P̄, the designed gains in use
         self._after_gap = False
-        self._s_bar = self._innovation_var(self.P_bar)
+        self._prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._s_bar = np.diagonal(self._prior_of(self.P_bar)[2], axis1=1, axis2=2)
         self._scale: tuple[float, float] | None = (1.0, 1.0)
 
-    def _innovation_var(self, P: np.ndarray) -> np.ndarray:
-        """diag(C (F P Fᵀ + W) Cᵀ + V) of every member, (K, 2)."""
+    def _prior_of(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The next sample's prior covariance P⁻ = F P Fᵀ + W, P⁻Cᵀ and the innovation
+        covariance S = C P⁻ Cᵀ + V, every member."""
         Pp = _mm(_mm(self.F, P), _t(self.F)) + self.W
-        return np.diagonal(_mm(_mm(self.C, Pp), _t(self.C)), axis1=1, axis2=2) \
-            + np.diag(self.V)
+        PCt = _mm(Pp, _t(self.C))
+        return Pp, PCt, _mm(self.C, PCt) + self.V
+
+    def _next_prior(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._prior is None:
+            self._prior = self._prior_of(self.P_bar if self.P is None else self.P)
+        return self._prior
 
     def innovation_scale(self) -> tuple[float, float]:
         """How much larger the next innovation's variance is than in steady state, per
@@ -88,8 +97,8 @@ class LossGain:
         widens with the uncertainty a gap or a fault left, so a prediction that drifted
         while the measurements were refused is caught up with, not refused for good."""
         if self._scale is None:
-            P = self.P_bar if self.P is None else self.P
-            r = (self._innovation_var(P) / self._s_bar).max(axis=0)
+            S = self._next_prior()[2]
+            r = (np.diagonal(S, axis1=1, axis2=2) / self._s_bar).max(axis=0)
             self._scale = (max(1.0, float(r[0])), max(1.0, float(r[1])))
         return self._scale
 
@@ -100,7 +109,7 @@ class LossGain:
     def reset(self) -> None:
         self.P = None
         self._after_gap = False
-        self._scale = (1.0, 1.0)
+        self._scale, self._prior = (1.0, 1.0), None
 
     def save(self) -> tuple[np.ndarray | None, bool]:
         """The bookkeeping now, for :meth:`restore` (re-stepping a late frame)."""
@@ -109,6 +118,7 @@ class LossGain:
     def restore(self, saved: tuple[np.ndarray | None, bool]) -> None:
         self.P, self._after_gap = saved
         self._scale = None if self.P is not None else (1.0, 1.0)
+        self._prior = None
 
     def gap(self, n: int) -> None:
         """``n`` samples missing (the observer predicted over them): ``P ← F P Fᵀ + W``."""
@@ -118,7 +128,7 @@ class LossGain:
             P = _mm(_mm(F, P), Ft) + W
         self.P = P
         self._after_gap = True
-        self._scale = None
+        self._scale, self._prior = None, None
 
     def gain(self) -> np.ndarray | None:
         """The gains for this sample, (K, n, 2): the Kalman gains on the sample after a gap
@@ -127,13 +137,12 @@ class LossGain:
         P = self.P
         if P is None:
             return None
-        F, C, V = self.F, self.C, self.V
-        Pp = _mm(_mm(F, P), _t(F)) + self.W
+        C, V = self.C, self.V
+        Pp, PCt, S = self._next_prior()
         gain: np.ndarray | None
         if self._after_gap or np.any(np.trace(P, axis1=1, axis2=2) > self._limit):
             self._after_gap = False
-            PCt = _mm(Pp, _t(C))
-            K = _mm(PCt, np.linalg.inv(_mm(C, PCt) + V))
+            K = _mm(PCt, np.linalg.inv(S))
             gain = K
         else:
             K, gain = self.M, None
@@ -141,6 +150,7 @@ class LossGain:
         P = _mm(_mm(IK, Pp), _t(IK)) + _mm(_mm(K, V), _t(K))
         self.P = None if np.all(np.abs(P - self.P_bar) <= self._tol) else P
         self._scale = None if self.P is not None else (1.0, 1.0)
+        self._prior = None
         return gain
 
 
@@ -174,16 +184,18 @@ def _member_noise(spec: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarra
     return 0.5 * (W + W.T) if np.all(np.isfinite(W)) else None
 
 
-def loss_gain(observer: Any) -> LossGain | None:
-    """The :class:`LossGain` of an :class:`~gateway.observer.Observer` (every member of its
-    bank), or None if its design lacks the noise model or its states are not the design
-    model's (then gaps are bridged by interpolation and prediction only)."""
+def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | None:
+    """The :class:`LossGain` of an :class:`~gateway.observer.Observer`, or None if its design
+    lacks the noise model or its states are not the design model's (then gaps are bridged
+    by interpolation and prediction only). With an adaptation bank: one covariance per
+    member (``per_member``), or the nominal member's alone, its gain applied to every
+    member (the default: one member's cost)."""
     spec = observer.spec
     d = getattr(spec, "design", None) or {}
     if any(k not in d for k in _DESIGN_KEYS):
         return None
     try:
-        members = observer.members
+        members = observer.members if per_member else observer.members[:1]
         if any(not np.any(m["M"]) or np.any(m["G"]) for _, m in members):
             return None
         Ws = [W for p, m in members if (W := _member_noise(spec, p, m)) is not None]
