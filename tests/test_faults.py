@@ -327,3 +327,19 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
     r = rerun(rec, default_observer, NetworkCodec(), ("RL",))
     assert r.compared > 800 and r.all_identical, r
+
+
+def test_a_noise_burst_is_flagged_and_the_estimate_caught_up_with_after_it():
+    """Every frame a few σ off: flagged on the sustained innovation; refused frames widen
+    the gate by the covariance they leave, so the drifted prediction is not locked out."""
+    sim, _, k, t, f, s = _run([Fault("noise_burst", start_s=A, duration_s=0.3, value=5.0)])
+    during = (t >= A + 0.01) & (t < A + 0.3)
+    assert np.mean(s[during] == Status.SENSOR_FAULT) > 0.5
+    assert _recovery(sim, k, t, f, s, A + 0.3) <= 0.5
+    assert np.all(s[t > A + 0.8] == Status.OK)
+    assert _err(sim, k, t, f, lo=A + 0.8) <= 1.1 * _err(*_base_run(), lo=A + 0.8)
+
+
+def _base_run():
+    sim, _, k, t, f, _ = _run()
+    return sim, k, t, f
