@@ -25,10 +25,12 @@ import math
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import gateway.daemon as daemon
+from gateway.bridging import LossGain
 from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
@@ -202,7 +204,7 @@ def table(duration_s: float) -> list[dict]:
     return rows
 
 
-def _no_loss_gain(observer: object) -> None:
+def _no_loss_gain(observer: Any, *, per_member: bool = False) -> LossGain | None:
     """No gain switched on loss: interpolation and prediction only."""
     return None
 

@@ -333,6 +333,7 @@ class Corner:
             log.warning("corner %s: observer %s: reset (%d so far)", self.corner, why,
                         self.counters.resets)
         self.observer.reset()
+        self.sensor.forget_innovation()
         if self.loss_gain is not None:
             self.loss_gain.reset()
         self.since_reset = 0

@@ -33,7 +33,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.signal
@@ -336,8 +336,7 @@ class Health:
     adaptation: str
 
 
-@dataclass(frozen=True)
-class ObserverState:
+class ObserverState(NamedTuple):
     """Everything an :class:`Observer` carries between samples (:meth:`Observer.snapshot`).
 
     With an adaptation bank of K members the arrays hold every member (``x_prior``,
@@ -345,7 +344,8 @@ class ObserverState:
     (selected member, excitation, samples, last switch, frozen); without one K = 1 is
     dropped (``x`` (n,) …) and ``bank`` is None. The arrays are the observer's own: it
     never writes into them in place (every step binds new ones), so a snapshot costs
-    nothing and stays valid; treat them as read-only.
+    nothing and stays valid; treat them as read-only. (A named tuple: ``_replace`` makes
+    a changed copy.)
     """
 
     x_prior: np.ndarray
@@ -422,17 +422,17 @@ class Observer:
         without taking it: a plausibility check before :meth:`step`."""
         if self._bank is not None:
             k = self._bank.sel
-            c, xp = self._bank.C[k], self._bank.xp[k]
+            y_hat = self._bank.C[k] @ self._bank.xp[k]
         else:
-            c, xp = self.C, self.x_prior
-        return (sprung_accel - float(c[0] @ xp), unsprung_accel - float(c[1] @ xp))
+            y_hat = self.C @ self.x_prior
+        return (sprung_accel - float(y_hat[0]), unsprung_accel - float(y_hat[1]))
 
     def bounded(self, limit: float) -> bool:
-        """Every state of every member finite and below ``limit`` in magnitude (NaN and
-        infinity compare False): the divergence check."""
-        if self._bank is not None:
-            return bool(np.abs(self._bank.xp).max() < limit and np.abs(self._bank.x).max() < limit)
-        return bool(np.abs(self.x).max() < limit and np.abs(self.x_prior).max() < limit)
+        """Every predicted state of every member finite and below ``limit`` in magnitude
+        (NaN and infinity compare False): the divergence check. The prediction is computed
+        from the estimate (x̂ₖ₊₁⁻ = F x̂ₖ + …), so a non-finite estimate shows in it too."""
+        xp = self._bank.xp if self._bank is not None else self.x_prior
+        return bool(np.abs(xp).max() < limit)
 
     def snapshot(self) -> ObserverState:
         """The state after the last sample, for :meth:`restore` (costs no copy)."""

@@ -24,6 +24,7 @@ value moves again; a single faulted frame, an outlier: on the next plausible one
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 from gateway.codec import FrameCodec
@@ -74,6 +75,10 @@ class SensorCheck:
         self._same = [0, 0]
         self._good = 0
         self._run = 0                   # faulted frames in a row in this episode
+        self.forget_innovation()
+
+    def forget_innovation(self) -> None:
+        """Learn the innovation scale afresh (after the observer was reset)."""
         self._var = [0.0, 0.0]          # σ̂² of the innovation per channel (0: not yet known)
         self._seen = 0
         self._burst = 1.0               # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
@@ -121,6 +126,9 @@ class SensorCheck:
         observer's innovation variance over its steady state's: > 1 after a gap or refused
         frames, ``LossGain.innovation_scale``)."""
         flags = SensorFault.NONE
+        if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
+            return SensorFault.NONE     # the observer's state is broken, not the data: the
+            #                             loop's divergence check resets it
         if self._seen >= 256:
             q = 0.0
             for i, nu in enumerate((nu_s, nu_us)):
@@ -137,6 +145,8 @@ class SensorCheck:
         """Update the innovation scale with a plausible frame's innovation, and the mean
         normalized innovation squared (NIS, ≈ 1 when the innovations keep their scale);
         only in the steady state (not while a gap's uncertainty widens the gate)."""
+        if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
+            return
         if self._seen >= 256:
             nis = 0.5 * (nu_s * nu_s / max(self._var[0], self._floor)
                          + nu_us * nu_us / max(self._var[1], self._floor))

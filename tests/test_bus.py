@@ -240,7 +240,7 @@ def test_health_frames_carry_the_observer_health(scenario):
     members = obs.members
     j = next(i for i, (p, _) in enumerate(members) if p.ms < 2.0 and p.c0 > 70.0)
     state = obs.snapshot()
-    obs.restore(replace(state, bank=(j, state.bank[1], state.bank[2], state.bank[3], True)))
+    obs.restore(state._replace(bank=(j, state.bank[1], state.bank[2], state.bank[3], True)))
     h, v = sent()
     assert h.parameters["ms"] == members[j][0].ms < 2.0 and v["Adaptation"] == 3
     assert v["AdaptedMs"] == pytest.approx(members[j][0].ms, abs=0.0101)

@@ -1,4 +1,3 @@
-import dataclasses
 import hashlib
 import json
 import math
@@ -274,7 +273,7 @@ def test_bounded_sees_a_diverged_member_and_restore_refuses_a_foreign_state(defa
     state = bank.snapshot()
     xp = state.x_prior.copy()
     xp[-1, 0] = np.nan                                    # a member that is not the selected one
-    bank.restore(dataclasses.replace(state, x_prior=xp))
+    bank.restore(state._replace(x_prior=xp))
     assert not bank.bounded(1e4) and np.all(np.isfinite(bank.x_prior))
     with pytest.raises(ValueError, match="bank"):
         single.restore(state)
