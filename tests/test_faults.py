@@ -343,3 +343,17 @@ def test_a_noise_burst_is_flagged_and_the_estimate_caught_up_with_after_it():
 def _base_run():
     sim, _, k, t, f, _ = _run()
     return sim, k, t, f
+
+
+def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
+    import gateway.bridging as bridging
+    import gateway.daemon as daemon
+    shared = _run([Fault("drop", rate=0.3)])
+    monkeypatch.setattr(daemon, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
+    loop = gw.corners["RL"]
+    assert loop.loss_gain is not None
+    assert loop.loss_gain.P_bar.shape[0] == len(loop.observer.members) > 1
+    assert loop.counters.gain_switched > 100
+    ours = _err(sim, k, t, f)
+    assert ours <= 3.0 * _base() and ours == pytest.approx(_err(*shared[:1], *shared[2:5]), rel=0.1)
