@@ -9,8 +9,8 @@ class C run (1 kHz, frames received 50 µs after their sample instant) and feeds
 - *reaction*: from the fault's start to the first force frame with the status that says so;
 - *NRMSE ×*: force NRMSE over the answered samples, as a multiple of the fault-free run's
   over the same samples: during the fault window, and after it (window end + 0.5 s → end);
-- *recovery*: from the window's end until the force error stays within 1 % of the true
-  force span for good (and the status is back to what it was);
+- *recovery*: from the window's end until the force error stays within the fault-free
+  run's error + 1 % of the true force span for good (and the status is back to OK);
 - the loop's counters that the fault should move.
 
 The plot is the force NRMSE against the loss rate: the gateway as built (rare short gaps
@@ -25,10 +25,12 @@ import math
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import gateway.daemon as daemon
+from gateway.bridging import LossGain
 from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
@@ -90,11 +92,17 @@ def _reaction(r: Run, status: Status, start: float) -> float:
     return float(r.t[m][0] - start) if m.any() else math.nan
 
 
-def _recovery(r: Run, sim: Simulation, end: float, final: Status = Status.OK) -> float:
+def _recovery(r: Run, base: Run, sim: Simulation, end: float,
+              final: Status = Status.OK) -> float:
+    """From ``end`` until the force error stays within the fault-free run's error at the
+    same sample + 1 % of the true force span (what the fault costs, not the observer's own
+    error), with the status back to ``final``."""
     span = float(sim.force_n.max() - sim.force_n.min())
+    e_base = np.full(len(sim.force_n), np.inf)
+    e_base[base.k] = np.abs(base.force - sim.force_n[base.k])
     after = r.t >= end
     e = np.abs(r.force - sim.force_n[r.k])
-    bad = after & ((e > 0.01 * span) | (r.status != int(final)))
+    bad = after & ((e > e_base[r.k] + 0.01 * span) | (r.status != int(final)))
     if not bad.any():
         return 0.0
     return float(r.t[bad][-1] - end) + 1e-3
@@ -125,7 +133,7 @@ def table(duration_s: float) -> list[dict]:
         entry = {"fault": name, "goal": goal,
                  "reaction_s": _reaction(r, status, window[0]) if status else math.nan,
                  "nrmse_during_x": during, "nrmse_after_x": after,
-                 "recovery_s": _recovery(r, sim, hi) if not whole else math.nan,
+                 "recovery_s": _recovery(r, base, sim, hi) if not whole else math.nan,
                  "counters": {k: getattr(c, k) for k in keys},
                  "max_abs_force_n": float(np.max(np.abs(r.force)))}
         entry["met"] = check(entry) if check else None
@@ -196,6 +204,11 @@ def table(duration_s: float) -> list[dict]:
     return rows
 
 
+def _no_loss_gain(observer: Any, *, per_member: bool = False) -> LossGain | None:
+    """No gain switched on loss: interpolation and prediction only."""
+    return None
+
+
 def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
     """NRMSE × loss-free against the loss rate: the gateway as built, without the gain
     switched on loss (interpolated steps, then prediction), and prediction alone."""
@@ -207,8 +220,9 @@ def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
     keep_gain, keep_interp = daemon.loss_gain, daemon.INTERPOLATE_MAX
     for rate in rates:
         faults = (Fault("drop", rate=rate),) if rate > 0 else ()
-        for name, gain, interp in zip(curves, (keep_gain, None, None), (keep_interp, keep_interp, 0)):
-            daemon.loss_gain = gain if gain is not None else (lambda spec: None)
+        for name, gain, interp in zip(curves, (keep_gain, None, None),
+                                      (keep_interp, keep_interp, 0), strict=True):
+            daemon.loss_gain = gain if gain is not None else _no_loss_gain
             daemon.INTERPOLATE_MAX = interp
             try:
                 curves[name].append(_ratio(run(sim, faults), base, sim, 0.5, 1e9))
@@ -246,7 +260,7 @@ def main() -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        for (name, c), style in zip(curves.items(), ("o-", "s--", "^:")):
+        for (name, c), style in zip(curves.items(), ("o-", "s--", "^:"), strict=True):
             ax.plot(np.array(rates) * 100, c, style, label=name)
         ax.axhline(1.5, color="grey", lw=0.8, ls=":")
         ax.axhline(3.0, color="grey", lw=0.8, ls=":")

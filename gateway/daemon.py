@@ -29,15 +29,15 @@ from pathlib import Path
 import can
 import numpy as np
 
-from gateway.bridging import LossGain, corrected, loss_gain
+from gateway.bridging import LossGain, loss_gain
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
-from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
-from gateway.sequence import SequenceMonitor
 from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.notify import Notifier
-from gateway.observer import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile, ObserverState
+from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.recording.recorder import Recorder, Step, open_recorder
+from gateway.sequence import SequenceMonitor
 
 log = logging.getLogger(__name__)
 
@@ -132,17 +132,17 @@ class Corner:
         self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate)
         self.duty_seq = SequenceMonitor(self.duty)          # cyclic and on change: no clock
         self.sensor = SensorCheck(self.accel)
-        self.init_samples = int(round(self.config.init_s * rate))
-        self.max_bridge = max(1, int(round(self.config.stale_after_s * rate)))
+        self.init_samples = round(self.config.init_s * rate)
+        self.max_bridge = max(1, round(self.config.stale_after_s * rate))
         p = self.observer.spec.parameters
         self.force_limit_n = (p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS
                               + p.k0 * PLAUSIBLE_DEFLECTION_M)
         self.status = Status.INIT
         self.y_last: tuple[float, float] | None = None     # the last measurement stepped on
         self.since_reset: int | None = None                # samples since a reset (None: none)
-        self._snapshot: tuple[np.ndarray, np.ndarray] | None = None   # before a stuck run
+        self._snapshot: ObserverState | None = None    # the state before a stuck run
         self.silent_warned = False
-        self.loss_gain = loss_gain(self.observer.spec)   # None: interpolation and prediction
+        self.loss_gain = loss_gain(self.observer)   # None: interpolation and prediction
         self.loss_rate = 0.0                   # samples lost per accepted frame, recent mean
         self.health_codec: FrameCodec | None = None   # HEALTH_<corner>, if the DBC has it
         self.health_counter = 0
@@ -211,8 +211,7 @@ class Corner:
         if lost:
             c.lost += lost
             if lost == 1 and self.y_last is not None and not self.sensor.faulted:
-                self._repair = (obs.x.copy(), obs.x_prior.copy(),
-                                None if gain is None or gain.P is None else gain.P.copy(),
+                self._repair = (obs.snapshot(), None if gain is None else gain.save(),
                                 (counter - 1) % COUNTER_MODULO, zs, zus, self.u)
             if gain is not None and (lost > INTERPOLATE_MAX or self.loss_rate > LOSS_RATE_SWITCH):
                 n = min(lost, self.max_bridge)
@@ -229,24 +228,24 @@ class Corner:
         if flags & SensorFault.STUCK and self.sensor.stuck_frames == STUCK_FRAMES - 1 \
                 and self._snapshot is not None and not self.sensor.faulted:
             # the value has not moved since the snapshot: undo the steps taken on it
-            obs.x, obs.x_prior = self._snapshot[0].copy(), self._snapshot[1].copy()
+            obs.restore(self._snapshot)
             for _ in range(STUCK_FRAMES - 2):
                 obs.skip(self.u)
+            if gain is not None:
+                gain.gap(STUCK_FRAMES - 2)
         if not flags:
-            x_prior = obs.x_prior.copy()
-            x = obs.x.copy()
-            force = obs.step(zs, zus, self.u)
-            nu = obs.innovation
-            flags = self.sensor.check_innovation(float(nu[0]), float(nu[1]))
-            if flags:                                   # off-model: undo this step
-                obs.x, obs.x_prior = x, x_prior
-            else:
-                if gain is not None and gain.active:
-                    force = self._switched(gain)
-                self.sensor.learn(float(nu[0]), float(nu[1]))
+            nu_s, nu_us = obs.innovation_for(zs, zus)
+            widened = gain is not None and gain.active
+            flags = self.sensor.check_innovation(
+                nu_s, nu_us, gain.innovation_scale() if gain is not None and widened
+                else (1.0, 1.0))
+            if not flags:                               # off-model frames are never stepped on
+                force = obs.step(zs, zus, self.u, gain=self._gain(gain))
+                if not widened:
+                    self.sensor.learn(nu_s, nu_us)
                 self.y_last = (zs, zus)
                 if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
-                    self._snapshot = (obs.x.copy(), obs.x_prior.copy())
+                    self._snapshot = obs.snapshot()
         was_faulted = self.sensor.faulted
         faulted, _ = self.sensor.update(flags)
         if faulted:
@@ -260,8 +259,8 @@ class Corner:
             obs.skip(self.u)
             if gain is not None:
                 gain.gap(1)
-            force = float(obs.H @ obs.x)
-        if not self._finite_and_bounded():
+            force = obs.force_n
+        if not obs.bounded(STATE_BOUND):
             self._reset_observer("diverged")
             force = self.force_n
         if self.since_reset is not None:
@@ -277,11 +276,9 @@ class Corner:
         """A corrected step on a frame that is not answered (its force frame is not sent);
         undone (False) if its innovation is off the model."""
         obs = self.observer
-        x, x_prior = obs.x.copy(), obs.x_prior.copy()
-        obs.step(zs, zus, self.u)
-        if self.sensor.check_innovation(float(obs.innovation[0]), float(obs.innovation[1])):
-            obs.x, obs.x_prior = x, x_prior
+        if self.sensor.check_innovation(*obs.innovation_for(zs, zus)):
             return False
+        obs.step(zs, zus, self.u)
         self.y_last = (zs, zus)
         return True
 
@@ -294,28 +291,24 @@ class Corner:
         values = self.accel.decode(data)
         zs, zus = values["SprungAccel"], values["UnsprungAccel"]
         self._rejected = (zs, zus)
-        if repair is None or counter != repair[3] or self.sensor.faulted:
+        if repair is None or counter != repair[2] or self.sensor.faulted:
             return
-        x, x_prior, P, _, zs1, zus1, u = repair
+        state, saved, _, zs1, zus1, u = repair
         if not (self.sensor.plausible(zs, zus)):       # not plausible: keep the bridge
             return
         obs, gain = self.observer, self.loss_gain
-        obs.x, obs.x_prior = x.copy(), x_prior.copy()
+        obs.restore(state)
         if gain is not None:
-            gain.P = P
+            gain.restore(saved)
         for a, b in ((zs, zus), (zs1, zus1)):
-            obs.step(a, b, u)
-            if gain is not None and gain.active:
-                self._switched(gain)
+            obs.step(a, b, u, gain=self._gain(gain))
         self.y_last = (zs1, zus1)
         self.counters.repaired += 1
 
-    def _switched(self, gain: LossGain) -> float:
-        """The step just taken, redone with the gain switched on loss; the force estimate."""
-        K = gain.gain()
-        if K is not None:
-            corrected(self.observer, K, self.observer.M, self.u)
-        return float(self.observer.H @ self.observer.x)
+    @staticmethod
+    def _gain(gain: LossGain | None) -> np.ndarray | None:
+        """The gain switched on loss for this sample (every member's), None: the designed M."""
+        return None if gain is None or not gain.active else gain.gain()
 
     def _bridge(self, lost: int, zs: float, zus: float) -> None:
         """The samples missing before this one: corrected steps on the measurements
@@ -333,11 +326,6 @@ class Corner:
                 obs.skip(self.u)
         self.counters.bridged += lost
 
-    def _finite_and_bounded(self) -> bool:
-        # NaN compares False: one reduction per vector catches NaN, inf and divergence
-        return bool(np.abs(self.observer.x).max() < STATE_BOUND
-                    and np.abs(self.observer.x_prior).max() < STATE_BOUND)
-
     def _reset_observer(self, why: str) -> None:
         """Restart the observer from its initial state (status RESET while it converges)."""
         self.counters.resets += 1
@@ -345,6 +333,7 @@ class Corner:
             log.warning("corner %s: observer %s: reset (%d so far)", self.corner, why,
                         self.counters.resets)
         self.observer.reset()
+        self.sensor.forget_innovation()
         if self.loss_gain is not None:
             self.loss_gain.reset()
         self.since_reset = 0
@@ -359,21 +348,17 @@ class Corner:
         self.sensor.reset()
 
     def health(self) -> dict[str, float]:
-        """The HEALTH frame's values: from ``Observer.health()`` when the observer has it,
-        else what the loop knows itself (its running normalized innovation, offsets 0, the
-        nominal ms and c0, adaptation off); the fault flags are the loop's."""
+        """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms
+        and c0 in use, the adaptation's state) and the loop's fault flags (the sensor's
+        ``SensorFault`` bits, 8 while the observer converges after a reset)."""
         p = self.observer.spec.parameters
-        values = {"NormalizedInnovation": self.sensor.nis, "SprungOffset": 0.0,
-                  "UnsprungOffset": 0.0, "AdaptedMs": p.ms, "AdaptedC0": p.c0,
-                  "Adaptation": 0}
-        get = getattr(self.observer, "health", None)
-        if get is not None:
-            h = get()
-            values["NormalizedInnovation"] = float(h.nis)
-            values["SprungOffset"], values["UnsprungOffset"] = (float(v) for v in h.offsets_mps2)
-            values["AdaptedMs"] = float(h.parameters.get("ms", p.ms))
-            values["AdaptedC0"] = float(h.parameters.get("c0", p.c0))
-            values["Adaptation"] = ADAPTATION.get(str(h.adaptation), 0)
+        h = self.observer.health()
+        values: dict[str, float] = {
+            "NormalizedInnovation": float(h.nis),
+            "SprungOffset": float(h.offsets_mps2[0]), "UnsprungOffset": float(h.offsets_mps2[1]),
+            "AdaptedMs": float(h.parameters.get("ms", p.ms)),
+            "AdaptedC0": float(h.parameters.get("c0", p.c0)),
+            "Adaptation": ADAPTATION.get(str(h.adaptation), 0)}
         flags = int(self.sensor.flags) | (8 if self.status is Status.RESET else 0)
         values["FaultFlags"] = flags
         for k, v in values.items():
@@ -480,9 +465,9 @@ class Gateway:
         loop, kind = entry
         try:
             if kind == "duty":
-                loop.on_duty(msg.data, now, msg.timestamp)
+                loop.on_duty(bytes(msg.data), now, msg.timestamp)
                 return None
-            payload = loop.on_accel(msg.data, now, msg.timestamp)
+            payload = loop.on_accel(bytes(msg.data), now, msg.timestamp)
         except Exception as err:             # one frame's failure never ends the loop
             loop.counters.errors += 1
             if loop.counters.errors in (1, 10, 100) or loop.counters.errors % 1000 == 0:
@@ -496,6 +481,7 @@ class Gateway:
         return can.Message(arbitration_id=loop.force.frame_id, data=payload, is_extended_id=False)
 
     def _send(self, loop: Corner, msg: can.Message) -> None:
+        assert self.bus is not None, "send before open()"
         try:
             self.bus.send(msg, timeout=0.001)
             loop.counters.sent += 1
@@ -539,7 +525,8 @@ class Gateway:
         if up is None or up == self._link_was_up:
             return
         if not up:
-            log.warning("link %s is down: waiting for it (no restart needed)", self.config.bus.channel)
+            log.warning("link %s is down: waiting for it (no restart needed)",
+                        self.config.bus.channel)
             self.notifier.status(f"link {self.config.bus.channel} down")
         elif self._link_was_up is False:
             log.info("link %s is up again: resuming", self.config.bus.channel)
@@ -551,7 +538,7 @@ class Gateway:
             if loop.samples == 0:
                 continue
             payload = loop.health_frame()
-            if payload is None:
+            if payload is None or loop.health_codec is None:
                 continue
             msg = can.Message(arbitration_id=loop.health_codec.frame_id, data=payload,
                               is_extended_id=False)
@@ -591,6 +578,7 @@ class Gateway:
 
     def _recv(self, timeout: float) -> can.Message | None:
         """Receive, riding out bus errors (an interface going down and up again)."""
+        assert self.bus is not None, "receive before open()"
         try:
             msg = self.bus.recv(timeout=timeout)
         except can.CanError as err:

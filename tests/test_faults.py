@@ -1,8 +1,8 @@
 """The loop under bus and sensor faults, through Gateway.handle with receive timestamps."""
 
 import functools
-import time
 import math
+import time
 from dataclasses import replace
 
 import can
@@ -13,15 +13,21 @@ from gateway.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.daemon import Gateway
 from gateway.errors import ConfigError
-from gateway.faults import (Fault, FaultInjector, FaultPlan, faults_from_mapping, frame_stream,
-                            parse_fault_flag)
+from gateway.faults import (
+    Fault,
+    FaultInjector,
+    FaultPlan,
+    faults_from_mapping,
+    frame_stream,
+    parse_fault_flag,
+)
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
 A = 1.0            # fault start in the runs below
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _sim(duration_s: float = 2.5):
     return simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
 
@@ -45,15 +51,27 @@ def _err(sim, k, t, f, lo=0.5, hi=1e9):
     return float(np.sqrt(np.mean((f[m] - sim.force_n[k[m]]) ** 2)))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _base():
     sim, _, k, t, f, _ = _run()
     return _err(sim, k, t, f)
 
 
+@functools.cache
+def _base_error(duration_s: float):
+    """|F̂ − F| of the fault-free run, per sample index."""
+    sim, _, k, _, f, _ = _run(duration_s=duration_s)
+    e = np.full(len(sim.force_n), np.inf)
+    e[k] = np.abs(f - sim.force_n[k])
+    return e
+
+
 def _recovery(sim, k, t, f, s, end):
+    """From ``end`` until the force error stays within the fault-free run's error + 1 % of
+    the true force span (the observer's own error is not the fault's) and the status is OK."""
     span = sim.force_n.max() - sim.force_n.min()
-    bad = (t >= end) & ((np.abs(f - sim.force_n[k]) > 0.01 * span) | (s != Status.OK))
+    base = _base_error(float(sim.scenario.duration_s))[k]
+    bad = (t >= end) & ((np.abs(f - sim.force_n[k]) > base + 0.01 * span) | (s != Status.OK))
     return float(t[bad][-1] - end) if bad.any() else 0.0
 
 
@@ -109,7 +127,7 @@ def test_a_restart_at_any_counter_disturbs_at_most_one_sample(start):
 def test_counter_15_with_a_valid_crc_is_rejected_on_both_kinds():
     gw = Gateway(Config())
     loop = gw.corners["RL"]
-    for kind, codec in (("accel", loop.accel), ("duty", loop.duty)):
+    for codec in (loop.accel, loop.duty):
         data = bytearray(codec.encode({"SprungAccel": 5.0, "DutyCycle": 0.7}, 0))
         data[1] |= 0x0F
         data[0] = codec.crc(data)
@@ -145,7 +163,7 @@ def test_railed_values_are_flagged_at_once_and_the_force_stays_plausible():
 
 
 def test_duty_frames_stopped_is_degraded_after_the_timeout():
-    sim, gw, k, t, f, s = _run([Fault("duty_stop", start_s=A, duration_s=0.5)])
+    _, _, _, t, _, s = _run([Fault("duty_stop", start_s=A, duration_s=0.5)])
     degraded = t[(t >= A) & (s == Status.DEGRADED)]
     assert degraded.size and 0.090 <= degraded[0] - A <= 0.112
     assert np.all(s[t > A + 0.52] == Status.OK)
@@ -169,7 +187,8 @@ def test_a_babbler_on_the_sensor_id_is_rejected_and_does_little_harm():
 
 
 def test_a_dbc_lacking_a_signal_is_refused_at_start(tmp_path):
-    text = open("dbc/damper_bench.dbc").read()
+    with open("dbc/damper_bench.dbc") as f:
+        text = f.read()
     bad = tmp_path / "bad.dbc"
     bad.write_text(text.replace(' SG_ UnsprungAccel : 32|16@1- (0.005,0) [-163.84|163.835] '
                                 '"m/s^2" GATEWAY\n', "", 4))
@@ -184,11 +203,11 @@ def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch
     calls = {"n": 0}
     real = loop.observer.step
 
-    def flaky(*a):
+    def flaky(*a, **kw):
         calls["n"] += 1
         if calls["n"] == 3:
             raise RuntimeError("boom")
-        return real(*a)
+        return real(*a, **kw)
 
     monkeypatch.setattr(loop.observer, "step", flaky)
     outs = [gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
@@ -260,6 +279,7 @@ def test_jitter_below_a_period_costs_nothing():
 def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     """Everything the loop adds is derived from the frames and their timestamps."""
     import glob
+
     from gateway.loopback import run_lockstep
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
@@ -267,7 +287,8 @@ def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
         (Fault("drop", rate=0.1), Fault("reorder", rate=0.03), Fault("bad_counter", rate=0.02),
          Fault("restart_counter", start_s=0.3515), Fault("stuck", start_s=0.5, duration_s=0.05),
          Fault("duplicate", rate=0.05)), seed=6))
-    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path), observer=default_observer)
+    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path),
+                       observer=default_observer)
     c = run.gateway.corners["RL"].counters
     assert c.lost and c.late and c.bad_counter and c.restarts and c.sensor_faults and c.repeated
     rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
@@ -279,6 +300,7 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     """Paced at 1 kHz the arrival times count (gaps, restarts): the replay decides alike."""
     import glob
     import threading
+
     from gateway.config import BusConfig
     from gateway.emulator import Emulator
     from gateway.recording.reader import read_recordings
@@ -305,3 +327,33 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
     r = rerun(rec, default_observer, NetworkCodec(), ("RL",))
     assert r.compared > 800 and r.all_identical, r
+
+
+def test_a_noise_burst_is_flagged_and_the_estimate_caught_up_with_after_it():
+    """Every frame a few σ off: flagged on the sustained innovation; refused frames widen
+    the gate by the covariance they leave, so the drifted prediction is not locked out."""
+    sim, _, k, t, f, s = _run([Fault("noise_burst", start_s=A, duration_s=0.3, value=5.0)])
+    during = (t >= A + 0.01) & (t < A + 0.3)
+    assert np.mean(s[during] == Status.SENSOR_FAULT) > 0.5
+    assert _recovery(sim, k, t, f, s, A + 0.3) <= 0.5
+    assert np.all(s[t > A + 0.8] == Status.OK)
+    assert _err(sim, k, t, f, lo=A + 0.8) <= 1.1 * _err(*_base_run(), lo=A + 0.8)
+
+
+def _base_run():
+    sim, _, k, t, f, _ = _run()
+    return sim, k, t, f
+
+
+def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
+    import gateway.bridging as bridging
+    import gateway.daemon as daemon
+    shared = _run([Fault("drop", rate=0.3)])
+    monkeypatch.setattr(daemon, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))
+    sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
+    loop = gw.corners["RL"]
+    assert loop.loss_gain is not None
+    assert loop.loss_gain.P_bar.shape[0] == len(loop.observer.members) > 1
+    assert loop.counters.gain_switched > 100
+    ours = _err(sim, k, t, f)
+    assert ours <= 3.0 * _base() and ours == pytest.approx(_err(*shared[:1], *shared[2:5]), rel=0.1)
