@@ -6,10 +6,14 @@ Kept free of cvxpy so that the CLI can show defaults and validate arguments chea
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
 
-from gateway.errors import DesignError
+from gateway.errors import DesignError, ParameterError
+from gateway.fsutil import read_toml
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
+from gateway.observer import BANK_DEFAULTS
 from gateway.scenarios import ISO8608_GD0, ISO8608_N0
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
@@ -17,7 +21,18 @@ METHODS = ("h2", "hinf", "kalman", "paper", "published")
 #: steps that leave any ms within about 10 % of a grid point (c0: 0.8, 1, 1.2).
 ADAPT_MS = (0.5, 0.6, 0.72, 0.86, 1.0, 1.15, 1.3, 1.5)
 ADAPT_C0 = (0.8, 1.0, 1.2)
-DEFAULT_SENSOR = SensorModel(cutoff_hz=800.0, order=1)
+#: The sensor the default design assumes: ideal. A common lag of both accelerometers cannot
+#: be told from the data (a lagged sensor looks like a smoother road; the innovations of
+#: designs assuming 300 Hz and none differ by < 3 % on every shipped scenario), so any lag
+#: assumed is paid for on every sensor without it: an assumed 800 Hz low-pass brings a
+#: 150 Hz sensor from 0.028 to 0.023 but costs ×4 on ideal ones (README, accuracy).
+DEFAULT_SENSOR = SensorModel()
+#: How the runtime picks a member of the adaptation bank (``adaptation`` in the observer
+#: file): switch to the member of lowest averaged NIS when it is below ``switch_ratio`` of
+#: the running one's. On the shipped scenarios Table 2 parameter errors bring the best
+#: member's NIS to 0.02 – 0.13 of the nominal one's, an unmodelled hysteretic damper force
+#: to 0.20 – 0.38 (a switch there fits the hysteresis with a wrong ms, c0).
+DEFAULT_SELECTION: dict[str, float] = dict(BANK_DEFAULTS)
 
 
 @dataclass(frozen=True)
@@ -32,20 +47,22 @@ class DesignSpec:
     road_scale: float = 0.2          #: the bench is 1/5 scale
     noise_rms_mps2: tuple[float, float] = (0.05, 0.05)
     er_force_psd: float = 1.0        #: N²/s, white model error on dFer/dt
-    body_force_rms: float = 0.3      #: N, rms of the unknown body force d (0: no d state)
-    body_force_bandwidth: float = 30.0   #: rad/s, bandwidth ω_d of d
-    decay_rate: float = 1.0          #: 1/s: every error mode decays at least this fast
+    body_force_rms: float = 0.15     #: N, rms of the unknown body force d (0: no d state)
+    body_force_bandwidth: float = 5.0    #: rad/s, bandwidth ω_d of d
+    decay_rate: float = 0.1          #: 1/s: every error mode decays at least this fast (the
+                                     #: offsets' too: a faster one makes them follow the
+                                     #: body motion of 2 Hz bumps)
     offset_drift: float = 0.001      #: m/s²/√s: random-walk intensity of each accelerometer
                                      #: offset (0: no offset states)
-    #: The sensor the design assumes. The default, a first-order 800 Hz low-pass (0.2 ms
-    #: lag), is a robust middle for sensors of 100 Hz – ∞ and delays of 0 – 1 ms that the
-    #: design is not told about: a common lag of both accelerometers cannot be told from
-    #: a smoother road, so an observer that assumes none pays for any.
+    #: The sensor the design assumes (default ideal, see ``DEFAULT_SENSOR``); a user who
+    #: knows the sensor says so and gains (150 Hz told: about half the error).
     sensor: SensorModel = field(default_factory=lambda: DEFAULT_SENSOR)
     #: Online adaptation: relative values of ms and of c0 (× Table 1) over which a bank of
     #: certified gains is designed; () for either: no adaptation of it (both (): off).
     adapt_ms: tuple[float, ...] = ()
     adapt_c0: tuple[float, ...] = ()
+    #: The runtime's member selection, written to the file's ``adaptation`` table.
+    selection: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_SELECTION))
     epsilon: float | None = 2.0      #: Theorem 1's ε (method paper); None: free
     parameters: Parameters = field(default_factory=Parameters)
 
@@ -55,8 +72,19 @@ class DesignSpec:
             if any(not (1 - box - 1e-9 <= v <= 1 + box + 1e-9) for v in values):
                 raise DesignError(f"{name} = {values}: every value must lie in the Table 2 box "
                                   f"[{1 - box:g}, {1 + box:g}] (relative to nominal)")
+        unknown = sorted(set(self.selection) - set(BANK_DEFAULTS))
+        if unknown:
+            raise DesignError(f"adaptation setting {unknown[0]!r}: expected one of "
+                              f"{', '.join(BANK_DEFAULTS)}")
+        for key, value in self.selection.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value <= 0:
+                raise DesignError(f"adaptation setting {key} = {value!r}: expected a number > 0")
+        if not self.selection.get("switch_ratio", BANK_DEFAULTS["switch_ratio"]) < 1:
+            raise DesignError("adaptation setting switch_ratio: expected < 1")
         if self.method not in METHODS:
-            raise DesignError(f"unknown method {self.method!r} (expected one of {', '.join(METHODS)})")
+            raise DesignError(f"unknown method {self.method!r} "
+                              f"(expected one of {', '.join(METHODS)})")
         if not 200.0 <= self.rate_hz <= 2000.0:
             raise DesignError(f"rate {self.rate_hz:g} Hz: expected 200 … 2000 Hz")
         if not 0.0 < self.u_max <= 1.0:
@@ -68,8 +96,8 @@ class DesignSpec:
         if min(self.er_force_psd, self.decay_rate, self.body_force_rms, self.offset_drift) < 0 \
                 or self.body_force_bandwidth <= 0 \
                 or (self.epsilon is not None and self.epsilon <= 0):
-            raise DesignError("er_force_psd, decay_rate, body_force_rms and offset_drift must be >= 0, "
-                              "body_force_bandwidth and epsilon > 0")
+            raise DesignError("er_force_psd, decay_rate, body_force_rms and offset_drift must be "
+                              ">= 0, body_force_bandwidth and epsilon > 0")
 
     @property
     def dt(self) -> float:
@@ -87,6 +115,7 @@ class DesignSpec:
         d["parameters"] = self.parameters.as_dict()
         d["sensor"] = self.sensor.as_dict()
         d["adapt_ms"], d["adapt_c0"] = list(self.adapt_ms), list(self.adapt_c0)
+        d["selection"] = {**BANK_DEFAULTS, **self.selection}
         d["road_velocity_psd"] = self.road_velocity_psd
         return d
 
@@ -107,9 +136,81 @@ class DesignSpec:
 
     def input_psd(self) -> tuple[float, ...]:
         """One-sided PSDs of the estimation model's inputs, in its order."""
-        psd = (self.road_velocity_psd, self.er_force_psd)
+        psd: tuple[float, ...] = (self.road_velocity_psd, self.er_force_psd)
         if self.body_force_rms > 0:   # ḋ = −ω d + w: var d = q/(2ω) for two-sided q
             psd += (4.0 * self.body_force_bandwidth * self.body_force_rms ** 2,)
         if self.offset_drift > 0:     # ḃ = w: var b(t) = (q/2)·t = σ²·t
             psd += (2.0 * self.offset_drift ** 2,) * 2
         return psd
+
+
+#: Keys of a design TOML's top level (the rest are its tables).
+_TOML_SCALARS = ("method", "rate_hz", "u_max", "road_class", "speed_mps", "road_scale",
+                 "noise_rms_mps2", "er_force_psd", "body_force_rms", "body_force_bandwidth",
+                 "decay_rate", "offset_drift", "epsilon")
+_TOML_TABLES = ("sensor", "adaptation", "parameters")
+
+
+def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
+    """A design TOML: the top-level keys of :class:`DesignSpec`, ``[sensor]`` (cutoff_hz,
+    order, delay_s; no cutoff_hz: no low-pass), ``[adaptation]`` (``ms`` and ``c0``: the
+    grid, relative to nominal; the selection settings ``switch_ratio``, ``nis_time_s``,
+    ``decide_every``, ``settle_s``, ``excitation_min_mps2``) and ``[parameters]``. Every key
+    left out keeps its default; ``overrides`` (DesignSpec fields) win over the file."""
+    data = read_toml(path, DesignError, "design specification")
+    unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
+    if unknown:
+        raise DesignError(f"{path}: unknown key {unknown[0]!r} (expected one of "
+                          f"{', '.join(_TOML_SCALARS + _TOML_TABLES)})")
+    kw: dict[str, Any] = {}
+    types = {f.name: f.type for f in fields(DesignSpec)}
+    for key in _TOML_SCALARS:
+        if key not in data:
+            continue
+        value = data[key]
+        if key == "noise_rms_mps2":
+            value = [value] if isinstance(value, (int, float)) else value
+            if not isinstance(value, list) or len(value) not in (1, 2) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+                raise DesignError(f"{path}: noise_rms_mps2 = {data[key]!r}: expected a number "
+                                  "or [sprung, unsprung]")
+            value = (float(value[0]), float(value[-1]))
+        elif types[key] in ("str",):
+            if not isinstance(value, str):
+                raise DesignError(f"{path}: {key} = {value!r}: expected a string")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise DesignError(f"{path}: {key} = {value!r}: expected a number")
+        else:
+            value = float(value)
+        kw[key] = value
+    for key in _TOML_TABLES:
+        if key in data and not isinstance(data[key], dict):
+            raise DesignError(f"{path}: [{key}] must be a table")
+    try:
+        if "sensor" in data:
+            kw["sensor"] = SensorModel.from_mapping(data["sensor"], source=f"{path}: [sensor]")
+        if "parameters" in data:
+            kw["parameters"] = Parameters.from_mapping(data["parameters"],
+                                                       source=f"{path}: [parameters]")
+    except ParameterError as err:
+        raise DesignError(str(err)) from None
+    adapt = dict(data.get("adaptation", {}))
+    bad = sorted(set(adapt) - {"ms", "c0"} - set(BANK_DEFAULTS))
+    if bad:
+        raise DesignError(f"{path}: [adaptation]: unknown key {bad[0]!r} (expected ms, c0, "
+                          f"{', '.join(BANK_DEFAULTS)})")
+    for key, name in (("ms", "adapt_ms"), ("c0", "adapt_c0")):
+        if key in adapt:
+            grid = adapt.pop(key)
+            if not isinstance(grid, list) or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in grid):
+                raise DesignError(f"{path}: [adaptation] {key} = {grid!r}: expected a list of "
+                                  "numbers (relative to nominal)")
+            kw[name] = tuple(float(v) for v in grid)
+    if adapt:
+        kw["selection"] = {**DEFAULT_SELECTION, **adapt}
+    kw.update(overrides)
+    try:
+        return DesignSpec(**kw)
+    except DesignError as err:
+        raise DesignError(f"{path}: {err}") from None

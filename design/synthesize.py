@@ -79,14 +79,15 @@ def design(spec: DesignSpec) -> DesignResult:
     assert nominal is not None
     obs = nominal.observer
     obs.design = spec.to_dict()
-    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS}
+    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS,
+                      **spec.selection}
     obs.members = members
     obs.certificate["adaptation"] = {"members": len(members), "verified": True,
                                      "spectral_radius_max": worst}
     obs.description += " --adapt"
-    report = nominal.report + [f"adaptation bank: {len(members)} gains over ms × "
-                               f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each "
-                               f"verified; largest spectral radius {worst:.6f}"]
+    report = [*nominal.report, f"adaptation bank: {len(members)} gains over ms × "
+              f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each verified; largest "
+              f"spectral radius {worst:.6f}"]
     report += [f"adaptation grid point left out (not certified): {s}" for s in skipped]
     obs.certificate["adaptation"]["left_out"] = skipped
     return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
@@ -99,18 +100,18 @@ def _design_one(spec: DesignSpec) -> DesignResult:
                          f"(T = {spec.dt * 1e3:g} ms), duty cycle [0, {spec.u_max:g}]"]
     certificate: dict = {}
     verification = None
-    state_names = STATE_NAMES
+    state_names: tuple[str, ...] = STATE_NAMES
     if spec.method in ("h2", "hinf", "kalman"):
         est = spec.estimation_model()
         state_names = est.state_names
         plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
         radius = math.exp(-spec.decay_rate * spec.dt)
         if spec.method == "kalman":
-            M, _, _ = lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))
-            M = plant.unscale_gain(M)
+            M = plant.unscale_gain(lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0])
             h2 = None
         else:
-            fd = lmi.synthesize_filter(plant, objective=spec.method, u_max=spec.u_max, radius=radius)
+            fd = lmi.synthesize_filter(plant, objective=spec.method, u_max=spec.u_max,
+                                       radius=radius)
             M, h2 = fd.M, fd.h2_bound
             verification = fd.verification
             report.append(f"synthesis: solver status {fd.solver_status}")
@@ -173,7 +174,8 @@ def _design_one(spec: DesignSpec) -> DesignResult:
                        matrices=mats, certificate=certificate, design=spec.to_dict(),
                        description=f"damper-gateway {__version__} design --method {spec.method}",
                        state_names=state_names,
-                       sensor=spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel())
+                       sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman")
+                               else SensorModel()))
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
 
 

@@ -2,11 +2,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import short_run
 
 from design.analysis import analyze, error_system, frequency_response, predicted_rms
 from gateway.observer import Observer
-
-from conftest import short_run
 
 
 def test_error_system_predicts_the_simulated_error(default_observer):
@@ -46,9 +45,12 @@ def test_sensitivity_sweeps_each_effect_from_the_base_run(default_observer, publ
     for k in obs:
         ys = off["nrmse"][k]
         assert ys[1] == s["base"]["nrmse"][k]                 # no offset: the base run itself
-        assert ys[0] > 2 * ys[1] and ys[2] > 2 * ys[1]          # an offset reaches the force
         delay = s["effects"]["sensor_delay"]["nrmse"][k]
         assert delay[0] == s["base"]["nrmse"][k] < delay[1]
+    ref, ours = off["nrmse"]["reference"], off["nrmse"]["observer"]
+    assert ref[0] > 2 * ref[1] and ref[2] > 2 * ref[1]       # without offset states it reaches
+    for i in (0, 2):                                         # the force; the offset states take
+        assert ours[i] - ours[1] < 0.25 * (ref[i] - ref[1])  # most of it, even in 1.5 s
     c0 = s["effects"]["c0"]
     assert c0["values"] == pytest.approx([-0.2, 0.0, 0.2]) and c0["nrmse"]["observer"][1] == \
         s["base"]["nrmse"]["observer"]

@@ -1,4 +1,5 @@
 import math
+import re
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from gateway.model import QuarterCar, SensorModel, estimation_model
 
 def test_default_design_is_verified():
     result = design(DesignSpec())
+    assert result.verification is not None
     assert result.verification.passed and len(result.verification.checks) >= 10
     cert = result.observer.certificate
     assert cert["spectral_radius"] < cert["pole_radius"] < 1.0
@@ -26,7 +28,7 @@ def test_h2_lmi_recovers_the_kalman_filter_when_there_is_no_nonlinearity():
     fd = lmi.synthesize_filter(plant, objective="h2", u_max=0.0, radius=0.9999999, backoff=1e-4)
     # the Kalman filter's posterior rms force error is plant.force_scale, the H2 optimum
     assert fd.h2_bound == pytest.approx(plant.force_scale, rel=0.02)
-    M_k, _, _ = lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))
+    M_k = lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0]
     np.testing.assert_allclose(plant.scale_gain(fd.M), M_k, atol=0.05 * np.abs(M_k).max())
 
 
@@ -73,7 +75,8 @@ def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     from gateway.plant import simulate
     from gateway.scenarios import load_scenario
     told = design(DesignSpec(sensor=SensorModel(cutoff_hz=150.0))).observer
-    assert told.sensor == SensorModel(cutoff_hz=150.0) and told.to_dict()["sensor"]["cutoff_hz"] == 150.0
+    assert told.sensor == SensorModel(cutoff_hz=150.0)
+    assert told.to_dict()["sensor"]["cutoff_hz"] == 150.0
     assert sum(n.startswith("sensor_") for n in told.state_names) == 2
     sim = simulate(load_scenario("iso-c-lowpass-150").with_overrides(duration_s=3.0))
     ours = nrmse(Observer(told).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
@@ -86,3 +89,60 @@ def test_cli_rejects_a_bad_sensor_model(capsys):
     from gateway.cli import main
     assert main(["design", "--sensor-order", "9", "--out", "/nonexistent/x.json"]) == 2
     assert "order" in capsys.readouterr().err
+
+
+def _toml(tmp_path, text):
+    f = tmp_path / "design.toml"
+    f.write_text(text)
+    return f
+
+
+def test_design_toml_holds_the_sensor_and_the_adaptation(tmp_path):
+    from design.spec import spec_from_toml
+    f = _toml(tmp_path, 'decay_rate = 0.5\nnoise_rms_mps2 = [0.04, 0.06]\n'
+                        '[sensor]\ncutoff_hz = 400\norder = 2\n'
+                        '[adaptation]\nms = [1.0, 1.3]\nc0 = [1.0]\nswitch_ratio = 0.1\n'
+                        '[parameters]\nms = 2.5\n')
+    spec = spec_from_toml(f)
+    assert spec.sensor == SensorModel(cutoff_hz=400.0, order=2)
+    assert spec.adapt_ms == (1.0, 1.3) and spec.adapt_c0 == (1.0,)
+    assert spec.selection["switch_ratio"] == 0.1 and spec.selection["settle_s"] == 2.0
+    assert spec.decay_rate == 0.5 and spec.noise_rms_mps2 == (0.04, 0.06)
+    assert spec.parameters.ms == 2.5 and spec.parameters.c0 == 68.83
+    assert spec_from_toml(f, decay_rate=2.0).decay_rate == 2.0     # an override wins
+    assert spec.to_dict()["selection"]["switch_ratio"] == 0.1
+
+
+def test_design_cli_writes_what_the_toml_asks_for(tmp_path, capsys):
+    from gateway.cli import main
+    from gateway.observer import ObserverFile
+    f = _toml(tmp_path, '[sensor]\ncutoff_hz = 300\n'
+                        '[adaptation]\nms = [1.0, 1.3]\nswitch_ratio = 0.15\n')
+    out = tmp_path / "o.json"
+    assert main(["design", "--spec", str(f), "--decay-rate", "0.5", "--out", str(out)]) == 0
+    ob = ObserverFile.load(out)
+    assert ob.sensor == SensorModel(cutoff_hz=300.0)
+    assert ob.adaptation["switch_ratio"] == 0.15 and len(ob.members) == 2
+    assert [p.ms for p, _ in ob.members] == pytest.approx([2.27, 1.3 * 2.27])
+    assert ob.design["decay_rate"] == 0.5 and ob.design["adapt_ms"] == [1.0, 1.3]
+
+
+@pytest.mark.parametrize("text,fragment", [
+    ("bogus = 1\n", "unknown key 'bogus'"),
+    ("decay_rate = 'fast'\n", "decay_rate = 'fast': expected a number"),
+    ("[adaptation]\nswitch_ratio = 1.5\n", "switch_ratio: expected < 1"),
+    ("[adaptation]\nnis = 1.0\n", "[adaptation]: unknown key 'nis'"),
+    ("[adaptation]\nms = [0.2]\n", "Table 2 box"),
+    ("[sensor]\norder = 7\n", "order"),
+    ("sensor = 3\n", "[sensor] must be a table"),
+    ("decay_rate = \n", "not valid TOML"),
+])
+def test_design_toml_errors_name_the_file_and_the_key(tmp_path, capsys, text, fragment):
+    from design.spec import spec_from_toml
+    from gateway.cli import main
+    f = _toml(tmp_path, text)
+    with pytest.raises(DesignError, match=re.escape(fragment)) as err:
+        spec_from_toml(f)
+    assert str(f) in str(err.value)
+    assert main(["design", "--spec", str(f), "--out", str(tmp_path / "x.json")]) == 2
+    assert fragment in capsys.readouterr().err and not (tmp_path / "x.json").exists()

@@ -6,6 +6,7 @@ Needs the design toolchain (cvxpy, Clarabel): ``pip install 'damper-gateway[desi
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
@@ -13,9 +14,9 @@ from gateway.errors import DesignError, ParameterError
 from gateway.model import Parameters, SensorModel
 
 
-def _epsilon(text: str) -> float | None:
+def _epsilon(text: str) -> float | str:
     if text == "free":
-        return None
+        return "free"
     try:
         value = float(text)
     except ValueError:
@@ -25,13 +26,14 @@ def _epsilon(text: str) -> float | None:
     return value
 
 
-def _cutoff(text: str) -> float | None:
+def _cutoff(text: str) -> float | str:
     if text.lower() in ("none", "inf", "ideal"):
-        return None
+        return "none"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a frequency in Hz or 'none', got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a frequency in Hz or 'none', got {text!r}") from None
     if not value > 0:
         raise argparse.ArgumentTypeError(f"expected > 0, got {text!r}")
     return value
@@ -42,47 +44,102 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
         "design", parents=parents, help="synthesize and verify an observer",
         description="Solve the observer LMIs, verify the solution numerically and write the "
-                    "observer file the runtime loads.")
-    p.add_argument("--method", choices=METHODS, default="h2",
+                    "observer file the runtime loads. Every option left out takes its value "
+                    "from --spec FILE.toml if given, else its default.")
+    p.add_argument("--spec", metavar="FILE.toml",
+                   help="design specification: the options below as top-level keys "
+                        "(rate_hz, decay_rate, offset_drift, …), [sensor], [adaptation] "
+                        "(ms, c0 grids and the selection settings) and [parameters]")
+    p.add_argument("--method", choices=METHODS, default=None,
                    help="h2 (default): certified discrete-time H2 filter; hinf: its H∞ twin; "
                         "kalman: nominal Kalman filter, certified; paper: Theorem 1 as "
                         "published; published: the paper's printed gain")
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="loop sample rate, 200 … 2000 Hz (default 1000)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help=f"loop sample rate, 200 … 2000 Hz (default {d.rate_hz:g})")
     p.add_argument("--out", metavar="FILE", help="observer file to write "
                    "(default observer-METHOD-RATEhz.json)")
-    p.add_argument("--u-max", type=float, default=1.0, help="certify for u in [0, U_MAX] (default 1)")
-    p.add_argument("--road-class", default="C", help="ISO 8608 class of the design road (default C)")
-    p.add_argument("--speed", type=float, default=20.0, metavar="M/S", help="design speed (default 20)")
-    p.add_argument("--road-scale", type=float, default=0.2, help="road amplitude scale (default 0.2)")
-    p.add_argument("--noise", type=float, nargs="+", default=[0.05], metavar="M/S2",
-                   help="accelerometer noise rms, one value or sprung and unsprung (default 0.05)")
-    p.add_argument("--er-psd", type=float, default=d.er_force_psd, metavar="N2/S",
+    p.add_argument("--u-max", type=float, default=None,
+                   help=f"certify for u in [0, U_MAX] (default {d.u_max:g})")
+    p.add_argument("--road-class", default=None,
+                   help=f"ISO 8608 class of the design road (default {d.road_class})")
+    p.add_argument("--speed", type=float, default=None, metavar="M/S",
+                   help=f"design speed (default {d.speed_mps:g})")
+    p.add_argument("--road-scale", type=float, default=None,
+                   help=f"road amplitude scale (default {d.road_scale:g})")
+    p.add_argument("--noise", type=float, nargs="+", default=None, metavar="M/S2",
+                   help="accelerometer noise rms, one value or sprung and unsprung "
+                        f"(default {d.noise_rms_mps2[0]:g})")
+    p.add_argument("--er-psd", type=float, default=None, metavar="N2/S",
                    help=f"PSD of the ER-force model error on dFer/dt (default {d.er_force_psd:g})")
-    p.add_argument("--body-force-rms", type=float, default=d.body_force_rms, metavar="N",
+    p.add_argument("--body-force-rms", type=float, default=None, metavar="N",
                    help="rms of the unknown body force the observer estimates as a sixth state "
                         f"(default {d.body_force_rms:g}; 0: five states only)")
-    p.add_argument("--body-force-bandwidth", type=float, default=d.body_force_bandwidth,
+    p.add_argument("--body-force-bandwidth", type=float, default=None,
                    metavar="RAD/S", help=f"its bandwidth (default {d.body_force_bandwidth:g})")
-    p.add_argument("--decay-rate", type=float, default=d.decay_rate, metavar="1/S",
+    p.add_argument("--decay-rate", type=float, default=None, metavar="1/S",
                    help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)")
-    p.add_argument("--offset-drift", type=float, default=d.offset_drift, metavar="M/S2/SQRT(S)",
+    p.add_argument("--offset-drift", type=float, default=None, metavar="M/S2/SQRT(S)",
                    help="random-walk intensity of each accelerometer's offset, estimated as a "
                         f"state (default {d.offset_drift:g}; 0: no offset states)")
-    p.add_argument("--sensor-cutoff-hz", type=_cutoff, default=d.sensor.cutoff_hz, metavar="HZ",
+    p.add_argument("--sensor-cutoff-hz", type=_cutoff, default=None, metavar="HZ",
                    help="the accelerometers' low-pass cut-off, or 'none' for an ideal sensor "
-                        f"(default {d.sensor.cutoff_hz:g}: a robust middle for an unknown "
-                        "sensor; say what yours is to gain more)")
-    p.add_argument("--sensor-order", type=int, default=d.sensor.order, metavar="N",
+                        "(default none: a common sensor lag cannot be told from the data, and "
+                        "one assumed costs on every sensor without it; say what yours is to "
+                        "gain more)")
+    p.add_argument("--sensor-order", type=int, default=None, metavar="N",
                    help=f"order of that Butterworth low-pass, 1 … 4 (default {d.sensor.order})")
-    p.add_argument("--sensor-delay-ms", type=float, default=d.sensor.delay_s * 1e3, metavar="MS",
+    p.add_argument("--sensor-delay-ms", type=float, default=None, metavar="MS",
                    help="the accelerometers' transport delay (default 0)")
     p.add_argument("--adapt", action="store_true",
                    help="adapt ms and c0 online: a bank of certified gains over the Table 2 box "
                         "(ms × 0.5 … 1.5, c0 × 0.8 … 1.2), the best-fitting one runs")
-    p.add_argument("--epsilon", type=_epsilon, default=2.0, help="Theorem 1's ε, or 'free' (paper)")
+    p.add_argument("--switch-ratio", type=float, default=None, metavar="R",
+                   help="the bank switches to a member whose averaged NIS is below R times "
+                        f"the running one's (default {d.selection['switch_ratio']:g})")
+    p.add_argument("--epsilon", type=_epsilon, default=None,
+                   help="Theorem 1's ε, or 'free' (paper; default 2)")
     p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
     p.set_defaults(func=run)
+
+
+def _spec(args: argparse.Namespace) -> DesignSpec:
+    """The DesignSpec of the command line: --spec (or the defaults), then each option given."""
+    from design.spec import spec_from_toml
+
+    base = spec_from_toml(args.spec) if args.spec else DesignSpec()
+    kw: dict = {}
+    for option, name in (("method", "method"), ("rate", "rate_hz"), ("u_max", "u_max"),
+                         ("road_class", "road_class"), ("speed", "speed_mps"),
+                         ("road_scale", "road_scale"), ("er_psd", "er_force_psd"),
+                         ("body_force_rms", "body_force_rms"),
+                         ("body_force_bandwidth", "body_force_bandwidth"),
+                         ("decay_rate", "decay_rate"), ("offset_drift", "offset_drift")):
+        if getattr(args, option) is not None:
+            kw[name] = getattr(args, option)
+    if args.epsilon is not None:
+        kw["epsilon"] = None if args.epsilon == "free" else args.epsilon
+    if args.noise is not None:
+        if len(args.noise) not in (1, 2):
+            raise DesignError("--noise takes one value or two (sprung, unsprung)")
+        kw["noise_rms_mps2"] = (args.noise[0], args.noise[-1])
+    if args.parameters:
+        kw["parameters"] = Parameters.from_toml(args.parameters)
+    s = base.sensor
+    if args.sensor_cutoff_hz is not None or args.sensor_order is not None \
+            or args.sensor_delay_ms is not None:
+        cutoff = s.cutoff_hz if args.sensor_cutoff_hz is None else args.sensor_cutoff_hz
+        try:
+            kw["sensor"] = SensorModel(
+                None if cutoff == "none" else cutoff,
+                s.order if args.sensor_order is None else args.sensor_order,
+                s.delay_s if args.sensor_delay_ms is None else args.sensor_delay_ms * 1e-3)
+        except ParameterError as err:
+            raise DesignError(f"--sensor-…: {err}") from None
+    if args.adapt:
+        kw["adapt_ms"], kw["adapt_c0"] = ADAPT_MS, ADAPT_C0
+    if args.switch_ratio is not None:
+        kw["selection"] = {**base.selection, "switch_ratio": args.switch_ratio}
+    return replace(base, **kw) if kw else base
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,25 +148,9 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as err:
         raise DesignError(f"the design toolchain is not installed ({err.name} missing): "
                           "pip install 'damper-gateway[design]'") from None
-    if len(args.noise) not in (1, 2):
-        raise DesignError("--noise takes one value or two (sprung, unsprung)")
-    noise = (args.noise[0], args.noise[-1])
-    params = Parameters.from_toml(args.parameters) if args.parameters else Parameters()
-    try:
-        sensor = SensorModel(args.sensor_cutoff_hz, args.sensor_order, args.sensor_delay_ms * 1e-3)
-    except ParameterError as err:
-        raise DesignError(f"--sensor-…: {err}") from None
-    spec = DesignSpec(method=args.method, rate_hz=args.rate, u_max=args.u_max,
-                      road_class=args.road_class, speed_mps=args.speed,
-                      road_scale=args.road_scale, noise_rms_mps2=noise,
-                      er_force_psd=args.er_psd, body_force_rms=args.body_force_rms,
-                      body_force_bandwidth=args.body_force_bandwidth, decay_rate=args.decay_rate,
-                      offset_drift=args.offset_drift, sensor=sensor,
-                      adapt_ms=ADAPT_MS if args.adapt else (),
-                      adapt_c0=ADAPT_C0 if args.adapt else (),
-                      epsilon=args.epsilon, parameters=params)
+    spec = _spec(args)
     result = design(spec)
-    out = Path(args.out or f"observer-{args.method}-{args.rate:g}hz.json")
+    out = Path(args.out or f"observer-{spec.method}-{spec.rate_hz:g}hz.json")
     result.observer.save(out)
     for line in result.report:
         print(line)
@@ -118,4 +159,3 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {check}")
     print(f"wrote {out} (sha256 {result.observer.sha256[:16]}…) in {result.seconds:.2f} s")
     return 0
-
