@@ -49,7 +49,8 @@ bench: $(STAMP)
 analyze: $(STAMP)
 	$(BIN)/damper-gateway analyze --out $(OUT)/analysis
 
-# Re-design the shipped default observer (gateway/data/observer.json).
+# Re-design the shipped default observer (gateway/data/observer.json): the `design` defaults
+# with the adaptation bank; this command reproduces the shipped file exactly.
 observer: $(STAMP)
 	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
 

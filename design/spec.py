@@ -52,7 +52,7 @@ class DesignSpec:
     decay_rate: float = 0.1          #: 1/s: every error mode decays at least this fast (the
                                      #: offsets' too: a faster one makes them follow the
                                      #: body motion of 2 Hz bumps)
-    offset_drift: float = 0.001      #: m/s²/√s: random-walk intensity of each accelerometer
+    offset_drift: float = 0.003      #: m/s²/√s: random-walk intensity of each accelerometer
                                      #: offset (0: no offset states)
     #: The sensor the design assumes (default ideal, see ``DEFAULT_SENSOR``); a user who
     #: knows the sensor says so and gains (150 Hz told: about half the error).
