@@ -146,3 +146,14 @@ def test_design_toml_errors_name_the_file_and_the_key(tmp_path, capsys, text, fr
     assert str(f) in str(err.value)
     assert main(["design", "--spec", str(f), "--out", str(tmp_path / "x.json")]) == 2
     assert fragment in capsys.readouterr().err and not (tmp_path / "x.json").exists()
+
+
+def test_the_shipped_design_toml_is_the_default_with_the_bank():
+    from pathlib import Path
+
+    from design.spec import ADAPT_C0, ADAPT_MS, spec_from_toml
+    from gateway.observer import ObserverFile
+    toml = Path(__file__).resolve().parents[1] / "design" / "observer.toml"
+    spec = spec_from_toml(toml)
+    assert spec == DesignSpec(adapt_ms=ADAPT_MS, adapt_c0=ADAPT_C0)
+    assert ObserverFile.load().design == spec.to_dict()       # the shipped file is this design
