@@ -40,11 +40,11 @@ from gateway.observer import Observer, ObserverFile
 from gateway.plant import Simulation, simulate
 from gateway.scenarios import load_scenario, shipped_scenarios
 
-PAPER_BEST = 0.0234          #: the paper's best simulated figure (Table 3, sinusoidal bumps)
-REGRESSION = 1.10            #: the model cases may lose at most 10 % against round 1
-OFFSET_SETTLE_S = 3.0        #: offsets must be absorbed within this time …
-OFFSET_WINDOW_S = 1.0        #: … judged on the mean error over windows this long
-OFFSET_TOLERANCE = 0.01      #: … as a fraction of the force span
+PAPER_BEST = 0.0234  #: the paper's best simulated figure (Table 3, sinusoidal bumps)
+REGRESSION = 1.10  #: the model cases may lose at most 10 % against round 1
+OFFSET_SETTLE_S = 3.0  #: offsets must be absorbed within this time …
+OFFSET_WINDOW_S = 1.0  #: … judged on the mean error over windows this long
+OFFSET_TOLERANCE = 0.01  #: … as a fraction of the force span
 ROUND1 = Path(__file__).resolve().parent / "data" / "observer-2026-round1.json"
 
 
@@ -58,8 +58,9 @@ def offset_error(force: np.ndarray, sim: Simulation) -> float:
     span = float(np.ptp(sim.force_n))
     fs = sim.scenario.sample_rate_hz
     start, width = int(round(OFFSET_SETTLE_S * fs)), int(round(OFFSET_WINDOW_S * fs))
-    means = [abs(float(np.mean(err[i:i + width])))
-             for i in range(start, len(err) - width + 1, width)]
+    means = [
+        abs(float(np.mean(err[i : i + width]))) for i in range(start, len(err) - width + 1, width)
+    ]
     return max(means, default=float("nan")) / span
 
 
@@ -69,8 +70,14 @@ def evaluate(name: str, observers: dict[str, ObserverFile]) -> dict:
     t0 = time.perf_counter()
     sim = simulate(sc)
     effects = sc.effects()
-    row: dict = {"scenario": sc.name, "effects": list(effects), "group": group(effects),
-                 "plant": sc.plant, "nrmse": {}, "offset_error": {}}
+    row: dict = {
+        "scenario": sc.name,
+        "effects": list(effects),
+        "group": group(effects),
+        "plant": sc.plant,
+        "nrmse": {},
+        "offset_error": {},
+    }
     for key, ob in observers.items():
         force, _ = Observer(ob).run(sim.accel, sim.duty_cycle)
         row["nrmse"][key] = nrmse(force, sim.force_n, sim.time_s)
@@ -104,14 +111,20 @@ def main() -> int:
     ap.add_argument("--check", action="store_true", help="exit 1 when a target is missed")
     args = ap.parse_args()
     ours = ObserverFile.load(args.observer)
-    observers = {"observer": ours,
-                 "paper": published_observer(ours.sample_rate_hz, ours.parameters),
-                 "round1": ObserverFile.load(ROUND1)}
+    observers = {
+        "observer": ours,
+        "paper": published_observer(ours.sample_rate_hz, ours.parameters),
+        "round1": ObserverFile.load(ROUND1),
+    }
     names = args.scenarios or shipped_scenarios()
-    print(f"observer {ours.method} ({ours.sha256[:12]}) vs the paper's published L and the "
-          f"round-1 default ({observers['round1'].sha256[:12]}), at {ours.sample_rate_hz:g} Hz")
-    head = (f"{'scenario':26s} {'group':8s} {'observer':>9s} {'paper L':>9s} {'round 1':>9s} "
-            f"{'offset':>7s}  effects; misses")
+    print(
+        f"observer {ours.method} ({ours.sha256[:12]}) vs the paper's published L and the "
+        f"round-1 default ({observers['round1'].sha256[:12]}), at {ours.sample_rate_hz:g} Hz"
+    )
+    head = (
+        f"{'scenario':26s} {'group':8s} {'observer':>9s} {'paper L':>9s} {'round 1':>9s} "
+        f"{'offset':>7s}  effects; misses"
+    )
     print(head)
     rows = []
     for name in names:
@@ -123,24 +136,41 @@ def main() -> int:
         what = ", ".join(r["effects"]) or "-"
         if r["plant"]:
             what = what.replace("plant", r["plant"])
-        print(f"{r['scenario']:26s} {r['group']:8s} {n['observer']:9.5f} {n['paper']:9.5f} "
-              f"{n['round1']:9.5f} {off_s:>7s}  {what}"
-              + (f"; MISSES: {'; '.join(r['misses'])}" if r["misses"] else ""))
+        print(
+            f"{r['scenario']:26s} {r['group']:8s} {n['observer']:9.5f} {n['paper']:9.5f} "
+            f"{n['round1']:9.5f} {off_s:>7s}  {what}"
+            + (f"; MISSES: {'; '.join(r['misses'])}" if r["misses"] else "")
+        )
     failed = [r for r in rows if r["misses"]]
-    by_group = {g: [r["nrmse"]["observer"] for r in rows if r["group"] == g]
-                for g in ("model", "single", "combined")}
-    print(f"targets met on {len(rows) - len(failed)} of {len(rows)} cases; worst NRMSE: "
-          + ", ".join(f"{g} {max(v):.5f}" for g, v in by_group.items() if v)
-          + f" (target {PAPER_BEST} for single and combined); "
-          f"{sum(r['nrmse']['observer'] <= r['nrmse']['paper'] for r in rows)} of {len(rows)} "
-          "no worse than the paper's L")
+    by_group = {
+        g: [r["nrmse"]["observer"] for r in rows if r["group"] == g]
+        for g in ("model", "single", "combined")
+    }
+    print(
+        f"targets met on {len(rows) - len(failed)} of {len(rows)} cases; worst NRMSE: "
+        + ", ".join(f"{g} {max(v):.5f}" for g, v in by_group.items() if v)
+        + f" (target {PAPER_BEST} for single and combined); "
+        f"{sum(r['nrmse']['observer'] <= r['nrmse']['paper'] for r in rows)} of {len(rows)} "
+        "no worse than the paper's L"
+    )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump({"observer": ours.sha256, "round1": observers["round1"].sha256,
-                       "targets": {"paper_best": PAPER_BEST, "regression": REGRESSION,
-                                   "offset_settle_s": OFFSET_SETTLE_S,
-                                   "offset_tolerance": OFFSET_TOLERANCE},
-                       "rows": rows, "met": len(rows) - len(failed)}, fh, indent=1)
+            json.dump(
+                {
+                    "observer": ours.sha256,
+                    "round1": observers["round1"].sha256,
+                    "targets": {
+                        "paper_best": PAPER_BEST,
+                        "regression": REGRESSION,
+                        "offset_settle_s": OFFSET_SETTLE_S,
+                        "offset_tolerance": OFFSET_TOLERANCE,
+                    },
+                    "rows": rows,
+                    "met": len(rows) - len(failed),
+                },
+                fh,
+                indent=1,
+            )
     return 1 if args.check and failed else 0
 
 

@@ -26,10 +26,20 @@ from gateway.observer import Observer
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
-VARIANTS = {"default (er 1, body 0.3 N)": {}, "ER-force noise 10": {"er_force_psd": 10.0},
-            "no body force": {"body_force_rms": 0.0}, "body force 0.5 N": {"body_force_rms": 0.5}}
-SCENARIOS = ("iso-c-asymmetry", "iso-d-asymmetry-large", "iso-c-hysteresis-dahl",
-             "iso-d-hysteresis-bouc-wen", "iso-c-vertex-heavy", "iso-d-vertex-light")
+VARIANTS = {
+    "default (er 1, body 0.3 N)": {},
+    "ER-force noise 10": {"er_force_psd": 10.0},
+    "no body force": {"body_force_rms": 0.0},
+    "body force 0.5 N": {"body_force_rms": 0.5},
+}
+SCENARIOS = (
+    "iso-c-asymmetry",
+    "iso-d-asymmetry-large",
+    "iso-c-hysteresis-dahl",
+    "iso-d-hysteresis-bouc-wen",
+    "iso-c-vertex-heavy",
+    "iso-d-vertex-light",
+)
 
 
 def main() -> int:
@@ -50,8 +60,10 @@ def main() -> int:
         table[s] = row
         print(f"{s:28s}" + "".join(f"{v:20.5f}" for v in row))
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, (a, b) = plt.subplots(2, 1, figsize=(10, 8))
     w = 0.8 / len(obs)
     for i, k in enumerate(obs):

@@ -44,15 +44,21 @@ CORNER = "RL"
 
 @dataclass
 class Run:
-    k: np.ndarray            #: sample index of each answered accelerometer frame
-    t: np.ndarray            #: its receive time
+    k: np.ndarray  #: sample index of each answered accelerometer frame
+    t: np.ndarray  #: its receive time
     force: np.ndarray
     status: np.ndarray
     gateway: Gateway
 
 
-def run(sim: Simulation, faults: tuple[Fault, ...] = (), *, seed: int = 1,
-        observer: ObserverFile | None = None, config: Config | None = None) -> Run:
+def run(
+    sim: Simulation,
+    faults: tuple[Fault, ...] = (),
+    *,
+    seed: int = 1,
+    observer: ObserverFile | None = None,
+    config: Config | None = None,
+) -> Run:
     """Feed the faulted frames through a fresh gateway."""
     config = config or Config(corners=(CORNER,))
     codec = NetworkCodec()
@@ -92,8 +98,7 @@ def _reaction(r: Run, status: Status, start: float) -> float:
     return float(r.t[m][0] - start) if m.any() else math.nan
 
 
-def _recovery(r: Run, base: Run, sim: Simulation, end: float,
-              final: Status = Status.OK) -> float:
+def _recovery(r: Run, base: Run, sim: Simulation, end: float, final: Status = Status.OK) -> float:
     """From ``end`` until the force error stays within the fault-free run's error at the
     same sample + 1 % of the true force span (what the fault costs, not the observer's own
     error), with the status back to ``final``."""
@@ -120,87 +125,181 @@ def table(duration_s: float) -> list[dict]:
     sim = simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
     base = run(sim)
     end_t = float(sim.time_s[-1])
-    a, w = 2.0, 1.0                     # the fault window [a, a + w) for the windowed rows
+    a, w = 2.0, 1.0  # the fault window [a, a + w) for the windowed rows
     rows = []
 
-    def row(name, faults, goal, *, status=None, window=(a, a + w), keys=(), check=None,
-            whole=False):
+    def row(
+        name, faults, goal, *, status=None, window=(a, a + w), keys=(), check=None, whole=False
+    ):
         r = run(sim, tuple(faults))
         c = r.gateway.corners[CORNER].counters
         lo, hi = (0.5, end_t + 1) if whole else window
         during = _ratio(r, base, sim, lo, hi)
         after = _ratio(r, base, sim, hi + 0.5, end_t + 1) if not whole else math.nan
-        entry = {"fault": name, "goal": goal,
-                 "reaction_s": _reaction(r, status, window[0]) if status else math.nan,
-                 "nrmse_during_x": during, "nrmse_after_x": after,
-                 "recovery_s": _recovery(r, base, sim, hi) if not whole else math.nan,
-                 "counters": {k: getattr(c, k) for k in keys},
-                 "max_abs_force_n": float(np.max(np.abs(r.force)))}
+        entry = {
+            "fault": name,
+            "goal": goal,
+            "reaction_s": _reaction(r, status, window[0]) if status else math.nan,
+            "nrmse_during_x": during,
+            "nrmse_after_x": after,
+            "recovery_s": _recovery(r, base, sim, hi) if not whole else math.nan,
+            "counters": {k: getattr(c, k) for k in keys},
+            "max_abs_force_n": float(np.max(np.abs(r.force))),
+        }
         entry["met"] = check(entry) if check else None
         rows.append(entry)
 
-    row("10 % of accel frames lost at random", [Fault("drop", rate=0.1)],
-        "≤ ×1.5", whole=True, keys=("lost", "interpolated", "bridged"),
-        check=lambda e: e["nrmse_during_x"] <= 1.5)
-    row("30 % of accel frames lost at random", [Fault("drop", rate=0.3)],
-        "≤ ×3", whole=True, keys=("lost", "interpolated", "bridged"),
-        check=lambda e: e["nrmse_during_x"] <= 3.0)
-    row("1 % of accel frames swapped with their neighbour", [Fault("reorder", rate=0.01)],
-        "≤ ×1.2, a late frame costs ≤ 1 sample", whole=True, keys=("late", "lost", "bridged"),
-        check=lambda e: e["nrmse_during_x"] <= 1.2)
+    row(
+        "10 % of accel frames lost at random",
+        [Fault("drop", rate=0.1)],
+        "≤ ×1.5",
+        whole=True,
+        keys=("lost", "interpolated", "bridged"),
+        check=lambda e: e["nrmse_during_x"] <= 1.5,
+    )
+    row(
+        "30 % of accel frames lost at random",
+        [Fault("drop", rate=0.3)],
+        "≤ ×3",
+        whole=True,
+        keys=("lost", "interpolated", "bridged"),
+        check=lambda e: e["nrmse_during_x"] <= 3.0,
+    )
+    row(
+        "1 % of accel frames swapped with their neighbour",
+        [Fault("reorder", rate=0.01)],
+        "≤ ×1.2, a late frame costs ≤ 1 sample",
+        whole=True,
+        keys=("late", "lost", "bridged"),
+        check=lambda e: e["nrmse_during_x"] <= 1.2,
+    )
     for n in (14, 29):
-        row(f"a gap of {n} frames", [Fault("drop", start_s=a, duration_s=(n - 0.5) * 1e-3)],
-            f"lost = {n}", window=(a, a + n * 1e-3), keys=("lost", "repeated"),
-            check=lambda e, n=n: e["counters"]["lost"] == n and e["counters"]["repeated"] == 0)
-    row("sender restarts its counter, nothing lost", [Fault("restart_counter", start_s=a)],
-        "≤ 1 sample disturbed", window=(a, a + 0.01), keys=("restarts", "lost", "bridged", "late"),
-        check=lambda e: e["counters"]["bridged"] <= 1)
-    row("valid CRC, counter 15 (ACCEL, 1 %)", [Fault("bad_counter", rate=0.01)],
-        "rejected, counted", whole=True, keys=("bad_counter", "bad_crc"),
-        check=lambda e: e["counters"]["bad_counter"] > 0 and e["counters"]["bad_crc"] == 0)
-    row("valid CRC, counter 15 (DUTY, all)", [Fault("bad_counter", message="duty")],
-        "rejected, counted; DEGRADED", whole=True, keys=("bad_counter", "duty"),
+        row(
+            f"a gap of {n} frames",
+            [Fault("drop", start_s=a, duration_s=(n - 0.5) * 1e-3)],
+            f"lost = {n}",
+            window=(a, a + n * 1e-3),
+            keys=("lost", "repeated"),
+            check=lambda e, n=n: e["counters"]["lost"] == n and e["counters"]["repeated"] == 0,
+        )
+    row(
+        "sender restarts its counter, nothing lost",
+        [Fault("restart_counter", start_s=a)],
+        "≤ 1 sample disturbed",
+        window=(a, a + 0.01),
+        keys=("restarts", "lost", "bridged", "late"),
+        check=lambda e: e["counters"]["bridged"] <= 1,
+    )
+    row(
+        "valid CRC, counter 15 (ACCEL, 1 %)",
+        [Fault("bad_counter", rate=0.01)],
+        "rejected, counted",
+        whole=True,
+        keys=("bad_counter", "bad_crc"),
+        check=lambda e: e["counters"]["bad_counter"] > 0 and e["counters"]["bad_crc"] == 0,
+    )
+    row(
+        "valid CRC, counter 15 (DUTY, all)",
+        [Fault("bad_counter", message="duty")],
+        "rejected, counted; DEGRADED",
+        whole=True,
+        keys=("bad_counter", "duty"),
         status=Status.DEGRADED,
-        check=lambda e: e["counters"]["duty"] == 0 and e["counters"]["bad_counter"] > 0)
-    row("wrong DLC (1 %)", [Fault("wrong_length", rate=0.01)], "counted as wrong length",
-        whole=True, keys=("wrong_length", "bad_crc"),
-        check=lambda e: e["counters"]["wrong_length"] > 0 and e["counters"]["bad_crc"] == 0)
-    row("accel values stuck for 1 s", [Fault("stuck", start_s=a, duration_s=w)],
-        "flagged ≤ 50 ms; recovery ≤ 0.5 s", status=Status.SENSOR_FAULT,
+        check=lambda e: e["counters"]["duty"] == 0 and e["counters"]["bad_counter"] > 0,
+    )
+    row(
+        "wrong DLC (1 %)",
+        [Fault("wrong_length", rate=0.01)],
+        "counted as wrong length",
+        whole=True,
+        keys=("wrong_length", "bad_crc"),
+        check=lambda e: e["counters"]["wrong_length"] > 0 and e["counters"]["bad_crc"] == 0,
+    )
+    row(
+        "accel values stuck for 1 s",
+        [Fault("stuck", start_s=a, duration_s=w)],
+        "flagged ≤ 50 ms; recovery ≤ 0.5 s",
+        status=Status.SENSOR_FAULT,
         keys=("sensor_faults",),
-        check=lambda e: e["reaction_s"] <= 0.05 and e["recovery_s"] <= 0.5)
-    row("values railed at full scale for 0.2 s", [Fault("railed", start_s=a, duration_s=0.2)],
-        "flagged at once; |F| plausible; recovery ≤ 0.5 s", status=Status.SENSOR_FAULT,
-        window=(a, a + 0.2), keys=("sensor_faults",),
-        check=lambda e: e["reaction_s"] <= 0.0011 and e["recovery_s"] <= 0.5
-        and e["max_abs_force_n"] <= 2 * float(sim.force_n.max() - sim.force_n.min()))
-    row("duty-cycle frames stopped for 0.5 s", [Fault("duty_stop", start_s=a, duration_s=0.5)],
-        "DEGRADED ≈ 101 ms after the last", status=Status.DEGRADED, window=(a, a + 0.5),
-        keys=("duty",), check=lambda e: 0.09 <= e["reaction_s"] <= 0.112)
-    row("5 % of accel frames duplicated", [Fault("duplicate", rate=0.05)], "no effect",
-        whole=True, keys=("repeated",), check=lambda e: e["nrmse_during_x"] <= 1.01)
-    row("jitter 0 … 0.9 ms on accel frames", [Fault("delay", jitter_s=0.9e-3)], "≤ ×1.2",
-        whole=True, keys=("late", "lost", "unexpected"),
-        check=lambda e: e["nrmse_during_x"] <= 1.2)
-    row("1 % corrupted CRC", [Fault("corrupt_crc", rate=0.01)], "rejected, ≈ 1 % loss",
-        whole=True, keys=("bad_crc", "bridged"), check=lambda e: e["counters"]["bad_crc"] > 0)
-    row("offset +20 m/s² on z̈s for 1 s", [Fault("offset", start_s=a, duration_s=w,
-                                                  value=20.0, channel="sprung")],
-        "flagged", status=Status.SENSOR_FAULT, keys=("sensor_faults",),
-        check=lambda e: not math.isnan(e["reaction_s"]))
-    row("noise burst 5 m/s² rms for 0.3 s", [Fault("noise_burst", start_s=a, duration_s=0.3,
-                                                   value=5.0)],
-        "flagged or bounded", status=Status.SENSOR_FAULT, window=(a, a + 0.3),
-        keys=("sensor_faults",), check=lambda e: e["recovery_s"] <= 0.5)
-    row("babbling node (ID 0x001), 3 kHz, 1 s", [Fault("babble", start_s=a, duration_s=w,
-                                                      rate_hz=3000, frame_id=0x001)],
-        "estimate unharmed", keys=("bad_crc", "lost"),
-        check=lambda e: e["nrmse_during_x"] <= 1.01)
-    row("babbling node on the accel ID, 2 kHz, 1 s", [Fault("babble", start_s=a, duration_s=w,
-                                                            rate_hz=2000)],
-        "rejected (1/256 pass the CRC)", keys=("bad_crc", "bad_counter", "late", "repeated",
-                                                "unexpected", "sensor_faults"),
-        check=lambda e: e["counters"]["bad_crc"] > 1000)
+        check=lambda e: e["reaction_s"] <= 0.05 and e["recovery_s"] <= 0.5,
+    )
+    row(
+        "values railed at full scale for 0.2 s",
+        [Fault("railed", start_s=a, duration_s=0.2)],
+        "flagged at once; |F| plausible; recovery ≤ 0.5 s",
+        status=Status.SENSOR_FAULT,
+        window=(a, a + 0.2),
+        keys=("sensor_faults",),
+        check=lambda e: (
+            e["reaction_s"] <= 0.0011
+            and e["recovery_s"] <= 0.5
+            and e["max_abs_force_n"] <= 2 * float(sim.force_n.max() - sim.force_n.min())
+        ),
+    )
+    row(
+        "duty-cycle frames stopped for 0.5 s",
+        [Fault("duty_stop", start_s=a, duration_s=0.5)],
+        "DEGRADED ≈ 101 ms after the last",
+        status=Status.DEGRADED,
+        window=(a, a + 0.5),
+        keys=("duty",),
+        check=lambda e: 0.09 <= e["reaction_s"] <= 0.112,
+    )
+    row(
+        "5 % of accel frames duplicated",
+        [Fault("duplicate", rate=0.05)],
+        "no effect",
+        whole=True,
+        keys=("repeated",),
+        check=lambda e: e["nrmse_during_x"] <= 1.01,
+    )
+    row(
+        "jitter 0 … 0.9 ms on accel frames",
+        [Fault("delay", jitter_s=0.9e-3)],
+        "≤ ×1.2",
+        whole=True,
+        keys=("late", "lost", "unexpected"),
+        check=lambda e: e["nrmse_during_x"] <= 1.2,
+    )
+    row(
+        "1 % corrupted CRC",
+        [Fault("corrupt_crc", rate=0.01)],
+        "rejected, ≈ 1 % loss",
+        whole=True,
+        keys=("bad_crc", "bridged"),
+        check=lambda e: e["counters"]["bad_crc"] > 0,
+    )
+    row(
+        "offset +20 m/s² on z̈s for 1 s",
+        [Fault("offset", start_s=a, duration_s=w, value=20.0, channel="sprung")],
+        "flagged",
+        status=Status.SENSOR_FAULT,
+        keys=("sensor_faults",),
+        check=lambda e: not math.isnan(e["reaction_s"]),
+    )
+    row(
+        "noise burst 5 m/s² rms for 0.3 s",
+        [Fault("noise_burst", start_s=a, duration_s=0.3, value=5.0)],
+        "flagged or bounded",
+        status=Status.SENSOR_FAULT,
+        window=(a, a + 0.3),
+        keys=("sensor_faults",),
+        check=lambda e: e["recovery_s"] <= 0.5,
+    )
+    row(
+        "babbling node (ID 0x001), 3 kHz, 1 s",
+        [Fault("babble", start_s=a, duration_s=w, rate_hz=3000, frame_id=0x001)],
+        "estimate unharmed",
+        keys=("bad_crc", "lost"),
+        check=lambda e: e["nrmse_during_x"] <= 1.01,
+    )
+    row(
+        "babbling node on the accel ID, 2 kHz, 1 s",
+        [Fault("babble", start_s=a, duration_s=w, rate_hz=2000)],
+        "rejected (1/256 pass the CRC)",
+        keys=("bad_crc", "bad_counter", "late", "repeated", "unexpected", "sensor_faults"),
+        check=lambda e: e["counters"]["bad_crc"] > 1000,
+    )
     return rows
 
 
@@ -214,14 +313,17 @@ def loss_curve(duration_s: float, rates: list[float]) -> dict[str, list[float]]:
     switched on loss (interpolated steps, then prediction), and prediction alone."""
     sim = simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
     base = run(sim)
-    curves: dict[str, list[float]] = {"gain switched on loss (as built)": [],
-                                      "interpolated steps, then prediction": [],
-                                      "prediction alone": []}
+    curves: dict[str, list[float]] = {
+        "gain switched on loss (as built)": [],
+        "interpolated steps, then prediction": [],
+        "prediction alone": [],
+    }
     keep_gain, keep_interp = daemon.loss_gain, daemon.INTERPOLATE_MAX
     for rate in rates:
         faults = (Fault("drop", rate=rate),) if rate > 0 else ()
-        for name, gain, interp in zip(curves, (keep_gain, None, None),
-                                      (keep_interp, keep_interp, 0), strict=True):
+        for name, gain, interp in zip(
+            curves, (keep_gain, None, None), (keep_interp, keep_interp, 0), strict=True
+        ):
             daemon.loss_gain = gain if gain is not None else _no_loss_gain
             daemon.INTERPOLATE_MAX = interp
             try:
@@ -238,17 +340,21 @@ def main() -> int:
     ap.add_argument("--no-plot", action="store_true")
     args = ap.parse_args()
     rows = table(args.duration)
-    head = (f"{'fault':52s} {'reaction':>9s} {'NRMSE× during':>13s} {'after':>6s} "
-            f"{'recovery':>9s}  {'met':4s} goal; counters")
+    head = (
+        f"{'fault':52s} {'reaction':>9s} {'NRMSE× during':>13s} {'after':>6s} "
+        f"{'recovery':>9s}  {'met':4s} goal; counters"
+    )
     print(head)
     print("-" * len(head))
     for r in rows:
         met = {True: "yes", False: "NO", None: ""}[r["met"]]
         counters = " ".join(f"{k}={v}" for k, v in r["counters"].items())
-        print(f"{r['fault']:52s} {_fmt(r['reaction_s'], 'ms'):>9s} "
-              f"{_fmt(r['nrmse_during_x']):>13s} {_fmt(r['nrmse_after_x']):>6s} "
-              f"{_fmt(r['recovery_s'], 'ms'):>9s}  {met:4s} {r['goal']}; {counters}; "
-              f"max|F| {r['max_abs_force_n']:.1f} N")
+        print(
+            f"{r['fault']:52s} {_fmt(r['reaction_s'], 'ms'):>9s} "
+            f"{_fmt(r['nrmse_during_x']):>13s} {_fmt(r['nrmse_after_x']):>6s} "
+            f"{_fmt(r['recovery_s'], 'ms'):>9s}  {met:4s} {r['goal']}; {counters}; "
+            f"max|F| {r['max_abs_force_n']:.1f} N"
+        )
     if not args.no_plot:
         rates = [0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5]
         curves = loss_curve(args.duration, rates)
@@ -257,8 +363,10 @@ def main() -> int:
         for i, q in enumerate(rates):
             print(f"{q:9.2f}  " + "  ".join(f"{c[i]:36.2f}" for c in curves.values()))
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
         for (name, c), style in zip(curves.items(), ("o-", "s--", "^:"), strict=True):
             ax.plot(np.array(rates) * 100, c, style, label=name)

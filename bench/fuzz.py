@@ -28,8 +28,17 @@ from gateway.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.daemon import Gateway
 
-_COUNTED = ("accel", "duty", "wrong_length", "bad_crc", "bad_counter", "repeated", "late",
-            "unexpected", "errors")
+_COUNTED = (
+    "accel",
+    "duty",
+    "wrong_length",
+    "bad_crc",
+    "bad_counter",
+    "repeated",
+    "late",
+    "unexpected",
+    "errors",
+)
 
 
 def _drain(gw: Gateway, timeout_s: float = 120.0) -> None:
@@ -41,18 +50,28 @@ def _drain(gw: Gateway, timeout_s: float = 120.0) -> None:
 
 def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int = 1) -> dict:
     rng = np.random.default_rng(seed)
-    config = Config(bus=BusConfig("virtual", f"fuzz-{seed}-{time.monotonic_ns()}"),
-                    corners=("FL", "RL"), stale_after_s=0.05, record_dir=Path(record_dir))
+    config = Config(
+        bus=BusConfig("virtual", f"fuzz-{seed}-{time.monotonic_ns()}"),
+        corners=("FL", "RL"),
+        stale_after_s=0.05,
+        record_dir=Path(record_dir),
+    )
     codec = NetworkCodec()
     gw = Gateway(config, codec=codec)
     gw.open()
     thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
     thread.start()
     src = config.bus.open()
-    handled = sorted({loop.accel.frame_id for loop in gw.corners.values()}
-                     | {loop.duty.frame_id for loop in gw.corners.values()})
-    ids = handled + [codec[config.message("truth", c)].frame_id for c in config.corners] \
-        + [codec[config.message("force", c)].frame_id for c in config.corners] + [0x000, 0x7FF]
+    handled = sorted(
+        {loop.accel.frame_id for loop in gw.corners.values()}
+        | {loop.duty.frame_id for loop in gw.corners.values()}
+    )
+    ids = (
+        handled
+        + [codec[config.message("truth", c)].frame_id for c in config.corners]
+        + [codec[config.message("force", c)].frame_id for c in config.corners]
+        + [0x000, 0x7FF]
+    )
     expected = 0
     t0 = time.perf_counter()
     batch = 5000
@@ -60,18 +79,24 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
         n = min(batch, random_frames - start)
         fid = rng.choice(ids, n)
         dlc = rng.integers(0, 9, n)
-        flags = rng.random((n, 3)) < (0.05, 0.02, 0.01)       # extended, remote, error
+        flags = rng.random((n, 3)) < (0.05, 0.02, 0.01)  # extended, remote, error
         payload = rng.integers(0, 256, (n, 8), dtype=np.uint8)
         for i in range(n):
             ext, rtr, err = (bool(v) for v in flags[i])
-            msg = can.Message(arbitration_id=int(fid[i]), is_extended_id=ext,
-                              is_remote_frame=rtr, is_error_frame=err,
-                              data=None if rtr else bytes(payload[i, :dlc[i]]), dlc=int(dlc[i]))
+            msg = can.Message(
+                arbitration_id=int(fid[i]),
+                is_extended_id=ext,
+                is_remote_frame=rtr,
+                is_error_frame=err,
+                data=None if rtr else bytes(payload[i, : dlc[i]]),
+                dlc=int(dlc[i]),
+            )
             src.send(msg)
             expected += int(fid[i]) in handled and not (ext or rtr or err)
         _drain(gw)
-    kinds = [(loop.accel, ("SprungAccel", "UnsprungAccel")) for loop in gw.corners.values()] \
-        + [(loop.duty, ("DutyCycle",)) for loop in gw.corners.values()]
+    kinds = [(loop.accel, ("SprungAccel", "UnsprungAccel")) for loop in gw.corners.values()] + [
+        (loop.duty, ("DutyCycle",)) for loop in gw.corners.values()
+    ]
     for start in range(0, valid_frames, batch):
         n = min(batch, valid_frames - start)
         for i in range(n):
@@ -80,8 +105,13 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
             for name in names:
                 s = c.message.get_signal_by_name(name)
                 values[name] = float(rng.uniform(s.minimum, s.maximum))
-            src.send(can.Message(arbitration_id=c.frame_id, is_extended_id=False,
-                                 data=c.encode(values, int(rng.integers(0, 15)))))
+            src.send(
+                can.Message(
+                    arbitration_id=c.frame_id,
+                    is_extended_id=False,
+                    data=c.encode(values, int(rng.integers(0, 15))),
+                )
+            )
             expected += 1
         _drain(gw)
     elapsed = time.perf_counter() - t0
@@ -95,12 +125,20 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
     files = sorted(Path(record_dir).rglob("*.mcap"))
     if files:
         from gateway.recording.reader import read_recordings
+
         recorded = len(read_recordings([str(f) for f in files]).frames)
-    return {"frames": random_frames + valid_frames, "expected_counted": expected,
-            "counted": counted, "consistent": counted == expected, "finite": finite,
-            "errors": sum(k["errors"] for k in counters.values()),
-            "recorded_frames": recorded, "files": len(files), "seconds": elapsed,
-            "counters": counters}
+    return {
+        "frames": random_frames + valid_frames,
+        "expected_counted": expected,
+        "counted": counted,
+        "consistent": counted == expected,
+        "finite": finite,
+        "errors": sum(k["errors"] for k in counters.values()),
+        "recorded_frames": recorded,
+        "files": len(files),
+        "seconds": elapsed,
+        "counters": counters,
+    }
 
 
 def main() -> int:
@@ -111,10 +149,12 @@ def main() -> int:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         r = fuzz(args.random, args.valid, record_dir=Path(tmp), seed=args.seed)
-    print(f"{r['frames']} frames in {r['seconds']:.1f} s ({r['frames'] / r['seconds']:.0f}/s): "
-          f"exceptions {r['errors']}, states finite: {r['finite']}, counters consistent: "
-          f"{r['consistent']} ({r['counted']} counted of {r['expected_counted']} handled), "
-          f"recording read back: {r['recorded_frames']} frames in {r['files']} file(s)")
+    print(
+        f"{r['frames']} frames in {r['seconds']:.1f} s ({r['frames'] / r['seconds']:.0f}/s): "
+        f"exceptions {r['errors']}, states finite: {r['finite']}, counters consistent: "
+        f"{r['consistent']} ({r['counted']} counted of {r['expected_counted']} handled), "
+        f"recording read back: {r['recorded_frames']} frames in {r['files']} file(s)"
+    )
     for corner, k in r["counters"].items():
         print(f"  {corner}: " + " ".join(f"{n}={v}" for n, v in k.items() if v))
     ok = r["errors"] == 0 and r["finite"] and r["consistent"]

@@ -40,8 +40,14 @@ from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.plotting import save_figure
 from gateway.progress import progress as progress_bar
-from gateway.scenarios import (TABLE2_ORDER, DamperModel, DutySchedule, Iso8608Road, Scenario,
-                               table2_draw)
+from gateway.scenarios import (
+    TABLE2_ORDER,
+    DamperModel,
+    DutySchedule,
+    Iso8608Road,
+    Scenario,
+    table2_draw,
+)
 
 
 @dataclass
@@ -56,8 +62,9 @@ class ErrorSystem:
     H_true: np.ndarray
 
 
-def error_system(obs: ObserverFile, plant_params: Parameters | None = None,
-                 theta: float = 0.0) -> ErrorSystem:
+def error_system(
+    obs: ObserverFile, plant_params: Parameters | None = None, theta: float = 0.0
+) -> ErrorSystem:
     """The linear error system of ``obs`` (n states) against the 5-state plant."""
     m = obs.matrices
     dt = obs.sample_time_s
@@ -67,7 +74,7 @@ def error_system(obs: ObserverFile, plant_params: Parameters | None = None,
     F_t = m["F"] + theta * m["B_phi"] @ m["Gamma"]
     M, C, G, H = m["M"], m["C"], m["G"], m["H"]
     n = obs.nstates
-    Pi = np.eye(5, n)                      # the model's 5 states out of the observer's n
+    Pi = np.eye(5, n)  # the model's 5 states out of the observer's n
     IMC = np.eye(n) - M @ C
     K = F_t @ M + G
     A = np.block([[Ad_t, np.zeros((5, n))], [K @ plant.C, F_t @ IMC]])
@@ -89,14 +96,18 @@ def frequency_response(sys_: ErrorSystem, freqs_hz: np.ndarray) -> tuple[np.ndar
     for i, f in enumerate(freqs_hz):
         z = np.exp(2j * math.pi * f * sys_.dt)
         G = sys_.C @ np.linalg.solve(z * np.eye(n) - sys_.A, sys_.B) + sys_.D
-        road[i] = np.abs(G[:, 0]) * 2 * math.pi * f        # żr = jω zr
+        road[i] = np.abs(G[:, 0]) * 2 * math.pi * f  # żr = jω zr
         noise[i] = np.abs(G[:, 1:]).max(axis=1)
     return road, noise
 
 
-def predicted_rms(sys_: ErrorSystem, road_psd: float, noise_rms: float,
-                  road_band_hz: tuple[float, float] = (0.22, 200.0),
-                  points: int = 600) -> tuple[float, float]:
+def predicted_rms(
+    sys_: ErrorSystem,
+    road_psd: float,
+    noise_rms: float,
+    road_band_hz: tuple[float, float] = (0.22, 200.0),
+    points: int = 600,
+) -> tuple[float, float]:
     """Stationary rms force error and rms true force (N), integrated over frequency.
 
     The road velocity is white with one-sided PSD ``road_psd`` inside ``road_band_hz`` (the
@@ -105,21 +116,26 @@ def predicted_rms(sys_: ErrorSystem, road_psd: float, noise_rms: float,
     also gives a figure for an observer with a marginal (non-decaying) mode.
     """
     nyq = 0.5 / sys_.dt
-    f = np.logspace(math.log10(road_band_hz[0]), math.log10(min(road_band_hz[1], nyq * 0.999)),
-                    points)
+    f = np.logspace(
+        math.log10(road_band_hz[0]), math.log10(min(road_band_hz[1], nyq * 0.999)), points
+    )
     fn = np.logspace(-2, math.log10(nyq * 0.999), points)
     n = sys_.A.shape[0]
     out = sys_.C[-1:]
 
     def gains(freqs: np.ndarray, cols: slice) -> np.ndarray:
         z = np.exp(2j * math.pi * freqs * sys_.dt)[:, None, None]
-        X = np.linalg.solve(z * np.eye(n) - sys_.A, np.broadcast_to(sys_.B[:, cols],
-                                                                     (len(freqs), n, sys_.B[:, cols].shape[1])))
-        return np.abs(out @ X + sys_.D[-1:, cols]) ** 2            # (k, 1, m)
+        X = np.linalg.solve(
+            z * np.eye(n) - sys_.A,
+            np.broadcast_to(sys_.B[:, cols], (len(freqs), n, sys_.B[:, cols].shape[1])),
+        )
+        return np.abs(out @ X + sys_.D[-1:, cols]) ** 2  # (k, 1, m)
 
     # the discrete road input is a per-sample velocity: one-sided PSD G ↔ per-sample G / (2T)
     err_road = np.trapezoid(gains(f, slice(0, 1))[:, 0, 0], f) * road_psd
-    err_noise = np.trapezoid(gains(fn, slice(1, 3))[:, 0, :].sum(axis=1), fn) * 2 * noise_rms ** 2 * sys_.dt
+    err_noise = (
+        np.trapezoid(gains(fn, slice(1, 3))[:, 0, :].sum(axis=1), fn) * 2 * noise_rms**2 * sys_.dt
+    )
     plant_A = sys_.A[:5, :5]
     z = np.exp(2j * math.pi * f * sys_.dt)[:, None, None]
     Xf = np.linalg.solve(z * np.eye(5) - plant_A, np.broadcast_to(sys_.B[:5, :1], (len(f), 5, 1)))
@@ -129,6 +145,7 @@ def predicted_rms(sys_: ErrorSystem, road_psd: float, noise_rms: float,
 
 def plot_frequency_responses(obs: ObserverFile, ref: ObserverFile | None, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -159,8 +176,9 @@ def plot_frequency_responses(obs: ObserverFile, ref: ObserverFile | None, path: 
         ax.legend()
     for ax in axes.flat:
         ax.grid(True, which="both", alpha=0.3)
-    fig.suptitle(f"Estimation-error frequency responses at {obs.sample_rate_hz:g} Hz "
-                 f"(linearised at u = 0)")
+    fig.suptitle(
+        f"Estimation-error frequency responses at {obs.sample_rate_hz:g} Hz (linearised at u = 0)"
+    )
     fig.tight_layout()
     save_figure(fig, path)
 
@@ -169,22 +187,27 @@ def _db(x: np.ndarray) -> np.ndarray:
     return 20 * np.log10(np.maximum(x, 1e-12))
 
 
-def vertex_study(obs: ObserverFile, road_psd: float, noise_rms: float,
-                 theta: float = 0.1) -> dict[str, np.ndarray]:
+def vertex_study(
+    obs: ObserverFile, road_psd: float, noise_rms: float, theta: float = 0.1
+) -> dict[str, np.ndarray]:
     """Every vertex of the Table 2 box: spectral radius and predicted rms force error."""
     nominal = obs.parameters
     names = list(UNCERTAINTY)
     rho, err, force = [], [], []
     for signs in itertools.product((-1.0, 1.0), repeat=len(names)):
-        p = nominal.replace(**{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
-                               for n, s in zip(names, signs)})
+        p = nominal.replace(
+            **{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n]) for n, s in zip(names, signs)}
+        )
         es = error_system(obs, p, theta)
         rho.append(float(np.max(np.abs(np.linalg.eigvals(es.A)))))
         e, f = predicted_rms(es, road_psd, noise_rms)
         err.append(e)
         force.append(f)
-    return {"spectral_radius": np.array(rho), "rms_error_n": np.array(err),
-            "rms_force_n": np.array(force)}
+    return {
+        "spectral_radius": np.array(rho),
+        "rms_error_n": np.array(err),
+        "rms_force_n": np.array(force),
+    }
 
 
 def random_parameters(nominal: Parameters, rng: np.random.Generator) -> Parameters:
@@ -192,17 +215,26 @@ def random_parameters(nominal: Parameters, rng: np.random.Generator) -> Paramete
     return table2_draw(nominal, rng)
 
 
-def draw_study(observers: list[ObserverFile], draws: int, seed: int = 2019,
-               duration_s: float = 5.0, progress: bool = True) -> np.ndarray:
+def draw_study(
+    observers: list[ObserverFile],
+    draws: int,
+    seed: int = 2019,
+    duration_s: float = 5.0,
+    progress: bool = True,
+) -> np.ndarray:
     """Force NRMSE of each observer over ``draws`` random plants (ISO C, switching u)."""
     rng = np.random.default_rng(seed)
     out = np.empty((draws, len(observers)))
     nominal = observers[0].parameters
     for i in range(draws):
-        sc = Scenario(name=f"draw-{i}", duration_s=duration_s, seed=seed + i,
-                      road=Iso8608Road("C", 20.0, 0.2, seed + i),
-                      duty=DutySchedule("switching", seed=seed + i),
-                      parameters=random_parameters(nominal, rng))
+        sc = Scenario(
+            name=f"draw-{i}",
+            duration_s=duration_s,
+            seed=seed + i,
+            road=Iso8608Road("C", 20.0, 0.2, seed + i),
+            duty=DutySchedule("switching", seed=seed + i),
+            parameters=random_parameters(nominal, rng),
+        )
         sim = simulate(sc)
         for j, ob in enumerate(observers):
             force, _ = Observer(ob).run(sim.accel, sim.duty_cycle)
@@ -216,13 +248,19 @@ def draw_study(observers: list[ObserverFile], draws: int, seed: int = 2019,
 
 def plot_robustness(names: list[str], vertex: list[dict], draws: np.ndarray, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5))
     bins = np.linspace(0, max(float(np.nanmax(draws)), 1e-3) * 1.05, 30)
     for j, name in enumerate(names):
-        a.hist(draws[:, j], bins=bins, alpha=0.55, label=f"{name} (median {np.median(draws[:, j]):.4f})")
+        a.hist(
+            draws[:, j],
+            bins=bins,
+            alpha=0.55,
+            label=f"{name} (median {np.median(draws[:, j]):.4f})",
+        )
     a.set_xlabel("force NRMSE")
     a.set_ylabel("plants")
     a.set_title(f"{len(draws)} random plants in the Table 2 box (nonlinear, ISO C, switching u)")
@@ -247,7 +285,7 @@ class Effect:
 
     label: str
     unit: str
-    values: Callable[[int], np.ndarray]          #: points → the swept values
+    values: Callable[[int], np.ndarray]  #: points → the swept values
     apply: Callable[[Scenario, float], Scenario]
     log_x: bool = False
 
@@ -258,52 +296,91 @@ def _sensors(sc: Scenario, **changes) -> Scenario:
 
 def _relative(name: str) -> Effect:
     r = UNCERTAINTY[name]
-    return Effect(f"{name} (Table 2: ±{100 * r:g} %)", "relative change",
-                  lambda n: np.linspace(-r, r, max(n, 2) | 1),
-                  lambda sc, v: dataclasses.replace(
-                      sc, parameters=sc.parameters.replace(**{name: getattr(sc.parameters, name) * (1 + v)})))
+    return Effect(
+        f"{name} (Table 2: ±{100 * r:g} %)",
+        "relative change",
+        lambda n: np.linspace(-r, r, max(n, 2) | 1),
+        lambda sc, v: dataclasses.replace(
+            sc, parameters=sc.parameters.replace(**{name: getattr(sc.parameters, name) * (1 + v)})
+        ),
+    )
 
 
 #: The effects :func:`sensitivity` sweeps, by name.
 EFFECTS: dict[str, Effect] = {
-    "sprung_offset": Effect("sprung accelerometer offset", "m/s²",
-                            lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
-                            lambda sc, v: _sensors(sc, offset_mps2=(v, 0.0))),
-    "unsprung_offset": Effect("unsprung accelerometer offset", "m/s²",
-                              lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
-                              lambda sc, v: _sensors(sc, offset_mps2=(0.0, v))),
-    "cutoff": Effect("sensor cut-off (first-order low-pass, both axes)", "Hz",
-                     lambda n: np.geomspace(50.0, 1000.0, max(n, 2)),
-                     lambda sc, v: _sensors(sc, cutoff_hz=(v, v), order=(1, 1)), log_x=True),
-    "sensor_delay": Effect("sensor delay (both axes)", "ms",
-                           lambda n: np.linspace(0.0, 5.0, max(n, 2)),
-                           lambda sc, v: _sensors(sc, delay_s=(v * 1e-3, v * 1e-3))),
-    "actuator_delay": Effect("actuator delay", "ms", lambda n: np.linspace(0.0, 20.0, max(n, 2)),
-                             lambda sc, v: dataclasses.replace(sc, actuator_delay_s=v * 1e-3)),
-    "asymmetry": Effect("damper asymmetry a: c0·(1 + a) rebound, c0·(1 − a) compression", "a",
-                        lambda n: np.linspace(0.0, 0.5, max(n, 2)),
-                        lambda sc, v: dataclasses.replace(
-                            sc, damper=dataclasses.replace(sc.damper, rebound=1 + v,
-                                                           compression=1 - v))),
-    "hysteresis": Effect("Dahl hysteretic force fh (δ = 1 mm)", "N",
-                         lambda n: np.linspace(0.0, 8.0, max(n, 2)),
-                         lambda sc, v: dataclasses.replace(
-                             sc, damper=dataclasses.replace(sc.damper, hysteresis="dahl",
-                                                            hysteresis_force_n=v))),
+    "sprung_offset": Effect(
+        "sprung accelerometer offset",
+        "m/s²",
+        lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
+        lambda sc, v: _sensors(sc, offset_mps2=(v, 0.0)),
+    ),
+    "unsprung_offset": Effect(
+        "unsprung accelerometer offset",
+        "m/s²",
+        lambda n: np.linspace(-0.3, 0.3, max(n, 2) | 1),
+        lambda sc, v: _sensors(sc, offset_mps2=(0.0, v)),
+    ),
+    "cutoff": Effect(
+        "sensor cut-off (first-order low-pass, both axes)",
+        "Hz",
+        lambda n: np.geomspace(50.0, 1000.0, max(n, 2)),
+        lambda sc, v: _sensors(sc, cutoff_hz=(v, v), order=(1, 1)),
+        log_x=True,
+    ),
+    "sensor_delay": Effect(
+        "sensor delay (both axes)",
+        "ms",
+        lambda n: np.linspace(0.0, 5.0, max(n, 2)),
+        lambda sc, v: _sensors(sc, delay_s=(v * 1e-3, v * 1e-3)),
+    ),
+    "actuator_delay": Effect(
+        "actuator delay",
+        "ms",
+        lambda n: np.linspace(0.0, 20.0, max(n, 2)),
+        lambda sc, v: dataclasses.replace(sc, actuator_delay_s=v * 1e-3),
+    ),
+    "asymmetry": Effect(
+        "damper asymmetry a: c0·(1 + a) rebound, c0·(1 − a) compression",
+        "a",
+        lambda n: np.linspace(0.0, 0.5, max(n, 2)),
+        lambda sc, v: dataclasses.replace(
+            sc, damper=dataclasses.replace(sc.damper, rebound=1 + v, compression=1 - v)
+        ),
+    ),
+    "hysteresis": Effect(
+        "Dahl hysteretic force fh (δ = 1 mm)",
+        "N",
+        lambda n: np.linspace(0.0, 8.0, max(n, 2)),
+        lambda sc, v: dataclasses.replace(
+            sc, damper=dataclasses.replace(sc.damper, hysteresis="dahl", hysteresis_force_n=v)
+        ),
+    ),
     **{name: _relative(name) for name in TABLE2_ORDER},
 }
 
 
 def sensitivity_base(nominal: Parameters, duration_s: float = 6.0, seed: int = 2026) -> Scenario:
     """The scenario every sweep starts from: ISO C, u switching over [0, 1], ideal sensors."""
-    return Scenario(name="sensitivity", duration_s=duration_s, seed=seed, noise_rms_mps2=0.05,
-                    road=Iso8608Road("C", 20.0, 0.2, seed),
-                    duty=DutySchedule("switching", low=0.0, high=1.0, mean_dwell_s=0.5, seed=seed),
-                    parameters=nominal, damper=DamperModel())
+    return Scenario(
+        name="sensitivity",
+        duration_s=duration_s,
+        seed=seed,
+        noise_rms_mps2=0.05,
+        road=Iso8608Road("C", 20.0, 0.2, seed),
+        duty=DutySchedule("switching", low=0.0, high=1.0, mean_dwell_s=0.5, seed=seed),
+        parameters=nominal,
+        damper=DamperModel(),
+    )
 
 
-def sensitivity(observers: dict[str, ObserverFile], effects: list[str] | None = None, *,
-                points: int = 5, duration_s: float = 6.0, seed: int = 2026) -> dict:
+def sensitivity(
+    observers: dict[str, ObserverFile],
+    effects: list[str] | None = None,
+    *,
+    points: int = 5,
+    duration_s: float = 6.0,
+    seed: int = 2026,
+) -> dict:
     """Force NRMSE of each observer against each effect's size, one effect at a time.
 
     Returns ``{"base": {...}, "effects": {name: {"label", "unit", "values", "nrmse":
@@ -321,18 +398,31 @@ def sensitivity(observers: dict[str, ObserverFile], effects: list[str] | None = 
         key = repr(sc)
         if key not in cache:
             sim = simulate(sc)
-            cache[key] = {k: nrmse(Observer(ob).run(sim.accel, sim.duty_cycle)[0],
-                                   sim.force_n, sim.time_s) for k, ob in observers.items()}
+            cache[key] = {
+                k: nrmse(Observer(ob).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+                for k, ob in observers.items()
+            }
         return cache[key]
 
     sweeps = [(n, v) for n in names for v in EFFECTS[n].values(points)]
-    out: dict = {"base": {"scenario": "ISO 8608 C, u switching over [0, 1], ideal sensors",
-                          "duration_s": duration_s, "seed": seed, "nrmse": run(base)},
-                 "effects": {}}
+    out: dict = {
+        "base": {
+            "scenario": "ISO 8608 C, u switching over [0, 1], ideal sensors",
+            "duration_s": duration_s,
+            "seed": seed,
+            "nrmse": run(base),
+        },
+        "effects": {},
+    }
     for n in names:
         e = EFFECTS[n]
-        out["effects"][n] = {"label": e.label, "unit": e.unit, "log_x": e.log_x,
-                             "values": [], "nrmse": {k: [] for k in observers}}
+        out["effects"][n] = {
+            "label": e.label,
+            "unit": e.unit,
+            "log_x": e.log_x,
+            "values": [],
+            "nrmse": {k: [] for k in observers},
+        }
     with progress_bar(total=len(sweeps), desc="sensitivity", unit="runs") as bar:
         for n, v in sweeps:
             res = run(EFFECTS[n].apply(base, float(v)))
@@ -347,6 +437,7 @@ def sensitivity(observers: dict[str, ObserverFile], effects: list[str] | None = 
 def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
     """One panel per effect (the Table 2 parameters together, one panel per observer)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -364,13 +455,13 @@ def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
     for ax, n in zip(axes.flat, others):
         e = eff[n]
         for (k, ys), st in zip(e["nrmse"].items(), styles):
-            line, = ax.plot(e["values"], ys, st, ms=4, label=label(k))
+            (line,) = ax.plot(e["values"], ys, st, ms=4, label=label(k))
             ax.axhline(result["base"]["nrmse"][k], color=line.get_color(), lw=0.7, alpha=0.5)
         if e["log_x"]:
             ax.set_xscale("log")
         ax.set_title(e["label"], fontsize=9)
         ax.set_xlabel(e["unit"])
-    for ax, k in zip(list(axes.flat)[len(others):], observers if params else []):
+    for ax, k in zip(list(axes.flat)[len(others) :], observers if params else []):
         for n in params:
             ax.plot(np.asarray(eff[n]["values"]) * 100, eff[n]["nrmse"][k], "-o", ms=3, label=n)
         ax.set_title(f"{label(k)}: each Table 2 parameter alone", fontsize=9)
@@ -386,17 +477,28 @@ def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
         ax.grid(True, which="both", alpha=0.3)
     if others:
         axes.flat[0].legend(fontsize=8)
-    fig.suptitle(f"Sensitivity of the force NRMSE to each effect alone "
-                 f"({result['base']['scenario']}, {result['base']['duration_s']:g} s; thin lines: "
-                 f"no effect; red: {target})", fontsize=10)
+    fig.suptitle(
+        f"Sensitivity of the force NRMSE to each effect alone "
+        f"({result['base']['scenario']}, {result['base']['duration_s']:g} s; thin lines: "
+        f"no effect; red: {target})",
+        fontsize=10,
+    )
     fig.tight_layout()
     save_figure(fig, path)
 
 
-def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws: int = 20,
-            road_psd: float | None = None, noise_rms: float = 0.05,
-            sensitivity_effects: list[str] | None = None, sensitivity_points: int = 0,
-            sensitivity_duration_s: float = 6.0) -> dict:
+def analyze(
+    obs: ObserverFile,
+    ref: ObserverFile | None,
+    out_dir: Path,
+    *,
+    draws: int = 20,
+    road_psd: float | None = None,
+    noise_rms: float = 0.05,
+    sensitivity_effects: list[str] | None = None,
+    sensitivity_points: int = 0,
+    sensitivity_duration_s: float = 6.0,
+) -> dict:
     """Write the plots and summary into ``out_dir``; return the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
     if road_psd is None:
@@ -408,37 +510,53 @@ def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws
     nrmse_draws = draw_study(observers, draws) if draws > 0 else np.zeros((0, len(observers)))
     if draws > 0:
         plot_robustness(names, vertex, nrmse_draws, out_dir / "robustness.png")
-    summary: dict = {"observer": {"method": obs.method, "sha256": obs.sha256,
-                                  "sample_rate_hz": obs.sample_rate_hz},
-                     "design_road_velocity_psd": road_psd, "noise_rms_mps2": noise_rms,
-                     "vertices": {}, "random_draws": {"count": draws}}
+    summary: dict = {
+        "observer": {
+            "method": obs.method,
+            "sha256": obs.sha256,
+            "sample_rate_hz": obs.sample_rate_hz,
+        },
+        "design_road_velocity_psd": road_psd,
+        "noise_rms_mps2": noise_rms,
+        "vertices": {},
+        "random_draws": {"count": draws},
+    }
     for name, v in zip(names, vertex):
         rel = v["rms_error_n"] / v["rms_force_n"]
         summary["vertices"][name] = {
-            "count": len(rel), "all_stable": bool(np.all(v["spectral_radius"] < 1 - 1e-9)),
+            "count": len(rel),
+            "all_stable": bool(np.all(v["spectral_radius"] < 1 - 1e-9)),
             "max_spectral_radius": float(v["spectral_radius"].max()),
             "relative_rms_error_median": float(np.median(rel)),
-            "relative_rms_error_max": float(rel.max())}
+            "relative_rms_error_max": float(rel.max()),
+        }
     for j, name in enumerate(names):
         if draws:
             col = nrmse_draws[:, j]
-            summary["random_draws"][name] = {"nrmse_median": float(np.median(col)),
-                                             "nrmse_p90": float(np.percentile(col, 90)),
-                                             "nrmse_max": float(col.max())}
+            summary["random_draws"][name] = {
+                "nrmse_median": float(np.median(col)),
+                "nrmse_p90": float(np.percentile(col, 90)),
+                "nrmse_max": float(col.max()),
+            }
     if draws and ref is not None:
         summary["random_draws"]["fraction_better_than_reference"] = float(
-            np.mean(nrmse_draws[:, 0] <= nrmse_draws[:, 1]))
+            np.mean(nrmse_draws[:, 0] <= nrmse_draws[:, 1])
+        )
     if sensitivity_points > 0:
-        sens = sensitivity({"observer": obs, **({"reference": ref} if ref is not None else {})},
-                           sensitivity_effects, points=sensitivity_points,
-                           duration_s=sensitivity_duration_s)
+        sens = sensitivity(
+            {"observer": obs, **({"reference": ref} if ref is not None else {})},
+            sensitivity_effects,
+            points=sensitivity_points,
+            duration_s=sensitivity_duration_s,
+        )
         sens["observers"] = {"observer": obs.method, "reference": ref.method if ref else None}
         atomic_write_text(out_dir / "sensitivity.json", json.dumps(sens, indent=1) + "\n")
         plot_sensitivity(sens, out_dir / "sensitivity.png")
         summary["sensitivity"] = {
             n: {k: {"min": min(v), "max": max(v)} for k, v in e["nrmse"].items()}
             | {"range": [min(e["values"]), max(e["values"])], "unit": e["unit"]}
-            for n, e in sens["effects"].items()}
+            for n, e in sens["effects"].items()
+        }
         summary["sensitivity_base"] = sens["base"]["nrmse"]
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
     atomic_write_text(out_dir / "summary.txt", format_summary(summary) + "\n")
@@ -446,26 +564,37 @@ def analyze(obs: ObserverFile, ref: ObserverFile | None, out_dir: Path, *, draws
 
 
 def format_summary(s: dict) -> str:
-    lines = [f"observer {s['observer']['method']} at {s['observer']['sample_rate_hz']:g} Hz "
-             f"({s['observer']['sha256'][:12]})"]
+    lines = [
+        f"observer {s['observer']['method']} at {s['observer']['sample_rate_hz']:g} Hz "
+        f"({s['observer']['sha256'][:12]})"
+    ]
     for name, v in s["vertices"].items():
-        lines.append(f"  {name:10s} {v['count']} Table 2 vertices: "
-                     f"{'all stable' if v['all_stable'] else 'a marginal or unstable mode'} "
-                     f"(max spectral radius {v['max_spectral_radius']:.6f}); predicted rms force "
-                     f"error / rms force: median {v['relative_rms_error_median']:.4f}, "
-                     f"worst {v['relative_rms_error_max']:.4f}")
+        lines.append(
+            f"  {name:10s} {v['count']} Table 2 vertices: "
+            f"{'all stable' if v['all_stable'] else 'a marginal or unstable mode'} "
+            f"(max spectral radius {v['max_spectral_radius']:.6f}); predicted rms force "
+            f"error / rms force: median {v['relative_rms_error_median']:.4f}, "
+            f"worst {v['relative_rms_error_max']:.4f}"
+        )
     d = s["random_draws"]
     for name, v in d.items():
         if isinstance(v, dict):
-            lines.append(f"  {name:10s} {d['count']} random plants: NRMSE median "
-                         f"{v['nrmse_median']:.4f}, p90 {v['nrmse_p90']:.4f}, max {v['nrmse_max']:.4f}")
+            lines.append(
+                f"  {name:10s} {d['count']} random plants: NRMSE median "
+                f"{v['nrmse_median']:.4f}, p90 {v['nrmse_p90']:.4f}, max {v['nrmse_max']:.4f}"
+            )
     if "fraction_better_than_reference" in d:
-        lines.append(f"  better than the reference on {100 * d['fraction_better_than_reference']:.0f} % "
-                     "of the random plants")
+        lines.append(
+            f"  better than the reference on {100 * d['fraction_better_than_reference']:.0f} % "
+            "of the random plants"
+        )
     if "sensitivity" in s:
         base = s["sensitivity_base"]
-        lines.append("  sensitivity, force NRMSE over each sweep (no effect: "
-                     + ", ".join(f"{k} {v:.4f}" for k, v in base.items()) + "):")
+        lines.append(
+            "  sensitivity, force NRMSE over each sweep (no effect: "
+            + ", ".join(f"{k} {v:.4f}" for k, v in base.items())
+            + "):"
+        )
         for n, e in s["sensitivity"].items():
             lo, hi = e["range"]
             figs = "; ".join(f"{k} {e[k]['min']:.4f} … {e[k]['max']:.4f}" for k in base)

@@ -61,8 +61,8 @@ class Certificate:
 
     p: float
     u_max: float
-    P: np.ndarray                #: in the file's coordinates
-    margin: float                #: the relative decrease of E eᵀPe a sample (> 0: stable)
+    P: np.ndarray  #: in the file's coordinates
+    margin: float  #: the relative decrease of E eᵀPe a sample (> 0: stable)
     verified: bool
 
 
@@ -76,18 +76,17 @@ def _scaling(matrices: dict[str, np.ndarray], u_max: float) -> np.ndarray:
         X += scipy.linalg.solve_discrete_lyapunov(A1.T, np.eye(n))
     X = 0.5 * (X + X.T)
     w, V = np.linalg.eigh(X)
-    return V @ np.diag(w ** -0.5)
+    return V @ np.diag(w**-0.5)
 
 
-def _check(matrices: dict[str, np.ndarray], p: float, u_max: float,
-           P: np.ndarray) -> float:
+def _check(matrices: dict[str, np.ndarray], p: float, u_max: float, P: np.ndarray) -> float:
     """The certificate checked after the solve, in the file's coordinates: the relative
     decrease min over the vertices of −λmax(P^{-1/2} (Σ pᵢ AᵢᵀPAᵢ − P) P^{-1/2}) (the
     expected ``eᵀPe`` shrinks by at least this fraction a sample); −inf if P is not ≻ 0."""
     w, V = np.linalg.eigh(0.5 * (P + P.T))
     if not np.all(w > 0):
         return -np.inf
-    R = V @ np.diag(w ** -0.5) @ V.T
+    R = V @ np.diag(w**-0.5) @ V.T
     worst = np.inf
     for theta in (0.0, u_max) if u_max > 0 else (0.0,):
         A1, A0 = _pair(matrices, theta)
@@ -96,8 +95,9 @@ def _check(matrices: dict[str, np.ndarray], p: float, u_max: float,
     return worst
 
 
-def certify(matrices: dict[str, np.ndarray], p: float, u_max: float,
-            decay: float = 1e-4) -> Certificate:
+def certify(
+    matrices: dict[str, np.ndarray], p: float, u_max: float, decay: float = 1e-4
+) -> Certificate:
     """Search a common P for loss rate p over θ ∈ [0, u_max] with
     ``Σ pᵢ AᵢᵀPAᵢ ≼ (1 − decay·(1 − p)) P`` (cvxpy, Clarabel); the result is checked in the
     file's coordinates (``verified``: P ≻ 0 and the decrease strictly positive)."""
@@ -110,8 +110,7 @@ def certify(matrices: dict[str, np.ndarray], p: float, u_max: float,
     cons = [Ps >> np.eye(n)]
     for theta in (0.0, u_max) if u_max > 0 else (0.0,):
         A1, A0 = (Ti @ A @ T for A in _pair(matrices, theta))
-        L = ((1.0 - p) * A1.T @ Ps @ A1 + p * A0.T @ Ps @ A0
-             - (1.0 - decay * (1.0 - p)) * Ps)
+        L = (1.0 - p) * A1.T @ Ps @ A1 + p * A0.T @ Ps @ A0 - (1.0 - decay * (1.0 - p)) * Ps
         cons.append(0.5 * (L + L.T) << 0)
     prob = cp.Problem(cp.Minimize(cp.lambda_max(Ps)), cons)
     nan = np.full((n, n), np.nan)
@@ -127,8 +126,14 @@ def certify(matrices: dict[str, np.ndarray], p: float, u_max: float,
     return Certificate(p, u_max, P, margin, bool(margin > 0))
 
 
-def max_loss_rate(matrices: dict[str, np.ndarray], u_max: float, *, lo: float = 0.0,
-                  hi: float = 0.99, steps: int = 8) -> tuple[float, Certificate | None]:
+def max_loss_rate(
+    matrices: dict[str, np.ndarray],
+    u_max: float,
+    *,
+    lo: float = 0.0,
+    hi: float = 0.99,
+    steps: int = 8,
+) -> tuple[float, Certificate | None]:
     """The largest loss rate (to 1/2^steps of [lo, hi]) with a verified certificate."""
     best: Certificate | None = None
     if not certify(matrices, lo, u_max).verified:
@@ -151,13 +156,17 @@ def main(argv: list[str] | None = None) -> int:
     spec = ObserverFile.load(args.observer)
     gains = [(spec.parameters, spec.matrices)] if not spec.members else spec.members
     u_max = spec.u_max
-    print(f"{'ms kg':>6s} {'c0 N·s/m':>9s} {'p certified':>12s} {'margin':>9s} "
-          f"{'ρ fixed θ at p':>15s} {'ρ at p = 0.3':>13s}")
-    for params, m in gains[:args.members]:
+    print(
+        f"{'ms kg':>6s} {'c0 N·s/m':>9s} {'p certified':>12s} {'margin':>9s} "
+        f"{'ρ fixed θ at p':>15s} {'ρ at p = 0.3':>13s}"
+    )
+    for params, m in gains[: args.members]:
         p, cert = max_loss_rate(m, u_max)
-        print(f"{params.ms:6.3f} {params.c0:9.2f} {p:12.3f} "
-              f"{(cert.margin if cert else float('nan')):9.2e} "
-              f"{ms_radius(m, p, u_max):15.6f} {ms_radius(m, 0.3, u_max):13.6f}")
+        print(
+            f"{params.ms:6.3f} {params.c0:9.2f} {p:12.3f} "
+            f"{(cert.margin if cert else float('nan')):9.2e} "
+            f"{ms_radius(m, p, u_max):15.6f} {ms_radius(m, 0.3, u_max):13.6f}"
+        )
     return 0
 
 

@@ -42,7 +42,7 @@ import scipy.linalg
 from gateway.errors import DesignError
 from gateway.model import EstimationModel, QuarterCar
 
-MARGIN = 1e-6       # strictness asked of every LMI (scaled coordinates)
+MARGIN = 1e-6  # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
 
 
@@ -72,13 +72,16 @@ class Verification:
         return [c for c in self.checks if not c.passed]
 
     def as_dict(self) -> dict[str, dict[str, float | bool]]:
-        return {c.name: {"value": c.value, "limit": c.limit, "passed": c.passed} for c in self.checks}
+        return {
+            c.name: {"value": c.value, "limit": c.limit, "passed": c.passed} for c in self.checks
+        }
 
     def raise_if_failed(self, what: str) -> None:
         bad = self.failures()
         if bad:
-            raise DesignError(f"{what}: solution refused, verification failed: "
-                              + "; ".join(str(c) for c in bad))
+            raise DesignError(
+                f"{what}: solution refused, verification failed: " + "; ".join(str(c) for c in bad)
+            )
 
 
 @dataclass(frozen=True)
@@ -87,19 +90,24 @@ class DiscretePlant:
 
     Ad: np.ndarray
     Bd: np.ndarray
-    Ew: np.ndarray      # road input, per unit rms of the per-sample road velocity
+    Ew: np.ndarray  # road input, per unit rms of the per-sample road velocity
     C: np.ndarray
     Gamma: np.ndarray
     H: np.ndarray
-    S: np.ndarray       # state coordinates x = S x̃
-    N: np.ndarray       # measurement-noise rms (diagonal)
+    S: np.ndarray  # state coordinates x = S x̃
+    N: np.ndarray  # measurement-noise rms (diagonal)
     dt: float
     force_scale: float  # N: the performance output z = H e / force_scale
     input_names: tuple[str, ...]  # the disturbance channels of B_w, each of unit rms
 
     @classmethod
-    def build(cls, est: EstimationModel, dt: float, input_psd: tuple[float, ...],
-              noise_rms: tuple[float, float]) -> DiscretePlant:
+    def build(
+        cls,
+        est: EstimationModel,
+        dt: float,
+        input_psd: tuple[float, ...],
+        noise_rms: tuple[float, float],
+    ) -> DiscretePlant:
         """``input_psd``: one-sided PSD of each white input of ``est.E`` (road velocity in
         (m/s)²/Hz, ER-force rate error in N²/s, …); ``noise_rms``: m/s² per sensor.
 
@@ -109,8 +117,10 @@ class DiscretePlant:
         near P = I, which the raw problem (entries from 1e-2 to 5e4) is far from.
         """
         if len(input_psd) != est.E.shape[1]:
-            raise DesignError(f"expected {est.E.shape[1]} input PSDs ({', '.join(est.input_names)}),"
-                              f" got {len(input_psd)}")
+            raise DesignError(
+                f"expected {est.E.shape[1]} input PSDs ({', '.join(est.input_names)}),"
+                f" got {len(input_psd)}"
+            )
         Ad, Bd, Ed = est.discretize(dt)
         keep = [i for i, q in enumerate(input_psd) if q > 0]
         # per-sample rms of a held white input of one-sided PSD q: sqrt(q / (2 dt))
@@ -126,10 +136,21 @@ class DiscretePlant:
         Acl = (np.eye(n) - np.linalg.solve(S, M_k @ N) @ C1) @ A1
         Pk = scipy.linalg.solve_discrete_lyapunov(Acl.T, H1.T @ H1 + 1e-3 * np.eye(n))
         w, V = np.linalg.eigh(_sym(Pk))
-        S = S @ V @ np.diag(w ** -0.5)
+        S = S @ V @ np.diag(w**-0.5)
         Si = np.linalg.inv(S)
-        return cls(Si @ Ad @ S, Si @ Bd, Si @ Ew, Ni @ est.C @ S, est.Gamma @ S,
-                   est.H @ S / force_scale, S, N, dt, force_scale, tuple(names))
+        return cls(
+            Si @ Ad @ S,
+            Si @ Bd,
+            Si @ Ew,
+            Ni @ est.C @ S,
+            est.Gamma @ S,
+            est.H @ S / force_scale,
+            S,
+            N,
+            dt,
+            force_scale,
+            tuple(names),
+        )
 
     @property
     def n(self) -> int:
@@ -151,15 +172,16 @@ class DiscretePlant:
         return IMC @ self.A_theta(theta), np.hstack([IMC @ self.Ew, -M_scaled])
 
 
-def kalman_filter(Ad: np.ndarray, Ew: np.ndarray, C: np.ndarray,
-                  R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def kalman_filter(
+    Ad: np.ndarray, Ew: np.ndarray, C: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state Kalman filter (current-estimate form) of ``x⁺ = Ad x + Ew w``, ``y = C x + v``.
 
     Returns the gain M and the posterior and prior error covariances (unit-variance w,
     cov(v) = R).
     """
     Q = Ew @ Ew.T
-    Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, R)      # prior covariance
+    Pp = scipy.linalg.solve_discrete_are(Ad.T, C.T, Q, R)  # prior covariance
     M = Pp @ C.T @ np.linalg.inv(C @ Pp @ C.T + R)
     Sigma = (np.eye(len(Ad)) - M @ C) @ Pp
     return M, _sym(Sigma), _sym(Pp)
@@ -179,10 +201,14 @@ def _h2_blocks(P, PA, PB, H, Z):
 def _hinf_block(P, PA, PB, H, g):
     n, m = P.shape[0], PB.shape[1]
     zn, zm = np.zeros((n, 1)), np.zeros((m, 1))
-    return cp.bmat([[P, PA, PB, zn],
-                    [PA.T, P, np.zeros((n, m)), H.T],
-                    [PB.T, np.zeros((m, n)), g * np.eye(m), zm],
-                    [zn.T, H, zm.T, g * np.eye(1)]])
+    return cp.bmat(
+        [
+            [P, PA, PB, zn],
+            [PA.T, P, np.zeros((n, m)), H.T],
+            [PB.T, np.zeros((m, n)), g * np.eye(m), zm],
+            [zn.T, H, zm.T, g * np.eye(1)],
+        ]
+    )
 
 
 @dataclass
@@ -190,9 +216,9 @@ class FilterDesign:
     """A solved discrete-time design, in physical units, with its verification."""
 
     M: np.ndarray
-    h2_bound: float | None            # rms force error bound (N) for the design road/noise
-    gamma: float | None               # H∞ bound of w̃ → force error (N per unit input)
-    spectral_radius: float            # max over θ vertices of |λ(A_cl)|
+    h2_bound: float | None  # rms force error bound (N) for the design road/noise
+    gamma: float | None  # H∞ bound of w̃ → force error (N per unit input)
+    spectral_radius: float  # max over θ vertices of |λ(A_cl)|
     verification: Verification
     solver_status: str
 
@@ -202,8 +228,11 @@ _SOLVER_ATTEMPTS = (
     {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400},
     {},
     {"static_regularization_constant": 1e-7},
-    {"direct_solve_method": "qdldl", "iterative_refinement_reltol": 1e-14,
-     "iterative_refinement_abstol": 1e-14},
+    {
+        "direct_solve_method": "qdldl",
+        "iterative_refinement_reltol": 1e-14,
+        "iterative_refinement_abstol": 1e-14,
+    },
 )
 
 
@@ -220,8 +249,9 @@ def _solve(problem: cp.Problem, what: str) -> str:
                 break
             except cp.error.SolverError as err:
                 if i == len(_SOLVER_ATTEMPTS) - 1:
-                    raise DesignError(f"{what}: Clarabel failed with every setting tried "
-                                      f"({err})") from None
+                    raise DesignError(
+                        f"{what}: Clarabel failed with every setting tried ({err})"
+                    ) from None
     if problem.status in ("infeasible", "infeasible_inaccurate", "unbounded"):
         raise DesignError(f"{what}: the LMIs are {problem.status.replace('_', ' ')}")
     if problem.status is None or problem.variables()[0].value is None:
@@ -229,8 +259,14 @@ def _solve(problem: cp.Problem, what: str) -> str:
     return problem.status
 
 
-def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: float = 1.0,
-                      radius: float = 0.999, backoff: float = 0.01) -> FilterDesign:
+def synthesize_filter(
+    plant: DiscretePlant,
+    *,
+    objective: str = "h2",
+    u_max: float = 1.0,
+    radius: float = 0.999,
+    backoff: float = 0.01,
+) -> FilterDesign:
     """Solve for the gain M (objective ``"h2"`` or ``"hinf"``) over θ ∈ [0, u_max].
 
     Two stages: the optimum, then the most strictly feasible point whose objective is
@@ -258,8 +294,10 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
             cons.append(_sym(region) >> strict * np.eye(2 * n))
             if objective == "h2":
                 lyap, cost = _h2_blocks(P, PA, PB, plant.H, Z)
-                cons += [_sym(lyap) >> strict * np.eye(2 * n + 1),
-                         _sym(cost) >> strict * np.eye(m + n)]
+                cons += [
+                    _sym(lyap) >> strict * np.eye(2 * n + 1),
+                    _sym(cost) >> strict * np.eye(m + n),
+                ]
             else:
                 blk = _hinf_block(P, PA, PB, plant.H, g)
                 cons.append(_sym(blk) >> strict * np.eye(2 * n + m + 1))
@@ -273,8 +311,14 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     # an inaccurate first stage can report an optimum slightly below the attainable one:
     # widen the back-off until the second stage finds a strictly feasible point
     for widen in (1.0, 5.0, 20.0, 100.0):
-        status = _solve(cp.Problem(cp.Maximize(s), constraints(s) + [
-            target <= optimum * (1 + backoff * widen), P << P_cap * np.eye(n), s <= 1.0]), what)
+        status = _solve(
+            cp.Problem(
+                cp.Maximize(s),
+                constraints(s)
+                + [target <= optimum * (1 + backoff * widen), P << P_cap * np.eye(n), s <= 1.0],
+            ),
+            what,
+        )
         if s.value is not None and float(s.value) >= 10 * CHECK_MARGIN:
             break
     Pv, Yv = _sym(P.value), Y.value
@@ -288,8 +332,14 @@ def synthesize_filter(plant: DiscretePlant, *, objective: str = "h2", u_max: flo
     ver.raise_if_failed(what)
     rho = max(spectral_radius(plant.closed_loop(M_scaled, th)[0]) for th in (0.0, u_max))
     fs = plant.force_scale
-    return FilterDesign(plant.unscale_gain(M_scaled), None if h2 is None else h2 * fs,
-                        None if gamma is None else gamma * fs, rho, ver, status)
+    return FilterDesign(
+        plant.unscale_gain(M_scaled),
+        None if h2 is None else h2 * fs,
+        None if gamma is None else gamma * fs,
+        rho,
+        ver,
+        status,
+    )
 
 
 def innovation_covariance(plant: DiscretePlant, M: np.ndarray) -> np.ndarray:
@@ -311,9 +361,16 @@ def _min_eig(X: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(_sym(X)).min())
 
 
-def verify_filter(plant: DiscretePlant, M_scaled: np.ndarray, P: np.ndarray, *,
-                  u_max: float, radius: float, gamma: float | None = None,
-                  h2_Z: np.ndarray | None = None) -> Verification:
+def verify_filter(
+    plant: DiscretePlant,
+    M_scaled: np.ndarray,
+    P: np.ndarray,
+    *,
+    u_max: float,
+    radius: float,
+    gamma: float | None = None,
+    h2_Z: np.ndarray | None = None,
+) -> Verification:
     """Recompute every LMI of the certificate with numpy and check it with margin."""
     ver = Verification()
     n = plant.n
@@ -329,27 +386,43 @@ def verify_filter(plant: DiscretePlant, M_scaled: np.ndarray, P: np.ndarray, *,
         rho = spectral_radius(Acl)
         ver.add(f"spectral radius {tag}", rho, radius, rho < radius)
         if h2_Z is not None:
-            lyap = np.block([[P, PA, np.zeros((n, 1))], [PA.T, P, plant.H.T],
-                             [np.zeros((1, n)), plant.H, np.eye(1)]])
+            lyap = np.block(
+                [
+                    [P, PA, np.zeros((n, 1))],
+                    [PA.T, P, plant.H.T],
+                    [np.zeros((1, n)), plant.H, np.eye(1)],
+                ]
+            )
             cost = np.block([[h2_Z, PB.T], [PB, P]])
             e1, e2 = _min_eig(lyap), _min_eig(cost)
             ver.add(f"H2 Lyapunov LMI {tag}", e1, CHECK_MARGIN, e1 >= CHECK_MARGIN)
             ver.add(f"H2 cost LMI {tag}", e2, CHECK_MARGIN, e2 >= CHECK_MARGIN)
         if gamma is not None:
-            blk = np.block([
-                [P, PA, PB, np.zeros((n, 1))],
-                [PA.T, P, np.zeros((n, PB.shape[1])), plant.H.T],
-                [PB.T, np.zeros((PB.shape[1], n)), gamma * np.eye(PB.shape[1]), np.zeros((PB.shape[1], 1))],
-                [np.zeros((1, n)), plant.H, np.zeros((1, PB.shape[1])), gamma * np.eye(1)]])
+            blk = np.block(
+                [
+                    [P, PA, PB, np.zeros((n, 1))],
+                    [PA.T, P, np.zeros((n, PB.shape[1])), plant.H.T],
+                    [
+                        PB.T,
+                        np.zeros((PB.shape[1], n)),
+                        gamma * np.eye(PB.shape[1]),
+                        np.zeros((PB.shape[1], 1)),
+                    ],
+                    [np.zeros((1, n)), plant.H, np.zeros((1, PB.shape[1])), gamma * np.eye(1)],
+                ]
+            )
             e = _min_eig(blk)
             ver.add(f"H∞ LMI {tag}", e, CHECK_MARGIN, e >= CHECK_MARGIN)
             peak = hinf_norm_grid(Acl, Bw, plant.H, plant.dt)
-            ver.add(f"H∞ norm on a frequency grid {tag} (≤ γ)", peak, gamma, peak <= gamma * (1 + 1e-6))
+            ver.add(
+                f"H∞ norm on a frequency grid {tag} (≤ γ)", peak, gamma, peak <= gamma * (1 + 1e-6)
+            )
     return ver
 
 
-def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
-                  radius: float = 0.9999) -> tuple[float, Verification]:
+def certify_gamma(
+    plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0, radius: float = 0.9999
+) -> tuple[float, Verification]:
     """Smallest γ certified by a common Lyapunov function for a *given* gain M (physical units)."""
     n = plant.n
     M_scaled = plant.scale_gain(M)
@@ -358,8 +431,10 @@ def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
     cons = [P >> MARGIN * np.eye(n)]
     for theta in (0.0, u_max):
         Acl, Bw = plant.closed_loop(M_scaled, theta)
-        cons.append(_sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, g))
-                    >> MARGIN * np.eye(2 * n + Bw.shape[1] + 1))
+        cons.append(
+            _sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, g))
+            >> MARGIN * np.eye(2 * n + Bw.shape[1] + 1)
+        )
     _solve(cp.Problem(cp.Minimize(g), cons), "H∞ certificate")
     gamma = float(g.value) * (1 + 1e-6)
     ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma)
@@ -372,18 +447,22 @@ def certify_gamma(plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0,
             cons = [P >> s * np.eye(n), P << P_cap * np.eye(n), s <= 1.0]
             for theta in (0.0, u_max):
                 Acl, Bw = plant.closed_loop(M_scaled, theta)
-                cons.append(_sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, gamma))
-                            >> s * np.eye(2 * n + Bw.shape[1] + 1))
+                cons.append(
+                    _sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, gamma))
+                    >> s * np.eye(2 * n + Bw.shape[1] + 1)
+                )
             _solve(cp.Problem(cp.Maximize(s), cons), "H∞ certificate")
-            ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0,
-                                gamma=gamma)
+            ver = verify_filter(
+                plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma
+            )
             if ver.passed:
                 break
     return gamma * plant.force_scale, ver
 
 
-def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float,
-                   points: int = 2000) -> float:
+def hinf_norm_grid(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, points: int = 2000
+) -> float:
     """Peak of σ_max(C (zI − A)⁻¹ B) over a log frequency grid up to Nyquist (a lower bound)."""
     f = np.concatenate([[0.0], np.logspace(-2, math.log10(0.5 / dt), points)])
     z = np.exp(2j * math.pi * f * dt)
@@ -396,6 +475,7 @@ def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float,
 
 
 # ----------------------------------------------------------------------------- the paper
+
 
 @dataclass
 class ContinuousDesign:
@@ -412,8 +492,9 @@ class ContinuousDesign:
 PAPER_SCALE = np.diag([1e-3, 0.1, 1e-4, 0.5, 5.0])
 
 
-def paper_theorem1(model: QuarterCar, *, epsilon: float | None = 2.0,
-                   u_max: float = 1.0) -> ContinuousDesign:
+def paper_theorem1(
+    model: QuarterCar, *, epsilon: float | None = 2.0, u_max: float = 1.0
+) -> ContinuousDesign:
     """Theorem 1 as published: min γ² s.t. the LMI above, Γ scaled by ``u_max``.
 
     ``epsilon=None`` leaves ε free (ε ≥ 0) instead of fixing it. Solved in the coordinates
@@ -430,8 +511,13 @@ def paper_theorem1(model: QuarterCar, *, epsilon: float | None = 2.0,
     eps = cp.Variable(nonneg=True) if epsilon is None else epsilon
     Om = A.T @ P + P @ A + Y @ C + C.T @ Y.T + eps * (Gm.T @ Gm) + S @ S
     X = P @ D1 + Y @ D2
-    lmi = cp.bmat([[Om, P @ B, X], [B.T @ P, -eps * np.eye(1), np.zeros((1, 2))],
-                   [X.T, np.zeros((2, 1)), -g2 * np.eye(2)]])
+    lmi = cp.bmat(
+        [
+            [Om, P @ B, X],
+            [B.T @ P, -eps * np.eye(1), np.zeros((1, 2))],
+            [X.T, np.zeros((2, 1)), -g2 * np.eye(2)],
+        ]
+    )
     what = f"Theorem 1 (ε = {'free' if epsilon is None else f'{epsilon:g}'}, u_max = {u_max:g})"
     prob = cp.Problem(cp.Minimize(g2), [P >> MARGIN * np.eye(n), _sym(lmi) << -MARGIN * np.eye(8)])
     status = _solve(prob, what)
@@ -444,8 +530,15 @@ def paper_theorem1(model: QuarterCar, *, epsilon: float | None = 2.0,
     return ContinuousDesign(L, gamma, eps_v, np.linalg.eigvals(model.A - L @ model.C), ver, status)
 
 
-def verify_theorem1(model: QuarterCar, L: np.ndarray, P_scaled: np.ndarray, *, epsilon: float,
-                    gamma: float, u_max: float) -> Verification:
+def verify_theorem1(
+    model: QuarterCar,
+    L: np.ndarray,
+    P_scaled: np.ndarray,
+    *,
+    epsilon: float,
+    gamma: float,
+    u_max: float,
+) -> Verification:
     """Recompute Theorem 1's LMI for (P, L) with numpy (in the solve's coordinates, where it
     is well conditioned) and check it, P ≻ 0 and A − LC Hurwitz."""
     S = PAPER_SCALE
@@ -453,17 +546,26 @@ def verify_theorem1(model: QuarterCar, L: np.ndarray, P_scaled: np.ndarray, *, e
     A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
     Gm = model.Gamma @ S * u_max
     P = P_scaled
-    Y = -P @ Si @ L                       # Ỹ = S Y = −S P L = −P̃ S⁻¹ L
+    Y = -P @ Si @ L  # Ỹ = S Y = −S P L = −P̃ S⁻¹ L
     Om = A.T @ P + P @ A + Y @ C + C.T @ Y.T + epsilon * (Gm.T @ Gm) + S @ S
     X = P @ D1 + Y @ D2
-    lmi = np.block([[Om, P @ B, X], [B.T @ P, -epsilon * np.eye(1), np.zeros((1, 2))],
-                    [X.T, np.zeros((2, 1)), -gamma ** 2 * np.eye(2)]])
+    lmi = np.block(
+        [
+            [Om, P @ B, X],
+            [B.T @ P, -epsilon * np.eye(1), np.zeros((1, 2))],
+            [X.T, np.zeros((2, 1)), -(gamma**2) * np.eye(2)],
+        ]
+    )
     ver = Verification()
     pmin = _min_eig(P)
     ver.add("P positive definite (min eigenvalue)", pmin, CHECK_MARGIN, pmin >= CHECK_MARGIN)
     lmax = float(np.linalg.eigvalsh(_sym(lmi)).max())
-    ver.add("Theorem 1 LMI negative definite (max eigenvalue)", lmax, -CHECK_MARGIN,
-            lmax <= -CHECK_MARGIN)
+    ver.add(
+        "Theorem 1 LMI negative definite (max eigenvalue)",
+        lmax,
+        -CHECK_MARGIN,
+        lmax <= -CHECK_MARGIN,
+    )
     re = float(np.max(np.linalg.eigvals(model.A - L @ model.C).real))
     ver.add("A − LC Hurwitz (max real part)", re, 0.0, re < 0.0)
     return ver

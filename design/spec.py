@@ -41,19 +41,19 @@ class DesignSpec:
 
     method: str = "h2"
     rate_hz: float = 1000.0
-    u_max: float = 1.0               #: certified for every duty cycle in [0, u_max]
-    road_class: str = "C"            #: ISO 8608 class of the design road
+    u_max: float = 1.0  #: certified for every duty cycle in [0, u_max]
+    road_class: str = "C"  #: ISO 8608 class of the design road
     speed_mps: float = 20.0
-    road_scale: float = 0.2          #: the bench is 1/5 scale
+    road_scale: float = 0.2  #: the bench is 1/5 scale
     noise_rms_mps2: tuple[float, float] = (0.05, 0.05)
-    er_force_psd: float = 1.0        #: N²/s, white model error on dFer/dt
-    body_force_rms: float = 0.15     #: N, rms of the unknown body force d (0: no d state)
-    body_force_bandwidth: float = 5.0    #: rad/s, bandwidth ω_d of d
-    decay_rate: float = 0.1          #: 1/s: every error mode decays at least this fast (the
-                                     #: offsets' too: a faster one makes them follow the
-                                     #: body motion of 2 Hz bumps)
-    offset_drift: float = 0.003      #: m/s²/√s: random-walk intensity of each accelerometer
-                                     #: offset (0: no offset states)
+    er_force_psd: float = 1.0  #: N²/s, white model error on dFer/dt
+    body_force_rms: float = 0.15  #: N, rms of the unknown body force d (0: no d state)
+    body_force_bandwidth: float = 5.0  #: rad/s, bandwidth ω_d of d
+    decay_rate: float = 0.1  #: 1/s: every error mode decays at least this fast (the
+    #: offsets' too: a faster one makes them follow the
+    #: body motion of 2 Hz bumps)
+    offset_drift: float = 0.003  #: m/s²/√s: random-walk intensity of each accelerometer
+    #: offset (0: no offset states)
     #: The sensor the design assumes (default ideal, see ``DEFAULT_SENSOR``); a user who
     #: knows the sensor says so and gains (150 Hz told: about half the error).
     sensor: SensorModel = field(default_factory=lambda: DEFAULT_SENSOR)
@@ -63,28 +63,36 @@ class DesignSpec:
     adapt_c0: tuple[float, ...] = ()
     #: The runtime's member selection, written to the file's ``adaptation`` table.
     selection: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_SELECTION))
-    epsilon: float | None = 2.0      #: Theorem 1's ε (method paper); None: free
+    epsilon: float | None = 2.0  #: Theorem 1's ε (method paper); None: free
     parameters: Parameters = field(default_factory=Parameters)
 
     def __post_init__(self) -> None:
         for name, box in (("adapt_ms", 0.5), ("adapt_c0", 0.2)):
             values = getattr(self, name)
             if any(not (1 - box - 1e-9 <= v <= 1 + box + 1e-9) for v in values):
-                raise DesignError(f"{name} = {values}: every value must lie in the Table 2 box "
-                                  f"[{1 - box:g}, {1 + box:g}] (relative to nominal)")
+                raise DesignError(
+                    f"{name} = {values}: every value must lie in the Table 2 box "
+                    f"[{1 - box:g}, {1 + box:g}] (relative to nominal)"
+                )
         unknown = sorted(set(self.selection) - set(BANK_DEFAULTS))
         if unknown:
-            raise DesignError(f"adaptation setting {unknown[0]!r}: expected one of "
-                              f"{', '.join(BANK_DEFAULTS)}")
+            raise DesignError(
+                f"adaptation setting {unknown[0]!r}: expected one of {', '.join(BANK_DEFAULTS)}"
+            )
         for key, value in self.selection.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value <= 0:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value <= 0
+            ):
                 raise DesignError(f"adaptation setting {key} = {value!r}: expected a number > 0")
         if not self.selection.get("switch_ratio", BANK_DEFAULTS["switch_ratio"]) < 1:
             raise DesignError("adaptation setting switch_ratio: expected < 1")
         if self.method not in METHODS:
-            raise DesignError(f"unknown method {self.method!r} "
-                              f"(expected one of {', '.join(METHODS)})")
+            raise DesignError(
+                f"unknown method {self.method!r} (expected one of {', '.join(METHODS)})"
+            )
         if not 200.0 <= self.rate_hz <= 2000.0:
             raise DesignError(f"rate {self.rate_hz:g} Hz: expected 200 … 2000 Hz")
         if not 0.0 < self.u_max <= 1.0:
@@ -93,11 +101,15 @@ class DesignSpec:
             raise DesignError(f"road class {self.road_class!r}: expected one of A … H")
         if min(self.noise_rms_mps2) <= 0 or self.speed_mps <= 0 or self.road_scale <= 0:
             raise DesignError("noise rms, speed and road scale must be > 0")
-        if min(self.er_force_psd, self.decay_rate, self.body_force_rms, self.offset_drift) < 0 \
-                or self.body_force_bandwidth <= 0 \
-                or (self.epsilon is not None and self.epsilon <= 0):
-            raise DesignError("er_force_psd, decay_rate, body_force_rms and offset_drift must be "
-                              ">= 0, body_force_bandwidth and epsilon > 0")
+        if (
+            min(self.er_force_psd, self.decay_rate, self.body_force_rms, self.offset_drift) < 0
+            or self.body_force_bandwidth <= 0
+            or (self.epsilon is not None and self.epsilon <= 0)
+        ):
+            raise DesignError(
+                "er_force_psd, decay_rate, body_force_rms and offset_drift must be "
+                ">= 0, body_force_bandwidth and epsilon > 0"
+            )
 
     @property
     def dt(self) -> float:
@@ -106,8 +118,12 @@ class DesignSpec:
     @property
     def road_velocity_psd(self) -> float:
         """One-sided PSD of the road velocity, (m/s)²/Hz: (2π n0)²·Gd(n0)·V·scale²."""
-        return ((2 * math.pi * ISO8608_N0) ** 2 * ISO8608_GD0[self.road_class]
-                * self.speed_mps * self.road_scale ** 2)
+        return (
+            (2 * math.pi * ISO8608_N0) ** 2
+            * ISO8608_GD0[self.road_class]
+            * self.speed_mps
+            * self.road_scale**2
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -124,30 +140,48 @@ class DesignSpec:
         if not (self.adapt_ms or self.adapt_c0):
             return []
         p = self.parameters
-        grid = [p.replace(ms=p.ms * a, c0=p.c0 * b)
-                for a in (self.adapt_ms or (1.0,)) for b in (self.adapt_c0 or (1.0,))]
+        grid = [
+            p.replace(ms=p.ms * a, c0=p.c0 * b)
+            for a in (self.adapt_ms or (1.0,))
+            for b in (self.adapt_c0 or (1.0,))
+        ]
         return sorted(grid, key=lambda q: q != p)
 
     def estimation_model(self) -> EstimationModel:
         """The design model: the quarter car, with the body-force state when asked for."""
-        return estimation_model(QuarterCar(self.parameters),
-                                self.body_force_bandwidth if self.body_force_rms > 0 else None,
-                                offsets=self.offset_drift > 0, sensor=self.sensor)
+        return estimation_model(
+            QuarterCar(self.parameters),
+            self.body_force_bandwidth if self.body_force_rms > 0 else None,
+            offsets=self.offset_drift > 0,
+            sensor=self.sensor,
+        )
 
     def input_psd(self) -> tuple[float, ...]:
         """One-sided PSDs of the estimation model's inputs, in its order."""
         psd: tuple[float, ...] = (self.road_velocity_psd, self.er_force_psd)
-        if self.body_force_rms > 0:   # ḋ = −ω d + w: var d = q/(2ω) for two-sided q
-            psd += (4.0 * self.body_force_bandwidth * self.body_force_rms ** 2,)
-        if self.offset_drift > 0:     # ḃ = w: var b(t) = (q/2)·t = σ²·t
-            psd += (2.0 * self.offset_drift ** 2,) * 2
+        if self.body_force_rms > 0:  # ḋ = −ω d + w: var d = q/(2ω) for two-sided q
+            psd += (4.0 * self.body_force_bandwidth * self.body_force_rms**2,)
+        if self.offset_drift > 0:  # ḃ = w: var b(t) = (q/2)·t = σ²·t
+            psd += (2.0 * self.offset_drift**2,) * 2
         return psd
 
 
 #: Keys of a design TOML's top level (the rest are its tables).
-_TOML_SCALARS = ("method", "rate_hz", "u_max", "road_class", "speed_mps", "road_scale",
-                 "noise_rms_mps2", "er_force_psd", "body_force_rms", "body_force_bandwidth",
-                 "decay_rate", "offset_drift", "epsilon")
+_TOML_SCALARS = (
+    "method",
+    "rate_hz",
+    "u_max",
+    "road_class",
+    "speed_mps",
+    "road_scale",
+    "noise_rms_mps2",
+    "er_force_psd",
+    "body_force_rms",
+    "body_force_bandwidth",
+    "decay_rate",
+    "offset_drift",
+    "epsilon",
+)
 _TOML_TABLES = ("sensor", "adaptation", "parameters")
 
 
@@ -160,8 +194,10 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     data = read_toml(path, DesignError, "design specification")
     unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
     if unknown:
-        raise DesignError(f"{path}: unknown key {unknown[0]!r} (expected one of "
-                          f"{', '.join(_TOML_SCALARS + _TOML_TABLES)})")
+        raise DesignError(
+            f"{path}: unknown key {unknown[0]!r} (expected one of "
+            f"{', '.join(_TOML_SCALARS + _TOML_TABLES)})"
+        )
     kw: dict[str, Any] = {}
     types = {f.name: f.type for f in fields(DesignSpec)}
     for key in _TOML_SCALARS:
@@ -170,10 +206,15 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
         value = data[key]
         if key == "noise_rms_mps2":
             value = [value] if isinstance(value, (int, float)) else value
-            if not isinstance(value, list) or len(value) not in (1, 2) or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-                raise DesignError(f"{path}: noise_rms_mps2 = {data[key]!r}: expected a number "
-                                  "or [sprung, unsprung]")
+            if (
+                not isinstance(value, list)
+                or len(value) not in (1, 2)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            ):
+                raise DesignError(
+                    f"{path}: noise_rms_mps2 = {data[key]!r}: expected a number "
+                    "or [sprung, unsprung]"
+                )
             value = (float(value[0]), float(value[-1]))
         elif types[key] in ("str",):
             if not isinstance(value, str):
@@ -190,22 +231,28 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
         if "sensor" in data:
             kw["sensor"] = SensorModel.from_mapping(data["sensor"], source=f"{path}: [sensor]")
         if "parameters" in data:
-            kw["parameters"] = Parameters.from_mapping(data["parameters"],
-                                                       source=f"{path}: [parameters]")
+            kw["parameters"] = Parameters.from_mapping(
+                data["parameters"], source=f"{path}: [parameters]"
+            )
     except ParameterError as err:
         raise DesignError(str(err)) from None
     adapt = dict(data.get("adaptation", {}))
     bad = sorted(set(adapt) - {"ms", "c0"} - set(BANK_DEFAULTS))
     if bad:
-        raise DesignError(f"{path}: [adaptation]: unknown key {bad[0]!r} (expected ms, c0, "
-                          f"{', '.join(BANK_DEFAULTS)})")
+        raise DesignError(
+            f"{path}: [adaptation]: unknown key {bad[0]!r} (expected ms, c0, "
+            f"{', '.join(BANK_DEFAULTS)})"
+        )
     for key, name in (("ms", "adapt_ms"), ("c0", "adapt_c0")):
         if key in adapt:
             grid = adapt.pop(key)
             if not isinstance(grid, list) or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in grid):
-                raise DesignError(f"{path}: [adaptation] {key} = {grid!r}: expected a list of "
-                                  "numbers (relative to nominal)")
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in grid
+            ):
+                raise DesignError(
+                    f"{path}: [adaptation] {key} = {grid!r}: expected a list of "
+                    "numbers (relative to nominal)"
+                )
             kw[name] = tuple(float(v) for v in grid)
     if adapt:
         kw["selection"] = {**DEFAULT_SELECTION, **adapt}

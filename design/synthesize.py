@@ -67,11 +67,13 @@ def design(spec: DesignSpec) -> DesignResult:
         try:
             r = _design_one(replace(single, parameters=p))
         except DesignError as err:
-            if nominal is None:            # the nominal gain is the file's own: no bank without it
+            if nominal is None:  # the nominal gain is the file's own: no bank without it
                 raise
-            skipped.append(f"ms × {p.ms / spec.parameters.ms:.3g}, c0 × "
-                           f"{p.c0 / spec.parameters.c0:.3g} ({err})")
-            continue                       # a grid point left out: never selected
+            skipped.append(
+                f"ms × {p.ms / spec.parameters.ms:.3g}, c0 × "
+                f"{p.c0 / spec.parameters.c0:.3g} ({err})"
+            )
+            continue  # a grid point left out: never selected
         if nominal is None:
             nominal = r
         members.append((p, r.observer.matrices))
@@ -79,15 +81,20 @@ def design(spec: DesignSpec) -> DesignResult:
     assert nominal is not None
     obs = nominal.observer
     obs.design = spec.to_dict()
-    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS,
-                      **spec.selection}
+    obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS, **spec.selection}
     obs.members = members
-    obs.certificate["adaptation"] = {"members": len(members), "verified": True,
-                                     "spectral_radius_max": worst}
+    obs.certificate["adaptation"] = {
+        "members": len(members),
+        "verified": True,
+        "spectral_radius_max": worst,
+    }
     obs.description += " --adapt"
-    report = [*nominal.report, f"adaptation bank: {len(members)} gains over ms × "
-              f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each verified; largest "
-              f"spectral radius {worst:.6f}"]
+    report = [
+        *nominal.report,
+        f"adaptation bank: {len(members)} gains over ms × "
+        f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each verified; largest "
+        f"spectral radius {worst:.6f}",
+    ]
     report += [f"adaptation grid point left out (not certified): {s}" for s in skipped]
     obs.certificate["adaptation"]["left_out"] = skipped
     return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
@@ -96,8 +103,10 @@ def design(spec: DesignSpec) -> DesignResult:
 def _design_one(spec: DesignSpec) -> DesignResult:
     t0 = time.perf_counter()
     model = QuarterCar(spec.parameters)
-    report: list[str] = [f"method {spec.method} at {spec.rate_hz:g} Hz "
-                         f"(T = {spec.dt * 1e3:g} ms), duty cycle [0, {spec.u_max:g}]"]
+    report: list[str] = [
+        f"method {spec.method} at {spec.rate_hz:g} Hz "
+        f"(T = {spec.dt * 1e3:g} ms), duty cycle [0, {spec.u_max:g}]"
+    ]
     certificate: dict = {}
     verification = None
     state_names: tuple[str, ...] = STATE_NAMES
@@ -110,8 +119,9 @@ def _design_one(spec: DesignSpec) -> DesignResult:
             M = plant.unscale_gain(lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0])
             h2 = None
         else:
-            fd = lmi.synthesize_filter(plant, objective=spec.method, u_max=spec.u_max,
-                                       radius=radius)
+            fd = lmi.synthesize_filter(
+                plant, objective=spec.method, u_max=spec.u_max, radius=radius
+            )
             M, h2 = fd.M, fd.h2_bound
             verification = fd.verification
             report.append(f"synthesis: solver status {fd.solver_status}")
@@ -119,7 +129,7 @@ def _design_one(spec: DesignSpec) -> DesignResult:
             gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
             ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
         except DesignError as err:
-            if verification is None:       # kalman: the H∞ certificate is its only one
+            if verification is None:  # kalman: the H∞ certificate is its only one
                 raise
             # the H2 certificate above stands; γ is an extra figure the solver could not
             # certify to margin (slow offset modes make this LMI badly conditioned)
@@ -131,33 +141,52 @@ def _design_one(spec: DesignSpec) -> DesignResult:
             verification.checks.extend(ver_g.checks)
         mats = filter_to_runtime(est, M, spec.dt)
         mats["S"] = lmi.innovation_covariance(plant, M)
-        rho = max(lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
-                  for th in (0.0, spec.u_max))
-        certificate = {"u_range": [0.0, spec.u_max],
-                       "gamma": gamma, "gamma_inputs": plant.input_names,
-                       "h2_force_rms_bound_n": h2, "spectral_radius": rho,
-                       "pole_radius": radius, "verified": True,
-                       "checks": verification.as_dict()}
+        rho = max(
+            lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
+            for th in (0.0, spec.u_max)
+        )
+        certificate = {
+            "u_range": [0.0, spec.u_max],
+            "gamma": gamma,
+            "gamma_inputs": plant.input_names,
+            "h2_force_rms_bound_n": h2,
+            "spectral_radius": rho,
+            "pole_radius": radius,
+            "verified": True,
+            "checks": verification.as_dict(),
+        }
         if h2 is not None:
             report.append(f"guaranteed rms force error {h2:.4g} N (design road and noise)")
         if gamma is not None:
-            report.append(f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
-                          f"for u ∈ [0, {spec.u_max:g}]")
+            report.append(
+                f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
+                f"for u ∈ [0, {spec.u_max:g}]"
+            )
         poles = np.linalg.eigvals(plant.closed_loop(plant.scale_gain(M), 0.0)[0])
         report.append("error poles (θ=0): " + ", ".join(_fmt_pole(p) for p in poles))
         if spec.method == "kalman":
             report.append(f"spectral radius over the θ vertices {rho:.6f}")
         else:
-            report.append(f"spectral radius over the θ vertices {rho:.6f} "
-                          f"(≤ {radius:.6f}: decay ≥ {spec.decay_rate:g}/s)")
+            report.append(
+                f"spectral radius over the θ vertices {rho:.6f} "
+                f"(≤ {radius:.6f}: decay ≥ {spec.decay_rate:g}/s)"
+            )
     else:
         if spec.method == "paper":
             cd = lmi.paper_theorem1(model, epsilon=spec.epsilon, u_max=spec.u_max)
             L, verification = cd.L, cd.verification
-            certificate = {"u_range": [0.0, spec.u_max], "gamma": cd.gamma, "epsilon": cd.epsilon,
-                           "continuous": True, "verified": True, "checks": verification.as_dict()}
-            report.append(f"Theorem 1: γ = {cd.gamma:.4f} with ε = {cd.epsilon:g} "
-                          f"(published: γ = {PUBLISHED_GAMMA})")
+            certificate = {
+                "u_range": [0.0, spec.u_max],
+                "gamma": cd.gamma,
+                "epsilon": cd.epsilon,
+                "continuous": True,
+                "verified": True,
+                "checks": verification.as_dict(),
+            }
+            report.append(
+                f"Theorem 1: γ = {cd.gamma:.4f} with ε = {cd.epsilon:g} "
+                f"(published: γ = {PUBLISHED_GAMMA})"
+            )
         else:
             L = PUBLISHED_L
             certificate = dict(published_observer(spec.rate_hz, spec.parameters).certificate)
@@ -168,17 +197,23 @@ def _design_one(spec: DesignSpec) -> DesignResult:
         certificate["continuous_poles"] = [[float(p.real), float(p.imag)] for p in poles]
         certificate["L"] = L.tolist()
     if verification is not None:
-        report.append(f"verification: {'passed' if verification.passed else 'FAILED'} "
-                      f"({len(verification.checks)} checks)")
-    obs = ObserverFile(method=spec.method, sample_rate_hz=spec.rate_hz, parameters=spec.parameters,
-                       matrices=mats, certificate=certificate, design=spec.to_dict(),
-                       description=f"damper-gateway {__version__} design --method {spec.method}",
-                       state_names=state_names,
-                       sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman")
-                               else SensorModel()))
+        report.append(
+            f"verification: {'passed' if verification.passed else 'FAILED'} "
+            f"({len(verification.checks)} checks)"
+        )
+    obs = ObserverFile(
+        method=spec.method,
+        sample_rate_hz=spec.rate_hz,
+        parameters=spec.parameters,
+        matrices=mats,
+        certificate=certificate,
+        design=spec.to_dict(),
+        description=f"damper-gateway {__version__} design --method {spec.method}",
+        state_names=state_names,
+        sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel()),
+    )
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
 
 
 def _fmt_pole(z: complex) -> str:
     return f"{abs(z):.5f}∠{math.degrees(math.atan2(z.imag, z.real)):.1f}°"
-

@@ -46,8 +46,13 @@ from gateway.model import QuarterCar, estimation_model
 RETURN_FACTOR = 1.5
 #: with an adaptation bank, keep a covariance per member (else the nominal member's only)
 PER_MEMBER = False
-_DESIGN_KEYS = ("road_velocity_psd", "er_force_psd", "body_force_rms", "body_force_bandwidth",
-                "noise_rms_mps2")
+_DESIGN_KEYS = (
+    "road_velocity_psd",
+    "er_force_psd",
+    "body_force_rms",
+    "body_force_bandwidth",
+    "noise_rms_mps2",
+)
 
 
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -63,17 +68,24 @@ class LossGain:
     K gains (stacked: ``F`` (K, n, n), ``C`` (K, 2, n), ``M`` (K, n, 2), ``W`` (K, n, n),
     ``V`` (2, 2))."""
 
-    def __init__(self, F: np.ndarray, C: np.ndarray, M: np.ndarray, W: np.ndarray,
-                 V: np.ndarray) -> None:
+    def __init__(
+        self, F: np.ndarray, C: np.ndarray, M: np.ndarray, W: np.ndarray, V: np.ndarray
+    ) -> None:
         n = F.shape[-1]
         self.F, self.C, self.M, self.W, self.V = F, C, M, W, V
         Ae = np.eye(n) - _mm(M, C)
-        self.P_bar = np.stack([scipy.linalg.solve_discrete_lyapunov(
-            Ae[i] @ F[i], Ae[i] @ W[i] @ Ae[i].T + M[i] @ V @ M[i].T) for i in range(len(F))])
+        self.P_bar = np.stack(
+            [
+                scipy.linalg.solve_discrete_lyapunov(
+                    Ae[i] @ F[i], Ae[i] @ W[i] @ Ae[i].T + M[i] @ V @ M[i].T
+                )
+                for i in range(len(F))
+            ]
+        )
         self._limit = RETURN_FACTOR * np.trace(self.P_bar, axis1=1, axis2=2)
         self._tol = 1e-3 * np.abs(self.P_bar).max(axis=(1, 2))[:, None, None]
         self._I = np.eye(n)
-        self.P: np.ndarray | None = None        #: None: P̄, the designed gains in use
+        self.P: np.ndarray | None = None  #: None: P̄, the designed gains in use
         self._after_gap = False
         self._prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._s_bar = np.diagonal(self._prior_of(self.P_bar)[2], axis1=1, axis2=2)
@@ -169,9 +181,12 @@ def _member_noise(spec: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarra
     """W of one gain: its parameters' estimation model, checked against its F."""
     d = spec.design
     bw = float(d["body_force_bandwidth"]) if float(d["body_force_rms"]) > 0 else None
-    est = estimation_model(QuarterCar(params), bw,
-                           offsets=float(d.get("offset_drift", 0.0)) > 0,
-                           sensor=getattr(spec, "sensor", None))
+    est = estimation_model(
+        QuarterCar(params),
+        bw,
+        offsets=float(d.get("offset_drift", 0.0)) > 0,
+        sensor=getattr(spec, "sensor", None),
+    )
     if est.nstates != spec.nstates:
         return None
     T = 1.0 / spec.sample_rate_hz
@@ -205,6 +220,6 @@ def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | Non
         if noise.size == 1:
             noise = np.repeat(noise, 2)
         st = lambda key: np.stack([m[key] for _, m in members])  # noqa: E731
-        return LossGain(st("F"), st("C"), st("M"), np.stack(Ws), np.diag(noise ** 2))
+        return LossGain(st("F"), st("C"), st("M"), np.stack(Ws), np.diag(noise**2))
     except (ValueError, np.linalg.LinAlgError, KeyError, TypeError):
         return None

@@ -74,19 +74,37 @@ class Counters:
 
     @property
     def rejected(self) -> int:
-        return (self.wrong_length + self.bad_crc + self.bad_counter + self.repeated
-                + self.late + self.unexpected)
+        return (
+            self.wrong_length
+            + self.bad_crc
+            + self.bad_counter
+            + self.repeated
+            + self.late
+            + self.unexpected
+        )
 
 
-_REJECT_COUNTER = {E2EStatus.WRONG_LENGTH: "wrong_length", E2EStatus.BAD_CRC: "bad_crc",
-                   E2EStatus.BAD_COUNTER: "bad_counter", E2EStatus.REPEATED: "repeated",
-                   E2EStatus.LATE: "late", E2EStatus.UNEXPECTED: "unexpected"}
+_REJECT_COUNTER = {
+    E2EStatus.WRONG_LENGTH: "wrong_length",
+    E2EStatus.BAD_CRC: "bad_crc",
+    E2EStatus.BAD_COUNTER: "bad_counter",
+    E2EStatus.REPEATED: "repeated",
+    E2EStatus.LATE: "late",
+    E2EStatus.UNEXPECTED: "unexpected",
+}
 
 ACCEL_SIGNALS = ("SprungAccel", "UnsprungAccel")
 DUTY_SIGNALS = ("DutyCycle",)
 FORCE_SIGNALS = ("DamperForce", "Status", "Deflection", "DeflectionVelocity")
-HEALTH_SIGNALS = ("FaultFlags", "NormalizedInnovation", "SprungOffset", "UnsprungOffset",
-                  "AdaptedMs", "AdaptedC0", "Adaptation")
+HEALTH_SIGNALS = (
+    "FaultFlags",
+    "NormalizedInnovation",
+    "SprungOffset",
+    "UnsprungOffset",
+    "AdaptedMs",
+    "AdaptedC0",
+    "Adaptation",
+)
 
 #: gaps up to this many samples are bridged with the measurements interpolated between the
 #: last received frame and the current one (corrected steps); longer ones by prediction
@@ -130,24 +148,23 @@ class Corner:
         self.force_counter = 0
         rate = self.observer.spec.sample_rate_hz
         self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate)
-        self.duty_seq = SequenceMonitor(self.duty)          # cyclic and on change: no clock
+        self.duty_seq = SequenceMonitor(self.duty)  # cyclic and on change: no clock
         self.sensor = SensorCheck(self.accel)
         self.init_samples = round(self.config.init_s * rate)
         self.max_bridge = max(1, round(self.config.stale_after_s * rate))
         p = self.observer.spec.parameters
-        self.force_limit_n = (p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS
-                              + p.k0 * PLAUSIBLE_DEFLECTION_M)
+        self.force_limit_n = p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS + p.k0 * PLAUSIBLE_DEFLECTION_M
         self.status = Status.INIT
-        self.y_last: tuple[float, float] | None = None     # the last measurement stepped on
-        self.since_reset: int | None = None                # samples since a reset (None: none)
-        self._snapshot: ObserverState | None = None    # the state before a stuck run
+        self.y_last: tuple[float, float] | None = None  # the last measurement stepped on
+        self.since_reset: int | None = None  # samples since a reset (None: none)
+        self._snapshot: ObserverState | None = None  # the state before a stuck run
         self.silent_warned = False
-        self.loss_gain = loss_gain(self.observer)   # None: interpolation and prediction
-        self.loss_rate = 0.0                   # samples lost per accepted frame, recent mean
-        self.health_codec: FrameCodec | None = None   # HEALTH_<corner>, if the DBC has it
+        self.loss_gain = loss_gain(self.observer)  # None: interpolation and prediction
+        self.loss_rate = 0.0  # samples lost per accepted frame, recent mean
+        self.health_codec: FrameCodec | None = None  # HEALTH_<corner>, if the DBC has it
         self.health_counter = 0
-        self._repair: tuple | None = None        # the state before a one-sample bridge
-        self._rejected: tuple[float, float] | None = None    # the values of a late frame
+        self._repair: tuple | None = None  # the state before a one-sample bridge
+        self._rejected: tuple[float, float] | None = None  # the values of a late frame
 
     def _status(self, now: float) -> Status:
         if self.last_accel is None or now - self.last_accel > self.config.stale_after_s:
@@ -203,16 +220,27 @@ class Corner:
         rejected, self._rejected, self._repair = self._rejected, None, None
         if status is E2EStatus.RESTART:
             c.restarts += 1
-            if lost == 1 and rejected is not None and not self.sensor.faulted \
-                    and self.sensor.plausible(*rejected) and self._step_plain(*rejected):
-                lost = 0      # the first frame of the new sequence, held back as late: stepped
+            if (
+                lost == 1
+                and rejected is not None
+                and not self.sensor.faulted
+                and self.sensor.plausible(*rejected)
+                and self._step_plain(*rejected)
+            ):
+                lost = 0  # the first frame of the new sequence, held back as late: stepped
         self.loss_rate += (lost - self.loss_rate) / LOSS_RATE_FRAMES
         gain = self.loss_gain
         if lost:
             c.lost += lost
             if lost == 1 and self.y_last is not None and not self.sensor.faulted:
-                self._repair = (obs.snapshot(), None if gain is None else gain.save(),
-                                (counter - 1) % COUNTER_MODULO, zs, zus, self.u)
+                self._repair = (
+                    obs.snapshot(),
+                    None if gain is None else gain.save(),
+                    (counter - 1) % COUNTER_MODULO,
+                    zs,
+                    zus,
+                    self.u,
+                )
             if gain is not None and (lost > INTERPOLATE_MAX or self.loss_rate > LOSS_RATE_SWITCH):
                 n = min(lost, self.max_bridge)
                 for _ in range(n):
@@ -222,11 +250,15 @@ class Corner:
                 c.gain_switched += 1
             else:
                 if gain is not None:
-                    gain.reset()                 # rare short gaps: interpolated, M as designed
+                    gain.reset()  # rare short gaps: interpolated, M as designed
                 self._bridge(lost, zs, zus)
         flags = self.sensor.check_values(zs, zus)
-        if flags & SensorFault.STUCK and self.sensor.stuck_frames == STUCK_FRAMES - 1 \
-                and self._snapshot is not None and not self.sensor.faulted:
+        if (
+            flags & SensorFault.STUCK
+            and self.sensor.stuck_frames == STUCK_FRAMES - 1
+            and self._snapshot is not None
+            and not self.sensor.faulted
+        ):
             # the value has not moved since the snapshot: undo the steps taken on it
             obs.restore(self._snapshot)
             for _ in range(STUCK_FRAMES - 2):
@@ -237,14 +269,14 @@ class Corner:
             nu_s, nu_us = obs.innovation_for(zs, zus)
             widened = gain is not None and gain.active
             flags = self.sensor.check_innovation(
-                nu_s, nu_us, gain.innovation_scale() if gain is not None and widened
-                else (1.0, 1.0))
-            if not flags:                               # off-model frames are never stepped on
+                nu_s, nu_us, gain.innovation_scale() if gain is not None and widened else (1.0, 1.0)
+            )
+            if not flags:  # off-model frames are never stepped on
                 force = obs.step(zs, zus, self.u, gain=self._gain(gain))
                 if not widened:
                     self.sensor.learn(nu_s, nu_us)
                 self.y_last = (zs, zus)
-                if self.sensor.stuck_frames == 0:      # the values moved: a stuck run starts here
+                if self.sensor.stuck_frames == 0:  # the values moved: a stuck run starts here
                     self._snapshot = obs.snapshot()
         was_faulted = self.sensor.faulted
         faulted, _ = self.sensor.update(flags)
@@ -252,9 +284,12 @@ class Corner:
             if not was_faulted:
                 c.sensor_faults += 1
                 if c.sensor_faults in (1, 10, 100) or c.sensor_faults % 1000 == 0:
-                    log.warning("corner %s: sensor fault (%s, %d so far): estimating on the "
-                                "model alone", self.corner, self.sensor.flags.name,
-                                c.sensor_faults)
+                    log.warning(
+                        "corner %s: sensor fault (%s, %d so far): estimating on the model alone",
+                        self.corner,
+                        self.sensor.flags.name,
+                        c.sensor_faults,
+                    )
             c.sensor_fault_frames += 1
             obs.skip(self.u)
             if gain is not None:
@@ -294,7 +329,7 @@ class Corner:
         if repair is None or counter != repair[2] or self.sensor.faulted:
             return
         state, saved, _, zs1, zus1, u = repair
-        if not (self.sensor.plausible(zs, zus)):       # not plausible: keep the bridge
+        if not (self.sensor.plausible(zs, zus)):  # not plausible: keep the bridge
             return
         obs, gain = self.observer, self.loss_gain
         obs.restore(state)
@@ -330,8 +365,9 @@ class Corner:
         """Restart the observer from its initial state (status RESET while it converges)."""
         self.counters.resets += 1
         if self.counters.resets in (1, 10, 100) or self.counters.resets % 1000 == 0:
-            log.warning("corner %s: observer %s: reset (%d so far)", self.corner, why,
-                        self.counters.resets)
+            log.warning(
+                "corner %s: observer %s: reset (%d so far)", self.corner, why, self.counters.resets
+            )
         self.observer.reset()
         self.sensor.forget_innovation()
         if self.loss_gain is not None:
@@ -355,10 +391,12 @@ class Corner:
         h = self.observer.health()
         values: dict[str, float] = {
             "NormalizedInnovation": float(h.nis),
-            "SprungOffset": float(h.offsets_mps2[0]), "UnsprungOffset": float(h.offsets_mps2[1]),
+            "SprungOffset": float(h.offsets_mps2[0]),
+            "UnsprungOffset": float(h.offsets_mps2[1]),
             "AdaptedMs": float(h.parameters.get("ms", p.ms)),
             "AdaptedC0": float(h.parameters.get("c0", p.c0)),
-            "Adaptation": ADAPTATION.get(str(h.adaptation), 0)}
+            "Adaptation": ADAPTATION.get(str(h.adaptation), 0),
+        }
         flags = int(self.sensor.flags) | (8 if self.status is Status.RESET else 0)
         values["FaultFlags"] = flags
         for k, v in values.items():
@@ -379,17 +417,32 @@ class Corner:
         if not (math.isfinite(deflection) and math.isfinite(velocity) and math.isfinite(force)):
             deflection = velocity = 0.0
             force = 0.0
-        payload = self.force.encode({"DamperForce": force, "Deflection": deflection,
-                                     "DeflectionVelocity": velocity,
-                                     "Status": int(self.status)}, self.force_counter)
+        payload = self.force.encode(
+            {
+                "DamperForce": force,
+                "Deflection": deflection,
+                "DeflectionVelocity": velocity,
+                "Status": int(self.status),
+            },
+            self.force_counter,
+        )
         self.force_counter = (self.force_counter + 1) % COUNTER_MODULO
         return payload
 
     def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
         """The last sample for the recorder: both frames and ``/observer/<corner>``."""
         obs = self.observer
-        return Step(rx, tx, self.corner, self.force_n, int(self.status), self.samples,
-                    latency_s * 1e6, obs.innovation, obs.x)
+        return Step(
+            rx,
+            tx,
+            self.corner,
+            self.force_n,
+            int(self.status),
+            self.samples,
+            latency_s * 1e6,
+            obs.innovation,
+            obs.x,
+        )
 
     def tick(self, now: float) -> bytes | None:
         """Without a sample: the STALE frame when due."""
@@ -405,9 +458,15 @@ class Corner:
 class Gateway:
     """The daemon: owns the bus, one :class:`Corner` per enabled corner."""
 
-    def __init__(self, config: Config, *, observer: ObserverFile | None = None,
-                 codec: NetworkCodec | None = None, recorder: Recorder | None = None,
-                 notifier: Notifier | None = None) -> None:
+    def __init__(
+        self,
+        config: Config,
+        *,
+        observer: ObserverFile | None = None,
+        codec: NetworkCodec | None = None,
+        recorder: Recorder | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
         self.config = config
         self.codec = codec or NetworkCodec(config.dbc)
         spec = observer or ObserverFile.load(config.observer)
@@ -423,7 +482,7 @@ class Gateway:
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
         self.recorder: Recorder = recorder or open_recorder(config, self.codec, spec)
-        if self.recorder.active:            # the bench's truth goes into the recording too
+        if self.recorder.active:  # the bench's truth goes into the recording too
             for corner in config.corners:
                 name = config.message("truth", corner)
                 if name in self.codec.by_name:
@@ -433,9 +492,9 @@ class Gateway:
         self.notifier = notifier or Notifier()
         self._stop = threading.Event()
         self.ready = threading.Event()
-        self._bus_down = False                   # the last receive failed
-        self._started: float | None = None       # monotonic time the loop started
-        self._link_was_up: bool | None = None    # SocketCAN link state, last seen
+        self._bus_down = False  # the last receive failed
+        self._started: float | None = None  # monotonic time the loop started
+        self._link_was_up: bool | None = None  # SocketCAN link state, last seen
 
     def _codecs(self, config: Config, corner: str) -> tuple[FrameCodec, FrameCodec, FrameCodec]:
         """The corner's accelerometer, duty-cycle and force codecs, every signal the loop
@@ -446,9 +505,11 @@ class Gateway:
         status = force.message.get_signal_by_name("Status")
         top = max(Status)
         if status.maximum is not None and status.maximum < top:
-            raise ConfigError(f"{self.codec.path}: message {force.name}: signal 'Status' range "
-                              f"ends at {status.maximum:g}: expected up to {int(top)} "
-                              f"({top.name})")
+            raise ConfigError(
+                f"{self.codec.path}: message {force.name}: signal 'Status' range "
+                f"ends at {status.maximum:g}: expected up to {int(top)} "
+                f"({top.name})"
+            )
         return accel, duty, force
 
     @property
@@ -468,12 +529,18 @@ class Gateway:
                 loop.on_duty(bytes(msg.data), now, msg.timestamp)
                 return None
             payload = loop.on_accel(bytes(msg.data), now, msg.timestamp)
-        except Exception as err:             # one frame's failure never ends the loop
+        except Exception as err:  # one frame's failure never ends the loop
             loop.counters.errors += 1
             if loop.counters.errors in (1, 10, 100) or loop.counters.errors % 1000 == 0:
-                log.error("corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
-                          loop.corner, msg.arbitration_id, loop.counters.errors,
-                          type(err).__name__, err, exc_info=log.isEnabledFor(logging.DEBUG))
+                log.error(
+                    "corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
+                    loop.corner,
+                    msg.arbitration_id,
+                    loop.counters.errors,
+                    type(err).__name__,
+                    err,
+                    exc_info=log.isEnabledFor(logging.DEBUG),
+                )
             loop.reset("failed")
             return None
         if payload is None:
@@ -489,15 +556,24 @@ class Gateway:
         except can.CanError as err:
             loop.counters.send_errors += 1
             if loop.counters.send_errors in (1, 10, 100, 1000):
-                log.warning("corner %s: send failed (%d so far): %s", loop.corner,
-                            loop.counters.send_errors, err)
+                log.warning(
+                    "corner %s: send failed (%d so far): %s",
+                    loop.corner,
+                    loop.counters.send_errors,
+                    err,
+                )
 
     def open(self) -> None:
         self._realtime()
         self.bus = self.config.bus.open(can_filters=self.can_filters)
-        log.info("bus %s:%s open, corners %s, observer %s (%s)", self.config.bus.interface,
-                 self.config.bus.channel, ",".join(self.corners), self.spec.method,
-                 self.spec.sha256[:12])
+        log.info(
+            "bus %s:%s open, corners %s, observer %s (%s)",
+            self.config.bus.interface,
+            self.config.bus.channel,
+            ",".join(self.corners),
+            self.spec.method,
+            self.spec.sha256[:12],
+        )
 
     def _realtime(self) -> None:
         prio = self.config.realtime_priority
@@ -507,8 +583,12 @@ class Gateway:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             log.info("real-time scheduling: SCHED_FIFO priority %d", prio)
         except (PermissionError, OSError) as err:
-            log.warning("real-time priority %d not permitted (%s; see LimitRTPRIO= in the "
-                        "unit): running with normal scheduling", prio, err.strerror or err)
+            log.warning(
+                "real-time priority %d not permitted (%s; see LimitRTPRIO= in the "
+                "unit): running with normal scheduling",
+                prio,
+                err.strerror or err,
+            )
 
     def _link_up(self) -> bool | None:
         """SocketCAN: is the interface administratively up (``IFF_UP``)? None elsewhere."""
@@ -525,8 +605,9 @@ class Gateway:
         if up is None or up == self._link_was_up:
             return
         if not up:
-            log.warning("link %s is down: waiting for it (no restart needed)",
-                        self.config.bus.channel)
+            log.warning(
+                "link %s is down: waiting for it (no restart needed)", self.config.bus.channel
+            )
             self.notifier.status(f"link {self.config.bus.channel} down")
         elif self._link_was_up is False:
             log.info("link %s is up again: resuming", self.config.bus.channel)
@@ -540,8 +621,9 @@ class Gateway:
             payload = loop.health_frame()
             if payload is None or loop.health_codec is None:
                 continue
-            msg = can.Message(arbitration_id=loop.health_codec.frame_id, data=payload,
-                              is_extended_id=False)
+            msg = can.Message(
+                arbitration_id=loop.health_codec.frame_id, data=payload, is_extended_id=False
+            )
             self._send(loop, msg)
             recorder.frame(msg, "tx")
 
@@ -557,13 +639,23 @@ class Gateway:
                 loop.silent_warned = True
                 b = self.config.bus
                 rejected = loop.counters.rejected
-                why = (f"{rejected} frames with its ID were rejected (wrong DBC or data ID, "
-                       "another sender?)" if rejected else
-                       "likely causes: wrong channel or bitrate, no sender on the bus, the "
-                       "sensor's ID not the DBC's (the kernel filters pass only the DBC's IDs)")
-                log.warning("corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
-                            loop.corner, loop.accel.name, loop.accel.frame_id, now - since,
-                            b.interface, b.channel, why)
+                why = (
+                    f"{rejected} frames with its ID were rejected (wrong DBC or data ID, "
+                    "another sender?)"
+                    if rejected
+                    else "likely causes: wrong channel or bitrate, no sender on the bus, the "
+                    "sensor's ID not the DBC's (the kernel filters pass only the DBC's IDs)"
+                )
+                log.warning(
+                    "corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
+                    loop.corner,
+                    loop.accel.name,
+                    loop.accel.frame_id,
+                    now - since,
+                    b.interface,
+                    b.channel,
+                    why,
+                )
             elif not silent:
                 loop.silent_warned = False
 
@@ -572,8 +664,10 @@ class Gateway:
         parts = []
         for c, loop in self.corners.items():
             k = loop.counters
-            parts.append(f"{c} {loop.status.name} {k.accel} samples, {k.rejected} "
-                         f"rejected, {k.lost} lost, F={loop.force_n:.1f} N")
+            parts.append(
+                f"{c} {loop.status.name} {k.accel} samples, {k.rejected} "
+                f"rejected, {k.lost} lost, F={loop.force_n:.1f} N"
+            )
         return "; ".join(parts)
 
     def _recv(self, timeout: float) -> can.Message | None:
@@ -641,8 +735,9 @@ class Gateway:
                 for loop in self.corners.values():
                     stale = loop.tick(now)
                     if stale is not None:
-                        msg = can.Message(arbitration_id=loop.force.frame_id, data=stale,
-                                          is_extended_id=False)
+                        msg = can.Message(
+                            arbitration_id=loop.force.frame_id, data=stale, is_extended_id=False
+                        )
                         self._send(loop, msg)
                         recorder.frame(msg, "tx")
                         recorder.flush()
@@ -664,12 +759,18 @@ class Gateway:
             self.recorder.counters(self.counters(), time.time())
             self.recorder.flush()
             self.recorder.stop()
-            log.info("recording: %d records to the writer, %d dropped, files: %s",
-                     self.recorder.sent, self.recorder.dropped,
-                     " ".join(str(f) for f in self.recorder.files) or "none")
+            log.info(
+                "recording: %d records to the writer, %d dropped, files: %s",
+                self.recorder.sent,
+                self.recorder.dropped,
+                " ".join(str(f) for f in self.recorder.files) or "none",
+            )
             if self.recorder.failed is not None:
                 log.error("recording had failed: %s", self.recorder.failed)
         self.notifier.close()
         for loop in self.corners.values():
-            log.info("corner %s: %s", loop.corner,
-                     " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()))
+            log.info(
+                "corner %s: %s",
+                loop.corner,
+                " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()),
+            )

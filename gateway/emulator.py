@@ -40,7 +40,7 @@ from gateway.scenarios import Scenario
 
 log = logging.getLogger(__name__)
 
-DUTY_CYCLE_S = 0.010      # the DUTY frame's GenMsgCycleTime
+DUTY_CYCLE_S = 0.010  # the DUTY frame's GenMsgCycleTime
 
 
 class LockstepTimeout(DamperGatewayError, TimeoutError):  # noqa: N818 - the public name
@@ -54,16 +54,25 @@ class EmulatorStats:
     late: int = 0
     max_lateness_s: float = 0.0
     send_errors: int = 0
-    unanswered: int = 0          #: lockstep with faults: samples the gateway did not answer
+    unanswered: int = 0  #: lockstep with faults: samples the gateway did not answer
 
 
 class Emulator:
     """Replays one scenario onto ``bus`` for ``corner``; step it, or :meth:`run` it."""
 
-    def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
-                 corner: str | None = None, pacing: str = "lockstep",
-                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None,
-                 faults: FaultPlan | None = None, fault_reply_timeout_s: float = 0.05) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: Config,
+        bus: can.BusABC,
+        *,
+        corner: str | None = None,
+        pacing: str = "lockstep",
+        reply_timeout_s: float = 2.0,
+        codec: NetworkCodec | None = None,
+        faults: FaultPlan | None = None,
+        fault_reply_timeout_s: float = 0.05,
+    ) -> None:
         """``faults``: injected into the frames and values (the scenario's ``[faults]`` when
         None); in lockstep a faulted sample may go unanswered: waited for briefly, counted."""
         if pacing not in ("lockstep", "realtime"):
@@ -73,7 +82,7 @@ class Emulator:
         self.pacing = pacing
         self.reply_timeout_s = reply_timeout_s
         corner = corner or (scenario.corners[0] if scenario.corners else config.corners[0])
-        scenario = scenario.corner(corner)        # a vehicle's corner; itself otherwise
+        scenario = scenario.corner(corner)  # a vehicle's corner; itself otherwise
         self.corner = corner
         codec = codec or NetworkCodec(config.dbc)
         self.accel = codec[config.message("accel", corner)]
@@ -85,11 +94,11 @@ class Emulator:
         self.k = 0
         self.stats = EmulatorStats()
         self._counters = {"accel": 0, "duty": 0, "truth": 0}
-        self._last_duty: tuple[float, float] | None = None    # (value, time sent)
+        self._last_duty: tuple[float, float] | None = None  # (value, time sent)
         self._stop = threading.Event()
         plan = faults if faults is not None else getattr(scenario, "faults", None)
         self.injector = FaultInjector(plan, corner) if plan else None
-        self._pending: list[tuple[float, int, can.Message]] = []    # delayed frames
+        self._pending: list[tuple[float, int, can.Message]] = []  # delayed frames
         self._seq = itertools.count()
         self._answer_expected = False
         self.fault_reply_timeout_s = fault_reply_timeout_s
@@ -124,7 +133,7 @@ class Emulator:
             self._put(m)
 
     def _put(self, msg: can.Message) -> None:
-        for attempt in (1, 2):    # a socket reports a past link-down on its next send: once more
+        for attempt in (1, 2):  # a socket reports a past link-down on its next send: once more
             try:
                 self.bus.send(msg)
                 self.stats.frames += 1
@@ -140,17 +149,22 @@ class Emulator:
         ex = self.ex
         s = self.plant.sample()
         t, u = s.time_s, s.duty_cycle
-        if self._last_duty is None or u != self._last_duty[0] \
-                or t - self._last_duty[1] >= DUTY_CYCLE_S - 1e-9:
+        if (
+            self._last_duty is None
+            or u != self._last_duty[0]
+            or t - self._last_duty[1] >= DUTY_CYCLE_S - 1e-9
+        ):
             self._send(self.duty, {"DutyCycle": u}, "duty", t)
             self._last_duty = (u, t)
-        self._send(self.truth, {"TrueDamperForce": s.force_n, "RoadDisplacement": s.road_m},
-                   "truth", t)
+        self._send(
+            self.truth, {"TrueDamperForce": s.force_n, "RoadDisplacement": s.road_m}, "truth", t
+        )
         zs, zus = s.accel
         if self.injector is not None:
             zs, zus = self.injector.values(t, zs, zus, self.accel)
-            for ts, m in self.injector.babble(t, t + ex.h * ex.substeps, self.accel.frame_id,
-                                              self.accel.length):
+            for ts, m in self.injector.babble(
+                t, t + ex.h * ex.substeps, self.accel.frame_id, self.accel.length
+            ):
                 heapq.heappush(self._pending, (ts, next(self._seq), m))
         self._send(self.accel, {"SprungAccel": zs, "UnsprungAccel": zus}, "accel", t)
         if self.injector is not None:
@@ -167,10 +181,15 @@ class Emulator:
             left = deadline - time.monotonic()
             msg = self.bus.recv(timeout=max(left, 0.0)) if left > 0 else None
             if msg is None:
-                raise LockstepTimeout(f"no {self.force.name} frame from the gateway within "
-                                      f"{self.reply_timeout_s:g} s of sample {self.k - 1}")
-            if msg.arbitration_id == self.force.frame_id and self.force.check(msg.data)[0] \
-                    and self.force.decode(msg.data)["Status"] != Status.STALE:
+                raise LockstepTimeout(
+                    f"no {self.force.name} frame from the gateway within "
+                    f"{self.reply_timeout_s:g} s of sample {self.k - 1}"
+                )
+            if (
+                msg.arbitration_id == self.force.frame_id
+                and self.force.check(msg.data)[0]
+                and self.force.decode(msg.data)["Status"] != Status.STALE
+            ):
                 return msg
 
     def run(self, samples: int | None = None) -> EmulatorStats:
@@ -220,10 +239,19 @@ class VehicleEmulator:
     that corner's ``stats.unanswered``, as :class:`Emulator` does for one corner.
     """
 
-    def __init__(self, scenario: Scenario, config: Config, bus: can.BusABC, *,
-                 corners: tuple[str, ...] | None = None, pacing: str = "lockstep",
-                 reply_timeout_s: float = 2.0, codec: NetworkCodec | None = None,
-                 faults: FaultPlan | None = None, fault_reply_timeout_s: float = 0.05) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: Config,
+        bus: can.BusABC,
+        *,
+        corners: tuple[str, ...] | None = None,
+        pacing: str = "lockstep",
+        reply_timeout_s: float = 2.0,
+        codec: NetworkCodec | None = None,
+        faults: FaultPlan | None = None,
+        fault_reply_timeout_s: float = 0.05,
+    ) -> None:
         corners = corners or scenario.corners or config.corners[:1]
         codec = codec or NetworkCodec(config.dbc)
         self.scenario = scenario
@@ -231,10 +259,20 @@ class VehicleEmulator:
         self.bus = bus
         self.reply_timeout_s = reply_timeout_s
         self.fault_reply_timeout_s = fault_reply_timeout_s
-        self.corners = {c: Emulator(scenario, config, bus, corner=c, pacing=pacing,
-                                    reply_timeout_s=reply_timeout_s, codec=codec, faults=faults,
-                                    fault_reply_timeout_s=fault_reply_timeout_s)
-                        for c in corners}
+        self.corners = {
+            c: Emulator(
+                scenario,
+                config,
+                bus,
+                corner=c,
+                pacing=pacing,
+                reply_timeout_s=reply_timeout_s,
+                codec=codec,
+                faults=faults,
+                fault_reply_timeout_s=fault_reply_timeout_s,
+            )
+            for c in corners
+        }
         self.k = 0
         self.late = 0
         self.max_lateness_s = 0.0
@@ -252,11 +290,14 @@ class VehicleEmulator:
     def stats(self) -> EmulatorStats:
         """The corners' statistics summed (``samples`` is per corner)."""
         per = [e.stats for e in self.corners.values()]
-        return EmulatorStats(samples=min(s.samples for s in per),
-                             frames=sum(s.frames for s in per), late=self.late,
-                             max_lateness_s=self.max_lateness_s,
-                             send_errors=sum(s.send_errors for s in per),
-                             unanswered=sum(s.unanswered for s in per))
+        return EmulatorStats(
+            samples=min(s.samples for s in per),
+            frames=sum(s.frames for s in per),
+            late=self.late,
+            max_lateness_s=self.max_lateness_s,
+            send_errors=sum(s.send_errors for s in per),
+            unanswered=sum(s.unanswered for s in per),
+        )
 
     def run(self, samples: int | None = None) -> EmulatorStats:
         """Send ``samples`` samples of every corner (all remaining when None)."""
@@ -292,8 +333,10 @@ class VehicleEmulator:
                 waiting[e.force.frame_id] = (e, now + self.reply_timeout_s)
             elif e._answer_expected:
                 e._answer_expected = False
-                waiting[e.force.frame_id] = (e, now + min(self.reply_timeout_s,
-                                                          self.fault_reply_timeout_s))
+                waiting[e.force.frame_id] = (
+                    e,
+                    now + min(self.reply_timeout_s, self.fault_reply_timeout_s),
+                )
         while waiting:
             now = time.monotonic()
             for fid, (e, deadline) in list(waiting.items()):
@@ -301,7 +344,8 @@ class VehicleEmulator:
                     if e.injector is None:
                         raise LockstepTimeout(
                             f"no {e.force.name} frame from the gateway within "
-                            f"{self.reply_timeout_s:g} s of sample {self.k - 1}")
+                            f"{self.reply_timeout_s:g} s of sample {self.k - 1}"
+                        )
                     e.stats.unanswered += 1
                     del waiting[fid]
             if not waiting:
@@ -311,8 +355,11 @@ class VehicleEmulator:
             if msg is None:
                 continue
             hit = waiting.get(msg.arbitration_id)
-            if hit is not None and hit[0].force.check(msg.data)[0] \
-                    and hit[0].force.decode(msg.data)["Status"] != Status.STALE:
+            if (
+                hit is not None
+                and hit[0].force.check(msg.data)[0]
+                and hit[0].force.decode(msg.data)["Status"] != Status.STALE
+            ):
                 del waiting[msg.arbitration_id]
 
     def stop(self) -> None:

@@ -34,10 +34,10 @@ _channels = itertools.count()
 class CornerRun:
     """One corner's frames of a run, decoded."""
 
-    force_n: np.ndarray            #: DamperForce of each FORCE frame answering a sample
-    status: np.ndarray             #: its Status
-    true_force_n: np.ndarray       #: TrueDamperForce of each TRUTH frame
-    road_m: np.ndarray             #: RoadDisplacement of each TRUTH frame
+    force_n: np.ndarray  #: DamperForce of each FORCE frame answering a sample
+    status: np.ndarray  #: its Status
+    true_force_n: np.ndarray  #: TrueDamperForce of each TRUTH frame
+    road_m: np.ndarray  #: RoadDisplacement of each TRUTH frame
 
 
 @dataclass
@@ -45,13 +45,13 @@ class LockstepRun:
     """What crossed the bus during one run, decoded (``force_n`` … : the first corner's)."""
 
     frames: list[can.Message]
-    force_n: np.ndarray            #: DamperForce of each FORCE frame answering a sample
-    status: np.ndarray             #: its Status
-    true_force_n: np.ndarray       #: TrueDamperForce of each TRUTH frame
+    force_n: np.ndarray  #: DamperForce of each FORCE frame answering a sample
+    status: np.ndarray  #: its Status
+    true_force_n: np.ndarray  #: TrueDamperForce of each TRUTH frame
     gateway: Gateway
-    emulator: Emulator             #: the first corner's
-    corners: dict[str, CornerRun] = field(default_factory=dict)   #: every corner's frames
-    vehicle: VehicleEmulator | None = None     #: all corners' emulators (vehicle scenarios)
+    emulator: Emulator  #: the first corner's
+    corners: dict[str, CornerRun] = field(default_factory=dict)  #: every corner's frames
+    vehicle: VehicleEmulator | None = None  #: all corners' emulators (vehicle scenarios)
 
     def frames_by_id(self) -> dict[int, int]:
         out: dict[int, int] = {}
@@ -60,9 +60,13 @@ class LockstepRun:
         return out
 
 
-def run_lockstep(scenario: Scenario, config: Config | None = None,
-                 observer: ObserverFile | None = None, samples: int | None = None,
-                 recorder: Any = None) -> LockstepRun:
+def run_lockstep(
+    scenario: Scenario,
+    config: Config | None = None,
+    observer: ObserverFile | None = None,
+    samples: int | None = None,
+    recorder: Any = None,
+) -> LockstepRun:
     """Run ``scenario`` through emulator → bus → gateway → bus in lockstep.
 
     In lockstep the emulator is the clock, so the default configuration here allows 1 s
@@ -73,14 +77,17 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
         corners = config.corners if config is not None else scenario.corners
         missing = [c for c in corners if c not in scenario.corners]
         if missing:
-            raise ConfigError(f"{scenario.name}: corner {missing[0]} is configured but not one "
-                              f"of the vehicle's ({', '.join(scenario.corners)})")
+            raise ConfigError(
+                f"{scenario.name}: corner {missing[0]} is configured but not one "
+                f"of the vehicle's ({', '.join(scenario.corners)})"
+            )
         config = replace(config or Config(stale_after_s=1.0), corners=tuple(corners))
     # the emulator is the clock: the recording is in sample time, the run's own
     config = replace(config or Config(stale_after_s=1.0), record_time="sample")
-    if config.bus.interface == "virtual":      # a channel of its own: runs never mix
-        config = replace(config, bus=replace(config.bus,
-                                             channel=f"{config.bus.channel}-{next(_channels)}"))
+    if config.bus.interface == "virtual":  # a channel of its own: runs never mix
+        config = replace(
+            config, bus=replace(config.bus, channel=f"{config.bus.channel}-{next(_channels)}")
+        )
     codec = NetworkCodec(config.dbc)
     gateway = Gateway(config, observer=observer, codec=codec, recorder=recorder)
     for loop in gateway.corners.values():
@@ -114,18 +121,25 @@ def run_lockstep(scenario: Scenario, config: Config | None = None,
     capture.shutdown()
     runs = {c: _corner_run(frames, codec, config, c) for c in corners}
     first = runs[corners[0]]
-    return LockstepRun(frames, first.force_n, first.status, first.true_force_n, gateway,
-                       emulator, runs, vehicle)
+    return LockstepRun(
+        frames, first.force_n, first.status, first.true_force_n, gateway, emulator, runs, vehicle
+    )
 
 
-def _corner_run(frames: list[can.Message], codec: NetworkCodec, config: Config,
-                corner: str) -> CornerRun:
+def _corner_run(
+    frames: list[can.Message], codec: NetworkCodec, config: Config, corner: str
+) -> CornerRun:
     force = codec[config.message("force", corner)]
     truth = codec[config.message("truth", corner)]
-    forces = [f for f in (force.decode(m.data) for m in frames
-                          if m.arbitration_id == force.frame_id) if f["Status"] != Status.STALE]
+    forces = [
+        f
+        for f in (force.decode(m.data) for m in frames if m.arbitration_id == force.frame_id)
+        if f["Status"] != Status.STALE
+    ]
     truths = [truth.decode(m.data) for m in frames if m.arbitration_id == truth.frame_id]
-    return CornerRun(np.array([f["DamperForce"] for f in forces]),
-                     np.array([f["Status"] for f in forces], dtype=int),
-                     np.array([t["TrueDamperForce"] for t in truths]),
-                     np.array([t["RoadDisplacement"] for t in truths]))
+    return CornerRun(
+        np.array([f["DamperForce"] for f in forces]),
+        np.array([f["Status"] for f in forces], dtype=int),
+        np.array([t["TrueDamperForce"] for t in truths]),
+        np.array([t["RoadDisplacement"] for t in truths]),
+    )

@@ -34,8 +34,13 @@ import scipy.linalg
 from gateway.errors import ParameterError
 from gateway.fsutil import read_toml
 
-STATE_NAMES = ("deflection_m", "sprung_velocity_mps", "tyre_deflection_m",
-               "unsprung_velocity_mps", "er_force_n")
+STATE_NAMES = (
+    "deflection_m",
+    "sprung_velocity_mps",
+    "tyre_deflection_m",
+    "unsprung_velocity_mps",
+    "er_force_n",
+)
 MEASUREMENT_NAMES = ("sprung_accel_mps2", "unsprung_accel_mps2")
 NSTATES = 5
 NOUTPUTS = 2
@@ -47,14 +52,30 @@ class Parameters:
 
     ms: float = dataclasses.field(default=2.27, metadata={"unit": "kg", "doc": "sprung mass"})
     mus: float = dataclasses.field(default=0.25, metadata={"unit": "kg", "doc": "unsprung mass"})
-    ks: float = dataclasses.field(default=1396.0, metadata={"unit": "N/m", "doc": "suspension spring stiffness"})
-    kt: float = dataclasses.field(default=12270.0, metadata={"unit": "N/m", "doc": "tyre stiffness"})
-    k0: float = dataclasses.field(default=170.4, metadata={"unit": "N/m", "doc": "damper passive stiffness"})
-    c0: float = dataclasses.field(default=68.83, metadata={"unit": "N*s/m", "doc": "damper passive damping"})
-    k1: float = dataclasses.field(default=218.16, metadata={"unit": "1/m", "doc": "ER hysteresis deflection gain"})
-    c1: float = dataclasses.field(default=21.0, metadata={"unit": "s/m", "doc": "ER hysteresis velocity gain"})
-    fc: float = dataclasses.field(default=28.07, metadata={"unit": "N", "doc": "ER force at full duty cycle"})
-    tau: float = dataclasses.field(default=0.043, metadata={"unit": "s", "doc": "ER force time constant"})
+    ks: float = dataclasses.field(
+        default=1396.0, metadata={"unit": "N/m", "doc": "suspension spring stiffness"}
+    )
+    kt: float = dataclasses.field(
+        default=12270.0, metadata={"unit": "N/m", "doc": "tyre stiffness"}
+    )
+    k0: float = dataclasses.field(
+        default=170.4, metadata={"unit": "N/m", "doc": "damper passive stiffness"}
+    )
+    c0: float = dataclasses.field(
+        default=68.83, metadata={"unit": "N*s/m", "doc": "damper passive damping"}
+    )
+    k1: float = dataclasses.field(
+        default=218.16, metadata={"unit": "1/m", "doc": "ER hysteresis deflection gain"}
+    )
+    c1: float = dataclasses.field(
+        default=21.0, metadata={"unit": "s/m", "doc": "ER hysteresis velocity gain"}
+    )
+    fc: float = dataclasses.field(
+        default=28.07, metadata={"unit": "N", "doc": "ER force at full duty cycle"}
+    )
+    tau: float = dataclasses.field(
+        default=0.043, metadata={"unit": "s", "doc": "ER force time constant"}
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -62,11 +83,13 @@ class Parameters:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ParameterError(
                     f"parameter {f.name!r}: expected a number in {f.metadata['unit']}, "
-                    f"got {value!r}")
+                    f"got {value!r}"
+                )
             if not math.isfinite(value) or value <= 0.0:
                 raise ParameterError(
                     f"parameter {f.name!r} = {value!r} {f.metadata['unit']}: "
-                    f"{f.metadata['doc']} must be finite and > 0")
+                    f"{f.metadata['doc']} must be finite and > 0"
+                )
             object.__setattr__(self, f.name, float(value))
 
     @classmethod
@@ -77,7 +100,8 @@ class Parameters:
         if unknown:
             raise ParameterError(
                 f"{source}: unknown parameter {unknown[0]!r} (expected one of "
-                f"{', '.join(sorted(known))})")
+                f"{', '.join(sorted(known))})"
+            )
         try:
             return cls(**dict(values))
         except ParameterError as err:
@@ -104,8 +128,18 @@ class Parameters:
 
 
 #: Table 2 of the paper: relative uncertainty of each parameter (ms ±50 %, others ±20 %).
-UNCERTAINTY: dict[str, float] = {"ms": 0.5, "mus": 0.2, "ks": 0.2, "kt": 0.2, "k0": 0.2,
-                                 "c0": 0.2, "k1": 0.2, "c1": 0.2, "fc": 0.2, "tau": 0.2}
+UNCERTAINTY: dict[str, float] = {
+    "ms": 0.5,
+    "mus": 0.2,
+    "ks": 0.2,
+    "kt": 0.2,
+    "k0": 0.2,
+    "c0": 0.2,
+    "k1": 0.2,
+    "c1": 0.2,
+    "fc": 0.2,
+    "tau": 0.2,
+}
 
 
 class QuarterCar:
@@ -118,13 +152,15 @@ class QuarterCar:
     def __init__(self, params: Parameters | None = None) -> None:
         self.params = p = params if params is not None else Parameters()
         ms, mus = p.ms, p.mus
-        self.A = np.array([
-            [0.0, 1.0, 0.0, -1.0, 0.0],
-            [-(p.ks + p.k0) / ms, -p.c0 / ms, 0.0, p.c0 / ms, -1.0 / ms],
-            [0.0, 0.0, 0.0, 1.0, 0.0],
-            [(p.ks + p.k0) / mus, p.c0 / mus, -p.kt / mus, -p.c0 / mus, 1.0 / mus],
-            [0.0, 0.0, 0.0, 0.0, -1.0 / p.tau],
-        ])
+        self.A = np.array(
+            [
+                [0.0, 1.0, 0.0, -1.0, 0.0],
+                [-(p.ks + p.k0) / ms, -p.c0 / ms, 0.0, p.c0 / ms, -1.0 / ms],
+                [0.0, 0.0, 0.0, 1.0, 0.0],
+                [(p.ks + p.k0) / mus, p.c0 / mus, -p.kt / mus, -p.c0 / mus, 1.0 / mus],
+                [0.0, 0.0, 0.0, 0.0, -1.0 / p.tau],
+            ]
+        )
         self.B = np.array([[0.0], [0.0], [0.0], [0.0], [p.fc / p.tau]])
         self.C = self.A[[1, 3], :].copy()
         self.D1 = np.array([[0.0, 0.0], [0.0, 0.0], [-1.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
@@ -200,9 +236,15 @@ class SensorModel:
     delay_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.cutoff_hz is not None and not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+        if self.cutoff_hz is not None and not (
+            math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0
+        ):
             raise ParameterError(f"sensor cutoff_hz = {self.cutoff_hz!r}: expected > 0 (or none)")
-        if isinstance(self.order, bool) or not isinstance(self.order, int) or not 1 <= self.order <= 4:
+        if (
+            isinstance(self.order, bool)
+            or not isinstance(self.order, int)
+            or not 1 <= self.order <= 4
+        ):
             raise ParameterError(f"sensor order = {self.order!r}: expected 1 … 4")
         if not (math.isfinite(self.delay_s) and 0.0 <= self.delay_s <= 0.02):
             raise ParameterError(f"sensor delay_s = {self.delay_s!r}: expected 0 … 0.02 s")
@@ -215,41 +257,58 @@ class SensorModel:
         return {"cutoff_hz": self.cutoff_hz, "order": self.order, "delay_s": self.delay_s}
 
     @classmethod
-    def from_mapping(cls, values: Mapping[str, Any] | None, *, source: str = "sensor") -> SensorModel:
+    def from_mapping(
+        cls, values: Mapping[str, Any] | None, *, source: str = "sensor"
+    ) -> SensorModel:
         values = dict(values or {})
         unknown = sorted(set(values) - {"cutoff_hz", "order", "delay_s"})
         if unknown:
-            raise ParameterError(f"{source}: unknown sensor key {unknown[0]!r} "
-                                 "(expected cutoff_hz, order, delay_s)")
+            raise ParameterError(
+                f"{source}: unknown sensor key {unknown[0]!r} (expected cutoff_hz, order, delay_s)"
+            )
         try:
             cutoff = values.get("cutoff_hz")
-            return cls(None if cutoff is None else float(cutoff), int(values.get("order", 1)),
-                       float(values.get("delay_s", 0.0)))
+            return cls(
+                None if cutoff is None else float(cutoff),
+                int(values.get("order", 1)),
+                float(values.get("delay_s", 0.0)),
+            )
         except (TypeError, ValueError) as err:
             raise ParameterError(f"{source}: sensor model: {err}") from None
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """SISO realization ``(Af, Bf, Cf, Df)`` of low-pass · delay (Af is 0×0 if ideal)."""
         import scipy.signal
+
         z, p, k = np.zeros(0), np.zeros(0), 1.0
         if self.cutoff_hz is not None:
-            z, p, k = scipy.signal.butter(self.order, 2 * math.pi * self.cutoff_hz, analog=True,
-                                          output="zpk")
-        if self.delay_s > 0:              # (1 − s·d/2)/(1 + s·d/2) = −(s − 2/d)/(s + 2/d)
+            z, p, k = scipy.signal.butter(
+                self.order, 2 * math.pi * self.cutoff_hz, analog=True, output="zpk"
+            )
+        if self.delay_s > 0:  # (1 − s·d/2)/(1 + s·d/2) = −(s − 2/d)/(s + 2/d)
             z, p, k = np.append(z, 2.0 / self.delay_s), np.append(p, -2.0 / self.delay_s), -k
         if len(p) == 0:
             return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(k)]])
         A, B, C, D = scipy.signal.zpk2ss(z, p, k)
-        return (np.atleast_2d(np.real(A)), np.atleast_2d(np.real(B)), np.atleast_2d(np.real(C)),
-                np.atleast_2d(np.real(D)))
+        return (
+            np.atleast_2d(np.real(A)),
+            np.atleast_2d(np.real(B)),
+            np.atleast_2d(np.real(C)),
+            np.atleast_2d(np.real(D)),
+        )
 
 
 #: State names of the estimated accelerometer offsets.
 OFFSET_NAMES = ("sprung_accel_offset_mps2", "unsprung_accel_offset_mps2")
 
 
-def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = None, *,
-                     offsets: bool = False, sensor: SensorModel | None = None) -> EstimationModel:
+def estimation_model(
+    model: QuarterCar,
+    body_force_bandwidth: float | None = None,
+    *,
+    offsets: bool = False,
+    sensor: SensorModel | None = None,
+) -> EstimationModel:
     """The quarter car with road velocity and ER-force error inputs, optionally extended by
 
     * the body-force state of bandwidth ``body_force_bandwidth`` (rad/s);
@@ -274,8 +333,14 @@ def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = Non
         A2 = np.zeros((n + k, n + k))
         A2[:n, :n] = A
         z = lambda m: np.hstack([m, np.zeros((m.shape[0], k))])  # noqa: E731
-        return A2, np.vstack([B, np.zeros((k, B.shape[1]))]), z(C), \
-            np.vstack([E, np.zeros((k, E.shape[1]))]), z(Gamma), z(H)
+        return (
+            A2,
+            np.vstack([B, np.zeros((k, B.shape[1]))]),
+            z(C),
+            np.vstack([E, np.zeros((k, E.shape[1]))]),
+            z(Gamma),
+            z(H),
+        )
 
     if body_force_bandwidth is not None:
         A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 1)
@@ -289,25 +354,29 @@ def estimation_model(model: QuarterCar, body_force_bandwidth: float | None = Non
         Af, Bf, Cf, Df = sensor.state_space()
         k = Af.shape[0]
         n = A.shape[0]
-        Cx = C.copy()                                    # the true accelerations
+        Cx = C.copy()  # the true accelerations
         A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 2 * k)
         C = np.zeros((NOUTPUTS, n + 2 * k))
         for i in range(NOUTPUTS):
             s = slice(n + i * k, n + (i + 1) * k)
             A[s, s] = Af
-            A[s, :n] = Bf @ Cx[i:i + 1]
+            A[s, :n] = Bf @ Cx[i : i + 1]
             C[i, s] = Cf[0]
             C[i, :n] = Df[0, 0] * Cx[i]
-        names = (*names, *(f"sensor_{axis}_{j}" for axis in ("sprung", "unsprung")
-                           for j in range(k)))
+        names = (
+            *names,
+            *(f"sensor_{axis}_{j}" for axis in ("sprung", "unsprung") for j in range(k)),
+        )
     if offsets:
         n = A.shape[0]
         A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, NOUTPUTS)
         C[:, n:] = np.eye(NOUTPUTS)
         E = np.hstack([E, np.zeros((E.shape[0], NOUTPUTS))])
         E[n:, -NOUTPUTS:] = np.eye(NOUTPUTS)
-        names, inputs = (*names, *OFFSET_NAMES), (*inputs, "sprung_offset_rate",
-                                                  "unsprung_offset_rate")
+        names, inputs = (
+            (*names, *OFFSET_NAMES),
+            (*inputs, "sprung_offset_rate", "unsprung_offset_rate"),
+        )
     return EstimationModel(A, B, C, E, Gamma, H, names, inputs)
 
 
@@ -327,6 +396,6 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None =
         return Ad, Bd
     blocks, start = [], 0
     for width in split:
-        blocks.append(Bd[:, start:start + width])
+        blocks.append(Bd[:, start : start + width])
         start += width
     return (Ad, *blocks)

@@ -65,8 +65,15 @@ ADAPTATION_STATES = ("off", "adapting", "converged", "frozen")
 
 def _shapes(n: int) -> dict[str, tuple[int, int]]:
     """Matrix shapes of an observer with n states (the 5 of the model, maybe more)."""
-    return {"F": (n, n), "G": (n, NOUTPUTS), "B_phi": (n, 1), "M": (n, NOUTPUTS),
-            "C": (NOUTPUTS, n), "Gamma": (1, n), "H": (1, n)}
+    return {
+        "F": (n, n),
+        "G": (n, NOUTPUTS),
+        "B_phi": (n, 1),
+        "M": (n, NOUTPUTS),
+        "C": (NOUTPUTS, n),
+        "Gamma": (1, n),
+        "H": (1, n),
+    }
 
 
 #: Optional matrices (version 2): the design's prior innovation covariance, for the NIS.
@@ -90,8 +97,9 @@ def error_dynamics(matrices: dict[str, np.ndarray], theta: float) -> np.ndarray:
     """The observer's homogeneous dynamics at one sector value θ = u·tanh′ ∈ [0, u_max]:
     ``x̂ₖ₊₁⁻ = (F + θ B_Φ Γ)(I − M C) x̂ₖ⁻ + …``, the error dynamics of every method."""
     n = matrices["F"].shape[0]
-    return ((matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"])
-            @ (np.eye(n) - matrices["M"] @ matrices["C"]))
+    return (matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"]) @ (
+        np.eye(n) - matrices["M"] @ matrices["C"]
+    )
 
 
 def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[float, float]:
@@ -107,16 +115,23 @@ def stability_margin(matrices: dict[str, np.ndarray], u_max: float) -> tuple[flo
 
 #: Adaptation modes a file may hold, and the settings of mode "bank" with their defaults.
 ADAPTATION_MODES = ("off", "bank")
-BANK_DEFAULTS = {"nis_time_s": 1.0, "switch_ratio": 0.2, "decide_every": 50,
-                 "settle_s": 2.0, "excitation_min_mps2": 0.2}
+BANK_DEFAULTS = {
+    "nis_time_s": 1.0,
+    "switch_ratio": 0.2,
+    "decide_every": 50,
+    "settle_s": 2.0,
+    "excitation_min_mps2": 0.2,
+}
 
 
-def _read_members(adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[int, int]],
-                  source: str) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
+def _read_members(
+    adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[int, int]], source: str
+) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
     mode = adaptation.get("mode", "off")
     if mode not in ADAPTATION_MODES:
-        raise ObserverFileError(f"{source}: adaptation.mode = {mode!r}: expected one of "
-                                f"{', '.join(ADAPTATION_MODES)}")
+        raise ObserverFileError(
+            f"{source}: adaptation.mode = {mode!r}: expected one of {', '.join(ADAPTATION_MODES)}"
+        )
     if mode == "off":
         return []
     raw = adaptation.get("members")
@@ -134,8 +149,9 @@ def _read_members(adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[in
         for name, shape in {**shapes, "S": (NOUTPUTS, NOUTPUTS)}.items():
             a = np.asarray(m["matrices"][name], dtype=float)
             if a.shape != shape:
-                raise ObserverFileError(f"{where}.matrices.{name}: expected shape {shape} but "
-                                        f"found {a.shape}")
+                raise ObserverFileError(
+                    f"{where}.matrices.{name}: expected shape {shape} but found {a.shape}"
+                )
             mats[name] = a
         members.append((params, mats))
     return members
@@ -163,7 +179,7 @@ class ObserverFile:
     description: str = ""
     state_names: tuple[str, ...] = STATE_NAMES
     x0: np.ndarray | None = None
-    sensor: SensorModel = field(default_factory=SensorModel)   #: the sensor designed for
+    sensor: SensorModel = field(default_factory=SensorModel)  #: the sensor designed for
     adaptation: dict[str, Any] = field(default_factory=lambda: {"mode": "off"})
     #: mode "bank": the certified gains over the parameter grid, (parameters, matrices) each
     members: list[tuple[Parameters, dict[str, np.ndarray]]] = field(default_factory=list)
@@ -213,9 +229,13 @@ class ObserverFile:
     def _adaptation_dict(self) -> dict[str, Any]:
         out = {k: v for k, v in self.adaptation.items() if k != "members"}
         if self.members:
-            out["members"] = [{"parameters": p.as_dict(),
-                               "matrices": {k: np.asarray(v, float).tolist() for k, v in m.items()}}
-                              for p, m in self.members]
+            out["members"] = [
+                {
+                    "parameters": p.as_dict(),
+                    "matrices": {k: np.asarray(v, float).tolist() for k, v in m.items()},
+                }
+                for p, m in self.members
+            ]
         return out
 
     @property
@@ -238,57 +258,73 @@ class ObserverFile:
         anywhere, the content hash, shapes, and the stability of the error dynamics over
         the certified duty-cycle range (an unstable file is refused even with a valid hash)."""
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise ObserverFileError(f"{source}: not a damper-gateway observer file "
-                                    f"(expected \"format\": \"{FORMAT}\")")
+            raise ObserverFileError(
+                f'{source}: not a damper-gateway observer file (expected "format": "{FORMAT}")'
+            )
         if data.get("version") not in READABLE_VERSIONS:
-            raise ObserverFileError(f"{source}: format version {data.get('version')!r} is not "
-                                    f"supported (this damper-gateway reads versions "
-                                    f"{', '.join(map(str, READABLE_VERSIONS))})")
+            raise ObserverFileError(
+                f"{source}: format version {data.get('version')!r} is not "
+                f"supported (this damper-gateway reads versions "
+                f"{', '.join(map(str, READABLE_VERSIONS))})"
+            )
         bad = next(_non_finite(data, ""), None)
         if bad is not None:
             raise ObserverFileError(f"{source}: {bad} is not a finite number (NaN or infinity)")
         body = {k: v for k, v in data.items() if k != "sha256"}
         digest = hashlib.sha256(_canonical(body)).hexdigest()
         if data.get("sha256") != digest:
-            raise ObserverFileError(f"{source}: content hash mismatch "
-                                    f"(sha256 {data.get('sha256')!r} "
-                                    f"in the file, {digest} computed): edited after design?")
+            raise ObserverFileError(
+                f"{source}: content hash mismatch "
+                f"(sha256 {data.get('sha256')!r} "
+                f"in the file, {digest} computed): edited after design?"
+            )
         try:
             rate = float(data["sample_rate_hz"])
             if not (math.isfinite(rate) and rate > 0):
                 raise ObserverFileError(f"{source}: sample_rate_hz = {rate!r}: expected > 0")
             names = tuple(str(v) for v in data.get("state_names", STATE_NAMES))
             if len(names) < NSTATES or names[:NSTATES] != STATE_NAMES:
-                raise ObserverFileError(f"{source}: state_names must start with "
-                                        f"{', '.join(STATE_NAMES)}")
+                raise ObserverFileError(
+                    f"{source}: state_names must start with {', '.join(STATE_NAMES)}"
+                )
             matrices = {}
             shapes = _shapes(len(names))
             optional = {k: v for k, v in _OPTIONAL_SHAPES.items() if k in data["matrices"]}
             for name, shape in {**shapes, **optional}.items():
                 m = np.asarray(data["matrices"][name], dtype=float)
                 if m.shape != shape:
-                    raise ObserverFileError(f"{source}: matrices.{name}: expected shape {shape} "
-                                            f"but found {m.shape}")
+                    raise ObserverFileError(
+                        f"{source}: matrices.{name}: expected shape {shape} but found {m.shape}"
+                    )
                 matrices[name] = m
-            if "S" in matrices and not np.all(np.linalg.eigvalsh(
-                    (matrices["S"] + matrices["S"].T) / 2) > 0):
-                raise ObserverFileError(f"{source}: matrices.S (innovation covariance) is not "
-                                        "positive definite")
+            if "S" in matrices and not np.all(
+                np.linalg.eigvalsh((matrices["S"] + matrices["S"].T) / 2) > 0
+            ):
+                raise ObserverFileError(
+                    f"{source}: matrices.S (innovation covariance) is not positive definite"
+                )
             x0 = np.asarray(data.get("x0", [0.0] * len(names)), dtype=float)
             if x0.shape != (len(names),):
-                raise ObserverFileError(f"{source}: x0: expected {len(names)} values, "
-                                        f"found {x0.size}")
+                raise ObserverFileError(
+                    f"{source}: x0: expected {len(names)} values, found {x0.size}"
+                )
             sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
             members = _read_members(adaptation, len(names), shapes, source)
-            spec = cls(method=str(data["method"]), sample_rate_hz=rate,
-                       parameters=Parameters.from_mapping(data["parameters"], source=source),
-                       matrices=matrices, certificate=dict(data.get("certificate") or {}),
-                       design=dict(data.get("design") or {}),
-                       description=str(data.get("description", "")), state_names=names,
-                       x0=x0, sensor=sensor,
-                       adaptation={k: v for k, v in adaptation.items() if k != "members"},
-                       members=members)
+            spec = cls(
+                method=str(data["method"]),
+                sample_rate_hz=rate,
+                parameters=Parameters.from_mapping(data["parameters"], source=source),
+                matrices=matrices,
+                certificate=dict(data.get("certificate") or {}),
+                design=dict(data.get("design") or {}),
+                description=str(data.get("description", "")),
+                state_names=names,
+                x0=x0,
+                sensor=sensor,
+                adaptation={k: v for k, v in adaptation.items() if k != "members"},
+                members=members,
+            )
         except KeyError as err:
             raise ObserverFileError(f"{source}: missing key {err.args[0]!r}") from None
         except (TypeError, ValueError) as err:
@@ -302,7 +338,8 @@ class ObserverFile:
                 raise ObserverFileError(
                     f"{source}: unstable error dynamics{where}: spectral radius {rho:.6g} >= 1 "
                     f"at θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
-                    "refusing to run it")
+                    "refusing to run it"
+                )
         return spec
 
     @classmethod
@@ -384,18 +421,18 @@ class Observer:
         self.F, self.G, self.B_phi, self.M = m["F"], m["G"], m["B_phi"][:, 0], m["M"]
         self.C, self.Gamma, self.H = m["C"], m["Gamma"][0], m["H"][0]
         self._x0 = np.zeros(spec.nstates) if spec.x0 is None else spec.x0
-        self.x_prior = self._x0.copy()    #: x̂ₖ⁻, the prediction for the next sample
-        self.x = self._x0.copy()          #: x̂ₖ, the estimate after the last sample
-        self.innovation = np.zeros(2)     #: yₖ − C x̂ₖ⁻ of the last step
+        self.x_prior = self._x0.copy()  #: x̂ₖ⁻, the prediction for the next sample
+        self.x = self._x0.copy()  #: x̂ₖ, the estimate after the last sample
+        self.innovation = np.zeros(2)  #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
         S_inv = np.linalg.inv(_innovation_cov(spec))
         self._nis_weights = (float(S_inv[0, 0]), 2.0 * float(S_inv[0, 1]), float(S_inv[1, 1]))
         self._nis_alpha = min(1.0, spec.sample_time_s / NIS_TIME_S)
-        self.nis = 2.0                    #: exponentially averaged νᵀ S⁻¹ ν
+        self.nis = 2.0  #: exponentially averaged νᵀ S⁻¹ ν
         self._offsets = spec.offset_states
         self._bank: _Bank | None = _Bank(spec) if spec.members else None
         if self._bank is not None:
-            self.step = self._bank_step   # type: ignore[method-assign]
+            self.step = self._bank_step  # type: ignore[method-assign]
 
     @property
     def sample_time_s(self) -> float:
@@ -439,8 +476,14 @@ class Observer:
         b = self._bank
         if b is None:
             return ObserverState(self.x_prior, self.x, self.innovation, self.nis, self.samples)
-        return ObserverState(b.xp, b.x, b.nu, b.nis, self.samples,
-                             (b.sel, b.excitation, b.samples, b.last_switch, b.frozen))
+        return ObserverState(
+            b.xp,
+            b.x,
+            b.nu,
+            b.nis,
+            self.samples,
+            (b.sel, b.excitation, b.samples, b.last_switch, b.frozen),
+        )
 
     def restore(self, state: ObserverState) -> None:
         """Go back to a :meth:`snapshot`: the next step continues from exactly there."""
@@ -467,8 +510,7 @@ class Observer:
 
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Restart from ``x0`` (the file's initial state when None)."""
-        x0 = (self._x0 if x0 is None
-              else np.asarray(x0, dtype=float).reshape(self.spec.nstates))
+        x0 = self._x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.spec.nstates)
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.innovation = np.zeros(2)
@@ -484,13 +526,27 @@ class Observer:
         offsets = (float(self.x[off[0]]), float(self.x[off[1]])) if len(off) == 2 else (0.0, 0.0)
         bank = self._bank
         if bank is None:
-            return Health(nis=float(self.nis), offsets_mps2=offsets,
-                          parameters=self.spec.parameters.as_dict(), adaptation="off")
-        return Health(nis=float(self.nis), offsets_mps2=offsets,
-                      parameters=bank.parameters[bank.sel].as_dict(), adaptation=bank.state())
+            return Health(
+                nis=float(self.nis),
+                offsets_mps2=offsets,
+                parameters=self.spec.parameters.as_dict(),
+                adaptation="off",
+            )
+        return Health(
+            nis=float(self.nis),
+            offsets_mps2=offsets,
+            parameters=bank.parameters[bank.sel].as_dict(),
+            adaptation=bank.state(),
+        )
 
-    def _bank_step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float,
-                   *, gain: np.ndarray | None = None) -> float:
+    def _bank_step(
+        self,
+        sprung_accel: float,
+        unsprung_accel: float,
+        duty_cycle: float,
+        *,
+        gain: np.ndarray | None = None,
+    ) -> float:
         """:meth:`step` with an adaptation bank: every certified member steps, the one whose
         innovations fit best (lowest averaged NIS) gives the estimate."""
         b = self._bank
@@ -502,8 +558,14 @@ class Observer:
         self.samples += 1
         return force
 
-    def step(self, sprung_accel: float, unsprung_accel: float, duty_cycle: float,
-             *, gain: np.ndarray | None = None) -> float:
+    def step(
+        self,
+        sprung_accel: float,
+        unsprung_accel: float,
+        duty_cycle: float,
+        *,
+        gain: np.ndarray | None = None,
+    ) -> float:
         """Take one sample (m/s², m/s², 0..1); return the force estimate F̂ₖ (N) at that sample.
 
         ``gain``: correct this sample with ``K`` instead of the designed M (``x̂ₖ = x̂ₖ⁻ + K νₖ``),
@@ -517,8 +579,9 @@ class Observer:
         self.nis += self._nis_alpha * (n0 * (a * n0 + b * n1) + c * n1 * n1 - self.nis)
         x = self.x_prior + (self.M if gain is None else gain.reshape(self.M.shape)) @ nu
         self.x = x
-        self.x_prior = (self.F @ x + self.G @ y
-                        + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
+        self.x_prior = (
+            self.F @ x + self.G @ y + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x)))
+        )
         self.samples += 1
         return float(self.H @ x)
 
@@ -532,8 +595,11 @@ class Observer:
         x = self.x_prior
         y_hat = self.C @ x
         self.x = x.copy()
-        self.x_prior = (self.F @ x + self.G @ y_hat
-                        + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x))))
+        self.x_prior = (
+            self.F @ x
+            + self.G @ y_hat
+            + self.B_phi * (duty_cycle * math.tanh(float(self.Gamma @ x)))
+        )
 
     def run(self, accel: np.ndarray, duty_cycle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Estimate over arrays: ``accel`` (n, 2), ``duty_cycle`` (n,) → force (n,) and states
@@ -621,7 +687,7 @@ class _Bank:
         self.xp = np.matmul(self.F, x[:, :, None])[:, :, 0] + self.G @ y + self.B * phi[:, None]
         w0, w1, w2 = self.w
         q = nu[:, 0] * (w0 * nu[:, 0] + w1 * nu[:, 1]) + w2 * nu[:, 1] ** 2
-        self.nis = self.nis + self.alpha * (q - self.nis)    # rebound: snapshots share arrays
+        self.nis = self.nis + self.alpha * (q - self.nis)  # rebound: snapshots share arrays
         self.excitation += self.alpha * (a * a + b * b - self.excitation)
         self.samples += 1
         if self.samples % self.every == 0:
@@ -633,8 +699,11 @@ class _Bank:
         x = self.x = self.xp.copy()
         y_hat = np.matmul(self.C, x[:, :, None])[:, :, 0]
         phi = u * np.tanh(np.einsum("kj,kj->k", self.Gam, x))
-        self.xp = (np.matmul(self.F, x[:, :, None])[:, :, 0]
-                   + np.matmul(self.G, y_hat[:, :, None])[:, :, 0] + self.B * phi[:, None])
+        self.xp = (
+            np.matmul(self.F, x[:, :, None])[:, :, 0]
+            + np.matmul(self.G, y_hat[:, :, None])[:, :, 0]
+            + self.B * phi[:, None]
+        )
 
     def _decide(self) -> None:
         self.frozen = self.excitation < self.exc_min or not np.all(np.isfinite(self.nis))
@@ -654,12 +723,26 @@ class _Bank:
 def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:
     """Exact ZOH of ``x̂̇ = (A − LC) x̂ + L y + B Φ`` into the runtime's predict–correct form."""
     F, G, B_phi = zoh(model.A - L @ model.C, np.hstack([L, model.B]), dt, split=(2, 1))
-    return {"F": F, "G": G, "B_phi": B_phi, "M": np.zeros((NSTATES, 2)), "C": model.C,
-            "Gamma": model.Gamma, "H": model.H}
+    return {
+        "F": F,
+        "G": G,
+        "B_phi": B_phi,
+        "M": np.zeros((NSTATES, 2)),
+        "C": model.C,
+        "Gamma": model.Gamma,
+        "H": model.H,
+    }
 
 
 def filter_to_runtime(est: EstimationModel, M: np.ndarray, dt: float) -> dict[str, np.ndarray]:
     """A discrete filter's gain M into the runtime form (F = Ad, B_Φ = Bd, G = 0)."""
     Ad, Bd, _ = est.discretize(dt)
-    return {"F": Ad, "G": np.zeros((est.nstates, 2)), "B_phi": Bd, "M": M, "C": est.C,
-            "Gamma": est.Gamma, "H": est.H}
+    return {
+        "F": Ad,
+        "G": np.zeros((est.nstates, 2)),
+        "B_phi": Bd,
+        "M": M,
+        "C": est.C,
+        "Gamma": est.Gamma,
+        "H": est.H,
+    }

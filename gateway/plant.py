@@ -40,8 +40,9 @@ class PlantStepper:
     """Integrates the plant ``ẋ = A x + B u tanh(Γx) + E żr`` (and, with a real damper,
     its asymmetry and hysteresis state w = x[5]) with fixed-step RK4 in plain floats."""
 
-    def __init__(self, model: QuarterCar, x0: np.ndarray | None = None,
-                 damper: DamperModel | None = None) -> None:
+    def __init__(
+        self, model: QuarterCar, x0: np.ndarray | None = None, damper: DamperModel | None = None
+    ) -> None:
         p = model.params
         self._k = (p.ks, p.kt, p.k0, p.c0, p.k1, p.c1, p.fc, p.tau, p.ms, p.mus)
         self.damper = damper = damper or DamperModel()
@@ -55,8 +56,12 @@ class PlantStepper:
         else:
             self._cr, self._cc = p.c0 * damper.rebound, p.c0 * damper.compression
             self._fh = damper.hysteresis_force_n if damper.hysteretic else 0.0
-            self._hyst = (1.0 / damper.hysteresis_deflection_m, damper.hysteresis_beta,
-                          damper.hysteresis_gamma, damper.hysteresis_exponent)
+            self._hyst = (
+                1.0 / damper.hysteresis_deflection_m,
+                damper.hysteresis_beta,
+                damper.hysteresis_gamma,
+                damper.hysteresis_exponent,
+            )
             self._f = self._f_real
 
     # the model's own damper: Fd = k0·x1 + c0·v + Fer
@@ -65,16 +70,26 @@ class PlantStepper:
         x1, x2, x3, x4, x5 = x
         dv = x2 - x4
         fd = k0 * x1 + c0 * dv + x5
-        return (dv, (-ks * x1 - fd) / ms, x4 - zr_dot, (ks * x1 + fd - kt * x3) / mus,
-                (fc * u * math.tanh(k1 * x1 + c1 * dv) - x5) / tau)
+        return (
+            dv,
+            (-ks * x1 - fd) / ms,
+            x4 - zr_dot,
+            (ks * x1 + fd - kt * x3) / mus,
+            (fc * u * math.tanh(k1 * x1 + c1 * dv) - x5) / tau,
+        )
 
     def _f_real(self, x: list[float], u: float, zr_dot: float) -> tuple[float, ...]:
         ks, kt, k0, c0, k1, c1, fc, tau, ms, mus = self._k
         x1, x2, x3, x4, x5 = x[:5]
         dv = x2 - x4
         fd = self.force(x)
-        out = (dv, (-ks * x1 - fd) / ms, x4 - zr_dot, (ks * x1 + fd - kt * x3) / mus,
-               (fc * u * math.tanh(k1 * x1 + c1 * dv) - x5) / tau)
+        out = (
+            dv,
+            (-ks * x1 - fd) / ms,
+            x4 - zr_dot,
+            (ks * x1 + fd - kt * x3) / mus,
+            (fc * u * math.tanh(k1 * x1 + c1 * dv) - x5) / tau,
+        )
         if self.nstates == 5:
             return out
         return (*out, self.hysteresis_rate(dv, x[5]))
@@ -100,8 +115,13 @@ class PlantStepper:
         fd = self.force(x)
         return (-ks * x[0] - fd) / ms, (ks * x[0] + fd - kt * x[2]) / mus
 
-    def advance(self, u: float | Sequence[float], zr_dot: np.ndarray, h: float,
-                accel_out: list[tuple[float, float]] | None = None) -> None:
+    def advance(
+        self,
+        u: float | Sequence[float],
+        zr_dot: np.ndarray,
+        h: float,
+        accel_out: list[tuple[float, float]] | None = None,
+    ) -> None:
         """Advance ``len(zr_dot) // 2`` RK4 steps of length ``h``.
 
         ``zr_dot`` holds the road velocity at ``t, t + h/2, t + h, …`` (2·steps + 1 values);
@@ -118,8 +138,10 @@ class PlantStepper:
             k2 = f([a + 0.5 * h * b for a, b in zip(x, k1)], uj, r1)
             k3 = f([a + 0.5 * h * b for a, b in zip(x, k2)], uj, r1)
             k4 = f([a + h * b for a, b in zip(x, k3)], uj, r2)
-            x = [a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e)
-                 for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+            x = [
+                a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e)
+                for a, b, c, d, e in zip(x, k1, k2, k3, k4)
+            ]
             if accel_out is not None:
                 accel_out.append(self.accelerations(x))
         self.x = x
@@ -133,17 +155,21 @@ class SensorAxis:
         if cutoff_hz is not None:
             nyquist = 0.5 / h
             if cutoff_hz >= nyquist:
-                raise ValueError(f"sensor cut-off {cutoff_hz:g} Hz is not below the plant's "
-                                 f"Nyquist frequency {nyquist:g} Hz (raise plant_rate_hz)")
-            self.sos = [tuple(map(float, row))
-                        for row in scipy.signal.butter(order, cutoff_hz, fs=1.0 / h, output="sos")]
+                raise ValueError(
+                    f"sensor cut-off {cutoff_hz:g} Hz is not below the plant's "
+                    f"Nyquist frequency {nyquist:g} Hz (raise plant_rate_hz)"
+                )
+            self.sos = [
+                tuple(map(float, row))
+                for row in scipy.signal.butter(order, cutoff_hz, fs=1.0 / h, output="sos")
+            ]
         self._z = [[0.0, 0.0] for _ in self.sos]
-        self.lag = delay_s / h                                      #: delay in plant steps
+        self.lag = delay_s / h  #: delay in plant steps
         self._hist: deque[float] = deque(maxlen=int(math.ceil(self.lag)) + 2)
 
     def feed(self, a: float) -> None:
         """Take the true acceleration at the next plant step."""
-        for (b0, b1, b2, _, a1, a2), z in zip(self.sos, self._z):     # direct form II transposed
+        for (b0, b1, b2, _, a1, a2), z in zip(self.sos, self._z):  # direct form II transposed
             y = b0 * a + z[0]
             z[0] = b1 * a - a1 * y + z[1]
             z[1] = b2 * a - a2 * y
@@ -170,16 +196,16 @@ class Excitation:
     time_s: np.ndarray
     duty_cycle: np.ndarray
     road_m: np.ndarray
-    road_velocity_fine: np.ndarray     #: at t, t + h/2, t + h, … (2·m per sample)
-    noise: np.ndarray                  #: (n, 2) sensor noise, m/s²
+    road_velocity_fine: np.ndarray  #: at t, t + h/2, t + h, … (2·m per sample)
+    noise: np.ndarray  #: (n, 2) sensor noise, m/s²
     substeps: int
     h: float
-    drift: np.ndarray | None = None    #: (n, 2) random-walk bias β_k, m/s²
+    drift: np.ndarray | None = None  #: (n, 2) random-walk bias β_k, m/s²
 
     def road_velocity(self, k: int) -> np.ndarray:
         """The road velocity values RK4 needs from sample k to k + 1."""
         m = self.substeps
-        return self.road_velocity_fine[2 * m * k: 2 * m * (k + 1) + 1]
+        return self.road_velocity_fine[2 * m * k : 2 * m * (k + 1) + 1]
 
 
 def band_limited_noise(noise: np.ndarray, dt: float, cutoff_hz: float, order: int) -> np.ndarray:
@@ -197,7 +223,7 @@ def excitation(scenario: Scenario) -> Excitation:
     n = int(round(scenario.duration_s * fs)) + 1
     dt = 1.0 / fs
     h = dt / m
-    fine = np.arange(2 * m * (n - 1) + 1) * (h / 2.0)       # RK4 stage times
+    fine = np.arange(2 * m * (n - 1) + 1) * (h / 2.0)  # RK4 stage times
     zr_fine, zr_dot_fine = scenario.road.sample(fine)
     t = np.arange(n) * dt
     rng = np.random.default_rng(scenario.seed + 7919)
@@ -210,8 +236,9 @@ def excitation(scenario: Scenario) -> Excitation:
     if np.any(sigma):
         steps = np.random.default_rng(scenario.seed + 104729).standard_normal((n - 1, 2))
         drift[1:] = np.cumsum(steps * sigma * math.sqrt(dt), axis=0)
-    return Excitation(t, scenario.duty.sample(t), zr_fine[:: 2 * m][:n].copy(), zr_dot_fine,
-                      noise, m, h, drift)
+    return Excitation(
+        t, scenario.duty.sample(t), zr_fine[:: 2 * m][:n].copy(), zr_dot_fine, noise, m, h, drift
+    )
 
 
 @dataclass(frozen=True)
@@ -219,13 +246,13 @@ class PlantSample:
     """What the plant gives at one sample instant."""
 
     time_s: float
-    accel: tuple[float, float]         #: measured [z̈s, z̈us], m/s², what goes on the bus
-    accel_true: tuple[float, float]    #: the true accelerations
-    force_n: float                     #: the real damper force (hysteresis, asymmetry included)
+    accel: tuple[float, float]  #: measured [z̈s, z̈us], m/s², what goes on the bus
+    accel_true: tuple[float, float]  #: the true accelerations
+    force_n: float  #: the real damper force (hysteresis, asymmetry included)
     road_m: float
-    duty_cycle: float                  #: the command u_k (held to the next sample)
-    duty_applied: float                #: what the damper applies now: u(t_k − d_a)
-    state: tuple[float, ...]           #: the plant state (5, or 6 with the hysteresis w)
+    duty_cycle: float  #: the command u_k (held to the next sample)
+    duty_applied: float  #: what the damper applies now: u(t_k − d_a)
+    state: tuple[float, ...]  #: the plant state (5, or 6 with the hysteresis w)
 
 
 class Plant:
@@ -243,10 +270,11 @@ class Plant:
         self.ex = ex = excitation(scenario)
         self.stepper = PlantStepper(self.model, damper=scenario.damper)
         sens: SensorModel = scenario.sensors
-        self.axes = [SensorAxis(sens.cutoff_hz[i], sens.order[i], sens.delay_s[i], ex.h)
-                     for i in range(2)]
+        self.axes = [
+            SensorAxis(sens.cutoff_hz[i], sens.order[i], sens.delay_s[i], ex.h) for i in range(2)
+        ]
         self._offset = sens.offset_mps2
-        self._lag = scenario.actuator_delay_s / ex.h        # actuator delay, in plant steps
+        self._lag = scenario.actuator_delay_s / ex.h  # actuator delay, in plant steps
         #: whether the sensors need every plant step (a low-pass or a delay), or only samples
         self._every_step = any(ax.sos or ax.lag for ax in self.axes)
         self.k = 0
@@ -282,11 +310,20 @@ class Plant:
         """Sample k: measurements, truth and command."""
         k, ex, x = self.k, self.ex, self.stepper.x
         noise, drift = ex.noise[k], ex.drift[k] if ex.drift is not None else (0.0, 0.0)
-        accel = tuple(float(ax.read() + b + d + n)
-                      for ax, b, d, n in zip(self.axes, self._offset, drift, noise))
-        return PlantSample(float(ex.time_s[k]), accel, self.stepper.accelerations(x),
-                           self.stepper.force(x), float(ex.road_m[k]),
-                           float(ex.duty_cycle[k]), self._applied(k * ex.substeps), tuple(x))
+        accel = tuple(
+            float(ax.read() + b + d + n)
+            for ax, b, d, n in zip(self.axes, self._offset, drift, noise)
+        )
+        return PlantSample(
+            float(ex.time_s[k]),
+            accel,
+            self.stepper.accelerations(x),
+            self.stepper.force(x),
+            float(ex.road_m[k]),
+            float(ex.duty_cycle[k]),
+            self._applied(k * ex.substeps),
+            tuple(x),
+        )
 
     def advance(self) -> None:
         """Integrate from sample k to k + 1 (nothing after the last sample)."""
@@ -314,14 +351,14 @@ class Simulation:
 
     scenario: Scenario
     time_s: np.ndarray
-    states: np.ndarray            #: (n, 5) true plant state (the model's five)
-    accel_true: np.ndarray        #: (n, 2) true [z̈s, z̈us]
-    accel: np.ndarray             #: (n, 2) measured: sensor dynamics, offset, drift, noise
-    duty_cycle: np.ndarray        #: (n,) u commanded, held from time_s[k] to time_s[k + 1]
-    road_m: np.ndarray            #: (n,) road displacement zr
-    force_n: np.ndarray           #: (n,) the real damper force Fd
-    duty_applied: np.ndarray | None = None   #: (n,) u at the damper (actuator delay)
-    hysteresis_w: np.ndarray | None = None   #: (n,) Bouc–Wen state w, if any
+    states: np.ndarray  #: (n, 5) true plant state (the model's five)
+    accel_true: np.ndarray  #: (n, 2) true [z̈s, z̈us]
+    accel: np.ndarray  #: (n, 2) measured: sensor dynamics, offset, drift, noise
+    duty_cycle: np.ndarray  #: (n,) u commanded, held from time_s[k] to time_s[k + 1]
+    road_m: np.ndarray  #: (n,) road displacement zr
+    force_n: np.ndarray  #: (n,) the real damper force Fd
+    duty_applied: np.ndarray | None = None  #: (n,) u at the damper (actuator delay)
+    hysteresis_w: np.ndarray | None = None  #: (n,) Bouc–Wen state w, if any
 
 
 def simulate(scenario: Scenario) -> Simulation:
@@ -340,6 +377,15 @@ def simulate(scenario: Scenario) -> Simulation:
         states[k], accel_true[k], accel[k] = s.state, s.accel_true, s.accel
         force[k], applied[k] = s.force_n, s.duty_applied
         plant.advance()
-    return Simulation(scenario, plant.time_s, states[:, :5], accel_true, accel,
-                      plant.duty_cycle, plant.ex.road_m, force, applied,
-                      states[:, 5] if nx == 6 else None)
+    return Simulation(
+        scenario,
+        plant.time_s,
+        states[:, :5],
+        accel_true,
+        accel,
+        plant.duty_cycle,
+        plant.ex.road_m,
+        force,
+        applied,
+        states[:, 5] if nx == 6 else None,
+    )

@@ -29,14 +29,14 @@ from dataclasses import dataclass
 
 from gateway.codec import FrameCodec
 
-RAIL_MARGIN = 0.02            #: fraction of the range's half width counted as "at the rail"
-SPRUNG_LIMIT_MPS2 = 100.0     #: |z̈s| beyond this is not a car body (10 g)
-UNSPRUNG_LIMIT_MPS2 = 150.0   #: |z̈us| beyond this is not a wheel on a road (15 g)
-NIS_LIMIT = 400.0             #: ν²/σ̂² above this (20 σ) on one channel: off-model
-LEARN_CLIP = 9.0              #: a frame teaches the innovation scale at most 3 σ̂
-BURST_FRAMES = 32             #: frames of the sustained-innovation mean
-BURST_LIMIT = 25.0            #: its limit: 5 σ̂ on average (1 when the data fit)
-STUCK_FRAMES = 20             #: 20 ms at 1 kHz
+RAIL_MARGIN = 0.02  #: fraction of the range's half width counted as "at the rail"
+SPRUNG_LIMIT_MPS2 = 100.0  #: |z̈s| beyond this is not a car body (10 g)
+UNSPRUNG_LIMIT_MPS2 = 150.0  #: |z̈us| beyond this is not a wheel on a road (15 g)
+NIS_LIMIT = 400.0  #: ν²/σ̂² above this (20 σ) on one channel: off-model
+LEARN_CLIP = 9.0  #: a frame teaches the innovation scale at most 3 σ̂
+BURST_FRAMES = 32  #: frames of the sustained-innovation mean
+BURST_LIMIT = 25.0  #: its limit: 5 σ̂ on average (1 when the data fit)
+STUCK_FRAMES = 20  #: 20 ms at 1 kHz
 CLEAR_FRAMES = 10
 
 
@@ -64,8 +64,9 @@ class SensorCheck:
             margin = RAIL_MARGIN * (s.maximum - s.minimum) / 2
             self._rails.append((s.minimum + margin, s.maximum - margin))
         self._limits = (SPRUNG_LIMIT_MPS2, UNSPRUNG_LIMIT_MPS2)
-        scale = min(self.codec.message.get_signal_by_name(n).scale
-                    for n in (self.sprung, self.unsprung))
+        scale = min(
+            self.codec.message.get_signal_by_name(n).scale for n in (self.sprung, self.unsprung)
+        )
         self._floor = (2 * scale) ** 2
         self.reset()
 
@@ -74,15 +75,15 @@ class SensorCheck:
         self._last: tuple[float, float] | None = None
         self._same = [0, 0]
         self._good = 0
-        self._run = 0                   # faulted frames in a row in this episode
+        self._run = 0  # faulted frames in a row in this episode
         self.forget_innovation()
 
     def forget_innovation(self) -> None:
         """Learn the innovation scale afresh (after the observer was reset)."""
-        self._var = [0.0, 0.0]          # σ̂² of the innovation per channel (0: not yet known)
+        self._var = [0.0, 0.0]  # σ̂² of the innovation per channel (0: not yet known)
         self._seen = 0
-        self._burst = 1.0               # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
-        self.nis = 1.0                  #: mean ν²/σ̂² over the channels, exponential (1/256)
+        self._burst = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
+        self.nis = 1.0  #: mean ν²/σ̂² over the channels, exponential (1/256)
 
     @property
     def faulted(self) -> bool:
@@ -120,14 +121,15 @@ class SensorCheck:
         """How many frames the stuck channel has repeated its value (0: none)."""
         return max(self._same)
 
-    def check_innovation(self, nu_s: float, nu_us: float,
-                         scale: tuple[float, float] = (1.0, 1.0)) -> SensorFault:
+    def check_innovation(
+        self, nu_s: float, nu_us: float, scale: tuple[float, float] = (1.0, 1.0)
+    ) -> SensorFault:
         """Flag an innovation far beyond its running scale σ̂², widened by ``scale`` (the
         observer's innovation variance over its steady state's: > 1 after a gap or refused
         frames, ``LossGain.innovation_scale``)."""
         flags = SensorFault.NONE
         if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
-            return SensorFault.NONE     # the observer's state is broken, not the data: the
+            return SensorFault.NONE  # the observer's state is broken, not the data: the
             #                             loop's divergence check resets it
         if self._seen >= 256:
             q = 0.0
@@ -148,8 +150,10 @@ class SensorCheck:
         if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
             return
         if self._seen >= 256:
-            nis = 0.5 * (nu_s * nu_s / max(self._var[0], self._floor)
-                         + nu_us * nu_us / max(self._var[1], self._floor))
+            nis = 0.5 * (
+                nu_s * nu_s / max(self._var[0], self._floor)
+                + nu_us * nu_us / max(self._var[1], self._floor)
+            )
             self.nis += (nis - self.nis) / 256.0
         self._seen += 1
         w = 1.0 / min(self._seen, 256)

@@ -14,25 +14,34 @@ def _pyplot():
     try:
         import matplotlib
     except ImportError:
-        raise DamperGatewayError("plots need matplotlib: "
-                                 "pip install 'damper-gateway[plot]'") from None
+        raise DamperGatewayError(
+            "plots need matplotlib: pip install 'damper-gateway[plot]'"
+        ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
-def plot_force(path: str | Path, time_s: np.ndarray, force_n: np.ndarray,
-               duty_cycle: np.ndarray, true_force_n: np.ndarray | None = None,
-               title: str = "Damper force estimation", nrmse: float | None = None,
-               zoom_s: float = 1.0) -> Path:
+def plot_force(
+    path: str | Path,
+    time_s: np.ndarray,
+    force_n: np.ndarray,
+    duty_cycle: np.ndarray,
+    true_force_n: np.ndarray | None = None,
+    title: str = "Damper force estimation",
+    nrmse: float | None = None,
+    zoom_s: float = 1.0,
+) -> Path:
     """Estimated (and true) force: the whole run, a ``zoom_s`` window where the force
     swings most, the error, and the duty cycle. Written atomically."""
     plt = _pyplot()
     path = Path(path)
     ref = true_force_n if true_force_n is not None else force_n
     rows = 4 if true_force_n is not None else 3
-    fig, axes = plt.subplots(rows, 1, figsize=(11, 10),
-                             gridspec_kw={"height_ratios": [2.2, 2.2, 1.2, 0.9][:rows]})
+    fig, axes = plt.subplots(
+        rows, 1, figsize=(11, 10), gridspec_kw={"height_ratios": [2.2, 2.2, 1.2, 0.9][:rows]}
+    )
     # the window: centred on the largest |F| after the initial transient
     after = time_s >= time_s[0] + 0.5
     centre = time_s[after][int(np.argmax(np.abs(ref[after])))] if after.any() else time_s[0]
@@ -41,8 +50,9 @@ def plot_force(path: str | Path, time_s: np.ndarray, force_n: np.ndarray,
     for ax, sel in ((axes[0], slice(None)), (axes[1], win)):
         if true_force_n is not None:
             ax.plot(time_s[sel], true_force_n[sel], color="0.15", lw=1.3, label="true force")
-        ax.plot(time_s[sel], force_n[sel], color="tab:red", lw=0.9, label="estimated force",
-                alpha=0.9)
+        ax.plot(
+            time_s[sel], force_n[sel], color="tab:red", lw=0.9, label="estimated force", alpha=0.9
+        )
         ax.set_ylabel("force (N)")
         ax.grid(alpha=0.3)
     axes[0].axvspan(time_s[win][0], time_s[win][-1], color="tab:orange", alpha=0.15)
@@ -76,6 +86,7 @@ def check_plot_path(path: str | Path, *, inputs: tuple[str | Path | None, ...] =
 def save_figure(fig, path: str | Path) -> Path:
     """Save through an exclusive temporary file and a rename, then close the figure."""
     import matplotlib.pyplot as plt
+
     path = Path(path)
     try:
         with atomic_output(path, "wb") as fh:
@@ -91,9 +102,14 @@ def save_figure(fig, path: str | Path) -> Path:
 CORNER_GRID = {"FL": (0, 0), "FR": (0, 1), "RL": (1, 0), "RR": (1, 1)}
 
 
-def plot_corners(path: str | Path, time_s: np.ndarray, corners: dict[str, tuple[np.ndarray,
-                 np.ndarray, float]], title: str = "Damper force, four corners",
-                 window_s: float = 2.0, road_m: dict[str, np.ndarray] | None = None) -> Path:
+def plot_corners(
+    path: str | Path,
+    time_s: np.ndarray,
+    corners: dict[str, tuple[np.ndarray, np.ndarray, float]],
+    title: str = "Damper force, four corners",
+    window_s: float = 2.0,
+    road_m: dict[str, np.ndarray] | None = None,
+) -> Path:
     """A 2×2 figure, one panel per corner placed as on the vehicle: true and estimated force
     over the same ``window_s`` window in every panel (so the rear's lag on the front shows),
     each with its NRMSE. ``corners``: corner → (estimated, true, NRMSE); ``road_m``: each

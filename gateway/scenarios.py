@@ -117,7 +117,7 @@ from gateway.errors import ConfigError, ParameterError
 from gateway.model import UNCERTAINTY, Parameters
 
 #: Geometric mean of each ISO 8608 class, Gd(n0) in m³ at n0 = 0.1 cycles/m.
-ISO8608_GD0 = {c: 16e-6 * 4 ** i for i, c in enumerate("ABCDEFGH")}
+ISO8608_GD0 = {c: 16e-6 * 4**i for i, c in enumerate("ABCDEFGH")}
 ISO8608_N0 = 0.1
 ISO8608_BAND = (0.011, 10.0)
 
@@ -196,14 +196,14 @@ class SpeedProfile:
         """s(t) = ∫₀ᵗ v dt, exactly (piecewise quadratic)."""
         tk = np.asarray(self.times_s, dtype=float)
         vk = np.asarray(self.speeds_mps, dtype=float)
-        if tk[0] > 0.0:                            # constant from t = 0 to the first knot
+        if tk[0] > 0.0:  # constant from t = 0 to the first knot
             tk, vk = np.r_[0.0, tk], np.r_[vk[0], vk]
         slope = np.r_[np.diff(vk) / np.diff(tk), 0.0]
         cum = np.r_[0.0, np.cumsum(vk[:-1] * np.diff(tk) + 0.5 * slope[:-1] * np.diff(tk) ** 2)]
         t = np.asarray(t, dtype=float)
         i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, None)
         dt = t - tk[i]
-        return cum[i] + vk[i] * dt + 0.5 * slope[i] * dt ** 2
+        return cum[i] + vk[i] * dt + 0.5 * slope[i] * dt**2
 
 
 @dataclass(frozen=True)
@@ -226,7 +226,7 @@ class VehicleRoad:
 
     def psd(self, n: np.ndarray) -> np.ndarray:
         """Each track's displacement PSD Gd(n) in m³ after ``scale``."""
-        return ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0 * self.scale ** 2
+        return ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0 * self.scale**2
 
     @property
     def nfft(self) -> int:
@@ -245,7 +245,7 @@ class VehicleRoad:
         theta = rng.uniform(0.0, 2 * math.pi, len(n))
         g = np.sqrt(self.coherence(n))
         left = amp * np.exp(1j * phi)
-        right = amp * (g * np.exp(1j * phi) + np.sqrt(1.0 - g ** 2) * np.exp(1j * theta))
+        right = amp * (g * np.exp(1j * phi) + np.sqrt(1.0 - g**2) * np.exp(1j * theta))
         return n, left, right
 
     def profile(self, side: str, behind_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -256,8 +256,7 @@ class VehicleRoad:
         n, left, right = self.harmonics()
         c = (left if side == "L" else right) * np.exp(-2j * math.pi * n * behind_m)
         spec = c * (self.nfft / 2.0)
-        return (np.fft.irfft(spec, self.nfft),
-                np.fft.irfft(spec * (2j * math.pi * n), self.nfft))
+        return (np.fft.irfft(spec, self.nfft), np.fft.irfft(spec * (2j * math.pi * n), self.nfft))
 
     def track(self, side: str, behind_m: float = 0.0) -> TrackRoad:
         """The road one wheel sees: ``side`` "L" or "R", ``behind_m`` behind the front axle."""
@@ -384,8 +383,10 @@ TABLE2_VERTICES = 2 ** len(TABLE2_ORDER)
 
 def table2_box(nominal: Parameters) -> dict[str, tuple[float, float]]:
     """The Table 2 box around ``nominal``: each parameter's (lower, upper) bound."""
-    return {n: (getattr(nominal, n) * (1 - r), getattr(nominal, n) * (1 + r))
-            for n, r in UNCERTAINTY.items()}
+    return {
+        n: (getattr(nominal, n) * (1 - r), getattr(nominal, n) * (1 + r))
+        for n, r in UNCERTAINTY.items()
+    }
 
 
 def vertex_signs(index: int) -> tuple[int, ...]:
@@ -402,20 +403,27 @@ def table2_vertex(nominal: Parameters, vertex: int | str) -> Parameters:
     signs ``+``/``-`` in the order of :data:`TABLE2_ORDER`."""
     if isinstance(vertex, str):
         if len(vertex) != len(TABLE2_ORDER) or set(vertex) - {"+", "-"}:
-            raise ValueError(f"vertex {vertex!r}: expected {len(TABLE2_ORDER)} signs + or - "
-                             f"({' '.join(TABLE2_ORDER)})")
+            raise ValueError(
+                f"vertex {vertex!r}: expected {len(TABLE2_ORDER)} signs + or - "
+                f"({' '.join(TABLE2_ORDER)})"
+            )
         signs = tuple(1 if c == "+" else -1 for c in vertex)
     else:
         signs = vertex_signs(vertex)
-    return nominal.replace(**{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
-                              for n, s in zip(TABLE2_ORDER, signs, strict=True)})
+    return nominal.replace(
+        **{
+            n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
+            for n, s in zip(TABLE2_ORDER, signs, strict=True)
+        }
+    )
 
 
 def table2_draw(nominal: Parameters, rng: np.random.Generator | int) -> Parameters:
     """A plant drawn uniformly in the Table 2 box around ``nominal`` (seed or generator)."""
     rng = np.random.default_rng(rng) if isinstance(rng, int) else rng
-    return nominal.replace(**{n: getattr(nominal, n) * (1 + rng.uniform(-r, r))
-                              for n, r in UNCERTAINTY.items()})
+    return nominal.replace(
+        **{n: getattr(nominal, n) * (1 + rng.uniform(-r, r)) for n, r in UNCERTAINTY.items()}
+    )
 
 
 # ----------------------------------------------------------------------------- vehicle
@@ -433,8 +441,8 @@ class VehicleModel:
     corners: tuple[str, ...] = VEHICLE_CORNERS
     spread: str = "draw"
     spread_seed: int = 0
-    parameters: Mapping[str, Parameters] = field(default_factory=dict)   #: per corner
-    sensors: Mapping[str, SensorModel] = field(default_factory=dict)     #: per corner
+    parameters: Mapping[str, Parameters] = field(default_factory=dict)  #: per corner
+    sensors: Mapping[str, SensorModel] = field(default_factory=dict)  #: per corner
 
     @property
     def speed(self) -> SpeedProfile:
@@ -449,16 +457,27 @@ def _vehicle_corner(sc: Scenario, corner: str) -> Scenario:
     v = sc.vehicle
     assert v is not None
     if corner not in v.corners:
-        raise ConfigError(f"{sc.name}: corner {corner} is not one of the vehicle's "
-                          f"({', '.join(v.corners)})")
+        raise ConfigError(
+            f"{sc.name}: corner {corner} is not one of the vehicle's ({', '.join(v.corners)})"
+        )
     i = VEHICLE_CORNERS.index(corner)
-    duty = sc.duty if sc.duty.kind != "switching" else \
-        dataclasses.replace(sc.duty, seed=sc.duty.seed + i)
+    duty = (
+        sc.duty
+        if sc.duty.kind != "switching"
+        else dataclasses.replace(sc.duty, seed=sc.duty.seed + i)
+    )
     note = f"draw {v.spread_seed}/{corner}" if v.spread == "draw" else sc.plant
     return dataclasses.replace(
-        sc, name=f"{sc.name}-{corner}", seed=sc.seed + 1000 * i, road=v.road_of(corner),
-        duty=duty, parameters=v.parameters[corner], sensors=v.sensors[corner], plant=note,
-        vehicle=None)
+        sc,
+        name=f"{sc.name}-{corner}",
+        seed=sc.seed + 1000 * i,
+        road=v.road_of(corner),
+        duty=duty,
+        parameters=v.parameters[corner],
+        sensors=v.sensors[corner],
+        plant=note,
+        vehicle=None,
+    )
 
 
 # ----------------------------------------------------------------------------- scenario
@@ -478,9 +497,9 @@ class Scenario:
     sensors: SensorModel = field(default_factory=SensorModel)
     actuator_delay_s: float = 0.0
     damper: DamperModel = field(default_factory=DamperModel)
-    plant: str = ""                    #: how [plant] chose the parameters ("vertex ++-…", …)
-    faults: Any = None     #: gateway.faults.FaultPlan from the [faults] table, if any
-    vehicle: VehicleModel | None = None    #: the [vehicle] table: four corners, one road
+    plant: str = ""  #: how [plant] chose the parameters ("vertex ++-…", …)
+    faults: Any = None  #: gateway.faults.FaultPlan from the [faults] table, if any
+    vehicle: VehicleModel | None = None  #: the [vehicle] table: four corners, one road
 
     @property
     def corners(self) -> tuple[str, ...]:
@@ -498,31 +517,53 @@ class Scenario:
     def effects(self) -> tuple[str, ...]:
         """What this scenario adds to the model's own plant, by name (empty: none)."""
         s, d = self.sensors, self.damper
-        out = [name for name, on in (
-            ("offset", any(s.offset_mps2)), ("drift", any(s.drift_mps2_per_sqrt_s)),
-            ("low-pass", any(c is not None for c in s.cutoff_hz)),
-            ("sensor delay", any(s.delay_s)), ("actuator delay", self.actuator_delay_s > 0),
-            ("asymmetry", d.asymmetric), ("hysteresis", d.hysteretic),
-            ("plant", bool(self.plant))) if on]
+        out = [
+            name
+            for name, on in (
+                ("offset", any(s.offset_mps2)),
+                ("drift", any(s.drift_mps2_per_sqrt_s)),
+                ("low-pass", any(c is not None for c in s.cutoff_hz)),
+                ("sensor delay", any(s.delay_s)),
+                ("actuator delay", self.actuator_delay_s > 0),
+                ("asymmetry", d.asymmetric),
+                ("hysteresis", d.hysteretic),
+                ("plant", bool(self.plant)),
+            )
+            if on
+        ]
         return tuple(out)
 
-    def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None,
-                       noise_rms_mps2: float | None = None) -> Scenario:
+    def with_overrides(
+        self,
+        *,
+        seed: int | None = None,
+        duration_s: float | None = None,
+        noise_rms_mps2: float | None = None,
+    ) -> Scenario:
         """This scenario with command-line overrides; a new seed reseeds the road too."""
         if duration_s is not None and duration_s <= 0:
             raise ConfigError(f"duration {duration_s!r} s: expected > 0")
         if noise_rms_mps2 is not None and noise_rms_mps2 < 0:
             raise ConfigError(f"noise {noise_rms_mps2!r} m/s²: expected >= 0")
-        changes: dict = {k: v for k, v in (("seed", seed), ("duration_s", duration_s),
-                                           ("noise_rms_mps2", noise_rms_mps2)) if v is not None}
+        changes: dict = {
+            k: v
+            for k, v in (
+                ("seed", seed),
+                ("duration_s", duration_s),
+                ("noise_rms_mps2", noise_rms_mps2),
+            )
+            if v is not None
+        }
         if seed is not None and isinstance(self.road, Iso8608Road):
             changes["road"] = dataclasses.replace(self.road, seed=seed)
         elif seed is not None and isinstance(self.road, TrackRoad):
             changes["road"] = dataclasses.replace(
-                self.road, road=dataclasses.replace(self.road.road, seed=seed))
+                self.road, road=dataclasses.replace(self.road.road, seed=seed)
+            )
         if seed is not None and self.vehicle is not None:
             changes["vehicle"] = dataclasses.replace(
-                self.vehicle, road=dataclasses.replace(self.vehicle.road, seed=seed))
+                self.vehicle, road=dataclasses.replace(self.vehicle.road, seed=seed)
+            )
         if duration_s is not None and self.vehicle is not None:
             changes["vehicle"] = _with_length(changes.get("vehicle", self.vehicle), duration_s)
         return dataclasses.replace(self, **changes)
@@ -533,32 +574,76 @@ class Scenario:
         return max(1, math.ceil(self.plant_rate_hz / self.sample_rate_hz - 1e-9))
 
 
-_ROAD_KEYS = {"sine": {"amplitude_m", "frequency_hz"}, "flat": set(),
-              "iso8608": {"class", "speed_mps", "scale", "seed"}}
-_DUTY_KEYS = {"constant": {"value"}, "steps": {"times_s", "values"},
-              "switching": {"low", "high", "mean_dwell_s", "seed"},
-              "sweep": {"low", "high", "period_s"}}
-_TOP_KEYS = {"name", "duration_s", "sample_rate_hz", "plant_rate_hz", "noise_rms_mps2",
-             "seed", "road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
-             "faults", "vehicle"}
-_VEHICLE_KEYS = {"wheelbase_m", "track_m", "speed_mps", "speed_profile", "corners", "spread",
-                 "spread_seed", "coherence_decay", "sensors"}
+_ROAD_KEYS = {
+    "sine": {"amplitude_m", "frequency_hz"},
+    "flat": set(),
+    "iso8608": {"class", "speed_mps", "scale", "seed"},
+}
+_DUTY_KEYS = {
+    "constant": {"value"},
+    "steps": {"times_s", "values"},
+    "switching": {"low", "high", "mean_dwell_s", "seed"},
+    "sweep": {"low", "high", "period_s"},
+}
+_TOP_KEYS = {
+    "name",
+    "duration_s",
+    "sample_rate_hz",
+    "plant_rate_hz",
+    "noise_rms_mps2",
+    "seed",
+    "road",
+    "duty",
+    "parameters",
+    "sensors",
+    "actuator",
+    "damper",
+    "plant",
+    "faults",
+    "vehicle",
+}
+_VEHICLE_KEYS = {
+    "wheelbase_m",
+    "track_m",
+    "speed_mps",
+    "speed_profile",
+    "corners",
+    "spread",
+    "spread_seed",
+    "coherence_decay",
+    "sensors",
+}
 _SENSOR_KEYS = {"offset_mps2", "drift_mps2_per_sqrt_s", "cutoff_hz", "order", "delay_ms"}
-_DAMPER_KEYS = {"rebound", "compression", "hysteresis", "hysteresis_force_n",
-                "hysteresis_deflection_m", "hysteresis_beta", "hysteresis_gamma",
-                "hysteresis_exponent"}
+_DAMPER_KEYS = {
+    "rebound",
+    "compression",
+    "hysteresis",
+    "hysteresis_force_n",
+    "hysteresis_deflection_m",
+    "hysteresis_beta",
+    "hysteresis_gamma",
+    "hysteresis_exponent",
+}
 _HYSTERESIS = ("none", "dahl", "bouc-wen")
 MAX_SENSOR_ORDER = 8
 MAX_DELAY_MS = 100.0
 
 
-def _number(source: str, key: str, value: Any, *, lo: float | None = None,
-            hi: float | None = None, strict_lo: bool = False) -> float:
+def _number(
+    source: str,
+    key: str,
+    value: Any,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    strict_lo: bool = False,
+) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(f"{source}: {key} = {value!r}: expected a finite number")
     if lo is not None and (value < lo or (strict_lo and value == lo)):
-        raise ConfigError(f"{source}: {key} = {value!r}: "
-                          f"expected {'>' if strict_lo else '>='} {lo}")
+        raise ConfigError(
+            f"{source}: {key} = {value!r}: expected {'>' if strict_lo else '>='} {lo}"
+        )
     if hi is not None and value > hi:
         raise ConfigError(f"{source}: {key} = {value!r}: expected <= {hi}")
     return float(value)
@@ -567,72 +652,95 @@ def _number(source: str, key: str, value: Any, *, lo: float | None = None,
 def _check_keys(source: str, table: str, got: Mapping[str, Any], allowed: set[str]) -> None:
     extra = sorted(set(got) - allowed)
     if extra:
-        raise ConfigError(f"{source}: unknown key '{table}{extra[0]}' "
-                          f"(expected one of {', '.join(sorted(allowed)) or 'none'})")
+        raise ConfigError(
+            f"{source}: unknown key '{table}{extra[0]}' "
+            f"(expected one of {', '.join(sorted(allowed)) or 'none'})"
+        )
 
 
 def _road(source: str, t: Mapping[str, Any], seed: int) -> Road:
     kind = t.get("kind")
     if kind not in _ROAD_KEYS:
-        raise ConfigError(f"{source}: road.kind = {kind!r}: expected one of "
-                          f"{', '.join(_ROAD_KEYS)}")
+        raise ConfigError(
+            f"{source}: road.kind = {kind!r}: expected one of {', '.join(_ROAD_KEYS)}"
+        )
     _check_keys(source, "road.", {k: v for k, v in t.items() if k != "kind"}, _ROAD_KEYS[kind])
     if kind == "sine":
-        return SineRoad(_number(source, "road.amplitude_m", t.get("amplitude_m", 0.015), lo=0),
-                        _number(source, "road.frequency_hz", t.get("frequency_hz", 2.0),
-                                lo=0, strict_lo=True))
+        return SineRoad(
+            _number(source, "road.amplitude_m", t.get("amplitude_m", 0.015), lo=0),
+            _number(source, "road.frequency_hz", t.get("frequency_hz", 2.0), lo=0, strict_lo=True),
+        )
     if kind == "flat":
         return FlatRoad()
     cls = t.get("class", "C")
     if cls not in ISO8608_GD0:
         raise ConfigError(f"{source}: road.class = {cls!r}: expected one of A … H")
-    return Iso8608Road(cls, _number(source, "road.speed_mps", t.get("speed_mps", 20.0),
-                                    lo=0, strict_lo=True),
-                       _number(source, "road.scale", t.get("scale", 0.2), lo=0, strict_lo=True),
-                       int(_number(source, "road.seed", t.get("seed", seed))))
+    return Iso8608Road(
+        cls,
+        _number(source, "road.speed_mps", t.get("speed_mps", 20.0), lo=0, strict_lo=True),
+        _number(source, "road.scale", t.get("scale", 0.2), lo=0, strict_lo=True),
+        int(_number(source, "road.seed", t.get("seed", seed))),
+    )
 
 
 def _duty(source: str, t: Mapping[str, Any], seed: int) -> DutySchedule:
     kind = t.get("kind", "constant")
     if kind not in _DUTY_KEYS:
-        raise ConfigError(f"{source}: duty.kind = {kind!r}: expected one of "
-                          f"{', '.join(_DUTY_KEYS)}")
+        raise ConfigError(
+            f"{source}: duty.kind = {kind!r}: expected one of {', '.join(_DUTY_KEYS)}"
+        )
     _check_keys(source, "duty.", {k: v for k, v in t.items() if k != "kind"}, _DUTY_KEYS[kind])
     u = lambda key, default: _number(source, f"duty.{key}", t.get(key, default), lo=0, hi=1)  # noqa: E731
     if kind == "constant":
         return DutySchedule("constant", value=u("value", 0.1))
     if kind == "steps":
         times, values = t.get("times_s"), t.get("values")
-        if not isinstance(times, list) or not isinstance(values, list) or not times \
-                or len(times) != len(values):
+        if (
+            not isinstance(times, list)
+            or not isinstance(values, list)
+            or not times
+            or len(times) != len(values)
+        ):
             raise ConfigError(f"{source}: duty.times_s and duty.values must be lists of one length")
         times_f = tuple(_number(source, f"duty.times_s[{i}]", v, lo=0) for i, v in enumerate(times))
         if any(b <= a for a, b in itertools.pairwise(times_f)):
             raise ConfigError(f"{source}: duty.times_s must be strictly increasing")
-        vals = tuple(_number(source, f"duty.values[{i}]", v, lo=0, hi=1)
-                     for i, v in enumerate(values))
+        vals = tuple(
+            _number(source, f"duty.values[{i}]", v, lo=0, hi=1) for i, v in enumerate(values)
+        )
         return DutySchedule("steps", times_s=times_f, values=vals)
     low, high = u("low", 0.0), u("high", 1.0)
     if high < low:
         raise ConfigError(f"{source}: duty.low = {low} is above duty.high = {high}")
     if kind == "switching":
-        return DutySchedule("switching", low=low, high=high,
-                            mean_dwell_s=_number(source, "duty.mean_dwell_s",
-                                                 t.get("mean_dwell_s", 0.25), lo=0, strict_lo=True),
-                            seed=int(_number(source, "duty.seed", t.get("seed", seed))))
-    return DutySchedule("sweep", low=low, high=high,
-                        period_s=_number(source, "duty.period_s", t.get("period_s", 4.0),
-                                         lo=0, strict_lo=True))
+        return DutySchedule(
+            "switching",
+            low=low,
+            high=high,
+            mean_dwell_s=_number(
+                source, "duty.mean_dwell_s", t.get("mean_dwell_s", 0.25), lo=0, strict_lo=True
+            ),
+            seed=int(_number(source, "duty.seed", t.get("seed", seed))),
+        )
+    return DutySchedule(
+        "sweep",
+        low=low,
+        high=high,
+        period_s=_number(source, "duty.period_s", t.get("period_s", 4.0), lo=0, strict_lo=True),
+    )
 
 
 def _pair(source: str, key: str, value: Any, **limits: Any) -> Pair:
     """One number for both axes, or [sprung, unsprung]."""
     if isinstance(value, list):
         if len(value) != 2:
-            raise ConfigError(f"{source}: {key} = {value!r}: expected one number or "
-                              "[sprung, unsprung]")
-        return (_number(source, f"{key}[0]", value[0], **limits),
-                _number(source, f"{key}[1]", value[1], **limits))
+            raise ConfigError(
+                f"{source}: {key} = {value!r}: expected one number or [sprung, unsprung]"
+            )
+        return (
+            _number(source, f"{key}[0]", value[0], **limits),
+            _number(source, f"{key}[1]", value[1], **limits),
+        )
     v = _number(source, key, value, **limits)
     return (v, v)
 
@@ -660,51 +768,71 @@ def _sensors_in(source: str, t: Mapping[str, Any]) -> SensorModel:
     delay = _pair(source, "sensors.delay_ms", t.get("delay_ms", 0.0), lo=0, hi=MAX_DELAY_MS)
     return SensorModel(
         offset_mps2=_pair(source, "sensors.offset_mps2", t.get("offset_mps2", 0.0)),
-        drift_mps2_per_sqrt_s=_pair(source, "sensors.drift_mps2_per_sqrt_s",
-                                    t.get("drift_mps2_per_sqrt_s", 0.0), lo=0),
-        cutoff_hz=cutoff, order=(int(order[0]), int(order[1])),
-        delay_s=(delay[0] * 1e-3, delay[1] * 1e-3))
+        drift_mps2_per_sqrt_s=_pair(
+            source, "sensors.drift_mps2_per_sqrt_s", t.get("drift_mps2_per_sqrt_s", 0.0), lo=0
+        ),
+        cutoff_hz=cutoff,
+        order=(int(order[0]), int(order[1])),
+        delay_s=(delay[0] * 1e-3, delay[1] * 1e-3),
+    )
 
 
 def _damper(source: str, t: Mapping[str, Any]) -> DamperModel:
     _check_keys(source, "damper.", t, _DAMPER_KEYS)
     kind = t.get("hysteresis", "none")
     if kind not in _HYSTERESIS:
-        raise ConfigError(f"{source}: damper.hysteresis = {kind!r}: expected one of "
-                          f"{', '.join(_HYSTERESIS)}")
+        raise ConfigError(
+            f"{source}: damper.hysteresis = {kind!r}: expected one of {', '.join(_HYSTERESIS)}"
+        )
     shape = {"hysteresis_beta", "hysteresis_gamma", "hysteresis_exponent"} & set(t)
     if shape and kind != "bouc-wen":
-        raise ConfigError(f"{source}: damper.{sorted(shape)[0]} is for hysteresis = "
-                          f"\"bouc-wen\" only (dahl is β = 1, γ = 0, n = 1)")
+        raise ConfigError(
+            f"{source}: damper.{sorted(shape)[0]} is for hysteresis = "
+            f'"bouc-wen" only (dahl is β = 1, γ = 0, n = 1)'
+        )
     if kind == "none" and {"hysteresis_force_n", "hysteresis_deflection_m"} & set(t):
-        raise ConfigError(f"{source}: damper.hysteresis_force_n needs damper.hysteresis = "
-                          "\"dahl\" or \"bouc-wen\"")
+        raise ConfigError(
+            f'{source}: damper.hysteresis_force_n needs damper.hysteresis = "dahl" or "bouc-wen"'
+        )
     num = lambda key, default, **kw: _number(source, f"damper.{key}", t.get(key, default), **kw)  # noqa: E731
-    beta, gamma = (num("hysteresis_beta", 0.5), num("hysteresis_gamma", 0.5)) \
-        if kind == "bouc-wen" else (1.0, 0.0)
+    beta, gamma = (
+        (num("hysteresis_beta", 0.5), num("hysteresis_gamma", 0.5))
+        if kind == "bouc-wen"
+        else (1.0, 0.0)
+    )
     if kind == "bouc-wen" and not (beta > 0 and -beta <= gamma <= beta):
-        raise ConfigError(f"{source}: damper.hysteresis_beta = {beta}, hysteresis_gamma = "
-                          f"{gamma}: expected β > 0 and −β ≤ γ ≤ β (a bounded loop)")
+        raise ConfigError(
+            f"{source}: damper.hysteresis_beta = {beta}, hysteresis_gamma = "
+            f"{gamma}: expected β > 0 and −β ≤ γ ≤ β (a bounded loop)"
+        )
     return DamperModel(
-        rebound=num("rebound", 1.0, lo=0), compression=num("compression", 1.0, lo=0),
-        hysteresis=kind, hysteresis_force_n=num("hysteresis_force_n", 0.0, lo=0),
+        rebound=num("rebound", 1.0, lo=0),
+        compression=num("compression", 1.0, lo=0),
+        hysteresis=kind,
+        hysteresis_force_n=num("hysteresis_force_n", 0.0, lo=0),
         hysteresis_deflection_m=num("hysteresis_deflection_m", 1e-3, lo=0, strict_lo=True),
-        hysteresis_beta=beta, hysteresis_gamma=gamma,
+        hysteresis_beta=beta,
+        hysteresis_gamma=gamma,
         hysteresis_exponent=num("hysteresis_exponent", 1.0, lo=0.5, hi=10)
-        if kind == "bouc-wen" else 1.0)
+        if kind == "bouc-wen"
+        else 1.0,
+    )
 
 
 def _plant(source: str, t: Mapping[str, Any], base: Parameters) -> tuple[Parameters, str]:
     """Resolve [plant] (vertex, draw or relative) into the true parameters."""
     _check_keys(source, "plant.", t, {"vertex", "draw", "relative"})
     if len(t) > 1:
-        raise ConfigError(f"{source}: [plant] takes one of vertex, draw, relative "
-                          f"(found {', '.join(sorted(t))})")
+        raise ConfigError(
+            f"{source}: [plant] takes one of vertex, draw, relative (found {', '.join(sorted(t))})"
+        )
     if "vertex" in t:
         v = t["vertex"]
         if isinstance(v, bool) or not isinstance(v, (int, str)):
-            raise ConfigError(f"{source}: plant.vertex = {v!r}: expected an index 0 … "
-                              f"{TABLE2_VERTICES - 1} or {len(TABLE2_ORDER)} signs + or -")
+            raise ConfigError(
+                f"{source}: plant.vertex = {v!r}: expected an index 0 … "
+                f"{TABLE2_VERTICES - 1} or {len(TABLE2_ORDER)} signs + or -"
+            )
         try:
             p = table2_vertex(base, v)
         except ValueError as err:
@@ -722,17 +850,23 @@ def _plant(source: str, t: Mapping[str, Any], base: Parameters) -> tuple[Paramet
             raise ConfigError(f"{source}: plant.relative must be a table of parameter = change")
         unknown = sorted(set(r) - set(TABLE2_ORDER))
         if unknown:
-            raise ConfigError(f"{source}: unknown parameter plant.relative.{unknown[0]} "
-                              f"(expected one of {', '.join(TABLE2_ORDER)})")
-        ch = {n: getattr(base, n) * (1 + _number(source, f"plant.relative.{n}", v, lo=-1,
-                                                     strict_lo=True)) for n, v in r.items()}
+            raise ConfigError(
+                f"{source}: unknown parameter plant.relative.{unknown[0]} "
+                f"(expected one of {', '.join(TABLE2_ORDER)})"
+            )
+        ch = {
+            n: getattr(base, n)
+            * (1 + _number(source, f"plant.relative.{n}", v, lo=-1, strict_lo=True))
+            for n, v in r.items()
+        }
         note = "relative " + " ".join(f"{n} {100 * v:+g} %" for n, v in r.items())
         return base.replace(**ch), note
     return base, ""
 
 
-def _grid(speed: SpeedProfile, duration_s: float, wheelbase_m: float, step_s: float
-          ) -> tuple[float, float]:
+def _grid(
+    speed: SpeedProfile, duration_s: float, wheelbase_m: float, step_s: float
+) -> tuple[float, float]:
     """The vehicle road's spatial step (the distance of one RK4 stage at the top speed: at a
     constant speed the stage times fall on the grid) and its length (run + wheelbase)."""
     ds = max(speed.speeds_mps) * step_s
@@ -750,19 +884,30 @@ def _speed(source: str, t: Mapping[str, Any], road: Mapping[str, Any]) -> SpeedP
         raise ConfigError(f"{source}: vehicle.speed_mps and vehicle.speed_profile: give one")
     if "speed_profile" in t:
         prof = t["speed_profile"]
-        if not isinstance(prof, dict) or set(prof) != {"times_s", "speeds_mps"} \
-                or not isinstance(prof["times_s"], list) \
-                or not isinstance(prof["speeds_mps"], list) or not prof["times_s"] \
-                or len(prof["times_s"]) != len(prof["speeds_mps"]):
-            raise ConfigError(f"{source}: vehicle.speed_profile: expected {{times_s = [...], "
-                              "speeds_mps = [...]}, lists of one length")
-        times = tuple(_number(source, f"vehicle.speed_profile.times_s[{i}]", v, lo=0)
-                      for i, v in enumerate(prof["times_s"]))
+        if (
+            not isinstance(prof, dict)
+            or set(prof) != {"times_s", "speeds_mps"}
+            or not isinstance(prof["times_s"], list)
+            or not isinstance(prof["speeds_mps"], list)
+            or not prof["times_s"]
+            or len(prof["times_s"]) != len(prof["speeds_mps"])
+        ):
+            raise ConfigError(
+                f"{source}: vehicle.speed_profile: expected {{times_s = [...], "
+                "speeds_mps = [...]}, lists of one length"
+            )
+        times = tuple(
+            _number(source, f"vehicle.speed_profile.times_s[{i}]", v, lo=0)
+            for i, v in enumerate(prof["times_s"])
+        )
         if any(b <= a for a, b in itertools.pairwise(times)):
-            raise ConfigError(f"{source}: vehicle.speed_profile.times_s must be strictly "
-                              "increasing")
-        speeds = tuple(_number(source, f"vehicle.speed_profile.speeds_mps[{i}]", v, lo=0,
-                               strict_lo=True) for i, v in enumerate(prof["speeds_mps"]))
+            raise ConfigError(
+                f"{source}: vehicle.speed_profile.times_s must be strictly increasing"
+            )
+        speeds = tuple(
+            _number(source, f"vehicle.speed_profile.speeds_mps[{i}]", v, lo=0, strict_lo=True)
+            for i, v in enumerate(prof["speeds_mps"])
+        )
         return SpeedProfile(times, speeds)
     if "speed_mps" in t:
         if "speed_mps" in road:
@@ -773,32 +918,42 @@ def _speed(source: str, t: Mapping[str, Any], road: Mapping[str, Any]) -> SpeedP
     return SpeedProfile((0.0,), (v,))
 
 
-def _vehicle(source: str, t: Mapping[str, Any], data: Mapping[str, Any], sc: Scenario
-             ) -> VehicleModel:
+def _vehicle(
+    source: str, t: Mapping[str, Any], data: Mapping[str, Any], sc: Scenario
+) -> VehicleModel:
     """Validate [vehicle] against the rest of the scenario ``sc``."""
     _check_keys(source, "vehicle.", t, _VEHICLE_KEYS)
     road = data.get("road", {})
     if not isinstance(sc.road, Iso8608Road):
-        raise ConfigError(f"{source}: [vehicle] needs road.kind = \"iso8608\" (found "
-                          f"{road.get('kind', 'sine')!r})")
+        raise ConfigError(
+            f'{source}: [vehicle] needs road.kind = "iso8608" (found {road.get("kind", "sine")!r})'
+        )
     num = lambda key, default, **kw: _number(source, f"vehicle.{key}", t.get(key, default), **kw)  # noqa: E731
     wheelbase = num("wheelbase_m", 2.6, lo=0, strict_lo=True)
     track = num("track_m", 1.5, lo=0, strict_lo=True)
     decay = num("coherence_decay", 1.0, lo=0)
     corners = t.get("corners", list(VEHICLE_CORNERS))
-    if not isinstance(corners, list) or not corners \
-            or not all(isinstance(c, str) and c in VEHICLE_CORNERS for c in corners) \
-            or len(set(corners)) != len(corners):
-        raise ConfigError(f"{source}: vehicle.corners = {corners!r}: expected distinct corners "
-                          f"among {', '.join(VEHICLE_CORNERS)}")
+    if (
+        not isinstance(corners, list)
+        or not corners
+        or not all(isinstance(c, str) and c in VEHICLE_CORNERS for c in corners)
+        or len(set(corners)) != len(corners)
+    ):
+        raise ConfigError(
+            f"{source}: vehicle.corners = {corners!r}: expected distinct corners "
+            f"among {', '.join(VEHICLE_CORNERS)}"
+        )
     spread = t.get("spread", "draw")
     if spread not in _SPREADS:
-        raise ConfigError(f"{source}: vehicle.spread = {spread!r}: expected one of "
-                          f"{', '.join(_SPREADS)}")
+        raise ConfigError(
+            f"{source}: vehicle.spread = {spread!r}: expected one of {', '.join(_SPREADS)}"
+        )
     if spread == "draw" and "plant" in data:
-        raise ConfigError(f"{source}: vehicle.spread = \"draw\" draws each corner in the "
-                          "Table 2 box around [parameters]: leave out [plant] (or spread = "
-                          "\"none\")")
+        raise ConfigError(
+            f'{source}: vehicle.spread = "draw" draws each corner in the '
+            "Table 2 box around [parameters]: leave out [plant] (or spread = "
+            '"none")'
+        )
     seed = t.get("spread_seed", sc.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"{source}: vehicle.spread_seed = {seed!r}: expected an integer >= 0")
@@ -807,19 +962,26 @@ def _vehicle(source: str, t: Mapping[str, Any], data: Mapping[str, Any], sc: Sce
         raise ConfigError(f"{source}: vehicle.sensors must be tables [vehicle.sensors.<corner>]")
     unknown = sorted(set(sens) - set(corners))
     if unknown:
-        raise ConfigError(f"{source}: unknown corner vehicle.sensors.{unknown[0]} (the "
-                          f"vehicle's corners: {', '.join(corners)})")
+        raise ConfigError(
+            f"{source}: unknown corner vehicle.sensors.{unknown[0]} (the "
+            f"vehicle's corners: {', '.join(corners)})"
+        )
     shared = data.get("sensors", {})
-    sensors = {c: _sensors(source, {**shared, **sens[c]}, f"vehicle.sensors.{c}")
-               if c in sens else sc.sensors for c in corners}
+    sensors = {
+        c: _sensors(source, {**shared, **sens[c]}, f"vehicle.sensors.{c}")
+        if c in sens
+        else sc.sensors
+        for c in corners
+    }
     rng = np.random.default_rng(seed)
-    draws = {c: table2_draw(sc.parameters, rng) for c in VEHICLE_CORNERS}   # FL FR RL RR
+    draws = {c: table2_draw(sc.parameters, rng) for c in VEHICLE_CORNERS}  # FL FR RL RR
     params = {c: draws[c] if spread == "draw" else sc.parameters for c in corners}
     speed = _speed(source, t, road)
     ds, length = _grid(speed, sc.duration_s, wheelbase, 0.5 / (sc.sample_rate_hz * sc.substeps))
     assert isinstance(sc.road, Iso8608Road)
-    vroad = VehicleRoad(sc.road.road_class, sc.road.scale, sc.road.seed, speed, track, decay,
-                        ds, length)
+    vroad = VehicleRoad(
+        sc.road.road_class, sc.road.scale, sc.road.seed, speed, track, decay, ds, length
+    )
     return VehicleModel(wheelbase, track, vroad, tuple(corners), spread, seed, params, sensors)
 
 
@@ -827,13 +989,23 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
     """Validate a scenario table (as read from TOML) into a :class:`Scenario`."""
     _check_keys(source, "", data, _TOP_KEYS)
     seed = int(_number(source, "seed", data.get("seed", 0)))
-    for table in ("road", "duty", "parameters", "sensors", "actuator", "damper", "plant",
-                  "faults", "vehicle"):
+    for table in (
+        "road",
+        "duty",
+        "parameters",
+        "sensors",
+        "actuator",
+        "damper",
+        "plant",
+        "faults",
+        "vehicle",
+    ):
         if table in data and not isinstance(data[table], dict):
             raise ConfigError(f"{source}: [{table}] must be a table")
     try:
-        params = Parameters.from_mapping(data.get("parameters", {}),
-                                         source=f"{source}: [parameters]")
+        params = Parameters.from_mapping(
+            data.get("parameters", {}), source=f"{source}: [parameters]"
+        )
         params, plant_note = _plant(source, data.get("plant", {}), params)
     except ParameterError as err:
         raise ConfigError(str(err)) from None
@@ -841,31 +1013,39 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
     _check_keys(source, "actuator.", actuator, {"delay_ms"})
     sc = Scenario(
         name=str(data.get("name", Path(source).stem)),
-        duration_s=_number(source, "duration_s", data.get("duration_s", 15.0), lo=0,
-                           strict_lo=True),
-        sample_rate_hz=_number(source, "sample_rate_hz", data.get("sample_rate_hz", 1000.0),
-                               lo=1, hi=100000),
-        plant_rate_hz=_number(source, "plant_rate_hz", data.get("plant_rate_hz", 10000.0),
-                              lo=1000, hi=1e6),
+        duration_s=_number(
+            source, "duration_s", data.get("duration_s", 15.0), lo=0, strict_lo=True
+        ),
+        sample_rate_hz=_number(
+            source, "sample_rate_hz", data.get("sample_rate_hz", 1000.0), lo=1, hi=100000
+        ),
+        plant_rate_hz=_number(
+            source, "plant_rate_hz", data.get("plant_rate_hz", 10000.0), lo=1000, hi=1e6
+        ),
         noise_rms_mps2=_number(source, "noise_rms_mps2", data.get("noise_rms_mps2", 0.05), lo=0),
         seed=seed,
         road=_road(source, data.get("road", {"kind": "sine"}), seed),
         duty=_duty(source, data.get("duty", {}), seed),
         parameters=params,
         sensors=_sensors(source, data.get("sensors", {})),
-        actuator_delay_s=1e-3 * _number(source, "actuator.delay_ms", actuator.get("delay_ms", 0.0),
-                                        lo=0, hi=MAX_DELAY_MS),
+        actuator_delay_s=1e-3
+        * _number(
+            source, "actuator.delay_ms", actuator.get("delay_ms", 0.0), lo=0, hi=MAX_DELAY_MS
+        ),
         damper=_damper(source, data.get("damper", {})),
         plant=plant_note,
     )
     step_rate = sc.sample_rate_hz * sc.substeps
     for cut in sc.sensors.cutoff_hz:
         if cut is not None and cut >= 0.45 * step_rate:
-            raise ConfigError(f"{source}: sensors.cutoff_hz = {cut:g}: expected below "
-                              f"{0.45 * step_rate:g} Hz (0.45 of the plant's {step_rate:g} Hz "
-                              "step; raise plant_rate_hz)")
+            raise ConfigError(
+                f"{source}: sensors.cutoff_hz = {cut:g}: expected below "
+                f"{0.45 * step_rate:g} Hz (0.45 of the plant's {step_rate:g} Hz "
+                "step; raise plant_rate_hz)"
+            )
     if "faults" in data:
         from gateway.faults import faults_from_mapping
+
         sc = dataclasses.replace(sc, faults=faults_from_mapping(data["faults"], source=source))
     if "vehicle" in data:
         sc = dataclasses.replace(sc, vehicle=_vehicle(source, data["vehicle"], data, sc))
@@ -876,15 +1056,21 @@ def load_scenario(path: str | Path) -> Scenario:
     """Load a scenario TOML file, or a shipped scenario by name (``iso-c``, ``sine``, …)."""
     p = Path(path)
     if not p.exists() and p.suffix == "" and p.name in shipped_scenarios():
-        text = resources.files("gateway.data").joinpath("scenarios") \
-            .joinpath(f"{p.name}.toml").read_text("utf-8")
+        text = (
+            resources.files("gateway.data")
+            .joinpath("scenarios")
+            .joinpath(f"{p.name}.toml")
+            .read_text("utf-8")
+        )
         source = f"{p.name} (shipped)"
     else:
         try:
             text = p.read_text(encoding="utf-8")
         except OSError as err:
-            raise ConfigError(f"{p}: cannot read scenario: {err.strerror} "
-                              f"(shipped scenarios: {', '.join(shipped_scenarios())})") from None
+            raise ConfigError(
+                f"{p}: cannot read scenario: {err.strerror} "
+                f"(shipped scenarios: {', '.join(shipped_scenarios())})"
+            ) from None
         source = str(p)
     try:
         data = tomllib.loads(text)

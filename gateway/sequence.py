@@ -35,10 +35,10 @@ from __future__ import annotations
 
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
 
-LONG_GAP_PERIODS = 7.5          #: from this many periods the clock resolves counter aliasing
-REGULAR_JITTER = 0.25           #: mean |Δt/T − 1| below which arrival times are trusted
-TIGHT_JITTER = 0.1              #: … below which an early frame is another sender's
-_HALF = COUNTER_MODULO // 2     # 7: the "ahead" window is 1 … 7, "behind" 8 … 14
+LONG_GAP_PERIODS = 7.5  #: from this many periods the clock resolves counter aliasing
+REGULAR_JITTER = 0.25  #: mean |Δt/T − 1| below which arrival times are trusted
+TIGHT_JITTER = 0.1  #: … below which an early frame is another sender's
+_HALF = COUNTER_MODULO // 2  # 7: the "ahead" window is 1 … 7, "behind" 8 … 14
 
 
 class SequenceMonitor:
@@ -52,11 +52,11 @@ class SequenceMonitor:
 
     def reset(self) -> None:
         """Forget the sequence (the next valid frame is accepted as the first)."""
-        self.last: int | None = None          #: counter of the last accepted frame
-        self.last_t = 0.0                     #: its receive timestamp
-        self.rejected: int | None = None      #: counter of the frame just rejected (if any)
-        self.rejected_t = 0.0                 #: its receive timestamp
-        self.jitter = 1.0                     #: mean |Δt/T − 1| of in-sequence frames
+        self.last: int | None = None  #: counter of the last accepted frame
+        self.last_t = 0.0  #: its receive timestamp
+        self.rejected: int | None = None  #: counter of the frame just rejected (if any)
+        self.rejected_t = 0.0  #: its receive timestamp
+        self.jitter = 1.0  #: mean |Δt/T − 1| of in-sequence frames
 
     @property
     def regular(self) -> bool:
@@ -95,9 +95,15 @@ class SequenceMonitor:
             if regular and d >= 3 and n_t < 1.5:
                 return E2EStatus.RESTART, 0, c
             return E2EStatus.LOST, d - 1, c
-        if self.rejected is not None and c == (self.rejected + 1) % COUNTER_MODULO and \
-                (not regular or period is None
-                 or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5):
+        if (
+            self.rejected is not None
+            and c == (self.rejected + 1) % COUNTER_MODULO
+            and (
+                not regular
+                or period is None
+                or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5
+            )
+        ):
             self._accept(c, timestamp, None)
             return E2EStatus.RESTART, 1, c
         self.rejected, self.rejected_t = c, timestamp

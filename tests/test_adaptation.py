@@ -23,7 +23,7 @@ TRUE = NOMINAL.replace(ms=NOMINAL.ms * 1.3, c0=NOMINAL.c0 * 0.8)
 def bank(tmp_path_factory) -> ObserverFile:
     result = design(DesignSpec(adapt_ms=(1.0, 1.3), adapt_c0=(0.8, 1.0)))
     path = result.observer.save(tmp_path_factory.mktemp("bank") / "bank.json")
-    return ObserverFile.load(path)                  # through the file: what the runtime sees
+    return ObserverFile.load(path)  # through the file: what the runtime sees
 
 
 def _run(spec, scenario):
@@ -38,9 +38,14 @@ def _run(spec, scenario):
 
 
 def _iso(params, duration_s=6.0, duty=None):
-    return Scenario(name="adapt", duration_s=duration_s, seed=21, parameters=params,
-                    road=Iso8608Road("C", 20.0, 0.2, seed=21),
-                    duty=duty or DutySchedule("switching", seed=21))
+    return Scenario(
+        name="adapt",
+        duration_s=duration_s,
+        seed=21,
+        parameters=params,
+        road=Iso8608Road("C", 20.0, 0.2, seed=21),
+        duty=duty or DutySchedule("switching", seed=21),
+    )
 
 
 def test_every_member_is_certified_and_stable(bank):
@@ -63,7 +68,7 @@ def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank)
     ours = nrmse(force[late], sim.force_n[late], skip_s=0.0)
     best = nrmse(ref[late], sim.force_n[late], skip_s=0.0)
     assert ours <= 1.5 * best
-    fixed = dataclasses.replace(bank, members=[], adaptation={"mode": "off"})   # nominal gain only
+    fixed = dataclasses.replace(bank, members=[], adaptation={"mode": "off"})  # nominal gain only
     nominal_only, _ = Observer(fixed).run(sim.accel, sim.duty_cycle)
     assert ours < nrmse(nominal_only[late], sim.force_n[late], skip_s=0.0)
 
@@ -77,15 +82,19 @@ def _in_box(params: dict) -> bool:
     return all(abs(params[k] / getattr(NOMINAL, k) - 1) <= UNCERTAINTY[k] + 1e-12 for k in params)
 
 
-@pytest.mark.parametrize("road,duty", [(FlatRoad(), DutySchedule("switching", seed=3)),
-                                       (Iso8608Road("C", 20.0, 0.2, seed=3),
-                                        DutySchedule("constant", 0.3))])
+@pytest.mark.parametrize(
+    "road,duty",
+    [
+        (FlatRoad(), DutySchedule("switching", seed=3)),
+        (Iso8608Road("C", 20.0, 0.2, seed=3), DutySchedule("constant", 0.3)),
+    ],
+)
 def test_flat_road_or_constant_duty_keep_parameters_in_the_box(bank, road, duty):
     sc = Scenario(name="b", duration_s=3.0, seed=3, road=road, duty=duty, parameters=TRUE)
     _, force, history = _run(bank, sc)
     assert np.all(np.isfinite(force))
     assert all(_in_box(h.parameters) for h in history)
-    if isinstance(road, FlatRoad):                 # nothing excites the parameters: frozen
+    if isinstance(road, FlatRoad):  # nothing excites the parameters: frozen
         assert history[-1].adaptation == "frozen"
         assert history[-1].parameters == NOMINAL.as_dict()
 
@@ -107,9 +116,11 @@ def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
 
 def test_an_unstable_member_is_refused_at_load(bank, tmp_path):
     from test_observer import _rehash
+
     data = bank.to_dict()
     data["adaptation"]["members"][2]["matrices"]["M"] = (
-        -np.asarray(data["adaptation"]["members"][2]["matrices"]["M"])).tolist()
+        -np.asarray(data["adaptation"]["members"][2]["matrices"]["M"])
+    ).tolist()
     p = tmp_path / "bad-bank.json"
     p.write_text(json.dumps(_rehash(data)))
     with pytest.raises(ObserverFileError, match="unstable error dynamics of adaptation member 2"):

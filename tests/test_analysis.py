@@ -34,8 +34,9 @@ def test_analyze_writes_plots_and_summary(default_observer, published_observer, 
     assert json.loads((tmp_path / "summary.json").read_text())["random_draws"]["count"] == 2
 
 
-def test_sensitivity_sweeps_each_effect_from_the_base_run(default_observer, published_observer,
-                                                          tmp_path):
+def test_sensitivity_sweeps_each_effect_from_the_base_run(
+    default_observer, published_observer, tmp_path
+):
     from design.analysis import plot_sensitivity, sensitivity
 
     obs = {"observer": default_observer, "reference": published_observer}
@@ -44,16 +45,18 @@ def test_sensitivity_sweeps_each_effect_from_the_base_run(default_observer, publ
     assert off["values"] == [-0.3, 0.0, 0.3]
     for k in obs:
         ys = off["nrmse"][k]
-        assert ys[1] == s["base"]["nrmse"][k]                 # no offset: the base run itself
+        assert ys[1] == s["base"]["nrmse"][k]  # no offset: the base run itself
         delay = s["effects"]["sensor_delay"]["nrmse"][k]
         assert delay[0] == s["base"]["nrmse"][k] < delay[1]
     ref, ours = off["nrmse"]["reference"], off["nrmse"]["observer"]
-    assert ref[0] > 2 * ref[1] and ref[2] > 2 * ref[1]       # without offset states it reaches
-    for i in (0, 2):                                         # the force; the offset states take
+    assert ref[0] > 2 * ref[1] and ref[2] > 2 * ref[1]  # without offset states it reaches
+    for i in (0, 2):  # the force; the offset states take
         assert ours[i] - ours[1] < 0.25 * (ref[i] - ref[1])  # most of it, even in 1.5 s
     c0 = s["effects"]["c0"]
-    assert c0["values"] == pytest.approx([-0.2, 0.0, 0.2]) and c0["nrmse"]["observer"][1] == \
-        s["base"]["nrmse"]["observer"]
+    assert (
+        c0["values"] == pytest.approx([-0.2, 0.0, 0.2])
+        and c0["nrmse"]["observer"][1] == s["base"]["nrmse"]["observer"]
+    )
     plot_sensitivity(s, tmp_path / "s.png")
     assert (tmp_path / "s.png").stat().st_size > 10_000
     with pytest.raises(ValueError, match="unknown effect 'bogus'"):

@@ -29,8 +29,9 @@ def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     sim = simulate(scenario)
     assert len(run.force_n) == len(sim.time_s) == len(run.true_force_n)
     bus = nrmse(run.force_n, run.true_force_n, sim.time_s)
-    offline = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
-                    sim.time_s)
+    offline = nrmse(
+        Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s
+    )
     assert bus < 1.10 * offline and bus < 0.0234
     c = run.gateway.corners["RL"].counters
     assert c.accel == len(sim.time_s) and c.bad_crc == c.repeated == c.lost == 0
@@ -60,18 +61,21 @@ def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer
     gw = Gateway(config, observer=default_observer)
     loop = gw.corners["RL"]
     now = time.monotonic()
-    msg = lambda data: can.Message(arbitration_id=accel.frame_id, is_extended_id=False,  # noqa: E731
-                                   data=data)
+    msg = lambda data: can.Message(
+        arbitration_id=accel.frame_id,
+        is_extended_id=False,  # noqa: E731
+        data=data,
+    )
     good = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 0)
     assert gw.handle(msg(good), now) is not None
     state = loop.observer.x.copy()
     bad = bytearray(accel.encode({"SprungAccel": 50.0, "UnsprungAccel": 2.0}, 1))
     bad[2] ^= 0x10
     assert gw.handle(msg(bad), now) is None
-    assert gw.handle(msg(good), now) is None                   # counter 0 again
-    np.testing.assert_array_equal(loop.observer.x, state)        # the estimate is untouched
+    assert gw.handle(msg(good), now) is None  # counter 0 again
+    np.testing.assert_array_equal(loop.observer.x, state)  # the estimate is untouched
     assert loop.counters.bad_crc == 1 and loop.counters.repeated == 1 and loop.counters.accel == 1
-    jump = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 4)   # 1, 2, 3 lost
+    jump = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 4)  # 1, 2, 3 lost
     assert gw.handle(msg(jump), now) is not None
     assert loop.counters.lost == 3 and loop.counters.bridged == 3
 
@@ -86,9 +90,9 @@ def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_obse
     emu_bus = config.bus.open(can_filters=[{"can_id": force.frame_id, "can_mask": 0x7FF}])
     try:
         emu = Emulator(scenario, config, emu_bus, codec=codec)
-        emu.run(400)                 # 0.4 s: INIT for 0.2 s, then OK
-        time.sleep(0.6)              # the bench pauses: STALE
-        emu.run(100)                 # and resumes: OK again
+        emu.run(400)  # 0.4 s: INIT for 0.2 s, then OK
+        time.sleep(0.6)  # the bench pauses: STALE
+        emu.run(100)  # and resumes: OK again
     finally:
         gw.stop()
         thread.join(5)
@@ -108,16 +112,25 @@ def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_obse
 def test_no_duty_cycle_frames_is_degraded(default_observer):
     gw = Gateway(Config(bus=BusConfig("virtual", "test-degraded")), observer=default_observer)
     accel = gw.corners["RL"].accel
-    out = gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
-                                data=accel.encode({"SprungAccel": 0.0}, 0)), time.monotonic())
+    out = gw.handle(
+        can.Message(
+            arbitration_id=accel.frame_id,
+            is_extended_id=False,
+            data=accel.encode({"SprungAccel": 0.0}, 0),
+        ),
+        time.monotonic(),
+    )
     assert gw.corners["RL"].force.decode(out.data)["Status"] == Status.DEGRADED
 
 
 def test_extended_frames_with_a_matching_id_are_ignored(default_observer):
     gw = Gateway(Config(bus=BusConfig("virtual", "test-ext")), observer=default_observer)
     accel = gw.corners["RL"].accel
-    msg = can.Message(arbitration_id=accel.frame_id, is_extended_id=True,
-                      data=accel.encode({"SprungAccel": 0.0}, 0))
+    msg = can.Message(
+        arbitration_id=accel.frame_id,
+        is_extended_id=True,
+        data=accel.encode({"SprungAccel": 0.0}, 0),
+    )
     assert gw.handle(msg, time.monotonic()) is None and gw.corners["RL"].counters.accel == 0
 
 
@@ -134,12 +147,17 @@ def test_daemon_stops_cleanly_on_sigterm(tmp_path):
     import socket
     import subprocess
     import sys
+
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(tmp_path / "notify"))
     notify.settimeout(30)
     env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify")}
-    proc = subprocess.Popen([sys.executable, "-m", "gateway", "run", "-i", "virtual", "-c", "solo"],
-                            stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gateway", "run", "-i", "virtual", "-c", "solo"],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     deadline = time.monotonic() + 30
     lines = []
     while time.monotonic() < deadline:
@@ -147,7 +165,7 @@ def test_daemon_stops_cleanly_on_sigterm(tmp_path):
         lines.append(line)
         if "open" in line:
             break
-    assert notify.recv(4096).startswith(b"READY=1")          # the bus is open
+    assert notify.recv(4096).startswith(b"READY=1")  # the bus is open
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, "".join(lines) + err
@@ -168,8 +186,10 @@ def test_every_frame_crosses_back_to_back_virtual_buses():
     a, b = BusConfig("virtual", "roundtrip").open(), BusConfig("virtual", "roundtrip").open()
     sent = []
     for c in codec.by_name.values():
-        data = c.encode({s.name: 0.5 * (s.maximum or 1) for s in c.message.signals
-                         if s.name in c.signal_names}, 3)
+        data = c.encode(
+            {s.name: 0.5 * (s.maximum or 1) for s in c.message.signals if s.name in c.signal_names},
+            3,
+        )
         a.send(can.Message(arbitration_id=c.frame_id, data=data, is_extended_id=False))
         sent.append((c, data))
     for c, data in sent:
@@ -182,9 +202,26 @@ def test_every_frame_crosses_back_to_back_virtual_buses():
 
 def test_emulate_command_paces_in_real_time(capsys):
     from gateway.cli import main
+
     t0 = time.monotonic()
-    assert main(["emulate", "--road", "sine", "--duration", "0.2", "--pacing", "realtime",
-                 "-i", "virtual", "-c", "emulate-cli"]) == 0
+    assert (
+        main(
+            [
+                "emulate",
+                "--road",
+                "sine",
+                "--duration",
+                "0.2",
+                "--pacing",
+                "realtime",
+                "-i",
+                "virtual",
+                "-c",
+                "emulate-cli",
+            ]
+        )
+        == 0
+    )
     elapsed = time.monotonic() - t0
     err = capsys.readouterr().err
     assert "flags: 201 samples" in err and 0.19 < elapsed < 5.0
@@ -192,9 +229,19 @@ def test_emulate_command_paces_in_real_time(capsys):
 
 def test_lockstep_with_injected_faults_over_the_bus(scenario):
     from gateway.faults import Fault, FaultPlan
-    faulty = replace(scenario, duration_s=0.6, faults=FaultPlan(
-        (Fault("drop", rate=0.1), Fault("corrupt_crc", rate=0.02),
-         Fault("stuck", start_s=0.3, duration_s=0.1)), seed=3))
+
+    faulty = replace(
+        scenario,
+        duration_s=0.6,
+        faults=FaultPlan(
+            (
+                Fault("drop", rate=0.1),
+                Fault("corrupt_crc", rate=0.02),
+                Fault("stuck", start_s=0.3, duration_s=0.1),
+            ),
+            seed=3,
+        ),
+    )
     run = run_lockstep(faulty)
     c = run.gateway.corners["RL"].counters
     assert c.lost > 20 and c.bad_crc > 0 and c.sensor_faults == 1
@@ -204,12 +251,32 @@ def test_lockstep_with_injected_faults_over_the_bus(scenario):
 
 def test_emulate_command_takes_fault_flags(capsys):
     from gateway.cli import main
-    assert main(["emulate", "--road", "sine", "--duration", "0.1", "--pacing", "realtime",
-                 "--fault", "drop:rate=0.5", "--fault-seed", "2",
-                 "-i", "virtual", "-c", "emulate-faults"]) == 0
+
+    assert (
+        main(
+            [
+                "emulate",
+                "--road",
+                "sine",
+                "--duration",
+                "0.1",
+                "--pacing",
+                "realtime",
+                "--fault",
+                "drop:rate=0.5",
+                "--fault-seed",
+                "2",
+                "-i",
+                "virtual",
+                "-c",
+                "emulate-faults",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     frames = int(err.split("samples, ")[1].split(" frames")[0])
-    assert frames < 0.8 * 3 * 101          # about half of the 101 samples' frames dropped
+    assert frames < 0.8 * 3 * 101  # about half of the 101 samples' frames dropped
     assert main(["emulate", "--fault", "explode", "-i", "virtual", "-c", "x"]) == 2
 
 
@@ -220,7 +287,7 @@ def test_health_frames_carry_the_observer_health(scenario):
     assert frames, "no HEALTH_RL frame"
     v = health.decode(frames[-1].data)
     assert health.check(frames[-1].data)[0]
-    assert v["Adaptation"] == 1 and v["FaultFlags"] == 0     # the bank settles for 2 s
+    assert v["Adaptation"] == 1 and v["FaultFlags"] == 0  # the bank settles for 2 s
     assert v["AdaptedMs"] == pytest.approx(2.27, abs=0.02)
     loop = run.gateway.corners["RL"]
     obs = loop.observer
@@ -247,10 +314,12 @@ def test_health_frames_carry_the_observer_health(scenario):
     obs.restore(state)
     assert sent()[0].parameters["ms"] == 2.27
 
+
 def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
     import logging
 
     import gateway.daemon as daemon
+
     monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
     with caplog.at_level(logging.WARNING, logger="gateway.daemon"):

@@ -24,7 +24,7 @@ from gateway.faults import (
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
-A = 1.0            # fault start in the runs below
+A = 1.0  # fault start in the runs below
 
 
 @functools.cache
@@ -77,13 +77,14 @@ def _recovery(sim, k, t, f, s, end):
 
 def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
     import gateway.daemon as daemon
+
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     c = gw.corners["RL"].counters
     assert c.lost == c.bridged > 600 and c.gain_switched > 0.5 * c.bridged / 2
     ours = _err(sim, k, t, f)
-    assert ours <= 3.0 * _base()                         # the goal at 30 % loss
+    assert ours <= 3.0 * _base()  # the goal at 30 % loss
     monkeypatch.setattr(daemon, "loss_gain", lambda spec: None)
-    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)    # prediction alone, the loop before
+    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)  # prediction alone, the loop before
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     assert ours < 0.3 * _err(sim, k, t, f)
 
@@ -113,11 +114,11 @@ def test_a_counter_restart_loses_nothing():
     sim, gw, k, t, f, _ = _run([Fault("restart_counter", start_s=A)])
     c = gw.corners["RL"].counters
     assert c.restarts == 1 and c.lost == 0 and c.bridged == 0
-    assert len(k) >= len(sim.time_s) - 1          # at most the held-back first frame unanswered
+    assert len(k) >= len(sim.time_s) - 1  # at most the held-back first frame unanswered
     assert _err(sim, k, t, f) <= 1.02 * _base()
 
 
-@pytest.mark.parametrize("start", [0.9995, 1.0035, 1.0075])   # every counter position
+@pytest.mark.parametrize("start", [0.9995, 1.0035, 1.0075])  # every counter position
 def test_a_restart_at_any_counter_disturbs_at_most_one_sample(start):
     _, gw, *_ = _run([Fault("restart_counter", start_s=start)])
     c = gw.corners["RL"].counters
@@ -132,8 +133,12 @@ def test_counter_15_with_a_valid_crc_is_rejected_on_both_kinds():
         data[1] |= 0x0F
         data[0] = codec.crc(data)
         x = loop.observer.x.copy()
-        assert gw.handle(can.Message(arbitration_id=codec.frame_id, data=data,
-                                     is_extended_id=False), 0.0) is None
+        assert (
+            gw.handle(
+                can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False), 0.0
+            )
+            is None
+        )
         np.testing.assert_array_equal(loop.observer.x, x)
     assert loop.counters.bad_counter == 2 and loop.counters.bad_crc == 0
     assert loop.u == 0.0 and loop.counters.duty == 0 and loop.counters.accel == 0
@@ -170,9 +175,12 @@ def test_duty_frames_stopped_is_degraded_after_the_timeout():
 
 
 def test_duplicates_and_a_babbling_node_do_not_touch_the_estimate():
-    sim, gw, k, t, f, _ = _run([Fault("duplicate", rate=0.05),
-                                Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000,
-                                      frame_id=0x001)])
+    sim, gw, k, t, f, _ = _run(
+        [
+            Fault("duplicate", rate=0.05),
+            Fault("babble", start_s=A, duration_s=0.5, rate_hz=3000, frame_id=0x001),
+        ]
+    )
     c = gw.corners["RL"].counters
     assert c.repeated > 50 and c.rejected == c.repeated and c.lost == 0
     assert _err(sim, k, t, f) <= 1.01 * _base()
@@ -190,8 +198,11 @@ def test_a_dbc_lacking_a_signal_is_refused_at_start(tmp_path):
     with open("dbc/damper_bench.dbc") as f:
         text = f.read()
     bad = tmp_path / "bad.dbc"
-    bad.write_text(text.replace(' SG_ UnsprungAccel : 32|16@1- (0.005,0) [-163.84|163.835] '
-                                '"m/s^2" GATEWAY\n', "", 4))
+    bad.write_text(
+        text.replace(
+            ' SG_ UnsprungAccel : 32|16@1- (0.005,0) [-163.84|163.835] "m/s^2" GATEWAY\n', "", 4
+        )
+    )
     with pytest.raises(ConfigError, match=r"message ACCEL_RL has no signal 'UnsprungAccel'"):
         Gateway(Config(dbc=bad))
 
@@ -210,9 +221,17 @@ def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch
         return real(*a, **kw)
 
     monkeypatch.setattr(loop.observer, "step", flaky)
-    outs = [gw.handle(can.Message(arbitration_id=accel.frame_id, is_extended_id=False,
-                                  data=accel.encode({"SprungAccel": 0.1}, i)), i * 1e-3)
-            for i in range(6)]
+    outs = [
+        gw.handle(
+            can.Message(
+                arbitration_id=accel.frame_id,
+                is_extended_id=False,
+                data=accel.encode({"SprungAccel": 0.1}, i),
+            ),
+            i * 1e-3,
+        )
+        for i in range(6)
+    ]
     assert outs[2] is None and all(o is not None for o in outs[3:])
     assert loop.counters.errors == 1 and loop.counters.resets == 1
     assert loop.force.decode(outs[3].data)["Status"] == Status.RESET
@@ -222,8 +241,11 @@ def test_a_diverging_observer_is_reset_and_nan_never_reaches_the_encoder():
     gw = Gateway(Config())
     loop = gw.corners["RL"]
     accel = loop.accel
-    msg = lambda i: can.Message(arbitration_id=accel.frame_id, is_extended_id=False,  # noqa: E731
-                                data=accel.encode({"SprungAccel": 0.1}, i))
+    msg = lambda i: can.Message(
+        arbitration_id=accel.frame_id,
+        is_extended_id=False,  # noqa: E731
+        data=accel.encode({"SprungAccel": 0.1}, i),
+    )
     gw.handle(msg(0), 0.0)
     loop.observer.x_prior[:] = np.nan
     out = gw.handle(msg(1), 1e-3)
@@ -233,12 +255,18 @@ def test_a_diverging_observer_is_reset_and_nan_never_reaches_the_encoder():
 
 
 def test_faults_table_and_flags_parse_and_refuse_clearly():
-    plan = faults_from_mapping({"seed": 4, "fault": [{"kind": "drop", "rate": 0.1, "burst": 3,
-                                                      "corner": "RL", "start_s": 1}]})
-    assert plan.seed == 4 and plan.faults[0] == Fault("drop", start_s=1.0, rate=0.1, burst=3,
-                                                       corner="RL")
-    assert parse_fault_flag("stuck:start_s=2,duration_s=0.5,channel=sprung") == \
-        Fault("stuck", start_s=2.0, duration_s=0.5, channel="sprung")
+    plan = faults_from_mapping(
+        {
+            "seed": 4,
+            "fault": [{"kind": "drop", "rate": 0.1, "burst": 3, "corner": "RL", "start_s": 1}],
+        }
+    )
+    assert plan.seed == 4 and plan.faults[0] == Fault(
+        "drop", start_s=1.0, rate=0.1, burst=3, corner="RL"
+    )
+    assert parse_fault_flag("stuck:start_s=2,duration_s=0.5,channel=sprung") == Fault(
+        "stuck", start_s=2.0, duration_s=0.5, channel="sprung"
+    )
     with pytest.raises(ConfigError, match=r"faults.fault\[0\]: kind = 'explode'"):
         faults_from_mapping({"fault": [{"kind": "explode"}]})
     with pytest.raises(ConfigError, match=r"rate = 2.0: expected 0 … 1"):
@@ -254,9 +282,12 @@ def test_a_fault_run_is_reproducible():
 
 def test_scenario_faults_table(tmp_path):
     from gateway.scenarios import load_scenario as load
+
     p = tmp_path / "s.toml"
-    p.write_text('name = "x"\nduration_s = 1.0\n[faults]\nseed = 2\n'
-                 '[[faults.fault]]\nkind = "drop"\nrate = 0.2\n')
+    p.write_text(
+        'name = "x"\nduration_s = 1.0\n[faults]\nseed = 2\n'
+        '[[faults.fault]]\nkind = "drop"\nrate = 0.2\n'
+    )
     sc = load(p)
     assert sc.faults == FaultPlan((Fault("drop", rate=0.2),), 2)
     p.write_text('name = "x"\n[faults]\n[[faults.fault]]\nkind = "drop"\nspeed = 1\n')
@@ -283,12 +314,25 @@ def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     from gateway.loopback import run_lockstep
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
-    sc = replace(load_scenario("iso-c"), duration_s=0.8, faults=FaultPlan(
-        (Fault("drop", rate=0.1), Fault("reorder", rate=0.03), Fault("bad_counter", rate=0.02),
-         Fault("restart_counter", start_s=0.3515), Fault("stuck", start_s=0.5, duration_s=0.05),
-         Fault("duplicate", rate=0.05)), seed=6))
-    run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path),
-                       observer=default_observer)
+
+    sc = replace(
+        load_scenario("iso-c"),
+        duration_s=0.8,
+        faults=FaultPlan(
+            (
+                Fault("drop", rate=0.1),
+                Fault("reorder", rate=0.03),
+                Fault("bad_counter", rate=0.02),
+                Fault("restart_counter", start_s=0.3515),
+                Fault("stuck", start_s=0.5, duration_s=0.05),
+                Fault("duplicate", rate=0.05),
+            ),
+            seed=6,
+        ),
+    )
+    run = run_lockstep(
+        sc, Config(stale_after_s=1.0, record_dir=tmp_path), observer=default_observer
+    )
     c = run.gateway.corners["RL"].counters
     assert c.lost and c.late and c.bad_counter and c.restarts and c.sensor_faults and c.repeated
     rec = read_recordings(sorted(glob.glob(str(tmp_path / "**" / "*.mcap"), recursive=True)))
@@ -305,16 +349,28 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     from gateway.emulator import Emulator
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
-    config = Config(bus=BusConfig("virtual", "faults-realtime"), stale_after_s=1.0,
-                    record_dir=tmp_path)
+
+    config = Config(
+        bus=BusConfig("virtual", "faults-realtime"), stale_after_s=1.0, record_dir=tmp_path
+    )
     gw = Gateway(config, observer=default_observer)
     gw.open()
     thread = threading.Thread(target=gw.run, daemon=True)
     thread.start()
     bus = config.bus.open()
-    sc = replace(load_scenario("iso-c"), duration_s=1.0, faults=FaultPlan(
-        (Fault("drop", start_s=0.3, duration_s=0.0205), Fault("drop", rate=0.05),
-         Fault("reorder", rate=0.02), Fault("restart_counter", start_s=0.6015)), seed=2))
+    sc = replace(
+        load_scenario("iso-c"),
+        duration_s=1.0,
+        faults=FaultPlan(
+            (
+                Fault("drop", start_s=0.3, duration_s=0.0205),
+                Fault("drop", rate=0.05),
+                Fault("reorder", rate=0.02),
+                Fault("restart_counter", start_s=0.6015),
+            ),
+            seed=2,
+        ),
+    )
     try:
         Emulator(sc, config, bus, pacing="realtime").run()
         time.sleep(0.3)
@@ -348,6 +404,7 @@ def _base_run():
 def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
     import gateway.bridging as bridging
     import gateway.daemon as daemon
+
     shared = _run([Fault("drop", rate=0.3)])
     monkeypatch.setattr(daemon, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])

@@ -33,7 +33,7 @@ def test_drops_of_any_length_are_counted_exactly_with_regular_timing(gaps):
     """Frames at k·T with gaps of any length (aliasing the 4-bit counter): lost = dropped."""
     mon = SequenceMonitor(ACCEL, T)
     k = 0
-    for _ in range(60):                       # the clock is trusted once it has been regular
+    for _ in range(60):  # the clock is trusted once it has been regular
         assert mon.check(ACCEL.encode({}, k % COUNTER_MODULO), k * T)[0] is E2EStatus.OK
         k += 1
     for gap in gaps:
@@ -67,9 +67,14 @@ def test_counter_logic_accounts_for_every_frame(frames):
     assert accepted >= 1 or all(c == 15 for c, _ in frames)
 
 
-_frame = st.tuples(st.sampled_from([ACCEL.frame_id, CODEC["DUTY_RL"].frame_id, 0x7FF]),
-                   st.integers(0, 14), st.floats(-200, 200), st.floats(-200, 200),
-                   st.floats(0, 0.004), st.booleans())
+_frame = st.tuples(
+    st.sampled_from([ACCEL.frame_id, CODEC["DUTY_RL"].frame_id, 0x7FF]),
+    st.integers(0, 14),
+    st.floats(-200, 200),
+    st.floats(-200, 200),
+    st.floats(0, 0.004),
+    st.booleans(),
+)
 
 
 @settings(max_examples=60, deadline=None)
@@ -84,12 +89,16 @@ def test_the_handler_never_raises_and_never_sends_nonsense(frames):
         if codec is None:
             data = bytes(8)
         else:
-            data = bytearray(codec.encode({"SprungAccel": a, "UnsprungAccel": b,
-                                           "DutyCycle": abs(a) / 200}, counter))
+            data = bytearray(
+                codec.encode(
+                    {"SprungAccel": a, "UnsprungAccel": b, "DutyCycle": abs(a) / 200}, counter
+                )
+            )
             if corrupt:
                 data[-1] ^= 0x01
-        out = gw.handle(can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=False,
-                                    timestamp=t), t)
+        out = gw.handle(
+            can.Message(arbitration_id=fid, data=bytes(data), is_extended_id=False, timestamp=t), t
+        )
         assert np.all(np.isfinite(loop.observer.x))
         if out is not None:
             ok, _ = loop.force.check(out.data)
@@ -102,6 +111,7 @@ def test_the_handler_never_raises_and_never_sends_nonsense(frames):
 def test_fuzz_the_real_loop_with_recording_on(tmp_path):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))
     from fuzz import fuzz
+
     result = fuzz(random_frames=20_000, valid_frames=5_000, record_dir=tmp_path, seed=4)
     assert result["errors"] == 0 and result["finite"] and result["consistent"], result
     assert result["recorded_frames"] > 0

@@ -44,9 +44,15 @@ def test_zoh_is_the_matrix_exponential():
     np.testing.assert_allclose(Bd, np.linalg.solve(q.A, (Ad - np.eye(5)) @ q.B), rtol=1e-8)
 
 
-@pytest.mark.parametrize("name,value,fragment", [
-    ("ms", -1.0, "'ms' = -1.0 kg"), ("tau", 0.0, "'tau' = 0.0 s"),
-    ("kt", float("nan"), "'kt' = nan"), ("c0", "a lot", "expected a number")])
+@pytest.mark.parametrize(
+    "name,value,fragment",
+    [
+        ("ms", -1.0, "'ms' = -1.0 kg"),
+        ("tau", 0.0, "'tau' = 0.0 s"),
+        ("kt", float("nan"), "'kt' = nan"),
+        ("c0", "a lot", "expected a number"),
+    ],
+)
 def test_parameter_validation_names_parameter_value_and_rule(name, value, fragment):
     with pytest.raises(ParameterError, match=fragment):
         Parameters(**{name: value})
@@ -73,12 +79,16 @@ def test_body_force_state_enters_sprung_mass():
 def _observable(A: np.ndarray, C: np.ndarray) -> bool:
     """PBH test: rank [A − λI; C] = n at every eigenvalue λ of A."""
     n = A.shape[0]
-    return all(np.linalg.matrix_rank(np.vstack([A - lam * np.eye(n), C]), tol=1e-9) == n
-               for lam in np.linalg.eigvals(A))
+    return all(
+        np.linalg.matrix_rank(np.vstack([A - lam * np.eye(n), C]), tol=1e-9) == n
+        for lam in np.linalg.eigvals(A)
+    )
 
 
-@pytest.mark.parametrize("sensor", [None, SensorModel(cutoff_hz=150.0),
-                                    SensorModel(cutoff_hz=100.0, order=2, delay_s=0.002)])
+@pytest.mark.parametrize(
+    "sensor",
+    [None, SensorModel(cutoff_hz=150.0), SensorModel(cutoff_hz=100.0, order=2, delay_s=0.002)],
+)
 def test_offsets_are_observable_with_the_body_force_present(sensor):
     est = estimation_model(QuarterCar(), 30.0, offsets=True, sensor=sensor)
     assert est.state_names[-2:] == OFFSET_NAMES and est.state_names[5] == "body_force_n"
@@ -93,11 +103,14 @@ def test_offsets_are_observable_with_the_body_force_present(sensor):
 
 def test_sensor_model_has_unit_dc_gain_and_its_cutoff():
     import scipy.signal
+
     for order in (1, 2, 3):
         Af, Bf, Cf, Df = SensorModel(cutoff_hz=100.0, order=order).state_space()
-        w, h = scipy.signal.freqresp(scipy.signal.StateSpace(Af, Bf, Cf, Df), [1e-3, 2 * math.pi * 100])
+        w, h = scipy.signal.freqresp(
+            scipy.signal.StateSpace(Af, Bf, Cf, Df), [1e-3, 2 * math.pi * 100]
+        )
         assert abs(h[0]) == pytest.approx(1.0, abs=1e-9)
-        assert abs(h[1]) == pytest.approx(2 ** -0.5, rel=1e-6)          # −3 dB at the cut-off
+        assert abs(h[1]) == pytest.approx(2**-0.5, rel=1e-6)  # −3 dB at the cut-off
     assert SensorModel().ideal and SensorModel().state_space()[0].shape == (0, 0)
 
 
@@ -113,9 +126,10 @@ def test_sensor_states_filter_the_true_accelerations():
     np.testing.assert_allclose(est.C @ x, q.accelerations(x[:5]), rtol=1e-12)
 
 
-@pytest.mark.parametrize("kwargs,fragment", [({"cutoff_hz": -1.0}, "cutoff_hz"),
-                                             ({"order": 7}, "order"),
-                                             ({"delay_s": 0.5}, "delay_s")])
+@pytest.mark.parametrize(
+    "kwargs,fragment",
+    [({"cutoff_hz": -1.0}, "cutoff_hz"), ({"order": 7}, "order"), ({"delay_s": 0.5}, "delay_s")],
+)
 def test_sensor_model_rejects_bad_values(kwargs, fragment):
     with pytest.raises(ParameterError, match=fragment):
         SensorModel(**kwargs)

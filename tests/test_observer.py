@@ -31,9 +31,14 @@ def test_file_round_trip_and_tamper_detection(default_observer, tmp_path):
         ObserverFile.load(path)
 
 
-@pytest.mark.parametrize("text,fragment", [
-    ("{", "not JSON"), ('{"format": "x"}', "not a damper-gateway observer file"),
-    ('{"format": "damper-gateway-observer", "version": 99}', "version 99 is not supported")])
+@pytest.mark.parametrize(
+    "text,fragment",
+    [
+        ("{", "not JSON"),
+        ('{"format": "x"}', "not a damper-gateway observer file"),
+        ('{"format": "damper-gateway-observer", "version": 99}', "version 99 is not supported"),
+    ],
+)
 def test_bad_observer_files(tmp_path, text, fragment):
     p = tmp_path / "bad.json"
     p.write_text(text)
@@ -55,7 +60,7 @@ def test_converges_from_a_wrong_initial_state(default_observer):
     sim = short_run()
     obs = Observer(default_observer)
     x0 = np.zeros(default_observer.nstates)
-    x0[:5] = [0.01, -0.4, 0.001, -0.15, 2.0]          # the paper's wrong initial estimate
+    x0[:5] = [0.01, -0.4, 0.001, -0.15, 2.0]  # the paper's wrong initial estimate
     obs.reset(x0)
     force, _ = obs.run(sim.accel, sim.duty_cycle)
     err = np.abs(force - sim.force_n)
@@ -79,10 +84,12 @@ def test_skip_bridges_a_missing_sample(default_observer):
 def test_better_than_the_published_gain_on_the_same_samples(default_observer, published_observer):
     for kind in ("iso", "sine"):
         sim = short_run(kind)
-        ours = nrmse(Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
-                     sim.time_s)
-        paper = nrmse(Observer(published_observer).run(sim.accel, sim.duty_cycle)[0],
-                      sim.force_n, sim.time_s)
+        ours = nrmse(
+            Observer(default_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s
+        )
+        paper = nrmse(
+            Observer(published_observer).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s
+        )
         if kind == "iso":
             assert ours < paper, kind
         # the paper's 2 Hz bumps are a large common-mode motion that the offset states
@@ -100,7 +107,7 @@ def test_nan_in_a_matrix_is_a_clean_error_naming_the_entry(default_observer, tmp
     data = default_observer.to_dict()
     data["matrices"]["M"][3][1] = float("nan")
     p = tmp_path / "nan.json"
-    p.write_text(json.dumps(data))                      # json writes NaN, a hand edit could too
+    p.write_text(json.dumps(data))  # json writes NaN, a hand edit could too
     with pytest.raises(ObserverFileError, match=r"nan.json: matrices\.M\[3\]\[1\] is not a finite"):
         ObserverFile.load(p)
     data["matrices"]["M"][3][1] = float("inf")
@@ -114,8 +121,9 @@ def test_an_unstable_file_with_a_valid_hash_is_refused(default_observer, tmp_pat
     data["matrices"]["M"] = (np.asarray(data["matrices"]["M"]) * -1.0).tolist()
     p = tmp_path / "unstable.json"
     p.write_text(json.dumps(_rehash(data)))
-    with pytest.raises(ObserverFileError,
-                       match=r"unstable error dynamics: spectral radius .* >= 1"):
+    with pytest.raises(
+        ObserverFileError, match=r"unstable error dynamics: spectral radius .* >= 1"
+    ):
         ObserverFile.load(p)
 
 
@@ -141,8 +149,10 @@ def test_the_file_records_the_sensor_and_the_offset_states(default_observer):
     data = default_observer.to_dict()
     assert data["version"] == 2
     assert data["sensor"] == default_observer.design["sensor"]
-    assert default_observer.state_names[-2:] == ("sprung_accel_offset_mps2",
-                                                 "unsprung_accel_offset_mps2")
+    assert default_observer.state_names[-2:] == (
+        "sprung_accel_offset_mps2",
+        "unsprung_accel_offset_mps2",
+    )
 
 
 def test_offsets_are_estimated_and_never_reach_the_force(default_observer):
@@ -156,8 +166,9 @@ def test_offsets_are_estimated_and_never_reach_the_force(default_observer):
     span = np.ptp(sim.force_n)
     assert abs(np.mean(force[late] - sim.force_n[late])) < 0.01 * span
     clean, _ = Observer(default_observer).run(sim.accel, sim.duty_cycle)
-    assert nrmse(force, sim.force_n, sim.time_s, skip_s=1.0) < \
-        1.5 * nrmse(clean, sim.force_n, sim.time_s, skip_s=1.0)
+    assert nrmse(force, sim.force_n, sim.time_s, skip_s=1.0) < 1.5 * nrmse(
+        clean, sim.force_n, sim.time_s, skip_s=1.0
+    )
 
 
 def test_health_nis_is_near_two_on_the_design_kind_of_road(default_observer):
@@ -171,19 +182,21 @@ def test_health_nis_is_near_two_on_the_design_kind_of_road(default_observer):
 
 
 @pytest.mark.parametrize("reading", [163.8, -163.8, 0.0])
-def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(default_observer,
-                                                                           reading):
+def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(
+    default_observer, reading
+):
     sim = short_run()
     obs = Observer(default_observer)
     obs.run(sim.accel[:1000], sim.duty_cycle[:1000])
     stuck = sim.accel[1000:].copy()
-    stuck[:, 1] = reading                                    # the unsprung sensor stuck
+    stuck[:, 1] = reading  # the unsprung sensor stuck
     force, states = obs.run(stuck, sim.duty_cycle[1000:])
     assert np.all(np.isfinite(force)) and np.all(np.isfinite(states))
     assert obs.health().nis > 10.0 and math.isfinite(obs.health().nis)
 
 
 # --- the state API: snapshot / restore, a gain for one sample -----------------------------------
+
 
 def _single_gain(spec: ObserverFile) -> ObserverFile:
     """The same file with its adaptation bank switched off (the nominal gain alone)."""
@@ -208,7 +221,7 @@ def test_restore_makes_the_next_steps_bit_identical(either):
     obs = Observer(either)
     _steps(obs, sim, range(1200))
     state = obs.snapshot()
-    first = _steps(obs, sim, range(1200, 2400))          # crosses bank decisions
+    first = _steps(obs, sim, range(1200, 2400))  # crosses bank decisions
     after, health = obs.snapshot(), obs.health()
     obs.restore(state)
     assert _steps(obs, sim, range(1200, 2400)) == first
@@ -224,7 +237,7 @@ def test_a_snapshot_stays_valid_while_the_observer_runs(either):
     kept = state.x_prior.copy()
     _steps(obs, sim, range(300, 600))
     obs.skip(0.3)
-    np.testing.assert_array_equal(state.x_prior, kept)    # never written into in place
+    np.testing.assert_array_equal(state.x_prior, kept)  # never written into in place
 
 
 def test_a_gain_for_one_sample_reaches_every_member(either):
@@ -245,8 +258,7 @@ def test_a_gain_for_one_sample_reaches_every_member(either):
     obs.restore(state)
     obs.skip(float(sim.duty_cycle[500]))
     np.testing.assert_allclose(zero.x_prior, obs.snapshot().x_prior, rtol=1e-12, atol=1e-12)
-    assert zero.x_prior.shape == ((len(M), either.nstates) if either.members else
-                                  (either.nstates,))
+    assert zero.x_prior.shape == ((len(M), either.nstates) if either.members else (either.nstates,))
 
 
 def test_innovation_for_is_the_innovation_the_step_takes(either):
@@ -272,7 +284,7 @@ def test_bounded_sees_a_diverged_member_and_restore_refuses_a_foreign_state(defa
     assert bank.bounded(1e4) and single.bounded(1e4)
     state = bank.snapshot()
     xp = state.x_prior.copy()
-    xp[-1, 0] = np.nan                                    # a member that is not the selected one
+    xp[-1, 0] = np.nan  # a member that is not the selected one
     bank.restore(state._replace(x_prior=xp))
     assert not bank.bounded(1e4) and np.all(np.isfinite(bank.x_prior))
     with pytest.raises(ValueError, match="bank"):

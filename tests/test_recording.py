@@ -43,22 +43,29 @@ def test_round_trip_every_frame_and_signal(recorded):
     assert not rec.unfinished
     sent = [(m.arbitration_id, bytes(m.data)) for m in run.frames]
     got = [(f.id, f.data) for f in rec.frames]
-    assert sorted(got) == sorted(sent)                    # every frame, rx and tx
-    with open(files[0], "rb") as fh:                       # the standard reader, with summary
+    assert sorted(got) == sorted(sent)  # every frame, rx and tx
+    with open(files[0], "rb") as fh:  # the standard reader, with summary
         reader = make_reader(fh)
         summary = reader.get_summary()
         topics = {c.topic for c in summary.channels.values()}
-        assert {"/can/" + rec.channel + "/rx", "/can/" + rec.channel + "/tx",
-                "/observer/RL", "/can/" + rec.channel + "/decoded/ACCEL_RL"} <= topics
+        assert {
+            "/can/" + rec.channel + "/rx",
+            "/can/" + rec.channel + "/tx",
+            "/observer/RL",
+            "/can/" + rec.channel + "/decoded/ACCEL_RL",
+        } <= topics
         for schema in summary.schemas.values():
             assert schema.encoding == "jsonschema"
-        frame_schema = next(json.loads(s.data) for s in summary.schemas.values()
-                            if s.name == "can_msgs/Frame")
+        frame_schema = next(
+            json.loads(s.data) for s in summary.schemas.values() if s.name == "can_msgs/Frame"
+        )
         assert frame_schema["properties"]["data"]["contentEncoding"] == "base64"
         names = {a.name for a in reader.iter_attachments()}
         assert names == {"damper_bench.dbc", "observer.json", "config.json"}
-        decoded = [json.loads(m.data) for _, c, m in reader.iter_messages(
-            topics=[f"/can/{rec.channel}/decoded/FORCE_RL"])]
+        decoded = [
+            json.loads(m.data)
+            for _, c, m in reader.iter_messages(topics=[f"/can/{rec.channel}/decoded/FORCE_RL"])
+        ]
     codec = NetworkCodec()
     first = next(m for m in run.frames if m.arbitration_id == codec["FORCE_RL"].frame_id)
     expected = codec["FORCE_RL"].decode(first.data)["DamperForce"]
@@ -71,7 +78,8 @@ def test_review_nrmse_equals_the_runs(recorded, capsys):
     run, files = recorded
     s = summarize(read_recordings(files), NetworkCodec())
     assert s["corners"]["RL"]["force_nrmse"] == pytest.approx(
-        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12)
+        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12
+    )
     assert main(["review", *map(str, files), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["corners"]["RL"]["samples"] == 1501
 
@@ -109,13 +117,14 @@ def _feed(recorder, n, t0):
 def test_killed_writer_loses_at_most_half_a_second(tmp_path):
     rec = McapRecorder(tmp_path, channel="kill", flush_interval_s=0.25)
     deadline = time.monotonic() + 30
-    while not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) \
-            and time.monotonic() < deadline:
-        time.sleep(0.05)                                     # the writer has started
+    while (
+        not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline
+    ):
+        time.sleep(0.05)  # the writer has started
     t0 = time.time()
     start = time.monotonic()
     k = 0
-    while time.monotonic() - start < 2.0:                  # 2 s of 1 kHz frames, paced
+    while time.monotonic() - start < 2.0:  # 2 s of 1 kHz frames, paced
         _feed(rec, 10, t0 + k * 1e-3)
         k += 10
         time.sleep(0.01)
@@ -151,8 +160,8 @@ print(len(run.force_n), run.gateway.corners["RL"].counters.accel, repr(run.gatew
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     n, accel, failed = r.stdout.split(maxsplit=2)
-    assert int(n) == int(accel) == 3001                   # every sample estimated
-    assert failed.strip() != "None"                        # and recording failed, said so
+    assert int(n) == int(accel) == 3001  # every sample estimated
+    assert failed.strip() != "None"  # and recording failed, said so
     assert "recording stopped" in r.stderr or "recording had failed" in r.stderr
 
 
@@ -164,14 +173,14 @@ def test_bad_files_are_clear_errors(recorded, tmp_path, capsys):
     with pytest.raises(RecordingError, match=r"junk.mcap: not an MCAP file \(at offset"):
         read_recordings([junk])
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[:len(data) // 2])
+    cut.write_bytes(data[: len(data) // 2])
     r = read_recordings([cut])
     assert r.frames and "unfinished" in r.unfinished[0] and "offset" in r.unfinished[0]
     with open(files[0], "rb") as fh:
         chunk = make_reader(fh).get_summary().chunk_indexes[0]
     bad = bytearray(data)
     mid = chunk.chunk_start_offset + chunk.chunk_length // 2
-    bad[mid:mid + 64] = bytes(64)                          # zero a stretch inside a chunk
+    bad[mid : mid + 64] = bytes(64)  # zero a stretch inside a chunk
     broken = tmp_path / "broken.mcap"
     broken.write_bytes(bytes(bad))
     assert main(["review", str(broken)]) == 2
@@ -198,6 +207,7 @@ def test_rotation_by_size(tmp_path):
 def test_replay_onto_a_bus_keeps_the_timing(recorded):
     from gateway.config import BusConfig
     from gateway.recording.replay import to_bus
+
     _, files = recorded
     rec = read_recordings(files)
     cfg = BusConfig("virtual", "replay-test")
@@ -218,19 +228,24 @@ def test_replay_onto_a_bus_keeps_the_timing(recorded):
 
 # --- bad recordings, clean errors, exit codes ------------------------------------------------
 
+
 def rewrite(src: Path, dst: Path, *, message=None, attachment=None) -> Path:
     """A copy of a recording through the mcap library, each message or attachment passed
     through the given function (returning new bytes) on the way."""
     from mcap.writer import Writer
+
     with open(src, "rb") as fh, open(dst, "wb") as out:
         reader = make_reader(fh)
         summary = reader.get_summary()
         w = Writer(out)
         w.start()
-        schemas = {sid: w.register_schema(s.name, s.encoding, s.data)
-                   for sid, s in summary.schemas.items()}
-        chans = {cid: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
-                 for cid, c in summary.channels.items()}
+        schemas = {
+            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        chans = {
+            cid: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id])
+            for cid, c in summary.channels.items()
+        }
         for a in reader.iter_attachments():
             data = attachment(a.name, a.data) if attachment else a.data
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, data)
@@ -253,7 +268,7 @@ def _short_force(topic, data):
 def test_wrong_length_force_frames(recorded, tmp_path, capsys):
     _, files = recorded
     bad = rewrite(files[0], tmp_path / "short.mcap", message=_short_force)
-    assert main(["review", str(bad), "--json"]) == 0          # counted and left out
+    assert main(["review", str(bad), "--json"]) == 0  # counted and left out
     s = json.loads(capsys.readouterr().out)
     assert s["malformed"] == {"tx FORCE_RL": 1501} and "force_nrmse" not in s["corners"]["RL"]
     assert main(["replay", str(bad)]) == 2
@@ -271,6 +286,7 @@ def test_replay_of_an_observer_attachment_with_nan(recorded, tmp_path, capsys):
         d = json.loads(data)
         d["matrices"]["M"][0][0] = float("nan")
         return json.dumps(d).encode()
+
     bad = rewrite(files[0], tmp_path / "nan.mcap", attachment=nan_observer)
     assert main(["replay", str(bad)]) == 2
     err = capsys.readouterr().err
@@ -282,7 +298,7 @@ def test_replay_of_a_cut_recording(recorded, tmp_path, capsys):
     _, files = recorded
     data = files[0].read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[:int(len(data) * 0.4)])
+    cut.write_bytes(data[: int(len(data) * 0.4)])
     assert main(["replay", str(cut), "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["truncated"] and r["all_identical"] and r["differ"] == 0
@@ -295,7 +311,7 @@ def test_replay_of_a_cut_recording(recorded, tmp_path, capsys):
 def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_observer, capsys):
     _, files = recorded
     other = ObserverFile.from_dict(default_observer.to_dict())
-    other.matrices["M"] = other.matrices["M"] * 1.05     # certified; ×1.2 is refused: unstable
+    other.matrices["M"] = other.matrices["M"] * 1.05  # certified; ×1.2 is refused: unstable
     path = other.save(tmp_path / "other.json")
     assert main(["replay", *map(str, files), "--observer", str(path)]) == 3
     assert "force frames differ; largest force difference" in capsys.readouterr().out
@@ -306,18 +322,21 @@ def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_obser
 
 # --- export: the target ------------------------------------------------------------------------
 
+
 def test_export_replaces_a_planted_link_never_writes_through_it(recorded, tmp_path):
     _, files = recorded
     victim = tmp_path / "victim"
     victim.write_text("keep me")
     (tmp_path / "x.log").symlink_to(victim)
-    for name in (".x.log.tmp.log", ".x.log.tmp", "x.log.tmp"):   # the old fixed names too
+    for name in (".x.log.tmp.log", ".x.log.tmp", "x.log.tmp"):  # the old fixed names too
         (tmp_path / name).symlink_to(victim)
     assert main(["export", *map(str, files), "-o", str(tmp_path / "x.log")]) == 0
     assert victim.read_text() == "keep me"
     assert not (tmp_path / "x.log").is_symlink() and (tmp_path / "x.log").stat().st_size > 0
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")) == \
-        [".x.log.tmp", "x.log.tmp"]                                # nothing of ours left
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")) == [
+        ".x.log.tmp",
+        "x.log.tmp",
+    ]  # nothing of ours left
 
 
 @pytest.mark.parametrize("umask", [0o022, 0o027, 0o002])
@@ -339,26 +358,31 @@ def test_export_refuses_its_input_and_unknown_formats_first(recorded, tmp_path, 
     assert main(["export", str(files[0]), "-o", str(link), "--format", "log"]) == 2
     assert "is the input" in capsys.readouterr().err and files[0].read_bytes() == before
     assert main(["export", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.xyz")]) == 2
-    err = capsys.readouterr().err                         # the format, before the input
+    err = capsys.readouterr().err  # the format, before the input
     assert "unknown export format '.xyz'" in err and ".asc" in err and ".trc" in err
     assert not list(tmp_path.glob("x.*"))
 
 
 # --- stops: the recording finished whatever is signalled ----------------------------------------
 
-@pytest.mark.parametrize("how", ["SIGTERM to the group", "SIGINT to the group",
-                                 "SIGTERM to the daemon"])
+
+@pytest.mark.parametrize(
+    "how", ["SIGTERM to the group", "SIGINT to the group", "SIGTERM to the daemon"]
+)
 def test_recording_finished_on_every_stop(tmp_path, how):
     exe = Path(sys.executable).parent / "damper-gateway"
-    p = subprocess.Popen([str(exe), "run", "-i", "virtual", "-c", "stop", "--record",
-                          str(tmp_path)], start_new_session=True, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [str(exe), "run", "-i", "virtual", "-c", "stop", "--record", str(tmp_path)],
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 30
     while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(1.5)                                        # a counters record or two
+    time.sleep(1.5)  # a counters record or two
     sig = signal.SIGINT if "SIGINT" in how else signal.SIGTERM
-    if "group" in how:                     # as systemd's KillMode=control-group, or Ctrl-C
+    if "group" in how:  # as systemd's KillMode=control-group, or Ctrl-C
         os.killpg(p.pid, sig)
     else:
         os.kill(p.pid, sig)
@@ -381,6 +405,7 @@ def test_the_unit_signals_the_daemon_only():
 
 # --- time: lockstep runs on the sample clock ----------------------------------------------------
 
+
 def test_lockstep_recording_in_sample_time(tmp_path, capsys):
     sc = replace(load_scenario("iso-c"), duration_s=2.0)
     run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path / "r"))
@@ -391,9 +416,10 @@ def test_lockstep_recording_in_sample_time(tmp_path, capsys):
     assert s["time"] == "sample" and s["duration_s"] == pytest.approx(2.0, abs=1.01e-3)
     assert s["corners"]["RL"]["gaps"]["count"] == 0
     assert s["corners"]["RL"]["force_nrmse"] == pytest.approx(
-        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12)
+        bus_force_nrmse(run.force_n, run.true_force_n, 1000.0), rel=1e-12
+    )
     rec = read_recordings(files)
-    assert all(f.wall_t is not None for f in rec.frames)   # the bus time kept as well
+    assert all(f.wall_t is not None for f in rec.frames)  # the bus time kept as well
     assert main(["replay", *map(str, files)]) == 0
     capsys.readouterr()
     out = tmp_path / "x.log"
@@ -416,8 +442,10 @@ def test_review_and_replay_take_corners_and_names_from_the_recording(tmp_path, c
 
 # --- the recorder interface -------------------------------------------------------------------
 
+
 def test_null_recorder_and_the_one_argument_step(tmp_path):
     from gateway.recording.recorder import NullRecorder, Recorder, Step
+
     null = NullRecorder()
     assert isinstance(null, Recorder) and not null.active and null.files == []
     rx = can.Message(arbitration_id=0x102, data=bytes(range(6)), timestamp=1.0)
@@ -431,8 +459,10 @@ def test_null_recorder_and_the_one_argument_step(tmp_path):
     rec.flush()
     rec.stop()
     r = read_recordings(rec.files)
-    assert [(f.direction, f.id, f.data) for f in r.frames] == \
-        [("rx", 0x102, bytes(range(6))), ("tx", 0x122, bytes(range(8)))] * 2
+    assert [(f.direction, f.id, f.data) for f in r.frames] == [
+        ("rx", 0x102, bytes(range(6))),
+        ("tx", 0x122, bytes(range(8))),
+    ] * 2
     a, b = r.estimates["RL"]
     assert a == b and a["force_n"] == 12.5 and a["states"]["x4"] == 4.0 and a["samples"] == 7
 
@@ -450,9 +480,11 @@ def test_record_into_a_file_or_an_impossible_directory(tmp_path, capsys):
 
 def test_review_plot_checked_before_any_work_and_drawn(recorded, tmp_path, capsys):
     _, files = recorded
-    assert main(["review", str(tmp_path / "missing.mcap"), "--plot",
-                 str(tmp_path / "no" / "x.png")]) == 2
-    assert "no directory" in capsys.readouterr().err        # the plot, before the input
+    assert (
+        main(["review", str(tmp_path / "missing.mcap"), "--plot", str(tmp_path / "no" / "x.png")])
+        == 2
+    )
+    assert "no directory" in capsys.readouterr().err  # the plot, before the input
     png = tmp_path / "review.png"
     assert main(["review", *map(str, files), "--plot", str(png), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["plot"] == str(png)
@@ -461,17 +493,20 @@ def test_review_plot_checked_before_any_work_and_drawn(recorded, tmp_path, capsy
 
 def test_bad_flags_and_metadata_are_clean_errors(recorded, tmp_path, capsys):
     _, files = recorded
-    for argv in (["replay", str(files[0]), "--bus", "-i", "virtual", "--speed", "0"],
-                 ["review", str(files[0]), "--rate", "-1"],
-                 ["export", str(files[0]), "-o", "/dev/null"],
-                 ["replay", str(files[0]), "--corners", "XX"]):
+    for argv in (
+        ["replay", str(files[0]), "--bus", "-i", "virtual", "--speed", "0"],
+        ["review", str(files[0]), "--rate", "-1"],
+        ["export", str(files[0]), "-o", "/dev/null"],
+        ["replay", str(files[0]), "--corners", "XX"],
+    ):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.startswith("error: ") and "Traceback" not in err, argv
 
     from mcap.writer import Writer
+
     out = tmp_path / "names.mcap"
-    with open(files[0], "rb") as fh, open(out, "wb") as dst:   # metadata: a bad template
+    with open(files[0], "rb") as fh, open(out, "wb") as dst:  # metadata: a bad template
         reader = make_reader(fh)
         w = Writer(dst)
         w.start()
@@ -496,32 +531,53 @@ def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
 def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_observer):
     """A STALE frame sent by the run's timer took a counter value: replay follows it."""
     from gateway.daemon import Gateway
+
     codec = NetworkCodec()
     gw = Gateway(Config(stale_after_s=0.05), observer=default_observer, codec=codec)
     loop = gw.corners["RL"]
-    rec = McapRecorder(tmp_path, channel="stale", state_names=default_observer.state_names,
-                       attachments={"config.json": ("application/json",
-                                                    json.dumps({"stale_after_s": 0.05}).encode())})
+    rec = McapRecorder(
+        tmp_path,
+        channel="stale",
+        state_names=default_observer.state_names,
+        attachments={
+            "config.json": ("application/json", json.dumps({"stale_after_s": 0.05}).encode())
+        },
+    )
     rng = np.random.default_rng(3)
     t = 100.0
     stale_sent = 0
     for k in range(400):
-        t += 1e-3 if k != 200 else 0.2                      # a pause: the timer fires
+        t += 1e-3 if k != 200 else 0.2  # a pause: the timer fires
         stale = loop.tick(t)
         if stale is not None:
-            msg = can.Message(arbitration_id=loop.force.frame_id, data=stale,
-                              is_extended_id=False, timestamp=t)
+            msg = can.Message(
+                arbitration_id=loop.force.frame_id, data=stale, is_extended_id=False, timestamp=t
+            )
             rec.frame(msg, "tx")
             stale_sent += 1
-        data = loop.accel.encode({"SprungAccel": float(rng.normal(0, 2)),
-                                  "UnsprungAccel": float(rng.normal(0, 9))}, k)
-        rx = can.Message(arbitration_id=loop.accel.frame_id, data=data, is_extended_id=False,
-                         timestamp=t)
+        data = loop.accel.encode(
+            {"SprungAccel": float(rng.normal(0, 2)), "UnsprungAccel": float(rng.normal(0, 9))}, k
+        )
+        rx = can.Message(
+            arbitration_id=loop.accel.frame_id, data=data, is_extended_id=False, timestamp=t
+        )
         tx = gw.handle(rx, t)
         tx.timestamp = t
-        rec.step(loop.step_record(rx, tx, 1e-5) if hasattr(loop, "step_record") else
-                 Step(rx, tx, "RL", loop.force_n, int(loop.status), loop.samples, 10.0,
-                      loop.observer.innovation, loop.observer.x))
+        rec.step(
+            loop.step_record(rx, tx, 1e-5)
+            if hasattr(loop, "step_record")
+            else Step(
+                rx,
+                tx,
+                "RL",
+                loop.force_n,
+                int(loop.status),
+                loop.samples,
+                10.0,
+                loop.observer.innovation,
+                loop.observer.x,
+            )
+        )
         rec.flush()
     rec.stop()
     assert stale_sent == 1

@@ -38,21 +38,30 @@ SINGLE_CORNER_ISO_C = 0.03
 def vehicle(**changes) -> dict:
     v = {"wheelbase_m": 2.6, "track_m": 1.5, "speed_mps": 20.0, "spread_seed": 3}
     v.update(changes)
-    return {"duration_s": 1.0, "road": {"kind": "iso8608", "class": "C", "seed": 2},
-            "duty": {"kind": "switching", "seed": 4}, "vehicle": v}
+    return {
+        "duration_s": 1.0,
+        "road": {"kind": "iso8608", "class": "C", "seed": 2},
+        "duty": {"kind": "switching", "seed": 4},
+        "vehicle": v,
+    }
 
 
 def toml(data: dict, prefix: str = "") -> str:
     """The few TOML shapes these tests write: numbers, strings, lists, nested tables."""
+
     def value(v):
         if isinstance(v, str):
             return f'"{v}"'
         if isinstance(v, list):
             return "[" + ", ".join(value(x) for x in v) + "]"
         return repr(v)
+
     head = "".join(f"{k} = {value(v)}\n" for k, v in data.items() if not isinstance(v, dict))
-    tables = "".join(f"[{prefix}{k}]\n" + toml(v, f"{prefix}{k}.")
-                     for k, v in data.items() if isinstance(v, dict))
+    tables = "".join(
+        f"[{prefix}{k}]\n" + toml(v, f"{prefix}{k}.")
+        for k, v in data.items()
+        if isinstance(v, dict)
+    )
     return head + tables
 
 
@@ -69,7 +78,7 @@ def test_the_rear_road_is_the_front_road_delayed_by_wheelbase_over_speed():
     sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=2.0)
     v = sc.vehicle
     assert v is not None
-    delay = v.wheelbase_m / v.speed.speeds_mps[0]            # 0.13 s
+    delay = v.wheelbase_m / v.speed.speeds_mps[0]  # 0.13 s
     k = round(delay * sc.sample_rate_hz)
     assert k == pytest.approx(delay * sc.sample_rate_hz)
     for side in "LR":
@@ -79,8 +88,12 @@ def test_the_rear_road_is_the_front_road_delayed_by_wheelbase_over_speed():
         np.testing.assert_allclose(rear.road_m[k:], front.road_m[:-k], rtol=0, atol=1e-12 * scale)
         # and the road velocity at every RK4 stage time: 2·substeps stage steps per sample
         m = 2 * sc.substeps * k
-        np.testing.assert_allclose(rear.road_velocity_fine[m:], front.road_velocity_fine[:-m],
-                                   rtol=0, atol=1e-10 * np.abs(front.road_velocity_fine).max())
+        np.testing.assert_allclose(
+            rear.road_velocity_fine[m:],
+            front.road_velocity_fine[:-m],
+            rtol=0,
+            atol=1e-10 * np.abs(front.road_velocity_fine).max(),
+        )
         assert not np.allclose(rear.road_m, front.road_m)
 
 
@@ -95,8 +108,9 @@ def test_the_rear_reads_its_side_a_wheelbase_behind_at_any_geometry(wheelbase, s
     z, _ = rear.sample(t)
     pick = np.random.default_rng(1).integers(0, len(t), 8)
     s = road.speed.distance(t[pick])
-    np.testing.assert_allclose(z[pick], direct_sum(road, "R", s - wheelbase), rtol=0,
-                               atol=1e-9 * np.abs(z).max())
+    np.testing.assert_allclose(
+        z[pick], direct_sum(road, "R", s - wheelbase), rtol=0, atol=1e-9 * np.abs(z).max()
+    )
 
 
 def test_a_speed_profile_is_integrated_exactly_and_drives_the_road():
@@ -146,14 +160,16 @@ def test_each_corner_has_its_own_plant_inside_the_table2_box():
             lo, hi = box[name]
             assert lo <= getattr(p, name) <= hi, name
     for i, a in enumerate(params):
-        for b in params[i + 1:]:
+        for b in params[i + 1 :]:
             assert all(getattr(a, n) != getattr(b, n) for n in UNCERTAINTY)
     same = scenario_from_mapping(vehicle(spread="none"))
     assert all(same.corner(c).parameters == Parameters() for c in same.corners)
     # reproducible from the seed, and another seed draws other plants
     assert scenario_from_mapping(vehicle()).corner("RL").parameters == sc.corner("RL").parameters
-    assert scenario_from_mapping(vehicle(spread_seed=4)).corner("RL").parameters != \
-        sc.corner("RL").parameters
+    assert (
+        scenario_from_mapping(vehicle(spread_seed=4)).corner("RL").parameters
+        != sc.corner("RL").parameters
+    )
 
 
 def test_each_corner_has_its_own_noise_and_sensors():
@@ -171,7 +187,7 @@ def test_overrides_reseed_the_road_and_stretch_it_to_a_longer_run():
     sc = scenario_from_mapping(vehicle())
     longer = sc.with_overrides(duration_s=3.0, seed=7)
     assert longer.vehicle is not None and longer.vehicle.road.seed == 7
-    road = Plant(longer.corner("RR")).ex.road_m           # 3 s: the grid grew with the run
+    road = Plant(longer.corner("RR")).ex.road_m  # 3 s: the grid grew with the run
     assert len(road) == 3001
     assert not np.allclose(road[:1001], Plant(sc.corner("RR")).ex.road_m)
     track = longer.corner("FL").with_overrides(seed=8).road
@@ -185,25 +201,34 @@ def test_a_scenario_without_vehicle_stays_one_corner():
     assert list(run.corners) == ["RL"] and list(run.gateway.corners) == ["RL"]
 
 
-@pytest.mark.parametrize("table, key", [
-    ({"wheelbase_m": -1.0}, "vehicle.wheelbase_m"),
-    ({"track_m": "wide"}, "vehicle.track_m"),
-    ({"corners": ["FL", "XX"]}, "vehicle.corners"),
-    ({"corners": ["FL", "FL"]}, "vehicle.corners"),
-    ({"wheel_base": 2.6}, "vehicle.wheel_base"),
-    ({"spread": "vertex"}, "vehicle.spread"),
-    ({"spread_seed": -1}, "vehicle.spread_seed"),
-    ({"coherence_decay": -0.5}, "vehicle.coherence_decay"),
-    ({"speed_profile": {"times_s": [0, 2, 1], "speeds_mps": [10, 20, 20]}},
-     "vehicle.speed_profile.times_s"),
-    ({"speed_profile": {"times_s": [0, 2], "speeds_mps": [10, 0]}},
-     "vehicle.speed_profile.speeds_mps[1]"),
-    ({"speed_profile": {"times_s": [0], "speeds_mps": [10]}, "speed_mps": 20.0},
-     "vehicle.speed_mps"),
-    ({"sensors": {"XX": {"offset_mps2": 0.1}}}, "vehicle.sensors.XX"),
-    ({"sensors": {"FL": {"offset_mps2": "big"}}}, "vehicle.sensors.FL.offset_mps2"),
-    ({"sensors": {"FL": {"gain": 1.0}}}, "vehicle.sensors.FL.gain"),
-])
+@pytest.mark.parametrize(
+    "table, key",
+    [
+        ({"wheelbase_m": -1.0}, "vehicle.wheelbase_m"),
+        ({"track_m": "wide"}, "vehicle.track_m"),
+        ({"corners": ["FL", "XX"]}, "vehicle.corners"),
+        ({"corners": ["FL", "FL"]}, "vehicle.corners"),
+        ({"wheel_base": 2.6}, "vehicle.wheel_base"),
+        ({"spread": "vertex"}, "vehicle.spread"),
+        ({"spread_seed": -1}, "vehicle.spread_seed"),
+        ({"coherence_decay": -0.5}, "vehicle.coherence_decay"),
+        (
+            {"speed_profile": {"times_s": [0, 2, 1], "speeds_mps": [10, 20, 20]}},
+            "vehicle.speed_profile.times_s",
+        ),
+        (
+            {"speed_profile": {"times_s": [0, 2], "speeds_mps": [10, 0]}},
+            "vehicle.speed_profile.speeds_mps[1]",
+        ),
+        (
+            {"speed_profile": {"times_s": [0], "speeds_mps": [10]}, "speed_mps": 20.0},
+            "vehicle.speed_mps",
+        ),
+        ({"sensors": {"XX": {"offset_mps2": 0.1}}}, "vehicle.sensors.XX"),
+        ({"sensors": {"FL": {"offset_mps2": "big"}}}, "vehicle.sensors.FL.offset_mps2"),
+        ({"sensors": {"FL": {"gain": 1.0}}}, "vehicle.sensors.FL.gain"),
+    ],
+)
 def test_a_bad_vehicle_table_names_the_file_and_the_key(tmp_path, table, key):
     f = tmp_path / "car.toml"
     data = vehicle()
@@ -216,13 +241,18 @@ def test_a_bad_vehicle_table_names_the_file_and_the_key(tmp_path, table, key):
     assert str(f) in str(err.value) and key in str(err.value), str(err.value)
 
 
-@pytest.mark.parametrize("data, key", [
-    ({"road": {"kind": "sine"}, "vehicle": {}}, "road.kind"),
-    ({"road": {"kind": "iso8608"}, "plant": {"draw": 1}, "vehicle": {}}, "[plant]"),
-    ({"road": {"kind": "iso8608", "speed_mps": 10.0}, "vehicle": {"speed_mps": 20.0}},
-     "road.speed_mps"),
-    ({"road": {"kind": "iso8608"}, "vehicle": 3}, "[vehicle]"),
-])
+@pytest.mark.parametrize(
+    "data, key",
+    [
+        ({"road": {"kind": "sine"}, "vehicle": {}}, "road.kind"),
+        ({"road": {"kind": "iso8608"}, "plant": {"draw": 1}, "vehicle": {}}, "[plant]"),
+        (
+            {"road": {"kind": "iso8608", "speed_mps": 10.0}, "vehicle": {"speed_mps": 20.0}},
+            "road.speed_mps",
+        ),
+        ({"road": {"kind": "iso8608"}, "vehicle": 3}, "[vehicle]"),
+    ],
+)
 def test_a_vehicle_that_contradicts_the_scenario_is_a_config_error(data, key):
     with pytest.raises(ConfigError, match=r"car\.toml") as err:
         scenario_from_mapping(data, source="car.toml")
@@ -238,7 +268,7 @@ def test_a_configured_corner_the_vehicle_lacks_is_a_config_error():
 # ----------------------------------------------------------------------------- lockstep
 @pytest.fixture(scope="module")
 def four_corners():
-    sc = load_scenario("vehicle-iso-c")          # the demo's 10 s: the figures it reports
+    sc = load_scenario("vehicle-iso-c")  # the demo's 10 s: the figures it reports
     return sc, run_lockstep(sc)
 
 
@@ -254,7 +284,7 @@ def test_four_corners_run_in_lockstep_and_each_answers_every_sample(four_corners
     k = round(sc.vehicle.wheelbase_m / sc.vehicle.speed.speeds_mps[0] * sc.sample_rate_hz)
     for side in "LR":
         front, rear = run.corners[f"F{side}"].road_m, run.corners[f"R{side}"].road_m
-        np.testing.assert_allclose(rear[k:], front[:-k], atol=1e-4)   # the DBC's 0.1 mm
+        np.testing.assert_allclose(rear[k:], front[:-k], atol=1e-4)  # the DBC's 0.1 mm
 
 
 def test_every_corner_estimates_as_well_as_one_corner_alone(four_corners):
@@ -262,7 +292,7 @@ def test_every_corner_estimates_as_well_as_one_corner_alone(four_corners):
     for corner, cr in run.corners.items():
         err = bus_force_nrmse(cr.force_n, cr.true_force_n, sc.sample_rate_hz)
         alone = run_lockstep(sc.corner(corner))
-        np.testing.assert_array_equal(cr.force_n, alone.force_n)    # four corners cost nothing
+        np.testing.assert_array_equal(cr.force_n, alone.force_n)  # four corners cost nothing
         assert err <= SINGLE_CORNER_ISO_C, (corner, err)
 
 
@@ -282,11 +312,23 @@ def test_a_fault_of_one_corner_stays_in_that_corner():
 def test_emulate_sends_every_corner_of_a_vehicle_or_the_one_asked(capsys, corner, sent):
     from gateway.cli import main
     from gateway.codec import NetworkCodec
+
     channel = f"emulate-vehicle-{corner}"
     capture = can.Bus(interface="virtual", channel=channel)
     try:
-        args = ["emulate", "--scenario", "vehicle-iso-c", "--duration", "0.05", "--pacing",
-                "realtime", "-i", "virtual", "-c", channel]
+        args = [
+            "emulate",
+            "--scenario",
+            "vehicle-iso-c",
+            "--duration",
+            "0.05",
+            "--pacing",
+            "realtime",
+            "-i",
+            "virtual",
+            "-c",
+            channel,
+        ]
         args += ["--corner", corner] if corner else []
         assert main(args) == 0
         frames = []
@@ -302,7 +344,10 @@ def test_emulate_sends_every_corner_of_a_vehicle_or_the_one_asked(capsys, corner
         assert n == (51 if c in sent else 0), c
     assert codec["TRUTH_RR"].frame_id in ids
     truth = codec["TRUTH_RR"]
-    road = [truth.decode(m.data)["RoadDisplacement"] for m in frames
-            if m.arbitration_id == truth.frame_id]
+    road = [
+        truth.decode(m.data)["RoadDisplacement"]
+        for m in frames
+        if m.arbitration_id == truth.frame_id
+    ]
     expect = Plant(load_scenario("vehicle-iso-c").with_overrides(duration_s=0.05).corner("RR"))
     np.testing.assert_allclose(road, expect.ex.road_m, atol=1e-4)

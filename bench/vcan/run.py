@@ -54,8 +54,9 @@ def host_has_vcan() -> tuple[bool, str]:
     """Is there (or can there be) a vcan0 on this kernel?"""
     if Path("/sys/class/net/vcan0").exists():
         return True, "vcan0 exists"
-    r = subprocess.run(["ip", "link", "add", "dev", "vcan0", "type", "vcan"],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        ["ip", "link", "add", "dev", "vcan0", "type", "vcan"], capture_output=True, text=True
+    )
     if r.returncode == 0:
         subprocess.run(["ip", "link", "set", "up", "vcan0"], check=False)
         return True, "vcan0 created"
@@ -65,11 +66,17 @@ def host_has_vcan() -> tuple[bool, str]:
 def qemu_prerequisites() -> tuple[list[str] | None, str]:
     """Kernel, qemu and busybox, or why not."""
     kernels = sorted(glob.glob("/boot/vmlinuz-*"))
-    missing = [p for p in ("qemu-system-x86_64", "busybox") if shutil.which(p) is None
-               and not Path("/bin/busybox").exists()]
+    missing = [
+        p
+        for p in ("qemu-system-x86_64", "busybox")
+        if shutil.which(p) is None and not Path("/bin/busybox").exists()
+    ]
     if shutil.which("qemu-system-x86_64") is None:
-        return None, ("qemu-system-x86_64 not found (Debian packages: "
-                      + " ".join(DEBIAN_PACKAGES) + "; `make bench-deps` installs them as root)")
+        return None, (
+            "qemu-system-x86_64 not found (Debian packages: "
+            + " ".join(DEBIAN_PACKAGES)
+            + "; `make bench-deps` installs them as root)"
+        )
     if not kernels:
         return None, "no kernel in /boot (Debian package linux-image-amd64)"
     if missing and not Path("/bin/busybox").exists():
@@ -82,8 +89,12 @@ def build_initramfs(kernel: str, out: Path) -> Path:
     version = kernel.split("vmlinuz-", 1)[1]
     order: list[str] = []
     for mod in GUEST_MODULES:
-        r = subprocess.run(["modprobe", "-S", version, "--show-depends", mod],
-                           capture_output=True, text=True, check=True)
+        r = subprocess.run(
+            ["modprobe", "-S", version, "--show-depends", mod],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         for line in r.stdout.splitlines():
             parts = line.split()
             if parts and parts[0] == "insmod" and parts[1] not in order:
@@ -107,31 +118,53 @@ def build_initramfs(kernel: str, out: Path) -> Path:
         (t / "modules.order").write_text("\n".join(names) + "\n")
         (t / "init").write_text(INIT)
         (t / "init").chmod(0o755)
-        cpio = subprocess.run("find . | cpio -o -H newc --quiet", shell=True, cwd=t,
-                              capture_output=True, check=True).stdout
+        cpio = subprocess.run(
+            "find . | cpio -o -H newc --quiet", shell=True, cwd=t, capture_output=True, check=True
+        ).stdout
     out.write_bytes(gzip.compress(cpio, compresslevel=1))
     return out
 
 
 def guest_command(workdir: str) -> str:
-    env = (f"PATH={Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin HOME=/run "
-           "TMPDIR=/run MPLCONFIGDIR=/run")
+    env = (
+        f"PATH={Path(sys.executable).parent}:/usr/sbin:/usr/bin:/sbin:/bin HOME=/run "
+        "TMPDIR=/run MPLCONFIGDIR=/run"
+    )
     return f"cd {ROOT} && env {env} {sys.executable} {HERE / 'guest.py'} --workdir {workdir}"
 
 
 def run_in_qemu(kernel: str, timeout_s: float) -> tuple[str, float]:
     import base64
+
     cache = Path(tempfile.gettempdir()) / "damper-gateway-vcan"
     cache.mkdir(exist_ok=True)
     initrd = build_initramfs(kernel, cache / "initramfs.img")
     cmd = base64.b64encode(guest_command("/run/vcan-bench").encode()).decode()
-    args = ["qemu-system-x86_64", "-accel", "tcg,thread=multi", "-smp", "2", "-cpu", "max",
-            "-m", "2048", "-nographic", "-no-reboot", "-kernel", kernel, "-initrd", str(initrd),
-            "-append", f"console=ttyS0 quiet panic=-1 dg_cmd={cmd}",
-            "-virtfs", "local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap"]
+    args = [
+        "qemu-system-x86_64",
+        "-accel",
+        "tcg,thread=multi",
+        "-smp",
+        "2",
+        "-cpu",
+        "max",
+        "-m",
+        "2048",
+        "-nographic",
+        "-no-reboot",
+        "-kernel",
+        kernel,
+        "-initrd",
+        str(initrd),
+        "-append",
+        f"console=ttyS0 quiet panic=-1 dg_cmd={cmd}",
+        "-virtfs",
+        "local,path=/,mount_tag=host,security_model=none,readonly=on,multidevs=remap",
+    ]
     t0 = time.monotonic()
-    r = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s,
-                       stdin=subprocess.DEVNULL)
+    r = subprocess.run(
+        args, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL
+    )
     return r.stdout + r.stderr, time.monotonic() - t0
 
 
@@ -144,8 +177,16 @@ def main() -> int:
     t0 = time.monotonic()
     if ok:
         print(f"vcan on this kernel ({why}): running the checks here", file=sys.stderr)
-        r = subprocess.run([sys.executable, str(HERE / "guest.py"), "--workdir",
-                            tempfile.mkdtemp(prefix="vcan-bench-")], capture_output=True, text=True)
+        r = subprocess.run(
+            [
+                sys.executable,
+                str(HERE / "guest.py"),
+                "--workdir",
+                tempfile.mkdtemp(prefix="vcan-bench-"),
+            ],
+            capture_output=True,
+            text=True,
+        )
         output, where = r.stdout + r.stderr, "host"
     else:
         kernels, reason = qemu_prerequisites()

@@ -29,18 +29,29 @@ from gateway.scenarios import Scenario
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "demo", parents=parents, help="the bus loop end to end on a virtual bus",
+        "demo",
+        parents=parents,
+        help="the bus loop end to end on a virtual bus",
         description="Run the plant emulator and the gateway in lockstep on python-can's virtual "
-                    "bus over each scenario; print the frames exchanged, the force NRMSE over "
-                    "the bus against the plant truth, the same observer offline on the same "
-                    "samples, and the paper's gain; plot estimated against true force.")
-    p.add_argument("scenarios", nargs="*", default=["iso-c", "sine"],
-                   help="scenario files or shipped names (default: iso-c sine); a vehicle "
-                        "scenario (e.g. vehicle-iso-c) runs its four corners: a line each "
-                        "and a 2×2 figure")
+        "bus over each scenario; print the frames exchanged, the force NRMSE over "
+        "the bus against the plant truth, the same observer offline on the same "
+        "samples, and the paper's gain; plot estimated against true force.",
+    )
+    p.add_argument(
+        "scenarios",
+        nargs="*",
+        default=["iso-c", "sine"],
+        help="scenario files or shipped names (default: iso-c sine); a vehicle "
+        "scenario (e.g. vehicle-iso-c) runs its four corners: a line each "
+        "and a 2×2 figure",
+    )
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
-    p.add_argument("--out", metavar="DIR", default="out",
-                   help="where the plots and the MCAP recordings go (default out/)")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        default="out",
+        help="where the plots and the MCAP recordings go (default out/)",
+    )
     add_live_argument(p)
     p.set_defaults(func=run)
 
@@ -50,22 +61,26 @@ def run(args: argparse.Namespace) -> int:
         from design.paper import published_observer
     except ImportError as err:  # pragma: no cover - design/ ships with the package
         raise DamperGatewayError(f"demo needs design/ ({err})") from None
-    if not args.debug:        # the table is the demo's output; the daemon's log would interleave
+    if not args.debug:  # the table is the demo's output; the daemon's log would interleave
         logging.getLogger("gateway").setLevel(logging.WARNING)
     spec = load_observer(args.observer)
     paper = published_observer(spec.sample_rate_hz, spec.parameters)
     out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
-    scenarios = [load_scenario_checked(name) for name in args.scenarios]   # all, before any run
+    scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
     for sc in scenarios:
         check_scenario_size(sc)
-    print(f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
-          "emulator and gateway in lockstep on a virtual bus")
-    live = None                 # one live view serves every scenario in turn
+    print(
+        f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
+        "emulator and gateway in lockstep on a virtual bus"
+    )
+    live = None  # one live view serves every scenario in turn
     if args.live is not None:
         live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), spec)
         print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
-    print(f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
-          f"{'time':>6s}  plot")
+    print(
+        f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
+        f"{'time':>6s}  plot"
+    )
     reviews = []
     for sc in scenarios:
         record_dir = out / "recordings" / sc.name
@@ -76,20 +91,31 @@ def run(args: argparse.Namespace) -> int:
             reviews.append(_vehicle(sc, spec, paper, out, record_dir, live))
             continue
         config = Config(stale_after_s=1.0, record_dir=record_dir)
-        recorder = None if live is None else Fanout(
-            recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+        recorder = (
+            None
+            if live is None
+            else Fanout(recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+        )
         result = run_lockstep(sc, config, observer=spec, recorder=recorder)
         elapsed = time.perf_counter() - t0
-        sim = simulate(sc)                        # the same samples, unquantised
-        t = sim.time_s[:len(result.force_n)]
+        sim = simulate(sc)  # the same samples, unquantised
+        t = sim.time_s[: len(result.force_n)]
         bus = bus_force_nrmse(result.force_n, result.true_force_n, sc.sample_rate_hz)
         offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
-        png = plot_force(out / f"demo-{sc.name}.png", t, result.force_n, sim.duty_cycle[:len(t)],
-                         result.true_force_n[:len(t)], nrmse=bus,
-                         title=f"{sc.name}: force over the bus ({spec.method})")
-        print(f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
-              f"{elapsed:5.1f}s  {png}")
+        png = plot_force(
+            out / f"demo-{sc.name}.png",
+            t,
+            result.force_n,
+            sim.duty_cycle[: len(t)],
+            result.true_force_n[: len(t)],
+            nrmse=bus,
+            title=f"{sc.name}: force over the bus ({spec.method})",
+        )
+        print(
+            f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
+            f"{elapsed:5.1f}s  {png}"
+        )
         reviews.append((sc.name, result.gateway.recorder.files))
     if live is not None:
         live.stop()
@@ -101,21 +127,33 @@ def run(args: argparse.Namespace) -> int:
         many = len(summary["corners"]) > 1
         for cname, corner in summary["corners"].items():
             label = f"{name}/{cname}" if many else name
-            png = plot_review(rec, NetworkCodec(), cname,
-                              out / f"review-{name}{'-' + cname if many else ''}.png")
-            print(f"{label:18s} {', '.join(str(f) for f in files)}: "
-                  f"{summary['duration_s']:.1f} s, force NRMSE {corner['force_nrmse']:.5f}, "
-                  f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}")
+            png = plot_review(
+                rec, NetworkCodec(), cname, out / f"review-{name}{'-' + cname if many else ''}.png"
+            )
+            print(
+                f"{label:18s} {', '.join(str(f) for f in files)}: "
+                f"{summary['duration_s']:.1f} s, force NRMSE {corner['force_nrmse']:.5f}, "
+                f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}"
+            )
     return 0
 
 
-def _vehicle(sc: Scenario, spec: ObserverFile, paper: ObserverFile, out: Path,
-             record_dir: Path, live: LiveView | None) -> tuple[str, list]:
+def _vehicle(
+    sc: Scenario,
+    spec: ObserverFile,
+    paper: ObserverFile,
+    out: Path,
+    record_dir: Path,
+    live: LiveView | None,
+) -> tuple[str, list]:
     """A vehicle scenario: every corner in lockstep, one line per corner, a 2×2 figure."""
     t0 = time.perf_counter()
     config = Config(stale_after_s=1.0, record_dir=record_dir, corners=sc.corners)
-    recorder = None if live is None else Fanout(
-        recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+    recorder = (
+        None
+        if live is None
+        else Fanout(recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+    )
     result = run_lockstep(sc, config, observer=spec, recorder=recorder)
     elapsed = time.perf_counter() - t0
     panels = {}
@@ -123,19 +161,24 @@ def _vehicle(sc: Scenario, spec: ObserverFile, paper: ObserverFile, out: Path,
     for corner, run in result.corners.items():
         sim = simulate(sc.corner(corner))
         bus = bus_force_nrmse(run.force_n, run.true_force_n, sc.sample_rate_hz)
-        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n,
-                        sim.time_s)
+        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         panels[corner] = (run.force_n, run.true_force_n, bus)
         lines.append((f"{sc.name}/{corner}", bus, offline, ref))
     t = sc.corner(sc.corners[0]).duration_s
     time_s = np.arange(len(result.force_n)) / sc.sample_rate_hz
-    png = plot_corners(out / f"demo-{sc.name}.png", time_s, panels,
-                       title=f"{sc.name}: force over the bus, four corners ({spec.method}, "
-                             f"{t:g} s; road in green)",
-                       road_m={c: r.road_m for c, r in result.corners.items()})
+    png = plot_corners(
+        out / f"demo-{sc.name}.png",
+        time_s,
+        panels,
+        title=f"{sc.name}: force over the bus, four corners ({spec.method}, "
+        f"{t:g} s; road in green)",
+        road_m={c: r.road_m for c, r in result.corners.items()},
+    )
     frames = len(result.frames)
     for i, (label, bus, offline, ref) in enumerate(lines):
-        print(f"{label:18s} {frames if i == 0 else '':>7} {bus:10.5f} {offline:9.5f} "
-              f"{ref:9.5f} {f'{elapsed:5.1f}s' if i == 0 else '':>6s}  {png}")
+        print(
+            f"{label:18s} {frames if i == 0 else '':>7} {bus:10.5f} {offline:9.5f} "
+            f"{ref:9.5f} {f'{elapsed:5.1f}s' if i == 0 else '':>6s}  {png}"
+        )
     return sc.name, result.gateway.recorder.files

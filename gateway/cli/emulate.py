@@ -22,11 +22,17 @@ log = logging.getLogger("gateway.emulator")
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
-        "emulate", parents=parents, help="replay a road scenario onto the bus",
+        "emulate",
+        parents=parents,
+        help="replay a road scenario onto the bus",
         description="Integrate the nonlinear plant over a scenario and send its accelerometer, "
-                    "duty-cycle and plant-truth frames for one corner.")
-    p.add_argument("--scenario", metavar="FILE", help="scenario TOML file or shipped name; "
-                   "without it the flags below describe one")
+        "duty-cycle and plant-truth frames for one corner.",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        help="scenario TOML file or shipped name; without it the flags below describe one",
+    )
     g = p.add_argument_group("scenario flags")
     g.add_argument("--road", choices=("iso8608", "sine", "flat"), default="iso8608")
     g.add_argument("--road-class", default="C", help="ISO 8608 class A … H (default C)")
@@ -35,15 +41,26 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     g.add_argument("--noise", type=finite, help="sensor noise rms, m/s² (default 0.05)")
     g.add_argument("--duration", type=finite, help="seconds (default 15)")
     g.add_argument("--seed", type=int, help="random seed")
-    p.add_argument("--pacing", choices=("realtime", "lockstep"), default="realtime",
-                   help="realtime: monotonic absolute schedule; lockstep: wait for each "
-                        "force frame")
-    p.add_argument("--corner", help="corner to emulate (default: the first configured; a "
-                   "vehicle scenario: every corner of the vehicle, in one process)")
+    p.add_argument(
+        "--pacing",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="realtime: monotonic absolute schedule; lockstep: wait for each force frame",
+    )
+    p.add_argument(
+        "--corner",
+        help="corner to emulate (default: the first configured; a "
+        "vehicle scenario: every corner of the vehicle, in one process)",
+    )
     f = p.add_argument_group("fault injection (added to the scenario's [faults])")
-    f.add_argument("--fault", action="append", default=[], metavar="KIND[:KEY=VALUE,…]",
-                   help="e.g. drop:rate=0.1,burst=3  stuck:start_s=2,duration_s=1  "
-                        "restart_counter:start_s=5  (kinds: see gateway.faults); repeatable")
+    f.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[:KEY=VALUE,…]",
+        help="e.g. drop:rate=0.1,burst=3  stuck:start_s=2,duration_s=1  "
+        "restart_counter:start_s=5  (kinds: see gateway.faults); repeatable",
+    )
     f.add_argument("--fault-seed", type=int, help="seed of the faults' randomness")
     p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")
     add_live_argument(p)
@@ -58,11 +75,11 @@ def _scenario(args: argparse.Namespace):
         road = {"kind": args.road}
         if args.road == "iso8608":
             road.update({"class": args.road_class, "speed_mps": args.speed})
-        sc = scenario_from_mapping({"name": "flags", "road": road,
-                                    "duty": {"kind": "constant", "value": args.duty}},
-                                   source="command line")
-    return sc.with_overrides(seed=args.seed, duration_s=args.duration,
-                             noise_rms_mps2=args.noise)
+        sc = scenario_from_mapping(
+            {"name": "flags", "road": road, "duty": {"kind": "constant", "value": args.duty}},
+            source="command line",
+        )
+    return sc.with_overrides(seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise)
 
 
 def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
@@ -88,22 +105,46 @@ def run(args: argparse.Namespace) -> int:
         if args.live is not None:
             live = watch_bus(args.live, config, codec, corners[0])
         if len(corners) == 1:
-            emu = Emulator(sc, config, bus, corner=corners[0], pacing=args.pacing, codec=codec,
-                           faults=_faults(sc, args))
+            emu = Emulator(
+                sc,
+                config,
+                bus,
+                corner=corners[0],
+                pacing=args.pacing,
+                codec=codec,
+                faults=_faults(sc, args),
+            )
         else:
-            emu = VehicleEmulator(sc, config, bus, corners=corners, pacing=args.pacing,
-                                  codec=codec, faults=_faults(sc, args))
+            emu = VehicleEmulator(
+                sc,
+                config,
+                bus,
+                corners=corners,
+                pacing=args.pacing,
+                codec=codec,
+                faults=_faults(sc, args),
+            )
         signal.signal(signal.SIGTERM, lambda *_: emu.stop())
         signal.signal(signal.SIGINT, lambda *_: emu.stop())
-        log.info("%s: %d samples at %g Hz on %s:%s, %s pacing, corners %s", sc.name,
-                 emu.samples, sc.sample_rate_hz, config.bus.interface, config.bus.channel,
-                 args.pacing, ",".join(corners))
+        log.info(
+            "%s: %d samples at %g Hz on %s:%s, %s pacing, corners %s",
+            sc.name,
+            emu.samples,
+            sc.sample_rate_hz,
+            config.bus.interface,
+            config.bus.channel,
+            args.pacing,
+            ",".join(corners),
+        )
         stats = emu.run()
     finally:
         if live is not None:
             live.stop()
         if bus is not None:
             bus.shutdown()
-    print(f"{sc.name}: {stats.samples} samples, {stats.frames} frames sent, "
-          f"{stats.late} late (max {stats.max_lateness_s * 1e3:.2f} ms)", file=sys.stderr)
+    print(
+        f"{sc.name}: {stats.samples} samples, {stats.frames} frames sent, "
+        f"{stats.late} late (max {stats.max_lateness_s * 1e3:.2f} ms)",
+        file=sys.stderr,
+    )
     return 0

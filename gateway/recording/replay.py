@@ -34,18 +34,18 @@ EXIT_DIFFER = ExitStatus.CHECK_FAILED
 
 @dataclass
 class ReplayResult:
-    compared: int                #: pairs of force frames compared
+    compared: int  #: pairs of force frames compared
     identical: int
     max_abs_diff_n: float
-    worst_index: int             #: force frame of the largest difference (-1: none differs)
+    worst_index: int  #: force frame of the largest difference (-1: none differs)
     worst_time_s: float
-    status_differs: int = 0      #: frames whose Status differs (it depends on the run's clock)
-    recorded_only: int = 0       #: recorded force frames the re-run did not produce
-    produced_only: int = 0       #: force frames the re-run produced beyond the recorded ones
-    truncated: bool = False      #: the recording is unfinished: its last samples are cut
+    status_differs: int = 0  #: frames whose Status differs (it depends on the run's clock)
+    recorded_only: int = 0  #: recorded force frames the re-run did not produce
+    produced_only: int = 0  #: force frames the re-run produced beyond the recorded ones
+    truncated: bool = False  #: the recording is unfinished: its last samples are cut
     first_diff_index: int = -1
-    stale_frames: int = 0        #: recorded STALE frames (timer, not samples): not compared
-    fields_differ: dict[str, int] = field(default_factory=dict)   #: signal → frames
+    stale_frames: int = 0  #: recorded STALE frames (timer, not samples): not compared
+    fields_differ: dict[str, int] = field(default_factory=dict)  #: signal → frames
 
     @property
     def differ(self) -> int:
@@ -59,13 +59,22 @@ class ReplayResult:
         return self.compared > 0 and self.differ == 0
 
     def as_dict(self) -> dict:
-        return {"compared": self.compared, "identical": self.identical, "differ": self.differ,
-                "all_identical": self.all_identical, "max_abs_diff_n": self.max_abs_diff_n,
-                "worst_index": self.worst_index, "worst_time_s": self.worst_time_s,
-                "first_diff_index": self.first_diff_index, "status_differs": self.status_differs,
-                "recorded_only": self.recorded_only, "produced_only": self.produced_only,
-                "truncated": self.truncated, "stale_frames": self.stale_frames,
-                "fields_differ": self.fields_differ}
+        return {
+            "compared": self.compared,
+            "identical": self.identical,
+            "differ": self.differ,
+            "all_identical": self.all_identical,
+            "max_abs_diff_n": self.max_abs_diff_n,
+            "worst_index": self.worst_index,
+            "worst_time_s": self.worst_time_s,
+            "first_diff_index": self.first_diff_index,
+            "status_differs": self.status_differs,
+            "recorded_only": self.recorded_only,
+            "produced_only": self.produced_only,
+            "truncated": self.truncated,
+            "stale_frames": self.stale_frames,
+            "fields_differ": self.fields_differ,
+        }
 
 
 def _recorded_config(meta: object) -> dict:
@@ -78,9 +87,13 @@ def _recorded_config(meta: object) -> dict:
     return config if isinstance(config, dict) else {}
 
 
-def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: NetworkCodec,
-          corners: tuple[str, ...] | None = None,
-          messages: dict[str, str] | None = None) -> ReplayResult:
+def rerun(
+    rec: RecordingSource | Recording,
+    observer: ObserverFile,
+    codec: NetworkCodec,
+    corners: tuple[str, ...] | None = None,
+    messages: dict[str, str] | None = None,
+) -> ReplayResult:
     """Feed the recorded received frames through a fresh gateway (no bus) and compare its
     force frames with the recorded ones, frame by frame: force, deflection, deflection
     velocity and counter must be equal to the last bit of the frame. The Status is counted
@@ -88,13 +101,27 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
     meta = rec.source if isinstance(rec, Recording) and rec.source is not None else rec
     messages = messages or getattr(meta, "messages", None) or dict(DEFAULT_MESSAGES)
     # a trace file does not say: every corner the DBC has (those with no frames stay silent)
-    corners = corners or getattr(meta, "corners", None) or tuple(
-        c for c in ALL_CORNERS if all(messages[k].format(corner=c) in codec.by_name
-                                      for k in ("accel", "duty", "force"))) or ("RL",)
-    gw = Gateway(Config(corners=tuple(corners), stale_after_s=1e9, duty_timeout_s=1e9,
-                        messages=dict(messages)), observer=observer, codec=codec)
+    corners = (
+        corners
+        or getattr(meta, "corners", None)
+        or tuple(
+            c
+            for c in ALL_CORNERS
+            if all(
+                messages[k].format(corner=c) in codec.by_name for k in ("accel", "duty", "force")
+            )
+        )
+        or ("RL",)
+    )
+    gw = Gateway(
+        Config(
+            corners=tuple(corners), stale_after_s=1e9, duty_timeout_s=1e9, messages=dict(messages)
+        ),
+        observer=observer,
+        codec=codec,
+    )
     recorded_config = _recorded_config(meta)
-    if "stale_after_s" in recorded_config:     # the longest gap bridged follows it
+    if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
         for loop in gw.corners.values():
             rate = loop.observer.spec.sample_rate_hz
             loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
@@ -115,20 +142,26 @@ def rerun(rec: RecordingSource | Recording, observer: ObserverFile, codec: Netwo
         if fc is not None and not f.is_extended:
             if len(f.data) != fc.length:
                 where = getattr(meta, "current", None)
-                raise RecordingError(f"{where or 'recording'}: force frame {n_recorded} "
-                                     f"(t = {f.t - t_start:.3f} s): {fc.name} (0x{f.id:X}) has "
-                                     f"{len(f.data)} bytes, the DBC says {fc.length}")
+                raise RecordingError(
+                    f"{where or 'recording'}: force frame {n_recorded} "
+                    f"(t = {f.t - t_start:.3f} s): {fc.name} (0x{f.id:X}) has "
+                    f"{len(f.data)} bytes, the DBC says {fc.length}"
+                )
             n_recorded += 1
             if fc.decode(f.data)["Status"] != Status.STALE:
                 recorded.append(f)
-            else:   # the run's timer sent a STALE frame here: it took a counter value
+            else:  # the run's timer sent a STALE frame here: it took a counter value
                 loop = loops[f.id]
                 loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
                 r.stale_frames += 1
-        elif f.direction == "rx":     # the receive timestamp the loop saw, whatever the log time
+        elif f.direction == "rx":  # the receive timestamp the loop saw, whatever the log time
             ts = f.t if f.wall_t is None else f.wall_t
-            out = gw.handle(can.Message(arbitration_id=f.id, data=f.data,
-                                        is_extended_id=f.is_extended, timestamp=ts), ts)
+            out = gw.handle(
+                can.Message(
+                    arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended, timestamp=ts
+                ),
+                ts,
+            )
             if out is not None:
                 produced.append(out)
         while recorded and produced:
@@ -163,20 +196,26 @@ def format_result(r: ReplayResult, observer: ObserverFile) -> str:
     if r.status_differs:
         notes.append(f"{r.status_differs} with another status (timeouts follow the run's clock)")
     if r.truncated and r.produced_only:
-        notes.append(f"the recording is cut: {r.produced_only} re-computed frame(s) past its "
-                     "end not compared")
+        notes.append(
+            f"the recording is cut: {r.produced_only} re-computed frame(s) past its "
+            "end not compared"
+        )
     if r.all_identical:
-        return (f"identical: {r.identical} of {r.compared} force frames, bit for bit {obs}"
-                + "".join(f"; {n}" for n in notes))
+        return (
+            f"identical: {r.identical} of {r.compared} force frames, bit for bit {obs}"
+            + "".join(f"; {n}" for n in notes)
+        )
     if r.compared == 0:
         return f"nothing to compare: no force frames in the recording {obs}"
     total = r.compared + r.recorded_only + (0 if r.truncated else r.produced_only)
     parts = [f"{r.differ} of {total} force frames differ"]
     if r.worst_index >= 0:
-        parts.append(f"largest force difference {r.max_abs_diff_n:.4g} N at frame "
-                     f"{r.worst_index} (t = {r.worst_time_s:.3f} s); first at frame "
-                     f"{r.first_diff_index}; differing: "
-                     + ", ".join(f"{k} {n}" for k, n in sorted(r.fields_differ.items())))
+        parts.append(
+            f"largest force difference {r.max_abs_diff_n:.4g} N at frame "
+            f"{r.worst_index} (t = {r.worst_time_s:.3f} s); first at frame "
+            f"{r.first_diff_index}; differing: "
+            + ", ".join(f"{k} {n}" for k, n in sorted(r.fields_differ.items()))
+        )
     if r.recorded_only:
         parts.append(f"{r.recorded_only} recorded force frame(s) with no re-computed one")
     if r.produced_only and not r.truncated:
@@ -197,7 +236,10 @@ def to_bus(rec: RecordingSource | Recording, bus: can.BusABC, *, speed: float = 
         delay = t0 + (f.t - first) / speed - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        bus.send(can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended,
-                             is_fd=f.is_fd))
+        bus.send(
+            can.Message(
+                arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended, is_fd=f.is_fd
+            )
+        )
         n += 1
     return n
