@@ -57,7 +57,7 @@ def offset_error(force: np.ndarray, sim: Simulation) -> float:
     err = force - sim.force_n
     span = float(np.ptp(sim.force_n))
     fs = sim.scenario.sample_rate_hz
-    start, width = int(round(OFFSET_SETTLE_S * fs)), int(round(OFFSET_WINDOW_S * fs))
+    start, width = round(OFFSET_SETTLE_S * fs), round(OFFSET_WINDOW_S * fs)
     means = [
         abs(float(np.mean(err[i : i + width]))) for i in range(start, len(err) - width + 1, width)
     ]

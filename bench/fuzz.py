@@ -99,7 +99,7 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
     ]
     for start in range(0, valid_frames, batch):
         n = min(batch, valid_frames - start)
-        for i in range(n):
+        for _ in range(n):
             c, names = kinds[rng.integers(len(kinds))]
             values = {}
             for name in names:

@@ -196,7 +196,10 @@ def vertex_study(
     rho, err, force = [], [], []
     for signs in itertools.product((-1.0, 1.0), repeat=len(names)):
         p = nominal.replace(
-            **{n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n]) for n, s in zip(names, signs)}
+            **{
+                n: getattr(nominal, n) * (1 + s * UNCERTAINTY[n])
+                for n, s in zip(names, signs, strict=True)
+            }
         )
         es = error_system(obs, p, theta)
         rho.append(float(np.max(np.abs(np.linalg.eigvals(es.A)))))
@@ -452,16 +455,16 @@ def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
     styles = ["-o", "--s", ":^", "-.v"]
     methods = result.get("observers", {})
     label = lambda k: f"{k} ({methods[k]})" if methods.get(k) else k  # noqa: E731
-    for ax, n in zip(axes.flat, others):
+    for ax, n in zip(axes.flat, others, strict=False):
         e = eff[n]
-        for (k, ys), st in zip(e["nrmse"].items(), styles):
+        for (k, ys), st in zip(e["nrmse"].items(), styles, strict=False):
             (line,) = ax.plot(e["values"], ys, st, ms=4, label=label(k))
             ax.axhline(result["base"]["nrmse"][k], color=line.get_color(), lw=0.7, alpha=0.5)
         if e["log_x"]:
             ax.set_xscale("log")
         ax.set_title(e["label"], fontsize=9)
         ax.set_xlabel(e["unit"])
-    for ax, k in zip(list(axes.flat)[len(others) :], observers if params else []):
+    for ax, k in zip(list(axes.flat)[len(others) :], observers if params else [], strict=False):
         for n in params:
             ax.plot(np.asarray(eff[n]["values"]) * 100, eff[n]["nrmse"][k], "-o", ms=3, label=n)
         ax.set_title(f"{label(k)}: each Table 2 parameter alone", fontsize=9)
@@ -521,7 +524,7 @@ def analyze(
         "vertices": {},
         "random_draws": {"count": draws},
     }
-    for name, v in zip(names, vertex):
+    for name, v in zip(names, vertex, strict=True):
         rel = v["rms_error_n"] / v["rms_force_n"]
         summary["vertices"][name] = {
             "count": len(rel),

@@ -54,7 +54,8 @@ class Check:
     passed: bool
 
     def __str__(self) -> str:
-        return f"{'ok  ' if self.passed else 'FAIL'} {self.name}: {self.value:.4g} (limit {self.limit:.4g})"
+        mark = "ok  " if self.passed else "FAIL"
+        return f"{mark} {self.name}: {self.value:.4g} (limit {self.limit:.4g})"
 
 
 @dataclass
@@ -174,7 +175,7 @@ class DiscretePlant:
 
 def kalman_filter(
     Ad: np.ndarray, Ew: np.ndarray, C: np.ndarray, R: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steady-state Kalman filter (current-estimate form) of ``x⁺ = Ad x + Ew w``, ``y = C x + v``.
 
     Returns the gain M and the posterior and prior error covariances (unit-variance w,
@@ -224,7 +225,7 @@ class FilterDesign:
 
 
 #: Clarabel settings tried in turn until one returns a solution (each one is verified).
-_SOLVER_ATTEMPTS = (
+_SOLVER_ATTEMPTS: tuple[dict[str, float | str], ...] = (
     {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400},
     {},
     {"static_regularization_constant": 1e-7},
@@ -257,6 +258,13 @@ def _solve(problem: cp.Problem, what: str) -> str:
     if problem.status is None or problem.variables()[0].value is None:
         raise DesignError(f"{what}: solver returned no solution (status {problem.status})")
     return problem.status
+
+
+def _value(x: cp.Variable, what: str, name: str) -> np.ndarray:
+    """The solved value of ``x``; a :class:`DesignError` if the solver left it without one."""
+    if x.value is None:
+        raise DesignError(f"{what}: the solver left {name} without a value")
+    return x.value
 
 
 def synthesize_filter(
@@ -306,7 +314,7 @@ def synthesize_filter(
     what = f"{objective} synthesis"
     _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
     optimum = float(target.value)
-    P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
+    P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(_value(P, what, "P"))).max())
     s = cp.Variable()
     # an inaccurate first stage can report an optimum slightly below the attainable one:
     # widen the back-off until the second stage finds a strictly feasible point
@@ -314,20 +322,25 @@ def synthesize_filter(
         status = _solve(
             cp.Problem(
                 cp.Maximize(s),
-                constraints(s)
-                + [target <= optimum * (1 + backoff * widen), P << P_cap * np.eye(n), s <= 1.0],
+                [
+                    *constraints(s),
+                    target <= optimum * (1 + backoff * widen),
+                    P << P_cap * np.eye(n),
+                    s <= 1.0,
+                ],
             ),
             what,
         )
         if s.value is not None and float(s.value) >= 10 * CHECK_MARGIN:
             break
-    Pv, Yv = _sym(P.value), Y.value
+    Pv, Yv = _sym(_value(P, what, "P")), _value(Y, what, "Y")
     M_scaled = np.linalg.solve(Pv, Yv)
     if objective == "h2":
-        h2, gamma = math.sqrt(max(float(np.trace(Z.value)), 0.0)), None
-        ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, h2_Z=_sym(Z.value))
+        Zv = _sym(_value(Z, what, "Z"))
+        h2, gamma = math.sqrt(max(float(np.trace(Zv)), 0.0)), None
+        ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, h2_Z=Zv)
     else:
-        h2, gamma = None, float(g.value)
+        h2, gamma = None, float(_value(g, what, "γ"))
         ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, gamma=gamma)
     ver.raise_if_failed(what)
     rho = max(spectral_radius(plant.closed_loop(M_scaled, th)[0]) for th in (0.0, u_max))
@@ -435,14 +448,18 @@ def certify_gamma(
             _sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, g))
             >> MARGIN * np.eye(2 * n + Bw.shape[1] + 1)
         )
-    _solve(cp.Problem(cp.Minimize(g), cons), "H∞ certificate")
-    gamma = float(g.value) * (1 + 1e-6)
-    ver = verify_filter(plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma)
+    what = "H∞ certificate"
+    _solve(cp.Problem(cp.Minimize(g), cons), what)
+    g_opt = float(_value(g, what, "γ"))
+    gamma = g_opt * (1 + 1e-6)
+    ver = verify_filter(
+        plant, M_scaled, _sym(_value(P, what, "P")), u_max=u_max, radius=1.0, gamma=gamma
+    )
     if not ver.passed:
         # second stage, as in synthesize_filter: γ backed off, the most strictly feasible P
-        P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(P.value)).max())
+        P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(_value(P, what, "P"))).max())
         for backoff in (0.01, 0.05, 0.2):
-            gamma = float(g.value) * (1 + backoff)
+            gamma = g_opt * (1 + backoff)
             s = cp.Variable()
             cons = [P >> s * np.eye(n), P << P_cap * np.eye(n), s <= 1.0]
             for theta in (0.0, u_max):
@@ -451,9 +468,9 @@ def certify_gamma(
                     _sym(_hinf_block(P, P @ Acl, P @ Bw, plant.H, gamma))
                     >> s * np.eye(2 * n + Bw.shape[1] + 1)
                 )
-            _solve(cp.Problem(cp.Maximize(s), cons), "H∞ certificate")
+            _solve(cp.Problem(cp.Maximize(s), cons), what)
             ver = verify_filter(
-                plant, M_scaled, _sym(P.value), u_max=u_max, radius=1.0, gamma=gamma
+                plant, M_scaled, _sym(_value(P, what, "P")), u_max=u_max, radius=1.0, gamma=gamma
             )
             if ver.passed:
                 break
@@ -521,11 +538,12 @@ def paper_theorem1(
     what = f"Theorem 1 (ε = {'free' if epsilon is None else f'{epsilon:g}'}, u_max = {u_max:g})"
     prob = cp.Problem(cp.Minimize(g2), [P >> MARGIN * np.eye(n), _sym(lmi) << -MARGIN * np.eye(8)])
     status = _solve(prob, what)
-    eps_v = float(eps.value) if epsilon is None else float(epsilon)
-    P_phys = Si @ _sym(P.value) @ Si
-    L = -np.linalg.solve(P_phys, Si @ Y.value)
-    gamma = math.sqrt(max(float(g2.value), 0.0))
-    ver = verify_theorem1(model, L, _sym(P.value), epsilon=eps_v, gamma=gamma, u_max=u_max)
+    eps_v = float(_value(eps, what, "ε")) if isinstance(eps, cp.Variable) else float(eps)
+    Pv = _sym(_value(P, what, "P"))
+    P_phys = Si @ Pv @ Si
+    L = -np.linalg.solve(P_phys, Si @ _value(Y, what, "Y"))
+    gamma = math.sqrt(max(float(_value(g2, what, "γ²")), 0.0))
+    ver = verify_theorem1(model, L, Pv, epsilon=eps_v, gamma=gamma, u_max=u_max)
     ver.raise_if_failed(what)
     return ContinuousDesign(L, gamma, eps_v, np.linalg.eigvals(model.A - L @ model.C), ver, status)
 

@@ -326,7 +326,8 @@ def estimation_model(
     A, B, C = model.A, model.B, model.C
     E = np.hstack([model.E, e_er])
     Gamma, H = model.Gamma, model.H
-    names, inputs = STATE_NAMES, ("road_velocity", "er_force_rate_error")
+    names: tuple[str, ...] = STATE_NAMES
+    inputs: tuple[str, ...] = ("road_velocity", "er_force_rate_error")
 
     def grow(A, B, C, E, Gamma, H, k):
         n = A.shape[0]

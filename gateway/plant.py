@@ -79,7 +79,7 @@ class PlantStepper:
         )
 
     def _f_real(self, x: list[float], u: float, zr_dot: float) -> tuple[float, ...]:
-        ks, kt, k0, c0, k1, c1, fc, tau, ms, mus = self._k
+        ks, kt, _, _, k1, c1, fc, tau, ms, mus = self._k
         x1, x2, x3, x4, x5 = x[:5]
         dv = x2 - x4
         fd = self.force(x)
@@ -130,17 +130,17 @@ class PlantStepper:
         """
         x = self.x
         f = self._f
-        per_step = not isinstance(u, (int, float))
+        us: Sequence[float] = (u,) * (len(zr_dot) // 2) if isinstance(u, (int, float)) else u
         for i in range(0, len(zr_dot) - 1, 2):
-            uj = u[i // 2] if per_step else u
+            uj = us[i // 2]
             r0, r1, r2 = zr_dot[i], zr_dot[i + 1], zr_dot[i + 2]
             k1 = f(x, uj, r0)
-            k2 = f([a + 0.5 * h * b for a, b in zip(x, k1)], uj, r1)
-            k3 = f([a + 0.5 * h * b for a, b in zip(x, k2)], uj, r1)
-            k4 = f([a + h * b for a, b in zip(x, k3)], uj, r2)
+            k2 = f([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], uj, r1)
+            k3 = f([a + 0.5 * h * b for a, b in zip(x, k2, strict=True)], uj, r1)
+            k4 = f([a + h * b for a, b in zip(x, k3, strict=True)], uj, r2)
             x = [
                 a + h / 6.0 * (b + 2.0 * c + 2.0 * d + e)
-                for a, b, c, d, e in zip(x, k1, k2, k3, k4)
+                for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)
             ]
             if accel_out is not None:
                 accel_out.append(self.accelerations(x))
@@ -165,11 +165,12 @@ class SensorAxis:
             ]
         self._z = [[0.0, 0.0] for _ in self.sos]
         self.lag = delay_s / h  #: delay in plant steps
-        self._hist: deque[float] = deque(maxlen=int(math.ceil(self.lag)) + 2)
+        self._hist: deque[float] = deque(maxlen=math.ceil(self.lag) + 2)
 
     def feed(self, a: float) -> None:
         """Take the true acceleration at the next plant step."""
-        for (b0, b1, b2, _, a1, a2), z in zip(self.sos, self._z):  # direct form II transposed
+        # direct form II transposed
+        for (b0, b1, b2, _, a1, a2), z in zip(self.sos, self._z, strict=True):
             y = b0 * a + z[0]
             z[0] = b1 * a - a1 * y + z[1]
             z[1] = b2 * a - a2 * y
@@ -220,7 +221,7 @@ def band_limited_noise(noise: np.ndarray, dt: float, cutoff_hz: float, order: in
 
 def excitation(scenario: Scenario) -> Excitation:
     fs, m = scenario.sample_rate_hz, scenario.substeps
-    n = int(round(scenario.duration_s * fs)) + 1
+    n = round(scenario.duration_s * fs) + 1
     dt = 1.0 / fs
     h = dt / m
     fine = np.arange(2 * m * (n - 1) + 1) * (h / 2.0)  # RK4 stage times
@@ -228,7 +229,9 @@ def excitation(scenario: Scenario) -> Excitation:
     t = np.arange(n) * dt
     rng = np.random.default_rng(scenario.seed + 7919)
     noise = scenario.noise_rms_mps2 * rng.standard_normal((n, 2))
-    for i, (cut, order) in enumerate(zip(scenario.sensors.cutoff_hz, scenario.sensors.order)):
+    for i, (cut, order) in enumerate(
+        zip(scenario.sensors.cutoff_hz, scenario.sensors.order, strict=True)
+    ):
         if cut is not None:
             noise[:, i] = band_limited_noise(noise[:, i], dt, cut, order)
     sigma = np.asarray(scenario.sensors.drift_mps2_per_sqrt_s)
@@ -310,13 +313,13 @@ class Plant:
         """Sample k: measurements, truth and command."""
         k, ex, x = self.k, self.ex, self.stepper.x
         noise, drift = ex.noise[k], ex.drift[k] if ex.drift is not None else (0.0, 0.0)
-        accel = tuple(
+        a_s, a_us = (
             float(ax.read() + b + d + n)
-            for ax, b, d, n in zip(self.axes, self._offset, drift, noise)
+            for ax, b, d, n in zip(self.axes, self._offset, drift, noise, strict=True)
         )
         return PlantSample(
             float(ex.time_s[k]),
-            accel,
+            (a_s, a_us),
             self.stepper.accelerations(x),
             self.stepper.force(x),
             float(ex.road_m[k]),

@@ -10,7 +10,7 @@ from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError, ObserverFileError
 from gateway.metrics import nrmse
-from gateway.model import Parameters, UNCERTAINTY
+from gateway.model import UNCERTAINTY, Parameters
 from gateway.observer import Observer, ObserverFile, stability_margin
 from gateway.plant import simulate
 from gateway.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario

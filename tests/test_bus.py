@@ -61,11 +61,10 @@ def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer
     gw = Gateway(config, observer=default_observer)
     loop = gw.corners["RL"]
     now = time.monotonic()
-    msg = lambda data: can.Message(
-        arbitration_id=accel.frame_id,
-        is_extended_id=False,  # noqa: E731
-        data=data,
-    )
+
+    def msg(data: bytes) -> can.Message:
+        return can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=data)
+
     good = accel.encode({"SprungAccel": 1.0, "UnsprungAccel": 2.0}, 0)
     assert gw.handle(msg(good), now) is not None
     state = loop.observer.x.copy()

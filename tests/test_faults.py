@@ -241,11 +241,14 @@ def test_a_diverging_observer_is_reset_and_nan_never_reaches_the_encoder():
     gw = Gateway(Config())
     loop = gw.corners["RL"]
     accel = loop.accel
-    msg = lambda i: can.Message(
-        arbitration_id=accel.frame_id,
-        is_extended_id=False,  # noqa: E731
-        data=accel.encode({"SprungAccel": 0.1}, i),
-    )
+
+    def msg(i: int) -> can.Message:
+        return can.Message(
+            arbitration_id=accel.frame_id,
+            is_extended_id=False,
+            data=accel.encode({"SprungAccel": 0.1}, i),
+        )
+
     gw.handle(msg(0), 0.0)
     loop.observer.x_prior[:] = np.nan
     out = gw.handle(msg(1), 1e-3)

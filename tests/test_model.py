@@ -38,7 +38,7 @@ def test_force_balance_and_rhs():
 
 def test_zoh_is_the_matrix_exponential():
     q = QuarterCar()
-    Ad, Bd, Ed = q.discretize(1e-3)
+    Ad, Bd, _ = q.discretize(1e-3)
     np.testing.assert_allclose(Ad, scipy.linalg.expm(q.A * 1e-3), rtol=1e-12)
     # Bd = A⁻¹ (Ad − I) B
     np.testing.assert_allclose(Bd, np.linalg.solve(q.A, (Ad - np.eye(5)) @ q.B), rtol=1e-8)
@@ -106,7 +106,7 @@ def test_sensor_model_has_unit_dc_gain_and_its_cutoff():
 
     for order in (1, 2, 3):
         Af, Bf, Cf, Df = SensorModel(cutoff_hz=100.0, order=order).state_space()
-        w, h = scipy.signal.freqresp(
+        _, h = scipy.signal.freqresp(
             scipy.signal.StateSpace(Af, Bf, Cf, Df), [1e-3, 2 * math.pi * 100]
         )
         assert abs(h[0]) == pytest.approx(1.0, abs=1e-9)
@@ -120,7 +120,7 @@ def test_sensor_states_filter_the_true_accelerations():
     assert est.nstates == 7
     x = np.array([2e-3, 0.1, -1e-4, -0.2, 3.0, 0.0, 0.0])
     # at rest the sensor states equal the true accelerations: measured y = C x
-    Af, Bf, Cf, Df = SensorModel(cutoff_hz=200.0).state_space()
+    Af, Bf, _, _ = SensorModel(cutoff_hz=200.0).state_space()
     s = -np.linalg.solve(Af, Bf) * q.accelerations(x[:5])
     x[5:] = s[0]
     np.testing.assert_allclose(est.C @ x, q.accelerations(x[:5]), rtol=1e-12)

@@ -234,7 +234,7 @@ def test_every_vertex_is_a_corner_of_the_box_in_product_order():
     box = table2_box(nominal)
     for index, signs in enumerate(itertools.product((-1, 1), repeat=len(TABLE2_ORDER))):
         p = table2_vertex(nominal, index)
-        for name, s in zip(TABLE2_ORDER, signs):
+        for name, s in zip(TABLE2_ORDER, signs, strict=True):
             assert getattr(p, name) == pytest.approx(box[name][0 if s < 0 else 1], rel=1e-12)
         text = "".join("+" if s > 0 else "-" for s in signs)
         assert table2_vertex(nominal, text) == p

@@ -38,7 +38,8 @@ mount -t sysfs sys /sys
 mount -t devtmpfs dev /dev
 for m in $(cat /modules.order); do insmod /modules/$m 2>/dev/null; done
 mkdir -p /host
-mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose host /host || echo "VCAN-FATAL 9p mount failed"
+mount -t 9p -o trans=virtio,version=9p2000.L,ro,cache=loose host /host \
+    || echo "VCAN-FATAL 9p mount failed"
 for d in proc sys dev; do mount --bind /$d /host/$d; done
 # writable scratch space on /run, not over /tmp: the project may live under the host's /tmp
 mount -t tmpfs tmpfs /host/run

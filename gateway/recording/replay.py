@@ -7,7 +7,6 @@ re-computed one are there, so memory does not grow with the recording.
 from __future__ import annotations
 
 import json
-
 import time
 from collections import deque
 from dataclasses import dataclass, field
