@@ -104,8 +104,8 @@ def main() -> int:
     gw = Gateway(config, codec=codec)
     gw.open()
     src = config.bus.open()
-    spec = gw.corners["RL"].observer.spec
-    view = LiveView.for_gateway(("127.0.0.1", 0), config, codec, spec)
+    observer_file = gw.corners["RL"].observer.file
+    view = LiveView.for_gateway(("127.0.0.1", 0), config, codec, observer_file)
     mp = multiprocessing.get_context("spawn")
     stop, received = mp.Event(), mp.Value("q", 0)
     client = mp.Process(target=subscriber, args=(view.port, stop, received), daemon=True)

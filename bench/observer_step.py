@@ -22,8 +22,8 @@ from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
 
-def time_steps(spec: ObserverFile, accel: np.ndarray, duty: np.ndarray) -> np.ndarray:
-    obs = Observer(spec)
+def time_steps(observer_file: ObserverFile, accel: np.ndarray, duty: np.ndarray) -> np.ndarray:
+    obs = Observer(observer_file)
     step, clock = obs.step, time.perf_counter_ns
     out = np.empty(len(duty))
     for k in range(len(duty)):
@@ -41,16 +41,16 @@ def main() -> int:
     args = ap.parse_args()
     sc = load_scenario("iso-d-switching")
     sim = simulate(sc.with_overrides(duration_s=args.samples / sc.sample_rate_hz))
-    specs = {"published L (baseline)": published_observer()}
+    observer_files = {"published L (baseline)": published_observer()}
     for f in args.files or [None]:
-        specs[f or "shipped default"] = ObserverFile.load(f)
+        observer_files[f or "shipped default"] = ObserverFile.load(f)
     base = None
     print(f"{'observer':34s} {'states':>6s} {'median µs':>10s} {'p99 µs':>8s} {'ratio':>6s}")
-    for name, spec in specs.items():
-        us = time_steps(spec, sim.accel, sim.duty_cycle)
+    for name, observer_file in observer_files.items():
+        us = time_steps(observer_file, sim.accel, sim.duty_cycle)
         med, p99 = float(np.median(us)), float(np.percentile(us, 99))
         base = base or med
-        print(f"{name:34s} {spec.nstates:6d} {med:10.2f} {p99:8.2f} {med / base:6.2f}")
+        print(f"{name:34s} {observer_file.nstates:6d} {med:10.2f} {p99:8.2f} {med / base:6.2f}")
     return 0
 
 

@@ -82,18 +82,20 @@ def run_child(argv: list[str]) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024.0
 
 
-def array_api(spec: ObserverFile, n: int, naive_n: int, rounds: int = 3) -> tuple[float, float]:
+def array_api(
+    observer_file: ObserverFile, n: int, naive_n: int, rounds: int = 3
+) -> tuple[float, float]:
     """Median samples/s of ``Observer.run`` and of the per-sample ``step`` loop, interleaved."""
     rng = np.random.default_rng(0)
     accel = rng.standard_normal((n, 2))
     duty = rng.uniform(0, 1, n)
     fast, naive = [], []
     for _ in range(rounds):
-        obs = Observer(spec)
+        obs = Observer(observer_file)
         t0 = time.perf_counter()
         obs.run(accel, duty)
         fast.append(n / (time.perf_counter() - t0))
-        obs = Observer(spec)
+        obs = Observer(observer_file)
         t0 = time.perf_counter()
         for k in range(naive_n):
             obs.step(accel[k, 0], accel[k, 1], duty[k])
@@ -147,7 +149,7 @@ def main() -> None:
     ap.add_argument("--array-samples", type=int, default=200_000)
     ap.add_argument("--keep", action="store_true", help="keep the generated files")
     args = ap.parse_args()
-    spec = ObserverFile.load()
+    observer_file = ObserverFile.load()
     with tempfile.TemporaryDirectory(prefix="bench-offline-", dir=os.environ.get("TMPDIR")) as tmp:
         tmp_path = Path((args.keep and ".") or tmp)
         inp = args.input or tmp_path / "bench-in.csv"
@@ -171,7 +173,7 @@ def main() -> None:
         est_s, est_mb = run_child(
             [sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)]
         )
-        fast, naive = array_api(spec, args.array_samples, min(args.array_samples, 30_000))
+        fast, naive = array_api(observer_file, args.array_samples, min(args.array_samples, 30_000))
         parts = io_parts(inp, tmp_path, min(rows, 200_000))
     scale = 7e6 / rows
     print(f"\n{'figure':44s} {'measured':>14s}   goal")

@@ -106,7 +106,7 @@ def main() -> int:
     src = config.bus.open()
     loop_times(gw, src, msgs[:2000], None)  # warm-up
     rec = McapRecorder(
-        tmp, channel="bench", prefix="loop", state_names=gw.corners["RL"].observer.spec.state_names
+        tmp, channel="bench", prefix="loop", state_names=gw.corners["RL"].observer.file.state_names
     )
     for label, rate, n in (
         ("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),

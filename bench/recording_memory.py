@@ -37,9 +37,11 @@ GOAL_MB = 200.0
 def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -> Path:
     """A recording as the daemon makes it, samples from a random walk of accelerations."""
     codec = NetworkCodec()
-    spec = ObserverFile.load()
+    observer_file = ObserverFile.load()
     gw = Gateway(
-        Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9), observer=spec, codec=codec
+        Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9),
+        observer=observer_file,
+        codec=codec,
     )
     dbc = Path(codec.path).read_bytes()
     header = {
@@ -50,7 +52,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
         "rotate_bytes": None,
         "rotate_s": None,
         "corners": list(corners),
-        "state_names": list(spec.state_names),
+        "state_names": list(observer_file.state_names),
         "time_mode": "sample",
         "sample_rate_hz": 1000.0,
         "metadata": {
@@ -69,7 +71,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
         "damper_bench.dbc": ["text/plain", base64.b64encode(dbc).decode()],
         "observer.json": [
             "application/json",
-            base64.b64encode(json.dumps(spec.to_dict()).encode()).decode(),
+            base64.b64encode(json.dumps(observer_file.to_dict()).encode()).decode(),
         ],
     }
     sink = McapSink(header)

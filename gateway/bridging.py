@@ -177,19 +177,19 @@ def _input_psd(d: dict[str, Any]) -> list[float]:
     return psd
 
 
-def _member_noise(spec: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarray | None:
+def _member_noise(observer_file: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarray | None:
     """W of one gain: its parameters' estimation model, checked against its F."""
-    d = spec.design
+    d = observer_file.design
     bw = float(d["body_force_bandwidth"]) if float(d["body_force_rms"]) > 0 else None
     est = estimation_model(
         QuarterCar(params),
         bw,
         offsets=float(d.get("offset_drift", 0.0)) > 0,
-        sensor=getattr(spec, "sensor", None),
+        sensor=getattr(observer_file, "sensor", None),
     )
-    if est.nstates != spec.nstates:
+    if est.nstates != observer_file.nstates:
         return None
-    T = 1.0 / spec.sample_rate_hz
+    T = 1.0 / observer_file.sample_rate_hz
     Ad, _, Ed = est.discretize(T)
     psd = np.asarray(_input_psd(d))
     if psd.size != Ed.shape[1] or not np.allclose(m["F"], Ad, rtol=1e-6, atol=1e-9):
@@ -205,15 +205,15 @@ def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | Non
     by interpolation and prediction only). With an adaptation bank: one covariance per
     member (``per_member``), or the nominal member's alone, its gain applied to every
     member (the default: one member's cost)."""
-    spec = observer.spec
-    d = getattr(spec, "design", None) or {}
+    observer_file = observer.file
+    d = getattr(observer_file, "design", None) or {}
     if any(k not in d for k in _DESIGN_KEYS):
         return None
     try:
         members = observer.members if per_member else observer.members[:1]
         if any(not np.any(m["M"]) or np.any(m["G"]) for _, m in members):
             return None
-        Ws = [W for p, m in members if (W := _member_noise(spec, p, m)) is not None]
+        Ws = [W for p, m in members if (W := _member_noise(observer_file, p, m)) is not None]
         if len(Ws) != len(members):
             return None
         noise = np.asarray(d["noise_rms_mps2"], dtype=float).reshape(-1)

@@ -146,13 +146,13 @@ class Corner:
         self.samples = 0
         self.force_n = 0.0
         self.force_counter = 0
-        rate = self.observer.spec.sample_rate_hz
+        rate = self.observer.file.sample_rate_hz
         self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate)
         self.duty_seq = SequenceMonitor(self.duty)  # cyclic and on change: no clock
         self.sensor = SensorCheck(self.accel)
         self.init_samples = round(self.config.init_s * rate)
         self.max_bridge = max(1, round(self.config.stale_after_s * rate))
-        p = self.observer.spec.parameters
+        p = self.observer.file.parameters
         self.force_limit_n = p.fc + p.c0 * PLAUSIBLE_VELOCITY_MPS + p.k0 * PLAUSIBLE_DEFLECTION_M
         self.status = Status.INIT
         self.y_last: tuple[float, float] | None = None  # the last measurement stepped on
@@ -387,7 +387,7 @@ class Corner:
         """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms
         and c0 in use, the adaptation's state) and the loop's fault flags (the sensor's
         ``SensorFault`` bits, 8 while the observer converges after a reset)."""
-        p = self.observer.spec.parameters
+        p = self.observer.file.parameters
         h = self.observer.health()
         values: dict[str, float] = {
             "NormalizedInnovation": float(h.nis),
@@ -469,25 +469,25 @@ class Gateway:
     ) -> None:
         self.config = config
         self.codec = codec or NetworkCodec(config.dbc)
-        spec = observer or ObserverFile.load(config.observer)
+        observer_file = observer or ObserverFile.load(config.observer)
         self.corners: dict[str, Corner] = {}
         self._dispatch: dict[int, tuple[Corner, str]] = {}
         self._recorded_only: set[int] = set()
         for corner in config.corners:
-            loop = Corner(corner, Observer(spec), *self._codecs(config, corner), config)
+            loop = Corner(corner, Observer(observer_file), *self._codecs(config, corner), config)
             self.corners[corner] = loop
             health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
             if health in self.codec.by_name:
                 loop.health_codec = self.codec.require(health, HEALTH_SIGNALS)
             self._dispatch[loop.accel.frame_id] = (loop, "accel")
             self._dispatch[loop.duty.frame_id] = (loop, "duty")
-        self.recorder: Recorder = recorder or open_recorder(config, self.codec, spec)
+        self.recorder: Recorder = recorder or open_recorder(config, self.codec, observer_file)
         if self.recorder.active:  # the bench's truth goes into the recording too
             for corner in config.corners:
                 name = config.message("truth", corner)
                 if name in self.codec.by_name:
                     self._recorded_only.add(self.codec.by_name[name].frame_id)
-        self.spec = spec
+        self.observer_file = observer_file
         self.bus: can.BusABC | None = None
         self.notifier = notifier or Notifier()
         self._stop = threading.Event()
@@ -571,8 +571,8 @@ class Gateway:
             self.config.bus.interface,
             self.config.bus.channel,
             ",".join(self.corners),
-            self.spec.method,
-            self.spec.sha256[:12],
+            self.observer_file.method,
+            self.observer_file.sha256[:12],
         )
 
     def _realtime(self) -> None:

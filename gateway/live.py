@@ -219,7 +219,7 @@ class LiveView(Recorder, can.Listener):
 
     @classmethod
     def for_gateway(
-        cls, address: tuple[str, int], config: Any, codec: NetworkCodec, spec: Any
+        cls, address: tuple[str, int], config: Any, codec: NetworkCodec, observer_file: Any
     ) -> LiveView:
         """The daemon's view: its bus channel, corners and observer states."""
         return cls(
@@ -227,7 +227,7 @@ class LiveView(Recorder, can.Listener):
             codec=codec,
             channel=str(config.bus.channel),
             corners=config.corners,
-            state_names=tuple(spec.state_names),
+            state_names=tuple(observer_file.state_names),
         )
 
     def _channel(self, topic: str, schema: dict[str, Any]) -> Any:
@@ -499,16 +499,16 @@ def watch_bus(address: tuple[str, int], config: Any, codec: NetworkCodec, corner
 
 
 def recorder_for(
-    config: Any, codec: NetworkCodec, spec: Any, live: tuple[str, int] | None = None
+    config: Any, codec: NetworkCodec, observer_file: Any, live: tuple[str, int] | None = None
 ) -> Any:
     """What to hand the daemon as its recorder: the MCAP recorder (``record.dir``), the live
     view (``live``: host, port), both through a :class:`Fanout`, or None."""
     sinks: list[Recorder] = []
     if config.record_dir is not None:
-        sinks.append(open_recorder(config, codec, spec))
+        sinks.append(open_recorder(config, codec, observer_file))
     if live is not None:
         try:
-            sinks.append(LiveView.for_gateway(live, config, codec, spec))
+            sinks.append(LiveView.for_gateway(live, config, codec, observer_file))
         except BaseException:
             for s in sinks:
                 s.stop()

@@ -311,7 +311,7 @@ class ObserverFile:
             sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
             members = _read_members(adaptation, len(names), shapes, source)
-            spec = cls(
+            observer_file = cls(
                 method=str(data["method"]),
                 sample_rate_hz=rate,
                 parameters=Parameters.from_mapping(data["parameters"], source=source),
@@ -331,16 +331,16 @@ class ObserverFile:
             if isinstance(err, ObserverFileError):
                 raise
             raise ObserverFileError(f"{source}: malformed: {err}") from None
-        for i, mats in enumerate([spec.matrices] + [m for _, m in spec.members]):
-            rho, theta = stability_margin(mats, spec.u_max)
+        for i, mats in enumerate([observer_file.matrices] + [m for _, m in observer_file.members]):
+            rho, theta = stability_margin(mats, observer_file.u_max)
             if not rho < 1.0:
                 where = "" if i == 0 else f" of adaptation member {i - 1}"
                 raise ObserverFileError(
                     f"{source}: unstable error dynamics{where}: spectral radius {rho:.6g} >= 1 "
-                    f"at θ = {theta:g} (certified duty-cycle range [0, {spec.u_max:g}]); "
+                    f"at θ = {theta:g} (certified duty-cycle range [0, {observer_file.u_max:g}]); "
                     "refusing to run it"
                 )
-        return spec
+        return observer_file
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> ObserverFile:
@@ -393,11 +393,11 @@ class ObserverState(NamedTuple):
     bank: tuple[int, float, int, int, bool] | None = None
 
 
-def _innovation_cov(spec: ObserverFile) -> np.ndarray:
+def _innovation_cov(observer_file: ObserverFile) -> np.ndarray:
     """The design's innovation covariance; for files without one, the sensor noise alone."""
-    if "S" in spec.matrices:
-        return spec.matrices["S"]
-    noise = spec.design.get("noise_rms_mps2", (0.05, 0.05))
+    if "S" in observer_file.matrices:
+        return observer_file.matrices["S"]
+    noise = observer_file.design.get("noise_rms_mps2", (0.05, 0.05))
     return np.diag(np.asarray(noise, dtype=float) ** 2)
 
 
@@ -415,28 +415,28 @@ class Observer:
     x_prior: np.ndarray
     innovation: np.ndarray
 
-    def __init__(self, spec: ObserverFile) -> None:
-        self.spec = spec
-        m = spec.matrices
+    def __init__(self, observer_file: ObserverFile) -> None:
+        self.file = observer_file
+        m = observer_file.matrices
         self.F, self.G, self.B_phi, self.M = m["F"], m["G"], m["B_phi"][:, 0], m["M"]
         self.C, self.Gamma, self.H = m["C"], m["Gamma"][0], m["H"][0]
-        self._x0 = np.zeros(spec.nstates) if spec.x0 is None else spec.x0
+        self._x0 = np.zeros(observer_file.nstates) if observer_file.x0 is None else observer_file.x0
         self.x_prior = self._x0.copy()  #: x̂ₖ⁻, the prediction for the next sample
         self.x = self._x0.copy()  #: x̂ₖ, the estimate after the last sample
         self.innovation = np.zeros(2)  #: yₖ − C x̂ₖ⁻ of the last step
         self.samples = 0
-        S_inv = np.linalg.inv(_innovation_cov(spec))
+        S_inv = np.linalg.inv(_innovation_cov(observer_file))
         self._nis_weights = (float(S_inv[0, 0]), 2.0 * float(S_inv[0, 1]), float(S_inv[1, 1]))
-        self._nis_alpha = min(1.0, spec.sample_time_s / NIS_TIME_S)
+        self._nis_alpha = min(1.0, observer_file.sample_time_s / NIS_TIME_S)
         self.nis = 2.0  #: exponentially averaged νᵀ S⁻¹ ν
-        self._offsets = spec.offset_states
-        self._bank: _Bank | None = _Bank(spec) if spec.members else None
+        self._offsets = observer_file.offset_states
+        self._bank: _Bank | None = _Bank(observer_file) if observer_file.members else None
         if self._bank is not None:
             self.step = self._bank_step  # type: ignore[method-assign]
 
     @property
     def sample_time_s(self) -> float:
-        return self.spec.sample_time_s
+        return self.file.sample_time_s
 
     @property
     def members(self) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
@@ -444,7 +444,7 @@ class Observer:
         :meth:`step` takes: the bank's members, or the file's own matrices alone."""
         if self._bank is not None:
             return list(zip(self._bank.parameters, self._bank.matrices, strict=True))
-        return [(self.spec.parameters, self.spec.matrices)]
+        return [(self.file.parameters, self.file.matrices)]
 
     @property
     def force_n(self) -> float:
@@ -510,7 +510,7 @@ class Observer:
 
     def reset(self, x0: np.ndarray | None = None) -> None:
         """Restart from ``x0`` (the file's initial state when None)."""
-        x0 = self._x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.spec.nstates)
+        x0 = self._x0 if x0 is None else np.asarray(x0, dtype=float).reshape(self.file.nstates)
         self.x_prior = x0.copy()
         self.x = x0.copy()
         self.innovation = np.zeros(2)
@@ -529,7 +529,7 @@ class Observer:
             return Health(
                 nis=float(self.nis),
                 offsets_mps2=offsets,
-                parameters=self.spec.parameters.as_dict(),
+                parameters=self.file.parameters.as_dict(),
                 adaptation="off",
             )
         return Health(
@@ -610,7 +610,7 @@ class Observer:
         accel = np.asarray(accel, dtype=float)
         duty_cycle = np.asarray(duty_cycle, dtype=float)
         n = len(accel)
-        states = np.empty((n, self.spec.nstates))
+        states = np.empty((n, self.file.nstates))
         if self._bank is not None:
             force = np.empty(n)
             for k in range(n):
@@ -647,25 +647,32 @@ class _Bank:
     sequence of choices can destabilise an estimate. The parameters stay on the grid, so
     inside the box it was designed over."""
 
-    def __init__(self, spec: ObserverFile) -> None:
-        cfg = {**BANK_DEFAULTS, **spec.adaptation}
-        self.parameters = [p for p, _ in spec.members]
+    def __init__(self, observer_file: ObserverFile) -> None:
+        cfg = {**BANK_DEFAULTS, **observer_file.adaptation}
+        self.parameters = [p for p, _ in observer_file.members]
         # the nominal member runs the file's main matrices (the same gain, unless edited)
-        mats = [{**m, **spec.matrices} if p == spec.parameters else m for p, m in spec.members]
+        mats = [
+            {**m, **observer_file.matrices} if p == observer_file.parameters else m
+            for p, m in observer_file.members
+        ]
         self.matrices = mats
         st = lambda key: np.stack([m[key] for m in mats])  # noqa: E731
         self.F, self.G, self.M, self.C = st("F"), st("G"), st("M"), st("C")
         self.B, self.Gam, self.H = st("B_phi")[:, :, 0], st("Gamma")[:, 0, :], st("H")[:, 0, :]
         S_inv = np.linalg.inv(st("S"))
         self.w = (S_inv[:, 0, 0], 2.0 * S_inv[:, 0, 1], S_inv[:, 1, 1])
-        self.alpha = min(1.0, spec.sample_time_s / float(cfg["nis_time_s"]))
+        self.alpha = min(1.0, observer_file.sample_time_s / float(cfg["nis_time_s"]))
         self.ratio = float(cfg["switch_ratio"])
         self.every = int(cfg["decide_every"])
-        self.settle = round(float(cfg["settle_s"]) * spec.sample_rate_hz)
+        self.settle = round(float(cfg["settle_s"]) * observer_file.sample_rate_hz)
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
-        nominal = [i for i, p in enumerate(self.parameters) if p == spec.parameters]
+        nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
         self.start = nominal[0] if nominal else 0
-        self.reset(np.zeros(len(spec.state_names)) if spec.x0 is None else spec.x0)
+        self.reset(
+            np.zeros(len(observer_file.state_names))
+            if observer_file.x0 is None
+            else observer_file.x0
+        )
 
     def reset(self, x0: np.ndarray) -> None:
         K = len(self.parameters)

@@ -45,22 +45,22 @@ class Estimate:
         return cols
 
 
-def _rate_error(source: str, rate: float, spec: ObserverFile) -> DataError:
+def _rate_error(source: str, rate: float, observer_file: ObserverFile) -> DataError:
     return DataError(
         f"{source}: sampled at {rate:.6g} Hz, but the observer was "
-        f"designed for {spec.sample_rate_hz:g} Hz (design one with "
+        f"designed for {observer_file.sample_rate_hz:g} Hz (design one with "
         f"'damper-gateway design --rate {rate:.0f}')"
     )
 
 
 def _periods(
-    dt: np.ndarray, samples: Samples, offset: int, rate: float, spec: ObserverFile
+    dt: np.ndarray, samples: Samples, offset: int, rate: float, observer_file: ObserverFile
 ) -> np.ndarray:
     """Whole observer periods per step ``dt``; DataError naming the line of a bad one.
 
     ``dt[i]`` is the step into sample ``i + offset`` of ``samples``.
     """
-    T = spec.sample_time_s
+    T = observer_file.sample_time_s
     periods = np.rint(dt / T).astype(np.int64)
     bad = np.flatnonzero((periods < 1) | (np.abs(dt - periods * T) > JITTER * T))
     if bad.size:
@@ -69,20 +69,20 @@ def _periods(
             f"{samples.source} line {samples.line(i + offset)}, column 'time_s': "
             f"step of {dt[i] * 1e3:.6g} ms is not a whole number of the observer's "
             f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
-            f"{spec.sample_rate_hz:g} Hz)"
+            f"{observer_file.sample_rate_hz:g} Hz)"
         )
     return periods
 
 
-def check_rate(samples: Samples, spec: ObserverFile) -> np.ndarray:
+def check_rate(samples: Samples, observer_file: ObserverFile) -> np.ndarray:
     """Number of observer periods between consecutive samples; DataError if they do not fit."""
     if len(samples) < 2:
         return np.zeros(0, dtype=int)
     dt = np.diff(samples.time_s)
     rate = 1.0 / float(np.median(dt))
-    if abs(rate - spec.sample_rate_hz) > RATE_TOLERANCE * spec.sample_rate_hz:
-        raise _rate_error(samples.source, rate, spec)
-    return _periods(dt, samples, 1, rate, spec)
+    if abs(rate - observer_file.sample_rate_hz) > RATE_TOLERANCE * observer_file.sample_rate_hz:
+        raise _rate_error(samples.source, rate, observer_file)
+    return _periods(dt, samples, 1, rate, observer_file)
 
 
 class StreamingEstimator:
@@ -94,9 +94,9 @@ class StreamingEstimator:
     prediction-only steps with the duty cycle of the sample before the gap held.
     """
 
-    def __init__(self, spec: ObserverFile) -> None:
-        self.spec = spec
-        self.observer = Observer(spec)
+    def __init__(self, observer_file: ObserverFile) -> None:
+        self.observer_file = observer_file
+        self.observer = Observer(observer_file)
         self.bridged = 0
         self.samples = 0
         self._rate: float | None = None
@@ -114,18 +114,21 @@ class StreamingEstimator:
             offset = 0
         if self._rate is None and dt.size:
             rate = 1.0 / float(np.median(dt))
-            if abs(rate - self.spec.sample_rate_hz) > RATE_TOLERANCE * self.spec.sample_rate_hz:
-                raise _rate_error(samples.source, rate, self.spec)
+            if (
+                abs(rate - self.observer_file.sample_rate_hz)
+                > RATE_TOLERANCE * self.observer_file.sample_rate_hz
+            ):
+                raise _rate_error(samples.source, rate, self.observer_file)
             self._rate = rate
         periods = (
-            _periods(dt, samples, offset, self._rate, self.spec)
+            _periods(dt, samples, offset, self._rate, self.observer_file)
             if dt.size and self._rate is not None
             else np.zeros(0, dtype=np.int64)
         )
         # gaps[j]: sample index that follows a gap of periods[...] - 1 missing samples
         gap_at = np.flatnonzero(periods > 1) + offset
         obs = self.observer
-        states = np.empty((n, self.spec.nstates))
+        states = np.empty((n, self.observer_file.nstates))
         force = np.empty(n)
         start = 0
         for gap in gap_at:
@@ -146,14 +149,14 @@ class StreamingEstimator:
             force[start:], states[start:] = obs.run(samples.accel[start:], u[start:])
         self._last = (float(t[-1]), float(u[-1])) if n else self._last
         self.samples += n
-        return Estimate(t, force, states, self.bridged, self.spec.state_names)
+        return Estimate(t, force, states, self.bridged, self.observer_file.state_names)
 
 
-def estimate(samples: Samples, spec: ObserverFile) -> Estimate:
+def estimate(samples: Samples, observer_file: ObserverFile) -> Estimate:
     """Run the observer over ``samples``; row k uses samples 0..k only.
 
     A step of m > 1 periods (lost samples) is bridged by m − 1 prediction-only steps with
     the duty cycle held, as the daemon does on the bus.
     """
-    check_rate(samples, spec)
-    return StreamingEstimator(spec).feed(samples)
+    check_rate(samples, observer_file)
+    return StreamingEstimator(observer_file).feed(samples)

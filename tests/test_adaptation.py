@@ -26,9 +26,9 @@ def bank(tmp_path_factory) -> ObserverFile:
     return ObserverFile.load(path)  # through the file: what the runtime sees
 
 
-def _run(spec, scenario):
+def _run(observer_file, scenario):
     sim = simulate(scenario)
-    obs = Observer(spec)
+    obs = Observer(observer_file)
     force = np.empty(len(sim.time_s))
     history = []
     for k in range(len(sim.time_s)):

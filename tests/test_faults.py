@@ -83,7 +83,7 @@ def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
     assert c.lost == c.bridged > 600 and c.gain_switched > 0.5 * c.bridged / 2
     ours = _err(sim, k, t, f)
     assert ours <= 3.0 * _base()  # the goal at 30 % loss
-    monkeypatch.setattr(daemon, "loss_gain", lambda spec: None)
+    monkeypatch.setattr(daemon, "loss_gain", lambda observer_file: None)
     monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)  # prediction alone, the loop before
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     assert ours < 0.3 * _err(sim, k, t, f)

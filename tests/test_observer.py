@@ -78,7 +78,7 @@ def test_skip_bridges_a_missing_sample(default_observer):
     gap.run(sim.accel[:500], sim.duty_cycle[:500])
     gap.skip(float(sim.duty_cycle[500]))
     gap.run(sim.accel[501:1000], sim.duty_cycle[501:1000])
-    assert abs(gap.spec.matrices["H"][0] @ gap.x - full.spec.matrices["H"][0] @ full.x) < 0.05
+    assert abs(gap.file.matrices["H"][0] @ gap.x - full.file.matrices["H"][0] @ full.x) < 0.05
 
 
 def test_better_than_the_published_gain_on_the_same_samples(default_observer, published_observer):
@@ -198,9 +198,9 @@ def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(
 # --- the state API: snapshot / restore, a gain for one sample -----------------------------------
 
 
-def _single_gain(spec: ObserverFile) -> ObserverFile:
+def _single_gain(observer_file: ObserverFile) -> ObserverFile:
     """The same file with its adaptation bank switched off (the nominal gain alone)."""
-    data = spec.to_dict()
+    data = observer_file.to_dict()
     data.pop("sha256")
     data["adaptation"] = {"mode": "off"}
     data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()

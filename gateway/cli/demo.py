@@ -63,19 +63,19 @@ def run(args: argparse.Namespace) -> int:
         raise DamperGatewayError(f"demo needs design/ ({err})") from None
     if not args.debug:  # the table is the demo's output; the daemon's log would interleave
         logging.getLogger("gateway").setLevel(logging.WARNING)
-    spec = load_observer(args.observer)
-    paper = published_observer(spec.sample_rate_hz, spec.parameters)
+    observer_file = load_observer(args.observer)
+    paper = published_observer(observer_file.sample_rate_hz, observer_file.parameters)
     out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
     scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
     for sc in scenarios:
         check_scenario_size(sc)
     print(
-        f"observer {spec.method} ({spec.sha256[:12]}) at {spec.sample_rate_hz:g} Hz, "
-        "emulator and gateway in lockstep on a virtual bus"
+        f"observer {observer_file.method} ({observer_file.sha256[:12]}) at "
+        f"{observer_file.sample_rate_hz:g} Hz, emulator and gateway in lockstep on a virtual bus"
     )
     live = None  # one live view serves every scenario in turn
     if args.live is not None:
-        live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), spec)
+        live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), observer_file)
         print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
     print(
         f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
@@ -88,20 +88,24 @@ def run(args: argparse.Namespace) -> int:
             old.unlink()
         t0 = time.perf_counter()
         if sc.vehicle is not None:
-            reviews.append(_vehicle(sc, spec, paper, out, record_dir, live))
+            reviews.append(_vehicle(sc, observer_file, paper, out, record_dir, live))
             continue
         config = Config(stale_after_s=1.0, record_dir=record_dir)
         recorder = (
             None
             if live is None
-            else Fanout(recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+            else Fanout(
+                recorder_for(config, NetworkCodec(), observer_file), cast(Recorder, Borrowed(live))
+            )
         )
-        result = run_lockstep(sc, config, observer=spec, recorder=recorder)
+        result = run_lockstep(sc, config, observer=observer_file, recorder=recorder)
         elapsed = time.perf_counter() - t0
         sim = simulate(sc)  # the same samples, unquantised
         t = sim.time_s[: len(result.force_n)]
         bus = bus_force_nrmse(result.force_n, result.true_force_n, sc.sample_rate_hz)
-        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        offline = nrmse(
+            Observer(observer_file).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s
+        )
         ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         png = plot_force(
             out / f"demo-{sc.name}.png",
@@ -110,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
             sim.duty_cycle[: len(t)],
             result.true_force_n[: len(t)],
             nrmse=bus,
-            title=f"{sc.name}: force over the bus ({spec.method})",
+            title=f"{sc.name}: force over the bus ({observer_file.method})",
         )
         print(
             f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
@@ -140,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _vehicle(
     sc: Scenario,
-    spec: ObserverFile,
+    observer_file: ObserverFile,
     paper: ObserverFile,
     out: Path,
     record_dir: Path,
@@ -152,16 +156,20 @@ def _vehicle(
     recorder = (
         None
         if live is None
-        else Fanout(recorder_for(config, NetworkCodec(), spec), cast(Recorder, Borrowed(live)))
+        else Fanout(
+            recorder_for(config, NetworkCodec(), observer_file), cast(Recorder, Borrowed(live))
+        )
     )
-    result = run_lockstep(sc, config, observer=spec, recorder=recorder)
+    result = run_lockstep(sc, config, observer=observer_file, recorder=recorder)
     elapsed = time.perf_counter() - t0
     panels = {}
     lines = []
     for corner, run in result.corners.items():
         sim = simulate(sc.corner(corner))
         bus = bus_force_nrmse(run.force_n, run.true_force_n, sc.sample_rate_hz)
-        offline = nrmse(Observer(spec).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
+        offline = nrmse(
+            Observer(observer_file).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s
+        )
         ref = nrmse(Observer(paper).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
         panels[corner] = (run.force_n, run.true_force_n, bus)
         lines.append((f"{sc.name}/{corner}", bus, offline, ref))
@@ -171,7 +179,7 @@ def _vehicle(
         out / f"demo-{sc.name}.png",
         time_s,
         panels,
-        title=f"{sc.name}: force over the bus, four corners ({spec.method}, "
+        title=f"{sc.name}: force over the bus, four corners ({observer_file.method}, "
         f"{t:g} s; road in green)",
         road_m={c: r.road_m for c, r in result.corners.items()},
     )

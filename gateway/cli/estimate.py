@@ -63,9 +63,9 @@ def run(args: argparse.Namespace) -> int:
         check_plot_path(args.plot, inputs=(args.input, args.observer, args.output))
         if not is_stdio(args.output) and Path(args.plot).resolve() == Path(args.output).resolve():
             raise DataError(f"{args.plot}: the plot and the CSV output are the same file")
-    spec = load_observer(args.observer)
-    est = StreamingEstimator(spec)
-    score = RunningNrmse(spec.sample_rate_hz)
+    observer_file = load_observer(args.observer)
+    est = StreamingEstimator(observer_file)
+    score = RunningNrmse(observer_file.sample_rate_hz)
     keep: dict[str, list[np.ndarray]] = {"t": [], "f": [], "u": [], "truth": []}
     with (
         SampleReader(args.input) as reader,
@@ -100,12 +100,12 @@ def run(args: argparse.Namespace) -> int:
                 np.concatenate(keep["f"]),
                 np.concatenate(keep["u"]),
                 truth,
-                title=f"{Path(reader.source).name}: observer {spec.method}",
+                title=f"{Path(reader.source).name}: observer {observer_file.method}",
                 nrmse=nrmse,
             )
     msg = (
-        f"{est.samples} samples at {spec.sample_rate_hz:g} Hz, observer {spec.method} "
-        f"({spec.sha256[:12]}) -> {args.output}"
+        f"{est.samples} samples at {observer_file.sample_rate_hz:g} Hz, observer "
+        f"{observer_file.method} ({observer_file.sha256[:12]}) -> {args.output}"
     )
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
@@ -122,9 +122,9 @@ def run(args: argparse.Namespace) -> int:
                     "output": str(args.output),
                     "samples": est.samples,
                     "bridged": est.bridged,
-                    "sample_rate_hz": spec.sample_rate_hz,
-                    "observer": spec.method,
-                    "observer_sha256": spec.sha256,
+                    "sample_rate_hz": observer_file.sample_rate_hz,
+                    "observer": observer_file.method,
+                    "observer_sha256": observer_file.sha256,
                     "force_nrmse": nrmse,
                     "plot": args.plot,
                 }

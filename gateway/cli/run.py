@@ -51,16 +51,16 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     check_config_inputs(config)
-    spec = load_observer(config.observer)
+    observer_file = load_observer(config.observer)
     if args.live is None:
-        gateway = Gateway(config, observer=spec)
+        gateway = Gateway(config, observer=observer_file)
     else:  # the live view beside the recording: the daemon is handed both
         codec = NetworkCodec(config.dbc)
         gateway = Gateway(
             config,
-            observer=spec,
+            observer=observer_file,
             codec=codec,
-            recorder=recorder_for(config, codec, spec, args.live),
+            recorder=recorder_for(config, codec, observer_file, args.live),
         )
 
     def _stop(signum, _frame):

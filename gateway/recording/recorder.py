@@ -86,11 +86,13 @@ class NullRecorder(Recorder):
     """Recording off: every call does nothing."""
 
 
-def open_recorder(config: Any, codec: Any, spec: Any, *, time_mode: str | None = None) -> Recorder:
+def open_recorder(
+    config: Any, codec: Any, observer_file: Any, *, time_mode: str | None = None
+) -> Recorder:
     """The daemon's recorder: an MCAP recorder when ``config.record_dir`` is set, else a
     :class:`NullRecorder`."""
     if getattr(config, "record_dir", None) is None:
         return NullRecorder()
     from gateway.recording.writer import McapRecorder
 
-    return McapRecorder.for_gateway(config, codec, spec, time_mode=time_mode)
+    return McapRecorder.for_gateway(config, codec, observer_file, time_mode=time_mode)

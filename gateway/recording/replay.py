@@ -122,7 +122,7 @@ def rerun(
     recorded_config = _recorded_config(meta)
     if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
         for loop in gw.corners.values():
-            rate = loop.observer.spec.sample_rate_hz
+            rate = loop.observer.file.sample_rate_hz
             loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
     loops = {loop.force.frame_id: loop for loop in gw.corners.values()}

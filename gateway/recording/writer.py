@@ -139,7 +139,9 @@ class McapRecorder(can.Listener, Recorder):
         os.set_blocking(self._fd, False)
 
     @classmethod
-    def for_gateway(cls, config, codec, spec, *, time_mode: str | None = None) -> McapRecorder:
+    def for_gateway(
+        cls, config, codec, observer_file, *, time_mode: str | None = None
+    ) -> McapRecorder:
         """A recorder for the daemon: DBC, observer file and effective configuration attached;
         the message names, corners and sample rate in the metadata. ``time_mode`` defaults to
         ``config.record_time`` when the configuration has it, else ``"wall"``."""
@@ -154,7 +156,7 @@ class McapRecorder(can.Listener, Recorder):
             config.record_dir,
             channel=str(config.bus.channel),
             corners=config.corners,
-            state_names=spec.state_names,
+            state_names=observer_file.state_names,
             attachments={
                 dbc_name: (
                     "text/plain",
@@ -162,7 +164,7 @@ class McapRecorder(can.Listener, Recorder):
                 ),
                 "observer.json": (
                     "application/json",
-                    json.dumps(spec.to_dict(), indent=1).encode(),
+                    json.dumps(observer_file.to_dict(), indent=1).encode(),
                 ),
                 "config.json": (
                     "application/json",
@@ -170,8 +172,8 @@ class McapRecorder(can.Listener, Recorder):
                 ),
             },
             metadata={
-                "observer_sha256": spec.sha256,
-                "observer_method": spec.method,
+                "observer_sha256": observer_file.sha256,
+                "observer_method": observer_file.method,
                 "dbc": dbc_name,
                 "messages": json.dumps(dict(config.messages), sort_keys=True),
             },
@@ -179,7 +181,7 @@ class McapRecorder(can.Listener, Recorder):
             rotate_bytes=int(config.record_rotate_mb * 2**20) if config.record_rotate_mb else None,
             rotate_s=config.record_rotate_s,
             time_mode=time_mode,
-            sample_rate_hz=spec.sample_rate_hz,
+            sample_rate_hz=observer_file.sample_rate_hz,
         )
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
