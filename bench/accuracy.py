@@ -1,5 +1,5 @@
 """Force-estimation accuracy under every scenario effect: an observer, the paper's gain and
-the round-1 default, on the same samples.
+the 0.1.0 default, on the same samples.
 
     python bench/accuracy.py [--observer FILE] [--json OUT.json] [--check] [SCENARIO ...]
 
@@ -7,8 +7,8 @@ For each scenario (default: every shipped one) the plant (:class:`gateway.plant.
 sensors, actuator, real damper, true parameters) is simulated once and three observers run
 over the same measured samples: the observer under test (``--observer``, default the
 shipped one), the paper's published L (same exact ZOH discretization, same rate) and
-``bench/data/observer-2026-round1.json``, a frozen copy of the default observer as it was
-before the scenario effects existed ("round 1"). The figure is the force NRMSE
+``bench/data/observer-0.1.0.json``, a frozen copy of the default observer as it was
+before the scenario effects existed (release 0.1.0). The figure is the force NRMSE
 rms(F̂ − F)/(max F − min F) after the first 0.5 s, against the real damper force.
 
 Groups, from what the scenario adds to the model (``Scenario.effects()``): ``model`` (none:
@@ -17,7 +17,7 @@ the model's own plant, possibly with other ``[parameters]``), ``single`` (one ef
 
 - every case: no worse than the paper's gain;
 - ``single`` and ``combined``: NRMSE ≤ 0.0234 (the paper's best simulated figure);
-- ``model``: no more than 10 % above the round-1 default;
+- ``model``: no more than 10 % above the 0.1.0 default;
 - cases with an offset or a drift: the mean force error over every 1 s window from 3 s
   on is under 1 % of the force span.
 
@@ -41,11 +41,11 @@ from gateway.plant import Simulation, simulate
 from gateway.scenarios import load_scenario, shipped_scenarios
 
 PAPER_BEST = 0.0234  #: the paper's best simulated figure (Table 3, sinusoidal bumps)
-REGRESSION = 1.10  #: the model cases may lose at most 10 % against round 1
+REGRESSION = 1.10  #: the model cases may lose at most 10 % against 0.1.0
 OFFSET_SETTLE_S = 3.0  #: offsets must be absorbed within this time …
 OFFSET_WINDOW_S = 1.0  #: … judged on the mean error over windows this long
 OFFSET_TOLERANCE = 0.01  #: … as a fraction of the force span
-ROUND1 = Path(__file__).resolve().parent / "data" / "observer-2026-round1.json"
+OBSERVER_0_1_0 = Path(__file__).resolve().parent / "data" / "observer-0.1.0.json"
 
 
 def group(effects: tuple[str, ...]) -> str:
@@ -95,8 +95,8 @@ def misses(row: dict) -> list[str]:
         out.append("worse than the paper's L")
     if row["group"] != "model" and a > PAPER_BEST:
         out.append(f"above {PAPER_BEST}")
-    if row["group"] == "model" and a > REGRESSION * row["nrmse"]["round1"]:
-        out.append(f"{a / row['nrmse']['round1']:.2f}× round 1")
+    if row["group"] == "model" and a > REGRESSION * row["nrmse"]["v0.1.0"]:
+        out.append(f"{a / row['nrmse']['v0.1.0']:.2f}× 0.1.0")
     off = row["offset_error"].get("observer")
     if off is not None and not off < OFFSET_TOLERANCE:
         out.append(f"mean error {100 * off:.1f} % of span after {OFFSET_SETTLE_S:g} s")
@@ -114,15 +114,15 @@ def main() -> int:
     observers = {
         "observer": ours,
         "paper": published_observer(ours.sample_rate_hz, ours.parameters),
-        "round1": ObserverFile.load(ROUND1),
+        "v0.1.0": ObserverFile.load(OBSERVER_0_1_0),
     }
     names = args.scenarios or shipped_scenarios()
     print(
         f"observer {ours.method} ({ours.sha256[:12]}) vs the paper's published L and the "
-        f"round-1 default ({observers['round1'].sha256[:12]}), at {ours.sample_rate_hz:g} Hz"
+        f"0.1.0 default ({observers['v0.1.0'].sha256[:12]}), at {ours.sample_rate_hz:g} Hz"
     )
     head = (
-        f"{'scenario':26s} {'group':8s} {'observer':>9s} {'paper L':>9s} {'round 1':>9s} "
+        f"{'scenario':26s} {'group':8s} {'observer':>9s} {'paper L':>9s} {'0.1.0':>9s} "
         f"{'offset':>7s}  effects; misses"
     )
     print(head)
@@ -138,7 +138,7 @@ def main() -> int:
             what = what.replace("plant", r["plant"])
         print(
             f"{r['scenario']:26s} {r['group']:8s} {n['observer']:9.5f} {n['paper']:9.5f} "
-            f"{n['round1']:9.5f} {off_s:>7s}  {what}"
+            f"{n['v0.1.0']:9.5f} {off_s:>7s}  {what}"
             + (f"; MISSES: {'; '.join(r['misses'])}" if r["misses"] else "")
         )
     failed = [r for r in rows if r["misses"]]
@@ -158,7 +158,7 @@ def main() -> int:
             json.dump(
                 {
                     "observer": ours.sha256,
-                    "round1": observers["round1"].sha256,
+                    "v0.1.0": observers["v0.1.0"].sha256,
                     "targets": {
                         "paper_best": PAPER_BEST,
                         "regression": REGRESSION,

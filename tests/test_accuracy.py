@@ -17,10 +17,10 @@ accuracy = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(accuracy)
 
 
-def row(group, observer, paper, round1, offset=None):
+def row(group, observer, paper, v0_1_0, offset=None):
     return {
         "group": group,
-        "nrmse": {"observer": observer, "paper": paper, "round1": round1},
+        "nrmse": {"observer": observer, "paper": paper, "v0.1.0": v0_1_0},
         "offset_error": {} if offset is None else {"observer": offset},
     }
 
@@ -30,7 +30,7 @@ def test_targets_per_group():
     assert accuracy.misses(row("single", 0.03, 0.04, 0.02)) == ["above 0.0234"]
     assert accuracy.misses(row("combined", 0.02, 0.01, 0.02)) == ["worse than the paper's L"]
     assert accuracy.misses(row("model", 0.0050, 0.0054, 0.0049)) == []  # within 10 %
-    assert accuracy.misses(row("model", 0.0055, 0.0060, 0.0049)) == ["1.12× round 1"]
+    assert accuracy.misses(row("model", 0.0055, 0.0060, 0.0049)) == ["1.12× 0.1.0"]
     assert accuracy.misses(row("single", 0.01, 0.02, 0.01, offset=0.02))[0].startswith("mean error")
     assert accuracy.group(()) == "model" and accuracy.group(("offset",)) == "single"
     assert accuracy.group(("offset", "low-pass")) == "combined"
@@ -64,5 +64,5 @@ def test_the_bench_runs_a_case_and_writes_json(tmp_path):
     data = json.loads(out.read_text())
     (r,) = data["rows"]
     assert r["group"] == "single" and r["effects"] == ["offset"]
-    assert set(r["nrmse"]) == {"observer", "paper", "round1"} and "observer" in r["offset_error"]
+    assert set(r["nrmse"]) == {"observer", "paper", "v0.1.0"} and "observer" in r["offset_error"]
     assert "iso-c-offset-sprung" in res.stdout
