@@ -13,13 +13,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[design,plot,test]'
 	touch $@
 
-# Design the observer, then run the plant emulator and the gateway together in lockstep on
-# python-can's virtual bus over an ISO 8608 class C road and the paper's sinusoidal bumps,
-# then the whole vehicle: four corners on one correlated road (a line each, a 2×2 figure).
+# The shipped default observer (gateway/data/observer.json: `make observer` re-designs it),
+# the plant emulator and the gateway together in lockstep on python-can's virtual bus over an
+# ISO 8608 class C road and the paper's sinusoidal bumps, then the whole vehicle: four
+# corners on one correlated road (a line each, a 2×2 figure).
 demo: $(STAMP)
 	@mkdir -p $(OUT)
-	$(BIN)/damper-gateway design --out $(OUT)/observer.json
-	$(BIN)/damper-gateway demo iso-c sine vehicle-iso-c --observer $(OUT)/observer.json --out $(OUT)
+	$(BIN)/damper-gateway demo iso-c sine vehicle-iso-c --out $(OUT)
 
 # Debian packages the tests use: systemd-analyze checks the units; qemu, a kernel with vcan,
 # busybox and can-utils run the vcan bench where this kernel has no CAN. Installed as root
