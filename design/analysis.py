@@ -26,7 +26,6 @@ import dataclasses
 import itertools
 import json
 import math
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,7 +228,10 @@ def draw_study(
     rng = np.random.default_rng(seed)
     out = np.empty((draws, len(observers)))
     nominal = observers[0].parameters
-    for i in range(draws):
+    plants = (
+        progress_bar(range(draws), desc="robustness", unit="plants") if progress else range(draws)
+    )
+    for i in plants:
         sc = Scenario(
             name=f"draw-{i}",
             duration_s=duration_s,
@@ -242,10 +244,6 @@ def draw_study(
         for j, ob in enumerate(observers):
             force, _ = Observer(ob).run(sim.accel, sim.duty_cycle)
             out[i, j] = nrmse(force, sim.force_n, sim.time_s)
-        if progress:
-            print(f"\rrobustness: plant {i + 1}/{draws}", end="", file=sys.stderr, flush=True)
-    if progress:
-        print(file=sys.stderr)
     return out
 
 

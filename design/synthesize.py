@@ -36,6 +36,7 @@ from gateway import __version__
 from gateway.errors import DesignError
 from gateway.model import STATE_NAMES, QuarterCar, SensorModel
 from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime
+from gateway.progress import progress
 
 
 @dataclass
@@ -63,7 +64,7 @@ def design(spec: DesignSpec) -> DesignResult:
     members, worst = [], 0.0
     nominal = None
     skipped = []
-    for p in grid:
+    for p in progress(grid, desc="adaptation bank", unit="gains"):
         try:
             r = _design_one(replace(single, parameters=p))
         except DesignError as err:
