@@ -68,3 +68,13 @@ def test_analyze_refuses_an_unknown_effect(capsys, tmp_path):
 
     assert main(["analyze", "--effects", "offset", "--out", str(tmp_path)]) == 2
     assert "unknown effect 'offset'" in capsys.readouterr().err
+
+
+def test_analyze_json_prints_the_summary_it_writes(tmp_path, capsys):
+    import json
+
+    from gateway.cli import main
+
+    assert main(["analyze", "--draws", "0", "--json", "--out", str(tmp_path)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads((tmp_path / "summary.json").read_text())

@@ -149,3 +149,16 @@ def test_design_writes_a_verified_file(tmp_path, capsys):
     assert "verification: passed" in text and "certified γ" in text and out.exists()
     assert main(["design", "--method", "paper", "--out", str(tmp_path / "p.json")]) == 2
     assert "infeasible" in capsys.readouterr().err and not (tmp_path / "p.json").exists()
+
+
+def test_demo_json_has_a_row_per_run_and_its_review(tmp_path, capsys):
+    import json
+
+    sc = tmp_path / "short.toml"
+    sc.write_text('name = "short"\nduration_s = 1.0\n[road]\nkind = "sine"\n')
+    assert main(["demo", str(sc), "--json", "--out", str(tmp_path / "o")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    (run,) = d["runs"]
+    (review,) = d["reviews"]
+    assert run["scenario"] == review["scenario"] == "short" and run["frames"] > 2000
+    assert 0 < run["bus_nrmse"] == pytest.approx(review["force_nrmse"], rel=1e-9)

@@ -4,6 +4,7 @@ sensitivity to each effect a vehicle adds."""
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from gateway.cli import load_observer
@@ -54,6 +55,9 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         metavar="S",
         help="seconds simulated per value (default 6)",
     )
+    p.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object on stdout"
+    )
     p.set_defaults(func=run)
 
 
@@ -100,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
         sensitivity_points=args.points if sensitive else 0,
         sensitivity_duration_s=args.duration,
     )
+    if args.json:
+        print(json.dumps(summary, default=float))
+        return 0
     print(format_summary(summary))
     for name in (
         "frequency-response.png",

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import cast
 
@@ -53,10 +55,19 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         help="where the plots and the MCAP recordings go (default out/)",
     )
     add_live_argument(p)
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the figures as one JSON object (a row per scenario and corner) on stdout",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    """The table (or, with ``--json``, one JSON object with a row per scenario and corner)."""
+    rows: list[dict] = []
+    reviewed: list[dict] = []
+    say = _quiet if args.json else print
     try:
         from design.paper import published_observer
     except ImportError as err:  # pragma: no cover - design/ ships with the package
@@ -69,15 +80,15 @@ def run(args: argparse.Namespace) -> int:
     scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
     for sc in scenarios:
         check_scenario_size(sc)
-    print(
+    say(
         f"observer {observer_file.method} ({observer_file.sha256[:12]}) at "
         f"{observer_file.sample_rate_hz:g} Hz, emulator and gateway in lockstep on a virtual bus"
     )
     live = None  # one live view serves every scenario in turn
     if args.live is not None:
         live = LiveView.for_gateway(args.live, Config(), NetworkCodec(), observer_file)
-        print(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
-    print(
+        say(f"live view: ws://{live.host}:{live.port} (Foxglove: open connection)")
+    say(
         f"{'scenario':18s} {'frames':>7s} {'bus NRMSE':>10s} {'offline':>9s} {'paper L':>9s} "
         f"{'time':>6s}  plot"
     )
@@ -88,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
             old.unlink()
         t0 = time.perf_counter()
         if sc.vehicle is not None:
-            reviews.append(_vehicle(sc, observer_file, paper, out, record_dir, live))
+            reviews.append(_vehicle(sc, observer_file, paper, out, record_dir, live, say, rows))
             continue
         config = Config(stale_after_s=1.0, record_dir=record_dir)
         recorder = (
@@ -116,15 +127,27 @@ def run(args: argparse.Namespace) -> int:
             nrmse=bus,
             title=f"{sc.name}: force over the bus ({observer_file.method})",
         )
-        print(
+        say(
             f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
             f"{elapsed:5.1f}s  {png}"
+        )
+        rows.append(
+            {
+                "scenario": sc.name,
+                "corner": config.corners[0],
+                "frames": len(result.frames),
+                "bus_nrmse": bus,
+                "offline_nrmse": offline,
+                "paper_nrmse": ref,
+                "seconds": elapsed,
+                "plot": str(png),
+            }
         )
         reviews.append((sc.name, result.gateway.recorder.files))
     if live is not None:
         live.stop()
-        print(f"live view: {live.sent} records published, {live.dropped} dropped")
-    print("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
+        say(f"live view: {live.sent} records published, {live.dropped} dropped")
+    say("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
     for name, files in reviews:
         rec = read_recordings(files)
         summary = summarize(rec, NetworkCodec())
@@ -134,12 +157,37 @@ def run(args: argparse.Namespace) -> int:
             png = plot_review(
                 rec, NetworkCodec(), cname, out / f"review-{name}{'-' + cname if many else ''}.png"
             )
-            print(
+            say(
                 f"{label:18s} {', '.join(str(f) for f in files)}: "
                 f"{summary['duration_s']:.1f} s, force NRMSE {corner['force_nrmse']:.5f}, "
                 f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}"
             )
+            reviewed.append(
+                {
+                    "scenario": name,
+                    "corner": cname,
+                    "files": [str(f) for f in files],
+                    "duration_s": summary["duration_s"],
+                    "force_nrmse": corner["force_nrmse"],
+                    "latency_p99_us": corner["latency_us"]["p99"],
+                    "plot": str(png),
+                }
+            )
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "observer": {"method": observer_file.method, "sha256": observer_file.sha256},
+                    "runs": rows,
+                    "reviews": reviewed,
+                }
+            )
+        )
     return 0
+
+
+def _quiet(*_args: object, **_kwargs: object) -> None:
+    """``print`` with ``--json``: the table is not printed."""
 
 
 def _vehicle(
@@ -149,6 +197,8 @@ def _vehicle(
     out: Path,
     record_dir: Path,
     live: LiveView | None,
+    say: Callable[..., None],
+    rows: list[dict],
 ) -> tuple[str, list]:
     """A vehicle scenario: every corner in lockstep, one line per corner, a 2×2 figure."""
     t0 = time.perf_counter()
@@ -185,7 +235,19 @@ def _vehicle(
     )
     frames = len(result.frames)
     for i, (label, bus, offline, ref) in enumerate(lines):
-        print(
+        rows.append(
+            {
+                "scenario": sc.name,
+                "corner": label.rsplit("/", 1)[-1],
+                "frames": frames,
+                "bus_nrmse": bus,
+                "offline_nrmse": offline,
+                "paper_nrmse": ref,
+                "seconds": elapsed,
+                "plot": str(png),
+            }
+        )
+        say(
             f"{label:18s} {frames if i == 0 else '':>7} {bus:10.5f} {offline:9.5f} "
             f"{ref:9.5f} {f'{elapsed:5.1f}s' if i == 0 else '':>6s}  {png}"
         )
