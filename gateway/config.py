@@ -40,12 +40,10 @@ the value and what was expected.
 from __future__ import annotations
 
 import configparser
-import functools
 import logging
 import math
 import os
 import string
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -165,34 +163,6 @@ class Config:
 
     def message(self, kind: str, corner: str) -> str:
         return self.messages[kind].format(corner=corner)
-
-    @property
-    def pwm_timeout_s(self) -> float:
-        """Deprecated name of :attr:`duty_timeout_s` (the DBC's ``DutyCycle``)."""
-        return self.duty_timeout_s
-
-
-_dataclass_init = Config.__init__
-
-
-@functools.wraps(_dataclass_init)
-def _config_init(
-    self: Config, *args: Any, pwm_timeout_s: float | None = None, **kwargs: Any
-) -> None:
-    """``Config(pwm_timeout_s=…)``, the deprecated spelling, is still accepted."""
-    if pwm_timeout_s is not None:
-        warnings.warn(
-            "Config(pwm_timeout_s=...) is deprecated: use duty_timeout_s",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        kwargs.setdefault("duty_timeout_s", pwm_timeout_s)
-    _dataclass_init(self, *args, **kwargs)
-
-
-# a dataclass cannot take an init-only keyword that is not a field; mypy forbids assigning a
-# method, which is what this deprecation shim has to do
-Config.__init__ = _config_init  # type: ignore[method-assign]
 
 
 _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {

@@ -223,10 +223,8 @@ def test_duty_timeout_and_its_deprecated_name(tmp_path, caplog):
     f.write_text("[gateway]\npwm_timeout_s = 0.4\n")
     with caplog.at_level(logging.WARNING, logger="gateway.config"):
         c = load_config(f)
-    assert c.duty_timeout_s == 0.4 and c.pwm_timeout_s == 0.4
+    assert c.duty_timeout_s == 0.4
     assert "gateway.pwm_timeout_s is deprecated: rename it gateway.duty_timeout_s" in caplog.text
-    with pytest.warns(DeprecationWarning, match="duty_timeout_s"):
-        assert Config(pwm_timeout_s=2.0).duty_timeout_s == 2.0
 
 
 def test_wrong_config_exits_2_with_one_line(tmp_path, capsys):
