@@ -31,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 from gateway.config import Config  # noqa: E402
 from gateway.fleet import (  # noqa: E402
     find_recordings,
+    local_client,
     review_on_client,
     review_path,
     review_serial,
@@ -86,19 +87,8 @@ def _cpu_s() -> float:
 
 
 def on_cluster(recordings: list[Path], workers: int) -> tuple[object, float, dict]:
-    from distributed import Client, LocalCluster
-
     t0 = time.perf_counter()
-    with (
-        LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=40,
-        ) as cluster,
-        Client(cluster) as client,
-    ):
+    with local_client(workers) as client:
         client.wait_for_workers(workers)
         warm = client.run(review_path, str(recordings[0]))  # each worker imports and reads once
         assert len(warm) == workers

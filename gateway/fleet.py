@@ -20,6 +20,7 @@ carries (offsets, adapted parameters); a column a recording lacks is empty.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
@@ -28,7 +29,7 @@ import pickle
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -347,7 +348,7 @@ def review_fleet(
             f"dask is not installed: reviewed in one process; to scale out: {SCALE_OUT}"
         )
         return res
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler is not None:
         try:
@@ -364,9 +365,19 @@ def review_fleet(
                 ) from None
             return review_on_client(client, recordings, scheduler)
     n = workers or os.cpu_count() or 1
+    with local_client(n) as client:
+        return review_on_client(client, recordings, f"LocalCluster({n})")
+
+
+@contextlib.contextmanager
+def local_client(workers: int) -> Iterator[Any]:
+    """A ``distributed.Client`` on a ``LocalCluster`` of ``workers`` single-threaded worker
+    processes (no dashboard, dask's own log quiet), shut down on exit."""
+    from distributed import Client, LocalCluster
+
     with (
         LocalCluster(
-            n_workers=n,
+            n_workers=workers,
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
@@ -374,7 +385,7 @@ def review_fleet(
         ) as cluster,
         Client(cluster) as client,
     ):
-        return review_on_client(client, recordings, f"LocalCluster({n})")
+        yield client
 
 
 # --- outputs ---------------------------------------------------------------------------
