@@ -42,6 +42,7 @@ import can
 from gateway.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
 from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
+from gateway.recording.sink import observer_schema
 
 if TYPE_CHECKING:  # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener
@@ -62,24 +63,11 @@ COUNTERS_SCHEMA = {
 
 
 def estimate_schema(state_names: tuple[str, ...] | list[str]) -> dict[str, Any]:
-    """``damper_gateway/Estimate``, the recording's ``/observer/<corner>`` schema."""
-    return {
-        "title": "damper_gateway/Estimate",
-        "type": "object",
-        "properties": {
-            "corner": {"type": "string"},
-            "force_n": {"type": "number"},
-            "status": {"type": "string", "enum": [s.name for s in Status]},
-            "status_code": {"type": "integer"},
-            "states": {
-                "type": "object",
-                "properties": {n: {"type": "number"} for n in state_names},
-            },
-            "innovation_mps2": {"type": "array", "items": {"type": "number"}},
-            "latency_us": {"type": "number"},
-            "samples": {"type": "integer"},
-        },
-    }
+    """``damper_gateway/Estimate``, the recording's ``/observer/<corner>`` schema, with the
+    status names enumerated."""
+    schema = observer_schema(list(state_names))
+    schema["properties"]["status"]["enum"] = [s.name for s in Status]
+    return schema
 
 
 def message_schema(codec_message: Any) -> dict[str, Any]:
