@@ -95,7 +95,7 @@ def input_format(path: Path) -> str:
     return suffix
 
 
-class _Counting:
+class CountingReader:
     """A file wrapper that knows its offset even when a read fails half-way.
 
     mcap's ``StreamReader`` takes it as it is: ``read()`` is all it calls (its annotation
@@ -225,10 +225,10 @@ class RecordingSource:
     def _read_header(self, path: Path) -> None:
         """Attachments and metadata: the records before the first channel or message."""
         with self._open(path) as fh:
-            counting = _Counting(fh)
+            counting = CountingReader(fh)
             try:
                 for record in StreamReader(
-                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see _Counting)
+                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see CountingReader)
                     record_size_limit=RECORD_SIZE_LIMIT,
                 ).records:
                     if isinstance(record, (Channel, Message, Schema)):
@@ -303,7 +303,7 @@ class RecordingSource:
 
     def _mcap_events(self, path: Path, bar: Any) -> Iterator[Event]:
         fh = self._open(path)
-        counting = _Counting(fh, bar)
+        counting = CountingReader(fh, bar)
         channels: dict[int, tuple[int, str]] = {}
         last_good = 0
         size = path.stat().st_size
@@ -311,7 +311,7 @@ class RecordingSource:
         try:
             try:
                 reader = StreamReader(
-                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see _Counting)
+                    counting,  # type: ignore[arg-type]  # read() is all mcap needs (see CountingReader)
                     record_size_limit=RECORD_SIZE_LIMIT,
                     validate_crcs=True,
                 )

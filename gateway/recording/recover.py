@@ -36,7 +36,7 @@ from mcap.writer import CompressionType, Writer
 from gateway import __version__
 from gateway.progress import progress
 from gateway.recording.export import check_not_input, exclusive_temporary
-from gateway.recording.reader import RECORD_SIZE_LIMIT, RecordingError
+from gateway.recording.reader import RECORD_SIZE_LIMIT, CountingReader, RecordingError
 
 _CHUNK_HEAD = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
 
@@ -62,23 +62,6 @@ class RecoverResult:
             "input_finished": self.finished,
             "bytes_lost": self.bytes_lost,
         }
-
-
-class _Counting:
-    def __init__(self, fh: Any, bar: Any = None) -> None:
-        self.fh = fh
-        self.offset = 0
-        self.bar = bar
-
-    def readable(self) -> bool:
-        return True
-
-    def read(self, n: int = -1) -> bytes:
-        b = self.fh.read(n)
-        self.offset += len(b)
-        if self.bar is not None:
-            self.bar.update(len(b))
-        return b
 
 
 class _Copier:
@@ -221,7 +204,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
         ):
             writer = Writer(dst, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
             copier = _Copier(writer, result)
-            counting = _Counting(fh, bar)
+            counting = CountingReader(fh, bar)
             last_good = 0
             try:
                 # mcap reads any object with read() as it is; its annotation names types only
