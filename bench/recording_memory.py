@@ -121,9 +121,11 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
                 pipe.STEP_HEAD.pack(
                     t,
                     rx.arbitration_id,
+                    0,
                     len(a),
                     t,
                     out.arbitration_id,
+                    0,
                     len(out.data),
                     i,
                     int(loop.status),

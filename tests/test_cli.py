@@ -1,5 +1,6 @@
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -178,3 +179,33 @@ def test_every_subcommand_prints_its_help(command, capsys):
         main([command, "--help"])
     assert exit_.value.code == 0
     assert command in capsys.readouterr().out
+
+
+def test_demo_runs_a_vehicle_on_the_can_fd_bench_network(tmp_path, capsys):
+    import json
+
+    from gateway.recording.reader import read_recordings
+
+    shipped = Path("gateway/data/scenarios/vehicle-iso-c.toml").read_text()
+    sc = tmp_path / "car.toml"
+    sc.write_text(
+        shipped.replace('name = "vehicle-iso-c"', 'name = "car"').replace(
+            "duration_s = 10.0", "duration_s = 1.2"
+        )
+    )
+    assert main(["demo", str(sc), "--json", "--out", str(tmp_path / "o")]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert sorted(r["corner"] for r in d["runs"]) == ["FL", "FR", "RL", "RR"]
+    for run, review in zip(d["runs"], d["reviews"], strict=True):  # truth read from TRUTH
+        assert 0 < run["bus_nrmse"] == pytest.approx(review["force_nrmse"], rel=1e-9)
+    rec = read_recordings(sorted((tmp_path / "o" / "recordings" / "car").glob("*.mcap")))
+    frames = list(rec.frames)
+    assert len(frames) > 4 * 1200 and all(f.is_fd for f in frames)
+
+
+def test_demo_refuses_a_run_shorter_than_its_nrmse_skips(tmp_path, capsys):
+    sc = tmp_path / "blip.toml"
+    sc.write_text('name = "blip"\nduration_s = 0.3\n[road]\nkind = "sine"\n')
+    assert main(["demo", str(sc), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "'blip'" in err and "duration_s = 0.3" in err and "Traceback" not in err

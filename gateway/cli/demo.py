@@ -7,6 +7,8 @@ import json
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from importlib import resources
 from pathlib import Path
 from typing import cast
 
@@ -15,7 +17,7 @@ import numpy as np
 from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
 from gateway.codec import NetworkCodec
 from gateway.config import Config
-from gateway.errors import DamperGatewayError
+from gateway.errors import ConfigError, DamperGatewayError
 from gateway.fsutil import ensure_directory
 from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.loopback import run_lockstep
@@ -25,8 +27,11 @@ from gateway.plant import Simulation, simulate
 from gateway.plotting import plot_corners, plot_force
 from gateway.recording.reader import read_recordings
 from gateway.recording.recorder import Recorder
-from gateway.recording.review import bus_force_nrmse, plot_review, summarize
+from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize
 from gateway.scenarios import Scenario
+
+#: The CAN FD bench network's data-phase bitrate (``configs/vehicle-fd.toml``).
+FD_DATA_BITRATE = 5_000_000
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -80,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
     scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
     for sc in scenarios:
         check_scenario_size(sc)
+        if sc.duration_s <= SKIP_S:
+            raise ConfigError(
+                f"scenario {sc.name!r}: duration_s = {sc.duration_s:g}: the demo's NRMSE "
+                f"leaves out the first {SKIP_S:g} s; expected a longer run"
+            )
     say(
         f"observer {observer_file.method} ({observer_file.sha256[:12]}) at "
         f"{observer_file.sample_rate_hz:g} Hz, emulator and gateway in lockstep on a virtual bus"
@@ -142,16 +152,17 @@ def run(args: argparse.Namespace) -> int:
     say("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
     for name, files in reviews:
         rec = read_recordings(files)
-        summary = summarize(rec, NetworkCodec())
+        codec = rec.source.codec() if rec.source is not None else NetworkCodec()  # its own DBC
+        summary = summarize(rec, codec)
         many = len(summary["corners"]) > 1
         for cname, corner in summary["corners"].items():
             label = f"{name}/{cname}" if many else name
             png = plot_review(
-                rec, NetworkCodec(), cname, out / f"review-{name}{'-' + cname if many else ''}.png"
+                rec, codec, cname, out / f"review-{name}{'-' + cname if many else ''}.png"
             )
             say(
                 f"{label:18s} {', '.join(str(f) for f in files)}: "
-                f"{summary['duration_s']:.1f} s, force NRMSE {corner['force_nrmse']:.5f}, "
+                f"{summary['duration_s']:.1f} s, force NRMSE {_figure(corner.get('force_nrmse'))}, "
                 f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}"
             )
             reviewed.append(
@@ -160,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
                     "corner": cname,
                     "files": [str(f) for f in files],
                     "duration_s": summary["duration_s"],
-                    "force_nrmse": corner["force_nrmse"],
+                    "force_nrmse": corner.get("force_nrmse"),
                     "latency_p99_us": corner["latency_us"]["p99"],
                     "plot": str(png),
                 }
@@ -194,6 +205,11 @@ def _offline(observer_file: ObserverFile, sim: Simulation) -> float:
     return nrmse(force, sim.force_n, sim.time_s)
 
 
+def _figure(value: float | None) -> str:
+    """An NRMSE for the table; a review of less than a second has none."""
+    return "n/a (under 1 s)" if value is None else f"{value:.5f}"
+
+
 def _quiet(*_args: object, **_kwargs: object) -> None:
     """``print`` with ``--json``: the table is not printed."""
 
@@ -208,9 +224,17 @@ def _vehicle(
     say: Callable[..., None],
     rows: list[dict],
 ) -> tuple[str, list]:
-    """A vehicle scenario: every corner in lockstep, one line per corner, a 2×2 figure."""
+    """A vehicle scenario: every corner in lockstep on the four-corner CAN FD bench network
+    (the shipped copy of ``dbc/damper_bench_fd.dbc``, as ``configs/vehicle-fd.toml``), one
+    line per corner, a 2×2 figure."""
     t0 = time.perf_counter()
     config = Config(stale_after_s=1.0, record_dir=record_dir, corners=sc.corners)
+    config = replace(
+        config,
+        bus=replace(config.bus, fd=True, data_bitrate=FD_DATA_BITRATE),
+        dbc=Path(str(resources.files("gateway.data").joinpath("damper_bench_fd.dbc"))),
+        messages={**config.messages, "truth": "TRUTH"},
+    )
     result = run_lockstep(
         sc, config, observer=observer_file, recorder=_recorder(config, observer_file, live)
     )

@@ -8,9 +8,9 @@ mode …); then, in the order the loop handled them:
 kind           payload
 =============  ============================================================================
 ``RX``, ``TX`` :data:`FRAME`: timestamp (s), ID, flags (:data:`F_EXT` …), length; the data
-``STEP``       one sample: :data:`STEP_HEAD` (rx timestamp, ID, length; tx timestamp, ID,
-               length; corner index, status, samples, latency µs, force N); then the rx data,
-               the tx data, the innovation and the states (float64, little endian)
+``STEP``       one sample: :data:`STEP_HEAD` (rx timestamp, ID, flags, length; tx timestamp,
+               ID, flags, length; corner index, status, samples, latency µs, force N); then
+               the rx data, the tx data, the innovation and the states (float64, little endian)
 ``ESTIMATE``   :data:`EST_HEAD` (timestamp, corner, status, samples, latency, force); then the
                innovation and the states (float64)
 ``COUNTERS``   timestamp (float64); then the counters as JSON
@@ -34,8 +34,9 @@ KINDS = (HEADER, RX, TX, ESTIMATE, COUNTERS, STEP)
 RECORD = struct.Struct("<BI")  #: kind, payload length
 FRAME = struct.Struct("<dIBB")  #: timestamp, id, flags, dlc; then the data bytes
 EST_HEAD = struct.Struct("<dBBIdd")  #: timestamp, corner, status, samples, latency µs, force
-#: rx timestamp, id, length; tx timestamp, id, length; corner, status, samples, latency, force
-STEP_HEAD = struct.Struct("<dIBdIBBBIdd")
+#: rx timestamp, id, flags, length; tx timestamp, id, flags, length; corner, status, samples,
+#: latency, force
+STEP_HEAD = struct.Struct("<dIBBdIBBBBIdd")
 TIMESTAMP = struct.Struct("<d")
 
 F_EXT, F_REMOTE, F_ERROR, F_FD = 1, 2, 4, 8

@@ -174,14 +174,14 @@ class McapSink:
 
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
-            (t_rx, id_rx, n_rx, t_tx, id_tx, n_tx, corner, status, samples, latency, force) = (
-                pipe.STEP_HEAD.unpack_from(payload)
-            )
+            head = pipe.STEP_HEAD.unpack_from(payload)
+            t_rx, id_rx, f_rx, n_rx, t_tx, id_tx, f_tx, n_tx = head[:8]
+            corner, status, samples, latency, force = head[8:]
             o = pipe.STEP_HEAD.size
             rx = payload[o : o + n_rx]
             t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
-            self.frame(RX, t_rx, id_rx, 0, rx, t_ns)
-            self.frame(TX, t_tx, id_tx, 0, payload[o + n_rx : o + n_rx + n_tx], t_ns)
+            self.frame(RX, t_rx, id_rx, f_rx, rx, t_ns)
+            self.frame(TX, t_tx, id_tx, f_tx, payload[o + n_rx : o + n_rx + n_tx], t_ns)
             self.estimate(
                 t_rx, corner, status, samples, latency, force, payload[o + n_rx + n_tx :], t_ns
             )

@@ -200,8 +200,8 @@ class McapRecorder(can.Listener, Recorder):
         self._push(pipe.RX if direction == "rx" else pipe.TX, self._pack_frame(msg))
 
     def step(self, step: Step | can.Message, *args: Any) -> None:
-        """One sample in one record (standard-ID data frames, the loop's hot path): the
-        accelerometer frame, the force frame and the estimate, packed in one call.
+        """One sample in one record (standard-ID data frames, classic or CAN FD; the loop's
+        hot path): the accelerometer frame, the force frame and the estimate, in one call.
 
         Takes a :class:`Step`; the nine positional arguments of earlier versions
         (``rx, tx, corner, force, status, samples, latency_us, innovation, states``) still work.
@@ -211,9 +211,11 @@ class McapRecorder(can.Listener, Recorder):
         payload = pipe.STEP_HEAD.pack(
             s.rx.timestamp,
             s.rx.arbitration_id,
+            pipe.F_FD * s.rx.is_fd,
             len(rxd),
             s.tx.timestamp,
             s.tx.arbitration_id,
+            pipe.F_FD * s.tx.is_fd,
             len(txd),
             self.corners[s.corner],
             s.status,
