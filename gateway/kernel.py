@@ -53,6 +53,9 @@ log = logging.getLogger(__name__)
 #: Kernel names :func:`select` takes (also from the environment variable ``KERNEL_ENV``).
 KERNELS = ("auto", "numba", "reference")
 KERNEL_ENV = "DAMPER_GATEWAY_KERNEL"
+#: The compiled loops over the dense matrices, which :func:`select` also takes: the
+#: benchmark's and the tests' yardstick for the packed path (not a choice to run on).
+DENSE = "numba-dense"
 #: Rows of ``S`` after the 2n state rows.
 EXTRA_ROWS = 7
 
@@ -233,14 +236,264 @@ def ref_run(
 
 
 # -- the compiled path ---------------------------------------------------------------------
-# Plain Python loops over the flat parameters, member by member (a 1-d view on its row of
-# S and its slice of P), sums in scalars (in registers); compiled by numba (never run
-# uncompiled: that is what the reference is for). Member k's parameters start at
+# Plain Python loops, member by member, sums in scalars (in registers); compiled by numba
+# (never run uncompiled: that is what the reference is for).
+#
+# The members' matrices are sparse (a bank pads every member to the largest state vector,
+# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps only
+# their nonzeros, found from the matrices themselves (any observer file packs). One flat
+# float64 array P; a slot marked (u) holds a uint64 (the same 8 bytes, read through
+# ``P.view(np.uint64)``): a position in P or a column of S. Unsigned, because numba checks
+# every signed index for a negative value (which counts from the end), and those checks
+# cost more than the arithmetic they guard::
+#
+#     P[0], P[1]          α_NIS, α_exc
+#     P[2 + k]      (u)   o: where member k's block starts
+#     o + 0 … 2           w: S⁻¹₀₀, 2 S⁻¹₀₁, S⁻¹₁₁
+#     o + 3 … 9     (u)   where its sections start: F, G, B_Φ, Γ, C row 0, C row 1, H
+#     o + 10 …            M, n × 2 row-major, dense (as the ``gain`` argument)
+#     F section     (u)   count of the rows that are not zero; then, for each row,
+#                         (u) i, (u) its count, then ((u) n + j, Fᵢⱼ) for each nonzero
+#     G section     (u)   count; then ((u) i, Gᵢ₀, Gᵢ₁) for each row of G that is not zero
+#     B_Φ, Γ, C, H  (u)   count; then ((u) the column of S, vⱼ) for each nonzero
+#                         (B_Φ: x̂⁻ᵢ, column i; Γ and H: x̂ⱼ, n + j; C: x̂⁻ⱼ, j)
+#
+# Indices increase within a row, so every sum takes its terms in the order of the dense
+# loops, with the +0.0·x terms left out: for finite values, the same bits (a sum that
+# starts at +0.0 is never −0.0, and adding ±0.0 to it changes nothing). Padded states stay
+# in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0 for a row nothing drives
+# (as on the dense path), and the bound over every state of every member.
+
+#: Values before a member's M in its block (w, then the seven section positions).
+MEMBER_HEAD = 10
+_SECTIONS = ("F", "G", "B_phi", "Gamma", "C0", "C1", "H")
+
+
+def pack(p: Stacked) -> np.ndarray:
+    """The compiled path's parameters: the nonzeros only (layout above)."""
+    K, n = p.F.shape[:2]
+    vals: list[float] = [p.alpha_nis, p.alpha_exc, *([0.0] * K)]
+    ints: dict[int, int] = {}  # the (u) slots: position → value
+
+    def u(value: int) -> None:
+        ints[len(vals)] = int(value)
+        vals.append(0.0)
+
+    def pairs(col: np.ndarray, v: np.ndarray) -> None:
+        for c, x in zip(col.tolist(), v.tolist(), strict=True):
+            u(c)
+            vals.append(x)
+
+    for k in range(K):
+        o = len(vals)
+        ints[2 + k] = o
+        vals += p.w[k].tolist() + [0.0] * 7 + p.M[k].ravel().tolist()
+        sec = dict.fromkeys(_SECTIONS, 0)
+        sec["F"] = len(vals)
+        rows = [(i, np.flatnonzero(row != 0.0)) for i, row in enumerate(p.F[k])]
+        rows = [(i, j) for i, j in rows if len(j)]
+        u(len(rows))
+        for i, j in rows:
+            u(i)
+            u(len(j))
+            pairs(n + j, p.F[k, i, j])
+        sec["G"] = len(vals)
+        g = np.flatnonzero(np.any(p.G[k] != 0.0, axis=1))
+        u(len(g))
+        for i in g.tolist():
+            u(i)
+            vals += p.G[k, i].tolist()
+        for name, v, off in (
+            ("B_phi", p.B[k], 0),
+            ("Gamma", p.Gam[k], n),
+            ("C0", p.C[k, 0], 0),
+            ("C1", p.C[k, 1], 0),
+            ("H", p.H[k], n),
+        ):
+            sec[name] = len(vals)
+            j = np.flatnonzero(v != 0.0)
+            u(len(j))
+            pairs(off + j, v[j])
+        for s, name in enumerate(_SECTIONS):
+            ints[o + 3 + s] = sec[name]
+    P = np.asarray(vals, dtype=float)
+    U = P.view(np.uint64)
+    for pos, value in ints.items():
+        U[pos] = value
+    return P
+
+
+def nonzeros(P: np.ndarray, K: int) -> dict[str, int]:
+    """The nonzeros :func:`pack` kept of each matrix, over the K members."""
+    U = P.view(np.uint64)
+    out = dict.fromkeys(("F", "G", "B_phi", "Gamma", "C", "H"), 0)
+    for k in range(K):
+        o = int(U[2 + k])
+        q = int(U[o + 3])
+        for _ in range(int(U[q])):
+            out["F"] += int(U[q + 2])
+            q += 2 + 2 * int(U[q + 2])
+        out["G"] += 2 * int(U[int(U[o + 4])])
+        for name, s in (("B_phi", 5), ("Gamma", 6), ("C", 7), ("C", 8), ("H", 9)):
+            out[name] += int(U[int(U[o + s])])
+    return out
+
+
+_U1, _U2, _U3 = np.uint64(1), np.uint64(2), np.uint64(3)
+_U_M = np.uint64(MEMBER_HEAD)
+
+
+def _jit_tanh(z):
+    """tanh z with z's sign: expm1(2|z|) / (expm1(2|z|) + 2) below |z| = 0.5 (no
+    cancellation there), 1 − 2 / (exp(2|z|) + 1) up to 20, 1 from there (tanh rounds to 1
+    from |z| ≈ 19.06); NaN gives NaN. Within a few ulp of tanh, and cheaper than libm's."""
+    a = abs(z)
+    if a < 0.5:
+        e = math.expm1(2.0 * a)
+        t = e / (e + 2.0)
+    elif a < 20.0:
+        t = 1.0 - 2.0 / (math.exp(2.0 * a) + 1.0)
+    elif a == a:
+        t = 1.0
+    else:
+        return z
+    return math.copysign(t, z)
+
+
+def _jit_dot(P, U, p, S, k):
+    """Σ vⱼ S[k, cⱼ] over the sparse vector at P[p] (in the order of its entries)."""
+    s = 0.0
+    q = p + _U1
+    for _ in range(U[p]):
+        s += P[q + _U1] * S[k, U[q]]
+        q += _U2
+    return s
+
+
+def _jit_measure(P, U, o, S, k, n):
+    """ŷ = C x̂⁻ of member k (its block at o); returns max |x̂⁻| over its n states (∞ when
+    one is not finite)."""
+    S[k, 2 * n + 3] = _DOT(P, U, U[o + _U3 + _U3 + _U1], S, k)
+    S[k, 2 * n + 4] = _DOT(P, U, U[o + _U3 + _U3 + _U2], S, k)
+    m = 0.0
+    for j in range(n):
+        v = abs(S[k, j])
+        v = v if v == v else math.inf
+        m = v if v > m else m
+    return m
+
+
+def _jit_predict(P, U, o, S, k, n, y0, y1, phi):
+    """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound."""
+    for i in range(n):
+        S[k, i] = 0.0
+    q = U[o + _U3]
+    R = U[q]
+    q += _U1
+    for _ in range(R):
+        i = U[q]
+        L = U[q + _U1]
+        q += _U2
+        acc = 0.0
+        for _ in range(L):
+            acc += P[q + _U1] * S[k, U[q]]
+            q += _U2
+        S[k, i] = acc
+    q = U[o + _U3 + _U1]
+    c = U[q]
+    q += _U1
+    for _ in range(c):
+        i = U[q]
+        S[k, i] = S[k, i] + (P[q + _U1] * y0 + P[q + _U2] * y1)
+        q += _U3
+    q = U[o + _U3 + _U2]
+    c = U[q]
+    q += _U1
+    for _ in range(c):
+        i = U[q]
+        S[k, i] = S[k, i] + P[q + _U1] * phi
+        q += _U2
+    return _MEASURE(P, U, o, S, k, n)
+
+
+def _jit_step(P, S, gain, a, b, u, sel):
+    U = P.view(np.uint64)
+    K = S.shape[0]
+    n = (S.shape[1] - 7) // 2
+    Kg = gain.shape[0]
+    al = P[0]
+    m = 0.0
+    for k in range(K):
+        o = U[2 + k]
+        n0 = a - S[k, 2 * n + 3]
+        n1 = b - S[k, 2 * n + 4]
+        S[k, 2 * n] = n0
+        S[k, 2 * n + 1] = n1
+        if Kg == 0:
+            q = o + _U_M
+            for i in range(n):
+                S[k, n + i] = S[k, i] + P[q] * n0 + P[q + _U1] * n1
+                q += _U2
+        else:
+            g = k if Kg > 1 else 0
+            for i in range(n):
+                S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
+        phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
+        v = _PREDICT(P, U, o, S, k, n, a, b, phi)
+        m = v if v > m else m
+        qn = n0 * (P[o] * n0 + P[o + _U1] * n1) + P[o + _U2] * n1 * n1
+        S[k, 2 * n + 2] += al * (qn - S[k, 2 * n + 2])
+    S[0, 2 * n + 6] += P[1] * (a * a + b * b - S[0, 2 * n + 6])
+    S[0, 2 * n + 5] = m
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+
+
+def _jit_skip(P, S, u):
+    U = P.view(np.uint64)
+    n = (S.shape[1] - 7) // 2
+    m = 0.0
+    for k in range(S.shape[0]):
+        o = U[2 + k]
+        for j in range(n):
+            S[k, n + j] = S[k, j]
+        phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
+        v = _PREDICT(P, U, o, S, k, n, S[k, 2 * n + 3], S[k, 2 * n + 4], phi)
+        m = v if v > m else m
+    S[0, 2 * n + 5] = m
+
+
+def _jit_refresh(P, S):
+    """ŷ = C x̂⁻ of every member, and max |x̂⁻| (∞ when one is not finite)."""
+    U = P.view(np.uint64)
+    n = (S.shape[1] - 7) // 2
+    m = 0.0
+    for k in range(S.shape[0]):
+        v = _MEASURE(P, U, U[2 + k], S, k, n)
+        m = v if v > m else m
+    S[0, 2 * n + 5] = m
+
+
+def _jit_output(P, S, sel):
+    U = P.view(np.uint64)
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+
+
+def _jit_run(P, S, gain, accel, duty, sel, force, states):
+    n = (S.shape[1] - 7) // 2
+    for t in range(duty.shape[0]):
+        force[t] = _STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
+        for j in range(n):
+            states[t, j] = S[sel, n + j]
+
+
+# -- the dense compiled path: the same loops over every matrix entry -----------------------
+# Kept for the benchmark and the tests (the packed path against it, bit for bit), not
+# selected by any observer. :func:`flatten` packs it: member k's parameters start at
 # 2 + k·stride(n): F 0, G n², M n² + 2n, C n² + 4n, B n² + 6n, Γ n² + 7n, H n² + 8n,
 # w n² + 9n.
 
 
-def _jit_step(P, S, gain, a, b, u, sel):
+def _dense_step(P, S, gain, a, b, u, sel):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -271,7 +524,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
                 xi = Sk[i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
                 Sk[n + i] = xi
                 z += Pk[oGam + i] * xi
-        phi = u * math.tanh(z)
+        phi = u * _TANH(z)
         for i in range(n):
             acc = 0.0
             for j in range(n):
@@ -280,7 +533,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
         q = n0 * (Pk[oW] * n0 + Pk[oW + 1] * n1) + Pk[oW + 2] * n1 * n1
         Sk[2 * n + 2] += al * (q - Sk[2 * n + 2])
     S[0, 2 * n + 6] += al_exc * (a * a + b * b - S[0, 2 * n + 6])
-    _PREDICTED(P, S)
+    _DENSE_PREDICTED(P, S)
     oH = 2 + sel * st + n * n + 8 * n
     f = 0.0
     for j in range(n):
@@ -288,7 +541,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
     return f
 
 
-def _jit_skip(P, S, u):
+def _dense_skip(P, S, u):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -305,17 +558,16 @@ def _jit_skip(P, S, u):
             z += Pk[oGam + j] * xj
         y0 = Sk[2 * n + 3]
         y1 = Sk[2 * n + 4]
-        phi = u * math.tanh(z)
+        phi = u * _TANH(z)
         for i in range(n):
             acc = 0.0
             for j in range(n):
                 acc += Pk[i * n + j] * Sk[n + j]
             Sk[i] = acc + (Pk[oG + 2 * i] * y0 + Pk[oG + 2 * i + 1] * y1) + Pk[oC + 2 * n + i] * phi
-    _PREDICTED(P, S)
+    _DENSE_PREDICTED(P, S)
 
 
-def _jit_predicted(P, S):
-    """ŷ = C x̂⁻ of every member, and max |x̂⁻| (∞ when one is not finite)."""
+def _dense_predicted(P, S):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -337,7 +589,7 @@ def _jit_predicted(P, S):
     S[0, 2 * n + 5] = m
 
 
-def _jit_output(P, S, sel):
+def _dense_output(P, S, sel):
     n = (S.shape[1] - 7) // 2
     oH = 2 + sel * (n * n + 9 * n + 3) + n * n + 8 * n
     f = 0.0
@@ -346,16 +598,22 @@ def _jit_output(P, S, sel):
     return f
 
 
-def _jit_run(P, S, gain, accel, duty, sel, force, states):
+def _dense_run(P, S, gain, accel, duty, sel, force, states):
     n = (S.shape[1] - 7) // 2
     for t in range(duty.shape[0]):
-        force[t] = _STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
+        force[t] = _DENSE_STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
         for j in range(n):
             states[t, j] = S[sel, n + j]
 
 
-_STEP: Any = None  #: the compiled step, which the compiled run calls
-_PREDICTED: Any = None  #: the compiled _jit_predicted, which step and skip call
+# The compiled functions the others call (numba binds them when it compiles a caller).
+_TANH: Any = None
+_DOT: Any = None
+_MEASURE: Any = None
+_PREDICT: Any = None
+_STEP: Any = None
+_DENSE_PREDICTED: Any = None
+_DENSE_STEP: Any = None
 
 
 REFERENCE = SimpleNamespace(
@@ -398,37 +656,90 @@ def numba_module() -> Any:
     return numba
 
 
-def jit(sig: Any, fn: Callable[..., Any]) -> Any:
+def jit(sig: Any, fn: Callable[..., Any], inline: bool = False) -> Any:
     """``fn`` compiled for the one signature ``sig`` (cached on disk); a call with other
-    argument types is a TypeError, never a compilation in the middle of a run."""
+    argument types is a TypeError, never a compilation in the middle of a run. ``inline``:
+    a helper the compiled functions that call it take into their own code."""
     numba = numba_module()
-    d = numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
+    opts = {"inline": "always"} if inline else {}
+    d = numba.njit(sig, cache=True, nogil=True, error_model="numpy", **opts)(fn)
     d.disable_compile()
     return d
+
+
+def _signatures(numba: Any) -> dict[str, Any]:
+    f8, i8 = numba.float64, numba.int64
+    P, S, G3 = f8[::1], f8[:, ::1], f8[:, :, ::1]
+    return {
+        "step": f8(P, S, G3, f8, f8, f8, i8),
+        "skip": numba.void(P, S, f8),
+        "output": f8(P, S, i8),
+        "refresh": numba.void(P, S),
+        "run": numba.void(P, S, G3, S, P, i8, P, S),
+    }
+
+
+def _helpers(numba: Any) -> None:
+    """The compiled functions the kernels call (compiled first, bound as globals)."""
+    global _TANH, _DOT, _MEASURE, _PREDICT
+    if _PREDICT is not None:
+        return
+    f8, i8 = numba.float64, numba.int64
+    u8 = numba.uint64
+    P, U, S = f8[::1], u8[::1], f8[:, ::1]
+    _TANH = jit(f8(f8), _jit_tanh, inline=True)
+    _DOT = jit(f8(P, U, u8, S, i8), _jit_dot, inline=True)
+    _MEASURE = jit(f8(P, U, u8, S, i8, i8), _jit_measure, inline=True)
+    _PREDICT = jit(f8(P, U, u8, S, i8, i8, f8, f8, f8), _jit_predict, inline=True)
 
 
 def compiled() -> SimpleNamespace:
     """The compiled kernel (numba, compiled once per machine and cached; loaded from the
     cache in a later process); :class:`KernelUnavailableError` when it cannot run here."""
-    global _compiled, _STEP, _PREDICTED
+    global _compiled, _STEP
     if _compiled is not None:
         return _compiled
     numba = numba_module()
-    f8, i8 = numba.float64, numba.int64
-    P, S, G3 = f8[::1], f8[:, ::1], f8[:, :, ::1]
-
-    refresh = _PREDICTED = jit(numba.void(P, S), _jit_predicted)
-    step = _STEP = jit(f8(P, S, G3, f8, f8, f8, i8), _jit_step)
+    sig = _signatures(numba)
+    _helpers(numba)
+    step = _STEP = jit(sig["step"], _jit_step)
     _compiled = SimpleNamespace(
         name="numba",
-        pack=flatten,
+        pack=pack,
         step=step,
-        skip=jit(numba.void(P, S, f8), _jit_skip),
-        output=jit(f8(P, S, i8), _jit_output),
-        refresh=refresh,
-        run=jit(numba.void(P, S, G3, S, P, i8, P, S), _jit_run),
+        skip=jit(sig["skip"], _jit_skip),
+        output=jit(sig["output"], _jit_output),
+        refresh=jit(sig["refresh"], _jit_refresh),
+        run=jit(sig["run"], _jit_run),
     )
     return _compiled
+
+
+_compiled_dense: SimpleNamespace | None = None
+
+
+def compiled_dense() -> SimpleNamespace:
+    """The compiled loops over every entry of the dense matrices (:func:`flatten`), the
+    same functions as :func:`compiled`: what the packed path is measured and tested
+    against (the same bits for finite values). No observer selects it."""
+    global _compiled_dense, _DENSE_PREDICTED, _DENSE_STEP
+    if _compiled_dense is not None:
+        return _compiled_dense
+    numba = numba_module()
+    sig = _signatures(numba)
+    _helpers(numba)
+    refresh = _DENSE_PREDICTED = jit(sig["refresh"], _dense_predicted)
+    step = _DENSE_STEP = jit(sig["step"], _dense_step)
+    _compiled_dense = SimpleNamespace(
+        name="numba-dense",
+        pack=flatten,
+        step=step,
+        skip=jit(sig["skip"], _dense_skip),
+        output=jit(sig["output"], _dense_output),
+        refresh=refresh,
+        run=jit(sig["run"], _dense_run),
+    )
+    return _compiled_dense
 
 
 @dataclass(frozen=True)
@@ -442,6 +753,8 @@ def select(name: str | None = None) -> Choice:
     ``"numba"`` (an error if it cannot run), ``"reference"``, or ``"auto"`` (numba when it
     can run, else the reference)."""
     name = name or os.environ.get(KERNEL_ENV) or "auto"
+    if name == DENSE:
+        return Choice(compiled_dense(), "asked for")
     if name not in KERNELS:
         raise KernelUnavailableError(f"kernel {name!r}: expected one of {', '.join(KERNELS)}")
     if name == "reference":

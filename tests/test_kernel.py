@@ -2,6 +2,7 @@
 
 import functools
 import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -10,6 +11,8 @@ import textwrap
 import numpy as np
 import pytest
 from conftest import short_run
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gateway import kernel
 from gateway.observer import Observer, ObserverFile, _canonical
@@ -32,9 +35,24 @@ def iso_d(seconds: float = 20.0):
     return simulate(load_scenario("iso-d-switching").with_overrides(duration_s=seconds))
 
 
-@pytest.fixture(params=["bank", "single"])
-def either(request, default_observer) -> ObserverFile:
-    return default_observer if request.param == "bank" else _single_gain(default_observer)
+@functools.cache
+def designed() -> ObserverFile:
+    from design.spec import DesignSpec
+    from design.synthesize import design
+
+    return design(DesignSpec()).observer
+
+
+@pytest.fixture(params=["bank", "single", "published", "designed"])
+def either(request, default_observer, published_observer) -> ObserverFile:
+    """The shipped bank, its nominal gain alone, the paper's observer (dense F, G ≠ 0),
+    and a gain from ``design``."""
+    name = request.param
+    if name == "designed":
+        return designed()
+    if name == "published":
+        return published_observer
+    return default_observer if name == "bank" else _single_gain(default_observer)
 
 
 def _drive(obs: Observer, sim, gain_every: int = 97, skip_every: int = 61) -> np.ndarray:
@@ -235,3 +253,145 @@ def test_the_kept_prediction_is_the_one_the_next_step_takes(either, path):
         if k == 100:
             state = obs.snapshot()
     assert obs.bounded(1e4) and not obs.bounded(1e-9)
+
+
+# -- the packed (sparse) path against the dense loops, bit for bit ------------------------
+
+
+def _bits(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float).view(np.uint64)
+
+
+def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
+    """K members of n states, each with its own pattern of zeros (−0.0 among them), G ≠ 0
+    in some rows (one of its two columns only, in some), F stable."""
+
+    def sparse(shape, density):
+        a = rng.normal(size=shape) * (rng.random(shape) < density)
+        a[rng.random(shape) < 0.1] = -0.0
+        return a
+
+    F = sparse((K, n, n), rng.uniform(0.1, 0.6))
+    for k in range(K):
+        r = max(abs(np.linalg.eigvals(F[k])).max(), 1e-9)
+        F[k] *= 0.9 / r
+    G = sparse((K, n, 2), 0.3)
+    M = sparse((K, n, 2), 0.5)
+    C = sparse((K, 2, n), 0.5)
+    w = np.abs(rng.normal(size=(K, 3)))
+    return kernel.Stacked(
+        F, G, M, C, sparse((K, n), 0.4), sparse((K, n), 0.4), sparse((K, n), 0.5), w, 0.01, 0.02
+    )
+
+
+def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
+    """The same calls on the packed, the dense compiled and the reference path: steps,
+    skips, a switched gain ((K, n, 2) and (1, n, 2)), a refresh after a restore; yields
+    the three state arrays and outputs after each call."""
+    rng = np.random.default_rng(seed)
+    K, n = P.F.shape[:2]
+    paths = [kernel.compiled(), kernel.compiled_dense(), kernel.REFERENCE]
+    packs = [k.pack(P) for k in paths]
+    x0 = np.asarray(rng.normal(size=n))
+    states = [kernel.new_state(K, x0) for _ in paths]
+    for k, p, S in zip(paths, packs, states, strict=True):
+        k.refresh(p, S)
+    gains = rng.normal(size=(K, n, 2))
+    nogain = np.zeros((0, n, 2))
+    for t in range(steps):
+        a, b, u = rng.normal(), rng.normal(), rng.uniform()
+        sel = int(rng.integers(K))
+        out = []
+        for k, p, S in zip(paths, packs, states, strict=True):
+            if t % 7 == 3:
+                k.skip(p, S, u)
+                out.append(k.output(p, S, sel))
+            elif t % 11 == 5:
+                S[:, :n] = x0  # as a restore: ŷ and the bound refreshed
+                k.refresh(p, S)
+                out.append(k.output(p, S, sel))
+            else:
+                g = gains if t % 5 == 1 else (gains[:1] if t % 5 == 2 else nogain)
+                out.append(k.step(p, S, g, a, b, u, sel))
+        yield states, out
+
+
+@settings(max_examples=40, deadline=None)
+@given(K=st.integers(1, 5), n=st.integers(1, 9), seed=st.integers(0, 2**32 - 1))
+def test_the_packed_path_is_the_dense_loops_bit_for_bit(K, n, seed):
+    """Members with different patterns of zeros: the packed path gives the dense loops'
+    bits (every column of S, the output), and agrees with the reference."""
+    P = _random_bank(np.random.default_rng(seed), K, n)
+    for (Sp, Sd, Sr), (fp, fd, fr) in _drive_kernels(P, 60, seed):
+        np.testing.assert_array_equal(_bits(Sp), _bits(Sd))
+        assert _bits(fp) == _bits(fd)
+        np.testing.assert_allclose(Sp, Sr, rtol=1e-9, atol=1e-9)
+        assert fp == pytest.approx(fr, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["bank", "single", "published", "designed"])
+def test_every_observer_packs_to_the_dense_loops_bits(name, default_observer, published_observer):
+    """The shipped bank, a single gain, the paper's observer (G ≠ 0), a gain from design:
+    the same bits as the dense loops over a run with skips and switched gains."""
+    f = {
+        "bank": default_observer,
+        "single": _single_gain(default_observer),
+        "published": published_observer,
+        "designed": designed(),
+    }[name]
+    sim = iso_d(5.0)
+    packed, dense = Observer(f, kernel="numba"), Observer(f, kernel=kernel.DENSE)
+    assert dense.kernel == kernel.DENSE
+    np.testing.assert_array_equal(_bits(_drive(packed, sim)), _bits(_drive(dense, sim)))
+    np.testing.assert_array_equal(_bits(packed.snapshot().buffer), _bits(dense.snapshot().buffer))
+    r_p, s_p = packed.run(sim.accel, sim.duty_cycle)
+    r_d, s_d = dense.run(sim.accel, sim.duty_cycle)
+    np.testing.assert_array_equal(_bits(r_p), _bits(r_d))
+    np.testing.assert_array_equal(_bits(s_p), _bits(s_d))
+
+
+def test_the_pack_keeps_the_nonzeros_of_every_matrix(default_observer):
+    obs = Observer(default_observer, kernel="numba")
+    st_ = obs._stacked
+    kept = kernel.nonzeros(obs._P, len(obs.members))
+    assert kept == {
+        "F": np.count_nonzero(st_.F),
+        "G": np.count_nonzero(np.any(st_.G != 0, axis=2)) * 2,
+        "B_phi": np.count_nonzero(st_.B),
+        "Gamma": np.count_nonzero(st_.Gam),
+        "C": np.count_nonzero(st_.C),
+        "H": np.count_nonzero(st_.H),
+    }
+    assert kept["F"] < st_.F.size / 5  # the bank pads its members: mostly zeros
+    assert len(obs._P) < len(kernel.flatten(st_)) / 2
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
+@pytest.mark.parametrize("path", ["numba", kernel.DENSE, "reference"])
+def test_a_non_finite_state_anywhere_shows_in_the_bound(default_observer, path):
+    """max |x̂⁻| over every state of every member, padded ones too: ∞ when one is not
+    finite, after a restore (a refresh) and after a step on a NaN measurement."""
+    obs = Observer(default_observer, kernel=path)
+    n = default_observer.nstates
+    padded = int(np.flatnonzero(~np.any(obs._stacked.F[0] != 0, axis=0))[0])
+    state = obs.snapshot()
+    state.buffer[0, padded] = math.inf
+    obs.restore(state)
+    assert not obs.bounded(1e300)
+    obs.reset()
+    assert obs.bounded(1.0)
+    obs.step(math.nan, 0.0, 0.5)
+    assert not obs.bounded(1e300)
+    assert obs.snapshot().buffer[0, kernel.bound_column(n)] == math.inf
+
+
+@settings(max_examples=2000, deadline=None)
+@given(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True))
+def test_the_compiled_tanh_is_tanh_to_the_last_digits(z):
+    kernel.compiled()
+    t, ref = kernel._TANH(z), float(np.tanh(z))
+    if math.isnan(ref):
+        assert math.isnan(t)
+        return
+    assert math.copysign(1.0, t) == math.copysign(1.0, ref)
+    assert abs(t - ref) <= 1e-15 * abs(ref)
