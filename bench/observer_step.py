@@ -5,11 +5,15 @@ daemon's start-up with the compiled kernel.
 
 Each observer (default: the shipped bank of certified gains, and its nominal gain alone)
 steps over the same simulated ISO 8608 class D samples, timed per call with
-``perf_counter_ns``, interleaved in rounds: the compiled kernel (numba), the numpy
-reference, and a plain numpy loop of the same matrices (the ten-line step a user would
-write: ``nu = y - C @ xp; x = xp + M @ nu; …``, every member for a bank) as the baseline.
-Prints median and p99 in µs and the ratios to the baseline in the same process, then the
-other calls the daemon makes per frame.
+``perf_counter_ns``, interleaved in rounds: the compiled kernel (numba, the members'
+nonzeros packed), the same compiled loops over the dense matrices (``numba-dense``, what
+the packed path is measured against), the numpy reference, and a plain numpy loop of the
+same matrices (the ten-line step a user would write: ``nu = y - C @ xp; x = xp + M @ nu;
+…``, every member for a bank) as the baseline. Prints median and p99 in µs and the ratios
+to the baseline in the same process; the cost per member and sample of both compiled
+paths (the step's median / K, and ``Observer.run``'s CPU time / (samples · K), which no
+other process's load inflates); the nonzeros packed; then the other calls the daemon
+makes per frame.
 
 Start-up: ``damper-gateway run`` on python-can's virtual bus with ``NOTIFY_SOCKET`` and
 ``CACHE_DIRECTORY`` as systemd sets them: the time from ``exec`` to ``READY=1`` and the
@@ -34,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway import kernel
 from gateway.observer import Observer, ObserverFile, _canonical
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
@@ -94,33 +99,72 @@ def per_call_ns(fn: Callable[[], object], n: int = 20000) -> float:
     return (time.perf_counter_ns() - t0) / n
 
 
+def run_ns_per_member_sample(
+    observer_file: ObserverFile, path: str, accel: np.ndarray, duty: np.ndarray, rounds: int
+) -> float:
+    """``Observer.run`` over the samples: the least thread CPU time of ``rounds`` runs, per
+    sample and member."""
+    best = math.inf
+    for _ in range(rounds):
+        obs = Observer(observer_file, kernel=path)
+        t0 = time.thread_time_ns()
+        obs.run(accel, duty)
+        best = min(best, time.thread_time_ns() - t0)
+    return best / (len(duty) * len(obs.members))
+
+
+PATHS = ("numba", kernel.DENSE, "reference", "plain numpy")
+
+
 def steps(observer_files: dict[str, ObserverFile], samples: int, rounds: int = 3) -> None:
     sc = load_scenario("iso-d-switching")
     sim = simulate(sc.with_overrides(duration_s=samples / sc.sample_rate_hz))
     print(f"per step, {samples} samples × {rounds} rounds, interleaved (µs):")
     print(
-        f"{'observer':24s} {'gains':>5s} {'path':>10s} {'median':>8s} {'p99':>8s} "
+        f"{'observer':24s} {'gains':>5s} {'path':>11s} {'median':>8s} {'p99':>8s} "
         f"{'/ plain numpy (median, p99)':>28s}"
     )
     for name, observer_file in observer_files.items():
-        runs: dict[str, list[np.ndarray]] = {"numba": [], "reference": [], "plain numpy": []}
+        runs: dict[str, list[np.ndarray]] = {p: [] for p in PATHS}
         K = 1
         for _ in range(rounds):
             for path in runs:
-                obs = Observer(observer_file, kernel="reference" if path != "numba" else "numba")
+                obs = Observer(observer_file, kernel="reference" if path == "plain numpy" else path)
                 K = len(obs.members)
                 fn = plain_numpy_step(obs) if path == "plain numpy" else obs.step
                 runs[path].append(time_calls(fn, sim.accel, sim.duty_cycle))
         base = np.concatenate(runs["plain numpy"])
         b50, b99 = float(np.median(base)), float(np.percentile(base, 99))
+        med = {}
         for path, us in runs.items():
             t = np.concatenate(us)
-            med, p99 = float(np.median(t)), float(np.percentile(t, 99))
+            med[path], p99 = float(np.median(t)), float(np.percentile(t, 99))
             print(
-                f"{name:24s} {K:5d} {path:>10s} {med:8.2f} {p99:8.2f} "
-                f"{b50 / med:13.1f}x {b99 / p99:8.1f}x faster"
+                f"{name:24s} {K:5d} {path:>11s} {med[path]:8.2f} {p99:8.2f} "
+                f"{b50 / med[path]:13.1f}x {b99 / p99:8.1f}x faster"
             )
         obs = Observer(observer_file, kernel="numba")
+        n = observer_file.nstates
+        nz = kernel.nonzeros(obs._P, K)
+        dense = {"F": n * n, "G": 2 * n, "B_phi": n, "Gamma": n, "C": 2 * n, "H": n}
+        print(
+            f"{'':24s} packed: "
+            + ", ".join(f"{m} {nz[m]}/{K * dense[m]}" for m in dense)
+            + f" nonzeros; {len(obs._P)} values (dense {len(kernel.flatten(obs._stacked))})"
+        )
+        cpu = {
+            p: run_ns_per_member_sample(observer_file, p, sim.accel, sim.duty_cycle, rounds)
+            for p in ("numba", kernel.DENSE)
+        }
+        print(
+            f"{'':24s} per member and sample (ns): "
+            + ", ".join(
+                f"{p} step {1000 * med[p] / K:.0f}, run {cpu[p]:.0f} CPU"
+                for p in ("numba", kernel.DENSE)
+            )
+            + f"; packed/dense {med['numba'] / med[kernel.DENSE]:.2f} (step), "
+            f"{cpu['numba'] / cpu[kernel.DENSE]:.2f} (run)"
+        )
         obs.run(sim.accel[:1000], sim.duty_cycle[:1000])
         st = obs.snapshot()
         calls = {

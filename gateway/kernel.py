@@ -20,12 +20,16 @@ Every function that moves x̂⁻ (``step``, ``skip``, ``refresh``) leaves ŷ and
 it, so the plausibility check before a step (ν it would take) and the divergence check after
 it are reads, not calls; the next step takes ν = y − ŷ from there, bit for bit the same.
 
-Parameters: :func:`pack` stacks the members' matrices once, for the path chosen:
-:class:`Stacked` views (K, …) for the numpy reference, one flat contiguous float64 array
-for the compiled path (:func:`compiled`, numba). Both paths expose the same functions on the
-same ``S``: ``step``, ``skip``, ``refresh``, ``output``, ``run``; every path is
-deterministic (the same inputs give the same bits, run after run), and the paths agree to
-rounding.
+Parameters: each path's ``pack`` takes the members' matrices stacked once (:func:`stack`):
+:class:`Stacked` views (K, …) for the numpy reference (dense, the readable one); for the
+compiled path (:func:`compiled`, numba) :func:`pack`, the members' nonzeros only in one
+flat float64 array (the pattern found from the matrices; the bank's members are padded to
+one state vector and mostly zeros). Every path exposes the same functions on the same
+``S``: ``step``, ``skip``, ``refresh``, ``output``, ``run``; every path is deterministic
+(the same inputs give the same bits, run after run), and the paths agree to rounding. The
+compiled loops over the dense matrices (:func:`compiled_dense`, ``select("numba-dense")``)
+stay as the yardstick: for finite values the packed path gives their bits exactly. Both
+compiled paths take tanh from exp/expm1 (:func:`_jit_tanh`, within 1e-15 of it).
 
 numba is optional (the ``fast`` extra). Its cache goes to ``NUMBA_CACHE_DIR``; when that is
 unset and systemd gave the unit a ``CacheDirectory=`` (``CACHE_DIRECTORY``), there. A
@@ -116,7 +120,7 @@ def stack(
 
 
 def flatten(p: Stacked) -> np.ndarray:
-    """The compiled path's parameters in one flat array, member by member:
+    """The dense compiled loops' parameters in one flat array, member by member:
     ``[α_NIS, α_exc]`` then for each member ``F (n×n), G (n×2), M (n×2), C (2×n), B (n),
     Γ (n), H (n), w (3)`` (row-major), ``stride(n)`` values each."""
     K = p.F.shape[0]
