@@ -395,3 +395,16 @@ def test_the_compiled_tanh_is_tanh_to_the_last_digits(z):
         return
     assert math.copysign(1.0, t) == math.copysign(1.0, ref)
     assert abs(t - ref) <= 1e-15 * abs(ref)
+
+
+def test_the_compiled_tanh_on_a_grid_across_its_branches():
+    """Both sides of |z| = 0.5 and 20 (where the form changes), tiny and huge |z|."""
+    kernel.compiled()
+    z = np.concatenate(
+        [np.geomspace(1e-310, 60.0, 20000), np.nextafter(0.5, [0.0, 1.0]), [20.0, 19.99, 0.5]]
+    )
+    z = np.concatenate([z, -z])
+    t = np.array([kernel._TANH(float(v)) for v in z])
+    ref = np.tanh(z)
+    assert np.all(np.abs(t - ref) <= 1e-15 * np.abs(ref))
+    assert np.all(np.signbit(t) == np.signbit(z))
