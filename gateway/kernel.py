@@ -420,7 +420,10 @@ def _jit_predict(P, U, o, S, k, n, y0, y1, phi):
     return _MEASURE(P, U, o, S, k, n)
 
 
-def _jit_step(P, S, gain, a, b, u, sel):
+def _jit_advance(P, S, gain, a, b, u, sel, measured):
+    """One sample of every member: with a measurement (a, b) the corrected step, without
+    one (``measured`` False) the skip, x̂ = x̂⁻ and y = ŷ; returns F̂ of member ``sel``. One
+    body for both, so that the helpers are compiled into one function."""
     U = P.view(np.uint64)
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
@@ -429,41 +432,45 @@ def _jit_step(P, S, gain, a, b, u, sel):
     m = 0.0
     for k in range(K):
         o = U[2 + k]
-        n0 = a - S[k, 2 * n + 3]
-        n1 = b - S[k, 2 * n + 4]
-        S[k, 2 * n] = n0
-        S[k, 2 * n + 1] = n1
-        if Kg == 0:
-            q = o + _U_M
-            for i in range(n):
-                S[k, n + i] = S[k, i] + P[q] * n0 + P[q + _U1] * n1
-                q += _U2
+        if not measured:
+            for j in range(n):
+                S[k, n + j] = S[k, j]
+            y0 = S[k, 2 * n + 3]
+            y1 = S[k, 2 * n + 4]
         else:
-            g = k if Kg > 1 else 0
-            for i in range(n):
-                S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
+            y0 = a
+            y1 = b
+            n0 = a - S[k, 2 * n + 3]
+            n1 = b - S[k, 2 * n + 4]
+            S[k, 2 * n] = n0
+            S[k, 2 * n + 1] = n1
+            if Kg == 0:
+                q = o + _U_M
+                for i in range(n):
+                    S[k, n + i] = S[k, i] + P[q] * n0 + P[q + _U1] * n1
+                    q += _U2
+            else:
+                g = k if Kg > 1 else 0
+                for i in range(n):
+                    S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
         phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
-        v = _PREDICT(P, U, o, S, k, n, a, b, phi)
+        v = _PREDICT(P, U, o, S, k, n, y0, y1, phi)
         m = v if v > m else m
-        qn = n0 * (P[o] * n0 + P[o + _U1] * n1) + P[o + _U2] * n1 * n1
-        S[k, 2 * n + 2] += al * (qn - S[k, 2 * n + 2])
-    S[0, 2 * n + 6] += P[1] * (a * a + b * b - S[0, 2 * n + 6])
+        if measured:
+            qn = n0 * (P[o] * n0 + P[o + _U1] * n1) + P[o + _U2] * n1 * n1
+            S[k, 2 * n + 2] += al * (qn - S[k, 2 * n + 2])
+    if measured:
+        S[0, 2 * n + 6] += P[1] * (a * a + b * b - S[0, 2 * n + 6])
     S[0, 2 * n + 5] = m
     return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
 
 
+def _jit_step(P, S, gain, a, b, u, sel):
+    return _ADVANCE(P, S, gain, a, b, u, sel, True)
+
+
 def _jit_skip(P, S, u):
-    U = P.view(np.uint64)
-    n = (S.shape[1] - 7) // 2
-    m = 0.0
-    for k in range(S.shape[0]):
-        o = U[2 + k]
-        for j in range(n):
-            S[k, n + j] = S[k, j]
-        phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
-        v = _PREDICT(P, U, o, S, k, n, S[k, 2 * n + 3], S[k, 2 * n + 4], phi)
-        m = v if v > m else m
-    S[0, 2 * n + 5] = m
+    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False)
 
 
 def _jit_refresh(P, S):
@@ -616,6 +623,7 @@ _DOT: Any = None
 _MEASURE: Any = None
 _PREDICT: Any = None
 _STEP: Any = None
+_ADVANCE: Any = None
 _DENSE_PREDICTED: Any = None
 _DENSE_STEP: Any = None
 
@@ -660,13 +668,11 @@ def numba_module() -> Any:
     return numba
 
 
-def jit(sig: Any, fn: Callable[..., Any], inline: bool = False) -> Any:
+def jit(sig: Any, fn: Callable[..., Any]) -> Any:
     """``fn`` compiled for the one signature ``sig`` (cached on disk); a call with other
-    argument types is a TypeError, never a compilation in the middle of a run. ``inline``:
-    a helper the compiled functions that call it take into their own code."""
+    argument types is a TypeError, never a compilation in the middle of a run."""
     numba = numba_module()
-    opts = {"inline": "always"} if inline else {}
-    d = numba.njit(sig, cache=True, nogil=True, error_model="numpy", **opts)(fn)
+    d = numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
     d.disable_compile()
     return d
 
@@ -684,28 +690,30 @@ def _signatures(numba: Any) -> dict[str, Any]:
 
 
 def _helpers(numba: Any) -> None:
-    """The compiled functions the kernels call (compiled first, bound as globals)."""
+    """The helpers the kernels call, bound as globals: numba takes their code into each
+    caller's (``inline="always"``), so they are never compiled on their own (unless
+    called from Python, as a test does) and cost no start-up."""
     global _TANH, _DOT, _MEASURE, _PREDICT
     if _PREDICT is not None:
         return
-    f8, i8 = numba.float64, numba.int64
-    u8 = numba.uint64
-    P, U, S = f8[::1], u8[::1], f8[:, ::1]
-    _TANH = jit(f8(f8), _jit_tanh, inline=True)
-    _DOT = jit(f8(P, U, u8, S, i8), _jit_dot, inline=True)
-    _MEASURE = jit(f8(P, U, u8, S, i8, i8), _jit_measure, inline=True)
-    _PREDICT = jit(f8(P, U, u8, S, i8, i8, f8, f8, f8), _jit_predict, inline=True)
+
+    def inline(fn: Callable[..., Any]) -> Any:
+        return numba.njit(inline="always", nogil=True, error_model="numpy")(fn)
+
+    _TANH, _DOT = inline(_jit_tanh), inline(_jit_dot)
+    _MEASURE, _PREDICT = inline(_jit_measure), inline(_jit_predict)
 
 
 def compiled() -> SimpleNamespace:
     """The compiled kernel (numba, compiled once per machine and cached; loaded from the
     cache in a later process); :class:`KernelUnavailableError` when it cannot run here."""
-    global _compiled, _STEP
+    global _compiled, _STEP, _ADVANCE
     if _compiled is not None:
         return _compiled
     numba = numba_module()
     sig = _signatures(numba)
     _helpers(numba)
+    _ADVANCE = jit(numba.float64(*sig["step"].args, numba.boolean), _jit_advance)
     step = _STEP = jit(sig["step"], _jit_step)
     _compiled = SimpleNamespace(
         name="numba",

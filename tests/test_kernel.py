@@ -278,6 +278,15 @@ def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
     G = sparse((K, n, 2), 0.3)
     M = sparse((K, n, 2), 0.5)
     C = sparse((K, 2, n), 0.5)
+    for k in range(K):  # a stable error dynamics F (I − M C), with M and with 1.5 M
+        while (
+            max(
+                abs(np.linalg.eigvals(F[k] @ (np.eye(n) - s * M[k] @ C[k]))).max()
+                for s in (1.0, 1.5)
+            )
+            > 0.95
+        ):
+            M[k] *= 0.5
     w = np.abs(rng.normal(size=(K, 3)))
     return kernel.Stacked(
         F, G, M, C, sparse((K, n), 0.4), sparse((K, n), 0.4), sparse((K, n), 0.5), w, 0.01, 0.02
@@ -296,7 +305,7 @@ def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
     states = [kernel.new_state(K, x0) for _ in paths]
     for k, p, S in zip(paths, packs, states, strict=True):
         k.refresh(p, S)
-    gains = rng.normal(size=(K, n, 2))
+    gains = P.M * rng.uniform(0.5, 1.5, P.M.shape)
     nogain = np.zeros((0, n, 2))
     for t in range(steps):
         a, b, u = rng.normal(), rng.normal(), rng.uniform()
@@ -327,6 +336,7 @@ def test_the_packed_path_is_the_dense_loops_bit_for_bit(K, n, seed):
         assert _bits(fp) == _bits(fd)
         np.testing.assert_allclose(Sp, Sr, rtol=1e-9, atol=1e-9)
         assert fp == pytest.approx(fr, rel=1e-9, abs=1e-9)
+    assert np.all(np.isfinite(Sp))  # the claim is for finite values: the run stayed so
 
 
 @pytest.mark.parametrize("name", ["bank", "single", "published", "designed"])
