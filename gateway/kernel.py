@@ -20,12 +20,16 @@ Every function that moves x̂⁻ (``step``, ``skip``, ``refresh``) leaves ŷ and
 it, so the plausibility check before a step (ν it would take) and the divergence check after
 it are reads, not calls; the next step takes ν = y − ŷ from there, bit for bit the same.
 
-Parameters: :func:`pack` stacks the members' matrices once, for the path chosen:
-:class:`Stacked` views (K, …) for the numpy reference, one flat contiguous float64 array
-for the compiled path (:func:`compiled`, numba). Both paths expose the same functions on the
-same ``S``: ``step``, ``skip``, ``refresh``, ``output``, ``run``; every path is
-deterministic (the same inputs give the same bits, run after run), and the paths agree to
-rounding.
+Parameters: each path's ``pack`` takes the members' matrices stacked once (:func:`stack`):
+:class:`Stacked` views (K, …) for the numpy reference (dense, the readable one); for the
+compiled path (:func:`compiled`, numba) :func:`pack`, the members' nonzeros only in one
+flat float64 array (the pattern found from the matrices; the bank's members are padded to
+one state vector and mostly zeros). Every path exposes the same functions on the same
+``S``: ``step``, ``skip``, ``refresh``, ``output``, ``run``; every path is deterministic
+(the same inputs give the same bits, run after run), and the paths agree to rounding. The
+compiled loops over the dense matrices (:func:`compiled_dense`, ``select("numba-dense")``)
+stay as the yardstick: for finite values the packed path gives their bits exactly. Both
+compiled paths take tanh from exp/expm1 (:func:`_jit_tanh`, within 1e-15 of it).
 
 numba is optional (the ``fast`` extra). Its cache goes to ``NUMBA_CACHE_DIR``; when that is
 unset and systemd gave the unit a ``CacheDirectory=`` (``CACHE_DIRECTORY``), there. A
@@ -53,6 +57,9 @@ log = logging.getLogger(__name__)
 #: Kernel names :func:`select` takes (also from the environment variable ``KERNEL_ENV``).
 KERNELS = ("auto", "numba", "reference")
 KERNEL_ENV = "DAMPER_GATEWAY_KERNEL"
+#: The compiled loops over the dense matrices, which :func:`select` also takes: the
+#: benchmark's and the tests' yardstick for the packed path (not a choice to run on).
+DENSE = "numba-dense"
 #: Rows of ``S`` after the 2n state rows.
 EXTRA_ROWS = 7
 
@@ -113,7 +120,7 @@ def stack(
 
 
 def flatten(p: Stacked) -> np.ndarray:
-    """The compiled path's parameters in one flat array, member by member:
+    """The dense compiled loops' parameters in one flat array, member by member:
     ``[α_NIS, α_exc]`` then for each member ``F (n×n), G (n×2), M (n×2), C (2×n), B (n),
     Γ (n), H (n), w (3)`` (row-major), ``stride(n)`` values each."""
     K = p.F.shape[0]
@@ -233,14 +240,271 @@ def ref_run(
 
 
 # -- the compiled path ---------------------------------------------------------------------
-# Plain Python loops over the flat parameters, member by member (a 1-d view on its row of
-# S and its slice of P), sums in scalars (in registers); compiled by numba (never run
-# uncompiled: that is what the reference is for). Member k's parameters start at
+# Plain Python loops, member by member, sums in scalars (in registers); compiled by numba
+# (never run uncompiled: that is what the reference is for).
+#
+# The members' matrices are sparse (a bank pads every member to the largest state vector,
+# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps only
+# their nonzeros, found from the matrices themselves (any observer file packs). One flat
+# float64 array P; a slot marked (u) holds a uint64 (the same 8 bytes, read through
+# ``P.view(np.uint64)``): a position in P or a column of S. Unsigned, because numba checks
+# every signed index for a negative value (which counts from the end), and those checks
+# cost more than the arithmetic they guard::
+#
+#     P[0], P[1]          α_NIS, α_exc
+#     P[2 + k]      (u)   o: where member k's block starts
+#     o + 0 … 2           w: S⁻¹₀₀, 2 S⁻¹₀₁, S⁻¹₁₁
+#     o + 3 … 9     (u)   where its sections start: F, G, B_Φ, Γ, C row 0, C row 1, H
+#     o + 10 …            M, n × 2 row-major, dense (as the ``gain`` argument)
+#     F section     (u)   count of the rows that are not zero; then, for each row,
+#                         (u) i, (u) its count, then ((u) n + j, Fᵢⱼ) for each nonzero
+#     G section     (u)   count; then ((u) i, Gᵢ₀, Gᵢ₁) for each row of G that is not zero
+#     B_Φ, Γ, C, H  (u)   count; then ((u) the column of S, vⱼ) for each nonzero
+#                         (B_Φ: x̂⁻ᵢ, column i; Γ and H: x̂ⱼ, n + j; C: x̂⁻ⱼ, j)
+#
+# Indices increase within a row, so every sum takes its terms in the order of the dense
+# loops, with the +0.0·x terms left out: for finite values, the same bits (a sum that
+# starts at +0.0 is never −0.0, and adding ±0.0 to it changes nothing). Padded states stay
+# in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0 for a row nothing drives
+# (as on the dense path), and the bound over every state of every member.
+
+#: Values before a member's M in its block (w, then the seven section positions).
+MEMBER_HEAD = 10
+_SECTIONS = ("F", "G", "B_phi", "Gamma", "C0", "C1", "H")
+
+
+def pack(p: Stacked) -> np.ndarray:
+    """The compiled path's parameters: the nonzeros only (layout above)."""
+    K, n = p.F.shape[:2]
+    vals: list[float] = [p.alpha_nis, p.alpha_exc, *([0.0] * K)]
+    ints: dict[int, int] = {}  # the (u) slots: position → value
+
+    def u(value: int) -> None:
+        ints[len(vals)] = int(value)
+        vals.append(0.0)
+
+    def pairs(col: np.ndarray, v: np.ndarray) -> None:
+        for c, x in zip(col.tolist(), v.tolist(), strict=True):
+            u(c)
+            vals.append(x)
+
+    for k in range(K):
+        o = len(vals)
+        ints[2 + k] = o
+        vals += p.w[k].tolist() + [0.0] * 7 + p.M[k].ravel().tolist()
+        sec = dict.fromkeys(_SECTIONS, 0)
+        sec["F"] = len(vals)
+        rows = [(i, np.flatnonzero(row != 0.0)) for i, row in enumerate(p.F[k])]
+        rows = [(i, j) for i, j in rows if len(j)]
+        u(len(rows))
+        for i, j in rows:
+            u(i)
+            u(len(j))
+            pairs(n + j, p.F[k, i, j])
+        sec["G"] = len(vals)
+        g = np.flatnonzero(np.any(p.G[k] != 0.0, axis=1))
+        u(len(g))
+        for i in g.tolist():
+            u(i)
+            vals += p.G[k, i].tolist()
+        for name, v, off in (
+            ("B_phi", p.B[k], 0),
+            ("Gamma", p.Gam[k], n),
+            ("C0", p.C[k, 0], 0),
+            ("C1", p.C[k, 1], 0),
+            ("H", p.H[k], n),
+        ):
+            sec[name] = len(vals)
+            j = np.flatnonzero(v != 0.0)
+            u(len(j))
+            pairs(off + j, v[j])
+        for s, name in enumerate(_SECTIONS):
+            ints[o + 3 + s] = sec[name]
+    P = np.asarray(vals, dtype=float)
+    U = P.view(np.uint64)
+    for pos, value in ints.items():
+        U[pos] = value
+    return P
+
+
+def nonzeros(P: np.ndarray, K: int) -> dict[str, int]:
+    """The nonzeros :func:`pack` kept of each matrix, over the K members."""
+    U = P.view(np.uint64)
+    out = dict.fromkeys(("F", "G", "B_phi", "Gamma", "C", "H"), 0)
+    for k in range(K):
+        o = int(U[2 + k])
+        q = int(U[o + 3])
+        for _ in range(int(U[q])):
+            out["F"] += int(U[q + 2])
+            q += 2 + 2 * int(U[q + 2])
+        out["G"] += 2 * int(U[int(U[o + 4])])
+        for name, s in (("B_phi", 5), ("Gamma", 6), ("C", 7), ("C", 8), ("H", 9)):
+            out[name] += int(U[int(U[o + s])])
+    return out
+
+
+_U1, _U2, _U3 = np.uint64(1), np.uint64(2), np.uint64(3)
+_U_M = np.uint64(MEMBER_HEAD)
+
+
+def _jit_tanh(z):
+    """tanh z with z's sign: expm1(2|z|) / (expm1(2|z|) + 2) below |z| = 0.5 (no
+    cancellation there), 1 − 2 / (exp(2|z|) + 1) up to 20, 1 from there (tanh rounds to 1
+    from |z| ≈ 19.06); NaN gives NaN. Within a few ulp of tanh, and cheaper than libm's."""
+    a = abs(z)
+    if a < 0.5:
+        e = math.expm1(2.0 * a)
+        t = e / (e + 2.0)
+    elif a < 20.0:
+        t = 1.0 - 2.0 / (math.exp(2.0 * a) + 1.0)
+    elif a == a:
+        t = 1.0
+    else:
+        return z
+    return math.copysign(t, z)
+
+
+def _jit_dot(P, U, p, S, k):
+    """Σ vⱼ S[k, cⱼ] over the sparse vector at P[p] (in the order of its entries)."""
+    s = 0.0
+    q = p + _U1
+    for _ in range(U[p]):
+        s += P[q + _U1] * S[k, U[q]]
+        q += _U2
+    return s
+
+
+def _jit_measure(P, U, o, S, k, n):
+    """ŷ = C x̂⁻ of member k (its block at o); returns max |x̂⁻| over its n states (∞ when
+    one is not finite)."""
+    S[k, 2 * n + 3] = _DOT(P, U, U[o + _U3 + _U3 + _U1], S, k)
+    S[k, 2 * n + 4] = _DOT(P, U, U[o + _U3 + _U3 + _U2], S, k)
+    m = 0.0
+    for j in range(n):
+        v = abs(S[k, j])
+        v = v if v == v else math.inf
+        m = v if v > m else m
+    return m
+
+
+def _jit_predict(P, U, o, S, k, n, y0, y1, phi):
+    """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound."""
+    for i in range(n):
+        S[k, i] = 0.0
+    q = U[o + _U3]
+    R = U[q]
+    q += _U1
+    for _ in range(R):
+        i = U[q]
+        L = U[q + _U1]
+        q += _U2
+        acc = 0.0
+        for _ in range(L):
+            acc += P[q + _U1] * S[k, U[q]]
+            q += _U2
+        S[k, i] = acc
+    q = U[o + _U3 + _U1]
+    c = U[q]
+    q += _U1
+    for _ in range(c):
+        i = U[q]
+        S[k, i] = S[k, i] + (P[q + _U1] * y0 + P[q + _U2] * y1)
+        q += _U3
+    q = U[o + _U3 + _U2]
+    c = U[q]
+    q += _U1
+    for _ in range(c):
+        i = U[q]
+        S[k, i] = S[k, i] + P[q + _U1] * phi
+        q += _U2
+    return _MEASURE(P, U, o, S, k, n)
+
+
+def _jit_advance(P, S, gain, a, b, u, sel, measured):
+    """One sample of every member: with a measurement (a, b) the corrected step, without
+    one (``measured`` False) the skip, x̂ = x̂⁻ and y = ŷ; returns F̂ of member ``sel``. One
+    body for both, so that the helpers are compiled into one function."""
+    U = P.view(np.uint64)
+    K = S.shape[0]
+    n = (S.shape[1] - 7) // 2
+    Kg = gain.shape[0]
+    al = P[0]
+    m = 0.0
+    for k in range(K):
+        o = U[2 + k]
+        if not measured:
+            for j in range(n):
+                S[k, n + j] = S[k, j]
+            y0 = S[k, 2 * n + 3]
+            y1 = S[k, 2 * n + 4]
+        else:
+            y0 = a
+            y1 = b
+            n0 = a - S[k, 2 * n + 3]
+            n1 = b - S[k, 2 * n + 4]
+            S[k, 2 * n] = n0
+            S[k, 2 * n + 1] = n1
+            if Kg == 0:
+                q = o + _U_M
+                for i in range(n):
+                    S[k, n + i] = S[k, i] + P[q] * n0 + P[q + _U1] * n1
+                    q += _U2
+            else:
+                g = k if Kg > 1 else 0
+                for i in range(n):
+                    S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
+        phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
+        v = _PREDICT(P, U, o, S, k, n, y0, y1, phi)
+        m = v if v > m else m
+        if measured:
+            qn = n0 * (P[o] * n0 + P[o + _U1] * n1) + P[o + _U2] * n1 * n1
+            S[k, 2 * n + 2] += al * (qn - S[k, 2 * n + 2])
+    if measured:
+        S[0, 2 * n + 6] += P[1] * (a * a + b * b - S[0, 2 * n + 6])
+    S[0, 2 * n + 5] = m
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+
+
+def _jit_step(P, S, gain, a, b, u, sel):
+    return _ADVANCE(P, S, gain, a, b, u, sel, True)
+
+
+def _jit_skip(P, S, u):
+    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False)
+
+
+def _jit_refresh(P, S):
+    """ŷ = C x̂⁻ of every member, and max |x̂⁻| (∞ when one is not finite)."""
+    U = P.view(np.uint64)
+    n = (S.shape[1] - 7) // 2
+    m = 0.0
+    for k in range(S.shape[0]):
+        v = _MEASURE(P, U, U[2 + k], S, k, n)
+        m = v if v > m else m
+    S[0, 2 * n + 5] = m
+
+
+def _jit_output(P, S, sel):
+    U = P.view(np.uint64)
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+
+
+def _jit_run(P, S, gain, accel, duty, sel, force, states):
+    n = (S.shape[1] - 7) // 2
+    for t in range(duty.shape[0]):
+        force[t] = _STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
+        for j in range(n):
+            states[t, j] = S[sel, n + j]
+
+
+# -- the dense compiled path: the same loops over every matrix entry -----------------------
+# Kept for the benchmark and the tests (the packed path against it, bit for bit), not
+# selected by any observer. :func:`flatten` packs it: member k's parameters start at
 # 2 + k·stride(n): F 0, G n², M n² + 2n, C n² + 4n, B n² + 6n, Γ n² + 7n, H n² + 8n,
 # w n² + 9n.
 
 
-def _jit_step(P, S, gain, a, b, u, sel):
+def _dense_step(P, S, gain, a, b, u, sel):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -271,7 +535,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
                 xi = Sk[i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
                 Sk[n + i] = xi
                 z += Pk[oGam + i] * xi
-        phi = u * math.tanh(z)
+        phi = u * _TANH(z)
         for i in range(n):
             acc = 0.0
             for j in range(n):
@@ -280,7 +544,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
         q = n0 * (Pk[oW] * n0 + Pk[oW + 1] * n1) + Pk[oW + 2] * n1 * n1
         Sk[2 * n + 2] += al * (q - Sk[2 * n + 2])
     S[0, 2 * n + 6] += al_exc * (a * a + b * b - S[0, 2 * n + 6])
-    _PREDICTED(P, S)
+    _DENSE_PREDICTED(P, S)
     oH = 2 + sel * st + n * n + 8 * n
     f = 0.0
     for j in range(n):
@@ -288,7 +552,7 @@ def _jit_step(P, S, gain, a, b, u, sel):
     return f
 
 
-def _jit_skip(P, S, u):
+def _dense_skip(P, S, u):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -305,17 +569,16 @@ def _jit_skip(P, S, u):
             z += Pk[oGam + j] * xj
         y0 = Sk[2 * n + 3]
         y1 = Sk[2 * n + 4]
-        phi = u * math.tanh(z)
+        phi = u * _TANH(z)
         for i in range(n):
             acc = 0.0
             for j in range(n):
                 acc += Pk[i * n + j] * Sk[n + j]
             Sk[i] = acc + (Pk[oG + 2 * i] * y0 + Pk[oG + 2 * i + 1] * y1) + Pk[oC + 2 * n + i] * phi
-    _PREDICTED(P, S)
+    _DENSE_PREDICTED(P, S)
 
 
-def _jit_predicted(P, S):
-    """ŷ = C x̂⁻ of every member, and max |x̂⁻| (∞ when one is not finite)."""
+def _dense_predicted(P, S):
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
     st = n * n + 9 * n + 3
@@ -337,7 +600,7 @@ def _jit_predicted(P, S):
     S[0, 2 * n + 5] = m
 
 
-def _jit_output(P, S, sel):
+def _dense_output(P, S, sel):
     n = (S.shape[1] - 7) // 2
     oH = 2 + sel * (n * n + 9 * n + 3) + n * n + 8 * n
     f = 0.0
@@ -346,16 +609,23 @@ def _jit_output(P, S, sel):
     return f
 
 
-def _jit_run(P, S, gain, accel, duty, sel, force, states):
+def _dense_run(P, S, gain, accel, duty, sel, force, states):
     n = (S.shape[1] - 7) // 2
     for t in range(duty.shape[0]):
-        force[t] = _STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
+        force[t] = _DENSE_STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
         for j in range(n):
             states[t, j] = S[sel, n + j]
 
 
-_STEP: Any = None  #: the compiled step, which the compiled run calls
-_PREDICTED: Any = None  #: the compiled _jit_predicted, which step and skip call
+# The compiled functions the others call (numba binds them when it compiles a caller).
+_TANH: Any = None
+_DOT: Any = None
+_MEASURE: Any = None
+_PREDICT: Any = None
+_STEP: Any = None
+_ADVANCE: Any = None
+_DENSE_PREDICTED: Any = None
+_DENSE_STEP: Any = None
 
 
 REFERENCE = SimpleNamespace(
@@ -407,28 +677,81 @@ def jit(sig: Any, fn: Callable[..., Any]) -> Any:
     return d
 
 
+def _signatures(numba: Any) -> dict[str, Any]:
+    f8, i8 = numba.float64, numba.int64
+    P, S, G3 = f8[::1], f8[:, ::1], f8[:, :, ::1]
+    return {
+        "step": f8(P, S, G3, f8, f8, f8, i8),
+        "skip": numba.void(P, S, f8),
+        "output": f8(P, S, i8),
+        "refresh": numba.void(P, S),
+        "run": numba.void(P, S, G3, S, P, i8, P, S),
+    }
+
+
+def _helpers(numba: Any) -> None:
+    """The helpers the kernels call, bound as globals: numba takes their code into each
+    caller's (``inline="always"``), so they are never compiled on their own (unless
+    called from Python, as a test does) and cost no start-up."""
+    global _TANH, _DOT, _MEASURE, _PREDICT
+    if _PREDICT is not None:
+        return
+
+    def inline(fn: Callable[..., Any]) -> Any:
+        return numba.njit(inline="always", nogil=True, error_model="numpy")(fn)
+
+    _TANH, _DOT = inline(_jit_tanh), inline(_jit_dot)
+    _MEASURE, _PREDICT = inline(_jit_measure), inline(_jit_predict)
+
+
 def compiled() -> SimpleNamespace:
     """The compiled kernel (numba, compiled once per machine and cached; loaded from the
     cache in a later process); :class:`KernelUnavailableError` when it cannot run here."""
-    global _compiled, _STEP, _PREDICTED
+    global _compiled, _STEP, _ADVANCE
     if _compiled is not None:
         return _compiled
     numba = numba_module()
-    f8, i8 = numba.float64, numba.int64
-    P, S, G3 = f8[::1], f8[:, ::1], f8[:, :, ::1]
-
-    refresh = _PREDICTED = jit(numba.void(P, S), _jit_predicted)
-    step = _STEP = jit(f8(P, S, G3, f8, f8, f8, i8), _jit_step)
+    sig = _signatures(numba)
+    _helpers(numba)
+    _ADVANCE = jit(numba.float64(*sig["step"].args, numba.boolean), _jit_advance)
+    step = _STEP = jit(sig["step"], _jit_step)
     _compiled = SimpleNamespace(
         name="numba",
-        pack=flatten,
+        pack=pack,
         step=step,
-        skip=jit(numba.void(P, S, f8), _jit_skip),
-        output=jit(f8(P, S, i8), _jit_output),
-        refresh=refresh,
-        run=jit(numba.void(P, S, G3, S, P, i8, P, S), _jit_run),
+        skip=jit(sig["skip"], _jit_skip),
+        output=jit(sig["output"], _jit_output),
+        refresh=jit(sig["refresh"], _jit_refresh),
+        run=jit(sig["run"], _jit_run),
     )
     return _compiled
+
+
+_compiled_dense: SimpleNamespace | None = None
+
+
+def compiled_dense() -> SimpleNamespace:
+    """The compiled loops over every entry of the dense matrices (:func:`flatten`), the
+    same functions as :func:`compiled`: what the packed path is measured and tested
+    against (the same bits for finite values). No observer selects it."""
+    global _compiled_dense, _DENSE_PREDICTED, _DENSE_STEP
+    if _compiled_dense is not None:
+        return _compiled_dense
+    numba = numba_module()
+    sig = _signatures(numba)
+    _helpers(numba)
+    refresh = _DENSE_PREDICTED = jit(sig["refresh"], _dense_predicted)
+    step = _DENSE_STEP = jit(sig["step"], _dense_step)
+    _compiled_dense = SimpleNamespace(
+        name="numba-dense",
+        pack=flatten,
+        step=step,
+        skip=jit(sig["skip"], _dense_skip),
+        output=jit(sig["output"], _dense_output),
+        refresh=refresh,
+        run=jit(sig["run"], _dense_run),
+    )
+    return _compiled_dense
 
 
 @dataclass(frozen=True)
@@ -442,6 +765,8 @@ def select(name: str | None = None) -> Choice:
     ``"numba"`` (an error if it cannot run), ``"reference"``, or ``"auto"`` (numba when it
     can run, else the reference)."""
     name = name or os.environ.get(KERNEL_ENV) or "auto"
+    if name == DENSE:
+        return Choice(compiled_dense(), "asked for")
     if name not in KERNELS:
         raise KernelUnavailableError(f"kernel {name!r}: expected one of {', '.join(KERNELS)}")
     if name == "reference":
