@@ -310,10 +310,7 @@ def sections(
     wrap("E2E check + decode (generated)", loop, "_unpack_accel")
     wrap("sequence (counter, arrival time)", loop.accel_seq, "order")
     wrap("encode (generated) + can.Message", loop, "_pack_force")
-    frame_ns = acc["encode (generated) + can.Message"]
-    for fid, (corner, on_frame, answer) in list(gw._dispatch.items()):  # the frame builder
-        if answer is not None:
-            gw._dispatch[fid] = (corner, on_frame, _timed(answer, frame_ns))
+    wrap("encode (generated) + can.Message", loop, "_frame_force")
     cost = _timer_cost()
     outer = _wrapper_cost(cost)
     accel_id = loop.accel.frame_id

@@ -131,6 +131,7 @@ _E2E_LATE, _E2E_REPEATED = E2EStatus.LATE, E2EStatus.REPEATED
 _INIT, _OK, _STALE, _DEGRADED = Status.INIT, Status.OK, Status.STALE, Status.DEGRADED
 _SENSOR_FAULT, _RESET = Status.SENSOR_FAULT, Status.RESET
 _STUCK = SensorFault.STUCK
+_isfinite = math.isfinite
 
 
 @dataclass
@@ -153,6 +154,7 @@ class Corner:
         self._unpack_accel = self.accel.unpacker(ACCEL_SIGNALS)
         self._unpack_duty = self.duty.unpacker(DUTY_SIGNALS)
         self._pack_force = self.force.packer(_FORCE_PACKED)
+        self._frame_force = self.force.frame
         self.u = 0.0
         self.last_duty: float | None = None
         self.last_accel: float | None = None
@@ -175,6 +177,7 @@ class Corner:
         self.y_last: tuple[float, float] | None = None  # the last measurement stepped on
         self.since_reset: int | None = None  # samples since a reset (None: none)
         self._snapshot: ObserverState | None = None  # the state before a stuck run
+        self._snapshot_due = False  # the observer's state is the snapshot, not yet copied
         self.silent_warned = False
         self.loss_gain = loss_gain(self.observer)  # None: interpolation and prediction
         self.health_codec: FrameCodec | None = None  # HEALTH_<corner>, if the DBC has it
@@ -216,8 +219,8 @@ class Corner:
 
     def on_accel(
         self, data: bytes | bytearray, now: float, timestamp: float = 0.0
-    ) -> bytearray | None:
-        """One sample: returns the force frame's payload, or None if the frame was rejected."""
+    ) -> can.Message | None:
+        """One sample: returns the force frame, or None if the frame was rejected."""
         r = self._unpack_accel(data)
         if r is None:  # wrong length, CRC or counter 15
             self._reject(self.accel.verify(data)[0])
@@ -225,8 +228,8 @@ class Corner:
             return None
         counter, zs, zus = r
         status, lost = self.accel_seq.order(counter, timestamp)
-        rejected = self._rejected
         if status is not _E2E_OK:
+            self._keep_snapshot()  # a late frame's repair, a gap's bridge: the state moves
             if status is not _E2E_LOST and status is not _E2E_RESTART:
                 self._reject(status)
                 if status is _E2E_LATE or status is _E2E_REPEATED:
@@ -234,14 +237,17 @@ class Corner:
                 else:
                     self._repair = self._rejected = None
                 return None
+            rejected = self._rejected
             self._rejected = self._repair = None
             self._gap(status, lost, counter, zs, zus, rejected)
-        else:
-            if rejected is not None or self._repair is not None:
-                self._rejected = self._repair = None
+        elif self._rejected is not None or self._repair is not None:
+            self._rejected = self._repair = None
         obs = self.observer
         sensor = self.sensor
         flags = sensor.check_values(zs, zus)
+        moved = sensor.stuck_frames == 0  # both values changed: a stuck run would start here
+        if flags or not moved:
+            self._keep_snapshot()  # the state moves on without becoming the snapshot
         if flags:
             if (
                 flags & _STUCK
@@ -264,38 +270,51 @@ class Corner:
                     sensor.learn(nu_s, nu_us)
             if not flags:
                 self.y_last = (zs, zus)
-                if sensor.stuck_frames == 0:  # the values moved: a stuck run starts here
-                    self._snapshot = obs.snapshot(into=self._snapshot)  # restore copies
+                if moved:  # the snapshot is this state, copied when it next moves
+                    self._snapshot_due = True
         was_faulted = sensor.faulted
-        faulted, _ = sensor.update(flags)
-        if faulted:
+        # update changes nothing on a plausible frame of a sensor that is not faulted
+        faulted = sensor.update(flags)[0] if flags or was_faulted else False
+        if faulted:  # the model alone steps on (after this frame's step, if one was taken)
+            self._keep_snapshot()
             force = self._faulted(was_faulted)
         if not obs.bounded(STATE_BOUND):
             self._reset_observer("diverged")
             force = self.force_n
-        if self.since_reset is not None:
-            self.since_reset += 1
+        since = self.since_reset
+        if since is not None:
+            self.since_reset = since = since + 1
         limit = self.force_limit_n
         self.force_n = force = -limit if force < -limit else limit if force > limit else force
-        self.samples += 1
+        self.samples = samples = self.samples + 1
         self.counters.accel += 1
         self.last_accel = now
         # the status, in the module's order of precedence: not STALE with this sample
         # (STALE is the timer's: tick); faulted is update's verdict
-        since = self.since_reset
+        last_duty = self.last_duty
         if faulted:
             status_now = _SENSOR_FAULT
         elif since is not None and since < self.init_samples:
             status_now = _RESET
-        elif self.last_duty is None or now - self.last_duty > self._duty_timeout_s:
+        elif last_duty is None or now - last_duty > self._duty_timeout_s:
             status_now = _DEGRADED
-        elif self.samples < self.init_samples:
+        elif samples < self.init_samples:
             status_now = _INIT
         else:
             status_now = _OK
         if status_now is not self.status:
             self._set_status(status_now)
         return self._force_frame(force)
+
+    def _keep_snapshot(self) -> None:
+        """Copy the state a stuck run would go back to (``Observer.snapshot``), before the
+        observer moves on from it. The state after a step on moving values is that
+        snapshot; it is copied only when the observer next changes otherwise than by such
+        a step (which makes a new one): every change of the observer but that step comes
+        after this call."""
+        if self._snapshot_due:
+            self._snapshot = self.observer.snapshot(into=self._snapshot)  # restore copies
+            self._snapshot_due = False
 
     def _gap(
         self,
@@ -443,6 +462,7 @@ class Corner:
         self.since_reset = 0
         self.y_last = None
         self._snapshot = None
+        self._snapshot_due = False
 
     def reset(self, why: str) -> None:
         """After a failure in this corner's processing: observer, sequences, plausibility."""
@@ -479,15 +499,19 @@ class Corner:
         self.health_counter = (self.health_counter + 1) % COUNTER_MODULO
         return payload
 
-    def _force_frame(self, force: float) -> bytearray:
+    def _force_frame(self, force: float) -> can.Message:
+        """The force frame of this sample: F̂ (0 with the state if any is not finite), the
+        deflection x₁ and its velocity x₂ − x₄, the status, the next counter."""
         x = self.observer.x.tolist()  # floats: x₁ − x₃ as numpy subtracts them
         deflection, velocity = x[0], x[1] - x[3]
-        if not (math.isfinite(deflection) and math.isfinite(velocity) and math.isfinite(force)):
+        if not (_isfinite(deflection) and _isfinite(velocity) and _isfinite(force)):
             deflection = velocity = 0.0
             force = 0.0
         counter = self.force_counter
         self.force_counter = (counter + 1) % COUNTER_MODULO
-        return self._pack_force(counter, force, deflection, velocity, self._status_raw)
+        return self._frame_force(
+            self._pack_force(counter, force, deflection, velocity, self._status_raw)
+        )
 
     def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
         """The last sample for the recorder: both frames and ``/observer/<corner>``."""
@@ -513,7 +537,7 @@ class Corner:
         self._set_status(_STALE)
         if now - self.last_stale_sent >= self._stale_after_s:
             self.last_stale_sent = now
-            return self._force_frame(self.force_n)
+            return self._force_frame(self.force_n).data
         return None
 
 
@@ -537,8 +561,8 @@ class Gateway:
         self.codec = codec or NetworkCodec(config.dbc)
         observer_file = observer or ObserverFile.load(config.observer)
         self.corners: dict[str, Corner] = {}
-        #: frame ID → (corner, its handler, the answer's frame builder or None), bound once
-        self._dispatch: dict[int, tuple[Corner, Callable, Callable | None]] = {}
+        #: frame ID → (corner, its handler: the frame to answer with, or None), bound once
+        self._dispatch: dict[int, tuple[Corner, Callable[..., can.Message | None]]] = {}
         self._recorded_only: set[int] = set()
         for corner in config.corners:
             codecs = self._codecs(config, corner)
@@ -553,8 +577,8 @@ class Gateway:
             health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
             if health in self.codec.by_name:
                 loop.health_codec = self.codec.require(health, HEALTH_SIGNALS)
-            self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel, loop.force.frame)
-            self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty, None)
+            self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
+            self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
         self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
         self.recorder: Recorder = recorder or open_recorder(config, self.codec, observer_file)
         if self.recorder.active:  # the bench's truth goes into the recording too
@@ -598,15 +622,12 @@ class Gateway:
         entry = self._dispatch.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
-        loop, on_frame, answer = entry
+        loop, on_frame = entry
         try:
-            payload = on_frame(msg.data, now, msg.timestamp)
+            return on_frame(msg.data, now, msg.timestamp)
         except Exception as err:  # one frame's failure never ends the loop
             self._failed(loop, msg, err)
             return None
-        if payload is None:
-            return None
-        return answer(payload)  # type: ignore[misc]
 
     def _failed(self, loop: Corner, msg: can.Message, err: Exception) -> None:
         loop.counters.errors += 1

@@ -573,7 +573,7 @@ class Observer:
         (NaN and infinity compare False): the divergence check. The prediction is computed
         from the estimate (x̂ₖ₊₁⁻ = F x̂ₖ + …), so a non-finite estimate shows in it too.
         (The kernel keeps max |x̂⁻|: a read.)"""
-        return bool(self._bound[0] < limit)
+        return self._bound.item() < limit
 
     def snapshot(self, into: ObserverState | None = None) -> ObserverState:
         """The state after the last sample, for :meth:`restore`: one copy of the kernel's

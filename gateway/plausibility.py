@@ -52,21 +52,39 @@ class SensorFault(enum.IntFlag):
     IMPLAUSIBLE = 4
 
 
+# the verdicts the checks return, bound once (the good path builds no flag)
+_NONE, _IMPLAUSIBLE = SensorFault.NONE, SensorFault.IMPLAUSIBLE
+_STUCK_BIT, _RAILED_BIT, _IMPLAUSIBLE_BIT = (
+    int(f) for f in (SensorFault.STUCK, SensorFault.RAILED, SensorFault.IMPLAUSIBLE)
+)
+_UNIT = (1.0, 1.0)
+_STUCK_AT = STUCK_FRAMES - 1  # repeats that make a channel stuck
+_W_STEADY = 1.0 / 256  # the learning weight 1 / min(seen, 256) once 256 frames were seen
+_isfinite = math.isfinite
+
+
 @dataclass
 class SensorCheck:
-    """Plausibility state of the two accelerometer channels of one corner."""
+    """Plausibility state of the two accelerometer channels of one corner.
+
+    Per channel (``_s`` sprung, ``_us`` unsprung) in plain floats and ints, read by every
+    frame: the rails and the physical limit, the last value and how many frames it has
+    repeated, the innovation scale σ̂². The checks are the module's rules, float operation
+    for float operation (tests/test_plausibility.py holds them against a plain reading of
+    the rules)."""
 
     codec: FrameCodec
     sprung: str = "SprungAccel"
     unsprung: str = "UnsprungAccel"
 
     def __post_init__(self) -> None:
-        self._rails = []
+        rails = []
         for name in (self.sprung, self.unsprung):
             s = self.codec.message.get_signal_by_name(name)
             margin = RAIL_MARGIN * (s.maximum - s.minimum) / 2
-            self._rails.append((s.minimum + margin, s.maximum - margin))
-        self._limits = (SPRUNG_LIMIT_MPS2, UNSPRUNG_LIMIT_MPS2)
+            rails.append((s.minimum + margin, s.maximum - margin))
+        (self._lo_s, self._hi_s), (self._lo_us, self._hi_us) = rails
+        self._limit_s, self._limit_us = SPRUNG_LIMIT_MPS2, UNSPRUNG_LIMIT_MPS2
         scale = min(
             self.codec.message.get_signal_by_name(n).scale for n in (self.sprung, self.unsprung)
         )
@@ -74,16 +92,19 @@ class SensorCheck:
         self.reset()
 
     def reset(self) -> None:
-        self.flags = SensorFault.NONE
-        self._last: tuple[float, float] | None = None
-        self._same = [0, 0]
+        self.flags: SensorFault = _NONE
+        self.faulted = False  #: any flag raised (``flags`` is not NONE)
+        # the last values; NaN before the first frame (no value equals it)
+        self._last_s = self._last_us = math.nan
+        self._same_s = self._same_us = 0  # frames each channel repeated its value
+        self.stuck_frames = 0  #: how many frames the stuck channel has repeated its value
         self._good = 0
         self._run = 0  # faulted frames in a row in this episode
         self.forget_innovation()
 
     def forget_innovation(self) -> None:
         """Learn the innovation scale afresh (after the observer was reset)."""
-        self._var = [0.0, 0.0]  # σ̂² of the innovation per channel (0: not yet known)
+        self._var_s = self._var_us = 0.0  # σ̂² of the innovation per channel (0: not yet known)
         self._seen = 0
         self._burst = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
         self.nis = 1.0  #: mean ν²/σ̂² over the channels, exponential (1/256)
@@ -95,95 +116,117 @@ class SensorCheck:
         against the steady state's, e.g. between the flagged frames of a noise burst."""
         return max(1.0, self._burst)
 
-    @property
-    def faulted(self) -> bool:
-        return bool(self.flags)
-
     def check_values(self, zs: float, zus: float) -> SensorFault:
         """Flags raised by the values alone (railed, beyond physical limits, stuck)."""
-        flags = SensorFault.NONE
-        last = self._last
-        for i, v in enumerate((zs, zus)):
-            lo, hi = self._rails[i]
-            if v <= lo or v >= hi:
-                flags |= SensorFault.RAILED
-            elif abs(v) > self._limits[i]:
-                flags |= SensorFault.IMPLAUSIBLE
-            if last is not None and v == last[i]:
-                self._same[i] += 1
-            else:
-                self._same[i] = 0
-            if self._same[i] >= STUCK_FRAMES - 1:
-                flags |= SensorFault.STUCK
-        self._last = (zs, zus)
+        same_s = self._same_s + 1 if zs == self._last_s else 0
+        same_us = self._same_us + 1 if zus == self._last_us else 0
+        self._same_s, self._same_us = same_s, same_us
+        self._last_s, self._last_us = zs, zus
+        self.stuck_frames = same_s if same_s > same_us else same_us
+        if (
+            self._lo_s < zs < self._hi_s
+            and self._lo_us < zus < self._hi_us
+            and abs(zs) <= self._limit_s
+            and abs(zus) <= self._limit_us
+            and self.stuck_frames < _STUCK_AT
+        ):
+            return _NONE  # within the rails and the limits, moving: no flag to build
+        return SensorFault(
+            self._value_flags(zs, self._lo_s, self._hi_s, self._limit_s, same_s)
+            | self._value_flags(zus, self._lo_us, self._hi_us, self._limit_us, same_us)
+        )
+
+    @staticmethod
+    def _value_flags(v: float, lo: float, hi: float, limit: float, same: int) -> int:
+        """One channel's flags: railed, else beyond its limit; stuck."""
+        flags = 0
+        if v <= lo or v >= hi:
+            flags = _RAILED_BIT
+        elif abs(v) > limit:
+            flags = _IMPLAUSIBLE_BIT
+        if same >= _STUCK_AT:
+            flags |= _STUCK_BIT
         return flags
 
     def plausible(self, zs: float, zus: float) -> bool:
         """Within the rails and the physical limits (no state is changed)."""
-        for i, v in enumerate((zs, zus)):
-            lo, hi = self._rails[i]
-            if v <= lo or v >= hi or abs(v) > self._limits[i]:
-                return False
-        return True
-
-    @property
-    def stuck_frames(self) -> int:
-        """How many frames the stuck channel has repeated its value (0: none)."""
-        return max(self._same)
+        return not (
+            zs <= self._lo_s
+            or zs >= self._hi_s
+            or abs(zs) > self._limit_s
+            or zus <= self._lo_us
+            or zus >= self._hi_us
+            or abs(zus) > self._limit_us
+        )
 
     def check_innovation(
-        self, nu_s: float, nu_us: float, scale: tuple[float, float] = (1.0, 1.0)
+        self, nu_s: float, nu_us: float, scale: tuple[float, float] = _UNIT
     ) -> SensorFault:
         """Flag an innovation far beyond its running scale σ̂², widened by ``scale`` (the
         observer's innovation variance over its steady state's: > 1 after a gap or refused
-        frames, ``LossGain.innovation_scale``)."""
-        flags = SensorFault.NONE
-        if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
-            return SensorFault.NONE  # the observer's state is broken, not the data: the
-            #                             loop's divergence check resets it
-        if self._seen >= 256:
-            q = 0.0
-            for i, nu in enumerate((nu_s, nu_us)):
-                r = nu * nu / (max(self._var[i], self._floor) * scale[i])
-                if r > NIS_LIMIT:
-                    flags |= SensorFault.IMPLAUSIBLE
-                q += min(r, NIS_LIMIT)
-            self._burst += (0.5 * q - self._burst) / BURST_FRAMES
-            if self._burst > BURST_LIMIT:
-                flags |= SensorFault.IMPLAUSIBLE
-        return flags
+        frames, ``LossGain.innovation_scale``): r = ν² / (max(σ̂², floor)·scale) per channel,
+        and the sustained mean of min(r, ``NIS_LIMIT``)."""
+        if self._seen < 256 or not (_isfinite(nu_s) and _isfinite(nu_us)):
+            return _NONE  # not yet learnt; or the observer's state is broken, not the data:
+            #               the loop's divergence check resets it
+        floor = self._floor
+        var = self._var_s
+        r_s = nu_s * nu_s / ((floor if floor > var else var) * scale[0])  # max(σ̂², floor)
+        var = self._var_us
+        r_us = nu_us * nu_us / ((floor if floor > var else var) * scale[1])
+        # q = 0.0 + min(r_s, NIS_LIMIT) + min(r_us, NIS_LIMIT), summed in that order
+        q = (
+            0.0
+            + (NIS_LIMIT if r_s > NIS_LIMIT else r_s)
+            + (NIS_LIMIT if r_us > NIS_LIMIT else r_us)
+        )
+        burst = self._burst
+        self._burst = burst = burst + (0.5 * q - burst) / BURST_FRAMES
+        if r_s > NIS_LIMIT or r_us > NIS_LIMIT or burst > BURST_LIMIT:
+            return _IMPLAUSIBLE
+        return _NONE
 
     def learn(self, nu_s: float, nu_us: float) -> None:
         """Update the innovation scale with a plausible frame's innovation, and the mean
         normalized innovation squared (NIS, ≈ 1 when the innovations keep their scale);
-        only in the steady state (not while a gap's uncertainty widens the gate)."""
-        if not (math.isfinite(nu_s) and math.isfinite(nu_us)):
+        only in the steady state (not while a gap's uncertainty widens the gate):
+        σ̂² ← σ̂² + (min(ν², ``LEARN_CLIP`` σ̂²) − σ̂²) / min(seen, 256)."""
+        if not (_isfinite(nu_s) and _isfinite(nu_us)):
             return
-        if self._seen >= 256:
-            nis = 0.5 * (
-                nu_s * nu_s / max(self._var[0], self._floor)
-                + nu_us * nu_us / max(self._var[1], self._floor)
-            )
-            self.nis += (nis - self.nis) / 256.0
-        self._seen += 1
-        w = 1.0 / min(self._seen, 256)
-        for i, nu in enumerate((nu_s, nu_us)):
-            q = nu * nu
-            if self._seen > 256:
-                q = min(q, LEARN_CLIP * max(self._var[i], self._floor))
-            self._var[i] += (q - self._var[i]) * w
+        floor = self._floor
+        var_s, var_us = self._var_s, self._var_us
+        top_s = floor if floor > var_s else var_s  # max(σ̂², floor)
+        top_us = floor if floor > var_us else var_us
+        q_s, q_us = nu_s * nu_s, nu_us * nu_us
+        seen = self._seen
+        if seen >= 256:
+            self.nis += (0.5 * (q_s / top_s + q_us / top_us) - self.nis) / 256.0
+            clip = LEARN_CLIP * top_s  # from 257 frames on: ν² clipped at LEARN_CLIP σ̂²
+            if clip < q_s:
+                q_s = clip
+            clip = LEARN_CLIP * top_us
+            if clip < q_us:
+                q_us = clip
+            w = _W_STEADY
+        else:
+            w = 1.0 / (seen + 1)
+        self._seen = seen + 1
+        self._var_s = var_s + (q_s - var_s) * w
+        self._var_us = var_us + (q_us - var_us) * w
 
     def update(self, flags: SensorFault) -> tuple[bool, bool]:
         """Fold this frame's flags into the state: (faulted now, cleared on this frame)."""
         if flags:
-            self._run = self._run + 1 if self.flags else 1
+            self._run = self._run + 1 if self.faulted else 1
             self.flags = flags
+            self.faulted = True
             self._good = 0
             return True, False
-        if self.flags:
+        if self.faulted:
             self._good += 1
             if self.flags == SensorFault.STUCK or self._run == 1 or self._good >= CLEAR_FRAMES:
-                self.flags = SensorFault.NONE
+                self.flags = _NONE
+                self.faulted = False
                 return False, True
             return True, False
         return False, False

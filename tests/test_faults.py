@@ -514,3 +514,55 @@ def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
     assert loop.counters.gain_switched > 100
     ours = _err(sim, k, t, f)
     assert ours <= 3.0 * _base() and ours == pytest.approx(_err(*shared[:1], *shared[2:5]), rel=0.1)
+
+
+def _before(monkeypatch, obj, name, first) -> None:
+    """``obj.name`` calls ``first(*args, **kwargs)`` first."""
+    call = getattr(obj, name)
+
+    def wrapped(*args, **kwargs):
+        first(*args, **kwargs)
+        return call(*args, **kwargs)
+
+    monkeypatch.setattr(obj, name, wrapped)
+
+
+def test_the_state_a_stuck_run_goes_back_to_is_the_one_it_was_taken_at(monkeypatch):
+    """The state after a step on moving values is copied only when the observer next moves
+    otherwise (``Corner._keep_snapshot``): the same answers, bit for bit, as with it copied
+    before every change of the observer, here across stuck runs that start while a fault
+    episode is still clearing (a step, then the model's), or after a lost frame, among
+    lost and late frames."""
+    faults = [Fault("drop", rate=0.02), Fault("reorder", rate=0.01)]
+    for start in (0.6, 1.2, 1.8):  # two railed frames, one moving, then stuck
+        faults += [
+            Fault("railed", start_s=start - 5e-4, duration_s=0.002, channel="sprung"),
+            Fault("stuck", start_s=start + 0.0025, duration_s=0.05),
+        ]
+    faults += [  # stuck, its first repeat lost: bridged before the run is seen
+        Fault("stuck", start_s=2.2025, duration_s=0.05),
+        Fault("drop", start_s=2.2035, duration_s=0.001),
+    ]
+    lazy, eager = Gateway(Config()), Gateway(Config())
+    loop = eager.corners["RL"]
+    for name in ("step", "skip", "restore", "reset"):  # copied before any change: eagerly
+        _before(monkeypatch, loop.observer, name, lambda *_, **__: loop._keep_snapshot())
+    undone, copies = [], []
+    _before(monkeypatch, lazy.corners["RL"], "_undo_stuck", lambda: undone.append(1))
+    _before(  # the stuck run's snapshot (the loss gain's and a repair's take none into)
+        monkeypatch,
+        lazy.corners["RL"].observer,
+        "snapshot",
+        lambda into=None: copies.append(1) if into is not None else None,
+    )
+    inj = FaultInjector(FaultPlan(tuple(faults), 3), "RL")
+    answered = 0
+    for t, msg, _ in frame_stream(_sim(2.5), loop.accel, loop.duty, None, inj):
+        a, b = lazy.handle(msg, t), eager.handle(msg, t)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.data == b.data, t
+            answered += 1
+    assert lazy.counters() == eager.counters()
+    assert len(undone) == 4 and lazy.corners["RL"].counters.sensor_faults >= 6
+    assert len(copies) < answered / 4  # a copy on a few frames, not on every one
