@@ -373,8 +373,9 @@ class FrameCodec:
                     args.append(f"(p >> {8 * (at - 1)}) & 255")
                 else:  # no signal but the CRC's: a zero byte
                     fmt, at = fmt + "x", at + 1
-            namespace["S"] = struct.Struct(fmt)
-            lines.append(f"    data = bytearray(S.pack({', '.join(args)}))")
+            namespace["S"] = struct.Struct(fmt)  # the whole payload: packed into it in place
+            lines.append(f"    data = bytearray({self.length})")
+            lines.append(f"    S.pack_into(data, 0, {', '.join(args)})")
         else:
             lines.append(f"    data = bytearray(p.to_bytes({self.length}, 'little'))")
         lines += _crc_lines(self._id_crc, self.length, "data")

@@ -18,6 +18,7 @@ samples. Status of each corner, in this order of precedence:
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -791,6 +792,10 @@ class Gateway:
         """
         if self.bus is None:
             self.open()
+        # start-up's objects (numpy, cantools, the observers: ~10⁵) out of the collector's
+        # reach: a full collection over them would cost tens of samples, the loop's own
+        # objects are few and short-lived
+        gc.freeze()
         self.ready.set()
         self.notifier.ready(self.status_line())
         timeout = self.config.stale_after_s / 2
