@@ -52,6 +52,7 @@ def _crc_table() -> list[int]:
 
 
 _CRC_TABLE = _crc_table()
+_Message = can.Message  # the frame class, bound once (FrameCodec.frame)
 _CRC_BYTES = bytes(_CRC_TABLE)  # the same table, indexed by the generated codecs
 
 
@@ -232,7 +233,7 @@ class FrameCodec:
         order (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
         channel, dlc, data, is_fd, is_rx, bitrate_switch): keyword parsing would cost a
         third of the constructor. CAN FD and BRS as the DBC says (:attr:`fd`)."""
-        return can.Message(
+        return _Message(
             0.0,
             self.frame_id,
             False,

@@ -308,11 +308,10 @@ class Corner:
         return self._force_frame(force)
 
     def _keep_snapshot(self) -> None:
-        """Copy the state a stuck run would go back to (``Observer.snapshot``), before the
-        observer moves on from it. The state after a step on moving values is that
-        snapshot; it is copied only when the observer next changes otherwise than by such
-        a step (which makes a new one): every change of the observer but that step comes
-        after this call."""
+        """Copy the state a stuck run goes back to (``Observer.snapshot``) before the observer
+        leaves it. That state is the one after a step on moving values, copied lazily:
+        every change of the observer comes after this call, but the next such step (which
+        makes the next snapshot)."""
         if self._snapshot_due:
             self._snapshot = self.observer.snapshot(into=self._snapshot)  # restore copies
             self._snapshot_due = False
