@@ -309,7 +309,6 @@ def sections(
         wrap("plausibility (SensorCheck)", sensor, name)
     wrap("E2E check + decode (generated)", loop, "_unpack_accel")
     wrap("sequence (counter, arrival time)", loop.accel_seq, "order")
-    wrap("encode (generated) + can.Message", loop, "_pack_force")
     wrap("encode (generated) + can.Message", loop, "_frame_force")
     cost = _timer_cost()
     outer = _wrapper_cost(cost)

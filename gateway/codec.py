@@ -312,12 +312,21 @@ class FrameCodec:
         """``pack(counter, value of names[0], …)``: the payload :meth:`encode` gives for
         those values (the message's other signals 0) and the int ``counter``, as a new
         bytearray."""
+        return self._packer(names, as_frame=False)
+
+    def framer(self, names: tuple[str, ...]) -> Callable[..., can.Message]:
+        """``frame(counter, value of names[0], …)``: :meth:`frame` of :meth:`packer`'s
+        payload, in one generated function (``fd`` and ``bitrate_switch`` as they are now)."""
+        return self._packer(names, as_frame=True)
+
+    def _packer(self, names: tuple[str, ...], *, as_frame: bool) -> Callable:
         self._signals(names)
         fields = self._fields
         if fields is None:  # cantools encodes
 
-            def pack(counter: int, *values: float) -> bytearray:
-                return bytearray(self.encode(dict(zip(names, values, strict=True)), counter))
+            def pack(counter: int, *values: float) -> bytearray | can.Message:
+                data = bytearray(self.encode(dict(zip(names, values, strict=True)), counter))
+                return self.frame(data) if as_frame else data
 
             return pack
         params = ", ".join(f"v{i}" for i in range(len(names)))
@@ -381,7 +390,14 @@ class FrameCodec:
             lines.append(f"    data = bytearray(p.to_bytes({self.length}, 'little'))")
         lines += _crc_lines(self._id_crc, self.length, "data")
         lines.append("    data[0] = c")
-        lines.append("    return data")
+        if as_frame:  # as frame() builds it, positional
+            namespace["M"] = _Message
+            lines.append(
+                f"    return M(0.0, {self.frame_id}, False, False, False, None, None, data, "
+                f"{self.fd}, True, {self.bitrate_switch})"
+            )
+        else:
+            lines.append("    return data")
         return self._generate("pack", lines, namespace)
 
     def _raw_fits(self, name: str, conv: Any, code: str, lo: Any, hi: Any) -> bool:

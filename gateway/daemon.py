@@ -151,11 +151,10 @@ class Corner:
     arrival_check: bool = True
 
     def __post_init__(self) -> None:
-        # the hot path's codecs: E2E check and decode, encode, frame, each generated once
+        # the hot path's codecs: E2E check and decode, encode and frame, each generated once
         self._unpack_accel = self.accel.unpacker(ACCEL_SIGNALS)
         self._unpack_duty = self.duty.unpacker(DUTY_SIGNALS)
-        self._pack_force = self.force.packer(_FORCE_PACKED)
-        self._frame_force = self.force.frame
+        self._frame_force = self.force.framer(_FORCE_PACKED)
         self.u = 0.0
         self.last_duty: float | None = None
         self.last_accel: float | None = None
@@ -509,9 +508,7 @@ class Corner:
             force = 0.0
         counter = self.force_counter
         self.force_counter = (counter + 1) % COUNTER_MODULO
-        return self._frame_force(
-            self._pack_force(counter, force, deflection, velocity, self._status_raw)
-        )
+        return self._frame_force(counter, force, deflection, velocity, self._status_raw)
 
     def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
         """The last sample for the recorder: both frames and ``/observer/<corner>``."""

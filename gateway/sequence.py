@@ -42,6 +42,7 @@ REGULAR_JITTER = 0.25  #: mean |Δt/T − 1| below which arrival times are trust
 TIGHT_JITTER = 0.1  #: … below which an early frame is another sender's
 _HALF = COUNTER_MODULO // 2  # 7: the "ahead" window is 1 … 7, "behind" 8 … 14
 _OK, _LOST = E2EStatus.OK, E2EStatus.LOST
+_NEXT = (_OK, 0)  # the verdict on the next frame in sequence, built once
 
 
 class SequenceMonitor:
@@ -81,7 +82,7 @@ class SequenceMonitor:
         last = self.last
         if last is None:
             self._accept(c, timestamp, None)
-            return _OK, 0
+            return _NEXT
         d = (c - last) % COUNTER_MODULO
         period = self.period_s
         n_t = (timestamp - self.last_t) / period if period else 0.0
@@ -105,7 +106,7 @@ class SequenceMonitor:
             self.last, self.last_t, self.rejected = c, timestamp, None
             if period:
                 self.jitter = jitter + (abs(n_t - 1.0) - jitter) / 32.0
-            return _OK, 0
+            return _NEXT
         if d <= _HALF:
             self._accept(c, timestamp, None)
             if regular and d >= 3 and n_t < 1.5:

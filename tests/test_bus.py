@@ -348,8 +348,8 @@ def _reference_codecs(loop) -> None:
 
     loop._unpack_accel = unpacker(loop.accel, ("SprungAccel", "UnsprungAccel"))
     loop._unpack_duty = unpacker(loop.duty, ("DutyCycle",))
-    loop._pack_force = lambda counter, *v: bytearray(
-        loop.force.encode_reference(dict(zip(_FORCE_PACKED, v, strict=True)), counter)
+    loop._frame_force = lambda counter, *v: loop.force.frame(
+        bytearray(loop.force.encode_reference(dict(zip(_FORCE_PACKED, v, strict=True)), counter))
     )
 
 

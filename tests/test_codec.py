@@ -200,6 +200,34 @@ def test_generated_unpackers_check_and_decode_as_cantools_on_every_message():
                     assert got is None, (codec.name, status)
 
 
+@pytest.mark.parametrize("dbc", [DBC, "dbc/damper_bench_fd.dbc"])
+def test_a_generated_framer_is_the_frame_of_the_packers_payload(dbc):
+    import random
+
+    rng = random.Random(14)
+    for codec in NetworkCodec(dbc).by_name.values():
+        names = codec.signal_names[::-1]
+        pack, frame = codec.packer(names), codec.framer(names)
+        for i in range(50):
+            values = [_sweep_value(rng, codec.message.get_signal_by_name(n)) for n in names]
+            want, got = codec.frame(pack(i, *values)), frame(i, *values)
+            assert type(got.data) is bytearray and got.data == want.data, codec.name
+            assert (got.arbitration_id, got.is_extended_id, got.dlc, got.timestamp) == (
+                want.arbitration_id,
+                want.is_extended_id,
+                want.dlc,
+                want.timestamp,
+            )
+            assert (got.is_fd, got.bitrate_switch, got.is_rx) == (
+                codec.fd,
+                codec.bitrate_switch,
+                want.is_rx,
+            )
+    assert any(c.fd and c.bitrate_switch for c in NetworkCodec(dbc).by_name.values()) == (
+        "fd" in dbc
+    )
+
+
 def test_a_packer_of_an_unknown_signal_is_a_clear_error():
     codec = NetworkCodec(DBC)["FORCE_RL"]
     with pytest.raises(ConfigError, match="message FORCE_RL has no signal 'Force'"):
