@@ -52,6 +52,7 @@ def _crc_table() -> list[int]:
 
 
 _CRC_TABLE = _crc_table()
+_Message = can.Message  # the frame class, bound once (FrameCodec.frame)
 _CRC_BYTES = bytes(_CRC_TABLE)  # the same table, indexed by the generated codecs
 
 
@@ -232,7 +233,7 @@ class FrameCodec:
         order (timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
         channel, dlc, data, is_fd, is_rx, bitrate_switch): keyword parsing would cost a
         third of the constructor. CAN FD and BRS as the DBC says (:attr:`fd`)."""
-        return can.Message(
+        return _Message(
             0.0,
             self.frame_id,
             False,
@@ -311,12 +312,21 @@ class FrameCodec:
         """``pack(counter, value of names[0], …)``: the payload :meth:`encode` gives for
         those values (the message's other signals 0) and the int ``counter``, as a new
         bytearray."""
+        return self._packer(names, as_frame=False)
+
+    def framer(self, names: tuple[str, ...]) -> Callable[..., can.Message]:
+        """``frame(counter, value of names[0], …)``: :meth:`frame` of :meth:`packer`'s
+        payload, in one generated function (``fd`` and ``bitrate_switch`` as they are now)."""
+        return self._packer(names, as_frame=True)
+
+    def _packer(self, names: tuple[str, ...], *, as_frame: bool) -> Callable:
         self._signals(names)
         fields = self._fields
         if fields is None:  # cantools encodes
 
-            def pack(counter: int, *values: float) -> bytearray:
-                return bytearray(self.encode(dict(zip(names, values, strict=True)), counter))
+            def pack(counter: int, *values: float) -> bytearray | can.Message:
+                data = bytearray(self.encode(dict(zip(names, values, strict=True)), counter))
+                return self.frame(data) if as_frame else data
 
             return pack
         params = ", ".join(f"v{i}" for i in range(len(names)))
@@ -373,13 +383,21 @@ class FrameCodec:
                     args.append(f"(p >> {8 * (at - 1)}) & 255")
                 else:  # no signal but the CRC's: a zero byte
                     fmt, at = fmt + "x", at + 1
-            namespace["S"] = struct.Struct(fmt)
-            lines.append(f"    data = bytearray(S.pack({', '.join(args)}))")
+            namespace["S"] = struct.Struct(fmt)  # the whole payload: packed into it in place
+            lines.append(f"    data = bytearray({self.length})")
+            lines.append(f"    S.pack_into(data, 0, {', '.join(args)})")
         else:
             lines.append(f"    data = bytearray(p.to_bytes({self.length}, 'little'))")
         lines += _crc_lines(self._id_crc, self.length, "data")
         lines.append("    data[0] = c")
-        lines.append("    return data")
+        if as_frame:  # as frame() builds it, positional
+            namespace["M"] = _Message
+            lines.append(
+                f"    return M(0.0, {self.frame_id}, False, False, False, None, None, data, "
+                f"{self.fd}, True, {self.bitrate_switch})"
+            )
+        else:
+            lines.append("    return data")
         return self._generate("pack", lines, namespace)
 
     def _raw_fits(self, name: str, conv: Any, code: str, lo: Any, hi: Any) -> bool:
