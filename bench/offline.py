@@ -23,14 +23,14 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from observer_step import plain_numpy_step, single_gain  # bench/, the script's directory
+from _resident import run_measured  # bench/, the script's directory
+from observer_step import plain_numpy_step, single_gain
 
 from gateway.csvio import CsvWriter
 from gateway.observer import Observer, ObserverFile
@@ -45,14 +45,13 @@ GOALS = {"end_to_end": 1e6, "array": 5e6, "seconds_7m": 10.0, "rss_mb": 200.0}
 IO_ONLY = r"""
 import sys, numpy as np
 from gateway.csvio import SampleReader, CsvWriter
-names = ["time_s", "damper_force_n", "deflection_m", "deflection_velocity_mps",
-         "sprung_velocity_mps", "unsprung_velocity_mps", "tyre_deflection_m", "er_force_n",
-         "body_force_n"]
+ncols = int(sys.argv[3])  # the columns estimate writes
+names = ["time_s"] + [f"c{i}" for i in range(1, ncols)]
 with SampleReader(sys.argv[1]) as r, CsvWriter(sys.argv[2]) as w:
     for c in r:
         a = c.accel
-        w.write(dict(zip(names, (c.time_s, a[:, 0], a[:, 1], c.duty_cycle, a[:, 0] * 2,
-                                 a[:, 1] * 3, a[:, 0] - a[:, 1], a[:, 0] * 7, a[:, 1] * 5))))
+        x = [c.time_s, a[:, 0], a[:, 1], c.duty_cycle, a[:, 0] * 2, a[:, 1] * 3]
+        w.write(dict(zip(names, (x[i % 6] * (1 + i // 6) for i in range(ncols)))))
 """
 
 
@@ -79,16 +78,11 @@ def make_input(path: Path, rows: int) -> int:
 
 def run_child(argv: list[str]) -> tuple[float, float, float]:
     """Wall time and CPU time (s, user + system, every thread) of the child, and its own
-    resident high-water mark (MB)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    err = proc.stderr.read().decode() if proc.stderr else ""
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise SystemExit(f"{argv[2:4]} failed ({proc.returncode}): {err}")
-    return wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0
+    resident high-water mark (MB; :func:`_resident.run_measured`)."""
+    r = run_measured(argv)
+    if r["returncode"]:
+        raise SystemExit(f"{argv[2:4]} failed ({r['returncode']}): {r['stderr']}")
+    return r["wall_s"], r["cpu_s"], r["resident_mb"]
 
 
 def array_api(
@@ -213,7 +207,9 @@ def main() -> None:
         single_path = tmp_path / "single-gain.json"
         observers["single"].save(single_path)
         out = tmp_path / "bench-out.csv"
-        io_s, io_cpu, io_mb = run_child([sys.executable, "-c", IO_ONLY, str(inp), str(out)])
+        io_s, io_cpu, io_mb = run_child(
+            [sys.executable, "-c", IO_ONLY, str(inp), str(out), str(3 + bank.nstates)]
+        )
         out_mb = out.stat().st_size / 1e6
         est = {
             "bank": run_child(

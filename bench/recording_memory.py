@@ -5,7 +5,7 @@
 For each length, a four-corner recording at 1 kHz is written by the real writer
 (:class:`gateway.recording.sink.McapSink`: accelerometer, truth and duty-cycle frames, the
 gateway's force frames and estimates, every decoded channel), then each command runs in a
-child process and its resident high-water mark (``ru_maxrss`` from ``wait4``) is printed,
+child process and its own resident high-water mark (``bench/_resident.py``) is printed,
 with the in-memory reader (``read_recordings``, the baseline) beside it. The growth per
 minute between the two lengths gives the figure for 30 minutes, next to the goal (200 MB).
 """
@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,6 +21,7 @@ from pathlib import Path
 
 import can
 import numpy as np
+from _resident import run_measured  # bench/, the script's directory
 
 from gateway.codec import NetworkCodec
 from gateway.config import Config
@@ -144,13 +143,10 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
 
 
 def peak_mb(argv: list[str]) -> tuple[float, float, int]:
-    """(resident high-water mark in MB, seconds, exit status) of a child process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
-    p.returncode = os.waitstatus_to_exitcode(status)
-    p.stderr.close()
-    return usage.ru_maxrss / 1024.0, time.perf_counter() - t0, p.returncode
+    """(resident high-water mark in MB, seconds, exit status) of a child process, its own
+    (:func:`_resident.run_measured`: not this process's image it was forked from)."""
+    r = run_measured(argv)
+    return r["resident_mb"], r["wall_s"], int(r["returncode"])
 
 
 def main() -> int:

@@ -41,7 +41,7 @@ TRUTH_COLUMN = "true_damper_force_n"
 #: a value outside it cannot come from the accelerometer and is refused with its line.
 ACCEL_RANGE_MPS2 = (-163.84, 163.835)
 #: Bytes read and parsed at a time.
-CHUNK_BYTES = 2 << 20
+CHUNK_BYTES = 1 << 19
 T = TypeVar("T")
 #: A line longer than this is refused (a binary file, ``/dev/zero``).
 MAX_LINE_BYTES = 1 << 20
@@ -458,6 +458,8 @@ def _tables() -> tuple[np.ndarray, ...]:
 
 
 _FOUR, _TRAILING, _HEAD, _EXP0, _EXP1, _MASK0, _MASK1, _MASK2 = _tables()
+#: the ASCII digits of 0000 … 9999, a row each (the compiled formatter's table)
+_DIGITS4 = _FOUR.view(np.uint8).reshape(-1, 4).copy()
 _ZERO_EXPONENT = 601  #: the row of the exponent table for 0 (no exponent)
 _NEWLINE_ROWS = 602  #: offset of the rows that end the line
 
@@ -523,14 +525,16 @@ def _format(data: np.ndarray) -> bytes:
     return flat[flat != 0].tobytes()
 
 
-def _jit_format(data, pow10, out):
+def _jit_format(data, bits, pow10, four, trailing, out):
     """:func:`_format` compiled, byte for byte: the block's bytes into ``out`` (20 per value
-    at most), their number; -1 when the block holds a value it leaves to ``%.9g``."""
+    at most), their number; -1 when the block holds a value it leaves to ``%.9g``.
+
+    ``bits``: ``data`` viewed as uint64 (the binary exponent without a call); ``four``
+    (10000, 4) the ASCII digits of 0000 … 9999, ``trailing`` their trailing zeros."""
     n, m = data.shape
     for r in range(n):
         for c in range(m):
-            v = data[r, c]
-            a = abs(v)
+            a = abs(data[r, c])
             if not (a < 1e290) or (a != 0.0 and a < 1e-290):  # NaN, infinite, extreme
                 return -1
     k = 0
@@ -538,16 +542,16 @@ def _jit_format(data, pow10, out):
         for c in range(m):
             v = data[r, c]
             a = abs(v)
-            if v < 0.0:
-                out[k] = 45  # '-'
-                k += 1
+            out[k] = 45  # '-', kept only when negative
+            k += v < 0.0
             if a == 0.0:
                 out[k] = 48  # '0'
                 k += 1
             else:
                 # the decimal exponent from the binary one (e or one below it), then the one
                 # e with rint(a·10^(8−e)) in [10⁸, 10⁹): unique, so :func:`_format`'s too
-                e = math.floor((math.frexp(a)[1] - 1) * _LOG10_2)
+                b = np.int64((bits[r, c] >> np.uint64(52)) & np.uint64(0x7FF)) - 1023
+                e = math.floor(b * _LOG10_2)
                 mant = int(np.rint(a * pow10[8 - e + 300]))
                 for _ in range(4):
                     if mant >= 1_000_000_000:
@@ -559,29 +563,27 @@ def _jit_format(data, pow10, out):
                     mant = int(np.rint(a * pow10[8 - e + 300]))
                 lead = mant // 100_000_000
                 frac = mant - lead * 100_000_000
+                hi = frac // 10_000
+                lo = frac - hi * 10_000
+                # 'd.dddddddd', then back over the trailing zeros (and the '.' if all are)
                 out[k] = 48 + lead
-                if frac:
-                    out[k + 1] = 46  # '.'
-                    last = 0  # the last digit that is not a trailing zero
-                    for i in range(8, 0, -1):
-                        q = frac // 10
-                        d = frac - 10 * q
-                        out[k + 1 + i] = 48 + d
-                        if last == 0 and d != 0:
-                            last = i
-                        frac = q
-                    k += 2 + last
-                else:
-                    k += 1
+                out[k + 1] = 46  # '.'
+                for j in range(4):
+                    out[k + 2 + j] = four[hi, j]
+                    out[k + 6 + j] = four[lo, j]
+                tz = 4 + trailing[hi] if lo == 0 else trailing[lo]
+                k += 10 - tz - (tz == 8)
                 out[k] = 101  # 'e'
                 out[k + 1] = 45 if e < 0 else 43
                 k += 2
                 ae = -e if e < 0 else e
                 if ae >= 100:
                     out[k] = 48 + ae // 100
+                    ae -= 100 * (ae // 100)
                     k += 1
-                out[k] = 48 + (ae // 10) % 10
-                out[k + 1] = 48 + ae % 10
+                q = ae // 10
+                out[k] = 48 + q
+                out[k + 1] = 48 + ae - 10 * q
                 k += 2
             out[k] = 10 if c == m - 1 else 44  # newline, ','
             k += 1
@@ -598,21 +600,25 @@ def _formatter() -> Any:
 
         try:
             numba = kernel.numba_module()
-            f8 = numba.float64
-            sig = numba.int64(f8[:, ::1], f8[::1], numba.uint8[::1])
+            f8, u8 = numba.float64, numba.uint8
+            sig = numba.int64(
+                f8[:, ::1], numba.uint64[:, ::1], f8[::1], u8[:, ::1], numba.int64[::1], u8[::1]
+            )
             _compiled_format.append(kernel.jit(sig, _jit_format))
         except kernel.KernelUnavailableError:
             _compiled_format.append(None)
     return _compiled_format[0]
 
 
-def _format_fast(data: np.ndarray, out: np.ndarray) -> bytes:
-    """One block as :func:`_format` writes it, compiled when numba can run here."""
+def _format_fast(data: np.ndarray, out: np.ndarray) -> bytes | memoryview:
+    """One block as :func:`_format` writes it, compiled when numba can run here (then a view
+    on ``out``, valid until ``out`` is written again)."""
     fmt = _formatter()
     if fmt is None:
         return _format(data)
-    k = fmt(np.ascontiguousarray(data, dtype=float), _POW10, out)
-    return _format(data) if k < 0 else out[:k].tobytes()
+    data = np.ascontiguousarray(data, dtype=float)
+    k = fmt(data, data.view(np.uint64), _POW10, _DIGITS4, _TRAILING, out)
+    return _format(data) if k < 0 else out.data[:k]
 
 
 class CsvWriter:
@@ -622,15 +628,27 @@ class CsvWriter:
     ...     w.write({"time_s": t, "damper_force_n": f})
 
     The file appears, whole, only when the ``with`` block ends without an exception.
+
+    ``background=True``: the blocks are formatted and written by a thread, ``depth`` blocks
+    behind (the compiled formatter and the file's ``write`` release the GIL, so this runs on
+    another core while the caller computes the next block); a block given to
+    :meth:`write_block` is then the writer's (not to be changed after). An error of the
+    thread (a full disk) is raised by the next :meth:`write_block` or at the end of the
+    ``with`` block, and the file is not committed.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, background: bool = False, depth: int = 2) -> None:
         self.path = path
         self.rows = 0
         self._names: list[str] | None = None
         self._cm: Any = None
         self._fh: IO[bytes] | None = None
         self._out: np.ndarray | None = None  # the formatter's output buffer
+        self._queue: queue.Queue[bytes | np.ndarray | None] | None = None
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._abort = threading.Event()
+        self._background, self._depth = background, max(int(depth), 1)
 
     def __enter__(self) -> CsvWriter:
         if is_stdio(self.path):
@@ -641,36 +659,95 @@ class CsvWriter:
                 self._fh = self._cm.__enter__()
             except OSError as err:
                 raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
+        if self._background:
+            self._queue = queue.Queue(maxsize=self._depth)
+            self._thread = threading.Thread(target=self._drain, name="csv-writer", daemon=True)
+            self._thread.start()
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        if self._cm is None:
+        if self._thread is not None:
+            assert self._queue is not None
+            if exc_type is not None:
+                self._abort.set()  # what is queued is not written: the output is unwound
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+            if exc_type is None and self._error is not None:
+                err = self._error
+                self._close(type(err), err, err.__traceback__)  # unwound, not committed
+                raise err
+        self._close(exc_type, exc, tb)
+
+    def _close(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if self._cm is None:  # standard output
             if self._fh is not None:
-                self._fh.flush()
+                try:
+                    self._fh.flush()
+                except OSError as err:
+                    if exc_type is None:
+                        raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
             return
         try:
             self._cm.__exit__(exc_type, exc, tb)
         except OSError as err:
             if exc_type is None:
                 raise DataError(f"{self.path}: cannot write: {err.strerror}") from None
-            raise
+            # unwinding: closing what could not be written fails again; the first error stands
 
     def write(self, columns: Mapping[str, Sequence[float] | np.ndarray]) -> None:
         """Append rows; the first call fixes the columns and writes the header."""
         names = list(columns)
+        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+        self.write_block(names, data)
+
+    def write_block(self, names: Sequence[str], data: np.ndarray) -> None:
+        """Append the rows of ``data`` (n, len(names)); the first call fixes the columns
+        and writes the header."""
+        names = list(names)
+        data = np.asarray(data, dtype=float)
+        if data.ndim != 2 or data.shape[1] != len(names):
+            raise ValueError(f"write_block: {data.shape} values for {len(names)} columns")
         if self._names is None:
             self._names = names
-            self._put((",".join(names) + "\n").encode())
+            self._submit((",".join(names) + "\n").encode())
         elif names != self._names:
             raise ValueError(f"columns changed: {names} after {self._names}")
-        data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names])
+        self._submit(data)
+        self.rows += len(data)
+
+    def _submit(self, item: bytes | np.ndarray) -> None:
+        if self._queue is None:
+            self._emit(item)
+            return
+        if self._error is not None:
+            raise self._error
+        self._queue.put(item)
+
+    def _drain(self) -> None:
+        """The writer thread: every queued item in order, until None."""
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is None and not self._abort.is_set():
+                try:
+                    self._emit(item)
+                except BaseException as err:  # raised in the caller's thread
+                    self._error = err
+
+    def _emit(self, item: bytes | np.ndarray) -> None:
+        if isinstance(item, bytes):
+            self._put(item)
+            return
+        data = item
         if self._out is None or self._out.size < 20 * FORMAT_ROWS * data.shape[1]:
             self._out = np.empty(20 * FORMAT_ROWS * data.shape[1], dtype=np.uint8)
         for k in range(0, len(data), FORMAT_ROWS):
             self._put(_format_fast(data[k : k + FORMAT_ROWS], self._out))
-        self.rows += len(data)
 
-    def _put(self, data: bytes) -> None:
+    def _put(self, data: bytes | memoryview) -> None:
         assert self._fh is not None, "CsvWriter used outside its with block"
         try:
             self._fh.write(data)

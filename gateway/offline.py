@@ -28,21 +28,42 @@ class Estimate:
     bridged: int  #: missing samples propagated over
     state_names: tuple[str, ...]
 
+    def names(self) -> list[str]:
+        """The output columns of ``damper-gateway estimate``, in order."""
+        return [*_HEAD_COLUMNS, *self.state_names[5:]]
+
     def columns(self) -> dict[str, np.ndarray]:
-        """The output table of ``damper-gateway estimate``."""
+        """The output table of ``damper-gateway estimate``, column by column."""
+        table = self.table()
+        return {name: table[:, j] for j, name in enumerate(self.names())}
+
+    def table(self) -> np.ndarray:
+        """The output table as one (n, 3 + nstates) block, columns as :meth:`names`: time,
+        F̂, x̂₁, x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … (one copy)."""
         x = self.states
-        cols = {
-            "time_s": self.time_s,
-            "damper_force_n": self.force_n,
-            "deflection_m": x[:, 0],
-            "deflection_velocity_mps": x[:, 1] - x[:, 3],
-            "sprung_velocity_mps": x[:, 1],
-            "unsprung_velocity_mps": x[:, 3],
-            "tyre_deflection_m": x[:, 2],
-            "er_force_n": x[:, 4],
-        }
-        cols.update({name: x[:, i] for i, name in enumerate(self.state_names[5:], start=5)})
-        return cols
+        n, ns = x.shape
+        out = np.empty((n, ns + 3))
+        out[:, 0] = self.time_s
+        out[:, 1] = self.force_n
+        out[:, 2] = x[:, 0]
+        np.subtract(x[:, 1], x[:, 3], out=out[:, 3])
+        out[:, 4] = x[:, 1]
+        out[:, 5] = x[:, 3]
+        out[:, 6] = x[:, 2]
+        out[:, 7:] = x[:, 4:]
+        return out
+
+
+_HEAD_COLUMNS = (
+    "time_s",
+    "damper_force_n",
+    "deflection_m",
+    "deflection_velocity_mps",
+    "sprung_velocity_mps",
+    "unsprung_velocity_mps",
+    "tyre_deflection_m",
+    "er_force_n",
+)
 
 
 def _rate_error(source: str, rate: float, observer_file: ObserverFile) -> DataError:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import threading
 
 import cantools
 import numpy as np
@@ -195,6 +196,72 @@ def test_writer_chunks_equal_one_write(tmp_path):
     assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "many.csv").read_bytes()
     t = np.genfromtxt(tmp_path / "one.csv", delimiter=",", names=True)
     np.testing.assert_allclose(t["a"], cols["a"], rtol=6e-9)
+
+
+def test_the_background_writer_writes_the_same_bytes(tmp_path):
+    rng = np.random.default_rng(2)
+    data = rng.standard_normal((10_000, 5)) * 10.0 ** rng.integers(-6, 6, (10_000, 5))
+    names = [f"c{i}" for i in range(5)]
+    write_csv(tmp_path / "one.csv", dict(zip(names, data.T, strict=True)))
+    with CsvWriter(tmp_path / "bg.csv", background=True, depth=1) as w:
+        for k in range(0, len(data), 777):
+            w.write_block(names, data[k : k + 777].copy())
+    assert (tmp_path / "bg.csv").read_bytes() == (tmp_path / "one.csv").read_bytes()
+    assert not any(t.name == "csv-writer" for t in threading.enumerate())
+
+
+def test_the_background_writers_error_is_raised_and_nothing_is_committed(tmp_path):
+    data = np.ones((50_000, 4))
+    with (
+        pytest.raises(DataError, match="/dev/full: cannot write"),
+        CsvWriter("/dev/full", background=True) as w,
+    ):
+        for _ in range(20):
+            w.write_block(list("abcd"), data)
+    # an exception in the block: what was queued is dropped, no file appears
+    target = tmp_path / "out.csv"
+    with pytest.raises(KeyboardInterrupt), CsvWriter(target, background=True) as w:
+        w.write_block(list("abcd"), data)
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+    assert not any(t.name == "csv-writer" for t in threading.enumerate())
+
+
+def test_the_estimate_table_is_its_columns(tmp_path, default_observer):
+    sim = short_run()
+    samples = read_samples(_write_run(tmp_path / "in.csv", sim))
+    est = estimate(samples, default_observer)
+    table, names = est.table(), est.names()
+    x = est.states
+    assert names[:8] == [
+        "time_s",
+        "damper_force_n",
+        "deflection_m",
+        "deflection_velocity_mps",
+        "sprung_velocity_mps",
+        "unsprung_velocity_mps",
+        "tyre_deflection_m",
+        "er_force_n",
+    ]
+    assert names[8:] == list(default_observer.state_names[5:])
+    expected = np.column_stack(
+        [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2], x[:, 4:]]
+    )
+    np.testing.assert_array_equal(table, expected)
+    assert list(est.columns()) == names
+
+
+def _write_run(path, sim):
+    write_csv(
+        path,
+        {
+            "time_s": sim.time_s,
+            "sprung_accel_mps2": sim.accel[:, 0],
+            "unsprung_accel_mps2": sim.accel[:, 1],
+            "duty_cycle": sim.duty_cycle,
+        },
+    )
+    return path
 
 
 # -- property: no input is anything but a clean result or a clean error ---------------------

@@ -70,13 +70,14 @@ def run(args: argparse.Namespace) -> int:
     keep: dict[str, list[np.ndarray]] = {"t": [], "f": [], "u": [], "truth": []}
     with (
         SampleReader(args.input) as reader,
-        CsvWriter(args.output) as writer,
+        CsvWriter(args.output, background=True) as writer,
         progress(total=reader.size, desc="estimate", unit="B", unit_scale=True) as bar,
         contextlib.closing(prefetch(reader)) as chunks,
     ):
-        for chunk in chunks:  # the next chunk is read while this one is estimated
+        # three threads: the next chunk read, this one estimated, the last one written
+        for chunk in chunks:
             out = est.feed(chunk)
-            writer.write(out.columns())
+            writer.write_block(out.names(), out.table())
             if chunk.true_force_n is not None:
                 score.update(out.time_s, out.force_n, chunk.true_force_n)
             if args.plot:
