@@ -352,6 +352,86 @@ def test_numeric_rows_read_exactly_or_fail_on_the_first_bad_row(tmp_path, rows):
         np.testing.assert_array_equal(s.accel, [[a, b] for _, a, b, _ in rows])
 
 
+_SPELLINGS = (
+    repr,
+    "{:.9g}".format,
+    "{:.17g}".format,
+    "{:.3f}".format,
+    "{:e}".format,
+    "{:.0f}".format,
+    "{:+.6E}".format,
+    lambda v: f"{v:.20f}".rstrip("0"),
+)
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-163.0, 163.0) | st.integers(-163, 163).map(float),
+            st.floats(0, 1),
+            st.sampled_from(range(len(_SPELLINGS))),
+        ),
+        min_size=1,
+        max_size=40,
+    ),
+    st.sampled_from(["\n", "\r\n"]),
+)
+@FAST
+def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline):
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    lines = [HEADER + ",note"]
+    expect = []
+    for k, (a, u, how) in enumerate(rows):
+        text = [str(k + 1), _SPELLINGS[how](a), _SPELLINGS[(how + 3) % 8](-a), _SPELLINGS[how](u)]
+        lines.append(",".join([*text, "x y"]))
+        expect.append([float(v) for v in text])
+    block = newline.join(lines[1:]).encode() + newline.encode()
+    slots = np.array([0, 1, 2, 3, -1])
+    fast = csvio._parse_fast(block, slots, len(rows))
+    if fast is not None:  # None: a spelling outside the fast path (the general parser reads it)
+        assert fast.tobytes() == np.array(expect).tobytes()
+    p = tmp_path / "in.csv"
+    p.write_bytes((newline.join(lines) + newline).encode())
+    s = read_samples(p)
+    assert (
+        np.column_stack([s.time_s, s.accel, s.duty_cycle]).tobytes() == np.array(expect).tobytes()
+    )
+
+
+def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(5)
+    data = rng.standard_normal((3000, 4)) * 10.0 ** rng.integers(-10, 8, (3000, 4))
+    block = format_block(data)
+    fast = csvio._parse_fast(block, np.arange(4), 3000)
+    assert fast is not None
+    assert fast.tobytes() == np.loadtxt(io.BytesIO(block), delimiter=",").tobytes()
+
+
+@pytest.mark.parametrize(
+    "cell",
+    ["1.5 ", "nan", "1e400", "12345678901234567890", "0x10", "1e", ".", "-", "1,5", "", "1.5é"],
+)
+def test_what_the_compiled_parser_leaves_is_parsed_as_before(tmp_path, cell):
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    block = f"0,1,2,0.5\n1e-3,{cell},2,0.5\n".encode()
+    assert csvio._parse_fast(block, np.arange(4), 2) is None
+    p = tmp_path / "in.csv"
+    p.write_bytes(HEADER.encode() + b"\n" + block)
+    try:
+        s = read_samples(p)
+    except DataError as err:
+        assert str(err).startswith(f"{p} line 3")
+    else:
+        assert s.accel[1, 0] == float(cell)
+
+
 @given(st.binary(max_size=400) | st.text(max_size=200).map(lambda s: s.encode("utf-8", "replace")))
 @FAST
 def test_any_toml_loads_cleanly(tmp_path, data):
