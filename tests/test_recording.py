@@ -590,3 +590,23 @@ def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_obse
     assert stale_sent == 1
     r = rerun(read_recordings(rec.files), default_observer, codec, ("RL",))
     assert r.all_identical and r.compared == 400 and r.stale_frames == 1, r
+
+
+def test_review_latency_quantiles_in_memory_that_does_not_grow():
+    from gateway.recording.review import LogHistogram, _Corner
+
+    rng = np.random.default_rng(3)
+    lat = rng.lognormal(np.log(80.0), 0.4, 200_000)
+    corner = _Corner("FL", None, None, None, None, 1000.0)
+    size = len(corner.latency.counts)
+    for v in lat:
+        corner.latency.add(v)
+    assert len(corner.latency.counts) == size  # the same memory for 200 000 values as for 0
+    got = corner.summary()["latency_us"]
+    for key, exact in (("median", np.median(lat)), ("p99", np.percentile(lat, 99))):
+        assert abs(got[key] / exact - 1) < 1e-3, (key, got[key], exact)
+    assert got["max"] == lat.max()
+    h = LogHistogram()
+    for v in (5.0, 5.0, 5.0):
+        h.add(v)
+    assert h.quantile(0.5) == h.quantile(0.99) == 5.0  # clipped to the exact min and max

@@ -79,6 +79,37 @@ class ForceSeries:
     duty: tuple[np.ndarray, np.ndarray] | None
 
 
+class LogHistogram:
+    """Counts of values in bins of equal ratio (``per_octave`` a doubling, 2^(1/512): 0.14 %
+    wide), in memory that does not grow with their number: quantiles of a recording of any
+    length within 0.07 % (a bin's geometric middle, kept within the exact minimum and
+    maximum); ``lo``/``hi`` bound the bins (beyond them, the end bins)."""
+
+    def __init__(self, lo: float = 1e-3, hi: float = 1e9, per_octave: int = 512) -> None:
+        self.lo, self.per_octave = lo, per_octave
+        self.counts = [0] * (math.ceil(math.log2(hi / lo) * per_octave) + 2)
+        self.n = 0
+        self.min, self.max = math.inf, -math.inf
+
+    def add(self, value: float) -> None:
+        v = float(value)
+        if not math.isfinite(v):
+            return
+        last = len(self.counts) - 1
+        k = 0 if v <= self.lo else min(last, 1 + int(math.log2(v / self.lo) * self.per_octave))
+        self.counts[k] += 1
+        self.n += 1
+        self.min, self.max = min(self.min, v), max(self.max, v)
+
+    def quantile(self, q: float) -> float:
+        """The value of rank q·(n − 1) (as ``numpy.percentile``), to the bin's resolution."""
+        if not self.n:
+            return math.nan
+        k = int(np.searchsorted(np.cumsum(self.counts), q * (self.n - 1), side="right"))
+        middle = self.lo * 2.0 ** ((k - 0.5) / self.per_octave) if k else self.lo
+        return min(max(middle, self.min), self.max)
+
+
 @dataclass
 class _Corner:
     """What one pass gathers about one corner."""
@@ -95,7 +126,7 @@ class _Corner:
     gaps: int = 0
     longest_gap_s: float = 0.0
     status: Counter = field(default_factory=Counter)
-    latency: array = field(default_factory=lambda: array("f"))
+    latency: LogHistogram = field(default_factory=lambda: LogHistogram())
     estimates: int = 0
     last_estimate: dict | None = None  #: the last ``/observer/<corner>`` record
     last_truth: dict | None = None
@@ -162,12 +193,11 @@ class _Corner:
             "latency_us": {},
             "gaps": {"count": self.gaps, "longest_s": self.longest_gap_s},
         }
-        if len(self.latency):
-            lat = np.frombuffer(self.latency, dtype=np.float32).astype(float)
+        if self.latency.n:
             c["latency_us"] = {
-                "median": float(np.median(lat)),
-                "p99": float(np.percentile(lat, 99)),
-                "max": float(lat.max()),
+                "median": self.latency.quantile(0.5),
+                "p99": self.latency.quantile(0.99),
+                "max": self.latency.max,
             }
         value = self.nrmse.value
         if value is not None and self.force_frames > int(self.rate_hz):
@@ -254,7 +284,7 @@ class Review:
                 c.status[str(e.record.get("status", "?"))] += 1
                 latency = e.record.get("latency_us")
                 if isinstance(latency, (int, float)):
-                    c.latency.append(latency)
+                    c.latency.add(latency)
             elif (
                 type(e) is Counters
                 and isinstance(e.record, dict)
