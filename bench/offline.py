@@ -4,18 +4,18 @@
     python bench/offline.py --rows 7000000   # the 200 MB-class CSV of the goal
 
 Generates an input CSV (a simulated ISO 8608 run, tiled with continuous time, four
-columns), then measures, each in a fresh subprocess so that its resident high-water mark
-(``getrusage`` of that child) is its own:
+columns), then measures, each in a fresh subprocess started from a small launcher so that
+its resident high-water mark is its own (``bench/_resident.py``):
 
 - I/O alone: the chunked reader and writer over the same input and an output of the same
-  shape, no observer;
+  shape as ``estimate``'s (3 + nstates columns), no observer;
 - ``damper-gateway estimate IN.csv -o OUT.csv`` end to end;
-
 - the same with the nominal gain alone (the file without its adaptation bank);
 
 and, in this process, the array API (``Observer.run`` over (n, 2) arrays) with the compiled
 kernel and the numpy reference next to a plain per-sample numpy loop of the same matrices,
 interleaved, and the compiled bank's cost per member and sample next to ``tanh`` alone.
+Each goal is printed next to its figure (CPU of every thread, and wall), then the details.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from _resident import run_measured  # bench/, the script's directory
@@ -139,11 +140,14 @@ def kernel_profile(observer_file: ObserverFile, n: int = 100_000) -> tuple[float
     return per_member, (clock() - t0) / n * 1e9
 
 
-def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float, float]]:
+def io_parts(
+    inp: Path, tmp: Path, rows: int = 200_000, columns: int = 9
+) -> dict[str, tuple[float, float]] | dict[str, Any]:
     """Rows/s of the reader and the writer, each against the plain way, interleaved.
 
     Reader: :class:`SampleReader` against ``csv.reader`` + ``float`` per cell (the way of a
-    ten-line script); writer: :class:`CsvWriter` of 9 columns against ``np.savetxt``.
+    ten-line script); writer: :class:`CsvWriter` of ``columns`` columns (estimate's) against
+    ``np.savetxt``.
     """
     import csv
     import io
@@ -154,8 +158,8 @@ def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float
     head = tmp / "head.csv"
     with open(inp, "rb") as src, open(head, "wb") as dst:
         dst.writelines(itertools.islice(src, rows + 1))
-    data = np.random.default_rng(2).standard_normal((rows, 9)) * 10
-    cols = {f"c{i}": data[:, i] for i in range(9)}
+    data = np.random.default_rng(2).standard_normal((rows, columns)) * 10
+    cols = {f"c{i}": data[:, i] for i in range(columns)}
     out: dict[str, list[float]] = {"read": [], "read_plain": [], "write": [], "write_plain": []}
     for _ in range(3):
         t0 = clock()
@@ -175,7 +179,11 @@ def io_parts(inp: Path, tmp: Path, rows: int = 200_000) -> dict[str, tuple[float
         np.savetxt(io.StringIO(), data, fmt="%.9g", delimiter=",")
         out["write_plain"].append(rows / (clock() - t0))
     med = {k: float(np.median(v)) for k, v in out.items()}
-    return {"read": (med["read"], med["read_plain"]), "write": (med["write"], med["write_plain"])}
+    return {
+        "read": (med["read"], med["read_plain"]),
+        "write": (med["write"], med["write_plain"]),
+        "columns": columns,
+    }
 
 
 def main() -> None:
@@ -229,27 +237,42 @@ def main() -> None:
             for name, of in observers.items()
         }
         profile = kernel_profile(bank)
-        parts = io_parts(inp, tmp_path, min(rows, 200_000))
+        parts = io_parts(inp, tmp_path, min(rows, 200_000), 3 + bank.nstates)
     scale = 7e6 / rows
-    print(f"\n{'figure':48s} {'measured':>14s}   goal")
+    label = {"bank": f"{len(bank.members)}-member bank", "single": "nominal gain alone"}
+    print(f"\n{'goal':52s} {'measured':>34s}")
+    for name, (est_s, est_cpu, _) in est.items():
+        row = f"estimate end to end >= {GOALS['end_to_end']:.0e} /s, {label[name]}"
+        got = f"{rows / est_cpu:.3g} /s CPU, {rows / est_s:.3g} /s wall"
+        print(f"{row:52s} {got:>34s}  {_met(rows / max(est_cpu, est_s), GOALS['end_to_end'])}")
+    for name, r in arrays.items():
+        row = f"array API >= {GOALS['array']:.0e} /s, {label[name]}"
+        print(f"{row:52s} {r['numba']:29.3g} /s  {_met(r['numba'], GOALS['array'])}")
+    for name, (est_s, est_cpu, _) in est.items():
+        row = f"7 M rows (200 MB CSV) <= {GOALS['seconds_7m']:g} s, {label[name]}"
+        how = "" if rows >= 7e6 else f" ({rows / 1e6:g} M rows x {scale:.2g})"
+        got = f"{est_cpu * scale:.1f} s CPU, {est_s * scale:.1f} s wall{how}"
+        print(f"{row:52s} {got:>34s}  {_met(GOALS['seconds_7m'], max(est_cpu, est_s) * scale)}")
+    peak = max(mb for _, _, mb in est.values())
+    row = f"estimate resident <= {GOALS['rss_mb']:g} MB ({rows / 1e6:g} M rows)"
+    print(f"{row:52s} {peak:31.0f} MB  {_met(GOALS['rss_mb'], peak)}")
+
+    print(f"\n{'figure':48s} {'measured':>14s}")
     print(
         f"{'I/O alone (read + write, no observer)':48s} {rows / io_cpu:11.3g} /s   "
-        f"CPU {io_cpu:.1f} s (wall {io_s:.1f} s), out {out_mb:.0f} MB, resident {io_mb:.0f} MB"
+        f"CPU {io_cpu:.2f} s (wall {io_s:.2f} s), {3 + bank.nstates} columns out, "
+        f"{out_mb:.0f} MB, resident {io_mb:.0f} MB"
     )
     for name, (est_s, est_cpu, est_mb) in est.items():
-        label = f"{len(bank.members)}-member bank" if name == "bank" else "nominal gain alone"
         print(
-            f"{'estimate end to end, ' + label:48s} {rows / est_cpu:11.3g} /s   "
-            f">= {GOALS['end_to_end']:.0e} /s; CPU {est_cpu:.1f} s, wall {est_s:.1f} s "
-            f"(7 M rows: {est_cpu * scale:.0f} s CPU, "
-            f"goal <= {GOALS['seconds_7m']:g} s); resident {est_mb:.0f} MB (goal <= "
-            f"{GOALS['rss_mb']:g} MB)"
+            f"{'estimate end to end, ' + label[name]:48s} {rows / est_cpu:11.3g} /s   "
+            f"CPU {est_cpu:.2f} s, wall {est_s:.2f} s (start-up included); "
+            f"resident {est_mb:.0f} MB"
         )
     for name, r in arrays.items():
-        label = f"{len(bank.members)}-member bank" if name == "bank" else "nominal gain alone"
         print(
-            f"{'array API Observer.run, ' + label:48s} {r['numba']:11.3g} /s   "
-            f">= {GOALS['array']:.0e} /s; reference {r['reference']:.3g} /s, plain numpy loop "
+            f"{'array API Observer.run, ' + label[name]:48s} {r['numba']:11.3g} /s   "
+            f"reference {r['reference']:.3g} /s, plain numpy loop "
             f"{r['plain numpy']:.3g} /s: {r['numba'] / r['plain numpy']:.0f}x, "
             f"{r['numba'] / r['reference']:.0f}x the reference"
         )
@@ -263,10 +286,19 @@ def main() -> None:
         f"(csv.reader + float: {rd0:.3g} /s, {rd / rd0:.1f}x)"
     )
     print(
-        f"{'writer alone (9 columns), rows/s':48s} {wr:11.3g} /s   "
+        f"{'writer alone (' + str(parts['columns']) + ' columns), rows/s':48s} {wr:11.3g} /s   "
         f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)"
     )
-    print("\nfigures on a shared machine: the ratios against the baselines of the same run count")
+    print(
+        f"\nload average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (2 cores here: wall "
+        "figures count the other processes' work too; CPU figures and the ratios against the "
+        "baselines of the same run count)"
+    )
+
+
+def _met(value: float, bound: float) -> str:
+    """'met' when value >= bound (a rate against its goal, or a goal against a cost)."""
+    return "met" if value >= bound else "missed"
 
 
 if __name__ == "__main__":

@@ -227,7 +227,7 @@ class SampleReader:
         nlines = self._nlines
         data: np.ndarray | None = None
         lines: np.ndarray | None = None
-        if not block.strip():
+        if not block or block.isspace():
             return None
         if b"\0" not in block and b'"' not in block:
             data = _parse_fast(block, self._slots, nlines)
