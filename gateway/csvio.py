@@ -41,7 +41,7 @@ TRUTH_COLUMN = "true_damper_force_n"
 #: a value outside it cannot come from the accelerometer and is refused with its line.
 ACCEL_RANGE_MPS2 = (-163.84, 163.835)
 #: Bytes read and parsed at a time.
-CHUNK_BYTES = 1 << 19
+CHUNK_BYTES = 1 << 18
 T = TypeVar("T")
 #: A line longer than this is refused (a binary file, ``/dev/zero``).
 MAX_LINE_BYTES = 1 << 20
