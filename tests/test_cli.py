@@ -178,3 +178,23 @@ def test_every_subcommand_prints_its_help(command, capsys):
         main([command, "--help"])
     assert exit_.value.code == 0
     assert command in capsys.readouterr().out
+
+
+def test_estimate_into_a_full_disk_is_one_error_line_and_the_estimate_of_a_file_is_exact(
+    tmp_path, capsys
+):
+    inp = write_input(tmp_path / "in.csv", short_run())
+    assert main(["estimate", str(inp), "-o", "/dev/full"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: /dev/full: cannot write: ") and err.count("\n") == 1
+    # what the three threads write is the observer's estimate, row for row, bit for bit
+    out = tmp_path / "out.csv"
+    assert main(["estimate", str(inp), "-o", str(out)]) == 0
+    from gateway.csvio import format_block
+    from gateway.observer import ObserverFile
+    from gateway.offline import estimate
+
+    est = estimate(read_samples(inp), ObserverFile.load())
+    lines = out.read_bytes().split(b"\n", 1)
+    assert lines[0].decode().split(",") == est.names()
+    assert lines[1] == format_block(est.table())
