@@ -401,8 +401,8 @@ def _jit_parse(buf, slots, out, pow10):
             s = slots[c]
             if s < 0:  # a field not read: up to the next separator
                 while i < n and buf[i] != 44 and buf[i] != 10:
-                    if buf[i] >= 128:
-                        return -1
+                    if buf[i] >= 128 or (buf[i] == 13 and (i + 1 >= n or buf[i + 1] != 10)):
+                        return -1  # not ASCII, or a carriage return inside a line
                     i += 1
             else:
                 neg = False

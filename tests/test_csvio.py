@@ -414,7 +414,20 @@ def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
 
 @pytest.mark.parametrize(
     "cell",
-    ["1.5 ", "nan", "1e400", "12345678901234567890", "0x10", "1e", ".", "-", "1,5", "", "1.5é"],
+    [
+        "1.5 ",
+        "nan",
+        "1e400",
+        "12345678901234567890",
+        "0x10",
+        "1e",
+        ".",
+        "-",
+        "1,5",
+        "",
+        "1.5é",
+        "1\r5",
+    ],
 )
 def test_what_the_compiled_parser_leaves_is_parsed_as_before(tmp_path, cell):
     from gateway import csvio
