@@ -6,12 +6,14 @@ order, extra columns ignored. Required: ``time_s`` (strictly increasing),
 removed, within the DBC's range of the accelerometer signals, :data:`ACCEL_RANGE_MPS2`)
 and ``duty_cycle`` (0..1); optional ``true_damper_force_n`` (finite).
 
-:class:`SampleReader` reads ``CHUNK_BYTES`` at a time: numpy's C parser on each block, the
-``csv`` module only to name the line and column of a bad row. Resident memory is bounded
-by the chunk, whatever the file's length; a bad row stops the reading at its chunk.
-:class:`CsvWriter` formats whole blocks (compiled with numba where it can run, else with
-numpy's lookup tables: the same bytes) and writes through
-:func:`gateway.fsutil.atomic_output` (or to standard output for ``-``).
+:class:`SampleReader` reads ``CHUNK_BYTES`` at a time: a compiled parser of plain decimal
+numbers on each block (:func:`_jit_parse`, exact: the bits ``float`` reads), numpy's C
+parser on a block it leaves, the ``csv`` module only to name the line and column of a bad
+row. Resident memory is bounded by the chunk, whatever the file's length; a bad row stops
+the reading at its chunk. :class:`CsvWriter` formats whole blocks (compiled with numba
+where it can run, else with numpy's lookup tables: the same bytes), in a thread of its own
+if asked, and writes through :func:`gateway.fsutil.atomic_output` (or to standard output
+for ``-``).
 """
 
 from __future__ import annotations
