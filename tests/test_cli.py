@@ -209,3 +209,23 @@ def test_demo_refuses_a_run_shorter_than_its_nrmse_skips(tmp_path, capsys):
     assert main(["demo", str(sc), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "'blip'" in err and "duration_s = 0.3" in err and "Traceback" not in err
+
+
+def test_estimate_into_a_full_disk_is_one_error_line_and_the_estimate_of_a_file_is_exact(
+    tmp_path, capsys
+):
+    inp = write_input(tmp_path / "in.csv", short_run())
+    assert main(["estimate", str(inp), "-o", "/dev/full"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: /dev/full: cannot write: ") and err.count("\n") == 1
+    # what the three threads write is the observer's estimate, row for row, bit for bit
+    out = tmp_path / "out.csv"
+    assert main(["estimate", str(inp), "-o", str(out)]) == 0
+    from gateway.csvio import format_block
+    from gateway.observer import ObserverFile
+    from gateway.offline import estimate
+
+    est = estimate(read_samples(inp), ObserverFile.load())
+    lines = out.read_bytes().split(b"\n", 1)
+    assert lines[0].decode().split(",") == est.names()
+    assert lines[1] == format_block(est.table())

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import threading
 
 import cantools
 import numpy as np
@@ -197,6 +198,72 @@ def test_writer_chunks_equal_one_write(tmp_path):
     np.testing.assert_allclose(t["a"], cols["a"], rtol=6e-9)
 
 
+def test_the_background_writer_writes_the_same_bytes(tmp_path):
+    rng = np.random.default_rng(2)
+    data = rng.standard_normal((10_000, 5)) * 10.0 ** rng.integers(-6, 6, (10_000, 5))
+    names = [f"c{i}" for i in range(5)]
+    write_csv(tmp_path / "one.csv", dict(zip(names, data.T, strict=True)))
+    with CsvWriter(tmp_path / "bg.csv", background=True, depth=1) as w:
+        for k in range(0, len(data), 777):
+            w.write_block(names, data[k : k + 777].copy())
+    assert (tmp_path / "bg.csv").read_bytes() == (tmp_path / "one.csv").read_bytes()
+    assert not any(t.name == "csv-writer" for t in threading.enumerate())
+
+
+def test_the_background_writers_error_is_raised_and_nothing_is_committed(tmp_path):
+    data = np.ones((50_000, 4))
+    with (
+        pytest.raises(DataError, match="/dev/full: cannot write"),
+        CsvWriter("/dev/full", background=True) as w,
+    ):
+        for _ in range(20):
+            w.write_block(list("abcd"), data)
+    # an exception in the block: what was queued is dropped, no file appears
+    target = tmp_path / "out.csv"
+    with pytest.raises(KeyboardInterrupt), CsvWriter(target, background=True) as w:
+        w.write_block(list("abcd"), data)
+        raise KeyboardInterrupt
+    assert list(tmp_path.iterdir()) == []
+    assert not any(t.name == "csv-writer" for t in threading.enumerate())
+
+
+def test_the_estimate_table_is_its_columns(tmp_path, default_observer):
+    sim = short_run()
+    samples = read_samples(_write_run(tmp_path / "in.csv", sim))
+    est = estimate(samples, default_observer)
+    table, names = est.table(), est.names()
+    x = est.states
+    assert names[:8] == [
+        "time_s",
+        "damper_force_n",
+        "deflection_m",
+        "deflection_velocity_mps",
+        "sprung_velocity_mps",
+        "unsprung_velocity_mps",
+        "tyre_deflection_m",
+        "er_force_n",
+    ]
+    assert names[8:] == list(default_observer.state_names[5:])
+    expected = np.column_stack(
+        [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2], x[:, 4:]]
+    )
+    np.testing.assert_array_equal(table, expected)
+    assert list(est.columns()) == names
+
+
+def _write_run(path, sim):
+    write_csv(
+        path,
+        {
+            "time_s": sim.time_s,
+            "sprung_accel_mps2": sim.accel[:, 0],
+            "unsprung_accel_mps2": sim.accel[:, 1],
+            "duty_cycle": sim.duty_cycle,
+        },
+    )
+    return path
+
+
 # -- property: no input is anything but a clean result or a clean error ---------------------
 
 
@@ -283,6 +350,99 @@ def test_numeric_rows_read_exactly_or_fail_on_the_first_bad_row(tmp_path, rows):
     assert (s is not None) == good
     if s is not None:
         np.testing.assert_array_equal(s.accel, [[a, b] for _, a, b, _ in rows])
+
+
+_SPELLINGS = (
+    repr,
+    "{:.9g}".format,
+    "{:.17g}".format,
+    "{:.3f}".format,
+    "{:e}".format,
+    "{:.0f}".format,
+    "{:+.6E}".format,
+    lambda v: f"{v:.20f}".rstrip("0"),
+)
+
+
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(-163.0, 163.0) | st.integers(-163, 163).map(float),
+            st.floats(0, 1),
+            st.sampled_from(range(len(_SPELLINGS))),
+        ),
+        min_size=1,
+        max_size=40,
+    ),
+    st.sampled_from(["\n", "\r\n"]),
+)
+@FAST
+def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline):
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    lines = [HEADER + ",note"]
+    expect = []
+    for k, (a, u, how) in enumerate(rows):
+        text = [str(k + 1), _SPELLINGS[how](a), _SPELLINGS[(how + 3) % 8](-a), _SPELLINGS[how](u)]
+        lines.append(",".join([*text, "x y"]))
+        expect.append([float(v) for v in text])
+    block = newline.join(lines[1:]).encode() + newline.encode()
+    slots = np.array([0, 1, 2, 3, -1])
+    fast = csvio._parse_fast(block, slots, len(rows))
+    if fast is not None:  # None: a spelling outside the fast path (the general parser reads it)
+        assert fast.tobytes() == np.array(expect).tobytes()
+    p = tmp_path / "in.csv"
+    p.write_bytes((newline.join(lines) + newline).encode())
+    s = read_samples(p)
+    assert (
+        np.column_stack([s.time_s, s.accel, s.duty_cycle]).tobytes() == np.array(expect).tobytes()
+    )
+
+
+def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(5)
+    data = rng.standard_normal((3000, 4)) * 10.0 ** rng.integers(-10, 8, (3000, 4))
+    block = format_block(data)
+    fast = csvio._parse_fast(block, np.arange(4), 3000)
+    assert fast is not None
+    assert fast.tobytes() == np.loadtxt(io.BytesIO(block), delimiter=",").tobytes()
+
+
+@pytest.mark.parametrize(
+    "cell",
+    [
+        "1.5 ",
+        "nan",
+        "1e400",
+        "12345678901234567890",
+        "0x10",
+        "1e",
+        ".",
+        "-",
+        "1,5",
+        "",
+        "1.5é",
+        "1\r5",
+    ],
+)
+def test_what_the_compiled_parser_leaves_is_parsed_as_before(tmp_path, cell):
+    from gateway import csvio
+
+    pytest.importorskip("numba")
+    block = f"0,1,2,0.5\n1e-3,{cell},2,0.5\n".encode()
+    assert csvio._parse_fast(block, np.arange(4), 2) is None
+    p = tmp_path / "in.csv"
+    p.write_bytes(HEADER.encode() + b"\n" + block)
+    try:
+        s = read_samples(p)
+    except DataError as err:
+        assert str(err).startswith(f"{p} line 3")
+    else:
+        assert s.accel[1, 0] == float(cell)
 
 
 @given(st.binary(max_size=400) | st.text(max_size=200).map(lambda s: s.encode("utf-8", "replace")))
