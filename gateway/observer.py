@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from gateway import asymmetry as _asymmetry
 from gateway import kernel as _kernel
 from gateway.errors import ObserverFileError
 from gateway.fsutil import atomic_write_text
@@ -342,6 +343,7 @@ class ObserverFile:
             sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
             members = _read_members(adaptation, len(names), shapes, source)
+            _asymmetry.settings_of(adaptation, source)
             observer_file = cls(
                 method=str(data["method"]),
                 sample_rate_hz=rate,
@@ -417,17 +419,19 @@ class ObserverState:
     tuple's).
     """
 
-    __slots__ = ("bank", "buffer", "samples")
+    __slots__ = ("asymmetry", "bank", "buffer", "samples")
 
     def __init__(
         self,
         buffer: np.ndarray,
         samples: int,
         bank: tuple[int, float, int, int, bool, int] | None = None,
+        asymmetry: tuple[Any, ...] = (),
     ) -> None:
         self.buffer = buffer  #: the kernel's state array, copied
         self.samples = samples
         self.bank = bank
+        self.asymmetry = asymmetry  #: the asymmetry estimator's (``gateway.asymmetry``)
 
     def _cols(self, start: int, stop: int) -> np.ndarray:
         v = self.buffer[:, start:stop]
@@ -473,7 +477,7 @@ class ObserverState:
         samples = changes.pop("samples", self.samples)
         if changes:
             raise TypeError(f"ObserverState has no field {next(iter(changes))!r}")
-        return ObserverState(buf, samples, bank)
+        return ObserverState(buf, samples, bank, self.asymmetry)
 
 
 def _innovation_cov(observer_file: ObserverFile) -> np.ndarray:
@@ -538,6 +542,10 @@ class Observer:
             self._bank.attach(self._S)
         self._sel = self._bank.sel if self._bank is not None else 0
         self._select()
+        #: the damper asymmetry identified online and added to F̂ (``gateway.asymmetry``)
+        self.asymmetry = _asymmetry.for_file(
+            observer_file.parameters, observer_file.sample_time_s, observer_file.adaptation, "file"
+        )
 
     @property
     def sample_time_s(self) -> float:
@@ -559,7 +567,9 @@ class Observer:
     @property
     def force_n(self) -> float:
         """The force estimate F̂ₖ = H x̂ₖ after the last sample (the selected member's H)."""
-        return float(self._k.output(self._P, self._S, self._sel))
+        return float(self._k.output(self._P, self._S, self._sel)) + self.asymmetry.correction(
+            self.x
+        )
 
     def innovation_for(self, sprung_accel: float, unsprung_accel: float) -> tuple[float, float]:
         """The innovation ``y − C x̂⁻`` this measurement would have (the selected member's),
@@ -585,11 +595,12 @@ class Observer:
             if b is None
             else (b.sel, b.excitation, b.samples, b.last_switch, b.frozen, b._probe_start)
         )
+        asym = self.asymmetry.state()
         if into is not None and into.buffer.shape == self._S.shape:
             np.copyto(into.buffer, self._S)
-            into.samples, into.bank = self.samples, bank
+            into.samples, into.bank, into.asymmetry = self.samples, bank, asym
             return into
-        return ObserverState(self._S.copy(), self.samples, bank)
+        return ObserverState(self._S.copy(), self.samples, bank, asym)
 
     def restore(self, state: ObserverState) -> None:
         """Go back to a :meth:`snapshot`: the next step continues from exactly there."""
@@ -605,6 +616,7 @@ class Observer:
         np.copyto(self._S, state.buffer)
         self._k.refresh(self._P, self._S)  # ŷ and the bound, whatever _replace changed
         self.samples = state.samples
+        self.asymmetry.set_state(state.asymmetry)
         if b is not None:
             b.sel, _, b.samples, b.last_switch, b.frozen, b._probe_start = state.bank  # type: ignore[misc]
             if b.sel != self._sel:
@@ -625,6 +637,7 @@ class Observer:
         _kernel.reset_state(self._S, np.asarray(x0, dtype=float))
         self._k.refresh(self._P, self._S)
         self.samples = 0
+        self.asymmetry.reset()
         if self._bank is not None:
             self._bank.reset()
             self._sel = self._bank.sel
@@ -692,7 +705,7 @@ class Observer:
             b.samples += 1
             if b.samples % b.every == 0 and self._decide():
                 force = self._k.output(self._P, self._S, self._sel)
-        return force
+        return self.asymmetry.step(force, self.x, duty_cycle)
 
     def _decide(self) -> bool:
         """The bank's choice, every ``decide_every`` samples; True if it changed."""
@@ -714,6 +727,7 @@ class Observer:
         b = self._bank
         if b is not None and b.probe >= 0 and b.restart_probe():
             self._k.refresh(self._P, self._S)
+        self.asymmetry.skip(self.x, duty_cycle)
 
     def run(self, accel: np.ndarray, duty_cycle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Estimate over arrays: ``accel`` (n, 2), ``duty_cycle`` (n,) → force (n,) and states
@@ -733,7 +747,7 @@ class Observer:
         if b is None:
             run(P, S, g, accel, duty_cycle, 0, force, states)
             self.samples += N
-            return force, states
+            return self.asymmetry.run(force, states, duty_cycle), states
         t = 0
         while t < N:  # up to the next decision, the selection fixed
             stop = min(N, t + b.every - b.samples % b.every)
@@ -746,7 +760,7 @@ class Observer:
                 force[stop - 1] = self._k.output(P, S, self._sel)
                 states[stop - 1] = self.x
             t = stop
-        return force, states
+        return self.asymmetry.run(force, states, duty_cycle), states
 
 
 class _Bank:

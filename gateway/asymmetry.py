@@ -1,0 +1,274 @@
+"""Rebound/compression asymmetry of the damper, identified online, added to the force.
+
+A damper stiffer in rebound than in compression, ``c0·(1 + a)`` for v > 0 and ``c0·(1 − a)``
+for v < 0 (v = ż_s − ż_us the deflection velocity), adds to the model's force an even term::
+
+    ΔF = a·c0·|v| = a·c0·m + a·c0·(|v| − m),        m = E|v|
+
+Its mean ``a·c0·m`` is a constant force between the masses: it moves neither accelerometer
+(it only shifts the static deflection), so no observer state can recover it. Its zero-mean
+part ``a·c0·(|v| − m)`` does show in the accelerations, and the observer's ER-force state
+(the force residual of its model) absorbs a share ``κ_r`` of it. Everything odd in the
+motion (the linear model, ``u·tanh(Γx)``, a Dahl or Bouc–Wen loop, a wrong mass) is
+uncorrelated with the even regressor ``φ = |v̂| − m`` under a road symmetric in sign, so the
+least-squares slope of the ER-force residual on φ identifies ``a·c0`` alone::
+
+    r   = x̂_Fer − F_m,     F_m,ₖ₊₁ = e^{−T/τ} F_m,ₖ + (1 − e^{−T/τ})·fc·uₖ·tanh(k1 x̂1 + c1 v̂)
+    ĝ   = ⟨φ r̃⟩ / (⟨φ²⟩ + φ_min²)           r̃ = r − ⟨r⟩, ⟨·⟩ exponential averages
+    â   = clip(ĝ / κ_r, ±a_max·c0)            (the estimate of a·c0, N·s/m)
+
+and the force estimate gets what the observer misses of ΔF: the share ``κ_e`` of the
+zero-mean part it leaves in its error and ``κ_m`` of the mean::
+
+    F̂ ← F̂ + â·(κ_e·(|v̂| − m) + κ_m·m)
+
+``φ_min`` regularizes the slope: on a flat road, or with the deflection velocity frozen (a
+stuck sensor), ⟨φ²⟩ → 0 and â shrinks to 0 instead of dividing noise by nothing. The
+averages and â are updated every ``decimation`` samples from that sample's values (moments
+of a stationary signal sampled sparsely stay unbiased); F_m and the output every sample: a
+few scalar operations in plain floats, deterministic.
+
+Observer files switch it with ``adaptation.asymmetry``: absent or ``"off"``, off; a table
+of :class:`AsymmetrySettings` (``{}``: the defaults), on. The κ are those of the default
+design (``design/observer.toml``), measured on the shipped scenarios.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gateway.errors import ObserverFileError
+from gateway.model import Parameters
+
+
+@dataclass(frozen=True)
+class AsymmetrySettings:
+    """How the asymmetry is identified and added (``adaptation.asymmetry`` of an observer file)."""
+
+    kappa_r: float = 0.35  #: share of the zero-mean ΔF the ER-force state absorbs
+    kappa_e: float = 0.5  #: share of the zero-mean ΔF left in the force error
+    kappa_m: float = 0.6  #: share of the mean of ΔF left in the force error
+    mean_time_s: float = 0.3  #: averaging time of m = E|v̂| and of ⟨r⟩
+    ident_time_s: float = 2.0  #: averaging time of ⟨φ r̃⟩ and ⟨φ²⟩
+    phi_min_mps: float = 0.01  #: regularization of ⟨φ²⟩ (m/s)
+    a_max: float = 0.6  #: |a| at most this (c0·(1 ± a))
+    decimation: int = 10  #: samples between updates of the averages
+    correlation_time_s: float = 0.05  #: of φ r̃: ⟨·⟩ averages ident_time_s / this samples
+    significance: float = 1.0  #: â shrinks to 0 unless ĝ is this many σ from 0
+    warmup_s: float = 0.5  #: after a reset, m and ⟨r⟩ only (the observer converges too)
+    min_weight: float = 0.3  #: â = 0 until the averages hold this share of their window
+
+    @classmethod
+    def from_mapping(cls, values: Any, *, source: str) -> AsymmetrySettings:
+        if not isinstance(values, dict):
+            raise ObserverFileError(
+                f'{source}: expected "off" or a table of settings, got {values!r}'
+            )
+        known = cls.__dataclass_fields__
+        out: dict[str, Any] = {}
+        for key, value in values.items():
+            if key not in known:
+                raise ObserverFileError(
+                    f"{source}.{key}: unknown setting (expected one of {', '.join(known)})"
+                )
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+                or (key == "decimation" and value != int(value))
+            ):
+                raise ObserverFileError(
+                    f"{source}.{key} = {value!r}: expected a "
+                    f"{'whole ' if key == 'decimation' else ''}number > 0"
+                )
+            out[key] = int(value) if key == "decimation" else float(value)
+        return cls(**out)
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+class AsymmetryEstimator:
+    """The online estimate of ``a·c0`` and the force it adds (module docstring)."""
+
+    __slots__ = (
+        "_A",
+        "_B",
+        "_alpha",
+        "_b_er",
+        "_beta_id",
+        "_beta_m",
+        "_c1",
+        "_every",
+        "_k1",
+        "_lim",
+        "_phi2_min",
+        "_s",
+        "_shrink",
+        "_w_min",
+        "_warmup",
+        "a_hat",
+        "settings",
+    )
+
+    def __init__(
+        self, parameters: Parameters, sample_time_s: float, settings: AsymmetrySettings
+    ) -> None:
+        self.settings = st = settings
+        p = parameters
+        self._alpha = math.exp(-sample_time_s / p.tau)
+        self._b_er = (1.0 - self._alpha) * p.fc
+        self._k1, self._c1 = p.k1, p.c1
+        self._every = int(st.decimation)
+        dt = self._every * sample_time_s
+        self._beta_m = min(1.0, dt / st.mean_time_s)
+        self._beta_id = min(1.0, dt / st.ident_time_s)
+        self._phi2_min = st.phi_min_mps**2
+        self._shrink = st.significance**2 * st.correlation_time_s / st.ident_time_s
+        self._warmup = round(st.warmup_s / dt)
+        self._w_min = st.min_weight
+        self._lim = st.a_max * p.c0
+        self.reset()
+
+    def reset(self) -> None:
+        #: [F_m, count, m, ⟨r⟩, ⟨φ r̃⟩, ⟨φ²⟩, ⟨r̃²⟩, updates, weight of the averages]
+        self._s = [0.0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0]
+        self.a_hat = 0.0
+        self._A = self._B = 0.0
+
+    def state(self) -> tuple[Any, ...]:
+        return (*self._s, self.a_hat, self._A, self._B)
+
+    def set_state(self, state: tuple[Any, ...]) -> None:
+        *s, self.a_hat, self._A, self._B = state
+        self._s = list(s)
+
+    def correction(self, x: np.ndarray) -> float:
+        """The force added at the estimate ``x`` (without taking a sample)."""
+        v = float(x[1] - x[3])
+        return self._A * abs(v) + self._B
+
+    def step(self, force: float, x: np.ndarray, u: float) -> float:
+        """Take the estimate x̂ₖ (its first five states) and uₖ; return F̂ₖ corrected."""
+        x0, x1, _, x3, x4 = x[:5].tolist()
+        v = x1 - x3
+        av = v if v >= 0.0 else -v
+        s = self._s
+        fm = s[0]
+        s[0] = self._alpha * fm + self._b_er * u * math.tanh(self._k1 * x0 + self._c1 * v)
+        s[1] += 1
+        if s[1] >= self._every:
+            self._update(av, x4 - fm)
+        return force + self._A * av + self._B
+
+    def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` over arrays (force (n,), states (n, ≥ 5), u (n,)), in place, bit for
+        bit the same (the same operations in the same order)."""
+        s, alpha, b_er, k1, c1, every = (
+            self._s,
+            self._alpha,
+            self._b_er,
+            self._k1,
+            self._c1,
+            self._every,
+        )
+        tanh = math.tanh
+        out = force.tolist()
+        rows = zip(states[:, :5].tolist(), u.tolist(), strict=True)
+        for k, ((x0, x1, _, x3, x4), uk) in enumerate(rows):
+            v = x1 - x3
+            av = v if v >= 0.0 else -v
+            fm = s[0]
+            s[0] = alpha * fm + b_er * uk * tanh(k1 * x0 + c1 * v)
+            s[1] += 1
+            if s[1] >= every:
+                self._update(av, x4 - fm)
+            out[k] = out[k] + self._A * av + self._B
+        force[:] = out
+        return force
+
+    def skip(self, x: np.ndarray, u: float) -> None:
+        """A sample bridged by prediction: advance F_m only."""
+        x0, x1, _, x3 = x[:4].tolist()
+        s = self._s
+        s[0] = self._alpha * s[0] + self._b_er * u * math.tanh(self._k1 * x0 + self._c1 * (x1 - x3))
+
+    def _update(self, av: float, r: float) -> None:
+        s = self._s
+        s[1] = 0
+        bm, bi = self._beta_m, self._beta_id
+        m = s[2] = s[2] + bm * (av - s[2])
+        rm = s[3] = s[3] + bm * (r - s[3])
+        s[7] += 1
+        if s[7] <= self._warmup:  # m and ⟨r⟩ settle first
+            return
+        phi, rt = av - m, r - rm
+        s[4] += bi * (phi * rt - s[4])
+        s[5] += bi * (phi * phi - s[5])
+        s[6] += bi * (rt * rt - s[6])
+        w = s[8] = s[8] + bi * (1.0 - s[8])  # weight of the averages so far (→ 1)
+        if w < self._w_min:  # too few samples for a slope yet
+            return
+        st = self.settings
+        pp = s[5] + self._phi2_min * w
+        g = s[4] / pp
+        # z²·var(g): the variance of r̃ (all of it: no fit can make it vanish) over Σφ²,
+        # larger while the averages hold few samples (w < 1)
+        var = s[6] / pp * self._shrink / w
+        g = g * g * g / (g * g + var + 1e-300) / st.kappa_r
+        if not math.isfinite(g):  # a non-finite estimate: start the averages again
+            s[4:9] = [0.0, 0.0, 0.0, self._warmup, 0.0]
+            g = 0.0
+        lim = self._lim
+        a = g if -lim <= g <= lim else (lim if g > 0 else -lim)
+        self.a_hat = a
+        self._A = a * st.kappa_e
+        self._B = a * (st.kappa_m - st.kappa_e) * m
+
+
+class NoAsymmetry:
+    """The estimator of a file without ``adaptation.asymmetry``: adds nothing."""
+
+    __slots__ = ()
+    a_hat = 0.0
+
+    def reset(self) -> None:
+        pass
+
+    def state(self) -> tuple[Any, ...]:
+        return ()
+
+    def set_state(self, state: tuple[Any, ...]) -> None:
+        pass
+
+    def correction(self, x: np.ndarray) -> float:
+        return 0.0
+
+    def step(self, force: float, x: np.ndarray, u: float) -> float:
+        return force
+
+    def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return force
+
+    def skip(self, x: np.ndarray, u: float) -> None:
+        pass
+
+
+def settings_of(adaptation: dict[str, Any], source: str) -> AsymmetrySettings | None:
+    """The settings an observer file's ``adaptation`` table gives (None: off)."""
+    value = adaptation.get("asymmetry", "off")
+    if value == "off":
+        return None
+    return AsymmetrySettings.from_mapping(value, source=f"{source}: adaptation.asymmetry")
+
+
+def for_file(
+    parameters: Parameters, sample_time_s: float, adaptation: dict[str, Any], source: str
+) -> AsymmetryEstimator | NoAsymmetry:
+    """The estimator an observer file asks for."""
+    st = settings_of(adaptation, source)
+    return NoAsymmetry() if st is None else AsymmetryEstimator(parameters, sample_time_s, st)
