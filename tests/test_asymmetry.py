@@ -187,8 +187,8 @@ def test_bounded_with_a_stuck_sensor(asym_file):
 
 
 def test_the_observer_hook_steps_restores_and_resets(asym_file):
-    sim = _run(1.5, 0.5, 2.0)
-    n = 1200
+    sim = _run(1.5, 0.5, 3.0)
+    n = 2000
     ran = Observer(asym_file)
     f_run, _ = ran.run(sim.accel[:n], sim.duty_cycle[:n])
     obs = Observer(asym_file)
