@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import tanh
 from typing import Any
 
 import numpy as np
@@ -104,8 +105,10 @@ class AsymmetryEstimator:
         "_beta_m",
         "_c1",
         "_every",
+        "_fm",
         "_k1",
         "_lim",
+        "_n",
         "_phi2_min",
         "_s",
         "_shrink",
@@ -135,93 +138,84 @@ class AsymmetryEstimator:
         self.reset()
 
     def reset(self) -> None:
-        #: [F_m, count, m, ⟨r⟩, ⟨φ r̃⟩, ⟨φ²⟩, ⟨r̃²⟩, updates, weight of the averages]
-        self._s = [0.0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0]
+        self._n = self._every  #: samples to the next update
+        self._fm = 0.0  #: F_m
+        #: [m, ⟨r⟩, ⟨φ r̃⟩, ⟨φ²⟩, ⟨r̃²⟩, updates, weight of the averages]
+        self._s = [0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0]
         self.a_hat = 0.0
         self._A = self._B = 0.0
 
     def state(self) -> tuple[Any, ...]:
-        return (*self._s, self.a_hat, self._A, self._B)
+        return (self._n, self._fm, *self._s, self.a_hat, self._A, self._B)
 
     def set_state(self, state: tuple[Any, ...]) -> None:
-        *s, self.a_hat, self._A, self._B = state
+        self._n, self._fm, *s, self.a_hat, self._A, self._B = state
         self._s = list(s)
 
     def correction(self, x: np.ndarray) -> float:
         """The force added at the estimate ``x`` (without taking a sample)."""
-        v = float(x[1] - x[3])
-        return self._A * abs(v) + self._B
+        v = x.item(1) - x.item(3)
+        return self._A * (v if v >= 0.0 else -v) + self._B
 
     def step(self, force: float, x: np.ndarray, u: float) -> float:
         """Take the estimate x̂ₖ (its first five states) and uₖ; return F̂ₖ corrected."""
-        x0, x1, _, x3, x4 = x[:5].tolist()
-        v = x1 - x3
+        xi = x.item
+        v = xi(1) - xi(3)
         av = v if v >= 0.0 else -v
-        s = self._s
-        fm = s[0]
-        s[0] = self._alpha * fm + self._b_er * u * math.tanh(self._k1 * x0 + self._c1 * v)
-        s[1] += 1
-        if s[1] >= self._every:
-            self._update(av, x4 - fm)
+        fm = self._fm
+        self._fm = self._alpha * fm + self._b_er * u * tanh(self._k1 * xi(0) + self._c1 * v)
+        self._n -= 1
+        if not self._n:
+            self._update(av, xi(4) - fm)
         return force + self._A * av + self._B
 
     def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
         """:meth:`step` over arrays (force (n,), states (n, ≥ 5), u (n,)), in place, bit for
         bit the same (the same operations in the same order)."""
-        s, alpha, b_er, k1, c1, every = (
-            self._s,
-            self._alpha,
-            self._b_er,
-            self._k1,
-            self._c1,
-            self._every,
-        )
-        tanh = math.tanh
         out = force.tolist()
+        alpha, b_er, k1, c1, update = self._alpha, self._b_er, self._k1, self._c1, self._update
         rows = zip(states[:, :5].tolist(), u.tolist(), strict=True)
         for k, ((x0, x1, _, x3, x4), uk) in enumerate(rows):
             v = x1 - x3
             av = v if v >= 0.0 else -v
-            fm = s[0]
-            s[0] = alpha * fm + b_er * uk * tanh(k1 * x0 + c1 * v)
-            s[1] += 1
-            if s[1] >= every:
-                self._update(av, x4 - fm)
+            fm = self._fm
+            self._fm = alpha * fm + b_er * uk * tanh(k1 * x0 + c1 * v)
+            self._n -= 1
+            if not self._n:
+                update(av, x4 - fm)
             out[k] = out[k] + self._A * av + self._B
         force[:] = out
         return force
 
     def skip(self, x: np.ndarray, u: float) -> None:
-        """A sample bridged by prediction: advance F_m only."""
-        x0, x1, _, x3 = x[:4].tolist()
-        s = self._s
-        s[0] = self._alpha * s[0] + self._b_er * u * math.tanh(self._k1 * x0 + self._c1 * (x1 - x3))
+        """A sample bridged by prediction: counted as a sample, its output unused."""
+        self.step(0.0, x, u)
 
     def _update(self, av: float, r: float) -> None:
+        self._n = self._every
         s = self._s
-        s[1] = 0
         bm, bi = self._beta_m, self._beta_id
-        m = s[2] = s[2] + bm * (av - s[2])
-        rm = s[3] = s[3] + bm * (r - s[3])
-        s[7] += 1
-        if s[7] <= self._warmup:  # m and ⟨r⟩ settle first
+        m = s[0] = s[0] + bm * (av - s[0])
+        rm = s[1] = s[1] + bm * (r - s[1])
+        s[5] += 1
+        if s[5] <= self._warmup:  # m and ⟨r⟩ settle first
             return
         phi, rt = av - m, r - rm
-        s[4] += bi * (phi * rt - s[4])
-        s[5] += bi * (phi * phi - s[5])
-        s[6] += bi * (rt * rt - s[6])
-        w = s[8] = s[8] + bi * (1.0 - s[8])  # weight of the averages so far (→ 1)
+        s[2] += bi * (phi * rt - s[2])
+        s[3] += bi * (phi * phi - s[3])
+        s[4] += bi * (rt * rt - s[4])
+        w = s[6] = s[6] + bi * (1.0 - s[6])  # weight of the averages so far (→ 1)
         if w < self._w_min:  # too few samples for a slope yet
             return
         st = self.settings
-        pp = s[5] + self._phi2_min * w
-        g = s[4] / pp
+        pp = s[3] + self._phi2_min * w
+        g = s[2] / pp
         # z²·var(g): the variance of r̃ (all of it: no fit can make it vanish) over Σφ²,
         # larger while the averages hold few samples (w < 1)
-        var = s[6] / pp * self._shrink / w
+        var = s[4] / pp * self._shrink / w
         g = g * g * g / (g * g + var + 1e-300) / st.kappa_r
         if not math.isfinite(g):  # a non-finite estimate: start the averages again
-            s[4:9] = [0.0, 0.0, 0.0, self._warmup, 0.0]
+            s[2:7] = [0.0, 0.0, 0.0, self._warmup, 0.0]
             g = 0.0
         lim = self._lim
         a = g if -lim <= g <= lim else (lim if g > 0 else -lim)
