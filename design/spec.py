@@ -64,6 +64,9 @@ class DesignSpec:
     #: With adaptation: members for the sensors of ``design.hypotheses`` too, told apart by
     #: the noise floor (needs the ideal sensor as ``sensor``).
     sensor_hypotheses: bool = False
+    #: The damper's rebound/compression asymmetry identified online and added to the force
+    #: (``gateway.asymmetry``; the file's ``adaptation.asymmetry``).
+    asymmetry: bool = False
     #: The runtime's member selection, written to the file's ``adaptation`` table.
     selection: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_SELECTION))
     epsilon: float | None = 2.0  #: Theorem 1's ε (method paper); None: free
@@ -191,8 +194,9 @@ _TOML_TABLES = ("sensor", "adaptation", "parameters")
 def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     """A design TOML: the top-level keys of :class:`DesignSpec`, ``[sensor]`` (cutoff_hz,
     order, delay_s; no cutoff_hz: no low-pass), ``[adaptation]`` (``ms`` and ``c0``: the
-    grid, relative to nominal; the selection settings ``switch_ratio``, ``nis_time_s``,
-    ``decide_every``, ``settle_s``, ``excitation_min_mps2``) and ``[parameters]``. Every key
+    grid, relative to nominal; ``sensors``, ``asymmetry``; the selection settings
+    ``switch_ratio``, ``nis_time_s``, ``decide_every``, ``settle_s``,
+    ``excitation_min_mps2``) and ``[parameters]``. Every key
     left out keeps its default; ``overrides`` (DesignSpec fields) win over the file."""
     data = read_toml(path, DesignError, "design specification")
     unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
@@ -245,10 +249,17 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
         if not isinstance(sensors, bool):
             raise DesignError(f"{path}: [adaptation] sensors = {sensors!r}: expected true/false")
         kw["sensor_hypotheses"] = sensors
+    if "asymmetry" in adapt:
+        asymmetry = adapt.pop("asymmetry")
+        if not isinstance(asymmetry, bool):
+            raise DesignError(
+                f"{path}: [adaptation] asymmetry = {asymmetry!r}: expected true/false"
+            )
+        kw["asymmetry"] = asymmetry
     bad = sorted(set(adapt) - {"ms", "c0"} - set(BANK_DEFAULTS))
     if bad:
         raise DesignError(
-            f"{path}: [adaptation]: unknown key {bad[0]!r} (expected ms, c0, sensors, "
+            f"{path}: [adaptation]: unknown key {bad[0]!r} (expected ms, c0, sensors, asymmetry, "
             f"{', '.join(BANK_DEFAULTS)})"
         )
     for key, name in (("ms", "adapt_ms"), ("c0", "adapt_c0")):

@@ -54,6 +54,14 @@ def design(spec: DesignSpec) -> DesignResult:
     and verified per grid point, each certified for every duty cycle on its own; the file
     holds them all (``adaptation.mode = "bank"``) and its main matrices are the nominal one's.
     """
+    result = _design_bank(spec)
+    if spec.asymmetry:  # the runtime identifies it (gateway.asymmetry), default settings
+        result.observer.adaptation["asymmetry"] = {}
+        result.report.append("damper asymmetry identified online (adaptation.asymmetry)")
+    return result
+
+
+def _design_bank(spec: DesignSpec) -> DesignResult:
     grid = spec.adaptation_grid()
     if not grid:
         return _design_one(spec)

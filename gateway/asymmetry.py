@@ -114,6 +114,7 @@ class AsymmetryEstimator:
         "_shrink",
         "_w_min",
         "_warmup",
+        "_x",
         "a_hat",
         "settings",
     )
@@ -135,6 +136,7 @@ class AsymmetryEstimator:
         self._warmup = round(st.warmup_s / dt)
         self._w_min = st.min_weight
         self._lim = st.a_max * p.c0
+        self._x = np.zeros(5).data
         self.reset()
 
     def reset(self) -> None:
@@ -152,21 +154,26 @@ class AsymmetryEstimator:
         self._n, self._fm, *s, self.a_hat, self._A, self._B = state
         self._s = list(s)
 
-    def correction(self, x: np.ndarray) -> float:
-        """The force added at the estimate ``x`` (without taking a sample)."""
-        v = x.item(1) - x.item(3)
+    def bind(self, x: np.ndarray) -> None:
+        """Read the estimate x̂ from ``x`` (a view the observer keeps up to date: the
+        selected member's) at every :meth:`step`."""
+        self._x = x.data
+
+    def correction(self) -> float:
+        """The force added at the bound estimate (without taking a sample)."""
+        v = self._x[1] - self._x[3]
         return self._A * (v if v >= 0.0 else -v) + self._B
 
-    def step(self, force: float, x: np.ndarray, u: float) -> float:
-        """Take the estimate x̂ₖ (its first five states) and uₖ; return F̂ₖ corrected."""
-        xi = x.item
-        v = xi(1) - xi(3)
+    def step(self, force: float, u: float) -> float:
+        """Take the bound estimate x̂ₖ (its first five states) and uₖ; return F̂ₖ corrected."""
+        x = self._x
+        v = x[1] - x[3]
         av = v if v >= 0.0 else -v
         fm = self._fm
-        self._fm = self._alpha * fm + self._b_er * u * tanh(self._k1 * xi(0) + self._c1 * v)
+        self._fm = self._alpha * fm + self._b_er * u * tanh(self._k1 * x[0] + self._c1 * v)
         self._n -= 1
         if not self._n:
-            self._update(av, xi(4) - fm)
+            self._update(av, x[4] - fm)
         return force + self._A * av + self._B
 
     def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -187,9 +194,9 @@ class AsymmetryEstimator:
         force[:] = out
         return force
 
-    def skip(self, x: np.ndarray, u: float) -> None:
+    def skip(self, u: float) -> None:
         """A sample bridged by prediction: counted as a sample, its output unused."""
-        self.step(0.0, x, u)
+        self.step(0.0, u)
 
     def _update(self, av: float, r: float) -> None:
         self._n = self._every
@@ -239,16 +246,19 @@ class NoAsymmetry:
     def set_state(self, state: tuple[Any, ...]) -> None:
         pass
 
-    def correction(self, x: np.ndarray) -> float:
+    def bind(self, x: np.ndarray) -> None:
+        pass
+
+    def correction(self) -> float:
         return 0.0
 
-    def step(self, force: float, x: np.ndarray, u: float) -> float:
+    def step(self, force: float, u: float) -> float:
         return force
 
     def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
         return force
 
-    def skip(self, x: np.ndarray, u: float) -> None:
+    def skip(self, u: float) -> None:
         pass
 
 

@@ -541,11 +541,11 @@ class Observer:
         if self._bank is not None:
             self._bank.attach(self._S)
         self._sel = self._bank.sel if self._bank is not None else 0
-        self._select()
         #: the damper asymmetry identified online and added to F̂ (``gateway.asymmetry``)
         self.asymmetry = _asymmetry.for_file(
             observer_file.parameters, observer_file.sample_time_s, observer_file.adaptation, "file"
         )
+        self._select()
 
     @property
     def sample_time_s(self) -> float:
@@ -567,9 +567,7 @@ class Observer:
     @property
     def force_n(self) -> float:
         """The force estimate F̂ₖ = H x̂ₖ after the last sample (the selected member's H)."""
-        return float(self._k.output(self._P, self._S, self._sel)) + self.asymmetry.correction(
-            self.x
-        )
+        return float(self._k.output(self._P, self._S, self._sel)) + self.asymmetry.correction()
 
     def innovation_for(self, sprung_accel: float, unsprung_accel: float) -> tuple[float, float]:
         """The innovation ``y − C x̂⁻`` this measurement would have (the selected member's),
@@ -628,6 +626,7 @@ class Observer:
         n, k = self.file.nstates, self._sel
         S = self._S
         self.x_prior, self.x, self.innovation = S[k, :n], S[k, n : 2 * n], S[k, 2 * n : 2 * n + 2]
+        self.asymmetry.bind(self.x)
         c = _kernel.yhat_column(n)
         self._yhat = S[k, c : c + 2]
 
@@ -705,7 +704,7 @@ class Observer:
             b.samples += 1
             if b.samples % b.every == 0 and self._decide():
                 force = self._k.output(self._P, self._S, self._sel)
-        return self.asymmetry.step(force, self.x, duty_cycle)
+        return self.asymmetry.step(force, duty_cycle)
 
     def _decide(self) -> bool:
         """The bank's choice, every ``decide_every`` samples; True if it changed."""
@@ -727,7 +726,7 @@ class Observer:
         b = self._bank
         if b is not None and b.probe >= 0 and b.restart_probe():
             self._k.refresh(self._P, self._S)
-        self.asymmetry.skip(self.x, duty_cycle)
+        self.asymmetry.skip(duty_cycle)
 
     def run(self, accel: np.ndarray, duty_cycle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Estimate over arrays: ``accel`` (n, 2), ``duty_cycle`` (n,) → force (n,) and states

@@ -93,7 +93,10 @@ def test_step_and_run_agree_bit_for_bit():
     states, u = _synthetic(15.0, n=3000)
     a, b = (AsymmetryEstimator(P, T, AsymmetrySettings()) for _ in range(2))
     force = np.linspace(-5, 5, len(u))
-    stepped = [a.step(f, x, uk) for f, x, uk in zip(force, states, u, strict=True)]
+    stepped = []
+    for f, x, uk in zip(force, states, u, strict=True):
+        a.bind(x)
+        stepped.append(a.step(f, uk))
     assert b.run(force.copy(), states, u).tolist() == stepped
     assert a.state() == b.state()
 
@@ -111,8 +114,11 @@ def test_finite_and_bounded_on_any_input():
     )
     def check(rows):
         est = AsymmetryEstimator(P, T, AsymmetrySettings(decimation=1))
+        x = np.zeros(5)
+        est.bind(x)
         for x4, x1, x3, u in rows:
-            f = est.step(0.0, np.array([0.01, x1, 0.0, x3, x4]), u)
+            x[:] = 0.01, x1, 0.0, x3, x4
+            f = est.step(0.0, u)
             assert math.isfinite(f)
             assert abs(est.a_hat) <= 0.6 * P.c0 + 1e-9
 
@@ -202,6 +208,20 @@ def test_the_observer_hook_steps_restores_and_resets(asym_file):
     obs.restore(state)
     assert [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(n, n + 300)] == later
     obs.reset()
-    assert obs.asymmetry.a_hat == 0.0 and obs.asymmetry.state() == Observer(
-        asym_file
-    ).asymmetry.state()
+    assert (
+        obs.asymmetry.a_hat == 0.0
+        and obs.asymmetry.state() == Observer(asym_file).asymmetry.state()
+    )
+
+
+def test_the_design_spec_switches_it(tmp_path):
+    from design.spec import spec_from_toml
+    from gateway.errors import DesignError
+
+    good = tmp_path / "d.toml"
+    good.write_text("[adaptation]\nasymmetry = true\n")
+    assert spec_from_toml(good).asymmetry is True
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[adaptation]\nasymmetry = "yes"\n')
+    with pytest.raises(DesignError, match=r"\[adaptation\] asymmetry = 'yes': expected true/false"):
+        spec_from_toml(bad)

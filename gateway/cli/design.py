@@ -176,7 +176,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "--adapt",
         action="store_true",
         help="adapt ms and c0 online: a bank of certified gains over the Table 2 box "
-        "(ms × 0.5 … 1.5, c0 × 0.8 … 1.2), the best-fitting one runs",
+        "(ms × 0.5 … 1.5, c0 × 0.8 … 1.2), the best-fitting one runs; and identify the "
+        "damper's rebound/compression asymmetry online",
     )
     p.add_argument(
         "--switch-ratio",
@@ -245,6 +246,7 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
     if args.adapt:
         kw["adapt_ms"], kw["adapt_c0"] = ADAPT_MS, ADAPT_C0
         kw["sensor_hypotheses"] = kw.get("sensor", base.sensor).ideal
+        kw["asymmetry"] = True
     if args.switch_ratio is not None:
         kw["selection"] = {**base.selection, "switch_ratio": args.switch_ratio}
     return replace(base, **kw) if kw else base
