@@ -25,9 +25,12 @@ T = 1e-3
 
 
 def _with_asymmetry(observer_file: ObserverFile, value: object = None) -> ObserverFile:
+    """The same file with ``adaptation.asymmetry`` = value ({} when None; ``...``: no key)."""
     data = observer_file.to_dict()
     data.pop("sha256")
-    data["adaptation"]["asymmetry"] = {} if value is None else value
+    data["adaptation"].pop("asymmetry", None)
+    if value is not ...:
+        data["adaptation"]["asymmetry"] = {} if value is None else value
     data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()
     return ObserverFile.from_dict(data)
 
@@ -136,25 +139,27 @@ def test_settings_are_checked_with_the_key_named(default_observer):
             _with_asymmetry(default_observer, bad)
 
 
-def test_a_file_without_the_setting_adds_nothing(default_observer, asym_file, tmp_path):
-    assert isinstance(Observer(default_observer).asymmetry, NoAsymmetry)
-    off = Observer(_with_asymmetry(default_observer, "off"))
-    assert isinstance(off.asymmetry, NoAsymmetry)
-    path = asym_file.save(tmp_path / "asym.json")
-    loaded = ObserverFile.load(path)
+def test_a_file_without_the_setting_adds_nothing(default_observer, tmp_path):
+    assert isinstance(Observer(default_observer).asymmetry, AsymmetryEstimator)  # shipped: on
+    without = _with_asymmetry(default_observer, ...)
+    assert "asymmetry" not in without.to_dict()["adaptation"]
+    assert isinstance(Observer(without).asymmetry, NoAsymmetry)
+    off = _with_asymmetry(default_observer, "off")
+    assert isinstance(Observer(off).asymmetry, NoAsymmetry)
+    path = _with_asymmetry(default_observer).save(tmp_path / "asym.json")
     assert json.loads(path.read_text())["adaptation"]["asymmetry"] == {}
-    assert isinstance(Observer(loaded).asymmetry, AsymmetryEstimator)
+    assert isinstance(Observer(ObserverFile.load(path)).asymmetry, AsymmetryEstimator)
     sim = _run(1.0, 1.0, 1.0)
-    f_plain, _ = Observer(default_observer).run(sim.accel, sim.duty_cycle)
-    f_off, _ = off.run(sim.accel, sim.duty_cycle)
-    np.testing.assert_array_equal(f_plain, f_off)
+    f_without, _ = Observer(without).run(sim.accel, sim.duty_cycle)
+    f_off, _ = Observer(off).run(sim.accel, sim.duty_cycle)
+    np.testing.assert_array_equal(f_without, f_off)
 
 
 def test_the_observer_identifies_the_real_damper_and_the_estimate_improves(
     default_observer, asym_file
 ):
     sim = _run(1.5, 0.5)
-    plain, _ = Observer(default_observer).run(sim.accel, sim.duty_cycle)
+    plain, _ = Observer(_with_asymmetry(default_observer, "off")).run(sim.accel, sim.duty_cycle)
     obs = Observer(asym_file)
     corrected, _ = obs.run(sim.accel, sim.duty_cycle)
     assert obs.asymmetry.a_hat == pytest.approx(0.5 * P.c0, rel=0.25)
@@ -164,7 +169,7 @@ def test_the_observer_identifies_the_real_damper_and_the_estimate_improves(
 
 def test_the_correction_is_zero_on_a_symmetric_damper(default_observer, asym_file):
     sim = _run(1.0, 1.0)
-    plain, _ = Observer(default_observer).run(sim.accel, sim.duty_cycle)
+    plain, _ = Observer(_with_asymmetry(default_observer, "off")).run(sim.accel, sim.duty_cycle)
     obs = Observer(asym_file)
     corrected, _ = obs.run(sim.accel, sim.duty_cycle)
     span = np.ptp(sim.force_n)

@@ -172,5 +172,7 @@ def test_the_shipped_design_toml_is_the_default_with_the_bank():
 
     toml = Path(__file__).resolve().parents[1] / "design" / "observer.toml"
     spec = spec_from_toml(toml)
-    assert spec == DesignSpec(adapt_ms=ADAPT_MS, adapt_c0=ADAPT_C0, sensor_hypotheses=True)
+    assert spec == DesignSpec(
+        adapt_ms=ADAPT_MS, adapt_c0=ADAPT_C0, sensor_hypotheses=True, asymmetry=True
+    )
     assert ObserverFile.load().design == spec.to_dict()  # the shipped file is this design
