@@ -161,14 +161,13 @@ class AsymmetryEstimator:
 
     def correction(self) -> float:
         """The force added at the bound estimate (without taking a sample)."""
-        v = self._x[1] - self._x[3]
-        return self._A * (v if v >= 0.0 else -v) + self._B
+        return self._A * abs(self._x[1] - self._x[3]) + self._B
 
     def step(self, force: float, u: float) -> float:
         """Take the bound estimate x̂ₖ (its first five states) and uₖ; return F̂ₖ corrected."""
         x = self._x
         v = x[1] - x[3]
-        av = v if v >= 0.0 else -v
+        av = abs(v)
         fm = self._fm
         self._fm = self._alpha * fm + self._b_er * u * tanh(self._k1 * x[0] + self._c1 * v)
         self._n -= 1
@@ -178,20 +177,33 @@ class AsymmetryEstimator:
 
     def run(self, force: np.ndarray, states: np.ndarray, u: np.ndarray) -> np.ndarray:
         """:meth:`step` over arrays (force (n,), states (n, ≥ 5), u (n,)), in place, bit for
-        bit the same (the same operations in the same order)."""
-        out = force.tolist()
-        alpha, b_er, k1, c1, update = self._alpha, self._b_er, self._k1, self._c1, self._update
-        rows = zip(states[:, :5].tolist(), u.tolist(), strict=True)
-        for k, ((x0, x1, _, x3, x4), uk) in enumerate(rows):
-            v = x1 - x3
-            av = v if v >= 0.0 else -v
-            fm = self._fm
-            self._fm = alpha * fm + b_er * uk * tanh(k1 * x0 + c1 * v)
-            self._n -= 1
-            if not self._n:
-                update(av, x4 - fm)
-            out[k] = out[k] + self._A * av + self._B
-        force[:] = out
+        bit the same: the element-wise products and sums in the same order (no fused
+        operation), ``math.tanh`` on each sample, the recursions in plain floats."""
+        n = len(force)
+        if not n:
+            return force
+        v = states[:, 1] - states[:, 3]
+        av = np.abs(v)
+        arg = self._k1 * states[:, 0] + self._c1 * v
+        drive = ((self._b_er * u) * np.fromiter(map(tanh, arg.tolist()), float, n)).tolist()
+        alpha, fm = self._alpha, self._fm
+        before = [0.0] * n  # F_m at each sample, before its own update
+        for k, d in enumerate(drive):
+            before[k] = fm
+            fm = alpha * fm + d
+        self._fm = fm
+        A = np.empty(n)
+        B = np.empty(n)
+        x4, avl = states[:, 4].tolist(), av.tolist()
+        start, k = 0, self._n - 1  # the first sample that updates
+        while k < n:
+            A[start:k], B[start:k] = self._A, self._B
+            self._update(avl[k], x4[k] - before[k])
+            start, k = k, k + self._every
+        A[start:], B[start:] = self._A, self._B
+        self._n = k - n + 1
+        force += A * av
+        force += B
         return force
 
     def skip(self, u: float) -> None:

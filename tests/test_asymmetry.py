@@ -104,6 +104,19 @@ def test_step_and_run_agree_bit_for_bit():
     assert a.state() == b.state()
 
 
+def test_run_in_chunks_is_one_run():
+    states, u = _synthetic(15.0, n=2500)
+    whole = AsymmetryEstimator(P, T, AsymmetrySettings())
+    f_whole = whole.run(np.zeros(len(u)), states, u).tolist()
+    chunked = AsymmetryEstimator(P, T, AsymmetrySettings())
+    parts = [
+        chunked.run(np.zeros(b - a), states[a:b], u[a:b]).tolist()
+        for a, b in ((0, 7), (7, 7), (7, 1234), (1234, 1240), (1240, len(u)))
+    ]
+    assert sum(parts, []) == f_whole
+    assert chunked.state() == whole.state()
+
+
 def test_finite_and_bounded_on_any_input():
     @settings(max_examples=60, deadline=None)
     @given(
