@@ -113,7 +113,7 @@ def test_run_in_chunks_is_one_run():
         chunked.run(np.zeros(b - a), states[a:b], u[a:b]).tolist()
         for a, b in ((0, 7), (7, 7), (7, 1234), (1234, 1240), (1240, len(u)))
     ]
-    assert sum(parts, []) == f_whole
+    assert [f for p in parts for f in p] == f_whole
     assert chunked.state() == whole.state()
 
 
