@@ -216,15 +216,20 @@ def test_the_observer_hook_steps_restores_and_resets(asym_file):
     ran = Observer(asym_file)
     f_run, _ = ran.run(sim.accel[:n], sim.duty_cycle[:n])
     obs = Observer(asym_file)
-    f_step = [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(n)]
+    acc, u = sim.accel.tolist(), sim.duty_cycle.tolist()
+
+    def steps(ks: range) -> list[float]:
+        return [obs.step(acc[k][0], acc[k][1], u[k]) for k in ks]
+
+    f_step = steps(range(n))
     assert f_run.tolist() == f_step  # step and run, bit for bit
     assert obs.force_n == f_step[-1]
     assert obs.asymmetry.a_hat != 0.0
     state = obs.snapshot()
-    later = [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(n, n + 300)]
+    later = steps(range(n, n + 300))
     obs.skip(0.5)
     obs.restore(state)
-    assert [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(n, n + 300)] == later
+    assert steps(range(n, n + 300)) == later
     obs.reset()
     assert (
         obs.asymmetry.a_hat == 0.0
