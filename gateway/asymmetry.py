@@ -45,6 +45,9 @@ import numpy as np
 from gateway.errors import ObserverFileError
 from gateway.model import Parameters
 
+#: Averaging time of the fast mean of |v̂| that tells a falling excitation (s).
+FAST_TIME_S = 0.1
+
 
 @dataclass(frozen=True)
 class AsymmetrySettings:
@@ -62,6 +65,7 @@ class AsymmetrySettings:
     significance: float = 1.0  #: â shrinks to 0 unless ĝ is this many σ from 0
     warmup_s: float = 0.5  #: after a reset, m and ⟨r⟩ only (the observer converges too)
     min_weight: float = 0.3  #: â = 0 until the averages hold this share of their window
+    excitation_min_mps: float = 0.005  #: m below this: not excited, â and the averages frozen
 
     @classmethod
     def from_mapping(cls, values: Any, *, source: str) -> AsymmetrySettings:
@@ -101,6 +105,7 @@ class AsymmetryEstimator:
         "_B",
         "_alpha",
         "_b_er",
+        "_beta_f",
         "_beta_id",
         "_beta_m",
         "_c1",
@@ -108,6 +113,7 @@ class AsymmetryEstimator:
         "_fm",
         "_k1",
         "_lim",
+        "_m_min",
         "_n",
         "_phi2_min",
         "_s",
@@ -135,6 +141,8 @@ class AsymmetryEstimator:
         self._shrink = st.significance**2 * st.correlation_time_s / st.ident_time_s
         self._warmup = round(st.warmup_s / dt)
         self._w_min = st.min_weight
+        self._m_min = st.excitation_min_mps
+        self._beta_f = min(1.0, dt / FAST_TIME_S)
         self._lim = st.a_max * p.c0
         self._x = np.zeros(5).data
         self.reset()
@@ -142,8 +150,8 @@ class AsymmetryEstimator:
     def reset(self) -> None:
         self._n = self._every  #: samples to the next update
         self._fm = 0.0  #: F_m
-        #: [m, ⟨r⟩, ⟨φ r̃⟩, ⟨φ²⟩, ⟨r̃²⟩, updates, weight of the averages]
-        self._s = [0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0]
+        #: [m, ⟨r⟩, ⟨φ r̃⟩, ⟨φ²⟩, ⟨r̃²⟩, updates, weight of the averages, m over 0.1 s]
+        self._s = [0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0]
         self.a_hat = 0.0
         self._A = self._B = 0.0
 
@@ -216,8 +224,11 @@ class AsymmetryEstimator:
         bm, bi = self._beta_m, self._beta_id
         m = s[0] = s[0] + bm * (av - s[0])
         rm = s[1] = s[1] + bm * (r - s[1])
+        mf = s[7] = s[7] + self._beta_f * (av - s[7])
         s[5] += 1
-        if s[5] <= self._warmup:  # m and ⟨r⟩ settle first
+        # m and ⟨r⟩ settle first; then, while the motion is small (a flat road) or falls
+        # away faster than m follows, the averages and â are frozen
+        if s[5] <= self._warmup or m < self._m_min or mf < 0.5 * m:
             return
         phi, rt = av - m, r - rm
         s[2] += bi * (phi * rt - s[2])

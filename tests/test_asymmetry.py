@@ -200,6 +200,20 @@ def test_bounded_on_a_flat_road_and_at_constant_duty(asym_file):
     assert np.max(np.abs(force - sim.force_n)) < 1.0
 
 
+def test_frozen_when_the_road_goes_flat(asym_file):
+    sim = _run(1.5, 0.5)
+    obs = Observer(asym_file)
+    obs.run(sim.accel, sim.duty_cycle)
+    identified = obs.asymmetry.a_hat
+    quiet = np.random.default_rng(1).normal(0.0, 0.05, (6000, 2))  # sensor noise alone
+    held = []
+    for k in range(6):
+        obs.run(quiet[1000 * k : 1000 * (k + 1)], np.full(1000, 0.5))
+        held.append(obs.asymmetry.a_hat)
+    assert held[0] == pytest.approx(identified, rel=0.1)
+    assert held == [held[0]] * 6  # not excited: frozen, not forgotten
+
+
 def test_bounded_with_a_stuck_sensor(asym_file):
     sim = _run(1.5, 0.5)
     accel = sim.accel.copy()
