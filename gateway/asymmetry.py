@@ -14,19 +14,24 @@ uncorrelated with the even regressor ``φ = |v̂| − m`` under a road symmetric
 least-squares slope of the ER-force residual on φ identifies ``a·c0`` alone::
 
     r   = x̂_Fer − F_m,     F_m,ₖ₊₁ = e^{−T/τ} F_m,ₖ + (1 − e^{−T/τ})·fc·uₖ·tanh(k1 x̂1 + c1 v̂)
-    ĝ   = ⟨φ r̃⟩ / (⟨φ²⟩ + φ_min²)           r̃ = r − ⟨r⟩, ⟨·⟩ exponential averages
-    â   = clip(ĝ / κ_r, ±a_max·c0)            (the estimate of a·c0, N·s/m)
+    ĝ   = ⟨φ r̃⟩ / (⟨φ²⟩ + w·φ_min²)          r̃ = r − ⟨r⟩, ⟨·⟩ exponential averages,
+                                              w their weight so far (→ 1)
+    â   = clip(ĝ³ / (ĝ² + z²·σ²) / κ_r, ±a_max·c0)    σ² = ⟨r̃²⟩ / ((⟨φ²⟩ + w·φ_min²)·N),
+                                              N = w·ident_time_s / correlation_time_s
 
-and the force estimate gets what the observer misses of ΔF: the share ``κ_e`` of the
-zero-mean part it leaves in its error and ``κ_m`` of the mean::
+(â estimates a·c0 in N·s/m; it shrinks towards 0 unless ĝ stands z = ``significance``
+standard deviations out), and the force estimate gets what the observer misses of ΔF: the
+share ``κ_e`` of the zero-mean part it leaves in its error and ``κ_m`` of the mean::
 
     F̂ ← F̂ + â·(κ_e·(|v̂| − m) + κ_m·m)
 
-``φ_min`` regularizes the slope: on a flat road, or with the deflection velocity frozen (a
-stuck sensor), ⟨φ²⟩ → 0 and â shrinks to 0 instead of dividing noise by nothing. The
-averages and â are updated every ``decimation`` samples from that sample's values (moments
-of a stationary signal sampled sparsely stay unbiased); F_m and the output every sample: a
-few scalar operations in plain floats, deterministic.
+â is 0 for ``warmup_s`` after a reset (m and ⟨r⟩ settle, as the observer does) and until
+w ≥ ``min_weight``; it and the averages are frozen while m < ``excitation_min_mps`` (a flat
+road, a stuck sensor) or the motion falls away faster than m follows (its mean over
+``FAST_TIME_S`` below half of m); a non-finite slope restarts the averages. The averages
+and â are updated every ``decimation`` samples from that sample's values (moments of a
+stationary signal sampled sparsely stay unbiased); F_m and the output every sample: a few
+scalar operations in plain floats (the estimate read through a memoryview), deterministic.
 
 Observer files switch it with ``adaptation.asymmetry``: absent or ``"off"``, off; a table
 of :class:`AsymmetrySettings` (``{}``: the defaults), on. The κ are those of the default
