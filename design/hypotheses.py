@@ -35,15 +35,16 @@ import scipy.signal
 from gateway.model import NOUTPUTS, OFFSET_NAMES, SensorModel
 
 #: The sensors the default bank holds beside the ideal one, with the (ms, c0) grid of each
-#: (relative to nominal): first-order 300, 200 and 150 Hz.
+#: (relative to nominal): first-order 300, 200 and 150 Hz, second-order 130 and 100 Hz.
+#: Every member with a model (all but the probe) is bridged over lost samples by its own
+#: switched Kalman gain on its own states (``gateway.bridging``).
 HYPOTHESES: tuple[tuple[SensorModel, tuple[float, ...], tuple[float, ...]], ...] = (
     (SensorModel(300.0, 1), (1.0,), (1.0,)),
     (SensorModel(200.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
     (SensorModel(150.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
+    (SensorModel(130.0, 2), (1.0,), (1.0,)),
+    (SensorModel(100.0, 2), (1.0,), (1.0,)),
 )
-#: Left out: a second-order 100 Hz sensor (ms × 0.72, 1, 1.3). Told apart as well (0.0029 on
-#: ``iso-d-lowpass-100-2nd``), but its members diverge over 30 % random sample loss bridged
-#: by prediction (their own gain between predictions: a switched system).
 PROBE_ORDER = 7  #: the difference the probe takes of the sprung measurement
 PROBE_LEAK = 0.9  #: … through (1 − λ z⁻¹)^order, λ < 1
 PROBE_SCALE = 2.0**-200  #: the probe's states hold y × this (a power of 2: exact)

@@ -61,7 +61,7 @@ def design(spec: DesignSpec) -> DesignResult:
         raise DesignError(f"adaptation needs method h2 or hinf, not {spec.method!r}")
     t0 = time.perf_counter()
     single = replace(spec, adapt_ms=(), adapt_c0=())
-    members, worst = [], 0.0
+    members, worst, margin = [], 0.0, math.inf
     nominal = None
     skipped = []
     for p in progress(grid, desc="adaptation bank", unit="gains"):
@@ -79,37 +79,51 @@ def design(spec: DesignSpec) -> DesignResult:
             nominal = r
         members.append((p, r.observer.matrices))
         worst = max(worst, r.observer.certificate["spectral_radius"])
+        margin = min(margin, _lmi_margin(r.verification))
     assert nominal is not None
+    certified = len(members)
     obs = nominal.observer
     obs.design = spec.to_dict()
     obs.adaptation = {"mode": "bank", "parameters": ["ms", "c0"], **BANK_DEFAULTS, **spec.selection}
     obs.members = members
-    if spec.sensor_hypotheses:
-        worst = max(worst, _sensor_bank(spec, obs, skipped))
-    obs.certificate["adaptation"] = {
-        "members": len(members),
-        "verified": True,
-        "spectral_radius_max": worst,
-    }
-    obs.description += " --adapt"
     report = [
         *nominal.report,
         f"adaptation bank: {len(members)} gains over ms × "
         f"{list(spec.adapt_ms)} and c0 × {list(spec.adapt_c0)}, each verified; largest "
-        f"spectral radius {worst:.6f}",
+        f"spectral radius {worst:.6f}, smallest LMI margin {margin:.3g}",
     ]
+    if spec.sensor_hypotheses:
+        w, m, lines = _sensor_bank(spec, obs, skipped)
+        worst, margin, certified = max(worst, w), min(margin, m), certified + len(lines)
+        report += lines
+    obs.certificate["adaptation"] = {
+        "members": len(obs.members),
+        "certified": certified,
+        "verified": True,
+        "spectral_radius_max": worst,
+        "lmi_margin_min": margin,
+    }
+    obs.description += " --adapt"
     report += [f"adaptation grid point left out (not certified): {s}" for s in skipped]
     obs.certificate["adaptation"]["left_out"] = skipped
     return DesignResult(obs, report, nominal.verification, time.perf_counter() - t0)
 
 
-def _sensor_bank(spec: DesignSpec, obs: ObserverFile, skipped: list[str]) -> float:
+def _lmi_margin(verification: lmi.Verification | None) -> float:
+    """The smallest margin of a design's verified LMIs (min eigenvalue of −LMI, scaled)."""
+    values = [c.value for c in (verification.checks if verification else []) if "LMI" in c.name]
+    return min(values, default=math.inf)
+
+
+def _sensor_bank(
+    spec: DesignSpec, obs: ObserverFile, skipped: list[str]
+) -> tuple[float, float, list[str]]:
     """Add the members of every sensor hypothesis (``hypotheses.HYPOTHESES``) and the noise
     probe to a bank of the ideal sensor, in place: the states of every member reordered to
     the ideal one's and padded to one size; ``adaptation`` gains ``sensors`` (the models),
     ``member_sensor`` (each member's index into them, −1 the probe), ``noise_floor`` (each
     model's expected probe NIS) and ``probe`` (its index). Returns the largest spectral
-    radius of the new members."""
+    radius and the smallest LMI margin of the new members, and a report line for each."""
     if not spec.sensor.ideal:
         raise DesignError("sensor hypotheses need the ideal sensor as the design's own")
     hyp: list[tuple[SensorModel, tuple[float, ...], tuple[float, ...]]] = [
@@ -119,7 +133,7 @@ def _sensor_bank(spec: DesignSpec, obs: ObserverFile, skipped: list[str]) -> flo
     designed: list[tuple[int, Parameters, tuple[str, ...], dict[str, np.ndarray]]] = [
         (0, p, obs.state_names, m) for p, m in obs.members
     ]
-    worst = 0.0
+    worst, margin, lines = 0.0, math.inf, []
     grid = [
         (i, spec.parameters.replace(ms=spec.parameters.ms * a, c0=spec.parameters.c0 * b))
         for i, (_, ms, c0) in enumerate(hyp)
@@ -136,6 +150,13 @@ def _sensor_bank(spec: DesignSpec, obs: ObserverFile, skipped: list[str]) -> flo
             continue
         designed.append((i, p, r.observer.state_names, r.observer.matrices))
         worst = max(worst, r.observer.certificate["spectral_radius"])
+        margin = min(margin, _lmi_margin(r.verification))
+        lines.append(
+            f"sensor hypothesis {_sensor_text(sensor)}, ms × {p.ms / spec.parameters.ms:.3g}, "
+            f"c0 × {p.c0 / spec.parameters.c0:.3g}: verified, spectral radius "
+            f"{r.observer.certificate['spectral_radius']:.6f}, "
+            f"LMI margin {_lmi_margin(r.verification):.3g}"
+        )
     head, tail = hypotheses.split_names(spec.body_force_rms > 0)
     n = max(max(len(names) for _, _, names, _ in designed), hypotheses.probe_states())
     members = [(p, hypotheses.reorder_pad(names, m, head, tail, n)) for _, p, names, m in designed]
@@ -161,7 +182,14 @@ def _sensor_bank(spec: DesignSpec, obs: ObserverFile, skipped: list[str]) -> flo
         ),
         probe=len(members) - 1,
     )
-    return worst
+    return worst, margin, lines
+
+
+def _sensor_text(sensor: SensorModel) -> str:
+    """``second-order 100 Hz`` (``+ 1 ms delay``)."""
+    order = {1: "first", 2: "second", 3: "third", 4: "fourth"}[sensor.order]
+    text = "ideal" if sensor.cutoff_hz is None else f"{order}-order {sensor.cutoff_hz:g} Hz"
+    return text + (f" + {sensor.delay_s * 1e3:g} ms delay" if sensor.delay_s else "")
 
 
 def _design_one(spec: DesignSpec) -> DesignResult:

@@ -43,12 +43,13 @@ and prediction only (:func:`loss_gain` returns None).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
-from gateway.model import QuarterCar, estimation_model
+from gateway.model import QuarterCar, SensorModel, estimation_model
 from gateway.observer import BANK_DEFAULTS
 
 #: back to the designed gain once P ⪯ RETURN_FACTOR · P̄ (every member): the bound on the
@@ -130,9 +131,13 @@ class LossGain:
         #: (a bank's other sensor hypotheses, its noise probe) keep their own M, ``M_all``
         self.rows: np.ndarray | None = None
         self.M_all: np.ndarray | None = None
-        #: the members' states these covariances are of (None: all); a bank with sensor
-        #: hypotheses pads its members to ``n_full`` states, the others decoupled zeros
+        #: the members' states these covariances are of, (K, n) indices into the
+        #: observer's ``n_full`` (None: all, in order): each member's active states (a bank
+        #: with sensor hypotheses pads its members with decoupled zeros), then some of its
+        #: decoupled ones up to the common n, carried as P = I, K = 0 (F, C, M zero there)
         self.states: np.ndarray | None = None
+        #: how many of each member's ``states`` are active (the rest: P = I, K = 0)
+        self.n_active = np.full(len(F), n)
         self.n_full = n
 
     def _prior_of(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -230,7 +235,8 @@ class LossGain:
             rows = self.rows
             xp = state.x_prior if rows is None else state.x_prior[rows]
             if self.states is not None:
-                xp = xp[:, self.states]
+                ix = np.broadcast_to(self.states, (len(xp), self.states.shape[-1]))
+                xp = xp[np.arange(len(xp))[:, None], ix]
             nu = y - _mm(self.C, xp[:, :, None])[:, :, 0]
             S_inv = self.S_inv_now
             q = np.einsum("ki,kij,kj->k", nu, S_inv - self._S_bar_inv, nu)
@@ -250,7 +256,7 @@ class LossGain:
             return None
         if self.states is not None:  # back to the members' padded states (zero rows)
             full = np.zeros((len(K), self.n_full, 2))
-            full[:, self.states] = K
+            full[np.arange(len(K))[:, None], self.states] = K
             K = full
         if self.rows is None or self.M_all is None:
             return K
@@ -293,81 +299,135 @@ def _input_psd(d: dict[str, Any]) -> list[float]:
     return psd
 
 
-def _member_noise(observer_file: Any, params: Any, m: dict[str, np.ndarray]) -> np.ndarray | None:
-    """W of one gain: its parameters' estimation model, checked against its F."""
+def _embedding(names: tuple[str, ...], own: tuple[str, ...]) -> np.ndarray | None:
+    """Where a member's design-model states ``own`` sit among the file's ``names``: by name,
+    and the member's own others (its sensor's, ``sensor_*``) in order on the file's
+    ``aux_*`` states (``design.hypotheses.reorder_pad``); None if they do not fit."""
+    aux = iter(i for i, s in enumerate(names) if s.startswith("aux_") and s not in own)
+    try:
+        return np.array([names.index(s) if s in names else next(aux) for s in own])
+    except StopIteration:
+        return None
+
+
+@functools.lru_cache(maxsize=256)
+def _discrete_model(
+    params: Any, sensor: Any, bandwidth: float | None, offsets: bool, T: float
+) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
+    """The estimation model's state names, Ad and Ed at sample time T (the corners of a
+    vehicle share one observer file: computed once)."""
+    est = estimation_model(QuarterCar(params), bandwidth, offsets=offsets, sensor=sensor)
+    Ad, _, Ed = est.discretize(T)
+    Ad.flags.writeable = Ed.flags.writeable = False
+    return est.state_names, Ad, Ed
+
+
+def _member_noise(
+    observer_file: Any, params: Any, m: dict[str, np.ndarray], *, sensor: Any
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """W of one gain on the file's n states and the member's active states (those of its
+    design model: decoupled zeros elsewhere): its parameters' and sensor's estimation
+    model, checked against its F."""
     d = observer_file.design
     bw = float(d["body_force_bandwidth"]) if float(d["body_force_rms"]) > 0 else None
-    est = estimation_model(
-        QuarterCar(params),
-        bw,
-        offsets=float(d.get("offset_drift", 0.0)) > 0,
-        sensor=getattr(observer_file, "sensor", None),
-    )
-    names = tuple(observer_file.state_names)
-    if not set(est.state_names) <= set(names):
-        return None
     T = 1.0 / observer_file.sample_rate_hz
-    Ad, _, Ed = est.discretize(T)
-    # a bank with sensor hypotheses pads its members: the design model's states by name,
-    # the others (decoupled, zero) left without noise
-    P = np.zeros((len(names), est.nstates))
-    P[[names.index(s) for s in est.state_names], np.arange(est.nstates)] = 1.0
+    own, Ad, Ed = _discrete_model(params, sensor, bw, float(d.get("offset_drift", 0.0)) > 0, T)
+    names = tuple(observer_file.state_names)
+    where = _embedding(names, own)
+    if where is None:
+        return None
+    P = np.zeros((len(names), len(own)))
+    P[where, np.arange(len(own))] = 1.0
     Ad, Ed = P @ Ad @ P.T, P @ Ed
     psd = np.asarray(_input_psd(d))
     if psd.size != Ed.shape[1] or not np.allclose(m["F"], Ad, rtol=1e-6, atol=1e-9):
         return None
     Ew = Ed * np.sqrt(psd / (2.0 * T))
     W = Ew @ Ew.T
-    return 0.5 * (W + W.T) if np.all(np.isfinite(W)) else None
+    if not np.all(np.isfinite(W)) or np.any(m["M"][np.setdiff1d(np.arange(len(names)), where)]):
+        return None
+    return 0.5 * (W + W.T), np.sort(where)
+
+
+def _member_sensors(observer: Any) -> list[Any]:
+    """The sensor model of every member the observer runs (a bank with sensor hypotheses:
+    its ``adaptation.sensors[member_sensor]``; None for the noise probe)."""
+    f = observer.file
+    bank = getattr(observer, "_bank", None)
+    if bank is None or "sensors" not in f.adaptation:
+        return [getattr(f, "sensor", None)] * len(observer.members)
+    models = [SensorModel.from_mapping(s) for s in f.adaptation["sensors"]]
+    return [None if i < 0 else models[i] for i in bank.member_sensor]
 
 
 def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | None:
     """The :class:`LossGain` of an :class:`~gateway.observer.Observer`, or None if its design
     lacks the noise model or its states are not the design model's (then gaps are bridged
-    by interpolation and prediction only). With an adaptation bank: one covariance per
-    member (``per_member``), or the nominal member's alone, its gain applied to every
-    member (the default: one member's cost)."""
+    by interpolation and prediction only).
+
+    With an adaptation bank: one covariance per member (``per_member``, the default), every
+    sensor hypothesis's members included, each on its own active states (its design
+    model's: the ideal sensor's 8, a first-order low-pass's 10, a second-order one's 12;
+    the padded ones are decoupled zeros, P̄ singular over them); the noise probe (no
+    model) keeps its own M. Without ``per_member``: the nominal member's covariance
+    alone, its gain applied to the members of the same sensor model."""
     observer_file = observer.file
     d = getattr(observer_file, "design", None) or {}
     if any(k not in d for k in _DESIGN_KEYS):
         return None
     try:
         everyone = observer.members
+        sensors = _member_sensors(observer)
         bank = getattr(observer, "_bank", None)
-        sensors = None if bank is None else np.asarray(bank.member_sensor)
-        rows = None
-        if sensors is not None and np.any(sensors != 0):  # sensor hypotheses: the ideal's
-            rows = np.flatnonzero(sensors == 0)
-            everyone = [everyone[i] for i in rows]
-        members = everyone if per_member else everyone[:1]
-        if any(not np.any(m["M"]) or np.any(m["G"]) for _, m in members):
+        kind = None if bank is None else np.asarray(bank.member_sensor)
+        if kind is None or not np.any(kind != 0):
+            rows = None
+        elif per_member:  # every member with a model (the probe has none)
+            rows = np.flatnonzero(kind >= 0)
+        else:
+            rows = np.flatnonzero(kind == kind[0])
+        covered = list(range(len(everyone))) if rows is None else [int(i) for i in rows]
+        members = covered if per_member else covered[:1]
+        if any(not np.any(everyone[i][1]["M"]) or np.any(everyone[i][1]["G"]) for i in members):
             return None
-        Ws = [W for p, m in members if (W := _member_noise(observer_file, p, m)) is not None]
-        if len(Ws) != len(members):
+        found = [_member_noise(observer_file, *everyone[i], sensor=sensors[i]) for i in members]
+        noise_of = [w for w in found if w is not None]
+        if len(noise_of) != len(members):
             return None
         noise = np.asarray(d["noise_rms_mps2"], dtype=float).reshape(-1)
         if noise.size == 1:
             noise = np.repeat(noise, 2)
-        st = lambda key: np.stack([m[key] for _, m in members])  # noqa: E731
-        F, C, M, W = st("F"), st("C"), st("M"), np.stack(Ws)
-        # the states with noise: a padded member's others are decoupled zeros (P̄ singular)
-        states = np.flatnonzero(np.any(W != 0.0, axis=(0, 2)) | np.any(M != 0.0, axis=(0, 2)))
-        padded = len(states) < F.shape[-1]
-        if padded:
-            ix = np.ix_(np.arange(len(F)), states, states)
-            F, W, C, M = F[ix], W[ix], C[:, :, states], M[:, states, :]
+        n_full = everyone[0][1]["F"].shape[-1]
+        active = [a for _, a in noise_of]
+        size = max(len(a) for a in active)
+        # each member's active states, then (up to the largest count) some of its decoupled
+        # ones, as unit-variance white noise (F = 0, C = 0, M = 0 there: P = I, K = 0)
+        states = np.stack(
+            [
+                np.concatenate([a, np.setdiff1d(np.arange(n_full), a)[: size - len(a)]])
+                for a in active
+            ]
+        )
+        mats = [everyone[i][1] for i in members]
+        F = np.stack([m["F"][np.ix_(ix, ix)] for m, ix in zip(mats, states, strict=True)])
+        C = np.stack([m["C"][:, ix] for m, ix in zip(mats, states, strict=True)])
+        M = np.stack([m["M"][ix] for m, ix in zip(mats, states, strict=True)])
+        W = np.stack([w[np.ix_(ix, ix)] for (w, _), ix in zip(noise_of, states, strict=True)])
+        for j, a in enumerate(active):
+            W[j, np.arange(len(a), size), np.arange(len(a), size)] = 1.0
         gain = LossGain(F, C, M, W, np.diag(noise**2))
-        if padded:
-            gain.states, gain.n_full = states, st("F").shape[-1]
+        if size < n_full or not np.all(states == np.arange(n_full)):
+            gain.states, gain.n_full = states, n_full
+            gain.n_active = np.array([len(a) for a in active])
         if rows is not None:
             gain.rows = rows  # one gain for all of them without per_member: broadcast
-            gain.M_all = np.stack([m["M"] for _, m in observer.members])
+            gain.M_all = np.stack([m["M"] for _, m in everyone])
         adaptation = getattr(observer_file, "adaptation", None) or {}
         if len(members) > 1 and adaptation.get("mode") == "bank":
             nis_time_s = float({**BANK_DEFAULTS, **adaptation}["nis_time_s"])
-            if all("S" in m for _, m in members):
+            if all("S" in everyone[i][1] for i in members):
                 gain.nis_alpha = min(1.0, observer_file.sample_time_s / nis_time_s)
-                gain._S_bar_inv = np.linalg.inv(st("S"))
+                gain._S_bar_inv = np.linalg.inv(np.stack([everyone[i][1]["S"] for i in members]))
         return gain
     except (ValueError, np.linalg.LinAlgError, KeyError, TypeError):
         return None

@@ -224,3 +224,109 @@ def test_a_bad_sensor_hypothesis_table_is_refused_at_load(shipped, tmp_path, key
     p.write_text(json.dumps(_rehash(data)))
     with pytest.raises(ObserverFileError, match=r"bad\.json: adaptation\.member_sensor"):
         ObserverFile.load(p)
+
+
+def _lossy_run(observer_file, sim, lost):
+    """The observer bridged as the loop bridges it (prediction over a lost sample, then the
+    gain switched on loss while it is active); every member's force on every sample, and
+    the samples at which the designed gains took over again."""
+    from gateway.bridging import loss_gain
+
+    obs = Observer(observer_file)
+    lg = loss_gain(obs)
+    assert lg is not None
+    H = np.stack([m["H"][0] for _, m in obs.members])
+    force = np.empty((len(sim.time_s), len(H)))
+    handed_back, was_active, worst = [], False, 0.0
+    for k, (y, u) in enumerate(zip(sim.accel, sim.duty_cycle, strict=True)):
+        if lost[k]:
+            obs.skip(u)
+            lg.gap(1)
+        elif lg.active:
+            lg.step(obs, *y, u)
+        else:
+            obs.step(*y, u)
+        if was_active and not lg.active:
+            handed_back.append(k)
+        was_active = lg.active
+        x = obs.snapshot().x
+        worst = max(worst, float(np.abs(x).max()))
+        force[k] = np.einsum("kn,kn->k", H, x)
+    return force, lg, handed_back, worst
+
+
+def _member(observer_file, cutoff, order):
+    sensors = observer_file.adaptation["sensors"]
+    kind = next(
+        i for i, s in enumerate(sensors) if s["cutoff_hz"] == cutoff and s["order"] == order
+    )
+    return observer_file.adaptation["member_sensor"].index(kind)
+
+
+@pytest.mark.parametrize("loss,bound", [("bernoulli", 3.0), ("bursts", 5.0)])
+def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shipped, loss, bound):
+    """30 % random loss (goal ×3), or bursts of 8 samples, 10 % (the bursty rows' goal
+    ×5): the second-order 100 Hz member, whose designed gain between predictions diverged
+    (×10⁴ its loss-free error), stays within the goal and every member bounded; after 3 s
+    of 30 % loss the designed gains take over again once P ⪯ 1.5 P̄ (1.5 s later: the
+    slow direction of equal velocity and offset errors)."""
+    from gateway.scenarios import SensorModel as Sensors
+
+    sc = dataclasses.replace(
+        _iso(NOMINAL, duration_s=5.0),
+        road=Iso8608Road("D", 20.0, 0.2, seed=21),
+        sensors=Sensors(cutoff_hz=(100.0, 100.0), order=(2, 2)),
+    )
+    sim = simulate(sc)
+    rng = np.random.default_rng(5)
+    n = len(sim.time_s)
+    if loss == "bernoulli":
+        lost = rng.random(n) < 0.3
+    else:  # Gilbert–Elliott: into a burst at 1/72 a sample, out of it at 1/8
+        lost, bad = np.zeros(n, bool), False
+        for k in range(n):
+            bad = rng.random() < (1 / 72 if not bad else 7 / 8)
+            lost[k] = bad
+    lost[sim.time_s >= 3.0] = False
+    i = _member(shipped, 100.0, 2)
+    force, lg, handed_back, worst = _lossy_run(shipped, sim, lost)
+    clean, *_ = _lossy_run(shipped, sim, np.zeros(n, bool))
+    assert lg.rows is not None and set(lg.rows.tolist()) == set(range(len(shipped.members))) - {
+        shipped.adaptation["probe"]
+    }
+    # the model's 5, the body force, 2 × 2 filter states, 2 offsets
+    assert lg.n_active[lg.rows.tolist().index(i)] == 12
+    seen = ~lost & (sim.time_s >= 0.5)
+    ours = nrmse(force[seen, i], sim.force_n[seen], skip_s=0.0)
+    ref = nrmse(clean[seen, i], sim.force_n[seen], skip_s=0.0)
+    assert ours <= bound * ref and worst < 1e3
+    if loss == "bernoulli":
+        assert handed_back and not lg.active  # P ⪯ 1.5 P̄ again: the designed gains
+
+
+@pytest.mark.parametrize("cutoff,order", [(None, 1), (150.0, 1), (100.0, 2)])
+def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cutoff, order):
+    """After a gap of 20 samples the Kalman recursion brings every member's covariance
+    within 1.5 P̄ (its own designed filter's, from its own noise model) in every
+    direction, and from there the member's designed gain keeps it there (Loewner:
+    Φ_M(r P̄) = r P̄ − (r − 1) Q ⪯ r P̄)."""
+    from gateway.bridging import RETURN_FACTOR, loss_gain
+
+    lg = loss_gain(Observer(shipped))
+    assert lg is not None and lg.rows is not None
+    j = lg.rows.tolist().index(_member(shipped, cutoff, order))
+    lg.gap(20)
+    assert lg.ratios(lg.P)[j] > 2 * RETURN_FACTOR
+    steps = 0
+    while lg.active:
+        P_before = lg.P
+        assert lg.kalman() is not None
+        steps += 1
+        assert steps < 20000
+    assert lg.ratios(P_before)[j] > 1.0  # it was not back before the last step
+    F, C, M, W, V, Pb = lg.F[j], lg.C[j], lg.M[j], lg.W[j], lg.V, lg.P_bar[j]
+    IMC = np.eye(len(F)) - M @ C
+    P = RETURN_FACTOR * Pb
+    for _ in range(200):
+        P = IMC @ (F @ P @ F.T + W) @ IMC.T + M @ V @ M.T
+        assert np.linalg.eigvalsh(RETURN_FACTOR * Pb - P).min() >= -1e-12 * np.abs(Pb).max()

@@ -505,7 +505,7 @@ def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     loop = gw.corners["RL"]
     assert loop.loss_gain is not None
-    rows = loop.loss_gain.rows  # a bank with sensor hypotheses: its ideal sensor's members
+    rows = loop.loss_gain.rows  # a bank with sensor hypotheses: every member but the probe
     assert (
         loop.loss_gain.P_bar.shape[0]
         == (len(loop.observer.members) if rows is None else len(rows))

@@ -71,7 +71,7 @@ def test_the_designed_gain_returns_only_when_every_direction_is_back(default_obs
     assert lg.ratios(P)[0] <= RETURN_FACTOR
     velocity = default_observer.state_names.index("sprung_velocity_mps")
     if lg.states is not None:  # a padded bank: the covariance is of the design's states
-        velocity = int(np.flatnonzero(lg.states == velocity)[0])
+        velocity = int(np.flatnonzero(lg.states[0] == velocity)[0])
     assert P[0, velocity, velocity] <= RETURN_FACTOR * lg.P_bar[0, velocity, velocity]
     assert lg.gain() is None  # the designed M from then on
 
