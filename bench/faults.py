@@ -1,10 +1,11 @@
 """The loop under bus and sensor faults: a fault matrix, row by row, next to the goals.
 
     python bench/faults.py [--duration S] [--only TEXT] [--observer FILE]
-                           [--plot out/faults-loss.png | --no-plot]
+                           [--scenario NAME] [--plot out/faults-loss.png | --no-plot]
 
 Each row (a :class:`Spec` of :func:`specs`: the faults, the goal and its check) injects its
 faults (``gateway.faults``) into the frames of a simulated ISO 8608 class C run (1 kHz,
+or ``--scenario``'s: ``iso-d-lowpass-100-2nd`` bridges a second-order sensor's members,
 frames received 50 µs after their sample instant) and feeds them through
 ``Gateway.handle`` with their receive timestamps, as the daemon and the replay do. Figures:
 
@@ -583,8 +584,10 @@ def evaluate(spec: Spec, sim: Simulation, base: Run, observer: ObserverFile | No
     return entry
 
 
-def table(duration_s: float, observer: ObserverFile | None = None) -> list[dict]:
-    sim = simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
+def table(
+    duration_s: float, observer: ObserverFile | None = None, scenario: str = "iso-c"
+) -> list[dict]:
+    sim = simulate(replace(load_scenario(scenario), duration_s=duration_s))
     base = run(sim, observer=observer)
     span = float(sim.force_n.max() - sim.force_n.min())
     return [evaluate(s, sim, base, observer) for s in progress(specs(span), desc="faults")]
@@ -596,11 +599,14 @@ def _no_loss_gain(observer: Any, *, per_member: bool = False) -> LossGain | None
 
 
 def loss_curve(
-    duration_s: float, rates: list[float], observer: ObserverFile | None = None
+    duration_s: float,
+    rates: list[float],
+    observer: ObserverFile | None = None,
+    scenario: str = "iso-c",
 ) -> dict[str, list[float]]:
     """NRMSE × loss-free against the loss rate: the gateway as built, without the gain
     switched on loss (interpolated steps, then prediction), and prediction alone."""
-    sim = simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
+    sim = simulate(replace(load_scenario(scenario), duration_s=duration_s))
     base = run(sim, observer=observer)
     curves: dict[str, list[float]] = {
         "gain switched on loss (as built)": [],
@@ -625,14 +631,20 @@ def loss_curve(
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=6.0, help="seconds of ISO C (default 6)")
+    ap.add_argument("--duration", type=float, default=6.0, help="seconds of the run (default 6)")
+    ap.add_argument(
+        "--scenario",
+        default="iso-c",
+        help="the run's scenario, a shipped name or FILE.toml (default iso-c); e.g. "
+        "iso-d-lowpass-100-2nd for the sensor hypotheses' bridging",
+    )
     ap.add_argument("--plot", default="out/faults-loss.png", help="NRMSE vs loss rate (PNG)")
     ap.add_argument("--no-plot", action="store_true")
     ap.add_argument("--observer", help="observer file (default: the shipped one)")
     ap.add_argument("--only", default="", help="rows whose name contains this text")
     args = ap.parse_args()
     observer = ObserverFile.load(args.observer) if args.observer else None
-    sim = simulate(replace(load_scenario("iso-c"), duration_s=args.duration))
+    sim = simulate(replace(load_scenario(args.scenario), duration_s=args.duration))
     base = run(sim, observer=observer)
     span = float(sim.force_n.max() - sim.force_n.min())
     chosen = [s for s in specs(span) if args.only.lower() in s.name.lower()]
@@ -655,7 +667,7 @@ def main() -> int:
     print(f"\n{sum(r['met'] for r in rows)} of {len(rows)} goals met")
     if not args.no_plot:
         rates = [0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5]
-        curves = loss_curve(args.duration, rates, observer)
+        curves = loss_curve(args.duration, rates, observer, args.scenario)
         print("\nforce NRMSE × loss-free against the loss rate")
         print(f"{'loss rate':>9s}  " + "  ".join(f"{n:>36s}" for n in curves))
         for i, q in enumerate(rates):
@@ -672,7 +684,7 @@ def main() -> int:
         ax.axhline(3.0, color="grey", lw=0.8, ls=":")
         ax.set_xlabel("accelerometer frames lost at random (%)")
         ax.set_ylabel("force NRMSE / loss-free")
-        ax.set_title("ISO 8608 C, 1 kHz, through Gateway.handle")
+        ax.set_title(f"{sim.scenario.name}, 1 kHz, through Gateway.handle")
         ax.grid(alpha=0.3)
         ax.legend()
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
