@@ -136,6 +136,14 @@ class LossGain:
         #: with sensor hypotheses pads its members with decoupled zeros), then some of its
         #: decoupled ones up to the common n, carried as P = I, K = 0 (F, C, M zero there)
         self.states: np.ndarray | None = None
+        #: a bank's noise probe (its member index; None: none): after a gap its next
+        #: ``probe_refill`` samples (its difference's order) are left out of its average
+        self.probe: int | None = None
+        self.probe_refill = 0
+        self.probe_alpha = 0.0
+        self._probe_C: np.ndarray | None = None  # its C and S⁻¹
+        self._probe_S_inv: np.ndarray | None = None
+        self._refill = 0
         #: how many of each member's ``states`` are active (the rest: P = I, K = 0)
         self.n_active = np.full(len(F), n)
         self.n_full = n
@@ -181,29 +189,38 @@ class LossGain:
 
     @property
     def active(self) -> bool:
-        return self.P is not None
+        """The samples now go through :meth:`step`: a gap's covariance not yet back, or the
+        noise probe's history not yet refilled after one."""
+        return self.P is not None or self._refill > 0
 
-    def reset(self) -> None:
+    def _hand_back(self) -> None:
         self.P = None
         self._scale, self._prior = (1.0, 1.0), None
 
-    def save(self) -> np.ndarray | None:
-        """The bookkeeping now, for :meth:`restore` (re-stepping a late frame)."""
-        return self.P
+    def reset(self) -> None:
+        self._hand_back()
+        self._refill = 0
 
-    def restore(self, saved: np.ndarray | None) -> None:
-        self.P = saved
+    def save(self) -> tuple[np.ndarray | None, int]:
+        """The bookkeeping now, for :meth:`restore` (re-stepping a late frame)."""
+        return self.P, self._refill
+
+    def restore(self, saved: tuple[np.ndarray | None, int]) -> None:
+        self.P, self._refill = saved
         self._scale = None if self.P is not None else (1.0, 1.0)
         self._prior = None
 
     def gap(self, n: int) -> None:
-        """``n`` samples missing (the observer predicted over them): ``P ← F P Fᵀ + W``."""
+        """``n`` samples missing (the observer predicted over them): ``P ← F P Fᵀ + W``;
+        the noise probe's next ``probe_refill`` samples are left out of its average."""
         P = self.P_bar if self.P is None else self.P
         F, Ft, W = self.F, _t(self.F), self.W
         for _ in range(n):
             P = _mm(_mm(F, P), Ft) + W
         self.P = P
         self._scale, self._prior = None, None
+        if n > 0 and self.probe is not None:
+            self._refill = self.probe_refill
 
     def step(
         self,
@@ -229,7 +246,12 @@ class LossGain:
         innovations larger than the steady state's, a noise burst not yet over)."""
         K = self.gain(noise_scale)
         alpha = self.nis_alpha
-        if K is not None and alpha is not None and alpha < 1.0 and self._S_bar_inv is not None:
+        fair = K is not None and alpha is not None and alpha < 1.0 and self._S_bar_inv is not None
+        if self._refill > 0 and self.probe is not None:
+            self._refill -= 1
+            self._hold_probe(observer, sprung_accel, unsprung_accel)
+        if fair:
+            assert alpha is not None and self._S_bar_inv is not None
             state = observer.snapshot()
             y = np.array((sprung_accel, unsprung_accel))
             rows = self.rows
@@ -246,6 +268,25 @@ class LossGain:
                 q = full
             observer.restore(state._replace(nis=state.nis + alpha / (1.0 - alpha) * q))
         return float(observer.step(sprung_accel, unsprung_accel, u, gain=K))
+
+    def _hold_probe(self, observer: Any, sprung_accel: float, unsprung_accel: float) -> None:
+        """Leave this sample out of the noise probe's average: after a gap its innovation
+        is the difference over a history with the gap's samples extrapolated (or zeroed, if
+        the probe restarted), thousands of times the noise floor it measures. The stored
+        average is set to (nis − α q)/(1 − α), which the bank's update nis ← nis + α (q −
+        nis) brings back to nis; the probe's age (the bank's de-biasing and its minimum
+        age) counts only the samples it averaged."""
+        state = observer.snapshot()
+        p, a = self.probe, self.probe_alpha
+        assert p is not None and self._probe_C is not None and self._probe_S_inv is not None
+        nu = np.array((sprung_accel, unsprung_accel)) - self._probe_C @ state.x_prior[p]
+        q = float(nu @ self._probe_S_inv @ nu)
+        nis = state.nis.copy()
+        nis[p] = (nis[p] - a * q) / (1.0 - a)
+        bank = state.bank
+        if bank is not None:
+            bank = (*bank[:5], bank[5] + 1)
+        observer.restore(state._replace(nis=nis, bank=bank))
 
     def gain(self, noise_scale: float = 1.0) -> np.ndarray | None:
         """The observer's gains for this sample (one (n, 2) per member, stacked): the
@@ -280,7 +321,7 @@ class LossGain:
         P = Pp - _mm(K, _t(PCt))
         P = 0.5 * (P + _t(P))
         if self.within(P, RETURN_FACTOR):
-            self.reset()
+            self._hand_back()
         else:
             self.P = P
             self._scale, self._prior = None, None
@@ -360,6 +401,21 @@ def _member_sensors(observer: Any) -> list[Any]:
     return [None if i < 0 else models[i] for i in bank.member_sensor]
 
 
+def _attach_probe(gain: LossGain, bank: Any, probe: dict[str, np.ndarray]) -> None:
+    """The noise probe's refill after a gap: its difference's order (the probe's states
+    hold the innovation and the last ``order`` ones, sprung and unsprung); the bank keeps the
+    probe's average and age when it restarts the probe over a gap (``keep_probe_average``):
+    the samples that refill its history are left out of the average here."""
+    F = probe["F"]
+    used = np.flatnonzero(np.any(F, axis=0) | np.any(F, axis=1) | np.any(probe["C"], axis=0))
+    gain.probe = int(bank.probe)
+    gain.probe_refill = max(1, int(used.max()) // 2)  # its last state: the sprung νₖ₋ₒᵣ
+    gain.probe_alpha = float(bank.alpha)
+    gain._probe_C = probe["C"]
+    gain._probe_S_inv = np.linalg.inv(probe["S"])
+    bank.keep_probe_average = True
+
+
 def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | None:
     """The :class:`LossGain` of an :class:`~gateway.observer.Observer`, or None if its design
     lacks the noise model or its states are not the design model's (then gaps are bridged
@@ -423,6 +479,8 @@ def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | Non
             gain.rows = rows  # one gain for all of them without per_member: broadcast
             gain.M_all = np.stack([m["M"] for _, m in everyone])
         adaptation = getattr(observer_file, "adaptation", None) or {}
+        if bank is not None and bank.probe >= 0:
+            _attach_probe(gain, bank, everyone[bank.probe][1])
         if len(members) > 1 and adaptation.get("mode") == "bank":
             nis_time_s = float({**BANK_DEFAULTS, **adaptation}["nis_time_s"])
             if all("S" in everyone[i][1] for i in members):

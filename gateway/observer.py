@@ -772,6 +772,8 @@ class _Bank:
         self.noise_floor = np.log(np.asarray(cfg.get("noise_floor", [1.0]), dtype=float))
         self.probe = int(cfg.get("probe", -1))
         self._probe_start = 0  # the sample the probe last (re)started at
+        #: a restart of the probe keeps its average and age (see :meth:`restart_probe`)
+        self.keep_probe_average = False
         #: the probe's state scale: |C| of its states is 1 / scale
         self._probe_scale = (
             1.0 / float(np.abs(observer_file.members[self.probe][1]["C"]).max())
@@ -819,12 +821,22 @@ class _Bank:
         self.last_switch = 0
         self.frozen = False
 
-    def restart_probe(self) -> bool:
+    def restart_probe(self, on_gap: bool = True) -> bool:
         """Restart the noise probe (zero state, NIS 2) if lost samples made it grow (it
         extrapolates y over them): True if it did (the observer then refreshes the
-        kernel's ŷ and bound)."""
+        kernel's ŷ and bound). With ``keep_probe_average`` (set by the loss bridging,
+        ``gateway.bridging``, which leaves the samples refilling the probe's history out
+        of its average) its state restarts on every lost sample (``on_gap``: a zero
+        history, which cannot grow) and its average and age are kept."""
         pr = self.probe
-        if pr < 0 or np.abs(self.xp[pr]).max() < PROBE_RESTART * self._probe_scale:
+        if pr < 0:
+            return False
+        if self.keep_probe_average:
+            if not on_gap or not np.any(self.xp[pr]):
+                return False
+            self.xp[pr], self.x[pr] = 0.0, 0.0
+            return True
+        if np.abs(self.xp[pr]).max() < PROBE_RESTART * self._probe_scale:
             return False
         self.xp[pr], self.x[pr], self.nis[pr] = 0.0, 0.0, 2.0
         self._probe_start = self.samples
@@ -835,7 +847,7 @@ class _Bank:
         if self.frozen:
             return
         pr = self.probe
-        self.restarted = self.restart_probe()
+        self.restarted = self.restart_probe(on_gap=False)
         start = min(self._probe_start, self.samples)
         nis = self.nis
         if pr >= 0 and self.samples - start >= PROBE_MIN_SAMPLES:

@@ -229,7 +229,8 @@ def test_a_bad_sensor_hypothesis_table_is_refused_at_load(shipped, tmp_path, key
 def _lossy_run(observer_file, sim, lost):
     """The observer bridged as the loop bridges it (prediction over a lost sample, then the
     gain switched on loss while it is active); every member's force on every sample, and
-    the samples at which the designed gains took over again."""
+    the samples at which the designed gains took over again, the largest state, the
+    observer."""
     from gateway.bridging import loss_gain
 
     obs = Observer(observer_file)
@@ -246,13 +247,13 @@ def _lossy_run(observer_file, sim, lost):
             lg.step(obs, *y, u)
         else:
             obs.step(*y, u)
-        if was_active and not lg.active:
+        if was_active and lg.P is None:  # P ⪯ 1.5 P̄: the designed gains from here
             handed_back.append(k)
-        was_active = lg.active
+        was_active = lg.P is not None
         x = obs.snapshot().x
         worst = max(worst, float(np.abs(x).max()))
         force[k] = np.einsum("kn,kn->k", H, x)
-    return force, lg, handed_back, worst
+    return force, lg, handed_back, worst, obs
 
 
 def _member(observer_file, cutoff, order):
@@ -289,7 +290,7 @@ def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shippe
             lost[k] = bad
     lost[sim.time_s >= 3.0] = False
     i = _member(shipped, 100.0, 2)
-    force, lg, handed_back, worst = _lossy_run(shipped, sim, lost)
+    force, lg, handed_back, worst, _ = _lossy_run(shipped, sim, lost)
     clean, *_ = _lossy_run(shipped, sim, np.zeros(n, bool))
     assert lg.rows is not None and set(lg.rows.tolist()) == set(range(len(shipped.members))) - {
         shipped.adaptation["probe"]
@@ -318,7 +319,7 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
     lg.gap(20)
     assert lg.ratios(lg.P)[j] > 2 * RETURN_FACTOR
     steps = 0
-    while lg.active:
+    while lg.P is not None:
         P_before = lg.P
         assert lg.kalman() is not None
         steps += 1
@@ -330,3 +331,30 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
     for _ in range(200):
         P = IMC @ (F @ P @ F.T + W) @ IMC.T + M @ V @ M.T
         assert np.linalg.eigvalsh(RETURN_FACTOR * Pb - P).min() >= -1e-12 * np.abs(Pb).max()
+
+
+def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_sensor(shipped):
+    """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
+    times the noise floor); left out of its average, the probe reads the same level as
+    without loss and the bank finds the second-order 100 Hz sensor."""
+    from gateway.scenarios import SensorModel as Sensors
+
+    sc = dataclasses.replace(
+        _iso(NOMINAL, duration_s=3.0),
+        road=Iso8608Road("D", 20.0, 0.2, seed=21),
+        sensors=Sensors(cutoff_hz=(100.0, 100.0), order=(2, 2)),
+    )
+    sim = simulate(sc)
+    levels = []
+    for rate in (0.0, 0.1):
+        lost = np.random.default_rng(7).random(len(sim.time_s)) < rate
+        _, lg, _, _, obs = _lossy_run(shipped, sim, lost)
+        b = obs._bank
+        assert _sensor_of(shipped, obs) == {"cutoff_hz": 100.0, "order": 2, "delay_s": 0.0}
+        assert lg.probe == b.probe and lg.probe_refill == 7 and b.keep_probe_average
+        age = b.samples - b._probe_start  # the samples it averaged
+        beta = (1.0 - b.alpha) ** age
+        levels.append((float(b.nis[b.probe]) - 2.0 * beta) / (1.0 - beta))
+        if rate:
+            assert age < int((~lost).sum()) - 7 * int(lost.sum()) // 2  # the refills left out
+    assert levels[1] == pytest.approx(levels[0], rel=0.3)

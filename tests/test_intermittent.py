@@ -60,7 +60,7 @@ def test_the_designed_gain_returns_only_when_every_direction_is_back(default_obs
     lg.gap(20)
     assert lg.ratios(lg.P)[0] > 10 * RETURN_FACTOR
     steps = 0
-    while lg.active:
+    while lg.P is not None:
         Pp, PCt, S = lg._next_prior()
         K = lg.kalman()
         assert K is not None and np.allclose(K, PCt @ np.linalg.inv(S))  # the Kalman gain
