@@ -316,7 +316,15 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
     lg = loss_gain(Observer(shipped))
     assert lg is not None and lg.rows is not None
     j = lg.rows.tolist().index(_member(shipped, cutoff, order))
+    active = {None: 8, 150.0: 10, 100.0: 12}[cutoff]  # its design model's states
+    assert lg.n_active[j] == active and lg.P_bar.shape[1] == 12
+    filler = np.arange(12) >= active  # decoupled padding: P = I, K = 0 there
+    np.testing.assert_array_equal(lg.P_bar[j][np.ix_(filler, filler)], np.eye(12 - active))
     lg.gap(20)
+    saved = lg.save()
+    K = lg.kalman()
+    assert K is not None and not np.any(K[j][filler]) and np.any(K[j][~filler])
+    lg.restore(saved)
     assert lg.ratios(lg.P)[j] > 2 * RETURN_FACTOR
     steps = 0
     while lg.P is not None:
