@@ -144,6 +144,11 @@ class LossGain:
         self._probe_C: np.ndarray | None = None  # its C and S⁻¹
         self._probe_S_inv: np.ndarray | None = None
         self._refill = 0
+        #: a bank of sensor hypotheses: the bank and each covered member's sensor model
+        #: (the plausibility gate widens by the selected model's members only)
+        self.bank: Any = None
+        self.member_kind: np.ndarray | None = None
+        self._scale_kind: int | None = None
         #: how many of each member's ``states`` are active (the rest: P = I, K = 0)
         self.n_active = np.full(len(F), n)
         self.n_full = n
@@ -178,13 +183,21 @@ class LossGain:
 
     def innovation_scale(self) -> tuple[float, float]:
         """How much larger the next innovation's variance is than in steady state, per
-        channel (the largest over the members; 1 when P = P̄): the plausibility gate
-        widens with the uncertainty a gap or a fault left, so a prediction that drifted
-        while the measurements were refused is caught up with, not refused for good."""
-        if self._scale is None:
+        channel (the largest over the members of the selected member's sensor model, with
+        a bank of sensor hypotheses; 1 when P = P̄): the plausibility gate widens with the
+        uncertainty a gap or a fault left, so a prediction that drifted while the
+        measurements were refused is caught up with, not refused for good."""
+        kind = None
+        if self.bank is not None and self.member_kind is not None:
+            kind = int(self.bank.member_sensor[self.bank.sel])
+        if self._scale is None or kind != self._scale_kind:
             S = self._next_prior()[2]
-            r = (np.diagonal(S, axis1=1, axis2=2) / self._s_bar).max(axis=0)
-            self._scale = (max(1.0, float(r[0])), max(1.0, float(r[1])))
+            r = np.diagonal(S, axis1=1, axis2=2) / self._s_bar
+            if kind is not None and np.any(self.member_kind == kind):
+                r = r[self.member_kind == kind]
+            top = r.max(axis=0)
+            self._scale = (max(1.0, float(top[0])), max(1.0, float(top[1])))
+            self._scale_kind = kind
         return self._scale
 
     @property
@@ -478,6 +491,8 @@ def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | Non
         if rows is not None:
             gain.rows = rows  # one gain for all of them without per_member: broadcast
             gain.M_all = np.stack([m["M"] for _, m in everyone])
+            if kind is not None:
+                gain.bank, gain.member_kind = bank, kind[np.asarray(members)]
         adaptation = getattr(observer_file, "adaptation", None) or {}
         if bank is not None and bank.probe >= 0:
             _attach_probe(gain, bank, everyone[bank.probe][1])

@@ -366,3 +366,19 @@ def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_se
         if rate:
             assert age < int((~lost).sum()) - 7 * int(lost.sum()) // 2  # the refills left out
     assert levels[1] == pytest.approx(levels[0], rel=0.3)
+
+
+def test_the_gate_widens_by_the_selected_sensor_model_s_members(shipped):
+    """After a gap the plausibility gate of the selected member's innovation widens by the
+    innovation variance of its own sensor model's members: a second-order member's grows
+    more, and would let an implausible frame through on an ideal sensor."""
+    from gateway.bridging import loss_gain
+
+    lg = loss_gain(Observer(shipped))
+    assert lg is not None and lg.member_kind is not None
+    lg.gap(10)
+    S = lg._next_prior()[2]
+    r = np.diagonal(S, axis1=1, axis2=2) / lg._s_bar
+    ideal = lg.member_kind == 0  # the bank starts on the nominal ideal member
+    assert lg.innovation_scale() == pytest.approx(tuple(r[ideal].max(axis=0)))
+    assert r.max(axis=0)[0] > r[ideal].max(axis=0)[0]
