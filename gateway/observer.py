@@ -856,31 +856,39 @@ class _Bank:
         return True
 
     def _decide(self) -> None:
-        self.frozen = self.excitation < self.exc_min or not np.all(np.isfinite(self.nis))
+        """The choice, on plain floats (a list of K NIS values: a few µs, where numpy calls
+        on (K,) arrays cost ten times that; the same comparisons, so the same choice)."""
+        nis = self.nis.tolist()
+        self.frozen = self.excitation < self.exc_min or not all(map(math.isfinite, nis))
         if self.frozen:
             return
         pr = self.probe
         self.restarted = self.restart_probe(on_gap=False)
+        if self.restarted:
+            nis = self.nis.tolist()
+        sensor = self.member_sensor.tolist()
         start = min(self._probe_start, self.samples)
-        nis = self.nis
         if pr >= 0 and self.samples - start >= PROBE_MIN_SAMPLES:
             # the sensor hypothesis of nearest noise floor, then its best member; the probe's
             # average without its start value 2: (NIS − 2 β)/(1 − β), β = (1 − α)^samples
             beta = (1.0 - self.alpha) ** (self.samples - start)
-            floor = (float(nis[self.probe]) - 2.0 * beta) / (1.0 - beta)
-            dist = np.abs(np.log(max(floor, 1e-12)) - self.noise_floor)
-            current = self.member_sensor[self.sel]
-            hyp = int(np.argmin(dist))
+            floor = (nis[pr] - 2.0 * beta) / (1.0 - beta)
+            level = math.log(max(floor, 1e-12))
+            dist = [abs(level - f) for f in self.noise_floor.tolist()]
+            current = sensor[self.sel]
+            hyp = min(range(len(dist)), key=dist.__getitem__)  # the first of the nearest
             # far above every level: the probe's prediction across lost samples, not noise
-            known = floor < PROBE_MAX_RATIO * float(np.exp(self.noise_floor.max()))
+            known = floor < PROBE_MAX_RATIO * math.exp(max(self.noise_floor.tolist()))
             if known and hyp != current and dist[hyp] < dist[current] - SENSOR_HYSTERESIS:
-                same = np.flatnonzero(self.member_sensor == hyp)
-                self.sel = int(same[np.argmin(nis[same])])
+                same = [k for k, h in enumerate(sensor) if h == hyp]
+                self.sel = min(same, key=nis.__getitem__)
                 self.last_switch = self.samples
                 return
-        if self.probe >= 0:
-            nis = np.where(self.member_sensor == self.member_sensor[self.sel], nis, np.inf)
-        best = int(np.argmin(nis))
+        if pr >= 0:
+            mine = sensor[self.sel]
+            best = min((k for k, h in enumerate(sensor) if h == mine), key=nis.__getitem__)
+        else:
+            best = min(range(len(nis)), key=nis.__getitem__)
         if best != self.sel and nis[best] < self.ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples

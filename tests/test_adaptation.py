@@ -382,3 +382,54 @@ def test_the_gate_widens_by_the_selected_sensor_model_s_members(shipped):
     ideal = lg.member_kind == 0  # the bank starts on the nominal ideal member
     assert lg.innovation_scale() == pytest.approx(tuple(r[ideal].max(axis=0)))
     assert r.max(axis=0)[0] > r[ideal].max(axis=0)[0]
+
+
+def _decide_on_arrays(b) -> None:
+    """The bank's choice read straight from its rule on numpy arrays (the yardstick)."""
+    from gateway.observer import PROBE_MAX_RATIO, PROBE_MIN_SAMPLES, SENSOR_HYSTERESIS
+
+    b.frozen = b.excitation < b.exc_min or not np.all(np.isfinite(b.nis))
+    if b.frozen:
+        return
+    b.restarted = b.restart_probe(on_gap=False)
+    start, nis = min(b._probe_start, b.samples), b.nis
+    if b.probe >= 0 and b.samples - start >= PROBE_MIN_SAMPLES:
+        beta = (1.0 - b.alpha) ** (b.samples - start)
+        floor = (float(nis[b.probe]) - 2.0 * beta) / (1.0 - beta)
+        dist = np.abs(np.log(max(floor, 1e-12)) - b.noise_floor)
+        current, hyp = b.member_sensor[b.sel], int(np.argmin(dist))
+        known = floor < PROBE_MAX_RATIO * float(np.exp(b.noise_floor.max()))
+        if known and hyp != current and dist[hyp] < dist[current] - SENSOR_HYSTERESIS:
+            same = np.flatnonzero(b.member_sensor == hyp)
+            b.sel, b.last_switch = int(same[np.argmin(nis[same])]), b.samples
+            return
+    if b.probe >= 0:
+        nis = np.where(b.member_sensor == b.member_sensor[b.sel], nis, np.inf)
+    best = int(np.argmin(nis))
+    if best != b.sel and nis[best] < b.ratio * nis[b.sel]:
+        b.sel, b.last_switch = best, b.samples
+
+
+def test_the_banks_choice_on_floats_is_its_rule_on_arrays():
+    rng = np.random.default_rng(5)
+    obs = Observer(ObserverFile.load())
+    b = obs._bank
+    K = len(b.parameters)
+    for trial in range(3000):
+        nis = rng.lognormal(0.0, 1.5, K)
+        if trial % 7 == 0:
+            nis[rng.integers(K)] = nis[rng.integers(K)]  # a tie
+        if trial % 97 == 0:
+            nis[rng.integers(K)] = (np.nan, np.inf)[trial % 2]
+        b.nis[:] = nis
+        b.excitation = float(rng.choice([0.0, 1.0, 10.0]))
+        b.samples = int(rng.integers(0, 2000))
+        b._probe_start = int(rng.integers(0, 2000))
+        b.sel = int(rng.integers(K))
+        saved = obs._S.copy(), (b.sel, b.samples, b._probe_start)
+        _decide_on_arrays(b)
+        expect = (b.sel, b.frozen, b.last_switch, b.restarted)
+        obs._S[...] = saved[0]
+        b.sel, b.samples, b._probe_start = saved[1]
+        b._decide()
+        assert (b.sel, b.frozen, b.last_switch, b.restarted) == expect, trial
