@@ -175,8 +175,11 @@ class LossGain:
         """P ⪯ r P̄ for every member (a Cholesky factorization of r I − L⁻¹ P L⁻ᵀ, with
         a little slack: cheaper than the eigenvalues of :meth:`ratios`)."""
         R = _mm(_mm(self._L_inv, P), self._L_inv_t)
+        limit = r * (1.0 + 1e-9)
+        if np.diagonal(R, axis1=1, axis2=2).max() >= limit:  # a diagonal ≤ 0: no factor
+            return False
         try:
-            np.linalg.cholesky(r * (1.0 + 1e-9) * self._I - 0.5 * (R + _t(R)))
+            np.linalg.cholesky(limit * self._I - 0.5 * (R + _t(R)))
         except np.linalg.LinAlgError:
             return False
         return True
@@ -265,10 +268,10 @@ class LossGain:
             self._hold_probe(observer, sprung_accel, unsprung_accel)
         if fair:
             assert alpha is not None and self._S_bar_inv is not None
-            state = observer.snapshot()
+            nis_now = observer._bank.nis  # views on the kernel's state: changed in place
             y = np.array((sprung_accel, unsprung_accel))
             rows = self.rows
-            xp = state.x_prior if rows is None else state.x_prior[rows]
+            xp = observer._bank.xp if rows is None else observer._bank.xp[rows]
             if self.states is not None:
                 ix = np.broadcast_to(self.states, (len(xp), self.states.shape[-1]))
                 xp = xp[np.arange(len(xp))[:, None], ix]
@@ -276,10 +279,10 @@ class LossGain:
             S_inv = self.S_inv_now
             q = np.einsum("ki,kij,kj->k", nu, S_inv - self._S_bar_inv, nu)
             if rows is not None:  # the other members' averages as they are
-                full = np.zeros(len(state.nis))
+                full = np.zeros(len(nis_now))
                 full[rows] = q
                 q = full
-            observer.restore(state._replace(nis=state.nis + alpha / (1.0 - alpha) * q))
+            nis_now += alpha / (1.0 - alpha) * q
         return float(observer.step(sprung_accel, unsprung_accel, u, gain=K))
 
     def _hold_probe(self, observer: Any, sprung_accel: float, unsprung_accel: float) -> None:
@@ -289,17 +292,13 @@ class LossGain:
         average is set to (nis − α q)/(1 − α), which the bank's update nis ← nis + α (q −
         nis) brings back to nis; the probe's age (the bank's de-biasing and its minimum
         age) counts only the samples it averaged."""
-        state = observer.snapshot()
+        bank = observer._bank  # its views on the kernel's state: changed in place
         p, a = self.probe, self.probe_alpha
         assert p is not None and self._probe_C is not None and self._probe_S_inv is not None
-        nu = np.array((sprung_accel, unsprung_accel)) - self._probe_C @ state.x_prior[p]
+        nu = np.array((sprung_accel, unsprung_accel)) - self._probe_C @ bank.xp[p]
         q = float(nu @ self._probe_S_inv @ nu)
-        nis = state.nis.copy()
-        nis[p] = (nis[p] - a * q) / (1.0 - a)
-        bank = state.bank
-        if bank is not None:
-            bank = (*bank[:5], bank[5] + 1)
-        observer.restore(state._replace(nis=nis, bank=bank))
+        bank.nis[p] = (bank.nis[p] - a * q) / (1.0 - a)
+        bank._probe_start += 1
 
     def gain(self, noise_scale: float = 1.0) -> np.ndarray | None:
         """The observer's gains for this sample (one (n, 2) per member, stacked): the
