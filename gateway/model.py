@@ -277,25 +277,28 @@ class SensorModel:
             raise ParameterError(f"{source}: sensor model: {err}") from None
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """SISO realization ``(Af, Bf, Cf, Df)`` of low-pass · delay (Af is 0×0 if ideal)."""
-        import scipy.signal
-
-        z, p, k = np.zeros(0), np.zeros(0), 1.0
+        """SISO realization ``(Af, Bf, Cf, Df)`` of low-pass · delay (Af is 0×0 if ideal):
+        the analog Butterworth poles ω_c·(−e^{iπ(2k−N−1)/(2N)}), gain ω_c^N, a first-order
+        Padé delay, in controller canonical form (``scipy.signal``'s ``butter`` and
+        ``zpk2ss``, without importing it: the runtime needs this to bridge gaps, and
+        ``scipy.signal`` alone costs the daemon 0.4 s and 50 MB at start-up)."""
+        z, p, k = np.zeros(0), np.zeros(0, complex), 1.0
         if self.cutoff_hz is not None:
-            z, p, k = scipy.signal.butter(
-                self.order, 2 * math.pi * self.cutoff_hz, analog=True, output="zpk"
-            )
+            N, wc = self.order, 2 * math.pi * self.cutoff_hz
+            p = wc * -np.exp(1j * np.pi * np.arange(-N + 1, N, 2) / (2 * N))
+            k = wc**N
         if self.delay_s > 0:  # (1 − s·d/2)/(1 + s·d/2) = −(s − 2/d)/(s + 2/d)
             z, p, k = np.append(z, 2.0 / self.delay_s), np.append(p, -2.0 / self.delay_s), -k
         if len(p) == 0:
             return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(k)]])
-        A, B, C, D = scipy.signal.zpk2ss(z, p, k)
-        return (
-            np.atleast_2d(np.real(A)),
-            np.atleast_2d(np.real(B)),
-            np.atleast_2d(np.real(C)),
-            np.atleast_2d(np.real(D)),
-        )
+        num = np.atleast_1d(k * np.poly(z)).real  # zeros are real here; poles in pairs
+        den = np.poly(p).real
+        num = np.concatenate([np.zeros(len(den) - len(num)), num]) / den[0]
+        den = den / den[0]
+        A = np.vstack([-den[1:][None, :], np.eye(len(den) - 2, len(den) - 1)])
+        B = np.eye(len(den) - 1, 1)
+        C = (num[1:] - num[0] * den[1:])[None, :]
+        return A, B, C, np.array([[num[0]]])
 
 
 #: State names of the estimated accelerometer offsets.

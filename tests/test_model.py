@@ -133,3 +133,37 @@ def test_sensor_states_filter_the_true_accelerations():
 def test_sensor_model_rejects_bad_values(kwargs, fragment):
     with pytest.raises(ParameterError, match=fragment):
         SensorModel(**kwargs)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
+@pytest.mark.parametrize("cutoff_hz", [None, 80.0, 150.0, 300.0])
+@pytest.mark.parametrize("delay_s", [0.0, 0.001, 0.003])
+def test_the_sensor_realization_is_scipy_signals(order, cutoff_hz, delay_s):
+    import scipy.signal
+
+    z, p, k = np.zeros(0), np.zeros(0), 1.0
+    if cutoff_hz is not None:
+        z, p, k = scipy.signal.butter(order, 2 * np.pi * cutoff_hz, analog=True, output="zpk")
+    if delay_s > 0:
+        z, p, k = np.append(z, 2.0 / delay_s), np.append(p, -2.0 / delay_s), -k
+    mine = SensorModel(cutoff_hz, order, delay_s).state_space()
+    if len(p) == 0:
+        assert mine[0].shape == (0, 0) and mine[3][0, 0] == k
+        return
+    for a, b in zip(mine, scipy.signal.zpk2ss(z, p, k), strict=True):
+        np.testing.assert_array_equal(a, np.atleast_2d(np.real(b)))
+
+
+def test_the_daemon_bridges_sensor_hypotheses_without_scipy_signal():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from gateway.config import Config\n"
+        "from gateway.daemon import Gateway\n"
+        "Gateway(Config(corners=('FL', 'RR')))\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
