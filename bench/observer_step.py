@@ -24,7 +24,7 @@ and again (second start: from the cache), and with ``DAMPER_GATEWAY_KERNEL=refer
 from __future__ import annotations
 
 import argparse
-import hashlib
+import dataclasses
 import math
 import os
 import signal
@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway import kernel
-from gateway.observer import Observer, ObserverFile, _canonical
+from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
@@ -48,11 +48,7 @@ GOALS = {"ready_s": 2.0, "rss_mb": 120.0}
 
 def single_gain(observer_file: ObserverFile) -> ObserverFile:
     """The same file without its adaptation bank: the nominal gain alone."""
-    data = observer_file.to_dict()
-    data.pop("sha256")
-    data["adaptation"] = {"mode": "off"}
-    data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()
-    return ObserverFile.from_dict(data)
+    return dataclasses.replace(observer_file, members=[], adaptation={"mode": "off"})
 
 
 def plain_numpy_step(obs: Observer) -> Callable[[float, float, float], float]:

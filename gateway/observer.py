@@ -873,12 +873,12 @@ class _Bank:
             # average without its start value 2: (NIS − 2 β)/(1 − β), β = (1 − α)^samples
             beta = (1.0 - self.alpha) ** (self.samples - start)
             floor = (nis[pr] - 2.0 * beta) / (1.0 - beta)
-            level = math.log(max(floor, 1e-12))
-            dist = [abs(level - f) for f in self.noise_floor.tolist()]
+            level, floors = math.log(max(floor, 1e-12)), self.noise_floor.tolist()
+            dist = [abs(level - f) for f in floors]
             current = sensor[self.sel]
             hyp = min(range(len(dist)), key=dist.__getitem__)  # the first of the nearest
             # far above every level: the probe's prediction across lost samples, not noise
-            known = floor < PROBE_MAX_RATIO * math.exp(max(self.noise_floor.tolist()))
+            known = floor < PROBE_MAX_RATIO * math.exp(max(floors))
             if known and hyp != current and dist[hyp] < dist[current] - SENSOR_HYSTERESIS:
                 same = [k for k, h in enumerate(sensor) if h == hyp]
                 self.sel = min(same, key=nis.__getitem__)

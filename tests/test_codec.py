@@ -106,20 +106,7 @@ def test_compiled_codecs_agree_with_cantools_on_every_message_and_a_sweep():
         for i in range(600):
             values = {}
             for s in sigs:
-                lo, hi = s.minimum, s.maximum
-                span = hi - lo
-                # the range, its ends, just outside it, and exact raw steps
-                values[s.name] = rng.choice(
-                    [
-                        rng.uniform(lo - 0.1 * span, hi + 0.1 * span),
-                        lo,
-                        hi,
-                        lo + s.scale * rng.randrange(int(span / s.scale) + 1),
-                        0.0,
-                        -0.5 * s.scale,
-                        0.5 * s.scale,
-                    ]
-                )
+                values[s.name] = _sweep_value(rng, s)  # the range, its ends, beyond, raw steps
             fast = codec.encode(values, i)
             assert fast == codec.encode_reference(values, i), (codec.name, values)
             assert codec.decode(fast) == codec.decode_reference(fast), codec.name

@@ -1,7 +1,7 @@
 """The compiled observer kernel against the numpy reference, and where it may run."""
 
+import dataclasses
 import functools
-import hashlib
 import math
 import os
 import subprocess
@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway import kernel
-from gateway.observer import Observer, ObserverFile, _canonical
+from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
@@ -23,11 +23,7 @@ numba = pytest.importorskip("numba", reason="the compiled kernel needs numba (ex
 
 
 def _single_gain(observer_file: ObserverFile) -> ObserverFile:
-    data = observer_file.to_dict()
-    data.pop("sha256")
-    data["adaptation"] = {"mode": "off"}
-    data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()
-    return ObserverFile.from_dict(data)
+    return dataclasses.replace(observer_file, members=[], adaptation={"mode": "off"})
 
 
 @functools.cache

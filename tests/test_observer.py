@@ -1,3 +1,4 @@
+import dataclasses
 import hashlib
 import json
 import math
@@ -200,11 +201,7 @@ def test_stuck_or_saturated_sensor_keeps_the_estimate_finite_and_raises_nis(
 
 def _single_gain(observer_file: ObserverFile) -> ObserverFile:
     """The same file with its adaptation bank switched off (the nominal gain alone)."""
-    data = observer_file.to_dict()
-    data.pop("sha256")
-    data["adaptation"] = {"mode": "off"}
-    data["sha256"] = hashlib.sha256(_canonical(data)).hexdigest()
-    return ObserverFile.from_dict(data)
+    return dataclasses.replace(observer_file, members=[], adaptation={"mode": "off"})
 
 
 @pytest.fixture(params=["bank", "single"])
