@@ -247,6 +247,68 @@ class FrameCodec:
             self.bitrate_switch,
         )
 
+    def decode_table(self, names: tuple[str, ...]) -> tuple[tuple[float, ...], ...] | None:
+        """The compiled loop's decoder of ``names`` (``gateway.fastpath``): per signal
+        (start bit, bits, sign bit, scale, offset), the masks :meth:`unpacker` inlines
+        (raw = (p >> start) & (2^bits − 1), less 2^bits when the sign bit is set, then
+        raw·scale + offset); None when cantools decodes this message or a signal is wider
+        than 62 bits."""
+        self._signals(names)
+        if self._fields is None:
+            return None
+        by_name = {f[0]: f for f in self._fields}
+        out = []
+        for name in names:
+            _, start, mask, sign, scale, offset, _ = by_name[name]
+            if mask.bit_length() > 62:
+                return None
+            out.append((start, mask.bit_length(), sign, scale, offset))
+        return tuple(out)
+
+    def encode_table(self, names: tuple[str, ...]) -> tuple[tuple[float, ...], ...] | None:
+        """The compiled loop's encoder (``gateway.fastpath``): :meth:`packer`'s payload for
+        ``pack(counter, value of names[0], …)``, per signal but the CRC (byte 0, written
+        last): (source, value, start bit, bits, lo, hi, scale, offset), source −1 the
+        counter mod 15, i ≥ 0 ``names[i]``, −2 the constant ``value`` (a signal not in
+        names: 0 clamped to its range); raw = round((v − offset) / scale) of v clamped to
+        [lo, hi], packed as (raw & (2^bits − 1)) << start (every conversion as its scale
+        and offset, as :meth:`packer` takes it). None when cantools encodes this message,
+        a signal of ``names`` has no range (an unbounded raw value), or a signal is wider
+        than 62 bits."""
+        self._signals(names)
+        if self._fields is None:
+            return None
+        given = {name: i for i, name in enumerate(names)}
+        out = []
+        inf = float("inf")
+        for name, start, mask, _, _, _, conv in self._fields:
+            if name == "CRC":
+                continue
+            if mask.bit_length() > 62:
+                return None
+            if name == "Counter":
+                row = (-1.0, 0.0, start, mask.bit_length(), -inf, inf)
+            elif name in given:
+                lo, hi = self._limits[name]
+                if lo is None or hi is None:
+                    return None
+                row = (float(given[name]), 0.0, start, mask.bit_length(), lo, hi)
+            else:
+                lo, hi = self._limits[name]
+                v = 0.0
+                if lo is not None and v < lo:
+                    v = lo
+                elif hi is not None and v > hi:
+                    v = hi
+                row = (-2.0, v, start, mask.bit_length(), -inf, inf)
+            out.append((*row, conv.scale, conv.offset))
+        return tuple(out)
+
+    @property
+    def id_crc(self) -> int:
+        """The CRC's start after the data ID (low, high byte): :meth:`crc` goes on from it."""
+        return self._id_crc
+
     def unpacker(self, names: tuple[str, ...]) -> Callable[[bytes | bytearray], tuple | None]:
         """``unpack(data)``: ``(counter, value of names[0], …)`` of a payload whose length,
         CRC and counter pass :meth:`verify`, else None (:meth:`verify` says why); the

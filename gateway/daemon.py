@@ -30,14 +30,17 @@ from pathlib import Path
 
 import can
 
+from gateway import fastpath as _fastpath
 from gateway.bridging import LossGain, loss_gain
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.notify import Notifier
 from gateway.observer import Observer, ObserverFile, ObserverState
+from gateway.plausibility import SLOTS as SENSOR_SLOTS
 from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.recording.recorder import Recorder, Step, open_recorder
+from gateway.sequence import SLOTS as SEQUENCE_SLOTS
 from gateway.sequence import SequenceMonitor
 
 log = logging.getLogger(__name__)
@@ -133,6 +136,10 @@ _INIT, _OK, _STALE, _DEGRADED = Status.INIT, Status.OK, Status.STALE, Status.DEG
 _SENSOR_FAULT, _RESET = Status.SENSOR_FAULT, Status.RESET
 _STUCK = SensorFault.STUCK
 _isfinite = math.isfinite
+_from_bytes = int.from_bytes
+_Message = can.Message
+_WHY, _KERNEL_F = _fastpath.WHY, _fastpath.KERNEL_F
+_WHY_SNAPSHOT, _WHY_STEPPED = _fastpath.WHY_SNAPSHOT, _fastpath.WHY_STEPPED
 
 
 @dataclass
@@ -149,12 +156,22 @@ class Corner:
     #: judge gaps by arrival time too (``gateway.sequence``); off where the arrival times
     #: follow the loop rather than the sender (lockstep), the counter alone decides
     arrival_check: bool = True
+    #: run the plain accelerometer frames through the compiled path (``gateway.fastpath``)
+    #: where the observer runs the compiled kernel; False: every frame through Python
+    #: (the same results, bit for bit)
+    fast: bool = True
 
     def __post_init__(self) -> None:
         # the hot path's codecs: E2E check and decode, encode and frame, each generated once
         self._unpack_accel = self.accel.unpacker(ACCEL_SIGNALS)
         self._unpack_duty = self.duty.unpacker(DUTY_SIGNALS)
         self._frame_force = self.force.framer(_FORCE_PACKED)
+        # one state array for both paths: the sequence's, the sensor check's, the corner's
+        tabs = _fastpath.tables(self.accel, self.force, ACCEL_SIGNALS, _FORCE_PACKED)
+        self._tables = tabs
+        C = self._C = _fastpath.new_state(self.accel, self.force, tabs)
+        C[_fastpath.NSTATES] = self.observer.file.nstates
+        C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0
         self.last_duty: float | None = None
         self.last_accel: float | None = None
@@ -163,9 +180,13 @@ class Corner:
         self.force_n = 0.0
         self.force_counter = 0
         rate = self.observer.file.sample_rate_hz
-        self.accel_seq = SequenceMonitor(self.accel, 1.0 / rate if self.arrival_check else None)
+        seq = slice(_fastpath.SEQ, _fastpath.SEQ + SEQUENCE_SLOTS)
+        self.accel_seq = SequenceMonitor(
+            self.accel, 1.0 / rate if self.arrival_check else None, state=C[seq]
+        )
         self.duty_seq = SequenceMonitor(self.duty)  # cyclic and on change: no clock
-        self.sensor = SensorCheck(self.accel)
+        sensor = slice(_fastpath.SENSOR, _fastpath.SENSOR + SENSOR_SLOTS)
+        self.sensor = SensorCheck(self.accel, state=C[sensor])
         self.init_samples = round(self.config.init_s * rate)
         self.max_bridge = max(1, round(self.config.stale_after_s * rate))
         p = self.observer.file.parameters
@@ -174,8 +195,8 @@ class Corner:
         self._status_raw = int(Status.INIT)  # the Status signal's value, kept with status
         self._stale_after_s = self.config.stale_after_s
         self._duty_timeout_s = self.config.duty_timeout_s
-        self.y_last: tuple[float, float] | None = None  # the last measurement stepped on
-        self.since_reset: int | None = None  # samples since a reset (None: none)
+        self.y_last = None  # the last measurement stepped on
+        self.since_reset = None  # samples since a reset (None: none)
         self._snapshot: ObserverState | None = None  # the state before a stuck run
         self._snapshot_due = False  # the observer's state is the snapshot, not yet copied
         self.silent_warned = False
@@ -184,6 +205,134 @@ class Corner:
         self.health_counter = 0
         self._repair: tuple | None = None  # the state before a one-sample bridge
         self._rejected: tuple[float, float] | None = None  # the values of a late frame
+        self._plain = True  # nothing held in Python the compiled path does not see
+        self._accel_length = self.accel.length
+        self._force_id, self._force_fd = self.force.frame_id, self.force.fd
+        self._force_brs = self.force.bitrate_switch
+        self._frame_view = _fastpath.frame_view(C, self.force.length)
+        self.set_fast(self.fast)
+
+    def set_fast(self, fast: bool) -> None:
+        """Run the plain frames through the compiled path (if it can run here: the
+        observer on the compiled kernel, codecs it can run), or every frame through Python."""
+        self.fast = fast
+        path = None
+        if fast and self._tables is not None:
+            path = _fastpath.select(getattr(self.observer, "kernel", ""))
+        self._check_step = None if path is None else path.check_step
+        self._finish = None if path is None else path.finish
+
+    @property
+    def fast_active(self) -> bool:
+        """The compiled path is in use (``fast`` and it can run here)."""
+        return self._check_step is not None
+
+    # -- the state the compiled path shares (slots of the state array) --------------------
+
+    @property
+    def samples(self) -> int:
+        return int(self._C.item(_fastpath.SAMPLES))
+
+    @samples.setter
+    def samples(self, value: int) -> None:
+        self._C[_fastpath.SAMPLES] = value
+
+    @property
+    def force_n(self) -> float:
+        """The force sent with the last sample (clamped to the plausible range)."""
+        return self._C.item(_fastpath.FORCE_N)
+
+    @force_n.setter
+    def force_n(self, value: float) -> None:
+        self._C[_fastpath.FORCE_N] = value
+
+    @property
+    def force_counter(self) -> int:
+        """The next force frame's E2E counter."""
+        return int(self._C.item(_fastpath.FORCE_COUNTER))
+
+    @force_counter.setter
+    def force_counter(self, value: int) -> None:
+        self._C[_fastpath.FORCE_COUNTER] = value
+
+    @property
+    def _status_raw(self) -> int:
+        return int(self._C.item(_fastpath.STATUS_RAW))
+
+    @_status_raw.setter
+    def _status_raw(self, value: int) -> None:
+        self._C[_fastpath.STATUS_RAW] = value
+
+    @property
+    def last_duty(self) -> float | None:
+        """The loop's time of the last valid duty-cycle frame (None: none yet)."""
+        t = self._C.item(_fastpath.LAST_DUTY)
+        return None if t != t else t
+
+    @last_duty.setter
+    def last_duty(self, value: float | None) -> None:
+        self._C[_fastpath.LAST_DUTY] = math.nan if value is None else value
+
+    @property
+    def since_reset(self) -> int | None:
+        """Samples since a reset (None: none)."""
+        k = self._C.item(_fastpath.SINCE_RESET)
+        return None if k < 0 else int(k)
+
+    @since_reset.setter
+    def since_reset(self, value: int | None) -> None:
+        self._C[_fastpath.SINCE_RESET] = -1.0 if value is None else value
+
+    @property
+    def y_last(self) -> tuple[float, float] | None:
+        """The last measurement stepped on."""
+        C = self._C
+        if C.item(_fastpath.HAS_Y) == 0.0:
+            return None
+        return (C.item(_fastpath.Y_S), C.item(_fastpath.Y_US))
+
+    @y_last.setter
+    def y_last(self, value: tuple[float, float] | None) -> None:
+        C = self._C
+        if value is None:
+            C[_fastpath.HAS_Y] = 0.0
+        else:
+            C[_fastpath.Y_S], C[_fastpath.Y_US] = value
+            C[_fastpath.HAS_Y] = 1.0
+
+    @property
+    def _snapshot_due(self) -> bool:
+        return self._C.item(_fastpath.SNAPSHOT_DUE) != 0.0
+
+    @_snapshot_due.setter
+    def _snapshot_due(self, value: bool) -> None:
+        self._C[_fastpath.SNAPSHOT_DUE] = 1.0 if value else 0.0
+
+    @property
+    def init_samples(self) -> int:
+        """Samples of status INIT after start (and RESET after a reset)."""
+        return int(self._C.item(_fastpath.INIT_SAMPLES))
+
+    @init_samples.setter
+    def init_samples(self, value: int) -> None:
+        self._C[_fastpath.INIT_SAMPLES] = value
+
+    @property
+    def _duty_timeout_s(self) -> float:
+        return self._C.item(_fastpath.DUTY_TIMEOUT_S)
+
+    @_duty_timeout_s.setter
+    def _duty_timeout_s(self, value: float) -> None:
+        self._C[_fastpath.DUTY_TIMEOUT_S] = value
+
+    @property
+    def force_limit_n(self) -> float:
+        """The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``)."""
+        return self._C.item(_fastpath.FORCE_LIMIT_N)
+
+    @force_limit_n.setter
+    def force_limit_n(self, value: float) -> None:
+        self._C[_fastpath.FORCE_LIMIT_N] = value
 
     def _set_status(self, status: Status) -> None:
         if status is not self.status:
@@ -220,7 +369,76 @@ class Corner:
     def on_accel(
         self, data: bytes | bytearray, now: float, timestamp: float = 0.0
     ) -> can.Message | None:
-        """One sample: returns the force frame, or None if the frame was rejected."""
+        """One sample: returns the force frame, or None if the frame was rejected.
+
+        A plain frame (``gateway.fastpath``) goes through the compiled check and step, the
+        observer's hooks, the compiled encode; any other through :meth:`_on_accel`."""
+        check_step = self._check_step
+        if check_step is None or not self._plain or len(data) != self._accel_length:
+            return self._on_accel(data, now, timestamp)
+        obs = self.observer
+        C = self._C
+        u = self.u
+        payload = _from_bytes(data, "little", signed=True)
+        force = check_step(obs._P, obs._S, C, payload, timestamp, u, obs._sel, now)
+        if force != force:  # handed back (NaN)
+            why = C[_WHY]
+            if why == _WHY_SNAPSHOT:  # copy the snapshot due, then the same frame again
+                self._keep_snapshot()
+                force = check_step(obs._P, obs._S, C, payload, timestamp, u, obs._sel, now)
+                if force == force:
+                    return self._stepped(force, now)
+                why = C[_WHY]
+            if why == _WHY_STEPPED:  # stepped, F̂ not finite: on in Python from there
+                return self._conclude(obs.after_step(C.item(_KERNEL_F), u), False, now)
+            return self._on_accel(data, now, timestamp)  # not plain: nothing changed yet
+        force = obs.after_step(force, u)
+        if self._finish(obs._S, C, force, obs._sel):  # diverged: reset, in Python
+            return self._conclude(force, False, now)
+        self.last_accel = now
+        self.counters.accel += 1
+        return _Message(
+            0.0,
+            self._force_id,
+            False,
+            False,
+            False,
+            None,
+            None,
+            bytearray(self._frame_view),
+            self._force_fd,
+            True,
+            self._force_brs,
+        )
+
+    def _stepped(self, force: float, now: float) -> can.Message | None:
+        """The compiled path's end after its step, for a frame called again (a snapshot)."""
+        obs = self.observer
+        force = obs.after_step(force, self.u)
+        assert self._finish is not None
+        if self._finish(obs._S, self._C, force, obs._sel):
+            return self._conclude(force, False, now)
+        self.last_accel = now
+        self.counters.accel += 1
+        return self.force.frame(bytearray(self._frame_view))
+
+    def _on_accel(
+        self, data: bytes | bytearray, now: float, timestamp: float = 0.0
+    ) -> can.Message | None:
+        """One sample through Python (every frame the compiled path does not take)."""
+        try:
+            return self._on_accel_python(data, now, timestamp)
+        finally:
+            gain = self.loss_gain
+            self._plain = (
+                self._repair is None
+                and self._rejected is None
+                and (gain is None or not gain.active)
+            )
+
+    def _on_accel_python(
+        self, data: bytes | bytearray, now: float, timestamp: float
+    ) -> can.Message | None:
         r = self._unpack_accel(data)
         if r is None:  # wrong length, CRC or counter 15
             self._reject(self.accel.verify(data)[0])
@@ -278,6 +496,12 @@ class Corner:
         if faulted:  # the model alone steps on (after this frame's step, if one was taken)
             self._keep_snapshot()
             force = self._faulted(was_faulted)
+        return self._conclude(force, faulted, now)
+
+    def _conclude(self, force: float, faulted: bool, now: float) -> can.Message:
+        """A sample's end, after its step (or the model's): the divergence check, the
+        force clamped, the counters, the status, the force frame."""
+        obs = self.observer
         if not obs.bounded(STATE_BOUND):
             self._reset_observer("diverged")
             force = self.force_n
@@ -292,13 +516,14 @@ class Corner:
         # the status, in the module's order of precedence: not STALE with this sample
         # (STALE is the timer's: tick); faulted is update's verdict
         last_duty = self.last_duty
+        init_samples = self.init_samples
         if faulted:
             status_now = _SENSOR_FAULT
-        elif since is not None and since < self.init_samples:
+        elif since is not None and since < init_samples:
             status_now = _RESET
         elif last_duty is None or now - last_duty > self._duty_timeout_s:
             status_now = _DEGRADED
-        elif samples < self.init_samples:
+        elif samples < init_samples:
             status_now = _INIT
         else:
             status_now = _OK
@@ -469,6 +694,7 @@ class Corner:
         self.accel_seq.reset()
         self.duty_seq.reset()
         self.sensor.reset()
+        self._plain = self._repair is None and self._rejected is None  # the gain was reset
 
     def health(self) -> dict[str, float]:
         """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms

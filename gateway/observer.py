@@ -698,6 +698,12 @@ class Observer:
             duty_cycle,
             self._sel,
         )
+        return self.after_step(force, duty_cycle)
+
+    def after_step(self, force: float, duty_cycle: float) -> float:
+        """What follows the kernel's step in :meth:`step` (the loop's compiled path calls
+        the kernel itself, then this): the sample counted, the bank's choice when due, the
+        hooks on the new estimate (the asymmetry); returns F̂ₖ."""
         self.samples += 1
         b = self._bank
         if b is not None:

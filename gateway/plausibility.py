@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from gateway.codec import FrameCodec
 
@@ -63,21 +65,54 @@ _W_STEADY = 1.0 / 256  # the learning weight 1 / min(seen, 256) once 256 frames 
 _isfinite = math.isfinite
 
 
+#: The check's state is one float64 array (``SensorCheck.state``), read and written by the
+#: compiled loop too (``gateway.fastpath``): the changing values first, then the constants
+#: (the rails, the limits, the innovation floor). ``LAST_*`` NaN before the first frame.
+(
+    LAST_S,
+    LAST_US,
+    SAME_S,
+    SAME_US,
+    STUCK,
+    SEEN,
+    VAR_S,
+    VAR_US,
+    BURST,
+    NIS,
+    FAULTED,
+    LO_S,
+    HI_S,
+    LO_US,
+    HI_US,
+    LIMIT_S,
+    LIMIT_US,
+    FLOOR,
+) = range(18)
+SLOTS = 18
+
+
 @dataclass
 class SensorCheck:
     """Plausibility state of the two accelerometer channels of one corner.
 
-    Per channel (``_s`` sprung, ``_us`` unsprung) in plain floats and ints, read by every
-    frame: the rails and the physical limit, the last value and how many frames it has
-    repeated, the innovation scale σ̂². The checks are the module's rules, float operation
-    for float operation (tests/test_plausibility.py holds them against a plain reading of
-    the rules)."""
+    Per channel (``_s`` sprung, ``_us`` unsprung), read by every frame: the rails and the
+    physical limit, the last value and how many frames it has repeated, the innovation
+    scale σ̂², in one float64 array of ``SLOTS`` values (``state``: a view on a larger one
+    when given, shared with the compiled loop). The checks are the module's rules, float
+    operation for float operation (tests/test_plausibility.py holds them against a plain
+    reading of the rules)."""
 
     codec: FrameCodec
     sprung: str = "SprungAccel"
     unsprung: str = "UnsprungAccel"
+    state: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if self.state is None:
+            self.state = np.zeros(SLOTS)
+        if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
+            raise ValueError(f"SensorCheck: state of {SLOTS} float64 values expected")
+        self._a: np.ndarray = self.state
         rails = []
         for name in (self.sprung, self.unsprung):
             s = self.codec.message.get_signal_by_name(name)
@@ -89,46 +124,93 @@ class SensorCheck:
             self.codec.message.get_signal_by_name(n).scale for n in (self.sprung, self.unsprung)
         )
         self._floor = (2 * scale) ** 2
+        self._a[LO_S : FLOOR + 1] = (
+            self._lo_s,
+            self._hi_s,
+            self._lo_us,
+            self._hi_us,
+            self._limit_s,
+            self._limit_us,
+            self._floor,
+        )
         self.reset()
 
     def reset(self) -> None:
         self.flags: SensorFault = _NONE
         self.faulted = False  #: any flag raised (``flags`` is not NONE)
         # the last values; NaN before the first frame (no value equals it)
-        self._last_s = self._last_us = math.nan
-        self._same_s = self._same_us = 0  # frames each channel repeated its value
-        self.stuck_frames = 0  #: how many frames the stuck channel has repeated its value
+        a = self._a
+        a[LAST_S] = a[LAST_US] = math.nan
+        a[SAME_S] = a[SAME_US] = 0.0  # frames each channel repeated its value
+        a[STUCK] = 0.0
         self._good = 0
         self._run = 0  # faulted frames in a row in this episode
         self.forget_innovation()
 
     def forget_innovation(self) -> None:
         """Learn the innovation scale afresh (after the observer was reset)."""
-        self._var_s = self._var_us = 0.0  # σ̂² of the innovation per channel (0: not yet known)
-        self._seen = 0
-        self._burst = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
-        self.nis = 1.0  #: mean ν²/σ̂² over the channels, exponential (1/256)
+        a = self._a
+        a[VAR_S] = a[VAR_US] = 0.0  # σ̂² of the innovation per channel (0: not yet known)
+        a[SEEN] = 0.0
+        a[BURST] = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
+        a[NIS] = 1.0
+
+    @property
+    def faulted(self) -> bool:
+        """Any flag raised (``flags`` is not NONE)."""
+        return self._a.item(FAULTED) != 0.0
+
+    @faulted.setter
+    def faulted(self, value: bool) -> None:
+        self._a[FAULTED] = 1.0 if value else 0.0
+
+    @property
+    def stuck_frames(self) -> int:
+        """How many frames the stuck channel has repeated its value."""
+        return int(self._a.item(STUCK))
+
+    @property
+    def nis(self) -> float:
+        """Mean ν²/σ̂² over the channels, exponential (1/256)."""
+        return self._a.item(NIS)
+
+    @property
+    def _seen(self) -> int:
+        return int(self._a.item(SEEN))
+
+    @property
+    def _var_s(self) -> float:
+        return self._a.item(VAR_S)
+
+    @property
+    def _var_us(self) -> float:
+        return self._a.item(VAR_US)
+
+    @property
+    def _burst(self) -> float:
+        return self._a.item(BURST)
 
     @property
     def noise_ratio(self) -> float:
         """How many times its expected size the recent innovation is (the mean ν²/σ̂² over
         about ``BURST_FRAMES`` frames, at least 1): the sensor noise the recent frames show
         against the steady state's, e.g. between the flagged frames of a noise burst."""
-        return max(1.0, self._burst)
+        return max(1.0, self._a.item(BURST))
 
     def check_values(self, zs: float, zus: float) -> SensorFault:
         """Flags raised by the values alone (railed, beyond physical limits, stuck)."""
-        same_s = self._same_s + 1 if zs == self._last_s else 0
-        same_us = self._same_us + 1 if zus == self._last_us else 0
-        self._same_s, self._same_us = same_s, same_us
-        self._last_s, self._last_us = zs, zus
-        self.stuck_frames = same_s if same_s > same_us else same_us
+        a = self._a
+        last_s, last_us, same_s, same_us = a[LAST_S : SAME_US + 1].tolist()
+        same_s = int(same_s) + 1 if zs == last_s else 0
+        same_us = int(same_us) + 1 if zus == last_us else 0
+        stuck = same_s if same_s > same_us else same_us
+        a[LAST_S], a[LAST_US], a[SAME_S], a[SAME_US], a[STUCK] = zs, zus, same_s, same_us, stuck
         if (
             self._lo_s < zs < self._hi_s
             and self._lo_us < zus < self._hi_us
             and abs(zs) <= self._limit_s
             and abs(zus) <= self._limit_us
-            and self.stuck_frames < _STUCK_AT
+            and stuck < _STUCK_AT
         ):
             return _NONE  # within the rails and the limits, moving: no flag to build
         return SensorFault(
@@ -166,22 +248,21 @@ class SensorCheck:
         observer's innovation variance over its steady state's: > 1 after a gap or refused
         frames, ``LossGain.innovation_scale``): r = ν² / (max(σ̂², floor)·scale) per channel,
         and the sustained mean of min(r, ``NIS_LIMIT``)."""
-        if self._seen < 256 or not (_isfinite(nu_s) and _isfinite(nu_us)):
+        a = self._a
+        seen, var_s, var_us, burst = a[SEEN : BURST + 1].tolist()
+        if seen < 256 or not (_isfinite(nu_s) and _isfinite(nu_us)):
             return _NONE  # not yet learnt; or the observer's state is broken, not the data:
             #               the loop's divergence check resets it
         floor = self._floor
-        var = self._var_s
-        r_s = nu_s * nu_s / ((floor if floor > var else var) * scale[0])  # max(σ̂², floor)
-        var = self._var_us
-        r_us = nu_us * nu_us / ((floor if floor > var else var) * scale[1])
+        r_s = nu_s * nu_s / ((floor if floor > var_s else var_s) * scale[0])  # max(σ̂², floor)
+        r_us = nu_us * nu_us / ((floor if floor > var_us else var_us) * scale[1])
         # q = 0.0 + min(r_s, NIS_LIMIT) + min(r_us, NIS_LIMIT), summed in that order
         q = (
             0.0
             + (NIS_LIMIT if r_s > NIS_LIMIT else r_s)
             + (NIS_LIMIT if r_us > NIS_LIMIT else r_us)
         )
-        burst = self._burst
-        self._burst = burst = burst + (0.5 * q - burst) / BURST_FRAMES
+        a[BURST] = burst = burst + (0.5 * q - burst) / BURST_FRAMES
         if r_s > NIS_LIMIT or r_us > NIS_LIMIT or burst > BURST_LIMIT:
             return _IMPLAUSIBLE
         return _NONE
@@ -193,14 +274,15 @@ class SensorCheck:
         σ̂² ← σ̂² + (min(ν², ``LEARN_CLIP`` σ̂²) − σ̂²) / min(seen, 256)."""
         if not (_isfinite(nu_s) and _isfinite(nu_us)):
             return
+        a = self._a
+        seen_f, var_s, var_us, _, nis = a[SEEN : NIS + 1].tolist()
+        seen = int(seen_f)
         floor = self._floor
-        var_s, var_us = self._var_s, self._var_us
         top_s = floor if floor > var_s else var_s  # max(σ̂², floor)
         top_us = floor if floor > var_us else var_us
         q_s, q_us = nu_s * nu_s, nu_us * nu_us
-        seen = self._seen
         if seen >= 256:
-            self.nis += (0.5 * (q_s / top_s + q_us / top_us) - self.nis) / 256.0
+            a[NIS] = nis + (0.5 * (q_s / top_s + q_us / top_us) - nis) / 256.0
             clip = LEARN_CLIP * top_s  # from 257 frames on: ν² clipped at LEARN_CLIP σ̂²
             if clip < q_s:
                 q_s = clip
@@ -210,9 +292,9 @@ class SensorCheck:
             w = _W_STEADY
         else:
             w = 1.0 / (seen + 1)
-        self._seen = seen + 1
-        self._var_s = var_s + (q_s - var_s) * w
-        self._var_us = var_us + (q_us - var_us) * w
+        a[SEEN] = seen + 1
+        a[VAR_S] = var_s + (q_s - var_s) * w
+        a[VAR_US] = var_us + (q_us - var_us) * w
 
     def update(self, flags: SensorFault) -> tuple[bool, bool]:
         """Fold this frame's flags into the state: (faulted now, cleared on this frame)."""

@@ -35,6 +35,8 @@ or an unpaced replay, where arrival times say nothing and the counter alone deci
 
 from __future__ import annotations
 
+import numpy as np
+
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
 
 LONG_GAP_PERIODS = 7.5  #: from this many periods the clock resolves counter aliasing
@@ -45,22 +47,74 @@ _OK, _LOST = E2EStatus.OK, E2EStatus.LOST
 _NEXT = (_OK, 0)  # the verdict on the next frame in sequence, built once
 
 
+#: The monitor's state is one float64 array (``SequenceMonitor.state``), read and written
+#: by the compiled loop too (``gateway.fastpath``): these slots, a counter that is None
+#: held as −1, a period that is None as 0.
+LAST, LAST_T, REJECTED, REJECTED_T, JITTER, PERIOD = range(6)
+SLOTS = 6
+
+
 class SequenceMonitor:
     """Receiver side of one message: E2E check, counter and arrival-time bookkeeping."""
 
-    def __init__(self, codec: FrameCodec, period_s: float | None = None) -> None:
-        """``period_s``: the sender's cycle (None: irregular, the counter alone decides)."""
+    def __init__(
+        self, codec: FrameCodec, period_s: float | None = None, state: np.ndarray | None = None
+    ) -> None:
+        """``period_s``: the sender's cycle (None: irregular, the counter alone decides);
+        ``state``: the float64 array of ``SLOTS`` values to keep the state in (a view on a
+        larger one, shared with the compiled loop), else one of its own."""
         self.codec = codec
+        self.state = np.zeros(SLOTS) if state is None else state
+        if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
+            raise ValueError(f"SequenceMonitor: state of {SLOTS} float64 values expected")
         self.period_s = period_s
         self.reset()
 
     def reset(self) -> None:
         """Forget the sequence (the next valid frame is accepted as the first)."""
-        self.last: int | None = None  #: counter of the last accepted frame
-        self.last_t = 0.0  #: its receive timestamp
-        self.rejected: int | None = None  #: counter of the frame just rejected (if any)
-        self.rejected_t = 0.0  #: its receive timestamp
-        self.jitter = 1.0  #: mean |Δt/T − 1| of in-sequence frames
+        s = self.state
+        s[LAST] = s[REJECTED] = -1.0  # None: no frame accepted, none rejected
+        s[LAST_T] = s[REJECTED_T] = 0.0
+        s[JITTER] = 1.0  # mean |Δt/T − 1| of in-sequence frames
+
+    @property
+    def period_s(self) -> float | None:
+        """The sender's cycle (None: irregular)."""
+        p = self.state.item(PERIOD)
+        return p if p > 0.0 else None
+
+    @period_s.setter
+    def period_s(self, value: float | None) -> None:
+        if value is not None and not value > 0.0:
+            raise ValueError(f"SequenceMonitor: period_s = {value!r}: expected > 0 or None")
+        self.state[PERIOD] = 0.0 if value is None else value
+
+    @property
+    def last(self) -> int | None:
+        """Counter of the last accepted frame."""
+        c = self.state.item(LAST)
+        return None if c < 0 else int(c)
+
+    @property
+    def last_t(self) -> float:
+        """Its receive timestamp."""
+        return self.state.item(LAST_T)
+
+    @property
+    def rejected(self) -> int | None:
+        """Counter of the frame just rejected (if any)."""
+        c = self.state.item(REJECTED)
+        return None if c < 0 else int(c)
+
+    @property
+    def rejected_t(self) -> float:
+        """Its receive timestamp."""
+        return self.state.item(REJECTED_T)
+
+    @property
+    def jitter(self) -> float:
+        """Mean |Δt/T − 1| of in-sequence frames (exponential, 1/32)."""
+        return self.state.item(JITTER)
 
     @property
     def regular(self) -> bool:
@@ -79,51 +133,49 @@ class SequenceMonitor:
         """Rules 2 – 7 for a frame whose E2E protection passed (rule 1; the loop's
         :meth:`~gateway.codec.FrameCodec.unpacker` checks it while decoding): (status,
         samples lost before it) from its counter ``c`` and receive timestamp."""
-        last = self.last
-        if last is None:
-            self._accept(c, timestamp, None)
+        s = self.state
+        last_f, last_t, rejected_f, rejected_t, jitter, period_f = s.tolist()
+        if last_f < 0:
+            self._accept(c, timestamp)
             return _NEXT
+        last = int(last_f)
+        rejected = None if rejected_f < 0 else int(rejected_f)
+        period = period_f if period_f > 0.0 else None
         d = (c - last) % COUNTER_MODULO
-        period = self.period_s
-        n_t = (timestamp - self.last_t) / period if period else 0.0
-        jitter = self.jitter
+        n_t = (timestamp - last_t) / period if period else 0.0
         regular = period is not None and jitter < REGULAR_JITTER
         if regular and n_t >= LONG_GAP_PERIODS:
             n = d + COUNTER_MODULO * round((n_t - d) / COUNTER_MODULO)
             if n < 1:
                 n += COUNTER_MODULO
-            self._accept(c, timestamp, None)
+            self._accept(c, timestamp)
             return (_LOST if n > 1 else _OK), n - 1
-        if regular and self.rejected is not None and self._continues(c, timestamp):
-            self._accept(c, timestamp, None)
+        if regular and rejected is not None and self._continues(c, timestamp):
+            self._accept(c, timestamp)
             return E2EStatus.RESTART, 1
         if d == 0:
-            self.rejected, self.rejected_t = c, timestamp
+            s[REJECTED], s[REJECTED_T] = c, timestamp
             return E2EStatus.REPEATED, 0
         if d <= _HALF and jitter < TIGHT_JITTER and n_t < (0.5 if d == 1 else 0.75):
             return E2EStatus.UNEXPECTED, 0
         if d == 1:  # the next frame: _accept inlined
-            self.last, self.last_t, self.rejected = c, timestamp, None
+            s[LAST], s[LAST_T], s[REJECTED] = c, timestamp, -1.0
             if period:
-                self.jitter = jitter + (abs(n_t - 1.0) - jitter) / 32.0
+                s[JITTER] = jitter + (abs(n_t - 1.0) - jitter) / 32.0
             return _NEXT
         if d <= _HALF:
-            self._accept(c, timestamp, None)
+            self._accept(c, timestamp)
             if regular and d >= 3 and n_t < 1.5:
                 return E2EStatus.RESTART, 0
             return _LOST, d - 1
         if (
-            self.rejected is not None
-            and c == (self.rejected + 1) % COUNTER_MODULO
-            and (
-                not regular
-                or period is None
-                or 0.5 <= (timestamp - self.rejected_t) / period <= 1.5
-            )
+            rejected is not None
+            and c == (rejected + 1) % COUNTER_MODULO
+            and (not regular or period is None or 0.5 <= (timestamp - rejected_t) / period <= 1.5)
         ):
-            self._accept(c, timestamp, None)
+            self._accept(c, timestamp)
             return E2EStatus.RESTART, 1
-        self.rejected, self.rejected_t = c, timestamp
+        s[REJECTED], s[REJECTED_T] = c, timestamp
         return E2EStatus.LATE, 0
 
     def _continues(self, c: int, timestamp: float) -> bool:
@@ -131,15 +183,15 @@ class SequenceMonitor:
         last accepted one (not a duplicate of it, not a reordered neighbour) and a sample
         before this one? Then the sender restarted its counter at the rejected frame."""
         period = self.period_s
+        rejected = self.rejected
         return (
             period is not None
-            and self.rejected is not None
-            and c == (self.rejected + 1) % COUNTER_MODULO
+            and rejected is not None
+            and c == (rejected + 1) % COUNTER_MODULO
             and 0.5 <= (self.rejected_t - self.last_t) / period <= 1.5
             and 0.5 <= (timestamp - self.rejected_t) / period <= 1.5
         )
 
-    def _accept(self, counter: int, timestamp: float, n_t: float | None) -> None:
-        self.last, self.last_t, self.rejected = counter, timestamp, None
-        if n_t is not None:
-            self.jitter += (abs(n_t - 1.0) - self.jitter) / 32.0
+    def _accept(self, counter: int, timestamp: float) -> None:
+        s = self.state
+        s[LAST], s[LAST_T], s[REJECTED] = counter, timestamp, -1.0

@@ -1,0 +1,211 @@
+"""The loop's compiled path (``gateway.fastpath``) against the Python path, frame by frame."""
+
+import functools
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from gateway import fastpath
+from gateway.codec import NetworkCodec
+from gateway.config import Config
+from gateway.daemon import Gateway
+from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.kernel import KernelUnavailableError
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+try:
+    fastpath.compiled()
+    COMPILED = True
+except KernelUnavailableError:
+    COMPILED = False
+
+needs_numba = pytest.mark.skipif(not COMPILED, reason="the compiled kernel cannot run here")
+
+
+@functools.cache
+def _sim(duration_s: float):
+    return simulate(replace(load_scenario("iso-c"), duration_s=duration_s))
+
+
+#: the compiled path's scratch slots (its verdict, the payload it packed last)
+_SCRATCH = [fastpath.WHY, fastpath.KERNEL_F, fastpath.FRAME]
+
+
+def _state(gw: Gateway) -> tuple:
+    """Everything a corner carries from frame to frame, as bits."""
+    loop = gw.corners["RL"]
+    obs = loop.observer
+    return (
+        obs._S.tobytes(),
+        obs.samples,
+        obs._sel,
+        obs.asymmetry.state(),
+        np.delete(loop._C, _SCRATCH).tobytes(),
+        loop.duty_seq.state.tobytes(),
+        loop.status,
+        loop.sensor.flags,
+        loop.u,
+        loop.last_accel,
+    )
+
+
+def _lockstep(faults, seed: int, duration_s: float, *, every_frame: bool = True, **kw):
+    """Run a fast and a Python gateway side by side on the same faulted frames; compare
+    frames out and (``every_frame``) the state after each; returns the fast one and the
+    numbers of frames each path of it took."""
+    fast, slow = Gateway(Config(), **kw), Gateway(Config(), **kw)
+    slow.corners["RL"].set_fast(False)
+    loop = fast.corners["RL"]
+    assert loop.fast_active and not slow.corners["RL"].fast_active
+    taken = {"compiled": 0, "python": 0}
+    python = loop._on_accel
+
+    def counted(*a):
+        taken["python"] += 1
+        return python(*a)
+
+    loop._on_accel = counted
+    inj = FaultInjector(FaultPlan(tuple(faults), seed), "RL")
+    answered = 0
+    for t, msg, _ in frame_stream(_sim(duration_s), loop.accel, loop.duty, None, inj):
+        a, b = fast.handle(msg, t), slow.handle(msg, t)
+        assert (a is None) == (b is None), t
+        if a is not None:
+            assert a.data == b.data and type(a.data) is bytearray, t
+            assert (a.arbitration_id, a.is_fd, a.bitrate_switch, a.dlc) == (
+                b.arbitration_id,
+                b.is_fd,
+                b.bitrate_switch,
+                b.dlc,
+            )
+            answered += 1
+        if every_frame:
+            assert _state(fast) == _state(slow), t
+    assert _state(fast) == _state(slow)
+    assert fast.counters() == slow.counters()
+    taken["compiled"] = loop.counters.accel - taken["python"]
+    return fast, taken, answered
+
+
+@needs_numba
+def test_plain_frames_take_the_compiled_path_with_the_python_paths_bits():
+    gw, taken, answered = _lockstep((), 1, 1.5)
+    assert answered > 1400
+    assert taken["compiled"] > 0.9 * answered  # a held value, a decision: the rest
+
+
+@needs_numba
+@pytest.mark.parametrize(
+    "faults",
+    [
+        [Fault("drop", rate=0.05), Fault("reorder", rate=0.02), Fault("duplicate", rate=0.01)],
+        [Fault("corrupt_crc", rate=0.03), Fault("wrong_length", rate=0.02)],
+        [Fault("bad_counter", rate=0.02), Fault("restart_counter", rate=0.002)],
+        [Fault("stuck", start_s=0.6, duration_s=0.05, channel="sprung")],
+        [Fault("railed", start_s=0.7, duration_s=0.01), Fault("noise_burst", start_s=0.9)],
+        [Fault("offset", start_s=0.5, duration_s=0.5), Fault("delay", rate=0.02)],
+        [Fault("duty_stop", start_s=0.4, duration_s=0.3), Fault("bursty_drop", rate=0.05)],
+    ],
+    ids=["loss-reorder", "crc-length", "counter", "stuck", "railed-noise", "offset", "duty"],
+)
+def test_under_faults_every_frame_and_state_is_the_python_paths(faults):
+    _lockstep(faults, 3, 1.2)
+
+
+@needs_numba
+def test_a_long_faulted_run_with_the_counter_alone_agrees_too():
+    faults = [
+        Fault("drop", rate=0.02),
+        Fault("reorder", rate=0.01),
+        Fault("stuck", start_s=1.0, duration_s=0.04),
+        Fault("corrupt_crc", rate=0.01),
+    ]
+    _lockstep(faults, 5, 3.0, every_frame=False, arrival_check=False)
+
+
+@needs_numba
+def test_a_diverging_state_is_reset_as_the_python_path_does():
+    gws = [Gateway(Config()), Gateway(Config())]
+    gws[1].corners["RL"].set_fast(False)
+    accel = gws[0].corners["RL"].accel
+    outs = []
+    for gw in gws:
+        out = []
+        for i in range(40):
+            if i == 20:  # the state blows up between two plain frames
+                gw.corners["RL"].observer._S[:, :4] = 1e9
+                gw.corners["RL"].observer._k.refresh(
+                    gw.corners["RL"].observer._P, gw.corners["RL"].observer._S
+                )
+            msg = can.Message(
+                arbitration_id=accel.frame_id,
+                is_extended_id=False,
+                data=accel.encode({"SprungAccel": 0.01 * i, "UnsprungAccel": -0.02 * i}, i),
+                timestamp=i * 1e-3,
+            )
+            o = gw.handle(msg, i * 1e-3)
+            out.append(None if o is None else bytes(o.data))
+        outs.append(out)
+    assert outs[0] == outs[1]
+    assert gws[0].counters() == gws[1].counters() and gws[0].counters()["RL"]["resets"] == 1
+    assert _state(gws[0]) == _state(gws[1])
+
+
+@needs_numba
+def test_the_compiled_functions_are_their_python_source():
+    """The compiled check_step and finish against the same source run by the interpreter,
+    on random payloads and states around a real corner's."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    sim = _sim(0.6)
+    for t, msg, _ in frame_stream(sim, loop.accel, loop.duty, None, None)[:300]:
+        gw.handle(msg, t)
+    obs = loop.observer
+    comp, ref = fastpath.compiled(), fastpath.reference()
+    rng = np.random.default_rng(7)
+    C0, S0 = loop._C.copy(), obs._S.copy()
+    accel = loop.accel
+    last = int(C0[fastpath.SEQ])
+    for i in range(400):
+        values = {"SprungAccel": rng.normal(0, 3), "UnsprungAccel": rng.normal(0, 20)}
+        counter = (last + (1 if i % 4 else int(rng.integers(0, 15)))) % 15
+        data = bytearray(accel.encode(values, counter))
+        if i % 7 == 0:
+            data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+        payload = int.from_bytes(data, "little", signed=True)
+        t = float(C0[fastpath.SEQ + 1]) + 1e-3 * float(rng.choice([0.2, 1.0, 1.0, 9.0]))
+        results = []
+        for path in (comp, ref):
+            C, S = C0.copy(), S0.copy()
+            if i % 5 == 0:
+                C[fastpath.SNAPSHOT_DUE] = 0.0
+            f = path.check_step(obs._P, S, C, payload, t, 0.3, obs._sel, t)
+            code = path.finish(S, C, 12.5 if f != f else f, obs._sel)
+            results.append((np.float64(f).tobytes(), code, C.tobytes(), S.tobytes()))
+        assert results[0] == results[1], i
+
+
+def test_the_reference_kernel_runs_every_frame_through_python(monkeypatch):
+    monkeypatch.setenv("DAMPER_GATEWAY_KERNEL", "reference")
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    assert loop.observer.kernel == "reference" and not loop.fast_active
+    for t, msg, _ in frame_stream(_sim(0.05), loop.accel, loop.duty, None, None):
+        gw.handle(msg, t)
+    assert loop.counters.accel == len(_sim(0.05).time_s) and loop.counters.accel > 40
+
+
+def test_a_dbc_the_compiled_codec_cannot_run_leaves_the_python_path():
+    codec = NetworkCodec()
+    force = codec["FORCE_RL"]
+    accel = codec["ACCEL_RL"]
+    assert fastpath.tables(accel, force, ("SprungAccel", "UnsprungAccel"), ("DamperForce",))
+    assert fastpath.tables(accel, force, ("SprungAccel",), ("DamperForce",)) is None
+    force._fields, keep = None, force._fields  # as cantools' kind of message
+    try:
+        assert fastpath.tables(accel, force, ("SprungAccel", "UnsprungAccel"), ()) is None
+    finally:
+        force._fields = keep
