@@ -42,7 +42,7 @@ import numpy as np
 from gateway.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.daemon import Gateway
-from gateway.observer import ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
@@ -242,33 +242,51 @@ class FreeObserver:
 
 def interleaved(
     msgs: list[can.Message], codec: NetworkCodec, observer: ObserverFile
-) -> dict[str, np.ndarray]:
-    """Per accelerometer frame, in turn on each frame: both naive loops, Gateway.handle,
-    and Gateway.handle on a twin gateway whose observer step is timed from inside."""
+) -> tuple[dict[str, np.ndarray], float]:
+    """Per accelerometer frame, in turn on each frame: both naive loops, Gateway.handle
+    (the compiled path for plain frames), Gateway.handle through Python alone, the same on
+    a twin gateway whose observer step is timed from inside, on one whose observer calls
+    are free, and the kernel's step alone on an observer of its own; and the share of the
+    frames the compiled path took."""
     config = Config(stale_after_s=10.0)
-    gw, twin, free = (Gateway(config, codec=codec, observer=observer) for _ in range(3))
+    gw, slow, twin, free = (Gateway(config, codec=codec, observer=observer) for _ in range(4))
+    for g in (slow, twin, free):
+        g.corners["RL"].set_fast(False)
     free.corners["RL"].observer = FreeObserver(free.corners["RL"].observer)  # type: ignore
     step_ns: list[int] = []
     obs = twin.corners["RL"].observer
     obs.step = _timed(obs.step, step_ns)  # type: ignore[method-assign]
     cost = _timer_cost()
     naive_a, naive_b = NaiveNominal(codec, observer), NaiveBank(codec, observer)
-    accel_id, duty_id = gw.corners["RL"].accel.frame_id, gw.corners["RL"].duty.frame_id
+    fast = gw.corners["RL"]
+    accel_id, duty_id = fast.accel.frame_id, fast.duty.frame_id
+    python_frames = [0]
+    python = fast._on_accel
+
+    def counted(*args: Any) -> Any:
+        python_frames[0] += 1
+        return python(*args)
+
+    fast._on_accel = counted  # type: ignore[method-assign]
+    alone = Observer(observer)  # the kernel's step alone, on its own state
+    kstep, P, S, nogain = alone._step_k, alone._P, alone._S, alone._nogain
     db = codec.db
     u = 0.0
-    out: dict[str, list[float]] = {"a": [], "b": [], "handle": [], "no step": [], "free": []}
+    keys = ("a", "b", "handle", "python", "no step", "free", "kernel")
+    out: dict[str, list[float]] = {k: [] for k in keys}
     clock = time.perf_counter_ns
-    handle, handle_twin, handle_free = gw.handle, twin.handle, free.handle
+    handle, handle_slow = gw.handle, slow.handle
+    handle_twin, handle_free = twin.handle, free.handle
     for msg in msgs:
         t = msg.timestamp
         if msg.arbitration_id == duty_id:
             u = db.decode_message(duty_id, msg.data)["DutyCycle"]
-            handle(msg, t)
-            handle_twin(msg, t)
-            handle_free(msg, t)
+            for h in (handle, handle_slow, handle_twin, handle_free):
+                h(msg, t)
             continue
         if msg.arbitration_id != accel_id:
             continue
+        zs, zus = fast.accel.unpacker(("SprungAccel", "UnsprungAccel"))(msg.data)[1:]
         t0 = clock()
         naive_a(msg.data, u)
         t1 = clock()
@@ -276,40 +294,55 @@ def interleaved(
         t2 = clock()
         handle(msg, t)
         t3 = clock()
+        handle_slow(msg, t)
+        t4 = clock()
         step_ns.clear()
         handle_twin(msg, t)
-        t4 = clock()
-        handle_free(msg, t)
         t5 = clock()
-        out["free"].append(t5 - t4)
+        handle_free(msg, t)
+        t6 = clock()
+        kstep(P, S, nogain, zs, zus, u, alone._sel)
+        t7 = clock()
         out["a"].append(t1 - t0)
         out["b"].append(t2 - t1)
         out["handle"].append(t3 - t2)
-        out["no step"].append(t4 - t3 - sum(step_ns) - len(step_ns) * cost)
-    return {k: np.asarray(v) for k, v in out.items()}
+        out["python"].append(t4 - t3)
+        out["no step"].append(t5 - t4 - sum(step_ns) - len(step_ns) * cost)
+        out["free"].append(t6 - t5)
+        out["kernel"].append(t7 - t6)
+    share = 1.0 - python_frames[0] / max(1, fast.counters.accel + fast.counters.rejected)
+    return {k: np.asarray(v) for k, v in out.items()}, share
 
 
 def sections(
-    msgs: list[can.Message], codec: NetworkCodec, observer: ObserverFile
+    msgs: list[can.Message], codec: NetworkCodec, observer: ObserverFile, *, fast: bool
 ) -> tuple[dict[str, float], float, float]:
     """Median ns per accelerometer frame in each part of Gateway.handle, in the rest of it
-    (the whole less the parts, frame by frame) and in the whole."""
+    (the whole less the parts, frame by frame) and in the whole; ``fast``: the compiled
+    path's parts, else the Python path's."""
     gw = Gateway(Config(stale_after_s=10.0), codec=codec, observer=observer)
     loop = gw.corners["RL"]
+    loop.set_fast(fast)
     obs, sensor = loop.observer, loop.sensor
     acc: dict[str, list[int]] = {}
 
     def wrap(group: str, obj: Any, name: str) -> None:
         setattr(obj, name, _timed(getattr(obj, name), acc.setdefault(group, [])))
 
-    wrap("observer: step", obs, "step")
-    for name in ("innovation_for", "bounded", "snapshot"):
-        wrap("observer: innovation_for, bounded, snapshot", obs, name)
-    for name in ("check_values", "check_innovation", "learn", "update"):
-        wrap("plausibility (SensorCheck)", sensor, name)
-    wrap("E2E check + decode (generated)", loop, "_unpack_accel")
-    wrap("sequence (counter, arrival time)", loop.accel_seq, "order")
-    wrap("encode (generated) + can.Message", loop, "_frame_force")
+    if fast:
+        wrap("compiled: E2E, decode, sequence, plausibility, step", loop, "_check_step")
+        wrap("Observer.after_step (bank, asymmetry)", obs, "after_step")
+        wrap("compiled: bound, clamp, encode", loop, "_finish")
+        wrap("the Python path (frames not plain)", loop, "_on_accel")
+    else:
+        wrap("observer: step", obs, "step")
+        for name in ("innovation_for", "bounded", "snapshot"):
+            wrap("observer: innovation_for, bounded, snapshot", obs, name)
+        for name in ("check_values", "check_innovation", "learn", "update"):
+            wrap("plausibility (SensorCheck)", sensor, name)
+        wrap("E2E check + decode (generated)", loop, "_unpack_accel")
+        wrap("sequence (counter, arrival time)", loop.accel_seq, "order")
+        wrap("encode (generated) + can.Message", loop, "_frame_force")
     cost = _timer_cost()
     outer = _wrapper_cost(cost)
     accel_id = loop.accel.frame_id
@@ -364,38 +397,45 @@ def main() -> int:
     observer = ObserverFile.load(args.observer)
     msgs = frames(args.frames, codec)
     bus_table(msgs, codec, observer)
-    r = interleaved(msgs, codec, observer)
-    am, ap99 = stats(r["a"])
-    bm, bp = stats(r["b"])
-    hm, hp = stats(r["handle"])
-    sm, sp = stats(r["no step"])
-    fm, fp = stats(r["free"])
+    r, share = interleaved(msgs, codec, observer)
+    st = {k: stats(v) for k, v in r.items()}
     members = len(observer.members) or 1
     print(f"\nper frame, no bus, interleaved ({len(r['handle'])} accelerometer frames)")
-    print(f"{'':40s} {'median µs':>10s} {'p99 µs':>8s}")
-    print(f"{'(a) naive, nominal gain':40s} {am:10.1f} {ap99:8.1f}")
-    print(f"{f'(b) naive, the {members}-member bank as shipped':40s} {bm:10.1f} {bp:8.1f}")
-    print(f"{'Gateway.handle':40s} {hm:10.1f} {hp:8.1f}")
-    print(f"{'Gateway.handle without the observer step':40s} {sm:10.1f} {sp:8.1f}")
-    print(f"{'Gateway.handle, every observer call free':40s} {fm:10.1f} {fp:8.1f}")
-    print(f"\nspeed-up over the naive loop (goal ≥ {GOAL_MEDIAN:g}× median, ≥ {GOAL_P99:g}× p99)")
-    for name, (m, p) in (
-        ("Gateway.handle", (hm, hp)),
-        ("  without the step", (sm, sp)),
-        ("  observer free", (fm, fp)),
+    print(f"{'':44s} {'median µs':>10s} {'p99 µs':>8s}")
+    for key, label in (
+        ("a", "(a) naive, nominal gain"),
+        ("b", f"(b) naive, the {members}-member bank as shipped"),
+        ("handle", "Gateway.handle (compiled path)"),
+        ("python", "Gateway.handle, every frame through Python"),
+        ("no step", "  the same without the observer step"),
+        ("free", "  the same, every observer call free"),
+        ("kernel", "the kernel's step alone (a call from Python)"),
     ):
-        for anchor, (nm, npp) in (("(a)", (am, ap99)), ("(b)", (bm, bp))):
+        print(f"{label:44s} {st[key][0]:10.1f} {st[key][1]:8.1f}")
+    print(f"frames the compiled path took: {share:.1%} (the rest: Python)")
+    print(f"\nspeed-up over the naive loop (goal ≥ {GOAL_MEDIAN:g}× median, ≥ {GOAL_P99:g}× p99)")
+    for key, name in (
+        ("handle", "Gateway.handle"),
+        ("python", "  through Python"),
+        ("no step", "  without the step"),
+        ("free", "  observer free"),
+    ):
+        m, p = st[key]
+        for anchor in ("a", "b"):
+            nm, npp = st[anchor]
             ok = "met" if nm / m >= GOAL_MEDIAN and npp / p >= GOAL_P99 else "not met"
-            print(f"  {name:22s} vs {anchor}: {nm / m:5.2f}× median, {npp / p:5.2f}× p99   {ok}")
-    parts, rest, whole = sections(msgs, codec, observer)
-    print("\nwhere Gateway.handle's time goes (median per accelerometer frame)")
-    print(f"{'':46s} {'µs':>6s} {'share':>6s}")
-    for name, ns in sorted(parts.items(), key=lambda kv: -kv[1]):
-        print(f"{name:46s} {ns / 1000:6.2f} {ns / whole:6.0%}")
-    print(
-        f"{'the rest: dispatch, status, counters, glue':46s} {rest / 1000:6.2f} {rest / whole:6.0%}"
-    )
-    print(f"{'Gateway.handle':46s} {whole / 1000:6.2f}")
+            print(f"  {name:22s} vs ({anchor}): {nm / m:5.2f}× median, {npp / p:5.2f}× p99   {ok}")
+    for fast, title in ((True, "the compiled path"), (False, "every frame through Python")):
+        parts, rest, whole = sections(msgs, codec, observer, fast=fast)
+        print(f"\nwhere Gateway.handle's time goes, {title} (median per accelerometer frame)")
+        print(f"{'':52s} {'µs':>6s} {'share':>6s}")
+        for name, ns in sorted(parts.items(), key=lambda kv: -kv[1]):
+            print(f"{name:52s} {ns / 1000:6.2f} {ns / whole:6.0%}")
+        label = "the rest: dispatch, status, counters, glue"
+        if fast:
+            label = "the rest: dispatch, from_bytes, can.Message, glue"
+        print(f"{label:52s} {rest / 1000:6.2f} {rest / whole:6.0%}")
+        print(f"{'Gateway.handle':52s} {whole / 1000:6.2f}")
     return 0
 
 

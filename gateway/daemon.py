@@ -139,6 +139,20 @@ _isfinite = math.isfinite
 _from_bytes = int.from_bytes
 _Message = can.Message
 _WHY, _KERNEL_F = _fastpath.WHY, _fastpath.KERNEL_F
+# the state array's slots the Python path reads (gateway.fastpath)
+_DUTY_TIMEOUT_S = _fastpath.DUTY_TIMEOUT_S
+_FORCE_COUNTER = _fastpath.FORCE_COUNTER
+_FORCE_LIMIT_N = _fastpath.FORCE_LIMIT_N
+_FORCE_N = _fastpath.FORCE_N
+_HAS_Y = _fastpath.HAS_Y
+_INIT_SAMPLES = _fastpath.INIT_SAMPLES
+_LAST_DUTY = _fastpath.LAST_DUTY
+_SAMPLES = _fastpath.SAMPLES
+_SINCE_RESET = _fastpath.SINCE_RESET
+_SNAPSHOT_DUE = _fastpath.SNAPSHOT_DUE
+_STATUS_RAW = _fastpath.STATUS_RAW
+_Y_S = _fastpath.Y_S
+_Y_US = _fastpath.Y_US
 _WHY_SNAPSHOT, _WHY_STEPPED = _fastpath.WHY_SNAPSHOT, _fastpath.WHY_STEPPED
 
 
@@ -171,6 +185,7 @@ class Corner:
         self._tables = tabs
         C = self._C = _fastpath.new_state(self.accel, self.force, tabs)
         C[_fastpath.NSTATES] = self.observer.file.nstates
+        self._m = memoryview(C)  # the same values, read and written as floats
         C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0
         self.last_duty: float | None = None
@@ -231,108 +246,108 @@ class Corner:
 
     @property
     def samples(self) -> int:
-        return int(self._C.item(_fastpath.SAMPLES))
+        return int(self._m[_SAMPLES])
 
     @samples.setter
     def samples(self, value: int) -> None:
-        self._C[_fastpath.SAMPLES] = value
+        self._m[_SAMPLES] = value
 
     @property
     def force_n(self) -> float:
         """The force sent with the last sample (clamped to the plausible range)."""
-        return self._C.item(_fastpath.FORCE_N)
+        return self._m[_FORCE_N]
 
     @force_n.setter
     def force_n(self, value: float) -> None:
-        self._C[_fastpath.FORCE_N] = value
+        self._m[_FORCE_N] = value
 
     @property
     def force_counter(self) -> int:
         """The next force frame's E2E counter."""
-        return int(self._C.item(_fastpath.FORCE_COUNTER))
+        return int(self._m[_FORCE_COUNTER])
 
     @force_counter.setter
     def force_counter(self, value: int) -> None:
-        self._C[_fastpath.FORCE_COUNTER] = value
+        self._m[_FORCE_COUNTER] = value
 
     @property
     def _status_raw(self) -> int:
-        return int(self._C.item(_fastpath.STATUS_RAW))
+        return int(self._m[_STATUS_RAW])
 
     @_status_raw.setter
     def _status_raw(self, value: int) -> None:
-        self._C[_fastpath.STATUS_RAW] = value
+        self._m[_STATUS_RAW] = value
 
     @property
     def last_duty(self) -> float | None:
         """The loop's time of the last valid duty-cycle frame (None: none yet)."""
-        t = self._C.item(_fastpath.LAST_DUTY)
+        t = self._m[_LAST_DUTY]
         return None if t != t else t
 
     @last_duty.setter
     def last_duty(self, value: float | None) -> None:
-        self._C[_fastpath.LAST_DUTY] = math.nan if value is None else value
+        self._m[_LAST_DUTY] = math.nan if value is None else value
 
     @property
     def since_reset(self) -> int | None:
         """Samples since a reset (None: none)."""
-        k = self._C.item(_fastpath.SINCE_RESET)
+        k = self._m[_SINCE_RESET]
         return None if k < 0 else int(k)
 
     @since_reset.setter
     def since_reset(self, value: int | None) -> None:
-        self._C[_fastpath.SINCE_RESET] = -1.0 if value is None else value
+        self._m[_SINCE_RESET] = -1.0 if value is None else value
 
     @property
     def y_last(self) -> tuple[float, float] | None:
         """The last measurement stepped on."""
-        C = self._C
-        if C.item(_fastpath.HAS_Y) == 0.0:
+        C = self._m
+        if C[_HAS_Y] == 0.0:
             return None
-        return (C.item(_fastpath.Y_S), C.item(_fastpath.Y_US))
+        return (C[_Y_S], C[_Y_US])
 
     @y_last.setter
     def y_last(self, value: tuple[float, float] | None) -> None:
-        C = self._C
+        C = self._m
         if value is None:
-            C[_fastpath.HAS_Y] = 0.0
+            C[_HAS_Y] = 0.0
         else:
-            C[_fastpath.Y_S], C[_fastpath.Y_US] = value
-            C[_fastpath.HAS_Y] = 1.0
+            C[_Y_S], C[_Y_US] = value
+            C[_HAS_Y] = 1.0
 
     @property
     def _snapshot_due(self) -> bool:
-        return self._C.item(_fastpath.SNAPSHOT_DUE) != 0.0
+        return self._m[_SNAPSHOT_DUE] != 0.0
 
     @_snapshot_due.setter
     def _snapshot_due(self, value: bool) -> None:
-        self._C[_fastpath.SNAPSHOT_DUE] = 1.0 if value else 0.0
+        self._m[_SNAPSHOT_DUE] = 1.0 if value else 0.0
 
     @property
     def init_samples(self) -> int:
         """Samples of status INIT after start (and RESET after a reset)."""
-        return int(self._C.item(_fastpath.INIT_SAMPLES))
+        return int(self._m[_INIT_SAMPLES])
 
     @init_samples.setter
     def init_samples(self, value: int) -> None:
-        self._C[_fastpath.INIT_SAMPLES] = value
+        self._m[_INIT_SAMPLES] = value
 
     @property
     def _duty_timeout_s(self) -> float:
-        return self._C.item(_fastpath.DUTY_TIMEOUT_S)
+        return self._m[_DUTY_TIMEOUT_S]
 
     @_duty_timeout_s.setter
     def _duty_timeout_s(self, value: float) -> None:
-        self._C[_fastpath.DUTY_TIMEOUT_S] = value
+        self._m[_DUTY_TIMEOUT_S] = value
 
     @property
     def force_limit_n(self) -> float:
         """The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``)."""
-        return self._C.item(_fastpath.FORCE_LIMIT_N)
+        return self._m[_FORCE_LIMIT_N]
 
     @force_limit_n.setter
     def force_limit_n(self, value: float) -> None:
-        self._C[_fastpath.FORCE_LIMIT_N] = value
+        self._m[_FORCE_LIMIT_N] = value
 
     def _set_status(self, status: Status) -> None:
         if status is not self.status:

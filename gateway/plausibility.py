@@ -113,6 +113,7 @@ class SensorCheck:
         if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
             raise ValueError(f"SensorCheck: state of {SLOTS} float64 values expected")
         self._a: np.ndarray = self.state
+        self._m = memoryview(self.state)  # the same values, read and written as floats
         rails = []
         for name in (self.sprung, self.unsprung):
             s = self.codec.message.get_signal_by_name(name)
@@ -139,7 +140,7 @@ class SensorCheck:
         self.flags: SensorFault = _NONE
         self.faulted = False  #: any flag raised (``flags`` is not NONE)
         # the last values; NaN before the first frame (no value equals it)
-        a = self._a
+        a = self._m
         a[LAST_S] = a[LAST_US] = math.nan
         a[SAME_S] = a[SAME_US] = 0.0  # frames each channel repeated its value
         a[STUCK] = 0.0
@@ -149,7 +150,7 @@ class SensorCheck:
 
     def forget_innovation(self) -> None:
         """Learn the innovation scale afresh (after the observer was reset)."""
-        a = self._a
+        a = self._m
         a[VAR_S] = a[VAR_US] = 0.0  # σ̂² of the innovation per channel (0: not yet known)
         a[SEEN] = 0.0
         a[BURST] = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
@@ -158,53 +159,53 @@ class SensorCheck:
     @property
     def faulted(self) -> bool:
         """Any flag raised (``flags`` is not NONE)."""
-        return self._a.item(FAULTED) != 0.0
+        return self._m[FAULTED] != 0.0
 
     @faulted.setter
     def faulted(self, value: bool) -> None:
-        self._a[FAULTED] = 1.0 if value else 0.0
+        self._m[FAULTED] = 1.0 if value else 0.0
 
     @property
     def stuck_frames(self) -> int:
         """How many frames the stuck channel has repeated its value."""
-        return int(self._a.item(STUCK))
+        return int(self._m[STUCK])
 
     @property
     def nis(self) -> float:
         """Mean ν²/σ̂² over the channels, exponential (1/256)."""
-        return self._a.item(NIS)
+        return self._m[NIS]
 
     @property
     def _seen(self) -> int:
-        return int(self._a.item(SEEN))
+        return int(self._m[SEEN])
 
     @property
     def _var_s(self) -> float:
-        return self._a.item(VAR_S)
+        return self._m[VAR_S]
 
     @property
     def _var_us(self) -> float:
-        return self._a.item(VAR_US)
+        return self._m[VAR_US]
 
     @property
     def _burst(self) -> float:
-        return self._a.item(BURST)
+        return self._m[BURST]
 
     @property
     def noise_ratio(self) -> float:
         """How many times its expected size the recent innovation is (the mean ν²/σ̂² over
         about ``BURST_FRAMES`` frames, at least 1): the sensor noise the recent frames show
         against the steady state's, e.g. between the flagged frames of a noise burst."""
-        return max(1.0, self._a.item(BURST))
+        return max(1.0, self._m[BURST])
 
     def check_values(self, zs: float, zus: float) -> SensorFault:
         """Flags raised by the values alone (railed, beyond physical limits, stuck)."""
-        a = self._a
-        last_s, last_us, same_s, same_us = a[LAST_S : SAME_US + 1].tolist()
-        same_s = int(same_s) + 1 if zs == last_s else 0
-        same_us = int(same_us) + 1 if zus == last_us else 0
+        a = self._m
+        same_s = int(a[SAME_S]) + 1 if zs == a[LAST_S] else 0
+        same_us = int(a[SAME_US]) + 1 if zus == a[LAST_US] else 0
         stuck = same_s if same_s > same_us else same_us
-        a[LAST_S], a[LAST_US], a[SAME_S], a[SAME_US], a[STUCK] = zs, zus, same_s, same_us, stuck
+        a[LAST_S], a[LAST_US] = zs, zus
+        a[SAME_S], a[SAME_US], a[STUCK] = float(same_s), float(same_us), float(stuck)
         if (
             self._lo_s < zs < self._hi_s
             and self._lo_us < zus < self._hi_us
@@ -248,8 +249,8 @@ class SensorCheck:
         observer's innovation variance over its steady state's: > 1 after a gap or refused
         frames, ``LossGain.innovation_scale``): r = ν² / (max(σ̂², floor)·scale) per channel,
         and the sustained mean of min(r, ``NIS_LIMIT``)."""
-        a = self._a
-        seen, var_s, var_us, burst = a[SEEN : BURST + 1].tolist()
+        a = self._m
+        seen, var_s, var_us, burst = a[SEEN], a[VAR_S], a[VAR_US], a[BURST]
         if seen < 256 or not (_isfinite(nu_s) and _isfinite(nu_us)):
             return _NONE  # not yet learnt; or the observer's state is broken, not the data:
             #               the loop's divergence check resets it
@@ -274,14 +275,14 @@ class SensorCheck:
         σ̂² ← σ̂² + (min(ν², ``LEARN_CLIP`` σ̂²) − σ̂²) / min(seen, 256)."""
         if not (_isfinite(nu_s) and _isfinite(nu_us)):
             return
-        a = self._a
-        seen_f, var_s, var_us, _, nis = a[SEEN : NIS + 1].tolist()
-        seen = int(seen_f)
+        a = self._m
+        seen, var_s, var_us = int(a[SEEN]), a[VAR_S], a[VAR_US]
         floor = self._floor
         top_s = floor if floor > var_s else var_s  # max(σ̂², floor)
         top_us = floor if floor > var_us else var_us
         q_s, q_us = nu_s * nu_s, nu_us * nu_us
         if seen >= 256:
+            nis = a[NIS]
             a[NIS] = nis + (0.5 * (q_s / top_s + q_us / top_us) - nis) / 256.0
             clip = LEARN_CLIP * top_s  # from 257 frames on: ν² clipped at LEARN_CLIP σ̂²
             if clip < q_s:
@@ -292,7 +293,7 @@ class SensorCheck:
             w = _W_STEADY
         else:
             w = 1.0 / (seen + 1)
-        a[SEEN] = seen + 1
+        a[SEEN] = float(seen + 1)
         a[VAR_S] = var_s + (q_s - var_s) * w
         a[VAR_US] = var_us + (q_us - var_us) * w
 

@@ -67,12 +67,13 @@ class SequenceMonitor:
         self.state = np.zeros(SLOTS) if state is None else state
         if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
             raise ValueError(f"SequenceMonitor: state of {SLOTS} float64 values expected")
+        self._m = memoryview(self.state)  # the same values, read and written as floats
         self.period_s = period_s
         self.reset()
 
     def reset(self) -> None:
         """Forget the sequence (the next valid frame is accepted as the first)."""
-        s = self.state
+        s = self._m
         s[LAST] = s[REJECTED] = -1.0  # None: no frame accepted, none rejected
         s[LAST_T] = s[REJECTED_T] = 0.0
         s[JITTER] = 1.0  # mean |Δt/T − 1| of in-sequence frames
@@ -80,41 +81,41 @@ class SequenceMonitor:
     @property
     def period_s(self) -> float | None:
         """The sender's cycle (None: irregular)."""
-        p = self.state.item(PERIOD)
+        p = self._m[PERIOD]
         return p if p > 0.0 else None
 
     @period_s.setter
     def period_s(self, value: float | None) -> None:
         if value is not None and not value > 0.0:
             raise ValueError(f"SequenceMonitor: period_s = {value!r}: expected > 0 or None")
-        self.state[PERIOD] = 0.0 if value is None else value
+        self._m[PERIOD] = 0.0 if value is None else float(value)
 
     @property
     def last(self) -> int | None:
         """Counter of the last accepted frame."""
-        c = self.state.item(LAST)
+        c = self._m[LAST]
         return None if c < 0 else int(c)
 
     @property
     def last_t(self) -> float:
         """Its receive timestamp."""
-        return self.state.item(LAST_T)
+        return self._m[LAST_T]
 
     @property
     def rejected(self) -> int | None:
         """Counter of the frame just rejected (if any)."""
-        c = self.state.item(REJECTED)
+        c = self._m[REJECTED]
         return None if c < 0 else int(c)
 
     @property
     def rejected_t(self) -> float:
         """Its receive timestamp."""
-        return self.state.item(REJECTED_T)
+        return self._m[REJECTED_T]
 
     @property
     def jitter(self) -> float:
         """Mean |Δt/T − 1| of in-sequence frames (exponential, 1/32)."""
-        return self.state.item(JITTER)
+        return self._m[JITTER]
 
     @property
     def regular(self) -> bool:
@@ -133,8 +134,15 @@ class SequenceMonitor:
         """Rules 2 – 7 for a frame whose E2E protection passed (rule 1; the loop's
         :meth:`~gateway.codec.FrameCodec.unpacker` checks it while decoding): (status,
         samples lost before it) from its counter ``c`` and receive timestamp."""
-        s = self.state
-        last_f, last_t, rejected_f, rejected_t, jitter, period_f = s.tolist()
+        s = self._m
+        last_f, last_t, rejected_f, rejected_t, jitter = (
+            s[LAST],
+            s[LAST_T],
+            s[REJECTED],
+            s[REJECTED_T],
+            s[JITTER],
+        )
+        period_f = s[PERIOD]
         if last_f < 0:
             self._accept(c, timestamp)
             return _NEXT
@@ -193,5 +201,5 @@ class SequenceMonitor:
         )
 
     def _accept(self, counter: int, timestamp: float) -> None:
-        s = self.state
+        s = self._m
         s[LAST], s[LAST_T], s[REJECTED] = counter, timestamp, -1.0
