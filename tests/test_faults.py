@@ -297,7 +297,7 @@ def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch
     loop = gw.corners["RL"]
     accel = loop.accel
     calls = {"n": 0}
-    real = loop.observer.step
+    real = loop.observer.after_step  # what every step, compiled path or not, goes through
 
     def flaky(*a, **kw):
         calls["n"] += 1
@@ -305,7 +305,7 @@ def test_an_exception_in_one_frame_is_contained_and_the_corner_reset(monkeypatch
             raise RuntimeError("boom")
         return real(*a, **kw)
 
-    monkeypatch.setattr(loop.observer, "step", flaky)
+    monkeypatch.setattr(loop.observer, "after_step", flaky)
     outs = [
         gw.handle(
             can.Message(
@@ -545,6 +545,7 @@ def test_the_state_a_stuck_run_goes_back_to_is_the_one_it_was_taken_at(monkeypat
     ]
     lazy, eager = Gateway(Config()), Gateway(Config())
     loop = eager.corners["RL"]
+    loop.set_fast(False)  # every step through Observer.step, copied before it
     for name in ("step", "skip", "restore", "reset"):  # copied before any change: eagerly
         _before(monkeypatch, loop.observer, name, lambda *_, **__: loop._keep_snapshot())
     undone, copies = [], []
