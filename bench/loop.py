@@ -267,9 +267,10 @@ def interleaved(
         python_frames[0] += 1
         return python(*args)
 
-    fast._on_accel = counted  # type: ignore[method-assign]
+    fast._on_accel = counted  # type: ignore[method-assign,assignment]
     alone = Observer(observer)  # the kernel's step alone, on its own state
     kstep, P, S, nogain = alone._step_k, alone._P, alone._S, alone._nogain
+    unpack = fast.accel.unpacker(("SprungAccel", "UnsprungAccel"))
     db = codec.db
     u = 0.0
     keys = ("a", "b", "handle", "python", "no step", "free", "kernel")
@@ -286,7 +287,9 @@ def interleaved(
             continue
         if msg.arbitration_id != accel_id:
             continue
-        zs, zus = fast.accel.unpacker(("SprungAccel", "UnsprungAccel"))(msg.data)[1:]
+        decoded = unpack(msg.data)
+        assert decoded is not None
+        zs, zus = decoded[1:]
         t0 = clock()
         naive_a(msg.data, u)
         t1 = clock()

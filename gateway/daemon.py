@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import cast
 
 import can
 
@@ -185,7 +186,7 @@ class Corner:
         self._tables = tabs
         C = self._C = _fastpath.new_state(self.accel, self.force, tabs)
         C[_fastpath.NSTATES] = self.observer.file.nstates
-        self._m = memoryview(C)  # the same values, read and written as floats
+        self._m = cast("memoryview[float]", C.data)  # the same values, as floats
         C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0
         self.last_duty: float | None = None
@@ -234,8 +235,9 @@ class Corner:
         path = None
         if fast and self._tables is not None:
             path = _fastpath.select(getattr(self.observer, "kernel", ""))
-        self._check_step = None if path is None else path.check_step
-        self._finish = None if path is None else path.finish
+        self._check_step: Callable[..., float] | None = None if path is None else path.check_step
+        # called only after check_step (the interpreted one when there is none, unused)
+        self._finish: Callable[..., int] = _fastpath.finish if path is None else path.finish
 
     @property
     def fast_active(self) -> bool:
@@ -326,27 +328,30 @@ class Corner:
     @property
     def init_samples(self) -> int:
         """Samples of status INIT after start (and RESET after a reset)."""
-        return int(self._m[_INIT_SAMPLES])
+        return self._init_samples_v
 
     @init_samples.setter
     def init_samples(self, value: int) -> None:
+        self._init_samples_v = value  # a plain copy for the Python path
         self._m[_INIT_SAMPLES] = value
 
     @property
     def _duty_timeout_s(self) -> float:
-        return self._m[_DUTY_TIMEOUT_S]
+        return self._duty_timeout_s_v
 
     @_duty_timeout_s.setter
     def _duty_timeout_s(self, value: float) -> None:
+        self._duty_timeout_s_v = value  # a plain copy for the Python path
         self._m[_DUTY_TIMEOUT_S] = value
 
     @property
     def force_limit_n(self) -> float:
         """The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``)."""
-        return self._m[_FORCE_LIMIT_N]
+        return self._force_limit_n_v
 
     @force_limit_n.setter
     def force_limit_n(self, value: float) -> None:
+        self._force_limit_n_v = value  # a plain copy for the Python path
         self._m[_FORCE_LIMIT_N] = value
 
     def _set_status(self, status: Status) -> None:
@@ -430,7 +435,6 @@ class Corner:
         """The compiled path's end after its step, for a frame called again (a snapshot)."""
         obs = self.observer
         force = obs.after_step(force, self.u)
-        assert self._finish is not None
         if self._finish(obs._S, self._C, force, obs._sel):
             return self._conclude(force, False, now)
         self.last_accel = now
@@ -523,7 +527,7 @@ class Corner:
         since = self.since_reset
         if since is not None:
             self.since_reset = since = since + 1
-        limit = self.force_limit_n
+        limit = self._force_limit_n_v
         self.force_n = force = -limit if force < -limit else limit if force > limit else force
         self.samples = samples = self.samples + 1
         self.counters.accel += 1
@@ -531,12 +535,12 @@ class Corner:
         # the status, in the module's order of precedence: not STALE with this sample
         # (STALE is the timer's: tick); faulted is update's verdict
         last_duty = self.last_duty
-        init_samples = self.init_samples
+        init_samples = self._init_samples_v
         if faulted:
             status_now = _SENSOR_FAULT
         elif since is not None and since < init_samples:
             status_now = _RESET
-        elif last_duty is None or now - last_duty > self._duty_timeout_s:
+        elif last_duty is None or now - last_duty > self._duty_timeout_s_v:
             status_now = _DEGRADED
         elif samples < init_samples:
             status_now = _INIT

@@ -140,10 +140,10 @@ def new_state(accel: FrameCodec, force: FrameCodec, tabs: tuple[tuple, tuple] | 
 
 def frame_view(C: np.ndarray, length: int) -> memoryview:
     """The force frame's payload as :func:`finish` leaves it (``bytearray(view)`` copies it)."""
-    return memoryview(C.view(np.uint8)[8 * FRAME : 8 * FRAME + length])
+    return C.view(np.uint8)[8 * FRAME : 8 * FRAME + length].data
 
 
-def check_step(P, S, C, payload, t, u, sel, now):  # type: ignore[no-untyped-def]
+def check_step(P, S, C, payload, t, u, sel, now):
     """A plain frame's check, decoding and step (module docstring): F̂ₖ of member ``sel``
     before the hooks, or NaN with the reason in ``C[WHY]`` (``payload``: the frame's bytes
     as a little-endian signed integer, ``t`` its receive timestamp, ``now`` the loop's
@@ -287,7 +287,7 @@ def check_step(P, S, C, payload, t, u, sel, now):  # type: ignore[no-untyped-def
     return force
 
 
-def finish(S, C, force, sel):  # type: ignore[no-untyped-def]
+def finish(S, C, force, sel):
     """After ``Observer.after_step``: 1 (nothing changed) if the state diverged, else 0
     with the sample counted, F̂ₖ clamped into ``FORCE_N`` and the force frame's payload in
     ``FRAME`` (F̂ₖ, x₁, x₂ − x₄ of member ``sel``, the status, counter and CRC)."""

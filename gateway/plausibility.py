@@ -26,6 +26,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -113,7 +114,7 @@ class SensorCheck:
         if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
             raise ValueError(f"SensorCheck: state of {SLOTS} float64 values expected")
         self._a: np.ndarray = self.state
-        self._m = memoryview(self.state)  # the same values, read and written as floats
+        self._m = cast("memoryview[float]", self.state.data)  # the same values, as floats
         rails = []
         for name in (self.sprung, self.unsprung):
             s = self.codec.message.get_signal_by_name(name)

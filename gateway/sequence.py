@@ -35,6 +35,8 @@ or an unpaced replay, where arrival times say nothing and the counter alone deci
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
@@ -67,7 +69,7 @@ class SequenceMonitor:
         self.state = np.zeros(SLOTS) if state is None else state
         if self.state.shape != (SLOTS,) or self.state.dtype != np.float64:
             raise ValueError(f"SequenceMonitor: state of {SLOTS} float64 values expected")
-        self._m = memoryview(self.state)  # the same values, read and written as floats
+        self._m = cast("memoryview[float]", self.state.data)  # the same values, as floats
         self.period_s = period_s
         self.reset()
 
