@@ -86,13 +86,13 @@ def _lockstep(faults, seed: int, duration_s: float, *, every_frame: bool = True,
             assert _state(fast) == _state(slow), t
     assert _state(fast) == _state(slow)
     assert fast.counters() == slow.counters()
-    taken["compiled"] = loop.counters.accel - taken["python"]
+    taken["compiled"] = loop.counters.accel + loop.counters.rejected - taken["python"]
     return fast, taken, answered
 
 
 @needs_numba
 def test_plain_frames_take_the_compiled_path_with_the_python_paths_bits():
-    gw, taken, answered = _lockstep((), 1, 1.5)
+    _, taken, answered = _lockstep((), 1, 1.5)
     assert answered > 1400
     assert taken["compiled"] > 0.9 * answered  # a held value, a decision: the rest
 
@@ -112,7 +112,8 @@ def test_plain_frames_take_the_compiled_path_with_the_python_paths_bits():
     ids=["loss-reorder", "crc-length", "counter", "stuck", "railed-noise", "offset", "duty"],
 )
 def test_under_faults_every_frame_and_state_is_the_python_paths(faults):
-    _lockstep(faults, 3, 1.2)
+    _, taken, _ = _lockstep(faults, 3, 1.2)
+    assert taken["compiled"] > 0 and taken["python"] > 1  # both paths, one after the other
 
 
 @needs_numba
