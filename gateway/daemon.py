@@ -506,9 +506,10 @@ class Corner:
                     force = obs.step(zs, zus, self.u)
                     sensor.learn(nu_s, nu_us)
             if not flags:
-                self.y_last = (zs, zus)
+                m = self._m  # y_last = (zs, zus), through the shared state's slots
+                m[_Y_S], m[_Y_US], m[_HAS_Y] = zs, zus, 1.0
                 if moved:  # the snapshot is this state, copied when it next moves
-                    self._snapshot_due = True
+                    m[_SNAPSHOT_DUE] = 1.0
         was_faulted = sensor.faulted
         # update changes nothing on a plausible frame of a sensor that is not faulted
         faulted = sensor.update(flags)[0] if flags or was_faulted else False
@@ -524,23 +525,24 @@ class Corner:
         if not obs.bounded(STATE_BOUND):
             self._reset_observer("diverged")
             force = self.force_n
-        since = self.since_reset
-        if since is not None:
-            self.since_reset = since = since + 1
+        m = self._m  # since_reset, force_n, samples, last_duty: the shared state's slots
+        since = m[_SINCE_RESET]  # −1: none
+        if since >= 0.0:
+            m[_SINCE_RESET] = since = since + 1.0
         limit = self._force_limit_n_v
-        self.force_n = force = -limit if force < -limit else limit if force > limit else force
-        self.samples = samples = self.samples + 1
+        m[_FORCE_N] = force = -limit if force < -limit else limit if force > limit else force
+        m[_SAMPLES] = samples = m[_SAMPLES] + 1.0
         self.counters.accel += 1
         self.last_accel = now
         # the status, in the module's order of precedence: not STALE with this sample
         # (STALE is the timer's: tick); faulted is update's verdict
-        last_duty = self.last_duty
+        last_duty = m[_LAST_DUTY]  # NaN: none yet
         init_samples = self._init_samples_v
         if faulted:
             status_now = _SENSOR_FAULT
-        elif since is not None and since < init_samples:
+        elif since >= 0.0 and since < init_samples:
             status_now = _RESET
-        elif last_duty is None or now - last_duty > self._duty_timeout_s_v:
+        elif last_duty != last_duty or now - last_duty > self._duty_timeout_s_v:
             status_now = _DEGRADED
         elif samples < init_samples:
             status_now = _INIT
@@ -751,9 +753,10 @@ class Corner:
         if not (_isfinite(deflection) and _isfinite(velocity) and _isfinite(force)):
             deflection = velocity = 0.0
             force = 0.0
-        counter = self.force_counter
-        self.force_counter = (counter + 1) % COUNTER_MODULO
-        return self._frame_force(counter, force, deflection, velocity, self._status_raw)
+        m = self._m
+        counter = int(m[_FORCE_COUNTER])
+        m[_FORCE_COUNTER] = (counter + 1) % COUNTER_MODULO
+        return self._frame_force(counter, force, deflection, velocity, int(m[_STATUS_RAW]))
 
     def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
         """The last sample for the recorder: both frames and ``/observer/<corner>``."""

@@ -6,6 +6,8 @@ from dataclasses import replace
 import can
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gateway import fastpath
 from gateway.codec import NetworkCodec
@@ -210,3 +212,54 @@ def test_a_dbc_the_compiled_codec_cannot_run_leaves_the_python_path():
         assert fastpath.tables(accel, force, ("SprungAccel", "UnsprungAccel"), ()) is None
     finally:
         force._fields = keep
+
+
+@functools.cache
+def _corner_after(frames: int):
+    """A corner's state arrays after ``frames`` plain frames (copied for each use)."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    for t, msg, _ in frame_stream(_sim(0.6), loop.accel, loop.duty, None, None)[:frames]:
+        gw.handle(msg, t)
+    return loop
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@needs_numba
+@settings(max_examples=300, deadline=None)
+@given(
+    force=st.one_of(
+        _finite, st.floats(-400, 400), st.integers(-40000, 40000).map(lambda k: k * 0.005)
+    ),
+    deflection=st.one_of(_finite, st.floats(-0.4, 0.4)),
+    velocity=st.one_of(_finite, st.floats(-4, 4)),
+    counter=st.integers(0, 14),
+    status=st.integers(0, 5),
+)
+def test_the_compiled_encoder_packs_the_generated_packers_bytes(
+    force, deflection, velocity, counter, status
+):
+    """finish's force frame against FrameCodec.framer's, the values clamped as the loop
+    clamps them (halfway raws round half to even in both)."""
+    loop = _corner_after(50)
+    comp = fastpath.compiled()
+    C, S = loop._C.copy(), loop.observer._S.copy()
+    n = loop.observer.file.nstates
+    sel = loop.observer._sel
+    S[sel, n], S[sel, n + 1], S[sel, n + 3] = deflection, velocity, 0.0
+    C[fastpath.FORCE_COUNTER], C[fastpath.STATUS_RAW] = counter, status
+    assert comp.finish(S, C, force, sel) == 0
+    limit = loop.force_limit_n
+    clamped = -limit if force < -limit else limit if force > limit else force
+    want = loop._frame_force(counter, clamped, deflection, velocity - 0.0, status)
+    assert bytes(fastpath.frame_view(C, loop.force.length)) == bytes(want.data)
+    assert C[fastpath.FORCE_N] == clamped and C[fastpath.FORCE_COUNTER] == (counter + 1) % 15
+
+
+def test_the_compiled_path_is_cached_on_the_kernels_source_too():
+    if not COMPILED:
+        pytest.skip("the compiled kernel cannot run here")
+    stamp = fastpath.compiled().check_step._cache._cache_file._source_stamp
+    assert fastpath._kernel_digest()[0] in stamp
