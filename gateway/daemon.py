@@ -184,8 +184,7 @@ class Corner:
         # one state array for both paths: the sequence's, the sensor check's, the corner's
         tabs = _fastpath.tables(self.accel, self.force, ACCEL_SIGNALS, _FORCE_PACKED)
         self._tables = tabs
-        C = self._C = _fastpath.new_state(self.accel, self.force, tabs)
-        C[_fastpath.NSTATES] = self.observer.file.nstates
+        C = self._C = _fastpath.new_state(self.accel, self.force, tabs, self.observer.file.nstates)
         self._m = cast("memoryview[float]", C.data)  # the same values, as floats
         C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0

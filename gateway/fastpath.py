@@ -74,7 +74,9 @@ _C = SENSOR + _pl.SLOTS
     DUTY_TIMEOUT_S,
     FORCE_LIMIT_N,
     STATE_BOUND,
-    NSTATES,  # the observer's n: ŷ at 2n + 3, the bound at row 0, 2n + 5 (gateway.kernel)
+    NSTATES,  # the observer's n: x̂ in columns n … 2n − 1 of the kernel's state
+    YHAT_COLUMN,  # ŷ = C x̂⁻ in the kernel's state (kernel.yhat_column)
+    BOUND_COLUMN,  # max |x̂⁻| in its row 0 (kernel.bound_column)
     WHY,  # why check_step returned NaN (the WHY_* codes)
     KERNEL_F,  # the kernel's F̂ when check_step hands a stepped frame back (WHY_STEPPED)
     FRAME,  # the force frame's payload, 8 bytes in one slot
@@ -83,7 +85,7 @@ _C = SENSOR + _pl.SLOTS
     FORCE_LENGTH,
     FORCE_ID_CRC,
     FORCE_SIGNALS,  # rows of the force message's encode table
-) = range(_C, _C + 23)
+) = range(_C, _C + 25)
 ACCEL_TABLE = FORCE_SIGNALS + 1  #: 2 rows of 5: (start, bits, sign, scale, offset)
 FORCE_TABLE = ACCEL_TABLE + 10  #: rows of 8, FrameCodec.encode_table
 _DECODE_ROW, _ENCODE_ROW = 5, 8
@@ -123,11 +125,17 @@ def tables(
     return dec, enc
 
 
-def new_state(accel: FrameCodec, force: FrameCodec, tabs: tuple[tuple, tuple] | None) -> np.ndarray:
-    """A corner's state array with its constants; the changing slots are set by the
-    objects that own them (``SequenceMonitor.reset``, ``SensorCheck.reset``, the corner)."""
+def new_state(
+    accel: FrameCodec, force: FrameCodec, tabs: tuple[tuple, tuple] | None, nstates: int
+) -> np.ndarray:
+    """A corner's state array with its constants (``nstates``: the observer's n); the
+    changing slots are set by the objects that own them (``SequenceMonitor.reset``,
+    ``SensorCheck.reset``, the corner)."""
     enc = tabs[1] if tabs is not None else ()
     C = np.zeros(FORCE_TABLE + _ENCODE_ROW * len(enc))
+    C[NSTATES] = nstates
+    C[YHAT_COLUMN] = _kernel.yhat_column(nstates)
+    C[BOUND_COLUMN] = _kernel.bound_column(nstates)
     if tabs is not None:
         dec, enc = tabs
         C[ACCEL_LENGTH], C[ACCEL_ID_CRC] = accel.length, accel.id_crc
@@ -206,8 +214,9 @@ def check_step(P, S, C, payload, t, u, sel, now):
         return math.nan
     # the innovation gate (SensorCheck.check_innovation, scale 1)
     n = int(C[NSTATES])
-    nu_s = zs - S[sel, 2 * n + 3]
-    nu_us = zus - S[sel, 2 * n + 4]
+    yc = int(C[YHAT_COLUMN])
+    nu_s = zs - S[sel, yc]
+    nu_us = zus - S[sel, yc + 1]
     finite = math.isfinite(nu_s) and math.isfinite(nu_us)
     gate = C[k + _pl.SEEN] >= 256.0 and finite
     burst = C[k + _pl.BURST]
@@ -292,7 +301,7 @@ def finish(S, C, force, sel):
     with the sample counted, F̂ₖ clamped into ``FORCE_N`` and the force frame's payload in
     ``FRAME`` (F̂ₖ, x₁, x₂ − x₄ of member ``sel``, the status, counter and CRC)."""
     n = int(C[NSTATES])
-    if not S[0, 2 * n + 5] < C[STATE_BOUND]:
+    if not S[0, int(C[BOUND_COLUMN])] < C[STATE_BOUND]:
         return 1
     since = C[SINCE_RESET]
     if since >= 0.0:

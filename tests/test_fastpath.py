@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import fastpath
+from gateway import fastpath, kernel
 from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.daemon import Gateway
@@ -18,8 +18,8 @@ from gateway.kernel import KernelUnavailableError
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
-try:
-    fastpath.compiled()
+try:  # where the kernel compiles, the compiled path must build (its tests fail, not skip)
+    kernel.compiled()
     COMPILED = True
 except KernelUnavailableError:
     COMPILED = False
