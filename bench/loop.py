@@ -9,20 +9,23 @@ steps the observer, encodes the force frame and sends it, timed per frame with
 send the same frame back): the ratio is what the gateway adds on top of python-can.
 
 Second table, no bus, interleaved frame by frame on the same frames (receive timestamps
-at 1 kHz): ``Gateway.handle`` (E2E check and sequence, decode, plausibility, observer
-step, encode, force frame), the same with the observer's step taken out (timed inside it
-and subtracted), the same with every observer call answered at once by a stand-in (no
-estimate: what the loop costs whatever the observer; a numpy step also slows the code
-around it, through its allocations and the caches it evicts), and two naive anchors
-with the same libraries, no E2E and no checks: ``cantools`` ``decode_message``, a numpy
-step, ``encode_message``; (a) of the nominal gain alone, (b) of the observer as shipped
-(its adaptation bank: every member stacked in one numpy step, the lowest averaged NIS
-gives the force). The goals: ≥ 4× faster than the naive loop at the median, ≥ 3× at p99.
+at 1 kHz): ``Gateway.handle`` (the compiled path, ``gateway.fastpath``, for every plain
+frame: E2E check and sequence, decode, plausibility, observer step, encode), the same
+with every frame through Python (``Corner.set_fast(False)``), that with the observer's
+step taken out (timed inside it and subtracted) and with every observer call answered at
+once by a stand-in (no estimate: what the Python loop costs whatever the observer; a numpy
+step also slows the code around it, through its allocations and the caches it evicts),
+the kernel's step alone (called from Python on an observer of its own), and two naive
+anchors with the same libraries, no E2E and no checks: ``cantools`` ``decode_message``, a
+numpy step, ``encode_message``; (a) of the nominal gain alone, (b) of the observer as
+shipped (its adaptation bank: every member stacked in one numpy step, the lowest averaged
+NIS gives the force). The goals: ≥ 4× faster than the naive loop at the median, ≥ 3× at
+p99.
 
-Third table: where the time of ``Gateway.handle`` goes, mean per accelerometer frame
-(each part timed inside a wrapper, the timer's own cost subtracted; "the rest" is the
-loop's own code between the parts). Figures depend on the machine's load: compare the
-ratios, which come from the same run.
+Third and fourth tables: where the time of ``Gateway.handle`` goes on the compiled path
+and through Python, median per accelerometer frame (each part timed inside a wrapper,
+the timer's own cost subtracted; "the rest" is the loop's own code between the parts).
+Figures depend on the machine's load: compare the ratios, which come from the same run.
 """
 
 from __future__ import annotations
