@@ -235,6 +235,7 @@ class Corner:
         if fast and self._tables is not None:
             path = _fastpath.select(getattr(self.observer, "kernel", ""))
         self._check_step: Callable[..., float] | None = None if path is None else path.check_step
+        self._plain = self._is_plain()
         # called only after check_step (the interpreted one when there is none, unused)
         self._finish: Callable[..., int] = _fastpath.finish if path is None else path.finish
 
@@ -444,15 +445,18 @@ class Corner:
         self, data: bytes | bytearray, now: float, timestamp: float = 0.0
     ) -> can.Message | None:
         """One sample through Python (every frame the compiled path does not take)."""
+        if self._check_step is None:
+            return self._on_accel_python(data, now, timestamp)
         try:
             return self._on_accel_python(data, now, timestamp)
         finally:
-            gain = self.loss_gain
-            self._plain = (
-                self._repair is None
-                and self._rejected is None
-                and (gain is None or not gain.active)
-            )
+            self._plain = self._is_plain()
+
+    def _is_plain(self) -> bool:
+        """Nothing held in Python that the compiled path does not see: no repair or late
+        frame held, no bridging after a gap."""
+        gain = self.loss_gain
+        return self._repair is None and self._rejected is None and (gain is None or not gain.active)
 
     def _on_accel_python(
         self, data: bytes | bytearray, now: float, timestamp: float

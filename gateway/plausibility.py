@@ -206,7 +206,7 @@ class SensorCheck:
         same_us = int(a[SAME_US]) + 1 if zus == a[LAST_US] else 0
         stuck = same_s if same_s > same_us else same_us
         a[LAST_S], a[LAST_US] = zs, zus
-        a[SAME_S], a[SAME_US], a[STUCK] = float(same_s), float(same_us), float(stuck)
+        a[SAME_S], a[SAME_US], a[STUCK] = same_s, same_us, stuck
         if (
             self._lo_s < zs < self._hi_s
             and self._lo_us < zus < self._hi_us
@@ -294,7 +294,7 @@ class SensorCheck:
             w = _W_STEADY
         else:
             w = 1.0 / (seen + 1)
-        a[SEEN] = float(seen + 1)
+        a[SEEN] = seen + 1
         a[VAR_S] = var_s + (q_s - var_s) * w
         a[VAR_US] = var_us + (q_us - var_us) * w
 

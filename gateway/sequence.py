@@ -137,17 +137,11 @@ class SequenceMonitor:
         :meth:`~gateway.codec.FrameCodec.unpacker` checks it while decoding): (status,
         samples lost before it) from its counter ``c`` and receive timestamp."""
         s = self._m
-        last_f, last_t, rejected_f, rejected_t, jitter = (
-            s[LAST],
-            s[LAST_T],
-            s[REJECTED],
-            s[REJECTED_T],
-            s[JITTER],
-        )
-        period_f = s[PERIOD]
+        last_f = s[LAST]
         if last_f < 0:
             self._accept(c, timestamp)
             return _NEXT
+        last_t, rejected_f, jitter, period_f = s[LAST_T], s[REJECTED], s[JITTER], s[PERIOD]
         last = int(last_f)
         rejected = None if rejected_f < 0 else int(rejected_f)
         period = period_f if period_f > 0.0 else None
@@ -181,7 +175,9 @@ class SequenceMonitor:
         if (
             rejected is not None
             and c == (rejected + 1) % COUNTER_MODULO
-            and (not regular or period is None or 0.5 <= (timestamp - rejected_t) / period <= 1.5)
+            and (
+                not regular or period is None or 0.5 <= (timestamp - s[REJECTED_T]) / period <= 1.5
+            )
         ):
             self._accept(c, timestamp)
             return E2EStatus.RESTART, 1
