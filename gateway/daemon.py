@@ -394,7 +394,9 @@ class Corner:
         A plain frame (``gateway.fastpath``) goes through the compiled check and step, the
         observer's hooks, the compiled encode; any other through :meth:`_on_accel`."""
         check_step = self._check_step
-        if check_step is None or not self._plain or len(data) != self._accel_length:
+        if check_step is None:  # no compiled path here
+            return self._on_accel_python(data, now, timestamp)
+        if not self._plain or len(data) != self._accel_length:
             return self._on_accel(data, now, timestamp)
         obs = self.observer
         C = self._C
