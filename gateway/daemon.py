@@ -644,22 +644,31 @@ class Gateway:
         assert self.bus is not None, "send before open()"
         try:
             self.bus.send(msg, timeout=0.001)
-            loop.counters.sent += 1
-            if self._stamp_sent:
-                msg.timestamp = time.time()
         except can.CanError as err:
-            loop.counters.send_errors += 1
-            if loop.counters.send_errors in (1, 10, 100, 1000):
-                log.warning(
-                    "corner %s: send failed (%d so far): %s",
-                    loop.corner,
-                    loop.counters.send_errors,
-                    err,
-                )
+            self._send_failed(loop, err)
+            return
+        loop.counters.sent += 1
+        if self._stamp_sent:
+            msg.timestamp = time.time()
+
+    def _send_failed(self, loop: Corner, err: can.CanError) -> None:
+        loop.counters.send_errors += 1
+        if loop.counters.send_errors in (1, 10, 100, 1000):
+            log.warning(
+                "corner %s: send failed (%d so far): %s",
+                loop.corner,
+                loop.counters.send_errors,
+                err,
+            )
 
     def open(self) -> None:
         self._realtime()
         self.bus = self.config.bus.open(can_filters=self.can_filters)
+        if type(self.bus)._apply_filters is can.BusABC._apply_filters:
+            # python-can filters this interface's frames in Python, each against every
+            # filter in turn (BusABC._matches_filters): the loop's dispatch by ID does the
+            # same for one dict lookup. Kernel and hardware filters (SocketCAN, …) stay.
+            self.bus.set_filters(None)
         log.info(
             "bus %s:%s open, corners %s, observer %s (%s)",
             self.config.bus.interface,
@@ -785,6 +794,12 @@ class Gateway:
         systemd: ``READY=1`` once the bus is open and the observers initialised;
         ``WATCHDOG=1`` only while fresh accelerometer frames are being processed (a silent
         bus or a stalled loop gets the service restarted); ``STATUS=`` every second.
+
+        A frame costs its receive, :meth:`handle`, its send (and with a recording its
+        record) and one comparison: everything periodic (each corner's STALE timer, the
+        recorder's hand-over to its writer, the watchdog, the HEALTH frames, the status,
+        the stop flag) waits for the earliest of its deadlines, at most ``TICK_S`` apart
+        while frames come, ``stale_after_s / 2`` on a silent bus.
         """
         if self.bus is None:
             self.open()
@@ -799,28 +814,46 @@ class Gateway:
         ticks = tuple((loop, loop.tick) for loop in self.corners.values())
         recorder = self.recorder
         recording = self._stamp_sent = recorder.active  # decided once: no Step built if not
-        handle, recv, send = self.handle, self._recv, self._send
-        monotonic, perf_counter = time.monotonic, time.perf_counter
+        # the frames recorded when not answered: those the bus's filters would pass
+        recorded = frozenset(self._dispatch) | frozenset(self._recorded_only)
+        handle, recv, stopped = self.handle, self._recv, self._stop.is_set
+        bus_send, wall = self.bus.send, time.time
+        monotonic = time.monotonic
         wd_interval = self.notifier.watchdog_interval_s
-        next_counters = next_health = last_watchdog = next_tick = monotonic()
+        next_counters = next_health = last_watchdog = next_tick = next_due = monotonic()
         fresh = False
         try:
-            while not self._stop.is_set():
+            while True:
                 msg = recv(timeout)
-                t0 = perf_counter() if recording else 0.0
                 now = monotonic()
                 if msg is not None:
                     out = handle(msg, now)
                     if out is not None:
                         fresh = True
                         loop = by_force[out.arbitration_id]
-                        send(loop, out)
+                        try:
+                            bus_send(out, 0.001)
+                        except can.CanError as err:
+                            self._send_failed(loop, err)
+                        else:
+                            loop.counters.sent += 1
+                            if recording:
+                                out.timestamp = wall()
                         if recording:
-                            recorder.step(loop.step_record(msg, out, perf_counter() - t0))
-                            recorder.flush()
-                    elif recording:
+                            recorder.step(loop.step_record(msg, out, monotonic() - now))
+                    elif recording and msg.arbitration_id in recorded and not msg.is_extended_id:
                         recorder.frame(msg, "rx")
-                        recorder.flush()
+                    if now < next_due:
+                        continue
+                # the periodic part: at most every TICK_S
+                if stopped():
+                    break
+                if now >= next_tick:  # a silent bus wakes the loop every stale_after_s / 2
+                    next_tick = now + TICK_S
+                    for loop, tick in ticks:
+                        stale = tick(now)
+                        if stale is not None:
+                            self._send_stale(loop, stale, recorder)
                 if wd_interval is not None and fresh and now - last_watchdog >= wd_interval:
                     self.notifier.watchdog()
                     last_watchdog, fresh = now, False
@@ -829,17 +862,12 @@ class Gateway:
                     self._watch_link()
                     self._warn_if_silent(now)
                     self.notifier.status(self.status_line())
-                    recorder.counters(self.counters(), time.time())
-                    recorder.flush()
+                    recorder.counters(self.counters(), wall())
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
                     self._send_health(recorder)
-                if now >= next_tick:  # a silent bus wakes the loop every stale_after_s / 2
-                    next_tick = now + TICK_S
-                    for loop, tick in ticks:
-                        stale = tick(now)
-                        if stale is not None:
-                            self._send_stale(loop, stale, recorder)
+                recorder.flush()  # one write for every record since the last tick
+                next_due = min(next_tick, next_health, next_counters)
         finally:
             self.close()
 
@@ -848,7 +876,6 @@ class Gateway:
         msg = loop.force.frame(payload)
         self._send(loop, msg)
         recorder.frame(msg, "tx")
-        recorder.flush()
 
     def stop(self) -> None:
         self._stop.set()

@@ -9,7 +9,8 @@ reads :attr:`Recorder.active` once, before its loop: off, nothing is built for i
         recorder.step(loop.step_record(msg, out, latency_s))   # one sample
     else:
         recorder.frame(msg, "rx")
-    recorder.flush()
+    ...
+    recorder.flush()   # once a millisecond (the loop's tick), not once a frame
 """
 
 from __future__ import annotations
@@ -78,7 +79,8 @@ class Recorder:
         """The loop's counters (once a second)."""
 
     def flush(self) -> None:
-        """Hand on what is queued, without waiting (once per frame)."""
+        """Hand on what is queued, without waiting (the loop calls it on its tick, at most
+        once a millisecond: every record since the last one in one write)."""
 
     def stop(self, timeout: float = 30.0) -> None:
         """Finish: the files are complete (summary, index) when this returns."""
