@@ -817,6 +817,7 @@ class Gateway:
         # the frames recorded when not answered: those the bus's filters would pass
         recorded = frozenset(self._dispatch) | frozenset(self._recorded_only)
         handle, recv, stopped = self.handle, self._recv, self._stop.is_set
+        assert self.bus is not None
         bus_send, wall = self.bus.send, time.time
         monotonic = time.monotonic
         wd_interval = self.notifier.watchdog_interval_s
