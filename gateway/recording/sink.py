@@ -3,6 +3,12 @@
 Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAND`: SIGINT
 and SIGTERM ignored, it finishes when the pipe closes); prints the path of each file it
 starts on standard output. The record layout: :mod:`gateway.recording.records`.
+
+Five MCAP messages a sample (the two frames, their decoded values, the estimate): each is
+written from a template made once per channel (frame ID, corner), the JSON bytes exactly
+those ``json.dumps(payload, separators=(",", ":"))`` gives (:func:`frame_prefix`,
+:func:`numbers_template`, :func:`estimate_template`); a value that JSON would write as
+``NaN`` or ``Infinity`` goes through ``json.dumps`` itself.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ import base64
 import contextlib
 import json
 import logging
+import math
 import os
 import struct
 import sys
@@ -43,6 +50,7 @@ FRAME_SCHEMA = {
     },
 }
 STATUS_NAMES = tuple(s.name for s in Status)
+_isfinite = math.isfinite
 
 
 def observer_schema(state_names: list[str]) -> dict:
@@ -63,6 +71,45 @@ def observer_schema(state_names: list[str]) -> dict:
             "samples": {"type": "integer"},
         },
     }
+
+
+def _json(payload: Any) -> bytes:
+    """A message's JSON: compact, as every message of a recording is written."""
+    return json.dumps(payload, separators=(",", ":")).encode()
+
+
+def _bool(flag: int) -> str:
+    return "true" if flag else "false"
+
+
+def frame_prefix(ident: int, flags: int, dlc: int) -> bytes:
+    """A raw frame's JSON up to its base64 data: ``prefix + b64 + b'"}'`` is
+    ``_json(payload)`` of :meth:`McapSink.frame`'s payload (base64 needs no escape)."""
+    return (
+        f'{{"id":{ident},"is_extended":{_bool(flags & pipe.F_EXT)},'
+        f'"is_remote":{_bool(flags & pipe.F_REMOTE)},"is_error":{_bool(flags & pipe.F_ERROR)},'
+        f'"is_fd":{_bool(flags & pipe.F_FD)},"dlc":{dlc},"data":"'
+    ).encode()
+
+
+def _key(name: str) -> str:
+    return json.dumps(name).replace("%", "%%")
+
+
+def numbers_template(names: tuple[str, ...]) -> str:
+    """``template % values`` is ``_json(dict(zip(names, values)))`` for finite numbers
+    (``%r`` is the ``repr`` that json writes a float or an int with)."""
+    return "{" + ",".join(f"{_key(n)}:%r" for n in names) + "}"
+
+
+def estimate_template(corner: str, state_names: tuple[str, ...]) -> str:
+    """``template % (force, status name, status, *states, *innovation, latency, samples)``
+    is :meth:`McapSink.estimate`'s JSON for finite values."""
+    states = ",".join(f"{_key(n)}:%r" for n in state_names)
+    return (
+        f'{{"corner":{_key(corner)},"force_n":%r,"status":"%s","status_code":%d,'
+        f'"states":{{{states}}},"innovation_mps2":[%r,%r],"latency_us":%r,"samples":%d}}'
+    )
 
 
 class McapSink:
@@ -92,6 +139,11 @@ class McapSink:
         self.k: dict[int, int] = {}
         self.last_counter: dict[int, int] = {}
         self.next_ns = 0
+        # per file (channel IDs are the file's): (kind, ID, flags, length) → the raw
+        # channel, the JSON prefix, and (decoded channel, codec, template) or None
+        self._frames: dict[tuple[int, int, int, int], tuple[int, bytes, tuple | None]] = {}
+        self._estimates: dict[int, tuple[int, str | None]] = {}  # corner → channel, template
+        self._doubles: dict[int, struct.Struct] = {}
 
     def log_time(self, wall_s: float, corner: int | None = None, counter: int | None = None) -> int:
         """The frame's log time in ns: its wall time, or on the sample clock the time of its
@@ -126,6 +178,8 @@ class McapSink:
         self.writer.start(profile="", library=f"damper-gateway {__version__}")
         self.channels.clear()
         self.schemas.clear()
+        self._frames.clear()
+        self._estimates.clear()
         now = time.time_ns()
         for name, (media_type, data) in self.attachments.items():
             self.writer.add_attachment(
@@ -169,7 +223,7 @@ class McapSink:
             self._channel(topic, schema_name, schema),
             log_time=t_ns,
             publish_time=t_ns if wall_ns is None else wall_ns,
-            data=json.dumps(payload, separators=(",", ":")).encode(),
+            data=_json(payload),
         )
 
     def record(self, kind: int, payload: bytes) -> None:
@@ -212,34 +266,44 @@ class McapSink:
             )
 
     def frame(self, kind: int, ts: float, ident: int, flags: int, data: bytes, t_ns: int) -> None:
+        """The raw frame on ``/can/<channel>/rx|tx``, and its DBC message's physical values
+        on ``/can/<channel>/decoded/<MESSAGE>`` (a frame of the DBC's length)."""
+        key = (kind, ident, flags, len(data))
+        out = self._frames.get(key)
+        if out is None:
+            out = self._frames[key] = self._frame_channels(kind, ident, flags, data)
+        cid, prefix, decoded = out
         wall_ns = int(ts * 1e9)
-        self.write(
-            f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}",
-            "can_msgs/Frame",
-            FRAME_SCHEMA,
-            {
-                "id": ident,
-                "is_extended": bool(flags & pipe.F_EXT),
-                "is_remote": bool(flags & pipe.F_REMOTE),
-                "is_error": bool(flags & pipe.F_ERROR),
-                "is_fd": bool(flags & pipe.F_FD),
-                "dlc": len(data),
-                "data": base64.b64encode(data).decode(),
-            },
-            t_ns,
-            wall_ns,
-        )
-        codec = self.codec.by_id.get(ident)
-        if codec is not None and not flags & pipe.F_EXT and len(data) == codec.length:
+        add = self.writer.add_message
+        add(cid, t_ns, prefix + base64.b64encode(data) + b'"}', wall_ns)
+        if decoded is not None:
+            did, codec, template = decoded
             values = codec.decode(data)
-            self.write(
-                f"/can/{self.channel}/decoded/{codec.name}",
-                codec.name,
-                {"type": "object", "properties": {k: {"type": "number"} for k in values}},
-                values,
+            numbers = tuple(values.values())
+            add(
+                did,
                 t_ns,
+                (template % numbers).encode() if _isfinite(sum(numbers)) else _json(values),
                 wall_ns,
             )
+
+    def _frame_channels(
+        self, kind: int, ident: int, flags: int, data: bytes
+    ) -> tuple[int, bytes, tuple | None]:
+        cid = self._channel(
+            f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame", FRAME_SCHEMA
+        )
+        codec = self.codec.by_id.get(ident)
+        decoded = None
+        if codec is not None and not flags & pipe.F_EXT and len(data) == codec.length:
+            names = tuple(codec.decode(data))
+            did = self._channel(
+                f"/can/{self.channel}/decoded/{codec.name}",
+                codec.name,
+                {"type": "object", "properties": {k: {"type": "number"} for k in names}},
+            )
+            decoded = (did, codec, numbers_template(names))
+        return cid, frame_prefix(ident, flags, len(data)), decoded
 
     def estimate(
         self,
@@ -252,26 +316,49 @@ class McapSink:
         rest_bytes: bytes,
         t_ns: int,
     ) -> None:
-        rest = struct.unpack(f"<{len(rest_bytes) // 8}d", rest_bytes[: len(rest_bytes) // 8 * 8])
+        """The sample's estimate on ``/observer/<corner>``: the innovation and the states
+        are the float64s after the head."""
+        n = len(rest_bytes) // 8
+        doubles = self._doubles.get(n)
+        if doubles is None:
+            doubles = self._doubles[n] = struct.Struct(f"<{n}d")
+        rest = doubles.unpack_from(rest_bytes)
+        out = self._estimates.get(corner)
+        if out is None:
+            out = self._estimates[corner] = self._estimate_channel(corner)
+        cid, template = out
+        if (
+            template is not None
+            and n == 2 + len(self.state_names)
+            and _isfinite(force + latency + sum(rest))
+        ):
+            data = (
+                template
+                % (force, STATUS_NAMES[status], status, *rest[2:], *rest[:2], latency, samples)
+            ).encode()
+        else:
+            name = self.corners[corner]
+            data = _json(
+                {
+                    "corner": name,
+                    "force_n": force,
+                    "status": STATUS_NAMES[status],
+                    "status_code": status,
+                    "states": dict(zip(self.state_names, rest[2:], strict=False)),
+                    "innovation_mps2": list(rest[:2]),
+                    "latency_us": latency,
+                    "samples": samples,
+                }
+            )
+        self.writer.add_message(cid, t_ns, data, int(ts * 1e9))
+
+    def _estimate_channel(self, corner: int) -> tuple[int, str | None]:
         name = self.corners[corner]
-        schema = observer_schema(self.state_names)
-        self.write(
-            f"/observer/{name}",
-            "damper_gateway/Estimate",
-            schema,
-            {
-                "corner": name,
-                "force_n": force,
-                "status": STATUS_NAMES[status],
-                "status_code": status,
-                "states": dict(zip(self.state_names, rest[2:], strict=False)),
-                "innovation_mps2": list(rest[:2]),
-                "latency_us": latency,
-                "samples": samples,
-            },
-            t_ns,
-            int(ts * 1e9),
+        cid = self._channel(
+            f"/observer/{name}", "damper_gateway/Estimate", observer_schema(self.state_names)
         )
+        unique = len(set(self.state_names)) == len(self.state_names)
+        return cid, estimate_template(name, tuple(self.state_names)) if unique else None
 
     def due_rotation(self) -> bool:
         if self.h["rotate_s"] and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
