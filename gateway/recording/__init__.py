@@ -15,14 +15,42 @@ corners, the message names (JSON), the DBC attachment's name, the sample rate an
 mode (``wall``: bus time; ``sample``: the sample clock, bus time as ``publish_time``).
 """
 
-from gateway.recording.reader import (
-    Recording,
-    RecordingError,
-    RecordingSource,
-    read_recordings,
-)
-from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
-from gateway.recording.writer import McapRecorder
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gateway.recording.reader import (
+        Recording,
+        RecordingError,
+        RecordingSource,
+        read_recordings,
+    )
+    from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
+    from gateway.recording.writer import McapRecorder
+
+#: imported when first asked for: the writer process (``gateway.recording.sink``) needs
+#: none of them, and the reader's imports (the observer, numpy, scipy) would cost it 0.4 s
+_WHERE = {
+    "Recording": "reader",
+    "RecordingError": "reader",
+    "RecordingSource": "reader",
+    "read_recordings": "reader",
+    "NullRecorder": "recorder",
+    "Recorder": "recorder",
+    "Step": "recorder",
+    "open_recorder": "recorder",
+    "McapRecorder": "writer",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
 
 __all__ = [
     "McapRecorder",
