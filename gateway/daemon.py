@@ -120,6 +120,9 @@ ADAPTATION = {"off": 0, "adapting": 1, "converged": 2, "frozen": 3}
 SILENT_WARNING_S = 3.0
 #: each corner's STALE timer is looked at this often while frames keep the loop busy
 TICK_S = 0.001
+#: the recorder hands its records to the writer this often (one write for all of them):
+#: a daemon killed loses at most this much of the recording, the writer keeps the rest
+RECORD_FLUSH_S = 0.01
 #: an observer state beyond this (m, m/s, N) is diverged: reset
 STATE_BOUND = 1e4
 #: the plausible damper force: |F| ≤ fc + c0·V + k0·X with these V (m/s) and X (m)
@@ -797,9 +800,9 @@ class Gateway:
 
         A frame costs its receive, :meth:`handle`, its send (and with a recording its
         record) and one comparison: everything periodic (each corner's STALE timer, the
-        recorder's hand-over to its writer, the watchdog, the HEALTH frames, the status,
-        the stop flag) waits for the earliest of its deadlines, at most ``TICK_S`` apart
-        while frames come, ``stale_after_s / 2`` on a silent bus.
+        watchdog, the HEALTH frames, the status, the stop flag every ``TICK_S``, the
+        recorder's hand-over to its writer every ``RECORD_FLUSH_S``) waits for the
+        earliest of its deadlines; a silent bus wakes the loop every ``stale_after_s / 2``.
         """
         if self.bus is None:
             self.open()
@@ -822,6 +825,7 @@ class Gateway:
         monotonic = time.monotonic
         wd_interval = self.notifier.watchdog_interval_s
         next_counters = next_health = last_watchdog = next_tick = next_due = monotonic()
+        next_flush = next_due
         fresh = False
         try:
             while True:
@@ -867,8 +871,10 @@ class Gateway:
                 if now >= next_health:
                     next_health = now + HEALTH_PERIOD_S
                     self._send_health(recorder)
-                recorder.flush()  # one write for every record since the last tick
-                next_due = min(next_tick, next_health, next_counters)
+                if now >= next_flush:
+                    next_flush = now + RECORD_FLUSH_S
+                    recorder.flush()  # one write for every record since the last one
+                next_due = min(next_tick, next_health, next_counters, next_flush)
         finally:
             self.close()
 

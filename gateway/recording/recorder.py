@@ -10,7 +10,7 @@ reads :attr:`Recorder.active` once, before its loop: off, nothing is built for i
     else:
         recorder.frame(msg, "rx")
     ...
-    recorder.flush()   # once a millisecond (the loop's tick), not once a frame
+    recorder.flush()   # every RECORD_FLUSH_S (10 ms), not once a frame
 """
 
 from __future__ import annotations
@@ -79,8 +79,8 @@ class Recorder:
         """The loop's counters (once a second)."""
 
     def flush(self) -> None:
-        """Hand on what is queued, without waiting (the loop calls it on its tick, at most
-        once a millisecond: every record since the last one in one write)."""
+        """Hand on what is queued, without waiting (the loop calls it every
+        ``RECORD_FLUSH_S``: every record since the last call in one write)."""
 
     def stop(self, timeout: float = 30.0) -> None:
         """Finish: the files are complete (summary, index) when this returns."""

@@ -243,7 +243,7 @@ class McapRecorder(can.Listener, Recorder):
             self._pending += 1
 
     def flush(self) -> None:
-        """One non-blocking write of what is queued (the loop calls it on its tick)."""
+        """One non-blocking write of what is queued (the loop calls it every 10 ms)."""
         if not self._buf or self.failed is not None:
             return
         try:
