@@ -1,6 +1,6 @@
 """The daemon at four corners × 1 kHz on python-can's virtual bus: its CPU time and latency.
 
-    python bench/corners.py [--seconds 10] [--observer FILE] [--no-recording]
+    python bench/corners.py [--seconds 10] [--observer FILE] [--no-recording] [--parts]
 
 ``Gateway.run`` runs in its own thread, as the daemon does, on a virtual bus channel. A
 feeder thread sends, on an absolute 1 ms schedule of the monotonic clock, what a vehicle
@@ -33,6 +33,13 @@ Figures:
   time until then counts; a share of a core above what the machine gives the thread
   shows as a backlog and as latency).
 
+``--parts``: one more run, recording off and then on, where the gateway's thread times its
+own parts with its CPU clock (``time.thread_time_ns`` around ``Gateway.handle``, the
+bus's ``recv`` and ``send``, the recorder's calls; each timer's own cost, calibrated,
+taken off): where its time goes, per accelerometer frame; "the loop" is the rest (the
+run loop's own code, the wrappers' calls). The timers slow that run: its total is not
+the figure above.
+
 The baseline, in the same process on the same feed: the bus alone, a thread that
 receives every frame and sends one back per accelerometer frame through the same
 python-can calls (``recv``, ``send``; the virtual bus deep-copies every frame it delivers),
@@ -49,6 +56,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -147,6 +155,7 @@ def run(
     record_dir: Path | None,
     *,
     echo: bool = False,
+    instrument: Callable[[Gateway], None] | None = None,
 ) -> Result:
     channel = f"bench-corners-{os.getpid()}-{'echo' if echo else 'rec' if record_dir else 'gw'}"
     config = Config(bus=BusConfig("virtual", channel), corners=CORNERS, record_dir=record_dir)
@@ -158,6 +167,8 @@ def run(
     else:
         gw = Gateway(config, codec=codec, observer=observer)
         gw.open()
+        if instrument is not None:
+            instrument(gw)
     thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
     thread.start()
     gw.ready.wait(5.0)
@@ -194,8 +205,8 @@ def run(
     thread.join(timeout=60.0)
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     frames = []
-    while (m := feeder.recv(timeout=0.0)) is not None:
-        frames.append(m)
+    while (got := feeder.recv(timeout=0.0)) is not None:
+        frames.append(got)
     feeder.shutdown()
     latency, answered, stale, sent = [], 0, 0, 0
     t_from = wall0 + 1.0  # after INIT
@@ -246,6 +257,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--observer", type=Path, help="observer file (default: the shipped one)")
     ap.add_argument("--no-recording", action="store_true", help="skip the run with recording")
+    ap.add_argument(
+        "--parts", action="store_true", help="then where the gateway thread's time goes"
+    )
     args = ap.parse_args()
     codec = NetworkCodec()
     observer = ObserverFile.load(args.observer)
@@ -299,7 +313,77 @@ def main() -> int:
             f"({on.share:.1%} of a core; the writer process {on.writer_cpu_s / on.wall_s:.1%} "
             f"more), {verdict}"
         )
+    if args.parts:
+        n_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
+        runs = [("recording off", None)] + ([] if args.no_recording else [("recording on", 1)])
+        for name, rec in runs:
+            with tempfile.TemporaryDirectory(prefix="bench-corners-") as tmp:
+                parts = Parts()
+                r = run(codec, observer, ticks, Path(tmp) if rec else None, instrument=parts)
+            parts.report(name, r, n_accel)
     return 0
+
+
+class Parts:
+    """The gateway thread's CPU time per part: its bound methods wrapped in timers."""
+
+    def __init__(self) -> None:
+        self.ns: dict[str, int] = {}
+        self.calls: dict[str, int] = {}
+        clock = time.thread_time_ns
+        t = clock()
+        for _ in range(20000):
+            clock()
+            clock()
+        self.timer_ns = (clock() - t) / 20000  # a pair of readings, as each wrapper takes
+
+    def __call__(self, gw: Gateway) -> None:
+        assert gw.bus is not None
+        gw.handle = self._timed("Gateway.handle", gw.handle)  # type: ignore[method-assign]
+        gw.bus.recv = self._timed("bus.recv", gw.bus.recv)  # type: ignore[method-assign]
+        gw.bus.send = self._timed("bus.send", gw.bus.send)  # type: ignore[method-assign]
+        rec = gw.recorder
+        if rec.active:
+            for name in ("step", "frame", "flush", "counters"):
+                setattr(rec, name, self._timed(f"recorder.{name}", getattr(rec, name)))
+            for loop in gw.corners.values():
+                loop.step_record = self._timed(  # type: ignore[method-assign]
+                    "Corner.step_record", loop.step_record
+                )
+
+    def _timed(self, name: str, f: Callable) -> Callable:
+        clock, ns, calls = time.thread_time_ns, self.ns, self.calls
+        ns[name] = calls[name] = 0
+
+        def timed(*args, **kwargs):
+            t = clock()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                ns[name] += clock() - t
+                calls[name] += 1
+
+        return timed
+
+    def report(self, name: str, r: Result, n_accel: int) -> None:
+        total = r.gateway_cpu_s * 1e9
+        print(
+            f"where the gateway thread's time goes, {name} (timed run: {r.share:.1%} of a "
+            f"core, {total / 1e3 / n_accel:.1f} µs per accelerometer frame; a timer pair "
+            f"{self.timer_ns:.0f} ns, taken off)"
+        )
+        rest = total
+        for part, ns in self.ns.items():
+            own = ns - self.calls[part] * self.timer_ns
+            rest -= own
+            print(
+                f"  {part:20s} {self.calls[part]:7d} calls {own / 1e3 / n_accel:6.1f} µs "
+                f"per accelerometer frame {own / total:6.1%}"
+            )
+        print(
+            f"  {'the loop':20s} {'':13s} {rest / 1e3 / n_accel:6.1f} µs per accelerometer "
+            f"frame {rest / total:6.1%}"
+        )
 
 
 def _handled(gw: Gateway | Echo) -> int:

@@ -774,22 +774,18 @@ class Gateway:
             )
         return "; ".join(parts)
 
-    def _recv(self, timeout: float) -> can.Message | None:
-        """Receive, riding out bus errors (an interface going down and up again)."""
-        assert self.bus is not None, "receive before open()"
-        try:
-            msg = self.bus.recv(timeout=timeout)
-        except can.CanError as err:
-            if not self._bus_down:
-                log.warning("bus error: %s; waiting for the interface to come back", err)
-                self.notifier.status(f"bus error: {err}")
-            self._bus_down = True
-            time.sleep(min(timeout, 0.1))
-            return None
-        if self._bus_down:
-            log.info("bus back")
-            self._bus_down = False
-        return msg
+    def _recv_failed(self, err: can.CanError, timeout: float) -> None:
+        """A receive failed: the bus is down (an interface going down and up again); said
+        once, then a pause before the next try."""
+        if not self._bus_down:
+            log.warning("bus error: %s; waiting for the interface to come back", err)
+            self.notifier.status(f"bus error: {err}")
+        self._bus_down = True
+        time.sleep(min(timeout, 0.1))
+
+    def _bus_back(self) -> None:
+        log.info("bus back")
+        self._bus_down = False
 
     def run(self) -> None:
         """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
@@ -819,9 +815,9 @@ class Gateway:
         recording = self._stamp_sent = recorder.active  # decided once: no Step built if not
         # the frames recorded when not answered: those the bus's filters would pass
         recorded = frozenset(self._dispatch) | frozenset(self._recorded_only)
-        handle, recv, stopped = self.handle, self._recv, self._stop.is_set
+        handle, stopped = self.handle, self._stop.is_set
         assert self.bus is not None
-        bus_send, wall = self.bus.send, time.time
+        bus_recv, bus_send, wall = self.bus.recv, self.bus.send, time.time
         monotonic = time.monotonic
         wd_interval = self.notifier.watchdog_interval_s
         next_counters = next_health = last_watchdog = next_tick = next_due = monotonic()
@@ -829,7 +825,14 @@ class Gateway:
         fresh = False
         try:
             while True:
-                msg = recv(timeout)
+                try:
+                    msg = bus_recv(timeout)
+                except can.CanError as err:  # riding it out: the interface may come back
+                    self._recv_failed(err, timeout)
+                    msg = None
+                else:
+                    if self._bus_down:
+                        self._bus_back()
                 now = monotonic()
                 if msg is not None:
                     out = handle(msg, now)

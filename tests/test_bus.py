@@ -7,6 +7,7 @@ from dataclasses import replace
 import can
 import numpy as np
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from gateway.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
@@ -394,3 +395,87 @@ def test_lockstep_judges_gaps_by_the_counter_alone():
     assert all(loop.accel_seq.period_s is None for loop in run.gateway.corners.values())
     gw = Gateway(Config())  # a daemon judges them by arrival time too
     assert gw.corners["RL"].accel_seq.period_s == pytest.approx(1e-3)
+
+
+class _FlakyBus(VirtualBus):
+    """A virtual bus whose receive fails while ``down`` is set (an interface going down)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.down = threading.Event()
+
+    def _recv_internal(self, timeout):
+        if self.down.is_set():
+            raise can.CanOperationError("Network is down")
+        return super()._recv_internal(timeout)
+
+
+def test_a_bus_going_down_and_up_is_ridden_out(caplog, default_observer):
+    import logging
+
+    config = Config(bus=BusConfig("virtual", "test-flaky"), stale_after_s=0.05)
+    codec = NetworkCodec()
+    accel, force = codec["ACCEL_RL"], codec["FORCE_RL"]
+    gw = Gateway(config, observer=default_observer)
+    gw.bus = _FlakyBus(channel="test-flaky")
+    gw.bus.down.set()
+    src = can.Bus(interface="virtual", channel="test-flaky")
+    thread = threading.Thread(target=gw.run, daemon=True)
+
+    def sample(k):
+        data = accel.encode({"SprungAccel": 0.1, "UnsprungAccel": -0.2}, k)
+        src.send(can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=data))
+
+    with caplog.at_level(logging.INFO, logger="gateway.daemon"):
+        thread.start()
+        time.sleep(0.3)  # several failed receives, one warning
+        assert gw.corners["RL"].counters.accel == 0
+        gw.bus.down.clear()
+        time.sleep(0.15)  # the loop's pause after a failure, then the frames queued meanwhile
+        for k in range(1, 4):
+            sample(k)
+        deadline = time.monotonic() + 5.0
+        while gw.corners["RL"].counters.accel < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        gw.stop()
+        thread.join(5)
+    answers = []
+    while (m := src.recv(0.0)) is not None:
+        if m.arbitration_id == force.frame_id:
+            answers.append(m)
+    src.shutdown()
+    assert caplog.text.count("bus error: Network is down") == 1
+    assert "bus back" in caplog.text
+    assert gw.corners["RL"].counters.accel == 3 and len(answers) >= 3
+
+
+def test_frames_the_filters_would_drop_are_neither_handled_nor_recorded(tmp_path, default_observer):
+    """python-can filters the virtual bus in Python: the gateway leaves that to its dispatch
+    by ID, and records what kernel filters would have passed, nothing else."""
+    from gateway.recording.reader import read_recordings
+
+    config = Config(bus=BusConfig("virtual", "test-nofilter"), record_dir=tmp_path)
+    codec = NetworkCodec()
+    accel, duty = codec["ACCEL_RL"], codec["DUTY_RL"]
+    gw, thread = _gateway_thread(config, default_observer)
+    assert gw.bus.filters is None  # python-can's own check: none
+    src = can.Bus(interface="virtual", channel="test-nofilter")
+    a = accel.encode({"SprungAccel": 0.1, "UnsprungAccel": -0.2}, 1)
+    frames = [
+        can.Message(arbitration_id=accel.frame_id, is_extended_id=False, data=a),
+        can.Message(arbitration_id=accel.frame_id, is_extended_id=True, data=a),
+        can.Message(arbitration_id=0x7F0, is_extended_id=False, data=a),
+        can.Message(arbitration_id=duty.frame_id, is_extended_id=False, data=duty.encode({}, 1)),
+    ]
+    for m in frames:
+        src.send(m)
+    deadline = time.monotonic() + 5.0
+    while gw.corners["RL"].counters.duty < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    gw.stop()
+    thread.join(10)
+    src.shutdown()
+    rec = read_recordings(gw.recorder.files)
+    rx = [(f.id, f.is_extended) for f in rec.frames if f.direction == "rx"]
+    assert rx == [(accel.frame_id, False), (duty.frame_id, False)]
+    assert gw.corners["RL"].counters.accel == 1 and gw.corners["RL"].counters.unexpected == 0
