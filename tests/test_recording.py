@@ -13,6 +13,8 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from gateway.cli import main
@@ -610,3 +612,113 @@ def test_review_latency_quantiles_in_memory_that_does_not_grow():
     for v in (5.0, 5.0, 5.0):
         h.add(v)
     assert h.quantile(0.5) == h.quantile(0.99) == 5.0  # clipped to the exact min and max
+
+
+@given(
+    ident=st.integers(0, 0x1FFFFFFF),
+    flags=st.integers(0, 15),
+    data=st.binary(max_size=64),
+    values=st.lists(
+        st.floats(allow_nan=True, allow_infinity=True) | st.integers(-(2**40), 2**40),
+        min_size=0,
+        max_size=6,
+    ),
+    states=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=8, max_size=8),
+)
+def test_the_writers_templates_write_what_json_dumps_writes(ident, flags, data, values, states):
+    """Each message as the writer makes it from its templates: the bytes of ``json.dumps``
+    (with NaN or an infinity, json.dumps itself writes it)."""
+    import base64 as b64
+    import math
+
+    from gateway.recording import records as pipe
+    from gateway.recording import sink
+
+    payload = {
+        "id": ident,
+        "is_extended": bool(flags & pipe.F_EXT),
+        "is_remote": bool(flags & pipe.F_REMOTE),
+        "is_error": bool(flags & pipe.F_ERROR),
+        "is_fd": bool(flags & pipe.F_FD),
+        "dlc": len(data),
+        "data": b64.b64encode(data).decode(),
+    }
+    fast = sink.frame_prefix(ident, flags, len(data)) + b64.b64encode(data) + b'"}'
+    assert fast == sink._json(payload)
+    names = tuple(f'S%{i}"é' for i in range(len(values)))
+    if all(math.isfinite(v) for v in values):
+        assert (sink.numbers_template(names) % tuple(values)).encode() == sink._json(
+            dict(zip(names, values, strict=True))
+        )
+    state_names = tuple(f"x{i}" for i in range(6))
+    force, latency, status, samples = states[0], states[1], 1, 17
+    if all(math.isfinite(v) for v in states):
+        est = sink.estimate_template("RL", state_names) % (
+            force,
+            "OK",
+            status,
+            *states[2:],
+            *states[:2],
+            latency,
+            samples,
+        )
+        assert est.encode() == sink._json(
+            {
+                "corner": "RL",
+                "force_n": force,
+                "status": "OK",
+                "status_code": status,
+                "states": dict(zip(state_names, states[2:], strict=True)),
+                "innovation_mps2": states[:2],
+                "latency_us": latency,
+                "samples": samples,
+            }
+        )
+
+
+def test_the_writer_writes_non_finite_estimates_as_json_dumps_does(tmp_path, capsys):
+    import math
+    import struct
+
+    from gateway.recording import records as pipe
+    from gateway.recording.sink import McapSink
+
+    names = ["deflection_m", "velocity_mps"]
+    sink = McapSink(
+        {
+            "directory": str(tmp_path),
+            "channel": "can0",
+            "prefix": "t",
+            "rotate_bytes": None,
+            "rotate_s": None,
+            "corners": ["RL"],
+            "state_names": names,
+            "metadata": {},
+            "attachments": {},
+        }
+    )
+    sink.open()
+    for t, force, x in ((1.0, 5.5, 0.25), (1.001, math.nan, math.inf), (1.002, -2.0, 0.5)):
+        head = pipe.EST_HEAD.pack(t, 0, 1, 3, 12.5, force)
+        sink.record(pipe.ESTIMATE, head + struct.pack("<4d", 0.1, -0.2, x, 1.0))
+    sink.close()
+    with open(sink.files[0], "rb") as fh:
+        data = [m.data for _, _, m in make_reader(fh).iter_messages()]
+    assert [json.loads(d)["force_n"] for d in data][::2] == [5.5, -2.0]
+    assert (
+        data[1]
+        == json.dumps(
+            {
+                "corner": "RL",
+                "force_n": math.nan,
+                "status": "OK",
+                "status_code": 1,
+                "states": {"deflection_m": math.inf, "velocity_mps": 1.0},
+                "innovation_mps2": [0.1, -0.2],
+                "latency_us": 12.5,
+                "samples": 3,
+            },
+            separators=(",", ":"),
+        ).encode()
+    )
+    assert json.loads(data[2])["states"] == {"deflection_m": 0.5, "velocity_mps": 1.0}
