@@ -36,9 +36,9 @@ Figures:
 ``--parts``: one more run, recording off and then on, where the gateway's thread times its
 own parts with its CPU clock (``time.thread_time_ns`` around ``Gateway.handle``, the
 bus's ``recv`` and ``send``, the recorder's calls; each timer's own cost, calibrated,
-taken off): where its time goes, per accelerometer frame; "the loop" is the rest (the
-run loop's own code, the wrappers' calls). The timers slow that run: its total is not
-the figure above.
+taken off, and each wrapper's call too): where its time goes, per accelerometer frame;
+"the loop" is the rest (the run loop's own code). The timers slow that run: its total is
+not the figure above.
 
 The baseline, in the same process on the same feed: the bus alone, a thread that
 receives every frame and sends one back per accelerometer frame through the same
@@ -331,11 +331,28 @@ class Parts:
         self.ns: dict[str, int] = {}
         self.calls: dict[str, int] = {}
         clock = time.thread_time_ns
+        n = 20000
         t = clock()
-        for _ in range(20000):
+        for _ in range(n):
             clock()
             clock()
-        self.timer_ns = (clock() - t) / 20000  # a pair of readings, as each wrapper takes
+        self.timer_ns = (clock() - t) / n  # a pair of readings, inside each timed part
+
+        def nop() -> None:
+            pass
+
+        timed = self._timed("calibration", nop)
+        t = clock()
+        for _ in range(n):
+            nop()
+        direct = clock() - t
+        t = clock()
+        for _ in range(n):
+            timed()
+        # what a wrapper adds outside its timed window (its call, its bookkeeping): it
+        # would read as the loop's
+        self.wrapper_ns = max(0.0, (clock() - t - direct) / n - self.timer_ns)
+        del self.ns["calibration"], self.calls["calibration"]
 
     def __call__(self, gw: Gateway) -> None:
         assert gw.bus is not None
@@ -370,12 +387,12 @@ class Parts:
         print(
             f"where the gateway thread's time goes, {name} (timed run: {r.share:.1%} of a "
             f"core, {total / 1e3 / n_accel:.1f} µs per accelerometer frame; a timer pair "
-            f"{self.timer_ns:.0f} ns, taken off)"
+            f"{self.timer_ns:.0f} ns and a wrapper's call {self.wrapper_ns:.0f} ns taken off)"
         )
         rest = total
         for part, ns in self.ns.items():
             own = ns - self.calls[part] * self.timer_ns
-            rest -= own
+            rest -= own + self.calls[part] * self.wrapper_ns
             print(
                 f"  {part:20s} {self.calls[part]:7d} calls {own / 1e3 / n_accel:6.1f} µs "
                 f"per accelerometer frame {own / total:6.1%}"
@@ -383,6 +400,11 @@ class Parts:
         print(
             f"  {'the loop':20s} {'':13s} {rest / 1e3 / n_accel:6.1f} µs per accelerometer "
             f"frame {rest / total:6.1%}"
+        )
+        timers = sum(self.calls.values()) * (self.timer_ns + self.wrapper_ns)
+        print(
+            f"  {'(the timers)':20s} {'':13s} {timers / 1e3 / n_accel:6.1f} µs per "
+            f"accelerometer frame {timers / total:6.1%}"
         )
 
 
