@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from gateway.daemon import Gateway
+from gateway.daemon import RECORD_FLUSH_S, Gateway
 from gateway.recording.recorder import Recorder
 
 
@@ -31,6 +31,7 @@ def loop_times(
     loop = gw.corners["RL"]
     accel_id = loop.accel.frame_id
     start = time.monotonic()
+    next_flush = start  # the recorder writes every RECORD_FLUSH_S, as in Gateway.run
     k = 0
     for msg in msgs:
         if rate_hz is not None and msg.arbitration_id == accel_id:
@@ -49,7 +50,8 @@ def loop_times(
                 recorder.step(loop.step_record(m, out, (time.perf_counter_ns() - t0) / 1e9))
         elif recorder is not None:
             recorder.frame(m, "rx")
-        if recorder is not None:
+        if recorder is not None and (now := time.monotonic()) >= next_flush:
+            next_flush = now + RECORD_FLUSH_S
             recorder.flush()
         if m.arbitration_id == accel_id:
             out_ns.append(time.perf_counter_ns() - t0)
