@@ -16,7 +16,8 @@ Figures:
   thread (``pthread_getcpuclockid``, read by the bench thread at the start and the end of
   the feed), so the feeder, the capture and the bench's bookkeeping, which share the
   process, are not counted; the whole process's (``getrusage``) beside it for scale, and
-  with recording on the writer process's (its children's rusage once it has exited).
+  with recording on the writer process's (its children's rusage once it has exited) and
+  the records the recorder handed to it or dropped (a writer behind: its CPU reads low).
   Goals: ≤ 15 % of a core; with recording, no more than 10 % above that.
 - **latency**, accelerometer frame in → its force frame out: the feeder notes
   ``time.time()`` as it sends each frame, the gateway's bus stamps each force frame when
@@ -89,6 +90,8 @@ class Result:
     stale: int
     rejected: int
     lost: int
+    recorded: int = 0  #: records the recorder handed to its writer
+    dropped: int = 0  #: records it dropped (the writer behind)
 
     @property
     def share(self) -> float:
@@ -249,6 +252,8 @@ def run(
             for c in counters.values()
         ),
         sum(c["lost"] for c in counters.values()),
+        gw.recorder.sent if isinstance(gw, Gateway) else 0,
+        gw.recorder.dropped if isinstance(gw, Gateway) else 0,
     )
 
 
@@ -311,7 +316,7 @@ def main() -> int:
         print(
             f"goal: recording on ≤ {GOAL_RECORDING:.0%} more: {more:+.1%} "
             f"({on.share:.1%} of a core; the writer process {on.writer_cpu_s / on.wall_s:.1%} "
-            f"more), {verdict}"
+            f"more; {on.recorded} records to it, {on.dropped} dropped), {verdict}"
         )
     if args.parts:
         n_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
