@@ -3,7 +3,10 @@
     python bench/recorder.py [--frames N]
 
 1. Sustained rate: N accelerometer frames pushed as fast as possible into an MCAP recorder
-   (with their decoded channels), timed until the writer process has written them all.
+   (with their decoded channels), timed until the writer process has written them all;
+   and the writer's CPU time per frame (its rusage, less that of a writer started and
+   finished with no frame: start-up and summary apart), the figure the machine's load
+   moves least.
 2. The gateway loop on the virtual bus (receive → decode → step → encode → send, as in
    bench/loop.py), per frame, alternating blocks without and with a recorder attached, in
    one process: the ratio is what recording adds to the loop.
@@ -12,6 +15,7 @@
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -35,6 +39,9 @@ def main() -> int:
     msgs = frames(args.frames, codec)
     tmp = tempfile.mkdtemp(prefix="bench-recorder-")
 
+    cpu0 = _children_cpu()
+    McapRecorder(tmp, channel="bench", prefix="empty").stop()
+    overhead = _children_cpu() - cpu0  # a writer's start-up and finish
     rec = McapRecorder(tmp, channel="bench", prefix="sustained")
     accel = [m for m in msgs if m.arbitration_id == codec["ACCEL_RL"].frame_id]
     for m in accel:
@@ -43,13 +50,17 @@ def main() -> int:
     for m in accel:
         rec.frame(m, "rx")
         rec.flush()
+    cpu0 = _children_cpu()
     rec.stop()
     dt = time.perf_counter() - t0
+    writer = _children_cpu() - cpu0 - overhead
     size = sum(p.stat().st_size for p in rec.files)
     print(
         f"recorder: {len(accel)} frames (+ decoded) in {dt:.2f} s = "
         f"{len(accel) / dt:,.0f} frames/s "
-        f"sustained, {size / len(accel):.0f} bytes/frame on disk, dropped {rec.dropped}"
+        f"sustained, {size / len(accel):.0f} bytes/frame on disk, dropped {rec.dropped}; "
+        f"the writer's CPU {writer / len(accel) * 1e6:.1f} µs a frame (start-up and finish "
+        f"apart: {overhead:.2f} s)"
     )
 
     config = Config(bus=BusConfig("virtual", "bench-recorder"), stale_after_s=10.0)
@@ -73,6 +84,12 @@ def main() -> int:
     gw.close()
     src.shutdown()
     return 0
+
+
+def _children_cpu() -> float:
+    """CPU time of the exited child processes (the writers), in s."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 if __name__ == "__main__":
