@@ -853,7 +853,7 @@ class Gateway:
                         recorder.frame(msg, "rx")
                     if now < next_due:
                         continue
-                # the periodic part: at most every TICK_S
+                # the periodic part: once its earliest deadline has passed (about every TICK_S)
                 if stopped():
                     break
                 if now >= next_tick:  # a silent bus wakes the loop every stale_after_s / 2
