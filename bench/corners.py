@@ -1,6 +1,6 @@
 """The daemon at four corners × 1 kHz on python-can's virtual bus: its CPU time and latency.
 
-    python bench/corners.py [--seconds 10] [--observer FILE] [--no-recording]
+    python bench/corners.py [--seconds 10] [--observer FILE] [--no-recording] [--parts]
 
 ``Gateway.run`` runs in its own thread, as the daemon does, on a virtual bus channel. A
 feeder thread sends, on an absolute 1 ms schedule of the monotonic clock, what a vehicle
@@ -16,7 +16,8 @@ Figures:
   thread (``pthread_getcpuclockid``, read by the bench thread at the start and the end of
   the feed), so the feeder, the capture and the bench's bookkeeping, which share the
   process, are not counted; the whole process's (``getrusage``) beside it for scale, and
-  with recording on the writer process's (its children's rusage once it has exited).
+  with recording on the writer process's (its children's rusage once it has exited) and
+  the records the recorder handed to it or dropped (a writer behind: its CPU reads low).
   Goals: ≤ 15 % of a core; with recording, no more than 10 % above that.
 - **latency**, accelerometer frame in → its force frame out: the feeder notes
   ``time.time()`` as it sends each frame, the gateway's bus stamps each force frame when
@@ -32,6 +33,13 @@ Figures:
   the backlog: how long after the feed the gateway took to handle every frame (its CPU
   time until then counts; a share of a core above what the machine gives the thread
   shows as a backlog and as latency).
+
+``--parts``: one more run, recording off and then on, where the gateway's thread times its
+own parts with its CPU clock (``time.thread_time_ns`` around ``Gateway.handle``, the
+bus's ``recv`` and ``send``, the recorder's calls; each timer's own cost, calibrated,
+taken off, and each wrapper's call too): where its time goes, per accelerometer frame;
+"the loop" is the rest (the run loop's own code). The timers slow that run: its total is
+not the figure above.
 
 The baseline, in the same process on the same feed: the bus alone, a thread that
 receives every frame and sends one back per accelerometer frame through the same
@@ -49,6 +57,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -81,6 +90,8 @@ class Result:
     stale: int
     rejected: int
     lost: int
+    recorded: int = 0  #: records the recorder handed to its writer
+    dropped: int = 0  #: records it dropped (the writer behind)
 
     @property
     def share(self) -> float:
@@ -147,6 +158,7 @@ def run(
     record_dir: Path | None,
     *,
     echo: bool = False,
+    instrument: Callable[[Gateway], None] | None = None,
 ) -> Result:
     channel = f"bench-corners-{os.getpid()}-{'echo' if echo else 'rec' if record_dir else 'gw'}"
     config = Config(bus=BusConfig("virtual", channel), corners=CORNERS, record_dir=record_dir)
@@ -158,6 +170,8 @@ def run(
     else:
         gw = Gateway(config, codec=codec, observer=observer)
         gw.open()
+        if instrument is not None:
+            instrument(gw)
     thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
     thread.start()
     gw.ready.wait(5.0)
@@ -194,8 +208,8 @@ def run(
     thread.join(timeout=60.0)
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     frames = []
-    while (m := feeder.recv(timeout=0.0)) is not None:
-        frames.append(m)
+    while (got := feeder.recv(timeout=0.0)) is not None:
+        frames.append(got)
     feeder.shutdown()
     latency, answered, stale, sent = [], 0, 0, 0
     t_from = wall0 + 1.0  # after INIT
@@ -238,6 +252,8 @@ def run(
             for c in counters.values()
         ),
         sum(c["lost"] for c in counters.values()),
+        gw.recorder.sent if isinstance(gw, Gateway) else 0,
+        gw.recorder.dropped if isinstance(gw, Gateway) else 0,
     )
 
 
@@ -246,6 +262,9 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--observer", type=Path, help="observer file (default: the shipped one)")
     ap.add_argument("--no-recording", action="store_true", help="skip the run with recording")
+    ap.add_argument(
+        "--parts", action="store_true", help="then where the gateway thread's time goes"
+    )
     args = ap.parse_args()
     codec = NetworkCodec()
     observer = ObserverFile.load(args.observer)
@@ -297,9 +316,101 @@ def main() -> int:
         print(
             f"goal: recording on ≤ {GOAL_RECORDING:.0%} more: {more:+.1%} "
             f"({on.share:.1%} of a core; the writer process {on.writer_cpu_s / on.wall_s:.1%} "
-            f"more), {verdict}"
+            f"more; {on.recorded} records to it, {on.dropped} dropped), {verdict}"
         )
+    if args.parts:
+        n_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
+        runs = [("recording off", None)] + ([] if args.no_recording else [("recording on", 1)])
+        for name, rec in runs:
+            with tempfile.TemporaryDirectory(prefix="bench-corners-") as tmp:
+                parts = Parts()
+                r = run(codec, observer, ticks, Path(tmp) if rec else None, instrument=parts)
+            parts.report(name, r, n_accel)
     return 0
+
+
+class Parts:
+    """The gateway thread's CPU time per part: its bound methods wrapped in timers."""
+
+    def __init__(self) -> None:
+        self.ns: dict[str, int] = {}
+        self.calls: dict[str, int] = {}
+        clock = time.thread_time_ns
+        n = 20000
+        t = clock()
+        for _ in range(n):
+            clock()
+            clock()
+        self.timer_ns = (clock() - t) / n  # a pair of readings, inside each timed part
+
+        def nop() -> None:
+            pass
+
+        timed = self._timed("calibration", nop)
+        t = clock()
+        for _ in range(n):
+            nop()
+        direct = clock() - t
+        t = clock()
+        for _ in range(n):
+            timed()
+        # what a wrapper adds outside its timed window (its call, its bookkeeping): it
+        # would read as the loop's
+        self.wrapper_ns = max(0.0, (clock() - t - direct) / n - self.timer_ns)
+        del self.ns["calibration"], self.calls["calibration"]
+
+    def __call__(self, gw: Gateway) -> None:
+        assert gw.bus is not None
+        gw.handle = self._timed("Gateway.handle", gw.handle)  # type: ignore[method-assign]
+        gw.bus.recv = self._timed("bus.recv", gw.bus.recv)  # type: ignore[method-assign]
+        gw.bus.send = self._timed("bus.send", gw.bus.send)  # type: ignore[method-assign]
+        rec = gw.recorder
+        if rec.active:
+            for name in ("step", "frame", "flush", "counters"):
+                setattr(rec, name, self._timed(f"recorder.{name}", getattr(rec, name)))
+            for loop in gw.corners.values():
+                loop.step_record = self._timed(  # type: ignore[method-assign]
+                    "Corner.step_record", loop.step_record
+                )
+
+    def _timed(self, name: str, f: Callable) -> Callable:
+        clock, ns, calls = time.thread_time_ns, self.ns, self.calls
+        ns[name] = calls[name] = 0
+
+        def timed(*args, **kwargs):
+            t = clock()
+            try:
+                return f(*args, **kwargs)
+            finally:
+                ns[name] += clock() - t
+                calls[name] += 1
+
+        return timed
+
+    def report(self, name: str, r: Result, n_accel: int) -> None:
+        total = r.gateway_cpu_s * 1e9
+        print(
+            f"where the gateway thread's time goes, {name} (timed run: {r.share:.1%} of a "
+            f"core, {total / 1e3 / n_accel:.1f} µs per accelerometer frame; a timer pair "
+            f"{self.timer_ns:.0f} ns and a wrapper's call {self.wrapper_ns:.0f} ns taken off)"
+        )
+        rest = total
+        for part, ns in self.ns.items():
+            own = ns - self.calls[part] * self.timer_ns
+            rest -= own + self.calls[part] * self.wrapper_ns
+            print(
+                f"  {part:20s} {self.calls[part]:7d} calls {own / 1e3 / n_accel:6.1f} µs "
+                f"per accelerometer frame {own / total:6.1%}"
+            )
+        print(
+            f"  {'the loop':20s} {'':13s} {rest / 1e3 / n_accel:6.1f} µs per accelerometer "
+            f"frame {rest / total:6.1%}"
+        )
+        timers = sum(self.calls.values()) * (self.timer_ns + self.wrapper_ns)
+        print(
+            f"  {'(the timers)':20s} {'':13s} {timers / 1e3 / n_accel:6.1f} µs per "
+            f"accelerometer frame {timers / total:6.1%}"
+        )
 
 
 def _handled(gw: Gateway | Echo) -> int:
