@@ -44,7 +44,9 @@ runs on it in a subprocess with the default observer (``--observer`` another), o
 time. The figures are the force NRMSE of the CLI's output against the simulated truth
 after 0.5 s (:func:`gateway.metrics.nrmse`) and the paper's published gain on the same
 samples (``design.paper.published_observer``, as ``bench/accuracy.py`` runs it), with
-``bench/accuracy.py``'s targets: ≤ 0.0234 and no worse than the paper's gain.
+``bench/accuracy.py``'s targets: ≤ 0.0234 and no worse than the paper's gain. Beside them,
+in-process and for diagnosis only, the observer file's nominal gain alone (its adaptation
+bank dropped: what the bank's choice costs or gains) and the parameters the bank ended on.
 
 Every case also checks the CLI against the in-process :class:`gateway.observer.Observer`
 on the same samples: ``estimate`` writes 9 significant digits, so the check is that every
@@ -55,6 +57,7 @@ the ninth digit), and that the time column is the input's.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shutil
@@ -351,6 +354,7 @@ def evaluate(
     ours: ObserverFile,
     paper: ObserverFile,
     workdir: Path,
+    nominal: ObserverFile | None = None,
     observer_path: str | None = None,
 ) -> dict[str, Any]:
     """Simulate one scenario table, estimate through the CLI, score it, check the CLI."""
@@ -365,7 +369,9 @@ def evaluate(
     csv_in, csv_out = workdir / f"{sc.name}.csv", workdir / f"{sc.name}-estimate.csv"
     write_input(csv_in, sim)
     report, table = run_cli(csv_in, csv_out, observer_path)
-    api_force, _ = Observer(ours).run(sim.accel, sim.duty_cycle)
+    api = Observer(ours)
+    api_force, _ = api.run(sim.accel, sim.duty_cycle)
+    adapted = api.health().parameters
     paper_force, _ = Observer(paper).run(sim.accel, sim.duty_cycle)
     cli_t, cli_force = table[:, 0], table[:, 1]
     if len(cli_force) != len(sim.time_s):
@@ -383,6 +389,10 @@ def evaluate(
         "nrmse": nrmse(cli_force, sim.force_n, sim.time_s),
         "nrmse_api": nrmse(api_force, sim.force_n, sim.time_s),
         "paper": nrmse(paper_force, sim.force_n, sim.time_s),
+        "adapted_ms_ratio": adapted["ms"] / ours.parameters.ms,
+        "adapted_c0_ratio": adapted["c0"] / ours.parameters.c0,
+        "true_ms_ratio": sc.parameters.ms / ours.parameters.ms,
+        "true_c0_ratio": sc.parameters.c0 / ours.parameters.c0,
         "agreement_max_n": agree_max,
         "agreement_excess_n": agree_excess,
         "agrees": agree_excess <= AGREEMENT_N and t_excess <= 0.0,
@@ -391,6 +401,9 @@ def evaluate(
         "force_span_n": float(np.ptp(sim.force_n)),
         "peak_accel_mps2": peak,
     }
+    if nominal is not None:
+        nominal_force, _ = Observer(nominal).run(sim.accel, sim.duty_cycle)
+        row["nominal_gain"] = nrmse(nominal_force, sim.force_n, sim.time_s)
     if {"offset", "drift"} & set(effects):
         row["offset_error"] = offset_error(cli_force, sim)
     row["meets_target"] = row["nrmse"] <= PAPER_BEST
@@ -416,6 +429,7 @@ def summarize(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "beats_paper": sum(r["beats_paper"] for r in rs),
             "median": float(np.median([r["nrmse"] for r in rs])),
             "median_paper": float(np.median([r["paper"] for r in rs])),
+            "median_nominal_gain": float(np.median([r.get("nominal_gain", np.nan) for r in rs])),
             "worst": worst["nrmse"],
             "worst_paper": worst["paper"],
             "worst_scenario": worst["scenario"],
@@ -430,7 +444,7 @@ def summarize(rows: Iterable[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 def print_table(summary: Mapping[str, Mapping[str, Any]]) -> None:
     head = (
         f"{'kind':15s} {'n':>3s} {'≤0.0234':>8s} {'≤paper':>7s} {'median':>8s} "
-        f"{'paper':>8s} {'worst':>8s} {'paper':>8s}  CLI=API  worst case"
+        f"{'paper':>8s} {'nominal':>8s} {'worst':>8s} {'paper':>8s}  CLI=API  worst case"
     )
     for limits in (False, True):
         kinds = [k for k, s in summary.items() if s["known_limit"] == limits]
@@ -442,6 +456,7 @@ def print_table(summary: Mapping[str, Mapping[str, Any]]) -> None:
             print(
                 f"{k:15s} {s['n']:3d} {s['meets_target']:>4d}/{s['n']:<3d} "
                 f"{s['beats_paper']:>3d}/{s['n']:<3d} {s['median']:8.4f} {s['median_paper']:8.4f} "
+                f"{s['median_nominal_gain']:8.4f} "
                 f"{s['worst']:8.4f} {s['worst_paper']:8.4f}  {'yes' if s['agrees'] else 'NO':7s}  "
                 f"{s['worst_scenario']}: {s['worst_description']}"
             )
@@ -470,6 +485,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"-n {n}: expected at least 1")
     ours = ObserverFile.load(args.observer)
     paper = published_observer(ours.sample_rate_hz, ours.parameters)
+    nominal = (
+        dataclasses.replace(ours, members=[], adaptation={"mode": "off"}) if ours.members else None
+    )
     print(
         f"held-out seed {args.seed}, {n} per kind, {len(kinds)} kinds; observer "
         f"{ours.method} ({ours.sha256[:12]}) through {' '.join(cli_command())} estimate, "
@@ -486,7 +504,9 @@ def main(argv: list[str] | None = None) -> int:
             for attempt in range(MAX_ATTEMPTS):
                 data = draw_scenario(args.seed, kind, i, attempt)
                 try:
-                    rows.append(evaluate(data, kind, ours, paper, Path(tmp), args.observer))
+                    rows.append(
+                        evaluate(data, kind, ours, paper, Path(tmp), nominal, args.observer)
+                    )
                 except OutOfRangeError as err:
                     rejected.append(str(err))
                     continue
@@ -515,8 +535,16 @@ def main(argv: list[str] | None = None) -> int:
         for line in rejected:
             print(f"  {line}")
     for r in sorted(missed, key=lambda r: -r["nrmse"]):
+        bank = (
+            f", nominal gain alone {r['nominal_gain']:.4f}; bank ends on ms ×"
+            f"{r['adapted_ms_ratio']:.2f} c0 ×{r['adapted_c0_ratio']:.2f}, true ×"
+            f"{r['true_ms_ratio']:.2f} ×{r['true_c0_ratio']:.2f}"
+            if "nominal_gain" in r
+            else ""
+        )
         print(
-            f"  miss {r['scenario']}: {r['nrmse']:.4f} (paper {r['paper']:.4f}) {r['description']}"
+            f"  miss {r['scenario']}: {r['nrmse']:.4f} (paper {r['paper']:.4f}{bank}) "
+            f"{r['description']}"
         )
     if args.save_failing:
         out = Path(args.save_failing)
