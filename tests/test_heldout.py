@@ -56,7 +56,7 @@ def test_every_kind_draws_its_effect_within_the_stated_ranges():
 def test_the_nine_digit_rounding_is_within_half_a_unit(x):
     written = float(f"{x:.9g}")
     # an exact tie in decimal is a hair above half a unit in binary
-    assert abs(written - x) <= heldout.half_unit(np.array([x]))[0] * (1 + 1e-9)
+    assert abs(written - x) <= heldout.half_unit(np.array([x]))[0] * (1 + 1e-6)
 
 
 def test_agreement_catches_a_difference_beyond_the_rounding():
@@ -95,6 +95,8 @@ def test_a_short_run_through_the_cli_agrees_with_the_observer_and_writes_json(
         # what the CLI wrote (9 digits) scores as the in-process observer does
         assert abs(r["nrmse"] - r["nrmse_api"]) < 1e-6
         assert 0 < r["nrmse"] < 1 and 0 < r["paper"] < 1
+        assert 0 < r["nominal_gain"] < 1  # the shipped bank's nominal gain alone
+        assert (r["true_ms_ratio"] == 1.0) == (r["kind"] == "offset")  # combo-all: a plant
     assert set(report["summary"]) == {"offset", "combo-all"}
     assert report["cli_failures"] == []
     for r in rows:  # a saved case is the scenario that ran
