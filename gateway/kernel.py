@@ -240,41 +240,64 @@ def ref_run(
 
 
 # -- the compiled path ---------------------------------------------------------------------
-# Plain Python loops, member by member, sums in scalars (in registers); compiled by numba
-# (never run uncompiled: that is what the reference is for).
+# Plain Python loops, member by member, compiled by numba (never run uncompiled: that is
+# what the reference is for).
 #
 # The members' matrices are sparse (a bank pads every member to the largest state vector,
-# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps only
-# their nonzeros, found from the matrices themselves (any observer file packs). One flat
-# float64 array P; a slot marked (u) holds a uint64 (the same 8 bytes, read through
-# ``P.view(np.uint64)``): a position in P or a column of S. Unsigned, because numba checks
-# every signed index for a negative value (which counts from the end), and those checks
-# cost more than the arithmetic they guard::
+# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps of F
+# only its columns that are not zero (the ideal sensor's members use 8 of 16, the
+# first-order ones 10, the second-order ones 12), each whole, and of Γ, C, H only their
+# nonzeros; every loop over the n states (the correction, F's columns, B_Φ, G, the bound)
+# runs over contiguous values, so that LLVM vectorizes it. One flat float64 array P; a
+# slot marked (u) holds a uint64 (the same 8 bytes, read through ``P.view(np.uint64)``): a
+# position in P or a column of S. Unsigned, because numba checks every signed index for a
+# negative value (which counts from the end), and those checks cost more than the
+# arithmetic they guard::
 #
 #     P[0], P[1]          α_NIS, α_exc
 #     P[2 + k]      (u)   o: where member k's block starts
 #     o + 0 … 2           w: S⁻¹₀₀, 2 S⁻¹₀₁, S⁻¹₁₁
-#     o + 3 … 9     (u)   where its sections start: F, G, B_Φ, Γ, C row 0, C row 1, H
-#     o + 10 …            M, n × 2 row-major, dense (as the ``gain`` argument)
-#     F section     (u)   count of the rows that are not zero; then, for each row,
-#                         (u) i, (u) its count, then ((u) n + j, Fᵢⱼ) for each nonzero
-#     G section     (u)   count; then ((u) i, Gᵢ₀, Gᵢ₁) for each row of G that is not zero
-#     B_Φ, Γ, C, H  (u)   count; then ((u) the column of S, vⱼ) for each nonzero
-#                         (B_Φ: x̂⁻ᵢ, column i; Γ and H: x̂ⱼ, n + j; C: x̂⁻ⱼ, j)
+#     o + 3         (u)   the number of F's columns that are not zero
+#     o + 4         (u)   1 when G is not zero (else G₀, G₁ are left out)
+#     o + 5 … 9     (u)   where its sections start: Γ, C row 0, C row 1, H, F
+#     o + 10 …            M₀, M₁ (M's columns, n each), B_Φ (n), then G₀, G₁ (n each)
+#     F section           for each column j that is not zero: (u) n + j, then F[:, j] (n)
+#     Γ, C, H       (u)   count; then ((u) the column of S, vⱼ) for each nonzero
+#                         (Γ and H: x̂ⱼ, n + j; C: x̂⁻ⱼ, j)
 #
-# Indices increase within a row, so every sum takes its terms in the order of the dense
-# loops, with the +0.0·x terms left out: for finite values, the same bits (a sum that
-# starts at +0.0 is never −0.0, and adding ±0.0 to it changes nothing). Padded states stay
-# in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0 for a row nothing drives
-# (as on the dense path), and the bound over every state of every member.
+# Every sum takes its terms in the order of the dense loops; those it adds beyond them
+# and those it leaves out are ±0.0·x, which, for finite values, change nothing (a sum
+# that starts at +0.0 is never −0.0, and adding ±0.0 to it leaves its bits): the same
+# bits as the dense loops. Each row of x̂⁻ is accumulated column by column (x̂⁻ᵢ += Fᵢⱼ x̂ⱼ,
+# j rising), the same terms in the same order as the dense loop's row sum, n rows at a
+# time. Padded states stay in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0
+# for a row nothing drives (as on the dense path), and the bound over every state of
+# every member (as the largest |x̂⁻| by its bits: NaN's lie above ∞'s).
 
-#: Values before a member's M in its block (w, then the seven section positions).
+#: Values before a member's M in its block (w, the two counts, the five section positions).
 MEMBER_HEAD = 10
-_SECTIONS = ("F", "G", "B_phi", "Gamma", "C0", "C1", "H")
+#: Rows of x̂⁻ a member's F section computes together (in registers: two AVX2 vectors).
+ROWS = 8
+_SECTIONS = ("Gamma", "C0", "C1", "H", "F")
+_ABS_BITS = np.uint64(0x7FFF_FFFF_FFFF_FFFF)  #: |x| of a double, on its bits
+_INF_BITS = np.uint64(0x7FF0_0000_0000_0000)  #: the bits of +∞
+
+
+def _row_blocks(F: np.ndarray, G: np.ndarray, B: np.ndarray) -> tuple[list[int], list[int]]:
+    """The rows of x̂⁻ a member computes in blocks of :data:`ROWS` (the rows something
+    drives, rising, filled up with rows nothing drives, which come out +0.0 as they
+    should), and the rows left over, computed one at a time."""
+    driven = np.any(F != 0.0, axis=1) | np.any(G != 0.0, axis=1) | (B != 0.0)
+    rows, idle = np.flatnonzero(driven).tolist(), np.flatnonzero(~driven).tolist()
+    fill = -len(rows) % ROWS
+    if fill <= len(idle):
+        return rows + idle[:fill], []
+    whole = len(rows) - len(rows) % ROWS
+    return rows[:whole], rows[whole:]
 
 
 def pack(p: Stacked) -> np.ndarray:
-    """The compiled path's parameters: the nonzeros only (layout above)."""
+    """The compiled path's parameters (layout above)."""
     K, n = p.F.shape[:2]
     vals: list[float] = [p.alpha_nis, p.alpha_exc, *([0.0] * K)]
     ints: dict[int, int] = {}  # the (u) slots: position → value
@@ -289,26 +312,17 @@ def pack(p: Stacked) -> np.ndarray:
             vals.append(x)
 
     for k in range(K):
+        F, G, B = p.F[k], p.G[k], p.B[k]
         o = len(vals)
         ints[2 + k] = o
-        vals += p.w[k].tolist() + [0.0] * 7 + p.M[k].ravel().tolist()
+        cols = np.flatnonzero(np.any(F != 0.0, axis=0))
+        has_g = bool(np.any(G != 0.0))
+        blocked, tail = _row_blocks(F, G, B)
+        vals += p.w[k].tolist() + [0.0] * 7
+        ints[o + 3], ints[o + 4] = len(blocked) // ROWS, int(has_g)
+        vals += p.M[k, :, 0].tolist() + p.M[k, :, 1].tolist()
         sec = dict.fromkeys(_SECTIONS, 0)
-        sec["F"] = len(vals)
-        rows = [(i, np.flatnonzero(row != 0.0)) for i, row in enumerate(p.F[k])]
-        rows = [(i, j) for i, j in rows if len(j)]
-        u(len(rows))
-        for i, j in rows:
-            u(i)
-            u(len(j))
-            pairs(n + j, p.F[k, i, j])
-        sec["G"] = len(vals)
-        g = np.flatnonzero(np.any(p.G[k] != 0.0, axis=1))
-        u(len(g))
-        for i in g.tolist():
-            u(i)
-            vals += p.G[k, i].tolist()
         for name, v, off in (
-            ("B_phi", p.B[k], 0),
             ("Gamma", p.Gam[k], n),
             ("C0", p.C[k, 0], 0),
             ("C1", p.C[k, 1], 0),
@@ -318,8 +332,23 @@ def pack(p: Stacked) -> np.ndarray:
             j = np.flatnonzero(v != 0.0)
             u(len(j))
             pairs(off + j, v[j])
+        sec["F"] = len(vals)
+        u(len(cols))
+        u(len(tail))
+        for c in cols.tolist():
+            u(n + c)
+        for r in range(0, len(blocked), ROWS):
+            block = np.asarray(blocked[r : r + ROWS])
+            for row in block.tolist():
+                u(row)
+            vals += F[np.ix_(block, cols)].T.ravel().tolist() + B[block].tolist()
+            if has_g:
+                vals += G[block, 0].tolist() + G[block, 1].tolist()
+        for row in tail:
+            u(row)
+            vals += F[row, cols].tolist() + [B[row]] + (G[row].tolist() if has_g else [])
         for s, name in enumerate(_SECTIONS):
-            ints[o + 3 + s] = sec[name]
+            ints[o + 5 + s] = sec[name]
     P = np.asarray(vals, dtype=float)
     U = P.view(np.uint64)
     for pos, value in ints.items():
@@ -327,23 +356,42 @@ def pack(p: Stacked) -> np.ndarray:
     return P
 
 
-def nonzeros(P: np.ndarray, K: int) -> dict[str, int]:
-    """The nonzeros :func:`pack` kept of each matrix, over the K members."""
+def nonzeros(P: np.ndarray, K: int, n: int) -> dict[str, tuple[int, int]]:
+    """What :func:`pack` kept of each matrix over the K members of n states: (its nonzeros,
+    the values stored)."""
     U = P.view(np.uint64)
-    out = dict.fromkeys(("F", "G", "B_phi", "Gamma", "C", "H"), 0)
+    out = dict.fromkeys(("F", "G", "B_phi", "Gamma", "C", "H", "M"), (0, 0))
+
+    def add(name: str, v: np.ndarray) -> None:
+        nz, stored = out[name]
+        out[name] = (nz + int(np.count_nonzero(v)), stored + v.size)
+
     for k in range(K):
         o = int(U[2 + k])
-        q = int(U[o + 3])
-        for _ in range(int(U[q])):
-            out["F"] += int(U[q + 2])
-            q += 2 + 2 * int(U[q + 2])
-        out["G"] += 2 * int(U[int(U[o + 4])])
-        for name, s in (("B_phi", 5), ("Gamma", 6), ("C", 7), ("C", 8), ("H", 9)):
-            out[name] += int(U[int(U[o + s])])
+        add("M", P[o + MEMBER_HEAD : o + MEMBER_HEAD + 2 * n])
+        blocks, g = int(U[o + 3]), 2 * int(U[o + 4])
+        q = int(U[o + 9])
+        c, t = int(U[q]), int(U[q + 1])
+        q += 2 + c
+        for _ in range(blocks):
+            q += ROWS
+            add("F", P[q : q + c * ROWS])
+            add("B_phi", P[q + c * ROWS : q + (c + 1) * ROWS])
+            add("G", P[q + (c + 1) * ROWS : q + (c + 1 + g) * ROWS])
+            q += (c + 1 + g) * ROWS
+        for _ in range(t):
+            add("F", P[q + 1 : q + 1 + c])
+            add("B_phi", P[q + 1 + c : q + 2 + c])
+            add("G", P[q + 2 + c : q + 2 + c + g])
+            q += 2 + c + g
+        for name, s in (("Gamma", 5), ("C", 6), ("C", 7), ("H", 8)):
+            q = int(U[o + s])
+            add(name, P[q + 2 : q + 2 + 2 * int(U[q]) : 2])
     return out
 
 
-_U1, _U2, _U3 = np.uint64(1), np.uint64(2), np.uint64(3)
+_U0, _U1, _U2, _U3, _U4 = (np.uint64(i) for i in range(5))
+_U5, _U6, _U7, _U8 = (np.uint64(i) for i in range(5, 9))
 _U_M = np.uint64(MEMBER_HEAD)
 
 
@@ -374,125 +422,166 @@ def _jit_dot(P, U, p, S, k):
     return s
 
 
-def _jit_measure(P, U, o, S, k, n):
-    """ŷ = C x̂⁻ of member k (its block at o); returns max |x̂⁻| over its n states (∞ when
-    one is not finite)."""
-    S[k, 2 * n + 3] = _DOT(P, U, U[o + _U3 + _U3 + _U1], S, k)
-    S[k, 2 * n + 4] = _DOT(P, U, U[o + _U3 + _U3 + _U2], S, k)
-    m = 0.0
-    for j in range(n):
-        v = abs(S[k, j])
-        v = v if v == v else math.inf
+def _jit_measure(P, U, o, S, SU, k, n):
+    """ŷ = C x̂⁻ of member k (its block at o); returns the bits of max |x̂⁻| over its n
+    states (above ∞'s when one is NaN)."""
+    S[k, 2 * n + 3] = _DOT(P, U, U[o + _U3 + _U3], S, k)
+    S[k, 2 * n + 4] = _DOT(P, U, U[o + _U3 + _U3 + _U1], S, k)
+    m = _U0
+    for i in range(np.uint64(n)):
+        v = SU[k, i] & _ABS_BITS
         m = v if v > m else m
     return m
 
 
-def _jit_predict(P, U, o, S, k, n, y0, y1, phi):
-    """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound."""
-    for i in range(n):
+def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
+    """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound's
+    bits. :data:`ROWS` rows at a time, each summed over F's columns in eight registers:
+    x̂⁻ᵢ ← x̂⁻ᵢ + Fᵢⱼ x̂ⱼ, j rising, the dense loops' row sums."""
+    for i in range(np.uint64(n)):
         S[k, i] = 0.0
-    q = U[o + _U3]
-    R = U[q]
-    q += _U1
-    for _ in range(R):
+    g = U[o + _U3 + _U1]
+    q = U[o + _U3 + _U3 + _U3]
+    c = U[q]
+    t = U[q + _U1]
+    cols = q + _U2
+    q = cols + c
+    for _ in range(U[o + _U3]):
+        r = q
+        q += _U8
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+        for j in range(c):
+            xj = S[k, U[cols + j]]
+            a0 += P[q] * xj
+            a1 += P[q + _U1] * xj
+            a2 += P[q + _U2] * xj
+            a3 += P[q + _U3] * xj
+            a4 += P[q + _U4] * xj
+            a5 += P[q + _U5] * xj
+            a6 += P[q + _U6] * xj
+            a7 += P[q + _U7] * xj
+            q += _U8
+        if g:
+            h = q + _U8
+            e = h + _U8
+            a0 = a0 + (P[h] * y0 + P[e] * y1)
+            a1 = a1 + (P[h + _U1] * y0 + P[e + _U1] * y1)
+            a2 = a2 + (P[h + _U2] * y0 + P[e + _U2] * y1)
+            a3 = a3 + (P[h + _U3] * y0 + P[e + _U3] * y1)
+            a4 = a4 + (P[h + _U4] * y0 + P[e + _U4] * y1)
+            a5 = a5 + (P[h + _U5] * y0 + P[e + _U5] * y1)
+            a6 = a6 + (P[h + _U6] * y0 + P[e + _U6] * y1)
+            a7 = a7 + (P[h + _U7] * y0 + P[e + _U7] * y1)
+        S[k, U[r]] = a0 + P[q] * phi
+        S[k, U[r + _U1]] = a1 + P[q + _U1] * phi
+        S[k, U[r + _U2]] = a2 + P[q + _U2] * phi
+        S[k, U[r + _U3]] = a3 + P[q + _U3] * phi
+        S[k, U[r + _U4]] = a4 + P[q + _U4] * phi
+        S[k, U[r + _U5]] = a5 + P[q + _U5] * phi
+        S[k, U[r + _U6]] = a6 + P[q + _U6] * phi
+        S[k, U[r + _U7]] = a7 + P[q + _U7] * phi
+        q += _U8 + _U8 * (g + g)
+    for _ in range(t):
         i = U[q]
-        L = U[q + _U1]
-        q += _U2
+        q += _U1
         acc = 0.0
-        for _ in range(L):
-            acc += P[q + _U1] * S[k, U[q]]
-            q += _U2
-        S[k, i] = acc
-    q = U[o + _U3 + _U1]
-    c = U[q]
-    q += _U1
-    for _ in range(c):
-        i = U[q]
-        S[k, i] = S[k, i] + (P[q + _U1] * y0 + P[q + _U2] * y1)
-        q += _U3
-    q = U[o + _U3 + _U2]
-    c = U[q]
-    q += _U1
-    for _ in range(c):
-        i = U[q]
-        S[k, i] = S[k, i] + P[q + _U1] * phi
-        q += _U2
-    return _MEASURE(P, U, o, S, k, n)
+        for j in range(c):
+            acc += P[q + j] * S[k, U[cols + j]]
+        q += c
+        if g:
+            acc = acc + (P[q + _U1] * y0 + P[q + _U2] * y1)
+        S[k, i] = acc + P[q] * phi
+        q += _U1 + g + g
+    return _MEASURE(P, U, o, S, SU, k, n)
 
 
-def _jit_advance(P, S, gain, a, b, u, sel, measured):
+def _jit_advance(P, S, gain, a, b, u, sel, measured, phi):
     """One sample of every member: with a measurement (a, b) the corrected step, without
     one (``measured`` False) the skip, x̂ = x̂⁻ and y = ŷ; returns F̂ of member ``sel``. One
-    body for both, so that the helpers are compiled into one function."""
+    body for both, so that the helpers are compiled into one function. In three passes
+    over the members, each member's work independent of the next one's (so the processor
+    overlaps them): x̂ and Γ x̂; φ = u tanh(Γ x̂) (``phi``, K values); x̂⁻, ŷ, the NIS."""
     U = P.view(np.uint64)
+    SU = S.view(np.uint64)
     K = S.shape[0]
     n = (S.shape[1] - 7) // 2
+    un = np.uint64(n)
     Kg = gain.shape[0]
-    al = P[0]
-    m = 0.0
     for k in range(K):
         o = U[2 + k]
         if not measured:
-            for j in range(n):
-                S[k, n + j] = S[k, j]
-            y0 = S[k, 2 * n + 3]
-            y1 = S[k, 2 * n + 4]
+            for i in range(un):
+                S[k, un + i] = S[k, i]
         else:
-            y0 = a
-            y1 = b
             n0 = a - S[k, 2 * n + 3]
             n1 = b - S[k, 2 * n + 4]
             S[k, 2 * n] = n0
             S[k, 2 * n + 1] = n1
             if Kg == 0:
-                q = o + _U_M
-                for i in range(n):
-                    S[k, n + i] = S[k, i] + P[q] * n0 + P[q + _U1] * n1
-                    q += _U2
+                m0 = o + _U_M
+                m1 = m0 + un
+                for i in range(un):
+                    S[k, un + i] = S[k, i] + P[m0 + i] * n0 + P[m1 + i] * n1
             else:
                 g = k if Kg > 1 else 0
                 for i in range(n):
                     S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
-        phi = u * _TANH(_DOT(P, U, U[o + _U3 + _U3], S, k))
-        v = _PREDICT(P, U, o, S, k, n, y0, y1, phi)
+        phi[k] = _DOT(P, U, U[o + _U3 + _U2], S, k)
+    for k in range(K):
+        phi[k] = u * _TANH(phi[k])
+    al = P[0]
+    m = _U0
+    for k in range(K):
+        o = U[2 + k]
+        if measured:
+            y0 = a
+            y1 = b
+        else:
+            y0 = S[k, 2 * n + 3]
+            y1 = S[k, 2 * n + 4]
+        v = _PREDICT(P, U, o, S, SU, k, n, y0, y1, phi[k])
         m = v if v > m else m
         if measured:
+            n0 = S[k, 2 * n]
+            n1 = S[k, 2 * n + 1]
             qn = n0 * (P[o] * n0 + P[o + _U1] * n1) + P[o + _U2] * n1 * n1
             S[k, 2 * n + 2] += al * (qn - S[k, 2 * n + 2])
     if measured:
         S[0, 2 * n + 6] += P[1] * (a * a + b * b - S[0, 2 * n + 6])
-    S[0, 2 * n + 5] = m
-    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+    SU[0, 2 * n + 5] = m if m <= _INF_BITS else _INF_BITS
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U2], S, sel)
 
 
 def _jit_step(P, S, gain, a, b, u, sel):
-    return _ADVANCE(P, S, gain, a, b, u, sel, True)
+    return _ADVANCE(P, S, gain, a, b, u, sel, True, np.empty(S.shape[0]))
 
 
 def _jit_skip(P, S, u):
-    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False)
+    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False, np.empty(S.shape[0]))
 
 
 def _jit_refresh(P, S):
     """ŷ = C x̂⁻ of every member, and max |x̂⁻| (∞ when one is not finite)."""
     U = P.view(np.uint64)
+    SU = S.view(np.uint64)
     n = (S.shape[1] - 7) // 2
-    m = 0.0
+    m = _U0
     for k in range(S.shape[0]):
-        v = _MEASURE(P, U, U[2 + k], S, k, n)
+        v = _MEASURE(P, U, U[2 + k], S, SU, k, n)
         m = v if v > m else m
-    S[0, 2 * n + 5] = m
+    SU[0, 2 * n + 5] = m if m <= _INF_BITS else _INF_BITS
 
 
 def _jit_output(P, S, sel):
     U = P.view(np.uint64)
-    return _DOT(P, U, U[U[2 + sel] + _U_M - _U1], S, sel)
+    return _DOT(P, U, U[U[2 + sel] + _U_M - _U2], S, sel)
 
 
 def _jit_run(P, S, gain, accel, duty, sel, force, states):
     n = (S.shape[1] - 7) // 2
+    phi = np.empty(S.shape[0])
     for t in range(duty.shape[0]):
-        force[t] = _STEP(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel)
+        force[t] = _ADVANCE(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel, True, phi)
         for j in range(n):
             states[t, j] = S[sel, n + j]
 
@@ -668,11 +757,21 @@ def numba_module() -> Any:
     return numba
 
 
-def jit(sig: Any, fn: Callable[..., Any]) -> Any:
+def jit(sig: Any, fn: Callable[..., Any], *, slp: bool = False) -> Any:
     """``fn`` compiled for the one signature ``sig`` (cached on disk); a call with other
-    argument types is a TypeError, never a compilation in the middle of a run."""
+    argument types is a TypeError, never a compilation in the middle of a run. ``slp``:
+    with LLVM's SLP vectorizer (which numba leaves off unless ``NUMBA_SLP_VECTORIZE=1``),
+    for the kernel's blocks of eight rows; it packs the same operations into vectors, the
+    same bits (the tests hold the packed path to the dense loops, compiled without it)."""
     numba = numba_module()
-    d = numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
+    from numba.core import config
+
+    before = config.SLP_VECTORIZE  # type: ignore[attr-defined]
+    config.SLP_VECTORIZE = 1 if slp else before  # type: ignore[attr-defined]
+    try:
+        d = numba.njit(sig, cache=True, nogil=True, error_model="numpy")(fn)
+    finally:
+        config.SLP_VECTORIZE = before  # type: ignore[attr-defined]
     d.disable_compile()
     return d
 
@@ -713,16 +812,20 @@ def compiled() -> SimpleNamespace:
     numba = numba_module()
     sig = _signatures(numba)
     _helpers(numba)
-    _ADVANCE = jit(numba.float64(*sig["step"].args, numba.boolean), _jit_advance)
-    step = _STEP = jit(sig["step"], _jit_step)
+    _ADVANCE = jit(
+        numba.float64(*sig["step"].args, numba.boolean, numba.float64[::1]),
+        _jit_advance,
+        slp=True,
+    )
+    step = _STEP = jit(sig["step"], _jit_step, slp=True)
     _compiled = SimpleNamespace(
         name="numba",
         pack=pack,
         step=step,
-        skip=jit(sig["skip"], _jit_skip),
-        output=jit(sig["output"], _jit_output),
-        refresh=jit(sig["refresh"], _jit_refresh),
-        run=jit(sig["run"], _jit_run),
+        skip=jit(sig["skip"], _jit_skip, slp=True),
+        output=jit(sig["output"], _jit_output, slp=True),
+        refresh=jit(sig["refresh"], _jit_refresh, slp=True),
+        run=jit(sig["run"], _jit_run, slp=True),
     )
     return _compiled
 

@@ -268,17 +268,16 @@ def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
         return a
 
     F = sparse((K, n, n), rng.uniform(0.1, 0.6))
-    for k in range(K):
-        r = max(abs(np.linalg.eigvals(F[k])).max(), 1e-9)
-        F[k] *= 0.9 / r
+    for k in range(K):  # a contraction (a nilpotent F scaled by its radius would not be)
+        F[k] *= 0.9 / max(np.linalg.norm(F[k], 2), 1e-300)
     G = sparse((K, n, 2), 0.3)
     M = sparse((K, n, 2), 0.5)
     C = sparse((K, 2, n), 0.5)
-    for k in range(K):  # a stable error dynamics F (I − M C), with M and with 1.5 M
+    for k in range(K):  # a stable error dynamics F (I − s M C) for s in [0.5, 1.5]
         while (
             max(
                 abs(np.linalg.eigvals(F[k] @ (np.eye(n) - s * M[k] @ C[k]))).max()
-                for s in (1.0, 1.5)
+                for s in (0.5, 0.75, 1.0, 1.25, 1.5)
             )
             > 0.95
         ):
@@ -301,7 +300,7 @@ def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
     states = [kernel.new_state(K, x0) for _ in paths]
     for k, p, S in zip(paths, packs, states, strict=True):
         k.refresh(p, S)
-    gains = P.M * rng.uniform(0.5, 1.5, P.M.shape)
+    gains = P.M * rng.uniform(0.5, 1.5, (K, 1, 1))  # each member's M scaled: still stable
     nogain = np.zeros((0, n, 2))
     for t in range(steps):
         a, b, u = rng.normal(), rng.normal(), rng.uniform()
@@ -359,17 +358,20 @@ def test_every_observer_packs_to_the_dense_loops_bits(name, default_observer, pu
 def test_the_pack_keeps_the_nonzeros_of_every_matrix(default_observer):
     obs = Observer(default_observer, kernel="numba")
     st_ = obs._stacked
-    kept = kernel.nonzeros(obs._P, len(obs.members))
-    assert kept == {
+    n = default_observer.nstates
+    kept = kernel.nonzeros(obs._P, len(obs.members), n)
+    assert {name: nz for name, (nz, _) in kept.items()} == {
         "F": np.count_nonzero(st_.F),
-        "G": np.count_nonzero(np.any(st_.G != 0, axis=2)) * 2,
+        "G": np.count_nonzero(st_.G),
         "B_phi": np.count_nonzero(st_.B),
         "Gamma": np.count_nonzero(st_.Gam),
         "C": np.count_nonzero(st_.C),
         "H": np.count_nonzero(st_.H),
+        "M": np.count_nonzero(st_.M),
     }
-    assert kept["F"] < st_.F.size / 5  # the bank pads its members: mostly zeros
-    assert len(obs._P) < len(kernel.flatten(st_)) / 2
+    # the bank pads its members: F's columns that are not zero, in blocks of eight rows
+    assert kept["F"][1] < st_.F.size / 2 and kept["G"][1] == 0
+    assert len(obs._P) < 0.6 * len(kernel.flatten(st_))
 
 
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
