@@ -283,17 +283,22 @@ _ABS_BITS = np.uint64(0x7FFF_FFFF_FFFF_FFFF)  #: |x| of a double, on its bits
 _INF_BITS = np.uint64(0x7FF0_0000_0000_0000)  #: the bits of +∞
 
 
-def _row_blocks(F: np.ndarray, G: np.ndarray, B: np.ndarray) -> tuple[list[int], list[int]]:
-    """The rows of x̂⁻ a member computes in blocks of :data:`ROWS` (the rows something
-    drives, rising, filled up with rows nothing drives, which come out +0.0 as they
-    should), and the rows left over, computed one at a time."""
+def _row_blocks(F: np.ndarray, G: np.ndarray, B: np.ndarray) -> tuple[list[list[int]], list[int]]:
+    """The rows of x̂⁻ a member computes in blocks of 16 or 8 (the rows something drives,
+    rising, filled up with rows nothing drives, which come out +0.0 as they should), and
+    the rows left over, computed one at a time."""
     driven = np.any(F != 0.0, axis=1) | np.any(G != 0.0, axis=1) | (B != 0.0)
     rows, idle = np.flatnonzero(driven).tolist(), np.flatnonzero(~driven).tolist()
     fill = -len(rows) % ROWS
     if fill <= len(idle):
-        return rows + idle[:fill], []
-    whole = len(rows) - len(rows) % ROWS
-    return rows[:whole], rows[whole:]
+        rows, tail = rows + idle[:fill], []
+    else:
+        whole = len(rows) - len(rows) % ROWS
+        rows, tail = rows[:whole], rows[whole:]
+    blocks = [rows[r : r + 2 * ROWS] for r in range(0, len(rows) - 2 * ROWS + 1, 2 * ROWS)]
+    done = 2 * ROWS * len(blocks)
+    blocks += [rows[r : r + ROWS] for r in range(done, len(rows), ROWS)]
+    return blocks, tail
 
 
 def pack(p: Stacked) -> np.ndarray:
@@ -317,9 +322,10 @@ def pack(p: Stacked) -> np.ndarray:
         ints[2 + k] = o
         cols = np.flatnonzero(np.any(F != 0.0, axis=0))
         has_g = bool(np.any(G != 0.0))
-        blocked, tail = _row_blocks(F, G, B)
+        blocks, tail = _row_blocks(F, G, B)
+        wide = sum(len(b) == 2 * ROWS for b in blocks)
         vals += p.w[k].tolist() + [0.0] * 7
-        ints[o + 3], ints[o + 4] = len(blocked) // ROWS, int(has_g)
+        ints[o + 3], ints[o + 4] = wide, int(has_g)
         vals += p.M[k, :, 0].tolist() + p.M[k, :, 1].tolist()
         sec = dict.fromkeys(_SECTIONS, 0)
         for name, v, off in (
@@ -334,12 +340,13 @@ def pack(p: Stacked) -> np.ndarray:
             pairs(off + j, v[j])
         sec["F"] = len(vals)
         u(len(cols))
+        u(len(blocks) - wide)
         u(len(tail))
         for c in cols.tolist():
             u(n + c)
-        for r in range(0, len(blocked), ROWS):
-            block = np.asarray(blocked[r : r + ROWS])
-            for row in block.tolist():
+        for rows in blocks:
+            block = np.asarray(rows)
+            for row in rows:
                 u(row)
             vals += F[np.ix_(block, cols)].T.ravel().tolist() + B[block].tolist()
             if has_g:
@@ -369,16 +376,16 @@ def nonzeros(P: np.ndarray, K: int, n: int) -> dict[str, tuple[int, int]]:
     for k in range(K):
         o = int(U[2 + k])
         add("M", P[o + MEMBER_HEAD : o + MEMBER_HEAD + 2 * n])
-        blocks, g = int(U[o + 3]), 2 * int(U[o + 4])
+        wide, g = int(U[o + 3]), 2 * int(U[o + 4])
         q = int(U[o + 9])
-        c, t = int(U[q]), int(U[q + 1])
-        q += 2 + c
-        for _ in range(blocks):
-            q += ROWS
-            add("F", P[q : q + c * ROWS])
-            add("B_phi", P[q + c * ROWS : q + (c + 1) * ROWS])
-            add("G", P[q + (c + 1) * ROWS : q + (c + 1 + g) * ROWS])
-            q += (c + 1 + g) * ROWS
+        c, narrow, t = int(U[q]), int(U[q + 1]), int(U[q + 2])
+        q += 3 + c
+        for size in [2 * ROWS] * wide + [ROWS] * narrow:
+            q += size
+            add("F", P[q : q + c * size])
+            add("B_phi", P[q + c * size : q + (c + 1) * size])
+            add("G", P[q + (c + 1) * size : q + (c + 1 + g) * size])
+            q += (c + 1 + g) * size
         for _ in range(t):
             add("F", P[q + 1 : q + 1 + c])
             add("B_phi", P[q + 1 + c : q + 2 + c])
@@ -392,6 +399,7 @@ def nonzeros(P: np.ndarray, K: int, n: int) -> dict[str, tuple[int, int]]:
 
 _U0, _U1, _U2, _U3, _U4 = (np.uint64(i) for i in range(5))
 _U5, _U6, _U7, _U8 = (np.uint64(i) for i in range(5, 9))
+_U16 = np.uint64(16)
 _U_M = np.uint64(MEMBER_HEAD)
 
 
@@ -434,19 +442,75 @@ def _jit_measure(P, U, o, S, SU, k, n):
     return m
 
 
+def _jit_rows8(P, U, S, k, r, b, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7):
+    """Eight rows of x̂⁻ from their sums over F's columns: x̂⁻ᵢ = Σ + G y + B_Φ φ, into the
+    rows U[r …] of member k (B_Φ at P[b …], G₀ at P[h …], G₁ at P[e …] when ``g``)."""
+    if g:
+        a0 = a0 + (P[h] * y0 + P[e] * y1)
+        a1 = a1 + (P[h + _U1] * y0 + P[e + _U1] * y1)
+        a2 = a2 + (P[h + _U2] * y0 + P[e + _U2] * y1)
+        a3 = a3 + (P[h + _U3] * y0 + P[e + _U3] * y1)
+        a4 = a4 + (P[h + _U4] * y0 + P[e + _U4] * y1)
+        a5 = a5 + (P[h + _U5] * y0 + P[e + _U5] * y1)
+        a6 = a6 + (P[h + _U6] * y0 + P[e + _U6] * y1)
+        a7 = a7 + (P[h + _U7] * y0 + P[e + _U7] * y1)
+    S[k, U[r]] = a0 + P[b] * phi
+    S[k, U[r + _U1]] = a1 + P[b + _U1] * phi
+    S[k, U[r + _U2]] = a2 + P[b + _U2] * phi
+    S[k, U[r + _U3]] = a3 + P[b + _U3] * phi
+    S[k, U[r + _U4]] = a4 + P[b + _U4] * phi
+    S[k, U[r + _U5]] = a5 + P[b + _U5] * phi
+    S[k, U[r + _U6]] = a6 + P[b + _U6] * phi
+    S[k, U[r + _U7]] = a7 + P[b + _U7] * phi
+
+
 def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
     """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound's
-    bits. :data:`ROWS` rows at a time, each summed over F's columns in eight registers:
+    bits. Sixteen or eight rows at a time, each summed over F's columns in registers:
     x̂⁻ᵢ ← x̂⁻ᵢ + Fᵢⱼ x̂ⱼ, j rising, the dense loops' row sums."""
     for i in range(np.uint64(n)):
         S[k, i] = 0.0
     g = U[o + _U3 + _U1]
     q = U[o + _U3 + _U3 + _U3]
     c = U[q]
-    t = U[q + _U1]
-    cols = q + _U2
+    b8 = U[q + _U1]
+    t = U[q + _U2]
+    cols = q + _U3
     q = cols + c
     for _ in range(U[o + _U3]):
+        r = q
+        q += _U16
+        a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+        a8 = a9 = a10 = a11 = a12 = a13 = a14 = a15 = 0.0
+        for j in range(c):
+            xj = S[k, U[cols + j]]
+            a0 += P[q] * xj
+            a1 += P[q + _U1] * xj
+            a2 += P[q + _U2] * xj
+            a3 += P[q + _U3] * xj
+            a4 += P[q + _U4] * xj
+            a5 += P[q + _U5] * xj
+            a6 += P[q + _U6] * xj
+            a7 += P[q + _U7] * xj
+            a8 += P[q + _U8] * xj
+            a9 += P[q + _U8 + _U1] * xj
+            a10 += P[q + _U8 + _U2] * xj
+            a11 += P[q + _U8 + _U3] * xj
+            a12 += P[q + _U8 + _U4] * xj
+            a13 += P[q + _U8 + _U5] * xj
+            a14 += P[q + _U8 + _U6] * xj
+            a15 += P[q + _U8 + _U7] * xj
+            q += _U16
+        h = q + _U16
+        e = h + _U16
+        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7)
+        r += _U8
+        q += _U8
+        h += _U8
+        e += _U8
+        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a8, a9, a10, a11, a12, a13, a14, a15)
+        q += _U8 + _U16 * (g + g)
+    for _ in range(b8):
         r = q
         q += _U8
         a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
@@ -461,25 +525,9 @@ def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
             a6 += P[q + _U6] * xj
             a7 += P[q + _U7] * xj
             q += _U8
-        if g:
-            h = q + _U8
-            e = h + _U8
-            a0 = a0 + (P[h] * y0 + P[e] * y1)
-            a1 = a1 + (P[h + _U1] * y0 + P[e + _U1] * y1)
-            a2 = a2 + (P[h + _U2] * y0 + P[e + _U2] * y1)
-            a3 = a3 + (P[h + _U3] * y0 + P[e + _U3] * y1)
-            a4 = a4 + (P[h + _U4] * y0 + P[e + _U4] * y1)
-            a5 = a5 + (P[h + _U5] * y0 + P[e + _U5] * y1)
-            a6 = a6 + (P[h + _U6] * y0 + P[e + _U6] * y1)
-            a7 = a7 + (P[h + _U7] * y0 + P[e + _U7] * y1)
-        S[k, U[r]] = a0 + P[q] * phi
-        S[k, U[r + _U1]] = a1 + P[q + _U1] * phi
-        S[k, U[r + _U2]] = a2 + P[q + _U2] * phi
-        S[k, U[r + _U3]] = a3 + P[q + _U3] * phi
-        S[k, U[r + _U4]] = a4 + P[q + _U4] * phi
-        S[k, U[r + _U5]] = a5 + P[q + _U5] * phi
-        S[k, U[r + _U6]] = a6 + P[q + _U6] * phi
-        S[k, U[r + _U7]] = a7 + P[q + _U7] * phi
+        h = q + _U8
+        e = h + _U8
+        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7)
         q += _U8 + _U8 * (g + g)
     for _ in range(t):
         i = U[q]
@@ -711,6 +759,7 @@ _TANH: Any = None
 _DOT: Any = None
 _MEASURE: Any = None
 _PREDICT: Any = None
+_ROWS8: Any = None
 _STEP: Any = None
 _ADVANCE: Any = None
 _DENSE_PREDICTED: Any = None
@@ -792,7 +841,7 @@ def _helpers(numba: Any) -> None:
     """The helpers the kernels call, bound as globals: numba takes their code into each
     caller's (``inline="always"``), so they are never compiled on their own (unless
     called from Python, as a test does) and cost no start-up."""
-    global _TANH, _DOT, _MEASURE, _PREDICT
+    global _TANH, _DOT, _MEASURE, _PREDICT, _ROWS8
     if _PREDICT is not None:
         return
 
@@ -801,6 +850,7 @@ def _helpers(numba: Any) -> None:
 
     _TANH, _DOT = inline(_jit_tanh), inline(_jit_dot)
     _MEASURE, _PREDICT = inline(_jit_measure), inline(_jit_predict)
+    _ROWS8 = inline(_jit_rows8)
 
 
 def compiled() -> SimpleNamespace:

@@ -260,7 +260,8 @@ def _bits(a) -> np.ndarray:
 
 def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
     """K members of n states, each with its own pattern of zeros (−0.0 among them), G ≠ 0
-    in some rows (one of its two columns only, in some), F stable."""
+    in some rows (one of its two columns only, in some), F stable; some members padded, as
+    a bank pads its members to one state vector (states nothing drives or reads)."""
 
     def sparse(shape, density):
         a = rng.normal(size=shape) * (rng.random(shape) < density)
@@ -282,10 +283,14 @@ def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
             > 0.95
         ):
             M[k] *= 0.5
+    B, Gam, H = sparse((K, n), 0.4), sparse((K, n), 0.4), sparse((K, n), 0.5)
+    for k in range(K):
+        pad = rng.random(n) < rng.uniform(0.0, 0.6)
+        F[k][pad, :] = F[k][:, pad] = 0.0
+        G[k][pad], M[k][pad], B[k][pad], Gam[k][pad], H[k][pad] = 0.0, 0.0, 0.0, 0.0, 0.0
+        C[k][:, pad] = 0.0
     w = np.abs(rng.normal(size=(K, 3)))
-    return kernel.Stacked(
-        F, G, M, C, sparse((K, n), 0.4), sparse((K, n), 0.4), sparse((K, n), 0.5), w, 0.01, 0.02
-    )
+    return kernel.Stacked(F, G, M, C, B, Gam, H, w, 0.01, 0.02)
 
 
 def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
@@ -321,7 +326,7 @@ def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
 
 
 @settings(max_examples=40, deadline=None)
-@given(K=st.integers(1, 5), n=st.integers(1, 9), seed=st.integers(0, 2**32 - 1))
+@given(K=st.integers(1, 5), n=st.integers(1, 26), seed=st.integers(0, 2**32 - 1))
 def test_the_packed_path_is_the_dense_loops_bit_for_bit(K, n, seed):
     """Members with different patterns of zeros: the packed path gives the dense loops'
     bits (every column of S, the output), and agrees with the reference."""
