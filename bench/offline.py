@@ -15,7 +15,11 @@ its resident high-water mark is its own (``bench/_resident.py``):
 and, in this process, the array API (``Observer.run`` over (n, 2) arrays) with the compiled
 kernel and the numpy reference next to a plain per-sample numpy loop of the same matrices,
 interleaved, and the compiled bank's cost per member and sample next to ``tanh`` alone.
-Each goal is printed next to its figure (CPU of every thread, and wall), then the details.
+Each goal is printed next to its figure (CPU of every thread, and wall), then the details,
+then where ``estimate``'s time goes: its stages run one after the other in one thread over
+the first rows of the input (parse, the compiled kernel, the bank's decisions, the
+asymmetry, the rest of the estimator, the output table, formatting, writing), CPU time
+per row of each.
 """
 
 from __future__ import annotations
@@ -33,8 +37,9 @@ import numpy as np
 from _resident import run_measured  # bench/, the script's directory
 from observer_step import plain_numpy_step, single_gain
 
-from gateway.csvio import CsvWriter
+from gateway.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
 from gateway.observer import Observer, ObserverFile
+from gateway.offline import StreamingEstimator
 from gateway.plant import simulate
 from gateway.scenarios import load_scenario
 
@@ -186,12 +191,82 @@ def io_parts(
     }
 
 
+STAGES = (
+    "parse",
+    "kernel",
+    "decision",
+    "asymmetry",
+    "estimator",
+    "table",
+    "format",
+    "write",
+)
+
+
+class _Timed:
+    """An observer's collaborator with one method timed into ``totals[key]``."""
+
+    def __init__(self, inner: Any, method: str, key: str, totals: dict[str, float]) -> None:
+        self._inner = inner
+        fn = getattr(inner, method)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                totals[key] += clock() - t0
+
+        setattr(self, method, timed)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
+def stages(inp: Path, observer_file: ObserverFile, out: Path) -> tuple[int, dict[str, float]]:
+    """``estimate``'s stages one after the other in this thread (what its three threads
+    share out): rows, and the CPU seconds of each stage (:data:`STAGES`)."""
+    T = dict.fromkeys(STAGES, 0.0)
+    est = StreamingEstimator(observer_file)
+    obs = est.observer
+    obs._k = _Timed(_Timed(obs._k, "run", "kernel", T), "output", "decision", T)  # type: ignore[assignment]
+    obs._decide = _Timed(obs, "_decide", "decision", T)._decide  # type: ignore[method-assign]
+    obs.asymmetry = _Timed(obs.asymmetry, "run", "asymmetry", T)  # type: ignore[assignment]
+    buf = np.empty(20 * FORMAT_ROWS * (3 + observer_file.nstates), dtype=np.uint8)
+    rows = 0
+    with SampleReader(inp) as reader, open(out, "wb") as fh:
+        chunks = iter(reader)
+        while True:
+            t0 = clock()
+            chunk = next(chunks, None)
+            T["parse"] += clock() - t0
+            if chunk is None:
+                break
+            t0 = clock()
+            e = est.feed(chunk)
+            T["estimator"] += clock() - t0
+            t0 = clock()
+            table = e.table()
+            T["table"] += clock() - t0
+            for k in range(0, len(table), FORMAT_ROWS):
+                t0 = clock()
+                text = _format_fast(table[k : k + FORMAT_ROWS], buf)
+                t1 = clock()
+                fh.write(text)
+                T["format"] += t1 - t0
+                T["write"] += clock() - t1
+            rows += len(chunk)
+    T["estimator"] -= T["kernel"] + T["decision"] + T["asymmetry"]
+    return rows, T
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000, help="input rows (default 1 M)")
     ap.add_argument("--input", type=Path, help="an existing input CSV instead of a generated one")
     ap.add_argument("--array-samples", type=int, default=200_000)
     ap.add_argument("--keep", action="store_true", help="keep the generated files")
+    ap.add_argument("--profile-rows", type=int, default=300_000, help="rows of the stage profile")
     args = ap.parse_args()
     bank = ObserverFile.load()
     observers = {"bank": bank, "single": single_gain(bank)}
@@ -238,6 +313,15 @@ def main() -> None:
         }
         profile = kernel_profile(bank)
         parts = io_parts(inp, tmp_path, min(rows, 200_000), 3 + bank.nstates)
+        head = tmp_path / "profile-in.csv"
+        with open(inp, "rb") as src, open(head, "wb") as dst:
+            for k, line in enumerate(src):
+                if k > args.profile_rows:
+                    break
+                dst.write(line)
+        staged = {
+            name: stages(head, of, tmp_path / "profile-out.csv") for name, of in observers.items()
+        }
     scale = 7e6 / rows
     label = {"bank": f"{len(bank.members)}-member bank", "single": "nominal gain alone"}
     print(f"\n{'goal':52s} {'measured':>34s}")
@@ -289,6 +373,16 @@ def main() -> None:
         f"{'writer alone (' + str(parts['columns']) + ' columns), rows/s':48s} {wr:11.3g} /s   "
         f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)"
     )
+    print("\nwhere estimate's time goes (its stages in one thread, CPU per row, ns):")
+    print(f"{'stage':12s} " + " ".join(f"{label[name]:>24s}" for name in staged))
+    for stage in STAGES:
+        cells = []
+        for n_rows, T in staged.values():
+            total = sum(T.values())
+            cells.append(f"{T[stage] / n_rows * 1e9:10.0f} ns {100 * T[stage] / total:5.1f} %")
+        print(f"{stage:12s} " + " ".join(f"{c:>24s}" for c in cells))
+    cells = [f"{n_rows / sum(T.values()):.3g} rows/s" for n_rows, T in staged.values()]
+    print(f"{'one thread':12s} " + " ".join(f"{c:>24s}" for c in cells))
     print(
         f"\nload average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (2 cores here: wall "
         "figures count the other processes' work too; CPU figures and the ratios against the "

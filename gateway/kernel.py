@@ -543,12 +543,14 @@ def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
     return _MEASURE(P, U, o, S, SU, k, n)
 
 
-def _jit_advance(P, S, gain, a, b, u, sel, measured, phi):
+def _jit_advance(P, S, gain, a, b, u, sel, measured, W, w):
     """One sample of every member: with a measurement (a, b) the corrected step, without
     one (``measured`` False) the skip, x̂ = x̂⁻ and y = ŷ; returns F̂ of member ``sel``. One
     body for both, so that the helpers are compiled into one function. In three passes
     over the members, each member's work independent of the next one's (so the processor
-    overlaps them): x̂ and Γ x̂; φ = u tanh(Γ x̂) (``phi``, K values); x̂⁻, ŷ, the NIS."""
+    overlaps them): x̂ and Γ x̂; φ = u tanh(Γ x̂) (in W[:, w]: S's column of ŷ₀ for a step,
+    which has read it into ν and writes it after; a skip, which reads ŷ after, gives its
+    own); x̂⁻, ŷ, the NIS."""
     U = P.view(np.uint64)
     SU = S.view(np.uint64)
     K = S.shape[0]
@@ -574,9 +576,9 @@ def _jit_advance(P, S, gain, a, b, u, sel, measured, phi):
                 g = k if Kg > 1 else 0
                 for i in range(n):
                     S[k, n + i] = S[k, i] + gain[g, i, 0] * n0 + gain[g, i, 1] * n1
-        phi[k] = _DOT(P, U, U[o + _U3 + _U2], S, k)
+        W[k, w] = _DOT(P, U, U[o + _U3 + _U2], S, k)
     for k in range(K):
-        phi[k] = u * _TANH(phi[k])
+        W[k, w] = u * _TANH(W[k, w])
     al = P[0]
     m = _U0
     for k in range(K):
@@ -587,7 +589,7 @@ def _jit_advance(P, S, gain, a, b, u, sel, measured, phi):
         else:
             y0 = S[k, 2 * n + 3]
             y1 = S[k, 2 * n + 4]
-        v = _PREDICT(P, U, o, S, SU, k, n, y0, y1, phi[k])
+        v = _PREDICT(P, U, o, S, SU, k, n, y0, y1, W[k, w])
         m = v if v > m else m
         if measured:
             n0 = S[k, 2 * n]
@@ -601,11 +603,11 @@ def _jit_advance(P, S, gain, a, b, u, sel, measured, phi):
 
 
 def _jit_step(P, S, gain, a, b, u, sel):
-    return _ADVANCE(P, S, gain, a, b, u, sel, True, np.empty(S.shape[0]))
+    return _ADVANCE(P, S, gain, a, b, u, sel, True, S, S.shape[1] - 4)  # φ where ŷ₀ is
 
 
 def _jit_skip(P, S, u):
-    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False, np.empty(S.shape[0]))
+    _ADVANCE(P, S, np.empty((0, 1, 2)), 0.0, 0.0, u, 0, False, np.empty((S.shape[0], 1)), 0)
 
 
 def _jit_refresh(P, S):
@@ -627,9 +629,9 @@ def _jit_output(P, S, sel):
 
 def _jit_run(P, S, gain, accel, duty, sel, force, states):
     n = (S.shape[1] - 7) // 2
-    phi = np.empty(S.shape[0])
+    w = S.shape[1] - 4  # φ where ŷ₀ is, as in the step
     for t in range(duty.shape[0]):
-        force[t] = _ADVANCE(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel, True, phi)
+        force[t] = _ADVANCE(P, S, gain, accel[t, 0], accel[t, 1], duty[t], sel, True, S, w)
         for j in range(n):
             states[t, j] = S[sel, n + j]
 
@@ -863,7 +865,7 @@ def compiled() -> SimpleNamespace:
     sig = _signatures(numba)
     _helpers(numba)
     _ADVANCE = jit(
-        numba.float64(*sig["step"].args, numba.boolean, numba.float64[::1]),
+        numba.float64(*sig["step"].args, numba.boolean, numba.float64[:, ::1], numba.int64),
         _jit_advance,
         slp=True,
     )
