@@ -22,9 +22,10 @@ it are reads, not calls; the next step takes ν = y − ŷ from there, bit for b
 
 Parameters: each path's ``pack`` takes the members' matrices stacked once (:func:`stack`):
 :class:`Stacked` views (K, …) for the numpy reference (dense, the readable one); for the
-compiled path (:func:`compiled`, numba) :func:`pack`, the members' nonzeros only in one
-flat float64 array (the pattern found from the matrices; the bank's members are padded to
-one state vector and mostly zeros). Every path exposes the same functions on the same
+compiled path (:func:`compiled`, numba) :func:`pack`, each member's nonzero columns of F
+by blocks of the rows it drives and the nonzeros of the rest, in one flat float64 array
+(the pattern found from the matrices; the bank's members are padded to one state vector
+and mostly zeros). Every path exposes the same functions on the same
 ``S``: ``step``, ``skip``, ``refresh``, ``output``, ``run``; every path is deterministic
 (the same inputs give the same bits, run after run), and the paths agree to rounding. The
 compiled loops over the dense matrices (:func:`compiled_dense`, ``select("numba-dense")``)
@@ -244,35 +245,40 @@ def ref_run(
 # what the reference is for).
 #
 # The members' matrices are sparse (a bank pads every member to the largest state vector,
-# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps of F
-# only its columns that are not zero (the ideal sensor's members use 8 of 16, the
-# first-order ones 10, the second-order ones 12), each whole, and of Γ, C, H only their
-# nonzeros; every loop over the n states (the correction, F's columns, B_Φ, G, the bound)
-# runs over contiguous values, so that LLVM vectorizes it. One flat float64 array P; a
-# slot marked (u) holds a uint64 (the same 8 bytes, read through ``P.view(np.uint64)``): a
-# position in P or a column of S. Unsigned, because numba checks every signed index for a
-# negative value (which counts from the end), and those checks cost more than the
-# arithmetic they guard::
+# and F, C, B_Φ, Γ, H of the quarter car are mostly zeros), so :func:`pack` keeps of F only
+# its columns that are not zero (the ideal sensor's members use 8 of 16, the first-order
+# ones 10, the second-order ones 12) and only the rows something drives (F, G or B_Φ),
+# in blocks of 16 or 8 rows, filled up with rows nothing drives (they come out +0.0, as
+# they should) and the rows left over one at a time; of Γ, C, H only their nonzeros; M
+# whole, by columns. A block sums its rows over F's columns in registers (x̂⁻ᵢ += Fᵢⱼ x̂ⱼ,
+# j rising), vectors of its rows where LLVM's SLP vectorizer packs them (:func:`jit`'s
+# ``slp``). One flat float64 array P; a slot marked (u) holds a uint64 (the same 8 bytes,
+# read through ``P.view(np.uint64)``): a position in P or a column of S. Unsigned, because
+# numba checks every signed index for a negative value (which counts from the end), and
+# those checks cost more than the arithmetic they guard::
 #
 #     P[0], P[1]          α_NIS, α_exc
 #     P[2 + k]      (u)   o: where member k's block starts
 #     o + 0 … 2           w: S⁻¹₀₀, 2 S⁻¹₀₁, S⁻¹₁₁
-#     o + 3         (u)   the number of F's columns that are not zero
-#     o + 4         (u)   1 when G is not zero (else G₀, G₁ are left out)
+#     o + 3         (u)   the number of F's blocks of 16 rows
+#     o + 4         (u)   1 when G is not zero (else G₀, G₁ are left out below)
 #     o + 5 … 9     (u)   where its sections start: Γ, C row 0, C row 1, H, F
-#     o + 10 …            M₀, M₁ (M's columns, n each), B_Φ (n), then G₀, G₁ (n each)
-#     F section           for each column j that is not zero: (u) n + j, then F[:, j] (n)
+#     o + 10 …            M₀, M₁ (M's columns, n each)
 #     Γ, C, H       (u)   count; then ((u) the column of S, vⱼ) for each nonzero
 #                         (Γ and H: x̂ⱼ, n + j; C: x̂⁻ⱼ, j)
+#     F section     (u)   c: F's columns that are not zero, the number of blocks of 8
+#                         rows, the number of rows left over; (u) n + j for each column
+#                   then  each block of r = 16, then 8 rows: (u) its r rows, F there (c
+#                         columns of r), B_Φ (r), G₀ (r), G₁ (r); each row left over:
+#                         (u) i, Fᵢ (c), B_Φᵢ, G₀ᵢ, G₁ᵢ
 #
 # Every sum takes its terms in the order of the dense loops; those it adds beyond them
 # and those it leaves out are ±0.0·x, which, for finite values, change nothing (a sum
 # that starts at +0.0 is never −0.0, and adding ±0.0 to it leaves its bits): the same
-# bits as the dense loops. Each row of x̂⁻ is accumulated column by column (x̂⁻ᵢ += Fᵢⱼ x̂ⱼ,
-# j rising), the same terms in the same order as the dense loop's row sum, n rows at a
-# time. Padded states stay in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0
-# for a row nothing drives (as on the dense path), and the bound over every state of
-# every member (as the largest |x̂⁻| by its bits: NaN's lie above ∞'s).
+# bits as the dense loops (x̂⁻ᵢ = Σⱼ Fᵢⱼ x̂ⱼ + (G y)ᵢ + B_Φᵢ φ, each row's sum over j rising).
+# Padded states stay in S: x̂ over every state (the gain may move any), x̂⁻ = +0.0 for a
+# row nothing drives (as on the dense path), and the bound over every state of every
+# member (the largest |x̂⁻| by its bits: a NaN's lie above ∞'s).
 
 #: Values before a member's M in its block (w, the two counts, the five section positions).
 MEMBER_HEAD = 10
@@ -327,6 +333,9 @@ def pack(p: Stacked) -> np.ndarray:
         vals += p.w[k].tolist() + [0.0] * 7
         ints[o + 3], ints[o + 4] = wide, int(has_g)
         vals += p.M[k, :, 0].tolist() + p.M[k, :, 1].tolist()
+        if has_g:  # B_Φ and G whole, added after F x̂ (the blocks' B_Φ are 0)
+            vals += B.tolist() + G[:, 0].tolist() + G[:, 1].tolist()
+        Bb = np.zeros_like(B) if has_g else B
         sec = dict.fromkeys(_SECTIONS, 0)
         for name, v, off in (
             ("Gamma", p.Gam[k], n),
@@ -348,12 +357,10 @@ def pack(p: Stacked) -> np.ndarray:
             block = np.asarray(rows)
             for row in rows:
                 u(row)
-            vals += F[np.ix_(block, cols)].T.ravel().tolist() + B[block].tolist()
-            if has_g:
-                vals += G[block, 0].tolist() + G[block, 1].tolist()
+            vals += F[np.ix_(block, cols)].T.ravel().tolist() + Bb[block].tolist()
         for row in tail:
             u(row)
-            vals += F[row, cols].tolist() + [B[row]] + (G[row].tolist() if has_g else [])
+            vals += [*F[row, cols].tolist(), Bb[row]]
         for s, name in enumerate(_SECTIONS):
             ints[o + 5 + s] = sec[name]
     P = np.asarray(vals, dtype=float)
@@ -376,21 +383,22 @@ def nonzeros(P: np.ndarray, K: int, n: int) -> dict[str, tuple[int, int]]:
     for k in range(K):
         o = int(U[2 + k])
         add("M", P[o + MEMBER_HEAD : o + MEMBER_HEAD + 2 * n])
-        wide, g = int(U[o + 3]), 2 * int(U[o + 4])
+        if U[o + 4]:
+            add("B_phi", P[o + MEMBER_HEAD + 2 * n : o + MEMBER_HEAD + 3 * n])
+            add("G", P[o + MEMBER_HEAD + 3 * n : o + MEMBER_HEAD + 5 * n])
         q = int(U[o + 9])
         c, narrow, t = int(U[q]), int(U[q + 1]), int(U[q + 2])
         q += 3 + c
-        for size in [2 * ROWS] * wide + [ROWS] * narrow:
-            q += size
-            add("F", P[q : q + c * size])
-            add("B_phi", P[q + c * size : q + (c + 1) * size])
-            add("G", P[q + (c + 1) * size : q + (c + 1 + g) * size])
-            q += (c + 1 + g) * size
+        for size in [2 * ROWS] * int(U[o + 3]) + [ROWS] * narrow:
+            add("F", P[q + size : q + size + c * size])
+            if not U[o + 4]:
+                add("B_phi", P[q + size + c * size : q + size + (c + 1) * size])
+            q += size + (c + 1) * size
         for _ in range(t):
             add("F", P[q + 1 : q + 1 + c])
-            add("B_phi", P[q + 1 + c : q + 2 + c])
-            add("G", P[q + 2 + c : q + 2 + c + g])
-            q += 2 + c + g
+            if not U[o + 4]:
+                add("B_phi", P[q + 1 + c : q + 2 + c])
+            q += 2 + c
         for name, s in (("Gamma", 5), ("C", 6), ("C", 7), ("H", 8)):
             q = int(U[o + s])
             add(name, P[q + 2 : q + 2 + 2 * int(U[q]) : 2])
@@ -399,7 +407,8 @@ def nonzeros(P: np.ndarray, K: int, n: int) -> dict[str, tuple[int, int]]:
 
 _U0, _U1, _U2, _U3, _U4 = (np.uint64(i) for i in range(5))
 _U5, _U6, _U7, _U8 = (np.uint64(i) for i in range(5, 9))
-_U16 = np.uint64(16)
+_U9, _U10, _U11, _U12 = (np.uint64(i) for i in range(9, 13))
+_U13, _U14, _U15, _U16 = (np.uint64(i) for i in range(13, 17))
 _U_M = np.uint64(MEMBER_HEAD)
 
 
@@ -442,18 +451,9 @@ def _jit_measure(P, U, o, S, SU, k, n):
     return m
 
 
-def _jit_rows8(P, U, S, k, r, b, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7):
-    """Eight rows of x̂⁻ from their sums over F's columns: x̂⁻ᵢ = Σ + G y + B_Φ φ, into the
-    rows U[r …] of member k (B_Φ at P[b …], G₀ at P[h …], G₁ at P[e …] when ``g``)."""
-    if g:
-        a0 = a0 + (P[h] * y0 + P[e] * y1)
-        a1 = a1 + (P[h + _U1] * y0 + P[e + _U1] * y1)
-        a2 = a2 + (P[h + _U2] * y0 + P[e + _U2] * y1)
-        a3 = a3 + (P[h + _U3] * y0 + P[e + _U3] * y1)
-        a4 = a4 + (P[h + _U4] * y0 + P[e + _U4] * y1)
-        a5 = a5 + (P[h + _U5] * y0 + P[e + _U5] * y1)
-        a6 = a6 + (P[h + _U6] * y0 + P[e + _U6] * y1)
-        a7 = a7 + (P[h + _U7] * y0 + P[e + _U7] * y1)
+def _jit_rows8(P, U, S, k, r, b, phi, a0, a1, a2, a3, a4, a5, a6, a7):
+    """Eight rows of x̂⁻ from their sums over F's columns, x̂⁻ᵢ = Σ + B_Φᵢ φ, into the rows
+    U[r …] of member k (B_Φ at P[b …])."""
     S[k, U[r]] = a0 + P[b] * phi
     S[k, U[r + _U1]] = a1 + P[b + _U1] * phi
     S[k, U[r + _U2]] = a2 + P[b + _U2] * phi
@@ -466,8 +466,9 @@ def _jit_rows8(P, U, S, k, r, b, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a
 
 def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
     """x̂⁻ = F x̂ + G y + B_Φ φ of member k (x̂ in S[k, n:2n]), then ŷ; returns its bound's
-    bits. Sixteen or eight rows at a time, each summed over F's columns in registers:
-    x̂⁻ᵢ ← x̂⁻ᵢ + Fᵢⱼ x̂ⱼ, j rising, the dense loops' row sums."""
+    bits. Sixteen or eight rows at a time, each summed over F's columns in registers
+    (x̂⁻ᵢ ← x̂⁻ᵢ + Fᵢⱼ x̂ⱼ, j rising: the dense loops' row sums), B_Φ φ added there; a member
+    with G ≠ 0 adds (x̂⁻ + G y) + B_Φ φ over its n rows after (its blocks' B_Φ are 0)."""
     for i in range(np.uint64(n)):
         S[k, i] = 0.0
     g = U[o + _U3 + _U1]
@@ -493,23 +494,17 @@ def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
             a6 += P[q + _U6] * xj
             a7 += P[q + _U7] * xj
             a8 += P[q + _U8] * xj
-            a9 += P[q + _U8 + _U1] * xj
-            a10 += P[q + _U8 + _U2] * xj
-            a11 += P[q + _U8 + _U3] * xj
-            a12 += P[q + _U8 + _U4] * xj
-            a13 += P[q + _U8 + _U5] * xj
-            a14 += P[q + _U8 + _U6] * xj
-            a15 += P[q + _U8 + _U7] * xj
+            a9 += P[q + _U9] * xj
+            a10 += P[q + _U10] * xj
+            a11 += P[q + _U11] * xj
+            a12 += P[q + _U12] * xj
+            a13 += P[q + _U13] * xj
+            a14 += P[q + _U14] * xj
+            a15 += P[q + _U15] * xj
             q += _U16
-        h = q + _U16
-        e = h + _U16
-        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7)
-        r += _U8
-        q += _U8
-        h += _U8
-        e += _U8
-        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a8, a9, a10, a11, a12, a13, a14, a15)
-        q += _U8 + _U16 * (g + g)
+        _ROWS8(P, U, S, k, r, q, phi, a0, a1, a2, a3, a4, a5, a6, a7)
+        _ROWS8(P, U, S, k, r + _U8, q + _U8, phi, a8, a9, a10, a11, a12, a13, a14, a15)
+        q += _U16
     for _ in range(b8):
         r = q
         q += _U8
@@ -525,10 +520,8 @@ def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
             a6 += P[q + _U6] * xj
             a7 += P[q + _U7] * xj
             q += _U8
-        h = q + _U8
-        e = h + _U8
-        _ROWS8(P, U, S, k, r, q, h, e, g, y0, y1, phi, a0, a1, a2, a3, a4, a5, a6, a7)
-        q += _U8 + _U8 * (g + g)
+        _ROWS8(P, U, S, k, r, q, phi, a0, a1, a2, a3, a4, a5, a6, a7)
+        q += _U8
     for _ in range(t):
         i = U[q]
         q += _U1
@@ -536,10 +529,15 @@ def _jit_predict(P, U, o, S, SU, k, n, y0, y1, phi):
         for j in range(c):
             acc += P[q + j] * S[k, U[cols + j]]
         q += c
-        if g:
-            acc = acc + (P[q + _U1] * y0 + P[q + _U2] * y1)
         S[k, i] = acc + P[q] * phi
-        q += _U1 + g + g
+        q += _U1
+    if g:
+        un = np.uint64(n)
+        b = o + _U_M + un + un
+        g0 = b + un
+        g1 = g0 + un
+        for i in range(un):
+            S[k, i] = S[k, i] + (P[g0 + i] * y0 + P[g1 + i] * y1) + P[b + i] * phi
     return _MEASURE(P, U, o, S, SU, k, n)
 
 
@@ -855,6 +853,20 @@ def _helpers(numba: Any) -> None:
     _ROWS8 = inline(_jit_rows8)
 
 
+class _Compiled(SimpleNamespace):
+    """The compiled kernel's functions; ``run`` (the array API's, which the daemon never
+    calls) is compiled on first use, so that a daemon's first start does not wait for it."""
+
+    _run: Any = None
+
+    @property
+    def run(self) -> Any:
+        if self._run is None:
+            numba = numba_module()
+            self._run = jit(_signatures(numba)["run"], _jit_run, slp=True)
+        return self._run
+
+
 def compiled() -> SimpleNamespace:
     """The compiled kernel (numba, compiled once per machine and cached; loaded from the
     cache in a later process); :class:`KernelUnavailableError` when it cannot run here."""
@@ -870,14 +882,13 @@ def compiled() -> SimpleNamespace:
         slp=True,
     )
     step = _STEP = jit(sig["step"], _jit_step, slp=True)
-    _compiled = SimpleNamespace(
+    _compiled = _Compiled(
         name="numba",
         pack=pack,
         step=step,
         skip=jit(sig["skip"], _jit_skip, slp=True),
         output=jit(sig["output"], _jit_output, slp=True),
         refresh=jit(sig["refresh"], _jit_refresh, slp=True),
-        run=jit(sig["run"], _jit_run, slp=True),
     )
     return _compiled
 
