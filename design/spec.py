@@ -18,9 +18,13 @@ from gateway.scenarios import ISO8608_GD0, ISO8608_N0
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
 #: The adaptation grid `design --adapt` uses: ms over Table 2's ±50 %, c0 over ±20 %, in
-#: steps that leave any ms within about 10 % of a grid point (c0: 0.8, 1, 1.2).
+#: steps that leave any ms within about 10 % of a grid point and c0 within 5 %. The
+#: innovations see c0/ms sharply (a member 10 % off in c0 has 1.5 – 3.5 × the NIS of the
+#: true plant's, 10 % off in the ER gain fc 1.3 – 1.4 ×, in ks, k0, mus, kt < 1.05 ×), so
+#: with c0 in 20 % steps the bank matched c0/ms with a wrong ms (the force scales with
+#: ms): 0.0226 / 0.0280 on `vehicle-iso-c` FR / RL, 0.0034 / 0.0265 with the 10 % steps.
 ADAPT_MS = (0.5, 0.6, 0.72, 0.86, 1.0, 1.15, 1.3, 1.5)
-ADAPT_C0 = (0.8, 1.0, 1.2)
+ADAPT_C0 = (0.8, 0.9, 1.0, 1.1, 1.2)
 #: The sensor the default design assumes: ideal. A common lag of both accelerometers cannot
 #: be told from the data (a lagged sensor looks like a smoother road; the innovations of
 #: designs assuming 300 Hz and none differ by < 3 % on every shipped scenario), so any lag

@@ -433,3 +433,73 @@ def test_the_banks_choice_on_floats_is_its_rule_on_arrays():
         b.sel, b.samples, b._probe_start = saved[1]
         b._decide()
         assert (b.sel, b.frozen, b.last_switch, b.restarted) == expect, trial
+
+
+def test_the_shipped_bank_holds_the_whole_ms_c0_grid_each_member_certified(shipped):
+    from design.spec import ADAPT_C0, ADAPT_MS
+
+    sensor = shipped.adaptation["member_sensor"]
+    ideal = [p for (p, _), s in zip(shipped.members, sensor, strict=True) if s == 0]
+    grid = {(round(p.ms / NOMINAL.ms, 6), round(p.c0 / NOMINAL.c0, 6)) for p in ideal}
+    assert grid == {(a, b) for a in ADAPT_MS for b in ADAPT_C0} and len(ideal) == len(grid)
+    assert all(_in_box(p.as_dict()) for p in ideal)
+    cert = shipped.certificate["adaptation"]
+    assert cert["members"] == len(shipped.members) and cert["certified"] == cert["members"] - 1
+    assert cert["verified"] is True and cert["lmi_margin_min"] > 0 and not cert["left_out"]
+    radius = shipped.certificate["pole_radius"]
+    for (_, mats), s in zip(shipped.members, sensor, strict=True):
+        if s == 0:
+            assert stability_margin(mats, 1.0)[0] < radius
+
+
+def _decide_on(bank_file, nis, excitation=1.0):
+    """The bank's choice on given averaged NIS values (one a member), from its start."""
+    obs = Observer(bank_file)
+    b = obs._bank
+    assert b is not None
+    b.nis[:] = nis
+    b.excitation = excitation
+    b._decide()
+    return b
+
+
+def test_the_choice_switches_only_below_switch_ratio_of_the_current_members_nis(bank):
+    ratio = bank.adaptation["switch_ratio"]
+    start = [p for p, _ in bank.members].index(NOMINAL)
+    nis = np.full(len(bank.members), 10.0)
+    other = (start + 1) % len(bank.members)
+    nis[other] = 10.0 * ratio * 1.01  # just above the threshold: stays
+    assert _decide_on(bank, nis).sel == start
+    nis[other] = 10.0 * ratio * 0.99  # just below: takes over
+    b = _decide_on(bank, nis)
+    assert b.sel == other and b.state() == "adapting"
+    low = bank.adaptation["excitation_min_mps2"] ** 2 / 2  # below the excitation: frozen
+    b = _decide_on(bank, nis, excitation=low)
+    assert b.sel == start and b.state() == "frozen"
+    nis[start] = float("nan")  # a non-finite NIS never moves the choice
+    assert _decide_on(bank, nis).sel == start
+
+
+@pytest.fixture(scope="module")
+def c0_bank(tmp_path_factory) -> ObserverFile:
+    result = design(DesignSpec(adapt_ms=(1.0, 1.15), adapt_c0=(0.8, 0.9, 1.0)))
+    path = result.observer.save(tmp_path_factory.mktemp("c0") / "bank.json")
+    return ObserverFile.load(path)
+
+
+def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
+    """ms × 1.15, c0 × 0.9: on c0 ∈ {0.8, 1} the bank settles on a neighbour; with 0.9 it
+    finds the plant, and its force is better."""
+    truth = NOMINAL.replace(ms=NOMINAL.ms * 1.15, c0=NOMINAL.c0 * 0.9)
+    sim = simulate(_iso(truth, duration_s=5.0))
+    coarse = dataclasses.replace(
+        c0_bank, members=[(p, m) for p, m in c0_bank.members if p.c0 != truth.c0]
+    )
+    late = sim.time_s >= 2.0
+    figures = {}
+    for name, f in (("fine", c0_bank), ("coarse", coarse)):
+        obs = Observer(f)
+        force, _ = obs.run(sim.accel, sim.duty_cycle)
+        figures[name] = (obs.health().parameters, nrmse(force[late], sim.force_n[late], skip_s=0))
+    assert figures["fine"][0] == truth.as_dict()
+    assert figures["fine"][1] < figures["coarse"][1]
