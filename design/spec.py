@@ -20,7 +20,7 @@ METHODS = ("h2", "hinf", "kalman", "paper", "published")
 #: The adaptation grid `design --adapt` uses: ms over Table 2's ±50 %, c0 over ±20 %, in
 #: steps that leave any ms within about 10 % of a grid point and c0 within 5 %. The
 #: innovations see c0/ms sharply (a member 10 % off in c0 has 1.5 – 3.5 × the NIS of the
-#: true plant's, 10 % off in the ER gain fc 1.3 – 1.4 ×, in ks, k0, mus, kt < 1.05 ×), so
+#: true plant's, 10 % off in the ER gain fc 1.3 – 1.4 ×, in ks, k0, mus, kt ≤ 1.05 ×), so
 #: with c0 in 20 % steps the bank matched c0/ms with a wrong ms (the force scales with
 #: ms): 0.0226 / 0.0280 on `vehicle-iso-c` FR / RL, 0.0034 / 0.0265 with the 10 % steps.
 ADAPT_MS = (0.5, 0.6, 0.72, 0.86, 1.0, 1.15, 1.3, 1.5)
