@@ -41,6 +41,16 @@ def test_csv_round_trip_through_simulate_and_estimate(tmp_path, capsys):
     assert {"deflection_m", "deflection_velocity_mps", "body_force_n"} <= set(table.dtype.names)
 
 
+def test_simulate_warns_of_accelerations_beyond_the_sensor(tmp_path, capsys):
+    inp = tmp_path / "in.csv"
+    assert main(["simulate", "iso-e-sweep", "-o", str(inp), "--duration", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: unsprung_accel_mps2:" in err and "outside the accelerometer's range" in err
+    line = int(err.split("the first on line ")[1].split(",")[0])
+    assert main(["estimate", str(inp), "-o", str(tmp_path / "out.csv")]) == 2
+    assert f"line {line}, column 'unsprung_accel_mps2'" in capsys.readouterr().err
+
+
 def test_columns_in_any_order_and_extra_columns(tmp_path):
     p = tmp_path / "in.csv"
     p.write_text(

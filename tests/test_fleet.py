@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mcap.reader import make_reader
 
 from gateway.cli import main
 from gateway.codec import NetworkCodec
@@ -51,7 +52,9 @@ def fleet_dir(tmp_path_factory) -> Path:
     (bad / "random.mcap").write_bytes(os.urandom(4096))
     data = good[0].read_bytes()
     (bad / "cut-early.mcap").write_bytes(data[:2000])
-    (bad / "cut-half.mcap").write_bytes(data[: len(data) // 2])
+    with open(good[0], "rb") as fh:  # half-way through the frames, after the attachments
+        start = make_reader(fh).get_summary().chunk_indexes[0].chunk_start_offset
+    (bad / "cut-half.mcap").write_bytes(data[: start + (len(data) - start) // 2])
     (root / "notes.txt").write_text("not a recording")  # not taken from a directory
     return root
 

@@ -174,12 +174,13 @@ def test_bad_files_are_clear_errors(recorded, tmp_path, capsys):
     junk.write_bytes(b"not an mcap file at all")
     with pytest.raises(RecordingError, match=r"junk.mcap: not an MCAP file \(at offset"):
         read_recordings([junk])
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) // 2])
-    r = read_recordings([cut])
-    assert r.frames and "unfinished" in r.unfinished[0] and "offset" in r.unfinished[0]
     with open(files[0], "rb") as fh:
         chunk = make_reader(fh).get_summary().chunk_indexes[0]
+    cut = tmp_path / "cut.mcap"  # half-way through the frames (the observer file comes first)
+    start = chunk.chunk_start_offset
+    cut.write_bytes(data[: start + (len(data) - start) // 2])
+    r = read_recordings([cut])
+    assert r.frames and "unfinished" in r.unfinished[0] and "offset" in r.unfinished[0]
     bad = bytearray(data)
     mid = chunk.chunk_start_offset + chunk.chunk_length // 2
     bad[mid : mid + 64] = bytes(64)  # zero a stretch inside a chunk

@@ -9,7 +9,7 @@ from typing import Any
 
 from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.config import CORNERS
-from gateway.csvio import TRUTH_COLUMN, write_csv
+from gateway.csvio import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
 from gateway.fsutil import check_output_path, is_stdio
 from gateway.model import STATE_NAMES
@@ -72,6 +72,24 @@ def _corner(sc: Scenario, corner: str | None) -> Scenario:
     return sc.corner(corner)
 
 
+def _warn_out_of_range(accel: Any) -> None:
+    """Say which accelerations a sensor of the DBC's range could not read (``estimate`` and
+    the gateway refuse them): the scenario drives the wheel harder than the sensor reads."""
+    lo, hi = ACCEL_RANGE_MPS2
+    for j, col in enumerate(("sprung_accel_mps2", "unsprung_accel_mps2")):
+        out = (accel[:, j] < lo) | (accel[:, j] > hi)
+        n = int(out.sum())
+        if n:
+            first = int(out.argmax())
+            print(
+                f"warning: {col}: {n} samples outside the accelerometer's range "
+                f"[{lo:g}, {hi:g}] m/s² (the first on line {first + 2}, "
+                f"{float(accel[first, j]):.6g}); estimate refuses them: lower the road's "
+                "speed_mps or scale",
+                file=sys.stderr,
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     if args.list:
         if args.json:
@@ -122,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
     if sim.hysteresis_w is not None:
         cols["true_hysteresis_w"] = sim.hysteresis_w
     write_csv(args.output, cols)
+    _warn_out_of_range(sim.accel)
     effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects()) or "none"
     print(
         f"{sc.name}: {len(sim.time_s)} samples at {sc.sample_rate_hz:g} Hz "
