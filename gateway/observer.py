@@ -134,6 +134,8 @@ ADAPTATION_MODES = ("off", "bank")
 BANK_DEFAULTS = {
     "nis_time_s": 1.0,
     "switch_ratio": 0.2,
+    "switch_window_s": 1.0,
+    "switch_ratio_settled": 0.1,
     "decide_every": 50,
     "settle_s": 2.0,
     "excitation_min_mps2": 0.2,
@@ -425,7 +427,7 @@ class ObserverState:
         self,
         buffer: np.ndarray,
         samples: int,
-        bank: tuple[int, float, int, int, bool, int] | None = None,
+        bank: tuple[int, float, int, int, bool, int, int] | None = None,
         asymmetry: tuple[Any, ...] = (),
     ) -> None:
         self.buffer = buffer  #: the kernel's state array, copied
@@ -591,7 +593,15 @@ class Observer:
         bank = (
             None
             if b is None
-            else (b.sel, b.excitation, b.samples, b.last_switch, b.frozen, b._probe_start)
+            else (
+                b.sel,
+                b.excitation,
+                b.samples,
+                b.last_switch,
+                b.frozen,
+                b._probe_start,
+                b.excited,
+            )
         )
         asym = self.asymmetry.state()
         if into is not None and into.buffer.shape == self._S.shape:
@@ -616,7 +626,7 @@ class Observer:
         self.samples = state.samples
         self.asymmetry.set_state(state.asymmetry)
         if b is not None:
-            b.sel, _, b.samples, b.last_switch, b.frozen, b._probe_start = state.bank  # type: ignore[misc]
+            (b.sel, _, b.samples, b.last_switch, b.frozen, b._probe_start, b.excited) = state.bank  # type: ignore[misc]
             if b.sel != self._sel:
                 self._sel = b.sel
                 self._select()
@@ -809,6 +819,11 @@ class _Bank:
         self.alpha = min(1.0, observer_file.sample_time_s / float(cfg["nis_time_s"]))
         self.ratio = float(cfg["switch_ratio"])
         self.every = int(cfg["decide_every"])
+        #: after this many excited decisions the threshold is ``switch_ratio_settled``
+        self.window = round(
+            float(cfg["switch_window_s"]) * observer_file.sample_rate_hz / self.every
+        )
+        self.ratio_settled = min(self.ratio, float(cfg["switch_ratio_settled"]))
         self.settle = round(float(cfg["settle_s"]) * observer_file.sample_rate_hz)
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
@@ -839,6 +854,7 @@ class _Bank:
         self.samples = 0
         self.last_switch = 0
         self.frozen = False
+        self.excited = 0  # decisions taken on an excited road (not frozen)
 
     def restart_probe(self, on_gap: bool = True) -> bool:
         """Restart the noise probe (zero state, NIS 2) if lost samples made it grow (it
@@ -868,6 +884,7 @@ class _Bank:
         self.frozen = self.excitation < self.exc_min or not all(map(math.isfinite, nis))
         if self.frozen:
             return
+        self.excited += 1
         pr = self.probe
         self.restarted = self.restart_probe(on_gap=False)
         if self.restarted:
@@ -895,7 +912,8 @@ class _Bank:
             best = min((k for k, h in enumerate(sensor) if h == mine), key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
-        if best != self.sel and nis[best] < self.ratio * nis[self.sel]:
+        ratio = self.ratio if self.excited <= self.window else self.ratio_settled
+        if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples
 
