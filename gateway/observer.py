@@ -781,8 +781,11 @@ class Observer:
 class _Bank:
     """Certified gains over a parameter grid, all running; the estimate is the member whose
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
-    one's, decided every ``decide_every`` samples, and never while the measured acceleration
-    power is below ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
+    one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
+    after it: a wrong ms, c0 shows from the first excitation, a damper-model error the
+    members absorb only drifts there over seconds; decided every ``decide_every`` samples,
+    and never while the measured acceleration power is below ``excitation_min_mps2``²,
+    "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
     sequence of choices can destabilise an estimate. The parameters stay on the grid, so
     inside the box it was designed over.
