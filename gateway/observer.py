@@ -134,12 +134,14 @@ ADAPTATION_MODES = ("off", "bank")
 BANK_DEFAULTS = {
     "nis_time_s": 1.0,
     "switch_ratio": 0.2,
-    "switch_window_s": 1.0,
-    "switch_ratio_settled": 0.1,
     "decide_every": 50,
     "settle_s": 2.0,
     "excitation_min_mps2": 0.2,
 }
+#: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
+#: before them take these): after ``switch_window_s`` of excited road a member takes over
+#: only below ``switch_ratio_settled`` of the current one's NIS.
+BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.0, "switch_ratio_settled": 0.1}
 
 
 def _read_members(
@@ -155,7 +157,7 @@ def _read_members(
     raw = adaptation.get("members")
     if not isinstance(raw, list) or not raw:
         raise ObserverFileError(f"{source}: adaptation.members: expected a non-empty list")
-    for key, default in BANK_DEFAULTS.items():
+    for key, default in {**BANK_DEFAULTS, **BANK_SWITCH_DEFAULTS}.items():
         value = adaptation.get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
             raise ObserverFileError(f"{source}: adaptation.{key} = {value!r}: expected > 0")
@@ -794,7 +796,7 @@ class _Bank:
     and ``xp``, ``x``, ``nu`` (K, ·) are views on it, ``excitation`` a value in it."""
 
     def __init__(self, observer_file: ObserverFile) -> None:
-        cfg = {**BANK_DEFAULTS, **observer_file.adaptation}
+        cfg = {**BANK_DEFAULTS, **BANK_SWITCH_DEFAULTS, **observer_file.adaptation}
         self.parameters = [p for p, _ in observer_file.members]
         # the nominal member runs the file's main matrices (the same gain, unless edited)
         #: sensor hypotheses (``design.hypotheses``): each member's sensor, −1 the probe

@@ -471,7 +471,9 @@ def _decide_on(bank_file, nis, excitation=1.0, excited=0):
 def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     """Within ``switch_window_s`` of excited road a member below ``switch_ratio`` of the
     current one's NIS takes over; after it, only one below ``switch_ratio_settled``."""
-    a = bank.adaptation
+    from gateway.observer import BANK_SWITCH_DEFAULTS
+
+    a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
     window = round(a["switch_window_s"] * bank.sample_rate_hz / a["decide_every"])
     start = [p for p, _ in bank.members].index(NOMINAL)
     other = (start + 1) % len(bank.members)
@@ -549,3 +551,18 @@ def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
         figures[name] = (obs.health().parameters, nrmse(force[late], sim.force_n[late], skip_s=0))
     assert figures["fine"][0] == truth.as_dict()
     assert figures["fine"][1] < figures["coarse"][1]
+
+
+def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp_path):
+    from test_observer import _rehash
+
+    data = bank.to_dict()
+    data["adaptation"].update(switch_window_s=3.0, switch_ratio_settled=0.05)
+    p = tmp_path / "window.json"
+    p.write_text(json.dumps(_rehash(data)))
+    b = Observer(ObserverFile.load(p))._bank
+    assert b is not None and b.window == 60 and b.ratio_settled == 0.05
+    data["adaptation"]["switch_ratio_settled"] = 0.0
+    p.write_text(json.dumps(_rehash(data)))
+    with pytest.raises(ObserverFileError, match=r"adaptation\.switch_ratio_settled = 0\.0"):
+        ObserverFile.load(p)
