@@ -141,7 +141,7 @@ BANK_DEFAULTS = {
 #: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
 #: before them take these): after ``switch_window_s`` of excited road a member takes over
 #: only below ``switch_ratio_settled`` of the current one's NIS.
-BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.0, "switch_ratio_settled": 0.1}
+BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
 
 
 def _read_members(
@@ -784,10 +784,10 @@ class _Bank:
     """Certified gains over a parameter grid, all running; the estimate is the member whose
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
     one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
-    after it: a wrong ms, c0 shows from the first excitation, a damper-model error the
-    members absorb only drifts there over seconds; decided every ``decide_every`` samples,
-    and never while the measured acceleration power is below ``excitation_min_mps2``²,
-    "frozen"). Each member's error dynamics are
+    after it to leave the nominal parameters: a wrong ms, c0 shows from the first
+    excitation, a damper-model error the members absorb drifts there over seconds; decided
+    every ``decide_every`` samples, and never while the measured acceleration power is below
+    ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
     sequence of choices can destabilise an estimate. The parameters stay on the grid, so
     inside the box it was designed over.
@@ -833,6 +833,9 @@ class _Bank:
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
         self.start = nominal[0] if nominal else 0
+        #: the members of the nominal parameters (each sensor's): only a move away from
+        #: them needs ``switch_ratio_settled`` after the window
+        self.at_nominal = [p == observer_file.parameters for p in self.parameters]
         self.reset()
 
     def attach(self, S: np.ndarray) -> None:
@@ -917,7 +920,8 @@ class _Bank:
             best = min((k for k, h in enumerate(sensor) if h == mine), key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
-        ratio = self.ratio if self.excited <= self.window else self.ratio_settled
+        settled = self.excited > self.window and self.at_nominal[self.sel]
+        ratio = self.ratio_settled if settled else self.ratio
         if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples

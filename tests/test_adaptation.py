@@ -407,7 +407,8 @@ def _decide_on_arrays(b) -> None:
     if b.probe >= 0:
         nis = np.where(b.member_sensor == b.member_sensor[b.sel], nis, np.inf)
     best = int(np.argmin(nis))
-    ratio = b.ratio if b.excited <= b.window else b.ratio_settled
+    settled = b.excited > b.window and b.parameters[b.sel] == b.parameters[b.start]
+    ratio = b.ratio_settled if settled else b.ratio
     if best != b.sel and nis[best] < ratio * nis[b.sel]:
         b.sel, b.last_switch = best, b.samples
 
