@@ -33,6 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
@@ -534,7 +535,7 @@ class Observer:
         self.kernel: str = choice.kernel.name  #: the arithmetic in use
         self._k = choice.kernel
         self._stacked = _kernel.stack(mats, S_inv, alpha, alpha_exc)
-        self._P = choice.kernel.pack(self._stacked)
+        self._P = _shared(self.kernel, choice.kernel.pack(self._stacked))
         self._K = len(mats)
         n = observer_file.nstates
         self._S = _kernel.new_state(self._K, np.asarray(self._x0, dtype=float))
@@ -804,6 +805,15 @@ class _Bank:
             cfg.get("member_sensor", [0] * len(self.parameters)), dtype=int
         )
         self.noise_floor = np.log(np.asarray(cfg.get("noise_floor", [1.0]), dtype=float))
+        # the decision's plain-float forms: the log noise floors, and each sensor
+        # hypothesis's members in rising order (the probe's −1 among them)
+        self._floors: list[float] = self.noise_floor.tolist()
+        #: above this probe average the probe reads lost samples, not a sensor's noise
+        self._floor_max = PROBE_MAX_RATIO * math.exp(max(self._floors))
+        self._group: dict[int, list[int]] = {}
+        for k, h in enumerate(self.member_sensor.tolist()):
+            self._group.setdefault(h, []).append(k)
+        self._sensor: list[int] = self.member_sensor.tolist()
         self.probe = int(cfg.get("probe", -1))
         self._probe_start = 0  # the sample the probe last (re)started at
         #: a restart of the probe keeps its average and age (see :meth:`restart_probe`)
@@ -897,27 +907,26 @@ class _Bank:
         self.restarted = self.restart_probe(on_gap=False)
         if self.restarted:
             nis = self.nis.tolist()
-        sensor = self.member_sensor.tolist()
+        sensor, group = self._sensor, self._group
         start = min(self._probe_start, self.samples)
         if pr >= 0 and self.samples - start >= PROBE_MIN_SAMPLES:
             # the sensor hypothesis of nearest noise floor, then its best member; the probe's
             # average without its start value 2: (NIS − 2 β)/(1 − β), β = (1 − α)^samples
             beta = (1.0 - self.alpha) ** (self.samples - start)
             floor = (nis[pr] - 2.0 * beta) / (1.0 - beta)
-            level, floors = math.log(max(floor, 1e-12)), self.noise_floor.tolist()
+            level, floors = math.log(max(floor, 1e-12)), self._floors
             dist = [abs(level - f) for f in floors]
             current = sensor[self.sel]
             hyp = min(range(len(dist)), key=dist.__getitem__)  # the first of the nearest
             # far above every level: the probe's prediction across lost samples, not noise
-            known = floor < PROBE_MAX_RATIO * math.exp(max(floors))
+            known = floor < self._floor_max
             if known and hyp != current and dist[hyp] < dist[current] - SENSOR_HYSTERESIS:
-                same = [k for k, h in enumerate(sensor) if h == hyp]
-                self.sel = min(same, key=nis.__getitem__)
+                self.sel = min(group[hyp], key=nis.__getitem__)
                 self.last_switch = self.samples
                 return
         if pr >= 0:
             mine = sensor[self.sel]
-            best = min((k for k, h in enumerate(sensor) if h == mine), key=nis.__getitem__)
+            best = min(group[mine], key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
         settled = self.excited > self.window and self.at_nominal[self.sel]
@@ -930,6 +939,25 @@ class _Bank:
         if self.frozen:
             return "frozen"
         return "adapting" if self.samples - self.last_switch < self.settle else "converged"
+
+
+#: The packed parameters of the observers alive, by kernel and content: the corners of one
+#: observer file step on one copy (the kernels only read it), so that four corners pull one
+#: bank's parameters (about 100 kB for 60 members) through the caches each sample, not four.
+_PACKED: weakref.WeakValueDictionary[tuple[str, bytes], np.ndarray] = weakref.WeakValueDictionary()
+
+
+def _shared(kernel: str, P: Any) -> Any:
+    """``P``, or the equal array (same bits) an observer alive already steps on."""
+    if not isinstance(P, np.ndarray):
+        return P  # the reference's stacked matrices
+    raw = P.tobytes()
+    key = (kernel, hashlib.blake2b(raw, digest_size=16).digest())
+    have = _PACKED.get(key)
+    if have is not None and have.tobytes() == raw:
+        return have
+    _PACKED[key] = P
+    return P
 
 
 def continuous_to_runtime(model: QuarterCar, L: np.ndarray, dt: float) -> dict[str, np.ndarray]:

@@ -119,6 +119,18 @@ def test_the_compiled_path_is_deterministic_and_restores_exactly(either):
     assert [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(200)] == after
 
 
+def test_observers_of_one_file_step_on_one_copy_of_its_parameters(default_observer):
+    """The corners of one file share the packed parameters (the kernels only read them);
+    another gain packs its own, and each observer keeps its own state."""
+    a, b = Observer(default_observer, kernel="numba"), Observer(default_observer, kernel="numba")
+    single = Observer(_single_gain(default_observer), kernel="numba")
+    assert a._P is b._P and single._P is not a._P and a._S is not b._S
+    sim = short_run("iso", 1.0)
+    fa = [a.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(300)]
+    assert b.samples == 0 and a.force_n != b.force_n
+    assert [b.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(300)] == fa
+
+
 def test_the_public_views_follow_the_selected_member_without_copies(default_observer):
     obs = Observer(default_observer, kernel="numba")
     x = obs.x
