@@ -43,6 +43,7 @@ from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.recording.recorder import Recorder, Step, open_recorder
 from gateway.sequence import SLOTS as SEQUENCE_SLOTS
 from gateway.sequence import SequenceMonitor
+from gateway.slots import Slot
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +192,7 @@ class Corner:
         self._m = cast("memoryview[float]", C.data)  # the same values, as floats
         C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0
-        self.last_duty: float | None = None
+        self.last_duty = None
         self.last_accel: float | None = None
         self.last_stale_sent = 0.0
         self.samples = 0
@@ -249,59 +250,37 @@ class Corner:
 
     # -- the state the compiled path shares (slots of the state array) --------------------
 
-    @property
-    def samples(self) -> int:
-        return int(self._m[_SAMPLES])
-
-    @samples.setter
-    def samples(self, value: int) -> None:
-        self._m[_SAMPLES] = value
-
-    @property
-    def force_n(self) -> float:
-        """The force sent with the last sample (clamped to the plausible range)."""
-        return self._m[_FORCE_N]
-
-    @force_n.setter
-    def force_n(self, value: float) -> None:
-        self._m[_FORCE_N] = value
-
-    @property
-    def force_counter(self) -> int:
-        """The next force frame's E2E counter."""
-        return int(self._m[_FORCE_COUNTER])
-
-    @force_counter.setter
-    def force_counter(self, value: int) -> None:
-        self._m[_FORCE_COUNTER] = value
-
-    @property
-    def _status_raw(self) -> int:
-        return int(self._m[_STATUS_RAW])
-
-    @_status_raw.setter
-    def _status_raw(self, value: int) -> None:
-        self._m[_STATUS_RAW] = value
-
-    @property
-    def last_duty(self) -> float | None:
-        """The loop's time of the last valid duty-cycle frame (None: none yet)."""
-        t = self._m[_LAST_DUTY]
-        return None if t != t else t
-
-    @last_duty.setter
-    def last_duty(self, value: float | None) -> None:
-        self._m[_LAST_DUTY] = math.nan if value is None else value
-
-    @property
-    def since_reset(self) -> int | None:
-        """Samples since a reset (None: none)."""
-        k = self._m[_SINCE_RESET]
-        return None if k < 0 else int(k)
-
-    @since_reset.setter
-    def since_reset(self, value: int | None) -> None:
-        self._m[_SINCE_RESET] = -1.0 if value is None else value
+    samples = Slot(_SAMPLES, int)
+    force_n = Slot(
+        _FORCE_N, float, "The force sent with the last sample (clamped to the plausible range)."
+    )
+    force_counter = Slot(_FORCE_COUNTER, int, "The next force frame's E2E counter.")
+    _status_raw = Slot(_STATUS_RAW, int)
+    last_duty = Slot(
+        _LAST_DUTY,
+        float,
+        "The loop's time of the last valid duty-cycle frame (None: none yet).",
+        optional=True,
+    )
+    since_reset = Slot(_SINCE_RESET, int, "Samples since a reset (None: none).", optional=True)
+    _snapshot_due = Slot(_SNAPSHOT_DUE, bool)
+    # constants of the compiled path; the Python path reads their plain copies, _<name>_v
+    init_samples = Slot(
+        _INIT_SAMPLES,
+        int,
+        "Samples of status INIT after start (and RESET after a reset).",
+        mirrored=True,
+    )
+    _duty_timeout_s = Slot(_DUTY_TIMEOUT_S, float, mirrored=True)
+    force_limit_n = Slot(
+        _FORCE_LIMIT_N,
+        float,
+        "The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``).",
+        mirrored=True,
+    )
+    _init_samples_v: int = field(init=False, repr=False, compare=False)
+    _duty_timeout_s_v: float = field(init=False, repr=False, compare=False)
+    _force_limit_n_v: float = field(init=False, repr=False, compare=False)
 
     @property
     def y_last(self) -> tuple[float, float] | None:
@@ -319,43 +298,6 @@ class Corner:
         else:
             C[_Y_S], C[_Y_US] = value
             C[_HAS_Y] = 1.0
-
-    @property
-    def _snapshot_due(self) -> bool:
-        return self._m[_SNAPSHOT_DUE] != 0.0
-
-    @_snapshot_due.setter
-    def _snapshot_due(self, value: bool) -> None:
-        self._m[_SNAPSHOT_DUE] = 1.0 if value else 0.0
-
-    @property
-    def init_samples(self) -> int:
-        """Samples of status INIT after start (and RESET after a reset)."""
-        return self._init_samples_v
-
-    @init_samples.setter
-    def init_samples(self, value: int) -> None:
-        self._init_samples_v = value  # a plain copy for the Python path
-        self._m[_INIT_SAMPLES] = value
-
-    @property
-    def _duty_timeout_s(self) -> float:
-        return self._duty_timeout_s_v
-
-    @_duty_timeout_s.setter
-    def _duty_timeout_s(self, value: float) -> None:
-        self._duty_timeout_s_v = value  # a plain copy for the Python path
-        self._m[_DUTY_TIMEOUT_S] = value
-
-    @property
-    def force_limit_n(self) -> float:
-        """The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``)."""
-        return self._force_limit_n_v
-
-    @force_limit_n.setter
-    def force_limit_n(self, value: float) -> None:
-        self._force_limit_n_v = value  # a plain copy for the Python path
-        self._m[_FORCE_LIMIT_N] = value
 
     def _set_status(self, status: Status) -> None:
         if status is not self.status:

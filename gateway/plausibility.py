@@ -31,6 +31,7 @@ from typing import cast
 import numpy as np
 
 from gateway.codec import FrameCodec
+from gateway.slots import Slot
 
 RAIL_MARGIN = 0.02  #: fraction of the range's half width counted as "at the rail"
 SPRUNG_LIMIT_MPS2 = 100.0  #: |z̈s| beyond this is not a car body (10 g)
@@ -157,40 +158,15 @@ class SensorCheck:
         a[BURST] = 1.0  # mean ν²/σ̂² over the recent frames (1/BURST_FRAMES)
         a[NIS] = 1.0
 
-    @property
-    def faulted(self) -> bool:
-        """Any flag raised (``flags`` is not NONE)."""
-        return self._m[FAULTED] != 0.0
-
-    @faulted.setter
-    def faulted(self, value: bool) -> None:
-        self._m[FAULTED] = 1.0 if value else 0.0
-
-    @property
-    def stuck_frames(self) -> int:
-        """How many frames the stuck channel has repeated its value."""
-        return int(self._m[STUCK])
-
-    @property
-    def nis(self) -> float:
-        """Mean ν²/σ̂² over the channels, exponential (1/256)."""
-        return self._m[NIS]
-
-    @property
-    def _seen(self) -> int:
-        return int(self._m[SEEN])
-
-    @property
-    def _var_s(self) -> float:
-        return self._m[VAR_S]
-
-    @property
-    def _var_us(self) -> float:
-        return self._m[VAR_US]
-
-    @property
-    def _burst(self) -> float:
-        return self._m[BURST]
+    faulted = Slot(FAULTED, bool, "Any flag raised (``flags`` is not NONE).")
+    stuck_frames = Slot(
+        STUCK, int, "How many frames the stuck channel has repeated its value.", readonly=True
+    )
+    nis = Slot(NIS, float, "Mean ν²/σ̂² over the channels, exponential (1/256).", readonly=True)
+    _seen = Slot(SEEN, int, readonly=True)
+    _var_s = Slot(VAR_S, float, readonly=True)
+    _var_us = Slot(VAR_US, float, readonly=True)
+    _burst = Slot(BURST, float, readonly=True)
 
     @property
     def noise_ratio(self) -> float:

@@ -40,6 +40,7 @@ from typing import cast
 import numpy as np
 
 from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
+from gateway.slots import Slot
 
 LONG_GAP_PERIODS = 7.5  #: from this many periods the clock resolves counter aliasing
 REGULAR_JITTER = 0.25  #: mean |Δt/T − 1| below which arrival times are trusted
@@ -92,32 +93,15 @@ class SequenceMonitor:
             raise ValueError(f"SequenceMonitor: period_s = {value!r}: expected > 0 or None")
         self._m[PERIOD] = 0.0 if value is None else float(value)
 
-    @property
-    def last(self) -> int | None:
-        """Counter of the last accepted frame."""
-        c = self._m[LAST]
-        return None if c < 0 else int(c)
-
-    @property
-    def last_t(self) -> float:
-        """Its receive timestamp."""
-        return self._m[LAST_T]
-
-    @property
-    def rejected(self) -> int | None:
-        """Counter of the frame just rejected (if any)."""
-        c = self._m[REJECTED]
-        return None if c < 0 else int(c)
-
-    @property
-    def rejected_t(self) -> float:
-        """Its receive timestamp."""
-        return self._m[REJECTED_T]
-
-    @property
-    def jitter(self) -> float:
-        """Mean |Δt/T − 1| of in-sequence frames (exponential, 1/32)."""
-        return self._m[JITTER]
+    last = Slot(LAST, int, "Counter of the last accepted frame.", optional=True, readonly=True)
+    last_t = Slot(LAST_T, float, "Its receive timestamp.", readonly=True)
+    rejected = Slot(
+        REJECTED, int, "Counter of the frame just rejected (if any).", optional=True, readonly=True
+    )
+    rejected_t = Slot(REJECTED_T, float, "Its receive timestamp.", readonly=True)
+    jitter = Slot(
+        JITTER, float, "Mean |Δt/T − 1| of in-sequence frames (exponential, 1/32).", readonly=True
+    )
 
     @property
     def regular(self) -> bool:
