@@ -26,7 +26,8 @@ two paths compute the same thing, bit for bit (``tests/test_fastpath.py``).
 The state both paths read and write is one float64 array per corner (:func:`new_state`):
 the accelerometer's ``SequenceMonitor`` slots, the ``SensorCheck`` slots, then the
 corner's own (``Y_S`` … ``STATUS_RAW``), constants and the codec tables. The Python
-objects keep theirs as views on it (properties), so there is one truth.
+objects keep theirs as views on it (:class:`gateway.slots.Slot` attributes), so there is
+one truth.
 
 The functions below are plain Python over numpy arrays: :func:`reference` runs them as
 they are (the tests hold the compiled ones against it), :func:`compiled` compiles them

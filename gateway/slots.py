@@ -206,12 +206,15 @@ class Slot(property, Generic[T, V]):
             get, set_ = make(index)
         self.index, self.kind, self.optional, self.mirrored = index, kind, optional, mirrored
         super().__init__(get, None if readonly else set_, None, doc)
+        self.__doc__ = doc  # (a property subclass's own would shadow it)
 
     def __set_name__(self, owner: type, name: str) -> None:
         super().__set_name__(owner, name)  # type: ignore[misc]  # (3.10+, not in typeshed)
         if self.mirrored:  # the accessors of the plain copy, now that its name is known
             plain = f"_{name.lstrip('_')}_v"
-            super().__init__(*_mirrored(self.index, plain), None, self.__doc__)
+            doc = self.__doc__
+            super().__init__(*_mirrored(self.index, plain), None, doc)
+            self.__doc__ = doc  # not attrgetter's
 
     if TYPE_CHECKING:  # at run time property's own (C), calling the generated accessors
 
