@@ -22,20 +22,21 @@ declared                   the attribute              the slot
 optional=True)``                                      as None), else the integer
 ``Slot(i, float,           None, or the float         NaN for None
 optional=True)``
-``Slot(i, T,               the value as set (a plain  the value, as a float
+``Slot(i, int or float,    the value as set (a plain  the value, as a float
 mirrored=True)``           copy, ``_<name>_v``)
 =========================  =========================  =====================================
 
 *Mirrored*: a value the Python path reads on every frame and only the owner sets (a
 constant of the compiled path): set, it goes to a plain instance attribute named
 ``_<name>_v`` (the name without leading underscores, e.g. ``_init_samples_v``; the hot
-path reads it directly, the cheapest read in Python) and to the slot for the compiled path.
+path reads it directly, the cheapest read in Python; a dataclass declares its type as a
+``field(init=False, repr=False, compare=False)``) and to the slot for the compiled path.
 
 A ``Slot`` is a ``property`` whose getter and setter are generated for its kind: the
 reads and writes go through property's own ``__get__`` and ``__set__`` (C) into one small
-Python function each, as fast as the hand-written property pair would be (``bench/loop.py``;
-a descriptor class with Python ``__get__`` and ``__set__`` costs about a third more a
-read). ``__get__`` and ``__set__`` are declared for the type checker only, with the
+Python function each, within a few ns of a hand-written property pair (a descriptor class
+with ``__get__`` and ``__set__`` in Python costs about 20 ns, a third, more a read).
+``__get__`` and ``__set__`` are declared for the type checker only, with the
 attribute's type and the type it accepts (``Slot[int, int]``: ``obj.attr`` is an ``int``, a
 ``str`` assigned is an error; read-only, ``Slot[int, Never]``, anything assigned is).
 """
@@ -134,6 +135,7 @@ class Slot(property, Generic[T, V]):
     kind: type
     optional: bool
     mirrored: bool
+    name: str  #: the attribute's (once the owner's class is made)
 
     # the attribute's type T, the type it accepts V: T, Never when read-only
     @overload
@@ -209,12 +211,25 @@ class Slot(property, Generic[T, V]):
         self.__doc__ = doc  # (a property subclass's own would shadow it)
 
     def __set_name__(self, owner: type, name: str) -> None:
-        super().__set_name__(owner, name)  # type: ignore[misc]  # (3.10+, not in typeshed)
         if self.mirrored:  # the accessors of the plain copy, now that its name is known
             plain = f"_{name.lstrip('_')}_v"
             doc = self.__doc__
             super().__init__(*_mirrored(self.index, plain), None, doc)
             self.__doc__ = doc  # not attrgetter's
+        super().__set_name__(owner, name)  # type: ignore[misc]  # (3.10+, not in typeshed)
+        self.name = name
+
+    def __repr__(self) -> str:
+        how = "".join(
+            f", {k}=True"
+            for k, v in (
+                ("optional", self.optional),
+                ("mirrored", self.mirrored),
+                ("readonly", self.fset is None and not self.mirrored),
+            )
+            if v
+        )
+        return f"Slot({self.index}, {self.kind.__name__}{how}): {getattr(self, 'name', '?')}"
 
     if TYPE_CHECKING:  # at run time property's own (C), calling the generated accessors
 

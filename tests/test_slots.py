@@ -112,6 +112,8 @@ def test_a_slot_keeps_its_docstring_and_declaration():
     assert Owner.x.__doc__ == "a float" and (Owner.x.index, Owner.x.kind) == (1, float)
     assert Corner.force_n.__doc__ and "force sent" in Corner.force_n.__doc__
     assert SequenceMonitor.last.__doc__ == "Counter of the last accepted frame."
+    assert repr(SequenceMonitor.last) == "Slot(0, int, optional=True, readonly=True): last"
+    assert repr(Corner.init_samples).endswith("int, mirrored=True): init_samples")
 
 
 @pytest.mark.parametrize(
