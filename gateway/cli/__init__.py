@@ -40,6 +40,13 @@ SUBCOMMANDS = (
     "fleet",
 )
 
+#: the environment a subcommand runs with unless the user's own says otherwise, set before
+#: its module (and numpy) is imported: the daemon's arithmetic is small matrices in one
+#: thread, where OpenBLAS's threads only cost (numpy's and scipy's: scipy's ``expm`` of the
+#: bridging's 17 × 17 matrices takes 5 – 8 ms with two threads, 0.05 ms with one; the same
+#: bits), and they spin on the cores the loop needs
+SUBCOMMAND_ENVIRONMENT = {"run": {"OPENBLAS_NUM_THREADS": "1"}}
+
 LEVELS = ("debug", "info", "warning", "error", "critical")
 #: syslog priorities (sd-daemon(3) prefixes) of the logging levels
 SYSLOG_PRIORITY = {
@@ -183,7 +190,10 @@ def _terminated(signum: int, _frame: object) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(next((a for a in argv if a in SUBCOMMANDS), None))
+    command = next((a for a in argv if a in SUBCOMMANDS), None)
+    for key, value in SUBCOMMAND_ENVIRONMENT.get(command or "", {}).items():
+        os.environ.setdefault(key, value)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     args.debug = bool(getattr(args, "debug", False))
     journal = configure_logging(log_level(args))
