@@ -1,22 +1,34 @@
 """The daemon's start-up: process start → READY, and its resident memory then.
 
-    python bench/startup.py [--corners FL,FR,RL,RR] [--repeat 3] [--observer FILE]
+    python bench/startup.py [--kernels reference,numba] [--corners FL,FR,RL,RR] [--repeat 3]
+                            [--observer FILE] [--baseline TREE]
 
 Starts ``python -m gateway run`` on python-can's virtual bus as systemd would start the
 unit (``Type=notify``: ``NOTIFY_SOCKET`` names an AF_UNIX datagram socket the bench
 listens on), and times from the process's start (just before ``Popen``) to the
 ``READY=1`` datagram, which the daemon sends once the bus is open and the observers are
-initialised. At READY it reads the process's resident memory (``VmRSS``, and its
-high-water mark ``VmHWM``) from ``/proc/<pid>/status`` and the CPU time it has used
-(``/proc/<pid>/stat``: what the start costs whatever the machine's load, which the wall
-time to READY is not), then stops it with SIGTERM.
+initialised. At READY it reads the process's resident memory (``VmRSS``, its anonymous
+part ``RssAnon``: what the process allocated, the rest being mapped files such as shared
+libraries, and the high-water mark ``VmHWM``) from ``/proc/<pid>/status`` and the CPU time
+it has used (``/proc/<pid>/stat``: what the start costs whatever the machine's load, which
+the wall time to READY is not), then stops it with SIGTERM.
 
-*First start*: every cache the daemon can use is empty: the compiled bytecode
+For each kernel (``DAMPER_GATEWAY_KERNEL``: ``reference``, the numpy reference the unit
+runs; ``numba``, the compiled kernel, where numba is installed):
+
+*first start*: every cache the daemon can use is empty: the compiled bytecode
 (``PYTHONPYCACHEPREFIX`` pointed at a new directory, written there even where the
 environment says ``PYTHONDONTWRITEBYTECODE``, as an installed package has its bytecode
-compiled at install) and a compiled kernel's cache
-(``NUMBA_CACHE_DIR``, where the unit's ``CacheDirectory=`` puts it); *second start* and
-after: the same directories again, now filled (the median of ``--repeat`` starts).
+compiled at install) and a compiled kernel's cache (``NUMBA_CACHE_DIR``, where the unit's
+``CacheDirectory=`` puts it); with numba this start compiles the kernel and the loop's
+compiled path. *first start after compile* (numba): the same empty caches, then
+``damper-gateway compile`` (what an install does; its own time is shown beside it), then
+the daemon's first start. *later starts*: the first start's directories again, now filled
+(the median of ``--repeat`` starts).
+
+``--baseline TREE``: the same starts, interleaved, of another source tree's daemon
+(``PYTHONPATH=TREE``, e.g. an unpacked previous release), and the ratios of CPU time
+to READY (this tree / the baseline): on a loaded machine the ratios are what count.
 Goals: ≤ 2 s to READY and ≤ 120 MB resident.
 """
 
@@ -24,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import signal
 import socket
 import statistics
@@ -32,9 +45,19 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 GOAL_S = 2.0
 GOAL_MB = 120.0
+KERNELS = ("reference", "numba")
+
+
+class Start(NamedTuple):
+    ready_s: float  #: wall time to READY
+    cpu_s: float  #: CPU time to READY
+    rss_mb: float  #: VmRSS at READY
+    anon_mb: float  #: RssAnon at READY
+    hwm_mb: float  #: VmHWM at READY
 
 
 def _status_kb(pid: int, key: str) -> float:
@@ -50,26 +73,59 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _env(cache: Path, kernel: str, tree: str | None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env.update(
+        DAMPER_GATEWAY_KERNEL=kernel,
+        PYTHONPYCACHEPREFIX=str(cache / "pycache"),
+        NUMBA_CACHE_DIR=str(cache / "numba"),
+    )
+    if tree:
+        env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+def compile_once(cache: Path, kernel: str, tree: str | None) -> tuple[float, float] | None:
+    """``damper-gateway compile`` into ``cache``: (wall s, CPU s of the child); None where
+    the tree has no such command."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "gateway", "compile"],
+        env=_env(cache, kernel, tree),
+        cwd=cache,  # not this tree's directory, which ``-m`` would put first on the path
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    if done.returncode != 0:
+        return None
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return time.perf_counter() - t0, cpu
+
+
 def start_once(
-    cache: Path, corners: str, observer: str | None, timeout_s: float = 60.0
-) -> tuple[float, float, float, float]:
-    """One start: (seconds to READY, CPU seconds to READY, VmRSS MB, VmHWM MB) at READY."""
+    cache: Path,
+    corners: str,
+    observer: str | None,
+    kernel: str = "reference",
+    tree: str | None = None,
+    timeout_s: float = 120.0,
+) -> Start:
+    """One start of the daemon with its caches in ``cache``, measured at READY."""
     sock_path = cache / f"notify-{time.monotonic_ns()}"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(sock_path))
     sock.settimeout(timeout_s)
-    env = {
-        **{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"},
-        "NOTIFY_SOCKET": str(sock_path),
-        "PYTHONPYCACHEPREFIX": str(cache / "pycache"),
-        "NUMBA_CACHE_DIR": str(cache / "numba"),
-    }
+    env = {**_env(cache, kernel, tree), "NOTIFY_SOCKET": str(sock_path)}
     cmd = [sys.executable, "-m", "gateway", "run", "--corners", corners]
     cmd += ["--interface", "virtual", "--channel", f"bench-startup-{os.getpid()}"]
     if observer:
         cmd += ["--observer", observer]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        cmd, env=env, cwd=cache, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     try:
         while True:
             try:
@@ -80,8 +136,7 @@ def start_once(
                 ready = time.perf_counter() - t0
                 break
         cpu = _cpu_s(proc.pid)
-        rss = _status_kb(proc.pid, "VmRSS") / 1024
-        hwm = _status_kb(proc.pid, "VmHWM") / 1024
+        mb = [_status_kb(proc.pid, key) / 1024 for key in ("VmRSS", "RssAnon", "VmHWM")]
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -93,33 +148,98 @@ def start_once(
         sock_path.unlink(missing_ok=True)
     if proc.returncode not in (0, -signal.SIGTERM):
         raise SystemExit(f"error: the daemon exited with {proc.returncode}: {err.decode()[-500:]}")
-    return ready, cpu, rss, hwm
+    return Start(ready, cpu, *mb)
+
+
+def _median(starts: list[Start]) -> Start:
+    return Start(*(statistics.median(s[i] for s in starts) for i in range(len(Start._fields))))
+
+
+def measure(
+    kernel: str, tree: str | None, args: argparse.Namespace
+) -> dict[str, tuple[Start, str]]:
+    """The kernel's cases: name → (the start, a note)."""
+    out: dict[str, tuple[Start, str]] = {}
+    with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+        cache = Path(tmp)
+        out["first start (no caches)"] = (
+            start_once(cache, args.corners, args.observer, kernel, tree),
+            "compiles the kernel" if kernel == "numba" else "",
+        )
+        warm = [
+            start_once(cache, args.corners, args.observer, kernel, tree) for _ in range(args.repeat)
+        ]
+    if kernel == "numba":
+        with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+            cache = Path(tmp)
+            took = compile_once(cache, kernel, tree)
+            if took is not None:
+                out["first start after compile"] = (
+                    start_once(cache, args.corners, args.observer, kernel, tree),
+                    f"`damper-gateway compile` before it: {took[0]:.1f} s, {took[1]:.1f} s CPU",
+                )
+    out[f"later starts (median of {args.repeat})"] = (_median(warm), "")
+    return out
+
+
+def _numba_installed(tree: str | None) -> bool:
+    env = _env(Path(tempfile.gettempdir()), "numba", tree)
+    probe = "import importlib.util, sys; sys.exit(importlib.util.find_spec('numba') is None)"
+    return subprocess.run([sys.executable, "-c", probe], env=env, cwd="/").returncode == 0
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kernels", default=",".join(KERNELS), help="reference,numba (default)")
     ap.add_argument("--corners", default="FL,FR,RL,RR")
-    ap.add_argument("--repeat", type=int, default=3, help="warm starts (median)")
+    ap.add_argument("--repeat", type=int, default=3, help="later starts (median)")
     ap.add_argument("--observer", help="observer file (default: the shipped one)")
+    ap.add_argument("--baseline", metavar="TREE", help="another source tree to compare with")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
-        cache = Path(tmp)
-        first = start_once(cache, args.corners, args.observer)
-        warm = [start_once(cache, args.corners, args.observer) for _ in range(args.repeat)]
-    second = tuple(statistics.median(w[i] for w in warm) for i in range(4))
+    if args.observer:  # the daemon runs in a directory of its own
+        args.observer = os.path.abspath(args.observer)
+    kernels = [k.strip() for k in args.kernels.split(",") if k.strip()]
+    if bad := [k for k in kernels if k not in KERNELS]:
+        ap.error(f"--kernels: {', '.join(bad)}: expected some of {', '.join(KERNELS)}")
+    if "numba" in kernels and not _numba_installed(None):
+        print("numba is not installed (the 'fast' extra): the numba kernel is left out")
+        kernels.remove("numba")
+    trees: list[tuple[str, str | None]] = [("this tree", None)]
+    if args.baseline:
+        trees.append(("baseline", os.path.abspath(args.baseline)))
+    results: dict[tuple[str, str], dict[str, tuple[Start, str]]] = {}
+    for kernel in kernels:  # the trees interleaved, kernel by kernel
+        for label, tree in trees:
+            results[kernel, label] = measure(kernel, tree, args)
     print(f"python -m gateway run --corners {args.corners}, virtual bus, Type=notify")
-    print(f"{'':26s} {'to READY s':>10s} {'CPU s':>6s} {'VmRSS MB':>9s} {'VmHWM MB':>9s}")
-    for name, r in (
-        ("first start (no caches)", first),
-        (f"second start (median of {args.repeat})", second),
-    ):
-        print(f"{name:26s} {r[0]:10.2f} {r[1]:6.2f} {r[2]:9.1f} {r[3]:9.1f}")
-    worst_s, worst_mb = max(first[0], second[0]), max(first[3], second[3])
-    print(
-        f"goals: ≤ {GOAL_S:g} s to READY: {worst_s:.2f} s, "
-        f"{'met' if worst_s <= GOAL_S else 'not met'}; ≤ {GOAL_MB:g} MB resident: "
-        f"{worst_mb:.1f} MB, {'met' if worst_mb <= GOAL_MB else 'not met'}"
-    )
+    head = f"{'':20s} {'':26s} {'to READY s':>10s} {'CPU s':>6s} {'VmRSS MB':>9s}"
+    print(f"{head} {'anon MB':>8s} {'VmHWM MB':>9s}")
+    for kernel in kernels:
+        for label, _ in trees:
+            name = kernel if label == "this tree" else f"{kernel} ({label})"
+            for case, (r, note) in results[kernel, label].items():
+                print(
+                    f"{name:20s} {case:26s} {r.ready_s:10.2f} {r.cpu_s:6.2f} "
+                    f"{r.rss_mb:9.1f} {r.anon_mb:8.1f} {r.hwm_mb:9.1f}"
+                    + (f"  {note}" if note else "")
+                )
+                name = ""
+    print(f"goals: ≤ {GOAL_S:g} s to READY, ≤ {GOAL_MB:g} MB resident (VmHWM)")
+    for kernel in kernels:
+        for case, (r, _) in results[kernel, "this tree"].items():
+            s_ok, mb_ok = r.ready_s <= GOAL_S, r.hwm_mb <= GOAL_MB
+            print(
+                f"  {kernel:10s} {case:26s} {r.ready_s:5.2f} s {'met' if s_ok else 'NOT met':7s}"
+                f" {r.hwm_mb:6.1f} MB {'met' if mb_ok else 'NOT met'}"
+            )
+        if args.baseline:
+            ours, base = results[kernel, "this tree"], results[kernel, "baseline"]
+            ratios = ", ".join(
+                f"{case.split(' (')[0]} {ours[case][0].cpu_s / base[case][0].cpu_s:.2f}"
+                for case in ours
+                if case in base
+            )
+            print(f"  {kernel:10s} CPU to READY, this tree / baseline: {ratios}")
     return 0
 
 

@@ -788,6 +788,35 @@ def _cache_dir() -> None:
         os.environ["NUMBA_CACHE_DIR"] = os.path.join(first, "numba")
 
 
+def cache_dir() -> str | None:
+    """Where numba's cache goes: ``NUMBA_CACHE_DIR`` (or the unit's ``CacheDirectory=``,
+    :func:`numba_module`), None: numba's default (``__pycache__`` beside the sources, or the
+    user's cache directory where those are read-only)."""
+    _cache_dir()
+    return os.environ.get("NUMBA_CACHE_DIR") or None
+
+
+def cache_counts(dispatchers: Sequence[Any]) -> tuple[int, int]:
+    """(loaded, compiled): how many of the compiled functions ``dispatchers`` numba loaded
+    from its cache and how many it compiled in this process (its dispatchers' counts)."""
+    loaded = compiled_here = 0
+    for d in dispatchers:
+        stats = getattr(d, "stats", None)
+        if stats is not None:
+            loaded += sum(stats.cache_hits.values())
+            compiled_here += sum(stats.cache_misses.values())
+    return loaded, compiled_here
+
+
+def dispatchers() -> list[Any]:
+    """The compiled kernel's functions built so far in this process (:func:`compiled`; the
+    array API's ``run`` once used), for :func:`cache_counts`."""
+    if _compiled is None:
+        return []
+    found = [v for v in vars(_compiled).values() if hasattr(v, "stats")]
+    return [*found, *(d for d in (_ADVANCE,) if d is not None)]
+
+
 def numba_module() -> Any:
     """numba, imported with its cache where the unit may write; :class:`KernelUnavailableError`
     when it is not installed or cannot run in this process."""

@@ -38,6 +38,7 @@ SUBCOMMANDS = (
     "simulate",
     "recover",
     "fleet",
+    "compile",
 )
 
 #: the environment a subcommand runs with unless the user's own says otherwise, set before

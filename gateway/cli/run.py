@@ -4,17 +4,25 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 
 from can.cli import add_bus_arguments
 
 from gateway.cli import check_config_inputs, load_observer
+from gateway.cli.compile import prepare
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
+from gateway.kernel import KERNEL_ENV
 from gateway.live import add_live_argument, recorder_for
+from gateway.notify import Notifier
 
 log = logging.getLogger("gateway.daemon")
+
+#: how long systemd is asked to wait (``EXTEND_TIMEOUT_USEC``, beyond ``TimeoutStartSec=``
+#: only) while the compiled kernel loads, or compiles on a machine's first start
+COMPILE_TIMEOUT_S = 300
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -48,12 +56,29 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
     return out
 
 
+def compiled_kernel(notifier: Notifier) -> None:
+    """The compiled kernel and the loop's compiled path loaded before the observers are
+    built (which then take them), or compiled on a machine's first start, systemd told
+    (``STATUS=``, ``EXTEND_TIMEOUT_USEC=``) and the log saying which."""
+    if (os.environ.get(KERNEL_ENV) or "auto") == "reference":
+        return
+    notifier.send(
+        "STATUS=loading the compiled observer kernel (a machine's first start compiles it)",
+        f"EXTEND_TIMEOUT_USEC={COMPILE_TIMEOUT_S * 1_000_000}",
+    )
+    prepared = prepare()
+    if prepared is not None:
+        log.info("observer kernel: %s", prepared.summary())
+
+
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     check_config_inputs(config)
     observer_file = load_observer(config.observer)
+    notifier = Notifier()
+    compiled_kernel(notifier)
     if args.live is None:
-        gateway = Gateway(config, observer=observer_file)
+        gateway = Gateway(config, observer=observer_file, notifier=notifier)
     else:  # the live view beside the recording: the daemon is handed both
         codec = NetworkCodec(config.dbc)
         gateway = Gateway(
@@ -61,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
             observer=observer_file,
             codec=codec,
             recorder=recorder_for(config, codec, observer_file, args.live),
+            notifier=notifier,
         )
 
     def _stop(signum, _frame):

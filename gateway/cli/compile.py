@@ -1,0 +1,88 @@
+"""``damper-gateway compile``: the compiled kernel and the loop's compiled path, into the cache.
+
+numba compiles the observer's kernel (``gateway.kernel``) and the loop's compiled path
+(``gateway.fastpath``) once per machine, about 8 s of CPU, and caches the machine code in
+``NUMBA_CACHE_DIR`` (the unit's ``CacheDirectory=``); every later start loads it (about
+0.3 s). ``damper-gateway run`` does the same on its first start; this command does it
+beforehand (at install, in an image), so that no start of the daemon compiles.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from dataclasses import dataclass
+
+log = logging.getLogger("gateway.daemon")
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """The compiled functions the daemon runs, loaded or compiled in this process."""
+
+    loaded: int  #: loaded from numba's cache
+    compiled: int  #: compiled here (and written to the cache)
+    seconds: float
+    cache_dir: str | None  #: NUMBA_CACHE_DIR (None: numba's default, beside the sources)
+
+    def summary(self) -> str:
+        where = self.cache_dir or "numba's default cache (beside the sources)"
+        if self.compiled:
+            return (
+                f"compiled {self.compiled} functions in {self.seconds:.1f} s into {where} "
+                f"(loaded {self.loaded}); later starts load them"
+            )
+        return f"loaded {self.loaded} compiled functions from {where} in {self.seconds:.2f} s"
+
+
+def prepare(kernel_name: str | None = None) -> Prepared | None:
+    """Load, or compile on a machine's first start, the functions the daemon's compiled
+    kernel runs: the kernel's (``gateway.kernel.compiled``) and the loop's compiled path
+    (``gateway.fastpath.compiled``). None when the observer runs the numpy reference
+    (``kernel_name``, else ``$DAMPER_GATEWAY_KERNEL``: ``"reference"``, or ``"auto"`` where
+    numba cannot run); :class:`~gateway.kernel.KernelUnavailableError` for ``"numba"``
+    where it cannot. The same functions the observers then take, nothing else compiled."""
+    from gateway import fastpath
+    from gateway import kernel as _kernel
+
+    t0 = time.perf_counter()
+    choice = _kernel.select(kernel_name)
+    if choice.kernel.name != "numba":
+        return None
+    found = list(_kernel.dispatchers())
+    path = fastpath.select("numba")
+    if path is not None:
+        found += [v for v in vars(path).values() if hasattr(v, "stats")]
+    loaded, compiled = _kernel.cache_counts(found)
+    return Prepared(loaded, compiled, time.perf_counter() - t0, _kernel.cache_dir())
+
+
+def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+    p = sub.add_parser(
+        "compile",
+        parents=parents,
+        help="compile the observer kernel and the loop's compiled path into the cache",
+        description="Compile (numba, the 'fast' extra) the observer's kernel and the "
+        "loop's compiled path into numba's cache, as the daemon's first start on a "
+        "machine would (about 8 s of CPU); a later start of `damper-gateway run` loads "
+        "them. The cache: --cache-dir, else NUMBA_CACHE_DIR, else the systemd unit's "
+        "CACHE_DIRECTORY/numba, else numba's default beside the sources.",
+    )
+    p.add_argument(
+        "--cache-dir",
+        metavar="DIR",
+        help="numba's cache directory (NUMBA_CACHE_DIR); the unit's: "
+        "/var/cache/damper-gateway/numba",
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.cache_dir:  # read by numba when it is imported, which is below
+        os.environ["NUMBA_CACHE_DIR"] = os.path.abspath(args.cache_dir)
+    prepared = prepare("numba")
+    assert prepared is not None  # "numba" is the compiled kernel or an error
+    print(prepared.summary())
+    return 0
