@@ -35,6 +35,7 @@ Goals: ≤ 2 s to READY and ≤ 120 MB resident.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import signal
@@ -116,12 +117,14 @@ def start_once(
     sock_path = cache / f"notify-{time.monotonic_ns()}"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(sock_path))
-    sock.settimeout(timeout_s)
+    sock.settimeout(0.1)
     env = {**_env(cache, kernel, tree), "NOTIFY_SOCKET": str(sock_path)}
     cmd = [sys.executable, "-m", "gateway", "run", "--corners", corners]
     cmd += ["--interface", "virtual", "--channel", f"bench-startup-{os.getpid()}"]
     if observer:
         cmd += ["--observer", observer]
+    ready = cpu = math.nan
+    mb = [math.nan] * 3
     t0 = time.perf_counter()
     proc = subprocess.Popen(
         cmd, env=env, cwd=cache, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
@@ -131,12 +134,17 @@ def start_once(
             try:
                 data = sock.recv(4096).decode()
             except TimeoutError:
-                raise SystemExit(f"error: no READY=1 within {timeout_s:g} s") from None
+                if proc.poll() is not None:
+                    break  # it exited before READY: its error below
+                if time.perf_counter() - t0 > timeout_s:
+                    raise SystemExit(f"error: no READY=1 within {timeout_s:g} s") from None
+                continue
             if "READY=1" in data.split("\n"):
                 ready = time.perf_counter() - t0
                 break
-        cpu = _cpu_s(proc.pid)
-        mb = [_status_kb(proc.pid, key) / 1024 for key in ("VmRSS", "RssAnon", "VmHWM")]
+        if proc.poll() is None:
+            cpu = _cpu_s(proc.pid)
+            mb = [_status_kb(proc.pid, key) / 1024 for key in ("VmRSS", "RssAnon", "VmHWM")]
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -146,7 +154,7 @@ def start_once(
             _, err = proc.communicate()
         sock.close()
         sock_path.unlink(missing_ok=True)
-    if proc.returncode not in (0, -signal.SIGTERM):
+    if proc.returncode not in (0, -signal.SIGTERM) or math.isnan(ready):
         raise SystemExit(f"error: the daemon exited with {proc.returncode}: {err.decode()[-500:]}")
     return Start(ready, cpu, *mb)
 
