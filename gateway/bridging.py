@@ -34,6 +34,10 @@ choice between members stays a choice between equally bridged estimates, whichev
 member is selected. The return to M is decided for all members at once (every member
 within r P̄).
 
+The corners of a vehicle run one observer file: what depends on the file alone (each
+member's W, every P̄ and its factor) is computed once per process and shared read-only
+(keyed on the values it is computed from), each corner keeping its own covariance.
+
 ``W`` is the design's per-sample process noise (white inputs of one-sided PSD q held over
 the sample, rms √(q/2T), as ``design.lmi`` discretizes them; the estimation model of the
 file's states: body force, sensor model, accelerometer offsets), ``V`` the sensor noise.
@@ -44,6 +48,7 @@ and prediction only (:func:`loss_gain` returns None).
 from __future__ import annotations
 
 import functools
+import hashlib
 from typing import Any
 
 import numpy as np
@@ -65,6 +70,53 @@ _DESIGN_KEYS = (
     "body_force_bandwidth",
     "noise_rms_mps2",
 )
+
+
+def _digest(*arrays: np.ndarray) -> bytes:
+    """A key for the values of ``arrays`` (shapes, types and bytes)."""
+    h = hashlib.blake2b(digest_size=20)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.shape}{a.dtype.str};".encode())
+        h.update(a.data)
+    return h.digest()
+
+
+def _frozen(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
+
+
+#: P̄ and L⁻¹ of a stack of designed filters, by :func:`_digest` of (F, C, M, W, V): the
+#: corners of one observer file compute them once (the same bits)
+_STEADY_STATE: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+_SHARED_MAX = 16
+
+
+def _steady_state(
+    F: np.ndarray, C: np.ndarray, M: np.ndarray, W: np.ndarray, V: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """P̄ of every member (the designed filter's steady state, symmetrised) and L⁻¹ with
+    P̄ = L Lᵀ; ``numpy.linalg.LinAlgError`` if a P̄ is not positive definite."""
+    key = _digest(F, C, M, W, V)
+    if key not in _STEADY_STATE:
+        n = F.shape[-1]
+        Ae = np.eye(n) - _mm(M, C)
+        P_bar = np.stack(
+            [
+                scipy.linalg.solve_discrete_lyapunov(
+                    Ae[i] @ F[i], Ae[i] @ W[i] @ Ae[i].T + M[i] @ V @ M[i].T
+                )
+                for i in range(len(F))
+            ]
+        )
+        P_bar = 0.5 * (P_bar + _t(P_bar))
+        L_inv = np.linalg.inv(np.linalg.cholesky(P_bar))
+        if len(_STEADY_STATE) >= _SHARED_MAX:
+            _STEADY_STATE.pop(next(iter(_STEADY_STATE)))
+        _STEADY_STATE[key] = _frozen(P_bar, L_inv)  # type: ignore[assignment]
+    return _STEADY_STATE[key]
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
@@ -101,18 +153,9 @@ class LossGain:
         n = F.shape[-1]
         self.F, self.C, self.M, self.W, self.V = F, C, M, W, V
         self._Ft, self._Ct = np.ascontiguousarray(_t(F)), np.ascontiguousarray(_t(C))
-        Ae = np.eye(n) - _mm(M, C)
-        self.P_bar = np.stack(
-            [
-                scipy.linalg.solve_discrete_lyapunov(
-                    Ae[i] @ F[i], Ae[i] @ W[i] @ Ae[i].T + M[i] @ V @ M[i].T
-                )
-                for i in range(len(F))
-            ]
-        )
-        self.P_bar = 0.5 * (self.P_bar + _t(self.P_bar))
-        #: L⁻¹ with P̄ = L Lᵀ: P ⪯ r P̄ ⇔ r I − L⁻¹ P L⁻ᵀ ⪰ 0 (a Cholesky factor exists)
-        self._L_inv = np.linalg.inv(np.linalg.cholesky(self.P_bar))
+        #: P̄ (read-only: shared by the corners of one observer file) and L⁻¹ with
+        #: P̄ = L Lᵀ: P ⪯ r P̄ ⇔ r I − L⁻¹ P L⁻ᵀ ⪰ 0 (a Cholesky factor exists)
+        self.P_bar, self._L_inv = _steady_state(F, C, M, W, V)
         self._L_inv_t = np.ascontiguousarray(_t(self._L_inv))
         self._I = np.eye(n)
         self.P: np.ndarray | None = None  #: None: P ⪯ r P̄, the designed gains in use
@@ -375,24 +418,48 @@ def _discrete_model(
     return est.state_names, Ad, Ed
 
 
+#: :func:`_member_noise` by the values it is computed from: once for a vehicle's corners
+_MEMBER_NOISE: dict[tuple, tuple[np.ndarray, np.ndarray] | None] = {}
+
+
 def _member_noise(
     observer_file: Any, params: Any, m: dict[str, np.ndarray], *, sensor: Any
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """W of one gain on the file's n states and the member's active states (those of its
     design model: decoupled zeros elsewhere): its parameters' and sensor's estimation
-    model, checked against its F."""
+    model, checked against its F (read-only arrays, shared by the corners of one file)."""
     d = observer_file.design
     bw = float(d["body_force_bandwidth"]) if float(d["body_force_rms"]) > 0 else None
     T = 1.0 / observer_file.sample_rate_hz
-    own, Ad, Ed = _discrete_model(params, sensor, bw, float(d.get("offset_drift", 0.0)) > 0, T)
+    offsets = float(d.get("offset_drift", 0.0)) > 0
     names = tuple(observer_file.state_names)
+    psd = tuple(_input_psd(d))
+    key = (params, sensor, bw, offsets, T, names, psd, _digest(m["F"], m["M"]))
+    if key not in _MEMBER_NOISE:
+        if len(_MEMBER_NOISE) >= 64 * _SHARED_MAX:
+            _MEMBER_NOISE.pop(next(iter(_MEMBER_NOISE)))
+        found = _member_noise_of(params, sensor, bw, offsets, T, names, np.asarray(psd), m)
+        _MEMBER_NOISE[key] = None if found is None else _frozen(*found)  # type: ignore[assignment]
+    return _MEMBER_NOISE[key]
+
+
+def _member_noise_of(
+    params: Any,
+    sensor: Any,
+    bw: float | None,
+    offsets: bool,
+    T: float,
+    names: tuple[str, ...],
+    psd: np.ndarray,
+    m: dict[str, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray] | None:
+    own, Ad, Ed = _discrete_model(params, sensor, bw, offsets, T)
     where = _embedding(names, own)
     if where is None:
         return None
     P = np.zeros((len(names), len(own)))
     P[where, np.arange(len(own))] = 1.0
     Ad, Ed = P @ Ad @ P.T, P @ Ed
-    psd = np.asarray(_input_psd(d))
     if psd.size != Ed.shape[1] or not np.allclose(m["F"], Ad, rtol=1e-6, atol=1e-9):
         return None
     Ew = Ed * np.sqrt(psd / (2.0 * T))
