@@ -87,3 +87,15 @@ def test_compile_fills_the_cache_that_run_then_loads(tmp_path):
     assert re.search(r"^EXTEND_TIMEOUT_USEC=\d+$", said[0], re.M)
     assert said[-1].startswith("READY=1")
     assert f"observer kernel: loaded {m.group(1)} compiled functions" in log, log
+
+
+def test_compile_without_numba_is_one_error_line(tmp_path):
+    absent = "import sys; sys.modules['numba'] = None"  # what an install without it imports
+    run = f"{absent}; from gateway.cli import main; sys.exit(main(['compile']))"
+    r = subprocess.run(
+        [sys.executable, "-c", run], env=_env(tmp_path), capture_output=True, text=True
+    )
+    assert r.returncode == 2 and r.stdout == "", r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "error: numba is not installed (pip install 'damper-gateway[fast]')"
+    ]
