@@ -10,12 +10,9 @@ beforehand (at install, in an image), so that no start of the daemon compiles.
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import time
 from dataclasses import dataclass
-
-log = logging.getLogger("gateway.daemon")
 
 
 @dataclass(frozen=True)
