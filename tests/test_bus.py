@@ -167,7 +167,10 @@ def test_daemon_stops_cleanly_on_sigterm(tmp_path):
         lines.append(line)
         if "open" in line:
             break
-    assert notify.recv(4096).startswith(b"READY=1")  # the bus is open
+    said = notify.recv(4096)
+    while said.startswith(b"STATUS=loading the compiled"):  # the compiled kernel, loading
+        said = notify.recv(4096)
+    assert said.startswith(b"READY=1")  # the bus is open
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, "".join(lines) + err
