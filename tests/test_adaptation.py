@@ -567,3 +567,27 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
     p.write_text(json.dumps(_rehash(data)))
     with pytest.raises(ObserverFileError, match=r"adaptation\.switch_ratio_settled = 0\.0"):
         ObserverFile.load(p)
+
+
+def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
+    """The choice only selects an output: while member k is selected the bank's estimate is
+    bit for bit member k run on its own (``bench/bank_members.py`` scores a member held so);
+    the plant ms × 1.3, c0 × 0.8 makes the bank move off the nominal member."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "bank_members.py"
+    spec = importlib.util.spec_from_file_location("bank_members_bench", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    sim = simulate(_iso(TRUE, duration_s=2.0))
+    obs = Observer(bank)
+    force, selected = np.empty(len(sim.time_s)), np.empty(len(sim.time_s), dtype=int)
+    for k in range(len(sim.time_s)):
+        force[k] = obs.step(*sim.accel[k], sim.duty_cycle[k])
+        selected[k] = obs.snapshot().bank[0]
+    alone = bench.member_forces(bank, sim)
+    assert alone.shape == (len(bank.members), len(sim.time_s))
+    assert len(set(selected.tolist())) > 1  # it did switch
+    np.testing.assert_array_equal(force, alone[selected, np.arange(len(force))])
