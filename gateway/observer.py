@@ -141,8 +141,14 @@ BANK_DEFAULTS = {
 }
 #: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
 #: before them take these): after ``switch_window_s`` of excited road a member takes over
-#: only below ``switch_ratio_settled`` of the current one's NIS.
-BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
+#: from the nominal one only below ``switch_ratio_settled`` of its NIS; one of a heavier ms
+#: below ``switch_ratio_heavier`` at any time (a damper hysteresis the model lacks pulls
+#: the NIS towards a lighter, softer member, never a heavier one).
+BANK_SWITCH_DEFAULTS = {
+    "switch_window_s": 1.2,
+    "switch_ratio_settled": 0.1,
+    "switch_ratio_heavier": 0.3,
+}
 
 
 def _read_members(
@@ -786,7 +792,10 @@ class _Bank:
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
     one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
     after it to leave the nominal parameters: a wrong ms, c0 shows from the first
-    excitation, a damper-model error the members absorb drifts there over seconds; decided
+    excitation, a damper-model error the members absorb drifts there over seconds; from the
+    nominal parameters to a heavier ms below ``switch_ratio_heavier`` at any time: a
+    hysteresis the model lacks pulls the NIS to a lighter, softer member, so a heavier one
+    is the plant's; decided
     every ``decide_every`` samples, and never while the measured acceleration power is below
     ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
@@ -844,8 +853,11 @@ class _Bank:
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
         self.start = nominal[0] if nominal else 0
         #: the members of the nominal parameters (each sensor's): only a move away from
-        #: them needs ``switch_ratio_settled`` after the window
+        #: them needs ``switch_ratio_settled`` after the window …
         self.at_nominal = [p == observer_file.parameters for p in self.parameters]
+        #: … unless to a heavier ms: ``switch_ratio_heavier`` (never below switch_ratio)
+        self.ratio_heavier = max(self.ratio, float(cfg["switch_ratio_heavier"]))
+        self.heavier = [p.ms > observer_file.parameters.ms for p in self.parameters]
         self.reset()
 
     def attach(self, S: np.ndarray) -> None:
@@ -929,8 +941,12 @@ class _Bank:
             best = min(group[mine], key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
-        settled = self.excited > self.window and self.at_nominal[self.sel]
-        ratio = self.ratio_settled if settled else self.ratio
+        ratio = self.ratio
+        if self.at_nominal[self.sel]:
+            if self.heavier[best]:
+                ratio = self.ratio_heavier
+            elif self.excited > self.window:
+                ratio = self.ratio_settled
         if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples
