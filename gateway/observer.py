@@ -141,9 +141,9 @@ BANK_DEFAULTS = {
 }
 #: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
 #: before them take these): after ``switch_window_s`` of excited road a member takes over
-#: from the nominal one only below ``switch_ratio_settled`` of its NIS; one of a heavier ms
-#: below ``switch_ratio_heavier`` at any time (a damper hysteresis the model lacks pulls
-#: the NIS towards a lighter, softer member, never a heavier one).
+#: from the nominal one only below ``switch_ratio_settled`` of its NIS, one of a heavier ms
+#: below ``switch_ratio_heavier`` (a damper hysteresis the model lacks pulls the NIS
+#: towards a lighter, softer member, never a heavier one).
 BANK_SWITCH_DEFAULTS = {
     "switch_window_s": 1.2,
     "switch_ratio_settled": 0.1,
@@ -792,10 +792,9 @@ class _Bank:
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
     one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
     after it to leave the nominal parameters: a wrong ms, c0 shows from the first
-    excitation, a damper-model error the members absorb drifts there over seconds; from the
-    nominal parameters to a heavier ms below ``switch_ratio_heavier`` at any time: a
-    hysteresis the model lacks pulls the NIS to a lighter, softer member, so a heavier one
-    is the plant's; decided
+    excitation, a damper-model error the members absorb drifts there over seconds; after it
+    to a heavier ms below ``switch_ratio_heavier``: a hysteresis the model lacks pulls the
+    NIS to a lighter, softer member, so a heavier one is the plant's; decided
     every ``decide_every`` samples, and never while the measured acceleration power is below
     ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
@@ -855,7 +854,7 @@ class _Bank:
         #: the members of the nominal parameters (each sensor's): only a move away from
         #: them needs ``switch_ratio_settled`` after the window …
         self.at_nominal = [p == observer_file.parameters for p in self.parameters]
-        #: … unless to a heavier ms: ``switch_ratio_heavier`` (never below switch_ratio)
+        #: … ``switch_ratio_heavier`` to a heavier ms (never below ``switch_ratio``)
         self.ratio_heavier = max(self.ratio, float(cfg["switch_ratio_heavier"]))
         self.heavier = [p.ms > observer_file.parameters.ms for p in self.parameters]
         self.reset()
@@ -942,11 +941,8 @@ class _Bank:
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
         ratio = self.ratio
-        if self.at_nominal[self.sel]:
-            if self.heavier[best]:
-                ratio = self.ratio_heavier
-            elif self.excited > self.window:
-                ratio = self.ratio_settled
+        if self.at_nominal[self.sel] and self.excited > self.window:
+            ratio = self.ratio_heavier if self.heavier[best] else self.ratio_settled
         if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples

@@ -409,11 +409,8 @@ def _decide_on_arrays(b) -> None:
     best = int(np.argmin(nis))
     nominal = b.parameters[b.start]
     ratio = b.ratio
-    if b.parameters[b.sel] == nominal:
-        if b.parameters[best].ms > nominal.ms:
-            ratio = b.ratio_heavier
-        elif b.excited > b.window:
-            ratio = b.ratio_settled
+    if b.parameters[b.sel] == nominal and b.excited > b.window:
+        ratio = b.ratio_heavier if b.parameters[best].ms > nominal.ms else b.ratio_settled
     if best != b.sel and nis[best] < ratio * nis[b.sel]:
         b.sel, b.last_switch = best, b.samples
 
@@ -607,9 +604,9 @@ def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
 
 def test_from_the_nominal_member_a_heavier_ms_needs_less_than_a_lighter_one(bank):
     """A damper hysteresis pulls the NIS towards a lighter, softer member, never a heavier
-    one: from the nominal member a heavier ms takes over below ``switch_ratio_heavier`` at
-    any time, a lighter or equal one below ``switch_ratio`` in the window and
-    ``switch_ratio_settled`` after it; between other members ``switch_ratio`` holds."""
+    one: after the switch window a heavier ms takes over from the nominal member below
+    ``switch_ratio_heavier``, a lighter or equal one only below ``switch_ratio_settled``;
+    in the window both need ``switch_ratio``, and between other members it holds."""
     from gateway.observer import BANK_SWITCH_DEFAULTS
 
     a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
@@ -620,10 +617,10 @@ def test_from_the_nominal_member_a_heavier_ms_needs_less_than_a_lighter_one(bank
     heavy = params.index(NOMINAL.replace(ms=NOMINAL.ms * 1.3))
     soft = params.index(NOMINAL.replace(c0=NOMINAL.c0 * 0.8))  # the same ms
     between = 10.0 * (a["switch_ratio_heavier"] + a["switch_ratio"]) / 2
-    for excited in (0, window, 10 * window):
+    for excited in (0, window - 1, window, 10 * window):
         nis = np.full(len(params), 10.0)
         nis[heavy] = between
-        assert _decide_on(bank, nis, excited=excited).sel == heavy
+        assert _decide_on(bank, nis, excited=excited).sel == (heavy if excited >= window else start)
         nis[heavy], nis[soft] = 10.0, between
         assert _decide_on(bank, nis, excited=excited).sel == start
     nis = np.full(len(params), 10.0)
