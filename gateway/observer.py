@@ -141,14 +141,8 @@ BANK_DEFAULTS = {
 }
 #: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
 #: before them take these): after ``switch_window_s`` of excited road a member takes over
-#: from the nominal one only below ``switch_ratio_settled`` of its NIS, one of a heavier ms
-#: below ``switch_ratio_heavier`` (a damper hysteresis the model lacks pulls the NIS
-#: towards a lighter, softer member, never a heavier one).
-BANK_SWITCH_DEFAULTS = {
-    "switch_window_s": 1.2,
-    "switch_ratio_settled": 0.1,
-    "switch_ratio_heavier": 0.3,
-}
+#: only below ``switch_ratio_settled`` of the current one's NIS.
+BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
 
 
 def _read_members(
@@ -792,9 +786,7 @@ class _Bank:
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
     one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
     after it to leave the nominal parameters: a wrong ms, c0 shows from the first
-    excitation, a damper-model error the members absorb drifts there over seconds; after it
-    to a heavier ms below ``switch_ratio_heavier``: a hysteresis the model lacks pulls the
-    NIS to a lighter, softer member, so a heavier one is the plant's; decided
+    excitation, a damper-model error the members absorb drifts there over seconds; decided
     every ``decide_every`` samples, and never while the measured acceleration power is below
     ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
@@ -852,11 +844,8 @@ class _Bank:
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
         self.start = nominal[0] if nominal else 0
         #: the members of the nominal parameters (each sensor's): only a move away from
-        #: them needs ``switch_ratio_settled`` after the window …
+        #: them needs ``switch_ratio_settled`` after the window
         self.at_nominal = [p == observer_file.parameters for p in self.parameters]
-        #: … ``switch_ratio_heavier`` to a heavier ms (never below ``switch_ratio``)
-        self.ratio_heavier = max(self.ratio, float(cfg["switch_ratio_heavier"]))
-        self.heavier = [p.ms > observer_file.parameters.ms for p in self.parameters]
         self.reset()
 
     def attach(self, S: np.ndarray) -> None:
@@ -940,9 +929,8 @@ class _Bank:
             best = min(group[mine], key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
-        ratio = self.ratio
-        if self.at_nominal[self.sel] and self.excited > self.window:
-            ratio = self.ratio_heavier if self.heavier[best] else self.ratio_settled
+        settled = self.excited > self.window and self.at_nominal[self.sel]
+        ratio = self.ratio_settled if settled else self.ratio
         if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples

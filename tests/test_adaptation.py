@@ -407,10 +407,8 @@ def _decide_on_arrays(b) -> None:
     if b.probe >= 0:
         nis = np.where(b.member_sensor == b.member_sensor[b.sel], nis, np.inf)
     best = int(np.argmin(nis))
-    nominal = b.parameters[b.start]
-    ratio = b.ratio
-    if b.parameters[b.sel] == nominal and b.excited > b.window:
-        ratio = b.ratio_heavier if b.parameters[best].ms > nominal.ms else b.ratio_settled
+    settled = b.excited > b.window and b.parameters[b.sel] == b.parameters[b.start]
+    ratio = b.ratio_settled if settled else b.ratio
     if best != b.sel and nis[best] < ratio * nis[b.sel]:
         b.sel, b.last_switch = best, b.samples
 
@@ -560,21 +558,14 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
     from test_observer import _rehash
 
     data = bank.to_dict()
-    data["adaptation"].update(
-        switch_window_s=3.0, switch_ratio_settled=0.05, switch_ratio_heavier=0.5
-    )
+    data["adaptation"].update(switch_window_s=3.0, switch_ratio_settled=0.05)
     p = tmp_path / "window.json"
     p.write_text(json.dumps(_rehash(data)))
     b = Observer(ObserverFile.load(p))._bank
     assert b is not None and b.window == 60 and b.ratio_settled == 0.05
-    assert b.ratio_heavier == 0.5
     data["adaptation"]["switch_ratio_settled"] = 0.0
     p.write_text(json.dumps(_rehash(data)))
     with pytest.raises(ObserverFileError, match=r"adaptation\.switch_ratio_settled = 0\.0"):
-        ObserverFile.load(p)
-    data["adaptation"].update(switch_ratio_settled=0.05, switch_ratio_heavier=-1)
-    p.write_text(json.dumps(_rehash(data)))
-    with pytest.raises(ObserverFileError, match=r"adaptation\.switch_ratio_heavier = -1"):
         ObserverFile.load(p)
 
 
@@ -600,34 +591,3 @@ def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
     assert alone.shape == (len(bank.members), len(sim.time_s))
     assert len(set(selected.tolist())) > 1  # it did switch
     np.testing.assert_array_equal(force, alone[selected, np.arange(len(force))])
-
-
-def test_from_the_nominal_member_a_heavier_ms_needs_less_than_a_lighter_one(bank):
-    """A damper hysteresis pulls the NIS towards a lighter, softer member, never a heavier
-    one: after the switch window a heavier ms takes over from the nominal member below
-    ``switch_ratio_heavier``, a lighter or equal one only below ``switch_ratio_settled``;
-    in the window both need ``switch_ratio``, and between other members it holds."""
-    from gateway.observer import BANK_SWITCH_DEFAULTS
-
-    a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
-    assert a["switch_ratio_heavier"] > a["switch_ratio"] > a["switch_ratio_settled"]
-    window = round(a["switch_window_s"] * bank.sample_rate_hz / a["decide_every"])
-    params = [p for p, _ in bank.members]
-    start = params.index(NOMINAL)
-    heavy = params.index(NOMINAL.replace(ms=NOMINAL.ms * 1.3))
-    soft = params.index(NOMINAL.replace(c0=NOMINAL.c0 * 0.8))  # the same ms
-    between = 10.0 * (a["switch_ratio_heavier"] + a["switch_ratio"]) / 2
-    for excited in (0, window - 1, window, 10 * window):
-        nis = np.full(len(params), 10.0)
-        nis[heavy] = between
-        assert _decide_on(bank, nis, excited=excited).sel == (heavy if excited >= window else start)
-        nis[heavy], nis[soft] = 10.0, between
-        assert _decide_on(bank, nis, excited=excited).sel == start
-    nis = np.full(len(params), 10.0)
-    nis[soft] = 10.0 * a["switch_ratio_settled"] * 0.99
-    b = _decide_on(bank, nis, excited=10 * window)
-    assert b.sel == soft
-    b.nis[:] = 10.0
-    b.nis[heavy] = between  # off the nominal member the common ratio holds
-    b._decide()
-    assert b.sel == soft
