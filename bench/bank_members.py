@@ -42,6 +42,7 @@ from heldout import draw_scenario, to_toml
 
 from design.paper import published_observer
 from gateway.csvio import ACCEL_RANGE_MPS2
+from gateway.errors import DamperGatewayError
 from gateway.metrics import nrmse
 from gateway.observer import Observer, ObserverFile
 from gateway.plant import Simulation, simulate
@@ -94,7 +95,7 @@ def diagnose(sc: Scenario, ours: ObserverFile, paper: ObserverFile) -> dict[str,
     obs = Observer(ours)
     force, _ = obs.run(sim.accel, sim.duty_cycle)
     state = obs.snapshot()
-    assert state.bank is not None, "the observer under test has no adaptation bank"
+    assert state.bank is not None  # main() refuses a file without a bank
     nis = np.asarray(state.nis)
     sensors = ours.adaptation.get("member_sensor") or [0] * len(ours.members)
     ideal = [k for k, s in enumerate(sensors) if s == 0]
@@ -162,9 +163,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-n", type=int, default=10, help="held-out cases per kind")
     ap.add_argument("--json", metavar="OUT.json", help="also write the rows as JSON")
     args = ap.parse_args(argv)
-    ours = ObserverFile.load(args.observer)
+    try:
+        ours = ObserverFile.load(args.observer)
+        cases = [load_scenario(s) for s in args.scenarios]
+    except DamperGatewayError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if not ours.members:
+        print(
+            f"error: {args.observer or 'the observer file'} has no adaptation bank", file=sys.stderr
+        )
+        return 2
     paper = published_observer(ours.sample_rate_hz, ours.parameters)
-    cases = [load_scenario(s) for s in args.scenarios]
     if args.heldout is not None:
         cases += heldout_scenarios(args.heldout, args.kinds.split(","), args.n)
     if not cases:
