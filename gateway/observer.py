@@ -544,7 +544,7 @@ class Observer:
         self._nogain = np.zeros((0, n, 2))
         self._step_k, self._skip_k = choice.kernel.step, choice.kernel.skip
         if self._bank is not None:
-            self._bank.attach(self._S)
+            self._bank.attach(self._S, compiled=self.kernel != _kernel.REFERENCE.name)
         self._sel = self._bank.sel if self._bank is not None else 0
         #: the damper asymmetry identified online and added to F̂ (``gateway.asymmetry``)
         self.asymmetry = _asymmetry.for_file(
@@ -729,7 +729,7 @@ class Observer:
         """The bank's choice, every ``decide_every`` samples; True if it changed."""
         b = self._bank
         assert b is not None
-        b._decide()
+        b.decide()
         if b.restarted:
             b.restarted = False
             self._k.refresh(self._P, self._S)
@@ -846,15 +846,55 @@ class _Bank:
         #: the members of the nominal parameters (each sensor's): only a move away from
         #: them needs ``switch_ratio_settled`` after the window
         self.at_nominal = [p == observer_file.parameters for p in self.parameters]
+        # the compiled decision's constants (:func:`_decide_rule`)
+        H, K, n = len(self._floors), len(self.parameters), observer_file.nstates
+        counts = np.bincount(self.member_sensor + 1, minlength=H + 1)
+        self._consts = np.array(
+            [
+                self.exc_min,
+                PROBE_RESTART * self._probe_scale,
+                self.alpha,
+                self._floor_max,
+                self.ratio,
+                self.ratio_settled,
+                *self._floors,
+            ]
+        )
+        self._layout = np.concatenate(
+            [
+                [2 * n + 2, _kernel.power_column(n), self.probe, self.window, H, K],
+                self.member_sensor,
+                self.at_nominal,
+                np.concatenate([[0], np.cumsum(counts)]),  # where each hypothesis's start
+                np.argsort(self.member_sensor + 1, kind="stable"),  # its members, rising
+            ]
+        ).astype(np.int64)
+        if self.probe >= 0:
+            lacking = [h for h in range(H) if h not in self._group]
+            if lacking:
+                raise ObserverFileError(
+                    f"adaptation.noise_floor[{lacking[0]}]: no member has this sensor "
+                    "hypothesis (member_sensor)"
+                )
+            if 1.0 - self.alpha == 1.0:
+                raise ObserverFileError(
+                    f"adaptation.nis_time_s = {cfg['nis_time_s']!r}: the NIS average would "
+                    "never move (α = T / nis_time_s rounds 1 − α to 1)"
+                )
+        #: the compiled form of :meth:`_decide` (:meth:`attach` with ``compiled``), or None
+        self._rule: Any = None
         self.reset()
 
-    def attach(self, S: np.ndarray) -> None:
-        """Views on the kernel's state array (a row per member)."""
+    def attach(self, S: np.ndarray, *, compiled: bool = False) -> None:
+        """Views on the kernel's state array (a row per member); ``compiled``: decide
+        through :func:`_decide_rule` compiled (the compiled kernels' observers), when numba
+        can run here, else through :meth:`_decide`."""
         n = _kernel.nstates(S)
         self._S = S
         self.xp, self.x, self.nu = S[:, :n], S[:, n : 2 * n], S[:, 2 * n : 2 * n + 2]
         self.nis = S[:, 2 * n + 2]
         self._power = (0, _kernel.power_column(n))
+        self._rule = _compiled_decide() if compiled else None
 
     @property
     def excitation(self) -> float:
@@ -894,6 +934,34 @@ class _Bank:
         self.xp[pr], self.x[pr], self.nis[pr] = 0.0, 0.0, 2.0
         self._probe_start = self.samples
         return True
+
+    def decide(self) -> None:
+        """The choice (:meth:`_decide`), compiled when :meth:`attach` said so: the same
+        choice and the same state (``sel``, ``last_switch``, ``excited``, ``frozen``,
+        ``restarted``, the probe's start and row), in one call."""
+        rule = self._rule
+        if rule is None:
+            self._decide()
+            return
+        (
+            self.sel,
+            self.last_switch,
+            self.excited,
+            self._probe_start,
+            self.frozen,
+            self.restarted,
+        ) = rule(
+            self._S,
+            self._consts,
+            self._layout,
+            self.samples,
+            self._probe_start,
+            self.sel,
+            self.excited,
+            self.last_switch,
+            self.restarted,
+            self.keep_probe_average,
+        )
 
     def _decide(self) -> None:
         """The choice, on plain floats (a list of K NIS values: a few µs, where numpy calls
@@ -939,6 +1007,124 @@ class _Bank:
         if self.frozen:
             return "frozen"
         return "adapting" if self.samples - self.last_switch < self.settle else "converged"
+
+
+#: :func:`_decide_rule`'s constants (``_Bank._consts``): the floats, then the H log noise
+#: floors; and the layout (``_Bank._layout``): these, then each member's sensor hypothesis
+#: (K), whether it is at the nominal parameters (K), where the members of each hypothesis
+#: h = −1 (the probe) … H − 1 start among the members rising by hypothesis (H + 2), those (K)
+_C_EXC_MIN, _C_RESTART, _C_ALPHA, _C_FLOOR_MAX, _C_RATIO, _C_RATIO_SETTLED, _C_FLOORS = range(7)
+_L_NIS, _L_POWER, _L_PROBE, _L_WINDOW, _L_H, _L_K, _L_SENSOR = range(7)
+
+
+def _first_smallest(S: Any, nis: int, L: Any, h: int) -> int:
+    """``min(group[h], key=nis.__getitem__)``: the first member of hypothesis h (rising) of
+    the smallest NIS (a later one only if smaller)."""
+    starts = _L_SENSOR + 2 * L[_L_K]  # hypothesis h's members: L[starts + h + 1] onwards
+    members = starts + L[_L_H] + 2
+    first, stop = L[starts + h + 1], L[starts + h + 2]
+    best = L[members + first]
+    for i in range(first + 1, stop):
+        k = L[members + i]
+        if S[k, nis] < S[best, nis]:
+            best = k
+    return best
+
+
+def _decide_rule(
+    S: Any,
+    C: Any,
+    L: Any,
+    samples: int,
+    probe_start: int,
+    sel: int,
+    excited: int,
+    last_switch: int,
+    restarted: bool,
+    keep: bool,
+) -> tuple[int, int, int, int, bool, bool]:
+    """:meth:`_Bank._decide` with its ``restart_probe(on_gap=False)``, comparison for
+    comparison, for numba (:func:`_compiled_decide`), on the kernel's state ``S`` (the
+    probe's row restarted in place), the bank's constants ``C`` and layout ``L``, its state
+    (``keep``: ``keep_probe_average``); returns ``(sel, last_switch, excited, probe_start,
+    frozen, restarted)`` (``restarted`` as given when frozen, as there). Python's float
+    ``** int`` is libm's pow (here ``** float``, not numba's multiplications); ``min(…,
+    key=…)`` the first of the smallest (``<``); ``max(v, c)`` keeps v unless c > v."""
+    K, H = L[_L_K], L[_L_H]
+    nis, pr = L[_L_NIS], L[_L_PROBE]
+    frozen = S[0, L[_L_POWER]] < C[_C_EXC_MIN]
+    for k in range(K):
+        if not math.isfinite(S[k, nis]):
+            frozen = True
+    if frozen:
+        return sel, last_switch, excited, probe_start, True, restarted
+    excited += 1
+    restarted = False
+    if pr >= 0 and not keep:
+        n = (nis - 2) // 2
+        for j in range(n):
+            if not abs(S[pr, j]) < C[_C_RESTART]:  # max |x̂⁻| < bound fails (NaN too)
+                restarted = True
+        if restarted:
+            for j in range(2 * n):
+                S[pr, j] = 0.0
+            S[pr, nis] = 2.0
+            probe_start = samples
+    start = probe_start if probe_start < samples else samples
+    sensor = _L_SENSOR
+    if pr >= 0 and samples - start >= PROBE_MIN_SAMPLES:
+        beta = (1.0 - C[_C_ALPHA]) ** float(samples - start)
+        floor = (S[pr, nis] - 2.0 * beta) / (1.0 - beta)
+        v = floor
+        if 1e-12 > v:
+            v = 1e-12
+        level = math.log(v)
+        hyp = 0
+        d_hyp = abs(level - C[_C_FLOORS])
+        for h in range(1, H):
+            d = abs(level - C[_C_FLOORS + h])
+            if d < d_hyp:
+                hyp, d_hyp = h, d
+        current = L[sensor + sel]
+        d_current = abs(level - C[_C_FLOORS + (current if current >= 0 else current + H)])
+        if floor < C[_C_FLOOR_MAX] and hyp != current and d_hyp < d_current - SENSOR_HYSTERESIS:
+            return _FIRST_SMALLEST(S, nis, L, hyp), samples, excited, probe_start, False, restarted
+    if pr >= 0:
+        best = _FIRST_SMALLEST(S, nis, L, L[sensor + sel])
+    else:
+        best = 0
+        for k in range(1, K):
+            if S[k, nis] < S[best, nis]:
+                best = k
+    settled = excited > L[_L_WINDOW] and L[sensor + K + sel] != 0
+    ratio = C[_C_RATIO_SETTLED] if settled else C[_C_RATIO]
+    if best != sel and S[best, nis] < ratio * S[sel, nis]:
+        sel, last_switch = best, samples
+    return sel, last_switch, excited, probe_start, False, restarted
+
+
+_FIRST_SMALLEST: Any = _first_smallest  # numba's inlined form once compiled
+_DECIDE: Any = None
+
+
+def _compiled_decide() -> Any:
+    """:func:`_decide_rule` compiled (``gateway.kernel.jit``: one signature, cached on
+    disk), once per process on first use; None when numba cannot run here."""
+    global _DECIDE, _FIRST_SMALLEST
+    if _DECIDE is None:
+        try:
+            numba = _kernel.numba_module()
+        except _kernel.KernelUnavailableError:
+            return None
+        f8, i8, b1 = numba.float64, numba.int64, numba.boolean
+        _FIRST_SMALLEST = numba.njit(inline="always", nogil=True, error_model="numpy")(
+            _first_smallest
+        )
+        sig = numba.types.Tuple((i8, i8, i8, i8, b1, b1))(
+            f8[:, ::1], f8[::1], i8[::1], i8, i8, i8, i8, i8, b1, b1
+        )
+        _DECIDE = _kernel.jit(sig, _decide_rule)
+    return _DECIDE
 
 
 #: The packed parameters of the observers alive, by kernel and content: the corners of one

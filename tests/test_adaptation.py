@@ -1,18 +1,21 @@
 """Online adaptation of ms and c0: a bank of certified gains over the Table 2 box."""
 
 import dataclasses
+import functools
 import json
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError, ObserverFileError
 from gateway.metrics import nrmse
 from gateway.model import UNCERTAINTY, Parameters
-from gateway.observer import Observer, ObserverFile, stability_margin
+from gateway.observer import PROBE_RESTART, Observer, ObserverFile, stability_margin
 from gateway.plant import simulate
 from gateway.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
 
@@ -591,3 +594,125 @@ def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
     assert alone.shape == (len(bank.members), len(sim.time_s))
     assert len(set(selected.tolist())) > 1  # it did switch
     np.testing.assert_array_equal(force, alone[selected, np.arange(len(force))])
+
+
+# -- the compiled decision: the same choices and state as the Python one ------------------
+
+
+@functools.cache
+def _twins(probe: bool) -> tuple[Observer, Observer]:
+    """Two observers of the shipped bank (with its noise probe and sensor hypotheses, or
+    without them: one NIS ranking over every member), on the compiled kernel."""
+    pytest.importorskip("numba", reason="the compiled decision needs numba (extra 'fast')")
+    f = ObserverFile.load()
+    if not probe:
+        drop = ("member_sensor", "noise_floor", "probe")
+        f = dataclasses.replace(f, adaptation={k: v for k, v in f.adaptation.items() if k not in drop})
+    return Observer(f, kernel="numba"), Observer(f, kernel="numba")
+
+
+_POOL = (0.0, 1e-300, 0.5, 2.0, 2.0, 10.0, 1e300)  # repeated values: ties
+
+
+@st.composite
+def _decision(draw: st.DrawFn, bank) -> dict:
+    """One decision's input: every member's NIS (ties, a spoilt one: NaN, ±∞, any float),
+    the probe's aimed near a noise floor, the excitation about its threshold, the probe's
+    state below, at or above its restart bound."""
+    K = len(bank.parameters)
+    nis = np.array(
+        draw(st.lists(st.one_of(st.sampled_from(_POOL), st.floats(0.0, 50.0)), min_size=K, max_size=K))
+    )
+    if draw(st.booleans()):
+        spoil = st.one_of(st.sampled_from([math.nan, math.inf, -math.inf, -0.0]), st.floats())
+        nis[draw(st.integers(0, K - 1))] = draw(spoil)
+    xp = np.zeros(bank.xp.shape[1])
+    if bank.probe >= 0:
+        floors = bank.noise_floor
+        level = draw(st.one_of(st.sampled_from(floors.tolist()), st.floats(-30.0, 30.0)))
+        beta = draw(st.floats(0.0, 0.99))  # as the probe's age gives, about
+        nis[bank.probe] = math.exp(level + draw(st.floats(-1.0, 1.0))) * (1 - beta) + 2 * beta
+        bound = PROBE_RESTART * bank._probe_scale
+        at = draw(st.sampled_from([0.0, 0.5, 1.0, 2.0, math.nan, math.inf]))
+        xp[draw(st.integers(0, len(xp) - 1))] = at * bound  # exactly the bound: restarts
+    exc = bank.exc_min * draw(st.sampled_from([0.0, 0.999, 1.0, 1.001, 10.0, math.nan]))
+    return {"nis": nis, "xp": xp, "exc": exc}
+
+
+@st.composite
+def _sequence(draw: st.DrawFn, probe: bool) -> tuple[dict, list[dict]]:
+    bank = _twins(probe)[0]._bank
+    K = len(bank.parameters)
+    state = {
+        "samples": draw(st.integers(0, 4000)),
+        "_probe_start": draw(st.integers(0, 4000)),
+        "sel": draw(st.integers(0, K - 1)),
+        "excited": draw(st.integers(0, 2 * bank.window + 2)),
+        "last_switch": draw(st.integers(0, 4000)),
+        "restarted": draw(st.booleans()),
+        "keep_probe_average": draw(st.booleans()),
+    }
+    return state, draw(st.lists(_decision(bank), min_size=1, max_size=6))
+
+
+_STATE = ("sel", "last_switch", "excited", "frozen", "restarted", "_probe_start")
+
+
+@pytest.mark.parametrize("probe", [True, False], ids=["probe", "no-probe"])
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_the_compiled_decision_gives_the_python_ones_choices_and_state(probe, data):
+    """Sequences of decisions on random NIS and states: the compiled one (the compiled
+    kernel's) and the Python one (the reference's) leave the same choice, the same state
+    and the same bits of the kernel state (the probe's row restarted or not)."""
+    state, steps = data.draw(_sequence(probe))
+    obs_c, obs_py = _twins(probe)
+    a, b = obs_c._bank, obs_py._bank
+    assert a._rule is not None
+    b._rule = None  # the Python form
+    for bank in (a, b):
+        bank.reset()
+        for k, v in state.items():
+            setattr(bank, k, v)
+    for step in steps:
+        S = obs_py._S
+        S[:, 2 * obs_py.file.nstates + 2] = step["nis"]
+        if a.probe >= 0:
+            b.xp[b.probe] = step["xp"]
+        b.excitation = step["exc"]
+        np.copyto(obs_c._S, S)
+        a.decide()
+        b.decide()
+        assert [getattr(a, k) for k in _STATE] == [getattr(b, k) for k in _STATE]
+        assert obs_c._S.tobytes() == S.tobytes()
+        a.samples += a.every
+        b.samples += b.every
+
+
+def test_the_compiled_decision_runs_the_bank_bit_for_bit_as_the_python_one(shipped):
+    """A plant off the nominal parameters, 10 % of the samples lost (the probe restarts):
+    the compiled kernel's observer with either decision, the same estimates bit for bit."""
+    pytest.importorskip("numba", reason="the compiled decision needs numba (extra 'fast')")
+    sim = simulate(_iso(TRUE, duration_s=4.0))
+    lost = np.random.default_rng(3).random(len(sim.time_s)) < 0.1
+    runs = []
+    for compiled in (True, False):
+        obs = Observer(shipped, kernel="numba")
+        assert obs._bank._rule is not None
+        if not compiled:
+            obs._bank._rule = None  # the Python form
+        out, chosen = [], []
+        for k in range(len(sim.time_s)):
+            if lost[k]:
+                obs.skip(sim.duty_cycle[k])
+            else:
+                out.append(obs.step(*sim.accel[k], sim.duty_cycle[k]))
+            chosen.append(obs._sel)
+        runs.append((np.array(out), chosen, obs._S.copy()))
+    assert len(set(runs[0][1])) > 1  # the choice moved
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1] and runs[0][2].tobytes() == runs[1][2].tobytes()
+
+
+def test_the_reference_kernel_decides_in_python(shipped):
+    assert Observer(shipped, kernel="reference")._bank._rule is None
