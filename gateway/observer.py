@@ -794,7 +794,10 @@ class _Bank:
     inside the box it was designed over.
 
     The members' states live in the observer's kernel state (:meth:`attach`): ``nis`` (K,)
-    and ``xp``, ``x``, ``nu`` (K, ·) are views on it, ``excitation`` a value in it."""
+    and ``xp``, ``x``, ``nu`` (K, ·) are views on it, ``excitation`` a value in it. The
+    choice (:meth:`decide`) is :meth:`_decide` in Python with the numpy reference kernel,
+    the same rule compiled (:func:`_decide_rule`, one numba call) with a compiled one: the
+    same choices and state, bit for bit."""
 
     def __init__(self, observer_file: ObserverFile) -> None:
         cfg = {**BANK_DEFAULTS, **BANK_SWITCH_DEFAULTS, **observer_file.adaptation}
@@ -894,7 +897,7 @@ class _Bank:
         self.xp, self.x, self.nu = S[:, :n], S[:, n : 2 * n], S[:, 2 * n : 2 * n + 2]
         self.nis = S[:, 2 * n + 2]
         self._power = (0, _kernel.power_column(n))
-        self._rule = _compiled_decide() if compiled else None
+        self._rule = compiled_decision() if compiled else None
 
     @property
     def excitation(self) -> float:
@@ -1044,7 +1047,7 @@ def _decide_rule(
     keep: bool,
 ) -> tuple[int, int, int, int, bool, bool]:
     """:meth:`_Bank._decide` with its ``restart_probe(on_gap=False)``, comparison for
-    comparison, for numba (:func:`_compiled_decide`), on the kernel's state ``S`` (the
+    comparison, for numba (:func:`compiled_decision`), on the kernel's state ``S`` (the
     probe's row restarted in place), the bank's constants ``C`` and layout ``L``, its state
     (``keep``: ``keep_probe_average``); returns ``(sel, last_switch, excited, probe_start,
     frozen, restarted)`` (``restarted`` as given when frozen, as there). Python's float
@@ -1076,7 +1079,7 @@ def _decide_rule(
         beta = (1.0 - C[_C_ALPHA]) ** float(samples - start)
         floor = (S[pr, nis] - 2.0 * beta) / (1.0 - beta)
         v = floor
-        if 1e-12 > v:
+        if v < 1e-12:
             v = 1e-12
         level = math.log(v)
         hyp = 0
@@ -1107,9 +1110,10 @@ _FIRST_SMALLEST: Any = _first_smallest  # numba's inlined form once compiled
 _DECIDE: Any = None
 
 
-def _compiled_decide() -> Any:
+def compiled_decision() -> Any:
     """:func:`_decide_rule` compiled (``gateway.kernel.jit``: one signature, cached on
-    disk), once per process on first use; None when numba cannot run here."""
+    disk), once per process on first use (the first bank observer on a compiled kernel);
+    None when numba cannot run here. One of the functions a compiled daemon runs."""
     global _DECIDE, _FIRST_SMALLEST
     if _DECIDE is None:
         try:

@@ -15,7 +15,14 @@ from design.synthesize import design
 from gateway.errors import DesignError, ObserverFileError
 from gateway.metrics import nrmse
 from gateway.model import UNCERTAINTY, Parameters
-from gateway.observer import PROBE_RESTART, Observer, ObserverFile, stability_margin
+from gateway.observer import (
+    PROBE_MIN_SAMPLES,
+    PROBE_RESTART,
+    Observer,
+    ObserverFile,
+    _Bank,
+    stability_margin,
+)
 from gateway.plant import simulate
 from gateway.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
 
@@ -599,6 +606,11 @@ def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
 # -- the compiled decision: the same choices and state as the Python one ------------------
 
 
+def _bank_of(obs: Observer) -> _Bank:
+    assert obs._bank is not None
+    return obs._bank
+
+
 @functools.cache
 def _twins(probe: bool) -> tuple[Observer, Observer]:
     """Two observers of the shipped bank (with its noise probe and sensor hypotheses, or
@@ -607,7 +619,8 @@ def _twins(probe: bool) -> tuple[Observer, Observer]:
     f = ObserverFile.load()
     if not probe:
         drop = ("member_sensor", "noise_floor", "probe")
-        f = dataclasses.replace(f, adaptation={k: v for k, v in f.adaptation.items() if k not in drop})
+        kept = {k: v for k, v in f.adaptation.items() if k not in drop}
+        f = dataclasses.replace(f, adaptation=kept)
     return Observer(f, kernel="numba"), Observer(f, kernel="numba")
 
 
@@ -620,9 +633,8 @@ def _decision(draw: st.DrawFn, bank) -> dict:
     the probe's aimed near a noise floor, the excitation about its threshold, the probe's
     state below, at or above its restart bound."""
     K = len(bank.parameters)
-    nis = np.array(
-        draw(st.lists(st.one_of(st.sampled_from(_POOL), st.floats(0.0, 50.0)), min_size=K, max_size=K))
-    )
+    value = st.one_of(st.sampled_from(_POOL), st.floats(0.0, 50.0))
+    nis = np.array(draw(st.lists(value, min_size=K, max_size=K)))
     if draw(st.booleans()):
         spoil = st.one_of(st.sampled_from([math.nan, math.inf, -math.inf, -0.0]), st.floats())
         nis[draw(st.integers(0, K - 1))] = draw(spoil)
@@ -641,7 +653,7 @@ def _decision(draw: st.DrawFn, bank) -> dict:
 
 @st.composite
 def _sequence(draw: st.DrawFn, probe: bool) -> tuple[dict, list[dict]]:
-    bank = _twins(probe)[0]._bank
+    bank = _bank_of(_twins(probe)[0])
     K = len(bank.parameters)
     state = {
         "samples": draw(st.integers(0, 4000)),
@@ -667,7 +679,7 @@ def test_the_compiled_decision_gives_the_python_ones_choices_and_state(probe, da
     and the same bits of the kernel state (the probe's row restarted or not)."""
     state, steps = data.draw(_sequence(probe))
     obs_c, obs_py = _twins(probe)
-    a, b = obs_c._bank, obs_py._bank
+    a, b = _bank_of(obs_c), _bank_of(obs_py)
     assert a._rule is not None
     b._rule = None  # the Python form
     for bank in (a, b):
@@ -698,9 +710,9 @@ def test_the_compiled_decision_runs_the_bank_bit_for_bit_as_the_python_one(shipp
     runs = []
     for compiled in (True, False):
         obs = Observer(shipped, kernel="numba")
-        assert obs._bank._rule is not None
+        assert _bank_of(obs)._rule is not None
         if not compiled:
-            obs._bank._rule = None  # the Python form
+            _bank_of(obs)._rule = None  # the Python form
         out, chosen = [], []
         for k in range(len(sim.time_s)):
             if lost[k]:
@@ -715,4 +727,55 @@ def test_the_compiled_decision_runs_the_bank_bit_for_bit_as_the_python_one(shipp
 
 
 def test_the_reference_kernel_decides_in_python(shipped):
-    assert Observer(shipped, kernel="reference")._bank._rule is None
+    assert _bank_of(Observer(shipped, kernel="reference"))._rule is None
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [
+        (lambda a: {**a, "noise_floor": [*a["noise_floor"], 1e-3]}, r"noise_floor\[6\]: no member"),
+        (lambda a: {**a, "nis_time_s": 1e300}, r"nis_time_s = 1e\+300: the NIS average"),
+    ],
+    ids=["floor without members", "NIS average frozen"],
+)
+def test_a_bank_its_probe_could_not_decide_on_is_refused(shipped, change, match):
+    """A sensor hypothesis without members (nothing to switch to), or an NIS average that
+    never moves (the probe's level would divide by 1 − β = 0): refused when built."""
+    with pytest.raises(ObserverFileError, match=match):
+        Observer(dataclasses.replace(shipped, adaptation=change(shipped.adaptation)))
+
+
+def test_the_compiled_decision_meets_the_python_one_at_the_sensor_switch_to_the_bit():
+    """The probe's NIS at the last float where the Python rule still moves to the next
+    sensor hypothesis and the first where it stays, at many ages of the probe (its
+    (1 − α)^age, its log): the compiled rule draws the line at the same bit."""
+    obs_c, obs_py = _twins(True)
+    a, b = _bank_of(obs_c), _bank_of(obs_py)
+    b._rule = None
+    h0, h1 = (int(a.member_sensor[a.start]), int(a.member_sensor[a.start]) + 1)
+    rng = np.random.default_rng(11)
+
+    def moves(bank, obs, nis_probe, age):
+        bank.reset()
+        bank.samples, bank.excitation = age, 1.0
+        obs._S[:, 2 * obs.file.nstates + 2] = 2.0
+        bank.nis[bank.probe] = nis_probe
+        bank.decide()
+        return int(bank.member_sensor[bank.sel]) == h1
+
+    def bits(x):
+        return int(np.float64(x).view(np.int64))
+
+    for age in rng.integers(PROBE_MIN_SAMPLES, 20000, 60).tolist():
+        beta = (1.0 - b.alpha) ** age
+        lo, hi = (bits(math.exp(b.noise_floor[h]) * (1 - beta) + 2 * beta) for h in (h1, h0))
+        assert moves(b, obs_py, np.int64(lo).view(np.float64), age)
+        assert not moves(b, obs_py, np.int64(hi).view(np.float64), age)
+        while hi - lo > 1:  # the Python rule's line, bisected on the floats' bits
+            mid = (lo + hi) // 2
+            if moves(b, obs_py, np.int64(mid).view(np.float64), age):
+                lo = mid
+            else:
+                hi = mid
+        for x, expect in ((lo, True), (hi, False)):
+            assert moves(a, obs_c, np.int64(x).view(np.float64), age) is expect, age
