@@ -36,12 +36,13 @@ class Prepared:
 
 def prepare(kernel_name: str | None = None) -> Prepared | None:
     """Load, or compile on a machine's first start, the functions the daemon's compiled
-    kernel runs: the kernel's (``gateway.kernel.compiled``) and the loop's compiled path
-    (``gateway.fastpath.compiled``). None when the observer runs the numpy reference
+    kernel runs: the kernel's (``gateway.kernel.compiled``), the loop's compiled path
+    (``gateway.fastpath.compiled``) and the bank's decision
+    (``gateway.observer.compiled_decision``). None when the observer runs the numpy reference
     (``kernel_name``, else ``$DAMPER_GATEWAY_KERNEL``: ``"reference"``, or ``"auto"`` where
     numba cannot run); :class:`~gateway.kernel.KernelUnavailableError` for ``"numba"``
     where it cannot. The same functions the observers then take, nothing else compiled."""
-    from gateway import fastpath
+    from gateway import fastpath, observer
     from gateway import kernel as _kernel
 
     t0 = time.perf_counter()
@@ -52,6 +53,7 @@ def prepare(kernel_name: str | None = None) -> Prepared | None:
     path = fastpath.select("numba")
     if path is not None:
         found += [v for v in vars(path).values() if hasattr(v, "stats")]
+    found += [d for d in (observer.compiled_decision(),) if d is not None]  # the bank's
     loaded, compiled = _kernel.cache_counts(found)
     return Prepared(loaded, compiled, time.perf_counter() - t0, _kernel.cache_dir())
 
