@@ -31,7 +31,9 @@ one truth.
 
 The functions below are plain Python over numpy arrays: :func:`reference` runs them as
 they are (the tests hold the compiled ones against it), :func:`compiled` compiles them
-with numba as ``gateway.kernel`` does (``kernel.jit``: one signature, cached on disk). The
+with numba as ``gateway.kernel`` does (``kernel.jit``: one signature, cached on disk), and
+:func:`ahead_of_time` takes them from the module ``damper-gateway compile --aot`` built
+(``gateway.aot``: the same compiled functions, without numba at run time). The
 kernel's step is compiled *into* them, so their cache is keyed on ``kernel.py``'s content
 too (numba itself only watches this file).
 """
@@ -415,13 +417,25 @@ def reference() -> SimpleNamespace:
     return SimpleNamespace(name="reference", check_step=check_step, finish=finish)
 
 
+def ahead_of_time() -> SimpleNamespace:
+    """:func:`check_step` and :func:`finish` as compiled ahead of time with the kernel
+    (``gateway.aot``: one module, the kernel's step in them); :class:`KernelUnavailableError`
+    when there is none for these sources on this machine."""
+    return SimpleNamespace(
+        name="aot", **{f: getattr(_kernel.aot().module, f) for f in ("check_step", "finish")}
+    )
+
+
 def select(observer_kernel: str) -> SimpleNamespace | None:
-    """The compiled path for an observer on ``observer_kernel`` (``Observer.kernel``), or
-    None: the Python path (the numpy reference kernel, the dense yardstick, or a path that
-    cannot be built here)."""
-    if observer_kernel != "numba":
-        return None
+    """The compiled path for an observer on ``observer_kernel`` (``Observer.kernel``): the
+    JIT's for ``"numba"``, the ahead-of-time module's for ``"aot"`` (the step of the
+    observer's own kernel either way); or None: the Python path (the numpy reference
+    kernel, the dense yardstick, or a path that cannot be built here)."""
     try:
-        return compiled()
+        if observer_kernel == "numba":
+            return compiled()
+        if observer_kernel == "aot":
+            return ahead_of_time()
     except KernelUnavailableError:
         return None
+    return None

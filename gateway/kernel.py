@@ -35,8 +35,11 @@ compiled paths take tanh from exp/expm1 (:func:`_jit_tanh`, within 1e-15 of it).
 numba is optional (the ``fast`` extra). Its cache goes to ``NUMBA_CACHE_DIR``; when that is
 unset and systemd gave the unit a ``CacheDirectory=`` (``CACHE_DIRECTORY``), there. A
 process that may not map executable memory (systemd's ``MemoryDenyWriteExecute=yes``)
-cannot JIT: :func:`compiled` then raises :class:`KernelUnavailableError`, and ``"auto"``
-falls back to the reference.
+cannot JIT: :func:`compiled` then raises :class:`KernelUnavailableError`. The same functions
+compiled ahead of time (:func:`aot`, ``gateway.aot``: ``damper-gateway compile --aot``) are
+a plain extension module that needs neither numba nor executable memory of its own.
+``"auto"`` takes that module when it was built from these sources on this machine, else
+numba's JIT where it can run, else the reference.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ from gateway.errors import DamperGatewayError
 log = logging.getLogger(__name__)
 
 #: Kernel names :func:`select` takes (also from the environment variable ``KERNEL_ENV``).
-KERNELS = ("auto", "numba", "reference")
+KERNELS = ("auto", "aot", "numba", "reference")
 KERNEL_ENV = "DAMPER_GATEWAY_KERNEL"
 #: The compiled loops over the dense matrices, which :func:`select` also takes: the
 #: benchmark's and the tests' yardstick for the packed path (not a choice to run on).
@@ -949,6 +952,31 @@ def compiled_dense() -> SimpleNamespace:
     return _compiled_dense
 
 
+_aot: SimpleNamespace | None = None
+
+
+def aot() -> SimpleNamespace:
+    """The compiled kernel built ahead of time (``gateway.aot``: the same functions as
+    :func:`compiled`, the same bits, loaded without numba); :class:`KernelUnavailableError`
+    saying why when there is none for these sources on this machine."""
+    global _aot
+    if _aot is not None:
+        return _aot
+    from gateway import aot as _ahead
+
+    try:
+        module = _ahead.load()
+    except _ahead.AotUnavailableError as err:
+        raise KernelUnavailableError(str(err)) from None
+    _aot = SimpleNamespace(
+        name="aot",
+        pack=pack,
+        module=module,
+        **{f: getattr(module, f) for f in _ahead.KERNEL_FUNCTIONS},
+    )
+    return _aot
+
+
 @dataclass(frozen=True)
 class Choice:
     kernel: SimpleNamespace
@@ -957,8 +985,9 @@ class Choice:
 
 def select(name: str | None = None) -> Choice:
     """The kernel to run: ``name`` (else ``$DAMPER_GATEWAY_KERNEL``, else ``"auto"``):
-    ``"numba"`` (an error if it cannot run), ``"reference"``, or ``"auto"`` (numba when it
-    can run, else the reference)."""
+    ``"aot"`` (compiled ahead of time) or ``"numba"`` (its JIT), an error if it cannot run;
+    ``"reference"``; or ``"auto"``: the first of them that can run here. The first choice
+    in a process is logged (``observer kernel: …``)."""
     name = name or os.environ.get(KERNEL_ENV) or "auto"
     if name == DENSE:
         return Choice(compiled_dense(), "asked for")
@@ -966,15 +995,33 @@ def select(name: str | None = None) -> Choice:
         raise KernelUnavailableError(f"kernel {name!r}: expected one of {', '.join(KERNELS)}")
     if name == "reference":
         return Choice(REFERENCE, "asked for")
+    if name == "aot":
+        return _told_once(Choice(aot(), "asked for"))
+    why_not = []
+    if name == "auto":
+        try:
+            return _told_once(Choice(aot(), "compiled ahead of time"))
+        except KernelUnavailableError as err:
+            why_not.append(str(err))
     try:
         return Choice(compiled(), "compiled")
     except KernelUnavailableError as err:
         if name == "numba":
             raise
-        if not _told:
-            log.info("observer kernel: the numpy reference (%s)", err)
-            _told.append(True)
-        return Choice(REFERENCE, str(err))
+        why_not.append(str(err))
+        return _told_once(Choice(REFERENCE, "; ".join(why_not)))
+
+
+def _told_once(choice: Choice) -> Choice:
+    """The log line that says which arithmetic runs (once a process; numba's JIT says it
+    when it has loaded, ``damper-gateway run``)."""
+    if not _told:
+        if choice.kernel.name == "aot":
+            log.info("observer kernel: compiled ahead of time, %s", choice.kernel.module.__file__)
+        elif choice.kernel.name == "reference" and choice.why != "asked for":
+            log.info("observer kernel: the numpy reference (%s)", choice.why)
+        _told.append(True)
+    return choice
 
 
 _told: list[bool] = []

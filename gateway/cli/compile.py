@@ -5,6 +5,12 @@ numba compiles the observer's kernel (``gateway.kernel``) and the loop's compile
 ``NUMBA_CACHE_DIR`` (the unit's ``CacheDirectory=``); every later start loads it (about
 0.3 s). ``damper-gateway run`` does the same on its first start; this command does it
 beforehand (at install, in an image), so that no start of the daemon compiles.
+
+``--aot`` builds the same functions ahead of time instead (``gateway.aot``: numba's
+``pycc`` and a C compiler, about 15 s): one extension module that the daemon loads without
+numba or LLVM, and so without writable-executable memory (``MemoryDenyWriteExecute=yes``),
+into ``--out`` (default ``$DAMPER_GATEWAY_AOT_DIR``, else the unit's
+``CACHE_DIRECTORY/aot``).
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ import argparse
 import os
 import time
 from dataclasses import dataclass
+
+from gateway.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -73,10 +81,33 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         help="numba's cache directory (NUMBA_CACHE_DIR); the unit's: "
         "/var/cache/damper-gateway/numba",
     )
+    p.add_argument(
+        "--aot",
+        action="store_true",
+        help="build the ahead-of-time compiled module (loaded without numba) instead",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="with --aot: its directory (default: DAMPER_GATEWAY_AOT_DIR, else "
+        "CACHE_DIRECTORY/aot; the unit's: /var/cache/damper-gateway/aot)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.out and not args.aot:
+        raise ConfigError("--out goes with --aot (the JIT's cache: --cache-dir)")
+    if args.aot:
+        from gateway import aot
+        from gateway.kernel import numba_module
+
+        numba_module()  # one error line where numba is not installed
+        built = aot.build(args.out)
+        print(built.summary())
+        for note in built.notes:
+            print(f"note: numba says: {note}")
+        return 0
     if args.cache_dir:  # read by numba when it is imported, which is below
         os.environ["NUMBA_CACHE_DIR"] = os.path.abspath(args.cache_dir)
     prepared = prepare("numba")
