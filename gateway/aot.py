@@ -20,9 +20,9 @@ processor's features (the code is built for the machine it is built on). A modul
 from other sources, or on another machine, is never loaded: :func:`load` says why, and the
 caller runs another kernel.
 
-Where: ``$DAMPER_GATEWAY_AOT_DIR``; else ``aot/`` in the unit's ``CacheDirectory=``
-(``$CACHE_DIRECTORY``: ``/var/cache/damper-gateway/aot``); else
-``$XDG_CACHE_HOME/damper-gateway/aot`` (``~/.cache``).
+Where: ``$DAMPER_GATEWAY_AOT_DIR``, else ``aot/`` in the unit's ``CacheDirectory=``
+(``$CACHE_DIRECTORY``: ``/var/cache/damper-gateway/aot``); elsewhere no module is looked
+for (a process started by hand names its directory).
 """
 
 from __future__ import annotations
@@ -93,19 +93,28 @@ def module_name(key: str | None = None) -> str:
     return PREFIX + (key or source_key())
 
 
-def aot_dir() -> Path:
-    """Where the module is looked for and built by default (module docstring)."""
+def aot_dir() -> Path | None:
+    """Where the module is looked for and built by default (module docstring); None:
+    nowhere."""
     if os.environ.get(AOT_DIR_ENV):
         return Path(os.environ[AOT_DIR_ENV])
     if os.environ.get("CACHE_DIRECTORY"):
         return Path(os.environ["CACHE_DIRECTORY"].split(":")[0]) / "aot"
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "damper-gateway" / "aot"
+    return None
 
 
-def module_path(directory: Path | str | None = None, key: str | None = None) -> Path:
+def module_path(directory: Path | str, key: str | None = None) -> Path:
+    return Path(directory) / (module_name(key) + importlib.machinery.EXTENSION_SUFFIXES[0])
+
+
+def _directory(directory: Path | str | None, what: str) -> Path:
     d = Path(directory) if directory is not None else aot_dir()
-    return d / (module_name(key) + importlib.machinery.EXTENSION_SUFFIXES[0])
+    if d is None:
+        raise AotUnavailableError(
+            f"no directory for the ahead-of-time module {what}: "
+            f"{AOT_DIR_ENV} and the unit's CACHE_DIRECTORY are unset"
+        )
+    return d
 
 
 _loaded: dict[Path, ModuleType] = {}
@@ -115,7 +124,7 @@ def load(directory: Path | str | None = None) -> ModuleType:
     """The compiled module for these sources on this machine, imported (numpy only);
     :class:`AotUnavailableError` saying why not (none there, one of other sources, one
     that does not import)."""
-    path = module_path(directory)
+    path = module_path(_directory(directory, "to load"))
     if path in _loaded:
         return _loaded[path]
     if not path.is_file():
@@ -162,12 +171,16 @@ class Built:
 
 
 def build(out: Path | str | None = None) -> Built:
-    """Build the module into ``out`` (default :func:`aot_dir`), in a child process with an
+    """Build the module into ``out`` (default :func:`aot_dir`; an error where that is
+    None), in a child process with an
     empty numba cache of its own (every function compiled from its source, as the
     module needs their code, not a cached object); nothing half-written: the module
     appears whole under its name, or not at all. Modules of other sources in ``out`` are
     removed after."""
-    d = Path(out) if out is not None else aot_dir()
+    try:
+        d = _directory(out, "to build (--out DIR)")
+    except AotUnavailableError as err:
+        raise AotBuildError(str(err)) from None
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as err:

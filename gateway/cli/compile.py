@@ -89,8 +89,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument(
         "--out",
         metavar="DIR",
-        help="with --aot: its directory (default: DAMPER_GATEWAY_AOT_DIR, else "
-        "CACHE_DIRECTORY/aot; the unit's: /var/cache/damper-gateway/aot)",
+        help="with --aot: its directory (default: DAMPER_GATEWAY_AOT_DIR, else the unit's "
+        "CACHE_DIRECTORY/aot: /var/cache/damper-gateway/aot)",
     )
     p.set_defaults(func=run)
 

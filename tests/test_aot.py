@@ -1,0 +1,298 @@
+"""The kernel and the loop's compiled path compiled ahead of time (``compile --aot``): the
+JIT's bits, loaded without numba, refused when built from other sources, never a crash."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_kernel import _bits, _random_bank, iso_d
+
+from gateway import aot, fastpath, kernel
+from gateway.config import Config
+from gateway.daemon import Gateway
+from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.kernel import KernelUnavailableError
+from gateway.observer import Observer, ObserverFile
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
+if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
+    pytest.skip("building the module needs a C compiler", allow_module_level=True)
+
+
+def _cli(*args: str, **env: str) -> subprocess.CompletedProcess:
+    full = {k: v for k, v in os.environ.items() if not k.startswith("DAMPER_")}
+    full.pop("CACHE_DIRECTORY", None)
+    return subprocess.run(
+        [sys.executable, "-m", "gateway", *args],
+        env={**full, **env},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> Path:
+    """The module built by the command, in a directory of its own."""
+    out = tmp_path_factory.mktemp("aot")
+    (out / (aot.PREFIX + "0" * 24 + ".so")).write_bytes(b"an old build")  # removed by it
+    r = _cli("compile", "--aot", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].startswith(f"built the ahead-of-time compiled kernel {out}/")
+    assert "(removed 1 of other sources)" in lines[0]
+    assert any("pycc" in line and "deprecation" in line for line in lines[1:]), r.stdout
+    assert [p.name for p in out.iterdir()] == [aot.module_path(out).name]  # nothing else left
+    return out
+
+
+@pytest.fixture
+def loaded(built, monkeypatch) -> Path:
+    """The module where ``kernel.select`` looks (``DAMPER_GATEWAY_AOT_DIR``), none loaded yet."""
+    monkeypatch.setenv(aot.AOT_DIR_ENV, str(built))
+    monkeypatch.setattr(kernel, "_aot", None)
+    return built
+
+
+def test_the_ahead_of_time_kernel_is_the_jits_bit_for_bit_on_random_banks(loaded):
+    """Steps (the designed gain, a switched one of every member or one for all), skips,
+    refreshes after a restore, outputs: every column of S and every F̂ the JIT's bits."""
+    A, J = kernel.aot(), kernel.compiled()
+    for seed in range(120):
+        rng = np.random.default_rng(seed)
+        K, n = int(rng.integers(1, 6)), int(rng.integers(1, 27))
+        P = _random_bank(rng, K, n)
+        p = kernel.pack(P)
+        x0 = rng.normal(size=n)
+        SA, SJ = kernel.new_state(K, x0), kernel.new_state(K, x0)
+        A.refresh(p, SA)
+        J.refresh(p, SJ)
+        gains = P.M * rng.uniform(0.5, 1.5, (K, 1, 1))
+        nogain = np.zeros((0, n, 2))
+        for t in range(60):
+            a, b, u = rng.normal(), rng.normal(), rng.uniform()
+            sel = int(rng.integers(K))
+            if t % 7 == 3:
+                A.skip(p, SA, u)
+                J.skip(p, SJ, u)
+                fa, fj = A.output(p, SA, sel), J.output(p, SJ, sel)
+            elif t % 11 == 5:
+                SA[:, :n] = SJ[:, :n] = x0
+                A.refresh(p, SA)
+                J.refresh(p, SJ)
+                fa, fj = A.output(p, SA, sel), J.output(p, SJ, sel)
+            else:
+                g = gains if t % 5 == 1 else (gains[:1] if t % 5 == 2 else nogain)
+                fa, fj = A.step(p, SA, g, a, b, u, sel), J.step(p, SJ, g, a, b, u, sel)
+            np.testing.assert_array_equal(_bits(SA), _bits(SJ))
+            assert _bits(fa) == _bits(fj), (seed, t)
+        assert np.all(np.isfinite(SA))
+
+
+@pytest.mark.parametrize("name", ["bank", "single", "published"])
+def test_observers_on_it_are_the_jits_over_a_long_run(name, loaded, published_observer):
+    """The shipped bank, its nominal gain alone, the paper's observer (dense F, G ≠ 0):
+    20 s of ISO D by steps and by the array API, the JIT's bits."""
+    f = ObserverFile.load()
+    files = {
+        "bank": f,
+        "single": dataclasses.replace(f, members=[], adaptation={"mode": "off"}),
+        "published": published_observer,
+    }
+    sim = iso_d()
+    a, j = Observer(files[name], kernel="aot"), Observer(files[name], kernel="numba")
+    assert (a.kernel, j.kernel) == ("aot", "numba")
+    fa = [a.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(len(sim.duty_cycle))]
+    fj = [j.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(len(sim.duty_cycle))]
+    assert _bits(fa).tobytes() == _bits(fj).tobytes() and np.ptp(fa) > 1.0
+    assert a._S.tobytes() == j._S.tobytes()
+    ra, sa = Observer(files[name], kernel="aot").run(sim.accel, sim.duty_cycle)
+    rj, sj = Observer(files[name], kernel="numba").run(sim.accel, sim.duty_cycle)
+    assert ra.tobytes() == rj.tobytes() and sa.tobytes() == sj.tobytes()
+    np.testing.assert_array_equal(ra, fa)  # the array API is the steps, here too
+
+
+@pytest.mark.parametrize(
+    "faults",
+    [(), (Fault("drop", rate=0.03), Fault("corrupt_crc", rate=0.02), Fault("reorder", rate=0.01))],
+    ids=["plain", "faulted"],
+)
+def test_the_gateway_on_it_sends_the_jits_frames(faults, loaded, monkeypatch):
+    """Two gateways, one on each compiled path, on the same frames: every frame out and
+    every state after it the same; plain frames through the compiled path."""
+    gws = {}
+    for name in ("aot", "numba"):
+        monkeypatch.setenv(kernel.KERNEL_ENV, name)
+        gws[name] = Gateway(Config())
+        assert gws[name].corners["RL"].observer.kernel == name
+        assert gws[name].corners["RL"].fast_active
+    loop = gws["aot"].corners["RL"]
+    calls = {"python": 0}
+    python = loop._on_accel
+
+    def counted(*a):
+        calls["python"] += 1
+        return python(*a)
+
+    loop._on_accel = counted
+    inj = FaultInjector(FaultPlan(faults, 4), "RL")
+    sim = simulate(dataclasses.replace(load_scenario("iso-c"), duration_s=1.5))
+    scratch = [fastpath.WHY, fastpath.KERNEL_F]
+    for t, msg, _ in frame_stream(sim, loop.accel, loop.duty, None, inj):
+        a, j = gws["aot"].handle(msg, t), gws["numba"].handle(msg, t)
+        assert (a is None) == (j is None), t
+        if a is not None:
+            assert a.data == j.data, t
+        ca, cj = gws["aot"].corners["RL"], gws["numba"].corners["RL"]
+        assert ca.observer._S.tobytes() == cj.observer._S.tobytes(), t
+        assert np.delete(ca._C, scratch).tobytes() == np.delete(cj._C, scratch).tobytes(), t
+    assert gws["aot"].counters() == gws["numba"].counters()
+    compiled = loop.counters.accel + loop.counters.rejected - calls["python"]
+    assert loop.counters.accel > 1000
+    assert compiled > (0.9 * loop.counters.accel if not faults else 0)
+
+
+def test_its_check_step_and_finish_are_the_jits_on_random_frames(loaded):
+    gw = Gateway(Config(), observer=ObserverFile.load())
+    loop = gw.corners["RL"]
+    sim = simulate(dataclasses.replace(load_scenario("iso-c"), duration_s=0.6))
+    for t, msg, _ in frame_stream(sim, loop.accel, loop.duty, None, None)[:300]:
+        gw.handle(msg, t)
+    obs = loop.observer
+    paths = (fastpath.ahead_of_time(), fastpath.compiled())
+    rng = np.random.default_rng(11)
+    C0, S0 = loop._C.copy(), obs._S.copy()
+    last = int(C0[fastpath.SEQ])
+    plain = 0
+    for i in range(3000):
+        values = {"SprungAccel": rng.normal(0, 3), "UnsprungAccel": rng.normal(0, 20)}
+        counter = (last + (1 if i % 4 else int(rng.integers(0, 15)))) % 15
+        data = bytearray(loop.accel.encode(values, counter))
+        if i % 7 == 0:
+            data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+        payload = int.from_bytes(data, "little", signed=True)
+        t = float(C0[fastpath.SEQ + 1]) + 1e-3 * float(rng.choice([0.2, 1.0, 1.0, 9.0]))
+        got = []
+        for path in paths:
+            C, S = C0.copy(), S0.copy()
+            if i % 5 == 0:
+                C[fastpath.SNAPSHOT_DUE] = 0.0
+            f = path.check_step(obs._P, S, C, payload, t, 0.3, obs._sel, t)
+            code = path.finish(S, C, 12.5 if f != f else f, obs._sel)
+            got.append((np.float64(f).tobytes(), code, C.tobytes(), S.tobytes()))
+        assert got[0] == got[1], i
+        plain += not np.isnan(np.frombuffer(got[0][0])[0])
+    assert plain > 100  # frames that were stepped, not only handed back
+
+
+def _child(code: str, **env: str) -> subprocess.CompletedProcess:
+    full = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DAMPER_"))}
+    full.pop("CACHE_DIRECTORY", None)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        env={**full, **env},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_a_process_on_it_imports_neither_numba_nor_llvm_and_maps_no_writable_code(built):
+    """As systemd's MemoryDenyWriteExecute=yes (the kernel's prctl(PR_SET_MDWE)), numba
+    kept out: ``auto`` takes the module, the daemon's corner its compiled path."""
+    r = _child(
+        """
+        import ctypes, sys
+        libc = ctypes.CDLL(None, use_errno=True)
+        mdwe = libc.prctl(65, 1, 0, 0, 0) == 0  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
+        sys.modules["numba"] = sys.modules["llvmlite"] = None  # any import of them fails
+        from gateway.config import Config
+        from gateway.daemon import Gateway
+        loop = Gateway(Config()).corners["RL"]
+        print(mdwe, loop.observer.kernel, loop.fast_active, loop.observer.step(0.1, 0.2, 0.3))
+        """,
+        DAMPER_GATEWAY_AOT_DIR=str(built),
+    )
+    assert r.returncode == 0, r.stderr
+    mdwe, name, fast, force = r.stdout.split()
+    assert (name, fast) == ("aot", "True") and np.isfinite(float(force))
+    if mdwe != "True":
+        pytest.skip("this kernel has no PR_SET_MDWE (numba was kept out all the same)")
+
+
+def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_path):
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    shutil.copy(aot.module_path(built), aot.module_path(stale, "f" * 24))
+    r = _child(
+        """
+        import sys
+        sys.modules["numba"] = None  # where numba is not installed, or cannot run
+        from gateway import kernel
+        from gateway.observer import Observer, ObserverFile
+        obs = Observer(ObserverFile.load())
+        print(obs.kernel, obs.step(0.1, 0.2, 0.3))
+        try:
+            kernel.select("aot")
+        except kernel.KernelUnavailableError as err:
+            print("refused:", err)
+        """,
+        DAMPER_GATEWAY_AOT_DIR=str(stale),
+    )
+    assert r.returncode == 0, r.stderr
+    first, refused = r.stdout.splitlines()
+    assert first.startswith("reference ")
+    assert "built from other sources or on another machine" in refused
+    assert "compile --aot" in refused
+
+
+def test_no_module_falls_back_and_asking_for_it_says_where_it_looked(tmp_path, monkeypatch):
+    monkeypatch.setenv(aot.AOT_DIR_ENV, str(tmp_path))
+    monkeypatch.setattr(kernel, "_aot", None)
+    with pytest.raises(
+        KernelUnavailableError, match=f"no ahead-of-time compiled module in {tmp_path}"
+    ):
+        kernel.select("aot")
+    assert kernel.select("auto").kernel.name in ("numba", "reference")
+    assert fastpath.select("aot") is None  # the loop's Python path, never an error
+    monkeypatch.delenv(aot.AOT_DIR_ENV)
+    monkeypatch.delenv("CACHE_DIRECTORY", raising=False)
+    with pytest.raises(KernelUnavailableError, match="DAMPER_GATEWAY_AOT_DIR"):
+        kernel.select("aot")
+
+
+def test_a_module_that_does_not_load_is_refused(tmp_path, monkeypatch):
+    aot.module_path(tmp_path).write_bytes(b"\x7fELF not a library")
+    monkeypatch.setenv(aot.AOT_DIR_ENV, str(tmp_path))
+    monkeypatch.setattr(kernel, "_aot", None)
+    with pytest.raises(KernelUnavailableError, match="does not load"):
+        kernel.select("aot")
+
+
+def test_the_key_follows_the_sources_compiled_into_it():
+    key = aot.source_key()
+    assert len(key) == 24 and key == aot.source_key()
+    here = Path(aot.__file__).parent
+    assert all((here / name).is_file() for name in aot.SOURCES)
+    assert aot.module_name(key) in aot.module_path("/x").name
+
+
+def test_compile_out_without_aot_and_aot_without_a_directory_are_one_error_line(tmp_path):
+    r = _cli("compile", "--out", str(tmp_path))
+    assert (r.returncode, r.stdout) == (2, "")
+    assert r.stderr.strip().splitlines() == [
+        "error: --out goes with --aot (the JIT's cache: --cache-dir)"
+    ]
+    r = _cli("compile", "--aot")
+    assert r.returncode == 2 and r.stderr.startswith("error: no directory for the ahead-of-time")
+    assert not list(tmp_path.iterdir())
