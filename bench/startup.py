@@ -1,6 +1,6 @@
 """The daemon's start-up: process start → READY, and its resident memory then.
 
-    python bench/startup.py [--kernels reference,numba] [--corners FL,FR,RL,RR] [--repeat 3]
+    python bench/startup.py [--kernels reference,numba,aot] [--corners FL,FR,RL,RR] [--repeat 3]
                             [--observer FILE] [--baseline TREE]
 
 Starts ``python -m gateway run`` on python-can's virtual bus as systemd would start the
@@ -13,8 +13,9 @@ libraries, and the high-water mark ``VmHWM``) from ``/proc/<pid>/status`` and th
 it has used (``/proc/<pid>/stat``: what the start costs whatever the machine's load, which
 the wall time to READY is not), then stops it with SIGTERM.
 
-For each kernel (``DAMPER_GATEWAY_KERNEL``: ``reference``, the numpy reference the unit
-runs; ``numba``, the compiled kernel, where numba is installed):
+For each kernel (``DAMPER_GATEWAY_KERNEL``: ``reference``, the numpy reference; ``numba``,
+the compiled kernel by numba's JIT, where numba is installed; ``aot``, the same compiled
+ahead of time, which the unit runs, where numba and a C compiler can build it):
 
 *first start*: every cache the daemon can use is empty: the compiled bytecode
 (``PYTHONPYCACHEPREFIX`` pointed at a new directory, written there even where the
@@ -23,8 +24,9 @@ compiled at install) and a compiled kernel's cache (``NUMBA_CACHE_DIR``, where t
 ``CacheDirectory=`` puts it); with numba this start compiles the kernel and the loop's
 compiled path. *first start after compile* (numba): the same empty caches, then
 ``damper-gateway compile`` (what an install does; its own time is shown beside it), then
-the daemon's first start. *later starts*: the first start's directories again, now filled
-(the median of ``--repeat`` starts).
+the daemon's first start; for ``aot`` the same after ``damper-gateway compile --aot`` into
+``DAMPER_GATEWAY_AOT_DIR`` (it has no start without its module). *later starts*: the first
+start's directories again, now filled (the median of ``--repeat`` starts).
 
 ``--baseline TREE``: the same starts, interleaved, of another source tree's daemon
 (``PYTHONPATH=TREE``, e.g. an unpacked previous release), and the ratios of CPU time
@@ -50,7 +52,7 @@ from typing import NamedTuple
 
 GOAL_S = 2.0
 GOAL_MB = 120.0
-KERNELS = ("reference", "numba")
+KERNELS = ("reference", "numba", "aot")
 
 
 class Start(NamedTuple):
@@ -80,6 +82,7 @@ def _env(cache: Path, kernel: str, tree: str | None) -> dict[str, str]:
         DAMPER_GATEWAY_KERNEL=kernel,
         PYTHONPYCACHEPREFIX=str(cache / "pycache"),
         NUMBA_CACHE_DIR=str(cache / "numba"),
+        DAMPER_GATEWAY_AOT_DIR=str(cache / "aot"),
     )
     if tree:
         env["PYTHONPATH"] = os.pathsep.join([tree, *filter(None, [env.get("PYTHONPATH")])])
@@ -87,12 +90,13 @@ def _env(cache: Path, kernel: str, tree: str | None) -> dict[str, str]:
 
 
 def compile_once(cache: Path, kernel: str, tree: str | None) -> tuple[float, float] | None:
-    """``damper-gateway compile`` into ``cache``: (wall s, CPU s of the child); None where
-    the tree has no such command."""
+    """``damper-gateway compile`` into ``cache`` (``--aot`` for that kernel): (wall s, CPU s
+    of the child); None where the tree has no such command."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
+    extra = ["--aot", "--out", str(cache / "aot")] if kernel == "aot" else []
     done = subprocess.run(
-        [sys.executable, "-m", "gateway", "compile"],
+        [sys.executable, "-m", "gateway", "compile", *extra],
         env=_env(cache, kernel, tree),
         cwd=cache,  # not this tree's directory, which ``-m`` would put first on the path
         stdout=subprocess.DEVNULL,
@@ -168,6 +172,22 @@ def measure(
 ) -> dict[str, tuple[Start, str]]:
     """The kernel's cases: name → (the start, a note)."""
     out: dict[str, tuple[Start, str]] = {}
+    if kernel == "aot":
+        with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+            cache = Path(tmp)
+            took = compile_once(cache, kernel, tree)
+            if took is None:
+                return out
+            out["first start after compile"] = (
+                start_once(cache, args.corners, args.observer, kernel, tree),
+                f"`damper-gateway compile --aot` before it: {took[0]:.1f} s, {took[1]:.1f} s CPU",
+            )
+            warm = [
+                start_once(cache, args.corners, args.observer, kernel, tree)
+                for _ in range(args.repeat)
+            ]
+        out[f"later starts (median of {args.repeat})"] = (_median(warm), "")
+        return out
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
         cache = Path(tmp)
         out["first start (no caches)"] = (
@@ -209,9 +229,11 @@ def main() -> int:
     kernels = [k.strip() for k in args.kernels.split(",") if k.strip()]
     if bad := [k for k in kernels if k not in KERNELS]:
         ap.error(f"--kernels: {', '.join(bad)}: expected some of {', '.join(KERNELS)}")
-    if "numba" in kernels and not _numba_installed(None):
-        print("numba is not installed (the 'fast' extra): the numba kernel is left out")
-        kernels.remove("numba")
+    if not _numba_installed(None):
+        for k in ("numba", "aot"):
+            if k in kernels:
+                print(f"numba is not installed (the 'fast' extra): the {k} kernel is left out")
+                kernels.remove(k)
     trees: list[tuple[str, str | None]] = [("this tree", None)]
     if args.baseline:
         trees.append(("baseline", os.path.abspath(args.baseline)))
@@ -247,7 +269,8 @@ def main() -> int:
                 for case in ours
                 if case in base
             )
-            print(f"  {kernel:10s} CPU to READY, this tree / baseline: {ratios}")
+            if ratios:
+                print(f"  {kernel:10s} CPU to READY, this tree / baseline: {ratios}")
     return 0
 
 
