@@ -296,3 +296,13 @@ def test_compile_out_without_aot_and_aot_without_a_directory_are_one_error_line(
     r = _cli("compile", "--aot")
     assert r.returncode == 2 and r.stderr.startswith("error: no directory for the ahead-of-time")
     assert not list(tmp_path.iterdir())
+
+
+def test_the_daemon_starts_on_it_and_says_so(built, tmp_path):
+    from test_startup import _start
+
+    _, said, log = _start(
+        tmp_path, "aot", DAMPER_GATEWAY_KERNEL="auto", DAMPER_GATEWAY_AOT_DIR=str(built)
+    )
+    assert said[-1].startswith("READY=1")
+    assert f"observer kernel: compiled ahead of time, {aot.module_path(built)}" in log, log
