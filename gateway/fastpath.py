@@ -34,8 +34,9 @@ they are (the tests hold the compiled ones against it), :func:`compiled` compile
 with numba as ``gateway.kernel`` does (``kernel.jit``: one signature, cached on disk), and
 :func:`ahead_of_time` takes them from the module ``damper-gateway compile --aot`` built
 (``gateway.aot``: the same compiled functions, without numba at run time). The
-kernel's step is compiled *into* them, so their cache is keyed on ``kernel.py``'s content
-too (numba itself only watches this file).
+kernel's step is compiled *into* them, and the constants of ``sequence``, ``plausibility``
+and ``codec``, so their cache is keyed on those files' content too (numba itself only
+watches this file).
 """
 
 from __future__ import annotations
@@ -353,9 +354,14 @@ def finish(S, C, force, sel):
 
 
 def _kernel_digest() -> tuple[str, ...]:
-    """What the compiled functions' cache depends on besides this file: the kernel's source."""
-    path = Path(_kernel.__file__)
-    return (hashlib.sha256(path.read_bytes()).hexdigest(),)
+    """What the compiled functions' cache depends on besides this file: the kernel's source,
+    then the sources of the constants compiled into them (numba freezes a module's globals
+    into the code: the sequence's and the sensor check's limits, the CRC table)."""
+    here = Path(_kernel.__file__).parent
+    return tuple(
+        hashlib.sha256((here / name).read_bytes()).hexdigest()
+        for name in ("kernel.py", "sequence.py", "plausibility.py", "codec.py")
+    )
 
 
 _compiled: SimpleNamespace | None = None

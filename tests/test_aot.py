@@ -279,12 +279,38 @@ def test_a_module_that_does_not_load_is_refused(tmp_path, monkeypatch):
         kernel.select("aot")
 
 
-def test_the_key_follows_the_sources_compiled_into_it():
-    key = aot.source_key()
-    assert len(key) == 24 and key == aot.source_key()
-    here = Path(aot.__file__).parent
-    assert all((here / name).is_file() for name in aot.SOURCES)
-    assert aot.module_name(key) in aot.module_path("/x").name
+def _keys(tree: Path) -> tuple[str, str]:
+    """The module's key and the JIT fast path's cache stamp of a copy of the package."""
+    code = "from gateway import aot, fastpath; print(aot.source_key(), *fastpath._kernel_digest())"
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "PYTHONPATH": str(tree)},
+        cwd=tree,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    key, *digest = r.stdout.split()
+    return key, " ".join(digest)
+
+
+@pytest.mark.parametrize("changed", ["kernel.py", "plausibility.py", "codec.py", "daemon.py"])
+def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
+    """A change of a source whose code or constants are compiled in gives another module
+    name (the old module is not loaded) and another JIT cache stamp; of any other, not."""
+    package = Path(aot.__file__).parent
+    trees = []
+    for name in ("before", "after"):
+        shutil.copytree(
+            package, tmp_path / name / "gateway", ignore=shutil.ignore_patterns("__pycache__")
+        )
+        trees.append(tmp_path / name)
+    with open(trees[1] / "gateway" / changed, "a") as f:
+        f.write("\n# changed\n")
+    (k0, d0), (k1, d1) = _keys(trees[0]), _keys(trees[1])
+    assert k0 == aot.source_key() and len(k0) == 24
+    compiled_in = changed in aot.SOURCES
+    assert (k0 != k1) == compiled_in and (d0 != d1) == (compiled_in and changed != "fastpath.py")
 
 
 def test_compile_out_without_aot_and_aot_without_a_directory_are_one_error_line(tmp_path):
