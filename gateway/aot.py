@@ -10,7 +10,8 @@ library, mapped read-only and executable as any other; importing it imports nump
 
 Each exported function calls the one numba compiles for the JIT (``gateway.kernel.jit``:
 the same signature, ``error_model="numpy"``, LLVM's SLP vectorizer), so its code is that
-function's, bits and all (``tests/test_aot.py`` holds them to each other).
+function's, bits and all (``tests/test_aot.py`` holds them to each other); it releases the
+interpreter's lock while it runs, as the JIT's (``nogil=True``).
 
 The module's name carries :func:`source_key`: the content of the sources whose code and
 constants are compiled into it (``kernel.py``, ``fastpath.py`` and the modules whose
@@ -225,8 +226,22 @@ def _build_here(out: str, key: str) -> None:
         print(f"warning: {w.category.__name__}: {str(w.message).splitlines()[0]}", file=sys.stderr)
     import numba
     from numba.core import config
+    from numba.pycc import compiler
 
     from gateway import fastpath, kernel
+
+    class Flags(compiler.Flags):
+        """pycc's flags for the exported functions, as ``kernel.jit``'s: the interpreter's
+        lock released during a call (``nogil=True``) and numpy's error model."""
+
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            super().__init__(*args, **kwargs)
+            # numba's options are descriptors: an instance takes plain values
+            self.release_gil = True  # type: ignore[assignment]
+            self.error_model = "numpy"  # type: ignore[assignment]
+
+    # pycc makes its flags for each export from this name (numba.pycc.compiler)
+    compiler.Flags = Flags  # type: ignore[misc]
 
     kern = kernel.compiled()
     fast = fastpath.compiled()

@@ -9,6 +9,8 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -332,3 +334,29 @@ def test_the_daemon_starts_on_it_and_says_so(built, tmp_path):
     )
     assert said[-1].startswith("READY=1")
     assert f"observer kernel: compiled ahead of time, {aot.module_path(built)}" in log, log
+
+
+def test_its_calls_release_the_interpreters_lock_as_the_jits_do(loaded):
+    """A long ``run`` on the module lets another thread run meanwhile (``nogil=True``)."""
+    A = kernel.aot()
+    obs = Observer(ObserverFile.load(), kernel="aot")
+    n = obs.file.nstates
+    m = 100_000
+    accel = np.random.default_rng(1).normal(size=(m, 2))
+    force, states = np.empty(m), np.empty((m, n))
+    seen, stop = [], threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            seen.append(time.perf_counter())
+
+    other = threading.Thread(target=spin)
+    other.start()
+    time.sleep(0.05)
+    t0 = time.perf_counter()
+    A.run(obs._P, obs._S, obs._nogain, accel, np.full(m, 0.3), 0, force, states)
+    t1 = time.perf_counter()
+    stop.set()
+    other.join()
+    assert np.all(np.isfinite(force))
+    assert sum(t0 < t < t1 for t in seen) > 0, f"no other thread ran in {t1 - t0:.2f} s"
