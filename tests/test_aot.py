@@ -360,3 +360,15 @@ def test_its_calls_release_the_interpreters_lock_as_the_jits_do(loaded):
     other.join()
     assert np.all(np.isfinite(force))
     assert sum(t0 < t < t1 for t in seen) > 0, f"no other thread ran in {t1 - t0:.2f} s"
+
+
+def test_compile_aot_without_numba_is_one_error_line(tmp_path):
+    absent = "import sys; sys.modules['numba'] = None"  # what an install without it imports
+    args = ["compile", "--aot", "--out", str(tmp_path)]
+    run = f"{absent}; from gateway.cli import main; sys.exit(main({args!r}))"
+    r = _child(run)
+    assert (r.returncode, r.stdout) == (2, ""), r.stderr
+    assert r.stderr.strip().splitlines() == [
+        "error: numba is not installed (pip install 'damper-gateway[fast]')"
+    ]
+    assert not list(tmp_path.iterdir())
