@@ -14,8 +14,9 @@ function's, bits and all (``tests/test_aot.py`` holds them to each other); it re
 interpreter's lock while it runs, as the JIT's (``nogil=True``).
 
 The module's name carries :func:`source_key`: the content of the sources whose code and
-constants are compiled into it (``kernel.py``, ``fastpath.py`` and the modules whose
-constants ``fastpath`` takes: ``plausibility.py``, ``sequence.py``, ``codec.py``), numpy's
+constants are compiled into it (``kernel.py``, ``fastpath.py``, the modules whose
+constants ``fastpath`` takes: ``plausibility.py``, ``sequence.py``, ``codec.py``, and this
+one, which says how the functions are exported), numpy's
 version (its C API, which the module was built against), the interpreter's ABI and the
 processor's features (the code is built for the machine it is built on). A module built
 from other sources, or on another machine, is never loaded: :func:`load` says why, and the
@@ -50,8 +51,9 @@ PREFIX = "damper_gateway_aot_"
 #: The functions the module exports (the kernel's, then the fast path's).
 KERNEL_FUNCTIONS = ("step", "skip", "output", "refresh", "run")
 FASTPATH_FUNCTIONS = ("check_step", "finish")
-#: The sources compiled into the module (their code, or constants the compiled code holds).
-SOURCES = ("kernel.py", "fastpath.py", "plausibility.py", "sequence.py", "codec.py")
+#: The sources compiled into the module (their code, constants the compiled code holds, the
+#: way it is exported).
+SOURCES = ("kernel.py", "fastpath.py", "plausibility.py", "sequence.py", "codec.py", "aot.py")
 _KEY_CHARS = 24
 
 
@@ -173,9 +175,9 @@ class Built:
 
 def build(out: Path | str | None = None) -> Built:
     """Build the module into ``out`` (default :func:`aot_dir`; an error where that is
-    None), in a child process with an
-    empty numba cache of its own (every function compiled from its source, as the
-    module needs their code, not a cached object); nothing half-written: the module
+    None), in a child process that imports this package from where this process did,
+    with an empty numba cache of its own (every function compiled from its source, as
+    the module needs their code, not a cached object); nothing half-written: the module
     appears whole under its name, or not at all. Modules of other sources in ``out`` are
     removed after."""
     try:
@@ -189,10 +191,17 @@ def build(out: Path | str | None = None) -> Built:
     key = source_key()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix=".build-", dir=d) as tmp:
-        env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba")}
+        root = str(Path(__file__).resolve().parent.parent)
+        path = os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])])
+        env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba"), "PYTHONPATH": path}
         code = f"from gateway.aot import _build_here; _build_here({tmp!r}, {key!r})"
         done = subprocess.run(
-            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False
+            [sys.executable, "-c", code],
+            env=env,
+            cwd=tmp,
+            capture_output=True,
+            text=True,
+            check=False,
         )
         if done.returncode != 0:
             tail = "\n".join(done.stderr.strip().splitlines()[-12:])
@@ -218,6 +227,11 @@ def build(out: Path | str | None = None) -> Built:
 def _build_here(out: str, key: str) -> None:
     """The child's part of :func:`build`: export the compiled functions with pycc."""
     import warnings
+
+    if source_key() != key:  # another tree's sources: never under this one's name
+        raise SystemExit(
+            f"the sources imported here ({Path(__file__).parent}) are not the parent's"
+        )
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -296,7 +296,9 @@ def _keys(tree: Path) -> tuple[str, str]:
     return key, " ".join(digest)
 
 
-@pytest.mark.parametrize("changed", ["kernel.py", "plausibility.py", "codec.py", "daemon.py"])
+@pytest.mark.parametrize(
+    "changed", ["kernel.py", "plausibility.py", "codec.py", "aot.py", "daemon.py"]
+)
 def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     """A change of a source whose code or constants are compiled in gives another module
     name (the old module is not loaded) and another JIT cache stamp; of any other, not."""
@@ -312,7 +314,8 @@ def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     (k0, d0), (k1, d1) = _keys(trees[0]), _keys(trees[1])
     assert k0 == aot.source_key() and len(k0) == 24
     compiled_in = changed in aot.SOURCES
-    assert (k0 != k1) == compiled_in and (d0 != d1) == (compiled_in and changed != "fastpath.py")
+    assert (k0 != k1) == compiled_in
+    assert (d0 != d1) == (changed in ("kernel.py", "plausibility.py", "sequence.py", "codec.py"))
 
 
 def test_compile_out_without_aot_and_aot_without_a_directory_are_one_error_line(tmp_path):
