@@ -209,27 +209,75 @@ def _child(code: str, **env: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_a_process_on_it_imports_neither_numba_nor_llvm_and_maps_no_writable_code(built):
-    """As systemd's MemoryDenyWriteExecute=yes (the kernel's prctl(PR_SET_MDWE)), numba
-    kept out: ``auto`` takes the module, the daemon's corner its compiled path."""
+#: systemd's MemoryDenyWriteExecute=yes as it installs it where the kernel has no
+#: PR_SET_MDWE: a seccomp filter refusing mmap(PROT_WRITE | PROT_EXEC) and
+#: mprotect/pkey_mprotect(PROT_EXEC) with EPERM (libseccomp, through ctypes)
+_SECCOMP_MDWE = """
+    import ctypes, ctypes.util
+    name = ctypes.util.find_library("seccomp")
+    if name is None:
+        raise SystemExit(77)
+    lib = ctypes.CDLL(name, use_errno=True)
+    class Cmp(ctypes.Structure):
+        _fields_ = [("arg", ctypes.c_uint), ("op", ctypes.c_int),
+                    ("a", ctypes.c_uint64), ("b", ctypes.c_uint64)]
+    lib.seccomp_init.restype = ctypes.c_void_p
+    lib.seccomp_init.argtypes = [ctypes.c_uint32]
+    lib.seccomp_rule_add_array.argtypes = [
+        ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int, ctypes.c_uint, ctypes.POINTER(Cmp)]
+    lib.seccomp_load.argtypes = [ctypes.c_void_p]
+    lib.seccomp_syscall_resolve_name.argtypes = [ctypes.c_char_p]
+    ALLOW, EPERM, MASKED_EQ, W, X = 0x7FFF0000, 0x00050001, 7, 0x2, 0x4
+    ctx = lib.seccomp_init(ALLOW)
+    for call, mask in ((b"mmap", W | X), (b"mprotect", X), (b"pkey_mprotect", X)):
+        rule = (Cmp * 1)(Cmp(2, MASKED_EQ, mask, mask))
+        nr = lib.seccomp_syscall_resolve_name(call)
+        assert lib.seccomp_rule_add_array(ctx, EPERM, nr, 1, rule) == 0, call
+    assert lib.seccomp_load(ctx) == 0
+    import mmap
+    try:
+        mmap.mmap(-1, 4096, prot=mmap.PROT_READ | mmap.PROT_WRITE | mmap.PROT_EXEC)
+        raise SystemExit("the filter let a writable-executable mapping through")
+    except OSError:
+        pass
+"""
+_PRCTL_MDWE = """
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
+        raise SystemExit(77)
+"""
+
+
+@pytest.mark.parametrize("deny", [_PRCTL_MDWE, _SECCOMP_MDWE], ids=["prctl", "seccomp"])
+def test_it_runs_where_no_memory_may_be_writable_and_executable(deny, built):
+    """As systemd's MemoryDenyWriteExecute=yes (the kernel's prctl, or systemd's seccomp
+    filter): ``auto`` takes the module, the corner its compiled path; numba cannot run."""
     r = _child(
-        """
-        import ctypes, sys
-        libc = ctypes.CDLL(None, use_errno=True)
-        mdwe = libc.prctl(65, 1, 0, 0, 0) == 0  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
-        sys.modules["numba"] = sys.modules["llvmlite"] = None  # any import of them fails
-        from gateway.config import Config
-        from gateway.daemon import Gateway
-        loop = Gateway(Config()).corners["RL"]
-        print(mdwe, loop.observer.kernel, loop.fast_active, loop.observer.step(0.1, 0.2, 0.3))
-        """,
+        textwrap.dedent(deny)
+        + textwrap.dedent(
+            """
+            import sys
+            from gateway.config import Config
+            from gateway.daemon import Gateway
+            loop = Gateway(Config()).corners["RL"]
+            print(loop.observer.kernel, loop.fast_active, loop.observer.step(0.1, 0.2, 0.3))
+            print(sorted(m for m in sys.modules if m.startswith(("numba", "llvmlite"))))
+            try:
+                import numba
+            except OSError:
+                print("numba cannot run")
+            """
+        ),
         DAMPER_GATEWAY_AOT_DIR=str(built),
     )
+    if r.returncode == 77:
+        pytest.skip("this machine cannot deny writable-executable memory this way")
     assert r.returncode == 0, r.stderr
-    mdwe, name, fast, force = r.stdout.split()
+    first, imported, numba_said = r.stdout.splitlines()
+    name, fast, force = first.split()
     assert (name, fast) == ("aot", "True") and np.isfinite(float(force))
-    if mdwe != "True":
-        pytest.skip("this kernel has no PR_SET_MDWE (numba was kept out all the same)")
+    assert imported == "[]" and numba_said == "numba cannot run"
 
 
 def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_path):
