@@ -204,8 +204,9 @@ def build(out: Path | str | None = None) -> Built:
             check=False,
         )
         if done.returncode != 0:
-            tail = "\n".join(done.stderr.strip().splitlines()[-12:])
-            raise AotBuildError(f"building the ahead-of-time module failed:\n{tail}")
+            said = [ln[8:] for ln in done.stderr.splitlines() if ln.startswith("failed: ")]
+            why = said[-1] if said else "\n".join(done.stderr.strip().splitlines()[-12:])
+            raise AotBuildError(f"building the ahead-of-time module failed: {why}")
         built = module_path(tmp, key)
         if not built.is_file():
             raise AotBuildError(f"building the ahead-of-time module made no {built.name}")
@@ -225,7 +226,21 @@ def build(out: Path | str | None = None) -> Built:
 
 
 def _build_here(out: str, key: str) -> None:
-    """The child's part of :func:`build`: export the compiled functions with pycc."""
+    """The child's part of :func:`build`: export the compiled functions with pycc (a
+    failure as one line, ``failed: …``, on standard error after its traceback)."""
+    try:
+        _export(out, key)
+    except Exception as err:
+        import traceback
+
+        traceback.print_exc()
+        first = (str(err).strip().splitlines() or [""])[0].split(". ")[0]
+        hint = " (a C compiler: gcc, or $CC)" if "compiler" in first else ""
+        print(f"failed: {type(err).__name__}: {first}{hint}", file=sys.stderr)
+        raise SystemExit(1) from None
+
+
+def _export(out: str, key: str) -> None:
     import warnings
 
     if source_key() != key:  # another tree's sources: never under this one's name

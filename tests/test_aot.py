@@ -423,3 +423,12 @@ def test_compile_aot_without_numba_is_one_error_line(tmp_path):
         "error: numba is not installed (pip install 'damper-gateway[fast]')"
     ]
     assert not list(tmp_path.iterdir())
+
+
+def test_compile_aot_without_a_c_compiler_is_one_error_line(tmp_path):
+    r = _cli("compile", "--aot", "--out", str(tmp_path / "aot"), CC="/nonexistent/cc")
+    assert (r.returncode, r.stdout) == (2, ""), r.stderr
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("error: building the ahead-of-time module failed: RuntimeError: ")
+    assert line.endswith("(a C compiler: gcc, or $CC)")
+    assert list((tmp_path / "aot").iterdir()) == []  # nothing half-written
