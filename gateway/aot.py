@@ -51,9 +51,19 @@ PREFIX = "damper_gateway_aot_"
 #: The functions the module exports (the kernel's, then the fast path's).
 KERNEL_FUNCTIONS = ("step", "skip", "output", "refresh", "run")
 FASTPATH_FUNCTIONS = ("check_step", "finish")
+#: The adaptation bank's decision (``gateway.observer``), exported too.
+DECISION_FUNCTIONS = ("decide",)
 #: The sources compiled into the module (their code, constants the compiled code holds, the
 #: way it is exported).
-SOURCES = ("kernel.py", "fastpath.py", "plausibility.py", "sequence.py", "codec.py", "aot.py")
+SOURCES = (
+    "kernel.py",
+    "fastpath.py",
+    "plausibility.py",
+    "sequence.py",
+    "codec.py",
+    "observer.py",
+    "aot.py",
+)
 _KEY_CHARS = 24
 
 
@@ -148,7 +158,11 @@ def load(directory: Path | str | None = None) -> ModuleType:
     try:
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
-        missing = [f for f in (*KERNEL_FUNCTIONS, *FASTPATH_FUNCTIONS) if not hasattr(module, f)]
+        missing = [
+            f
+            for f in (*KERNEL_FUNCTIONS, *FASTPATH_FUNCTIONS, *DECISION_FUNCTIONS)
+            if not hasattr(module, f)
+        ]
     except (ImportError, OSError) as err:
         raise AotUnavailableError(f"{path} does not load: {err}") from None
     if missing:
@@ -257,7 +271,7 @@ def _export(out: str, key: str) -> None:
     from numba.core import config
     from numba.pycc import compiler
 
-    from gateway import fastpath, kernel
+    from gateway import fastpath, kernel, observer
 
     class Flags(compiler.Flags):
         """pycc's flags for the exported functions, as ``kernel.jit``'s: the interpreter's
@@ -281,6 +295,7 @@ def _export(out: str, key: str) -> None:
     cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
     STEP, SKIP, OUTPUT, REFRESH, RUN = kern.step, kern.skip, kern.output, kern.refresh, kern.run
     CHECK_STEP, FINISH = fast.check_step, fast.finish
+    DECIDE = observer.compiled_decision()
 
     @cc.export("step", sig["step"])
     def step(P, S, gain, a, b, u, sel):
@@ -309,6 +324,10 @@ def _export(out: str, key: str) -> None:
     @cc.export("finish", i8(f8[:, ::1], f8[::1], f8, i8))
     def finish(S, C, force, sel):
         return FINISH(S, C, force, sel)
+
+    @cc.export("decide", observer.decision_signature(numba))
+    def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):
+        return DECIDE(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep)
 
     # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
     # config attributes at import: mypy cannot see them)

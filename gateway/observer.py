@@ -544,7 +544,8 @@ class Observer:
         self._nogain = np.zeros((0, n, 2))
         self._step_k, self._skip_k = choice.kernel.step, choice.kernel.skip
         if self._bank is not None:
-            self._bank.attach(self._S, compiled=self.kernel != _kernel.REFERENCE.name)
+            compiled = self.kernel != _kernel.REFERENCE.name
+            self._bank.attach(self._S, kernel=self.kernel if compiled else None)
         self._sel = self._bank.sel if self._bank is not None else 0
         #: the damper asymmetry identified online and added to F̂ (``gateway.asymmetry``)
         self.asymmetry = _asymmetry.for_file(
@@ -888,16 +889,16 @@ class _Bank:
         self._rule: Any = None
         self.reset()
 
-    def attach(self, S: np.ndarray, *, compiled: bool = False) -> None:
-        """Views on the kernel's state array (a row per member); ``compiled``: decide
-        through :func:`_decide_rule` compiled (the compiled kernels' observers), when numba
-        can run here, else through :meth:`_decide`."""
+    def attach(self, S: np.ndarray, *, kernel: str | None = None) -> None:
+        """Views on the kernel's state array (a row per member); ``kernel``: a compiled
+        kernel's name, to decide through :func:`_decide_rule` compiled the same way (when it
+        can run here), else through :meth:`_decide`."""
         n = _kernel.nstates(S)
         self._S = S
         self.xp, self.x, self.nu = S[:, :n], S[:, n : 2 * n], S[:, 2 * n : 2 * n + 2]
         self.nis = S[:, 2 * n + 2]
         self._power = (0, _kernel.power_column(n))
-        self._rule = compiled_decision() if compiled else None
+        self._rule = compiled_decision(kernel) if kernel is not None else None
 
     @property
     def excitation(self) -> float:
@@ -1110,25 +1111,36 @@ _FIRST_SMALLEST: Any = _first_smallest  # numba's inlined form once compiled
 _DECIDE: Any = None
 
 
-def compiled_decision() -> Any:
-    """:func:`_decide_rule` compiled (``gateway.kernel.jit``: one signature, cached on
-    disk), once per process on first use (the first bank observer on a compiled kernel);
-    None when numba cannot run here. One of the functions a compiled daemon runs."""
+def compiled_decision(kernel: str = "numba") -> Any:
+    """:func:`_decide_rule` compiled: on the ``"aot"`` kernel the ahead-of-time module's
+    (``gateway.aot``, without numba; None if the module has none), else numba's JIT
+    (``gateway.kernel.jit``: one signature, cached on disk), once per process on first use
+    (the first bank observer on a compiled kernel); None when numba cannot run here. One
+    of the functions a compiled daemon runs."""
     global _DECIDE, _FIRST_SMALLEST
+    if kernel == "aot":
+        try:
+            return getattr(_kernel.aot().module, "decide", None)
+        except _kernel.KernelUnavailableError:
+            return None
     if _DECIDE is None:
         try:
             numba = _kernel.numba_module()
         except _kernel.KernelUnavailableError:
             return None
-        f8, i8, b1 = numba.float64, numba.int64, numba.boolean
         _FIRST_SMALLEST = numba.njit(inline="always", nogil=True, error_model="numpy")(
             _first_smallest
         )
-        sig = numba.types.Tuple((i8, i8, i8, i8, b1, b1))(
-            f8[:, ::1], f8[::1], i8[::1], i8, i8, i8, i8, i8, b1, b1
-        )
-        _DECIDE = _kernel.jit(sig, _decide_rule)
+        _DECIDE = _kernel.jit(decision_signature(numba), _decide_rule)
     return _DECIDE
+
+
+def decision_signature(numba: Any) -> Any:
+    """The numba signature of :func:`_decide_rule`."""
+    f8, i8, b1 = numba.float64, numba.int64, numba.boolean
+    return numba.types.Tuple((i8, i8, i8, i8, b1, b1))(
+        f8[:, ::1], f8[::1], i8[::1], i8, i8, i8, i8, i8, b1, b1
+    )
 
 
 #: The packed parameters of the observers alive, by kernel and content: the corners of one

@@ -432,3 +432,18 @@ def test_compile_aot_without_a_c_compiler_is_one_error_line(tmp_path):
     assert line.startswith("error: building the ahead-of-time module failed: RuntimeError: ")
     assert line.endswith("(a C compiler: gcc, or $CC)")
     assert list((tmp_path / "aot").iterdir()) == []  # nothing half-written
+
+
+def test_the_banks_decision_on_it_is_the_jits(loaded, default_observer):
+    """The bank on the module decides through the module's compiled rule: 8 s off nominal
+    with the duty cycle switching, the same choices, forces and state bits as on the JIT."""
+    sim = simulate(load_scenario("iso-c-off-nominal").with_overrides(duration_s=8.0))
+    on = {name: Observer(default_observer, kernel=name) for name in ("aot", "numba")}
+    assert on["aot"]._bank._rule is kernel.aot().module.decide
+    forces = {
+        name: [obs.step(*sim.accel[k], sim.duty_cycle[k]) for k in range(len(sim.duty_cycle))]
+        for name, obs in on.items()
+    }
+    assert _bits(np.asarray(forces["aot"])).tolist() == _bits(np.asarray(forces["numba"])).tolist()
+    np.testing.assert_array_equal(_bits(on["aot"]._S), _bits(on["numba"]._S))
+    assert on["aot"]._bank.sel == on["numba"]._bank.sel != on["aot"]._bank.start
