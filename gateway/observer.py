@@ -499,8 +499,9 @@ class Observer:
     >>> obs = Observer(ObserverFile.load())
     >>> force = obs.step(sprung_accel, unsprung_accel, duty_cycle)   # doctest: +SKIP
 
-    ``kernel``: the arithmetic (``gateway.kernel``): ``"numba"`` compiled, ``"reference"``
-    numpy, ``"auto"`` (default, or ``$DAMPER_GATEWAY_KERNEL``) compiled when it can run.
+    ``kernel``: the arithmetic (``gateway.kernel``): ``"aot"`` compiled ahead of time,
+    ``"numba"`` its JIT, ``"reference"`` numpy, ``"auto"`` (default, or
+    ``$DAMPER_GATEWAY_KERNEL``) the first of these that can run.
     Every gain, a bank's members or the file's one, steps in one state array; a single gain
     is a bank of one.
     """
