@@ -1,10 +1,12 @@
-"""``damper-gateway compile``: the compiled kernel and the loop's compiled path, into the cache.
+"""``damper-gateway compile``: the compiled kernel, the loop's compiled path and the bank's
+decision, into the cache.
 
-numba compiles the observer's kernel (``gateway.kernel``) and the loop's compiled path
-(``gateway.fastpath``) once per machine, about 8 s of CPU, and caches the machine code in
-``NUMBA_CACHE_DIR`` (the unit's ``CacheDirectory=``); every later start loads it (about
-0.3 s). ``damper-gateway run`` does the same on its first start; this command does it
-beforehand (at install, in an image), so that no start of the daemon compiles.
+numba compiles the observer's kernel (``gateway.kernel``), the loop's compiled path
+(``gateway.fastpath``) and the bank's decision (``gateway.observer``) once per machine,
+about 8 s of CPU, and caches the machine code in ``NUMBA_CACHE_DIR`` (the unit's
+``CacheDirectory=``); every later start loads it (about 0.3 s). ``damper-gateway run``
+does the same on its first start; this command does it beforehand (at install, in an
+image), so that no start of the daemon compiles.
 
 ``--aot`` builds the same functions ahead of time instead (``gateway.aot``: numba's
 ``pycc`` and a C compiler, about 15 s): one extension module that the daemon loads without
@@ -70,9 +72,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p = sub.add_parser(
         "compile",
         parents=parents,
-        help="compile the observer kernel and the loop's compiled path into the cache",
-        description="Compile (numba, the 'fast' extra) the observer's kernel and the "
-        "loop's compiled path into numba's cache, as the daemon's first start on a "
+        help="compile the observer kernel, the loop's compiled path and the bank's decision",
+        description="Compile (numba, the 'fast' extra) the observer's kernel, the loop's "
+        "compiled path and the bank's decision into numba's cache (--aot: into one "
+        "extension module the daemon loads without numba), as the daemon's first start on a "
         "machine would (about 8 s of CPU); a later start of `damper-gateway run` loads "
         "them. The cache: --cache-dir, else NUMBA_CACHE_DIR, else the systemd unit's "
         "CACHE_DIRECTORY/numba, else numba's default beside the sources.",
