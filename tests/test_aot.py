@@ -384,6 +384,7 @@ def test_the_daemon_starts_on_it_and_says_so(built, tmp_path):
         tmp_path, "aot", DAMPER_GATEWAY_KERNEL="auto", DAMPER_GATEWAY_AOT_DIR=str(built)
     )
     assert said[-1].startswith("READY=1")
+    assert not any("STATUS=loading" in s for s in said)  # nothing to load or compile
     assert f"observer kernel: compiled ahead of time, {aot.module_path(built)}" in log, log
 
 

@@ -9,12 +9,13 @@ import signal
 
 from can.cli import add_bus_arguments
 
+from gateway import kernel
 from gateway.cli import check_config_inputs, load_observer
 from gateway.cli.compile import prepare
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
-from gateway.kernel import KERNEL_ENV
+from gateway.kernel import KERNEL_ENV, KernelUnavailableError
 from gateway.live import add_live_argument, recorder_for
 from gateway.notify import Notifier
 
@@ -60,8 +61,16 @@ def compiled_kernel(notifier: Notifier) -> None:
     """The compiled kernel and the loop's compiled path loaded before the observers are
     built (which then take them), or compiled on a machine's first start, systemd told
     (``STATUS=``, ``EXTEND_TIMEOUT_USEC=``) and the log saying which."""
-    if (os.environ.get(KERNEL_ENV) or "auto") == "reference":
+    name = os.environ.get(KERNEL_ENV) or "auto"
+    if name == "reference":
         return
+    if name in ("auto", "aot"):
+        try:
+            kernel.aot()  # compiled ahead of time: loaded at once, nothing to compile
+            return
+        except KernelUnavailableError:
+            if name == "aot":
+                return  # the observers say why, as an error
     notifier.send(
         "STATUS=loading the compiled observer kernel (a machine's first start compiles it)",
         f"EXTEND_TIMEOUT_USEC={COMPILE_TIMEOUT_S * 1_000_000}",
