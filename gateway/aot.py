@@ -1,12 +1,13 @@
-"""The compiled kernel and the loop's compiled path, compiled ahead of time: a plain extension
-module, loaded without numba or LLVM.
+"""The compiled kernel, the loop's compiled path and the bank's decision, compiled ahead of
+time: a plain extension module, loaded without numba or LLVM.
 
 numba's JIT needs memory it may write and execute (systemd's ``MemoryDenyWriteExecute=yes``
 forbids it) and brings LLVM's library into the daemon (about 105 MB resident). Built ahead
 of time (``damper-gateway compile --aot``, numba's ``numba.pycc``, a C compiler), the same
 functions — the kernel's ``step``, ``skip``, ``output``, ``refresh``, ``run`` and the fast
-path's ``check_step``, ``finish`` (the kernel's step compiled into it) — are one shared
-library, mapped read-only and executable as any other; importing it imports numpy only.
+path's ``check_step``, ``finish`` (the kernel's step compiled into it), the adaptation
+bank's ``decide`` (``gateway.observer.compiled_decision``) — are one shared library,
+mapped read-only and executable as any other; importing it imports numpy only.
 
 Each exported function calls the one numba compiles for the JIT (``gateway.kernel.jit``:
 the same signature, ``error_model="numpy"``, LLVM's SLP vectorizer), so its code is that
@@ -15,8 +16,8 @@ interpreter's lock while it runs, as the JIT's (``nogil=True``).
 
 The module's name carries :func:`source_key`: the content of the sources whose code and
 constants are compiled into it (``kernel.py``, ``fastpath.py``, the modules whose
-constants ``fastpath`` takes: ``plausibility.py``, ``sequence.py``, ``codec.py``, and this
-one, which says how the functions are exported), numpy's
+constants ``fastpath`` takes: ``plausibility.py``, ``sequence.py``, ``codec.py``, the
+decision's ``observer.py``, and this one, which says how the functions are exported), numpy's
 version (its C API, which the module was built against), the interpreter's ABI and the
 processor's features (the code is built for the machine it is built on). A module built
 from other sources, or on another machine, is never loaded: :func:`load` says why, and the
