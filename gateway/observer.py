@@ -178,6 +178,12 @@ def _read_members(
                 f"{source}: adaptation.member_sensor, noise_floor, probe: expected one sensor "
                 "index per member (−1 the probe, at index probe) and a noise floor > 0 each"
             )
+        lacking = [h for h in range(len(floors)) if h not in sensors]
+        if lacking:
+            raise ObserverFileError(
+                f"{source}: adaptation.noise_floor[{lacking[0]}]: no member has this sensor "
+                "hypothesis (member_sensor)"
+            )
     members = []
     for i, m in enumerate(raw):
         where = f"{source}: adaptation.members[{i}]"
@@ -886,7 +892,7 @@ class _Bank:
                     f"adaptation.nis_time_s = {cfg['nis_time_s']!r}: the NIS average would "
                     "never move (α = T / nis_time_s rounds 1 − α to 1)"
                 )
-        #: the compiled form of :meth:`_decide` (:meth:`attach` with ``compiled``), or None
+        #: the compiled form of :meth:`_decide` (:meth:`attach` with ``kernel``), or None
         self._rule: Any = None
         self.reset()
 

@@ -222,17 +222,22 @@ def test_the_shipped_bank_tells_the_sensor_low_pass_from_its_noise_floor(
 
 
 @pytest.mark.parametrize(
-    "key,value",
-    [("member_sensor", [0]), ("probe", 0), ("noise_floor", [1.0, -1.0, 1.0, 1.0, 1.0])],
+    "key,value,match",
+    [
+        ("member_sensor", [0], "member_sensor"),
+        ("probe", 0, "member_sensor"),
+        ("noise_floor", [1.0, -1.0, 1.0, 1.0, 1.0], "member_sensor"),
+        ("noise_floor", [1.0] * 7, r"noise_floor\[6\]: no member has this sensor"),
+    ],
 )
-def test_a_bad_sensor_hypothesis_table_is_refused_at_load(shipped, tmp_path, key, value):
+def test_a_bad_sensor_hypothesis_table_is_refused_at_load(shipped, tmp_path, key, value, match):
     from test_observer import _rehash
 
     data = shipped.to_dict()
     data["adaptation"][key] = value
     p = tmp_path / "bad.json"
     p.write_text(json.dumps(_rehash(data)))
-    with pytest.raises(ObserverFileError, match=r"bad\.json: adaptation\.member_sensor"):
+    with pytest.raises(ObserverFileError, match=r"bad\.json: adaptation\." + match):
         ObserverFile.load(p)
 
 
