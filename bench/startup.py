@@ -218,7 +218,9 @@ def _numba_installed(tree: str | None) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kernels", default=",".join(KERNELS), help="reference,numba (default)")
+    ap.add_argument(
+        "--kernels", default=",".join(KERNELS), help="which, comma-separated (default: all)"
+    )
     ap.add_argument("--corners", default="FL,FR,RL,RR")
     ap.add_argument("--repeat", type=int, default=3, help="later starts (median)")
     ap.add_argument("--observer", help="observer file (default: the shipped one)")

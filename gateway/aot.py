@@ -35,6 +35,7 @@ import importlib.machinery
 import importlib.util
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
@@ -49,10 +50,9 @@ from gateway.errors import DamperGatewayError
 AOT_DIR_ENV = "DAMPER_GATEWAY_AOT_DIR"
 #: The module's name before its key (``damper_gateway_aot_<key>``).
 PREFIX = "damper_gateway_aot_"
-#: The functions the module exports (the kernel's, then the fast path's).
+#: The functions the module exports: the kernel's, the fast path's, the bank's decision.
 KERNEL_FUNCTIONS = ("step", "skip", "output", "refresh", "run")
 FASTPATH_FUNCTIONS = ("check_step", "finish")
-#: The adaptation bank's decision (``gateway.observer``), exported too.
 DECISION_FUNCTIONS = ("decide",)
 #: The sources compiled into the module (their code, constants the compiled code holds, the
 #: way it is exported).
@@ -77,15 +77,29 @@ class AotBuildError(DamperGatewayError, RuntimeError):
     """``compile --aot`` could not build the module (numba, a C compiler)."""
 
 
+#: Of x86's ``/proc/cpuinfo`` flags, those naming instructions the compiler may use (the
+#: rest, such as ``md_clear`` or ``hypervisor``, change with a kernel, a microcode or a
+#: host, not with what the code may run); aarch64's ``Features`` are all instruction sets.
+_X86_ISA = re.compile(
+    r"(sse|ssse3|avx|fma|f16c|bmi|popcnt|abm|lzcnt|movbe|aes|vaes|pclmul|vpclmul|sha|adx"
+    r"|gfni|amx|cx16|cx8|cmov|xsave|mmx|fxsr|rdrand|rdseed|clflushopt|clwb|prefetchw)"
+)
+
+
 def _cpu_features() -> str:
-    """The processor's feature flags (``/proc/cpuinfo``), else its architecture's name."""
+    """The processor's architecture and its instruction-set features (``/proc/cpuinfo``:
+    the flags the compiled code may depend on, :data:`_X86_ISA`), else the architecture."""
+    machine = platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith(("flags", "Features")):
-                return " ".join(sorted(line.split(":", 1)[1].split()))
+                flags = line.split(":", 1)[1].split()
+                if line.startswith("flags"):
+                    flags = [f for f in flags if _X86_ISA.match(f)]
+                return " ".join([machine, *sorted(set(flags))])
     except OSError:
         pass
-    return platform.machine()
+    return machine
 
 
 def source_key() -> str:
@@ -104,6 +118,7 @@ def source_key() -> str:
 
 
 def module_name(key: str | None = None) -> str:
+    """The module's name: :data:`PREFIX` and the key (:func:`source_key`)."""
     return PREFIX + (key or source_key())
 
 
@@ -118,6 +133,7 @@ def aot_dir() -> Path | None:
 
 
 def module_path(directory: Path | str, key: str | None = None) -> Path:
+    """The module's file in ``directory`` (this interpreter's extension suffix)."""
     return Path(directory) / (module_name(key) + importlib.machinery.EXTENSION_SUFFIXES[0])
 
 
@@ -128,7 +144,7 @@ def _directory(directory: Path | str | None, what: str) -> Path:
             f"no directory for the ahead-of-time module {what}: "
             f"{AOT_DIR_ENV} and the unit's CACHE_DIRECTORY are unset"
         )
-    return d
+    return d.resolve()  # absolute: the build runs in a directory of its own
 
 
 _loaded: dict[Path, ModuleType] = {}
@@ -232,8 +248,8 @@ def build(out: Path | str | None = None) -> Built:
         for line in done.stderr.splitlines()
         if line.startswith("warning: ") and ": " in line
     )
-    removed = []
-    for p in d.glob(PREFIX + "*"):
+    removed = []  # this interpreter's modules of other sources (another's are left)
+    for p in d.glob(PREFIX + "*" + importlib.machinery.EXTENSION_SUFFIXES[0]):
         if p != final and p.is_file():
             p.unlink()
             removed.append(p.name)
@@ -259,7 +275,7 @@ def _export(out: str, key: str) -> None:
     import warnings
 
     if source_key() != key:  # another tree's sources: never under this one's name
-        raise SystemExit(
+        raise RuntimeError(
             f"the sources imported here ({Path(__file__).parent}) are not the parent's"
         )
 

@@ -100,7 +100,8 @@ def _steady_state(
     """P̄ of every member (the designed filter's steady state, symmetrised) and L⁻¹ with
     P̄ = L Lᵀ; ``numpy.linalg.LinAlgError`` if a P̄ is not positive definite."""
     key = _digest(F, C, M, W, V)
-    if key not in _STEADY_STATE:
+    have = _STEADY_STATE.get(key)
+    if have is None:
         n = F.shape[-1]
         Ae = np.eye(n) - _mm(M, C)
         P_bar = np.stack(
@@ -113,10 +114,9 @@ def _steady_state(
         )
         P_bar = 0.5 * (P_bar + _t(P_bar))
         L_inv = np.linalg.inv(np.linalg.cholesky(P_bar))
-        if len(_STEADY_STATE) >= _SHARED_MAX:
-            _STEADY_STATE.pop(next(iter(_STEADY_STATE)))
-        _STEADY_STATE[key] = _frozen(P_bar, L_inv)  # type: ignore[assignment]
-    return _STEADY_STATE[key]
+        have = _frozen(P_bar, L_inv)  # type: ignore[assignment]
+        _keep(_STEADY_STATE, key, have, _SHARED_MAX)
+    return have  # type: ignore[return-value]
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:
@@ -420,6 +420,7 @@ def _discrete_model(
 
 #: :func:`_member_noise` by the values it is computed from: once for a vehicle's corners
 _MEMBER_NOISE: dict[tuple, tuple[np.ndarray, np.ndarray] | None] = {}
+_MISSING = object()
 
 
 def _member_noise(
@@ -435,12 +436,24 @@ def _member_noise(
     names = tuple(observer_file.state_names)
     psd = tuple(_input_psd(d))
     key = (params, sensor, bw, offsets, T, names, psd, _digest(m["F"], m["M"]))
-    if key not in _MEMBER_NOISE:
-        if len(_MEMBER_NOISE) >= 64 * _SHARED_MAX:
-            _MEMBER_NOISE.pop(next(iter(_MEMBER_NOISE)))
-        found = _member_noise_of(params, sensor, bw, offsets, T, names, np.asarray(psd), m)
-        _MEMBER_NOISE[key] = None if found is None else _frozen(*found)  # type: ignore[assignment]
-    return _MEMBER_NOISE[key]
+    have = _MEMBER_NOISE.get(key, _MISSING)
+    if have is not _MISSING:
+        return have  # type: ignore[return-value]
+    found = _member_noise_of(params, sensor, bw, offsets, T, names, np.asarray(psd), m)
+    noise = None if found is None else _frozen(*found)
+    _keep(_MEMBER_NOISE, key, noise, 64 * _SHARED_MAX)
+    return noise  # type: ignore[return-value]
+
+
+def _keep(cache: dict, key: Any, value: Any, most: int) -> None:
+    """``cache[key] = value``, the oldest entry dropped first beyond ``most`` (safe with
+    threads building observers at once: another thread's drop is not an error)."""
+    while len(cache) >= most:
+        try:
+            cache.pop(next(iter(cache)), None)
+        except (StopIteration, RuntimeError):  # emptied, or changed while read
+            break
+    cache[key] = value
 
 
 def _member_noise_of(

@@ -1153,7 +1153,7 @@ def decision_signature(numba: Any) -> Any:
 #: The packed parameters of the observers alive, by kernel and content: the corners of one
 #: observer file step on one copy (the kernels only read it), so that four corners pull one
 #: bank's parameters (about 100 kB for 60 members) through the caches each sample, not four.
-_PACKED: weakref.WeakValueDictionary[tuple[str, bytes], np.ndarray] = weakref.WeakValueDictionary()
+_PACKED: weakref.WeakValueDictionary[tuple, np.ndarray] = weakref.WeakValueDictionary()
 
 
 def _shared(kernel: str, P: Any) -> Any:
@@ -1161,7 +1161,7 @@ def _shared(kernel: str, P: Any) -> Any:
     if not isinstance(P, np.ndarray):
         return P  # the reference's stacked matrices
     raw = P.tobytes()
-    key = (kernel, hashlib.blake2b(raw, digest_size=16).digest())
+    key = (kernel, P.dtype.str, P.shape, hashlib.blake2b(raw, digest_size=16).digest())
     have = _PACKED.get(key)
     if have is not None and have.tobytes() == raw:
         return have

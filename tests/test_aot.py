@@ -47,14 +47,17 @@ def _cli(*args: str, **env: str) -> subprocess.CompletedProcess:
 def built(tmp_path_factory) -> Path:
     """The module built by the command, in a directory of its own."""
     out = tmp_path_factory.mktemp("aot")
-    (out / (aot.PREFIX + "0" * 24 + ".so")).write_bytes(b"an old build")  # removed by it
+    aot.module_path(out, "0" * 24).write_bytes(b"an old build")  # removed by it
+    other = out / (aot.PREFIX + "0" * 24 + ".cpython-399-other.so")  # another Python's: kept
+    other.write_bytes(b"another interpreter's build")
     r = _cli("compile", "--aot", "--out", str(out))
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].startswith(f"built the ahead-of-time compiled kernel {out}/")
     assert "(removed 1 of other sources)" in lines[0]
     assert any("pycc" in line and "deprecation" in line for line in lines[1:]), r.stdout
-    assert [p.name for p in out.iterdir()] == [aot.module_path(out).name]  # nothing else left
+    assert sorted(p.name for p in out.iterdir()) == sorted([aot.module_path(out).name, other.name])
+    other.unlink()
     return out
 
 

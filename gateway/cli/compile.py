@@ -61,8 +61,9 @@ def prepare(kernel_name: str | None = None) -> Prepared | None:
         return None
     found = list(_kernel.dispatchers())
     path = fastpath.select("numba")
-    if path is not None:
-        found += [v for v in vars(path).values() if hasattr(v, "stats")]
+    if path is None:  # the kernel compiled but not the loop's path: say so, not "done"
+        raise _kernel.KernelUnavailableError("the loop's compiled path cannot be built here")
+    found += [v for v in vars(path).values() if hasattr(v, "stats")]
     found += [d for d in (observer.compiled_decision(),) if d is not None]  # the bank's
     loaded, compiled = _kernel.cache_counts(found)
     return Prepared(loaded, compiled, time.perf_counter() - t0, _kernel.cache_dir())
@@ -103,6 +104,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.out and not args.aot:
         raise ConfigError("--out goes with --aot (the JIT's cache: --cache-dir)")
+    if args.cache_dir and args.aot:
+        raise ConfigError("--cache-dir is the JIT's cache (the module's directory: --out)")
     if args.aot:
         from gateway import aot
         from gateway.kernel import numba_module

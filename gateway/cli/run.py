@@ -58,9 +58,11 @@ def gateway_overrides(args: argparse.Namespace) -> dict:
 
 
 def compiled_kernel(notifier: Notifier) -> None:
-    """The compiled kernel and the loop's compiled path loaded before the observers are
-    built (which then take them), or compiled on a machine's first start, systemd told
-    (``STATUS=``, ``EXTEND_TIMEOUT_USEC=``) and the log saying which."""
+    """The compiled kernel, the loop's compiled path and the bank's decision loaded before
+    the observers are built (which then take them), or compiled on a machine's first start,
+    systemd told (``STATUS=``, ``EXTEND_TIMEOUT_USEC=``) and the log saying which. Nothing
+    to load on the module compiled ahead of time, or where numba cannot be imported (the
+    observers then run the reference, and say why)."""
     name = os.environ.get(KERNEL_ENV) or "auto"
     if name == "reference":
         return
@@ -68,9 +70,14 @@ def compiled_kernel(notifier: Notifier) -> None:
         try:
             kernel.aot()  # compiled ahead of time: loaded at once, nothing to compile
             return
-        except KernelUnavailableError:
+        except KernelUnavailableError as err:
             if name == "aot":
                 return  # the observers say why, as an error
+            log.info("observer kernel: no ahead-of-time module: %s", err)
+    try:
+        kernel.numba_module()
+    except KernelUnavailableError:
+        return
     notifier.send(
         "STATUS=loading the compiled observer kernel (a machine's first start compiles it)",
         f"EXTEND_TIMEOUT_USEC={COMPILE_TIMEOUT_S * 1_000_000}",
