@@ -306,7 +306,6 @@ def _export(out: str, key: str) -> None:
     kern = kernel.compiled()
     fast = fastpath.compiled()
     sig = kernel._signatures(numba)
-    f8, i8 = numba.float64, numba.int64
     cc = CC(module_name(key))
     cc.output_dir = out
     cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
@@ -334,11 +333,13 @@ def _export(out: str, key: str) -> None:
     def run(P, S, gain, accel, duty, sel, force, states):
         RUN(P, S, gain, accel, duty, sel, force, states)
 
-    @cc.export("check_step", f8(f8[::1], f8[:, ::1], f8[::1], i8, f8, f8, i8, f8))
+    fsig = fastpath.signatures(numba)
+
+    @cc.export("check_step", fsig["check_step"])
     def check_step(P, S, C, payload, t, u, sel, now):
         return CHECK_STEP(P, S, C, payload, t, u, sel, now)
 
-    @cc.export("finish", i8(f8[:, ::1], f8[::1], f8, i8))
+    @cc.export("finish", fsig["finish"])
     def finish(S, C, force, sel):
         return FINISH(S, C, force, sel)
 

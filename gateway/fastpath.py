@@ -368,6 +368,14 @@ _compiled: SimpleNamespace | None = None
 _failed: str | None = None
 
 
+def signatures(numba: Any) -> dict[str, Any]:
+    """The numba signatures of the compiled functions (the JIT's and the module's built
+    ahead of time, ``gateway.aot``)."""
+    f8, i8 = numba.float64, numba.int64
+    P, S, A = f8[::1], f8[:, ::1], f8[::1]
+    return {"check_step": f8(P, S, A, i8, f8, f8, i8, f8), "finish": i8(S, A, f8, i8)}
+
+
 def compiled() -> SimpleNamespace:
     """:func:`check_step` and :func:`finish` compiled (cached on disk like the kernel's,
     keyed on the kernel's source too); :class:`KernelUnavailableError` when the compiled
@@ -379,15 +387,12 @@ def compiled() -> SimpleNamespace:
         raise KernelUnavailableError(_failed)
     kern = _kernel.compiled()
     numba = _kernel.numba_module()
-    f8, i8 = numba.float64, numba.int64
-    P, S, A = f8[::1], f8[:, ::1], f8[::1]
+    sigs = signatures(numba)
     _KSTEP = kern.step
     try:
         fns = {}
-        for name, fn, sig in (
-            ("check_step", check_step, f8(P, S, A, i8, f8, f8, i8, f8)),
-            ("finish", finish, i8(S, A, f8, i8)),
-        ):
+        for name, fn in (("check_step", check_step), ("finish", finish)):
+            sig = sigs[name]
             d = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
             _key_cache_on_kernel(d)
             d.compile(sig)
