@@ -145,8 +145,19 @@ BANK_DEFAULTS = {
 BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
 
 
+def _frozen_nis(source: str, nis_time_s: Any) -> str:
+    return (
+        f"{source}: adaptation.nis_time_s = {nis_time_s!r}: the NIS average would never move "
+        "(α = T / nis_time_s rounds 1 − α to 1)"
+    )
+
+
 def _read_members(
-    adaptation: dict[str, Any], n: int, shapes: dict[str, tuple[int, int]], source: str
+    adaptation: dict[str, Any],
+    n: int,
+    shapes: dict[str, tuple[int, int]],
+    source: str,
+    rate_hz: float,
 ) -> list[tuple[Parameters, dict[str, np.ndarray]]]:
     mode = adaptation.get("mode", "off")
     if mode not in ADAPTATION_MODES:
@@ -163,7 +174,10 @@ def _read_members(
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
             raise ObserverFileError(f"{source}: adaptation.{key} = {value!r}: expected > 0")
     sensors = adaptation.get("member_sensor")
-    if sensors is not None:
+    if sensors is not None:  # the noise probe's level divides by 1 − (1 − α)^age
+        nis_time_s = adaptation.get("nis_time_s", BANK_DEFAULTS["nis_time_s"])
+        if 1.0 - min(1.0, (1.0 / rate_hz) / float(nis_time_s)) == 1.0:
+            raise ObserverFileError(_frozen_nis(source, nis_time_s))
         floors = adaptation.get("noise_floor")
         if (
             not isinstance(sensors, list)
@@ -353,7 +367,7 @@ class ObserverFile:
                 )
             sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
-            members = _read_members(adaptation, len(names), shapes, source)
+            members = _read_members(adaptation, len(names), shapes, source, rate)
             _asymmetry.settings_of(adaptation, source)
             observer_file = cls(
                 method=str(data["method"]),
@@ -888,10 +902,7 @@ class _Bank:
                     "hypothesis (member_sensor)"
                 )
             if 1.0 - self.alpha == 1.0:
-                raise ObserverFileError(
-                    f"adaptation.nis_time_s = {cfg['nis_time_s']!r}: the NIS average would "
-                    "never move (α = T / nis_time_s rounds 1 − α to 1)"
-                )
+                raise ObserverFileError(_frozen_nis("the observer", cfg["nis_time_s"]))
         #: the compiled form of :meth:`_decide` (:meth:`attach` with ``kernel``), or None
         self._rule: Any = None
         self.reset()

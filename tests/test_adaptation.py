@@ -228,6 +228,7 @@ def test_the_shipped_bank_tells_the_sensor_low_pass_from_its_noise_floor(
         ("probe", 0, "member_sensor"),
         ("noise_floor", [1.0, -1.0, 1.0, 1.0, 1.0], "member_sensor"),
         ("noise_floor", [1.0] * 7, r"noise_floor\[6\]: no member has this sensor"),
+        ("nis_time_s", 1e300, r"nis_time_s = 1e\+300: the NIS average would never move"),
     ],
 )
 def test_a_bad_sensor_hypothesis_table_is_refused_at_load(shipped, tmp_path, key, value, match):
