@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_kernel import _bits, _random_bank, iso_d
+from test_fastpath import same_on_random_frames
+from test_kernel import _bits, _child, _random_bank, iso_d
 
 from gateway import aot, fastpath, kernel
 from gateway.config import Config
@@ -168,48 +169,9 @@ def test_the_gateway_on_it_sends_the_jits_frames(faults, loaded, monkeypatch):
 
 
 def test_its_check_step_and_finish_are_the_jits_on_random_frames(loaded):
-    gw = Gateway(Config(), observer=ObserverFile.load())
-    loop = gw.corners["RL"]
-    sim = simulate(dataclasses.replace(load_scenario("iso-c"), duration_s=0.6))
-    for t, msg, _ in frame_stream(sim, loop.accel, loop.duty, None, None)[:300]:
-        gw.handle(msg, t)
-    obs = loop.observer
     paths = (fastpath.ahead_of_time(), fastpath.compiled())
-    rng = np.random.default_rng(11)
-    C0, S0 = loop._C.copy(), obs._S.copy()
-    last = int(C0[fastpath.SEQ])
-    plain = 0
-    for i in range(3000):
-        values = {"SprungAccel": rng.normal(0, 3), "UnsprungAccel": rng.normal(0, 20)}
-        counter = (last + (1 if i % 4 else int(rng.integers(0, 15)))) % 15
-        data = bytearray(loop.accel.encode(values, counter))
-        if i % 7 == 0:
-            data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
-        payload = int.from_bytes(data, "little", signed=True)
-        t = float(C0[fastpath.SEQ + 1]) + 1e-3 * float(rng.choice([0.2, 1.0, 1.0, 9.0]))
-        got = []
-        for path in paths:
-            C, S = C0.copy(), S0.copy()
-            if i % 5 == 0:
-                C[fastpath.SNAPSHOT_DUE] = 0.0
-            f = path.check_step(obs._P, S, C, payload, t, 0.3, obs._sel, t)
-            code = path.finish(S, C, 12.5 if f != f else f, obs._sel)
-            got.append((np.float64(f).tobytes(), code, C.tobytes(), S.tobytes()))
-        assert got[0] == got[1], i
-        plain += not np.isnan(np.frombuffer(got[0][0])[0])
-    assert plain > 100  # frames that were stepped, not only handed back
-
-
-def _child(code: str, **env: str) -> subprocess.CompletedProcess:
-    full = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DAMPER_"))}
-    full.pop("CACHE_DIRECTORY", None)
-    return subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(code)],
-        env={**full, **env},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    stepped = same_on_random_frames(paths, 3000, seed=11)
+    assert stepped > 100  # frames that were stepped, not only handed back
 
 
 #: systemd's MemoryDenyWriteExecute=yes as it installs it where the kernel has no
@@ -272,7 +234,7 @@ def test_it_runs_where_no_memory_may_be_writable_and_executable(deny, built):
                 print("numba cannot run")
             """
         ),
-        DAMPER_GATEWAY_AOT_DIR=str(built),
+        {aot.AOT_DIR_ENV: str(built)},
     )
     if r.returncode == 77:
         pytest.skip("this machine cannot deny writable-executable memory this way")
@@ -300,7 +262,7 @@ def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_
         except kernel.KernelUnavailableError as err:
             print("refused:", err)
         """,
-        DAMPER_GATEWAY_AOT_DIR=str(stale),
+        {aot.AOT_DIR_ENV: str(stale)},
     )
     assert r.returncode == 0, r.stderr
     first, refused = r.stdout.splitlines()

@@ -157,38 +157,46 @@ def test_a_diverging_state_is_reset_as_the_python_path_does():
     assert _state(gws[0]) == _state(gws[1])
 
 
-@needs_numba
-def test_the_compiled_functions_are_their_python_source():
-    """The compiled check_step and finish against the same source run by the interpreter,
-    on random payloads and states around a real corner's."""
+def same_on_random_frames(paths, frames: int, seed: int) -> int:
+    """``check_step`` and ``finish`` of each of ``paths`` on random payloads (a wrong or a
+    skipped counter, a flipped bit, an early, late or lost arrival, a snapshot due) and
+    states around a real corner's: the same F̂, verdict, C and S bits on every one; returns
+    how many frames were stepped (not handed back)."""
     gw = Gateway(Config())
     loop = gw.corners["RL"]
-    sim = _sim(0.6)
-    for t, msg, _ in frame_stream(sim, loop.accel, loop.duty, None, None)[:300]:
+    for t, msg, _ in frame_stream(_sim(0.6), loop.accel, loop.duty, None, None)[:300]:
         gw.handle(msg, t)
     obs = loop.observer
-    comp, ref = fastpath.compiled(), fastpath.reference()
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     C0, S0 = loop._C.copy(), obs._S.copy()
-    accel = loop.accel
     last = int(C0[fastpath.SEQ])
-    for i in range(400):
+    stepped = 0
+    for i in range(frames):
         values = {"SprungAccel": rng.normal(0, 3), "UnsprungAccel": rng.normal(0, 20)}
         counter = (last + (1 if i % 4 else int(rng.integers(0, 15)))) % 15
-        data = bytearray(accel.encode(values, counter))
+        data = bytearray(loop.accel.encode(values, counter))
         if i % 7 == 0:
             data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
         payload = int.from_bytes(data, "little", signed=True)
         t = float(C0[fastpath.SEQ + 1]) + 1e-3 * float(rng.choice([0.2, 1.0, 1.0, 9.0]))
         results = []
-        for path in (comp, ref):
+        for path in paths:
             C, S = C0.copy(), S0.copy()
             if i % 5 == 0:
                 C[fastpath.SNAPSHOT_DUE] = 0.0
             f = path.check_step(obs._P, S, C, payload, t, 0.3, obs._sel, t)
             code = path.finish(S, C, 12.5 if f != f else f, obs._sel)
             results.append((np.float64(f).tobytes(), code, C.tobytes(), S.tobytes()))
-        assert results[0] == results[1], i
+        assert all(r == results[0] for r in results[1:]), i
+        stepped += f == f
+    return stepped
+
+
+@needs_numba
+def test_the_compiled_functions_are_their_python_source():
+    """The compiled check_step and finish against the same source run by the interpreter,
+    on random payloads and states around a real corner's."""
+    same_on_random_frames((fastpath.compiled(), fastpath.reference()), 400, seed=7)
 
 
 def test_the_reference_kernel_runs_every_frame_through_python(monkeypatch):

@@ -155,11 +155,15 @@ def test_an_unknown_kernel_name_is_refused():
         kernel.select("fortran")
 
 
-def _child(code: str, env: dict[str, str]) -> subprocess.CompletedProcess:
+def _child(code: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``code`` run by a fresh interpreter, in this environment without numba's, the
+    project's and the unit's variables, plus ``env``."""
     full = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "DAMPER_"))}
+    full.pop("CACHE_DIRECTORY", None)
+    full.update(env or {})
     return subprocess.run(
         [sys.executable, "-c", textwrap.dedent(code)],
-        env={**full, **env},
+        env=full,
         capture_output=True,
         text=True,
         timeout=300,
