@@ -145,12 +145,9 @@ _from_bytes = int.from_bytes
 _Message = can.Message
 _WHY, _KERNEL_F = _fastpath.WHY, _fastpath.KERNEL_F
 # the state array's slots the Python path reads (gateway.fastpath)
-_DUTY_TIMEOUT_S = _fastpath.DUTY_TIMEOUT_S
 _FORCE_COUNTER = _fastpath.FORCE_COUNTER
-_FORCE_LIMIT_N = _fastpath.FORCE_LIMIT_N
 _FORCE_N = _fastpath.FORCE_N
 _HAS_Y = _fastpath.HAS_Y
-_INIT_SAMPLES = _fastpath.INIT_SAMPLES
 _LAST_DUTY = _fastpath.LAST_DUTY
 _SAMPLES = _fastpath.SAMPLES
 _SINCE_RESET = _fastpath.SINCE_RESET
@@ -266,14 +263,14 @@ class Corner:
     _snapshot_due = Slot(_SNAPSHOT_DUE, bool)
     # constants of the compiled path; the Python path reads their plain copies, _<name>_v
     init_samples = Slot(
-        _INIT_SAMPLES,
+        _fastpath.INIT_SAMPLES,
         int,
         "Samples of status INIT after start (and RESET after a reset).",
         mirrored=True,
     )
-    _duty_timeout_s = Slot(_DUTY_TIMEOUT_S, float, mirrored=True)
+    _duty_timeout_s = Slot(_fastpath.DUTY_TIMEOUT_S, float, mirrored=True)
     force_limit_n = Slot(
-        _FORCE_LIMIT_N,
+        _fastpath.FORCE_LIMIT_N,
         float,
         "The plausible damper force: fc + c0·V + k0·X (``PLAUSIBLE_*``).",
         mirrored=True,

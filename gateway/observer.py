@@ -145,6 +145,17 @@ BANK_DEFAULTS = {
 BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
 
 
+def _check_floors_held(source: str, member_sensor: list[int], floors: int) -> None:
+    """Every sensor hypothesis (noise floor) held by a member, else ObserverFileError: the
+    probe could choose a hypothesis with nothing to switch to."""
+    lacking = [h for h in range(floors) if h not in member_sensor]
+    if lacking:
+        raise ObserverFileError(
+            f"{source}: adaptation.noise_floor[{lacking[0]}]: no member has this sensor "
+            "hypothesis (member_sensor)"
+        )
+
+
 def _frozen_nis(source: str, nis_time_s: Any) -> str:
     return (
         f"{source}: adaptation.nis_time_s = {nis_time_s!r}: the NIS average would never move "
@@ -192,12 +203,7 @@ def _read_members(
                 f"{source}: adaptation.member_sensor, noise_floor, probe: expected one sensor "
                 "index per member (−1 the probe, at index probe) and a noise floor > 0 each"
             )
-        lacking = [h for h in range(len(floors)) if h not in sensors]
-        if lacking:
-            raise ObserverFileError(
-                f"{source}: adaptation.noise_floor[{lacking[0]}]: no member has this sensor "
-                "hypothesis (member_sensor)"
-            )
+        _check_floors_held(source, sensors, len(floors))
     members = []
     for i, m in enumerate(raw):
         where = f"{source}: adaptation.members[{i}]"
@@ -895,12 +901,7 @@ class _Bank:
             ]
         ).astype(np.int64)
         if self.probe >= 0:
-            lacking = [h for h in range(H) if h not in self._group]
-            if lacking:
-                raise ObserverFileError(
-                    f"adaptation.noise_floor[{lacking[0]}]: no member has this sensor "
-                    "hypothesis (member_sensor)"
-                )
+            _check_floors_held("the observer", self._sensor, H)
             if 1.0 - self.alpha == 1.0:
                 raise ObserverFileError(_frozen_nis("the observer", cfg["nis_time_s"]))
         #: the compiled form of :meth:`_decide` (:meth:`attach` with ``kernel``), or None
