@@ -15,8 +15,6 @@ from gateway.cli.compile import prepare
 from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.daemon import Gateway
-from gateway.errors import ConfigError
-from gateway.fsutil import ensure_directory
 from gateway.kernel import KERNEL_ENV, KernelUnavailableError
 from gateway.live import add_live_argument, recorder_for
 from gateway.notify import Notifier
@@ -93,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     check_config_inputs(config)
     if config.record_dir is not None:  # before the kernel is loaded or compiled
-        ensure_directory(
-            config.record_dir, ConfigError, "recording directory (record.dir, --record)"
-        )
+        from gateway.recording.writer import recording_directory
+
+        recording_directory(config.record_dir)
     observer_file = load_observer(config.observer)
     notifier = Notifier()
     compiled_kernel(notifier)

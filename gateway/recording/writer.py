@@ -58,6 +58,21 @@ SINK_COMMAND = (
 )
 
 
+def recording_directory(directory: str | Path) -> Path:
+    """``directory``, created if need be, where recordings can be written; RecordingError
+    saying why not (checked by ``run`` before any work, and by the recorder)."""
+    path = Path(directory)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise PermissionError(13, "not writable")
+    except FileExistsError:
+        raise RecordingError(f"{path}: cannot record there: not a directory") from None
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot record there: {err.strerror or err}") from None
+    return path
+
+
 class McapRecorder(can.Listener, Recorder):
     """The loop's side: packs records and hands them to the writer process, never waiting."""
 
@@ -84,19 +99,7 @@ class McapRecorder(can.Listener, Recorder):
     ) -> None:
         if time_mode not in TIME_MODES:
             raise ValueError(f"time_mode {time_mode!r}: expected one of {', '.join(TIME_MODES)}")
-        self.directory = Path(directory)
-        try:
-            self.directory.mkdir(parents=True, exist_ok=True)
-            if not os.access(self.directory, os.W_OK | os.X_OK):
-                raise PermissionError(13, "not writable")
-        except FileExistsError:
-            raise RecordingError(
-                f"{self.directory}: cannot record there: not a directory"
-            ) from None
-        except OSError as err:
-            raise RecordingError(
-                f"{self.directory}: cannot record there: {err.strerror or err}"
-            ) from None
+        self.directory = recording_directory(directory)
         self.corners = {c: i for i, c in enumerate(corners)}
         self._files: list[Path] = []
         self._buf = bytearray()
