@@ -12,7 +12,12 @@ the sensor's range) the plant is simulated once and, on the same samples, force 
 - ``paper``: the paper's published L;
 - ``nominal``: the bank's nominal member held as the output from the first sample;
 - ``best``: the member of lowest NRMSE held (in hindsight: what a perfect choice could give);
-- ``true``: the ideal-sensor member nearest the plant's true (ms, c0) in log, held.
+- ``true``: the ideal-sensor member nearest the plant's true (ms, c0) in log, held;
+- ``fit:nis``, ``fit:likelihood``, ``fit:pem``: the member held that predicts the
+  measurements best over those samples by each measure of fit (:func:`fit_criteria`: the
+  mean NIS, the Gaussian likelihood, the prediction-error criterion), among the members of
+  the sensor hypothesis the bank ends on, with hindsight over the whole run (what a choice
+  on that measure could at best give).
 
 Every member steps on every sample whatever the choice (the choice only selects an output),
 so a member held is the member alone: :func:`member_file` makes it an observer file of its
@@ -21,7 +26,9 @@ Beside the figures: the member the bank ends on, the member of lowest averaged N
 the NIS of the ``best`` member over that lowest one (1: the NIS would choose it; large: the
 NIS points elsewhere). ``best`` far below ``bank`` with a ratio near 1 says the loss is the
 choice; a ratio far from 1 that the NIS itself points away from the good member (the model
-is what is wrong); ``best`` near ``bank`` that no member of the grid does better.
+is what is wrong; then the ``fit:`` columns far above ``best`` say that no measure of how well
+a member predicts the measurements finds it either); ``best`` near ``bank`` that no member
+of the grid does better.
 """
 
 from __future__ import annotations
@@ -65,14 +72,54 @@ def member_file(observer_file: ObserverFile, k: int) -> ObserverFile:
     )
 
 
+def member_runs(observer_file: ObserverFile, sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
+    """Every member of the bank held from the first sample: its force (K, samples) and its
+    innovations νₖ = yₖ − C x̂ₖ⁻ (K, samples, 2), recovered exactly from the corrected state
+    (x̂ = x̂⁻ + M ν, so y − C x̂ = (I − C M) ν); NaN for the noise probe, which has no model
+    of the motion (its unsprung axis is left out: I − C M is singular)."""
+    sensors = observer_file.adaptation.get("member_sensor") or [0] * len(observer_file.members)
+    forces, innovations = [], []
+    for k in range(len(observer_file.members)):
+        force, states = Observer(member_file(observer_file, k)).run(sim.accel, sim.duty_cycle)
+        forces.append(force)
+        if sensors[k] < 0:
+            innovations.append(np.full(sim.accel.shape, np.nan))
+            continue
+        m = observer_file.members[k][1]
+        residual = sim.accel - states @ m["C"].T
+        innovations.append(np.linalg.solve(np.eye(2) - m["C"] @ m["M"], residual.T).T)
+    return np.array(forces), np.array(innovations)
+
+
 def member_forces(observer_file: ObserverFile, sim: Simulation) -> np.ndarray:
     """The force of every member of the bank held from the first sample: (K, samples)."""
-    return np.array(
-        [
-            Observer(member_file(observer_file, k)).run(sim.accel, sim.duty_cycle)[0]
-            for k in range(len(observer_file.members))
-        ]
-    )
+    return member_runs(observer_file, sim)[0]
+
+
+#: the measures of fit :func:`fit_criteria` computes (lower: a better fit)
+CRITERIA = ("nis", "likelihood", "pem")
+
+
+def fit_criteria(
+    observer_file: ObserverFile, innovations: np.ndarray, members: list[int]
+) -> dict[str, np.ndarray]:
+    """How well each of ``members`` predicts the measurements, over the given samples:
+
+    - ``nis``: the mean normalized innovation squared, mean νᵀ S⁻¹ ν (what the bank averages);
+    - ``likelihood``: minus twice the Gaussian log-likelihood per sample, up to a constant,
+      mean νᵀ S⁻¹ ν + log det S (the NIS alone favours a member of larger S);
+    - ``pem``: the prediction-error criterion log det( mean ν νᵀ ), which needs no noise model
+      (consistent for any innovation covariance).
+    """
+    S = np.array([observer_file.members[k][1]["S"] for k in members])
+    nu = innovations[members]
+    nis = np.einsum("kti,kij,ktj->k", nu, np.linalg.inv(S), nu) / nu.shape[1]
+    cov = np.einsum("kti,ktj->kij", nu, nu) / nu.shape[1]
+    return {
+        "nis": nis,
+        "likelihood": nis + np.linalg.slogdet(S)[1],
+        "pem": np.linalg.slogdet(cov)[1],
+    }
 
 
 def label(observer_file: ObserverFile, k: int) -> str:
@@ -100,7 +147,8 @@ def diagnose(sc: Scenario, ours: ObserverFile, paper: ObserverFile) -> dict[str,
     sensors = ours.adaptation.get("member_sensor") or [0] * len(ours.members)
     ideal = [k for k, s in enumerate(sensors) if s == 0]
     modelled = [k for k, s in enumerate(sensors) if s >= 0]
-    score = [nrmse(f, sim.force_n, sim.time_s) for f in member_forces(ours, sim)]
+    forces, innovations = member_runs(ours, sim)
+    score = [nrmse(f, sim.force_n, sim.time_s) for f in forces]
     best = min(modelled, key=score.__getitem__)
     nominal = next(k for k in ideal if ours.members[k][0] == ours.parameters)
     true = sc.parameters
@@ -114,6 +162,12 @@ def diagnose(sc: Scenario, ours: ObserverFile, paper: ObserverFile) -> dict[str,
     sel = int(state.bank[0])
     group = [k for k in modelled if sensors[k] == sensors[sel]]
     lowest = min(group, key=lambda k: float(nis[k]))
+    # within the selected sensor hypothesis, as the bank chooses: a low-passed member fits
+    # a lag-free sensor's measurements as well or better (design.hypotheses), so no fit
+    # tells the hypotheses apart
+    after = sim.time_s >= sim.time_s[0] + 0.5  # the samples nrmse scores
+    fit = fit_criteria(ours, innovations[:, after], group)
+    by_fit = {c: group[int(np.argmin(v))] for c, v in fit.items()}
     return {
         "scenario": sc.name,
         "effects": list(sc.effects()),
@@ -128,7 +182,9 @@ def diagnose(sc: Scenario, ours: ObserverFile, paper: ObserverFile) -> dict[str,
             "nominal": score[nominal],
             "best": score[best],
             "true": score[nearest],
+            **{f"fit:{c}": score[k] for c, k in by_fit.items()},
         },
+        "fit_members": {c: label(ours, k) for c, k in by_fit.items()},
         "selected": label(ours, sel),
         "best_member": label(ours, best),
         "true_member": label(ours, nearest),
@@ -195,7 +251,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['lowest_nis_member']} ({r['best_nis_over_lowest']:.2f})",
             flush=True,
         )
-    for key in ("bank", "paper", "nominal", "best", "true"):
+        print(
+            f"{'':30s} {'best fit':>12s} | "
+            + "; ".join(f"{c} {e['fit:' + c]:.4f} {r['fit_members'][c]}" for c in CRITERIA)
+        )
+    for key in ("bank", "paper", "nominal", "best", "true", *(f"fit:{c}" for c in CRITERIA)):
         v = np.array([r["nrmse"][key] for r in rows])
         p = np.array([r["nrmse"]["paper"] for r in rows])
         print(

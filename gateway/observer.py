@@ -141,8 +141,13 @@ BANK_DEFAULTS = {
 }
 #: Settings of mode "bank" read from the file's ``adaptation`` when present (files designed
 #: before them take these): after ``switch_window_s`` of excited road a member takes over
-#: only below ``switch_ratio_settled`` of the current one's NIS.
-BANK_SWITCH_DEFAULTS = {"switch_window_s": 1.2, "switch_ratio_settled": 0.1}
+#: from a nominal one only below ``switch_ratio_settled`` of the current one's NIS, and one
+#: off the nominal parameters from another such below ``switch_ratio_off_nominal``.
+BANK_SWITCH_DEFAULTS = {
+    "switch_window_s": 1.2,
+    "switch_ratio_settled": 0.1,
+    "switch_ratio_off_nominal": 0.35,
+}
 
 
 def _check_floors_held(source: str, member_sensor: list[int], floors: int) -> None:
@@ -814,7 +819,10 @@ class _Bank:
     averaged NIS is lowest (switching only when it is below ``switch_ratio`` of the current
     one's in the first ``switch_window_s`` of excited road, below ``switch_ratio_settled``
     after it to leave the nominal parameters: a wrong ms, c0 shows from the first
-    excitation, a damper-model error the members absorb drifts there over seconds; decided
+    excitation, a damper-model error the members absorb drifts there over seconds; below
+    ``switch_ratio_off_nominal`` after it between two members off the nominal parameters: a
+    first move off nominal, taken on the first seconds of road, is refined as the averages
+    settle; decided
     every ``decide_every`` samples, and never while the measured acceleration power is below
     ``excitation_min_mps2``², "frozen"). Each member's error dynamics are
     certified on its own for every duty cycle; the choice only selects an output, so no
@@ -870,6 +878,8 @@ class _Bank:
             float(cfg["switch_window_s"]) * observer_file.sample_rate_hz / self.every
         )
         self.ratio_settled = min(self.ratio, float(cfg["switch_ratio_settled"]))
+        #: after the window, between two members off the nominal parameters
+        self.ratio_off_nominal = float(cfg["switch_ratio_off_nominal"])
         self.settle = round(float(cfg["settle_s"]) * observer_file.sample_rate_hz)
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]
@@ -888,6 +898,7 @@ class _Bank:
                 self._floor_max,
                 self.ratio,
                 self.ratio_settled,
+                self.ratio_off_nominal,
                 *self._floors,
             ]
         )
@@ -1020,8 +1031,12 @@ class _Bank:
             best = min(group[mine], key=nis.__getitem__)
         else:
             best = min(range(len(nis)), key=nis.__getitem__)
-        settled = self.excited > self.window and self.at_nominal[self.sel]
-        ratio = self.ratio_settled if settled else self.ratio
+        ratio = self.ratio
+        if self.excited > self.window:  # after the window: leave nominal only on a clear
+            if self.at_nominal[self.sel]:  # advantage, refine an off-nominal choice sooner
+                ratio = self.ratio_settled
+            elif not self.at_nominal[best]:
+                ratio = self.ratio_off_nominal
         if best != self.sel and nis[best] < ratio * nis[self.sel]:
             self.sel = best
             self.last_switch = self.samples
@@ -1036,7 +1051,16 @@ class _Bank:
 #: floors; and the layout (``_Bank._layout``): these, then each member's sensor hypothesis
 #: (K), whether it is at the nominal parameters (K), where the members of each hypothesis
 #: h = −1 (the probe) … H − 1 start among the members rising by hypothesis (H + 2), those (K)
-_C_EXC_MIN, _C_RESTART, _C_ALPHA, _C_FLOOR_MAX, _C_RATIO, _C_RATIO_SETTLED, _C_FLOORS = range(7)
+(
+    _C_EXC_MIN,
+    _C_RESTART,
+    _C_ALPHA,
+    _C_FLOOR_MAX,
+    _C_RATIO,
+    _C_RATIO_SETTLED,
+    _C_RATIO_OFF_NOMINAL,
+    _C_FLOORS,
+) = range(8)
 _L_NIS, _L_POWER, _L_PROBE, _L_WINDOW, _L_H, _L_K, _L_SENSOR = range(7)
 
 
@@ -1119,8 +1143,12 @@ def _decide_rule(
         for k in range(1, K):
             if S[k, nis] < S[best, nis]:
                 best = k
-    settled = excited > L[_L_WINDOW] and L[sensor + K + sel] != 0
-    ratio = C[_C_RATIO_SETTLED] if settled else C[_C_RATIO]
+    ratio = C[_C_RATIO]
+    if excited > L[_L_WINDOW]:
+        if L[sensor + K + sel] != 0:
+            ratio = C[_C_RATIO_SETTLED]
+        elif L[sensor + K + best] == 0:
+            ratio = C[_C_RATIO_OFF_NOMINAL]
     if best != sel and S[best, nis] < ratio * S[sel, nis]:
         sel, last_switch = best, samples
     return sel, last_switch, excited, probe_start, False, restarted

@@ -423,8 +423,12 @@ def _decide_on_arrays(b) -> None:
     if b.probe >= 0:
         nis = np.where(b.member_sensor == b.member_sensor[b.sel], nis, np.inf)
     best = int(np.argmin(nis))
-    settled = b.excited > b.window and b.parameters[b.sel] == b.parameters[b.start]
-    ratio = b.ratio_settled if settled else b.ratio
+    after, nominal = b.excited > b.window, b.parameters[b.start]
+    ratio = b.ratio
+    if after and b.parameters[b.sel] == nominal:
+        ratio = b.ratio_settled
+    elif after and b.parameters[best] != nominal:
+        ratio = b.ratio_off_nominal
     if best != b.sel and nis[best] < ratio * nis[b.sel]:
         b.sel, b.last_switch = best, b.samples
 
@@ -472,12 +476,14 @@ def test_the_shipped_bank_holds_the_whole_ms_c0_grid_each_member_certified(shipp
             assert stability_margin(mats, 1.0)[0] < radius
 
 
-def _decide_on(bank_file, nis, excitation=1.0, excited=0):
-    """The bank's choice on given averaged NIS values (one a member), from its start
-    (``excited``: the excited decisions taken before)."""
+def _decide_on(bank_file, nis, excitation=1.0, excited=0, sel=None):
+    """The bank's choice on given averaged NIS values (one a member), from its start or
+    from member ``sel`` (``excited``: the excited decisions taken before)."""
     obs = Observer(bank_file)
     b = obs._bank
     assert b is not None
+    if sel is not None:
+        b.sel = sel
     b.nis[:] = nis
     b.excitation = excitation
     b.excited = excited
@@ -502,6 +508,58 @@ def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     assert _decide_on(bank, nis, excited=10 * window).sel == other
     frozen = _decide_on(bank, nis, excitation=0.0, excited=window - 1)
     assert frozen.excited == window - 1  # a flat road does not use up the window
+
+
+def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
+    """After the window, from a member off the nominal parameters another such takes over
+    below ``switch_ratio_off_nominal`` (milder than ``switch_ratio``); a move back to the
+    nominal parameters and every move within the window keep ``switch_ratio``."""
+    from gateway.observer import BANK_SWITCH_DEFAULTS
+
+    a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
+    assert a["switch_ratio"] < a["switch_ratio_off_nominal"] < 1
+    window = round(a["switch_window_s"] * bank.sample_rate_hz / a["decide_every"])
+    params = [p for p, _ in bank.members]
+    start = params.index(NOMINAL)
+    off = [k for k, p in enumerate(params) if p != NOMINAL]
+    sel, other = off[0], off[1]
+    nis = np.full(len(params), 10.0)
+    nis[other] = 10.0 * (a["switch_ratio"] + a["switch_ratio_off_nominal"]) / 2  # in between
+    assert _decide_on(bank, nis, excited=window, sel=sel).sel == other
+    assert _decide_on(bank, nis, excited=window - 1, sel=sel).sel == sel  # in the window
+    nis[other] = 10.0 * a["switch_ratio_off_nominal"] * 1.01  # just above: stays
+    assert _decide_on(bank, nis, excited=window, sel=sel).sel == sel
+    nis[other], nis[start] = 10.0, 10.0 * (a["switch_ratio"] + a["switch_ratio_off_nominal"]) / 2
+    assert _decide_on(bank, nis, excited=window, sel=sel).sel == sel  # back to nominal: 0.2
+
+
+def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
+    """A random Table 2 plant (a held-out case: ms × 0.62, c0 × 1.13, every other
+    parameter off too): the first seconds take the bank to ms × 0.5, c0 × 0.9; the NIS
+    then points to ms × 0.6, c0 × 1.1 but never below 0.2 of the current one's. With
+    ``switch_ratio_off_nominal`` the bank moves on, and the force error is less than half."""
+    from pathlib import Path
+
+    from gateway.scenarios import load_scenario
+
+    bench = Path(__file__).resolve().parents[1] / "bench" / "data" / "heldout"
+    sim = simulate(load_scenario(str(bench / "heldout-2041-draw-3.toml")))
+    strict = dataclasses.replace(
+        shipped, adaptation={**shipped.adaptation, "switch_ratio_off_nominal": 0.2}
+    )
+    figures = {}
+    for name, f in (("refined", shipped), ("strict", strict)):
+        obs = Observer(f)
+        force, _ = obs.run(sim.accel, sim.duty_cycle)
+        p = obs.health().parameters
+        figures[name] = (
+            round(p["ms"] / NOMINAL.ms, 2),
+            round(p["c0"] / NOMINAL.c0, 2),
+            nrmse(force, sim.force_n, sim.time_s),
+        )
+    assert figures["strict"][:2] == (0.5, 0.9)
+    assert figures["refined"][:2] == (0.6, 1.1)
+    assert figures["refined"][2] < 0.5 * figures["strict"][2]
 
 
 def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shipped):
