@@ -69,7 +69,17 @@ class Counters:
     record: dict[str, Any]
 
 
-Event = Frame | Estimate | Counters
+@dataclass(slots=True)
+class Restart:
+    """The file that follows is another run of the gateway (its metadata names another
+    session than the file before): the observers, counters, E2E counters and the sample
+    clock start again there. A rotation continues the same session."""
+
+    path: Path
+    session: str
+
+
+Event = Frame | Estimate | Counters | Restart
 
 
 def input_formats() -> list[str]:
@@ -140,6 +150,8 @@ class RecordingSource:
         self.unfinished: list[str] = []
         self.channel = "can0"
         self.current: Path = self.files[0]
+        self.sessions = 0  #: runs of the gateway among the files read (1 + restarts)
+        self._session: str | None = None
         if self.formats[0] == ".mcap":
             self._read_header(self.files[0])
 
@@ -259,6 +271,7 @@ class RecordingSource:
     def events(self) -> Iterator[Event]:
         """Every frame, estimate and counters record, in file order."""
         self.unfinished.clear()
+        self.sessions, self._session = 0, None
         total = sum(p.stat().st_size for p in self.files)
         with progress(total=total, desc=self.desc, unit="B", unit_scale=True) as bar:
             for path, fmt in zip(self.files, self.formats, strict=False):
@@ -273,6 +286,17 @@ class RecordingSource:
         for e in self.events():
             if type(e) is Frame:
                 yield e
+
+    def _new_session(self, path: Path, session: str | None) -> Restart | None:
+        """Count the file's session; a :class:`Restart` when it is not the previous file's
+        (a file without one, as written before sessions were recorded, continues)."""
+        if session is None or session == self._session:
+            self.sessions = max(self.sessions, 1)
+            return None
+        first = self._session is None
+        self._session = session
+        self.sessions += 1
+        return None if first else Restart(path, session)
 
     def _trace_events(self, path: Path) -> Iterator[Frame]:
         try:
@@ -327,6 +351,12 @@ class RecordingSource:
                         channels[record.id] = _classify(record.topic, rx_tx)
                     else:
                         self._keep(record)
+                        if isinstance(record, Metadata) and record.name == "damper-gateway":
+                            restart = self._new_session(path, record.metadata.get("session"))
+                            if restart is not None:
+                                last_good = counting.offset
+                                yield restart
+                                continue
                     last_good = counting.offset
             except GeneratorExit:
                 raise

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -34,8 +35,9 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
+from gateway.fsutil import check_output_path, is_stdio
 from gateway.progress import progress
-from gateway.recording.export import check_not_input, exclusive_temporary
+from gateway.recording.export import exclusive_temporary
 from gateway.recording.reader import RECORD_SIZE_LIMIT, CountingReader, RecordingError
 
 _CHUNK_HEAD = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
@@ -179,12 +181,29 @@ def _partial_chunk(tail: bytes) -> list[Any]:
     return _records(data[:size])
 
 
+def check_recovered_target(out: Path, path: Path) -> None:
+    """Refuse, before any work, an output that is the input, ``-``, a directory, something
+    other than a regular file (a device such as ``/dev/null``, a FIFO: the finished file is
+    renamed into place, which would replace the node) or in a missing directory."""
+    if is_stdio(out):
+        raise RecordingError(f"{out}: recover writes a file (an indexed MCAP); give its path")
+    check_output_path(out, RecordingError, "recovered recording", inputs=(path,))
+    try:
+        st = os.stat(out)
+    except OSError:
+        return
+    if not stat.S_ISREG(st.st_mode):
+        raise RecordingError(
+            f"{out}: not a regular file; recover writes a new file, give another output"
+        )
+
+
 def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult:
     """Rewrite ``path`` as a finished, indexed MCAP file at ``output`` (default
     ``<name>-recovered.mcap`` next to it); never over the input."""
     path = Path(path)
     out = Path(output) if output else path.with_name(f"{path.stem}-recovered.mcap")
-    check_not_input(out, [path])
+    check_recovered_target(out, path)
     try:
         fh = open(path, "rb")  # noqa: SIM115 - closed by the with block below
     except OSError as err:

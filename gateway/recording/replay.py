@@ -24,6 +24,7 @@ from gateway.recording.reader import (
     Recording,
     RecordingError,
     RecordingSource,
+    Restart,
 )
 from gateway.recording.review import ALL_CORNERS
 
@@ -45,6 +46,7 @@ class ReplayResult:
     first_diff_index: int = -1
     stale_frames: int = 0  #: recorded STALE frames (timer, not samples): not compared
     fields_differ: dict[str, int] = field(default_factory=dict)  #: signal → frames
+    restarts: int = 0  #: runs of the gateway after the first (each re-run from a fresh start)
 
     @property
     def differ(self) -> int:
@@ -73,6 +75,7 @@ class ReplayResult:
             "truncated": self.truncated,
             "stale_frames": self.stale_frames,
             "fields_differ": self.fields_differ,
+            "restarts": self.restarts,
         }
 
 
@@ -114,19 +117,28 @@ def rerun(
     )
     # a lockstep run (logged in sample time) judged its frames by their counters alone
     lockstep = getattr(meta, "time_mode", "wall") == "sample"
-    gw = Gateway(
-        Config(
-            corners=tuple(corners), stale_after_s=1e9, duty_timeout_s=1e9, messages=dict(messages)
-        ),
-        observer=observer,
-        codec=codec,
-        arrival_check=not lockstep,
-    )
     recorded_config = _recorded_config(meta)
-    if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
-        for loop in gw.corners.values():
-            rate = loop.observer.file.sample_rate_hz
-            loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
+
+    def fresh_gateway() -> Gateway:
+        """The gateway as the run started it (again after each restart of the run)."""
+        gw = Gateway(
+            Config(
+                corners=tuple(corners),
+                stale_after_s=1e9,
+                duty_timeout_s=1e9,
+                messages=dict(messages),
+            ),
+            observer=observer,
+            codec=codec,
+            arrival_check=not lockstep,
+        )
+        if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
+            for loop in gw.corners.values():
+                rate = loop.observer.file.sample_rate_hz
+                loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
+        return gw
+
+    gw = fresh_gateway()
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
     loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
     recorded: deque[Frame] = deque()
@@ -136,6 +148,15 @@ def rerun(
     worst = -1.0
     n_recorded = 0
     for f in rec.events():
+        if type(f) is Restart:  # another run of the gateway: it started afresh
+            r.recorded_only += len(recorded)
+            r.produced_only += len(produced)
+            recorded.clear()
+            produced.clear()
+            gw = fresh_gateway()
+            loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
+            r.restarts += 1
+            continue
         if type(f) is not Frame:
             continue
         if t_start is None:
@@ -187,7 +208,8 @@ def rerun(
             if d > worst:
                 worst, r.worst_index, r.max_abs_diff_n = d, i, d
                 r.worst_time_s = a.t - t_start
-    r.recorded_only, r.produced_only = len(recorded), len(produced)
+    r.recorded_only += len(recorded)
+    r.produced_only += len(produced)
     r.truncated = bool(getattr(meta, "unfinished", None) or getattr(rec, "unfinished", None))
     return r
 
@@ -230,11 +252,15 @@ def to_bus(rec: RecordingSource | Recording, bus: can.BusABC, *, speed: float = 
     an absolute schedule on the monotonic clock, never ``sleep(Δt)``."""
     n = 0
     t0 = first = 0.0
+    anchor = True
     for f in rec.events():
+        if type(f) is Restart:  # the next run follows at once, not after the pause between runs
+            anchor = True
+            continue
         if type(f) is not Frame or f.direction != "rx":
             continue
-        if n == 0:
-            t0, first = time.monotonic(), f.t
+        if anchor:
+            t0, first, anchor = time.monotonic(), f.t, False
         delay = t0 + (f.t - first) / speed - time.monotonic()
         if delay > 0:
             time.sleep(delay)

@@ -26,6 +26,7 @@ from gateway.recording.reader import (
     Frame,
     Recording,
     RecordingSource,
+    Restart,
 )
 from gateway.truth import corner_truth
 
@@ -50,6 +51,11 @@ class StreamingNrmse:
         self.n = 0
         self.s = self.c = 0.0
         self.lo, self.hi = math.inf, -math.inf
+
+    def restart(self) -> None:
+        """The observer started again (a restart of the gateway): its transient is left out
+        again; the pairs so far stay in."""
+        self.i = 0
 
     def add(self, estimate: float, truth: float) -> None:
         i, self.i = self.i, self.i + 1
@@ -147,6 +153,12 @@ class _Corner:
                 self.gaps += 1
             self.longest_gap_s = max(self.longest_gap_s, gap)
         self.last_accel_t = t
+
+    def on_restart(self) -> None:
+        """Another run of the gateway: no gap across the pause, no truth carried over."""
+        self.last_accel_t = None
+        self.last_truth = None
+        self.nrmse.restart()
 
     def on_force(self, f: Frame) -> None:
         assert self.force is not None
@@ -267,12 +279,16 @@ class Review:
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.counters: dict = {}
+        self.counters_before: dict = {}  #: the totals of the runs before the last restart
+        self.span_before_s = 0.0  #: the durations of the runs before the last restart
         self.time_mode = getattr(src, "time_mode", "wall")
 
     def run(self) -> Review:
         for e in self.rec.events():
             if type(e) is Frame:
                 self.frame(e)
+            elif type(e) is Restart:
+                self.restart()
             elif type(e) is Estimate:
                 c = self.corners.get(e.corner)
                 if c is None:
@@ -292,6 +308,21 @@ class Review:
             ):
                 self.counters = e.record
         return self
+
+    def restart(self) -> None:
+        """The next run of the gateway: its counters start from 0 and its clock anew, so the
+        runs' counters are added and their durations summed (the pause between is no gap)."""
+        self.counters_before = _add_counters(self.counters_before, self.counters)
+        self.counters = {}
+        self.span_before_s += self._span()
+        self.first_t = self.last_t = None
+        for c in self.corners.values():
+            c.on_restart()
+
+    def _span(self) -> float:
+        if self.first_t is None or self.last_t is None:
+            return 0.0
+        return self.last_t - self.first_t
 
     def frame(self, f: Frame) -> None:
         self.per_id[(f.direction, f.id)] += 1
@@ -324,18 +355,30 @@ class Review:
             "unfinished": list(src.unfinished),
             "time": self.time_mode,
             "sample_rate_hz": self.rate_hz,
-            "duration_s": (self.last_t - self.first_t)
-            if self.first_t is not None and self.last_t is not None
-            else 0.0,
+            "duration_s": self.span_before_s + self._span(),
+            "sessions": max(1, getattr(src, "sessions", 1)),
             "frames": frames,
             "malformed": dict(sorted(self.malformed.items())),
-            "counters": self.counters,
+            "counters": _add_counters(self.counters_before, self.counters),
             "corners": {
                 n: c.summary()
                 for n, c in self.corners.items()
                 if c.estimates or c.accel_n or c.force_frames
             },
         }
+
+
+def _add_counters(a: dict, b: dict) -> dict:
+    """Two runs' counters (corner → name → count) added; a count that is not a number is the
+    later run's."""
+    out = {corner: dict(v) for corner, v in a.items()}
+    for corner, counts in b.items():
+        mine = out.setdefault(corner, {})
+        for k, v in counts.items():
+            old = mine.get(k)
+            both = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (old, v))
+            mine[k] = old + v if both else v
+    return out
 
 
 def summarize(
@@ -355,9 +398,15 @@ def force_series(rec: RecordingSource | Recording, codec: NetworkCodec, corner: 
 
 
 def format_summary(s: dict) -> str:
+    runs = s.get("sessions", 1)
     lines = [
         f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"
         + (" (sample time)" if s.get("time") == "sample" else "")
+        + (
+            f"; {runs} runs of the gateway (restarted {runs - 1}×; counters added)"
+            if runs > 1
+            else ""
+        )
     ]
     lines += [f"  warning: {u}" for u in s["unfinished"]]
     lines.append("frames: " + ", ".join(f"{k} {v}" for k, v in s["frames"].items()))

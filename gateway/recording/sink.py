@@ -19,6 +19,7 @@ import json
 import logging
 import math
 import os
+import secrets
 import struct
 import sys
 import time
@@ -128,6 +129,9 @@ class McapSink:
         self.corners = header["corners"]
         self.state_names = header["state_names"]
         self.files: list[Path] = []
+        #: one run of the daemon: every file it writes names it (with its part, from 0), so
+        #: a reader tells a rotation from a restart whatever the file names
+        self.session = f"{time.time_ns():x}-{os.getpid()}-{secrets.token_hex(4)}"
         self.writer: Any = None
         self.fh: Any = None
         self.channels: dict[str, int] = {}
@@ -185,7 +189,10 @@ class McapSink:
             self.writer.add_attachment(
                 create_time=now, log_time=now, name=name, media_type=media_type, data=data
             )
-        self.writer.add_metadata("damper-gateway", self.h["metadata"])
+        self.writer.add_metadata(
+            "damper-gateway",
+            {**self.h["metadata"], "session": self.session, "part": str(len(self.files))},
+        )
         self.writer.flush()  # header and attachments on disk from the start
         self.files.append(path)
         self.opened_at = time.monotonic()

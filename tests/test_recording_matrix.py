@@ -1,0 +1,204 @@
+"""Recordings in the situations a user meets beyond the bench run: two runs of the daemon in
+one directory, outputs that are not regular files, recordings of other programs, files cut
+anywhere, a killed process group, and what Foxglove and the mcap library read."""
+
+import json
+import os
+import stat
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import jsonschema
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from gateway.cli import main
+from gateway.codec import NetworkCodec
+from gateway.config import Config
+from gateway.loopback import run_lockstep
+from gateway.recording.reader import RecordingSource, Restart, read_recordings
+from gateway.recording.review import bus_force_nrmse, summarize
+from gateway.recording.writer import McapRecorder
+from gateway.scenarios import load_scenario
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two runs of the gateway recorded into one directory (a restart of the daemon)."""
+    out = tmp_path_factory.mktemp("two")
+    runs = []
+    for seed, duration in ((1, 1.2), (2, 0.9)):
+        sc = replace(load_scenario("iso-c"), duration_s=duration).with_overrides(seed=seed)
+        runs.append(run_lockstep(sc, Config(stale_after_s=1.0, record_dir=out)))
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 2
+    return runs, files
+
+
+def _json(capsys):
+    return json.loads(capsys.readouterr().out)
+
+
+def test_two_runs_in_one_directory_replay_identical(two_runs, capsys):
+    _, files = two_runs
+    assert main(["replay", *map(str, files), "--json"]) == 0
+    r = _json(capsys)
+    assert r["all_identical"] and r["compared"] == 1201 + 901 and r["restarts"] == 1
+
+
+def test_two_runs_reviewed_as_two_runs(two_runs, capsys):
+    runs, files = two_runs
+    assert main(["review", *map(str, files), "--json"]) == 0
+    s = _json(capsys)
+    assert s["sessions"] == 2
+    assert s["duration_s"] == pytest.approx(1.2 + 0.9, abs=3e-3)  # not the pause between
+    c = s["corners"]["RL"]
+    assert c["samples"] == 2102 and c["gaps"]["count"] == 0
+    assert s["counters"]["RL"]["accel"] == 1201 + 901  # each run's counters, added
+    one = [summarize(read_recordings([f]), NetworkCodec()) for f in files]
+    assert [o["counters"]["RL"]["accel"] for o in one] == [1201, 901]
+    first = one[0]["corners"]["RL"]["force_nrmse"]
+    assert first == pytest.approx(
+        bus_force_nrmse(runs[0].force_n, runs[0].true_force_n, 1000.0), rel=1e-12
+    )
+    assert main(["review", *map(str, files)]) == 0
+    assert "2 runs of the gateway" in capsys.readouterr().out
+
+
+def test_a_rotation_is_one_run_not_a_restart(tmp_path):
+    import can
+
+    rec = McapRecorder(tmp_path, channel="rot", flush_interval_s=0.05, rotate_bytes=20_000)
+    msg = can.Message(arbitration_id=0x102, data=bytes(6), is_extended_id=False)
+    t0 = time.time()
+    for k in range(4000):
+        msg.timestamp = t0 + k * 1e-3
+        rec.frame(msg, "rx")
+        if k % 200 == 0:
+            rec.flush()
+            time.sleep(0.06)
+    rec.stop()
+    assert len(rec.files) >= 2
+    src = RecordingSource(rec.files)
+    events = list(src.events())
+    assert not [e for e in events if type(e) is Restart] and src.sessions == 1
+    with open(rec.files[1], "rb") as fh:
+        (meta,) = [m for m in make_reader(fh).iter_metadata() if m.name == "damper-gateway"]
+    assert meta.metadata["part"] == "1" and meta.metadata["session"]
+
+
+# --- recover: outputs ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cut(two_runs, tmp_path_factory):
+    _, files = two_runs
+    data = files[0].read_bytes()
+    path = tmp_path_factory.mktemp("cut") / "cut.mcap"
+    path.write_bytes(data[:-100])  # inside the summary
+    return path
+
+
+def test_recover_never_replaces_a_fifo_or_a_device(cut, tmp_path, capsys):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    targets = [fifo]
+    if os.geteuid() == 0:  # a device node of its own, never the system's
+        dev = tmp_path / "null"
+        os.mknod(dev, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        targets.append(dev)
+    for target in targets:
+        mode = os.lstat(target).st_mode
+        assert main(["recover", str(cut), "-o", str(target)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {target}: not a regular file") and "\n" == err[-1]
+        assert os.lstat(target).st_mode == mode  # still the FIFO, still the device
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.mark.parametrize(
+    "output, expected",
+    [
+        ("-", "recover writes a file"),
+        ("missing/out.mcap", "directory"),
+        (".", "it is a directory"),
+    ],
+)
+def test_recover_output_refused_before_any_work(cut, tmp_path, capsys, output, expected):
+    os.chdir(tmp_path)
+    assert main(["recover", str(cut), "-o", output]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and expected in err and err.count("\n") == 1
+    assert not (tmp_path / "-").exists() and list(tmp_path.iterdir()) == []
+
+
+def test_recover_onto_a_link_to_its_input_is_refused(cut, tmp_path, capsys):
+    link = tmp_path / "link.mcap"
+    link.symlink_to(cut)
+    before = cut.read_bytes()
+    assert main(["recover", str(cut), "-o", str(link)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert cut.read_bytes() == before and link.is_symlink()
+
+
+# --- what the mcap library and Foxglove read -----------------------------------------------------
+
+
+def test_every_message_is_valid_against_its_schema_and_in_time_order(two_runs):
+    _, files = two_runs
+    with open(files[0], "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        validators = {}
+        for schema in summary.schemas.values():
+            assert schema.encoding == "jsonschema"
+            js = json.loads(schema.data)
+            jsonschema.Draft202012Validator.check_schema(js)
+            validators[schema.id] = jsonschema.Draft202012Validator(js)
+        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+        last: dict[int, int] = {}
+        n = 0
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            errors = list(validators[schema.id].iter_errors(json.loads(message.data)))
+            assert not errors, (channel.topic, errors[0].message)
+            assert message.log_time >= last.get(channel.id, 0), channel.topic
+            assert message.publish_time > 0
+            last[channel.id] = message.log_time
+            n += 1
+        assert n == summary.statistics.message_count
+        st = summary.statistics
+        assert st.message_start_time <= st.message_end_time
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["damper-gateway"]["part"] == "0"
+
+
+def _foreign(path: Path, messages: int) -> Path:
+    """A valid MCAP file of another program: channels and schemas the gateway does not know."""
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros1", "someone else")
+        sid = w.register_schema("foo/Bar", "jsonschema", b'{"type": "object"}')
+        cid = w.register_channel("/imu", "json", sid)
+        can_like = w.register_channel("/can/vehicle/status", "json", sid)
+        for k in range(messages):
+            w.add_message(cid, log_time=k * 10**6, publish_time=k * 10**6, data=b'{"a": 1}')
+            w.add_message(can_like, log_time=k * 10**6, publish_time=k * 10**6, data=b"{}")
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize("messages", [0, 50])
+def test_a_recording_of_another_program(tmp_path, capsys, messages):
+    path = _foreign(tmp_path / "other.mcap", messages)
+    assert main(["review", str(path), "--json"]) == 0
+    s = _json(capsys)
+    assert s["corners"] == {} and s["frames"] == {}
+    assert main(["export", str(path), "-o", str(tmp_path / "x.log")]) == 0
+    assert (tmp_path / "x.log").read_text() == ""
+    assert main(["replay", str(path)]) == 3  # nothing to compare is no identity
+    assert "nothing to compare" in capsys.readouterr().out
+    assert main(["recover", str(path), "-o", str(tmp_path / "r.mcap"), "--json"]) == 0
+    assert _json(capsys)["messages"] == 2 * messages
