@@ -490,13 +490,18 @@ def recorder_for(
     config: Any, codec: NetworkCodec, observer_file: Any, live: tuple[str, int] | None = None
 ) -> Any:
     """What to hand the daemon as its recorder: the MCAP recorder (``record.dir``), the live
-    view (``live``: host, port), both through a :class:`Fanout`, or None."""
+    view (``live``: host, port), both through a :class:`Fanout`, or None.
+
+    A live view that cannot start (its port in use, no foxglove-sdk) is one logged error:
+    the view is a window on the run, so the gateway estimates (and records) without it."""
     sinks: list[Recorder] = []
     if config.record_dir is not None:
         sinks.append(open_recorder(config, codec, observer_file))
     if live is not None:
         try:
             sinks.append(LiveView.for_gateway(live, config, codec, observer_file))
+        except DamperGatewayError as err:
+            log.error("live view off: %s; the gateway runs without it", err)
         except BaseException:
             for s in sinks:
                 s.stop()

@@ -113,7 +113,7 @@ def test_recover_never_replaces_a_fifo_or_a_device(cut, tmp_path, capsys):
         mode = os.lstat(target).st_mode
         assert main(["recover", str(cut), "-o", str(target)]) == 2
         err = capsys.readouterr().err
-        assert err.startswith(f"error: {target}: not a regular file") and "\n" == err[-1]
+        assert err.startswith(f"error: {target}: not a regular file") and err[-1] == "\n"
         assert os.lstat(target).st_mode == mode  # still the FIFO, still the device
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
@@ -202,3 +202,73 @@ def test_a_recording_of_another_program(tmp_path, capsys, messages):
     assert "nothing to compare" in capsys.readouterr().out
     assert main(["recover", str(path), "-o", str(tmp_path / "r.mcap"), "--json"]) == 0
     assert _json(capsys)["messages"] == 2 * messages
+
+
+# --- the live view ------------------------------------------------------------------------------
+
+
+def test_a_live_port_in_use_leaves_the_gateway_recording(tmp_path, caplog, default_observer):
+    import socket
+
+    pytest.importorskip("foxglove", reason="needs the live extra (foxglove-sdk)")
+    from gateway.live import recorder_for
+    from gateway.recording.writer import McapRecorder as Writer_
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        config = Config(record_dir=tmp_path)
+        with caplog.at_level("ERROR", logger="gateway.live"):
+            rec = recorder_for(config, NetworkCodec(), default_observer, ("127.0.0.1", port))
+    try:
+        assert isinstance(rec, Writer_)  # the recording alone, no live view
+        (line,) = [r.getMessage() for r in caplog.records]
+        assert f"live view off: --live 127.0.0.1:{port}: cannot serve" in line
+        assert "runs without it" in line
+    finally:
+        rec.stop()
+    assert len(rec.files) == 1 and read_recordings(rec.files).attachments
+
+
+# --- export of CAN FD frames -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fd_recording(tmp_path_factory):
+    import dataclasses
+
+    from gateway.config import load_config
+
+    out = tmp_path_factory.mktemp("fd")
+    sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=0.3)
+    config = dataclasses.replace(
+        load_config(Path(__file__).parent.parent / "configs" / "vehicle-fd.toml"),
+        stale_after_s=1.0,
+        record_dir=out,
+        corners=("FL",),
+    )
+    run_lockstep(sc, config)
+    (path,) = out.glob("*.mcap")
+    return path
+
+
+@pytest.mark.parametrize("ext", [".trc", ".csv", ".db"])
+def test_fd_frames_are_never_dropped_by_a_classic_format(fd_recording, tmp_path, capsys, ext):
+    out = tmp_path / f"x{ext}"
+    assert main(["export", str(fd_recording), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {out}: frame 0 (0x") and "is CAN FD" in err and ".blf" in err
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+@pytest.mark.parametrize("ext", [".log", ".asc", ".blf"])
+def test_fd_frames_round_trip_through_the_fd_formats(fd_recording, tmp_path, capsys, ext):
+    import can
+
+    out = tmp_path / f"x{ext}"
+    assert main(["export", str(fd_recording), "-o", str(out)]) == 0
+    want = [(f.id, f.data, f.is_fd, f.brs) for f in read_recordings([fd_recording]).frames]
+    got = [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch) for m in can.LogReader(out)]
+    assert got == want and any(len(d) > 8 for _, d, *_ in got)
+    assert all(fd and brs for *_, fd, brs in got)  # the FD bench sends every frame with BRS

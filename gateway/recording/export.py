@@ -28,6 +28,9 @@ from gateway.recording.reader import Frame, Recording, RecordingSource
 STDOUT = "-"
 #: formats python-can cannot write into a stream that is compressed or not seekable
 _SEEKING = {".blf", ".db", ".mf4"}
+#: formats that cannot hold a CAN FD frame: python-can's TRC writer leaves them out, its CSV
+#: and SQLite layouts have no FD column (a 20-byte frame would read back as classic CAN)
+CLASSIC_ONLY = {".csv", ".trc", ".db"}
 
 
 class ExportError(DamperGatewayError, ValueError):
@@ -125,8 +128,17 @@ def check_not_input(output: str | Path, inputs: Iterable[str | Path]) -> None:
             raise ExportError(f"{output}: is the input {p}; give another output")
 
 
-def _messages(frames: Iterable[Frame], channel: str) -> Iterable[can.Message]:
-    for f in frames:
+def _messages(
+    frames: Iterable[Frame], channel: str, fmt: OutputFormat, output: str | Path
+) -> Iterable[can.Message]:
+    classic = fmt.suffix in CLASSIC_ONLY
+    for n, f in enumerate(frames):
+        if classic and f.is_fd:
+            raise ExportError(
+                f"{output}: frame {n} (0x{f.id:X}, {len(f.data)} bytes) is CAN FD, which "
+                f"{fmt.suffix} cannot hold (python-can's writer would drop it or write it as "
+                "classic CAN): export to .log, .asc, .blf or .mf4"
+            )
         yield can.Message(
             timestamp=f.t,
             arbitration_id=f.id,
@@ -134,6 +146,7 @@ def _messages(frames: Iterable[Frame], channel: str) -> Iterable[can.Message]:
             is_extended_id=f.is_extended,
             is_rx=f.direction == "rx",
             is_fd=f.is_fd,
+            bitrate_switch=f.brs,
             channel=channel,
         )
 
@@ -195,7 +208,7 @@ def export_frames(
 ) -> int:
     """Write ``frames`` (streamed) to ``output`` (a path, or ``-``); returns their number."""
     fmt = fmt or output_format(output)
-    messages = _messages(frames, channel)
+    messages = _messages(frames, channel, fmt, output)
     if str(output) == STDOUT:
         sys.stdout.flush()
         with open(os.dup(sys.stdout.fileno()), "w", encoding="utf-8", newline="") as stream:

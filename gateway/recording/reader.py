@@ -54,6 +54,7 @@ class Frame:
     is_extended: bool = False
     is_fd: bool = False
     wall_t: float | None = None  #: the bus timestamp (``t`` too, unless on the sample clock)
+    brs: bool = False  #: CAN FD bit-rate switch
 
 
 @dataclass(slots=True)
@@ -139,6 +140,12 @@ class RecordingSource:
         self.files = sorted(Path(p) for p in paths)
         if not self.files:
             raise RecordingError("no recording files given")
+        for p in self.files:
+            if p.is_dir():
+                raise RecordingError(
+                    f"{p}: is a directory; give its recording files "
+                    "(damper-gateway fleet searches directories)"
+                )
         self.formats = [input_format(p) for p in self.files]
         for p in self.files:
             if not p.is_file():
@@ -317,6 +324,7 @@ class RecordingSource:
                         bytes(msg.data),
                         msg.is_extended_id,
                         msg.is_fd,
+                        brs=msg.bitrate_switch,
                     )
         except RecordingError:
             raise
@@ -409,6 +417,7 @@ def _event(kind: int, name: str, record: Message) -> Event:
             bool(d.get("is_extended", False)),
             bool(d.get("is_fd", False)),
             record.publish_time / 1e9,
+            bool(d.get("brs", False)),
         )
     if kind == _OBS:
         return Estimate(t, name, d)

@@ -40,6 +40,8 @@ STEP_HEAD = struct.Struct("<dIBBdIBBBBIdd")
 TIMESTAMP = struct.Struct("<d")
 
 F_EXT, F_REMOTE, F_ERROR, F_FD = 1, 2, 4, 8
+#: a CAN FD frame sent with bit-rate switch (its data phase at the data bit rate)
+F_BRS = 16
 
 #: the pipe's size asked for (Linux F_SETPIPE_SZ), and the loop's queue limit
 PIPE_BYTES = 1 << 20
@@ -50,8 +52,16 @@ def record(kind: int, payload: bytes) -> bytes:
     return RECORD.pack(kind, len(payload)) + payload
 
 
-def frame_flags(is_extended: bool, is_remote: bool, is_error: bool, is_fd: bool) -> int:
-    return (F_EXT * is_extended) | (F_REMOTE * is_remote) | (F_ERROR * is_error) | (F_FD * is_fd)
+def frame_flags(
+    is_extended: bool, is_remote: bool, is_error: bool, is_fd: bool, brs: bool = False
+) -> int:
+    return (
+        (F_EXT * is_extended)
+        | (F_REMOTE * is_remote)
+        | (F_ERROR * is_error)
+        | (F_FD * is_fd)
+        | (F_BRS * (is_fd and brs))
+    )
 
 
 def pack_frame(timestamp: float, arbitration_id: int, flags: int, data: bytes) -> bytes:

@@ -266,7 +266,11 @@ def to_bus(rec: RecordingSource | Recording, bus: can.BusABC, *, speed: float = 
             time.sleep(delay)
         bus.send(
             can.Message(
-                arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended, is_fd=f.is_fd
+                arbitration_id=f.id,
+                data=f.data,
+                is_extended_id=f.is_extended,
+                is_fd=f.is_fd,
+                bitrate_switch=f.brs,
             )
         )
         n += 1

@@ -46,6 +46,7 @@ FRAME_SCHEMA = {
         "is_remote": {"type": "boolean"},
         "is_error": {"type": "boolean"},
         "is_fd": {"type": "boolean"},
+        "brs": {"type": "boolean", "description": "CAN FD bit-rate switch (only when set)"},
         "dlc": {"type": "integer"},
         "data": {"type": "string", "contentEncoding": "base64"},
     },
@@ -89,7 +90,9 @@ def frame_prefix(ident: int, flags: int, dlc: int) -> bytes:
     return (
         f'{{"id":{ident},"is_extended":{_bool(flags & pipe.F_EXT)},'
         f'"is_remote":{_bool(flags & pipe.F_REMOTE)},"is_error":{_bool(flags & pipe.F_ERROR)},'
-        f'"is_fd":{_bool(flags & pipe.F_FD)},"dlc":{dlc},"data":"'
+        f'"is_fd":{_bool(flags & pipe.F_FD)},'
+        + ('"brs":true,' if flags & pipe.F_BRS else "")
+        + f'"dlc":{dlc},"data":"'
     ).encode()
 
 

@@ -194,7 +194,11 @@ class McapRecorder(can.Listener, Recorder):
             msg.timestamp,
             msg.arbitration_id,
             pipe.frame_flags(
-                msg.is_extended_id, msg.is_remote_frame, msg.is_error_frame, msg.is_fd
+                msg.is_extended_id,
+                msg.is_remote_frame,
+                msg.is_error_frame,
+                msg.is_fd,
+                msg.bitrate_switch,
             ),
             bytes(msg.data),
         )
@@ -214,11 +218,11 @@ class McapRecorder(can.Listener, Recorder):
         payload = pipe.STEP_HEAD.pack(
             s.rx.timestamp,
             s.rx.arbitration_id,
-            pipe.F_FD * s.rx.is_fd,
+            pipe.F_FD * s.rx.is_fd | pipe.F_BRS * (s.rx.is_fd and s.rx.bitrate_switch),
             len(rxd),
             s.tx.timestamp,
             s.tx.arbitration_id,
-            pipe.F_FD * s.tx.is_fd,
+            pipe.F_FD * s.tx.is_fd | pipe.F_BRS * (s.tx.is_fd and s.tx.bitrate_switch),
             len(txd),
             self.corners[s.corner],
             s.status,
