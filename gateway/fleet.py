@@ -216,7 +216,7 @@ def find_recordings(paths: Iterable[str | Path]) -> list[Path]:
             + ") under "
             + ", ".join(map(str, paths))
         )
-    return sorted(f.resolve() for f in found)
+    return sorted({f.resolve() for f in found})  # one row set per file, however named
 
 
 @dataclass

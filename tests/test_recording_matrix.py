@@ -272,3 +272,17 @@ def test_fd_frames_round_trip_through_the_fd_formats(fd_recording, tmp_path, cap
     got = [(m.arbitration_id, bytes(m.data), m.is_fd, m.bitrate_switch) for m in can.LogReader(out)]
     assert got == want and any(len(d) > 8 for _, d, *_ in got)
     assert all(fd and brs for *_, fd, brs in got)  # the FD bench sends every frame with BRS
+
+
+# --- fleet --------------------------------------------------------------------------------------
+
+
+def test_fleet_takes_each_file_once_however_it_is_named(two_runs, tmp_path):
+    from gateway.fleet import find_recordings
+
+    _, files = two_runs
+    d = files[0].parent
+    (tmp_path / "link.mcap").symlink_to(files[0])
+    (tmp_path / "loop").symlink_to(tmp_path)  # a loop of links is not followed for ever
+    spelled = [files[0], d / ".." / d.name / files[0].name, d, tmp_path]
+    assert find_recordings(spelled) == sorted(f.resolve() for f in files)

@@ -1,6 +1,6 @@
 """``damper-gateway replay FILE …``: re-run the observer, or replay onto a bus.
 
-Exit status: 0 every force frame identical, 1 some differ (or none to compare), 2 an error.
+Exit status: 0 every force frame identical, 3 some differ (or none to compare), 2 an error.
 """
 
 from __future__ import annotations

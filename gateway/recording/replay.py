@@ -217,6 +217,8 @@ def rerun(
 def format_result(r: ReplayResult, observer: ObserverFile) -> str:
     obs = f"(observer {observer.method} {observer.sha256[:12]})"
     notes = []
+    if r.restarts:
+        notes.append(f"{r.restarts + 1} runs of the gateway, each re-run from a fresh start")
     if r.status_differs:
         notes.append(f"{r.status_differs} with another status (timeouts follow the run's clock)")
     if r.truncated and r.produced_only:
