@@ -92,7 +92,7 @@ def _review(path: Path) -> tuple[dict, dict[str, dict]]:
     from gateway.recording.reader import RecordingSource
     from gateway.recording.review import Review
 
-    src = RecordingSource([path], desc="fleet")
+    src = RecordingSource([path], desc="fleet", bar=False)  # the fleet's bar counts files
     review = Review(src, src.codec()).run()
     summary = review.summary()
     summary["observer_method"] = src.info.get("observer_method")

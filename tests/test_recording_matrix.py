@@ -286,3 +286,15 @@ def test_fleet_takes_each_file_once_however_it_is_named(two_runs, tmp_path):
     (tmp_path / "loop").symlink_to(tmp_path)  # a loop of links is not followed for ever
     spelled = [files[0], d / ".." / d.name / files[0].name, d, tmp_path]
     assert find_recordings(spelled) == sorted(f.resolve() for f in files)
+
+
+def test_fleet_draws_one_bar_not_one_per_recording(two_runs, monkeypatch, capsys):
+    import gateway.progress
+    from gateway.fleet import review_fleet
+
+    _, files = two_runs
+    monkeypatch.setattr(gateway.progress, "enabled", lambda: True)  # as on a terminal
+    result = review_fleet([files[0].parent], workers=0)
+    err = capsys.readouterr().err
+    assert len(result.rows) == 2 and "fleet:" in err
+    assert "\x1b[A" not in err  # no nested bar (one a recording) moving the cursor up

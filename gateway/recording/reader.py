@@ -14,6 +14,7 @@ reported with the offset. A file that is not MCAP, or whose content is corrupt, 
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 from collections.abc import Iterable, Iterator
@@ -128,6 +129,13 @@ class CountingReader:
         return True
 
 
+class _NoBar:
+    """A progress bar that draws nothing (``RecordingSource(bar=False)``)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+
 class RecordingSource:
     """One run's files (sorted by name: rotation order), read as a stream.
 
@@ -136,7 +144,11 @@ class RecordingSource:
     the file), which pairs each force frame with the frames that led to it.
     """
 
-    def __init__(self, paths: Iterable[str | Path], *, desc: str = "reading") -> None:
+    def __init__(
+        self, paths: Iterable[str | Path], *, desc: str = "reading", bar: bool = True
+    ) -> None:
+        """``desc`` names the progress bar; ``bar=False`` draws none (a caller with a bar
+        of its own, as ``fleet`` over many files)."""
         self.files = sorted(Path(p) for p in paths)
         if not self.files:
             raise RecordingError("no recording files given")
@@ -152,6 +164,7 @@ class RecordingSource:
                 why = "no such file" if not p.exists() else "not a regular file"
                 raise RecordingError(f"{p}: cannot read: {why}")
         self.desc = desc
+        self.bar = bar
         self.attachments: dict[str, bytes] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.unfinished: list[str] = []
@@ -280,7 +293,11 @@ class RecordingSource:
         self.unfinished.clear()
         self.sessions, self._session = 0, None
         total = sum(p.stat().st_size for p in self.files)
-        with progress(total=total, desc=self.desc, unit="B", unit_scale=True) as bar:
+        with (
+            progress(total=total, desc=self.desc, unit="B", unit_scale=True)
+            if self.bar
+            else contextlib.nullcontext(_NoBar())
+        ) as bar:
             for path, fmt in zip(self.files, self.formats, strict=False):
                 self.current = path
                 if fmt == ".mcap":
