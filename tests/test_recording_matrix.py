@@ -298,3 +298,27 @@ def test_fleet_draws_one_bar_not_one_per_recording(two_runs, monkeypatch, capsys
     err = capsys.readouterr().err
     assert len(result.rows) == 2 and "fleet:" in err
     assert "\x1b[A" not in err  # no nested bar (one a recording) moving the cursor up
+
+
+# --- files that end before their first record ---------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "size, why",
+    [
+        (0, "at offset 0: the file is empty"),
+        (5, "at offset 5: the file ends there, inside its magic"),
+        (8, "at offset 8: the file ends there, inside its header"),
+        (30, "at offset 30: the file ends there, inside its header"),
+    ],
+)
+@pytest.mark.parametrize("command", ["review", "replay", "export", "recover"])
+def test_a_file_cut_before_its_first_record_says_so(two_runs, tmp_path, capsys, size, why, command):
+    _, files = two_runs
+    path = tmp_path / "short.mcap"
+    path.write_bytes(files[0].read_bytes()[:size])
+    extra = ["-o", str(tmp_path / "x.log")] if command == "export" else []
+    assert main([command, str(path), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: not an MCAP file ({why}")
+    assert err.count("\n") == 1 and sorted(p.name for p in tmp_path.iterdir()) == ["short.mcap"]

@@ -17,6 +17,7 @@ import base64
 import contextlib
 import json
 import math
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,6 +106,29 @@ def input_format(path: Path) -> str:
             f"(expected {', '.join(input_formats())})"
         )
     return suffix
+
+
+def error_name(err: BaseException) -> str:
+    """The exception's name, with its module where the bare name says little
+    (``struct.error``, ``zstandard.ZstdError``)."""
+    cls = type(err)
+    mod = cls.__module__
+    return (
+        cls.__name__ if mod in ("builtins",) or mod.startswith("mcap") else f"{mod}.{cls.__name__}"
+    )
+
+
+def not_mcap(path: Path, offset: int, size: int, err: BaseException) -> RecordingError:
+    """The error for a file that fails before its first record: empty, cut inside its magic
+    or header (a writer that had not flushed), or not MCAP at all."""
+    if size == 0:
+        why = "the file is empty"
+    elif offset >= size:
+        part = "magic" if size < 8 else "header"
+        why = f"the file ends there, inside its {part}: cut short before any record"
+    else:
+        why = f"{error_name(err)}: {err}"
+    return RecordingError(f"{path}: not an MCAP file (at offset {offset}: {why})")
 
 
 class CountingReader:
@@ -268,10 +292,8 @@ class RecordingSource:
                     self._keep(record)
             except Exception as err:  # mcap, struct and zstd errors alike
                 if counting.offset <= 8:
-                    raise RecordingError(
-                        f"{path}: not an MCAP file (at offset {counting.offset}: "
-                        f"{type(err).__name__}: {err})"
-                    ) from None
+                    size = os.fstat(fh.fileno()).st_size
+                    raise not_mcap(path, counting.offset, size, err) from None
 
     def _keep(self, record: Any) -> None:
         if isinstance(record, Attachment):
@@ -389,13 +411,10 @@ class RecordingSource:
                 raise
             except Exception as err:  # mcap, struct, zstd and JSON errors alike
                 if last_good == 0:
-                    raise RecordingError(
-                        f"{path}: not an MCAP file (at offset {counting.offset}: "
-                        f"{type(err).__name__}: {err})"
-                    ) from None
+                    raise not_mcap(path, counting.offset, size, err) from None
                 if counting.offset < size:  # it failed with data left: damaged, not cut short
                     raise RecordingError(
-                        f"{path}: corrupt at offset {last_good}: {type(err).__name__}: {err}"
+                        f"{path}: corrupt at offset {last_good}: {error_name(err)}: {err}"
                     ) from None
                 self.unfinished.append(
                     f"{path}: unfinished (the writer did not finish it): data ends inside a "

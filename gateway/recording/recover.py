@@ -38,7 +38,13 @@ from gateway import __version__
 from gateway.fsutil import check_output_path, is_stdio
 from gateway.progress import progress
 from gateway.recording.export import exclusive_temporary
-from gateway.recording.reader import RECORD_SIZE_LIMIT, CountingReader, RecordingError
+from gateway.recording.reader import (
+    RECORD_SIZE_LIMIT,
+    CountingReader,
+    RecordingError,
+    error_name,
+    not_mcap,
+)
 
 _CHUNK_HEAD = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
 
@@ -247,9 +253,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
                     last_good = counting.offset
             except Exception as err:  # the end of the data, inside a record
                 if last_good == 0:
-                    raise RecordingError(
-                        f"{path}: not an MCAP file ({type(err).__name__}: {err})"
-                    ) from None
+                    raise not_mcap(path, counting.offset, size, err) from None
                 fh.seek(last_good)
                 tail = fh.read(min(size - last_good, RECORD_SIZE_LIMIT))
                 for r in _partial_chunk(tail):
@@ -257,7 +261,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
                 result.bytes_lost = size - last_good
                 result.notes.append(
                     f"{path}: data ends inside a record at offset {last_good} "
-                    f"({type(err).__name__}); {result.from_partial_chunk} "
+                    f"({error_name(err)}); {result.from_partial_chunk} "
                     "message(s) saved from the part of it on disk"
                 )
             copier.start(None)
