@@ -145,9 +145,13 @@ def review_path(path: str) -> list[Row]:
         "file_bytes": size,
     }
     if not summary["corners"]:
-        return [
-            {**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}
-        ]
+        why = (
+            "cut short before its first sample (unfinished)"
+            if summary["unfinished"]
+            else "no corner of the gateway in it (no /observer/<corner> channel, no frames "
+            "of a corner's DBC messages): a recording of something else?"
+        )
+        return [{**common, "corner": "", "error": f"{path}: {why}"}]
     rows = []
     for corner, c in summary["corners"].items():
         counters = summary["counters"].get(corner, {})

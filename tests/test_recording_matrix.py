@@ -322,3 +322,22 @@ def test_a_file_cut_before_its_first_record_says_so(two_runs, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert err.startswith(f"error: {path}: not an MCAP file ({why}")
     assert err.count("\n") == 1 and sorted(p.name for p in tmp_path.iterdir()) == ["short.mcap"]
+
+
+def test_fleet_rows_say_why_a_file_has_no_corner(two_runs, tmp_path):
+    from gateway.fleet import review_fleet
+
+    _, files = two_runs
+    data = files[0].read_bytes()
+    with open(files[0], "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    att = max(summary.attachment_indexes, key=lambda a: a.length)
+    (tmp_path / "cut.mcap").write_bytes(data[: att.offset + att.length // 2])
+    _foreign(tmp_path / "other.mcap", 5)
+    shutil_copy = tmp_path / "good.mcap"
+    shutil_copy.write_bytes(data)
+    result = review_fleet([tmp_path], workers=0)
+    why = {Path(r["path"]).name: r["error"] for r in result.rows}
+    assert "cut short before its first sample" in why["cut.mcap"]
+    assert "no corner of the gateway in it" in why["other.mcap"]
+    assert not why["good.mcap"] and len(result.rows) == 3
