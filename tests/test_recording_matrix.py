@@ -126,8 +126,10 @@ def test_recover_never_replaces_a_fifo_or_a_device(cut, tmp_path, capsys):
         (".", "it is a directory"),
     ],
 )
-def test_recover_output_refused_before_any_work(cut, tmp_path, capsys, output, expected):
-    os.chdir(tmp_path)
+def test_recover_output_refused_before_any_work(
+    cut, tmp_path, capsys, monkeypatch, output, expected
+):
+    monkeypatch.chdir(tmp_path)
     assert main(["recover", str(cut), "-o", output]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and expected in err and err.count("\n") == 1
