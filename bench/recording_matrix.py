@@ -157,9 +157,14 @@ def recovered_check(src: Path, out: Path) -> Callable[[subprocess.CompletedProce
 
 
 def export_check(out: Path, n: int) -> Callable[[subprocess.CompletedProcess], str | None]:
+    """Every frame read back by python-can, CAN FD frames with their flags."""
+
     def check(_: subprocess.CompletedProcess) -> str | None:
-        got = sum(1 for _ in can.LogReader(out))
-        return None if got == n else f"{got} frames read back, {n} recorded"
+        msgs = list(can.LogReader(out))
+        if len(msgs) != n:
+            return f"{len(msgs)} frames read back, {n} recorded"
+        lost = [m for m in msgs if len(m.data) > 8 and not (m.is_fd and m.bitrate_switch)]
+        return f"{len(lost)} CAN FD frames read back without FD/BRS" if lost else None
 
     return check
 
@@ -278,6 +283,11 @@ def main() -> int:
             )
         )
         cases.append(Case(f"review {ext} export", ["review", str(target), "--json"], 0))
+    n_fd = len(frames_of([fd]))
+    for ext, want in ((".log", 0), (".blf", 0), (".asc", 0), (".trc", 2), (".csv", 2), (".db", 2)):
+        target = out / f"fd{ext}"
+        check = export_check(target, n_fd) if want == 0 else None
+        cases.append(Case(f"export FD {ext}", ["export", str(fd), "-o", str(target)], want, check))
     for name in cuts:
         f = bad / name
         damaged = name in ("empty.mcap", "text.mcap", "magic.mcap", "cut-header.mcap")

@@ -343,3 +343,22 @@ def test_fleet_rows_say_why_a_file_has_no_corner(two_runs, tmp_path):
     assert "cut short before its first sample" in why["cut.mcap"]
     assert "no corner of the gateway in it" in why["other.mcap"]
     assert not why["good.mcap"] and len(result.rows) == 3
+
+
+def test_the_mcap_library_decodes_every_message_through_a_json_decoder(two_runs):
+    from mcap.decoder import DecoderFactory
+
+    class Json(DecoderFactory):
+        def decoder_for(self, message_encoding, schema):
+            ok = message_encoding == "json" and schema is not None
+            return json.loads if ok and schema.encoding == "jsonschema" else None
+
+    _, files = two_runs
+    with open(files[1], "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[Json()])
+        topics = {}
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            assert isinstance(decoded, dict) and message.log_time > 0
+    (rx,) = [t for t in topics if t.startswith("/can/") and t.endswith("/rx")]
+    assert topics["/observer/RL"] == 901 and topics[rx] > 901
