@@ -362,3 +362,17 @@ def test_the_mcap_library_decodes_every_message_through_a_json_decoder(two_runs)
             assert isinstance(decoded, dict) and message.log_time > 0
     (rx,) = [t for t in topics if t.startswith("/can/") and t.endswith("/rx")]
     assert topics["/observer/RL"] == 901 and topics[rx] > 901
+
+
+def test_a_rotated_run_replays_whole_and_a_later_part_alone_says_why_it_differs(tmp_path, capsys):
+    sc = replace(load_scenario("iso-c"), duration_s=1.5)
+    run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path, record_rotate_mb=0.7))
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) >= 2
+    assert main(["replay", *map(str, files), "--json"]) == 0
+    r = _json(capsys)
+    assert r["all_identical"] and r["restarts"] == 0 and r["compared"] == 1501
+    assert r["first_part"] == "0"
+    main(["replay", str(files[1])])
+    out = capsys.readouterr().out
+    assert "part 1 of its run, without the run's first file" in out

@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
                     "observer_method": obs.method,
                     "observer_sha256": obs.sha256,
                     "unfinished": src.unfinished,
+                    "first_part": src.info.get("part"),
                 },
                 indent=1,
             )
@@ -88,5 +89,12 @@ def run(args: argparse.Namespace) -> int:
     else:
         for note in src.unfinished:
             print(f"warning: {note}")
+        part = src.info.get("part")
+        if part not in (None, "0"):
+            print(
+                f"warning: {src.files[0]}: part {part} of its run, without the run's first "
+                "file: the re-run starts there from the observer's initial state, so the "
+                "first force frames differ"
+            )
         print(format_result(r, obs))
     return 0 if r.all_identical else EXIT_DIFFER
