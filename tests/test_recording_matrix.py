@@ -9,7 +9,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import jsonschema
+import jsonschema  # type: ignore[import-untyped]
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -163,8 +163,9 @@ def test_every_message_is_valid_against_its_schema_and_in_time_order(two_runs):
         assert {c.message_encoding for c in summary.channels.values()} == {"json"}
         last: dict[int, int] = {}
         n = 0
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            errors = list(validators[schema.id].iter_errors(json.loads(message.data)))
+        for sch, channel, message in reader.iter_messages(log_time_order=False):
+            assert sch is not None
+            errors = list(validators[sch.id].iter_errors(json.loads(message.data)))
             assert not errors, (channel.topic, errors[0].message)
             assert message.log_time >= last.get(channel.id, 0), channel.topic
             assert message.publish_time > 0
@@ -333,6 +334,7 @@ def test_fleet_rows_say_why_a_file_has_no_corner(two_runs, tmp_path):
     data = files[0].read_bytes()
     with open(files[0], "rb") as fh:
         summary = make_reader(fh).get_summary()
+    assert summary is not None
     att = max(summary.attachment_indexes, key=lambda a: a.length)
     (tmp_path / "cut.mcap").write_bytes(data[: att.offset + att.length // 2])
     _foreign(tmp_path / "other.mcap", 5)
@@ -356,7 +358,7 @@ def test_the_mcap_library_decodes_every_message_through_a_json_decoder(two_runs)
     _, files = two_runs
     with open(files[1], "rb") as fh:
         reader = make_reader(fh, decoder_factories=[Json()])
-        topics = {}
+        topics: dict[str, int] = {}
         for _, channel, message, decoded in reader.iter_decoded_messages():
             topics[channel.topic] = topics.get(channel.topic, 0) + 1
             assert isinstance(decoded, dict) and message.log_time > 0
