@@ -92,7 +92,7 @@ def _review(path: Path) -> tuple[dict, dict[str, dict]]:
     from gateway.recording.reader import RecordingSource
     from gateway.recording.review import Review
 
-    src = RecordingSource([path], desc="fleet")
+    src = RecordingSource([path], desc="fleet", bar=False)  # the fleet's bar counts files
     review = Review(src, src.codec()).run()
     summary = review.summary()
     summary["observer_method"] = src.info.get("observer_method")
@@ -145,9 +145,13 @@ def review_path(path: str) -> list[Row]:
         "file_bytes": size,
     }
     if not summary["corners"]:
-        return [
-            {**common, "corner": "", "error": f"{path}: no observer channel (/observer/<corner>)"}
-        ]
+        why = (
+            "cut short before its first sample (unfinished)"
+            if summary["unfinished"]
+            else "no corner of the gateway in it (no /observer/<corner> channel, no frames "
+            "of a corner's DBC messages): a recording of something else?"
+        )
+        return [{**common, "corner": "", "error": f"{path}: {why}"}]
     rows = []
     for corner, c in summary["corners"].items():
         counters = summary["counters"].get(corner, {})
@@ -216,7 +220,7 @@ def find_recordings(paths: Iterable[str | Path]) -> list[Path]:
             + ") under "
             + ", ".join(map(str, paths))
         )
-    return sorted(f.resolve() for f in found)
+    return sorted({f.resolve() for f in found})  # one row set per file, however named
 
 
 @dataclass

@@ -14,8 +14,10 @@ reported with the offset. A file that is not MCAP, or whose content is corrupt, 
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +56,7 @@ class Frame:
     is_extended: bool = False
     is_fd: bool = False
     wall_t: float | None = None  #: the bus timestamp (``t`` too, unless on the sample clock)
+    brs: bool = False  #: CAN FD bit-rate switch
 
 
 @dataclass(slots=True)
@@ -69,7 +72,17 @@ class Counters:
     record: dict[str, Any]
 
 
-Event = Frame | Estimate | Counters
+@dataclass(slots=True)
+class Restart:
+    """The file that follows is another run of the gateway (its metadata names another
+    session than the file before): the observers, counters, E2E counters and the sample
+    clock start again there. A rotation continues the same session."""
+
+    path: Path
+    session: str
+
+
+Event = Frame | Estimate | Counters | Restart
 
 
 def input_formats() -> list[str]:
@@ -95,6 +108,29 @@ def input_format(path: Path) -> str:
     return suffix
 
 
+def error_name(err: BaseException) -> str:
+    """The exception's name, with its module where the bare name says little
+    (``struct.error``, ``zstandard.ZstdError``)."""
+    cls = type(err)
+    mod = cls.__module__
+    return (
+        cls.__name__ if mod in ("builtins",) or mod.startswith("mcap") else f"{mod}.{cls.__name__}"
+    )
+
+
+def not_mcap(path: Path, offset: int, size: int, err: BaseException) -> RecordingError:
+    """The error for a file that fails before its first record: empty, cut inside its magic
+    or header (a writer that had not flushed), or not MCAP at all."""
+    if size == 0:
+        why = "the file is empty"
+    elif offset >= size:
+        part = "magic" if size < 8 else "header"
+        why = f"the file ends there, inside its {part}: cut short before any record"
+    else:
+        why = f"{error_name(err)}: {err}"
+    return RecordingError(f"{path}: not an MCAP file (at offset {offset}: {why})")
+
+
 class CountingReader:
     """A file wrapper that knows its offset even when a read fails half-way.
 
@@ -117,6 +153,13 @@ class CountingReader:
         return True
 
 
+class _NoBar:
+    """A progress bar that draws nothing (``RecordingSource(bar=False)``)."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+
 class RecordingSource:
     """One run's files (sorted by name: rotation order), read as a stream.
 
@@ -125,21 +168,34 @@ class RecordingSource:
     the file), which pairs each force frame with the frames that led to it.
     """
 
-    def __init__(self, paths: Iterable[str | Path], *, desc: str = "reading") -> None:
+    def __init__(
+        self, paths: Iterable[str | Path], *, desc: str = "reading", bar: bool = True
+    ) -> None:
+        """``desc`` names the progress bar; ``bar=False`` draws none (a caller with a bar
+        of its own, as ``fleet`` over many files)."""
         self.files = sorted(Path(p) for p in paths)
         if not self.files:
             raise RecordingError("no recording files given")
+        for p in self.files:
+            if p.is_dir():
+                raise RecordingError(
+                    f"{p}: is a directory; give its recording files "
+                    "(damper-gateway fleet searches directories)"
+                )
         self.formats = [input_format(p) for p in self.files]
         for p in self.files:
             if not p.is_file():
                 why = "no such file" if not p.exists() else "not a regular file"
                 raise RecordingError(f"{p}: cannot read: {why}")
         self.desc = desc
+        self.bar = bar
         self.attachments: dict[str, bytes] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.unfinished: list[str] = []
         self.channel = "can0"
         self.current: Path = self.files[0]
+        self.sessions = 0  #: runs of the gateway among the files read (1 + restarts)
+        self._session: str | None = None
         if self.formats[0] == ".mcap":
             self._read_header(self.files[0])
 
@@ -236,10 +292,8 @@ class RecordingSource:
                     self._keep(record)
             except Exception as err:  # mcap, struct and zstd errors alike
                 if counting.offset <= 8:
-                    raise RecordingError(
-                        f"{path}: not an MCAP file (at offset {counting.offset}: "
-                        f"{type(err).__name__}: {err})"
-                    ) from None
+                    size = os.fstat(fh.fileno()).st_size
+                    raise not_mcap(path, counting.offset, size, err) from None
 
     def _keep(self, record: Any) -> None:
         if isinstance(record, Attachment):
@@ -259,8 +313,13 @@ class RecordingSource:
     def events(self) -> Iterator[Event]:
         """Every frame, estimate and counters record, in file order."""
         self.unfinished.clear()
+        self.sessions, self._session = 0, None
         total = sum(p.stat().st_size for p in self.files)
-        with progress(total=total, desc=self.desc, unit="B", unit_scale=True) as bar:
+        with (
+            progress(total=total, desc=self.desc, unit="B", unit_scale=True)
+            if self.bar
+            else contextlib.nullcontext(_NoBar())
+        ) as bar:
             for path, fmt in zip(self.files, self.formats, strict=False):
                 self.current = path
                 if fmt == ".mcap":
@@ -273,6 +332,17 @@ class RecordingSource:
         for e in self.events():
             if type(e) is Frame:
                 yield e
+
+    def _new_session(self, path: Path, session: str | None) -> Restart | None:
+        """Count the file's session; a :class:`Restart` when it is not the previous file's
+        (a file without one, as written before sessions were recorded, continues)."""
+        if session is None or session == self._session:
+            self.sessions = max(self.sessions, 1)
+            return None
+        first = self._session is None
+        self._session = session
+        self.sessions += 1
+        return None if first else Restart(path, session)
 
     def _trace_events(self, path: Path) -> Iterator[Frame]:
         try:
@@ -293,6 +363,7 @@ class RecordingSource:
                         bytes(msg.data),
                         msg.is_extended_id,
                         msg.is_fd,
+                        brs=msg.bitrate_switch,
                     )
         except RecordingError:
             raise
@@ -327,6 +398,12 @@ class RecordingSource:
                         channels[record.id] = _classify(record.topic, rx_tx)
                     else:
                         self._keep(record)
+                        if isinstance(record, Metadata) and record.name == "damper-gateway":
+                            restart = self._new_session(path, record.metadata.get("session"))
+                            if restart is not None:
+                                last_good = counting.offset
+                                yield restart
+                                continue
                     last_good = counting.offset
             except GeneratorExit:
                 raise
@@ -334,13 +411,10 @@ class RecordingSource:
                 raise
             except Exception as err:  # mcap, struct, zstd and JSON errors alike
                 if last_good == 0:
-                    raise RecordingError(
-                        f"{path}: not an MCAP file (at offset {counting.offset}: "
-                        f"{type(err).__name__}: {err})"
-                    ) from None
+                    raise not_mcap(path, counting.offset, size, err) from None
                 if counting.offset < size:  # it failed with data left: damaged, not cut short
                     raise RecordingError(
-                        f"{path}: corrupt at offset {last_good}: {type(err).__name__}: {err}"
+                        f"{path}: corrupt at offset {last_good}: {error_name(err)}: {err}"
                     ) from None
                 self.unfinished.append(
                     f"{path}: unfinished (the writer did not finish it): data ends inside a "
@@ -379,6 +453,7 @@ def _event(kind: int, name: str, record: Message) -> Event:
             bool(d.get("is_extended", False)),
             bool(d.get("is_fd", False)),
             record.publish_time / 1e9,
+            bool(d.get("brs", False)),
         )
     if kind == _OBS:
         return Estimate(t, name, d)
