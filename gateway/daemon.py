@@ -63,6 +63,7 @@ class Counters:
     unexpected: int = 0
     lost: int = 0
     duty_lost: int = 0
+    duty_range: int = 0  #: duty-cycle frames with a value beyond the DBC's range, refused
     restarts: int = 0
     bridged: int = 0
     interpolated: int = 0
@@ -74,6 +75,9 @@ class Counters:
     resets: int = 0
     errors: int = 0
     send_errors: int = 0
+    recv_errors: int = 0
+    untimed: int = 0  #: frames without a usable receive timestamp (None, NaN, ±inf)
+    clock_back: int = 0  #: receive timestamps went back: judged by the counters for a while
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -128,6 +132,12 @@ TICK_S = 0.001
 #: the recorder hands its records to the writer this often (one write for all of them):
 #: a daemon killed loses at most this much of the recording, the writer keeps the rest
 RECORD_FLUSH_S = 0.01
+#: this many accelerometer frames in a row rejected with a receive timestamp not after the
+#: last accepted frame's (a clock stepped back, frozen timestamps): the arrival times are
+#: not trusted until they are regular again (``SequenceMonitor.distrust_timing``)
+CLOCK_BACK_FRAMES = 3
+#: receives failing this long: the bus is closed and opened again, as often as this
+REOPEN_AFTER_S = 1.0
 #: an observer state beyond this (m, m/s, N) is diverged: reset
 STATE_BOUND = 1e4
 #: the plausible damper force: |F| ≤ fc + c0·V + k0·X with these V (m/s) and X (m)
@@ -189,6 +199,10 @@ class Corner:
         self._m = cast("memoryview[float]", C.data)  # the same values, as floats
         C[_fastpath.STATE_BOUND] = STATE_BOUND
         self.u = 0.0
+        duty = self.duty.message.get_signal_by_name(DUTY_SIGNALS[0])
+        # the duty cycle's range: the DBC's, within the observer's certified [0, 1]
+        self._duty_lo = 0.0 if duty.minimum is None else max(0.0, float(duty.minimum))
+        self._duty_hi = 1.0 if duty.maximum is None else min(1.0, float(duty.maximum))
         self.last_duty = None
         self.last_accel: float | None = None
         self.last_stale_sent = 0.0
@@ -221,6 +235,7 @@ class Corner:
         self.health_counter = 0
         self._repair: tuple | None = None  # the state before a one-sample bridge
         self._rejected: tuple[float, float] | None = None  # the values of a late frame
+        self._behind = 0  # frames rejected in a row with a timestamp not after the last's
         self._plain = True  # nothing held in Python the compiled path does not see
         self._accel_length = self.accel.length
         self._force_id, self._force_fd = self.force.frame_id, self.force.fd
@@ -308,12 +323,34 @@ class Corner:
         name = _REJECT_COUNTER[status]
         setattr(self.counters, name, getattr(self.counters, name) + 1)
 
+    def _untimed(self, seq: SequenceMonitor, timestamp: object) -> float:
+        """A receive timestamp that is not a float: an int as it is; None, NaN, ±inf:
+        the frame judged by its counter alone (``SequenceMonitor.stamp``), counted."""
+        t = seq.stamp(timestamp)
+        if not (isinstance(timestamp, (int, float)) and math.isfinite(timestamp)):
+            self.counters.untimed += 1
+            if self.counters.untimed in (1, 10, 100, 1000) or self.counters.untimed % 10000 == 0:
+                log.warning(
+                    "corner %s: frame 0x%X without a usable receive timestamp (%r, %d so "
+                    "far): judged by its counter alone",
+                    self.corner,
+                    seq.codec.frame_id,
+                    timestamp,
+                    self.counters.untimed,
+                )
+        return t
+
     def on_duty(self, data: bytes | bytearray, now: float, timestamp: float = 0.0) -> None:
+        if timestamp.__class__ is not float or timestamp - timestamp != 0.0:
+            timestamp = self._untimed(self.duty_seq, timestamp)
         r = self._unpack_duty(data)
         if r is None:
             self._reject(self.duty.verify(data)[0])
             return
-        status, lost = self.duty_seq.order(r[0], timestamp)
+        seq = self.duty_seq
+        if seq.last is not None and timestamp - seq.last_t > self._duty_timeout_s_v:
+            seq.reset()  # after a silence the counter relates to nothing: a new sequence
+        status, lost = seq.order(r[0], timestamp)
         if status is not _E2E_OK:
             if status is _E2E_LOST:
                 self.counters.duty_lost += lost
@@ -324,9 +361,30 @@ class Corner:
                 self._reject(status)
                 return
         u = r[1]
-        self.u = min(max(u, 0.0), 1.0) if math.isfinite(u) else self.u
+        if not self._duty_lo <= u <= self._duty_hi:  # beyond the DBC's range: not a duty cycle
+            self._duty_out_of_range(u)
+            return
+        self.u = min(max(u, 0.0), 1.0)
         self.last_duty = now
         self.counters.duty += 1
+
+    def _duty_out_of_range(self, u: float) -> None:
+        """A duty-cycle frame whose value is beyond the DBC's range (its protection valid):
+        refused, the last duty cycle held (``DEGRADED`` once none came for the timeout)."""
+        c = self.counters
+        c.duty_range += 1
+        if c.duty_range in (1, 10, 100, 1000) or c.duty_range % 10000 == 0:
+            log.warning(
+                "corner %s: %s (0x%X) DutyCycle = %g beyond the DBC's [%g, %g] (%d so far): "
+                "refused, the last duty cycle held",
+                self.corner,
+                self.duty.name,
+                self.duty.frame_id,
+                u,
+                self._duty_lo,
+                self._duty_hi,
+                c.duty_range,
+            )
 
     def on_accel(
         self, data: bytes | bytearray, now: float, timestamp: float = 0.0
@@ -335,6 +393,8 @@ class Corner:
 
         A plain frame (``gateway.fastpath``) goes through the compiled check and step, the
         observer's hooks, the compiled encode; any other through :meth:`_on_accel`."""
+        if timestamp.__class__ is not float or timestamp - timestamp != 0.0:
+            timestamp = self._untimed(self.accel_seq, timestamp)
         check_step = self._check_step
         if check_step is None:  # no compiled path here
             return self._on_accel_python(data, now, timestamp)
@@ -400,7 +460,12 @@ class Corner:
         """Nothing held in Python that the compiled path does not see: no repair or late
         frame held, no bridging after a gap."""
         gain = self.loss_gain
-        return self._repair is None and self._rejected is None and (gain is None or not gain.active)
+        return (
+            self._repair is None
+            and self._rejected is None
+            and self._behind == 0
+            and (gain is None or not gain.active)
+        )
 
     def _on_accel_python(
         self, data: bytes | bytearray, now: float, timestamp: float
@@ -412,6 +477,10 @@ class Corner:
             return None
         counter, zs, zus = r
         status, lost = self.accel_seq.order(counter, timestamp)
+        if status is not _E2E_OK and not status.accepted:
+            status, lost = self._clock_back(status, lost, counter, timestamp)
+        else:
+            self._behind = 0
         if status is not _E2E_OK:
             self._keep_snapshot()  # a late frame's repair, a gap's bridge: the state moves
             if status is not _E2E_LOST and status is not _E2E_RESTART:
@@ -464,6 +533,37 @@ class Corner:
             self._keep_snapshot()
             force = self._faulted(was_faulted)
         return self._conclude(force, faulted, now)
+
+    def _clock_back(
+        self, status: E2EStatus, lost: int, counter: int, timestamp: float
+    ) -> tuple[E2EStatus, int]:
+        """A frame the sequence rejected (early, late, repeated): if it is the
+        ``CLOCK_BACK_FRAMES``-th in a row whose receive timestamp is not after the last
+        accepted frame's, the timestamps went back or froze (a clock stepped, an interface
+        that stopped timestamping), not the sender: the arrival times are distrusted and
+        the frame judged again by its counter."""
+        seq = self.accel_seq
+        if not timestamp <= seq.last_t:
+            self._behind = 0
+            return status, lost
+        self._behind += 1
+        if self._behind < CLOCK_BACK_FRAMES:
+            return status, lost
+        self._behind = 0
+        self.counters.clock_back += 1
+        if self.counters.clock_back in (1, 10, 100) or self.counters.clock_back % 1000 == 0:
+            log.warning(
+                "corner %s: receive timestamps of 0x%X went back (%d frames in a row at "
+                "or before %.6f s, %d times so far): judged by their counters until the "
+                "timing is regular again",
+                self.corner,
+                self.accel.frame_id,
+                CLOCK_BACK_FRAMES,
+                seq.last_t,
+                self.counters.clock_back,
+            )
+        seq.distrust_timing()
+        return seq.order(counter, timestamp)
 
     def _conclude(self, force: float, faulted: bool, now: float) -> can.Message:
         """A sample's end, after its step (or the model's): the divergence check, the
@@ -662,6 +762,7 @@ class Corner:
         self.accel_seq.reset()
         self.duty_seq.reset()
         self.sensor.reset()
+        self._behind = 0
         self._plain = self._repair is None and self._rejected is None  # the gain was reset
 
     def health(self) -> dict[str, float]:
@@ -784,6 +885,8 @@ class Gateway:
         self._stop = threading.Event()
         self.ready = threading.Event()
         self._bus_down = False  # the last receive failed
+        self._reopen_at = 0.0  # monotonic time of the next reopening while it fails
+        self._reopen_failed = False  # the last reopening failed (said once)
         self._started: float | None = None  # monotonic time the loop started
         self._link_was_up: bool | None = None  # SocketCAN link state, last seen
 
@@ -839,14 +942,14 @@ class Gateway:
         assert self.bus is not None, "send before open()"
         try:
             self.bus.send(msg, timeout=0.001)
-        except can.CanError as err:
+        except (can.CanError, OSError) as err:  # a full queue, an interface gone
             self._send_failed(loop, err)
             return
         loop.counters.sent += 1
         if self._stamp_sent:
             msg.timestamp = time.time()
 
-    def _send_failed(self, loop: Corner, err: can.CanError) -> None:
+    def _send_failed(self, loop: Corner, err: Exception) -> None:
         loop.counters.send_errors += 1
         if loop.counters.send_errors in (1, 10, 100, 1000):
             log.warning(
@@ -858,12 +961,7 @@ class Gateway:
 
     def open(self) -> None:
         self._realtime()
-        self.bus = self.config.bus.open(can_filters=self.can_filters)
-        if type(self.bus)._apply_filters is can.BusABC._apply_filters:
-            # python-can filters this interface's frames in Python, each against every
-            # filter in turn (BusABC._matches_filters): the loop's dispatch by ID does the
-            # same for one dict lookup. Kernel and hardware filters (SocketCAN, …) stay.
-            self.bus.set_filters(None)
+        self.bus = self._open_bus()
         log.info(
             "bus %s:%s open, corners %s, observer %s (%s)",
             self.config.bus.interface,
@@ -872,6 +970,15 @@ class Gateway:
             self.observer_file.method,
             self.observer_file.sha256[:12],
         )
+
+    def _open_bus(self) -> can.BusABC:
+        bus = self.config.bus.open(can_filters=self.can_filters)
+        if type(bus)._apply_filters is can.BusABC._apply_filters:
+            # python-can filters this interface's frames in Python, each against every
+            # filter in turn (BusABC._matches_filters): the loop's dispatch by ID does the
+            # same for one dict lookup. Kernel and hardware filters (SocketCAN, …) stay.
+            bus.set_filters(None)
+        return bus
 
     def _realtime(self) -> None:
         prio = self.config.realtime_priority
@@ -966,18 +1073,51 @@ class Gateway:
             )
         return "; ".join(parts)
 
-    def _recv_failed(self, err: can.CanError, timeout: float) -> None:
-        """A receive failed: the bus is down (an interface going down and up again); said
-        once, then a pause before the next try."""
+    def _recv_failed(self, err: Exception, timeout: float) -> bool:
+        """A receive failed (``can.CanError``, or an ``OSError`` some interfaces let
+        through: a USB adapter unplugged): the bus is down (an interface going down and up
+        again); said once, then a pause before the next try, and from ``REOPEN_AFTER_S``
+        on the bus reopened (:meth:`_reopen`). True if it was: the loop takes the new one."""
+        for loop in self.corners.values():
+            loop.counters.recv_errors += 1
+        now = time.monotonic()
         if not self._bus_down:
             log.warning("bus error: %s; waiting for the interface to come back", err)
             self.notifier.status(f"bus error: {err}")
+            self._reopen_at = now + REOPEN_AFTER_S
         self._bus_down = True
+        if now >= self._reopen_at:
+            self._reopen_at = now + REOPEN_AFTER_S
+            if self._reopen(err):
+                return True
         time.sleep(min(timeout, 0.1))
+        return False
+
+    def _reopen(self, err: Exception) -> bool:
+        """After ``REOPEN_AFTER_S`` of failed receives: the bus closed and opened again (a
+        bus object that cannot recover by itself: shut down, an adapter unplugged and
+        plugged back). True if it opened."""
+        old = self.bus
+        if old is not None:
+            try:
+                old.shutdown()
+            except (can.CanError, OSError) as shut_err:
+                log.debug("shutting the failed bus down: %s", shut_err)
+        try:
+            self.bus = self._open_bus()
+        except ConfigError as open_err:
+            if not self._reopen_failed:
+                log.warning("bus still failing (%s): reopening it failed: %s", err, open_err)
+            self._reopen_failed = True
+            return False
+        log.info("bus reopened after receive errors (%s)", err)
+        self._reopen_failed = False
+        return True
 
     def _bus_back(self) -> None:
         log.info("bus back")
         self._bus_down = False
+        self._reopen_failed = False
 
     def run(self) -> None:
         """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
@@ -1019,8 +1159,10 @@ class Gateway:
             while True:
                 try:
                     msg = bus_recv(timeout)
-                except can.CanError as err:  # riding it out: the interface may come back
-                    self._recv_failed(err, timeout)
+                except (can.CanError, OSError) as err:  # riding it out: it may come back
+                    if self._recv_failed(err, timeout):  # reopened
+                        assert self.bus is not None
+                        bus_recv, bus_send = self.bus.recv, self.bus.send
                     msg = None
                 else:
                     if self._bus_down:
@@ -1033,7 +1175,7 @@ class Gateway:
                         loop = by_force[out.arbitration_id]
                         try:
                             bus_send(out, 0.001)
-                        except can.CanError as err:
+                        except (can.CanError, OSError) as err:
                             self._send_failed(loop, err)
                         else:
                             loop.counters.sent += 1

@@ -31,10 +31,17 @@ Rules, in order (c the frame's counter, c₀ the last accepted one, d = (c − c
 The timing is *regular* once the mean of |Δt/T − 1| over the recent in-sequence frames is
 below 0.25 (an exponential mean, 1/32): frames paced at the period, not a lockstep run
 or an unpaced replay, where arrival times say nothing and the counter alone decides.
+
+A frame without a usable receive time (``None``, NaN, ±inf: :meth:`SequenceMonitor.stamp`)
+is judged by its counter alone: its time is taken as the last accepted frame's and the
+timing as irregular, learnt again from the frames that carry one. So is every frame after
+:meth:`SequenceMonitor.distrust_timing` (the loop calls it when receive timestamps stop
+moving forward: a clock stepped back, an interface that froze its timestamps).
 """
 
 from __future__ import annotations
 
+import math
 from typing import cast
 
 import numpy as np
@@ -102,6 +109,22 @@ class SequenceMonitor:
     jitter = Slot(
         JITTER, float, "Mean |Δt/T − 1| of in-sequence frames (exponential, 1/32).", readonly=True
     )
+
+    def stamp(self, timestamp: object) -> float:
+        """``timestamp`` as the receive time to judge a frame by: itself if it is a finite
+        number; else (``None``, NaN, ±inf) the last accepted frame's time, and the timing
+        taken as irregular (:meth:`distrust_timing`): that frame's counter alone decides."""
+        if isinstance(timestamp, (int, float)) and math.isfinite(timestamp):
+            return float(timestamp)
+        self.distrust_timing()
+        return self._m[LAST_T]
+
+    def distrust_timing(self) -> None:
+        """Judge by the counters alone until the arrival times are regular again (the
+        mean |Δt/T − 1| restarts at 1, as after :meth:`reset`)."""
+        s = self._m
+        if not s[JITTER] >= 1.0:  # NaN too
+            s[JITTER] = 1.0
 
     @property
     def regular(self) -> bool:

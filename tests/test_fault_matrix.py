@@ -1,0 +1,329 @@
+"""Faults beyond the fault table: receive timestamps, E2E edge payloads, a failing bus."""
+
+import functools
+import logging
+import random
+import threading
+import time
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+from can.interfaces.virtual import VirtualBus
+
+from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec
+from gateway.config import BusConfig, Config
+from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.faults import frame_stream
+from gateway.plant import simulate
+from gateway.scenarios import load_scenario
+
+e2e_p01 = pytest.importorskip("e2e.p01")
+
+DBCS = ["dbc/damper_bench.dbc", "dbc/damper_bench_fd.dbc"]
+A = 1.0  # fault start
+
+
+@functools.cache
+def _sim():
+    return simulate(replace(load_scenario("iso-c"), duration_s=2.0))
+
+
+def _run(mutate=None):
+    """The ISO C frames through a fresh gateway, ``mutate(t, msg)`` applied to every frame
+    received from ``A`` on: (sample index, force payload) of each answer, the gateway."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    out = []
+    for t, msg, k in frame_stream(_sim(), loop.accel, loop.duty, None):
+        if mutate is not None and t >= A:
+            mutate(t, msg)
+        r = gw.handle(msg, t)
+        if r is not None:
+            out.append((k, bytes(r.data)))
+    return out, gw
+
+
+def _nrmse_after(out, gw, lo=A + 0.1):
+    loop = gw.corners["RL"]
+    sim = _sim()
+    k = np.array([a for a, _ in out])
+    f = np.array([loop.force.decode(d)["DamperForce"] for _, d in out])
+    m = k >= round(lo * 1000)
+    e = f[m] - sim.force_n[k[m]]
+    return float(np.sqrt(np.mean(e * e)) / np.ptp(sim.force_n))
+
+
+@functools.cache
+def _clean():
+    return _run()
+
+
+@pytest.mark.parametrize("stamp", [None, float("nan"), float("inf"), -float("inf")])
+def test_frames_without_a_receive_timestamp_are_judged_by_their_counter(stamp, caplog):
+    def untimed(t, msg):
+        msg.timestamp = stamp
+
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+        out, gw = _run(untimed)
+    c = gw.corners["RL"].counters
+    assert c.errors == c.resets == c.rejected == c.lost == 0
+    assert c.untimed > 1000  # every frame from A on, both kinds
+    assert out == _clean()[0]  # the same answers, bit for bit
+    assert "without a usable receive timestamp" in caplog.text
+
+
+@pytest.mark.parametrize("shift_s", [-A, -3600.0, 0.0])
+def test_timestamps_that_go_back_or_freeze_do_not_lock_the_sensor_out(shift_s, caplog):
+    """From A on every frame's timestamp is moved back (``shift_s`` < 0: a clock stepped
+    back, then runs on), or frozen at A (0: an interface that stopped timestamping)."""
+
+    def shifted(t, msg):
+        msg.timestamp = A if shift_s == 0.0 else msg.timestamp + shift_s
+
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+        out, gw = _run(shifted)
+    c = gw.corners["RL"].counters
+    assert c.errors == c.resets == 0
+    assert c.clock_back == 1 and c.rejected <= CLOCK_BACK_FRAMES
+    assert c.accel >= len(_sim().time_s) - CLOCK_BACK_FRAMES  # answered on, not locked out
+    assert _nrmse_after(out, gw) <= 1.1 * _nrmse_after(*_clean())
+    assert "receive timestamps of 0x102 went back" in caplog.text
+
+
+def _corner_payloads(codec, rng):
+    yield bytes(codec.length)
+    yield b"\xff" * codec.length
+    for _ in range(400):
+        yield bytes(rng.randrange(256) for _ in range(codec.length))
+
+
+@pytest.mark.parametrize("dbc", DBCS)
+def test_acceptance_agrees_with_the_reference_on_any_payload(dbc):
+    """All-zero, all-0xFF and random payloads, each with its CRC wrong and right (as the
+    reference computes it), every counter value: ours accepts exactly what profile 1 does."""
+    net = NetworkCodec(dbc)
+    rng = random.Random(7)
+    both = e2e_p01.E2E_P01_DATAID_BOTH
+    accepted = 0
+    for codec in net.by_name.values():
+        unpack = codec.unpacker(tuple(s for s in codec.signal_names if s not in ("CRC", "Counter")))
+        for raw in _corner_payloads(codec, rng):
+            for fix in (False, True):
+                data = bytearray(raw)
+                if fix:
+                    e2e_p01.e2e_p01_protect(
+                        data,
+                        codec.data_id,
+                        length=codec.length,
+                        increment_counter=False,
+                        data_id_mode=both,
+                    )
+                ref = e2e_p01.e2e_p01_check(
+                    bytearray(data), codec.data_id, length=codec.length, data_id_mode=both
+                )
+                status, _ = codec.verify(data)
+                assert (status is E2EStatus.OK) == ref, (codec.name, data.hex(), status)
+                assert (unpack(data) is not None) == ref, (codec.name, data.hex())
+                accepted += ref
+    assert accepted > 1000
+
+
+@pytest.mark.parametrize("dbc", DBCS)
+def test_the_counter_wraps_from_14_to_0_as_the_reference_counts(dbc):
+    net = NetworkCodec(dbc)
+    both = e2e_p01.E2E_P01_DATAID_BOTH
+    for codec in net.by_name.values():
+        ours = bytearray(codec.encode({}, 13))
+        for expected in (14, 0, 1):
+            e2e_p01.e2e_p01_protect(ours, codec.data_id, length=codec.length, data_id_mode=both)
+            assert codec.verify(ours) == (E2EStatus.OK, expected), codec.name
+            assert bytes(ours) == codec.encode(codec.decode(ours), expected), codec.name
+
+
+@pytest.mark.parametrize("dbc", DBCS)
+def test_a_frame_protected_with_another_messages_data_id_is_never_accepted(dbc):
+    """Masquerading: the CRC start after the data ID differs for every message of a length
+    (so, the CRC-8 step being a permutation, their CRCs differ for every payload)."""
+    net = NetworkCodec(dbc)
+    codecs = list(net.by_name.values())
+    rng = random.Random(3)
+    for a in codecs:
+        for b in codecs:
+            if a is b or a.length != b.length:
+                continue
+            assert a.id_crc != b.id_crc, (a.name, b.name)
+            for _ in range(20):
+                data = bytearray(b.encode({}, rng.randrange(COUNTER_MODULO)))
+                data[2:] = bytes(rng.randrange(256) for _ in range(b.length - 2))
+                data[0] = 0
+                e2e_p01.e2e_p01_protect(data, b.data_id, length=b.length, increment_counter=False)
+                assert a.verify(data)[0] is E2EStatus.BAD_CRC, (a.name, b.name)
+
+
+class FailingBus(VirtualBus):
+    """A virtual bus whose receives raise ``OSError`` (as an unplugged adapter's can) from
+    ``fail_from`` received frames on, ``fail_count`` times, and whose sends fail with a full
+    transmit queue every ``send_fail_every``-th time."""
+
+    def __init__(self, *args, fail_from=50, fail_count=5, send_fail_every=7, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.received = 0
+        self.fail_from, self.fail_count = fail_from, fail_count
+        self.send_fail_every, self.sends = send_fail_every, 0
+
+    def _recv_internal(self, timeout):
+        if self.received >= self.fail_from and self.fail_count > 0:
+            self.fail_count -= 1
+            raise OSError(19, "No such device")
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None:
+            self.received += 1
+        return msg, filtered
+
+    def send(self, msg, timeout=None):
+        self.sends += 1
+        if self.sends % self.send_fail_every == 0:
+            raise can.CanOperationError("Transmit buffer full")
+        super().send(msg, timeout)
+
+
+def _sender(channel):
+    accel = NetworkCodec()["ACCEL_RL"]
+    bus = can.Bus(interface="virtual", channel=channel)
+    counter = [0]
+
+    def send(n):
+        for _ in range(n):
+            v = {"SprungAccel": 0.1 * (counter[0] % 7), "UnsprungAccel": -0.2 * (counter[0] % 5)}
+            bus.send(accel.frame(bytearray(accel.encode(v, counter[0] % COUNTER_MODULO))))
+            counter[0] += 1
+            time.sleep(0.001)
+
+    return bus, send
+
+
+def _answers(bus, force_id, wait_s=0.3):
+    n, end = 0, time.monotonic() + wait_s
+    while time.monotonic() < end:
+        m = bus.recv(0.02)
+        n += m is not None and m.arbitration_id == force_id
+    return n
+
+
+def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
+    channel = "fault-matrix-oserror"
+    gw = Gateway(Config(bus=BusConfig("virtual", channel), stale_after_s=1.0))
+    gw.bus = FailingBus(channel=channel)
+    sender, send = _sender(channel)
+    loop = threading.Thread(target=gw.run, daemon=True)
+    try:
+        with caplog.at_level(logging.WARNING, "gateway.daemon"):
+            loop.start()
+            assert gw.ready.wait(5)
+            send(200)
+            answered = _answers(sender, gw.corners["RL"].force.frame_id, wait_s=1.5)
+            assert loop.is_alive()
+        c = gw.corners["RL"].counters
+        assert c.recv_errors == 5 and c.send_errors > 0 and c.errors == 0
+        assert c.accel > 150 and answered > 100
+        assert "bus error: [Errno 19] No such device" in caplog.text
+        assert "send failed" in caplog.text
+    finally:
+        gw.stop()
+        loop.join(5)
+        sender.shutdown()
+    assert not loop.is_alive()
+
+
+def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
+    channel = "fault-matrix-reopen"
+    gw = Gateway(Config(bus=BusConfig("virtual", channel), stale_after_s=1.0))
+    gw.open()
+    sender, send = _sender(channel)
+    force_id = gw.corners["RL"].force.frame_id
+    loop = threading.Thread(target=gw.run, daemon=True)
+    try:
+        with caplog.at_level(logging.INFO, "gateway.daemon"):
+            loop.start()
+            assert gw.ready.wait(5)
+            send(50)
+            assert _answers(sender, force_id) > 40
+            first = gw.bus
+            assert first is not None
+            first.shutdown()  # from outside: every receive fails from now on
+            time.sleep(REOPEN_AFTER_S + 0.5)
+            assert loop.is_alive() and gw.bus is not first
+            send(50)
+            assert _answers(sender, force_id) > 40
+        assert "bus reopened after receive errors" in caplog.text
+        assert gw.corners["RL"].counters.errors == 0
+    finally:
+        gw.stop()
+        loop.join(5)
+        sender.shutdown()
+    assert not loop.is_alive()
+
+
+def _duty_run(change):
+    """The ISO C frames through a fresh gateway, each duty-cycle frame from A on replaced by
+    ``change(t, msg, duty codec)`` (None: dropped): the status and duty cycle after each
+    accelerometer frame, with its time, and the gateway."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    trace = []
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        if t >= A and msg.arbitration_id == loop.duty.frame_id:
+            msg = change(t, msg, loop.duty)
+            if msg is None:
+                continue
+        if gw.handle(msg, t) is not None:
+            trace.append((t, loop.status, loop.u))
+    return trace, gw
+
+
+def test_a_duty_cycle_beyond_the_dbc_range_is_refused_and_the_last_one_held(caplog):
+    """Valid protection, DutyCycle raw 0xFFFF (6.55, the DBC says [0, 1]) for 0.5 s."""
+
+    def out_of_range(t, msg, duty):
+        if t >= A + 0.5:
+            return msg
+        data = bytearray(msg.data)
+        data[2:4] = b"\xff\xff"
+        data[0] = duty.crc(data)
+        return can.Message(
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=False,
+            data=data,
+            timestamp=msg.timestamp,
+        )
+
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+        trace, gw = _duty_run(out_of_range)
+    c = gw.corners["RL"].counters
+    assert c.duty_range == 50 and c.errors == 0
+    held = [u for t, _, u in trace if A <= t < A + 0.5]
+    assert len(set(held)) == 1 and held[0] < 1.0  # the last valid one, held
+    statuses = {s.name for t, s, _ in trace if A <= t < A + 0.5}
+    assert "DEGRADED" in statuses  # once none came for the timeout
+    assert trace[-1][1].name == "OK"
+    assert "DutyCycle = 6.5535 beyond the DBC's [0, 1]" in caplog.text
+
+
+@pytest.mark.parametrize("gap_frames", range(40, 55))
+def test_the_first_duty_frame_after_a_silence_is_taken_whatever_its_counter(gap_frames):
+    """No duty-cycle frame for ``gap_frames`` cycles (10 ms): the counter has moved on by
+    any value mod 15; the first frame after the silence ends DEGRADED at once (it came
+    before the sample of its instant)."""
+    end = A + gap_frames * 0.01
+
+    def silent(t, msg, duty):
+        return msg if t >= end - 1e-9 else None
+
+    trace, gw = _duty_run(silent)
+    c = gw.corners["RL"].counters
+    assert c.late == c.repeated == c.unexpected == c.errors == 0
+    before = [s.name for t, s, _ in trace if t < end]
+    assert before[-1] == "DEGRADED"
+    assert {s.name for t, s, _ in trace if t >= end} == {"OK"}  # from the frame on
