@@ -272,12 +272,32 @@ def _replayed(stream: Stream, ctx: Ctx) -> Stream:
     return out
 
 
+def _with_duty_raw(m: can.Message, raw: int, ctx: Ctx) -> can.Message:
+    """The duty-cycle frame ``m`` with DutyCycle's raw value ``raw`` (16 bits), CRC valid."""
+    data = bytearray(m.data)
+    data[2:4] = raw.to_bytes(2, "little")
+    data[0] = crc8_0x1d(data[1 : ctx.duty.length], ctx.duty.id_crc)
+    return _like(m, data)
+
+
 def _duty_raw(raw: int):
+    """The duty-cycle frames of [A, A + 0.5) with raw value ``raw``."""
+    return each(_duty, lambda t, m, k, ctx: [(t, _with_duty_raw(m, raw, ctx), k)], A, A + 0.5)
+
+
+def _random_stamps(stream: Stream, ctx: Ctx) -> Stream:
+    """Every receive timestamp from A on moved at random within ±1 h (seeded)."""
+    rng = np.random.default_rng(5)
+    return stamps(lambda t: t + rng.uniform(-3600.0, 3600.0))(stream, ctx)
+
+
+def _duty_raw_each(raw: Callable[[int], int]):
+    """The duty-cycle frames of [A, A + 0.5) with raw value ``raw(i)``, i their index."""
+    i = [0]
+
     def f(t: float, m: can.Message, k: int, ctx: Ctx) -> list[tuple[float, can.Message, int]]:
-        data = bytearray(m.data)
-        data[2:4] = raw.to_bytes(2, "little")
-        data[0] = crc8_0x1d(data[1 : ctx.duty.length], ctx.duty.id_crc)
-        return [(t, _like(m, data), k)]
+        i[0] += 1
+        return [(t, _with_duty_raw(m, raw(i[0]), ctx), k)]
 
     return each(_duty, f, A, A + 0.5)
 
@@ -426,6 +446,35 @@ def cases(end_s: float) -> list[Case]:
             extra(lambda m, c: _like(m, b"\xff" * len(m.data)), every=10),
             _moved("bad_crc"),
             same=True,
+        ),
+        *(
+            Case(
+                f"counter jumps by {j}, none lost",
+                recounted(_accel, lambda i, c, j=j: (c + j - 1) % COUNTER_MODULO),
+                _counted(repeated=0, unexpected=0),
+                note="a skip of the sender's own: at most one sample bridged",
+            )
+            for j in (2, 3, 7, 8, 14)
+        ),
+        Case("1000 frames lost (1 s)", _gap(1000), _moved("STALE"), until_s=A + 1.0, max_ratio=2.0),
+        Case(
+            "timestamps random over ±1 h",
+            _random_stamps,
+        ),
+        Case("timestamps running backwards", stamps(lambda t: 2 * A - t), _counted(clock_back=1)),
+        Case(
+            "unsprung sign flipped",
+            values(lambda k, s, u: (s, -u), A, w),
+            _moved("SENSOR_FAULT"),
+            until_s=w,
+            max_ratio=2.0,
+        ),
+        Case(
+            "duty at exactly 0 and 1",
+            _duty_raw_each(lambda i: 10000 * (i % 2)),
+            _counted(duty_range=0),
+            until_s=A + 0.5,
+            max_ratio=3.0,
         ),
         Case(
             "counter stuck 50 frames",

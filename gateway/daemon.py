@@ -136,6 +136,9 @@ RECORD_FLUSH_S = 0.01
 #: last accepted frame's (a clock stepped back, frozen timestamps): the arrival times are
 #: not trusted until they are regular again (``SequenceMonitor.distrust_timing``)
 CLOCK_BACK_FRAMES = 3
+#: a recording's log times are unsigned 64-bit nanoseconds: receive timestamps from here
+#: on (and negative ones, None, NaN) are recorded at the wall time of their receipt
+LOG_TIME_END_S = 2.0**64 / 1e9
 #: receives failing this long: the bus is closed and opened again, as often as this
 REOPEN_AFTER_S = 1.0
 #: an observer state beyond this (m, m/s, N) is diverged: reset
@@ -834,6 +837,14 @@ class Corner:
         return None
 
 
+def _recordable(timestamp: object, wall: Callable[[], float]) -> float:
+    """A receive timestamp a recording can hold (MCAP log times: unsigned 64-bit ns), as
+    it is; else (None, NaN, ±inf, before 1970, after 2554) the wall time now."""
+    if isinstance(timestamp, (int, float)) and 0.0 <= timestamp < LOG_TIME_END_S:
+        return float(timestamp)
+    return wall()
+
+
 class Gateway:
     """The daemon: owns the bus, one :class:`Corner` per enabled corner."""
 
@@ -1170,6 +1181,10 @@ class Gateway:
                 now = monotonic()
                 if msg is not None:
                     out = handle(msg, now)
+                    if recording:  # a timestamp a recording cannot hold: at wall time
+                        ts = msg.timestamp
+                        if ts.__class__ is not float or not 0.0 <= ts < LOG_TIME_END_S:
+                            msg.timestamp = _recordable(ts, wall)
                     if out is not None:
                         fresh = True
                         loop = by_force[out.arbitration_id]

@@ -17,6 +17,7 @@ from gateway.config import BusConfig, Config
 from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
 from gateway.faults import frame_stream
 from gateway.plant import simulate
+from gateway.recording.reader import read_recordings
 from gateway.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
@@ -327,3 +328,42 @@ def test_the_first_duty_frame_after_a_silence_is_taken_whatever_its_counter(gap_
     before = [s.name for t, s, _ in trace if t < end]
     assert before[-1] == "DEGRADED"
     assert {s.name for t, s, _ in trace if t >= end} == {"OK"}  # from the frame on
+
+
+class StampBus(VirtualBus):
+    """A virtual bus whose received frames carry the receive timestamp ``stamp``."""
+
+    def __init__(self, *args, stamp=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.stamp = stamp
+
+    def _recv_internal(self, timeout):
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None:
+            msg.timestamp = self.stamp
+        return msg, filtered
+
+
+@pytest.mark.parametrize("stamp", [None, float("nan"), -5.0, 1e300])
+def test_timestamps_a_recording_cannot_hold_neither_stop_the_loop_nor_the_recording(
+    tmp_path, stamp
+):
+    channel = f"fault-matrix-record-{stamp}"
+    gw = Gateway(Config(bus=BusConfig("virtual", channel), record_dir=tmp_path, stale_after_s=1.0))
+    gw.bus = StampBus(channel=channel, stamp=stamp)
+    sender, send = _sender(channel)
+    loop = threading.Thread(target=gw.run, daemon=True)
+    try:
+        loop.start()
+        assert gw.ready.wait(5)
+        send(100)
+        _answers(sender, gw.corners["RL"].force.frame_id, wait_s=0.5)
+        assert loop.is_alive()
+    finally:
+        gw.stop()
+        loop.join(5)
+        sender.shutdown()
+    assert gw.recorder.failed is None
+    rec = read_recordings(gw.recorder.files)
+    accel = NetworkCodec()["ACCEL_RL"].frame_id
+    assert sum(f.id == accel for f in rec.frames) == gw.corners["RL"].counters.accel == 100
