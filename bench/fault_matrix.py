@@ -285,6 +285,11 @@ def _duty_raw(raw: int):
     return each(_duty, lambda t, m, k, ctx: [(t, _with_duty_raw(m, raw, ctx), k)], A, A + 0.5)
 
 
+def _jump(j: int) -> Callable[[int, int], int]:
+    """The counter from A on ahead by ``j`` − 1: one jump by ``j``, nothing lost."""
+    return lambda i, c: (c + j - 1) % COUNTER_MODULO
+
+
 def _random_stamps(stream: Stream, ctx: Ctx) -> Stream:
     """Every receive timestamp from A on moved at random within ±1 h (seeded)."""
     rng = np.random.default_rng(5)
@@ -443,14 +448,14 @@ def cases(end_s: float) -> list[Case]:
         ),
         Case(
             "all-0x00 and all-0xFF payloads",
-            extra(lambda m, c: _like(m, b"\xff" * len(m.data)), every=10),
+            extra(lambda m, c: _like(m, bytes([0xFF * (m.data[1] & 1)]) * len(m.data)), every=10),
             _moved("bad_crc"),
             same=True,
         ),
         *(
             Case(
                 f"counter jumps by {j}, none lost",
-                recounted(_accel, lambda i, c, j=j: (c + j - 1) % COUNTER_MODULO),
+                recounted(_accel, _jump(j)),
                 _counted(repeated=0, unexpected=0),
                 note="a skip of the sender's own: at most one sample bridged",
             )

@@ -367,3 +367,32 @@ def test_timestamps_a_recording_cannot_hold_neither_stop_the_loop_nor_the_record
     rec = read_recordings(gw.recorder.files)
     accel = NetworkCodec()["ACCEL_RL"].frame_id
     assert sum(f.id == accel for f in rec.frames) == gw.corners["RL"].counters.accel == 100
+
+
+@pytest.mark.parametrize("dbc", DBCS)
+def test_frames_at_every_signals_range_ends_carry_the_references_crc(dbc):
+    """Every signal at its minimum, at its maximum, and beyond both (clamped), for every
+    counter value: the CRC our encoder writes is the one the reference computes."""
+    net = NetworkCodec(dbc)
+    both = e2e_p01.E2E_P01_DATAID_BOTH
+    for codec in net.by_name.values():
+        signals = [s for s in codec.message.signals if s.name not in ("CRC", "Counter")]
+        ends = [
+            {s.name: s.minimum for s in signals},
+            {s.name: s.maximum for s in signals},
+            {s.name: -1e9 for s in signals},
+            {s.name: 1e9 for s in signals},
+        ]
+        for values in ends:
+            for counter in range(COUNTER_MODULO):
+                data = codec.encode(values, counter)
+                ref = bytearray(data)
+                e2e_p01.e2e_p01_protect(
+                    ref,
+                    codec.data_id,
+                    length=codec.length,
+                    increment_counter=False,
+                    data_id_mode=both,
+                )
+                assert bytes(ref) == data, (codec.name, values, counter)
+                assert codec.verify(data) == (E2EStatus.OK, counter)
