@@ -546,7 +546,7 @@ class Corner:
         that stopped timestamping), not the sender: the arrival times are distrusted and
         the frame judged again by its counter."""
         seq = self.accel_seq
-        if not timestamp <= seq.last_t:
+        if not (timestamp <= seq.last_t and seq.regular):  # irregular: the counter decides
             self._behind = 0
             return status, lost
         self._behind += 1

@@ -396,3 +396,20 @@ def test_frames_at_every_signals_range_ends_carry_the_references_crc(dbc):
                 )
                 assert bytes(ref) == data, (codec.name, values, counter)
                 assert codec.verify(data) == (E2EStatus.OK, counter)
+
+
+def test_duplicates_at_one_timestamp_are_not_taken_for_a_clock_going_back():
+    """Every accelerometer frame three times at its own timestamp: repeated, and never the
+    clock's fault (the timestamps move on with each new counter)."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    answers = []
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        copies = 3 if msg.arbitration_id == loop.accel.frame_id else 1
+        for _ in range(copies):
+            r = gw.handle(msg, t)
+            if r is not None:
+                answers.append(bytes(r.data))
+    c = loop.counters
+    assert c.clock_back == 0 and c.repeated == 2 * len(_sim().time_s)
+    assert answers == [d for _, d in _clean()[0]]
