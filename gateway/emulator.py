@@ -153,7 +153,7 @@ class Emulator:
                 self.bus.send(msg)
                 self.stats.frames += 1
                 return
-            except can.CanError as err:
+            except (can.CanError, OSError) as err:  # a full queue, an interface gone
                 if attempt == 2:
                     self.stats.send_errors += 1
                     if self.stats.send_errors in (1, 10, 100, 1000):

@@ -15,6 +15,7 @@ from can.interfaces.virtual import VirtualBus
 from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.emulator import Emulator
 from gateway.faults import frame_stream
 from gateway.plant import simulate
 from gateway.recording.reader import read_recordings
@@ -168,11 +169,19 @@ class FailingBus(VirtualBus):
     ``fail_from`` received frames on, ``fail_count`` times, and whose sends fail with a full
     transmit queue every ``send_fail_every``-th time."""
 
-    def __init__(self, *args, fail_from=50, fail_count=5, send_fail_every=7, **kwargs):
+    def __init__(
+        self,
+        *args,
+        fail_from=50,
+        fail_count=5,
+        send_fail_every=7,
+        send_error=lambda: can.CanOperationError("Transmit buffer full"),
+        **kwargs,
+    ):
         super().__init__(*args, **kwargs)
         self.received = 0
         self.fail_from, self.fail_count = fail_from, fail_count
-        self.send_fail_every, self.sends = send_fail_every, 0
+        self.send_fail_every, self.sends, self.send_error = send_fail_every, 0, send_error
 
     def _recv_internal(self, timeout):
         if self.received >= self.fail_from and self.fail_count > 0:
@@ -186,7 +195,7 @@ class FailingBus(VirtualBus):
     def send(self, msg, timeout=None):
         self.sends += 1
         if self.sends % self.send_fail_every == 0:
-            raise can.CanOperationError("Transmit buffer full")
+            raise self.send_error()
         super().send(msg, timeout)
 
 
@@ -413,3 +422,26 @@ def test_duplicates_at_one_timestamp_are_not_taken_for_a_clock_going_back():
     c = loop.counters
     assert c.clock_back == 0 and c.repeated == 2 * len(_sim().time_s)
     assert answers == [d for _, d in _clean()[0]]
+
+
+def test_the_emulator_rides_out_failing_sends():
+    """The plant emulator on a bus whose sends fail with an ``OSError`` (an interface gone):
+    every 7th (retried once, all out), then all (counted): it paces on."""
+    scenario = replace(load_scenario("iso-c"), duration_s=0.05)
+    for every, sent in ((7, True), (1, False)):
+        bus = FailingBus(
+            channel="fault-matrix-emulator",
+            fail_count=0,
+            send_fail_every=every,
+            send_error=lambda: OSError(100, "Network is down"),
+        )
+        try:
+            emu = Emulator(scenario, Config(), bus, pacing="realtime")
+            stats = emu.run()
+        finally:
+            bus.shutdown()
+        assert stats.samples == emu.samples
+        if sent:
+            assert stats.send_errors == 0 and stats.frames > 2 * emu.samples
+        else:
+            assert stats.frames == 0 and stats.send_errors > 2 * emu.samples
