@@ -2,10 +2,13 @@
 
 import functools
 import logging
+import math
 import random
+import struct
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import can
 import numpy as np
@@ -445,3 +448,53 @@ def test_the_emulator_rides_out_failing_sends():
             assert stats.send_errors == 0 and stats.frames > 2 * emu.samples
         else:
             assert stats.frames == 0 and stats.send_errors > 2 * emu.samples
+
+
+_FLOAT_ACCEL = """BO_ 258 ACCEL_RL: 12 ACC_RL
+ SG_ CRC : 0|8@1+ (1,0) [0|255] "" GATEWAY
+ SG_ Counter : 8|4@1+ (1,0) [0|14] "" GATEWAY
+ SG_ SprungAccel : 16|32@1- (1,0) [-163.84|163.835] "m/s^2" GATEWAY
+ SG_ UnsprungAccel : 48|32@1- (1,0) [-163.84|163.835] "m/s^2" GATEWAY"""
+
+
+def _float_dbc(tmp_path):
+    """The CAN FD bench network with ACCEL_RL's accelerations as IEEE floats (12 bytes)."""
+    text = Path(DBCS[1]).read_text()
+    start = text.index("BO_ 258 ACCEL_RL:")
+    end = text.index("\n\n", start)
+    text = text[:start] + _FLOAT_ACCEL + text[end:]
+    at = text.index('BA_DEF_ BO_ "GenMsgCycleTime"')
+    float_types = "".join(f"SIG_VALTYPE_ 258 {s} : 1;\n" for s in ("SprungAccel", "UnsprungAccel"))
+    path = tmp_path / "float.dbc"
+    path.write_text(text[:at] + float_types + text[at:])
+    return path
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_float_accelerations_that_are_not_numbers_are_implausible(tmp_path, bad):
+    """A DBC whose accelerations are IEEE floats: NaN or ±inf on the sprung channel for 10
+    frames is a sensor fault (the model alone meanwhile), not a diverged observer."""
+    dbc = _float_dbc(tmp_path)
+    gw = Gateway(Config(dbc=dbc), codec=NetworkCodec(dbc))
+    loop = gw.corners["RL"]
+    forces = []
+    for i in range(2000):
+        zs, zus = 0.3 * math.sin(i / 30), -0.5 * math.cos(i / 17)
+        if 1000 <= i < 1010:
+            zs = bad
+        data = bytearray(loop.accel.encode({}, i % COUNTER_MODULO))
+        data[2:10] = struct.pack("<ff", zs, zus)
+        data[0] = loop.accel.crc(data)
+        msg = can.Message(
+            arbitration_id=loop.accel.frame_id,
+            is_extended_id=False,
+            is_fd=True,
+            data=data,
+            timestamp=i * 1e-3,
+        )
+        out = gw.handle(msg, i * 1e-3)
+        forces.append(loop.force.decode(out.data)["DamperForce"])
+    c = loop.counters
+    assert c.resets == c.errors == 0
+    assert c.sensor_faults == 1 and c.sensor_fault_frames >= 10
+    assert np.all(np.isfinite(forces)) and np.all(np.isfinite(loop.observer.x))
