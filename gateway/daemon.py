@@ -233,6 +233,8 @@ class Corner:
         self._snapshot: ObserverState | None = None  # the state before a stuck run
         self._snapshot_due = False  # the observer's state is the snapshot, not yet copied
         self.silent_warned = False
+        #: loop time a corner without any sample counts as silent from (None: never)
+        self.silent_from: float | None = None
         self.loss_gain = loss_gain(self.observer)  # None: interpolation and prediction
         self.health_codec: FrameCodec | None = None  # HEALTH_<corner>, if the DBC has it
         self.health_counter = 0
@@ -826,8 +828,11 @@ class Corner:
 
     def tick(self, now: float) -> bytearray | None:
         """Without a sample: the STALE frame when due (status ``STALE``, a frame every
-        ``stale_after_s``)."""
+        ``stale_after_s``); for a corner that never had one, from ``silent_from`` +
+        ``stale_after_s`` on (the loop sets it: ``SILENT_WARNING_S`` after its start)."""
         last = self.last_accel
+        if last is None:  # none yet: stale once the loop has run a while without (run)
+            last = self.silent_from
         if last is None or now - last <= self._stale_after_s:
             return None  # not stale (what _status decides first), at a comparison's cost
         self._set_status(_STALE)
@@ -1164,6 +1169,8 @@ class Gateway:
         monotonic = time.monotonic
         wd_interval = self.notifier.watchdog_interval_s
         next_counters = next_health = last_watchdog = next_tick = next_due = monotonic()
+        for loop in self.corners.values():  # no sample by SILENT_WARNING_S: STALE on the bus
+            loop.silent_from = next_due + SILENT_WARNING_S - loop.config.stale_after_s
         next_flush = next_due
         fresh = False
         try:

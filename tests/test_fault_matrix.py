@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec
+from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.config import BusConfig, Config
 from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
 from gateway.emulator import Emulator
@@ -498,3 +498,34 @@ def test_float_accelerations_that_are_not_numbers_are_implausible(tmp_path, bad)
     assert c.resets == c.errors == 0
     assert c.sensor_faults == 1 and c.sensor_fault_frames >= 10
     assert np.all(np.isfinite(forces)) and np.all(np.isfinite(loop.observer.x))
+
+
+def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
+    """Corners FL and RL, frames from RL's sensor only: FL's force frames say STALE from
+    ``SILENT_WARNING_S`` after the start on, every ``stale_after_s``; RL answers as ever."""
+    import gateway.daemon as daemon
+
+    monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.3)
+    channel = "fault-matrix-silent-corner"
+    gw = Gateway(Config(bus=BusConfig("virtual", channel), corners=("FL", "RL")))
+    gw.open()
+    sender, send = _sender(channel)
+    fl, rl = gw.corners["FL"].force, gw.corners["RL"].force
+    loop = threading.Thread(target=gw.run, daemon=True)
+    seen = {fl.frame_id: [], rl.frame_id: []}
+    try:
+        loop.start()
+        assert gw.ready.wait(5)
+        send(200)
+        end = time.monotonic() + 0.6
+        while time.monotonic() < end:
+            m = sender.recv(0.02)
+            if m is not None and m.arbitration_id in seen:
+                seen[m.arbitration_id].append(fl.decode(m.data)["Status"])
+    finally:
+        gw.stop()
+        loop.join(5)
+        sender.shutdown()
+    stale = seen[fl.frame_id]
+    assert 5 <= len(stale) <= 25 and set(stale) == {Status.STALE}  # every 50 ms from 0.3 s
+    assert len(seen[rl.frame_id]) >= 190 and gw.corners["FL"].counters.stale_events == 1
