@@ -64,6 +64,7 @@ class Counters:
     lost: int = 0
     duty_lost: int = 0
     duty_range: int = 0  #: duty-cycle frames with a value beyond the DBC's range, refused
+    non_finite: int = 0  #: accelerometer frames with a NaN or infinite value, refused
     restarts: int = 0
     bridged: int = 0
     interpolated: int = 0
@@ -481,6 +482,10 @@ class Corner:
             self._repair = self._rejected = None
             return None
         counter, zs, zus = r
+        if not (_isfinite(zs) and _isfinite(zus)):  # a float signal's NaN or ±inf
+            self._non_finite(zs, zus)
+            self._repair = self._rejected = None
+            return None
         status, lost = self.accel_seq.order(counter, timestamp)
         if status is not _E2E_OK and not status.accepted:
             status, lost = self._clock_back(status, lost, counter, timestamp)
@@ -538,6 +543,23 @@ class Corner:
             self._keep_snapshot()
             force = self._faulted(was_faulted)
         return self._conclude(force, faulted, now)
+
+    def _non_finite(self, zs: float, zus: float) -> None:
+        """A frame whose protection is valid but whose values are not numbers (a DBC with
+        float signals): refused before its counter is taken, so it is a lost sample."""
+        c = self.counters
+        c.non_finite += 1
+        if c.non_finite in (1, 10, 100, 1000) or c.non_finite % 10000 == 0:
+            log.warning(
+                "corner %s: %s (0x%X) with values that are not finite (%r, %r; %d so far): "
+                "refused, the sample bridged",
+                self.corner,
+                self.accel.name,
+                self.accel.frame_id,
+                zs,
+                zus,
+                c.non_finite,
+            )
 
     def _clock_back(
         self, status: E2EStatus, lost: int, counter: int, timestamp: float

@@ -202,7 +202,7 @@ class SensorCheck:
         flags = 0
         if v <= lo or v >= hi:
             flags = _RAILED_BIT
-        elif not abs(v) <= limit:  # NaN too (a float signal, a conversion of its own)
+        elif abs(v) > limit:
             flags = _IMPLAUSIBLE_BIT
         if same >= _STUCK_AT:
             flags |= _STUCK_BIT
@@ -210,12 +210,14 @@ class SensorCheck:
 
     def plausible(self, zs: float, zus: float) -> bool:
         """Within the rails and the physical limits (no state is changed)."""
-        return (
-            self._lo_s < zs < self._hi_s
-            and self._lo_us < zus < self._hi_us
-            and abs(zs) <= self._limit_s
-            and abs(zus) <= self._limit_us
-        )  # NaN is not
+        return not (
+            zs <= self._lo_s
+            or zs >= self._hi_s
+            or abs(zs) > self._limit_s
+            or zus <= self._lo_us
+            or zus >= self._hi_us
+            or abs(zus) > self._limit_us
+        )
 
     def check_innovation(
         self, nu_s: float, nu_us: float, scale: tuple[float, float] = _UNIT

@@ -471,9 +471,9 @@ def _float_dbc(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_float_accelerations_that_are_not_numbers_are_implausible(tmp_path, bad):
+def test_float_accelerations_that_are_not_numbers_are_refused(tmp_path, bad):
     """A DBC whose accelerations are IEEE floats: NaN or ±inf on the sprung channel for 10
-    frames is a sensor fault (the model alone meanwhile), not a diverged observer."""
+    frames are refused and bridged as lost samples, not stepped on (a diverged observer)."""
     dbc = _float_dbc(tmp_path)
     gw = Gateway(Config(dbc=dbc), codec=NetworkCodec(dbc))
     loop = gw.corners["RL"]
@@ -493,10 +493,11 @@ def test_float_accelerations_that_are_not_numbers_are_implausible(tmp_path, bad)
             timestamp=i * 1e-3,
         )
         out = gw.handle(msg, i * 1e-3)
-        forces.append(loop.force.decode(out.data)["DamperForce"])
+        if out is not None:
+            forces.append(loop.force.decode(out.data)["DamperForce"])
     c = loop.counters
     assert c.resets == c.errors == 0
-    assert c.sensor_faults == 1 and c.sensor_fault_frames >= 10
+    assert c.non_finite == 10 and c.lost == 10 and c.accel == 1990
     assert np.all(np.isfinite(forces)) and np.all(np.isfinite(loop.observer.x))
 
 
