@@ -530,3 +530,44 @@ def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     stale = seen[fl.frame_id]
     assert 5 <= len(stale) <= 25 and set(stale) == {Status.STALE}  # every 50 ms from 0.3 s
     assert len(seen[rl.frame_id]) >= 190 and gw.corners["FL"].counters.stale_events == 1
+
+
+def test_a_notifier_user_reads_the_force_frames_as_the_fd_dbc_says():
+    """A python-can application on the four-corner CAN FD network (``can.Notifier`` with a
+    ``can.BufferedReader``): the gateway's FORCE and HEALTH frames arrive as CAN FD with
+    the bit-rate switch, standard IDs, the DBC's lengths, their E2E protection valid."""
+    dbc = Path(DBCS[1])
+    net = NetworkCodec(dbc)
+    channel = "fault-matrix-notifier"
+    gw = Gateway(
+        Config(bus=BusConfig("virtual", channel, fd=True), dbc=dbc, corners=("RL",)), codec=net
+    )
+    gw.open()
+    user = can.Bus(interface="virtual", channel=channel, fd=True)
+    reader = can.BufferedReader()
+    notifier = can.Notifier(user, [reader])
+    accel = net["ACCEL_RL"]
+    loop = threading.Thread(target=gw.run, daemon=True)
+    try:
+        loop.start()
+        assert gw.ready.wait(5)
+        for i in range(250):
+            v = {"SprungAccel": 0.01 * (i % 9), "UnsprungAccel": -0.02 * (i % 7)}
+            user.send(accel.frame(bytearray(accel.encode(v, i % COUNTER_MODULO))))
+            time.sleep(0.001)
+        time.sleep(0.3)
+    finally:
+        notifier.stop()
+        gw.stop()
+        loop.join(5)
+        user.shutdown()
+    got = []
+    while (m := reader.get_message(0)) is not None:
+        got.append(m)
+    by_id = {net["FORCE_RL"].frame_id: net["FORCE_RL"], net["HEALTH_RL"].frame_id: net["HEALTH_RL"]}
+    assert {m.arbitration_id for m in got} == set(by_id)
+    for m in got:
+        codec = by_id[m.arbitration_id]
+        assert m.is_fd and m.bitrate_switch and not m.is_extended_id and m.is_rx
+        assert m.dlc == codec.length and codec.verify(m.data)[0] is E2EStatus.OK
+    assert sum(m.arbitration_id == net["FORCE_RL"].frame_id for m in got) >= 240
