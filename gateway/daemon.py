@@ -140,6 +140,8 @@ CLOCK_BACK_FRAMES = 3
 #: a recording's log times are unsigned 64-bit nanoseconds: receive timestamps from here
 #: on (and negative ones, None, NaN) are recorded at the wall time of their receipt
 LOG_TIME_END_S = 2.0**64 / 1e9
+#: a send waits this long for room in the transmit queue
+SEND_TIMEOUT_S = 0.001
 #: receives failing this long: the bus is closed and opened again, as often as this
 REOPEN_AFTER_S = 1.0
 #: an observer state beyond this (m, m/s, N) is diverged: reset
@@ -923,6 +925,8 @@ class Gateway:
         self._stop = threading.Event()
         self.ready = threading.Event()
         self._bus_down = False  # the last receive failed
+        #: the wait for room in the transmit queue (0 after a failed send, until one succeeds)
+        self.send_timeout_s = SEND_TIMEOUT_S
         self._reopen_at = 0.0  # monotonic time of the next reopening while it fails
         self._reopen_failed = False  # the last reopening failed (said once)
         self._started: float | None = None  # monotonic time the loop started
@@ -979,15 +983,20 @@ class Gateway:
     def _send(self, loop: Corner, msg: can.Message) -> None:
         assert self.bus is not None, "send before open()"
         try:
-            self.bus.send(msg, timeout=0.001)
+            self.bus.send(msg, timeout=self.send_timeout_s)
         except (can.CanError, OSError) as err:  # a full queue, an interface gone
             self._send_failed(loop, err)
             return
+        self.send_timeout_s = SEND_TIMEOUT_S
         loop.counters.sent += 1
         if self._stamp_sent:
             msg.timestamp = time.time()
 
     def _send_failed(self, loop: Corner, err: Exception) -> None:
+        """A send failed: counted, logged at a limited rate, and the next sends do not wait
+        for the transmit queue (a bus that cannot send, bus-off or unplugged, would
+        otherwise cost ``SEND_TIMEOUT_S`` a frame) until one succeeds again."""
+        self.send_timeout_s = 0.0
         loop.counters.send_errors += 1
         if loop.counters.send_errors in (1, 10, 100, 1000):
             log.warning(
@@ -1218,10 +1227,11 @@ class Gateway:
                         fresh = True
                         loop = by_force[out.arbitration_id]
                         try:
-                            bus_send(out, 0.001)
+                            bus_send(out, self.send_timeout_s)
                         except (can.CanError, OSError) as err:
                             self._send_failed(loop, err)
                         else:
+                            self.send_timeout_s = SEND_TIMEOUT_S
                             loop.counters.sent += 1
                             if recording:
                                 out.timestamp = wall()

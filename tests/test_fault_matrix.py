@@ -571,3 +571,40 @@ def test_a_notifier_user_reads_the_force_frames_as_the_fd_dbc_says():
         assert m.is_fd and m.bitrate_switch and not m.is_extended_id and m.is_rx
         assert m.dlc == codec.length and codec.verify(m.data)[0] is E2EStatus.OK
     assert sum(m.arbitration_id == net["FORCE_RL"].frame_id for m in got) >= 240
+
+
+class FullQueueBus(VirtualBus):
+    """A virtual bus whose transmit queue is full for sends ``full`` (a range): each of
+    those waits its timeout for room, then fails; the timeouts asked for are kept."""
+
+    def __init__(self, *args, full=range(50, 150), **kwargs):
+        super().__init__(*args, **kwargs)
+        self.full, self.timeouts = full, []
+
+    def send(self, msg, timeout=None):
+        self.timeouts.append(timeout)
+        if len(self.timeouts) - 1 in self.full:
+            time.sleep(timeout or 0.0)
+            raise can.CanOperationError("Transmit buffer full")
+        super().send(msg, timeout)
+
+
+def test_a_full_transmit_queue_is_not_waited_for_frame_after_frame():
+    channel = "fault-matrix-full-queue"
+    gw = Gateway(Config(bus=BusConfig("virtual", channel), stale_after_s=1.0))
+    bus = gw.bus = FullQueueBus(channel=channel)
+    sender, send = _sender(channel)
+    loop = threading.Thread(target=gw.run, daemon=True)
+    try:
+        loop.start()
+        assert gw.ready.wait(5)
+        send(300)
+        _answers(sender, gw.corners["RL"].force.frame_id, wait_s=0.5)
+    finally:
+        gw.stop()
+        loop.join(5)
+        sender.shutdown()
+    t = bus.timeouts
+    assert len(t) >= 300 and gw.corners["RL"].counters.send_errors == 100
+    assert t[50] > 0 and set(t[51:151]) == {0.0}  # one wait, then none while it is full
+    assert t[151] > 0  # a send went through: waiting again
