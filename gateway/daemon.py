@@ -7,7 +7,8 @@ checked; a bad CRC or a repeated counter is rejected and counted, never estimate
 counter jump (lost frames) is bridged by propagating the observer over the missing
 samples. Status of each corner, in this order of precedence:
 
-``STALE``     no valid accelerometer frame for ``stale_after_s``: a force frame with this
+``STALE``     no valid accelerometer frame for ``stale_after_s`` (none at all for
+              ``SILENT_WARNING_S`` since the loop started): a force frame with this
               status and the last estimate is sent every ``stale_after_s`` meanwhile;
 ``DEGRADED``  no valid duty-cycle frame for ``duty_timeout_s`` (or none yet): the last
               received duty cycle is held, 0 (the damper's passive state) if none ever
