@@ -37,6 +37,8 @@ _COUNTED = (
     "repeated",
     "late",
     "unexpected",
+    "duty_range",
+    "non_finite",
     "errors",
 )
 

@@ -93,6 +93,8 @@ class Counters:
             + self.repeated
             + self.late
             + self.unexpected
+            + self.duty_range
+            + self.non_finite
         )
 
 
