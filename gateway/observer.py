@@ -189,6 +189,10 @@ def _read_members(
         value = adaptation.get(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
             raise ObserverFileError(f"{source}: adaptation.{key} = {value!r}: expected > 0")
+        if key.startswith("switch_ratio") and value > 1:  # a ratio above 1 would chatter
+            raise ObserverFileError(
+                f"{source}: adaptation.{key} = {value!r}: expected a ratio in (0, 1]"
+            )
     sensors = adaptation.get("member_sensor")
     if sensors is not None:  # the noise probe's level divides by 1 − (1 − α)^age
         nis_time_s = adaptation.get("nis_time_s", BANK_DEFAULTS["nis_time_s"])
@@ -878,8 +882,9 @@ class _Bank:
             float(cfg["switch_window_s"]) * observer_file.sample_rate_hz / self.every
         )
         self.ratio_settled = min(self.ratio, float(cfg["switch_ratio_settled"]))
-        #: after the window, between two members off the nominal parameters
-        self.ratio_off_nominal = float(cfg["switch_ratio_off_nominal"])
+        #: after the window, between two members off the nominal parameters (never
+        #: stricter than ``switch_ratio``)
+        self.ratio_off_nominal = max(self.ratio, float(cfg["switch_ratio_off_nominal"]))
         self.settle = round(float(cfg["settle_s"]) * observer_file.sample_rate_hz)
         self.exc_min = float(cfg["excitation_min_mps2"]) ** 2
         nominal = [i for i, p in enumerate(self.parameters) if p == observer_file.parameters]

@@ -641,6 +641,16 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
     p.write_text(json.dumps(_rehash(data)))
     with pytest.raises(ObserverFileError, match=r"adaptation\.switch_ratio_settled = 0\.0"):
         ObserverFile.load(p)
+    data["adaptation"].update(switch_ratio_settled=0.1, switch_ratio_off_nominal=1.5)
+    p.write_text(json.dumps(_rehash(data)))
+    with pytest.raises(
+        ObserverFileError, match=r"switch_ratio_off_nominal = 1\.5: expected a ratio"
+    ):
+        ObserverFile.load(p)
+    data["adaptation"]["switch_ratio_off_nominal"] = 0.1  # never stricter than switch_ratio
+    p.write_text(json.dumps(_rehash(data)))
+    b = Observer(ObserverFile.load(p))._bank
+    assert b is not None and b.ratio_off_nominal == b.ratio
 
 
 def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
