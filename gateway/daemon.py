@@ -234,6 +234,10 @@ class Corner:
         self._status_raw = int(Status.INIT)  # the Status signal's value, kept with status
         self._stale_after_s = self.config.stale_after_s
         self._duty_timeout_s = self.config.duty_timeout_s
+        #: a duty-cycle frame after a longer silence (s, by receive timestamps) starts a new
+        #: sequence; ``duty_timeout_s`` unless set apart (replay: the status timeout follows
+        #: the wall clock, the silence the recorded timestamps)
+        self.duty_silence_s = self.config.duty_timeout_s
         self.y_last = None  # the last measurement stepped on
         self.since_reset = None  # samples since a reset (None: none)
         self._snapshot: ObserverState | None = None  # the state before a stuck run
@@ -359,7 +363,7 @@ class Corner:
             self._reject(self.duty.verify(data)[0])
             return
         seq = self.duty_seq
-        if seq.last is not None and timestamp - seq.last_t > self._duty_timeout_s_v:
+        if seq.last is not None and timestamp - seq.last_t > self.duty_silence_s:
             seq.reset()  # after a silence the counter relates to nothing: a new sequence
         status, lost = seq.order(r[0], timestamp)
         if status is not _E2E_OK:

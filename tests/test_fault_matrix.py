@@ -1,13 +1,14 @@
 """Faults beyond the fault table: receive timestamps, E2E edge payloads, a failing bus."""
 
 import functools
+import json
 import logging
 import math
 import random
 import struct
 import threading
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import can
@@ -20,8 +21,10 @@ from gateway.config import BusConfig, Config
 from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
 from gateway.emulator import Emulator
 from gateway.faults import frame_stream
+from gateway.observer import ObserverFile
 from gateway.plant import simulate
-from gateway.recording.reader import read_recordings
+from gateway.recording.reader import Frame, Recording, read_recordings
+from gateway.recording.replay import rerun
 from gateway.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
@@ -340,6 +343,48 @@ def test_the_first_duty_frame_after_a_silence_is_taken_whatever_its_counter(gap_
     before = [s.name for t, s, _ in trace if t < end]
     assert before[-1] == "DEGRADED"
     assert {s.name for t, s, _ in trace if t >= end} == {"OK"}  # from the frame on
+
+
+def _as_recorded(gw, frames):
+    """``frames`` (time, message) through ``gw`` as a run records them: each received frame
+    at its receive timestamp, each answer, the effective configuration attached."""
+    rec = Recording(
+        attachments={"config.json": json.dumps(asdict(gw.config), default=str).encode()}
+    )
+    for t, msg in frames:
+        out = gw.handle(msg, t)
+        rx = Frame(t, "rx", msg.arbitration_id, bytes(msg.data), wall_t=msg.timestamp)
+        rec.frames.append(rx)
+        if out is not None:
+            rec.frames.append(Frame(t, "tx", out.arbitration_id, bytes(out.data)))
+    return rec
+
+
+@pytest.mark.parametrize("start", [0, 5, 10])
+def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
+    """Silent 300 ms, back with its counter at ``start``: live, the frame after the silence
+    starts a new sequence (``duty_timeout_s``); the re-run does the same, whatever its
+    status timeout."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    frames, n = [], start
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        if msg.arbitration_id == loop.duty.frame_id and t >= A:
+            if t < A + 0.3:
+                continue
+            data = loop.duty.encode({"DutyCycle": 0.8}, n)
+            msg = can.Message(
+                arbitration_id=msg.arbitration_id,
+                data=data,
+                timestamp=msg.timestamp,
+                is_extended_id=False,
+            )
+            n = (n + 1) % COUNTER_MODULO
+        frames.append((t, msg))
+    rec = _as_recorded(gw, frames)
+    assert loop.counters.duty == 171 and loop.counters.late == loop.counters.repeated == 0
+    r = rerun(rec, ObserverFile.load(), NetworkCodec())
+    assert r.compared == loop.counters.accel and r.differ == 0, r.as_dict()
 
 
 class StampBus(VirtualBus):

@@ -136,6 +136,10 @@ def rerun(
             for loop in gw.corners.values():
                 rate = loop.observer.file.sample_rate_hz
                 loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
+        # a duty-cycle frame after the run's silence started a new sequence: the same here
+        silence = recorded_config.get("duty_timeout_s", Config().duty_timeout_s)
+        for loop in gw.corners.values():
+            loop.duty_silence_s = float(silence)
         return gw
 
     gw = fresh_gateway()
