@@ -18,7 +18,9 @@ from gateway.cli import main
 from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.loopback import run_lockstep
+from gateway.observer import ObserverFile, default_observer_path
 from gateway.recording.reader import RecordingSource, Restart, read_recordings
+from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
 from gateway.scenarios import load_scenario
@@ -65,6 +67,39 @@ def test_two_runs_reviewed_as_two_runs(two_runs, capsys):
     )
     assert main(["review", *map(str, files)]) == 0
     assert "2 runs of the gateway" in capsys.readouterr().out
+
+
+def test_two_runs_read_into_memory_replay_and_review_as_two_runs(two_runs):
+    _, files = two_runs
+    rec = read_recordings(files)
+    assert len(rec.restarts) == 1 and rec.restarts[0].path == files[1]
+    r = rerun(rec, rec.source.observer(), rec.source.codec())
+    assert r.all_identical and r.compared == 1201 + 901 and r.restarts == 1
+    s = summarize(rec, NetworkCodec())
+    assert s["sessions"] == 2 and s["counters"]["RL"]["accel"] == 1201 + 901
+
+
+@pytest.fixture(scope="module")
+def two_observers(tmp_path_factory):
+    """Two runs into one directory, the second with another observer file (deployed at
+    the restart)."""
+    out = tmp_path_factory.mktemp("two-observers")
+    old = ObserverFile.load(Path(__file__).parent.parent / "bench/data/observer-0.1.0.json")
+    assert old.sha256 != ObserverFile.load().sha256
+    for seed, obs in ((1, None), (2, old)):
+        sc = replace(load_scenario("iso-c"), duration_s=0.6).with_overrides(seed=seed)
+        run_lockstep(sc, Config(stale_after_s=1.0, record_dir=out), observer=obs)
+    return sorted(out.glob("*.mcap"))
+
+
+def test_each_run_replays_with_its_own_observer_file(two_observers, capsys):
+    assert main(["replay", *map(str, two_observers), "--json"]) == 0
+    r = _json(capsys)
+    assert r["all_identical"] and r["compared"] == 2 * 601 and r["restarts"] == 1
+    # an observer file named on the command line re-runs every run
+    default = str(default_observer_path())
+    assert main(["replay", *map(str, two_observers), "--json", "--observer", default]) == 3
+    assert _json(capsys)["differ"] > 0
 
 
 def test_a_rotation_is_one_run_not_a_restart(tmp_path):

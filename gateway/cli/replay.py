@@ -72,7 +72,14 @@ def run(args: argparse.Namespace) -> int:
         return 0
     codec = src.codec(args.dbc)
     obs = src.observer(args.observer)
-    r = rerun(src, obs, codec, corners_arg(args.corners))
+    r = rerun(
+        src,
+        obs,
+        codec,
+        corners_arg(args.corners),
+        session_observer=args.observer is None,
+        session_codec=args.dbc is None,
+    )
     if args.json:
         print(
             json.dumps(

@@ -65,7 +65,14 @@ def run(args: argparse.Namespace) -> int:
     codec = src.codec(args.dbc)
     corners = corners_arg(args.corners)
     plot_corner = args.corner or ((corners or src.corners or ("*",))[0] if args.plot else None)
-    review = Review(src, codec, rate_hz=args.rate, corners=corners, plot_corner=plot_corner).run()
+    review = Review(
+        src,
+        codec,
+        rate_hz=args.rate,
+        corners=corners,
+        plot_corner=plot_corner,
+        session_codec=args.dbc is None,
+    ).run()
     summary = review.summary()
     for note in src.unfinished:
         print(f"warning: {note}", file=sys.stderr)

@@ -80,6 +80,46 @@ class Restart:
 
     path: Path
     session: str
+    #: the session's own attachments (observer.json, config.json, the DBC) and metadata
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def info(self) -> dict[str, str]:
+        return self.metadata.get("damper-gateway", {})
+
+    def observer(self) -> ObserverFile:
+        """The observer file this session's run attached (the shipped one if none)."""
+        return _observer_of(self.attachments, self.path)
+
+    def codec(self) -> NetworkCodec:
+        """The DBC this session's run attached (the shipped one if none)."""
+        return _codec_of(self.attachments, self.info.get("dbc", DEFAULT_DBC), self.path)
+
+
+def _observer_of(attachments: dict[str, bytes], path: Path) -> ObserverFile:
+    """The attached ``observer.json`` (a bad one: a clean error naming the file), or the
+    shipped observer file."""
+    data = attachments.get("observer.json")
+    if data is None:
+        return ObserverFile.load()
+    source = f"{path} (attachment observer.json)"
+    try:
+        return ObserverFile.from_dict(json.loads(data), source=source)
+    except DamperGatewayError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, RecursionError) as err:
+        raise ObserverFileError(f"{source}: {type(err).__name__}: {err}") from None
+
+
+def _codec_of(attachments: dict[str, bytes], dbc_name: str, path: Path) -> NetworkCodec:
+    """The attached DBC, or the shipped one."""
+    data = attachments.get(dbc_name)
+    if data is None:
+        return NetworkCodec()
+    return NetworkCodec(
+        f"{path} (attachment {dbc_name})", text=data.decode("utf-8", errors="replace")
+    )
 
 
 Event = Frame | Estimate | Counters | Restart
@@ -196,6 +236,9 @@ class RecordingSource:
         self.current: Path = self.files[0]
         self.sessions = 0  #: runs of the gateway among the files read (1 + restarts)
         self._session: str | None = None
+        # the attachments and metadata of the file being read (a restart's own)
+        self._file_attachments: dict[str, bytes] = {}
+        self._file_metadata: dict[str, dict[str, str]] = {}
         if self.formats[0] == ".mcap":
             self._read_header(self.files[0])
 
@@ -254,29 +297,14 @@ class RecordingSource:
         """The DBC given, or the one the recording carries, or the shipped one."""
         if dbc:
             return NetworkCodec(dbc)
-        data = self.attachments.get(self.dbc_name)
-        if data is not None:
-            return NetworkCodec(
-                f"{self.files[0]} (attachment {self.dbc_name})",
-                text=data.decode("utf-8", errors="replace"),
-            )
-        return NetworkCodec()
+        return _codec_of(self.attachments, self.dbc_name, self.files[0])
 
     def observer(self, path: str | Path | None = None) -> ObserverFile:
         """The observer file given, or the one the recording carries, or the shipped one;
         a bad attachment is a clean error naming the file and the attachment."""
         if path:
             return ObserverFile.load(path)
-        data = self.attachments.get("observer.json")
-        if data is None:
-            return ObserverFile.load()
-        source = f"{self.files[0]} (attachment observer.json)"
-        try:
-            return ObserverFile.from_dict(json.loads(data), source=source)
-        except DamperGatewayError:
-            raise
-        except (ValueError, TypeError, KeyError, IndexError, AttributeError, RecursionError) as err:
-            raise ObserverFileError(f"{source}: {type(err).__name__}: {err}") from None
+        return _observer_of(self.attachments, self.files[0])
 
     def _read_header(self, path: Path) -> None:
         """Attachments and metadata: the records before the first channel or message."""
@@ -298,8 +326,10 @@ class RecordingSource:
     def _keep(self, record: Any) -> None:
         if isinstance(record, Attachment):
             self.attachments.setdefault(record.name, record.data)
+            self._file_attachments[record.name] = record.data
         elif isinstance(record, Metadata):
             self.metadata.setdefault(record.name, dict(record.metadata))
+            self._file_metadata[record.name] = dict(record.metadata)
             if record.name == "damper-gateway":
                 self.channel = self.info.get("channel", self.channel)
 
@@ -342,7 +372,9 @@ class RecordingSource:
         first = self._session is None
         self._session = session
         self.sessions += 1
-        return None if first else Restart(path, session)
+        if first:
+            return None
+        return Restart(path, session, dict(self._file_attachments), dict(self._file_metadata))
 
     def _trace_events(self, path: Path) -> Iterator[Frame]:
         try:
@@ -374,6 +406,7 @@ class RecordingSource:
 
     def _mcap_events(self, path: Path, bar: Any) -> Iterator[Event]:
         fh = self._open(path)
+        self._file_attachments, self._file_metadata = {}, {}
         counting = CountingReader(fh, bar)
         channels: dict[int, tuple[int, str]] = {}
         last_good = 0
@@ -475,6 +508,10 @@ class Recording:
     unfinished: list[str] = field(default_factory=list)  #: one note per unfinished file
     channel: str = "can0"
     source: RecordingSource | None = None
+    #: every event in file order as read, restarts between runs included (empty for one
+    #: built by hand: :meth:`events` then yields the frames, estimates and counters)
+    order: list[Event] = field(default_factory=list)
+    restarts: list[Restart] = field(default_factory=list)  #: runs after the first
 
     @property
     def duration_s(self) -> float:
@@ -483,7 +520,11 @@ class Recording:
         return self.frames[-1].t - self.frames[0].t
 
     def events(self) -> Iterator[Event]:
-        """The frames, then the estimates and counters (not interleaved as in the file)."""
+        """Every event in file order (the runs' restarts between them); for one built by
+        hand, the frames, then the estimates and counters."""
+        if self.order:
+            yield from self.order
+            return
         yield from self.frames
         for corner, records in self.estimates.items():
             for t, r in zip(self.estimate_times[corner], records, strict=False):
@@ -503,7 +544,10 @@ def read_recordings(paths: Iterable[str | Path], **_: Any) -> Recording:
         source=src,
     )
     for e in src.events():
-        if type(e) is Frame:
+        rec.order.append(e)
+        if type(e) is Restart:
+            rec.restarts.append(e)
+        elif type(e) is Frame:
             rec.frames.append(e)
         elif type(e) is Estimate:
             rec.estimates.setdefault(e.corner, []).append(e.record)

@@ -95,11 +95,19 @@ def rerun(
     codec: NetworkCodec,
     corners: tuple[str, ...] | None = None,
     messages: dict[str, str] | None = None,
+    *,
+    session_observer: bool = True,
+    session_codec: bool = True,
 ) -> ReplayResult:
     """Feed the recorded received frames through a fresh gateway (no bus) and compare its
     force frames with the recorded ones, frame by frame: force, deflection, deflection
     velocity and counter must be equal to the last bit of the frame. The Status is counted
-    apart: it follows the wall clock of the original run (timeouts), not the samples."""
+    apart: it follows the wall clock of the original run (timeouts), not the samples.
+
+    ``observer`` and ``codec`` re-run the first run; each later run of the gateway (a
+    :class:`Restart`) is re-run from its own attachments: its observer file
+    (``session_observer``), its DBC (``session_codec``) and its configuration; False keeps
+    the ones given (an observer or DBC named on the command line) for every run."""
     meta = rec.source if isinstance(rec, Recording) and rec.source is not None else rec
     messages = messages or getattr(meta, "messages", None) or dict(DEFAULT_MESSAGES)
     # a trace file does not say: every corner the DBC has (those with no frames stay silent)
@@ -119,7 +127,7 @@ def rerun(
     lockstep = getattr(meta, "time_mode", "wall") == "sample"
     recorded_config = _recorded_config(meta)
 
-    def fresh_gateway() -> Gateway:
+    def fresh_gateway(observer: ObserverFile, codec: NetworkCodec) -> Gateway:
         """The gateway as the run started it (again after each restart of the run)."""
         gw = Gateway(
             Config(
@@ -142,7 +150,7 @@ def rerun(
             loop.duty_silence_s = float(silence)
         return gw
 
-    gw = fresh_gateway()
+    gw = fresh_gateway(observer, codec)
     force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
     loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
     recorded: deque[Frame] = deque()
@@ -157,7 +165,15 @@ def rerun(
             r.produced_only += len(produced)
             recorded.clear()
             produced.clear()
-            gw = fresh_gateway()
+            if f.attachments:  # the run's own observer file, DBC and configuration
+                recorded_config = _recorded_config(f)
+                lockstep = f.info.get("time", "wall") == "sample"
+                if session_observer:
+                    observer = f.observer()
+                if session_codec:
+                    codec = f.codec()
+            gw = fresh_gateway(observer, codec)
+            force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
             loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
             r.restarts += 1
             continue

@@ -8,6 +8,7 @@ come from the recording's metadata and attachments (defaults: the bench's).
 
 from __future__ import annotations
 
+import json
 import math
 from array import array
 from collections import Counter
@@ -244,8 +245,12 @@ class Review:
         corners: tuple[str, ...] | None = None,
         messages: dict[str, str] | None = None,
         plot_corner: str | None = None,
+        session_codec: bool = True,
     ) -> None:
+        """``codec`` decodes the first run; each later run of the gateway is decoded with
+        the DBC it attached (``session_codec``; False: ``codec`` for every run)."""
         src = _source_of(rec)
+        self.session_codec = session_codec
         self.rec = rec
         self.codec = codec
         self.rate_hz = rate_hz or getattr(src, "sample_rate_hz", None) or 1000.0
@@ -270,10 +275,8 @@ class Review:
                 keep_series=plot_corner in (name, "*"),
             )
             self.corners[name] = c
-            for kind in ("accel", "force", "truth", "duty"):
-                fc = getattr(c, kind)
-                if fc is not None:
-                    self.by_id.setdefault(fc.frame_id, []).append((c, kind))
+        self._listed = tuple(self.corners)  #: the corners decoded (not those of estimates only)
+        self._index()
         self.per_id: Counter = Counter()
         self.malformed: Counter = Counter()
         self.first_t: float | None = None
@@ -283,12 +286,44 @@ class Review:
         self.span_before_s = 0.0  #: the durations of the runs before the last restart
         self.time_mode = getattr(src, "time_mode", "wall")
 
+    def _index(self) -> None:
+        """Each frame ID → the corners' frames it is."""
+        self.by_id = {}
+        for c in self.corners.values():
+            for kind in ("accel", "force", "truth", "duty"):
+                fc = getattr(c, kind)
+                if fc is not None:
+                    self.by_id.setdefault(fc.frame_id, []).append((c, kind))
+
+    def _bind(self, codec: NetworkCodec, messages: str | None = None) -> None:
+        """Decode with ``codec`` from here on (a run that attached another DBC), with the
+        run's message names (``messages``: its metadata's JSON) if it names them."""
+        self.codec = codec
+        try:
+            named = json.loads(messages) if messages else {}
+        except ValueError:
+            named = {}
+        if isinstance(named, dict):
+            self.messages = {**DEFAULT_MESSAGES, **{str(k): str(v) for k, v in named.items()}}
+        for name in self._listed:
+            c = self.corners[name]
+            try:
+                names = {k: v.format(corner=name) for k, v in self.messages.items()}
+            except (KeyError, IndexError, ValueError):
+                names = {k: v.format(corner=name) for k, v in DEFAULT_MESSAGES.items()}
+            c.accel, c.force, c.truth, c.duty = (
+                _codec_or_none(codec, names.get(k, "")) for k in ("accel", "force", "truth", "duty")
+            )
+        self._index()
+
     def run(self) -> Review:
         for e in self.rec.events():
             if type(e) is Frame:
                 self.frame(e)
             elif type(e) is Restart:
                 self.restart()
+                if self.session_codec and e.attachments:
+                    self._bind(e.codec(), e.info.get("messages"))
             elif type(e) is Estimate:
                 c = self.corners.get(e.corner)
                 if c is None:
