@@ -1226,9 +1226,13 @@ class Gateway:
                 now = monotonic()
                 if msg is not None:
                     out = handle(msg, now)
+                    untimed = False
                     if recording:  # a timestamp a recording cannot hold: at wall time
                         ts = msg.timestamp
                         if ts.__class__ is not float or not 0.0 <= ts < LOG_TIME_END_S:
+                            # none usable (None, NaN, ±inf): recorded as such, replay
+                            # judges it by its counter alone as the loop did
+                            untimed = not (isinstance(ts, (int, float)) and math.isfinite(ts))
                             msg.timestamp = _recordable(ts, wall)
                     if out is not None:
                         fresh = True
@@ -1243,9 +1247,14 @@ class Gateway:
                             if recording:
                                 out.timestamp = wall()
                         if recording:
-                            recorder.step(loop.step_record(msg, out, monotonic() - now))
+                            step = loop.step_record(msg, out, monotonic() - now)
+                            step.untimed = untimed
+                            recorder.step(step)
                     elif recording and msg.arbitration_id in recorded and not msg.is_extended_id:
-                        recorder.frame(msg, "rx")
+                        if untimed:
+                            recorder.untimed_frame(msg)
+                        else:
+                            recorder.frame(msg, "rx")
                     if now < next_due:
                         continue
                 # the periodic part: once its earliest deadline has passed (about every TICK_S)

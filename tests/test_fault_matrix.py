@@ -18,13 +18,14 @@ from can.interfaces.virtual import VirtualBus
 
 from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
 from gateway.emulator import Emulator
 from gateway.faults import frame_stream
 from gateway.observer import ObserverFile
 from gateway.plant import simulate
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
+from gateway.recording.writer import McapRecorder
 from gateway.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
@@ -385,6 +386,41 @@ def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
     assert loop.counters.duty == 171 and loop.counters.late == loop.counters.repeated == 0
     r = rerun(rec, ObserverFile.load(), NetworkCodec())
     assert r.compared == loop.counters.accel and r.differ == 0, r.as_dict()
+
+
+def test_frames_received_untimed_replay_as_the_loop_judged_them(tmp_path):
+    """Three accelerometer frames in a row without a receive timestamp: the loop judges them
+    by their counters; the recording logs them at the wall time at receipt (here 0.7 ms of
+    loop latency each), marked untimed, and the re-run judges them as the loop did."""
+    config = Config(record_dir=tmp_path)
+    gw = Gateway(config)
+    loop = gw.corners["RL"]
+    rec = McapRecorder.for_gateway(config, gw.codec, loop.observer.file)
+    n = 0
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        untimed = msg.arbitration_id == loop.accel.frame_id and t >= A and n < 3
+        if untimed:
+            n += 1
+            msg.timestamp = None
+        out = gw.handle(msg, t)
+        if untimed:
+            msg.timestamp = _recordable(None, lambda: t + 7e-4 * n)  # noqa: B023
+        if out is not None:
+            out.timestamp = t
+            step = loop.step_record(msg, out, 1e-5)
+            step.untimed = untimed
+            rec.step(step)
+        elif untimed:
+            rec.untimed_frame(msg)
+        else:
+            rec.frame(msg, "rx")
+    rec.stop()
+    c = loop.counters
+    assert c.untimed == 3 and c.lost == c.unexpected == 0 and c.accel == 2001
+    read = read_recordings(rec.files)
+    assert [f.rx_timestamp for f in read.frames if f.untimed] == [None] * 3
+    r = rerun(read, loop.observer.file, gw.codec)
+    assert r.compared == 2001 and r.differ == 0, r.as_dict()
 
 
 class StampBus(VirtualBus):

@@ -57,6 +57,16 @@ class Frame:
     is_fd: bool = False
     wall_t: float | None = None  #: the bus timestamp (``t`` too, unless on the sample clock)
     brs: bool = False  #: CAN FD bit-rate switch
+    #: received without a usable receive timestamp (the loop judged it by its counter
+    #: alone): ``t`` and ``wall_t`` are the wall time at receipt
+    untimed: bool = False
+
+    @property
+    def rx_timestamp(self) -> float | None:
+        """The receive timestamp the loop saw (None: none usable), whatever the log time."""
+        if self.untimed:
+            return None
+        return self.t if self.wall_t is None else self.wall_t
 
 
 @dataclass(slots=True)
@@ -487,6 +497,7 @@ def _event(kind: int, name: str, record: Message) -> Event:
             bool(d.get("is_fd", False)),
             record.publish_time / 1e9,
             bool(d.get("brs", False)),
+            bool(d.get("untimed", False)),
         )
     if kind == _OBS:
         return Estimate(t, name, d)

@@ -37,6 +37,9 @@ class Step:
     latency_us: float  #: receive → send
     innovation: np.ndarray  #: measured − predicted accelerations (m/s²)
     states: np.ndarray  #: the observer's state after the step
+    #: the accelerometer frame came without a usable receive timestamp (None, NaN, ±inf):
+    #: ``rx.timestamp`` is the wall time at receipt
+    untimed: bool = False
 
 
 class Recorder:
@@ -74,6 +77,12 @@ class Recorder:
 
     def frame(self, msg: can.Message, direction: str) -> None:
         """A frame that is not part of a sample (``"rx"`` or ``"tx"``)."""
+
+    def untimed_frame(self, msg: can.Message) -> None:
+        """A received frame, not part of a sample, that came without a usable receive
+        timestamp (``msg.timestamp`` is the wall time at receipt); a recorder that does not
+        mark it records it as any frame."""
+        self.frame(msg, "rx")
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
         """The loop's counters (once a second)."""

@@ -42,6 +42,9 @@ TIMESTAMP = struct.Struct("<d")
 F_EXT, F_REMOTE, F_ERROR, F_FD = 1, 2, 4, 8
 #: a CAN FD frame sent with bit-rate switch (its data phase at the data bit rate)
 F_BRS = 16
+#: a received frame without a usable receive timestamp (None, NaN, ±inf): the loop judged it
+#: by its counter alone; its timestamp is the wall time at receipt
+F_UNTIMED = 32
 
 #: the pipe's size asked for (Linux F_SETPIPE_SZ), and the loop's queue limit
 PIPE_BYTES = 1 << 20

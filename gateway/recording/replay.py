@@ -198,13 +198,10 @@ def rerun(
                 loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
                 r.stale_frames += 1
         elif f.direction == "rx":  # the receive timestamp the loop saw, whatever the log time
-            ts = f.t if f.wall_t is None else f.wall_t
-            out = gw.handle(
-                can.Message(
-                    arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended, timestamp=ts
-                ),
-                ts,
-            )
+            now = f.t if f.wall_t is None else f.wall_t
+            msg = can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended)
+            msg.timestamp = f.rx_timestamp  # type: ignore[assignment]  # None: as the loop saw it
+            out = gw.handle(msg, now)
             if out is not None:
                 produced.append(out)
         while recorded and produced:

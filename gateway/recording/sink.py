@@ -47,6 +47,11 @@ FRAME_SCHEMA = {
         "is_error": {"type": "boolean"},
         "is_fd": {"type": "boolean"},
         "brs": {"type": "boolean", "description": "CAN FD bit-rate switch (only when set)"},
+        "untimed": {
+            "type": "boolean",
+            "description": "received without a usable timestamp: logged at the wall time "
+            "at receipt (only when set)",
+        },
         "dlc": {"type": "integer"},
         "data": {"type": "string", "contentEncoding": "base64"},
     },
@@ -92,6 +97,7 @@ def frame_prefix(ident: int, flags: int, dlc: int) -> bytes:
         f'"is_remote":{_bool(flags & pipe.F_REMOTE)},"is_error":{_bool(flags & pipe.F_ERROR)},'
         f'"is_fd":{_bool(flags & pipe.F_FD)},'
         + ('"brs":true,' if flags & pipe.F_BRS else "")
+        + ('"untimed":true,' if flags & pipe.F_UNTIMED else "")
         + f'"dlc":{dlc},"data":"'
     ).encode()
 

@@ -189,7 +189,7 @@ class McapRecorder(can.Listener, Recorder):
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
     @staticmethod
-    def _pack_frame(msg: can.Message) -> bytes:
+    def _pack_frame(msg: can.Message, untimed: bool = False) -> bytes:
         return pipe.pack_frame(
             msg.timestamp,
             msg.arbitration_id,
@@ -199,12 +199,16 @@ class McapRecorder(can.Listener, Recorder):
                 msg.is_error_frame,
                 msg.is_fd,
                 msg.bitrate_switch,
-            ),
+            )
+            | pipe.F_UNTIMED * untimed,
             bytes(msg.data),
         )
 
     def frame(self, msg: can.Message, direction: str) -> None:
         self._push(pipe.RX if direction == "rx" else pipe.TX, self._pack_frame(msg))
+
+    def untimed_frame(self, msg: can.Message) -> None:
+        self._push(pipe.RX, self._pack_frame(msg, untimed=True))
 
     def step(self, step: Step | can.Message, *args: Any) -> None:
         """One sample in one record (standard-ID data frames, classic or CAN FD; the loop's
@@ -218,7 +222,9 @@ class McapRecorder(can.Listener, Recorder):
         payload = pipe.STEP_HEAD.pack(
             s.rx.timestamp,
             s.rx.arbitration_id,
-            pipe.F_FD * s.rx.is_fd | pipe.F_BRS * (s.rx.is_fd and s.rx.bitrate_switch),
+            pipe.F_FD * s.rx.is_fd
+            | pipe.F_BRS * (s.rx.is_fd and s.rx.bitrate_switch)
+            | pipe.F_UNTIMED * s.untimed,
             len(rxd),
             s.tx.timestamp,
             s.tx.arbitration_id,
