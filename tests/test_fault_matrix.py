@@ -221,12 +221,24 @@ def _sender(channel):
     return bus, send
 
 
-def _answers(bus, force_id, wait_s=0.3):
+def _answers(bus, force_id, wait_s=0.3, at_least=None):
+    """The force frames received within ``wait_s``; with ``at_least``, until that many came
+    (``wait_s`` then a generous deadline, not a timing)."""
     n, end = 0, time.monotonic() + wait_s
-    while time.monotonic() < end:
+    while time.monotonic() < end and (at_least is None or n < at_least):
         m = bus.recv(0.02)
         n += m is not None and m.arbitration_id == force_id
     return n
+
+
+def _wait_for(condition, deadline_s=10.0):
+    """Whether ``condition()`` became true within the deadline (polled every 10 ms)."""
+    end = time.monotonic() + deadline_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
@@ -240,7 +252,7 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
             loop.start()
             assert gw.ready.wait(5)
             send(200)
-            answered = _answers(sender, gw.corners["RL"].force.frame_id, wait_s=1.5)
+            answered = _answers(sender, gw.corners["RL"].force.frame_id, 10.0, at_least=101)
             assert loop.is_alive()
         c = gw.corners["RL"].counters
         assert c.recv_errors == 5 and c.send_errors > 0 and c.errors == 0
@@ -266,14 +278,16 @@ def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
             loop.start()
             assert gw.ready.wait(5)
             send(50)
-            assert _answers(sender, force_id) > 40
+            assert _answers(sender, force_id, 10.0, at_least=41) > 40
             first = gw.bus
             assert first is not None
+            t_down = time.monotonic()
             first.shutdown()  # from outside: every receive fails from now on
-            time.sleep(REOPEN_AFTER_S + 0.5)
-            assert loop.is_alive() and gw.bus is not first
+            assert _wait_for(lambda: gw.bus is not first)
+            assert time.monotonic() - t_down >= REOPEN_AFTER_S  # not before REOPEN_AFTER_S
+            assert loop.is_alive()
             send(50)
-            assert _answers(sender, force_id) > 40
+            assert _answers(sender, force_id, 10.0, at_least=41) > 40
         assert "bus reopened after receive errors" in caplog.text
         assert gw.corners["RL"].counters.errors == 0
     finally:
@@ -599,17 +613,22 @@ def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
         loop.start()
         assert gw.ready.wait(5)
         send(200)
-        end = time.monotonic() + 0.6
-        while time.monotonic() < end:
+        end = time.monotonic() + 10.0  # a deadline, not a timing: until enough came
+        while time.monotonic() < end and (
+            len(seen[fl.frame_id]) < 5 or len(seen[rl.frame_id]) < 190
+        ):
             m = sender.recv(0.02)
             if m is not None and m.arbitration_id in seen:
-                seen[m.arbitration_id].append(fl.decode(m.data)["Status"])
+                seen[m.arbitration_id].append((m.timestamp, fl.decode(m.data)["Status"]))
     finally:
         gw.stop()
         loop.join(5)
         sender.shutdown()
-    stale = seen[fl.frame_id]
-    assert 5 <= len(stale) <= 25 and set(stale) == {Status.STALE}  # every 50 ms from 0.3 s
+    stale = [s for _, s in seen[fl.frame_id]]
+    assert len(stale) >= 5 and set(stale) == {Status.STALE}
+    sent_at = np.array([t for t, _ in seen[fl.frame_id]])  # the bus's send times
+    # one every stale_after_s (50 ms), not more often (the mean spacing of the sends)
+    assert (sent_at[-1] - sent_at[0]) / (len(sent_at) - 1) >= 0.045
     assert len(seen[rl.frame_id]) >= 190 and gw.corners["FL"].counters.stale_events == 1
 
 
