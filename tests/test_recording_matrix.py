@@ -102,6 +102,25 @@ def test_each_run_replays_with_its_own_observer_file(two_observers, capsys):
     assert _json(capsys)["differ"] > 0
 
 
+def test_each_run_is_reviewed_with_its_own_dbc(tmp_path, capsys):
+    """The second run on the CAN FD network (another DBC, its truth frame named TRUTH):
+    review decodes each run's frames with the DBC that run attached."""
+    for seed, dbc, truth in (
+        (1, "dbc/damper_bench.dbc", "TRUTH_{corner}"),
+        (2, "dbc/damper_bench_fd.dbc", "TRUTH"),
+    ):
+        sc = replace(load_scenario("iso-c"), duration_s=0.6).with_overrides(seed=seed)
+        messages = {**Config().messages, "truth": truth}
+        run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path, dbc=dbc, messages=messages))
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert main(["review", *map(str, files), "--json"]) == 0
+    s = _json(capsys)
+    assert s["sessions"] == 2 and not s["malformed"]
+    assert s["frames"]["rx TRUTH_RL"] == s["frames"]["rx TRUTH"] == 601
+    assert main(["replay", *map(str, files), "--json"]) == 0
+    assert _json(capsys)["compared"] == 2 * 601
+
+
 def test_a_rotation_is_one_run_not_a_restart(tmp_path):
     import can
 

@@ -276,6 +276,8 @@ class Review:
             )
             self.corners[name] = c
         self._listed = tuple(self.corners)  #: the corners decoded (not those of estimates only)
+        #: frame ID → its message name (a frame already counted keeps its first run's name)
+        self.frame_names = {c.frame_id: c.name for c in codec.by_id.values()}
         self._index()
         self.per_id: Counter = Counter()
         self.malformed: Counter = Counter()
@@ -299,6 +301,11 @@ class Review:
         """Decode with ``codec`` from here on (a run that attached another DBC), with the
         run's message names (``messages``: its metadata's JSON) if it names them."""
         self.codec = codec
+        seen = {i for _, i in self.per_id}
+        self.frame_names = {
+            **{c.frame_id: c.name for c in codec.by_id.values()},
+            **{i: n for i, n in self.frame_names.items() if i in seen},
+        }
         try:
             named = json.loads(messages) if messages else {}
         except ValueError:
@@ -382,7 +389,7 @@ class Review:
                 c.on_duty(f)
 
     def summary(self) -> dict[str, Any]:
-        names = {c.frame_id: c.name for c in self.codec.by_id.values()}
+        names = self.frame_names
         frames = {f"{d} {names.get(i, hex(i))}": n for (d, i), n in sorted(self.per_id.items())}
         src = _source_of(self.rec)
         return {
