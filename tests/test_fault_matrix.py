@@ -415,7 +415,7 @@ def test_frames_received_untimed_replay_as_the_loop_judged_them(tmp_path):
         untimed = msg.arbitration_id == loop.accel.frame_id and t >= A and n < 3
         if untimed:
             n += 1
-            msg.timestamp = None
+            msg.timestamp = None  # type: ignore[assignment]  # as an interface may hand it
         out = gw.handle(msg, t)
         if untimed:
             msg.timestamp = _recordable(None, lambda: t + 7e-4 * n)  # noqa: B023
@@ -608,7 +608,7 @@ def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     sender, send = _sender(channel)
     fl, rl = gw.corners["FL"].force, gw.corners["RL"].force
     loop = threading.Thread(target=gw.run, daemon=True)
-    seen = {fl.frame_id: [], rl.frame_id: []}
+    seen: dict[int, list[tuple[float, float]]] = {fl.frame_id: [], rl.frame_id: []}
     try:
         loop.start()
         assert gw.ready.wait(5)

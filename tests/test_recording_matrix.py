@@ -73,6 +73,7 @@ def test_two_runs_read_into_memory_replay_and_review_as_two_runs(two_runs):
     _, files = two_runs
     rec = read_recordings(files)
     assert len(rec.restarts) == 1 and rec.restarts[0].path == files[1]
+    assert rec.source is not None
     r = rerun(rec, rec.source.observer(), rec.source.codec())
     assert r.all_identical and r.compared == 1201 + 901 and r.restarts == 1
     s = summarize(rec, NetworkCodec())
@@ -111,7 +112,9 @@ def test_each_run_is_reviewed_with_its_own_dbc(tmp_path, capsys):
     ):
         sc = replace(load_scenario("iso-c"), duration_s=0.6).with_overrides(seed=seed)
         messages = {**Config().messages, "truth": truth}
-        run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path, dbc=dbc, messages=messages))
+        run_lockstep(
+            sc, Config(stale_after_s=1.0, record_dir=tmp_path, dbc=Path(dbc), messages=messages)
+        )
     files = sorted(tmp_path.glob("*.mcap"))
     assert main(["review", *map(str, files), "--json"]) == 0
     s = _json(capsys)
