@@ -234,6 +234,10 @@ class Corner:
         self._status_raw = int(Status.INIT)  # the Status signal's value, kept with status
         self._stale_after_s = self.config.stale_after_s
         self._duty_timeout_s = self.config.duty_timeout_s
+        #: a duty-cycle frame after a longer silence (s, by receive timestamps) starts a new
+        #: sequence; ``duty_timeout_s`` unless set apart (replay: the status timeout follows
+        #: the wall clock, the silence the recorded timestamps)
+        self.duty_silence_s = self.config.duty_timeout_s
         self.y_last = None  # the last measurement stepped on
         self.since_reset = None  # samples since a reset (None: none)
         self._snapshot: ObserverState | None = None  # the state before a stuck run
@@ -359,7 +363,7 @@ class Corner:
             self._reject(self.duty.verify(data)[0])
             return
         seq = self.duty_seq
-        if seq.last is not None and timestamp - seq.last_t > self._duty_timeout_s_v:
+        if seq.last is not None and timestamp - seq.last_t > self.duty_silence_s:
             seq.reset()  # after a silence the counter relates to nothing: a new sequence
         status, lost = seq.order(r[0], timestamp)
         if status is not _E2E_OK:
@@ -1222,9 +1226,13 @@ class Gateway:
                 now = monotonic()
                 if msg is not None:
                     out = handle(msg, now)
+                    untimed = False
                     if recording:  # a timestamp a recording cannot hold: at wall time
                         ts = msg.timestamp
                         if ts.__class__ is not float or not 0.0 <= ts < LOG_TIME_END_S:
+                            # none usable (None, NaN, ±inf): recorded as such, replay
+                            # judges it by its counter alone as the loop did
+                            untimed = not (isinstance(ts, (int, float)) and math.isfinite(ts))
                             msg.timestamp = _recordable(ts, wall)
                     if out is not None:
                         fresh = True
@@ -1239,9 +1247,14 @@ class Gateway:
                             if recording:
                                 out.timestamp = wall()
                         if recording:
-                            recorder.step(loop.step_record(msg, out, monotonic() - now))
+                            step = loop.step_record(msg, out, monotonic() - now)
+                            step.untimed = untimed
+                            recorder.step(step)
                     elif recording and msg.arbitration_id in recorded and not msg.is_extended_id:
-                        recorder.frame(msg, "rx")
+                        if untimed:
+                            recorder.untimed_frame(msg)
+                        else:
+                            recorder.frame(msg, "rx")
                     if now < next_due:
                         continue
                 # the periodic part: once its earliest deadline has passed (about every TICK_S)

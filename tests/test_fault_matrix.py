@@ -1,13 +1,14 @@
 """Faults beyond the fault table: receive timestamps, E2E edge payloads, a failing bus."""
 
 import functools
+import json
 import logging
 import math
 import random
 import struct
 import threading
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import can
@@ -17,11 +18,14 @@ from can.interfaces.virtual import VirtualBus
 
 from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
 from gateway.emulator import Emulator
 from gateway.faults import frame_stream
+from gateway.observer import ObserverFile
 from gateway.plant import simulate
-from gateway.recording.reader import read_recordings
+from gateway.recording.reader import Frame, Recording, read_recordings
+from gateway.recording.replay import rerun
+from gateway.recording.writer import McapRecorder
 from gateway.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
@@ -217,12 +221,24 @@ def _sender(channel):
     return bus, send
 
 
-def _answers(bus, force_id, wait_s=0.3):
+def _answers(bus, force_id, wait_s=0.3, at_least=None):
+    """The force frames received within ``wait_s``; with ``at_least``, until that many came
+    (``wait_s`` then a generous deadline, not a timing)."""
     n, end = 0, time.monotonic() + wait_s
-    while time.monotonic() < end:
+    while time.monotonic() < end and (at_least is None or n < at_least):
         m = bus.recv(0.02)
         n += m is not None and m.arbitration_id == force_id
     return n
+
+
+def _wait_for(condition, deadline_s=10.0):
+    """Whether ``condition()`` became true within the deadline (polled every 10 ms)."""
+    end = time.monotonic() + deadline_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
@@ -236,7 +252,7 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
             loop.start()
             assert gw.ready.wait(5)
             send(200)
-            answered = _answers(sender, gw.corners["RL"].force.frame_id, wait_s=1.5)
+            answered = _answers(sender, gw.corners["RL"].force.frame_id, 10.0, at_least=101)
             assert loop.is_alive()
         c = gw.corners["RL"].counters
         assert c.recv_errors == 5 and c.send_errors > 0 and c.errors == 0
@@ -262,14 +278,16 @@ def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
             loop.start()
             assert gw.ready.wait(5)
             send(50)
-            assert _answers(sender, force_id) > 40
+            assert _answers(sender, force_id, 10.0, at_least=41) > 40
             first = gw.bus
             assert first is not None
+            t_down = time.monotonic()
             first.shutdown()  # from outside: every receive fails from now on
-            time.sleep(REOPEN_AFTER_S + 0.5)
-            assert loop.is_alive() and gw.bus is not first
+            assert _wait_for(lambda: gw.bus is not first)
+            assert time.monotonic() - t_down >= REOPEN_AFTER_S  # not before REOPEN_AFTER_S
+            assert loop.is_alive()
             send(50)
-            assert _answers(sender, force_id) > 40
+            assert _answers(sender, force_id, 10.0, at_least=41) > 40
         assert "bus reopened after receive errors" in caplog.text
         assert gw.corners["RL"].counters.errors == 0
     finally:
@@ -340,6 +358,83 @@ def test_the_first_duty_frame_after_a_silence_is_taken_whatever_its_counter(gap_
     before = [s.name for t, s, _ in trace if t < end]
     assert before[-1] == "DEGRADED"
     assert {s.name for t, s, _ in trace if t >= end} == {"OK"}  # from the frame on
+
+
+def _as_recorded(gw, frames):
+    """``frames`` (time, message) through ``gw`` as a run records them: each received frame
+    at its receive timestamp, each answer, the effective configuration attached."""
+    rec = Recording(
+        attachments={"config.json": json.dumps(asdict(gw.config), default=str).encode()}
+    )
+    for t, msg in frames:
+        out = gw.handle(msg, t)
+        rx = Frame(t, "rx", msg.arbitration_id, bytes(msg.data), wall_t=msg.timestamp)
+        rec.frames.append(rx)
+        if out is not None:
+            rec.frames.append(Frame(t, "tx", out.arbitration_id, bytes(out.data)))
+    return rec
+
+
+@pytest.mark.parametrize("start", [0, 5, 10])
+def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
+    """Silent 300 ms, back with its counter at ``start``: live, the frame after the silence
+    starts a new sequence (``duty_timeout_s``); the re-run does the same, whatever its
+    status timeout."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    frames, n = [], start
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        if msg.arbitration_id == loop.duty.frame_id and t >= A:
+            if t < A + 0.3:
+                continue
+            data = loop.duty.encode({"DutyCycle": 0.8}, n)
+            msg = can.Message(
+                arbitration_id=msg.arbitration_id,
+                data=data,
+                timestamp=msg.timestamp,
+                is_extended_id=False,
+            )
+            n = (n + 1) % COUNTER_MODULO
+        frames.append((t, msg))
+    rec = _as_recorded(gw, frames)
+    assert loop.counters.duty == 171 and loop.counters.late == loop.counters.repeated == 0
+    r = rerun(rec, ObserverFile.load(), NetworkCodec())
+    assert r.compared == loop.counters.accel and r.differ == 0, r.as_dict()
+
+
+def test_frames_received_untimed_replay_as_the_loop_judged_them(tmp_path):
+    """Three accelerometer frames in a row without a receive timestamp: the loop judges them
+    by their counters; the recording logs them at the wall time at receipt (here 0.7 ms of
+    loop latency each), marked untimed, and the re-run judges them as the loop did."""
+    config = Config(record_dir=tmp_path)
+    gw = Gateway(config)
+    loop = gw.corners["RL"]
+    rec = McapRecorder.for_gateway(config, gw.codec, loop.observer.file)
+    n = 0
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        untimed = msg.arbitration_id == loop.accel.frame_id and t >= A and n < 3
+        if untimed:
+            n += 1
+            msg.timestamp = None  # type: ignore[assignment]  # as an interface may hand it
+        out = gw.handle(msg, t)
+        if untimed:
+            msg.timestamp = _recordable(None, lambda: t + 7e-4 * n)  # noqa: B023
+        if out is not None:
+            out.timestamp = t
+            step = loop.step_record(msg, out, 1e-5)
+            step.untimed = untimed
+            rec.step(step)
+        elif untimed:
+            rec.untimed_frame(msg)
+        else:
+            rec.frame(msg, "rx")
+    rec.stop()
+    c = loop.counters
+    assert c.untimed == 3 and c.lost == c.unexpected == 0 and c.accel == 2001
+    read = read_recordings(rec.files)
+    assert [f.rx_timestamp for f in read.frames if f.untimed] == [None] * 3
+    r = rerun(read, loop.observer.file, gw.codec)
+    assert r.compared == 2001 and r.differ == 0, r.as_dict()
 
 
 class StampBus(VirtualBus):
@@ -513,22 +608,27 @@ def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     sender, send = _sender(channel)
     fl, rl = gw.corners["FL"].force, gw.corners["RL"].force
     loop = threading.Thread(target=gw.run, daemon=True)
-    seen = {fl.frame_id: [], rl.frame_id: []}
+    seen: dict[int, list[tuple[float, float]]] = {fl.frame_id: [], rl.frame_id: []}
     try:
         loop.start()
         assert gw.ready.wait(5)
         send(200)
-        end = time.monotonic() + 0.6
-        while time.monotonic() < end:
+        end = time.monotonic() + 10.0  # a deadline, not a timing: until enough came
+        while time.monotonic() < end and (
+            len(seen[fl.frame_id]) < 5 or len(seen[rl.frame_id]) < 190
+        ):
             m = sender.recv(0.02)
             if m is not None and m.arbitration_id in seen:
-                seen[m.arbitration_id].append(fl.decode(m.data)["Status"])
+                seen[m.arbitration_id].append((m.timestamp, fl.decode(m.data)["Status"]))
     finally:
         gw.stop()
         loop.join(5)
         sender.shutdown()
-    stale = seen[fl.frame_id]
-    assert 5 <= len(stale) <= 25 and set(stale) == {Status.STALE}  # every 50 ms from 0.3 s
+    stale = [s for _, s in seen[fl.frame_id]]
+    assert len(stale) >= 5 and set(stale) == {Status.STALE}
+    sent_at = np.array([t for t, _ in seen[fl.frame_id]])  # the bus's send times
+    # one every stale_after_s (50 ms), not more often (the mean spacing of the sends)
+    assert (sent_at[-1] - sent_at[0]) / (len(sent_at) - 1) >= 0.045
     assert len(seen[rl.frame_id]) >= 190 and gw.corners["FL"].counters.stale_events == 1
 
 
