@@ -382,6 +382,10 @@ class Fanout(Recorder):
         for s in self.sinks:
             s.frame(msg, direction)
 
+    def untimed_frame(self, msg: can.Message) -> None:
+        for s in self.sinks:
+            s.untimed_frame(msg)
+
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
         for s in self.sinks:
             s.counters(record, timestamp)

@@ -708,3 +708,21 @@ def test_a_full_transmit_queue_is_not_waited_for_frame_after_frame():
     assert len(t) >= 300 and gw.corners["RL"].counters.send_errors == 100
     assert t[50] > 0 and set(t[51:151]) == {0.0}  # one wait, then none while it is full
     assert t[151] > 0  # a send went through: waiting again
+
+
+def test_the_live_views_fan_out_keeps_the_untimed_mark(tmp_path):
+    """With ``--record`` and ``--live`` the daemon's recorder is a fan-out: an unanswered
+    frame without a receive timestamp reaches the MCAP file marked untimed."""
+    from gateway.live import Fanout
+
+    config = Config(record_dir=tmp_path)
+    gw = Gateway(config)
+    loop = gw.corners["RL"]
+    mcap = McapRecorder.for_gateway(config, gw.codec, loop.observer.file)
+    fan = Fanout(mcap)
+    msgs = [msg for _, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None)][:4]
+    fan.frame(msgs[0], "rx")
+    fan.untimed_frame(msgs[1])
+    fan.stop()
+    read = read_recordings(mcap.files)
+    assert [f.untimed for f in read.frames] == [False, True]
