@@ -23,6 +23,7 @@ import io
 import math
 import os
 import queue
+import re
 import stat
 import sys
 import threading
@@ -47,6 +48,10 @@ CHUNK_BYTES = 1 << 18
 T = TypeVar("T")
 #: A line longer than this is refused (a binary file, ``/dev/zero``).
 MAX_LINE_BYTES = 1 << 20
+#: A number as a cell may spell it: ASCII decimal with an optional exponent, or ``nan`` /
+#: ``inf`` (refused later as not finite). Python's ``float`` also takes ``1_000`` and
+#: non-ASCII digits (``１``, ``١``), which no CSV writer means as a number.
+NUMBER = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf(?:inity)?)", re.I | re.A)
 
 
 @dataclass
@@ -153,11 +158,23 @@ class SampleReader:
         if head.startswith(b"\xef\xbb\xbf"):
             head = head[3:]
         text = self._text(head, 1, " in the header")
+        if "\r" in text.rstrip("\r\n"):
+            raise DataError(
+                f"{self.source} line 1: lines end with a carriage return alone (CR): "
+                "expected LF or CR LF line ends"
+            )
         try:
             header = next(csv.reader([text.rstrip("\r\n")]), [])
         except csv.Error as err:
             raise DataError(f"{self.source} line 1: unreadable header: {err}") from None
         names = [h.strip() for h in header]
+        for col in (*INPUT_COLUMNS, TRUTH_COLUMN):
+            if names.count(col) > 1:
+                first, second = [i + 1 for i, n in enumerate(names) if n == col][:2]
+                raise DataError(
+                    f"{self.source} line 1: column {col!r} appears twice (fields {first} "
+                    f"and {second}): which one to read?"
+                )
         self.names = names
         self.index: dict[str, int] = {}
         for col in INPUT_COLUMNS:
@@ -248,9 +265,10 @@ class SampleReader:
             except (ValueError, UnicodeDecodeError, IndexError):
                 data = None
             if data is not None:
-                if len(data) == nlines:
+                # every line whole (numpy ignores fields past the columns it reads)
+                if len(data) == nlines and block.count(b",") == nlines * (len(self.names) - 1):
                     lines = None
-                else:  # blank lines: the slow path numbers the rows
+                else:  # blank lines or a row's fields miscounted: the slow path names them
                     data = None
         if data is None:
             data, line_list = self._parse_slowly(block, first_line)
@@ -283,6 +301,11 @@ class SampleReader:
                 raise DataError(f"{self.source} line {line}: malformed CSV: {err}") from None
             if not row or all(not c.strip() for c in row):
                 continue
+            if len(row) > len(self.names):
+                raise DataError(
+                    f"{self.source} line {line}: {len(row)} fields, but the header has "
+                    f"{len(self.names)} columns"
+                )
             values = []
             for col, i in zip(self.want, self._usecols, strict=True):
                 if i >= len(row):
@@ -292,6 +315,8 @@ class SampleReader:
                     )
                 cell = row[i].strip()
                 try:
+                    if not NUMBER.fullmatch(cell):
+                        raise ValueError(cell)
                     values.append(float(cell))
                 except ValueError:
                     raise DataError(

@@ -214,14 +214,14 @@ def read_text(
         raise error(f"{path}: cannot read {what}: larger than {limit >> 20} MiB")
     if b"\0" in data:
         raise error(
-            f"{path}: not a {what} file: not UTF-8 text (NUL byte at offset "
+            f"{path}: cannot read {what}: not UTF-8 text (NUL byte at offset "
             f"{data.index(0)}: a binary file?)"
         )
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as err:
         raise error(
-            f"{path}: not a {what} file: not UTF-8 text "
+            f"{path}: cannot read {what}: not UTF-8 text "
             f"(byte {data[err.start]:#04x} at offset {err.start})"
         ) from None
 

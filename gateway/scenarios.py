@@ -545,6 +545,8 @@ class Scenario:
             raise ConfigError(f"duration {duration_s!r} s: expected > 0")
         if noise_rms_mps2 is not None and noise_rms_mps2 < 0:
             raise ConfigError(f"noise {noise_rms_mps2!r} m/s²: expected >= 0")
+        if seed is not None and seed < 0:
+            raise ConfigError(f"seed {seed!r}: expected an integer >= 0")
         changes: dict = {
             k: v
             for k, v in (
@@ -652,6 +654,13 @@ def _number(
     return float(value)
 
 
+def _seed(source: str, key: str, value: Any) -> int:
+    """A random seed: an integer >= 0 (numpy's generators refuse a negative one)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ConfigError(f"{source}: {key} = {value!r}: expected a seed (an integer >= 0)")
+    return value
+
+
 def _check_keys(source: str, table: str, got: Mapping[str, Any], allowed: set[str]) -> None:
     extra = sorted(set(got) - allowed)
     if extra:
@@ -682,7 +691,7 @@ def _road(source: str, t: Mapping[str, Any], seed: int) -> Road:
         cls,
         _number(source, "road.speed_mps", t.get("speed_mps", 20.0), lo=0, strict_lo=True),
         _number(source, "road.scale", t.get("scale", 0.2), lo=0, strict_lo=True),
-        int(_number(source, "road.seed", t.get("seed", seed))),
+        _seed(source, "road.seed", t.get("seed", seed)),
     )
 
 
@@ -723,7 +732,7 @@ def _duty(source: str, t: Mapping[str, Any], seed: int) -> DutySchedule:
             mean_dwell_s=_number(
                 source, "duty.mean_dwell_s", t.get("mean_dwell_s", 0.25), lo=0, strict_lo=True
             ),
-            seed=int(_number(source, "duty.seed", t.get("seed", seed))),
+            seed=_seed(source, "duty.seed", t.get("seed", seed)),
         )
     return DutySchedule(
         "sweep",
@@ -991,7 +1000,7 @@ def _vehicle(
 def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") -> Scenario:
     """Validate a scenario table (as read from TOML) into a :class:`Scenario`."""
     _check_keys(source, "", data, _TOP_KEYS)
-    seed = int(_number(source, "seed", data.get("seed", 0)))
+    seed = _seed(source, "seed", data.get("seed", 0))
     for table in _TABLES:
         if table in data and not isinstance(data[table], dict):
             raise ConfigError(f"{source}: [{table}] must be a table")

@@ -1,0 +1,160 @@
+"""Bad and unusual inputs beyond tests/test_edges.py, each run through the real command line
+in a subprocess: one ``error: …`` line naming the file and the fault, exit status 2, no
+traceback, no output left (``bench/edge_matrix.py`` runs the whole matrix)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gateway.observer import default_observer_path
+
+ROOT = Path(__file__).resolve().parents[1]
+HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
+ROWS = [f"{k / 1000:.3f},0.1,0.2,0.1" for k in range(50)]
+SCENARIO = 'duration_s = 0.1\nseed = 1\n[road]\nkind = "sine"\n'
+
+
+def cli(cwd: Path, *argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(
+        [sys.executable, "-m", "gateway", *argv],
+        cwd=cwd,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def assert_clean_error(r: subprocess.CompletedProcess, *fragments: str) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert lines[-1].startswith("error: ") and sum(x.startswith("error:") for x in lines) == 1
+    for f in fragments:
+        assert f in lines[-1], (f, lines[-1])
+    return lines[-1]
+
+
+def csv_text(rows: list[str], header: str = HEADER, end: str = "\n") -> str:
+    return end.join([header, *rows]) + end
+
+
+@pytest.mark.parametrize(
+    ("text", "fragments"),
+    [
+        # Python's float() reads these; no CSV writer means them as numbers
+        (csv_text([*ROWS[:5], "0.005,1_0,0.2,0.1", *ROWS[6:]]), ("line 7", "'1_0'")),
+        (csv_text([*ROWS[:5], "0.005,\uff11,0.2,0.1", *ROWS[6:]]), ("line 7", "not a number")),
+        # more fields than the header (numpy's parser ignores the rest)
+        (csv_text([*ROWS[:5], "0.005,0.1,0.2,0.1,7", *ROWS[6:]]), ("line 7", "5 fields")),
+        # a required column twice: which one?
+        (csv_text([r + ",9" for r in ROWS], HEADER + ",time_s"), ("'time_s'", "twice")),
+        (csv_text(ROWS, end="\r"), ("line 1", "carriage return")),
+    ],
+    ids=["underscore", "full-width digit", "long row", "duplicate column", "CR line ends"],
+)
+def test_csv_cells_and_rows_python_would_read_are_refused(tmp_path, text, fragments):
+    (tmp_path / "in.csv").write_text(text, encoding="utf-8")
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv")
+    assert_clean_error(r, "in.csv", *fragments)
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_a_duplicate_extra_column_is_still_ignored(tmp_path):
+    (tmp_path / "in.csv").write_text(csv_text([r + ",1,2" for r in ROWS], HEADER + ",x,x"))
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv")
+    assert r.returncode == 0, r.stderr
+    assert len((tmp_path / "out.csv").read_text().splitlines()) == len(ROWS) + 1
+
+
+def edited_observer(path: Path, key: str, value: object) -> Path:
+    """The shipped observer file with ``key`` (dotted) set to ``value``, hash made right."""
+    data = json.loads(default_observer_path().read_text())
+    *head, last = key.split(".")
+    d = data
+    for k in head:
+        d = d[int(k)] if isinstance(d, list) else d[k]
+    if isinstance(d, list):
+        d[int(last)] = value
+    else:
+        d[last] = value
+    body = {k: v for k, v in data.items() if k != "sha256"}
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    data["sha256"] = hashlib.sha256(canonical.encode()).hexdigest()
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "fragment"),
+    [
+        ("version", 2.0, "version = 2.0"),
+        ("version", True, "version = True"),
+        ("sample_rate_hz", "1000", "sample_rate_hz = '1000'"),
+        ("matrices.F.0.0", "1", "matrices.F[0][0] = '1'"),
+        ("matrices.F.0.0", True, "matrices.F[0][0] = True"),
+        ("matrices.C.0", [0.0], "matrices.C: row 1 has 16 values, row 0 has 1"),
+        ("matrices", [], "matrices: expected an object"),
+        ("adaptation.decide_every", 1.5, "adaptation.decide_every = 1.5"),
+        ("adaptation.members.1", 5, "adaptation.members[1]: expected an object"),
+        ("x0", {}, "x0: expected a list of numbers"),
+    ],
+)
+def test_observer_json_of_the_wrong_type_names_the_key(tmp_path, key, value, fragment):
+    (tmp_path / "in.csv").write_text(csv_text(ROWS))
+    edited_observer(tmp_path / "obs.json", key, value)
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv", "--observer", "obs.json")
+    assert_clean_error(r, "obs.json", fragment)
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_the_observer_file_message_reads_well(tmp_path):
+    (tmp_path / "in.csv").write_text(csv_text(ROWS))
+    (tmp_path / "obs.json").write_bytes(b'{"format": "\xe9"}')
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv", "--observer", "obs.json")
+    line = assert_clean_error(r, "obs.json: cannot read observer file: not UTF-8 text")
+    assert "file file" not in line
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        (SCENARIO.replace("seed = 1", "seed = -1"), "seed = -1"),
+        (SCENARIO.replace("seed = 1", "seed = 1.5"), "seed = 1.5"),
+        (SCENARIO.replace('kind = "sine"', 'kind = "iso8608"\nseed = -5'), "road.seed = -5"),
+        (SCENARIO + '[duty]\nkind = "switching"\nseed = -3\n', "duty.seed = -3"),
+    ],
+)
+def test_a_seed_must_be_a_whole_number_at_least_0(tmp_path, text, fragment):
+    (tmp_path / "s.toml").write_text(text)
+    r = cli(tmp_path, "simulate", "s.toml", "-o", "out.csv")
+    assert_clean_error(r, "s.toml", fragment, "expected a seed")
+    assert not (tmp_path / "out.csv").exists()
+
+
+def test_seed_flag_below_0_is_refused(tmp_path):
+    r = cli(tmp_path, "simulate", "iso-c", "--seed", "-1", "--duration", "0.1", "-o", "o.csv")
+    assert_clean_error(r, "seed -1")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "f.toml", "-o", "out.csv"],
+        ["demo", "f.toml", "--out", "o"],
+        ["analyze", "--scenario", "f.toml", "--out", "o"],
+    ],
+)
+def test_a_fifo_as_scenario_is_refused_not_waited_on(tmp_path, argv):
+    os.mkfifo(tmp_path / "f.toml")
+    r = cli(tmp_path, *argv, timeout=30)
+    assert_clean_error(r, "f.toml", "not a regular file")
