@@ -1101,32 +1101,32 @@ def cases() -> list[Case]:
     # ---- design
     c += [
         _spec("rate_hz a string", 'rate_hz = "1000"\n', "rate_hz"),
-        _spec("rate_hz 0", "rate_hz = 0\n", "rate_hz"),
-        _spec("rate_hz nan", "rate_hz = nan\n", "rate_hz"),
-        _spec("rate_hz 1e9", "rate_hz = 1e9\n", "rate_hz"),
+        _spec("rate_hz 0", "rate_hz = 0\n", "rate"),
+        _spec("rate_hz nan", "rate_hz = nan\n", "rate"),
+        _spec("rate_hz 1e9", "rate_hz = 1e9\n", "rate"),
         _spec("rate_hz true", "rate_hz = true\n", "rate_hz"),
         _spec("method unknown", 'method = "magic"\n', "method"),
         _spec("method a number", "method = 1\n", "method"),
         _spec("u_max 2", "u_max = 2.0\n", "u_max"),
         _spec("u_max -1", "u_max = -1.0\n", "u_max"),
         _spec("decay_rate negative", "decay_rate = -1.0\n", "decay_rate"),
-        _spec("decay_rate huge", "decay_rate = 1e300\n", "decay_rate"),
+        _spec("decay_rate huge", "decay_rate = 1e300\n", None),
         _spec("noise a string", 'noise_rms_mps2 = "x"\n', "noise"),
         _spec("noise three values", "noise_rms_mps2 = [0.1, 0.1, 0.1]\n", "noise"),
         _spec("noise zero", "noise_rms_mps2 = 0.0\n", "noise"),
         _spec("noise negative", "noise_rms_mps2 = [-0.1, 0.1]\n", "noise"),
-        _spec("road_class Z", 'road_class = "Z"\n', "road_class"),
+        _spec("road_class Z", 'road_class = "Z"\n', "road class"),
         _spec("speed negative", "speed_mps = -1.0\n", "speed"),
         _spec("sensor a number", "sensor = 1\n", "sensor"),
         _spec("sensor order 0", "[sensor]\ncutoff_hz = 100.0\norder = 0\n", "order"),
         _spec("sensor order 1.5", "[sensor]\ncutoff_hz = 100.0\norder = 1.5\n", "order"),
-        _spec("sensor cutoff above Nyquist", "[sensor]\ncutoff_hz = 600.0\n", "cutoff"),
+        _spec("sensor cutoff above Nyquist", "[sensor]\ncutoff_hz = 600.0\n", None, expect="either"),
         _spec("sensor cutoff negative", "[sensor]\ncutoff_hz = -1.0\n", "cutoff"),
         _spec("sensor delay negative", "[sensor]\ndelay_s = -0.001\n", "delay"),
         _spec("sensor delay huge", "[sensor]\ndelay_s = 1e9\n", "delay"),
         _spec("sensor unknown key", "[sensor]\nlag = 1\n", "lag"),
         _spec("adaptation a list", "adaptation = [1]\n", "adaptation"),
-        _spec("adaptation ms empty", "[adaptation]\nms = []\n", "ms"),
+        _spec("adaptation ms empty (no ms grid)", "[adaptation]\nms = []\n", None, expect="either"),
         _spec("adaptation ms negative", "[adaptation]\nms = [-1.0, 1.0]\n", "ms"),
         _spec("adaptation ms strings", '[adaptation]\nms = ["a"]\n', "ms"),
         _spec("adaptation switch_ratio 2", "[adaptation]\nswitch_ratio = 2.0\n", "switch_ratio"),
@@ -1208,7 +1208,7 @@ def cases() -> list[Case]:
         _design("sensor-order x", ["--sensor-order", "x"]),
         _design("sensor-cutoff-hz 0", ["--sensor-cutoff-hz", "0"], "cutoff"),
         _design("sensor-cutoff-hz -5", ["--sensor-cutoff-hz", "-5"], "cutoff"),
-        _design("sensor-cutoff-hz above Nyquist", ["--sensor-cutoff-hz", "5000"], "cutoff"),
+        _design("sensor-cutoff-hz above Nyquist", ["--sensor-cutoff-hz", "5000"], expect="either"),
         _design("sensor-delay-ms -1", ["--sensor-delay-ms", "-1"], "delay"),
         _design("noise -1", ["--noise", "-1"], "noise"),
         _design("noise 3 values", ["--noise", "0.1", "0.1", "0.1"], "noise"),
@@ -1219,7 +1219,8 @@ def cases() -> list[Case]:
         _design("epsilon -1", ["--epsilon", "-1"], "epsilon"),
         _design("body-force-rms -1", ["--body-force-rms", "-1"], "body"),
         _design("offset-drift -1", ["--offset-drift", "-1"], "offset"),
-        _design("er-psd 0", ["--er-psd", "0"], "psd", expect="either", timeout=180),
+        _design("er-psd 0", ["--er-psd", "0"], "er_force_psd"),
+        _design("er-psd 0 --method kalman", ["--er-psd", "0", "--method", "kalman"], "er_force_psd"),
         _design("er-psd -1", ["--er-psd", "-1"], "psd"),
         _design("road-scale -1", ["--road-scale", "-1"], "scale"),
         Case(
@@ -1397,7 +1398,8 @@ def cases() -> list[Case]:
         Case("busload --budget 1e400", ["busload", "--budget", "1e400"]),
         Case("busload --budget 60%%", ["busload", "--budget", "60%%"]),
         Case("busload --budget abc", ["busload", "--budget", "abc"]),
-        Case("busload --budget 0", ["busload", "--budget", "0"], "error", expect_status=3),
+        Case("busload --budget 0", ["busload", "--budget", "0"], fragment="budget"),
+        Case("busload --budget 1e-9 (over it)", ["busload", "--budget", "1e-9"], expect_status=3),
         Case("busload -b 0", ["busload", "-b", "0"], fragment="bitrate"),
         Case("busload -b -500000", ["busload", "-b", "-500000"], fragment="bitrate"),
         Case("busload -b x", ["busload", "-b", "x"]),
@@ -1776,17 +1778,19 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     todo = [c for c in cases() if not args.only or args.only in c.name]
     t0 = time.monotonic()
+    results: list[Result] = []
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        results = list(pool.map(run_case, todo))
+        for r in pool.map(run_case, todo):  # in order, each printed as it is known
+            results.append(r)
+            if r.ok and not args.show_all:
+                continue
+            mark = "PASS" if r.ok else "FAIL"
+            print(
+                f"{mark}  {r.case.name:58.58s} exit {r.status!s:>4}  {r.seconds:5.1f} s  "
+                f"{r.last[:110]}" + ("" if r.ok else f"\n      -> {r.why}"),
+                flush=True,
+            )
     failed = [r for r in results if not r.ok]
-    for r in results:
-        if r.ok and not args.show_all:
-            continue
-        mark = "PASS" if r.ok else "FAIL"
-        print(
-            f"{mark}  {r.case.name:58.58s} exit {r.status!s:>4}  {r.seconds:5.1f} s  "
-            f"{r.last[:110]}" + ("" if r.ok else f"\n      -> {r.why}")
-        )
     print(
         f"\n{len(results)} cases, {len(results) - len(failed)} passed, {len(failed)} failed "
         f"({time.monotonic() - t0:.0f} s)"

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import DesignError, ParameterError
-from gateway.fsutil import read_toml
+from gateway.fsutil import check_input_file, read_toml
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
 from gateway.observer import BANK_DEFAULTS
 from gateway.scenarios import ISO8608_GD0, ISO8608_N0
@@ -120,6 +120,11 @@ class DesignSpec:
                 "er_force_psd, decay_rate, body_force_rms and offset_drift must be "
                 ">= 0, body_force_bandwidth and epsilon > 0"
             )
+        if self.er_force_psd == 0 and self.method in ("h2", "hinf", "kalman"):
+            raise DesignError(
+                f"er_force_psd = 0: the {self.method} design needs the ER force's model "
+                "error > 0 (its noise scales the state; 0 makes that scaling singular)"
+            )
 
     @property
     def dt(self) -> float:
@@ -202,6 +207,7 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     ``switch_ratio``, ``nis_time_s``, ``decide_every``, ``settle_s``,
     ``excitation_min_mps2``) and ``[parameters]``. Every key
     left out keeps its default; ``overrides`` (DesignSpec fields) win over the file."""
+    check_input_file(path, DesignError, "design specification")  # a FIFO would block
     data = read_toml(path, DesignError, "design specification")
     unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
     if unknown:
@@ -238,6 +244,10 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     for key in _TOML_TABLES:
         if key in data and not isinstance(data[key], dict):
             raise DesignError(f"{path}: [{key}] must be a table")
+    if isinstance(data.get("sensor"), dict):  # whole numbers, not truncated to one
+        order = data["sensor"].get("order", 1)
+        if isinstance(order, bool) or not isinstance(order, int):
+            raise DesignError(f"{path}: [sensor] order = {order!r}: expected a whole number")
     try:
         if "sensor" in data:
             kw["sensor"] = SensorModel.from_mapping(data["sensor"], source=f"{path}: [sensor]")

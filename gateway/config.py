@@ -55,7 +55,7 @@ import can
 import can.util
 
 from gateway.errors import ConfigError
-from gateway.fsutil import read_toml
+from gateway.fsutil import check_input_file, read_toml
 
 log = logging.getLogger(__name__)
 
@@ -334,6 +334,12 @@ def _python_can_layers() -> list[tuple[dict[str, Any], dict[str, str]]]:
             f"environment CAN_CONFIG = {os.environ.get('CAN_CONFIG')!r}: expected "
             f'a JSON object, e.g. \'{{"interface": "socketcan"}}\' ({err})'
         ) from None
+    if not isinstance(env, dict):
+        raise ConfigError(
+            f"environment CAN_CONFIG = {os.environ.get('CAN_CONFIG')!r}: expected "
+            f'a JSON object, e.g. \'{{"interface": "socketcan"}}\', found a '
+            f"{type(env).__name__}"
+        )
     sources = {
         k: (
             f"environment {_ENV_VARS[k]}"
@@ -466,6 +472,7 @@ def load_config(
     data: dict[str, Any] = {}
     source = "defaults"
     if path is not None:
+        check_input_file(path, ConfigError, "configuration")  # a FIFO would block
         try:
             data = read_toml(path, ConfigError, "configuration")
         except UnicodeDecodeError as err:

@@ -38,7 +38,8 @@ def assert_clean_error(r: subprocess.CompletedProcess, *fragments: str) -> str:
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert lines[-1].startswith("error: ") and sum(x.startswith("error:") for x in lines) == 1
+    errors = [x for x in lines if x.startswith("error: ") or ": error: " in x]  # or usage
+    assert errors == lines[-1:], lines
     for f in fragments:
         assert f in lines[-1], (f, lines[-1])
     return lines[-1]
@@ -158,3 +159,41 @@ def test_a_fifo_as_scenario_is_refused_not_waited_on(tmp_path, argv):
     os.mkfifo(tmp_path / "f.toml")
     r = cli(tmp_path, *argv, timeout=30)
     assert_clean_error(r, "f.toml", "not a regular file")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["busload", "--config", "f"],
+        ["design", "--spec", "f", "--out", "o.json"],
+        ["design", "--parameters", "f", "--out", "o.json"],
+    ],
+)
+def test_a_fifo_as_configuration_is_refused_not_waited_on(tmp_path, argv):
+    os.mkfifo(tmp_path / "f")
+    r = cli(tmp_path, *argv, timeout=30)
+    assert_clean_error(r, "f: cannot read", "not a regular file")
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_can_config_that_is_json_but_not_an_object(tmp_path, monkeypatch):
+    monkeypatch.setenv("CAN_CONFIG", "[1, 2]")
+    assert_clean_error(cli(tmp_path, "busload"), "CAN_CONFIG", "expected a JSON object")
+
+
+def test_a_budget_is_one_number_with_at_most_one_percent_sign(tmp_path):
+    assert_clean_error(cli(tmp_path, "busload", "--budget", "60%%"), "60%%")
+    assert cli(tmp_path, "busload", "--budget", "60%").returncode in (0, 3)
+
+
+@pytest.mark.parametrize("method", ["h2", "kalman"])
+def test_design_without_er_force_noise_is_refused_before_solving(tmp_path, method):
+    r = cli(tmp_path, "design", "--method", method, "--er-psd", "0", "--out", "o.json")
+    assert_clean_error(r, "er_force_psd = 0")
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_design_sensor_order_must_be_whole(tmp_path):
+    (tmp_path / "s.toml").write_text("[sensor]\ncutoff_hz = 150.0\norder = 1.5\n")
+    r = cli(tmp_path, "design", "--spec", "s.toml", "--out", "o.json")
+    assert_clean_error(r, "s.toml", "order = 1.5", "whole number")

@@ -22,7 +22,8 @@ LIMIT = 0.60
 
 def _fraction(text: str) -> float:
     try:
-        value = float(text.rstrip("%")) / (100.0 if text.endswith("%") else 1.0)
+        percent = text.endswith("%")
+        value = float(text[:-1] if percent else text) / (100.0 if percent else 1.0)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected a fraction or a percentage, got {text!r}"

@@ -13,7 +13,7 @@ from pathlib import Path
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
 from gateway.errors import DesignError, ParameterError
-from gateway.fsutil import check_output_path
+from gateway.fsutil import check_input_file, check_output_path
 from gateway.model import Parameters, SensorModel
 
 
@@ -226,7 +226,8 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
         if len(args.noise) not in (1, 2):
             raise DesignError("--noise takes one value or two (sprung, unsprung)")
         kw["noise_rms_mps2"] = (args.noise[0], args.noise[-1])
-    if args.parameters:
+    if args.parameters:  # a FIFO or a device would block or never end
+        check_input_file(args.parameters, DesignError, "parameters")
         kw["parameters"] = Parameters.from_toml(args.parameters)
     s = base.sensor
     if (
