@@ -1120,7 +1120,9 @@ def cases() -> list[Case]:
         _spec("sensor a number", "sensor = 1\n", "sensor"),
         _spec("sensor order 0", "[sensor]\ncutoff_hz = 100.0\norder = 0\n", "order"),
         _spec("sensor order 1.5", "[sensor]\ncutoff_hz = 100.0\norder = 1.5\n", "order"),
-        _spec("sensor cutoff above Nyquist", "[sensor]\ncutoff_hz = 600.0\n", None, expect="either"),
+        _spec(
+            "sensor cutoff above Nyquist", "[sensor]\ncutoff_hz = 600.0\n", None, expect="either"
+        ),
         _spec("sensor cutoff negative", "[sensor]\ncutoff_hz = -1.0\n", "cutoff"),
         _spec("sensor delay negative", "[sensor]\ndelay_s = -0.001\n", "delay"),
         _spec("sensor delay huge", "[sensor]\ndelay_s = 1e9\n", "delay"),
@@ -1220,7 +1222,9 @@ def cases() -> list[Case]:
         _design("body-force-rms -1", ["--body-force-rms", "-1"], "body"),
         _design("offset-drift -1", ["--offset-drift", "-1"], "offset"),
         _design("er-psd 0", ["--er-psd", "0"], "er_force_psd"),
-        _design("er-psd 0 --method kalman", ["--er-psd", "0", "--method", "kalman"], "er_force_psd"),
+        _design(
+            "er-psd 0 --method kalman", ["--er-psd", "0", "--method", "kalman"], "er_force_psd"
+        ),
         _design("er-psd -1", ["--er-psd", "-1"], "psd"),
         _design("road-scale -1", ["--road-scale", "-1"], "scale"),
         Case(
