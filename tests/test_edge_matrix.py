@@ -197,3 +197,18 @@ def test_design_sensor_order_must_be_whole(tmp_path):
     (tmp_path / "s.toml").write_text("[sensor]\ncutoff_hz = 150.0\norder = 1.5\n")
     r = cli(tmp_path, "design", "--spec", "s.toml", "--out", "o.json")
     assert_clean_error(r, "s.toml", "order = 1.5", "whole number")
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--connect-timeout", "-1", "--scheduler", "tcp://127.0.0.1:1"], "--connect-timeout"),
+        (["--scheduler", "garbage"], "--scheduler 'garbage'"),
+        (["--sensitivity", "--effects", ","], "no effect named"),
+        (["--sensitivity", "--duration", "inf"], "--duration"),
+    ],
+)
+def test_analyze_flags_are_checked_before_any_work(tmp_path, argv, fragment):
+    r = cli(tmp_path, "analyze", *argv, "--out", "a", timeout=60)
+    assert_clean_error(r, fragment)
+    assert not (tmp_path / "a").exists()

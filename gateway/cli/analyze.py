@@ -5,13 +5,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
-from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
+from gateway.cli import check_scenario_size, finite, load_observer, load_scenario_checked
 from gateway.cli.fleet import quiet_cluster_logs
 from gateway.errors import DesignError
 from gateway.fsutil import ensure_directory
+
+_HOST = r"(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
+#: a dask scheduler address: PROTOCOL://HOST[:PORT], HOST:PORT (tcp), or inproc://…
+SCHEDULER_ADDRESS = re.compile(
+    rf"(?:tcp|tls|ucx|ws|wss)://{_HOST}(?::\d{{1,5}})?/?|{_HOST}:\d{{1,5}}|inproc://\S+"
+)
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -46,7 +53,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     )
     d.add_argument(
         "--draw-duration",
-        type=float,
+        type=finite,
         metavar="S",
         help="seconds simulated per plant (default: the scenario's; 5 s without one)",
     )
@@ -64,7 +71,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     )
     d.add_argument(
         "--connect-timeout",
-        type=float,
+        type=finite,
         default=10.0,
         metavar="S",
         help="how long to try to reach the scheduler and one of its workers (default 10 s)",
@@ -86,7 +93,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     g.add_argument("--points", type=int, default=5, help="values per sweep (default 5)")
     g.add_argument(
         "--duration",
-        type=float,
+        type=finite,
         default=6.0,
         metavar="S",
         help="seconds simulated per value (default 6)",
@@ -112,6 +119,13 @@ def run(args: argparse.Namespace) -> int:
         raise DesignError(f"--draws {args.draws}: expected >= 0")
     if args.workers is not None and args.workers < 0:
         raise DesignError(f"--workers {args.workers}: expected >= 0")
+    if not args.connect_timeout > 0:
+        raise DesignError(f"--connect-timeout {args.connect_timeout:g}: expected > 0 s")
+    if args.scheduler is not None and not SCHEDULER_ADDRESS.fullmatch(args.scheduler):
+        raise DesignError(
+            f"--scheduler {args.scheduler!r}: expected a dask scheduler address, "
+            "tcp://HOST:PORT (or tls://, ucx://, ws://, wss://, inproc://)"
+        )
     if args.draw_duration is not None and not args.draw_duration > 1.0:
         raise DesignError(
             f"--draw-duration {args.draw_duration}: expected > 1 s (the first 0.5 s is skipped)"
@@ -133,6 +147,11 @@ def run(args: argparse.Namespace) -> int:
     effects = None
     if args.effects:
         effects = [e.strip() for e in args.effects.split(",") if e.strip()]
+        if not effects:
+            raise DesignError(
+                f"--effects {args.effects!r}: no effect named (expected some of "
+                f"{', '.join(EFFECTS)}, separated by commas)"
+            )
         bad = [e for e in effects if e not in EFFECTS]
         if bad:
             raise DesignError(
