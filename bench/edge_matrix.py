@@ -729,8 +729,11 @@ def cases() -> list[Case]:
         _sim("seed 1.5", _scen(seed="1.5"), "seed", expect="either"),
         _sim("seed a string", _scen(seed='"x"'), "seed"),
         _sim("seed 1e300", _scen(seed="1e300"), "seed", expect="either"),
-        _sim("name a number", _scen(name="5"), expect="ok"),
-        _sim("name with a slash", _scen(name='"../x"'), expect="either"),
+        _sim("name a number", _scen(name="5"), "name"),
+        _sim("name with a slash", _scen(name='"../x"'), "name"),
+        _sim("name an absolute path", _scen(name='"/tmp"'), "name"),
+        _sim("name with a newline", _scen(name='"a\\nb"'), "name"),
+        _sim("name with spaces and unicode", _scen(name='"é 1"'), expect="ok"),
         _sim(
             "road a string", _scen().replace('[road]\nkind = "sine"\n', 'road = "sine"\n'), "road"
         ),
@@ -1636,10 +1639,13 @@ def cases() -> list[Case]:
             fragment="live",
         ),
         Case(
-            "demo scenario name with a slash",
-            ["demo", "s.toml", "--out", "o"],
-            "either",
-            files={"s.toml": _scen(name='"../../escape"', duration_s="1.5")},
+            "demo scenario name a path (its .mcap files removed)",
+            ["demo", "../s.toml", "--out", "o"],
+            files={"s.toml": _scen(name='"../../v"', duration_s="1.5"), "v/keep.mcap": "keep"},
+            setup=lambda d: None,
+            protect=("v/keep.mcap",),
+            outputs=("o",),
+            fragment="name",
             timeout=180,
         ),
         Case(

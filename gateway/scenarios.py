@@ -661,6 +661,23 @@ def _seed(source: str, key: str, value: Any) -> int:
     return value
 
 
+def _name(source: str, value: Any) -> str:
+    """A scenario's name: it names files (``demo``'s plots and recording directories), so
+    one path component: no ``/`` or ``\\``, no control character, not ``.`` or ``..``."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{source}: name = {value!r}: expected a string")
+    if (
+        not value.strip()
+        or value in (".", "..")
+        or any(c in "/\\" or ord(c) < 32 or ord(c) == 127 for c in value)
+    ):
+        raise ConfigError(
+            f"{source}: name = {value!r}: expected a plain name (it names files: no '/', "
+            "'\\', control characters, '.' or '..')"
+        )
+    return value
+
+
 def _check_keys(source: str, table: str, got: Mapping[str, Any], allowed: set[str]) -> None:
     extra = sorted(set(got) - allowed)
     if extra:
@@ -1014,7 +1031,7 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
     actuator = data.get("actuator", {})
     _check_keys(source, "actuator.", actuator, {"delay_ms"})
     sc = Scenario(
-        name=str(data.get("name", Path(source).stem)),
+        name=_name(source, data.get("name", Path(source).stem)),
         duration_s=_number(
             source, "duration_s", data.get("duration_s", 15.0), lo=0, strict_lo=True
         ),

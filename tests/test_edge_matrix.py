@@ -212,3 +212,39 @@ def test_analyze_flags_are_checked_before_any_work(tmp_path, argv, fragment):
     r = cli(tmp_path, "analyze", *argv, "--out", "a", timeout=60)
     assert_clean_error(r, fragment)
     assert not (tmp_path / "a").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "env", "fragment"),
+    [
+        (["--cache-dir", "x"], {}, "x: cannot use as numba's cache directory (--cache-dir)"),
+        ([], {"NUMBA_CACHE_DIR": "x/y"}, "cannot create numba's cache directory (NUMBA_CACHE"),
+    ],
+)
+def test_compile_into_a_cache_that_cannot_be_one(tmp_path, monkeypatch, argv, env, fragment):
+    (tmp_path / "x").write_text("keep")
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    assert_clean_error(cli(tmp_path, "compile", *argv), fragment)
+    assert (tmp_path / "x").read_text() == "keep"
+
+
+@pytest.mark.parametrize("name", ["/tmp/elsewhere", "../../up", "a/b", ".", "..", "", "x\ny", 5])
+def test_a_scenario_name_that_is_not_a_plain_file_name_is_refused(tmp_path, name):
+    """demo names its recording directory and plot after the scenario (and clears the
+    recordings there): a path as a name removed the .mcap files of another directory."""
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.mcap").write_text("keep")
+    text = SCENARIO.replace("duration_s = 0.1", "duration_s = 1.5")
+    (tmp_path / "s.toml").write_text(f"name = {json.dumps(name)}\n{text}")
+    r = cli(tmp_path / "victim", "demo", "../s.toml", "--out", "../o")
+    assert_clean_error(r, "s.toml", "name = ")
+    assert (victim / "keep.mcap").read_text() == "keep"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml", "victim"]  # no --out
+
+
+def test_demo_checks_every_scenario_before_creating_its_directory(tmp_path):
+    (tmp_path / "s.toml").write_text(SCENARIO.replace("duration_s = 0.1", "duration_s = -1.0"))
+    assert_clean_error(cli(tmp_path, "demo", "sine", "s.toml", "--out", "o"), "duration_s")
+    assert not (tmp_path / "o").exists()

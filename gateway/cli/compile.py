@@ -116,8 +116,21 @@ def run(args: argparse.Namespace) -> int:
         for note in built.notes:
             print(f"note: numba says: {note}")
         return 0
+    from gateway import kernel as _kernel
+    from gateway.fsutil import ensure_directory
+
+    where = (
+        "--cache-dir"
+        if args.cache_dir
+        else "NUMBA_CACHE_DIR"
+        if os.environ.get("NUMBA_CACHE_DIR")
+        else "CACHE_DIRECTORY/numba"
+    )
     if args.cache_dir:  # read by numba when it is imported, which is below
         os.environ["NUMBA_CACHE_DIR"] = os.path.abspath(args.cache_dir)
+    cache = _kernel.cache_dir()
+    if cache is not None:  # numba would fall back to another cache and not say so
+        ensure_directory(cache, ConfigError, f"numba's cache directory ({where})")
     prepared = prepare("numba")
     assert prepared is not None  # "numba" is the compiled kernel or an error
     print(prepared.summary())

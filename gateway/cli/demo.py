@@ -81,7 +81,6 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("gateway").setLevel(logging.WARNING)
     observer_file = load_observer(args.observer)
     paper = published_observer(observer_file.sample_rate_hz, observer_file.parameters)
-    out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
     scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
     for sc in scenarios:
         check_scenario_size(sc)
@@ -90,6 +89,7 @@ def run(args: argparse.Namespace) -> int:
                 f"scenario {sc.name!r}: duration_s = {sc.duration_s:g}: the demo's NRMSE "
                 f"leaves out the first {SKIP_S:g} s; expected a longer run"
             )
+    out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
     say(
         f"observer {observer_file.method} ({observer_file.sha256[:12]}) at "
         f"{observer_file.sample_rate_hz:g} Hz, emulator and gateway in lockstep on a virtual bus"
