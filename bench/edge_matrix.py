@@ -371,6 +371,21 @@ def cases() -> list[Case]:
             _csv(rows=[f"{k}," + r.split(",", 1)[1] for k, r in enumerate(ROWS)]),
             "Hz",
         ),
+        _est(
+            "time_s jumps by 1e6 s",
+            _csv(rows=[*ROWS, *(f"{1e6 + k / 1000:.3f},0.1,0.2,0.1,0" for k in range(50))]),
+            "line 302",
+        ),
+        _est(
+            "time_s jumps by 10 s (bridged)",
+            _csv(rows=[*ROWS, *(f"{10 + k / 1000:.3f},0.1,0.2,0.1,0" for k in range(50))]),
+            expect="ok",
+        ),
+        _est(
+            "time_s jumps by 1e300 s",
+            _csv(rows=[*ROWS, "1e300,0.1,0.2,0.1,0"]),
+            "line 302",
+        ),
         _est("accel out of the sensor range", _replace_row(5, "0.005,200,0.1,0.1,0"), "line 7"),
     ]
 
@@ -1640,9 +1655,8 @@ def cases() -> list[Case]:
         ),
         Case(
             "demo scenario name a path (its .mcap files removed)",
-            ["demo", "../s.toml", "--out", "o"],
+            ["demo", "s.toml", "--out", "o"],
             files={"s.toml": _scen(name='"../../v"', duration_s="1.5"), "v/keep.mcap": "keep"},
-            setup=lambda d: None,
             protect=("v/keep.mcap",),
             outputs=("o",),
             fragment="name",

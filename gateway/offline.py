@@ -18,6 +18,9 @@ from gateway.observer import Observer, ObserverFile
 JITTER = 0.25
 #: The median sample rate must match the observer's to within this fraction.
 RATE_TOLERANCE = 0.01
+#: The longest gap bridged by prediction: past it the estimate means nothing, and bridging
+#: takes one step per missing sample (a clock jump of days would run for hours).
+MAX_GAP_S = 60.0
 
 
 @dataclass
@@ -82,6 +85,14 @@ def _periods(
     ``dt[i]`` is the step into sample ``i + offset`` of ``samples``.
     """
     T = observer_file.sample_time_s
+    long = np.flatnonzero(dt > MAX_GAP_S)
+    if long.size:
+        i = int(long[0])
+        raise DataError(
+            f"{samples.source} line {samples.line(i + offset)}, column 'time_s': a gap of "
+            f"{dt[i]:.6g} s since the previous row (about {dt[i] / T - 1:.3g} missing samples); "
+            f"gaps of more than {MAX_GAP_S:g} s are not bridged: split the file there"
+        )
     periods = np.rint(dt / T).astype(np.int64)
     bad = np.flatnonzero((periods < 1) | (np.abs(dt - periods * T) > JITTER * T))
     if bad.size:

@@ -248,3 +248,12 @@ def test_demo_checks_every_scenario_before_creating_its_directory(tmp_path):
     (tmp_path / "s.toml").write_text(SCENARIO.replace("duration_s = 0.1", "duration_s = -1.0"))
     assert_clean_error(cli(tmp_path, "demo", "sine", "s.toml", "--out", "o"), "duration_s")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_clock_jump_is_refused_not_bridged_for_hours(tmp_path):
+    """A step of 10⁶ s was bridged one prediction per missing sample (10⁹ of them)."""
+    late = [f"{1e6 + k / 1000:.3f},0.1,0.2,0.1" for k in range(50)]
+    (tmp_path / "in.csv").write_text(csv_text([*ROWS, *late]))
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv", timeout=60)
+    assert_clean_error(r, f"in.csv line {len(ROWS) + 2}", "gap of 1e+06 s", "split the file")
+    assert not (tmp_path / "out.csv").exists()
