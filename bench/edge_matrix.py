@@ -494,6 +494,26 @@ def cases() -> list[Case]:
             fragment="same file",
         ),
         Case(
+            "estimate: -o a name of 255 bytes",
+            ["estimate", "in.csv", "-o", "a" * 251 + ".csv"],
+            "ok",
+            files={"in.csv": BASE},
+            outputs=("a" * 251 + ".csv",),
+        ),
+        Case(
+            "estimate: -o a name ending in /",
+            ["estimate", "in.csv", "-o", "out.csv/"],
+            files={"in.csv": BASE},
+            outputs=("out.csv",),
+            fragment="out.csv/",
+        ),
+        Case(
+            "estimate: -o an empty name",
+            ["estimate", "in.csv", "-o", ""],
+            files={"in.csv": BASE},
+            fragment="empty",
+        ),
+        Case(
             "estimate: -o a dangling symlink",
             ["estimate", "in.csv", "-o", "l.csv"],
             "ok",

@@ -42,6 +42,11 @@ def check_output_path(
     Refuses a missing or non-directory parent, an existing directory, and an output that is
     an input by inode (whatever the spelling: ``x/../IN.csv``, a hard link, a symlink).
     """
+    text = os.fspath(path)
+    if not text:
+        raise error(f"cannot write {what}: the name is empty")
+    if text.endswith(("/", os.sep)):  # Path() would drop the slash and write a file
+        raise error(f"{text}: cannot write {what}: a name ending in '/' is a directory")
     path = Path(path)
     parent = path.parent
     try:
@@ -87,8 +92,13 @@ def _create_exclusive(directory: Path, name: str) -> tuple[int, Path]:
         | getattr(os, "O_NOFOLLOW", 0)
         | getattr(os, "O_CLOEXEC", 0)
     )
+    try:  # the temporary name is longer than the target's: keep it within NAME_MAX
+        name_max = os.pathconf(directory, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    stem = os.fsencode(name)[: max(1, name_max - 18)].decode(errors="ignore")
     for _ in range(100):
-        tmp = directory / f".{name}.{secrets.token_hex(6)}.tmp"
+        tmp = directory / f".{stem}.{secrets.token_hex(6)}.tmp"
         try:
             return os.open(tmp, flags, 0o666), tmp  # the umask applies, as for open()
         except FileExistsError:

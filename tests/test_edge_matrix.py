@@ -257,3 +257,21 @@ def test_a_clock_jump_is_refused_not_bridged_for_hours(tmp_path):
     r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv", timeout=60)
     assert_clean_error(r, f"in.csv line {len(ROWS) + 2}", "gap of 1e+06 s", "split the file")
     assert not (tmp_path / "out.csv").exists()
+
+
+def test_an_output_name_of_255_bytes_is_written(tmp_path):
+    """The temporary file beside it has a longer name: it is cut to fit NAME_MAX."""
+    (tmp_path / "in.csv").write_text(csv_text(ROWS))
+    name = "a" * 251 + ".csv"
+    r = cli(tmp_path, "estimate", "in.csv", "-o", name)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([name, "in.csv"])
+
+
+@pytest.mark.parametrize(
+    ("output", "fragment"), [("out.csv/", "ending in '/'"), ("", "the name is empty")]
+)
+def test_an_output_name_that_cannot_be_a_file(tmp_path, output, fragment):
+    (tmp_path / "in.csv").write_text(csv_text(ROWS))
+    assert_clean_error(cli(tmp_path, "estimate", "in.csv", "-o", output), fragment)
+    assert [p.name for p in tmp_path.iterdir()] == ["in.csv"]
