@@ -53,7 +53,8 @@ class Case:
     stdin: bytes | None = None
     env: dict[str, str] = field(default_factory=dict)
     timeout: float = 120.0
-    signal_after: float | None = None  # send SIGINT after this many seconds
+    signal_after: float | None = None  # send ``signum`` after this many seconds
+    signum: int = signal.SIGINT
     expect_status: int | None = None  # instead of 2 for "error"
 
 
@@ -580,16 +581,58 @@ def cases() -> list[Case]:
                 subprocess.Popen(f"cat {d / 'f'} > /dev/null", shell=True),
             ),
         ),
-        Case(
-            "estimate: SIGINT",
-            ["estimate", "-", "-o", "out.csv"],
-            "error",
-            stdin=None,
-            outputs=("out.csv",),
-            signal_after=4.0,
-            expect_status=130,
-        ),
     ]
+
+    # ---- stops: Ctrl-C (the process group) and SIGTERM mid-run
+    for sig, status in ((signal.SIGINT, 130), (signal.SIGTERM, 143)):
+        name = signal.Signals(sig).name
+        c += [
+            Case(
+                f"estimate: {name} reading stdin",
+                ["estimate", "-", "-o", "out.csv"],
+                outputs=("out.csv",),
+                signal_after=4.0,
+                signum=sig,
+                expect_status=status,
+            ),
+            Case(
+                f"estimate: {name} writing stdout",
+                ["estimate", "-", "-o", "-"],
+                signal_after=4.0,
+                signum=sig,
+                expect_status=status,
+            ),
+            Case(
+                f"simulate: {name}",
+                ["simulate", "sine", "--duration", "600", "-o", "out.csv"],
+                outputs=("out.csv",),
+                signal_after=5.0,
+                signum=sig,
+                expect_status=status,
+            ),
+            Case(
+                f"design: {name} while solving",
+                ["design", "--out", "o.json"],
+                outputs=("o.json",),
+                signal_after=3.0,
+                signum=sig,
+                expect_status=status,
+            ),
+            Case(
+                f"analyze: {name}",
+                ["analyze", "--draws", "2", "--out", "a"],
+                signal_after=10.0,
+                signum=sig,
+                expect_status=status,
+            ),
+            Case(
+                f"demo: {name}",
+                ["demo", "iso-c", "--out", "o"],
+                signal_after=8.0,
+                signum=sig,
+                expect_status=status,
+            ),
+        ]
 
     # ---- estimate --observer: wrong shapes
     c += [
@@ -1127,13 +1170,6 @@ def cases() -> list[Case]:
         Case("simulate: --json with -o -", ["simulate", "sine", "--json", "-o", "-"]),
         Case("simulate: no -o", ["simulate", "sine"]),
         Case("simulate: --list --json", ["simulate", "--list", "--json"], "ok"),
-        Case(
-            "simulate: SIGINT",
-            ["simulate", "sine", "--duration", "600", "-o", "out.csv"],
-            outputs=("out.csv",),
-            signal_after=5.0,
-            expect_status=130,
-        ),
     ]
 
     # ---- design
@@ -1710,6 +1746,49 @@ def _snapshot(d: Path, names: tuple[str, ...]) -> dict[str, bytes | None]:
     return out
 
 
+def _signalled(proc: subprocess.Popen, case: Case) -> bytes:
+    """Feed a long input (``-`` as input), send ``case.signum`` to the process group after
+    ``case.signal_after`` s, drain its output meanwhile; its standard error."""
+    import threading
+
+    assert case.signal_after is not None
+    chunks: dict[str, list[bytes]] = {"out": [], "err": []}
+    deadline = time.monotonic() + case.signal_after
+
+    def drain(name: str, stream) -> None:
+        for block in iter(lambda: stream.read(65536), b""):
+            chunks[name].append(block)
+
+    def feed() -> None:
+        assert proc.stdin is not None
+        k = 0
+        try:
+            proc.stdin.write(BASE.encode())
+            k = len(ROWS)
+            while time.monotonic() < deadline:
+                rows = (f"{(k + i) / 1000:.3f},0.1,0.2,0.1,0\n" for i in range(2000))
+                proc.stdin.write("".join(rows).encode())
+                k += 2000
+            proc.stdin.flush()
+        except (BrokenPipeError, ValueError):
+            pass
+
+    threads = [
+        threading.Thread(target=drain, args=("out", proc.stdout), daemon=True),
+        threading.Thread(target=drain, args=("err", proc.stderr), daemon=True),
+    ]
+    if "-" in case.argv[1:2]:  # a stdin that keeps coming: a long estimate
+        threads.append(threading.Thread(target=feed, daemon=True))
+    for t in threads:
+        t.start()
+    time.sleep(max(0.0, deadline - time.monotonic()))
+    os.killpg(proc.pid, case.signum)
+    proc.wait(timeout=case.timeout)
+    for t in threads[:2]:
+        t.join(timeout=10)
+    return b"".join(chunks["err"])
+
+
 def run_case(case: Case) -> Result:
     d = Path(tempfile.mkdtemp(prefix="edge-"))
     try:
@@ -1737,24 +1816,7 @@ def run_case(case: Case) -> Result:
         )
         try:
             if case.signal_after is not None:
-                if case.argv[1:2] == ["-"]:  # a stdin that keeps coming: a long estimate
-                    assert proc.stdin is not None
-                    proc.stdin.write(BASE.encode())
-                    proc.stdin.flush()
-                    rows = BASE.splitlines()[1:]
-                    k = len(rows)
-                    deadline = time.monotonic() + case.signal_after
-                    while time.monotonic() < deadline:
-                        block = "".join(
-                            f"{(k + i) / 1000:.3f},0.1,0.2,0.1,0\n" for i in range(2000)
-                        )
-                        k += 2000
-                        proc.stdin.write(block.encode())
-                    proc.stdin.flush()
-                else:
-                    time.sleep(case.signal_after)
-                os.killpg(proc.pid, signal.SIGINT)
-                _out, err = proc.communicate(timeout=case.timeout)
+                err = _signalled(proc, case)
             else:
                 _out, err = proc.communicate(case.stdin, timeout=case.timeout)
             status: int | None = proc.returncode
