@@ -1881,7 +1881,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", help="run the cases whose name contains this")
     ap.add_argument("--jobs", type=int, default=2, help="cases run at once (default 2)")
     ap.add_argument("--show-all", action="store_true", help="print passing cases too")
+    ap.add_argument(
+        "--root", type=Path, help="run the command line of this checkout instead (a baseline)"
+    )
     args = ap.parse_args(argv)
+    if args.root:
+        global ROOT
+        ROOT = args.root.resolve()
     todo = [c for c in cases() if not args.only or args.only in c.name]
     t0 = time.monotonic()
     results: list[Result] = []
