@@ -207,7 +207,7 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     ``switch_ratio``, ``nis_time_s``, ``decide_every``, ``settle_s``,
     ``excitation_min_mps2``) and ``[parameters]``. Every key
     left out keeps its default; ``overrides`` (DesignSpec fields) win over the file."""
-    check_input_file(path, DesignError, "design specification")  # a FIFO would block
+    check_input_file(path, DesignError, "design specification", pipe=True)
     data = read_toml(path, DesignError, "design specification")
     unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
     if unknown:

@@ -472,7 +472,7 @@ def load_config(
     data: dict[str, Any] = {}
     source = "defaults"
     if path is not None:
-        check_input_file(path, ConfigError, "configuration")  # a FIFO would block
+        check_input_file(path, ConfigError, "configuration", pipe=True)
         try:
             data = read_toml(path, ConfigError, "configuration")
         except UnicodeDecodeError as err:

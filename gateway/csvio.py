@@ -301,7 +301,7 @@ class SampleReader:
                 raise DataError(f"{self.source} line {line}: malformed CSV: {err}") from None
             if not row or all(not c.strip() for c in row):
                 continue
-            if len(row) > len(self.names):
+            if len(row) > len(self.names) and any(c.strip() for c in row[len(self.names) :]):
                 raise DataError(
                     f"{self.source} line {line}: {len(row)} fields, but the header has "
                     f"{len(self.names)} columns"

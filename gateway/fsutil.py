@@ -22,6 +22,9 @@ from typing import IO, Any
 
 #: Configuration, scenario and observer files larger than this are refused unread.
 MAX_TEXT_FILE_BYTES = 16 << 20
+#: how long a small text input that is a pipe (``--config <(…)``, a named FIFO) may take to
+#: start sending before it is refused as a FIFO that nothing writes to
+PIPE_WAIT_S = 5.0
 #: ``-`` names standard input or output where a format allows it.
 STDIO = "-"
 
@@ -216,8 +219,11 @@ def read_text(
     one-line ``error``.
     """
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(limit + 1)
+        if stat.S_ISFIFO(os.stat(path).st_mode):
+            data = _read_pipe(path, error, what, limit)
+        else:
+            with open(path, "rb") as fh:
+                data = fh.read(limit + 1)
     except OSError as err:
         raise error(f"{path}: cannot read {what}: {err.strerror}") from None
     if len(data) > limit:
@@ -234,6 +240,33 @@ def read_text(
             f"{path}: cannot read {what}: not UTF-8 text "
             f"(byte {data[err.start]:#04x} at offset {err.start})"
         ) from None
+
+
+def _read_pipe(path: str | Path, error: type[Exception], what: str, limit: int) -> bytes:
+    """A pipe's contents, up to ``limit`` + 1 bytes: opened without waiting for a writer,
+    then refused unless one sends (or closes) within ``PIPE_WAIT_S``."""
+    import select
+
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        poll = select.poll()
+        poll.register(fd, select.POLLIN | select.POLLHUP)
+        if not poll.poll(PIPE_WAIT_S * 1000):
+            raise error(
+                f"{path}: cannot read {what}: a FIFO that nothing writes to "
+                f"(waited {PIPE_WAIT_S:g} s)"
+            )
+        os.set_blocking(fd, True)
+        chunks, size = [], 0
+        while size <= limit:
+            chunk = os.read(fd, min(1 << 16, limit + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
 
 
 def read_toml(path: str | Path, error: type[Exception], what: str) -> dict[str, Any]:
@@ -268,11 +301,18 @@ def read_json(path: str | Path, error: type[Exception], what: str) -> Any:
 
 
 def check_input_file(
-    path: str | Path, error: type[Exception], what: str, *, limit: int = MAX_TEXT_FILE_BYTES
+    path: str | Path,
+    error: type[Exception],
+    what: str,
+    *,
+    limit: int = MAX_TEXT_FILE_BYTES,
+    pipe: bool = False,
 ) -> Path:
     """Check, before a library reads it whole, that ``path`` is a regular file of sane size.
 
     ``/dev/zero``, a FIFO or a directory would otherwise be read until memory runs out.
+    ``pipe``: a pipe is fine too (read once, by :func:`read_text`, which refuses one that
+    nothing writes to).
     """
     path = Path(path)
     try:
@@ -281,6 +321,8 @@ def check_input_file(
         raise error(f"{path}: cannot read {what}: {err.strerror}") from None
     if stat.S_ISDIR(st.st_mode):
         raise error(f"{path}: cannot read {what}: it is a directory")
+    if pipe and stat.S_ISFIFO(st.st_mode):
+        return path
     if not stat.S_ISREG(st.st_mode):
         raise error(f"{path}: cannot read {what}: not a regular file")
     if st.st_size > limit:

@@ -70,6 +70,17 @@ def test_csv_cells_and_rows_python_would_read_are_refused(tmp_path, text, fragme
     assert not (tmp_path / "out.csv").exists()
 
 
+def test_rows_ending_with_a_separator_are_read(tmp_path):
+    """Loggers that print ``value,`` for every field end each data row with an empty field
+    the header does not have: read as the row without it."""
+    (tmp_path / "in.csv").write_text(csv_text([r + "," for r in ROWS]))
+    (tmp_path / "plain.csv").write_text(csv_text(ROWS))
+    for name in ("in", "plain"):
+        r = cli(tmp_path, "estimate", f"{name}.csv", "-o", f"{name}.out.csv")
+        assert r.returncode == 0, r.stderr
+    assert (tmp_path / "in.out.csv").read_text() == (tmp_path / "plain.out.csv").read_text()
+
+
 def test_a_duplicate_extra_column_is_still_ignored(tmp_path):
     (tmp_path / "in.csv").write_text(csv_text([r + ",1,2" for r in ROWS], HEADER + ",x,x"))
     r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv")
@@ -172,8 +183,20 @@ def test_a_fifo_as_scenario_is_refused_not_waited_on(tmp_path, argv):
 def test_a_fifo_as_configuration_is_refused_not_waited_on(tmp_path, argv):
     os.mkfifo(tmp_path / "f")
     r = cli(tmp_path, *argv, timeout=30)
-    assert_clean_error(r, "f: cannot read", "not a regular file")
+    assert_clean_error(r, "f: cannot read", "a FIFO that nothing writes to")
     assert not (tmp_path / "o.json").exists()
+
+
+def test_a_configuration_from_a_pipe_is_read(tmp_path):
+    """``--config <(envsubst < gw.toml)``: a pipe with a writer is read once, as a file."""
+    (tmp_path / "gw.toml").write_text('[gateway]\ncorners = ["FL", "FR"]\n')
+    shell = f"{sys.executable} -m gateway busload --json --config <(cat gw.toml)"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run(
+        ["bash", "-c", shell], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode in (0, 3), r.stderr
+    assert json.loads(r.stdout)["corners"] == ["FL", "FR"]
 
 
 def test_can_config_that_is_json_but_not_an_object(tmp_path, monkeypatch):

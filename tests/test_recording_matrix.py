@@ -124,6 +124,25 @@ def test_each_run_is_reviewed_with_its_own_dbc(tmp_path, capsys):
     assert _json(capsys)["compared"] == 2 * 601
 
 
+def test_a_run_that_renames_its_loop_messages_is_replayed_apart(tmp_path, capsys):
+    """After a restart the second run's force frames have another name: replay of both
+    says so in one error line instead of comparing them against the wrong loop."""
+    for seed, force in ((1, "FORCE_{corner}"), (2, "FORCE_X_{corner}")):
+        sc = replace(load_scenario("iso-c"), duration_s=0.3).with_overrides(seed=seed)
+        messages = {**Config().messages, "force": force}
+        if seed == 2:  # the same network, the force frame renamed in the DBC
+            dbc = tmp_path / "renamed.dbc"
+            text = Path("dbc/damper_bench.dbc").read_text()
+            dbc.write_text(text.replace("FORCE_RL", "FORCE_X_RL"))
+        else:
+            dbc = Path("dbc/damper_bench.dbc")
+        run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path, dbc=dbc, messages=messages))
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert main(["replay", *map(str, files)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: ") and "replay the runs apart" in err[-1]
+
+
 def test_a_rotation_is_one_run_not_a_restart(tmp_path):
     import can
 

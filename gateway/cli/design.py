@@ -226,8 +226,8 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
         if len(args.noise) not in (1, 2):
             raise DesignError("--noise takes one value or two (sprung, unsprung)")
         kw["noise_rms_mps2"] = (args.noise[0], args.noise[-1])
-    if args.parameters:  # a FIFO or a device would block or never end
-        check_input_file(args.parameters, DesignError, "parameters")
+    if args.parameters:  # a device would never end; a pipe is read once
+        check_input_file(args.parameters, DesignError, "parameters", pipe=True)
         kw["parameters"] = Parameters.from_toml(args.parameters)
     s = base.sensor
     if (

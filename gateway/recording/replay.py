@@ -89,6 +89,17 @@ def _recorded_config(meta: object) -> dict:
     return config if isinstance(config, dict) else {}
 
 
+def _loop_names(info: dict[str, str]) -> tuple[object, ...]:
+    """What a run's metadata says of the frames replay feeds and compares: its corners and
+    the names of its accelerometer, duty-cycle and force messages."""
+    try:
+        m = json.loads(info.get("messages") or "{}")
+    except ValueError:
+        m = {}
+    m = m if isinstance(m, dict) else {}
+    return (info.get("corners"), *(m.get(k) for k in ("accel", "duty", "force")))
+
+
 def rerun(
     rec: RecordingSource | Recording,
     observer: ObserverFile,
@@ -126,6 +137,11 @@ def rerun(
     # a lockstep run (logged in sample time) judged its frames by their counters alone
     lockstep = getattr(meta, "time_mode", "wall") == "sample"
     recorded_config = _recorded_config(meta)
+    # a recording that names its run (``session``) was made by a gateway that starts a new
+    # duty-cycle sequence after a silence; one made before did not
+    first_info = getattr(meta, "metadata", {}).get("damper-gateway", {})
+    silence_reset = "session" in first_info
+    names = _loop_names(first_info)  # the first run's
 
     def fresh_gateway(observer: ObserverFile, codec: NetworkCodec) -> Gateway:
         """The gateway as the run started it (again after each restart of the run)."""
@@ -147,7 +163,7 @@ def rerun(
         # a duty-cycle frame after the run's silence started a new sequence: the same here
         silence = recorded_config.get("duty_timeout_s", Config().duty_timeout_s)
         for loop in gw.corners.values():
-            loop.duty_silence_s = float(silence)
+            loop.duty_silence_s = float(silence) if silence_reset else 1e9
         return gw
 
     gw = fresh_gateway(observer, codec)
@@ -165,6 +181,12 @@ def rerun(
             r.produced_only += len(produced)
             recorded.clear()
             produced.clear()
+            silence_reset = True  # a restart is a run that names its session
+            if _loop_names(f.info) != names:
+                raise RecordingError(
+                    f"{f.path}: this run of the gateway names its messages or corners "
+                    "otherwise than the first one's: replay the runs apart"
+                )
             if f.attachments:  # the run's own observer file, DBC and configuration
                 recorded_config = _recorded_config(f)
                 lockstep = f.info.get("time", "wall") == "sample"
