@@ -254,9 +254,11 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
             send(200)
             answered = _answers(sender, gw.corners["RL"].force.frame_id, 10.0, at_least=101)
             assert loop.is_alive()
+            # the loop may still be working through the frames sent: wait, not a timing
+            assert _wait_for(lambda: gw.corners["RL"].counters.accel > 150)
         c = gw.corners["RL"].counters
         assert c.recv_errors == 5 and c.send_errors > 0 and c.errors == 0
-        assert c.accel > 150 and answered > 100
+        assert answered > 100
         assert "bus error: [Errno 19] No such device" in caplog.text
         assert "send failed" in caplog.text
     finally:
