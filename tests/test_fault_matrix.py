@@ -657,7 +657,9 @@ def test_a_notifier_user_reads_the_force_frames_as_the_fd_dbc_says():
             v = {"SprungAccel": 0.01 * (i % 9), "UnsprungAccel": -0.02 * (i % 7)}
             user.send(accel.frame(bytearray(accel.encode(v, i % COUNTER_MODULO))))
             time.sleep(0.001)
-        time.sleep(0.3)
+        # the loop and the notifier may still be at work: wait for them, not a timing
+        assert _wait_for(lambda: gw.corners["RL"].counters.accel == 250)
+        assert _wait_for(lambda: reader.buffer.qsize() >= 240)
     finally:
         notifier.stop()
         gw.stop()
