@@ -362,11 +362,13 @@ def test_the_first_duty_frame_after_a_silence_is_taken_whatever_its_counter(gap_
     assert {s.name for t, s, _ in trace if t >= end} == {"OK"}  # from the frame on
 
 
-def _as_recorded(gw, frames):
+def _as_recorded(gw, frames, session="run-1"):
     """``frames`` (time, message) through ``gw`` as a run records them: each received frame
-    at its receive timestamp, each answer, the effective configuration attached."""
+    at its receive timestamp, each answer, the effective configuration attached and the run
+    named in the metadata (``session``; None: as recordings were made before that)."""
     rec = Recording(
-        attachments={"config.json": json.dumps(asdict(gw.config), default=str).encode()}
+        attachments={"config.json": json.dumps(asdict(gw.config), default=str).encode()},
+        metadata={"damper-gateway": {"session": session}} if session else {},
     )
     for t, msg in frames:
         out = gw.handle(msg, t)
@@ -400,6 +402,33 @@ def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
         frames.append((t, msg))
     rec = _as_recorded(gw, frames)
     assert loop.counters.duty == 171 and loop.counters.late == loop.counters.repeated == 0
+    r = rerun(rec, ObserverFile.load(), NetworkCodec())
+    assert r.compared == loop.counters.accel and r.differ == 0, r.as_dict()
+
+
+def test_a_recording_made_before_runs_were_named_replays_with_the_old_duty_rule():
+    """A gateway that did not yet start a new duty-cycle sequence after a silence (its
+    recordings name no session): the first frame after the silence, counter 5, was late for
+    it, and replay judges it so, whatever the recorded ``duty_timeout_s``."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    loop.duty_silence_s = 1e9  # as that gateway ran
+    frames, n = [], 5
+    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
+        if msg.arbitration_id == loop.duty.frame_id and t >= A:
+            if t < A + 0.3:
+                continue
+            data = loop.duty.encode({"DutyCycle": 0.8}, n)
+            msg = can.Message(
+                arbitration_id=msg.arbitration_id,
+                data=data,
+                timestamp=msg.timestamp,
+                is_extended_id=False,
+            )
+            n = (n + 1) % COUNTER_MODULO
+        frames.append((t, msg))
+    rec = _as_recorded(gw, frames, session=None)
+    assert loop.counters.late == 1  # with the new rule: 0
     r = rerun(rec, ObserverFile.load(), NetworkCodec())
     assert r.compared == loop.counters.accel and r.differ == 0, r.as_dict()
 
