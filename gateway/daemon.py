@@ -121,6 +121,13 @@ HEALTH_SIGNALS = (
     "Adaptation",
 )
 
+
+def _worth_logging(count: int) -> bool:
+    """Whether the ``count``-th occurrence of a fault is logged: the 1st, 10th, 100th,
+    1000th and every 10000th (a fault on every frame must not flood the journal)."""
+    return count in (1, 10, 100, 1000) or count % 10000 == 0
+
+
 #: without a gain switched on loss (an observer file without the design's noise model),
 #: gaps up to this many samples are bridged with the measurements interpolated between the
 #: last received frame and the current one (corrected steps); longer ones by prediction
@@ -344,7 +351,7 @@ class Corner:
         t = seq.stamp(timestamp)
         if not (isinstance(timestamp, (int, float)) and math.isfinite(timestamp)):
             self.counters.untimed += 1
-            if self.counters.untimed in (1, 10, 100, 1000) or self.counters.untimed % 10000 == 0:
+            if _worth_logging(self.counters.untimed):
                 log.warning(
                     "corner %s: frame 0x%X without a usable receive timestamp (%r, %d so "
                     "far): judged by its counter alone",
@@ -388,7 +395,7 @@ class Corner:
         refused, the last duty cycle held (``DEGRADED`` once none came for the timeout)."""
         c = self.counters
         c.duty_range += 1
-        if c.duty_range in (1, 10, 100, 1000) or c.duty_range % 10000 == 0:
+        if _worth_logging(c.duty_range):
             log.warning(
                 "corner %s: %s (0x%X) DutyCycle = %g beyond the DBC's [%g, %g] (%d so far): "
                 "refused, the last duty cycle held",
@@ -558,7 +565,7 @@ class Corner:
         float signals): refused before its counter is taken, so it is a lost sample."""
         c = self.counters
         c.non_finite += 1
-        if c.non_finite in (1, 10, 100, 1000) or c.non_finite % 10000 == 0:
+        if _worth_logging(c.non_finite):
             log.warning(
                 "corner %s: %s (0x%X) with values that are not finite (%r, %r; %d so far): "
                 "refused, the sample bridged",

@@ -379,13 +379,9 @@ def _as_recorded(gw, frames, session="run-1"):
     return rec
 
 
-@pytest.mark.parametrize("start", [0, 5, 10])
-def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
-    """Silent 300 ms, back with its counter at ``start``: live, the frame after the silence
-    starts a new sequence (``duty_timeout_s``); the re-run does the same, whatever its
-    status timeout."""
-    gw = Gateway(Config())
-    loop = gw.corners["RL"]
+def _duty_rebooted(loop, start):
+    """The frames of ``_sim()`` with the duty-cycle controller silent for 300 ms from ``A``,
+    then back with u = 0.8 and its counter from ``start``: (time, message) each."""
     frames, n = [], start
     for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
         if msg.arbitration_id == loop.duty.frame_id and t >= A:
@@ -400,6 +396,17 @@ def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
             )
             n = (n + 1) % COUNTER_MODULO
         frames.append((t, msg))
+    return frames
+
+
+@pytest.mark.parametrize("start", [0, 5, 10])
+def test_a_duty_controller_rebooted_after_a_silence_replays_bit_for_bit(start):
+    """Silent 300 ms, back with its counter at ``start``: live, the frame after the silence
+    starts a new sequence (``duty_timeout_s``); the re-run does the same, whatever its
+    status timeout."""
+    gw = Gateway(Config())
+    loop = gw.corners["RL"]
+    frames = _duty_rebooted(loop, start)
     rec = _as_recorded(gw, frames)
     assert loop.counters.duty == 171 and loop.counters.late == loop.counters.repeated == 0
     r = rerun(rec, ObserverFile.load(), NetworkCodec())
@@ -413,20 +420,7 @@ def test_a_recording_made_before_runs_were_named_replays_with_the_old_duty_rule(
     gw = Gateway(Config())
     loop = gw.corners["RL"]
     loop.duty_silence_s = 1e9  # as that gateway ran
-    frames, n = [], 5
-    for t, msg, _ in frame_stream(_sim(), loop.accel, loop.duty, None):
-        if msg.arbitration_id == loop.duty.frame_id and t >= A:
-            if t < A + 0.3:
-                continue
-            data = loop.duty.encode({"DutyCycle": 0.8}, n)
-            msg = can.Message(
-                arbitration_id=msg.arbitration_id,
-                data=data,
-                timestamp=msg.timestamp,
-                is_extended_id=False,
-            )
-            n = (n + 1) % COUNTER_MODULO
-        frames.append((t, msg))
+    frames = _duty_rebooted(loop, 5)
     rec = _as_recorded(gw, frames, session=None)
     assert loop.counters.late == 1  # with the new rule: 0
     r = rerun(rec, ObserverFile.load(), NetworkCodec())
