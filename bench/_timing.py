@@ -1,6 +1,6 @@
 """The timing loop bench/live.py and bench/recorder.py share: the gateway loop on the
 virtual bus, per accelerometer frame, with or without a recorder (an MCAP recorder, a live
-view: anything with the :class:`gateway.recording.recorder.Recorder` interface) fed as the
+view: anything with the :class:`gateway.runtime.recorder.Recorder` interface) fed as the
 daemon feeds it, in blocks alternating without and with it.
 """
 
@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from gateway.daemon import RECORD_FLUSH_S, Gateway
-from gateway.recording.recorder import Recorder
+from gateway.runtime.daemon import RECORD_FLUSH_S, Gateway
+from gateway.runtime.recorder import Recorder
 
 
 def loop_times(

@@ -3,7 +3,7 @@ the 0.1.0 default, on the same samples.
 
     python bench/accuracy.py [--observer FILE] [--json OUT.json] [--check] [SCENARIO ...]
 
-For each scenario (default: every shipped one) the plant (:class:`gateway.plant.Plant`:
+For each scenario (default: every shipped one) the plant (:class:`gateway.sim.plant.Plant`:
 sensors, actuator, real damper, true parameters) is simulated once and three observers run
 over the same measured samples: the observer under test (``--observer``, default the
 shipped one), the paper's published L (same exact ZOH discretization, same rate) and
@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from design.paper import published_observer
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.scenarios import load_scenario, shipped_scenarios
+from gateway.observer.core import Observer, ObserverFile
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import load_scenario, shipped_scenarios
+from gateway.util.metrics import nrmse
 
 PAPER_BEST = 0.0234  #: the paper's best simulated figure (Table 3, sinusoidal bumps)
 REGRESSION = 1.10  #: the model cases may lose at most 10 % against 0.1.0

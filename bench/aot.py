@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway import aot, fastpath, kernel
-from gateway.observer import Observer, ObserverFile
+from gateway.observer import aot, kernel
+from gateway.observer.core import Observer, ObserverFile
+from gateway.runtime import aot_build, fastpath
 
 
 def _time(fn, args: tuple, calls: int) -> float:
@@ -46,7 +47,7 @@ def main() -> int:
         except aot.AotUnavailableError as err:
             print(f"{err}: building one")
             os.environ[aot.AOT_DIR_ENV] = tmp
-            print(aot.build(tmp).summary())
+            print(aot_build.build(tmp).summary())
         A, J = kernel.aot(), kernel.compiled()
         FA, FJ = fastpath.ahead_of_time(), fastpath.compiled()
         print(f"the module: {A.module.__file__}")

@@ -6,7 +6,7 @@
 For each scenario (files or shipped names; or, with ``--heldout``, the first N cases of each
 kind ``bench/heldout.py`` draws from that seed, redrawn as it does when the accelerations leave
 the sensor's range) the plant is simulated once and, on the same samples, force NRMSE after
-0.5 s (:func:`gateway.metrics.nrmse`) of:
+0.5 s (:func:`gateway.util.metrics.nrmse`) of:
 
 - ``bank``: the observer under test (default: the shipped one), its own choice;
 - ``paper``: the paper's published L;
@@ -48,12 +48,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from heldout import draw_scenario, to_toml
 
 from design.paper import published_observer
-from gateway.csvio import ACCEL_RANGE_MPS2
 from gateway.errors import DamperGatewayError
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.scenarios import Scenario, load_scenario, scenario_from_mapping
+from gateway.observer.core import Observer, ObserverFile
+from gateway.offline.csvio import ACCEL_RANGE_MPS2
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import Scenario, load_scenario, scenario_from_mapping
+from gateway.util.metrics import nrmse
 
 DEFAULT_KINDS = ("combo-damper", "combo-all")
 

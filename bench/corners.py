@@ -64,12 +64,13 @@ from pathlib import Path
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.observer import ObserverFile
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer.core import ObserverFile
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 CORNERS = ("FL", "FR", "RL", "RR")
 RATE_HZ = 1000.0
@@ -168,7 +169,12 @@ def run(
     if echo:
         gw = Echo(config, codec)
     else:
-        gw = Gateway(config, codec=codec, observer=observer)
+        gw = Gateway(
+            config,
+            codec=codec,
+            observer=observer,
+            recorder=open_recorder(config, codec, observer),
+        )
         gw.open()
         if instrument is not None:
             instrument(gw)

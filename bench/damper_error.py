@@ -6,7 +6,7 @@ scenarios (and the Table 2 vertices they trade against), plus the error trace of
 
 Variants (all with the shipped design's offsets and sensor model, no adaptation bank): the
 default (ER-force noise 1 N²/s, body force 0.3 N), the default with the damper asymmetry
-identified online (``gateway.asymmetry``), more ER-force noise (10 N²/s: the ER state as a
+identified online (``gateway.observer.asymmetry``), more ER-force noise (10 N²/s: the ER state as a
 force residual), no body-force state, a stronger body force (0.5 N). Writes
 ``DIR/damper-error.png`` (bars per scenario; the force error over time on the Dahl case)
 and prints the table.
@@ -31,12 +31,12 @@ import numpy as np
 
 from design.spec import DesignSpec
 from design.synthesize import design
-from gateway.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
-from gateway.kernel import KernelUnavailableError
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile, _canonical
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
+from gateway.observer.core import Observer, ObserverFile, _canonical
+from gateway.observer.kernel import KernelUnavailableError
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
+from gateway.util.metrics import nrmse
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "default (er 1, body 0.3 N)": {},

@@ -45,12 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.metrics import nrmse
 from gateway.model import QuarterCar
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.progress import progress
-from gateway.scenarios import Scenario, load_scenario
+from gateway.observer.core import Observer, ObserverFile
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import Scenario, load_scenario
+from gateway.util.metrics import nrmse
+from gateway.util.progress import progress
 
 S_MIN = 20.0  #: N/s: samples with |s| below this (no duty-cycle change) do not count
 MEAN_S = 0.3  #: averaging time of the mean of r taken off (s)

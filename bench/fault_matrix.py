@@ -4,7 +4,7 @@
                                  [--json OUT]
 
 Each case changes the frames of a simulated ISO 8608 class C run (corner RL, 1 kHz, frames
-received 50 µs after their sample instant, ``gateway.faults.frame_stream``) from ``A`` =
+received 50 µs after their sample instant, ``gateway.sim.faults.frame_stream``) from ``A`` =
 1 s on, on the classic bench network (``dbc/damper_bench.dbc``) or the four-corner CAN FD
 one (``dbc/damper_bench_fd.dbc``, frames flagged FD and BRS as it says), and feeds them
 through ``Gateway.handle`` with their receive timestamps, the corner's STALE timer
@@ -37,12 +37,12 @@ from typing import Any
 import can
 import numpy as np
 
-from gateway.codec import COUNTER_MODULO, FrameCodec, NetworkCodec, Status, crc8_0x1d
+from gateway.bus.codec import COUNTER_MODULO, FrameCodec, NetworkCodec, Status, crc8_0x1d
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.faults import frame_stream
-from gateway.plant import Simulation, simulate
-from gateway.scenarios import load_scenario
+from gateway.runtime.daemon import Gateway
+from gateway.sim.faults import frame_stream
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import load_scenario
 
 CORNER = "RL"
 A = 1.0  #: the faults start here

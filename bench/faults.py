@@ -4,7 +4,7 @@
                            [--scenario NAME] [--plot out/faults-loss.png | --no-plot]
 
 Each row (a :class:`Spec` of :func:`specs`: the faults, the goal and its check) injects its
-faults (``gateway.faults``) into the frames of a simulated ISO 8608 class C run (1 kHz,
+faults (``gateway.sim.faults``) into the frames of a simulated ISO 8608 class C run (1 kHz,
 or ``--scenario``'s: ``iso-d-lowpass-100-2nd`` bridges a second-order sensor's members,
 frames received 50 µs after their sample instant) and feeds them through
 ``Gateway.handle`` with their receive timestamps, as the daemon and the replay do. Figures:
@@ -23,7 +23,7 @@ loss, reordering by more than one frame, late frames, random restarts, sensor fa
 axis, spikes, offsets, drift, combinations), each with the handling judged right for it.
 
 The plot is the force NRMSE against the loss rate: the gateway as built (prediction and
-the gain switched on loss, ``gateway.bridging``), without the gain switch (interpolated
+the gain switched on loss, ``gateway.observer.bridging``), without the gain switch (interpolated
 steps for gaps up to 3 samples, prediction beyond), and prediction alone.
 """
 
@@ -39,16 +39,16 @@ from typing import Any
 
 import numpy as np
 
-import gateway.daemon as daemon
-from gateway.bridging import LossGain
-from gateway.codec import NetworkCodec, Status
+import gateway.runtime.daemon as daemon
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
-from gateway.observer import ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.progress import progress
-from gateway.scenarios import load_scenario
+from gateway.observer.bridging import LossGain
+from gateway.observer.core import ObserverFile
+from gateway.runtime.daemon import Gateway
+from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import load_scenario
+from gateway.util.progress import progress
 
 CORNER = "RL"
 

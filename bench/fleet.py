@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from gateway.config import Config  # noqa: E402
-from gateway.fleet import (  # noqa: E402
+from gateway.offline.fleet import (  # noqa: E402
     FleetResult,
     find_recordings,
     local_client,
@@ -43,8 +43,8 @@ from gateway.fleet import (  # noqa: E402
     review_serial,
     to_csv,
 )
-from gateway.loopback import run_lockstep  # noqa: E402
-from gateway.scenarios import load_scenario  # noqa: E402
+from gateway.sim.loopback import run_lockstep  # noqa: E402
+from gateway.sim.scenarios import load_scenario  # noqa: E402
 
 RUNS = (
     ("iso-c", 1),
@@ -149,7 +149,7 @@ def main() -> int:
     ap.add_argument(
         "--batch",
         type=int,
-        help="recordings per task (default: gateway.fleet.size_batches, ≥ 1 MB a task)",
+        help="recordings per task (default: gateway.offline.fleet.size_batches, ≥ 1 MB a task)",
     )
     ap.add_argument(
         "--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench"

@@ -24,9 +24,10 @@ from pathlib import Path
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
 
 _COUNTED = (
     "accel",
@@ -59,7 +60,7 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
         record_dir=Path(record_dir),
     )
     codec = NetworkCodec()
-    gw = Gateway(config, codec=codec)
+    gw = Gateway(config, codec=codec, recorder=open_recorder(config, codec))
     gw.open()
     thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
     thread.start()

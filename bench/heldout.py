@@ -35,20 +35,20 @@ acceleration) cannot be measured by the sensor; it is drawn again (road, speed a
 ``attempt`` 1, 2, …) and the rejected draws are counted in the report.
 
 Each scenario is written as TOML text and loaded back through
-:func:`gateway.scenarios.scenario_from_mapping` (what is run is what the TOML says),
-simulated with :func:`gateway.plant.simulate` (the plant ``damper-gateway simulate`` runs),
+:func:`gateway.sim.scenarios.scenario_from_mapping` (what is run is what the TOML says),
+simulated with :func:`gateway.sim.plant.simulate` (the plant ``damper-gateway simulate`` runs),
 and its measurements are written as the documented ``estimate`` CSV (``time_s``,
 ``sprung_accel_mps2``, ``unsprung_accel_mps2``, ``duty_cycle``; 17 significant digits, so
 the file holds the simulated floats exactly; no truth column). ``damper-gateway estimate``
 runs on it in a subprocess with the default observer (``--observer`` another), one at a
 time. The figures are the force NRMSE of the CLI's output against the simulated truth
-after 0.5 s (:func:`gateway.metrics.nrmse`) and the paper's published gain on the same
+after 0.5 s (:func:`gateway.util.metrics.nrmse`) and the paper's published gain on the same
 samples (``design.paper.published_observer``, as ``bench/accuracy.py`` runs it), with
 ``bench/accuracy.py``'s targets: ≤ 0.0234 and no worse than the paper's gain. Beside them,
 in-process and for diagnosis only, the observer file's nominal gain alone (its adaptation
 bank dropped: what the bank's choice costs or gains) and the parameters the bank ended on.
 
-Every case also checks the CLI against the in-process :class:`gateway.observer.Observer`
+Every case also checks the CLI against the in-process :class:`gateway.observer.core.Observer`
 on the same samples: ``estimate`` writes 9 significant digits, so the check is that every
 output value is the in-process one to within 1e-9 N beyond that rounding (half a unit of
 the ninth digit), and that the time column is the input's.
@@ -77,12 +77,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy import PAPER_BEST, group, offset_error
 
 from design.paper import published_observer
-from gateway.csvio import ACCEL_RANGE_MPS2
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.progress import progress
-from gateway.scenarios import Scenario, scenario_from_mapping
+from gateway.observer.core import Observer, ObserverFile
+from gateway.offline.csvio import ACCEL_RANGE_MPS2
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import Scenario, scenario_from_mapping
+from gateway.util.metrics import nrmse
+from gateway.util.progress import progress
 
 DURATION_S = 10.0  #: as the shipped effect scenarios
 SAMPLE_RATE_HZ = 1000.0

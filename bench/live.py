@@ -4,7 +4,7 @@
 
 The gateway loop on the virtual bus (receive → decode → step → encode → send, as in
 bench/loop.py), per accelerometer frame, paced at 1 kHz, in blocks alternating without and
-with a :class:`gateway.live.LiveView` attached, while a WebSocket client on 127.0.0.1 (a
+with a :class:`gateway.recording.live.LiveView` attached, while a WebSocket client on 127.0.0.1 (a
 process of its own, as the Foxglove app would be) is subscribed to every topic and reads
 what it is sent. The ratio is what the live view adds
 to the loop; the client's message count shows the view was doing its work.
@@ -21,10 +21,10 @@ import time
 
 import websockets
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.live import LiveView
+from gateway.recording.live import LiveView
+from gateway.runtime.daemon import Gateway
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _timing import alternate, loop_times, report

@@ -9,7 +9,7 @@ steps the observer, encodes the force frame and sends it, timed per frame with
 send the same frame back): the ratio is what the gateway adds on top of python-can.
 
 Second table, no bus, interleaved frame by frame on the same frames (receive timestamps
-at 1 kHz): ``Gateway.handle`` (the compiled path, ``gateway.fastpath``, for every plain
+at 1 kHz): ``Gateway.handle`` (the compiled path, ``gateway.runtime.fastpath``, for every plain
 frame: E2E check and sequence, decode, plausibility, observer step, encode), the same
 with every frame through Python (``Corner.set_fast(False)``), that with the observer's
 step taken out (timed inside it and subtracted) and with every observer call answered at
@@ -42,12 +42,12 @@ from typing import Any
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer.core import Observer, ObserverFile
+from gateway.runtime.daemon import Gateway
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 GOAL_MEDIAN, GOAL_P99 = 4.0, 3.0
 

@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway import kernel
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer import kernel
+from gateway.observer.core import Observer, ObserverFile
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 GOALS = {"ready_s": 2.0, "rss_mb": 120.0}
 

@@ -37,11 +37,11 @@ import numpy as np
 from _resident import run_measured  # bench/, the script's directory
 from observer_step import plain_numpy_step, single_gain
 
-from gateway.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
-from gateway.observer import Observer, ObserverFile
-from gateway.offline import StreamingEstimator
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer.core import Observer, ObserverFile
+from gateway.offline.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
+from gateway.offline.estimate import StreamingEstimator
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 #: in-process figures: this thread's CPU time (the machine is shared: wall time would count
 #: the other processes' work too)
@@ -50,7 +50,7 @@ GOALS = {"end_to_end": 1e6, "array": 5e6, "seconds_7m": 10.0, "rss_mb": 200.0}
 
 IO_ONLY = r"""
 import sys, numpy as np
-from gateway.csvio import SampleReader, CsvWriter
+from gateway.offline.csvio import SampleReader, CsvWriter
 ncols = int(sys.argv[3])  # the columns estimate writes
 names = ["time_s"] + [f"c{i}" for i in range(1, ncols)]
 with SampleReader(sys.argv[1]) as r, CsvWriter(sys.argv[2]) as w:
@@ -128,7 +128,7 @@ def _tanh_sum(z: np.ndarray) -> float:
 def kernel_profile(observer_file: ObserverFile, n: int = 100_000) -> tuple[float, float]:
     """ns per member per sample of the compiled run, and of ``tanh`` alone (compiled, the
     same libm call), the floor of a member's step."""
-    from gateway import kernel
+    from gateway.observer import kernel
 
     obs = Observer(observer_file, kernel="numba")
     rng = np.random.default_rng(1)
@@ -158,7 +158,7 @@ def io_parts(
     import io
     import itertools
 
-    from gateway.csvio import SampleReader
+    from gateway.offline.csvio import SampleReader
 
     head = tmp / "head.csv"
     with open(inp, "rb") as src, open(head, "wb") as dst:

@@ -19,10 +19,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.emulator import Emulator
-from gateway.scenarios import load_scenario
+from gateway.sim.emulator import Emulator
+from gateway.sim.scenarios import load_scenario
 
 
 def run(seconds: float, naive: bool) -> np.ndarray:

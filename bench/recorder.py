@@ -20,11 +20,11 @@ import sys
 import tempfile
 import time
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.recording.recorder import NullRecorder
 from gateway.recording.writer import McapRecorder
+from gateway.runtime.daemon import Gateway
+from gateway.runtime.recorder import NullRecorder
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _timing import alternate, loop_times, report

@@ -23,12 +23,12 @@ import can
 import numpy as np
 from _resident import run_measured  # bench/, the script's directory
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.observer import ObserverFile
+from gateway.observer.core import ObserverFile
 from gateway.recording import records as pipe
 from gateway.recording.sink import McapSink
+from gateway.runtime.daemon import Gateway
 
 GOAL_MB = 200.0
 

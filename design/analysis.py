@@ -14,7 +14,7 @@ through the nonlinear plant (force NRMSE), each for this observer and a referenc
 
 The sensitivity study (:func:`sensitivity`) sweeps each effect a real vehicle adds, one at a
 time, over a range, on one ISO 8608 class C road with u switching over [0, 1], through the
-nonlinear plant and its sensors (:mod:`gateway.plant`): the force NRMSE of each observer
+nonlinear plant and its sensors (:mod:`gateway.sim.plant`): the force NRMSE of each observer
 against the effect's size. Effects: each accelerometer's offset, the sensor cut-off (first
 order), the sensor and actuator delays, each Table 2 parameter over its range, the damper's
 rebound/compression asymmetry (c0·(1 ± a)), and a Dahl hysteretic force (δ = 1 mm).
@@ -33,15 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.fleet import Engine, engine
-from gateway.fsutil import atomic_write_text
-from gateway.metrics import nrmse
 from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import simulate
-from gateway.plotting import save_figure
-from gateway.progress import progress as progress_bar
-from gateway.scenarios import (
+from gateway.observer.core import Observer, ObserverFile
+from gateway.offline.fleet import Engine, engine
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import (
     TABLE2_ORDER,
     DamperModel,
     DutySchedule,
@@ -49,6 +45,10 @@ from gateway.scenarios import (
     Scenario,
     table2_draw,
 )
+from gateway.util.fsutil import atomic_write_text
+from gateway.util.metrics import nrmse
+from gateway.util.plotting import save_figure
+from gateway.util.progress import progress as progress_bar
 
 
 @dataclass
@@ -302,7 +302,7 @@ def draw_study(
     around the first observer's parameters, under ``base``'s effects (:func:`draw_scenario`).
 
     The plants are drawn here, in order, from one generator seeded ``seed``; each plant is one
-    task of ``engine`` (a :class:`gateway.fleet.Engine`: a dask cluster; None: this
+    task of ``engine`` (a :class:`gateway.offline.fleet.Engine`: a dask cluster; None: this
     process), so the table is the same, bit for bit, wherever it runs.
     """
     eng = engine if engine is not None else Engine(None, "in-process")
@@ -601,7 +601,7 @@ def analyze(
     """Write the plots and summary into ``out_dir``; return the summary.
 
     The ``draws`` random plants (:func:`draw_study`, under ``draw_base``'s effects) run on
-    :func:`gateway.fleet.engine` (``workers``, ``scheduler``: a local dask cluster by
+    :func:`gateway.offline.fleet.engine` (``workers``, ``scheduler``: a local dask cluster by
     default, ``workers=0`` this process); their table goes to ``draws.csv``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)

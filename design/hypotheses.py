@@ -37,7 +37,7 @@ from gateway.model import NOUTPUTS, OFFSET_NAMES, SensorModel
 #: The sensors the default bank holds beside the ideal one, with the (ms, c0) grid of each
 #: (relative to nominal): first-order 300, 200 and 150 Hz, second-order 130 and 100 Hz.
 #: Every member with a model (all but the probe) is bridged over lost samples by its own
-#: switched Kalman gain on its own states (``gateway.bridging``).
+#: switched Kalman gain on its own states (``gateway.observer.bridging``).
 HYPOTHESES: tuple[tuple[SensorModel, tuple[float, ...], tuple[float, ...]], ...] = (
     (SensorModel(300.0, 1), (1.0,), (1.0,)),
     (SensorModel(200.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
@@ -173,9 +173,9 @@ def calibrate(
     little of the motion that leaks through the difference."""
     import dataclasses
 
-    from gateway.plant import simulate
-    from gateway.scenarios import DutySchedule, Iso8608Road, Scenario
-    from gateway.scenarios import SensorModel as Sensors
+    from gateway.sim.plant import simulate
+    from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario
+    from gateway.sim.scenarios import SensorModel as Sensors
 
     F, G, B, M, C = probe["F"], probe["G"], probe["B_phi"][:, 0], probe["M"], probe["C"]
     Gam, Si = probe["Gamma"][0], np.linalg.inv(probe["S"])
@@ -267,7 +267,7 @@ def measurement_probe(
     probe = innovation_probe(zero, sigma, slice(0, probe_states(order)), order, leak)
     # held scaled by PROBE_SCALE (a similarity transform): its extrapolation over lost
     # samples grows (up to ×89 a sample for order 7) and stays below any divergence bound
-    # until the runtime restarts the probe (``gateway.observer.PROBE_RESTART``)
+    # until the runtime restarts the probe (``gateway.observer.core.PROBE_RESTART``)
     D = np.full(n, PROBE_SCALE)
     probe["F"] = D[:, None] * probe["F"] / D[None, :]
     probe["M"] = D[:, None] * probe["M"]

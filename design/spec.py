@@ -11,10 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import DesignError, ParameterError
-from gateway.fsutil import check_input_file, read_toml
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
-from gateway.observer import BANK_DEFAULTS
-from gateway.scenarios import ISO8608_GD0, ISO8608_N0
+from gateway.observer.core import BANK_DEFAULTS
+from gateway.sim.scenarios import ISO8608_GD0, ISO8608_N0
+from gateway.util.fsutil import check_input_file, read_toml
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")
 #: The adaptation grid `design --adapt` uses: ms over Table 2's ±50 %, c0 over ±20 %, in
@@ -69,7 +69,7 @@ class DesignSpec:
     #: the noise floor (needs the ideal sensor as ``sensor``).
     sensor_hypotheses: bool = False
     #: The damper's rebound/compression asymmetry identified online and added to the force
-    #: (``gateway.asymmetry``; the file's ``adaptation.asymmetry``).
+    #: (``gateway.observer.asymmetry``; the file's ``adaptation.asymmetry``).
     asymmetry: bool = False
     #: The runtime's member selection, written to the file's ``adaptation`` table.
     selection: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_SELECTION))

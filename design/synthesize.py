@@ -35,8 +35,13 @@ from design.spec import DesignSpec
 from gateway import __version__
 from gateway.errors import DesignError
 from gateway.model import STATE_NAMES, Parameters, QuarterCar, SensorModel
-from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime
-from gateway.progress import progress
+from gateway.observer.core import (
+    BANK_DEFAULTS,
+    ObserverFile,
+    continuous_to_runtime,
+    filter_to_runtime,
+)
+from gateway.util.progress import progress
 
 
 @dataclass
@@ -55,7 +60,7 @@ def design(spec: DesignSpec) -> DesignResult:
     holds them all (``adaptation.mode = "bank"``) and its main matrices are the nominal one's.
     """
     result = _design_bank(spec)
-    if spec.asymmetry:  # the runtime identifies it (gateway.asymmetry), default settings
+    if spec.asymmetry:  # the runtime identifies it (gateway.observer.asymmetry), default settings
         result.observer.adaptation["asymmetry"] = {}
         result.report.append("damper asymmetry identified online (adaptation.asymmetry)")
     return result

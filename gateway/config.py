@@ -55,7 +55,7 @@ import can
 import can.util
 
 from gateway.errors import ConfigError
-from gateway.fsutil import check_input_file, read_toml
+from gateway.util.fsutil import check_input_file, read_toml
 
 log = logging.getLogger(__name__)
 

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.errors import ParameterError
-from gateway.fsutil import read_toml
+from gateway.util.fsutil import read_toml
 
 STATE_NAMES = (
     "deflection_m",

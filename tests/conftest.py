@@ -6,9 +6,9 @@ import functools
 
 import pytest
 
-from gateway.observer import ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
+from gateway.observer.core import ObserverFile
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
 
 
 @functools.cache

@@ -13,9 +13,8 @@ from hypothesis import strategies as st
 from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError, ObserverFileError
-from gateway.metrics import nrmse
 from gateway.model import UNCERTAINTY, Parameters
-from gateway.observer import (
+from gateway.observer.core import (
     PROBE_MIN_SAMPLES,
     PROBE_RESTART,
     Observer,
@@ -23,8 +22,9 @@ from gateway.observer import (
     _Bank,
     stability_margin,
 )
-from gateway.plant import simulate
-from gateway.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
+from gateway.util.metrics import nrmse
 
 NOMINAL = Parameters()
 TRUE = NOMINAL.replace(ms=NOMINAL.ms * 1.3, c0=NOMINAL.c0 * 0.8)
@@ -206,7 +206,7 @@ def _sensor_of(observer_file, obs):
 def test_the_shipped_bank_tells_the_sensor_low_pass_from_its_noise_floor(
     shipped, cutoff, order, expected
 ):
-    from gateway.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorModel as Sensors
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=4.0),
@@ -247,7 +247,7 @@ def _lossy_run(observer_file, sim, lost):
     gain switched on loss while it is active); every member's force on every sample, and
     the samples at which the designed gains took over again, the largest state, the
     observer."""
-    from gateway.bridging import loss_gain
+    from gateway.observer.bridging import loss_gain
 
     obs = Observer(observer_file)
     lg = loss_gain(obs)
@@ -287,7 +287,7 @@ def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shippe
     (×10⁴ its loss-free error), stays within the goal and every member bounded; after 3 s
     of 30 % loss the designed gains take over again once P ⪯ 1.5 P̄ (1.5 s later: the
     slow direction of equal velocity and offset errors)."""
-    from gateway.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorModel as Sensors
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=5.0),
@@ -327,7 +327,7 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
     within 1.5 P̄ (its own designed filter's, from its own noise model) in every
     direction, and from there the member's designed gain keeps it there (Loewner:
     Φ_M(r P̄) = r P̄ − (r − 1) Q ⪯ r P̄)."""
-    from gateway.bridging import RETURN_FACTOR, loss_gain
+    from gateway.observer.bridging import RETURN_FACTOR, loss_gain
 
     lg = loss_gain(Observer(shipped))
     assert lg is not None and lg.rows is not None
@@ -361,7 +361,7 @@ def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_se
     """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
     times the noise floor); left out of its average, the probe reads the same level as
     without loss and the bank finds the second-order 100 Hz sensor."""
-    from gateway.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorModel as Sensors
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=3.0),
@@ -388,7 +388,7 @@ def test_the_gate_widens_by_the_selected_sensor_model_s_members(shipped):
     """After a gap the plausibility gate of the selected member's innovation widens by the
     innovation variance of its own sensor model's members: a second-order member's grows
     more, and would let an implausible frame through on an ideal sensor."""
-    from gateway.bridging import loss_gain
+    from gateway.observer.bridging import loss_gain
 
     lg = loss_gain(Observer(shipped))
     assert lg is not None and lg.member_kind is not None
@@ -402,7 +402,7 @@ def test_the_gate_widens_by_the_selected_sensor_model_s_members(shipped):
 
 def _decide_on_arrays(b) -> None:
     """The bank's choice read straight from its rule on numpy arrays (the yardstick)."""
-    from gateway.observer import PROBE_MAX_RATIO, PROBE_MIN_SAMPLES, SENSOR_HYSTERESIS
+    from gateway.observer.core import PROBE_MAX_RATIO, PROBE_MIN_SAMPLES, SENSOR_HYSTERESIS
 
     b.frozen = b.excitation < b.exc_min or not np.all(np.isfinite(b.nis))
     if b.frozen:
@@ -494,7 +494,7 @@ def _decide_on(bank_file, nis, excitation=1.0, excited=0, sel=None):
 def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     """Within ``switch_window_s`` of excited road a member below ``switch_ratio`` of the
     current one's NIS takes over; after it, only one below ``switch_ratio_settled``."""
-    from gateway.observer import BANK_SWITCH_DEFAULTS
+    from gateway.observer.core import BANK_SWITCH_DEFAULTS
 
     a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
     window = round(a["switch_window_s"] * bank.sample_rate_hz / a["decide_every"])
@@ -514,7 +514,7 @@ def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     """After the window, from a member off the nominal parameters another such takes over
     below ``switch_ratio_off_nominal`` (milder than ``switch_ratio``); a move back to the
     nominal parameters and every move within the window keep ``switch_ratio``."""
-    from gateway.observer import BANK_SWITCH_DEFAULTS
+    from gateway.observer.core import BANK_SWITCH_DEFAULTS
 
     a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
     assert a["switch_ratio"] < a["switch_ratio_off_nominal"] < 1
@@ -540,7 +540,7 @@ def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     ``switch_ratio_off_nominal`` the bank moves on, and the force error is less than half."""
     from pathlib import Path
 
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
 
     bench = Path(__file__).resolve().parents[1] / "bench" / "data" / "heldout"
     sim = simulate(load_scenario(str(bench / "heldout-2041-draw-3.toml")))
@@ -570,7 +570,7 @@ def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shi
     case)."""
     from pathlib import Path
 
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
 
     bench = Path(__file__).resolve().parents[1] / "bench" / "data" / "heldout"
     sc = load_scenario(str(bench / "heldout-2026-dahl-1.toml"))

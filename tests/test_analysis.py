@@ -5,7 +5,7 @@ import pytest
 from conftest import short_run
 
 from design.analysis import analyze, error_system, frequency_response, predicted_rms
-from gateway.observer import Observer
+from gateway.observer.core import Observer
 
 
 def test_error_system_predicts_the_simulated_error(default_observer):
@@ -87,8 +87,8 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
     bit; the plants are the seeded Table 2 draws, each under the default road and duty."""
     from design.analysis import DRAW_SEED, draw_scenario, draw_study, random_parameters
     from gateway.cli import main
-    from gateway.fleet import engine
     from gateway.model import UNCERTAINTY
+    from gateway.offline.fleet import engine
 
     observers = [default_observer, published_observer]
     serial = draw_study(observers, 4, duration_s=1.5)
@@ -119,7 +119,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
 
 def test_random_plants_run_under_the_scenario_effects(default_observer):
     from design.analysis import draw_nrmse, draw_scenario
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
 
     base = load_scenario("iso-c-offset-sprung")
     p = default_observer.parameters.replace(ms=default_observer.parameters.ms * 1.1)

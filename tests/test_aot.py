@@ -18,14 +18,15 @@ import pytest
 from test_fastpath import same_on_random_frames
 from test_kernel import _bits, _child, _random_bank, iso_d
 
-from gateway import aot, fastpath, kernel
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
-from gateway.kernel import KernelUnavailableError
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer import aot, kernel
+from gateway.observer.core import Observer, ObserverFile
+from gateway.observer.kernel import KernelUnavailableError
+from gateway.runtime import fastpath
+from gateway.runtime.daemon import Gateway
+from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
@@ -224,7 +225,7 @@ def test_it_runs_where_no_memory_may_be_writable_and_executable(deny, built):
             """
             import sys
             from gateway.config import Config
-            from gateway.daemon import Gateway
+            from gateway.runtime.daemon import Gateway
             loop = Gateway(Config()).corners["RL"]
             print(loop.observer.kernel, loop.fast_active, loop.observer.step(0.1, 0.2, 0.3))
             print(sorted(m for m in sys.modules if m.startswith(("numba", "llvmlite"))))
@@ -253,8 +254,8 @@ def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_
         """
         import sys
         sys.modules["numba"] = None  # where numba is not installed, or cannot run
-        from gateway import kernel
-        from gateway.observer import Observer, ObserverFile
+        from gateway.observer import kernel
+        from gateway.observer.core import Observer, ObserverFile
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3))
         try:
@@ -296,7 +297,10 @@ def test_a_module_that_does_not_load_is_refused(tmp_path, monkeypatch):
 
 def _keys(tree: Path) -> tuple[str, str]:
     """The module's key and the JIT fast path's cache stamp of a copy of the package."""
-    code = "from gateway import aot, fastpath; print(aot.source_key(), *fastpath._kernel_digest())"
+    code = (
+        "from gateway.observer import aot; from gateway.runtime import fastpath; "
+        "print(aot.source_key(), *fastpath._kernel_digest())"
+    )
     r = subprocess.run(
         [sys.executable, "-c", code],
         env={**os.environ, "PYTHONPATH": str(tree)},
@@ -310,12 +314,20 @@ def _keys(tree: Path) -> tuple[str, str]:
 
 
 @pytest.mark.parametrize(
-    "changed", ["kernel.py", "plausibility.py", "codec.py", "aot.py", "daemon.py"]
+    "changed",
+    [
+        "observer/kernel.py",
+        "runtime/plausibility.py",
+        "bus/codec.py",
+        "observer/aot.py",
+        "runtime/aot_build.py",
+        "runtime/daemon.py",
+    ],
 )
 def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     """A change of a source whose code or constants are compiled in gives another module
     name (the old module is not loaded) and another JIT cache stamp; of any other, not."""
-    package = Path(aot.__file__).parent
+    package = Path(aot.__file__).resolve().parent.parent  # the gateway package
     trees = []
     for name in ("before", "after"):
         shutil.copytree(
@@ -328,7 +340,8 @@ def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     assert k0 == aot.source_key() and len(k0) == 24
     compiled_in = changed in aot.SOURCES
     assert (k0 != k1) == compiled_in
-    assert (d0 != d1) == (changed in ("kernel.py", "plausibility.py", "sequence.py", "codec.py"))
+    stamped = ("observer/kernel.py", "runtime/plausibility.py", "bus/sequence.py", "bus/codec.py")
+    assert (d0 != d1) == (changed in stamped)
 
 
 def test_compile_out_without_aot_and_aot_without_a_directory_are_one_error_line(tmp_path):

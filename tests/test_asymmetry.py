@@ -1,4 +1,4 @@
-"""The damper-asymmetry estimator (gateway.asymmetry) and its hook in the observer."""
+"""The damper-asymmetry estimator (gateway.observer.asymmetry) and its hook in the observer."""
 
 from __future__ import annotations
 
@@ -12,13 +12,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
 from gateway.errors import ObserverFileError
-from gateway.metrics import nrmse
 from gateway.model import Parameters
-from gateway.observer import Observer, ObserverFile, _canonical
-from gateway.plant import simulate
-from gateway.scenarios import DamperModel, DutySchedule, FlatRoad, Iso8608Road, Scenario
+from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
+from gateway.observer.core import Observer, ObserverFile, _canonical
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import DamperModel, DutySchedule, FlatRoad, Iso8608Road, Scenario
+from gateway.util.metrics import nrmse
 
 P = Parameters()
 T = 1e-3

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway import bridging
-from gateway.observer import Observer
+from gateway.observer import bridging
+from gateway.observer.core import Observer
 
 
 def _fresh(observer_file) -> bridging.LossGain:

@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.emulator import Emulator
-from gateway.loopback import run_lockstep
-from gateway.metrics import nrmse
-from gateway.observer import Observer
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer.core import Observer
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
+from gateway.sim.emulator import Emulator
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
+from gateway.util.metrics import nrmse
 
 
 @pytest.fixture
@@ -48,7 +49,7 @@ def test_lockstep_is_deterministic_bit_for_bit(scenario):
 
 
 def _gateway_thread(config, observer):
-    gw = Gateway(config, observer=observer)
+    gw = Gateway(config, observer=observer, recorder=open_recorder(config, observer_file=observer))
     gw.open()
     t = threading.Thread(target=gw.run, daemon=True)
     t.start()
@@ -233,7 +234,7 @@ def test_emulate_command_paces_in_real_time(capsys):
 
 
 def test_lockstep_with_injected_faults_over_the_bus(scenario):
-    from gateway.faults import Fault, FaultPlan
+    from gateway.sim.faults import Fault, FaultPlan
 
     faulty = replace(
         scenario,
@@ -323,7 +324,7 @@ def test_health_frames_carry_the_observer_health(scenario):
 def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
     import logging
 
-    import gateway.daemon as daemon
+    import gateway.runtime.daemon as daemon
 
     monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
@@ -337,8 +338,8 @@ def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch
 
 def _reference_codecs(loop) -> None:
     """Give a corner cantools' own decoding and encoding in place of the generated ones."""
-    from gateway.codec import E2EStatus
-    from gateway.daemon import _FORCE_PACKED
+    from gateway.bus.codec import E2EStatus
+    from gateway.runtime.daemon import _FORCE_PACKED
 
     def unpacker(codec, names):
         def unpack(data):
@@ -361,7 +362,7 @@ def test_the_fast_path_answers_as_the_reference_codecs_frame_for_frame(default_o
     """Every frame of a run with bus and sensor faults (lost, late, duplicated, corrupted,
     restarted, stuck, railed): the generated codecs give the same force frames, bit for
     bit, and the same counters as cantools' encoding and decoding in their place."""
-    from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
+    from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 
     sim = simulate(replace(load_scenario("iso-d-switching"), duration_s=3.0))
     faults = (

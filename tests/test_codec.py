@@ -2,11 +2,11 @@ import canmatrix.formats
 import cantools
 import pytest
 
-from gateway.busload import bus_load, frame_bits
-from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.bus.busload import bus_load, frame_bits
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, crc8_j1850
+from gateway.bus.sequence import SequenceMonitor
 from gateway.config import Config, load_config
 from gateway.errors import ConfigError
-from gateway.sequence import SequenceMonitor
 
 DBC = "dbc/damper_bench.dbc"
 

@@ -14,7 +14,9 @@ from conftest import short_run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gateway.csvio import (
+from gateway.errors import ConfigError, DamperGatewayError, DataError
+from gateway.observer.core import ObserverFile
+from gateway.offline.csvio import (
     ACCEL_RANGE_MPS2,
     CsvWriter,
     SampleReader,
@@ -22,10 +24,8 @@ from gateway.csvio import (
     read_samples,
     write_csv,
 )
-from gateway.errors import ConfigError, DamperGatewayError, DataError
-from gateway.fsutil import read_toml
-from gateway.observer import ObserverFile
-from gateway.offline import StreamingEstimator, estimate
+from gateway.offline.estimate import StreamingEstimator, estimate
+from gateway.util.fsutil import read_toml
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 FAST = settings(
@@ -36,7 +36,7 @@ FAST = settings(
 
 
 def test_accel_range_is_the_dbc_signal_range():
-    from gateway.codec import NetworkCodec  # noqa: F401  (the DBC the runtime loads)
+    from gateway.bus.codec import NetworkCodec  # noqa: F401  (the DBC the runtime loads)
 
     db = cantools.database.load_file("dbc/damper_bench.dbc")
     for msg in db.messages:
@@ -60,7 +60,7 @@ def test_format_block_is_9_significant_digits(values):
 @given(st.lists(st.floats(width=64), min_size=3, max_size=90))
 @FAST
 def test_the_compiled_formatter_writes_the_same_bytes(values):
-    from gateway import csvio
+    from gateway.offline import csvio
 
     fast = pytest.importorskip("numba") and csvio._formatter()
     data = np.array(values[: len(values) // 3 * 3]).reshape(-1, 3)
@@ -70,7 +70,7 @@ def test_the_compiled_formatter_writes_the_same_bytes(values):
 
 
 def test_the_compiled_formatter_at_the_edges():
-    from gateway import csvio
+    from gateway.offline import csvio
 
     pytest.importorskip("numba")
     rng = np.random.default_rng(4)
@@ -96,7 +96,7 @@ def test_the_compiled_formatter_at_the_edges():
 def test_prefetch_yields_in_order_and_raises_the_readers_error_in_its_place(tmp_path):
     import threading
 
-    from gateway.csvio import prefetch
+    from gateway.offline.csvio import prefetch
 
     rows = "\n".join(f"{k * 1e-3:.3f},0.1,0.2,0.5" for k in range(3000))
     path = tmp_path / "in.csv"
@@ -169,7 +169,7 @@ def test_streaming_estimate_equals_whole_with_gaps_at_chunk_boundaries(tmp_path,
     whole = estimate(samples, default_observer)
     assert whole.bridged == 13
     # the reference: sample by sample, one prediction-only step per lost sample
-    from gateway.observer import Observer
+    from gateway.observer.core import Observer
 
     obs, ref = Observer(default_observer), []
     for k in range(len(samples)):
@@ -378,7 +378,7 @@ _SPELLINGS = (
 )
 @FAST
 def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline):
-    from gateway import csvio
+    from gateway.offline import csvio
 
     pytest.importorskip("numba")
     lines = [HEADER + ",note"]
@@ -401,7 +401,7 @@ def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline)
 
 
 def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
-    from gateway import csvio
+    from gateway.offline import csvio
 
     pytest.importorskip("numba")
     rng = np.random.default_rng(5)
@@ -430,7 +430,7 @@ def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
     ],
 )
 def test_what_the_compiled_parser_leaves_is_parsed_as_before(tmp_path, cell):
-    from gateway import csvio
+    from gateway.offline import csvio
 
     pytest.importorskip("numba")
     block = f"0,1,2,0.5\n1e-3,{cell},2,0.5\n".encode()

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.scenarios import DutySchedule, Iso8608Road, Scenario, SensorModel
+from gateway.observer.core import Observer, ObserverFile
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorModel
+from gateway.util.metrics import nrmse
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "delay_statistic.py"
 spec = importlib.util.spec_from_file_location("delay_bench", BENCH)

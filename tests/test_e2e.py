@@ -7,7 +7,7 @@ import pytest
 
 e2e_p01 = pytest.importorskip("e2e.p01")
 
-from gateway.codec import COUNTER_MODULO, NetworkCodec  # noqa: E402
+from gateway.bus.codec import COUNTER_MODULO, NetworkCodec  # noqa: E402
 from gateway.errors import ConfigError  # noqa: E402
 
 DBC = "dbc/damper_bench.dbc"

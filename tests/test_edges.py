@@ -16,9 +16,9 @@ import pytest
 from conftest import short_run
 
 from gateway.cli import JournalFormatter, main, under_journald
-from gateway.csvio import write_csv
 from gateway.errors import ConfigError, DamperGatewayError, ExitStatus
-from gateway.fsutil import atomic_output, read_json, read_toml
+from gateway.offline.csvio import write_csv
+from gateway.util.fsutil import atomic_output, read_json, read_toml
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 RANDOM = bytes(np.random.default_rng(7).integers(0, 256, 4096, dtype=np.uint8))
@@ -113,7 +113,7 @@ def test_huge_duration_is_refused_before_any_work(tmp_path, capsys):
 
 @pytest.mark.parametrize("constant", ["NaN", "Infinity", "-Infinity"])
 def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
-    from gateway.observer import default_observer_path
+    from gateway.observer.core import default_observer_path
 
     text = default_observer_path().read_text()
     bad = tmp_path / "obs.json"
@@ -175,8 +175,8 @@ def test_the_dbc_range_is_accepted(tmp_path, capsys):
 
 
 def test_a_bad_row_stops_the_reading_at_its_chunk(tmp_path):
-    from gateway.csvio import SampleReader
     from gateway.errors import DataError
+    from gateway.offline.csvio import SampleReader
 
     inp = tmp_path / "in.csv"
     body = [f"{k * 0.001:.3f},0.5,-0.5,0.1" for k in range(200_000)]
@@ -393,7 +393,7 @@ def test_devices_fifos_and_fd_links_are_written_in_place_never_replaced(tmp_path
     import stat
     import threading
 
-    from gateway.fsutil import written_in_place
+    from gateway.util.fsutil import written_in_place
 
     inp = sample_csv(tmp_path / "in.csv", 50)
     assert written_in_place("/dev/null") and written_in_place("/dev/stdout")

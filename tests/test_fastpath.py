@@ -1,4 +1,5 @@
-"""The loop's compiled path (``gateway.fastpath``) against the Python path, frame by frame."""
+"""The loop's compiled path (``gateway.runtime.fastpath``) against the Python path, frame by
+frame."""
 
 import functools
 from dataclasses import replace
@@ -9,14 +10,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import fastpath, kernel
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.faults import Fault, FaultInjector, FaultPlan, frame_stream
-from gateway.kernel import KernelUnavailableError
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer import kernel
+from gateway.observer.kernel import KernelUnavailableError
+from gateway.runtime import fastpath
+from gateway.runtime.daemon import Gateway
+from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 try:  # where the kernel compiles, the compiled path must build (its tests fail, not skip)
     kernel.compiled()

@@ -16,17 +16,17 @@ import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
 
-from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
-from gateway.emulator import Emulator
-from gateway.faults import frame_stream
-from gateway.observer import ObserverFile
-from gateway.plant import simulate
+from gateway.observer.core import ObserverFile
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
-from gateway.recording.writer import McapRecorder
-from gateway.scenarios import load_scenario
+from gateway.recording.writer import McapRecorder, open_recorder
+from gateway.runtime.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
+from gateway.sim.emulator import Emulator
+from gateway.sim.faults import frame_stream
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
 
@@ -74,7 +74,7 @@ def test_frames_without_a_receive_timestamp_are_judged_by_their_counter(stamp, c
     def untimed(t, msg):
         msg.timestamp = stamp
 
-    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
         out, gw = _run(untimed)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == c.rejected == c.lost == 0
@@ -91,7 +91,7 @@ def test_timestamps_that_go_back_or_freeze_do_not_lock_the_sensor_out(shift_s, c
     def shifted(t, msg):
         msg.timestamp = A if shift_s == 0.0 else msg.timestamp + shift_s
 
-    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
         out, gw = _run(shifted)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == 0
@@ -248,7 +248,7 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
     sender, send = _sender(channel)
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.WARNING, "gateway.daemon"):
+        with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(200)
@@ -276,7 +276,7 @@ def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
     force_id = gw.corners["RL"].force.frame_id
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.INFO, "gateway.daemon"):
+        with caplog.at_level(logging.INFO, "gateway.runtime.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(50)
@@ -332,7 +332,7 @@ def test_a_duty_cycle_beyond_the_dbc_range_is_refused_and_the_last_one_held(capl
             timestamp=msg.timestamp,
         )
 
-    with caplog.at_level(logging.WARNING, "gateway.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
         trace, gw = _duty_run(out_of_range)
     c = gw.corners["RL"].counters
     assert c.duty_range == 50 and c.errors == 0
@@ -481,7 +481,8 @@ def test_timestamps_a_recording_cannot_hold_neither_stop_the_loop_nor_the_record
     tmp_path, stamp
 ):
     channel = f"fault-matrix-record-{stamp}"
-    gw = Gateway(Config(bus=BusConfig("virtual", channel), record_dir=tmp_path, stale_after_s=1.0))
+    config = Config(bus=BusConfig("virtual", channel), record_dir=tmp_path, stale_after_s=1.0)
+    gw = Gateway(config, recorder=open_recorder(config))
     gw.bus = StampBus(channel=channel, stamp=stamp)
     sender, send = _sender(channel)
     loop = threading.Thread(target=gw.run, daemon=True)
@@ -624,7 +625,7 @@ def test_float_accelerations_that_are_not_numbers_are_refused(tmp_path, bad):
 def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     """Corners FL and RL, frames from RL's sensor only: FL's force frames say STALE from
     ``SILENT_WARNING_S`` after the start on, every ``stale_after_s``; RL answers as ever."""
-    import gateway.daemon as daemon
+    import gateway.runtime.daemon as daemon
 
     monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.3)
     channel = "fault-matrix-silent-corner"
@@ -740,7 +741,7 @@ def test_a_full_transmit_queue_is_not_waited_for_frame_after_frame():
 def test_the_live_views_fan_out_keeps_the_untimed_mark(tmp_path):
     """With ``--record`` and ``--live`` the daemon's recorder is a fan-out: an unanswered
     frame without a receive timestamp reaches the MCAP file marked untimed."""
-    from gateway.live import Fanout
+    from gateway.recording.live import Fanout
 
     config = Config(record_dir=tmp_path)
     gw = Gateway(config)

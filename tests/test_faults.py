@@ -9,11 +9,12 @@ import can
 import numpy as np
 import pytest
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import Config
-from gateway.daemon import Gateway
 from gateway.errors import ConfigError
-from gateway.faults import (
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
+from gateway.sim.faults import (
     Fault,
     FaultInjector,
     FaultPlan,
@@ -21,8 +22,8 @@ from gateway.faults import (
     frame_stream,
     parse_fault_flag,
 )
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 A = 1.0  # fault start in the runs below
 
@@ -76,7 +77,7 @@ def _recovery(sim, k, t, f, s, end):
 
 
 def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
-    import gateway.daemon as daemon
+    import gateway.runtime.daemon as daemon
 
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     c = gw.corners["RL"].counters
@@ -97,7 +98,7 @@ def test_random_loss_at_10_percent_costs_at_most_half_again():
 
 
 def test_rare_single_gaps_cost_less_with_the_switched_gain_than_interpolated(monkeypatch):
-    import gateway.daemon as daemon
+    import gateway.runtime.daemon as daemon
 
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.01)])
     c = gw.corners["RL"].counters
@@ -369,7 +370,7 @@ def test_a_fault_run_is_reproducible():
 
 
 def test_scenario_faults_table(tmp_path):
-    from gateway.scenarios import load_scenario as load
+    from gateway.sim.scenarios import load_scenario as load
 
     p = tmp_path / "s.toml"
     p.write_text(
@@ -399,9 +400,9 @@ def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     """Everything the loop adds is derived from the frames and their timestamps."""
     import glob
 
-    from gateway.loopback import run_lockstep
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
+    from gateway.sim.loopback import run_lockstep
 
     sc = replace(
         load_scenario("iso-c"),
@@ -434,14 +435,18 @@ def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer)
     import threading
 
     from gateway.config import BusConfig
-    from gateway.emulator import Emulator
     from gateway.recording.reader import read_recordings
     from gateway.recording.replay import rerun
+    from gateway.sim.emulator import Emulator
 
     config = Config(
         bus=BusConfig("virtual", "faults-realtime"), stale_after_s=1.0, record_dir=tmp_path
     )
-    gw = Gateway(config, observer=default_observer)
+    gw = Gateway(
+        config,
+        observer=default_observer,
+        recorder=open_recorder(config, observer_file=default_observer),
+    )
     gw.open()
     thread = threading.Thread(target=gw.run, daemon=True)
     thread.start()
@@ -497,8 +502,8 @@ def _base_run():
 
 
 def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
-    import gateway.bridging as bridging
-    import gateway.daemon as daemon
+    import gateway.observer.bridging as bridging
+    import gateway.runtime.daemon as daemon
 
     shared = _run([Fault("drop", rate=0.3)])
     monkeypatch.setattr(daemon, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))

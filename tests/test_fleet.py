@@ -15,10 +15,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
-from gateway.codec import NetworkCodec
 from gateway.config import Config
-from gateway.fleet import (
+from gateway.offline.fleet import (
     BATCH_BYTES,
     COLUMNS,
     engine,
@@ -29,10 +29,10 @@ from gateway.fleet import (
     size_batches,
     to_csv,
 )
-from gateway.loopback import run_lockstep
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import summarize
-from gateway.scenarios import load_scenario
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.scenarios import load_scenario
 
 distributed = pytest.importorskip("distributed", reason="needs the fleet extra (dask.distributed)")
 

@@ -9,10 +9,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
+from gateway.bus.sequence import SequenceMonitor
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.sequence import SequenceMonitor
+from gateway.runtime.daemon import Gateway
 
 CODEC = NetworkCodec()
 ACCEL = CODEC["ACCEL_RL"]

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.observer import ObserverFile
-from gateway.scenarios import scenario_from_mapping
+from gateway.observer.core import ObserverFile
+from gateway.sim.scenarios import scenario_from_mapping
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "heldout.py"
 spec = importlib.util.spec_from_file_location("heldout_bench", BENCH)

@@ -14,10 +14,10 @@ from conftest import short_run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import kernel
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import simulate
-from gateway.scenarios import load_scenario
+from gateway.observer import kernel
+from gateway.observer.core import Observer, ObserverFile
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import load_scenario
 
 numba = pytest.importorskip("numba", reason="the compiled kernel needs numba (extra 'fast')")
 
@@ -175,8 +175,8 @@ def test_without_numba_the_reference_runs(tmp_path):
         """
         import sys
         sys.modules["numba"] = None  # as on a machine without the 'fast' extra
-        from gateway.observer import Observer, ObserverFile
-        from gateway import kernel
+        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import kernel
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3))
         try:
@@ -198,8 +198,8 @@ def test_no_executable_memory_falls_back_to_the_reference():
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
             raise SystemExit(77)
-        from gateway.observer import Observer, ObserverFile
-        from gateway import kernel
+        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import kernel
         obs = Observer(ObserverFile.load())
         print(obs.kernel, kernel.select().why)
         """,
@@ -215,7 +215,7 @@ def test_the_cache_goes_to_the_units_cache_directory(tmp_path):
     code = """
         import time
         t = time.perf_counter()
-        from gateway.observer import Observer, ObserverFile
+        from gateway.observer.core import Observer, ObserverFile
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3), time.perf_counter() - t)
         """

@@ -8,8 +8,8 @@ import pytest
 from conftest import short_run
 
 from gateway.errors import ObserverFileError
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile, _canonical, stability_margin
+from gateway.observer.core import Observer, ObserverFile, _canonical, stability_margin
+from gateway.util.metrics import nrmse
 
 
 def test_shipped_observer_is_certified_for_the_whole_duty_range(default_observer):

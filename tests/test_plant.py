@@ -4,8 +4,15 @@ import numpy as np
 import scipy.signal
 
 from gateway.model import QuarterCar
-from gateway.plant import simulate
-from gateway.scenarios import ISO8608_GD0, DutySchedule, FlatRoad, Iso8608Road, Scenario, SineRoad
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import (
+    ISO8608_GD0,
+    DutySchedule,
+    FlatRoad,
+    Iso8608Road,
+    Scenario,
+    SineRoad,
+)
 
 
 def test_rk4_converges_the_truth_is_not_the_error_source():
@@ -30,7 +37,7 @@ def test_linear_plant_matches_exact_discretization():
         road=FlatRoad(),
         duty=DutySchedule("constant", value=0.0),
     )
-    from gateway.plant import PlantStepper
+    from gateway.sim.plant import PlantStepper
 
     stepper = PlantStepper(q, x0=np.array([0.01, 0.0, 0.0, 0.0, 1.0]))
     Ad, _, _ = q.discretize(1e-3)

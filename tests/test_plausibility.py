@@ -11,8 +11,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gateway.codec import NetworkCodec
-from gateway.plausibility import (
+from gateway.bus.codec import NetworkCodec
+from gateway.runtime.plausibility import (
     BURST_FRAMES,
     BURST_LIMIT,
     CLEAR_FRAMES,
@@ -30,7 +30,7 @@ ACCEL = NetworkCodec()["ACCEL_RL"]
 
 
 class PlainCheck:
-    """The rules of ``gateway.plausibility`` read plainly: lists per channel, a loop over
+    """The rules of ``gateway.runtime.plausibility`` read plainly: lists per channel, a loop over
     the channels, flags built with ``|=``."""
 
     def __init__(self) -> None:

@@ -17,17 +17,17 @@ from hypothesis import given
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
-from gateway.codec import NetworkCodec
 from gateway.config import Config
-from gateway.loopback import run_lockstep
-from gateway.observer import ObserverFile
+from gateway.observer.core import ObserverFile
 from gateway.recording.reader import RecordingError, read_recordings
-from gateway.recording.recorder import Step
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
-from gateway.scenarios import load_scenario
+from gateway.runtime.recorder import Step
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +152,9 @@ def limited(*a, **k):
         resource.setrlimit(resource.RLIMIT_FSIZE, (65536, 65536))
     return real(*a, preexec_fn=pre, **k)
 w.subprocess.Popen = limited
-from gateway.loopback import run_lockstep
+from gateway.sim.loopback import run_lockstep
 from gateway.config import Config
-from gateway.scenarios import load_scenario
+from gateway.sim.scenarios import load_scenario
 sc = dataclasses.replace(load_scenario("iso-c"), duration_s=3.0)
 run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir={str(tmp_path)!r}))
 print(len(run.force_n), run.gateway.corners["RL"].counters.accel, repr(run.gateway.recorder.failed))
@@ -298,7 +298,7 @@ def test_replay_of_an_observer_attachment_with_nan(recorded, tmp_path, capsys):
 
 
 def default_observer_bytes() -> bytes:
-    from gateway.observer import default_observer_path
+    from gateway.observer.core import default_observer_path
 
     return default_observer_path().read_bytes()
 
@@ -454,7 +454,7 @@ def test_review_and_replay_take_corners_and_names_from_the_recording(tmp_path, c
 
 
 def test_null_recorder_and_the_one_argument_step(tmp_path):
-    from gateway.recording.recorder import NullRecorder, Recorder, Step
+    from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
     null = NullRecorder()
     assert isinstance(null, Recorder) and not null.active and null.files == []
@@ -540,7 +540,7 @@ def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
 
 def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_observer):
     """A STALE frame sent by the run's timer took a counter value: replay follows it."""
-    from gateway.daemon import Gateway
+    from gateway.runtime.daemon import Gateway
 
     codec = NetworkCodec()
     gw = Gateway(Config(stale_after_s=0.05), observer=default_observer, codec=codec)

@@ -14,16 +14,16 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
-from gateway.codec import NetworkCodec
 from gateway.config import Config
-from gateway.loopback import run_lockstep
-from gateway.observer import ObserverFile, default_observer_path
+from gateway.observer.core import ObserverFile, default_observer_path
 from gateway.recording.reader import RecordingSource, Restart, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
-from gateway.scenarios import load_scenario
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -290,7 +290,7 @@ def test_a_live_port_in_use_leaves_the_gateway_recording(tmp_path, caplog, defau
     import socket
 
     pytest.importorskip("foxglove", reason="needs the live extra (foxglove-sdk)")
-    from gateway.live import recorder_for
+    from gateway.recording.live import recorder_for
     from gateway.recording.writer import McapRecorder as Writer_
 
     with socket.socket() as busy:
@@ -357,7 +357,7 @@ def test_fd_frames_round_trip_through_the_fd_formats(fd_recording, tmp_path, cap
 
 
 def test_fleet_takes_each_file_once_however_it_is_named(two_runs, tmp_path):
-    from gateway.fleet import find_recordings
+    from gateway.offline.fleet import find_recordings
 
     _, files = two_runs
     d = files[0].parent
@@ -368,11 +368,11 @@ def test_fleet_takes_each_file_once_however_it_is_named(two_runs, tmp_path):
 
 
 def test_fleet_draws_one_bar_not_one_per_recording(two_runs, monkeypatch, capsys):
-    import gateway.progress
-    from gateway.fleet import review_fleet
+    import gateway.util.progress
+    from gateway.offline.fleet import review_fleet
 
     _, files = two_runs
-    monkeypatch.setattr(gateway.progress, "enabled", lambda: True)  # as on a terminal
+    monkeypatch.setattr(gateway.util.progress, "enabled", lambda: True)  # as on a terminal
     result = review_fleet([files[0].parent], workers=0)
     err = capsys.readouterr().err
     assert len(result.rows) == 2 and "fleet:" in err
@@ -404,7 +404,7 @@ def test_a_file_cut_before_its_first_record_says_so(two_runs, tmp_path, capsys, 
 
 
 def test_fleet_rows_say_why_a_file_has_no_corner(two_runs, tmp_path):
-    from gateway.fleet import review_fleet
+    from gateway.offline.fleet import review_fleet
 
     _, files = two_runs
     data = files[0].read_bytes()

@@ -13,11 +13,11 @@ from mcap.reader import make_reader
 
 from gateway.cli import main
 from gateway.config import Config
-from gateway.loopback import run_lockstep
 from gateway.recording.reader import read_recordings
 from gateway.recording.recover import recover
 from gateway.recording.writer import McapRecorder
-from gateway.scenarios import load_scenario
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")

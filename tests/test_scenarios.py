@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from gateway.cli import main
 from gateway.errors import ConfigError
 from gateway.model import Parameters, QuarterCar
-from gateway.plant import Plant, PlantStepper, SensorAxis, simulate
-from gateway.scenarios import (
+from gateway.sim.plant import Plant, PlantStepper, SensorAxis, simulate
+from gateway.sim.scenarios import (
     TABLE2_ORDER,
     DamperModel,
     DutySchedule,
@@ -52,7 +52,7 @@ def test_constant_offset_shifts_each_axis_by_exactly_that():
 
 
 def test_drift_adds_its_random_walk_to_the_measurements_and_nothing_else():
-    from gateway.plant import excitation
+    from gateway.sim.plant import excitation
 
     sc = base(noise_rms_mps2=0.05, sensors=SensorModel(drift_mps2_per_sqrt_s=(0.01, 0.02)))
     ideal = simulate(base(noise_rms_mps2=0.05))
@@ -109,7 +109,7 @@ def test_drift_is_a_random_walk_of_the_asked_intensity():
         road=Iso8608Road("A", 20.0, 0.2, 1),
         sensors=SensorModel(drift_mps2_per_sqrt_s=(sigma, sigma)),
     )
-    from gateway.plant import excitation
+    from gateway.sim.plant import excitation
 
     drift = excitation(sc).drift
     assert np.all(drift[0] == 0.0)
@@ -379,7 +379,7 @@ def test_bad_values_name_the_file_and_the_key(tmp_path, snippet, key):
 
 
 def test_a_low_pass_band_limits_the_sensor_noise_too():
-    from gateway.plant import excitation
+    from gateway.sim.plant import excitation
 
     sc = base(
         duration_s=30.0,
@@ -394,9 +394,9 @@ def test_a_low_pass_band_limits_the_sensor_noise_too():
 
 
 def test_the_emulator_puts_the_effects_on_the_bus():
-    from gateway.codec import NetworkCodec
+    from gateway.bus.codec import NetworkCodec
     from gateway.config import Config
-    from gateway.loopback import run_lockstep
+    from gateway.sim.loopback import run_lockstep
 
     sc = dataclasses.replace(load_scenario("iso-d-everything"), duration_s=0.5)
     config = Config(stale_after_s=1.0)

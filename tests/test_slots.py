@@ -1,4 +1,4 @@
-"""The shared state's slots (``gateway.slots.Slot``): each kind through the array, and the
+"""The shared state's slots (``gateway.bus.slots.Slot``): each kind through the array, and the
 corner's slots as the compiled path reads them."""
 
 import math
@@ -11,15 +11,16 @@ from conftest import short_run
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway import fastpath, kernel
-from gateway.codec import E2EStatus, NetworkCodec
+from gateway.bus.codec import E2EStatus, NetworkCodec
+from gateway.bus.sequence import LAST, SequenceMonitor
+from gateway.bus.slots import Slot
 from gateway.config import Config
-from gateway.daemon import Corner, Gateway
-from gateway.faults import frame_stream
-from gateway.kernel import KernelUnavailableError
-from gateway.plausibility import FAULTED, SensorCheck
-from gateway.sequence import LAST, SequenceMonitor
-from gateway.slots import Slot
+from gateway.observer import kernel
+from gateway.observer.kernel import KernelUnavailableError
+from gateway.runtime import fastpath
+from gateway.runtime.daemon import Corner, Gateway
+from gateway.runtime.plausibility import FAULTED, SensorCheck
+from gateway.sim.faults import frame_stream
 
 try:
     kernel.compiled()

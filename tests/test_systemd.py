@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.daemon import Gateway
-from gateway.emulator import Emulator
-from gateway.notify import Notifier
-from gateway.scenarios import load_scenario
+from gateway.runtime.daemon import Gateway
+from gateway.runtime.notify import Notifier
+from gateway.sim.emulator import Emulator
+from gateway.sim.scenarios import load_scenario
 
 UNITS = sorted(Path("systemd").glob("*.service"))
 analyze = pytest.mark.skipif(

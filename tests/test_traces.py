@@ -9,10 +9,10 @@ import pytest
 
 from gateway.cli import main
 from gateway.config import Config
-from gateway.loopback import run_lockstep
 from gateway.recording.export import output_format, output_formats
 from gateway.recording.reader import RecordingError, RecordingSource, read_recordings
-from gateway.scenarios import load_scenario
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.scenarios import load_scenario
 
 ROUND_TRIP = [
     ".log",

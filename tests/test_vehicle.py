@@ -15,11 +15,11 @@ from hypothesis import strategies as st
 
 from gateway.config import Config
 from gateway.errors import ConfigError
-from gateway.loopback import run_lockstep
 from gateway.model import UNCERTAINTY, Parameters
-from gateway.plant import Plant
 from gateway.recording.review import bus_force_nrmse
-from gateway.scenarios import (
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.plant import Plant
+from gateway.sim.scenarios import (
     TABLE2_ORDER,
     SpeedProfile,
     TrackRoad,
@@ -310,8 +310,8 @@ def test_a_fault_of_one_corner_stays_in_that_corner():
 # ----------------------------------------------------------------------------- emulate
 @pytest.mark.parametrize("corner, sent", [(None, ("FL", "FR", "RL", "RR")), ("RR", ("RR",))])
 def test_emulate_sends_every_corner_of_a_vehicle_or_the_one_asked(capsys, corner, sent):
+    from gateway.bus.codec import NetworkCodec
     from gateway.cli import main
-    from gateway.codec import NetworkCodec
 
     channel = f"emulate-vehicle-{corner}"
     capture = can.Bus(interface="virtual", channel=channel)
@@ -380,7 +380,7 @@ def _bits(value: int, n: int) -> list[int]:
 
 def _fd_frame_time(frame_id: int, data: bytes, nominal: float, fast: float) -> float:
     """A CAN FD frame built bit by bit (11-bit ID, BRS): its real time on the bus."""
-    from gateway.busload import FD_LENGTHS
+    from gateway.bus.busload import FD_LENGTHS
 
     arbitration = [0, *_bits(frame_id, 11), 0, 0, 1, 0, 1]  # SOF ID RRS IDE FDF res BRS
     dlc = FD_LENGTHS.index(len(data))
@@ -399,7 +399,7 @@ def _fd_frame_time(frame_id: int, data: bytes, nominal: float, fast: float) -> f
     data=st.data(),
 )
 def test_fd_frame_time_bounds_every_real_frame(frame_id, length, data):
-    from gateway.busload import fd_frame_bits, frame_bits
+    from gateway.bus.busload import fd_frame_bits, frame_bits
 
     payload = data.draw(st.binary(min_size=length, max_size=length))
     nominal, data_bits = fd_frame_bits(length)
@@ -413,7 +413,7 @@ def test_fd_frame_time_bounds_every_real_frame(frame_id, length, data):
 
 
 def test_fd_frame_bits_by_hand():
-    from gateway.busload import fd_frame_bits
+    from gateway.bus.busload import fd_frame_bits
 
     # 8 bytes: 17 + 4 stuff + 13 at the nominal rate; 5 + 64 + 17 stuff + 4 + CRC-17 + 6
     assert fd_frame_bits(8) == (34, 113)
@@ -453,13 +453,13 @@ def test_the_fd_bench_carries_four_corners_within_budget_and_says_the_vehicles(c
     assert main(["busload", "--config", FD_CONFIG, "--no-truth", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["load"] == pytest.approx(fig["vehicle_load"])
     classic = Config(corners=("FL", "FR", "RL", "RR"))
-    from gateway.busload import bus_load
+    from gateway.bus.busload import bus_load
 
     assert bus_load(classic)[1] > 1.0 and bus_load(classic, truth=False)[1] > 1.0
 
 
 def test_a_classic_bus_for_fd_frames_is_a_config_error(tmp_path):
-    from gateway.busload import bus_load
+    from gateway.bus.busload import bus_load
     from gateway.config import load_config
 
     cfg = tmp_path / "gw.toml"
@@ -476,7 +476,7 @@ def test_the_fd_network_is_the_classic_one_with_the_truth_packed():
 
     import canmatrix.formats
 
-    from gateway.codec import NetworkCodec
+    from gateway.bus.codec import NetworkCodec
 
     classic, fd = NetworkCodec("dbc/damper_bench.dbc"), NetworkCodec(FD_DBC)
     assert {n for n in classic.by_name if not n.startswith("TRUTH_")} | {"TRUTH"} == set(fd.by_name)
@@ -564,10 +564,10 @@ def test_a_recording_of_the_fd_bench_reviews_every_corner_against_its_truth(tmp_
 
 
 def test_one_corner_alone_on_the_fd_bench_marks_only_its_truth_valid():
-    from gateway.codec import NetworkCodec
+    from gateway.bus.codec import NetworkCodec
+    from gateway.bus.truth import corner_truth
     from gateway.config import load_config
-    from gateway.emulator import Emulator
-    from gateway.truth import corner_truth
+    from gateway.sim.emulator import Emulator
 
     sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=0.01)
     config = load_config(FD_CONFIG)
@@ -596,8 +596,8 @@ def test_one_corner_alone_on_the_fd_bench_marks_only_its_truth_valid():
 # --------------------------------------------------------------- one corner of a vehicle
 def test_simulate_writes_the_corner_asked_of_a_vehicle(tmp_path, capsys):
     from gateway.cli import main
-    from gateway.csvio import read_samples
-    from gateway.plant import simulate
+    from gateway.offline.csvio import read_samples
+    from gateway.sim.plant import simulate
 
     out = tmp_path / "rr.csv"
     args = ["simulate", "vehicle-iso-c", "--duration", "0.2", "-o", str(out)]
@@ -619,7 +619,7 @@ def test_the_accuracy_bench_evaluates_each_corner_of_a_vehicle():
     import importlib.util
     from pathlib import Path
 
-    from gateway.observer import ObserverFile
+    from gateway.observer.core import ObserverFile
 
     path = Path(__file__).resolve().parent.parent / "bench" / "accuracy.py"
     spec = importlib.util.spec_from_file_location("accuracy_bench_corner", path)
@@ -635,9 +635,9 @@ def test_the_accuracy_bench_evaluates_each_corner_of_a_vehicle():
 
 
 def test_emulate_on_the_fd_bench_sends_fd_frames_and_one_truth_frame_per_sample():
+    from gateway.bus.codec import NetworkCodec
+    from gateway.bus.truth import corner_truth
     from gateway.cli import main
-    from gateway.codec import NetworkCodec
-    from gateway.truth import corner_truth
 
     channel = "emulate-vehicle-fd"
     capture = can.Bus(interface="virtual", channel=channel)

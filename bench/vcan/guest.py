@@ -113,15 +113,15 @@ dir = "{work / 'rec'}"
     dump = open(work / "candump.txt", "w")  # noqa: SIM115 - candump's stdout until it ends
     candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
 
-    from gateway.codec import NetworkCodec
+    from gateway.bus.codec import NetworkCodec
     from gateway.config import load_config
-    from gateway.emulator import Emulator
-    from gateway.metrics import nrmse
-    from gateway.observer import Observer, ObserverFile
-    from gateway.plant import simulate
+    from gateway.sim.emulator import Emulator
+    from gateway.util.metrics import nrmse
+    from gateway.observer.core import Observer, ObserverFile
+    from gateway.sim.plant import simulate
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import bus_force_nrmse, force_series
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
 
     codec = NetworkCodec(DBC)
     cfg = load_config(config)
@@ -231,8 +231,8 @@ dir = "{work / 'rec'}"
 
 def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
     """A second gateway (no recording) and an emulator injecting faults, in lockstep."""
-    from gateway.emulator import Emulator
-    from gateway.faults import Fault, FaultPlan
+    from gateway.sim.emulator import Emulator
+    from gateway.sim.faults import Fault, FaultPlan
 
     gw_log = work / "gateway-faults.log"
     plain = work / "gateway-faults.toml"             # the same configuration, no recording
@@ -276,10 +276,10 @@ FOUR_CORNER_S = 0.25         #: short: the emulator and a gateway share the gues
 
 def four_corner_run(work: Path) -> dict:
     """A gateway with four corners and the emulator of the four, on CAN FD, in lockstep."""
-    from gateway.codec import NetworkCodec
+    from gateway.bus.codec import NetworkCodec
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import force_series
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
 
     codec = NetworkCodec(FD_DBC)
 

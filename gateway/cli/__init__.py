@@ -221,13 +221,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def load_scenario_checked(name: str | Path):
-    """:func:`gateway.scenarios.load_scenario`, a file first read through ``read_toml``.
+    """:func:`gateway.sim.scenarios.load_scenario`, a file first read through ``read_toml``.
 
     Binary, non-UTF-8, huge or deeply nested files are then one clean ``ConfigError``.
     """
     from gateway.errors import ConfigError
-    from gateway.fsutil import check_input_file, read_toml
-    from gateway.scenarios import load_scenario
+    from gateway.sim.scenarios import load_scenario
+    from gateway.util.fsutil import check_input_file, read_toml
 
     if Path(name).exists():  # a FIFO or a device would block or never end
         check_input_file(name, ConfigError, "scenario")
@@ -379,8 +379,8 @@ def load_observer(path: str | Path | None):
     type) is an :class:`ObserverFileError` naming the file, not a traceback.
     """
     from gateway.errors import ObserverFileError
-    from gateway.fsutil import check_input_file, read_json
-    from gateway.observer import ObserverFile
+    from gateway.observer.core import ObserverFile
+    from gateway.util.fsutil import check_input_file, read_json
 
     if path is not None:  # bounded, strict JSON first: /dev/zero, NaN, nesting
         check_input_file(path, ObserverFileError, "observer file")
@@ -401,7 +401,7 @@ def load_observer(path: str | Path | None):
 def check_config_inputs(config) -> None:
     """The files a configuration names (DBC, observer), checked before a library reads them."""
     from gateway.errors import ConfigError
-    from gateway.fsutil import check_input_file
+    from gateway.util.fsutil import check_input_file
 
     if config.dbc is not None:
         check_input_file(config.dbc, ConfigError, "DBC (gateway.dbc, --dbc)", limit=64 << 20)

@@ -12,7 +12,7 @@ from pathlib import Path
 from gateway.cli import check_scenario_size, finite, load_observer, load_scenario_checked
 from gateway.cli.fleet import quiet_cluster_logs
 from gateway.errors import DesignError
-from gateway.fsutil import ensure_directory
+from gateway.util.fsutil import ensure_directory
 
 _HOST = r"(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
 #: a dask scheduler address: PROTOCOL://HOST[:PORT], HOST:PORT (tcp), or inproc://…

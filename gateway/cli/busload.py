@@ -11,9 +11,9 @@ import json
 
 from can.cli import add_bus_arguments
 
-from gateway.busload import LoadRow, bitrates, bus_load
+from gateway.bus.busload import LoadRow, bitrates, bus_load
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_config_inputs
-from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
 from gateway.errors import ExitStatus
 

@@ -1,14 +1,14 @@
 """``damper-gateway compile``: the compiled kernel, the loop's compiled path and the bank's
 decision, into the cache.
 
-numba compiles the observer's kernel (``gateway.kernel``), the loop's compiled path
-(``gateway.fastpath``) and the bank's decision (``gateway.observer``) once per machine,
+numba compiles the observer's kernel (``gateway.observer.kernel``), the loop's compiled path
+(``gateway.runtime.fastpath``) and the bank's decision (``gateway.observer.core``) once per machine,
 about 8 s of CPU, and caches the machine code in ``NUMBA_CACHE_DIR`` (the unit's
 ``CacheDirectory=``); every later start loads it (about 0.3 s). ``damper-gateway run``
 does the same on its first start; this command does it beforehand (at install, in an
 image), so that no start of the daemon compiles.
 
-``--aot`` builds the same functions ahead of time instead (``gateway.aot``: numba's
+``--aot`` builds the same functions ahead of time instead (``gateway.observer.aot``: numba's
 ``pycc`` and a C compiler, about 15 s): one extension module that the daemon loads without
 numba or LLVM, and so without writable-executable memory (``MemoryDenyWriteExecute=yes``),
 into ``--out`` (default ``$DAMPER_GATEWAY_AOT_DIR``, else the unit's
@@ -46,14 +46,15 @@ class Prepared:
 
 def prepare(kernel_name: str | None = None) -> Prepared | None:
     """Load, or compile on a machine's first start, the functions the daemon's compiled
-    kernel runs: the kernel's (``gateway.kernel.compiled``), the loop's compiled path
-    (``gateway.fastpath.compiled``) and the bank's decision
-    (``gateway.observer.compiled_decision``). None when the observer runs the numpy reference
+    kernel runs: the kernel's (``gateway.observer.kernel.compiled``), the loop's compiled path
+    (``gateway.runtime.fastpath.compiled``) and the bank's decision
+    (``gateway.observer.core.compiled_decision``). None when the observer runs the numpy reference
     (``kernel_name``, else ``$DAMPER_GATEWAY_KERNEL``: ``"reference"``, or ``"auto"`` where
-    numba cannot run); :class:`~gateway.kernel.KernelUnavailableError` for ``"numba"``
+    numba cannot run); :class:`~gateway.observer.kernel.KernelUnavailableError` for ``"numba"``
     where it cannot. The same functions the observers then take, nothing else compiled."""
-    from gateway import fastpath, observer
-    from gateway import kernel as _kernel
+    from gateway.observer import core as observer
+    from gateway.observer import kernel as _kernel
+    from gateway.runtime import fastpath
 
     t0 = time.perf_counter()
     choice = _kernel.select(kernel_name)
@@ -107,17 +108,17 @@ def run(args: argparse.Namespace) -> int:
     if args.cache_dir and args.aot:
         raise ConfigError("--cache-dir is the JIT's cache (the module's directory: --out)")
     if args.aot:
-        from gateway import aot
-        from gateway.kernel import numba_module
+        from gateway.observer.kernel import numba_module
+        from gateway.runtime import aot_build
 
         numba_module()  # one error line where numba is not installed
-        built = aot.build(args.out)
+        built = aot_build.build(args.out)
         print(built.summary())
         for note in built.notes:
             print(f"note: numba says: {note}")
         return 0
-    from gateway import kernel as _kernel
-    from gateway.fsutil import ensure_directory
+    from gateway.observer import kernel as _kernel
+    from gateway.util.fsutil import ensure_directory
 
     where = (
         "--cache-dir"

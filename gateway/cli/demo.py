@@ -14,21 +14,21 @@ from typing import cast
 
 import numpy as np
 
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
-from gateway.codec import NetworkCodec
 from gateway.config import Config
 from gateway.errors import ConfigError, DamperGatewayError
-from gateway.fsutil import ensure_directory
-from gateway.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
-from gateway.loopback import run_lockstep
-from gateway.metrics import nrmse
-from gateway.observer import Observer, ObserverFile
-from gateway.plant import Simulation, simulate
-from gateway.plotting import plot_corners, plot_force
+from gateway.observer.core import Observer, ObserverFile
+from gateway.recording.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.recording.reader import read_recordings
-from gateway.recording.recorder import Recorder
 from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize
-from gateway.scenarios import Scenario
+from gateway.runtime.recorder import Recorder
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.plant import Simulation, simulate
+from gateway.sim.scenarios import Scenario
+from gateway.util.fsutil import ensure_directory
+from gateway.util.metrics import nrmse
+from gateway.util.plotting import plot_corners, plot_force
 
 #: The CAN FD bench network's data-phase bitrate (``configs/vehicle-fd.toml``).
 FD_DATA_BITRATE = 5_000_000

@@ -13,8 +13,8 @@ from pathlib import Path
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
 from gateway.errors import DesignError, ParameterError
-from gateway.fsutil import check_input_file, check_output_path
 from gateway.model import Parameters, SensorModel
+from gateway.util.fsutil import check_input_file, check_output_path
 
 
 def _epsilon(text: str) -> float | str:

@@ -9,13 +9,13 @@ import sys
 
 from can.cli import add_bus_arguments
 
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_config_inputs, check_scenario_size, finite, load_scenario_checked
-from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
-from gateway.emulator import Emulator, VehicleEmulator
-from gateway.faults import FaultPlan, parse_fault_flag
-from gateway.live import add_live_argument, watch_bus
-from gateway.scenarios import scenario_from_mapping
+from gateway.recording.live import add_live_argument, watch_bus
+from gateway.sim.emulator import Emulator, VehicleEmulator
+from gateway.sim.faults import FaultPlan, parse_fault_flag
+from gateway.sim.scenarios import scenario_from_mapping
 
 log = logging.getLogger("gateway.emulator")
 
@@ -59,7 +59,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         default=[],
         metavar="KIND[:KEY=VALUE,…]",
         help="e.g. drop:rate=0.1,burst=3  stuck:start_s=2,duration_s=1  "
-        "restart_counter:start_s=5  (kinds: see gateway.faults); repeatable",
+        "restart_counter:start_s=5  (kinds: see gateway.sim.faults); repeatable",
     )
     f.add_argument("--fault-seed", type=int, help="seed of the faults' randomness")
     p.add_argument("--config", metavar="FILE", help="configuration (TOML): bus and messages")

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 
 from gateway.cli import load_observer
-from gateway.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader, prefetch
 from gateway.errors import DataError
-from gateway.fsutil import check_output_path, is_stdio
-from gateway.metrics import RunningNrmse
-from gateway.offline import StreamingEstimator
-from gateway.plotting import check_plot_path, plot_force
-from gateway.progress import progress
+from gateway.offline.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader, prefetch
+from gateway.offline.estimate import StreamingEstimator
+from gateway.util.fsutil import check_output_path, is_stdio
+from gateway.util.metrics import RunningNrmse
+from gateway.util.plotting import check_plot_path, plot_force
+from gateway.util.progress import progress
 
 #: A plot draws every sample: past this many, the input is too long to be plotted.
 MAX_PLOT_SAMPLES = 2_000_000

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from gateway.errors import ExitStatus
-from gateway.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_outputs
+from gateway.offline.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_outputs
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:

@@ -46,7 +46,7 @@ def corners_arg(text: str | None) -> tuple[str, ...] | None:
 
 def check_plot_target(path: Path) -> None:
     """Before any work: the plot's directory exists and matplotlib is there."""
-    from gateway.plotting import _pyplot
+    from gateway.util.plotting import _pyplot
 
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():

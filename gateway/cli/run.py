@@ -9,15 +9,16 @@ import signal
 
 from can.cli import add_bus_arguments
 
-from gateway import kernel
+from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_config_inputs, load_observer
 from gateway.cli.compile import prepare
-from gateway.codec import NetworkCodec
 from gateway.config import bus_overrides, load_config
-from gateway.daemon import Gateway
-from gateway.kernel import KERNEL_ENV, KernelUnavailableError
-from gateway.live import add_live_argument, recorder_for
-from gateway.notify import Notifier
+from gateway.observer import kernel
+from gateway.observer.kernel import KERNEL_ENV, KernelUnavailableError
+from gateway.recording.live import add_live_argument, recorder_for
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
+from gateway.runtime.notify import Notifier
 
 log = logging.getLogger("gateway.daemon")
 
@@ -97,10 +98,16 @@ def run(args: argparse.Namespace) -> int:
     observer_file = load_observer(config.observer)
     notifier = Notifier()
     compiled_kernel(notifier)
+    codec = NetworkCodec(config.dbc)
     if args.live is None:
-        gateway = Gateway(config, observer=observer_file, notifier=notifier)
+        gateway = Gateway(
+            config,
+            observer=observer_file,
+            codec=codec,
+            recorder=open_recorder(config, codec, observer_file),
+            notifier=notifier,
+        )
     else:  # the live view beside the recording: the daemon is handed both
-        codec = NetworkCodec(config.dbc)
         gateway = Gateway(
             config,
             observer=observer_file,

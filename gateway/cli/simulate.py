@@ -9,12 +9,12 @@ from typing import Any
 
 from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.config import CORNERS
-from gateway.csvio import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
 from gateway.errors import ConfigError
-from gateway.fsutil import check_output_path, is_stdio
 from gateway.model import STATE_NAMES
-from gateway.plant import simulate
-from gateway.scenarios import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios
+from gateway.offline.csvio import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
+from gateway.sim.plant import simulate
+from gateway.sim.scenarios import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios
+from gateway.util.fsutil import check_output_path, is_stdio
 
 #: Bytes a sample takes in the output CSV (15 columns of ≤ 15 characters), for the disk check
 CSV_BYTES_PER_SAMPLE = 230

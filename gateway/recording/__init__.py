@@ -27,8 +27,7 @@ if TYPE_CHECKING:
         RecordingSource,
         read_recordings,
     )
-    from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
-    from gateway.recording.writer import McapRecorder
+    from gateway.recording.writer import McapRecorder, open_recorder
 
 #: imported when first asked for: the writer process (``gateway.recording.sink``) needs
 #: none of them, and the reader's imports (the observer, numpy, scipy) would cost it 0.4 s
@@ -37,10 +36,7 @@ _WHERE = {
     "RecordingError": "reader",
     "RecordingSource": "reader",
     "read_recordings": "reader",
-    "NullRecorder": "recorder",
-    "Recorder": "recorder",
-    "Step": "recorder",
-    "open_recorder": "recorder",
+    "open_recorder": "writer",
     "McapRecorder": "writer",
 }
 
@@ -54,12 +50,9 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "McapRecorder",
-    "NullRecorder",
-    "Recorder",
     "Recording",
     "RecordingError",
     "RecordingSource",
-    "Step",
     "open_recorder",
     "read_recordings",
 ]

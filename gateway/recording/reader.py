@@ -27,10 +27,10 @@ import can
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from gateway.codec import NetworkCodec
+from gateway.bus.codec import NetworkCodec
 from gateway.errors import DamperGatewayError, ObserverFileError
-from gateway.observer import ObserverFile
-from gateway.progress import progress
+from gateway.observer.core import ObserverFile
+from gateway.util.progress import progress
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)
 RECORD_SIZE_LIMIT = 64 * 2**20

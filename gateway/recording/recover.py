@@ -35,8 +35,6 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
-from gateway.fsutil import check_output_path, is_stdio
-from gateway.progress import progress
 from gateway.recording.export import exclusive_temporary
 from gateway.recording.reader import (
     RECORD_SIZE_LIMIT,
@@ -45,6 +43,8 @@ from gateway.recording.reader import (
     error_name,
     not_mcap,
 )
+from gateway.util.fsutil import check_output_path, is_stdio
+from gateway.util.progress import progress
 
 _CHUNK_HEAD = struct.Struct("<QQQI")  # message start, end, uncompressed size, crc
 

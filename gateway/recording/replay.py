@@ -13,11 +13,10 @@ from dataclasses import dataclass, field
 
 import can
 
-from gateway.codec import COUNTER_MODULO, NetworkCodec, Status
+from gateway.bus.codec import COUNTER_MODULO, NetworkCodec, Status
 from gateway.config import Config
-from gateway.daemon import Gateway
 from gateway.errors import ExitStatus
-from gateway.observer import ObserverFile
+from gateway.observer.core import ObserverFile
 from gateway.recording.reader import (
     DEFAULT_MESSAGES,
     Frame,
@@ -27,6 +26,7 @@ from gateway.recording.reader import (
     Restart,
 )
 from gateway.recording.review import ALL_CORNERS
+from gateway.runtime.daemon import Gateway
 
 #: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
 EXIT_DIFFER = ExitStatus.CHECK_FAILED

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from gateway.codec import FrameCodec, NetworkCodec, Status
-from gateway.metrics import nrmse
+from gateway.bus.codec import FrameCodec, NetworkCodec, Status
+from gateway.bus.truth import corner_truth
 from gateway.recording.reader import (
     DEFAULT_MESSAGES,
     Counters,
@@ -29,7 +29,7 @@ from gateway.recording.reader import (
     RecordingSource,
     Restart,
 )
-from gateway.truth import corner_truth
+from gateway.util.metrics import nrmse
 
 ALL_CORNERS = ("FL", "FR", "RL", "RR")
 SKIP_S = 0.5  #: the NRMSE leaves out the observer's initial transient
@@ -483,7 +483,7 @@ def format_summary(s: dict) -> str:
 
 def plot_series(s: ForceSeries, title: str, path: Path) -> Path:
     """Road, estimated vs true force, duty cycle, status (the paper's Fig. 12/13)."""
-    from gateway.plotting import _pyplot, save_figure
+    from gateway.util.plotting import _pyplot, save_figure
 
     plt = _pyplot()
     t0 = s.t[0] if len(s.t) else 0.0

@@ -30,7 +30,7 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.recording import records as pipe
 from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
 

@@ -42,7 +42,7 @@ import numpy as np
 from gateway import __version__
 from gateway.recording import records as pipe
 from gateway.recording.reader import RecordingError
-from gateway.recording.recorder import Recorder, Step
+from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
 log = logging.getLogger(__name__)
 
@@ -307,3 +307,26 @@ class McapRecorder(can.Listener, Recorder):
             self.failed = RuntimeError(
                 f"the MCAP writer exited with status {self.process.returncode}"
             )
+
+
+def open_recorder(
+    config: Any,
+    codec: Any = None,
+    observer_file: Any = None,
+    *,
+    time_mode: str | None = None,
+) -> Recorder:
+    """The gateway's recorder for ``config``: an MCAP recorder when ``config.record_dir`` is
+    set, else a :class:`~gateway.runtime.recorder.NullRecorder`. ``codec`` and
+    ``observer_file`` default to the configuration's DBC and observer file."""
+    if getattr(config, "record_dir", None) is None:
+        return NullRecorder()
+    if codec is None:
+        from gateway.bus.codec import NetworkCodec
+
+        codec = NetworkCodec(config.dbc)
+    if observer_file is None:
+        from gateway.observer.core import ObserverFile
+
+        observer_file = ObserverFile.load(config.observer)
+    return McapRecorder.for_gateway(config, codec, observer_file, time_mode=time_mode)

@@ -39,15 +39,16 @@ from typing import TYPE_CHECKING, Any, cast
 
 import can
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
-from gateway.recording.recorder import NullRecorder, Recorder, Step, open_recorder
 from gateway.recording.sink import observer_schema
+from gateway.recording.writer import open_recorder
+from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
 if TYPE_CHECKING:  # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.live")  # the name it has always logged under
 
 DEFAULT_HOST = "127.0.0.1"
 QUEUE_RECORDS = 20_000  #: records waiting for the publisher (20 s of one corner at 1 kHz)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.errors import DamperGatewayError
-from gateway.fsutil import atomic_output, check_output_path
+from gateway.util.fsutil import atomic_output, check_output_path
 
 
 def _pyplot():

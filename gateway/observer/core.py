@@ -16,9 +16,9 @@ State (:meth:`Observer.snapshot`, :meth:`Observer.restore`): everything the obse
 from one sample to the next, every member of an adaptation bank included, as one
 :class:`ObserverState`; the loop undoes steps and re-steps late frames with it and never
 touches the observer's arrays. A gain other than M for one sample (the gain switched on
-loss, ``gateway.bridging``): ``step(…, gain=K)``, ``K`` one per member.
+loss, ``gateway.observer.bridging``): ``step(…, gain=K)``, ``K`` one per member.
 
-Arithmetic (``gateway.kernel``): every gain, one or a bank's, steps in one state array, a
+Arithmetic (``gateway.observer.kernel``): every gain, one or a bank's, steps in one state array, a
 row per member, through a compiled kernel (numba) or the numpy reference; ``kernel=`` (or
 ``$DAMPER_GATEWAY_KERNEL``) chooses, both are deterministic and agree to rounding.
 
@@ -42,10 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from gateway import asymmetry as _asymmetry
-from gateway import kernel as _kernel
 from gateway.errors import ObserverFileError
-from gateway.fsutil import atomic_write_text
 from gateway.model import (
     NOUTPUTS,
     NSTATES,
@@ -57,6 +54,9 @@ from gateway.model import (
     SensorModel,
     zoh,
 )
+from gateway.observer import asymmetry as _asymmetry
+from gateway.observer import kernel as _kernel
+from gateway.util.fsutil import atomic_write_text
 
 FORMAT = "damper-gateway-observer"
 VERSION = 2
@@ -449,7 +449,7 @@ class Health:
 class ObserverState:
     """Everything an :class:`Observer` carries between samples (:meth:`Observer.snapshot`).
 
-    One copy of the kernel's state array (``gateway.kernel``, a row per member) with views
+    One copy of the kernel's state array (``gateway.observer.kernel``, a row per member) with views
     on it: with an adaptation bank of K members ``x_prior``, ``x`` (K, n), ``innovation``
     (K, 2), ``nis`` (K,) hold every member and ``bank`` the choice (selected member,
     excitation, samples, last switch, frozen, the sample the noise probe started at);
@@ -471,7 +471,7 @@ class ObserverState:
         self.buffer = buffer  #: the kernel's state array, copied
         self.samples = samples
         self.bank = bank
-        self.asymmetry = asymmetry  #: the asymmetry estimator's (``gateway.asymmetry``)
+        self.asymmetry = asymmetry  #: the asymmetry estimator's (``gateway.observer.asymmetry``)
 
     def _cols(self, start: int, stop: int) -> np.ndarray:
         v = self.buffer[:, start:stop]
@@ -534,7 +534,7 @@ class Observer:
     >>> obs = Observer(ObserverFile.load())
     >>> force = obs.step(sprung_accel, unsprung_accel, duty_cycle)   # doctest: +SKIP
 
-    ``kernel``: the arithmetic (``gateway.kernel``): ``"aot"`` compiled ahead of time,
+    ``kernel``: the arithmetic (``gateway.observer.kernel``): ``"aot"`` compiled ahead of time,
     ``"numba"`` its JIT, ``"reference"`` numpy, ``"auto"`` (default, or
     ``$DAMPER_GATEWAY_KERNEL``) the first of these that can run.
     Every gain, a bank's members or the file's one, steps in one state array; a single gain
@@ -583,7 +583,7 @@ class Observer:
             compiled = self.kernel != _kernel.REFERENCE.name
             self._bank.attach(self._S, kernel=self.kernel if compiled else None)
         self._sel = self._bank.sel if self._bank is not None else 0
-        #: the damper asymmetry identified online and added to F̂ (``gateway.asymmetry``)
+        #: the damper asymmetry identified online and added to F̂ (``gateway.observer.asymmetry``)
         self.asymmetry = _asymmetry.for_file(
             observer_file.parameters, observer_file.sample_time_s, observer_file.adaptation, "file"
         )
@@ -957,7 +957,7 @@ class _Bank:
         """Restart the noise probe (zero state, NIS 2) if lost samples made it grow (it
         extrapolates y over them): True if it did (the observer then refreshes the
         kernel's ŷ and bound). With ``keep_probe_average`` (set by the loss bridging,
-        ``gateway.bridging``, which leaves the samples refilling the probe's history out
+        ``gateway.observer.bridging``, which leaves the samples refilling the probe's history out
         of its average) its state restarts on every lost sample (``on_gap``: a zero
         history, which cannot grow) and its average and age are kept."""
         pr = self.probe
@@ -1165,8 +1165,8 @@ _DECIDE: Any = None
 
 def compiled_decision(kernel: str = "numba") -> Any:
     """:func:`_decide_rule` compiled: on the ``"aot"`` kernel the ahead-of-time module's
-    (``gateway.aot``, without numba; None if the module has none), else numba's JIT
-    (``gateway.kernel.jit``: one signature, cached on disk), once per process on first use
+    (``gateway.observer.aot``, without numba; None if the module has none), else numba's JIT
+    (``gateway.observer.kernel.jit``: one signature, cached on disk), once per process on first use
     (the first bank observer on a compiled kernel); None when numba cannot run here. One
     of the functions a compiled daemon runs."""
     global _DECIDE, _FIRST_SMALLEST

@@ -12,7 +12,7 @@ parser on a block it leaves, the ``csv`` module only to name the line and column
 row. Resident memory is bounded by the chunk, whatever the file's length; a bad row stops
 the reading at its chunk. :class:`CsvWriter` formats whole blocks (compiled with numba
 where it can run, else with numpy's lookup tables: the same bytes), in a thread of its own
-if asked, and writes through :func:`gateway.fsutil.atomic_output` (or to standard output
+if asked, and writes through :func:`gateway.util.fsutil.atomic_output` (or to standard output
 for ``-``).
 """
 
@@ -35,7 +35,7 @@ from typing import IO, Any, TypeVar
 import numpy as np
 
 from gateway.errors import DataError
-from gateway.fsutil import atomic_output, is_stdio
+from gateway.util.fsutil import atomic_output, is_stdio
 
 INPUT_COLUMNS = ("time_s", "sprung_accel_mps2", "unsprung_accel_mps2", "duty_cycle")
 #: Optional column of the true force (written by ``damper-gateway simulate``).
@@ -510,7 +510,7 @@ _compiled_parse: list[Any] = []  #: the compiled parser, or None where it cannot
 
 def _parser() -> Any:
     if not _compiled_parse:
-        from gateway import kernel
+        from gateway.observer import kernel
 
         try:
             numba = kernel.numba_module()
@@ -754,7 +754,7 @@ _compiled_format: list[Any] = []  #: the compiled formatter, or None where it ca
 
 def _formatter() -> Any:
     if not _compiled_format:
-        from gateway import kernel
+        from gateway.observer import kernel
 
         try:
             numba = kernel.numba_module()

@@ -4,14 +4,14 @@ For each sample k of a scenario it sends, for one corner: the duty-cycle frame w
 duty cycle changed or its 10 ms cycle is due, the plant-truth frame (true damper force,
 road displacement) and the accelerometer frame (the scenario's sensors: dynamics, offset,
 drift, noise; DBC quantization), then integrates the plant to sample k + 1 (RK4, ≥ 10 kHz).
-Samples come from :class:`gateway.plant.Plant`, the one path from a scenario to
+Samples come from :class:`gateway.sim.plant.Plant`, the one path from a scenario to
 measurements, so the emulator, ``simulate`` and the benchmarks see the same effects.
 
 A vehicle scenario (``[vehicle]``) has four corners: :class:`Emulator` for one ``corner``
 samples that corner's plant (its parameters, sensors and road, ``Scenario.corner``), and
 :class:`VehicleEmulator` runs every corner on one bus in lockstep: sample k of each corner,
 then every corner's force frame before sample k + 1. Where the DBC has one truth message
-for every corner (the four-corner CAN FD bench's ``TRUTH``, :mod:`gateway.truth`), the
+for every corner (the four-corner CAN FD bench's ``TRUTH``, :mod:`gateway.bus.truth`), the
 vehicle sends it once per sample with every corner's truth, before the corners' frames;
 one corner alone sends it with its own corner marked valid. Frames go out as CAN FD, with
 the bit-rate switch, where the DBC says so.
@@ -35,15 +35,15 @@ from dataclasses import dataclass
 
 import can
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
+from gateway.bus.truth import is_shared, truth_values
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
-from gateway.faults import FaultInjector, FaultPlan
-from gateway.plant import Plant, PlantSample
-from gateway.scenarios import Scenario
-from gateway.truth import is_shared, truth_values
+from gateway.sim.faults import FaultInjector, FaultPlan
+from gateway.sim.plant import Plant, PlantSample
+from gateway.sim.scenarios import Scenario
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.emulator")  # the name it has always logged under
 
 DUTY_CYCLE_S = 0.010  # the DUTY frame's GenMsgCycleTime
 

@@ -32,21 +32,21 @@ from typing import cast
 
 import can
 
-from gateway import fastpath as _fastpath
-from gateway.bridging import LossGain, loss_gain
-from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, FrameCodec, NetworkCodec, Status
+from gateway.bus.sequence import SLOTS as SEQUENCE_SLOTS
+from gateway.bus.sequence import SequenceMonitor
+from gateway.bus.slots import Slot
 from gateway.config import Config
 from gateway.errors import ConfigError
-from gateway.notify import Notifier
-from gateway.observer import Observer, ObserverFile, ObserverState
-from gateway.plausibility import SLOTS as SENSOR_SLOTS
-from gateway.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
-from gateway.recording.recorder import Recorder, Step, open_recorder
-from gateway.sequence import SLOTS as SEQUENCE_SLOTS
-from gateway.sequence import SequenceMonitor
-from gateway.slots import Slot
+from gateway.observer.bridging import LossGain, loss_gain
+from gateway.observer.core import Observer, ObserverFile, ObserverState
+from gateway.runtime import fastpath as _fastpath
+from gateway.runtime.notify import Notifier
+from gateway.runtime.plausibility import SLOTS as SENSOR_SLOTS
+from gateway.runtime.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
+from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.daemon")  # the name it has always logged under
 
 
 @dataclass
@@ -170,7 +170,7 @@ _isfinite = math.isfinite
 _from_bytes = int.from_bytes
 _Message = can.Message
 _WHY, _KERNEL_F = _fastpath.WHY, _fastpath.KERNEL_F
-# the state array's slots the Python path reads (gateway.fastpath)
+# the state array's slots the Python path reads (gateway.runtime.fastpath)
 _FORCE_COUNTER = _fastpath.FORCE_COUNTER
 _FORCE_N = _fastpath.FORCE_N
 _HAS_Y = _fastpath.HAS_Y
@@ -195,10 +195,10 @@ class Corner:
     force: FrameCodec
     config: Config
     counters: Counters = field(default_factory=Counters)
-    #: judge gaps by arrival time too (``gateway.sequence``); off where the arrival times
+    #: judge gaps by arrival time too (``gateway.bus.sequence``); off where the arrival times
     #: follow the loop rather than the sender (lockstep), the counter alone decides
     arrival_check: bool = True
-    #: run the plain accelerometer frames through the compiled path (``gateway.fastpath``)
+    #: run the plain accelerometer frames through the compiled path (``gateway.runtime.fastpath``)
     #: where the observer runs the compiled kernel; False: every frame through Python
     #: (the same results, bit for bit)
     fast: bool = True
@@ -413,7 +413,7 @@ class Corner:
     ) -> can.Message | None:
         """One sample: returns the force frame, or None if the frame was rejected.
 
-        A plain frame (``gateway.fastpath``) goes through the compiled check and step, the
+        A plain frame (``gateway.runtime.fastpath``) goes through the compiled check and step, the
         observer's hooks, the compiled encode; any other through :meth:`_on_accel`."""
         if timestamp.__class__ is not float or timestamp - timestamp != 0.0:
             timestamp = self._untimed(self.accel_seq, timestamp)
@@ -902,7 +902,7 @@ class Gateway:
         arrival_check: bool = True,
     ) -> None:
         """``arrival_check=False``: the accelerometer frames' gaps are judged by their
-        counters alone, not by their receive timestamps (``gateway.sequence``): for a
+        counters alone, not by their receive timestamps (``gateway.bus.sequence``): for a
         lockstep run, whose arrival times follow the loop rather than the sender."""
         self.config = config
         self.codec = codec or NetworkCodec(config.dbc)
@@ -927,7 +927,7 @@ class Gateway:
             self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
             self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
         self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
-        self.recorder: Recorder = recorder or open_recorder(config, self.codec, observer_file)
+        self.recorder: Recorder = recorder or NullRecorder()
         if self.recorder.active:  # the bench's truth goes into the recording too
             for corner in config.corners:
                 name = config.message("truth", corner)

@@ -41,7 +41,7 @@ from typing import Any
 import can
 import numpy as np
 
-from gateway.codec import COUNTER_MODULO, FrameCodec
+from gateway.bus.codec import COUNTER_MODULO, FrameCodec
 from gateway.errors import ConfigError
 
 BUS_KINDS = (
@@ -338,7 +338,7 @@ def frame_stream(
     duty_cycle_s: float = 0.010,
 ) -> list[tuple[float, can.Message, int]]:
     """The frames a sensor node, the damper driver and the bench send over a simulated run
-    (``gateway.plant.Simulation``), faults applied: (receive time, frame, sample index k,
+    (``gateway.sim.plant.Simulation``), faults applied: (receive time, frame, sample index k,
     −1 for frames that are not accelerometer samples), in time order. Frame k leaves at
     ``k·T`` and arrives ``latency_s`` later; duty-cycle frames on change and every 10 ms."""
     out: list[tuple[float, can.Message, int]] = []

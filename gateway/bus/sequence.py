@@ -1,6 +1,6 @@
 """The receive check: one verdict per frame, from its E2E protection, counter and arrival time.
 
-:meth:`SequenceMonitor.check` returns an :class:`~gateway.codec.E2EStatus` and the number of
+:meth:`SequenceMonitor.check` returns an :class:`~gateway.bus.codec.E2EStatus` and the number of
 samples missing before the frame. It is used by every handler (accelerometer and duty-cycle
 frames, each with a monitor of its own) and holds only what the frames and their receive
 timestamps (``msg.timestamp``) say, so a replay of the same frames decides the same.
@@ -46,8 +46,8 @@ from typing import cast
 
 import numpy as np
 
-from gateway.codec import COUNTER_MODULO, E2EStatus, FrameCodec
-from gateway.slots import Slot
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, FrameCodec
+from gateway.bus.slots import Slot
 
 LONG_GAP_PERIODS = 7.5  #: from this many periods the clock resolves counter aliasing
 REGULAR_JITTER = 0.25  #: mean |Δt/T − 1| below which arrival times are trusted
@@ -58,7 +58,7 @@ _NEXT = (_OK, 0)  # the verdict on the next frame in sequence, built once
 
 
 #: The monitor's state is one float64 array (``SequenceMonitor.state``), read and written
-#: by the compiled loop too (``gateway.fastpath``): these slots, a counter that is None
+#: by the compiled loop too (``gateway.runtime.fastpath``): these slots, a counter that is None
 #: held as −1, a period that is None as 0.
 LAST, LAST_T, REJECTED, REJECTED_T, JITTER, PERIOD = range(6)
 SLOTS = 6
@@ -141,7 +141,7 @@ class SequenceMonitor:
 
     def order(self, c: int, timestamp: float) -> tuple[E2EStatus, int]:
         """Rules 2 – 7 for a frame whose E2E protection passed (rule 1; the loop's
-        :meth:`~gateway.codec.FrameCodec.unpacker` checks it while decoding): (status,
+        :meth:`~gateway.bus.codec.FrameCodec.unpacker` checks it while decoding): (status,
         samples lost before it) from its counter ``c`` and receive timestamp."""
         s = self._m
         last_f = s[LAST]

@@ -38,8 +38,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from gateway.errors import DamperGatewayError
-from gateway.fsutil import atomic_write_text
 from gateway.recording.reader import input_formats
+from gateway.util.fsutil import atomic_write_text
 
 #: the suffixes of the files taken from a directory (a file named explicitly is always taken)
 #: What a directory search takes: MCAP and python-can's trace formats; a ``.csv`` (a table as
@@ -347,7 +347,7 @@ class Engine:
         lost, ``fn`` raising) gives ``failed(item, error)`` for each of its items, or raises
         when ``failed`` is None. The progress bar counts items.
         """
-        from gateway.progress import progress
+        from gateway.util.progress import progress
 
         spans = _spans(len(items), batch)
         out: list[Any] = [None] * len(items)
@@ -633,7 +633,7 @@ def worst_csv(rows: list[Row]) -> str:
 def plot_distributions(result: FleetResult, path: Path) -> Path:
     """Histograms over the fleet: force NRMSE, latency p50/p99, status shares, rejected and
     lost frames, duration, accelerometer gaps (series in one panel share their bins)."""
-    from gateway.plotting import _pyplot, save_figure
+    from gateway.util.plotting import _pyplot, save_figure
 
     plt = _pyplot()
     ok = [r for r in result.rows if not r.get("error")]

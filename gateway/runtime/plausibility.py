@@ -30,8 +30,8 @@ from typing import cast
 
 import numpy as np
 
-from gateway.codec import FrameCodec
-from gateway.slots import Slot
+from gateway.bus.codec import FrameCodec
+from gateway.bus.slots import Slot
 
 RAIL_MARGIN = 0.02  #: fraction of the range's half width counted as "at the rail"
 SPRUNG_LIMIT_MPS2 = 100.0  #: |z̈s| beyond this is not a car body (10 g)
@@ -68,7 +68,7 @@ _isfinite = math.isfinite
 
 
 #: The check's state is one float64 array (``SensorCheck.state``), read and written by the
-#: compiled loop too (``gateway.fastpath``): the changing values first, then the constants
+#: compiled loop too (``gateway.runtime.fastpath``): the changing values first, then the constants
 #: (the rails, the limits, the innovation floor). ``LAST_*`` NaN before the first frame.
 (
     LAST_S,

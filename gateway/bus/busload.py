@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from gateway.codec import FrameCodec, NetworkCodec
+from gateway.bus.codec import FrameCodec, NetworkCodec
 from gateway.config import BENCH_DATA_BITRATE, Config
 from gateway.errors import ConfigError
 

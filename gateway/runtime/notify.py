@@ -10,7 +10,7 @@ import logging
 import os
 import socket
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.notify")  # the name it has always logged under
 
 
 class Notifier:

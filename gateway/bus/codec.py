@@ -248,7 +248,7 @@ class FrameCodec:
         )
 
     def decode_table(self, names: tuple[str, ...]) -> tuple[tuple[float, ...], ...] | None:
-        """The compiled loop's decoder of ``names`` (``gateway.fastpath``): per signal
+        """The compiled loop's decoder of ``names`` (``gateway.runtime.fastpath``): per signal
         (start bit, bits, sign bit, scale, offset), the masks :meth:`unpacker` inlines
         (raw = (p >> start) & (2^bits − 1), less 2^bits when the sign bit is set, then
         raw·scale + offset); None when cantools decodes this message or a signal is wider
@@ -266,7 +266,7 @@ class FrameCodec:
         return tuple(out)
 
     def encode_table(self, names: tuple[str, ...]) -> tuple[tuple[float, ...], ...] | None:
-        """The compiled loop's encoder (``gateway.fastpath``): :meth:`packer`'s payload for
+        """The compiled loop's encoder (``gateway.runtime.fastpath``): :meth:`packer`'s payload for
         ``pack(counter, value of names[0], …)``, per signal but the CRC (byte 0, written
         last): (source, value, start bit, bits, lo, hi, scale, offset), source −1 the
         counter mod 15, i ≥ 0 ``names[i]``, −2 the constant ``value`` (a signal not in

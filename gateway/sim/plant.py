@@ -33,7 +33,7 @@ import numpy as np
 import scipy.signal
 
 from gateway.model import QuarterCar
-from gateway.scenarios import DamperModel, Scenario, SensorModel
+from gateway.sim.scenarios import DamperModel, Scenario, SensorModel
 
 
 class PlantStepper:

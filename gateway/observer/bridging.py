@@ -55,7 +55,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.model import QuarterCar, SensorModel, estimation_model
-from gateway.observer import BANK_DEFAULTS
+from gateway.observer.core import BANK_DEFAULTS
 
 #: back to the designed gain once P ⪯ RETURN_FACTOR · P̄ (every member): the bound on the
 #: error covariance the designed filter is left with, which it then brings back to P̄
@@ -509,7 +509,7 @@ def _attach_probe(gain: LossGain, bank: Any, probe: dict[str, np.ndarray]) -> No
 
 
 def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | None:
-    """The :class:`LossGain` of an :class:`~gateway.observer.Observer`, or None if its design
+    """The :class:`LossGain` of an :class:`~gateway.observer.core.Observer`, or None if its design
     lacks the noise model or its states are not the design model's (then gaps are bridged
     by interpolation and prediction only).
 

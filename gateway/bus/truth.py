@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from gateway.codec import FrameCodec
+from gateway.bus.codec import FrameCodec
 from gateway.config import CORNERS
 
 FORCE = "TrueDamperForce"

@@ -5,7 +5,7 @@ with another, and a third handle captures every frame, as a bus logger would. Us
 ``damper-gateway demo``, the bus tests and the loop benchmark.
 
 A vehicle scenario runs every configured corner (``Config.corners``; without a config, the
-vehicle's corners) through :class:`gateway.emulator.VehicleEmulator`, one observer per
+vehicle's corners) through :class:`gateway.sim.emulator.VehicleEmulator`, one observer per
 corner in the gateway; a one-corner scenario runs the first configured corner, as before.
 """
 
@@ -19,14 +19,15 @@ from typing import Any
 import can
 import numpy as np
 
-from gateway.codec import NetworkCodec, Status
+from gateway.bus.codec import NetworkCodec, Status
+from gateway.bus.truth import corner_truth
 from gateway.config import Config
-from gateway.daemon import Gateway
-from gateway.emulator import Emulator, VehicleEmulator
 from gateway.errors import ConfigError
-from gateway.observer import ObserverFile
-from gateway.scenarios import Scenario
-from gateway.truth import corner_truth
+from gateway.observer.core import ObserverFile
+from gateway.recording.writer import open_recorder
+from gateway.runtime.daemon import Gateway
+from gateway.sim.emulator import Emulator, VehicleEmulator
+from gateway.sim.scenarios import Scenario
 
 _channels = itertools.count()
 #: the STALE and DEGRADED timeouts of a lockstep run's default configuration
@@ -75,7 +76,7 @@ def run_lockstep(
     In lockstep the emulator is the clock, so the default configuration here allows 1 s
     before STALE and before DEGRADED (a busy machine must not make the run
     nondeterministic: both follow the wall clock). ``recorder`` is handed to the gateway
-    (see :class:`gateway.daemon.Gateway`).
+    (see :class:`gateway.runtime.daemon.Gateway`).
     """
     default = Config(stale_after_s=LOCKSTEP_TIMEOUT_S, duty_timeout_s=LOCKSTEP_TIMEOUT_S)
     if scenario.vehicle is not None:
@@ -96,7 +97,9 @@ def run_lockstep(
     codec = NetworkCodec(config.dbc)
     # lockstep: arrival times follow the loop, not the sender's period, and may look paced
     # (four corners at ≈ 1 ms a sample): the counter alone decides (rule 2 of
-    # gateway.sequence would read a slow iteration as a 15-frame loss)
+    # gateway.bus.sequence would read a slow iteration as a 15-frame loss)
+    if recorder is None:  # config.record_dir set: the MCAP recorder, else none
+        recorder = open_recorder(config, codec, observer or ObserverFile.load(config.observer))
     gateway = Gateway(
         config, observer=observer, codec=codec, recorder=recorder, arrival_check=False
     )

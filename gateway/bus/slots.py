@@ -1,6 +1,6 @@
 """An attribute kept in a slot of its owner's shared state array.
 
-The loop's state is one float64 array per corner (``gateway.fastpath``), read and written
+The loop's state is one float64 array per corner (``gateway.runtime.fastpath``), read and written
 by the compiled path and the Python path alike; the Python objects that own parts of it
 (``Corner``, ``SensorCheck``, ``SequenceMonitor``) keep their values there, not in
 attributes of their own, so there is one truth. Each declares its slots in one line::

@@ -53,7 +53,7 @@ What a real vehicle adds to the model, each table optional and combinable (absen
                                      #   a uniform random draw in the box, seeded; or
                                      #   relative changes p = p0·(1 + r)
 
-    [faults]                         # fault injection: gateway.faults (Scenario.faults)
+    [faults]                         # fault injection: gateway.sim.faults (Scenario.faults)
 
     [vehicle]                        # four corners on one road (absent: one corner)
     wheelbase_m = 2.6                # front to rear axle, the road's length scale
@@ -498,7 +498,7 @@ class Scenario:
     actuator_delay_s: float = 0.0
     damper: DamperModel = field(default_factory=DamperModel)
     plant: str = ""  #: how [plant] chose the parameters ("vertex ++-…", …)
-    faults: Any = None  #: gateway.faults.FaultPlan from the [faults] table, if any
+    faults: Any = None  #: gateway.sim.faults.FaultPlan from the [faults] table, if any
     vehicle: VehicleModel | None = None  #: the [vehicle] table: four corners, one road
 
     @property
@@ -1063,7 +1063,7 @@ def scenario_from_mapping(data: Mapping[str, Any], *, source: str = "scenario") 
                 "step; raise plant_rate_hz)"
             )
     if "faults" in data:
-        from gateway.faults import faults_from_mapping
+        from gateway.sim.faults import faults_from_mapping
 
         sc = dataclasses.replace(sc, faults=faults_from_mapping(data["faults"], source=source))
     if "vehicle" in data:

@@ -7,16 +7,16 @@ limits and moving or held without a snapshot due, the innovation inside the gate
 bridging active, no fault, the status unchanged — ``Corner.on_accel`` runs
 
 1. :func:`check_step` (compiled): the E2E check and the decoding (the DBC's masks and
-   scales, :meth:`~gateway.codec.FrameCodec.decode_table`), the sequence check
-   (``gateway.sequence``'s rules 2 – 6 for the next counter), the value checks and the
-   innovation gate (``gateway.plausibility``, float operation for float operation), the
-   observer kernel's step (``gateway.kernel``'s compiled ``step``, called from here), the
+   scales, :meth:`~gateway.bus.codec.FrameCodec.decode_table`), the sequence check
+   (``gateway.bus.sequence``'s rules 2 – 6 for the next counter), the value checks and the
+   innovation gate (``gateway.runtime.plausibility``, float operation for float operation), the
+   observer kernel's step (``gateway.observer.kernel``'s compiled ``step``, called from here), the
    innovation scale's update; returns the kernel's F̂ₖ;
 2. ``Observer.after_step`` (Python: the sample counted, the bank's choice when due, the
    asymmetry and any other hook on the new estimate);
 3. :func:`finish` (compiled): the divergence check, the force clamped to the plausible
    range, the force frame packed with its counter and CRC
-   (:meth:`~gateway.codec.FrameCodec.encode_table`) into the state array.
+   (:meth:`~gateway.bus.codec.FrameCodec.encode_table`) into the state array.
 
 Anything else falls back to the Python path *before* any state changed (``check_step``
 returns NaN and says why in ``WHY``), or, for what only the step can show (a non-finite
@@ -26,14 +26,14 @@ two paths compute the same thing, bit for bit (``tests/test_fastpath.py``).
 The state both paths read and write is one float64 array per corner (:func:`new_state`):
 the accelerometer's ``SequenceMonitor`` slots, the ``SensorCheck`` slots, then the
 corner's own (``Y_S`` … ``STATUS_RAW``), constants and the codec tables. The Python
-objects keep theirs as views on it (:class:`gateway.slots.Slot` attributes), so there is
+objects keep theirs as views on it (:class:`gateway.bus.slots.Slot` attributes), so there is
 one truth.
 
 The functions below are plain Python over numpy arrays: :func:`reference` runs them as
 they are (the tests hold the compiled ones against it), :func:`compiled` compiles them
-with numba as ``gateway.kernel`` does (``kernel.jit``: one signature, cached on disk), and
+with numba as ``gateway.observer.kernel`` does (``kernel.jit``: one signature, cached on disk), and
 :func:`ahead_of_time` takes them from the module ``damper-gateway compile --aot`` built
-(``gateway.aot``: the same compiled functions, without numba at run time). The
+(``gateway.observer.aot``: the same compiled functions, without numba at run time). The
 kernel's step is compiled *into* them, and the constants of ``sequence``, ``plausibility``
 and ``codec``, so their cache is keyed on those files' content too (numba itself only
 watches this file).
@@ -51,13 +51,13 @@ from typing import Any
 
 import numpy as np
 
-from gateway import kernel as _kernel
-from gateway import plausibility as _pl
-from gateway import sequence as _seq
-from gateway.codec import _CRC_TABLE, COUNTER_MODULO, FrameCodec
-from gateway.kernel import KernelUnavailableError
+from gateway.bus import sequence as _seq
+from gateway.bus.codec import _CRC_TABLE, COUNTER_MODULO, FrameCodec
+from gateway.observer import kernel as _kernel
+from gateway.observer.kernel import KernelUnavailableError
+from gateway.runtime import plausibility as _pl
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.fastpath")  # the name it has always logged under
 
 #: the state array: the sequence monitor's slots, the sensor check's, then the corner's
 SEQ = 0
@@ -99,7 +99,7 @@ WHY_PYTHON = 1.0  #: not plain: the Python path, nothing changed yet
 WHY_SNAPSHOT = 2.0  #: a held value while a snapshot is due: copy it, then call again
 WHY_STEPPED = 3.0  #: stepped, its F̂ not finite: go on in Python after the step
 
-#: the status values check_step compares with (``gateway.codec.Status``)
+#: the status values check_step compares with (``gateway.bus.codec.Status``)
 _OK, _DEGRADED, _INIT, _RESET = 1.0, 3.0, 0.0, 5.0
 
 _CRC = np.asarray(_CRC_TABLE, dtype=np.uint8)
@@ -357,10 +357,15 @@ def _kernel_digest() -> tuple[str, ...]:
     """What the compiled functions' cache depends on besides this file: the kernel's source,
     then the sources of the constants compiled into them (numba freezes a module's globals
     into the code: the sequence's and the sensor check's limits, the CRC table)."""
-    here = Path(_kernel.__file__).parent
+    here = Path(__file__).resolve().parent.parent  # the gateway package
     return tuple(
         hashlib.sha256((here / name).read_bytes()).hexdigest()
-        for name in ("kernel.py", "sequence.py", "plausibility.py", "codec.py")
+        for name in (
+            "observer/kernel.py",
+            "bus/sequence.py",
+            "runtime/plausibility.py",
+            "bus/codec.py",
+        )
     )
 
 
@@ -370,7 +375,7 @@ _failed: str | None = None
 
 def signatures(numba: Any) -> dict[str, Any]:
     """The numba signatures of the compiled functions (the JIT's and the module's built
-    ahead of time, ``gateway.aot``)."""
+    ahead of time, ``gateway.observer.aot``)."""
     f8, i8 = numba.float64, numba.int64
     P, S, A = f8[::1], f8[:, ::1], f8[::1]
     return {"check_step": f8(P, S, A, i8, f8, f8, i8, f8), "finish": i8(S, A, f8, i8)}
@@ -430,8 +435,8 @@ def reference() -> SimpleNamespace:
 
 def ahead_of_time() -> SimpleNamespace:
     """:func:`check_step` and :func:`finish` as compiled ahead of time with the kernel
-    (``gateway.aot``: one module, the kernel's step in them); :class:`KernelUnavailableError`
-    when there is none for these sources on this machine."""
+    (``gateway.observer.aot``: one module, the kernel's step in them);
+    :class:`KernelUnavailableError` when there is none for these sources on this machine."""
     return SimpleNamespace(
         name="aot", **{f: getattr(_kernel.aot().module, f) for f in ("check_step", "finish")}
     )

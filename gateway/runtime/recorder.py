@@ -1,8 +1,9 @@
 """What the loop records through: the :class:`Recorder` interface, and one that records nothing.
 
-The daemon holds a recorder always (:class:`NullRecorder` when recording is off) and
-reads :attr:`Recorder.active` once, before its loop: off, nothing is built for it (no
-:class:`Step`, no send timestamps), on, its loop reads straight::
+The MCAP recorder (:func:`gateway.recording.open_recorder`) implements it; the runtime never
+imports the recording package. The daemon holds a recorder always (:class:`NullRecorder`
+when recording is off) and reads :attr:`Recorder.active` once, before its loop: off,
+nothing is built for it (no :class:`Step`, no send timestamps), on, its loop reads straight::
 
     out = gateway.handle(msg, now)
     if out is not None:
@@ -32,7 +33,7 @@ class Step:
     tx: can.Message  #: the force frame sent for it
     corner: str
     force_n: float
-    status: int  #: :class:`gateway.codec.Status`
+    status: int  #: :class:`gateway.bus.codec.Status`
     samples: int  #: samples processed so far on this corner
     latency_us: float  #: receive → send
     innovation: np.ndarray  #: measured − predicted accelerations (m/s²)
@@ -97,15 +98,3 @@ class Recorder:
 
 class NullRecorder(Recorder):
     """Recording off: every call does nothing."""
-
-
-def open_recorder(
-    config: Any, codec: Any, observer_file: Any, *, time_mode: str | None = None
-) -> Recorder:
-    """The daemon's recorder: an MCAP recorder when ``config.record_dir`` is set, else a
-    :class:`NullRecorder`."""
-    if getattr(config, "record_dir", None) is None:
-        return NullRecorder()
-    from gateway.recording.writer import McapRecorder
-
-    return McapRecorder.for_gateway(config, codec, observer_file, time_mode=time_mode)

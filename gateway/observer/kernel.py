@@ -1,7 +1,7 @@
 """The observer's arithmetic on one state layout: a compiled kernel and a numpy reference.
 
 Every observer runs as a bank of K gains (a single gain is a bank of one), each member k
-stepping the predict–correct form of ``gateway.observer``::
+stepping the predict–correct form of ``gateway.observer.core``::
 
     νₖ = y − C x̂⁻        x̂ = x̂⁻ + M νₖ        F̂ = H x̂
     x̂⁻ ← F x̂ + G y + B_Φ u tanh(Γ x̂)         NIS ← NIS + α (νᵀ S⁻¹ ν − NIS)
@@ -36,7 +36,7 @@ numba is optional (the ``fast`` extra). Its cache goes to ``NUMBA_CACHE_DIR``; w
 unset and systemd gave the unit a ``CacheDirectory=`` (``CACHE_DIRECTORY``), there. A
 process that may not map executable memory (systemd's ``MemoryDenyWriteExecute=yes``)
 cannot JIT: :func:`compiled` then raises :class:`KernelUnavailableError`. The same functions
-compiled ahead of time (:func:`aot`, ``gateway.aot``: ``damper-gateway compile --aot``) are
+compiled ahead of time (:func:`aot`, ``gateway.observer.aot``: ``damper-gateway compile --aot``) are
 a plain extension module that needs neither numba nor executable memory of its own.
 ``"auto"`` takes that module when it was built from these sources on this machine, else
 numba's JIT where it can run, else the reference.
@@ -56,7 +56,7 @@ import numpy as np
 
 from gateway.errors import DamperGatewayError
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gateway.kernel")  # the name it has always logged under
 
 #: Kernel names :func:`select` takes (also from the environment variable ``KERNEL_ENV``).
 KERNELS = ("auto", "aot", "numba", "reference")
@@ -956,13 +956,13 @@ _aot: SimpleNamespace | None = None
 
 
 def aot() -> SimpleNamespace:
-    """The compiled kernel built ahead of time (``gateway.aot``: the same functions as
+    """The compiled kernel built ahead of time (``gateway.observer.aot``: the same functions as
     :func:`compiled`, the same bits, loaded without numba); :class:`KernelUnavailableError`
     saying why when there is none for these sources on this machine."""
     global _aot
     if _aot is not None:
         return _aot
-    from gateway import aot as _ahead
+    from gateway.observer import aot as _ahead
 
     try:
         module = _ahead.load()

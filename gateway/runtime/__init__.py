@@ -1,0 +1,2 @@
+"""The vehicle loop: the gateway (bus -> corners -> bus), the compiled frame path, the
+sensor plausibility rules and the service manager's notifications."""

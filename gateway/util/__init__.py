@@ -1,0 +1,1 @@
+"""Shared helpers: atomic output files, progress bars, plotting, error metrics."""
