@@ -12,8 +12,7 @@ from collections.abc import Sequence
 import can
 import numpy as np
 
-from gateway.runtime.daemon import RECORD_FLUSH_S, Gateway
-from gateway.runtime.recorder import Recorder
+from gateway.runtime import RECORD_FLUSH_S, Gateway, Recorder
 
 
 def loop_times(

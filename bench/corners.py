@@ -68,7 +68,7 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
 from gateway.observer.core import ObserverFile
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
 

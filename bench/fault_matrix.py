@@ -39,7 +39,7 @@ import numpy as np
 
 from gateway.bus.codec import COUNTER_MODULO, FrameCodec, NetworkCodec, Status, crc8_0x1d
 from gateway.config import Config
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.faults import frame_stream
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import load_scenario

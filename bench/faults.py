@@ -39,12 +39,12 @@ from typing import Any
 
 import numpy as np
 
-import gateway.runtime.daemon as daemon
+import gateway.runtime.corner as corner_module
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.observer.bridging import LossGain
 from gateway.observer.core import ObserverFile
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import load_scenario
@@ -613,19 +613,19 @@ def loss_curve(
         "interpolated steps, then prediction": [],
         "prediction alone": [],
     }
-    keep_gain, keep_interp = daemon.loss_gain, daemon.INTERPOLATE_MAX
+    keep_gain, keep_interp = corner_module.loss_gain, corner_module.INTERPOLATE_MAX
     for rate in rates:
         faults = (Fault("drop", rate=rate),) if rate > 0 else ()
         for name, gain, interp in zip(
             curves, (keep_gain, None, None), (keep_interp, keep_interp, 0), strict=True
         ):
-            daemon.loss_gain = gain if gain is not None else _no_loss_gain
-            daemon.INTERPOLATE_MAX = interp
+            corner_module.loss_gain = gain if gain is not None else _no_loss_gain
+            corner_module.INTERPOLATE_MAX = interp
             try:
                 r = run(sim, faults, observer=observer)
                 curves[name].append(_ratio(r, base, sim, 0.5, 1e9))
             finally:
-                daemon.loss_gain, daemon.INTERPOLATE_MAX = keep_gain, keep_interp
+                corner_module.loss_gain, corner_module.INTERPOLATE_MAX = keep_gain, keep_interp
     return curves
 
 

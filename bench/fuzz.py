@@ -27,7 +27,7 @@ import numpy as np
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 
 _COUNTED = (
     "accel",

@@ -24,7 +24,7 @@ import websockets
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.recording.live import LiveView
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _timing import alternate, loop_times, report

@@ -23,8 +23,7 @@ import time
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.recording.writer import McapRecorder
-from gateway.runtime.daemon import Gateway
-from gateway.runtime.recorder import NullRecorder
+from gateway.runtime import Gateway, NullRecorder
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from _timing import alternate, loop_times, report

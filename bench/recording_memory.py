@@ -28,7 +28,7 @@ from gateway.config import Config
 from gateway.observer.core import ObserverFile
 from gateway.recording import records as pipe
 from gateway.recording.sink import McapSink
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 
 GOAL_MB = 200.0
 

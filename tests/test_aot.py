@@ -22,8 +22,7 @@ from gateway.config import Config
 from gateway.observer import aot, kernel
 from gateway.observer.core import Observer, ObserverFile
 from gateway.observer.kernel import KernelUnavailableError
-from gateway.runtime import fastpath
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway, fastpath
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
@@ -225,7 +224,7 @@ def test_it_runs_where_no_memory_may_be_writable_and_executable(deny, built):
             """
             import sys
             from gateway.config import Config
-            from gateway.runtime.daemon import Gateway
+            from gateway.runtime import Gateway
             loop = Gateway(Config()).corners["RL"]
             print(loop.observer.kernel, loop.fast_active, loop.observer.step(0.1, 0.2, 0.3))
             print(sorted(m for m in sys.modules if m.startswith(("numba", "llvmlite"))))
@@ -321,7 +320,7 @@ def _keys(tree: Path) -> tuple[str, str]:
         "bus/codec.py",
         "observer/aot.py",
         "runtime/aot_build.py",
-        "runtime/daemon.py",
+        "runtime/corner.py",
     ],
 )
 def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):

@@ -13,7 +13,7 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
 from gateway.observer.core import Observer
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.emulator import Emulator
 from gateway.sim.loopback import run_lockstep
 from gateway.sim.plant import simulate
@@ -324,9 +324,9 @@ def test_health_frames_carry_the_observer_health(scenario):
 def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch, default_observer):
     import logging
 
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.health as health
 
-    monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
+    monkeypatch.setattr(health, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
     with caplog.at_level(logging.WARNING, logger="gateway.daemon"):
         time.sleep(1.6)
@@ -339,7 +339,7 @@ def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch
 def _reference_codecs(loop) -> None:
     """Give a corner cantools' own decoding and encoding in place of the generated ones."""
     from gateway.bus.codec import E2EStatus
-    from gateway.runtime.daemon import _FORCE_PACKED
+    from gateway.runtime.corner import _FORCE_PACKED
 
     def unpacker(codec, names):
         def unpack(data):

@@ -14,8 +14,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
 from gateway.observer import kernel
 from gateway.observer.kernel import KernelUnavailableError
-from gateway.runtime import fastpath
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway, fastpath
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario

@@ -22,7 +22,9 @@ from gateway.observer.core import ObserverFile
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.writer import McapRecorder, open_recorder
-from gateway.runtime.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
+from gateway.runtime import Gateway
+from gateway.runtime.corner import CLOCK_BACK_FRAMES
+from gateway.runtime.gateway import REOPEN_AFTER_S, _recordable
 from gateway.sim.emulator import Emulator
 from gateway.sim.faults import frame_stream
 from gateway.sim.plant import simulate
@@ -625,9 +627,9 @@ def test_float_accelerations_that_are_not_numbers_are_refused(tmp_path, bad):
 def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     """Corners FL and RL, frames from RL's sensor only: FL's force frames say STALE from
     ``SILENT_WARNING_S`` after the start on, every ``stale_after_s``; RL answers as ever."""
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.health as health
 
-    monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.3)
+    monkeypatch.setattr(health, "SILENT_WARNING_S", 0.3)
     channel = "fault-matrix-silent-corner"
     gw = Gateway(Config(bus=BusConfig("virtual", channel), corners=("FL", "RL")))
     gw.open()

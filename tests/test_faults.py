@@ -13,7 +13,7 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.faults import (
     Fault,
     FaultInjector,
@@ -77,15 +77,15 @@ def _recovery(sim, k, t, f, s, end):
 
 
 def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.corner as corner
 
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     c = gw.corners["RL"].counters
     assert c.lost == c.bridged > 600 and c.gain_switched > 0.5 * c.bridged / 2
     ours = _err(sim, k, t, f)
     assert ours <= 3.0 * _base()  # the goal at 30 % loss
-    monkeypatch.setattr(daemon, "loss_gain", lambda observer_file: None)
-    monkeypatch.setattr(daemon, "INTERPOLATE_MAX", 0)  # prediction alone, the loop before
+    monkeypatch.setattr(corner, "loss_gain", lambda observer_file: None)
+    monkeypatch.setattr(corner, "INTERPOLATE_MAX", 0)  # prediction alone, the loop before
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     assert ours < 0.3 * _err(sim, k, t, f)
 
@@ -98,13 +98,13 @@ def test_random_loss_at_10_percent_costs_at_most_half_again():
 
 
 def test_rare_single_gaps_cost_less_with_the_switched_gain_than_interpolated(monkeypatch):
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.corner as corner
 
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.01)])
     c = gw.corners["RL"].counters
     assert c.lost > 10 and c.interpolated == 0 and 0 < c.gain_switched <= c.lost
     ours = _err(sim, k, t, f)
-    monkeypatch.setattr(daemon, "loss_gain", lambda observer: None)  # interpolated instead
+    monkeypatch.setattr(corner, "loss_gain", lambda observer: None)  # interpolated instead
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.01)])
     assert gw.corners["RL"].counters.interpolated > 10
     assert ours < _err(sim, k, t, f) and ours <= 1.15 * _base()
@@ -503,10 +503,10 @@ def _base_run():
 
 def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
     import gateway.observer.bridging as bridging
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.corner as corner
 
     shared = _run([Fault("drop", rate=0.3)])
-    monkeypatch.setattr(daemon, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))
+    monkeypatch.setattr(corner, "loss_gain", lambda obs: bridging.loss_gain(obs, per_member=True))
     sim, gw, k, t, f, _ = _run([Fault("drop", rate=0.3)])
     loop = gw.corners["RL"]
     assert loop.loss_gain is not None

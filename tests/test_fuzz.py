@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from gateway.bus.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.bus.sequence import SequenceMonitor
 from gateway.config import Config
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 
 CODEC = NetworkCodec()
 ACCEL = CODEC["ACCEL_RL"]

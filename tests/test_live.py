@@ -21,7 +21,7 @@ from gateway.cli import main  # noqa: E402
 from gateway.config import BusConfig, Config  # noqa: E402
 from gateway.errors import DamperGatewayError  # noqa: E402
 from gateway.recording.live import Fanout, LiveView, parse_address, recorder_for  # noqa: E402
-from gateway.runtime.daemon import Gateway  # noqa: E402
+from gateway.runtime import Gateway  # noqa: E402
 from gateway.sim.emulator import Emulator  # noqa: E402
 from gateway.sim.scenarios import load_scenario  # noqa: E402
 

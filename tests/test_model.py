@@ -161,7 +161,7 @@ def test_the_daemon_bridges_sensor_hypotheses_without_scipy_signal():
     code = (
         "import sys\n"
         "from gateway.config import Config\n"
-        "from gateway.runtime.daemon import Gateway\n"
+        "from gateway.runtime import Gateway\n"
         "Gateway(Config(corners=('FL', 'RR')))\n"
         "print(sorted(m for m in sys.modules if m.startswith(('scipy.signal', 'scipy.stats'))))\n"
     )

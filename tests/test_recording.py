@@ -25,7 +25,7 @@ from gateway.recording.reader import RecordingError, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
-from gateway.runtime.recorder import Step
+from gateway.runtime import Step
 from gateway.sim.loopback import run_lockstep
 from gateway.sim.scenarios import load_scenario
 
@@ -454,7 +454,7 @@ def test_review_and_replay_take_corners_and_names_from_the_recording(tmp_path, c
 
 
 def test_null_recorder_and_the_one_argument_step(tmp_path):
-    from gateway.runtime.recorder import NullRecorder, Recorder, Step
+    from gateway.runtime import NullRecorder, Recorder, Step
 
     null = NullRecorder()
     assert isinstance(null, Recorder) and not null.active and null.files == []
@@ -540,7 +540,7 @@ def test_a_second_run_in_the_same_second_never_overwrites(tmp_path):
 
 def test_replay_identical_across_a_stale_frame_of_the_run(tmp_path, default_observer):
     """A STALE frame sent by the run's timer took a counter value: replay follows it."""
-    from gateway.runtime.daemon import Gateway
+    from gateway.runtime import Gateway
 
     codec = NetworkCodec()
     gw = Gateway(Config(stale_after_s=0.05), observer=default_observer, codec=codec)

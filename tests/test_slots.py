@@ -17,8 +17,7 @@ from gateway.bus.slots import Slot
 from gateway.config import Config
 from gateway.observer import kernel
 from gateway.observer.kernel import KernelUnavailableError
-from gateway.runtime import fastpath
-from gateway.runtime.daemon import Corner, Gateway
+from gateway.runtime import Corner, Gateway, fastpath
 from gateway.runtime.plausibility import FAULTED, SensorCheck
 from gateway.sim.faults import frame_stream
 

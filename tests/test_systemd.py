@@ -14,8 +14,7 @@ import pytest
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.runtime.daemon import Gateway
-from gateway.runtime.notify import Notifier
+from gateway.runtime import Gateway, Notifier
 from gateway.sim.emulator import Emulator
 from gateway.sim.scenarios import load_scenario
 

@@ -22,7 +22,7 @@ from gateway.observer.core import Observer, ObserverFile
 from gateway.recording.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize
-from gateway.runtime.recorder import Recorder
+from gateway.runtime import Recorder
 from gateway.sim.loopback import run_lockstep
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario

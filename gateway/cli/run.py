@@ -17,8 +17,7 @@ from gateway.observer import kernel
 from gateway.observer.kernel import KERNEL_ENV, KernelUnavailableError
 from gateway.recording.live import add_live_argument, recorder_for
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
-from gateway.runtime.notify import Notifier
+from gateway.runtime import Gateway, Notifier
 
 log = logging.getLogger("gateway.daemon")
 

@@ -43,7 +43,7 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.errors import DamperGatewayError
 from gateway.recording.sink import observer_schema
 from gateway.recording.writer import open_recorder
-from gateway.runtime.recorder import NullRecorder, Recorder, Step
+from gateway.runtime import NullRecorder, Recorder, Step
 
 if TYPE_CHECKING:  # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener

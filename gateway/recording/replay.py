@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from gateway.bus.codec import COUNTER_MODULO, NetworkCodec, Status
+from gateway.bus.codec import FrameCodec, NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import ExitStatus
 from gateway.observer.core import ObserverFile
@@ -26,7 +26,7 @@ from gateway.recording.reader import (
     Restart,
 )
 from gateway.recording.review import ALL_CORNERS
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 
 #: exit status of ``damper-gateway replay`` when force frames differ (2: an error)
 EXIT_DIFFER = ExitStatus.CHECK_FAILED
@@ -121,8 +121,25 @@ def rerun(
     the ones given (an observer or DBC named on the command line) for every run."""
     meta = rec.source if isinstance(rec, Recording) and rec.source is not None else rec
     messages = messages or getattr(meta, "messages", None) or dict(DEFAULT_MESSAGES)
-    # a trace file does not say: every corner the DBC has (those with no frames stay silent)
-    corners = (
+    run = _Rerun(meta, observer, codec, _corners(meta, codec, corners, messages), messages)
+    for f in rec.events():
+        if type(f) is Restart:  # another run of the gateway: it started afresh
+            run.restart(f, session_observer=session_observer, session_codec=session_codec)
+        elif type(f) is Frame:
+            run.frame(f)
+    truncated = bool(getattr(meta, "unfinished", None) or getattr(rec, "unfinished", None))
+    return run.result(truncated)
+
+
+def _corners(
+    meta: object,
+    codec: NetworkCodec,
+    corners: tuple[str, ...] | None,
+    messages: dict[str, str],
+) -> tuple[str, ...]:
+    """The corners re-run: those given, else the recording's; a trace file does not say:
+    every corner the DBC has (those with no frames stay silent)."""
+    return tuple(
         corners
         or getattr(meta, "corners", None)
         or tuple(
@@ -134,123 +151,154 @@ def rerun(
         )
         or ("RL",)
     )
-    # a lockstep run (logged in sample time) judged its frames by their counters alone
-    lockstep = getattr(meta, "time_mode", "wall") == "sample"
-    recorded_config = _recorded_config(meta)
-    # a recording that names its run (``session``) was made by a gateway that starts a new
-    # duty-cycle sequence after a silence; one made before did not
-    first_info = getattr(meta, "metadata", {}).get("damper-gateway", {})
-    silence_reset = "session" in first_info
-    names = _loop_names(first_info)  # the first run's
 
-    def fresh_gateway(observer: ObserverFile, codec: NetworkCodec) -> Gateway:
+
+class _Rerun:
+    """A re-run in progress: the gateway of the current run of the recording, and the
+    force frames recorded and re-computed not yet compared."""
+
+    def __init__(
+        self,
+        meta: object,
+        observer: ObserverFile,
+        codec: NetworkCodec,
+        corners: tuple[str, ...],
+        messages: dict[str, str],
+    ) -> None:
+        self.meta = meta
+        self.observer, self.codec = observer, codec
+        self.corners, self.messages = corners, messages
+        # a lockstep run (logged in sample time) judged its frames by their counters alone
+        self.lockstep = getattr(meta, "time_mode", "wall") == "sample"
+        self.recorded_config = _recorded_config(meta)
+        # a recording that names its run (``session``) was made by a gateway that starts a
+        # new duty-cycle sequence after a silence; one made before did not
+        first_info = getattr(meta, "metadata", {}).get("damper-gateway", {})
+        self.silence_reset = "session" in first_info
+        self.names = _loop_names(first_info)  # the first run's
+        self.recorded: deque[Frame] = deque()
+        self.produced: deque[can.Message] = deque()
+        self.r = ReplayResult(0, 0, 0.0, -1, 0.0)
+        self.t_start: float | None = None
+        self.worst = -1.0
+        self.n_recorded = 0
+        self._fresh_gateway()
+
+    def _fresh_gateway(self) -> None:
         """The gateway as the run started it (again after each restart of the run)."""
         gw = Gateway(
             Config(
-                corners=tuple(corners),
+                corners=tuple(self.corners),
                 stale_after_s=1e9,
                 duty_timeout_s=1e9,
-                messages=dict(messages),
+                messages=dict(self.messages),
             ),
-            observer=observer,
-            codec=codec,
-            arrival_check=not lockstep,
+            observer=self.observer,
+            codec=self.codec,
+            arrival_check=not self.lockstep,
         )
+        recorded_config = self.recorded_config
         if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
             for loop in gw.corners.values():
-                rate = loop.observer.file.sample_rate_hz
-                loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
+                loop.bridge_for(float(recorded_config["stale_after_s"]))
         # a duty-cycle frame after the run's silence started a new sequence: the same here
         silence = recorded_config.get("duty_timeout_s", Config().duty_timeout_s)
         for loop in gw.corners.values():
-            loop.duty_silence_s = float(silence) if silence_reset else 1e9
-        return gw
+            loop.new_sequence_after(float(silence) if self.silence_reset else 1e9)
+        self.gw = gw
+        self.loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
 
-    gw = fresh_gateway(observer, codec)
-    force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
-    loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
-    recorded: deque[Frame] = deque()
-    produced: deque[can.Message] = deque()
-    r = ReplayResult(0, 0, 0.0, -1, 0.0)
-    t_start: float | None = None
-    worst = -1.0
-    n_recorded = 0
-    for f in rec.events():
-        if type(f) is Restart:  # another run of the gateway: it started afresh
-            r.recorded_only += len(recorded)
-            r.produced_only += len(produced)
-            recorded.clear()
-            produced.clear()
-            silence_reset = True  # a restart is a run that names its session
-            if _loop_names(f.info) != names:
-                raise RecordingError(
-                    f"{f.path}: this run of the gateway names its messages or corners "
-                    "otherwise than the first one's: replay the runs apart"
-                )
-            if f.attachments:  # the run's own observer file, DBC and configuration
-                recorded_config = _recorded_config(f)
-                lockstep = f.info.get("time", "wall") == "sample"
-                if session_observer:
-                    observer = f.observer()
-                if session_codec:
-                    codec = f.codec()
-            gw = fresh_gateway(observer, codec)
-            force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
-            loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
-            r.restarts += 1
-            continue
-        if type(f) is not Frame:
-            continue
-        if t_start is None:
-            t_start = f.t
-        fc = force_ids.get(f.id)
-        if fc is not None and not f.is_extended:
-            if len(f.data) != fc.length:
-                where = getattr(meta, "current", None)
-                raise RecordingError(
-                    f"{where or 'recording'}: force frame {n_recorded} "
-                    f"(t = {f.t - t_start:.3f} s): {fc.name} (0x{f.id:X}) has "
-                    f"{len(f.data)} bytes, the DBC says {fc.length}"
-                )
-            n_recorded += 1
-            if fc.decode(f.data)["Status"] != Status.STALE:
-                recorded.append(f)
-            else:  # the run's timer sent a STALE frame here: it took a counter value
-                loop = loops[f.id]
-                loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
-                r.stale_frames += 1
+    def restart(self, f: Restart, *, session_observer: bool, session_codec: bool) -> None:
+        """Another run of the gateway: what is not compared yet stays unmatched, and a
+        fresh gateway with the run's own observer file, DBC and configuration."""
+        r = self.r
+        r.recorded_only += len(self.recorded)
+        r.produced_only += len(self.produced)
+        self.recorded.clear()
+        self.produced.clear()
+        self.silence_reset = True  # a restart is a run that names its session
+        if _loop_names(f.info) != self.names:
+            raise RecordingError(
+                f"{f.path}: this run of the gateway names its messages or corners "
+                "otherwise than the first one's: replay the runs apart"
+            )
+        if f.attachments:  # the run's own observer file, DBC and configuration
+            self.recorded_config = _recorded_config(f)
+            self.lockstep = f.info.get("time", "wall") == "sample"
+            if session_observer:
+                self.observer = f.observer()
+            if session_codec:
+                self.codec = f.codec()
+        self._fresh_gateway()
+        r.restarts += 1
+
+    def frame(self, f: Frame) -> None:
+        """A recorded frame: a force frame kept for the comparison (a STALE one counted),
+        a received one fed to the gateway; then every pair there is compared."""
+        if self.t_start is None:
+            self.t_start = f.t
+        loop = self.loops.get(f.id)
+        if loop is not None and not f.is_extended:
+            self._force_frame(f, loop.force)
         elif f.direction == "rx":  # the receive timestamp the loop saw, whatever the log time
             now = f.t if f.wall_t is None else f.wall_t
             msg = can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended)
             msg.timestamp = f.rx_timestamp  # type: ignore[assignment]  # None: as the loop saw it
-            out = gw.handle(msg, now)
+            out = self.gw.handle(msg, now)
             if out is not None:
-                produced.append(out)
-        while recorded and produced:
-            a, b = recorded.popleft(), produced.popleft()
-            i = r.compared
-            r.compared += 1
-            codec_f = force_ids[a.id]
-            va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
-            # the estimate is compared; the status depends on the wall clock of the run
-            r.status_differs += va.pop("Status") != vb.pop("Status")
-            va.pop("CRC"), vb.pop("CRC")
-            if va == vb and a.id == b.arbitration_id:
-                r.identical += 1
-                continue
-            if r.first_diff_index < 0:
-                r.first_diff_index = i
-            for k in va:
-                if va[k] != vb.get(k):
-                    r.fields_differ[k] = r.fields_differ.get(k, 0) + 1
-            d = abs(va["DamperForce"] - vb["DamperForce"])
-            if d > worst:
-                worst, r.worst_index, r.max_abs_diff_n = d, i, d
-                r.worst_time_s = a.t - t_start
-    r.recorded_only += len(recorded)
-    r.produced_only += len(produced)
-    r.truncated = bool(getattr(meta, "unfinished", None) or getattr(rec, "unfinished", None))
-    return r
+                self.produced.append(out)
+        while self.recorded and self.produced:
+            self._compare(self.recorded.popleft(), self.produced.popleft())
+
+    def _force_frame(self, f: Frame, fc: FrameCodec) -> None:
+        """A recorded force frame: compared once re-computed, unless the run's timer sent
+        it (STALE: it took a counter value)."""
+        if len(f.data) != fc.length:
+            where = getattr(self.meta, "current", None)
+            assert self.t_start is not None
+            raise RecordingError(
+                f"{where or 'recording'}: force frame {self.n_recorded} "
+                f"(t = {f.t - self.t_start:.3f} s): {fc.name} (0x{f.id:X}) has "
+                f"{len(f.data)} bytes, the DBC says {fc.length}"
+            )
+        self.n_recorded += 1
+        if fc.decode(f.data)["Status"] != Status.STALE:
+            self.recorded.append(f)
+        else:
+            self.loops[f.id].force_frame_sent()
+            self.r.stale_frames += 1
+
+    def _compare(self, a: Frame, b: can.Message) -> None:
+        """A recorded force frame and the re-computed one: the estimate compared to the
+        bit, the status apart (it depends on the wall clock of the run)."""
+        r = self.r
+        i = r.compared
+        r.compared += 1
+        codec_f = self.loops[a.id].force
+        va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
+        r.status_differs += va.pop("Status") != vb.pop("Status")
+        va.pop("CRC"), vb.pop("CRC")
+        if va == vb and a.id == b.arbitration_id:
+            r.identical += 1
+            return
+        if r.first_diff_index < 0:
+            r.first_diff_index = i
+        for k in va:
+            if va[k] != vb.get(k):
+                r.fields_differ[k] = r.fields_differ.get(k, 0) + 1
+        d = abs(va["DamperForce"] - vb["DamperForce"])
+        if d > self.worst:
+            assert self.t_start is not None
+            self.worst, r.worst_index, r.max_abs_diff_n = d, i, d
+            r.worst_time_s = a.t - self.t_start
+
+    def result(self, truncated: bool) -> ReplayResult:
+        """The result, the frames left unmatched counted."""
+        r = self.r
+        r.recorded_only += len(self.recorded)
+        r.produced_only += len(self.produced)
+        r.truncated = truncated
+        return r
 
 
 def format_result(r: ReplayResult, observer: ObserverFile) -> str:

@@ -42,7 +42,7 @@ import numpy as np
 from gateway import __version__
 from gateway.recording import records as pipe
 from gateway.recording.reader import RecordingError
-from gateway.runtime.recorder import NullRecorder, Recorder, Step
+from gateway.runtime import NullRecorder, Recorder, Step
 
 log = logging.getLogger(__name__)
 

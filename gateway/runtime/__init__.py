@@ -1,2 +1,60 @@
 """The vehicle loop: the gateway (bus -> corners -> bus), the compiled frame path, the
-sensor plausibility rules and the service manager's notifications."""
+sensor plausibility rules and the service manager's notifications.
+
+``gateway.runtime.gateway``   :class:`Gateway`: the bus, the dispatch by frame ID, the loop
+``gateway.runtime.corner``    :class:`Corner`: one wheel's frames, observer and force frame
+``gateway.runtime.health``    the counters, the HEALTH frame, the status line, fault logging
+``gateway.runtime.fastpath``  the compiled path of the plain accelerometer frame
+``gateway.runtime.recorder``  the loop's recording hook (:class:`Recorder`, :class:`Step`)
+
+The names below are imported when first asked for: the recording's writer process imports
+``gateway.runtime.recorder`` alone, and importing a submodule runs this module first.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gateway.runtime.corner import ACCEL_SIGNALS, DUTY_SIGNALS, FORCE_SIGNALS, Corner
+    from gateway.runtime.gateway import RECORD_FLUSH_S, Gateway
+    from gateway.runtime.health import Counters
+    from gateway.runtime.notify import Notifier
+    from gateway.runtime.recorder import NullRecorder, Recorder, Step
+
+_WHERE = {
+    "ACCEL_SIGNALS": "corner",
+    "DUTY_SIGNALS": "corner",
+    "FORCE_SIGNALS": "corner",
+    "Corner": "corner",
+    "Counters": "health",
+    "Gateway": "gateway",
+    "RECORD_FLUSH_S": "gateway",
+    "Notifier": "notify",
+    "NullRecorder": "recorder",
+    "Recorder": "recorder",
+    "Step": "recorder",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
+
+__all__ = [
+    "ACCEL_SIGNALS",
+    "DUTY_SIGNALS",
+    "FORCE_SIGNALS",
+    "RECORD_FLUSH_S",
+    "Corner",
+    "Counters",
+    "Gateway",
+    "Notifier",
+    "NullRecorder",
+    "Recorder",
+    "Step",
+]

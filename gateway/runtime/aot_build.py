@@ -13,6 +13,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from gateway.observer.aot import (
     PREFIX,
@@ -125,10 +126,6 @@ def _export(out: str, key: str) -> None:
     from numba.core import config
     from numba.pycc import compiler
 
-    from gateway.observer import core as observer
-    from gateway.observer import kernel
-    from gateway.runtime import fastpath
-
     class Flags(compiler.Flags):
         """pycc's flags for the exported functions, as ``kernel.jit``'s: the interpreter's
         lock released during a call (``nogil=True``) and numpy's error model."""
@@ -142,12 +139,27 @@ def _export(out: str, key: str) -> None:
     # pycc makes its flags for each export from this name (numba.pycc.compiler)
     compiler.Flags = Flags  # type: ignore[misc]
 
-    kern = kernel.compiled()
-    fast = fastpath.compiled()
-    sig = kernel._signatures(numba)
     cc = CC(module_name(key))
     cc.output_dir = out
     cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
+    _add_exports(cc, numba)
+
+    # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
+    # config attributes at import: mypy cannot see them)
+    config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
+    cc.compile()
+
+
+def _add_exports(cc: Any, numba: Any) -> None:
+    """The module's functions: the compiled kernel's, the fast path's and the bank's
+    decision, each called from a pycc export of its signature."""
+    from gateway.observer import core as observer
+    from gateway.observer import kernel
+    from gateway.runtime import fastpath
+
+    kern = kernel.compiled()
+    fast = fastpath.compiled()
+    sig = kernel._signatures(numba)
     STEP, SKIP, OUTPUT, REFRESH, RUN = kern.step, kern.skip, kern.output, kern.refresh, kern.run
     CHECK_STEP, FINISH = fast.check_step, fast.finish
     DECIDE = observer.compiled_decision()
@@ -185,8 +197,3 @@ def _export(out: str, key: str) -> None:
     @cc.export("decide", observer.decision_signature(numba))
     def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):
         return DECIDE(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep)
-
-    # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
-    # config attributes at import: mypy cannot see them)
-    config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
-    cc.compile()

@@ -25,7 +25,7 @@ from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.observer.core import ObserverFile
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+from gateway.runtime import Gateway
 from gateway.sim.emulator import Emulator, VehicleEmulator
 from gateway.sim.scenarios import Scenario
 
@@ -76,7 +76,7 @@ def run_lockstep(
     In lockstep the emulator is the clock, so the default configuration here allows 1 s
     before STALE and before DEGRADED (a busy machine must not make the run
     nondeterministic: both follow the wall clock). ``recorder`` is handed to the gateway
-    (see :class:`gateway.runtime.daemon.Gateway`).
+    (see :class:`gateway.runtime.Gateway`).
     """
     default = Config(stale_after_s=LOCKSTEP_TIMEOUT_S, duty_timeout_s=LOCKSTEP_TIMEOUT_S)
     if scenario.vehicle is not None:

@@ -1,0 +1,521 @@
+"""The gateway: bus → corners → bus.
+
+One :class:`~gateway.runtime.corner.Corner` per enabled corner (the frame checks, the
+observer, the force frame: ``gateway.runtime.corner``). The gateway owns the bus: it opens
+it (kernel filters on the IDs it needs, real-time scheduling if configured), hands each
+received frame to its corner by frame ID and sends the answer, rides out a failing bus
+(reopened after ``REOPEN_AFTER_S``), and between frames does the periodic work: each
+corner's STALE timer, the watchdog, the status, the HEALTH frames, the recorder's
+hand-over to its writer.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+
+from gateway.bus.codec import FrameCodec, NetworkCodec, Status
+from gateway.config import Config
+from gateway.errors import ConfigError
+from gateway.observer.core import Observer, ObserverFile
+from gateway.runtime import health as _health
+from gateway.runtime.corner import ACCEL_SIGNALS, DUTY_SIGNALS, FORCE_SIGNALS, Corner
+from gateway.runtime.health import (
+    HEALTH_MESSAGE,
+    HEALTH_PERIOD_S,
+    HEALTH_SIGNALS,
+    HealthFrame,
+    log_counters,
+    status_line,
+    warn_if_silent,
+    worth_logging,
+)
+from gateway.runtime.notify import Notifier
+from gateway.runtime.recorder import NullRecorder, Recorder
+
+log = logging.getLogger("gateway.daemon")  # the name it has always logged under
+
+#: each corner's STALE timer is looked at this often while frames keep the loop busy
+TICK_S = 0.001
+#: the recorder hands its records to the writer this often (one write for all of them):
+#: a daemon killed loses at most this much of the recording, the writer keeps the rest
+RECORD_FLUSH_S = 0.01
+#: a recording's log times are unsigned 64-bit nanoseconds: receive timestamps from here
+#: on (and negative ones, None, NaN) are recorded at the wall time of their receipt
+LOG_TIME_END_S = 2.0**64 / 1e9
+#: a send waits this long for room in the transmit queue
+SEND_TIMEOUT_S = 0.001
+#: receives failing this long: the bus is closed and opened again, as often as this
+REOPEN_AFTER_S = 1.0
+
+FrameStep = Callable[[can.Message, float], bool]
+
+
+def _recordable(timestamp: object, wall: Callable[[], float]) -> float:
+    """A receive timestamp a recording can hold (MCAP log times: unsigned 64-bit ns), as
+    it is; else (None, NaN, ±inf, before 1970, after 2554) the wall time now."""
+    if isinstance(timestamp, (int, float)) and 0.0 <= timestamp < LOG_TIME_END_S:
+        return float(timestamp)
+    return wall()
+
+
+class Gateway:
+    """The daemon: owns the bus, one :class:`Corner` per enabled corner."""
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        observer: ObserverFile | None = None,
+        codec: NetworkCodec | None = None,
+        recorder: Recorder | None = None,
+        notifier: Notifier | None = None,
+        arrival_check: bool = True,
+    ) -> None:
+        """``arrival_check=False``: the accelerometer frames' gaps are judged by their
+        counters alone, not by their receive timestamps (``gateway.bus.sequence``): for a
+        lockstep run, whose arrival times follow the loop rather than the sender."""
+        self.config = config
+        self.codec = codec or NetworkCodec(config.dbc)
+        observer_file = observer or ObserverFile.load(config.observer)
+        self.corners: dict[str, Corner] = {}
+        #: frame ID → (corner, its handler: the frame to answer with, or None), bound once
+        self._dispatch: dict[int, tuple[Corner, Callable[..., can.Message | None]]] = {}
+        self._by_force: dict[int, Corner] = {}  #: force frame ID → its corner
+        self._recorded_only: set[int] = set()
+        for corner in config.corners:
+            codecs = self._codecs(config, corner)
+            loop = Corner(
+                corner,
+                Observer(observer_file),
+                *codecs,
+                config,
+                arrival_check=arrival_check,
+            )
+            self.corners[corner] = loop
+            health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
+            if health in self.codec.by_name:
+                loop.health_out = HealthFrame(self.codec.require(health, HEALTH_SIGNALS))
+            self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
+            self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
+            self._by_force[loop.force.frame_id] = loop
+        self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
+        self.recorder: Recorder = recorder or NullRecorder()
+        if self.recorder.active:  # the bench's truth goes into the recording too
+            for corner in config.corners:
+                name = config.message("truth", corner)
+                if name in self.codec.by_name:
+                    self._recorded_only.add(self.codec.by_name[name].frame_id)
+        self.observer_file = observer_file
+        self.bus: can.BusABC | None = None
+        self.notifier = notifier or Notifier()
+        self._stop = threading.Event()
+        self.ready = threading.Event()
+        self._bus_down = False  # the last receive failed
+        #: the wait for room in the transmit queue (0 after a failed send, until one succeeds)
+        self.send_timeout_s = SEND_TIMEOUT_S
+        self._reopen_at = 0.0  # monotonic time of the next reopening while it fails
+        self._reopen_failed = False  # the last reopening failed (said once)
+        self._started: float | None = None  # monotonic time the loop started
+        self._link_was_up: bool | None = None  # SocketCAN link state, last seen
+
+    def _codecs(self, config: Config, corner: str) -> tuple[FrameCodec, FrameCodec, FrameCodec]:
+        """The corner's accelerometer, duty-cycle and force codecs, every signal the loop
+        uses checked at start (a DBC that lacks one is refused, naming message and signal)."""
+        accel = self.codec.require(config.message("accel", corner), ACCEL_SIGNALS)
+        duty = self.codec.require(config.message("duty", corner), DUTY_SIGNALS)
+        force = self.codec.require(config.message("force", corner), FORCE_SIGNALS)
+        status = force.message.get_signal_by_name("Status")
+        top = max(Status)
+        if status.maximum is not None and status.maximum < top:
+            raise ConfigError(
+                f"{self.codec.path}: message {force.name}: signal 'Status' range "
+                f"ends at {status.maximum:g}: expected up to {int(top)} "
+                f"({top.name})"
+            )
+        return accel, duty, force
+
+    @property
+    def can_filters(self) -> list[dict]:
+        """Exact-match filters on the IDs the loop needs (SocketCAN applies them in the kernel)."""
+        ids = sorted(set(self._dispatch) | self._recorded_only)
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
+
+    def handle(self, msg: can.Message, now: float) -> can.Message | None:
+        """Process one received frame; return the frame to send, if any."""
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        loop, on_frame = entry
+        try:
+            return on_frame(msg.data, now, msg.timestamp)
+        except Exception as err:  # one frame's failure never ends the loop
+            self._failed(loop, msg, err)
+            return None
+
+    def _failed(self, loop: Corner, msg: can.Message, err: Exception) -> None:
+        loop.counters.errors += 1
+        if worth_logging(loop.counters.errors, every=1000):
+            log.error(
+                "corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
+                loop.corner,
+                msg.arbitration_id,
+                loop.counters.errors,
+                type(err).__name__,
+                err,
+                exc_info=log.isEnabledFor(logging.DEBUG),
+            )
+        loop.reset("failed")
+
+    def _send(self, loop: Corner, msg: can.Message) -> None:
+        assert self.bus is not None, "send before open()"
+        try:
+            self.bus.send(msg, timeout=self.send_timeout_s)
+        except (can.CanError, OSError) as err:  # a full queue, an interface gone
+            self._send_failed(loop, err)
+            return
+        self.send_timeout_s = SEND_TIMEOUT_S
+        loop.counters.sent += 1
+        if self._stamp_sent:
+            msg.timestamp = time.time()
+
+    def _send_failed(self, loop: Corner, err: Exception) -> None:
+        """A send failed: counted, logged at a limited rate, and the next sends do not wait
+        for the transmit queue (a bus that cannot send, bus-off or unplugged, would
+        otherwise cost ``SEND_TIMEOUT_S`` a frame) until one succeeds again."""
+        self.send_timeout_s = 0.0
+        loop.counters.send_errors += 1
+        if worth_logging(loop.counters.send_errors, every=None):
+            log.warning(
+                "corner %s: send failed (%d so far): %s",
+                loop.corner,
+                loop.counters.send_errors,
+                err,
+            )
+
+    def open(self) -> None:
+        self._realtime()
+        self.bus = self._open_bus()
+        log.info(
+            "bus %s:%s open, corners %s, observer %s (%s)",
+            self.config.bus.interface,
+            self.config.bus.channel,
+            ",".join(self.corners),
+            self.observer_file.method,
+            self.observer_file.sha256[:12],
+        )
+
+    def _open_bus(self) -> can.BusABC:
+        bus = self.config.bus.open(can_filters=self.can_filters)
+        if type(bus)._apply_filters is can.BusABC._apply_filters:
+            # python-can filters this interface's frames in Python, each against every
+            # filter in turn (BusABC._matches_filters): the loop's dispatch by ID does the
+            # same for one dict lookup. Kernel and hardware filters (SocketCAN, …) stay.
+            bus.set_filters(None)
+        return bus
+
+    def _realtime(self) -> None:
+        prio = self.config.realtime_priority
+        if not prio:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            log.info("real-time scheduling: SCHED_FIFO priority %d", prio)
+        except (PermissionError, OSError) as err:
+            log.warning(
+                "real-time priority %d not permitted (%s; see LimitRTPRIO= in the "
+                "unit): running with normal scheduling",
+                prio,
+                err.strerror or err,
+            )
+
+    def _link_up(self) -> bool | None:
+        """SocketCAN: is the interface administratively up (``IFF_UP``)? None elsewhere."""
+        if self.config.bus.interface != "socketcan":
+            return None
+        try:
+            flags = int(Path(f"/sys/class/net/{self.config.bus.channel}/flags").read_text(), 16)
+        except (OSError, ValueError):
+            return None
+        return bool(flags & 0x1)
+
+    def _watch_link(self) -> None:
+        up = self._link_up()
+        if up is None or up == self._link_was_up:
+            return
+        if not up:
+            log.warning(
+                "link %s is down: waiting for it (no restart needed)", self.config.bus.channel
+            )
+            self.notifier.status(f"link {self.config.bus.channel} down")
+        elif self._link_was_up is False:
+            log.info("link %s is up again: resuming", self.config.bus.channel)
+        self._link_was_up = up
+
+    def _send_health(self) -> None:
+        """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
+        for loop in self.corners.values():
+            if loop.samples == 0:
+                continue
+            payload = loop.health_frame()
+            if payload is None or loop.health_out is None:
+                continue
+            msg = loop.health_out.codec.frame(bytearray(payload))
+            self._send(loop, msg)
+            self.recorder.frame(msg, "tx")
+
+    def _warn_if_silent(self, now: float) -> None:
+        """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
+        start or the last one), with the likely causes."""
+        if self._started is None:
+            self._started = now
+        warn_if_silent(self.corners.values(), self._started, now, self.config.bus)
+
+    def status_line(self) -> str:
+        """The one-line health summary (systemd's STATUS=)."""
+        return status_line(self.corners)
+
+    def _recv_failed(self, err: Exception, timeout: float) -> bool:
+        """A receive failed (``can.CanError``, or an ``OSError`` some interfaces let
+        through: a USB adapter unplugged): the bus is down (an interface going down and up
+        again); said once, then a pause before the next try, and from ``REOPEN_AFTER_S``
+        on the bus reopened (:meth:`_reopen`). True if it was: the loop takes the new one."""
+        for loop in self.corners.values():
+            loop.counters.recv_errors += 1
+        now = time.monotonic()
+        if not self._bus_down:
+            log.warning("bus error: %s; waiting for the interface to come back", err)
+            self.notifier.status(f"bus error: {err}")
+            self._reopen_at = now + REOPEN_AFTER_S
+        self._bus_down = True
+        if now >= self._reopen_at:
+            self._reopen_at = now + REOPEN_AFTER_S
+            if self._reopen(err):
+                return True
+        time.sleep(min(timeout, 0.1))
+        return False
+
+    def _reopen(self, err: Exception) -> bool:
+        """After ``REOPEN_AFTER_S`` of failed receives: the bus closed and opened again (a
+        bus object that cannot recover by itself: shut down, an adapter unplugged and
+        plugged back). True if it opened."""
+        old = self.bus
+        if old is not None:
+            try:
+                old.shutdown()
+            except (can.CanError, OSError) as shut_err:
+                log.debug("shutting the failed bus down: %s", shut_err)
+        try:
+            self.bus = self._open_bus()
+        except ConfigError as open_err:
+            if not self._reopen_failed:
+                log.warning("bus still failing (%s): reopening it failed: %s", err, open_err)
+            self._reopen_failed = True
+            return False
+        log.info("bus reopened after receive errors (%s)", err)
+        self._reopen_failed = False
+        return True
+
+    def _bus_back(self) -> None:
+        log.info("bus back")
+        self._bus_down = False
+        self._reopen_failed = False
+
+    def run(self) -> None:
+        """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
+
+        systemd: ``READY=1`` once the bus is open and the observers initialised;
+        ``WATCHDOG=1`` only while fresh accelerometer frames are being processed (a silent
+        bus or a stalled loop gets the service restarted); ``STATUS=`` every second.
+
+        A frame costs its receive, its step (:meth:`_frame_step`: :meth:`handle`, its send
+        and with a recording its record) and one comparison: everything periodic
+        (:class:`_Periodic`: each corner's STALE timer, the watchdog, the HEALTH frames, the
+        status, the stop flag every ``TICK_S``, the recorder's hand-over to its writer every
+        ``RECORD_FLUSH_S``) waits for the earliest of its deadlines; a silent bus wakes the
+        loop every ``stale_after_s / 2``.
+        """
+        if self.bus is None:
+            self.open()
+        self._started_loop()
+        timeout = self.config.stale_after_s / 2
+        on_frame = self._frame_step()
+        stopped, monotonic = self._stop.is_set, time.monotonic
+        assert self.bus is not None
+        bus_recv = self.bus.recv
+        periodic = _Periodic(self, monotonic())
+        next_due = periodic.next_due
+        try:
+            while True:
+                try:
+                    msg = bus_recv(timeout)
+                except (can.CanError, OSError) as err:  # riding it out: it may come back
+                    if self._recv_failed(err, timeout):  # reopened
+                        assert self.bus is not None
+                        bus_recv = self.bus.recv
+                    msg = None
+                else:
+                    if self._bus_down:
+                        self._bus_back()
+                now = monotonic()
+                if msg is not None:
+                    if on_frame(msg, now):
+                        periodic.fresh = True
+                    if now < next_due:
+                        continue
+                # the periodic part: once its earliest deadline has passed (about every TICK_S)
+                if stopped():
+                    break
+                next_due = periodic(now)
+        finally:
+            self.close()
+
+    def _started_loop(self) -> None:
+        """The loop starts: start-up's garbage frozen, ready (``READY=1``)."""
+        # start-up's objects (numpy, cantools, the observers: ~10⁵) out of the collector's
+        # reach: a full collection over them would cost tens of samples, the loop's own
+        # objects are few and short-lived
+        gc.freeze()
+        self.ready.set()
+        self.notifier.ready(self.status_line())
+        # the recorder's activity is decided once: no Step built, no send time set if not
+        self._stamp_sent = self.recorder.active
+
+    def _frame_step(self) -> FrameStep:
+        """One received frame's work: :meth:`handle`, the answer sent to the bus; True if
+        there was one. With a recording (:attr:`Recorder.active`, read here once) each
+        sample recorded as a :class:`~gateway.runtime.recorder.Step`, and the frames not
+        answered that the bus's filters would pass as frames."""
+        handle, send, by_force = self.handle, self._send, self._by_force
+        if not self.recorder.active:
+
+            def on_frame(msg: can.Message, now: float) -> bool:
+                out = handle(msg, now)
+                if out is None:
+                    return False
+                send(by_force[out.arbitration_id], out)
+                return True
+
+            return on_frame
+        recorder, monotonic, wall = self.recorder, time.monotonic, time.time
+        # the frames recorded when not answered: those the bus's filters would pass
+        recorded = frozenset(self._dispatch) | frozenset(self._recorded_only)
+
+        def on_recorded_frame(msg: can.Message, now: float) -> bool:
+            out = handle(msg, now)
+            untimed = False
+            ts = msg.timestamp  # a timestamp a recording cannot hold: at wall time
+            if ts.__class__ is not float or not 0.0 <= ts < LOG_TIME_END_S:
+                # none usable (None, NaN, ±inf): recorded as such, replay judges it by its
+                # counter alone as the loop did
+                untimed = not (isinstance(ts, (int, float)) and math.isfinite(ts))
+                msg.timestamp = _recordable(ts, wall)
+            if out is not None:
+                loop = by_force[out.arbitration_id]
+                send(loop, out)  # the send time set on it
+                step = loop.step_record(msg, out, monotonic() - now)
+                step.untimed = untimed
+                recorder.step(step)
+                return True
+            if msg.arbitration_id in recorded and not msg.is_extended_id:
+                if untimed:
+                    recorder.untimed_frame(msg)
+                else:
+                    recorder.frame(msg, "rx")
+            return False
+
+        return on_recorded_frame
+
+    def _every_second(self, now: float) -> None:
+        """The link's state, the silence warnings, ``STATUS=``, the recorder's counters."""
+        self._watch_link()
+        self._warn_if_silent(now)
+        self.notifier.status(self.status_line())
+        self.recorder.counters(self.counters(), time.time())
+
+    def _send_stale(self, loop: Corner, payload: bytearray) -> None:
+        """The STALE force frame of a corner without samples (``Corner.tick``)."""
+        msg = loop.force.frame(payload)
+        self._send(loop, msg)
+        self.recorder.frame(msg, "tx")
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        return {c: loop.counters.as_dict() for c, loop in self.corners.items()}
+
+    def close(self) -> None:
+        self.notifier.stopping()
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+        if self.recorder.active:
+            self._close_recording()
+        self.notifier.close()
+        log_counters(self.corners.values())
+
+    def _close_recording(self) -> None:
+        """The last counters recorded, the recorder's files completed, its figures said."""
+        recorder = self.recorder
+        recorder.counters(self.counters(), time.time())
+        recorder.flush()
+        recorder.stop()
+        log.info(
+            "recording: %d records to the writer, %d dropped, files: %s",
+            recorder.sent,
+            recorder.dropped,
+            " ".join(str(f) for f in recorder.files) or "none",
+        )
+        if recorder.failed is not None:
+            log.error("recording had failed: %s", recorder.failed)
+
+
+class _Periodic:
+    """The loop's periodic work, each part at its deadline (monotonic s): the STALE timers
+    every ``TICK_S``, the watchdog while samples are answered, once a second the status,
+    the HEALTH frames every ``HEALTH_PERIOD_S``, the recorder's flush every
+    ``RECORD_FLUSH_S``."""
+
+    def __init__(self, gateway: Gateway, now: float) -> None:
+        self.gateway = gateway
+        self.ticks = tuple((loop, loop.tick) for loop in gateway.corners.values())
+        self.watchdog_interval_s = gateway.notifier.watchdog_interval_s
+        self.fresh = False  #: a sample answered since the last watchdog
+        self.next_tick = self.next_health = self.next_counters = self.next_flush = now
+        self.last_watchdog = self.next_due = now
+        for loop in gateway.corners.values():  # no sample by SILENT_WARNING_S: STALE on the bus
+            loop.silence.since = now + _health.SILENT_WARNING_S - loop.config.stale_after_s
+
+    def __call__(self, now: float) -> float:
+        """The work whose deadline has passed; the next deadline."""
+        gw = self.gateway
+        if now >= self.next_tick:  # a silent bus wakes the loop every stale_after_s / 2
+            self.next_tick = now + TICK_S
+            for loop, tick in self.ticks:
+                stale = tick(now)
+                if stale is not None:
+                    gw._send_stale(loop, stale)
+        wd = self.watchdog_interval_s
+        if wd is not None and self.fresh and now - self.last_watchdog >= wd:
+            gw.notifier.watchdog()
+            self.last_watchdog, self.fresh = now, False
+        if now >= self.next_counters:
+            self.next_counters = now + 1.0
+            gw._every_second(now)
+        if now >= self.next_health:
+            self.next_health = now + HEALTH_PERIOD_S
+            gw._send_health()
+        if now >= self.next_flush:
+            self.next_flush = now + RECORD_FLUSH_S
+            gw.recorder.flush()  # one write for every record since the last one
+        self.next_due = min(self.next_tick, self.next_health, self.next_counters, self.next_flush)
+        return self.next_due

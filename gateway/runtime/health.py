@@ -1,0 +1,197 @@
+"""What the loop says of its corners: the counters, the one rule for how often a fault is
+logged, the HEALTH frame's values, the status line, the warning of a silent sensor and the
+counters logged at the end."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING
+
+from gateway.bus.codec import COUNTER_MODULO, E2EStatus, FrameCodec, Status
+from gateway.config import BusConfig
+
+if TYPE_CHECKING:
+    from gateway.observer.core import Observer
+    from gateway.runtime.corner import Corner
+    from gateway.runtime.plausibility import SensorFault
+
+log = logging.getLogger("gateway.daemon")  # the name it has always logged under
+
+#: the HEALTH frame: message name, signals, period; Observer.health().adaptation → value
+HEALTH_MESSAGE = "HEALTH_{corner}"
+HEALTH_SIGNALS = (
+    "FaultFlags",
+    "NormalizedInnovation",
+    "SprungOffset",
+    "UnsprungOffset",
+    "AdaptedMs",
+    "AdaptedC0",
+    "Adaptation",
+)
+HEALTH_PERIOD_S = 0.1
+ADAPTATION = {"off": 0, "adapting": 1, "converged": 2, "frozen": 3}
+#: warn when no valid accelerometer frame came for this long
+SILENT_WARNING_S = 3.0
+
+
+@dataclass
+class Counters:
+    """What the loop has seen and done, per corner (rejections of both frame kinds)."""
+
+    accel: int = 0
+    duty: int = 0
+    sent: int = 0
+    wrong_length: int = 0
+    bad_crc: int = 0
+    bad_counter: int = 0
+    repeated: int = 0
+    late: int = 0
+    unexpected: int = 0
+    lost: int = 0
+    duty_lost: int = 0
+    duty_range: int = 0  #: duty-cycle frames with a value beyond the DBC's range, refused
+    non_finite: int = 0  #: accelerometer frames with a NaN or infinite value, refused
+    restarts: int = 0
+    bridged: int = 0
+    interpolated: int = 0
+    gain_switched: int = 0
+    repaired: int = 0
+    stale_events: int = 0
+    sensor_faults: int = 0
+    sensor_fault_frames: int = 0
+    resets: int = 0
+    errors: int = 0
+    send_errors: int = 0
+    recv_errors: int = 0
+    untimed: int = 0  #: frames without a usable receive timestamp (None, NaN, ±inf)
+    clock_back: int = 0  #: receive timestamps went back: judged by the counters for a while
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def rejected(self) -> int:
+        return (
+            self.wrong_length
+            + self.bad_crc
+            + self.bad_counter
+            + self.repeated
+            + self.late
+            + self.unexpected
+            + self.duty_range
+            + self.non_finite
+        )
+
+    def reject(self, status: E2EStatus) -> None:
+        """One frame rejected by its E2E check or its sequence, counted by its reason."""
+        name = REJECT_COUNTER[status]
+        setattr(self, name, getattr(self, name) + 1)
+
+
+#: the counter of each reason a frame is rejected for
+REJECT_COUNTER = {
+    E2EStatus.WRONG_LENGTH: "wrong_length",
+    E2EStatus.BAD_CRC: "bad_crc",
+    E2EStatus.BAD_COUNTER: "bad_counter",
+    E2EStatus.REPEATED: "repeated",
+    E2EStatus.LATE: "late",
+    E2EStatus.UNEXPECTED: "unexpected",
+}
+
+
+def worth_logging(count: int, every: int | None = 10000) -> bool:
+    """Whether the ``count``-th occurrence of a fault is logged: the 1st, 10th, 100th,
+    1000th and every ``every``-th (None: none after the 1000th); a fault on every frame
+    must not flood the journal."""
+    return count in (1, 10, 100, 1000) or (every is not None and count % every == 0)
+
+
+@dataclass
+class HealthFrame:
+    """A corner's HEALTH frame: its codec (``HEALTH_<corner>``, if the DBC has it) and the
+    next E2E counter."""
+
+    codec: FrameCodec
+    counter: int = 0
+
+    def payload(self, values: dict[str, float]) -> bytes:
+        """The next frame's payload for these values."""
+        payload = self.codec.encode(values, self.counter)
+        self.counter = (self.counter + 1) % COUNTER_MODULO
+        return payload
+
+
+def health_values(observer: Observer, flags: SensorFault, status: Status) -> dict[str, float]:
+    """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms
+    and c0 in use, the adaptation's state) and the loop's fault flags (the sensor's
+    ``SensorFault`` bits, 8 while the observer converges after a reset)."""
+    p = observer.file.parameters
+    h = observer.health()
+    values: dict[str, float] = {
+        "NormalizedInnovation": float(h.nis),
+        "SprungOffset": float(h.offsets_mps2[0]),
+        "UnsprungOffset": float(h.offsets_mps2[1]),
+        "AdaptedMs": float(h.parameters.get("ms", p.ms)),
+        "AdaptedC0": float(h.parameters.get("c0", p.c0)),
+        "Adaptation": ADAPTATION.get(str(h.adaptation), 0),
+    }
+    values["FaultFlags"] = int(flags) | (8 if status is Status.RESET else 0)
+    for k, v in values.items():
+        if not math.isfinite(v):
+            values[k] = 0.0
+    return values
+
+
+def status_line(corners: Mapping[str, Corner]) -> str:
+    """The one-line health summary (systemd's STATUS=)."""
+    parts = []
+    for c, loop in corners.items():
+        k = loop.counters
+        parts.append(
+            f"{c} {loop.status.name} {k.accel} samples, {k.rejected} "
+            f"rejected, {k.lost} lost, F={loop.force_n:.1f} N"
+        )
+    return "; ".join(parts)
+
+
+def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: BusConfig) -> None:
+    """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
+    ``started`` or the last one), with the likely causes."""
+    for loop in corners:
+        since = loop.last_accel if loop.last_accel is not None else started
+        silent = now - since >= SILENT_WARNING_S
+        if silent and not loop.silence.warned:
+            loop.silence.warned = True
+            rejected = loop.counters.rejected
+            why = (
+                f"{rejected} frames with its ID were rejected (wrong DBC or data ID, "
+                "another sender?)"
+                if rejected
+                else "likely causes: wrong channel or bitrate, no sender on the bus, the "
+                "sensor's ID not the DBC's (the kernel filters pass only the DBC's IDs)"
+            )
+            log.warning(
+                "corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
+                loop.corner,
+                loop.accel.name,
+                loop.accel.frame_id,
+                now - since,
+                bus.interface,
+                bus.channel,
+                why,
+            )
+        elif not silent:
+            loop.silence.warned = False
+
+
+def log_counters(corners: Iterable[Corner]) -> None:
+    """Every corner's counters, one line each (at the end of a run)."""
+    for loop in corners:
+        log.info(
+            "corner %s: %s",
+            loop.corner,
+            " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()),
+        )
