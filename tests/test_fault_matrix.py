@@ -22,9 +22,8 @@ from gateway.observer.core import ObserverFile
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.writer import McapRecorder, open_recorder
-from gateway.runtime import Gateway
-from gateway.runtime.corner import CLOCK_BACK_FRAMES
-from gateway.runtime.gateway import REOPEN_AFTER_S, _recordable
+from gateway.runtime import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.runtime.gateway import _recordable
 from gateway.sim.emulator import Emulator
 from gateway.sim.faults import frame_stream
 from gateway.sim.plant import simulate
@@ -76,7 +75,7 @@ def test_frames_without_a_receive_timestamp_are_judged_by_their_counter(stamp, c
     def untimed(t, msg):
         msg.timestamp = stamp
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         out, gw = _run(untimed)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == c.rejected == c.lost == 0
@@ -93,7 +92,7 @@ def test_timestamps_that_go_back_or_freeze_do_not_lock_the_sensor_out(shift_s, c
     def shifted(t, msg):
         msg.timestamp = A if shift_s == 0.0 else msg.timestamp + shift_s
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         out, gw = _run(shifted)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == 0
@@ -250,7 +249,7 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
     sender, send = _sender(channel)
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+        with caplog.at_level(logging.WARNING, "gateway.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(200)
@@ -278,7 +277,7 @@ def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
     force_id = gw.corners["RL"].force.frame_id
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.INFO, "gateway.runtime.daemon"):
+        with caplog.at_level(logging.INFO, "gateway.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(50)
@@ -334,7 +333,7 @@ def test_a_duty_cycle_beyond_the_dbc_range_is_refused_and_the_last_one_held(capl
             timestamp=msg.timestamp,
         )
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         trace, gw = _duty_run(out_of_range)
     c = gw.corners["RL"].counters
     assert c.duty_range == 50 and c.errors == 0

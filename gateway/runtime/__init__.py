@@ -17,20 +17,19 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from gateway.runtime.corner import ACCEL_SIGNALS, DUTY_SIGNALS, FORCE_SIGNALS, Corner
-    from gateway.runtime.gateway import RECORD_FLUSH_S, Gateway
+    from gateway.runtime.corner import CLOCK_BACK_FRAMES, Corner
+    from gateway.runtime.gateway import RECORD_FLUSH_S, REOPEN_AFTER_S, Gateway
     from gateway.runtime.health import Counters
     from gateway.runtime.notify import Notifier
     from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
 _WHERE = {
-    "ACCEL_SIGNALS": "corner",
-    "DUTY_SIGNALS": "corner",
-    "FORCE_SIGNALS": "corner",
+    "CLOCK_BACK_FRAMES": "corner",
     "Corner": "corner",
     "Counters": "health",
     "Gateway": "gateway",
     "RECORD_FLUSH_S": "gateway",
+    "REOPEN_AFTER_S": "gateway",
     "Notifier": "notify",
     "NullRecorder": "recorder",
     "Recorder": "recorder",
@@ -46,10 +45,9 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
-    "ACCEL_SIGNALS",
-    "DUTY_SIGNALS",
-    "FORCE_SIGNALS",
+    "CLOCK_BACK_FRAMES",
     "RECORD_FLUSH_S",
+    "REOPEN_AFTER_S",
     "Corner",
     "Counters",
     "Gateway",

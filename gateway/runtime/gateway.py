@@ -149,58 +149,6 @@ class Gateway:
         ids = sorted(set(self._dispatch) | self._recorded_only)
         return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
 
-    def handle(self, msg: can.Message, now: float) -> can.Message | None:
-        """Process one received frame; return the frame to send, if any."""
-        entry = self._dispatch.get(msg.arbitration_id)
-        if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-            return None
-        loop, on_frame = entry
-        try:
-            return on_frame(msg.data, now, msg.timestamp)
-        except Exception as err:  # one frame's failure never ends the loop
-            self._failed(loop, msg, err)
-            return None
-
-    def _failed(self, loop: Corner, msg: can.Message, err: Exception) -> None:
-        loop.counters.errors += 1
-        if worth_logging(loop.counters.errors, every=1000):
-            log.error(
-                "corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
-                loop.corner,
-                msg.arbitration_id,
-                loop.counters.errors,
-                type(err).__name__,
-                err,
-                exc_info=log.isEnabledFor(logging.DEBUG),
-            )
-        loop.reset("failed")
-
-    def _send(self, loop: Corner, msg: can.Message) -> None:
-        assert self.bus is not None, "send before open()"
-        try:
-            self.bus.send(msg, timeout=self.send_timeout_s)
-        except (can.CanError, OSError) as err:  # a full queue, an interface gone
-            self._send_failed(loop, err)
-            return
-        self.send_timeout_s = SEND_TIMEOUT_S
-        loop.counters.sent += 1
-        if self._stamp_sent:
-            msg.timestamp = time.time()
-
-    def _send_failed(self, loop: Corner, err: Exception) -> None:
-        """A send failed: counted, logged at a limited rate, and the next sends do not wait
-        for the transmit queue (a bus that cannot send, bus-off or unplugged, would
-        otherwise cost ``SEND_TIMEOUT_S`` a frame) until one succeeds again."""
-        self.send_timeout_s = 0.0
-        loop.counters.send_errors += 1
-        if worth_logging(loop.counters.send_errors, every=None):
-            log.warning(
-                "corner %s: send failed (%d so far): %s",
-                loop.corner,
-                loop.counters.send_errors,
-                err,
-            )
-
     def open(self) -> None:
         self._realtime()
         self.bus = self._open_bus()
@@ -236,98 +184,6 @@ class Gateway:
                 prio,
                 err.strerror or err,
             )
-
-    def _link_up(self) -> bool | None:
-        """SocketCAN: is the interface administratively up (``IFF_UP``)? None elsewhere."""
-        if self.config.bus.interface != "socketcan":
-            return None
-        try:
-            flags = int(Path(f"/sys/class/net/{self.config.bus.channel}/flags").read_text(), 16)
-        except (OSError, ValueError):
-            return None
-        return bool(flags & 0x1)
-
-    def _watch_link(self) -> None:
-        up = self._link_up()
-        if up is None or up == self._link_was_up:
-            return
-        if not up:
-            log.warning(
-                "link %s is down: waiting for it (no restart needed)", self.config.bus.channel
-            )
-            self.notifier.status(f"link {self.config.bus.channel} down")
-        elif self._link_was_up is False:
-            log.info("link %s is up again: resuming", self.config.bus.channel)
-        self._link_was_up = up
-
-    def _send_health(self) -> None:
-        """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
-        for loop in self.corners.values():
-            if loop.samples == 0:
-                continue
-            payload = loop.health_frame()
-            if payload is None or loop.health_out is None:
-                continue
-            msg = loop.health_out.codec.frame(bytearray(payload))
-            self._send(loop, msg)
-            self.recorder.frame(msg, "tx")
-
-    def _warn_if_silent(self, now: float) -> None:
-        """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
-        start or the last one), with the likely causes."""
-        if self._started is None:
-            self._started = now
-        warn_if_silent(self.corners.values(), self._started, now, self.config.bus)
-
-    def status_line(self) -> str:
-        """The one-line health summary (systemd's STATUS=)."""
-        return status_line(self.corners)
-
-    def _recv_failed(self, err: Exception, timeout: float) -> bool:
-        """A receive failed (``can.CanError``, or an ``OSError`` some interfaces let
-        through: a USB adapter unplugged): the bus is down (an interface going down and up
-        again); said once, then a pause before the next try, and from ``REOPEN_AFTER_S``
-        on the bus reopened (:meth:`_reopen`). True if it was: the loop takes the new one."""
-        for loop in self.corners.values():
-            loop.counters.recv_errors += 1
-        now = time.monotonic()
-        if not self._bus_down:
-            log.warning("bus error: %s; waiting for the interface to come back", err)
-            self.notifier.status(f"bus error: {err}")
-            self._reopen_at = now + REOPEN_AFTER_S
-        self._bus_down = True
-        if now >= self._reopen_at:
-            self._reopen_at = now + REOPEN_AFTER_S
-            if self._reopen(err):
-                return True
-        time.sleep(min(timeout, 0.1))
-        return False
-
-    def _reopen(self, err: Exception) -> bool:
-        """After ``REOPEN_AFTER_S`` of failed receives: the bus closed and opened again (a
-        bus object that cannot recover by itself: shut down, an adapter unplugged and
-        plugged back). True if it opened."""
-        old = self.bus
-        if old is not None:
-            try:
-                old.shutdown()
-            except (can.CanError, OSError) as shut_err:
-                log.debug("shutting the failed bus down: %s", shut_err)
-        try:
-            self.bus = self._open_bus()
-        except ConfigError as open_err:
-            if not self._reopen_failed:
-                log.warning("bus still failing (%s): reopening it failed: %s", err, open_err)
-            self._reopen_failed = True
-            return False
-        log.info("bus reopened after receive errors (%s)", err)
-        self._reopen_failed = False
-        return True
-
-    def _bus_back(self) -> None:
-        log.info("bus back")
-        self._bus_down = False
-        self._reopen_failed = False
 
     def run(self) -> None:
         """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
@@ -434,6 +290,58 @@ class Gateway:
 
         return on_recorded_frame
 
+    def handle(self, msg: can.Message, now: float) -> can.Message | None:
+        """Process one received frame; return the frame to send, if any."""
+        entry = self._dispatch.get(msg.arbitration_id)
+        if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        loop, on_frame = entry
+        try:
+            return on_frame(msg.data, now, msg.timestamp)
+        except Exception as err:  # one frame's failure never ends the loop
+            self._failed(loop, msg, err)
+            return None
+
+    def _failed(self, loop: Corner, msg: can.Message, err: Exception) -> None:
+        loop.counters.errors += 1
+        if worth_logging(loop.counters.errors, every=1000):
+            log.error(
+                "corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
+                loop.corner,
+                msg.arbitration_id,
+                loop.counters.errors,
+                type(err).__name__,
+                err,
+                exc_info=log.isEnabledFor(logging.DEBUG),
+            )
+        loop.reset("failed")
+
+    def _send(self, loop: Corner, msg: can.Message) -> None:
+        assert self.bus is not None, "send before open()"
+        try:
+            self.bus.send(msg, timeout=self.send_timeout_s)
+        except (can.CanError, OSError) as err:  # a full queue, an interface gone
+            self._send_failed(loop, err)
+            return
+        self.send_timeout_s = SEND_TIMEOUT_S
+        loop.counters.sent += 1
+        if self._stamp_sent:
+            msg.timestamp = time.time()
+
+    def _send_failed(self, loop: Corner, err: Exception) -> None:
+        """A send failed: counted, logged at a limited rate, and the next sends do not wait
+        for the transmit queue (a bus that cannot send, bus-off or unplugged, would
+        otherwise cost ``SEND_TIMEOUT_S`` a frame) until one succeeds again."""
+        self.send_timeout_s = 0.0
+        loop.counters.send_errors += 1
+        if worth_logging(loop.counters.send_errors, every=None):
+            log.warning(
+                "corner %s: send failed (%d so far): %s",
+                loop.corner,
+                loop.counters.send_errors,
+                err,
+            )
+
     def _every_second(self, now: float) -> None:
         """The link's state, the silence warnings, ``STATUS=``, the recorder's counters."""
         self._watch_link()
@@ -446,6 +354,98 @@ class Gateway:
         msg = loop.force.frame(payload)
         self._send(loop, msg)
         self.recorder.frame(msg, "tx")
+
+    def _send_health(self) -> None:
+        """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
+        for loop in self.corners.values():
+            if loop.samples == 0:
+                continue
+            payload = loop.health_frame()
+            if payload is None or loop.health_out is None:
+                continue
+            msg = loop.health_out.codec.frame(bytearray(payload))
+            self._send(loop, msg)
+            self.recorder.frame(msg, "tx")
+
+    def _warn_if_silent(self, now: float) -> None:
+        """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
+        start or the last one), with the likely causes."""
+        if self._started is None:
+            self._started = now
+        warn_if_silent(self.corners.values(), self._started, now, self.config.bus)
+
+    def status_line(self) -> str:
+        """The one-line health summary (systemd's STATUS=)."""
+        return status_line(self.corners)
+
+    def _watch_link(self) -> None:
+        up = self._link_up()
+        if up is None or up == self._link_was_up:
+            return
+        if not up:
+            log.warning(
+                "link %s is down: waiting for it (no restart needed)", self.config.bus.channel
+            )
+            self.notifier.status(f"link {self.config.bus.channel} down")
+        elif self._link_was_up is False:
+            log.info("link %s is up again: resuming", self.config.bus.channel)
+        self._link_was_up = up
+
+    def _link_up(self) -> bool | None:
+        """SocketCAN: is the interface administratively up (``IFF_UP``)? None elsewhere."""
+        if self.config.bus.interface != "socketcan":
+            return None
+        try:
+            flags = int(Path(f"/sys/class/net/{self.config.bus.channel}/flags").read_text(), 16)
+        except (OSError, ValueError):
+            return None
+        return bool(flags & 0x1)
+
+    def _recv_failed(self, err: Exception, timeout: float) -> bool:
+        """A receive failed (``can.CanError``, or an ``OSError`` some interfaces let
+        through: a USB adapter unplugged): the bus is down (an interface going down and up
+        again); said once, then a pause before the next try, and from ``REOPEN_AFTER_S``
+        on the bus reopened (:meth:`_reopen`). True if it was: the loop takes the new one."""
+        for loop in self.corners.values():
+            loop.counters.recv_errors += 1
+        now = time.monotonic()
+        if not self._bus_down:
+            log.warning("bus error: %s; waiting for the interface to come back", err)
+            self.notifier.status(f"bus error: {err}")
+            self._reopen_at = now + REOPEN_AFTER_S
+        self._bus_down = True
+        if now >= self._reopen_at:
+            self._reopen_at = now + REOPEN_AFTER_S
+            if self._reopen(err):
+                return True
+        time.sleep(min(timeout, 0.1))
+        return False
+
+    def _reopen(self, err: Exception) -> bool:
+        """After ``REOPEN_AFTER_S`` of failed receives: the bus closed and opened again (a
+        bus object that cannot recover by itself: shut down, an adapter unplugged and
+        plugged back). True if it opened."""
+        old = self.bus
+        if old is not None:
+            try:
+                old.shutdown()
+            except (can.CanError, OSError) as shut_err:
+                log.debug("shutting the failed bus down: %s", shut_err)
+        try:
+            self.bus = self._open_bus()
+        except ConfigError as open_err:
+            if not self._reopen_failed:
+                log.warning("bus still failing (%s): reopening it failed: %s", err, open_err)
+            self._reopen_failed = True
+            return False
+        log.info("bus reopened after receive errors (%s)", err)
+        self._reopen_failed = False
+        return True
+
+    def _bus_back(self) -> None:
+        log.info("bus back")
+        self._bus_down = False
+        self._reopen_failed = False
 
     def stop(self) -> None:
         self._stop.set()
