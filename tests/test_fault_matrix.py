@@ -22,7 +22,8 @@ from gateway.observer.core import ObserverFile
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.writer import McapRecorder, open_recorder
-from gateway.runtime.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
+from gateway.runtime import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway
+from gateway.runtime.gateway import _recordable
 from gateway.sim.emulator import Emulator
 from gateway.sim.faults import frame_stream
 from gateway.sim.plant import simulate
@@ -74,7 +75,7 @@ def test_frames_without_a_receive_timestamp_are_judged_by_their_counter(stamp, c
     def untimed(t, msg):
         msg.timestamp = stamp
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         out, gw = _run(untimed)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == c.rejected == c.lost == 0
@@ -91,7 +92,7 @@ def test_timestamps_that_go_back_or_freeze_do_not_lock_the_sensor_out(shift_s, c
     def shifted(t, msg):
         msg.timestamp = A if shift_s == 0.0 else msg.timestamp + shift_s
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         out, gw = _run(shifted)
     c = gw.corners["RL"].counters
     assert c.errors == c.resets == 0
@@ -248,7 +249,7 @@ def test_the_loop_rides_out_os_errors_from_receive_and_full_send_queues(caplog):
     sender, send = _sender(channel)
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+        with caplog.at_level(logging.WARNING, "gateway.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(200)
@@ -276,7 +277,7 @@ def test_a_bus_shut_down_under_the_loop_is_reopened(caplog):
     force_id = gw.corners["RL"].force.frame_id
     loop = threading.Thread(target=gw.run, daemon=True)
     try:
-        with caplog.at_level(logging.INFO, "gateway.runtime.daemon"):
+        with caplog.at_level(logging.INFO, "gateway.daemon"):
             loop.start()
             assert gw.ready.wait(5)
             send(50)
@@ -332,7 +333,7 @@ def test_a_duty_cycle_beyond_the_dbc_range_is_refused_and_the_last_one_held(capl
             timestamp=msg.timestamp,
         )
 
-    with caplog.at_level(logging.WARNING, "gateway.runtime.daemon"):
+    with caplog.at_level(logging.WARNING, "gateway.daemon"):
         trace, gw = _duty_run(out_of_range)
     c = gw.corners["RL"].counters
     assert c.duty_range == 50 and c.errors == 0
@@ -625,9 +626,9 @@ def test_float_accelerations_that_are_not_numbers_are_refused(tmp_path, bad):
 def test_a_corner_whose_sensor_never_sends_says_stale_on_the_bus(monkeypatch):
     """Corners FL and RL, frames from RL's sensor only: FL's force frames say STALE from
     ``SILENT_WARNING_S`` after the start on, every ``stale_after_s``; RL answers as ever."""
-    import gateway.runtime.daemon as daemon
+    import gateway.runtime.health as health
 
-    monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.3)
+    monkeypatch.setattr(health, "SILENT_WARNING_S", 0.3)
     channel = "fault-matrix-silent-corner"
     gw = Gateway(Config(bus=BusConfig("virtual", channel), corners=("FL", "RL")))
     gw.open()
