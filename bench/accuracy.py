@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from design.paper import published_observer
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import load_scenario, shipped_scenarios
 from gateway.util.metrics import nrmse

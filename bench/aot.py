@@ -23,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.observer import aot, kernel
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile, aot, kernel
 from gateway.runtime import aot_build, fastpath
 
 

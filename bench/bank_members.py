@@ -49,7 +49,7 @@ from heldout import draw_scenario, to_toml
 
 from design.paper import published_observer
 from gateway.errors import DamperGatewayError
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.offline.csvio import ACCEL_RANGE_MPS2
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario, load_scenario, scenario_from_mapping

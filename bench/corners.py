@@ -66,7 +66,7 @@ import numpy as np
 
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
 from gateway.sim.plant import simulate

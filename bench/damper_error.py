@@ -31,9 +31,9 @@ import numpy as np
 
 from design.spec import DesignSpec
 from design.synthesize import design
+from gateway.observer import KernelUnavailableError, Observer, ObserverFile
 from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
-from gateway.observer.core import Observer, ObserverFile, _canonical
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer.file import _canonical
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
 from gateway.util.metrics import nrmse

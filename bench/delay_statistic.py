@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.model import QuarterCar
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario, load_scenario
 from gateway.util.metrics import nrmse

@@ -42,8 +42,8 @@ import numpy as np
 import gateway.runtime.daemon as daemon
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import Config
+from gateway.observer import ObserverFile
 from gateway.observer.bridging import LossGain
-from gateway.observer.core import ObserverFile
 from gateway.runtime.daemon import Gateway
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import Simulation, simulate

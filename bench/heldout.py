@@ -48,7 +48,7 @@ samples (``design.paper.published_observer``, as ``bench/accuracy.py`` runs it),
 in-process and for diagnosis only, the observer file's nominal gain alone (its adaptation
 bank dropped: what the bank's choice costs or gains) and the parameters the bank ended on.
 
-Every case also checks the CLI against the in-process :class:`gateway.observer.core.Observer`
+Every case also checks the CLI against the in-process :class:`gateway.observer.estimator.Observer`
 on the same samples: ``estimate`` writes 9 significant digits, so the check is that every
 output value is the in-process one to within 1e-9 N beyond that rounding (half a unit of
 the ninth digit), and that the time column is the input's.
@@ -77,7 +77,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy import PAPER_BEST, group, offset_error
 
 from design.paper import published_observer
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.offline.csvio import ACCEL_RANGE_MPS2
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario, scenario_from_mapping

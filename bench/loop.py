@@ -44,7 +44,7 @@ import numpy as np
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.runtime.daemon import Gateway
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario

@@ -38,8 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.observer import kernel
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile, kernel, layout
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
 
@@ -141,12 +140,12 @@ def steps(observer_files: dict[str, ObserverFile], samples: int, rounds: int = 3
             )
         obs = Observer(observer_file, kernel="numba")
         n = observer_file.nstates
-        nz = kernel.nonzeros(obs._P, K, n)
+        nz = layout.nonzeros(obs._P, K, n)
         dense = {"F": n * n, "G": 2 * n, "B_phi": n, "Gamma": n, "C": 2 * n, "H": n, "M": 2 * n}
         print(
             f"{'':24s} packed (nonzeros/stored/dense): "
             + ", ".join(f"{m} {nz[m][0]}/{nz[m][1]}/{K * dense[m]}" for m in dense)
-            + f"; {len(obs._P)} values (dense {len(kernel.flatten(obs._stacked))})"
+            + f"; {len(obs._P)} values (dense {len(layout.flatten(obs._stacked))})"
         )
         cpu = {
             p: run_ns_per_member_sample(observer_file, p, sim.accel, sim.duty_cycle, rounds)

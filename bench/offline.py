@@ -37,7 +37,7 @@ import numpy as np
 from _resident import run_measured  # bench/, the script's directory
 from observer_step import plain_numpy_step, single_gain
 
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.offline.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
 from gateway.offline.estimate import StreamingEstimator
 from gateway.sim.plant import simulate
@@ -128,7 +128,7 @@ def _tanh_sum(z: np.ndarray) -> float:
 def kernel_profile(observer_file: ObserverFile, n: int = 100_000) -> tuple[float, float]:
     """ns per member per sample of the compiled run, and of ``tanh`` alone (compiled, the
     same libm call), the floor of a member's step."""
-    from gateway.observer import kernel
+    from gateway.observer import jit
 
     obs = Observer(observer_file, kernel="numba")
     rng = np.random.default_rng(1)
@@ -137,7 +137,7 @@ def kernel_profile(observer_file: ObserverFile, n: int = 100_000) -> tuple[float
     t0 = clock()
     obs.run(accel, duty)
     per_member = (clock() - t0) / n / len(obs.members) * 1e9
-    tanh_sum = kernel.numba_module().njit(_tanh_sum)
+    tanh_sum = jit.numba_module().njit(_tanh_sum)
     z = rng.standard_normal(n)
     tanh_sum(z[:10])
     t0 = clock()

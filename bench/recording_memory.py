@@ -25,7 +25,7 @@ from _resident import run_measured  # bench/, the script's directory
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording import records as pipe
 from gateway.recording.sink import McapSink
 from gateway.runtime.daemon import Gateway

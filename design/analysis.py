@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.offline.fleet import Engine, engine
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import (

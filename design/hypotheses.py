@@ -267,7 +267,7 @@ def measurement_probe(
     probe = innovation_probe(zero, sigma, slice(0, probe_states(order)), order, leak)
     # held scaled by PROBE_SCALE (a similarity transform): its extrapolation over lost
     # samples grows (up to ×89 a sample for order 7) and stays below any divergence bound
-    # until the runtime restarts the probe (``gateway.observer.core.PROBE_RESTART``)
+    # until the runtime restarts the probe (``gateway.observer.bank.PROBE_RESTART``)
     D = np.full(n, PROBE_SCALE)
     probe["F"] = D[:, None] * probe["F"] / D[None, :]
     probe["M"] = D[:, None] * probe["M"]

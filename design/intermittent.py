@@ -2,7 +2,7 @@
 
 With the update missing at each sample with probability p (independent, Bernoulli) and the
 model's prediction bridging it (``Observer.skip``), the error of any observer file evolves
-as (``gateway.observer.core.error_dynamics``, θ = u·tanh′ ∈ [0, u_max] the mean-value sector)::
+as (``gateway.observer.form.error_dynamics``, θ = u·tanh′ ∈ [0, u_max] the mean-value sector)::
 
     eₖ₊₁ = A_θ (I − γₖ M C) eₖ,   P(γₖ = 0) = p,   A_θ = F + θ B_Φ Γ
 
@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from gateway.observer.core import ObserverFile, error_dynamics
+from gateway.observer import ObserverFile, error_dynamics
 
 THETA_GRID = 21
 

@@ -2,7 +2,7 @@
 
 Discrete-time filter (the project's methods). With the exact ZOH plant
 ``xₖ₊₁ = Ad xₖ + Bd Φₖ + Ed żrₖ``, ``yₖ = C xₖ + N νₖ`` and the predict–correct observer of
-:mod:`gateway.observer.core`, the posterior error ``eₖ = xₖ − x̂ₖ`` obeys::
+:mod:`gateway.observer.form`, the posterior error ``eₖ = xₖ − x̂ₖ`` obeys::
 
     eₖ₊₁ = (I − MC)(Ad + θₖ Bd Γ) eₖ + (I − MC) Ed żrₖ − M N νₖ₊₁,    zₖ = H eₖ
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from gateway import __version__
 from gateway.model import Parameters, QuarterCar
-from gateway.observer.core import ObserverFile, continuous_to_runtime
+from gateway.observer import ObserverFile, continuous_to_runtime
 
 #: The gain L printed in the paper, continuous time, for ε = 2.
 PUBLISHED_L = np.array(

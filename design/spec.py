@@ -12,7 +12,7 @@ from typing import Any
 
 from gateway.errors import DesignError, ParameterError
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
-from gateway.observer.core import BANK_DEFAULTS
+from gateway.observer import BANK_DEFAULTS
 from gateway.sim.scenarios import ISO8608_GD0, ISO8608_N0
 from gateway.util.fsutil import check_input_file, read_toml
 

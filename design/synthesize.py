@@ -35,12 +35,7 @@ from design.spec import DesignSpec
 from gateway import __version__
 from gateway.errors import DesignError
 from gateway.model import STATE_NAMES, Parameters, QuarterCar, SensorModel
-from gateway.observer.core import (
-    BANK_DEFAULTS,
-    ObserverFile,
-    continuous_to_runtime,
-    filter_to_runtime,
-)
+from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime
 from gateway.util.progress import progress
 
 

@@ -6,7 +6,7 @@ import functools
 
 import pytest
 
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
 

@@ -14,14 +14,8 @@ from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError, ObserverFileError
 from gateway.model import UNCERTAINTY, Parameters
-from gateway.observer.core import (
-    PROBE_MIN_SAMPLES,
-    PROBE_RESTART,
-    Observer,
-    ObserverFile,
-    _Bank,
-    stability_margin,
-)
+from gateway.observer import Observer, ObserverFile, stability_margin
+from gateway.observer.bank import PROBE_MIN_SAMPLES, PROBE_RESTART, _Bank
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.util.metrics import nrmse
@@ -402,7 +396,7 @@ def test_the_gate_widens_by_the_selected_sensor_model_s_members(shipped):
 
 def _decide_on_arrays(b) -> None:
     """The bank's choice read straight from its rule on numpy arrays (the yardstick)."""
-    from gateway.observer.core import PROBE_MAX_RATIO, PROBE_MIN_SAMPLES, SENSOR_HYSTERESIS
+    from gateway.observer.bank import PROBE_MAX_RATIO, PROBE_MIN_SAMPLES, SENSOR_HYSTERESIS
 
     b.frozen = b.excitation < b.exc_min or not np.all(np.isfinite(b.nis))
     if b.frozen:
@@ -494,7 +488,7 @@ def _decide_on(bank_file, nis, excitation=1.0, excited=0, sel=None):
 def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     """Within ``switch_window_s`` of excited road a member below ``switch_ratio`` of the
     current one's NIS takes over; after it, only one below ``switch_ratio_settled``."""
-    from gateway.observer.core import BANK_SWITCH_DEFAULTS
+    from gateway.observer import BANK_SWITCH_DEFAULTS
 
     a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
     window = round(a["switch_window_s"] * bank.sample_rate_hz / a["decide_every"])
@@ -514,7 +508,7 @@ def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     """After the window, from a member off the nominal parameters another such takes over
     below ``switch_ratio_off_nominal`` (milder than ``switch_ratio``); a move back to the
     nominal parameters and every move within the window keep ``switch_ratio``."""
-    from gateway.observer.core import BANK_SWITCH_DEFAULTS
+    from gateway.observer import BANK_SWITCH_DEFAULTS
 
     a = {**BANK_SWITCH_DEFAULTS, **bank.adaptation}
     assert a["switch_ratio"] < a["switch_ratio_off_nominal"] < 1

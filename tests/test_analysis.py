@@ -5,7 +5,7 @@ import pytest
 from conftest import short_run
 
 from design.analysis import analyze, error_system, frequency_response, predicted_rms
-from gateway.observer.core import Observer
+from gateway.observer import Observer
 
 
 def test_error_system_predicts_the_simulated_error(default_observer):

@@ -19,9 +19,7 @@ from test_fastpath import same_on_random_frames
 from test_kernel import _bits, _child, _random_bank, iso_d
 
 from gateway.config import Config
-from gateway.observer import aot, kernel
-from gateway.observer.core import Observer, ObserverFile
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer import KernelUnavailableError, Observer, ObserverFile, aot, kernel, layout
 from gateway.runtime import fastpath
 from gateway.runtime.daemon import Gateway
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
@@ -79,9 +77,9 @@ def test_the_ahead_of_time_kernel_is_the_jits_bit_for_bit_on_random_banks(loaded
         rng = np.random.default_rng(seed)
         K, n = int(rng.integers(1, 6)), int(rng.integers(1, 27))
         P = _random_bank(rng, K, n)
-        p = kernel.pack(P)
+        p = layout.pack(P)
         x0 = rng.normal(size=n)
-        SA, SJ = kernel.new_state(K, x0), kernel.new_state(K, x0)
+        SA, SJ = layout.new_state(K, x0), layout.new_state(K, x0)
         A.refresh(p, SA)
         J.refresh(p, SJ)
         gains = P.M * rng.uniform(0.5, 1.5, (K, 1, 1))
@@ -255,7 +253,7 @@ def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_
         import sys
         sys.modules["numba"] = None  # where numba is not installed, or cannot run
         from gateway.observer import kernel
-        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import Observer, ObserverFile
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3))
         try:

@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 
 from gateway.errors import ObserverFileError
 from gateway.model import Parameters
+from gateway.observer import Observer, ObserverFile
 from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
-from gateway.observer.core import Observer, ObserverFile, _canonical
+from gateway.observer.file import _canonical
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import DamperModel, DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.util.metrics import nrmse

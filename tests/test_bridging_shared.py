@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.observer import bridging
-from gateway.observer.core import Observer
+from gateway.observer import Observer, bridging
 
 
 def _fresh(observer_file) -> bridging.LossGain:

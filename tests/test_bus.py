@@ -11,7 +11,7 @@ from can.interfaces.virtual import VirtualBus
 
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.observer.core import Observer
+from gateway.observer import Observer
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
 from gateway.sim.emulator import Emulator

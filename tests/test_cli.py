@@ -231,7 +231,7 @@ def test_estimate_into_a_full_disk_is_one_error_line_and_the_estimate_of_a_file_
     # what the three threads write is the observer's estimate, row for row, bit for bit
     out = tmp_path / "out.csv"
     assert main(["estimate", str(inp), "-o", str(out)]) == 0
-    from gateway.observer.core import ObserverFile
+    from gateway.observer import ObserverFile
     from gateway.offline.csvio import format_block
     from gateway.offline.estimate import estimate
 

@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gateway.errors import ConfigError, DamperGatewayError, DataError
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.offline.csvio import (
     ACCEL_RANGE_MPS2,
     CsvWriter,
@@ -169,7 +169,7 @@ def test_streaming_estimate_equals_whole_with_gaps_at_chunk_boundaries(tmp_path,
     whole = estimate(samples, default_observer)
     assert whole.bridged == 13
     # the reference: sample by sample, one prediction-only step per lost sample
-    from gateway.observer.core import Observer
+    from gateway.observer import Observer
 
     obs, ref = Observer(default_observer), []
     for k in range(len(samples)):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorModel
 from gateway.util.metrics import nrmse

@@ -71,7 +71,7 @@ def test_spec_rejects_bad_values():
 
 
 def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
-    from gateway.observer.core import Observer
+    from gateway.observer import Observer
     from gateway.sim.plant import simulate
     from gateway.sim.scenarios import load_scenario
     from gateway.util.metrics import nrmse
@@ -125,7 +125,7 @@ def test_design_toml_holds_the_sensor_and_the_adaptation(tmp_path):
 
 def test_design_cli_writes_what_the_toml_asks_for(tmp_path, capsys):
     from gateway.cli import main
-    from gateway.observer.core import ObserverFile
+    from gateway.observer import ObserverFile
 
     f = _toml(
         tmp_path, "[sensor]\ncutoff_hz = 300\n[adaptation]\nms = [1.0, 1.3]\nswitch_ratio = 0.15\n"
@@ -168,7 +168,7 @@ def test_the_shipped_design_toml_is_the_default_with_the_bank():
     from pathlib import Path
 
     from design.spec import ADAPT_C0, ADAPT_MS, spec_from_toml
-    from gateway.observer.core import ObserverFile
+    from gateway.observer import ObserverFile
 
     toml = Path(__file__).resolve().parents[1] / "design" / "observer.toml"
     spec = spec_from_toml(toml)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from gateway.observer.core import default_observer_path
+from gateway.observer import default_observer_path
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"

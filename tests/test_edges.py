@@ -113,7 +113,7 @@ def test_huge_duration_is_refused_before_any_work(tmp_path, capsys):
 
 @pytest.mark.parametrize("constant", ["NaN", "Infinity", "-Infinity"])
 def test_observer_file_with_nan_is_a_clean_error(tmp_path, capsys, constant):
-    from gateway.observer.core import default_observer_path
+    from gateway.observer import default_observer_path
 
     text = default_observer_path().read_text()
     bad = tmp_path / "obs.json"

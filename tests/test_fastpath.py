@@ -12,8 +12,7 @@ from hypothesis import strategies as st
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
-from gateway.observer import kernel
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer import KernelUnavailableError, kernel
 from gateway.runtime import fastpath
 from gateway.runtime.daemon import Gateway
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream

@@ -18,7 +18,7 @@ from can.interfaces.virtual import VirtualBus
 
 from gateway.bus.codec import COUNTER_MODULO, E2EStatus, NetworkCodec, Status
 from gateway.config import BusConfig, Config
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.writer import McapRecorder, open_recorder

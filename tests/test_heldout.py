@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.sim.scenarios import scenario_from_mapping
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "heldout.py"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from design.intermittent import certify, max_loss_rate, ms_radius
-from gateway.observer.core import stability_margin
+from gateway.observer import stability_margin
 
 
 def _scalar(a: float, closed: float) -> dict[str, np.ndarray]:
@@ -43,8 +43,8 @@ def test_shipped_gain_is_mean_square_stable_under_loss_for_every_duty_cycle(defa
 
 
 def _loss_gain(observer_file, **kw):
+    from gateway.observer import Observer
     from gateway.observer.bridging import loss_gain
-    from gateway.observer.core import Observer
 
     gain = loss_gain(Observer(observer_file), **kw)
     assert gain is not None

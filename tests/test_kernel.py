@@ -14,8 +14,7 @@ from conftest import short_run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.observer import kernel
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile, kernel, layout, loops
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
 
@@ -175,7 +174,7 @@ def test_without_numba_the_reference_runs(tmp_path):
         """
         import sys
         sys.modules["numba"] = None  # as on a machine without the 'fast' extra
-        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import Observer, ObserverFile
         from gateway.observer import kernel
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3))
@@ -198,7 +197,7 @@ def test_no_executable_memory_falls_back_to_the_reference():
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.prctl(65, 1, 0, 0, 0) != 0:  # PR_SET_MDWE, PR_MDWE_REFUSE_EXEC_GAIN
             raise SystemExit(77)
-        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import Observer, ObserverFile
         from gateway.observer import kernel
         obs = Observer(ObserverFile.load())
         print(obs.kernel, kernel.select().why)
@@ -215,7 +214,7 @@ def test_the_cache_goes_to_the_units_cache_directory(tmp_path):
     code = """
         import time
         t = time.perf_counter()
-        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import Observer, ObserverFile
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3), time.perf_counter() - t)
         """
@@ -274,7 +273,7 @@ def _bits(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=float).view(np.uint64)
 
 
-def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
+def _random_bank(rng: np.random.Generator, K: int, n: int) -> layout.Stacked:
     """K members of n states, each with its own pattern of zeros (−0.0 among them), G ≠ 0
     in some rows (one of its two columns only, in some), F stable; some members padded, as
     a bank pads its members to one state vector (states nothing drives or reads)."""
@@ -306,10 +305,10 @@ def _random_bank(rng: np.random.Generator, K: int, n: int) -> kernel.Stacked:
         G[k][pad], M[k][pad], B[k][pad], Gam[k][pad], H[k][pad] = 0.0, 0.0, 0.0, 0.0, 0.0
         C[k][:, pad] = 0.0
     w = np.abs(rng.normal(size=(K, 3)))
-    return kernel.Stacked(F, G, M, C, B, Gam, H, w, 0.01, 0.02)
+    return layout.Stacked(F, G, M, C, B, Gam, H, w, 0.01, 0.02)
 
 
-def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
+def _drive_kernels(P: layout.Stacked, steps: int, seed: int):
     """The same calls on the packed, the dense compiled and the reference path: steps,
     skips, a switched gain ((K, n, 2) and (1, n, 2)), a refresh after a restore; yields
     the three state arrays and outputs after each call."""
@@ -318,7 +317,7 @@ def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
     paths = [kernel.compiled(), kernel.compiled_dense(), kernel.REFERENCE]
     packs = [k.pack(P) for k in paths]
     x0 = np.asarray(rng.normal(size=n))
-    states = [kernel.new_state(K, x0) for _ in paths]
+    states = [layout.new_state(K, x0) for _ in paths]
     for k, p, S in zip(paths, packs, states, strict=True):
         k.refresh(p, S)
     gains = P.M * rng.uniform(0.5, 1.5, (K, 1, 1))  # each member's M scaled: still stable
@@ -380,7 +379,7 @@ def test_the_pack_keeps_the_nonzeros_of_every_matrix(default_observer):
     obs = Observer(default_observer, kernel="numba")
     st_ = obs._stacked
     n = default_observer.nstates
-    kept = kernel.nonzeros(obs._P, len(obs.members), n)
+    kept = layout.nonzeros(obs._P, len(obs.members), n)
     assert {name: nz for name, (nz, _) in kept.items()} == {
         "F": np.count_nonzero(st_.F),
         "G": np.count_nonzero(st_.G),
@@ -392,7 +391,7 @@ def test_the_pack_keeps_the_nonzeros_of_every_matrix(default_observer):
     }
     # the bank pads its members: F's columns that are not zero, in blocks of eight rows
     assert kept["F"][1] < st_.F.size / 2 and kept["G"][1] == 0
-    assert len(obs._P) < 0.6 * len(kernel.flatten(st_))
+    assert len(obs._P) < 0.6 * len(layout.flatten(st_))
 
 
 @pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")
@@ -411,14 +410,14 @@ def test_a_non_finite_state_anywhere_shows_in_the_bound(default_observer, path):
     assert obs.bounded(1.0)
     obs.step(math.nan, 0.0, 0.5)
     assert not obs.bounded(1e300)
-    assert obs.snapshot().buffer[0, kernel.bound_column(n)] == math.inf
+    assert obs.snapshot().buffer[0, layout.bound_column(n)] == math.inf
 
 
 @settings(max_examples=2000, deadline=None)
 @given(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True))
 def test_the_compiled_tanh_is_tanh_to_the_last_digits(z):
-    kernel.compiled()
-    t, ref = kernel._TANH(z), float(np.tanh(z))
+    loops.compiled()
+    t, ref = loops._TANH(z), float(np.tanh(z))
     if math.isnan(ref):
         assert math.isnan(t)
         return
@@ -428,12 +427,12 @@ def test_the_compiled_tanh_is_tanh_to_the_last_digits(z):
 
 def test_the_compiled_tanh_on_a_grid_across_its_branches():
     """Both sides of |z| = 0.5 and 20 (where the form changes), tiny and huge |z|."""
-    kernel.compiled()
+    loops.compiled()
     z = np.concatenate(
         [np.geomspace(1e-310, 60.0, 20000), np.nextafter(0.5, [0.0, 1.0]), [20.0, 19.99, 0.5]]
     )
     z = np.concatenate([z, -z])
-    t = np.array([kernel._TANH(float(v)) for v in z])
+    t = np.array([loops._TANH(float(v)) for v in z])
     ref = np.tanh(z)
     assert np.all(np.abs(t - ref) <= 1e-15 * np.abs(ref))
     assert np.all(np.signbit(t) == np.signbit(z))

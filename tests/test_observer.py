@@ -8,7 +8,8 @@ import pytest
 from conftest import short_run
 
 from gateway.errors import ObserverFileError
-from gateway.observer.core import Observer, ObserverFile, _canonical, stability_margin
+from gateway.observer import Observer, ObserverFile, stability_margin
+from gateway.observer.file import _canonical
 from gateway.util.metrics import nrmse
 
 

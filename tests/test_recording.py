@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
 from gateway.config import Config
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording.reader import RecordingError, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
@@ -298,7 +298,7 @@ def test_replay_of_an_observer_attachment_with_nan(recorded, tmp_path, capsys):
 
 
 def default_observer_bytes() -> bytes:
-    from gateway.observer.core import default_observer_path
+    from gateway.observer import default_observer_path
 
     return default_observer_path().read_bytes()
 

@@ -17,7 +17,7 @@ from mcap.writer import Writer
 from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
 from gateway.config import Config
-from gateway.observer.core import ObserverFile, default_observer_path
+from gateway.observer import ObserverFile, default_observer_path
 from gateway.recording.reader import RecordingSource, Restart, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize

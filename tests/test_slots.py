@@ -15,8 +15,7 @@ from gateway.bus.codec import E2EStatus, NetworkCodec
 from gateway.bus.sequence import LAST, SequenceMonitor
 from gateway.bus.slots import Slot
 from gateway.config import Config
-from gateway.observer import kernel
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer import KernelUnavailableError, kernel
 from gateway.runtime import fastpath
 from gateway.runtime.daemon import Corner, Gateway
 from gateway.runtime.plausibility import FAULTED, SensorCheck

@@ -619,7 +619,7 @@ def test_the_accuracy_bench_evaluates_each_corner_of_a_vehicle():
     import importlib.util
     from pathlib import Path
 
-    from gateway.observer.core import ObserverFile
+    from gateway.observer import ObserverFile
 
     path = Path(__file__).resolve().parent.parent / "bench" / "accuracy.py"
     spec = importlib.util.spec_from_file_location("accuracy_bench_corner", path)

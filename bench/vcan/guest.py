@@ -117,7 +117,7 @@ dir = "{work / 'rec'}"
     from gateway.config import load_config
     from gateway.sim.emulator import Emulator
     from gateway.util.metrics import nrmse
-    from gateway.observer.core import Observer, ObserverFile
+    from gateway.observer import Observer, ObserverFile
     from gateway.sim.plant import simulate
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import bus_force_nrmse, force_series

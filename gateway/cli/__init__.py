@@ -279,123 +279,12 @@ def check_scenario_size(
             )
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _matrix_fault(key: str, m: object) -> str | None:
-    """What is wrong with a JSON matrix (a list of rows of one length, of numbers)."""
-    if not isinstance(m, list) or not all(isinstance(r, list) for r in m):
-        return f"{key}: expected a list of rows (lists of numbers), found {type(m).__name__}"
-    for i, row in enumerate(m):
-        if len(row) != len(m[0]):
-            return f"{key}: row {i} has {len(row)} values, row 0 has {len(m[0])}"
-        for j, v in enumerate(row):
-            if not _is_number(v):
-                return f"{key}[{i}][{j}] = {v!r}: expected a number"
-    return None
-
-
-def _matrices_fault(key: str, mats: object) -> str | None:
-    if not isinstance(mats, dict):
-        return f"{key}: expected an object of named matrices, found {type(mats).__name__}"
-    for name, m in mats.items():
-        fault = _matrix_fault(f"{key}.{name}", m)
-        if fault:
-            return fault
-    return None
-
-
-#: top-level keys of an observer file and the JSON type each must have
-_OBSERVER_TABLES = {"parameters": dict, "certificate": dict, "design": dict}
-
-
-def observer_json_fault(data: object) -> str | None:
-    """The first JSON value of a parsed observer file of the wrong type, or None.
-
-    The checks of :meth:`ObserverFile.from_dict` convert as numpy does (``"1"``, ``true``
-    read as numbers, ``2.0`` as version 2); a file is refused here first when a number is
-    a string or a boolean, a table is a list, or a matrix is ragged, naming the key.
-    Files that are not observer files at all are left to those checks.
-    """
-    if not isinstance(data, dict) or data.get("format") != "damper-gateway-observer":
-        return None
-    version = data.get("version")
-    if not isinstance(version, int) or isinstance(version, bool):
-        return f"version = {version!r}: expected an integer"
-    if "sample_rate_hz" in data and not _is_number(data["sample_rate_hz"]):
-        return f"sample_rate_hz = {data['sample_rate_hz']!r}: expected a number"
-    for key, kind in _OBSERVER_TABLES.items():
-        if key in data and not isinstance(data[key], kind):
-            return f"{key}: expected an object, found {type(data[key]).__name__}"
-    for key in ("method", "description"):
-        if key in data and not isinstance(data[key], str):
-            return f"{key} = {data[key]!r}: expected a string"
-    names = data.get("state_names", [])
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        return "state_names: expected a list of strings"
-    x0 = data.get("x0", [])
-    if not isinstance(x0, list) or not all(_is_number(v) for v in x0):
-        return "x0: expected a list of numbers"
-    if "matrices" in data:
-        fault = _matrices_fault("matrices", data["matrices"])
-        if fault:
-            return fault
-    sensor = data.get("sensor")
-    if sensor is not None and not isinstance(sensor, dict):
-        return f"sensor: expected an object or null, found {type(sensor).__name__}"
-    adaptation = data.get("adaptation")
-    if adaptation is None:
-        return None
-    if not isinstance(adaptation, dict):
-        return f"adaptation: expected an object or null, found {type(adaptation).__name__}"
-    every = adaptation.get("decide_every")
-    if every is not None and (not isinstance(every, int) or isinstance(every, bool)):
-        return f"adaptation.decide_every = {every!r}: expected a whole number of samples"
-    for key in ("nis_time_s", "switch_ratio", "settle_s", "excitation_min_mps2"):
-        if key in adaptation and not _is_number(adaptation[key]):
-            return f"adaptation.{key} = {adaptation[key]!r}: expected a number"
-    members = adaptation.get("members", [])
-    if not isinstance(members, list):
-        return f"adaptation.members: expected a list, found {type(members).__name__}"
-    for i, member in enumerate(members):
-        where = f"adaptation.members[{i}]"
-        if not isinstance(member, dict):
-            return f"{where}: expected an object, found {type(member).__name__}"
-        if not isinstance(member.get("parameters", {}), dict):
-            return f"{where}.parameters: expected an object"
-        if "matrices" not in member:
-            return f"{where}: no matrices"
-        fault = _matrices_fault(f"{where}.matrices", member["matrices"])
-        if fault:
-            return fault
-    return None
-
-
 def load_observer(path: str | Path | None):
-    """:meth:`ObserverFile.load`, any value fault in the file reported as its error.
+    """:meth:`ObserverFile.read <gateway.observer.file.ObserverFile.read>`: the observer file
+    read and checked once, any value fault in it reported as its error."""
+    from gateway.observer import ObserverFile
 
-    A file that parses but holds a value the checks do not expect (NaN, Infinity, a wrong
-    type) is an :class:`ObserverFileError` naming the file, not a traceback.
-    """
-    from gateway.errors import ObserverFileError
-    from gateway.observer.core import ObserverFile
-    from gateway.util.fsutil import check_input_file, read_json
-
-    if path is not None:  # bounded, strict JSON first: /dev/zero, NaN, nesting
-        check_input_file(path, ObserverFileError, "observer file")
-        fault = observer_json_fault(read_json(path, ObserverFileError, "observer file"))
-        if fault:
-            raise ObserverFileError(f"{path}: invalid observer file: {fault}")
-    try:
-        return ObserverFile.load(path)
-    except DamperGatewayError:
-        raise
-    except (ValueError, TypeError, KeyError, IndexError, OverflowError) as err:
-        name = path if path is not None else "the shipped observer file"
-        raise ObserverFileError(f"{name}: invalid observer file: {err}") from None
-    except RecursionError:
-        raise ObserverFileError(f"{path}: invalid observer file: nested too deeply") from None
+    return ObserverFile.read(path)
 
 
 def check_config_inputs(config) -> None:

@@ -1,9 +1,9 @@
 """``damper-gateway compile``: the compiled kernel, the loop's compiled path and the bank's
 decision, into the cache.
 
-numba compiles the observer's kernel (``gateway.observer.kernel``), the loop's compiled path
-(``gateway.runtime.fastpath``) and the bank's decision (``gateway.observer.core``) once per machine,
-about 8 s of CPU, and caches the machine code in ``NUMBA_CACHE_DIR`` (the unit's
+numba compiles the observer's kernel (``gateway.observer.loops``), the loop's compiled path
+(``gateway.runtime.fastpath``) and the bank's decision (``gateway.observer.bank``) once per
+machine, about 8 s of CPU, and caches the machine code in ``NUMBA_CACHE_DIR`` (the unit's
 ``CacheDirectory=``); every later start loads it (about 0.3 s). ``damper-gateway run``
 does the same on its first start; this command does it beforehand (at install, in an
 image), so that no start of the daemon compiles.
@@ -46,28 +46,28 @@ class Prepared:
 
 def prepare(kernel_name: str | None = None) -> Prepared | None:
     """Load, or compile on a machine's first start, the functions the daemon's compiled
-    kernel runs: the kernel's (``gateway.observer.kernel.compiled``), the loop's compiled path
+    kernel runs: the kernel's (``gateway.observer.loops.compiled``), the loop's compiled path
     (``gateway.runtime.fastpath.compiled``) and the bank's decision
-    (``gateway.observer.core.compiled_decision``). None when the observer runs the numpy reference
-    (``kernel_name``, else ``$DAMPER_GATEWAY_KERNEL``: ``"reference"``, or ``"auto"`` where
-    numba cannot run); :class:`~gateway.observer.kernel.KernelUnavailableError` for ``"numba"``
-    where it cannot. The same functions the observers then take, nothing else compiled."""
-    from gateway.observer import core as observer
-    from gateway.observer import kernel as _kernel
+    (``gateway.observer.bank.compiled_decision``). None when the observer runs the numpy
+    reference (``kernel_name``, else ``$DAMPER_GATEWAY_KERNEL``: ``"reference"``, or
+    ``"auto"`` where numba cannot run); :class:`~gateway.observer.jit.KernelUnavailableError`
+    for ``"numba"`` where it cannot. The same functions the observers then take, nothing
+    else compiled."""
+    from gateway.observer import KernelUnavailableError, bank, jit, kernel, loops
     from gateway.runtime import fastpath
 
     t0 = time.perf_counter()
-    choice = _kernel.select(kernel_name)
+    choice = kernel.select(kernel_name)
     if choice.kernel.name != "numba":
         return None
-    found = list(_kernel.dispatchers())
+    found = list(loops.dispatchers())
     path = fastpath.select("numba")
     if path is None:  # the kernel compiled but not the loop's path: say so, not "done"
-        raise _kernel.KernelUnavailableError("the loop's compiled path cannot be built here")
+        raise KernelUnavailableError("the loop's compiled path cannot be built here")
     found += [v for v in vars(path).values() if hasattr(v, "stats")]
-    found += [d for d in (observer.compiled_decision(),) if d is not None]  # the bank's
-    loaded, compiled = _kernel.cache_counts(found)
-    return Prepared(loaded, compiled, time.perf_counter() - t0, _kernel.cache_dir())
+    found += [d for d in (bank.compiled_decision(),) if d is not None]  # the bank's
+    loaded, compiled = jit.cache_counts(found)
+    return Prepared(loaded, compiled, time.perf_counter() - t0, jit.cache_dir())
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     if args.cache_dir and args.aot:
         raise ConfigError("--cache-dir is the JIT's cache (the module's directory: --out)")
     if args.aot:
-        from gateway.observer.kernel import numba_module
+        from gateway.observer.jit import numba_module
         from gateway.runtime import aot_build
 
         numba_module()  # one error line where numba is not installed
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         for note in built.notes:
             print(f"note: numba says: {note}")
         return 0
-    from gateway.observer import kernel as _kernel
+    from gateway.observer import jit
     from gateway.util.fsutil import ensure_directory
 
     where = (
@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.cache_dir:  # read by numba when it is imported, which is below
         os.environ["NUMBA_CACHE_DIR"] = os.path.abspath(args.cache_dir)
-    cache = _kernel.cache_dir()
+    cache = jit.cache_dir()
     if cache is not None:  # numba would fall back to another cache and not say so
         ensure_directory(cache, ConfigError, f"numba's cache directory ({where})")
     prepared = prepare("numba")

@@ -18,7 +18,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
 from gateway.config import Config
 from gateway.errors import ConfigError, DamperGatewayError
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.recording.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize

@@ -13,8 +13,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_config_inputs, load_observer
 from gateway.cli.compile import prepare
 from gateway.config import bus_overrides, load_config
-from gateway.observer import kernel
-from gateway.observer.kernel import KERNEL_ENV, KernelUnavailableError
+from gateway.observer import KERNEL_ENV, KernelUnavailableError, jit, kernel
 from gateway.recording.live import add_live_argument, recorder_for
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
@@ -76,7 +75,7 @@ def compiled_kernel(notifier: Notifier) -> None:
                 return  # the observers say why, as an error
             log.info("observer kernel: no ahead-of-time module: %s", err)
     try:
-        kernel.numba_module()
+        jit.numba_module()
     except KernelUnavailableError:
         return
     notifier.send(

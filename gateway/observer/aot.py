@@ -6,20 +6,23 @@ forbids it) and brings LLVM's library into the daemon (about 105 MB resident). B
 of time (``damper-gateway compile --aot``, numba's ``numba.pycc``, a C compiler), the same
 functions — the kernel's ``step``, ``skip``, ``output``, ``refresh``, ``run`` and the fast
 path's ``check_step``, ``finish`` (the kernel's step compiled into it), the adaptation
-bank's ``decide`` (``gateway.observer.core.compiled_decision``) — are one shared library,
+bank's ``decide`` (``gateway.observer.bank.compiled_decision``) — are one shared library,
 mapped read-only and executable as any other; importing it imports numpy only.
 
-Each exported function calls the one numba compiles for the JIT (``gateway.observer.kernel.jit``:
-the same signature, ``error_model="numpy"``, LLVM's SLP vectorizer), so its code is that
-function's, bits and all (``tests/test_aot.py`` holds them to each other); it releases the
-interpreter's lock while it runs, as the JIT's (``nogil=True``).
+Each exported function calls the one numba compiles for the JIT
+(``gateway.observer.jit.jit``: the same signature, ``error_model="numpy"``, LLVM's SLP
+vectorizer), so its code is that function's, bits and all (``tests/test_aot.py`` holds
+them to each other); it releases the interpreter's lock while it runs, as the JIT's
+(``nogil=True``).
 
 The module's name carries :func:`source_key`: the content of the sources whose code and
-constants are compiled into it (``kernel.py``, ``fastpath.py``, the modules whose
+constants are compiled into it (the kernel's ``loops.py``, the ``layout.py`` they read and
+the ``jit.py`` that says how they are compiled, ``fastpath.py``, the modules whose
 constants ``fastpath`` takes: ``plausibility.py``, ``sequence.py``, ``codec.py``, the
-decision's ``observer.py``, and this one, which says how the functions are exported), numpy's
-version (its C API, which the module was built against), the interpreter's ABI and the
-processor's features (the code is built for the machine it is built on). A module built
+decision's ``bank.py``, and this one and ``aot_build.py``, which say how the functions are
+exported), numpy's version (its C API, which the module was built against), the
+interpreter's ABI and the processor's features (the code is built for the machine it is
+built on). A module built
 from other sources, or on another machine, is never loaded: :func:`load` says why, and the
 caller runs another kernel.
 
@@ -53,12 +56,14 @@ DECISION_FUNCTIONS = ("decide",)
 #: The sources compiled into the module (their code, constants the compiled code holds, the
 #: way it is exported).
 SOURCES = (
-    "observer/kernel.py",
+    "observer/loops.py",
+    "observer/layout.py",
+    "observer/jit.py",
     "runtime/fastpath.py",
     "runtime/plausibility.py",
     "bus/sequence.py",
     "bus/codec.py",
-    "observer/core.py",
+    "observer/bank.py",
     "observer/aot.py",
     "runtime/aot_build.py",
 )

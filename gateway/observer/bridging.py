@@ -55,7 +55,7 @@ import numpy as np
 import scipy.linalg
 
 from gateway.model import QuarterCar, SensorModel, estimation_model
-from gateway.observer.core import BANK_DEFAULTS
+from gateway.observer.file import BANK_DEFAULTS
 
 #: back to the designed gain once P ⪯ RETURN_FACTOR · P̄ (every member): the bound on the
 #: error covariance the designed filter is left with, which it then brings back to P̄
@@ -509,9 +509,9 @@ def _attach_probe(gain: LossGain, bank: Any, probe: dict[str, np.ndarray]) -> No
 
 
 def loss_gain(observer: Any, *, per_member: bool = PER_MEMBER) -> LossGain | None:
-    """The :class:`LossGain` of an :class:`~gateway.observer.core.Observer`, or None if its design
-    lacks the noise model or its states are not the design model's (then gaps are bridged
-    by interpolation and prediction only).
+    """The :class:`LossGain` of an :class:`~gateway.observer.estimator.Observer`, or None if
+    its design lacks the noise model or its states are not the design model's (then gaps
+    are bridged by interpolation and prediction only).
 
     With an adaptation bank: one covariance per member (``per_member``, the default), every
     sensor hypothesis's members included, each on its own active states (its design

@@ -510,14 +510,14 @@ _compiled_parse: list[Any] = []  #: the compiled parser, or None where it cannot
 
 def _parser() -> Any:
     if not _compiled_parse:
-        from gateway.observer import kernel
+        from gateway.observer import jit
 
         try:
-            numba = kernel.numba_module()
+            numba = jit.numba_module()
             raw = numba.types.Array(numba.uint8, 1, "C", readonly=True)
             sig = numba.int64(raw, numba.int64[::1], numba.float64[:, ::1], numba.float64[::1])
-            _compiled_parse.append(kernel.jit(sig, _jit_parse))
-        except kernel.KernelUnavailableError:
+            _compiled_parse.append(jit.jit(sig, _jit_parse))
+        except jit.KernelUnavailableError:
             _compiled_parse.append(None)
     return _compiled_parse[0]
 
@@ -754,16 +754,16 @@ _compiled_format: list[Any] = []  #: the compiled formatter, or None where it ca
 
 def _formatter() -> Any:
     if not _compiled_format:
-        from gateway.observer import kernel
+        from gateway.observer import jit
 
         try:
-            numba = kernel.numba_module()
+            numba = jit.numba_module()
             f8, u8 = numba.float64, numba.uint8
             sig = numba.int64(
                 f8[:, ::1], numba.uint64[:, ::1], f8[::1], u8[:, ::1], numba.int64[::1], u8[::1]
             )
-            _compiled_format.append(kernel.jit(sig, _jit_format))
-        except kernel.KernelUnavailableError:
+            _compiled_format.append(jit.jit(sig, _jit_format))
+        except jit.KernelUnavailableError:
             _compiled_format.append(None)
     return _compiled_format[0]
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gateway.errors import DataError
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.offline.csvio import Samples
 
 #: A sample period may stray this far (fraction of T) from a whole number of periods.

@@ -29,7 +29,7 @@ from mcap.stream_reader import StreamReader
 
 from gateway.bus.codec import NetworkCodec
 from gateway.errors import DamperGatewayError, ObserverFileError
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.util.progress import progress
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)

@@ -16,7 +16,7 @@ import can
 from gateway.bus.codec import COUNTER_MODULO, NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import ExitStatus
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording.reader import (
     DEFAULT_MESSAGES,
     Frame,

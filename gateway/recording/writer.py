@@ -326,7 +326,7 @@ def open_recorder(
 
         codec = NetworkCodec(config.dbc)
     if observer_file is None:
-        from gateway.observer.core import ObserverFile
+        from gateway.observer import ObserverFile
 
         observer_file = ObserverFile.load(config.observer)
     return McapRecorder.for_gateway(config, codec, observer_file, time_mode=time_mode)

@@ -125,12 +125,11 @@ def _export(out: str, key: str) -> None:
     from numba.core import config
     from numba.pycc import compiler
 
-    from gateway.observer import core as observer
-    from gateway.observer import kernel
+    from gateway.observer import bank, loops
     from gateway.runtime import fastpath
 
     class Flags(compiler.Flags):
-        """pycc's flags for the exported functions, as ``kernel.jit``'s: the interpreter's
+        """pycc's flags for the exported functions, as ``jit.jit``'s: the interpreter's
         lock released during a call (``nogil=True``) and numpy's error model."""
 
         def __init__(self, *args: object, **kwargs: object) -> None:
@@ -142,15 +141,15 @@ def _export(out: str, key: str) -> None:
     # pycc makes its flags for each export from this name (numba.pycc.compiler)
     compiler.Flags = Flags  # type: ignore[misc]
 
-    kern = kernel.compiled()
+    kern = loops.compiled()
     fast = fastpath.compiled()
-    sig = kernel._signatures(numba)
+    sig = loops.signatures(numba)
     cc = CC(module_name(key))
     cc.output_dir = out
     cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
     STEP, SKIP, OUTPUT, REFRESH, RUN = kern.step, kern.skip, kern.output, kern.refresh, kern.run
     CHECK_STEP, FINISH = fast.check_step, fast.finish
-    DECIDE = observer.compiled_decision()
+    DECIDE = bank.compiled_decision()
 
     @cc.export("step", sig["step"])
     def step(P, S, gain, a, b, u, sel):
@@ -182,11 +181,11 @@ def _export(out: str, key: str) -> None:
     def finish(S, C, force, sel):
         return FINISH(S, C, force, sel)
 
-    @cc.export("decide", observer.decision_signature(numba))
+    @cc.export("decide", bank.decision_signature(numba))
     def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):
         return DECIDE(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep)
 
-    # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
+    # as jit.jit(slp=True), for the module's own optimisation passes (numba sets its
     # config attributes at import: mypy cannot see them)
     config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
     cc.compile()

@@ -38,8 +38,8 @@ from gateway.bus.sequence import SequenceMonitor
 from gateway.bus.slots import Slot
 from gateway.config import Config
 from gateway.errors import ConfigError
+from gateway.observer import Observer, ObserverFile, ObserverState
 from gateway.observer.bridging import LossGain, loss_gain
-from gateway.observer.core import Observer, ObserverFile, ObserverState
 from gateway.runtime import fastpath as _fastpath
 from gateway.runtime.notify import Notifier
 from gateway.runtime.plausibility import SLOTS as SENSOR_SLOTS

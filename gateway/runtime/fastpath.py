@@ -10,8 +10,8 @@ bridging active, no fault, the status unchanged — ``Corner.on_accel`` runs
    scales, :meth:`~gateway.bus.codec.FrameCodec.decode_table`), the sequence check
    (``gateway.bus.sequence``'s rules 2 – 6 for the next counter), the value checks and the
    innovation gate (``gateway.runtime.plausibility``, float operation for float operation), the
-   observer kernel's step (``gateway.observer.kernel``'s compiled ``step``, called from here), the
-   innovation scale's update; returns the kernel's F̂ₖ;
+   observer kernel's step (``gateway.observer.loops``' compiled ``step``, called from here),
+   the innovation scale's update; returns the kernel's F̂ₖ;
 2. ``Observer.after_step`` (Python: the sample counted, the bank's choice when due, the
    asymmetry and any other hook on the new estimate);
 3. :func:`finish` (compiled): the divergence check, the force clamped to the plausible
@@ -31,12 +31,12 @@ one truth.
 
 The functions below are plain Python over numpy arrays: :func:`reference` runs them as
 they are (the tests hold the compiled ones against it), :func:`compiled` compiles them
-with numba as ``gateway.observer.kernel`` does (``kernel.jit``: one signature, cached on disk), and
-:func:`ahead_of_time` takes them from the module ``damper-gateway compile --aot`` built
-(``gateway.observer.aot``: the same compiled functions, without numba at run time). The
-kernel's step is compiled *into* them, and the constants of ``sequence``, ``plausibility``
-and ``codec``, so their cache is keyed on those files' content too (numba itself only
-watches this file).
+with numba as the kernel's loops are (``gateway.observer.jit.jit``: one signature, cached
+on disk), and :func:`ahead_of_time` takes them from the module ``damper-gateway compile
+--aot`` built (``gateway.observer.aot``: the same compiled functions, without numba at run
+time). The kernel's step is compiled *into* them, and the constants of ``sequence``,
+``plausibility`` and ``codec``, so their cache is keyed on those files' content too (numba
+itself only watches this file).
 """
 
 from __future__ import annotations
@@ -53,8 +53,11 @@ import numpy as np
 
 from gateway.bus import sequence as _seq
 from gateway.bus.codec import _CRC_TABLE, COUNTER_MODULO, FrameCodec
+from gateway.observer import KernelUnavailableError
+from gateway.observer import jit as _jit
 from gateway.observer import kernel as _kernel
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer import layout as _layout
+from gateway.observer import loops as _loops
 from gateway.runtime import plausibility as _pl
 
 log = logging.getLogger("gateway.fastpath")  # the name it has always logged under
@@ -79,8 +82,8 @@ _C = SENSOR + _pl.SLOTS
     FORCE_LIMIT_N,
     STATE_BOUND,
     NSTATES,  # the observer's n: x̂ in columns n … 2n − 1 of the kernel's state
-    YHAT_COLUMN,  # ŷ = C x̂⁻ in the kernel's state (kernel.yhat_column)
-    BOUND_COLUMN,  # max |x̂⁻| in its row 0 (kernel.bound_column)
+    YHAT_COLUMN,  # ŷ = C x̂⁻ in the kernel's state (layout.yhat_column)
+    BOUND_COLUMN,  # max |x̂⁻| in its row 0 (layout.bound_column)
     WHY,  # why check_step returned NaN (the WHY_* codes)
     KERNEL_F,  # the kernel's F̂ when check_step hands a stepped frame back (WHY_STEPPED)
     FRAME,  # the force frame's payload, 8 bytes in one slot
@@ -138,8 +141,8 @@ def new_state(
     enc = tabs[1] if tabs is not None else ()
     C = np.zeros(FORCE_TABLE + _ENCODE_ROW * len(enc))
     C[NSTATES] = nstates
-    C[YHAT_COLUMN] = _kernel.yhat_column(nstates)
-    C[BOUND_COLUMN] = _kernel.bound_column(nstates)
+    C[YHAT_COLUMN] = _layout.yhat_column(nstates)
+    C[BOUND_COLUMN] = _layout.bound_column(nstates)
     if tabs is not None:
         dec, enc = tabs
         C[ACCEL_LENGTH], C[ACCEL_ID_CRC] = accel.length, accel.id_crc
@@ -354,14 +357,17 @@ def finish(S, C, force, sel):
 
 
 def _kernel_digest() -> tuple[str, ...]:
-    """What the compiled functions' cache depends on besides this file: the kernel's source,
-    then the sources of the constants compiled into them (numba freezes a module's globals
+    """What the compiled functions' cache depends on besides this file: the kernel's sources
+    (its loops, the layout they read, the flags they are compiled with), then the sources
+    of the constants compiled into them (numba freezes a module's globals
     into the code: the sequence's and the sensor check's limits, the CRC table)."""
     here = Path(__file__).resolve().parent.parent  # the gateway package
     return tuple(
         hashlib.sha256((here / name).read_bytes()).hexdigest()
         for name in (
-            "observer/kernel.py",
+            "observer/loops.py",
+            "observer/layout.py",
+            "observer/jit.py",
             "bus/sequence.py",
             "runtime/plausibility.py",
             "bus/codec.py",
@@ -390,8 +396,8 @@ def compiled() -> SimpleNamespace:
         return _compiled
     if _failed is not None:
         raise KernelUnavailableError(_failed)
-    kern = _kernel.compiled()
-    numba = _kernel.numba_module()
+    kern = _loops.compiled()
+    numba = _jit.numba_module()
     sigs = signatures(numba)
     _KSTEP = kern.step
     try:
@@ -429,7 +435,7 @@ def reference() -> SimpleNamespace:
     tests hold :func:`compiled` against it)."""
     global _KSTEP
     if _KSTEP is None:
-        _KSTEP = _kernel.compiled().step
+        _KSTEP = _loops.compiled().step
     return SimpleNamespace(name="reference", check_step=check_step, finish=finish)
 
 

@@ -23,7 +23,7 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.bus.truth import corner_truth
 from gateway.config import Config
 from gateway.errors import ConfigError
-from gateway.observer.core import ObserverFile
+from gateway.observer import ObserverFile
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
 from gateway.sim.emulator import Emulator, VehicleEmulator
