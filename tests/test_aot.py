@@ -314,7 +314,10 @@ def _keys(tree: Path) -> tuple[str, str]:
 @pytest.mark.parametrize(
     "changed",
     [
-        "observer/kernel.py",
+        "observer/loops.py",
+        "observer/layout.py",
+        "observer/jit.py",
+        "observer/bank.py",
         "runtime/plausibility.py",
         "bus/codec.py",
         "observer/aot.py",
@@ -338,7 +341,14 @@ def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     assert k0 == aot.source_key() and len(k0) == 24
     compiled_in = changed in aot.SOURCES
     assert (k0 != k1) == compiled_in
-    stamped = ("observer/kernel.py", "runtime/plausibility.py", "bus/sequence.py", "bus/codec.py")
+    stamped = (
+        "observer/loops.py",
+        "observer/layout.py",
+        "observer/jit.py",
+        "runtime/plausibility.py",
+        "bus/sequence.py",
+        "bus/codec.py",
+    )
     assert (d0 != d1) == (changed in stamped)
 
 
