@@ -4,16 +4,16 @@ compiled kernel, bridging over lost samples, the damper's asymmetry.
 Modules, lowest first::
 
     form        the predict–correct form every observer runs in, its error dynamics
+    asymmetry   the damper asymmetry identified online
     file        the observer file: read and checked once, written atomically
     layout      the kernel's state array and the members' parameters as each path takes them
     reference   the kernel's arithmetic in numpy (the readable one)
     jit         numba, where it can run (one signature, cached on disk)
     loops       the kernel's arithmetic as loops that numba compiles
-    kernel      which arithmetic runs: compiled ahead of time, numba's JIT, or the reference
     aot         the loader of the module compiled ahead of time
+    kernel      which arithmetic runs: compiled ahead of time, numba's JIT, or the reference
     bank        the adaptation bank and its decision rule (compiled as the kernel is)
     estimator   the runtime observer, its state and its health
-    asymmetry   the damper asymmetry identified online
     bridging    the gain switched on lost samples
 """
 
