@@ -19,9 +19,7 @@ from test_fastpath import same_on_random_frames
 from test_kernel import _bits, _child, _random_bank, iso_d
 
 from gateway.config import Config
-from gateway.observer import aot, kernel
-from gateway.observer.core import Observer, ObserverFile
-from gateway.observer.kernel import KernelUnavailableError
+from gateway.observer import KernelUnavailableError, Observer, ObserverFile, aot, kernel, layout
 from gateway.runtime import Gateway, fastpath
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
@@ -78,9 +76,9 @@ def test_the_ahead_of_time_kernel_is_the_jits_bit_for_bit_on_random_banks(loaded
         rng = np.random.default_rng(seed)
         K, n = int(rng.integers(1, 6)), int(rng.integers(1, 27))
         P = _random_bank(rng, K, n)
-        p = kernel.pack(P)
+        p = layout.pack(P)
         x0 = rng.normal(size=n)
-        SA, SJ = kernel.new_state(K, x0), kernel.new_state(K, x0)
+        SA, SJ = layout.new_state(K, x0), layout.new_state(K, x0)
         A.refresh(p, SA)
         J.refresh(p, SJ)
         gains = P.M * rng.uniform(0.5, 1.5, (K, 1, 1))
@@ -254,7 +252,7 @@ def test_a_module_of_other_sources_is_refused_and_the_reference_runs(built, tmp_
         import sys
         sys.modules["numba"] = None  # where numba is not installed, or cannot run
         from gateway.observer import kernel
-        from gateway.observer.core import Observer, ObserverFile
+        from gateway.observer import Observer, ObserverFile
         obs = Observer(ObserverFile.load())
         print(obs.kernel, obs.step(0.1, 0.2, 0.3))
         try:
@@ -315,7 +313,10 @@ def _keys(tree: Path) -> tuple[str, str]:
 @pytest.mark.parametrize(
     "changed",
     [
-        "observer/kernel.py",
+        "observer/loops.py",
+        "observer/layout.py",
+        "observer/jit.py",
+        "observer/bank.py",
         "runtime/plausibility.py",
         "bus/codec.py",
         "observer/aot.py",
@@ -339,7 +340,14 @@ def test_the_key_follows_the_sources_compiled_into_it(changed, tmp_path):
     assert k0 == aot.source_key() and len(k0) == 24
     compiled_in = changed in aot.SOURCES
     assert (k0 != k1) == compiled_in
-    stamped = ("observer/kernel.py", "runtime/plausibility.py", "bus/sequence.py", "bus/codec.py")
+    stamped = (
+        "observer/loops.py",
+        "observer/layout.py",
+        "observer/jit.py",
+        "runtime/plausibility.py",
+        "bus/sequence.py",
+        "bus/codec.py",
+    )
     assert (d0 != d1) == (changed in stamped)
 
 

@@ -38,8 +38,8 @@ from gateway.bus.sequence import SLOTS as SEQUENCE_SLOTS
 from gateway.bus.sequence import SequenceMonitor
 from gateway.bus.slots import Slot
 from gateway.config import Config
+from gateway.observer import Observer, ObserverState
 from gateway.observer.bridging import LossGain, loss_gain
-from gateway.observer.core import Observer, ObserverState
 from gateway.runtime import fastpath as _fastpath
 from gateway.runtime.health import Counters, HealthFrame, health_values, worth_logging
 from gateway.runtime.plausibility import SLOTS as SENSOR_SLOTS

@@ -25,7 +25,7 @@ import can
 from gateway.bus.codec import FrameCodec, NetworkCodec, Status
 from gateway.config import Config
 from gateway.errors import ConfigError
-from gateway.observer.core import Observer, ObserverFile
+from gateway.observer import Observer, ObserverFile
 from gateway.runtime import health as _health
 from gateway.runtime.corner import ACCEL_SIGNALS, DUTY_SIGNALS, FORCE_SIGNALS, Corner
 from gateway.runtime.health import (

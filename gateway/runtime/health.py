@@ -14,7 +14,7 @@ from gateway.bus.codec import COUNTER_MODULO, E2EStatus, FrameCodec, Status
 from gateway.config import BusConfig
 
 if TYPE_CHECKING:
-    from gateway.observer.core import Observer
+    from gateway.observer import Observer
     from gateway.runtime.corner import Corner
     from gateway.runtime.plausibility import SensorFault
 
