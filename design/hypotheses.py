@@ -32,18 +32,18 @@ import numpy as np
 import scipy.integrate
 import scipy.signal
 
-from gateway.model import NOUTPUTS, OFFSET_NAMES, SensorModel
+from gateway.model import NOUTPUTS, OFFSET_NAMES, SensorDynamics
 
 #: The sensors the default bank holds beside the ideal one, with the (ms, c0) grid of each
 #: (relative to nominal): first-order 300, 200 and 150 Hz, second-order 130 and 100 Hz.
 #: Every member with a model (all but the probe) is bridged over lost samples by its own
 #: switched Kalman gain on its own states (``gateway.observer.bridging``).
-HYPOTHESES: tuple[tuple[SensorModel, tuple[float, ...], tuple[float, ...]], ...] = (
-    (SensorModel(300.0, 1), (1.0,), (1.0,)),
-    (SensorModel(200.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
-    (SensorModel(150.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
-    (SensorModel(130.0, 2), (1.0,), (1.0,)),
-    (SensorModel(100.0, 2), (1.0,), (1.0,)),
+HYPOTHESES: tuple[tuple[SensorDynamics, tuple[float, ...], tuple[float, ...]], ...] = (
+    (SensorDynamics(300.0, 1), (1.0,), (1.0,)),
+    (SensorDynamics(200.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
+    (SensorDynamics(150.0, 1), (0.72, 1.0, 1.3, 1.5), (0.8, 1.0)),
+    (SensorDynamics(130.0, 2), (1.0,), (1.0,)),
+    (SensorDynamics(100.0, 2), (1.0,), (1.0,)),
 )
 PROBE_ORDER = 7  #: the difference the probe takes of the sprung measurement
 PROBE_LEAK = 0.9  #: … through (1 − λ z⁻¹)^order, λ < 1
@@ -161,7 +161,7 @@ def probe_states(order: int = PROBE_ORDER) -> int:
 
 def calibrate(
     probe: dict[str, np.ndarray],
-    sensors: list[SensorModel],
+    sensors: list[SensorDynamics],
     noise_rms_mps2: float,
     road_class: str,
     speed_mps: float,
@@ -174,8 +174,7 @@ def calibrate(
     import dataclasses
 
     from gateway.sim.plant import simulate
-    from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario
-    from gateway.sim.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorEffects
 
     F, G, B, M, C = probe["F"], probe["G"], probe["B_phi"][:, 0], probe["M"], probe["C"]
     Gam, Si = probe["Gamma"][0], np.linalg.inv(probe["S"])
@@ -193,7 +192,7 @@ def calibrate(
         sim = simulate(
             dataclasses.replace(
                 base,
-                sensors=Sensors(cutoff_hz=(cut, cut), order=(sensor.order, sensor.order)),
+                sensors=SensorEffects(cutoff_hz=(cut, cut), order=(sensor.order, sensor.order)),
             )
         )
         xp = np.zeros(F.shape[0])
@@ -210,7 +209,7 @@ def calibrate(
 
 
 def noise_floor(
-    sensor: SensorModel, rate_hz: float, order: int = PROBE_ORDER, leak: float = PROBE_LEAK
+    sensor: SensorDynamics, rate_hz: float, order: int = PROBE_ORDER, leak: float = PROBE_LEAK
 ) -> float:
     """ρ: the power of the ``order``-th difference of white noise (flat over 0 … fs/2) after the
     sensor's low-pass, relative to that without it."""

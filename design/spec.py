@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gateway.errors import DesignError, ParameterError
-from gateway.model import EstimationModel, Parameters, QuarterCar, SensorModel, estimation_model
+from gateway.model import EstimationModel, Parameters, QuarterCar, SensorDynamics, estimation_model
 from gateway.observer.core import BANK_DEFAULTS
 from gateway.sim.scenarios import ISO8608_GD0, ISO8608_N0
 from gateway.util.fsutil import check_input_file, read_toml
@@ -30,7 +30,7 @@ ADAPT_C0 = (0.8, 0.9, 1.0, 1.1, 1.2)
 #: designs assuming 300 Hz and none differ by < 3 % on every shipped scenario), so any lag
 #: assumed is paid for on every sensor without it: an assumed 800 Hz low-pass brings a
 #: 150 Hz sensor from 0.028 to 0.023 but costs ×4 on ideal ones (README, accuracy).
-DEFAULT_SENSOR = SensorModel()
+DEFAULT_SENSOR = SensorDynamics()
 #: How the runtime picks a member of the adaptation bank (``adaptation`` in the observer
 #: file): switch to the member of lowest averaged NIS when it is below ``switch_ratio`` of
 #: the running one's. On the shipped scenarios Table 2 parameter errors bring the best
@@ -60,7 +60,7 @@ class DesignSpec:
     #: offset (0: no offset states)
     #: The sensor the design assumes (default ideal, see ``DEFAULT_SENSOR``); a user who
     #: knows the sensor says so and gains (150 Hz told: about half the error).
-    sensor: SensorModel = field(default_factory=lambda: DEFAULT_SENSOR)
+    sensor: SensorDynamics = field(default_factory=lambda: DEFAULT_SENSOR)
     #: Online adaptation: relative values of ms and of c0 (× Table 1) over which a bank of
     #: certified gains is designed; () for either: no adaptation of it (both (): off).
     adapt_ms: tuple[float, ...] = ()
@@ -250,7 +250,7 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
             raise DesignError(f"{path}: [sensor] order = {order!r}: expected a whole number")
     try:
         if "sensor" in data:
-            kw["sensor"] = SensorModel.from_mapping(data["sensor"], source=f"{path}: [sensor]")
+            kw["sensor"] = SensorDynamics.from_mapping(data["sensor"], source=f"{path}: [sensor]")
         if "parameters" in data:
             kw["parameters"] = Parameters.from_mapping(
                 data["parameters"], source=f"{path}: [parameters]"

@@ -34,7 +34,7 @@ from design.paper import PUBLISHED_GAMMA, PUBLISHED_L, published_observer
 from design.spec import DesignSpec
 from gateway import __version__
 from gateway.errors import DesignError
-from gateway.model import STATE_NAMES, Parameters, QuarterCar, SensorModel
+from gateway.model import STATE_NAMES, Parameters, QuarterCar, SensorDynamics
 from gateway.observer.core import (
     BANK_DEFAULTS,
     ObserverFile,
@@ -139,7 +139,7 @@ def _sensor_bank(
     radius and the smallest LMI margin of the new members, and a report line for each."""
     if not spec.sensor.ideal:
         raise DesignError("sensor hypotheses need the ideal sensor as the design's own")
-    hyp: list[tuple[SensorModel, tuple[float, ...], tuple[float, ...]]] = [
+    hyp: list[tuple[SensorDynamics, tuple[float, ...], tuple[float, ...]]] = [
         (spec.sensor, (), ()),
         *hypotheses.HYPOTHESES,
     ]
@@ -198,7 +198,7 @@ def _sensor_bank(
     return worst, margin, lines
 
 
-def _sensor_text(sensor: SensorModel) -> str:
+def _sensor_text(sensor: SensorDynamics) -> str:
     """``second-order 100 Hz`` (``+ 1 ms delay``)."""
     order = {1: "first", 2: "second", 3: "third", 4: "fourth"}[sensor.order]
     text = "ideal" if sensor.cutoff_hz is None else f"{order}-order {sensor.cutoff_hz:g} Hz"
@@ -315,7 +315,7 @@ def _design_one(spec: DesignSpec) -> DesignResult:
         design=spec.to_dict(),
         description=f"damper-gateway {__version__} design --method {spec.method}",
         state_names=state_names,
-        sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel()),
+        sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorDynamics()),
     )
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
 

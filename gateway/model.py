@@ -223,12 +223,12 @@ class EstimationModel:
 
 
 @dataclass(frozen=True)
-class SensorModel:
+class SensorDynamics:
     """What the accelerometers do to the true accelerations, the same on both axes.
 
     ``cutoff_hz`` (None: no low-pass) with ``order``: an analog Butterworth low-pass;
     ``delay_s``: a transport delay, modelled by its first-order Padé all-pass
-    ``(1 − s·d/2)/(1 + s·d/2)``. The ideal sensor is ``SensorModel()``.
+    ``(1 − s·d/2)/(1 + s·d/2)``. The ideal sensor is ``SensorDynamics()``.
     """
 
     cutoff_hz: float | None = None
@@ -259,7 +259,7 @@ class SensorModel:
     @classmethod
     def from_mapping(
         cls, values: Mapping[str, Any] | None, *, source: str = "sensor"
-    ) -> SensorModel:
+    ) -> SensorDynamics:
         values = dict(values or {})
         unknown = sorted(set(values) - {"cutoff_hz", "order", "delay_s"})
         if unknown:
@@ -310,7 +310,7 @@ def estimation_model(
     body_force_bandwidth: float | None = None,
     *,
     offsets: bool = False,
-    sensor: SensorModel | None = None,
+    sensor: SensorDynamics | None = None,
 ) -> EstimationModel:
     """The quarter car with road velocity and ER-force error inputs, optionally extended by
 

@@ -206,11 +206,11 @@ def _sensor_of(observer_file, obs):
 def test_the_shipped_bank_tells_the_sensor_low_pass_from_its_noise_floor(
     shipped, cutoff, order, expected
 ):
-    from gateway.sim.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=4.0),
-        sensors=Sensors(cutoff_hz=(cutoff, cutoff), order=(order,) * 2),
+        sensors=SensorEffects(cutoff_hz=(cutoff, cutoff), order=(order,) * 2),
     )
     sim = simulate(sc)
     obs = Observer(shipped)
@@ -287,12 +287,12 @@ def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shippe
     (×10⁴ its loss-free error), stays within the goal and every member bounded; after 3 s
     of 30 % loss the designed gains take over again once P ⪯ 1.5 P̄ (1.5 s later: the
     slow direction of equal velocity and offset errors)."""
-    from gateway.sim.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=5.0),
         road=Iso8608Road("D", 20.0, 0.2, seed=21),
-        sensors=Sensors(cutoff_hz=(100.0, 100.0), order=(2, 2)),
+        sensors=SensorEffects(cutoff_hz=(100.0, 100.0), order=(2, 2)),
     )
     sim = simulate(sc)
     rng = np.random.default_rng(5)
@@ -361,12 +361,12 @@ def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_se
     """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
     times the noise floor); left out of its average, the probe reads the same level as
     without loss and the bank finds the second-order 100 Hz sensor."""
-    from gateway.sim.scenarios import SensorModel as Sensors
+    from gateway.sim.scenarios import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=3.0),
         road=Iso8608Road("D", 20.0, 0.2, seed=21),
-        sensors=Sensors(cutoff_hz=(100.0, 100.0), order=(2, 2)),
+        sensors=SensorEffects(cutoff_hz=(100.0, 100.0), order=(2, 2)),
     )
     sim = simulate(sc)
     levels = []

@@ -16,7 +16,7 @@ import pytest
 
 from gateway.observer.core import Observer, ObserverFile
 from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorModel
+from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorEffects
 from gateway.util.metrics import nrmse
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "delay_statistic.py"
@@ -33,7 +33,7 @@ def scenario(sensor_ms: float = 0.0, *, duty: str = "switching") -> Scenario:
         seed=7,
         road=Iso8608Road("D", 20.0, 0.2, 7),
         duty=DutySchedule(duty, value=0.3, mean_dwell_s=0.25, seed=7),
-        sensors=SensorModel(delay_s=(sensor_ms * 1e-3, sensor_ms * 1e-3)),
+        sensors=SensorEffects(delay_s=(sensor_ms * 1e-3, sensor_ms * 1e-3)),
     )
 
 

@@ -9,7 +9,7 @@ from design.paper import PUBLISHED_L
 from design.spec import DesignSpec
 from design.synthesize import design
 from gateway.errors import DesignError
-from gateway.model import QuarterCar, SensorModel, estimation_model
+from gateway.model import QuarterCar, SensorDynamics, estimation_model
 
 
 def test_default_design_is_verified():
@@ -22,7 +22,7 @@ def test_default_design_is_verified():
 
 
 def test_h2_lmi_recovers_the_kalman_filter_when_there_is_no_nonlinearity():
-    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorModel())
+    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorDynamics())
     est = estimation_model(QuarterCar())
     plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
     fd = lmi.synthesize_filter(plant, objective="h2", u_max=0.0, radius=0.9999999, backoff=1e-4)
@@ -33,7 +33,7 @@ def test_h2_lmi_recovers_the_kalman_filter_when_there_is_no_nonlinearity():
 
 
 def test_verification_refuses_a_wrong_solution():
-    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorModel())
+    spec = DesignSpec(body_force_rms=0.0, offset_drift=0.0, sensor=SensorDynamics())
     plant = lmi.DiscretePlant.build(
         estimation_model(QuarterCar()), spec.dt, spec.input_psd(), spec.noise_rms_mps2
     )
@@ -76,8 +76,8 @@ def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     from gateway.sim.scenarios import load_scenario
     from gateway.util.metrics import nrmse
 
-    told = design(DesignSpec(sensor=SensorModel(cutoff_hz=150.0))).observer
-    assert told.sensor == SensorModel(cutoff_hz=150.0)
+    told = design(DesignSpec(sensor=SensorDynamics(cutoff_hz=150.0))).observer
+    assert told.sensor == SensorDynamics(cutoff_hz=150.0)
     assert told.to_dict()["sensor"]["cutoff_hz"] == 150.0
     assert sum(n.startswith("sensor_") for n in told.state_names) == 2
     sim = simulate(load_scenario("iso-c-lowpass-150").with_overrides(duration_s=3.0))
@@ -114,7 +114,7 @@ def test_design_toml_holds_the_sensor_and_the_adaptation(tmp_path):
         "[parameters]\nms = 2.5\n",
     )
     spec = spec_from_toml(f)
-    assert spec.sensor == SensorModel(cutoff_hz=400.0, order=2)
+    assert spec.sensor == SensorDynamics(cutoff_hz=400.0, order=2)
     assert spec.adapt_ms == (1.0, 1.3) and spec.adapt_c0 == (1.0,)
     assert spec.selection["switch_ratio"] == 0.1 and spec.selection["settle_s"] == 2.0
     assert spec.decay_rate == 0.5 and spec.noise_rms_mps2 == (0.04, 0.06)
@@ -133,7 +133,7 @@ def test_design_cli_writes_what_the_toml_asks_for(tmp_path, capsys):
     out = tmp_path / "o.json"
     assert main(["design", "--spec", str(f), "--decay-rate", "0.5", "--out", str(out)]) == 0
     ob = ObserverFile.load(out)
-    assert ob.sensor == SensorModel(cutoff_hz=300.0)
+    assert ob.sensor == SensorDynamics(cutoff_hz=300.0)
     assert ob.adaptation["switch_ratio"] == 0.15 and len(ob.members) == 2
     assert [p.ms for p, _ in ob.members] == pytest.approx([2.27, 1.3 * 2.27])
     assert ob.design["decay_rate"] == 0.5 and ob.design["adapt_ms"] == [1.0, 1.3]

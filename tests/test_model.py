@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 
 from gateway.errors import ParameterError
-from gateway.model import OFFSET_NAMES, Parameters, QuarterCar, SensorModel, estimation_model
+from gateway.model import OFFSET_NAMES, Parameters, QuarterCar, SensorDynamics, estimation_model
 
 
 def test_matrices_match_hand_computed_values():
@@ -87,7 +87,11 @@ def _observable(A: np.ndarray, C: np.ndarray) -> bool:
 
 @pytest.mark.parametrize(
     "sensor",
-    [None, SensorModel(cutoff_hz=150.0), SensorModel(cutoff_hz=100.0, order=2, delay_s=0.002)],
+    [
+        None,
+        SensorDynamics(cutoff_hz=150.0),
+        SensorDynamics(cutoff_hz=100.0, order=2, delay_s=0.002),
+    ],
 )
 def test_offsets_are_observable_with_the_body_force_present(sensor):
     est = estimation_model(QuarterCar(), 30.0, offsets=True, sensor=sensor)
@@ -105,22 +109,22 @@ def test_sensor_model_has_unit_dc_gain_and_its_cutoff():
     import scipy.signal
 
     for order in (1, 2, 3):
-        Af, Bf, Cf, Df = SensorModel(cutoff_hz=100.0, order=order).state_space()
+        Af, Bf, Cf, Df = SensorDynamics(cutoff_hz=100.0, order=order).state_space()
         _, h = scipy.signal.freqresp(
             scipy.signal.StateSpace(Af, Bf, Cf, Df), [1e-3, 2 * math.pi * 100]
         )
         assert abs(h[0]) == pytest.approx(1.0, abs=1e-9)
         assert abs(h[1]) == pytest.approx(2**-0.5, rel=1e-6)  # −3 dB at the cut-off
-    assert SensorModel().ideal and SensorModel().state_space()[0].shape == (0, 0)
+    assert SensorDynamics().ideal and SensorDynamics().state_space()[0].shape == (0, 0)
 
 
 def test_sensor_states_filter_the_true_accelerations():
     q = QuarterCar()
-    est = estimation_model(q, sensor=SensorModel(cutoff_hz=200.0))
+    est = estimation_model(q, sensor=SensorDynamics(cutoff_hz=200.0))
     assert est.nstates == 7
     x = np.array([2e-3, 0.1, -1e-4, -0.2, 3.0, 0.0, 0.0])
     # at rest the sensor states equal the true accelerations: measured y = C x
-    Af, Bf, _, _ = SensorModel(cutoff_hz=200.0).state_space()
+    Af, Bf, _, _ = SensorDynamics(cutoff_hz=200.0).state_space()
     s = -np.linalg.solve(Af, Bf) * q.accelerations(x[:5])
     x[5:] = s[0]
     np.testing.assert_allclose(est.C @ x, q.accelerations(x[:5]), rtol=1e-12)
@@ -132,7 +136,7 @@ def test_sensor_states_filter_the_true_accelerations():
 )
 def test_sensor_model_rejects_bad_values(kwargs, fragment):
     with pytest.raises(ParameterError, match=fragment):
-        SensorModel(**kwargs)
+        SensorDynamics(**kwargs)
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 4])
@@ -146,7 +150,7 @@ def test_the_sensor_realization_is_scipy_signals(order, cutoff_hz, delay_s):
         z, p, k = scipy.signal.butter(order, 2 * np.pi * cutoff_hz, analog=True, output="zpk")
     if delay_s > 0:
         z, p, k = np.append(z, 2.0 / delay_s), np.append(p, -2.0 / delay_s), -k
-    mine = SensorModel(cutoff_hz, order, delay_s).state_space()
+    mine = SensorDynamics(cutoff_hz, order, delay_s).state_space()
     if len(p) == 0:
         assert mine[0].shape == (0, 0) and mine[3][0, 0] == k
         return

@@ -19,7 +19,7 @@ from gateway.sim.scenarios import (
     DutySchedule,
     Iso8608Road,
     Scenario,
-    SensorModel,
+    SensorEffects,
     load_scenario,
     scenario_from_mapping,
     shipped_scenarios,
@@ -44,7 +44,7 @@ def base(**changes) -> Scenario:
 # ----------------------------------------------------------------------------- sensors
 def test_constant_offset_shifts_each_axis_by_exactly_that():
     ideal = simulate(base(noise_rms_mps2=0.05))
-    off = simulate(base(noise_rms_mps2=0.05, sensors=SensorModel(offset_mps2=(0.15, -0.10))))
+    off = simulate(base(noise_rms_mps2=0.05, sensors=SensorEffects(offset_mps2=(0.15, -0.10))))
     np.testing.assert_allclose(
         off.accel - ideal.accel, np.tile([0.15, -0.10], (len(off.accel), 1)), rtol=0, atol=1e-12
     )
@@ -54,7 +54,7 @@ def test_constant_offset_shifts_each_axis_by_exactly_that():
 def test_drift_adds_its_random_walk_to_the_measurements_and_nothing_else():
     from gateway.sim.plant import excitation
 
-    sc = base(noise_rms_mps2=0.05, sensors=SensorModel(drift_mps2_per_sqrt_s=(0.01, 0.02)))
+    sc = base(noise_rms_mps2=0.05, sensors=SensorEffects(drift_mps2_per_sqrt_s=(0.01, 0.02)))
     ideal = simulate(base(noise_rms_mps2=0.05))
     drifting = simulate(sc)
     np.testing.assert_allclose(
@@ -86,7 +86,7 @@ def test_low_pass_is_minus_3_db_at_its_cutoff_and_steeper_with_order(order, cuto
 @pytest.mark.parametrize("delay_ms", [1.0, 3.0])
 def test_sensor_delay_shifts_the_measurements_by_that_many_samples(delay_ms):
     ideal = simulate(base())
-    late = simulate(base(sensors=SensorModel(delay_s=(delay_ms * 1e-3, delay_ms * 1e-3))))
+    late = simulate(base(sensors=SensorEffects(delay_s=(delay_ms * 1e-3, delay_ms * 1e-3))))
     d = int(delay_ms)  # at 1 kHz
     np.testing.assert_allclose(late.accel[d:], ideal.accel[:-d], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(late.accel[:d], np.zeros((d, 2)))  # the plant at rest before
@@ -97,7 +97,7 @@ def test_a_delay_between_samples_reads_the_signal_between_samples():
     # instants half-way between the 1 kHz ones
     const = DutySchedule("constant", value=0.4)
     fast = simulate(base(duty=const, sample_rate_hz=2000.0))
-    late = simulate(base(duty=const, sensors=SensorModel(delay_s=(0.5e-3, 0.0))))
+    late = simulate(base(duty=const, sensors=SensorEffects(delay_s=(0.5e-3, 0.0))))
     np.testing.assert_allclose(late.accel[1:, 0], fast.accel[1:-1:2, 0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(late.accel[:, 1], fast.accel[::2, 1], rtol=0, atol=1e-9)
 
@@ -107,7 +107,7 @@ def test_drift_is_a_random_walk_of_the_asked_intensity():
     sc = base(
         duration_s=20.0,
         road=Iso8608Road("A", 20.0, 0.2, 1),
-        sensors=SensorModel(drift_mps2_per_sqrt_s=(sigma, sigma)),
+        sensors=SensorEffects(drift_mps2_per_sqrt_s=(sigma, sigma)),
     )
     from gateway.sim.plant import excitation
 
@@ -313,7 +313,7 @@ def test_the_plant_streams_what_simulate_returns():
     sc = base(
         duration_s=0.3,
         noise_rms_mps2=0.05,
-        sensors=SensorModel(
+        sensors=SensorEffects(
             offset_mps2=(0.1, 0.0),
             cutoff_hz=(150.0, 150.0),
             delay_s=(0.001, 0.0),
@@ -384,7 +384,7 @@ def test_a_low_pass_band_limits_the_sensor_noise_too():
     sc = base(
         duration_s=30.0,
         noise_rms_mps2=0.05,
-        sensors=SensorModel(cutoff_hz=(150.0, None), order=(1, 1)),
+        sensors=SensorEffects(cutoff_hz=(150.0, None), order=(1, 1)),
     )
     noise = excitation(sc).noise
     # white over 0 … 500 Hz through 1/(1 + (f/fc)²): rms² = σ²·fc·atan(500/fc)/500

@@ -13,7 +13,7 @@ from pathlib import Path
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
 from gateway.errors import DesignError, ParameterError
-from gateway.model import Parameters, SensorModel
+from gateway.model import Parameters, SensorDynamics
 from gateway.util.fsutil import check_input_file, check_output_path
 
 
@@ -237,7 +237,7 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
     ):
         cutoff = s.cutoff_hz if args.sensor_cutoff_hz is None else args.sensor_cutoff_hz
         try:
-            kw["sensor"] = SensorModel(
+            kw["sensor"] = SensorDynamics(
                 None if cutoff == "none" else cutoff,
                 s.order if args.sensor_order is None else args.sensor_order,
                 s.delay_s if args.sensor_delay_ms is None else args.sensor_delay_ms * 1e-3,

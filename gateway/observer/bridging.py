@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from gateway.model import QuarterCar, SensorModel, estimation_model
+from gateway.model import QuarterCar, SensorDynamics, estimation_model
 from gateway.observer.core import BANK_DEFAULTS
 
 #: back to the designed gain once P ⪯ RETURN_FACTOR · P̄ (every member): the bound on the
@@ -489,7 +489,7 @@ def _member_sensors(observer: Any) -> list[Any]:
     bank = getattr(observer, "_bank", None)
     if bank is None or "sensors" not in f.adaptation:
         return [getattr(f, "sensor", None)] * len(observer.members)
-    models = [SensorModel.from_mapping(s) for s in f.adaptation["sensors"]]
+    models = [SensorDynamics.from_mapping(s) for s in f.adaptation["sensors"]]
     return [None if i < 0 else models[i] for i in bank.member_sensor]
 
 

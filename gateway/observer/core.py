@@ -51,7 +51,7 @@ from gateway.model import (
     EstimationModel,
     Parameters,
     QuarterCar,
-    SensorModel,
+    SensorDynamics,
     zoh,
 )
 from gateway.observer import asymmetry as _asymmetry
@@ -251,7 +251,7 @@ class ObserverFile:
     description: str = ""
     state_names: tuple[str, ...] = STATE_NAMES
     x0: np.ndarray | None = None
-    sensor: SensorModel = field(default_factory=SensorModel)  #: the sensor designed for
+    sensor: SensorDynamics = field(default_factory=SensorDynamics)  #: the sensor designed for
     adaptation: dict[str, Any] = field(default_factory=lambda: {"mode": "off"})
     #: mode "bank": the certified gains over the parameter grid, (parameters, matrices) each
     members: list[tuple[Parameters, dict[str, np.ndarray]]] = field(default_factory=list)
@@ -380,7 +380,7 @@ class ObserverFile:
                 raise ObserverFileError(
                     f"{source}: x0: expected {len(names)} values, found {x0.size}"
                 )
-            sensor = SensorModel.from_mapping(data.get("sensor"), source=f"{source}: sensor")
+            sensor = SensorDynamics.from_mapping(data.get("sensor"), source=f"{source}: sensor")
             adaptation = dict(data.get("adaptation") or {"mode": "off"})
             members = _read_members(adaptation, len(names), shapes, source, rate)
             _asymmetry.settings_of(adaptation, source)

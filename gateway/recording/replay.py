@@ -157,18 +157,18 @@ def rerun(
             arrival_check=not lockstep,
         )
         if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
-            for loop in gw.corners.values():
-                rate = loop.observer.file.sample_rate_hz
-                loop.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
+            for corner in gw.corners.values():
+                rate = corner.observer.file.sample_rate_hz
+                corner.max_bridge = max(1, round(float(recorded_config["stale_after_s"]) * rate))
         # a duty-cycle frame after the run's silence started a new sequence: the same here
         silence = recorded_config.get("duty_timeout_s", Config().duty_timeout_s)
-        for loop in gw.corners.values():
-            loop.duty_silence_s = float(silence) if silence_reset else 1e9
+        for corner in gw.corners.values():
+            corner.duty_silence_s = float(silence) if silence_reset else 1e9
         return gw
 
     gw = fresh_gateway(observer, codec)
-    force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
-    loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
+    force_ids = {corner.force.frame_id: corner.force for corner in gw.corners.values()}
+    corner_by_id = {corner.force.frame_id: corner for corner in gw.corners.values()}
     recorded: deque[Frame] = deque()
     produced: deque[can.Message] = deque()
     r = ReplayResult(0, 0, 0.0, -1, 0.0)
@@ -195,8 +195,8 @@ def rerun(
                 if session_codec:
                     codec = f.codec()
             gw = fresh_gateway(observer, codec)
-            force_ids = {loop.force.frame_id: loop.force for loop in gw.corners.values()}
-            loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
+            force_ids = {corner.force.frame_id: corner.force for corner in gw.corners.values()}
+            corner_by_id = {corner.force.frame_id: corner for corner in gw.corners.values()}
             r.restarts += 1
             continue
         if type(f) is not Frame:
@@ -216,8 +216,8 @@ def rerun(
             if fc.decode(f.data)["Status"] != Status.STALE:
                 recorded.append(f)
             else:  # the run's timer sent a STALE frame here: it took a counter value
-                loop = loops[f.id]
-                loop.force_counter = (loop.force_counter + 1) % COUNTER_MODULO
+                corner = corner_by_id[f.id]
+                corner.force_counter = (corner.force_counter + 1) % COUNTER_MODULO
                 r.stale_frames += 1
         elif f.direction == "rx":  # the receive timestamp the loop saw, whatever the log time
             now = f.t if f.wall_t is None else f.wall_t

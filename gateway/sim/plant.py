@@ -33,7 +33,7 @@ import numpy as np
 import scipy.signal
 
 from gateway.model import QuarterCar
-from gateway.sim.scenarios import DamperModel, Scenario, SensorModel
+from gateway.sim.scenarios import DamperModel, Scenario, SensorEffects
 
 
 class PlantStepper:
@@ -272,7 +272,7 @@ class Plant:
         self.model = QuarterCar(scenario.parameters)
         self.ex = ex = excitation(scenario)
         self.stepper = PlantStepper(self.model, damper=scenario.damper)
-        sens: SensorModel = scenario.sensors
+        sens: SensorEffects = scenario.sensors
         self.axes = [
             SensorAxis(sens.cutoff_hz[i], sens.order[i], sens.delay_s[i], ex.h) for i in range(2)
         ]

@@ -333,7 +333,7 @@ Pair = tuple[float, float]
 
 
 @dataclass(frozen=True)
-class SensorModel:
+class SensorEffects:
     """The two accelerometers as they are: ``y = LP(z̈)(t − d) + b + β + n`` per axis
     (sprung, unsprung). ``cutoff_hz`` None is an ideal (infinite-bandwidth) sensor."""
 
@@ -345,7 +345,7 @@ class SensorModel:
 
     @property
     def ideal(self) -> bool:
-        return self == SensorModel()
+        return self == SensorEffects()
 
 
 @dataclass(frozen=True)
@@ -442,7 +442,7 @@ class VehicleModel:
     spread: str = "draw"
     spread_seed: int = 0
     parameters: Mapping[str, Parameters] = field(default_factory=dict)  #: per corner
-    sensors: Mapping[str, SensorModel] = field(default_factory=dict)  #: per corner
+    sensors: Mapping[str, SensorEffects] = field(default_factory=dict)  #: per corner
 
     @property
     def speed(self) -> SpeedProfile:
@@ -494,7 +494,7 @@ class Scenario:
     road: Road = field(default_factory=SineRoad)
     duty: DutySchedule = field(default_factory=DutySchedule)
     parameters: Parameters = field(default_factory=Parameters)
-    sensors: SensorModel = field(default_factory=SensorModel)
+    sensors: SensorEffects = field(default_factory=SensorEffects)
     actuator_delay_s: float = 0.0
     damper: DamperModel = field(default_factory=DamperModel)
     plant: str = ""  #: how [plant] chose the parameters ("vertex ++-…", …)
@@ -774,7 +774,7 @@ def _pair(source: str, key: str, value: Any, **limits: Any) -> Pair:
     return (v, v)
 
 
-def _sensors(source: str, t: Mapping[str, Any], table: str = "sensors") -> SensorModel:
+def _sensors(source: str, t: Mapping[str, Any], table: str = "sensors") -> SensorEffects:
     try:
         return _sensors_in(source, t)
     except ConfigError as err:
@@ -783,7 +783,7 @@ def _sensors(source: str, t: Mapping[str, Any], table: str = "sensors") -> Senso
         raise ConfigError(str(err).replace("sensors.", f"{table}.")) from None
 
 
-def _sensors_in(source: str, t: Mapping[str, Any]) -> SensorModel:
+def _sensors_in(source: str, t: Mapping[str, Any]) -> SensorEffects:
     _check_keys(source, "sensors.", t, _SENSOR_KEYS)
     cut = t.get("cutoff_hz")
     cutoff: tuple[float | None, float | None] = (None, None)
@@ -795,7 +795,7 @@ def _sensors_in(source: str, t: Mapping[str, Any]) -> SensorModel:
     if "order" in t and cut is None:
         raise ConfigError(f"{source}: sensors.order without sensors.cutoff_hz")
     delay = _pair(source, "sensors.delay_ms", t.get("delay_ms", 0.0), lo=0, hi=MAX_DELAY_MS)
-    return SensorModel(
+    return SensorEffects(
         offset_mps2=_pair(source, "sensors.offset_mps2", t.get("offset_mps2", 0.0)),
         drift_mps2_per_sqrt_s=_pair(
             source, "sensors.drift_mps2_per_sqrt_s", t.get("drift_mps2_per_sqrt_s", 0.0), lo=0
