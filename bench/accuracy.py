@@ -36,8 +36,7 @@ import numpy as np
 
 from design.paper import published_observer
 from gateway.observer.core import Observer, ObserverFile
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import load_scenario, shipped_scenarios
+from gateway.sim import Simulation, load_scenario, shipped_scenarios, simulate
 from gateway.util.metrics import nrmse
 
 PAPER_BEST = 0.0234  #: the paper's best simulated figure (Table 3, sinusoidal bumps)

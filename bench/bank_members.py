@@ -51,8 +51,7 @@ from design.paper import published_observer
 from gateway.errors import DamperGatewayError
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.csvio import ACCEL_RANGE_MPS2
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import Scenario, load_scenario, scenario_from_mapping
+from gateway.sim import Scenario, Simulation, load_scenario, scenario_from_mapping, simulate
 from gateway.util.metrics import nrmse
 
 DEFAULT_KINDS = ("combo-damper", "combo-all")

@@ -69,8 +69,7 @@ from gateway.config import BusConfig, Config
 from gateway.observer.core import ObserverFile
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 
 CORNERS = ("FL", "FR", "RL", "RR")
 RATE_HZ = 1000.0

@@ -34,8 +34,7 @@ from design.synthesize import design
 from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
 from gateway.observer.core import Observer, ObserverFile, _canonical
 from gateway.observer.kernel import KernelUnavailableError
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 from gateway.util.metrics import nrmse
 
 VARIANTS: dict[str, dict[str, Any]] = {

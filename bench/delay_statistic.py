@@ -47,8 +47,7 @@ import numpy as np
 
 from gateway.model import QuarterCar
 from gateway.observer.core import Observer, ObserverFile
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import Scenario, load_scenario
+from gateway.sim import Scenario, Simulation, load_scenario, simulate
 from gateway.util.metrics import nrmse
 from gateway.util.progress import progress
 

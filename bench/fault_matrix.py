@@ -40,9 +40,7 @@ import numpy as np
 from gateway.bus.codec import COUNTER_MODULO, FrameCodec, NetworkCodec, Status, crc8_0x1d
 from gateway.config import Config
 from gateway.runtime.daemon import Gateway
-from gateway.sim.faults import frame_stream
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import Simulation, frame_stream, load_scenario, simulate
 
 CORNER = "RL"
 A = 1.0  #: the faults start here

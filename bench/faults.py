@@ -45,9 +45,15 @@ from gateway.config import Config
 from gateway.observer.bridging import LossGain
 from gateway.observer.core import ObserverFile
 from gateway.runtime.daemon import Gateway
-from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import (
+    Fault,
+    FaultInjector,
+    FaultPlan,
+    Simulation,
+    frame_stream,
+    load_scenario,
+    simulate,
+)
 from gateway.util.progress import progress
 
 CORNER = "RL"

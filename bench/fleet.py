@@ -43,8 +43,7 @@ from gateway.offline.fleet import (  # noqa: E402
     review_serial,
     to_csv,
 )
-from gateway.sim.loopback import run_lockstep  # noqa: E402
-from gateway.sim.scenarios import load_scenario  # noqa: E402
+from gateway.sim import load_scenario, run_lockstep  # noqa: E402
 
 RUNS = (
     ("iso-c", 1),

@@ -35,7 +35,7 @@ acceleration) cannot be measured by the sensor; it is drawn again (road, speed a
 ``attempt`` 1, 2, …) and the rejected draws are counted in the report.
 
 Each scenario is written as TOML text and loaded back through
-:func:`gateway.sim.scenarios.scenario_from_mapping` (what is run is what the TOML says),
+:func:`gateway.sim.scenario_file.scenario_from_mapping` (what is run is what the TOML says),
 simulated with :func:`gateway.sim.plant.simulate` (the plant ``damper-gateway simulate`` runs),
 and its measurements are written as the documented ``estimate`` CSV (``time_s``,
 ``sprung_accel_mps2``, ``unsprung_accel_mps2``, ``duty_cycle``; 17 significant digits, so
@@ -79,8 +79,7 @@ from accuracy import PAPER_BEST, group, offset_error
 from design.paper import published_observer
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.csvio import ACCEL_RANGE_MPS2
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import Scenario, scenario_from_mapping
+from gateway.sim import Scenario, Simulation, scenario_from_mapping, simulate
 from gateway.util.metrics import nrmse
 from gateway.util.progress import progress
 

@@ -46,8 +46,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.observer.core import Observer, ObserverFile
 from gateway.runtime.daemon import Gateway
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 
 GOAL_MEDIAN, GOAL_P99 = 4.0, 3.0
 

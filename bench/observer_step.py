@@ -40,8 +40,7 @@ import numpy as np
 
 from gateway.observer import kernel
 from gateway.observer.core import Observer, ObserverFile
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 
 GOALS = {"ready_s": 2.0, "rss_mb": 120.0}
 

@@ -40,8 +40,7 @@ from observer_step import plain_numpy_step, single_gain
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
 from gateway.offline.estimate import StreamingEstimator
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 
 #: in-process figures: this thread's CPU time (the machine is shared: wall time would count
 #: the other processes' work too)

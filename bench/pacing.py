@@ -21,8 +21,7 @@ import numpy as np
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
-from gateway.sim.emulator import Emulator
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import Emulator, load_scenario
 
 
 def run(seconds: float, naive: bool) -> np.ndarray:

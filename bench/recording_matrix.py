@@ -43,8 +43,8 @@ MAKE = """
 import dataclasses, sys
 from pathlib import Path
 from gateway.config import Config, load_config
-from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import run_lockstep
+from gateway.sim import load_scenario
 kind, out, duration, seed = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 if kind == "fd":
     sc = load_scenario("vehicle-iso-c").with_overrides(duration_s=duration, seed=seed)

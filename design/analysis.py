@@ -36,13 +36,13 @@ import numpy as np
 from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.fleet import Engine, engine
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import (
+from gateway.sim import (
     TABLE2_ORDER,
     DamperModel,
     DutySchedule,
     Iso8608Road,
     Scenario,
+    simulate,
     table2_draw,
 )
 from gateway.util.fsutil import atomic_write_text

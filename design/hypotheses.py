@@ -173,8 +173,7 @@ def calibrate(
     little of the motion that leaks through the difference."""
     import dataclasses
 
-    from gateway.sim.plant import simulate
-    from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorEffects
+    from gateway.sim import DutySchedule, Iso8608Road, Scenario, SensorEffects, simulate
 
     F, G, B, M, C = probe["F"], probe["G"], probe["B_phi"][:, 0], probe["M"], probe["C"]
     Gam, Si = probe["Gamma"][0], np.linalg.inv(probe["S"])

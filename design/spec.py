@@ -13,7 +13,7 @@ from typing import Any
 from gateway.errors import DesignError, ParameterError
 from gateway.model import EstimationModel, Parameters, QuarterCar, SensorDynamics, estimation_model
 from gateway.observer.core import BANK_DEFAULTS
-from gateway.sim.scenarios import ISO8608_GD0, ISO8608_N0
+from gateway.sim import ISO8608_GD0, ISO8608_N0
 from gateway.util.fsutil import check_input_file, read_toml
 
 METHODS = ("h2", "hinf", "kalman", "paper", "published")

@@ -7,8 +7,8 @@ import functools
 import pytest
 
 from gateway.observer.core import ObserverFile
+from gateway.sim import DutySchedule, Iso8608Road, Scenario, SineRoad
 from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
 
 
 @functools.cache

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gateway.sim import DutySchedule, Iso8608Road, Scenario
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy.py"
 spec = importlib.util.spec_from_file_location("accuracy_bench", BENCH)

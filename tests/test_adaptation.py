@@ -22,8 +22,8 @@ from gateway.observer.core import (
     _Bank,
     stability_margin,
 )
+from gateway.sim import DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.util.metrics import nrmse
 
 NOMINAL = Parameters()
@@ -206,7 +206,7 @@ def _sensor_of(observer_file, obs):
 def test_the_shipped_bank_tells_the_sensor_low_pass_from_its_noise_floor(
     shipped, cutoff, order, expected
 ):
-    from gateway.sim.scenarios import SensorEffects
+    from gateway.sim import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=4.0),
@@ -287,7 +287,7 @@ def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shippe
     (×10⁴ its loss-free error), stays within the goal and every member bounded; after 3 s
     of 30 % loss the designed gains take over again once P ⪯ 1.5 P̄ (1.5 s later: the
     slow direction of equal velocity and offset errors)."""
-    from gateway.sim.scenarios import SensorEffects
+    from gateway.sim import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=5.0),
@@ -361,7 +361,7 @@ def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_se
     """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
     times the noise floor); left out of its average, the probe reads the same level as
     without loss and the bank finds the second-order 100 Hz sensor."""
-    from gateway.sim.scenarios import SensorEffects
+    from gateway.sim import SensorEffects
 
     sc = dataclasses.replace(
         _iso(NOMINAL, duration_s=3.0),
@@ -540,7 +540,7 @@ def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     ``switch_ratio_off_nominal`` the bank moves on, and the force error is less than half."""
     from pathlib import Path
 
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     bench = Path(__file__).resolve().parents[1] / "bench" / "data" / "heldout"
     sim = simulate(load_scenario(str(bench / "heldout-2041-draw-3.toml")))
@@ -570,7 +570,7 @@ def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shi
     case)."""
     from pathlib import Path
 
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     bench = Path(__file__).resolve().parents[1] / "bench" / "data" / "heldout"
     sc = load_scenario(str(bench / "heldout-2026-dahl-1.toml"))

@@ -119,7 +119,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
 
 def test_random_plants_run_under_the_scenario_effects(default_observer):
     from design.analysis import draw_nrmse, draw_scenario
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     base = load_scenario("iso-c-offset-sprung")
     p = default_observer.parameters.replace(ms=default_observer.parameters.ms * 1.1)

@@ -24,9 +24,9 @@ from gateway.observer.core import Observer, ObserverFile
 from gateway.observer.kernel import KernelUnavailableError
 from gateway.runtime import fastpath
 from gateway.runtime.daemon import Gateway
+from gateway.sim import load_scenario
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:

@@ -16,8 +16,8 @@ from gateway.errors import ObserverFileError
 from gateway.model import Parameters
 from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
 from gateway.observer.core import Observer, ObserverFile, _canonical
+from gateway.sim import DamperModel, DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import DamperModel, DutySchedule, FlatRoad, Iso8608Road, Scenario
 from gateway.util.metrics import nrmse
 
 P = Parameters()

@@ -14,10 +14,10 @@ from gateway.config import BusConfig, Config
 from gateway.observer.core import Observer
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
+from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
 from gateway.sim.loopback import run_lockstep
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 from gateway.util.metrics import nrmse
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from gateway.observer.core import Observer, ObserverFile
+from gateway.sim import DutySchedule, Iso8608Road, Scenario, SensorEffects
 from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorEffects
 from gateway.util.metrics import nrmse
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "delay_statistic.py"

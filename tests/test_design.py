@@ -72,8 +72,8 @@ def test_spec_rejects_bad_values():
 
 def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     from gateway.observer.core import Observer
+    from gateway.sim import load_scenario
     from gateway.sim.plant import simulate
-    from gateway.sim.scenarios import load_scenario
     from gateway.util.metrics import nrmse
 
     told = design(DesignSpec(sensor=SensorDynamics(cutoff_hz=150.0))).observer

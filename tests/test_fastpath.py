@@ -16,9 +16,9 @@ from gateway.observer import kernel
 from gateway.observer.kernel import KernelUnavailableError
 from gateway.runtime import fastpath
 from gateway.runtime.daemon import Gateway
+from gateway.sim import load_scenario
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 try:  # where the kernel compiles, the compiled path must build (its tests fail, not skip)
     kernel.compiled()

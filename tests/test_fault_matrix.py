@@ -23,10 +23,10 @@ from gateway.recording.reader import Frame, Recording, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.writer import McapRecorder, open_recorder
 from gateway.runtime.daemon import CLOCK_BACK_FRAMES, REOPEN_AFTER_S, Gateway, _recordable
+from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
 from gateway.sim.faults import frame_stream
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 e2e_p01 = pytest.importorskip("e2e.p01")
 

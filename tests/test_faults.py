@@ -14,6 +14,7 @@ from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
+from gateway.sim import load_scenario
 from gateway.sim.faults import (
     Fault,
     FaultInjector,
@@ -23,7 +24,6 @@ from gateway.sim.faults import (
     parse_fault_flag,
 )
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 A = 1.0  # fault start in the runs below
 
@@ -370,7 +370,7 @@ def test_a_fault_run_is_reproducible():
 
 
 def test_scenario_faults_table(tmp_path):
-    from gateway.sim.scenarios import load_scenario as load
+    from gateway.sim import load_scenario as load
 
     p = tmp_path / "s.toml"
     p.write_text(

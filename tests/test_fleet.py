@@ -31,8 +31,8 @@ from gateway.offline.fleet import (
 )
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import summarize
+from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
 
 distributed = pytest.importorskip("distributed", reason="needs the fleet extra (dask.distributed)")
 

@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gateway.observer.core import ObserverFile
-from gateway.sim.scenarios import scenario_from_mapping
+from gateway.sim import scenario_from_mapping
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "heldout.py"
 spec = importlib.util.spec_from_file_location("heldout_bench", BENCH)

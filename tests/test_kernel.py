@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 from gateway.observer import kernel
 from gateway.observer.core import Observer, ObserverFile
+from gateway.sim import load_scenario
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 numba = pytest.importorskip("numba", reason="the compiled kernel needs numba (extra 'fast')")
 

@@ -22,8 +22,8 @@ from gateway.config import BusConfig, Config  # noqa: E402
 from gateway.errors import DamperGatewayError  # noqa: E402
 from gateway.recording.live import Fanout, LiveView, parse_address, recorder_for  # noqa: E402
 from gateway.runtime.daemon import Gateway  # noqa: E402
+from gateway.sim import load_scenario  # noqa: E402
 from gateway.sim.emulator import Emulator  # noqa: E402
-from gateway.sim.scenarios import load_scenario  # noqa: E402
 
 #: the Foxglove WebSocket protocol's subprotocols: the SDK serves "foxglove.sdk.v1"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]

@@ -4,8 +4,7 @@ import numpy as np
 import scipy.signal
 
 from gateway.model import QuarterCar
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import (
+from gateway.sim import (
     ISO8608_GD0,
     DutySchedule,
     FlatRoad,
@@ -13,6 +12,7 @@ from gateway.sim.scenarios import (
     Scenario,
     SineRoad,
 )
+from gateway.sim.plant import simulate
 
 
 def test_rk4_converges_the_truth_is_not_the_error_source():

@@ -26,8 +26,8 @@ from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
 from gateway.runtime.recorder import Step
+from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +154,7 @@ def limited(*a, **k):
 w.subprocess.Popen = limited
 from gateway.sim.loopback import run_lockstep
 from gateway.config import Config
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario
 sc = dataclasses.replace(load_scenario("iso-c"), duration_s=3.0)
 run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir={str(tmp_path)!r}))
 print(len(run.force_n), run.gateway.corners["RL"].counters.accel, repr(run.gateway.recorder.failed))

@@ -22,8 +22,8 @@ from gateway.recording.reader import RecordingSource, Restart, read_recordings
 from gateway.recording.replay import rerun
 from gateway.recording.review import bus_force_nrmse, summarize
 from gateway.recording.writer import McapRecorder
+from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ from gateway.config import Config
 from gateway.recording.reader import read_recordings
 from gateway.recording.recover import recover
 from gateway.recording.writer import McapRecorder
+from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")

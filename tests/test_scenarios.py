@@ -12,8 +12,7 @@ from hypothesis import strategies as st
 from gateway.cli import main
 from gateway.errors import ConfigError
 from gateway.model import Parameters, QuarterCar
-from gateway.sim.plant import Plant, PlantStepper, SensorAxis, simulate
-from gateway.sim.scenarios import (
+from gateway.sim import (
     TABLE2_ORDER,
     DamperModel,
     DutySchedule,
@@ -27,6 +26,7 @@ from gateway.sim.scenarios import (
     table2_draw,
     table2_vertex,
 )
+from gateway.sim.plant import Plant, PlantStepper, SensorAxis, simulate
 
 
 def base(**changes) -> Scenario:

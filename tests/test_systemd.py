@@ -16,8 +16,8 @@ from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.runtime.daemon import Gateway
 from gateway.runtime.notify import Notifier
+from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
-from gateway.sim.scenarios import load_scenario
 
 UNITS = sorted(Path("systemd").glob("*.service"))
 analyze = pytest.mark.skipif(

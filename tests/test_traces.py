@@ -11,8 +11,8 @@ from gateway.cli import main
 from gateway.config import Config
 from gateway.recording.export import output_format, output_formats
 from gateway.recording.reader import RecordingError, RecordingSource, read_recordings
+from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
-from gateway.sim.scenarios import load_scenario
 
 ROUND_TRIP = [
     ".log",

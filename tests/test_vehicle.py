@@ -17,9 +17,7 @@ from gateway.config import Config
 from gateway.errors import ConfigError
 from gateway.model import UNCERTAINTY, Parameters
 from gateway.recording.review import bus_force_nrmse
-from gateway.sim.loopback import run_lockstep
-from gateway.sim.plant import Plant
-from gateway.sim.scenarios import (
+from gateway.sim import (
     TABLE2_ORDER,
     SpeedProfile,
     TrackRoad,
@@ -28,6 +26,8 @@ from gateway.sim.scenarios import (
     scenario_from_mapping,
     table2_box,
 )
+from gateway.sim.loopback import run_lockstep
+from gateway.sim.plant import Plant
 
 #: the single-corner envelope on ISO C over the Table 2 box, force NRMSE over the bus:
 #: 0.0239 at the shipped vertex ``iso-c-vertex-heavy`` (README), 0.028 for the heaviest of

@@ -115,13 +115,13 @@ dir = "{work / 'rec'}"
 
     from gateway.bus.codec import NetworkCodec
     from gateway.config import load_config
-    from gateway.sim.emulator import Emulator
+    from gateway.sim import Emulator
     from gateway.util.metrics import nrmse
     from gateway.observer.core import Observer, ObserverFile
-    from gateway.sim.plant import simulate
+    from gateway.sim import simulate
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import bus_force_nrmse, force_series
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     codec = NetworkCodec(DBC)
     cfg = load_config(config)
@@ -231,8 +231,8 @@ dir = "{work / 'rec'}"
 
 def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
     """A second gateway (no recording) and an emulator injecting faults, in lockstep."""
-    from gateway.sim.emulator import Emulator
-    from gateway.sim.faults import Fault, FaultPlan
+    from gateway.sim import Emulator
+    from gateway.sim import Fault, FaultPlan
 
     gw_log = work / "gateway-faults.log"
     plain = work / "gateway-faults.toml"             # the same configuration, no recording
@@ -279,7 +279,7 @@ def four_corner_run(work: Path) -> dict:
     from gateway.bus.codec import NetworkCodec
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import force_series
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     codec = NetworkCodec(FD_DBC)
 

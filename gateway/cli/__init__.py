@@ -221,12 +221,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def load_scenario_checked(name: str | Path):
-    """:func:`gateway.sim.scenarios.load_scenario`, a file first read through ``read_toml``.
+    """:func:`gateway.sim.scenario_file.load_scenario`, a file first read through ``read_toml``.
 
     Binary, non-UTF-8, huge or deeply nested files are then one clean ``ConfigError``.
     """
     from gateway.errors import ConfigError
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
     from gateway.util.fsutil import check_input_file, read_toml
 
     if Path(name).exists():  # a FIFO or a device would block or never end

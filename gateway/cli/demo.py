@@ -23,9 +23,7 @@ from gateway.recording.live import Borrowed, Fanout, LiveView, add_live_argument
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize
 from gateway.runtime.recorder import Recorder
-from gateway.sim.loopback import run_lockstep
-from gateway.sim.plant import Simulation, simulate
-from gateway.sim.scenarios import Scenario
+from gateway.sim import Scenario, Simulation, run_lockstep, simulate
 from gateway.util.fsutil import ensure_directory
 from gateway.util.metrics import nrmse
 from gateway.util.plotting import plot_corners, plot_force

@@ -13,9 +13,13 @@ from gateway.bus.codec import NetworkCodec
 from gateway.cli import check_config_inputs, check_scenario_size, finite, load_scenario_checked
 from gateway.config import bus_overrides, load_config
 from gateway.recording.live import add_live_argument, watch_bus
-from gateway.sim.emulator import Emulator, VehicleEmulator
-from gateway.sim.faults import FaultPlan, parse_fault_flag
-from gateway.sim.scenarios import scenario_from_mapping
+from gateway.sim import (
+    Emulator,
+    FaultPlan,
+    VehicleEmulator,
+    parse_fault_flag,
+    scenario_from_mapping,
+)
 
 log = logging.getLogger("gateway.emulator")
 

@@ -12,8 +12,7 @@ from gateway.config import CORNERS
 from gateway.errors import ConfigError
 from gateway.model import STATE_NAMES
 from gateway.offline.csvio import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios
+from gateway.sim import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios, simulate
 from gateway.util.fsutil import check_output_path, is_stdio
 
 #: Bytes a sample takes in the output CSV (15 columns of ≤ 15 characters), for the disk check

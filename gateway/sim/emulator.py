@@ -41,7 +41,7 @@ from gateway.config import Config
 from gateway.errors import DamperGatewayError
 from gateway.sim.faults import FaultInjector, FaultPlan
 from gateway.sim.plant import Plant, PlantSample
-from gateway.sim.scenarios import Scenario
+from gateway.sim.scenario import Scenario
 
 log = logging.getLogger("gateway.emulator")  # the name it has always logged under
 

@@ -27,7 +27,7 @@ from gateway.observer.core import ObserverFile
 from gateway.recording.writer import open_recorder
 from gateway.runtime.daemon import Gateway
 from gateway.sim.emulator import Emulator, VehicleEmulator
-from gateway.sim.scenarios import Scenario
+from gateway.sim.scenario import Scenario
 
 _channels = itertools.count()
 #: the STALE and DEGRADED timeouts of a lockstep run's default configuration

@@ -33,7 +33,8 @@ import numpy as np
 import scipy.signal
 
 from gateway.model import QuarterCar
-from gateway.sim.scenarios import DamperModel, Scenario, SensorEffects
+from gateway.sim.effects import DamperModel, SensorEffects
+from gateway.sim.scenario import Scenario
 
 
 class PlantStepper:
