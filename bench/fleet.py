@@ -37,13 +37,13 @@ from gateway.config import Config  # noqa: E402
 from gateway.offline.fleet import (  # noqa: E402
     FleetResult,
     find_recordings,
-    local_client,
     review_on_client,
     review_path,
     review_serial,
     to_csv,
 )
 from gateway.sim import load_scenario, run_lockstep  # noqa: E402
+from gateway.util.parallel import local_client  # noqa: E402
 
 RUNS = (
     ("iso-c", 1),
@@ -148,7 +148,7 @@ def main() -> int:
     ap.add_argument(
         "--batch",
         type=int,
-        help="recordings per task (default: gateway.offline.fleet.size_batches, ≥ 1 MB a task)",
+        help="recordings per task (default: gateway.util.parallel.size_batches, ≥ 1 MB a task)",
     )
     ap.add_argument(
         "--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench"

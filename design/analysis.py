@@ -35,7 +35,6 @@ import numpy as np
 
 from gateway.model import STATE_NAMES, UNCERTAINTY, Parameters, QuarterCar
 from gateway.observer.core import Observer, ObserverFile
-from gateway.offline.fleet import Engine, engine
 from gateway.sim import (
     TABLE2_ORDER,
     DamperModel,
@@ -47,6 +46,7 @@ from gateway.sim import (
 )
 from gateway.util.fsutil import atomic_write_text
 from gateway.util.metrics import nrmse
+from gateway.util.parallel import Engine, engine
 from gateway.util.plotting import save_figure
 from gateway.util.progress import progress as progress_bar
 
@@ -302,7 +302,7 @@ def draw_study(
     around the first observer's parameters, under ``base``'s effects (:func:`draw_scenario`).
 
     The plants are drawn here, in order, from one generator seeded ``seed``; each plant is one
-    task of ``engine`` (a :class:`gateway.offline.fleet.Engine`: a dask cluster; None: this
+    task of ``engine`` (a :class:`gateway.util.parallel.Engine`: a dask cluster; None: this
     process), so the table is the same, bit for bit, wherever it runs.
     """
     eng = engine if engine is not None else Engine(None, "in-process")
@@ -601,7 +601,7 @@ def analyze(
     """Write the plots and summary into ``out_dir``; return the summary.
 
     The ``draws`` random plants (:func:`draw_study`, under ``draw_base``'s effects) run on
-    :func:`gateway.offline.fleet.engine` (``workers``, ``scheduler``: a local dask cluster by
+    :func:`gateway.util.parallel.engine` (``workers``, ``scheduler``: a local dask cluster by
     default, ``workers=0`` this process); their table goes to ``draws.csv``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)

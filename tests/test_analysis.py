@@ -88,7 +88,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
     from design.analysis import DRAW_SEED, draw_scenario, draw_study, random_parameters
     from gateway.cli import main
     from gateway.model import UNCERTAINTY
-    from gateway.offline.fleet import engine
+    from gateway.util.parallel import engine
 
     observers = [default_observer, published_observer]
     serial = draw_study(observers, 4, duration_s=1.5)

@@ -19,20 +19,18 @@ from gateway.bus.codec import NetworkCodec
 from gateway.cli import main
 from gateway.config import Config
 from gateway.offline.fleet import (
-    BATCH_BYTES,
     COLUMNS,
-    engine,
     find_recordings,
     review_fleet,
     review_on,
     review_path,
-    size_batches,
     to_csv,
 )
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import summarize
 from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
+from gateway.util.parallel import BATCH_BYTES, engine, size_batches
 
 distributed = pytest.importorskip("distributed", reason="needs the fleet extra (dask.distributed)")
 

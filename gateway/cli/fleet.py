@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 from gateway.errors import ExitStatus
-from gateway.offline.fleet import SCALE_OUT, FleetError, review_fleet, summary, write_outputs
+from gateway.offline.fleet import FleetError, review_fleet, summary, write_outputs
+from gateway.util.parallel import SCALE_OUT
 
 
 def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:

@@ -1,1 +1,2 @@
-"""Shared helpers: atomic output files, progress bars, plotting, error metrics."""
+"""Shared helpers: atomic output files, progress bars, plotting, error metrics, the parallel
+map (dask.distributed or this process)."""
