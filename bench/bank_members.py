@@ -50,7 +50,7 @@ from heldout import draw_scenario, to_toml
 from design.paper import published_observer
 from gateway.errors import DamperGatewayError
 from gateway.observer.core import Observer, ObserverFile
-from gateway.offline.csvio import ACCEL_RANGE_MPS2
+from gateway.offline import ACCEL_RANGE_MPS2
 from gateway.sim import Scenario, Simulation, load_scenario, scenario_from_mapping, simulate
 from gateway.util.metrics import nrmse
 

@@ -78,7 +78,7 @@ from accuracy import PAPER_BEST, group, offset_error
 
 from design.paper import published_observer
 from gateway.observer.core import Observer, ObserverFile
-from gateway.offline.csvio import ACCEL_RANGE_MPS2
+from gateway.offline import ACCEL_RANGE_MPS2
 from gateway.sim import Scenario, Simulation, scenario_from_mapping, simulate
 from gateway.util.metrics import nrmse
 from gateway.util.progress import progress

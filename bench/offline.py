@@ -38,8 +38,8 @@ from _resident import run_measured  # bench/, the script's directory
 from observer_step import plain_numpy_step, single_gain
 
 from gateway.observer.core import Observer, ObserverFile
-from gateway.offline.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
-from gateway.offline.estimate import StreamingEstimator
+from gateway.offline import FORMAT_ROWS, CsvWriter, SampleReader, StreamingEstimator
+from gateway.offline.csvformat import format_fast
 from gateway.sim import load_scenario, simulate
 
 #: in-process figures: this thread's CPU time (the machine is shared: wall time would count
@@ -49,7 +49,7 @@ GOALS = {"end_to_end": 1e6, "array": 5e6, "seconds_7m": 10.0, "rss_mb": 200.0}
 
 IO_ONLY = r"""
 import sys, numpy as np
-from gateway.offline.csvio import SampleReader, CsvWriter
+from gateway.offline import SampleReader, CsvWriter
 ncols = int(sys.argv[3])  # the columns estimate writes
 names = ["time_s"] + [f"c{i}" for i in range(1, ncols)]
 with SampleReader(sys.argv[1]) as r, CsvWriter(sys.argv[2]) as w:
@@ -157,7 +157,7 @@ def io_parts(
     import io
     import itertools
 
-    from gateway.offline.csvio import SampleReader
+    from gateway.offline import SampleReader
 
     head = tmp / "head.csv"
     with open(inp, "rb") as src, open(head, "wb") as dst:
@@ -249,7 +249,7 @@ def stages(inp: Path, observer_file: ObserverFile, out: Path) -> tuple[int, dict
             T["table"] += clock() - t0
             for k in range(0, len(table), FORMAT_ROWS):
                 t0 = clock()
-                text = _format_fast(table[k : k + FORMAT_ROWS], buf)
+                text = format_fast(table[k : k + FORMAT_ROWS], buf)
                 t1 = clock()
                 fh.write(text)
                 T["format"] += t1 - t0

@@ -7,7 +7,7 @@ import pytest
 from conftest import short_run
 
 from gateway.cli import main
-from gateway.offline.csvio import read_samples, write_csv
+from gateway.offline import read_samples, write_csv
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
 
@@ -232,7 +232,7 @@ def test_estimate_into_a_full_disk_is_one_error_line_and_the_estimate_of_a_file_
     out = tmp_path / "out.csv"
     assert main(["estimate", str(inp), "-o", str(out)]) == 0
     from gateway.observer.core import ObserverFile
-    from gateway.offline.csvio import format_block
+    from gateway.offline import format_block
     from gateway.offline.estimate import estimate
 
     est = estimate(read_samples(inp), ObserverFile.load())

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from gateway.errors import ConfigError, DamperGatewayError, DataError
 from gateway.observer.core import ObserverFile
-from gateway.offline.csvio import (
+from gateway.offline import (
     ACCEL_RANGE_MPS2,
     CsvWriter,
     SampleReader,
@@ -60,17 +60,17 @@ def test_format_block_is_9_significant_digits(values):
 @given(st.lists(st.floats(width=64), min_size=3, max_size=90))
 @FAST
 def test_the_compiled_formatter_writes_the_same_bytes(values):
-    from gateway.offline import csvio
+    from gateway.offline import csvformat
 
-    fast = pytest.importorskip("numba") and csvio._formatter()
+    fast = pytest.importorskip("numba") and csvformat._formatter()
     data = np.array(values[: len(values) // 3 * 3]).reshape(-1, 3)
     out = np.empty(20 * data.size, dtype=np.uint8)
-    assert csvio._format_fast(data, out) == csvio._format(data)
+    assert csvformat.format_fast(data, out) == csvformat._format(data)
     assert fast is not None
 
 
 def test_the_compiled_formatter_at_the_edges():
-    from gateway.offline import csvio
+    from gateway.offline import csvformat
 
     pytest.importorskip("numba")
     rng = np.random.default_rng(4)
@@ -87,16 +87,16 @@ def test_the_compiled_formatter_at_the_edges():
         ]
     )
     data = values[: len(values) // 6 * 6].reshape(-1, 6)
-    out = np.empty(20 * 6 * csvio.FORMAT_ROWS, dtype=np.uint8)
-    for k in range(0, len(data), csvio.FORMAT_ROWS):
-        block = data[k : k + csvio.FORMAT_ROWS]
-        assert csvio._format_fast(block, out) == csvio._format(block)
+    out = np.empty(20 * 6 * csvformat.FORMAT_ROWS, dtype=np.uint8)
+    for k in range(0, len(data), csvformat.FORMAT_ROWS):
+        block = data[k : k + csvformat.FORMAT_ROWS]
+        assert csvformat.format_fast(block, out) == csvformat._format(block)
 
 
 def test_prefetch_yields_in_order_and_raises_the_readers_error_in_its_place(tmp_path):
     import threading
 
-    from gateway.offline.csvio import prefetch
+    from gateway.offline import prefetch
 
     rows = "\n".join(f"{k * 1e-3:.3f},0.1,0.2,0.5" for k in range(3000))
     path = tmp_path / "in.csv"
@@ -378,7 +378,7 @@ _SPELLINGS = (
 )
 @FAST
 def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline):
-    from gateway.offline import csvio
+    from gateway.offline import csvparse
 
     pytest.importorskip("numba")
     lines = [HEADER + ",note"]
@@ -389,7 +389,7 @@ def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline)
         expect.append([float(v) for v in text])
     block = newline.join(lines[1:]).encode() + newline.encode()
     slots = np.array([0, 1, 2, 3, -1])
-    fast = csvio._parse_fast(block, slots, len(rows))
+    fast = csvparse.parse_fast(block, slots, len(rows))
     if fast is not None:  # None: a spelling outside the fast path (the general parser reads it)
         assert fast.tobytes() == np.array(expect).tobytes()
     p = tmp_path / "in.csv"
@@ -401,13 +401,13 @@ def test_the_compiled_parser_reads_the_bits_float_reads(tmp_path, rows, newline)
 
 
 def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
-    from gateway.offline import csvio
+    from gateway.offline import csvparse
 
     pytest.importorskip("numba")
     rng = np.random.default_rng(5)
     data = rng.standard_normal((3000, 4)) * 10.0 ** rng.integers(-10, 8, (3000, 4))
     block = format_block(data)
-    fast = csvio._parse_fast(block, np.arange(4), 3000)
+    fast = csvparse.parse_fast(block, np.arange(4), 3000)
     assert fast is not None
     assert fast.tobytes() == np.loadtxt(io.BytesIO(block), delimiter=",").tobytes()
 
@@ -430,11 +430,11 @@ def test_the_compiled_parser_takes_what_the_writer_and_simulate_write():
     ],
 )
 def test_what_the_compiled_parser_leaves_is_parsed_as_before(tmp_path, cell):
-    from gateway.offline import csvio
+    from gateway.offline import csvparse
 
     pytest.importorskip("numba")
     block = f"0,1,2,0.5\n1e-3,{cell},2,0.5\n".encode()
-    assert csvio._parse_fast(block, np.arange(4), 2) is None
+    assert csvparse.parse_fast(block, np.arange(4), 2) is None
     p = tmp_path / "in.csv"
     p.write_bytes(HEADER.encode() + b"\n" + block)
     try:

@@ -17,7 +17,7 @@ from conftest import short_run
 
 from gateway.cli import JournalFormatter, main, under_journald
 from gateway.errors import ConfigError, DamperGatewayError, ExitStatus
-from gateway.offline.csvio import write_csv
+from gateway.offline import write_csv
 from gateway.util.fsutil import atomic_output, read_json, read_toml
 
 HEADER = "time_s,sprung_accel_mps2,unsprung_accel_mps2,duty_cycle"
@@ -176,7 +176,7 @@ def test_the_dbc_range_is_accepted(tmp_path, capsys):
 
 def test_a_bad_row_stops_the_reading_at_its_chunk(tmp_path):
     from gateway.errors import DataError
-    from gateway.offline.csvio import SampleReader
+    from gateway.offline import SampleReader
 
     inp = tmp_path / "in.csv"
     body = [f"{k * 0.001:.3f},0.5,-0.5,0.1" for k in range(200_000)]

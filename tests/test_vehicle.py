@@ -596,7 +596,7 @@ def test_one_corner_alone_on_the_fd_bench_marks_only_its_truth_valid():
 # --------------------------------------------------------------- one corner of a vehicle
 def test_simulate_writes_the_corner_asked_of_a_vehicle(tmp_path, capsys):
     from gateway.cli import main
-    from gateway.offline.csvio import read_samples
+    from gateway.offline import read_samples
     from gateway.sim.plant import simulate
 
     out = tmp_path / "rr.csv"

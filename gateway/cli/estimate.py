@@ -12,8 +12,14 @@ import numpy as np
 
 from gateway.cli import load_observer
 from gateway.errors import DataError
-from gateway.offline.csvio import INPUT_COLUMNS, TRUTH_COLUMN, CsvWriter, SampleReader, prefetch
-from gateway.offline.estimate import StreamingEstimator
+from gateway.offline import (
+    INPUT_COLUMNS,
+    TRUTH_COLUMN,
+    CsvWriter,
+    SampleReader,
+    StreamingEstimator,
+    prefetch,
+)
 from gateway.util.fsutil import check_output_path, is_stdio
 from gateway.util.metrics import RunningNrmse
 from gateway.util.plotting import check_plot_path, plot_force

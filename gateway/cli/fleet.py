@@ -9,7 +9,8 @@ import sys
 from pathlib import Path
 
 from gateway.errors import ExitStatus
-from gateway.offline.fleet import FleetError, review_fleet, summary, write_outputs
+from gateway.offline import FleetError, review_fleet, write_outputs
+from gateway.offline.fleet import summary
 from gateway.util.parallel import SCALE_OUT
 
 

@@ -11,7 +11,7 @@ from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.config import CORNERS
 from gateway.errors import ConfigError
 from gateway.model import STATE_NAMES
-from gateway.offline.csvio import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
+from gateway.offline import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
 from gateway.sim import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios, simulate
 from gateway.util.fsutil import check_output_path, is_stdio
 

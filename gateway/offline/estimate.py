@@ -12,7 +12,7 @@ import numpy as np
 
 from gateway.errors import DataError
 from gateway.observer.core import Observer, ObserverFile
-from gateway.offline.csvio import Samples
+from gateway.offline.csvread import Samples
 
 #: A sample period may stray this far (fraction of T) from a whole number of periods.
 JITTER = 0.25
