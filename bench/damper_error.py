@@ -34,8 +34,7 @@ from design.synthesize import design
 from gateway.observer import KernelUnavailableError, Observer, ObserverFile
 from gateway.observer.asymmetry import AsymmetryEstimator, AsymmetrySettings, NoAsymmetry
 from gateway.observer.file import _canonical
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 from gateway.util.metrics import nrmse
 
 VARIANTS: dict[str, dict[str, Any]] = {

@@ -39,8 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from gateway.observer import Observer, ObserverFile, kernel, layout
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+from gateway.sim import load_scenario, simulate
 
 GOALS = {"ready_s": 2.0, "rss_mb": 120.0}
 

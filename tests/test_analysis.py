@@ -88,7 +88,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
     from design.analysis import DRAW_SEED, draw_scenario, draw_study, random_parameters
     from gateway.cli import main
     from gateway.model import UNCERTAINTY
-    from gateway.offline.fleet import engine
+    from gateway.util.parallel import engine
 
     observers = [default_observer, published_observer]
     serial = draw_study(observers, 4, duration_s=1.5)
@@ -119,7 +119,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
 
 def test_random_plants_run_under_the_scenario_effects(default_observer):
     from design.analysis import draw_nrmse, draw_scenario
-    from gateway.sim.scenarios import load_scenario
+    from gateway.sim import load_scenario
 
     base = load_scenario("iso-c-offset-sprung")
     p = default_observer.parameters.replace(ms=default_observer.parameters.ms * 1.1)

@@ -21,9 +21,9 @@ from test_kernel import _bits, _child, _random_bank, iso_d
 from gateway.config import Config
 from gateway.observer import KernelUnavailableError, Observer, ObserverFile, aot, kernel, layout
 from gateway.runtime import Gateway, fastpath
+from gateway.sim import load_scenario
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:

@@ -14,9 +14,9 @@ from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
 from gateway.observer import KernelUnavailableError, kernel
 from gateway.runtime import Gateway, fastpath
+from gateway.sim import load_scenario
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 try:  # where the kernel compiles, the compiled path must build (its tests fail, not skip)
     kernel.compiled()

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.observer import Observer, ObserverFile, kernel, layout, loops
+from gateway.sim import load_scenario
 from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
 
 numba = pytest.importorskip("numba", reason="the compiled kernel needs numba (extra 'fast')")
 

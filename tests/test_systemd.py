@@ -15,8 +15,8 @@ import pytest
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.runtime import Gateway, Notifier
+from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
-from gateway.sim.scenarios import load_scenario
 
 UNITS = sorted(Path("systemd").glob("*.service"))
 analyze = pytest.mark.skipif(

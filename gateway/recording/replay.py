@@ -199,14 +199,14 @@ class _Rerun:
         )
         recorded_config = self.recorded_config
         if "stale_after_s" in recorded_config:  # the longest gap bridged follows it
-            for loop in gw.corners.values():
-                loop.bridge_for(float(recorded_config["stale_after_s"]))
+            for corner in gw.corners.values():
+                corner.bridge_for(float(recorded_config["stale_after_s"]))
         # a duty-cycle frame after the run's silence started a new sequence: the same here
         silence = recorded_config.get("duty_timeout_s", Config().duty_timeout_s)
-        for loop in gw.corners.values():
-            loop.new_sequence_after(float(silence) if self.silence_reset else 1e9)
+        for corner in gw.corners.values():
+            corner.new_sequence_after(float(silence) if self.silence_reset else 1e9)
         self.gw = gw
-        self.loops = {loop.force.frame_id: loop for loop in gw.corners.values()}
+        self.corner_by_id = {corner.force.frame_id: corner for corner in gw.corners.values()}
 
     def restart(self, f: Restart, *, session_observer: bool, session_codec: bool) -> None:
         """Another run of the gateway: what is not compared yet stays unmatched, and a
@@ -237,9 +237,9 @@ class _Rerun:
         a received one fed to the gateway; then every pair there is compared."""
         if self.t_start is None:
             self.t_start = f.t
-        loop = self.loops.get(f.id)
-        if loop is not None and not f.is_extended:
-            self._force_frame(f, loop.force)
+        corner = self.corner_by_id.get(f.id)
+        if corner is not None and not f.is_extended:
+            self._force_frame(f, corner.force)
         elif f.direction == "rx":  # the receive timestamp the loop saw, whatever the log time
             now = f.t if f.wall_t is None else f.wall_t
             msg = can.Message(arbitration_id=f.id, data=f.data, is_extended_id=f.is_extended)
@@ -265,7 +265,7 @@ class _Rerun:
         if fc.decode(f.data)["Status"] != Status.STALE:
             self.recorded.append(f)
         else:
-            self.loops[f.id].force_frame_sent()
+            self.corner_by_id[f.id].force_frame_sent()
             self.r.stale_frames += 1
 
     def _compare(self, a: Frame, b: can.Message) -> None:
@@ -274,7 +274,7 @@ class _Rerun:
         r = self.r
         i = r.compared
         r.compared += 1
-        codec_f = self.loops[a.id].force
+        codec_f = self.corner_by_id[a.id].force
         va, vb = codec_f.decode(a.data), codec_f.decode(b.data)
         r.status_differs += va.pop("Status") != vb.pop("Status")
         va.pop("CRC"), vb.pop("CRC")
