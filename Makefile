@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo lint test bench bench-vcan analyze observer clean system-deps
+.PHONY: demo lint test check bench bench-vcan analyze observer clean system-deps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,21 +21,27 @@ demo: $(STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/damper-gateway demo iso-c sine vehicle-iso-c --out $(OUT)
 
-# Debian packages the tests use: systemd-analyze checks the units; qemu, a kernel with vcan,
-# busybox and can-utils run the vcan bench where this kernel has no CAN. Installed as root
-# on Debian when missing; elsewhere the tests that need them say why they skip.
-DEB_PACKAGES := systemd qemu-system-x86 linux-image-amd64 busybox-static can-utils
+# Debian packages the tests use, installed as root on Debian when missing (what and why is
+# said first); elsewhere, or with SKIP_SYSTEM_DEPS=1 (`SKIP_SYSTEM_DEPS=1 make test`), nothing
+# is installed and the tests that need a missing one skip, naming the package and the switch.
+DEB_SYSTEMD := systemd
+DEB_VCAN    := qemu-system-x86 linux-image-amd64 busybox-static can-utils
+SKIP_SYSTEM_DEPS ?=
 system-deps:
-	@missing=""; for p in $(DEB_PACKAGES); do \
-	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || missing="$$missing $$p"; \
-	done; \
-	if [ -n "$$missing" ]; then \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing:$$missing"; \
-	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null 2>&1 || \
-	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; }; \
-	  else echo "note: missing Debian packages:$$missing (the tests that need them will skip)"; fi; \
-	fi
+	@missing() { for p in "$$@"; do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || printf ' %s' $$p; \
+	done; }; \
+	systemd="$$(missing $(DEB_SYSTEMD))"; vcan="$$(missing $(DEB_VCAN))"; \
+	if [ -z "$$systemd$$vcan" ]; then exit 0; fi; \
+	if [ -n "$(SKIP_SYSTEM_DEPS)" ]; then \
+	  echo "SKIP_SYSTEM_DEPS=$(SKIP_SYSTEM_DEPS): not installing$$systemd$$vcan (the tests that need them will skip)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  [ -z "$$systemd" ] || echo "installing$$systemd (systemd-analyze checks the units in systemd/)"; \
+	  [ -z "$$vcan" ] || echo "installing$$vcan (the vcan bench runs in a qemu guest where this kernel has no CAN)"; \
+	  echo "  (SKIP_SYSTEM_DEPS=1 make test installs nothing; the tests that need them then skip)"; \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$systemd $$vcan >/dev/null 2>&1 || \
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$systemd $$vcan >/dev/null; }; \
+	else echo "note: missing Debian packages:$$systemd$$vcan (the tests that need them will skip)"; fi
 
 # Gateway and emulator as separate processes over SocketCAN vcan0 (a qemu guest if needed).
 bench-vcan: $(STAMP) system-deps
@@ -48,8 +54,20 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check gateway design
 	$(BIN)/mypy gateway design
 
+# Every test, on all cores (pytest-xdist; a test's group, `xdist_group`, stays on one worker),
+# with the coverage of gateway/ and design/ (pytest-cov: one line a module not fully covered,
+# then the total). SKIP_SYSTEM_DEPS=1: install no Debian packages (see system-deps).
+PYTEST_WORKERS ?= auto
 test: $(STAMP) lint system-deps
-	$(BIN)/python -m pytest -q
+	SKIP_SYSTEM_DEPS=$(SKIP_SYSTEM_DEPS) $(BIN)/python -m pytest -q -n $(PYTEST_WORKERS) --dist loadgroup \
+	  --cov --cov-report=term:skip-covered --durations=15
+
+# The edit loop's tier (about a minute): ruff, then the tests but the slow ones, the vcan
+# bench and the benchmark scripts (markers slow, vcan, bench in pyproject.toml), stopping at
+# the first failure.
+check: $(STAMP)
+	$(BIN)/ruff check gateway design bench tests
+	$(BIN)/python -m pytest -q -x -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow and not vcan and not bench"
 
 bench: $(STAMP)
 	$(BIN)/python bench/accuracy.py

@@ -1,8 +1,10 @@
-"""Shared fixtures: simulated runs are cached per session (the plant is the slow part)."""
+"""Shared fixtures: simulated runs and the default design are cached per session (per worker
+under pytest-xdist: the plant and the LMI solver are the slow parts)."""
 
 from __future__ import annotations
 
 import functools
+import os
 
 import pytest
 
@@ -18,6 +20,22 @@ def short_run(kind: str = "iso", duration_s: float = 3.0) -> Simulation:
     return simulate(Scenario(name=kind, duration_s=duration_s, seed=11, road=road, duty=duty))
 
 
+@functools.cache
+def default_design():
+    """``design(DesignSpec())``, solved once: the tests read it, none changes it."""
+    from design.spec import DesignSpec
+    from design.synthesize import design
+
+    return design(DesignSpec())
+
+
+def missing_system_package(what: str) -> str:
+    """A skip reason for a test that needs a Debian package that is not installed."""
+    if os.environ.get("SKIP_SYSTEM_DEPS"):
+        return f"{what} (SKIP_SYSTEM_DEPS is set: `make test` installed no Debian packages)"
+    return f"{what} (`make test` installs it as root on Debian unless SKIP_SYSTEM_DEPS=1)"
+
+
 @pytest.fixture(scope="session")
 def default_observer() -> ObserverFile:
     return ObserverFile.load()
@@ -28,3 +46,20 @@ def published_observer() -> ObserverFile:
     from design.paper import published_observer
 
     return published_observer()
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under ``--dist loadgroup`` a module whose own fixtures outlive a test (a solved bank, a
+    recording, the vcan bench's run) stays on one worker: built once, not once a worker."""
+    for item in items:
+        module = getattr(item, "module", None)
+        info = getattr(item, "_fixtureinfo", None)
+        if module is None or info is None:
+            continue
+        shared = any(
+            d.scope != "function" and getattr(d.func, "__module__", None) == module.__name__
+            for defs in info.name2fixturedefs.values()
+            for d in defs
+        )
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(module.__name__))

@@ -3,6 +3,7 @@ import re
 
 import numpy as np
 import pytest
+from conftest import default_design
 
 from design import lmi
 from design.paper import PUBLISHED_L
@@ -13,7 +14,7 @@ from gateway.model import QuarterCar, SensorModel, estimation_model
 
 
 def test_default_design_is_verified():
-    result = design(DesignSpec())
+    result = default_design()
     assert result.verification is not None
     assert result.verification.passed and len(result.verification.checks) >= 10
     cert = result.observer.certificate
@@ -82,7 +83,7 @@ def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     assert sum(n.startswith("sensor_") for n in told.state_names) == 2
     sim = simulate(load_scenario("iso-c-lowpass-150").with_overrides(duration_s=3.0))
     ours = nrmse(Observer(told).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
-    ideal = design(DesignSpec()).observer  # one gain, for an ideal sensor
+    ideal = default_design().observer  # one gain, for an ideal sensor
     untold = nrmse(Observer(ideal).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
     assert ours < 0.5 * untold
     # the default's bank tells the 150 Hz low-pass from the noise floor: as good as told

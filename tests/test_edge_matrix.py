@@ -1,18 +1,25 @@
-"""Bad and unusual inputs beyond tests/test_edges.py, each run through the real command line
-in a subprocess: one ``error: …`` line naming the file and the fault, exit status 2, no
-traceback, no output left (``bench/edge_matrix.py`` runs the whole matrix)."""
+"""Bad and unusual inputs beyond tests/test_edges.py, each run through the command line's
+``main`` as ``python -m gateway`` runs it (its exit status, standard output and error; a
+pipe from a shell in a real process): one ``error: …`` line naming the file and the fault,
+exit status 2, no traceback, no output left (``bench/edge_matrix.py`` runs the whole
+matrix)."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import io
 import json
+import logging
 import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
+from gateway.cli import main
 from gateway.observer.core import default_observer_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,20 +28,42 @@ ROWS = [f"{k / 1000:.3f},0.1,0.2,0.1" for k in range(50)]
 SCENARIO = 'duration_s = 0.1\nseed = 1\n[road]\nkind = "sine"\n'
 
 
-def cli(cwd: Path, *argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run(
-        [sys.executable, "-m", "gateway", *argv],
-        cwd=cwd,
-        env=env,
-        stdin=subprocess.DEVNULL,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+class Completed(NamedTuple):
+    """What ``python -m gateway ARGV`` ends with: ``sys.exit(main(ARGV))``."""
+
+    returncode: int
+    stdout: str
+    stderr: str
 
 
-def assert_clean_error(r: subprocess.CompletedProcess, *fragments: str) -> str:
+def cli(cwd: Path, *argv: str) -> Completed:
+    """``main(argv)`` in ``cwd``; the environment, the working directory and the root logger
+    as they were afterwards (``main`` sets the log's handler and a subcommand's variables).
+    An uncaught exception (a traceback) fails the test where it is raised."""
+    out, err = io.StringIO(), io.StringIO()
+    root = logging.getLogger()
+    handlers, level, environ, here = list(root.handlers), root.level, dict(os.environ), os.getcwd()
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                status = main(list(argv))
+            except SystemExit as exit_:  # argparse's usage errors, --help
+                code = exit_.code
+                status = code if isinstance(code, int) else 0 if code is None else 1
+    finally:
+        os.chdir(here)
+        os.environ.clear()
+        os.environ.update(environ)
+        for h in list(root.handlers):
+            root.removeHandler(h)
+        for h in handlers:
+            root.addHandler(h)
+        root.setLevel(level)
+    return Completed(int(status), out.getvalue(), err.getvalue())
+
+
+def assert_clean_error(r: Completed, *fragments: str) -> str:
     assert r.returncode == 2, (r.returncode, r.stderr)
     assert "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
@@ -158,6 +187,7 @@ def test_seed_flag_below_0_is_refused(tmp_path):
     assert_clean_error(r, "seed -1")
 
 
+@pytest.mark.timeout(30)  # opening the FIFO would wait for a writer
 @pytest.mark.parametrize(
     "argv",
     [
@@ -168,10 +198,11 @@ def test_seed_flag_below_0_is_refused(tmp_path):
 )
 def test_a_fifo_as_scenario_is_refused_not_waited_on(tmp_path, argv):
     os.mkfifo(tmp_path / "f.toml")
-    r = cli(tmp_path, *argv, timeout=30)
+    r = cli(tmp_path, *argv)
     assert_clean_error(r, "f.toml", "not a regular file")
 
 
+@pytest.mark.timeout(30)  # opening the FIFO would wait for a writer
 @pytest.mark.parametrize(
     "argv",
     [
@@ -180,9 +211,12 @@ def test_a_fifo_as_scenario_is_refused_not_waited_on(tmp_path, argv):
         ["design", "--parameters", "f", "--out", "o.json"],
     ],
 )
-def test_a_fifo_as_configuration_is_refused_not_waited_on(tmp_path, argv):
+def test_a_fifo_as_configuration_is_refused_not_waited_on(tmp_path, monkeypatch, argv):
+    from gateway.util import fsutil
+
+    monkeypatch.setattr(fsutil, "PIPE_WAIT_S", 0.2)  # how long a writer has: not 5 s here
     os.mkfifo(tmp_path / "f")
-    r = cli(tmp_path, *argv, timeout=30)
+    r = cli(tmp_path, *argv)
     assert_clean_error(r, "f: cannot read", "a FIFO that nothing writes to")
     assert not (tmp_path / "o.json").exists()
 
@@ -232,7 +266,7 @@ def test_design_sensor_order_must_be_whole(tmp_path):
     ],
 )
 def test_analyze_flags_are_checked_before_any_work(tmp_path, argv, fragment):
-    r = cli(tmp_path, "analyze", *argv, "--out", "a", timeout=60)
+    r = cli(tmp_path, "analyze", *argv, "--out", "a")
     assert_clean_error(r, fragment)
     assert not (tmp_path / "a").exists()
 
@@ -277,7 +311,7 @@ def test_a_clock_jump_is_refused_not_bridged_for_hours(tmp_path):
     """A step of 10⁶ s was bridged one prediction per missing sample (10⁹ of them)."""
     late = [f"{1e6 + k / 1000:.3f},0.1,0.2,0.1" for k in range(50)]
     (tmp_path / "in.csv").write_text(csv_text([*ROWS, *late]))
-    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv", timeout=60)
+    r = cli(tmp_path, "estimate", "in.csv", "-o", "out.csv")
     assert_clean_error(r, f"in.csv line {len(ROWS) + 2}", "gap of 1e+06 s", "split the file")
     assert not (tmp_path / "out.csv").exists()
 

@@ -10,7 +10,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from conftest import short_run
+from conftest import default_design, short_run
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -33,10 +33,7 @@ def iso_d(seconds: float = 20.0):
 
 @functools.cache
 def designed() -> ObserverFile:
-    from design.spec import DesignSpec
-    from design.synthesize import design
-
-    return design(DesignSpec()).observer
+    return default_design().observer
 
 
 @pytest.fixture(params=["bank", "single", "published", "designed"])

@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import missing_system_package
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
@@ -22,7 +23,7 @@ from gateway.sim.scenarios import load_scenario
 UNITS = sorted(Path("systemd").glob("*.service"))
 analyze = pytest.mark.skipif(
     shutil.which("systemd-analyze") is None,
-    reason="systemd-analyze is not installed (Debian package systemd)",
+    reason=missing_system_package("systemd-analyze is not installed (Debian package systemd)"),
 )
 
 

@@ -11,6 +11,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import missing_system_package
+
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(1300)]  # the bench itself may take 1200 s
 
 RUN = Path(__file__).resolve().parents[1] / "bench" / "vcan" / "run.py"
 
@@ -22,7 +25,7 @@ def bench(tmp_path_factory):
         [sys.executable, str(RUN), "--json", str(out)], capture_output=True, text=True, timeout=1200
     )
     if r.returncode == 3:
-        pytest.skip(r.stdout.strip())
+        pytest.skip(missing_system_package(r.stdout.strip()))
     assert out.exists(), r.stdout[-3000:] + r.stderr[-3000:]
     return json.loads(out.read_text())
 
