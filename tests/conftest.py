@@ -5,12 +5,27 @@ from __future__ import annotations
 
 import functools
 import os
+import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import pytest
 
 from gateway.observer.core import ObserverFile
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SineRoad
+
+T = TypeVar("T")
+
+
+def wait_for(condition: Callable[[], T], what: str, timeout_s: float = 30.0) -> T:
+    """Wait until ``condition()`` is true (polled every 5 ms; a loaded machine lags, so the
+    deadline is generous, not a timing) and return its value; fail saying ``what`` was not."""
+    deadline = time.monotonic() + timeout_s
+    while not (value := condition()):
+        assert time.monotonic() < deadline, f"not within {timeout_s:g} s: {what}"
+        time.sleep(0.005)
+    return value
 
 
 @functools.cache

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_for
 from test_fastpath import same_on_random_frames
 from test_kernel import _bits, _child, _random_bank, iso_d
 
@@ -382,7 +383,7 @@ def test_its_calls_release_the_interpreters_lock_as_the_jits_do(loaded):
 
     other = threading.Thread(target=spin)
     other.start()
-    time.sleep(0.05)
+    wait_for(lambda: seen, "the other thread runs")
     t0 = time.perf_counter()
     A.run(obs._P, obs._S, obs._nogain, accel, np.full(m, 0.3), 0, force, states)
     t1 = time.perf_counter()

@@ -8,6 +8,7 @@ import can
 import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
+from conftest import wait_for
 
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
@@ -94,7 +95,8 @@ def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_obse
     try:
         emu = Emulator(scenario, config, emu_bus, codec=codec)
         emu.run(400)  # 0.4 s: INIT for 0.2 s, then OK
-        time.sleep(0.6)  # the bench pauses: STALE
+        # the bench pauses: STALE (the frame saying so sent as the status turns)
+        wait_for(lambda: gw.corners["RL"].status is Status.STALE, "the corner is STALE")
         emu.run(100)  # and resumes: OK again
     finally:
         gw.stop()
@@ -329,7 +331,7 @@ def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch
     monkeypatch.setattr(daemon, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
     with caplog.at_level(logging.WARNING, logger="gateway.daemon"):
-        time.sleep(1.6)
+        wait_for(lambda: "wrong channel or bitrate" in caplog.text, "the silent-bus warning")
         gw.stop()
         thread.join(5)
     assert "no valid ACCEL_RL frame (0x102)" in caplog.text
@@ -432,10 +434,13 @@ def test_a_bus_going_down_and_up_is_ridden_out(caplog, default_observer):
 
     with caplog.at_level(logging.INFO, logger="gateway.daemon"):
         thread.start()
-        time.sleep(0.3)  # several failed receives, one warning
+        rl = gw.corners["RL"]
+        wait_for(lambda: rl.counters.recv_errors >= 10, "several failed receives, one warning")
         assert gw.corners["RL"].counters.accel == 0
         gw.bus.down.clear()
-        time.sleep(0.15)  # the loop's pause after a failure, then the frames queued meanwhile
+        wait_for(
+            lambda: "bus back" in caplog.text, "the loop's pause after a failure, then 'bus back'"
+        )
         for k in range(1, 4):
             sample(k)
         deadline = time.monotonic() + 5.0

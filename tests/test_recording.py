@@ -13,6 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import wait_for
 from hypothesis import given
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -118,11 +119,9 @@ def _feed(recorder, n, t0):
 
 def test_killed_writer_loses_at_most_half_a_second(tmp_path):
     rec = McapRecorder(tmp_path, channel="kill", flush_interval_s=0.25)
-    deadline = time.monotonic() + 30
-    while (
-        not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline
-    ):
-        time.sleep(0.05)  # the writer has started
+    wait_for(
+        lambda: any(p.stat().st_size for p in tmp_path.glob("*.mcap")), "the writer has started"
+    )
     t0 = time.time()
     start = time.monotonic()
     k = 0

@@ -7,6 +7,7 @@ import time
 from dataclasses import replace
 
 import pytest
+from conftest import wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -63,11 +64,9 @@ def test_a_killed_writer_recovered(tmp_path):
         attachments={"note.txt": ("text/plain", b"hello")},
     )
     msg = can.Message(arbitration_id=0x102, data=bytes(6))
-    deadline = time.monotonic() + 30
-    while (
-        not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline
-    ):
-        time.sleep(0.05)  # the writer has started
+    wait_for(
+        lambda: any(p.stat().st_size for p in tmp_path.glob("*.mcap")), "the writer has started"
+    )
     t0 = time.time()
     for k in range(3000):
         msg.timestamp = t0 + k * 1e-3

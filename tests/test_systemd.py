@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import missing_system_package
+from conftest import missing_system_package, wait_for
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
@@ -105,8 +105,7 @@ def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, defaul
     thread = threading.Thread(target=gw.run, daemon=True)
     thread.start()
     gw.ready.wait(5)
-    time.sleep(0.05)
-    first = _drain(s)
+    first = wait_for(lambda: _drain(s), "READY=1 sent")
     assert first and first[0].startswith("READY=1")
     codec = NetworkCodec()
     bus = config.bus.open(can_filters=[{"can_id": codec["FORCE_RL"].frame_id, "can_mask": 0x7FF}])
@@ -115,7 +114,11 @@ def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, defaul
     )
     emu.run(500)  # 0.5 s of frames at 1 kHz
     flowing = _drain(s)
-    time.sleep(0.5)  # the bus goes silent
+    # the bus goes silent: STALE, then 0.45 s more of it (a STALE frame every stale_after_s)
+    rl = gw.corners["RL"]
+    wait_for(lambda: rl.status.name == "STALE", "the corner is STALE")
+    sent = rl.counters.sent
+    wait_for(lambda: rl.counters.sent >= sent + 9, "nine more STALE frames")
     silent = _drain(s)
     gw.stop()
     thread.join(5)
