@@ -7,6 +7,7 @@ import functools
 import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import pytest
@@ -26,6 +27,11 @@ def wait_for(condition: Callable[[], T], what: str, timeout_s: float = 30.0) -> 
         assert time.monotonic() < deadline, f"not within {timeout_s:g} s: {what}"
         time.sleep(0.005)
     return value
+
+
+def mcap_bytes(directory) -> int:
+    """The bytes of the recordings in ``directory`` on disk: they grow as the writer flushes."""
+    return sum(p.stat().st_size for p in Path(directory).glob("*.mcap"))
 
 
 @functools.cache

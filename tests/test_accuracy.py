@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario
@@ -52,6 +53,7 @@ def test_offset_error_is_the_worst_window_mean_after_3_s():
     assert accuracy.offset_error(sim.force_n + np.where(sim.time_s < 3.0, span, 0.0), sim) == 0.0
 
 
+@pytest.mark.bench
 def test_the_bench_runs_a_case_and_writes_json(tmp_path):
     out = tmp_path / "a.json"
     res = subprocess.run(

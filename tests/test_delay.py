@@ -95,6 +95,7 @@ def test_the_known_delay_predicted_forward():
     assert road < model < before
 
 
+@pytest.mark.bench
 def test_the_bench_prints_and_writes_json(tmp_path):
     path = tmp_path / "short.toml"
     path.write_text(

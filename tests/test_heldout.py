@@ -67,6 +67,7 @@ def test_agreement_catches_a_difference_beyond_the_rounding():
     assert heldout.agreement(cli, api)[1] > heldout.AGREEMENT_N
 
 
+@pytest.mark.bench
 def test_a_short_run_through_the_cli_agrees_with_the_observer_and_writes_json(
     tmp_path, monkeypatch, capsys
 ):

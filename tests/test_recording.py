@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import wait_for
+from conftest import mcap_bytes, wait_for
 from hypothesis import given
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -198,8 +198,9 @@ def test_rotation_by_size(tmp_path):
     rec = McapRecorder(tmp_path, channel="rot", flush_interval_s=0.05, rotate_bytes=20_000)
     t0 = time.time()
     for i in range(20):
+        size = mcap_bytes(tmp_path)
         _feed(rec, 200, t0 + i * 0.2)
-        time.sleep(0.06)
+        wait_for(lambda: mcap_bytes(tmp_path) > size, "the writer flushed")  # noqa: B023
     rec.stop()
     assert len(rec.files) >= 2
     r = read_recordings(rec.files)
@@ -386,10 +387,8 @@ def test_recording_finished_on_every_stop(tmp_path, how):
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 30
-    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.5)  # a counters record or two
+    path = wait_for(lambda: next(tmp_path.glob("*.mcap"), None), "the recording started")
+    wait_for(lambda: len(read_recordings([path]).counters) >= 2, "a counters record or two")
     sig = signal.SIGINT if "SIGINT" in how else signal.SIGTERM
     if "group" in how:  # as systemd's KillMode=control-group, or Ctrl-C
         os.killpg(p.pid, sig)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import jsonschema  # type: ignore[import-untyped]
 import pytest
+from conftest import mcap_bytes, wait_for
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -153,8 +154,9 @@ def test_a_rotation_is_one_run_not_a_restart(tmp_path):
         msg.timestamp = t0 + k * 1e-3
         rec.frame(msg, "rx")
         if k % 200 == 0:
+            size = mcap_bytes(tmp_path)
             rec.flush()
-            time.sleep(0.06)
+            wait_for(lambda: mcap_bytes(tmp_path) > size, "the writer flushed")  # noqa: B023
     rec.stop()
     assert len(rec.files) >= 2
     src = RecordingSource(rec.files)

@@ -7,7 +7,7 @@ import time
 from dataclasses import replace
 
 import pytest
-from conftest import wait_for
+from conftest import mcap_bytes, wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -70,11 +70,14 @@ def test_a_killed_writer_recovered(tmp_path):
     t0 = time.time()
     for k in range(3000):
         msg.timestamp = t0 + k * 1e-3
+        if k % 100 == 0:  # the frames over several chunks
+            size = mcap_bytes(tmp_path)
         rec.frame(msg, "rx")
         rec.flush()
         if k % 100 == 0:
-            time.sleep(0.05)
-    time.sleep(0.5)
+            wait_for(lambda: mcap_bytes(tmp_path) > size, "the writer flushed")  # noqa: B023
+    path = next(tmp_path.glob("*.mcap"))
+    wait_for(lambda: len(read_recordings([path]).frames) >= 2000, "most frames on disk")
     os.kill(rec.process.pid, signal.SIGKILL)
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
