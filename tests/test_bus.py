@@ -443,9 +443,7 @@ def test_a_bus_going_down_and_up_is_ridden_out(caplog, default_observer):
         )
         for k in range(1, 4):
             sample(k)
-        deadline = time.monotonic() + 5.0
-        while gw.corners["RL"].counters.accel < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: gw.corners["RL"].counters.accel >= 3, "the three frames handled", 5)
         gw.stop()
         thread.join(5)
     answers = []
@@ -478,9 +476,7 @@ def test_frames_the_filters_would_drop_are_neither_handled_nor_recorded(tmp_path
     ]
     for m in frames:
         src.send(m)
-    deadline = time.monotonic() + 5.0
-    while gw.corners["RL"].counters.duty < 1 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: gw.corners["RL"].counters.duty >= 1, "the duty-cycle frame handled", 5)
     gw.stop()
     thread.join(10)
     src.shutdown()

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import short_run
+from conftest import short_run, wait_for
 
 from gateway.cli import JournalFormatter, main, under_journald
 from gateway.errors import ConfigError, DamperGatewayError, ExitStatus
@@ -287,12 +287,9 @@ def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, st
     with open(fifo, "w") as fh:
         fh.write(HEADER + "\n" + "".join(f"{k * 0.001:.3f},0.1,0.2,0.1\n" for k in range(50_000)))
         fh.flush()
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not any(
-            p.name.endswith(".tmp") for p in tmp_path.iterdir()
-        ):
-            time.sleep(0.05)
-        assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "no output started"
+        wait_for(
+            lambda: any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "output started", 20
+        )
         proc.send_signal(signum)
         try:
             _, err = proc.communicate(timeout=20)

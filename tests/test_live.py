@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import can
 import pytest
+from conftest import wait_for
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
@@ -193,9 +194,7 @@ def test_nothing_is_queued_without_a_subscriber_and_a_full_queue_drops_and_count
 
         asyncio.run(subscribe_and_flood())
         assert view.dropped > 0
-        deadline = time.monotonic() + 5
-        while view.sent + view.dropped < 2000 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: view.sent + view.dropped >= 2000, "every record sent or dropped", 5)
         assert view.sent + view.dropped == 2000
     finally:
         view.stop()
