@@ -81,4 +81,4 @@ observer: $(STAMP)
 	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
 
 clean:
-	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache .coverage .coverage.*

@@ -69,18 +69,39 @@ def published_observer() -> ObserverFile:
     return published_observer()
 
 
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under ``--dist loadgroup`` a module whose own fixtures outlive a test (a solved bank, a
-    recording, the vcan bench's run) stays on one worker: built once, not once a worker."""
-    for item in items:
-        module = getattr(item, "module", None)
-        info = getattr(item, "_fixtureinfo", None)
-        if module is None or info is None:
-            continue
-        shared = any(
+def _shared_fixtures(item: pytest.Item) -> list[str]:
+    """The fixtures of the item's own module that live longer than one test."""
+    module = getattr(item, "module", None)
+    info = getattr(item, "_fixtureinfo", None)
+    if module is None or info is None:
+        return []
+    return sorted(
+        name
+        for name, defs in info.name2fixturedefs.items()
+        if any(
             d.scope != "function" and getattr(d.func, "__module__", None) == module.__name__
-            for defs in info.name2fixturedefs.values()
             for d in defs
         )
-        if shared:
-            item.add_marker(pytest.mark.xdist_group(module.__name__))
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under ``--dist loadgroup`` the tests that share a module's own longer-lived fixture (a
+    solved bank, a recording, the vcan bench's run) run on one worker: it is built once, not
+    once a worker. Fixtures used together are one group; a module's others may go elsewhere."""
+    parent: dict[str, str] = {}
+
+    def root(key: str) -> str:
+        while parent.setdefault(key, key) != key:
+            key = parent[key]
+        return key
+
+    used = [
+        (item, [f"{item.module.__name__}:{n}" for n in _shared_fixtures(item)]) for item in items
+    ]
+    for _, keys in used:
+        for key in keys[1:]:
+            parent[root(key)] = root(keys[0])
+    for item, keys in used:
+        if keys:
+            item.add_marker(pytest.mark.xdist_group(root(keys[0])))
