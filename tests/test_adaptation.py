@@ -67,6 +67,7 @@ def test_every_member_is_certified_and_stable(bank):
     assert bank.certificate["adaptation"]["verified"] is True
 
 
+@pytest.mark.slow
 def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank):
     sim, force, history = _run(bank, _iso(TRUE))
     at_5s = history[4999]
@@ -199,6 +200,7 @@ def _sensor_of(observer_file, obs):
     return observer_file.adaptation["sensors"][int(b.member_sensor[b.sel])]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "cutoff,order,expected",
     [(None, 1, None), (150.0, 1, 150.0), (200.0, 1, 200.0)],
@@ -280,6 +282,7 @@ def _member(observer_file, cutoff, order):
     return observer_file.adaptation["member_sensor"].index(kind)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("loss,bound", [("bernoulli", 3.0), ("bursts", 5.0)])
 def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shipped, loss, bound):
     """30 % random loss (goal ×3), or bursts of 8 samples, 10 % (the bursty rows' goal
@@ -357,6 +360,7 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
         assert np.linalg.eigvalsh(RETURN_FACTOR * Pb - P).min() >= -1e-12 * np.abs(Pb).max()
 
 
+@pytest.mark.slow
 def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_sensor(shipped):
     """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
     times the noise floor); left out of its average, the probe reads the same level as
@@ -533,6 +537,7 @@ def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     assert _decide_on(bank, nis, excited=window, sel=sel).sel == sel  # back to nominal: 0.2
 
 
+@pytest.mark.slow
 def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     """A random Table 2 plant (a held-out case: ms × 0.62, c0 × 1.13, every other
     parameter off too): the first seconds take the bank to ms × 0.5, c0 × 0.9; the NIS
@@ -562,6 +567,7 @@ def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     assert figures["refined"][2] < 0.5 * figures["strict"][2]
 
 
+@pytest.mark.slow
 def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shipped):
     """Nominal plant, a Dahl hysteresis of 5.3 N the model lacks (a held-out case): no
     member explains it, and the ms × 0.72, c0 × 0.8 one that absorbs it (its NIS 0.21 –
@@ -610,6 +616,7 @@ def c0_bank(tmp_path_factory) -> ObserverFile:
     return ObserverFile.load(path)
 
 
+@pytest.mark.slow
 def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
     """ms × 1.15, c0 × 0.9: on c0 ∈ {0.8, 1} the bank settles on a neighbour; with 0.9 it
     finds the plant, and its force is better."""
@@ -744,6 +751,7 @@ def _sequence(draw: st.DrawFn, probe: bool) -> tuple[dict, list[dict]]:
 _STATE = ("sel", "last_switch", "excited", "frozen", "restarted", "_probe_start")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("probe", [True, False], ids=["probe", "no-probe"])
 @settings(max_examples=150, deadline=None)
 @given(data=st.data())
@@ -775,6 +783,7 @@ def test_the_compiled_decision_gives_the_python_ones_choices_and_state(probe, da
         b.samples += b.every
 
 
+@pytest.mark.slow
 def test_the_compiled_decision_runs_the_bank_bit_for_bit_as_the_python_one(shipped):
     """A plant off the nominal parameters, 10 % of the samples lost (the probe restarts):
     the compiled kernel's observer with either decision, the same estimates bit for bit."""

@@ -26,6 +26,7 @@ def test_frequency_response_shapes(default_observer):
     assert road.shape == noise.shape == (3, 6) and np.all(np.isfinite(road))
 
 
+@pytest.mark.slow
 def test_analyze_writes_plots_and_summary(default_observer, published_observer, tmp_path):
     s = analyze(default_observer, published_observer, tmp_path, draws=2, workers=0)
     for name in ("frequency-response.png", "robustness.png", "summary.json", "summary.txt"):
@@ -70,6 +71,7 @@ def test_analyze_refuses_an_unknown_effect(capsys, tmp_path):
     assert "unknown effect 'offset'" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_analyze_json_prints_the_summary_it_writes(tmp_path, capsys):
     import json
 
@@ -80,6 +82,7 @@ def test_analyze_json_prints_the_summary_it_writes(tmp_path, capsys):
     assert printed == json.loads((tmp_path / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_random_plants_give_the_same_table_on_a_local_cluster(
     default_observer, published_observer, tmp_path, capsys
 ):
@@ -117,6 +120,7 @@ def test_random_plants_give_the_same_table_on_a_local_cluster(
     assert (out / "robustness.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_random_plants_run_under_the_scenario_effects(default_observer):
     from design.analysis import draw_nrmse, draw_scenario
     from gateway.sim.scenarios import load_scenario
@@ -143,6 +147,7 @@ def test_analyze_refuses_bad_draw_arguments(tmp_path, capsys):
     assert "none.toml" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_without_dask_the_random_plants_run_in_one_process_and_say_how_to_scale_out(tmp_path):
     import subprocess
     import sys

@@ -33,8 +33,9 @@ pytest.importorskip("numba", reason="building the module needs numba (extra 'fas
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
     pytest.skip("building the module needs a C compiler", allow_module_level=True)
 
-# the module's build (the `built` fixture, a minute or more of numba's pycc) may take 600 s
-pytestmark = pytest.mark.timeout(900)
+# the module's build (the `built` fixture, a minute or more of numba's pycc) may take 600 s;
+# the module is not what the edit loop builds
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def _cli(*args: str, **env: str) -> subprocess.CompletedProcess:

@@ -27,6 +27,7 @@ def scenario():
     return replace(load_scenario("iso-c"), duration_s=2.0)
 
 
+@pytest.mark.slow
 def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     run = run_lockstep(scenario, observer=default_observer)
     sim = simulate(scenario)
@@ -40,6 +41,7 @@ def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     assert c.accel == len(sim.time_s) and c.bad_crc == c.repeated == c.lost == 0
 
 
+@pytest.mark.slow
 def test_lockstep_is_deterministic_bit_for_bit(scenario):
     short = replace(scenario, duration_s=0.5)
     a, b = run_lockstep(short), run_lockstep(short)
@@ -146,6 +148,7 @@ def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
     assert all(f["can_mask"] == 0x7FF for f in gw.can_filters)
 
 
+@pytest.mark.slow
 def test_daemon_stops_cleanly_on_sigterm(tmp_path):
     import os
     import signal
@@ -235,6 +238,7 @@ def test_emulate_command_paces_in_real_time(capsys):
     assert "flags: 201 samples" in err and 0.19 < elapsed < 5.0
 
 
+@pytest.mark.slow
 def test_lockstep_with_injected_faults_over_the_bus(scenario):
     from gateway.sim.faults import Fault, FaultPlan
 
@@ -360,6 +364,7 @@ def _reference_codecs(loop) -> None:
     )
 
 
+@pytest.mark.slow
 def test_the_fast_path_answers_as_the_reference_codecs_frame_for_frame(default_observer):
     """Every frame of a run with bus and sensor faults (lost, late, duplicated, corrupted,
     restarted, stuck, railed): the generated codecs give the same force frames, bit for

@@ -27,6 +27,7 @@ def write_input(path, sim, rows=None, rate_step=1):
     return path
 
 
+@pytest.mark.slow
 def test_csv_round_trip_through_simulate_and_estimate(tmp_path, capsys):
     inp, out = tmp_path / "in.csv", tmp_path / "out.csv"
     assert main(["simulate", "sine", "-o", str(inp), "--duration", "2"]) == 0
@@ -131,6 +132,7 @@ def test_irregular_step_names_line_and_rates(tmp_path, capsys):
     assert "line 52, column 'time_s': step of 1.5 ms" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_debug_shows_the_traceback_and_module_entry_point(tmp_path):
     missing = str(tmp_path / "nope.csv")
     r = subprocess.run(
@@ -153,6 +155,7 @@ def test_usage_error_exit_status(capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.slow
 def test_design_writes_a_verified_file(tmp_path, capsys):
     out = tmp_path / "o.json"
     assert main(["design", "--out", str(out)]) == 0
@@ -162,6 +165,7 @@ def test_design_writes_a_verified_file(tmp_path, capsys):
     assert "infeasible" in capsys.readouterr().err and not (tmp_path / "p.json").exists()
 
 
+@pytest.mark.slow
 def test_demo_json_has_a_row_per_run_and_its_review(tmp_path, capsys):
     import json
 
@@ -191,6 +195,7 @@ def test_every_subcommand_prints_its_help(command, capsys):
     assert command in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_demo_runs_a_vehicle_on_the_can_fd_bench_network(tmp_path, capsys):
     import json
 

@@ -271,6 +271,7 @@ def test_any_values_give_a_config_or_a_clean_error(overrides):
                 )
 
 
+@pytest.mark.slow
 def test_run_opens_the_canrc_channel(isolated_home, tmp_path):
     """``damper-gateway run`` with no bus flag opens what ~/.canrc says, as can.logger does."""
     (isolated_home / ".canrc").write_text("[default]\ninterface = virtual\nchannel = rc-bench\n")

@@ -54,6 +54,7 @@ def read(sc: Scenario) -> dict:
     return delay.statistic(observer(), states, sim.duty_cycle)
 
 
+@pytest.mark.slow
 def test_a_delay_reads_clear_of_none():
     none, two = read(scenario(0.0)), read(scenario(2.0))
     assert none["n"] > 500 and two["n"] > 500
@@ -63,6 +64,7 @@ def test_a_delay_reads_clear_of_none():
     assert two["corr"] < -0.2
 
 
+@pytest.mark.slow
 def test_an_actuator_delay_reads_as_the_sensor_delay_does():
     sensor = scenario(2.0)
     twin = delay.actuator_twin(sensor)
@@ -76,11 +78,13 @@ def test_an_actuator_delay_reads_as_the_sensor_delay_does():
     )
 
 
+@pytest.mark.slow
 def test_a_constant_duty_cycle_has_nothing_to_fit():
     out = read(scenario(1.0, duty="constant"))
     assert out["n"] == 0 and math.isnan(out["lag_ms"])
 
 
+@pytest.mark.slow
 def test_the_known_delay_predicted_forward():
     sc = scenario(1.0)
     sim, force, states = run(sc)

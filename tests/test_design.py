@@ -13,6 +13,7 @@ from gateway.errors import DesignError
 from gateway.model import QuarterCar, SensorModel, estimation_model
 
 
+@pytest.mark.slow
 def test_default_design_is_verified():
     result = default_design()
     assert result.verification is not None
@@ -71,6 +72,7 @@ def test_spec_rejects_bad_values():
         DesignSpec(method="magic")
 
 
+@pytest.mark.slow
 def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     from gateway.observer.core import Observer
     from gateway.sim.plant import simulate
@@ -124,6 +126,7 @@ def test_design_toml_holds_the_sensor_and_the_adaptation(tmp_path):
     assert spec.to_dict()["selection"]["switch_ratio"] == 0.1
 
 
+@pytest.mark.slow
 def test_design_cli_writes_what_the_toml_asks_for(tmp_path, capsys):
     from gateway.cli import main
     from gateway.observer.core import ObserverFile

@@ -12,6 +12,7 @@ import io
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,12 +38,13 @@ class Completed(NamedTuple):
 
 
 def cli(cwd: Path, *argv: str) -> Completed:
-    """``main(argv)`` in ``cwd``; the environment, the working directory and the root logger
-    as they were afterwards (``main`` sets the log's handler and a subcommand's variables).
-    An uncaught exception (a traceback) fails the test where it is raised."""
+    """``main(argv)`` in ``cwd``; the environment, the working directory, the root logger and
+    SIGTERM's handler as they were afterwards (``main`` sets the log's handler, SIGTERM's and
+    a subcommand's variables). An uncaught exception (a traceback) fails the test there."""
     out, err = io.StringIO(), io.StringIO()
     root = logging.getLogger()
     handlers, level, environ, here = list(root.handlers), root.level, dict(os.environ), os.getcwd()
+    sigterm = signal.getsignal(signal.SIGTERM)
     os.chdir(cwd)
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -52,6 +54,7 @@ def cli(cwd: Path, *argv: str) -> Completed:
                 code = exit_.code
                 status = code if isinstance(code, int) else 0 if code is None else 1
     finally:
+        signal.signal(signal.SIGTERM, sigterm)
         os.chdir(here)
         os.environ.clear()
         os.environ.update(environ)

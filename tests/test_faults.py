@@ -76,6 +76,7 @@ def _recovery(sim, k, t, f, s, end):
     return float(t[bad][-1] - end) if bad.any() else 0.0
 
 
+@pytest.mark.slow
 def test_random_loss_is_bridged_with_the_gain_switched(monkeypatch):
     import gateway.runtime.daemon as daemon
 
@@ -396,6 +397,7 @@ def test_jitter_below_a_period_costs_nothing():
     assert _err(sim, k, t, f) <= 1.05 * _base()
 
 
+@pytest.mark.slow
 def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     """Everything the loop adds is derived from the frames and their timestamps."""
     import glob
@@ -429,6 +431,7 @@ def test_a_faulted_run_replays_bit_for_bit(tmp_path, default_observer):
     assert r.compared > 600 and r.all_identical, r
 
 
+@pytest.mark.slow
 def test_a_faulted_real_time_run_replays_bit_for_bit(tmp_path, default_observer):
     """Paced at 1 kHz the arrival times count (gaps, restarts): the replay decides alike."""
     import glob
@@ -501,6 +504,7 @@ def _base_run():
     return sim, k, t, f
 
 
+@pytest.mark.slow
 def test_the_bank_bridges_alike_with_one_covariance_per_member(monkeypatch):
     import gateway.observer.bridging as bridging
     import gateway.runtime.daemon as daemon
@@ -532,6 +536,7 @@ def _before(monkeypatch, obj, name, first) -> None:
     monkeypatch.setattr(obj, name, wrapped)
 
 
+@pytest.mark.slow
 def test_the_state_a_stuck_run_goes_back_to_is_the_one_it_was_taken_at(monkeypatch):
     """The state after a step on moving values is copied only when the observer next moves
     otherwise (``Corner._keep_snapshot``): the same answers, bit for bit, as with it copied

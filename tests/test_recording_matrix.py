@@ -104,6 +104,7 @@ def test_each_run_replays_with_its_own_observer_file(two_observers, capsys):
     assert _json(capsys)["differ"] > 0
 
 
+@pytest.mark.slow
 def test_each_run_is_reviewed_with_its_own_dbc(tmp_path, capsys):
     """The second run on the CAN FD network (another DBC, its truth frame named TRUTH):
     review decodes each run's frames with the DBC that run attached."""
@@ -125,6 +126,7 @@ def test_each_run_is_reviewed_with_its_own_dbc(tmp_path, capsys):
     assert _json(capsys)["compared"] == 2 * 601
 
 
+@pytest.mark.slow
 def test_a_run_that_renames_its_loop_messages_is_replayed_apart(tmp_path, capsys):
     """After a restart the second run's force frames have another name: replay of both
     says so in one error line instead of comparing them against the wrong loop."""
@@ -444,6 +446,7 @@ def test_the_mcap_library_decodes_every_message_through_a_json_decoder(two_runs)
     assert topics["/observer/RL"] == 901 and topics[rx] > 901
 
 
+@pytest.mark.slow
 def test_a_rotated_run_replays_whole_and_a_later_part_alone_says_why_it_differs(tmp_path, capsys):
     sc = replace(load_scenario("iso-c"), duration_s=1.5)
     run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path, record_rotate_mb=0.7))

@@ -194,6 +194,7 @@ def test_overrides_reseed_the_road_and_stretch_it_to_a_longer_run():
     assert isinstance(track, TrackRoad) and track.road.seed == 8
 
 
+@pytest.mark.slow
 def test_a_scenario_without_vehicle_stays_one_corner():
     sc = dataclasses.replace(load_scenario("iso-c"), duration_s=0.3)
     assert sc.vehicle is None and sc.corners == () and sc.corner("FL") is sc
@@ -272,6 +273,7 @@ def four_corners():
     return sc, run_lockstep(sc)
 
 
+@pytest.mark.slow
 def test_four_corners_run_in_lockstep_and_each_answers_every_sample(four_corners):
     sc, run = four_corners
     n = round(sc.duration_s * sc.sample_rate_hz) + 1
@@ -287,6 +289,7 @@ def test_four_corners_run_in_lockstep_and_each_answers_every_sample(four_corners
         np.testing.assert_allclose(rear[k:], front[:-k], atol=1e-4)  # the DBC's 0.1 mm
 
 
+@pytest.mark.slow
 def test_every_corner_estimates_as_well_as_one_corner_alone(four_corners):
     sc, run = four_corners
     for corner, cr in run.corners.items():
@@ -522,6 +525,7 @@ def fd_run():
     return sc, run_lockstep(sc, config)
 
 
+@pytest.mark.slow
 def test_four_corners_on_can_fd_estimate_as_on_classic_can(fd_run):
     sc, run = fd_run
     n = 1001
@@ -541,6 +545,7 @@ def test_four_corners_on_can_fd_estimate_as_on_classic_can(fd_run):
         np.testing.assert_allclose(rear[k:], front[:-k], atol=1e-4)
 
 
+@pytest.mark.slow
 def test_a_recording_of_the_fd_bench_reviews_every_corner_against_its_truth(tmp_path, capsys):
     import json
 
@@ -615,6 +620,7 @@ def test_simulate_writes_the_corner_asked_of_a_vehicle(tmp_path, capsys):
     assert "one-corner scenario" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_accuracy_bench_evaluates_each_corner_of_a_vehicle():
     import importlib.util
     from pathlib import Path
