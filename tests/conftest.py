@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -55,6 +57,16 @@ def missing_system_package(what: str) -> str:
     if os.environ.get("SKIP_SYSTEM_DEPS"):
         return f"{what} (SKIP_SYSTEM_DEPS is set: `make test` installed no Debian packages)"
     return f"{what} (`make test` installs it as root on Debian unless SKIP_SYSTEM_DEPS=1)"
+
+
+@pytest.fixture(autouse=True)
+def _sigterm_kept():
+    """``main`` called in-process makes SIGTERM raise SystemExit (as the command unwinds): the
+    test process gets its own handler back, so a SIGTERM still ends the run, not one test."""
+    handler = signal.getsignal(signal.SIGTERM)
+    yield
+    if handler is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 @pytest.fixture(scope="session")
