@@ -59,6 +59,7 @@ def _iso(params, duration_s=6.0, duty=None):
     )
 
 
+@pytest.mark.slow
 def test_every_member_is_certified_and_stable(bank):
     assert bank.adaptation["mode"] == "bank" and len(bank.members) == 4
     assert bank.members[0][0] == NOMINAL
@@ -85,6 +86,7 @@ def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank)
     assert ours < nrmse(nominal_only[late], sim.force_n[late], skip_s=0.0)
 
 
+@pytest.mark.slow
 def test_stays_nominal_on_the_nominal_plant(bank):
     _, _, history = _run(bank, _iso(NOMINAL, duration_s=4.0))
     assert history[-1].parameters == NOMINAL.as_dict()
@@ -94,6 +96,7 @@ def _in_box(params: dict) -> bool:
     return all(abs(params[k] / getattr(NOMINAL, k) - 1) <= UNCERTAINTY[k] + 1e-12 for k in params)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "road,duty",
     [
@@ -111,6 +114,7 @@ def test_flat_road_or_constant_duty_keep_parameters_in_the_box(bank, road, duty)
         assert history[-1].parameters == NOMINAL.as_dict()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reading", [163.8, 0.0, float("nan")])
 def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
     sim = simulate(_iso(TRUE, duration_s=2.0))
@@ -126,6 +130,7 @@ def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
         assert h.nis > 10.0
 
 
+@pytest.mark.slow
 def test_an_unstable_member_is_refused_at_load(bank, tmp_path):
     from test_observer import _rehash
 
@@ -144,6 +149,7 @@ def test_grid_outside_the_table2_box_is_refused():
         DesignSpec(adapt_ms=(0.4, 1.0))
 
 
+@pytest.mark.slow
 def test_padding_keeps_a_member_and_the_probe_takes_the_leaky_difference(bank):
     from design.hypotheses import (
         PROBE_LEAK,
@@ -495,6 +501,7 @@ def _decide_on(bank_file, nis, excitation=1.0, excited=0, sel=None):
     return b
 
 
+@pytest.mark.slow
 def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     """Within ``switch_window_s`` of excited road a member below ``switch_ratio`` of the
     current one's NIS takes over; after it, only one below ``switch_ratio_settled``."""
@@ -514,6 +521,7 @@ def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     assert frozen.excited == window - 1  # a flat road does not use up the window
 
 
+@pytest.mark.slow
 def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     """After the window, from a member off the nominal parameters another such takes over
     below ``switch_ratio_off_nominal`` (milder than ``switch_ratio``); a move back to the
@@ -592,6 +600,7 @@ def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shi
     )
 
 
+@pytest.mark.slow
 def test_the_choice_switches_only_below_switch_ratio_of_the_current_members_nis(bank):
     ratio = bank.adaptation["switch_ratio"]
     start = [p for p, _ in bank.members].index(NOMINAL)
@@ -635,6 +644,7 @@ def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
     assert figures["fine"][1] < figures["coarse"][1]
 
 
+@pytest.mark.slow
 def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp_path):
     from test_observer import _rehash
 
@@ -660,6 +670,7 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
     assert b is not None and b.ratio_off_nominal == b.ratio
 
 
+@pytest.mark.slow
 def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
     """The choice only selects an output: while member k is selected the bank's estimate is
     bit for bit member k run on its own (``bench/bank_members.py`` scores a member held so);

@@ -35,6 +35,7 @@ def test_analyze_writes_plots_and_summary(default_observer, published_observer, 
     assert json.loads((tmp_path / "summary.json").read_text())["random_draws"]["count"] == 2
 
 
+@pytest.mark.slow
 def test_sensitivity_sweeps_each_effect_from_the_base_run(
     default_observer, published_observer, tmp_path
 ):

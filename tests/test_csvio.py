@@ -315,6 +315,7 @@ CELL = st.one_of(
 )
 
 
+@pytest.mark.slow
 @given(
     st.lists(st.lists(CELL, min_size=0, max_size=6), max_size=12),
     st.sampled_from(["\n", "\r\n", "\r"]),

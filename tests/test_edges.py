@@ -273,6 +273,7 @@ def test_a_bad_last_row_leaves_no_output(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "signum,status", [(signal.SIGINT, ExitStatus.INTERRUPTED), (signal.SIGTERM, 143)]
 )
@@ -303,6 +304,7 @@ def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, st
 # -- standard input and output, JSON --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_estimate_reads_stdin_and_writes_stdout_as_with_files(tmp_path):
     inp, out = sample_csv(tmp_path / "in.csv", 1500), tmp_path / "o.csv"
     assert main(["estimate", str(inp), "-o", str(out)]) == 0

@@ -120,6 +120,7 @@ def test_under_faults_every_frame_and_state_is_the_python_paths(faults):
     assert taken["compiled"] > 0 and taken["python"] > 1  # both paths, one after the other
 
 
+@pytest.mark.slow
 @needs_numba
 def test_a_long_faulted_run_with_the_counter_alone_agrees_too():
     faults = [

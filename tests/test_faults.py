@@ -363,6 +363,7 @@ def test_faults_table_and_flags_parse_and_refuse_clearly():
         faults_from_mapping({"fault": [{"kind": "drop", "rate": 2.0}]})
 
 
+@pytest.mark.slow
 def test_a_fault_run_is_reproducible():
     a = _run([Fault("drop", rate=0.1), Fault("reorder", rate=0.02)], seed=5)
     b = _run([Fault("drop", rate=0.1), Fault("reorder", rate=0.02)], seed=5)

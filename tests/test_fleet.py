@@ -74,6 +74,7 @@ def _by_name(result):
     }
 
 
+@pytest.mark.slow
 def test_one_row_per_recording_and_corner(fleet_dir, serial):
     assert serial.recordings == 6 and len(serial.rows) == 6 and serial.engine == "in-process"
     rows = _by_name(serial)
@@ -98,6 +99,7 @@ def test_one_row_per_recording_and_corner(fleet_dir, serial):
     assert serial.columns[-1].startswith("final_")
 
 
+@pytest.mark.slow
 def test_unreadable_recordings_are_rows_with_their_error(fleet_dir, serial):
     rows = _by_name(serial)
     assert "not an MCAP file" in rows["random.mcap", ""]["error"]
@@ -119,6 +121,7 @@ def test_review_path_never_raises(tmp_path):
     assert "gone.mcap: cannot read" in r["error"]
 
 
+@pytest.mark.slow
 def test_local_cluster_of_two_workers_gives_the_same_table(fleet_dir, serial):
     res = review_fleet([fleet_dir], workers=2)
     assert res.engine == "LocalCluster(2)" and res.workers == 2
@@ -164,6 +167,7 @@ def _wait_for(path: Path, procs, timeout_s: float) -> None:
         time.sleep(0.1)
 
 
+@pytest.mark.slow
 def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tmp_path, capsys):
     dask_cmd = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     worker_cmd = [sys.executable, "-m", "distributed.cli.dask_worker"]
@@ -244,6 +248,7 @@ def test_separate_scheduler_and_worker_give_the_same_table(fleet_dir, serial, tm
                 p.wait()
 
 
+@pytest.mark.slow
 def test_command_writes_the_table_plot_and_worst(fleet_dir, serial, tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["fleet", str(fleet_dir), "--out", str(out), "--workers", "0", "--worst", "4"]) == 3
@@ -301,6 +306,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_is_an_error(fleet_dir, tmp_path, capsys):
     assert (
         main(
@@ -323,6 +329,7 @@ def test_an_unreachable_scheduler_is_an_error(fleet_dir, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir, tmp_path):
     code = (
         "import sys; sys.modules['distributed'] = None\n"
@@ -338,6 +345,7 @@ def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir
     assert r.returncode == 2 and "--scheduler needs dask.distributed" in r.stderr
 
 
+@pytest.mark.slow
 @settings(
     max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )

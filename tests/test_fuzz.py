@@ -6,6 +6,7 @@ import sys
 
 import can
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -77,6 +78,7 @@ _frame = st.tuples(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(st.lists(_frame, min_size=1, max_size=200))
 def test_the_handler_never_raises_and_never_sends_nonsense(frames):
@@ -108,6 +110,7 @@ def test_the_handler_never_raises_and_never_sends_nonsense(frames):
     assert loop.counters.errors == 0
 
 
+@pytest.mark.slow
 def test_fuzz_the_real_loop_with_recording_on(tmp_path):
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))
     from fuzz import fuzz

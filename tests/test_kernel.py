@@ -65,6 +65,7 @@ def _drive(obs: Observer, sim, gain_every: int = 97, skip_every: int = 61) -> np
     return np.asarray(out)
 
 
+@pytest.mark.slow
 def test_compiled_and_reference_agree_over_a_long_run_with_skips_and_gains(either):
     sim = iso_d()
     fast, ref = Observer(either, kernel="numba"), Observer(either, kernel="reference")
@@ -78,6 +79,7 @@ def test_compiled_and_reference_agree_over_a_long_run_with_skips_and_gains(eithe
     assert fast.innovation_for(0.3, -1.0) == pytest.approx(ref.innovation_for(0.3, -1.0), 1e-9)
 
 
+@pytest.mark.slow
 def test_the_run_api_agrees_with_the_reference_and_with_step_bit_for_bit(either):
     sim = iso_d(10.0)
     run_f, states_f = Observer(either, kernel="numba").run(sim.accel, sim.duty_cycle)
@@ -90,6 +92,7 @@ def test_the_run_api_agrees_with_the_reference_and_with_step_bit_for_bit(either)
     np.testing.assert_array_equal(states_f[-1], obs.x)
 
 
+@pytest.mark.slow
 def test_the_bank_switches_member_on_both_paths_at_the_same_sample(default_observer):
     """A plant off the nominal parameters: the choice moves, the same way on both paths."""
     sim = simulate(load_scenario("iso-d-vertex-light").with_overrides(duration_s=20.0))
@@ -208,6 +211,7 @@ def test_no_executable_memory_falls_back_to_the_reference():
     assert r.stdout.startswith("reference ") and "executable memory" in r.stdout
 
 
+@pytest.mark.slow
 def test_the_cache_goes_to_the_units_cache_directory(tmp_path):
     code = """
         import time
@@ -338,6 +342,7 @@ def _drive_kernels(P: kernel.Stacked, steps: int, seed: int):
         yield states, out
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None)
 @given(K=st.integers(1, 5), n=st.integers(1, 26), seed=st.integers(0, 2**32 - 1))
 def test_the_packed_path_is_the_dense_loops_bit_for_bit(K, n, seed):

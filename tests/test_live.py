@@ -54,6 +54,7 @@ def _data(frame: bytes):
     return sub, log_time, json.loads(frame[13:])
 
 
+@pytest.mark.slow
 def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default_observer):
     config = Config(
         bus=BusConfig("virtual", "test-live"), stale_after_s=1.0, record_dir=tmp_path / "rec"
@@ -234,6 +235,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_emulate_live_serves_the_bus_frames():
     port = _free_port()
     argv = [

@@ -154,6 +154,7 @@ def test_the_sensor_realization_is_scipy_signals(order, cutoff_hz, delay_s):
         np.testing.assert_array_equal(a, np.atleast_2d(np.real(b)))
 
 
+@pytest.mark.slow
 def test_the_daemon_bridges_sensor_hypotheses_without_scipy_signal():
     import subprocess
     import sys

@@ -138,6 +138,7 @@ def test_killed_writer_loses_at_most_half_a_second(tmp_path):
     assert got > 0 and (k - got) / 1000.0 <= 0.5, (k, got)
 
 
+@pytest.mark.slow
 def test_full_disk_stops_recording_not_estimation(tmp_path):
     # the writer process gets a 64 KiB file-size limit: writing past it fails (EFBIG)
     code = f"""
@@ -268,6 +269,7 @@ def _short_force(topic, data):
     return json.dumps(d).encode()
 
 
+@pytest.mark.slow
 def test_wrong_length_force_frames(recorded, tmp_path, capsys):
     _, files = recorded
     bad = rewrite(files[0], tmp_path / "short.mcap", message=_short_force)
@@ -318,6 +320,7 @@ def test_replay_of_a_cut_recording(recorded, tmp_path, capsys):
     assert "identical:" in out and "frame -1" not in out and "differ" not in out
 
 
+@pytest.mark.slow
 def test_replay_exit_status_when_frames_differ(recorded, tmp_path, default_observer, capsys):
     _, files = recorded
     other = ObserverFile.from_dict(default_observer.to_dict())
@@ -388,7 +391,14 @@ def test_recording_finished_on_every_stop(tmp_path, how):
         text=True,
     )
     path = wait_for(lambda: next(tmp_path.glob("*.mcap"), None), "the recording started")
-    wait_for(lambda: len(read_recordings([path]).counters) >= 2, "a counters record or two")
+
+    def counters_on_disk() -> bool:
+        try:
+            return len(read_recordings([path]).counters) >= 2
+        except RecordingError:  # its header not written yet
+            return False
+
+    wait_for(counters_on_disk, "a counters record or two")
     sig = signal.SIGINT if "SIGINT" in how else signal.SIGTERM
     if "group" in how:  # as systemd's KillMode=control-group, or Ctrl-C
         os.killpg(p.pid, sig)
@@ -414,6 +424,7 @@ def test_the_unit_signals_the_daemon_only():
 # --- time: lockstep runs on the sample clock ----------------------------------------------------
 
 
+@pytest.mark.slow
 def test_lockstep_recording_in_sample_time(tmp_path, capsys):
     sc = replace(load_scenario("iso-c"), duration_s=2.0)
     run = run_lockstep(sc, Config(stale_after_s=1.0, record_dir=tmp_path / "r"))
@@ -437,6 +448,7 @@ def test_lockstep_recording_in_sample_time(tmp_path, capsys):
     assert len(t) == 2001 and np.allclose(np.diff(t), 1e-3, atol=2e-6)
 
 
+@pytest.mark.slow
 def test_review_and_replay_take_corners_and_names_from_the_recording(tmp_path, capsys):
     cfg = Config(stale_after_s=1.0, record_dir=tmp_path, corners=("FR",))
     run_lockstep(replace(load_scenario("sine"), duration_s=1.2), cfg)

@@ -54,6 +54,7 @@ def _indexed(path):
     return n, names
 
 
+@pytest.mark.slow
 def test_a_killed_writer_recovered(tmp_path):
     import can
 
@@ -93,6 +94,7 @@ def test_a_killed_writer_recovered(tmp_path):
     assert len(after.frames) >= 2000 and n == len(after.frames)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )

@@ -55,6 +55,7 @@ def _start(tmp_path: Path, name: str, **extra: str) -> tuple[int, list[str], str
     return threads, got, err.decode()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS starts no threads on one core")
 def test_run_keeps_openblas_to_one_thread_unless_the_environment_says_otherwise(tmp_path):
     one, said, _ = _start(tmp_path, "default", DAMPER_GATEWAY_KERNEL="reference")
@@ -74,6 +75,7 @@ def _compile(tmp_path: Path) -> str:
     return r.stdout
 
 
+@pytest.mark.slow
 @needs_numba
 def test_compile_fills_the_cache_that_run_then_loads(tmp_path):
     first = _compile(tmp_path)
