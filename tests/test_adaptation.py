@@ -53,6 +53,7 @@ def _iso(params, duration_s=6.0, duty=None):
     )
 
 
+@pytest.mark.slow
 def test_every_member_is_certified_and_stable(bank):
     assert bank.adaptation["mode"] == "bank" and len(bank.members) == 4
     assert bank.members[0][0] == NOMINAL
@@ -61,6 +62,7 @@ def test_every_member_is_certified_and_stable(bank):
     assert bank.certificate["adaptation"]["verified"] is True
 
 
+@pytest.mark.slow
 def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank):
     sim, force, history = _run(bank, _iso(TRUE))
     at_5s = history[4999]
@@ -78,6 +80,7 @@ def test_finds_ms_and_c0_within_5_s_and_then_matches_the_true_plant_design(bank)
     assert ours < nrmse(nominal_only[late], sim.force_n[late], skip_s=0.0)
 
 
+@pytest.mark.slow
 def test_stays_nominal_on_the_nominal_plant(bank):
     _, _, history = _run(bank, _iso(NOMINAL, duration_s=4.0))
     assert history[-1].parameters == NOMINAL.as_dict()
@@ -87,6 +90,7 @@ def _in_box(params: dict) -> bool:
     return all(abs(params[k] / getattr(NOMINAL, k) - 1) <= UNCERTAINTY[k] + 1e-12 for k in params)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "road,duty",
     [
@@ -104,6 +108,7 @@ def test_flat_road_or_constant_duty_keep_parameters_in_the_box(bank, road, duty)
         assert history[-1].parameters == NOMINAL.as_dict()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reading", [163.8, 0.0, float("nan")])
 def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
     sim = simulate(_iso(TRUE, duration_s=2.0))
@@ -119,6 +124,7 @@ def test_stuck_or_saturated_sensor_keeps_everything_bounded(bank, reading):
         assert h.nis > 10.0
 
 
+@pytest.mark.slow
 def test_an_unstable_member_is_refused_at_load(bank, tmp_path):
     from test_observer import _rehash
 
@@ -137,6 +143,7 @@ def test_grid_outside_the_table2_box_is_refused():
         DesignSpec(adapt_ms=(0.4, 1.0))
 
 
+@pytest.mark.slow
 def test_padding_keeps_a_member_and_the_probe_takes_the_leaky_difference(bank):
     from design.hypotheses import (
         PROBE_LEAK,
@@ -193,6 +200,7 @@ def _sensor_of(observer_file, obs):
     return observer_file.adaptation["sensors"][int(b.member_sensor[b.sel])]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "cutoff,order,expected",
     [(None, 1, None), (150.0, 1, 150.0), (200.0, 1, 200.0)],
@@ -274,6 +282,7 @@ def _member(observer_file, cutoff, order):
     return observer_file.adaptation["member_sensor"].index(kind)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("loss,bound", [("bernoulli", 3.0), ("bursts", 5.0)])
 def test_every_sensor_hypothesis_member_is_bridged_by_its_own_kalman_gain(shipped, loss, bound):
     """30 % random loss (goal ×3), or bursts of 8 samples, 10 % (the bursty rows' goal
@@ -351,6 +360,7 @@ def test_a_hypothesis_member_hands_back_once_within_1_5_steady_state(shipped, cu
         assert np.linalg.eigvalsh(RETURN_FACTOR * Pb - P).min() >= -1e-12 * np.abs(Pb).max()
 
 
+@pytest.mark.slow
 def test_the_probe_leaves_out_the_samples_refilling_its_history_and_tells_the_sensor(shipped):
     """10 % random loss: a lost sample spoils the probe's next 7 differences (thousands of
     times the noise floor); left out of its average, the probe reads the same level as
@@ -485,6 +495,7 @@ def _decide_on(bank_file, nis, excitation=1.0, excited=0, sel=None):
     return b
 
 
+@pytest.mark.slow
 def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     """Within ``switch_window_s`` of excited road a member below ``switch_ratio`` of the
     current one's NIS takes over; after it, only one below ``switch_ratio_settled``."""
@@ -504,6 +515,7 @@ def test_after_the_switch_window_only_a_clear_advantage_moves_the_choice(bank):
     assert frozen.excited == window - 1  # a flat road does not use up the window
 
 
+@pytest.mark.slow
 def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     """After the window, from a member off the nominal parameters another such takes over
     below ``switch_ratio_off_nominal`` (milder than ``switch_ratio``); a move back to the
@@ -527,6 +539,7 @@ def test_after_the_switch_window_an_off_nominal_choice_is_refined_sooner(bank):
     assert _decide_on(bank, nis, excited=window, sel=sel).sel == sel  # back to nominal: 0.2
 
 
+@pytest.mark.slow
 def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     """A random Table 2 plant (a held-out case: ms × 0.62, c0 × 1.13, every other
     parameter off too): the first seconds take the bank to ms × 0.5, c0 × 0.9; the NIS
@@ -556,6 +569,7 @@ def test_the_shipped_bank_refines_a_first_off_nominal_choice(shipped):
     assert figures["refined"][2] < 0.5 * figures["strict"][2]
 
 
+@pytest.mark.slow
 def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shipped):
     """Nominal plant, a Dahl hysteresis of 5.3 N the model lacks (a held-out case): no
     member explains it, and the ms × 0.72, c0 × 0.8 one that absorbs it (its NIS 0.21 –
@@ -580,6 +594,7 @@ def test_the_shipped_bank_keeps_the_nominal_member_under_a_damper_hysteresis(shi
     )
 
 
+@pytest.mark.slow
 def test_the_choice_switches_only_below_switch_ratio_of_the_current_members_nis(bank):
     ratio = bank.adaptation["switch_ratio"]
     start = [p for p, _ in bank.members].index(NOMINAL)
@@ -604,6 +619,7 @@ def c0_bank(tmp_path_factory) -> ObserverFile:
     return ObserverFile.load(path)
 
 
+@pytest.mark.slow
 def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
     """ms × 1.15, c0 × 0.9: on c0 ∈ {0.8, 1} the bank settles on a neighbour; with 0.9 it
     finds the plant, and its force is better."""
@@ -622,6 +638,7 @@ def test_a_c0_between_the_coarse_steps_is_found_on_the_finer_grid(c0_bank):
     assert figures["fine"][1] < figures["coarse"][1]
 
 
+@pytest.mark.slow
 def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp_path):
     from test_observer import _rehash
 
@@ -647,6 +664,7 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
     assert b is not None and b.ratio_off_nominal == b.ratio
 
 
+@pytest.mark.slow
 def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
     """The choice only selects an output: while member k is selected the bank's estimate is
     bit for bit member k run on its own (``bench/bank_members.py`` scores a member held so);
@@ -738,6 +756,7 @@ def _sequence(draw: st.DrawFn, probe: bool) -> tuple[dict, list[dict]]:
 _STATE = ("sel", "last_switch", "excited", "frozen", "restarted", "_probe_start")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("probe", [True, False], ids=["probe", "no-probe"])
 @settings(max_examples=150, deadline=None)
 @given(data=st.data())
@@ -769,6 +788,7 @@ def test_the_compiled_decision_gives_the_python_ones_choices_and_state(probe, da
         b.samples += b.every
 
 
+@pytest.mark.slow
 def test_the_compiled_decision_runs_the_bank_bit_for_bit_as_the_python_one(shipped):
     """A plant off the nominal parameters, 10 % of the samples lost (the probe restarts):
     the compiled kernel's observer with either decision, the same estimates bit for bit."""

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import wait_for
 from test_fastpath import same_on_random_frames
 from test_kernel import _bits, _child, _random_bank, iso_d
 
@@ -28,6 +29,10 @@ from gateway.sim.plant import simulate
 pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
     pytest.skip("building the module needs a C compiler", allow_module_level=True)
+
+# the module's build (the `built` fixture, a minute or more of numba's pycc) may take 600 s;
+# the module is not what the edit loop builds
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def _cli(*args: str, **env: str) -> subprocess.CompletedProcess:
@@ -389,7 +394,7 @@ def test_its_calls_release_the_interpreters_lock_as_the_jits_do(loaded):
 
     other = threading.Thread(target=spin)
     other.start()
-    time.sleep(0.05)
+    wait_for(lambda: seen, "the other thread runs")
     t0 = time.perf_counter()
     A.run(obs._P, obs._S, obs._nogain, accel, np.full(m, 0.3), 0, force, states)
     t1 = time.perf_counter()

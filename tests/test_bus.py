@@ -8,6 +8,7 @@ import can
 import numpy as np
 import pytest
 from can.interfaces.virtual import VirtualBus
+from conftest import wait_for
 
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
@@ -26,6 +27,7 @@ def scenario():
     return replace(load_scenario("iso-c"), duration_s=2.0)
 
 
+@pytest.mark.slow
 def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     run = run_lockstep(scenario, observer=default_observer)
     sim = simulate(scenario)
@@ -39,6 +41,7 @@ def test_over_the_bus_within_10_percent_of_offline(scenario, default_observer):
     assert c.accel == len(sim.time_s) and c.bad_crc == c.repeated == c.lost == 0
 
 
+@pytest.mark.slow
 def test_lockstep_is_deterministic_bit_for_bit(scenario):
     short = replace(scenario, duration_s=0.5)
     a, b = run_lockstep(short), run_lockstep(short)
@@ -94,7 +97,8 @@ def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_obse
     try:
         emu = Emulator(scenario, config, emu_bus, codec=codec)
         emu.run(400)  # 0.4 s: INIT for 0.2 s, then OK
-        time.sleep(0.6)  # the bench pauses: STALE
+        # the bench pauses: STALE (the frame saying so sent as the status turns)
+        wait_for(lambda: gw.corners["RL"].status is Status.STALE, "the corner is STALE")
         emu.run(100)  # and resumes: OK again
     finally:
         gw.stop()
@@ -144,6 +148,7 @@ def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
     assert all(f["can_mask"] == 0x7FF for f in gw.can_filters)
 
 
+@pytest.mark.slow
 def test_daemon_stops_cleanly_on_sigterm(tmp_path):
     import os
     import signal
@@ -233,6 +238,7 @@ def test_emulate_command_paces_in_real_time(capsys):
     assert "flags: 201 samples" in err and 0.19 < elapsed < 5.0
 
 
+@pytest.mark.slow
 def test_lockstep_with_injected_faults_over_the_bus(scenario):
     from gateway.sim.faults import Fault, FaultPlan
 
@@ -329,7 +335,7 @@ def test_a_silent_bus_is_warned_about_with_the_likely_causes(caplog, monkeypatch
     monkeypatch.setattr(health, "SILENT_WARNING_S", 0.5)
     gw, thread = _gateway_thread(Config(bus=BusConfig("virtual", "test-silent")), default_observer)
     with caplog.at_level(logging.WARNING, logger="gateway.daemon"):
-        time.sleep(1.6)
+        wait_for(lambda: "wrong channel or bitrate" in caplog.text, "the silent-bus warning")
         gw.stop()
         thread.join(5)
     assert "no valid ACCEL_RL frame (0x102)" in caplog.text
@@ -358,6 +364,7 @@ def _reference_codecs(loop) -> None:
     )
 
 
+@pytest.mark.slow
 def test_the_fast_path_answers_as_the_reference_codecs_frame_for_frame(default_observer):
     """Every frame of a run with bus and sensor faults (lost, late, duplicated, corrupted,
     restarted, stuck, railed): the generated codecs give the same force frames, bit for
@@ -432,15 +439,16 @@ def test_a_bus_going_down_and_up_is_ridden_out(caplog, default_observer):
 
     with caplog.at_level(logging.INFO, logger="gateway.daemon"):
         thread.start()
-        time.sleep(0.3)  # several failed receives, one warning
+        rl = gw.corners["RL"]
+        wait_for(lambda: rl.counters.recv_errors >= 10, "several failed receives, one warning")
         assert gw.corners["RL"].counters.accel == 0
         gw.bus.down.clear()
-        time.sleep(0.15)  # the loop's pause after a failure, then the frames queued meanwhile
+        wait_for(
+            lambda: "bus back" in caplog.text, "the loop's pause after a failure, then 'bus back'"
+        )
         for k in range(1, 4):
             sample(k)
-        deadline = time.monotonic() + 5.0
-        while gw.corners["RL"].counters.accel < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: gw.corners["RL"].counters.accel >= 3, "the three frames handled", 5)
         gw.stop()
         thread.join(5)
     answers = []
@@ -473,9 +481,7 @@ def test_frames_the_filters_would_drop_are_neither_handled_nor_recorded(tmp_path
     ]
     for m in frames:
         src.send(m)
-    deadline = time.monotonic() + 5.0
-    while gw.corners["RL"].counters.duty < 1 and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_for(lambda: gw.corners["RL"].counters.duty >= 1, "the duty-cycle frame handled", 5)
     gw.stop()
     thread.join(10)
     src.shutdown()

@@ -3,6 +3,7 @@ import re
 
 import numpy as np
 import pytest
+from conftest import default_design
 
 from design import lmi
 from design.paper import PUBLISHED_L
@@ -12,8 +13,9 @@ from gateway.errors import DesignError
 from gateway.model import QuarterCar, SensorDynamics, estimation_model
 
 
+@pytest.mark.slow
 def test_default_design_is_verified():
-    result = design(DesignSpec())
+    result = default_design()
     assert result.verification is not None
     assert result.verification.passed and len(result.verification.checks) >= 10
     cert = result.observer.certificate
@@ -70,6 +72,7 @@ def test_spec_rejects_bad_values():
         DesignSpec(method="magic")
 
 
+@pytest.mark.slow
 def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     from gateway.observer import Observer
     from gateway.sim import load_scenario
@@ -82,7 +85,7 @@ def test_told_the_sensor_the_design_records_it_and_gains(default_observer):
     assert sum(n.startswith("sensor_") for n in told.state_names) == 2
     sim = simulate(load_scenario("iso-c-lowpass-150").with_overrides(duration_s=3.0))
     ours = nrmse(Observer(told).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
-    ideal = design(DesignSpec()).observer  # one gain, for an ideal sensor
+    ideal = default_design().observer  # one gain, for an ideal sensor
     untold = nrmse(Observer(ideal).run(sim.accel, sim.duty_cycle)[0], sim.force_n, sim.time_s)
     assert ours < 0.5 * untold
     # the default's bank tells the 150 Hz low-pass from the noise floor: as good as told
@@ -123,6 +126,7 @@ def test_design_toml_holds_the_sensor_and_the_adaptation(tmp_path):
     assert spec.to_dict()["selection"]["switch_ratio"] == 0.1
 
 
+@pytest.mark.slow
 def test_design_cli_writes_what_the_toml_asks_for(tmp_path, capsys):
     from gateway.cli import main
     from gateway.observer import ObserverFile

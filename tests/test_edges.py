@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import short_run
+from conftest import short_run, wait_for
 
 from gateway.cli import JournalFormatter, main, under_journald
 from gateway.errors import ConfigError, DamperGatewayError, ExitStatus
@@ -273,6 +273,7 @@ def test_a_bad_last_row_leaves_no_output(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "signum,status", [(signal.SIGINT, ExitStatus.INTERRUPTED), (signal.SIGTERM, 143)]
 )
@@ -287,12 +288,9 @@ def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, st
     with open(fifo, "w") as fh:
         fh.write(HEADER + "\n" + "".join(f"{k * 0.001:.3f},0.1,0.2,0.1\n" for k in range(50_000)))
         fh.flush()
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and not any(
-            p.name.endswith(".tmp") for p in tmp_path.iterdir()
-        ):
-            time.sleep(0.05)
-        assert any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "no output started"
+        wait_for(
+            lambda: any(p.name.endswith(".tmp") for p in tmp_path.iterdir()), "output started", 20
+        )
         proc.send_signal(signum)
         try:
             _, err = proc.communicate(timeout=20)
@@ -306,6 +304,7 @@ def test_ctrl_c_or_sigterm_during_estimate_leaves_no_output(tmp_path, signum, st
 # -- standard input and output, JSON --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_estimate_reads_stdin_and_writes_stdout_as_with_files(tmp_path):
     inp, out = sample_csv(tmp_path / "in.csv", 1500), tmp_path / "o.csv"
     assert main(["estimate", str(inp), "-o", str(out)]) == 0

@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import can
 import pytest
+from conftest import wait_for
 
 pytest.importorskip("foxglove")
 websockets = pytest.importorskip("websockets")
@@ -53,6 +54,7 @@ def _data(frame: bytes):
     return sub, log_time, json.loads(frame[13:])
 
 
+@pytest.mark.slow
 def test_the_daemon_live_over_websocket_and_recorded_alongside(tmp_path, default_observer):
     config = Config(
         bus=BusConfig("virtual", "test-live"), stale_after_s=1.0, record_dir=tmp_path / "rec"
@@ -193,9 +195,7 @@ def test_nothing_is_queued_without_a_subscriber_and_a_full_queue_drops_and_count
 
         asyncio.run(subscribe_and_flood())
         assert view.dropped > 0
-        deadline = time.monotonic() + 5
-        while view.sent + view.dropped < 2000 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_for(lambda: view.sent + view.dropped >= 2000, "every record sent or dropped", 5)
         assert view.sent + view.dropped == 2000
     finally:
         view.stop()
@@ -235,6 +235,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_emulate_live_serves_the_bus_frames():
     port = _free_port()
     argv = [

@@ -7,6 +7,7 @@ import time
 from dataclasses import replace
 
 import pytest
+from conftest import mcap_bytes, wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -53,6 +54,7 @@ def _indexed(path):
     return n, names
 
 
+@pytest.mark.slow
 def test_a_killed_writer_recovered(tmp_path):
     import can
 
@@ -63,19 +65,20 @@ def test_a_killed_writer_recovered(tmp_path):
         attachments={"note.txt": ("text/plain", b"hello")},
     )
     msg = can.Message(arbitration_id=0x102, data=bytes(6))
-    deadline = time.monotonic() + 30
-    while (
-        not any(p.stat().st_size for p in tmp_path.glob("*.mcap")) and time.monotonic() < deadline
-    ):
-        time.sleep(0.05)  # the writer has started
+    wait_for(
+        lambda: any(p.stat().st_size for p in tmp_path.glob("*.mcap")), "the writer has started"
+    )
     t0 = time.time()
     for k in range(3000):
         msg.timestamp = t0 + k * 1e-3
+        if k % 100 == 0:  # the frames over several chunks
+            size = mcap_bytes(tmp_path)
         rec.frame(msg, "rx")
         rec.flush()
         if k % 100 == 0:
-            time.sleep(0.05)
-    time.sleep(0.5)
+            wait_for(lambda: mcap_bytes(tmp_path) > size, "the writer flushed")  # noqa: B023
+    path = next(tmp_path.glob("*.mcap"))
+    wait_for(lambda: len(read_recordings([path]).frames) >= 2000, "most frames on disk")
     os.kill(rec.process.pid, signal.SIGKILL)
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
@@ -91,6 +94,7 @@ def test_a_killed_writer_recovered(tmp_path):
     assert len(after.frames) >= 2000 and n == len(after.frames)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
