@@ -28,6 +28,10 @@ class ObserverFileError(DamperGatewayError, ValueError):
     """An observer file is unreadable, of another format version, or inconsistent."""
 
 
+class RecordingError(DamperGatewayError, ValueError):
+    """A recording cannot be read, or cannot be written where asked."""
+
+
 class DesignError(DamperGatewayError, RuntimeError):
     """An observer synthesis failed or its result did not pass verification."""
 

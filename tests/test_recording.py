@@ -723,3 +723,64 @@ def test_the_writer_writes_non_finite_estimates_as_json_dumps_does(tmp_path, cap
         ).encode()
     )
     assert json.loads(data[2])["states"] == {"deflection_m": 0.5, "velocity_mps": 1.0}
+
+
+def test_the_pipes_record_kinds_and_bytes_are_pinned():
+    """The writer process reads what the loop packs: kinds 0 to 5, each payload's bytes."""
+    import struct
+
+    from gateway.recording import records as pipe
+
+    assert [(k.name, int(k)) for k in pipe.Kind] == [
+        ("HEADER", 0),
+        ("RX", 1),
+        ("TX", 2),
+        ("ESTIMATE", 3),
+        ("COUNTERS", 4),
+        ("STEP", 5),
+    ]
+    rx, tx, floats = b"\x01\x02\x03", b"\x04\x05", struct.pack("<3d", 0.5, -1.0, 2.0)
+    step = pipe.pack_step(1.5, 0x100, 8, rx, 1.75, 0x200, 24, tx, 2, 1, 7, 80.0, -3.5, floats, b"")
+    head = (1.5, 0x100, 8, 3, 1.75, 0x200, 24, 2, 2, 1, 7, 80.0, -3.5)
+    assert step == struct.pack("<dIBBdIBBBBIdd", *head) + rx + tx + floats
+    assert pipe.unpack_step(step) == (head, rx, tx, floats)
+    assert pipe.record(pipe.STEP, step) == struct.pack("<BI", 5, len(step)) + step
+    estimate = pipe.pack_estimate(1.5, 3, 2, 9, 12.5, 4.0, floats)
+    assert estimate == struct.pack("<dBBIdd", 1.5, 3, 2, 9, 12.5, 4.0) + floats
+    assert pipe.unpack_estimate(estimate) == ((1.5, 3, 2, 9, 12.5, 4.0), floats)
+    counters = pipe.pack_counters(2.5, {"rx": 3})
+    assert counters == struct.pack("<d", 2.5) + b'{"rx": 3}'
+    assert pipe.unpack_counters(counters) == (2.5, {"rx": 3})
+    assert pipe.unpack_header(pipe.pack_header({"a": [1]})) == {"a": [1]}
+    frame = pipe.pack_frame(1.5, 0x18FF0001, pipe.F_EXT, rx)
+    assert frame == struct.pack("<dIBB", 1.5, 0x18FF0001, 1, 3) + rx
+    assert pipe.unpack_frame(frame) == (1.5, 0x18FF0001, pipe.F_EXT, rx)
+    records, used = pipe.split_records(bytearray(pipe.record(pipe.TX, frame) + b"\x05\x09"))
+    assert (records, used) == ([(pipe.TX, frame)], pipe.RECORD.size + len(frame))
+
+
+@pytest.mark.parametrize(
+    ("module", "allowed"),
+    [("gateway.recording.sink", set()), ("gateway.recording.writer", {"numpy"})],
+)
+def test_the_writer_process_and_the_loops_recorder_import_light(module, allowed):
+    """The writer process (``gateway.recording.sink``) imports neither numpy nor the
+    observer; the loop's recorder (``gateway.recording.writer``) not the reader's imports."""
+    heavy = {"numpy", "scipy", "numba", "cvxpy", "matplotlib"} - allowed
+    code = (
+        f"import sys, {module}; print(' '.join(sorted(m for m in sys.modules if "
+        f"m.split('.')[0] in {sorted(heavy | {'gateway'})!r})))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    ).stdout.split()
+    assert not [m for m in out if m.split(".")[0] in heavy]
+    for package in ("gateway.observer", "gateway.runtime.daemon", "gateway.recording.reader"):
+        assert not [m for m in out if m == package or m.startswith(package + ".")]
+
+
+def test_recording_error_from_every_old_place():
+    import gateway.errors
+    import gateway.recording
+
+    assert gateway.recording.RecordingError is gateway.errors.RecordingError is RecordingError

@@ -20,20 +20,16 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from gateway.errors import RecordingError
+
 if TYPE_CHECKING:
-    from gateway.recording.reader import (
-        Recording,
-        RecordingError,
-        RecordingSource,
-        read_recordings,
-    )
+    from gateway.recording.reader import Recording, RecordingSource, read_recordings
     from gateway.recording.writer import McapRecorder, open_recorder
 
 #: imported when first asked for: the writer process (``gateway.recording.sink``) needs
 #: none of them, and the reader's imports (the observer, numpy, scipy) would cost it 0.4 s
 _WHERE = {
     "Recording": "reader",
-    "RecordingError": "reader",
     "RecordingSource": "reader",
     "read_recordings": "reader",
     "open_recorder": "writer",

@@ -28,7 +28,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from gateway.bus.codec import NetworkCodec
-from gateway.errors import DamperGatewayError, ObserverFileError
+from gateway.errors import DamperGatewayError, ObserverFileError, RecordingError
 from gateway.observer.core import ObserverFile
 from gateway.util.progress import progress
 
@@ -41,10 +41,6 @@ DEFAULT_MESSAGES = {
     "truth": "TRUTH_{corner}",
 }
 DEFAULT_DBC = "damper_bench.dbc"
-
-
-class RecordingError(DamperGatewayError, ValueError):
-    """A recording cannot be read."""
 
 
 @dataclass(slots=True)

@@ -244,39 +244,26 @@ class McapSink:
 
     def record(self, kind: int, payload: bytes) -> None:
         if kind == STEP:
-            head = pipe.STEP_HEAD.unpack_from(payload)
-            t_rx, id_rx, f_rx, n_rx, t_tx, id_tx, f_tx, n_tx = head[:8]
+            head, rx, tx, rest = pipe.unpack_step(payload)
+            t_rx, id_rx, f_rx, n_rx, t_tx, id_tx, f_tx, _ = head[:8]
             corner, status, samples, latency, force = head[8:]
-            o = pipe.STEP_HEAD.size
-            rx = payload[o : o + n_rx]
             t_ns = self.log_time(t_rx, corner, rx[1] & 0x0F if n_rx > 1 else 0)
             self.frame(RX, t_rx, id_rx, f_rx, rx, t_ns)
-            self.frame(TX, t_tx, id_tx, f_tx, payload[o + n_rx : o + n_rx + n_tx], t_ns)
-            self.estimate(
-                t_rx, corner, status, samples, latency, force, payload[o + n_rx + n_tx :], t_ns
-            )
+            self.frame(TX, t_tx, id_tx, f_tx, tx, t_ns)
+            self.estimate(t_rx, corner, status, samples, latency, force, rest, t_ns)
         elif kind in (RX, TX):
             ts, ident, flags, data = pipe.unpack_frame(payload)
             self.frame(kind, ts, ident, flags, data, self.log_time(ts))
         elif kind == ESTIMATE:
-            ts, corner, status, samples, latency, force = pipe.EST_HEAD.unpack_from(payload)
-            self.estimate(
-                ts,
-                corner,
-                status,
-                samples,
-                latency,
-                force,
-                payload[pipe.EST_HEAD.size :],
-                self.log_time(ts),
-            )
+            (ts, corner, status, samples, latency, force), rest = pipe.unpack_estimate(payload)
+            self.estimate(ts, corner, status, samples, latency, force, rest, self.log_time(ts))
         elif kind == COUNTERS:
-            (ts,) = pipe.TIMESTAMP.unpack_from(payload)
+            ts, counters = pipe.unpack_counters(payload)
             self.write(
                 "/gateway/counters",
                 "damper_gateway/Counters",
                 {"type": "object"},
-                json.loads(payload[pipe.TIMESTAMP.size :]),
+                counters,
                 self.log_time(ts),
                 int(ts * 1e9),
             )
@@ -400,7 +387,7 @@ def main() -> int:
             records, pos = pipe.split_records(buf)
             for kind, payload in records:
                 if sink is None:
-                    sink = McapSink(json.loads(payload))
+                    sink = McapSink(pipe.unpack_header(payload))
                     sink.open()
                     next_flush = time.monotonic() + float(sink.h["flush_interval_s"])
                 else:

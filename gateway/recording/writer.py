@@ -40,8 +40,8 @@ import can
 import numpy as np
 
 from gateway import __version__
+from gateway.errors import RecordingError
 from gateway.recording import records as pipe
-from gateway.recording.reader import RecordingError
 from gateway.runtime.recorder import NullRecorder, Recorder, Step
 
 log = logging.getLogger(__name__)
@@ -136,7 +136,7 @@ class McapRecorder(can.Listener, Recorder):
                 n: [mt, base64.b64encode(d).decode()] for n, (mt, d) in (attachments or {}).items()
             },
         }
-        data = pipe.record(pipe.HEADER, json.dumps(header).encode())
+        data = pipe.record(pipe.HEADER, pipe.pack_header(header))
         while data:  # blocking, once
             data = data[os.write(self._fd, data) :]
         os.set_blocking(self._fd, False)
@@ -218,35 +218,33 @@ class McapRecorder(can.Listener, Recorder):
         (``rx, tx, corner, force, status, samples, latency_us, innovation, states``) still work.
         """
         s = step if isinstance(step, Step) else Step(step, *args)
-        rxd, txd = s.rx.data, s.tx.data
-        payload = pipe.STEP_HEAD.pack(
-            s.rx.timestamp,
-            s.rx.arbitration_id,
-            pipe.F_FD * s.rx.is_fd
-            | pipe.F_BRS * (s.rx.is_fd and s.rx.bitrate_switch)
+        rx, tx = s.rx, s.tx
+        payload = pipe.pack_step(
+            rx.timestamp,
+            rx.arbitration_id,
+            pipe.F_FD * rx.is_fd
+            | pipe.F_BRS * (rx.is_fd and rx.bitrate_switch)
             | pipe.F_UNTIMED * s.untimed,
-            len(rxd),
-            s.tx.timestamp,
-            s.tx.arbitration_id,
-            pipe.F_FD * s.tx.is_fd | pipe.F_BRS * (s.tx.is_fd and s.tx.bitrate_switch),
-            len(txd),
+            rx.data,
+            tx.timestamp,
+            tx.arbitration_id,
+            pipe.F_FD * tx.is_fd | pipe.F_BRS * (tx.is_fd and tx.bitrate_switch),
+            tx.data,
             self.corners[s.corner],
             s.status,
             s.samples,
             s.latency_us,
             s.force_n,
+            np.asarray(s.innovation, dtype=np.float64).tobytes(),
+            np.asarray(s.states, dtype=np.float64).tobytes(),
         )
-        payload += rxd
-        payload += txd
-        payload += np.asarray(s.innovation, dtype=np.float64).tobytes()
-        payload += np.asarray(s.states, dtype=np.float64).tobytes()
         self._push(pipe.STEP, payload)
 
     def on_message_received(self, msg: can.Message) -> None:  # python-can Listener
         self.frame(msg, "rx")
 
     def counters(self, record: dict[str, Any], timestamp: float) -> None:
-        self._push(pipe.COUNTERS, pipe.TIMESTAMP.pack(timestamp) + json.dumps(record).encode())
+        self._push(pipe.COUNTERS, pipe.pack_counters(timestamp, record))
 
     def _push(self, kind: int, payload: bytes) -> None:
         """Queue one record; :meth:`flush` hands the queue to the pipe."""
