@@ -631,6 +631,8 @@ def analyze(
             "elapsed_s": study.elapsed_s,
             "notes": study.notes,
         }
+    if draws:
+        draws_info |= _draws_summary(names, nrmse_draws, ref is not None)
     summary: dict = {
         "observer": {
             "method": obs.method,
@@ -639,49 +641,78 @@ def analyze(
         },
         "design_road_velocity_psd": road_psd,
         "noise_rms_mps2": noise_rms,
-        "vertices": {},
+        "vertices": _vertices_summary(names, vertex),
         "random_draws": draws_info,
     }
+    if sensitivity_points > 0:
+        summary |= _sensitivity_study(
+            obs, ref, out_dir, sensitivity_effects, sensitivity_points, sensitivity_duration_s
+        )
+    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
+    atomic_write_text(out_dir / "summary.txt", format_summary(summary) + "\n")
+    return summary
+
+
+def _vertices_summary(names: list[str], vertex: list[dict]) -> dict:
+    """Each observer's figures over the Table 2 vertices."""
+    out = {}
     for name, v in zip(names, vertex, strict=True):
         rel = v["rms_error_n"] / v["rms_force_n"]
-        summary["vertices"][name] = {
+        out[name] = {
             "count": len(rel),
             "all_stable": bool(np.all(v["spectral_radius"] < 1 - 1e-9)),
             "max_spectral_radius": float(v["spectral_radius"].max()),
             "relative_rms_error_median": float(np.median(rel)),
             "relative_rms_error_max": float(rel.max()),
         }
+    return out
+
+
+def _draws_summary(names: list[str], nrmse_draws: np.ndarray, with_reference: bool) -> dict:
+    """Each observer's NRMSE quantiles over the random draws; with a reference, how often
+    the observer does at least as well."""
+    out: dict = {}
     for j, name in enumerate(names):
-        if draws:
-            col = nrmse_draws[:, j]
-            summary["random_draws"][name] = {
-                "nrmse_median": float(np.median(col)),
-                "nrmse_p90": float(np.percentile(col, 90)),
-                "nrmse_max": float(col.max()),
-            }
-    if draws and ref is not None:
-        summary["random_draws"]["fraction_better_than_reference"] = float(
+        col = nrmse_draws[:, j]
+        out[name] = {
+            "nrmse_median": float(np.median(col)),
+            "nrmse_p90": float(np.percentile(col, 90)),
+            "nrmse_max": float(col.max()),
+        }
+    if with_reference:
+        out["fraction_better_than_reference"] = float(
             np.mean(nrmse_draws[:, 0] <= nrmse_draws[:, 1])
         )
-    if sensitivity_points > 0:
-        sens = sensitivity(
-            {"observer": obs, **({"reference": ref} if ref is not None else {})},
-            sensitivity_effects,
-            points=sensitivity_points,
-            duration_s=sensitivity_duration_s,
-        )
-        sens["observers"] = {"observer": obs.method, "reference": ref.method if ref else None}
-        atomic_write_text(out_dir / "sensitivity.json", json.dumps(sens, indent=1) + "\n")
-        plot_sensitivity(sens, out_dir / "sensitivity.png")
-        summary["sensitivity"] = {
+    return out
+
+
+def _sensitivity_study(
+    obs: ObserverFile,
+    ref: ObserverFile | None,
+    out_dir: Path,
+    effects: list[str] | None,
+    points: int,
+    duration_s: float,
+) -> dict:
+    """The one-at-a-time sensitivity study, written to ``sensitivity.json`` and plotted;
+    its ranges for the summary."""
+    sens = sensitivity(
+        {"observer": obs, **({"reference": ref} if ref is not None else {})},
+        effects,
+        points=points,
+        duration_s=duration_s,
+    )
+    sens["observers"] = {"observer": obs.method, "reference": ref.method if ref else None}
+    atomic_write_text(out_dir / "sensitivity.json", json.dumps(sens, indent=1) + "\n")
+    plot_sensitivity(sens, out_dir / "sensitivity.png")
+    return {
+        "sensitivity": {
             n: {k: {"min": min(v), "max": max(v)} for k, v in e["nrmse"].items()}
             | {"range": [min(e["values"]), max(e["values"])], "unit": e["unit"]}
             for n, e in sens["effects"].items()
-        }
-        summary["sensitivity_base"] = sens["base"]["nrmse"]
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1) + "\n")
-    atomic_write_text(out_dir / "summary.txt", format_summary(summary) + "\n")
-    return summary
+        },
+        "sensitivity_base": sens["base"]["nrmse"],
+    }
 
 
 def format_summary(s: dict) -> str:

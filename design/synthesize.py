@@ -212,95 +212,12 @@ def _design_one(spec: DesignSpec) -> DesignResult:
         f"method {spec.method} at {spec.rate_hz:g} Hz "
         f"(T = {spec.dt * 1e3:g} ms), duty cycle [0, {spec.u_max:g}]"
     ]
-    certificate: dict = {}
-    verification = None
     state_names: tuple[str, ...] = STATE_NAMES
+    verification: lmi.Verification | None
     if spec.method in ("h2", "hinf", "kalman"):
-        est = spec.estimation_model()
-        state_names = est.state_names
-        plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
-        radius = math.exp(-spec.decay_rate * spec.dt)
-        if spec.method == "kalman":
-            M = plant.unscale_gain(lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0])
-            h2 = None
-        else:
-            fd = lmi.synthesize_filter(
-                plant, objective=spec.method, u_max=spec.u_max, radius=radius
-            )
-            M, h2 = fd.M, fd.h2_bound
-            verification = fd.verification
-            report.append(f"synthesis: solver status {fd.solver_status}")
-        try:
-            gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
-            ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
-        except DesignError as err:
-            if verification is None:  # kalman: the H∞ certificate is its only one
-                raise
-            # the H2 certificate above stands; γ is an extra figure the solver could not
-            # certify to margin (slow offset modes make this LMI badly conditioned)
-            gamma, ver_g = None, lmi.Verification()
-            report.append(f"H∞ bound not certified ({err}); the H2 certificate stands")
-        if verification is None:
-            verification = ver_g
-        else:
-            verification.checks.extend(ver_g.checks)
-        mats = filter_to_runtime(est, M, spec.dt)
-        mats["S"] = lmi.innovation_covariance(plant, M)
-        rho = max(
-            lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
-            for th in (0.0, spec.u_max)
-        )
-        certificate = {
-            "u_range": [0.0, spec.u_max],
-            "gamma": gamma,
-            "gamma_inputs": plant.input_names,
-            "h2_force_rms_bound_n": h2,
-            "spectral_radius": rho,
-            "pole_radius": radius,
-            "verified": True,
-            "checks": verification.as_dict(),
-        }
-        if h2 is not None:
-            report.append(f"guaranteed rms force error {h2:.4g} N (design road and noise)")
-        if gamma is not None:
-            report.append(
-                f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
-                f"for u ∈ [0, {spec.u_max:g}]"
-            )
-        poles = np.linalg.eigvals(plant.closed_loop(plant.scale_gain(M), 0.0)[0])
-        report.append("error poles (θ=0): " + ", ".join(_fmt_pole(p) for p in poles))
-        if spec.method == "kalman":
-            report.append(f"spectral radius over the θ vertices {rho:.6f}")
-        else:
-            report.append(
-                f"spectral radius over the θ vertices {rho:.6f} "
-                f"(≤ {radius:.6f}: decay ≥ {spec.decay_rate:g}/s)"
-            )
+        mats, certificate, verification, state_names = _discrete(spec, report)
     else:
-        if spec.method == "paper":
-            cd = lmi.paper_theorem1(model, epsilon=spec.epsilon, u_max=spec.u_max)
-            L, verification = cd.L, cd.verification
-            certificate = {
-                "u_range": [0.0, spec.u_max],
-                "gamma": cd.gamma,
-                "epsilon": cd.epsilon,
-                "continuous": True,
-                "verified": True,
-                "checks": verification.as_dict(),
-            }
-            report.append(
-                f"Theorem 1: γ = {cd.gamma:.4f} with ε = {cd.epsilon:g} "
-                f"(published: γ = {PUBLISHED_GAMMA})"
-            )
-        else:
-            L = PUBLISHED_L
-            certificate = dict(published_observer(spec.rate_hz, spec.parameters).certificate)
-            report.append(f"published L, γ = {PUBLISHED_GAMMA} as published (not verified here)")
-        poles = np.linalg.eigvals(model.A - L @ model.C)
-        report.append("continuous error poles A − LC: " + ", ".join(f"{p:.4g}" for p in poles))
-        mats = continuous_to_runtime(model, L, spec.dt)
-        certificate["continuous_poles"] = [[float(p.real), float(p.imag)] for p in poles]
-        certificate["L"] = L.tolist()
+        mats, certificate, verification = _continuous(spec, model, report)
     if verification is not None:
         report.append(
             f"verification: {'passed' if verification.passed else 'FAILED'} "
@@ -318,6 +235,122 @@ def _design_one(spec: DesignSpec) -> DesignResult:
         sensor=(spec.sensor if spec.method in ("h2", "hinf", "kalman") else SensorModel()),
     )
     return DesignResult(obs, report, verification, time.perf_counter() - t0)
+
+
+def _discrete(
+    spec: DesignSpec, report: list[str]
+) -> tuple[dict, dict, lmi.Verification, tuple[str, ...]]:
+    """h2, hinf, kalman: the discrete-time gain on the estimation model, certified; its
+    runtime matrices, certificate, verification and state names."""
+    est = spec.estimation_model()
+    plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
+    radius = math.exp(-spec.decay_rate * spec.dt)
+    M, h2, verification = _discrete_gain(spec, plant, radius, report)
+    gamma, verification = _certified_gamma(spec, plant, M, verification, report)
+    mats = filter_to_runtime(est, M, spec.dt)
+    mats["S"] = lmi.innovation_covariance(plant, M)
+    rho = max(
+        lmi.spectral_radius(plant.closed_loop(plant.scale_gain(M), th)[0])
+        for th in (0.0, spec.u_max)
+    )
+    certificate = {
+        "u_range": [0.0, spec.u_max],
+        "gamma": gamma,
+        "gamma_inputs": plant.input_names,
+        "h2_force_rms_bound_n": h2,
+        "spectral_radius": rho,
+        "pole_radius": radius,
+        "verified": True,
+        "checks": verification.as_dict(),
+    }
+    if h2 is not None:
+        report.append(f"guaranteed rms force error {h2:.4g} N (design road and noise)")
+    if gamma is not None:
+        report.append(
+            f"certified γ = {gamma:.4g} (force error, N per unit rms input) "
+            f"for u ∈ [0, {spec.u_max:g}]"
+        )
+    poles = np.linalg.eigvals(plant.closed_loop(plant.scale_gain(M), 0.0)[0])
+    report.append("error poles (θ=0): " + ", ".join(_fmt_pole(p) for p in poles))
+    if spec.method == "kalman":
+        report.append(f"spectral radius over the θ vertices {rho:.6f}")
+    else:
+        report.append(
+            f"spectral radius over the θ vertices {rho:.6f} "
+            f"(≤ {radius:.6f}: decay ≥ {spec.decay_rate:g}/s)"
+        )
+    return mats, certificate, verification, est.state_names
+
+
+def _discrete_gain(
+    spec: DesignSpec, plant: lmi.DiscretePlant, radius: float, report: list[str]
+) -> tuple[np.ndarray, float | None, lmi.Verification | None]:
+    """The gain M, its H2 bound and its verification (kalman: neither; its H∞ certificate
+    is its only one)."""
+    if spec.method == "kalman":
+        M = plant.unscale_gain(lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0])
+        return M, None, None
+    fd = lmi.synthesize_filter(plant, objective=spec.method, u_max=spec.u_max, radius=radius)
+    report.append(f"synthesis: solver status {fd.solver_status}")
+    return fd.M, fd.h2_bound, fd.verification
+
+
+def _certified_gamma(
+    spec: DesignSpec,
+    plant: lmi.DiscretePlant,
+    M: np.ndarray,
+    verification: lmi.Verification | None,
+    report: list[str],
+) -> tuple[float | None, lmi.Verification]:
+    """γ certified for the gain M (None if only the H2 certificate stands), and the
+    verification with the H∞ certificate's checks added."""
+    try:
+        gamma, ver_g = lmi.certify_gamma(plant, M, u_max=spec.u_max)
+        ver_g.raise_if_failed(f"{spec.method}: H∞ certificate")
+    except DesignError as err:
+        if verification is None:  # kalman: the H∞ certificate is its only one
+            raise
+        # the H2 certificate above stands; γ is an extra figure the solver could not
+        # certify to margin (slow offset modes make this LMI badly conditioned)
+        gamma, ver_g = None, lmi.Verification()
+        report.append(f"H∞ bound not certified ({err}); the H2 certificate stands")
+    if verification is None:
+        return gamma, ver_g
+    verification.checks.extend(ver_g.checks)
+    return gamma, verification
+
+
+def _continuous(
+    spec: DesignSpec, model: QuarterCar, report: list[str]
+) -> tuple[dict, dict, lmi.Verification | None]:
+    """paper, published: a continuous-time gain L, run through the exact discretization;
+    the runtime matrices, the certificate and the verification (published: none)."""
+    verification = None
+    if spec.method == "paper":
+        cd = lmi.paper_theorem1(model, epsilon=spec.epsilon, u_max=spec.u_max)
+        L, verification = cd.L, cd.verification
+        certificate = {
+            "u_range": [0.0, spec.u_max],
+            "gamma": cd.gamma,
+            "epsilon": cd.epsilon,
+            "continuous": True,
+            "verified": True,
+            "checks": verification.as_dict(),
+        }
+        report.append(
+            f"Theorem 1: γ = {cd.gamma:.4f} with ε = {cd.epsilon:g} "
+            f"(published: γ = {PUBLISHED_GAMMA})"
+        )
+    else:
+        L = PUBLISHED_L
+        certificate = dict(published_observer(spec.rate_hz, spec.parameters).certificate)
+        report.append(f"published L, γ = {PUBLISHED_GAMMA} as published (not verified here)")
+    poles = np.linalg.eigvals(model.A - L @ model.C)
+    report.append("continuous error poles A − LC: " + ", ".join(f"{p:.4g}" for p in poles))
+    mats = continuous_to_runtime(model, L, spec.dt)
+    certificate["continuous_poles"] = [[float(p.real), float(p.imag)] for p in poles]
+    certificate["L"] = L.tolist()
+    return mats, certificate, verification
 
 
 def _fmt_pole(z: complex) -> str:

@@ -7,12 +7,17 @@ import argparse
 import json
 import re
 import sys
+from collections.abc import Collection
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gateway.cli import check_scenario_size, finite, load_observer, load_scenario_checked
 from gateway.cli.fleet import quiet_cluster_logs
 from gateway.errors import DesignError
 from gateway.util.fsutil import ensure_directory
+
+if TYPE_CHECKING:
+    from gateway.sim.scenarios import Scenario
 
 _HOST = r"(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
 #: a dask scheduler address: PROTOCOL://HOST[:PORT], HOST:PORT (tcp), or inproc://…
@@ -41,6 +46,16 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument(
         "--out", metavar="DIR", default="analysis", help="output directory (default analysis/)"
     )
+    _add_draw_options(p)
+    _add_sensitivity_options(p)
+    p.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object on stdout"
+    )
+    p.set_defaults(func=run)
+
+
+def _add_draw_options(p: argparse.ArgumentParser) -> None:
+    """The random plants and where they run (dask)."""
     d = p.add_argument_group(
         "random plants in the Table 2 box (robustness.png, draws.csv), on dask when installed"
     )
@@ -76,6 +91,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         metavar="S",
         help="how long to try to reach the scheduler and one of its workers (default 10 s)",
     )
+
+
+def _add_sensitivity_options(p: argparse.ArgumentParser) -> None:
+    """The one-at-a-time sensitivity study."""
     g = p.add_argument_group("sensitivity to each effect a vehicle adds (sensitivity.png, .json)")
     g.add_argument(
         "--sensitivity",
@@ -98,10 +117,6 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         metavar="S",
         help="seconds simulated per value (default 6)",
     )
-    p.add_argument(
-        "--json", action="store_true", help="print the summary as one JSON object on stdout"
-    )
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,6 +130,44 @@ def run(args: argparse.Namespace) -> int:
         ) from None
     from design.analysis import EFFECTS
 
+    base, effects = _checked(args, EFFECTS)
+    sensitive = args.sensitivity or effects is not None
+    quiet_cluster_logs(args)
+    obs = load_observer(args.observer)
+    if args.reference:
+        ref = load_observer(args.reference)
+    else:
+        ref = published_observer(obs.sample_rate_hz, obs.parameters)
+    out = ensure_directory(Path(args.out), DesignError, "output directory (--out)")
+    summary = analyze(
+        obs,
+        ref,
+        out,
+        draws=args.draws,
+        sensitivity_effects=effects,
+        sensitivity_points=args.points if sensitive else 0,
+        sensitivity_duration_s=args.duration,
+        draw_base=base,
+        draw_duration_s=args.draw_duration,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        connect_timeout_s=args.connect_timeout,
+    )
+    for note in summary["random_draws"].get("notes", []):
+        print(f"note: {note}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary, default=float))
+        return 0
+    print(format_summary(summary))
+    _print_written(out)
+    return 0
+
+
+def _checked(
+    args: argparse.Namespace, known: Collection[str]
+) -> tuple[Scenario | None, list[str] | None]:
+    """The options checked, in order, before any work: the draws' base scenario (or None)
+    and the sensitivity's effects (or None: every one)."""
     if args.draws < 0:
         raise DesignError(f"--draws {args.draws}: expected >= 0")
     if args.workers is not None and args.workers < 0:
@@ -144,49 +197,30 @@ def run(args: argparse.Namespace) -> int:
         raise DesignError(
             f"--duration {args.duration}: expected > 1 s (the first 0.5 s is skipped)"
         )
-    effects = None
-    if args.effects:
-        effects = [e.strip() for e in args.effects.split(",") if e.strip()]
-        if not effects:
-            raise DesignError(
-                f"--effects {args.effects!r}: no effect named (expected some of "
-                f"{', '.join(EFFECTS)}, separated by commas)"
-            )
-        bad = [e for e in effects if e not in EFFECTS]
-        if bad:
-            raise DesignError(
-                f"--effects: unknown effect {bad[0]!r} (expected one of {', '.join(EFFECTS)})"
-            )
+    effects = _effects(args.effects, known) if args.effects else None
     if base is not None:
         check_scenario_size(base.with_overrides(duration_s=args.draw_duration))
-    sensitive = args.sensitivity or effects is not None
-    quiet_cluster_logs(args)
-    obs = load_observer(args.observer)
-    if args.reference:
-        ref = load_observer(args.reference)
-    else:
-        ref = published_observer(obs.sample_rate_hz, obs.parameters)
-    out = ensure_directory(Path(args.out), DesignError, "output directory (--out)")
-    summary = analyze(
-        obs,
-        ref,
-        out,
-        draws=args.draws,
-        sensitivity_effects=effects,
-        sensitivity_points=args.points if sensitive else 0,
-        sensitivity_duration_s=args.duration,
-        draw_base=base,
-        draw_duration_s=args.draw_duration,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        connect_timeout_s=args.connect_timeout,
-    )
-    for note in summary["random_draws"].get("notes", []):
-        print(f"note: {note}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(summary, default=float))
-        return 0
-    print(format_summary(summary))
+    return base, effects
+
+
+def _effects(text: str, known: Collection[str]) -> list[str]:
+    """The effects ``--effects`` names, each one known."""
+    effects = [e.strip() for e in text.split(",") if e.strip()]
+    if not effects:
+        raise DesignError(
+            f"--effects {text!r}: no effect named (expected some of "
+            f"{', '.join(known)}, separated by commas)"
+        )
+    bad = [e for e in effects if e not in known]
+    if bad:
+        raise DesignError(
+            f"--effects: unknown effect {bad[0]!r} (expected one of {', '.join(known)})"
+        )
+    return effects
+
+
+def _print_written(out: Path) -> None:
+    """A line for each file the analysis wrote."""
     for name in (
         "frequency-response.png",
         "robustness.png",
@@ -198,4 +232,3 @@ def run(args: argparse.Namespace) -> int:
     ):
         if (out / name).exists():
             print(f"wrote {out / name}")
-    return 0

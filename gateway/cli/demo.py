@@ -71,7 +71,6 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     """The table (or, with ``--json``, one JSON object with a row per scenario and corner)."""
     rows: list[dict] = []
-    reviewed: list[dict] = []
     say = _quiet if args.json else print
     try:
         from design.paper import published_observer
@@ -81,14 +80,7 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger("gateway").setLevel(logging.WARNING)
     observer_file = load_observer(args.observer)
     paper = published_observer(observer_file.sample_rate_hz, observer_file.parameters)
-    scenarios = [load_scenario_checked(name) for name in args.scenarios]  # all, before any run
-    for sc in scenarios:
-        check_scenario_size(sc)
-        if sc.duration_s <= SKIP_S:
-            raise ConfigError(
-                f"scenario {sc.name!r}: duration_s = {sc.duration_s:g}: the demo's NRMSE "
-                f"leaves out the first {SKIP_S:g} s; expected a longer run"
-            )
+    scenarios = _scenarios(args.scenarios)
     out = ensure_directory(args.out, DamperGatewayError, "output directory (--out)")
     say(
         f"observer {observer_file.method} ({observer_file.sha256[:12]}) at "
@@ -107,75 +99,13 @@ def run(args: argparse.Namespace) -> int:
         record_dir = out / "recordings" / sc.name
         for old in record_dir.glob("*.mcap"):
             old.unlink()
-        t0 = time.perf_counter()
-        if sc.vehicle is not None:
-            reviews.append(_vehicle(sc, observer_file, paper, out, record_dir, live, say, rows))
-            continue
-        config = Config(stale_after_s=1.0, record_dir=record_dir)
-        result = run_lockstep(
-            sc, config, observer=observer_file, recorder=_recorder(config, observer_file, live)
-        )
-        elapsed = time.perf_counter() - t0
-        sim = simulate(sc)  # the same samples, unquantised
-        t = sim.time_s[: len(result.force_n)]
-        bus = bus_force_nrmse(result.force_n, result.true_force_n, sc.sample_rate_hz)
-        offline, ref = (_offline(ob, sim) for ob in (observer_file, paper))
-        png = plot_force(
-            out / f"demo-{sc.name}.png",
-            t,
-            result.force_n,
-            sim.duty_cycle[: len(t)],
-            result.true_force_n[: len(t)],
-            nrmse=bus,
-            title=f"{sc.name}: force over the bus ({observer_file.method})",
-        )
-        say(
-            f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
-            f"{elapsed:5.1f}s  {png}"
-        )
-        rows.append(
-            {
-                "scenario": sc.name,
-                "corner": config.corners[0],
-                "frames": len(result.frames),
-                "bus_nrmse": bus,
-                "offline_nrmse": offline,
-                "paper_nrmse": ref,
-                "seconds": elapsed,
-                "plot": str(png),
-            }
-        )
-        reviews.append((sc.name, result.gateway.recorder.files))
+        one = _vehicle if sc.vehicle is not None else _quarter_car
+        reviews.append(one(sc, observer_file, paper, out, record_dir, live, say, rows))
     if live is not None:
         live.stop()
         say(f"live view: {live.sent} records published, {live.dropped} dropped")
     say("\nthe recordings, reviewed (damper-gateway review FILE.mcap):")
-    for name, files in reviews:
-        rec = read_recordings(files)
-        codec = rec.source.codec() if rec.source is not None else NetworkCodec()  # its own DBC
-        summary = summarize(rec, codec)
-        many = len(summary["corners"]) > 1
-        for cname, corner in summary["corners"].items():
-            label = f"{name}/{cname}" if many else name
-            png = plot_review(
-                rec, codec, cname, out / f"review-{name}{'-' + cname if many else ''}.png"
-            )
-            say(
-                f"{label:18s} {', '.join(str(f) for f in files)}: "
-                f"{summary['duration_s']:.1f} s, force NRMSE {_figure(corner.get('force_nrmse'))}, "
-                f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}"
-            )
-            reviewed.append(
-                {
-                    "scenario": name,
-                    "corner": cname,
-                    "files": [str(f) for f in files],
-                    "duration_s": summary["duration_s"],
-                    "force_nrmse": corner.get("force_nrmse"),
-                    "latency_p99_us": corner["latency_us"]["p99"],
-                    "plot": str(png),
-                }
-            )
+    reviewed = [row for name, files in reviews for row in _review(name, files, out, say)]
     if args.json:
         print(
             json.dumps(
@@ -187,6 +117,99 @@ def run(args: argparse.Namespace) -> int:
             )
         )
     return 0
+
+
+def _scenarios(names: list[str]) -> list[Scenario]:
+    """Every scenario loaded and checked, before any runs."""
+    scenarios = [load_scenario_checked(name) for name in names]
+    for sc in scenarios:
+        check_scenario_size(sc)
+        if sc.duration_s <= SKIP_S:
+            raise ConfigError(
+                f"scenario {sc.name!r}: duration_s = {sc.duration_s:g}: the demo's NRMSE "
+                f"leaves out the first {SKIP_S:g} s; expected a longer run"
+            )
+    return scenarios
+
+
+def _quarter_car(
+    sc: Scenario,
+    observer_file: ObserverFile,
+    paper: ObserverFile,
+    out: Path,
+    record_dir: Path,
+    live: LiveView | None,
+    say: Callable[..., None],
+    rows: list[dict],
+) -> tuple[str, list]:
+    """A quarter-car scenario in lockstep on the bench network: its line and its plot."""
+    t0 = time.perf_counter()
+    config = Config(stale_after_s=1.0, record_dir=record_dir)
+    result = run_lockstep(
+        sc, config, observer=observer_file, recorder=_recorder(config, observer_file, live)
+    )
+    elapsed = time.perf_counter() - t0
+    sim = simulate(sc)  # the same samples, unquantised
+    t = sim.time_s[: len(result.force_n)]
+    bus = bus_force_nrmse(result.force_n, result.true_force_n, sc.sample_rate_hz)
+    offline, ref = (_offline(ob, sim) for ob in (observer_file, paper))
+    png = plot_force(
+        out / f"demo-{sc.name}.png",
+        t,
+        result.force_n,
+        sim.duty_cycle[: len(t)],
+        result.true_force_n[: len(t)],
+        nrmse=bus,
+        title=f"{sc.name}: force over the bus ({observer_file.method})",
+    )
+    say(
+        f"{sc.name:18s} {len(result.frames):7d} {bus:10.5f} {offline:9.5f} {ref:9.5f} "
+        f"{elapsed:5.1f}s  {png}"
+    )
+    rows.append(
+        {
+            "scenario": sc.name,
+            "corner": config.corners[0],
+            "frames": len(result.frames),
+            "bus_nrmse": bus,
+            "offline_nrmse": offline,
+            "paper_nrmse": ref,
+            "seconds": elapsed,
+            "plot": str(png),
+        }
+    )
+    return sc.name, result.gateway.recorder.files
+
+
+def _review(name: str, files: list, out: Path, say: Callable[..., None]) -> list[dict]:
+    """A scenario's recordings reviewed: a line and a plot per corner; their JSON rows."""
+    reviewed = []
+    rec = read_recordings(files)
+    codec = rec.source.codec() if rec.source is not None else NetworkCodec()  # its own DBC
+    summary = summarize(rec, codec)
+    many = len(summary["corners"]) > 1
+    for cname, corner in summary["corners"].items():
+        label = f"{name}/{cname}" if many else name
+        png = plot_review(
+            rec, codec, cname, out / f"review-{name}{'-' + cname if many else ''}.png"
+        )
+        say(
+            f"{label:18s} {', '.join(str(f) for f in files)}: "
+            f"{summary['duration_s']:.1f} s, force NRMSE {_figure(corner.get('force_nrmse'))}, "
+            f"latency p99 {corner['latency_us']['p99']:.0f} µs; plot {png}"
+        )
+        reviewed.append(
+            {
+                "scenario": name,
+                "corner": cname,
+                "files": [str(f) for f in files],
+                "duration_s": summary["duration_s"],
+                "force_nrmse": corner.get("force_nrmse"),
+                "latency_p99_us": corner["latency_us"]["p99"],
+                "plot": str(png),
+            }
+        )
+    return reviewed
 
 
 def _recorder(config: Config, observer_file: ObserverFile, live: LiveView | None) -> Fanout | None:

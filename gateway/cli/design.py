@@ -53,6 +53,25 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "observer file the runtime loads. Every option left out takes its value "
         "from --spec FILE.toml if given, else its default.",
     )
+    _add_synthesis_options(p, d)
+    _add_road_options(p, d)
+    _add_noise_options(p, d)
+    _add_sensor_options(p, d)
+    _add_adaptation_options(p, d)
+    p.add_argument(
+        "--epsilon", type=_epsilon, default=None, help="Theorem 1's ε, or 'free' (paper; default 2)"
+    )
+    p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the result (file, hash, report, checks) as one JSON object",
+    )
+    p.set_defaults(func=run)
+
+
+def _add_synthesis_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
+    """The specification file, the method, the rate and the output file."""
     p.add_argument(
         "--spec",
         metavar="FILE.toml",
@@ -78,6 +97,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument(
         "--out", metavar="FILE", help="observer file to write (default observer-METHOD-RATEhz.json)"
     )
+
+
+def _add_road_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
+    """The range of u certified, and the design road."""
     p.add_argument(
         "--u-max",
         type=finite,
@@ -102,6 +125,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         default=None,
         help=f"road amplitude scale (default {d.road_scale:g})",
     )
+
+
+def _add_noise_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
+    """The noise, the model errors and the required decay."""
     p.add_argument(
         "--noise",
         type=finite,
@@ -140,6 +167,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         metavar="1/S",
         help=f"slowest allowed error decay rate (default {d.decay_rate:g}/s)",
     )
+
+
+def _add_sensor_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
+    """The accelerometers: offset drift, low-pass and delay."""
     p.add_argument(
         "--offset-drift",
         type=finite,
@@ -172,6 +203,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         metavar="MS",
         help="the accelerometers' transport delay (default 0)",
     )
+
+
+def _add_adaptation_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
+    """The bank of gains over ms and c0 (--adapt)."""
     p.add_argument(
         "--adapt",
         action="store_true",
@@ -187,16 +222,6 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         help="the bank switches to a member whose averaged NIS is below R times "
         f"the running one's (default {d.selection['switch_ratio']:g})",
     )
-    p.add_argument(
-        "--epsilon", type=_epsilon, default=None, help="Theorem 1's ε, or 'free' (paper; default 2)"
-    )
-    p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
-    p.add_argument(
-        "--json",
-        action="store_true",
-        help="print the result (file, hash, report, checks) as one JSON object",
-    )
-    p.set_defaults(func=run)
 
 
 def _spec(args: argparse.Namespace) -> DesignSpec:
