@@ -469,20 +469,7 @@ def load_config(
     ``overrides`` uses dotted keys: ``bus.interface``, ``bus.kwargs`` (a dict, as
     ``--bus-kwargs``), ``gateway.corners``, …
     """
-    data: dict[str, Any] = {}
-    source = "defaults"
-    if path is not None:
-        check_input_file(path, ConfigError, "configuration", pipe=True)
-        try:
-            data = read_toml(path, ConfigError, "configuration")
-        except UnicodeDecodeError as err:
-            raise ConfigError(
-                f"{path}: not a TOML file: not UTF-8 text (byte {err.start})"
-            ) from None
-        except RecursionError:
-            raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
-        source = str(path)
-        _check_table(source, data)
+    data, source = _read_file(path)
     layered: dict[str, dict[str, Any]] = {t: dict(data.get(t, {})) for t in _SCHEMA}
     flags_bus: dict[str, Any] = {}
     for dotted, value in (overrides or {}).items():
@@ -497,8 +484,29 @@ def load_config(
     bus = _bus_config(
         [*_python_can_layers(), _toml_bus_layer(source, layered["bus"]), _flag_bus_layer(flags_bus)]
     )
+    _rename_deprecated(source, layered)
+    return _config(source, bus, layered["gateway"], layered["messages"], layered["record"])
 
-    g, m, r = layered["gateway"], layered["messages"], layered["record"]
+
+def _read_file(path: str | Path | None) -> tuple[dict[str, Any], str]:
+    """The configuration file's tables, checked, and the name errors give it (``defaults``
+    without one)."""
+    if path is None:
+        return {}, "defaults"
+    check_input_file(path, ConfigError, "configuration", pipe=True)
+    try:
+        data = read_toml(path, ConfigError, "configuration")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not a TOML file: not UTF-8 text (byte {err.start})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML: nested too deeply") from None
+    source = str(path)
+    _check_table(source, data)
+    return data, source
+
+
+def _rename_deprecated(source: str, layered: dict[str, dict[str, Any]]) -> None:
+    """Each deprecated key given its new name, with a warning (both given: an error)."""
     for (table, old), new in _DEPRECATED.items():
         if old in layered[table]:
             if new in layered[table]:
@@ -508,6 +516,17 @@ def load_config(
                 )
             log.warning("%s: %s.%s is deprecated: rename it %s.%s", source, table, old, table, new)
             layered[table][new] = layered[table].pop(old)
+
+
+def _config(
+    source: str,
+    bus: BusConfig,
+    g: dict[str, Any],
+    m: dict[str, Any],
+    r: dict[str, Any],
+) -> Config:
+    """The :class:`Config` of the ``[gateway]``, ``[messages]`` and ``[record]`` tables,
+    each value checked."""
     d = Config()
     corners = g.get("corners", list(d.corners))
     if (
