@@ -285,6 +285,7 @@ def synthesize_filter(
     Y = cp.Variable((n, 2))
     PB = cp.hstack([(P - Y @ plant.C) @ plant.Ew, -Y])
     m = PB.shape[1]
+    Z = g = None
     if objective == "h2":
         Z = cp.Variable((m, m), symmetric=True)
         target = cp.trace(Z)
@@ -295,24 +296,39 @@ def synthesize_filter(
         raise DesignError(f"unknown objective {objective!r} (expected 'h2' or 'hinf')")
 
     def constraints(strict):
-        cons = [P >> strict * np.eye(n)]
-        for theta in (0.0, u_max):
-            PA = (P - Y @ plant.C) @ plant.A_theta(theta)
-            region = cp.bmat([[radius * P, PA], [PA.T, radius * P]])
-            cons.append(_sym(region) >> strict * np.eye(2 * n))
-            if objective == "h2":
-                lyap, cost = _h2_blocks(P, PA, PB, plant.H, Z)
-                cons += [
-                    _sym(lyap) >> strict * np.eye(2 * n + 1),
-                    _sym(cost) >> strict * np.eye(m + n),
-                ]
-            else:
-                blk = _hinf_block(P, PA, PB, plant.H, g)
-                cons.append(_sym(blk) >> strict * np.eye(2 * n + m + 1))
-        return cons
+        return _filter_constraints(plant, P, Y, PB, Z, g, u_max=u_max, radius=radius, strict=strict)
 
     what = f"{objective} synthesis"
     _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
+    status = _back_off(P, target, constraints, backoff, what)
+    return _filter_design(plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status)
+
+
+def _filter_constraints(plant, P, Y, PB, Z, g, *, u_max, radius, strict):
+    """The filter's LMIs at both θ vertices, each ``≥ strict·I``: the pole region, and the
+    H2 blocks (``Z`` given) or the H∞ block (``g``)."""
+    n, m = plant.n, PB.shape[1]
+    cons = [P >> strict * np.eye(n)]
+    for theta in (0.0, u_max):
+        PA = (P - Y @ plant.C) @ plant.A_theta(theta)
+        region = cp.bmat([[radius * P, PA], [PA.T, radius * P]])
+        cons.append(_sym(region) >> strict * np.eye(2 * n))
+        if Z is not None:
+            lyap, cost = _h2_blocks(P, PA, PB, plant.H, Z)
+            cons += [
+                _sym(lyap) >> strict * np.eye(2 * n + 1),
+                _sym(cost) >> strict * np.eye(m + n),
+            ]
+        else:
+            blk = _hinf_block(P, PA, PB, plant.H, g)
+            cons.append(_sym(blk) >> strict * np.eye(2 * n + m + 1))
+    return cons
+
+
+def _back_off(P, target, constraints, backoff: float, what: str) -> str:
+    """The second stage: the most strictly feasible point whose objective is within
+    ``backoff`` of the optimum just found; the solver's status."""
+    n = P.shape[0]
     optimum = float(target.value)
     P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(_value(P, what, "P"))).max())
     s = cp.Variable()
@@ -333,9 +349,16 @@ def synthesize_filter(
         )
         if s.value is not None and float(s.value) >= 10 * CHECK_MARGIN:
             break
+    return status
+
+
+def _filter_design(
+    plant: DiscretePlant, P, Y, Z, g, *, u_max: float, radius: float, what: str, status: str
+) -> FilterDesign:
+    """The solved gain, verified, in physical units."""
     Pv, Yv = _sym(_value(P, what, "P")), _value(Y, what, "Y")
     M_scaled = np.linalg.solve(Pv, Yv)
-    if objective == "h2":
+    if Z is not None:
         Zv = _sym(_value(Z, what, "Z"))
         h2, gamma = math.sqrt(max(float(np.trace(Zv)), 0.0)), None
         ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, h2_Z=Zv)

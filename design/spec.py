@@ -215,6 +215,18 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
             f"{path}: unknown key {unknown[0]!r} (expected one of "
             f"{', '.join(_TOML_SCALARS + _TOML_TABLES)})"
         )
+    kw = _toml_scalars(path, data)
+    kw |= _toml_models(path, data)
+    kw |= _toml_adaptation(path, dict(data.get("adaptation", {})))
+    kw.update(overrides)
+    try:
+        return DesignSpec(**kw)
+    except DesignError as err:
+        raise DesignError(f"{path}: {err}") from None
+
+
+def _toml_scalars(path: str | Path, data: dict[str, Any]) -> dict[str, Any]:
+    """The top-level keys of a design TOML, checked: DesignSpec's fields."""
     kw: dict[str, Any] = {}
     types = {f.name: f.type for f in fields(DesignSpec)}
     for key in _TOML_SCALARS:
@@ -241,6 +253,12 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
         else:
             value = float(value)
         kw[key] = value
+    return kw
+
+
+def _toml_models(path: str | Path, data: dict[str, Any]) -> dict[str, Any]:
+    """The tables of a design TOML checked; ``[sensor]`` and ``[parameters]`` read."""
+    kw: dict[str, Any] = {}
     for key in _TOML_TABLES:
         if key in data and not isinstance(data[key], dict):
             raise DesignError(f"{path}: [{key}] must be a table")
@@ -257,7 +275,13 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
             )
     except ParameterError as err:
         raise DesignError(str(err)) from None
-    adapt = dict(data.get("adaptation", {}))
+    return kw
+
+
+def _toml_adaptation(path: str | Path, adapt: dict[str, Any]) -> dict[str, Any]:
+    """The ``[adaptation]`` table of a design TOML (a copy: consumed): the grids, the
+    hypotheses and the selection settings."""
+    kw: dict[str, Any] = {}
     if "sensors" in adapt:
         sensors = adapt.pop("sensors")
         if not isinstance(sensors, bool):
@@ -289,8 +313,4 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
             kw[name] = tuple(float(v) for v in grid)
     if adapt:
         kw["selection"] = {**DEFAULT_SELECTION, **adapt}
-    kw.update(overrides)
-    try:
-        return DesignSpec(**kw)
-    except DesignError as err:
-        raise DesignError(f"{path}: {err}") from None
+    return kw
