@@ -13,6 +13,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from gateway.observer.aot import (
     PREFIX,
@@ -109,18 +110,11 @@ def _build_here(out: str, key: str) -> None:
 
 
 def _export(out: str, key: str) -> None:
-    import warnings
-
     if source_key() != key:  # another tree's sources: never under this one's name
         raise RuntimeError(
             f"the sources imported here ({Path(__file__).parent}) are not the parent's"
         )
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        from numba.pycc import CC
-    for w in caught:
-        print(f"warning: {w.category.__name__}: {str(w.message).splitlines()[0]}", file=sys.stderr)
+    CC = _import_pycc()
     import numba
     from numba.core import config
     from numba.pycc import compiler
@@ -129,6 +123,38 @@ def _export(out: str, key: str) -> None:
     from gateway.observer import kernel
     from gateway.runtime import fastpath
 
+    _flags_as_jit(compiler)
+    kern = kernel.compiled()
+    fast = fastpath.compiled()
+    sig = kernel._signatures(numba)
+    cc = CC(module_name(key))
+    cc.output_dir = out
+    cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
+    DECIDE = observer.compiled_decision()
+    _export_kernel(cc, kern, sig)
+    _export_loop(cc, fast, fastpath.signatures(numba), DECIDE, observer.decision_signature(numba))
+    # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
+    # config attributes at import: mypy cannot see them)
+    config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
+    cc.compile()
+
+
+def _import_pycc() -> Any:
+    """numba.pycc's ``CC``; the warnings its import gives (pycc's deprecation) on standard
+    error, ``warning: …``, for the parent's notes."""
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        from numba.pycc import CC
+    for w in caught:
+        print(f"warning: {w.category.__name__}: {str(w.message).splitlines()[0]}", file=sys.stderr)
+    return CC
+
+
+def _flags_as_jit(compiler: Any) -> None:
+    """pycc's flags for every export as ``kernel.jit``'s."""
+
     class Flags(compiler.Flags):
         """pycc's flags for the exported functions, as ``kernel.jit``'s: the interpreter's
         lock released during a call (``nogil=True``) and numpy's error model."""
@@ -136,21 +162,16 @@ def _export(out: str, key: str) -> None:
         def __init__(self, *args: object, **kwargs: object) -> None:
             super().__init__(*args, **kwargs)
             # numba's options are descriptors: an instance takes plain values
-            self.release_gil = True  # type: ignore[assignment]
-            self.error_model = "numpy"  # type: ignore[assignment]
+            self.release_gil = True
+            self.error_model = "numpy"
 
     # pycc makes its flags for each export from this name (numba.pycc.compiler)
-    compiler.Flags = Flags  # type: ignore[misc]
+    compiler.Flags = Flags
 
-    kern = kernel.compiled()
-    fast = fastpath.compiled()
-    sig = kernel._signatures(numba)
-    cc = CC(module_name(key))
-    cc.output_dir = out
-    cc.target_cpu = "host"  # for this machine, as numba's JIT compiles (the key says which)
+
+def _export_kernel(cc: Any, kern: Any, sig: dict[str, Any]) -> None:
+    """The observer kernel's functions: step, skip, output, refresh, run."""
     STEP, SKIP, OUTPUT, REFRESH, RUN = kern.step, kern.skip, kern.output, kern.refresh, kern.run
-    CHECK_STEP, FINISH = fast.check_step, fast.finish
-    DECIDE = observer.compiled_decision()
 
     @cc.export("step", sig["step"])
     def step(P, S, gain, a, b, u, sel):
@@ -172,7 +193,10 @@ def _export(out: str, key: str) -> None:
     def run(P, S, gain, accel, duty, sel, force, states):
         RUN(P, S, gain, accel, duty, sel, force, states)
 
-    fsig = fastpath.signatures(numba)
+
+def _export_loop(cc: Any, fast: Any, fsig: dict[str, Any], DECIDE: Any, dsig: Any) -> None:
+    """The loop's compiled path (check_step, finish) and the bank's decision (decide)."""
+    CHECK_STEP, FINISH = fast.check_step, fast.finish
 
     @cc.export("check_step", fsig["check_step"])
     def check_step(P, S, C, payload, t, u, sel, now):
@@ -182,11 +206,6 @@ def _export(out: str, key: str) -> None:
     def finish(S, C, force, sel):
         return FINISH(S, C, force, sel)
 
-    @cc.export("decide", observer.decision_signature(numba))
+    @cc.export("decide", dsig)
     def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):
         return DECIDE(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep)
-
-    # as kernel.jit(slp=True), for the module's own optimisation passes (numba sets its
-    # config attributes at import: mypy cannot see them)
-    config.SLP_VECTORIZE = 1  # type: ignore[attr-defined]
-    cc.compile()
