@@ -52,7 +52,7 @@ test: $(STAMP) lint system-deps
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	$(BIN)/python bench/accuracy.py
+	$(BIN)/python bench/accuracy/accuracy.py
 
 analyze: $(STAMP)
 	$(BIN)/damper-gateway analyze --out $(OUT)/analysis

@@ -11,7 +11,7 @@ import numpy as np
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy.py"
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy" / "accuracy.py"
 spec = importlib.util.spec_from_file_location("accuracy_bench", BENCH)
 accuracy = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(accuracy)

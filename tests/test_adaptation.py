@@ -655,12 +655,12 @@ def test_the_switch_window_settings_are_read_from_the_file_and_checked(bank, tmp
 
 def test_the_bank_gives_exactly_the_output_of_its_selected_member_alone(bank):
     """The choice only selects an output: while member k is selected the bank's estimate is
-    bit for bit member k run on its own (``bench/bank_members.py`` scores a member held so);
-    the plant ms × 1.3, c0 × 0.8 makes the bank move off the nominal member."""
+    bit for bit member k run on its own (``bench/accuracy/bank_members.py`` scores a member
+    held so); the plant ms × 1.3, c0 × 0.8 makes the bank move off the nominal member."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "bench" / "bank_members.py"
+    path = Path(__file__).resolve().parents[1] / "bench" / "accuracy" / "bank_members.py"
     spec = importlib.util.spec_from_file_location("bank_members_bench", path)
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)

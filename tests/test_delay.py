@@ -1,6 +1,6 @@
-"""A common accelerometer delay read from the duty cycle (``bench/delay_statistic.py``): what
-it reads with and without a delay, that an actuator delay reads the same, and what a known
-delay gives."""
+"""A common accelerometer delay read from the duty cycle
+(``bench/accuracy/delay_statistic.py``): what it reads with and without a delay, that an
+actuator delay reads the same, and what a known delay gives."""
 
 import dataclasses
 import importlib.util
@@ -19,7 +19,7 @@ from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import DutySchedule, Iso8608Road, Scenario, SensorModel
 from gateway.util.metrics import nrmse
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "delay_statistic.py"
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy" / "delay_statistic.py"
 spec = importlib.util.spec_from_file_location("delay_bench", BENCH)
 assert spec is not None and spec.loader is not None
 delay = importlib.util.module_from_spec(spec)

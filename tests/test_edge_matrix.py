@@ -1,6 +1,6 @@
 """Bad and unusual inputs beyond tests/test_edges.py, each run through the real command line
 in a subprocess: one ``error: …`` line naming the file and the fault, exit status 2, no
-traceback, no output left (``bench/edge_matrix.py`` runs the whole matrix)."""
+traceback, no output left (``bench/robustness/edge_matrix.py`` runs the whole matrix)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Property-based tests of the receive check and the frame handler, and a fuzz run of the
-real loop with recording on (``bench/fuzz.py`` runs the full 1e6 + 1e5 frames)."""
+real loop with recording on (``bench/robustness/fuzz.py`` runs the full 1e6 + 1e5 frames)."""
 
 import os
 import sys
@@ -109,7 +109,7 @@ def test_the_handler_never_raises_and_never_sends_nonsense(frames):
 
 
 def test_fuzz_the_real_loop_with_recording_on(tmp_path):
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench"))
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "bench", "robustness"))
     from fuzz import fuzz
 
     result = fuzz(random_frames=20_000, valid_frames=5_000, record_dir=tmp_path, seed=4)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from gateway.observer.core import ObserverFile
 from gateway.sim.scenarios import scenario_from_mapping
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "heldout.py"
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy" / "heldout.py"
 spec = importlib.util.spec_from_file_location("heldout_bench", BENCH)
 assert spec is not None and spec.loader is not None
 heldout = importlib.util.module_from_spec(spec)

@@ -621,7 +621,7 @@ def test_the_accuracy_bench_evaluates_each_corner_of_a_vehicle():
 
     from gateway.observer.core import ObserverFile
 
-    path = Path(__file__).resolve().parent.parent / "bench" / "accuracy.py"
+    path = Path(__file__).resolve().parent.parent / "bench" / "accuracy" / "accuracy.py"
     spec = importlib.util.spec_from_file_location("accuracy_bench_corner", path)
     assert spec is not None and spec.loader is not None
     bench = importlib.util.module_from_spec(spec)

@@ -1,6 +1,6 @@
 """The loop under bus and sensor faults: a fault matrix, row by row, next to the goals.
 
-    python bench/faults.py [--duration S] [--only TEXT] [--observer FILE]
+    python bench/robustness/faults.py [--duration S] [--only TEXT] [--observer FILE]
                            [--scenario NAME] [--plot out/faults-loss.png | --no-plot]
 
 Each row (a :class:`Spec` of :func:`specs`: the faults, the goal and its check) injects its
@@ -40,68 +40,22 @@ from typing import Any
 import numpy as np
 
 import gateway.runtime.daemon as daemon
-from gateway.bus.codec import NetworkCodec, Status
-from gateway.config import Config
+from gateway.bus.codec import Status
 from gateway.observer.bridging import LossGain
 from gateway.observer.core import ObserverFile
-from gateway.runtime.daemon import Gateway
-from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
+from gateway.sim.faults import Fault
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import load_scenario
 from gateway.util.progress import progress
 
-CORNER = "RL"
-
-
-@dataclass
-class Run:
-    k: np.ndarray  #: sample index of each answered accelerometer frame
-    t: np.ndarray  #: its receive time
-    force: np.ndarray
-    status: np.ndarray
-    gateway: Gateway
-
-
-def run(
-    sim: Simulation,
-    faults: tuple[Fault, ...] = (),
-    *,
-    seed: int = 1,
-    observer: ObserverFile | None = None,
-    config: Config | None = None,
-) -> Run:
-    """Feed the faulted frames through a fresh gateway."""
-    config = config or Config(corners=(CORNER,))
-    codec = NetworkCodec()
-    gw = Gateway(config, observer=observer, codec=codec)
-    loop = gw.corners[CORNER]
-    injector = FaultInjector(FaultPlan(faults, seed), CORNER) if faults else None
-    stream = frame_stream(sim, loop.accel, loop.duty, None, injector)
-    ks, ts, fs, ss = [], [], [], []
-    force = loop.force
-    for t, msg, k in stream:
-        out = gw.handle(msg, t)
-        if out is not None:
-            v = force.decode(out.data)
-            ks.append(k)
-            ts.append(t)
-            fs.append(v["DamperForce"])
-            ss.append(int(v["Status"]))
-    return Run(np.array(ks), np.array(ts), np.array(fs), np.array(ss), gw)
-
-
-def _nrmse(r: Run, sim: Simulation, lo: float, hi: float) -> float:
-    span = float(sim.force_n.max() - sim.force_n.min())
-    m = (r.t >= lo) & (r.t < hi) & (r.k >= 0)
-    if not m.any():
-        return math.nan
-    e = r.force[m] - sim.force_n[r.k[m]]
-    return float(np.sqrt(np.mean(e * e)) / span)
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.faultrun import CORNER, nrmse, run
+from bench.common.harness import Run
 
 
 def _ratio(r: Run, base: Run, sim: Simulation, lo: float, hi: float) -> float:
-    b = _nrmse(base, sim, lo, hi)
-    return _nrmse(r, sim, lo, hi) / b if b > 0 else math.nan
+    b = nrmse(base, sim, lo, hi)
+    return nrmse(r, sim, lo, hi) / b if b > 0 else math.nan
 
 
 def _reaction(r: Run, status: Status, start: float) -> float:

@@ -1,10 +1,11 @@
 """Live-view cost: the loop with and without a live view that a client is subscribed to.
 
-    python bench/live.py [--frames N]
+    python bench/performance/live.py [--frames N]
 
 The gateway loop on the virtual bus (receive → decode → step → encode → send, as in
-bench/loop.py), per accelerometer frame, paced at 1 kHz, in blocks alternating without and
-with a :class:`gateway.recording.live.LiveView` attached, while a WebSocket client on 127.0.0.1 (a
+bench/performance/loop.py; ``bench.common.harness.loop_times``), per accelerometer frame,
+paced at 1 kHz, in blocks alternating without and with a
+:class:`gateway.recording.live.LiveView` attached, while a WebSocket client on 127.0.0.1 (a
 process of its own, as the Foxglove app would be) is subscribed to every topic and reads
 what it is sent. The ratio is what the live view adds
 to the loop; the client's message count shows the view was doing its work.
@@ -18,17 +19,16 @@ import json
 import multiprocessing
 import sys
 import time
+from pathlib import Path
 
+import can
 import websockets
 
 from gateway.bus.codec import NetworkCodec
-from gateway.config import BusConfig, Config
 from gateway.recording.live import LiveView
-from gateway.runtime.daemon import Gateway
 
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from _timing import alternate, loop_times, report
-from loop import frames
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import Gateway, alternate, frames, loop_times, on_bus, report
 
 
 def subscriber(port: int, stop, received) -> None:
@@ -70,12 +70,15 @@ def main() -> int:
     args = ap.parse_args()
     codec = NetworkCodec()
     msgs = frames(args.frames, codec)
-    config = Config(bus=BusConfig("virtual", "bench-live"), stale_after_s=10.0)
-    gw = Gateway(config, codec=codec)
-    gw.open()
-    src = config.bus.open()
+    with on_bus("bench-live", codec) as (gw, src):
+        _measure(gw, src, msgs)
+    return 0
+
+
+def _measure(gw: Gateway, src: can.BusABC, msgs: list[can.Message]) -> None:
+    codec = gw.codec
     observer_file = gw.corners["RL"].observer.file
-    view = LiveView.for_gateway(("127.0.0.1", 0), config, codec, observer_file)
+    view = LiveView.for_gateway(("127.0.0.1", 0), gw.config, codec, observer_file)
     mp = multiprocessing.get_context("spawn")
     stop, received = mp.Event(), mp.Value("q", 0)
     client = mp.Process(target=subscriber, args=(view.port, stop, received), daemon=True)
@@ -99,9 +102,6 @@ def main() -> int:
         f"live view: {view.sent} records published, {view.dropped} dropped; "
         f"the client received {received.value} messages"
     )
-    gw.close()
-    src.shutdown()
-    return 0
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Can a common delay of both accelerometers be identified online, and what would knowing it
 give? The statistic and the ceilings, measured with the shipped observer.
 
-    python bench/delay_statistic.py [--json OUT.json] [SCENARIO ...]
+    python bench/accuracy/delay_statistic.py [--json OUT.json] [SCENARIO ...]
 
 The duty cycle u is the one input that is not delayed: accelerometer samples d old are
 those of the plant driven by u(t − d), so the observer's ER-force state tracks an ER force

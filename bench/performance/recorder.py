@@ -1,6 +1,6 @@
 """Recording cost: the recorder's sustained rate, and the loop with and without it.
 
-    python bench/recorder.py [--frames N]
+    python bench/performance/recorder.py [--frames N]
 
 1. Sustained rate: N accelerometer frames pushed as fast as possible into an MCAP recorder
    (with their decoded channels), timed until the writer process has written them all;
@@ -8,8 +8,9 @@
    finished with no frame: start-up and summary apart), the figure the machine's load
    moves least.
 2. The gateway loop on the virtual bus (receive → decode → step → encode → send, as in
-   bench/loop.py), per frame, alternating blocks without and with a recorder attached, in
-   one process: the ratio is what recording adds to the loop.
+   bench/performance/loop.py; ``bench.common.harness.loop_times``), per frame, alternating
+   blocks without and with a recorder attached, in one process: the ratio is what recording
+   adds to the loop.
 """
 
 from __future__ import annotations
@@ -19,16 +20,14 @@ import resource
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from gateway.bus.codec import NetworkCodec
-from gateway.config import BusConfig, Config
 from gateway.recording.writer import McapRecorder
-from gateway.runtime.daemon import Gateway
 from gateway.runtime.recorder import NullRecorder
 
-sys.path.insert(0, __file__.rsplit("/", 1)[0])
-from _timing import alternate, loop_times, report
-from loop import frames
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import alternate, frames, loop_times, on_bus, report
 
 
 def main() -> int:
@@ -63,26 +62,20 @@ def main() -> int:
         f"apart: {overhead:.2f} s)"
     )
 
-    config = Config(bus=BusConfig("virtual", "bench-recorder"), stale_after_s=10.0)
-    gw = Gateway(config, codec=codec)
-    gw.open()
-    src = config.bus.open()
-    loop_times(gw, src, msgs[:2000], None)  # warm-up
-    rec = McapRecorder(
-        tmp, channel="bench", prefix="loop", state_names=gw.corners["RL"].observer.file.state_names
-    )
-    for label, rate, n in (
-        ("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),
-        ("flat out (the writer saturated)", None, len(msgs)),
-    ):
-        a, b = alternate(gw, src, msgs[:n], rec, rate)
-        print(f"loop, {label}: {len(a)} + {len(b)} accelerometer frames")
-        report(("without recording", "with recording"), a, b, "target < 1.10")
-    rec.stop()
-    print(f"recorder took {rec.sent} records, dropped {rec.dropped}")
-    gw.recorder = NullRecorder()
-    gw.close()
-    src.shutdown()
+    with on_bus("bench-recorder", codec) as (gw, src):
+        loop_times(gw, src, msgs[:2000], None)  # warm-up
+        state_names = gw.corners["RL"].observer.file.state_names
+        rec = McapRecorder(tmp, channel="bench", prefix="loop", state_names=state_names)
+        for label, rate, n in (
+            ("paced at 1 kHz, as on the bench", 1000.0, min(len(msgs), 11000)),
+            ("flat out (the writer saturated)", None, len(msgs)),
+        ):
+            a, b = alternate(gw, src, msgs[:n], rec, rate)
+            print(f"loop, {label}: {len(a)} + {len(b)} accelerometer frames")
+            report(("without recording", "with recording"), a, b, "target < 1.10")
+        rec.stop()
+        print(f"recorder took {rec.sent} records, dropped {rec.dropped}")
+        gw.recorder = NullRecorder()
     return 0
 
 

@@ -1,6 +1,6 @@
 """A call into the ahead-of-time compiled module against one through numba's dispatcher.
 
-    python bench/aot.py [--rounds 15] [--calls 2000] [--observer FILE]
+    python bench/performance/aot.py [--rounds 15] [--calls 2000] [--observer FILE]
 
 Uses the module in ``DAMPER_GATEWAY_AOT_DIR`` when it holds one for these sources, else
 builds one into a temporary directory first (``damper-gateway compile --aot``, about 15 s).

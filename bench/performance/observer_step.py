@@ -1,7 +1,7 @@
 """Time of one ``Observer.step`` (correct, output, predict, NIS) per kernel, and the
 daemon's start-up with the compiled kernel.
 
-    python bench/observer_step.py [--samples N] [--no-startup] [OBSERVER.json ...]
+    python bench/performance/observer_step.py [--samples N] [--no-startup] [OBSERVER.json ...]
 
 Each observer (default: the shipped bank of certified gains, and its nominal gain alone)
 steps over the same simulated ISO 8608 class D samples, timed per call with

@@ -1,6 +1,6 @@
 """The daemon at four corners × 1 kHz on python-can's virtual bus: its CPU time and latency.
 
-    python bench/corners.py [--seconds 10] [--observer FILE] [--no-recording] [--parts]
+    python bench/performance/corners.py [--seconds 10] [--observer FILE] [--no-recording] [--parts]
 
 ``Gateway.run`` runs in its own thread, as the daemon does, on a virtual bus channel. A
 feeder thread sends, on an absolute 1 ms schedule of the monotonic clock, what a vehicle
@@ -68,9 +68,11 @@ from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
 from gateway.observer.core import ObserverFile
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import Gateway, Threaded
 
 CORNERS = ("FL", "FR", "RL", "RR")
 RATE_HZ = 1000.0
@@ -178,40 +180,36 @@ def run(
         gw.open()
         if instrument is not None:
             instrument(gw)
-    thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
-    thread.start()
-    gw.ready.wait(5.0)
-    assert thread.ident is not None
-    clock = time.pthread_getcpuclockid(thread.ident)
-    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    self0 = resource.getrusage(resource.RUSAGE_SELF)
-    cpu0 = time.clock_gettime(clock)
-    period = 1.0 / RATE_HZ
-    start = time.monotonic() + 0.05
-    wall0 = start + (time.time() - time.monotonic())
-    send, now = feeder.send, time.time
-    accel_ids = _accel_ids(codec)
-    sent_at: dict[int, list[float]] = {i: [] for i in accel_ids}
-    for k, frames in enumerate(ticks):  # an absolute schedule: t0 + k·T, never drifting
-        left = start + k * period - time.monotonic()
-        if left > 0:
-            time.sleep(left)
-        stamp = wall0 + k * period  # received when the bus delivers it, as the kernel stamps
-        for m in frames:
-            m.timestamp = stamp
-            send(m)
-            if m.arbitration_id in accel_ids:
-                sent_at[m.arbitration_id].append(now())
-    wall = time.monotonic() - start
-    sent_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
-    deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and _handled(gw) < sent_accel:
-        time.sleep(0.01)  # a backlog is drained: its CPU time counts
-    drained = time.monotonic() - start - wall
-    cpu1 = time.clock_gettime(clock)
-    self1 = resource.getrusage(resource.RUSAGE_SELF)
-    gw.stop()
-    thread.join(timeout=60.0)
+    with Threaded(gw, join_s=60.0) as thread:
+        assert thread.ident is not None
+        clock = time.pthread_getcpuclockid(thread.ident)
+        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        self0 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu0 = time.clock_gettime(clock)
+        period = 1.0 / RATE_HZ
+        start = time.monotonic() + 0.05
+        wall0 = start + (time.time() - time.monotonic())
+        send, now = feeder.send, time.time
+        accel_ids = _accel_ids(codec)
+        sent_at: dict[int, list[float]] = {i: [] for i in accel_ids}
+        for k, frames in enumerate(ticks):  # an absolute schedule: t0 + k·T, never drifting
+            left = start + k * period - time.monotonic()
+            if left > 0:
+                time.sleep(left)
+            stamp = wall0 + k * period  # received when the bus delivers it, as the kernel does
+            for m in frames:
+                m.timestamp = stamp
+                send(m)
+                if m.arbitration_id in accel_ids:
+                    sent_at[m.arbitration_id].append(now())
+        wall = time.monotonic() - start
+        sent_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and _handled(gw) < sent_accel:
+            time.sleep(0.01)  # a backlog is drained: its CPU time counts
+        drained = time.monotonic() - start - wall
+        cpu1 = time.clock_gettime(clock)
+        self1 = resource.getrusage(resource.RUSAGE_SELF)
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     frames = []
     while (got := feeder.recv(timeout=0.0)) is not None:

@@ -1,12 +1,12 @@
 """Which member of the adaptation bank the estimate needs, and which one the bank takes.
 
-    python bench/bank_members.py [--observer FILE] [--json OUT.json] SCENARIO ...
-    python bench/bank_members.py --heldout SEED [--kinds K,…] [-n N] [--json OUT.json]
+    python bench/accuracy/bank_members.py [--observer FILE] [--json OUT.json] SCENARIO ...
+    python bench/accuracy/bank_members.py --heldout SEED [--kinds K,…] [-n N] [--json OUT.json]
 
 For each scenario (files or shipped names; or, with ``--heldout``, the first N cases of each
-kind ``bench/heldout.py`` draws from that seed, redrawn as it does when the accelerations leave
-the sensor's range) the plant is simulated once and, on the same samples, force NRMSE after
-0.5 s (:func:`gateway.util.metrics.nrmse`) of:
+kind ``bench/accuracy/heldout.py`` draws from that seed, redrawn as it does when the
+accelerations leave the sensor's range) the plant is simulated once and, on the same
+samples, force NRMSE after 0.5 s (:func:`gateway.util.metrics.nrmse`) of:
 
 - ``bank``: the observer under test (default: the shipped one), its own choice;
 - ``paper``: the paper's published L;
@@ -44,9 +44,6 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from heldout import draw_scenario, to_toml
-
 from design.paper import published_observer
 from gateway.errors import DamperGatewayError
 from gateway.observer.core import Observer, ObserverFile
@@ -54,6 +51,9 @@ from gateway.offline.csvio import ACCEL_RANGE_MPS2
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario, load_scenario, scenario_from_mapping
 from gateway.util.metrics import nrmse
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.accuracy
+from bench.accuracy.heldout import draw_scenario, to_toml
 
 DEFAULT_KINDS = ("combo-damper", "combo-all")
 
@@ -194,7 +194,7 @@ def diagnose(sc: Scenario, ours: ObserverFile, paper: ObserverFile) -> dict[str,
 
 
 def heldout_scenarios(seed: int, kinds: list[str], n: int) -> list[Scenario]:
-    """The first ``n`` cases of each kind ``bench/heldout.py --seed`` draws (redrawn, as it
+    """The first ``n`` cases of each kind ``bench/accuracy/heldout.py --seed`` draws (redrawn, as it
     does, while the accelerations leave the accelerometer's range)."""
     out = []
     lo, hi = ACCEL_RANGE_MPS2

@@ -1,11 +1,11 @@
 """Resident memory of review, replay and export against the recording's length.
 
-    python bench/recording_memory.py [--minutes 1 3] [--corners FL,FR,RL,RR]
+    python bench/performance/recording_memory.py [--minutes 1 3] [--corners FL,FR,RL,RR]
 
 For each length, a four-corner recording at 1 kHz is written by the real writer
 (:class:`gateway.recording.sink.McapSink`: accelerometer, truth and duty-cycle frames, the
 gateway's force frames and estimates, every decoded channel), then each command runs in a
-child process and its own resident high-water mark (``bench/_resident.py``) is printed,
+child process and its own resident high-water mark (``bench/common/resident.py``) is printed,
 with the in-memory reader (``read_recordings``, the baseline) beside it. The growth per
 minute between the two lengths gives the figure for 30 minutes, next to the goal (200 MB).
 """
@@ -21,14 +21,16 @@ from pathlib import Path
 
 import can
 import numpy as np
-from _resident import run_measured  # bench/, the script's directory
 
 from gateway.bus.codec import NetworkCodec
 from gateway.config import Config
 from gateway.observer.core import ObserverFile
 from gateway.recording import records as pipe
 from gateway.recording.sink import McapSink
-from gateway.runtime.daemon import Gateway
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import Gateway
+from bench.common.resident import run_measured
 
 GOAL_MB = 200.0
 
@@ -146,7 +148,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
 
 def peak_mb(argv: list[str]) -> tuple[float, float, int]:
     """(resident high-water mark in MB, seconds, exit status) of a child process, its own
-    (:func:`_resident.run_measured`: not this process's image it was forked from)."""
+    (:func:`bench.common.resident.run_measured`: not this process's image it was forked from)."""
     r = run_measured(argv)
     return r["resident_mb"], r["wall_s"], int(r["returncode"])
 

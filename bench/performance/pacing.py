@@ -1,6 +1,6 @@
 """Real-time pacing accuracy of the emulator on this host, against the naive way.
 
-    python bench/pacing.py [--seconds S]
+    python bench/performance/pacing.py [--seconds S]
 
 The emulator sends each sample at ``t0 + k·T`` on the monotonic clock. For every
 accelerometer frame the lateness against that schedule is measured where it is received

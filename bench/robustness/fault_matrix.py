@@ -1,6 +1,6 @@
 """Bus and sensor faults beyond the fault table, through a real gateway, case by case.
 
-    python bench/fault_matrix.py [--duration S] [--only TEXT] [--network classic|fd|both]
+    python bench/robustness/fault_matrix.py [--duration S] [--only TEXT] [--network classic|fd|both]
                                  [--json OUT]
 
 Each case changes the frames of a simulated ISO 8608 class C run (corner RL, 1 kHz, frames
@@ -39,17 +39,17 @@ import numpy as np
 
 from gateway.bus.codec import COUNTER_MODULO, FrameCodec, NetworkCodec, Status, crc8_0x1d
 from gateway.config import Config
-from gateway.runtime.daemon import Gateway
-from gateway.sim.faults import frame_stream
 from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import load_scenario
 
-CORNER = "RL"
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common import faultrun
+from bench.common.faultrun import CORNER, Stream, nrmse
+from bench.common.harness import Corner, Run
+
 A = 1.0  #: the faults start here
 NETWORKS = {"classic": "dbc/damper_bench.dbc", "fd": "dbc/damper_bench_fd.dbc"}
 QUIET = {"accel", "duty", "sent"}  # counters every run moves
-
-Stream = list[tuple[float, can.Message, int]]
 
 
 @dataclass
@@ -493,56 +493,20 @@ def cases(end_s: float) -> list[Case]:
 # -- running them --------------------------------------------------------------------------
 
 
-@dataclass
-class Run:
-    k: np.ndarray
-    t: np.ndarray
-    force: np.ndarray
-    status: np.ndarray
-    payloads: list[bytes]
-    gateway: Gateway
-    frames: int
-
-
 def run(sim: Simulation, network: str, case: Case | None) -> Run:
+    """The run's frames on ``network`` (flagged FD and BRS as its DBC says), changed by
+    ``case``, through a fresh gateway, its STALE timer between frames."""
     dbc = Path(NETWORKS[network])
+
+    def change(stream: Stream, loop: Corner) -> Stream:
+        for _, m, _ in stream:  # as the DBC says
+            m.is_fd, m.bitrate_switch = loop.accel.fd, loop.accel.bitrate_switch
+        if case is not None:
+            stream = case.change(stream, Ctx(loop.accel, loop.duty, float(sim.time_s[-1])))
+        return stream
+
     config = Config(dbc=dbc, corners=(CORNER,))
-    gw = Gateway(config, codec=NetworkCodec(dbc))
-    loop = gw.corners[CORNER]
-    stream = frame_stream(sim, loop.accel, loop.duty, None)
-    for _, m, _ in stream:  # as the DBC says
-        m.is_fd, m.bitrate_switch = loop.accel.fd, loop.accel.bitrate_switch
-    if case is not None:
-        stream = case.change(stream, Ctx(loop.accel, loop.duty, float(sim.time_s[-1])))
-    ks, ts, fs, ss, ps = [], [], [], [], []
-    force = loop.force
-    for t, msg, k in stream:
-        stale = loop.tick(t)
-        if stale is not None:
-            ss.append(int(force.decode(stale)["Status"]))
-        out = gw.handle(msg, t)
-        if out is not None:
-            v = force.decode(out.data)
-            ks.append(k)
-            ts.append(t)
-            fs.append(v["DamperForce"])
-            ss.append(int(v["Status"]))
-            ps.append(bytes(out.data))
-    n = len(ks)
-    status = np.array(ss)
-    return (
-        Run(np.array(ks), np.array(ts), np.array(fs), status, ps, gw, len(stream))
-        if n
-        else Run(np.zeros(0, int), np.zeros(0), np.zeros(0), status, ps, gw, len(stream))
-    )
-
-
-def _nrmse(r: Run, sim: Simulation, lo: float) -> float:
-    m = (r.t >= lo) & (r.k >= 0)
-    if not m.any():
-        return math.nan
-    e = r.force[m] - sim.force_n[r.k[m]]
-    return float(np.sqrt(np.mean(e * e)) / np.ptp(sim.force_n))
+    return faultrun.run(sim, config=config, codec=NetworkCodec(dbc), change=change, tick=True)
 
 
 def evaluate(sim: Simulation, network: str, case: Case, clean: Run) -> Result:
@@ -550,10 +514,11 @@ def evaluate(sim: Simulation, network: str, case: Case, clean: Run) -> Result:
     loop = r.gateway.corners[CORNER]
     c = loop.counters.as_dict()
     reported = {k: v for k, v in c.items() if v and k not in QUIET}
-    statuses = sorted({Status(s).name for s in r.status} - {"INIT", "OK"})
+    sent = np.concatenate([r.status, r.stale])  # the statuses of every force frame sent
+    statuses = sorted({Status(s).name for s in sent} - {"INIT", "OK"})
     finite = bool(np.all(np.isfinite(r.force)) and np.all(np.isfinite(loop.observer.x)))
     lo = case.until_s + 0.5
-    ratio = _nrmse(r, sim, lo) / _nrmse(clean, sim, lo)
+    ratio = nrmse(r, sim, lo) / nrmse(clean, sim, lo)
     why = []
     if c["errors"] or c["resets"]:
         why.append("a frame's processing failed")
@@ -570,7 +535,7 @@ def evaluate(sim: Simulation, network: str, case: Case, clean: Run) -> Result:
         network,
         case.name,
         r.frames,
-        len(r.payloads) + int(np.sum(r.status == int(Status.STALE))),
+        len(r.payloads) + int(np.sum(sent == int(Status.STALE))),
         reported,
         statuses,
         finite,

@@ -1,7 +1,7 @@
 """A matrix of bad and unusual inputs run against the real command line, checked against the
 project's standard for bad input.
 
-    python bench/edge_matrix.py [--only SUBSTRING] [--jobs 2] [--show-all]
+    python bench/robustness/edge_matrix.py [--only SUBSTRING] [--jobs 2] [--show-all]
 
 Each case writes its files into a fresh temporary directory, runs
 ``damper-gateway SUBCOMMAND …`` there in a subprocess and checks:
@@ -33,7 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXE = [sys.executable, "-m", "gateway"]
 OBSERVER = ROOT / "gateway" / "data" / "observer.json"
 

@@ -1,6 +1,6 @@
 """Per-frame processing time of the gateway loop, against the loop a user would write.
 
-    python bench/loop.py [--frames N] [--observer FILE]
+    python bench/performance/loop.py [--frames N] [--observer FILE]
 
 First table: each accelerometer frame of a simulated ISO 8608 run is sent on one
 python-can virtual bus handle; the gateway's handle receives it, checks and decodes it,
@@ -35,7 +35,6 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -43,43 +42,13 @@ import can
 import numpy as np
 
 from gateway.bus.codec import NetworkCodec
-from gateway.config import BusConfig, Config
+from gateway.config import Config
 from gateway.observer.core import Observer, ObserverFile
-from gateway.runtime.daemon import Gateway
-from gateway.sim.plant import simulate
-from gateway.sim.scenarios import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import Gateway, frames, on_bus
 
 GOAL_MEDIAN, GOAL_P99 = 4.0, 3.0
-
-
-def frames(n: int, codec: NetworkCodec) -> list[can.Message]:
-    """n accelerometer frames of ACCEL_RL and a DUTY_RL frame every 10, receive
-    timestamps at 1 kHz."""
-    sim = simulate(replace(load_scenario("iso-d-switching"), duration_s=n / 1000.0))
-    accel, duty = codec["ACCEL_RL"], codec["DUTY_RL"]
-    out = []
-    for k in range(len(sim.time_s)):
-        t = k * 1e-3
-        if k % 10 == 0:
-            out.append(
-                can.Message(
-                    timestamp=t,
-                    arbitration_id=duty.frame_id,
-                    is_extended_id=False,
-                    data=duty.encode({"DutyCycle": sim.duty_cycle[k]}, k // 10),
-                )
-            )
-        out.append(
-            can.Message(
-                timestamp=t + 5e-5,
-                arbitration_id=accel.frame_id,
-                is_extended_id=False,
-                data=accel.encode(
-                    {"SprungAccel": sim.accel[k, 0], "UnsprungAccel": sim.accel[k, 1]}, k
-                ),
-            )
-        )
-    return out
 
 
 def stats(ns: list[int] | np.ndarray) -> tuple[float, float]:
@@ -149,11 +118,24 @@ class NaiveBank(NaiveNominal):
 
 
 def bus_table(msgs: list[can.Message], codec: NetworkCodec, observer: ObserverFile) -> None:
-    config = Config(bus=BusConfig("virtual", "bench-loop"), stale_after_s=10.0)
-    gw = Gateway(config, codec=codec, observer=observer)
-    gw.open()
+    with on_bus("bench-loop", codec, observer) as (gw, src):
+        base, total = _bus_times(gw, src, msgs)
+    bm, bp = stats(base)
+    tm, tp = stats(total)
+    print(f"{len(total)} accelerometer frames, python-can {can.__version__} virtual bus")
+    print(f"{'':34s} {'median µs':>10s} {'p99 µs':>8s}")
+    print(f"{'bus alone (baseline)':34s} {bm:10.1f} {bp:8.1f}")
+    print(
+        f"{'receive → handle → send':34s} {tm:10.1f} {tp:8.1f}   ratio {tm / bm:.2f} (median), "
+        f"{tp / bp:.2f} (p99)"
+    )
+    print(f"budget at 1 kHz: 1000 µs per sample; p99 uses {tp / 10:.1f} %")
+
+
+def _bus_times(gw: Gateway, src: can.BusABC, msgs: list[can.Message]) -> tuple[list, list]:
+    """Per frame, in turn: the bus alone (receive the frame, send it back) and the gateway
+    (receive, handle, send the answer), ns; the gateway's of the accelerometer frames."""
     assert gw.bus is not None
-    src = config.bus.open()
     accel_id = gw.corners["RL"].accel.frame_id
     base, total = [], []
     for msg in msgs[:2000]:  # warm-up
@@ -178,18 +160,7 @@ def bus_table(msgs: list[can.Message], codec: NetworkCodec, observer: ObserverFi
         if m.arbitration_id == accel_id:
             total.append(t1 - t0)
         src.recv(timeout=0.0)
-    gw.close()
-    src.shutdown()
-    bm, bp = stats(base)
-    tm, tp = stats(total)
-    print(f"{len(total)} accelerometer frames, python-can {can.__version__} virtual bus")
-    print(f"{'':34s} {'median µs':>10s} {'p99 µs':>8s}")
-    print(f"{'bus alone (baseline)':34s} {bm:10.1f} {bp:8.1f}")
-    print(
-        f"{'receive → handle → send':34s} {tm:10.1f} {tp:8.1f}   ratio {tm / bm:.2f} (median), "
-        f"{tp / bp:.2f} (p99)"
-    )
-    print(f"budget at 1 kHz: 1000 µs per sample; p99 uses {tp / 10:.1f} %")
+    return base, total
 
 
 def _timed(fn: Callable, acc: list[int]) -> Callable:

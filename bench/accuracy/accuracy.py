@@ -1,7 +1,7 @@
 """Force-estimation accuracy under every scenario effect: an observer, the paper's gain and
 the 0.1.0 default, on the same samples.
 
-    python bench/accuracy.py [--observer FILE] [--json OUT.json] [--check] [SCENARIO ...]
+    python bench/accuracy/accuracy.py [--observer FILE] [--json OUT.json] [--check] [SCENARIO ...]
 
 For each scenario (default: every shipped one) the plant (:class:`gateway.sim.plant.Plant`:
 sensors, actuator, real damper, true parameters) is simulated once and three observers run
@@ -45,7 +45,7 @@ REGRESSION = 1.10  #: the model cases may lose at most 10 % against 0.1.0
 OFFSET_SETTLE_S = 3.0  #: offsets must be absorbed within this time …
 OFFSET_WINDOW_S = 1.0  #: … judged on the mean error over windows this long
 OFFSET_TOLERANCE = 0.01  #: … as a fraction of the force span
-OBSERVER_0_1_0 = Path(__file__).resolve().parent / "data" / "observer-0.1.0.json"
+OBSERVER_0_1_0 = Path(__file__).resolve().parents[1] / "data" / "observer-0.1.0.json"
 
 
 def group(effects: tuple[str, ...]) -> str:

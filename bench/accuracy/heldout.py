@@ -1,7 +1,7 @@
 """A held-out evaluation of an observer, as an outside scorer would run it: scenarios the
 project does not ship, generated from a seed, scored through ``damper-gateway estimate``.
 
-    python bench/heldout.py [--seed S] [-n N | --quick] [--kinds K,…] [--observer FILE]
+    python bench/accuracy/heldout.py [--seed S] [-n N | --quick] [--kinds K,…] [--observer FILE]
                             [--json OUT.json] [--save-failing DIR]
 
 For each effect kind, N scenarios are drawn (:func:`draw_scenario`; scenario ``i`` of a kind
@@ -43,8 +43,8 @@ the file holds the simulated floats exactly; no truth column). ``damper-gateway 
 runs on it in a subprocess with the default observer (``--observer`` another), one at a
 time. The figures are the force NRMSE of the CLI's output against the simulated truth
 after 0.5 s (:func:`gateway.util.metrics.nrmse`) and the paper's published gain on the same
-samples (``design.paper.published_observer``, as ``bench/accuracy.py`` runs it), with
-``bench/accuracy.py``'s targets: ≤ 0.0234 and no worse than the paper's gain. Beside them,
+samples (``design.paper.published_observer``, as ``bench/accuracy/accuracy.py`` runs it), with
+``bench/accuracy/accuracy.py``'s targets: ≤ 0.0234 and no worse than the paper's gain. Beside them,
 in-process and for diagnosis only, the observer file's nominal gain alone (its adaptation
 bank dropped: what the bank's choice costs or gains) and the parameters the bank ended on.
 
@@ -72,10 +72,6 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from accuracy import PAPER_BEST, group, offset_error
-
 from design.paper import published_observer
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.csvio import ACCEL_RANGE_MPS2
@@ -83,6 +79,9 @@ from gateway.sim.plant import Simulation, simulate
 from gateway.sim.scenarios import Scenario, scenario_from_mapping
 from gateway.util.metrics import nrmse
 from gateway.util.progress import progress
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.accuracy
+from bench.accuracy.accuracy import PAPER_BEST, group, offset_error
 
 DURATION_S = 10.0  #: as the shipped effect scenarios
 SAMPLE_RATE_HZ = 1000.0
@@ -551,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         for r in missed:
             head = (
-                f"# held-out case (bench/heldout.py --seed {args.seed}): force NRMSE "
+                f"# held-out case (bench/accuracy/heldout.py --seed {args.seed}): force NRMSE "
                 f"{r['nrmse']:.4f}, paper's L {r['paper']:.4f}, observer {ours.sha256[:12]}\n"
             )
             (out / f"{r['scenario']}.toml").write_text(head + r["toml"], encoding="utf-8")

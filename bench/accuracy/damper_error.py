@@ -1,8 +1,8 @@
 """Which state absorbs the damper-model error: force NRMSE of design variants on the damper
 scenarios (and the Table 2 vertices they trade against), plus the error trace of each.
 
-    python bench/damper_error.py [--out DIR]
-    python bench/damper_error.py --step-cost [--samples N]
+    python bench/accuracy/damper_error.py [--out DIR]
+    python bench/accuracy/damper_error.py --step-cost [--samples N]
 
 Variants (all with the shipped design's offsets and sensor model, no adaptation bank): the
 default (ER-force noise 1 N²/s, body force 0.3 N), the default with the damper asymmetry

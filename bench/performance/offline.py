@@ -1,11 +1,11 @@
 """Offline estimation: samples/s end to end and of the array API, resident high-water mark.
 
-    python bench/offline.py                  # 1 M rows (quick)
-    python bench/offline.py --rows 7000000   # the 200 MB-class CSV of the goal
+    python bench/performance/offline.py                  # 1 M rows (quick)
+    python bench/performance/offline.py --rows 7000000   # the 200 MB-class CSV of the goal
 
 Generates an input CSV (a simulated ISO 8608 run, tiled with continuous time, four
 columns), then measures, each in a fresh subprocess started from a small launcher so that
-its resident high-water mark is its own (``bench/_resident.py``):
+its resident high-water mark is its own (``bench/common/resident.py``):
 
 - I/O alone: the chunked reader and writer over the same input and an output of the same
   shape as ``estimate``'s (3 + nstates columns), no observer;
@@ -34,14 +34,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from _resident import run_measured  # bench/, the script's directory
-from observer_step import plain_numpy_step, single_gain
 
 from gateway.observer.core import Observer, ObserverFile
 from gateway.offline.csvio import FORMAT_ROWS, CsvWriter, SampleReader, _format_fast
 from gateway.offline.estimate import StreamingEstimator
 from gateway.sim.plant import simulate
 from gateway.sim.scenarios import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.resident import run_measured
+from bench.performance.observer_step import plain_numpy_step, single_gain
 
 #: in-process figures: this thread's CPU time (the machine is shared: wall time would count
 #: the other processes' work too)
@@ -84,7 +86,7 @@ def make_input(path: Path, rows: int) -> int:
 
 def run_child(argv: list[str]) -> tuple[float, float, float]:
     """Wall time and CPU time (s, user + system, every thread) of the child, and its own
-    resident high-water mark (MB; :func:`_resident.run_measured`)."""
+    resident high-water mark (MB; :func:`bench.common.resident.run_measured`)."""
     r = run_measured(argv)
     if r["returncode"]:
         raise SystemExit(f"{argv[2:4]} failed ({r['returncode']}): {r['stderr']}")

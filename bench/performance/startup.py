@@ -1,7 +1,7 @@
 """The daemon's start-up: process start → READY, and its resident memory then.
 
-    python bench/startup.py [--kernels reference,numba,aot] [--corners FL,FR,RL,RR] [--repeat 3]
-                            [--observer FILE] [--baseline TREE]
+    python bench/performance/startup.py [--kernels reference,numba,aot] [--corners FL,FR,RL,RR]
+                                        [--repeat 3] [--observer FILE] [--baseline TREE]
 
 Starts ``python -m gateway run`` on python-can's virtual bus as systemd would start the
 unit (``Type=notify``: ``NOTIFY_SOCKET`` names an AF_UNIX datagram socket the bench

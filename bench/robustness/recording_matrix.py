@@ -1,6 +1,6 @@
 """A matrix of recordings as users meet them, through the commands as a user runs them.
 
-    python bench/recording_matrix.py [--kills N] [--seed S] [--keep DIR]
+    python bench/robustness/recording_matrix.py [--kills N] [--seed S] [--keep DIR]
 
 Makes real recordings (lockstep runs recorded by the real writer: one corner, the four-corner
 FD bench, one sample, two runs of the daemon in one directory, runs killed with SIGKILL of
@@ -36,7 +36,7 @@ import can
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 CLI = [sys.executable, "-m", "gateway"]
 
 MAKE = """

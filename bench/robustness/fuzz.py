@@ -1,6 +1,6 @@
 """Fuzz the real loop: random frames and valid-CRC frames with random values, recording on.
 
-    python bench/fuzz.py [--random 1000000] [--valid 100000] [--seed 1]
+    python bench/robustness/fuzz.py [--random 1000000] [--valid 100000] [--seed 1]
 
 The gateway daemon runs (``Gateway.run``, its own thread, recording to a temporary
 directory) on python-can's virtual bus; another handle sends ``--random`` frames with the
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -27,7 +26,9 @@ import numpy as np
 from gateway.bus.codec import NetworkCodec
 from gateway.config import BusConfig, Config
 from gateway.recording.writer import open_recorder
-from gateway.runtime.daemon import Gateway
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository: bench.common
+from bench.common.harness import Gateway, Threaded, drain
 
 _COUNTED = (
     "accel",
@@ -44,13 +45,6 @@ _COUNTED = (
 )
 
 
-def _drain(gw: Gateway, timeout_s: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while gw.bus is not None and gw.bus.queue.qsize() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.05)
-
-
 def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int = 1) -> dict:
     rng = np.random.default_rng(seed)
     config = Config(
@@ -62,9 +56,44 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
     codec = NetworkCodec()
     gw = Gateway(config, codec=codec, recorder=open_recorder(config, codec))
     gw.open()
-    thread = threading.Thread(target=gw.run, name="gateway", daemon=True)
-    thread.start()
-    src = config.bus.open()
+    with Threaded(gw, join_s=30.0):
+        src = config.bus.open()
+        expected, elapsed = _send_frames(gw, config, codec, src, rng, random_frames, valid_frames)
+    src.shutdown()
+    counters = gw.counters()
+    counted = sum(k[name] for k in counters.values() for name in _COUNTED)
+    finite = all(bool(np.all(np.isfinite(loop.observer.x))) for loop in gw.corners.values())
+    recorded = 0
+    files = sorted(Path(record_dir).rglob("*.mcap"))
+    if files:
+        from gateway.recording.reader import read_recordings
+
+        recorded = len(read_recordings([str(f) for f in files]).frames)
+    return {
+        "frames": random_frames + valid_frames,
+        "expected_counted": expected,
+        "counted": counted,
+        "consistent": counted == expected,
+        "finite": finite,
+        "errors": sum(k["errors"] for k in counters.values()),
+        "recorded_frames": recorded,
+        "files": len(files),
+        "seconds": elapsed,
+        "counters": counters,
+    }
+
+
+def _send_frames(
+    gw: Gateway,
+    config: Config,
+    codec: NetworkCodec,
+    src: can.BusABC,
+    rng: np.random.Generator,
+    random_frames: int,
+    valid_frames: int,
+) -> tuple[int, float]:
+    """Send the random frames, then the valid ones, in batches the gateway takes before the
+    next; the standard data frames with a handled ID sent, and the seconds it took."""
     handled = sorted(
         {loop.accel.frame_id for loop in gw.corners.values()}
         | {loop.duty.frame_id for loop in gw.corners.values()}
@@ -96,7 +125,7 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
             )
             src.send(msg)
             expected += int(fid[i]) in handled and not (ext or rtr or err)
-        _drain(gw)
+        drain(gw)
     kinds = [(loop.accel, ("SprungAccel", "UnsprungAccel")) for loop in gw.corners.values()] + [
         (loop.duty, ("DutyCycle",)) for loop in gw.corners.values()
     ]
@@ -116,32 +145,8 @@ def fuzz(random_frames: int, valid_frames: int, *, record_dir: Path, seed: int =
                 )
             )
             expected += 1
-        _drain(gw)
-    elapsed = time.perf_counter() - t0
-    gw.stop()
-    thread.join(30)
-    src.shutdown()
-    counters = gw.counters()
-    counted = sum(k[name] for k in counters.values() for name in _COUNTED)
-    finite = all(bool(np.all(np.isfinite(loop.observer.x))) for loop in gw.corners.values())
-    recorded = 0
-    files = sorted(Path(record_dir).rglob("*.mcap"))
-    if files:
-        from gateway.recording.reader import read_recordings
-
-        recorded = len(read_recordings([str(f) for f in files]).frames)
-    return {
-        "frames": random_frames + valid_frames,
-        "expected_counted": expected,
-        "counted": counted,
-        "consistent": counted == expected,
-        "finite": finite,
-        "errors": sum(k["errors"] for k in counters.values()),
-        "recorded_frames": recorded,
-        "files": len(files),
-        "seconds": elapsed,
-        "counters": counters,
-    }
+        drain(gw)
+    return expected, time.perf_counter() - t0
 
 
 def main() -> int:

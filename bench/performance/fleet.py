@@ -1,7 +1,7 @@
 """Fleet review rate: recordings/s in this process, on a local dask cluster of 1 and 2
 worker processes, and the scheduler's share of the traffic.
 
-    python bench/fleet.py [--recordings 200] [--batch 1] [--repeat 2] [--cache DIR]
+    python bench/performance/fleet.py [--recordings 200] [--batch 1] [--repeat 2] [--cache DIR]
 
 The recordings are lockstep runs of the emulator and the gateway with recording on (a few
 distinct runs, each copied to many files, as a fleet of short recordings), made once into
@@ -30,7 +30,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from gateway.config import Config  # noqa: E402
@@ -63,7 +63,11 @@ def fingerprint() -> str:
     a cache made by other code is made again."""
     h = hashlib.sha256()
     for f in sorted(
-        [*(ROOT / "gateway" / "recording").glob("*.py"), ROOT / "gateway" / "loopback.py"]
+        [
+            *(ROOT / "gateway" / "recording").glob("*.py"),
+            ROOT / "gateway" / "runtime" / "recorder.py",
+            ROOT / "gateway" / "sim" / "loopback.py",
+        ]
     ):
         h.update(f.read_bytes())
     return h.hexdigest()[:10]

@@ -1,0 +1,1 @@
+"""Accuracy: force-estimation error of the observers on simulated runs."""

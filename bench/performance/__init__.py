@@ -1,0 +1,1 @@
+"""Performance: time, CPU and memory of the loop, the daemon, the recorder and the offline tools."""

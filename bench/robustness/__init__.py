@@ -1,0 +1,1 @@
+"""Robustness: bad input, bus and sensor faults, fuzzing and damaged recordings."""
