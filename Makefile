@@ -70,7 +70,7 @@ check: $(STAMP)
 	$(BIN)/python -m pytest -q -x -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow and not vcan and not bench"
 
 bench: $(STAMP)
-	$(BIN)/python bench/accuracy.py
+	$(BIN)/python bench/accuracy/accuracy.py
 
 analyze: $(STAMP)
 	$(BIN)/damper-gateway analyze --out $(OUT)/analysis

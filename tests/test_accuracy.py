@@ -12,7 +12,7 @@ import pytest
 from gateway.sim import DutySchedule, Iso8608Road, Scenario
 from gateway.sim.plant import simulate
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy.py"
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "accuracy" / "accuracy.py"
 spec = importlib.util.spec_from_file_location("accuracy_bench", BENCH)
 accuracy = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(accuracy)

@@ -1,7 +1,7 @@
 """Bad and unusual inputs beyond tests/test_edges.py, each run through the command line's
 ``main`` as ``python -m gateway`` runs it (its exit status, standard output and error; a
 pipe from a shell in a real process): one ``error: …`` line naming the file and the fault,
-exit status 2, no traceback, no output left (``bench/edge_matrix.py`` runs the whole
+exit status 2, no traceback, no output left (``bench/robustness/edge_matrix.py`` runs the whole
 matrix)."""
 
 from __future__ import annotations

@@ -117,10 +117,8 @@ dir = "{work / 'rec'}"
     from gateway.config import load_config
     from gateway.sim import Emulator
     from gateway.util.metrics import nrmse
- from gateway.observer import Observer, ObserverFile
- from gateway.sim.plant import simulate
- from gateway.observer import Observer, ObserverFile
- from gateway.sim import simulate
+    from gateway.observer import Observer, ObserverFile
+    from gateway.sim import simulate
     from gateway.recording.reader import read_recordings
     from gateway.recording.review import bus_force_nrmse, force_series
     from gateway.sim import load_scenario

@@ -17,7 +17,7 @@ from gateway.errors import DesignError
 from gateway.util.fsutil import ensure_directory
 
 if TYPE_CHECKING:
-    from gateway.sim.scenarios import Scenario
+    from gateway.sim import Scenario
 
 _HOST = r"(?:\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+)"
 #: a dask scheduler address: PROTOCOL://HOST[:PORT], HOST:PORT (tcp), or inproc://…
