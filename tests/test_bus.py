@@ -140,7 +140,7 @@ def test_extended_frames_with_a_matching_id_are_ignored(default_observer):
 def test_kernel_style_filters_cover_exactly_the_needed_ids(default_observer):
     gw = Gateway(Config(corners=("FL", "RL")), observer=default_observer)
     ids = {f["can_id"] for f in gw.can_filters}
-    assert ids == {0x100, 0x110, 0x102, 0x112}
+    assert ids == {0x100, 0x110, 0x102, 0x112, 0x120, 0x122}  # FORCE: another sender
     assert all(f["can_mask"] == 0x7FF for f in gw.can_filters)
 
 

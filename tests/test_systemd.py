@@ -94,7 +94,7 @@ def test_abstract_socket_and_silence_when_unset():
     assert not quiet.enabled and quiet.ready() is False and quiet.watchdog_interval_s is None
 
 
-def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, default_observer):
+def test_daemon_ready_watchdog_flowing_and_silent_then_stopping(tmp_path, default_observer):
     path = str(tmp_path / "notify")
     s = _listen(path)
     config = Config(bus=BusConfig("virtual", "test-notify"), stale_after_s=0.05)
@@ -120,7 +120,8 @@ def test_daemon_ready_watchdog_while_fresh_silent_then_stopping(tmp_path, defaul
     bus.shutdown()
     last = _drain(s)
     assert flowing.count("WATCHDOG=1") >= 5
-    assert "WATCHDOG=1" not in silent[1:]  # at most one in flight as it fell silent
+    assert silent.count("WATCHDOG=1") >= 5  # the loop is alive: the bus's silence is no hang
+    assert any("no sensor frames" in m for m in silent if m.startswith("STATUS="))
     assert any(m.startswith("STATUS=RL") for m in flowing + silent)
     assert last[-1] == "STOPPING=1"
     s.close()

@@ -41,7 +41,13 @@ from gateway.config import Config
 from gateway.observer.bridging import LossGain, loss_gain
 from gateway.observer.core import Observer, ObserverState
 from gateway.runtime import fastpath as _fastpath
-from gateway.runtime.health import Counters, HealthFrame, health_values, worth_logging
+from gateway.runtime.health import (
+    Counters,
+    HealthFrame,
+    OtherSender,
+    health_values,
+    worth_logging,
+)
 from gateway.runtime.plausibility import SLOTS as SENSOR_SLOTS
 from gateway.runtime.plausibility import STUCK_FRAMES, SensorCheck, SensorFault
 from gateway.runtime.recorder import Step
@@ -141,6 +147,7 @@ class Corner:
         self.last_duty = None
         self.last_accel: float | None = None
         self.silence = Silence()
+        self.other_sender = OtherSender(self.corner, self.force, self.counters)
         self.samples = 0
         self.force_n = 0.0
         self.force_counter = 0
@@ -738,15 +745,17 @@ class Corner:
         self._behind = 0
         self._plain = self._repair is None and self._rejected is None  # the gain was reset
 
-    def health(self) -> dict[str, float]:
-        """The HEALTH frame's values (``gateway.runtime.health.health_values``)."""
-        return health_values(self.observer, self.sensor.flags, self.status)
+    def health(self, now: float | None = None) -> dict[str, float]:
+        """The HEALTH frame's values (``gateway.runtime.health.health_values``) at loop time
+        ``now`` (another sender heard lately; None: none counts)."""
+        other = now is not None and self.other_sender.active(now)
+        return health_values(self.observer, self.sensor.flags, self.status, other)
 
-    def health_frame(self) -> bytes | None:
+    def health_frame(self, now: float | None = None) -> bytes | None:
         """The next HEALTH frame's payload (None: the DBC has no HEALTH frame for it)."""
         if self.health_out is None:
             return None
-        return self.health_out.payload(self.health())
+        return self.health_out.payload(self.health(now))
 
     def step_record(self, rx: can.Message, tx: can.Message, latency_s: float) -> Step:
         """The last sample for the recorder: both frames and ``/observer/<corner>``."""

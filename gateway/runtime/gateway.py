@@ -106,6 +106,9 @@ class Gateway:
                 loop.health_out = HealthFrame(self.codec.require(health, HEALTH_SIGNALS))
             self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
             self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
+            # our own frames never come back (receive_own_messages off): one with our force
+            # ID is another sender's, counted (one dict entry: the same lookup per frame)
+            self._dispatch[loop.force.frame_id] = (loop, loop.other_sender.heard)
             self._by_force[loop.force.frame_id] = loop
         self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
         self.recorder: Recorder = recorder or NullRecorder()
@@ -189,26 +192,30 @@ class Gateway:
         """Loop until :meth:`stop`; opens the bus if needed and shuts it down at the end.
 
         systemd: ``READY=1`` once the bus is open and the observers initialised;
-        ``WATCHDOG=1`` only while fresh accelerometer frames are being processed (a silent
-        bus or a stalled loop gets the service restarted); ``STATUS=`` every second.
+        ``WATCHDOG=1`` from the loop's own periodic work, every half ``WATCHDOG_USEC`` on
+        the monotonic clock whatever the traffic: it means the loop is alive (a hung loop
+        stops it and gets the service restarted), not that the sensors speak; their silence
+        is said in ``STATUS=`` (every second), the log (once per silence) and the corner's
+        HEALTH frame (``FaultFlags``: ``health.NO_SENSOR_FRAMES``).
 
         A frame costs its receive, its step (:meth:`_frame_step`: :meth:`handle`, its send
         and with a recording its record) and one comparison: everything periodic
         (:class:`_Periodic`: each corner's STALE timer, the watchdog, the HEALTH frames, the
         status, the stop flag every ``TICK_S``, the recorder's hand-over to its writer every
         ``RECORD_FLUSH_S``) waits for the earliest of its deadlines; a silent bus wakes the
-        loop every ``stale_after_s / 2``.
+        loop every ``stale_after_s / 2``, or sooner when the watchdog is due.
         """
         if self.bus is None:
             self.open()
         self._started_loop()
-        timeout = self.config.stale_after_s / 2
         on_frame = self._frame_step()
         stopped, monotonic = self._stop.is_set, time.monotonic
         assert self.bus is not None
         bus_recv = self.bus.recv
         periodic = _Periodic(self, monotonic())
         next_due = periodic.next_due
+        wait = periodic.wait  # a receive's timeout: by the watchdog's deadline at the latest
+        timeout = wait(next_due)
         try:
             while True:
                 try:
@@ -223,14 +230,14 @@ class Gateway:
                         self._bus_back()
                 now = monotonic()
                 if msg is not None:
-                    if on_frame(msg, now):
-                        periodic.fresh = True
+                    on_frame(msg, now)
                     if now < next_due:
                         continue
                 # the periodic part: once its earliest deadline has passed (about every TICK_S)
                 if stopped():
                     break
                 next_due = periodic(now)
+                timeout = wait(now)
         finally:
             self.close()
 
@@ -240,6 +247,7 @@ class Gateway:
         # reach: a full collection over them would cost tens of samples, the loop's own
         # objects are few and short-lived
         gc.freeze()
+        self._started = time.monotonic()
         self.ready.set()
         self.notifier.ready(self.status_line())
         # the recorder's activity is decided once: no Step built, no send time set if not
@@ -355,12 +363,14 @@ class Gateway:
         self._send(loop, msg)
         self.recorder.frame(msg, "tx")
 
-    def _send_health(self) -> None:
-        """HEALTH_<corner> of every corner that has samples (``HEALTH_PERIOD_S``)."""
+    def _send_health(self, now: float) -> None:
+        """HEALTH_<corner> of every corner that has samples or is STALE (none yet, for
+        ``SILENT_WARNING_S``: it says so, ``health.NO_SENSOR_FRAMES``) every
+        ``HEALTH_PERIOD_S``."""
         for loop in self.corners.values():
-            if loop.samples == 0:
+            if loop.samples == 0 and loop.status is not Status.STALE:
                 continue
-            payload = loop.health_frame()
+            payload = loop.health_frame(now)
             if payload is None or loop.health_out is None:
                 continue
             msg = loop.health_out.codec.frame(bytearray(payload))
@@ -376,7 +386,8 @@ class Gateway:
 
     def status_line(self) -> str:
         """The one-line health summary (systemd's STATUS=)."""
-        return status_line(self.corners)
+        now = time.monotonic()
+        return status_line(self.corners, now, self._started if self._started is not None else now)
 
     def _watch_link(self) -> None:
         up = self._link_up()
@@ -481,19 +492,26 @@ class Gateway:
 
 class _Periodic:
     """The loop's periodic work, each part at its deadline (monotonic s): the STALE timers
-    every ``TICK_S``, the watchdog while samples are answered, once a second the status,
-    the HEALTH frames every ``HEALTH_PERIOD_S``, the recorder's flush every
-    ``RECORD_FLUSH_S``."""
+    every ``TICK_S``, ``WATCHDOG=1`` every half ``WATCHDOG_USEC`` (the loop is alive,
+    whatever the traffic), once a second the status, the HEALTH frames every
+    ``HEALTH_PERIOD_S``, the recorder's flush every ``RECORD_FLUSH_S``."""
 
     def __init__(self, gateway: Gateway, now: float) -> None:
         self.gateway = gateway
         self.ticks = tuple((loop, loop.tick) for loop in gateway.corners.values())
         self.watchdog_interval_s = gateway.notifier.watchdog_interval_s
-        self.fresh = False  #: a sample answered since the last watchdog
         self.next_tick = self.next_health = self.next_counters = self.next_flush = now
-        self.last_watchdog = self.next_due = now
+        #: the next WATCHDOG=1 (inf: systemd expects none)
+        self.next_watchdog = now if self.watchdog_interval_s is not None else math.inf
+        self.next_due = now
+        self.recv_timeout_s = gateway.config.stale_after_s / 2
         for loop in gateway.corners.values():  # no sample by SILENT_WARNING_S: STALE on the bus
             loop.silence.since = now + _health.SILENT_WARNING_S - loop.config.stale_after_s
+
+    def wait(self, now: float) -> float:
+        """How long a receive may wait for a frame: ``stale_after_s / 2``, less when the
+        watchdog is due sooner (a silent bus must not make it late)."""
+        return max(0.0, min(self.recv_timeout_s, self.next_watchdog - now))
 
     def __call__(self, now: float) -> float:
         """The work whose deadline has passed; the next deadline."""
@@ -504,18 +522,24 @@ class _Periodic:
                 stale = tick(now)
                 if stale is not None:
                     gw._send_stale(loop, stale)
-        wd = self.watchdog_interval_s
-        if wd is not None and self.fresh and now - self.last_watchdog >= wd:
+        if now >= self.next_watchdog:  # the loop is alive: whatever the bus carries
+            assert self.watchdog_interval_s is not None
+            self.next_watchdog = now + self.watchdog_interval_s
             gw.notifier.watchdog()
-            self.last_watchdog, self.fresh = now, False
         if now >= self.next_counters:
             self.next_counters = now + 1.0
             gw._every_second(now)
         if now >= self.next_health:
             self.next_health = now + HEALTH_PERIOD_S
-            gw._send_health()
+            gw._send_health(now)
         if now >= self.next_flush:
             self.next_flush = now + RECORD_FLUSH_S
             gw.recorder.flush()  # one write for every record since the last one
-        self.next_due = min(self.next_tick, self.next_health, self.next_counters, self.next_flush)
+        self.next_due = min(
+            self.next_tick,
+            self.next_watchdog,
+            self.next_health,
+            self.next_counters,
+            self.next_flush,
+        )
         return self.next_due

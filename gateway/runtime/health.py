@@ -1,6 +1,6 @@
 """What the loop says of its corners: the counters, the one rule for how often a fault is
-logged, the HEALTH frame's values, the status line, the warning of a silent sensor and the
-counters logged at the end."""
+logged, the HEALTH frame's values, the status line, the warning of a silent sensor, another
+sender of the corner's force frames and the counters logged at the end."""
 
 from __future__ import annotations
 
@@ -35,6 +35,17 @@ HEALTH_PERIOD_S = 0.1
 ADAPTATION = {"off": 0, "adapting": 1, "converged": 2, "frozen": 3}
 #: warn when no valid accelerometer frame came for this long
 SILENT_WARNING_S = 3.0
+#: FaultFlags: bit 3, the observer converges after a reset (bits 0-2: ``SensorFault``)
+FAULT_RESET = 8
+#: FaultFlags' two values that are codes, not bits (a reset with railed and implausible
+#: values is sent without bit 3, its force frames say RESET): no valid accelerometer frame
+#: for ``stale_after_s`` (the corner is STALE) …
+NO_SENSOR_FRAMES = 15
+#: … and another sender of this corner's force frame ID on the bus (takes precedence)
+OTHER_SENDER = 14
+#: another sender's force frame counts in the HEALTH frame and the status this long; one
+#: after a longer quiet is a new occurrence (logged)
+OTHER_SENDER_HOLD_S = 1.0
 
 
 @dataclass
@@ -68,6 +79,9 @@ class Counters:
     recv_errors: int = 0
     untimed: int = 0  #: frames without a usable receive timestamp (None, NaN, ±inf)
     clock_back: int = 0  #: receive timestamps went back: judged by the counters for a while
+    #: frames with this corner's force frame ID from another sender (never our own: the
+    #: bus does not hand the gateway its own frames)
+    other_sender: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -124,10 +138,14 @@ class HealthFrame:
         return payload
 
 
-def health_values(observer: Observer, flags: SensorFault, status: Status) -> dict[str, float]:
+def health_values(
+    observer: Observer, flags: SensorFault, status: Status, other_sender: bool = False
+) -> dict[str, float]:
     """The HEALTH frame's values: ``Observer.health()`` (averaged NIS, offsets, the ms
     and c0 in use, the adaptation's state) and the loop's fault flags (the sensor's
-    ``SensorFault`` bits, 8 while the observer converges after a reset)."""
+    ``SensorFault`` bits, 8 while the observer converges after a reset; the codes
+    ``OTHER_SENDER`` while another sender of the force frame is heard, else
+    ``NO_SENSOR_FRAMES`` while the corner is STALE)."""
     p = observer.file.parameters
     h = observer.health()
     values: dict[str, float] = {
@@ -138,23 +156,45 @@ def health_values(observer: Observer, flags: SensorFault, status: Status) -> dic
         "AdaptedC0": float(h.parameters.get("c0", p.c0)),
         "Adaptation": ADAPTATION.get(str(h.adaptation), 0),
     }
-    values["FaultFlags"] = int(flags) | (8 if status is Status.RESET else 0)
+    fault = int(flags) | (FAULT_RESET if status is Status.RESET else 0)
+    if other_sender:
+        fault = OTHER_SENDER
+    elif status is Status.STALE:
+        fault = NO_SENSOR_FRAMES
+    elif fault >= OTHER_SENDER:  # the codes' values: the force frames say RESET
+        fault &= ~FAULT_RESET
+    values["FaultFlags"] = fault
     for k, v in values.items():
         if not math.isfinite(v):
             values[k] = 0.0
     return values
 
 
-def status_line(corners: Mapping[str, Corner]) -> str:
-    """The one-line health summary (systemd's STATUS=)."""
-    parts = []
+def status_line(
+    corners: Mapping[str, Corner], now: float | None = None, started: float | None = None
+) -> str:
+    """The one-line health summary (systemd's STATUS=); given the loop's time and its
+    start, a corner without valid accelerometer frames (none yet, or STALE) says for how
+    long, all of them at once in front, and another sender of a force frame is named."""
+    parts, silent = [], []
     for c, loop in corners.items():
         k = loop.counters
+        part = f"{c} {loop.status.name}"
+        if now is not None and started is not None:
+            since = loop.last_accel if loop.last_accel is not None else started
+            if loop.last_accel is None or loop.status is Status.STALE:
+                silent.append(now - since)
+                part += f": no sensor frames for {now - since:.1f} s,"
+            if loop.other_sender.active(now):
+                part += f" another sender of {loop.force.name} ({k.other_sender} frames),"
         parts.append(
-            f"{c} {loop.status.name} {k.accel} samples, {k.rejected} "
+            f"{part} {k.accel} samples, {k.rejected} "
             f"rejected, {k.lost} lost, F={loop.force_n:.1f} N"
         )
-    return "; ".join(parts)
+    line = "; ".join(parts)
+    if len(silent) == len(corners) > 1:
+        line = f"no sensor frames on any corner for {min(silent):.1f} s: {line}"
+    return line
 
 
 def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: BusConfig) -> None:
@@ -185,6 +225,40 @@ def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: B
             )
         elif not silent:
             loop.silence.warned = False
+
+
+class OtherSender:
+    """Frames with a corner's force frame ID that someone else sent (two gateways on one
+    bus: its consumers see the E2E counters of both, interleaved): counted, logged once per
+    occurrence (a first frame after ``OTHER_SENDER_HOLD_S`` without; occurrences throttled
+    by :func:`worth_logging`), in the HEALTH frame and the status while they come."""
+
+    def __init__(self, corner: str, force: FrameCodec, counters: Counters) -> None:
+        self.corner, self.force, self.counters = corner, force, counters
+        self.last: float | None = None  #: loop time of the last one heard
+        self.occurrences = 0
+
+    def heard(self, _data: bytes, now: float, _timestamp: float | None = None) -> None:
+        """One received force frame of this corner's ID (the loop's dispatch hands it here)."""
+        k = self.counters
+        k.other_sender += 1
+        if self.last is None or now - self.last >= OTHER_SENDER_HOLD_S:
+            self.occurrences += 1
+            if worth_logging(self.occurrences, every=1000):
+                log.warning(
+                    "corner %s: %s (0x%X) sent by another node (%d frames, occurrence %d): "
+                    "another gateway on this bus? Its consumers see two senders' counters",
+                    self.corner,
+                    self.force.name,
+                    self.force.frame_id,
+                    k.other_sender,
+                    self.occurrences,
+                )
+        self.last = now
+
+    def active(self, now: float) -> bool:
+        """One was heard within ``OTHER_SENDER_HOLD_S``."""
+        return self.last is not None and now - self.last < OTHER_SENDER_HOLD_S
 
 
 def log_counters(corners: Iterable[Corner]) -> None:
