@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 OUT    ?= out
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo lint test bench bench-vcan analyze observer clean system-deps
+.PHONY: demo lint test bench bench-vcan analyze observer clean system-deps install-service install-units
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -61,6 +61,36 @@ analyze: $(STAMP)
 # with the adaptation bank; this command reproduces the shipped file exactly.
 observer: $(STAMP)
 	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
+
+# The gateway as a service on this machine (as root): the runtime in its own venv
+# (SERVICE_VENV, SERVICE_EXTRAS='[fast]' for the ahead-of-time kernel's build), then
+# install-units: the command linked into PREFIX/bin, both units written with the venv's
+# command as ExecStart= (no hand-made link to rely on) into SYSTEMD_DIR, the example
+# configuration into CONF_DIR unless one is there, and systemd told if it runs.
+PREFIX         ?= /usr/local
+SERVICE_VENV   ?= /opt/damper-gateway
+SERVICE_EXTRAS ?=
+SYSTEMD_DIR    ?= /etc/systemd/system
+CONF_DIR       ?= /etc/damper-gateway
+UNITS          := damper-gateway.service damper-gateway@.service
+install-service:
+	$(PYTHON) -m venv $(SERVICE_VENV)
+	$(SERVICE_VENV)/bin/python -m pip install --quiet '.$(SERVICE_EXTRAS)'
+	$(MAKE) --no-print-directory install-units
+
+install-units:
+	test -x $(SERVICE_VENV)/bin/damper-gateway
+	install -d $(PREFIX)/bin $(SYSTEMD_DIR)
+	ln -sfn $(SERVICE_VENV)/bin/damper-gateway $(PREFIX)/bin/damper-gateway
+	for unit in $(UNITS); do \
+	  sed -e "s#/usr/local/bin/damper-gateway#$(SERVICE_VENV)/bin/damper-gateway#" \
+	    -e "s#--config /etc/damper-gateway/#--config $(CONF_DIR)/#" systemd/$$unit \
+	    > $(SYSTEMD_DIR)/.$$unit.tmp && chmod 644 $(SYSTEMD_DIR)/.$$unit.tmp && \
+	  mv $(SYSTEMD_DIR)/.$$unit.tmp $(SYSTEMD_DIR)/$$unit || exit 1; \
+	done
+	test -e $(CONF_DIR)/gateway.toml || install -D -m 644 systemd/gateway.toml $(CONF_DIR)/gateway.toml
+	if [ -d /run/systemd/system ] && command -v systemctl >/dev/null 2>&1; then \
+	  systemctl daemon-reload; else echo "systemd is not running here: no daemon-reload"; fi
 
 clean:
 	rm -rf $(OUT) .pytest_cache .mypy_cache .ruff_cache

@@ -125,3 +125,73 @@ def test_daemon_ready_watchdog_flowing_and_silent_then_stopping(tmp_path, defaul
     assert any(m.startswith("STATUS=RL") for m in flowing + silent)
     assert last[-1] == "STOPPING=1"
     s.close()
+
+
+TEMPLATE = Path("systemd/damper-gateway@.service")
+
+
+def _verify_problems(path, names):
+    r = subprocess.run(["systemd-analyze", "verify", str(path)], capture_output=True, text=True)
+    out = r.stdout + r.stderr
+    problems = [line for line in out.splitlines() if any(n in line for n in names)]
+    return r.returncode, problems, out
+
+
+@analyze
+def test_template_unit_instance_verifies_clean(tmp_path):
+    """The template as systemd loads it: an instance (damper-gateway@vcan0.service) from the
+    template file beside it, its ExecStart= on this environment's command."""
+    exe = Path(sys.executable).parent / "damper-gateway"
+    text = TEMPLATE.read_text().replace("/usr/local/bin/damper-gateway", str(exe))
+    (tmp_path / TEMPLATE.name).write_text(text)
+    code, problems, out = _verify_problems(
+        tmp_path / "damper-gateway@vcan0.service", (TEMPLATE.name, "@vcan0", "Unknown", "Failed")
+    )
+    assert code == 0 and not problems, out
+    assert "-i socketcan -c %i" in text and "sys-subsystem-net-devices-%i.device" in text
+
+
+def _score(path):
+    out = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", str(path)], capture_output=True, text=True
+    ).stdout
+    return float(re.search(r"Overall exposure level for \S+: ([\d.]+)", out).group(1))
+
+
+@analyze
+def test_template_instance_has_the_plain_units_exposure(tmp_path):
+    (tmp_path / TEMPLATE.name).write_text(TEMPLATE.read_text())
+    instance = _score(tmp_path / "damper-gateway@vcan0.service")
+    assert instance == _score(Path("systemd/damper-gateway.service")) <= 1.1
+
+
+def test_template_differs_from_the_plain_unit_only_in_its_interface():
+    """Same [Service] hardening, watchdog and limits: the template's lines are the plain
+    unit's but for its comments, the interface (%i) and the recordings' directory."""
+
+    def settings(path):
+        return [
+            line
+            for line in path.read_text().splitlines()
+            if line and not line.startswith("#") and "%i" not in line
+        ]
+
+    plain = settings(Path("systemd/damper-gateway.service"))
+    template = settings(TEMPLATE)
+    differ = {line for line in plain if line not in template}
+    assert differ == {
+        "Description=damper-gateway: damper force estimation over CAN",
+        "After=network.target sys-subsystem-net-devices-can0.device",
+        "Wants=sys-subsystem-net-devices-can0.device",
+        "ExecStart=/usr/local/bin/damper-gateway run --config /etc/damper-gateway/gateway.toml "
+        "--record ${STATE_DIRECTORY}",
+        "StateDirectory=damper-gateway",
+    }
+    assert [line for line in template if line not in plain] == []
+    for line in (
+        "WatchdogSignal=SIGTERM",
+        "StartLimitIntervalSec=60s",
+        "StartLimitBurst=5",
+        "TimeoutStopSec=20s",
+    ):
+        assert line in plain

@@ -48,6 +48,10 @@ SUBCOMMANDS = (
 #: bits), and they spin on the cores the loop needs
 SUBCOMMAND_ENVIRONMENT = {"run": {"OPENBLAS_NUM_THREADS": "1"}}
 
+#: the signals that stop ``run`` and ``emulate`` cleanly, a hang-up (terminal or ssh session
+#: gone) as SIGTERM: no reload (the recording's writer process ignores all three)
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
 LEVELS = ("debug", "info", "warning", "error", "critical")
 #: syslog priorities (sd-daemon(3) prefixes) of the logging levels
 SYSLOG_PRIORITY = {

@@ -10,7 +10,13 @@ import sys
 from can.cli import add_bus_arguments
 
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import check_config_inputs, check_scenario_size, finite, load_scenario_checked
+from gateway.cli import (
+    STOP_SIGNALS,
+    check_config_inputs,
+    check_scenario_size,
+    finite,
+    load_scenario_checked,
+)
 from gateway.config import bus_overrides, load_config
 from gateway.recording.live import add_live_argument, watch_bus
 from gateway.sim.emulator import Emulator, VehicleEmulator
@@ -124,8 +130,8 @@ def run(args: argparse.Namespace) -> int:
                 codec=codec,
                 faults=_faults(sc, args),
             )
-        signal.signal(signal.SIGTERM, lambda *_: emu.stop())
-        signal.signal(signal.SIGINT, lambda *_: emu.stop())
+        for signum in STOP_SIGNALS:  # a hang-up too: the emulator stops, its bus closed
+            signal.signal(signum, lambda *_: emu.stop())
         log.info(
             "%s: %d samples at %g Hz on %s:%s, %s pacing, corners %s",
             sc.name,

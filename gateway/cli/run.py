@@ -10,7 +10,7 @@ import signal
 from can.cli import add_bus_arguments
 
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import check_config_inputs, load_observer
+from gateway.cli import STOP_SIGNALS, check_config_inputs, load_observer
 from gateway.cli.compile import prepare
 from gateway.config import bus_overrides, load_config
 from gateway.observer import kernel
@@ -32,7 +32,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         parents=parents,
         help="run the gateway daemon",
         description="Decode accelerometer and duty-cycle frames, run one observer per corner "
-        "and send estimated-force frames. Stops cleanly on SIGINT or SIGTERM.",
+        "and send estimated-force frames. Stops cleanly on SIGINT, SIGTERM or SIGHUP (a "
+        "terminal or ssh session hung up): the counters logged, the recording finished.",
     )
     p.add_argument("--config", metavar="FILE", help="configuration (TOML)")
     p.add_argument("--observer", metavar="FILE", help="observer file (overrides gateway.observer)")
@@ -119,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         log.info("%s: stopping", signal.Signals(signum).name)
         gateway.stop()
 
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    # a hang-up (the terminal or ssh session gone) stops it as SIGTERM does: no reload
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, _stop)
     gateway.run()
     return 0

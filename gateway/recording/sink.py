@@ -1,7 +1,7 @@
 """The MCAP writer process: pipe records in (from :mod:`gateway.recording.writer`), files out.
 
-Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAND`: SIGINT
-and SIGTERM ignored, it finishes when the pipe closes); prints the path of each file it
+Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAND`: SIGINT,
+SIGTERM and SIGHUP ignored, it finishes when the pipe closes); prints the path of each file it
 starts on standard output. The record layout: :mod:`gateway.recording.records`.
 
 Five MCAP messages a sample (the two frames, their decoded values, the estimate): each is

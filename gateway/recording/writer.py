@@ -9,9 +9,10 @@ full pipe drops the record and counts it. The writer process
 of the writer loses at most that much, and the file reads back without its summary
 (``damper-gateway recover`` rewrites it finished).
 
-Stops: the writer ignores SIGINT and SIGTERM (a Ctrl-C to the terminal's process group, or
-``systemctl stop`` signalling the whole control group, reaches it too) and finishes the file
-with summary and index when its pipe closes: when the loop stops (SIGTERM, SIGINT) or dies.
+Stops: the writer ignores SIGINT, SIGTERM and SIGHUP (a Ctrl-C or a hang-up to the
+terminal's process group, or ``systemctl stop`` signalling the whole control group, reaches
+it too) and finishes the file with summary and index when its pipe closes: when the loop
+stops (SIGTERM, SIGINT, SIGHUP) or dies.
 If writing fails (disk full, file-size limit) the writer exits with one logged error; the
 loop sees the broken pipe, sets ``failed`` and goes on estimating. Files rotate by size and
 by duration.
@@ -48,11 +49,12 @@ log = logging.getLogger(__name__)
 
 TIME_MODES = ("wall", "sample")
 
-#: the writer process: SIGINT and SIGTERM ignored before anything is imported
+#: the writer process: SIGINT, SIGTERM and SIGHUP ignored before anything is imported
 SINK_COMMAND = (
     "import signal as s\n"
     "s.signal(s.SIGINT, s.SIG_IGN)\n"
     "s.signal(s.SIGTERM, s.SIG_IGN)\n"
+    "s.signal(s.SIGHUP, s.SIG_IGN)\n"
     "from gateway.recording.sink import main\n"
     "raise SystemExit(main())"
 )

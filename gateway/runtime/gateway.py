@@ -91,6 +91,9 @@ class Gateway:
         self._dispatch: dict[int, tuple[Corner, Callable[..., can.Message | None]]] = {}
         self._by_force: dict[int, Corner] = {}  #: force frame ID → its corner
         self._recorded_only: set[int] = set()
+        #: a bus that hands back our own frames (receive_own_messages) cannot tell another
+        #: sender's force frames from ours: not listened for there
+        hears_others = not config.bus.kwargs.get("receive_own_messages", False)
         for corner in config.corners:
             codecs = self._codecs(config, corner)
             loop = Corner(
@@ -106,9 +109,9 @@ class Gateway:
                 loop.health_out = HealthFrame(self.codec.require(health, HEALTH_SIGNALS))
             self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
             self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
-            # our own frames never come back (receive_own_messages off): one with our force
-            # ID is another sender's, counted (one dict entry: the same lookup per frame)
-            self._dispatch[loop.force.frame_id] = (loop, loop.other_sender.heard)
+            if hears_others:  # our own frames never come back: one with our force ID is
+                # another sender's, counted (one dict entry: the same lookup per frame)
+                self._dispatch[loop.force.frame_id] = (loop, loop.other_sender.heard)
             self._by_force[loop.force.frame_id] = loop
         self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
         self.recorder: Recorder = recorder or NullRecorder()
@@ -364,11 +367,12 @@ class Gateway:
         self.recorder.frame(msg, "tx")
 
     def _send_health(self, now: float) -> None:
-        """HEALTH_<corner> of every corner that has samples or is STALE (none yet, for
-        ``SILENT_WARNING_S``: it says so, ``health.NO_SENSOR_FRAMES``) every
-        ``HEALTH_PERIOD_S``."""
+        """HEALTH_<corner> of every corner that has samples, is STALE (none yet, for
+        ``SILENT_WARNING_S``: it says so, ``health.NO_SENSOR_FRAMES``) or hears another
+        sender of its force frame (``health.OTHER_SENDER``), every ``HEALTH_PERIOD_S``."""
         for loop in self.corners.values():
-            if loop.samples == 0 and loop.status is not Status.STALE:
+            quiet = loop.samples == 0 and loop.status is not Status.STALE
+            if quiet and not loop.other_sender.active(now):
                 continue
             payload = loop.health_frame(now)
             if payload is None or loop.health_out is None:
