@@ -3,7 +3,9 @@
 Order, later wins (each key on its own):
 
 1. built-in defaults: python-can's in-process ``virtual`` interface on channel
-   ``damper-bench`` (the bench in one process); no bitrate, so an interface keeps its own
+   ``damper-bench`` (the bench in one process: ``demo``, the loopback, the tests; ``run``,
+   ``emulate`` and ``replay --bus`` refuse it unless it is asked for,
+   :meth:`BusConfig.require_chosen`); no bitrate, so an interface keeps its own
    (SocketCAN's is set with ``ip link``);
 2. python-can's own configuration, as ``can.logger`` and :func:`can.Bus` read it
    (:mod:`can.util`): the files ``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc``
@@ -54,7 +56,8 @@ from typing import Any
 import can
 import can.util
 
-from gateway.errors import ConfigError
+from gateway.errors import BusError, ConfigError
+from gateway.util.busopen import CHOOSE_BUS, bus_hint
 from gateway.util.fsutil import check_input_file, read_toml
 
 log = logging.getLogger(__name__)
@@ -67,6 +70,8 @@ BENCH_BITRATE = 1_000_000  #: the bench network's nominal bitrate (the bus load'
 BENCH_DATA_BITRATE = 5_000_000  #: the four-corner CAN FD bench's data-phase bitrate
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNEL = "damper-bench"
+#: the source of a bus value nothing configured (:attr:`BusConfig.sources`)
+BUILT_IN = "built-in default"
 
 #: python-can's flags (``can.cli.add_bus_arguments``): the namespace attribute → the key
 _BUS_FLAGS = {
@@ -132,8 +137,27 @@ class BusConfig:
             out["fd"] = True
         return out
 
+    @property
+    def chosen(self) -> bool:
+        """False when nothing named the interface: the built-in in-process ``virtual`` bus."""
+        return self.sources.get("interface") != BUILT_IN
+
+    def require_chosen(self, command: str) -> None:
+        """Refuse the built-in default for ``command``, a process that talks to other
+        processes over the bus: on python-can's in-process ``virtual`` bus none can."""
+        if self.chosen:
+            return
+        channel = ""
+        if self.sources.get("channel", BUILT_IN) != BUILT_IN:
+            channel = f" (channel {self.channel!r} from {self.where('channel')}, no interface)"
+        raise BusError(
+            f"{command}: no CAN bus chosen{channel}, and python-can's in-process virtual bus "
+            f"(the default) carries no frame from another process: {CHOOSE_BUS}"
+        )
+
     def open(self, can_filters: list[dict] | None = None, **kwargs: Any) -> can.BusABC:
-        """Open the python-can bus; OS and driver errors become ConfigError naming the sources.
+        """Open the python-can bus; OS and driver errors become :class:`BusError` naming
+        the sources and, where known, what to do (:func:`gateway.util.busopen.bus_hint`).
 
         python-can's configuration sources were read when this object was built: the bus
         is opened with exactly these arguments (``ignore_config``).
@@ -142,11 +166,12 @@ class BusConfig:
         try:
             return can.Bus(ignore_config=True, can_filters=can_filters, **args)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as err:
-            raise ConfigError(
+            hint = bus_hint(err, self.interface, self.channel)
+            raise BusError(
                 f"cannot open bus interface={self.interface!r} "
                 f"({self.where('interface')}) channel={self.channel!r} "
-                f"({self.where('channel')}): {err}"
-            ) from None
+                f"({self.where('channel')}): {err}{'; ' + hint if hint else ''}"
+            ) from err
 
 
 @dataclass(frozen=True)
@@ -420,7 +445,7 @@ def _bus_config(layers: list[tuple[dict[str, Any], dict[str, str]]]) -> BusConfi
         merged.update(values)
         where.update(sources)
     if "interface" not in merged:
-        merged["interface"], where["interface"] = DEFAULT_INTERFACE, "built-in default"
+        merged["interface"], where["interface"] = DEFAULT_INTERFACE, BUILT_IN
     interface = merged["interface"]
     if not isinstance(interface, str) or interface not in can.VALID_INTERFACES:
         raise ConfigError(
@@ -428,7 +453,7 @@ def _bus_config(layers: list[tuple[dict[str, Any], dict[str, str]]]) -> BusConfi
             f"{', '.join(sorted(can.VALID_INTERFACES))}"
         )
     if "channel" not in merged and interface == DEFAULT_INTERFACE:
-        merged["channel"], where["channel"] = DEFAULT_CHANNEL, "built-in default"
+        merged["channel"], where["channel"] = DEFAULT_CHANNEL, BUILT_IN
     channel = merged.pop("channel", None)
     if channel is not None and not _is(channel, (str, int)):
         raise ConfigError(f"{where['channel']} = {channel!r}: expected a channel name or number")

@@ -20,6 +20,11 @@ class ConfigError(DamperGatewayError, ValueError):
     """A configuration or scenario file is malformed."""
 
 
+class BusError(ConfigError):
+    """The CAN bus cannot be opened, or none was chosen where one must be: python-can's or
+    the operating system's error, with what to do about it."""
+
+
 class DataError(DamperGatewayError, ValueError):
     """Input data (a CSV file, a frame) is malformed."""
 

@@ -59,7 +59,7 @@ def sample_csv(path, rows: int = 2000):
         ["run", "--config"],
         ["emulate", "--config"],
         ["busload", "--config"],
-        ["emulate", "--scenario"],
+        ["emulate", "-i", "virtual", "-c", "edges", "--scenario"],
         ["simulate", "-o", "{out}"],
     ],
 )

@@ -92,6 +92,7 @@ def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
+    config.bus.require_chosen("emulate")
     check_config_inputs(config)
     sc = _scenario(args)
     check_scenario_size(sc)

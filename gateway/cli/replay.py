@@ -49,9 +49,12 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise DamperGatewayError(f"--speed {args.speed:g}: expected a number > 0")
-    src = RecordingSource(args.files, desc="replay")
-    if args.bus:
+    config = None
+    if args.bus:  # the bus first: no recording read for frames no process could receive
         config = load_config(overrides=bus_overrides(args))
+        config.bus.require_chosen("replay --bus")
+    src = RecordingSource(args.files, desc="replay")
+    if config is not None:
         bus = config.bus.open()
         try:
             n = to_bus(src, bus, speed=args.speed)

@@ -89,6 +89,7 @@ def compiled_kernel(notifier: Notifier) -> None:
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
+    config.bus.require_chosen("run")
     check_config_inputs(config)
     if config.record_dir is not None:  # before the kernel is loaded or compiled
         from gateway.recording.writer import recording_directory

@@ -40,6 +40,7 @@ from gateway.runtime.health import (
 )
 from gateway.runtime.notify import Notifier
 from gateway.runtime.recorder import NullRecorder, Recorder
+from gateway.util.busopen import bus_hint
 
 log = logging.getLogger("gateway.daemon")  # the name it has always logged under
 
@@ -384,7 +385,9 @@ class Gateway:
             return
         if not up:
             log.warning(
-                "link %s is down: waiting for it (no restart needed)", self.config.bus.channel
+                "link %s is down: waiting for it (no restart needed; `ip link set up %s`)",
+                self.config.bus.channel,
+                self.config.bus.channel,
             )
             self.notifier.status(f"link {self.config.bus.channel} down")
         elif self._link_was_up is False:
@@ -410,7 +413,12 @@ class Gateway:
             loop.counters.recv_errors += 1
         now = time.monotonic()
         if not self._bus_down:
-            log.warning("bus error: %s; waiting for the interface to come back", err)
+            hint = bus_hint(err, self.config.bus.interface, self.config.bus.channel)
+            log.warning(
+                "bus error: %s; waiting for the interface to come back%s",
+                err,
+                f" ({hint})" if hint else "",
+            )
             self.notifier.status(f"bus error: {err}")
             self._reopen_at = now + REOPEN_AFTER_S
         self._bus_down = True

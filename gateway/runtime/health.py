@@ -173,6 +173,8 @@ def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: B
                 else "likely causes: wrong channel or bitrate, no sender on the bus, the "
                 "sensor's ID not the DBC's (the kernel filters pass only the DBC's IDs)"
             )
+            if bus.interface == "virtual":
+                why += "; python-can's virtual bus carries frames within this process only"
             log.warning(
                 "corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
                 loop.corner,

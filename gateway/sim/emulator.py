@@ -42,6 +42,7 @@ from gateway.errors import DamperGatewayError
 from gateway.sim.faults import FaultInjector, FaultPlan
 from gateway.sim.plant import Plant, PlantSample
 from gateway.sim.scenarios import Scenario
+from gateway.util.busopen import bus_hint
 
 log = logging.getLogger("gateway.emulator")  # the name it has always logged under
 
@@ -84,6 +85,7 @@ class Emulator:
             raise DamperGatewayError(f"pacing {pacing!r}: expected 'lockstep' or 'realtime'")
         self.scenario = scenario
         self.bus = bus
+        self.bus_config = config.bus  #: what the send errors' hints name
         self.pacing = pacing
         self.reply_timeout_s = reply_timeout_s
         corner = corner or (scenario.corners[0] if scenario.corners else config.corners[0])
@@ -155,9 +157,14 @@ class Emulator:
                 return
             except (can.CanError, OSError) as err:  # a full queue, an interface gone
                 if attempt == 2:
-                    self.stats.send_errors += 1
-                    if self.stats.send_errors in (1, 10, 100, 1000):
-                        log.warning("send failed (%d so far): %s", self.stats.send_errors, err)
+                    self._send_failed(err)
+
+    def _send_failed(self, err: Exception) -> None:
+        self.stats.send_errors += 1
+        n = self.stats.send_errors
+        if n in (1, 10, 100, 1000):
+            hint = bus_hint(err, self.bus_config.interface, self.bus_config.channel)
+            log.warning("send failed (%d so far): %s%s", n, err, f" ({hint})" if hint else "")
 
     def send_sample(self, sample: PlantSample | None = None, *, truth: bool = True) -> None:
         """Send the frames of sample k (``sample``: the plant's sample k, taken already) and
