@@ -23,8 +23,8 @@ from gateway.config import BusConfig, Config
 from gateway.runtime import Gateway, Notifier
 from gateway.runtime import health as health_mod
 from gateway.runtime.health import NO_SENSOR_FRAMES, OTHER_SENDER
+from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
-from gateway.sim.scenarios import load_scenario
 
 WATCHDOG_USEC = 200_000  # a ping due every 100 ms
 
