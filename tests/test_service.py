@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import wait_for
 
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.config import BusConfig, Config
@@ -26,17 +27,7 @@ from gateway.runtime.health import NO_SENSOR_FRAMES, OTHER_SENDER
 from gateway.sim import load_scenario
 from gateway.sim.emulator import Emulator
 
-WATCHDOG_USEC = 200_000  # a ping due every 100 ms
-
-
-def wait_for(condition, timeout=10.0, step=0.01):
-    """Poll ``condition`` until it is true or ``timeout`` s have passed; its last value."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value or time.monotonic() >= deadline:
-            return value
-        time.sleep(step)
+WATCHDOG_USEC = 1_000_000  # a ping due every 500 ms (the unit's: 2 s)
 
 
 class Listener:
@@ -107,7 +98,7 @@ def test_watchdog_comes_from_the_loop_on_a_silent_bus(
         t0 = time.monotonic()
         thread = _start(gw)
         frames = []
-        while time.monotonic() - t0 < 1.5:  # no traffic at all for 1.5 s
+        while time.monotonic() - t0 < 3.0:  # no traffic at all for 3 s
             m = watcher.recv(0.05)
             if m is not None and m.arbitration_id == health.frame_id:
                 frames.append(m)
@@ -119,7 +110,7 @@ def test_watchdog_comes_from_the_loop_on_a_silent_bus(
         listener.close()
     assert listener.got[0][1].startswith("READY=1")
     pings = listener.pings(since=t0, until=t1)
-    assert len(pings) >= 10  # one every 100 ms over 1.5 s: 15 expected
+    assert len(pings) >= 4  # one every 500 ms over 3 s: 6 expected
     # every half WATCHDOG_USEC: systemd's limit, WATCHDOG_USEC, never reached
     assert max(_gaps([listener.got[0][0], *pings])) < WATCHDOG_USEC / 1e6
     status = listener.statuses()[-1]
@@ -143,16 +134,19 @@ def test_watchdog_keeps_coming_with_traffic_and_status_counts_samples(tmp_path, 
     try:
         thread = _start(gw)
         t0 = time.monotonic()
-        emu.run(1200)  # 1.2 s of frames at 1 kHz
+        emu.run(2000)  # 2 s of frames at 1 kHz
         t1 = time.monotonic()
-        assert wait_for(lambda: any(" samples" in s and "RL OK" in s for s in listener.statuses()))
+        wait_for(
+            lambda: any(" samples" in s and "RL OK" in s for s in listener.statuses()),
+            "a status line counting RL's samples",
+        )
     finally:
         gw.stop()
         thread.join(5)
         bus.shutdown()
         listener.close()
     pings = listener.pings(since=t0, until=t1)
-    assert len(pings) >= 6 and max(_gaps(pings)) < WATCHDOG_USEC / 1e6
+    assert len(pings) >= 2 and max(_gaps(pings)) < WATCHDOG_USEC / 1e6
     counted = [s for s in listener.statuses() if s.startswith("RL OK")]
     assert counted and int(counted[-1].split()[2]) > 500  # "RL OK 1000 samples, …"
     assert gw.corners["RL"].counters.accel > 500
@@ -175,18 +169,18 @@ def test_a_hung_loop_sends_no_watchdog(tmp_path, default_observer):
     sender = config.bus.open()
     try:
         thread = _start(gw)
-        assert wait_for(lambda: len(listener.pings()) >= 2)
+        wait_for(lambda: len(listener.pings()) >= 2, "two watchdog pings")
         sender.send(
             can.Message(arbitration_id=loop.accel.frame_id, data=bytes(8), is_extended_id=False)
         )
         assert entered.wait(5)
         # the loop is inside the handler: a ping sent before it is already in the socket
         hung_at = time.monotonic()
-        time.sleep(0.6)  # six pings' worth
+        time.sleep(1.5)  # the window observed: three pings due in it
         hung_until = time.monotonic()
         hung = listener.pings(since=hung_at, until=hung_until)
         release.set()
-        assert wait_for(lambda: listener.pings(since=hung_until))
+        wait_for(lambda: listener.pings(since=hung_until), "a ping after the hang")
     finally:
         release.set()
         gw.stop()
@@ -214,13 +208,16 @@ def test_another_sender_of_our_force_frames_is_noticed(tmp_path, default_observe
             other.send(can.Message(arbitration_id=force.frame_id, data=data, is_extended_id=False))
             time.sleep(0.002)
         counters = gw.corners["RL"].counters
-        assert wait_for(lambda: counters.other_sender == 50)
+        wait_for(lambda: counters.other_sender == 50, "50 frames of the other sender counted")
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and OTHER_SENDER not in flags:
             m = other.recv(0.05)
             if m is not None and m.arbitration_id == health.frame_id:
                 flags.append(health.decode(m.data)["FaultFlags"])
-        assert wait_for(lambda: any("another sender of FORCE_RL" in s for s in listener.statuses()))
+        wait_for(
+            lambda: any("another sender of FORCE_RL" in s for s in listener.statuses()),
+            "a status line naming the other sender",
+        )
     finally:
         gw.stop()
         thread.join(5)
@@ -263,7 +260,9 @@ def test_sighup_stops_run_cleanly_with_a_finished_recording(tmp_path):
         start_new_session=True,  # its own process group: the hang-up reaches the writer too
     )
     try:
-        assert wait_for(lambda: any(m.startswith("READY=1") for _, m in listener.got), timeout=120)
+        wait_for(
+            lambda: any(m.startswith("READY=1") for _, m in listener.got), "READY=1", timeout_s=120
+        )
         os.killpg(proc.pid, signal.SIGHUP)
         _, err = proc.communicate(timeout=60)
     finally:

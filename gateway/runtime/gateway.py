@@ -33,13 +33,11 @@ from gateway.runtime.health import (
     HEALTH_PERIOD_S,
     HEALTH_SIGNALS,
     HealthFrame,
-    log_counters,
-    status_line,
-    warn_if_silent,
     worth_logging,
 )
 from gateway.runtime.notify import Notifier
 from gateway.runtime.recorder import NullRecorder, Recorder
+from gateway.runtime.status import log_counters, status_line, warn_if_silent
 from gateway.util.busopen import bus_hint
 
 log = logging.getLogger("gateway.daemon")  # the name it has always logged under
