@@ -93,32 +93,32 @@ class Gateway:
         #: a bus that hands back our own frames (receive_own_messages) cannot tell another
         #: sender's force frames from ours: not listened for there
         hears_others = not config.bus.kwargs.get("receive_own_messages", False)
-        for corner in config.corners:
-            codecs = self._codecs(config, corner)
-            loop = Corner(
-                corner,
+        for name in config.corners:
+            codecs = self._codecs(config, name)
+            corner = Corner(
+                name,
                 Observer(observer_file),
                 *codecs,
                 config,
                 arrival_check=arrival_check,
             )
-            self.corners[corner] = loop
-            health = config.messages.get("health", HEALTH_MESSAGE).format(corner=corner)
+            self.corners[name] = corner
+            health = config.messages.get("health", HEALTH_MESSAGE).format(corner=name)
             if health in self.codec.by_name:
-                loop.health_out = HealthFrame(self.codec.require(health, HEALTH_SIGNALS))
-            self._dispatch[loop.accel.frame_id] = (loop, loop.on_accel)
-            self._dispatch[loop.duty.frame_id] = (loop, loop.on_duty)
+                corner.health_out = HealthFrame(self.codec.require(health, HEALTH_SIGNALS))
+            self._dispatch[corner.accel.frame_id] = (corner, corner.on_accel)
+            self._dispatch[corner.duty.frame_id] = (corner, corner.on_duty)
             if hears_others:  # our own frames never come back: one with our force ID is
                 # another sender's, counted (one dict entry: the same lookup per frame)
-                self._dispatch[loop.force.frame_id] = (loop, loop.other_sender.heard)
-            self._by_force[loop.force.frame_id] = loop
+                self._dispatch[corner.force.frame_id] = (corner, corner.other_sender.heard)
+            self._by_force[corner.force.frame_id] = corner
         self._stamp_sent = False  # set the send time on sent frames (only a recording reads it)
         self.recorder: Recorder = recorder or NullRecorder()
         if self.recorder.active:  # the bench's truth goes into the recording too
-            for corner in config.corners:
-                name = config.message("truth", corner)
-                if name in self.codec.by_name:
-                    self._recorded_only.add(self.codec.by_name[name].frame_id)
+            for name in config.corners:
+                truth = config.message("truth", name)
+                if truth in self.codec.by_name:
+                    self._recorded_only.add(self.codec.by_name[truth].frame_id)
         self.observer_file = observer_file
         self.bus: can.BusABC | None = None
         self.notifier = notifier or Notifier()
@@ -285,9 +285,9 @@ class Gateway:
                 untimed = not (isinstance(ts, (int, float)) and math.isfinite(ts))
                 msg.timestamp = _recordable(ts, wall)
             if out is not None:
-                loop = by_force[out.arbitration_id]
-                send(loop, out)  # the send time set on it
-                step = loop.step_record(msg, out, monotonic() - now)
+                corner = by_force[out.arbitration_id]
+                send(corner, out)  # the send time set on it
+                step = corner.step_record(msg, out, monotonic() - now)
                 step.untimed = untimed
                 recorder.step(step)
                 return True
@@ -305,50 +305,50 @@ class Gateway:
         entry = self._dispatch.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
-        loop, on_frame = entry
+        corner, on_frame = entry
         try:
             return on_frame(msg.data, now, msg.timestamp)
         except Exception as err:  # one frame's failure never ends the loop
-            self._failed(loop, msg, err)
+            self._failed(corner, msg, err)
             return None
 
-    def _failed(self, loop: Corner, msg: can.Message, err: Exception) -> None:
-        loop.counters.errors += 1
-        if worth_logging(loop.counters.errors, every=1000):
+    def _failed(self, corner: Corner, msg: can.Message, err: Exception) -> None:
+        corner.counters.errors += 1
+        if worth_logging(corner.counters.errors, every=1000):
             log.error(
                 "corner %s: frame 0x%X failed (%d so far), corner reset: %s: %s",
-                loop.corner,
+                corner.corner,
                 msg.arbitration_id,
-                loop.counters.errors,
+                corner.counters.errors,
                 type(err).__name__,
                 err,
                 exc_info=log.isEnabledFor(logging.DEBUG),
             )
-        loop.reset("failed")
+        corner.reset("failed")
 
-    def _send(self, loop: Corner, msg: can.Message) -> None:
+    def _send(self, corner: Corner, msg: can.Message) -> None:
         assert self.bus is not None, "send before open()"
         try:
             self.bus.send(msg, timeout=self.send_timeout_s)
         except (can.CanError, OSError) as err:  # a full queue, an interface gone
-            self._send_failed(loop, err)
+            self._send_failed(corner, err)
             return
         self.send_timeout_s = SEND_TIMEOUT_S
-        loop.counters.sent += 1
+        corner.counters.sent += 1
         if self._stamp_sent:
             msg.timestamp = time.time()
 
-    def _send_failed(self, loop: Corner, err: Exception) -> None:
+    def _send_failed(self, corner: Corner, err: Exception) -> None:
         """A send failed: counted, logged at a limited rate, and the next sends do not wait
         for the transmit queue (a bus that cannot send, bus-off or unplugged, would
         otherwise cost ``SEND_TIMEOUT_S`` a frame) until one succeeds again."""
         self.send_timeout_s = 0.0
-        loop.counters.send_errors += 1
-        if worth_logging(loop.counters.send_errors, every=None):
+        corner.counters.send_errors += 1
+        if worth_logging(corner.counters.send_errors, every=None):
             log.warning(
                 "corner %s: send failed (%d so far): %s",
-                loop.corner,
-                loop.counters.send_errors,
+                corner.corner,
+                corner.counters.send_errors,
                 err,
             )
 
@@ -359,25 +359,25 @@ class Gateway:
         self.notifier.status(self.status_line())
         self.recorder.counters(self.counters(), time.time())
 
-    def _send_stale(self, loop: Corner, payload: bytearray) -> None:
+    def _send_stale(self, corner: Corner, payload: bytearray) -> None:
         """The STALE force frame of a corner without samples (``Corner.tick``)."""
-        msg = loop.force.frame(payload)
-        self._send(loop, msg)
+        msg = corner.force.frame(payload)
+        self._send(corner, msg)
         self.recorder.frame(msg, "tx")
 
     def _send_health(self, now: float) -> None:
         """HEALTH_<corner> of every corner that has samples, is STALE (none yet, for
         ``SILENT_WARNING_S``: it says so, ``health.NO_SENSOR_FRAMES``) or hears another
         sender of its force frame (``health.OTHER_SENDER``), every ``HEALTH_PERIOD_S``."""
-        for loop in self.corners.values():
-            quiet = loop.samples == 0 and loop.status is not Status.STALE
-            if quiet and not loop.other_sender.active(now):
+        for corner in self.corners.values():
+            quiet = corner.samples == 0 and corner.status is not Status.STALE
+            if quiet and not corner.other_sender.active(now):
                 continue
-            payload = loop.health_frame(now)
-            if payload is None or loop.health_out is None:
+            payload = corner.health_frame(now)
+            if payload is None or corner.health_out is None:
                 continue
-            msg = loop.health_out.codec.frame(bytearray(payload))
-            self._send(loop, msg)
+            msg = corner.health_out.codec.frame(bytearray(payload))
+            self._send(corner, msg)
             self.recorder.frame(msg, "tx")
 
     def _warn_if_silent(self, now: float) -> None:
@@ -422,8 +422,8 @@ class Gateway:
         through: a USB adapter unplugged): the bus is down (an interface going down and up
         again); said once, then a pause before the next try, and from ``REOPEN_AFTER_S``
         on the bus reopened (:meth:`_reopen`). True if it was: the loop takes the new one."""
-        for loop in self.corners.values():
-            loop.counters.recv_errors += 1
+        for corner in self.corners.values():
+            corner.counters.recv_errors += 1
         now = time.monotonic()
         if not self._bus_down:
             hint = bus_hint(err, self.config.bus.interface, self.config.bus.channel)
@@ -472,7 +472,7 @@ class Gateway:
         self._stop.set()
 
     def counters(self) -> dict[str, dict[str, int]]:
-        return {c: loop.counters.as_dict() for c, loop in self.corners.items()}
+        return {c: corner.counters.as_dict() for c, corner in self.corners.items()}
 
     def close(self) -> None:
         self.notifier.stopping()
@@ -508,15 +508,15 @@ class _Periodic:
 
     def __init__(self, gateway: Gateway, now: float) -> None:
         self.gateway = gateway
-        self.ticks = tuple((loop, loop.tick) for loop in gateway.corners.values())
+        self.ticks = tuple((corner, corner.tick) for corner in gateway.corners.values())
         self.watchdog_interval_s = gateway.notifier.watchdog_interval_s
         self.next_tick = self.next_health = self.next_counters = self.next_flush = now
         #: the next WATCHDOG=1 (inf: systemd expects none)
         self.next_watchdog = now if self.watchdog_interval_s is not None else math.inf
         self.next_due = now
         self.recv_timeout_s = gateway.config.stale_after_s / 2
-        for loop in gateway.corners.values():  # no sample by SILENT_WARNING_S: STALE on the bus
-            loop.silence.since = now + _health.SILENT_WARNING_S - loop.config.stale_after_s
+        for corner in gateway.corners.values():  # no sample by SILENT_WARNING_S: STALE on the bus
+            corner.silence.since = now + _health.SILENT_WARNING_S - corner.config.stale_after_s
 
     def wait(self, now: float) -> float:
         """How long a receive may wait for a frame: ``stale_after_s / 2``, less when the
@@ -528,10 +528,10 @@ class _Periodic:
         gw = self.gateway
         if now >= self.next_tick:  # a silent bus wakes the loop every stale_after_s / 2
             self.next_tick = now + TICK_S
-            for loop, tick in self.ticks:
+            for corner, tick in self.ticks:
                 stale = tick(now)
                 if stale is not None:
-                    gw._send_stale(loop, stale)
+                    gw._send_stale(corner, stale)
         if now >= self.next_watchdog:  # the loop is alive: whatever the bus carries
             assert self.watchdog_interval_s is not None
             self.next_watchdog = now + self.watchdog_interval_s

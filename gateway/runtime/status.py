@@ -22,19 +22,19 @@ def status_line(
     start, a corner without valid accelerometer frames (none yet, or STALE) says for how
     long, all of them at once in front, and another sender of a force frame is named."""
     parts, silent = [], []
-    for c, loop in corners.items():
-        k = loop.counters
-        part = f"{c} {loop.status.name}"
+    for c, corner in corners.items():
+        k = corner.counters
+        part = f"{c} {corner.status.name}"
         if now is not None and started is not None:
-            since = loop.last_accel if loop.last_accel is not None else started
-            if loop.last_accel is None or loop.status is Status.STALE:
+            since = corner.last_accel if corner.last_accel is not None else started
+            if corner.last_accel is None or corner.status is Status.STALE:
                 silent.append(now - since)
                 part += f": no sensor frames for {now - since:.1f} s,"
-            if loop.other_sender.active(now):
-                part += f" another sender of {loop.force.name} ({k.other_sender} frames),"
+            if corner.other_sender.active(now):
+                part += f" another sender of {corner.force.name} ({k.other_sender} frames),"
         parts.append(
             f"{part} {k.accel} samples, {k.rejected} "
-            f"rejected, {k.lost} lost, F={loop.force_n:.1f} N"
+            f"rejected, {k.lost} lost, F={corner.force_n:.1f} N"
         )
     line = "; ".join(parts)
     if len(silent) == len(corners) > 1:
@@ -45,12 +45,12 @@ def status_line(
 def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: BusConfig) -> None:
     """Once per silence: no valid accelerometer frame for ``SILENT_WARNING_S`` (since
     ``started`` or the last one), with the likely causes."""
-    for loop in corners:
-        since = loop.last_accel if loop.last_accel is not None else started
+    for corner in corners:
+        since = corner.last_accel if corner.last_accel is not None else started
         silent = now - since >= health.SILENT_WARNING_S
-        if silent and not loop.silence.warned:
-            loop.silence.warned = True
-            rejected = loop.counters.rejected
+        if silent and not corner.silence.warned:
+            corner.silence.warned = True
+            rejected = corner.counters.rejected
             why = (
                 f"{rejected} frames with its ID were rejected (wrong DBC or data ID, "
                 "another sender?)"
@@ -62,23 +62,23 @@ def warn_if_silent(corners: Iterable[Corner], started: float, now: float, bus: B
                 why += "; python-can's virtual bus carries frames within this process only"
             log.warning(
                 "corner %s: no valid %s frame (0x%X) for %.0f s on %s:%s; %s",
-                loop.corner,
-                loop.accel.name,
-                loop.accel.frame_id,
+                corner.corner,
+                corner.accel.name,
+                corner.accel.frame_id,
                 now - since,
                 bus.interface,
                 bus.channel,
                 why,
             )
         elif not silent:
-            loop.silence.warned = False
+            corner.silence.warned = False
 
 
 def log_counters(corners: Iterable[Corner]) -> None:
     """Every corner's counters, one line each (at the end of a run)."""
-    for loop in corners:
+    for corner in corners:
         log.info(
             "corner %s: %s",
-            loop.corner,
-            " ".join(f"{k}={v}" for k, v in loop.counters.as_dict().items()),
+            corner.corner,
+            " ".join(f"{k}={v}" for k, v in corner.counters.as_dict().items()),
         )
