@@ -11,7 +11,7 @@ from collections.abc import Collection
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gateway.cli import check_scenario_size, finite, load_observer, load_scenario_checked
+from gateway.cli.common import check_scenario_size, finite, load_observer, load_scenario_checked
 from gateway.cli.fleet import quiet_cluster_logs
 from gateway.errors import DesignError
 from gateway.util.fsutil import ensure_directory

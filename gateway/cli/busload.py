@@ -13,7 +13,7 @@ from can.cli import add_bus_arguments
 
 from gateway.bus.busload import LoadRow, bitrates, bus_load
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import check_config_inputs
+from gateway.cli.common import check_config_inputs
 from gateway.config import bus_overrides, load_config
 from gateway.errors import ExitStatus
 

@@ -15,7 +15,7 @@ from typing import cast
 import numpy as np
 
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import check_scenario_size, load_observer, load_scenario_checked
+from gateway.cli.common import check_scenario_size, load_observer, load_scenario_checked
 from gateway.config import Config
 from gateway.errors import ConfigError, DamperGatewayError
 from gateway.observer import Observer, ObserverFile

@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
-from gateway.cli import finite
+from gateway.cli.common import finite
 from gateway.errors import DesignError, ParameterError
 from gateway.model import Parameters, SensorDynamics
 from gateway.util.fsutil import check_input_file, check_output_path

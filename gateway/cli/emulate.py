@@ -10,7 +10,7 @@ import sys
 from can.cli import add_bus_arguments
 
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import (
+from gateway.cli.common import (
     STOP_SIGNALS,
     check_config_inputs,
     check_scenario_size,

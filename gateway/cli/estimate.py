@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gateway.cli import load_observer
+from gateway.cli.common import load_observer
 from gateway.errors import DataError
 from gateway.offline import (
     INPUT_COLUMNS,

@@ -10,7 +10,7 @@ import signal
 from can.cli import add_bus_arguments
 
 from gateway.bus.codec import NetworkCodec
-from gateway.cli import STOP_SIGNALS, check_config_inputs, load_observer
+from gateway.cli.common import STOP_SIGNALS, check_config_inputs, load_observer
 from gateway.cli.compile import prepare
 from gateway.config import bus_overrides, load_config
 from gateway.observer import KERNEL_ENV, KernelUnavailableError, jit, kernel

@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from gateway.cli import check_scenario_size, finite, load_scenario_checked
+from gateway.cli.common import check_scenario_size, finite, load_scenario_checked
 from gateway.config import CORNERS
 from gateway.errors import ConfigError
 from gateway.model import STATE_NAMES
