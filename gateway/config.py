@@ -155,7 +155,7 @@ class BusConfig:
             f"(the default) carries no frame from another process: {CHOOSE_BUS}"
         )
 
-    def open(self, can_filters: list[dict] | None = None, **kwargs: Any) -> can.BusABC:
+    def open(self, can_filters: list[dict[str, Any]] | None = None, **kwargs: Any) -> can.BusABC:
         """Open the python-can bus; OS and driver errors become :class:`BusError` naming
         the sources and, where known, what to do (:func:`gateway.util.busopen.bus_hint`).
 

@@ -23,15 +23,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
 
 from gateway.errors import ParameterError
+from gateway.util.arrays import FloatArray
 from gateway.util.fsutil import read_toml
 
 STATE_NAMES = (
@@ -173,24 +174,29 @@ class QuarterCar:
         """Φ(x, u) = u·tanh(Γ x)."""
         return u * math.tanh(float(self.Gamma[0] @ x))
 
-    def force(self, x: np.ndarray) -> np.ndarray:
+    def force(self, x: np.ndarray) -> FloatArray:
         """Damper force Fd = H x (N), for one state or an (n, 5) array of states."""
-        return np.asarray(x) @ self.H[0]
+        return cast(FloatArray, np.asarray(x) @ self.H[0])
 
-    def rhs(self, x: np.ndarray, u: float, road_velocity: float) -> np.ndarray:
+    def rhs(self, x: np.ndarray, u: float, road_velocity: float) -> FloatArray:
         """Nonlinear plant ẋ = A x + B u tanh(Γ x) + E żr."""
-        return self.A @ x + self.B[:, 0] * self.phi(x, u) + self.E[:, 0] * road_velocity
+        return cast(
+            FloatArray, self.A @ x + self.B[:, 0] * self.phi(x, u) + self.E[:, 0] * road_velocity
+        )
 
-    def accelerations(self, x: np.ndarray) -> np.ndarray:
+    def accelerations(self, x: np.ndarray) -> FloatArray:
         """Noise-free measurements y = C x = [z̈s, z̈us] for states of shape (5,) or (n, 5)."""
-        return np.asarray(x) @ self.C.T
+        return cast(FloatArray, np.asarray(x) @ self.C.T)
 
     def discretize(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact zero-order-hold discretization: ``x⁺ = Ad x + Bd Φ + Ed żr`` over ``dt``.
 
         Exact for Φ and żr held constant over the step (matrix exponential).
         """
-        return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, 1))
+        return cast(
+            tuple[np.ndarray, np.ndarray, np.ndarray],
+            zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, 1)),
+        )
 
 
 @dataclass(frozen=True)
@@ -215,11 +221,14 @@ class EstimationModel:
 
     @property
     def nstates(self) -> int:
-        return self.A.shape[0]
+        return cast(int, self.A.shape[0])
 
     def discretize(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact ZOH: ``x⁺ = Ad x + Bd Φ + Ed w`` for Φ and w held over ``dt``."""
-        return zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, self.E.shape[1]))
+        return cast(
+            tuple[np.ndarray, np.ndarray, np.ndarray],
+            zoh(self.A, np.hstack([self.B, self.E]), dt, split=(1, self.E.shape[1])),
+        )
 
 
 @dataclass(frozen=True)
@@ -332,11 +341,19 @@ def estimation_model(
     names: tuple[str, ...] = STATE_NAMES
     inputs: tuple[str, ...] = ("road_velocity", "er_force_rate_error")
 
-    def grow(A, B, C, E, Gamma, H, k):
+    def grow(
+        A: np.ndarray,
+        B: np.ndarray,
+        C: np.ndarray,
+        E: np.ndarray,
+        Gamma: np.ndarray,
+        H: np.ndarray,
+        k: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         n = A.shape[0]
         A2 = np.zeros((n + k, n + k))
         A2[:n, :n] = A
-        z = lambda m: np.hstack([m, np.zeros((m.shape[0], k))])  # noqa: E731
+        z: Callable[[np.ndarray], np.ndarray] = lambda m: np.hstack([m, np.zeros((m.shape[0], k))])  # noqa: E731
         return (
             A2,
             np.vstack([B, np.zeros((k, B.shape[1]))]),
@@ -384,7 +401,9 @@ def estimation_model(
     return EstimationModel(A, B, C, E, Gamma, H, names, inputs)
 
 
-def zoh(A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None = None):
+def zoh(
+    A: np.ndarray, B: np.ndarray, dt: float, split: tuple[int, ...] | None = None
+) -> tuple[np.ndarray, ...]:
     """Zero-order-hold discretization of ``ẋ = A x + B w``: returns ``Ad`` and ``Bd``.
 
     Uses the augmented matrix exponential ``expm([[A, B], [0, 0]]·dt)``; with ``split``

@@ -71,7 +71,7 @@ def size_batches(sizes: Sequence[int], workers: int, target_bytes: int = BATCH_B
     return out
 
 
-def _run_batch(fn: Callable[..., R], items: Sequence[Any], common: tuple) -> list[R]:
+def _run_batch(fn: Callable[..., R], items: Sequence[Any], common: tuple[Any, ...]) -> list[R]:
     """One task: ``fn(item, *common)`` for each item of a batch, in order."""
     return [fn(item, *common) for item in items]
 

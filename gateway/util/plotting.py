@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -10,7 +11,7 @@ from gateway.errors import DamperGatewayError
 from gateway.util.fsutil import atomic_output, check_output_path
 
 
-def _pyplot():
+def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
@@ -83,7 +84,7 @@ def check_plot_path(path: str | Path, *, inputs: tuple[str | Path | None, ...] =
     return check_output_path(path, DamperGatewayError, "plot", inputs=inputs)
 
 
-def save_figure(fig, path: str | Path) -> Path:
+def save_figure(fig: Any, path: str | Path) -> Path:
     """Save through an exclusive temporary file and a rename, then close the figure."""
     import matplotlib.pyplot as plt
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Iterable, Iterator
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar, overload
 
 from tqdm import tqdm
 
@@ -23,6 +23,28 @@ def enabled() -> bool:
     return sys.stderr.isatty()
 
 
+@overload
+def progress(
+    iterable: Iterable[T],
+    *,
+    total: float | None = None,
+    desc: str = "",
+    unit: str = "it",
+    **kwargs: Any,
+) -> tqdm[T]: ...
+
+
+@overload
+def progress(
+    iterable: None = None,
+    *,
+    total: float | None = None,
+    desc: str = "",
+    unit: str = "it",
+    **kwargs: Any,
+) -> tqdm[NoReturn]: ...
+
+
 def progress(
     iterable: Iterable[T] | None = None,
     *,
@@ -30,7 +52,7 @@ def progress(
     desc: str = "",
     unit: str = "it",
     **kwargs: Any,
-) -> tqdm:
+) -> tqdm[T] | tqdm[NoReturn]:
     """A :class:`tqdm.tqdm` that draws on stderr only on a terminal (``disable`` otherwise).
 
     Use it as an iterable wrapper or, without ``iterable``, as a bar to ``update(n)``;
