@@ -28,7 +28,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import can
 import cantools
@@ -105,6 +105,10 @@ class E2EStatus(enum.Enum):
 
 _ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.LOST, E2EStatus.RESTART))
 
+#: a compiled signal: (name, start bit, mask, sign bit, scale, offset, conversion); the
+#: conversion is cantools' (Any: its raw value, typed int | float, is an int for these signals)
+_Field = tuple[str, int, int, int, float, float, Any]
+
 
 @dataclass
 class FrameCodec:
@@ -133,7 +137,7 @@ class FrameCodec:
         self.signal_names = tuple(self._limits)
         self._fields = self._compile()
 
-    def _compile(self) -> tuple[tuple, ...] | None:
+    def _compile(self) -> tuple[_Field, ...] | None:
         """Integer masks per signal, for a message cantools would pack the plain way:
         every signal Intel (little-endian) byte order, integer raw values, no multiplexing.
         (name, start bit, mask, sign bit, scale, offset, conversion); None: use cantools."""
@@ -143,7 +147,7 @@ class FrameCodec:
             for s in m.signals
         ):
             return None
-        out = []
+        out: list[_Field] = []
         for s in m.signals:
             conv = s.conversion
             out.append(
@@ -205,7 +209,9 @@ class FrameCodec:
         """Raw → physical (raw·scale + offset, as cantools' ``decode_simple`` without choices)."""
         fields = self._fields
         if fields is None or len(data) != self.length:
-            return self.message.decode_simple(bytes(data), decode_choices=False)
+            return cast(
+                dict[str, float], self.message.decode_simple(bytes(data), decode_choices=False)
+            )
         packed = int.from_bytes(data, "little")
         out = {}
         for name, start, mask, sign, scale, offset, _ in fields:
@@ -217,7 +223,7 @@ class FrameCodec:
 
     def decode_reference(self, data: bytes | bytearray) -> dict[str, float]:
         """cantools' own decoding (the reference the compiled one is checked against)."""
-        return self.message.decode_simple(bytes(data), decode_choices=False)
+        return cast(dict[str, float], self.message.decode_simple(bytes(data), decode_choices=False))
 
     def encode_reference(self, values: dict[str, float], counter: int) -> bytes:
         """cantools' own encoding, with the same clamping and E2E protection."""
@@ -309,7 +315,9 @@ class FrameCodec:
         """The CRC's start after the data ID (low, high byte): :meth:`crc` goes on from it."""
         return self._id_crc
 
-    def unpacker(self, names: tuple[str, ...]) -> Callable[[bytes | bytearray], tuple | None]:
+    def unpacker(
+        self, names: tuple[str, ...]
+    ) -> Callable[[bytes | bytearray], tuple[Any, ...] | None]:
         """``unpack(data)``: ``(counter, value of names[0], …)`` of a payload whose length,
         CRC and counter pass :meth:`verify`, else None (:meth:`verify` says why); the
         values as :meth:`decode` gives them (raw·scale + offset)."""
@@ -317,7 +325,7 @@ class FrameCodec:
         fields = self._fields
         if fields is None:  # cantools decodes
 
-            def unpack(data: bytes | bytearray) -> tuple | None:
+            def unpack(data: bytes | bytearray) -> tuple[Any, ...] | None:
                 status, counter = self.verify(data)
                 if status is not E2EStatus.OK:
                     return None
@@ -381,7 +389,7 @@ class FrameCodec:
         payload, in one generated function (``fd`` and ``bitrate_switch`` as they are now)."""
         return self._packer(names, as_frame=True)
 
-    def _packer(self, names: tuple[str, ...], *, as_frame: bool) -> Callable:
+    def _packer(self, names: tuple[str, ...], *, as_frame: bool) -> Callable[..., Any]:
         self._signals(names)
         fields = self._fields
         if fields is None:  # cantools encodes
@@ -482,16 +490,18 @@ class FrameCodec:
                     f"{', '.join(self.signal_names)})"
                 )
 
-    def _generate(self, name: str, lines: list[str], namespace: dict[str, Any]) -> Callable:
+    def _generate(
+        self, name: str, lines: list[str], namespace: dict[str, Any]
+    ) -> Callable[..., Any]:
         source = "\n".join(lines) + "\n"
         namespace = {**namespace, "T": _CRC_BYTES}
         exec(compile(source, f"<codec {self.name}.{name}>", "exec"), namespace)
-        fn = namespace[name]
+        fn: Callable[..., Any] = namespace[name]
         fn.__doc__ = f"{self.name}: generated from the DBC.\n\n{source}"
         return fn
 
 
-def _struct_code(field: tuple) -> str:
+def _struct_code(field: tuple[Any, ...]) -> str:
     """The ``struct`` code of a compiled field that is a whole, byte-aligned little-endian
     integer of 8, 16, 32 or 64 bits ("" if it is not one)."""
     _, start, mask, sign, *_ = field

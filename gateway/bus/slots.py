@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, Generic, Literal, Never, Self, TypeVar, overload
+from typing import TYPE_CHECKING, Any, Generic, Literal, Never, Protocol, Self, TypeVar, overload
 
 T = TypeVar("T")
 V = TypeVar("V")
@@ -55,53 +55,59 @@ _Getter = Callable[[Any], Any]
 _Setter = Callable[[Any, Any], None]
 
 
+class _Owner(Protocol):
+    """What a slot's accessors see of its owner: the state as a ``memoryview`` of floats."""
+
+    _m: memoryview[float]
+
+
 def _float(i: int) -> tuple[_Getter, _Setter]:
-    def get(obj: Any) -> float:
+    def get(obj: _Owner) -> float:
         return obj._m[i]
 
-    def set_(obj: Any, value: float) -> None:
+    def set_(obj: _Owner, value: float) -> None:
         obj._m[i] = value
 
     return get, set_
 
 
 def _int(i: int) -> tuple[_Getter, _Setter]:
-    def get(obj: Any) -> int:
+    def get(obj: _Owner) -> int:
         return int(obj._m[i])
 
-    def set_(obj: Any, value: int) -> None:
+    def set_(obj: _Owner, value: int) -> None:
         obj._m[i] = value
 
     return get, set_
 
 
 def _bool(i: int) -> tuple[_Getter, _Setter]:
-    def get(obj: Any) -> bool:
+    def get(obj: _Owner) -> bool:
         return obj._m[i] != 0.0
 
-    def set_(obj: Any, value: bool) -> None:
+    def set_(obj: _Owner, value: bool) -> None:
         obj._m[i] = 1.0 if value else 0.0
 
     return get, set_
 
 
 def _optional_int(i: int) -> tuple[_Getter, _Setter]:
-    def get(obj: Any) -> int | None:
+    def get(obj: _Owner) -> int | None:
         k = obj._m[i]
         return None if k < 0 else int(k)
 
-    def set_(obj: Any, value: int | None) -> None:
+    def set_(obj: _Owner, value: int | None) -> None:
         obj._m[i] = -1.0 if value is None else value
 
     return get, set_
 
 
 def _optional_float(i: int) -> tuple[_Getter, _Setter]:
-    def get(obj: Any) -> float | None:
+    def get(obj: _Owner) -> float | None:
         t = obj._m[i]
         return None if t != t else t
 
-    def set_(obj: Any, value: float | None) -> None:
+    def set_(obj: _Owner, value: float | None) -> None:
         obj._m[i] = math.nan if value is None else value
 
     return get, set_
