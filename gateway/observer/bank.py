@@ -296,7 +296,7 @@ def _first_smallest(S: Any, nis: int, L: Any, h: int) -> int:
     starts = _L_SENSOR + 2 * L[_L_K]  # hypothesis h's members: L[starts + h + 1] onwards
     members = starts + L[_L_H] + 2
     first, stop = L[starts + h + 1], L[starts + h + 2]
-    best = L[members + first]
+    best: int = L[members + first]
     for i in range(first + 1, stop):
         k = L[members + i]
         if S[k, nis] < S[best, nis]:

@@ -49,13 +49,14 @@ from __future__ import annotations
 
 import functools
 import hashlib
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.linalg
 
 from gateway.model import QuarterCar, SensorDynamics, estimation_model
 from gateway.observer.file import BANK_DEFAULTS
+from gateway.util.arrays import FloatArray
 
 #: back to the designed gain once P ⪯ RETURN_FACTOR · P̄ (every member): the bound on the
 #: error covariance the designed filter is left with, which it then brings back to P̄
@@ -119,17 +120,17 @@ def _steady_state(
     return have  # type: ignore[return-value]
 
 
-def _inv2(S: np.ndarray) -> np.ndarray:
+def _inv2(S: np.ndarray) -> FloatArray:
     """Inverses of a stack of 2 × 2 matrices (K, 2, 2), in closed form."""
     det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-    return _t(S[:, ::-1, ::-1]) * (_SIGN / det[:, None, None])
+    return cast(FloatArray, _t(S[:, ::-1, ::-1]) * (_SIGN / det[:, None, None]))
 
 
 _SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
-def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.matmul(a, b)
+def _mm(a: np.ndarray, b: np.ndarray) -> FloatArray:
+    return cast(FloatArray, np.matmul(a, b))
 
 
 def _t(a: np.ndarray) -> np.ndarray:
@@ -419,7 +420,7 @@ def _discrete_model(
 
 
 #: :func:`_member_noise` by the values it is computed from: once for a vehicle's corners
-_MEMBER_NOISE: dict[tuple, tuple[np.ndarray, np.ndarray] | None] = {}
+_MEMBER_NOISE: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray] | None] = {}
 _MISSING = object()
 
 
@@ -445,7 +446,7 @@ def _member_noise(
     return noise  # type: ignore[return-value]
 
 
-def _keep(cache: dict, key: Any, value: Any, most: int) -> None:
+def _keep(cache: dict[Any, Any], key: Any, value: Any, most: int) -> None:
     """``cache[key] = value``, the oldest entry dropped first beyond ``most`` (safe with
     threads building observers at once: another thread's drop is not an error)."""
     while len(cache) >= most:

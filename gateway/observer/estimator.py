@@ -34,6 +34,7 @@ from gateway.observer import layout as _layout
 from gateway.observer.bank import _Bank
 from gateway.observer.file import ObserverFile
 from gateway.observer.reference import REFERENCE
+from gateway.util.arrays import FloatArray
 
 #: Time constant of the exponential average of the normalized innovation squared.
 NIS_TIME_S = 0.5
@@ -189,7 +190,8 @@ class Observer:
         n = observer_file.nstates
         self._S = _layout.new_state(self._K, np.asarray(self._x0, dtype=float))
         choice.kernel.refresh(self._P, self._S)
-        self._bound = self._S[0, _layout.bound_column(n) :][:1]  # max |x̂⁻|, kept by the kernel
+        # max |x̂⁻|, kept by the kernel
+        self._bound: FloatArray = self._S[0, _layout.bound_column(n) :][:1]
         self._nogain = np.zeros((0, n, 2))
         self._step_k, self._skip_k = choice.kernel.step, choice.kernel.skip
         if self._bank is not None:
@@ -434,7 +436,7 @@ class Observer:
 #: The packed parameters of the observers alive, by kernel and content: the corners of one
 #: observer file step on one copy (the kernels only read it), so that four corners pull one
 #: bank's parameters (about 100 kB for 60 members) through the caches each sample, not four.
-_PACKED: weakref.WeakValueDictionary[tuple, np.ndarray] = weakref.WeakValueDictionary()
+_PACKED: weakref.WeakValueDictionary[tuple[Any, ...], np.ndarray] = weakref.WeakValueDictionary()
 
 
 def _shared(kernel: str, P: Any) -> Any:

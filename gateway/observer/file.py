@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -347,7 +347,7 @@ class ObserverFile:
 
     @property
     def sha256(self) -> str:
-        return self.to_dict()["sha256"]
+        return cast(str, self.to_dict()["sha256"])
 
     def save(self, path: str | Path) -> Path:
         """Write atomically (temporary file + rename): never a half-written observer file."""

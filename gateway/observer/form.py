@@ -17,20 +17,25 @@ its input integrals), so both are compared on the same footing.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from gateway.model import NSTATES, EstimationModel, QuarterCar, zoh
+from gateway.util.arrays import FloatArray
 
 #: Duty-cycle grid on which the load-time stability check evaluates the error dynamics.
 STABILITY_GRID = 21
 
 
-def error_dynamics(matrices: dict[str, np.ndarray], theta: float) -> np.ndarray:
+def error_dynamics(matrices: dict[str, np.ndarray], theta: float) -> FloatArray:
     """The observer's homogeneous dynamics at one sector value θ = u·tanh′ ∈ [0, u_max]:
     ``x̂ₖ₊₁⁻ = (F + θ B_Φ Γ)(I − M C) x̂ₖ⁻ + …``, the error dynamics of every method."""
     n = matrices["F"].shape[0]
-    return (matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"]) @ (
-        np.eye(n) - matrices["M"] @ matrices["C"]
+    return cast(
+        FloatArray,
+        (matrices["F"] + theta * matrices["B_phi"] @ matrices["Gamma"])
+        @ (np.eye(n) - matrices["M"] @ matrices["C"]),
     )
 
 

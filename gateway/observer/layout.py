@@ -21,7 +21,7 @@ code compiled (``gateway.observer.aot.SOURCES``).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -35,7 +35,7 @@ def rows(n: int) -> int:
 
 
 def nstates(S: np.ndarray) -> int:
-    return (S.shape[1] - EXTRA_ROWS) // 2
+    return cast(int, (S.shape[1] - EXTRA_ROWS) // 2)
 
 
 class Stacked(NamedTuple):

@@ -4,9 +4,10 @@ numba where it can run, else with numpy's lookup tables: the same bytes."""
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 _DIGITS = 9  #: significant digits written, as ``%.9g``
 _POW10 = 10.0 ** np.arange(-300, 301)  #: 10**k at [k + 300]
@@ -99,15 +100,17 @@ def _format(data: np.ndarray) -> bytes:
     n, m = data.shape
     if not np.isfinite(data).all() or not _formattable(data):
         fmt = ",".join(["%.9g"] * m) + "\n"
-        return ((fmt * n) % tuple(data.ravel().tolist())).encode()
+        return cast(bytes, ((fmt * n) % tuple(data.ravel().tolist())).encode())
     x = data.ravel()
     a = np.abs(x)
     zero = a == 0.0
     with np.errstate(divide="ignore"):
         e = np.floor(np.log10(np.where(zero, 1.0, a))).astype(np.int64)
 
-    def mantissa(e: np.ndarray) -> np.ndarray:
-        return np.rint(a * _POW10[(_DIGITS - 1 - e) + 300]).astype(np.int64)
+    def mantissa(e: np.ndarray) -> NDArray[np.int64]:
+        return cast(
+            NDArray[np.int64], np.rint(a * _POW10[(_DIGITS - 1 - e) + 300]).astype(np.int64)
+        )
 
     mant = mantissa(e)
     for _ in range(2):  # log10 may be off by one at a power of ten
@@ -131,10 +134,11 @@ def _format(data: np.ndarray) -> bytes:
     out[:, 3] = _EXP0[eidx]
     out[:, 4] = _EXP1[eidx]
     flat = out.view(np.uint8).ravel()
-    return flat[flat != 0].tobytes()
+    return cast(bytes, flat[flat != 0].tobytes())
 
 
-def _jit_format(data, bits, pow10, four, trailing, out):
+# numba compiles it for the signature of its jit() call: the argument types are there
+def _jit_format(data, bits, pow10, four, trailing, out):  # type: ignore[no-untyped-def]
     """:func:`_format` compiled, byte for byte: the block's bytes into ``out`` (20 per value
     at most), their number; -1 when the block holds a value it leaves to ``%.9g``.
 

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 
-def _jit_parse(buf, slots, out, pow10):
+# numba compiles it for the signature of _parser(): the argument types are there
+def _jit_parse(buf, slots, out, pow10):  # type: ignore[no-untyped-def]
     """The rows of ``buf`` (whole lines of ``len(slots)`` comma-separated fields) into
     ``out`` (field ``c`` into column ``slots[c]``, not read when −1); their number, or −1
     when a line is anything but plain decimal numbers where they are read.

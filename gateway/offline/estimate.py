@@ -7,6 +7,7 @@ by chunk (``estimate`` of a CSV of any length in bounded memory) with the same r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -103,7 +104,7 @@ def _periods(
             f"{T * 1e3:g} ms periods (input at {rate:.6g} Hz, observer at "
             f"{observer_file.sample_rate_hz:g} Hz)"
         )
-    return periods
+    return cast(np.ndarray, periods)
 
 
 def check_rate(samples: Samples, observer_file: ObserverFile) -> np.ndarray:

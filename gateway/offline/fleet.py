@@ -84,7 +84,7 @@ Row = dict[str, Any]
 # --- one recording ---------------------------------------------------------------------
 
 
-def _review(path: Path) -> tuple[dict, dict[str, dict]]:
+def _review(path: Path) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """The one call into :mod:`gateway.recording`: the streaming review of one recording
     (:class:`gateway.recording.review.Review`) and each corner's last estimate record."""
     from gateway.recording.reader import RecordingSource
@@ -99,7 +99,7 @@ def _review(path: Path) -> tuple[dict, dict[str, dict]]:
     }
 
 
-def _final_columns(last: dict) -> Row:
+def _final_columns(last: dict[str, Any]) -> Row:
     out: Row = {}
     for key, value in last.items():
         if isinstance(value, dict):
@@ -385,7 +385,7 @@ def worst(result: FleetResult, n: int = 10) -> list[Row]:
     def not_ok(r: Row) -> float:
         return (r.get("share_STALE") or 0.0) + (r.get("share_DEGRADED") or 0.0)
 
-    def key(r: Row) -> tuple:
+    def key(r: Row) -> tuple[float, float, float]:
         return (r.get("force_nrmse") or -1.0, not_ok(r), r.get("latency_p99_us") or -1.0)
 
     out = [{**r, "why": r["error"]} for r in sorted(result.errors, key=lambda r: r["path"])]
@@ -521,11 +521,11 @@ def write_outputs(result: FleetResult, out: Path, *, n_worst: int = 10) -> dict[
     return written
 
 
-def summary(result: FleetResult, written: dict[str, str], n_worst: int = 10) -> dict:
+def summary(result: FleetResult, written: dict[str, str], n_worst: int = 10) -> dict[str, Any]:
     """What ``--json`` prints."""
     ok = [r for r in result.rows if not r.get("error")]
 
-    def stats(key: str) -> dict | None:
+    def stats(key: str) -> dict[str, float] | None:
         a = _num(ok, key)
         return (
             {

@@ -131,7 +131,8 @@ def _export(out: str, key: str) -> None:
         lock released during a call (``nogil=True``) and numpy's error model."""
 
         def __init__(self, *args: object, **kwargs: object) -> None:
-            super().__init__(*args, **kwargs)
+            # numba's TargetConfig.__init__ is unannotated
+            super().__init__(*args, **kwargs)  # type: ignore[no-untyped-call]
             # numba's options are descriptors: an instance takes plain values
             self.release_gil = True  # type: ignore[assignment]
             self.error_model = "numpy"  # type: ignore[assignment]
@@ -152,7 +153,8 @@ def _export(out: str, key: str) -> None:
 
 def _add_exports(cc: Any, numba: Any) -> None:
     """The module's functions: the compiled kernel's, the fast path's and the bank's
-    decision, each called from a pycc export of its signature."""
+    decision, each called from a pycc export of its signature (numba compiles the exports
+    for these signatures: their argument types are there, not in annotations)."""
     from gateway.observer import bank, loops
     from gateway.runtime import fastpath
 
@@ -164,35 +166,35 @@ def _add_exports(cc: Any, numba: Any) -> None:
     DECIDE = bank.compiled_decision()
 
     @cc.export("step", sig["step"])
-    def step(P, S, gain, a, b, u, sel):
+    def step(P, S, gain, a, b, u, sel):  # type: ignore[no-untyped-def]
         return STEP(P, S, gain, a, b, u, sel)
 
     @cc.export("skip", sig["skip"])
-    def skip(P, S, u):
+    def skip(P, S, u):  # type: ignore[no-untyped-def]
         SKIP(P, S, u)
 
     @cc.export("output", sig["output"])
-    def output(P, S, sel):
+    def output(P, S, sel):  # type: ignore[no-untyped-def]
         return OUTPUT(P, S, sel)
 
     @cc.export("refresh", sig["refresh"])
-    def refresh(P, S):
+    def refresh(P, S):  # type: ignore[no-untyped-def]
         REFRESH(P, S)
 
     @cc.export("run", sig["run"])
-    def run(P, S, gain, accel, duty, sel, force, states):
+    def run(P, S, gain, accel, duty, sel, force, states):  # type: ignore[no-untyped-def]
         RUN(P, S, gain, accel, duty, sel, force, states)
 
     fsig = fastpath.signatures(numba)
 
     @cc.export("check_step", fsig["check_step"])
-    def check_step(P, S, C, payload, t, u, sel, now):
+    def check_step(P, S, C, payload, t, u, sel, now):  # type: ignore[no-untyped-def]
         return CHECK_STEP(P, S, C, payload, t, u, sel, now)
 
     @cc.export("finish", fsig["finish"])
-    def finish(S, C, force, sel):
+    def finish(S, C, force, sel):  # type: ignore[no-untyped-def]
         return FINISH(S, C, force, sel)
 
     @cc.export("decide", bank.decision_signature(numba))
-    def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):
+    def decide(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep):  # type: ignore[no-untyped-def]
         return DECIDE(S, C, L, samples, probe_start, sel, excited, last_switch, restarted, keep)

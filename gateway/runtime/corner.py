@@ -29,7 +29,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 import can
 
@@ -177,7 +177,7 @@ class Corner:
         self._snapshot_due = False  # the observer's state is the snapshot, not yet copied
         self.loss_gain = loss_gain(self.observer)  # None: interpolation and prediction
         self.health_out: HealthFrame | None = None  # HEALTH_<corner>, if the DBC has it
-        self._repair: tuple | None = None  # the state before a one-sample bridge
+        self._repair: tuple[Any, ...] | None = None  # the state before a one-sample bridge
         self._rejected: tuple[float, float] | None = None  # the values of a late frame
         self._behind = 0  # frames rejected in a row with a timestamp not after the last's
         self._plain = True  # nothing held in Python the compiled path does not see

@@ -109,13 +109,17 @@ _CRC = np.asarray(_CRC_TABLE, dtype=np.uint8)
 _KSTEP: Any = None  # the kernel's compiled step (bound before compiling, or for reference)
 _STUCK_AT = float(_pl.STUCK_FRAMES - 1)
 
+#: a codec table of the compiled path: one row of floats per signal (FrameCodec.decode_table,
+#: FrameCodec.encode_table)
+_Table = tuple[tuple[float, ...], ...]
+
 
 def tables(
     accel: FrameCodec,
     force: FrameCodec,
     accel_signals: tuple[str, ...],
     force_signals: tuple[str, ...],
-) -> tuple[tuple, tuple] | None:
+) -> tuple[_Table, _Table] | None:
     """The codec tables the compiled path runs on; None when it cannot run these messages
     (cantools' kind of message, more than 8 bytes, not two accelerometer signals)."""
     dec = accel.decode_table(accel_signals)
@@ -133,7 +137,7 @@ def tables(
 
 
 def new_state(
-    accel: FrameCodec, force: FrameCodec, tabs: tuple[tuple, tuple] | None, nstates: int
+    accel: FrameCodec, force: FrameCodec, tabs: tuple[_Table, _Table] | None, nstates: int
 ) -> np.ndarray:
     """A corner's state array with its constants (``nstates``: the observer's n); the
     changing slots are set by the objects that own them (``SequenceMonitor.reset``,
@@ -158,7 +162,8 @@ def frame_view(C: np.ndarray, length: int) -> memoryview:
     return C.view(np.uint8)[8 * FRAME : 8 * FRAME + length].data
 
 
-def check_step(P, S, C, payload, t, u, sel, now):
+# numba compiles it for signatures()['check_step']: the argument types are there
+def check_step(P, S, C, payload, t, u, sel, now):  # type: ignore[no-untyped-def]
     """A plain frame's check, decoding and step (module docstring): F̂ₖ of member ``sel``
     before the hooks, or NaN with the reason in ``C[WHY]`` (``payload``: the frame's bytes
     as a little-endian signed integer, ``t`` its receive timestamp, ``now`` the loop's
@@ -303,7 +308,8 @@ def check_step(P, S, C, payload, t, u, sel, now):
     return force
 
 
-def finish(S, C, force, sel):
+# numba compiles it for signatures()['finish']
+def finish(S, C, force, sel):  # type: ignore[no-untyped-def]
     """After ``Observer.after_step``: 1 (nothing changed) if the state diverged, else 0
     with the sample counted, F̂ₖ clamped into ``FORCE_N`` and the force frame's payload in
     ``FRAME`` (F̂ₖ, x₁, x₂ − x₄ of member ``sel``, the status, counter and CRC)."""

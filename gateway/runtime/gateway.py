@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -151,7 +152,7 @@ class Gateway:
         return accel, duty, force
 
     @property
-    def can_filters(self) -> list[dict]:
+    def can_filters(self) -> list[dict[str, Any]]:
         """Exact-match filters on the IDs the loop needs (SocketCAN applies them in the kernel)."""
         ids = sorted(set(self._dispatch) | self._recorded_only)
         return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in ids]
