@@ -169,7 +169,7 @@ class LiveView(Recorder, can.Listener):
         self.status: dict[str, Status] = {}
         self._health_from = dict(health_from or {})
         self._watch: tuple[can.Notifier, can.BusABC] | None = None
-        self._queue: collections.deque[tuple] = collections.deque()
+        self._queue: collections.deque[tuple[Any, ...]] = collections.deque()
         self._max = queue_records
         self._subs = _Subscriptions()
         self._context = foxglove.Context()
@@ -234,7 +234,7 @@ class LiveView(Recorder, can.Listener):
         return len(self._subs.by_channel)
 
     # ---- the loop's side: one check, one append --------------------------------------------
-    def _push(self, record: tuple) -> None:
+    def _push(self, record: tuple[Any, ...]) -> None:
         if not self._subs.by_channel:
             return
         if len(self._queue) >= self._max:
@@ -289,7 +289,7 @@ class LiveView(Recorder, can.Listener):
                 log.warning("live view: record not published: %s", err)
             time.sleep(0)  # let the loop have the interpreter lock
 
-    def _publish(self, record: tuple) -> None:
+    def _publish(self, record: tuple[Any, ...]) -> None:
         kind = record[0]
         if kind == "frame":
             self._publish_frame(record[1])

@@ -507,9 +507,9 @@ class Recording:
 
     files: list[Path] = field(default_factory=list)
     frames: list[Frame] = field(default_factory=list)  #: in the order handled
-    estimates: dict[str, list[dict]] = field(default_factory=dict)  # corner → records
+    estimates: dict[str, list[dict[str, Any]]] = field(default_factory=dict)  # corner → records
     estimate_times: dict[str, list[float]] = field(default_factory=dict)
-    counters: list[dict] = field(default_factory=list)
+    counters: list[dict[str, Any]] = field(default_factory=list)
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     unfinished: list[str] = field(default_factory=list)  #: one note per unfinished file

@@ -35,11 +35,11 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from gateway import __version__
+from gateway.errors import RecordingError
 from gateway.recording.export import exclusive_temporary
 from gateway.recording.reader import (
     RECORD_SIZE_LIMIT,
     CountingReader,
-    RecordingError,
     error_name,
     not_mcap,
 )

@@ -10,18 +10,18 @@ import json
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import can
 
 from gateway.bus.codec import FrameCodec, NetworkCodec, Status
 from gateway.config import Config
-from gateway.errors import ExitStatus
+from gateway.errors import ExitStatus, RecordingError
 from gateway.observer import ObserverFile
 from gateway.recording.reader import (
     DEFAULT_MESSAGES,
     Frame,
     Recording,
-    RecordingError,
     RecordingSource,
     Restart,
 )
@@ -59,7 +59,7 @@ class ReplayResult:
     def all_identical(self) -> bool:
         return self.compared > 0 and self.differ == 0
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {
             "compared": self.compared,
             "identical": self.identical,
@@ -79,7 +79,7 @@ class ReplayResult:
         }
 
 
-def _recorded_config(meta: object) -> dict:
+def _recorded_config(meta: object) -> dict[str, Any]:
     """The effective configuration the recording carries (``config.json``), or nothing."""
     data = getattr(meta, "attachments", {}).get("config.json")
     try:

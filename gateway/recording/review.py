@@ -132,14 +132,14 @@ class _Corner:
     last_accel_t: float | None = None
     gaps: int = 0
     longest_gap_s: float = 0.0
-    status: Counter = field(default_factory=Counter)
+    status: Counter[str] = field(default_factory=Counter)
     latency: LogHistogram = field(default_factory=lambda: LogHistogram())
     estimates: int = 0
-    last_estimate: dict | None = None  #: the last ``/observer/<corner>`` record
-    last_truth: dict | None = None
+    last_estimate: dict[str, Any] | None = None  #: the last ``/observer/<corner>`` record
+    last_truth: dict[str, Any] | None = None
     nrmse: StreamingNrmse = field(init=False)
     force_frames: int = 0
-    series: dict[str, array] = field(default_factory=dict)
+    series: dict[str, array[float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.nrmse = StreamingNrmse(self.rate_hz)
@@ -279,12 +279,12 @@ class Review:
         #: frame ID → its message name (a frame already counted keeps its first run's name)
         self.frame_names = {c.frame_id: c.name for c in codec.by_id.values()}
         self._index()
-        self.per_id: Counter = Counter()
-        self.malformed: Counter = Counter()
+        self.per_id: Counter[tuple[str, int]] = Counter()
+        self.malformed: Counter[str] = Counter()
         self.first_t: float | None = None
         self.last_t: float | None = None
-        self.counters: dict = {}
-        self.counters_before: dict = {}  #: the totals of the runs before the last restart
+        self.counters: dict[str, Any] = {}
+        self.counters_before: dict[str, Any] = {}  #: the totals of the runs before the last restart
         self.span_before_s = 0.0  #: the durations of the runs before the last restart
         self.time_mode = getattr(src, "time_mode", "wall")
 
@@ -410,7 +410,7 @@ class Review:
         }
 
 
-def _add_counters(a: dict, b: dict) -> dict:
+def _add_counters(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """Two runs' counters (corner → name → count) added; a count that is not a number is the
     later run's."""
     out = {corner: dict(v) for corner, v in a.items()}
@@ -428,7 +428,7 @@ def summarize(
     codec: NetworkCodec,
     rate_hz: float | None = None,
     **kwargs: Any,
-) -> dict:
+) -> dict[str, Any]:
     """Duration, frames per ID, malformed frames, gaps, status shares, latency, force NRMSE."""
     return Review(rec, codec, rate_hz=rate_hz, **kwargs).run().summary()
 
@@ -439,7 +439,7 @@ def force_series(rec: RecordingSource | Recording, codec: NetworkCodec, corner: 
     return Review(rec, codec, plot_corner=corner).run().corners[corner].force_series()
 
 
-def format_summary(s: dict) -> str:
+def format_summary(s: dict[str, Any]) -> str:
     runs = s.get("sessions", 1)
     lines = [
         f"{len(s['files'])} file(s), {s['duration_s']:.2f} s"

@@ -60,7 +60,7 @@ STATUS_NAMES = tuple(s.name for s in Status)
 _isfinite = math.isfinite
 
 
-def observer_schema(state_names: list[str]) -> dict:
+def observer_schema(state_names: list[str]) -> dict[str, Any]:
     return {
         "title": "damper_gateway/Estimate",
         "type": "object",
@@ -125,7 +125,7 @@ def estimate_template(corner: str, state_names: tuple[str, ...]) -> str:
 class McapSink:
     """The writer process: pipe records in, MCAP files out."""
 
-    def __init__(self, header: dict) -> None:
+    def __init__(self, header: dict[str, Any]) -> None:
         self.h = header
         self.directory = Path(header["directory"])
         self.channel = header["channel"]
@@ -154,7 +154,9 @@ class McapSink:
         self.next_ns = 0
         # per file (channel IDs are the file's): (kind, ID, flags, length) → the raw
         # channel, the JSON prefix, and (decoded channel, codec, template) or None
-        self._frames: dict[tuple[int, int, int, int], tuple[int, bytes, tuple | None]] = {}
+        self._frames: dict[
+            tuple[int, int, int, int], tuple[int, bytes, tuple[Any, ...] | None]
+        ] = {}
         self._estimates: dict[int, tuple[int, str | None]] = {}  # corner → channel, template
         self._doubles: dict[int, struct.Struct] = {}
 
@@ -213,7 +215,7 @@ class McapSink:
             self.fh.close()
             self.writer, self.fh = None, None
 
-    def _channel(self, topic: str, schema_name: str, schema: dict) -> int:
+    def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
         cid = self.channels.get(topic)
         if cid is None:
             sid = self.schemas.get(schema_name)
@@ -230,8 +232,8 @@ class McapSink:
         self,
         topic: str,
         schema_name: str,
-        schema: dict,
-        payload: dict,
+        schema: dict[str, Any],
+        payload: dict[str, Any],
         t_ns: int,
         wall_ns: int | None = None,
     ) -> None:
@@ -292,7 +294,7 @@ class McapSink:
 
     def _frame_channels(
         self, kind: int, ident: int, flags: int, data: bytes
-    ) -> tuple[int, bytes, tuple | None]:
+    ) -> tuple[int, bytes, tuple[Any, ...] | None]:
         cid = self._channel(
             f"/can/{self.channel}/{'rx' if kind == RX else 'tx'}", "can_msgs/Frame", FRAME_SCHEMA
         )

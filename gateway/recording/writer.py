@@ -35,7 +35,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import can
 import numpy as np
@@ -44,6 +44,11 @@ from gateway import __version__
 from gateway.errors import RecordingError
 from gateway.recording import records as pipe
 from gateway.runtime.recorder import NullRecorder, Recorder, Step
+
+if TYPE_CHECKING:
+    from gateway.bus.codec import NetworkCodec
+    from gateway.config import Config
+    from gateway.observer import ObserverFile
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +150,12 @@ class McapRecorder(can.Listener, Recorder):
 
     @classmethod
     def for_gateway(
-        cls, config, codec, observer_file, *, time_mode: str | None = None
+        cls,
+        config: Config,
+        codec: NetworkCodec,
+        observer_file: ObserverFile,
+        *,
+        time_mode: str | None = None,
     ) -> McapRecorder:
         """A recorder for the daemon: DBC, observer file and effective configuration attached;
         the message names, corners and sample rate in the metadata. ``time_mode`` defaults to
@@ -158,7 +168,7 @@ class McapRecorder(can.Listener, Recorder):
         time_mode = time_mode or getattr(config, "record_time", None) or "wall"
         dbc_name = Path(codec.path).name if codec.path else "network.dbc"
         return cls(
-            config.record_dir,
+            cast(Path, config.record_dir),  # called only when the daemon records
             channel=str(config.bus.channel),
             corners=config.corners,
             state_names=observer_file.state_names,

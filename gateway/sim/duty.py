@@ -5,12 +5,13 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from gateway.errors import ConfigError
 from gateway.sim.values import check_keys, read_number, read_seed
+from gateway.util.arrays import FloatArray
 
 
 @dataclass(frozen=True)
@@ -53,7 +54,7 @@ class DutySchedule:
             u = self.low + (self.high - self.low) * tri
         else:  # pragma: no cover - rejected when the scenario is loaded
             raise ConfigError(f"unknown duty kind {self.kind!r}")
-        return np.clip(u, 0.0, 1.0)
+        return cast(FloatArray, np.clip(u, 0.0, 1.0))
 
 
 _DUTY_KEYS = {
@@ -71,7 +72,10 @@ def duty_from_table(source: str, t: Mapping[str, Any], seed: int) -> DutySchedul
             f"{source}: duty.kind = {kind!r}: expected one of {', '.join(_DUTY_KEYS)}"
         )
     check_keys(source, "duty.", {k: v for k, v in t.items() if k != "kind"}, _DUTY_KEYS[kind])
-    u = lambda key, default: read_number(source, f"duty.{key}", t.get(key, default), lo=0, hi=1)  # noqa: E731
+
+    def u(key: str, default: float) -> float:
+        return read_number(source, f"duty.{key}", t.get(key, default), lo=0, hi=1)
+
     if kind == "constant":
         return DutySchedule("constant", value=u("value", 0.1))
     if kind == "steps":

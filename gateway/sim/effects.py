@@ -137,7 +137,10 @@ def damper_from_table(source: str, t: Mapping[str, Any]) -> DamperModel:
         raise ConfigError(
             f'{source}: damper.hysteresis_force_n needs damper.hysteresis = "dahl" or "bouc-wen"'
         )
-    num = lambda key, default, **kw: read_number(source, f"damper.{key}", t.get(key, default), **kw)  # noqa: E731
+
+    def num(key: str, default: float, **kw: Any) -> float:
+        return read_number(source, f"damper.{key}", t.get(key, default), **kw)
+
     beta, gamma = (
         (num("hysteresis_beta", 0.5), num("hysteresis_gamma", 0.5))
         if kind == "bouc-wen"

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import can
 
-from gateway.bus.codec import NetworkCodec, Status
+from gateway.bus.codec import FrameCodec, NetworkCodec, Status
 from gateway.bus.truth import is_shared, truth_values
 from gateway.config import Config
 from gateway.errors import DamperGatewayError
@@ -122,7 +122,7 @@ class Emulator:
     def done(self) -> bool:
         return self.plant.done
 
-    def _send(self, codec, values: dict[str, float], kind: str, t: float = 0.0) -> None:
+    def _send(self, codec: FrameCodec, values: dict[str, float], kind: str, t: float = 0.0) -> None:
         inj = self.injector
         if inj is not None and inj.restart_counter(t, kind):
             self._counters[kind] = 0

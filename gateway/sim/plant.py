@@ -99,7 +99,8 @@ class PlantStepper:
         """ẇ = (v/δ)·(1 − |w|ⁿ·(γ + β·sign(v·w)))."""
         inv_delta, beta, gamma, n = self._hyst
         s = 1.0 if v * w > 0 else (-1.0 if v * w < 0 else 0.0)
-        return v * inv_delta * (1.0 - abs(w) ** n * (gamma + beta * s))
+        rate: float = v * inv_delta * (1.0 - abs(w) ** n * (gamma + beta * s))
+        return rate
 
     def force(self, x: Sequence[float]) -> float:
         """The real damper force Fd (N) of a state."""

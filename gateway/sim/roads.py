@@ -27,12 +27,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from gateway.errors import ConfigError
 from gateway.sim.values import check_keys, read_number, read_seed
+from gateway.util.arrays import FloatArray
 
 #: Geometric mean of each ISO 8608 class, Gd(n0) in m³ at n0 = 0.1 cycles/m.
 ISO8608_GD0 = {c: 16e-6 * 4**i for i, c in enumerate("ABCDEFGH")}
@@ -71,7 +72,7 @@ class Iso8608Road:
 
     def psd(self, n: np.ndarray) -> np.ndarray:
         """Displacement PSD Gd(n) in m³ (one-sided, per cycle/m), before ``scale``."""
-        return ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0
+        return cast(FloatArray, ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0)
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Road displacement and velocity on a uniform grid ``t`` that starts at 0."""
@@ -107,7 +108,7 @@ class SpeedProfile:
         return len(set(self.speeds_mps)) == 1
 
     def speed(self, t: np.ndarray) -> np.ndarray:
-        return np.interp(t, self.times_s, self.speeds_mps)
+        return cast(FloatArray, np.interp(t, self.times_s, self.speeds_mps))
 
     def distance(self, t: np.ndarray) -> np.ndarray:
         """s(t) = ∫₀ᵗ v dt, exactly (piecewise quadratic)."""
@@ -120,7 +121,7 @@ class SpeedProfile:
         t = np.asarray(t, dtype=float)
         i = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, None)
         dt = t - tk[i]
-        return cum[i] + vk[i] * dt + 0.5 * slope[i] * dt**2
+        return cast(FloatArray, cum[i] + vk[i] * dt + 0.5 * slope[i] * dt**2)
 
 
 @dataclass(frozen=True)
@@ -139,11 +140,13 @@ class VehicleRoad:
 
     def coherence(self, n: np.ndarray) -> np.ndarray:
         """The model's magnitude-squared coherence γ²(n) = exp(−2α·n·B)."""
-        return np.exp(-2.0 * self.coherence_decay * np.asarray(n) * self.track_m)
+        return cast(FloatArray, np.exp(-2.0 * self.coherence_decay * np.asarray(n) * self.track_m))
 
     def psd(self, n: np.ndarray) -> np.ndarray:
         """Each track's displacement PSD Gd(n) in m³ after ``scale``."""
-        return ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0 * self.scale**2
+        return cast(
+            FloatArray, ISO8608_GD0[self.road_class] * (n / ISO8608_N0) ** -2.0 * self.scale**2
+        )
 
     @property
     def nfft(self) -> int:

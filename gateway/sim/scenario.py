@@ -135,7 +135,7 @@ class Scenario:
             raise ConfigError(f"noise {noise_rms_mps2!r} m/s²: expected >= 0")
         if seed is not None and seed < 0:
             raise ConfigError(f"seed {seed!r}: expected an integer >= 0")
-        changes: dict = {
+        changes: dict[str, Any] = {
             k: v
             for k, v in (
                 ("seed", seed),

@@ -189,7 +189,10 @@ def _vehicle(
         raise ConfigError(
             f'{source}: [vehicle] needs road.kind = "iso8608" (found {road.get("kind", "sine")!r})'
         )
-    num = lambda k, default, **kw: read_number(source, f"vehicle.{k}", t.get(k, default), **kw)  # noqa: E731
+
+    def num(k: str, default: float, **kw: Any) -> float:
+        return read_number(source, f"vehicle.{k}", t.get(k, default), **kw)
+
     wheelbase = num("wheelbase_m", 2.6, lo=0, strict_lo=True)
     track = num("track_m", 1.5, lo=0, strict_lo=True)
     decay = num("coherence_decay", 1.0, lo=0)
