@@ -20,9 +20,15 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, TextIO, cast
 
 from gateway import __version__
 from gateway.errors import DamperGatewayError, ExitStatus
+
+if TYPE_CHECKING:  # the subcommands import what they use when they run
+    from gateway.config import Config
+    from gateway.observer import ObserverFile
+    from gateway.sim import Scenario
 
 SUBCOMMANDS = (
     "run",
@@ -120,7 +126,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def under_journald(stream=None) -> bool:
+def under_journald(stream: TextIO | None = None) -> bool:
     """True when ``stream`` (standard error) is the journal stream ``JOURNAL_STREAM`` names.
 
     systemd.exec(5): ``JOURNAL_STREAM=DEVICE:INODE`` of the journal-connected output;
@@ -146,7 +152,7 @@ class JournalFormatter(logging.Formatter):
 def log_level(args: argparse.Namespace) -> int:
     """The threshold from ``--log-level``, ``-v``/``-q`` and ``--debug`` (in that order)."""
     if getattr(args, "log_level", None):
-        return getattr(logging, args.log_level.upper())
+        return cast(int, getattr(logging, args.log_level.upper()))
     if getattr(args, "debug", False):
         return logging.DEBUG
     shift = (getattr(args, "verbose", None) or 0) - (getattr(args, "quiet", None) or 0)
@@ -224,7 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return ExitStatus.BAD_INPUT
 
 
-def load_scenario_checked(name: str | Path):
+def load_scenario_checked(name: str | Path) -> Scenario:
     """:func:`gateway.sim.scenario_file.load_scenario`, a file first read through ``read_toml``.
 
     Binary, non-UTF-8, huge or deeply nested files are then one clean ``ConfigError``.
@@ -245,7 +251,7 @@ SIM_BYTES_PER_SAMPLE = 1500
 
 
 def check_scenario_size(
-    sc, *, output_bytes_per_sample: int = 0, output: str | Path | None = None
+    sc: Scenario, *, output_bytes_per_sample: int = 0, output: str | Path | None = None
 ) -> None:
     """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
     import shutil
@@ -283,7 +289,7 @@ def check_scenario_size(
             )
 
 
-def load_observer(path: str | Path | None):
+def load_observer(path: str | Path | None) -> ObserverFile:
     """:meth:`ObserverFile.read <gateway.observer.file.ObserverFile.read>`: the observer file
     read and checked once, any value fault in it reported as its error."""
     from gateway.observer import ObserverFile
@@ -291,7 +297,7 @@ def load_observer(path: str | Path | None):
     return ObserverFile.read(path)
 
 
-def check_config_inputs(config) -> None:
+def check_config_inputs(config: Config) -> None:
     """The files a configuration names (DBC, observer), checked before a library reads them."""
     from gateway.errors import ConfigError
     from gateway.util.fsutil import check_input_file

@@ -26,7 +26,9 @@ SCHEDULER_ADDRESS = re.compile(
 )
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "analyze",
         parents=parents,

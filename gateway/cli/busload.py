@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 from can.cli import add_bus_arguments
 
@@ -35,7 +36,9 @@ def _fraction(text: str) -> float:
     return value
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "busload",
         parents=parents,
@@ -64,7 +67,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.set_defaults(func=run)
 
 
-def _rows_json(rows: list[LoadRow]) -> list[dict]:
+def _rows_json(rows: list[LoadRow]) -> list[dict[str, Any]]:
     return [
         {
             "name": r.name,

@@ -70,7 +70,9 @@ def prepare(kernel_name: str | None = None) -> Prepared | None:
     return Prepared(loaded, compiled, time.perf_counter() - t0, jit.cache_dir())
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "compile",
         parents=parents,

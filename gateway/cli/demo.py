@@ -10,7 +10,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from importlib import resources
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -32,7 +32,9 @@ from gateway.util.plotting import plot_corners, plot_force
 FD_DATA_BITRATE = 5_000_000
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "demo",
         parents=parents,
@@ -68,7 +70,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """The table (or, with ``--json``, one JSON object with a row per scenario and corner)."""
-    rows: list[dict] = []
+    rows: list[dict[str, Any]] = []
     say = _quiet if args.json else print
     try:
         from design.paper import published_observer
@@ -138,8 +140,8 @@ def _quarter_car(
     record_dir: Path,
     live: LiveView | None,
     say: Callable[..., None],
-    rows: list[dict],
-) -> tuple[str, list]:
+    rows: list[dict[str, Any]],
+) -> tuple[str, list[Path]]:
     """A quarter-car scenario in lockstep on the bench network: its line and its plot."""
     t0 = time.perf_counter()
     config = Config(stale_after_s=1.0, record_dir=record_dir)
@@ -179,7 +181,9 @@ def _quarter_car(
     return sc.name, result.gateway.recorder.files
 
 
-def _review(name: str, files: list, out: Path, say: Callable[..., None]) -> list[dict]:
+def _review(
+    name: str, files: list[Path], out: Path, say: Callable[..., None]
+) -> list[dict[str, Any]]:
     """A scenario's recordings reviewed: a line and a plot per corner; their JSON rows."""
     reviewed = []
     rec = read_recordings(files)
@@ -243,8 +247,8 @@ def _vehicle(
     record_dir: Path,
     live: LiveView | None,
     say: Callable[..., None],
-    rows: list[dict],
-) -> tuple[str, list]:
+    rows: list[dict[str, Any]],
+) -> tuple[str, list[Path]]:
     """A vehicle scenario: every corner in lockstep on the four-corner CAN FD bench network
     (the shipped copy of ``dbc/damper_bench_fd.dbc``, as ``configs/vehicle-fd.toml``), one
     line per corner, a 2×2 figure."""

@@ -9,6 +9,7 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
@@ -43,7 +44,9 @@ def _cutoff(text: str) -> float | str:
     return value
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     d = DesignSpec()
     p = sub.add_parser(
         "design",
@@ -229,7 +232,7 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
     from design.spec import spec_from_toml
 
     base = spec_from_toml(args.spec) if args.spec else DesignSpec()
-    kw: dict = {}
+    kw: dict[str, Any] = {}
     for option, name in (
         ("method", "method"),
         ("rate", "rate_hz"),

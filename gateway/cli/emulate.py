@@ -22,6 +22,7 @@ from gateway.recording.live import add_live_argument, watch_bus
 from gateway.sim import (
     Emulator,
     FaultPlan,
+    Scenario,
     VehicleEmulator,
     parse_fault_flag,
     scenario_from_mapping,
@@ -30,7 +31,9 @@ from gateway.sim import (
 log = logging.getLogger("gateway.emulator")
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "emulate",
         parents=parents,
@@ -78,7 +81,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.set_defaults(func=run)
 
 
-def _scenario(args: argparse.Namespace):
+def _scenario(args: argparse.Namespace) -> Scenario:
     if args.scenario:
         sc = load_scenario_checked(args.scenario)
     else:
@@ -92,7 +95,7 @@ def _scenario(args: argparse.Namespace):
     return sc.with_overrides(seed=args.seed, duration_s=args.duration, noise_rms_mps2=args.noise)
 
 
-def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
+def _faults(sc: Scenario, args: argparse.Namespace) -> FaultPlan | None:
     plan = sc.faults or FaultPlan()
     extra = tuple(parse_fault_flag(text) for text in args.fault)
     seed = plan.seed if args.fault_seed is None else args.fault_seed

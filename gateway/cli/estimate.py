@@ -29,7 +29,9 @@ from gateway.util.progress import progress
 MAX_PLOT_SAMPLES = 2_000_000
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "estimate",
         parents=parents,

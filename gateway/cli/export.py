@@ -11,7 +11,9 @@ from gateway.recording.export import check_not_input, export, output_format, out
 from gateway.recording.reader import RecordingSource
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "export",
         parents=parents,

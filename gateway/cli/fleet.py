@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 from gateway.errors import ExitStatus
 from gateway.offline import FleetError, review_fleet, write_outputs
@@ -14,7 +15,9 @@ from gateway.offline.fleet import summary
 from gateway.util.parallel import SCALE_OUT
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "fleet",
         parents=parents,
@@ -73,7 +76,7 @@ def _bytes(n: float) -> str:
     return ""
 
 
-def format_summary(s: dict) -> str:
+def format_summary(s: dict[str, Any]) -> str:
     rate = f" ({s['recordings_per_s']:.1f} recordings/s)" if s["recordings_per_s"] else ""
     lines = [
         f"{s['recordings']} recordings, {s['rows']} rows, {s['unreadable']} unreadable; "

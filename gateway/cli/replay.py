@@ -18,7 +18,9 @@ from gateway.recording.reader import RecordingSource, input_formats
 from gateway.recording.replay import EXIT_DIFFER, format_result, rerun, to_bus
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "replay",
         parents=parents,

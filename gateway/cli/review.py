@@ -13,7 +13,9 @@ from gateway.recording.reader import RecordingSource, input_formats
 from gateway.recording.review import Review, format_summary, plot_series, plot_title
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "review",
         parents=parents,

@@ -6,6 +6,8 @@ import argparse
 import logging
 import os
 import signal
+from types import FrameType
+from typing import Any
 
 from can.cli import add_bus_arguments
 
@@ -25,7 +27,9 @@ log = logging.getLogger("gateway.daemon")
 COMPILE_TIMEOUT_S = 300
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "run",
         parents=parents,
@@ -44,7 +48,7 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.set_defaults(func=run)
 
 
-def gateway_overrides(args: argparse.Namespace) -> dict:
+def gateway_overrides(args: argparse.Namespace) -> dict[str, Any]:
     out = bus_overrides(args)
     if args.observer:
         out["gateway.observer"] = args.observer
@@ -116,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             notifier=notifier,
         )
 
-    def _stop(signum, _frame):
+    def _stop(signum: int, _frame: FrameType | None) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
         gateway.stop()
 

@@ -19,7 +19,9 @@ from gateway.util.fsutil import check_output_path, is_stdio
 CSV_BYTES_PER_SAMPLE = 230
 
 
-def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
+def add_subparser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], parents: list[argparse.ArgumentParser]
+) -> None:
     p = sub.add_parser(
         "simulate",
         parents=parents,
