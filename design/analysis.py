@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -44,6 +45,7 @@ from gateway.sim import (
     simulate,
     table2_draw,
 )
+from gateway.util.arrays import FloatArray
 from gateway.util.fsutil import atomic_write_text
 from gateway.util.metrics import nrmse
 from gateway.util.parallel import Engine, engine
@@ -130,7 +132,7 @@ def predicted_rms(
             z * np.eye(n) - sys_.A,
             np.broadcast_to(sys_.B[:, cols], (len(freqs), n, sys_.B[:, cols].shape[1])),
         )
-        return np.abs(out @ X + sys_.D[-1:, cols]) ** 2  # (k, 1, m)
+        return cast(FloatArray, np.abs(out @ X + sys_.D[-1:, cols]) ** 2)  # (k, 1, m)
 
     # the discrete road input is a per-sample velocity: one-sided PSD G ↔ per-sample G / (2T)
     err_road = np.trapezoid(gains(f, slice(0, 1))[:, 0, 0], f) * road_psd
@@ -185,7 +187,7 @@ def plot_frequency_responses(obs: ObserverFile, ref: ObserverFile | None, path: 
 
 
 def _db(x: np.ndarray) -> np.ndarray:
-    return 20 * np.log10(np.maximum(x, 1e-12))
+    return cast(FloatArray, 20 * np.log10(np.maximum(x, 1e-12)))
 
 
 def vertex_study(
@@ -336,7 +338,7 @@ def draw_study(
 
 def plot_robustness(
     names: list[str],
-    vertex: list[dict],
+    vertex: list[dict[str, Any]],
     draws: np.ndarray,
     path: Path,
     scenario: str = "ISO C, u switching",
@@ -384,7 +386,7 @@ class Effect:
     log_x: bool = False
 
 
-def _sensors(sc: Scenario, **changes) -> Scenario:
+def _sensors(sc: Scenario, **changes: Any) -> Scenario:
     return dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, **changes))
 
 
@@ -474,7 +476,7 @@ def sensitivity(
     points: int = 5,
     duration_s: float = 6.0,
     seed: int = 2026,
-) -> dict:
+) -> dict[str, Any]:
     """Force NRMSE of each observer against each effect's size, one effect at a time.
 
     Returns ``{"base": {...}, "effects": {name: {"label", "unit", "values", "nrmse":
@@ -499,7 +501,7 @@ def sensitivity(
         return cache[key]
 
     sweeps = [(n, v) for n in names for v in EFFECTS[n].values(points)]
-    out: dict = {
+    out: dict[str, Any] = {
         "base": {
             "scenario": "ISO 8608 C, u switching over [0, 1], ideal sensors",
             "duration_s": duration_s,
@@ -528,7 +530,7 @@ def sensitivity(
     return out
 
 
-def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
+def plot_sensitivity(result: dict[str, Any], path: Path, target: float = 0.0234) -> None:
     """One panel per effect (the Table 2 parameters together, one panel per observer)."""
     import matplotlib
 
@@ -545,7 +547,10 @@ def plot_sensitivity(result: dict, path: Path, target: float = 0.0234) -> None:
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows), squeeze=False)
     styles = ["-o", "--s", ":^", "-.v"]
     methods = result.get("observers", {})
-    label = lambda k: f"{k} ({methods[k]})" if methods.get(k) else k  # noqa: E731
+
+    def label(k: str) -> str:
+        return f"{k} ({methods[k]})" if methods.get(k) else k
+
     for ax, n in zip(axes.flat, others, strict=False):
         e = eff[n]
         for (k, ys), st in zip(e["nrmse"].items(), styles, strict=False):
@@ -597,7 +602,7 @@ def analyze(
     workers: int | None = None,
     scheduler: str | None = None,
     connect_timeout_s: float = 10.0,
-) -> dict:
+) -> dict[str, Any]:
     """Write the plots and summary into ``out_dir``; return the summary.
 
     The ``draws`` random plants (:func:`draw_study`, under ``draw_base``'s effects) run on
@@ -612,7 +617,7 @@ def analyze(
     plot_frequency_responses(obs, ref, out_dir / "frequency-response.png")
     vertex = [vertex_study(o, road_psd, noise_rms) for o in observers]
     nrmse_draws = np.zeros((0, len(observers)))
-    draws_info: dict = {"count": draws}
+    draws_info: dict[str, Any] = {"count": draws}
     if draws > 0:
         with engine(
             workers=workers, scheduler=scheduler, connect_timeout_s=connect_timeout_s
@@ -633,7 +638,7 @@ def analyze(
         }
     if draws:
         draws_info |= _draws_summary(names, nrmse_draws, ref is not None)
-    summary: dict = {
+    summary: dict[str, Any] = {
         "observer": {
             "method": obs.method,
             "sha256": obs.sha256,
@@ -653,7 +658,7 @@ def analyze(
     return summary
 
 
-def _vertices_summary(names: list[str], vertex: list[dict]) -> dict:
+def _vertices_summary(names: list[str], vertex: list[dict[str, Any]]) -> dict[str, Any]:
     """Each observer's figures over the Table 2 vertices."""
     out = {}
     for name, v in zip(names, vertex, strict=True):
@@ -668,10 +673,12 @@ def _vertices_summary(names: list[str], vertex: list[dict]) -> dict:
     return out
 
 
-def _draws_summary(names: list[str], nrmse_draws: np.ndarray, with_reference: bool) -> dict:
+def _draws_summary(
+    names: list[str], nrmse_draws: np.ndarray, with_reference: bool
+) -> dict[str, Any]:
     """Each observer's NRMSE quantiles over the random draws; with a reference, how often
     the observer does at least as well."""
-    out: dict = {}
+    out: dict[str, Any] = {}
     for j, name in enumerate(names):
         col = nrmse_draws[:, j]
         out[name] = {
@@ -693,7 +700,7 @@ def _sensitivity_study(
     effects: list[str] | None,
     points: int,
     duration_s: float,
-) -> dict:
+) -> dict[str, Any]:
     """The one-at-a-time sensitivity study, written to ``sensitivity.json`` and plotted;
     its ranges for the summary."""
     sens = sensitivity(
@@ -715,7 +722,7 @@ def _sensitivity_study(
     }
 
 
-def format_summary(s: dict) -> str:
+def format_summary(s: dict[str, Any]) -> str:
     lines = [
         f"observer {s['observer']['method']} at {s['observer']['sample_rate_hz']:g} Hz "
         f"({s['observer']['sha256'][:12]})"

@@ -27,11 +27,13 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import scipy.linalg
 
 from gateway.observer import ObserverFile, error_dynamics
+from gateway.util.arrays import FloatArray
 
 THETA_GRID = 21
 
@@ -76,7 +78,7 @@ def _scaling(matrices: dict[str, np.ndarray], u_max: float) -> np.ndarray:
         X += scipy.linalg.solve_discrete_lyapunov(A1.T, np.eye(n))
     X = 0.5 * (X + X.T)
     w, V = np.linalg.eigh(X)
-    return V @ np.diag(w**-0.5)
+    return cast(FloatArray, V @ np.diag(w**-0.5))
 
 
 def _check(matrices: dict[str, np.ndarray], p: float, u_max: float, P: np.ndarray) -> float:

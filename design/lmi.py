@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, cast, overload
 
 import cvxpy as cp
 import numpy as np
@@ -41,9 +43,14 @@ import scipy.linalg
 
 from gateway.errors import DesignError
 from gateway.model import EstimationModel, QuarterCar
+from gateway.util.arrays import FloatArray
 
 MARGIN = 1e-6  # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
+
+#: a block of an LMI: a numpy array, or a cvxpy variable or expression (or a float: a
+#: scalar variable's value); cvxpy's operators are not annotated
+_Matrix = Any
 
 
 @dataclass
@@ -155,14 +162,14 @@ class DiscretePlant:
 
     @property
     def n(self) -> int:
-        return self.Ad.shape[0]
+        return cast(int, self.Ad.shape[0])
 
-    def A_theta(self, theta: float) -> np.ndarray:
-        return self.Ad + theta * self.Bd @ self.Gamma
+    def A_theta(self, theta: float) -> FloatArray:
+        return cast(FloatArray, self.Ad + theta * self.Bd @ self.Gamma)
 
-    def unscale_gain(self, M_scaled: np.ndarray) -> np.ndarray:
+    def unscale_gain(self, M_scaled: np.ndarray) -> FloatArray:
         """M in physical units: x̂ correction (state units) per m/s² of innovation."""
-        return self.S @ M_scaled @ np.linalg.inv(self.N)
+        return cast(FloatArray, self.S @ M_scaled @ np.linalg.inv(self.N))
 
     def scale_gain(self, M: np.ndarray) -> np.ndarray:
         return np.linalg.solve(self.S, M @ self.N)
@@ -188,27 +195,40 @@ def kalman_filter(
     return M, _sym(Sigma), _sym(Pp)
 
 
-def _sym(X):
+@overload
+def _sym(X: np.ndarray) -> FloatArray: ...
+
+
+@overload
+def _sym(X: cp.Expression) -> cp.Expression: ...
+
+
+def _sym(X: Any) -> Any:
     """Symmetric part (of a numpy array or a cvxpy expression)."""
     return (X + X.T) / 2
 
 
-def _h2_blocks(P, PA, PB, H, Z):
+def _h2_blocks(
+    P: _Matrix, PA: _Matrix, PB: _Matrix, H: np.ndarray, Z: _Matrix
+) -> tuple[cp.Expression, cp.Expression]:
     n = P.shape[0]
     lyap = cp.bmat([[P, PA, np.zeros((n, 1))], [PA.T, P, H.T], [np.zeros((1, n)), H, np.eye(1)]])
     return lyap, cp.bmat([[Z, PB.T], [PB, P]])
 
 
-def _hinf_block(P, PA, PB, H, g):
+def _hinf_block(P: _Matrix, PA: _Matrix, PB: _Matrix, H: np.ndarray, g: _Matrix) -> cp.Expression:
     n, m = P.shape[0], PB.shape[1]
     zn, zm = np.zeros((n, 1)), np.zeros((m, 1))
-    return cp.bmat(
-        [
-            [P, PA, PB, zn],
-            [PA.T, P, np.zeros((n, m)), H.T],
-            [PB.T, np.zeros((m, n)), g * np.eye(m), zm],
-            [zn.T, H, zm.T, g * np.eye(1)],
-        ]
+    return cast(
+        cp.Expression,
+        cp.bmat(
+            [
+                [P, PA, PB, zn],
+                [PA.T, P, np.zeros((n, m)), H.T],
+                [PB.T, np.zeros((m, n)), g * np.eye(m), zm],
+                [zn.T, H, zm.T, g * np.eye(1)],
+            ]
+        ),
     )
 
 
@@ -295,7 +315,7 @@ def synthesize_filter(
     else:
         raise DesignError(f"unknown objective {objective!r} (expected 'h2' or 'hinf')")
 
-    def constraints(strict):
+    def constraints(strict: _Matrix) -> list[cp.Constraint]:
         return _filter_constraints(plant, P, Y, PB, Z, g, u_max=u_max, radius=radius, strict=strict)
 
     what = f"{objective} synthesis"
@@ -304,7 +324,18 @@ def synthesize_filter(
     return _filter_design(plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status)
 
 
-def _filter_constraints(plant, P, Y, PB, Z, g, *, u_max, radius, strict):
+def _filter_constraints(
+    plant: DiscretePlant,
+    P: cp.Variable,
+    Y: cp.Variable,
+    PB: cp.Expression,
+    Z: cp.Variable | None,
+    g: cp.Variable | None,
+    *,
+    u_max: float,
+    radius: float,
+    strict: _Matrix,
+) -> list[cp.Constraint]:
     """The filter's LMIs at both θ vertices, each ``≥ strict·I``: the pole region, and the
     H2 blocks (``Z`` given) or the H∞ block (``g``)."""
     n, m = plant.n, PB.shape[1]
@@ -325,11 +356,17 @@ def _filter_constraints(plant, P, Y, PB, Z, g, *, u_max, radius, strict):
     return cons
 
 
-def _back_off(P, target, constraints, backoff: float, what: str) -> str:
+def _back_off(
+    P: cp.Variable,
+    target: cp.Expression,
+    constraints: Callable[[_Matrix], list[cp.Constraint]],
+    backoff: float,
+    what: str,
+) -> str:
     """The second stage: the most strictly feasible point whose objective is within
     ``backoff`` of the optimum just found; the solver's status."""
     n = P.shape[0]
-    optimum = float(target.value)
+    optimum = float(target.value)  # type: ignore[arg-type]  # solved: _solve saw a value
     P_cap = 1e3 * float(np.linalg.eigvalsh(_sym(_value(P, what, "P"))).max())
     s = cp.Variable()
     # an inaccurate first stage can report an optimum slightly below the attainable one:
@@ -353,7 +390,16 @@ def _back_off(P, target, constraints, backoff: float, what: str) -> str:
 
 
 def _filter_design(
-    plant: DiscretePlant, P, Y, Z, g, *, u_max: float, radius: float, what: str, status: str
+    plant: DiscretePlant,
+    P: cp.Variable,
+    Y: cp.Variable,
+    Z: cp.Variable | None,
+    g: cp.Variable | None,
+    *,
+    u_max: float,
+    radius: float,
+    what: str,
+    status: str,
 ) -> FilterDesign:
     """The solved gain, verified, in physical units."""
     Pv, Yv = _sym(_value(P, what, "P")), _value(Y, what, "Y")
@@ -363,7 +409,7 @@ def _filter_design(
         h2, gamma = math.sqrt(max(float(np.trace(Zv)), 0.0)), None
         ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, h2_Z=Zv)
     else:
-        h2, gamma = None, float(_value(g, what, "γ"))
+        h2, gamma = None, float(_value(g, what, "γ"))  # type: ignore[arg-type]  # g is given without Z
         ver = verify_filter(plant, M_scaled, Pv, u_max=u_max, radius=radius, gamma=gamma)
     ver.raise_if_failed(what)
     rho = max(spectral_radius(plant.closed_loop(M_scaled, th)[0]) for th in (0.0, u_max))
@@ -386,7 +432,7 @@ def innovation_covariance(plant: DiscretePlant, M: np.ndarray) -> np.ndarray:
     A1 = plant.Ad @ (np.eye(plant.n) - Ms @ plant.C)
     Q = plant.Ew @ plant.Ew.T + plant.Ad @ Ms @ Ms.T @ plant.Ad.T
     prior = scipy.linalg.solve_discrete_lyapunov(A1, _sym(Q))
-    return _sym(plant.N @ (plant.C @ prior @ plant.C.T + np.eye(2)) @ plant.N)
+    return cast(FloatArray, _sym(plant.N @ (plant.C @ prior @ plant.C.T + np.eye(2)) @ plant.N))
 
 
 def spectral_radius(A: np.ndarray) -> float:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from gateway.errors import DesignError, ParameterError
 from gateway.model import (
@@ -139,14 +139,15 @@ class DesignSpec:
     @property
     def road_velocity_psd(self) -> float:
         """One-sided PSD of the road velocity, (m/s)²/Hz: (2π n0)²·Gd(n0)·V·scale²."""
-        return (
+        return cast(
+            float,
             (2 * math.pi * ISO8608_N0) ** 2
             * ISO8608_GD0[self.road_class]
             * self.speed_mps
-            * self.road_scale**2
+            * self.road_scale**2,
         )
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["noise_rms_mps2"] = list(self.noise_rms_mps2)
         d["parameters"] = self.parameters.as_dict()

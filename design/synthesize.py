@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -234,7 +235,7 @@ def _design_one(spec: DesignSpec) -> DesignResult:
 
 def _discrete(
     spec: DesignSpec, report: list[str]
-) -> tuple[dict, dict, lmi.Verification, tuple[str, ...]]:
+) -> tuple[dict[str, Any], dict[str, Any], lmi.Verification, tuple[str, ...]]:
     """h2, hinf, kalman: the discrete-time gain on the estimation model, certified; its
     runtime matrices, certificate, verification and state names."""
     est = spec.estimation_model()
@@ -317,7 +318,7 @@ def _certified_gamma(
 
 def _continuous(
     spec: DesignSpec, model: QuarterCar, report: list[str]
-) -> tuple[dict, dict, lmi.Verification | None]:
+) -> tuple[dict[str, Any], dict[str, Any], lmi.Verification | None]:
     """paper, published: a continuous-time gain L, run through the exact discretization;
     the runtime matrices, the certificate and the verification (published: none)."""
     verification = None
