@@ -18,6 +18,7 @@ import os
 import signal
 import sys
 from collections.abc import Sequence
+from typing import TextIO, cast
 
 from gateway import __version__
 from gateway.errors import DamperGatewayError, ExitStatus
@@ -104,7 +105,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def under_journald(stream=None) -> bool:
+def under_journald(stream: TextIO | None = None) -> bool:
     """True when ``stream`` (standard error) is the journal stream ``JOURNAL_STREAM`` names.
 
     systemd.exec(5): ``JOURNAL_STREAM=DEVICE:INODE`` of the journal-connected output;
@@ -130,7 +131,7 @@ class JournalFormatter(logging.Formatter):
 def log_level(args: argparse.Namespace) -> int:
     """The threshold from ``--log-level``, ``-v``/``-q`` and ``--debug`` (in that order)."""
     if getattr(args, "log_level", None):
-        return getattr(logging, args.log_level.upper())
+        return cast(int, getattr(logging, args.log_level.upper()))
     if getattr(args, "debug", False):
         return logging.DEBUG
     shift = (getattr(args, "verbose", None) or 0) - (getattr(args, "quiet", None) or 0)

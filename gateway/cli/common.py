@@ -8,6 +8,12 @@ import math
 import os
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the subcommands import what they use when they run
+    from gateway.config import Config
+    from gateway.observer import ObserverFile
+    from gateway.sim import Scenario
 
 #: the signals that stop ``run`` and ``emulate`` cleanly, a hang-up (terminal or ssh session
 #: gone) as SIGTERM: no reload (the recording's writer process ignores all three)
@@ -25,7 +31,7 @@ def finite(text: str) -> float:
     return value
 
 
-def load_scenario_checked(name: str | Path):
+def load_scenario_checked(name: str | Path) -> Scenario:
     """:func:`gateway.sim.scenario_file.load_scenario`, a file first read through ``read_toml``.
 
     Binary, non-UTF-8, huge or deeply nested files are then one clean ``ConfigError``.
@@ -46,7 +52,7 @@ SIM_BYTES_PER_SAMPLE = 1500
 
 
 def check_scenario_size(
-    sc, *, output_bytes_per_sample: int = 0, output: str | Path | None = None
+    sc: Scenario, *, output_bytes_per_sample: int = 0, output: str | Path | None = None
 ) -> None:
     """Refuse, before any work, a scenario whose samples cannot fit in memory (or on disk)."""
     import shutil
@@ -84,7 +90,7 @@ def check_scenario_size(
             )
 
 
-def load_observer(path: str | Path | None):
+def load_observer(path: str | Path | None) -> ObserverFile:
     """:meth:`ObserverFile.read <gateway.observer.file.ObserverFile.read>`: the observer file
     read and checked once, any value fault in it reported as its error."""
     from gateway.observer import ObserverFile
@@ -92,7 +98,7 @@ def load_observer(path: str | Path | None):
     return ObserverFile.read(path)
 
 
-def check_config_inputs(config) -> None:
+def check_config_inputs(config: Config) -> None:
     """The files a configuration names (DBC, observer), checked before a library reads them."""
     from gateway.errors import ConfigError
     from gateway.util.fsutil import check_input_file
