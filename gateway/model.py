@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -314,6 +314,36 @@ class SensorDynamics:
 OFFSET_NAMES = ("sprung_accel_offset_mps2", "unsprung_accel_offset_mps2")
 
 
+_Six = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _grow(
+    A: np.ndarray,
+    B: np.ndarray,
+    C: np.ndarray,
+    E: np.ndarray,
+    Gamma: np.ndarray,
+    H: np.ndarray,
+    k: int,
+) -> _Six:
+    """The model's matrices with ``k`` more states, zero in every new row and column."""
+    n = A.shape[0]
+    A2 = np.zeros((n + k, n + k))
+    A2[:n, :n] = A
+
+    def wider(m: np.ndarray) -> np.ndarray:
+        return np.hstack([m, np.zeros((m.shape[0], k))])
+
+    return (
+        A2,
+        np.vstack([B, np.zeros((k, B.shape[1]))]),
+        wider(C),
+        np.vstack([E, np.zeros((k, E.shape[1]))]),
+        wider(Gamma),
+        wider(H),
+    )
+
+
 def estimation_model(
     model: QuarterCar,
     body_force_bandwidth: float | None = None,
@@ -341,30 +371,8 @@ def estimation_model(
     names: tuple[str, ...] = STATE_NAMES
     inputs: tuple[str, ...] = ("road_velocity", "er_force_rate_error")
 
-    def grow(
-        A: np.ndarray,
-        B: np.ndarray,
-        C: np.ndarray,
-        E: np.ndarray,
-        Gamma: np.ndarray,
-        H: np.ndarray,
-        k: int,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        n = A.shape[0]
-        A2 = np.zeros((n + k, n + k))
-        A2[:n, :n] = A
-        z: Callable[[np.ndarray], np.ndarray] = lambda m: np.hstack([m, np.zeros((m.shape[0], k))])  # noqa: E731
-        return (
-            A2,
-            np.vstack([B, np.zeros((k, B.shape[1]))]),
-            z(C),
-            np.vstack([E, np.zeros((k, E.shape[1]))]),
-            z(Gamma),
-            z(H),
-        )
-
     if body_force_bandwidth is not None:
-        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 1)
+        A, B, C, E, Gamma, H = _grow(A, B, C, E, Gamma, H, 1)
         A[1, 5] = 1.0 / model.params.ms
         A[5, 5] = -body_force_bandwidth
         C[0, 5] = 1.0 / model.params.ms
@@ -376,7 +384,7 @@ def estimation_model(
         k = Af.shape[0]
         n = A.shape[0]
         Cx = C.copy()  # the true accelerations
-        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, 2 * k)
+        A, B, C, E, Gamma, H = _grow(A, B, C, E, Gamma, H, 2 * k)
         C = np.zeros((NOUTPUTS, n + 2 * k))
         for i in range(NOUTPUTS):
             s = slice(n + i * k, n + (i + 1) * k)
@@ -390,7 +398,7 @@ def estimation_model(
         )
     if offsets:
         n = A.shape[0]
-        A, B, C, E, Gamma, H = grow(A, B, C, E, Gamma, H, NOUTPUTS)
+        A, B, C, E, Gamma, H = _grow(A, B, C, E, Gamma, H, NOUTPUTS)
         C[:, n:] = np.eye(NOUTPUTS)
         E = np.hstack([E, np.zeros((E.shape[0], NOUTPUTS))])
         E[n:, -NOUTPUTS:] = np.eye(NOUTPUTS)
