@@ -3,21 +3,35 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= out
-STAMP  := $(VENV)/.installed
+# Two sets in the one venv, a stamp each: the demo's (the runtime and its figures: 386 MB;
+# the compiled kernel, numba and llvmlite, would add 210 MB and save little: the demo's time
+# is the plant's) and everything the checks and the tests use (every extra, the test and lint
+# tools). `make demo` then `make test` adds to the demo's venv; `make test` then `make demo`
+# installs nothing more.
+DEMO_EXTRAS := plot
+TEST_EXTRAS := design,plot,fast,live,fleet,parquet,test,dev
+DEMO_STAMP  := $(VENV)/.installed-demo
+STAMP       := $(VENV)/.installed-test
 
 .PHONY: demo lint test check bench bench-vcan analyze observer clean system-deps install-service install-units
 
-$(STAMP): pyproject.toml
+$(VENV)/bin/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[design,plot,test]'
+
+$(DEMO_STAMP): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/python -m pip install --quiet -e '.[$(DEMO_EXTRAS)]'
+	touch $@
+
+$(STAMP): pyproject.toml | $(VENV)/bin/python
+	$(BIN)/python -m pip install --quiet -e '.[$(TEST_EXTRAS)]'
 	touch $@
 
 # The shipped default observer (gateway/data/observer.json: `make observer` re-designs it),
 # the plant emulator and the gateway together in lockstep on python-can's virtual bus over an
 # ISO 8608 class C road and the paper's sinusoidal bumps, then the whole vehicle: four
 # corners on one correlated road (a line each, a 2×2 figure).
-demo: $(STAMP)
+demo: $(DEMO_STAMP)
 	@mkdir -p $(OUT)
 	$(BIN)/damper-gateway demo iso-c sine vehicle-iso-c --out $(OUT)
 
@@ -50,7 +64,7 @@ bench-vcan: $(STAMP) system-deps
 # The project's checks, configured in pyproject.toml: ruff's rules over the code, the
 # benchmarks and the tests, ruff's format over the package, mypy over the package.
 lint: $(STAMP)
-	$(BIN)/ruff check gateway design bench tests
+	$(BIN)/ruff check gateway design bench tests examples
 	$(BIN)/ruff format --check gateway design
 	$(BIN)/mypy gateway design
 
@@ -66,7 +80,7 @@ test: $(STAMP) lint system-deps
 # bench and the benchmark scripts (markers slow, vcan, bench in pyproject.toml), stopping at
 # the first failure.
 check: $(STAMP)
-	$(BIN)/ruff check gateway design bench tests
+	$(BIN)/ruff check gateway design bench tests examples
 	$(BIN)/python -m pytest -q -x -n $(PYTEST_WORKERS) --dist loadgroup -m "not slow and not vcan and not bench"
 
 bench: $(STAMP)
