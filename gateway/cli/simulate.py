@@ -10,7 +10,6 @@ from typing import Any
 from gateway.cli import check_scenario_size, finite, load_scenario_checked
 from gateway.config import CORNERS
 from gateway.errors import ConfigError
-from gateway.model import STATE_NAMES
 from gateway.offline import ACCEL_RANGE_MPS2, TRUTH_COLUMN, write_csv
 from gateway.sim import Iso8608Road, Scenario, SineRoad, load_scenario, shipped_scenarios, simulate
 from gateway.util.fsutil import check_output_path, is_stdio
@@ -124,21 +123,7 @@ def run(args: argparse.Namespace) -> int:
         output=None if is_stdio(args.output) else args.output,
     )
     sim = simulate(sc)
-    cols: dict[str, Any] = {
-        "time_s": sim.time_s,
-        "sprung_accel_mps2": sim.accel[:, 0],
-        "unsprung_accel_mps2": sim.accel[:, 1],
-        "duty_cycle": sim.duty_cycle,
-        TRUTH_COLUMN: sim.force_n,
-        "road_m": sim.road_m,
-        "true_sprung_accel_mps2": sim.accel_true[:, 0],
-        "true_unsprung_accel_mps2": sim.accel_true[:, 1],
-        "applied_duty_cycle": sim.duty_applied,
-    }
-    cols.update({f"true_{name}": sim.states[:, i] for i, name in enumerate(STATE_NAMES)})
-    if sim.hysteresis_w is not None:
-        cols["true_hysteresis_w"] = sim.hysteresis_w
-    write_csv(args.output, cols)
+    write_csv(args.output, sim.columns())
     _warn_out_of_range(sim.accel)
     effects = ", ".join(e if e != "plant" else sc.plant for e in sc.effects()) or "none"
     print(

@@ -7,12 +7,14 @@ by chunk (``estimate`` of a CSV of any length in bounded memory) with the same r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from gateway.errors import DataError
 from gateway.observer import Observer, ObserverFile
 from gateway.offline.csvread import Samples
+from gateway.util.tables import dataframe
 
 #: A sample period may stray this far (fraction of T) from a whole number of periods.
 JITTER = 0.25
@@ -25,6 +27,8 @@ MAX_GAP_S = 60.0
 
 @dataclass
 class Estimate:
+    """The observer's estimate over recorded samples: a row per sample."""
+
     time_s: np.ndarray
     force_n: np.ndarray
     states: np.ndarray
@@ -39,6 +43,10 @@ class Estimate:
         """The output table of ``damper-gateway estimate``, column by column."""
         table = self.table()
         return {name: table[:, j] for j, name in enumerate(self.names())}
+
+    def to_dataframe(self) -> Any:
+        """:meth:`columns` as a :class:`pandas.DataFrame` (needs pandas)."""
+        return dataframe(self.columns())
 
     def table(self) -> np.ndarray:
         """The output table as one (n, 3 + nstates) block, columns as :meth:`names`: time,

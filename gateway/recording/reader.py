@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import can
+import numpy as np
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -31,6 +32,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.errors import DamperGatewayError, ObserverFileError, RecordingError
 from gateway.observer import ObserverFile
 from gateway.util.progress import progress
+from gateway.util.tables import dataframe
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)
 RECORD_SIZE_LIMIT = 64 * 2**20
@@ -525,6 +527,44 @@ class Recording:
         if not self.frames:
             return 0.0
         return self.frames[-1].t - self.frames[0].t
+
+    def estimate_columns(self, corner: str) -> dict[str, np.ndarray]:
+        """One corner's estimates, column by column: ``time_s`` (the log time), ``force_n``,
+        ``status``, ``status_code``, ``latency_us``, ``samples``, the two innovations, then
+        the observer's states by name. RecordingError naming the corners if it has none."""
+        records = self.estimates.get(corner)
+        if not records:
+            have = ", ".join(sorted(self.estimates)) or "none"
+            raise RecordingError(f"no estimates of corner {corner!r} recorded (corners: {have})")
+        cols: dict[str, np.ndarray] = {"time_s": np.asarray(self.estimate_times[corner])}
+        for key in ("force_n", "status", "status_code", "latency_us", "samples"):
+            cols[key] = np.asarray([r.get(key) for r in records])
+        innovation = np.asarray([r["innovation_mps2"] for r in records], dtype=float)
+        cols["innovation_sprung_mps2"] = innovation[:, 0]
+        cols["innovation_unsprung_mps2"] = innovation[:, 1]
+        for name in records[0]["states"]:
+            cols[name] = np.asarray([r["states"].get(name, math.nan) for r in records], float)
+        return cols
+
+    def to_dataframe(self, corner: str | None = None) -> Any:
+        """The estimates as a :class:`pandas.DataFrame` (needs pandas), columns as
+        :meth:`estimate_columns`: one corner's, or every corner's after one another with a
+        ``corner`` column first."""
+        if corner is not None:
+            return dataframe(self.estimate_columns(corner))
+        if not self.estimates:
+            raise RecordingError(f"{', '.join(map(str, self.files))}: no estimates recorded")
+        parts = [self.estimate_columns(c) for c in self.estimates]
+        names = {c: len(self.estimates[c]) for c in self.estimates}
+        cols: dict[str, np.ndarray] = {"corner": np.repeat(list(names), list(names.values()))}
+        for key in parts[0]:
+            cols[key] = np.concatenate(
+                [
+                    p.get(key, np.full(n, math.nan))
+                    for p, n in zip(parts, names.values(), strict=True)
+                ]
+            )
+        return dataframe(cols)
 
     def events(self) -> Iterator[Event]:
         """Every event in file order (the runs' restarts between them); for one built by

@@ -28,13 +28,15 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.signal
 
-from gateway.model import QuarterCar
+from gateway.model import STATE_NAMES, QuarterCar
 from gateway.sim.effects import DamperModel, SensorEffects
 from gateway.sim.scenario import Scenario
+from gateway.util.tables import dataframe
 
 
 class PlantStepper:
@@ -363,6 +365,31 @@ class Simulation:
     force_n: np.ndarray  #: (n,) the real damper force Fd
     duty_applied: np.ndarray | None = None  #: (n,) u at the damper (actuator delay)
     hysteresis_w: np.ndarray | None = None  #: (n,) Bouc–Wen state w, if any
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The columns ``damper-gateway simulate`` writes, in order: the sensor input
+        ``estimate`` reads (time, the two measured accelerations, u), then the truth."""
+        cols = {
+            "time_s": self.time_s,
+            "sprung_accel_mps2": self.accel[:, 0],
+            "unsprung_accel_mps2": self.accel[:, 1],
+            "duty_cycle": self.duty_cycle,
+            "true_damper_force_n": self.force_n,
+            "road_m": self.road_m,
+            "true_sprung_accel_mps2": self.accel_true[:, 0],
+            "true_unsprung_accel_mps2": self.accel_true[:, 1],
+            "applied_duty_cycle": (
+                self.duty_cycle if self.duty_applied is None else self.duty_applied
+            ),
+        }
+        cols.update({f"true_{name}": self.states[:, i] for i, name in enumerate(STATE_NAMES)})
+        if self.hysteresis_w is not None:
+            cols["true_hysteresis_w"] = self.hysteresis_w
+        return cols
+
+    def to_dataframe(self) -> Any:
+        """:meth:`columns` as a :class:`pandas.DataFrame` (needs pandas)."""
+        return dataframe(self.columns())
 
 
 def simulate(scenario: Scenario) -> Simulation:
