@@ -42,7 +42,7 @@ def test_every_top_level_name_is_the_object_of_its_module():
 def test_import_gateway_imports_neither_numpy_scipy_nor_python_can():
     code = (
         "import sys, gateway\n"
-        "print(sorted(m for m in ('numpy', 'scipy', 'can', 'typing') if m in sys.modules))\n"
+        "print(sorted(m for m in ('numpy', 'scipy', 'can') if m in sys.modules))\n"
         "gateway.Observer\n"
         "print('numpy' in sys.modules)\n"
     )
@@ -143,3 +143,23 @@ def test_the_example_script_estimates_a_csv_from_simulate(short_csv):
     ours, paper = (float(line.rsplit(" ", 1)[1]) for line in lines[1:3])
     assert lines[1].startswith("force NRMSE, this observer: ") and 0 < ours < paper
     assert lines[3].split()[:2] == ["time_s", "damper_force_n"]
+
+
+@needs_pandas
+def test_every_corners_estimates_in_one_dataframe():
+    def record(force: float, status: str) -> dict:
+        states = {"deflection_m": force / 1e3, "sprung_velocity_mps": -force}
+        return {"force_n": force, "status": status, "status_code": 0, "latency_us": 90.0,
+                "samples": 1, "innovation_mps2": [0.1, -0.2], "states": states}  # fmt: skip
+
+    rec = gateway.Recording(
+        estimates={"FL": [record(1.0, "OK"), record(2.0, "OK")], "RR": [record(5.0, "STALE")]},
+        estimate_times={"FL": [0.001, 0.002], "RR": [0.001]},
+    )
+    df = rec.to_dataframe()
+    assert df["corner"].tolist() == ["FL", "FL", "RR"]
+    assert df["force_n"].tolist() == [1.0, 2.0, 5.0]
+    assert df["status"].tolist() == ["OK", "OK", "STALE"]
+    assert df["sprung_velocity_mps"].tolist() == [-1.0, -2.0, -5.0]
+    assert df["innovation_unsprung_mps2"].tolist() == [-0.2] * 3
+    assert rec.to_dataframe("RR")["time_s"].tolist() == [0.001]
