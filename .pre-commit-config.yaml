@@ -9,7 +9,7 @@ repos:
         entry: .venv/bin/ruff check --force-exclude
         language: system
         types_or: [python, pyi]
-        files: ^(gateway|design|bench|tests|docs)/
+        files: ^(gateway|design|bench|tests|docs|examples)/
       - id: ruff-format
         name: ruff format
         entry: .venv/bin/ruff format --force-exclude
