@@ -44,6 +44,10 @@ from gateway.model import EstimationModel, QuarterCar
 
 MARGIN = 1e-6  # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
+#: What the check on the unscaled plant accepts: the smallest eigenvalue of each matrix with
+#: its diagonal made 1 (a congruence of the scaled one, so definite exactly when it is),
+#: far above the rounding of forming it (≈ 1e-13 here)
+UNSCALED_MARGIN = 1e-10
 
 
 @dataclass
@@ -100,6 +104,9 @@ class DiscretePlant:
     dt: float
     force_scale: float  # N: the performance output z = H e / force_scale
     input_names: tuple[str, ...]  # the disturbance channels of B_w, each of unit rms
+    #: the same plant unscaled (states in m, m/s, N; measurements in m/s²; force in N):
+    #: Ad, Bd, Ew, C, Gamma, H, as the estimation model gives them
+    physical: tuple[np.ndarray, ...] = ()
 
     @classmethod
     def build(
@@ -151,6 +158,7 @@ class DiscretePlant:
             dt,
             force_scale,
             tuple(names),
+            (Ad, Bd, Ew, est.C, est.Gamma, est.H),
         )
 
     @property
@@ -222,6 +230,8 @@ class FilterDesign:
     spectral_radius: float  # max over θ vertices of |λ(A_cl)|
     verification: Verification
     solver_status: str
+    P: np.ndarray | None = None  #: the Lyapunov matrix, scaled coordinates
+    Z: np.ndarray | None = None  #: H2: the cost matrix, scaled coordinates
 
 
 #: Clarabel settings tried in turn until one returns a solution (each one is verified).
@@ -375,6 +385,8 @@ def _filter_design(
         rho,
         ver,
         status,
+        Pv,
+        None if Z is None else Zv,
     )
 
 
@@ -454,6 +466,88 @@ def verify_filter(
                 f"H∞ norm on a frequency grid {tag} (≤ γ)", peak, gamma, peak <= gamma * (1 + 1e-6)
             )
     return ver
+
+
+def _jacobi_min_eig(X: np.ndarray) -> float:
+    """Smallest eigenvalue of ``D X D``, ``D = diag(X)^(-1/2)``: a congruence (so of the
+    same sign as X's), in which a matrix of mixed units has a unit diagonal."""
+    X = _sym(X)
+    d = np.diag(X)
+    if np.any(d <= 0):
+        return float(d.min())
+    w = 1.0 / np.sqrt(d)
+    return _min_eig(X * np.outer(w, w))
+
+
+def verify_physical(
+    plant: DiscretePlant,
+    M: np.ndarray,
+    P_scaled: np.ndarray | None,
+    *,
+    u_max: float,
+    radius: float,
+    h2_Z: np.ndarray | None = None,
+    gamma: float | None = None,
+) -> Verification:
+    """The certificate checked again on the unscaled plant: the solution transformed back
+    (``P = fs²·S⁻ᵀ P̃ S⁻¹``, Z in N², for H2; ``fs·S⁻ᵀ P̃ S⁻¹`` and γ in N for H∞) and every
+    LMI rebuilt from the physical Ad, Bd, C, Γ, H and the physical gain ``M``; each matrix
+    definite with margin after its Jacobi scaling (its diagonal made 1), the closed-loop
+    spectral radius of ``(I − M C)(Ad + θ Bd Γ)``, and (``gamma``, N per unit rms input)
+    the H∞ norm of that system on a frequency grid (no ``P_scaled``: these two only)."""
+    Ad, Bd, Ew, C, G, H = plant.physical
+    n = Ad.shape[0]
+    Si = np.linalg.inv(plant.S)
+    fs = plant.force_scale
+    P0 = None if P_scaled is None else Si.T @ P_scaled @ Si
+    ver = Verification()
+    if P0 is not None:
+        p = _jacobi_min_eig(P0)
+        ver.add("unscaled: P positive definite", p, UNSCALED_MARGIN, p >= UNSCALED_MARGIN)
+    IMC = np.eye(n) - M @ C
+    Bw = np.hstack([IMC @ Ew, -M @ plant.N])
+    for theta in (0.0, u_max):
+        Acl = IMC @ (Ad + theta * Bd @ G)
+        tag = f"θ={theta:g}"
+        rho = spectral_radius(Acl)
+        ver.add(f"unscaled: spectral radius {tag}", rho, radius, rho < radius)
+        if P0 is not None:
+            _physical_lmis(ver, tag, P0, Acl, Bw, H, fs, radius, h2_Z)
+        if gamma is not None:
+            peak = hinf_norm_grid(Acl, Bw, H, plant.dt)
+            ver.add(
+                f"unscaled: H∞ norm on a frequency grid {tag} (≤ γ, N)",
+                peak,
+                gamma,
+                peak <= gamma * (1 + 1e-6),
+            )
+    return ver
+
+
+def _physical_lmis(
+    ver: Verification,
+    tag: str,
+    P0: np.ndarray,
+    Acl: np.ndarray,
+    Bw: np.ndarray,
+    H: np.ndarray,
+    fs: float,
+    radius: float,
+    h2_Z: np.ndarray | None,
+) -> None:
+    """The pole-region and (``h2_Z``) H2 LMIs of :func:`verify_physical` at one θ."""
+    n = P0.shape[0]
+    e = _jacobi_min_eig(np.block([[radius * P0, P0 @ Acl], [(P0 @ Acl).T, radius * P0]]))
+    ver.add(f"unscaled: pole-region LMI {tag}", e, UNSCALED_MARGIN, e >= UNSCALED_MARGIN)
+    if h2_Z is None:
+        return
+    P = fs**2 * P0
+    PA, PB = P @ Acl, P @ Bw
+    lyap = np.block([[P, PA, np.zeros((n, 1))], [PA.T, P, H.T], [np.zeros((1, n)), H, np.eye(1)]])
+    cost = np.block([[fs**2 * h2_Z, PB.T], [PB, P]])
+    e1, e2 = _jacobi_min_eig(lyap), _jacobi_min_eig(cost)
+    ver.add(f"unscaled: H2 Lyapunov LMI {tag}", e1, UNSCALED_MARGIN, e1 >= UNSCALED_MARGIN)
+    ver.add(f"unscaled: H2 cost LMI {tag}", e2, UNSCALED_MARGIN, e2 >= UNSCALED_MARGIN)
 
 
 def certify_gamma(

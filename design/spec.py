@@ -213,6 +213,12 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     ``switch_ratio``, ``nis_time_s``, ``decide_every``, ``settle_s``,
     ``excitation_min_mps2``) and ``[parameters]``. Every key
     left out keeps its default; ``overrides`` (DesignSpec fields) win over the file."""
+    return spec_and_keys_from_toml(path, **overrides)[0]
+
+
+def spec_and_keys_from_toml(path: str | Path, **overrides: Any) -> tuple[DesignSpec, set[str]]:
+    """:func:`spec_from_toml`, and the top-level keys the file gives (the file is read once:
+    it may be a pipe)."""
     check_input_file(path, DesignError, "design specification", pipe=True)
     data = read_toml(path, DesignError, "design specification")
     unknown = sorted(set(data) - set(_TOML_SCALARS) - set(_TOML_TABLES))
@@ -226,7 +232,7 @@ def spec_from_toml(path: str | Path, **overrides: Any) -> DesignSpec:
     kw |= _toml_adaptation(path, dict(data.get("adaptation", {})))
     kw.update(overrides)
     try:
-        return DesignSpec(**kw)
+        return DesignSpec(**kw), set(data)
     except DesignError as err:
         raise DesignError(f"{path}: {err}") from None
 

@@ -240,8 +240,9 @@ def _discrete(
     est = spec.estimation_model()
     plant = lmi.DiscretePlant.build(est, spec.dt, spec.input_psd(), spec.noise_rms_mps2)
     radius = math.exp(-spec.decay_rate * spec.dt)
-    M, h2, verification = _discrete_gain(spec, plant, radius, report)
+    M, h2, verification, fd = _discrete_gain(spec, plant, radius, report)
     gamma, verification = _certified_gamma(spec, plant, M, verification, report)
+    _verify_unscaled(spec, plant, M, fd, gamma, radius, report)
     mats = filter_to_runtime(est, M, spec.dt)
     mats["S"] = lmi.innovation_covariance(plant, M)
     rho = max(
@@ -279,15 +280,45 @@ def _discrete(
 
 def _discrete_gain(
     spec: DesignSpec, plant: lmi.DiscretePlant, radius: float, report: list[str]
-) -> tuple[np.ndarray, float | None, lmi.Verification | None]:
-    """The gain M, its H2 bound and its verification (kalman: neither; its H∞ certificate
-    is its only one)."""
+) -> tuple[np.ndarray, float | None, lmi.Verification | None, lmi.FilterDesign | None]:
+    """The gain M, its H2 bound, its verification and the design (kalman: none of the
+    last three; its H∞ certificate is its only one)."""
     if spec.method == "kalman":
         M = plant.unscale_gain(lmi.kalman_filter(plant.Ad, plant.Ew, plant.C, np.eye(2))[0])
-        return M, None, None
+        return M, None, None, None
     fd = lmi.synthesize_filter(plant, objective=spec.method, u_max=spec.u_max, radius=radius)
     report.append(f"synthesis: solver status {fd.solver_status}")
-    return fd.M, fd.h2_bound, fd.verification
+    return fd.M, fd.h2_bound, fd.verification, fd
+
+
+def _verify_unscaled(
+    spec: DesignSpec,
+    plant: lmi.DiscretePlant,
+    M: np.ndarray,
+    fd: lmi.FilterDesign | None,
+    gamma: float | None,
+    radius: float,
+    report: list[str],
+) -> None:
+    """The certificate checked again on the unscaled plant (``lmi.verify_physical``): a
+    failure refuses the design; the result goes to the report (not to the file, whose
+    checks are those of the solve's coordinates)."""
+    ver = lmi.verify_physical(
+        plant,
+        M,
+        None if fd is None else fd.P,
+        u_max=spec.u_max,
+        radius=radius if fd is not None else 1.0,
+        h2_Z=None if fd is None else fd.Z,
+        gamma=gamma,
+    )
+    ver.raise_if_failed(f"{spec.method}: verification on the unscaled plant")
+    lmis = [c.value for c in ver.checks if "LMI" in c.name or "positive" in c.name]
+    report.append(
+        f"verified on the unscaled plant (states in m, m/s, N; forces in N): "
+        f"{len(ver.checks)} checks passed"
+        + (f", smallest margin {min(lmis):.3g} (Jacobi-scaled)" if lmis else "")
+    )
 
 
 def _certified_gamma(

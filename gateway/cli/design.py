@@ -10,11 +10,12 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from design.defaults import Derived, VehicleFiles, derive_defaults, read_parameter_files
 from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
 from gateway.errors import DesignError, ParameterError
-from gateway.model import Parameters, SensorDynamics
-from gateway.util.fsutil import check_input_file, check_output_path
+from gateway.model import SensorDynamics
+from gateway.util.fsutil import check_output_path
 
 
 def _epsilon(text: str) -> float | str:
@@ -61,7 +62,14 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     p.add_argument(
         "--epsilon", type=_epsilon, default=None, help="Theorem 1's ε, or 'free' (paper; default 2)"
     )
-    p.add_argument("--parameters", metavar="FILE.toml", help="model parameters (default Table 1)")
+    p.add_argument(
+        "--parameters",
+        metavar="FILE.toml",
+        action="append",
+        help="model parameters (default Table 1); repeatable, later files overriding "
+        "earlier keys (a car file, then a damper file); the noise and model-error "
+        "defaults are derived from them and printed",
+    )
     p.add_argument(
         "--json",
         action="store_true",
@@ -224,11 +232,33 @@ def _add_adaptation_options(p: argparse.ArgumentParser, d: DesignSpec) -> None:
     )
 
 
-def _spec(args: argparse.Namespace) -> DesignSpec:
-    """The DesignSpec of the command line: --spec (or the defaults), then each option given."""
-    from design.spec import spec_from_toml
+#: The options whose defaults are derived from the vehicle (design.defaults), by field.
+_DERIVED_OPTIONS = {
+    "er_force_psd": "er_psd",
+    "body_force_rms": "body_force_rms",
+    "road_scale": "road_scale",
+    "noise_rms_mps2": "noise",
+    "offset_drift": "offset_drift",
+}
 
-    base = spec_from_toml(args.spec) if args.spec else DesignSpec()
+
+def _spec(args: argparse.Namespace) -> tuple[DesignSpec, list[Derived]]:
+    """The DesignSpec of the command line: --spec (or the defaults), then each option
+    given; every option given by neither takes its value derived from the parameters
+    (returned, to be printed)."""
+    from design.spec import spec_and_keys_from_toml
+
+    base, given = spec_and_keys_from_toml(args.spec) if args.spec else (DesignSpec(), set())
+    if args.parameters:  # a device would never end; a pipe is read once
+        files = read_parameter_files(args.parameters)
+    else:
+        files = VehicleFiles(base.parameters)
+    derived = [
+        d
+        for d in derive_defaults(files)
+        if d.name not in given and getattr(args, _DERIVED_OPTIONS[d.name]) is None
+    ]
+    base = replace(base, parameters=files.parameters, **{d.name: d.value for d in derived})
     kw: dict = {}
     for option, name in (
         ("method", "method"),
@@ -251,9 +281,6 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
         if len(args.noise) not in (1, 2):
             raise DesignError("--noise takes one value or two (sprung, unsprung)")
         kw["noise_rms_mps2"] = (args.noise[0], args.noise[-1])
-    if args.parameters:  # a device would never end; a pipe is read once
-        check_input_file(args.parameters, DesignError, "parameters", pipe=True)
-        kw["parameters"] = Parameters.from_toml(args.parameters)
     s = base.sensor
     if (
         args.sensor_cutoff_hz is not None
@@ -275,7 +302,7 @@ def _spec(args: argparse.Namespace) -> DesignSpec:
         kw["asymmetry"] = True
     if args.switch_ratio is not None:
         kw["selection"] = {**base.selection, "switch_ratio": args.switch_ratio}
-    return replace(base, **kw) if kw else base
+    return (replace(base, **kw) if kw else base), derived
 
 
 def run(args: argparse.Namespace) -> int:
@@ -286,9 +313,14 @@ def run(args: argparse.Namespace) -> int:
             f"the design toolchain is not installed ({err.name} missing): "
             "pip install 'damper-gateway[design]'"
         ) from None
-    spec = _spec(args)
+    spec, derived = _spec(args)
     out = Path(args.out or f"observer-{spec.method}-{spec.rate_hz:g}hz.json")
-    check_output_path(out, DesignError, "observer file", inputs=(args.parameters, args.spec))
+    check_output_path(
+        out, DesignError, "observer file", inputs=(*(args.parameters or ()), args.spec)
+    )
+    if not args.json:
+        for d in derived:
+            print(f"default {d}")
     result = design(spec)
     try:
         result.observer.save(out)
@@ -308,6 +340,7 @@ def run(args: argparse.Namespace) -> int:
                     if ver is None
                     else {"passed": ver.passed, "checks": ver.as_dict()},
                     "seconds": result.seconds,
+                    "defaults": {d.name: {"value": d.value, "from": d.origin} for d in derived},
                 }
             )
         )
