@@ -309,9 +309,37 @@ def synthesize_filter(
         return _filter_constraints(plant, P, Y, PB, Z, g, u_max=u_max, radius=radius, strict=strict)
 
     what = f"{objective} synthesis"
-    _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
+    first = _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
+    last = Z if Z is not None else g
+    assert last is not None
+    variables = (P, Y, last)
+    optimum = [_value(v, what, "the optimum").copy() for v in variables]
     status = _back_off(P, target, constraints, backoff, what)
-    return _filter_design(plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status)
+    try:
+        return _filter_design(
+            plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status
+        )
+    except DesignError as err:
+        refused = err
+        # far from the balanced coordinates' P = I (a full-scale plant with a degenerate
+        # damper: P spans 1e5) the back-off's problem is the worse conditioned one; the
+        # optimum itself, verified the same way, may stand
+        for v, value in zip(variables, optimum, strict=True):
+            v.value = value
+        try:
+            return _filter_design(
+                plant,
+                P,
+                Y,
+                Z,
+                g,
+                u_max=u_max,
+                radius=radius,
+                what=what,
+                status=f"{first} (the optimum; the back-off's point failed its verification)",
+            )
+        except DesignError:
+            raise refused from None
 
 
 def _filter_constraints(plant, P, Y, PB, Z, g, *, u_max, radius, strict):

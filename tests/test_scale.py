@@ -90,3 +90,13 @@ def test_every_vehicle_of_the_grid_synthesizes_and_verifies_with_its_defaults(na
     assert result.observer.certificate["gamma"] is not None  # the H∞ certificate too
     assert any("verified on the unscaled plant" in line for line in result.report)
     assert result.seconds < 30  # 8 s on an idle machine; the goal (10 s) is in bench/
+
+
+@pytest.mark.slow
+def test_a_degenerate_damper_at_full_scale_keeps_its_verified_optimum():
+    """k0 → 0 and k1 at a bound, as a fit of the paper's model to a real damper leaves
+    them, with full-scale noise: the back-off's point fails its check, the optimum stands."""
+    p = Parameters(300.0, 40.0, 20000.0, 200000.0, 1e-3, 1500.0, 0.1, 30.0, 1500.0, 0.02)
+    result = design(DesignSpec(parameters=p, body_force_rms=300.0, er_force_psd=1e5))
+    assert result.verification is not None and result.verification.passed
+    assert any("verified on the unscaled plant" in line for line in result.report)

@@ -20,6 +20,10 @@ min F) after 0.5 s) of
   offset and body-force estimates (``ms z̈s = −ks x1 − Fd + d`` in this model);
 * ``model only``: the paper's damper model driven by the *true* kinematics and duty cycle
   (``k0 x1 + c0 ẋ1 + Fer``, ``τ Ḟer + Fer = fc u tanh(k1 x1 + c1 ẋ1)``, exact per sample).
+
+Exit status 1 when a full-scale vehicle's derived design is worse than the kinematic
+estimate on any plant. The bench keeps its defaults (those of the shipped observer, which
+trusts the bench's model: a damper unlike it costs there, pass ``--er-psd`` to trade).
 """
 
 from __future__ import annotations
@@ -141,10 +145,13 @@ def evaluate(spec: DesignSpec, sims: dict[str, Simulation]) -> dict[str, Any]:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("vehicles", nargs="*", choices=[[], *VEHICLES], default=list(VEHICLES))
+    ap.add_argument("vehicles", nargs="*", metavar="VEHICLE", help=", ".join(VEHICLES))
     ap.add_argument("--before", action="store_true", help="also the bench's fixed defaults")
     ap.add_argument("--duration", type=float, default=10.0, metavar="S")
     args = ap.parse_args()
+    unknown = sorted(set(args.vehicles) - set(VEHICLES))
+    if unknown:
+        ap.error(f"unknown vehicle {unknown[0]!r} (expected one of {', '.join(VEHICLES)})")
     worse = 0
     print(
         f"{'vehicle':10s} {'defaults':8s} {'design':>8s} {'verified':>8s}  {'plant':9s}"
@@ -166,7 +173,7 @@ def main() -> int:
                 ok = "yes" if r["verified"] else "NO"
                 head = f"{v:10s} {label:8s} {r['seconds']:7.2f}s {ok:>8s}" if i == 0 else " " * 36
                 flag = "  worse than kinematic" if o > k else ""
-                worse += label == "derived" and o > k
+                worse += label == "derived" and v != "bench" and o > k
                 print(f"{head}  {plant:9s} {o:9.4f} {k:9.4f} {m:10.4f}{flag}")
     return 1 if worse else 0
 
