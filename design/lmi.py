@@ -654,6 +654,14 @@ class ContinuousDesign:
 PAPER_SCALE = np.diag([1e-3, 0.1, 1e-4, 0.5, 5.0])
 
 
+def paper_scale(model: QuarterCar) -> np.ndarray:
+    """:data:`PAPER_SCALE` for this model's size: the motions by the length scale
+    ``(ms / 2.27 kg)^(1/3)``, the ER force by ``fc / 28.07 N`` (the bench's exactly 1)."""
+    p = model.params
+    length = (p.ms / 2.27) ** (1.0 / 3.0)
+    return PAPER_SCALE @ np.diag([length, length, length, length, p.fc / 28.07])
+
+
 def paper_theorem1(
     model: QuarterCar, *, epsilon: float | None = 2.0, u_max: float = 1.0
 ) -> ContinuousDesign:
@@ -662,7 +670,7 @@ def paper_theorem1(
     ``epsilon=None`` leaves ε free (ε ≥ 0) instead of fixing it. Solved in the coordinates
     ``x = S x̃`` (``P̃ = S P S``, ``Ỹ = S Y``; the ``+I`` of Ω becomes ``S²``).
     """
-    S = PAPER_SCALE
+    S = paper_scale(model)
     Si = np.linalg.inv(S)
     A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
     Gm = model.Gamma @ S * u_max
@@ -704,7 +712,7 @@ def verify_theorem1(
 ) -> Verification:
     """Recompute Theorem 1's LMI for (P, L) with numpy (in the solve's coordinates, where it
     is well conditioned) and check it, P ≻ 0 and A − LC Hurwitz."""
-    S = PAPER_SCALE
+    S = paper_scale(model)
     Si = np.linalg.inv(S)
     A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
     Gm = model.Gamma @ S * u_max

@@ -100,3 +100,13 @@ def test_a_degenerate_damper_at_full_scale_keeps_its_verified_optimum():
     result = design(DesignSpec(parameters=p, body_force_rms=300.0, er_force_psd=1e5))
     assert result.verification is not None and result.verification.passed
     assert any("verified on the unscaled plant" in line for line in result.report)
+
+
+@pytest.mark.parametrize("name", GRID)
+def test_theorem1_solves_at_full_scale_in_coordinates_of_the_vehicles_size(name):
+    from gateway.model import QuarterCar
+
+    model = QuarterCar(read_parameter_files([CONFIGS / f"{name}.toml"]).parameters)
+    cd = lmi.paper_theorem1(model, epsilon=None, u_max=0.1)
+    assert cd.verification.passed and np.all(cd.poles.real < 0)
+    assert np.array_equal(lmi.paper_scale(QuarterCar()), lmi.PAPER_SCALE)  # the bench's own
