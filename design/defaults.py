@@ -6,6 +6,7 @@ e.g. a car file then a damper file) hold ``[parameters]`` (the model's, any subs
 optionally ``model_error_psd`` (N²/s, at the top level or in ``[identification]``: the
 damper model's residual, as an identification writes it) and ``[sensor]``
 (``noise_rms_mps2``: one number or [sprung, unsprung]; ``offset_drift``, m/s²/√s).
+Other tables (what an identification reports besides) are left to their readers.
 
 The derived defaults, each with where it came from (:func:`derive_defaults`):
 
@@ -91,6 +92,13 @@ def read_parameter_files(paths: Sequence[str | Path]) -> VehicleFiles:
                 for k, v in data.items()
                 if k not in ("model_error_psd", "identification", "sensor", "name", "model")
             }
+        known = set(Parameters().as_dict())
+        unknown = sorted(set(table) - known)
+        if unknown:  # named with its file, before the merge
+            raise ParameterError(
+                f"{path}: unknown parameter {unknown[0]!r} (expected one of "
+                f"{', '.join(sorted(known))})"
+            )
         merged.update(table)
         psd = data.get("model_error_psd", ident.get("model_error_psd"))
         if psd is not None:

@@ -34,6 +34,10 @@ def test_later_parameter_files_override_earlier_keys_and_the_merge_is_validated_
     assert files.model_error_psd == (2.5e5, str(damper))
     with pytest.raises(DamperGatewayError, match="fc"):
         read_parameter_files([damper, car])
+    bogus = tmp_path / "bogus.toml"
+    bogus.write_text("[parameters]\nzeta = 0.3\n")
+    with pytest.raises(DamperGatewayError, match=r"bogus\.toml: unknown parameter 'zeta'"):
+        read_parameter_files([car, bogus])
     derived = {d.name: d for d in derive_defaults(files)}
     assert (
         derived["er_force_psd"].value == 2.5e5 and "damper.toml" in derived["er_force_psd"].origin
