@@ -47,6 +47,10 @@ from gateway.util.arrays import FloatArray
 
 MARGIN = 1e-6  # strictness asked of every LMI (scaled coordinates)
 CHECK_MARGIN = 1e-7  # what the numpy check accepts afterwards
+#: What the check on the unscaled plant accepts: the smallest eigenvalue of each matrix with
+#: its diagonal made 1 (a congruence of the scaled one, so definite exactly when it is),
+#: far above the rounding of forming it (≈ 1e-13 here)
+UNSCALED_MARGIN = 1e-10
 
 #: a block of an LMI: a numpy array, or a cvxpy variable or expression (or a float: a
 #: scalar variable's value); cvxpy's operators are not annotated
@@ -107,6 +111,9 @@ class DiscretePlant:
     dt: float
     force_scale: float  # N: the performance output z = H e / force_scale
     input_names: tuple[str, ...]  # the disturbance channels of B_w, each of unit rms
+    #: the same plant unscaled (states in m, m/s, N; measurements in m/s²; force in N):
+    #: Ad, Bd, Ew, C, Gamma, H, as the estimation model gives them
+    physical: tuple[np.ndarray, ...] = ()
 
     @classmethod
     def build(
@@ -158,6 +165,7 @@ class DiscretePlant:
             dt,
             force_scale,
             tuple(names),
+            (Ad, Bd, Ew, est.C, est.Gamma, est.H),
         )
 
     @property
@@ -242,6 +250,8 @@ class FilterDesign:
     spectral_radius: float  # max over θ vertices of |λ(A_cl)|
     verification: Verification
     solver_status: str
+    P: np.ndarray | None = None  #: the Lyapunov matrix, scaled coordinates
+    Z: np.ndarray | None = None  #: H2: the cost matrix, scaled coordinates
 
 
 #: Clarabel settings tried in turn until one returns a solution (each one is verified).
@@ -319,9 +329,37 @@ def synthesize_filter(
         return _filter_constraints(plant, P, Y, PB, Z, g, u_max=u_max, radius=radius, strict=strict)
 
     what = f"{objective} synthesis"
-    _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
+    first = _solve(cp.Problem(cp.Minimize(target), constraints(MARGIN)), what)
+    last = Z if Z is not None else g
+    assert last is not None
+    variables = (P, Y, last)
+    optimum = [_value(v, what, "the optimum").copy() for v in variables]
     status = _back_off(P, target, constraints, backoff, what)
-    return _filter_design(plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status)
+    try:
+        return _filter_design(
+            plant, P, Y, Z, g, u_max=u_max, radius=radius, what=what, status=status
+        )
+    except DesignError as err:
+        refused = err
+        # far from the balanced coordinates' P = I (a full-scale plant with a degenerate
+        # damper: P spans 1e5) the back-off's problem is the worse conditioned one; the
+        # optimum itself, verified the same way, may stand
+        for v, value in zip(variables, optimum, strict=True):
+            v.value = value
+        try:
+            return _filter_design(
+                plant,
+                P,
+                Y,
+                Z,
+                g,
+                u_max=u_max,
+                radius=radius,
+                what=what,
+                status=f"{first} (the optimum; the back-off's point failed its verification)",
+            )
+        except DesignError:
+            raise refused from None
 
 
 def _filter_constraints(
@@ -421,6 +459,8 @@ def _filter_design(
         rho,
         ver,
         status,
+        Pv,
+        None if Z is None else Zv,
     )
 
 
@@ -502,6 +542,88 @@ def verify_filter(
     return ver
 
 
+def _jacobi_min_eig(X: np.ndarray) -> float:
+    """Smallest eigenvalue of ``D X D``, ``D = diag(X)^(-1/2)``: a congruence (so of the
+    same sign as X's), in which a matrix of mixed units has a unit diagonal."""
+    X = _sym(X)
+    d = np.diag(X)
+    if np.any(d <= 0):
+        return float(d.min())
+    w = 1.0 / np.sqrt(d)
+    return _min_eig(X * np.outer(w, w))
+
+
+def verify_physical(
+    plant: DiscretePlant,
+    M: np.ndarray,
+    P_scaled: np.ndarray | None,
+    *,
+    u_max: float,
+    radius: float,
+    h2_Z: np.ndarray | None = None,
+    gamma: float | None = None,
+) -> Verification:
+    """The certificate checked again on the unscaled plant: the solution transformed back
+    (``P = fs²·S⁻ᵀ P̃ S⁻¹``, Z in N², for H2; ``fs·S⁻ᵀ P̃ S⁻¹`` and γ in N for H∞) and every
+    LMI rebuilt from the physical Ad, Bd, C, Γ, H and the physical gain ``M``; each matrix
+    definite with margin after its Jacobi scaling (its diagonal made 1), the closed-loop
+    spectral radius of ``(I − M C)(Ad + θ Bd Γ)``, and (``gamma``, N per unit rms input)
+    the H∞ norm of that system on a frequency grid (no ``P_scaled``: these two only)."""
+    Ad, Bd, Ew, C, G, H = plant.physical
+    n = Ad.shape[0]
+    Si = np.linalg.inv(plant.S)
+    fs = plant.force_scale
+    P0 = None if P_scaled is None else Si.T @ P_scaled @ Si
+    ver = Verification()
+    if P0 is not None:
+        p = _jacobi_min_eig(P0)
+        ver.add("unscaled: P positive definite", p, UNSCALED_MARGIN, p >= UNSCALED_MARGIN)
+    IMC = np.eye(n) - M @ C
+    Bw = np.hstack([IMC @ Ew, -M @ plant.N])
+    for theta in (0.0, u_max):
+        Acl = IMC @ (Ad + theta * Bd @ G)
+        tag = f"θ={theta:g}"
+        rho = spectral_radius(Acl)
+        ver.add(f"unscaled: spectral radius {tag}", rho, radius, rho < radius)
+        if P0 is not None:
+            _physical_lmis(ver, tag, P0, Acl, Bw, H, fs, radius, h2_Z)
+        if gamma is not None:
+            peak = hinf_norm_grid(Acl, Bw, H, plant.dt)
+            ver.add(
+                f"unscaled: H∞ norm on a frequency grid {tag} (≤ γ, N)",
+                peak,
+                gamma,
+                peak <= gamma * (1 + 1e-6),
+            )
+    return ver
+
+
+def _physical_lmis(
+    ver: Verification,
+    tag: str,
+    P0: np.ndarray,
+    Acl: np.ndarray,
+    Bw: np.ndarray,
+    H: np.ndarray,
+    fs: float,
+    radius: float,
+    h2_Z: np.ndarray | None,
+) -> None:
+    """The pole-region and (``h2_Z``) H2 LMIs of :func:`verify_physical` at one θ."""
+    n = P0.shape[0]
+    e = _jacobi_min_eig(np.block([[radius * P0, P0 @ Acl], [(P0 @ Acl).T, radius * P0]]))
+    ver.add(f"unscaled: pole-region LMI {tag}", e, UNSCALED_MARGIN, e >= UNSCALED_MARGIN)
+    if h2_Z is None:
+        return
+    P = fs**2 * P0
+    PA, PB = P @ Acl, P @ Bw
+    lyap = np.block([[P, PA, np.zeros((n, 1))], [PA.T, P, H.T], [np.zeros((1, n)), H, np.eye(1)]])
+    cost = np.block([[fs**2 * h2_Z, PB.T], [PB, P]])
+    e1, e2 = _jacobi_min_eig(lyap), _jacobi_min_eig(cost)
+    ver.add(f"unscaled: H2 Lyapunov LMI {tag}", e1, UNSCALED_MARGIN, e1 >= UNSCALED_MARGIN)
+    ver.add(f"unscaled: H2 cost LMI {tag}", e2, UNSCALED_MARGIN, e2 >= UNSCALED_MARGIN)
+
+
 def certify_gamma(
     plant: DiscretePlant, M: np.ndarray, *, u_max: float = 1.0, radius: float = 0.9999
 ) -> tuple[float, Verification]:
@@ -578,6 +700,15 @@ class ContinuousDesign:
 PAPER_SCALE = np.diag([1e-3, 0.1, 1e-4, 0.5, 5.0])
 
 
+def paper_scale(model: QuarterCar) -> np.ndarray:
+    """:data:`PAPER_SCALE` for this model's size: the motions by the length scale
+    ``(ms / 2.27 kg)^(1/3)``, the ER force by ``fc / 28.07 N`` (the bench's exactly 1)."""
+    p = model.params
+    length = (p.ms / 2.27) ** (1.0 / 3.0)
+    scale: np.ndarray = PAPER_SCALE @ np.diag([length, length, length, length, p.fc / 28.07])
+    return scale
+
+
 def paper_theorem1(
     model: QuarterCar, *, epsilon: float | None = 2.0, u_max: float = 1.0
 ) -> ContinuousDesign:
@@ -586,7 +717,7 @@ def paper_theorem1(
     ``epsilon=None`` leaves ε free (ε ≥ 0) instead of fixing it. Solved in the coordinates
     ``x = S x̃`` (``P̃ = S P S``, ``Ỹ = S Y``; the ``+I`` of Ω becomes ``S²``).
     """
-    S = PAPER_SCALE
+    S = paper_scale(model)
     Si = np.linalg.inv(S)
     A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
     Gm = model.Gamma @ S * u_max
@@ -628,7 +759,7 @@ def verify_theorem1(
 ) -> Verification:
     """Recompute Theorem 1's LMI for (P, L) with numpy (in the solve's coordinates, where it
     is well conditioned) and check it, P ≻ 0 and A − LC Hurwitz."""
-    S = PAPER_SCALE
+    S = paper_scale(model)
     Si = np.linalg.inv(S)
     A, B, C, D1, D2 = Si @ model.A @ S, Si @ model.B, model.C @ S, Si @ model.D1, model.D2
     Gm = model.Gamma @ S * u_max
