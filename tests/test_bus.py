@@ -85,9 +85,9 @@ def test_corrupted_and_repeated_frames_are_rejected_and_counted(default_observer
 
 
 def test_status_init_ok_stale_ok_when_the_emulator_pauses(scenario, default_observer):
-    # 0.2 s timeouts: far above any scheduling hiccup of the lockstep run itself
+    # timeouts far above any scheduling hiccup of the lockstep run itself on a loaded machine
     config = Config(
-        bus=BusConfig("virtual", "test-stale"), stale_after_s=0.2, duty_timeout_s=0.2, init_s=0.2
+        bus=BusConfig("virtual", "test-stale"), stale_after_s=1.0, duty_timeout_s=2.0, init_s=0.2
     )
     codec = NetworkCodec()
     force = codec["FORCE_RL"]

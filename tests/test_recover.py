@@ -129,8 +129,11 @@ def test_a_cut_chunk_gives_up_what_is_on_disk(finished, tmp_path):
     path, _ = finished
     data = path.read_bytes()
     with open(path, "rb") as fh:
-        chunk = make_reader(fh).get_summary().chunk_indexes[1]
-    cut = tmp_path / "mid.mcap"  # inside the second chunk
+        chunks = make_reader(fh).get_summary().chunk_indexes[1:]
+    # the largest chunk after the first (the writer's chunks follow its flushes in time: on
+    # a loaded machine the second may be a few records only)
+    chunk = max(chunks, key=lambda c: c.chunk_length)
+    cut = tmp_path / "mid.mcap"  # inside it
     cut.write_bytes(data[: chunk.chunk_start_offset + int(chunk.chunk_length * 0.8)])
     r = recover(cut)
     assert r.from_partial_chunk > 0

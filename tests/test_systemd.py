@@ -119,6 +119,12 @@ def test_daemon_ready_watchdog_flowing_and_silent_then_stopping(tmp_path, defaul
     sent = rl.counters.sent
     wait_for(lambda: rl.counters.sent >= sent + 9, "nine more STALE frames")
     silent = _drain(s)
+
+    def said_silent() -> bool:  # the status goes out with the next ping: a loaded machine lags
+        silent.extend(_drain(s))
+        return any("no sensor frames" in m for m in silent if m.startswith("STATUS="))
+
+    wait_for(said_silent, "STATUS= saying no sensor frames")
     gw.stop()
     thread.join(5)
     bus.shutdown()
