@@ -37,6 +37,11 @@ class RecordingError(DamperGatewayError, ValueError):
     """A recording cannot be read, or cannot be written where asked."""
 
 
+class DependencyError(DamperGatewayError, RuntimeError):
+    """An optional library a command needs is not installed: its name and the install
+    command (:func:`gateway.util.deps.require`)."""
+
+
 class DesignError(DamperGatewayError, RuntimeError):
     """An observer synthesis failed or its result did not pass verification."""
 
@@ -55,3 +60,6 @@ class ExitStatus:
     INTERRUPTED = 130
     #: stopped by SIGTERM (128 + SIGTERM), outputs unwound as for Ctrl-C
     TERMINATED = 143
+    #: the reader of standard output left (``… -o - | head``): quietly, as a Unix tool
+    #: killed by SIGPIPE (128 + SIGPIPE)
+    PIPE_CLOSED = 141

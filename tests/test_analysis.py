@@ -6,6 +6,7 @@ from conftest import short_run
 
 from design.analysis import analyze, error_system, frequency_response, predicted_rms
 from gateway.observer import Observer
+from gateway.util.deps import install_hint
 
 
 def test_error_system_predicts_the_simulated_error(default_observer):
@@ -161,5 +162,5 @@ def test_without_dask_the_random_plants_run_in_one_process_and_say_how_to_scale_
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "dask is not installed" in r.stderr and "damper-gateway[fleet]" in r.stderr
+    assert "dask is not installed" in r.stderr and install_hint("fleet") in r.stderr
     assert "in this process" in r.stdout and (tmp_path / "draws.csv").exists()

@@ -25,6 +25,7 @@ from gateway.runtime import Gateway, fastpath
 from gateway.sim import load_scenario
 from gateway.sim.faults import Fault, FaultInjector, FaultPlan, frame_stream
 from gateway.sim.plant import simulate
+from gateway.util.deps import install_hint
 
 pytest.importorskip("numba", reason="building the module needs numba (extra 'fast')")
 if shutil.which(os.environ.get("CC", "gcc")) is None and shutil.which("cc") is None:
@@ -375,7 +376,11 @@ def test_the_daemon_starts_on_it_and_says_so(built, tmp_path):
     )
     assert said[-1].startswith("READY=1")
     assert not any("STATUS=loading" in s for s in said)  # nothing to load or compile
-    assert f"observer kernel: compiled ahead of time, {aot.module_path(built)}" in log, log
+    assert (
+        f"DEBUG gateway.kernel: observer kernel: compiled ahead of time, {aot.module_path(built)}"
+        in log
+    )
+    assert ", kernel compiled ahead of time)" in log, log
 
 
 def test_its_calls_release_the_interpreters_lock_as_the_jits_do(loaded):
@@ -411,7 +416,7 @@ def test_compile_aot_without_numba_is_one_error_line(tmp_path):
     r = _child(run)
     assert (r.returncode, r.stdout) == (2, ""), r.stderr
     assert r.stderr.strip().splitlines() == [
-        "error: numba is not installed (pip install 'damper-gateway[fast]')"
+        f"error: numba is not installed ({install_hint('fast')})"
     ]
     assert not list(tmp_path.iterdir())
 

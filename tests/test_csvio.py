@@ -243,9 +243,13 @@ def test_the_estimate_table_is_its_columns(tmp_path, default_observer):
         "tyre_deflection_m",
         "er_force_n",
     ]
-    assert names[8:] == list(default_observer.state_names[5:])
+    # the bank's aux_* states (each member's own sensor states or padding) are left out
+    keep = [j for j, n in enumerate(default_observer.state_names) if not n.startswith("aux_")]
+    assert len(keep) < len(default_observer.state_names)
+    assert names[8:] == [default_observer.state_names[j] for j in keep[5:]]
     expected = np.column_stack(
-        [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2], x[:, 4:]]
+        [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2]]
+        + [x[:, j] for j in keep[4:]]
     )
     np.testing.assert_array_equal(table, expected)
     assert list(est.columns()) == names

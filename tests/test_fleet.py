@@ -30,6 +30,7 @@ from gateway.recording.reader import read_recordings
 from gateway.recording.review import summarize
 from gateway.sim import load_scenario
 from gateway.sim.loopback import run_lockstep
+from gateway.util.deps import install_hint
 from gateway.util.parallel import BATCH_BYTES, engine, size_batches
 
 distributed = pytest.importorskip("distributed", reason="needs the fleet extra (dask.distributed)")
@@ -336,7 +337,7 @@ def test_without_dask_it_runs_in_one_process_and_says_how_to_scale_out(fleet_dir
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert "pip install 'damper-gateway[fleet]'" in r.stderr
+    assert install_hint("fleet") in r.stderr
     assert "in-process" in r.stdout and (tmp_path / "fleet.csv").exists()
     code = code.replace("'--out'", "'--scheduler', 'tcp://127.0.0.1:1', '--out'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

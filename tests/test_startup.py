@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from gateway.util.deps import install_hint
+
 needs_numba = pytest.mark.skipif(
     importlib.util.find_spec("numba") is None, reason="numba is not installed (the 'fast' extra)"
 )
@@ -32,7 +34,7 @@ def _start(tmp_path: Path, name: str, **extra: str) -> tuple[int, list[str], str
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(path))
     sock.settimeout(0.1)
-    cmd = [sys.executable, "-m", "gateway", "run", "--corners", "FL,FR,RL,RR"]
+    cmd = [sys.executable, "-m", "gateway", "run", "-v", "--corners", "FL,FR,RL,RR"]
     cmd += ["--interface", "virtual", "--channel", f"test-startup-{os.getpid()}-{name}"]
     env = {**_env(tmp_path, **extra), "NOTIFY_SOCKET": str(path)}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -88,7 +90,8 @@ def test_compile_fills_the_cache_that_run_then_loads(tmp_path):
     assert said[0].startswith("STATUS=loading the compiled observer kernel")
     assert re.search(r"^EXTEND_TIMEOUT_USEC=\d+$", said[0], re.M)
     assert said[-1].startswith("READY=1")
-    assert f"observer kernel: loaded {m.group(1)} compiled functions" in log, log
+    assert f"DEBUG gateway.daemon: observer kernel: loaded {m.group(1)} compiled functions" in log
+    assert ", kernel compiled by numba)" in log, log  # the start line at INFO says which
 
 
 def test_compile_without_numba_is_one_error_line(tmp_path):
@@ -99,5 +102,5 @@ def test_compile_without_numba_is_one_error_line(tmp_path):
     )
     assert r.returncode == 2 and r.stdout == "", r.stderr
     assert r.stderr.strip().splitlines() == [
-        "error: numba is not installed (pip install 'damper-gateway[fast]')"
+        f"error: numba is not installed ({install_hint('fast')})"
     ]

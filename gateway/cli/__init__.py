@@ -107,7 +107,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         prog="damper-gateway",
         description="Real-time damper-force estimation for a semi-active suspension.",
         epilog="exit status: 0 ok, 1 unexpected failure, 2 bad input or usage, "
-        "3 a check failed (e.g. bus load over budget), 130 interrupted, 143 terminated",
+        "3 a check failed (e.g. bus load over budget), 130 interrupted, 141 the reader of "
+        "standard output left, 143 terminated",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     _add_common(parser, None)
@@ -189,6 +190,27 @@ def user_error(err: BaseException) -> str | None:
     return None
 
 
+def closed_pipe(err: BaseException | None) -> bool:
+    """True when ``err`` is, or was raised while handling, a write to a closed pipe
+    (``BrokenPipeError``; a writer's ``DataError`` wrapping one)."""
+    seen = 0
+    while err is not None and seen < 16:
+        if isinstance(err, BrokenPipeError):
+            return True
+        err = err.__cause__ or err.__context__
+        seen += 1
+    return False
+
+
+def _quiet_stdout() -> None:
+    """Standard output to /dev/null: the interpreter's last flush finds no closed pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def _terminated(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
@@ -209,14 +231,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return ExitStatus.INTERRUPTED
-    except BrokenPipeError:  # `damper-gateway … | head`: the reader left
-        try:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, sys.stdout.fileno())
-        except OSError:
-            pass
-        return ExitStatus.INTERNAL
     except Exception as err:
+        if closed_pipe(err):  # `damper-gateway … -o - | head`: the reader left
+            _quiet_stdout()
+            return ExitStatus.PIPE_CLOSED
         message = user_error(err)
         if message is None or args.debug:
             raise

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from gateway.cli import check_scenario_size, finite, load_observer, load_scenario_checked
 from gateway.cli.fleet import quiet_cluster_logs
 from gateway.errors import DesignError
+from gateway.util.deps import install_hint, require
 from gateway.util.fsutil import ensure_directory
 
 if TYPE_CHECKING:
@@ -125,10 +126,11 @@ def run(args: argparse.Namespace) -> int:
         from design.paper import published_observer
     except ImportError as err:
         raise DesignError(
-            f"analyze needs the design toolchain ({err.name} missing): "
-            "pip install 'damper-gateway[design]'"
+            f"analyze needs the design toolchain ({err.name} missing): {install_hint('design')}"
         ) from None
     from design.analysis import EFFECTS
+
+    require("analyze", "design", "matplotlib")  # its figures: checked before the work
 
     base, effects = _checked(args, EFFECTS)
     sensitive = args.sensitivity or effects is not None

@@ -19,11 +19,19 @@ from gateway.cli import check_scenario_size, load_observer, load_scenario_checke
 from gateway.config import Config
 from gateway.errors import ConfigError, DamperGatewayError
 from gateway.observer import Observer, ObserverFile
-from gateway.recording.live import Borrowed, Fanout, LiveView, add_live_argument, recorder_for
+from gateway.recording.live import (
+    Borrowed,
+    Fanout,
+    LiveView,
+    add_live_argument,
+    check_live,
+    recorder_for,
+)
 from gateway.recording.reader import read_recordings
 from gateway.recording.review import SKIP_S, bus_force_nrmse, plot_review, summarize
 from gateway.runtime import Recorder
 from gateway.sim import Scenario, Simulation, run_lockstep, simulate
+from gateway.util.deps import require
 from gateway.util.fsutil import ensure_directory
 from gateway.util.metrics import nrmse
 from gateway.util.plotting import plot_corners, plot_force
@@ -70,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     """The table (or, with ``--json``, one JSON object with a row per scenario and corner)."""
     rows: list[dict] = []
     say = _quiet if args.json else print
+    require("demo", "plot", "matplotlib")  # its figures: checked before a run
+    check_live(args)
     try:
         from design.paper import published_observer
     except ImportError as err:  # pragma: no cover - design/ ships with the package
@@ -268,14 +278,13 @@ def _vehicle(
         offline, ref = (_offline(ob, sim) for ob in (observer_file, paper))
         panels[corner] = (run.force_n, run.true_force_n, bus)
         lines.append((f"{sc.name}/{corner}", bus, offline, ref))
-    t = sc.corner(sc.corners[0]).duration_s
     time_s = np.arange(len(result.force_n)) / sc.sample_rate_hz
     png = plot_corners(
         out / f"demo-{sc.name}.png",
         time_s,
         panels,
-        title=f"{sc.name}: force over the bus, four corners ({observer_file.method}, "
-        f"{t:g} s; road in green)",
+        title=f"{sc.name}: force over the bus, four corners ({observer_file.method}; "
+        "road in green)",
         road_m={c: r.road_m for c, r in result.corners.items()},
     )
     frames = len(result.frames)

@@ -1,6 +1,6 @@
 """``damper-gateway design``: synthesize, verify and write an observer file.
 
-Needs the design toolchain (cvxpy, Clarabel): ``pip install 'damper-gateway[design]'``.
+Needs the design toolchain (cvxpy, Clarabel): the ``design`` extra.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli import finite
 from gateway.errors import DesignError, ParameterError
 from gateway.model import Parameters, SensorDynamics
+from gateway.util.deps import install_hint
 from gateway.util.fsutil import check_input_file, check_output_path
 
 
@@ -283,8 +284,7 @@ def run(args: argparse.Namespace) -> int:
         from design.synthesize import design
     except ImportError as err:
         raise DesignError(
-            f"the design toolchain is not installed ({err.name} missing): "
-            "pip install 'damper-gateway[design]'"
+            f"the design toolchain is not installed ({err.name} missing): {install_hint('design')}"
         ) from None
     spec = _spec(args)
     out = Path(args.out or f"observer-{spec.method}-{spec.rate_hz:g}hz.json")

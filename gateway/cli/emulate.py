@@ -18,7 +18,7 @@ from gateway.cli import (
     load_scenario_checked,
 )
 from gateway.config import bus_overrides, load_config
-from gateway.recording.live import add_live_argument, watch_bus
+from gateway.recording.live import add_live_argument, check_live, watch_bus
 from gateway.sim import (
     Emulator,
     FaultPlan,
@@ -103,6 +103,7 @@ def _faults(sc, args: argparse.Namespace) -> FaultPlan | None:
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=bus_overrides(args))
     config.bus.require_chosen("emulate")
+    check_live(args)
     check_config_inputs(config)
     sc = _scenario(args)
     check_scenario_size(sc)

@@ -35,7 +35,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         parents=parents,
         help="estimate the damper force over a CSV file",
         description="Run the observer over recorded samples. Input columns (header row, any "
-        f"order, extra columns ignored): {', '.join(INPUT_COLUMNS)}. Row k of the "
+        f"order, extra columns ignored): {', '.join(INPUT_COLUMNS)}; separated by commas, "
+        "semicolons or tabs (as the header is). Row k of the "
         "output is the estimate at time_s[k] from input rows 0..k. Reads and "
         "writes in chunks: memory stays bounded whatever the input's length.",
     )

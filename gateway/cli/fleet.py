@@ -11,6 +11,7 @@ from pathlib import Path
 from gateway.errors import ExitStatus
 from gateway.offline import FleetError, review_fleet, write_outputs
 from gateway.offline.fleet import summary
+from gateway.util.deps import install_hint, missing
 from gateway.util.parallel import SCALE_OUT
 
 
@@ -63,6 +64,10 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
+
+
+#: the outputs written only where a library is installed: its module and extra
+OPTIONAL_OUTPUTS = {"fleet.png": ("matplotlib", "plot"), "fleet.parquet": ("pyarrow", "parquet")}
 
 
 def _bytes(n: float) -> str:
@@ -118,6 +123,15 @@ def run(args: argparse.Namespace) -> int:
     quiet_cluster_logs(args)
     if args.worst < 0:
         raise FleetError(f"--worst {args.worst}: expected >= 0")
+    for package, extra, output in (
+        ("matplotlib", "plot", "fleet.png"),
+        ("pyarrow", "parquet", "fleet.parquet"),
+    ):
+        if missing(package):  # said before the work; the other outputs are written
+            print(
+                f"note: no {output}: it needs the {package} package ({install_hint(extra)})",
+                file=sys.stderr,
+            )
     result = review_fleet(
         args.paths,
         workers=args.workers,

@@ -53,7 +53,7 @@ def check_plot_target(path: Path) -> None:
         raise DamperGatewayError(f"{path}: cannot write plot: no directory {parent}")
     if path.is_dir():
         raise DamperGatewayError(f"{path}: cannot write plot: is a directory")
-    _pyplot()
+    _pyplot("--plot")
 
 
 def run(args: argparse.Namespace) -> int:

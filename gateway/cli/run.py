@@ -14,7 +14,7 @@ from gateway.cli import STOP_SIGNALS, check_config_inputs, load_observer
 from gateway.cli.compile import prepare
 from gateway.config import bus_overrides, load_config
 from gateway.observer import KERNEL_ENV, KernelUnavailableError, jit, kernel
-from gateway.recording.live import add_live_argument, recorder_for
+from gateway.recording.live import add_live_argument, check_live, recorder_for
 from gateway.recording.writer import open_recorder
 from gateway.runtime import Gateway, Notifier
 
@@ -73,7 +73,7 @@ def compiled_kernel(notifier: Notifier) -> None:
         except KernelUnavailableError as err:
             if name == "aot":
                 return  # the observers say why, as an error
-            log.info("observer kernel: no ahead-of-time module: %s", err)
+            log.debug("observer kernel: no ahead-of-time module: %s", err)
     try:
         jit.numba_module()
     except KernelUnavailableError:
@@ -84,12 +84,13 @@ def compiled_kernel(notifier: Notifier) -> None:
     )
     prepared = prepare()
     if prepared is not None:
-        log.info("observer kernel: %s", prepared.summary())
+        log.debug("observer kernel: %s", prepared.summary())
 
 
 def run(args: argparse.Namespace) -> int:
     config = load_config(args.config, overrides=gateway_overrides(args))
     config.bus.require_chosen("run")
+    check_live(args)
     check_config_inputs(config)
     if config.record_dir is not None:  # before the kernel is loaded or compiled
         from gateway.recording.writer import recording_directory

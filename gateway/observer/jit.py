@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from gateway.errors import DamperGatewayError
+from gateway.util.deps import install_hint
 
 
 class KernelUnavailableError(DamperGatewayError, RuntimeError):
@@ -62,7 +63,7 @@ def numba_module() -> Any:
     try:
         import numba
     except ImportError:
-        _unavailable = "numba is not installed (pip install 'damper-gateway[fast]')"
+        _unavailable = f"numba is not installed ({install_hint('fast')})"
         raise KernelUnavailableError(_unavailable) from None
     except OSError as err:  # llvmlite checks at import that it may map executable memory
         _unavailable = f"numba cannot run in this process: {err}"

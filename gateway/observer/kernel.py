@@ -120,7 +120,7 @@ def _told_once(choice: Choice) -> Choice:
     when it has loaded, ``damper-gateway run``)."""
     if not _told:
         if choice.kernel.name == "aot":
-            log.info("observer kernel: compiled ahead of time, %s", choice.kernel.module.__file__)
+            log.debug("observer kernel: compiled ahead of time, %s", choice.kernel.module.__file__)
         elif choice.kernel.name == "reference" and choice.why != "asked for":
             log.info("observer kernel: the numpy reference (%s)", choice.why)
         _told.append(True)

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 
-def _jit_parse(buf, slots, out, pow10):
-    """The rows of ``buf`` (whole lines of ``len(slots)`` comma-separated fields) into
+def _jit_parse(buf, slots, out, pow10, sep):
+    """The rows of ``buf`` (whole lines of ``len(slots)`` fields separated by the byte
+    ``sep``: a comma, semicolon or tab) into
     ``out`` (field ``c`` into column ``slots[c]``, not read when −1); their number, or −1
     when a line is anything but plain decimal numbers where they are read.
 
@@ -28,7 +29,7 @@ def _jit_parse(buf, slots, out, pow10):
         for c in range(ncols):
             s = slots[c]
             if s < 0:  # a field not read: up to the next separator
-                while i < n and buf[i] != 44 and buf[i] != 10:
+                while i < n and buf[i] != sep and buf[i] != 10:
                     if buf[i] >= 128 or (buf[i] == 13 and (i + 1 >= n or buf[i + 1] != 10)):
                         return -1  # not ASCII, or a carriage return inside a line
                     i += 1
@@ -90,7 +91,7 @@ def _jit_parse(buf, slots, out, pow10):
                     v = m / pow10[-q]
                 out[row, s] = -v if neg else v
             if c < ncols - 1:
-                if i >= n or buf[i] != 44:  # ','
+                if i >= n or buf[i] != sep:
                     return -1
                 i += 1
             else:
@@ -116,19 +117,22 @@ def _parser() -> Any:
         try:
             numba = jit.numba_module()
             raw = numba.types.Array(numba.uint8, 1, "C", readonly=True)
-            sig = numba.int64(raw, numba.int64[::1], numba.float64[:, ::1], numba.float64[::1])
+            sig = numba.int64(
+                raw, numba.int64[::1], numba.float64[:, ::1], numba.float64[::1], numba.int64
+            )
             _compiled_parse.append(jit.jit(sig, _jit_parse))
         except jit.KernelUnavailableError:
             _compiled_parse.append(None)
     return _compiled_parse[0]
 
 
-def parse_fast(block: bytes, slots: np.ndarray, nlines: int) -> np.ndarray | None:
-    """The block's rows (nlines, read columns) by :func:`_jit_parse`, or None: numba cannot
-    run here, or a line is not plain decimal numbers (then numpy's parser decides)."""
+def parse_fast(block: bytes, slots: np.ndarray, nlines: int, sep: str = ",") -> np.ndarray | None:
+    """The block's rows (nlines, read columns; fields split by ``sep``) by
+    :func:`_jit_parse`, or None: numba cannot run here, or a line is not plain decimal
+    numbers (then numpy's parser decides)."""
     parse = _parser()
     if parse is None:
         return None
     out = np.empty((nlines, int(slots.max()) + 1))
-    rows = parse(np.frombuffer(block, dtype=np.uint8), slots, out, _EXACT_POW10)
+    rows = parse(np.frombuffer(block, dtype=np.uint8), slots, out, _EXACT_POW10, ord(sep))
     return out if rows == nlines else None

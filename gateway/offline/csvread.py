@@ -33,6 +33,7 @@ import numpy as np
 from gateway.errors import DataError
 from gateway.offline.csvparse import parse_fast
 from gateway.util.fsutil import is_stdio
+from gateway.util.sniff import not_samples, recording_kind
 
 INPUT_COLUMNS = ("time_s", "sprung_accel_mps2", "unsprung_accel_mps2", "duty_cycle")
 #: Optional column of the true force (written by ``damper-gateway simulate``).
@@ -40,6 +41,9 @@ TRUTH_COLUMN = "true_damper_force_n"
 #: Physical range of ``SprungAccel`` / ``UnsprungAccel`` in the DBC (16 bits, 0.005 m/s²):
 #: a value outside it cannot come from the accelerometer and is refused with its line.
 ACCEL_RANGE_MPS2 = (-163.84, 163.835)
+#: The field separators read, found from the header line: a comma, a semicolon (where a
+#: spreadsheet's locale writes decimal commas), a tab.
+SEPARATORS = (",", ";", "\t")
 #: Bytes read and parsed at a time.
 CHUNK_BYTES = 1 << 18
 T = TypeVar("T")
@@ -145,6 +149,20 @@ class SampleReader:
             raise DataError(
                 f"{self.source}: empty file (expected a header row with {', '.join(INPUT_COLUMNS)})"
             )
+        kind = recording_kind(buf)
+        if kind is not None:  # an MCAP file, a trace: which command reads it
+            raise DataError(not_samples(self.source, kind))
+        try:
+            self._parse_header(buf)
+        except DataError:
+            kind = recording_kind(b"", self.source)
+            if kind is None:
+                raise
+            raise DataError(not_samples(self.source, kind)) from None
+
+    def _parse_header(self, buf: bytes) -> None:
+        """The header line of ``buf`` (the file's first bytes): its separator (``,``, or
+        ``;`` or a tab where the columns are split by one) and the columns' places."""
         end = buf.find(b"\n")
         if end < 0 and len(buf) > MAX_LINE_BYTES:
             raise DataError(
@@ -160,8 +178,14 @@ class SampleReader:
                 f"{self.source} line 1: lines end with a carriage return alone (CR): "
                 "expected LF or CR LF line ends"
             )
+        line = text.rstrip("\r\n")
+        #: the field separator: the first of these that splits the header into time_s, …
+        self.sep = next(
+            (sep for sep in SEPARATORS if INPUT_COLUMNS[0] in [h.strip() for h in line.split(sep)]),
+            ",",
+        )
         try:
-            header = next(csv.reader([text.rstrip("\r\n")]), [])
+            header = next(csv.reader([line], delimiter=self.sep), [])
         except csv.Error as err:
             raise DataError(f"{self.source} line 1: unreadable header: {err}") from None
         names = [h.strip() for h in header]
@@ -246,13 +270,13 @@ class SampleReader:
         if not block or block.isspace():
             return None
         if b"\0" not in block and b'"' not in block:
-            data = parse_fast(block, self._slots, nlines)
+            data = parse_fast(block, self._slots, nlines, self.sep)
         if data is None and b"\0" not in block and b'"' not in block:
             try:
                 text = block.decode("utf-8")
                 data = np.loadtxt(
                     io.StringIO(text),
-                    delimiter=",",
+                    delimiter=self.sep,
                     usecols=self._usecols,
                     dtype=float,
                     ndmin=2,
@@ -263,7 +287,9 @@ class SampleReader:
                 data = None
             if data is not None:
                 # every line whole (numpy ignores fields past the columns it reads)
-                if len(data) == nlines and block.count(b",") == nlines * (len(self.names) - 1):
+                if len(data) == nlines and block.count(self.sep.encode()) == nlines * (
+                    len(self.names) - 1
+                ):
                     lines = None
                 else:  # blank lines or a row's fields miscounted: the slow path names them
                     data = None
@@ -293,7 +319,7 @@ class SampleReader:
         for line, raw in enumerate(block.splitlines(), start=first_line):
             text = self._text(raw, line)
             try:
-                row = next(csv.reader([text]), [])
+                row = next(csv.reader([text], delimiter=self.sep), [])
             except csv.Error as err:
                 raise DataError(f"{self.source} line {line}: malformed CSV: {err}") from None
             if not row or all(not c.strip() for c in row):
@@ -316,8 +342,10 @@ class SampleReader:
                         raise ValueError(cell)
                     values.append(float(cell))
                 except ValueError:
+                    comma = self.sep != "," and "," in cell  # 0,5: a decimal comma
                     raise DataError(
-                        f"{self.source} line {line}, column {col!r}: {cell[:40]!r} is not a number"
+                        f"{self.source} line {line}, column {col!r}: {cell[:40]!r} is not a "
+                        f"number{' (a decimal comma: write a decimal point)' if comma else ''}"
                     ) from None
             rows.append(values)
             lines.append(line)

@@ -32,8 +32,15 @@ class Estimate:
     state_names: tuple[str, ...]
 
     def names(self) -> list[str]:
-        """The output columns of ``damper-gateway estimate``, in order."""
-        return [*_HEAD_COLUMNS, *self.state_names[5:]]
+        """The output columns of ``damper-gateway estimate``, in order: the bank's
+        ``aux_*`` states left out (each member's own sensor states or zero padding, a
+        different quantity for each member: nothing a column can name)."""
+        return [*_HEAD_COLUMNS, *(self.state_names[j] for j in self._tail())]
+
+    def _tail(self) -> list[int]:
+        """The states after x̂₅ that are output: all but ``aux_*``."""
+        names = self.state_names
+        return [j for j in range(5, len(names)) if not names[j].startswith("aux_")]
 
     def columns(self) -> dict[str, np.ndarray]:
         """The output table of ``damper-gateway estimate``, column by column."""
@@ -41,11 +48,12 @@ class Estimate:
         return {name: table[:, j] for j, name in enumerate(self.names())}
 
     def table(self) -> np.ndarray:
-        """The output table as one (n, 3 + nstates) block, columns as :meth:`names`: time,
-        F̂, x̂₁, x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … (one copy)."""
+        """The output table as one block, columns as :meth:`names`: time, F̂, x̂₁,
+        x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … but ``aux_*``."""
         x = self.states
         n, ns = x.shape
-        out = np.empty((n, ns + 3))
+        tail = self._tail() if len(self.state_names) == ns else list(range(5, ns))
+        out = np.empty((n, 8 + len(tail)))
         out[:, 0] = self.time_s
         out[:, 1] = self.force_n
         out[:, 2] = x[:, 0]
@@ -53,7 +61,11 @@ class Estimate:
         out[:, 4] = x[:, 1]
         out[:, 5] = x[:, 3]
         out[:, 6] = x[:, 2]
-        out[:, 7:] = x[:, 4:]
+        out[:, 7] = x[:, 4]
+        if tail == list(range(5, ns)):
+            out[:, 8:] = x[:, 5:]
+        elif tail:
+            out[:, 8:] = x[:, tail]
         return out
 
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from gateway.errors import DamperGatewayError
 from gateway.recording.reader import input_formats
+from gateway.util.deps import missing
 from gateway.util.fsutil import atomic_write_text
 from gateway.util.parallel import Batch, Engine, engine, size_batches, task_bytes
 
@@ -514,10 +515,11 @@ def write_outputs(result: FleetResult, out: Path, *, n_worst: int = 10) -> dict[
         )
     except OSError as err:
         raise FleetError(f"{out}: cannot write: {err.strerror or err}") from None
-    try:
-        written["plot"] = str(plot_distributions(result, out / "fleet.png"))
-    except DamperGatewayError as err:  # matplotlib missing: the table is still written
-        print(f"warning: no plot: {err}", file=sys.stderr)
+    if missing("matplotlib") is None:  # without it no figure (the CLI says so beforehand)
+        try:
+            written["plot"] = str(plot_distributions(result, out / "fleet.png"))
+        except DamperGatewayError as err:
+            print(f"warning: no plot: {err}", file=sys.stderr)
     return written
 
 

@@ -44,6 +44,7 @@ from gateway.errors import DamperGatewayError
 from gateway.recording.sink import observer_schema
 from gateway.recording.writer import open_recorder
 from gateway.runtime import NullRecorder, Recorder, Step
+from gateway.util.deps import require
 
 if TYPE_CHECKING:  # the SDK is optional: imported when a view starts
     from foxglove.websocket import ServerListener
@@ -115,6 +116,13 @@ def add_live_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_live(args: argparse.Namespace) -> None:
+    """Before any work: with ``--live``, the foxglove-sdk package is there (else one
+    :class:`~gateway.errors.DependencyError`, exit 2)."""
+    if getattr(args, "live", None) is not None:
+        require("--live", "live", "foxglove")
+
+
 class _Subscriptions:
     """The SDK's server listener: which channels have a subscriber (called on its thread)."""
 
@@ -155,13 +163,9 @@ class LiveView(Recorder, can.Listener):
         """Serve on ``host:port`` (0: any free port, then :attr:`port`); ``channel`` names the
         bus in the topics; ``health_from`` maps a force frame's ID to its corner, for the
         health when no estimate comes (a view of the bus, as the emulator's)."""
-        try:
-            import foxglove
-        except ImportError as err:
-            raise DamperGatewayError(
-                f"the live view needs the foxglove-sdk package ({err}): "
-                "pip install 'damper-gateway[live]'"
-            ) from None
+        require("the live view", "live", "foxglove")
+        import foxglove
+
         self._foxglove = foxglove
         self.codec = codec or NetworkCodec()
         self.bus_channel = channel

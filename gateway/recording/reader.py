@@ -31,6 +31,7 @@ from gateway.bus.codec import NetworkCodec
 from gateway.errors import DamperGatewayError, ObserverFileError, RecordingError
 from gateway.observer import ObserverFile
 from gateway.util.progress import progress
+from gateway.util.sniff import samples_not_trace
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)
 RECORD_SIZE_LIMIT = 64 * 2**20
@@ -154,6 +155,19 @@ def input_format(path: Path) -> str:
     return suffix
 
 
+def _check_can_csv(path: Path) -> None:
+    """A ``.csv`` file is python-can's CSV trace (its header), else a :class:`RecordingError`
+    saying which command reads it (a CSV of samples: ``estimate``)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096).split(b"\n", 1)[0]
+    except OSError as err:
+        raise RecordingError(f"{path}: cannot read: {err.strerror}") from None
+    message = samples_not_trace(str(path), head.decode("utf-8", "replace").lstrip("\ufeff"))
+    if message is not None:
+        raise RecordingError(message)
+
+
 def error_name(err: BaseException) -> str:
     """The exception's name, with its module where the bare name says little
     (``struct.error``, ``zstandard.ZstdError``)."""
@@ -233,6 +247,9 @@ class RecordingSource:
             if not p.is_file():
                 why = "no such file" if not p.exists() else "not a regular file"
                 raise RecordingError(f"{p}: cannot read: {why}")
+        for p, fmt in zip(self.files, self.formats, strict=True):
+            if fmt == ".csv":  # python-can's CSV trace, or a CSV of samples given here
+                _check_can_csv(p)
         self.desc = desc
         self.bar = bar
         self.attachments: dict[str, bytes] = {}

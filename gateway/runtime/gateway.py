@@ -68,6 +68,15 @@ def _recordable(timestamp: object, wall: Callable[[], float]) -> float:
     return wall()
 
 
+#: the observer's arithmetic (:attr:`Observer.kernel`), as the start-up line names it
+KERNEL_NAMES = {
+    "aot": "kernel compiled ahead of time",
+    "numba": "kernel compiled by numba",
+    "numba-dense": "dense kernel compiled by numba",
+    "reference": "numpy reference kernel",
+}
+
+
 class Gateway:
     """The daemon: owns the bus, one :class:`Corner` per enabled corner."""
 
@@ -159,13 +168,17 @@ class Gateway:
     def open(self) -> None:
         self._realtime()
         self.bus = self._open_bus()
+        kernels = sorted(
+            {KERNEL_NAMES.get(c.observer.kernel, c.observer.kernel) for c in self.corners.values()}
+        )
         log.info(
-            "bus %s:%s open, corners %s, observer %s (%s)",
+            "bus %s:%s open, corners %s, observer %s (%s, %s)",
             self.config.bus.interface,
             self.config.bus.channel,
             ",".join(self.corners),
             self.observer_file.method,
             self.observer_file.sha256[:12],
+            " and ".join(kernels) or "no corner",
         )
 
     def _open_bus(self) -> can.BusABC:

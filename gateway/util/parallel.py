@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from gateway.errors import DamperGatewayError
+from gateway.util.deps import install_hint
 
-SCALE_OUT = "pip install 'damper-gateway[fleet]'"
+#: how to scale out, in the help (the same on every machine; the errors say it for this one)
+SCALE_OUT = "install the 'fleet' extra (dask.distributed)"
 
 
 class EngineError(DamperGatewayError, ValueError):
@@ -168,11 +170,11 @@ def engine(
         return
     if not have_dask():
         if scheduler is not None:
-            raise EngineError(f"--scheduler needs dask.distributed: {SCALE_OUT}")
+            raise EngineError(f"--scheduler needs dask.distributed: {install_hint('fleet')}")
         yield Engine(
             None,
             "in-process",
-            [f"dask is not installed: ran in one process; to scale out: {SCALE_OUT}"],
+            [f"dask is not installed: ran in one process; to scale out: {install_hint('fleet')}"],
         )
         return
     from distributed import Client

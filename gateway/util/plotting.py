@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 
 from gateway.errors import DamperGatewayError
+from gateway.util.deps import require
 from gateway.util.fsutil import atomic_output, check_output_path
 
 
-def _pyplot():
-    try:
-        import matplotlib
-    except ImportError:
-        raise DamperGatewayError(
-            "plots need matplotlib: pip install 'damper-gateway[plot]'"
-        ) from None
+def _pyplot(what: str = "a plot"):
+    """matplotlib's pyplot on the Agg backend; :class:`DependencyError` naming ``what``
+    needs it, and how to install it, where matplotlib is not installed."""
+    require(what, "plot", "matplotlib")
+    import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -74,9 +74,11 @@ def plot_force(
     return save_figure(fig, path)
 
 
-def check_plot_path(path: str | Path, *, inputs: tuple[str | Path | None, ...] = ()) -> Path:
+def check_plot_path(
+    path: str | Path, *, inputs: tuple[str | Path | None, ...] = (), what: str = "--plot"
+) -> Path:
     """Check, before any work, that a plot can be drawn and written to ``path``."""
-    _pyplot()
+    _pyplot(what)
     suffix = Path(path).suffix.lower().lstrip(".")
     if suffix not in ("png", "svg", "pdf"):
         raise DamperGatewayError(f"{path}: a plot is written as .png, .svg or .pdf")
@@ -112,8 +114,9 @@ def plot_corners(
 ) -> Path:
     """A 2×2 figure, one panel per corner placed as on the vehicle: true and estimated force
     over the same ``window_s`` window in every panel (so the rear's lag on the front shows),
-    each with its NRMSE. ``corners``: corner → (estimated, true, NRMSE); ``road_m``: each
-    corner's road displacement, drawn faintly on a right-hand axis. Written atomically."""
+    each with its NRMSE; the title says which span of the run that is. ``corners``:
+    corner → (estimated, true, NRMSE); ``road_m``: each corner's road displacement, drawn
+    faintly on a right-hand axis. Written atomically."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(13, 8), sharex=True, squeeze=False)
     lo = time_s[0] + min(1.0, 0.25 * (time_s[-1] - time_s[0]))
@@ -142,6 +145,12 @@ def plot_corners(
         if row == 1:
             ax.set_xlabel("time (s)")
     axes[0][0].legend(loc="upper right", fontsize=9)
-    fig.suptitle(title)
+    fig.suptitle(f"{title}  —  {span_text(time_s, lo, window_s)}")
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def span_text(time_s: np.ndarray, lo: float, window_s: float) -> str:
+    """The span a window shows, of the run's: ``"1 – 3 s of 15 s"``."""
+    hi = min(lo + window_s, float(time_s[-1]))
+    return f"{lo:.3g} – {hi:.3g} s of {float(time_s[-1] - time_s[0]):.3g} s"
