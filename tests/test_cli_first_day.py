@@ -224,3 +224,28 @@ def test_the_vehicle_figure_says_the_span_it_shows():
     t = np.arange(15001) / 1000.0
     assert span_text(t, 1.0, 2.0) == "1 – 3 s of 15 s"
     assert span_text(t[:1500], 0.375, 2.0) == "0.375 – 1.5 s of 1.5 s"
+
+
+def test_fleet_says_before_the_work_which_outputs_a_missing_library_leaves_out(tmp_path):
+    from mcap.writer import Writer
+
+    (tmp_path / "car").mkdir()
+    with open(tmp_path / "car" / "empty.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        w.finish()
+    out = tmp_path / "out"
+    code = (
+        "import sys; sys.modules['pyarrow'] = None; sys.modules['matplotlib'] = None\n"
+        "from gateway.cli import main\n"
+        f"sys.exit(main(['fleet', {str(tmp_path / 'car')!r}, '--workers', '0', "
+        f"'--out', {str(out)!r}]))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode in (0, 3), r.stderr
+    notes = r.stderr.splitlines()[:2]
+    assert notes == [
+        f"note: no fleet.png: it needs the matplotlib package ({install_hint('plot')})",
+        f"note: no fleet.parquet: it needs the pyarrow package ({install_hint('parquet')})",
+    ]
+    assert sorted(p.name for p in out.iterdir()) == ["fleet.csv", "worst.csv"]

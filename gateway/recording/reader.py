@@ -158,11 +158,15 @@ def input_format(path: Path) -> str:
 def _check_can_csv(path: Path) -> None:
     """A ``.csv`` file is python-can's CSV trace (its header), else a :class:`RecordingError`
     saying which command reads it (a CSV of samples: ``estimate``)."""
+    import gzip
+
     try:
-        with open(path, "rb") as fh:
+        with (gzip.open if path.suffix.lower() == ".gz" else open)(path, "rb") as fh:
             head = fh.read(4096).split(b"\n", 1)[0]
-    except OSError as err:
-        raise RecordingError(f"{path}: cannot read: {err.strerror}") from None
+    except (OSError, EOFError) as err:  # gzip's BadGzipFile is an OSError
+        raise RecordingError(
+            f"{path}: cannot read: {getattr(err, 'strerror', None) or err}"
+        ) from None
     message = samples_not_trace(str(path), head.decode("utf-8", "replace").lstrip("\ufeff"))
     if message is not None:
         raise RecordingError(message)
