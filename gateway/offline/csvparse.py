@@ -118,7 +118,7 @@ def _parser() -> Any:
             numba = jit.numba_module()
             raw = numba.types.Array(numba.uint8, 1, "C", readonly=True)
             sig = numba.int64(
-                raw, numba.int64[::1], numba.float64[:, ::1], numba.float64[::1], numba.int64
+                raw, numba.int64[::1], numba.float64[:, ::1], numba.float64[::1], numba.uint8
             )
             _compiled_parse.append(jit.jit(sig, _jit_parse))
         except jit.KernelUnavailableError:
