@@ -94,6 +94,17 @@ def test_a_plot_without_matplotlib_is_refused_before_reading(tmp_path):
     assert not out.exists()
 
 
+def test_compile_aot_without_setuptools_is_refused_before_building(tmp_path):
+    pytest.importorskip("numba")
+    out = tmp_path / "aot"
+    line = _one_error(_without("setuptools", "compile", "--aot", "--out", str(out)))
+    assert line == (
+        "error: compile --aot needs the setuptools package (the 'fast' extra): "
+        + install_hint("fast")
+    )
+    assert not out.exists()
+
+
 def test_the_install_hint_works_from_where_it_was_installed(tmp_path):
     # this checkout: in it, '.[extra]' (a package index does not have it)
     assert install_hint("plot") == f"cd {ROOT} && pip install -e '.[plot]'"

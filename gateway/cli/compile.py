@@ -110,8 +110,10 @@ def run(args: argparse.Namespace) -> int:
     if args.aot:
         from gateway.observer.jit import numba_module
         from gateway.runtime import aot_build
+        from gateway.util.deps import require
 
         numba_module()  # one error line where numba is not installed
+        require("compile --aot", "fast", "setuptools")  # numba.pycc's build, Python ≥ 3.12
         built = aot_build.build(args.out)
         print(built.summary())
         for note in built.notes:
