@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gateway import __version__
+from gateway._version import __version__
 from gateway.model import Parameters, QuarterCar
 from gateway.observer import ObserverFile, continuous_to_runtime
 

@@ -33,7 +33,7 @@ import numpy as np
 from design import hypotheses, lmi
 from design.paper import PUBLISHED_GAMMA, PUBLISHED_L, published_observer
 from design.spec import DesignSpec
-from gateway import __version__
+from gateway._version import __version__
 from gateway.errors import DesignError
 from gateway.model import STATE_NAMES, Parameters, QuarterCar, SensorDynamics
 from gateway.observer import BANK_DEFAULTS, ObserverFile, continuous_to_runtime, filter_to_runtime

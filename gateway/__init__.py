@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import importlib
 
-__version__ = "0.1.0"
+from gateway._version import __version__
 
 #: typing.TYPE_CHECKING without importing typing (mypy reads any name TYPE_CHECKING so)
 TYPE_CHECKING = False

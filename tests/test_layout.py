@@ -14,6 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: a package (or top-level module) of gateway/ and design/, by its rank: an import goes to
 #: a lower rank or stays in its own unit
 RANK = {
+    "gateway._version": 0,
     "gateway.errors": 0,
     "gateway.util": 1,
     "gateway.model": 2,

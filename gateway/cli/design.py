@@ -1,6 +1,6 @@
 """``damper-gateway design``: synthesize, verify and write an observer file.
 
-Needs the design toolchain (cvxpy, Clarabel): ``pip install 'damper-gateway[design]'``.
+Needs the design toolchain (cvxpy, Clarabel): the ``design`` extra.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from design.spec import ADAPT_C0, ADAPT_MS, METHODS, DesignSpec
 from gateway.cli.common import finite
 from gateway.errors import DesignError, ParameterError
 from gateway.model import SensorDynamics
+from gateway.util.deps import install_hint
 from gateway.util.fsutil import check_output_path
 
 
@@ -313,8 +314,7 @@ def run(args: argparse.Namespace) -> int:
         from design.synthesize import design
     except ImportError as err:
         raise DesignError(
-            f"the design toolchain is not installed ({err.name} missing): "
-            "pip install 'damper-gateway[design]'"
+            f"the design toolchain is not installed ({err.name} missing): {install_hint('design')}"
         ) from None
     spec, derived = _spec(args)
     out = Path(args.out or f"observer-{spec.method}-{spec.rate_hz:g}hz.json")

@@ -34,7 +34,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from gateway import __version__
+from gateway._version import __version__
 from gateway.errors import RecordingError
 from gateway.recording.export import exclusive_temporary
 from gateway.recording.reader import (

@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any, cast
 import can
 import numpy as np
 
-from gateway import __version__
+from gateway._version import __version__
 from gateway.errors import RecordingError
 from gateway.recording import records as pipe
 from gateway.runtime.recorder import NullRecorder, Recorder, Step
