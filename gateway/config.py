@@ -186,6 +186,9 @@ class Config:
     duty_timeout_s: float = 0.1  #: no duty-cycle frame this long → DEGRADED
     init_s: float = 0.5  #: INIT until this much signal has been seen
     realtime_priority: int = 0  #: SCHED_FIFO priority when permitted (0: off)
+    #: another sender of a corner's FORCE frame ID: "report" it (log, HEALTH, STATUS=) or
+    #: also "exit" (exit status 3, so that a supervisor sees two gateways on one bus)
+    other_sender: str = "report"
     record_dir: Path | None = None  #: record MCAP files here (None: no recording)
     record_rotate_mb: float | None = None  #: start a new file past this size
     record_rotate_s: float | None = None  #: … or past this duration
@@ -224,6 +227,7 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "pwm_timeout_s": (int, float),
         "init_s": (int, float),
         "realtime_priority": int,
+        "other_sender": str,
     },
     "messages": dict.fromkeys(MESSAGE_KINDS, str),
     "record": {
@@ -234,6 +238,8 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "time": str,
     },
 }
+#: ``gateway.other_sender``: what another sender of a corner's FORCE frame ID makes it do
+OTHER_SENDER_ACTIONS = ("report", "exit")
 #: ``record.time``: frames logged at their bus timestamp, or at t₀ + k/f_s (lockstep runs)
 RECORD_TIMES = ("wall", "sample")
 _DEPRECATED = {("gateway", "pwm_timeout_s"): "duty_timeout_s"}
@@ -579,6 +585,9 @@ def _config(
         ),
         init_s=_positive(source, "gateway.init_s", g.get("init_s", d.init_s)),
         realtime_priority=_priority(source, g.get("realtime_priority", 0)),
+        other_sender=_choice(
+            source, "gateway.other_sender", g.get("other_sender", "report"), OTHER_SENDER_ACTIONS
+        ),
         record_dir=Path(r["dir"]) if r.get("dir") else None,
         record_rotate_mb=(
             _positive(source, "record.rotate_mb", r["rotate_mb"]) if "rotate_mb" in r else None
@@ -593,6 +602,12 @@ def _config(
         messages=messages,
         source=source,
     )
+
+
+def _choice(source: str, key: str, value: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ConfigError(f"{source}: {key} = {value!r}: expected one of {', '.join(choices)}")
+    return value
 
 
 def _record_time(source: str, value: str) -> str:

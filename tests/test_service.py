@@ -317,3 +317,44 @@ def test_install_units_writes_units_that_verify(tmp_path):
         )
         problems = [line for line in (v.stdout + v.stderr).splitlines() if "damper-gateway" in line]
         assert v.returncode == 0 and not problems, v.stdout + v.stderr
+
+
+def test_another_sender_stops_run_with_status_3_when_configured(tmp_path, capfd):
+    """``gateway.other_sender = "exit"``: ``run`` (in this process, on a virtual channel
+    another handle sends FORCE_RL on from a thread) stops with exit status 3 and says why."""
+    from gateway.bus.codec import NetworkCodec
+    from gateway.cli import main
+
+    conf = tmp_path / "gw.toml"
+    conf.write_text(
+        '[bus]\ninterface = "virtual"\nchannel = "two-gateways"\n[gateway]\nother_sender = "exit"\n'
+    )
+    force = NetworkCodec()["FORCE_RL"]
+    data = force.encode({"Status": int(Status.OK), "DamperForce": 1.0}, 0)
+    msg = can.Message(arbitration_id=force.frame_id, data=data, is_extended_id=False)
+    done = threading.Event()
+
+    def other_gateway() -> None:
+        with can.Bus(interface="virtual", channel="two-gateways") as other:
+            while not done.wait(0.05):
+                other.send(msg)
+
+    sender = threading.Thread(target=other_gateway, daemon=True)
+    sender.start()
+    try:
+        status = main(["run", "--config", str(conf)])
+    finally:
+        done.set()
+        sender.join(5)
+    assert status == 3
+    assert "another sender of FORCE_RL on the bus" in capfd.readouterr().err
+
+
+def test_other_sender_action_is_checked(tmp_path):
+    from gateway.config import load_config
+    from gateway.errors import ConfigError
+
+    conf = tmp_path / "gw.toml"
+    conf.write_text('[gateway]\nother_sender = "ignore"\n')
+    with pytest.raises(ConfigError, match=r"gateway.other_sender = 'ignore': expected one of"):
+        load_config(conf)

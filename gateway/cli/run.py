@@ -129,4 +129,4 @@ def run(args: argparse.Namespace) -> int:
     for signum in STOP_SIGNALS:
         signal.signal(signum, _stop)
     gateway.run()
-    return 0
+    return gateway.exit_status

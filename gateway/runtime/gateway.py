@@ -25,7 +25,7 @@ import can
 
 from gateway.bus.codec import FrameCodec, NetworkCodec, Status
 from gateway.config import Config
-from gateway.errors import ConfigError
+from gateway.errors import ConfigError, ExitStatus
 from gateway.observer import Observer, ObserverFile
 from gateway.runtime import health as _health
 from gateway.runtime.corner import ACCEL_SIGNALS, DUTY_SIGNALS, FORCE_SIGNALS, Corner
@@ -134,6 +134,9 @@ class Gateway:
         self.notifier = notifier or Notifier()
         self._stop = threading.Event()
         self.ready = threading.Event()
+        #: what ``run`` exits with: ``ExitStatus.CHECK_FAILED`` when another sender of a
+        #: FORCE frame ID stopped it (``gateway.other_sender = "exit"``)
+        self.exit_status = ExitStatus.OK
         self._bus_down = False  # the last receive failed
         #: the wait for room in the transmit queue (0 after a failed send, until one succeeds)
         self.send_timeout_s = SEND_TIMEOUT_S
@@ -372,6 +375,19 @@ class Gateway:
         self._warn_if_silent(now)
         self.notifier.status(self.status_line())
         self.recorder.counters(self.counters(), time.time())
+        if self.config.other_sender == "exit":
+            self._exit_on_other_sender()
+
+    def _exit_on_other_sender(self) -> None:
+        """Stop, exit status 3, when another node sends a corner's FORCE frames."""
+        heard = [c for c in self.corners.values() if c.counters.other_sender]
+        if heard and self.exit_status == ExitStatus.OK:
+            log.error(
+                'another sender of %s on the bus (gateway.other_sender = "exit"): stopping',
+                ", ".join(c.force.name for c in heard),
+            )
+            self.exit_status = ExitStatus.CHECK_FAILED
+            self.stop()
 
     def _send_stale(self, corner: Corner, payload: bytearray) -> None:
         """The STALE force frame of a corner without samples (``Corner.tick``)."""
