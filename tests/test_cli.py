@@ -48,8 +48,12 @@ def test_simulate_warns_of_accelerations_beyond_the_sensor(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "warning: unsprung_accel_mps2:" in err and "outside the accelerometer's range" in err
     line = int(err.split("the first on line ")[1].split(",")[0])
-    assert main(["estimate", str(inp), "-o", str(tmp_path / "out.csv")]) == 2
-    assert f"line {line}, column 'unsprung_accel_mps2'" in capsys.readouterr().err
+    n = int(err.split("warning: unsprung_accel_mps2: ")[1].split(" ")[0])
+    out = tmp_path / "out.csv"
+    assert main(["estimate", str(inp), "-o", str(out)]) == 0  # estimated, flagged
+    assert f"{n} samples with an acceleration outside" in capsys.readouterr().err
+    flags = np.genfromtxt(out, delimiter=",", names=True)["saturated"]
+    assert flags[line - 2] == 1 and flags.sum() >= n
 
 
 def test_columns_in_any_order_and_extra_columns(tmp_path):

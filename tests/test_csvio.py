@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from gateway.errors import ConfigError, DamperGatewayError, DataError
 from gateway.observer import ObserverFile
 from gateway.offline import (
+    ACCEL_LIMIT_MPS2,
     ACCEL_RANGE_MPS2,
     CsvWriter,
     SampleReader,
@@ -243,10 +244,10 @@ def test_the_estimate_table_is_its_columns(tmp_path, default_observer):
         "tyre_deflection_m",
         "er_force_n",
     ]
-    assert names[8:] == list(default_observer.state_names[5:])
-    expected = np.column_stack(
-        [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2], x[:, 4:]]
-    )
+    assert names[8:] == [*default_observer.state_names[5:], "saturated"]
+    flag = np.zeros(len(x))
+    head = [est.time_s, est.force_n, x[:, 0], x[:, 1] - x[:, 3], x[:, 1], x[:, 3], x[:, 2]]
+    expected = np.column_stack([*head, x[:, 4:], flag])
     np.testing.assert_array_equal(table, expected)
     assert list(est.columns()) == names
 
@@ -277,7 +278,10 @@ def _read(tmp_path, data: bytes, chunk: int):
         return None
     assert len(s) and np.isfinite(s.accel).all() and np.all(np.diff(s.time_s) > 0)
     assert ((s.duty_cycle >= 0) & (s.duty_cycle <= 1)).all()
-    assert (s.accel >= ACCEL_RANGE_MPS2[0]).all() and (s.accel <= ACCEL_RANGE_MPS2[1]).all()
+    assert (np.abs(s.accel) <= ACCEL_LIMIT_MPS2).all()
+    lo, hi = ACCEL_RANGE_MPS2
+    assert s.saturated is not None
+    np.testing.assert_array_equal(s.saturated, ((s.accel < lo) | (s.accel > hi)).any(axis=1))
     return s
 
 
@@ -331,7 +335,7 @@ def test_any_csv_like_text_reads_cleanly(tmp_path, rows, newline, chunk):
     st.lists(
         st.tuples(
             st.floats(0.0005, 0.003),
-            st.floats(-170, 170),
+            st.floats(-170, 170) | st.sampled_from([1e4, -1e4, 1.0001e4, -3e4]),
             st.floats(-170, 170),
             st.floats(-0.1, 1.1),
         ),
@@ -346,8 +350,8 @@ def test_numeric_rows_read_exactly_or_fail_on_the_first_bad_row(tmp_path, rows):
         t += dt
         lines.append(f"{t!r},{a!r},{b!r},{u!r}")
     s = _read(tmp_path, (HEADER + "\n" + "\n".join(lines) + "\n").encode(), 32)
-    lo, hi = ACCEL_RANGE_MPS2
-    good = all(lo <= a <= hi and lo <= b <= hi and 0 <= u <= 1 for _, a, b, u in rows)
+    lim = ACCEL_LIMIT_MPS2
+    good = all(abs(a) <= lim and abs(b) <= lim and 0 <= u <= 1 for _, a, b, u in rows)
     assert (s is not None) == good
     if s is not None:
         np.testing.assert_array_equal(s.accel, [[a, b] for _, a, b, _ in rows])

@@ -155,17 +155,34 @@ def test_dev_zero_as_input_fails_at_once(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("value", ["1e308", "-1e308", "inf", "nan", "163.9", "-200", "1e400"])
+@pytest.mark.parametrize("value", ["1e308", "-1e308", "inf", "nan", "10000.01", "1e400"])
 @pytest.mark.parametrize("column", [1, 2])
-def test_accelerations_outside_the_sensor_range_name_the_row(tmp_path, capsys, value, column):
+def test_implausible_accelerations_name_the_row(tmp_path, capsys, value, column):
     rows = [[f"{k * 0.001:.3f}", "0.5", "-0.5", "0.1"] for k in range(20)]
     rows[13][column] = value
     inp = tmp_path / "in.csv"
     inp.write_text(HEADER + "\n" + "\n".join(",".join(r) for r in rows) + "\n")
     assert main(["estimate", str(inp), "-o", str(tmp_path / "o.csv")]) == 2
     name = ("sprung_accel_mps2", "unsprung_accel_mps2")[column - 1]
-    clean_error(capsys, f"line 15, column '{name}'", "not finite|outside the accelerometer's range")
+    clean_error(capsys, f"line 15, column '{name}'", "not finite|implausible")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
+
+
+@pytest.mark.parametrize("column", [1, 2])
+def test_accelerations_outside_the_dbc_range_are_estimated_and_flagged(tmp_path, capsys, column):
+    rows = [[f"{k * 0.001:.3f}", "0.5", "-0.5", "0.1"] for k in range(20)]
+    for k, value in ((5, "163.9"), (13, "-200"), (14, "9999")):
+        rows[k][column] = value
+    inp, out = tmp_path / "in.csv", tmp_path / "o.csv"
+    inp.write_text(HEADER + "\n" + "\n".join(",".join(r) for r in rows) + "\n")
+    assert main(["estimate", str(inp), "-o", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["saturated"] == 3
+    assert "3 samples with an acceleration outside the DBC's range" in captured.err
+    table = np.genfromtxt(out, delimiter=",", names=True)
+    assert table.dtype.names[-1] == "saturated"
+    assert np.flatnonzero(table["saturated"]).tolist() == [5, 13, 14]
+    assert np.isfinite(table["damper_force_n"]).all()
 
 
 def test_the_dbc_range_is_accepted(tmp_path, capsys):

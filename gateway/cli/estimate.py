@@ -13,6 +13,7 @@ import numpy as np
 from gateway.cli import load_observer
 from gateway.errors import DataError
 from gateway.offline import (
+    ACCEL_RANGE_MPS2,
     INPUT_COLUMNS,
     TRUTH_COLUMN,
     CsvWriter,
@@ -45,7 +46,8 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "--output",
         metavar="OUT.csv",
         required=True,
-        help="output: time_s, damper_force_n and the estimated states ('-': standard output)",
+        help="output: time_s, damper_force_n, the estimated states and 'saturated' (1 where "
+        "an acceleration is outside the DBC's range) ('-': standard output)",
     )
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument(
@@ -118,6 +120,12 @@ def run(args: argparse.Namespace) -> int:
     )
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
+    if est.saturated:
+        lo, hi = ACCEL_RANGE_MPS2
+        msg += (
+            f"; {est.saturated} samples with an acceleration outside the DBC's range "
+            f"[{lo:g}, {hi:g}] m/s² (estimated, flagged in column 'saturated')"
+        )
     if nrmse is not None:
         msg += f"; force NRMSE {nrmse:.5f} against {TRUTH_COLUMN}"
     print(msg, file=sys.stderr)
@@ -131,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
                     "output": str(args.output),
                     "samples": est.samples,
                     "bridged": est.bridged,
+                    "saturated": est.saturated,
                     "sample_rate_hz": observer_file.sample_rate_hz,
                     "observer": observer_file.method,
                     "observer_sha256": observer_file.sha256,

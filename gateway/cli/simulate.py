@@ -83,8 +83,8 @@ def _warn_out_of_range(accel: Any) -> None:
             print(
                 f"warning: {col}: {n} samples outside the accelerometer's range "
                 f"[{lo:g}, {hi:g}] m/s² (the first on line {first + 2}, "
-                f"{float(accel[first, j]):.6g}); estimate refuses them: lower the road's "
-                "speed_mps or scale",
+                f"{float(accel[first, j]):.6g}); estimate flags them (column saturated), "
+                "the gateway on the bus rejects them: lower the road's speed_mps or scale",
                 file=sys.stderr,
             )
 

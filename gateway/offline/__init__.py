@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from gateway.offline.csvformat import FORMAT_ROWS, format_block
     from gateway.offline.csvread import (
+        ACCEL_LIMIT_MPS2,
         ACCEL_RANGE_MPS2,
         INPUT_COLUMNS,
         TRUTH_COLUMN,
@@ -41,6 +42,7 @@ if TYPE_CHECKING:
 _WHERE = {
     "FORMAT_ROWS": "csvformat",
     "format_block": "csvformat",
+    "ACCEL_LIMIT_MPS2": "csvread",
     "ACCEL_RANGE_MPS2": "csvread",
     "INPUT_COLUMNS": "csvread",
     "TRUTH_COLUMN": "csvread",
@@ -72,6 +74,7 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "ACCEL_LIMIT_MPS2",
     "ACCEL_RANGE_MPS2",
     "FORMAT_ROWS",
     "INPUT_COLUMNS",

@@ -3,8 +3,10 @@
 Input: a header row, then one row per line and per accelerometer sample; columns in any
 order, extra columns ignored. Required: ``time_s`` (strictly increasing),
 ``sprung_accel_mps2``, ``unsprung_accel_mps2`` (z̈s, z̈us in m/s², positive up, gravity
-removed, within the DBC's range of the accelerometer signals, :data:`ACCEL_RANGE_MPS2`)
-and ``duty_cycle`` (0..1); optional ``true_damper_force_n`` (finite).
+removed) and ``duty_cycle`` (0..1); optional ``true_damper_force_n`` (finite). A sample
+outside the DBC's range of the accelerometer signals (:data:`ACCEL_RANGE_MPS2`: the wire
+cannot carry it, the gateway on the bus rejects it) is read and flagged
+(:attr:`Samples.saturated`); past :data:`ACCEL_LIMIT_MPS2` it is refused with its line.
 
 :class:`SampleReader` reads ``CHUNK_BYTES`` at a time: a compiled parser of plain decimal
 numbers on each block (:mod:`gateway.offline.csvparse`, exact: the bits ``float`` reads),
@@ -38,8 +40,10 @@ INPUT_COLUMNS = ("time_s", "sprung_accel_mps2", "unsprung_accel_mps2", "duty_cyc
 #: Optional column of the true force (written by ``damper-gateway simulate``).
 TRUTH_COLUMN = "true_damper_force_n"
 #: Physical range of ``SprungAccel`` / ``UnsprungAccel`` in the DBC (16 bits, 0.005 m/s²):
-#: a value outside it cannot come from the accelerometer and is refused with its line.
+#: a value outside it cannot cross the bus; in a file it is estimated and flagged.
 ACCEL_RANGE_MPS2 = (-163.84, 163.835)
+#: |acceleration| past this (1 000 g) comes from no accelerometer on a vehicle: refused.
+ACCEL_LIMIT_MPS2 = 1.0e4
 #: Bytes read and parsed at a time.
 CHUNK_BYTES = 1 << 18
 T = TypeVar("T")
@@ -61,6 +65,8 @@ class Samples:
     true_force_n: np.ndarray | None = None
     source: str = "input"
     lines: np.ndarray | None = None  #: the file line of each sample, for messages
+    #: per sample: an acceleration outside :data:`ACCEL_RANGE_MPS2` (None: none checked)
+    saturated: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -277,13 +283,16 @@ class SampleReader:
         self._validate(data, lines)
         self._last_time = float(data[-1, 0])
         self.rows += len(data)
+        lo, hi = ACCEL_RANGE_MPS2
+        accel = data[:, 1:3].copy()
         return Samples(
             data[:, 0].copy(),
-            data[:, 1:3].copy(),
+            accel,
             data[:, 3].copy(),
             data[:, 4].copy() if data.shape[1] > 4 else None,
             self.source,
             lines,
+            np.asarray(((accel < lo) | (accel > hi)).any(axis=1)),
         )
 
     def _parse_slowly(self, block: bytes, first_line: int) -> tuple[np.ndarray, list[int]]:
@@ -324,9 +333,10 @@ class SampleReader:
         return np.asarray(rows, dtype=float).reshape(len(rows), len(self.want)), lines
 
     def _validate(self, data: np.ndarray, lines: np.ndarray) -> None:
-        """Finite values, accelerations in range, time increasing, duty cycle in [0, 1]."""
+        """Finite values, accelerations plausible (:data:`ACCEL_LIMIT_MPS2`), time
+        increasing, duty cycle in [0, 1]."""
         finite = np.isfinite(data)
-        lo, hi = ACCEL_RANGE_MPS2
+        lo, hi = -ACCEL_LIMIT_MPS2, ACCEL_LIMIT_MPS2
         accel = data[:, 1:3]
         with np.errstate(invalid="ignore"):
             in_range = (accel >= lo) & (accel <= hi)
@@ -347,9 +357,8 @@ class SampleReader:
         for j, col in ((1, self.want[1]), (2, self.want[2])):
             if not in_range[k, j - 1]:
                 raise DataError(
-                    f"{where}, column {col!r}: {float(data[k, j])!r} m/s² is outside "
-                    f"the accelerometer's range [{lo:g}, {hi:g}] (the DBC's "
-                    "SprungAccel/UnsprungAccel)"
+                    f"{where}, column {col!r}: {float(data[k, j])!r} m/s² is implausible "
+                    f"(|a| > {hi:g} m/s², 1 000 g: no accelerometer reads it)"
                 )
         if not t_ok[k]:
             before = float(prev[0]) if k == 0 else float(data[k - 1, 0])
@@ -423,4 +432,5 @@ def read_samples(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES) -> Samples
         truth,
         source,
         cat([c.lines for c in chunks]),
+        cat([c.saturated for c in chunks]),
     )

@@ -30,10 +30,12 @@ class Estimate:
     states: np.ndarray
     bridged: int  #: missing samples propagated over
     state_names: tuple[str, ...]
+    #: per row: an input acceleration outside the DBC's range (None: all within)
+    saturated: np.ndarray | None = None
 
     def names(self) -> list[str]:
         """The output columns of ``damper-gateway estimate``, in order."""
-        return [*_HEAD_COLUMNS, *self.state_names[5:]]
+        return [*_HEAD_COLUMNS, *self.state_names[5:], SATURATED_COLUMN]
 
     def columns(self) -> dict[str, np.ndarray]:
         """The output table of ``damper-gateway estimate``, column by column."""
@@ -41,11 +43,12 @@ class Estimate:
         return {name: table[:, j] for j, name in enumerate(self.names())}
 
     def table(self) -> np.ndarray:
-        """The output table as one (n, 3 + nstates) block, columns as :meth:`names`: time,
-        F̂, x̂₁, x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … (one copy)."""
+        """The output table as one (n, 4 + nstates) block, columns as :meth:`names`: time,
+        F̂, x̂₁, x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ …, and the
+        saturated flag (0 or 1) (one copy)."""
         x = self.states
         n, ns = x.shape
-        out = np.empty((n, ns + 3))
+        out = np.empty((n, ns + 4))
         out[:, 0] = self.time_s
         out[:, 1] = self.force_n
         out[:, 2] = x[:, 0]
@@ -53,7 +56,8 @@ class Estimate:
         out[:, 4] = x[:, 1]
         out[:, 5] = x[:, 3]
         out[:, 6] = x[:, 2]
-        out[:, 7:] = x[:, 4:]
+        out[:, 7:-1] = x[:, 4:]
+        out[:, -1] = 0.0 if self.saturated is None else self.saturated
         return out
 
 
@@ -67,6 +71,8 @@ _HEAD_COLUMNS = (
     "tyre_deflection_m",
     "er_force_n",
 )
+#: the output's last column: 1 where an input acceleration is outside the DBC's range
+SATURATED_COLUMN = "saturated"
 
 
 def _rate_error(source: str, rate: float, observer_file: ObserverFile) -> DataError:
@@ -131,6 +137,7 @@ class StreamingEstimator:
         self.observer = Observer(observer_file)
         self.bridged = 0
         self.samples = 0
+        self.saturated = 0  #: samples with an acceleration outside the DBC's range
         self._rate: float | None = None
         self._last: tuple[float, float] | None = None  # time and duty of the last sample
 
@@ -181,7 +188,11 @@ class StreamingEstimator:
             force[start:], states[start:] = obs.run(samples.accel[start:], u[start:])
         self._last = (float(t[-1]), float(u[-1])) if n else self._last
         self.samples += n
-        return Estimate(t, force, states, self.bridged, self.observer_file.state_names)
+        if samples.saturated is not None:
+            self.saturated += int(np.count_nonzero(samples.saturated))
+        return Estimate(
+            t, force, states, self.bridged, self.observer_file.state_names, samples.saturated
+        )
 
 
 def estimate(samples: Samples, observer_file: ObserverFile) -> Estimate:
