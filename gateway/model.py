@@ -109,12 +109,11 @@ class Parameters:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Parameters:
-        """Load ``[parameters]`` (or a flat table) from a TOML file; missing ones keep Table 1."""
-        data = read_toml(path, ParameterError, "parameters")
-        table = data.get("parameters", data)
-        if not isinstance(table, dict):
-            raise ParameterError(f"{path}: [parameters] must be a table")
-        return cls.from_mapping(table, source=str(path))
+        """Load ``[parameters]`` (or a flat table) from a TOML file; missing ones keep Table 1.
+
+        A ``[damper]`` table (``damper-gateway identify``'s) is allowed beside them:
+        :class:`ParameterFile` keeps it."""
+        return ParameterFile.read(path).parameters
 
     def as_dict(self) -> dict[str, float]:
         return dataclasses.asdict(self)
@@ -125,6 +124,62 @@ class Parameters:
     @staticmethod
     def units() -> dict[str, str]:
         return {f.name: f.metadata["unit"] for f in dataclasses.fields(Parameters)}
+
+
+#: the damper models a ``[damper]`` table may name (:mod:`gateway.damper.models`)
+DAMPER_MODELS = ("paper", "bouc-wen")
+
+
+@dataclass(frozen=True)
+class ParameterFile:
+    """A parameter file: ``[parameters]`` (or a flat table) and, from ``identify``, the
+    ``[damper]`` table: ``model`` (one of :data:`DAMPER_MODELS`), a sub-table of
+    coefficients per fitted model, and the validation residual (``model_error_rms_n``,
+    ``model_error_psd``: one-sided, N²/Hz)."""
+
+    parameters: Parameters
+    damper: dict[str, Any] | None = None
+    source: str = "parameters"
+
+    @classmethod
+    def read(cls, path: str | Path) -> ParameterFile:
+        data = read_toml(path, ParameterError, "parameters")
+        damper = data.get("damper")
+        table = data.get("parameters", {k: v for k, v in data.items() if k != "damper"})
+        if not isinstance(table, dict):
+            raise ParameterError(f"{path}: [parameters] must be a table")
+        if damper is not None:
+            damper = _check_damper(damper, str(path))
+        return cls(Parameters.from_mapping(table, source=str(path)), damper, str(path))
+
+    @property
+    def model_error_psd(self) -> float | None:
+        """The identified model's force-error PSD (N²/Hz), None without an identification."""
+        return None if self.damper is None else self.damper.get("model_error_psd")
+
+
+def _check_damper(damper: Any, source: str) -> dict[str, Any]:
+    """The ``[damper]`` table's structure: a known model, numbers finite (and ≥ 0 where
+    they are a residual's figures)."""
+    if not isinstance(damper, dict):
+        raise ParameterError(f"{source}: [damper] must be a table")
+    model = damper.get("model", "paper")
+    if model not in DAMPER_MODELS:
+        raise ParameterError(
+            f"{source}: [damper] model = {model!r}: expected one of {', '.join(DAMPER_MODELS)}"
+        )
+    for key in ("model_error_rms_n", "model_error_psd"):
+        value = damper.get(key)
+        if value is not None and (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value < 0
+        ):
+            raise ParameterError(f"{source}: [damper] {key} = {value!r}: expected a number ≥ 0")
+    if model != "paper" and not isinstance(damper.get(model), dict):
+        raise ParameterError(f"{source}: [damper] model = {model!r} but no [damper.{model}] table")
+    return {**damper, "model": model}
 
 
 #: Table 2 of the paper: relative uncertainty of each parameter (ms ±50 %, others ±20 %).

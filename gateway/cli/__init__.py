@@ -39,6 +39,8 @@ SUBCOMMANDS = (
     "recover",
     "fleet",
     "compile",
+    "identify",
+    "predict",
 )
 
 #: the environment a subcommand runs with unless the user's own says otherwise, set before

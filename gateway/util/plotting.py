@@ -145,3 +145,42 @@ def plot_corners(
     fig.suptitle(title)
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def plot_damper(
+    path: str | Path,
+    time_s: np.ndarray,
+    velocity_mps: np.ndarray,
+    force_n: np.ndarray,
+    fitted: dict[str, tuple[np.ndarray, float]],
+    split_s: float,
+    title: str = "Damper identification",
+    window_s: float = 1.0,
+    loop_s: float = 0.3,
+) -> Path:
+    """Measured against fitted force: force against velocity over the first ``loop_s`` of
+    a ``window_s`` of the validation part (the loops) and force against time there.
+    ``fitted``: model → (force, validation NRMSE). Written atomically."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.6]})
+    lo = max(split_s, min(time_s[-1] - window_s, split_s + 0.1 * (time_s[-1] - split_s)))
+    win = (time_s >= lo) & (time_s <= lo + window_s)
+    loop = (time_s >= lo) & (time_s <= lo + loop_s)
+    colors = ("tab:red", "tab:blue", "tab:green", "tab:purple")
+    axes[0].plot(velocity_mps[loop], force_n[loop], color="0.15", lw=1.0, label="measured")
+    axes[1].plot(time_s[win], force_n[win], color="0.15", lw=1.3, label="measured")
+    for (name, (force, err)), color in zip(fitted.items(), colors, strict=False):
+        label = f"{name} (validation NRMSE {err:.4f})"
+        axes[0].plot(velocity_mps[loop], force[loop], color=color, lw=0.8, alpha=0.85)
+        axes[1].plot(time_s[win], force[win], color=color, lw=0.9, alpha=0.85, label=label)
+    axes[0].set_xlabel("deflection velocity (m/s)")
+    axes[0].set_ylabel("force (N)")
+    axes[0].set_title(f"force against velocity: {loop_s:g} s", fontsize=10)
+    axes[1].set_xlabel("time (s)")
+    axes[1].set_title(f"force against time: {window_s:g} s of the validation part", fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[1].legend(loc="upper right", fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path)
