@@ -24,6 +24,7 @@ BOUC_WEN = {
     "fb": 1200.0,
     "rho": 800.0,
     "sigma": 0.7,
+    "n": 1.0,
     "tau": 0.015,
     "f0": 20.0,
 }
@@ -80,6 +81,7 @@ def identify(capsys, *args) -> dict:
     return json.loads(capsys.readouterr().out.splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_identify_recovers_a_hysteretic_damper_and_chooses_it(tmp_path, capsys, rng):
     pytest.importorskip("matplotlib")
     cols, floor = dyno(rng)
@@ -99,6 +101,7 @@ def test_identify_recovers_a_hysteretic_damper_and_chooses_it(tmp_path, capsys, 
     assert pf.model_error_psd == pytest.approx(bw["model_error_psd"]) and pf.model_error_psd > 0
 
 
+@pytest.mark.slow
 def test_identify_chooses_the_papers_model_on_its_own_data(tmp_path, capsys, rng):
     cols, floor = dyno(rng, "paper")
     res = identify(capsys, write(tmp_path / "dyno.csv", cols), "-o", tmp_path / "d.toml")
@@ -110,6 +113,7 @@ def test_identify_chooses_the_papers_model_on_its_own_data(tmp_path, capsys, rng
     assert ParameterFile.read(tmp_path / "d.toml").damper["model"] == "paper"
 
 
+@pytest.mark.slow
 def test_a_constant_command_is_flagged(tmp_path, capsys, rng):
     cols, _ = dyno(rng, command=0.6, duration=6.0)
     res = identify(capsys, write(tmp_path / "dyno.csv", cols), "-o", tmp_path / "d.toml")

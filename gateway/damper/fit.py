@@ -29,6 +29,8 @@ from gateway.errors import DataError
 SINGULAR_RATIO = 1e-4
 #: a start refined by the full fit: the best few of the linear fits
 REFINED_STARTS = 3
+#: bounds that are the limit of a shape, a value of its own, not of a scale: not flagged
+SHAPE_LIMITS = {("n", "lower"), ("sigma", "upper")}
 #: records shorter than this (s) cannot show the command's lag and the loop reliably
 SHORT_RECORD_S = 2.0
 
@@ -88,6 +90,7 @@ def bounds(model: DamperModel, rec: Record) -> dict[str, tuple[float, float]]:
         "fb": force,
         "rho": (1e-2 / X, 1e4 / X),
         "sigma": (1e-3, 1.0),
+        "n": (1.0, 4.0),
         "tau": tau,
         "f0": (-10 * F, 10 * F),
     }
@@ -104,9 +107,10 @@ def _starts(model: DamperModel, rec: Record) -> list[dict[str, float]]:
             for tau in (0.005, 0.03)
         ]
     return [
-        {"rho": r / X, "sigma": s, "tau": tau}
+        {"rho": r / X, "sigma": s, "n": n, "tau": tau}
         for r in (1.0, 10.0, 100.0)
         for s in (0.5, 0.95)
+        for n in (1.0, 2.0)
         for tau in (0.005, 0.03)
     ]
 
@@ -121,7 +125,7 @@ def _linear(model: DamperModel, theta: dict[str, float], rec: Record) -> dict[st
         names, cols = ("k0", "c0", "fc", "f0"), [x, v, er, np.ones_like(x)]
     else:
         ub = lag(u, dt, theta["tau"])
-        w = hysteresis(dt, v, theta["rho"], theta["sigma"])
+        w = hysteresis(dt, v, theta["rho"], theta["sigma"], theta["n"])
         names, cols = ("c0", "cu", "k0", "fa", "fb", "f0"), [v, ub * v, x, w, ub * w, x * 0 + 1]
     M = np.column_stack(cols)
     coef = np.linalg.lstsq(M, rec.f, rcond=None)[0]
@@ -236,9 +240,9 @@ def _flags(prob: _Problem, p: np.ndarray, J: np.ndarray) -> list[str]:
     width = prob.hi - prob.lo
     for j, name in enumerate(names):
         lo, hi = prob.box[name]
-        if p[j] - prob.lo[j] <= 1e-3 * width[j]:
+        if p[j] - prob.lo[j] <= 1e-3 * width[j] and (name, "lower") not in SHAPE_LIMITS:
             flags.append(f"{name} at its lower bound {lo:.3g}")
-        elif prob.hi[j] - p[j] <= 1e-3 * width[j]:
+        elif prob.hi[j] - p[j] <= 1e-3 * width[j] and (name, "upper") not in SHAPE_LIMITS:
             flags.append(f"{name} at its upper bound {hi:.3g}")
     Jn, norms = _normalised(np.asarray(J, float))
     top = float(norms.max()) if norms.size else 0.0

@@ -11,11 +11,11 @@ sample time, so a model identified at one rate predicts at another).
 * ``bouc-wen`` (hysteretic, coefficients affine in the lagged command ``ū``)::
 
       F = (c0 + cu·ū)·v + k0·x + (fa + fb·ū)·w + f0,    tau·ū̇ + ū = u
-      ẇ = rho·(v − sigma·|v|·w − (1 − sigma)·v·|w|)          (|w| ≤ 1)
+      ẇ = rho·(v − sigma·|v|·w·|w|^(n−1) − (1 − sigma)·v·|w|^n)          (|w| ≤ 1)
 
-  the normalised Bouc–Wen state ``w`` (A = rho, β = rho·sigma, γ = rho·(1 − sigma), n = 1:
-  ``w`` saturates at ±1, ``1/rho`` is the yield deflection), stepped exactly for the rate
-  ``b`` of ``ẇ = rho·v − b·w`` held over the step.
+  the normalised Bouc–Wen state ``w`` (A = rho, β = rho·sigma, γ = rho·(1 − sigma):
+  ``w`` saturates at ±1, ``1/rho`` is the yield deflection, ``n`` ≥ 1 the sharpness of the
+  yield), stepped exactly for the rate ``b`` of ``ẇ = rho·v − b·w`` held over the step.
 """
 
 from __future__ import annotations
@@ -118,12 +118,12 @@ class PaperDamper(DamperModel):
         return theta["k0"] * x + theta["c0"] * v + er + theta["f0"]
 
 
-def _bouc_wen_state(dt, vm, rho, sigma, w):
+def _bouc_wen_state(dt, vm, rho, sigma, n, w):
     """``w[k+1]`` from ``w[k]`` for the step's velocity ``vm[k]`` (exact for ``b`` held)."""
     for k in range(len(vm)):
         v, wk = vm[k], w[k]
         s = 1.0 if v * wk > 0 else (-1.0 if v * wk < 0 else 0.0)
-        b = rho * abs(v) * (sigma + (1.0 - sigma) * s)
+        b = rho * abs(v) * (sigma + (1.0 - sigma) * s) * abs(wk) ** (n - 1.0)
         a = rho * v
         bh = b * dt[k]
         if abs(bh) < 1e-9:
@@ -145,19 +145,21 @@ def _state_stepper() -> Any:
         try:
             numba = jit.numba_module()
             f8 = numba.float64
-            sig = numba.void(f8[::1], f8[::1], f8, f8, f8[::1])
+            sig = numba.void(f8[::1], f8[::1], f8, f8, f8, f8[::1])
             _compiled.append(jit.jit(sig, _bouc_wen_state))
         except jit.KernelUnavailableError:
             _compiled.append(_bouc_wen_state)
     return _compiled[0]
 
 
-def hysteresis(dt: np.ndarray, v: np.ndarray, rho: float, sigma: float) -> np.ndarray:
+def hysteresis(
+    dt: np.ndarray, v: np.ndarray, rho: float, sigma: float, n: float = 1.0
+) -> np.ndarray:
     """The Bouc–Wen state ``w`` over the record, from ``w[0] = 0``."""
     w = np.zeros(len(v))
     if len(v) > 1:
         _state_stepper()(
-            np.ascontiguousarray(dt, float), np.ascontiguousarray(_mid(v)), rho, sigma, w
+            np.ascontiguousarray(dt, float), np.ascontiguousarray(_mid(v)), rho, sigma, n, w
         )
     return w
 
@@ -173,13 +175,14 @@ class BoucWenDamper(DamperModel):
         Coefficient("fb", "N", "hysteretic force per unit command"),
         Coefficient("rho", "1/m", "inverse yield deflection of the Bouc–Wen state"),
         Coefficient("sigma", "1", "loop shape, beta/rho (gamma/rho = 1 - sigma)"),
+        Coefficient("n", "1", "sharpness of the yield (Bouc-Wen exponent)"),
         Coefficient("tau", "s", "command time constant"),
         Coefficient("f0", "N", "force offset", positive=False),
     )
 
     def force(self, theta, dt, x, v, u):
         ub = lag(u, dt, theta["tau"])
-        w = hysteresis(dt, v, theta["rho"], theta["sigma"])
+        w = hysteresis(dt, v, theta["rho"], theta["sigma"], theta["n"])
         return (
             (theta["c0"] + theta["cu"] * ub) * v
             + theta["k0"] * x

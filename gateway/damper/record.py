@@ -157,7 +157,9 @@ def read_columns(
             if i >= len(row):
                 raise DataError(f"{source} line {line}: column {name!r} is missing")
             cell = row[i].strip()
-            try:
+            try:  # ASCII decimals: float() also takes 1_000 and other scripts' digits
+                if not cell.isascii() or "_" in cell:
+                    raise ValueError(cell)
                 value = float(cell)
             except ValueError:
                 raise DataError(
@@ -236,8 +238,7 @@ def differentiate(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     grid = t if uniform else np.arange(t[0], t[-1] + 0.5 * dt, dt)
     xg = x if uniform else np.interp(grid, t, x)
     window = max(7, round(0.006 / dt) | 1)
-    if window >= len(xg):
-        window = max(5, (len(xg) - 1) | 1 if len(xg) % 2 == 0 else len(xg) - 2)
+    window = min(window, len(xg) if len(xg) % 2 else len(xg) - 1)  # odd, within the record
     v = scipy.signal.savgol_filter(xg, window, 3, deriv=1, delta=dt, mode="interp")
     return v if uniform else np.interp(t, grid, v)
 
