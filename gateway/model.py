@@ -127,7 +127,7 @@ class Parameters:
 
 
 #: the damper models a ``[damper]`` table may name (:mod:`gateway.damper.models`)
-DAMPER_MODELS = ("paper", "bouc-wen")
+DAMPER_MODELS = ("paper", "bouc-wen", "spencer")
 
 
 @dataclass(frozen=True)

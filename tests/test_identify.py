@@ -237,7 +237,8 @@ def test_parameter_files_old_and_new_load(tmp_path):
     flat.write_text('ms = 300.0\n[damper]\nmodel = "paper"\n')  # flat beside [damper]
     assert Parameters.from_toml(flat).ms == 300.0
     for bad, message in (
-        ('[damper]\nmodel = "spencer"\n', "expected one of paper, bouc-wen"),
+        ('[damper]\nmodel = "dahl"\n', "expected one of paper, bouc-wen, spencer"),
+        ('[damper]\nmodel = "spencer"\n', r"no \[damper.spencer\] table"),
         ('[damper]\nmodel = "bouc-wen"\n', r"no \[damper.bouc-wen\] table"),
         ('[damper]\nmodel = "paper"\nmodel_error_psd = -1.0\n', "model_error_psd"),
         ("damper = 3\n", r"\[damper\] must be a table"),
@@ -261,3 +262,24 @@ def test_predict_with_a_hand_written_file_uses_the_papers_model(tmp_path, capsys
     bad.write_text('[damper]\nmodel = "bouc-wen"\n[damper.bouc-wen]\nc0 = 1.0\n')
     assert main(["predict", str(bad), str(rec), "-o", str(out)]) == 2
     assert "bouc-wen coefficient 'cu'" in capsys.readouterr().err
+
+
+def test_bouc_wen_is_spencers_model_in_the_limit_of_a_stiff_roll_off(rng):
+    cols, _ = dyno(rng, duration=2.0, noise=0.0)
+    t, x, v, u = (cols[k] for k in ("time_s", "deflection_m", "velocity_mps", "duty_cycle"))
+    q = 1e5  # c1 = q·c0: ẏ → 0, F → α·w + c0·ẋ + k0·(x − y) + k1·x, r → ẋ
+    g = (1 + q) / q
+    b = BOUC_WEN
+    spencer = {
+        "c0a": g * b["c0"], "c0b": g * b["cu"], "c1a": q * g * b["c0"], "c1b": q * g * b["cu"],
+        "k0": 1e-9, "k1": b["k0"], "fa": g * b["fa"], "fb": g * b["fb"],
+        **{k: b[k] for k in ("rho", "sigma", "n", "tau", "f0")},
+    }  # fmt: skip
+    dt = np.diff(t)
+    bw = MODELS["bouc-wen"].force(b, dt, x, v, u)
+    sp = MODELS["spencer"].force(spencer, dt, x, v, u)
+    assert np.max(np.abs(sp - bw)) < 1e-3 * np.ptp(bw)
+    # a soft roll-off is another force: the model is not Bouc–Wen's by construction
+    roll_off = {"c1a": 2 * spencer["c0a"], "c1b": 2 * spencer["c0b"]}
+    soft = MODELS["spencer"].force({**spencer, **roll_off}, dt, x, v, u)
+    assert np.sqrt(np.mean((soft - bw) ** 2)) > 0.01 * np.ptp(bw)

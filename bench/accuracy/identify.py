@@ -156,14 +156,15 @@ def main_(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", metavar="OUT", help="write the rows as JSON")
     args = ap.parse_args(argv)
     rows = []
-    print(f"{'seed':>4} {'floor':>7} {'paper':>7} {'bouc-wen':>9}  chosen    time")
+    print(f"{'seed':>4} {'floor':>7} {'paper':>7} {'bouc-wen':>9} {'spencer':>8}  chosen   time")
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(1, args.seeds + 1):
             r = run_one(seed, args.duration, args.noise, Path(tmp))
             rows.append(r)
             print(
                 f"{seed:>4} {r['floor']:>7.4f} {r['paper_validation']:>7.4f} "
-                f"{r['bouc-wen_validation']:>9.4f}  {r['chosen']:<9} {r['seconds']:.1f} s",
+                f"{r['bouc-wen_validation']:>9.4f} {r['spencer_validation']:>8.4f}  "
+                f"{r['chosen']:<8} {r['seconds']:.1f} s",
                 flush=True,
             )
     if args.json:

@@ -8,7 +8,7 @@ import sys
 
 from gateway.errors import DataError
 
-CHOICES = ("auto", "paper", "bouc-wen")
+CHOICES = ("auto", "paper", "bouc-wen", "spencer")
 
 
 def _fraction(text: str) -> float:
@@ -57,11 +57,12 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "identify",
         parents=parents,
         help="fit the damper's force model from a characterization record",
-        description="Fit the paper's damper model and a hysteretic Bouc-Wen model (command-"
-        "dependent, with the command's lag) to a dyno record: columns time_s, deflection_m, "
+        description="Fit the paper's damper model and two hysteretic ones (Bouc-Wen, and "
+        "Spencer's: Bouc-Wen across an internal displacement; command-dependent, with the "
+        "command's lag) to a dyno record: columns time_s, deflection_m, "
         "velocity_mps (optional: differentiated when absent), duty_cycle, force_n. The last "
-        "--validation-fraction of the record is kept back; the model of the lower validation "
-        "NRMSE is chosen (the paper's within 2 %%). Writes a parameter file for "
+        "--validation-fraction of the record is kept back; the simplest model within 2 %% of "
+        "the lowest validation NRMSE is chosen. Writes a parameter file for "
         "'design --parameters' and 'predict'.",
     )
     p.add_argument("record", metavar="RECORD", help="the characterization record (CSV)")
@@ -77,8 +78,9 @@ def add_subparser(sub: argparse._SubParsersAction, parents: list) -> None:
         "--model",
         choices=CHOICES,
         default="auto",
-        help="auto: the better by validation (default); paper: the paper's alone; "
-        "bouc-wen: the hysteretic model (the paper's is fitted too, for [parameters])",
+        help="auto: the best by validation (default); paper: the paper's alone; bouc-wen, "
+        "spencer: that hysteretic model (the paper's is fitted too, for [parameters]; "
+        "Spencer's starts from Bouc-Wen's fit)",
     )
     p.add_argument(
         "--max-rate",
@@ -121,7 +123,14 @@ def _table(fits, chosen, record_flags) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from gateway.damper.file import damper_toml
-    from gateway.damper.fit import REFINED_STARTS, choose, fit_model, record_flags
+    from gateway.damper.fit import (
+        REFINED_STARTS,
+        Fit,
+        choose,
+        fit_model,
+        record_flags,
+        spencer_starts,
+    )
     from gateway.damper.record import condition, read_record
     from gateway.util.fsutil import atomic_write_text, check_output_path
     from gateway.util.plotting import check_plot_path, plot_damper
@@ -134,11 +143,12 @@ def run(args: argparse.Namespace) -> int:
     rec = condition(raw, args.max_rate)
     split = round((1.0 - args.validation_fraction) * len(rec))
     flags = record_flags(rec, split)
-    names = ("paper",) if args.model == "paper" else ("paper", "bouc-wen")
-    fits = []
-    with progress(total=REFINED_STARTS * len(names), desc="identify", unit="fit") as bar:
-        for name in names:
-            fits.append(fit_model(name, rec, split, tick=lambda: bar.update(1)))
+    names = {"paper": 1, "bouc-wen": 2}.get(args.model, 3)
+    fits: list[Fit] = []
+    with progress(total=REFINED_STARTS * names, desc="identify", unit="fit") as bar:
+        for name in ("paper", "bouc-wen", "spencer")[:names]:
+            initial = spencer_starts(fits[1].theta) if name == "spencer" else None
+            fits.append(fit_model(name, rec, split, tick=lambda: bar.update(1), initial=initial))
     if args.model == "auto":
         chosen = choose(fits)
     else:

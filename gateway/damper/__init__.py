@@ -1,4 +1,4 @@
-"""The damper alone: force models (the paper's, a hysteretic Bouc–Wen), characterization
+"""The damper alone: force models (the paper's, Bouc–Wen, Spencer's), characterization
 records, and their identification (``damper-gateway identify``, ``predict``).
 
 Modules: ``models`` (the force from deflection, velocity and command), ``record`` (a dyno

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gateway.damper.models import MODELS, DamperModel, hysteresis, lag
+from gateway.damper.models import COMPLEXITY, MODELS, DamperModel, hysteresis, lag
 from gateway.damper.record import Record
 from gateway.errors import DataError
 
@@ -29,6 +29,10 @@ from gateway.errors import DataError
 SINGULAR_RATIO = 1e-4
 #: a start refined by the full fit: the best few of the linear fits
 REFINED_STARTS = 3
+#: the refinement stops when the cost or the step changes by less than this (relative)
+TOLERANCE = 1e-6
+#: and after this many evaluations per coefficient (each with a Jacobian of as many more)
+MAX_NFEV = 40
 #: bounds that are the limit of a shape, a value of its own, not of a scale: not flagged
 SHAPE_LIMITS = {("n", "lower"), ("sigma", "upper")}
 #: records shorter than this (s) cannot show the command's lag and the loop reliably
@@ -72,6 +76,22 @@ def bounds(model: DamperModel, rec: Record) -> dict[str, tuple[float, float]]:
         ),
     )
     tau = (1e-4, 1.0)
+    if model.name == "spencer":
+        return {
+            "c0a": damping,
+            "c0b": damping,
+            "c1a": (damping[0], 1e2 * damping[1]),
+            "c1b": (damping[0], 1e2 * damping[1]),
+            "k0": stiffness,
+            "k1": stiffness,
+            "fa": force,
+            "fb": force,
+            "rho": (1e-2 / X, 1e4 / X),
+            "sigma": (1e-3, 1.0),
+            "n": (1.0, 4.0),
+            "tau": tau,
+            "f0": (-10 * F, 10 * F),
+        }
     if model.name == "paper":
         return {
             "k0": stiffness,
@@ -113,6 +133,28 @@ def _starts(model: DamperModel, rec: Record) -> list[dict[str, float]]:
         for n in (1.0, 2.0)
         for tau in (0.005, 0.03)
     ]
+
+
+def spencer_starts(bw: dict[str, float]) -> list[dict[str, float]]:
+    """Spencer's model started from a Bouc–Wen fit: c1 = q·c0 (q = 30: nearly Bouc–Wen; 3: a
+    roll-off), the forces scaled by (1 + q)/q to keep the force at large velocity."""
+    out = []
+    for q in (30.0, 3.0):
+        g = (1.0 + q) / q
+        out.append(
+            {
+                "c0a": g * bw["c0"],
+                "c0b": g * bw["cu"],
+                "c1a": q * g * bw["c0"],
+                "c1b": q * g * bw["cu"],
+                "k0": 0.1 * bw["k0"],
+                "k1": bw["k0"],
+                "fa": g * bw["fa"],
+                "fb": g * bw["fb"],
+                **{k: bw[k] for k in ("rho", "sigma", "n", "tau", "f0")},
+            }
+        )
+    return out
 
 
 def _linear(model: DamperModel, theta: dict[str, float], rec: Record) -> dict[str, float]:
@@ -177,23 +219,27 @@ def fit_model(
     split: int,
     *,
     tick: Callable[[], object] | None = None,
+    initial: list[dict[str, float]] | None = None,
 ) -> Fit:
-    """Fit ``model`` to ``rec[:split]``, score it on both parts, flag what is not identified."""
+    """Fit ``model`` to ``rec[:split]``, score it on both parts, flag what is not identified.
+    ``initial``: whole starting points (else the model's starts, linear coefficients by
+    least squares)."""
     import scipy.optimize
 
     model = MODELS[model] if isinstance(model, str) else model
     train = rec.part(slice(0, split))
     prob = _Problem(model, train)
     starts = []
-    for start in _starts(model, train):
-        p0 = prob.p(_linear(model, start, train))
+    points = initial or [_linear(model, s, train) for s in _starts(model, train)]
+    for point in points:
+        p0 = prob.p(point)
         starts.append((float(np.sum(prob.residual(p0) ** 2)), p0))
     starts.sort(key=lambda s: s[0])
     best = None
     for _, p0 in starts[:REFINED_STARTS]:
         res = scipy.optimize.least_squares(
             prob.residual, p0, bounds=(prob.lo, prob.hi), x_scale="jac", method="trf",
-            max_nfev=200 * len(p0),
+            ftol=TOLERANCE, xtol=TOLERANCE, max_nfev=MAX_NFEV * len(p0),
         )  # fmt: skip
         if best is None or res.cost < best.cost:
             best = res
@@ -288,10 +334,10 @@ def record_flags(rec: Record, split: int) -> list[str]:
 
 
 def choose(fits: list[Fit], tolerance: float = 0.02) -> Fit:
-    """The fit of the lowest validation NRMSE; the paper's model (the observer's own) when
-    it is within ``tolerance`` (relative) of the best."""
-    best = min(fits, key=lambda f: f.validation_nrmse)
-    for f in fits:
-        if f.model == "paper" and f.validation_nrmse <= (1 + tolerance) * best.validation_nrmse:
+    """The simplest fit (:data:`COMPLEXITY`: the paper's model, the observer's own, first)
+    within ``tolerance`` (relative) of the lowest validation NRMSE."""
+    best = min(f.validation_nrmse for f in fits)
+    for f in sorted(fits, key=lambda f: COMPLEXITY.index(f.model)):
+        if f.validation_nrmse <= (1 + tolerance) * best:
             return f
-    return best
+    raise AssertionError("no fit")  # pragma: no cover - the best is within

@@ -16,6 +16,16 @@ sample time, so a model identified at one rate predicts at another).
   the normalised Bouc–Wen state ``w`` (A = rho, β = rho·sigma, γ = rho·(1 − sigma):
   ``w`` saturates at ±1, ``1/rho`` is the yield deflection, ``n`` ≥ 1 the sharpness of the
   yield), stepped exactly for the rate ``b`` of ``ẇ = rho·v − b·w`` held over the step.
+
+* ``spencer`` (Spencer, Dyke, Sain & Carlson 1997, phenomenological MR model): the same
+  Bouc–Wen state driven by the motion across an internal displacement ``y``, which gives the
+  force its roll-off at low velocity::
+
+      F = c1·ẏ + k1·x + f0,    ẏ = (α·w + c0·v + k0·(x − y)) / (c0 + c1)
+      ẇ = rho·(r − sigma·|r|·w·|w|^(n−1) − (1 − sigma)·r·|w|^n),   r = v − ẏ
+      c0 = c0a + c0b·ū,  c1 = c1a + c1b·ū,  α = fa + fb·ū,  tau·ū̇ + ū = u
+
+  (``w`` normalised: ``fa``, ``fb`` are forces, Spencer's α times the yield of z).
 """
 
 from __future__ import annotations
@@ -134,22 +144,55 @@ def _bouc_wen_state(dt, vm, rho, sigma, n, w):
         w[k + 1] = min(1.0, max(-1.0, wn))
 
 
-_compiled: list[Any] = []
+def _spencer_force(dt, x, v, vm, ub, p, f):
+    """Spencer's model over the record: ``f[k]`` from the state and velocity at k; the state
+    stepped with the step's velocity ``vm[k]`` (``p``: c0a c0b c1a c1b k0 k1 fa fb rho sigma
+    n f0)."""
+    y, w = x[0], 0.0
+    for k in range(len(x)):
+        c0 = p[0] + p[1] * ub[k]
+        c1 = p[2] + p[3] * ub[k]
+        a = p[6] + p[7] * ub[k]
+        f[k] = c1 * (a * w + c0 * v[k] + p[4] * (x[k] - y)) / (c0 + c1) + p[5] * x[k] + p[11]
+        if k == len(vm):
+            break
+        yd = (a * w + c0 * vm[k] + p[4] * (x[k] - y)) / (c0 + c1)
+        r = vm[k] - yd
+        s = 1.0 if r * w > 0 else (-1.0 if r * w < 0 else 0.0)
+        b = p[8] * abs(r) * (p[9] + (1.0 - p[9]) * s) * abs(w) ** (p[10] - 1.0)
+        bh = b * dt[k]
+        if abs(bh) < 1e-9:
+            wn = w + (p[8] * r - b * w) * dt[k]
+        else:
+            e = math.exp(-bh)
+            wn = w * e + (p[8] * r / b) * (1.0 - e)
+        w = min(1.0, max(-1.0, wn))
+        y += yd * dt[k]
+
+
+_compiled: dict[str, Any] = {}
+
+
+def _compile(name: str, fn: Any, signature: Any) -> Any:
+    """``fn`` compiled (numba) for ``signature(numba)``, or ``fn`` where numba cannot run."""
+    if name not in _compiled:
+        from gateway.observer import jit
+
+        try:
+            _compiled[name] = jit.jit(signature(jit.numba_module()), fn)
+        except jit.KernelUnavailableError:
+            _compiled[name] = fn
+    return _compiled[name]
 
 
 def _state_stepper() -> Any:
     """The Bouc–Wen recursion compiled (numba), or the Python loop where numba cannot run."""
-    if not _compiled:
-        from gateway.observer import jit
 
-        try:
-            numba = jit.numba_module()
-            f8 = numba.float64
-            sig = numba.void(f8[::1], f8[::1], f8, f8, f8, f8[::1])
-            _compiled.append(jit.jit(sig, _bouc_wen_state))
-        except jit.KernelUnavailableError:
-            _compiled.append(_bouc_wen_state)
-    return _compiled[0]
+    def sig(numba):
+        f8 = numba.float64
+        return numba.void(f8[::1], f8[::1], f8, f8, f8, f8[::1])
+
+    return _compile("bouc-wen", _bouc_wen_state, sig)
 
 
 def hysteresis(
@@ -191,4 +234,43 @@ class BoucWenDamper(DamperModel):
         )
 
 
-MODELS: dict[str, DamperModel] = {m.name: m for m in (PaperDamper(), BoucWenDamper())}
+class SpencerDamper(DamperModel):
+    name = "spencer"
+    title = "Spencer (Bouc–Wen across an internal displacement)"
+    coefficients = (
+        Coefficient("c0a", "N*s/m", "damping at large velocity, zero command"),
+        Coefficient("c0b", "N*s/m", "damping at large velocity per unit command"),
+        Coefficient("c1a", "N*s/m", "roll-off damping at zero command"),
+        Coefficient("c1b", "N*s/m", "roll-off damping per unit command"),
+        Coefficient("k0", "N/m", "stiffness at large velocity"),
+        Coefficient("k1", "N/m", "accumulator stiffness"),
+        Coefficient("fa", "N", "hysteretic (yield) force at zero command"),
+        Coefficient("fb", "N", "hysteretic force per unit command"),
+        Coefficient("rho", "1/m", "inverse yield deflection of the Bouc–Wen state"),
+        Coefficient("sigma", "1", "loop shape, beta/rho (gamma/rho = 1 - sigma)"),
+        Coefficient("n", "1", "sharpness of the yield (Bouc-Wen exponent)"),
+        Coefficient("tau", "s", "command time constant"),
+        Coefficient("f0", "N", "force offset", positive=False),
+    )
+
+    def force(self, theta, dt, x, v, u):
+        ub = lag(u, dt, theta["tau"])
+        order = ("c0a", "c0b", "c1a", "c1b", "k0", "k1", "fa", "fb", "rho", "sigma", "n", "f0")
+        p = np.array([theta[k] for k in order])
+        f = np.empty(len(x))
+
+        def sig(numba):
+            a = numba.float64[::1]
+            return numba.void(a, a, a, a, a, a, a)
+
+        run = _compile("spencer", _spencer_force, sig)
+        c = np.ascontiguousarray
+        run(c(dt, float), c(x, float), c(v, float), c(_mid(v)), c(ub), p, f)
+        return f
+
+
+MODELS: dict[str, DamperModel] = {
+    m.name: m for m in (PaperDamper(), BoucWenDamper(), SpencerDamper())
+}
+#: simplest first: the choice takes the first within the tolerance of the best
+COMPLEXITY = ("paper", "bouc-wen", "spencer")
