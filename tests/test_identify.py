@@ -283,3 +283,15 @@ def test_bouc_wen_is_spencers_model_in_the_limit_of_a_stiff_roll_off(rng):
     roll_off = {"c1a": 2 * spencer["c0a"], "c1b": 2 * spencer["c0b"]}
     soft = MODELS["spencer"].force({**spencer, **roll_off}, dt, x, v, u)
     assert np.sqrt(np.mean((soft - bw) ** 2)) > 0.01 * np.ptp(bw)
+
+
+def test_model_option_fits_and_chooses_as_asked(tmp_path, capsys, rng):
+    cols, _ = dyno(rng, duration=4.0, rate=1000.0)
+    rec = write(tmp_path / "dyno.csv", cols)
+    res = identify(capsys, rec, "-o", tmp_path / "p.toml", "--model", "paper")
+    assert list(res["models"]) == ["paper"] and res["chosen"] == "paper"
+    assert "[damper.bouc-wen]" not in (tmp_path / "p.toml").read_text()
+    res = identify(capsys, rec, "-o", tmp_path / "s.toml", "--model", "spencer")
+    assert list(res["models"]) == ["paper", "bouc-wen", "spencer"] and res["chosen"] == "spencer"
+    assert main(["predict", str(tmp_path / "s.toml"), str(rec), "-o", str(tmp_path / "o.csv")]) == 0
+    assert "model spencer" in capsys.readouterr().err
