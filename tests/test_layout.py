@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: a package (or top-level module) of gateway/ and design/, by its rank: an import goes to
 #: a lower rank or stays in its own unit
-RANK = {
+RANK: dict[str, float] = {
     "gateway._version": 0,
     "gateway.errors": 0,
     "gateway.util": 1,
@@ -21,6 +21,7 @@ RANK = {
     "gateway.config": 2,
     "gateway.bus": 3,
     "gateway.observer": 4,
+    "gateway.damper": 4.5,
     "gateway.runtime": 5,
     "gateway.recording": 6,
     "gateway.sim": 7,

@@ -7,12 +7,14 @@ import contextlib
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gateway.cli.common import load_observer
 from gateway.errors import DataError
 from gateway.offline import (
+    ACCEL_RANGE_MPS2,
     INPUT_COLUMNS,
     TRUTH_COLUMN,
     CsvWriter,
@@ -24,6 +26,9 @@ from gateway.util.fsutil import check_output_path, is_stdio
 from gateway.util.metrics import RunningNrmse
 from gateway.util.plotting import check_plot_path, plot_force
 from gateway.util.progress import progress
+
+if TYPE_CHECKING:
+    from gateway.observer import ObserverFile
 
 #: A plot draws every sample: past this many, the input is too long to be plotted.
 MAX_PLOT_SAMPLES = 2_000_000
@@ -48,7 +53,8 @@ def add_subparser(
         "--output",
         metavar="OUT.csv",
         required=True,
-        help="output: time_s, damper_force_n and the estimated states ('-': standard output)",
+        help="output: time_s, damper_force_n, the estimated states and 'saturated' (1 where "
+        "an acceleration is outside the DBC's range) ('-': standard output)",
     )
     p.add_argument("--observer", metavar="FILE", help="observer file (default: the shipped one)")
     p.add_argument(
@@ -64,7 +70,8 @@ def add_subparser(
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def _check_outputs(args: argparse.Namespace) -> None:
+    """The outputs checked before any work: writable, none of them an input."""
     if args.json and is_stdio(args.output):
         raise DataError("--json prints on standard output: give -o a file name, not '-'")
     if not is_stdio(args.output):
@@ -73,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
         check_plot_path(args.plot, inputs=(args.input, args.observer, args.output))
         if not is_stdio(args.output) and Path(args.plot).resolve() == Path(args.output).resolve():
             raise DataError(f"{args.plot}: the plot and the CSV output are the same file")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_outputs(args)
     observer_file = load_observer(args.observer)
     est = StreamingEstimator(observer_file)
     score = RunningNrmse(observer_file.sample_rate_hz)
@@ -115,12 +126,30 @@ def run(args: argparse.Namespace) -> int:
                 title=f"{Path(reader.source).name}: observer {observer_file.method}",
                 nrmse=nrmse,
             )
+    _summary(args, reader.source, est, observer_file, nrmse)
+    return 0
+
+
+def _summary(
+    args: argparse.Namespace,
+    source: str,
+    est: StreamingEstimator,
+    observer_file: ObserverFile,
+    nrmse: float | None,
+) -> None:
+    """What was done, on standard error; with ``--json`` the same as JSON on standard output."""
     msg = (
         f"{est.samples} samples at {observer_file.sample_rate_hz:g} Hz, observer "
         f"{observer_file.method} ({observer_file.sha256[:12]}) -> {args.output}"
     )
     if est.bridged:
         msg += f"; {est.bridged} missing samples bridged"
+    if est.saturated:
+        lo, hi = ACCEL_RANGE_MPS2
+        msg += (
+            f"; {est.saturated} samples with an acceleration outside the DBC's range "
+            f"[{lo:g}, {hi:g}] m/s² (estimated, flagged in column 'saturated')"
+        )
     if nrmse is not None:
         msg += f"; force NRMSE {nrmse:.5f} against {TRUTH_COLUMN}"
     print(msg, file=sys.stderr)
@@ -130,10 +159,11 @@ def run(args: argparse.Namespace) -> int:
         print(
             json.dumps(
                 {
-                    "input": reader.source,
+                    "input": source,
                     "output": str(args.output),
                     "samples": est.samples,
                     "bridged": est.bridged,
+                    "saturated": est.saturated,
                     "sample_rate_hz": observer_file.sample_rate_hz,
                     "observer": observer_file.method,
                     "observer_sha256": observer_file.sha256,
@@ -142,4 +172,3 @@ def run(args: argparse.Namespace) -> int:
                 }
             )
         )
-    return 0

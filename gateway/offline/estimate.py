@@ -34,12 +34,15 @@ class Estimate:
     states: np.ndarray
     bridged: int  #: missing samples propagated over
     state_names: tuple[str, ...]
+    #: per row: an input acceleration outside the DBC's range (None: all within)
+    saturated: np.ndarray | None = None
 
     def names(self) -> list[str]:
         """The output columns of ``damper-gateway estimate``, in order: the bank's
         ``aux_*`` states left out (each member's own sensor states or zero padding, a
-        different quantity for each member: nothing a column can name)."""
-        return [*_HEAD_COLUMNS, *(self.state_names[j] for j in self._tail())]
+        different quantity for each member: nothing a column can name), then the
+        saturated flag."""
+        return [*_HEAD_COLUMNS, *(self.state_names[j] for j in self._tail()), SATURATED_COLUMN]
 
     def _tail(self) -> list[int]:
         """The states after x̂₅ that are output: all but ``aux_*``."""
@@ -57,11 +60,12 @@ class Estimate:
 
     def table(self) -> np.ndarray:
         """The output table as one block, columns as :meth:`names`: time, F̂, x̂₁,
-        x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … but ``aux_*``."""
+        x̂₂ − x̂₄ (the deflection velocity), x̂₂, x̂₄, x̂₃, then x̂₅ … but ``aux_*``, and
+        the saturated flag (0 or 1)."""
         x = self.states
         n, ns = x.shape
         tail = self._tail() if len(self.state_names) == ns else list(range(5, ns))
-        out = np.empty((n, 8 + len(tail)))
+        out = np.empty((n, 9 + len(tail)))
         out[:, 0] = self.time_s
         out[:, 1] = self.force_n
         out[:, 2] = x[:, 0]
@@ -71,9 +75,10 @@ class Estimate:
         out[:, 6] = x[:, 2]
         out[:, 7] = x[:, 4]
         if tail == list(range(5, ns)):
-            out[:, 8:] = x[:, 5:]
+            out[:, 8:-1] = x[:, 5:]
         elif tail:
-            out[:, 8:] = x[:, tail]
+            out[:, 8:-1] = x[:, tail]
+        out[:, -1] = 0.0 if self.saturated is None else self.saturated
         return out
 
 
@@ -87,6 +92,8 @@ _HEAD_COLUMNS = (
     "tyre_deflection_m",
     "er_force_n",
 )
+#: the output's last column: 1 where an input acceleration is outside the DBC's range
+SATURATED_COLUMN = "saturated"
 
 
 def _rate_error(source: str, rate: float, observer_file: ObserverFile) -> DataError:
@@ -151,6 +158,7 @@ class StreamingEstimator:
         self.observer = Observer(observer_file)
         self.bridged = 0
         self.samples = 0
+        self.saturated = 0  #: samples with an acceleration outside the DBC's range
         self._rate: float | None = None
         self._last: tuple[float, float] | None = None  # time and duty of the last sample
 
@@ -201,7 +209,11 @@ class StreamingEstimator:
             force[start:], states[start:] = obs.run(samples.accel[start:], u[start:])
         self._last = (float(t[-1]), float(u[-1])) if n else self._last
         self.samples += n
-        return Estimate(t, force, states, self.bridged, self.observer_file.state_names)
+        if samples.saturated is not None:
+            self.saturated += int(np.count_nonzero(samples.saturated))
+        return Estimate(
+            t, force, states, self.bridged, self.observer_file.state_names, samples.saturated
+        )
 
 
 def estimate(samples: Samples, observer_file: ObserverFile) -> Estimate:
