@@ -191,6 +191,10 @@ class Config:
     record_rotate_s: float | None = None  #: … or past this duration
     record_flush_s: float = 0.25  #: at most this much is lost on kill -9
     record_time: str = "wall"  #: log time: "wall" (bus timestamps) or "sample"
+    #: retention: the oldest finished recordings deleted past this many MiB in all …
+    record_keep_mb: float | None = None
+    record_keep_files: int | None = None  #: … or past this many files …
+    record_min_free_mb: float | None = None  #: … or while less is free on the file system
     messages: dict[str, str] = field(
         default_factory=lambda: {
             "accel": "ACCEL_{corner}",
@@ -232,6 +236,9 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "rotate_s": (int, float),
         "flush_interval_s": (int, float),
         "time": str,
+        "keep_mb": (int, float),
+        "keep_files": int,
+        "min_free_mb": (int, float),
     },
 }
 #: ``record.time``: frames logged at their bus timestamp, or at t₀ + k/f_s (lockstep runs)
@@ -590,9 +597,24 @@ def _config(
             source, "record.flush_interval_s", r.get("flush_interval_s", 0.25)
         ),
         record_time=_record_time(source, r.get("time", "wall")),
+        record_keep_mb=(
+            _positive(source, "record.keep_mb", r["keep_mb"]) if "keep_mb" in r else None
+        ),
+        record_keep_files=_keep_files(source, r.get("keep_files")),
+        record_min_free_mb=(
+            _positive(source, "record.min_free_mb", r["min_free_mb"])
+            if "min_free_mb" in r
+            else None
+        ),
         messages=messages,
         source=source,
     )
+
+
+def _keep_files(source: str, value: int | None) -> int | None:
+    if value is not None and value < 1:
+        raise ConfigError(f"{source}: record.keep_files = {value!r}: expected an integer >= 1")
+    return value
 
 
 def _record_time(source: str, value: str) -> str:

@@ -82,9 +82,12 @@ def test_a_killed_writer_recovered(tmp_path):
     os.kill(rec.process.pid, signal.SIGKILL)
     rec.process.wait()
     (path,) = tmp_path.glob("*.mcap")
-    with open(path, "rb") as fh, pytest.raises(Exception):  # noqa: B017 - one of several
-        make_reader(fh).get_summary()  # the library cannot index it
+    with open(path, "rb") as fh:  # the library reads it to its last flush, without index
+        reader = make_reader(fh)
+        assert reader.get_summary() is None
+        read = sum(1 for _ in reader.iter_messages())
     before = read_recordings([path])
+    assert read == len(before.frames) >= 2000
     assert before.unfinished
     assert main(["recover", str(path), "-o", str(tmp_path / "ok.mcap")]) == 0
     n, names = _indexed(tmp_path / "ok.mcap")

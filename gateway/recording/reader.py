@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import can
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from gateway.bus.codec import NetworkCodec
@@ -34,6 +34,16 @@ from gateway.util.progress import progress
 
 #: larger records are refused as corrupt (the writer's chunks are 512 KiB)
 RECORD_SIZE_LIMIT = 64 * 2**20
+
+
+def cut_short(header: Header | None, footer: Footer) -> bool:
+    """True for the provisional end the writer keeps after its last flush (a footer without
+    summary in a file of this gateway: it always finishes its files with one): the file was
+    cut there (kill -9, power loss, a full disk)."""
+    library = header.library if header is not None else ""
+    return footer.summary_start == 0 and library.startswith("damper-gateway")
+
+
 DEFAULT_MESSAGES = {
     "accel": "ACCEL_{corner}",
     "duty": "DUTY_{corner}",
@@ -418,6 +428,7 @@ class RecordingSource:
         last_good = 0
         size = path.stat().st_size
         rx_tx = {"rx", "tx"}
+        header: Header | None = None
         try:
             try:
                 reader = StreamReader(
@@ -435,6 +446,14 @@ class RecordingSource:
                             continue
                     elif isinstance(record, Channel):
                         channels[record.id] = _classify(record.topic, rx_tx)
+                    elif isinstance(record, Header):
+                        header = record
+                    elif isinstance(record, Footer) and cut_short(header, record):
+                        self.unfinished.append(
+                            f"{path}: unfinished (the writer did not finish it): no summary "
+                            f"or index, read to its last flush "
+                            f"(damper-gateway recover {path.name} rewrites it finished)"
+                        )
                     else:
                         self._keep(record)
                         if isinstance(record, Metadata) and record.name == "damper-gateway":

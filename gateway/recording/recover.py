@@ -40,6 +40,7 @@ from gateway.recording.reader import (
     RECORD_SIZE_LIMIT,
     CountingReader,
     RecordingError,
+    cut_short,
     error_name,
     not_mcap,
 )
@@ -231,6 +232,7 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
             copier = _Copier(writer, result)
             counting = CountingReader(fh, bar)
             last_good = 0
+            first: Header | None = None
             try:
                 # mcap reads any object with read() as it is; its annotation names types only
                 # (an io.RawIOBase would be buffered ahead, and the offset would not be the
@@ -242,12 +244,13 @@ def recover(path: str | Path, output: str | Path | None = None) -> RecoverResult
                 )
                 for record in reader.records:
                     if isinstance(record, Header):
+                        first = record
                         copier.start(record)
                     elif isinstance(record, Chunk):
                         for r in breakup_chunk(record, validate_crc=True):
                             copier.add(r)
                     elif isinstance(record, Footer):
-                        result.finished = True
+                        result.finished = not cut_short(first, record)
                     else:
                         copier.add(record)
                     last_good = counting.offset

@@ -4,6 +4,15 @@ Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAN
 SIGTERM and SIGHUP ignored, it finishes when the pipe closes); prints the path of each file it
 starts on standard output. The record layout: :mod:`gateway.recording.records`.
 
+The file is written in whole MCAP records only, each flush in one ``pwrite`` that ends with
+a provisional end (Data End, a Footer without summary, the magic) which the next flush
+overwrites (:class:`RecordFile`): a file cut by any kill is a valid MCAP file without
+summary, read by the mcap library's ``make_reader`` up to its last flush. A failed write
+(disk full, file-size limit) puts that end back, logs one error and stops writing; the
+writer keeps reading the pipe and tries a new file every :data:`RETRY_S` (at once after a
+file-size limit), deleting old recordings first when a retention limit is set
+(:mod:`gateway.recording.retention`).
+
 Five MCAP messages a sample (the two frames, their decoded values, the estimate): each is
 written from a template made once per channel (frame ID, corner), the JSON bytes exactly
 those ``json.dumps(payload, separators=(",", ":"))`` gives (:func:`frame_prefix`,
@@ -15,10 +24,13 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import errno
+import fcntl
 import json
 import logging
 import math
 import os
+import resource
 import secrets
 import struct
 import sys
@@ -27,12 +39,14 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+from mcap.opcode import Opcode
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 from gateway import __version__
 from gateway.bus.codec import NetworkCodec, Status
 from gateway.recording import records as pipe
 from gateway.recording.records import COUNTERS, ESTIMATE, RX, STEP, TX
+from gateway.recording.retention import Retention, low_on_space, prune
 
 log = logging.getLogger("gateway.recording")
 
@@ -122,6 +136,95 @@ def estimate_template(corner: str, state_names: tuple[str, ...]) -> str:
     )
 
 
+#: what ends the file between two flushes: Data End (no CRC), a Footer without summary
+#: (``summary_start`` 0), the magic; the next flush writes over it
+PROVISIONAL_END = (
+    struct.pack("<BQI", Opcode.DATA_END, 4, 0)
+    + struct.pack("<BQQQI", Opcode.FOOTER, 20, 0, 0, 0)
+    + MCAP0_MAGIC
+)
+#: records collected past this many bytes between two flushes are written at once
+WRITE_BYTES = 4 << 20
+
+
+class RecordFile:
+    """The MCAP writer's output stream: whole records in memory, on disk at each flush.
+
+    The mcap :class:`~mcap.writer.Writer` hands it whole records (and the magic); each
+    :meth:`flush` writes what has come since the last one followed by
+    :data:`PROVISIONAL_END` with one ``pwrite`` at the end of the data (over the previous
+    provisional end), so between flushes the file is a valid MCAP file without summary.
+    A write that fails truncates the file back and puts the provisional end back, then
+    raises (the records of the failed flush are lost). :meth:`finish` writes the Writer's
+    own end (summary, footer) instead."""
+
+    def __init__(self, fd: int, path: Path) -> None:
+        self.fd, self.path = fd, path
+        self.offset = 0  # the data on disk ends here; the provisional end follows
+        self.buf = bytearray()
+        self.finishing = False
+        self.error: OSError | None = None
+
+    def write(self, data: bytes) -> int:
+        self.buf += data
+        if len(self.buf) >= WRITE_BYTES and not self.finishing and self.error is None:
+            try:
+                self._commit(PROVISIONAL_END)
+            except OSError as err:  # raised at the next flush
+                self.error = err
+        return len(data)
+
+    def tell(self) -> int:
+        return self.offset + len(self.buf)
+
+    def flush(self) -> None:
+        if self.error is not None:
+            raise self.error
+        if self.buf:
+            self._commit(PROVISIONAL_END)
+
+    def finish(self, writer: Writer) -> None:
+        """The Writer's summary and footer in place of the provisional end."""
+        self.flush()
+        self.finishing = True
+        writer.finish()
+        self._commit(b"")
+
+    def _commit(self, end: bytes) -> None:
+        data = memoryview(bytes(self.buf) + end)
+        pos = self.offset
+        try:
+            while data:
+                n = os.pwrite(self.fd, data, pos)
+                if n == 0:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                data, pos = data[n:], pos + n
+        except OSError:
+            self.buf.clear()
+            self._restore()
+            raise
+        self.offset += len(self.buf)
+        self.buf.clear()
+
+    def _restore(self) -> None:
+        """The file as the last flush left it (within its old size: no new space needed)."""
+        with contextlib.suppress(OSError):
+            os.ftruncate(self.fd, self.offset + len(PROVISIONAL_END) if self.offset else 0)
+            if self.offset:
+                os.pwrite(self.fd, PROVISIONAL_END, self.offset)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+#: the writer tries a new file this often while it cannot write (disk full, no room)
+RETRY_S = 5.0
+#: the retention limits are checked this often while writing (and at each new file)
+RETENTION_S = 1.0
+
+
 class McapSink:
     """The writer process: pipe records in, MCAP files out."""
 
@@ -142,7 +245,15 @@ class McapSink:
         #: a reader tells a rotation from a restart whatever the file names
         self.session = f"{time.time_ns():x}-{os.getpid()}-{secrets.token_hex(4)}"
         self.writer: Any = None
-        self.fh: Any = None
+        self.fh: RecordFile | None = None
+        self.path: Path | None = None  # the file being written (or the last one)
+        self.retention = Retention.from_header(header)
+        self.failure: str | None = None  # why the recording stopped, until it resumes
+        self.lost = 0  # records not written while stopped
+        self.retry_at = 0.0
+        self._checked_size = self._flushed_size = self._start_size = 0
+        self.flush_bytes = 0  # what a flush writes (a decaying maximum)
+        self._limit_said: int | None = None  # the file-size limit an error has named
         self.channels: dict[str, int] = {}
         self.schemas: dict[str, int] = {}
         # the sample clock (time_mode "sample"): t₀ + k·T, k per corner from the E2E counters
@@ -176,6 +287,22 @@ class McapSink:
         return t
 
     def open(self) -> None:
+        """Start a new file, old recordings deleted first when a retention limit says so;
+        an OSError when it cannot be written (ENOSPC below ``min_free_mb``)."""
+        self.path = None
+        size = self.rotate_bytes() or 0  # room for the new file (and a flush past it)
+        prune(
+            self.directory,
+            self.h["prefix"],
+            self.retention,
+            opening=True,
+            margin_bytes=(
+                size * 5 // 4 + 2 * self.flush_bytes if self.retention.keep_bytes is not None else 0
+            ),
+        )
+        why = low_on_space(self.directory, self.retention)
+        if why is not None:
+            raise OSError(errno.ENOSPC, why)  # below record.min_free_mb
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
         n = len(self.files)
@@ -186,8 +313,29 @@ class McapSink:
                 break
             except FileExistsError:
                 n += 1
-        self.fh = os.fdopen(fd, "wb")
-        self.writer = Writer(self.fh, compression=CompressionType.ZSTD, chunk_size=512 * 1024)
+        self.path = path
+        with contextlib.suppress(OSError):  # retention never deletes a file held so
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        self.fh = RecordFile(fd, path)
+        try:
+            self._start_file()
+        except OSError:  # nothing of it on disk: no file left behind
+            self.abandon()
+            path.unlink(missing_ok=True)
+            raise
+        self.files.append(path)
+        self.opened_at = time.monotonic()
+        self._checked_size = self._flushed_size = self._start_size = self.fh.offset
+        with contextlib.suppress(OSError):  # the loop has gone: the pipe ends soon
+            print(path, flush=True)
+
+    def _start_file(self) -> None:
+        # the Writer takes any object with write() and tell(); its annotation names types
+        self.writer = Writer(
+            self.fh,  # type: ignore[arg-type]
+            compression=CompressionType.ZSTD,
+            chunk_size=512 * 1024,
+        )
         self.writer.start(profile="", library=f"damper-gateway {__version__}")
         self.channels.clear()
         self.schemas.clear()
@@ -203,15 +351,22 @@ class McapSink:
             {**self.h["metadata"], "session": self.session, "part": str(len(self.files))},
         )
         self.writer.flush()  # header and attachments on disk from the start
-        self.files.append(path)
-        self.opened_at = time.monotonic()
-        print(path, flush=True)
 
     def close(self) -> None:
-        if self.writer is not None:
-            self.writer.finish()
+        """Finish the file: summary, index, footer."""
+        if self.writer is not None and self.fh is not None:
+            writer, fh = self.writer, self.fh
+            self.writer = self.fh = None
+            try:
+                fh.finish(writer)
+            finally:
+                fh.close()
+
+    def abandon(self) -> None:
+        """Leave the file as its last flush wrote it (a valid MCAP file without summary)."""
+        if self.fh is not None:
             self.fh.close()
-            self.writer, self.fh = None, None
+        self.writer = self.fh = None
 
     def _channel(self, topic: str, schema_name: str, schema: dict) -> int:
         cid = self.channels.get(topic)
@@ -243,6 +398,9 @@ class McapSink:
         )
 
     def record(self, kind: int, payload: bytes) -> None:
+        if self.writer is None:  # stopped (disk full): lost, counted
+            self.lost += 1
+            return
         if kind == STEP:
             head, rx, tx, rest = pipe.unpack_step(payload)
             t_rx, id_rx, f_rx, n_rx, t_tx, id_tx, f_tx, _ = head[:8]
@@ -363,10 +521,137 @@ class McapSink:
         unique = len(set(self.state_names)) == len(self.state_names)
         return cid, estimate_template(name, tuple(self.state_names)) if unique else None
 
+    def rotate_bytes(self) -> int | None:
+        """The size a file rotates at: ``rotate_bytes``; with ``keep_bytes``, a quarter of it
+        at most (so that retention can hold the cap); below a file-size limit
+        (``RLIMIT_FSIZE``: 80 % of it), so that the limit ends a file, not the recording."""
+        limits = [self.h.get("rotate_bytes") or 0]
+        if self.retention.keep_bytes is not None:
+            limits.append(max(self.retention.keep_bytes // 4, 1))
+        soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if soft != resource.RLIM_INFINITY:
+            limits.append(max(soft * 4 // 5, 1))
+        return min((n for n in limits if n), default=None)
+
     def due_rotation(self) -> bool:
-        if self.h["rotate_s"] and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
+        """Past ``rotate_s`` or :meth:`rotate_bytes`, or the next flush (twice the largest
+        so far) might not fit under the file-size limit."""
+        if self.h.get("rotate_s") and time.monotonic() - self.opened_at >= self.h["rotate_s"]:
             return True
-        return bool(self.h["rotate_bytes"]) and self.fh.tell() >= self.h["rotate_bytes"]
+        if self.fh is None:
+            return False
+        size, limit = self.fh.tell(), self.rotate_bytes()
+        if size <= self._start_size:  # nothing written since its header: never an empty file
+            return False
+        soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if soft != resource.RLIM_INFINITY and size + 2 * self.flush_bytes >= soft:
+            return True  # the next flush might not fit under the file-size limit
+        return limit is not None and size >= limit
+
+    # the writer process's periodic work (main calls start once, then tick after each read)
+    def start(self) -> None:
+        """The first file; the flush and retention clocks."""
+        now = time.monotonic()
+        self.next_flush = now + float(self.h["flush_interval_s"])
+        self.next_check = now + RETENTION_S
+        self._open_or_wait(now)
+
+    def tick(self, eof: bool) -> None:
+        """Flush, rotate and hold the retention limits when due; stopped, a new file tried
+        every :data:`RETRY_S`."""
+        now = time.monotonic()
+        if self.writer is None:
+            if now >= self.retry_at and not eof:
+                self._open_or_wait(now)
+            return
+        if now < self.next_flush and not eof:
+            return
+        self.next_flush = now + float(self.h["flush_interval_s"])
+        try:
+            self.writer.flush()
+            if self.fh is not None:  # what a flush writes (a decaying maximum)
+                grown = self.fh.offset - self._flushed_size
+                self.flush_bytes = max(grown, self.flush_bytes * 15 // 16)
+                self._flushed_size = self.fh.offset
+            if eof:
+                return
+            if self.due_rotation():
+                self.close()
+                self.open()
+            elif self.retention.active and now >= self.next_check:
+                self._retain(now)
+        except OSError as err:
+            self._stopped(err, now)
+
+    def end(self) -> int:
+        """Finish the file at the pipe's end; the exit status (1: the recording had stopped)."""
+        try:
+            self.close()
+        except OSError as err:
+            self._stopped(err, time.monotonic())
+        return 0 if self.failure is None else 1
+
+    def _retain(self, now: float) -> None:
+        """Delete old recordings to keep the limits with room for the next check's growth;
+        ENOSPC (the file finished) when ``min_free_mb`` cannot be held."""
+        assert self.fh is not None
+        size = self.fh.offset
+        grown = size - self._checked_size
+        self._checked_size, self.next_check = size, now + RETENTION_S
+        prune(
+            self.directory,
+            self.h["prefix"],
+            self.retention,
+            current=self.fh.path,
+            margin_bytes=2 * max(grown, 0),
+        )
+        why = low_on_space(self.directory, self.retention)
+        if why is not None:
+            self.close()
+            raise OSError(errno.ENOSPC, why)  # below record.min_free_mb
+
+    def _open_or_wait(self, now: float) -> None:
+        try:
+            self.open()
+        except OSError as err:
+            self._stopped(err, now)
+            return
+        if self.failure is not None:
+            log.info(
+                "recording resumed: %s (%d records of the loop lost while stopped)",
+                self.path,
+                self.lost,
+            )
+            self.failure, self.lost = None, 0
+
+    def _stopped(self, err: OSError, now: float) -> None:
+        """One ERROR line per failure (attempts that fail again: DEBUG; the same file-size
+        limit ending another file: a WARNING); a new file is tried at once after a
+        file-size limit, else in :data:`RETRY_S`."""
+        self.abandon()
+        why = err.strerror or str(err)
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0] if err.errno == errno.EFBIG else None
+        if limit is not None:
+            why += " (the file-size limit" + (
+                ")" if limit == resource.RLIM_INFINITY else f", {limit} bytes)"
+            )
+        again = self.failure is not None
+        self.retry_at = now + (RETRY_S if again or limit is None else 0.0)
+        if again:
+            log.debug("recording: still stopped: %s: %s", self.path, why)
+            return
+        self.failure = why
+        level = logging.ERROR
+        if limit is not None:
+            level = logging.WARNING if limit == self._limit_said else logging.ERROR
+            self._limit_said = limit
+        log.log(
+            level,
+            "recording stopped: %s: %s; estimation goes on, a new file is tried %s",
+            self.path or self.directory,
+            why,
+            f"every {RETRY_S:g} s" if self.retry_at > now else "at once",
+        )
 
 
 #: The writer sleeps between reads instead of waiting on the pipe: a waiting reader would be
@@ -388,33 +673,20 @@ def main() -> int:
             for kind, payload in records:
                 if sink is None:
                     sink = McapSink(pipe.unpack_header(payload))
-                    sink.open()
-                    next_flush = time.monotonic() + float(sink.h["flush_interval_s"])
+                    sink.start()
                 else:
                     sink.record(kind, payload)
             del buf[:pos]
             if sink is None:
                 continue
-            now = time.monotonic()
-            if now >= next_flush or eof:
-                sink.writer.flush()
-                next_flush = now + float(sink.h["flush_interval_s"])
-                if sink.due_rotation() and not eof:
-                    sink.close()
-                    sink.open()
+            sink.tick(eof)
             if not eof:
                 time.sleep(POLL_S)
-        if sink is not None:
-            sink.close()
-    except OSError as err:
-        log.error("recording stopped: %s", os.strerror(err.errno) if err.errno else err)
-        _finish_quietly(sink)
-        return 1
     except Exception as err:  # a bad record: finish what is written, say why
         log.error("recording stopped: %s: %s", type(err).__name__, err)
         _finish_quietly(sink)
         return 1
-    return 0
+    return sink.end() if sink is not None else 0
 
 
 def _finish_quietly(sink: McapSink | None) -> None:

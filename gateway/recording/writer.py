@@ -13,9 +13,11 @@ Stops: the writer ignores SIGINT, SIGTERM and SIGHUP (a Ctrl-C or a hang-up to t
 terminal's process group, or ``systemctl stop`` signalling the whole control group, reaches
 it too) and finishes the file with summary and index when its pipe closes: when the loop
 stops (SIGTERM, SIGINT, SIGHUP) or dies.
-If writing fails (disk full, file-size limit) the writer exits with one logged error; the
-loop sees the broken pipe, sets ``failed`` and goes on estimating. Files rotate by size and
-by duration.
+If writing fails (disk full, file-size limit) the writer logs one error, keeps reading the
+pipe and resumes into a new file when it can (:mod:`gateway.recording.sink`); a writer that
+has gone (killed) is one logged error here, ``failed`` set, and estimation goes on. Files
+rotate by size and by duration; the retention limits (``keep_bytes``, ``keep_files``,
+``min_free_bytes``) delete the oldest finished recordings (:mod:`gateway.recording.retention`).
 
 Time: ``time_mode="wall"`` logs each frame at its bus timestamp; ``"sample"`` (lockstep runs,
 where the emulator is the clock) logs it at the sample clock ``t₀ + k/f_s``, ``k`` counted by
@@ -49,12 +51,14 @@ log = logging.getLogger(__name__)
 
 TIME_MODES = ("wall", "sample")
 
-#: the writer process: SIGINT, SIGTERM and SIGHUP ignored before anything is imported
+#: the writer process: SIGINT, SIGTERM and SIGHUP ignored before anything is imported, and
+#: SIGXFSZ (a file-size limit: the write fails with EFBIG instead of killing the writer)
 SINK_COMMAND = (
     "import signal as s\n"
     "s.signal(s.SIGINT, s.SIG_IGN)\n"
     "s.signal(s.SIGTERM, s.SIG_IGN)\n"
     "s.signal(s.SIGHUP, s.SIG_IGN)\n"
+    "s.signal(s.SIGXFSZ, s.SIG_IGN)\n"
     "from gateway.recording.sink import main\n"
     "raise SystemExit(main())"
 )
@@ -98,6 +102,9 @@ class McapRecorder(can.Listener, Recorder):
         prefix: str = "damper-gateway",
         time_mode: str = "wall",
         sample_rate_hz: float = 1000.0,
+        keep_bytes: int | None = None,
+        keep_files: int | None = None,
+        min_free_bytes: int | None = None,
     ) -> None:
         if time_mode not in TIME_MODES:
             raise ValueError(f"time_mode {time_mode!r}: expected one of {', '.join(TIME_MODES)}")
@@ -122,6 +129,9 @@ class McapRecorder(can.Listener, Recorder):
             "flush_interval_s": flush_interval_s,
             "rotate_bytes": rotate_bytes,
             "rotate_s": rotate_s,
+            "keep_bytes": keep_bytes,
+            "keep_files": keep_files,
+            "min_free_bytes": min_free_bytes,
             "corners": list(corners),
             "state_names": list(state_names),
             "time_mode": time_mode,
@@ -187,6 +197,9 @@ class McapRecorder(can.Listener, Recorder):
             rotate_s=config.record_rotate_s,
             time_mode=time_mode,
             sample_rate_hz=observer_file.sample_rate_hz,
+            keep_bytes=_mib(getattr(config, "record_keep_mb", None)),
+            keep_files=getattr(config, "record_keep_files", None),
+            min_free_bytes=_mib(getattr(config, "record_min_free_mb", None)),
         )
 
     # the loop calls these; each appends to a buffer, then one non-blocking write
@@ -265,10 +278,7 @@ class McapRecorder(can.Listener, Recorder):
             n = 0
         except OSError as err:  # EPIPE: the writer has gone
             self.failed = err
-            log.error(
-                "recording stopped: the writer process is gone (%s); estimation goes on",
-                os.strerror(err.errno) if err.errno else err,
-            )
+            self._writer_gone(err)
             return
         if n:
             del self._buf[:n]  # a partial write keeps the rest in order
@@ -278,6 +288,20 @@ class McapRecorder(can.Listener, Recorder):
             self.dropped += self._pending
             self._pending = 0
             self._buf.clear()
+
+    def _writer_gone(self, err: OSError) -> None:
+        """Say once that the writer has gone: an error when it was killed (a signal, or
+        still exiting), a debug line when it exited by itself (it logged why)."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=0.05)  # its pipe closes just before it exits
+        status = self.process.returncode
+        level = logging.DEBUG if status is not None and status > 0 else logging.ERROR
+        log.log(
+            level,
+            "recording stopped: the writer process is gone (%s%s); estimation goes on",
+            os.strerror(err.errno) if err.errno else err,
+            "" if status is None else f", exit status {status}",
+        )
 
     @property
     def files(self) -> list[Path]:
@@ -307,6 +331,10 @@ class McapRecorder(can.Listener, Recorder):
             self.failed = RuntimeError(
                 f"the MCAP writer exited with status {self.process.returncode}"
             )
+
+
+def _mib(mb: float | None) -> int | None:
+    return None if mb is None else int(mb * 2**20)
 
 
 def open_recorder(

@@ -492,14 +492,14 @@ class Gateway:
         recorder.counters(self.counters(), time.time())
         recorder.flush()
         recorder.stop()
+        # a failure was logged (once, as an error) when it happened: named here, not again
         log.info(
-            "recording: %d records to the writer, %d dropped, files: %s",
+            "recording: %d records to the writer, %d dropped, files: %s%s",
             recorder.sent,
             recorder.dropped,
             " ".join(str(f) for f in recorder.files) or "none",
+            "" if recorder.failed is None else f"; it had failed: {recorder.failed}",
         )
-        if recorder.failed is not None:
-            log.error("recording had failed: %s", recorder.failed)
 
 
 class _Periodic:
