@@ -163,8 +163,10 @@ print(len(run.force_n), run.gateway.corners["RL"].counters.accel, repr(run.gatew
     assert r.returncode == 0, r.stderr
     n, accel, failed = r.stdout.split(maxsplit=2)
     assert int(n) == int(accel) == 3001  # every sample estimated
-    assert failed.strip() != "None"  # and recording failed, said so
-    assert "recording stopped" in r.stderr or "recording had failed" in r.stderr
+    assert failed.strip() != "None"  # and recording failed (no file fits the limit): said once
+    said = [line for line in r.stderr.splitlines() if "recording" in line and "ERROR" in line]
+    assert len(said) == 1 and "File too large (the file-size limit" in said[0], r.stderr
+    assert "writer process is gone" not in r.stderr and "had failed" not in r.stderr
 
 
 def test_bad_files_are_clear_errors(recorded, tmp_path, capsys):

@@ -126,10 +126,15 @@ def test_retention_keeps_the_directory_under_its_cap(tmp_path, capfd):
         first = wait_for(lambda: set(tmp_path.glob("*.mcap")) - before, "the writer's file")
         wait_for(lambda: next(iter(first)).stat().st_size > 100, "its header")
         t, peak = time.time(), 0
-        for _ in range(100):
+
+        def ninth() -> bool:
+            nonlocal t, peak
             t = _feed(rec, 150, t)
             peak = max(peak, _ours(tmp_path))
             time.sleep(0.02)
+            return any(p.name.endswith("-008.mcap") for p in tmp_path.glob("*.mcap"))
+
+        wait_for(ninth, "a ninth file", timeout_s=60)
         rec.stop()
     finally:
         os.close(fd)
@@ -138,7 +143,7 @@ def test_retention_keeps_the_directory_under_its_cap(tmp_path, capfd):
     assert not oldest.exists() and "record.keep_mb" in deleted[0] and str(oldest) in deleted[0]
     assert held.exists() and outside.exists() and (tmp_path / "notes.txt").exists()
     assert (tmp_path / "other-20000101-000000-000.mcap").exists()
-    assert len(rec.files) >= 6 and len(deleted) >= 4
+    assert len(rec.files) >= 9 and len(deleted) >= 4
     assert peak <= cap and _ours(tmp_path) <= cap  # the held file counted, not deleted
     assert rec.files[-1].exists()  # the file being written is never deleted
     kept = [f for f in rec.files if f.exists()]

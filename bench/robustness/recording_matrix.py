@@ -8,7 +8,8 @@ the whole process group at random moments), files of other programs (a valid MCA
 unknown channels, an empty MCAP), damaged files (empty, text, the magic alone, cut inside the
 header, an attachment, a chunk, the summary) and runs ``review``, ``replay``, ``export``,
 ``recover`` and ``fleet`` on each in a child process. Each case has the exit status the
-README documents and, where it applies, a check of the result: a recovered file opened by
+README documents and, where it applies, a check of the result: a killed run's file read as it is by
+``mcap.reader.make_reader``, a recovered file opened by
 ``mcap.reader.make_reader`` with its index and every message counted, nothing that was
 readable before recovery lost, an export read back by python-can, the fleet's rows equal to
 ``review --json`` of each file. Prints one line a case (case, exit status, expected, the
@@ -69,13 +70,21 @@ def make(kind: str, out: Path, duration: float, seed: int = 1) -> list[Path]:
 
 def make_killed(out: Path, after_s: float, seed: int) -> list[Path]:
     """A lockstep run recording, its process group (the loop and the writer) killed with
-    SIGKILL ``after_s`` seconds after its file appeared."""
+    SIGKILL ``after_s`` seconds after its first frames were on disk (the header and the
+    attachments come first; on a loaded machine the loop takes a while to start)."""
     out.mkdir(parents=True, exist_ok=True)
     argv = [sys.executable, "-c", MAKE, "iso", str(out), "4", str(seed)]
     p = subprocess.Popen(argv, cwd=ROOT, start_new_session=True, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while not list(out.glob("*.mcap")) and time.monotonic() < deadline and p.poll() is None:
+
+    def size() -> int:
+        return sum(f.stat().st_size for f in out.glob("*.mcap"))
+
+    while not size() and time.monotonic() < deadline and p.poll() is None:
         time.sleep(0.01)  # the plant is simulated first; the recording starts after
+    header = size()
+    while size() <= header and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.01)
     time.sleep(after_s)
     os.killpg(p.pid, signal.SIGKILL)
     p.wait()
@@ -152,6 +161,17 @@ def recovered_check(src: Path, out: Path) -> Callable[[subprocess.CompletedProce
         if after[: len(before)] != before:
             return f"recovered frames are not a continuation of the {len(before)} read before"
         return None
+
+    return check
+
+
+def library_check(src: Path) -> Callable[[subprocess.CompletedProcess], str | None]:
+    """A cut recording read as it is by the mcap library's own reader, as a user would."""
+
+    def check(_: subprocess.CompletedProcess) -> str | None:
+        with open(src, "rb") as fh:
+            n = sum(1 for _ in make_reader(fh).iter_messages())
+        return None if n else "make_reader(f).iter_messages() reads no message"
 
     return check
 
@@ -303,7 +323,9 @@ def main() -> int:
         )
     for after, f in killed:
         target = out / f"rec-killed-{after:.2f}.mcap"
-        cases.append(Case(f"review killed at {after:.2f} s", ["review", str(f)], 0))
+        cases.append(
+            Case(f"review killed at {after:.2f} s", ["review", str(f)], 0, library_check(f))
+        )
         cases.append(
             Case(
                 f"recover killed at {after:.2f} s",
