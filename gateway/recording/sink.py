@@ -4,10 +4,11 @@ Run with the pipe on standard input (:data:`gateway.recording.writer.SINK_COMMAN
 SIGTERM and SIGHUP ignored, it finishes when the pipe closes); prints the path of each file it
 starts on standard output. The record layout: :mod:`gateway.recording.records`.
 
-The file is written in whole MCAP records only, each flush in one ``pwrite`` that ends with
-a provisional end (Data End, a Footer without summary, the magic) which the next flush
-overwrites (:class:`RecordFile`): a file cut by any kill is a valid MCAP file without
-summary, read by the mcap library's ``make_reader`` up to its last flush. A failed write
+The file is written in whole MCAP records only, each flush ending with a provisional end
+(Data End, a Footer without summary, the magic) which the next flush overwrites, in an
+order that keeps the file whole at every moment (:class:`RecordFile`): a file cut by any
+kill is a valid MCAP file without summary, read by the mcap library's ``make_reader`` up
+to its last flush. A failed write
 (disk full, file-size limit) puts that end back, logs one error and stops writing; the
 writer keeps reading the pipe and tries a new file every :data:`RETRY_S` (at once after a
 file-size limit), deleting old recordings first when a retention limit is set
@@ -152,8 +153,8 @@ class RecordFile:
 
     The mcap :class:`~mcap.writer.Writer` hands it whole records (and the magic); each
     :meth:`flush` writes what has come since the last one followed by
-    :data:`PROVISIONAL_END` with one ``pwrite`` at the end of the data (over the previous
-    provisional end), so between flushes the file is a valid MCAP file without summary.
+    :data:`PROVISIONAL_END` at the end of the data (over the previous provisional end), in
+    an order that leaves a valid MCAP file without summary whenever the writer is killed.
     A write that fails truncates the file back and puts the provisional end back, then
     raises (the records of the failed flush are lost). :meth:`finish` writes the Writer's
     own end (summary, footer) instead."""
@@ -191,19 +192,24 @@ class RecordFile:
         self._commit(b"")
 
     def _commit(self, end: bytes) -> None:
-        data = memoryview(bytes(self.buf) + end)
-        pos = self.offset
+        """The records collected and ``end`` after the data on disk, in an order that keeps
+        a whole file at every moment (a kill may cut any write): ``end`` first, past the
+        records' place; then the records but their first ``len(PROVISIONAL_END)`` bytes
+        (the previous end still ends the data); then those, over the previous end."""
+        new = bytes(self.buf)
+        cover = len(PROVISIONAL_END)
         try:
-            while data:
-                n = os.pwrite(self.fd, data, pos)
-                if n == 0:
-                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-                data, pos = data[n:], pos + n
+            if self.offset == 0 or len(new) < cover:
+                _pwrite_all(self.fd, new + end, self.offset)
+            else:
+                _pwrite_all(self.fd, end, self.offset + len(new))
+                _pwrite_all(self.fd, new[cover:], self.offset + cover)
+                _pwrite_all(self.fd, new[:cover], self.offset)
         except OSError:
             self.buf.clear()
             self._restore()
             raise
-        self.offset += len(self.buf)
+        self.offset += len(new)
         self.buf.clear()
 
     def _restore(self) -> None:
@@ -217,6 +223,15 @@ class RecordFile:
         if self.fd >= 0:
             os.close(self.fd)
             self.fd = -1
+
+
+def _pwrite_all(fd: int, data: bytes, pos: int) -> None:
+    view = memoryview(data)
+    while view:
+        n = os.pwrite(fd, view, pos)
+        if n == 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        view, pos = view[n:], pos + n
 
 
 #: the writer tries a new file this often while it cannot write (disk full, no room)
