@@ -262,3 +262,37 @@ def test_retention_keys_checked_and_shipped(tmp_path):
         conf.write_text(f"[record]\n{bad}\n")
         with pytest.raises(ConfigError, match=f"record.{bad.split()[0]} = .*{why}"):
             load_config(conf)
+
+
+def test_a_dropped_queue_leaves_the_pipe_on_a_record_boundary(tmp_path):
+    from gateway.recording import records as pipe
+
+    rec = McapRecorder(tmp_path, channel="q")
+    r, w = os.pipe()  # a pipe of one page, read by the test: the writer far behind
+    fcntl.fcntl(w, fcntl.F_SETPIPE_SZ, 4096)
+    os.set_blocking(w, False)
+    real, rec._fd = rec._fd, w
+    msg = can.Message(arbitration_id=0x102, data=bytes(6), is_extended_id=False)
+    got = bytearray()
+    try:
+        for k in range(60_000):  # ≥ one page queued at once: a write cut inside a record …
+            msg.timestamp = float(k)
+            rec.frame(msg, "rx")
+            if k in (100, 300) or k == 59_999:  # … then the queue dropped
+                rec.flush()
+        assert rec.dropped
+        got += os.read(r, 1 << 16)
+        for k in range(60_000, 60_010):
+            msg.timestamp = float(k)
+            rec.frame(msg, "rx")
+        rec.flush()
+        got += os.read(r, 1 << 16)
+    finally:
+        rec._fd = real
+        os.close(r)
+        os.close(w)
+        rec.stop()
+    records, used = pipe.split_records(got)
+    assert used == len(got) and {kind for kind, _ in records} == {pipe.RX}
+    times = [pipe.unpack_frame(payload)[0] for _, payload in records]
+    assert times == sorted(times) and times[-1] == 60_009.0

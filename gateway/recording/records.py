@@ -89,6 +89,14 @@ def split_records(buf: bytearray) -> tuple[list[tuple[int, bytes]], int]:
     return out, pos
 
 
+def boundary_after(buf: bytearray, pos: int, n: int) -> int:
+    """The first record boundary at or past ``n`` in ``buf``, walking from the boundary
+    ``pos`` (``buf`` holds whole records from there)."""
+    while pos < n:
+        pos += RECORD.size + RECORD.unpack_from(buf, pos)[1]
+    return pos
+
+
 def pack_header(header: dict[str, Any]) -> bytes:
     return json.dumps(header).encode()
 

@@ -113,6 +113,7 @@ class McapRecorder(can.Listener, Recorder):
         self._files: list[Path] = []
         self._buf = bytearray()
         self._pending = 0
+        self._skip = 0  # _buf's first record boundary (a record partly in the pipe before it)
         read_end, self._fd = os.pipe()
         try:
             self.process = subprocess.Popen(
@@ -281,13 +282,18 @@ class McapRecorder(can.Listener, Recorder):
             self._writer_gone(err)
             return
         if n:
-            del self._buf[:n]  # a partial write keeps the rest in order
+            # a partial write keeps the rest in order (the walk to the next record boundary
+            # only then: the pipe was nearly full)
+            self._skip = (
+                pipe.boundary_after(self._buf, self._skip, n) - n if n < len(self._buf) else 0
+            )
+            del self._buf[:n]
             self.sent += self._pending
             self._pending = 0
-        elif len(self._buf) > pipe.PIPE_BYTES:  # the writer is far behind: drop the queue
-            self.dropped += self._pending
+        elif len(self._buf) > pipe.PIPE_BYTES:  # the writer is far behind: drop the queue,
+            self.dropped += self._pending  # all but the end of a record begun in the pipe
             self._pending = 0
-            self._buf.clear()
+            del self._buf[self._skip :]
 
     def _writer_gone(self, err: OSError) -> None:
         """Say once that the writer has gone: an error when it was killed (a signal, or
