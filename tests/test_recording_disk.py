@@ -296,3 +296,31 @@ def test_a_dropped_queue_leaves_the_pipe_on_a_record_boundary(tmp_path):
     assert used == len(got) and {kind for kind, _ in records} == {pipe.RX}
     times = [pipe.unpack_frame(payload)[0] for _, payload in records]
     assert times == sorted(times) and times[-1] == 60_009.0
+
+
+def test_below_min_free_with_nothing_to_delete_recording_pauses(tmp_path, capfd):
+    with _tmpfs(tmp_path / "fs", "8m") as fs:
+        rec = McapRecorder(fs, channel="pause", flush_interval_s=0.05, min_free_bytes=4 << 20)
+        first = _started(fs)
+        t = _feed(rec, 200, time.time())
+        wait_for(lambda: _library_reads(first) > 0, "frames on disk")
+        (fs / "ballast").write_bytes(bytes(5 << 20))  # below 4 MiB free: not ours to delete
+        err = ""
+
+        def said(what: str) -> bool:
+            nonlocal err, t
+            t = _feed(rec, 50, t)
+            err += capfd.readouterr().err
+            return what in err
+
+        wait_for(lambda: said("recording stopped"), "the writer pauses")
+        wait_for(lambda: said(f"deleted {first}"), "its finished file deleted", RETRY_S + 30)
+        (fs / "ballast").unlink()
+        wait_for(lambda: said("recording resumed"), "the recording resumes", RETRY_S + 30)
+        end = _feed(rec, 300, t)
+        rec.stop()
+        err += capfd.readouterr().err
+        (error,) = _errors(err)
+        assert "below record.min_free_mb = 4" in error and "record.min_free_mb = 4" in err
+        (last,) = fs.glob("*.mcap")
+        assert read_recordings([last]).frames[-1].t == pytest.approx(end - 1e-3)
