@@ -194,6 +194,10 @@ class Config:
     record_rotate_s: float | None = None  #: … or past this duration
     record_flush_s: float = 0.25  #: at most this much is lost on kill -9
     record_time: str = "wall"  #: log time: "wall" (bus timestamps) or "sample"
+    #: retention: the oldest finished recordings deleted past this many MiB in all …
+    record_keep_mb: float | None = None
+    record_keep_files: int | None = None  #: … or past this many files …
+    record_min_free_mb: float | None = None  #: … or while less is free on the file system
     messages: dict[str, str] = field(
         default_factory=lambda: {
             "accel": "ACCEL_{corner}",
@@ -236,6 +240,9 @@ _SCHEMA: dict[str, dict[str, type | tuple[type, ...]]] = {
         "rotate_s": (int, float),
         "flush_interval_s": (int, float),
         "time": str,
+        "keep_mb": (int, float),
+        "keep_files": int,
+        "min_free_mb": (int, float),
     },
 }
 #: ``gateway.other_sender``: what another sender of a corner's FORCE frame ID makes it do
@@ -599,6 +606,15 @@ def _config(
             source, "record.flush_interval_s", r.get("flush_interval_s", 0.25)
         ),
         record_time=_record_time(source, r.get("time", "wall")),
+        record_keep_mb=(
+            _positive(source, "record.keep_mb", r["keep_mb"]) if "keep_mb" in r else None
+        ),
+        record_keep_files=_keep_files(source, r.get("keep_files")),
+        record_min_free_mb=(
+            _positive(source, "record.min_free_mb", r["min_free_mb"])
+            if "min_free_mb" in r
+            else None
+        ),
         messages=messages,
         source=source,
     )
@@ -607,6 +623,12 @@ def _config(
 def _choice(source: str, key: str, value: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ConfigError(f"{source}: {key} = {value!r}: expected one of {', '.join(choices)}")
+    return value
+
+
+def _keep_files(source: str, value: int | None) -> int | None:
+    if value is not None and value < 1:
+        raise ConfigError(f"{source}: record.keep_files = {value!r}: expected an integer >= 1")
     return value
 
 
