@@ -99,6 +99,15 @@ def test_identify_recovers_a_hysteretic_damper_and_chooses_it(tmp_path, capsys, 
     assert pf.parameters.fc == pytest.approx(paper["coefficients"]["fc"])
     assert pf.damper is not None and pf.damper["model"] == "bouc-wen"
     assert pf.model_error_psd == pytest.approx(bw["model_error_psd"]) and pf.model_error_psd > 0
+    # the design's ER-force error: the paper's model's residual σ as 2·σ²/tau (N²/s)
+    from design.defaults import derive_defaults, read_parameter_files
+
+    files = read_parameter_files([out])
+    sigma = paper["model_error_rms_n"]
+    q = 2 * sigma**2 / paper["coefficients"]["tau"]
+    assert files.model_error_psd is not None and files.model_error_psd[0] == pytest.approx(q)
+    er = next(d for d in derive_defaults(files) if d.name == "er_force_psd")
+    assert er.value == pytest.approx(q) and str(out) in er.origin
 
 
 @pytest.mark.slow

@@ -10,6 +10,9 @@ the validation residual and one sub-table of coefficients per fitted model::
     model = "bouc-wen"
     model_error_rms_n = 31.2
     model_error_psd = 1.3      # N²/Hz, one-sided, the validation residual's mean PSD
+    [identification]
+    paper_model_error_rms_n = 40.5
+    model_error_psd = 1.6e+05   # N²/s: 2·σ²/tau of the paper model's residual, for design
     [damper.bouc-wen]
     c0 = 8.0e+02 …
 """
@@ -37,6 +40,13 @@ def _string(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
+def paper_error_psd(paper: Fit) -> float:
+    """The design's ER-force error PSD from the paper's model's validation residual σ:
+    q = 2·σ²/τ (N²/s on dFer/dt), the spectrum of a first-order error of σ and the
+    command's lag τ, as ``design.defaults`` derives it from the force range."""
+    return 2.0 * paper.residual_rms_n**2 / paper.theta["tau"]
+
+
 def damper_toml(fits: list[Fit], chosen: Fit, *, source: str, rate_hz: float, header: str) -> str:
     """The file's text; ``fits`` must hold the paper's model (its [parameters])."""
     paper = next(f for f in fits if f.model == "paper")
@@ -52,6 +62,13 @@ def damper_toml(fits: list[Fit], chosen: Fit, *, source: str, rate_hz: float, he
         f"validation_nrmse = {_number(chosen.validation_nrmse)}",
         f"model_error_rms_n = {_number(chosen.residual_rms_n)}",
         f"model_error_psd = {_number(chosen.residual_psd)}",
+        "",
+        "# what design reads: the observer runs the paper's model, so its error is that",
+        "# model's validation residual sigma, as a first-order error of the command's lag:",
+        "# q = 2 sigma^2 / tau on dFer/dt (N^2/s, design's --er-psd)",
+        "[identification]",
+        f"paper_model_error_rms_n = {_number(paper.residual_rms_n)}",
+        f"model_error_psd = {_number(paper_error_psd(paper))}",
     ]
     for fit in fits:
         lines += ["", f"[damper.{fit.model}]"]
