@@ -307,9 +307,9 @@ def _duty_raw_each(raw: Callable[[int], int]):
     return each(_duty, f, A, A + 0.5)
 
 
-def cases(end_s: float) -> list[Case]:
-    """The matrix (module docstring)."""
-    w = A + 0.3  # the end of the short sensor-fault windows
+def _frame_formats() -> list[Case]:
+    """Frames of other shapes and formats beside or instead of the accelerometer's: DLC,
+    remote and error frames, extended IDs, FD, BRS and ESI flags, echoes."""
     return [
         Case("clean", lambda s, c: s, same=True),
         Case(
@@ -353,6 +353,12 @@ def cases(end_s: float) -> list[Case]:
         ),
         Case("BRS and ESI set", flags(bitrate_switch=True, error_state_indicator=True), same=True),
         Case("is_rx False (an echo)", flags(is_rx=False), same=True),
+    ]
+
+
+def _counters_and_loss() -> list[Case]:
+    """Frames repeated, replayed and lost; senders restarting their counter."""
+    return [
         Case(
             "every frame twice",
             each(
@@ -386,6 +392,12 @@ def cases(end_s: float) -> list[Case]:
             recounted(_duty, lambda i, c: i % COUNTER_MODULO),
             _counted(lost=0),
         ),
+    ]
+
+
+def _timestamps() -> list[Case]:
+    """Receive timestamps moved back, forward, frozen, 0, None, NaN."""
+    return [
         Case("timestamps back 1 h", stamps(lambda t: t - 3600), _counted(clock_back=1)),
         Case(
             "timestamps forward 1 h",
@@ -397,6 +409,14 @@ def cases(end_s: float) -> list[Case]:
         Case("timestamps 0", stamps(lambda t: 0.0), _counted(clock_back=1)),
         Case("timestamps None", stamps(lambda t: None), _moved("untimed"), same=True),
         Case("timestamps NaN", stamps(lambda t: math.nan), _moved("untimed"), same=True),
+    ]
+
+
+def _signal_values() -> list[Case]:
+    """The duty-cycle frames gone or out of range; accelerations at the limits, stuck,
+    sign flipped."""
+    w = A + 0.3  # the end of the short sensor-fault windows
+    return [
         Case(
             "duty frames gone 1 s",
             drop(lambda t, m, k, c: not (A <= t < A + 1 and _is(m, c.duty))),
@@ -437,6 +457,13 @@ def cases(end_s: float) -> list[Case]:
             until_s=w,
             max_ratio=2.0,
         ),
+    ]
+
+
+def _protection() -> list[Case]:
+    """Frames with a valid CRC but another data ID, counter 15, a stale counter; payloads
+    of all 0x00 or 0xFF."""
+    return [
         Case(
             "ACCEL with DUTY's data ID", extra(_masquerade, every=20), _moved("bad_crc"), same=True
         ),
@@ -452,6 +479,14 @@ def cases(end_s: float) -> list[Case]:
             _moved("bad_crc"),
             same=True,
         ),
+    ]
+
+
+def _variants() -> list[Case]:
+    """Variants of the rows above: counter jumps, a long gap, random and running-backwards
+    timestamps, the unsprung sign, the duty at its ends, a stuck counter."""
+    w = A + 0.3  # the end of the short sensor-fault windows
+    return [
         *(
             Case(
                 f"counter jumps by {j}, none lost",
@@ -487,6 +522,18 @@ def cases(end_s: float) -> list[Case]:
             _moved("repeated"),
             until_s=A + 0.05,
         ),
+    ]
+
+
+def cases(end_s: float) -> list[Case]:
+    """The matrix (module docstring)."""
+    return [
+        *_frame_formats(),
+        *_counters_and_loss(),
+        *_timestamps(),
+        *_signal_values(),
+        *_protection(),
+        *_variants(),
     ]
 
 
