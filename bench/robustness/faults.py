@@ -134,9 +134,8 @@ def _counted(n: int) -> Callable[[dict[str, Any]], bool]:
     return lambda e: e["counters"]["lost"] == n and e["counters"]["repeated"] == 0
 
 
-def specs(span_n: float) -> list[Spec]:
-    """The fault matrix: the rows of the goals first, then the variants."""
-    w = (A, A + W)
+def _goals_loss() -> list[Spec]:
+    """The goals: random loss, swapped neighbours, gaps."""
     rows = [
         Spec(
             "10 % of accel frames lost at random",
@@ -171,7 +170,12 @@ def specs(span_n: float) -> list[Spec]:
                 keys=("lost", "repeated"),
             )
         )
-    rows += [
+    return rows
+
+
+def _goals_protocol() -> list[Spec]:
+    """The goals: a counter restart, valid CRCs with counter 15, a wrong DLC."""
+    return [
         Spec(
             "sender restarts its counter, nothing lost",
             (Fault("restart_counter", start_s=A),),
@@ -202,6 +206,13 @@ def specs(span_n: float) -> list[Spec]:
             lambda e: e["counters"]["wrong_length"] > 0 and e["counters"]["bad_crc"] == 0,
             keys=("wrong_length", "bad_crc"),
         ),
+    ]
+
+
+def _goals_sensor_and_duty(span_n: float) -> list[Spec]:
+    """The goals: values stuck or railed, the duty-cycle frames stopped."""
+    w = (A, A + W)
+    return [
         Spec(
             "accel values stuck for 1 s",
             (Fault("stuck", start_s=A, duration_s=W),),
@@ -229,6 +240,14 @@ def specs(span_n: float) -> list[Spec]:
             status=Status.DEGRADED,
             keys=("duty",),
         ),
+    ]
+
+
+def _goals_more() -> list[Spec]:
+    """The goals: duplicates, jitter, corrupted CRCs, an offset, a noise burst, babbling
+    nodes."""
+    w = (A, A + W)
+    return [
         Spec(
             "5 % of accel frames duplicated",
             (Fault("duplicate", rate=0.05),),
@@ -285,7 +304,11 @@ def specs(span_n: float) -> list[Spec]:
             keys=("bad_crc", "bad_counter", "late", "repeated", "sensor_faults"),
         ),
     ]
-    # ---- variants: bus
+
+
+def _variants_bus_loss() -> list[Spec]:
+    """Variants, bus: bursty loss, DUTY frames lost."""
+    rows: list[Spec] = []
     # a burst of n frames is a gap of n frames (the rows above): what it costs is the
     # prediction over the gap; goals: no flag, no reset, and the NRMSE bound given
     for rate, burst, goal in ((0.05, 4, 1.5), (0.1, 4, 3.0), (0.1, 20, 5.0), (0.3, 8, 6.0)):
@@ -313,6 +336,13 @@ def specs(span_n: float) -> list[Spec]:
             _not_flagged(1.05),
             keys=("duty_lost", "duty"),
         ),
+    ]
+    return rows
+
+
+def _variants_bus_order() -> list[Spec]:
+    """Variants, bus: swaps, late frames, duplicates, jitter."""
+    return [
         Spec(
             "5 % of accel frames swapped with their neighbour",
             (Fault("reorder", rate=0.05),),
@@ -362,6 +392,12 @@ def specs(span_n: float) -> list[Spec]:
             _loss(3.0),
             keys=("late", "lost", "unexpected"),
         ),
+    ]
+
+
+def _variants_bus_protocol() -> list[Spec]:
+    """Variants, bus: random counter restarts, corrupted CRCs, wrong DLCs."""
+    return [
         Spec(
             "counter restarts at random (0.1 %)",
             (Fault("restart_counter", rate=1e-3),),
@@ -391,7 +427,12 @@ def specs(span_n: float) -> list[Spec]:
             keys=("wrong_length", "bad_crc"),
         ),
     ]
-    # ---- variants: sensor
+
+
+def _variants_sensor_stuck(span_n: float) -> list[Spec]:
+    """Variants, sensor: stuck per axis, stuck at zero, railed."""
+    w = (A, A + W)
+    rows: list[Spec] = []
     for ch in ("sprung", "unsprung", "both"):
         for d in (0.2, 3.0):
             rows.append(
@@ -441,6 +482,12 @@ def specs(span_n: float) -> list[Spec]:
                 keys=SENSOR,
             )
         )
+    return rows
+
+
+def _variants_sensor_signal() -> list[Spec]:
+    """Variants, sensor: spikes, a smaller noise burst, step offsets, a slow drift."""
+    rows: list[Spec] = []
     rows.append(
         Spec(
             "noise burst 1 m/s² rms for 0.3 s",
@@ -473,8 +520,13 @@ def specs(span_n: float) -> list[Spec]:
             keys=SENSOR,
         )
     )
-    # ---- combinations
-    rows += [
+    return rows
+
+
+def _combinations() -> list[Spec]:
+    """Combinations (the reference run has the background faults)."""
+    w = (A, A + W)
+    return [
         Spec(
             "5 % loss + 1 % swaps + 1 % duplicates + jitter 0.5 ms",
             (
@@ -509,7 +561,22 @@ def specs(span_n: float) -> list[Spec]:
             keys=("lost", "bad_crc", "restarts"),
         ),
     ]
-    return rows
+
+
+def specs(span_n: float) -> list[Spec]:
+    """The fault matrix: the rows of the goals first, then the variants."""
+    return [
+        *_goals_loss(),
+        *_goals_protocol(),
+        *_goals_sensor_and_duty(span_n),
+        *_goals_more(),
+        *_variants_bus_loss(),
+        *_variants_bus_order(),
+        *_variants_bus_protocol(),
+        *_variants_sensor_stuck(span_n),
+        *_variants_sensor_signal(),
+        *_combinations(),
+    ]
 
 
 def evaluate(spec: Spec, sim: Simulation, base: Run, observer: ObserverFile | None = None) -> dict:
