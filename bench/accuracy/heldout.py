@@ -460,7 +460,8 @@ def print_table(summary: Mapping[str, Mapping[str, Any]]) -> None:
             )
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, list[str], int]:
+    """The arguments, the kinds chosen and the scenarios per kind."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=2026, help="the held-out set's seed")
     ap.add_argument("-n", type=int, default=8, help="scenarios per kind (default 8)")
@@ -481,22 +482,21 @@ def main(argv: list[str] | None = None) -> int:
     n = 2 if args.quick else args.n
     if n < 1:
         ap.error(f"-n {n}: expected at least 1")
-    ours = ObserverFile.load(args.observer)
-    paper = published_observer(ours.sample_rate_hz, ours.parameters)
-    nominal = (
-        dataclasses.replace(ours, members=[], adaptation={"mode": "off"}) if ours.members else None
-    )
-    print(
-        f"held-out seed {args.seed}, {n} per kind, {len(kinds)} kinds; observer "
-        f"{ours.method} ({ours.sha256[:12]}) through {' '.join(cli_command())} estimate, "
-        f"against the paper's published L, at {ours.sample_rate_hz:g} Hz",
-        flush=True,
-    )
-    cases = [(k, i) for k in kinds for i in range(n)]
+    return args, kinds, n
+
+
+def run_cases(
+    args: argparse.Namespace,
+    cases: list[tuple[str, int]],
+    ours: ObserverFile,
+    paper: ObserverFile,
+    nominal: ObserverFile | None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[str]]:
+    """Every case (kind, index), drawn again when it leaves the sensor's range: the rows, the
+    command line's failures, the draws rejected."""
     rows: list[dict[str, Any]] = []
     failures: list[dict[str, Any]] = []
     rejected: list[str] = []
-    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="heldout-") as tmp:
         for kind, i in progress(cases, desc="held-out", unit="case"):
             for attempt in range(MAX_ATTEMPTS):
@@ -512,14 +512,16 @@ def main(argv: list[str] | None = None) -> int:
                     failures.append({"kind": kind, "scenario": data["name"], "error": str(err)})
                     print(f"FAILED {data['name']}: {err}", file=sys.stderr)
                 break
-    elapsed = time.perf_counter() - t0
-    summary = summarize(rows)
-    print_table(summary)
-    missed = [
-        r
-        for r in rows
-        if r["kind"] not in KNOWN_LIMITS and not (r["meets_target"] and r["beats_paper"])
-    ]
+    return rows, failures, rejected
+
+
+def print_report(
+    rows: list[dict[str, Any]],
+    missed: list[dict[str, Any]],
+    rejected: list[str],
+    elapsed: float,
+) -> None:
+    """The counts, the draws drawn again, the cases that miss a target."""
     scored = [r for r in rows if r["kind"] not in KNOWN_LIMITS]
     print(
         f"{len(rows)} cases in {elapsed:.0f} s; targets met (≤ {PAPER_BEST} and ≤ paper) on "
@@ -544,15 +546,46 @@ def main(argv: list[str] | None = None) -> int:
             f"  miss {r['scenario']}: {r['nrmse']:.4f} (paper {r['paper']:.4f}{bank}) "
             f"{r['description']}"
         )
+
+
+def save_failing(out: Path, missed: list[dict[str, Any]], seed: int, ours: ObserverFile) -> None:
+    """The TOML of every case that misses a target, with a header line of its figures."""
+    out.mkdir(parents=True, exist_ok=True)
+    for r in missed:
+        head = (
+            f"# held-out case (bench/accuracy/heldout.py --seed {seed}): force NRMSE "
+            f"{r['nrmse']:.4f}, paper's L {r['paper']:.4f}, observer {ours.sha256[:12]}\n"
+        )
+        (out / f"{r['scenario']}.toml").write_text(head + r["toml"], encoding="utf-8")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, kinds, n = parse_args(argv)
+    ours = ObserverFile.load(args.observer)
+    paper = published_observer(ours.sample_rate_hz, ours.parameters)
+    nominal = (
+        dataclasses.replace(ours, members=[], adaptation={"mode": "off"}) if ours.members else None
+    )
+    print(
+        f"held-out seed {args.seed}, {n} per kind, {len(kinds)} kinds; observer "
+        f"{ours.method} ({ours.sha256[:12]}) through {' '.join(cli_command())} estimate, "
+        f"against the paper's published L, at {ours.sample_rate_hz:g} Hz",
+        flush=True,
+    )
+    cases = [(k, i) for k in kinds for i in range(n)]
+    t0 = time.perf_counter()
+    rows, failures, rejected = run_cases(args, cases, ours, paper, nominal)
+    elapsed = time.perf_counter() - t0
+    summary = summarize(rows)
+    print_table(summary)
+    missed = [
+        r
+        for r in rows
+        if r["kind"] not in KNOWN_LIMITS and not (r["meets_target"] and r["beats_paper"])
+    ]
+    print_report(rows, missed, rejected, elapsed)
     if args.save_failing:
-        out = Path(args.save_failing)
-        out.mkdir(parents=True, exist_ok=True)
-        for r in missed:
-            head = (
-                f"# held-out case (bench/accuracy/heldout.py --seed {args.seed}): force NRMSE "
-                f"{r['nrmse']:.4f}, paper's L {r['paper']:.4f}, observer {ours.sha256[:12]}\n"
-            )
-            (out / f"{r['scenario']}.toml").write_text(head + r["toml"], encoding="utf-8")
+        save_failing(Path(args.save_failing), missed, args.seed, ours)
     if args.json:
         Path(args.json).write_text(
             json.dumps(
