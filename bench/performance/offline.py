@@ -30,6 +30,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -261,76 +262,101 @@ def stages(inp: Path, observer_file: ObserverFile, out: Path) -> tuple[int, dict
     return rows, T
 
 
-def main() -> None:
+@dataclass
+class Figures:
+    """What :func:`measure` measured (its parts as :func:`main` prints them)."""
+
+    rows: int
+    io: tuple[float, float, float]  #: I/O alone: wall s, CPU s, resident MB
+    out_mb: float
+    est: dict[str, tuple[float, float, float]]  #: estimate per observer: wall, CPU, MB
+    arrays: dict[str, dict[str, float]]
+    profile: tuple[float, float]
+    parts: dict[str, Any]
+    staged: dict[str, tuple[int, dict[str, float]]]
+
+
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=1_000_000, help="input rows (default 1 M)")
     ap.add_argument("--input", type=Path, help="an existing input CSV instead of a generated one")
     ap.add_argument("--array-samples", type=int, default=200_000)
     ap.add_argument("--keep", action="store_true", help="keep the generated files")
     ap.add_argument("--profile-rows", type=int, default=300_000, help="rows of the stage profile")
-    args = ap.parse_args()
-    bank = ObserverFile.load()
-    observers = {"bank": bank, "single": single_gain(bank)}
-    with tempfile.TemporaryDirectory(prefix="bench-offline-", dir=os.environ.get("TMPDIR")) as tmp:
-        tmp_path = Path((args.keep and ".") or tmp)
-        inp = args.input or tmp_path / "bench-in.csv"
-        if args.input is None:
-            t0 = time.perf_counter()
-            size = make_input(inp, args.rows)
-            print(
-                f"input: {args.rows} rows, {size / 1e6:.1f} MB ({inp}), generated in "
-                f"{time.perf_counter() - t0:.1f} s"
-            )
-        else:
-            size = inp.stat().st_size
-        if args.input is None:
-            rows = args.rows
-        else:
-            with open(inp, "rb") as fh:
-                rows = sum(1 for _ in fh) - 1
-        single_path = tmp_path / "single-gain.json"
-        observers["single"].save(single_path)
-        out = tmp_path / "bench-out.csv"
-        io_s, io_cpu, io_mb = run_child(
-            [sys.executable, "-c", IO_ONLY, str(inp), str(out), str(3 + bank.nstates)]
+    return ap.parse_args()
+
+
+def the_input(args: argparse.Namespace, tmp_path: Path) -> tuple[Path, int]:
+    """The input CSV (generated unless ``--input``) and its rows."""
+    inp = args.input or tmp_path / "bench-in.csv"
+    if args.input is None:
+        t0 = time.perf_counter()
+        size = make_input(inp, args.rows)
+        print(
+            f"input: {args.rows} rows, {size / 1e6:.1f} MB ({inp}), generated in "
+            f"{time.perf_counter() - t0:.1f} s"
         )
-        out_mb = out.stat().st_size / 1e6
-        est = {
-            "bank": run_child(
-                [sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)]
-            ),
-            "single": run_child(
-                [
-                    *(sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)),
-                    *("--observer", str(single_path)),
-                ]
-            ),
-        }
-        arrays = {
-            name: array_api(
-                of, args.array_samples, min(args.array_samples, 20_000 // len(of.members or [0]))
-            )
-            for name, of in observers.items()
-        }
-        profile = kernel_profile(bank)
-        parts = io_parts(inp, tmp_path, min(rows, 200_000), 3 + bank.nstates)
-        head = tmp_path / "profile-in.csv"
-        with open(inp, "rb") as src, open(head, "wb") as dst:
-            for k, line in enumerate(src):
-                if k > args.profile_rows:
-                    break
-                dst.write(line)
-        staged = {
-            name: stages(head, of, tmp_path / "profile-out.csv") for name, of in observers.items()
-        }
+    else:
+        size = inp.stat().st_size
+    if args.input is None:
+        rows = args.rows
+    else:
+        with open(inp, "rb") as fh:
+            rows = sum(1 for _ in fh) - 1
+    return inp, rows
+
+
+def measure(
+    args: argparse.Namespace, bank: ObserverFile, observers: dict[str, ObserverFile], tmp: str
+) -> Figures:
+    """Every figure: the children (I/O alone, estimate with each observer), the array API,
+    the compiled bank, the reader and writer alone, the stages."""
+    tmp_path = Path((args.keep and ".") or tmp)
+    inp, rows = the_input(args, tmp_path)
+    single_path = tmp_path / "single-gain.json"
+    observers["single"].save(single_path)
+    out = tmp_path / "bench-out.csv"
+    io = run_child([sys.executable, "-c", IO_ONLY, str(inp), str(out), str(3 + bank.nstates)])
+    out_mb = out.stat().st_size / 1e6
+    est = {
+        "bank": run_child([sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)]),
+        "single": run_child(
+            [
+                *(sys.executable, "-m", "gateway", "estimate", str(inp), "-o", str(out)),
+                *("--observer", str(single_path)),
+            ]
+        ),
+    }
+    arrays = {
+        name: array_api(
+            of, args.array_samples, min(args.array_samples, 20_000 // len(of.members or [0]))
+        )
+        for name, of in observers.items()
+    }
+    profile = kernel_profile(bank)
+    parts = io_parts(inp, tmp_path, min(rows, 200_000), 3 + bank.nstates)
+    head = tmp_path / "profile-in.csv"
+    with open(inp, "rb") as src, open(head, "wb") as dst:
+        for k, line in enumerate(src):
+            if k > args.profile_rows:
+                break
+            dst.write(line)
+    staged = {
+        name: stages(head, of, tmp_path / "profile-out.csv") for name, of in observers.items()
+    }
+    return Figures(rows, io, out_mb, est, arrays, profile, parts, staged)
+
+
+def print_goals(f: Figures, label: dict[str, str]) -> None:
+    """Each goal next to its figure."""
+    rows, est = f.rows, f.est
     scale = 7e6 / rows
-    label = {"bank": f"{len(bank.members)}-member bank", "single": "nominal gain alone"}
     print(f"\n{'goal':52s} {'measured':>34s}")
     for name, (est_s, est_cpu, _) in est.items():
         row = f"estimate end to end >= {GOALS['end_to_end']:.0e} /s, {label[name]}"
         got = f"{rows / est_cpu:.3g} /s CPU, {rows / est_s:.3g} /s wall"
         print(f"{row:52s} {got:>34s}  {_met(rows / max(est_cpu, est_s), GOALS['end_to_end'])}")
-    for name, r in arrays.items():
+    for name, r in f.arrays.items():
         row = f"array API >= {GOALS['array']:.0e} /s, {label[name]}"
         print(f"{row:52s} {r['numba']:29.3g} /s  {_met(r['numba'], GOALS['array'])}")
     for name, (est_s, est_cpu, _) in est.items():
@@ -342,19 +368,23 @@ def main() -> None:
     row = f"estimate resident <= {GOALS['rss_mb']:g} MB ({rows / 1e6:g} M rows)"
     print(f"{row:52s} {peak:31.0f} MB  {_met(GOALS['rss_mb'], peak)}")
 
+
+def print_details(f: Figures, label: dict[str, str], nstates: int) -> None:
+    """The figures behind the goals: I/O alone, each run, the kernels, reader and writer."""
+    rows, (io_s, io_cpu, io_mb), parts, profile = f.rows, f.io, f.parts, f.profile
     print(f"\n{'figure':48s} {'measured':>14s}")
     print(
         f"{'I/O alone (read + write, no observer)':48s} {rows / io_cpu:11.3g} /s   "
-        f"CPU {io_cpu:.2f} s (wall {io_s:.2f} s), {3 + bank.nstates} columns out, "
-        f"{out_mb:.0f} MB, resident {io_mb:.0f} MB"
+        f"CPU {io_cpu:.2f} s (wall {io_s:.2f} s), {3 + nstates} columns out, "
+        f"{f.out_mb:.0f} MB, resident {io_mb:.0f} MB"
     )
-    for name, (est_s, est_cpu, est_mb) in est.items():
+    for name, (est_s, est_cpu, est_mb) in f.est.items():
         print(
             f"{'estimate end to end, ' + label[name]:48s} {rows / est_cpu:11.3g} /s   "
             f"CPU {est_cpu:.2f} s, wall {est_s:.2f} s (start-up included); "
             f"resident {est_mb:.0f} MB"
         )
-    for name, r in arrays.items():
+    for name, r in f.arrays.items():
         print(
             f"{'array API Observer.run, ' + label[name]:48s} {r['numba']:11.3g} /s   "
             f"reference {r['reference']:.3g} /s, plain numpy loop "
@@ -374,6 +404,10 @@ def main() -> None:
         f"{'writer alone (' + str(parts['columns']) + ' columns), rows/s':48s} {wr:11.3g} /s   "
         f"(np.savetxt: {wr0:.3g} /s, {wr / wr0:.1f}x)"
     )
+
+
+def print_stages(staged: dict[str, tuple[int, dict[str, float]]], label: dict[str, str]) -> None:
+    """Where estimate's time goes, stage by stage; the load average."""
     print("\nwhere estimate's time goes (its stages in one thread, CPU per row, ns):")
     print(f"{'stage':12s} " + " ".join(f"{label[name]:>24s}" for name in staged))
     for stage in STAGES:
@@ -389,6 +423,18 @@ def main() -> None:
         "figures count the other processes' work too; CPU figures and the ratios against the "
         "baselines of the same run count)"
     )
+
+
+def main() -> None:
+    args = parse_args()
+    bank = ObserverFile.load()
+    observers = {"bank": bank, "single": single_gain(bank)}
+    with tempfile.TemporaryDirectory(prefix="bench-offline-", dir=os.environ.get("TMPDIR")) as tmp:
+        figures = measure(args, bank, observers, tmp)
+    label = {"bank": f"{len(bank.members)}-member bank", "single": "nominal gain alone"}
+    print_goals(figures, label)
+    print_details(figures, label, bank.nstates)
+    print_stages(figures.staged, label)
 
 
 def _met(value: float, bound: float) -> str:
