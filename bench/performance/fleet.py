@@ -144,7 +144,7 @@ def on_cluster(
     return res, startup_s, metrics
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--recordings", type=int, default=200)
     ap.add_argument("--duration", type=float, default=2.0, help="seconds per recording")
@@ -157,18 +157,13 @@ def main() -> int:
     ap.add_argument(
         "--cache", type=Path, default=Path(tempfile.gettempdir()) / "damper-gateway-bench"
     )
-    args = ap.parse_args()
-    recordings = make_fleet(args.cache, args.recordings, args.duration)
-    size = sum(p.stat().st_size for p in recordings)
-    print(
-        f"{len(recordings)} recordings, {size / 1e6:.1f} MB, {args.duration:g} s each; "
-        f"{args.batch or 'size_batches'} a task; {os.cpu_count()} cores"
-    )
-    print(f"before: {uptime()}")
-    loads = [os.getloadavg()[0]]
+    return ap.parse_args()
 
+
+def in_process(recordings: list[Path], loads: list[float]) -> FleetResult:
+    """The baseline, in this process: the table's head and its row."""
     c0 = _cpu_s()
-    base = review_serial(recordings)  # the baseline, in this process
+    base = review_serial(recordings)
     cpu_ms0 = 1e3 * (_cpu_s() - c0) / len(recordings)
     rate0 = base.recordings / base.elapsed_s
     loads.append(os.getloadavg()[0])
@@ -180,9 +175,17 @@ def main() -> int:
         f"{'in-process':<18} {'':>8} {base.elapsed_s:7.1f}s {rate0:13.1f} {'':>11} {'':>10} "
         f"{cpu_ms0:11.1f} {loads[-1]:6.2f}"
     )
+    return base
+
+
+def on_clusters(
+    recordings: list[Path], args: argparse.Namespace, base: FleetResult, loads: list[float]
+) -> tuple[dict[int, list[float]], dict[int, list[float]], FleetResult, dict]:
+    """1 and 2 workers, interleaved (a shared machine drifts), a row each: the rates, the
+    rates per core the workers got, the last 2-worker pass and its metrics."""
     rates: dict[int, list[float]] = {1: [], 2: []}
     per_core: dict[int, list[float]] = {1: [], 2: []}  # recordings/s per core the workers got
-    for _ in range(args.repeat):  # interleaved: a shared machine drifts
+    for _ in range(args.repeat):
         for n in (1, 2):
             res, startup, metrics = on_cluster(recordings, n, args.batch)
             loads.append(os.getloadavg()[0])
@@ -198,6 +201,18 @@ def main() -> int:
             )
             if n == 2:
                 last, last_metrics = res, metrics
+    return rates, per_core, last, last_metrics
+
+
+def print_summary(
+    rates: dict[int, list[float]],
+    per_core: dict[int, list[float]],
+    last: FleetResult,
+    last_metrics: dict,
+    repeat: int,
+    loads: list[float],
+) -> None:
+    """The scheduler's traffic and CPU, the work per core, 2 workers against 1, the load."""
     r1, r2 = statistics.median(rates[1]), statistics.median(rates[2])
     moved = last.bytes_sent + last.bytes_returned
     print(
@@ -223,13 +238,28 @@ def main() -> int:
         f"(were each worker to get a core: ≈ {2 * e2 / e1:.2f}× 1 worker)"
     )
     print(
-        f"2 workers / 1 worker: {r2 / r1:.2f}× (median of {args.repeat} interleaved passes each: "
+        f"2 workers / 1 worker: {r2 / r1:.2f}× (median of {repeat} interleaved passes each: "
         f"{r1:.1f} and {r2:.1f} recordings/s; goal ≥ 1.6× on 2 cores)"
     )
     print(
         f"load average (1 min) over the passes: {min(loads):.2f} … {max(loads):.2f} on "
         f"{os.cpu_count()} cores, this benchmark's workers included; after: {uptime()}"
     )
+
+
+def main() -> int:
+    args = parse_args()
+    recordings = make_fleet(args.cache, args.recordings, args.duration)
+    size = sum(p.stat().st_size for p in recordings)
+    print(
+        f"{len(recordings)} recordings, {size / 1e6:.1f} MB, {args.duration:g} s each; "
+        f"{args.batch or 'size_batches'} a task; {os.cpu_count()} cores"
+    )
+    print(f"before: {uptime()}")
+    loads = [os.getloadavg()[0]]
+    base = in_process(recordings, loads)
+    rates, per_core, last, last_metrics = on_clusters(recordings, args, base, loads)
+    print_summary(rates, per_core, last, last_metrics, args.repeat, loads)
     return 0
 
 
