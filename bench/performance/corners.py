@@ -154,19 +154,14 @@ class Echo:
         self._stop.set()
 
 
-def run(
+def _open(
+    config: Config,
     codec: NetworkCodec,
     observer: ObserverFile,
-    ticks: list[list[can.Message]],
-    record_dir: Path | None,
-    *,
-    echo: bool = False,
-    instrument: Callable[[Gateway], None] | None = None,
-) -> Result:
-    channel = f"bench-corners-{os.getpid()}-{'echo' if echo else 'rec' if record_dir else 'gw'}"
-    config = Config(bus=BusConfig("virtual", channel), corners=CORNERS, record_dir=record_dir)
-    # one handle feeds and captures (another would cost the gateway a copy of every frame)
-    feeder = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    echo: bool,
+    instrument: Callable[[Gateway], None] | None,
+) -> Gateway | Echo:
+    """The gateway (opened, instrumented), or the echo of the bus alone."""
     gw: Gateway | Echo
     if echo:
         gw = Echo(config, codec)
@@ -180,41 +175,44 @@ def run(
         gw.open()
         if instrument is not None:
             instrument(gw)
-    with Threaded(gw, join_s=60.0) as thread:
-        assert thread.ident is not None
-        clock = time.pthread_getcpuclockid(thread.ident)
-        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        self0 = resource.getrusage(resource.RUSAGE_SELF)
-        cpu0 = time.clock_gettime(clock)
-        period = 1.0 / RATE_HZ
-        start = time.monotonic() + 0.05
-        wall0 = start + (time.time() - time.monotonic())
-        send, now = feeder.send, time.time
-        accel_ids = _accel_ids(codec)
-        sent_at: dict[int, list[float]] = {i: [] for i in accel_ids}
-        for k, frames in enumerate(ticks):  # an absolute schedule: t0 + k·T, never drifting
-            left = start + k * period - time.monotonic()
-            if left > 0:
-                time.sleep(left)
-            stamp = wall0 + k * period  # received when the bus delivers it, as the kernel does
-            for m in frames:
-                m.timestamp = stamp
-                send(m)
-                if m.arbitration_id in accel_ids:
-                    sent_at[m.arbitration_id].append(now())
-        wall = time.monotonic() - start
-        sent_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and _handled(gw) < sent_accel:
-            time.sleep(0.01)  # a backlog is drained: its CPU time counts
-        drained = time.monotonic() - start - wall
-        cpu1 = time.clock_gettime(clock)
-        self1 = resource.getrusage(resource.RUSAGE_SELF)
-    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    frames = []
-    while (got := feeder.recv(timeout=0.0)) is not None:
-        frames.append(got)
-    feeder.shutdown()
+    return gw
+
+
+def _feed(
+    send: Callable[[can.Message], None],
+    codec: NetworkCodec,
+    ticks: list[list[can.Message]],
+    start: float,
+    wall0: float,
+) -> dict[int, list[float]]:
+    """Send the ticks' frames on an absolute schedule from ``start``; when each accelerometer
+    frame went out, per ID."""
+    period = 1.0 / RATE_HZ
+    now = time.time
+    accel_ids = _accel_ids(codec)
+    sent_at: dict[int, list[float]] = {i: [] for i in accel_ids}
+    for k, frames in enumerate(ticks):  # an absolute schedule: t0 + k·T, never drifting
+        left = start + k * period - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        stamp = wall0 + k * period  # received when the bus delivers it, as the kernel does
+        for m in frames:
+            m.timestamp = stamp
+            send(m)
+            if m.arbitration_id in accel_ids:
+                sent_at[m.arbitration_id].append(now())
+    return sent_at
+
+
+def _answers(
+    frames: list[can.Message],
+    codec: NetworkCodec,
+    sent_at: dict[int, list[float]],
+    wall0: float,
+    wall: float,
+) -> tuple[list[float], int, int, int]:
+    """From the frames captured: the latencies (s, after INIT), force frames answered, STALE
+    during the feed, accelerometer frames sent."""
     latency, answered, stale, sent = [], 0, 0, 0
     t_from = wall0 + 1.0  # after INIT
     for corner in CORNERS:
@@ -235,6 +233,59 @@ def run(
         sent += len(t_in)
         answered += len(t_out)
         latency += [b - a for a, b in zip(t_in, t_out, strict=False) if a >= t_from]
+    return latency, answered, stale, sent
+
+
+def _rejected(counters: dict[str, dict[str, int]]) -> int:
+    """Frames the corners rejected, all corners."""
+    return sum(
+        c["wrong_length"]
+        + c["bad_crc"]
+        + c["bad_counter"]
+        + c["repeated"]
+        + c["late"]
+        + c["unexpected"]
+        for c in counters.values()
+    )
+
+
+def run(
+    codec: NetworkCodec,
+    observer: ObserverFile,
+    ticks: list[list[can.Message]],
+    record_dir: Path | None,
+    *,
+    echo: bool = False,
+    instrument: Callable[[Gateway], None] | None = None,
+) -> Result:
+    channel = f"bench-corners-{os.getpid()}-{'echo' if echo else 'rec' if record_dir else 'gw'}"
+    config = Config(bus=BusConfig("virtual", channel), corners=CORNERS, record_dir=record_dir)
+    # one handle feeds and captures (another would cost the gateway a copy of every frame)
+    feeder = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    gw = _open(config, codec, observer, echo, instrument)
+    with Threaded(gw, join_s=60.0) as thread:
+        assert thread.ident is not None
+        clock = time.pthread_getcpuclockid(thread.ident)
+        children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        self0 = resource.getrusage(resource.RUSAGE_SELF)
+        cpu0 = time.clock_gettime(clock)
+        start = time.monotonic() + 0.05
+        wall0 = start + (time.time() - time.monotonic())
+        sent_at = _feed(feeder.send, codec, ticks, start, wall0)
+        wall = time.monotonic() - start
+        sent_accel = sum(1 for f in ticks for m in f if m.arbitration_id in _accel_ids(codec))
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and _handled(gw) < sent_accel:
+            time.sleep(0.01)  # a backlog is drained: its CPU time counts
+        drained = time.monotonic() - start - wall
+        cpu1 = time.clock_gettime(clock)
+        self1 = resource.getrusage(resource.RUSAGE_SELF)
+    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    frames = []
+    while (got := feeder.recv(timeout=0.0)) is not None:
+        frames.append(got)
+    feeder.shutdown()
+    latency, answered, stale, sent = _answers(frames, codec, sent_at, wall0, wall)
     counters = gw.counters() if isinstance(gw, Gateway) else {}
     return Result(
         wall,
@@ -246,15 +297,7 @@ def run(
         sent,
         answered,
         stale,
-        sum(
-            c["wrong_length"]
-            + c["bad_crc"]
-            + c["bad_counter"]
-            + c["repeated"]
-            + c["late"]
-            + c["unexpected"]
-            for c in counters.values()
-        ),
+        _rejected(counters),
         sum(c["lost"] for c in counters.values()),
         gw.recorder.sent if isinstance(gw, Gateway) else 0,
         gw.recorder.dropped if isinstance(gw, Gateway) else 0,
