@@ -18,6 +18,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -35,15 +36,10 @@ from bench.common.resident import run_measured
 GOAL_MB = 200.0
 
 
-def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -> Path:
-    """A recording as the daemon makes it, samples from a random walk of accelerations."""
-    codec = NetworkCodec()
-    observer_file = ObserverFile.load()
-    gw = Gateway(
-        Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9),
-        observer=observer_file,
-        codec=codec,
-    )
+def _header(
+    directory: Path, corners: tuple[str, ...], codec: NetworkCodec, observer_file: ObserverFile
+) -> dict:
+    """The writer's header as the daemon gives it (the DBC and the observer attached)."""
     dbc = Path(codec.path).read_bytes()
     header = {
         "directory": str(directory),
@@ -75,7 +71,85 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
             base64.b64encode(json.dumps(observer_file.to_dict()).encode()).decode(),
         ],
     }
-    sink = McapSink(header)
+    return header
+
+
+def _step(
+    sink: McapSink,
+    gw: Gateway,
+    codec: NetworkCodec,
+    loop: Any,
+    i: int,
+    k: int,
+    t: float,
+    rng: np.random.Generator,
+    counters: dict[str, int],
+) -> None:
+    """Sample ``k`` of corner ``i`` (``loop``): its duty-cycle frame (every 10th), its truth
+    frame, its accelerometer frame through the gateway and the step's record."""
+    c = loop.corner
+    if k % 10 == 0:
+        d = loop.duty.encode({"DutyCycle": 0.1 + 0.8 * (k // 1000 % 2)}, k // 10)
+        sink.record(pipe.RX, pipe.pack_frame(t, loop.duty.frame_id, 0, d))
+        gw.handle(can.Message(arbitration_id=loop.duty.frame_id, data=d, is_extended_id=False), t)
+    truth = codec[f"TRUTH_{c}"]
+    sink.record(
+        pipe.RX,
+        pipe.pack_frame(
+            t,
+            truth.frame_id,
+            0,
+            truth.encode(
+                {
+                    "TrueDamperForce": float(rng.normal(0, 200)),
+                    "RoadDisplacement": float(rng.normal(0, 0.01)),
+                },
+                k,
+            ),
+        ),
+    )
+    a = loop.accel.encode(
+        {"SprungAccel": float(rng.normal(0, 2)), "UnsprungAccel": float(rng.normal(0, 10))},
+        counters[c],
+    )
+    counters[c] = (counters[c] + 1) % 15
+    rx = can.Message(arbitration_id=loop.accel.frame_id, data=a, timestamp=t, is_extended_id=False)
+    out = gw.handle(rx, t)
+    obs = loop.observer
+    payload = (
+        pipe.STEP_HEAD.pack(
+            t,
+            rx.arbitration_id,
+            0,
+            len(a),
+            t,
+            out.arbitration_id,
+            0,
+            len(out.data),
+            i,
+            int(loop.status),
+            loop.samples,
+            80.0,
+            loop.force_n,
+        )
+        + a
+        + bytes(out.data)
+        + np.asarray(obs.innovation, float).tobytes()
+        + np.asarray(obs.x, float).tobytes()
+    )
+    sink.record(pipe.STEP, payload)
+
+
+def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -> Path:
+    """A recording as the daemon makes it, samples from a random walk of accelerations."""
+    codec = NetworkCodec()
+    observer_file = ObserverFile.load()
+    gw = Gateway(
+        Config(corners=corners, stale_after_s=1e9, duty_timeout_s=1e9),
+        observer=observer_file,
+        codec=codec,
+    )
+    sink = McapSink(_header(directory, corners, codec, observer_file))
     sink.open()
     rng = np.random.default_rng(1)
     n = int(minutes * 60 * 1000)
@@ -85,61 +159,7 @@ def write_recording(directory: Path, minutes: float, corners: tuple[str, ...]) -
     for k in range(n):
         t = t0 + k * 1e-3
         for i, loop in enumerate(loops):
-            c = loop.corner
-            if k % 10 == 0:
-                d = loop.duty.encode({"DutyCycle": 0.1 + 0.8 * (k // 1000 % 2)}, k // 10)
-                sink.record(pipe.RX, pipe.pack_frame(t, loop.duty.frame_id, 0, d))
-                gw.handle(
-                    can.Message(arbitration_id=loop.duty.frame_id, data=d, is_extended_id=False), t
-                )
-            truth = codec[f"TRUTH_{c}"]
-            sink.record(
-                pipe.RX,
-                pipe.pack_frame(
-                    t,
-                    truth.frame_id,
-                    0,
-                    truth.encode(
-                        {
-                            "TrueDamperForce": float(rng.normal(0, 200)),
-                            "RoadDisplacement": float(rng.normal(0, 0.01)),
-                        },
-                        k,
-                    ),
-                ),
-            )
-            a = loop.accel.encode(
-                {"SprungAccel": float(rng.normal(0, 2)), "UnsprungAccel": float(rng.normal(0, 10))},
-                counters[c],
-            )
-            counters[c] = (counters[c] + 1) % 15
-            rx = can.Message(
-                arbitration_id=loop.accel.frame_id, data=a, timestamp=t, is_extended_id=False
-            )
-            out = gw.handle(rx, t)
-            obs = loop.observer
-            payload = (
-                pipe.STEP_HEAD.pack(
-                    t,
-                    rx.arbitration_id,
-                    0,
-                    len(a),
-                    t,
-                    out.arbitration_id,
-                    0,
-                    len(out.data),
-                    i,
-                    int(loop.status),
-                    loop.samples,
-                    80.0,
-                    loop.force_n,
-                )
-                + a
-                + bytes(out.data)
-                + np.asarray(obs.innovation, float).tobytes()
-                + np.asarray(obs.x, float).tobytes()
-            )
-            sink.record(pipe.STEP, payload)
+            _step(sink, gw, codec, loop, i, k, t, rng, counters)
         if k % 1000 == 999:
             sink.writer.flush()
     sink.close()
