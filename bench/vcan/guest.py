@@ -91,8 +91,8 @@ def vcan_up() -> None:
     sh("ip", "link", "set", "up", "vcan0")
 
 
-def run_checks(work: Path, checks: dict) -> None:
-    vcan_up()
+def _gateway_config(work: Path) -> Path:
+    """The first gateway's configuration: socketcan on vcan0, recording to work/rec."""
     config = work / "gateway.toml"
     config.write_text(f"""
 [bus]
@@ -106,30 +106,25 @@ init_s = 0.5
 [record]
 dir = "{work / 'rec'}"
 """)
-    t_start = time.monotonic()
-    gw_log = work / "gateway.log"
-    gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(config)],
-                               stderr=open(gw_log, "w"), cwd=ROOT)  # noqa: SIM115 - the process's
-    dump = open(work / "candump.txt", "w")  # noqa: SIM115 - candump's stdout until it ends
-    candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
+    return config
 
-    from gateway.bus.codec import NetworkCodec
-    from gateway.config import load_config
+
+@dataclasses.dataclass
+class Drive:
+    """What the emulator's phases of :func:`run_checks` measured."""
+
+    scenario: object
+    lockstep_s: float
+    paced_s: float
+    stats: object  #: the paced run's emulator statistics
+    send_errors: int
+
+
+def _drive(cfg, bus, codec) -> Drive:
+    """The emulator's phases against the running gateway: a lockstep run under a flood of
+    unrelated IDs, the link down and up, a bad CRC, real-time pacing at a low rate."""
     from gateway.sim import Emulator
-    from gateway.util.metrics import nrmse
-    from gateway.observer import Observer, ObserverFile
-    from gateway.sim import simulate
-    from gateway.recording.reader import read_recordings
-    from gateway.recording.review import bus_force_nrmse, force_series
     from gateway.sim import load_scenario
-
-    codec = NetworkCodec(DBC)
-    cfg = load_config(config)
-    force_id = codec["FORCE_RL"].frame_id
-    if not wait_for(gw_log, "open, corners", 240):
-        raise RuntimeError("the gateway did not open the bus: " + gw_log.read_text()[-2000:])
-    checks["startup"] = {"passed": True, "seconds": round(time.monotonic() - t_start, 1)}
-    bus = cfg.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF, "extended": False}])
 
     # 1. lockstep ISO 8608 run, with a flood of unrelated IDs
     scenario = dataclasses.replace(load_scenario("iso-c"), duration_s=(SAMPLES - 1) / 1000.0)
@@ -168,23 +163,25 @@ dir = "{work / 'rec'}"
     time.sleep(1.0)                      # let the gateway take the last paced sample
     bus.shutdown()
     send_errors = emu.stats.send_errors + emu2.stats.send_errors + emu3.stats.send_errors
+    return Drive(scenario, lockstep_s, paced_s, stats, send_errors)
 
-    gateway.send_signal(signal.SIGTERM)
-    gateway.wait(timeout=120)
-    candump.terminate()
-    candump.wait()
-    dump.close()
-    log = gw_log.read_text(errors="replace")
-    counters = dict(re.findall(r"(\w+)=(\d+)", next(
-        ln for ln in reversed(log.splitlines()) if "corner RL: accel=" in ln)))
-    dropped = re.search(r"recording: (\d+) records to the writer, (\d+) dropped", log)
 
+def _recorded_checks(work: Path, codec, drive: Drive, counters: dict, dropped, dump_text: str,
+                     checks: dict) -> None:
+    """From the recording: the force NRMSE against the offline figure, the kernel filters."""
+    from gateway.util.metrics import nrmse
+    from gateway.observer import Observer, ObserverFile
+    from gateway.sim import simulate
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.review import bus_force_nrmse, force_series
+
+    lockstep_s, send_errors = drive.lockstep_s, drive.send_errors
     rec = read_recordings(sorted(glob.glob(str(work / "rec" / "*.mcap"))))
     series = force_series(rec, codec, "RL")          # phase 1: the first SAMPLES samples
     if series.true_force_n is None:
         raise RuntimeError("no truth frames in the recording")
     bus_nrmse = bus_force_nrmse(series.force_n[:SAMPLES], series.true_force_n[:SAMPLES], 1000.0)
-    sim = simulate(scenario)
+    sim = simulate(drive.scenario)
     offline = nrmse(Observer(ObserverFile.load()).run(sim.accel, sim.duty_cycle)[0],
                     sim.force_n, sim.time_s)
     checks["nrmse"] = {"passed": bool(bus_nrmse < 1.1 * offline and bus_nrmse < 0.0234),
@@ -194,7 +191,6 @@ dir = "{work / 'rec'}"
                        "recorded_force_frames": len(series.force_n),
                        "ms_per_sample": round(1e3 * lockstep_s / SAMPLES, 2)}
     seen_ids = {f.id for f in rec.frames if f.direction == "rx"}
-    dump_text = (work / "candump.txt").read_text(errors="replace")
     flood_lines = sum(1 for ln in dump_text.splitlines() if " 7F0 " in ln or " 300 " in ln)
     checks["kernel_filters"] = {
         "passed": bool(flood_lines > 100 and not seen_ids & {0x7F0, 0x300}
@@ -202,6 +198,13 @@ dir = "{work / 'rec'}"
         "flood_frames_on_the_bus": flood_lines, "ids_the_gateway_saw": sorted(seen_ids),
         "accel_counted": int(counters.get("accel", 0)), "accel_sent": SAMPLES + 300 + 21,
         "emulator_send_errors": send_errors}
+
+
+def _bus_checks(log: str, returncode, counters: dict, drive: Drive, dump_text: str,
+                checks: dict) -> None:
+    """From candump and the gateway's log: cantools decodes every frame, the link down and
+    up reported, the bad CRC counted, the paced run's timing."""
+    stats, paced_s = drive.stats, drive.paced_s
     decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line",
                               str(DBC)], input=dump_text, capture_output=True, text=True)
     n_force = decoded.stdout.count("FORCE_RL(")
@@ -214,7 +217,7 @@ dir = "{work / 'rec'}"
                                   "force_frames": [captured_force, n_force],
                                   "accel_frames": [captured_accel, n_accel]}
     checks["link_down_up"] = {"passed": "link vcan0 is down" in log and "is up again" in log
-                              and gateway.returncode == 0,
+                              and returncode == 0,
                               "reported": [ln for ln in log.splitlines() if "link vcan0" in ln][:4]}
     checks["bad_crc"] = {"passed": int(counters.get("bad_crc", 0)) == 1,
                          "bad_crc": int(counters.get("bad_crc", 0))}
@@ -222,7 +225,43 @@ dir = "{work / 'rec'}"
                                  "samples": stats.samples, "seconds": round(paced_s, 2),
                                  "late": stats.late,
                                  "max_lateness_ms": round(stats.max_lateness_s * 1e3, 1)}
-    checks["faults"] = fault_run(work, config, cfg, codec, scenario)
+
+
+def run_checks(work: Path, checks: dict) -> None:
+    vcan_up()
+    config = _gateway_config(work)
+    t_start = time.monotonic()
+    gw_log = work / "gateway.log"
+    gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config", str(config)],
+                               stderr=open(gw_log, "w"), cwd=ROOT)  # noqa: SIM115 - the process's
+    dump = open(work / "candump.txt", "w")  # noqa: SIM115 - candump's stdout until it ends
+    candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
+
+    from gateway.bus.codec import NetworkCodec
+    from gateway.config import load_config
+
+    codec = NetworkCodec(DBC)
+    cfg = load_config(config)
+    force_id = codec["FORCE_RL"].frame_id
+    if not wait_for(gw_log, "open, corners", 240):
+        raise RuntimeError("the gateway did not open the bus: " + gw_log.read_text()[-2000:])
+    checks["startup"] = {"passed": True, "seconds": round(time.monotonic() - t_start, 1)}
+    bus = cfg.bus.open(can_filters=[{"can_id": force_id, "can_mask": 0x7FF, "extended": False}])
+    drive = _drive(cfg, bus, codec)
+
+    gateway.send_signal(signal.SIGTERM)
+    gateway.wait(timeout=120)
+    candump.terminate()
+    candump.wait()
+    dump.close()
+    log = gw_log.read_text(errors="replace")
+    counters = dict(re.findall(r"(\w+)=(\d+)", next(
+        ln for ln in reversed(log.splitlines()) if "corner RL: accel=" in ln)))
+    dropped = re.search(r"recording: (\d+) records to the writer, (\d+) dropped", log)
+    dump_text = (work / "candump.txt").read_text(errors="replace")
+    _recorded_checks(work, codec, drive, counters, dropped, dump_text, checks)
+    _bus_checks(log, gateway.returncode, counters, drive, dump_text, checks)
+    checks["faults"] = fault_run(work, config, cfg, codec, drive.scenario)
     try:                     # its own verdict: a failure here leaves the checks above standing
         checks["four_corners"] = four_corner_run(work)
     except Exception:
@@ -274,16 +313,8 @@ def fault_run(work: Path, config: Path, cfg, codec, scenario) -> dict:
 FOUR_CORNER_S = 0.25         #: short: the emulator and a gateway share the guest's 2 CPUs
 
 
-def four_corner_run(work: Path) -> dict:
-    """A gateway with four corners and the emulator of the four, on CAN FD, in lockstep."""
-    from gateway.bus.codec import NetworkCodec
-    from gateway.recording.reader import read_recordings
-    from gateway.recording.review import force_series
-    from gateway.sim import load_scenario
-
-    codec = NetworkCodec(FD_DBC)
-
-    corners = ("FL", "FR", "RL", "RR")
+def _four_config(work: Path, corners: tuple[str, ...]) -> Path:
+    """The four-corner gateway's configuration: CAN FD on vcan0, recording to work/rec-four."""
     config = work / "gateway-four.toml"
     config.write_text(f"""
 [bus]
@@ -303,6 +334,20 @@ dir = "{work / 'rec-four'}"
 [messages]
 truth = "TRUTH"
 """.replace("'", '"'))
+    return config
+
+
+def four_corner_run(work: Path) -> dict:
+    """A gateway with four corners and the emulator of the four, on CAN FD, in lockstep."""
+    from gateway.bus.codec import NetworkCodec
+    from gateway.recording.reader import read_recordings
+    from gateway.recording.review import force_series
+    from gateway.sim import load_scenario
+
+    codec = NetworkCodec(FD_DBC)
+
+    corners = ("FL", "FR", "RL", "RR")
+    config = _four_config(work, corners)
     gw_log = work / "gateway-four.log"
     with open(gw_log, "w") as gw_err:
         gateway = subprocess.Popen([sys.executable, "-m", "gateway", "run", "--config",
