@@ -203,15 +203,27 @@ def fleet_check(
     return check
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kills", type=int, default=4, help="runs killed with SIGKILL")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--keep", metavar="DIR", help="make the files here and keep them")
-    args = ap.parse_args()
-    rnd = random.Random(args.seed)
-    d = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="recording-matrix-"))
-    d.mkdir(parents=True, exist_ok=True)
+@dataclass
+class Made:
+    """The recordings made and the files made of them, under ``d``."""
+
+    d: Path
+    good: Path
+    fd: Path
+    tiny: Path
+    two: list[Path]
+    killed: list[tuple[float, Path]]
+    made_s: float
+    bad: Path = Path()
+    cuts: dict[str, bytes] = field(default_factory=dict)
+    other: Path = Path()
+    other_empty: Path = Path()
+    out: Path = Path()
+
+
+def make_all(d: Path, kills: int, rnd: random.Random) -> Made:
+    """The real recordings: one corner, the FD bench, one sample, two runs in one directory,
+    ``kills`` runs killed at random moments."""
     t0 = time.monotonic()
     good = make("iso", d / "good", 1.5)[0]
     fd = make("fd", d / "fd", 1.0)[0]
@@ -219,22 +231,25 @@ def main() -> int:
     make("iso", d / "two", 1.0, seed=2)
     two = make("iso", d / "two", 0.8, seed=3)
     killed = []
-    for k in range(args.kills):
+    for k in range(kills):
         after = rnd.uniform(0.0, 3.0)
         files = make_killed(d / f"killed-{k}", after, seed=10 + k)
         if files:
             killed.append((after, files[-1]))
-    made_s = time.monotonic() - t0
+    return Made(d, good, fd, tiny, two, killed, time.monotonic() - t0)
 
-    bad = d / "bad"
-    bad.mkdir(exist_ok=True)
-    data = good.read_bytes()
-    with open(good, "rb") as fh:
+
+def make_damaged(m: Made) -> None:
+    """The damaged files (bad/), the other programs' files, the output directory (out/)."""
+    m.bad = m.d / "bad"
+    m.bad.mkdir(exist_ok=True)
+    data = m.good.read_bytes()
+    with open(m.good, "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None
     att = max(summary.attachment_indexes, key=lambda a: a.length)
     chunk = summary.chunk_indexes[1]
-    cuts = {
+    m.cuts = {
         "empty.mcap": b"",
         "text.mcap": b"these are notes, not a recording\n" * 4,
         "magic.mcap": data[:8],
@@ -243,23 +258,27 @@ def main() -> int:
         "cut-chunk.mcap": data[: chunk.chunk_start_offset + chunk.chunk_length // 2],
         "cut-summary.mcap": data[:-40],
     }
-    for name, b in cuts.items():
-        (bad / name).write_bytes(b)
-    other = foreign(d / "foreign.mcap", 100)
-    other_empty = foreign(d / "foreign-empty.mcap", 0)
-    out = d / "out"
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir()
-    n_good = len(frames_of([good]))
+    for name, b in m.cuts.items():
+        (m.bad / name).write_bytes(b)
+    m.other = foreign(m.d / "foreign.mcap", 100)
+    m.other_empty = foreign(m.d / "foreign-empty.mcap", 0)
+    m.out = m.d / "out"
+    if m.out.exists():
+        shutil.rmtree(m.out)
+    m.out.mkdir()
 
+
+def readable_cases(m: Made) -> list[Case]:
+    """review and replay of the readable files, export to every format."""
+    good, fd, two, out = m.good, m.fd, m.two, m.out
+    n_good = len(frames_of([good]))
     cases: list[Case] = []
     for f, expect_review, expect_replay in [
         (good, 0, 0),
         (fd, 0, 0),
-        (tiny, 0, 0),
-        (other, 0, 3),
-        (other_empty, 0, 3),
+        (m.tiny, 0, 0),
+        (m.other, 0, 3),
+        (m.other_empty, 0, 3),
     ]:
         cases += [
             Case(
@@ -288,7 +307,14 @@ def main() -> int:
         target = out / f"fd{ext}"
         check = export_check(target, n_fd) if want == 0 else None
         cases.append(Case(f"export FD {ext}", ["export", str(fd), "-o", str(target)], want, check))
-    for name in cuts:
+    return cases
+
+
+def damaged_cases(m: Made) -> list[Case]:
+    """review and recover of the damaged and the killed files; paths the commands refuse."""
+    d, good, bad, out = m.d, m.good, m.bad, m.out
+    cases: list[Case] = []
+    for name in m.cuts:
         f = bad / name
         damaged = name in ("empty.mcap", "text.mcap", "magic.mcap", "cut-header.mcap")
         cases.append(Case(f"review {name}", ["review", str(f)], 2 if damaged else 0))
@@ -301,7 +327,7 @@ def main() -> int:
                 None if damaged else recovered_check(f, target),
             )
         )
-    for after, f in killed:
+    for after, f in m.killed:
         target = out / f"rec-killed-{after:.2f}.mcap"
         cases.append(Case(f"review killed at {after:.2f} s", ["review", str(f)], 0))
         cases.append(
@@ -326,7 +352,21 @@ def main() -> int:
         Case("review a directory", ["review", str(d / "good")], 2),
         Case("review missing file", ["review", str(d / "nope.mcap")], 2),
     ]
-    # the fleet over everything: good, corrupt, empty, unrelated files, a loop of links
+    return cases
+
+
+def fleet_cases(m: Made) -> list[Case]:
+    """The fleet over everything: good, corrupt, empty, unrelated files, a loop of links."""
+    d, good, tiny, two, fd, bad, other, out = (
+        m.d,
+        m.good,
+        m.tiny,
+        m.two,
+        m.fd,
+        m.bad,
+        m.other,
+        m.out,
+    )
     fleet_in = d / "fleet-in"
     if fleet_in.exists():
         shutil.rmtree(fleet_in)
@@ -334,33 +374,34 @@ def main() -> int:
     for f in (good, tiny, *two):
         shutil.copy(f, fleet_in / f.name)
     shutil.copy(fd, fleet_in / "sub" / "deeper" / "fd.mcap")
-    for name in cuts:
+    for name in m.cuts:
         shutil.copy(bad / name, fleet_in / "sub" / name)
     shutil.copy(other, fleet_in / other.name)
     (fleet_in / "notes.txt").write_text("not a recording")
     (fleet_in / "sub" / "loop").symlink_to("..")
     (fleet_in / "dangling.mcap").symlink_to(d / "nowhere.mcap")
     fleet_good = [fleet_in / f.name for f in (good, tiny, *two)] + [fleet_in / "sub/deeper/fd.mcap"]
-    cases.append(
+    return [
         Case(
             "fleet mixed directory",
             ["fleet", str(fleet_in), "--out", str(out / "fleet"), "--workers", "0"],
             3,
             fleet_check(out / "fleet", fleet_good),
-        )
-    )
-    cases.append(
+        ),
         Case(
             "fleet good only",
             ["fleet", *map(str, fleet_good), "--out", str(out / "fleet-good"), "--workers", "0"],
             0,
             fleet_check(out / "fleet-good", fleet_good),
-        )
-    )
-    cases.append(
-        Case("fleet nothing found", ["fleet", str(d / "bad" / "none"), "--out", str(out / "f0")], 2)
-    )
+        ),
+        Case(
+            "fleet nothing found", ["fleet", str(d / "bad" / "none"), "--out", str(out / "f0")], 2
+        ),
+    ]
 
+
+def run_all(cases: list[Case], made_s: float, d: Path) -> int:
+    """Run the cases, one line each as it ends, and the count; the number failed."""
     failed = 0
     width = max(len(c.name) for c in cases)
     print(f"{len(cases)} cases on recordings made in {made_s:.1f} s under {d}")
@@ -370,6 +411,22 @@ def main() -> int:
         verdict = "PASS" if c.failure is None else f"FAIL ({c.failure})"
         print(f"{c.name:<{width}}  exit {c.rc} (want {c.expect})  {verdict}  | {c.first_err[:110]}")
     print(f"{len(cases) - failed} of {len(cases)} cases pass")
+    return failed
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kills", type=int, default=4, help="runs killed with SIGKILL")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--keep", metavar="DIR", help="make the files here and keep them")
+    args = ap.parse_args()
+    rnd = random.Random(args.seed)
+    d = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="recording-matrix-"))
+    d.mkdir(parents=True, exist_ok=True)
+    m = make_all(d, args.kills, rnd)
+    make_damaged(m)
+    cases = [*readable_cases(m), *damaged_cases(m), *fleet_cases(m)]
+    failed = run_all(cases, m.made_s, d)
     if not args.keep:
         shutil.rmtree(d, ignore_errors=True)
     return 1 if failed else 0
