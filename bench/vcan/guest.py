@@ -237,8 +237,17 @@ def run_checks(work: Path, checks: dict) -> None:
     dump = open(work / "candump.txt", "w")  # noqa: SIM115 - candump's stdout until it ends
     candump = subprocess.Popen(["candump", "vcan0"], stdout=dump)
 
+    # imported while the gateway starts (the guest takes long over them; the wait below
+    # starts after them), as the helpers below use them
     from gateway.bus.codec import NetworkCodec
     from gateway.config import load_config
+    from gateway.sim import Emulator  # noqa: F401
+    from gateway.util.metrics import nrmse  # noqa: F401
+    from gateway.observer import Observer, ObserverFile  # noqa: F401
+    from gateway.sim import simulate  # noqa: F401
+    from gateway.recording.reader import read_recordings  # noqa: F401
+    from gateway.recording.review import bus_force_nrmse, force_series  # noqa: F401
+    from gateway.sim import load_scenario  # noqa: F401
 
     codec = NetworkCodec(DBC)
     cfg = load_config(config)
