@@ -1,5 +1,6 @@
 """The layout holds: the packages import one way (docs/development.md), no import cycle,
-no module over 800 lines, no function over 80 lines (the two compiled loops excepted)."""
+no module over 800 lines, no function over 80 lines (the two compiled loops excepted), in
+the packages and the benchmarks."""
 
 from __future__ import annotations
 
@@ -104,12 +105,14 @@ def test_a_module_imports_its_siblings_not_its_package_face():
     assert inward == []
 
 
-@pytest.mark.parametrize("module", sorted(MODULES))
-def test_sizes(module):
-    path = MODULES[module]
+BENCH = sorted(str(p.relative_to(ROOT)) for p in ROOT.glob("bench/**/*.py"))
+
+
+@pytest.mark.parametrize("where", [str(p.relative_to(ROOT)) for p in MODULES.values()] + BENCH)
+def test_sizes(where):
+    path = ROOT / where
     source = path.read_text()
     assert source.count("\n") <= 800
-    where = str(path.relative_to(ROOT))
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
             lines = node.end_lineno - node.lineno + 1
