@@ -235,6 +235,24 @@ def test_receive_own_messages_turns_the_other_sender_check_off(default_observer)
     assert gw.corners["RL"].force.frame_id not in {f["can_id"] for f in gw.can_filters}
 
 
+def test_udp_multicast_hears_its_own_frames_so_the_check_is_off(default_observer):
+    """python-can's udp_multicast hands a process its own frames back (the group's loopback):
+    on it the gateway's own FORCE frames would count as another sender's."""
+    pytest.importorskip("msgpack")
+    config = Config(bus=BusConfig("udp_multicast", "239.74.163.9"))
+    gw = Gateway(config, observer=default_observer)
+    force = gw.corners["RL"].force
+    assert force.frame_id not in {f["can_id"] for f in gw.can_filters}
+    bus = config.bus.open()
+    try:
+        data = force.encode({"Status": 1, "DamperForce": 1.0}, 0)
+        bus.send(can.Message(arbitration_id=force.frame_id, data=data, is_extended_id=False))
+        echo = bus.recv(2.0)  # the loopback this check exists for
+    finally:
+        bus.shutdown()
+    assert echo is not None and echo.arbitration_id == force.frame_id
+
+
 def test_sighup_stops_run_cleanly_with_a_finished_recording(tmp_path):
     from mcap.reader import make_reader
 

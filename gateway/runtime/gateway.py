@@ -48,6 +48,9 @@ TICK_S = 0.001
 #: the recorder hands its records to the writer this often (one write for all of them):
 #: a daemon killed loses at most this much of the recording, the writer keeps the rest
 RECORD_FLUSH_S = 0.01
+#: python-can interfaces that hand a process its own frames back whatever it asks
+#: (udp_multicast: the group's loopback): another sender's force frames cannot be told there
+ECHOING_INTERFACES = frozenset({"udp_multicast"})
 #: a recording's log times are unsigned 64-bit nanoseconds: receive timestamps from here
 #: on (and negative ones, None, NaN) are recorded at the wall time of their receipt
 LOG_TIME_END_S = 2.0**64 / 1e9
@@ -102,7 +105,10 @@ class Gateway:
         self._recorded_only: set[int] = set()
         #: a bus that hands back our own frames (receive_own_messages) cannot tell another
         #: sender's force frames from ours: not listened for there
-        hears_others = not config.bus.kwargs.get("receive_own_messages", False)
+        hears_others = (
+            not config.bus.kwargs.get("receive_own_messages", False)
+            and config.bus.interface not in ECHOING_INTERFACES
+        )
         for name in config.corners:
             codecs = self._codecs(config, name)
             corner = Corner(
