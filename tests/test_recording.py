@@ -787,7 +787,12 @@ def test_the_writer_process_and_the_loops_recorder_import_light(module, allowed)
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     ).stdout.split()
     assert not [m for m in out if m.split(".")[0] in heavy]
-    for package in ("gateway.observer", "gateway.runtime.daemon", "gateway.recording.reader"):
+    for package in (
+        "gateway.observer",
+        "gateway.runtime.gateway",
+        "gateway.runtime.corner",
+        "gateway.recording.reader",
+    ):
         assert not [m for m in out if m == package or m.startswith(package + ".")]
 
 
