@@ -90,7 +90,7 @@ analyze: $(STAMP)
 	$(BIN)/damper-gateway analyze --out $(OUT)/analysis
 
 # Re-design the shipped default observer (gateway/data/observer.json): the `design` defaults
-# with the adaptation bank (another build of the solvers may change its last digits).
+# with the adaptation bank (another build of the solvers may change its numbers slightly).
 observer: $(STAMP)
 	$(BIN)/damper-gateway design --adapt --out gateway/data/observer.json
 
