@@ -836,8 +836,9 @@ def test_a_bank_its_probe_could_not_decide_on_is_refused(shipped, change, match)
 def test_the_compiled_decision_meets_the_python_one_at_the_sensor_switch_to_the_bit():
     """The probe's NIS at the last float where the Python rule still moves to the next
     sensor hypothesis and the first where it stays, at many ages of the probe (its
-    (1 − α)^age, its log): the compiled rule draws the line at the same bit."""
-    obs_c, obs_py = _twins(True)
+    (1 − α)^age, its log): the compiled rule draws the line at the same bit. A fresh pair:
+    the cached one carries what earlier tests on this worker left in its banks."""
+    obs_c, obs_py = _twins.__wrapped__(True)
     a, b = _bank_of(obs_c), _bank_of(obs_py)
     b._rule = None
     h0, h1 = (int(a.member_sensor[a.start]), int(a.member_sensor[a.start]) + 1)
