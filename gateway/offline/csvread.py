@@ -438,7 +438,9 @@ def prefetch(chunks: Iterable[T], depth: int = 2) -> Generator[T, None, None]:
             yield item
     finally:
         stop.set()
-        worker.join()
+        # a read blocked on a pipe whose writer is silent never returns: the thread is a
+        # daemon and holds nothing of the output, so a stop waits for it a second at most
+        worker.join(timeout=1.0)
 
 
 def read_samples(path: str | Path, *, chunk_bytes: int = CHUNK_BYTES) -> Samples:
