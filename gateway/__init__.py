@@ -16,15 +16,12 @@ The Python API (docs/api.md) is here, each name imported when first asked for, s
 
 from __future__ import annotations
 
-import importlib
-
+from gateway._lazy import lazy_exports
 from gateway._version import __version__
 
 #: typing.TYPE_CHECKING without importing typing (mypy reads any name TYPE_CHECKING so)
 TYPE_CHECKING = False
 if TYPE_CHECKING:
-    from typing import Any
-
     from gateway.config import Config, load_config
     from gateway.errors import (
         ConfigError,
@@ -74,11 +71,7 @@ _WHERE = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+__getattr__ = lazy_exports(__name__, _WHERE)
 
 
 def __dir__() -> list[str]:

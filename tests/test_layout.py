@@ -16,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: a lower rank or stays in its own unit
 RANK: dict[str, float] = {
     "gateway._version": 0,
+    "gateway._lazy": 0,
     "gateway.errors": 0,
     "gateway.util": 1,
     "gateway.model": 2,

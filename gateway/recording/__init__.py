@@ -17,9 +17,9 @@ mode (``wall``: bus time; ``sample``: the sample clock, bus time as ``publish_ti
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from gateway._lazy import lazy_exports
 from gateway.errors import RecordingError
 
 if TYPE_CHECKING:
@@ -37,11 +37,7 @@ _WHERE = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+__getattr__ = lazy_exports(__name__, _WHERE)
 
 
 __all__ = [
